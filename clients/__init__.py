@@ -1,0 +1,1 @@
+"""The Python client library, the command line and the front end."""

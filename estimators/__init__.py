@@ -1,0 +1,1 @@
+"""Pure geometry and factor graphs: no gRPC, no generated stubs."""

@@ -1,0 +1,250 @@
+"""Batch smoothing: Levenberg-Marquardt over a whole sequence, in overlapping windows.
+
+Each window is an independent factor graph (projection + temporal + skeleton factors) solved
+from weighted-DLT initial values; consecutive windows share ``batch_overlap`` frames, blended
+with linear weights, so memory stays bounded by the window however long the recording is.
+Windows can be solved in worker processes (GTSAM holds the GIL while it solves).
+"""
+
+from __future__ import annotations
+
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from typing import Callable
+
+import gtsam
+import numpy as np
+
+from .camera import Rig
+from .config import EstimatorConfig
+from .factors import FactorBuilder
+from .initialisation import (
+    Observations,
+    estimate_hand_profiles,
+    hands_present,
+    initial_values,
+    prepare_observations,
+    time_links,
+    triangulate_observations,
+)
+from .reporting import poses_from_solution
+from .skeleton import NUM_JOINTS
+from .types import Detections, Poses
+
+
+@dataclass(eq=False)
+class WindowProblem:
+    """Everything one window's solve needs (picklable, for worker processes)."""
+
+    rig: Rig
+    config: EstimatorConfig
+    pixels: np.ndarray  # [W, C, H, 21, 2] undistorted
+    confidence: np.ndarray  # [W, C, H, 21]
+    times: np.ndarray  # [W]
+    init: np.ndarray  # [W, H, 21, 3]
+    filled: np.ndarray  # [W, H, 21]
+    present: np.ndarray  # [W, H]
+    links: np.ndarray  # [W, H] local indices, -1 = none
+    bones: np.ndarray  # [H, 20]
+    palms: np.ndarray  # [H, 6]
+
+
+def build_graph(problem: WindowProblem) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values, list[int]]:
+    """The window's factor graph, its initial values and the indices of its non-projection
+    factors (the known inliers for GNC)."""
+    cfg = problem.config
+    W, H = problem.present.shape
+    builder = FactorBuilder(problem.rig, cfg, H)
+    graph = gtsam.NonlinearFactorGraph()
+    values = gtsam.Values()
+    known_inliers: list[int] = []
+
+    def mark_inliers(start: int) -> None:
+        known_inliers.extend(range(start, graph.size()))
+
+    for t in range(W):
+        hands = problem.present[t]
+        if not np.any(hands):
+            continue
+        for h in np.flatnonzero(hands):
+            for j in range(NUM_JOINTS):
+                values.insert(builder.key(t, h, j), problem.init[t, h, j])
+        builder.add_projections(graph, t, problem.pixels[t], problem.confidence[t], hands)
+        start = graph.size()
+        for h in np.flatnonzero(hands):
+            builder.add_skeleton(graph, t, h, problem.bones[h], problem.palms[h])
+            for j in np.flatnonzero(problem.filled[t, h]):
+                builder.add_fallback_prior(graph, t, h, j, problem.init[t, h, j])
+            prev = problem.links[t, h]
+            if prev < 0:
+                continue
+            dt = problem.times[t] - problem.times[prev]
+            if cfg.motion_model == "constant_position":
+                builder.add_constant_position(graph, prev, t, h, dt)
+            elif cfg.motion_model == "constant_velocity":
+                prev2 = problem.links[prev, h]
+                if prev2 >= 0:
+                    dt0 = problem.times[prev] - problem.times[prev2]
+                    builder.add_constant_velocity(graph, (prev2, prev, t), h, (dt0, dt))
+        mark_inliers(start)
+    return graph, values, known_inliers
+
+
+def solve_window(problem: WindowProblem) -> tuple[np.ndarray, np.ndarray | None, dict]:
+    """-> optimised joints [W, H, 21, 3] (NaN where absent), covariances or None, figures."""
+    cfg = problem.config
+    started = time.perf_counter()
+    graph, values, known_inliers = build_graph(problem)
+    built = time.perf_counter()
+    W, H = problem.present.shape
+    out = np.full((W, H, NUM_JOINTS, 3), np.nan)
+    covariance = np.full((W, H, NUM_JOINTS, 3, 3), np.nan) if cfg.compute_covariance else None
+    figures = {"factors": graph.size(), "variables": values.size(), "build_s": built - started}
+    if values.size() == 0:
+        figures["solve_s"] = 0.0
+        return out, covariance, figures
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(cfg.max_iterations)
+    params.setRelativeErrorTol(1e-6)
+    params.setAbsoluteErrorTol(1e-9)
+    if cfg.robust_kernel == "gnc":
+        gnc_params = gtsam.GncLMParams(params)
+        gnc_params.setLossType(gtsam.GncLossType.TLS)
+        gnc_params.setKnownInliers(known_inliers)
+        optimizer = gtsam.GncLMOptimizer(graph, values, gnc_params)
+        threshold = cfg.robust_threshold if cfg.robust_threshold is not None else 3.0
+        optimizer.setInlierCostThresholds(0.5 * threshold**2)
+        result = optimizer.optimize()
+        figures["iterations"] = None
+    else:
+        optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
+        result = optimizer.optimize()
+        figures["iterations"] = optimizer.iterations()
+    figures["initial_error"] = graph.error(values)
+    figures["final_error"] = graph.error(result)
+    marginals = gtsam.Marginals(graph, result) if cfg.compute_covariance else None
+    for t, h in zip(*np.nonzero(problem.present)):
+        for j in range(NUM_JOINTS):
+            key = (t * H + h) * NUM_JOINTS + j
+            out[t, h, j] = result.atPoint3(key)
+            if marginals is not None:
+                covariance[t, h, j] = marginals.marginalCovariance(key)
+    figures["solve_s"] = time.perf_counter() - built
+    return out, covariance, figures
+
+
+def window_bounds(n_frames: int, window: int, overlap: int) -> list[tuple[int, int]]:
+    """[(start, stop)] covering 0..n_frames with ``overlap`` frames shared by neighbours."""
+    if n_frames <= window:
+        return [(0, n_frames)]
+    step = window - overlap
+    starts = list(range(0, n_frames - overlap, step))
+    bounds = [(s, min(s + window, n_frames)) for s in starts]
+    # Fold a short last window into its predecessor so no window is tiny.
+    if len(bounds) > 1 and bounds[-1][1] - bounds[-1][0] < window // 2:
+        bounds[-2] = (bounds[-2][0], n_frames)
+        bounds.pop()
+    return bounds
+
+
+def blend_weights(bounds: list[tuple[int, int]], n_frames: int) -> list[np.ndarray]:
+    """Per window [len] weights: linear ramps across each shared stretch, summing to 1."""
+    weights = [np.ones(stop - start) for start, stop in bounds]
+    for i in range(len(bounds) - 1):
+        start_next, stop_here = bounds[i + 1][0], bounds[i][1]
+        shared = stop_here - start_next
+        if shared <= 0:
+            continue
+        ramp = (np.arange(shared) + 1.0) / (shared + 1.0)
+        weights[i][-shared:] *= 1.0 - ramp
+        weights[i + 1][:shared] *= ramp
+    return weights
+
+
+class BatchSmoother:
+    """Smooths a whole recording with the factor graph; :meth:`smooth` returns :class:`Poses`."""
+
+    def __init__(self, rig: Rig, config: EstimatorConfig | None = None):
+        self.rig = rig
+        self.config = config or EstimatorConfig()
+
+    def smooth(self, detections: Detections, progress: Callable[[int], None] | None = None) -> Poses:
+        """progress, if given, is called with the number of frames newly finished after each window."""
+        cfg = self.config
+        started = time.perf_counter()
+        obs = prepare_observations(self.rig, detections, cfg)
+        tri = triangulate_observations(self.rig, obs.pixels, obs.confidence, cfg)
+        present = hands_present(tri.valid)
+        links = time_links(obs.times, present, cfg.max_gap_s)
+        bones, palms = estimate_hand_profiles(tri.points, tri.valid, tri.views, obs.hands, cfg)
+        init, filled = initial_values(tri.points, tri.valid, present, links, obs.hands, bones)
+        prepared = time.perf_counter()
+
+        T, H = present.shape
+        bounds = window_bounds(T, cfg.batch_window, cfg.batch_overlap)
+        problems = [self._window(obs, init, filled, present, links, bones, palms, a, b) for a, b in bounds]
+        joints = np.zeros((T, H, NUM_JOINTS, 3))
+        weight_sum = np.zeros((T, H, NUM_JOINTS, 1))
+        covariance = np.zeros((T, H, NUM_JOINTS, 3, 3)) if cfg.compute_covariance else None
+        figures = []
+        for (a, b), weights, (solution, cov, info) in zip(bounds, blend_weights(bounds, T), self._solve_all(problems, bounds, progress)):
+            w = np.where(np.isfinite(solution), weights[:, None, None, None], 0.0)[..., :1]
+            joints[a:b] += np.nan_to_num(solution) * w
+            weight_sum[a:b] += w
+            if covariance is not None:
+                covariance[a:b] += np.nan_to_num(cov) * w[..., None]
+            figures.append(info)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            joints = np.where(weight_sum > 0, joints / weight_sum, np.nan)
+            if covariance is not None:
+                covariance = np.where(weight_sum[..., None] > 0, covariance / weight_sum[..., None], np.nan)
+        solved = time.perf_counter()
+        poses = poses_from_solution(
+            self.rig, detections, obs, joints, present, links, tri, cfg, covariance=covariance, bidirectional=True
+        )
+        poses.info.update(
+            method="batch",
+            windows=len(bounds),
+            factors=sum(f["factors"] for f in figures),
+            iterations=[f.get("iterations") for f in figures],
+            prepare_s=prepared - started,
+            build_s=sum(f["build_s"] for f in figures),
+            solve_s=sum(f["solve_s"] for f in figures),
+            wall_s=time.perf_counter() - started,
+            outlier_threshold_px=tri.threshold_px,
+            bone_lengths=bones.tolist(),
+        )
+        poses.info["report_s"] = time.perf_counter() - solved
+        return poses
+
+    def _window(self, obs: Observations, init, filled, present, links, bones, palms, a, b) -> WindowProblem:
+        local_links = links[a:b] - a
+        local_links[(links[a:b] < a)] = -1  # a link to a frame before the window is cut
+        return WindowProblem(
+            self.rig, self.config, obs.pixels[a:b], obs.confidence[a:b], obs.times[a:b],
+            init[a:b], filled[a:b], present[a:b], local_links, bones, palms,
+        )  # fmt: skip
+
+    def _solve_all(self, problems, bounds, progress):
+        if self.config.workers > 1 and len(problems) > 1:
+            with ProcessPoolExecutor(max_workers=self.config.workers) as pool:
+                results = pool.map(solve_window, problems)
+                for finished, result in zip(self._new_frames(bounds), results):
+                    if progress:
+                        progress(finished)
+                    yield result
+        else:
+            for finished, problem in zip(self._new_frames(bounds), problems):
+                result = solve_window(problem)
+                if progress:
+                    progress(finished)
+                yield result
+
+    @staticmethod
+    def _new_frames(bounds):
+        """Frames each window adds beyond its predecessors (the progress increments)."""
+        done = 0
+        for _, stop in bounds:
+            yield stop - done
+            done = stop

@@ -1,0 +1,180 @@
+"""Factor builders: one Point3 variable per (frame slot, hand slot, joint).
+
+Every term of the model is a native GTSAM factor, built in bulk from numpy masks:
+- projection: TriangulationFactorCal3_S2 on undistorted pixels (the camera is fixed), noise
+  sigma_px / sqrt(confidence), wrapped in the configured robust kernel;
+- temporal: BetweenFactorPoint3 (constant position) or a linear three-frame factor on the
+  second difference (constant velocity), both scaled by the real time step;
+- skeleton: RangeFactor3 per bone, and per pair across the rigid palm (the shape prior);
+- weak PriorFactorPoint3 on joints initialised without triangulation.
+The optional joint-angle limits are the only Python CustomFactor (slow; off by default).
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import gtsam
+import numpy as np
+
+from .camera import Rig
+from .config import EstimatorConfig
+from .skeleton import BONES, FINGERS, NUM_JOINTS, PALM_PAIRS
+
+# Default kernel parameters in units of sigma: 95% asymptotic efficiency on Gaussian noise.
+KERNEL_DEFAULTS = {"huber": 1.345, "cauchy": 2.3849, "tukey": 4.6851, "geman_mcclure": 2.9846, "gnc": 3.0}
+
+# Confidences are quantised to this many levels so a few hundred noise models serve every
+# observation: building a noise model per factor would double the graph construction time.
+_CONFIDENCE_LEVELS = 100
+
+# Bend-angle limits per finger joint (radians), after the flexion ranges used by Spurr et al.
+# (2020, "Weakly supervised 3D hand pose estimation via biomechanical constraints").
+_BEND_LIMITS = {"thumb": (1.0, 1.0, 1.6), "other": (1.6, 1.9, 1.6)}
+
+
+def joint_key(slot: int, hand: int, joint: int, n_hands: int) -> int:
+    """The integer GTSAM key of a joint variable."""
+    return (slot * n_hands + hand) * NUM_JOINTS + joint
+
+
+def gtsam_cameras(rig: Rig) -> list[gtsam.PinholeCameraCal3_S2]:
+    """Undistorted pinhole cameras (world pose = camera -> world)."""
+    cameras = []
+    for c in rig.cameras:
+        pose = gtsam.Pose3(gtsam.Rot3(c.R.T), c.center)
+        K = gtsam.Cal3_S2(c.K[0, 0], c.K[1, 1], c.K[0, 1], c.K[0, 2], c.K[1, 2])
+        cameras.append(gtsam.PinholeCameraCal3_S2(pose, K))
+    return cameras
+
+
+def _kernel(name: str, threshold: float):
+    m = gtsam.noiseModel.mEstimator
+    return {
+        "huber": m.Huber.Create,
+        "cauchy": m.Cauchy.Create,
+        "tukey": m.Tukey.Create,
+        "geman_mcclure": m.GemanMcClure.Create,
+    }[name](threshold)
+
+
+class FactorBuilder:
+    """Adds the model's factors for a rig, a configuration and a number of hand slots."""
+
+    def __init__(self, rig: Rig, config: EstimatorConfig, n_hands: int, *, incremental: bool = False):
+        self.rig = rig
+        self.config = config
+        self.n_hands = n_hands
+        self.cameras = gtsam_cameras(rig)
+        kernel = config.robust_kernel
+        if kernel == "gnc" and incremental:
+            kernel = "geman_mcclure"  # iSAM2 cannot anneal; use the loss GNC converges to
+        self.kernel = kernel
+        self.kernel_threshold = (
+            config.robust_threshold if config.robust_threshold is not None else KERNEL_DEFAULTS[kernel]
+        ) if kernel != "none" else None
+        self._noise_for_level = lru_cache(maxsize=None)(self._projection_noise)
+        self._fallback_noise = gtsam.noiseModel.Isotropic.Sigma(3, config.fallback_prior_sigma)
+        self._bone_noise = gtsam.noiseModel.Isotropic.Sigma(1, max(config.bone_sigma, 1e-9))
+        self._palm_noise = gtsam.noiseModel.Isotropic.Sigma(1, config.palm_sigma)
+        self._zeros = np.zeros(3)
+
+    def key(self, slot: int, hand: int, joint: int) -> int:
+        return joint_key(slot, hand, joint, self.n_hands)
+
+    # -- projection ------------------------------------------------------------------------
+
+    def _projection_noise(self, level: int):
+        sigma = self.config.sigma_px / np.sqrt(level / _CONFIDENCE_LEVELS)
+        base = gtsam.noiseModel.Isotropic.Sigma(2, sigma)
+        if self.kernel in ("none", "gnc"):
+            return base  # GNC weighs the plain factors itself
+        return gtsam.noiseModel.Robust.Create(_kernel(self.kernel, self.kernel_threshold), base)
+
+    def add_projections(self, graph, slot: int, pixels: np.ndarray, confidence: np.ndarray, hands: np.ndarray) -> int:
+        """Projection factors of one frame: undistorted pixels [C, H, 21, 2], confidence
+        [C, H, 21] (already thresholded: 0 = unused), hands [H] bool = hand has variables.
+        Returns the number of factors added."""
+        usable = (confidence > 0) & hands[None, :, None]
+        cams, hs, js = np.nonzero(usable)
+        levels = np.clip(np.rint(confidence[cams, hs, js] * _CONFIDENCE_LEVELS), 1, _CONFIDENCE_LEVELS).astype(int)
+        measured = pixels[cams, hs, js]
+        keys = (slot * self.n_hands + hs) * NUM_JOINTS + js
+        cameras, noise, factor = self.cameras, self._noise_for_level, gtsam.TriangulationFactorCal3_S2
+        for c, level, uv, key in zip(cams.tolist(), levels.tolist(), measured, keys.tolist()):
+            graph.add(factor(cameras[c], uv, noise(level), key))
+        return len(keys)
+
+    # -- time --------------------------------------------------------------------------------
+
+    def add_constant_position(self, graph, slot_prev: int, slot: int, hand: int, dt: float) -> None:
+        noise = gtsam.noiseModel.Isotropic.Sigma(3, self.config.sigma_velocity * dt)
+        for j in range(NUM_JOINTS):
+            graph.add(gtsam.BetweenFactorPoint3(self.key(slot_prev, hand, j), self.key(slot, hand, j), self._zeros, noise))
+
+    def add_constant_velocity(self, graph, slots: tuple[int, int, int], hand: int, dts: tuple[float, float]) -> None:
+        """(x2 - x1) / dt1 - (x1 - x0) / dt0 = 0 with sigma sigma_acceleration * (dt0 + dt1) / 2."""
+        dt0, dt1 = dts
+        noise = gtsam.noiseModel.Isotropic.Sigma(3, self.config.sigma_acceleration * (dt0 + dt1) / 2.0)
+        eye = np.eye(3)
+        a0, a1, a2 = eye / dt0, -(1.0 / dt0 + 1.0 / dt1) * eye, eye / dt1
+        for j in range(NUM_JOINTS):
+            k0, k1, k2 = (self.key(s, hand, j) for s in slots)
+            linear = gtsam.JacobianFactor(k0, a0, k1, a1, k2, a2, self._zeros, noise)
+            # The residual is linear in the positions, so a linearisation point at the origin
+            # makes the container exact everywhere.
+            origin = gtsam.Values()
+            for k in (k0, k1, k2):
+                origin.insert(k, self._zeros)
+            graph.add(gtsam.LinearContainerFactor(linear, origin))
+
+    # -- skeleton ------------------------------------------------------------------------------
+
+    def add_skeleton(self, graph, slot: int, hand: int, bone_lengths: np.ndarray, palm_distances: np.ndarray) -> None:
+        """Bone-length factors [20] and, with the shape prior on, palm-distance factors [6]."""
+        if self.config.bone_sigma > 0:
+            for (parent, child), length in zip(BONES.tolist(), bone_lengths.tolist()):
+                graph.add(gtsam.RangeFactor3(self.key(slot, hand, parent), self.key(slot, hand, child), length, self._bone_noise))
+        if self.config.shape_prior:
+            for (a, b), distance in zip(PALM_PAIRS.tolist(), palm_distances.tolist()):
+                graph.add(gtsam.RangeFactor3(self.key(slot, hand, a), self.key(slot, hand, b), distance, self._palm_noise))
+        if self.config.joint_limits:
+            self.add_joint_limits(graph, slot, hand)
+
+    def add_joint_limits(self, graph, slot: int, hand: int) -> None:
+        noise = gtsam.noiseModel.Isotropic.Sigma(1, self.config.joint_limit_sigma)
+        for finger, chain in FINGERS.items():
+            limits = _BEND_LIMITS["thumb" if finger == "thumb" else "other"]
+            joints = (0,) + chain
+            for k in range(3):
+                keys = [self.key(slot, hand, j) for j in joints[k : k + 3]]
+                graph.add(gtsam.CustomFactor(noise, keys, _bend_limit_error(limits[k])))
+
+    def add_fallback_prior(self, graph, slot: int, hand: int, joint: int, position: np.ndarray) -> None:
+        graph.add(gtsam.PriorFactorPoint3(self.key(slot, hand, joint), position, self._fallback_noise))
+
+
+def _bend_angle(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> float:
+    u, v = b - a, c - b
+    cos = u @ v / max(np.linalg.norm(u) * np.linalg.norm(v), 1e-12)
+    return float(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def _bend_limit_error(limit: float):
+    """CustomFactor error: max(0, bend angle at the middle joint - limit), numeric Jacobians."""
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians):
+        points = [values.atPoint3(k) for k in this.keys()]
+        excess = max(0.0, _bend_angle(*points) - limit)
+        if jacobians is not None:
+            eps = 1e-6
+            for i in range(3):
+                J = np.zeros((1, 3))
+                for d in range(3):
+                    shifted = [p.copy() for p in points]
+                    shifted[i][d] += eps
+                    J[0, d] = (max(0.0, _bend_angle(*shifted) - limit) - excess) / eps
+                jacobians[i] = J
+        return np.array([excess])
+
+    return error

@@ -1,0 +1,120 @@
+"""Turn solved joint positions into :class:`Poses` with the same figures for every method:
+views used, reprojection error against the detections (in distorted image pixels) and validity.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .camera import Rig
+from .config import EstimatorConfig
+from .initialisation import Observations
+from .triangulation import Triangulation
+from .types import Detections, Poses
+
+
+def view_errors(rig: Rig, joints: np.ndarray, keypoints: np.ndarray) -> np.ndarray:
+    """Distorted-pixel distance [T, C, H, 21] between joints [T, H, 21, 3] projected into every
+    camera and the detections [T, C, H, 21, 2] (NaN where either is missing)."""
+    projected = np.moveaxis(rig.project(joints), 0, 1)  # [T, C, H, 21, 2]
+    return np.linalg.norm(projected - keypoints, axis=-1)
+
+
+def inlier_views(errors: np.ndarray, confidence: np.ndarray, threshold_px: float) -> np.ndarray:
+    """[T, C, H, 21] which used observations agree with the estimate within the threshold."""
+    return (confidence > 0) & np.isfinite(errors) & (errors <= threshold_px)
+
+
+def segment_ids(links: np.ndarray, present: np.ndarray) -> np.ndarray:
+    """[T, H] time-linked segment id of each present frame (-1 where absent)."""
+    T, H = present.shape
+    ids = np.full((T, H), -1)
+    counter = 0
+    for t in range(T):
+        for h in np.flatnonzero(present[t]):
+            if links[t, h] >= 0:
+                ids[t, h] = ids[links[t, h], h]
+            else:
+                ids[t, h] = counter
+                counter += 1
+    return ids
+
+
+def supported_joints(anchored: np.ndarray, segments: np.ndarray, reach: int, bidirectional: bool) -> np.ndarray:
+    """[T, H, 21] joints within ``reach`` frames (same segment) of a frame where they had 2 views.
+
+    anchored: [T, H, 21] joint seen by >= 2 agreeing views. With bidirectional False only past
+    frames count, as for a causal (streaming) estimate.
+    """
+    T, H, J = anchored.shape
+    supported = anchored.copy()
+    orders = [range(T)] + ([range(T - 1, -1, -1)] if bidirectional else [])
+    for order in orders:
+        for h in range(H):
+            since = np.full(J, np.inf)
+            current = -1
+            for t in order:
+                if segments[t, h] < 0:
+                    current, since = -1, np.full(J, np.inf)
+                    continue
+                if segments[t, h] != current:
+                    current, since = segments[t, h], np.full(J, np.inf)
+                since = np.where(anchored[t, h], 0.0, since + 1.0)
+                supported[t, h] |= since <= reach
+    return supported
+
+
+def poses_from_solution(
+    rig: Rig,
+    detections: Detections,
+    obs: Observations,
+    joints: np.ndarray,
+    present: np.ndarray,
+    links: np.ndarray,
+    tri: Triangulation,
+    config: EstimatorConfig,
+    covariance: np.ndarray | None = None,
+    bidirectional: bool = True,
+) -> Poses:
+    """Poses from joints [T, H, 21, 3] solved for the ``present`` [T, H] hands."""
+    if tuple(detections.cameras) != rig.names:
+        detections = detections.select_cameras(rig.names)
+    threshold = tri.threshold_px if tri.threshold_px is not None else (config.outlier_threshold_px or 20.0)
+    joints = np.where(present[..., None, None], joints, np.nan)
+    errors = view_errors(rig, joints, detections.keypoints)
+    inliers = inlier_views(errors, obs.confidence, threshold)
+    views = inliers.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        reprojection = np.where(inliers, errors, 0.0).sum(axis=1) / views
+    reprojection = np.where(views > 0, reprojection, np.nan)
+    segments = segment_ids(links, present)
+    supported = supported_joints(views >= 2, segments, config.interpolate_frames, bidirectional)
+    valid = present[..., None] & np.all(np.isfinite(joints), axis=-1) & supported
+    return Poses(
+        frames=detections.frames,
+        times=detections.times,
+        joints=joints,
+        valid=valid,
+        views=np.where(valid, views, 0),
+        reprojection_error=np.where(valid, reprojection, np.nan),
+        hands=detections.hands,
+        covariance=covariance,
+    )
+
+
+def poses_from_triangulation(rig: Rig, detections: Detections, obs: Observations, tri: Triangulation, config: EstimatorConfig, method: str) -> Poses:
+    """The DLT baselines reported with the same figures as the factor graph (no interpolation:
+    a joint is valid exactly where it triangulated)."""
+    T, H = tri.valid.shape[:2]
+    present = np.ones((T, H), dtype=bool)
+    no_links = np.full((T, H), -1)
+    poses = poses_from_solution(
+        rig, detections, obs, tri.points, present, no_links, tri, config.replace(interpolate_frames=0)
+    )
+    poses.valid &= tri.valid
+    poses.joints[~poses.valid] = np.nan
+    poses.views[~poses.valid] = 0
+    poses.reprojection_error[~poses.valid] = np.nan
+    poses.info.update(method=method, outlier_threshold_px=tri.threshold_px)
+    return poses
+

@@ -1,0 +1,206 @@
+"""Confidence-weighted DLT triangulation, vectorised over every joint and frame at once.
+
+All functions take undistorted pixels with the camera axis first, ``[C, N, 2]``, so one call
+solves N points (all frames x hands x joints) with no Python loop over points. The linear system
+is built in normalised image coordinates (better conditioned than pixels) and each view's rows
+are scaled by ``sqrt(conf) * f / depth``, which turns the algebraic DLT error into a
+confidence-weighted reprojection error in pixels; the depths come from a first pass.
+
+The robust variant rejects outlier views without enumerating camera subsets: iteratively
+reweighted least squares with a Geman-McClure weight whose scale is annealed from wide to narrow
+(a graduated non-convexity schedule), then a final solve over the views whose reprojection error
+is under the threshold. Its cost is a fixed number of weighted solves, however many cameras.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .camera import Rig
+
+
+@dataclass(eq=False)
+class Triangulation:
+    """Triangulated points and their figures; N is whatever point shape the input had.
+
+    points: [N..., 3] (NaN where invalid). valid: [N...]. views: [N...] views used.
+    used: [C, N...] which views were used. view_errors: [C, N...] undistorted reprojection error
+    in px of every observed view (NaN where unobserved). reprojection_error: [N...] mean over
+    the used views.
+    """
+
+    points: np.ndarray
+    valid: np.ndarray
+    views: np.ndarray
+    used: np.ndarray
+    view_errors: np.ndarray
+    reprojection_error: np.ndarray
+    threshold_px: float | None = None  # the outlier threshold the robust variant used
+
+
+class _RigGeometry:
+    """Per-camera arrays the solver needs: [R | t] [C, 3, 4], K [C, 3, 3], mean focal [C]."""
+
+    def __init__(self, rig: Rig):
+        self.Rt = np.stack([np.hstack([c.R, c.t[:, None]]) for c in rig.cameras])
+        self.K = np.stack([c.K for c in rig.cameras])
+        self.K_inv = np.linalg.inv(self.K)
+        self.focal = np.sqrt(self.K[:, 0, 0] * self.K[:, 1, 1])
+
+    def normalise(self, pixels: np.ndarray) -> np.ndarray:
+        """[C, N, 2] pixels -> [C, N, 2] normalised image coordinates."""
+        homogeneous = np.concatenate([pixels, np.ones(pixels.shape[:-1] + (1,))], axis=-1)
+        return np.einsum("cij,cnj->cni", self.K_inv, homogeneous)[..., :2]
+
+    def depths(self, points: np.ndarray) -> np.ndarray:
+        """[N, 3] -> [C, N] depth in each camera."""
+        return np.einsum("cj,nj->cn", self.Rt[:, 2, :3], points) + self.Rt[:, 2, 3][:, None]
+
+    def project(self, points: np.ndarray) -> np.ndarray:
+        """[N, 3] -> [C, N, 2] undistorted pixels (NaN behind a camera)."""
+        cam = np.einsum("cij,nj->cni", self.Rt[:, :, :3], points) + self.Rt[:, None, :, 3]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            xy = cam[..., :2] / cam[..., 2:3]
+        xy[cam[..., 2] <= 1e-9] = np.nan
+        return np.einsum("cij,cnj->cni", self.K[:, :2, :2], xy) + self.K[:, None, :2, 2]
+
+
+def _weighted_solve(geom: _RigGeometry, normalised: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Least-squares point per column: normalised [C, N, 2], row weights [C, N] -> [N, 3].
+
+    Rows with zero weight drop out; points with fewer than 2 weighted views come back NaN.
+    """
+    x = np.nan_to_num(normalised[..., 0])[..., None]
+    y = np.nan_to_num(normalised[..., 1])[..., None]
+    P = geom.Rt[:, None]  # [C, 1, 3, 4]
+    rows_x = weights[..., None] * (x * P[..., 2, :] - P[..., 0, :])  # [C, N, 4]
+    rows_y = weights[..., None] * (y * P[..., 2, :] - P[..., 1, :])
+    normal = np.einsum("cni,cnj->nij", rows_x[..., :3], rows_x[..., :3]) + np.einsum(
+        "cni,cnj->nij", rows_y[..., :3], rows_y[..., :3]
+    )
+    rhs = -(
+        np.einsum("cni,cn->ni", rows_x[..., :3], rows_x[..., 3]) + np.einsum("cni,cn->ni", rows_y[..., :3], rows_y[..., 3])
+    )
+    solvable = (weights > 0).sum(axis=0) >= 2
+    # Keep singular systems out of the batched solve: they are discarded below anyway.
+    normal[~solvable] = np.eye(3)
+    rhs[~solvable] = 0.0
+    points = np.linalg.solve(normal, rhs[..., None])[..., 0]
+    points[~solvable] = np.nan
+    return points
+
+
+def _depth_weights(geom: _RigGeometry, points: np.ndarray, base: np.ndarray) -> np.ndarray:
+    """Row weights sqrt(w) * f / depth; a view with the point behind it gets weight 0."""
+    depth = geom.depths(np.nan_to_num(points))
+    scale = np.where(depth > 1e-6, geom.focal[:, None] / np.maximum(depth, 1e-6), 0.0)
+    return np.sqrt(base) * scale
+
+
+def _solve(geom, normalised, base_weights, passes=2):
+    # First pass: unit depths (algebraic error); later passes: geometric, in pixels.
+    weights = np.sqrt(base_weights) * geom.focal[:, None]
+    points = _weighted_solve(geom, normalised, weights)
+    for _ in range(passes - 1):
+        points = _weighted_solve(geom, normalised, _depth_weights(geom, points, base_weights))
+    return points
+
+
+def _view_errors(geom, points, pixels):
+    """[C, N] pixel distance between each observed view and the projection of points [N, 3]."""
+    projected = geom.project(np.nan_to_num(points))
+    errors = np.linalg.norm(projected - pixels, axis=-1)
+    errors[:, ~np.all(np.isfinite(points), axis=-1)] = np.nan
+    return errors
+
+
+def _finish(points, used, view_errors, out_shape, threshold_px=None) -> Triangulation:
+    valid = np.all(np.isfinite(points), axis=-1) & (used.sum(axis=0) >= 2)
+    points = np.where(valid[:, None], points, np.nan)
+    views = np.where(valid, used.sum(axis=0), 0)
+    counted = used & valid[None] & np.isfinite(view_errors)
+    total = np.where(counted, view_errors, 0.0).sum(axis=0)
+    count = counted.sum(axis=0)
+    reprojection = np.where(count > 0, total / np.maximum(count, 1), np.nan)
+    C = used.shape[0]
+    return Triangulation(
+        points=points.reshape(out_shape + (3,)),
+        valid=valid.reshape(out_shape),
+        views=views.reshape(out_shape),
+        used=used.reshape((C,) + out_shape),
+        view_errors=view_errors.reshape((C,) + out_shape),
+        reprojection_error=reprojection.reshape(out_shape),
+        threshold_px=threshold_px,
+    )
+
+
+def _prepare(rig: Rig, pixels: np.ndarray, confidence: np.ndarray, min_confidence: float):
+    pixels = np.asarray(pixels, dtype=np.float64)
+    confidence = np.asarray(confidence, dtype=np.float64)
+    C = len(rig)
+    if pixels.shape[0] != C or pixels.shape[-1] != 2 or confidence.shape != pixels.shape[:-1]:
+        raise ValueError(
+            f"expected pixels [C={C}, ..., 2] and confidence [C, ...], got {pixels.shape} and {confidence.shape}"
+        )
+    out_shape = pixels.shape[1:-1]
+    flat_pixels = pixels.reshape(C, -1, 2)
+    flat_conf = confidence.reshape(C, -1)
+    observed = np.all(np.isfinite(flat_pixels), axis=-1) & (flat_conf >= min_confidence) & (flat_conf > 0)
+    weights = np.where(observed, flat_conf, 0.0)
+    return flat_pixels, weights, observed, out_shape
+
+
+def triangulate(rig: Rig, pixels: np.ndarray, confidence: np.ndarray, min_confidence: float = 0.1) -> Triangulation:
+    """Confidence-weighted DLT of undistorted pixels [C, N..., 2] with confidences [C, N...].
+
+    Observations under ``min_confidence`` are not used. A point needs 2 used views to be valid.
+    """
+    geom = _RigGeometry(rig)
+    flat_pixels, weights, observed, out_shape = _prepare(rig, pixels, confidence, min_confidence)
+    normalised = geom.normalise(flat_pixels)
+    points = _solve(geom, normalised, weights)
+    depth = geom.depths(np.nan_to_num(points))
+    used = observed & (depth > 1e-6)
+    return _finish(points, used, _view_errors(geom, points, flat_pixels), out_shape)
+
+
+def triangulate_robust(
+    rig: Rig,
+    pixels: np.ndarray,
+    confidence: np.ndarray,
+    min_confidence: float = 0.1,
+    threshold_px: float | None = None,
+    min_threshold_px: float = 4.0,
+    iterations: int = 5,
+) -> Triangulation:
+    """Outlier-rejecting weighted DLT; same contract as :func:`triangulate`.
+
+    threshold_px: views reprojecting further than this from the estimate are rejected. None picks
+    it from the data: 4 x the robust (MAD) spread of the plain solution's residuals over all
+    points, and at least ``min_threshold_px``, so one setting works for webcams and for 4K.
+    """
+    geom = _RigGeometry(rig)
+    flat_pixels, weights, observed, out_shape = _prepare(rig, pixels, confidence, min_confidence)
+    normalised = geom.normalise(flat_pixels)
+    points = _solve(geom, normalised, weights)
+    errors = _view_errors(geom, points, flat_pixels)
+    if threshold_px is None:
+        residuals = errors[observed & np.isfinite(errors)]
+        spread = 1.4826 * np.median(residuals) if residuals.size else 0.0
+        threshold_px = max(min_threshold_px, 4.0 * spread)
+    # Graduated non-convexity: start wide (nearly least squares), narrow to the threshold.
+    for scale in np.geomspace(16.0 * threshold_px, threshold_px, iterations):
+        gm = (scale**2 / (scale**2 + np.nan_to_num(errors, nan=np.inf) ** 2)) ** 2
+        robust = weights * gm
+        robust = np.where((robust > 0).sum(axis=0) >= 2, robust, weights)  # never drop below 2 views
+        points = _weighted_solve(geom, normalised, _depth_weights(geom, points, robust))
+        points = np.where(np.isfinite(points), points, _solve(geom, normalised, weights))
+        errors = _view_errors(geom, points, flat_pixels)
+    inliers = observed & (np.nan_to_num(errors, nan=np.inf) <= threshold_px)
+    final = _solve(geom, normalised, np.where(inliers, weights, 0.0))
+    errors = _view_errors(geom, final, flat_pixels)
+    depth = geom.depths(np.nan_to_num(final))
+    used = inliers & (depth > 1e-6)
+    return _finish(final, used, errors, out_shape, float(threshold_px))

@@ -1,0 +1,232 @@
+"""Domain types shared by every estimator: multi-view 2D detections in, 3D hand poses out.
+
+Shapes use T frames, C cameras (in rig order), H hand slots and J = 21 joints. NaN marks a
+missing observation or estimate; a missing observation has confidence 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from .skeleton import NUM_JOINTS
+
+HAND_SIDES = ("left", "right")
+
+
+@dataclass(frozen=True, order=True)
+class HandSlot:
+    """One hand followed through a sequence: the subject's side and a track id."""
+
+    side: str
+    track: int = 0
+
+    def __post_init__(self):
+        if self.side not in HAND_SIDES:
+            raise ValueError(f"hand side must be one of {HAND_SIDES}, got {self.side!r}")
+
+    @property
+    def label(self) -> str:
+        return self.side if self.track == 0 else f"{self.side}#{self.track}"
+
+
+@dataclass(frozen=True, eq=False)
+class FrameDetections:
+    """All views' 2D hand keypoints of one frame.
+
+    keypoints: [C, H, 21, 2] distorted pixels, NaN = missing. confidence: [C, H, 21] in [0, 1].
+    """
+
+    frame: int
+    time: float
+    keypoints: np.ndarray
+    confidence: np.ndarray
+    cameras: tuple[str, ...]
+    hands: tuple[HandSlot, ...]
+
+
+@dataclass(eq=False)
+class Detections:
+    """2D hand keypoints of a whole sequence, all views.
+
+    keypoints: [T, C, H, 21, 2] distorted pixels as detected, NaN = missing.
+    confidence: [T, C, H, 21] in [0, 1], 0 where missing.
+    frames: [T] increasing frame numbers (gaps allowed). times: [T] increasing seconds.
+    cameras: [C] camera names, in the order of the rig they were matched with.
+    hands: [H] hand slots.
+    """
+
+    keypoints: np.ndarray
+    confidence: np.ndarray
+    frames: np.ndarray
+    times: np.ndarray
+    cameras: tuple[str, ...]
+    hands: tuple[HandSlot, ...]
+
+    def __post_init__(self):
+        self.keypoints = np.asarray(self.keypoints, dtype=np.float64)
+        self.confidence = np.asarray(self.confidence, dtype=np.float64)
+        self.frames = np.asarray(self.frames, dtype=np.int64).reshape(-1)
+        self.times = np.asarray(self.times, dtype=np.float64).reshape(-1)
+        self.cameras = tuple(self.cameras)
+        self.hands = tuple(self.hands)
+        T, C, H = len(self.frames), len(self.cameras), len(self.hands)
+        expected = (T, C, H, NUM_JOINTS, 2)
+        if self.keypoints.shape != expected:
+            raise ValueError(f"keypoints must have shape [T, C, H, 21, 2] = {expected}, got {self.keypoints.shape}")
+        if self.confidence.shape != expected[:-1]:
+            raise ValueError(f"confidence must have shape [T, C, H, 21] = {expected[:-1]}, got {self.confidence.shape}")
+        if self.times.shape != (T,):
+            raise ValueError(f"times must have shape [T] = ({T},), got {self.times.shape}")
+        if T > 1 and (np.any(np.diff(self.frames) <= 0) or np.any(np.diff(self.times) <= 0)):
+            raise ValueError("frames and times must be strictly increasing")
+        missing = ~np.all(np.isfinite(self.keypoints), axis=-1)
+        # One convention for "missing": NaN pixels and zero confidence, whichever way it came in.
+        self.keypoints[missing] = np.nan
+        self.confidence = np.where(missing, 0.0, np.clip(np.nan_to_num(self.confidence), 0.0, 1.0))
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def frame(self, index: int) -> FrameDetections:
+        return FrameDetections(
+            int(self.frames[index]),
+            float(self.times[index]),
+            self.keypoints[index],
+            self.confidence[index],
+            self.cameras,
+            self.hands,
+        )
+
+    def __iter__(self):
+        return (self.frame(i) for i in range(len(self)))
+
+    def slice(self, start: int, stop: int) -> "Detections":
+        return Detections(
+            self.keypoints[start:stop].copy(),
+            self.confidence[start:stop].copy(),
+            self.frames[start:stop],
+            self.times[start:stop],
+            self.cameras,
+            self.hands,
+        )
+
+    def select_cameras(self, names: Sequence[str]) -> "Detections":
+        """The same detections with cameras reordered or subset to ``names``."""
+        lookup = {n: i for i, n in enumerate(self.cameras)}
+        unknown = [n for n in names if n not in lookup]
+        if unknown:
+            raise KeyError(f"cameras {unknown} are not in the detections (have {list(self.cameras)})")
+        idx = [lookup[n] for n in names]
+        return Detections(
+            self.keypoints[:, idx], self.confidence[:, idx], self.frames, self.times, tuple(names), self.hands
+        )
+
+    @classmethod
+    def from_frames(cls, frames: Iterable[FrameDetections]) -> "Detections":
+        frames = list(frames)
+        if not frames:
+            raise ValueError("no frames")
+        return cls(
+            np.stack([f.keypoints for f in frames]),
+            np.stack([f.confidence for f in frames]),
+            np.array([f.frame for f in frames]),
+            np.array([f.time for f in frames]),
+            frames[0].cameras,
+            frames[0].hands,
+        )
+
+
+@dataclass(eq=False)
+class FramePoses:
+    """3D hands of one frame.
+
+    joints: [H, 21, 3] metres in the rig frame, NaN where not valid. valid: [H, 21] bool.
+    views: [H, 21] number of views whose observation was used. reprojection_error: [H, 21] mean
+    pixel distance between the estimate's projection and the used detections (NaN if none).
+    covariance: [H, 21, 3, 3] marginal covariance in m^2, or None when not computed.
+    """
+
+    frame: int
+    time: float
+    joints: np.ndarray
+    valid: np.ndarray
+    views: np.ndarray
+    reprojection_error: np.ndarray
+    hands: tuple[HandSlot, ...]
+    covariance: np.ndarray | None = None
+
+
+@dataclass(eq=False)
+class Poses:
+    """3D hands of a whole sequence; the per-frame fields of :class:`FramePoses` with a leading T."""
+
+    frames: np.ndarray
+    times: np.ndarray
+    joints: np.ndarray
+    valid: np.ndarray
+    views: np.ndarray
+    reprojection_error: np.ndarray
+    hands: tuple[HandSlot, ...]
+    covariance: np.ndarray | None = None
+    info: dict = field(default_factory=dict)  # solver figures: method, iterations, timings
+
+    def __post_init__(self):
+        self.frames = np.asarray(self.frames, dtype=np.int64)
+        self.times = np.asarray(self.times, dtype=np.float64)
+        self.joints = np.asarray(self.joints, dtype=np.float64)
+        self.valid = np.asarray(self.valid, dtype=bool)
+        self.views = np.asarray(self.views, dtype=np.int64)
+        self.reprojection_error = np.asarray(self.reprojection_error, dtype=np.float64)
+        self.hands = tuple(self.hands)
+        T, H = len(self.frames), len(self.hands)
+        if self.joints.shape != (T, H, NUM_JOINTS, 3):
+            raise ValueError(f"joints must have shape [T, H, 21, 3] = {(T, H, NUM_JOINTS, 3)}, got {self.joints.shape}")
+        for name in ("valid", "views", "reprojection_error"):
+            if getattr(self, name).shape != (T, H, NUM_JOINTS):
+                raise ValueError(f"{name} must have shape [T, H, 21], got {getattr(self, name).shape}")
+        self.joints[~self.valid] = np.nan
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def frame(self, index: int) -> FramePoses:
+        return FramePoses(
+            int(self.frames[index]),
+            float(self.times[index]),
+            self.joints[index],
+            self.valid[index],
+            self.views[index],
+            self.reprojection_error[index],
+            self.hands,
+            None if self.covariance is None else self.covariance[index],
+        )
+
+    def __iter__(self):
+        return (self.frame(i) for i in range(len(self)))
+
+    @classmethod
+    def from_frames(cls, frames: Sequence[FramePoses], hands: Sequence[HandSlot] | None = None, **info) -> "Poses":
+        frames = list(frames)
+        if not frames and hands is None:
+            raise ValueError("no frames and no hands")
+        hands = tuple(hands) if hands is not None else frames[0].hands
+        H = len(hands)
+        covariance = None
+        if frames and all(f.covariance is not None for f in frames):
+            covariance = np.stack([f.covariance for f in frames])
+        return cls(
+            frames=np.array([f.frame for f in frames], dtype=np.int64),
+            times=np.array([f.time for f in frames], dtype=np.float64),
+            joints=np.stack([f.joints for f in frames]) if frames else np.zeros((0, H, NUM_JOINTS, 3)),
+            valid=np.stack([f.valid for f in frames]) if frames else np.zeros((0, H, NUM_JOINTS), bool),
+            views=np.stack([f.views for f in frames]) if frames else np.zeros((0, H, NUM_JOINTS), int),
+            reprojection_error=(
+                np.stack([f.reprojection_error for f in frames]) if frames else np.zeros((0, H, NUM_JOINTS))
+            ),
+            hands=hands,
+            covariance=covariance,
+            info=dict(info),
+        )

@@ -1,0 +1,1 @@
+"""The gRPC estimation service."""
