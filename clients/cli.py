@@ -1,2 +1,150 @@
-def main():
-    print("ok")
+"""The `handgraph` command line.
+
+Every subcommand reports a bad input as one line on stderr and exits with status 2; the
+estimation itself shows a progress bar on stderr and a short summary on stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from handgraph.estimators.calibration import read_rig
+from handgraph.estimators.camera import CalibrationError
+from handgraph.estimators.config import ConfigError, EstimatorConfig, load_config
+from handgraph.estimators.formats import FormatError, read_caliscope_holistic, read_detections, write_detections, write_poses
+from handgraph.estimators.pipeline import METHODS, estimate
+
+EXIT_USAGE = 2
+
+
+class UsageError(Exception):
+    """A bad argument or input file: reported in one line, exit status 2."""
+
+
+def _progress_bar(total: int, description: str):
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=description, unit="frame", file=sys.stderr, disable=None, leave=False)
+
+
+def _load_config(path: str | None) -> EstimatorConfig:
+    return load_config(path) if path else EstimatorConfig()
+
+
+def _summary(poses) -> str:
+    valid = poses.valid
+    present = np.any(valid, axis=-1)
+    with np.errstate(invalid="ignore"):
+        reprojection = np.nanmedian(poses.reprojection_error) if np.any(valid) else float("nan")
+    hands = ", ".join(f"{slot.label} in {int(present[:, h].sum())} frames" for h, slot in enumerate(poses.hands))
+    return (
+        f"{len(poses)} frames; {hands}; {valid.mean() * 100:.1f}% of joints valid; "
+        f"median reprojection error {reprojection:.2f} px; {poses.info.get('wall_s', float('nan')):.2f} s"
+    )
+
+
+def cmd_smooth(args) -> int:
+    rig = read_rig(args.rig, units=args.units)
+    detections = read_detections(args.detections, cameras=rig.names, fps=args.fps)
+    config = _load_config(args.config)
+    if args.workers is not None:
+        config = config.replace(workers=args.workers)
+    out = Path(args.out)
+    if out.suffix.lower() not in (".jsonl", ".npz", ".csv", ".trc"):
+        raise UsageError(f"--out must end in .jsonl, .npz, .csv or .trc, got {out.name!r}")
+    with _progress_bar(len(detections), f"{args.method}") as bar:
+        poses = estimate(rig, detections, method=args.method, config=config, progress=bar.update)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    write_poses(poses, out)
+    print(f"{out}: {_summary(poses)}")
+    return 0
+
+
+def cmd_import_caliscope(args) -> int:
+    rig = read_rig(args.rig, units=args.units)
+    detections = read_caliscope_holistic(args.csv, rig.names)
+    write_detections(detections, args.out)
+    seen = np.any(detections.confidence > 0, axis=(1, 3))  # [T, H]
+    hands = ", ".join(f"{slot.label} in {int(seen[:, h].sum())} frames" for h, slot in enumerate(detections.hands))
+    print(f"{args.out}: {len(detections)} frames, {len(detections.cameras)} cameras; {hands}")
+    return 0
+
+
+def cmd_demo(args) -> int:
+    from handgraph.clients.demo import run_demo
+
+    run_demo(frames=args.frames, cameras=args.cameras, seed=args.seed, out_dir=Path(args.out) if args.out else None)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="handgraph",
+        description="Multi-view 3D hand pose estimation with GTSAM factor graphs.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    smooth = sub.add_parser(
+        "smooth",
+        help="estimate 3D hands from multi-view 2D detections",
+        description="Estimate 3D hands from multi-view 2D detections, in-process.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="methods:\n" + "\n".join(f"  {name:12s} {text}" for name, text in METHODS.items()),
+    )
+    smooth.add_argument("--rig", required=True, help="calibration: anipose/Pose2Sim/caliscope .toml or OpenCV .yaml/.json")
+    smooth.add_argument("--detections", required=True, help="2D detections: .jsonl or .npz (docs/formats.md)")
+    smooth.add_argument("--out", required=True, help="3D output: .jsonl, .npz, .csv or .trc")
+    smooth.add_argument("--method", choices=sorted(METHODS), default="batch", help="estimator (default: batch)")
+    smooth.add_argument("--config", help="estimator configuration, .toml or .json (see EstimatorConfig)")
+    smooth.add_argument("--fps", type=float, help="frame rate for frames without a 'time'")
+    smooth.add_argument("--units", choices=("m", "mm"), default="m", help="units of the rig's translations (default: m)")
+    smooth.add_argument("--workers", type=int, help="processes for batch windows (default: from config, 1)")
+    smooth.set_defaults(func=cmd_smooth)
+
+    imp = sub.add_parser(
+        "import-caliscope",
+        help="convert a caliscope detections_holistic.csv to handgraph detections",
+        description="Convert caliscope's MediaPipe Holistic detections (long CSV) to handgraph detections.",
+    )
+    imp.add_argument("--csv", required=True, help="caliscope detections_holistic.csv")
+    imp.add_argument("--rig", required=True, help="the recording's calibration (camera names cam_<port>)")
+    imp.add_argument("--out", required=True, help="detections .jsonl or .npz")
+    imp.add_argument("--units", choices=("m", "mm"), default="m")
+    imp.set_defaults(func=cmd_import_caliscope)
+
+    demo = sub.add_parser(
+        "demo",
+        help="simulate a multi-camera sequence and compare the estimators on it",
+        description="Simulate two hands filmed by a ring of 4K cameras, run every estimator and print accuracy and speed.",
+    )
+    demo.add_argument("--frames", type=int, default=300, help="frames to simulate (default 300)")
+    demo.add_argument("--cameras", type=int, default=12, help="cameras in the ring (default 12)")
+    demo.add_argument("--seed", type=int, default=0, help="simulation seed (default 0)")
+    demo.add_argument("--out", help="folder to write the rig, detections, truth and estimates to")
+    demo.set_defaults(func=cmd_demo)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (UsageError, CalibrationError, ConfigError, FormatError, ValueError) as error:
+        print(f"handgraph {args.command}: error: {error}", file=sys.stderr)
+        return EXIT_USAGE
+    except FileNotFoundError as error:
+        print(f"handgraph {args.command}: error: {error.filename}: no such file", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print(f"handgraph {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -21,7 +21,10 @@ from .config import EstimatorConfig
 from .factors import FactorBuilder
 from .initialisation import (
     Observations,
+    DEFAULT_PIXEL_SIGMA,
     estimate_hand_profiles,
+    estimate_pixel_sigma,
+    gate_observations,
     hands_present,
     initial_values,
     prepare_observations,
@@ -48,6 +51,7 @@ class WindowProblem:
     links: np.ndarray  # [W, H] local indices, -1 = none
     bones: np.ndarray  # [H, 20]
     palms: np.ndarray  # [H, 6]
+    sigma_px: float
 
 
 def build_graph(problem: WindowProblem) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values, list[int]]:
@@ -55,7 +59,7 @@ def build_graph(problem: WindowProblem) -> tuple[gtsam.NonlinearFactorGraph, gts
     factors (the known inliers for GNC)."""
     cfg = problem.config
     W, H = problem.present.shape
-    builder = FactorBuilder(problem.rig, cfg, H)
+    builder = FactorBuilder(problem.rig, cfg, H, problem.sigma_px)
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
     known_inliers: list[int] = []
@@ -112,6 +116,7 @@ def solve_window(problem: WindowProblem) -> tuple[np.ndarray, np.ndarray | None,
         gnc_params = gtsam.GncLMParams(params)
         gnc_params.setLossType(gtsam.GncLossType.TLS)
         gnc_params.setKnownInliers(known_inliers)
+        gnc_params.setAllowNonNoiseModelFactors(True)  # the linear constant-velocity factors
         optimizer = gtsam.GncLMOptimizer(graph, values, gnc_params)
         threshold = cfg.robust_threshold if cfg.robust_threshold is not None else 3.0
         optimizer.setInlierCostThresholds(0.5 * threshold**2)
@@ -175,6 +180,8 @@ class BatchSmoother:
         started = time.perf_counter()
         obs = prepare_observations(self.rig, detections, cfg)
         tri = triangulate_observations(self.rig, obs.pixels, obs.confidence, cfg)
+        sigma_px = cfg.sigma_px or estimate_pixel_sigma(tri, obs.confidence) or DEFAULT_PIXEL_SIGMA
+        obs.confidence = gate_observations(obs.confidence, tri, cfg)
         present = hands_present(tri.valid)
         links = time_links(obs.times, present, cfg.max_gap_s)
         bones, palms = estimate_hand_profiles(tri.points, tri.valid, tri.views, obs.hands, cfg)
@@ -183,7 +190,7 @@ class BatchSmoother:
 
         T, H = present.shape
         bounds = window_bounds(T, cfg.batch_window, cfg.batch_overlap)
-        problems = [self._window(obs, init, filled, present, links, bones, palms, a, b) for a, b in bounds]
+        problems = [self._window(obs, init, filled, present, links, bones, palms, sigma_px, a, b) for a, b in bounds]
         joints = np.zeros((T, H, NUM_JOINTS, 3))
         weight_sum = np.zeros((T, H, NUM_JOINTS, 1))
         covariance = np.zeros((T, H, NUM_JOINTS, 3, 3)) if cfg.compute_covariance else None
@@ -213,17 +220,18 @@ class BatchSmoother:
             solve_s=sum(f["solve_s"] for f in figures),
             wall_s=time.perf_counter() - started,
             outlier_threshold_px=tri.threshold_px,
+            sigma_px=sigma_px,
             bone_lengths=bones.tolist(),
         )
         poses.info["report_s"] = time.perf_counter() - solved
         return poses
 
-    def _window(self, obs: Observations, init, filled, present, links, bones, palms, a, b) -> WindowProblem:
+    def _window(self, obs: Observations, init, filled, present, links, bones, palms, sigma_px, a, b) -> WindowProblem:
         local_links = links[a:b] - a
         local_links[(links[a:b] < a)] = -1  # a link to a frame before the window is cut
         return WindowProblem(
             self.rig, self.config, obs.pixels[a:b], obs.confidence[a:b], obs.times[a:b],
-            init[a:b], filled[a:b], present[a:b], local_links, bones, palms,
+            init[a:b], filled[a:b], present[a:b], local_links, bones, palms, sigma_px,
         )  # fmt: skip
 
     def _solve_all(self, problems, bounds, progress):

@@ -27,8 +27,10 @@ class EstimatorConfig:
     """Observations under this confidence are dropped (the published method uses 0.1)."""
     wrist_confidence: float | None = None
     """If set, every observed wrist gets this confidence (the published method uses 1.0)."""
-    sigma_px: float = 2.0
-    """Pixel noise of an observation of confidence 1; confidence c gives sigma_px / sqrt(c)."""
+    sigma_px: float | None = None
+    """Pixel noise (per axis) of an observation of confidence 1; confidence c gives
+    sigma_px / sqrt(c). None: estimated from the data, from the robust DLT's inlier residuals
+    (so one configuration serves 720p webcams and 4K cameras alike)."""
     robust_kernel: str = "huber"
     """One of none, huber, cauchy, tukey, geman_mcclure, gnc (gnc: batch only, graduated
     non-convexity with a truncated-least-squares loss; the incremental solver uses
@@ -40,16 +42,20 @@ class EstimatorConfig:
     outlier_threshold_px: float | None = None
     """Views further than this from the robust DLT are outliers for initialisation and for the
     reported view counts; None: 4 x the data's robust residual spread, at least 4 px."""
+    gate_factor: float = 2.0
+    """Observations further than gate_factor x the outlier threshold from the robust DLT of
+    their joint are left out of the factor graph (0 disables): the robust kernel alone still
+    lets a 100 px mistake pull with a Huber kernel's constant force."""
     fallback_prior_sigma: float = 0.10
     """A weak prior (m) on joints initialised without triangulation (previous frame or the
     canonical hand), so a joint no camera sees cannot make the system singular."""
     # -- temporal smoothness -------------------------------------------------------------------
-    motion_model: str = "constant_position"
+    motion_model: str = "constant_velocity"
     """none, constant_position (a between-factor per joint and frame pair) or
     constant_velocity (a three-frame factor on the second difference)."""
     sigma_velocity: float = 0.5
     """constant_position: m/s; the displacement over dt has sigma sigma_velocity * dt."""
-    sigma_acceleration: float = 20.0
+    sigma_acceleration: float = 5.0
     """constant_velocity: m/s^2; the velocity change over a frame pair has sigma
     sigma_acceleration * (dt1 + dt0) / 2."""
     max_gap_s: float = 0.5
@@ -80,14 +86,14 @@ class EstimatorConfig:
     """Frames shared by consecutive windows; blended linearly."""
     workers: int = 1
     """Processes for batch windows (GTSAM holds the GIL while it solves)."""
-    incremental_window: int = 30
+    incremental_window: int = 15
     """Frames kept in the incremental smoother before it re-roots on a marginal prior, which
     keeps its per-frame cost flat however long the stream runs."""
     relinearize_threshold: float = 0.0005
     """iSAM2 relinearisation threshold (m)."""
     bone_warmup_frames: int = 30
-    """Incremental without a hand profile: frames used to estimate bone lengths before the
-    bone and palm factors are added."""
+    """Incremental: frames used to estimate what the data must tell (bone lengths before the
+    bone and palm factors are added, and the pixel noise when sigma_px is None)."""
     interpolate_frames: int = 10
     """A joint without 2 views is still reported valid within this many frames of one with 2."""
     compute_covariance: bool = False
@@ -103,10 +109,11 @@ class EstimatorConfig:
 
         check(0.0 <= self.min_confidence <= 1.0, "min_confidence", "within [0, 1]")
         check(self.wrist_confidence is None or 0.0 < self.wrist_confidence <= 1.0, "wrist_confidence", "null or within (0, 1]")
-        check(self.sigma_px > 0, "sigma_px", "> 0")
+        check(self.sigma_px is None or self.sigma_px > 0, "sigma_px", "null or > 0")
         check(self.robust_kernel in ROBUST_KERNELS, "robust_kernel", f"one of {ROBUST_KERNELS}")
         check(self.robust_threshold is None or self.robust_threshold > 0, "robust_threshold", "null or > 0")
         check(self.outlier_threshold_px is None or self.outlier_threshold_px > 0, "outlier_threshold_px", "null or > 0")
+        check(self.gate_factor >= 0, "gate_factor", ">= 0")
         check(self.fallback_prior_sigma > 0, "fallback_prior_sigma", "> 0")
         check(self.motion_model in MOTION_MODELS, "motion_model", f"one of {MOTION_MODELS}")
         check(self.sigma_velocity > 0, "sigma_velocity", "> 0")

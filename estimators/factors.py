@@ -2,7 +2,7 @@
 
 Every term of the model is a native GTSAM factor, built in bulk from numpy masks:
 - projection: TriangulationFactorCal3_S2 on undistorted pixels (the camera is fixed), noise
-  sigma_px / sqrt(confidence), wrapped in the configured robust kernel;
+  sigma_px / sqrt(confidence) (sigma_px given or estimated from the data), wrapped in the configured robust kernel;
 - temporal: BetweenFactorPoint3 (constant position) or a linear three-frame factor on the
   second difference (constant velocity), both scaled by the real time step;
 - skeleton: RangeFactor3 per bone, and per pair across the rigid palm (the shape prior);
@@ -61,10 +61,11 @@ def _kernel(name: str, threshold: float):
 class FactorBuilder:
     """Adds the model's factors for a rig, a configuration and a number of hand slots."""
 
-    def __init__(self, rig: Rig, config: EstimatorConfig, n_hands: int, *, incremental: bool = False):
+    def __init__(self, rig: Rig, config: EstimatorConfig, n_hands: int, sigma_px: float, *, incremental: bool = False):
         self.rig = rig
         self.config = config
         self.n_hands = n_hands
+        self.sigma_px = float(sigma_px)
         self.cameras = gtsam_cameras(rig)
         kernel = config.robust_kernel
         if kernel == "gnc" and incremental:
@@ -79,13 +80,19 @@ class FactorBuilder:
         self._palm_noise = gtsam.noiseModel.Isotropic.Sigma(1, config.palm_sigma)
         self._zeros = np.zeros(3)
 
+    def set_pixel_sigma(self, sigma_px: float) -> None:
+        """Use a new pixel noise for the factors built from now on."""
+        if sigma_px != self.sigma_px:
+            self.sigma_px = float(sigma_px)
+            self._noise_for_level.cache_clear()
+
     def key(self, slot: int, hand: int, joint: int) -> int:
         return joint_key(slot, hand, joint, self.n_hands)
 
     # -- projection ------------------------------------------------------------------------
 
     def _projection_noise(self, level: int):
-        sigma = self.config.sigma_px / np.sqrt(level / _CONFIDENCE_LEVELS)
+        sigma = self.sigma_px / np.sqrt(level / _CONFIDENCE_LEVELS)
         base = gtsam.noiseModel.Isotropic.Sigma(2, sigma)
         if self.kernel in ("none", "gnc"):
             return base  # GNC weighs the plain factors itself

@@ -22,8 +22,10 @@ from .factors import FactorBuilder
 from .initialisation import (
     MIN_TRIANGULATED_JOINTS,
     effective_confidence,
+    DEFAULT_PIXEL_SIGMA,
     estimate_hand_profiles,
-    palm_distances_from_bones,
+    estimate_pixel_sigma,
+    gate_observations,
     place_canonical_hand,
     triangulate_observations,
 )
@@ -58,7 +60,9 @@ class IncrementalSmoother:
         self.config = config or EstimatorConfig()
         self.hands = tuple(hands)
         H = len(self.hands)
-        self.builder = FactorBuilder(rig, self.config, H, incremental=True)
+        self.builder = FactorBuilder(rig, self.config, H, self.config.sigma_px or DEFAULT_PIXEL_SIGMA, incremental=True)
+        # Without a configured pixel noise, the first frames estimate it (running median).
+        self._sigma_samples: list[float] | None = None if self.config.sigma_px else []
         self._slot = -1
         self._window: deque[_FrameRecord] = deque()
         self._last_slot = np.full(H, -1)  # newest slot in which each hand was present
@@ -102,6 +106,8 @@ class IncrementalSmoother:
         confidence = effective_confidence(frame.confidence, pixels, cfg)
         pixels = np.where((confidence > 0)[..., None], pixels, np.nan)
         tri = triangulate_observations(self.rig, pixels, confidence, cfg)
+        self._update_pixel_sigma(tri, confidence)
+        confidence = gate_observations(confidence, tri, cfg)
         present = tri.valid.sum(axis=-1) >= MIN_TRIANGULATED_JOINTS
 
         if len(self._window) >= cfg.incremental_window:
@@ -174,6 +180,16 @@ class IncrementalSmoother:
             self._prev_slot[h], self._prev_time[h] = -1, -np.inf
             self._frames_since_anchor[h] = np.inf
         self._last_slot[h], self._last_time[h] = slot, time
+
+    def _update_pixel_sigma(self, tri, confidence) -> None:
+        if self._sigma_samples is None:
+            return
+        sigma = estimate_pixel_sigma(tri, confidence)
+        if sigma is not None:
+            self._sigma_samples.append(sigma)
+            self.builder.set_pixel_sigma(float(np.median(self._sigma_samples)))
+        if len(self._sigma_samples) >= self.config.bone_warmup_frames:
+            self._sigma_samples = None  # frozen from here on
 
     def _warm_up_profile(self, h: int, points, valid, views) -> None:
         """Without a hand profile, bone lengths come from the first frames' triangulations."""
@@ -250,4 +266,3 @@ class IncrementalSmoother:
         )
 
 
-__all__ = ["IncrementalSmoother", "palm_distances_from_bones"]

@@ -64,6 +64,47 @@ def triangulate_observations(rig: Rig, pixels: np.ndarray, confidence: np.ndarra
     )
 
 
+def gate_observations(confidence: np.ndarray, tri: Triangulation, config: EstimatorConfig) -> np.ndarray:
+    """Confidence [..., C, H, 21] with observations far from their joint's robust DLT zeroed.
+
+    Only joints that triangulated are gated; the others keep every observation, since nothing
+    yet says which of them is wrong.
+    """
+    if config.gate_factor <= 0 or tri.threshold_px is None:
+        return confidence
+    camera_axis = confidence.ndim - 3
+    errors = np.moveaxis(tri.view_errors, 0, camera_axis)
+    valid = np.expand_dims(tri.valid, camera_axis)
+    far = valid & np.isfinite(errors) & (errors > config.gate_factor * tri.threshold_px)
+    return np.where(far, 0.0, confidence)
+
+
+# The median of the norm of a 2D isotropic Gaussian with per-axis sigma s is s * sqrt(2 ln 2).
+_RAYLEIGH_MEDIAN = float(np.sqrt(2.0 * np.log(2.0)))
+MIN_PIXEL_SIGMA = 0.3
+DEFAULT_PIXEL_SIGMA = 2.0  # when the data cannot tell (fewer than 10 usable residuals)
+
+
+def estimate_pixel_sigma(tri: Triangulation, confidence: np.ndarray) -> float | None:
+    """Per-axis pixel noise of a confidence-1 observation, from the robust DLT's inlier
+    residuals; None when fewer than 10 residuals exist.
+
+    Each residual is whitened by sqrt(conf) (the noise model's scaling) and corrected for the
+    degrees of freedom the fit absorbed: a point seen by n views leaves 2n - 3 of its 2n
+    coordinates free, so its residuals are sqrt((2n - 3) / 2n) of the noise on average.
+    """
+    camera_axis = confidence.ndim - 3
+    conf = np.moveaxis(confidence, camera_axis, 0)  # [C, ..., H, 21]
+    used = tri.used & tri.valid[None] & (conf > 0)
+    n = np.broadcast_to(tri.views[None], used.shape)
+    ok = used & (n >= 2) & np.isfinite(tri.view_errors)
+    if ok.sum() < 10:
+        return None
+    dof = np.sqrt((2.0 * n[ok] - 3.0) / (2.0 * n[ok]))
+    whitened = tri.view_errors[ok] * np.sqrt(conf[ok]) / dof
+    return max(MIN_PIXEL_SIGMA, float(np.median(whitened)) / _RAYLEIGH_MEDIAN)
+
+
 def hands_present(valid: np.ndarray) -> np.ndarray:
     """[..., H, 21] triangulation validity -> [..., H] whether the hand gets variables."""
     return valid.sum(axis=-1) >= MIN_TRIANGULATED_JOINTS

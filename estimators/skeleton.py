@@ -126,9 +126,9 @@ def articulated_hand(
         chain = FINGERS[finger]
         base_angle = np.radians(_BASE_ANGLE_DEG[finger])
         base_dir = np.cos(base_angle) * y + np.sin(base_angle) * x
-        joints[chain[0]] = base_dir * lengths[bone]
         if finger == "thumb":
-            joints[chain[0]] += 0.01 * z  # the CMC sits slightly volar of the wrist crease
+            base_dir = _rotate_towards(base_dir, z, np.radians(15.0))  # the CMC sits volar of the palm plane
+        joints[chain[0]] = base_dir * lengths[bone]
         bone += 1
         angle = np.radians(_FINGER_ANGLE_DEG[finger]) + abduction[f]
         direction = np.cos(angle) * y + np.sin(angle) * x

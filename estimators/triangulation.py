@@ -46,43 +46,45 @@ class _RigGeometry:
     def __init__(self, rig: Rig):
         self.Rt = np.stack([np.hstack([c.R, c.t[:, None]]) for c in rig.cameras])
         self.K = np.stack([c.K for c in rig.cameras])
-        self.K_inv = np.linalg.inv(self.K)
+        self.K2_inv_T = np.linalg.inv(self.K[:, :2, :2]).transpose(0, 2, 1)
         self.focal = np.sqrt(self.K[:, 0, 0] * self.K[:, 1, 1])
 
     def normalise(self, pixels: np.ndarray) -> np.ndarray:
         """[C, N, 2] pixels -> [C, N, 2] normalised image coordinates."""
-        homogeneous = np.concatenate([pixels, np.ones(pixels.shape[:-1] + (1,))], axis=-1)
-        return np.einsum("cij,cnj->cni", self.K_inv, homogeneous)[..., :2]
+        return (pixels - self.K[:, None, :2, 2]) @ self.K2_inv_T
+
+    def camera_points(self, points: np.ndarray) -> np.ndarray:
+        """[N, 3] -> [C, N, 3] camera coordinates."""
+        return points @ self.Rt[:, :, :3].transpose(0, 2, 1) + self.Rt[:, None, :, 3]
 
     def depths(self, points: np.ndarray) -> np.ndarray:
         """[N, 3] -> [C, N] depth in each camera."""
-        return np.einsum("cj,nj->cn", self.Rt[:, 2, :3], points) + self.Rt[:, 2, 3][:, None]
+        return (points @ self.Rt[:, 2, :3].T + self.Rt[:, 2, 3]).T
 
     def project(self, points: np.ndarray) -> np.ndarray:
         """[N, 3] -> [C, N, 2] undistorted pixels (NaN behind a camera)."""
-        cam = np.einsum("cij,nj->cni", self.Rt[:, :, :3], points) + self.Rt[:, None, :, 3]
+        cam = self.camera_points(points)
         with np.errstate(invalid="ignore", divide="ignore"):
             xy = cam[..., :2] / cam[..., 2:3]
         xy[cam[..., 2] <= 1e-9] = np.nan
-        return np.einsum("cij,cnj->cni", self.K[:, :2, :2], xy) + self.K[:, None, :2, 2]
+        return xy @ self.K[:, :2, :2].transpose(0, 2, 1) + self.K[:, None, :2, 2]
 
 
 def _weighted_solve(geom: _RigGeometry, normalised: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """Least-squares point per column: normalised [C, N, 2], row weights [C, N] -> [N, 3].
-
-    Rows with zero weight drop out; points with fewer than 2 weighted views come back NaN.
-    """
-    x = np.nan_to_num(normalised[..., 0])[..., None]
-    y = np.nan_to_num(normalised[..., 1])[..., None]
+    """Least-squares point per column: normalised [C, N, 2] (0 where unobserved), row weights
+    [C, N] -> [N, 3]. Rows with zero weight drop out; points with fewer than 2 weighted views
+    come back NaN."""
     P = geom.Rt[:, None]  # [C, 1, 3, 4]
-    rows_x = weights[..., None] * (x * P[..., 2, :] - P[..., 0, :])  # [C, N, 4]
-    rows_y = weights[..., None] * (y * P[..., 2, :] - P[..., 1, :])
-    normal = np.einsum("cni,cnj->nij", rows_x[..., :3], rows_x[..., :3]) + np.einsum(
-        "cni,cnj->nij", rows_y[..., :3], rows_y[..., :3]
-    )
-    rhs = -(
-        np.einsum("cni,cn->ni", rows_x[..., :3], rows_x[..., 3]) + np.einsum("cni,cn->ni", rows_y[..., :3], rows_y[..., 3])
-    )
+    rows = np.concatenate(
+        [
+            weights[..., None] * (normalised[..., 0:1] * P[..., 2, :] - P[..., 0, :]),
+            weights[..., None] * (normalised[..., 1:2] * P[..., 2, :] - P[..., 1, :]),
+        ]
+    )  # [2C, N, 4]
+    rows = rows.transpose(1, 0, 2)  # [N, 2C, 4]
+    augmented = rows.transpose(0, 2, 1) @ rows  # [N, 4, 4]
+    normal = augmented[:, :3, :3]
+    rhs = -augmented[:, :3, 3]
     solvable = (weights > 0).sum(axis=0) >= 2
     # Keep singular systems out of the batched solve: they are discarded below anyway.
     normal[~solvable] = np.eye(3)
@@ -94,7 +96,7 @@ def _weighted_solve(geom: _RigGeometry, normalised: np.ndarray, weights: np.ndar
 
 def _depth_weights(geom: _RigGeometry, points: np.ndarray, base: np.ndarray) -> np.ndarray:
     """Row weights sqrt(w) * f / depth; a view with the point behind it gets weight 0."""
-    depth = geom.depths(np.nan_to_num(points))
+    depth = geom.depths(np.where(np.isfinite(points), points, 0.0))
     scale = np.where(depth > 1e-6, geom.focal[:, None] / np.maximum(depth, 1e-6), 0.0)
     return np.sqrt(base) * scale
 
@@ -110,9 +112,10 @@ def _solve(geom, normalised, base_weights, passes=2):
 
 def _view_errors(geom, points, pixels):
     """[C, N] pixel distance between each observed view and the projection of points [N, 3]."""
-    projected = geom.project(np.nan_to_num(points))
+    finite = np.all(np.isfinite(points), axis=-1)
+    projected = geom.project(np.where(finite[:, None], points, 0.0))
     errors = np.linalg.norm(projected - pixels, axis=-1)
-    errors[:, ~np.all(np.isfinite(points), axis=-1)] = np.nan
+    errors[:, ~finite] = np.nan
     return errors
 
 
@@ -159,11 +162,31 @@ def triangulate(rig: Rig, pixels: np.ndarray, confidence: np.ndarray, min_confid
     """
     geom = _RigGeometry(rig)
     flat_pixels, weights, observed, out_shape = _prepare(rig, pixels, confidence, min_confidence)
-    normalised = geom.normalise(flat_pixels)
+    normalised = np.where(observed[..., None], geom.normalise(flat_pixels), 0.0)
     points = _solve(geom, normalised, weights)
-    depth = geom.depths(np.nan_to_num(points))
+    depth = geom.depths(np.where(np.isfinite(points), points, 0.0))
     used = observed & (depth > 1e-6)
     return _finish(points, used, _view_errors(geom, points, flat_pixels), out_shape)
+
+
+def _spread_threshold(errors: np.ndarray, observed: np.ndarray, min_threshold_px: float) -> float:
+    """4 x the MAD-based spread of the observed views' residuals, at least min_threshold_px."""
+    residuals = errors[observed & np.isfinite(errors)]
+    spread = 1.4826 * np.median(residuals) if residuals.size else 0.0
+    return max(min_threshold_px, 4.0 * float(spread))
+
+
+def _anneal(geom, normalised, weights, pixels, points, errors, fallback, scales):
+    """IRLS with a Geman-McClure weight at each scale in turn (wide to narrow)."""
+    enough_views = (weights > 0).sum(axis=0) >= 2
+    for scale in scales:
+        gm = (scale**2 / (scale**2 + np.where(np.isfinite(errors), errors, np.inf) ** 2)) ** 2
+        robust = weights * gm
+        robust = np.where((robust > 1e-12).sum(axis=0) >= 2, robust, weights)  # never below 2 views
+        points = _weighted_solve(geom, normalised, _depth_weights(geom, points, robust))
+        points = np.where(np.isfinite(points) | ~enough_views[:, None], points, fallback)
+        errors = _view_errors(geom, points, pixels)
+    return points, errors
 
 
 def triangulate_robust(
@@ -173,34 +196,35 @@ def triangulate_robust(
     min_confidence: float = 0.1,
     threshold_px: float | None = None,
     min_threshold_px: float = 4.0,
-    iterations: int = 5,
+    iterations: int = 4,
 ) -> Triangulation:
     """Outlier-rejecting weighted DLT; same contract as :func:`triangulate`.
 
     threshold_px: views reprojecting further than this from the estimate are rejected. None picks
-    it from the data: 4 x the robust (MAD) spread of the plain solution's residuals over all
-    points, and at least ``min_threshold_px``, so one setting works for webcams and for 4K.
+    it from the data, so one setting works for webcams and for 4K: 4 x the robust (MAD) spread
+    of the residuals over all points, at least ``min_threshold_px``. The spread is measured
+    twice: on the plain solution (inflated, since outliers drag it), then again on the robust
+    solution, and the annealing continues down to the second, tighter threshold.
     """
     geom = _RigGeometry(rig)
     flat_pixels, weights, observed, out_shape = _prepare(rig, pixels, confidence, min_confidence)
-    normalised = geom.normalise(flat_pixels)
-    points = _solve(geom, normalised, weights)
-    errors = _view_errors(geom, points, flat_pixels)
-    if threshold_px is None:
-        residuals = errors[observed & np.isfinite(errors)]
-        spread = 1.4826 * np.median(residuals) if residuals.size else 0.0
-        threshold_px = max(min_threshold_px, 4.0 * spread)
+    normalised = np.where(observed[..., None], geom.normalise(flat_pixels), 0.0)
+    plain = _solve(geom, normalised, weights)
+    errors = _view_errors(geom, plain, flat_pixels)
+    automatic = threshold_px is None
+    if automatic:
+        threshold_px = _spread_threshold(errors, observed, min_threshold_px)
     # Graduated non-convexity: start wide (nearly least squares), narrow to the threshold.
-    for scale in np.geomspace(16.0 * threshold_px, threshold_px, iterations):
-        gm = (scale**2 / (scale**2 + np.nan_to_num(errors, nan=np.inf) ** 2)) ** 2
-        robust = weights * gm
-        robust = np.where((robust > 0).sum(axis=0) >= 2, robust, weights)  # never drop below 2 views
-        points = _weighted_solve(geom, normalised, _depth_weights(geom, points, robust))
-        points = np.where(np.isfinite(points), points, _solve(geom, normalised, weights))
-        errors = _view_errors(geom, points, flat_pixels)
-    inliers = observed & (np.nan_to_num(errors, nan=np.inf) <= threshold_px)
+    scales = np.geomspace(16.0 * threshold_px, threshold_px, iterations)
+    points, errors = _anneal(geom, normalised, weights, flat_pixels, plain, errors, plain, scales)
+    if automatic:
+        tighter = _spread_threshold(errors, observed, min_threshold_px)
+        if tighter < threshold_px:
+            threshold_px = tighter
+            points, errors = _anneal(geom, normalised, weights, flat_pixels, points, errors, plain, (2.0 * tighter, tighter))
+    inliers = observed & (np.where(np.isfinite(errors), errors, np.inf) <= threshold_px)
     final = _solve(geom, normalised, np.where(inliers, weights, 0.0))
     errors = _view_errors(geom, final, flat_pixels)
-    depth = geom.depths(np.nan_to_num(final))
+    depth = geom.depths(np.where(np.isfinite(final), final, 0.0))
     used = inliers & (depth > 1e-6)
     return _finish(final, used, errors, out_shape, float(threshold_px))

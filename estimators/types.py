@@ -66,8 +66,9 @@ class Detections:
     hands: tuple[HandSlot, ...]
 
     def __post_init__(self):
-        self.keypoints = np.asarray(self.keypoints, dtype=np.float64)
-        self.confidence = np.asarray(self.confidence, dtype=np.float64)
+        # Copies: the missing-value convention below must not write into the caller's arrays.
+        self.keypoints = np.array(self.keypoints, dtype=np.float64)
+        self.confidence = np.array(self.confidence, dtype=np.float64)
         self.frames = np.asarray(self.frames, dtype=np.int64).reshape(-1)
         self.times = np.asarray(self.times, dtype=np.float64).reshape(-1)
         self.cameras = tuple(self.cameras)
@@ -176,7 +177,7 @@ class Poses:
     def __post_init__(self):
         self.frames = np.asarray(self.frames, dtype=np.int64)
         self.times = np.asarray(self.times, dtype=np.float64)
-        self.joints = np.asarray(self.joints, dtype=np.float64)
+        self.joints = np.array(self.joints, dtype=np.float64)  # a copy: NaN is written below
         self.valid = np.asarray(self.valid, dtype=bool)
         self.views = np.asarray(self.views, dtype=np.int64)
         self.reprojection_error = np.asarray(self.reprojection_error, dtype=np.float64)

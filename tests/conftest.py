@@ -1,0 +1,40 @@
+"""Shared fixtures: simulated sequences (small, deterministic) and the real caliscope recording."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from handgraph.estimators.simulation import simulate
+
+SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+CALISCOPE = SHARED_DATA / "caliscope-4cam"
+
+
+def mpjpe_mm(joints: np.ndarray, truth: np.ndarray, valid: np.ndarray | None = None) -> float:
+    """Mean per-joint position error in millimetres over the valid joints."""
+    error = np.linalg.norm(joints - truth, axis=-1) * 1000.0
+    mask = np.isfinite(error) if valid is None else (valid & np.isfinite(error))
+    assert mask.any(), "no joint to score"
+    return float(error[mask].mean())
+
+
+@pytest.fixture(scope="session")
+def clean_sequence():
+    """60 frames, 12 cameras, no noise."""
+    return simulate(60, 12, noise_px=0.0, seed=3)
+
+
+@pytest.fixture(scope="session")
+def noisy_sequence():
+    """90 frames, 12 cameras, 1 px noise."""
+    return simulate(90, 12, noise_px=1.0, seed=4)
+
+
+@pytest.fixture(scope="session")
+def caliscope_dir():
+    if not (CALISCOPE / "calibration.toml").exists():
+        pytest.skip(f"the caliscope recording is not at {CALISCOPE} (it lives in the shared/ folder beside the repo)")
+    return CALISCOPE

@@ -1,0 +1,194 @@
+"""The factor graph recovers the truth; incremental matches batch; priors behave as designed."""
+
+import gtsam
+import numpy as np
+import pytest
+from conftest import mpjpe_mm
+
+from handgraph.estimators.batch import BatchSmoother
+from handgraph.estimators.config import EstimatorConfig
+from handgraph.estimators.factors import FactorBuilder
+from handgraph.estimators.incremental import IncrementalSmoother
+from handgraph.estimators.initialisation import palm_distances_from_bones
+from handgraph.estimators.pipeline import estimate
+from handgraph.estimators.simulation import hand_motion, observe, ring_rig, simulate
+from handgraph.estimators.skeleton import DEFAULT_BONE_LENGTHS, NUM_JOINTS, articulated_hand
+from handgraph.estimators.types import HandSlot
+
+
+def _stream(smoother, detections):
+    return np.stack([smoother.add(frame).joints for frame in detections])
+
+
+def test_noise_free_truth_is_recovered(clean_sequence):
+    seq = clean_sequence
+    for method in ("batch", "incremental"):
+        poses = estimate(seq.rig, seq.detections, method=method)
+        assert poses.valid.all(), method
+        assert mpjpe_mm(poses.joints, seq.truth) < 0.5, method
+
+
+def test_one_pixel_noise_twelve_views_under_two_mm(noisy_sequence):
+    seq = noisy_sequence
+    for method in ("batch", "incremental"):
+        poses = estimate(seq.rig, seq.detections, method=method)
+        assert poses.valid.mean() > 0.99, method
+        assert mpjpe_mm(poses.joints, seq.truth, poses.valid) < 2.0, method
+
+
+def test_incremental_equals_batch_when_its_window_covers_the_sequence(noisy_sequence):
+    seq = noisy_sequence
+    profile = [list(DEFAULT_BONE_LENGTHS)] * 2  # the same bone lengths for both solvers
+    config = EstimatorConfig(incremental_window=10_000, bone_lengths=profile, outlier_threshold_px=10.0, sigma_px=1.5)
+    batch = BatchSmoother(seq.rig, config).smooth(seq.detections)
+    smoother = IncrementalSmoother(seq.rig, config, seq.hands)
+    filtered = _stream(smoother, seq.detections)
+    smoother.refine(5)
+    smoothed = np.stack([f.joints for f in smoother.window_estimates()])
+    assert smoother.reroots == 0
+    difference = np.linalg.norm(smoothed - batch.joints, axis=-1) * 1000
+    assert np.nanmax(difference) < 0.2
+    # The per-frame (filtered) answers are not the smoothed ones, yet close.
+    assert 0 < np.nanmean(np.linalg.norm(filtered - batch.joints, axis=-1)) * 1000 < 1.0
+
+
+def _shape_graph(side, lengths):
+    config = EstimatorConfig()
+    builder = FactorBuilder(ring_rig(2), config, n_hands=1, sigma_px=2.0)
+    graph = gtsam.NonlinearFactorGraph()
+    builder.add_skeleton(graph, 0, 0, lengths, palm_distances_from_bones(lengths, side))
+    return builder, graph
+
+
+def _values(builder, joints):
+    values = gtsam.Values()
+    for j in range(NUM_JOINTS):
+        values.insert(builder.key(0, 0, j), joints[j])
+    return values
+
+
+@pytest.mark.parametrize("side", ["left", "right"])
+def test_shape_prior_residual_is_zero_under_any_rigid_motion(side):
+    rng = np.random.default_rng(5)
+    lengths = DEFAULT_BONE_LENGTHS * rng.uniform(0.9, 1.1, 20)
+    builder, graph = _shape_graph(side, lengths)
+    hand = articulated_hand(side, rng.uniform(0, 1.0, (5, 3)), lengths=lengths)
+    for _ in range(10):
+        R = gtsam.Rot3.Expmap(rng.normal(0, 2.0, 3)).matrix()
+        moved = hand @ R.T + rng.normal(0, 1.0, 3)
+        assert graph.error(_values(builder, moved)) < 1e-18
+    # ...and not zero when the palm is deformed: the prior can fail.
+    deformed = hand.copy()
+    deformed[17] += [0.01, 0.0, 0.0]
+    assert graph.error(_values(builder, deformed)) > 1.0
+
+
+def test_gross_outliers_raise_robust_mpjpe_by_under_one_mm():
+    rig = ring_rig(12)
+    truth = hand_motion(60, seed=6)
+    clean = observe(rig, truth, noise_px=1.0, seed=6)
+    dirty = observe(rig, truth, noise_px=1.0, outlier_fraction=0.05, seed=6)
+    for method in ("batch", "incremental"):
+        base = estimate(rig, clean, method=method)
+        hit = estimate(rig, dirty, method=method)
+        assert mpjpe_mm(hit.joints, truth, hit.valid) - mpjpe_mm(base.joints, truth, base.valid) < 1.0, method
+
+
+@pytest.mark.parametrize("kernel", ["none", "huber", "cauchy", "tukey", "geman_mcclure", "gnc"])
+def test_every_robust_kernel_solves(kernel):
+    seq = simulate(20, 8, noise_px=1.0, outlier_fraction=0.03, seed=7)
+    config = EstimatorConfig(robust_kernel=kernel)
+    for method in ("batch", "incremental"):
+        poses = estimate(seq.rig, seq.detections, method=method, config=config)
+        assert mpjpe_mm(poses.joints, seq.truth, poses.valid) < 2.0, (kernel, method)
+
+
+@pytest.mark.parametrize("motion_model", ["none", "constant_position", "constant_velocity"])
+def test_motion_models(motion_model):
+    seq = simulate(30, 8, noise_px=1.0, seed=8)
+    config = EstimatorConfig(motion_model=motion_model)
+    for method in ("batch", "incremental"):
+        poses = estimate(seq.rig, seq.detections, method=method, config=config)
+        assert mpjpe_mm(poses.joints, seq.truth, poses.valid) < 2.0, (motion_model, method)
+
+
+def test_temporal_prior_smooths_noisy_few_view_data():
+    """With 3 noisy views the temporal and skeleton terms must beat per-frame triangulation."""
+    rig = ring_rig(3)
+    truth = hand_motion(90, seed=9, amplitude=0.03, speed=0.5)
+    detections = observe(rig, truth, noise_px=4.0, seed=9)
+    dlt = estimate(rig, detections, method="dlt")
+    graph = estimate(rig, detections, method="batch")
+    assert mpjpe_mm(graph.joints, truth, graph.valid) < 0.8 * mpjpe_mm(dlt.joints, truth, dlt.valid)
+
+
+def test_missing_views_frames_and_a_hand_that_leaves():
+    rig = ring_rig(12)
+    frames = np.concatenate([np.arange(0, 40), np.arange(45, 90)])  # a 5-frame gap
+    times = frames / 30.0
+    times[40:] += 0.004 * np.arange(45)  # and a drifting frame rate
+    truth = hand_motion(int(frames[-1]) + 1, seed=10)[frames]
+    det = observe(rig, truth, noise_px=1.0, dropout=0.1, seed=10, frames=frames, times=times)
+    det.confidence[:, 2:, 0, :5] = 0.0  # hand 0, joints 0-4: only cameras 0 and 1 ...
+    det.confidence[10:20, 1:, 0, :5] = 0.0  # ... and for frames 10-19 only camera 0
+    det.confidence[50:60, :, 1] = 0.0  # hand 1 leaves for 10 frames (more than max_gap_s)
+    det.keypoints[det.confidence == 0] = np.nan
+    for method in ("batch", "incremental"):
+        poses = estimate(rig, det, method=method)
+        assert poses.frames.tolist() == frames.tolist()
+        assert not poses.valid[50:60, 1].any(), method  # the hand is absent there
+        assert poses.valid[60:, 1].mean() > 0.95 and poses.valid[:50, 1].mean() > 0.95, method
+        # Joints seen by one camera for 10 frames stay estimated through the bone and time terms.
+        assert poses.valid[10:20, 0, :5].mean() > 0.5, method
+        assert mpjpe_mm(poses.joints, truth, poses.valid) < 3.0, method
+
+
+def test_windowed_batch_matches_one_window_and_workers_agree():
+    seq = simulate(120, 6, noise_px=1.0, seed=11)
+    whole = estimate(seq.rig, seq.detections, config=EstimatorConfig(batch_window=200))
+    windows = estimate(seq.rig, seq.detections, config=EstimatorConfig(batch_window=50, batch_overlap=10))
+    parallel = estimate(seq.rig, seq.detections, config=EstimatorConfig(batch_window=50, batch_overlap=10, workers=2))
+    assert windows.info["windows"] == 3 and whole.info["windows"] == 1
+    assert np.nanmax(np.linalg.norm(windows.joints - whole.joints, axis=-1)) * 1000 < 0.5
+    np.testing.assert_allclose(parallel.joints, windows.joints, atol=1e-9)
+
+
+def test_covariance_from_marginals():
+    seq = simulate(10, 6, noise_px=1.0, seed=12)
+    poses = estimate(seq.rig, seq.detections, config=EstimatorConfig(compute_covariance=True))
+    cov = poses.covariance
+    assert cov.shape == (10, 2, 21, 3, 3)
+    eig = np.linalg.eigvalsh(cov[poses.valid])
+    assert np.all(eig > 0) and np.all(np.sqrt(eig) < 0.01)  # positive definite, under 1 cm
+
+
+def test_joint_limits_run_and_keep_accuracy():
+    seq = simulate(8, 6, noise_px=1.0, seed=13)
+    poses = estimate(seq.rig, seq.detections, config=EstimatorConfig(joint_limits=True))
+    assert mpjpe_mm(poses.joints, seq.truth, poses.valid) < 2.0
+
+
+def test_incremental_memory_is_bounded_by_its_window():
+    seq = simulate(100, 4, noise_px=1.0, seed=14)
+    smoother = IncrementalSmoother(seq.rig, EstimatorConfig(incremental_window=10), seq.hands)
+    sizes = []
+    for frame in seq.detections:
+        smoother.add(frame)
+        sizes.append(smoother._isam.getFactorsUnsafe().size())
+    assert smoother.reroots >= 9
+    assert max(sizes[70:]) <= max(sizes[40:60]) * 1.05  # no growth once warmed up (frame 30)
+
+
+def test_bad_config_names_the_field():
+    with pytest.raises(ValueError, match="robust_kernel"):
+        EstimatorConfig(robust_kernel="l1")
+    with pytest.raises(ValueError, match="bone_lengths"):
+        estimate(ring_rig(2), observe(ring_rig(2), hand_motion(2)), config=EstimatorConfig(bone_lengths=[[0.05] * 20]))
+
+
+def test_side_slots_other_than_left_right():
+    rig = ring_rig(6)
+    truth = hand_motion(10, seed=15)
+    hands = (HandSlot("right", 1), HandSlot("right", 2))  # two right hands (two people)
+    poses = estimate(rig, observe(rig, truth, hands=hands), method="incremental")
+    assert poses.hands == hands and poses.valid.all()

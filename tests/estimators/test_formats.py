@@ -1,0 +1,533 @@
+"""File formats: detections/poses round trips, CSV/TRC output, error messages, caliscope import."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from handgraph.estimators.formats import (
+    DETECTIONS_FORMAT,
+    POSES_CSV_COLUMNS,
+    POSES_FORMAT,
+    FormatError,
+    read_caliscope_holistic,
+    read_detections,
+    read_poses,
+    trc_marker_names,
+    write_detections,
+    write_poses,
+)
+from handgraph.estimators.skeleton import JOINT_NAMES, NUM_JOINTS
+from handgraph.estimators.types import Detections, HandSlot, Poses
+
+CALISCOPE = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "caliscope-4cam"
+CAMERAS = ("cam_0", "cam_1", "cam_2")
+SLOTS = (HandSlot("left"), HandSlot("left", 1), HandSlot("right"))
+
+
+def make_detections(T=5, cameras=CAMERAS, hands=SLOTS, seed=0) -> Detections:
+    rng = np.random.default_rng(seed)
+    C, H = len(cameras), len(hands)
+    keypoints = rng.uniform(0, 1280, size=(T, C, H, NUM_JOINTS, 2))
+    confidence = rng.uniform(0.05, 1.0, size=(T, C, H, NUM_JOINTS))
+    drop = rng.random((T, C, H, NUM_JOINTS)) < 0.2
+    keypoints[drop] = np.nan
+    keypoints[1, 0, 1] = np.nan  # a hand not seen at all in one view
+    keypoints[2, -1] = np.nan  # a camera that sees nothing in one frame
+    frames = np.array([3, 4, 6, 7, 10][:T]) if T <= 5 else np.arange(T) * 2
+    return Detections(keypoints, confidence, frames, frames / 30.0, cameras, hands)
+
+
+def make_poses(T=4, hands=(HandSlot("left"), HandSlot("right"), HandSlot("right", 2)), covariance=True, seed=1):
+    rng = np.random.default_rng(seed)
+    H = len(hands)
+    joints = rng.normal(0, 0.3, size=(T, H, NUM_JOINTS, 3))
+    valid = rng.random((T, H, NUM_JOINTS)) > 0.15
+    valid[1, 0] = False  # a hand absent from one frame
+    valid[2] = False  # a frame with no hands at all
+    views = rng.integers(0, 5, size=(T, H, NUM_JOINTS))
+    reproj = rng.uniform(0, 20, size=(T, H, NUM_JOINTS))
+    reproj[0, 0, 3] = np.nan
+    cov = None
+    if covariance:
+        a = rng.normal(0, 1e-3, size=(T, H, NUM_JOINTS, 3, 3))
+        cov = a @ np.swapaxes(a, -1, -2) + 1e-7 * np.eye(3)
+    frames = np.array([0, 1, 2, 5, 6, 7][:T])
+    return Poses(frames, frames / 25.0 + 0.5, joints, valid, views, reproj, hands, cov)
+
+
+def assert_detections_close(a: Detections, b: Detections, pixel_tol=0.0, conf_tol=0.0):
+    assert a.cameras == b.cameras
+    assert a.hands == b.hands
+    np.testing.assert_array_equal(a.frames, b.frames)
+    np.testing.assert_allclose(a.times, b.times, atol=1e-6)
+    np.testing.assert_array_equal(np.isnan(a.keypoints), np.isnan(b.keypoints))
+    np.testing.assert_allclose(a.keypoints, b.keypoints, atol=pixel_tol, equal_nan=True)
+    np.testing.assert_allclose(a.confidence, b.confidence, atol=conf_tol)
+
+
+def assert_poses_close(a: Poses, b: Poses, tol=0.0):
+    assert a.hands == b.hands
+    np.testing.assert_array_equal(a.frames, b.frames)
+    np.testing.assert_allclose(a.times, b.times, atol=1e-6)
+    np.testing.assert_array_equal(a.valid, b.valid)
+    np.testing.assert_allclose(a.joints, b.joints, atol=tol, equal_nan=True)
+    v = a.valid
+    np.testing.assert_array_equal(a.views[v], b.views[v])
+    np.testing.assert_allclose(a.reprojection_error[v], b.reprojection_error[v], atol=max(tol, 5e-4), equal_nan=True)
+    assert (a.covariance is None) == (b.covariance is None)
+    if a.covariance is not None:
+        np.testing.assert_allclose(a.covariance[v], b.covariance[v], rtol=1e-7, atol=1e-15)
+
+
+def write_lines(path: Path, records) -> Path:
+    path.write_text("".join((r if isinstance(r, str) else json.dumps(r)) + "\n" for r in records))
+    return path
+
+
+def kp(n=NUM_JOINTS, value=(10.0, 20.0, 0.9)):
+    return [list(value) for _ in range(n)]
+
+
+# ---------------------------------------------------------------------------------------------
+# Detections
+
+
+def test_detections_jsonl_round_trip(tmp_path):
+    det = make_detections()
+    path = tmp_path / "det.jsonl"
+    write_detections(det, path)
+    back = read_detections(path)
+    assert_detections_close(det, back, pixel_tol=5e-4 + 1e-9, conf_tol=5e-5 + 1e-9)
+    # Missing joints read back as NaN pixels with confidence 0.
+    assert np.all(back.confidence[np.isnan(back.keypoints[..., 0])] == 0)
+
+
+def test_detections_jsonl_layout(tmp_path):
+    det = make_detections()
+    path = tmp_path / "det.jsonl"
+    write_detections(det, path)
+    lines = path.read_text().splitlines()
+    assert len(lines) == len(det)
+    first = json.loads(lines[0])
+    assert set(first) == {"frame", "time", "views"}
+    assert list(first["views"]) == list(CAMERAS)  # every camera, in order, on every line
+    hand = first["views"]["cam_0"][0]
+    assert set(hand) == {"hand", "track", "keypoints"} and len(hand["keypoints"]) == NUM_JOINTS
+    for point in hand["keypoints"]:
+        assert point is None or (len(point) == 3 and all(len(str(x).split(".")[-1]) <= 4 for x in point))
+    second = json.loads(lines[1])
+    # The hand with no observed joint in cam_0 is omitted from that view.
+    assert {(h["hand"], h["track"]) for h in second["views"]["cam_0"]} == {("left", 0), ("right", 0)}
+    assert json.loads(lines[2])["views"]["cam_2"] == []
+
+
+def test_detections_npz_round_trip_is_exact(tmp_path):
+    hands = (HandSlot("right"), HandSlot("left", 3))  # NPZ keeps the stored slot order
+    det = make_detections(hands=hands)
+    path = tmp_path / "det.npz"
+    write_detections(det, path)
+    with np.load(path, allow_pickle=False) as z:
+        assert set(z.files) == {
+            "format", "keypoints", "confidence", "frames", "times", "cameras", "hand_sides", "hand_tracks",
+        }  # fmt: skip
+        assert str(z["format"]) == DETECTIONS_FORMAT
+        assert z["keypoints"].shape == (5, 3, 2, 21, 2) and z["frames"].dtype == np.int64
+        assert z["cameras"].tolist() == list(CAMERAS) and z["hand_tracks"].tolist() == [0, 3]
+    assert_detections_close(det, read_detections(path))
+
+
+def test_detections_npz_float32_is_accepted(tmp_path):
+    det = make_detections()
+    path = tmp_path / "det32.npz"
+    np.savez(
+        path,
+        format=np.array(DETECTIONS_FORMAT),
+        keypoints=det.keypoints.astype(np.float32),
+        confidence=det.confidence.astype(np.float32),
+        frames=det.frames,
+        times=det.times,
+        cameras=np.array(det.cameras),
+        hand_sides=np.array([h.side for h in det.hands]),
+        hand_tracks=np.array([h.track for h in det.hands]),
+    )
+    assert_detections_close(det, read_detections(path), pixel_tol=1e-3, conf_tol=1e-6)
+
+
+def test_hand_slots_sorted_and_tracks_default(tmp_path):
+    records = [
+        {"frame": 0, "time": 0.0, "views": {"b": [{"hand": "right", "keypoints": kp()}]}},
+        {"frame": 1, "time": 0.1, "views": {"a": [{"hand": "left", "track": 2, "keypoints": kp()},
+                                                  {"hand": "left", "keypoints": kp()}]}},
+    ]  # fmt: skip
+    det = read_detections(write_lines(tmp_path / "d.jsonl", records))
+    assert det.hands == (HandSlot("left", 0), HandSlot("left", 2), HandSlot("right", 0))
+    assert det.cameras == ("b", "a")  # order of first appearance
+    assert np.all(np.isnan(det.keypoints[0, 1]))  # camera "a" saw nothing in frame 0
+
+
+def test_missing_times_use_fps(tmp_path):
+    records = [{"frame": f, "views": {"cam_0": [{"hand": "left", "keypoints": kp()}]}} for f in (0, 2, 3)]
+    path = write_lines(tmp_path / "notime.jsonl", ["", *records, "   "])  # blank lines are skipped
+    det = read_detections(path, fps=25)
+    np.testing.assert_allclose(det.times, [0.0, 0.08, 0.12])
+    with pytest.raises(FormatError, match=r"notime\.jsonl line 2: time: .*pass fps"):
+        read_detections(path)
+    # Written back, "time" is always present and no fps is needed any more.
+    write_detections(det, tmp_path / "withtime.jsonl")
+    assert all("time" in json.loads(line) for line in (tmp_path / "withtime.jsonl").read_text().splitlines())
+    assert_detections_close(det, read_detections(tmp_path / "withtime.jsonl"))
+
+
+@pytest.mark.parametrize("ext", ["jsonl", "npz"])
+def test_cameras_argument(tmp_path, ext):
+    det = make_detections(cameras=("cam_0", "cam_1"))
+    path = tmp_path / f"det.{ext}"
+    write_detections(det, path)
+    rig = ("cam_2", "cam_1", "cam_0")  # reordered, and cam_2 is absent from the file
+    back = read_detections(path, cameras=rig)
+    assert back.cameras == rig
+    assert np.all(np.isnan(back.keypoints[:, 0])) and np.all(back.confidence[:, 0] == 0)
+    tol = 5e-4 + 1e-9 if ext == "jsonl" else 0.0
+    np.testing.assert_allclose(back.keypoints[:, 1], det.keypoints[:, 1], atol=tol, equal_nan=True)
+    np.testing.assert_allclose(back.keypoints[:, 2], det.keypoints[:, 0], atol=tol, equal_nan=True)
+    with pytest.raises(FormatError) as info:
+        read_detections(path, cameras=("cam_0", "cam_9"))
+    message = str(info.value)
+    assert "cam_1" in message and "not in the rig" in message and "\n" not in message
+    assert ("line 1: views.cam_1" in message) if ext == "jsonl" else ("key 'cameras'" in message)
+
+
+def test_cameras_argument_accepts_a_rig_like_object(tmp_path):
+    class FakeRig:
+        names = ("cam_1", "cam_0", "cam_2")
+
+    path = tmp_path / "det.jsonl"
+    write_detections(make_detections(), path)
+    assert read_detections(path, cameras=FakeRig()).cameras == FakeRig.names
+
+
+def test_finite_pixels_with_zero_confidence_survive(tmp_path):
+    records = [{"frame": 0, "time": 0.0, "views": {"c": [{"hand": "left", "keypoints": kp(value=(5, 6, 0))}]}}]
+    path = write_lines(tmp_path / "zero.jsonl", records)
+    det = read_detections(path)
+    assert det.keypoints[0, 0, 0, 0].tolist() == [5.0, 6.0] and det.confidence[0, 0, 0, 0] == 0.0
+    write_detections(det, tmp_path / "zero2.jsonl")
+    assert_detections_close(det, read_detections(tmp_path / "zero2.jsonl"))
+
+
+def _hand(**overrides):
+    entry = {"hand": "left", "track": 0, "keypoints": kp()}
+    entry.update(overrides)
+    return entry
+
+
+def _frame(frame=1, views=None, **extra):
+    record = {"frame": frame, "time": frame / 10, "views": views if views is not None else {"cam_0": [_hand()]}}
+    record.update(extra)
+    return record
+
+
+GOOD = _frame(0)
+BAD_KP = kp()
+BAD_KP[4] = [1, 2]
+BAD_CONF = kp()
+BAD_CONF[7] = [1, 2, 1.5]
+BAD_TYPE = kp()
+BAD_TYPE[0] = [1, "2", 0.5]
+
+DETECTION_CASES = [
+    ("short keypoint", _frame(views={"cam_0": [_hand(), _hand(track=1, keypoints=BAD_KP)]}), "line 2: views.cam_0[1].keypoints[4]: expected [u, v, conf] (numbers) or null, got [1, 2]"),
+    ("confidence > 1", _frame(views={"cam_0": [_hand(keypoints=BAD_CONF)]}), "line 2: views.cam_0[0].keypoints[7][2]: expected a confidence in [0, 1], got 1.5"),
+    ("string pixel", _frame(views={"cam_0": [_hand(keypoints=BAD_TYPE)]}), "line 2: views.cam_0[0].keypoints[0]: expected [u, v, conf]"),
+    ("20 keypoints", _frame(views={"cam_0": [_hand(keypoints=kp(20))]}), "line 2: views.cam_0[0].keypoints: expected a list of 21 keypoints"),
+    ("no keypoints", _frame(views={"cam_0": [{"hand": "left"}]}), "line 2: views.cam_0[0].keypoints: expected a list of 21"),
+    ("bad side", _frame(views={"cam_0": [_hand(hand="both")]}), 'line 2: views.cam_0[0].hand: expected "left" or "right", got "both"'),
+    ("bad track", _frame(views={"cam_0": [_hand(track=1.5)]}), "line 2: views.cam_0[0].track: expected a non-negative integer track id, got 1.5"),
+    ("duplicate hand", _frame(views={"cam_1": [_hand(), _hand()]}), 'line 2: views.cam_1[1]: hand "left" track 0 appears twice in camera "cam_1"'),
+    ("frame missing", {"time": 0.1, "views": {}}, "line 2: frame: expected an integer frame number, got nothing"),
+    ("frame float", _frame(frame=1.0), "line 2: frame: expected an integer frame number, got 1.0"),
+    ("frame repeats", _frame(frame=0), "line 2: frame: expected a frame number greater than 0 (line 1)"),
+    ("time string", _frame(time="0.1"), 'line 2: time: expected a time in seconds (a finite number), got "0.1"'),
+    ("time goes back", _frame(time=-1.0), "line 2: time: expected a time greater than the previous frame's"),
+    ("views list", _frame(views=[]), "line 2: views: expected an object"),
+    ("hands not list", _frame(views={"cam_0": {"hand": "left"}}), "line 2: views.cam_0: expected a list of hands"),
+    ("hand not object", _frame(views={"cam_0": [3]}), "line 2: views.cam_0[0]: expected a hand object"),
+    ("not an object", "[1, 2, 3]", "line 2: expected a JSON object, got [1, 2, 3]"),
+    ("bad json", '{"frame": 1, "views": {', "line 2: invalid JSON:"),
+    ("NaN literal", '{"frame": 1, "time": NaN, "views": {}}', "line 2: invalid JSON: NaN is not allowed"),
+    ("duplicate key", '{"frame": 1, "frame": 2, "views": {}}', 'line 2: invalid JSON: duplicate key "frame"'),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("record, expected", [c[1:] for c in DETECTION_CASES], ids=[c[0] for c in DETECTION_CASES])
+def test_detection_errors_name_line_and_field(tmp_path, record, expected):
+    path = write_lines(tmp_path / "det.jsonl", [GOOD, record])
+    with pytest.raises(FormatError) as info:
+        read_detections(path)
+    message = str(info.value)
+    assert message.startswith(f"{path} line 2: ")
+    assert expected in message
+    assert "\n" not in message
+
+
+def test_detection_error_on_later_line_keeps_line_number(tmp_path):
+    path = write_lines(tmp_path / "det.jsonl", [GOOD, "", _frame(1), _frame(2, views={"cam_0": [_hand(hand=None)]})])
+    with pytest.raises(FormatError, match=r"det\.jsonl line 4: views\.cam_0\[0\]\.hand: "):
+        read_detections(path)
+
+
+@pytest.mark.parametrize("content", ["", "\n  \n\n"])
+def test_empty_detections_file(tmp_path, content):
+    path = tmp_path / "empty.jsonl"
+    path.write_text(content)
+    with pytest.raises(FormatError, match="empty file"):
+        read_detections(path)
+
+
+def test_unsupported_extensions(tmp_path):
+    det = make_detections()
+    with pytest.raises(FormatError, match=r"\.jsonl, \.npz"):
+        write_detections(det, tmp_path / "det.json")
+    with pytest.raises(FormatError, match=r"\.jsonl, \.npz"):
+        read_detections(tmp_path / "det.txt")
+    with pytest.raises(FormatError, match=r"\.jsonl, \.npz, \.csv, \.trc"):
+        write_poses(make_poses(), tmp_path / "poses.bvh")
+    with pytest.raises(FormatError, match=r"\.jsonl, \.npz"):
+        read_poses(tmp_path / "poses.csv")
+
+
+def test_npz_errors(tmp_path):
+    det = make_detections()
+    path = tmp_path / "det.npz"
+    write_detections(det, path)
+    with np.load(path) as z:
+        arrays = dict(z)
+    bad = dict(arrays, format=np.array(POSES_FORMAT))
+    np.savez(tmp_path / "wrong_format.npz", **bad)
+    with pytest.raises(FormatError, match=r"wrong_format\.npz: key 'format': expected 'handgraph\.detections\.v1'"):
+        read_detections(tmp_path / "wrong_format.npz")
+    bad = dict(arrays, keypoints=arrays["keypoints"][:, :2])
+    np.savez(tmp_path / "shape.npz", **bad)
+    with pytest.raises(FormatError, match=r"key 'keypoints': expected shape \(5, 3, 3, 21, 2\)"):
+        read_detections(tmp_path / "shape.npz")
+    bad = {k: v for k, v in arrays.items() if k != "times"}
+    np.savez(tmp_path / "notimes.npz", **bad)
+    with pytest.raises(FormatError, match=r"key 'times': missing"):
+        read_detections(tmp_path / "notimes.npz")
+    bad = dict(arrays, frames=arrays["frames"][::-1].copy())
+    np.savez(tmp_path / "order.npz", **bad)
+    with pytest.raises(FormatError, match=r"key 'frames': expected strictly increasing"):
+        read_detections(tmp_path / "order.npz")
+    (tmp_path / "junk.npz").write_bytes(b"not a zip file")
+    with pytest.raises(FormatError, match="not a readable NPZ"):
+        read_detections(tmp_path / "junk.npz")
+
+
+# ---------------------------------------------------------------------------------------------
+# Poses
+
+
+@pytest.mark.parametrize("covariance", [True, False], ids=["covariance", "no-covariance"])
+def test_poses_jsonl_round_trip(tmp_path, covariance):
+    poses = make_poses(covariance=covariance)
+    path = tmp_path / "poses.jsonl"
+    write_poses(poses, path)
+    lines = [json.loads(line) for line in path.read_text().splitlines()]
+    assert [r["frame"] for r in lines] == poses.frames.tolist()
+    assert lines[2]["hands"] == []  # the frame with no hands is still there
+    assert [(h["hand"], h["track"]) for h in lines[1]["hands"]] == [("right", 0), ("right", 2)]
+    hand = lines[0]["hands"][0]
+    assert set(hand) == {"hand", "track", "joints", "views", "reprojection_error_px"} | (
+        {"covariance"} if covariance else set()
+    )
+    assert hand["reprojection_error_px"][3] is None
+    back = read_poses(path)
+    assert_poses_close(poses, back, tol=5e-7 + 1e-12)
+
+
+@pytest.mark.parametrize("covariance", [True, False], ids=["covariance", "no-covariance"])
+def test_poses_npz_round_trip(tmp_path, covariance):
+    poses = make_poses(covariance=covariance)
+    path = tmp_path / "poses.npz"
+    write_poses(poses, path)
+    with np.load(path, allow_pickle=False) as z:
+        keys = {"format", "frames", "times", "joints", "valid", "views", "reprojection_error", "hand_sides", "hand_tracks"}
+        assert set(z.files) == keys | ({"covariance"} if covariance else set())
+        assert str(z["format"]) == POSES_FORMAT and z["valid"].dtype == bool
+    assert_poses_close(poses, read_poses(path))
+
+
+def test_poses_jsonl_minimal_ground_truth(tmp_path):
+    joints = [[0.1, 0.2, 0.3]] + [None] * 20
+    records = [
+        {"frame": 0, "time": 0.0, "hands": [{"hand": "right", "joints": joints}]},
+        {"frame": 1, "time": 0.04, "hands": []},
+    ]
+    poses = read_poses(write_lines(tmp_path / "gt.jsonl", records))
+    assert poses.hands == (HandSlot("right"),) and poses.covariance is None
+    assert poses.valid[0, 0].sum() == 1 and not poses.valid[1].any()
+    assert poses.views[0, 0, 0] == 0 and np.isnan(poses.reprojection_error[0, 0, 0])
+    np.testing.assert_allclose(poses.joints[0, 0, 0], [0.1, 0.2, 0.3])
+
+
+def _pose_frame(**hand_overrides):
+    hand = {"hand": "left", "track": 0, "joints": [[0.0, 0.0, 0.5]] * 21, "views": [2] * 21,
+            "reprojection_error_px": [1.0] * 21}  # fmt: skip
+    hand.update(hand_overrides)
+    return {"frame": 1, "time": 0.1, "hands": [hand]}
+
+
+POSE_CASES = [
+    ("joint 2 numbers", _pose_frame(joints=[[0.0, 0.0, 0.5]] * 5 + [[1, 2]] + [None] * 15), "line 2: hands[0].joints[5]: expected [x, y, z]"),
+    ("joints short", _pose_frame(joints=[None] * 3), "line 2: hands[0].joints: expected a list of 21 joints"),
+    ("views float", _pose_frame(views=[2] * 20 + [2.5]), "line 2: hands[0].views[20]: expected a non-negative integer"),
+    ("reprojection string", _pose_frame(reprojection_error_px=["x"] + [None] * 20), "line 2: hands[0].reprojection_error_px[0]: expected a non-negative number"),
+    ("covariance 2x2", _pose_frame(covariance=[None] * 9 + [[[1, 0], [0, 1]]] + [None] * 11), "line 2: hands[0].covariance[9]: expected a 3x3 nested list"),
+    ("bad side", _pose_frame(hand="up"), 'line 2: hands[0].hand: expected "left" or "right", got "up"'),
+    ("time missing", {"frame": 1, "hands": []}, "line 2: time: expected a time in seconds"),
+    ("hands missing", {"frame": 1, "time": 0.1}, "line 2: hands: expected a list of hand objects"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("record, expected", [c[1:] for c in POSE_CASES], ids=[c[0] for c in POSE_CASES])
+def test_pose_errors_name_line_and_field(tmp_path, record, expected):
+    good = {"frame": 0, "time": 0.0, "hands": []}
+    path = write_lines(tmp_path / "poses.jsonl", [good, record])
+    with pytest.raises(FormatError) as info:
+        read_poses(path)
+    message = str(info.value)
+    assert message.startswith(f"{path} line 2: ") and expected in message and "\n" not in message
+
+
+def test_poses_duplicate_hand_error(tmp_path):
+    record = _pose_frame()
+    record["hands"] = record["hands"] * 2
+    path = write_lines(tmp_path / "poses.jsonl", [record])
+    with pytest.raises(FormatError, match=r'line 1: hands\[1\]: hand "left" track 0 appears twice.*distinct "track"'):
+        read_poses(path)
+
+
+def test_poses_csv(tmp_path):
+    poses = make_poses()
+    path = tmp_path / "poses.csv"
+    write_poses(poses, path)
+    with open(path, newline="") as f:
+        reader = csv.DictReader(f)
+        assert tuple(reader.fieldnames) == POSES_CSV_COLUMNS
+        assert ",".join(reader.fieldnames) == "frame,time,hand,track,joint,joint_name,x,y,z,views,reprojection_error_px"
+        rows = list(reader)
+    assert len(rows) == int(poses.valid.sum())
+    slot_index = {(s.side, s.track): i for i, s in enumerate(poses.hands)}
+    frame_index = {int(f): i for i, f in enumerate(poses.frames)}
+    for row in rows[:: max(1, len(rows) // 25)]:
+        t, h, j = frame_index[int(row["frame"])], slot_index[(row["hand"], int(row["track"]))], int(row["joint"])
+        assert poses.valid[t, h, j] and row["joint_name"] == JOINT_NAMES[j]
+        assert float(row["time"]) == pytest.approx(poses.times[t], abs=1e-6)
+        np.testing.assert_allclose([float(row[k]) for k in "xyz"], poses.joints[t, h, j], atol=5e-7 + 1e-12)
+        assert len(row["x"].split(".")[1]) == 6
+        assert int(row["views"]) == poses.views[t, h, j]
+    (missing,) = [r for r in rows if (r["frame"], r["hand"], r["track"], r["joint"]) == ("0", "left", "0", "3")]
+    assert missing["reprojection_error_px"] == ""
+
+
+def test_poses_trc(tmp_path):
+    poses = make_poses()
+    path = tmp_path / "poses.trc"
+    write_poses(poses, path)
+    lines = path.read_text().split("\n")
+    assert lines[-1] == ""
+    lines = lines[:-1]
+    assert lines[0] == "PathFileType\t4\t(X/Y/Z)\tposes.trc"
+    assert lines[1].split("\t") == [
+        "DataRate", "CameraRate", "NumFrames", "NumMarkers", "Units", "OrigDataRate", "OrigDataStartFrame", "OrigNumFrames",
+    ]  # fmt: skip
+    values = lines[2].split("\t")
+    H = len(poses.hands)
+    assert float(values[0]) == pytest.approx(25.0)  # median interval per frame number = 0.04 s
+    assert values[2:5] == [str(len(poses)), str(H * NUM_JOINTS), "m"]
+    markers = [m for m in lines[3].split("\t")[2:] if m]
+    assert markers == trc_marker_names(poses.hands)
+    assert markers[0] == "left_wrist" and markers[21 + 8] == "right_index_tip" and markers[42] == "right_track2_wrist"
+    assert lines[3].split("\t")[2:5] == ["left_wrist", "", ""]  # each marker name spans three columns
+    assert lines[4].split("\t")[:5] == ["", "", "X1", "Y1", "Z1"] and lines[4].split("\t")[-1] == f"Z{H * NUM_JOINTS}"
+    data = [line.split("\t") for line in lines[5:]]
+    assert len(data) == len(poses)
+    for t, cells in enumerate(data):
+        assert len(cells) == 2 + 3 * H * NUM_JOINTS
+        assert int(cells[0]) == poses.frames[t] and float(cells[1]) == pytest.approx(poses.times[t])
+        for h in range(H):
+            for j in (0, 3, 20):
+                xyz = cells[2 + 3 * (h * NUM_JOINTS + j) : 5 + 3 * (h * NUM_JOINTS + j)]
+                if poses.valid[t, h, j]:
+                    np.testing.assert_allclose([float(c) for c in xyz], poses.joints[t, h, j], atol=5e-7 + 1e-12)
+                else:
+                    assert xyz == ["", "", ""]
+
+
+def test_trc_rate_ignores_frame_gaps(tmp_path):
+    poses = make_poses(T=6)  # frames 0, 1, 2, 5, 6, 7 at 25 fps
+    write_poses(poses, tmp_path / "gaps.trc")
+    rate = (tmp_path / "gaps.trc").read_text().split("\n")[2].split("\t")[0]
+    assert float(rate) == pytest.approx(25.0)
+
+
+# ---------------------------------------------------------------------------------------------
+# caliscope
+
+
+def test_caliscope_small_file(tmp_path):
+    header = "sync_index,port,frame_index,frame_time,point_id,img_loc_x,img_loc_y,obj_loc_x,obj_loc_y\n"
+    rows = [
+        "5,0,10,100.000,0,1,1,,",  # body point only: the frame exists, no hand
+        "5,1,11,100.002,0,1,1,,",
+        "6,1,12,100.035,100,300,400,,",  # left wrist in cam_1
+        "6,1,12,100.035,220,310,410,,",  # right pinky tip in cam_1
+        "6,0,11,100.033,500,1,1,,",  # face point ignored
+        "7,0,13,100.066,105,50,60,,",
+    ]
+    path = tmp_path / "detections_holistic.csv"
+    path.write_text(header + "\n".join(rows) + "\n")
+    det = read_caliscope_holistic(path, ["cam_1", "cam_0"])
+    assert det.cameras == ("cam_1", "cam_0") and det.hands == (HandSlot("left"), HandSlot("right"))
+    np.testing.assert_array_equal(det.frames, [5, 6, 7])
+    np.testing.assert_allclose(det.times, [0.0, 0.033, 0.065], atol=1e-9)
+    assert np.all(np.isnan(det.keypoints[0]))
+    assert det.keypoints[1, 0, 0, 0].tolist() == [300, 400] and det.confidence[1, 0, 0, 0] == 1.0
+    assert det.keypoints[1, 0, 1, 20].tolist() == [310, 410]
+    assert det.keypoints[2, 1, 0, 5].tolist() == [50, 60]
+    assert int(np.isfinite(det.keypoints[..., 0]).sum()) == 3 and det.confidence.sum() == 3.0
+
+    path.write_text(header + "\n".join(rows) + "\n8,7,1,100.1,100,1,1,,\n")
+    with pytest.raises(FormatError, match=r"line 8: port: port 7 is camera 'cam_7', which is not in the rig"):
+        read_caliscope_holistic(path, ["cam_0", "cam_1"])
+    path.write_text(header + "5,0,10,abc,0,1,1,,\n")
+    with pytest.raises(FormatError, match=r"line 2: frame_time: expected a finite number, got \"abc\""):
+        read_caliscope_holistic(path, ["cam_0"])
+    path.write_text("sync_index,port,point_id\n")
+    with pytest.raises(FormatError, match=r"line 1: header: .*missing frame_time, img_loc_x, img_loc_y"):
+        read_caliscope_holistic(path, ["cam_0"])
+
+
+def test_caliscope_recording():
+    csv_path = CALISCOPE / "detections_holistic.csv"
+    if not csv_path.exists():
+        pytest.skip(f"caliscope recording not found at {CALISCOPE} (shared data absent)")
+    cameras = tuple(f"cam_{p}" for p in range(4))
+    det = read_caliscope_holistic(csv_path, cameras)
+    assert len(det) == 267 and det.cameras == cameras
+    assert det.hands == (HandSlot("left"), HandSlot("right"))
+    np.testing.assert_array_equal(det.frames, np.arange(267))
+    assert det.times[0] == 0.0 and np.all(np.diff(det.times) > 0)
+    step = float(np.median(np.diff(det.times)))
+    assert 1 / 30 - 0.003 <= step <= 1 / 24 + 0.003
+    seen = np.isfinite(det.keypoints[..., 0]).any(axis=-1)  # [T, C, H]
+    assert (seen[:, :, 0].sum(axis=1) >= 3).sum() > 100  # README: about 200 frames, left hand, >= 3 cameras
+    observed = np.isfinite(det.keypoints[..., 0])
+    assert np.all(det.confidence[observed] == 1.0) and np.all(det.confidence[~observed] == 0.0)
+    px = det.keypoints[observed]
+    assert px.min() >= 0 and px[:, 0].max() <= 1280 and px[:, 1].max() <= 720  # 1280x720 sensor pixels

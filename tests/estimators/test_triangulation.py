@@ -1,0 +1,70 @@
+import numpy as np
+import pytest
+
+from handgraph.estimators.simulation import hand_motion, observe, ring_rig
+from handgraph.estimators.triangulation import triangulate, triangulate_robust
+
+
+def _views(rig, detections):
+    """[C, T, H, 21, 2] undistorted pixels and [C, T, H, 21] confidences."""
+    pixels = rig.undistort(detections.keypoints, camera_axis=1)
+    return np.moveaxis(pixels, 1, 0), np.moveaxis(detections.confidence, 1, 0)
+
+
+@pytest.mark.parametrize("dist", [(), (-0.3, 0.09, 0.001, -0.002, 0.05)])
+def test_noise_free_points_are_exact_over_all_frames_at_once(dist):
+    rig = ring_rig(8, dist=dist)
+    truth = hand_motion(20, seed=1)
+    pixels, confidence = _views(rig, observe(rig, truth, noise_px=0.0))
+    for solver in (triangulate, triangulate_robust):
+        result = solver(rig, pixels, confidence)
+        assert result.points.shape == truth.shape
+        assert result.valid.all() and np.all(result.views == 8)
+        np.testing.assert_allclose(result.points, truth, atol=1e-8)
+        assert np.nanmax(result.reprojection_error) < 1e-5
+
+
+def test_fewer_than_two_views_is_invalid_not_a_crash():
+    rig = ring_rig(4)
+    truth = hand_motion(3, seed=2)
+    pixels, confidence = _views(rig, observe(rig, truth, noise_px=0.5))
+    confidence[1:, 0, 0, :5] = 0.0  # frame 0, hand 0, joints 0-4: one view left
+    confidence[:, 1, 1, 7] = 0.0  # frame 1, hand 1, joint 7: no view
+    confidence[2:, 2, 0, 3] = 0.05  # under the confidence threshold in two views
+    pixels[2:, 2, 0, 3] += 300.0
+    for solver in (triangulate, triangulate_robust):
+        result = solver(rig, pixels, confidence, min_confidence=0.1)
+        assert not result.valid[0, 0, :5].any() and np.all(np.isnan(result.points[0, 0, :5]))
+        assert not result.valid[1, 1, 7] and result.views[1, 1, 7] == 0
+        assert result.valid[2, 0, 3] and result.views[2, 0, 3] == 2
+        assert result.valid.sum() == result.valid.size - 6
+        assert np.all(np.isfinite(result.points[result.valid]))
+
+
+@pytest.mark.parametrize("n_cameras", [12, 24])
+def test_robust_variant_rejects_confident_outliers(n_cameras):
+    rig = ring_rig(n_cameras)
+    truth = hand_motion(30, seed=3)
+    detections = observe(rig, truth, noise_px=1.0, outlier_fraction=0.1, seed=3)
+    pixels, confidence = _views(rig, detections)
+    plain = triangulate(rig, pixels, confidence)
+    robust = triangulate_robust(rig, pixels, confidence)
+    plain_mm = np.nanmean(np.linalg.norm(plain.points - truth, axis=-1)) * 1000
+    robust_mm = np.nanmean(np.linalg.norm(robust.points - truth, axis=-1)) * 1000
+    assert robust_mm < 1.0 < plain_mm
+    assert robust.valid.all()
+    # Outlier views are the ones left out: on average 10% of views.
+    assert 0.85 * n_cameras < robust.views.mean() < 0.95 * n_cameras
+
+
+def test_weights_follow_confidence():
+    """A view with lower confidence pulls less: the estimate moves towards confident views."""
+    rig = ring_rig(3)
+    truth = hand_motion(1, seed=4)
+    pixels, confidence = _views(rig, observe(rig, truth, noise_px=0.0))
+    pixels[0] += 5.0
+    shifted = {}
+    for c0 in (1.0, 0.2):
+        confidence[0] = c0
+        shifted[c0] = np.nanmean(np.linalg.norm(triangulate(rig, pixels, confidence).points - truth, axis=-1))
+    assert shifted[0.2] < 0.5 * shifted[1.0]
