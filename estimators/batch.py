@@ -67,13 +67,19 @@ def build_graph(problem: WindowProblem) -> tuple[gtsam.NonlinearFactorGraph, gts
     def mark_inliers(start: int) -> None:
         known_inliers.extend(range(start, graph.size()))
 
+    # Zeros for every variable: the linearisation point of the linear constant-velocity factors.
+    origin = gtsam.Values() if cfg.motion_model == "constant_velocity" else None
+    zero = np.zeros(3)
     for t in range(W):
         hands = problem.present[t]
         if not np.any(hands):
             continue
         for h in np.flatnonzero(hands):
             for j in range(NUM_JOINTS):
-                values.insert(builder.key(t, h, j), problem.init[t, h, j])
+                key = builder.key(t, h, j)
+                values.insert(key, problem.init[t, h, j])
+                if origin is not None:
+                    origin.insert(key, zero)
         builder.add_projections(graph, t, problem.pixels[t], problem.confidence[t], hands)
         start = graph.size()
         for h in np.flatnonzero(hands):
@@ -90,7 +96,7 @@ def build_graph(problem: WindowProblem) -> tuple[gtsam.NonlinearFactorGraph, gts
                 prev2 = problem.links[prev, h]
                 if prev2 >= 0:
                     dt0 = problem.times[prev] - problem.times[prev2]
-                    builder.add_constant_velocity(graph, (prev2, prev, t), h, (dt0, dt))
+                    builder.add_constant_velocity(graph, (prev2, prev, t), h, (dt0, dt), origin)
         mark_inliers(start)
     return graph, values, known_inliers
 
@@ -110,7 +116,7 @@ def solve_window(problem: WindowProblem) -> tuple[np.ndarray, np.ndarray | None,
         return out, covariance, figures
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(cfg.max_iterations)
-    params.setRelativeErrorTol(1e-6)
+    params.setRelativeErrorTol(1e-4)  # a 0.01% cost change is far below the data's noise
     params.setAbsoluteErrorTol(1e-9)
     if cfg.robust_kernel == "gnc":
         gnc_params = gtsam.GncLMParams(params)

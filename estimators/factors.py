@@ -119,20 +119,27 @@ class FactorBuilder:
         for j in range(NUM_JOINTS):
             graph.add(gtsam.BetweenFactorPoint3(self.key(slot_prev, hand, j), self.key(slot, hand, j), self._zeros, noise))
 
-    def add_constant_velocity(self, graph, slots: tuple[int, int, int], hand: int, dts: tuple[float, float]) -> None:
-        """(x2 - x1) / dt1 - (x1 - x0) / dt0 = 0 with sigma sigma_acceleration * (dt0 + dt1) / 2."""
+    def add_constant_velocity(
+        self, graph, slots: tuple[int, int, int], hand: int, dts: tuple[float, float], origin: gtsam.Values | None = None
+    ) -> None:
+        """(x2 - x1) / dt1 - (x1 - x0) / dt0 = 0 with sigma sigma_acceleration * (dt0 + dt1) / 2.
+
+        The residual is linear in the positions, so a linear factor linearised at the origin is
+        exact everywhere. ``origin``: zeros for (at least) these keys; pass one Values for a
+        whole window to avoid building one per factor.
+        """
         dt0, dt1 = dts
         noise = gtsam.noiseModel.Isotropic.Sigma(3, self.config.sigma_acceleration * (dt0 + dt1) / 2.0)
         eye = np.eye(3)
         a0, a1, a2 = eye / dt0, -(1.0 / dt0 + 1.0 / dt1) * eye, eye / dt1
-        for j in range(NUM_JOINTS):
-            k0, k1, k2 = (self.key(s, hand, j) for s in slots)
-            linear = gtsam.JacobianFactor(k0, a0, k1, a1, k2, a2, self._zeros, noise)
-            # The residual is linear in the positions, so a linearisation point at the origin
-            # makes the container exact everywhere.
+        keys = [[self.key(s, hand, j) for s in slots] for j in range(NUM_JOINTS)]
+        if origin is None:
             origin = gtsam.Values()
-            for k in (k0, k1, k2):
-                origin.insert(k, self._zeros)
+            for triple in keys:
+                for k in triple:
+                    origin.insert(k, self._zeros)
+        for k0, k1, k2 in keys:
+            linear = gtsam.JacobianFactor(k0, a0, k1, a1, k2, a2, self._zeros, noise)
             graph.add(gtsam.LinearContainerFactor(linear, origin))
 
     # -- skeleton ------------------------------------------------------------------------------

@@ -45,6 +45,7 @@ class _FrameRecord:
     confidence: np.ndarray  # [C, H, 21] effective
     present: np.ndarray  # [H]
     supported: np.ndarray  # [H, 21] valid by the causal support rule at the time
+    graph: gtsam.NonlinearFactorGraph  # the frame's factors, held so freeing them can be spread
 
 
 class IncrementalSmoother:
@@ -80,6 +81,8 @@ class IncrementalSmoother:
             )
             self._bones, self._palms = list(profiles), list(palms)
         self._isam = self._new_isam()
+        self._retired_isam: gtsam.ISAM2 | None = None
+        self._retired_graphs: deque[gtsam.NonlinearFactorGraph] = deque()
         self.reroots = 0
 
     def _new_isam(self) -> gtsam.ISAM2:
@@ -100,6 +103,7 @@ class IncrementalSmoother:
             raise ValueError(f"frame hands {frame.hands} differ from the smoother's {self.hands}")
         if self._window and frame.time <= self._window[-1].time:
             raise ValueError(f"frame time {frame.time} is not after the previous frame's {self._window[-1].time}")
+        self._release_retired()
         self._slot += 1
         slot = self._slot
         pixels = self.rig.undistort(frame.keypoints, camera_axis=0)
@@ -129,7 +133,7 @@ class IncrementalSmoother:
             if frame.time - self._last_time[h] > cfg.max_gap_s:
                 self._last_slot[h] = -1  # the hand's segment has ended
         poses, supported = self._frame_poses(frame, joints, confidence, present, tri.threshold_px, linked)
-        self._window.append(_FrameRecord(slot, frame.frame, frame.time, frame.keypoints, confidence, present, supported))
+        self._window.append(_FrameRecord(slot, frame.frame, frame.time, frame.keypoints, confidence, present, supported, graph))
         return poses
 
     def refine(self, iterations: int = 3) -> None:
@@ -210,31 +214,46 @@ class IncrementalSmoother:
         return joints
 
     def _reroot(self) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
-        """Start a fresh iSAM2 whose history is a prior on the newest linked frame(s)."""
+        """Start a fresh iSAM2 whose history is the joint marginal of the newest frame(s).
+
+        The marginal comes from iSAM2's Bayes tree as a Gaussian Bayes net over the kept keys
+        (exact, cross-joint correlations included, about 6 ms for 2 frames x 2 hands); each of
+        its conditionals enters the new graph as a linear factor at the old linearisation point.
+        Releasing the old tree costs about 0.4 ms per frame it held, so that is deferred and
+        spread over the following frames (see :meth:`_release_retired`).
+        """
         graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
-        keep = {int(s) for s in self._last_slot if s >= 0}
-        if self.config.motion_model == "constant_velocity":
-            keep |= {int(s) for s in self._prev_slot if s >= 0}
-        for record in self._window:
-            if record.slot not in keep:
-                continue
-            for h in np.flatnonzero(record.present):
-                for j in range(NUM_JOINTS):
-                    key = self.builder.key(record.slot, h, j)
-                    mean = self._isam.calculateEstimatePoint3(key)
-                    try:
-                        noise = gtsam.noiseModel.Gaussian.Covariance(self._isam.marginalCovariance(key))
-                    except RuntimeError:  # an ill-conditioned marginal: fall back to a loose prior
-                        noise = gtsam.noiseModel.Isotropic.Sigma(3, self.config.fallback_prior_sigma)
-                    graph.add(gtsam.PriorFactorPoint3(key, mean, noise))
-                    values.insert(key, mean)
-        while self._window and self._window[0].slot not in keep:
-            self._window.popleft()
-        # Frames that stay for their prior are not refined any more; keep them out of the window.
+        slots = [self._last_slot] + ([self._prev_slot] if self.config.motion_model == "constant_velocity" else [])
+        keys = [
+            self.builder.key(int(slot[h]), h, j)
+            for slot in slots
+            for h in range(len(self.hands))
+            if slot[h] >= 0
+            for j in range(NUM_JOINTS)
+        ]
+        keys = [k for k in dict.fromkeys(keys) if self._isam.valueExists(k)]
+        if keys:
+            marginal = self._isam.jointBayesNet(keys)
+            linearisation_point = self._isam.getLinearizationPoint()
+            for i in range(marginal.size()):
+                graph.add(gtsam.LinearContainerFactor(marginal.at(i), linearisation_point))
+            for k in keys:
+                values.insert(k, self._isam.calculateEstimatePoint3(k))
+        # Frames behind the prior are final now: they leave the window.
+        self._retired_graphs.extend(record.graph for record in self._window)
         self._window.clear()
+        self._retired_isam = self._isam
         self._isam = self._new_isam()
         self.reroots += 1
         return graph, values
+
+    def _release_retired(self) -> None:
+        """Free what the last re-root retired, a piece per frame: the old tree on the frame
+        after the re-root, then one frame's factor graph at a time."""
+        if self._retired_isam is not None:
+            self._retired_isam = None
+        elif self._retired_graphs:
+            self._retired_graphs.popleft()
 
     def _frame_poses(self, frame, joints, confidence, present, threshold, linked):
         if threshold is not None:
