@@ -92,8 +92,9 @@ class EstimatorConfig:
     relinearize_threshold: float = 0.0005
     """iSAM2 relinearisation threshold (m)."""
     bone_warmup_frames: int = 30
-    """Incremental: frames used to estimate what the data must tell (bone lengths before the
-    bone and palm factors are added, and the pixel noise when sigma_px is None)."""
+    """Incremental: frames over which what the data must tell is estimated, then frozen: the
+    bone lengths (refined each frame from the fifth on), the pixel noise and the outlier
+    threshold (when those are None)."""
     interpolate_frames: int = 10
     """A joint without 2 views is still reported valid within this many frames of one with 2."""
     compute_covariance: bool = False
@@ -106,6 +107,21 @@ class EstimatorConfig:
         def check(cond, name, expected):
             if not cond:
                 raise ConfigError(f"config field {name!r} must be {expected}, got {getattr(self, name)!r}")
+
+        # Types first, from the annotations, so the range checks below compare numbers.
+        for f in dataclasses.fields(self):
+            value, kind = getattr(self, f.name), str(f.type)
+            optional = "None" in kind
+            if value is None:
+                check(optional, f.name, f"a {kind.split(' |')[0]}")
+            elif kind.startswith("bool"):
+                check(isinstance(value, bool), f.name, "true or false")
+            elif kind.startswith("int"):
+                check(isinstance(value, int) and not isinstance(value, bool), f.name, "an integer")
+            elif kind.startswith("float"):
+                check(isinstance(value, (int, float)) and not isinstance(value, bool), f.name, "a number" + (" or null" if optional else ""))
+            elif kind.startswith("str"):
+                check(isinstance(value, str), f.name, "a string")
 
         check(0.0 <= self.min_confidence <= 1.0, "min_confidence", "within [0, 1]")
         check(self.wrist_confidence is None or 0.0 < self.wrist_confidence <= 1.0, "wrist_confidence", "null or within (0, 1]")
@@ -131,7 +147,12 @@ class EstimatorConfig:
         check(self.interpolate_frames >= 0, "interpolate_frames", ">= 0")
         check(self.min_bone_samples >= 1, "min_bone_samples", ">= 1")
         if self.bone_lengths is not None:
-            ok = all(len(hand) == 20 and all(float(v) > 0 for v in hand) for hand in self.bone_lengths)
+            ok = isinstance(self.bone_lengths, (list, tuple)) and all(
+                isinstance(hand, (list, tuple))
+                and len(hand) == 20
+                and all(isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0 for v in hand)
+                for hand in self.bone_lengths
+            )
             check(ok, "bone_lengths", "a list per hand slot of 20 positive lengths (m)")
 
     def replace(self, **changes) -> "EstimatorConfig":
@@ -146,10 +167,7 @@ class EstimatorConfig:
         unknown = sorted(set(values) - known)
         if unknown:
             raise ConfigError(f"unknown config field(s) {unknown}; known fields: {sorted(known)}")
-        try:
-            return cls(**values)
-        except TypeError as error:  # a comparison between a wrong type and a number
-            raise ConfigError(f"config: {error}") from None
+        return cls(**values)
 
 
 def load_config(path: str | Path) -> EstimatorConfig:

@@ -75,6 +75,8 @@ class FactorBuilder:
             config.robust_threshold if config.robust_threshold is not None else KERNEL_DEFAULTS[kernel]
         ) if kernel != "none" else None
         self._noise_for_level = lru_cache(maxsize=None)(self._projection_noise)
+        # A steady frame rate reuses the same few time steps.
+        self._constant_velocity_terms = lru_cache(maxsize=256)(self._constant_velocity_terms_uncached)
         self._fallback_noise = gtsam.noiseModel.Isotropic.Sigma(3, config.fallback_prior_sigma)
         self._bone_noise = gtsam.noiseModel.Isotropic.Sigma(1, max(config.bone_sigma, 1e-9))
         self._palm_noise = gtsam.noiseModel.Isotropic.Sigma(1, config.palm_sigma)
@@ -128,10 +130,7 @@ class FactorBuilder:
         exact everywhere. ``origin``: zeros for (at least) these keys; pass one Values for a
         whole window to avoid building one per factor.
         """
-        dt0, dt1 = dts
-        noise = gtsam.noiseModel.Isotropic.Sigma(3, self.config.sigma_acceleration * (dt0 + dt1) / 2.0)
-        eye = np.eye(3)
-        a0, a1, a2 = eye / dt0, -(1.0 / dt0 + 1.0 / dt1) * eye, eye / dt1
+        a0, a1, a2, noise = self._constant_velocity_terms(float(dts[0]), float(dts[1]))
         keys = [[self.key(s, hand, j) for s in slots] for j in range(NUM_JOINTS)]
         if origin is None:
             origin = gtsam.Values()
@@ -141,6 +140,11 @@ class FactorBuilder:
         for k0, k1, k2 in keys:
             linear = gtsam.JacobianFactor(k0, a0, k1, a1, k2, a2, self._zeros, noise)
             graph.add(gtsam.LinearContainerFactor(linear, origin))
+
+    def _constant_velocity_terms_uncached(self, dt0: float, dt1: float):
+        noise = gtsam.noiseModel.Isotropic.Sigma(3, self.config.sigma_acceleration * (dt0 + dt1) / 2.0)
+        eye = np.eye(3)
+        return eye / dt0, -(1.0 / dt0 + 1.0 / dt1) * eye, eye / dt1, noise
 
     # -- skeleton ------------------------------------------------------------------------------
 

@@ -1,11 +1,15 @@
 """Incremental smoothing with iSAM2: one frame in, that frame's 3D hands out at once.
 
+Each hand slot has its own iSAM2: the model has no factor between hands, and two small Bayes
+trees are cheaper to update than one whose root clique holds both hands' new joints.
+
 Plain iSAM2 grows slower as the session grows (DESIGN.md: 6 ms at frame 100, 37 ms at frame
-1800), so the smoother keeps a bounded window: after ``incremental_window`` frames it re-roots,
-starting a fresh iSAM2 whose only history is a Gaussian prior on the newest frame(s) (mean and
-marginal covariance from the old one). The re-root touches 21 joints per hand, so the per-frame
-cost stays flat however long the stream runs. Within a window, earlier frames keep being
-refined; :meth:`IncrementalSmoother.window_estimates` reads those revisions.
+1800), so each hand keeps a bounded window: after ``incremental_window`` frames it re-roots,
+starting a fresh iSAM2 whose only history is the exact joint marginal of its newest frame(s)
+(one frame for the constant-position model, two for constant velocity), read off the old
+Bayes tree. The per-frame cost therefore stays flat however long the stream runs. The hands
+re-root on different frames, so no frame pays for both. Within a window, earlier frames keep
+being refined; :meth:`IncrementalSmoother.window_estimates` reads those revisions.
 """
 
 from __future__ import annotations
@@ -20,9 +24,9 @@ from .camera import Rig
 from .config import EstimatorConfig
 from .factors import FactorBuilder
 from .initialisation import (
+    DEFAULT_PIXEL_SIGMA,
     MIN_TRIANGULATED_JOINTS,
     effective_confidence,
-    DEFAULT_PIXEL_SIGMA,
     estimate_hand_profiles,
     estimate_pixel_sigma,
     gate_observations,
@@ -33,10 +37,16 @@ from .reporting import inlier_views, view_errors
 from .skeleton import NUM_JOINTS
 from .types import FrameDetections, FramePoses, HandSlot
 
+# Frames of a hand before its bone lengths are first estimated from the data (when no hand
+# profile is given); five medians are already steadier than any single frame.
+MIN_WARMUP_FRAMES = 5
+# Observations a frame needs before its residuals inform the outlier threshold.
+MIN_RESIDUALS = 10
+
 
 @dataclass(eq=False)
 class _FrameRecord:
-    """What the smoother keeps of a frame while it is in the window."""
+    """What the smoother keeps of a frame while some hand may still revise it."""
 
     slot: int
     frame: int
@@ -45,7 +55,145 @@ class _FrameRecord:
     confidence: np.ndarray  # [C, H, 21] effective
     present: np.ndarray  # [H]
     supported: np.ndarray  # [H, 21] valid by the causal support rule at the time
-    graph: gtsam.NonlinearFactorGraph  # the frame's factors, held so freeing them can be spread
+    joints: np.ndarray  # [H, 21, 3] the latest estimate read
+
+
+class _HandTrack:
+    """One hand slot's iSAM2, its time links and its bounded window."""
+
+    def __init__(self, smoother: "IncrementalSmoother", hand: int, first_window: int):
+        self.smoother = smoother
+        self.hand = hand
+        self.window_size = first_window  # then the configured size, from the first re-root on
+        self.isam = smoother._new_isam()
+        self.window: deque[tuple[int, gtsam.NonlinearFactorGraph]] = deque()  # (slot, its factors)
+        self.last_slot = self.prev_slot = -1
+        self.last_time = self.prev_time = -np.inf
+        self.last_estimate: np.ndarray | None = None
+        self.frames_since_anchor = np.full(NUM_JOINTS, np.inf)
+        self.bones: np.ndarray | None = None
+        self.palms: np.ndarray | None = None
+        self.warmup: list[tuple[np.ndarray, np.ndarray, np.ndarray]] | None = []
+        self.retired_isam: gtsam.ISAM2 | None = None
+        self.retired_graphs: deque[gtsam.NonlinearFactorGraph] = deque()
+        self.reroots = 0
+
+    def linked(self, time: float) -> bool:
+        return self.last_slot >= 0 and time - self.last_time <= self.smoother.config.max_gap_s
+
+    def add(self, slot: int, time: float, pixels, confidence, tri) -> np.ndarray:
+        """Add this hand's factors for a frame in which it is present; return its [21, 3]."""
+        s, builder, cfg, h = self.smoother, self.smoother.builder, self.smoother.config, self.hand
+        self.release_retired()
+        linked = self.linked(time)
+        if len(self.window) >= self.window_size:
+            graph, values = self.reroot()
+        else:
+            graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        points, valid = tri.points[h], tri.valid[h]
+        init = points.copy()
+        missing = ~valid
+        if np.any(missing):
+            if linked and self.last_estimate is not None:
+                init[missing] = self.last_estimate[missing]
+            else:
+                template = place_canonical_hand(points, valid, s.hands[h].side, self.bones)
+                init[missing] = template[missing]
+        for j in range(NUM_JOINTS):
+            values.insert(builder.key(slot, h, j), init[j])
+            if missing[j]:
+                builder.add_fallback_prior(graph, slot, h, j, init[j])
+        if self.bones is not None:
+            builder.add_skeleton(graph, slot, h, self.bones, self.palms)
+        if linked:
+            dt = time - self.last_time
+            if cfg.motion_model == "constant_position":
+                builder.add_constant_position(graph, self.last_slot, slot, h, dt)
+            elif cfg.motion_model == "constant_velocity" and self.prev_slot >= 0:
+                dt0 = self.last_time - self.prev_time
+                builder.add_constant_velocity(graph, (self.prev_slot, self.last_slot, slot), h, (dt0, dt))
+            self.prev_slot, self.prev_time = self.last_slot, self.last_time
+        else:
+            self.prev_slot, self.prev_time = -1, -np.inf
+            self.frames_since_anchor[:] = np.inf
+        self.last_slot, self.last_time = slot, time
+        only_this_hand = np.zeros(len(s.hands), dtype=bool)
+        only_this_hand[h] = True
+        builder.add_projections(graph, slot, pixels, confidence, only_this_hand)
+        self.isam.update(graph, values)
+        self.window.append((slot, graph))
+        joints = self.read(slot)
+        self.last_estimate = joints
+        self.warm_up_profile(points, valid, tri.views[h])
+        return joints
+
+    def read(self, slot: int) -> np.ndarray:
+        key = self.smoother.builder.key
+        return np.array([self.isam.calculateEstimatePoint3(key(slot, self.hand, j)) for j in range(NUM_JOINTS)])
+
+    def holds(self, slot: int) -> bool:
+        return self.isam.valueExists(self.smoother.builder.key(slot, self.hand, 0))
+
+    def end_segment_if_gone(self, time: float) -> None:
+        if self.last_slot >= 0 and time - self.last_time > self.smoother.config.max_gap_s:
+            self.last_slot = -1
+
+    def warm_up_profile(self, points, valid, views) -> None:
+        """Without a hand profile, bone lengths come from this hand's first frames: re-estimated
+        on every frame from MIN_WARMUP_FRAMES on (each frame's factors use the estimate of the
+        time), frozen after bone_warmup_frames."""
+        if self.warmup is None:
+            return
+        self.warmup.append((points, valid, views))
+        if len(self.warmup) < MIN_WARMUP_FRAMES:
+            return
+        cfg = self.smoother.config
+        p, v, n = (np.stack([w[i] for w in self.warmup])[:, None] for i in range(3))
+        samples = min(cfg.min_bone_samples, len(self.warmup))
+        bones, palms = estimate_hand_profiles(
+            p, v, n, (self.smoother.hands[self.hand],), cfg.replace(bone_lengths=None, min_bone_samples=samples)
+        )
+        self.bones, self.palms = bones[0], palms[0]
+        if len(self.warmup) >= cfg.bone_warmup_frames:
+            self.warmup = None  # frozen from here on
+
+    def reroot(self) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
+        """Start a fresh iSAM2 whose history is the joint marginal of the newest frame(s).
+
+        The marginal comes from the Bayes tree as a Gaussian Bayes net over the kept keys (exact,
+        cross-joint correlations included); each conditional enters the new graph as a linear
+        factor at the old linearisation point. Releasing the old tree costs about 0.4 ms per
+        frame it held, so that is deferred and spread over the next frames.
+        """
+        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        key = self.smoother.builder.key
+        slots = [self.last_slot]
+        if self.smoother.config.motion_model == "constant_velocity":
+            slots.append(self.prev_slot)
+        keys = [key(s, self.hand, j) for s in dict.fromkeys(slots) if s >= 0 for j in range(NUM_JOINTS)]
+        keys = [k for k in keys if self.isam.valueExists(k)]
+        if keys:
+            marginal = self.isam.jointBayesNet(keys)
+            linearisation_point = self.isam.getLinearizationPoint()
+            for i in range(marginal.size()):
+                graph.add(gtsam.LinearContainerFactor(marginal.at(i), linearisation_point))
+            for k in keys:
+                values.insert(k, self.isam.calculateEstimatePoint3(k))
+        self.retired_graphs.extend(g for _, g in self.window)
+        self.window.clear()
+        self.retired_isam = self.isam
+        self.isam = self.smoother._new_isam()
+        self.window_size = self.smoother.config.incremental_window
+        self.reroots += 1
+        return graph, values
+
+    def release_retired(self) -> None:
+        """Free what the last re-root retired, a piece per frame: the old tree first, then
+        one frame's factor graph at a time."""
+        if self.retired_isam is not None:
+            self.retired_isam = None
+        elif self.retired_graphs:
+            self.retired_graphs.popleft()
 
 
 class IncrementalSmoother:
@@ -64,32 +212,31 @@ class IncrementalSmoother:
         self.builder = FactorBuilder(rig, self.config, H, self.config.sigma_px or DEFAULT_PIXEL_SIGMA, incremental=True)
         # Without a configured pixel noise, the first frames estimate it (running median).
         self._sigma_samples: list[float] | None = None if self.config.sigma_px else []
-        self._slot = -1
-        self._window: deque[_FrameRecord] = deque()
-        self._last_slot = np.full(H, -1)  # newest slot in which each hand was present
-        self._prev_slot = np.full(H, -1)  # the one before it, when time-linked (constant velocity)
-        self._last_time = np.full(H, -np.inf)
-        self._prev_time = np.full(H, -np.inf)
-        self._last_estimate = [None] * H
-        self._frames_since_anchor = np.full((H, NUM_JOINTS), np.inf)
-        self._bones: list[np.ndarray | None] = [None] * H
-        self._palms: list[np.ndarray | None] = [None] * H
-        self._warmup: list[list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = [[] for _ in range(H)]
+        # Stagger the hands' re-roots across the window, so no frame pays for two.
+        window = self.config.incremental_window
+        self._tracks = [_HandTrack(self, h, window + (h * window) // H) for h in range(H)]
         if self.config.bone_lengths is not None:
-            profiles, palms = estimate_hand_profiles(
-                np.zeros((0, H, NUM_JOINTS, 3)), np.zeros((0, H, NUM_JOINTS), bool), np.zeros((0, H, NUM_JOINTS)), self.hands, self.config
-            )
-            self._bones, self._palms = list(profiles), list(palms)
-        self._isam = self._new_isam()
-        self._retired_isam: gtsam.ISAM2 | None = None
-        self._retired_graphs: deque[gtsam.NonlinearFactorGraph] = deque()
-        self.reroots = 0
+            empty = np.zeros((0, H, NUM_JOINTS))
+            bones, palms = estimate_hand_profiles(empty[..., None].repeat(3, -1), empty.astype(bool), empty, self.hands, self.config)
+            for track, b, p in zip(self._tracks, bones, palms):
+                track.bones, track.palms, track.warmup = b, p, None
+        self._slot = -1
+        self._records: deque[_FrameRecord] = deque()
+        # The outlier threshold: configured, or the running median of the first frames' own
+        # (then frozen, which also spares each later frame the estimate).
+        self._threshold = self.config.outlier_threshold_px or 20.0
+        self._frozen_threshold = self.config.outlier_threshold_px
+        self._threshold_samples: list[float] = []
 
     def _new_isam(self) -> gtsam.ISAM2:
         params = gtsam.ISAM2Params()
         params.setRelinearizeThreshold(self.config.relinearize_threshold)
         params.relinearizeSkip = 1
         return gtsam.ISAM2(params)
+
+    @property
+    def reroots(self) -> int:
+        return sum(t.reroots for t in self._tracks)
 
     # -- the public interface ----------------------------------------------------------------
 
@@ -101,89 +248,56 @@ class IncrementalSmoother:
             raise ValueError(f"frame cameras {list(frame.cameras)} differ from the rig's {list(self.rig.names)}")
         if tuple(frame.hands) != self.hands:
             raise ValueError(f"frame hands {frame.hands} differ from the smoother's {self.hands}")
-        if self._window and frame.time <= self._window[-1].time:
-            raise ValueError(f"frame time {frame.time} is not after the previous frame's {self._window[-1].time}")
-        self._release_retired()
+        if self._records and frame.time <= self._records[-1].time:
+            raise ValueError(f"frame time {frame.time} is not after the previous frame's {self._records[-1].time}")
         self._slot += 1
         slot = self._slot
         pixels = self.rig.undistort(frame.keypoints, camera_axis=0)
         confidence = effective_confidence(frame.confidence, pixels, cfg)
         pixels = np.where((confidence > 0)[..., None], pixels, np.nan)
-        tri = triangulate_observations(self.rig, pixels, confidence, cfg)
+        tri = triangulate_observations(self.rig, pixels, confidence, cfg.replace(outlier_threshold_px=self._frozen_threshold))
         self._update_pixel_sigma(tri, confidence)
         confidence = gate_observations(confidence, tri, cfg)
         present = tri.valid.sum(axis=-1) >= MIN_TRIANGULATED_JOINTS
 
-        if len(self._window) >= cfg.incremental_window:
-            graph, values = self._reroot()
-        else:
-            graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
-        linked = present & (self._last_slot >= 0) & (frame.time - self._last_time <= cfg.max_gap_s)
-        for h in np.flatnonzero(present):
-            self._add_hand(graph, values, slot, h, tri, frame.time, bool(linked[h]))
-        self.builder.add_projections(graph, slot, pixels, confidence, present)
-        if values.size() or graph.size():
-            self._isam.update(graph, values)
-
-        joints = self._read_slot(slot, present)
-        for h in np.flatnonzero(present):
-            self._last_estimate[h] = joints[h].copy()
-            self._warm_up_profile(h, tri.points[h], tri.valid[h], tri.views[h])
-        for h in np.flatnonzero(~present):
-            if frame.time - self._last_time[h] > cfg.max_gap_s:
-                self._last_slot[h] = -1  # the hand's segment has ended
-        poses, supported = self._frame_poses(frame, joints, confidence, present, tri.threshold_px, linked)
-        self._window.append(_FrameRecord(slot, frame.frame, frame.time, frame.keypoints, confidence, present, supported, graph))
-        return poses
+        joints = np.full((H, NUM_JOINTS, 3), np.nan)
+        for h, track in enumerate(self._tracks):
+            if present[h]:
+                joints[h] = track.add(slot, frame.time, pixels, confidence, tri)
+            else:
+                track.end_segment_if_gone(frame.time)
+                track.release_retired()
+        if np.count_nonzero(tri.used) >= MIN_RESIDUALS:  # frames without hands say nothing
+            self._update_threshold(tri.threshold_px)
+        errors = view_errors(self.rig, joints[None], frame.keypoints[None])[0]
+        anchored = inlier_views(errors, confidence, self._threshold).sum(axis=0) >= 2
+        supported = np.zeros((H, NUM_JOINTS), dtype=bool)
+        for h, track in enumerate(self._tracks):
+            if present[h]:
+                track.frames_since_anchor = np.where(anchored[h], 0.0, track.frames_since_anchor + 1.0)
+                supported[h] = track.frames_since_anchor <= cfg.interpolate_frames
+        self._records.append(_FrameRecord(slot, frame.frame, frame.time, frame.keypoints, confidence, present, supported, joints))
+        self._forget_final_records()
+        return self._assemble(self._records[-1], errors)
 
     def refine(self, iterations: int = 3) -> None:
-        """Extra iSAM2 iterations over the current window (relinearisation without new data)."""
+        """Extra iSAM2 iterations over the current windows (relinearisation without new data)."""
         for _ in range(iterations):
-            self._isam.update()
+            for track in self._tracks:
+                track.isam.update()
 
     def window_estimates(self) -> list[FramePoses]:
-        """The current (revised) estimates of every frame still in the window, oldest first."""
+        """The current (revised) estimates of every frame a hand may still revise, oldest first."""
         out = []
-        threshold = self._threshold
-        for record in self._window:
-            joints = self._read_slot(record.slot, record.present)
-            errors = view_errors(self.rig, joints[None], record.keypoints[None])[0]
-            out.append(self._assemble(record.frame, record.time, joints, errors, record.confidence, record.present, record.supported, threshold))
+        for record in self._records:
+            for h, track in enumerate(self._tracks):
+                if record.present[h] and track.holds(record.slot):
+                    record.joints[h] = track.read(record.slot)
+            errors = view_errors(self.rig, record.joints[None], record.keypoints[None])[0]
+            out.append(self._assemble(record, errors))
         return out
 
     # -- internals ---------------------------------------------------------------------------
-
-    _threshold: float = 20.0
-
-    def _add_hand(self, graph, values, slot: int, h: int, tri, time: float, linked: bool) -> None:
-        cfg, builder = self.config, self.builder
-        points, valid = tri.points[h], tri.valid[h]
-        init = points.copy()
-        missing = ~valid
-        if np.any(missing):
-            if linked and self._last_estimate[h] is not None:
-                init[missing] = self._last_estimate[h][missing]
-            else:
-                template = place_canonical_hand(points, valid, self.hands[h].side, self._bones[h])
-                init[missing] = template[missing]
-        for j in range(NUM_JOINTS):
-            values.insert(builder.key(slot, h, j), init[j])
-            if missing[j]:
-                builder.add_fallback_prior(graph, slot, h, j, init[j])
-        if self._bones[h] is not None:
-            builder.add_skeleton(graph, slot, h, self._bones[h], self._palms[h])
-        if linked:
-            dt = time - self._last_time[h]
-            if cfg.motion_model == "constant_position":
-                builder.add_constant_position(graph, int(self._last_slot[h]), slot, h, dt)
-            elif cfg.motion_model == "constant_velocity" and self._prev_slot[h] >= 0:
-                dt0 = self._last_time[h] - self._prev_time[h]
-                builder.add_constant_velocity(graph, (int(self._prev_slot[h]), int(self._last_slot[h]), slot), h, (dt0, dt))
-            self._prev_slot[h], self._prev_time[h] = self._last_slot[h], self._last_time[h]
-        else:
-            self._prev_slot[h], self._prev_time[h] = -1, -np.inf
-            self._frames_since_anchor[h] = np.inf
-        self._last_slot[h], self._last_time[h] = slot, time
 
     def _update_pixel_sigma(self, tri, confidence) -> None:
         if self._sigma_samples is None:
@@ -195,93 +309,32 @@ class IncrementalSmoother:
         if len(self._sigma_samples) >= self.config.bone_warmup_frames:
             self._sigma_samples = None  # frozen from here on
 
-    def _warm_up_profile(self, h: int, points, valid, views) -> None:
-        """Without a hand profile, bone lengths come from the first frames' triangulations."""
-        if self._bones[h] is not None:
+    def _update_threshold(self, threshold: float | None) -> None:
+        if self._frozen_threshold is not None or threshold is None:
             return
-        self._warmup[h].append((points, valid, views))
-        if len(self._warmup[h]) >= self.config.bone_warmup_frames:
-            p, v, n = (np.stack([w[i] for w in self._warmup[h]])[:, None] for i in range(3))
-            bones, palms = estimate_hand_profiles(p, v, n, (self.hands[h],), self.config.replace(bone_lengths=None))
-            self._bones[h], self._palms[h] = bones[0], palms[0]
-            self._warmup[h] = []
+        self._threshold_samples.append(threshold)
+        self._threshold = float(np.median(self._threshold_samples))
+        if len(self._threshold_samples) >= self.config.bone_warmup_frames:
+            self._frozen_threshold = self._threshold
 
-    def _read_slot(self, slot: int, present: np.ndarray) -> np.ndarray:
-        joints = np.full((len(self.hands), NUM_JOINTS, 3), np.nan)
-        for h in np.flatnonzero(present):
-            for j in range(NUM_JOINTS):
-                joints[h, j] = self._isam.calculateEstimatePoint3(self.builder.key(slot, h, j))
-        return joints
+    def _forget_final_records(self) -> None:
+        """Drop frames that no hand can revise any more (older than every hand's window)."""
+        oldest = min((t.window[0][0] for t in self._tracks if t.window), default=self._slot)
+        while self._records and self._records[0].slot < oldest:
+            self._records.popleft()
 
-    def _reroot(self) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
-        """Start a fresh iSAM2 whose history is the joint marginal of the newest frame(s).
-
-        The marginal comes from iSAM2's Bayes tree as a Gaussian Bayes net over the kept keys
-        (exact, cross-joint correlations included, about 6 ms for 2 frames x 2 hands); each of
-        its conditionals enters the new graph as a linear factor at the old linearisation point.
-        Releasing the old tree costs about 0.4 ms per frame it held, so that is deferred and
-        spread over the following frames (see :meth:`_release_retired`).
-        """
-        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
-        slots = [self._last_slot] + ([self._prev_slot] if self.config.motion_model == "constant_velocity" else [])
-        keys = [
-            self.builder.key(int(slot[h]), h, j)
-            for slot in slots
-            for h in range(len(self.hands))
-            if slot[h] >= 0
-            for j in range(NUM_JOINTS)
-        ]
-        keys = [k for k in dict.fromkeys(keys) if self._isam.valueExists(k)]
-        if keys:
-            marginal = self._isam.jointBayesNet(keys)
-            linearisation_point = self._isam.getLinearizationPoint()
-            for i in range(marginal.size()):
-                graph.add(gtsam.LinearContainerFactor(marginal.at(i), linearisation_point))
-            for k in keys:
-                values.insert(k, self._isam.calculateEstimatePoint3(k))
-        # Frames behind the prior are final now: they leave the window.
-        self._retired_graphs.extend(record.graph for record in self._window)
-        self._window.clear()
-        self._retired_isam = self._isam
-        self._isam = self._new_isam()
-        self.reroots += 1
-        return graph, values
-
-    def _release_retired(self) -> None:
-        """Free what the last re-root retired, a piece per frame: the old tree on the frame
-        after the re-root, then one frame's factor graph at a time."""
-        if self._retired_isam is not None:
-            self._retired_isam = None
-        elif self._retired_graphs:
-            self._retired_graphs.popleft()
-
-    def _frame_poses(self, frame, joints, confidence, present, threshold, linked):
-        if threshold is not None:
-            self._threshold = threshold
-        errors = view_errors(self.rig, joints[None], frame.keypoints[None])[0]
-        inliers = inlier_views(errors, confidence, self._threshold)
-        anchored = inliers.sum(axis=0) >= 2
-        self._frames_since_anchor = np.where(
-            present[:, None], np.where(anchored, 0.0, self._frames_since_anchor + 1.0), np.inf
-        )
-        supported = self._frames_since_anchor <= self.config.interpolate_frames
-        poses = self._assemble(frame.frame, frame.time, joints, errors, confidence, present, supported, self._threshold)
-        return poses, supported
-
-    def _assemble(self, frame, time, joints, errors, confidence, present, supported, threshold) -> FramePoses:
-        inliers = inlier_views(errors, confidence, threshold)
+    def _assemble(self, record: _FrameRecord, errors: np.ndarray) -> FramePoses:
+        inliers = inlier_views(errors, record.confidence, self._threshold)
         views = inliers.sum(axis=0)
         with np.errstate(invalid="ignore", divide="ignore"):
             reprojection = np.where(views > 0, np.where(inliers, errors, 0.0).sum(axis=0) / views, np.nan)
-        valid = present[:, None] & supported & np.all(np.isfinite(joints), axis=-1)
+        valid = record.present[:, None] & record.supported & np.all(np.isfinite(record.joints), axis=-1)
         return FramePoses(
-            frame=int(frame),
-            time=float(time),
-            joints=np.where(valid[..., None], joints, np.nan),
+            frame=int(record.frame),
+            time=float(record.time),
+            joints=np.where(valid[..., None], record.joints, np.nan),
             valid=valid,
             views=np.where(valid, views, 0),
             reprojection_error=np.where(valid, reprojection, np.nan),
             hands=self.hands,
         )
-
-

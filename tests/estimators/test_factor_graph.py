@@ -174,7 +174,7 @@ def test_incremental_memory_is_bounded_by_its_window():
     sizes = []
     for frame in seq.detections:
         smoother.add(frame)
-        sizes.append(smoother._isam.getFactorsUnsafe().size())
+        sizes.append(sum(track.isam.getFactorsUnsafe().size() for track in smoother._tracks))
     assert smoother.reroots >= 9
     assert max(sizes[70:]) <= max(sizes[40:60]) * 1.05  # no growth once warmed up (frame 30)
 
