@@ -53,6 +53,11 @@ class EstimatorConfig:
     motion_model: str = "constant_velocity"
     """none, constant_position (a between-factor per joint and frame pair) or
     constant_velocity (a three-frame factor on the second difference)."""
+    incremental_motion_model: str | None = "constant_position"
+    """The incremental smoother's motion model; None: the same as motion_model. Measured
+    (bench/bench_core.py, docs/benchmarks.md): for a causal estimate constant velocity gains
+    1-7% MPJPE but costs about 35% more per frame (its three-frame factors double iSAM2's
+    root clique), so streams default to constant position."""
     sigma_velocity: float = 0.5
     """constant_position: m/s; the displacement over dt has sigma sigma_velocity * dt."""
     sigma_acceleration: float = 5.0
@@ -132,6 +137,11 @@ class EstimatorConfig:
         check(self.gate_factor >= 0, "gate_factor", ">= 0")
         check(self.fallback_prior_sigma > 0, "fallback_prior_sigma", "> 0")
         check(self.motion_model in MOTION_MODELS, "motion_model", f"one of {MOTION_MODELS}")
+        check(
+            self.incremental_motion_model is None or self.incremental_motion_model in MOTION_MODELS,
+            "incremental_motion_model",
+            f"null or one of {MOTION_MODELS}",
+        )
         check(self.sigma_velocity > 0, "sigma_velocity", "> 0")
         check(self.sigma_acceleration > 0, "sigma_acceleration", "> 0")
         check(self.max_gap_s > 0, "max_gap_s", "> 0")
@@ -154,6 +164,11 @@ class EstimatorConfig:
                 for hand in self.bone_lengths
             )
             check(ok, "bone_lengths", "a list per hand slot of 20 positive lengths (m)")
+
+    @property
+    def streaming_motion_model(self) -> str:
+        """The motion model the incremental smoother uses."""
+        return self.incremental_motion_model or self.motion_model
 
     def replace(self, **changes) -> "EstimatorConfig":
         return dataclasses.replace(self, **changes)

@@ -107,9 +107,9 @@ class _HandTrack:
             builder.add_skeleton(graph, slot, h, self.bones, self.palms)
         if linked:
             dt = time - self.last_time
-            if cfg.motion_model == "constant_position":
+            if self.smoother.motion_model == "constant_position":
                 builder.add_constant_position(graph, self.last_slot, slot, h, dt)
-            elif cfg.motion_model == "constant_velocity" and self.prev_slot >= 0:
+            elif self.smoother.motion_model == "constant_velocity" and self.prev_slot >= 0:
                 dt0 = self.last_time - self.prev_time
                 builder.add_constant_velocity(graph, (self.prev_slot, self.last_slot, slot), h, (dt0, dt))
             self.prev_slot, self.prev_time = self.last_slot, self.last_time
@@ -168,7 +168,7 @@ class _HandTrack:
         graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
         key = self.smoother.builder.key
         slots = [self.last_slot]
-        if self.smoother.config.motion_model == "constant_velocity":
+        if self.smoother.motion_model == "constant_velocity":
             slots.append(self.prev_slot)
         keys = [key(s, self.hand, j) for s in dict.fromkeys(slots) if s >= 0 for j in range(NUM_JOINTS)]
         keys = [k for k in keys if self.isam.valueExists(k)]
@@ -208,6 +208,7 @@ class IncrementalSmoother:
         self.rig = rig
         self.config = config or EstimatorConfig()
         self.hands = tuple(hands)
+        self.motion_model = self.config.streaming_motion_model
         H = len(self.hands)
         self.builder = FactorBuilder(rig, self.config, H, self.config.sigma_px or DEFAULT_PIXEL_SIGMA, incremental=True)
         # Without a configured pixel noise, the first frames estimate it (running median).

@@ -39,7 +39,9 @@ def test_one_pixel_noise_twelve_views_under_two_mm(noisy_sequence):
 def test_incremental_equals_batch_when_its_window_covers_the_sequence(noisy_sequence):
     seq = noisy_sequence
     profile = [list(DEFAULT_BONE_LENGTHS)] * 2  # the same bone lengths for both solvers
-    config = EstimatorConfig(incremental_window=10_000, bone_lengths=profile, outlier_threshold_px=10.0, sigma_px=1.5)
+    config = EstimatorConfig(
+        incremental_window=10_000, bone_lengths=profile, outlier_threshold_px=10.0, sigma_px=1.5, incremental_motion_model=None
+    )
     batch = BatchSmoother(seq.rig, config).smooth(seq.detections)
     smoother = IncrementalSmoother(seq.rig, config, seq.hands)
     filtered = _stream(smoother, seq.detections)
@@ -106,7 +108,7 @@ def test_every_robust_kernel_solves(kernel):
 @pytest.mark.parametrize("motion_model", ["none", "constant_position", "constant_velocity"])
 def test_motion_models(motion_model):
     seq = simulate(30, 8, noise_px=1.0, seed=8)
-    config = EstimatorConfig(motion_model=motion_model)
+    config = EstimatorConfig(motion_model=motion_model, incremental_motion_model=motion_model)
     for method in ("batch", "incremental"):
         poses = estimate(seq.rig, seq.detections, method=method, config=config)
         assert mpjpe_mm(poses.joints, seq.truth, poses.valid) < 2.0, (motion_model, method)

@@ -1,0 +1,95 @@
+"""The `handgraph` command line, run in-process through main() and once as the installed script."""
+
+import json
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from handgraph.clients.cli import main
+from handgraph.estimators.calibration import write_rig_toml
+from handgraph.estimators.formats import read_poses, write_detections
+from handgraph.estimators.simulation import simulate
+
+
+@pytest.fixture(scope="module")
+def inputs(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("cli")
+    seq = simulate(25, 6, noise_px=1.0, seed=21)
+    write_rig_toml(seq.rig, folder / "rig.toml")
+    write_detections(seq.detections, folder / "det.jsonl")
+    return folder, seq
+
+
+@pytest.mark.parametrize("method", ["batch", "incremental", "dlt", "robust-dlt"])
+def test_smooth_writes_poses_close_to_the_truth(inputs, method, capsys):
+    folder, seq = inputs
+    out = folder / f"out_{method}.jsonl"
+    code = main(["smooth", "--rig", str(folder / "rig.toml"), "--detections", str(folder / "det.jsonl"), "--out", str(out), "--method", method])
+    assert code == 0
+    poses = read_poses(out)
+    assert len(poses) == 25 and poses.valid.mean() > 0.99
+    error = np.linalg.norm(poses.joints - seq.truth, axis=-1)[poses.valid] * 1000
+    assert error.mean() < 2.0
+    assert "frames" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("suffix", [".npz", ".csv", ".trc"])
+def test_smooth_output_forms(inputs, suffix):
+    folder, _ = inputs
+    out = folder / f"out{suffix}"
+    assert main(["smooth", "--rig", str(folder / "rig.toml"), "--detections", str(folder / "det.jsonl"), "--out", str(out), "--method", "dlt"]) == 0
+    assert out.stat().st_size > 1000
+
+
+def test_config_file_is_used(inputs):
+    folder, _ = inputs
+    config = folder / "config.json"
+    config.write_text(json.dumps({"robust_kernel": "cauchy", "motion_model": "constant_position"}))
+    out = folder / "out_config.jsonl"
+    assert main(["smooth", "--rig", str(folder / "rig.toml"), "--detections", str(folder / "det.jsonl"), "--out", str(out), "--config", str(config)]) == 0
+
+
+@pytest.mark.parametrize(
+    "change, needle",
+    [
+        ({"--rig": "missing.toml"}, "missing.toml"),
+        ({"--detections": "bad.jsonl"}, "line 1"),
+        ({"--config": "bad.toml"}, "robust_kernel"),
+        ({"--out": "poses.xyz"}, "--out"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(inputs, tmp_path, change, needle, capsys):
+    folder, _ = inputs
+    (tmp_path / "bad.jsonl").write_text('{"frame": 0, "views": {"cam00": [{"hand": "middle", "keypoints": []}]}}\n')
+    (tmp_path / "bad.toml").write_text('robust_kernel = "l1"\n')
+    args = {"--rig": str(folder / "rig.toml"), "--detections": str(folder / "det.jsonl"), "--out": str(tmp_path / "o.jsonl")}
+    for key, value in change.items():
+        args[key] = value if value.startswith("missing") else str(tmp_path / value)
+    argv = ["smooth"] + [item for pair in args.items() for item in pair]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert needle in err and err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_import_caliscope(caliscope_dir, tmp_path, capsys):
+    out = tmp_path / "caliscope.jsonl"
+    assert main(["import-caliscope", "--csv", str(caliscope_dir / "detections_holistic.csv"), "--rig", str(caliscope_dir / "calibration.toml"), "--out", str(out)]) == 0
+    assert "267 frames, 4 cameras" in capsys.readouterr().out
+    assert sum(1 for _ in out.open()) == 267
+
+
+def test_installed_script_help_and_demo(tmp_path):
+    script = shutil.which("handgraph") or str(__import__("pathlib").Path(sys.executable).with_name("handgraph"))
+    help_text = subprocess.run([script, "--help"], capture_output=True, text=True, check=True).stdout
+    for command in ("smooth", "demo", "import-caliscope"):
+        assert command in help_text
+    demo = subprocess.run(
+        [script, "demo", "--frames", "20", "--cameras", "4", "--out", str(tmp_path)], capture_output=True, text=True, timeout=120
+    )
+    assert demo.returncode == 0, demo.stderr
+    for method in ("dlt", "robust-dlt", "incremental", "batch"):
+        assert method in demo.stdout
+    assert (tmp_path / "truth.jsonl").exists() and (tmp_path / "poses_batch.jsonl").exists()
