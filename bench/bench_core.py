@@ -16,8 +16,6 @@ shared machine; compare rows of one run.
 from __future__ import annotations
 
 import argparse
-import platform
-import re
 import resource
 import sys
 import time
@@ -25,14 +23,14 @@ from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from report import command_line, machine, write_section  # noqa: E402
+
 from handgraph.estimators.config import EstimatorConfig
 from handgraph.estimators.incremental import IncrementalSmoother
 from handgraph.estimators.pipeline import estimate
 from handgraph.estimators.simulation import hand_motion, observe, ring_rig
 
-ROOT = Path(__file__).resolve().parents[1]
-REPORT = ROOT / "docs" / "benchmarks.md"
-START, END = "<!-- bench_core:start -->", "<!-- bench_core:end -->"
 NOISE = dict(noise_px=2.0, outlier_fraction=0.03, dropout=0.05)
 
 
@@ -106,9 +104,8 @@ def long_stream(frames: int, seed: int, report_every: int = 1000) -> dict:
 
 
 def render(rows, extra, stream, command: str) -> str:
-    lines = [START, "## Estimation core", ""]
-    lines.append(f"Command: `{command}` ({platform.processor() or platform.machine()}, {platform.python_version()}, "
-                 f"{time.strftime('%Y-%m-%d')}). Simulated ring of 12 cameras 2160x3840 at about 1.5 m, two "
+    lines = ["## Estimation core", ""]
+    lines.append(f"Command: `{command}` ({machine()}). Simulated ring of 12 cameras 2160x3840 at about 1.5 m, two "
                  "articulated hands, 2 px detector noise, 3% confident gross outliers (40-200 px), 5% dropouts.")
     lines += ["", "### 300 frames x 12 cameras x 2 hands", ""]
     lines.append("| method | MPJPE mm | coverage % | wall s | frames/s | per-frame p50 / p99 ms |")
@@ -141,18 +138,7 @@ def render(rows, extra, stream, command: str) -> str:
             + ", ".join(f"{i}: {m:.0f}" for i, m in mem[:: max(1, len(mem) // 8)] + ([mem[-1]] if len(mem) > 8 else []))
             + ".",
         ]
-    lines += ["", END]
     return "\n".join(lines)
-
-
-def write_section(section: str) -> None:
-    text = REPORT.read_text() if REPORT.exists() else "# Benchmarks\n\nEvery figure comes from the command shown beside it.\n"
-    if START in text:
-        text = re.sub(re.escape(START) + ".*?" + re.escape(END), lambda _: section, text, flags=re.S)
-    else:
-        text = text.rstrip() + "\n\n" + section + "\n"
-    REPORT.parent.mkdir(parents=True, exist_ok=True)
-    REPORT.write_text(text)
 
 
 def main() -> None:
@@ -162,15 +148,13 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-write", action="store_true", help="print only; leave docs/benchmarks.md alone")
     args = parser.parse_args()
-    command = "python bench/bench_core.py" + "".join(
-        f" {a}" for a in sys.argv[1:] if a != "--no-write"
-    )
+    command = command_line()
     rows, extra = methods_table(args.frames, args.seed)
     stream = long_stream(args.stream_frames, args.seed + 1) if args.stream_frames >= 2200 else None
     section = render(rows, extra, stream, command)
     print(section)
     if not args.no_write:
-        write_section(section)
+        write_section("bench_core", section)
 
 
 if __name__ == "__main__":

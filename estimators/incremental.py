@@ -188,11 +188,11 @@ class _HandTrack:
         return graph, values
 
     def release_retired(self) -> None:
-        """Free what the last re-root retired, a piece per frame: the old tree first, then
-        one frame's factor graph at a time."""
-        if self.retired_isam is not None:
-            self.retired_isam = None
-        elif self.retired_graphs:
+        """Free what the last re-root retired, a piece per frame: the old tree on the first
+        frame after it, and one frame's factor graph on every frame, so the backlog is gone
+        before the next re-root retires more."""
+        self.retired_isam = None
+        if self.retired_graphs:
             self.retired_graphs.popleft()
 
 

@@ -194,3 +194,27 @@ def test_side_slots_other_than_left_right():
     hands = (HandSlot("right", 1), HandSlot("right", 2))  # two right hands (two people)
     poses = estimate(rig, observe(rig, truth, hands=hands), method="incremental")
     assert poses.hands == hands and poses.valid.all()
+
+
+@pytest.mark.slow
+def test_long_stream_stays_bounded():
+    """Soak (pytest -m slow): 3,000 frames; the smoother's graph and memory do not grow."""
+    import resource
+
+    rig = ring_rig(6)
+    truth = hand_motion(3000, seed=16)
+    detections = observe(rig, truth, noise_px=1.0, seed=16)
+    smoother = IncrementalSmoother(rig, EstimatorConfig(), detections.hands)
+
+    def rss_mib():
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * resource.getpagesize() / 2**20
+
+    sizes, memory = [], []
+    for i in range(len(detections)):
+        smoother.add(detections.frame(i))
+        if i % 100 == 99:
+            sizes.append(sum(track.isam.getFactorsUnsafe().size() for track in smoother._tracks))
+            memory.append(rss_mib())
+    assert max(sizes[5:]) <= max(sizes[1:5]) * 1.05
+    assert memory[-1] - memory[5] < 20.0  # MiB
