@@ -103,6 +103,12 @@ def long_stream(frames: int, seed: int, report_every: int = 1000) -> dict:
     }
 
 
+def _thin(samples: list, keep: int) -> list:
+    """About ``keep`` evenly spaced samples, always including the last."""
+    picked = samples[:: max(1, len(samples) // keep)]
+    return picked if picked[-1] is samples[-1] else picked + [samples[-1]]
+
+
 def render(rows, extra, stream, command: str) -> str:
     lines = ["## Estimation core", ""]
     lines.append(f"Command: `{command}` ({machine()}). Simulated ring of 12 cameras 2160x3840 at about 1.5 m, two "
@@ -121,6 +127,14 @@ def render(rows, extra, stream, command: str) -> str:
         f"{extra['build_s']:.2f} s ({extra['factors']} factors) and Levenberg-Marquardt {extra['solve_s']:.2f} s "
         f"({extra['iterations']} iterations); estimated pixel noise {extra['sigma_px']:.2f} px.",
     ]
+    incremental = rows[-1]
+    p50, p99 = (float(v) for v in incremental[5].split(" / "))
+    lines += [
+        "",
+        "Against the targets of the estimation-core issue: batch under 3 s: "
+        f"**{'met' if batch_wall < 3.0 else 'missed'}** ({batch_wall:.2f} s); incremental p50 under 10 ms: "
+        f"**{'met' if p50 < 10 else 'missed'}** ({p50:.1f}); p99 under 20 ms: **{'met' if p99 < 20 else 'missed'}** ({p99:.1f}).",
+    ]
     if stream:
         ratio = stream["late_p99"] / stream["early_p99"]
         mem = stream["memory"]
@@ -133,9 +147,10 @@ def render(rows, extra, stream, command: str) -> str:
             f"| 100-1,100 | {stream['early_p50']:.2f} | {stream['early_p99']:.2f} |",
             f"| last 1,000 | {stream['late_p50']:.2f} | {stream['late_p99']:.2f} |",
             "",
-            f"p99 of the last 1,000 frames / p99 of frames 100-1,100: **{ratio:.2f}**. "
+            f"p99 of the last 1,000 frames / p99 of frames 100-1,100: **{ratio:.2f}** (target at most 1.2: "
+            f"{'met' if ratio <= 1.2 else 'missed'}). "
             f"{stream['reroots']} re-roots. Resident memory (MiB) at frame: "
-            + ", ".join(f"{i}: {m:.0f}" for i, m in mem[:: max(1, len(mem) // 8)] + ([mem[-1]] if len(mem) > 8 else []))
+            + ", ".join(f"{i}: {m:.0f}" for i, m in _thin(mem, 8))
             + ".",
         ]
     return "\n".join(lines)

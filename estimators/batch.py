@@ -18,7 +18,7 @@ import numpy as np
 
 from .camera import Rig
 from .config import EstimatorConfig
-from .factors import FactorBuilder
+from .factors import FactorBuilder, joint_key
 from .initialisation import (
     Observations,
     DEFAULT_PIXEL_SIGMA,
@@ -137,7 +137,7 @@ def solve_window(problem: WindowProblem) -> tuple[np.ndarray, np.ndarray | None,
     marginals = gtsam.Marginals(graph, result) if cfg.compute_covariance else None
     for t, h in zip(*np.nonzero(problem.present)):
         for j in range(NUM_JOINTS):
-            key = (t * H + h) * NUM_JOINTS + j
+            key = joint_key(t, h, j, H)
             out[t, h, j] = result.atPoint3(key)
             if marginals is not None:
                 covariance[t, h, j] = marginals.marginalCovariance(key)
@@ -159,7 +159,7 @@ def window_bounds(n_frames: int, window: int, overlap: int) -> list[tuple[int, i
     return bounds
 
 
-def blend_weights(bounds: list[tuple[int, int]], n_frames: int) -> list[np.ndarray]:
+def blend_weights(bounds: list[tuple[int, int]]) -> list[np.ndarray]:
     """Per window [len] weights: linear ramps across each shared stretch, summing to 1."""
     weights = [np.ones(stop - start) for start, stop in bounds]
     for i in range(len(bounds) - 1):
@@ -201,7 +201,7 @@ class BatchSmoother:
         weight_sum = np.zeros((T, H, NUM_JOINTS, 1))
         covariance = np.zeros((T, H, NUM_JOINTS, 3, 3)) if cfg.compute_covariance else None
         figures = []
-        for (a, b), weights, (solution, cov, info) in zip(bounds, blend_weights(bounds, T), self._solve_all(problems, bounds, progress)):
+        for (a, b), weights, (solution, cov, info) in zip(bounds, blend_weights(bounds), self._solve_all(problems, bounds, progress)):
             w = np.where(np.isfinite(solution), weights[:, None, None, None], 0.0)[..., :1]
             joints[a:b] += np.nan_to_num(solution) * w
             weight_sum[a:b] += w
