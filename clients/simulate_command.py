@@ -1,0 +1,42 @@
+"""`handgraph simulate`: write a simulated operating-room recording with its ground truth."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from handgraph.estimators.operating_room import LEVELS, level, simulate_operating_room, write_sequence
+
+
+def add_parser(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "simulate",
+        help="simulate an operating-room recording at a complexity level, with ground truth",
+        description=(
+            "Simulate a surgeon's two hands filmed by 12 GoPro-class 4K cameras, with a realistic "
+            "2D detector error model (docs/simulation.md). Writes rig.toml, detections.jsonl, "
+            "truth.jsonl (3D), truth_2d.jsonl and scene.json."
+        ),
+    )
+    parser.add_argument("--level", choices=sorted(LEVELS), default="L1", help="complexity level (default L1)")
+    parser.add_argument("--frames", type=int, default=300, help="frames at 30 fps (default 300)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--distortion", action="store_true", help="give the cameras wide-angle lens distortion")
+    parser.add_argument("--model", help="TOML with [scene] and/or [detector] overrides of the level's parameters")
+    parser.add_argument("--out", required=True, help="output folder")
+    parser.set_defaults(func=run)
+
+
+def run(args) -> int:
+    if args.frames < 2:
+        raise ValueError(f"--frames must be at least 2, got {args.frames}")
+    spec = level(args.level, args.model)
+    sequence = simulate_operating_room(spec, args.frames, seed=args.seed, distortion=args.distortion)
+    paths = write_sequence(sequence, Path(args.out))
+    info = sequence.info
+    print(
+        f"{args.out}: {args.level} ({spec.description}), {args.frames} frames; "
+        f"{info['hidden_share'] * 100:.0f}% of joint views occluded, {info['observed_share'] * 100:.0f}% detected; "
+        f"wrist speed median {info['wrist_speed_p50_mps']:.2f} m/s, max {info['wrist_speed_max_mps']:.2f} m/s; "
+        f"wrote {', '.join(p.name for p in paths.values())}"
+    )
+    return 0
