@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from handgraph.clients.evaluate import add_parser as add_eval_parser
+from handgraph.clients.simulate_command import add_parser as add_simulate_parser
 from handgraph.estimators.calibration import read_rig
 from handgraph.estimators.camera import CalibrationError
 from handgraph.estimators.config import ConfigError, EstimatorConfig, load_config
@@ -77,7 +79,7 @@ def cmd_import_caliscope(args) -> int:
 def cmd_demo(args) -> int:
     from handgraph.clients.demo import run_demo
 
-    run_demo(frames=args.frames, cameras=args.cameras, seed=args.seed, out_dir=Path(args.out) if args.out else None)
+    run_demo(frames=args.frames, level=args.level, seed=args.seed, out_dir=Path(args.out), reference=not args.no_reference)
     return 0
 
 
@@ -119,14 +121,22 @@ def build_parser() -> argparse.ArgumentParser:
 
     demo = sub.add_parser(
         "demo",
-        help="simulate a multi-camera sequence and compare the estimators on it",
-        description="Simulate two hands filmed by a ring of 4K cameras, run every estimator and print accuracy and speed.",
+        help="simulate an operating-room sequence and compare the estimators on it",
+        description=(
+            "Simulate a surgeon's hands filmed by 12 4K cameras (docs/simulation.md), run every "
+            "estimator, print the published metrics and speed, and write an overlay image and a 3D "
+            "trajectory plot."
+        ),
     )
-    demo.add_argument("--frames", type=int, default=300, help="frames to simulate (default 300)")
-    demo.add_argument("--cameras", type=int, default=12, help="cameras in the ring (default 12)")
+    demo.add_argument("--level", choices=("L0", "L1", "L2"), default="L1", help="complexity level (default L1)")
+    demo.add_argument("--frames", type=int, default=150, help="frames to simulate (default 150)")
     demo.add_argument("--seed", type=int, default=0, help="simulation seed (default 0)")
-    demo.add_argument("--out", help="folder to write the rig, detections, truth and estimates to")
+    demo.add_argument("--out", default="handgraph-demo", help="folder for the files and pictures (default ./handgraph-demo)")
+    demo.add_argument("--no-reference", action="store_true", help="skip the (slow) published reference method")
     demo.set_defaults(func=cmd_demo)
+
+    add_simulate_parser(sub)
+    add_eval_parser(sub)
     return parser
 
 

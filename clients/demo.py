@@ -1,79 +1,75 @@
-"""`handgraph demo`: a synthetic multi-camera sequence through every estimator.
+"""`handgraph demo`: a simulated operating-room sequence through every estimator.
 
-Simulates two articulated hands above a table filmed by a ring of 4K cameras, with pixel noise
-and a few confident gross outliers, then prints each method's accuracy against the truth and
-its speed. Everything is measured in this run; nothing is quoted.
+Simulates a surgeon's two hands filmed by 12 GoPro-class 4K cameras at a complexity level,
+runs every estimator, prints the published metrics and the speed of each, and writes the
+recording, the estimates, an overlay image of one camera and a 3D trajectory plot. Everything
+is measured in this run; nothing is quoted.
 """
 
 from __future__ import annotations
 
 import sys
+import time
 from pathlib import Path
 
-import numpy as np
 
-from handgraph.estimators.calibration import write_rig_toml
-from handgraph.estimators.formats import write_detections, write_poses
+
+from handgraph.clients.plots import busiest_view, crop_to_content, overlay_image, trajectory_plot, with_caption, write_overlay
+from handgraph.estimators.formats import write_poses
+from handgraph.estimators.metrics import evaluate
+from handgraph.estimators.operating_room import simulate_operating_room, write_sequence
 from handgraph.estimators.pipeline import estimate
-from handgraph.estimators.simulation import simulate
-from handgraph.estimators.types import Poses
 
-DEMO_METHODS = ("dlt", "robust-dlt", "incremental", "batch")
+DEMO_METHODS = ("dlt", "robust-dlt", "reference", "incremental", "batch")
 
 
-def truth_poses(sim) -> Poses:
-    T, H = sim.truth.shape[:2]
-    return Poses(
-        frames=sim.detections.frames,
-        times=sim.detections.times,
-        joints=sim.truth,
-        valid=np.ones((T, H, 21), bool),
-        views=np.zeros((T, H, 21), int),
-        reprojection_error=np.full((T, H, 21), np.nan),
-        hands=sim.hands,
-    )
-
-
-def accuracy(poses: Poses, truth: np.ndarray) -> dict:
-    """MPJPE (mm) over the joints a method reports, and the share of joints it reports."""
-    error = np.linalg.norm(poses.joints - truth, axis=-1) * 1000.0
-    reported = poses.valid & np.isfinite(error)
-    return {
-        "mpjpe_mm": float(np.mean(error[reported])) if np.any(reported) else float("nan"),
-        "p95_mm": float(np.percentile(error[reported], 95)) if np.any(reported) else float("nan"),
-        "coverage": float(reported.mean()),
-    }
-
-
-def run_demo(frames: int = 300, cameras: int = 12, seed: int = 0, out_dir: Path | None = None, stream=sys.stdout):
-    sim = simulate(frames, cameras, noise_px=2.0, outlier_fraction=0.03, dropout=0.05, seed=seed)
+def run_demo(frames: int = 150, level: str = "L1", seed: int = 0, out_dir: Path | None = None, reference: bool = True, stream=sys.stdout):
+    if frames < 2:
+        raise ValueError(f"--frames must be at least 2, got {frames}")
+    sequence = simulate_operating_room(level, frames, seed=seed)
+    info = sequence.info
     print(
-        f"Simulated {frames} frames at 30 fps, {cameras} cameras 2160x3840, 2 hands; "
-        "2 px noise, 3% confident outliers, 5% dropouts.",
+        f"Simulated {level} ({sequence.level.description}): {frames} frames at 30 fps, 12 cameras 2160x3840, "
+        f"{info['hidden_share'] * 100:.0f}% of joint views occluded, {info['observed_share'] * 100:.0f}% detected.",
         file=stream,
     )
-    rows = []
-    results = {}
-    for method in DEMO_METHODS:
-        poses = estimate(sim.rig, sim.detections, method=method)
-        results[method] = poses
-        figures = accuracy(poses, sim.truth)
-        wall = poses.info["wall_s"]
-        latency = ""
-        if method == "incremental":
-            latency = f"{poses.info['latency_ms_p50']:.1f} / {poses.info['latency_ms_p99']:.1f}"
-        rows.append((method, figures["mpjpe_mm"], figures["p95_mm"], figures["coverage"] * 100, wall, frames / wall, latency))
-    header = f"{'method':<12} {'MPJPE mm':>9} {'p95 mm':>8} {'coverage %':>11} {'wall s':>7} {'frames/s':>9} {'p50/p99 ms':>12}"
+    truth = sequence.truth_poses()
+    methods = [m for m in DEMO_METHODS if reference or m != "reference"]
+    header = f"{'method':<12} {'MPJPE mm':>9} {'MRE px':>7} {'mPCK2D':>7} {'mPCK3D':>7} {'coverage %':>11} {'wall s':>7} {'frames/s':>9}"
     print(header, file=stream)
     print("-" * len(header), file=stream)
-    for method, mpjpe, p95, coverage, wall, fps, latency in rows:
-        print(f"{method:<12} {mpjpe:9.2f} {p95:8.2f} {coverage:11.1f} {wall:7.2f} {fps:9.0f} {latency:>12}", file=stream)
+    results = {}
+    for method in methods:
+        started = time.perf_counter()
+        poses = estimate(sequence.rig, sequence.detections, method=method)
+        wall = time.perf_counter() - started
+        results[method] = poses
+        m = evaluate(poses, truth, rig=sequence.rig, truth_2d=sequence.truth_2d)
+        print(
+            f"{method:<12} {m['mpjpe_mm']:9.2f} {m['mre_px']:7.2f} {m['mpck2d']:7.1f} {m['mpck3d']:7.1f} "
+            f"{m['coverage_3d']:11.1f} {wall:7.2f} {frames / wall:9.0f}",
+            file=stream,
+        )
     if out_dir is not None:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        write_rig_toml(sim.rig, out_dir / "rig.toml")
-        write_detections(sim.detections, out_dir / "detections.jsonl")
-        write_poses(truth_poses(sim), out_dir / "truth.jsonl")
+        paths = write_sequence(sequence, out_dir)
         for method, poses in results.items():
             write_poses(poses, out_dir / f"poses_{method}.jsonl")
-        print(f"wrote rig.toml, detections.jsonl, truth.jsonl and poses_<method>.jsonl to {out_dir}", file=stream)
+        near = [name for name in sequence.rig.names if name.startswith("near")]  # the hands are large there
+        camera, frame_index = busiest_view(sequence.detections, near)
+        picture = overlay_image(sequence.rig, camera, frame_index, sequence.detections, results["batch"], scale=1.0)
+        caption = [
+            f"{camera}, frame {frame_index}",
+            "dots: detections sized by confidence (orange left, red right)",
+            "white: the batch 3D estimate, projected",
+        ]
+        overlay = write_overlay(out_dir / f"overlay_{camera}.png", with_caption(crop_to_content(picture), caption))
+        plot = trajectory_plot(out_dir / "trajectory.png", {k: results[k] for k in ("robust-dlt", "batch")}, truth=sequence.truth)
+        print(
+            f"wrote {', '.join(p.name for p in paths.values())}, poses_<method>.jsonl, {overlay.name} "
+            f"(detections as dots sized by confidence, the batch estimate as a white skeleton) and {plot.name} to {out_dir}",
+            file=stream,
+        )
     return results
+
+
+

@@ -84,12 +84,34 @@ def test_import_caliscope(caliscope_dir, tmp_path, capsys):
 def test_installed_script_help_and_demo(tmp_path):
     script = shutil.which("handgraph") or str(__import__("pathlib").Path(sys.executable).with_name("handgraph"))
     help_text = subprocess.run([script, "--help"], capture_output=True, text=True, check=True).stdout
-    for command in ("smooth", "demo", "import-caliscope"):
+    for command in ("smooth", "demo", "import-caliscope", "simulate", "eval"):
         assert command in help_text
     demo = subprocess.run(
-        [script, "demo", "--frames", "20", "--cameras", "4", "--out", str(tmp_path)], capture_output=True, text=True, timeout=120
+        [script, "demo", "--frames", "20", "--out", str(tmp_path)], capture_output=True, text=True, timeout=300
     )
     assert demo.returncode == 0, demo.stderr
-    for method in ("dlt", "robust-dlt", "incremental", "batch"):
+    for method in ("dlt", "robust-dlt", "reference", "incremental", "batch"):
         assert method in demo.stdout
-    assert (tmp_path / "truth.jsonl").exists() and (tmp_path / "poses_batch.jsonl").exists()
+    for name in ("truth.jsonl", "truth_2d.jsonl", "poses_batch.jsonl", "poses_reference.jsonl", "trajectory.png"):
+        assert (tmp_path / name).exists(), name
+    overlay = next(tmp_path.glob("overlay_*.png"))
+    assert overlay.stat().st_size > 10_000
+
+
+def test_simulate_then_smooth_then_eval(tmp_path, capsys):
+    assert main(["simulate", "--level", "L2", "--frames", "15", "--seed", "2", "--out", str(tmp_path)]) == 0
+    assert "L2" in capsys.readouterr().out
+    assert main(["smooth", "--rig", str(tmp_path / "rig.toml"), "--detections", str(tmp_path / "detections.jsonl"), "--out", str(tmp_path / "poses.jsonl")]) == 0
+    capsys.readouterr()
+    code = main(["eval", "--poses", str(tmp_path / "poses.jsonl"), "--truth", str(tmp_path / "truth.jsonl"), "--rig", str(tmp_path / "rig.toml"),
+                 "--truth-2d", str(tmp_path / "truth_2d.jsonl"), "--detections", str(tmp_path / "detections.jsonl"), "--json"])
+    assert code == 0
+    figures = json.loads(capsys.readouterr().out)
+    assert figures["mpjpe_mm"] < 10.0 and figures["mje_px"] > figures["mre_px"] > 0
+
+
+def test_simulate_rejects_a_bad_model_file(tmp_path, capsys):
+    model = tmp_path / "model.toml"
+    model.write_text("[detector]\nnoise = 2\n")
+    assert main(["simulate", "--level", "L1", "--frames", "5", "--model", str(model), "--out", str(tmp_path / "x")]) == 2
+    assert "noise" in capsys.readouterr().err

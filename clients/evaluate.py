@@ -1,0 +1,76 @@
+"""`handgraph eval`: score 3D estimates (and optionally 2D detections) against ground truth.
+
+The metrics are those of handgraph.estimators.metrics (docs/metrics.md). A bad argument or
+input file is reported in one line on stderr with exit status 2, like every subcommand.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+from handgraph.estimators.calibration import read_rig
+from handgraph.estimators.formats import read_detections, read_poses
+from handgraph.estimators.metrics import evaluate, excluded_joints_label, format_table, joint_mask
+
+
+def add_parser(subparsers) -> None:
+    """Register the `eval` subcommand on an argparse subparsers object."""
+    parser = subparsers.add_parser(
+        "eval",
+        help="score 3D estimates and 2D detections against ground truth",
+        description=(
+            "Score 3D hand estimates against 3D ground truth (MPJPE, PCK3D); with --rig and --truth-2d "
+            "also their reprojections against 2D ground truth (MRE, PCK2D, COCO AP), and with "
+            "--detections the 2D detections themselves (MJE, COCO AP). See docs/metrics.md."
+        ),
+    )
+    parser.add_argument("--poses", required=True, help="estimated 3D poses: .jsonl or .npz")
+    parser.add_argument("--truth", required=True, help="ground-truth 3D poses: .jsonl or .npz")
+    parser.add_argument("--rig", help="calibration, to project the estimates (needed with --truth-2d)")
+    parser.add_argument("--truth-2d", dest="truth_2d", help="ground-truth 2D keypoints: detections .jsonl or .npz")
+    parser.add_argument("--detections", help="2D detections to score against --truth-2d: .jsonl or .npz")
+    parser.add_argument(
+        "--joint-mask",
+        dest="joint_mask",
+        default="all",
+        help="joints that count: 'all' (default), 'paper' (no wrist, no thumb CMC) or indices to exclude, e.g. 0,1,5",
+    )
+    parser.add_argument("--units", choices=("m", "mm"), default="m", help="units of the rig's translations (default: m)")
+    parser.add_argument("--fps", type=float, help="frame rate for 2D frames without a 'time'")
+    parser.add_argument("--json", action="store_true", help="print the results as one JSON object instead of a table")
+    parser.set_defaults(func=run)
+
+
+def _strict_json(value):
+    """NaN and infinities (undefined metrics) become null, so the output is standard JSON."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def run(args) -> int:
+    from handgraph.clients.cli import UsageError  # here: cli.py imports this module
+
+    if args.truth_2d is not None and args.rig is None:
+        raise UsageError("--truth-2d needs --rig (the 2D metrics project the estimates into the cameras)")
+    if args.rig is not None and args.truth_2d is None:
+        raise UsageError("--rig needs --truth-2d (the 2D ground truth to compare the reprojections with)")
+    if args.detections is not None and args.truth_2d is None:
+        raise UsageError("--detections needs --truth-2d (and --rig)")
+    mask = joint_mask(args.joint_mask)
+    estimate = read_poses(args.poses)
+    truth = read_poses(args.truth)
+    rig = truth_2d = detections = None
+    if args.rig is not None:
+        rig = read_rig(args.rig, units=args.units)
+        truth_2d = read_detections(args.truth_2d, cameras=rig.names, fps=args.fps)
+        if args.detections is not None:
+            detections = read_detections(args.detections, cameras=rig.names, fps=args.fps)
+    results = evaluate(estimate, truth, rig=rig, truth_2d=truth_2d, detections=detections, mask=mask)
+    results["joint_mask"] = f"{args.joint_mask} ({excluded_joints_label(mask)})"
+    if args.json:
+        print(json.dumps({key: _strict_json(value) for key, value in results.items()}, allow_nan=False))
+    else:
+        print(format_table(results))
+    return 0
