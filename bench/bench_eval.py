@@ -60,13 +60,23 @@ def timed(fn, *args, **kwargs):
     return result, time.perf_counter() - started
 
 
+LITERAL_REFERENCE = "reference, all-sums reading"
+
+
+def run_method(method: str, rig, detections):
+    """-> (poses, wall seconds); LITERAL_REFERENCE is the reference with its other reading."""
+    if method == LITERAL_REFERENCE:
+        return timed(reference_estimate, rig, detections, reference=ReferenceConfig(joint_average=False))
+    return timed(estimate, rig, detections, method=method)
+
+
 def levels_table(frames: int, seed: int) -> tuple[list[dict], list[str]]:
     rows = []
     for name in LEVELS:
         seq = simulate_operating_room(name, frames, seed=seed)
         truth = seq.truth_poses()
-        for label, method in METHODS:
-            poses, wall = timed(estimate, seq.rig, seq.detections, method=method)
+        for label, method in METHODS + [(LITERAL_REFERENCE, LITERAL_REFERENCE)]:
+            poses, wall = run_method(method, seq.rig, seq.detections)
             figures = evaluate(poses, truth, rig=seq.rig, truth_2d=seq.truth_2d)
             rows.append({"level": name, "method": label, "wall_s": wall, "fps": frames / wall, **figures})
             print(f"  {name} {label:28s} MPJPE {figures['mpjpe_mm']:7.2f} mm  {wall:7.2f} s", file=sys.stderr)
@@ -77,7 +87,7 @@ def levels_table(frames: int, seed: int) -> tuple[list[dict], list[str]]:
     for r in rows:
         lines.append(
             f"| {r['level']} | {r['method']} | {r['mpjpe_mm']:.2f} | {r['mre_px']:.2f} | {r['mpck2d']:.1f} | "
-            f"{r['mpck3d']:.1f} | {r['coverage_3d'] * 100:.1f} | {r['wall_s']:.2f} | {r['fps']:.0f} |"
+            f"{r['mpck3d']:.1f} | {r['coverage_3d']:.1f} | {r['wall_s']:.2f} | {r['fps']:.0f} |"
         )
     return rows, lines
 
@@ -91,7 +101,7 @@ def goals(rows: list[dict]) -> list[str]:
         speed = ref["wall_s"] / fg["wall_s"]
         out.append(
             f"- {name}: factor graph {fg['mpjpe_mm']:.2f} mm vs reference {ref['mpjpe_mm']:.2f} mm "
-            f"({'better' if better else 'NOT better'}), at {speed:.0f}x its speed "
+            f"({'better' if better else 'NOT better'}), at {speed:.2g}x its speed "
             f"({'met' if better and speed >= 30 else 'missed'}: goal better at 30x or more); "
             f"vs weighted DLT {dlt['mpjpe_mm']:.2f} mm: {100 * (1 - fg['mpjpe_mm'] / dlt['mpjpe_mm']):.0f}% lower"
             + (f" ({'met' if fg['mpjpe_mm'] <= 0.6 * dlt['mpjpe_mm'] else 'missed'}: goal 40% or more on L2)" if name == "L2" else "")
@@ -103,10 +113,11 @@ def ablation(frames: int, seed: int, level_name: str) -> list[str]:
     seq = simulate_operating_room(level_name, frames, seed=seed)
     truth = seq.truth_poses()
     reference_steps = [
-        ("reprojection only", ReferenceConfig(smooth=0.0, shape=0.0, biomech=0.0)),
-        ("+ smoothness (20)", ReferenceConfig(shape=0.0, biomech=0.0)),
-        ("+ shape (50): the published setting", ReferenceConfig(biomech=0.0)),
-        ("+ biomechanical (5)", ReferenceConfig(biomech=5.0)),
+        ("reprojection only", ReferenceConfig(w_smooth=0.0, w_shape=0.0)),
+        ("+ smoothness (20)", ReferenceConfig(w_shape=0.0)),
+        ("+ shape (50): the published setting", ReferenceConfig()),
+        ("+ biomechanical (5)", ReferenceConfig(w_biomech=5.0)),
+        ("published setting, literal all-sums reading", ReferenceConfig(joint_average=False)),
     ]
     graph_steps = [
         ("projections only", EstimatorConfig(motion_model="none", bone_sigma=0.0, shape_prior=False)),

@@ -12,6 +12,7 @@ from .camera import Rig
 from .config import EstimatorConfig
 from .incremental import IncrementalSmoother
 from .initialisation import prepare_observations, triangulate_observations
+from .reference import reference_estimate
 from .reporting import poses_from_triangulation
 from .triangulation import triangulate
 from .types import Detections, Poses
@@ -21,6 +22,7 @@ METHODS = {
     "incremental": "factor graph frame by frame with iSAM2 (causal: what a live stream gets)",
     "robust-dlt": "per-frame confidence-weighted DLT with outlier views rejected",
     "dlt": "per-frame confidence-weighted DLT over every view",
+    "reference": "the published method: per-frame L-BFGS-B on reprojection + smoothness + Procrustes shape",
 }
 
 
@@ -41,6 +43,8 @@ def estimate(
     started = time.perf_counter()
     if method == "batch":
         return BatchSmoother(rig, config).smooth(detections, progress=progress)
+    if method == "reference":
+        return reference_estimate(rig, detections, config, progress=progress)
     if method == "incremental":
         smoother = IncrementalSmoother(rig, config, detections.hands)
         if tuple(detections.cameras) != rig.names:
