@@ -106,6 +106,16 @@ def goals(rows: list[dict]) -> list[str]:
             f"vs weighted DLT {dlt['mpjpe_mm']:.2f} mm: {100 * (1 - fg['mpjpe_mm'] / dlt['mpjpe_mm']):.0f}% lower"
             + (f" ({'met' if fg['mpjpe_mm'] <= 0.6 * dlt['mpjpe_mm'] else 'missed'}: goal 40% or more on L2)" if name == "L2" else "")
         )
+    fg_walls = [by[(name, "factor graph, batch")]["wall_s"] for name in LEVELS]
+    ref_walls = [by[(name, "reference (published)")]["wall_s"] for name in LEVELS]
+    out.append(
+        f"- Speed in context: the reference here is our reimplementation of the published optimiser "
+        f"(per-frame 63-variable L-BFGS-B with analytic numpy gradients), {min(ref_walls):.1f}-{max(ref_walls):.1f} s "
+        f"per sequence; the factor graph took {min(fg_walls):.1f}-{max(fg_walls):.1f} s. The paper reports "
+        f"30-45 minutes per 300-frame sequence for its own implementation on a laptop GPU, "
+        f"{30 * 60 / max(fg_walls):.0f}-{45 * 60 / min(fg_walls):.0f}x the factor graph's time here "
+        "(other hardware and sequences: indicative, not a measurement of ours)."
+    )
     return out
 
 

@@ -116,7 +116,7 @@ def solve_window(problem: WindowProblem) -> tuple[np.ndarray, np.ndarray | None,
         return out, covariance, figures
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(cfg.max_iterations)
-    params.setRelativeErrorTol(1e-4)  # a 0.01% cost change is far below the data's noise
+    params.setRelativeErrorTol(cfg.relative_error_tol)
     params.setAbsoluteErrorTol(1e-9)
     if cfg.robust_kernel == "gnc":
         gnc_params = gtsam.GncLMParams(params)

@@ -85,6 +85,10 @@ class EstimatorConfig:
     # -- solvers -------------------------------------------------------------------------------
     max_iterations: int = 30
     """Levenberg-Marquardt iterations per batch window."""
+    relative_error_tol: float = 1e-4
+    """Levenberg-Marquardt stops when an iteration lowers the cost by less than this share.
+    Measured on simulated L2 (300 frames, bench/bench_eval.py's setting): 1e-4 took 8.3 s for
+    1.89 mm, 3e-3 2.6 s for 1.97 mm (the last iterations are mostly rejected trial steps)."""
     batch_window: int = 300
     """Frames per batch window; long sequences are solved in overlapping windows."""
     batch_overlap: int = 30
@@ -148,6 +152,7 @@ class EstimatorConfig:
         check(self.palm_sigma > 0, "palm_sigma", "> 0")
         check(self.joint_limit_sigma > 0, "joint_limit_sigma", "> 0")
         check(self.max_iterations >= 1, "max_iterations", ">= 1")
+        check(0 < self.relative_error_tol < 1, "relative_error_tol", "within (0, 1)")
         check(self.batch_window >= 2, "batch_window", ">= 2")
         check(0 <= self.batch_overlap < self.batch_window, "batch_overlap", "within [0, batch_window)")
         check(self.workers >= 1, "workers", ">= 1")
