@@ -38,6 +38,8 @@ def _load_config(path: str | None) -> EstimatorConfig:
 
 
 def _summary(poses) -> str:
+    if not poses.hands or not np.any(poses.valid):
+        return f"{len(poses)} frames; no hand could be estimated (none was seen by enough views); {poses.info.get('wall_s', float('nan')):.2f} s"
     valid = poses.valid
     present = np.any(valid, axis=-1)
     with np.errstate(invalid="ignore"):

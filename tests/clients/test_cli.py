@@ -115,3 +115,13 @@ def test_simulate_rejects_a_bad_model_file(tmp_path, capsys):
     model.write_text("[detector]\nnoise = 2\n")
     assert main(["simulate", "--level", "L1", "--frames", "5", "--model", str(model), "--out", str(tmp_path / "x")]) == 2
     assert "noise" in capsys.readouterr().err
+
+
+def test_smooth_without_any_hand_says_so(inputs, tmp_path, capsys):
+    folder, _ = inputs
+    empty = tmp_path / "empty.jsonl"
+    empty.write_text('{"frame": 0, "time": 0.0, "views": {}}\n{"frame": 1, "time": 0.1, "views": {}}\n')
+    out = tmp_path / "poses.jsonl"
+    assert main(["smooth", "--rig", str(folder / "rig.toml"), "--detections", str(empty), "--out", str(out)]) == 0
+    assert "no hand could be estimated" in capsys.readouterr().out
+    assert [json.loads(line)["hands"] for line in out.read_text().splitlines()] == [[], []]
