@@ -83,7 +83,7 @@ class _HandTrack:
 
     def add(self, slot: int, time: float, pixels, confidence, tri) -> np.ndarray:
         """Add this hand's factors for a frame in which it is present; return its [21, 3]."""
-        s, builder, cfg, h = self.smoother, self.smoother.builder, self.smoother.config, self.hand
+        s, builder, h = self.smoother, self.smoother.builder, self.hand
         self.release_retired()
         linked = self.linked(time)
         if len(self.window) >= self.window_size:
