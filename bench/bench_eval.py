@@ -71,23 +71,35 @@ def run_method(method: str, rig, detections):
 
 
 def levels_table(frames: int, seed: int) -> tuple[list[dict], list[str]]:
-    rows = []
+    rows, detector = [], []
     for name in LEVELS:
         seq = simulate_operating_room(name, frames, seed=seed)
         truth = seq.truth_poses()
+        # The detector's own quality at this level (the same input for every method).
+        d = evaluate(truth, truth, rig=seq.rig, truth_2d=seq.truth_2d, detections=seq.detections)
+        detector.append(
+            f"| {name} | {d['mje_px']:.2f} | {d['coverage_detections']:.1f} | {d['ap_detections']:.3f} | "
+            f"{seq.info['hidden_share'] * 100:.0f} |"
+        )
         for label, method in METHODS + [(LITERAL_REFERENCE, LITERAL_REFERENCE)]:
             poses, wall = run_method(method, seq.rig, seq.detections)
             figures = evaluate(poses, truth, rig=seq.rig, truth_2d=seq.truth_2d)
             rows.append({"level": name, "method": label, "wall_s": wall, "fps": frames / wall, **figures})
             print(f"  {name} {label:28s} MPJPE {figures['mpjpe_mm']:7.2f} mm  {wall:7.2f} s", file=sys.stderr)
     lines = [
-        "| level | method | MPJPE mm | MRE px | mPCK2D % | mPCK3D % | coverage % | wall s | frames/s |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+        "The detector at each level (its 2D detections against the 2D truth):",
+        "",
+        "| level | MJE px | detected % | COCO AP | joint views occluded % |",
+        "|---|---:|---:|---:|---:|",
+        *detector,
+        "",
+        "| level | method | MPJPE mm | MRE px | mPCK2D % | mPCK3D % | AP (reprojected) | coverage % | wall s | frames/s |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
         lines.append(
             f"| {r['level']} | {r['method']} | {r['mpjpe_mm']:.2f} | {r['mre_px']:.2f} | {r['mpck2d']:.1f} | "
-            f"{r['mpck3d']:.1f} | {r['coverage_3d']:.1f} | {r['wall_s']:.2f} | {r['fps']:.0f} |"
+            f"{r['mpck3d']:.1f} | {r['ap_reprojected']:.3f} | {r['coverage_3d']:.1f} | {r['wall_s']:.2f} | {r['fps']:.0f} |"
         )
     return rows, lines
 
