@@ -132,8 +132,6 @@ def solve_window(problem: WindowProblem) -> tuple[np.ndarray, np.ndarray | None,
         optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
         result = optimizer.optimize()
         figures["iterations"] = optimizer.iterations()
-    figures["initial_error"] = graph.error(values)
-    figures["final_error"] = graph.error(result)
     marginals = gtsam.Marginals(graph, result) if cfg.compute_covariance else None
     for t, h in zip(*np.nonzero(problem.present)):
         for j in range(NUM_JOINTS):

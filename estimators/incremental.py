@@ -33,7 +33,7 @@ from .initialisation import (
     place_canonical_hand,
     triangulate_observations,
 )
-from .reporting import inlier_views, view_errors
+from .reporting import inlier_views, view_errors, view_figures
 from .skeleton import NUM_JOINTS
 from .types import FrameDetections, FramePoses, HandSlot
 
@@ -42,6 +42,27 @@ from .types import FrameDetections, FramePoses, HandSlot
 MIN_WARMUP_FRAMES = 5
 # Observations a frame needs before its residuals inform the outlier threshold.
 MIN_RESIDUALS = 10
+
+
+class _WarmupEstimate:
+    """A quantity the data must tell a stream: the running median of its per-frame samples,
+    frozen after ``frames`` samples. A configured value is fixed from the start."""
+
+    def __init__(self, configured: float | None, default: float, frames: int):
+        self.value = configured if configured is not None else default
+        self.frozen = configured is not None
+        self._frames = frames
+        self._samples: list[float] = []
+
+    def update(self, sample: float | None) -> bool:
+        """Add a sample (None: this frame says nothing); True if the value changed."""
+        if self.frozen or sample is None:
+            return False
+        self._samples.append(sample)
+        self.value = float(np.median(self._samples))
+        if len(self._samples) >= self._frames:
+            self.frozen, self._samples = True, []
+        return True
 
 
 @dataclass(eq=False)
@@ -210,9 +231,12 @@ class IncrementalSmoother:
         self.hands = tuple(hands)
         self.motion_model = self.config.streaming_motion_model
         H = len(self.hands)
-        self.builder = FactorBuilder(rig, self.config, H, self.config.sigma_px or DEFAULT_PIXEL_SIGMA, incremental=True)
-        # Without a configured pixel noise, the first frames estimate it (running median).
-        self._sigma_samples: list[float] | None = None if self.config.sigma_px else []
+        warmup = self.config.bone_warmup_frames
+        # Without configured values, the first frames estimate the pixel noise and the outlier
+        # threshold; frozen afterwards, which also spares later frames the threshold estimate.
+        self._sigma = _WarmupEstimate(self.config.sigma_px, DEFAULT_PIXEL_SIGMA, warmup)
+        self._threshold = _WarmupEstimate(self.config.outlier_threshold_px, 20.0, warmup)
+        self.builder = FactorBuilder(rig, self.config, H, self._sigma.value, incremental=True)
         # Stagger the hands' re-roots across the window, so no frame pays for two.
         window = self.config.incremental_window
         self._tracks = [_HandTrack(self, h, window + (h * window) // H) for h in range(H)]
@@ -223,11 +247,6 @@ class IncrementalSmoother:
                 track.bones, track.palms, track.warmup = b, p, None
         self._slot = -1
         self._records: deque[_FrameRecord] = deque()
-        # The outlier threshold: configured, or the running median of the first frames' own
-        # (then frozen, which also spares each later frame the estimate).
-        self._threshold = self.config.outlier_threshold_px or 20.0
-        self._frozen_threshold = self.config.outlier_threshold_px
-        self._threshold_samples: list[float] = []
 
     def _new_isam(self) -> gtsam.ISAM2:
         params = gtsam.ISAM2Params()
@@ -256,8 +275,10 @@ class IncrementalSmoother:
         pixels = self.rig.undistort(frame.keypoints, camera_axis=0)
         confidence = effective_confidence(frame.confidence, pixels, cfg)
         pixels = np.where((confidence > 0)[..., None], pixels, np.nan)
-        tri = triangulate_observations(self.rig, pixels, confidence, cfg.replace(outlier_threshold_px=self._frozen_threshold))
-        self._update_pixel_sigma(tri, confidence)
+        threshold = self._threshold.value if self._threshold.frozen else None
+        tri = triangulate_observations(self.rig, pixels, confidence, cfg.replace(outlier_threshold_px=threshold))
+        if self._sigma.update(estimate_pixel_sigma(tri, confidence)):
+            self.builder.set_pixel_sigma(self._sigma.value)
         confidence = gate_observations(confidence, tri, cfg)
         present = tri.valid.sum(axis=-1) >= MIN_TRIANGULATED_JOINTS
 
@@ -269,9 +290,9 @@ class IncrementalSmoother:
                 track.end_segment_if_gone(frame.time)
                 track.release_retired()
         if np.count_nonzero(tri.used) >= MIN_RESIDUALS:  # frames without hands say nothing
-            self._update_threshold(tri.threshold_px)
+            self._threshold.update(tri.threshold_px)
         errors = view_errors(self.rig, joints[None], frame.keypoints[None])[0]
-        anchored = inlier_views(errors, confidence, self._threshold).sum(axis=0) >= 2
+        anchored = inlier_views(errors, confidence, self._threshold.value).sum(axis=0) >= 2
         supported = np.zeros((H, NUM_JOINTS), dtype=bool)
         for h, track in enumerate(self._tracks):
             if present[h]:
@@ -300,24 +321,6 @@ class IncrementalSmoother:
 
     # -- internals ---------------------------------------------------------------------------
 
-    def _update_pixel_sigma(self, tri, confidence) -> None:
-        if self._sigma_samples is None:
-            return
-        sigma = estimate_pixel_sigma(tri, confidence)
-        if sigma is not None:
-            self._sigma_samples.append(sigma)
-            self.builder.set_pixel_sigma(float(np.median(self._sigma_samples)))
-        if len(self._sigma_samples) >= self.config.bone_warmup_frames:
-            self._sigma_samples = None  # frozen from here on
-
-    def _update_threshold(self, threshold: float | None) -> None:
-        if self._frozen_threshold is not None or threshold is None:
-            return
-        self._threshold_samples.append(threshold)
-        self._threshold = float(np.median(self._threshold_samples))
-        if len(self._threshold_samples) >= self.config.bone_warmup_frames:
-            self._frozen_threshold = self._threshold
-
     def _forget_final_records(self) -> None:
         """Drop frames that no hand can revise any more (older than every hand's window)."""
         oldest = min((t.window[0][0] for t in self._tracks if t.window), default=self._slot)
@@ -325,10 +328,7 @@ class IncrementalSmoother:
             self._records.popleft()
 
     def _assemble(self, record: _FrameRecord, errors: np.ndarray) -> FramePoses:
-        inliers = inlier_views(errors, record.confidence, self._threshold)
-        views = inliers.sum(axis=0)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            reprojection = np.where(views > 0, np.where(inliers, errors, 0.0).sum(axis=0) / views, np.nan)
+        views, reprojection = view_figures(errors, record.confidence, self._threshold.value, camera_axis=0)
         valid = record.present[:, None] & record.supported & np.all(np.isfinite(record.joints), axis=-1)
         return FramePoses(
             frame=int(record.frame),

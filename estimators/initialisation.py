@@ -10,6 +10,7 @@ import numpy as np
 
 from .camera import Rig
 from .config import EstimatorConfig
+from .geometry import rigid_alignment
 from .skeleton import BONES, DEFAULT_BONE_LENGTHS, NUM_JOINTS, PALM_PAIRS, articulated_hand, canonical_hand, pair_distances
 from .triangulation import Triangulation, triangulate_robust
 from .types import Detections, HandSlot
@@ -178,15 +179,6 @@ def estimate_hand_profiles(
     return bones, palms
 
 
-def _kabsch(source: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """R, t minimising |R source + t - target| over corresponding rows [N, 3]."""
-    mu_s, mu_t = source.mean(axis=0), target.mean(axis=0)
-    u, _, vt = np.linalg.svd((target - mu_t).T @ (source - mu_s))
-    d = np.sign(np.linalg.det(u @ vt))
-    R = u @ np.diag([1.0, 1.0, d]) @ vt
-    return R, mu_t - R @ mu_s
-
-
 def place_canonical_hand(points: np.ndarray, valid: np.ndarray, side: str, lengths: np.ndarray | None = None) -> np.ndarray:
     """[21, 3] a canonical hand fitted to the valid joints of one frame: rigidly aligned when
     3 or more are valid and not collinear, else translated onto the wrist (or any valid joint),
@@ -196,7 +188,7 @@ def place_canonical_hand(points: np.ndarray, valid: np.ndarray, side: str, lengt
     if idx.size >= 3:
         spread = np.linalg.svd(points[idx] - points[idx].mean(axis=0), compute_uv=False)
         if spread[1] > 0.01 * max(spread[0], 1e-9):
-            R, t = _kabsch(template[idx], points[idx])
+            R, t = rigid_alignment(template[idx], points[idx])
             return template @ R.T + t
     anchor = 0 if valid[0] else (idx[0] if idx.size else None)
     if anchor is None:

@@ -31,6 +31,8 @@ from pathlib import Path
 import numpy as np
 
 from .camera import Camera, Rig
+from .geometry import axis_angle_to_matrix
+from .simulation import random_offsets
 from .skeleton import BONES, DEFAULT_BONE_LENGTHS, FINGERTIPS, NUM_JOINTS, articulated_hand
 from .types import Detections, HandSlot, Poses
 
@@ -238,19 +240,9 @@ def _reach_strokes(rng, n: int, fps: float, rate: float, peak_speed: float) -> n
     return out
 
 
-def _axis_angle_matrices(vectors: np.ndarray) -> np.ndarray:
-    theta = np.linalg.norm(vectors, axis=-1, keepdims=True)
-    k = np.where(theta > 1e-12, vectors / np.maximum(theta, 1e-12), 0.0)
-    K = np.zeros(vectors.shape[:-1] + (3, 3))
-    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -k[..., 2], k[..., 1], -k[..., 0]
-    K[..., 1, 0], K[..., 2, 0], K[..., 2, 1] = k[..., 2], -k[..., 1], k[..., 0]
-    theta = theta[..., None]
-    return np.eye(3) + np.sin(theta) * K + (1 - np.cos(theta)) * (K @ K)
-
-
 # Hand frame -> world for a working pose: palm down, fingers pointing across the table (+y) and
 # slightly down towards the site.
-_WORK_POSE = _axis_angle_matrices(np.array([np.radians(-25.0), 0.0, 0.0])) @ np.array(
+_WORK_POSE = axis_angle_to_matrix(np.array([np.radians(-25.0), 0.0, 0.0])) @ np.array(
     [[-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, -1.0]]
 ).T
 
@@ -276,7 +268,7 @@ def surgeon_hands(n_frames: int, scene: SceneModel, fps: float = 30.0, seed: int
         wrist = home + scene.wrist_range * _smooth_noise(rng, n_frames, fps, rate, 3) * [1.0, 1.0, 0.6]
         wrist += _reach_strokes(rng, n_frames, fps, scene.reach_rate, scene.reach_peak_speed)
         rotation = np.radians(scene.rotation_range_deg) * _smooth_noise(rng, n_frames, fps, 0.5 * rate + 0.05, 3)
-        R = _WORK_POSE @ _axis_angle_matrices(rotation)
+        R = _WORK_POSE @ axis_angle_to_matrix(rotation)
         # Fingers: a smooth random walk inside the anatomical ranges; each finger has its own rhythm.
         wave = 0.5 + 0.5 * np.tanh(_smooth_noise(rng, n_frames, fps, scene.articulation_rate, 15))
         rest = rng.uniform(0.15, 0.35, 15)
@@ -433,11 +425,11 @@ def detect(
     # Occluded joints: dropped, or guessed wrongly with low-to-medium confidence.
     guessed = hidden & (rng.random(shape) >= model.occluded_missing)
     dropped = hidden & ~guessed
-    offset = np.where(guessed[..., None], _random_offsets(rng, shape, model.occluded_error_px), offset)
+    offset = np.where(guessed[..., None], random_offsets(rng, shape, model.occluded_error_px), offset)
     confidence = np.where(guessed, rng.uniform(*model.occluded_confidence, shape), confidence)
     # Confident gross mistakes on visible joints.
     gross = ~hidden & (rng.random(shape) < model.gross_rate)
-    offset = np.where(gross[..., None], _random_offsets(rng, shape, model.gross_error_px), offset)
+    offset = np.where(gross[..., None], random_offsets(rng, shape, model.gross_error_px), offset)
     confidence = np.where(gross, rng.uniform(*model.gross_confidence, shape), confidence)
 
     pixels = true_px + offset
@@ -461,12 +453,6 @@ def detect(
     truth_px = np.where(in_image[..., None], true_px, np.nan)
     truth_2d = Detections(truth_px, truth_conf, frames, times, rig.names, hands)
     return detections, truth_2d
-
-
-def _random_offsets(rng, shape, radius_range) -> np.ndarray:
-    angle = rng.uniform(0, 2 * np.pi, shape)
-    radius = rng.uniform(*radius_range, shape)
-    return np.stack([np.cos(angle), np.sin(angle)], axis=-1) * radius[..., None]
 
 
 # -- one call ------------------------------------------------------------------------------------

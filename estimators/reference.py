@@ -34,6 +34,7 @@ from .batch import window_bounds
 from .camera import Rig
 from .config import ConfigError, EstimatorConfig
 from .factors import _BEND_LIMITS
+from .geometry import procrustes_rotation
 from .initialisation import place_canonical_hand, prepare_observations, time_links, triangulate_observations
 from .reporting import poses_from_solution
 from .skeleton import BONES, DEFAULT_BONE_LENGTHS, FINGERS, NUM_JOINTS
@@ -156,13 +157,6 @@ def smoothness_term(X: np.ndarray, previous: np.ndarray) -> tuple[float, np.ndar
     """sum_j |X_j - X_prev_j|^2 and its gradient."""
     d = X - previous
     return float(np.sum(d * d)), 2.0 * d
-
-
-def procrustes_rotation(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
-    """The proper rotation R [3, 3] minimising |P R^T - Q|_F for row sets P, Q [N, 3] (R P_i ~ Q_i)."""
-    u, _, vt = np.linalg.svd(Q.T @ P)
-    d = 1.0 if np.linalg.det(u @ vt) >= 0 else -1.0
-    return u @ np.diag([1.0, 1.0, d]) @ vt
 
 
 def shape_term(X: np.ndarray, previous: np.ndarray) -> tuple[float, np.ndarray]:

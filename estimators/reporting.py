@@ -25,6 +25,16 @@ def inlier_views(errors: np.ndarray, confidence: np.ndarray, threshold_px: float
     return (confidence > 0) & np.isfinite(errors) & (errors <= threshold_px)
 
 
+def view_figures(errors: np.ndarray, confidence: np.ndarray, threshold_px: float, camera_axis: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per joint: the number of agreeing views and their mean error (NaN where none), from
+    errors and confidences whose ``camera_axis`` runs over the cameras."""
+    inliers = inlier_views(errors, confidence, threshold_px)
+    views = inliers.sum(axis=camera_axis)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        reprojection = np.where(inliers, errors, 0.0).sum(axis=camera_axis) / views
+    return views, np.where(views > 0, reprojection, np.nan)
+
+
 def segment_ids(links: np.ndarray, present: np.ndarray) -> np.ndarray:
     """[T, H] time-linked segment id of each present frame (-1 where absent)."""
     T, H = present.shape
@@ -82,11 +92,7 @@ def poses_from_solution(
     threshold = tri.threshold_px if tri.threshold_px is not None else (config.outlier_threshold_px or 20.0)
     joints = np.where(present[..., None, None], joints, np.nan)
     errors = view_errors(rig, joints, detections.keypoints)
-    inliers = inlier_views(errors, obs.confidence, threshold)
-    views = inliers.sum(axis=1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        reprojection = np.where(inliers, errors, 0.0).sum(axis=1) / views
-    reprojection = np.where(views > 0, reprojection, np.nan)
+    views, reprojection = view_figures(errors, obs.confidence, threshold, camera_axis=1)
     segments = segment_ids(links, present)
     supported = supported_joints(views >= 2, segments, config.interpolate_frames, bidirectional)
     valid = present[..., None] & np.all(np.isfinite(joints), axis=-1) & supported

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .camera import Camera, Rig
+from .geometry import axis_angle_to_matrix
 from .skeleton import NUM_JOINTS, articulated_hand
 from .types import Detections, HandSlot
 
@@ -39,16 +40,11 @@ def ring_rig(
     return Rig(tuple(cameras))
 
 
-def _rotation(axis_angle: np.ndarray) -> np.ndarray:
-    """[..., 3] rotation vectors -> [..., 3, 3] matrices (Rodrigues)."""
-    theta = np.linalg.norm(axis_angle, axis=-1, keepdims=True)
-    k = np.where(theta > 1e-12, axis_angle / np.maximum(theta, 1e-12), 0.0)
-    K = np.zeros(axis_angle.shape[:-1] + (3, 3))
-    K[..., 0, 1], K[..., 0, 2] = -k[..., 2], k[..., 1]
-    K[..., 1, 0], K[..., 1, 2] = k[..., 2], -k[..., 0]
-    K[..., 2, 0], K[..., 2, 1] = -k[..., 1], k[..., 0]
-    theta = theta[..., None]
-    return np.eye(3) + np.sin(theta) * K + (1.0 - np.cos(theta)) * (K @ K)
+def random_offsets(rng: np.random.Generator, shape: tuple, radius_range: tuple[float, float]) -> np.ndarray:
+    """[*shape, 2] pixel offsets in uniformly random directions with radii in ``radius_range``."""
+    angle = rng.uniform(0, 2 * np.pi, shape)
+    radius = rng.uniform(*radius_range, shape)
+    return np.stack([np.cos(angle), np.sin(angle)], axis=-1) * radius[..., None]
 
 
 @dataclass
@@ -86,7 +82,7 @@ def hand_motion(
         rot_freq = speed * rng.uniform(0.1, 0.4, size=3)
         rot_phase = rng.uniform(0, 2 * np.pi, size=3)
         tilt = np.array([0.4, 0.3, 0.5]) * np.sin(2 * np.pi * rot_freq * t[:, None] + rot_phase)
-        R = _PALM_DOWN @ _rotation(tilt)
+        R = _PALM_DOWN @ axis_angle_to_matrix(tilt)
         flex_freq = speed * rng.uniform(0.2, 0.8, size=(5, 1))
         flex_phase = rng.uniform(0, 2 * np.pi, size=(5, 1))
         for i in range(n_frames):
@@ -125,9 +121,7 @@ def observe(
     confidence = rng.uniform(0.7, 1.0, pixels.shape[:-1])
     if outlier_fraction > 0:
         gross = rng.random(pixels.shape[:-1]) < outlier_fraction
-        angle = rng.uniform(0, 2 * np.pi, pixels.shape[:-1])
-        radius = rng.uniform(*outlier_px, pixels.shape[:-1])
-        shift = np.stack([np.cos(angle), np.sin(angle)], axis=-1) * radius[..., None]
+        shift = random_offsets(rng, pixels.shape[:-1], outlier_px)
         pixels = np.where(gross[..., None], pixels + shift, pixels)
     missing = rng.random(pixels.shape[:-1]) < dropout
     sizes = np.array([c.size for c in rig.cameras], dtype=np.float64)  # [C, 2]

@@ -21,7 +21,8 @@ from handgraph.estimators.reference import (
     solve_window,
     window_owners,
 )
-from handgraph.estimators.simulation import _rotation, hand_motion, observe, ring_rig, simulate
+from handgraph.estimators.geometry import axis_angle_to_matrix as _rotation
+from handgraph.estimators.simulation import hand_motion, observe, ring_rig, simulate
 from handgraph.estimators.skeleton import BONES, DEFAULT_BONE_LENGTHS, NUM_JOINTS, articulated_hand
 from handgraph.estimators.types import Detections, HandSlot
 
