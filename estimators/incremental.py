@@ -241,8 +241,11 @@ class IncrementalSmoother:
         window = self.config.incremental_window
         self._tracks = [_HandTrack(self, h, window + (h * window) // H) for h in range(H)]
         if self.config.bone_lengths is not None:
-            empty = np.zeros((0, H, NUM_JOINTS))
-            bones, palms = estimate_hand_profiles(empty[..., None].repeat(3, -1), empty.astype(bool), empty, self.hands, self.config)
+            # A given profile needs no data: estimate_hand_profiles checks it and derives the palm.
+            no_frames = np.zeros((0, H, NUM_JOINTS))
+            bones, palms = estimate_hand_profiles(
+                np.zeros((0, H, NUM_JOINTS, 3)), no_frames.astype(bool), no_frames, self.hands, self.config
+            )
             for track, b, p in zip(self._tracks, bones, palms):
                 track.bones, track.palms, track.warmup = b, p, None
         self._slot = -1
