@@ -22,10 +22,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from report import REPORT, command_line, machine, write_section  # noqa: E402
 
-from handgraph.estimators.calibration import read_rig  # noqa: E402
 from handgraph.estimators.camera import Camera, Rig  # noqa: E402
 from handgraph.estimators.config import EstimatorConfig  # noqa: E402
-from handgraph.estimators.formats import read_caliscope_holistic  # noqa: E402
+from handgraph.estimators.io import read_caliscope_holistic, read_rig  # noqa: E402
 from handgraph.estimators.metrics import evaluate  # noqa: E402
 from handgraph.estimators.operating_room import (  # noqa: E402
     GOPRO_FOCAL_PX,

@@ -18,10 +18,16 @@ from handgraph.clients.remote import add_remote_arguments, estimate_with_progres
 from handgraph.clients.serve_command import add_parser as add_serve_parser
 from handgraph.clients.simulate_command import add_parser as add_simulate_parser
 from handgraph.clients.client import ServiceError as RemoteError
-from handgraph.estimators.calibration import read_rig
 from handgraph.estimators.camera import CalibrationError
 from handgraph.estimators.config import ConfigError, EstimatorConfig, load_config
-from handgraph.estimators.formats import FormatError, read_caliscope_holistic, read_detections, write_detections, write_poses
+from handgraph.estimators.io import (
+    FormatError,
+    read_caliscope_holistic,
+    read_detections,
+    read_rig,
+    write_detections,
+    write_poses,
+)
 from handgraph.estimators.pipeline import METHODS
 
 EXIT_USAGE = 2

@@ -15,7 +15,7 @@ from pathlib import Path
 
 
 from handgraph.clients.plots import busiest_view, crop_to_content, overlay_image, trajectory_plot, with_caption, write_overlay
-from handgraph.estimators.formats import write_poses
+from handgraph.estimators.io import write_poses
 from handgraph.estimators.metrics import evaluate
 from handgraph.estimators.operating_room import simulate_operating_room, write_sequence
 from handgraph.estimators.pipeline import estimate

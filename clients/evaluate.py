@@ -9,8 +9,7 @@ from __future__ import annotations
 import json
 import math
 
-from handgraph.estimators.calibration import read_rig
-from handgraph.estimators.formats import read_detections, read_poses
+from handgraph.estimators.io import read_detections, read_poses, read_rig
 from handgraph.estimators.metrics import evaluate, excluded_joints_label, format_table, joint_mask
 
 

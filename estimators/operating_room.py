@@ -525,8 +525,7 @@ def simulate_operating_room(
 
 def write_sequence(sequence: OperatingRoomSequence, folder: str | Path) -> dict[str, Path]:
     """rig.toml, detections.jsonl, truth.jsonl (3D), truth_2d.jsonl and scene.json in folder."""
-    from .calibration import write_rig_toml
-    from .formats import write_detections, write_poses
+    from .io import write_detections, write_poses, write_rig_toml
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)

@@ -140,8 +140,7 @@ def _models_unavailable(command: str, error: Exception) -> int:
 
 
 def cmd_detect(args) -> int:
-    from handgraph.estimators.calibration import read_rig
-    from handgraph.estimators.formats import write_detections
+    from handgraph.estimators.io import read_rig, write_detections
 
     from .model_store import ModelStoreError
 
@@ -161,9 +160,8 @@ def cmd_detect(args) -> int:
 
 def cmd_run(args) -> int:
     from handgraph.clients.remote import estimate_with_progress
-    from handgraph.estimators.calibration import read_rig
     from handgraph.estimators.config import EstimatorConfig, load_config
-    from handgraph.estimators.formats import write_detections, write_poses
+    from handgraph.estimators.io import read_rig, write_detections, write_poses
 
     from .model_store import ModelStoreError
 
@@ -335,8 +333,7 @@ def _skeleton_plot(path: Path, poses, title: str) -> Path | None:
 def cmd_render(args) -> int:
     import cv2
     from handgraph.clients.plots import trajectory_plot
-    from handgraph.estimators.calibration import read_rig
-    from handgraph.estimators.formats import read_detections, read_poses
+    from handgraph.estimators.io import read_detections, read_poses, read_rig
     from handgraph.estimators.pipeline import estimate
 
     from .video import open_videos

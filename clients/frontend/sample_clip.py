@@ -37,8 +37,8 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from handgraph.estimators.calibration import write_rig_toml
 from handgraph.estimators.camera import Camera, Rig
+from handgraph.estimators.io import write_rig_toml
 
 from .downloads import PipDownloadError, atomic_write, pip_download
 from .model_store import default_cache_dir

@@ -9,8 +9,7 @@ import numpy as np
 import pytest
 
 from handgraph.clients.cli import main
-from handgraph.estimators.calibration import write_rig_toml
-from handgraph.estimators.formats import read_poses, write_detections
+from handgraph.estimators.io import read_poses, write_detections, write_rig_toml
 from handgraph.estimators.simulation import simulate
 
 

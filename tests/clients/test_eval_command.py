@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 
 from handgraph.clients.cli import main
-from handgraph.estimators.calibration import write_rig_toml
-from handgraph.estimators.formats import write_detections, write_poses
+from handgraph.estimators.io import write_detections, write_poses, write_rig_toml
 from handgraph.estimators.simulation import simulate
 from handgraph.estimators.types import Detections, Poses
 

@@ -5,8 +5,7 @@ import numpy as np
 import pytest
 
 from handgraph.estimators import operating_room as orsim
-from handgraph.estimators.formats import read_detections, read_poses
-from handgraph.estimators.calibration import read_rig
+from handgraph.estimators.io import read_detections, read_poses, read_rig
 
 
 @pytest.fixture(scope="module")

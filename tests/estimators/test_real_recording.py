@@ -8,8 +8,7 @@ over every detection of the joints both report), and its bone lengths are steadi
 import numpy as np
 import pytest
 
-from handgraph.estimators.calibration import read_rig
-from handgraph.estimators.formats import read_caliscope_holistic
+from handgraph.estimators.io import read_caliscope_holistic, read_rig
 from handgraph.estimators.pipeline import estimate
 from handgraph.estimators.reporting import view_errors
 from handgraph.estimators.skeleton import BONES, bone_lengths

@@ -33,8 +33,7 @@ from handgraph.clients.frontend.tracking import (
     VideoObjectHandTracker,
     opencv_tracker,
 )
-from handgraph.estimators.calibration import read_rig
-from handgraph.estimators.formats import read_detections, read_poses
+from handgraph.estimators.io import read_detections, read_poses, read_rig
 
 FRAMES = 10
 PALM = [0, 5, 9, 13, 17]  # wrist and finger MCPs

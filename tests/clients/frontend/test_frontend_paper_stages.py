@@ -22,8 +22,7 @@ from handgraph.clients.frontend.paper_models import (
     YOLO11PersonDetector,
 )
 from handgraph.clients.frontend.pipeline import build_front_end, detect
-from handgraph.estimators.calibration import write_rig_toml
-from handgraph.estimators.formats import read_detections
+from handgraph.estimators.io import read_detections, write_rig_toml
 from handgraph.estimators.simulation import ring_rig
 from onnx import TensorProto, helper, numpy_helper
 

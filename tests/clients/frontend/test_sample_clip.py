@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from handgraph.clients.cli import main
 from handgraph.clients.frontend import sample_clip
-from handgraph.estimators.calibration import read_rig
+from handgraph.estimators.io import read_rig
 
 
 def _frames(path: Path) -> list[np.ndarray]:

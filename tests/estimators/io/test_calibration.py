@@ -1,4 +1,4 @@
-"""Reading and writing rig calibration files (handgraph.estimators.calibration)."""
+"""Reading and writing rig calibration files (handgraph.estimators.io.calibration)."""
 
 from __future__ import annotations
 
@@ -9,10 +9,10 @@ import cv2
 import numpy as np
 import pytest
 
-from handgraph.estimators.calibration import read_rig, write_rig_opencv, write_rig_toml
 from handgraph.estimators.camera import CalibrationError, Camera, Rig
+from handgraph.estimators.io import read_rig, write_rig_opencv, write_rig_toml
 
-CALISCOPE = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "caliscope-4cam"
+CALISCOPE = Path(__file__).resolve().parents[3].parent / "shared" / "data" / "caliscope-4cam"
 
 DIST_14 = (-0.31, 0.11, 0.0012, -0.0021, -0.0037, 0.02, -0.01, 0.003, 1e-4, -2e-4, 3e-5, -4e-5, 0.001, -0.002)
 

@@ -22,9 +22,9 @@ Formats, chosen by the file extension:
   Where a FileStorage file gives no image size, the size is taken as
   ``(round(2 * cx + 1), round(2 * cy + 1))``, i.e. the principal point is assumed centred.
 
-Conventions (those of :mod:`.camera`): world -> camera ``x_cam = R @ X + t``, translations in
-metres (``units="mm"`` reads a rig measured in millimetres and divides by 1000), distortion
-coefficients in OpenCV order, kept exactly as the file gives them.
+Conventions (those of :mod:`handgraph.estimators.camera`): world -> camera ``x_cam = R @ X + t``,
+translations in metres (``units="mm"`` reads a rig measured in millimetres and divides by
+1000), distortion coefficients in OpenCV order, kept exactly as the file gives them.
 
 Every problem with a file raises one :class:`CalibrationError` whose one-line message names the
 file, the camera and the field, e.g.
@@ -43,7 +43,7 @@ import cv2
 import numpy as np
 import tomli_w
 
-from .camera import CalibrationError, Camera, Rig
+from ..camera import CalibrationError, Camera, Rig
 
 __all__ = ["read_rig", "write_rig_toml", "write_rig_opencv"]
 

@@ -1,0 +1,29 @@
+"""Reading and writing files: rig calibrations, 2D detections, 3D poses, and the caliscope import.
+
+The detections and poses formats are specified in docs/formats.md; the calibration layouts in
+:mod:`.calibration`. A bad detections or poses file raises :class:`FormatError`, a bad
+calibration file :class:`~handgraph.estimators.camera.CalibrationError`; each has a one-line
+message naming the file, the place in it and what was expected.
+"""
+
+from .caliscope import read_caliscope_holistic
+from .calibration import read_rig, write_rig_opencv, write_rig_toml
+from .detections import DETECTIONS_FORMAT, read_detections, write_detections
+from .poses import POSES_CSV_COLUMNS, POSES_FORMAT, read_poses, trc_marker_names, write_poses
+from .records import FormatError
+
+__all__ = [
+    "FormatError",
+    "DETECTIONS_FORMAT",
+    "POSES_FORMAT",
+    "POSES_CSV_COLUMNS",
+    "read_detections",
+    "write_detections",
+    "read_poses",
+    "write_poses",
+    "read_caliscope_holistic",
+    "trc_marker_names",
+    "read_rig",
+    "write_rig_toml",
+    "write_rig_opencv",
+]

@@ -1,0 +1,357 @@
+"""3D poses files: JSON Lines and NPZ ("handgraph.poses.v1") to read and write; long CSV and
+OpenSim TRC (as Pose2Sim writes it) to write only.
+
+The layouts are specified in docs/formats.md; other tools rely on them exactly.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from ..skeleton import JOINT_NAMES, NUM_JOINTS
+from ..types import HandSlot, Poses
+from .npz import NpzArrays
+from .records import (
+    MISSING,
+    TIME_DECIMALS,
+    Where,
+    check_times_increasing,
+    finite,
+    finite_numbers,
+    frame_number,
+    hand_slot,
+    is_int,
+    is_number,
+    json_lines,
+    per_joint,
+    unsupported_extension,
+)
+
+POSES_FORMAT = "handgraph.poses.v1"
+POSES_READ_EXTENSIONS = (".jsonl", ".npz")
+POSES_WRITE_EXTENSIONS = (".jsonl", ".npz", ".csv", ".trc")
+POSES_CSV_COLUMNS = (
+    "frame", "time", "hand", "track", "joint", "joint_name", "x", "y", "z", "views", "reprojection_error_px",
+)  # fmt: skip
+
+# Decimals written to text formats.
+_JOINT_DECIMALS = 6  # micrometres
+_REPROJ_DECIMALS = 3
+_COV_SIGNIFICANT = 8  # covariance entries are tiny (m^2): significant digits, not decimals
+
+_TRC_FALLBACK_RATE = 30.0  # DataRate written for a sequence with fewer than two frames
+
+
+def write_poses(poses: Poses, path: str | os.PathLike) -> None:
+    """Write poses by extension: ``.jsonl``, ``.npz``, ``.csv`` (long) or ``.trc`` (OpenSim)."""
+    path = Path(path)
+    writers = {
+        ".jsonl": _write_jsonl,
+        ".npz": _write_npz,
+        ".csv": _write_csv,
+        ".trc": _write_trc,
+    }
+    ext = path.suffix.lower()
+    if ext not in writers:
+        raise unsupported_extension(path, "poses", POSES_WRITE_EXTENSIONS)
+    writers[ext](poses, path)
+
+
+def read_poses(path: str | os.PathLike) -> Poses:
+    """Read poses written by :func:`write_poses` (or any tool following docs/formats.md).
+
+    Supports ``.jsonl`` and ``.npz``.
+    """
+    path = Path(path)
+    ext = path.suffix.lower()
+    if ext == ".jsonl":
+        return _read_jsonl(path)
+    if ext == ".npz":
+        return _read_npz(path)
+    raise unsupported_extension(path, "reading poses", POSES_READ_EXTENSIONS)
+
+
+def trc_marker_names(hands: Sequence[HandSlot]) -> list[str]:
+    """TRC marker names: ``<side>_<joint_name>`` (``<side>_track<k>_<joint_name>`` for track k > 0)."""
+    names = []
+    for slot in hands:
+        prefix = slot.side if slot.track == 0 else f"{slot.side}_track{slot.track}"
+        names.extend(f"{prefix}_{joint}" for joint in JOINT_NAMES)
+    return names
+
+
+# -- writing --------------------------------------------------------------------------------------
+
+
+def _valid_joints(poses: Poses) -> np.ndarray:
+    return np.asarray(poses.valid, dtype=bool) & np.all(np.isfinite(poses.joints), axis=-1)
+
+
+def _round_significant(values: list, digits: int) -> list:
+    return [float(f"{v:.{digits}g}") for v in values]
+
+
+def _write_jsonl(poses: Poses, path: Path) -> None:
+    valid = _valid_joints(poses)
+    joints = np.round(np.asarray(poses.joints, dtype=np.float64), _JOINT_DECIMALS)
+    reproj = np.asarray(poses.reprojection_error, dtype=np.float64)
+    reproj_ok = np.isfinite(reproj)
+    reproj = np.round(np.where(reproj_ok, reproj, 0.0), _REPROJ_DECIMALS)
+    views = np.asarray(poses.views, dtype=np.int64)
+    cov = None if poses.covariance is None else np.asarray(poses.covariance, dtype=np.float64)
+    with open(path, "w", encoding="utf-8", newline="\n") as f:
+        for t in range(len(poses.frames)):
+            hands = []
+            for h, slot in enumerate(poses.hands):
+                ok = valid[t, h]
+                if not ok.any():
+                    continue
+                okl = ok.tolist()
+                entry = {
+                    "hand": slot.side,
+                    "track": slot.track,
+                    "joints": [p if v else None for p, v in zip(joints[t, h].tolist(), okl)],
+                    "views": views[t, h].tolist(),
+                    "reprojection_error_px": [
+                        e if good else None for e, good in zip(reproj[t, h].tolist(), reproj_ok[t, h].tolist())
+                    ],
+                }
+                if cov is not None:
+                    matrices = []
+                    for j in range(NUM_JOINTS):
+                        m = cov[t, h, j]
+                        if okl[j] and np.all(np.isfinite(m)):
+                            matrices.append([_round_significant(row, _COV_SIGNIFICANT) for row in m.tolist()])
+                        else:
+                            matrices.append(None)
+                    entry["covariance"] = matrices
+                hands.append(entry)
+            record = {
+                "frame": int(poses.frames[t]),
+                "time": round(float(poses.times[t]), TIME_DECIMALS),
+                "hands": hands,
+            }
+            f.write(json.dumps(record, separators=(",", ":")))
+            f.write("\n")
+
+
+def _write_npz(poses: Poses, path: Path) -> None:
+    valid = _valid_joints(poses)
+    joints = np.where(valid[..., None], np.asarray(poses.joints, dtype=np.float64), np.nan)
+    arrays = dict(
+        format=np.array(POSES_FORMAT),
+        frames=np.asarray(poses.frames, dtype=np.int64),
+        times=np.asarray(poses.times, dtype=np.float64),
+        joints=joints,
+        valid=valid,
+        views=np.asarray(poses.views, dtype=np.int64),
+        reprojection_error=np.asarray(poses.reprojection_error, dtype=np.float64),
+        hand_sides=np.array([h.side for h in poses.hands], dtype=str),
+        hand_tracks=np.array([h.track for h in poses.hands], dtype=np.int64),
+    )
+    if poses.covariance is not None:
+        arrays["covariance"] = np.asarray(poses.covariance, dtype=np.float64)
+    with open(path, "wb") as f:
+        np.savez(f, **arrays)
+
+
+def _fmt(value: float, decimals: int) -> str:
+    return f"{value:.{decimals}f}" if math.isfinite(value) else ""
+
+
+def _write_csv(poses: Poses, path: Path) -> None:
+    valid = _valid_joints(poses)
+    with open(path, "w", encoding="utf-8", newline="") as f:
+        writer = csv.writer(f, lineterminator="\n")
+        writer.writerow(POSES_CSV_COLUMNS)
+        for t, h, j in zip(*np.nonzero(valid)):
+            slot = poses.hands[h]
+            x, y, z = poses.joints[t, h, j].tolist()
+            writer.writerow(
+                (
+                    int(poses.frames[t]),
+                    _fmt(float(poses.times[t]), TIME_DECIMALS),
+                    slot.side,
+                    slot.track,
+                    int(j),
+                    JOINT_NAMES[j],
+                    _fmt(x, _JOINT_DECIMALS),
+                    _fmt(y, _JOINT_DECIMALS),
+                    _fmt(z, _JOINT_DECIMALS),
+                    int(poses.views[t, h, j]),
+                    _fmt(float(poses.reprojection_error[t, h, j]), _REPROJ_DECIMALS),
+                )
+            )
+
+
+def _trc_rate(frames: np.ndarray, times: np.ndarray) -> float:
+    if len(frames) < 2:
+        return _TRC_FALLBACK_RATE
+    interval = float(np.median(np.diff(times) / np.diff(frames)))  # seconds per frame number
+    return 1.0 / interval if interval > 0 else _TRC_FALLBACK_RATE
+
+
+def _write_trc(poses: Poses, path: Path) -> None:
+    valid = _valid_joints(poses)
+    markers = trc_marker_names(poses.hands)
+    T = len(poses.frames)
+    rate = f"{_trc_rate(poses.frames, poses.times):.6g}"
+    start = int(poses.frames[0]) if T else 0
+    header = [
+        f"PathFileType\t4\t(X/Y/Z)\t{path.name}",
+        "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
+        "\t".join(map(str, (rate, rate, T, len(markers), "m", rate, start, T))),
+        "Frame#\tTime\t" + "\t\t\t".join(markers) + "\t\t",
+        "\t\t" + "\t".join(f"X{i + 1}\tY{i + 1}\tZ{i + 1}" for i in range(len(markers))),
+    ]
+    joints = np.where(valid[..., None], np.asarray(poses.joints, dtype=np.float64), np.nan)
+    flat = joints.reshape(T, len(markers) * 3)
+    with open(path, "w", encoding="utf-8", newline="\n") as f:
+        for line in header:
+            f.write(line + "\n")
+        for t in range(T):
+            cells = [_fmt(v, _JOINT_DECIMALS) for v in flat[t].tolist()]
+            f.write("\t".join([str(int(poses.frames[t])), _fmt(float(poses.times[t]), TIME_DECIMALS), *cells]) + "\n")
+
+
+# -- reading ----------------------------------------------------------------------------------
+
+
+def _check_position(where: Where, field: str, p: Any) -> None:
+    if not finite_numbers(p, 3):
+        raise where.expected(field, "[x, y, z] (finite numbers, metres) or null", p)
+
+
+def _check_view_count(where: Where, field: str, v: Any) -> None:
+    if not is_int(v) or v < 0:
+        raise where.expected(field, "a non-negative integer (number of views)", v)
+
+
+def _check_reprojection_error(where: Where, field: str, e: Any) -> None:
+    if not (is_number(e) and finite(e) and e >= 0):
+        raise where.expected(field, "a non-negative number (pixels) or null", e)
+
+
+def _check_covariance(where: Where, field: str, m: Any) -> None:
+    if not (type(m) is list and len(m) == 3 and all(finite_numbers(row, 3) for row in m)):
+        raise where.expected(field, "a 3x3 nested list of finite numbers (m^2) or null", m)
+
+
+def _joint_fields(where: Where, field: str, entry: dict) -> tuple[list, list, list, list | None]:
+    """(joints, views, reprojection errors, covariance or None) of one hand object, each a list
+    per joint; absent optional fields get their defaults (0 views, null errors)."""
+    joints = entry.get("joints", MISSING)
+    per_joint(where, f"{field}.joints", joints, f"a list of {NUM_JOINTS} joints ([x, y, z] or null)", _check_position)
+    views = entry.get("views", [0] * NUM_JOINTS)
+    expected = f"a list of {NUM_JOINTS} non-negative integers"
+    per_joint(where, f"{field}.views", views, expected, _check_view_count, nulls=False)
+    reproj = entry.get("reprojection_error_px", [None] * NUM_JOINTS)
+    expected = f"a list of {NUM_JOINTS} numbers (pixels) or nulls"
+    per_joint(where, f"{field}.reprojection_error_px", reproj, expected, _check_reprojection_error)
+    cov = entry.get("covariance")
+    if cov is not None:
+        expected = f"a list of {NUM_JOINTS} 3x3 matrices or nulls"
+        per_joint(where, f"{field}.covariance", cov, expected, _check_covariance)
+    return joints, views, reproj, cov
+
+
+def _read_jsonl(path: Path) -> Poses:
+    frames: list[int] = []
+    times: list[float] = []
+    linenos: list[int] = []
+    entries: list[tuple[int, HandSlot, list, list, list, list | None]] = []
+    previous = None
+    for where, obj in json_lines(path):
+        frame = frame_number(where, obj, previous)
+        previous = (frame, where.lineno)
+        time = obj.get("time", MISSING)
+        if not (is_number(time) and finite(time)):
+            raise where.expected("time", "a time in seconds (a finite number)", time)
+        hands = obj.get("hands", MISSING)
+        if type(hands) is not list:
+            raise where.expected("hands", "a list of hand objects (possibly empty)", hands)
+        seen: dict[HandSlot, int] = {}
+        t = len(frames)
+        for k, entry in enumerate(hands):
+            field = f"hands[{k}]"
+            if type(entry) is not dict:
+                raise where.expected(field, 'a hand object {"hand": ..., "track": ..., "joints": [...]}', entry)
+            slot = hand_slot(where, field, entry)
+            if slot in seen:
+                raise where.error(
+                    field,
+                    f'hand "{slot.side}" track {slot.track} appears twice in this frame (also at hands[{seen[slot]}]); '
+                    'give each hand of a side a distinct "track" id',
+                )
+            seen[slot] = k
+            entries.append((t, slot, *_joint_fields(where, field, entry)))
+        frames.append(frame)
+        times.append(float(time))
+        linenos.append(where.lineno)
+
+    hands = tuple(sorted({slot for _, slot, *_ in entries}))
+    index = {s: i for i, s in enumerate(hands)}
+    T, H = len(frames), len(hands)
+    joints_arr = np.full((T, H, NUM_JOINTS, 3), np.nan)
+    valid = np.zeros((T, H, NUM_JOINTS), dtype=bool)
+    views_arr = np.zeros((T, H, NUM_JOINTS), dtype=np.int64)
+    reproj_arr = np.full((T, H, NUM_JOINTS), np.nan)
+    any_covariance = any(cov is not None for *_, cov in entries)
+    cov_arr = np.full((T, H, NUM_JOINTS, 3, 3), np.nan) if any_covariance else None
+    for t, slot, joints, views, reproj, cov in entries:
+        h = index[slot]
+        for j in range(NUM_JOINTS):
+            if joints[j] is not None:
+                joints_arr[t, h, j] = joints[j]
+                valid[t, h, j] = True
+            if reproj[j] is not None:
+                reproj_arr[t, h, j] = reproj[j]
+            if cov is not None and cov[j] is not None:
+                cov_arr[t, h, j] = cov[j]
+        views_arr[t, h] = views
+    times_arr = np.array(times, dtype=np.float64)
+    check_times_increasing(lambda i: Where(path, linenos[i]), times_arr, "")
+    return Poses(
+        frames=np.array(frames, dtype=np.int64),
+        times=times_arr,
+        joints=joints_arr,
+        valid=valid,
+        views=views_arr,
+        reprojection_error=reproj_arr,
+        hands=hands,
+        covariance=cov_arr,
+    )
+
+
+def _read_npz(path: Path) -> Poses:
+    npz = NpzArrays(path)
+    npz.check_format(POSES_FORMAT)
+    frames, times = npz.frames_and_times()
+    hands = npz.hands()
+    T, H = len(frames), len(hands)
+    joints = npz.get("joints", "fiu", shape=(T, H, NUM_JOINTS, 3)).astype(np.float64)
+    valid = npz.get("valid", "b", shape=(T, H, NUM_JOINTS))
+    views = npz.get("views", "iu", shape=(T, H, NUM_JOINTS)).astype(np.int64)
+    reproj = npz.get("reprojection_error", "fiu", shape=(T, H, NUM_JOINTS)).astype(np.float64)
+    cov = npz.get("covariance", "fiu", shape=(T, H, NUM_JOINTS, 3, 3), required=False)
+    if not np.all(np.isfinite(joints[valid])):
+        raise npz.error("joints", "expected finite coordinates wherever 'valid' is true")
+    if np.any(views < 0):
+        raise npz.error("views", "expected non-negative view counts")
+    return Poses(
+        frames=frames,
+        times=times,
+        joints=joints,
+        valid=valid,
+        views=views,
+        reprojection_error=reproj,
+        hands=hands,
+        covariance=None if cov is None else cov.astype(np.float64),
+    )

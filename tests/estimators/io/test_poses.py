@@ -1,0 +1,205 @@
+"""Poses files (handgraph.estimators.io.poses): JSON Lines and NPZ round trips, CSV and TRC
+output, and the error messages."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+from jsonl_files import write_lines
+
+from handgraph.estimators.io import (
+    POSES_CSV_COLUMNS,
+    POSES_FORMAT,
+    FormatError,
+    read_poses,
+    trc_marker_names,
+    write_poses,
+)
+from handgraph.estimators.skeleton import JOINT_NAMES, NUM_JOINTS
+from handgraph.estimators.types import HandSlot, Poses
+
+
+def make_poses(T=4, hands=(HandSlot("left"), HandSlot("right"), HandSlot("right", 2)), covariance=True, seed=1):
+    rng = np.random.default_rng(seed)
+    H = len(hands)
+    joints = rng.normal(0, 0.3, size=(T, H, NUM_JOINTS, 3))
+    valid = rng.random((T, H, NUM_JOINTS)) > 0.15
+    valid[1, 0] = False  # a hand absent from one frame
+    valid[2] = False  # a frame with no hands at all
+    views = rng.integers(0, 5, size=(T, H, NUM_JOINTS))
+    reproj = rng.uniform(0, 20, size=(T, H, NUM_JOINTS))
+    reproj[0, 0, 3] = np.nan
+    cov = None
+    if covariance:
+        a = rng.normal(0, 1e-3, size=(T, H, NUM_JOINTS, 3, 3))
+        cov = a @ np.swapaxes(a, -1, -2) + 1e-7 * np.eye(3)
+    frames = np.array([0, 1, 2, 5, 6, 7][:T])
+    return Poses(frames, frames / 25.0 + 0.5, joints, valid, views, reproj, hands, cov)
+
+
+def assert_poses_close(a: Poses, b: Poses, tol=0.0):
+    assert a.hands == b.hands
+    np.testing.assert_array_equal(a.frames, b.frames)
+    np.testing.assert_allclose(a.times, b.times, atol=1e-6)
+    np.testing.assert_array_equal(a.valid, b.valid)
+    np.testing.assert_allclose(a.joints, b.joints, atol=tol, equal_nan=True)
+    v = a.valid
+    np.testing.assert_array_equal(a.views[v], b.views[v])
+    np.testing.assert_allclose(a.reprojection_error[v], b.reprojection_error[v], atol=max(tol, 5e-4), equal_nan=True)
+    assert (a.covariance is None) == (b.covariance is None)
+    if a.covariance is not None:
+        np.testing.assert_allclose(a.covariance[v], b.covariance[v], rtol=1e-7, atol=1e-15)
+
+
+@pytest.mark.parametrize("covariance", [True, False], ids=["covariance", "no-covariance"])
+def test_poses_jsonl_round_trip(tmp_path, covariance):
+    poses = make_poses(covariance=covariance)
+    path = tmp_path / "poses.jsonl"
+    write_poses(poses, path)
+    lines = [json.loads(line) for line in path.read_text().splitlines()]
+    assert [r["frame"] for r in lines] == poses.frames.tolist()
+    assert lines[2]["hands"] == []  # the frame with no hands is still there
+    assert [(h["hand"], h["track"]) for h in lines[1]["hands"]] == [("right", 0), ("right", 2)]
+    hand = lines[0]["hands"][0]
+    assert set(hand) == {"hand", "track", "joints", "views", "reprojection_error_px"} | (
+        {"covariance"} if covariance else set()
+    )
+    assert hand["reprojection_error_px"][3] is None
+    back = read_poses(path)
+    assert_poses_close(poses, back, tol=5e-7 + 1e-12)
+
+
+@pytest.mark.parametrize("covariance", [True, False], ids=["covariance", "no-covariance"])
+def test_poses_npz_round_trip(tmp_path, covariance):
+    poses = make_poses(covariance=covariance)
+    path = tmp_path / "poses.npz"
+    write_poses(poses, path)
+    with np.load(path, allow_pickle=False) as z:
+        keys = {"format", "frames", "times", "joints", "valid", "views", "reprojection_error", "hand_sides", "hand_tracks"}
+        assert set(z.files) == keys | ({"covariance"} if covariance else set())
+        assert str(z["format"]) == POSES_FORMAT and z["valid"].dtype == bool
+    assert_poses_close(poses, read_poses(path))
+
+
+def test_poses_jsonl_minimal_ground_truth(tmp_path):
+    joints = [[0.1, 0.2, 0.3]] + [None] * 20
+    records = [
+        {"frame": 0, "time": 0.0, "hands": [{"hand": "right", "joints": joints}]},
+        {"frame": 1, "time": 0.04, "hands": []},
+    ]
+    poses = read_poses(write_lines(tmp_path / "gt.jsonl", records))
+    assert poses.hands == (HandSlot("right"),) and poses.covariance is None
+    assert poses.valid[0, 0].sum() == 1 and not poses.valid[1].any()
+    assert poses.views[0, 0, 0] == 0 and np.isnan(poses.reprojection_error[0, 0, 0])
+    np.testing.assert_allclose(poses.joints[0, 0, 0], [0.1, 0.2, 0.3])
+
+
+def _pose_frame(**hand_overrides):
+    hand = {"hand": "left", "track": 0, "joints": [[0.0, 0.0, 0.5]] * 21, "views": [2] * 21,
+            "reprojection_error_px": [1.0] * 21}  # fmt: skip
+    hand.update(hand_overrides)
+    return {"frame": 1, "time": 0.1, "hands": [hand]}
+
+
+POSE_CASES = [
+    ("joint 2 numbers", _pose_frame(joints=[[0.0, 0.0, 0.5]] * 5 + [[1, 2]] + [None] * 15), "line 2: hands[0].joints[5]: expected [x, y, z]"),
+    ("joints short", _pose_frame(joints=[None] * 3), "line 2: hands[0].joints: expected a list of 21 joints"),
+    ("views float", _pose_frame(views=[2] * 20 + [2.5]), "line 2: hands[0].views[20]: expected a non-negative integer"),
+    ("reprojection string", _pose_frame(reprojection_error_px=["x"] + [None] * 20), "line 2: hands[0].reprojection_error_px[0]: expected a non-negative number"),
+    ("covariance 2x2", _pose_frame(covariance=[None] * 9 + [[[1, 0], [0, 1]]] + [None] * 11), "line 2: hands[0].covariance[9]: expected a 3x3 nested list"),
+    ("bad side", _pose_frame(hand="up"), 'line 2: hands[0].hand: expected "left" or "right", got "up"'),
+    ("time missing", {"frame": 1, "hands": []}, "line 2: time: expected a time in seconds"),
+    ("hands missing", {"frame": 1, "time": 0.1}, "line 2: hands: expected a list of hand objects"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("record, expected", [c[1:] for c in POSE_CASES], ids=[c[0] for c in POSE_CASES])
+def test_pose_errors_name_line_and_field(tmp_path, record, expected):
+    good = {"frame": 0, "time": 0.0, "hands": []}
+    path = write_lines(tmp_path / "poses.jsonl", [good, record])
+    with pytest.raises(FormatError) as info:
+        read_poses(path)
+    message = str(info.value)
+    assert message.startswith(f"{path} line 2: ") and expected in message and "\n" not in message
+
+
+def test_poses_duplicate_hand_error(tmp_path):
+    record = _pose_frame()
+    record["hands"] = record["hands"] * 2
+    path = write_lines(tmp_path / "poses.jsonl", [record])
+    with pytest.raises(FormatError, match=r'line 1: hands\[1\]: hand "left" track 0 appears twice.*distinct "track"'):
+        read_poses(path)
+
+
+def test_poses_csv(tmp_path):
+    poses = make_poses()
+    path = tmp_path / "poses.csv"
+    write_poses(poses, path)
+    with open(path, newline="") as f:
+        reader = csv.DictReader(f)
+        assert tuple(reader.fieldnames) == POSES_CSV_COLUMNS
+        assert ",".join(reader.fieldnames) == "frame,time,hand,track,joint,joint_name,x,y,z,views,reprojection_error_px"
+        rows = list(reader)
+    assert len(rows) == int(poses.valid.sum())
+    slot_index = {(s.side, s.track): i for i, s in enumerate(poses.hands)}
+    frame_index = {int(f): i for i, f in enumerate(poses.frames)}
+    for row in rows[:: max(1, len(rows) // 25)]:
+        t, h, j = frame_index[int(row["frame"])], slot_index[(row["hand"], int(row["track"]))], int(row["joint"])
+        assert poses.valid[t, h, j] and row["joint_name"] == JOINT_NAMES[j]
+        assert float(row["time"]) == pytest.approx(poses.times[t], abs=1e-6)
+        np.testing.assert_allclose([float(row[k]) for k in "xyz"], poses.joints[t, h, j], atol=5e-7 + 1e-12)
+        assert len(row["x"].split(".")[1]) == 6
+        assert int(row["views"]) == poses.views[t, h, j]
+    (missing,) = [r for r in rows if (r["frame"], r["hand"], r["track"], r["joint"]) == ("0", "left", "0", "3")]
+    assert missing["reprojection_error_px"] == ""
+
+
+def test_poses_trc(tmp_path):
+    poses = make_poses()
+    path = tmp_path / "poses.trc"
+    write_poses(poses, path)
+    lines = path.read_text().split("\n")
+    assert lines[-1] == ""
+    lines = lines[:-1]
+    assert lines[0] == "PathFileType\t4\t(X/Y/Z)\tposes.trc"
+    assert lines[1].split("\t") == [
+        "DataRate", "CameraRate", "NumFrames", "NumMarkers", "Units", "OrigDataRate", "OrigDataStartFrame", "OrigNumFrames",
+    ]  # fmt: skip
+    values = lines[2].split("\t")
+    H = len(poses.hands)
+    assert float(values[0]) == pytest.approx(25.0)  # median interval per frame number = 0.04 s
+    assert values[2:5] == [str(len(poses)), str(H * NUM_JOINTS), "m"]
+    markers = [m for m in lines[3].split("\t")[2:] if m]
+    assert markers == trc_marker_names(poses.hands)
+    assert markers[0] == "left_wrist" and markers[21 + 8] == "right_index_tip" and markers[42] == "right_track2_wrist"
+    assert lines[3].split("\t")[2:5] == ["left_wrist", "", ""]  # each marker name spans three columns
+    assert lines[4].split("\t")[:5] == ["", "", "X1", "Y1", "Z1"] and lines[4].split("\t")[-1] == f"Z{H * NUM_JOINTS}"
+    data = [line.split("\t") for line in lines[5:]]
+    assert len(data) == len(poses)
+    for t, cells in enumerate(data):
+        assert len(cells) == 2 + 3 * H * NUM_JOINTS
+        assert int(cells[0]) == poses.frames[t] and float(cells[1]) == pytest.approx(poses.times[t])
+        for h in range(H):
+            for j in (0, 3, 20):
+                xyz = cells[2 + 3 * (h * NUM_JOINTS + j) : 5 + 3 * (h * NUM_JOINTS + j)]
+                if poses.valid[t, h, j]:
+                    np.testing.assert_allclose([float(c) for c in xyz], poses.joints[t, h, j], atol=5e-7 + 1e-12)
+                else:
+                    assert xyz == ["", "", ""]
+
+
+def test_trc_rate_ignores_frame_gaps(tmp_path):
+    poses = make_poses(T=6)  # frames 0, 1, 2, 5, 6, 7 at 25 fps
+    write_poses(poses, tmp_path / "gaps.trc")
+    rate = (tmp_path / "gaps.trc").read_text().split("\n")[2].split("\t")[0]
+    assert float(rate) == pytest.approx(25.0)
+
+
+def test_unsupported_pose_extensions(tmp_path):
+    with pytest.raises(FormatError, match=r"\.jsonl, \.npz, \.csv, \.trc"):
+        write_poses(make_poses(), tmp_path / "poses.bvh")
+    with pytest.raises(FormatError, match=r"\.jsonl, \.npz"):
+        read_poses(tmp_path / "poses.csv")
