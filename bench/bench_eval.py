@@ -5,9 +5,9 @@ and its section of docs/benchmarks.md.
     python bench/bench_eval.py            # the full report (about 15 minutes on 2 cores)
     python bench/bench_eval.py --quick    # smaller sizes, for a look (does not write the report)
 
-All figures come from this one run. The simulator (estimators/operating_room.py) is fixed
-before any method runs: its parameters are documented in docs/simulation.md and never tuned
-towards a method.
+All figures come from this one run. The simulator (estimators/simulation/operating_room.py) is
+fixed before any method runs: its parameters are documented in docs/simulation.md and never
+tuned towards a method.
 """
 
 from __future__ import annotations
@@ -26,19 +26,19 @@ from handgraph.estimators.camera import Camera, Rig  # noqa: E402
 from handgraph.estimators.config import EstimatorConfig  # noqa: E402
 from handgraph.estimators.io import read_caliscope_holistic, read_rig  # noqa: E402
 from handgraph.estimators.metrics import evaluate  # noqa: E402
-from handgraph.estimators.operating_room import (  # noqa: E402
+from handgraph.estimators.pipeline import estimate  # noqa: E402
+from handgraph.estimators.reference import ReferenceConfig, reference_estimate  # noqa: E402
+from handgraph.estimators.reporting import view_errors  # noqa: E402
+from handgraph.estimators.simulation import (  # noqa: E402
     GOPRO_FOCAL_PX,
     GOPRO_SIZE,
     LEVELS,
     SITE,
-    detect,
     occlusion,
+    simulate_detections,
     simulate_operating_room,
     surgeon_hands,
 )
-from handgraph.estimators.pipeline import estimate  # noqa: E402
-from handgraph.estimators.reference import ReferenceConfig, reference_estimate  # noqa: E402
-from handgraph.estimators.reporting import view_errors  # noqa: E402
 from handgraph.estimators.skeleton import BONES, bone_lengths  # noqa: E402
 
 IMAGES = REPORT.parent / "img"
@@ -193,7 +193,7 @@ def scaling(frame_counts, camera_counts, seed: int, reference_max_frames: int) -
     for n in camera_counts:
         rig = ring_of_gopros(n)
         hidden = occlusion(rig, hands, level_spec.scene.tool_radius)
-        detections, _ = detect(rig, hands.joints, hidden, level_spec.detector, 30.0, seed)
+        detections, _ = simulate_detections(rig, hands.joints, hidden, level_spec.detector, 30.0, seed)
         cells, error = [], float("nan")
         for label, method in METHODS:
             poses, wall = timed(estimate, rig, detections, method=method)

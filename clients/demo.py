@@ -17,7 +17,7 @@ from pathlib import Path
 from handgraph.clients.plots import busiest_view, crop_to_content, overlay_image, trajectory_plot, with_caption, write_overlay
 from handgraph.estimators.io import write_poses
 from handgraph.estimators.metrics import evaluate
-from handgraph.estimators.operating_room import simulate_operating_room, write_sequence
+from handgraph.estimators.simulation import simulate_operating_room, write_sequence
 from handgraph.estimators.pipeline import estimate
 
 DEMO_METHODS = ("dlt", "robust-dlt", "reference", "incremental", "batch")

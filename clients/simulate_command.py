@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from handgraph.estimators.operating_room import LEVELS, level, simulate_operating_room, write_sequence
+from handgraph.estimators.simulation import LEVELS, level, simulate_operating_room, write_sequence
 
 
 def add_parser(subparsers) -> None:

@@ -1,8 +1,10 @@
-"""Synthetic rigs, hand motion and detections with known truth, deterministic from a seed.
+"""A basic simulator: synthetic rigs, hand motion and detections with known truth, deterministic
+from a seed.
 
-A compact simulator for tests and the demo: a ring of cameras around a table, two articulated
-hands moving smoothly above it, and a simple detector error model (Gaussian pixel noise, gross
-outliers, per-view dropouts). The evaluation work grows a fuller operating-room simulator on it.
+A compact simulator for tests and benchmarks of the estimators: a ring of cameras around a
+table, two articulated hands moving smoothly above it, and a simple detector error model
+(Gaussian pixel noise, gross outliers, per-view dropouts). The demanding one, with occlusion and
+a realistic detector, is :mod:`.operating_room`.
 """
 
 from __future__ import annotations
@@ -11,14 +13,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .camera import Camera, Rig
-from .geometry import axis_angle_to_matrix
-from .skeleton import NUM_JOINTS, articulated_hand
-from .types import Detections, HandSlot
-
-# Hand frame -> world for a palm facing down with the fingers pointing along +y (world z up):
-# hand x (radial for a right hand) = -x, hand y (distal) = +y, hand z (volar) = -z.
-_PALM_DOWN = np.array([[-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, -1.0]]).T
+from ..camera import Camera, Rig
+from ..geometry import axis_angle_to_matrix
+from ..skeleton import NUM_JOINTS, articulated_hand
+from ..types import Detections, HandSlot
+from .shared import PALM_DOWN, random_offsets
 
 
 def ring_rig(
@@ -38,13 +37,6 @@ def ring_rig(
         eye = (radius * np.cos(angle), radius * np.sin(angle), height + 0.15 * (i % 2))
         cameras.append(Camera.look_at(f"cam{i:02d}", eye, target, focal_px=focal_px, size=size, dist=dist))
     return Rig(tuple(cameras))
-
-
-def random_offsets(rng: np.random.Generator, shape: tuple, radius_range: tuple[float, float]) -> np.ndarray:
-    """[*shape, 2] pixel offsets in uniformly random directions with radii in ``radius_range``."""
-    angle = rng.uniform(0, 2 * np.pi, shape)
-    radius = rng.uniform(*radius_range, shape)
-    return np.stack([np.cos(angle), np.sin(angle)], axis=-1) * radius[..., None]
 
 
 @dataclass
@@ -82,7 +74,7 @@ def hand_motion(
         rot_freq = speed * rng.uniform(0.1, 0.4, size=3)
         rot_phase = rng.uniform(0, 2 * np.pi, size=3)
         tilt = np.array([0.4, 0.3, 0.5]) * np.sin(2 * np.pi * rot_freq * t[:, None] + rot_phase)
-        R = _PALM_DOWN @ axis_angle_to_matrix(tilt)
+        R = PALM_DOWN @ axis_angle_to_matrix(tilt)
         flex_freq = speed * rng.uniform(0.2, 0.8, size=(5, 1))
         flex_phase = rng.uniform(0, 2 * np.pi, size=(5, 1))
         for i in range(n_frames):

@@ -1,0 +1,40 @@
+"""Simulated recordings with known truth, deterministic from a seed.
+
+Two simulators: :mod:`.basic` (a ring of cameras, smoothly moving hands, Gaussian pixel noise;
+for tests and benchmarks of the estimators) and :mod:`.operating_room` (a surgeon's hands filmed
+by 12 GoPro-class cameras at the published complexity levels, with occlusion and a realistic
+detector error model; docs/simulation.md).
+"""
+
+from .basic import SimulatedSequence, hand_motion, observe, ring_rig, simulate
+from .detector import DetectorModel, simulate_detections
+from .occlusion import ensure_min_views, occlusion
+from .operating_room import LEVELS, Level, OperatingRoomSequence, level, simulate_operating_room, write_sequence
+from .room import GOPRO_DISTORTION, GOPRO_FOCAL_PX, GOPRO_SIZE, SITE, operating_room_rig
+from .surgeon import HandsTruth, SceneModel, surgeon_hands
+
+__all__ = [
+    "SimulatedSequence",
+    "hand_motion",
+    "observe",
+    "ring_rig",
+    "simulate",
+    "DetectorModel",
+    "simulate_detections",
+    "ensure_min_views",
+    "occlusion",
+    "LEVELS",
+    "Level",
+    "OperatingRoomSequence",
+    "level",
+    "simulate_operating_room",
+    "write_sequence",
+    "GOPRO_DISTORTION",
+    "GOPRO_FOCAL_PX",
+    "GOPRO_SIZE",
+    "SITE",
+    "operating_room_rig",
+    "HandsTruth",
+    "SceneModel",
+    "surgeon_hands",
+]

@@ -1,0 +1,193 @@
+"""A simulated operating room at the published complexity levels, deterministic from a seed.
+
+The published evaluation used a real surgical dataset that is not released; this simulator is
+built to be as demanding, and to be fitted to a user's own detector. It has three parts, each in
+its own module, the last two with a dataclass of documented parameters (docs/simulation.md lists
+them all):
+
+- the rig (:func:`.room.operating_room_rig`): 12 GoPro-class cameras, 4K portrait
+  (2160 x 3840), 30 fps; 4 far-field cameras high on the walls about 3 m from the surgical site
+  and 8 near-field cameras about 1.2 m from it, around an operating table;
+- the scene (:class:`.surgeon.SceneModel`): a surgeon's two articulated hands above the site
+  (finger flexion and abduction changing smoothly within anatomical limits, wrist trajectories
+  and orientations) and the tools they hold, which occlude (:mod:`.occlusion`);
+- the detector (:class:`.detector.DetectorModel`): pixel noise that grows as the hand gets small
+  in the image, heavy tails, confidence correlated with the error, occluded joints either
+  missing or wrong with low-to-medium confidence, confident gross outliers, left/right swaps,
+  tracks lost for stretches, and whole views dropping out.
+
+This module holds the complexity levels and the one call that runs the three parts.
+
+The complexity levels of the published work are presets (:data:`LEVELS`): L0 mostly static with
+every joint visible in at least 2 views; L1 slow motion, small tools, moderate occlusion; L2
+fast motion up to about 1 m/s, large tools, strong occlusion.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..camera import Rig
+from ..io import write_detections, write_poses, write_rig_toml
+from ..skeleton import NUM_JOINTS
+from ..types import Detections, HandSlot, Poses
+from .detector import DetectorModel, simulate_detections
+from .occlusion import ensure_min_views, occlusion
+from .room import operating_room_rig
+from .surgeon import SceneModel, surgeon_hands
+
+
+@dataclass
+class Level:
+    name: str
+    description: str
+    scene: SceneModel
+    detector: DetectorModel
+    min_views: int = 0
+    """If > 0, joints occluded in too many views are made visible in the best ones, so every
+    joint is seen by at least this many views (L0's definition)."""
+
+
+LEVELS = {
+    "L0": Level(
+        "L0",
+        "mostly static, no tools, every joint visible in at least 2 views",
+        SceneModel(wrist_speed=0.01, wrist_range=0.01, rotation_range_deg=5.0, articulation=0.1, articulation_rate=0.1),
+        DetectorModel(gross_rate=0.005),
+        min_views=2,
+    ),
+    "L1": Level(
+        "L1",
+        "slow motion, small tools, moderate occlusion",
+        SceneModel(wrist_speed=0.12, wrist_range=0.06, articulation=0.5, tool_radius=0.005, tool_length=0.14),
+        DetectorModel(gross_rate=0.01, swap_rate=0.002, loss_rate=0.002, view_dropout=0.01),
+    ),
+    "L2": Level(
+        "L2",
+        "fast motion up to about 1 m/s, large tools, strong occlusion",
+        SceneModel(
+            wrist_speed=0.2, wrist_range=0.10, reach_rate=0.4, reach_peak_speed=0.6, rotation_range_deg=40.0,
+            articulation=0.9, articulation_rate=0.8, tool_radius=0.018, tool_length=0.25,
+        ),
+        DetectorModel(gross_rate=0.03, occluded_missing=0.4, swap_rate=0.005, loss_rate=0.005, view_dropout=0.03),
+    ),
+}  # fmt: skip
+
+
+def level(name: str, config_file: str | Path | None = None) -> Level:
+    """A level preset, optionally with [scene] / [detector] overrides from a TOML file."""
+    try:
+        base = LEVELS[name]
+    except KeyError:
+        raise ValueError(f"level must be one of {sorted(LEVELS)}, got {name!r}") from None
+    if config_file is None:
+        return base
+    overrides = tomllib.loads(Path(config_file).read_text())
+    unknown = sorted(set(overrides) - {"scene", "detector"})
+    if unknown:
+        raise ValueError(f"{config_file}: unknown section(s) {unknown}; expected [scene] and/or [detector]")
+    scene = _override(base.scene, overrides.get("scene", {}), f"{config_file} [scene]")
+    detector = _override(base.detector, overrides.get("detector", {}), f"{config_file} [detector]")
+    return dataclasses.replace(base, scene=scene, detector=detector)
+
+
+def _override(model, values: dict, where: str):
+    known = {f.name for f in dataclasses.fields(model)}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ValueError(f"{where}: unknown field(s) {unknown}; known: {sorted(known)}")
+    for key, value in values.items():
+        if isinstance(getattr(model, key), tuple):
+            values[key] = tuple(value)
+    return dataclasses.replace(model, **values)
+
+
+@dataclass
+class OperatingRoomSequence:
+    """A simulated recording with its truth."""
+
+    level: Level
+    rig: Rig
+    truth: np.ndarray  # [T, 2, 21, 3]
+    detections: Detections
+    truth_2d: Detections
+    hidden: np.ndarray  # [T, C, 2, 21]
+    bone_lengths: np.ndarray  # [2, 20]
+    seed: int
+    fps: float
+    info: dict = field(default_factory=dict)
+
+    @property
+    def hands(self) -> tuple[HandSlot, ...]:
+        return self.detections.hands
+
+    def truth_poses(self) -> Poses:
+        T = len(self.truth)
+        return Poses(
+            frames=self.detections.frames,
+            times=self.detections.times,
+            joints=self.truth,
+            valid=np.ones((T, 2, NUM_JOINTS), dtype=bool),
+            views=(self.truth_2d.confidence == 1.0).sum(axis=1),
+            reprojection_error=np.zeros((T, 2, NUM_JOINTS)),
+            hands=self.hands,
+        )
+
+
+def simulate_operating_room(
+    level_name: str | Level = "L1", frames: int = 300, seed: int = 0, fps: float = 30.0, distortion: bool = False
+) -> OperatingRoomSequence:
+    """Simulate ``frames`` frames of a surgeon's hands at a complexity level (L0, L1, L2)."""
+    spec = level_name if isinstance(level_name, Level) else level(level_name)
+    rig = operating_room_rig(distortion=distortion, seed=seed)
+    hands = surgeon_hands(frames, spec.scene, fps=fps, seed=seed)
+    hidden = occlusion(rig, hands, spec.scene.tool_radius)
+    if spec.min_views > 0:
+        hidden = ensure_min_views(rig, hands.joints, hidden, spec.min_views)
+    detections, truth_2d = simulate_detections(rig, hands.joints, hidden, spec.detector, fps, seed)
+    visible_views = (truth_2d.confidence == 1.0).sum(axis=1)
+    speed = np.linalg.norm(np.diff(hands.joints[:, :, 0], axis=0), axis=-1) * fps
+    info = {
+        "level": spec.name,
+        "description": spec.description,
+        "frames": frames,
+        "fps": fps,
+        "seed": seed,
+        "hidden_share": float(hidden.mean()),
+        "joints_under_2_visible_views": float((visible_views < 2).mean()),
+        "wrist_speed_p50_mps": float(np.median(speed)) if speed.size else 0.0,
+        "wrist_speed_max_mps": float(speed.max()) if speed.size else 0.0,
+        "observed_share": float((detections.confidence > 0).mean()),
+    }
+    return OperatingRoomSequence(spec, rig, hands.joints, detections, truth_2d, hidden, hands.bone_lengths, seed, fps, info)
+
+
+def write_sequence(sequence: OperatingRoomSequence, folder: str | Path) -> dict[str, Path]:
+    """rig.toml, detections.jsonl, truth.jsonl (3D), truth_2d.jsonl and scene.json in folder."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = {
+        "rig": folder / "rig.toml",
+        "detections": folder / "detections.jsonl",
+        "truth": folder / "truth.jsonl",
+        "truth_2d": folder / "truth_2d.jsonl",
+        "scene": folder / "scene.json",
+    }
+    write_rig_toml(sequence.rig, paths["rig"])
+    write_detections(sequence.detections, paths["detections"])
+    write_poses(sequence.truth_poses(), paths["truth"])
+    write_detections(sequence.truth_2d, paths["truth_2d"])
+    description = {
+        **sequence.info,
+        "scene": dataclasses.asdict(sequence.level.scene),
+        "detector": dataclasses.asdict(sequence.level.detector),
+        "bone_lengths_m": sequence.bone_lengths.round(5).tolist(),
+    }
+    paths["scene"].write_text(json.dumps(description, indent=2) + "\n")
+    return paths
