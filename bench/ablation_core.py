@@ -19,7 +19,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from report import command_line, machine, write_section  # noqa: E402
 
 from handgraph.estimators.config import EstimatorConfig
-from handgraph.estimators.pipeline import estimate
+from handgraph.estimators.methods import estimate
 from handgraph.estimators.simulation import hand_motion, observe, ring_rig
 
 STEPS = [

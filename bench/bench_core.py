@@ -28,7 +28,7 @@ from report import command_line, machine, write_section  # noqa: E402
 
 from handgraph.estimators.config import EstimatorConfig
 from handgraph.estimators.incremental import IncrementalSmoother
-from handgraph.estimators.pipeline import estimate
+from handgraph.estimators.methods import estimate
 from handgraph.estimators.simulation import hand_motion, observe, ring_rig
 
 NOISE = dict(noise_px=2.0, outlier_fraction=0.03, dropout=0.05)

@@ -37,9 +37,9 @@ from handgraph.estimators.operating_room import (  # noqa: E402
     simulate_operating_room,
     surgeon_hands,
 )
-from handgraph.estimators.pipeline import estimate  # noqa: E402
-from handgraph.estimators.reference import ReferenceConfig, reference_estimate  # noqa: E402
-from handgraph.estimators.reporting import view_errors  # noqa: E402
+from handgraph.estimators.methods import estimate, reference_estimate  # noqa: E402
+from handgraph.estimators.reference import ReferenceConfig  # noqa: E402
+from handgraph.estimators.results import view_errors  # noqa: E402
 from handgraph.estimators.skeleton import BONES, bone_lengths  # noqa: E402
 
 IMAGES = REPORT.parent / "img"

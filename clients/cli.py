@@ -22,7 +22,7 @@ from handgraph.estimators.calibration import read_rig
 from handgraph.estimators.camera import CalibrationError
 from handgraph.estimators.config import ConfigError, EstimatorConfig, load_config
 from handgraph.estimators.formats import FormatError, read_caliscope_holistic, read_detections, write_detections, write_poses
-from handgraph.estimators.pipeline import METHODS
+from handgraph.estimators.methods import METHODS
 
 EXIT_USAGE = 2
 EXIT_REMOTE = 1  # the server refused or failed the call

@@ -179,7 +179,7 @@ class Client:
         timeout_s: float | None = None,
         chunk_bytes: int = DEFAULT_CHUNK_BYTES,
     ) -> Poses:
-        """Smooth a whole sequence remotely: the same result as estimators.pipeline.estimate."""
+        """Smooth a whole sequence remotely: the same result as estimators.methods.estimate."""
         if tuple(detections.cameras) != rig.names:
             detections = detections.select_cameras(rig.names)
         with self.session(rig, config, detections.hands) as session:

@@ -18,7 +18,7 @@ from handgraph.clients.plots import busiest_view, crop_to_content, overlay_image
 from handgraph.estimators.formats import write_poses
 from handgraph.estimators.metrics import evaluate
 from handgraph.estimators.operating_room import simulate_operating_room, write_sequence
-from handgraph.estimators.pipeline import estimate
+from handgraph.estimators.methods import estimate
 
 DEMO_METHODS = ("dlt", "robust-dlt", "reference", "incremental", "batch")
 

@@ -9,7 +9,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from handgraph.estimators.pipeline import estimate
+from handgraph.estimators.methods import estimate
 
 
 def add_remote_arguments(parser: argparse.ArgumentParser) -> None:

@@ -18,22 +18,10 @@ import numpy as np
 
 from .camera import Rig
 from .config import EstimatorConfig
-from .factors import FactorBuilder, joint_key
-from .initialisation import (
-    Observations,
-    DEFAULT_PIXEL_SIGMA,
-    estimate_hand_profiles,
-    estimate_pixel_sigma,
-    gate_observations,
-    hands_present,
-    initial_values,
-    prepare_observations,
-    time_links,
-    triangulate_observations,
-)
-from .reporting import poses_from_solution
+from .factors import KERNEL_DEFAULTS, FactorBuilder, joint_key
+from .initialisation import initial_values
+from .prepare import PreparedRecording
 from .skeleton import NUM_JOINTS
-from .types import Detections, Poses
 
 
 @dataclass(eq=False)
@@ -124,7 +112,7 @@ def solve_window(problem: WindowProblem) -> tuple[np.ndarray, np.ndarray | None,
         gnc_params.setKnownInliers(known_inliers)
         gnc_params.setAllowNonNoiseModelFactors(True)  # the linear constant-velocity factors
         optimizer = gtsam.GncLMOptimizer(graph, values, gnc_params)
-        threshold = cfg.robust_threshold if cfg.robust_threshold is not None else 3.0
+        threshold = cfg.robust_threshold if cfg.robust_threshold is not None else KERNEL_DEFAULTS["gnc"]
         optimizer.setInlierCostThresholds(0.5 * threshold**2)
         result = optimizer.optimize()
         figures["iterations"] = None
@@ -172,29 +160,33 @@ def blend_weights(bounds: list[tuple[int, int]]) -> list[np.ndarray]:
 
 
 class BatchSmoother:
-    """Smooths a whole recording with the factor graph; :meth:`smooth` returns :class:`Poses`."""
+    """Smooths a whole recording with the factor graph: :meth:`solve` takes the recording's
+    prepared observations and estimates (:func:`prepare.prepare_recording`) and returns the
+    solved joints."""
 
     def __init__(self, rig: Rig, config: EstimatorConfig | None = None):
         self.rig = rig
         self.config = config or EstimatorConfig()
 
-    def smooth(self, detections: Detections, progress: Callable[[int], None] | None = None) -> Poses:
-        """progress, if given, is called with the number of frames newly finished after each window."""
+    def solve(
+        self, prepared: PreparedRecording, progress: Callable[[int], None] | None = None
+    ) -> tuple[np.ndarray, np.ndarray | None, dict]:
+        """-> joints [T, H, 21, 3] (NaN where no hand is present), covariances [T, H, 21, 3, 3]
+        (None unless configured) and the solver's figures.
+
+        progress, if given, is called with the number of frames newly finished after each window.
+        """
         cfg = self.config
         started = time.perf_counter()
-        obs = prepare_observations(self.rig, detections, cfg)
-        tri = triangulate_observations(self.rig, obs.pixels, obs.confidence, cfg)
-        sigma_px = cfg.sigma_px or estimate_pixel_sigma(tri, obs.confidence) or DEFAULT_PIXEL_SIGMA
-        obs.confidence = gate_observations(obs.confidence, tri, cfg)
-        present = hands_present(tri.valid)
-        links = time_links(obs.times, present, cfg.max_gap_s)
-        bones, palms = estimate_hand_profiles(tri.points, tri.valid, tri.views, obs.hands, cfg)
-        init, filled = initial_values(tri.points, tri.valid, present, links, obs.hands, bones)
-        prepared = time.perf_counter()
-
+        tri, present, links = prepared.triangulation, prepared.present, prepared.links
+        init, filled = initial_values(
+            tri.points, tri.valid, present, links, prepared.observations.detections.hands, prepared.bone_lengths
+        )
         T, H = present.shape
         bounds = window_bounds(T, cfg.batch_window, cfg.batch_overlap)
-        problems = [self._window(obs, init, filled, present, links, bones, palms, sigma_px, a, b) for a, b in bounds]
+        problems = [self._window(prepared, init, filled, a, b) for a, b in bounds]
+        initialised = time.perf_counter()
+
         joints = np.zeros((T, H, NUM_JOINTS, 3))
         weight_sum = np.zeros((T, H, NUM_JOINTS, 1))
         covariance = np.zeros((T, H, NUM_JOINTS, 3, 3)) if cfg.compute_covariance else None
@@ -210,32 +202,23 @@ class BatchSmoother:
             joints = np.where(weight_sum > 0, joints / weight_sum, np.nan)
             if covariance is not None:
                 covariance = np.where(weight_sum[..., None] > 0, covariance / weight_sum[..., None], np.nan)
-        solved = time.perf_counter()
-        poses = poses_from_solution(
-            self.rig, detections, obs, joints, present, links, tri, cfg, covariance=covariance, bidirectional=True
-        )
-        poses.info.update(
-            method="batch",
-            windows=len(bounds),
-            factors=sum(f["factors"] for f in figures),
-            iterations=[f.get("iterations") for f in figures],
-            prepare_s=prepared - started,
-            build_s=sum(f["build_s"] for f in figures),
-            solve_s=sum(f["solve_s"] for f in figures),
-            wall_s=time.perf_counter() - started,
-            outlier_threshold_px=tri.threshold_px,
-            sigma_px=sigma_px,
-            bone_lengths=bones.tolist(),
-        )
-        poses.info["report_s"] = time.perf_counter() - solved
-        return poses
+        return joints, covariance, {
+            "windows": len(bounds),
+            "factors": sum(f["factors"] for f in figures),
+            "iterations": [f.get("iterations") for f in figures],
+            # Building the problem: the initial values, then each window's graph.
+            "build_s": initialised - started + sum(f["build_s"] for f in figures),
+            "solve_s": sum(f["solve_s"] for f in figures),
+        }
 
-    def _window(self, obs: Observations, init, filled, present, links, bones, palms, sigma_px, a, b) -> WindowProblem:
+    def _window(self, prepared: PreparedRecording, init, filled, a, b) -> WindowProblem:
+        links = prepared.links
         local_links = links[a:b] - a
         local_links[(links[a:b] < a)] = -1  # a link to a frame before the window is cut
         return WindowProblem(
-            self.rig, self.config, obs.pixels[a:b], obs.confidence[a:b], obs.times[a:b],
-            init[a:b], filled[a:b], present[a:b], local_links, bones, palms, sigma_px,
+            self.rig, self.config, prepared.observations.pixels[a:b], prepared.gated_confidence[a:b],
+            prepared.observations.detections.times[a:b], init[a:b], filled[a:b], prepared.present[a:b], local_links,
+            prepared.bone_lengths, prepared.palm_distances, prepared.sigma_px,
         )  # fmt: skip
 
     def _solve_all(self, problems, bounds, progress):

@@ -19,7 +19,7 @@ import numpy as np
 
 from .camera import Rig
 from .config import EstimatorConfig
-from .skeleton import BONES, FINGERS, NUM_JOINTS, PALM_PAIRS
+from .skeleton import BEND_LIMITS, BONES, FINGERS, NUM_JOINTS, PALM_PAIRS
 
 # Default kernel parameters in units of sigma: 95% asymptotic efficiency on Gaussian noise.
 KERNEL_DEFAULTS = {"huber": 1.345, "cauchy": 2.3849, "tukey": 4.6851, "geman_mcclure": 2.9846, "gnc": 3.0}
@@ -27,10 +27,6 @@ KERNEL_DEFAULTS = {"huber": 1.345, "cauchy": 2.3849, "tukey": 4.6851, "geman_mcc
 # Confidences are quantised to this many levels so a few hundred noise models serve every
 # observation: building a noise model per factor would double the graph construction time.
 _CONFIDENCE_LEVELS = 100
-
-# Bend-angle limits per finger joint (radians), after the flexion ranges used by Spurr et al.
-# (2020, "Weakly supervised 3D hand pose estimation via biomechanical constraints").
-_BEND_LIMITS = {"thumb": (1.0, 1.0, 1.6), "other": (1.6, 1.9, 1.6)}
 
 
 def joint_key(slot: int, hand: int, joint: int, n_hands: int) -> int:
@@ -162,7 +158,7 @@ class FactorBuilder:
     def add_joint_limits(self, graph, slot: int, hand: int) -> None:
         noise = gtsam.noiseModel.Isotropic.Sigma(1, self.config.joint_limit_sigma)
         for finger, chain in FINGERS.items():
-            limits = _BEND_LIMITS["thumb" if finger == "thumb" else "other"]
+            limits = BEND_LIMITS["thumb" if finger == "thumb" else "other"]
             joints = (0,) + chain
             for k in range(3):
                 keys = [self.key(slot, hand, j) for j in joints[k : k + 3]]

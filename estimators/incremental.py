@@ -25,25 +25,15 @@ import numpy as np
 from .camera import Rig
 from .config import EstimatorConfig
 from .factors import FactorBuilder
-from .initialisation import (
-    DEFAULT_PIXEL_SIGMA,
-    MIN_TRIANGULATED_JOINTS,
-    effective_confidence,
-    estimate_hand_profiles,
-    estimate_pixel_sigma,
-    gate_observations,
-    place_canonical_hand,
-    triangulate_observations,
-)
-from .reporting import inlier_views, view_errors, view_figures
+from .initialisation import place_canonical_hand
+from .prepare import DEFAULT_OUTLIER_THRESHOLD_PX, DEFAULT_PIXEL_SIGMA, estimate_hand_profiles, prepare_frame
+from .results import MIN_ANCHOR_VIEWS, inlier_views, view_errors, view_figures
 from .skeleton import NUM_JOINTS
 from .types import FrameDetections, FramePoses, HandSlot
 
 # Frames of a hand before its bone lengths are first estimated from the data (when no hand
 # profile is given); five medians are already steadier than any single frame.
 MIN_WARMUP_FRAMES = 5
-# Observations a frame needs before its residuals inform the outlier threshold.
-MIN_RESIDUALS = 10
 
 
 class _WarmupEstimate:
@@ -285,7 +275,7 @@ class IncrementalSmoother:
         # Without configured values, the first frames estimate the pixel noise and the outlier
         # threshold; frozen afterwards, which also spares later frames the threshold estimate.
         self._sigma = _WarmupEstimate(self.config.sigma_px, DEFAULT_PIXEL_SIGMA, warmup)
-        self._threshold = _WarmupEstimate(self.config.outlier_threshold_px, 20.0, warmup)
+        self._threshold = _WarmupEstimate(self.config.outlier_threshold_px, DEFAULT_OUTLIER_THRESHOLD_PX, warmup)
         self.builder = FactorBuilder(rig, self.config, H, self._sigma.value, incremental=True)
         # Stagger the hands' re-roots across the window, so no frame pays for two.
         window = self.config.incremental_window
@@ -325,15 +315,10 @@ class IncrementalSmoother:
             raise ValueError(f"frame time {frame.time} is not after the previous frame's {self._records[-1].time}")
         self._slot += 1
         slot = self._slot
-        pixels = self.rig.undistort(frame.keypoints, camera_axis=0)
-        confidence = effective_confidence(frame.confidence, pixels, cfg)
-        pixels = np.where((confidence > 0)[..., None], pixels, np.nan)
-        threshold = self._threshold.value if self._threshold.frozen else None
-        tri = triangulate_observations(self.rig, pixels, confidence, cfg.replace(outlier_threshold_px=threshold))
-        if self._sigma.update(estimate_pixel_sigma(tri, confidence)):
+        prepared = prepare_frame(self.rig, frame, cfg, self._threshold.value if self._threshold.frozen else None)
+        if self._sigma.update(prepared.pixel_sigma):
             self.builder.set_pixel_sigma(self._sigma.value)
-        confidence = gate_observations(confidence, tri, cfg)
-        present = tri.valid.sum(axis=-1) >= MIN_TRIANGULATED_JOINTS
+        pixels, confidence, tri, present = prepared.pixels, prepared.gated_confidence, prepared.triangulation, prepared.present
 
         joints = np.full((H, NUM_JOINTS, 3), np.nan)
         for h, track in enumerate(self._tracks):
@@ -344,10 +329,13 @@ class IncrementalSmoother:
                 if track.end_segment_if_gone(frame.time):
                     self._read_final_estimates(h, track)
                     track.retire_window()
-        if np.count_nonzero(tri.used) >= MIN_RESIDUALS:  # frames without hands say nothing
-            self._threshold.update(tri.threshold_px)
+        self._threshold.update(prepared.outlier_threshold_px)
+        # The figures are assembled here, frame by frame, rather than by results.poses_from_solution
+        # over the recording: a stream's answer is due before the next frame, and whether a
+        # joint is still supported (anchored within interpolate_frames) is state carried
+        # from frame to frame (causal: only past anchors count).
         errors = view_errors(self.rig, joints[None], frame.keypoints[None])[0]
-        anchored = inlier_views(errors, confidence, self._threshold.value).sum(axis=0) >= 2
+        anchored = inlier_views(errors, confidence, self._threshold.value).sum(axis=0) >= MIN_ANCHOR_VIEWS
         supported = np.zeros((H, NUM_JOINTS), dtype=bool)
         for h, track in enumerate(self._tracks):
             if present[h]:

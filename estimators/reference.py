@@ -23,7 +23,6 @@ vectorised over views and joints.
 from __future__ import annotations
 
 import dataclasses
-import time
 from dataclasses import dataclass
 from typing import Callable
 
@@ -32,13 +31,12 @@ from scipy.optimize import minimize
 
 from .batch import window_bounds
 from .camera import Rig
-from .config import ConfigError, EstimatorConfig
-from .factors import _BEND_LIMITS
+from .config import ConfigError
 from .geometry import procrustes_rotation
-from .initialisation import place_canonical_hand, prepare_observations, time_links, triangulate_observations
-from .reporting import poses_from_solution
-from .skeleton import BONES, DEFAULT_BONE_LENGTHS, FINGERS, NUM_JOINTS
-from .types import Detections, Poses
+from .initialisation import place_canonical_hand
+from .prepare import Observations
+from .skeleton import BEND_LIMITS, BONES, DEFAULT_BONE_LENGTHS, FINGERS, NUM_JOINTS
+from .triangulation import Triangulation
 
 UNITS = {"mm": 1e-3, "m": 1.0}  # the 3D terms' length unit, in metres
 
@@ -47,9 +45,9 @@ UNITS = {"mm": 1e-3, "m": 1.0}  # the 3D terms' length unit, in metres
 _MIN_DEPTH_M = 1e-3
 
 # Bend-angle triples (parent, joint, child) per finger joint and their upper limits (radians):
-# the limits the factor graph's optional joint-limit factors use (factors._BEND_LIMITS).
+# the limits the factor graph's optional joint-limit factors use (skeleton.BEND_LIMITS).
 _BEND_TRIPLES = np.array([((0,) + chain)[k : k + 3] for chain in FINGERS.values() for k in range(3)])
-_BEND_MAX = np.array([_BEND_LIMITS["thumb" if finger == "thumb" else "other"][k] for finger in FINGERS for k in range(3)])
+_BEND_MAX = np.array([BEND_LIMITS["thumb" if finger == "thumb" else "other"][k] for finger in FINGERS for k in range(3)])
 # One-hot selections [rows, 21]: gradients are scattered back to the joints by a small matmul.
 _BONE_INCIDENCE_T = (np.eye(NUM_JOINTS)[BONES[:, 1]] - np.eye(NUM_JOINTS)[BONES[:, 0]]).T  # [21, 20]
 _BEND_SELECT = [np.eye(NUM_JOINTS)[_BEND_TRIPLES[:, k]] for k in range(3)]
@@ -370,33 +368,25 @@ def solve_window(
     return out, present, figures
 
 
-def reference_estimate(
+def solve_recording(
     rig: Rig,
-    detections: Detections,
-    config: EstimatorConfig | None = None,
-    reference: ReferenceConfig | None = None,
+    observations: Observations,
+    triangulation: Triangulation,
+    reference: ReferenceConfig,
+    max_gap_s: float,
     progress: Callable[[int], None] | None = None,
-) -> Poses:
-    """The published method on ``detections``: :class:`Poses` with the same figures as every
-    other method, and solver figures in ``poses.info`` (``method`` = "reference").
+) -> tuple[np.ndarray, np.ndarray, dict]:
+    """The published method over a recording, window by window: joints [T, H, 21, 3] in metres
+    (NaN where no chain runs), present [T, H] and the solver's figures.
 
-    config: its min_confidence, max_gap_s, outlier_threshold_px and interpolate_frames are used;
-    the wrist's confidence is always 1.0, as the published method sets it. reference: the
-    method's weights, windows and solver settings (default: the published ones).
-    progress, if given, is called with the number of frames newly finished after each window.
+    observations: with the wrist's confidence 1.0, as the method sets it. triangulation: their
+    robust DLT (its wrists start the chains). progress, if given, is called with the number of
+    frames newly finished after each window.
     """
-    started = time.perf_counter()
-    config = (config or EstimatorConfig()).replace(wrist_confidence=1.0)
-    reference = reference or ReferenceConfig()
-    if tuple(detections.cameras) != rig.names:
-        detections = detections.select_cameras(rig.names)
-    obs = prepare_observations(rig, detections, config)
-    tri = triangulate_observations(rig, obs.pixels, obs.confidence, config)
     geom = RigArrays(rig)
-    sides = tuple(slot.side for slot in obs.hands)
-    prepared = time.perf_counter()
-
-    T, H = len(obs.times), len(obs.hands)
+    times = observations.detections.times
+    sides = tuple(slot.side for slot in observations.detections.hands)
+    T, H = len(times), len(sides)
     joints = np.full((T, H, NUM_JOINTS, 3), np.nan)
     present = np.zeros((T, H), dtype=bool)
     figures = _ChainFigures()
@@ -404,8 +394,8 @@ def reference_estimate(
     done = 0
     for i, (a, b) in enumerate(bounds):
         solution, alive, window_figures = solve_window(
-            geom, obs.pixels[a:b], obs.confidence[a:b], obs.times[a:b], tri.points[a:b, :, 0], tri.valid[a:b, :, 0],
-            sides, reference, config.max_gap_s,
+            geom, observations.pixels[a:b], observations.confidence[a:b], times[a:b],
+            triangulation.points[a:b, :, 0], triangulation.valid[a:b, :, 0], sides, reference, max_gap_s,
         )  # fmt: skip
         mine = owners[a:b] == i
         joints[a:b][mine] = solution[mine]
@@ -414,35 +404,24 @@ def reference_estimate(
         if progress:
             progress(b - done)
         done = b
-    solved = time.perf_counter()
-
-    links = time_links(obs.times, present, config.max_gap_s)
-    poses = poses_from_solution(rig, detections, obs, joints, present, links, tri, config, bidirectional=True)
-    poses.info.update(
-        method="reference",
-        windows=len(bounds),
-        window_bounds=[list(map(int, w)) for w in bounds],
-        problems=figures.problems,
-        chains=figures.chains,
-        carried_frames=figures.carried,
-        iterations_total=figures.iterations,
-        iterations_mean=figures.iterations / figures.problems if figures.problems else None,
-        iterations_max=figures.max_iterations,
-        hit_max_iter=figures.hit_max_iter,
-        line_search_failures=figures.failed,
-        evaluations_total=figures.evaluations,
-        prepare_s=prepared - started,
-        solve_s=solved - prepared,
-        wall_s=time.perf_counter() - started,
-        outlier_threshold_px=tri.threshold_px,
-        reference=reference.to_dict(),
-    )
-    return poses
+    return joints, present, {
+        "windows": len(bounds),
+        "window_bounds": [list(map(int, w)) for w in bounds],
+        "problems": figures.problems,
+        "chains": figures.chains,
+        "carried_frames": figures.carried,
+        "iterations_total": figures.iterations,
+        "iterations_mean": figures.iterations / figures.problems if figures.problems else None,
+        "iterations_max": figures.max_iterations,
+        "hit_max_iter": figures.hit_max_iter,
+        "line_search_failures": figures.failed,
+        "evaluations_total": figures.evaluations,
+    }
 
 
 __all__ = [
     "ReferenceConfig",
-    "reference_estimate",
+    "solve_recording",
     "reprojection_term",
     "smoothness_term",
     "shape_term",

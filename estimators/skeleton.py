@@ -45,6 +45,12 @@ MCP_JOINTS = np.array([2, 5, 9, 13, 17])
 # rotation-invariant shape prior that costs one native RangeFactor3 each.
 PALM_PAIRS = np.array([(5, 9), (9, 13), (13, 17), (5, 13), (9, 17), (5, 17)])
 
+# Bend-angle limits (radians) at each finger's three joints, proximal to distal, after the
+# flexion ranges used by Spurr et al. (2020, "Weakly supervised 3D hand pose estimation via
+# biomechanical constraints"): the factor graph's optional joint-limit factors and the published
+# method's biomechanical term.
+BEND_LIMITS = {"thumb": (1.0, 1.0, 1.6), "other": (1.6, 1.9, 1.6)}
+
 # Adult default bone lengths in metres, in BONES order.
 # Phalanges: segment-to-hand-length ratios of Buchholz, Armstrong & Goldstein (1992),
 # "Anthropometric data for describing the kinematics of the human hand", Ergonomics 35(3),

@@ -17,7 +17,7 @@ import grpc
 import numpy as np
 from google.protobuf import message_factory, struct_pb2
 from google.protobuf.message import DecodeError
-from handgraph.estimators.pipeline import METHODS
+from handgraph.estimators.methods import METHODS
 from handgraph.estimators.types import Detections
 from handgraph.v1 import handgraph_pb2 as pb
 from handgraph.v1 import handgraph_pb2_grpc as pb_grpc

@@ -125,7 +125,7 @@ class _WorkerState:
         return revised
 
     def op_smooth(self, rig, config, detections, method, deadline_unix_s):
-        from handgraph.estimators.pipeline import estimate
+        from handgraph.estimators.methods import estimate
 
         def progress(done: int):
             if deadline_unix_s is not None and time.time() > deadline_unix_s:

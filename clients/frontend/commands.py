@@ -337,7 +337,7 @@ def cmd_render(args) -> int:
     from handgraph.clients.plots import trajectory_plot
     from handgraph.estimators.calibration import read_rig
     from handgraph.estimators.formats import read_detections, read_poses
-    from handgraph.estimators.pipeline import estimate
+    from handgraph.estimators.methods import estimate
 
     from .video import open_videos
 
@@ -482,7 +482,7 @@ def _add_sample_clip_parser(sub) -> None:
 def add_parsers(sub) -> None:
     """Add detect, run, render, models and sample-clip to the `handgraph` command's subparsers."""
     from handgraph.clients.remote import add_remote_arguments
-    from handgraph.estimators.pipeline import METHODS
+    from handgraph.estimators.methods import METHODS
 
     detect = sub.add_parser(
         "detect",

@@ -7,12 +7,11 @@ import numpy as np
 import pytest
 from accuracy import mpjpe_mm
 
-from handgraph.estimators.batch import BatchSmoother
 from handgraph.estimators.config import EstimatorConfig
 from handgraph.estimators.factors import FactorBuilder
 from handgraph.estimators.incremental import IncrementalSmoother
-from handgraph.estimators.initialisation import palm_distances_from_bones
-from handgraph.estimators.pipeline import estimate
+from handgraph.estimators.methods import estimate
+from handgraph.estimators.prepare import palm_distances_from_bones
 from handgraph.estimators.simulation import hand_motion, observe, ring_rig, simulate
 from handgraph.estimators.skeleton import DEFAULT_BONE_LENGTHS, NUM_JOINTS, articulated_hand
 from handgraph.estimators.types import HandSlot
@@ -44,7 +43,7 @@ def test_incremental_equals_batch_when_its_window_covers_the_sequence(noisy_sequ
     config = EstimatorConfig(
         incremental_window=10_000, bone_lengths=profile, outlier_threshold_px=10.0, sigma_px=1.5, incremental_motion_model=None
     )
-    batch = BatchSmoother(seq.rig, config).smooth(seq.detections)
+    batch = estimate(seq.rig, seq.detections, "batch", config)
     smoother = IncrementalSmoother(seq.rig, config, seq.hands)
     filtered = _stream(smoother, seq.detections)
     smoother.refine(5)

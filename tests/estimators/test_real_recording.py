@@ -10,8 +10,8 @@ import pytest
 
 from handgraph.estimators.calibration import read_rig
 from handgraph.estimators.formats import read_caliscope_holistic
-from handgraph.estimators.pipeline import estimate
-from handgraph.estimators.reporting import view_errors
+from handgraph.estimators.methods import estimate
+from handgraph.estimators.results import view_errors
 from handgraph.estimators.skeleton import BONES, bone_lengths
 
 

@@ -6,15 +6,14 @@ import pytest
 from accuracy import mpjpe_mm
 
 from handgraph.estimators.config import ConfigError, EstimatorConfig
-from handgraph.estimators.initialisation import prepare_observations
-from handgraph.estimators.pipeline import METHODS, estimate
+from handgraph.estimators.methods import METHODS, estimate, reference_estimate
+from handgraph.estimators.prepare import prepare_observations
 from handgraph.estimators.reference import (
     FrameObjective,
     ReferenceConfig,
     RigArrays,
     biomech_term,
     procrustes_rotation,
-    reference_estimate,
     reprojection_term,
     shape_term,
     smoothness_term,

@@ -11,7 +11,7 @@ import grpc
 import numpy as np
 import pytest
 from handgraph.clients.client import Client, ServiceError
-from handgraph.estimators.pipeline import estimate
+from handgraph.estimators.methods import estimate
 from handgraph.estimators.simulation import simulate
 from handgraph.service.convert import frame_to_proto, poses_from_proto, rig_to_proto
 from handgraph.service.sessions import RECENT_RESULTS, REPLAY_BATCH

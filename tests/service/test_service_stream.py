@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from handgraph.clients.client import Client
 from handgraph.estimators.incremental import IncrementalSmoother
-from handgraph.estimators.pipeline import estimate
+from handgraph.estimators.methods import estimate
 from handgraph.service.convert import frame_to_proto
 from handgraph.v1 import handgraph_pb2 as pb
 from handgraph.v1 import handgraph_pb2_grpc as pb_grpc

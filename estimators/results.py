@@ -1,5 +1,6 @@
-"""Turn solved joint positions into :class:`Poses` with the same figures for every method:
-views used, reprojection error against the detections (in distorted image pixels) and validity.
+"""The last stage of every method: solved joints -> :class:`Poses`, with the same figures for
+every method: views used, reprojection error against the detections (in distorted image
+pixels) and validity.
 """
 
 from __future__ import annotations
@@ -7,10 +8,12 @@ from __future__ import annotations
 import numpy as np
 
 from .camera import Rig
-from .config import EstimatorConfig
-from .initialisation import Observations
 from .triangulation import Triangulation
 from .types import Detections, Poses
+
+# A joint is anchored in a frame when at least this many views agree with its estimate; a
+# joint is valid within the configured reach (interpolate_frames) of an anchored frame.
+MIN_ANCHOR_VIEWS = 2
 
 
 def view_errors(rig: Rig, joints: np.ndarray, keypoints: np.ndarray) -> np.ndarray:
@@ -53,7 +56,7 @@ def segment_ids(links: np.ndarray, present: np.ndarray) -> np.ndarray:
 def supported_joints(anchored: np.ndarray, segments: np.ndarray, reach: int, bidirectional: bool) -> np.ndarray:
     """[T, H, 21] joints within ``reach`` frames (same segment) of a frame where they had 2 views.
 
-    anchored: [T, H, 21] joint seen by >= 2 agreeing views. With bidirectional False only past
+    anchored: [T, H, 21] joint seen by >= MIN_ANCHOR_VIEWS agreeing views. With bidirectional False only past
     frames count, as for a causal (streaming) estimate.
     """
     T, H, J = anchored.shape
@@ -77,24 +80,26 @@ def supported_joints(anchored: np.ndarray, segments: np.ndarray, reach: int, bid
 def poses_from_solution(
     rig: Rig,
     detections: Detections,
-    obs: Observations,
+    confidence: np.ndarray,
     joints: np.ndarray,
     present: np.ndarray,
     links: np.ndarray,
-    tri: Triangulation,
-    config: EstimatorConfig,
+    threshold_px: float,
+    reach: int,
     covariance: np.ndarray | None = None,
     bidirectional: bool = True,
 ) -> Poses:
-    """Poses from joints [T, H, 21, 3] solved for the ``present`` [T, H] hands."""
-    if tuple(detections.cameras) != rig.names:
-        detections = detections.select_cameras(rig.names)
-    threshold = tri.threshold_px if tri.threshold_px is not None else (config.outlier_threshold_px or 20.0)
+    """Poses from joints [T, H, 21, 3] solved for the ``present`` [T, H] hands.
+
+    detections: cameras in rig order. confidence: [T, C, H, 21] the confidences the method
+    used. links: [T, H] time links (segments). threshold_px: the distance within which a view
+    agrees with the estimate. reach: frames a joint stays valid from an anchored frame.
+    """
     joints = np.where(present[..., None, None], joints, np.nan)
     errors = view_errors(rig, joints, detections.keypoints)
-    views, reprojection = view_figures(errors, obs.confidence, threshold, camera_axis=1)
+    views, reprojection = view_figures(errors, confidence, threshold_px, camera_axis=1)
     segments = segment_ids(links, present)
-    supported = supported_joints(views >= 2, segments, config.interpolate_frames, bidirectional)
+    supported = supported_joints(views >= MIN_ANCHOR_VIEWS, segments, reach, bidirectional)
     valid = present[..., None] & np.all(np.isfinite(joints), axis=-1) & supported
     return Poses(
         frames=detections.frames,
@@ -108,19 +113,16 @@ def poses_from_solution(
     )
 
 
-def poses_from_triangulation(rig: Rig, detections: Detections, obs: Observations, tri: Triangulation, config: EstimatorConfig, method: str) -> Poses:
+def poses_from_triangulation(rig: Rig, detections: Detections, confidence: np.ndarray, tri: Triangulation, method: str) -> Poses:
     """The DLT baselines reported with the same figures as the factor graph (no interpolation:
     a joint is valid exactly where it triangulated)."""
     T, H = tri.valid.shape[:2]
     present = np.ones((T, H), dtype=bool)
     no_links = np.full((T, H), -1)
-    poses = poses_from_solution(
-        rig, detections, obs, tri.points, present, no_links, tri, config.replace(interpolate_frames=0)
-    )
+    poses = poses_from_solution(rig, detections, confidence, tri.points, present, no_links, tri.threshold_px, reach=0)
     poses.valid &= tri.valid
     poses.joints[~poses.valid] = np.nan
     poses.views[~poses.valid] = 0
     poses.reprojection_error[~poses.valid] = np.nan
     poses.info.update(method=method, outlier_threshold_px=tri.threshold_px)
     return poses
-

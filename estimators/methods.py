@@ -1,0 +1,157 @@
+"""Every estimation method, one way through: prepare (prepare.py) -> solve (batch.py,
+incremental.py, reference.py, or a DLT) -> assemble the :class:`Poses` (results.py).
+:func:`estimate` is the one entry point; :data:`METHODS` names what it accepts.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+import numpy as np
+
+from .batch import BatchSmoother
+from .camera import Rig
+from .config import EstimatorConfig
+from .incremental import IncrementalSmoother
+from .prepare import prepare_observations, prepare_recording, time_links, triangulate_every_view, triangulate_observations
+from .reference import ReferenceConfig, solve_recording
+from .results import poses_from_solution, poses_from_triangulation
+from .types import Detections, Poses
+
+METHODS = {
+    "batch": "factor graph over the whole sequence, Levenberg-Marquardt (smoothed)",
+    "incremental": "factor graph frame by frame with iSAM2 (causal: what a live stream gets)",
+    "robust-dlt": "per-frame confidence-weighted DLT with outlier views rejected",
+    "dlt": "per-frame confidence-weighted DLT over every view",
+    "reference": "the published method: per-frame L-BFGS-B on reprojection + smoothness + Procrustes shape",
+}
+
+
+def estimate(
+    rig: Rig,
+    detections: Detections,
+    method: str = "batch",
+    config: EstimatorConfig | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> Poses:
+    """3D hands for every frame of ``detections`` with the named method (see METHODS).
+
+    progress, if given, is called with the number of frames newly finished.
+    """
+    config = config or EstimatorConfig()
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {sorted(METHODS)}, got {method!r}")
+    if method == "batch":
+        return _batch(rig, detections, config, progress)
+    if method == "incremental":
+        return _incremental(rig, detections, config, progress)
+    if method == "reference":
+        return reference_estimate(rig, detections, config, progress=progress)
+    return _dlt(rig, detections, config, method, progress)
+
+
+def _batch(rig: Rig, detections: Detections, config: EstimatorConfig, progress) -> Poses:
+    started = time.perf_counter()
+    prepared = prepare_recording(rig, detections, config)
+    prepare_s = time.perf_counter() - started
+    joints, covariance, figures = BatchSmoother(rig, config).solve(prepared, progress)
+    solved = time.perf_counter()
+    observations = prepared.observations
+    poses = poses_from_solution(
+        rig, observations.detections, prepared.gated_confidence, joints, prepared.present, prepared.links,
+        prepared.triangulation.threshold_px, config.interpolate_frames, covariance=covariance, bidirectional=True,
+    )  # fmt: skip
+    poses.info.update(
+        method="batch",
+        windows=figures["windows"],
+        factors=figures["factors"],
+        iterations=figures["iterations"],
+        prepare_s=prepare_s,
+        build_s=figures["build_s"],
+        solve_s=figures["solve_s"],
+        wall_s=time.perf_counter() - started,
+        outlier_threshold_px=prepared.triangulation.threshold_px,
+        sigma_px=prepared.sigma_px,
+        bone_lengths=prepared.bone_lengths.tolist(),
+    )
+    poses.info["report_s"] = time.perf_counter() - solved
+    return poses
+
+
+def _incremental(rig: Rig, detections: Detections, config: EstimatorConfig, progress) -> Poses:
+    """The stream a live session gets, replayed: the smoother sees one frame at a time and
+    prepares and assembles each itself (see IncrementalSmoother.add)."""
+    started = time.perf_counter()
+    smoother = IncrementalSmoother(rig, config, detections.hands)
+    if tuple(detections.cameras) != rig.names:
+        detections = detections.select_cameras(rig.names)
+    frames, latencies = [], []
+    for frame in detections:
+        tick = time.perf_counter()
+        frames.append(smoother.add(frame))
+        latencies.append(time.perf_counter() - tick)
+        if progress:
+            progress(1)
+    poses = Poses.from_frames(frames, hands=detections.hands)
+    lat_ms = np.array(latencies) * 1000.0
+    poses.info.update(
+        method="incremental",
+        wall_s=time.perf_counter() - started,
+        latency_ms_p50=float(np.percentile(lat_ms, 50)) if lat_ms.size else None,
+        latency_ms_p99=float(np.percentile(lat_ms, 99)) if lat_ms.size else None,
+        reroots=smoother.reroots,
+    )
+    return poses
+
+
+def _dlt(rig: Rig, detections: Detections, config: EstimatorConfig, method: str, progress) -> Poses:
+    started = time.perf_counter()
+    observations = prepare_observations(rig, detections, config)
+    triangulate = triangulate_observations if method == "robust-dlt" else triangulate_every_view
+    tri = triangulate(rig, observations.pixels, observations.confidence, config)
+    poses = poses_from_triangulation(rig, observations.detections, observations.confidence, tri, method)
+    if progress:
+        progress(len(detections))
+    poses.info["wall_s"] = time.perf_counter() - started
+    return poses
+
+
+def reference_estimate(
+    rig: Rig,
+    detections: Detections,
+    config: EstimatorConfig | None = None,
+    reference: ReferenceConfig | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> Poses:
+    """The published method on ``detections``: :class:`Poses` with the same figures as every
+    other method, and solver figures in ``poses.info`` (``method`` = "reference").
+
+    config: its min_confidence, max_gap_s, outlier_threshold_px and interpolate_frames are used;
+    the wrist's confidence is always 1.0, as the published method sets it. reference: the
+    method's weights, windows and solver settings (default: the published ones).
+    progress, if given, is called with the number of frames newly finished after each window.
+    """
+    started = time.perf_counter()
+    config = (config or EstimatorConfig()).replace(wrist_confidence=1.0)
+    reference = reference or ReferenceConfig()
+    observations = prepare_observations(rig, detections, config)
+    tri = triangulate_observations(rig, observations.pixels, observations.confidence, config)
+    prepared = time.perf_counter()
+    joints, present, figures = solve_recording(rig, observations, tri, reference, config.max_gap_s, progress)
+    solved = time.perf_counter()
+    links = time_links(observations.detections.times, present, config.max_gap_s)
+    poses = poses_from_solution(
+        rig, observations.detections, observations.confidence, joints, present, links, tri.threshold_px,
+        config.interpolate_frames, bidirectional=True,
+    )  # fmt: skip
+    poses.info.update(
+        method="reference",
+        **figures,
+        prepare_s=prepared - started,
+        solve_s=solved - prepared,
+        wall_s=time.perf_counter() - started,
+        outlier_threshold_px=tri.threshold_px,
+        reference=reference.to_dict(),
+    )
+    return poses

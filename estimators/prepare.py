@@ -1,0 +1,290 @@
+"""The first stages of every estimate, for a whole recording or for one streamed frame:
+
+1. observations: the detections undistorted once, their confidences made effective (the wrist
+   override and the threshold), unused ones NaN / 0;
+2. triangulation: the robust confidence-weighted DLT of every joint;
+3. noise estimates and what the factor graph needs: the pixel noise, the gate (observations far
+   from their joint's robust DLT left out), which hands are present when, their time links and
+   the hand profiles (bone lengths, palm distances).
+
+A recording is prepared once, here, and handed to the method that solves it
+(:func:`prepare_recording` for the factor graph; the DLT methods and the published method need
+only the first stages). The incremental smoother prepares each frame as it arrives
+(:func:`prepare_frame`) with the same stage functions, and estimates the pixel noise, the
+outlier threshold and the hand profiles from its first frames.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .camera import Rig
+from .config import EstimatorConfig
+from .skeleton import BONES, DEFAULT_BONE_LENGTHS, NUM_JOINTS, PALM_PAIRS, articulated_hand, pair_distances
+from .triangulation import Triangulation, triangulate, triangulate_robust
+from .types import Detections, FrameDetections, HandSlot
+
+# A hand gets variables in a frame only when at least this many of its joints triangulate: a
+# pair of views agreeing on one or two joints is too weak an anchor and invites phantom hands.
+MIN_TRIANGULATED_JOINTS = 3
+# Fewer residuals than this say nothing about the pixel noise or the outlier threshold.
+MIN_RESIDUALS = 10
+# The median of the norm of a 2D isotropic Gaussian with per-axis sigma s is s * sqrt(2 ln 2).
+_RAYLEIGH_MEDIAN = float(np.sqrt(2.0 * np.log(2.0)))
+MIN_PIXEL_SIGMA = 0.3
+# The pixel noise when the data cannot tell (too few residuals), and what a stream assumes
+# until its first frames do; likewise a stream's outlier threshold.
+DEFAULT_PIXEL_SIGMA = 2.0
+DEFAULT_OUTLIER_THRESHOLD_PX = 20.0
+
+
+# -- 1. observations ------------------------------------------------------------------------
+
+
+@dataclass(eq=False)
+class Observations:
+    """A recording's detections ready for geometry.
+
+    detections: as given, cameras in rig order (distorted pixels: the reprojection figures are
+    measured against them). pixels: [T, C, H, 21, 2] undistorted (NaN = unused). confidence:
+    [T, C, H, 21] effective (0 = unused).
+    """
+
+    detections: Detections
+    pixels: np.ndarray
+    confidence: np.ndarray
+
+
+def effective_confidence(confidence: np.ndarray, pixels: np.ndarray, config: EstimatorConfig) -> np.ndarray:
+    """Apply the wrist override and drop observations under the threshold (joint axis last)."""
+    confidence = np.array(confidence, dtype=np.float64)
+    observed = np.all(np.isfinite(pixels), axis=-1) & (confidence > 0)
+    if config.wrist_confidence is not None:
+        confidence[..., 0] = np.where(observed[..., 0], config.wrist_confidence, 0.0)
+    return np.where(observed & (confidence >= config.min_confidence), confidence, 0.0)
+
+
+def observe(rig: Rig, keypoints: np.ndarray, confidence: np.ndarray, config: EstimatorConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Distorted keypoints [..., C, H, 21, 2] and confidences [..., C, H, 21] (a recording or a
+    frame) -> undistorted pixels (NaN where unused) and effective confidences (0 where unused)."""
+    pixels = rig.undistort(keypoints, camera_axis=keypoints.ndim - 4)
+    confidence = effective_confidence(confidence, pixels, config)
+    return np.where((confidence > 0)[..., None], pixels, np.nan), confidence
+
+
+def prepare_observations(rig: Rig, detections: Detections, config: EstimatorConfig) -> Observations:
+    if tuple(detections.cameras) != rig.names:
+        detections = detections.select_cameras(rig.names)
+    return Observations(detections, *observe(rig, detections.keypoints, detections.confidence, config))
+
+
+# -- 2. triangulation -----------------------------------------------------------------------
+
+
+def _dlt_min_confidence(config: EstimatorConfig) -> float:
+    # The confidences are effective already; this only keeps an unused (0) one out when
+    # min_confidence is 0.
+    return max(config.min_confidence, 1e-12)
+
+
+def triangulate_observations(rig: Rig, pixels: np.ndarray, confidence: np.ndarray, config: EstimatorConfig) -> Triangulation:
+    """Robust weighted DLT of [T, C, H, 21, 2] (or [C, H, 21, 2]) -> points [T, H, 21, 3]."""
+    camera_axis = pixels.ndim - 4
+    return triangulate_robust(
+        rig,
+        np.moveaxis(pixels, camera_axis, 0),
+        np.moveaxis(confidence, camera_axis, 0),
+        min_confidence=_dlt_min_confidence(config),
+        threshold_px=config.outlier_threshold_px,
+    )
+
+
+def triangulate_every_view(rig: Rig, pixels: np.ndarray, confidence: np.ndarray, config: EstimatorConfig) -> Triangulation:
+    """Plain weighted DLT of [T, C, H, 21, 2] over every view; its threshold is infinite, as
+    every view is used and so counted."""
+    tri = triangulate(rig, np.moveaxis(pixels, 1, 0), np.moveaxis(confidence, 1, 0), min_confidence=_dlt_min_confidence(config))
+    tri.threshold_px = np.inf
+    return tri
+
+
+# -- 3. noise estimates and what the graph needs ----------------------------------------------
+
+
+def estimate_pixel_sigma(tri: Triangulation, confidence: np.ndarray) -> float | None:
+    """Per-axis pixel noise of a confidence-1 observation, from the robust DLT's inlier
+    residuals; None when fewer than MIN_RESIDUALS residuals exist.
+
+    Each residual is whitened by sqrt(conf) (the noise model's scaling) and corrected for the
+    degrees of freedom the fit absorbed: a point seen by n views leaves 2n - 3 of its 2n
+    coordinates free, so its residuals are sqrt((2n - 3) / 2n) of the noise on average.
+    """
+    camera_axis = confidence.ndim - 3
+    conf = np.moveaxis(confidence, camera_axis, 0)  # [C, ..., H, 21]
+    used = tri.used & tri.valid[None] & (conf > 0)
+    n = np.broadcast_to(tri.views[None], used.shape)
+    ok = used & (n >= 2) & np.isfinite(tri.view_errors)
+    if ok.sum() < MIN_RESIDUALS:
+        return None
+    dof = np.sqrt((2.0 * n[ok] - 3.0) / (2.0 * n[ok]))
+    whitened = tri.view_errors[ok] * np.sqrt(conf[ok]) / dof
+    return max(MIN_PIXEL_SIGMA, float(np.median(whitened)) / _RAYLEIGH_MEDIAN)
+
+
+def gate_observations(confidence: np.ndarray, tri: Triangulation, config: EstimatorConfig) -> np.ndarray:
+    """Confidence [..., C, H, 21] with observations far from their joint's robust DLT zeroed.
+
+    Only joints that triangulated are gated; the others keep every observation, since nothing
+    yet says which of them is wrong.
+    """
+    if config.gate_factor <= 0 or tri.threshold_px is None:
+        return confidence
+    camera_axis = confidence.ndim - 3
+    errors = np.moveaxis(tri.view_errors, 0, camera_axis)
+    valid = np.expand_dims(tri.valid, camera_axis)
+    far = valid & np.isfinite(errors) & (errors > config.gate_factor * tri.threshold_px)
+    return np.where(far, 0.0, confidence)
+
+
+def hands_present(valid: np.ndarray) -> np.ndarray:
+    """[..., H, 21] triangulation validity -> [..., H] whether the hand gets variables."""
+    return valid.sum(axis=-1) >= MIN_TRIANGULATED_JOINTS
+
+
+def time_links(times: np.ndarray, present: np.ndarray, max_gap_s: float) -> np.ndarray:
+    """[T, H] -> [T, H] index of the frame each present frame links back to in time (-1: none).
+
+    A hand links to its previous present frame when that frame is at most ``max_gap_s`` away, so
+    a short dropout is bridged by one factor over the real time step and a long one starts anew.
+    """
+    T, H = present.shape
+    links = np.full((T, H), -1)
+    last = np.full(H, -1)
+    for t in range(T):
+        for h in np.flatnonzero(present[t]):
+            if last[h] >= 0 and times[t] - times[last[h]] <= max_gap_s:
+                links[t, h] = last[h]
+            last[h] = t
+    return links
+
+
+def robust_lengths(samples: np.ndarray, weights_ok: np.ndarray, min_samples: int, defaults: np.ndarray) -> np.ndarray:
+    """Median of [N, P] samples per column where ok; columns with too few samples fall back to
+    the defaults scaled by the median ratio of the measured columns (one hand's size)."""
+    samples = np.where(weights_ok, samples, np.nan)
+    counts = np.sum(np.isfinite(samples), axis=0)
+    with np.errstate(all="ignore"):
+        medians = np.nanmedian(np.where(counts[None] > 0, samples, 0.0), axis=0)
+    enough = counts >= min_samples
+    if np.any(enough):
+        scale = float(np.median(medians[enough] / defaults[enough]))
+    else:
+        scale = 1.0
+    return np.where(enough, medians, defaults * scale)
+
+
+def palm_distances_from_bones(bone_lengths: np.ndarray, side: str) -> np.ndarray:
+    """[6] palm-pair distances implied by a hand profile through the hand model."""
+    return pair_distances(articulated_hand(side, lengths=bone_lengths), PALM_PAIRS)
+
+
+def estimate_hand_profiles(
+    points: np.ndarray, valid: np.ndarray, views: np.ndarray, hands: tuple[HandSlot, ...], config: EstimatorConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per hand slot [H, 20] bone lengths and [H, 6] palm distances.
+
+    From the config's hand profile if given; else the median over frames where both joints are
+    triangulated from at least 3 views (2 when that leaves too few), the defaults otherwise.
+    """
+    H = len(hands)
+    if config.bone_lengths is not None:
+        if len(config.bone_lengths) != H:
+            raise ValueError(f"config field 'bone_lengths' has {len(config.bone_lengths)} hands, the data {H} hand slots")
+        bones = np.asarray(config.bone_lengths, dtype=np.float64)
+        palms = np.stack([palm_distances_from_bones(bones[h], hands[h].side) for h in range(H)])
+        return bones, palms
+    bones = np.zeros((H, len(BONES)))
+    palms = np.zeros((H, len(PALM_PAIRS)))
+    for h, slot in enumerate(hands):
+        p = points[:, h].reshape(-1, NUM_JOINTS, 3)
+        v = valid[:, h].reshape(-1, NUM_JOINTS)
+        n = views[:, h].reshape(-1, NUM_JOINTS)
+        default_palm = palm_distances_from_bones(DEFAULT_BONE_LENGTHS, slot.side)
+        for pairs, defaults, out in ((BONES, DEFAULT_BONE_LENGTHS, bones), (PALM_PAIRS, default_palm, palms)):
+            samples = pair_distances(p, pairs)
+            both = v[:, pairs[:, 0]] & v[:, pairs[:, 1]]
+            strong = both & (np.minimum(n[:, pairs[:, 0]], n[:, pairs[:, 1]]) >= 3)
+            ok = np.where((strong.sum(axis=0) >= config.min_bone_samples)[None], strong, both)
+            out[h] = robust_lengths(samples, ok, config.min_bone_samples, defaults)
+    return bones, palms
+
+
+# -- a recording, or a frame, through the stages ----------------------------------------------
+
+
+@dataclass(eq=False)
+class PreparedRecording:
+    """A recording after stages 1 to 3: everything the factor graph needs besides its initial
+    values, computed once.
+
+    triangulation: robust DLT, points [T, H, 21, 3]. sigma_px: the pixel noise of a confidence-1
+    observation (configured, else estimated). gated_confidence: [T, C, H, 21] the effective
+    confidences with gated observations at 0 (what the graph uses and its views count).
+    present: [T, H]. links: [T, H] (see :func:`time_links`). bone_lengths: [H, 20].
+    palm_distances: [H, 6].
+    """
+
+    observations: Observations
+    triangulation: Triangulation
+    sigma_px: float
+    gated_confidence: np.ndarray
+    present: np.ndarray
+    links: np.ndarray
+    bone_lengths: np.ndarray
+    palm_distances: np.ndarray
+
+
+def prepare_recording(rig: Rig, detections: Detections, config: EstimatorConfig) -> PreparedRecording:
+    """``detections`` through stages 1 to 3 for the factor graph."""
+    observations = prepare_observations(rig, detections, config)
+    tri = triangulate_observations(rig, observations.pixels, observations.confidence, config)
+    sigma_px = config.sigma_px or estimate_pixel_sigma(tri, observations.confidence) or DEFAULT_PIXEL_SIGMA
+    gated = gate_observations(observations.confidence, tri, config)
+    present = hands_present(tri.valid)
+    links = time_links(observations.detections.times, present, config.max_gap_s)
+    bones, palms = estimate_hand_profiles(tri.points, tri.valid, tri.views, observations.detections.hands, config)
+    return PreparedRecording(observations, tri, sigma_px, gated, present, links, bones, palms)
+
+
+@dataclass(eq=False)
+class PreparedFrame:
+    """One streamed frame after stages 1 to 3, as far as a frame alone can tell.
+
+    pixels: [C, H, 21, 2] undistorted (NaN = unused). gated_confidence: [C, H, 21].
+    triangulation: robust DLT, points [H, 21, 3]. present: [H]. pixel_sigma and
+    outlier_threshold_px: this frame's samples of the two noise estimates (None: too few
+    residuals), which the stream turns into its estimates over its first frames.
+    """
+
+    pixels: np.ndarray
+    gated_confidence: np.ndarray
+    triangulation: Triangulation
+    present: np.ndarray
+    pixel_sigma: float | None
+    outlier_threshold_px: float | None
+
+
+def prepare_frame(rig: Rig, frame: FrameDetections, config: EstimatorConfig, threshold_px: float | None) -> PreparedFrame:
+    """``frame`` (cameras in rig order) through stages 1 to 3; ``threshold_px`` is the outlier
+    threshold the stream has settled on, or None while the frame's own data should pick it."""
+    pixels, confidence = observe(rig, frame.keypoints, frame.confidence, config)
+    tri = triangulate_observations(rig, pixels, confidence, config.replace(outlier_threshold_px=threshold_px))
+    return PreparedFrame(
+        pixels=pixels,
+        gated_confidence=gate_observations(confidence, tri, config),
+        triangulation=tri,
+        present=hands_present(tri.valid),
+        pixel_sigma=estimate_pixel_sigma(tri, confidence),
+        outlier_threshold_px=tri.threshold_px if np.count_nonzero(tri.used) >= MIN_RESIDUALS else None,
+    )
