@@ -201,7 +201,7 @@ def test_lag_under_constant_velocity_matches_the_objective():
     literal = ReferenceConfig(joint_average=False)
     for reference, rtol in ((literal.replace(w_shape=0.0), 0.03), (literal, 0.15)):
         solution, present, _ = solve_window(
-            geom, obs.pixels, obs.confidence, obs.times, truth[:, :, 0], np.ones((40, 1), bool), ("right",), reference, 0.5
+            geom, obs.pixels, obs.confidence, obs.detections.times, truth[:, :, 0], np.ones((40, 1), bool), ("right",), reference, 0.5
         )
         assert present.all()
         lag = truth[-1, 0] * 1000.0 - solution[-1, 0] * 1000.0
