@@ -66,7 +66,7 @@ def effective_confidence(confidence: np.ndarray, pixels: np.ndarray, config: Est
     return np.where(observed & (confidence >= config.min_confidence), confidence, 0.0)
 
 
-def observe(rig: Rig, keypoints: np.ndarray, confidence: np.ndarray, config: EstimatorConfig) -> tuple[np.ndarray, np.ndarray]:
+def undistorted_observations(rig: Rig, keypoints: np.ndarray, confidence: np.ndarray, config: EstimatorConfig) -> tuple[np.ndarray, np.ndarray]:
     """Distorted keypoints [..., C, H, 21, 2] and confidences [..., C, H, 21] (a recording or a
     frame) -> undistorted pixels (NaN where unused) and effective confidences (0 where unused)."""
     pixels = rig.undistort(keypoints, camera_axis=keypoints.ndim - 4)
@@ -77,7 +77,7 @@ def observe(rig: Rig, keypoints: np.ndarray, confidence: np.ndarray, config: Est
 def prepare_observations(rig: Rig, detections: Detections, config: EstimatorConfig) -> Observations:
     if tuple(detections.cameras) != rig.names:
         detections = detections.select_cameras(rig.names)
-    return Observations(detections, *observe(rig, detections.keypoints, detections.confidence, config))
+    return Observations(detections, *undistorted_observations(rig, detections.keypoints, detections.confidence, config))
 
 
 # -- 2. triangulation -----------------------------------------------------------------------
@@ -278,7 +278,7 @@ class PreparedFrame:
 def prepare_frame(rig: Rig, frame: FrameDetections, config: EstimatorConfig, threshold_px: float | None) -> PreparedFrame:
     """``frame`` (cameras in rig order) through stages 1 to 3; ``threshold_px`` is the outlier
     threshold the stream has settled on, or None while the frame's own data should pick it."""
-    pixels, confidence = observe(rig, frame.keypoints, frame.confidence, config)
+    pixels, confidence = undistorted_observations(rig, frame.keypoints, frame.confidence, config)
     tri = triangulate_observations(rig, pixels, confidence, config.replace(outlier_threshold_px=threshold_px))
     return PreparedFrame(
         pixels=pixels,
