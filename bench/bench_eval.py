@@ -26,9 +26,6 @@ from handgraph.estimators.camera import Camera, Rig  # noqa: E402
 from handgraph.estimators.config import EstimatorConfig  # noqa: E402
 from handgraph.estimators.io import read_caliscope_holistic, read_rig  # noqa: E402
 from handgraph.estimators.metrics import evaluate  # noqa: E402
-from handgraph.estimators.pipeline import estimate  # noqa: E402
-from handgraph.estimators.reference import ReferenceConfig, reference_estimate  # noqa: E402
-from handgraph.estimators.reporting import view_errors  # noqa: E402
 from handgraph.estimators.simulation import (  # noqa: E402
     GOPRO_FOCAL_PX,
     GOPRO_SIZE,
@@ -39,6 +36,9 @@ from handgraph.estimators.simulation import (  # noqa: E402
     simulate_operating_room,
     surgeon_hands,
 )
+from handgraph.estimators.methods import estimate, reference_estimate  # noqa: E402
+from handgraph.estimators.reference import ReferenceConfig  # noqa: E402
+from handgraph.estimators.results import view_errors  # noqa: E402
 from handgraph.estimators.skeleton import BONES, bone_lengths  # noqa: E402
 
 IMAGES = REPORT.parent / "img"

@@ -28,7 +28,7 @@ from handgraph.estimators.io import (
     write_detections,
     write_poses,
 )
-from handgraph.estimators.pipeline import METHODS
+from handgraph.estimators.methods import METHODS
 
 EXIT_USAGE = 2
 EXIT_REMOTE = 1  # the server refused or failed the call

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from handgraph.estimators.io import read_caliscope_holistic, read_rig
-from handgraph.estimators.pipeline import estimate
-from handgraph.estimators.reporting import view_errors
+from handgraph.estimators.methods import estimate
+from handgraph.estimators.results import view_errors
 from handgraph.estimators.skeleton import BONES, bone_lengths
 
 
