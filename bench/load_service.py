@@ -31,9 +31,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from report import command_line, machine, write_section  # noqa: E402
 
 from handgraph.estimators.simulation import simulate  # noqa: E402
-from handgraph.service.convert import frame_to_proto, rig_to_proto  # noqa: E402
 from handgraph.v1 import handgraph_pb2 as pb  # noqa: E402
 from handgraph.v1 import handgraph_pb2_grpc as pb_grpc  # noqa: E402
+from handgraph.v1.convert import frame_to_proto, rig_to_proto  # noqa: E402
 
 FPS = 30.0
 TARGET_P99_MS = 50.0

@@ -35,7 +35,9 @@ from handgraph.estimators.types import (
     HandSlot,
     Poses,
 )
-from handgraph.service.convert import (
+from handgraph.v1 import handgraph_pb2 as pb
+from handgraph.v1 import handgraph_pb2_grpc as pb_grpc
+from handgraph.v1.convert import (
     DEFAULT_HANDS,
     config_to_struct,
     frame_to_proto,
@@ -43,8 +45,6 @@ from handgraph.service.convert import (
     poses_from_proto,
     rig_to_proto,
 )
-from handgraph.v1 import handgraph_pb2 as pb
-from handgraph.v1 import handgraph_pb2_grpc as pb_grpc
 
 # Upload chunks of about 3 MiB, under gRPC's 4 MiB default message limit: a frame takes ~260
 # bytes per camera-hand on the wire (measured), so 12 cameras x 2 hands make ~480 frames a chunk.

@@ -2,24 +2,18 @@
 
 Every failure the service reports on purpose is a :class:`ServiceError`; the servicer turns it
 into a status with rich details (BadRequest field violations, QuotaFailure, PreconditionFailure),
-so a client can tell which field or which limit is at fault without parsing messages.
+so a client can tell which field or which limit is at fault without parsing messages. The wire
+conversion's own errors (handgraph.v1.convert) become ServiceErrors in :func:`from_wire`.
 docs/service.md has the table of conditions and codes.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import grpc
 from google.protobuf import any_pb2
 from google.rpc import code_pb2, error_details_pb2, status_pb2
 from grpc_status import rpc_status
-
-
-@dataclass(frozen=True)
-class FieldViolation:
-    field: str  # a field path such as "rig.cameras[2].matrix"
-    description: str
+from handgraph.v1.convert import FieldViolation, InvalidFields, OverLimit, SequenceGap, WireError
 
 
 class ServiceError(Exception):
@@ -137,3 +131,15 @@ class Unavailable(ServiceError):
 class DeadlineExceeded(ServiceError):
     code = grpc.StatusCode.DEADLINE_EXCEEDED
     reason = "deadline"
+
+
+def from_wire(error: WireError) -> ServiceError:
+    """The status a conversion error is reported with: malformed fields are INVALID_ARGUMENT,
+    a count over a limit RESOURCE_EXHAUSTED, a sequence gap FAILED_PRECONDITION."""
+    if isinstance(error, InvalidFields):
+        return InvalidArgument(error.violations)
+    if isinstance(error, OverLimit):
+        return QuotaExceeded(error.subject, error.description)
+    if isinstance(error, SequenceGap):
+        return FailedPrecondition("SEQUENCE_GAP", error.field, error.description)
+    raise TypeError(f"no status for {type(error).__name__}")

@@ -1,6 +1,6 @@
 """The HandGraph servicer: reads requests, calls the session manager, writes responses.
 
-Kept thin on purpose: validation and conversion are in convert.py, state in sessions.py, the
+Kept thin on purpose: validation and conversion are in handgraph.v1.convert, state in sessions.py, the
 estimators in worker processes. What is here is the shape of each call: which message comes
 first, how a stream's reading, processing and writing overlap, and how failures become
 statuses with details.
@@ -21,15 +21,16 @@ from handgraph.estimators.pipeline import METHODS
 from handgraph.estimators.types import Detections
 from handgraph.v1 import handgraph_pb2 as pb
 from handgraph.v1 import handgraph_pb2_grpc as pb_grpc
+from handgraph.v1.convert import WireError, json_safe, next_frame_from_proto, poses_to_proto
 
 from .auth import current_principal
-from .convert import json_safe, next_frame_from_proto, poses_to_proto
 from .errors import (
     Aborted,
     InvalidArgument,
     QuotaExceeded,
     ServiceError,
     Unavailable,
+    from_wire,
 )
 from .metrics import Metrics
 from .sessions import SessionManager
@@ -50,6 +51,8 @@ class HandGraphServicer(pb_grpc.HandGraphServicer):
     # ---- failures -----------------------------------------------------------------------------
 
     async def _fail(self, context, error: Exception):
+        if isinstance(error, WireError):
+            error = from_wire(error)
         if isinstance(error, ServiceError):
             self.metrics.rejections.labels(error.reason).inc()
             # Field paths, not messages: a message may quote the values sent (keypoints).

@@ -22,9 +22,7 @@ from handgraph.estimators.camera import Rig
 from handgraph.estimators.config import EstimatorConfig
 from handgraph.estimators.types import FrameDetections, HandSlot
 from handgraph.v1 import handgraph_pb2 as pb
-
-from .config import Limits
-from .convert import (
+from handgraph.v1.convert import (
     check_session_id,
     config_from_struct,
     frame_from_proto,
@@ -32,6 +30,8 @@ from .convert import (
     next_frame_from_proto,
     rig_from_proto,
 )
+
+from .config import Limits
 from .errors import (
     AlreadyExists,
     DeadlineExceeded,

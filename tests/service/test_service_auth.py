@@ -10,9 +10,9 @@ from __future__ import annotations
 import grpc
 import pytest
 from handgraph.clients.client import Client, ServiceError, TlsFiles
-from handgraph.service.convert import frame_to_proto, rig_to_proto
 from handgraph.v1 import handgraph_pb2 as pb
 from handgraph.v1 import handgraph_pb2_grpc as pb_grpc
+from handgraph.v1.convert import frame_to_proto, rig_to_proto
 
 GOOD = "good-token-0123456789abcdef"
 OTHER = "other-token-0123456789abcdef"

@@ -16,9 +16,9 @@ from google.protobuf import struct_pb2
 from google.rpc import error_details_pb2
 from grpc_status import rpc_status
 from handgraph.estimators.types import HandSlot
-from handgraph.service.convert import frame_to_proto, hands_to_proto, rig_to_proto
 from handgraph.v1 import handgraph_pb2 as pb
 from handgraph.v1 import handgraph_pb2_grpc as pb_grpc
+from handgraph.v1.convert import frame_to_proto, hands_to_proto, rig_to_proto
 from servers import metric, scrape_until
 
 LIMITS = """

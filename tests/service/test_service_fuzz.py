@@ -8,9 +8,9 @@ import random
 import grpc
 import pytest
 from google.protobuf import struct_pb2
-from handgraph.service.convert import frame_to_proto, rig_to_proto
 from handgraph.v1 import handgraph_pb2 as pb
 from handgraph.v1 import handgraph_pb2_grpc as pb_grpc
+from handgraph.v1.convert import frame_to_proto, rig_to_proto
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 

@@ -13,10 +13,10 @@ import pytest
 from handgraph.clients.client import Client, ServiceError
 from handgraph.estimators.pipeline import estimate
 from handgraph.estimators.simulation import simulate
-from handgraph.service.convert import frame_to_proto, poses_from_proto, rig_to_proto
 from handgraph.service.sessions import RECENT_RESULTS, REPLAY_BATCH
 from handgraph.v1 import handgraph_pb2 as pb
 from handgraph.v1 import handgraph_pb2_grpc as pb_grpc
+from handgraph.v1.convert import frame_to_proto, poses_from_proto, rig_to_proto
 from servers import float32_detections, metric, scrape, scrape_until
 
 WIRE_TOLERANCE_M = 1e-6

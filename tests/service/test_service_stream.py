@@ -11,9 +11,9 @@ import pytest
 from handgraph.clients.client import Client
 from handgraph.estimators.incremental import IncrementalSmoother
 from handgraph.estimators.pipeline import estimate
-from handgraph.service.convert import frame_to_proto
 from handgraph.v1 import handgraph_pb2 as pb
 from handgraph.v1 import handgraph_pb2_grpc as pb_grpc
+from handgraph.v1.convert import frame_to_proto
 
 # The wire carries float32: 1 um is far below anything a hand estimate resolves, far above
 # float32 rounding of metres (~6e-8 at 1 m).

@@ -1,1 +1,1 @@
-"""Generated wire stubs of the handgraph.v1 schema (see proto/README.md)."""
+"""The handgraph.v1 wire schema: generated stubs and their conversion to domain objects (convert.py); see proto/README.md."""

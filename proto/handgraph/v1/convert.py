@@ -1,9 +1,12 @@
 """Wire messages <-> domain objects, validating every field on the way in.
 
-The only module that imports both the generated stubs and the estimators. Each ``*_from_proto``
-function either returns a domain object or raises :class:`InvalidArgument` with every
-violation it found, each named by its field path (``rig.cameras[1].matrix``), so a client can
-fix all of them at once. The reverse functions serve the client library.
+The only module that imports both the generated stubs and the estimators; the server and the
+client library both use it, so it lives with the stubs rather than on either side. Each
+``*_from_proto`` function either returns a domain object or raises a :class:`WireError`:
+:class:`InvalidFields` with every violation it found, each named by its field path
+(``rig.cameras[1].matrix``), so a client can fix all of them at once; :class:`OverLimit` for a
+count over the caller's limit; :class:`SequenceGap` for a frame that skips ahead. The server
+turns them into gRPC statuses (service/errors.py). The reverse functions serve the client.
 """
 
 from __future__ import annotations
@@ -11,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import re
+from dataclasses import dataclass
 
 import numpy as np
 from google.protobuf import json_format, struct_pb2
@@ -23,20 +27,66 @@ from handgraph.estimators.camera import (
 from handgraph.estimators.config import ConfigError, EstimatorConfig
 from handgraph.estimators.skeleton import NUM_JOINTS
 from handgraph.estimators.types import FrameDetections, FramePoses, HandSlot
-from handgraph.v1 import handgraph_pb2 as pb
 
-from .errors import FailedPrecondition, FieldViolation, InvalidArgument, QuotaExceeded
+from . import handgraph_pb2 as pb
 
 SESSION_ID = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
 SIDES = ("left", "right")
 DEFAULT_HANDS = (HandSlot("left"), HandSlot("right"))
 
 
+# ---- what a message can get wrong -----------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class FieldViolation:
+    field: str  # a field path such as "rig.cameras[2].matrix"
+    description: str
+
+
+class WireError(Exception):
+    """A message the domain objects cannot be made from."""
+
+
+class InvalidFields(WireError):
+    """Malformed fields: every violation found, the first one in the message."""
+
+    def __init__(self, violations: list[FieldViolation]):
+        if not violations:
+            raise ValueError("InvalidFields needs at least one field violation")
+        self.violations = list(violations)
+        first = violations[0]
+        more = f" (and {len(violations) - 1} more)" if len(violations) > 1 else ""
+        super().__init__(f"{first.field}: {first.description}{more}")
+
+    @classmethod
+    def of(cls, field: str, description: str) -> InvalidFields:
+        return cls([FieldViolation(field, description)])
+
+
+class OverLimit(WireError):
+    """More of something (``subject``: cameras_per_rig, hands_per_session) than allowed."""
+
+    def __init__(self, subject: str, description: str):
+        super().__init__(f"{subject}: {description}")
+        self.subject = subject
+        self.description = description
+
+
+class SequenceGap(WireError):
+    """A frame's sequence number is not the one expected next (``field`` names it)."""
+
+    def __init__(self, field: str, description: str):
+        super().__init__(f"{field}: {description}")
+        self.field = field
+        self.description = description
+
+
 def check_session_id(session_id: str, field: str = "session_id", allow_empty: bool = False) -> str:
     if allow_empty and session_id == "":
         return session_id
     if not SESSION_ID.match(session_id):
-        raise InvalidArgument.of(field, f"must be 1-64 characters of [A-Za-z0-9._-], got {session_id[:80]!r}")
+        raise InvalidFields.of(field, f"must be 1-64 characters of [A-Za-z0-9._-], got {session_id[:80]!r}")
     return session_id
 
 
@@ -46,11 +96,11 @@ def check_session_id(session_id: str, field: str = "session_id", allow_empty: bo
 def rig_from_proto(message: pb.Rig, max_cameras: int, field: str = "rig") -> Rig:
     problems: list[FieldViolation] = []
     if not message.cameras:
-        raise InvalidArgument.of(f"{field}.cameras", "must hold at least 2 cameras")
+        raise InvalidFields.of(f"{field}.cameras", "must hold at least 2 cameras")
     if len(message.cameras) < 2:
         problems.append(FieldViolation(f"{field}.cameras", "must hold at least 2 cameras, got 1"))
     if len(message.cameras) > max_cameras:
-        raise QuotaExceeded("cameras_per_rig", f"at most {max_cameras} cameras per rig, got {len(message.cameras)}")
+        raise OverLimit("cameras_per_rig", f"at most {max_cameras} cameras per rig, got {len(message.cameras)}")
     names: set[str] = set()
     cameras = []
     for i, cam in enumerate(message.cameras):
@@ -93,7 +143,7 @@ def rig_from_proto(message: pb.Rig, max_cameras: int, field: str = "rig") -> Rig
                 local.append(FieldViolation(f"{path}.{sub}" if sub else path, text))
         problems.extend(local)
     if problems:
-        raise InvalidArgument(problems)
+        raise InvalidFields(problems)
     return Rig(tuple(cameras))
 
 
@@ -130,7 +180,7 @@ def config_from_struct(struct: struct_pb2.Struct, field: str = "config") -> Esti
         return EstimatorConfig.from_dict(values)
     except ConfigError as error:
         path = f"{field}.{error.field}" if error.field else field
-        raise InvalidArgument.of(path, str(error)) from None
+        raise InvalidFields.of(path, str(error)) from None
 
 
 def config_to_struct(config: EstimatorConfig | None) -> struct_pb2.Struct:
@@ -159,7 +209,7 @@ def hands_from_proto(hands, max_hands: int, field: str = "hands") -> tuple[HandS
     if not hands:
         return DEFAULT_HANDS
     if len(hands) > max_hands:
-        raise QuotaExceeded("hands_per_session", f"at most {max_hands} hand slots, got {len(hands)}")
+        raise OverLimit("hands_per_session", f"at most {max_hands} hand slots, got {len(hands)}")
     problems, slots = [], []
     for i, hand in enumerate(hands):
         if hand.side not in SIDES:
@@ -169,7 +219,7 @@ def hands_from_proto(hands, max_hands: int, field: str = "hands") -> tuple[HandS
     if len(set(slots)) != len(slots):
         problems.append(FieldViolation(field, "hand slots (side, track) must be distinct"))
     if problems:
-        raise InvalidArgument(problems)
+        raise InvalidFields(problems)
     return tuple(slots)
 
 
@@ -245,7 +295,7 @@ def frame_from_proto(message: pb.Frame, rig: Rig, hands: tuple[HandSlot, ...], f
             keypoints[view.camera, hand.hand] = np.where((conf > 0)[:, None], uv, np.nan)
             confidence[view.camera, hand.hand] = conf
     if problems:
-        raise InvalidArgument(problems)
+        raise InvalidFields(problems)
     return FrameDetections(
         frame=int(message.frame),
         time=float(message.time),
@@ -260,14 +310,14 @@ def next_frame_from_proto(
     message: pb.Frame, expected: int, last_time: float, last_frame: float, rig: Rig, hands: tuple[HandSlot, ...], field: str
 ) -> FrameDetections:
     """:func:`frame_from_proto` for the frame that must come next in a sequence: sequence number
-    ``expected`` (else FAILED_PRECONDITION), time and frame number after the previous ones."""
+    ``expected`` (else :class:`SequenceGap`), time and frame number after the previous ones."""
     if message.sequence != expected:
-        raise FailedPrecondition("SEQUENCE_GAP", f"{field}.sequence", f"expected sequence number {expected}, got {message.sequence}")
+        raise SequenceGap(f"{field}.sequence", f"expected sequence number {expected}, got {message.sequence}")
     frame = frame_from_proto(message, rig, hands, field)
     if not frame.time > last_time:
-        raise InvalidArgument.of(f"{field}.time", f"must be after the previous frame's time {last_time}, got {frame.time}")
+        raise InvalidFields.of(f"{field}.time", f"must be after the previous frame's time {last_time}, got {frame.time}")
     if not frame.frame > last_frame:
-        raise InvalidArgument.of(f"{field}.frame", f"must be after the previous frame's number {int(last_frame)}, got {frame.frame}")
+        raise InvalidFields.of(f"{field}.frame", f"must be after the previous frame's number {int(last_frame)}, got {frame.frame}")
     return frame
 
 
