@@ -1,14 +1,17 @@
 """The HandGraph servicer: reads requests, calls the session manager, writes responses.
 
-Kept thin on purpose: validation and conversion are in handgraph.v1.convert, state in sessions.py, the
-estimators in worker processes. What is here is the shape of each call: which message comes
+Kept thin on purpose: validation and conversion are in handgraph.v1.convert, state in
+sessions.py, the estimators in worker processes. What is here is the shape of each call: which message comes
 first, how a stream's reading, processing and writing overlap, and how failures become
-statuses with details.
+statuses with details (one decorator, :func:`reports_failures`, for every handler).
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import functools
+import inspect
 import logging
 import time
 import uuid
@@ -18,7 +21,7 @@ import numpy as np
 from google.protobuf import message_factory, struct_pb2
 from google.protobuf.message import DecodeError
 from handgraph.estimators.pipeline import METHODS
-from handgraph.estimators.types import Detections
+from handgraph.estimators.types import Detections, FrameDetections, Poses
 from handgraph.v1 import handgraph_pb2 as pb
 from handgraph.v1 import handgraph_pb2_grpc as pb_grpc
 from handgraph.v1.convert import WireError, json_safe, next_frame_from_proto, poses_to_proto
@@ -33,13 +36,40 @@ from .errors import (
     from_wire,
 )
 from .metrics import Metrics
-from .sessions import SessionManager
+from .sessions import Session, SessionManager
 
 log = logging.getLogger("handgraph.service")
 
 # Poses per response chunk: ~0.8 kB per frame for two hands (measured), so ~0.8 MiB, and under
 # 4 MiB for the most hands a session may have.
 POSES_PER_CHUNK = 1024
+
+
+def reports_failures(handler):
+    """The handler (unary, or streaming its responses) with every failure sent as a status:
+    a ServiceError (or a conversion error) with its code and details, anything else INTERNAL."""
+    if inspect.isasyncgenfunction(handler):
+
+        @functools.wraps(handler)
+        async def streaming(self, request, context):
+            try:
+                # aclosing: a call that ends early closes the handler (its finally runs) at once.
+                async with contextlib.aclosing(handler(self, request, context)) as responses:
+                    async for response in responses:
+                        yield response
+            except Exception as error:  # noqa: BLE001 - every failure becomes a status
+                await self._fail(context, error)
+
+        return streaming
+
+    @functools.wraps(handler)
+    async def unary(self, request, context):
+        try:
+            return await handler(self, request, context)
+        except Exception as error:  # noqa: BLE001 - every failure becomes a status
+            await self._fail(context, error)
+
+    return unary
 
 
 class HandGraphServicer(pb_grpc.HandGraphServicer):
@@ -70,48 +100,38 @@ class HandGraphServicer(pb_grpc.HandGraphServicer):
 
     # ---- sessions -----------------------------------------------------------------------------
 
+    @reports_failures
     async def CreateSession(self, request, context):
-        try:
-            self._check_open()
-            session = await self.manager.create(current_principal.get(), request)
-            return session.to_proto(self.manager.limits)
-        except Exception as error:  # noqa: BLE001 - every failure becomes a status
-            await self._fail(context, error)
+        self._check_open()
+        session = await self.manager.create(current_principal.get(), request)
+        return session.to_proto(self.manager.limits)
 
+    @reports_failures
     async def GetSession(self, request, context):
-        try:
-            session = self.manager.get(current_principal.get(), request.session_id)
-            return session.to_proto(self.manager.limits)
-        except Exception as error:  # noqa: BLE001
-            await self._fail(context, error)
+        session = self.manager.get(current_principal.get(), request.session_id)
+        return session.to_proto(self.manager.limits)
 
+    @reports_failures
     async def CloseSession(self, request, context):
-        try:
-            session = await self.manager.close(current_principal.get(), request.session_id)
-            return session.to_proto(self.manager.limits)
-        except Exception as error:  # noqa: BLE001
-            await self._fail(context, error)
+        session = await self.manager.close(current_principal.get(), request.session_id)
+        return session.to_proto(self.manager.limits)
 
     # ---- live streams -------------------------------------------------------------------------
 
+    @reports_failures
     async def Stream(self, request_iterator, context):
-        try:
-            async for response in self._run_stream(request_iterator, live=True):
-                yield response
-        except Exception as error:  # noqa: BLE001
-            await self._fail(context, error)
+        async for response in self._run_stream(request_iterator, live=True):
+            yield response
 
+    @reports_failures
     async def Append(self, request_iterator, context):
-        try:
-            committed = -1
-            async for response in self._run_stream(request_iterator, live=False):
-                if response.WhichOneof("kind") == "ack":
-                    committed = response.ack.committed_sequence
-                elif response.WhichOneof("kind") == "opened":
-                    committed = response.opened.committed_sequence
-            return pb.Ack(committed_sequence=committed)
-        except Exception as error:  # noqa: BLE001
-            await self._fail(context, error)
+        committed = -1
+        async for response in self._run_stream(request_iterator, live=False):
+            if response.WhichOneof("kind") == "ack":
+                committed = response.ack.committed_sequence
+            elif response.WhichOneof("kind") == "opened":
+                committed = response.opened.committed_sequence
+        return pb.Ack(committed_sequence=committed)
 
     async def _run_stream(self, request_iterator, live: bool):
         """The responses of a stream: opened, then per frame an ack and (live) its result and
@@ -187,63 +207,84 @@ class HandGraphServicer(pb_grpc.HandGraphServicer):
 
     # ---- batch smoothing ----------------------------------------------------------------------
 
+    @reports_failures
     async def Smooth(self, request_iterator, context):
-        solve = None
+        """Read the upload (progress after each chunk), solve it (progress as frames are done),
+        send the poses in chunks and a summary."""
+        self._check_open()
+        session, method = await self._read_smooth_header(request_iterator)
+        frames: list[FrameDetections] = []
+        async for progress in self._read_upload(request_iterator, session, frames):
+            yield progress
+        if not frames:
+            raise InvalidArgument.of("chunk", "no frame was sent")
+        deadline = None if context.time_remaining() is None else time.time() + context.time_remaining()
+        progress: asyncio.Queue = asyncio.Queue()
+        solve = asyncio.ensure_future(
+            self.manager.smooth(session, Detections.from_frames(frames), method, deadline, progress.put_nowait)
+        )
         try:
-            self._check_open()
-            first = await _first(request_iterator, "header")
-            if first.WhichOneof("kind") != "header":
-                raise InvalidArgument.of("header", "the first request of a smooth call must be 'header'")
-            session = self.manager.get(current_principal.get(), first.header.session_id, "header.session_id")
-            method = first.header.method or "batch"
-            if method not in METHODS:
-                raise InvalidArgument.of("header.method", f"must be one of {sorted(METHODS)}, got {method[:40]!r}")
-            frames = []
-            last_time, last_frame = -np.inf, -np.inf
-            limit = self.manager.limits.max_smooth_frames
-            async for request in request_iterator:
-                if request.WhichOneof("kind") != "chunk":
-                    raise InvalidArgument.of("header", "only the first request is a header; later ones must be chunks")
-                for i, message in enumerate(request.chunk.frames):
-                    path = f"chunk.frames[{i}]"
-                    frame = next_frame_from_proto(message, len(frames), last_time, last_frame, session.rig, session.hands, path)
-                    last_time, last_frame = frame.time, frame.frame
-                    frames.append(frame)
-                    if len(frames) > limit:
-                        raise QuotaExceeded("smooth_frames", f"at most {limit} frames per smooth call")
-                yield pb.SmoothResponse(progress=pb.SmoothProgress(frames_received=len(frames)))
-            if not frames:
-                raise InvalidArgument.of("chunk", "no frame was sent")
-            detections = Detections.from_frames(frames)
-            deadline = None if context.time_remaining() is None else time.time() + context.time_remaining()
-
-            progress: asyncio.Queue = asyncio.Queue()
-            solve = asyncio.ensure_future(self.manager.smooth(session, detections, method, deadline, progress.put_nowait))
-            done = 0
-            while not solve.done():
-                waiter = asyncio.ensure_future(progress.get())
-                finished, _ = await asyncio.wait({solve, waiter}, return_when=asyncio.FIRST_COMPLETED)
-                if waiter in finished:
-                    done += waiter.result()
-                    yield pb.SmoothResponse(progress=pb.SmoothProgress(frames_received=len(frames), frames_done=done, frames_total=len(frames)))
-                else:
-                    waiter.cancel()
-            poses = solve.result()
-            for start in range(0, len(poses), POSES_PER_CHUNK):
-                chunk = pb.PoseChunk(frames=[poses_to_proto(poses.frame(i), i) for i in range(start, min(start + POSES_PER_CHUNK, len(poses)))])
-                yield pb.SmoothResponse(chunk=chunk)
-            info = struct_pb2.Struct()
-            info.update(_jsonable(poses.info))
-            yield pb.SmoothResponse(
-                summary=pb.SmoothSummary(frames=len(poses), method=method, solve_s=float(poses.info.get("wall_s", 0.0)), info=info)
-            )
-        except Exception as error:  # noqa: BLE001
-            await self._fail(context, error)
+            async for done in _progress_until(solve, progress):
+                yield pb.SmoothResponse(progress=pb.SmoothProgress(frames_received=len(frames), frames_done=done, frames_total=len(frames)))
         finally:
-            if solve is not None and not solve.done():
+            if not solve.done():
                 # The call ended first (deadline, cancel): the worker gives the solve up at its
                 # next progress step; its outcome is only for the metrics, not for anyone.
                 solve.add_done_callback(lambda task: task.cancelled() or task.exception())
+        for response in _smooth_results(solve.result(), method):
+            yield response
+
+    async def _read_smooth_header(self, request_iterator) -> tuple[Session, str]:
+        first = await _first(request_iterator, "header")
+        if first.WhichOneof("kind") != "header":
+            raise InvalidArgument.of("header", "the first request of a smooth call must be 'header'")
+        session = self.manager.get(current_principal.get(), first.header.session_id, "header.session_id")
+        method = first.header.method or "batch"
+        if method not in METHODS:
+            raise InvalidArgument.of("header.method", f"must be one of {sorted(METHODS)}, got {method[:40]!r}")
+        return session, method
+
+    async def _read_upload(self, request_iterator, session: Session, frames: list[FrameDetections]):
+        """Append the uploaded frames to ``frames``, checked in order; yields the progress
+        response after each chunk."""
+        last_time, last_frame = -np.inf, -np.inf
+        limit = self.manager.limits.max_smooth_frames
+        async for request in request_iterator:
+            if request.WhichOneof("kind") != "chunk":
+                raise InvalidArgument.of("header", "only the first request is a header; later ones must be chunks")
+            for i, message in enumerate(request.chunk.frames):
+                path = f"chunk.frames[{i}]"
+                frame = next_frame_from_proto(message, len(frames), last_time, last_frame, session.rig, session.hands, path)
+                last_time, last_frame = frame.time, frame.frame
+                frames.append(frame)
+                if len(frames) > limit:
+                    raise QuotaExceeded("smooth_frames", f"at most {limit} frames per smooth call")
+            yield pb.SmoothResponse(progress=pb.SmoothProgress(frames_received=len(frames)))
+
+
+async def _progress_until(task: asyncio.Future, progress: asyncio.Queue):
+    """The frames done so far, each time ``progress`` gets more, until ``task`` finishes."""
+    done = 0
+    while not task.done():
+        waiter = asyncio.ensure_future(progress.get())
+        finished, _ = await asyncio.wait({task, waiter}, return_when=asyncio.FIRST_COMPLETED)
+        if waiter in finished:
+            done += waiter.result()
+            yield done
+        else:
+            waiter.cancel()
+
+
+def _smooth_results(poses: Poses, method: str):
+    """The responses that carry a solved sequence: poses in chunks, then the summary."""
+    for start in range(0, len(poses), POSES_PER_CHUNK):
+        chunk = pb.PoseChunk(frames=[poses_to_proto(poses.frame(i), i) for i in range(start, min(start + POSES_PER_CHUNK, len(poses)))])
+        yield pb.SmoothResponse(chunk=chunk)
+    info = struct_pb2.Struct()
+    info.update(_jsonable(poses.info))
+    yield pb.SmoothResponse(
+        summary=pb.SmoothSummary(frames=len(poses), method=method, solve_s=float(poses.info.get("wall_s", 0.0)), info=info)
+    )
 
 
 async def _first(request_iterator, expected: str):

@@ -42,7 +42,7 @@ from .errors import (
 )
 from .journal import Journal, JournalConflict, unix_now
 from .metrics import Metrics
-from .workers import WorkerFailure, WorkerLost, WorkerPool
+from .workers import BaseWorkerPool, WorkerFailure, WorkerLost
 
 log = logging.getLogger("handgraph.service")
 
@@ -112,7 +112,7 @@ class FrameOutcome:
 
 class SessionManager:
     def __init__(
-        self, journal: Journal, pool: WorkerPool, limits: Limits, metrics: Metrics, revision_every: int,
+        self, journal: Journal, pool: BaseWorkerPool, limits: Limits, metrics: Metrics, revision_every: int,
         checkpoint_every: int = 0,
     ):
         self.journal = journal
@@ -186,7 +186,7 @@ class SessionManager:
         async with session.lock:
             if session.loaded_generation == self.pool.generation(session.worker):
                 try:
-                    await self.pool.call(session.worker, "close", (session.principal, session.session_id))
+                    await self.pool.close_stream(session.worker, (session.principal, session.session_id))
                 except (WorkerLost, WorkerFailure):
                     pass  # its state is gone either way
             session.loaded_generation = None
@@ -249,8 +249,8 @@ class SessionManager:
         if saved is not None:
             sequence, estimator, kept = saved
             try:
-                await self.pool.call(session.worker, "restore", key, session.rig, session.config, session.hands, estimator)
-            except WorkerFailure as failure:  # e.g. written by another version: replay it all
+                await self.pool.restore(session.worker, key, session.rig, session.config, session.hands, estimator)
+            except (WorkerFailure, ValueError) as failure:  # e.g. written by another version: replay it all
                 log.warning("checkpoint not restored", extra={"event": "checkpoint_refused", "session": session.session_id, "error": str(failure)})
             else:
                 kept = pickle.loads(kept)
@@ -258,13 +258,13 @@ class SessionManager:
                 session.last_time, session.last_frame = kept["last_time"], kept["last_frame"]
                 self.metrics.restored_checkpoints.inc()
                 return sequence
-        await self.pool.call(session.worker, "open", key, session.rig, session.config, session.hands)
+        await self.pool.open_stream(session.worker, key, session.rig, session.config, session.hands)
         return -1
 
     async def _save_checkpoint(self, session: Session) -> None:
         """Checkpoint the session's estimator after its last committed frame (session.lock held)."""
         key = (session.principal, session.session_id)
-        estimator = await self.pool.call(session.worker, "checkpoint", key)
+        estimator = await self.pool.checkpoint(session.worker, key)
         kept = pickle.dumps({
             "recent_results": list(session.recent_results),
             "last_time": session.last_time,
@@ -297,9 +297,9 @@ class SessionManager:
             old = [item for item in batch if item[0] < keep_from]
             recent = batch[len(old):]
             if old:
-                await self.pool.call(session.worker, "frames", key, old, self.revision_every, False)
+                await self.pool.add_frames(session.worker, key, old, revision_every=self.revision_every, want_results=False)
             if recent:
-                results = await self.pool.call(session.worker, "frames", key, recent, self.revision_every, True)
+                results = await self.pool.add_frames(session.worker, key, recent, revision_every=self.revision_every, want_results=True)
                 session.recent_results.extend((sequence, poses) for sequence, poses, _ in results)
             self.metrics.replayed_frames.inc(len(rows))
         session.loaded_generation = generation
@@ -382,7 +382,9 @@ class SessionManager:
                 await self.journal.append(session.principal, session.session_id, sequence, message.SerializeToString(), unix_now())
                 self.metrics.journal_latency.observe(time.perf_counter() - tick)
 
-            estimate = asyncio.ensure_future(self.pool.call(session.worker, "frames", key, [(sequence, frame)], self.revision_every, True))
+            estimate = asyncio.ensure_future(
+                self.pool.add_frames(session.worker, key, [(sequence, frame)], revision_every=self.revision_every, want_results=True)
+            )
             journal_error = None
             try:
                 await journal()
@@ -395,7 +397,7 @@ class SessionManager:
                 self.metrics.worker_restarts.inc()
                 session.loaded_generation = None
                 await self._ensure_loaded(session, upto=sequence - 1)
-                results = await self.pool.call(session.worker, "frames", key, [(sequence, frame)], self.revision_every, True)
+                results = await self.pool.add_frames(session.worker, key, [(sequence, frame)], revision_every=self.revision_every, want_results=True)
             if journal_error is not None:
                 # The estimator has seen a frame the journal lacks: rebuild it before the next.
                 session.loaded_generation = None
@@ -419,16 +421,12 @@ class SessionManager:
 
     async def smooth(self, session: Session, detections, method: str, deadline_unix_s: float | None, on_progress):
         try:
-            poses = await self.pool.call(
-                session.worker, "smooth", session.rig, session.config, detections, method, deadline_unix_s, on_progress=on_progress
-            )
-        except WorkerFailure as failure:
-            if failure.kind == "DeadlineExceeded":
-                self.metrics.abandoned_solves.labels("deadline").inc()
-                raise DeadlineExceeded(str(failure)) from None
-            if failure.kind in ("ValueError", "ConfigError"):
-                raise InvalidArgument.of("chunk", str(failure)) from None
+            poses = await self.pool.smooth(session.worker, session.rig, session.config, detections, method, deadline_unix_s, on_progress)
+        except DeadlineExceeded:
+            self.metrics.abandoned_solves.labels("deadline").inc()
             raise
+        except ValueError as error:  # ConfigError too: input the estimators refuse
+            raise InvalidArgument.of("chunk", str(error)) from None
         except WorkerLost:
             self.metrics.worker_restarts.inc()
             session.loaded_generation = None

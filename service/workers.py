@@ -8,6 +8,10 @@ runs one request at a time, so requests to it are sent from one thread per worke
 If a worker dies (a crash inside GTSAM, the OOM killer), the pool starts a new one and bumps
 its generation; sessions pinned to it notice the new generation and are rebuilt from their
 checkpoint and journal (sessions.py), so no acknowledged frame is lost with the process.
+
+The pool's methods are the protocol (open_stream, add_frames, checkpoint, restore,
+close_stream, smooth). An exception raised in a worker comes back as itself when its type is
+in :data:`CROSSING`, and as a :class:`WorkerFailure` naming its type otherwise.
 """
 
 from __future__ import annotations
@@ -25,6 +29,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from handgraph.estimators.camera import Rig
+from handgraph.estimators.config import ConfigError, EstimatorConfig
+from handgraph.estimators.types import Detections, FrameDetections, HandSlot, Poses
+
+from .errors import DeadlineExceeded
 
 # Frames whose revised estimate moved less than this (max over joints, metres) are not re-sent:
 # iSAM2 revisions with the constant-position model are mostly under 0.3 mm (4 cameras, 2 px).
@@ -36,18 +45,34 @@ class WorkerLost(Exception):
 
 
 class WorkerFailure(Exception):
-    """The worker raised: ``kind`` is the exception's class name (e.g. DeadlineExceeded)."""
+    """The worker raised an exception whose type does not cross (see :data:`CROSSING`);
+    ``type_name`` is that type's name, for the logs."""
 
-    def __init__(self, kind: str, message: str):
+    def __init__(self, type_name: str, message: str):
         super().__init__(message)
-        self.kind = kind
+        self.type_name = type_name
+
+    def __reduce__(self):
+        return WorkerFailure, (self.type_name, str(self))
 
 
-# ---- inside the worker process ----------------------------------------------------------------
+# The exception types a worker's caller handles by type (a solve past its deadline, input the
+# estimators refuse); they are picklable, so they cross the pipe as themselves. Exact types:
+# a subclass is a different failure, which arrives as a WorkerFailure.
+CROSSING = (DeadlineExceeded, ValueError, ConfigError)
 
 
-class DeadlineExceeded(Exception):
-    pass
+def crossing(error: Exception) -> Exception:
+    """``error`` as the worker's caller receives it."""
+    if type(error) in CROSSING:
+        return error
+    return WorkerFailure(type(error).__name__, str(error))
+
+
+StreamKey = tuple[str, str]  # (principal, session id)
+
+
+# ---- the worker's state: in a worker process, or in-process for tests -------------------------
 
 
 @dataclass
@@ -59,37 +84,39 @@ class _StreamState:
     frames_since_revision: int = 0
 
 
-class _WorkerState:
+class WorkerState:
+    """The streams' estimators held by one worker, and the requests it serves (one at a time)."""
+
+    OPERATIONS = frozenset({"open_stream", "checkpoint", "restore", "close_stream", "add_frames", "smooth"})
+
     def __init__(self, send_progress: Callable[[int], None]):
-        self.streams: dict[tuple[str, str], _StreamState] = {}
+        self.streams: dict[StreamKey, _StreamState] = {}
         self.send_progress = send_progress
 
-    def op_open(self, key, rig, config, hands):
+    def open_stream(self, key: StreamKey, rig: Rig, config: EstimatorConfig, hands: tuple[HandSlot, ...]) -> None:
         from handgraph.estimators.incremental import IncrementalSmoother
 
         self.streams[key] = _StreamState(IncrementalSmoother(rig, config, hands))
-        return True
 
-    def op_checkpoint(self, key) -> bytes:
+    def checkpoint(self, key: StreamKey) -> bytes:
         """The stream's state as bytes: the smoother's checkpoint and the revision bookkeeping."""
         state = self.streams[key]
         return pickle.dumps((state.smoother.checkpoint(), state.sequence_by_time, state.frames_since_revision))
 
-    def op_restore(self, key, rig, config, hands, checkpoint: bytes):
-        """Hold the stream's estimator as :meth:`op_checkpoint` saved it."""
+    def restore(self, key: StreamKey, rig: Rig, config: EstimatorConfig, hands: tuple[HandSlot, ...], checkpoint: bytes) -> None:
+        """Hold the stream's estimator as :meth:`checkpoint` saved it."""
         from handgraph.estimators.incremental import IncrementalSmoother
 
         smoother, sequence_by_time, frames_since_revision = pickle.loads(checkpoint)
         restored = IncrementalSmoother.restore(rig, config, hands, smoother)
         self.streams[key] = _StreamState(restored, sequence_by_time, frames_since_revision=frames_since_revision)
-        return True
 
-    def op_close(self, key):
+    def close_stream(self, key: StreamKey) -> bool:
         return self.streams.pop(key, None) is not None
 
-    def op_frames(self, key, frames, revision_every: int, want_results: bool):
+    def add_frames(self, key: StreamKey, frames: list[tuple[int, FrameDetections]], revision_every: int, want_results: bool) -> list:
         """Add frames [(sequence, FrameDetections)] in order; return, for each, (sequence,
-        FramePoses or None, revisions [(sequence, FramePoses)])."""
+        FramePoses, revisions [(sequence, FramePoses)]), or nothing without ``want_results``."""
         state = self.streams[key]
         # No hand re-roots later than 2 windows back, so older frames can no longer be revised.
         revisable = 2 * state.smoother.config.incremental_window + revision_every
@@ -124,7 +151,9 @@ class _WorkerState:
                 state.sent[sequence] = poses.joints.copy()
         return revised
 
-    def op_smooth(self, rig, config, detections, method, deadline_unix_s):
+    def smooth(self, rig: Rig, config: EstimatorConfig, detections: Detections, method: str, deadline_unix_s: float | None) -> Poses:
+        """The whole sequence estimated by ``method``; progress is sent as frames are done, and
+        the solve is given up (DeadlineExceeded) at the first step after the deadline."""
         from handgraph.estimators.pipeline import estimate
 
         def progress(done: int):
@@ -139,7 +168,7 @@ def worker_main(conn) -> None:
     # Ctrl-C and SIGTERM are for the server to handle; it stops its workers itself.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    state = _WorkerState(lambda done: conn.send(("progress", done)))
+    state = WorkerState(lambda done: conn.send(("progress", done)))
     conn.send(("ready", os.getpid()))
     while True:
         try:
@@ -149,13 +178,71 @@ def worker_main(conn) -> None:
         if op == "stop":
             return
         try:
-            result = getattr(state, f"op_{op}")(*args)
-            conn.send(("ok", result))
+            if op not in WorkerState.OPERATIONS:
+                raise ValueError(f"no worker operation {op!r}")
+            conn.send(("ok", getattr(state, op)(*args)))
         except Exception as error:  # noqa: BLE001 - reported to the server, which maps it
-            conn.send(("error", (type(error).__name__, str(error))))
+            conn.send(("error", crossing(error)))
 
 
-# ---- in the server process ------------------------------------------------------------------
+# ---- the pools, in the server process -----------------------------------------------------------
+
+
+class BaseWorkerPool:
+    """Workers that hold the sessions' estimators; a session is pinned to one by its index.
+
+    A subclass says how a request reaches a worker (:meth:`_call`); the protocol is here.
+    """
+
+    workers: list  # each with .index, .generation (bumped when its state is lost), .sessions
+
+    def assign(self) -> int:
+        """Pin a new session to the least loaded worker."""
+        worker = min(self.workers, key=lambda w: (w.sessions, w.index))
+        worker.sessions += 1
+        return worker.index
+
+    def release(self, index: int) -> None:
+        self.workers[index].sessions = max(0, self.workers[index].sessions - 1)
+
+    def generation(self, index: int) -> int:
+        return self.workers[index].generation
+
+    async def open_stream(self, worker: int, key: StreamKey, rig: Rig, config: EstimatorConfig, hands: tuple[HandSlot, ...]) -> None:
+        await self._call(worker, "open_stream", (key, rig, config, hands))
+
+    async def restore(self, worker: int, key: StreamKey, rig: Rig, config: EstimatorConfig, hands: tuple[HandSlot, ...], checkpoint: bytes) -> None:
+        await self._call(worker, "restore", (key, rig, config, hands, checkpoint))
+
+    async def checkpoint(self, worker: int, key: StreamKey) -> bytes:
+        return await self._call(worker, "checkpoint", (key,))
+
+    async def close_stream(self, worker: int, key: StreamKey) -> bool:
+        return await self._call(worker, "close_stream", (key,))
+
+    async def add_frames(
+        self, worker: int, key: StreamKey, frames: list[tuple[int, FrameDetections]], *, revision_every: int, want_results: bool
+    ) -> list:
+        """See :meth:`WorkerState.add_frames`."""
+        return await self._call(worker, "add_frames", (key, frames, revision_every, want_results))
+
+    async def smooth(
+        self, worker: int, rig: Rig, config: EstimatorConfig, detections: Detections, method: str,
+        deadline_unix_s: float | None, on_progress: Callable[[int], None] | None = None,
+    ) -> Poses:
+        """See :meth:`WorkerState.smooth`; ``on_progress(frames_done)`` runs on the event loop."""
+        return await self._call(worker, "smooth", (rig, config, detections, method, deadline_unix_s), on_progress)
+
+    async def _call(self, index: int, op: str, args: tuple, on_progress: Callable[[int], None] | None = None):
+        raise NotImplementedError
+
+    @staticmethod
+    def _forwarder(on_progress: Callable[[int], None] | None) -> Callable[[int], None] | None:
+        """``on_progress`` made callable from a worker's thread (it runs on the event loop)."""
+        if on_progress is None:
+            return None
+        loop = asyncio.get_running_loop()
+        return lambda done: loop.call_soon_threadsafe(on_progress, done)
 
 
 class _Worker:
@@ -194,7 +281,7 @@ class _Worker:
             self._restart()
             raise WorkerLost(f"worker {self.index} died during {op!r}") from None
         if kind == "error":
-            raise WorkerFailure(*payload)
+            raise payload  # a type of CROSSING, or a WorkerFailure
         return payload
 
     def _restart(self) -> None:
@@ -216,8 +303,8 @@ class _Worker:
         self.executor.shutdown(wait=False, cancel_futures=True)
 
 
-class WorkerPool:
-    """``count`` worker processes; sessions are pinned to the least loaded at creation."""
+class WorkerPool(BaseWorkerPool):
+    """``count`` worker processes."""
 
     def __init__(self, count: int):
         if count < 1:
@@ -237,24 +324,7 @@ class WorkerPool:
         for worker in self.workers:
             worker.stop()
 
-    def assign(self) -> int:
-        worker = min(self.workers, key=lambda w: (w.sessions, w.index))
-        worker.sessions += 1
-        return worker.index
-
-    def release(self, index: int) -> None:
-        self.workers[index].sessions = max(0, self.workers[index].sessions - 1)
-
-    def generation(self, index: int) -> int:
-        return self.workers[index].generation
-
-    async def call(self, index: int, op: str, *args, on_progress: Callable[[int], None] | None = None):
-        loop = asyncio.get_running_loop()
+    async def _call(self, index: int, op: str, args: tuple, on_progress: Callable[[int], None] | None = None):
         worker = self.workers[index]
-        forward = None
-        if on_progress is not None:
-
-            def forward(done: int) -> None:
-                loop.call_soon_threadsafe(on_progress, done)
-
-        return await loop.run_in_executor(worker.executor, worker.roundtrip, op, args, forward)
+        loop = asyncio.get_running_loop()
+        return await loop.run_in_executor(worker.executor, worker.roundtrip, op, args, self._forwarder(on_progress))
