@@ -1,4 +1,8 @@
-"""The durable journal: sessions and their streamed frames in SQLite (WAL mode).
+"""The journal of sessions and their streamed frames: the interface, SQLite, and in memory.
+
+:class:`BaseJournal` is what the session manager needs; :class:`Journal` keeps it durably in
+SQLite (WAL mode), :class:`MemoryJournal` in dictionaries, for in-process tests of the session
+logic (as huey tests itself against its MemoryStorage).
 
 A frame is acknowledged to its client only after the transaction holding it has committed, so
 an acknowledged frame survives a crash of the server (kill -9) and, with ``synchronous=FULL``
@@ -9,6 +13,7 @@ next transaction (group commit), so many streams share each fsync instead of pay
 
 from __future__ import annotations
 
+import abc
 import asyncio
 import queue
 import sqlite3
@@ -63,7 +68,51 @@ class SessionRecord:
     committed: int  # the highest journaled sequence number, -1 when none
 
 
-class Journal:
+class BaseJournal(abc.ABC):
+    """Sessions, their frames and their newest checkpoint. The async methods return once the
+    change is durable; the plain ones are reads, called off the event loop (start-up, replay)."""
+
+    @abc.abstractmethod
+    async def create_session(self, principal: str, session_id: str, request: bytes, now: float) -> None:
+        """Record a new session; :class:`JournalConflict` if the id is taken, closed or not."""
+
+    @abc.abstractmethod
+    async def append(self, principal: str, session_id: str, sequence: int, frame: bytes, now: float) -> None:
+        """Keep a frame (a frame already kept is left as it is) and mark the session active."""
+
+    @abc.abstractmethod
+    async def save_checkpoint(self, principal: str, session_id: str, sequence: int, estimator: bytes, session: bytes) -> None:
+        """Keep the session's newest checkpoint (one per session: it replaces the last)."""
+
+    @abc.abstractmethod
+    def checkpoint(self, principal: str, session_id: str, upto: int) -> tuple[int, bytes, bytes] | None:
+        """(sequence, estimator, session) of the session's checkpoint if it has seen no frame
+        after ``upto``, else None."""
+
+    @abc.abstractmethod
+    async def close_session(self, principal: str, session_id: str) -> None:
+        """Mark closed and drop its frames and checkpoint: a closed session is never replayed."""
+
+    @abc.abstractmethod
+    async def forget_closed(self, before: float) -> None:
+        """Delete closed sessions last active before ``before`` (unix seconds)."""
+
+    @abc.abstractmethod
+    def open_sessions(self) -> list[SessionRecord]:
+        """Every session not closed, with its committed sequence number (for a restart)."""
+
+    @abc.abstractmethod
+    def frames(self, principal: str, session_id: str, after: int, upto: int, limit: int) -> list[tuple[int, bytes]]:
+        """Up to ``limit`` (sequence, Frame bytes) with after < sequence <= upto, in order.
+
+        One batch per call, so a replay holds one batch in memory however long the session.
+        """
+
+    def close(self) -> None:
+        pass
+
+
+class Journal(BaseJournal):
     """A SQLite journal driven from asyncio: every method returns once its change is durable."""
 
     def __init__(self, path: Path, synchronous: str = "full"):
@@ -172,8 +221,6 @@ class Journal:
         await self._submit(work)
 
     async def save_checkpoint(self, principal: str, session_id: str, sequence: int, estimator: bytes, session: bytes) -> None:
-        """Keep the session's newest checkpoint (one per session: it replaces the last)."""
-
         def work(db):
             db.execute(
                 "INSERT OR REPLACE INTO checkpoints (principal, session_id, sequence, estimator, session) VALUES (?, ?, ?, ?, ?)",
@@ -183,9 +230,6 @@ class Journal:
         await self._submit(work)
 
     def checkpoint(self, principal: str, session_id: str, upto: int) -> tuple[int, bytes, bytes] | None:
-        """(sequence, estimator, session) of the session's checkpoint if it has seen no frame
-        after ``upto``, else None."""
-
         def work(db):
             return db.execute(
                 "SELECT sequence, estimator, session FROM checkpoints WHERE principal = ? AND session_id = ? AND sequence <= ?",
@@ -195,8 +239,6 @@ class Journal:
         return self._read(work)
 
     async def close_session(self, principal: str, session_id: str) -> None:
-        """Mark closed and drop its frames: a closed session is never replayed."""
-
         def work(db):
             db.execute("UPDATE sessions SET closed = 1 WHERE principal = ? AND session_id = ?", (principal, session_id))
             db.execute("DELETE FROM frames WHERE principal = ? AND session_id = ?", (principal, session_id))
@@ -205,16 +247,12 @@ class Journal:
         await self._submit(work)
 
     async def forget_closed(self, before: float) -> None:
-        """Delete closed sessions last active before ``before`` (unix seconds)."""
-
         def work(db):
             db.execute("DELETE FROM sessions WHERE closed = 1 AND last_active < ?", (before,))
 
         await self._submit(work)
 
     def open_sessions(self) -> list[SessionRecord]:
-        """Every session not closed, with its committed sequence number (for a restart)."""
-
         def work(db):
             rows = db.execute(
                 """SELECT s.principal, s.session_id, s.request, s.created, s.last_active,
@@ -227,11 +265,6 @@ class Journal:
         return self._read(work)
 
     def frames(self, principal: str, session_id: str, after: int, upto: int, limit: int) -> list[tuple[int, bytes]]:
-        """Up to ``limit`` (sequence, Frame bytes) with after < sequence <= upto, in order.
-
-        One batch per call, so a replay holds one batch in memory however long the session.
-        """
-
         def work(db):
             return db.execute(
                 "SELECT sequence, frame FROM frames WHERE principal = ? AND session_id = ? "
@@ -244,6 +277,67 @@ class Journal:
     def close(self) -> None:
         self._queue.put(None)
         self._thread.join(timeout=10)
+
+
+class MemoryJournal(BaseJournal):
+    """The journal in dictionaries: the same contract as :class:`Journal`, durable only as long
+    as the object lives (a new SessionManager on the same object is a restart)."""
+
+    def __init__(self):
+        self._lock = threading.Lock()  # reads come from other threads (asyncio.to_thread)
+        self._sessions: dict[tuple[str, str], dict] = {}
+        self._frames: dict[tuple[str, str], dict[int, bytes]] = {}
+        self._checkpoints: dict[tuple[str, str], tuple[int, bytes, bytes]] = {}
+
+    async def create_session(self, principal: str, session_id: str, request: bytes, now: float) -> None:
+        with self._lock:
+            key = (principal, session_id)
+            if key in self._sessions:
+                raise JournalConflict(f"session {session_id!r} of {principal!r} exists")
+            self._sessions[key] = {"request": request, "created": now, "last_active": now, "closed": False}
+            self._frames[key] = {}
+
+    async def append(self, principal: str, session_id: str, sequence: int, frame: bytes, now: float) -> None:
+        with self._lock:
+            key = (principal, session_id)
+            self._frames.setdefault(key, {}).setdefault(sequence, frame)
+            if key in self._sessions:
+                self._sessions[key]["last_active"] = now
+
+    async def save_checkpoint(self, principal: str, session_id: str, sequence: int, estimator: bytes, session: bytes) -> None:
+        with self._lock:
+            self._checkpoints[(principal, session_id)] = (sequence, estimator, session)
+
+    def checkpoint(self, principal: str, session_id: str, upto: int) -> tuple[int, bytes, bytes] | None:
+        with self._lock:
+            saved = self._checkpoints.get((principal, session_id))
+        return saved if saved is not None and saved[0] <= upto else None
+
+    async def close_session(self, principal: str, session_id: str) -> None:
+        with self._lock:
+            key = (principal, session_id)
+            if key in self._sessions:
+                self._sessions[key]["closed"] = True
+            self._frames.pop(key, None)
+            self._checkpoints.pop(key, None)
+
+    async def forget_closed(self, before: float) -> None:
+        with self._lock:
+            for key in [k for k, row in self._sessions.items() if row["closed"] and row["last_active"] < before]:
+                del self._sessions[key]
+
+    def open_sessions(self) -> list[SessionRecord]:
+        with self._lock:
+            return [
+                SessionRecord(p, s, row["request"], row["created"], row["last_active"], max(self._frames.get((p, s), {}), default=-1))
+                for (p, s), row in self._sessions.items()
+                if not row["closed"]
+            ]
+
+    def frames(self, principal: str, session_id: str, after: int, upto: int, limit: int) -> list[tuple[int, bytes]]:
+        with self._lock:
+            held = self._frames.get((principal, session_id), {})
+            return [(sequence, held[sequence]) for sequence in sorted(held) if after < sequence <= upto][:limit]
 
 
 def _settle(future: asyncio.Future, value, error) -> None:

@@ -40,7 +40,7 @@ from .errors import (
     QuotaExceeded,
     Unavailable,
 )
-from .journal import Journal, JournalConflict, unix_now
+from .journal import BaseJournal, JournalConflict, unix_now
 from .metrics import Metrics
 from .workers import BaseWorkerPool, WorkerFailure, WorkerLost
 
@@ -112,7 +112,7 @@ class FrameOutcome:
 
 class SessionManager:
     def __init__(
-        self, journal: Journal, pool: BaseWorkerPool, limits: Limits, metrics: Metrics, revision_every: int,
+        self, journal: BaseJournal, pool: BaseWorkerPool, limits: Limits, metrics: Metrics, revision_every: int,
         checkpoint_every: int = 0,
     ):
         self.journal = journal

@@ -328,3 +328,55 @@ class WorkerPool(BaseWorkerPool):
         worker = self.workers[index]
         loop = asyncio.get_running_loop()
         return await loop.run_in_executor(worker.executor, worker.roundtrip, op, args, self._forwarder(on_progress))
+
+
+class _InlineWorker:
+    """A worker's state in this process, served by one thread: requests run one at a time, in
+    order, and GTSAM holds the GIL only while the thread solves."""
+
+    def __init__(self, index: int):
+        self.index = index
+        self.generation = 1  # its state lives as long as the pool: never lost
+        self.sessions = 0
+        self.executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"inline-worker-{index}")
+        self._on_progress: Callable[[int], None] | None = None
+        self.state = WorkerState(self._progress)
+
+    def _progress(self, done: int) -> None:
+        if self._on_progress is not None:
+            self._on_progress(done)
+
+    def handle(self, op: str, args: tuple, on_progress: Callable[[int], None] | None):
+        self._on_progress = on_progress
+        try:
+            return getattr(self.state, op)(*args)
+        except Exception as error:  # noqa: BLE001 - mapped as a worker process maps it
+            mapped = crossing(error)
+            if mapped is error:
+                raise
+            raise mapped from error
+        finally:
+            self._on_progress = None
+
+
+class InlineWorkerPool(BaseWorkerPool):
+    """``count`` workers in this process, for tests of the session logic without subprocesses.
+
+    The same :class:`WorkerState` code and the same exceptions as :class:`WorkerPool`; the
+    requests' arguments are not pickled, so results share objects with the caller.
+    """
+
+    def __init__(self, count: int = 1):
+        if count < 1:
+            raise ValueError(f"workers must be >= 1, got {count}")
+        self.workers = [_InlineWorker(i) for i in range(count)]
+
+    def stop(self) -> None:
+        for worker in self.workers:
+            worker.executor.shutdown(wait=True)
+
+    async def _call(self, index: int, op: str, args: tuple, on_progress: Callable[[int], None] | None = None):
+        worker = self.workers[index]
+        loop = asyncio.get_running_loop()
+        return await loop.run_in_executor(worker.executor, worker.handle, op, args, self._forwarder(on_progress))
+

@@ -1,0 +1,261 @@
+"""handgraph.v1.convert in-process: every malformed field is named by its path, counts over a
+limit and sequence gaps are told apart, the domain objects survive the round trip, and the
+server reports each conversion error with the status and details of docs/service.md."""
+
+from __future__ import annotations
+
+import grpc
+import numpy as np
+import pytest
+from google.protobuf import struct_pb2
+from google.rpc import error_details_pb2
+from handgraph.estimators.config import EstimatorConfig
+from handgraph.estimators.types import HandSlot
+from handgraph.service.errors import from_wire
+from handgraph.v1 import handgraph_pb2 as pb
+from handgraph.v1.convert import (
+    DEFAULT_HANDS,
+    InvalidFields,
+    OverLimit,
+    SequenceGap,
+    check_session_id,
+    config_from_struct,
+    config_to_struct,
+    frame_from_proto,
+    frame_to_proto,
+    hands_from_proto,
+    hands_to_proto,
+    next_frame_from_proto,
+    poses_from_proto,
+    poses_to_proto,
+    rig_from_proto,
+    rig_to_proto,
+)
+
+MAX_CAMERAS = 6
+
+
+@pytest.fixture
+def rig(stream_sequence):
+    return stream_sequence[0]
+
+
+@pytest.fixture
+def hands(stream_sequence):
+    return stream_sequence[1].hands
+
+
+@pytest.fixture
+def frames(stream_sequence):
+    detections = stream_sequence[1]
+    return [frame_to_proto(detections.frame(i), i) for i in range(len(detections))]
+
+
+def violated_fields(call, *args) -> list[str]:
+    with pytest.raises(InvalidFields) as failure:
+        call(*args)
+    return [v.field for v in failure.value.violations]
+
+
+def _rig_with(rig, camera: int, **changes) -> pb.Rig:
+    message = rig_to_proto(rig)
+    for name, value in changes.items():
+        field = getattr(message.cameras[camera], name)
+        if isinstance(value, list):
+            del field[:]
+            field.extend(value)
+        else:
+            setattr(message.cameras[camera], name, value)
+    return message
+
+
+def _broken(frame: pb.Frame, edit) -> pb.Frame:
+    copy = pb.Frame()
+    copy.CopyFrom(frame)
+    edit(copy)
+    return copy
+
+
+# ---- rigs ------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "camera, changes, field",
+    [
+        (1, {"matrix": [1.0, 0.0, 0.0]}, "rig.cameras[1].matrix"),
+        (0, {"matrix": [1000.0, 0, 500, 0, 1000, 400, 0, 0, 2.0]}, "rig.cameras[0].matrix"),
+        (2, {"rotation": [1.0, 0, 0, 0, 1, 0, 0, 0, -1]}, "rig.cameras[2].rotation"),
+        (0, {"translation": [0.0, float("nan"), 1.0]}, "rig.cameras[0].translation"),
+        (3, {"distortion": [0.1, 0.2, 0.3]}, "rig.cameras[3].distortion"),
+        (1, {"width": 0}, "rig.cameras[1].width"),
+        (2, {"name": ""}, "rig.cameras[2].name"),
+    ],
+)
+def test_bad_rig_fields_are_named(rig, camera, changes, field):
+    assert field in violated_fields(rig_from_proto, _rig_with(rig, camera, **changes), MAX_CAMERAS)
+
+
+def test_every_bad_camera_is_reported_at_once(rig):
+    message = _rig_with(rig, 1, width=0)
+    del message.cameras[3].matrix[:]
+    with pytest.raises(InvalidFields) as failure:
+        rig_from_proto(message, MAX_CAMERAS)
+    assert [v.field for v in failure.value.violations] == ["rig.cameras[1].width", "rig.cameras[3].matrix"]
+    assert str(failure.value).startswith("rig.cameras[1].width: ") and str(failure.value).endswith(" (and 1 more)")
+
+
+def test_duplicate_names_and_too_few_cameras(rig):
+    message = rig_to_proto(rig)
+    message.cameras[2].name = message.cameras[0].name
+    assert violated_fields(rig_from_proto, message, MAX_CAMERAS) == ["rig.cameras[2].name"]
+    single = pb.Rig(cameras=[rig_to_proto(rig).cameras[0]])
+    assert violated_fields(rig_from_proto, single, MAX_CAMERAS) == ["rig.cameras"]
+    assert violated_fields(rig_from_proto, pb.Rig(), MAX_CAMERAS) == ["rig.cameras"]
+
+
+def test_cameras_over_the_limit(rig):
+    with pytest.raises(OverLimit) as failure:
+        rig_from_proto(rig_to_proto(rig), max_cameras=len(rig) - 1)
+    assert failure.value.subject == "cameras_per_rig"
+
+
+def test_a_rig_survives_the_round_trip(rig):
+    back = rig_from_proto(rig_to_proto(rig), MAX_CAMERAS)
+    assert back.names == rig.names
+    for camera, original in zip(back, rig):
+        for name in ("K", "dist", "t"):
+            np.testing.assert_array_equal(getattr(camera, name), getattr(original, name))
+        np.testing.assert_allclose(camera.R, original.R, rtol=0, atol=1e-15)  # re-orthonormalised
+        assert tuple(camera.size) == tuple(original.size)
+
+
+# ---- configuration, hands, session ids ----------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "values, field",
+    [
+        ({"robust_kernel": "lorentzian"}, "config.robust_kernel"),
+        ({"max_iterations": 2.5}, "config.max_iterations"),
+        ({"sigma_px": -1.0}, "config.sigma_px"),
+        ({"no_such_field": 1.0}, "config.no_such_field"),
+    ],
+)
+def test_bad_config_fields_are_named(values, field):
+    struct = struct_pb2.Struct()
+    struct.update(values)
+    with pytest.raises(InvalidFields) as failure:
+        config_from_struct(struct)
+    (violation,) = failure.value.violations
+    assert violation.field == field and field.split(".")[1] in violation.description
+
+
+def test_a_config_survives_the_round_trip_and_integral_numbers_are_ints():
+    config = EstimatorConfig(sigma_px=3.5, max_iterations=7)
+    assert config_from_struct(config_to_struct(config)) == config
+    assert config_to_struct(None) == struct_pb2.Struct()
+
+
+def test_bad_hands_and_session_ids():
+    assert violated_fields(hands_from_proto, [pb.HandSlot(side="middle")], 4) == ["hands[0].side"]
+    assert violated_fields(hands_from_proto, hands_to_proto([HandSlot("left"), HandSlot("left")]), 4) == ["hands"]
+    with pytest.raises(OverLimit) as failure:
+        hands_from_proto(hands_to_proto([HandSlot("left"), HandSlot("right"), HandSlot("left", 1)]), 2)
+    assert failure.value.subject == "hands_per_session"
+    assert hands_from_proto([], 4) == DEFAULT_HANDS
+    assert violated_fields(check_session_id, "bad id!") == ["session_id"]
+    assert violated_fields(check_session_id, "") == ["session_id"]
+    assert check_session_id("", allow_empty=True) == ""
+
+
+# ---- frames ------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "edit, field",
+    [
+        (lambda f: setattr(f.views[0], "camera", 9), "frame.views[0].camera"),
+        (lambda f: f.views[0].hands[0].keypoints.pop(), "frame.views[0].hands[0].keypoints"),
+        (lambda f: f.views[1].hands[0].confidence.__setitem__(3, 1.5), "frame.views[1].hands[0].confidence[3]"),
+        (lambda f: f.views[0].hands[0].confidence.__setitem__(0, float("nan")), "frame.views[0].hands[0].confidence[0]"),
+        (lambda f: f.views[0].hands[0].keypoints.__setitem__(4, float("inf")), "frame.views[0].hands[0].keypoints[4]"),
+        (lambda f: setattr(f.views[0].hands[0], "hand", 7), "frame.views[0].hands[0].hand"),
+        (lambda f: f.views[0].hands[0].keypoints.__setitem__(6, 1e9), "frame.views[0].hands[0].keypoints[6]"),
+        (lambda f: setattr(f, "time", float("nan")), "frame.time"),
+        (lambda f: f.views.append(f.views[0]), "frame.views[{last}].camera"),
+    ],
+)
+def test_bad_frame_fields_are_named(rig, hands, frames, edit, field):
+    bad = _broken(frames[2], edit)
+    assert field.format(last=len(bad.views) - 1) in violated_fields(frame_from_proto, bad, rig, hands, "frame")
+
+
+def test_a_confident_joint_needs_a_position(rig, hands, frames):
+    def unplace(f):
+        f.views[0].hands[0].confidence[5] = 0.9
+        f.views[0].hands[0].keypoints[10] = float("nan")
+
+    assert violated_fields(frame_from_proto, _broken(frames[2], unplace), rig, hands, "frame") == ["frame.views[0].hands[0].keypoints[10]"]
+
+
+def test_the_next_frame_must_follow_the_last(rig, hands, frames):
+    with pytest.raises(SequenceGap) as gap:
+        next_frame_from_proto(frames[3], 1, frames[0].time, frames[0].frame, rig, hands, "frame")
+    assert gap.value.field == "frame.sequence"
+    assert gap.value.description == "expected sequence number 1, got 3"
+    late = _broken(frames[1], lambda f: setattr(f, "time", frames[0].time))
+    assert violated_fields(next_frame_from_proto, late, 1, frames[0].time, frames[0].frame, rig, hands, "frame") == ["frame.time"]
+    same = _broken(frames[1], lambda f: setattr(f, "frame", frames[0].frame))
+    assert violated_fields(next_frame_from_proto, same, 1, frames[0].time, frames[0].frame, rig, hands, "frame") == ["frame.frame"]
+
+
+def test_frames_and_poses_survive_the_round_trip(rig, hands, stream_sequence):
+    detections = stream_sequence[1]  # float32 values already: the wire keeps them exactly
+    frame = detections.frame(5)
+    back = frame_from_proto(frame_to_proto(frame, 5), rig, hands, "frame")
+    assert (back.frame, back.time, back.cameras, back.hands) == (frame.frame, frame.time, frame.cameras, frame.hands)
+    confident = frame.confidence > 0
+    np.testing.assert_array_equal(back.confidence, np.where(confident, frame.confidence, 0.0))
+    np.testing.assert_array_equal(back.keypoints[confident], frame.keypoints[confident])
+    assert np.isnan(back.keypoints[~confident]).all()
+
+    from handgraph.estimators.incremental import IncrementalSmoother
+
+    poses = IncrementalSmoother(rig, EstimatorConfig(), hands).add(back)
+    again = poses_from_proto(poses_to_proto(poses, 5), hands)
+    np.testing.assert_array_equal(again.valid, poses.valid)
+    np.testing.assert_allclose(again.joints[poses.valid], poses.joints[poses.valid], rtol=0, atol=1e-6)  # float32 on the wire
+
+
+# ---- the server's status for each conversion error -----------------------------------------
+
+
+def _unpacked(status: grpc.Status, kind):
+    from google.rpc import status_pb2
+
+    (packed,) = status_pb2.Status.FromString(dict(status.trailing_metadata)["grpc-status-details-bin"]).details
+    message = kind()
+    assert packed.Unpack(message)
+    return message
+
+
+def test_conversion_errors_become_the_documented_statuses():
+    invalid = from_wire(InvalidFields.of("rig.cameras[1].matrix", "must hold 9 numbers, got 3"))
+    status = invalid.to_status()
+    assert status.code == grpc.StatusCode.INVALID_ARGUMENT and status.details == "rig.cameras[1].matrix: must hold 9 numbers, got 3"
+    bad = _unpacked(status, error_details_pb2.BadRequest)
+    assert [(v.field, v.description) for v in bad.field_violations] == [("rig.cameras[1].matrix", "must hold 9 numbers, got 3")]
+    assert invalid.reason == "invalid_argument"
+
+    quota = from_wire(OverLimit("cameras_per_rig", "at most 6 cameras per rig, got 7"))
+    status = quota.to_status()
+    assert status.code == grpc.StatusCode.RESOURCE_EXHAUSTED and status.details == "cameras_per_rig: at most 6 cameras per rig, got 7"
+    assert [v.subject for v in _unpacked(status, error_details_pb2.QuotaFailure).violations] == ["cameras_per_rig"]
+    assert quota.reason == "quota:cameras_per_rig"
+
+    gap = from_wire(SequenceGap("frame.sequence", "expected sequence number 1, got 3"))
+    status = gap.to_status()
+    assert status.code == grpc.StatusCode.FAILED_PRECONDITION and status.details == "frame.sequence: expected sequence number 1, got 3"
+    (violation,) = _unpacked(status, error_details_pb2.PreconditionFailure).violations
+    assert (violation.type, violation.subject, violation.description) == ("SEQUENCE_GAP", "frame.sequence", "expected sequence number 1, got 3")
+    assert gap.reason == "precondition:SEQUENCE_GAP"

@@ -1,0 +1,323 @@
+"""The session manager in-process, on the in-memory seam (MemoryJournal, InlineWorkerPool):
+lifecycle, quotas, duplicates and gaps, resuming, and restarts from a checkpoint, with no
+server and no subprocess. The real servers keep the kill -9, SIGTERM, TLS and wire tests."""
+
+from __future__ import annotations
+
+import asyncio
+import pickle
+import time
+
+import numpy as np
+import pytest
+from handgraph.estimators.camera import CalibrationError
+from handgraph.estimators.config import ConfigError, EstimatorConfig
+from handgraph.estimators.incremental import IncrementalSmoother
+from handgraph.service.config import Limits
+from handgraph.service.errors import AlreadyExists, DeadlineExceeded, InvalidArgument, NotFound, QuotaExceeded
+from handgraph.service.journal import MemoryJournal
+from handgraph.service.metrics import Metrics
+from handgraph.service.sessions import SessionManager
+from handgraph.service.workers import InlineWorkerPool, WorkerFailure, crossing
+from handgraph.v1 import handgraph_pb2 as pb
+from handgraph.v1.convert import (
+    InvalidFields,
+    OverLimit,
+    SequenceGap,
+    frame_from_proto,
+    frame_to_proto,
+    hands_to_proto,
+    rig_to_proto,
+)
+
+ALICE, BOB = "alice", "bob"
+REVISION_EVERY = 10
+
+
+@pytest.fixture
+def managers():
+    """make(journal=None, checkpoint_every=0, **limits) -> a SessionManager on the seam."""
+    pools = []
+
+    def make(journal=None, checkpoint_every: int = 0, **limits) -> SessionManager:
+        pools.append(InlineWorkerPool(1))
+        return SessionManager(
+            journal or MemoryJournal(), pools[-1], Limits(**limits), Metrics(), REVISION_EVERY, checkpoint_every
+        )
+
+    yield make
+    for pool in pools:
+        pool.stop()
+
+
+@pytest.fixture
+def request_for(stream_sequence):
+    rig, detections = stream_sequence
+
+    def make(session_id: str = "") -> pb.CreateSessionRequest:
+        return pb.CreateSessionRequest(session_id=session_id, rig=rig_to_proto(rig), hands=hands_to_proto(detections.hands))
+
+    return make
+
+
+@pytest.fixture
+def frames(stream_sequence):
+    detections = stream_sequence[1]
+    return [frame_to_proto(detections.frame(i), i) for i in range(len(detections))]
+
+
+def run(coroutine):
+    return asyncio.run(asyncio.wait_for(coroutine, timeout=60))
+
+
+async def stream(manager: SessionManager, session, messages) -> list:
+    """Open a stream, send ``messages`` through it as the servicer does, end it; the results."""
+    lease = await manager.open_stream(session)
+    try:
+        results = []
+        for message in messages:
+            kind, frame = manager.accept_frame(lease, message, "frame")
+            assert kind == "new"
+            results.append(await manager.process_frame(lease, message, frame))
+        return results
+    finally:
+        manager.end_stream(lease)
+
+
+def counter(manager: SessionManager, name: str, **labels) -> float:
+    return manager.metrics.registry.get_sample_value(name, labels) or 0.0
+
+
+# ---- lifecycle and quotas -----------------------------------------------------------------
+
+
+def test_a_session_lives_until_closed_and_its_id_stays_taken(managers, request_for, stream_sequence):
+    manager = managers()
+
+    async def scenario():
+        session = await manager.create(ALICE, request_for("s-1"))
+        assert manager.get(ALICE, "s-1") is session
+        shown = session.to_proto(manager.limits)
+        assert (shown.state, list(shown.cameras), shown.committed_sequence) == (pb.Session.OPEN, list(stream_sequence[0].names), -1)
+        with pytest.raises(NotFound):
+            manager.get(BOB, "s-1")  # another principal's session does not exist for the caller
+        with pytest.raises(AlreadyExists):
+            await manager.create(ALICE, request_for("s-1"))
+        await manager.close(ALICE, "s-1")
+        assert session.to_proto(manager.limits).state == pb.Session.CLOSED
+        with pytest.raises(NotFound):
+            manager.get(ALICE, "s-1")
+        with pytest.raises(AlreadyExists):  # closed sessions keep their id (the journal has it)
+            await manager.create(ALICE, request_for("s-1"))
+        generated = await manager.create(ALICE, request_for())
+        assert len(generated.session_id) == 32
+
+    run(scenario())
+
+
+def test_sessions_per_principal_and_in_total(managers, request_for):
+    manager = managers(max_sessions=3, max_sessions_per_principal=2)
+
+    async def scenario():
+        mine = [await manager.create(ALICE, request_for()) for _ in range(2)]
+        with pytest.raises(QuotaExceeded) as failure:
+            await manager.create(ALICE, request_for())
+        assert failure.value.subject == "sessions_per_principal"
+        await manager.create(BOB, request_for())
+        with pytest.raises(QuotaExceeded) as failure:
+            await manager.create(BOB, request_for())
+        assert failure.value.subject == "sessions"
+        await manager.close(ALICE, mine[0].session_id)  # frees the quota at once
+        await manager.create(BOB, request_for())
+
+    run(scenario())
+
+
+def test_cameras_over_the_limit(managers, request_for):
+    with pytest.raises(OverLimit) as failure:  # the rig's 4 cameras > 3
+        run(managers(max_cameras=3).create(ALICE, request_for()))
+    assert failure.value.subject == "cameras_per_rig"
+
+
+def test_bone_lengths_must_match_the_hands(managers, request_for):
+    manager = managers()
+    request = request_for()
+    request.config.update({"bone_lengths": [[0.03] * 20]})  # one profile, two hand slots
+
+    with pytest.raises(InvalidArgument) as failure:
+        run(manager.create(ALICE, request))
+    assert [v.field for v in failure.value.violations] == ["config.bone_lengths"]
+
+
+def test_idle_sessions_expire(managers, request_for):
+    manager = managers(idle_timeout_s=0.05)
+
+    async def scenario():
+        session = await manager.create(ALICE, request_for())
+        await asyncio.sleep(0.1)
+        assert await manager.expire() == 1
+        with pytest.raises(NotFound):
+            manager.get(ALICE, session.session_id)
+
+    run(scenario())
+
+
+# ---- streams ------------------------------------------------------------------------------
+
+
+def test_live_streams_beyond_capacity_are_refused_and_a_newer_stream_takes_over(managers, request_for):
+    manager = managers(max_streams=1)
+
+    async def scenario():
+        first, second = await manager.create(ALICE, request_for()), await manager.create(ALICE, request_for())
+        held = await manager.open_stream(first)
+        with pytest.raises(QuotaExceeded) as failure:
+            await manager.open_stream(second)
+        assert failure.value.subject == "streams"
+        # A reconnect of the same session is no new stream: it supersedes the old one.
+        opening = asyncio.ensure_future(manager.open_stream(first))
+        await asyncio.sleep(0)
+        assert held.superseded and held.wake.get_nowait() == ("superseded",)
+        manager.end_stream(held)  # what the old stream's writer does when it sees that
+        newer = await opening
+        assert manager.active_streams == 1
+        manager.end_stream(newer)
+        manager.end_stream(await manager.open_stream(second))
+        assert manager.active_streams == 0
+
+    run(scenario())
+
+
+def test_duplicates_are_acknowledged_and_gaps_refused(managers, request_for, frames):
+    manager = managers()
+
+    async def scenario():
+        session = await manager.create(ALICE, request_for())
+        outcomes = await stream(manager, session, frames[:3])
+        assert [o.sequence for o in outcomes] == [0, 1, 2] and session.committed == 2
+        lease = await manager.open_stream(session)
+        try:
+            assert lease.accepted == 2
+            assert manager.accept_frame(lease, frames[1], "frame") == ("duplicate", None)
+            with pytest.raises(SequenceGap) as gap:
+                manager.accept_frame(lease, frames[5], "frame")
+            assert gap.value.description == "expected sequence number 3, got 5"
+            late = pb.Frame()
+            late.CopyFrom(frames[3])
+            late.time = frames[2].time
+            with pytest.raises(InvalidFields) as bad:
+                manager.accept_frame(lease, late, "frame")
+            assert [v.field for v in bad.value.violations] == ["frame.time"]
+            assert lease.accepted == 2  # refused frames are not accepted
+        finally:
+            manager.end_stream(lease)
+        journaled = manager.journal.frames(ALICE, session.session_id, -1, 100, 100)
+        assert [sequence for sequence, _ in journaled] == [0, 1, 2]
+
+    run(scenario())
+
+
+def test_results_are_the_incremental_smoothers(managers, request_for, frames):
+    manager = managers()
+
+    async def scenario():
+        session = await manager.create(ALICE, request_for())
+        return session, await stream(manager, session, frames[:20])
+
+    session, outcomes = run(scenario())
+    # The rig and frames as the session holds them (the rig's rotations re-orthonormalised).
+    local = IncrementalSmoother(session.rig, EstimatorConfig(), session.hands)
+    for outcome in outcomes:
+        expected = local.add(frame_from_proto(frames[outcome.sequence], session.rig, session.hands, "frame"))
+        np.testing.assert_array_equal(outcome.poses.joints, expected.joints)
+    revised = [sequence for outcome in outcomes for sequence, _ in outcome.revisions]
+    assert all(sequence < outcome.sequence for outcome in outcomes for sequence, _ in outcome.revisions)
+    assert revised, f"a revision pass every {REVISION_EVERY} frames re-sends the window's moved frames"
+
+
+def test_a_resumed_stream_continues_after_the_last_committed_frame(managers, request_for, frames):
+    manager = managers()
+
+    async def scenario():
+        session = await manager.create(ALICE, request_for())
+        await stream(manager, session, frames[:5])
+        lease = await manager.open_stream(session)
+        try:
+            assert (lease.accepted, lease.last_time) == (4, frames[4].time)
+            assert [sequence for sequence, _ in session.recent_results] == [0, 1, 2, 3, 4]
+            kind, frame = manager.accept_frame(lease, frames[5], "frame")
+            assert kind == "new"
+            assert (await manager.process_frame(lease, frames[5], frame)).sequence == 5
+        finally:
+            manager.end_stream(lease)
+
+    run(scenario())
+
+
+@pytest.mark.parametrize("checkpoint_every, restored, replayed", [(0, 0, 12), (5, 1, 2)])
+def test_a_restart_restores_the_checkpoint_and_replays_the_rest(managers, request_for, frames, checkpoint_every, restored, replayed):
+    """A new manager on the same journal is a restarted server: it finds the session, rebuilds
+    its estimator from the newest checkpoint (after frame 9) and the frames after it, and goes
+    on with the same numbers as an uninterrupted session."""
+    journal = MemoryJournal()
+    before, after = managers(journal, checkpoint_every), managers(journal, checkpoint_every)
+    uninterrupted = managers()
+
+    async def scenario():
+        await stream(before, await before.create(ALICE, request_for("long")), frames[:12])
+        assert await after.recover() == 1
+        session = after.get(ALICE, "long")
+        assert session.committed == 11
+        resumed = await stream(after, session, frames[12:20])
+        assert [sequence for sequence, _ in session.recent_results] == list(range(20))
+        reference = await stream(uninterrupted, await uninterrupted.create(ALICE, request_for()), frames[:20])
+        return resumed, reference[12:]
+
+    resumed, reference = run(scenario())
+    assert counter(after, "handgraph_restored_checkpoints_total") == restored
+    assert counter(after, "handgraph_replayed_frames_total") == replayed
+    for mine, theirs in zip(resumed, reference, strict=True):
+        np.testing.assert_array_equal(mine.poses.joints, theirs.poses.joints)
+
+
+# ---- batch smoothing and the worker's exceptions -----------------------------------------------
+
+
+def test_smooth_gives_up_at_the_deadline_and_refuses_what_the_estimators_refuse(managers, request_for, stream_sequence):
+    manager = managers()
+    detections = stream_sequence[1]
+
+    async def scenario():
+        session = await manager.create(ALICE, request_for())
+        done = []
+        poses = await manager.smooth(session, detections, "incremental", None, done.append)
+        assert len(poses) == len(detections) and sum(done) == len(detections)
+        with pytest.raises(DeadlineExceeded):
+            await manager.smooth(session, detections, "incremental", time.time() - 1.0, done.append)
+        with pytest.raises(InvalidArgument) as refused:
+            await manager.smooth(session, detections, "magic", None, None)
+        assert [v.field for v in refused.value.violations] == ["chunk"]
+
+    run(scenario())
+    assert counter(manager, "handgraph_abandoned_solves_total", reason="deadline") == 1.0
+
+
+def test_worker_exceptions_cross_by_type():
+    assert type(crossing(ConfigError("sigma_px: must be > 0", "sigma_px"))) is ConfigError
+    assert type(crossing(ValueError("x"))) is ValueError
+    # A subclass is another failure: it arrives as a WorkerFailure that keeps its type's name.
+    failure = crossing(CalibrationError("rotation is not proper"))
+    assert isinstance(failure, WorkerFailure) and failure.type_name == "CalibrationError"
+    copied = pickle.loads(pickle.dumps(failure))  # it crosses the pipe
+    assert (copied.type_name, str(copied)) == ("CalibrationError", "rotation is not proper")
+    copied = pickle.loads(pickle.dumps(crossing(DeadlineExceeded("late"))))
+    assert type(copied) is DeadlineExceeded and copied.message == "late"
+
+    pool = InlineWorkerPool(1)
+    try:
+        with pytest.raises(WorkerFailure) as unknown:
+            run(pool.add_frames(0, (ALICE, "never-opened"), [], revision_every=0, want_results=True))
+        assert unknown.value.type_name == "KeyError"
+        assert run(pool.close_stream(0, (ALICE, "never-opened"))) is False
+    finally:
+        pool.stop()
