@@ -1,8 +1,10 @@
 """Helpers of the service tests (a plain module, so test files import it by a name no other
-folder's conftest shares): the `handgraph serve` subprocess, wire-precision detections, metrics."""
+folder's conftest shares): the `handgraph serve` subprocess, wire-precision detections, metrics,
+and requests that hold a streaming call open."""
 
 from __future__ import annotations
 
+import queue
 import re
 import signal
 import subprocess
@@ -84,6 +86,37 @@ class ServerProcess:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait(10)
+
+
+class HeldRequests:
+    """The requests of a streaming call that stays open until the test ends it.
+
+    A call fed from a list half-closes when the list runs out, and the server may then finish
+    the call before the test has looked at it (a stream meant to hold a slot gives it back).
+    Requests given here, or later to :meth:`send`, go out in order; the call half-closes only
+    at :meth:`end`, which leaving the ``with`` block also does, so a failing test ends it too.
+    """
+
+    def __init__(self, *requests):
+        self._queue: queue.Queue = queue.Queue()
+        for request in requests:
+            self.send(request)
+
+    def send(self, request) -> None:
+        self._queue.put(request)
+
+    def end(self) -> None:
+        self._queue.put(None)
+
+    def __iter__(self):
+        while (request := self._queue.get()) is not None:
+            yield request
+
+    def __enter__(self) -> HeldRequests:
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self.end()
 
 
 def float32_detections(detections: Detections) -> Detections:

@@ -7,7 +7,6 @@ the expected sequence number.
 
 from __future__ import annotations
 
-import threading
 import time
 
 import grpc
@@ -19,7 +18,7 @@ from handgraph.estimators.types import HandSlot
 from handgraph.v1 import handgraph_pb2 as pb
 from handgraph.v1 import handgraph_pb2_grpc as pb_grpc
 from handgraph.v1.convert import frame_to_proto, hands_to_proto, rig_to_proto
-from servers import metric, scrape_until
+from servers import HeldRequests, metric, scrape_until
 
 LIMITS = """
 [limits]
@@ -318,14 +317,16 @@ def test_live_streams_beyond_capacity_are_refused_quickly(stub, rig, frames):
     # One worker, streams_per_worker = 1: the second live stream is over capacity.
     first, second = create(stub, rig), create(stub, rig)
     try:
-        hold = stub.Stream(iter([pb.StreamRequest(open=pb.StreamOpen(session_id=first.session_id))] + [pb.StreamRequest(frame=frames[0])]) , timeout=30)
-        held = iter(hold)
-        assert next(held).WhichOneof("kind") == "opened"
-        started = time.perf_counter()
-        error = refused(_stream, stub, second.session_id, frames[0])
-        assert time.perf_counter() - started < 1.0
-        assert_quota(error, "streams")
-        list(held)  # the first stream ends normally
+        # The first stream stays open (holding the only slot) until the test ends it.
+        with HeldRequests(pb.StreamRequest(open=pb.StreamOpen(session_id=first.session_id)), pb.StreamRequest(frame=frames[0])) as requests:
+            held = iter(stub.Stream(iter(requests), timeout=30))
+            assert next(held).WhichOneof("kind") == "opened"
+            started = time.perf_counter()
+            error = refused(_stream, stub, second.session_id, frames[0])
+            assert time.perf_counter() - started < 1.0
+            assert_quota(error, "streams")
+            requests.end()
+            list(held)  # the first stream ends normally
     finally:
         close(stub, first.session_id)
         close(stub, second.session_id)
@@ -405,20 +406,16 @@ def test_calls_beyond_the_concurrency_cap_are_refused_but_health_answers(server_
     with grpc.insecure_channel(server.target) as channel:
         stub = pb_grpc.HandGraphStub(channel)
         sessions = [create(stub, rig) for _ in range(2)]
-        release = threading.Event()
-
-        def held(session_id):
-            yield pb.StreamRequest(open=pb.StreamOpen(session_id=session_id))
-            release.wait(20)
-
-        calls = [stub.Stream(held(s.session_id), timeout=30) for s in sessions]
-        for call in calls:
-            assert next(iter(call)).WhichOneof("kind") == "opened"  # both slots are taken
+        holds = [HeldRequests(pb.StreamRequest(open=pb.StreamOpen(session_id=s.session_id))) for s in sessions]
+        calls = [stub.Stream(iter(hold), timeout=30) for hold in holds]
         try:
+            for call in calls:
+                assert next(iter(call)).WhichOneof("kind") == "opened"  # both slots are taken
             assert_quota(refused(stub.GetSession, pb.GetSessionRequest(session_id=sessions[0].session_id), timeout=10), "concurrent_rpcs")
             assert server.health() == "SERVING", "health is outside the cap"
         finally:
-            release.set()
+            for hold in holds:
+                hold.end()
             for call in calls:
                 list(call)
         assert stub.GetSession(pb.GetSessionRequest(session_id=sessions[0].session_id), timeout=10).session_id

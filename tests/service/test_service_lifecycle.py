@@ -17,7 +17,7 @@ from handgraph.service.sessions import RECENT_RESULTS, REPLAY_BATCH
 from handgraph.v1 import handgraph_pb2 as pb
 from handgraph.v1 import handgraph_pb2_grpc as pb_grpc
 from handgraph.v1.convert import frame_to_proto, poses_from_proto, rig_to_proto
-from servers import float32_detections, metric, scrape, scrape_until
+from servers import HeldRequests, float32_detections, metric, scrape, scrape_until
 
 WIRE_TOLERANCE_M = 1e-6
 
@@ -185,35 +185,28 @@ def test_sigterm_drains_then_exits_cleanly(server_factory, stream_sequence):
     channel = grpc.insecure_channel(server.target)
     stub = pb_grpc.HandGraphStub(channel)
     session = stub.CreateSession(pb.CreateSessionRequest(rig=rig_to_proto(rig)), timeout=10)
-    go_on = threading.Event()
+    # The stream stays open (frame 1 goes out after the signal) until the test ends it.
+    with HeldRequests(pb.StreamRequest(open=pb.StreamOpen(session_id=session.session_id)), pb.StreamRequest(frame=frames[0])) as requests:
+        call = stub.Stream(iter(requests), timeout=30)
+        responses = iter(call)
+        assert [next(responses).WhichOneof("kind") for _ in range(3)] == ["opened", "ack", "result"]
 
-    def requests():
-        yield pb.StreamRequest(open=pb.StreamOpen(session_id=session.session_id))
-        yield pb.StreamRequest(frame=frames[0])
-        go_on.wait(20)
-        yield pb.StreamRequest(frame=frames[1])
-        go_on.wait(20)
-
-    call = stub.Stream(requests(), timeout=30)
-    responses = iter(call)
-    assert [next(responses).WhichOneof("kind") for _ in range(3)] == ["opened", "ack", "result"]
-
-    signalled = time.monotonic()
-    server.proc.send_signal(15)
-    status = None
-    while time.monotonic() - signalled < 1.0:
-        try:
-            status = server.health(timeout=0.5)
-        except grpc.RpcError:
-            break
-        if status == "NOT_SERVING":
-            break
-        time.sleep(0.02)
-    assert status == "NOT_SERVING", "health turns NOT_SERVING as soon as the drain starts"
-    go_on.set()  # the stream's next frame is refused: its client resumes elsewhere
-    with pytest.raises(grpc.RpcError) as failure:
-        list(responses)
-    assert failure.value.code() == grpc.StatusCode.UNAVAILABLE
+        signalled = time.monotonic()
+        server.proc.send_signal(15)
+        status = None
+        while time.monotonic() - signalled < 1.0:
+            try:
+                status = server.health(timeout=0.5)
+            except grpc.RpcError:
+                break
+            if status == "NOT_SERVING":
+                break
+            time.sleep(0.02)
+        assert status == "NOT_SERVING", "health turns NOT_SERVING as soon as the drain starts"
+        requests.send(pb.StreamRequest(frame=frames[1]))  # refused: its client resumes elsewhere
+        with pytest.raises(grpc.RpcError) as failure:
+            list(responses)
+        assert failure.value.code() == grpc.StatusCode.UNAVAILABLE
     assert server.proc.wait(10) == 0
     elapsed = time.monotonic() - signalled
     assert elapsed < 1.0 + 3.0 + 2.0, f"exit took {elapsed:.1f} s, beyond drain + grace"

@@ -14,6 +14,7 @@ from handgraph.estimators.pipeline import estimate
 from handgraph.v1 import handgraph_pb2 as pb
 from handgraph.v1 import handgraph_pb2_grpc as pb_grpc
 from handgraph.v1.convert import frame_to_proto
+from servers import HeldRequests
 
 # The wire carries float32: 1 um is far below anything a hand estimate resolves, far above
 # float32 rounding of metres (~6e-8 at 1 m).
@@ -186,25 +187,18 @@ def test_a_newer_stream_takes_the_session_over(shared_server, stream_sequence):
     frames = _frames(detections, 0, 6)
     with Client(shared_server.target) as client, client.session(rig, hands=detections.hands) as session:
         stub = pb_grpc.HandGraphStub(client._channel)
-        release = threading.Event()
-
-        def first_stream():
-            yield pb.StreamRequest(open=pb.StreamOpen(session_id=session.id))
-            for f in frames[:3]:
-                yield pb.StreamRequest(frame=f)
-            release.wait(10)  # keeps the call open, as a client whose network died would
-
-        old = stub.Stream(first_stream())
-        seen = [next(old) for _ in range(1 + 3 * 2)]  # opened, then ack + result per frame
-        assert seen[-1].WhichOneof("kind") == "result"
-        newer = stub.Stream(iter([pb.StreamRequest(open=pb.StreamOpen(session_id=session.id))] + [pb.StreamRequest(frame=f) for f in frames[3:]]))
-        opened = next(newer)
-        assert opened.opened.committed_sequence == 2
-        with pytest.raises(grpc.RpcError) as failure:
-            list(old)
-        assert failure.value.code() == grpc.StatusCode.ABORTED
-        rest = [r for r in newer if r.WhichOneof("kind") == "result"]
-        release.set()
+        # The old stream stays open, as a client whose network died would keep it.
+        with HeldRequests(pb.StreamRequest(open=pb.StreamOpen(session_id=session.id)), *[pb.StreamRequest(frame=f) for f in frames[:3]]) as first_stream:
+            old = stub.Stream(iter(first_stream))
+            seen = [next(old) for _ in range(1 + 3 * 2)]  # opened, then ack + result per frame
+            assert seen[-1].WhichOneof("kind") == "result"
+            newer = stub.Stream(iter([pb.StreamRequest(open=pb.StreamOpen(session_id=session.id))] + [pb.StreamRequest(frame=f) for f in frames[3:]]))
+            opened = next(newer)
+            assert opened.opened.committed_sequence == 2
+            with pytest.raises(grpc.RpcError) as failure:
+                list(old)
+            assert failure.value.code() == grpc.StatusCode.ABORTED
+            rest = [r for r in newer if r.WhichOneof("kind") == "result"]
         assert [r.result.sequence for r in rest] == [3, 4, 5]
 
 
