@@ -12,6 +12,7 @@ checkpoint and journal (sessions.py), so no acknowledged frame is lost with the 
 The pool's methods are the protocol (open_stream, add_frames, checkpoint, restore,
 close_stream, smooth). An exception raised in a worker comes back as itself when its type is
 in :data:`CROSSING`, and as a :class:`WorkerFailure` naming its type otherwise.
+:class:`InlineWorkerPool` serves the same protocol from threads of this process, for tests.
 """
 
 from __future__ import annotations
@@ -49,11 +50,11 @@ class WorkerFailure(Exception):
     ``type_name`` is that type's name, for the logs."""
 
     def __init__(self, type_name: str, message: str):
-        super().__init__(message)
-        self.type_name = type_name
+        super().__init__(f"{type_name}: {message}")
+        self.type_name, self.message = type_name, message
 
     def __reduce__(self):
-        return WorkerFailure, (self.type_name, str(self))
+        return WorkerFailure, (self.type_name, self.message)
 
 
 # The exception types a worker's caller handles by type (a solve past its deadline, input the

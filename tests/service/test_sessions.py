@@ -309,7 +309,8 @@ def test_worker_exceptions_cross_by_type():
     failure = crossing(CalibrationError("rotation is not proper"))
     assert isinstance(failure, WorkerFailure) and failure.type_name == "CalibrationError"
     copied = pickle.loads(pickle.dumps(failure))  # it crosses the pipe
-    assert (copied.type_name, str(copied)) == ("CalibrationError", "rotation is not proper")
+    assert (copied.type_name, copied.message) == ("CalibrationError", "rotation is not proper")
+    assert str(copied) == "CalibrationError: rotation is not proper"  # what the logs show
     copied = pickle.loads(pickle.dumps(crossing(DeadlineExceeded("late"))))
     assert type(copied) is DeadlineExceeded and copied.message == "late"
 
