@@ -19,7 +19,6 @@ with one line on stderr.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import dataclasses
 import hashlib
@@ -40,10 +39,6 @@ __all__ = [
     "ModelFile",
     "ModelStatus",
     "ModelStoreError",
-    "add_models_install_arguments",
-    "add_models_list_arguments",
-    "cmd_models_install",
-    "cmd_models_list",
     "default_cache_dir",
     "ensure_models",
     "install",
@@ -318,7 +313,8 @@ def install(
     return {name: paths["onnx"] for name, paths in model_paths(cache_dir).items()}
 
 
-def _stderr_line(message: str) -> None:
+def progress_to_stderr(message: str) -> None:
+    """The progress of an install as a line on stderr (the default of :func:`ensure_models`)."""
     sys.stderr.write(f"handgraph: {message}\n")
     sys.stderr.flush()
 
@@ -340,57 +336,9 @@ def ensure_models(
     current = {s.name: s for s in status(cache_dir, verify=False)}
     if not all(current[n].installed for n in wanted):
         if progress is None:
-            _stderr_line(
+            progress_to_stderr(
                 f"first use: installing the MediaPipe models into {model_dir(cache_dir)} "
                 f"(pip download of mediapipe=={MEDIAPIPE_VERSION}, about {WHEEL_SIZE_MB} MB, then conversion to ONNX)"
             )
         install(cache_dir, progress)
     return {n: paths[n]["onnx"] for n in wanted}
-
-
-# --------------------------------------------------------------------------------------------
-# Command line (wired into `handgraph models ...` by clients/cli.py)
-
-
-def add_models_install_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """Options of ``handgraph models install``."""
-    parser.add_argument("--cache-dir", type=Path, default=None, help=f"models cache root (default: {default_cache_dir()})")
-    parser.add_argument("--wheel", type=Path, default=None, help=f"use a local {WHEEL_NAME} instead of downloading it")
-    parser.add_argument("--force", action="store_true", help="download, check and convert again even if the cache is complete")
-    return parser
-
-
-def add_models_list_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """Options of ``handgraph models list``."""
-    parser.add_argument("--cache-dir", type=Path, default=None, help=f"models cache root (default: {default_cache_dir()})")
-    return parser
-
-
-def cmd_models_install(args: argparse.Namespace) -> int:
-    """``handgraph models install``: 0 when the models are ready, 1 when they could not be had."""
-    try:
-        paths = install(
-            getattr(args, "cache_dir", None),
-            _stderr_line,
-            wheel=getattr(args, "wheel", None),
-            force=getattr(args, "force", False),
-        )
-    except ModelStoreError as error:
-        sys.stderr.write(f"handgraph models install: error: {error}\n")
-        return 1
-    for name, path in paths.items():
-        print(f"{name}\t{path}")
-    return 0
-
-
-def cmd_models_list(args: argparse.Namespace) -> int:
-    """``handgraph models list``: one line per model (name, state, size, path); always 0."""
-    rows = status(getattr(args, "cache_dir", None))
-    print(f"# MediaPipe {MEDIAPIPE_VERSION} models (Apache-2.0) in {model_dir(getattr(args, 'cache_dir', None))}")
-    for row in rows:
-        state = "installed" if row.installed else ("needs conversion" if row.tflite_ok else "missing")
-        size = f"{row.size_bytes / 1e6:.1f} MB" if row.size_bytes else "-"
-        print(f"{row.name}\t{state}\t{size}\t{row.onnx}")
-    if not all(row.installed for row in rows):
-        print("# run `handgraph models install` (or any command that needs them) to install")
-    return 0

@@ -17,7 +17,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import sys
 import tempfile
 import urllib.error
 import urllib.request
@@ -187,40 +186,3 @@ def fetch_paper_models(
         paths[model.name] = target
     (dest / MANIFEST).write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
     return paths
-
-
-def cmd_models_fetch(args) -> int:
-    """``handgraph models fetch --paper [--dest DIR] [--only NAME ...] [--force]``.
-
-    Prints one line per model on stdout and the YOLO11 export hint; a failure is one line on
-    stderr with exit status 2 for a bad argument and 1 for a failed download.
-    """
-    if not getattr(args, "paper", False):
-        print("error: only the published pipeline's models can be fetched: pass --paper", file=sys.stderr)
-        return 2
-    from tqdm import tqdm
-
-    bars: dict[str, tqdm] = {}
-
-    def show(name: str, done: int, total: int | None) -> None:
-        bar = bars.get(name)
-        if bar is None:
-            bar = bars[name] = tqdm(total=total, desc=name, unit="B", unit_scale=True, file=sys.stderr, leave=False, disable=None)
-        bar.update(done - bar.n)
-
-    try:
-        paths = fetch_paper_models(getattr(args, "dest", None), show, getattr(args, "only", None), getattr(args, "force", False))
-    except ValueError as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
-    except PaperFetchError as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 1
-    finally:
-        for bar in bars.values():
-            bar.close()
-    adapters = {m.name: m.adapter for m in PAPER_MODELS}
-    for name, path in paths.items():
-        print(f"{name}: {path} (run with {adapters[name]})")
-    print(YOLO11_EXPORT_HINT)
-    return 0

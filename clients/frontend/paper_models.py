@@ -36,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import ModelFileError
 from .preprocess import (
     COLOUR_ORDERS,
     SCORE_MODES,
@@ -79,13 +80,13 @@ def _image_input(session, input_size: tuple[int, int] | None, model_path) -> tup
     """(input name, (W, H), whether the batch size is free) of a model taking [B, 3, H, W]."""
     inputs = session.get_inputs()
     if len(inputs) != 1:
-        raise ValueError(f"model {model_path} has {len(inputs)} inputs {[i.name for i in inputs]}, expected one image input")
+        raise ModelFileError(f"model {model_path} has {len(inputs)} inputs {[i.name for i in inputs]}, expected one image input")
     spec = inputs[0]
     shape = list(spec.shape)
     if len(shape) != 4 or (isinstance(shape[1], int) and shape[1] != 3):
-        raise ValueError(f"model input {spec.name!r} has shape {tuple(shape)}, expected [B, 3, H, W]")
+        raise ModelFileError(f"model input {spec.name!r} has shape {tuple(shape)}, expected [B, 3, H, W]")
     if spec.type != "tensor(float)":
-        raise ValueError(f"model input {spec.name!r} has type {spec.type}, expected tensor(float)")
+        raise ModelFileError(f"model input {spec.name!r} has type {spec.type}, expected tensor(float)")
     height, width = shape[2], shape[3]
     if isinstance(height, int) and isinstance(width, int):
         size = (width, height)
@@ -94,7 +95,7 @@ def _image_input(session, input_size: tuple[int, int] | None, model_path) -> tup
     elif input_size is not None:
         size = (int(input_size[0]), int(input_size[1]))
     else:
-        raise ValueError(f"model input {spec.name!r} has free height/width {tuple(shape)}; pass input_size=(W, H)")
+        raise ModelFileError(f"model input {spec.name!r} has free height/width {tuple(shape)}; pass input_size=(W, H)")
     return spec.name, size, not isinstance(shape[0], int)
 
 
@@ -106,7 +107,7 @@ def _require_outputs(session, names: Sequence[str], model_path) -> None:
     have = _output_names(session)
     missing = [n for n in names if n not in have]
     if missing:
-        raise ValueError(f"model {model_path} has outputs {have}, expected {list(names)} (missing {missing})")
+        raise ModelFileError(f"model {model_path} has outputs {have}, expected {list(names)} (missing {missing})")
 
 
 def _check_score_threshold(value: float, name: str) -> float:
@@ -146,7 +147,7 @@ class YOLO11PersonDetector(PersonDetector):
         self.input_name, self.input_size, _ = _image_input(self.session, None, model_path)
         outputs = self.session.get_outputs()
         if len(outputs) != 1:
-            raise ValueError(f"model {model_path} has outputs {_output_names(self.session)}, expected one [1, 4 + C, A] output")
+            raise ModelFileError(f"model {model_path} has outputs {_output_names(self.session)}, expected one [1, 4 + C, A] output")
         self.output_name = outputs[0].name
         self.score_threshold = _check_score_threshold(score_threshold, "score_threshold")
         self.iou_threshold = _check_score_threshold(iou_threshold, "iou_threshold")
@@ -168,7 +169,7 @@ class YOLO11PersonDetector(PersonDetector):
         # One anchor per cell of the stride 8, 16 and 32 grids: 8400 for a 640 x 640 input.
         anchors = sum((width // stride) * (height // stride) for stride in (8, 16, 32))
         if output.ndim != 3 or output.shape[0] != 1 or output.shape[1] < 5 or output.shape[2] != anchors:
-            raise ValueError(
+            raise ModelFileError(
                 f"model output {self.output_name!r} has shape {output.shape}, expected [1, 4 + C, {anchors}] "
                 "(an export with nms=True gives [1, N, 6]; export without it)"
             )
@@ -234,9 +235,9 @@ class MMDeployPersonDetector(PersonDetector):
 
     def postprocess(self, dets: np.ndarray, labels: np.ndarray, placement) -> PersonBoxes:
         if dets.ndim != 3 or dets.shape[0] != 1 or dets.shape[2] != 5:
-            raise ValueError(f"model output 'dets' has shape {dets.shape}, expected [1, N, 5]")
+            raise ModelFileError(f"model output 'dets' has shape {dets.shape}, expected [1, N, 5]")
         if labels.shape != dets.shape[:2]:
-            raise ValueError(f"model output 'labels' has shape {labels.shape}, expected [1, N] = {dets.shape[:2]}")
+            raise ModelFileError(f"model output 'labels' has shape {labels.shape}, expected [1, N] = {dets.shape[:2]}")
         dets = dets[0].astype(np.float64)
         keep = (labels[0].astype(np.int64) == self.person_label) & (dets[:, 4] > self.score_threshold)
         dets = dets[keep]
@@ -346,7 +347,7 @@ class RTMPoseModel:
         for name, value, side, label in (("simcc_x", simcc_x, width, "W"), ("simcc_y", simcc_y, height, "H")):
             expected = (batch, keypoints, int(side * self.split_ratio))
             if value.shape != expected:
-                raise ValueError(
+                raise ModelFileError(
                     f"model output {name!r} has shape {value.shape}, expected [N, K, {label}*{self.split_ratio:g}] = "
                     f"{list(expected)} for the input (W, H) = {self.input_size}"
                 )

@@ -38,6 +38,7 @@ import numpy as np
 from handgraph.estimators.camera import Rig
 from handgraph.estimators.types import HAND_SIDES, Detections, HandSlot
 
+from .errors import FrontEndInputError
 from .mediapipe_models import (
     HAND_ROI_JOINTS,
     HandLandmarker,
@@ -136,9 +137,10 @@ def _person_detector(path: Path, kind: str, providers, threads) -> PersonDetecto
         elif "rtmdet" in path.name.lower():
             kind = "rtmdet"
         else:
-            raise ValueError(
-                f"--person-model {path}: an end2end detector (outputs {outputs}); say which with --person-type yolox or rtmdet "
-                "(they normalise their input differently)"
+            raise FrontEndInputError(
+                f"person_type 'auto' cannot tell what {path} is, an end2end detector (outputs {outputs}); say which: yolox or rtmdet "
+                "(they normalise their input differently)",
+                "person_type",
             )
     classes = {"yolo11": pm.YOLO11PersonDetector, "yolox": pm.YOLOXPersonDetector, "rtmdet": pm.RTMDetPersonDetector}
     return classes[kind](path, providers=providers, threads=threads)

@@ -18,6 +18,8 @@ import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
+from .errors import ModelFileError
+
 __all__ = ["CPU", "CUDA", "cache_root", "open_session", "resolve_providers"]
 
 CPU = "CPUExecutionProvider"
@@ -57,7 +59,7 @@ def resolve_providers(providers: str | Sequence[str] | None) -> list[str]:
 
 
 def open_session(model_path: str | Path, providers: str | Sequence[str] | None = None, threads: int | None = None):
-    """An onnxruntime InferenceSession on ``model_path``, with a clear error for a bad file.
+    """An onnxruntime InferenceSession on ``model_path``; ModelFileError for a file it cannot load.
 
     threads: onnxruntime's intra-op threads (None: its default, one per core).
     """
@@ -72,4 +74,4 @@ def open_session(model_path: str | Path, providers: str | Sequence[str] | None =
     try:
         return ort.InferenceSession(str(path), sess_options=options, providers=resolve_providers(providers))
     except Exception as error:  # onnxruntime raises its own exception types for unreadable models
-        raise ValueError(f"model file {str(path)!r} could not be loaded by onnxruntime: {error}") from error
+        raise ModelFileError(f"model file {str(path)!r} could not be loaded by onnxruntime: {error}") from error

@@ -28,6 +28,8 @@ from typing import Self
 import cv2
 import numpy as np
 
+from .errors import FrontEndInputError
+
 __all__ = [
     "IMAGE_SUFFIXES",
     "CameraStream",
@@ -44,8 +46,9 @@ DEFAULT_FOLDER_FPS = 30.0
 _MAX_BLOCK = 32
 
 
-class VideoError(ValueError):
-    """A video or image folder cannot be used; the message names the file and what is wrong."""
+class VideoError(FrontEndInputError):
+    """A video or image folder cannot be used, or an option of :func:`open_videos` is out of range;
+    the message names the file or the parameter and what is wrong."""
 
 
 def _natural_key(path: Path) -> list:
@@ -274,22 +277,22 @@ def open_videos(
     (default all 0; the earliest camera has 0). stride: use every ``stride``-th frame.
     max_frames: at most this many indices. fps: the frame rate (default: the videos'; they
     must agree within 1 %; folders of images: 30). cache_mb: decoded frames kept, all cameras
-    together. Raises VideoError naming the file or the option at fault.
+    together. Raises VideoError naming the file or the parameter at fault.
     """
     if not paths:
         raise VideoError("no videos given")
     offsets = [0] * len(paths) if offsets is None else [int(o) for o in offsets]
     if len(offsets) != len(paths):
-        raise VideoError(f"--offsets has {len(offsets)} values for {len(paths)} videos; give one per video")
+        raise VideoError(f"offsets has {len(offsets)} values for {len(paths)} videos; give one per video", "offsets")
     if any(o < 0 for o in offsets):
-        raise VideoError(f"--offsets {offsets}: offsets are frames skipped at the start of each video and must be >= 0")
+        raise VideoError(f"offsets {offsets}: the frames skipped at the start of each video must be >= 0", "offsets")
     if int(stride) < 1:
-        raise VideoError(f"--stride must be at least 1, got {stride}")
+        raise VideoError(f"stride must be at least 1, got {stride}", "stride")
     stride = int(stride)
     if max_frames is not None and int(max_frames) < 1:
-        raise VideoError(f"--frames must be at least 1, got {max_frames}")
+        raise VideoError(f"max_frames must be at least 1, got {max_frames}", "max_frames")
     if fps is not None and not (math.isfinite(fps) and fps > 0):
-        raise VideoError(f"--fps must be a positive number, got {fps}")
+        raise VideoError(f"fps must be a positive number, got {fps}", "fps")
     sources: list[FrameSource] = []
     try:
         for path in paths:
@@ -300,8 +303,9 @@ def open_videos(
                 first = next(iter(rates.values()))
                 if any(abs(r - first) > 0.01 * first for r in rates.values()):
                     raise VideoError(
-                        f"the videos' frame rates differ ({', '.join(f'{p.name} {r:g}' for p, r in rates.items())}); "
-                        "they must be one synchronised recording (or pass --fps to override)"
+                        f"fps not given, and the videos' frame rates differ ({', '.join(f'{p.name} {r:g}' for p, r in rates.items())}); "
+                        "they must be one synchronised recording, or the rate to use be given",
+                        "fps",
                     )
                 fps = first
             else:

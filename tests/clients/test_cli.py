@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from handgraph.clients.cli import main
+from handgraph.clients.cli.main import main
 from handgraph.estimators.calibration import write_rig_toml
 from handgraph.estimators.formats import read_poses, write_detections
 from handgraph.estimators.simulation import simulate

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from handgraph.clients.cli import main
+from handgraph.clients.cli.main import main
 from handgraph.estimators.calibration import write_rig_toml
 from handgraph.estimators.formats import write_detections, write_poses
 from handgraph.estimators.simulation import simulate

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from handgraph.clients.cli import main
+from handgraph.clients.cli.main import main
 from handgraph.estimators.calibration import write_rig_toml
 from handgraph.estimators.formats import read_poses, write_detections
 

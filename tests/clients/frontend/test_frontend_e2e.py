@@ -19,7 +19,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from handgraph.clients.cli import main
+from handgraph.clients.cli.main import main
 from handgraph.clients.frontend import mediapipe_models as mm
 from handgraph.clients.frontend.sample_clip import (
     VIEW_SIZE,

@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 import onnx
 import pytest
-from handgraph.clients.cli import main
+from handgraph.clients.cli.main import main
 from handgraph.clients.frontend.paper_models import (
     RTMPoseHand,
     RTMPoseWholeBody,

@@ -8,6 +8,7 @@ import shutil
 import zipfile
 
 import pytest
+from handgraph.clients.cli.models import run_install, run_list
 from handgraph.clients.frontend import model_store, paper_fetch, runtime
 
 
@@ -47,7 +48,7 @@ def test_installed_models_are_verified_and_listed(installed, capsys):
     assert all(r.installed for r in rows)
     assert model_store.ensure_models(["hand_landmark_full"]) == {"hand_landmark_full": installed["hand_landmark_full"]["onnx"]}
     assert capsys.readouterr().err == "", "no message once installed"
-    assert model_store.cmd_models_list(argparse.Namespace(cache_dir=None)) == 0
+    assert run_list(argparse.Namespace(cache_dir=None)) == 0
     out = capsys.readouterr().out
     assert all(f"{name}\tinstalled" in out for name in model_store.MODELS)
 
@@ -91,7 +92,7 @@ def test_a_wheel_with_the_wrong_checksum_is_refused(tmp_path):
     with pytest.raises(model_store.ModelStoreError, match=r"has sha256 [0-9a-f]{64}, expected " + model_store.WHEEL_SHA256):
         model_store.install(tmp_path / "cache", wheel=fake)
     assert (
-        model_store.cmd_models_install(argparse.Namespace(cache_dir=tmp_path / "cache", wheel=tmp_path / "none.whl", force=False))
+        run_install(argparse.Namespace(cache_dir=tmp_path / "cache", wheel=tmp_path / "none.whl", force=False))
         == 1
     )
 
@@ -107,7 +108,7 @@ def test_no_registry_gives_one_line_that_says_what_to_do(tmp_path, monkeypatch, 
     assert "\n" not in message
     assert f"could not download mediapipe=={model_store.MEDIAPIPE_VERSION} from the package registry" in message
     assert "--wheel PATH" in message
-    assert model_store.cmd_models_install(argparse.Namespace(cache_dir=tmp_path / "cache")) == 1
+    assert run_install(argparse.Namespace(cache_dir=tmp_path / "cache", wheel=None, force=False)) == 1
     last = capsys.readouterr().err.splitlines()[-1]  # after the progress lines
     assert last.startswith("handgraph models install: error: could not download")
     assert not list((tmp_path / "cache").rglob("*.tflite")), "nothing half-installed"

@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 import onnx
 import pytest
+from handgraph.clients.cli.main import main
 from handgraph.clients.frontend import paper_fetch
 from handgraph.clients.frontend.paper_models import (
     RTMDetPersonDetector,
@@ -401,7 +402,7 @@ def test_the_person_detector_kind_is_told_by_its_outputs(tmp_path):
         path = Path(mmdeploy_model(tmp_path / name, END2END_DETS, END2END_LABELS))
         assert type(_person_detector(path, "auto", None, None)) is kind
     unnamed = Path(mmdeploy_model(tmp_path / "detector.onnx", END2END_DETS, END2END_LABELS))
-    with pytest.raises(ValueError, match=r"outputs \['dets', 'labels'\]\); say which with --person-type"):
+    with pytest.raises(ValueError, match=r"^person_type 'auto' cannot tell .*\(outputs \['dets', 'labels'\]\); say which: yolox or rtmdet"):
         _person_detector(unnamed, "auto", None, None)
 
 
@@ -587,17 +588,15 @@ def test_extract_onnx_takes_the_one_model_out_of_an_sdk_zip(tmp_path):
 
 
 def test_models_fetch_command_checks_its_arguments_before_downloading(capsys):
-    class Args:
-        paper = False
-
-    assert paper_fetch.cmd_models_fetch(Args()) == 2
+    assert main(["models", "fetch"]) == 2
     assert "--paper" in capsys.readouterr().err
 
-    class Unknown:
-        paper, dest, only, force = True, None, ["rtmpose-xxl"], False
-
-    assert paper_fetch.cmd_models_fetch(Unknown()) == 2
+    with pytest.raises(SystemExit) as exited:  # argparse's choices: exit status 2
+        main(["models", "fetch", "--paper", "--only", "rtmpose-xxl"])
+    assert exited.value.code == 2
     assert "rtmpose-xxl" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="rtmpose-xxl"):  # the library, called directly
+        paper_fetch.fetch_paper_models(names=["rtmpose-xxl"])
     assert set(paper_fetch.DEFAULT_PAPER_SET) <= {m.name for m in paper_fetch.PAPER_MODELS}
     assert all(m.url.startswith("https://download.openmmlab.com/") for m in paper_fetch.PAPER_MODELS)
 

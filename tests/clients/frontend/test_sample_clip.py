@@ -15,7 +15,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from handgraph.clients.cli import main
+from handgraph.clients.cli.main import main
 from handgraph.clients.frontend import sample_clip
 from handgraph.estimators.calibration import read_rig
 

@@ -108,9 +108,10 @@ def test_a_video_shorter_than_its_header_ends_the_clip(clips):
         (lambda d: d / "missing.mp4", {}, "missing.mp4: no such video file or image folder"),
         (lambda d: (d / "notes.mp4").write_text("not a video") and d / "notes.mp4", {}, "notes.mp4: cannot be opened as a video"),
         (lambda d: (d / "empty").mkdir() or d / "empty", {}, "empty: the folder holds no images"),
-        (lambda d: d, {"offsets": [0, 0]}, "--offsets has 2 values for 1 videos"),
+        (lambda d: d, {"offsets": [0, 0]}, "^offsets has 2 values for 1 videos"),
         (lambda d: d, {"offsets": [-1]}, "must be >= 0"),
-        (lambda d: d, {"stride": 0}, "--stride must be at least 1"),
+        (lambda d: d, {"stride": 0}, "^stride must be at least 1"),
+        (lambda d: d, {"max_frames": 0}, "^max_frames must be at least 1"),
         (lambda d: d, {"offsets": [40]}, "offset 40 is beyond its 40 frames"),
     ],
 )

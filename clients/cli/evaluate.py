@@ -1,7 +1,6 @@
 """`handgraph eval`: score 3D estimates (and optionally 2D detections) against ground truth.
 
-The metrics are those of handgraph.estimators.metrics (docs/metrics.md). A bad argument or
-input file is reported in one line on stderr with exit status 2, like every subcommand.
+The metrics are those of handgraph.estimators.metrics (docs/metrics.md).
 """
 
 from __future__ import annotations
@@ -13,10 +12,12 @@ from handgraph.estimators.calibration import read_rig
 from handgraph.estimators.formats import read_detections, read_poses
 from handgraph.estimators.metrics import evaluate, excluded_joints_label, format_table, joint_mask
 
+from .errors import UsageError
+from .options import positive_number
 
-def add_parser(subparsers) -> None:
-    """Register the `eval` subcommand on an argparse subparsers object."""
-    parser = subparsers.add_parser(
+
+def add_parser(sub) -> None:
+    parser = sub.add_parser(
         "eval",
         help="score 3D estimates and 2D detections against ground truth",
         description=(
@@ -37,7 +38,7 @@ def add_parser(subparsers) -> None:
         help="joints that count: 'all' (default), 'paper' (no wrist, no thumb CMC) or indices to exclude, e.g. 0,1,5",
     )
     parser.add_argument("--units", choices=("m", "mm"), default="m", help="units of the rig's translations (default: m)")
-    parser.add_argument("--fps", type=float, help="frame rate for 2D frames without a 'time'")
+    parser.add_argument("--fps", type=positive_number, help="frame rate for 2D frames without a 'time'")
     parser.add_argument("--json", action="store_true", help="print the results as one JSON object instead of a table")
     parser.set_defaults(func=run)
 
@@ -50,15 +51,16 @@ def _strict_json(value):
 
 
 def run(args) -> int:
-    from handgraph.clients.cli import UsageError  # here: cli.py imports this module
-
     if args.truth_2d is not None and args.rig is None:
         raise UsageError("--truth-2d needs --rig (the 2D metrics project the estimates into the cameras)")
     if args.rig is not None and args.truth_2d is None:
         raise UsageError("--rig needs --truth-2d (the 2D ground truth to compare the reprojections with)")
     if args.detections is not None and args.truth_2d is None:
         raise UsageError("--detections needs --truth-2d (and --rig)")
-    mask = joint_mask(args.joint_mask)
+    try:
+        mask = joint_mask(args.joint_mask)
+    except ValueError as error:  # joint_mask() checks the --joint-mask text; its message quotes it
+        raise UsageError(str(error)) from None
     estimate = read_poses(args.poses)
     truth = read_poses(args.truth)
     rig = truth_2d = detections = None

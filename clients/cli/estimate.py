@@ -9,7 +9,15 @@ import argparse
 import sys
 from pathlib import Path
 
-from handgraph.estimators.pipeline import estimate
+from tqdm import tqdm
+
+from handgraph.clients.client import Client, TlsFiles
+from handgraph.estimators.config import EstimatorConfig, load_config
+from handgraph.estimators.pipeline import METHODS, estimate
+
+from .errors import UsageError
+
+METHODS_EPILOG = "methods:\n" + "\n".join(f"  {name:12s} {text}" for name, text in METHODS.items())
 
 
 def add_remote_arguments(parser: argparse.ArgumentParser) -> None:
@@ -22,11 +30,17 @@ def add_remote_arguments(parser: argparse.ArgumentParser) -> None:
     remote.add_argument("--tls-key", help="this client's private key (PEM), for mTLS")
 
 
+def estimator_config(args) -> EstimatorConfig:
+    """The configuration of ``--config`` (default: EstimatorConfig()) with ``--workers`` over it."""
+    config = load_config(args.config) if args.config else EstimatorConfig()
+    if args.workers is not None:
+        config = config.replace(workers=args.workers)
+    return config
+
+
 def estimate_with_progress(args, rig, detections, config):
     """``args.method`` on the detections, with a progress bar: on the server ``args.server``
     where given (see :func:`add_remote_arguments`), else in-process."""
-    from tqdm import tqdm
-
     where = f" on {args.server}" if args.server else ""
     with tqdm(total=len(detections), desc=args.method + where, unit="frame", file=sys.stderr, disable=None, leave=False) as bar:
         if args.server:
@@ -38,11 +52,8 @@ def smooth_remotely(args, rig, detections, config, progress):
     """The same estimate as in-process, computed by a handgraph server.
 
     args: the parsed options of :func:`add_remote_arguments` and ``method``. A bad token or TLS
-    option raises the command line's UsageError (one line, exit status 2).
+    option raises UsageError.
     """
-    from handgraph.clients.cli import UsageError  # here: cli.py imports this module
-    from handgraph.clients.client import Client, TlsFiles
-
     token = None
     if args.token_file:
         try:

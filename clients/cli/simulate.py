@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import tomllib
 from pathlib import Path
 
 from handgraph.estimators.operating_room import LEVELS, level, simulate_operating_room, write_sequence
 
+from .errors import UsageError
 
-def add_parser(subparsers) -> None:
-    parser = subparsers.add_parser(
+
+def add_parser(sub) -> None:
+    parser = sub.add_parser(
         "simulate",
         help="simulate an operating-room recording at a complexity level, with ground truth",
         description=(
@@ -28,8 +31,13 @@ def add_parser(subparsers) -> None:
 
 def run(args) -> int:
     if args.frames < 2:
-        raise ValueError(f"--frames must be at least 2, got {args.frames}")
-    spec = level(args.level, args.model)
+        raise UsageError(f"--frames must be at least 2, got {args.frames}")
+    try:
+        spec = level(args.level, args.model)
+    except tomllib.TOMLDecodeError as error:
+        raise UsageError(f"--model {args.model}: not valid TOML ({error})") from None
+    except ValueError as error:  # level()'s check of the --model file's sections and fields, naming the file
+        raise UsageError(str(error)) from None
     sequence = simulate_operating_room(spec, args.frames, seed=args.seed, distortion=args.distortion)
     paths = write_sequence(sequence, Path(args.out))
     info = sequence.info

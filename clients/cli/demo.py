@@ -12,20 +12,45 @@ import sys
 import time
 from pathlib import Path
 
-
-
-from handgraph.clients.plots import busiest_view, crop_to_content, overlay_image, trajectory_plot, with_caption, write_overlay
+from handgraph.clients.rendering import busiest_view, crop_to_content, overlay_image, trajectory_plot, with_caption, write_overlay
 from handgraph.estimators.formats import write_poses
 from handgraph.estimators.metrics import evaluate
 from handgraph.estimators.operating_room import simulate_operating_room, write_sequence
 from handgraph.estimators.pipeline import estimate
 
+from .errors import UsageError
+
 DEMO_METHODS = ("dlt", "robust-dlt", "reference", "incremental", "batch")
 
 
+def add_parser(sub) -> None:
+    parser = sub.add_parser(
+        "demo",
+        help="simulate an operating-room sequence and compare the estimators on it",
+        description=(
+            "Simulate a surgeon's hands filmed by 12 4K cameras (docs/simulation.md), run every "
+            "estimator, print the published metrics and speed, and write an overlay image and a 3D "
+            "trajectory plot."
+        ),
+    )
+    parser.add_argument("--level", choices=("L0", "L1", "L2"), default="L1", help="complexity level (default L1)")
+    parser.add_argument("--frames", type=int, default=150, help="frames to simulate (default 150)")
+    parser.add_argument("--seed", type=int, default=0, help="simulation seed (default 0)")
+    parser.add_argument("--out", default="handgraph-demo", help="folder for the files and pictures (default ./handgraph-demo)")
+    parser.add_argument("--no-reference", action="store_true", help="skip the (slow) published reference method")
+    parser.set_defaults(func=run)
+
+
+def run(args) -> int:
+    if args.frames < 2:
+        raise UsageError(f"--frames must be at least 2, got {args.frames}")
+    run_demo(frames=args.frames, level=args.level, seed=args.seed, out_dir=Path(args.out), reference=not args.no_reference)
+    return 0
+
+
 def run_demo(frames: int = 150, level: str = "L1", seed: int = 0, out_dir: Path | None = None, reference: bool = True, stream=sys.stdout):
-    if frames < 2:
-        raise ValueError(f"--frames must be at least 2, got {frames}")
+    """Simulate ``frames`` (at least 2) at ``level``, print every method's metrics and speed on
+    ``stream``, and write the files and pictures into ``out_dir`` (None: none); {method: Poses}."""
     sequence = simulate_operating_room(level, frames, seed=seed)
     info = sequence.info
     print(
@@ -70,6 +95,3 @@ def run_demo(frames: int = 150, level: str = "L1", seed: int = 0, out_dir: Path 
             file=stream,
         )
     return results
-
-
-

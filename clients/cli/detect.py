@@ -1,0 +1,227 @@
+"""`handgraph detect` and `handgraph run`: the front end on synchronised videos, then (run) the 3D estimate.
+
+A model that cannot be installed is one line with exit status 1 (EXIT_UNAVAILABLE).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from handgraph.clients.frontend.errors import FrontEndInputError
+from handgraph.clients.frontend.model_store import ModelStoreError
+from handgraph.clients.frontend.pipeline import TRACKERS, build_front_end, check_videos, detect
+from handgraph.clients.frontend.video import MultiVideo, open_videos
+from handgraph.estimators.calibration import read_rig
+from handgraph.estimators.formats import write_detections, write_poses
+from handgraph.estimators.pipeline import METHODS
+
+from .errors import EXIT_UNAVAILABLE, UsageError, flag_usage_error
+from .estimate import METHODS_EPILOG, add_remote_arguments, estimate_with_progress, estimator_config
+
+_VIDEO_HELP = "one video file (or folder of images) per camera, in the rig's camera order"
+
+
+# ---------------------------------------------------------------------------------------------
+# Options
+
+
+def add_video_arguments(parser: argparse.ArgumentParser) -> None:
+    """--videos, --rig, --units and --offsets: the synchronised videos and their calibration."""
+    parser.add_argument("--videos", nargs="+", required=True, metavar="VIDEO", help=_VIDEO_HELP)
+    parser.add_argument("--rig", required=True, help="calibration: anipose/Pose2Sim/caliscope .toml or OpenCV .yaml/.json")
+    parser.add_argument("--units", choices=("m", "mm"), default="m", help="units of the rig's translations (default: m)")
+    parser.add_argument(
+        "--offsets", nargs="+", type=int, metavar="N", help="frames to skip at the start of each video to synchronise them (default: 0 ...)"
+    )
+
+
+def open_input_videos(args, stride: int = 1, max_frames: int | None = None, fps: float | None = None) -> MultiVideo:
+    """The videos of :func:`add_video_arguments`; an option out of range is named by its flag."""
+    try:
+        return open_videos(args.videos, args.offsets, stride, max_frames, fps)
+    except FrontEndInputError as error:
+        raise flag_usage_error(error) from None
+
+
+def _add_detect_arguments(parser: argparse.ArgumentParser) -> None:
+    add_video_arguments(parser)
+    parser.add_argument("--stride", type=int, default=1, help="use every N-th frame (default: 1)")
+    parser.add_argument("--max-frames", type=int, help="stop after this many frames")
+    parser.add_argument("--fps", type=float, help="frame rate (default: the videos'; image folders: 30)")
+    parser.add_argument(
+        "--min-confidence", type=float, default=0.1, help="drop joints less confident than this (default: 0.1)"
+    )
+    models = parser.add_argument_group(
+        "models", "the published pipeline's ONNX models (default: MediaPipe's, installed on first use)"
+    )
+    models.add_argument("--person-model", metavar="ONNX", help="person detector: YOLO11, YOLOX or RTMDet (.onnx)")
+    models.add_argument(
+        "--person-type", choices=("auto", "yolo11", "yolox", "rtmdet"), default="auto", help="which detector --person-model is (default: from the file)"
+    )
+    models.add_argument("--pose-model", metavar="ONNX", help="whole-body pose: RTMPose / RTMW / DWPose, 133 keypoints (.onnx)")
+    models.add_argument("--hand-model", metavar="ONNX", help="hand keypoints: RTMPose hand, 21 keypoints (.onnx)")
+    models.add_argument(
+        "--tracker",
+        default="landmarks",
+        metavar="NAME",
+        help="landmarks (default: the hand model propagates the box, palm re-detection), mil (OpenCV), kcf or csrt "
+        "(opencv-contrib), or MODULE:FUNCTION returning a new tracker with init(image, box) and update(image)",
+    )
+    models.add_argument("--no-redetect", action="store_true", help="do not look for lost hands with the palm detector")
+    models.add_argument("--no-side-check", action="store_true", help="do not let the other views correct a view's left/right")
+    models.add_argument("--providers", choices=("cpu", "cuda"), default="cpu", help="onnxruntime providers (default: cpu)")
+    models.add_argument("--threads", type=int, help="onnxruntime threads per model (default: one per core)")
+
+
+def _tracker(spec: str):
+    if spec in TRACKERS:
+        return spec
+    module_name, _, attribute = spec.partition(":")
+    if not module_name or not attribute:
+        raise UsageError(f"--tracker must be one of {', '.join(TRACKERS)} or MODULE:FUNCTION, got {spec!r}")
+    try:
+        factory = getattr(importlib.import_module(module_name), attribute)
+    except (ImportError, AttributeError) as error:
+        raise UsageError(f"--tracker {spec}: cannot import it ({error})") from None
+    if not callable(factory):
+        raise UsageError(f"--tracker {spec}: is not callable (it must return a new tracker per track)")
+    return factory
+
+
+def _front_end(args):
+    for option in ("person_model", "pose_model", "hand_model"):
+        path = getattr(args, option)
+        if path and not Path(path).is_file():
+            raise UsageError(f"--{option.replace('_', '-')} {path}: no such file")
+    try:
+        return build_front_end(
+            args.person_model,
+            args.pose_model,
+            args.hand_model,
+            person_type=args.person_type,
+            tracker=_tracker(args.tracker),
+            redetect=not args.no_redetect,
+            providers=args.providers,
+            threads=args.threads,
+        )
+    except FrontEndInputError as error:
+        raise flag_usage_error(error) from None
+
+
+def _detect(args, rig):
+    if not 0.0 <= args.min_confidence <= 1.0:
+        raise UsageError(f"--min-confidence must be in [0, 1], got {args.min_confidence}")
+    with open_input_videos(args, args.stride, args.max_frames, args.fps) as videos:
+        check_videos(videos, rig)  # before loading any model: a wrong video is a quick error
+        front_end = _front_end(args)
+        report: dict = {}
+        detections = detect(
+            videos, rig, front_end, min_confidence=args.min_confidence, side_check=not args.no_side_check, report=report
+        )
+    return detections, report
+
+
+def _detect_summary(detections, report: dict) -> str:
+    T, C = len(detections), len(detections.cameras)
+    seen = ", ".join(f"{side} in {count} of {T * C} views" for side, count in report["hands_seen"].items())
+    total = report["timings_s"]["total"]
+    return (
+        f"{T} frames x {C} cameras; {seen}; {report['tracks']} tracks; "
+        f"{total:.1f} s ({T / total if total > 0 else float('nan'):.2f} frames/s)"
+    )
+
+
+def _models_unavailable(command: str, error: Exception) -> int:
+    print(f"handgraph {command}: error: {error}", file=sys.stderr)
+    return EXIT_UNAVAILABLE
+
+
+# ---------------------------------------------------------------------------------------------
+# detect, run
+
+
+def run_detect(args) -> int:
+    out = Path(args.out)
+    if out.suffix.lower() not in (".jsonl", ".npz"):
+        raise UsageError(f"--out must end in .jsonl or .npz, got {out.name!r}")
+    rig = read_rig(args.rig, units=args.units)
+    try:
+        detections, report = _detect(args, rig)
+    except ModelStoreError as error:
+        return _models_unavailable("detect", error)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    write_detections(detections, out)
+    print(f"{out}: {_detect_summary(detections, report)}")
+    return 0
+
+
+def run_detect_then_smooth(args) -> int:
+    out = Path(args.out)
+    if out.suffix.lower() not in (".jsonl", ".npz", ".csv", ".trc"):
+        raise UsageError(f"--out must end in .jsonl, .npz, .csv or .trc, got {out.name!r}")
+    detections_out = Path(args.detections_out) if args.detections_out else out.with_name(out.stem + ".detections.jsonl")
+    if detections_out.suffix.lower() not in (".jsonl", ".npz"):
+        raise UsageError(f"--detections-out must end in .jsonl or .npz, got {detections_out.name!r}")
+    rig = read_rig(args.rig, units=args.units)
+    config = estimator_config(args)
+    try:
+        detections, report = _detect(args, rig)
+    except ModelStoreError as error:
+        return _models_unavailable("run", error)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    detections_out.parent.mkdir(parents=True, exist_ok=True)
+    write_detections(detections, detections_out)
+    print(f"{detections_out}: {_detect_summary(detections, report)}")
+    started = time.perf_counter()
+    where = f" on {args.server}" if args.server else ""
+    poses = estimate_with_progress(args, rig, detections, config)
+    write_poses(poses, out)
+    valid = poses.valid
+    with np.errstate(invalid="ignore"):
+        error = float(np.nanmedian(poses.reprojection_error[valid])) if valid.any() else float("nan")
+    print(
+        f"{out}: {len(poses)} frames; {valid.mean() * 100:.1f}% of joints valid; median reprojection error {error:.2f} px; "
+        f"{time.perf_counter() - started:.1f} s ({args.method}{where})"
+    )
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------
+# Registration
+
+
+def add_parsers(sub) -> None:
+    """Add detect and run to the `handgraph` command's subparsers."""
+    parser = sub.add_parser(
+        "detect",
+        help="2D hand keypoints of every camera from synchronised videos",
+        description=(
+            "Find each camera's hands in synchronised videos: person, body pose, keyframes, hand tracking forward and "
+            "backward, 21 hand keypoints per hand (docs/frontend.md). Writes detections for `handgraph smooth`."
+        ),
+    )
+    _add_detect_arguments(parser)
+    parser.add_argument("--out", required=True, help="detections: .jsonl or .npz (docs/formats.md)")
+    parser.set_defaults(func=run_detect)
+
+    parser = sub.add_parser(
+        "run",
+        help="from synchronised videos to 3D hands: detect, then smooth",
+        description="Detect the hands in every video, then estimate 3D hands (in-process, or on a server with --server).",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=METHODS_EPILOG,
+    )
+    _add_detect_arguments(parser)
+    parser.add_argument("--out", required=True, help="3D output: .jsonl, .npz, .csv or .trc")
+    parser.add_argument("--detections-out", help="where the 2D detections go (default: OUT's name + .detections.jsonl)")
+    parser.add_argument("--method", choices=sorted(METHODS), default="batch", help="estimator (default: batch)")
+    parser.add_argument("--config", help="estimator configuration, .toml or .json (see EstimatorConfig)")
+    parser.add_argument("--workers", type=int, help="processes for batch windows (default: from config, 1)")
+    add_remote_arguments(parser)
+    parser.set_defaults(func=run_detect_then_smooth)

@@ -1,0 +1,67 @@
+"""`handgraph smooth`: 3D hands from multi-view 2D detections, in-process or on a server."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from handgraph.estimators.calibration import read_rig
+from handgraph.estimators.formats import read_detections, write_poses
+from handgraph.estimators.pipeline import METHODS
+
+from .errors import UsageError
+from .estimate import METHODS_EPILOG, add_remote_arguments, estimate_with_progress, estimator_config
+from .options import positive_number
+
+POSES_SUFFIXES = (".jsonl", ".npz", ".csv", ".trc")
+
+
+def add_parser(sub) -> None:
+    parser = sub.add_parser(
+        "smooth",
+        help="estimate 3D hands from multi-view 2D detections",
+        description="Estimate 3D hands from multi-view 2D detections, in-process.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=METHODS_EPILOG,
+    )
+    parser.add_argument("--rig", required=True, help="calibration: anipose/Pose2Sim/caliscope .toml or OpenCV .yaml/.json")
+    parser.add_argument("--detections", required=True, help="2D detections: .jsonl or .npz (docs/formats.md)")
+    parser.add_argument("--out", required=True, help="3D output: .jsonl, .npz, .csv or .trc")
+    parser.add_argument("--method", choices=sorted(METHODS), default="batch", help="estimator (default: batch)")
+    parser.add_argument("--config", help="estimator configuration, .toml or .json (see EstimatorConfig)")
+    parser.add_argument("--fps", type=positive_number, help="frame rate for frames without a 'time'")
+    parser.add_argument("--units", choices=("m", "mm"), default="m", help="units of the rig's translations (default: m)")
+    parser.add_argument("--workers", type=int, help="processes for batch windows (default: from config, 1)")
+    add_remote_arguments(parser)
+    parser.set_defaults(func=run)
+
+
+def summary(poses) -> str:
+    """One line on the estimate: frames, each hand's frames, valid joints, reprojection error, time."""
+    if not poses.hands or not np.any(poses.valid):
+        return f"{len(poses)} frames; no hand could be estimated (none was seen by enough views); {poses.info.get('wall_s', float('nan')):.2f} s"
+    valid = poses.valid
+    present = np.any(valid, axis=-1)
+    with np.errstate(invalid="ignore"):
+        reprojection = np.nanmedian(poses.reprojection_error) if np.any(valid) else float("nan")
+    hands = ", ".join(f"{slot.label} in {int(present[:, h].sum())} frames" for h, slot in enumerate(poses.hands))
+    return (
+        f"{len(poses)} frames; {hands}; {valid.mean() * 100:.1f}% of joints valid; "
+        f"median reprojection error {reprojection:.2f} px; {poses.info.get('wall_s', float('nan')):.2f} s"
+    )
+
+
+def run(args) -> int:
+    rig = read_rig(args.rig, units=args.units)
+    detections = read_detections(args.detections, cameras=rig.names, fps=args.fps)
+    config = estimator_config(args)
+    out = Path(args.out)
+    if out.suffix.lower() not in POSES_SUFFIXES:
+        raise UsageError(f"--out must end in .jsonl, .npz, .csv or .trc, got {out.name!r}")
+    poses = estimate_with_progress(args, rig, detections, config)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    write_poses(poses, out)
+    print(f"{out}: {summary(poses)}")
+    return 0
