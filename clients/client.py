@@ -236,78 +236,7 @@ class RemoteSession:
         """:meth:`stream` on wire frames. At most ``window`` frames are in flight (sent, their
         result not yet back): the server refuses a stream whose queue overflows, and a deeper
         pipeline would only add latency."""
-        source = iter(messages)
-        unacked: deque[pb.Frame] = deque()  # sent, not yet durable: resent after a reconnect
-        in_flight = 0
-        next_result: int | None = None  # the sequence whose result the caller gets next
-        exhausted = False
-        attempts = 0
-
-        def feed(outbox: queue.Queue, count: int) -> None:
-            nonlocal exhausted, in_flight
-            for _ in range(count):
-                message = next(source, None)
-                if message is None:
-                    exhausted = True
-                    break
-                unacked.append(message)
-                outbox.put(message)
-                in_flight += 1
-            if exhausted:
-                outbox.put(None)  # half-close: the server answers what it has, then ends the call
-
-        while True:
-            outbox: queue.Queue = queue.Queue()
-
-            def requests(outbox=outbox, resend_from=next_result):
-                open_ = pb.StreamOpen(session_id=self.id)
-                if resend_from is not None:
-                    open_.resend_results_from = resend_from
-                yield pb.StreamRequest(open=open_)
-                while (item := outbox.get()) is not None:
-                    yield pb.StreamRequest(frame=item)
-
-            call = self.client._stub.Stream(requests(), metadata=self.client._metadata)
-            try:
-                for response in call:
-                    kind = response.WhichOneof("kind")
-                    if kind == "opened":
-                        self._drop_acknowledged(unacked, response.opened.committed_sequence)
-                        if next_result is None:
-                            next_result = response.opened.committed_sequence + 1
-                        for message in unacked:
-                            outbox.put(message)
-                        in_flight = len(unacked)
-                        if exhausted:
-                            outbox.put(None)
-                        else:
-                            feed(outbox, window - in_flight)
-                    elif kind == "ack":
-                        self._drop_acknowledged(unacked, response.ack.committed_sequence)
-                    elif kind == "result":
-                        if response.result.sequence < next_result:
-                            continue  # resent, and the caller has it already
-                        next_result = response.result.sequence + 1
-                        attempts = 0  # progress: the next failure starts a fresh backoff
-                        in_flight = max(0, in_flight - 1)
-                        yield poses_from_proto(response.result, self.hands)
-                        if not exhausted:
-                            feed(outbox, window - in_flight)
-                    elif kind == "revision" and on_revision is not None:
-                        on_revision(response.revision.sequence, poses_from_proto(response.revision, self.hands))
-                return
-            except grpc.RpcError as error:
-                outbox.put(None)
-                if error.code() not in RETRYABLE or attempts >= self.client.reconnect_attempts:
-                    raise ServiceError(error, f"stream of session {self.id!r}") from None
-                attempts += 1
-                self.reconnects += 1
-                time.sleep(min(2.0, 0.05 * 2**attempts))
-
-    def _drop_acknowledged(self, unacked: deque, committed: int) -> None:
-        self.committed = max(self.committed, committed)
-        while unacked and unacked[0].sequence <= committed:
-            unacked.popleft()
+        yield from _ResumableStream(self, messages, on_revision, window).results()
 
     # -- batch ------------------------------------------------------------------------------
 
@@ -358,3 +287,102 @@ class RemoteSession:
         poses.info.update(json_format.MessageToDict(summary.info))
         poses.info.update(method=summary.method, server=self.client.target)
         return poses
+
+
+class _ResumableStream:
+    """One :meth:`RemoteSession.stream_messages`: the frames of one stream over as many
+    connections as it takes.
+
+    Each connection opens the stream (asking for the results from ``next_result`` again after a
+    reconnect), resends the frames not yet durable, then keeps ``window`` frames in flight: a
+    new frame goes out whenever a result comes back. The server's "opened" and "ack" messages
+    say which frames are durable; results already given to the caller are skipped.
+    """
+
+    def __init__(self, session: RemoteSession, messages: Iterable[pb.Frame], on_revision, window: int):
+        self.session = session
+        self.source = iter(messages)
+        self.on_revision = on_revision
+        self.window = window
+        self.unacked: deque[pb.Frame] = deque()  # sent, not yet durable: resent after a reconnect
+        self.in_flight = 0  # sent on this connection, result not yet back
+        self.next_result: int | None = None  # the sequence whose result the caller gets next
+        self.exhausted = False  # every message taken from the source
+        self.attempts = 0  # failed connections since the last result
+
+    def results(self) -> Iterator[FramePoses]:
+        client = self.session.client
+        while True:
+            outbox: queue.Queue = queue.Queue()  # frames for this connection; None half-closes it
+            call = client._stub.Stream(self._requests(outbox, self.next_result), metadata=client._metadata)
+            try:
+                yield from self._receive(call, outbox)
+                return
+            except grpc.RpcError as error:
+                outbox.put(None)
+                if error.code() not in RETRYABLE or self.attempts >= client.reconnect_attempts:
+                    raise ServiceError(error, f"stream of session {self.session.id!r}") from None
+                self.attempts += 1
+                self.session.reconnects += 1
+                time.sleep(min(2.0, 0.05 * 2**self.attempts))
+
+    def _requests(self, outbox: queue.Queue, resend_from: int | None) -> Iterator[pb.StreamRequest]:
+        open_ = pb.StreamOpen(session_id=self.session.id)
+        if resend_from is not None:
+            open_.resend_results_from = resend_from
+        yield pb.StreamRequest(open=open_)
+        while (item := outbox.get()) is not None:
+            yield pb.StreamRequest(frame=item)
+
+    def _receive(self, call, outbox: queue.Queue) -> Iterator[FramePoses]:
+        hands = self.session.hands
+        for response in call:
+            kind = response.WhichOneof("kind")
+            if kind == "opened":
+                self._opened(response.opened.committed_sequence, outbox)
+            elif kind == "ack":
+                self._acknowledged(response.ack.committed_sequence)
+            elif kind == "result":
+                if response.result.sequence < self.next_result:
+                    continue  # resent, and the caller has it already
+                self.next_result = response.result.sequence + 1
+                self.attempts = 0  # progress: the next failure starts a fresh backoff
+                self.in_flight = max(0, self.in_flight - 1)
+                yield poses_from_proto(response.result, hands)
+                if not self.exhausted:
+                    self._feed(outbox)
+            elif kind == "revision" and self.on_revision is not None:
+                self.on_revision(response.revision.sequence, poses_from_proto(response.revision, hands))
+
+    def _opened(self, committed: int, outbox: queue.Queue) -> None:
+        """The connection is open: resend what is not durable yet, then fill the window."""
+        self._acknowledged(committed)
+        if self.next_result is None:
+            self.next_result = committed + 1
+        for message in self.unacked:
+            outbox.put(message)
+        self.in_flight = len(self.unacked)
+        if self.exhausted:
+            outbox.put(None)
+        else:
+            self._feed(outbox)
+
+    def _feed(self, outbox: queue.Queue) -> None:
+        """Send new frames until ``window`` are in flight; half-close once the source is empty
+        (the server then answers what it has and ends the call)."""
+        for _ in range(self.window - self.in_flight):
+            message = next(self.source, None)
+            if message is None:
+                self.exhausted = True
+                break
+            self.unacked.append(message)
+            outbox.put(message)
+            self.in_flight += 1
+        if self.exhausted:
+            outbox.put(None)
+
+    def _acknowledged(self, committed: int) -> None:
+        """Frames up to ``committed`` are durable on the server: no need to resend them."""
+        self.session.committed = max(self.session.committed, committed)
+        while self.unacked and self.unacked[0].sequence <= committed:
+            self.unacked.popleft()

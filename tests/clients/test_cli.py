@@ -125,3 +125,41 @@ def test_smooth_without_any_hand_says_so(inputs, tmp_path, capsys):
     assert main(["smooth", "--rig", str(folder / "rig.toml"), "--detections", str(empty), "--out", str(out)]) == 0
     assert "no hand could be estimated" in capsys.readouterr().out
     assert [json.loads(line)["hands"] for line in out.read_text().splitlines()] == [[], []]
+
+
+def test_an_internal_value_error_is_a_bug_not_bad_input(inputs, tmp_path, monkeypatch, capsys):
+    """Only our input-error types exit 2; a plain ValueError from our code keeps its traceback."""
+    from handgraph.clients.cli import smooth
+
+    def broken(*args, **kwargs):
+        raise ValueError("an internal inconsistency")
+
+    monkeypatch.setattr(smooth, "estimate_with_progress", broken)
+    folder, _ = inputs
+    argv = ["smooth", "--rig", str(folder / "rig.toml"), "--detections", str(folder / "det.jsonl"), "--out", str(tmp_path / "o.jsonl")]
+    with pytest.raises(ValueError, match="an internal inconsistency"):
+        main(argv)
+    assert capsys.readouterr().err == ""
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["demo", "--frames", "1"], "--frames must be at least 2"),
+        (["simulate", "--frames", "1", "--out", "OUT"], "--frames must be at least 2"),
+        (["simulate", "--model", "MODEL", "--out", "OUT"], "not valid TOML"),
+    ],
+)
+def test_bad_numbers_and_files_once_checked_by_a_bare_value_error_still_exit_2(tmp_path, argv, needle, capsys):
+    (tmp_path / "model.toml").write_text("[detector\n")
+    argv = [{"OUT": str(tmp_path / "out"), "MODEL": str(tmp_path / "model.toml")}.get(a, a) for a in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert needle in err and err.count("\n") == 1, err
+
+
+def test_a_bad_fps_is_refused_by_the_parser(inputs, tmp_path, capsys):
+    folder, _ = inputs
+    with pytest.raises(SystemExit) as exited:
+        main(["smooth", "--rig", str(folder / "rig.toml"), "--detections", str(folder / "det.jsonl"), "--out", str(tmp_path / "o.jsonl"), "--fps", "-1"])
+    assert exited.value.code == 2 and "--fps: must be a positive number" in capsys.readouterr().err
