@@ -20,7 +20,6 @@ from handgraph.estimators.skeleton import BONES
 from handgraph.estimators.types import Detections, Poses
 
 
-
 @dataclass(frozen=True)
 class HandColour:
     """One hand's colour, as OpenCV draws it (BGR) and as matplotlib names it."""
@@ -36,6 +35,7 @@ ESTIMATE_BGR = (235, 235, 235)
 
 
 def hand_colour(side: str) -> HandColour:
+    """The colour of a hand slot's side ("left", "right"; OTHER_HAND for anything else)."""
     return HAND_COLOURS.get(side, OTHER_HAND)
 
 

@@ -41,6 +41,11 @@ def estimator_config(args) -> EstimatorConfig:
 def estimate_with_progress(args, rig, detections, config):
     """``args.method`` on the detections, with a progress bar: on the server ``args.server``
     where given (see :func:`add_remote_arguments`), else in-process."""
+    # Checked here because the estimator reports this mismatch of two inputs as a plain ValueError.
+    if config.bone_lengths is not None and len(config.bone_lengths) != len(detections.hands):
+        raise UsageError(
+            f"--config {args.config}: bone_lengths has {len(config.bone_lengths)} hands, the detections {len(detections.hands)} hand slots"
+        )
     where = f" on {args.server}" if args.server else ""
     with tqdm(total=len(detections), desc=args.method + where, unit="frame", file=sys.stderr, disable=None, leave=False) as bar:
         if args.server:
