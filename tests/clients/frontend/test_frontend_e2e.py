@@ -141,6 +141,7 @@ def test_run_detects_then_smooths_in_one_command(clip, models, capsys):
         ({"--hand-model": ["TMP/none.onnx"]}, "none.onnx: no such file"),
         ({"--tracker": ["nosuchmodule:make"]}, "--tracker nosuchmodule:make: cannot import it"),
         ({"--min-confidence": ["2"]}, "--min-confidence must be in [0, 1]"),
+        ({"--max-frames": ["0"]}, "--max-frames must be at least 1"),
     ],
 )
 def test_bad_detect_input_is_one_line_and_exit_2(clip, tmp_path, change, needle, capsys):
