@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from handgraph.clients.cli import main
+from handgraph.clients.cli.main import main
 from handgraph.estimators.io import write_detections, write_poses, write_rig_toml
 from handgraph.estimators.simulation import simulate
 from handgraph.estimators.types import Detections, Poses

@@ -19,7 +19,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from handgraph.clients.cli import main
+from handgraph.clients.cli.main import main
 from handgraph.clients.frontend import mediapipe_models as mm
 from handgraph.clients.frontend.sample_clip import (
     VIEW_SIZE,
@@ -140,6 +140,7 @@ def test_run_detects_then_smooths_in_one_command(clip, models, capsys):
         ({"--hand-model": ["TMP/none.onnx"]}, "none.onnx: no such file"),
         ({"--tracker": ["nosuchmodule:make"]}, "--tracker nosuchmodule:make: cannot import it"),
         ({"--min-confidence": ["2"]}, "--min-confidence must be in [0, 1]"),
+        ({"--max-frames": ["0"]}, "--max-frames must be at least 1"),
     ],
 )
 def test_bad_detect_input_is_one_line_and_exit_2(clip, tmp_path, change, needle, capsys):
