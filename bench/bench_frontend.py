@@ -36,6 +36,7 @@ from handgraph.clients.frontend.pipeline import (
     detect_persons,
     estimate_poses,
 )
+from handgraph.clients.frontend.runtime import import_onnxruntime
 from handgraph.clients.frontend.sample_clip import load_photo, write_video
 from handgraph.clients.frontend.tracking import LandmarkTracker
 from handgraph.estimators.camera import Camera, Rig
@@ -151,7 +152,7 @@ def main() -> None:
 
     photo = load_photo()
     front = build_front_end()
-    import onnxruntime as ort
+    ort = import_onnxruntime()
 
     with tempfile.TemporaryDirectory(prefix="handgraph-bench-") as scratch:
         stages, batching = stage_table(photo, front, Path(scratch), args.repeats)

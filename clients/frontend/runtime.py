@@ -9,6 +9,11 @@ One cache root holds all model files:
 Sessions: ``providers`` is ``None`` / ``"cpu"`` (CPU only, the default), ``"cuda"`` (CUDA, then
 the CPU) or a list of onnxruntime provider names; CUDA asked for where this onnxruntime has none
 falls back to the CPU with a warning, so that a GPU is never required.
+
+Telemetry: onnxruntime (1.29 and later) writes a device id and usage events under
+``~/.cache/Microsoft/DeveloperTools/.onnxruntime/`` and may upload them. In an operating room
+nothing may be collected, so the project imports onnxruntime only through
+:func:`import_onnxruntime`, which turns that off.
 """
 
 from __future__ import annotations
@@ -18,7 +23,7 @@ import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
-__all__ = ["CPU", "CUDA", "cache_root", "open_session", "resolve_providers"]
+__all__ = ["CPU", "CUDA", "cache_root", "import_onnxruntime", "open_session", "resolve_providers"]
 
 CPU = "CPUExecutionProvider"
 CUDA = "CUDAExecutionProvider"
@@ -32,6 +37,21 @@ def cache_root() -> Path:
     return Path(base).expanduser() / "handgraph"
 
 
+def import_onnxruntime():
+    """The onnxruntime module, with its telemetry off.
+
+    ORT_DISABLE_TELEMETRY=1 is what stops it: onnxruntime reads it once, when it is first
+    imported, and then neither writes the device id nor logs events (measured with 1.32:
+    ``disable_telemetry_events()`` alone still writes both files). The call is kept for
+    versions that honour only it. So onnxruntime must not be imported anywhere before this.
+    """
+    os.environ["ORT_DISABLE_TELEMETRY"] = "1"
+    import onnxruntime
+
+    onnxruntime.disable_telemetry_events()
+    return onnxruntime
+
+
 def resolve_providers(providers: str | Sequence[str] | None) -> list[str]:
     """onnxruntime providers from ``None`` / "cpu" (CPU only), "cuda" (CUDA, then CPU), or a list."""
     shorthands = {"cpu": [CPU], "cuda": [CUDA, CPU]}
@@ -42,8 +62,7 @@ def resolve_providers(providers: str | Sequence[str] | None) -> list[str]:
     providers = shorthands[providers] if isinstance(providers, str) else list(providers)
     if providers == [CPU]:
         return providers
-    import onnxruntime as ort
-
+    ort = import_onnxruntime()
     available = set(ort.get_available_providers())
     chosen = [p for p in providers if p in available]
     missing = [p for p in providers if p not in available]
@@ -61,8 +80,7 @@ def open_session(model_path: str | Path, providers: str | Sequence[str] | None =
 
     threads: onnxruntime's intra-op threads (None: its default, one per core).
     """
-    import onnxruntime as ort
-
+    ort = import_onnxruntime()
     path = Path(model_path)
     if not path.is_file():
         raise FileNotFoundError(f"model file {str(path)!r} does not exist")

@@ -35,7 +35,7 @@ from handgraph.clients.frontend.preprocess import (
     nms,
     warp_crop,
 )
-from handgraph.clients.frontend.runtime import resolve_providers
+from handgraph.clients.frontend.runtime import import_onnxruntime, resolve_providers
 from handgraph.clients.frontend.stages import HandBox, PersonBox, PersonBoxes
 from onnx import TensorProto, helper, numpy_helper
 
@@ -546,8 +546,7 @@ def test_sessions_name_the_file_and_fall_back_to_the_cpu(tmp_path):
     with pytest.raises(ValueError, match="providers"):
         resolve_providers("tpu")
     assert resolve_providers(None) == ["CPUExecutionProvider"]
-    import onnxruntime as ort
-
+    ort = import_onnxruntime()
     if "CUDAExecutionProvider" not in ort.get_available_providers():
         with pytest.warns(RuntimeWarning, match="CUDAExecutionProvider"):
             assert resolve_providers("cuda") == ["CPUExecutionProvider"]

@@ -17,10 +17,12 @@ from pathlib import Path
 
 import flatbuffers
 import numpy as np
-import onnxruntime as ort
 import pytest
 import tflite
 from handgraph.clients.frontend import model_store, tflite_onnx
+from handgraph.clients.frontend.runtime import import_onnxruntime
+
+ort = import_onnxruntime()
 
 Interpreter = pytest.importorskip(
     "ai_edge_litert.interpreter", reason="ai-edge-litert (the test extra) runs the .tflite reference"
