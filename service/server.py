@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import signal
+import socket
 import sys
 import time
 from dataclasses import dataclass
@@ -75,15 +76,11 @@ class RunningServer:
 
 
 async def start_server(config: ServerConfig) -> RunningServer:
+    """Bind the ports first, then open the journal and start the workers: a port that is taken
+    fails before the data directory is touched, and any later failure stops what was started."""
     config.validate()
     tokens = read_tokens(config.token_file) if config.token_file else None
     metrics = Metrics()
-    journal = Journal(config.journal_path, synchronous=config.journal_sync)
-    pool = WorkerPool(config.workers)
-    await asyncio.to_thread(pool.start)
-    manager = SessionManager(journal, pool, config.limits, metrics, config.revision_every, config.checkpoint_every)
-    await manager.recover()
-
     server = grpc.aio.server(
         interceptors=[AdmissionInterceptor(tokens, config.limits.max_concurrent_rpcs, metrics)],
         options=[
@@ -91,35 +88,44 @@ async def start_server(config: ServerConfig) -> RunningServer:
             ("grpc.so_reuseport", 0),  # two servers must never share a port silently
         ],
     )
-    servicer = HandGraphServicer(manager, metrics)
-    server.add_generic_rpc_handlers((method_handlers(servicer),))
-    health = HealthServicer()
-    health_pb2_grpc.add_HealthServicer_to_server(health, server)
-    if config.reflection:
-        from grpc_reflection.v1alpha import (
-            reflection,  # optional: pip install grpcio-reflection
-        )
-
-        reflection.enable_server_reflection((SERVICE_NAME, reflection.SERVICE_NAME), server)
-
-    address = f"{config.host}:{config.port}"
-    if config.tls_cert:
-        credentials = grpc.ssl_server_credentials(
-            [(_read(config.tls_key), _read(config.tls_cert))],
-            root_certificates=_read(config.tls_client_ca) if config.tls_client_ca else None,
-            require_client_auth=config.tls_client_ca is not None,
-        )
-        port = server.add_secure_port(address, credentials)
-    else:
-        port = server.add_insecure_port(address)
-    if port == 0:
-        raise OSError(f"cannot listen on {address}")
-    await server.start()
-    for name in ("", SERVICE_NAME):
-        await health.set(name, health_pb2.HealthCheckResponse.SERVING)
+    port = _bind(server, config)
     metrics_port = None
     if config.metrics_port is not None:
-        metrics_port = metrics.serve(config.metrics_host or config.host, config.metrics_port)
+        metrics_host = config.metrics_host or config.host
+        try:
+            metrics_port = metrics.serve(metrics_host, config.metrics_port)
+        except OSError as error:
+            raise OSError(f"cannot serve metrics on {metrics_host}:{config.metrics_port}: {error.strerror or error}") from None
+
+    journal = pool = None
+    try:
+        journal = Journal(config.journal_path, synchronous=config.journal_sync)
+        pool = WorkerPool(config.workers)
+        await asyncio.to_thread(pool.start)
+        manager = SessionManager(journal, pool, config.limits, metrics, config.revision_every, config.checkpoint_every)
+        await manager.recover()
+
+        servicer = HandGraphServicer(manager, metrics)
+        server.add_generic_rpc_handlers((method_handlers(servicer),))
+        health = HealthServicer()
+        health_pb2_grpc.add_HealthServicer_to_server(health, server)
+        if config.reflection:
+            from grpc_reflection.v1alpha import (
+                reflection,  # optional: pip install grpcio-reflection
+            )
+
+            reflection.enable_server_reflection((SERVICE_NAME, reflection.SERVICE_NAME), server)
+        await server.start()
+        for name in ("", SERVICE_NAME):
+            await health.set(name, health_pb2.HealthCheckResponse.SERVING)
+    except BaseException:
+        await server.stop(None)
+        if pool is not None:
+            await asyncio.to_thread(pool.stop)
+        if journal is not None:
+            journal.close()
+        metrics.stop()
+        raise
 
     running = RunningServer(server, port, metrics_port, config, manager, servicer, health, pool, journal, metrics)
     running._reaper = asyncio.ensure_future(_expire_periodically(manager))
@@ -133,6 +139,41 @@ async def start_server(config: ServerConfig) -> RunningServer:
         },
     )
     return running
+
+
+def _bind(server: grpc.aio.Server, config: ServerConfig) -> int:
+    """Listen on config's address (TLS where configured); the port, or OSError if it is taken."""
+    address = f"{config.host}:{config.port}"
+    _probe(config.host, config.port)
+    try:
+        if config.tls_cert:
+            credentials = grpc.ssl_server_credentials(
+                [(_read(config.tls_key), _read(config.tls_cert))],
+                root_certificates=_read(config.tls_client_ca) if config.tls_client_ca else None,
+                require_client_auth=config.tls_client_ca is not None,
+            )
+            port = server.add_secure_port(address, credentials)
+        else:
+            port = server.add_insecure_port(address)
+    except RuntimeError:  # grpcio raises this (not OSError) for an address it cannot bind
+        port = 0
+    if port == 0:
+        raise OSError(f"cannot listen on {address}: the port is in use, or the address is not this machine's")
+    return port
+
+
+def _probe(host: str, port: int) -> None:
+    """OSError naming the address if ``port`` on ``host`` is taken. grpcio would say so too, but
+    only after logging its own multi-line error to stderr; a plain socket says it in one."""
+    if port == 0:
+        return
+    try:
+        family, kind, proto, _, sockaddr = socket.getaddrinfo(host.strip("[]"), port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)[0]
+        with socket.socket(family, kind, proto) as probe:
+            probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as grpcio binds
+            probe.bind(sockaddr)
+    except OSError as error:
+        raise OSError(f"cannot listen on {host}:{port}: {error.strerror or error}") from None
 
 
 async def _expire_periodically(manager: SessionManager) -> None:
