@@ -24,22 +24,75 @@ DISTORTION_NAMES = ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6", "s1", "s2", 
 _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
 
 
+# What a real camera can be; anything beyond is a unit or a typing mistake, and beyond it the
+# solver breaks (fx = fy = 1e300, a skew of 1e12 or a translation of 1e300 make GTSAM's
+# factorisation fail with IndeterminantLinearSystem). The bounds:
+# - image sides up to 100000 px: 8K is 7680, a gigapixel mosaic 40000;
+MAX_IMAGE_SIDE = 100_000
+# - focal lengths from 0.05 to 100 image sides: a 220 degree fisheye has f ~ 0.26 x its width,
+#   100 x is a 0.6 degree telephoto;
+FOCAL_RANGE = (0.05, 100.0)
+# - skew at most fx (the pixel axes 45 degrees apart): real sensors have none;
+# - the principal point within one image size beyond each edge (a crop moves it off centre,
+#   never further than the image it was cut from);
+PRINCIPAL_POINT_MARGIN = 1.0
+# - translations within 1 km of the world origin: a rig in millimetres is read with
+#   units="mm" and divided before it gets here, so 1000 is a rig in mm read as metres;
+MAX_TRANSLATION_M = 1000.0
+# - distortion coefficients within 1e4: rational-model fits reach tens to hundreds; 1e300
+#   makes undistorted pixels overflow.
+MAX_DISTORTION = 1e4
+
+
 class CalibrationError(ValueError):
-    """A camera or rig description is invalid; the message names the camera and the field."""
+    """A camera or rig description is invalid; the message names the camera and the field.
+
+    ``camera`` and ``field`` (the calibration file's key: matrix, distortions, rotation,
+    translation, size, name) say which, where there is one (the service turns them into a
+    field path).
+    """
+
+    def __init__(self, message: str, camera: str | None = None, field: str | None = None):
+        super().__init__(message)
+        self.camera = camera
+        self.field = field
+
+
+def _short(value, limit: int = 60) -> str:
+    text = " ".join(repr(value).split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _invalid(camera: str, field_name: str, expected: str) -> CalibrationError:
+    return CalibrationError(f"camera {camera!r}: field {field_name!r} {expected}", camera=camera, field=field_name)
 
 
 def _as_matrix(value, shape, camera: str, field_name: str) -> np.ndarray:
     try:
         array = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise CalibrationError(f"camera {camera!r}: field {field_name!r} must be numeric, got {value!r}") from None
+    except (TypeError, ValueError, OverflowError):
+        raise _invalid(camera, field_name, f"must be numeric, got {_short(value)}") from None
     if array.shape != shape:
-        raise CalibrationError(
-            f"camera {camera!r}: field {field_name!r} must have shape {shape}, got {array.shape}"
-        )
+        raise _invalid(camera, field_name, f"must have shape {shape}, got {array.shape}")
     if not np.all(np.isfinite(array)):
-        raise CalibrationError(f"camera {camera!r}: field {field_name!r} must be finite")
+        raise _invalid(camera, field_name, "must be finite")
     return array
+
+
+def _check_intrinsics(camera: str, K: np.ndarray, width: int, height: int) -> None:
+    """K within the ranges above for a width x height image; the first problem raises."""
+    fx, s, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
+    low, high = FOCAL_RANGE
+    for name, f, side in (("fx", fx, width), ("fy", fy, height)):
+        # Relative to the larger side: a 16:9 image's fy is measured against its width too.
+        if not low * max(width, height) <= f <= high * max(width, height):
+            raise _invalid(camera, "matrix", f"{name} = {f:.6g} px is not within [{low}, {high}] x the image's larger side ({max(width, height)} px)")
+    if abs(s) > fx:
+        raise _invalid(camera, "matrix", f"skew = {s:.6g} px must be at most fx = {fx:.6g} px in size")
+    m = PRINCIPAL_POINT_MARGIN
+    for name, c, side in (("cx", cx, width), ("cy", cy, height)):
+        if not -m * side <= c <= (1 + m) * side:
+            raise _invalid(camera, "matrix", f"{name} = {c:.6g} px is more than {m:g} image size outside the {width}x{height} image")
 
 
 @dataclass(frozen=True, eq=False)
@@ -60,32 +113,37 @@ class Camera:
     def __post_init__(self):
         name = str(self.name)
         if not name:
-            raise CalibrationError("camera name must not be empty")
+            raise CalibrationError("camera name must not be empty", field="name")
         K = _as_matrix(self.K, (3, 3), name, "matrix")
         if K[0, 0] <= 0 or K[1, 1] <= 0 or not np.allclose(K[2], [0.0, 0.0, 1.0]):
-            raise CalibrationError(
-                f"camera {name!r}: field 'matrix' must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0"
-            )
-        dist = np.asarray(self.dist, dtype=np.float64).reshape(-1)
+            raise _invalid(name, "matrix", "must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0")
+        dist = _as_matrix(np.asarray(self.dist).reshape(-1), (np.size(self.dist),), name, "distortions")
         if dist.size not in DISTORTION_LENGTHS:
-            raise CalibrationError(
-                f"camera {name!r}: field 'distortions' must have one of {DISTORTION_LENGTHS} coefficients, got {dist.size}"
-            )
-        if not np.all(np.isfinite(dist)):
-            raise CalibrationError(f"camera {name!r}: field 'distortions' must be finite")
+            raise _invalid(name, "distortions", f"must have one of {DISTORTION_LENGTHS} coefficients, got {dist.size}")
+        if np.any(np.abs(dist) > MAX_DISTORTION):
+            raise _invalid(name, "distortions", f"must be within +-{MAX_DISTORTION:g}, got {np.abs(dist).max():.6g}")
         R = _as_matrix(self.R, (3, 3), name, "rotation")
-        if not np.allclose(R @ R.T, np.eye(3), atol=1e-5) or np.linalg.det(R) < 0:
-            raise CalibrationError(f"camera {name!r}: field 'rotation' is not a proper rotation matrix")
+        # (A rotation's entries are within [-1, 1]: checked first, R R^T of 1e300 overflows.)
+        if np.abs(R).max() > 1 + 1e-5 or not np.allclose(R @ R.T, np.eye(3), atol=1e-5) or np.linalg.det(R) < 0:
+            raise _invalid(name, "rotation", "is not a proper rotation matrix")
         # Re-orthonormalise: calibration files round to ~16 digits, GTSAM's Rot3 expects exact.
         u, _, vt = np.linalg.svd(R)
         R = u @ vt
         t = _as_matrix(np.asarray(self.t, dtype=np.float64).reshape(-1), (3,), name, "translation")
+        if np.abs(t).max() > MAX_TRANSLATION_M or np.linalg.norm(t) > MAX_TRANSLATION_M:
+            raise _invalid(
+                name, "translation",
+                f"must be within {MAX_TRANSLATION_M:g} m of the origin, got {_short(t.tolist())} (a rig in millimetres needs units='mm')",
+            )
         try:
             width, height = (int(v) for v in self.size)
-        except (TypeError, ValueError):
-            raise CalibrationError(f"camera {name!r}: field 'size' must be [width, height]") from None
+        except (TypeError, ValueError, OverflowError):
+            raise _invalid(name, "size", "must be [width, height]") from None
         if width <= 0 or height <= 0:
-            raise CalibrationError(f"camera {name!r}: field 'size' must be positive, got {self.size}")
+            raise _invalid(name, "size", f"must be positive, got {_short(self.size)}")
+        if width > MAX_IMAGE_SIDE or height > MAX_IMAGE_SIDE:
+            raise _invalid(name, "size", f"must be at most {MAX_IMAGE_SIDE} px a side, got {_short(self.size)}")
+        _check_intrinsics(name, K, width, height)
         for attr, value in (("name", name), ("K", K), ("dist", dist), ("R", R), ("t", t), ("size", (width, height))):
             if isinstance(value, np.ndarray):
                 value.setflags(write=False)

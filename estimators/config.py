@@ -8,12 +8,60 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 ROBUST_KERNELS = ("none", "huber", "cauchy", "tukey", "geman_mcclure", "gnc")
 MOTION_MODELS = ("none", "constant_position", "constant_velocity")
+
+
+@dataclass(frozen=True)
+class Range:
+    """The finite values a numeric field accepts: ``low`` to ``high``, each end closed unless
+    ``open_low`` / ``open_high``; ``off_at_or_below``: values at or below it also pass (they
+    switch the term off).
+
+    Real recordings stay well inside every range. The sigmas' bounds are also what keeps the
+    solvers working: iSAM2 (no damping) fails with IndeterminantLinearSystem once one term's
+    weight outgrows another's on the same joint by about 1e7 to 1e8 (measured on simulated
+    4-camera sequences with 30% dropouts: sigma_px 0.01 px, or a 10 m fallback prior, already
+    fail); every combination of the sigmas' range ends below was solved by both solvers with
+    both motion models."""
+
+    low: float
+    high: float
+    open_low: bool = False
+    open_high: bool = False
+    off_at_or_below: float | None = None
+
+    def __contains__(self, value) -> bool:
+        if isinstance(value, float) and not math.isfinite(value):
+            return False  # (an int is finite, and may be too big for a float)
+        if self.off_at_or_below is not None and value <= self.off_at_or_below:
+            return True
+        above = value > self.low if self.open_low else value >= self.low
+        below = value < self.high if self.open_high else value <= self.high
+        return above and below
+
+    def __str__(self) -> str:
+        text = f"{'(' if self.open_low else '['}{self.low:g}, {self.high:g}{')' if self.open_high else ']'}"
+        if self.off_at_or_below is not None:
+            text += f" (or <= {self.off_at_or_below:g} to switch it off)"
+        return text
+
+
+def _ranged(default, low: float, high: float, **bounds):
+    """A numeric field with its default and the :class:`Range` its value must lie in."""
+    return field(default=default, metadata={"range": Range(low, high, **bounds)})
+
+
+# Frame counts: 10^6 frames is 9 hours at 30 fps; more is a typo, and windows or warm-ups that
+# long would only hold memory.
+MAX_FRAMES = 1_000_000
+# A hand's bones are millimetres to centimetres long (the thumb's metacarpal about 5 cm).
+BONE_LENGTH_RANGE = Range(1e-3, 1.0)
 
 
 class ConfigError(ValueError):
@@ -31,32 +79,43 @@ class ConfigError(ValueError):
 @dataclass
 class EstimatorConfig:
     # -- observations ----------------------------------------------------------------------
-    min_confidence: float = 0.1
-    """Observations under this confidence are dropped (the published method uses 0.1)."""
-    wrist_confidence: float | None = None
-    """If set, every observed wrist gets this confidence (the published method uses 1.0)."""
-    sigma_px: float | None = None
+    min_confidence: float = _ranged(0.1, 0.0, 1.0)
+    """Observations under this confidence are dropped (the published method uses 0.1). [0, 1]:
+    a confidence."""
+    wrist_confidence: float | None = _ranged(None, 0.0, 1.0, open_low=True)
+    """If set, every observed wrist gets this confidence (the published method uses 1.0).
+    Null or (0, 1]: a confidence (0 would drop every wrist)."""
+    sigma_px: float | None = _ranged(None, 0.3, 100.0)
     """Pixel noise (per axis) of an observation of confidence 1; confidence c gives
     sigma_px / sqrt(c). None: estimated from the data, from the robust DLT's inlier residuals
-    (so one configuration serves 720p webcams and 4K cameras alike)."""
+    (so one configuration serves 720p webcams and 4K cameras alike). Null or [0.3, 100]: no hand
+    keypoint detector is better than a third of a pixel (the estimate's own floor,
+    initialisation.MIN_PIXEL_SIGMA), and the incremental solver fails from 0.01 px (1e-300 makes the weights infinite); 100 px is a hand's width in a 4K image, an
+    observation that says nothing."""
     robust_kernel: str = "huber"
     """One of none, huber, cauchy, tukey, geman_mcclure, gnc (gnc: batch only, graduated
     non-convexity with a truncated-least-squares loss; the incremental solver uses
     geman_mcclure, the loss it anneals towards, instead)."""
-    robust_threshold: float | None = None
+    robust_threshold: float | None = _ranged(None, 0.01, 100.0)
     """The kernel's parameter in units of sigma; None: the value giving 95% efficiency on
-    Gaussian noise (huber 1.345, cauchy 2.385, tukey 4.685, geman_mcclure 2.985)."""
+    Gaussian noise (huber 1.345, cauchy 2.385, tukey 4.685, geman_mcclure 2.985). Null or
+    [0.01, 100]: below, every residual is an outlier; above, no kernel is robust any more."""
     # -- initialisation ----------------------------------------------------------------------
-    outlier_threshold_px: float | None = None
+    outlier_threshold_px: float | None = _ranged(None, 0.1, 1e5)
     """Views further than this from the robust DLT are outliers for initialisation and for the
-    reported view counts; None: 4 x the data's robust residual spread, at least 4 px."""
-    gate_factor: float = 2.0
+    reported view counts; None: 4 x the data's robust residual spread, at least 4 px. Null or
+    [0.1, 100000]: 100000 px is the largest image side a camera may have."""
+    gate_factor: float = _ranged(2.0, 0.0, 100.0)
     """Observations further than gate_factor x the outlier threshold from the robust DLT of
     their joint are left out of the factor graph (0 disables): the robust kernel alone still
-    lets a 100 px mistake pull with a Huber kernel's constant force."""
-    fallback_prior_sigma: float = 0.10
+    lets a 100 px mistake pull with a Huber kernel's constant force. [0, 100]: beyond 100 x the
+    outlier threshold nothing is ever gated."""
+    fallback_prior_sigma: float = _ranged(0.10, 0.01, 0.3)
     """A weak prior (m) on joints initialised without triangulation (previous frame or the
-    canonical hand), so a joint no camera sees cannot make the system singular."""
+    canonical hand), so a joint no camera sees cannot make the system singular. [0.01, 0.3]:
+    stronger than 1 cm it would hold a joint where its first guess put it; weaker than 30 cm
+    (more than a hand's span) says nothing more, and its weight starts to vanish beside the
+    cameras' (10 m fails in iSAM2, 1e300 in both solvers)."""
     # -- temporal smoothness -------------------------------------------------------------------
     motion_model: str = "constant_velocity"
     """none, constant_position (a between-factor per joint and frame pair) or
@@ -66,54 +125,72 @@ class EstimatorConfig:
     (bench/bench_core.py, docs/benchmarks.md): for a causal estimate constant velocity gains
     1-7% MPJPE but costs about 35% more per frame (its three-frame factors double iSAM2's
     root clique), so streams default to constant position."""
-    sigma_velocity: float = 0.5
-    """constant_position: m/s; the displacement over dt has sigma sigma_velocity * dt."""
-    sigma_acceleration: float = 5.0
+    sigma_velocity: float = _ranged(0.5, 1e-3, 10.0)
+    """constant_position: m/s; the displacement over dt has sigma sigma_velocity * dt.
+    [0.001, 10]: 1 mm/s already holds the hand still (1e-300 makes the weight infinite); a
+    hand never moves at 10 m/s."""
+    sigma_acceleration: float = _ranged(5.0, 0.1, 1000.0)
     """constant_velocity: m/s^2; the velocity change over a frame pair has sigma
-    sigma_acceleration * (dt1 + dt0) / 2."""
-    max_gap_s: float = 0.5
-    """Frames further apart than this are not linked in time (the hand starts a new segment)."""
+    sigma_acceleration * (dt1 + dt0) / 2. [0.1, 1000]: the same reasoning as sigma_velocity, one
+    derivative up (a hand's acceleration stays within a few hundred m/s^2; 0.001 fails in
+    iSAM2)."""
+    max_gap_s: float = _ranged(0.5, 0.0, 86_400.0, open_low=True)
+    """Frames further apart than this are not linked in time (the hand starts a new segment).
+    (0, 86400]: a day."""
     # -- skeleton --------------------------------------------------------------------------
-    bone_sigma: float = 0.004
-    """Bone-length factor sigma (m); 0 or less disables the bone-length factors."""
+    bone_sigma: float = _ranged(0.004, 1e-4, 0.1, off_at_or_below=0.0)
+    """Bone-length factor sigma (m); 0 or less disables the bone-length factors. Else
+    [0.0001, 0.1]: 0.1 mm is below any bone's variation (1e-6 already fails in iSAM2); 10 cm
+    is longer than most of the hand's bones."""
     bone_lengths: list[list[float]] | None = None
     """A hand profile: per hand slot, 20 bone lengths in skeleton.BONES order. None: estimated
-    from the data (median of well-triangulated frames; defaults where too few)."""
+    from the data (median of well-triangulated frames; defaults where too few). Each length
+    within [0.001, 1] m (BONE_LENGTH_RANGE): a hand's bones are millimetres to centimetres, so
+    a length in millimetres (35 for 3.5 cm) is refused."""
     shape_prior: bool = True
     """Fix the distances across the nearly rigid palm (skeleton.PALM_PAIRS): the rotation
     invariant shape-consistency prior."""
-    palm_sigma: float = 0.004
+    palm_sigma: float = _ranged(0.004, 1e-4, 0.1)
+    """Palm shape prior sigma (m); [0.0001, 0.1] as bone_sigma."""
     joint_limits: bool = False
     """Biomechanical bend-angle limits per finger joint (off: the published ablation found
     them harmful). A slow Python factor, only for experiments."""
-    joint_limit_sigma: float = 0.05
-    """Radians beyond the limit that cost one sigma."""
-    min_bone_samples: int = 10
-    """Frames needed to estimate a bone's length from the data."""
+    joint_limit_sigma: float = _ranged(0.05, 1e-3, 1.0)
+    """Radians beyond the limit that cost one sigma. [0.001, 1]: a thousandth of a radian is
+    already a hard wall; beyond a radian (57 degrees) the limits do nothing."""
+    min_bone_samples: int = _ranged(10, 1, MAX_FRAMES)
+    """Frames needed to estimate a bone's length from the data. [1, MAX_FRAMES]."""
     # -- solvers -------------------------------------------------------------------------------
-    max_iterations: int = 30
-    """Levenberg-Marquardt iterations per batch window."""
-    relative_error_tol: float = 1e-4
+    max_iterations: int = _ranged(30, 1, 10_000)
+    """Levenberg-Marquardt iterations per batch window. [1, 10000]: LM converges in tens;
+    GTSAM's setMaxIterations takes a C int (1e18 fails there, in the middle of a smooth)."""
+    relative_error_tol: float = _ranged(1e-4, 1e-12, 1.0, open_high=True)
     """Levenberg-Marquardt stops when an iteration lowers the cost by less than this share.
     Measured on simulated L2 (300 frames, bench/bench_eval.py's setting): 1e-4 took 8.3 s for
-    1.89 mm, 3e-3 2.6 s for 1.97 mm (the last iterations are mostly rejected trial steps)."""
-    batch_window: int = 300
-    """Frames per batch window; long sequences are solved in overlapping windows."""
-    batch_overlap: int = 30
-    """Frames shared by consecutive windows; blended linearly."""
-    workers: int = 1
-    """Processes for batch windows (GTSAM holds the GIL while it solves)."""
-    incremental_window: int = 15
+    1.89 mm, 3e-3 2.6 s for 1.97 mm (the last iterations are mostly rejected trial steps).
+    [1e-12, 1): below 1e-12 the cost's own rounding decides; 1 would stop at once."""
+    batch_window: int = _ranged(300, 2, MAX_FRAMES)
+    """Frames per batch window; long sequences are solved in overlapping windows.
+    [2, MAX_FRAMES]."""
+    batch_overlap: int = _ranged(30, 0, MAX_FRAMES - 1)
+    """Frames shared by consecutive windows; blended linearly. [0, batch_window)."""
+    workers: int = _ranged(1, 1, 1024)
+    """Processes for batch windows (GTSAM holds the GIL while it solves). [1, 1024]: more
+    processes than any machine's cores only compete."""
+    incremental_window: int = _ranged(15, 2, 10_000)
     """Frames kept in the incremental smoother before it re-roots on a marginal prior, which
-    keeps its per-frame cost flat however long the stream runs."""
-    relinearize_threshold: float = 0.0005
-    """iSAM2 relinearisation threshold (m)."""
-    bone_warmup_frames: int = 30
+    keeps its per-frame cost flat however long the stream runs. [2, 10000]: a longer window
+    makes each frame slower than real time."""
+    relinearize_threshold: float = _ranged(0.0005, 1e-9, 1.0)
+    """iSAM2 relinearisation threshold (m). [1e-9, 1]: below a nanometre every update
+    relinearises everything; above 1 m nothing ever is."""
+    bone_warmup_frames: int = _ranged(30, 1, MAX_FRAMES)
     """Incremental: frames over which what the data must tell is estimated, then frozen: the
     bone lengths (refined each frame from the fifth on), the pixel noise and the outlier
-    threshold (when those are None)."""
-    interpolate_frames: int = 10
-    """A joint without 2 views is still reported valid within this many frames of one with 2."""
+    threshold (when those are None). [1, MAX_FRAMES]."""
+    interpolate_frames: int = _ranged(10, 0, MAX_FRAMES)
+    """A joint without 2 views is still reported valid within this many frames of one with 2.
+    [0, MAX_FRAMES]."""
     compute_covariance: bool = False
     """Marginal 3x3 covariance per joint (costly: off by default)."""
 
@@ -123,7 +200,9 @@ class EstimatorConfig:
     def validate(self) -> None:
         def check(cond, name, expected):
             if not cond:
-                raise ConfigError(f"config field {name!r} must be {expected}, got {getattr(self, name)!r}", field=name)
+                got = repr(getattr(self, name))
+                got = got if len(got) <= 60 else got[:57] + "..."
+                raise ConfigError(f"config field {name!r} must be {expected}, got {got}", field=name)
 
         # Types first, from the annotations, so the range checks below compare numbers.
         for f in dataclasses.fields(self):
@@ -140,43 +219,28 @@ class EstimatorConfig:
             elif kind.startswith("str"):
                 check(isinstance(value, str), f.name, "a string")
 
-        check(0.0 <= self.min_confidence <= 1.0, "min_confidence", "within [0, 1]")
-        check(self.wrist_confidence is None or 0.0 < self.wrist_confidence <= 1.0, "wrist_confidence", "null or within (0, 1]")
-        check(self.sigma_px is None or self.sigma_px > 0, "sigma_px", "null or > 0")
+        # Then every number's range (finite, and where the solver cannot be broken).
+        for f in dataclasses.fields(self):
+            allowed, value = f.metadata.get("range"), getattr(self, f.name)
+            if allowed is not None and value is not None:
+                check(value in allowed, f.name, ("null or " if "None" in str(f.type) else "") + f"finite within {allowed}")
+
         check(self.robust_kernel in ROBUST_KERNELS, "robust_kernel", f"one of {ROBUST_KERNELS}")
-        check(self.robust_threshold is None or self.robust_threshold > 0, "robust_threshold", "null or > 0")
-        check(self.outlier_threshold_px is None or self.outlier_threshold_px > 0, "outlier_threshold_px", "null or > 0")
-        check(self.gate_factor >= 0, "gate_factor", ">= 0")
-        check(self.fallback_prior_sigma > 0, "fallback_prior_sigma", "> 0")
         check(self.motion_model in MOTION_MODELS, "motion_model", f"one of {MOTION_MODELS}")
         check(
             self.incremental_motion_model is None or self.incremental_motion_model in MOTION_MODELS,
             "incremental_motion_model",
             f"null or one of {MOTION_MODELS}",
         )
-        check(self.sigma_velocity > 0, "sigma_velocity", "> 0")
-        check(self.sigma_acceleration > 0, "sigma_acceleration", "> 0")
-        check(self.max_gap_s > 0, "max_gap_s", "> 0")
-        check(self.palm_sigma > 0, "palm_sigma", "> 0")
-        check(self.joint_limit_sigma > 0, "joint_limit_sigma", "> 0")
-        check(self.max_iterations >= 1, "max_iterations", ">= 1")
-        check(0 < self.relative_error_tol < 1, "relative_error_tol", "within (0, 1)")
-        check(self.batch_window >= 2, "batch_window", ">= 2")
-        check(0 <= self.batch_overlap < self.batch_window, "batch_overlap", "within [0, batch_window)")
-        check(self.workers >= 1, "workers", ">= 1")
-        check(self.incremental_window >= 2, "incremental_window", ">= 2")
-        check(self.relinearize_threshold > 0, "relinearize_threshold", "> 0")
-        check(self.bone_warmup_frames >= 1, "bone_warmup_frames", ">= 1")
-        check(self.interpolate_frames >= 0, "interpolate_frames", ">= 0")
-        check(self.min_bone_samples >= 1, "min_bone_samples", ">= 1")
+        check(self.batch_overlap < self.batch_window, "batch_overlap", "within [0, batch_window)")
         if self.bone_lengths is not None:
             ok = isinstance(self.bone_lengths, (list, tuple)) and all(
                 isinstance(hand, (list, tuple))
                 and len(hand) == 20
-                and all(isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0 for v in hand)
+                and all(isinstance(v, (int, float)) and not isinstance(v, bool) and v in BONE_LENGTH_RANGE for v in hand)
                 for hand in self.bone_lengths
             )
-            check(ok, "bone_lengths", "a list per hand slot of 20 positive lengths (m)")
+            check(ok, "bone_lengths", f"a list per hand slot of 20 lengths (m) within {BONE_LENGTH_RANGE}")
 
     @property
     def streaming_motion_model(self) -> str:
@@ -219,4 +283,4 @@ def load_config(path: str | Path) -> EstimatorConfig:
         raise ConfigError(f"{path}: {error}", field=error.field) from None
 
 
-__all__ = ["EstimatorConfig", "ConfigError", "load_config", "ROBUST_KERNELS", "MOTION_MODELS"]
+__all__ = ["EstimatorConfig", "ConfigError", "Range", "load_config", "ROBUST_KERNELS", "MOTION_MODELS", "MAX_FRAMES", "BONE_LENGTH_RANGE"]

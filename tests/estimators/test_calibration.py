@@ -69,7 +69,9 @@ def test_toml_millimetres(tmp_path):
     np.testing.assert_allclose(data["cam_0"]["translation"], rig[0].t * 1000)
 
     assert_same_rig(rig, read_rig(path, units="mm"))
-    np.testing.assert_allclose(read_rig(path)[0].t, rig[0].t * 1000)  # read as metres: 1000x too far
+    # Read as metres, the cameras are 1000x too far (kilometres): refused, pointing at the units.
+    with pytest.raises(CalibrationError, match="units='mm'"):
+        read_rig(path)
 
 
 @pytest.mark.parametrize("units", ["cm", "M", None])

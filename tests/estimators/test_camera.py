@@ -69,3 +69,73 @@ def test_rig_lookup_and_duplicates():
         Rig((a, a))
     with pytest.raises(KeyError, match="not in the rig"):
         rig.index("c")
+
+
+# ---- non-finite and absurd values, field by field ----------------------------------------------
+
+GOOD = dict(name="cam_7", K=[[900.0, 0.0, 640.0], [0.0, 900.0, 360.0], [0.0, 0.0, 1.0]], dist=[0.0] * 5, R=np.eye(3), t=[0.1, 0.2, 1.5], size=(1280, 720))
+# (which field, where in it, as what the file names it)
+ENTRIES = {
+    "fx": ("K", (0, 0), "matrix"),
+    "fy": ("K", (1, 1), "matrix"),
+    "skew": ("K", (0, 1), "matrix"),
+    "cx": ("K", (0, 2), "matrix"),
+    "cy": ("K", (1, 2), "matrix"),
+    "k1": ("dist", (0,), "distortions"),
+    "r00": ("R", (0, 0), "rotation"),
+    "r12": ("R", (1, 2), "rotation"),
+    "tx": ("t", (0,), "translation"),
+    "tz": ("t", (2,), "translation"),
+    "width": ("size", (0,), "size"),
+    "height": ("size", (1,), "size"),
+}
+ABSURD = {
+    "fx": [1e300, 1e12, 10.0, -900.0],  # 10 px: a 1280 px image would see 176 degrees
+    "fy": [1e300, 1e12, 10.0],
+    "skew": [1e12, 1e300, -1e4],
+    "cx": [1e300, -2000.0, 4000.0],
+    "cy": [1e300, -1000.0, 2200.0],
+    "k1": [1e300, -1e5],
+    "r00": [1e300, 0.5, 2.0],
+    "r12": [1e-3, 1e300],
+    "tx": [1e300, 2000.0],  # 2 km: a rig in millimetres read as metres
+    "tz": [-1e300, 1001.0],
+    "width": [0, 10**6, 10**400],
+    "height": [-5, 200_000],
+}
+
+
+def _with(entry, value):
+    attr, where, _ = ENTRIES[entry]
+    fields = {k: np.array(v, dtype=object if attr == "size" else np.float64) for k, v in GOOD.items() if k != "name"}
+    fields[attr][where] = value
+    fields["size"] = tuple(fields["size"])
+    return Camera(GOOD["name"], **fields)
+
+
+@pytest.mark.parametrize("entry", sorted(ENTRIES))
+def test_non_finite_and_absurd_values_name_camera_and_field(entry):
+    file_field = ENTRIES[entry][2]
+    values = ABSURD[entry] + ([] if entry in ("width", "height") else [float("nan"), float("inf"), float("-inf")])
+    for value in values:
+        with pytest.raises(CalibrationError) as info:
+            _with(entry, value)
+        error = info.value
+        assert (error.camera, error.field) == ("cam_7", file_field), (value, str(error))
+        assert "cam_7" in str(error) and f"'{file_field}'" in str(error) and len(str(error)) < 300, str(error)
+
+
+@pytest.mark.parametrize(
+    "size, focal, skew, principal",
+    [
+        ((640, 480), 170.0, 0.0, (320.0, 240.0)),  # a 220 degree fisheye webcam
+        ((1280, 720), 894.5, 0.0, (624.0, 361.3)),  # the caliscope rig's webcams
+        ((7680, 4320), 60000.0, 0.0, (3840.0, 2160.0)),  # 8K behind a long lens
+        ((1920, 1088), 1800.0, 2.5, (-300.0, 1400.0)),  # a crop: principal point off the image
+        ((100_000, 100_000), 5_000_000.0, 0.0, (50_000.0, 50_000.0)),  # the largest accepted
+    ],
+)
+def test_real_cameras_stay_within_the_ranges(size, focal, skew, principal):
+    K = [[focal, skew, principal[0]], [0.0, focal, principal[1]], [0.0, 0.0, 1.0]]
+    cam = Camera("cam", K, DISTORTIONS[8], np.eye(3), [999.0, 0.0, 0.0], size)
+    assert cam.size == size and cam.K[0, 0] == focal
