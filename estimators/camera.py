@@ -39,6 +39,10 @@ PRINCIPAL_POINT_MARGIN = 1.0
 # - translations within 1 km of the world origin: a rig in millimetres is read with
 #   units="mm" and divided before it gets here, so 1000 is a rig in mm read as metres;
 MAX_TRANSLATION_M = 1000.0
+# - detections: a little outside the image happens (distortion, a hand cut by the edge); a
+#   pixel more than FAR_OUTSIDE_IMAGE image sizes from the image's centre is a broken detector
+#   or client, and would only poison the DLT (see far_outside_image);
+FAR_OUTSIDE_IMAGE = 1.5
 # - distortion coefficients within 1e4: rational-model fits reach tens to hundreds; 1e300
 #   makes undistorted pixels overflow.
 MAX_DISTORTION = 1e4
@@ -56,6 +60,20 @@ class CalibrationError(ValueError):
         super().__init__(message)
         self.camera = camera
         self.field = field
+
+
+def far_outside_image(pixels, size: tuple[int, int] = (MAX_IMAGE_SIDE, MAX_IMAGE_SIDE)) -> np.ndarray:
+    """[..., 2] pixels -> [...] True where a pixel is more than FAR_OUTSIDE_IMAGE image sizes
+    from the centre of a ``size`` = (width, height) image (infinity is; NaN, missing, is not).
+
+    The service holds each detection to its camera's image; a file read without image sizes is
+    held to the largest image a camera may have (the default).
+    """
+    pixels = np.asarray(pixels, dtype=np.float64)
+    width, height = size
+    return (np.abs(pixels[..., 0] - width / 2) > FAR_OUTSIDE_IMAGE * width) | (
+        np.abs(pixels[..., 1] - height / 2) > FAR_OUTSIDE_IMAGE * height
+    )
 
 
 def _short(value, limit: int = 60) -> str:

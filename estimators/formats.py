@@ -25,6 +25,7 @@ from typing import Any, Iterator, Sequence
 
 import numpy as np
 
+from .camera import FAR_OUTSIDE_IMAGE, MAX_IMAGE_SIDE, far_outside_image
 from .skeleton import JOINT_NAMES, NUM_JOINTS
 from .types import HAND_SIDES, Detections, HandSlot, Poses
 
@@ -272,6 +273,8 @@ def read_detections(
 
 
 _KEYPOINT_EXPECTED = "[u, v, conf] (numbers) or null"
+# Without image sizes, a file's pixels are held to the largest image a camera may have.
+_FAR_EXPECTED = f"pixel coordinates within {FAR_OUTSIDE_IMAGE} image sizes of an image ({MAX_IMAGE_SIDE} px at most) from its centre"
 
 
 def _parse_keypoints(where: _Where, field: str, keypoints: Any) -> list:
@@ -287,6 +290,8 @@ def _parse_keypoints(where: _Where, field: str, keypoints: Any) -> list:
         u, v, conf = point
         if not (_finite(u) and _finite(v)):
             raise where.expected(f"{field}[{j}]", "finite pixel coordinates", point)
+        if far_outside_image([u, v]):
+            raise where.expected(f"{field}[{j}]", _FAR_EXPECTED, point)
         if not (_finite(conf) and 0.0 <= conf <= 1.0):
             raise where.expected(f"{field}[{j}][2]", "a confidence in [0, 1]", conf)
         out.append(point)
@@ -528,6 +533,10 @@ def _read_detections_npz(path: Path, rig: tuple[str, ...] | None) -> Detections:
     T, C, H = len(frames), len(cameras), len(hands)
     keypoints = npz.get("keypoints", "fiu", shape=(T, C, H, NUM_JOINTS, 2)).astype(np.float64)
     confidence = npz.get("confidence", "fiu", shape=(T, C, H, NUM_JOINTS)).astype(np.float64)
+    far = far_outside_image(keypoints)  # infinity included
+    if far.any():
+        bad = keypoints[far][0]
+        raise npz.error("keypoints", f"expected NaN (missing) or {_FAR_EXPECTED}, got ({bad[0]:.6g}, {bad[1]:.6g})")
     observed = np.all(np.isfinite(keypoints), axis=-1)
     conf_seen = confidence[observed]
     if not np.all(np.isfinite(conf_seen) & (conf_seen >= 0.0) & (conf_seen <= 1.0)):

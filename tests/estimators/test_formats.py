@@ -328,6 +328,25 @@ def test_npz_errors(tmp_path):
         read_detections(tmp_path / "junk.npz")
 
 
+@pytest.mark.parametrize("u", [1e12, -1e12, 2e5 + 1, float("inf")])
+def test_pixels_far_outside_any_image_are_refused_as_the_service_does(tmp_path, u):
+    # The service's bound (FAR_OUTSIDE_IMAGE image sizes from the centre), for the largest image.
+    points = kp()
+    points[3] = [u, 20.0, 0.9]
+    if np.isfinite(u):  # JSON has no infinity
+        path = write_lines(tmp_path / "det.jsonl", [_frame(views={"cam_0": [_hand(keypoints=points)]})])
+        with pytest.raises(FormatError, match=r"line 1: views\.cam_0\[0\]\.keypoints\[3\]: expected pixel coordinates within 1\.5 image sizes"):
+            read_detections(path)
+    det = make_detections()
+    det.keypoints[2, 1, 0, 3, 0] = u
+    write_detections(det, tmp_path / "det.npz")
+    with pytest.raises(FormatError, match=r"key 'keypoints': expected NaN \(missing\) or pixel coordinates within 1\.5"):
+        read_detections(tmp_path / "det.npz")
+    det.keypoints[2, 1, 0, 3, 0] = 2e5 - 1  # just inside: kept
+    write_detections(det, tmp_path / "inside.npz")
+    assert read_detections(tmp_path / "inside.npz").keypoints[2, 1, 0, 3, 0] == 2e5 - 1
+
+
 # ---------------------------------------------------------------------------------------------
 # Poses
 
