@@ -13,12 +13,15 @@ import math
 import re
 
 import numpy as np
-from google.protobuf import json_format, struct_pb2
+from google.protobuf import struct_pb2
 from handgraph.estimators.camera import (
     DISTORTION_LENGTHS,
+    FAR_OUTSIDE_IMAGE,
+    MAX_IMAGE_SIDE,
     CalibrationError,
     Camera,
     Rig,
+    far_outside_image,
 )
 from handgraph.estimators.config import ConfigError, EstimatorConfig
 from handgraph.estimators.skeleton import NUM_JOINTS
@@ -61,7 +64,7 @@ def rig_from_proto(message: pb.Rig, max_cameras: int, field: str = "rig") -> Rig
         elif cam.name in names:
             local.append(FieldViolation(f"{path}.name", f"duplicate camera name {cam.name!r}"))
         names.add(cam.name)
-        for name, value, limit in (("width", cam.width, 100_000), ("height", cam.height, 100_000)):
+        for name, value, limit in (("width", cam.width, MAX_IMAGE_SIDE), ("height", cam.height, MAX_IMAGE_SIDE)):
             if not 0 < value <= limit:
                 local.append(FieldViolation(f"{path}.{name}", f"must be within [1, {limit}] pixels, got {value}"))
         for name, values, sizes in (
@@ -87,14 +90,17 @@ def rig_from_proto(message: pb.Rig, max_cameras: int, field: str = "rig") -> Rig
                     )
                 )
             except CalibrationError as error:
-                # The camera's own checks (proper rotation, K's form) name the field in words.
-                text = str(error)
-                sub = next((n for n in ("matrix", "rotation", "translation", "distortion", "size") if f"'{n}" in text), None)
-                local.append(FieldViolation(f"{path}.{sub}" if sub else path, text))
+                # The camera's own checks (K's form and ranges, a proper rotation, distances).
+                sub = _WIRE_FIELD.get(error.field, error.field)
+                local.append(FieldViolation(f"{path}.{sub}" if sub else path, str(error)))
         problems.extend(local)
     if problems:
         raise InvalidArgument(problems)
     return Rig(tuple(cameras))
+
+
+# The calibration file's keys (CalibrationError.field) that the wire spells differently.
+_WIRE_FIELD = {"distortions": "distortion"}
 
 
 def rig_to_proto(rig: Rig) -> pb.Rig:
@@ -120,7 +126,9 @@ _INT_FIELDS = {f.name for f in dataclasses.fields(EstimatorConfig) if str(f.type
 
 
 def config_from_struct(struct: struct_pb2.Struct, field: str = "config") -> EstimatorConfig:
-    values = json_format.MessageToDict(struct)
+    # Not json_format.MessageToDict: it refuses NaN and infinities, which EstimatorConfig
+    # must see to refuse them by name.
+    values = {name: _plain(value) for name, value in struct.fields.items()}
     # Struct numbers are doubles: an integral value for an int field is that int.
     for name in _INT_FIELDS & set(values):
         value = values[name]
@@ -131,6 +139,16 @@ def config_from_struct(struct: struct_pb2.Struct, field: str = "config") -> Esti
     except ConfigError as error:
         path = f"{field}.{error.field}" if error.field else field
         raise InvalidArgument.of(path, str(error)) from None
+
+
+def _plain(value: struct_pb2.Value):
+    """A Struct value as Python: None, bool, float, str, list or dict."""
+    kind = value.WhichOneof("kind")
+    if kind == "list_value":
+        return [_plain(v) for v in value.list_value.values]
+    if kind == "struct_value":
+        return {k: _plain(v) for k, v in value.struct_value.fields.items()}
+    return None if kind in (None, "null_value") else getattr(value, kind)
 
 
 def config_to_struct(config: EstimatorConfig | None) -> struct_pb2.Struct:
@@ -230,12 +248,10 @@ def frame_from_proto(message: pb.Frame, rig: Rig, hands: tuple[HandSlot, ...], f
                 problems.append(FieldViolation(f"{hpath}.keypoints[{2 * j}]", "must be finite or NaN (missing), got infinity"))
                 continue
             width, height = sizes[view.camera]
-            # Detections a little outside the image happen (distortion, crops at the edge); a
-            # pixel several image sizes away is a broken client, and would only poison the DLT.
-            far = (np.abs(uv[:, 0] - width / 2) > 1.5 * width) | (np.abs(uv[:, 1] - height / 2) > 1.5 * height)
+            far = far_outside_image(uv, (width, height))
             if far.any():
                 j = int(np.argmax(far))
-                problems.append(FieldViolation(f"{hpath}.keypoints[{2 * j}]", f"joint {j} at ({uv[j, 0]:.6g}, {uv[j, 1]:.6g}) is far outside the {width}x{height} image"))
+                problems.append(FieldViolation(f"{hpath}.keypoints[{2 * j}]", f"joint {j} at ({uv[j, 0]:.6g}, {uv[j, 1]:.6g}) is more than {FAR_OUTSIDE_IMAGE} image sizes from the centre of the {width}x{height} image"))
                 continue
             unplaced = (conf > 0) & ~np.isfinite(uv).all(axis=1)
             if unplaced.any():

@@ -15,6 +15,22 @@ from google.protobuf import any_pb2
 from google.rpc import code_pb2, error_details_pb2, status_pb2
 from grpc_status import rpc_status
 
+# A status travels in the response's trailing metadata: grpc-message, and the details as
+# base64 in grpc-status-details-bin. A default grpcio client accepts 8 KiB of metadata (its soft
+# limit; past it calls fail at random, past 16 KiB always, with "received metadata size exceeds
+# hard limit" instead of the status). So a status stays well under that: at most 20 violations
+# then one saying how many more, each text clipped, and the details at most 3 KiB (4 KiB as
+# base64) beside a message of at most 512 characters.
+MAX_VIOLATIONS = 20
+MAX_TEXT_CHARS = 240
+MAX_MESSAGE_CHARS = 512
+MAX_DETAILS_BYTES = 3072
+
+
+def clip(text: str, limit: int = MAX_TEXT_CHARS) -> str:
+    """``text`` cut to ``limit`` characters, marked with an ellipsis where it was cut."""
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
 
 @dataclass(frozen=True)
 class FieldViolation:
@@ -30,7 +46,7 @@ class ServiceError(Exception):
 
     def __init__(self, message: str):
         super().__init__(message)
-        self.message = message
+        self.message = clip(message, MAX_MESSAGE_CHARS)
 
     def details(self) -> list:
         return []
@@ -61,14 +77,22 @@ class InvalidArgument(ServiceError):
         return cls([FieldViolation(field, description)])
 
     def details(self) -> list:
-        return [
-            error_details_pb2.BadRequest(
-                field_violations=[
-                    error_details_pb2.BadRequest.FieldViolation(field=v.field, description=v.description)
-                    for v in self.violations
-                ]
-            )
-        ]
+        """A BadRequest with the first violations that fit (see MAX_VIOLATIONS), then one
+        violation counting those left out; ``violations`` keeps them all."""
+        bad = error_details_pb2.BadRequest()
+        for listed, v in enumerate(self.violations):
+            if listed == MAX_VIOLATIONS:
+                break
+            bad.field_violations.add(field=clip(v.field), description=clip(v.description))
+            if bad.ByteSize() > MAX_DETAILS_BYTES - 2 * MAX_TEXT_CHARS:  # leave room for the count
+                del bad.field_violations[-1]
+                break
+        else:
+            listed = len(self.violations)
+        if listed < len(self.violations):
+            rest = self.violations[listed:]
+            bad.field_violations.add(field=clip(rest[0].field), description=f"and {len(rest)} more violations, not listed")
+        return [bad]
 
 
 class QuotaExceeded(ServiceError):
@@ -78,8 +102,8 @@ class QuotaExceeded(ServiceError):
 
     def __init__(self, subject: str, description: str):
         super().__init__(f"{subject}: {description}")
-        self.subject = subject
-        self.description = description
+        self.subject = clip(subject)
+        self.description = clip(description)
         self.reason = f"quota:{subject}"
 
     def details(self) -> list:
@@ -95,7 +119,7 @@ class FailedPrecondition(ServiceError):
 
     def __init__(self, kind: str, subject: str, description: str):
         super().__init__(f"{subject}: {description}")
-        self.kind, self.subject, self.description = kind, subject, description
+        self.kind, self.subject, self.description = clip(kind), clip(subject), clip(description)
         self.reason = f"precondition:{kind}"
 
     def details(self) -> list:

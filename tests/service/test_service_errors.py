@@ -7,6 +7,8 @@ the expected sequence number.
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import threading
 import time
 
@@ -15,6 +17,7 @@ import pytest
 from google.protobuf import struct_pb2
 from google.rpc import error_details_pb2
 from grpc_status import rpc_status
+from handgraph.estimators.config import EstimatorConfig
 from handgraph.estimators.types import HandSlot
 from handgraph.service.convert import frame_to_proto, hands_to_proto, rig_to_proto
 from handgraph.v1 import handgraph_pb2 as pb
@@ -140,6 +143,15 @@ def _rig_with(rig, camera: int, **changes) -> pb.Rig:
         (3, {"distortion": [0.1, 0.2, 0.3]}, "rig.cameras[3].distortion"),
         (1, {"width": 0}, "rig.cameras[1].width"),
         (2, {"name": ""}, "rig.cameras[2].name"),
+        # Finite, but beyond any camera: GTSAM failed on them (IndeterminantLinearSystem).
+        (1, {"matrix": [900.0, 1e12, 640, 0, 900, 360, 0, 0, 1]}, "rig.cameras[1].matrix"),
+        (2, {"matrix": [1e300, 0, 640, 0, 1e300, 360, 0, 0, 1]}, "rig.cameras[2].matrix"),
+        (3, {"matrix": [900.0, 0, 1e300, 0, 900, 360, 0, 0, 1]}, "rig.cameras[3].matrix"),
+        (0, {"translation": [1e300, 0.0, 1.0]}, "rig.cameras[0].translation"),
+        (1, {"translation": [0.0, 0.0, 2000.0]}, "rig.cameras[1].translation"),
+        (2, {"rotation": [1.0, 0, 0, 0, 1, 0, 0, 0.5, 1]}, "rig.cameras[2].rotation"),
+        (3, {"distortion": [1e300, 0, 0, 0, 0]}, "rig.cameras[3].distortion"),
+        (0, {"height": 200_000}, "rig.cameras[0].height"),
     ],
 )
 def test_bad_rig_fields_are_named(stub, rig, camera, changes, field):
@@ -169,6 +181,41 @@ def test_bad_config_fields_are_named(stub, rig, values, field):
     config.update(values)
     description = assert_bad_field(refused(create, stub, rig, config=config), field)
     assert field.split(".")[1] in description
+
+
+NUMERIC_CONFIG = {
+    f.name: f.metadata["range"] for f in dataclasses.fields(EstimatorConfig) if "range" in f.metadata
+}
+INTEGER_CONFIG = {f.name for f in dataclasses.fields(EstimatorConfig) if str(f.type).startswith("int")}
+
+
+@pytest.mark.parametrize("name", sorted(NUMERIC_CONFIG))
+def test_non_finite_and_absurd_config_numbers_are_invalid_argument_never_internal(stub, rig, name):
+    for value in (math.nan, math.inf, -math.inf, 1e300, 1e-300, -1e300):
+        config = struct_pb2.Struct()
+        config.update({name: value})
+        # A few fields take 1e-300 (a confidence) or -1e300 (bone_sigma: off); the rest refuse all.
+        accepted = name not in INTEGER_CONFIG and value in NUMERIC_CONFIG[name]
+        if accepted:
+            close(stub, create(stub, rig, config=config).session_id)
+        else:
+            description = assert_bad_field(refused(create, stub, rig, config=config), f"config.{name}")
+            assert name in description, description
+
+
+@pytest.mark.parametrize(
+    "values, field",
+    [
+        ({"no_such_field": math.nan}, "config.no_such_field"),
+        ({"bone_lengths": [[math.nan] * 20]}, "config.bone_lengths"),
+        ({"bone_lengths": [[35.0] * 20]}, "config.bone_lengths"),  # millimetres
+        ({"max_iterations": 1e18}, "config.max_iterations"),
+    ],
+)
+def test_config_values_that_broke_the_server_are_named(stub, rig, values, field):
+    config = struct_pb2.Struct()
+    config.update(values)
+    assert_bad_field(refused(create, stub, rig, config=config), field)
 
 
 def test_bad_hands_and_session_ids(stub, rig):
@@ -249,6 +296,52 @@ def test_unparseable_bytes_are_invalid_argument_not_internal(limited_server):
         raw = channel.unary_unary("/handgraph.v1.HandGraph/GetSession", request_serializer=None, response_deserializer=None)
         error = refused(raw, b"\xff\xff\xff\xff", timeout=10)
     assert_bad_field(error, "request")
+
+
+# ---- error details a default client can read ----------------------------------------------------
+
+
+def _listed(error: grpc.RpcError) -> list:
+    """The field violations of a refusal that a default client (16 KiB of metadata) received."""
+    assert error.code() == grpc.StatusCode.INVALID_ARGUMENT, (error.code(), error.details())
+    (bad,) = [d for d in details(error) if isinstance(d, error_details_pb2.BadRequest)]
+    status_bytes = len(error.details().encode()) + sum(len(v) for k, v in error.trailing_metadata() if k == "grpc-status-details-bin")
+    assert status_bytes < 8 * 1024, status_bytes
+    return list(bad.field_violations)
+
+
+def test_a_frame_with_1000_duplicated_views_is_refused_readably(stub, rig, frames):
+    session = create(stub, rig)
+    try:
+        flood = _broken(frames[1], lambda f: f.views.extend([f.views[0]] * 1000))
+        violations = _listed(refused(_stream, stub, session.session_id, frames[0], flood))
+        first = len(frames[1].views)  # the copies' indices
+        assert [v.field for v in violations[:20]] == [f"frame.views[{first + i}].camera" for i in range(20)]
+        assert len(violations) == 21 and "980 more" in violations[20].description
+    finally:
+        close(stub, session.session_id)
+
+
+def test_a_rig_with_1000_bad_cameras_is_refused_readably(server_factory, tmp_path, rig):
+    # max_cameras is checked before the cameras themselves: a rig over it is RESOURCE_EXHAUSTED.
+    config = tmp_path / "server.toml"
+    config.write_text("[limits]\nmax_cameras = 1000\n")
+    server = server_factory("--config", str(config), workers=1)
+    message = rig_to_proto(rig)
+    template = message.cameras[0]
+    del message.cameras[:]
+    for i in range(1000):
+        camera = message.cameras.add()
+        camera.CopyFrom(template)
+        camera.name = f"camera {i} with a name long enough to make its violation long " * 2
+        camera.matrix[1] = 1e12  # skew
+    with grpc.insecure_channel(server.target) as channel:
+        error = refused(pb_grpc.HandGraphStub(channel).CreateSession, pb.CreateSessionRequest(rig=message), timeout=30)
+    violations = _listed(error)
+    assert violations[0].field == "rig.cameras[0].matrix" and "skew" in violations[0].description
+    assert "more violations" in violations[-1].description
+    listed = len(violations) - 1
+    assert listed <= 20 and f"{1000 - listed} more" in violations[-1].description
 
 
 # ---- NOT_FOUND, ALREADY_EXISTS, FAILED_PRECONDITION ------------------------------------------

@@ -3,11 +3,14 @@ answers only documented status codes, never UNKNOWN or INTERNAL, and stays healt
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import random
 
 import grpc
 import pytest
 from google.protobuf import struct_pb2
+from handgraph.estimators.config import EstimatorConfig
 from handgraph.service.convert import frame_to_proto, rig_to_proto
 from handgraph.v1 import handgraph_pb2 as pb
 from handgraph.v1 import handgraph_pb2_grpc as pb_grpc
@@ -73,9 +76,11 @@ cameras = st.builds(
     small_lists,
     small_lists,
 )
+# Numbers that passed the old checks and broke the solver, or the server's JSON conversion.
+absurd = st.sampled_from([math.nan, math.inf, -math.inf, 1e300, -1e300, 1e-300, 1e12, -1e12, 1e18, 0.0])
 config_values = st.dictionaries(
-    st.sampled_from(["robust_kernel", "sigma_px", "max_iterations", "motion_model", "bone_lengths", "nonsense", "workers"]),
-    st.none() | st.booleans() | st.floats(allow_nan=False, allow_infinity=False) | st.text(max_size=5) | st.lists(st.floats(allow_nan=False), max_size=3),
+    st.sampled_from([f.name for f in dataclasses.fields(EstimatorConfig)] + ["nonsense"]),
+    st.none() | st.booleans() | st.floats() | absurd | st.text(max_size=5) | st.lists(st.floats(), max_size=3),
     max_size=3,
 )
 
@@ -97,6 +102,34 @@ def test_generated_session_requests(stub, session_id, rig, config, sides):
     assert code in DOCUMENTED, code
     if code == grpc.StatusCode.OK:
         stub.CloseSession(pb.CloseSessionRequest(session_id=session_id), timeout=10) if session_id else None
+
+
+@FUZZ_SETTINGS
+@given(
+    target=st.sampled_from(["matrix", "rotation", "translation", "config"]),
+    camera=st.integers(0, 3),
+    index=st.integers(0, 8),
+    value=absurd,
+    key=st.sampled_from([f.name for f in dataclasses.fields(EstimatorConfig) if "range" in f.metadata]),
+)
+def test_absurd_numbers_in_a_good_request_never_reach_the_solver(stub, stream_sequence, target, camera, index, value, key):
+    """One number of a good rig or config made absurd: refused at the door, or solved."""
+    rig, detections = stream_sequence
+    message, struct = rig_to_proto(rig), struct_pb2.Struct()
+    if target == "config":
+        struct.update({key: value})
+    else:
+        numbers = getattr(message.cameras[camera], target)
+        numbers[index % len(numbers)] = value
+    session = []
+    code = outcome(lambda: session.append(stub.CreateSession(pb.CreateSessionRequest(rig=message, config=struct), timeout=10)))
+    assert code in DOCUMENTED, code
+    if session:
+        frames = [frame_to_proto(detections.frame(i), i) for i in range(8)]
+        chunks = [pb.SmoothRequest(header=pb.SmoothHeader(session_id=session[0].session_id)), pb.SmoothRequest(chunk=pb.FrameChunk(frames=frames))]
+        code = outcome(lambda: stub.Smooth(iter(chunks), timeout=60))
+        stub.CloseSession(pb.CloseSessionRequest(session_id=session[0].session_id), timeout=10)
+        assert code in DOCUMENTED, code
 
 
 hand_keypoints = st.builds(
