@@ -7,6 +7,7 @@ docs/service.md the file. Values are checked when loaded, naming the field at fa
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import tomllib
 from dataclasses import dataclass, field
@@ -95,8 +96,8 @@ class ServerConfig:
         check(self.journal_sync in ("full", "normal"), "journal_sync", "'full' or 'normal'")
         check(self.revision_every >= 0, "revision_every", ">= 0")
         check(self.checkpoint_every >= 0, "checkpoint_every", ">= 0")
-        check(self.grace_s >= 0, "grace_s", ">= 0")
-        check(self.drain_s >= 0, "drain_s", ">= 0")
+        check(_finite(self.grace_s) and self.grace_s >= 0, "grace_s", "a finite number >= 0")
+        check(_finite(self.drain_s) and self.drain_s >= 0, "drain_s", "a finite number >= 0")
         check(self.log_level in ("debug", "info", "warning", "error"), "log_level", "debug, info, warning or error")
         check((self.tls_cert is None) == (self.tls_key is None), "tls_key", "given together with tls_cert")
         check(self.tls_client_ca is None or self.tls_cert is not None, "tls_client_ca", "used with tls_cert and tls_key")
@@ -110,8 +111,8 @@ class ServerConfig:
             check(value is None or Path(value).is_file(), name, "an existing file")
         for f in dataclasses.fields(Limits):
             value = getattr(self.limits, f.name)
-            if not isinstance(value, (int, float)) or isinstance(value, bool) or value < 0:
-                raise ServerConfigError(f"limit {f.name!r} must be a number >= 0, got {value!r}")
+            if not isinstance(value, (int, float)) or isinstance(value, bool) or not _finite(value) or value < 0:
+                raise ServerConfigError(f"limit {f.name!r} must be a finite number >= 0, got {value!r}")
         for name in ("max_cameras", "max_hands", "max_sessions", "max_sessions_per_principal", "queue_depth"):
             if getattr(self.limits, name) < 1:
                 raise ServerConfigError(f"limit {name!r} must be >= 1, got {getattr(self.limits, name)!r}")
@@ -120,6 +121,12 @@ class ServerConfig:
     @property
     def journal_path(self) -> Path:
         return Path(self.data_dir) / "journal.sqlite3"
+
+
+def _finite(value) -> bool:
+    """NaN passes every `< 0` test and infinity every `> 0` one; an int is finite (and may be too
+    big for a float)."""
+    return not isinstance(value, float) or math.isfinite(value)
 
 
 def load_server_config(path: str | Path | None, **overrides) -> ServerConfig:
