@@ -101,10 +101,12 @@ class EstimatorConfig:
     Gaussian noise (huber 1.345, cauchy 2.385, tukey 4.685, geman_mcclure 2.985). Null or
     [0.01, 100]: below, every residual is an outlier; above, no kernel is robust any more."""
     # -- initialisation ----------------------------------------------------------------------
-    outlier_threshold_px: float | None = _ranged(None, 0.1, 1e5)
+    outlier_threshold_px: float | None = _ranged(None, 0.1, 1e7)
     """Views further than this from the robust DLT are outliers for initialisation and for the
     reported view counts; None: 4 x the data's robust residual spread, at least 4 px. Null or
-    [0.1, 100000]: 100000 px is the largest image side a camera may have."""
+    [0.1, 1e7]: the incremental smoother puts its own estimate here, which must always fit
+    (detections lie within 1.5 image sizes of the centre of at most 100000 px images, so
+    residuals stay under 1e6 px)."""
     gate_factor: float = _ranged(2.0, 0.0, 100.0)
     """Observations further than gate_factor x the outlier threshold from the robust DLT of
     their joint are left out of the factor graph (0 disables): the robust kernel alone still

@@ -199,7 +199,16 @@ class SessionManager:
         now = unix_now()
         for record in records:
             request = pb.CreateSessionRequest.FromString(record.request)
-            rig, config, hands = self._parse_request(request)
+            try:
+                rig, config, hands = self._parse_request(request)
+            except InvalidArgument as error:
+                # Accepted by a version with looser checks (a rig or config now out of range):
+                # left in the journal as it is, for an operator, but not served; the server starts.
+                log.warning(
+                    "session not recovered",
+                    extra={"event": "recovery_refused", "principal": record.principal, "session": record.session_id, "fields": [v.field for v in error.violations]},
+                )
+                continue
             session = Session(
                 record.principal, record.session_id, rig, config, hands,
                 record.created, record.last_active, self.pool.assign(), committed=record.committed,

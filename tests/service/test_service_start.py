@@ -1,13 +1,20 @@
-"""`handgraph serve` failing to start: one line, exit code 2, quickly, and nothing left behind."""
+"""`handgraph serve` failing to start: one line, exit code 2, quickly, and nothing left behind;
+and what must not stop it starting."""
 
 from __future__ import annotations
 
 import socket
+import sqlite3
 import subprocess
 import sys
 import time
 
+import grpc
 import pytest
+from google.protobuf import struct_pb2
+from handgraph.service.convert import rig_to_proto
+from handgraph.v1 import handgraph_pb2 as pb
+from handgraph.v1 import handgraph_pb2_grpc as pb_grpc
 
 # From the command line's imports done to the process gone. The imports themselves (about 1 s on
 # an idle 2-core machine, several seconds while other tests load it) are left out of the timing.
@@ -62,3 +69,39 @@ def test_a_metrics_port_in_use_exits_2_without_touching_the_data_dir(tmp_path):
     assert f"metrics on 127.0.0.1:{port}" in one_line(result)
     assert elapsed < START_FAILURE_S, f"took {elapsed:.2f} s"
     assert not data_dir.exists()
+
+
+def test_a_journaled_session_that_no_longer_validates_does_not_stop_the_start(tmp_path, stream_sequence):
+    # A session accepted before the ranges were checked (sigma_px = 0.01 breaks iSAM2): the
+    # server still starts and serves the others; the journal keeps the row as it was.
+    from servers import ServerProcess
+
+    rig, _ = stream_sequence
+    server = ServerProcess(tmp_path / "data", workers=1).start()
+    try:
+        with grpc.insecure_channel(server.target) as channel:
+            stub = pb_grpc.HandGraphStub(channel)
+            for session_id in ("legacy", "fine"):
+                stub.CreateSession(pb.CreateSessionRequest(session_id=session_id, rig=rig_to_proto(rig)), timeout=10)
+    finally:
+        server.stop()
+    config = struct_pb2.Struct()
+    config.update({"sigma_px": 0.01})
+    old = pb.CreateSessionRequest(session_id="legacy", rig=rig_to_proto(rig), config=config).SerializeToString()
+    with sqlite3.connect(tmp_path / "data" / "journal.sqlite3") as db:
+        db.execute("UPDATE sessions SET request = ? WHERE session_id = 'legacy'", (old,))
+    db.close()
+    server.start()
+    try:
+        with grpc.insecure_channel(server.target) as channel:
+            stub = pb_grpc.HandGraphStub(channel)
+            assert stub.GetSession(pb.GetSessionRequest(session_id="fine"), timeout=10).session_id == "fine"
+            with pytest.raises(grpc.RpcError) as missing:
+                stub.GetSession(pb.GetSessionRequest(session_id="legacy"), timeout=10)
+            assert missing.value.code() == grpc.StatusCode.NOT_FOUND
+    finally:
+        server.stop()
+    with sqlite3.connect(tmp_path / "data" / "journal.sqlite3") as db:
+        assert db.execute("SELECT closed FROM sessions WHERE session_id = 'legacy'").fetchone() == (0,)
+    db.close()
+    assert "recovery_refused" in server.log_path.read_text()
