@@ -101,10 +101,10 @@ def _check_intrinsics(camera: str, K: np.ndarray, width: int, height: int) -> No
     """K within the ranges above for a width x height image; the first problem raises."""
     fx, s, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
     low, high = FOCAL_RANGE
-    for name, f, side in (("fx", fx, width), ("fy", fy, height)):
-        # Relative to the larger side: a 16:9 image's fy is measured against its width too.
-        if not low * max(width, height) <= f <= high * max(width, height):
-            raise _invalid(camera, "matrix", f"{name} = {f:.6g} px is not within [{low}, {high}] x the image's larger side ({max(width, height)} px)")
+    side = max(width, height)  # a 16:9 image's fy is measured against its width too
+    for name, f in (("fx", fx), ("fy", fy)):
+        if not low * side <= f <= high * side:
+            raise _invalid(camera, "matrix", f"{name} = {f:.6g} px is not within [{low}, {high}] x the image's larger side ({side} px)")
     if abs(s) > fx:
         raise _invalid(camera, "matrix", f"skew = {s:.6g} px must be at most fx = {fx:.6g} px in size")
     m = PRINCIPAL_POINT_MARGIN

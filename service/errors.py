@@ -91,7 +91,7 @@ class InvalidArgument(ServiceError):
             listed = len(self.violations)
         if listed < len(self.violations):
             rest = self.violations[listed:]
-            bad.field_violations.add(field=clip(rest[0].field), description=f"and {len(rest)} more violations, not listed")
+            bad.field_violations.add(field=clip(rest[0].field), description=f"and {len(rest)} more violation{'s' if len(rest) > 1 else ''}, not listed")
         return [bad]
 
 
