@@ -12,6 +12,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from ..camera import FAR_OUTSIDE_IMAGE, MAX_IMAGE_SIDE, far_outside_image
 from ..skeleton import NUM_JOINTS
 from ..types import Detections, HandSlot
 from .npz import NpzArrays
@@ -39,6 +40,8 @@ _PIXEL_DECIMALS = 3
 _CONF_DECIMALS = 4
 
 _KEYPOINT_EXPECTED = "[u, v, conf] (numbers) or null"
+# Without image sizes, a file's pixels are held to the largest image a camera may have.
+_FAR_EXPECTED = f"pixel coordinates within {FAR_OUTSIDE_IMAGE} image sizes of an image ({MAX_IMAGE_SIDE} px at most) from its centre"
 
 
 def read_detections(
@@ -88,6 +91,8 @@ def _check_keypoint(where: Where, field: str, point: Any) -> None:
     u, v, conf = point
     if not (finite(u) and finite(v)):
         raise where.expected(field, "finite pixel coordinates", point)
+    if far_outside_image([u, v]):
+        raise where.expected(field, _FAR_EXPECTED, point)
     if not (finite(conf) and 0.0 <= conf <= 1.0):
         raise where.expected(f"{field}[2]", "a confidence in [0, 1]", conf)
 
@@ -237,6 +242,10 @@ def _read_npz(path: Path, rig: tuple[str, ...] | None) -> Detections:
     T, C, H = len(frames), len(cameras), len(hands)
     keypoints = npz.get("keypoints", "fiu", shape=(T, C, H, NUM_JOINTS, 2)).astype(np.float64)
     confidence = npz.get("confidence", "fiu", shape=(T, C, H, NUM_JOINTS)).astype(np.float64)
+    far = far_outside_image(keypoints)  # infinity included
+    if far.any():
+        bad = keypoints[far][0]
+        raise npz.error("keypoints", f"expected NaN (missing) or {_FAR_EXPECTED}, got ({bad[0]:.6g}, {bad[1]:.6g})")
     observed = np.all(np.isfinite(keypoints), axis=-1)
     conf_seen = confidence[observed]
     in_range = np.isfinite(conf_seen) & (conf_seen >= 0.0) & (conf_seen <= 1.0)
