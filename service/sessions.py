@@ -23,6 +23,7 @@ from handgraph.estimators.config import EstimatorConfig
 from handgraph.estimators.types import FrameDetections, HandSlot
 from handgraph.v1 import handgraph_pb2 as pb
 from handgraph.v1.convert import (
+    WireError,
     check_session_id,
     config_from_struct,
     frame_from_proto,
@@ -201,12 +202,13 @@ class SessionManager:
             request = pb.CreateSessionRequest.FromString(record.request)
             try:
                 rig, config, hands = self._parse_request(request)
-            except InvalidArgument as error:
-                # Accepted by a version with looser checks (a rig or config now out of range):
-                # left in the journal as it is, for an operator, but not served; the server starts.
+            except (WireError, InvalidArgument) as error:
+                # Accepted by a version with looser checks (a rig or config now out of range, a
+                # lower limit): left in the journal as it is, for an operator, but not served.
+                fields = [v.field for v in getattr(error, "violations", ())]
                 log.warning(
                     "session not recovered",
-                    extra={"event": "recovery_refused", "principal": record.principal, "session": record.session_id, "fields": [v.field for v in error.violations]},
+                    extra={"event": "recovery_refused", "principal": record.principal, "session": record.session_id, "fields": fields},
                 )
                 continue
             session = Session(

@@ -22,8 +22,8 @@ START_FAILURE_S = 2.0
 # `handgraph serve ...` in a fresh interpreter that prints, on stdout, the monotonic clock
 # (shared by all processes on Linux) once the command line is imported.
 SERVE = (
-    "import sys, time; import handgraph.clients.cli as cli; "
-    "print(time.monotonic(), flush=True); sys.exit(cli.main(sys.argv[1:]))"
+    "import sys, time; from handgraph.clients.cli.main import main; "
+    "print(time.monotonic(), flush=True); sys.exit(main(sys.argv[1:]))"
 )
 
 
