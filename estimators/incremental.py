@@ -3,13 +3,14 @@
 Each hand slot has its own iSAM2: the model has no factor between hands, and two small Bayes
 trees are cheaper to update than one whose root clique holds both hands' new joints.
 
-Plain iSAM2 grows slower as the session grows (DESIGN.md: 6 ms at frame 100, 37 ms at frame
-1800), so each hand keeps a bounded window: after ``incremental_window`` frames it re-roots,
-starting a fresh iSAM2 whose only history is the exact joint marginal of its newest frame(s)
-(one frame for the constant-position model, two for constant velocity), read off the old
-Bayes tree. The per-frame cost therefore stays flat however long the stream runs. The hands
-re-root on different frames, so no frame pays for both. Within a window, earlier frames keep
-being refined; :meth:`IncrementalSmoother.window_estimates` reads those revisions.
+Plain iSAM2 grows slower as the session grows (measured with 12 cameras x 2 hands: 6 ms at
+frame 100, 37 ms at frame 1800), so each hand keeps a bounded window: after
+``incremental_window`` frames it re-roots, starting a fresh iSAM2 whose only history is the
+exact joint marginal of its newest frame(s) (one frame for the constant-position model, two for
+constant velocity), read off the old Bayes tree. The per-frame cost therefore stays flat
+however long the stream runs. The hands re-root on different frames, so no frame pays for both.
+Within a window, earlier frames keep being refined;
+:meth:`IncrementalSmoother.window_estimates` reads those revisions.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Worker processes that hold the sessions' estimators and do all GTSAM work.
 
-GTSAM holds the Python GIL while it solves (DESIGN.md: another thread gets ~2% of its rate), so
+GTSAM holds the Python GIL while it solves (measured: another thread gets ~2% of its normal rate during a solve), so
 no solve may run in the server's process: acknowledgements and health checks would stall. Each
 session is pinned to one worker, which keeps its IncrementalSmoother between frames; a worker
 runs one request at a time, so requests to it are sent from one thread per worker, in order.

@@ -357,7 +357,7 @@ class RTMPoseWholeBody(RTMPoseModel, PoseEstimator):
     """RTMPose / RTMW / DWPose whole-body (COCO-WholeBody, 133 keypoints) on a person box.
 
     The hands are keypoints 91-111 (the subject's left) and 112-132 (right), in the 21-joint
-    order of DESIGN.md; :attr:`hand_joints` says so.
+    order of docs/formats.md; :attr:`hand_joints` says so.
     """
 
     num_keypoints = 133

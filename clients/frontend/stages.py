@@ -9,7 +9,7 @@ Conventions shared by every stage:
 - Images are numpy arrays ``[H, W, 3]`` uint8 in BGR order, as ``cv2.imread`` and
   ``cv2.VideoCapture.read`` return them. A stage that needs RGB converts it itself.
 - Pixel coordinates are ``(x, y)`` = (column, row) with (0, 0) at the *centre* of the top-left
-  pixel (the OpenCV and camera-model convention of this project, DESIGN.md), so the image spans
+  pixel (the OpenCV convention of this project, docs/formats.md), so the image spans
   ``[-0.5, W - 0.5] x [-0.5, H - 0.5]``. Every box and keypoint a stage returns is in the pixels
   of the image it was given, whatever crop or resize it used inside.
 - Scores and confidences are floats in [0, 1]; NaN pixels with confidence 0 mark a missing point.
@@ -28,7 +28,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 from handgraph.estimators.types import HAND_SIDES
 
-NUM_HAND_JOINTS = 21  # the joint order of DESIGN.md (wrist, thumb 1-4, index 5-8, ..., pinky 17-20)
+NUM_HAND_JOINTS = 21  # the joint order of docs/formats.md (wrist, thumb 1-4, index 5-8, ..., pinky 17-20)
 
 
 def _check_side(side: str | None, field_name: str) -> None:
@@ -105,7 +105,7 @@ class HandJoints:
     """Where one hand lies among a pose model's keypoints.
 
     indices: into the pose's [K] keypoints. With ``full_hand`` they are the hand's 21 joints in
-    the order of DESIGN.md (whole-body models: COCO-WholeBody 91-111 left, 112-132 right).
+    the order of docs/formats.md (whole-body models: COCO-WholeBody 91-111 left, 112-132 right).
     Without it they are seed points that only locate the hand (body-only models such as
     MediaPipe pose: wrist, pinky, index, thumb = 15, 17, 19, 21 left and 16, 18, 20, 22 right);
     the wrist comes first in either case.
