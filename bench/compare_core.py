@@ -5,8 +5,9 @@ estimators/ is judged by ratios: the revision's whole `estimators` package (extr
 `git archive` and imported under another name, so both live in one process) and the working
 tree's run the same simulated recording with the same methods, in alternating repetitions,
 and the medians are compared. Both packages simulate the recording with their own simulator
-from the same seed; its accuracy figures are printed beside the times, so a change that moved
-the numbers shows as well as one that moved the speed.
+from the same seed; the accuracy figures, and whether the two estimates are bit for bit the
+same, are printed beside the times, so a change that moved the numbers shows as well as one
+that moved the speed.
 
     python bench/compare_core.py --baseline 168dffc [--cameras 12] [--frames 300] [--reps 3] [--no-write]
 """
@@ -71,12 +72,12 @@ def mpjpe_mm(poses, truth) -> float:
     return float(error[poses.valid & np.isfinite(error)].mean())
 
 
-def run_method(core: Core, recording, method: str) -> tuple[float, float]:
-    """(seconds, MPJPE mm) of one method over the whole recording."""
+def run_method(core: Core, recording, method: str) -> tuple[float, float, np.ndarray]:
+    """(seconds, MPJPE mm, joints [T, H, 21, 3]) of one method over the whole recording."""
     rig, truth, detections = recording
     started = time.perf_counter()
     poses = core.estimate(rig, detections, method=method, config=core.config())
-    return time.perf_counter() - started, mpjpe_mm(poses, truth)
+    return time.perf_counter() - started, mpjpe_mm(poses, truth), poses.joints
 
 
 def stream_ms(core: Core, recording) -> np.ndarray:
@@ -111,13 +112,14 @@ def main() -> int:
 
     seconds = {(core.label, m): [] for core in cores for m in METHODS}
     accuracy: dict[tuple[str, str], float] = {}
+    joints: dict[tuple[str, str], np.ndarray] = {}
     latency = {core.label: [] for core in cores}
     for rep in range(args.reps):
         for method in METHODS:
             for core in cores:
-                wall, error = run_method(core, recordings[core.label], method)
+                wall, error, estimate = run_method(core, recordings[core.label], method)
                 seconds[(core.label, method)].append(wall)
-                accuracy[(core.label, method)] = error
+                accuracy[(core.label, method)], joints[(core.label, method)] = error, estimate
                 print(f"rep {rep + 1} {method:12s} {core.label:20s}: {wall:.3f} s, MPJPE {error:.3f} mm", flush=True)
         for core in cores:
             ms = stream_ms(core, streams[core.label])
@@ -128,13 +130,14 @@ def main() -> int:
     rows = []
     for method in METHODS:
         b, w = np.median(seconds[(base, method)]), np.median(seconds[(work, method)])
+        same = np.array_equal(joints[(base, method)], joints[(work, method)], equal_nan=True)
         rows.append(
-            f"| {method} | {b:.3f} | {w:.3f} | **{w / b:.2f}** | {accuracy[(base, method)]:.3f} | {accuracy[(work, method)]:.3f} |"
+            f"| {method} | {b:.3f} | {w:.3f} | **{w / b:.2f}** | {accuracy[(base, method)]:.3f} | {accuracy[(work, method)]:.3f} | {'yes' if same else 'no'} |"
         )
     for i, name in enumerate(("p50", "p99")):
         b = np.median([r[i] for r in latency[base]])
         w = np.median([r[i] for r in latency[work]])
-        rows.append(f"| incremental per frame, {name} (ms) | {b:.2f} | {w:.2f} | **{w / b:.2f}** | | |")
+        rows.append(f"| incremental per frame, {name} (ms) | {b:.2f} | {w:.2f} | **{w / b:.2f}** | | | |")
     table = "\n".join(rows)
     print(table)
     body = f"""
@@ -146,8 +149,8 @@ as bench_core.py (2 px noise, 3% outliers, 5% dropouts); the baseline's and the 
 estimators alternate, {args.reps} repetitions each; medians. Each package simulates the
 recording with its own simulator from the same seed.
 
-| method | baseline `{args.baseline}` s | working tree s | ratio | MPJPE mm, baseline | MPJPE mm, working tree |
-|---|---:|---:|---:|---:|---:|
+| method | baseline `{args.baseline}` s | working tree s | ratio | MPJPE mm, baseline | MPJPE mm, working tree | identical joints |
+|---|---:|---:|---:|---:|---:|---|
 {table}
 
 A ratio within the spread between repetitions of one package is this machine's noise, not a change.
