@@ -11,7 +11,6 @@ import grpc
 import pytest
 from google.protobuf import struct_pb2
 from handgraph.estimators.config import EstimatorConfig
-from handgraph.v1.convert import frame_to_proto, rig_to_proto
 from handgraph.v1 import handgraph_pb2 as pb
 from handgraph.v1 import handgraph_pb2_grpc as pb_grpc
 from handgraph.v1.convert import frame_to_proto, rig_to_proto
