@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 
 from handgraph.estimators.camera import Camera, Rig
+from handgraph.estimators.io.atomic import atomic_path
 from handgraph.estimators.skeleton import BONES
 from handgraph.estimators.types import Detections, Poses
 
@@ -153,8 +154,9 @@ def with_caption(image: np.ndarray, lines: list[str], scale: float = 0.8) -> np.
 def write_overlay(path: str | Path, image: np.ndarray) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), image):
-        raise OSError(f"could not write {path}")
+    with atomic_path(path) as temporary:
+        if not cv2.imwrite(str(temporary), image):
+            raise OSError(f"could not write {path}")
     return path
 
 
@@ -183,7 +185,8 @@ def trajectory_plot(path: str | Path, estimates: dict[str, Poses], truth: np.nda
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    with atomic_path(path) as temporary:
+        fig.savefig(temporary, dpi=110)
     plt.close(fig)
     return path
 
@@ -220,6 +223,7 @@ def skeleton_plot(path: Path, poses: Poses, title: str) -> Path | None:
     ax.set_zlabel("z (m)")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    with atomic_path(path) as temporary:
+        fig.savefig(temporary, dpi=110)
     plt.close(fig)
     return path

@@ -30,7 +30,9 @@ import zipfile
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 
-from .downloads import PipDownloadError, atomic_write, pip_download, sha256_file
+from handgraph.estimators.io.atomic import atomic_write
+
+from .downloads import PipDownloadError, pip_download, sha256_file
 from .runtime import cache_root
 
 __all__ = [

@@ -15,7 +15,6 @@ later download can be compared with it. The tests never call :func:`fetch_paper_
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import tempfile
 import urllib.error
@@ -24,6 +23,8 @@ import zipfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+
+from handgraph.estimators.io.atomic import atomic_open, atomic_write
 
 from .downloads import sha256_file
 from .runtime import cache_root
@@ -131,13 +132,11 @@ def extract_onnx(archive: Path, target: Path) -> None:
             members = [n for n in zipped.namelist() if n.endswith(".onnx")]
             if len(members) != 1:
                 raise PaperFetchError(f"{archive.name} holds {len(members)} .onnx files {members}, expected one")
-            partial = target.with_suffix(".onnx.partial")
-            with zipped.open(members[0]) as source, partial.open("wb") as out:
+            with zipped.open(members[0]) as source, atomic_open(target, "wb") as out:
                 shutil.copyfileobj(source, out, 1 << 20)
-            os.replace(partial, target)
             pipelines = [n for n in zipped.namelist() if n.endswith("pipeline.json")]
             if pipelines:
-                target.with_name(target.stem + ".pipeline.json").write_bytes(zipped.read(pipelines[0]))
+                atomic_write(target.with_name(target.stem + ".pipeline.json"), zipped.read(pipelines[0]))
     except zipfile.BadZipFile as error:
         raise PaperFetchError(f"{archive.name} is not a zip archive: {error}") from error
 
@@ -184,5 +183,5 @@ def fetch_paper_models(
             "sha256": sha256_file(target),
         }
         paths[model.name] = target
-    (dest / MANIFEST).write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+    atomic_write(dest / MANIFEST, json.dumps(manifest, indent=2, sort_keys=True) + "\n")
     return paths

@@ -44,6 +44,7 @@ import numpy as np
 import tomli_w
 
 from ..camera import CalibrationError, Camera, Rig
+from .atomic import atomic_open, atomic_path
 
 __all__ = ["read_rig", "write_rig_toml", "write_rig_opencv"]
 
@@ -131,7 +132,7 @@ def write_rig_toml(rig: Rig, path: str | os.PathLike, rotation: str = "rodrigues
             "fisheye": False,
         }
     document["metadata"] = {"adjusted": False, "error": 0.0}
-    with open(path, "wb") as f:
+    with atomic_open(path, "wb") as f:
         tomli_w.dump(document, f)
 
 
@@ -144,6 +145,12 @@ def write_rig_opencv(rig: Rig, path: str | os.PathLike, *, units: str = "m") -> 
     if path.suffix.lower() not in OPENCV_SUFFIXES:
         raise ValueError(f"{path}: extension must be one of {OPENCV_SUFFIXES}")
     scale = _units_scale(units)
+    with atomic_path(path) as temporary:
+        _write_storage(rig, temporary, scale)
+
+
+def _write_storage(rig: Rig, path: Path, scale: float) -> None:
+    """The FileStorage layout of :func:`write_rig_opencv`, written to ``path`` by OpenCV itself."""
     fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
     if not fs.isOpened():
         raise OSError(f"{path}: cannot open for writing")

@@ -15,6 +15,7 @@ import numpy as np
 from ..camera import FAR_OUTSIDE_IMAGE, MAX_IMAGE_SIDE, far_outside_image
 from ..skeleton import NUM_JOINTS
 from ..types import Detections, HandSlot
+from .atomic import atomic_open
 from .npz import NpzArrays
 from .records import (
     MISSING,
@@ -188,7 +189,7 @@ def _write_jsonl(detections: Detections, path: Path) -> None:
     observed = np.all(np.isfinite(keypoints), axis=-1)  # [T, C, H, 21]
     pixels = np.round(keypoints, _PIXEL_DECIMALS)
     conf = np.round(np.nan_to_num(detections.confidence), _CONF_DECIMALS)
-    with open(path, "w", encoding="utf-8", newline="\n") as f:
+    with atomic_open(path, "w", encoding="utf-8", newline="\n") as f:
         for t in range(len(detections.frames)):
             views = {}
             for c, camera in enumerate(detections.cameras):
@@ -226,7 +227,7 @@ def _write_npz(detections: Detections, path: Path) -> None:
         hand_sides=np.array([h.side for h in detections.hands], dtype=str),
         hand_tracks=np.array([h.track for h in detections.hands], dtype=np.int64),
     )
-    with open(path, "wb") as f:  # a file object: numpy must not append ".npz"
+    with atomic_open(path, "wb") as f:  # a file object: numpy must not append ".npz"
         np.savez(f, **arrays)
 
 

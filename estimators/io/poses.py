@@ -17,6 +17,7 @@ import numpy as np
 
 from ..skeleton import JOINT_NAMES, NUM_JOINTS
 from ..types import HandSlot, Poses
+from .atomic import atomic_open
 from .npz import NpzArrays
 from .records import (
     MISSING,
@@ -106,7 +107,7 @@ def _write_jsonl(poses: Poses, path: Path) -> None:
     reproj = np.round(np.where(reproj_ok, reproj, 0.0), _REPROJ_DECIMALS)
     views = np.asarray(poses.views, dtype=np.int64)
     cov = None if poses.covariance is None else np.asarray(poses.covariance, dtype=np.float64)
-    with open(path, "w", encoding="utf-8", newline="\n") as f:
+    with atomic_open(path, "w", encoding="utf-8", newline="\n") as f:
         for t in range(len(poses.frames)):
             hands = []
             for h, slot in enumerate(poses.hands):
@@ -158,7 +159,7 @@ def _write_npz(poses: Poses, path: Path) -> None:
     )
     if poses.covariance is not None:
         arrays["covariance"] = np.asarray(poses.covariance, dtype=np.float64)
-    with open(path, "wb") as f:
+    with atomic_open(path, "wb") as f:
         np.savez(f, **arrays)
 
 
@@ -168,7 +169,7 @@ def _fmt(value: float, decimals: int) -> str:
 
 def _write_csv(poses: Poses, path: Path) -> None:
     valid = _valid_joints(poses)
-    with open(path, "w", encoding="utf-8", newline="") as f:
+    with atomic_open(path, "w", encoding="utf-8", newline="") as f:
         writer = csv.writer(f, lineterminator="\n")
         writer.writerow(POSES_CSV_COLUMNS)
         for t, h, j in zip(*np.nonzero(valid)):
@@ -213,7 +214,7 @@ def _write_trc(poses: Poses, path: Path) -> None:
     ]
     joints = np.where(valid[..., None], np.asarray(poses.joints, dtype=np.float64), np.nan)
     flat = joints.reshape(T, len(markers) * 3)
-    with open(path, "w", encoding="utf-8", newline="\n") as f:
+    with atomic_open(path, "w", encoding="utf-8", newline="\n") as f:
         for line in header:
             f.write(line + "\n")
         for t in range(T):

@@ -35,6 +35,7 @@ import numpy as np
 
 from ..camera import Rig
 from ..io import write_detections, write_poses, write_rig_toml
+from ..io.atomic import atomic_write
 from ..skeleton import NUM_JOINTS
 from ..types import Detections, HandSlot, Poses
 from .detector import DetectorModel, simulate_detections
@@ -189,5 +190,5 @@ def write_sequence(sequence: OperatingRoomSequence, folder: str | Path) -> dict[
         "detector": dataclasses.asdict(sequence.level.detector),
         "bone_lengths_m": sequence.bone_lengths.round(5).tolist(),
     }
-    paths["scene"].write_text(json.dumps(description, indent=2) + "\n")
+    atomic_write(paths["scene"], json.dumps(description, indent=2) + "\n")
     return paths
