@@ -4,10 +4,12 @@ Formats, chosen by the file extension:
 
 - ``.toml``: the anipose / Pose2Sim / caliscope layout, one table per camera (``[cam_0]``, ...)
   with ``name``, ``size`` [width, height], ``matrix`` (3x3 K), ``distortions``, ``rotation``
-  (a Rodrigues vector of 3 or a 3x3 matrix) and ``translation``. A table is a camera if it has a
-  ``matrix`` key; other tables and top-level values are skipped. caliscope cameras with
-  ``ignore = true`` are skipped; ``fisheye = true`` is refused (only the pinhole model is
-  supported).
+  (a Rodrigues vector of 3 or a 3x3 matrix) and ``translation``. A table is a camera if it has
+  any of these six keys (:data:`TOML_CAMERA_KEYS`), and then it must have them all but ``name``
+  (a misspelt key is an error naming the camera and the missing field, never a dropped camera);
+  other tables (caliscope's ``charuco``, ``capture_volume``, anipose's ``metadata``) and
+  top-level values are skipped. caliscope cameras with ``ignore = true`` are skipped;
+  ``fisheye = true`` is refused (only the pinhole model is supported).
 - ``.yaml``, ``.yml``, ``.json``, ``.xml``: OpenCV FileStorage, in one of two layouts:
 
   * EasyMocap: a ``names`` sequence, and per camera ``K_<name>``, ``dist_<name>``, ``Rot_<name>``
@@ -17,7 +19,11 @@ Formats, chosen by the file extension:
   * One map per camera: top-level ``<key>: {K, D, R, T, size}``; also accepted are
     ``camera_matrix`` for K, ``dist``/``distortion``/``distortion_coefficients`` for D, ``rvec``
     (Rodrigues) for R, ``t``/``tvec`` for T and ``image_width``/``image_height`` for size. The
-    camera name is the map's ``name`` if present, else its key.
+    camera name is the map's ``name`` if present, else its key. A map with any of these keys is a
+    camera and must have K, D, R and T; other maps are skipped.
+
+  In the EasyMocap layout, a ``K_``/``dist_``/``Rot_``/``R_``/``T_``/``H_``/``W_`` key of a
+  camera missing from ``names`` is an error (a camera left out of the list is not dropped).
 
   Where a FileStorage file gives no image size, the size is taken as
   ``(round(2 * cx + 1), round(2 * cy + 1))``, i.e. the principal point is assumed centred.
@@ -53,6 +59,9 @@ OPENCV_SUFFIXES = (".yaml", ".yml", ".json", ".xml")
 UNITS = {"m": 1.0, "mm": 1000.0}  # file units per metre
 ROTATION_FORMATS = ("rodrigues", "matrix")
 
+# A TOML table with any of these keys is a camera (anipose / Pose2Sim / caliscope).
+TOML_CAMERA_KEYS = ("name", "size", "matrix", "distortions", "rotation", "translation")
+
 # Per-camera-map layout: Camera field -> accepted keys, first present wins.
 _MAP_FIELDS = {
     "matrix": ("K", "camera_matrix"),
@@ -60,6 +69,10 @@ _MAP_FIELDS = {
     "rotation": ("R", "rvec"),
     "translation": ("T", "t", "tvec"),
 }
+# A map with any of these keys is a camera ("name" alone is not: other maps may have one).
+_MAP_CAMERA_KEYS = frozenset(key for keys in _MAP_FIELDS.values() for key in keys) | {"size", "image_width", "image_height"}
+# EasyMocap's per-camera keys are <prefix><name>.
+_EASYMOCAP_PREFIXES = ("K_", "dist_", "Rot_", "R_", "T_", "H_", "W_")
 
 
 @dataclass(frozen=True)
@@ -256,7 +269,7 @@ def _short(value, limit: int = 60) -> str:
 
 def _check_file(path: Path) -> None:
     if not path.exists():
-        raise CalibrationError(f"{path}: file not found")
+        raise CalibrationError(f"{path}: no such file")
     if not path.is_file():
         raise CalibrationError(f"{path}: not a file")
 
@@ -284,7 +297,7 @@ def _toml_flag(path: Path, name: str, table: dict, key: str) -> bool:
 def _read_toml(path: Path) -> list[_RawCamera]:
     raws = []
     for key, table in _load_toml(path).items():
-        if not isinstance(table, dict) or "matrix" not in table:
+        if not isinstance(table, dict) or not any(k in table for k in TOML_CAMERA_KEYS):
             continue
         name = table.get("name", key)
         if not isinstance(name, str):
@@ -296,7 +309,7 @@ def _read_toml(path: Path) -> list[_RawCamera]:
         fields = {}
         for field in ("matrix", "distortions", "rotation", "translation", "size"):
             if field not in table:
-                raise CalibrationError(f"{path}: camera {name!r}: field {field!r} is missing")
+                raise CalibrationError(f"{path}: camera {name!r}: field {field!r} is missing (the table has {', '.join(table)})")
             fields[field] = _Field(table[field], path, field)
         raws.append(_RawCamera(name, fields, path))
     return raws
@@ -407,8 +420,12 @@ def _missing(file: Path, name: str, keys) -> CalibrationError:
 
 def _read_easymocap(path: Path, intri: cv2.FileStorage, extri_path: Path, extri: cv2.FileStorage) -> list[_RawCamera]:
     """Rot_<name> (3x3) is preferred over R_<name> (Rodrigues) when a file has both, as EasyMocap writes."""
+    names = _names(path, intri)
+    _check_listed(path, intri, names)
+    if extri is not intri:
+        _check_listed(extri_path, extri, names)
     raws = []
-    for name in _names(path, intri):
+    for name in names:
         fields = {
             "matrix": _lookup(intri, path, name, f"K_{name}"),
             "distortions": _lookup(intri, path, name, f"dist_{name}"),
@@ -420,6 +437,16 @@ def _read_easymocap(path: Path, intri: cv2.FileStorage, extri_path: Path, extri:
         fields["size"] = _pair_size(name, width, height, path, f"W_{name}", f"H_{name}")
         raws.append(_RawCamera(name, fields, path))
     return raws
+
+
+def _check_listed(path: Path, fs: cv2.FileStorage, names: list[str]) -> None:
+    """Refuse a camera's key (K_<name>, ...) whose camera is not in 'names'."""
+    for key in fs.root().keys():
+        prefix = next((p for p in _EASYMOCAP_PREFIXES if key.startswith(p)), None)
+        if prefix is not None and key[len(prefix) :] not in names:
+            raise CalibrationError(
+                f"{path}: camera {key[len(prefix):]!r}: field {key!r} is given but the camera is not in 'names' ({', '.join(names)})"
+            )
 
 
 def _pair_size(name: str, width: _Field | None, height: _Field | None, path: Path, w_key: str, h_key: str):
@@ -437,7 +464,7 @@ def _read_camera_maps(path: Path, fs: cv2.FileStorage) -> list[_RawCamera]:
     root = fs.root()
     for key in root.keys():
         node = root.getNode(key)
-        if not node.isMap() or all(node.getNode(k).empty() for k in _MAP_FIELDS["matrix"]):
+        if not node.isMap() or not _MAP_CAMERA_KEYS & set(node.keys()):
             continue
         values = {k: _node_value(node.getNode(k)) for k in node.keys()}
         name = values.get("name", key)

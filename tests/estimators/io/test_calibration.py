@@ -298,13 +298,79 @@ def test_bad_toml_message_format(tmp_path):
     assert str(excinfo.value) == f"{path}: camera 'cam_2': field 'matrix' must have shape (3, 3), got (2, 3)"
 
 
+# A table that looks like a camera (any camera key) but lacks a field, or has it misspelt: an
+# error naming the camera and the field, never a camera dropped (which shifts the videos of
+# `handgraph run` onto the wrong cameras, and blames the detections for the rig's fault).
+INCOMPLETE_TOML = {
+    "matrix missing": (dict(matrix=None), "matrix"),
+    "matrix misspelt": (dict(matrix=None, matirx="[[900.0, 0.0, 640.0], [0.0, 901.0, 360.0], [0.0, 0.0, 1.0]]"), "matrix"),
+    "only a name": (dict(size=None, matrix=None, distortions=None, rotation=None, translation=None, name='"cam_9"'), "matrix"),
+    "only a translation": (dict(size=None, matrix=None, distortions=None, rotation=None), "matrix"),
+}
+
+
+@pytest.mark.parametrize("case", list(INCOMPLETE_TOML), ids=list(INCOMPLETE_TOML))
+def test_incomplete_toml_camera_is_an_error(tmp_path, case):
+    overrides, field = INCOMPLETE_TOML[case]
+    path = tmp_path / "calibration.toml"
+    path.write_text(TOML_HEADER + toml_camera("cam_0") + toml_camera("cam_2", **overrides) + toml_camera("cam_3"))
+    with pytest.raises(CalibrationError) as excinfo:
+        read_rig(path)
+    camera = "cam_9" if case == "only a name" else "cam_2"
+    assert_one_line_error(excinfo, "calibration.toml: ", f"camera '{camera}'", f"field '{field}' is missing")
+
+
+def test_toml_tables_that_are_not_cameras_are_skipped(tmp_path):
+    path = tmp_path / "calibration.toml"
+    path.write_text(
+        TOML_HEADER  # caliscope's [charuco]
+        + toml_camera("cam_0")
+        + "[capture_volume]\nstage = 2\n[metadata]\nadjusted = false\nerror = 0.0\n"
+        + "[board]\nrows = 5\ncolumns = 4\nunits = \"inch\"\n"
+    )
+    assert read_rig(path).names == ("cam_0",)
+
+
+def test_opencv_map_with_misspelt_matrix_is_an_error(tmp_path):
+    cam = make_rig()[0]
+    good = _good_map(cam)
+    misspelt = {"k": good["K"], "D": good["D"], "R": good["R"], "T": good["T"]}
+    path = write_storage(tmp_path / "rig.yaml", {"version": 1, "board": {"rows": 5}, "cam_0": good, "cam_1": misspelt})
+    with pytest.raises(CalibrationError) as excinfo:
+        read_rig(path)
+    assert_one_line_error(excinfo, "rig.yaml: ", "camera 'cam_1'", "field 'K' is missing")
+
+
+def rewrite_storage(path: Path, names: list[str], drop_suffix: str | None = None) -> None:
+    """Rewrite an EasyMocap file with another 'names' list, without the keys ending in drop_suffix."""
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    nodes: dict = {"names": names}
+    for k in fs.root().keys():
+        if k != "names" and not (drop_suffix and k.endswith(drop_suffix)):
+            node = fs.getNode(k)
+            nodes[k] = node.mat() if node.isMap() else int(node.real())
+    fs.release()
+    write_storage(path, nodes)
+
+
+@pytest.mark.parametrize("which", ["intri", "extri"])
+def test_easymocap_camera_missing_from_names_is_an_error(tmp_path, which):
+    """Camera "3" left out of intri.yml's 'names', its keys still in one of the two files."""
+    intri, extri = easymocap_files(tmp_path, make_rig())
+    rewrite_storage(intri, ["1", "2"], drop_suffix=None if which == "intri" else "_3")
+    with pytest.raises(CalibrationError) as excinfo:
+        read_rig(intri, extrinsics=extri)
+    key = "K_3" if which == "intri" else "Rot_3"
+    assert_one_line_error(excinfo, f"{which}.yml: ", "camera '3'", f"field '{key}' is given but the camera is not in 'names'")
+
+
 def _good_map(cam: Camera) -> dict:
     return {"K": cam.K, "D": cam.dist.reshape(1, -1), "R": cam.R, "T": cam.t.reshape(3, 1)}
 
 
 # (node changes for camera "cam_1" in a per-camera-map file, field, words)
 OPENCV_BAD = {
-    "K missing": ({"K": None}, "K", None),  # no K: not a camera, so only cam_0 is read (checked below)
+    "K missing": ({"K": None}, "K", "missing (also accepted: 'camera_matrix')"),  # D, R, T: a camera, never dropped
     "K shape": ({"K": np.eye(2)}, "K", "shape (3, 3), got (2, 2)"),
     "K text": ({"K": "eye"}, "K", "numeric"),
     "D missing": ({"D": None}, "D", "missing"),
@@ -327,9 +393,6 @@ def test_bad_opencv_camera(tmp_path, case, suffix):
     rig = make_rig()
     bad = {k: v for k, v in {**_good_map(rig[1]), **changes}.items() if v is not None}
     path = write_storage(tmp_path / f"rig{suffix}", {"cam_0": _good_map(rig[0]), "cam_1": bad})
-    if words is None:
-        assert read_rig(path).names == ("cam_0",)
-        return
     with pytest.raises(CalibrationError) as excinfo:
         read_rig(path)
     assert_one_line_error(excinfo, f"rig{suffix}: ", "camera 'cam_1'", f"field '{field}'", words)
@@ -375,7 +438,7 @@ def test_bad_files(tmp_path):
     cases = []
 
     missing = tmp_path / "nowhere.toml"
-    cases.append((missing, {}, ["nowhere.toml", "not found"]))
+    cases.append((missing, {}, ["nowhere.toml", "no such file"]))
 
     syntax = tmp_path / "syntax.toml"
     syntax.write_text("[cam_0]\nmatrix = [1, 2,\nsize = 3\n")
@@ -422,7 +485,7 @@ def test_bad_files(tmp_path):
 
     missing_extri = tmp_path / "intri.yml"
     easymocap_files(tmp_path, make_rig())
-    cases.append((missing_extri, {"extrinsics": tmp_path / "gone.yml"}, ["gone.yml", "not found"]))
+    cases.append((missing_extri, {"extrinsics": tmp_path / "gone.yml"}, ["gone.yml", "no such file"]))
 
     for path, kwargs, words in cases:
         with pytest.raises(CalibrationError) as excinfo:
