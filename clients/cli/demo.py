@@ -19,6 +19,7 @@ from handgraph.estimators.simulation import simulate_operating_room, write_seque
 from handgraph.estimators.methods import estimate
 
 from .errors import UsageError
+from .outputs import check_output
 
 DEMO_METHODS = ("dlt", "robust-dlt", "reference", "incremental", "batch")
 
@@ -36,7 +37,7 @@ def add_parser(sub) -> None:
     parser.add_argument("--level", choices=("L0", "L1", "L2"), default="L1", help="complexity level (default L1)")
     parser.add_argument("--frames", type=int, default=150, help="frames to simulate (default 150)")
     parser.add_argument("--seed", type=int, default=0, help="simulation seed (default 0)")
-    parser.add_argument("--out", default="handgraph-demo", help="folder for the files and pictures (default ./handgraph-demo)")
+    parser.add_argument("--out", default="handgraph-demo", help="folder for the files and pictures (created; default ./handgraph-demo)")
     parser.add_argument("--no-reference", action="store_true", help="skip the (slow) published reference method")
     parser.set_defaults(func=run)
 
@@ -44,7 +45,8 @@ def add_parser(sub) -> None:
 def run(args) -> int:
     if args.frames < 2:
         raise UsageError(f"--frames must be at least 2, got {args.frames}")
-    run_demo(frames=args.frames, level=args.level, seed=args.seed, out_dir=Path(args.out), reference=not args.no_reference)
+    out = check_output(args.out, kind="folder")
+    run_demo(frames=args.frames, level=args.level, seed=args.seed, out_dir=out, reference=not args.no_reference)
     return 0
 
 

@@ -22,6 +22,7 @@ from handgraph.estimators.methods import METHODS
 
 from .errors import EXIT_UNAVAILABLE, UsageError, flag_usage_error
 from .estimate import METHODS_EPILOG, add_remote_arguments, estimate_with_progress, estimator_config
+from .outputs import check_output
 
 _VIDEO_HELP = "one video file (or folder of images) per camera, in the rig's camera order"
 
@@ -145,10 +146,16 @@ def _models_unavailable(command: str, error: Exception) -> int:
 # detect, run
 
 
+def _inputs(args) -> list:
+    """The files detect and run read: checked against their outputs."""
+    return [args.rig, *args.videos, args.person_model, args.pose_model, args.hand_model]
+
+
 def run_detect(args) -> int:
     out = Path(args.out)
     if out.suffix.lower() not in (".jsonl", ".npz"):
         raise UsageError(f"--out must end in .jsonl or .npz, got {out.name!r}")
+    check_output(out, _inputs(args))
     rig = read_rig(args.rig, units=args.units)
     try:
         detections, report = _detect(args, rig)
@@ -167,6 +174,9 @@ def run_detect_then_smooth(args) -> int:
     detections_out = Path(args.detections_out) if args.detections_out else out.with_name(out.stem + ".detections.jsonl")
     if detections_out.suffix.lower() not in (".jsonl", ".npz"):
         raise UsageError(f"--detections-out must end in .jsonl or .npz, got {detections_out.name!r}")
+    inputs = _inputs(args) + [args.config, args.token_file, args.tls_ca, args.tls_cert, args.tls_key]
+    check_output(out, inputs)
+    check_output(detections_out, inputs, option="--detections-out", outputs={"--out": out})  # both, before any work
     rig = read_rig(args.rig, units=args.units)
     config = estimator_config(args)
     try:
@@ -206,7 +216,7 @@ def add_parsers(sub) -> None:
         ),
     )
     _add_detect_arguments(parser)
-    parser.add_argument("--out", required=True, help="detections: .jsonl or .npz (docs/formats.md)")
+    parser.add_argument("--out", required=True, help="detections: .jsonl or .npz (docs/formats.md; its folder is created)")
     parser.set_defaults(func=run_detect)
 
     parser = sub.add_parser(
@@ -217,7 +227,7 @@ def add_parsers(sub) -> None:
         epilog=METHODS_EPILOG,
     )
     _add_detect_arguments(parser)
-    parser.add_argument("--out", required=True, help="3D output: .jsonl, .npz, .csv or .trc")
+    parser.add_argument("--out", required=True, help="3D output: .jsonl, .npz, .csv or .trc (its folder is created)")
     parser.add_argument("--detections-out", help="where the 2D detections go (default: OUT's name + .detections.jsonl)")
     parser.add_argument("--method", choices=sorted(METHODS), default="batch", help="estimator (default: batch)")
     parser.add_argument("--config", help="estimator configuration, .toml or .json (see EstimatorConfig)")

@@ -9,11 +9,13 @@ import numpy as np
 
 from handgraph.clients.rendering import label, overlay_frame, skeleton_plot, trajectory_plot
 from handgraph.estimators.io import read_detections, read_poses, read_rig
+from handgraph.estimators.io.atomic import atomic_path
 from handgraph.estimators.methods import estimate
 from handgraph.estimators.types import Poses
 
 from .detect import add_video_arguments, open_input_videos
 from .errors import UsageError
+from .outputs import check_output
 
 
 def add_parser(sub) -> None:
@@ -28,7 +30,7 @@ def add_parser(sub) -> None:
     add_video_arguments(parser)
     parser.add_argument("--detections", required=True, help="2D detections: .jsonl or .npz")
     parser.add_argument("--poses", help="3D estimate (.jsonl or .npz from smooth or run) to reproject")
-    parser.add_argument("--out", required=True, help="folder for the pictures")
+    parser.add_argument("--out", required=True, help="folder for the pictures (created)")
     parser.add_argument("--format", choices=("mp4", "png"), default="mp4", help="one mp4 per camera, or a folder of PNGs per camera (default: mp4)")
     parser.add_argument("--frames", nargs="+", metavar="N|A:B[:S]", help="frame numbers to draw (default: all detected)")
     parser.add_argument("--scale", type=float, default=1.0, help="size of the pictures relative to the videos (default: 1)")
@@ -74,16 +76,36 @@ def _aligned_poses(detections, poses):
     return Poses(detections.frames, detections.times, joints, valid, np.zeros((T, H, 21)), np.full((T, H, 21), np.nan), hands)
 
 
+def _write_png(path: Path, image: np.ndarray) -> None:
+    with atomic_path(path) as temporary:
+        if not cv2.imwrite(str(temporary), image):
+            raise UsageError(f"{path}: could not be written")
+
+
+def _write_mp4(path: Path, pictures, fps: float) -> None:
+    """The (frame, picture) pairs as one mp4 (mp4v), written whole or not at all."""
+    with atomic_path(path) as temporary:
+        writer = None
+        try:
+            for _, image in pictures:
+                if writer is None:
+                    writer = cv2.VideoWriter(str(temporary), cv2.VideoWriter_fourcc(*"mp4v"), fps, (image.shape[1], image.shape[0]))
+                    if not writer.isOpened():
+                        raise UsageError(f"{path}: this OpenCV cannot write mp4 (no mp4v encoder); use --format png")
+                writer.write(image)
+        finally:
+            if writer is not None:
+                writer.release()
+
+
 def run(args) -> int:
+    out = check_output(args.out, [args.rig, *args.videos, args.detections, args.poses], kind="folder")
     rig = read_rig(args.rig, units=args.units)
     detections = read_detections(args.detections, cameras=rig.names)
     poses = read_poses(args.poses) if args.poses else None
     if args.scale <= 0:
         raise UsageError(f"--scale must be positive, got {args.scale}")
     picked = _frame_selection(args.frames, detections.frames)
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out}: exists and is not a folder")
     aligned = _aligned_poses(detections, poses)
     written: list[Path] = []
     with open_input_videos(args) as videos:
@@ -96,34 +118,31 @@ def run(args) -> int:
         step = int(np.median(np.diff(detections.frames[picked]))) if len(picked) > 1 else 1
         fps = videos.fps / max(1, step)  # the detections' own rate (a detect --stride plays at its speed)
         for c, camera in enumerate(rig.names):
-            writer = None
-            target = out / f"{camera}.mp4" if args.format == "mp4" else out / camera
-            for i in picked:
-                frame = int(detections.frames[i])
-                image = overlay_frame(
-                    videos.cameras[c].frame(frame),
-                    rig[camera],
-                    detections.keypoints[i, c],
-                    detections.confidence[i, c],
-                    [slot.side for slot in detections.hands],
-                    aligned.joints[i],
-                )
-                if args.scale != 1.0:
-                    image = cv2.resize(image, None, fx=args.scale, fy=args.scale, interpolation=cv2.INTER_AREA)
-                image = label(image, f"{camera}  frame {frame}")
-                if args.format == "png":
-                    target.mkdir(exist_ok=True)
-                    path = target / f"{frame:06d}.png"
-                    if not cv2.imwrite(str(path), image):
-                        raise UsageError(f"{path}: could not be written")
-                    continue
-                if writer is None:
-                    writer = cv2.VideoWriter(str(target), cv2.VideoWriter_fourcc(*"mp4v"), fps, (image.shape[1], image.shape[0]))
-                    if not writer.isOpened():
-                        raise UsageError(f"{target}: this OpenCV cannot write mp4 (no mp4v encoder); use --format png")
-                writer.write(image)
-            if writer is not None:
-                writer.release()
+
+            def pictures():
+                """(frame, picture) of this camera for every picked frame."""
+                for i in picked:
+                    frame = int(detections.frames[i])
+                    image = overlay_frame(
+                        videos.cameras[c].frame(frame),
+                        rig[camera],
+                        detections.keypoints[i, c],
+                        detections.confidence[i, c],
+                        [slot.side for slot in detections.hands],
+                        aligned.joints[i],
+                    )
+                    if args.scale != 1.0:
+                        image = cv2.resize(image, None, fx=args.scale, fy=args.scale, interpolation=cv2.INTER_AREA)
+                    yield frame, label(image, f"{camera}  frame {frame}")
+
+            if args.format == "png":
+                target = out / camera
+                target.mkdir(exist_ok=True)
+                for frame, image in pictures():
+                    _write_png(target / f"{frame:06d}.png", image)
+            else:
+                target = out / f"{camera}.mp4"
+                _write_mp4(target, pictures(), fps)
             written.append(target)
     if poses is not None:
         estimate_3d, title = poses, "estimate"

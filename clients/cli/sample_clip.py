@@ -21,6 +21,7 @@ from handgraph.clients.frontend.sample_clip import (
 )
 
 from .errors import EXIT_UNAVAILABLE, UsageError
+from .outputs import check_output
 
 
 def add_parser(sub) -> None:
@@ -45,9 +46,7 @@ def run(args) -> int:
         raise UsageError(f"--frames must be from 1 to {MAX_FRAMES}, got {args.frames}")
     if args.wheel is not None and not Path(args.wheel).is_file():
         raise UsageError(f"--wheel {args.wheel}: no such file")
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out}: exists and is not a folder")
+    out = check_output(args.out, [args.wheel, args.cache_dir], kind="folder")
 
     def say(line: str) -> None:
         print(f"handgraph sample-clip: {line}", file=sys.stderr, flush=True)

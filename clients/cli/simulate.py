@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import tomllib
-from pathlib import Path
 
 from handgraph.estimators.simulation import LEVELS, level, simulate_operating_room, write_sequence
 
 from .errors import UsageError
+from .outputs import check_output
 
 
 def add_parser(sub) -> None:
@@ -25,13 +25,14 @@ def add_parser(sub) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--distortion", action="store_true", help="give the cameras wide-angle lens distortion")
     parser.add_argument("--model", help="TOML with [scene] and/or [detector] overrides of the level's parameters")
-    parser.add_argument("--out", required=True, help="output folder")
+    parser.add_argument("--out", required=True, help="output folder (created; files of the same names are replaced)")
     parser.set_defaults(func=run)
 
 
 def run(args) -> int:
     if args.frames < 2:
         raise UsageError(f"--frames must be at least 2, got {args.frames}")
+    out = check_output(args.out, [args.model], kind="folder")
     try:
         spec = level(args.level, args.model)
     except tomllib.TOMLDecodeError as error:
@@ -39,7 +40,7 @@ def run(args) -> int:
     except ValueError as error:  # level()'s check of the --model file's sections and fields, naming the file
         raise UsageError(str(error)) from None
     sequence = simulate_operating_room(spec, args.frames, seed=args.seed, distortion=args.distortion)
-    paths = write_sequence(sequence, Path(args.out))
+    paths = write_sequence(sequence, out)
     info = sequence.info
     print(
         f"{args.out}: {args.level} ({spec.description}), {args.frames} frames; "

@@ -13,6 +13,7 @@ from handgraph.estimators.methods import METHODS
 from .errors import UsageError
 from .estimate import METHODS_EPILOG, add_remote_arguments, estimate_with_progress, estimator_config
 from .options import positive_number
+from .outputs import check_output
 
 POSES_SUFFIXES = (".jsonl", ".npz", ".csv", ".trc")
 
@@ -27,7 +28,7 @@ def add_parser(sub) -> None:
     )
     parser.add_argument("--rig", required=True, help="calibration: anipose/Pose2Sim/caliscope .toml or OpenCV .yaml/.json")
     parser.add_argument("--detections", required=True, help="2D detections: .jsonl or .npz (docs/formats.md)")
-    parser.add_argument("--out", required=True, help="3D output: .jsonl, .npz, .csv or .trc")
+    parser.add_argument("--out", required=True, help="3D output: .jsonl, .npz, .csv or .trc (its folder is created)")
     parser.add_argument("--method", choices=sorted(METHODS), default="batch", help="estimator (default: batch)")
     parser.add_argument("--config", help="estimator configuration, .toml or .json (see EstimatorConfig)")
     parser.add_argument("--fps", type=positive_number, help="frame rate for frames without a 'time'")
@@ -53,12 +54,13 @@ def summary(poses) -> str:
 
 
 def run(args) -> int:
-    rig = read_rig(args.rig, units=args.units)
-    detections = read_detections(args.detections, cameras=rig.names, fps=args.fps)
-    config = estimator_config(args)
     out = Path(args.out)
     if out.suffix.lower() not in POSES_SUFFIXES:
         raise UsageError(f"--out must end in .jsonl, .npz, .csv or .trc, got {out.name!r}")
+    check_output(out, [args.rig, args.detections, args.config, args.token_file, args.tls_ca, args.tls_cert, args.tls_key])
+    rig = read_rig(args.rig, units=args.units)
+    detections = read_detections(args.detections, cameras=rig.names, fps=args.fps)
+    config = estimator_config(args)
     poses = estimate_with_progress(args, rig, detections, config)
     out.parent.mkdir(parents=True, exist_ok=True)
     write_poses(poses, out)

@@ -1,0 +1,77 @@
+"""Where a command writes, checked before it does any work.
+
+Every command calls :func:`check_output` on each of its outputs first, so that an output that
+cannot be written is one line and exit status 2 in a second, not a traceback after minutes of
+work (and, for ``handgraph run``, not the loss of the detections too). The writes themselves are
+atomic (:mod:`handgraph.estimators.io.atomic`): an interrupted command leaves no partial file.
+
+A missing output folder is created when the command writes (every command does so, as its help
+says); here, its nearest existing parent must be a writable folder.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+
+from .errors import UsageError
+
+KINDS = ("file", "folder")
+
+
+def check_output(
+    path: str | os.PathLike,
+    inputs: Iterable[str | os.PathLike | None] = (),
+    kind: str = "file",
+    option: str = "--out",
+    outputs: Mapping[str, str | os.PathLike] | None = None,
+) -> Path:
+    """``path`` as a Path, once it is known that the command can write it; else UsageError.
+
+    kind: "file" (``path`` must not be a folder) or "folder" (``path`` must not be a file).
+    inputs: the paths the command reads (None for an option not given): ``path`` must be none
+    of them (written over, an input would be lost). option: the flag named in the message.
+    outputs: the command's other outputs, by option: ``path`` must be none of them either.
+    """
+    if kind not in KINDS:
+        raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
+    path = Path(path)
+    where = f"{option} {path}"
+    for given in inputs:
+        if given is not None and _same_path(path, Path(given)):
+            raise UsageError(f"{where}: is also an input of this command; write the output elsewhere")
+    for other, given in (outputs or {}).items():
+        if _same_path(path, Path(given)):
+            raise UsageError(f"{where}: is also {other}; give each output its own name")
+    if kind == "file" and path.is_dir():
+        raise UsageError(f"{where}: is a folder; give a file name")
+    if kind == "folder" and path.exists() and not path.is_dir():
+        raise UsageError(f"{where}: exists and is not a folder")
+    folder = path if kind == "folder" else path.parent
+    existing = next(p for p in (folder, *folder.parents) if p.exists())  # "/" or "." at the latest
+    if not existing.is_dir():
+        raise UsageError(f"{where}: {existing} is not a folder")
+    _check_writable(existing, where)
+    return path
+
+
+def _same_path(a: Path, b: Path) -> bool:
+    """The same file or folder: by name once links are resolved, or by inode (hard links)."""
+    if os.path.realpath(a) == os.path.realpath(b):
+        return True
+    try:
+        return a.exists() and b.exists() and os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def _check_writable(folder: Path, where: str) -> None:
+    """Create and remove a file in ``folder``: the one test that answers for root, read-only
+    file systems and ACLs alike (os.access does not)."""
+    try:
+        with tempfile.TemporaryFile(dir=folder, prefix=".handgraph-check-"):
+            pass
+    except OSError as error:
+        raise UsageError(f"{where}: cannot write to {folder} ({error.strerror or error})") from None
