@@ -33,6 +33,7 @@ __all__ = [
     "RECALL_THRESHOLDS",
     "MASK_PRESETS",
     "joint_mask",
+    "check_truth_covers",
     "evaluate",
     "oks",
     "coco_ap",
@@ -278,6 +279,24 @@ def _check_2d_grid(truth_2d: Detections, rig: Rig | None) -> None:
             raise ValueError(f"cameras {unknown} of the 2D truth are not in the rig (cameras: {list(rig.names)})")
 
 
+def check_truth_covers(frames, truth_frames, what: str = "the truth", of: str = "the estimate") -> None:
+    """Refuse a partial truth: one that has some of the frames [T] the estimate has, not all.
+
+    A truth file cut short (an interrupted write, a shorter recording) would otherwise be scored
+    on its frames only, with figures that look complete. A truth that shares no frame with the
+    estimate is left to :func:`evaluate`, which reports undefined metrics (NaN) for it.
+    Raises ValueError naming ``what`` and ``of``.
+    """
+    frames = np.unique(np.asarray(frames))
+    missing = np.setdiff1d(frames, np.asarray(truth_frames))
+    if 0 < missing.size < frames.size:
+        first = ", ".join(str(int(f)) for f in missing[:3]) + (", ..." if missing.size > 3 else "")
+        raise ValueError(
+            f"{what} lacks {missing.size} of the {frames.size} frames of {of} (frames {first}): "
+            "a partial file? score against a truth that covers every estimated frame"
+        )
+
+
 def evaluate(
     estimate: Poses,
     truth: Poses,
@@ -296,7 +315,8 @@ def evaluate(
     ap_reprojected, ap50_reprojected, ap75_reprojected.
     With detections and truth_2d: mje_px, coverage_detections, ap_detections,
     ap50_detections, ap75_detections.
-    mask: [21] bool, the joints that count (see joint_mask); default all.
+    mask: [21] bool, the joints that count (see joint_mask); default all. Frames without truth
+    are ignored: call :func:`check_truth_covers` first to refuse a truth cut short.
     """
     mask = _check_mask(mask)
     if rig is not None and truth_2d is None:
@@ -379,7 +399,7 @@ def _rows(results: dict) -> list[tuple[str, str, str, str]]:
     for d in PCK3D_THRESHOLDS_MM:
         add(f"PCK3D@{d}mm", f"pck3d_{d}mm", "%", 1)
     add("mPCK3D", "mpck3d", "%", 1)
-    add("MRE", "mre_px", "px", 2, coverage("coverage_2d"))
+    add("MRE", "mre_px", "px", 2, f"{coverage('coverage_2d')} (mean: the estimate reprojected vs the 2D truth)".strip())
     for tau in PCK2D_THRESHOLDS_PX:
         add(f"PCK2D@{tau}px", f"pck2d_{tau}px", "%", 1)
     add("mPCK2D", "mpck2d", "%", 1)

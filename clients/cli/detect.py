@@ -195,7 +195,7 @@ def run_detect_then_smooth(args) -> int:
     with np.errstate(invalid="ignore"):
         error = float(np.nanmedian(poses.reprojection_error[valid])) if valid.any() else float("nan")
     print(
-        f"{out}: {len(poses)} frames; {valid.mean() * 100:.1f}% of joints valid; median reprojection error {error:.2f} px; "
+        f"{out}: {len(poses)} frames; {valid.mean() * 100:.1f}% of joints valid; median reprojection error {error:.2f} px (to the detections); "
         f"{time.perf_counter() - started:.1f} s ({args.method}{where})"
     )
     return 0

@@ -9,7 +9,7 @@ import json
 import math
 
 from handgraph.estimators.io import read_detections, read_poses, read_rig
-from handgraph.estimators.metrics import evaluate, excluded_joints_label, format_table, joint_mask
+from handgraph.estimators.metrics import check_truth_covers, evaluate, excluded_joints_label, format_table, joint_mask
 
 from .errors import UsageError
 from .options import positive_number
@@ -49,6 +49,21 @@ def _strict_json(value):
     return value
 
 
+def _check_coverage(args, estimate, truth, truth_2d, detections) -> None:
+    """Refuse a truth cut short (an interrupted `handgraph simulate`, say): scored on the frames
+    it has, it would give figures that look complete."""
+    pairs = [(estimate, truth, f"--truth {args.truth}", f"--poses {args.poses}")]
+    if truth_2d is not None:
+        pairs.append((estimate, truth_2d, f"--truth-2d {args.truth_2d}", f"--poses {args.poses}"))
+    if detections is not None:
+        pairs.append((detections, truth_2d, f"--truth-2d {args.truth_2d}", f"--detections {args.detections}"))
+    for scored, reference, what, of in pairs:
+        try:
+            check_truth_covers(scored.frames, reference.frames, what, of)
+        except ValueError as error:  # check_truth_covers' own refusal, naming both files
+            raise UsageError(str(error)) from None
+
+
 def run(args) -> int:
     if args.truth_2d is not None and args.rig is None:
         raise UsageError("--truth-2d needs --rig (the 2D metrics project the estimates into the cameras)")
@@ -68,6 +83,7 @@ def run(args) -> int:
         truth_2d = read_detections(args.truth_2d, cameras=rig.names, fps=args.fps)
         if args.detections is not None:
             detections = read_detections(args.detections, cameras=rig.names, fps=args.fps)
+    _check_coverage(args, estimate, truth, truth_2d, detections)
     results = evaluate(estimate, truth, rig=rig, truth_2d=truth_2d, detections=detections, mask=mask)
     results["joint_mask"] = f"{args.joint_mask} ({excluded_joints_label(mask)})"
     if args.json:

@@ -49,7 +49,7 @@ def summary(poses) -> str:
     hands = ", ".join(f"{slot.label} in {int(present[:, h].sum())} frames" for h, slot in enumerate(poses.hands))
     return (
         f"{len(poses)} frames; {hands}; {valid.mean() * 100:.1f}% of joints valid; "
-        f"median reprojection error {reprojection:.2f} px; {poses.info.get('wall_s', float('nan')):.2f} s"
+        f"median reprojection error {reprojection:.2f} px (to the detections); {poses.info.get('wall_s', float('nan')):.2f} s"
     )
 
 

@@ -118,3 +118,32 @@ def test_bad_arguments_exit_2_with_one_line(files, capsys, extra, message):
 def test_missing_file_exits_2(files, capsys, tmp_path):
     code, out, err = run_eval(capsys, "--poses", str(tmp_path / "nope.jsonl"), "--truth", files["truth.jsonl"])
     assert code == 2 and len(err.strip().splitlines()) == 1 and "nope.jsonl" in err
+
+
+def cut_short(source, target, lines):
+    """The first ``lines`` lines of a JSON Lines file: what an interrupted write used to leave."""
+    with open(source) as f:
+        target.write_text("".join(line for _, line in zip(range(lines), f)))
+    return str(target)
+
+
+def test_a_truth_cut_short_is_refused(files, tmp_path, capsys):
+    partial = cut_short(files["truth.jsonl"], tmp_path / "truth.jsonl", 8)
+    code, out, err = run_eval(capsys, "--poses", files["off7.jsonl"], "--truth", partial)
+    assert code == 2 and out == "" and err.count("\n") == 1
+    assert f"--truth {partial} lacks 12 of the 20 frames of --poses {files['off7.jsonl']}" in err
+
+
+def test_a_2d_truth_cut_short_is_refused(files, tmp_path, capsys):
+    partial = cut_short(files["truth2d.jsonl"], tmp_path / "truth_2d.jsonl", 5)
+    argv = ["--poses", files["off7.jsonl"], "--truth", files["truth.jsonl"], "--rig", files["rig.toml"], "--truth-2d", partial]
+    code, out, err = run_eval(capsys, *argv)
+    assert code == 2 and err.count("\n") == 1 and f"--truth-2d {partial} lacks 15 of the 20 frames of --poses" in err
+
+
+def test_detections_beyond_the_2d_truth_are_refused(files, tmp_path, capsys):
+    poses = cut_short(files["off7.jsonl"], tmp_path / "poses.jsonl", 5)  # the estimate within the 2D truth
+    partial = cut_short(files["truth2d.jsonl"], tmp_path / "truth_2d.jsonl", 5)
+    argv = ["--poses", poses, "--truth", files["truth.jsonl"], "--rig", files["rig.toml"], "--truth-2d", partial, "--detections", files["det.jsonl"]]
+    code, out, err = run_eval(capsys, *argv)
+    assert code == 2 and f"lacks 15 of the 20 frames of --detections {files['det.jsonl']}" in err

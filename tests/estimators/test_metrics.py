@@ -11,6 +11,7 @@ from handgraph.estimators.metrics import (
     COCO_HAND_SIGMAS,
     PCK2D_THRESHOLDS_PX,
     PCK3D_THRESHOLDS_MM,
+    check_truth_covers,
     coco_ap,
     evaluate,
     format_table,
@@ -327,3 +328,10 @@ def test_results_are_json_and_tabulate(scene):
         assert label in table
     lines = {line.split()[0]: line for line in table.splitlines() if line.strip()}
     assert lines["MPJPE"].index(" mm ") == lines["mPCK3D"].index(" %") == lines["MRE"].index(" px ")
+
+
+def test_a_partial_truth_is_refused_by_check_truth_covers():
+    check_truth_covers([0, 1, 2], [0, 1, 2, 3])  # covered
+    check_truth_covers([10, 11], [0, 1])  # no frame in common: evaluate() reports NaN for it
+    with pytest.raises(ValueError, match=r"the truth lacks 2 of the 5 frames of the estimate \(frames 3, 4\)"):
+        check_truth_covers(np.arange(5), np.arange(3))
