@@ -2,7 +2,7 @@
 
     from handgraph.clients.client import Client
 
-    with Client("host:50051", token="...", tls=TlsFiles(ca="ca.pem")) as client:
+    with Client("host:50051", token="...", tls=TlsFiles(ca="ca.pem")) as client:   # "host" alone: port 50051
         with client.session(rig) as session:          # closed on exit
             for poses in session.stream(frames):       # FrameDetections in, FramePoses out
                 ...
@@ -35,6 +35,7 @@ from handgraph.estimators.types import (
     HandSlot,
     Poses,
 )
+from handgraph.service.config import ServerConfig
 from handgraph.v1 import handgraph_pb2 as pb
 from handgraph.v1 import handgraph_pb2_grpc as pb_grpc
 from handgraph.v1.convert import (
@@ -51,6 +52,36 @@ from handgraph.v1.convert import (
 DEFAULT_CHUNK_BYTES = 3 * 1024 * 1024
 # Status codes after which a stream reconnects: the connection or the server went away.
 RETRYABLE = (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.ABORTED, grpc.StatusCode.CANCELLED)
+DEFAULT_PORT = ServerConfig.port  # handgraph serve's port unless told otherwise (docs/service.md)
+# gRPC's own target syntax (name resolvers): passed through as it is.
+_GRPC_SCHEMES = ("dns:", "unix:", "unix-abstract:", "ipv4:", "ipv6:", "vsock:")
+
+
+def server_address(target: str) -> str:
+    """``target`` with handgraph serve's port (:data:`DEFAULT_PORT`) where it names none.
+
+    gRPC alone would dial port 443 (https's) for a bare host such as ``"localhost"``. Accepted:
+    ``host``, ``host:port``, ``[IPv6]``, ``[IPv6]:port``, a bare IPv6 address, and gRPC's
+    ``scheme:`` targets (``dns:///host:port``, ``unix:/path``), unchanged. Raises ValueError
+    for an empty host or a port that is not a number from 1 to 65535.
+    """
+    if target.startswith(_GRPC_SCHEMES):
+        return target
+    if target.startswith("["):
+        host, _, rest = target[1:].partition("]")
+        port = None if not rest else rest[1:] if rest.startswith(":") else ""
+    elif target.count(":") > 1:  # a bare IPv6 address has no room for a port
+        host, port, target = target, None, f"[{target}]"
+    else:
+        host, colon, port = target.partition(":")
+        port = port if colon else None
+    if not host:
+        raise ValueError(f"{target!r}: expected HOST or HOST:PORT")
+    if port is None:
+        return f"{target}:{DEFAULT_PORT}"
+    if not (port.isdigit() and 1 <= int(port) <= 65535):
+        raise ValueError(f"{target!r}: the port must be a number from 1 to 65535")
+    return target
 
 
 class ServiceError(Exception):
@@ -94,9 +125,10 @@ class Client:
         timeout_s: float = 60.0,
         reconnect_attempts: int = 20,
     ):
-        """target: host:port. tls: True for the system's CAs, TlsFiles for given ones.
-        A token without TLS is sent in the clear: allowed for loopback tests only."""
-        self.target = target
+        """target: host:port, or host alone for port 50051 (:func:`server_address`). tls: True
+        for the system's CAs, TlsFiles for given ones. A token without TLS is sent in the clear:
+        allowed for loopback tests only."""
+        self.target = target = server_address(target)
         self.timeout_s = timeout_s
         self.reconnect_attempts = reconnect_attempts
         options = [("grpc.max_receive_message_length", 8 * 1024 * 1024)]

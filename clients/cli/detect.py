@@ -21,7 +21,7 @@ from handgraph.estimators.io import read_rig, write_detections, write_poses
 from handgraph.estimators.methods import METHODS
 
 from .errors import EXIT_UNAVAILABLE, UsageError, flag_usage_error
-from .estimate import METHODS_EPILOG, add_remote_arguments, estimate_with_progress, estimator_config
+from .estimate import METHODS_EPILOG, add_remote_arguments, check_server, estimate_with_progress, estimator_config
 from .outputs import check_output
 
 _VIDEO_HELP = "one video file (or folder of images) per camera, in the rig's camera order"
@@ -177,6 +177,7 @@ def run_detect_then_smooth(args) -> int:
     inputs = _inputs(args) + [args.config, args.token_file, args.tls_ca, args.tls_cert, args.tls_key]
     check_output(out, inputs)
     check_output(detections_out, inputs, option="--detections-out", outputs={"--out": out})  # both, before any work
+    check_server(args)
     rig = read_rig(args.rig, units=args.units)
     config = estimator_config(args)
     try:

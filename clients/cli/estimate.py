@@ -11,7 +11,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from handgraph.clients.client import Client, TlsFiles
+from handgraph.clients.client import DEFAULT_PORT, Client, TlsFiles, server_address
 from handgraph.estimators.config import EstimatorConfig, load_config
 from handgraph.estimators.methods import METHODS, estimate
 
@@ -23,11 +23,20 @@ METHODS_EPILOG = "methods:\n" + "\n".join(f"  {name:12s} {text}" for name, text 
 def add_remote_arguments(parser: argparse.ArgumentParser) -> None:
     """The options that send the estimate to a server (``handgraph serve``)."""
     remote = parser.add_argument_group("remote", "run the same estimate on a handgraph server (handgraph serve)")
-    remote.add_argument("--server", metavar="HOST:PORT", help="the server's address")
+    remote.add_argument("--server", metavar="HOST[:PORT]", help=f"the server's address (port default: {DEFAULT_PORT}, handgraph serve's)")
     remote.add_argument("--token-file", help="a file holding the bearer token")
     remote.add_argument("--tls-ca", help="CA certificate that signed the server's (PEM); turns TLS on")
     remote.add_argument("--tls-cert", help="this client's certificate (PEM), for mTLS")
     remote.add_argument("--tls-key", help="this client's private key (PEM), for mTLS")
+
+
+def check_server(args) -> None:
+    """``--server`` with the default port filled in, checked before any work; UsageError if bad."""
+    if args.server is not None:
+        try:
+            args.server = server_address(args.server)
+        except ValueError as error:  # server_address's check of the text; its message quotes it
+            raise UsageError(f"--server {error}") from None
 
 
 def estimator_config(args) -> EstimatorConfig:

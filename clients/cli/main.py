@@ -8,6 +8,7 @@ status 1; the estimation itself shows a progress bar on stderr and a short summa
 from __future__ import annotations
 
 import argparse
+import importlib.metadata
 import sys
 
 from handgraph.clients.client import ServiceError
@@ -16,11 +17,20 @@ from . import demo, detect, evaluate, import_caliscope, models, render, sample_c
 from .errors import EXIT_INTERRUPTED, EXIT_REMOTE, EXIT_USAGE, INPUT_ERRORS
 
 
+def _version() -> str:
+    """The installed distribution's version (pyproject.toml's, once installed)."""
+    try:
+        return importlib.metadata.version("handgraph")
+    except importlib.metadata.PackageNotFoundError:  # run from a source tree that is not installed
+        return "(not installed)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="handgraph",
         description="Multi-view 3D hand pose estimation with GTSAM factor graphs.",
     )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     smooth.add_parser(sub)

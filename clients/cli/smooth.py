@@ -11,7 +11,7 @@ from handgraph.estimators.io import read_detections, read_rig, write_poses
 from handgraph.estimators.methods import METHODS
 
 from .errors import UsageError
-from .estimate import METHODS_EPILOG, add_remote_arguments, estimate_with_progress, estimator_config
+from .estimate import METHODS_EPILOG, add_remote_arguments, check_server, estimate_with_progress, estimator_config
 from .options import positive_number
 from .outputs import check_output
 
@@ -58,6 +58,7 @@ def run(args) -> int:
     if out.suffix.lower() not in POSES_SUFFIXES:
         raise UsageError(f"--out must end in .jsonl, .npz, .csv or .trc, got {out.name!r}")
     check_output(out, [args.rig, args.detections, args.config, args.token_file, args.tls_ca, args.tls_cert, args.tls_key])
+    check_server(args)
     rig = read_rig(args.rig, units=args.units)
     detections = read_detections(args.detections, cameras=rig.names, fps=args.fps)
     config = estimator_config(args)

@@ -162,3 +162,22 @@ def test_a_bad_fps_is_refused_by_the_parser(inputs, tmp_path, capsys):
     with pytest.raises(SystemExit) as exited:
         main(["smooth", "--rig", str(folder / "rig.toml"), "--detections", str(folder / "det.jsonl"), "--out", str(tmp_path / "o.jsonl"), "--fps", "-1"])
     assert exited.value.code == 2 and "--fps: must be a positive number" in capsys.readouterr().err
+
+
+def test_version_is_the_installed_distributions(capsys):
+    import importlib.metadata
+
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--version"])
+    assert exit_info.value.code == 0
+    assert capsys.readouterr().out == f"handgraph {importlib.metadata.version('handgraph')}\n"
+
+
+def test_a_missing_input_file_has_one_wording_everywhere(inputs, tmp_path, capsys):
+    """The rig (read by our own reader) and the detections (by open()) are both 'no such file'."""
+    folder, _ = inputs
+    for missing in (["--rig", str(tmp_path / "gone.toml"), "--detections", str(folder / "det.jsonl")],
+                    ["--rig", str(folder / "rig.toml"), "--detections", str(tmp_path / "gone.jsonl")]):
+        assert main(["smooth", *missing, "--out", str(tmp_path / "p.jsonl")]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "gone." in err and err.rstrip().endswith(": no such file"), err
