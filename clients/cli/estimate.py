@@ -1,4 +1,4 @@
-"""The estimate a command asks for: in-process, or on a handgraph server (``--server HOST:PORT``).
+"""The estimate a command asks for: in-process, or on a handgraph server (``--server HOST[:PORT]``).
 
 Shared by ``handgraph smooth`` and ``handgraph run``: the same options, the same estimate.
 """
