@@ -39,7 +39,7 @@ import cv2
 import numpy as np
 from handgraph.estimators.camera import Camera, Rig
 from handgraph.estimators.io import write_rig_toml
-from handgraph.estimators.io.atomic import atomic_write
+from handgraph.estimators.io.atomic import atomic_path, atomic_write
 
 from .downloads import PipDownloadError, pip_download
 from .model_store import default_cache_dir
@@ -229,20 +229,30 @@ def write_video(path: str | Path, frames: list[np.ndarray], fps: float = FPS) ->
     Returns the path written."""
     path = Path(path)
     size = (frames[0].shape[1], frames[0].shape[0])
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, size)
-    if writer.isOpened():
-        for frame in frames:
-            writer.write(frame)
-        writer.release()
+    try:
+        with atomic_path(path) as temporary:  # the mp4 whole, or none
+            writer = cv2.VideoWriter(str(temporary), cv2.VideoWriter_fourcc(*"mp4v"), fps, size)
+            if not writer.isOpened():
+                raise _NoMp4Encoder
+            for frame in frames:
+                writer.write(frame)
+            writer.release()
         return path
+    except _NoMp4Encoder:
+        pass
     folder = path.with_suffix("")
     folder.mkdir(parents=True, exist_ok=True)
     for stale in folder.glob("*.png"):  # a longer clip written here before
         stale.unlink()
     for t, frame in enumerate(frames):
-        if not cv2.imwrite(str(folder / f"{t:03d}.png"), frame):
-            raise OSError(f"{folder / f'{t:03d}.png'}: could not be written")
+        with atomic_path(folder / f"{t:03d}.png") as temporary:
+            if not cv2.imwrite(str(temporary), frame):
+                raise OSError(f"{folder / f'{t:03d}.png'}: could not be written")
     return folder
+
+
+class _NoMp4Encoder(Exception):
+    """This OpenCV cannot write mp4v: :func:`write_video` falls back to PNGs."""
 
 
 @dataclass(frozen=True)

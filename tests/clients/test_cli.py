@@ -181,3 +181,19 @@ def test_a_missing_input_file_has_one_wording_everywhere(inputs, tmp_path, capsy
         assert main(["smooth", *missing, "--out", str(tmp_path / "p.jsonl")]) == 2
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and "gone." in err and err.rstrip().endswith(": no such file"), err
+
+
+def test_a_rig_camera_without_its_matrix_is_named_not_dropped(inputs, tmp_path, capsys):
+    """Dropped, the camera used to leave its detections without a camera: the error blamed them."""
+    import tomllib
+
+    import tomli_w
+
+    folder, _ = inputs
+    rig = tomllib.loads((folder / "rig.toml").read_text())
+    del rig["cam_1"]["matrix"]
+    (tmp_path / "rig.toml").write_text(tomli_w.dumps(rig))
+    argv = ["smooth", "--rig", str(tmp_path / "rig.toml"), "--detections", str(folder / "det.jsonl"), "--out", str(tmp_path / "p.jsonl")]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "rig.toml: camera" in err and "field 'matrix' is missing" in err, err
