@@ -76,6 +76,24 @@ def _aligned_poses(detections, poses):
     return Poses(detections.frames, detections.times, joints, valid, np.zeros((T, H, 21)), np.full((T, H, 21), np.nan), hands)
 
 
+def _pictures(video, camera, detections, joints, picked, c: int, scale: float):
+    """(frame, picture) for camera ``c`` at every picked frame: its detections and the 3D
+    joints [T, H, 21, 3] reprojected over its video, labelled."""
+    for i in picked:
+        frame = int(detections.frames[i])
+        image = overlay_frame(
+            video.frame(frame),
+            camera,
+            detections.keypoints[i, c],
+            detections.confidence[i, c],
+            [slot.side for slot in detections.hands],
+            joints[i],
+        )
+        if scale != 1.0:
+            image = cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+        yield frame, label(image, f"{camera.name}  frame {frame}")
+
+
 def _write_png(path: Path, image: np.ndarray) -> None:
     with atomic_path(path) as temporary:
         if not cv2.imwrite(str(temporary), image):
@@ -118,31 +136,15 @@ def run(args) -> int:
         step = int(np.median(np.diff(detections.frames[picked]))) if len(picked) > 1 else 1
         fps = videos.fps / max(1, step)  # the detections' own rate (a detect --stride plays at its speed)
         for c, camera in enumerate(rig.names):
-
-            def pictures():
-                """(frame, picture) of this camera for every picked frame."""
-                for i in picked:
-                    frame = int(detections.frames[i])
-                    image = overlay_frame(
-                        videos.cameras[c].frame(frame),
-                        rig[camera],
-                        detections.keypoints[i, c],
-                        detections.confidence[i, c],
-                        [slot.side for slot in detections.hands],
-                        aligned.joints[i],
-                    )
-                    if args.scale != 1.0:
-                        image = cv2.resize(image, None, fx=args.scale, fy=args.scale, interpolation=cv2.INTER_AREA)
-                    yield frame, label(image, f"{camera}  frame {frame}")
-
+            pictures = _pictures(videos.cameras[c], rig[camera], detections, aligned.joints, picked, c, args.scale)
             if args.format == "png":
                 target = out / camera
                 target.mkdir(exist_ok=True)
-                for frame, image in pictures():
+                for frame, image in pictures:
                     _write_png(target / f"{frame:06d}.png", image)
             else:
                 target = out / f"{camera}.mp4"
-                _write_mp4(target, pictures(), fps)
+                _write_mp4(target, pictures, fps)
             written.append(target)
     if poses is not None:
         estimate_3d, title = poses, "estimate"
