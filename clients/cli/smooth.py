@@ -11,8 +11,9 @@ from handgraph.estimators.io import read_detections, read_rig, write_poses
 from handgraph.estimators.methods import METHODS
 
 from .errors import UsageError
-from .estimate import METHODS_EPILOG, add_remote_arguments, estimate_with_progress, estimator_config
+from .estimate import METHODS_EPILOG, add_remote_arguments, check_server, estimate_with_progress, estimator_config
 from .options import positive_number
+from .outputs import check_output
 
 POSES_SUFFIXES = (".jsonl", ".npz", ".csv", ".trc")
 
@@ -27,7 +28,7 @@ def add_parser(sub) -> None:
     )
     parser.add_argument("--rig", required=True, help="calibration: anipose/Pose2Sim/caliscope .toml or OpenCV .yaml/.json")
     parser.add_argument("--detections", required=True, help="2D detections: .jsonl or .npz (docs/formats.md)")
-    parser.add_argument("--out", required=True, help="3D output: .jsonl, .npz, .csv or .trc")
+    parser.add_argument("--out", required=True, help="3D output: .jsonl, .npz, .csv or .trc (its folder is created)")
     parser.add_argument("--method", choices=sorted(METHODS), default="batch", help="estimator (default: batch)")
     parser.add_argument("--config", help="estimator configuration, .toml or .json (see EstimatorConfig)")
     parser.add_argument("--fps", type=positive_number, help="frame rate for frames without a 'time'")
@@ -48,17 +49,19 @@ def summary(poses) -> str:
     hands = ", ".join(f"{slot.label} in {int(present[:, h].sum())} frames" for h, slot in enumerate(poses.hands))
     return (
         f"{len(poses)} frames; {hands}; {valid.mean() * 100:.1f}% of joints valid; "
-        f"median reprojection error {reprojection:.2f} px; {poses.info.get('wall_s', float('nan')):.2f} s"
+        f"median reprojection error {reprojection:.2f} px (to the detections); {poses.info.get('wall_s', float('nan')):.2f} s"
     )
 
 
 def run(args) -> int:
-    rig = read_rig(args.rig, units=args.units)
-    detections = read_detections(args.detections, cameras=rig.names, fps=args.fps)
-    config = estimator_config(args)
     out = Path(args.out)
     if out.suffix.lower() not in POSES_SUFFIXES:
         raise UsageError(f"--out must end in .jsonl, .npz, .csv or .trc, got {out.name!r}")
+    check_output(out, [args.rig, args.detections, args.config, args.token_file, args.tls_ca, args.tls_cert, args.tls_key])
+    check_server(args)
+    rig = read_rig(args.rig, units=args.units)
+    detections = read_detections(args.detections, cameras=rig.names, fps=args.fps)
+    config = estimator_config(args)
     poses = estimate_with_progress(args, rig, detections, config)
     out.parent.mkdir(parents=True, exist_ok=True)
     write_poses(poses, out)
