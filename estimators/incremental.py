@@ -10,6 +10,12 @@ starting a fresh iSAM2 whose only history is the exact joint marginal of its new
 Bayes tree. The per-frame cost therefore stays flat however long the stream runs. The hands
 re-root on different frames, so no frame pays for both. Within a window, earlier frames keep
 being refined; :meth:`IncrementalSmoother.window_estimates` reads those revisions.
+
+A numerical failure of GTSAM on one hand's factors (an ill-posed system: weights that overflow
+or vanish) never escapes :meth:`IncrementalSmoother.add`: that hand gets no estimate for the
+frame, its track starts afresh as after a gap longer than ``max_gap_s``, and the frame's
+``FramePoses.solver_failed_hands`` names it. The handling is deterministic, so a replay of the
+same frames (a restart, a restored checkpoint) fails on the same frames and goes on the same way.
 """
 
 from __future__ import annotations
@@ -69,6 +75,7 @@ class _FrameRecord:
     present: np.ndarray  # [H]
     supported: np.ndarray  # [H, 21] valid by the causal support rule at the time
     joints: np.ndarray  # [H, 21, 3] the latest estimate read
+    solver_failed_hands: tuple[int, ...] = ()  # hands whose factors the solver could not take
 
 
 # The Python state of a track that its iSAM2's history depends on (a checkpoint stores it as it
@@ -199,6 +206,14 @@ class _HandTrack:
         self.isam = self.smoother._new_isam()
         self.origin = _TrackOrigin(self.state())
 
+    def restart(self) -> None:
+        """Start afresh after the solver failed on this hand's factors for a frame: nothing more
+        is read from the failed iSAM2 (it may be half-updated; its frames keep the estimates last
+        read), and the next frame begins a new segment, as after a gap longer than max_gap_s."""
+        self.last_slot = self.prev_slot = -1
+        self.pending_prior = None
+        self.retire_window()
+
     def warm_up_profile(self, points, valid, views) -> None:
         """Without a hand profile, bone lengths come from this hand's first frames: re-estimated
         on every frame from MIN_WARMUP_FRAMES on (each frame's factors use the estimate of the
@@ -290,6 +305,7 @@ class IncrementalSmoother:
                 track.bones, track.palms, track.warmup = b, p, None
         self._slot = -1
         self._records: deque[_FrameRecord] = deque()
+        self.solver_failures = 0  # (frame, hand) pairs whose factors the solver could not take
 
     def _new_isam(self) -> gtsam.ISAM2:
         params = gtsam.ISAM2Params()
@@ -321,9 +337,14 @@ class IncrementalSmoother:
         pixels, confidence, tri, present = prepared.pixels, prepared.gated_confidence, prepared.triangulation, prepared.present
 
         joints = np.full((H, NUM_JOINTS, 3), np.nan)
+        failed = []
         for h, track in enumerate(self._tracks):
             if present[h]:
-                joints[h] = track.add(slot, frame.time, pixels, confidence, tri.points[h], tri.valid[h], tri.views[h])
+                try:
+                    joints[h] = track.add(slot, frame.time, pixels, confidence, tri.points[h], tri.valid[h], tri.views[h])
+                except RuntimeError:  # how GTSAM's C++ exceptions arrive (IndeterminantLinearSystem...)
+                    track.restart()
+                    failed.append(h)
             else:
                 track.release_retired()
                 if track.end_segment_if_gone(frame.time):
@@ -341,7 +362,10 @@ class IncrementalSmoother:
             if present[h]:
                 track.frames_since_anchor = np.where(anchored[h], 0.0, track.frames_since_anchor + 1.0)
                 supported[h] = track.frames_since_anchor <= cfg.interpolate_frames
-        self._records.append(_FrameRecord(slot, frame.frame, frame.time, frame.keypoints, confidence, present, supported, joints))
+        self.solver_failures += len(failed)
+        self._records.append(
+            _FrameRecord(slot, frame.frame, frame.time, frame.keypoints, confidence, present, supported, joints, tuple(failed))
+        )
         self._forget_final_records()
         return self._assemble(self._records[-1], errors)
 
@@ -386,6 +410,7 @@ class IncrementalSmoother:
             "threshold": self._threshold,
             "builder_sigma": self.builder.sigma_px,
             "slot": self._slot,
+            "solver_failures": self.solver_failures,
             "records": list(self._records),
             "tracks": tracks,
         }
@@ -406,6 +431,7 @@ class IncrementalSmoother:
             raise ValueError("the checkpoint is of another rig or other hands")
         smoother._sigma, smoother._threshold = state["sigma"], state["threshold"]
         smoother._slot = state["slot"]
+        smoother.solver_failures = state.get("solver_failures", 0)  # absent from older checkpoints
         smoother._records = deque(state["records"])
         for track, saved in zip(smoother._tracks, state["tracks"], strict=True):
             for name, value in copy.deepcopy(saved["origin_state"]).items():
@@ -457,4 +483,5 @@ class IncrementalSmoother:
             views=np.where(valid, views, 0),
             reprojection_error=np.where(valid, reprojection, np.nan),
             hands=self.hands,
+            solver_failed_hands=record.solver_failed_hands,
         )

@@ -101,6 +101,7 @@ def _incremental(rig: Rig, detections: Detections, config: EstimatorConfig, prog
         latency_ms_p50=float(np.percentile(lat_ms, 50)) if lat_ms.size else None,
         latency_ms_p99=float(np.percentile(lat_ms, 99)) if lat_ms.size else None,
         reroots=smoother.reroots,
+        solver_failures=smoother.solver_failures,
     )
     return poses
 

@@ -148,6 +148,8 @@ class FramePoses:
     views: [H, 21] number of views whose observation was used. reprojection_error: [H, 21] mean
     pixel distance between the estimate's projection and the used detections (NaN if none).
     covariance: [H, 21, 3, 3] marginal covariance in m^2, or None when not computed.
+    solver_failed_hands: indices into ``hands`` of the hands the solver could not estimate in
+    this frame (a numerical failure, not a missing hand): not valid, and their track restarts.
     """
 
     frame: int
@@ -158,6 +160,7 @@ class FramePoses:
     reprojection_error: np.ndarray
     hands: tuple[HandSlot, ...]
     covariance: np.ndarray | None = None
+    solver_failed_hands: tuple[int, ...] = ()
 
 
 @dataclass(eq=False)

@@ -6,6 +6,7 @@ import gtsam
 import numpy as np
 import pytest
 from accuracy import mpjpe_mm
+from unchecked import UncheckedConfig
 
 from handgraph.estimators.config import EstimatorConfig
 from handgraph.estimators.factors import FactorBuilder
@@ -229,6 +230,53 @@ def test_a_restored_checkpoint_continues_with_exactly_the_same_numbers(motion_mo
             if i % 7 == 0:
                 for x, y in zip(original.window_estimates(), restored.window_estimates(), strict=True):
                     assert x.frame == y.frame and np.array_equal(x.joints, y.joints, equal_nan=True), (cut, i)
+
+
+@pytest.mark.parametrize(
+    "field, value", [("fallback_prior_sigma", 1e300), ("sigma_px", 1e300), ("sigma_px", 1e-300), ("sigma_velocity", 1e-300)]
+)
+def test_values_the_solver_cannot_take_cost_estimates_never_the_stream(field, value):
+    """The values of the finding, past the config's checks: GTSAM raises on them (an
+    indeterminant system), the smoother never does. A hand is either estimated or named in
+    solver_failed_hands, without estimate, in every frame."""
+    seq = simulate(8, 4, noise_px=2.0, seed=20)
+    smoother = IncrementalSmoother(seq.rig, UncheckedConfig(**{field: value}), seq.hands)
+    failures = 0
+    for frame in seq.detections:
+        poses = smoother.add(frame)
+        failed = np.isin(np.arange(len(seq.hands)), poses.solver_failed_hands)
+        assert np.array_equal(poses.valid.any(axis=1), ~failed)
+        assert np.isnan(poses.joints[failed]).all()
+        failures += failed.sum()
+    assert smoother.solver_failures == failures
+
+
+def test_a_solver_failure_restarts_the_hand_and_replays_bit_identically():
+    """A velocity sigma of 1e-300 makes every linked frame's system indeterminant: the frame
+    fails, the hand restarts unlinked at the next frame, which succeeds, and so on. A smoother
+    restored from a checkpoint taken anywhere in that pattern goes on with exactly the same
+    numbers and the same failures, and so does a fresh smoother given the same frames."""
+    seq = simulate(24, 4, noise_px=2.0, seed=21)
+    config = UncheckedConfig(sigma_velocity=1e-300, incremental_window=6)
+    frames = list(seq.detections)
+    original = IncrementalSmoother(seq.rig, config, seq.hands)
+    first = [original.add(frame) for frame in frames]
+    assert [p.solver_failed_hands for p in first] == [(), (0, 1)] * 12
+    assert [bool(p.valid.any()) for p in first] == [True, False] * 12
+    assert original.solver_failures == 24
+    for cut in (1, 2, 7):
+        before = IncrementalSmoother(seq.rig, config, seq.hands)
+        for frame in frames[:cut]:
+            before.add(frame)
+        restored = IncrementalSmoother.restore(seq.rig, config, seq.hands, before.checkpoint())
+        for i, frame in enumerate(frames[cut:], start=cut):
+            a, b = before.add(frame), restored.add(frame)
+            assert np.array_equal(a.joints, b.joints, equal_nan=True), (cut, i)
+            assert np.array_equal(a.joints, first[i].joints, equal_nan=True), (cut, i)
+            assert a.solver_failed_hands == b.solver_failed_hands == first[i].solver_failed_hands, (cut, i)
+        assert restored.solver_failures == before.solver_failures == 24
+        for x, y in zip(before.window_estimates(), restored.window_estimates(), strict=True):
+            assert np.array_equal(x.joints, y.joints, equal_nan=True) and x.solver_failed_hands == y.solver_failed_hands
 
 
 def test_a_checkpoint_is_refused_for_another_rig_or_hands():
