@@ -358,7 +358,9 @@ def frame_to_proto(frame: FrameDetections, sequence: int) -> pb.Frame:
 
 
 def poses_to_proto(poses: FramePoses, sequence: int) -> pb.FramePoses:
-    message = pb.FramePoses(sequence=sequence, frame=int(poses.frame), time=float(poses.time))
+    message = pb.FramePoses(
+        sequence=sequence, frame=int(poses.frame), time=float(poses.time), solver_failed_hands=list(poses.solver_failed_hands)
+    )
     for h in range(len(poses.hands)):
         if not np.any(poses.valid[h]):
             continue
@@ -402,4 +404,5 @@ def poses_from_proto(message: pb.FramePoses, hands: tuple[HandSlot, ...]) -> Fra
         reprojection_error=reprojection,
         hands=tuple(hands),
         covariance=covariance,
+        solver_failed_hands=tuple(int(h) for h in message.solver_failed_hands),
     )

@@ -25,7 +25,7 @@ _sym_db = _symbol_database.Default()
 from google.protobuf import struct_pb2 as google_dot_protobuf_dot_struct__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1chandgraph/v1/handgraph.proto\x12\x0chandgraph.v1\x1a\x1cgoogle/protobuf/struct.proto\"\x80\x01\n\x06\x43\x61mera\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\r\n\x05width\x18\x02 \x01(\r\x12\x0e\n\x06height\x18\x03 \x01(\r\x12\x0e\n\x06matrix\x18\x04 \x03(\x01\x12\x12\n\ndistortion\x18\x05 \x03(\x01\x12\x10\n\x08rotation\x18\x06 \x03(\x01\x12\x13\n\x0btranslation\x18\x07 \x03(\x01\",\n\x03Rig\x12%\n\x07\x63\x61meras\x18\x01 \x03(\x0b\x32\x14.handgraph.v1.Camera\"\'\n\x08HandSlot\x12\x0c\n\x04side\x18\x01 \x01(\t\x12\r\n\x05track\x18\x02 \x01(\r\"\x9a\x01\n\x14\x43reateSessionRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\x1e\n\x03rig\x18\x02 \x01(\x0b\x32\x11.handgraph.v1.Rig\x12\'\n\x06\x63onfig\x18\x03 \x01(\x0b\x32\x17.google.protobuf.Struct\x12%\n\x05hands\x18\x04 \x03(\x0b\x32\x16.handgraph.v1.HandSlot\"\'\n\x11GetSessionRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\")\n\x13\x43loseSessionRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\"\x83\x02\n\x07Session\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12*\n\x05state\x18\x02 \x01(\x0e\x32\x1b.handgraph.v1.Session.State\x12\x0f\n\x07\x63\x61meras\x18\x03 \x03(\t\x12%\n\x05hands\x18\x04 \x03(\x0b\x32\x16.handgraph.v1.HandSlot\x12\x1a\n\x12\x63ommitted_sequence\x18\x05 \x01(\x03\x12\x16\n\x0e\x63reated_unix_s\x18\x06 \x01(\x01\x12\x16\n\x0e\x65xpires_unix_s\x18\x07 \x01(\x01\"4\n\x05State\x12\x15\n\x11STATE_UNSPECIFIED\x10\x00\x12\x08\n\x04OPEN\x10\x01\x12\n\n\x06\x43LOSED\x10\x02\"D\n\rHandKeypoints\x12\x0c\n\x04hand\x18\x01 \x01(\r\x12\x11\n\tkeypoints\x18\x02 \x03(\x02\x12\x12\n\nconfidence\x18\x03 \x03(\x02\"H\n\nCameraView\x12\x0e\n\x06\x63\x61mera\x18\x01 \x01(\r\x12*\n\x05hands\x18\x02 \x03(\x0b\x32\x1b.handgraph.v1.HandKeypoints\"_\n\x05\x46rame\x12\x10\n\x08sequence\x18\x01 \x01(\x03\x12\r\n\x05\x66rame\x18\x02 \x01(\x03\x12\x0c\n\x04time\x18\x03 \x01(\x01\x12\'\n\x05views\x18\x04 \x03(\x0b\x32\x18.handgraph.v1.CameraView\"v\n\x08HandPose\x12\x0c\n\x04hand\x18\x01 \x01(\r\x12\x0e\n\x06joints\x18\x02 \x03(\x02\x12\r\n\x05valid\x18\x03 \x03(\x08\x12\r\n\x05views\x18\x04 \x03(\r\x12\x1a\n\x12reprojection_error\x18\x05 \x03(\x02\x12\x12\n\ncovariance\x18\x06 \x03(\x02\"b\n\nFramePoses\x12\x10\n\x08sequence\x18\x01 \x01(\x03\x12\r\n\x05\x66rame\x18\x02 \x01(\x03\x12\x0c\n\x04time\x18\x03 \x01(\x01\x12%\n\x05hands\x18\x04 \x03(\x0b\x32\x16.handgraph.v1.HandPose\"Z\n\nStreamOpen\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12 \n\x13resend_results_from\x18\x02 \x01(\x03H\x00\x88\x01\x01\x42\x16\n\x14_resend_results_from\"g\n\rStreamRequest\x12(\n\x04open\x18\x01 \x01(\x0b\x32\x18.handgraph.v1.StreamOpenH\x00\x12$\n\x05\x66rame\x18\x02 \x01(\x0b\x32\x13.handgraph.v1.FrameH\x00\x42\x06\n\x04kind\"8\n\x06Opened\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\x1a\n\x12\x63ommitted_sequence\x18\x02 \x01(\x03\"!\n\x03\x41\x63k\x12\x1a\n\x12\x63ommitted_sequence\x18\x01 \x01(\x03\"\xbc\x01\n\x0eStreamResponse\x12&\n\x06opened\x18\x01 \x01(\x0b\x32\x14.handgraph.v1.OpenedH\x00\x12 \n\x03\x61\x63k\x18\x02 \x01(\x0b\x32\x11.handgraph.v1.AckH\x00\x12*\n\x06result\x18\x03 \x01(\x0b\x32\x18.handgraph.v1.FramePosesH\x00\x12,\n\x08revision\x18\x04 \x01(\x0b\x32\x18.handgraph.v1.FramePosesH\x00\x42\x06\n\x04kind\"2\n\x0cSmoothHeader\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\x0e\n\x06method\x18\x02 \x01(\t\"1\n\nFrameChunk\x12#\n\x06\x66rames\x18\x01 \x03(\x0b\x32\x13.handgraph.v1.Frame\"p\n\rSmoothRequest\x12,\n\x06header\x18\x01 \x01(\x0b\x32\x1a.handgraph.v1.SmoothHeaderH\x00\x12)\n\x05\x63hunk\x18\x02 \x01(\x0b\x32\x18.handgraph.v1.FrameChunkH\x00\x42\x06\n\x04kind\"T\n\x0eSmoothProgress\x12\x17\n\x0f\x66rames_received\x18\x01 \x01(\x03\x12\x13\n\x0b\x66rames_done\x18\x02 \x01(\x03\x12\x14\n\x0c\x66rames_total\x18\x03 \x01(\x03\"5\n\tPoseChunk\x12(\n\x06\x66rames\x18\x01 \x03(\x0b\x32\x18.handgraph.v1.FramePoses\"g\n\rSmoothSummary\x12\x0e\n\x06\x66rames\x18\x01 \x01(\x03\x12\x0e\n\x06method\x18\x02 \x01(\t\x12\x0f\n\x07solve_s\x18\x03 \x01(\x01\x12%\n\x04info\x18\x04 \x01(\x0b\x32\x17.google.protobuf.Struct\"\xa4\x01\n\x0eSmoothResponse\x12\x30\n\x08progress\x18\x01 \x01(\x0b\x32\x1c.handgraph.v1.SmoothProgressH\x00\x12(\n\x05\x63hunk\x18\x02 \x01(\x0b\x32\x17.handgraph.v1.PoseChunkH\x00\x12.\n\x07summary\x18\x03 \x01(\x0b\x32\x1b.handgraph.v1.SmoothSummaryH\x00\x42\x06\n\x04kind2\xb5\x03\n\tHandGraph\x12J\n\rCreateSession\x12\".handgraph.v1.CreateSessionRequest\x1a\x15.handgraph.v1.Session\x12\x44\n\nGetSession\x12\x1f.handgraph.v1.GetSessionRequest\x1a\x15.handgraph.v1.Session\x12H\n\x0c\x43loseSession\x12!.handgraph.v1.CloseSessionRequest\x1a\x15.handgraph.v1.Session\x12G\n\x06Stream\x12\x1b.handgraph.v1.StreamRequest\x1a\x1c.handgraph.v1.StreamResponse(\x01\x30\x01\x12:\n\x06\x41ppend\x12\x1b.handgraph.v1.StreamRequest\x1a\x11.handgraph.v1.Ack(\x01\x12G\n\x06Smooth\x12\x1b.handgraph.v1.SmoothRequest\x1a\x1c.handgraph.v1.SmoothResponse(\x01\x30\x01\x62\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1chandgraph/v1/handgraph.proto\x12\x0chandgraph.v1\x1a\x1cgoogle/protobuf/struct.proto\"\x80\x01\n\x06\x43\x61mera\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\r\n\x05width\x18\x02 \x01(\r\x12\x0e\n\x06height\x18\x03 \x01(\r\x12\x0e\n\x06matrix\x18\x04 \x03(\x01\x12\x12\n\ndistortion\x18\x05 \x03(\x01\x12\x10\n\x08rotation\x18\x06 \x03(\x01\x12\x13\n\x0btranslation\x18\x07 \x03(\x01\",\n\x03Rig\x12%\n\x07\x63\x61meras\x18\x01 \x03(\x0b\x32\x14.handgraph.v1.Camera\"\'\n\x08HandSlot\x12\x0c\n\x04side\x18\x01 \x01(\t\x12\r\n\x05track\x18\x02 \x01(\r\"\x9a\x01\n\x14\x43reateSessionRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\x1e\n\x03rig\x18\x02 \x01(\x0b\x32\x11.handgraph.v1.Rig\x12\'\n\x06\x63onfig\x18\x03 \x01(\x0b\x32\x17.google.protobuf.Struct\x12%\n\x05hands\x18\x04 \x03(\x0b\x32\x16.handgraph.v1.HandSlot\"\'\n\x11GetSessionRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\")\n\x13\x43loseSessionRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\"\x83\x02\n\x07Session\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12*\n\x05state\x18\x02 \x01(\x0e\x32\x1b.handgraph.v1.Session.State\x12\x0f\n\x07\x63\x61meras\x18\x03 \x03(\t\x12%\n\x05hands\x18\x04 \x03(\x0b\x32\x16.handgraph.v1.HandSlot\x12\x1a\n\x12\x63ommitted_sequence\x18\x05 \x01(\x03\x12\x16\n\x0e\x63reated_unix_s\x18\x06 \x01(\x01\x12\x16\n\x0e\x65xpires_unix_s\x18\x07 \x01(\x01\"4\n\x05State\x12\x15\n\x11STATE_UNSPECIFIED\x10\x00\x12\x08\n\x04OPEN\x10\x01\x12\n\n\x06\x43LOSED\x10\x02\"D\n\rHandKeypoints\x12\x0c\n\x04hand\x18\x01 \x01(\r\x12\x11\n\tkeypoints\x18\x02 \x03(\x02\x12\x12\n\nconfidence\x18\x03 \x03(\x02\"H\n\nCameraView\x12\x0e\n\x06\x63\x61mera\x18\x01 \x01(\r\x12*\n\x05hands\x18\x02 \x03(\x0b\x32\x1b.handgraph.v1.HandKeypoints\"_\n\x05\x46rame\x12\x10\n\x08sequence\x18\x01 \x01(\x03\x12\r\n\x05\x66rame\x18\x02 \x01(\x03\x12\x0c\n\x04time\x18\x03 \x01(\x01\x12\'\n\x05views\x18\x04 \x03(\x0b\x32\x18.handgraph.v1.CameraView\"v\n\x08HandPose\x12\x0c\n\x04hand\x18\x01 \x01(\r\x12\x0e\n\x06joints\x18\x02 \x03(\x02\x12\r\n\x05valid\x18\x03 \x03(\x08\x12\r\n\x05views\x18\x04 \x03(\r\x12\x1a\n\x12reprojection_error\x18\x05 \x03(\x02\x12\x12\n\ncovariance\x18\x06 \x03(\x02\"\x7f\n\nFramePoses\x12\x10\n\x08sequence\x18\x01 \x01(\x03\x12\r\n\x05\x66rame\x18\x02 \x01(\x03\x12\x0c\n\x04time\x18\x03 \x01(\x01\x12%\n\x05hands\x18\x04 \x03(\x0b\x32\x16.handgraph.v1.HandPose\x12\x1b\n\x13solver_failed_hands\x18\x05 \x03(\r\"Z\n\nStreamOpen\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12 \n\x13resend_results_from\x18\x02 \x01(\x03H\x00\x88\x01\x01\x42\x16\n\x14_resend_results_from\"g\n\rStreamRequest\x12(\n\x04open\x18\x01 \x01(\x0b\x32\x18.handgraph.v1.StreamOpenH\x00\x12$\n\x05\x66rame\x18\x02 \x01(\x0b\x32\x13.handgraph.v1.FrameH\x00\x42\x06\n\x04kind\"8\n\x06Opened\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\x1a\n\x12\x63ommitted_sequence\x18\x02 \x01(\x03\"!\n\x03\x41\x63k\x12\x1a\n\x12\x63ommitted_sequence\x18\x01 \x01(\x03\"\xbc\x01\n\x0eStreamResponse\x12&\n\x06opened\x18\x01 \x01(\x0b\x32\x14.handgraph.v1.OpenedH\x00\x12 \n\x03\x61\x63k\x18\x02 \x01(\x0b\x32\x11.handgraph.v1.AckH\x00\x12*\n\x06result\x18\x03 \x01(\x0b\x32\x18.handgraph.v1.FramePosesH\x00\x12,\n\x08revision\x18\x04 \x01(\x0b\x32\x18.handgraph.v1.FramePosesH\x00\x42\x06\n\x04kind\"2\n\x0cSmoothHeader\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\x0e\n\x06method\x18\x02 \x01(\t\"1\n\nFrameChunk\x12#\n\x06\x66rames\x18\x01 \x03(\x0b\x32\x13.handgraph.v1.Frame\"p\n\rSmoothRequest\x12,\n\x06header\x18\x01 \x01(\x0b\x32\x1a.handgraph.v1.SmoothHeaderH\x00\x12)\n\x05\x63hunk\x18\x02 \x01(\x0b\x32\x18.handgraph.v1.FrameChunkH\x00\x42\x06\n\x04kind\"T\n\x0eSmoothProgress\x12\x17\n\x0f\x66rames_received\x18\x01 \x01(\x03\x12\x13\n\x0b\x66rames_done\x18\x02 \x01(\x03\x12\x14\n\x0c\x66rames_total\x18\x03 \x01(\x03\"5\n\tPoseChunk\x12(\n\x06\x66rames\x18\x01 \x03(\x0b\x32\x18.handgraph.v1.FramePoses\"g\n\rSmoothSummary\x12\x0e\n\x06\x66rames\x18\x01 \x01(\x03\x12\x0e\n\x06method\x18\x02 \x01(\t\x12\x0f\n\x07solve_s\x18\x03 \x01(\x01\x12%\n\x04info\x18\x04 \x01(\x0b\x32\x17.google.protobuf.Struct\"\xa4\x01\n\x0eSmoothResponse\x12\x30\n\x08progress\x18\x01 \x01(\x0b\x32\x1c.handgraph.v1.SmoothProgressH\x00\x12(\n\x05\x63hunk\x18\x02 \x01(\x0b\x32\x17.handgraph.v1.PoseChunkH\x00\x12.\n\x07summary\x18\x03 \x01(\x0b\x32\x1b.handgraph.v1.SmoothSummaryH\x00\x42\x06\n\x04kind2\xb5\x03\n\tHandGraph\x12J\n\rCreateSession\x12\".handgraph.v1.CreateSessionRequest\x1a\x15.handgraph.v1.Session\x12\x44\n\nGetSession\x12\x1f.handgraph.v1.GetSessionRequest\x1a\x15.handgraph.v1.Session\x12H\n\x0c\x43loseSession\x12!.handgraph.v1.CloseSessionRequest\x1a\x15.handgraph.v1.Session\x12G\n\x06Stream\x12\x1b.handgraph.v1.StreamRequest\x1a\x1c.handgraph.v1.StreamResponse(\x01\x30\x01\x12:\n\x06\x41ppend\x12\x1b.handgraph.v1.StreamRequest\x1a\x11.handgraph.v1.Ack(\x01\x12G\n\x06Smooth\x12\x1b.handgraph.v1.SmoothRequest\x1a\x1c.handgraph.v1.SmoothResponse(\x01\x30\x01\x62\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -57,31 +57,31 @@ if not _descriptor._USE_C_DESCRIPTORS:
   _globals['_HANDPOSE']._serialized_start=1038
   _globals['_HANDPOSE']._serialized_end=1156
   _globals['_FRAMEPOSES']._serialized_start=1158
-  _globals['_FRAMEPOSES']._serialized_end=1256
-  _globals['_STREAMOPEN']._serialized_start=1258
-  _globals['_STREAMOPEN']._serialized_end=1348
-  _globals['_STREAMREQUEST']._serialized_start=1350
-  _globals['_STREAMREQUEST']._serialized_end=1453
-  _globals['_OPENED']._serialized_start=1455
-  _globals['_OPENED']._serialized_end=1511
-  _globals['_ACK']._serialized_start=1513
-  _globals['_ACK']._serialized_end=1546
-  _globals['_STREAMRESPONSE']._serialized_start=1549
-  _globals['_STREAMRESPONSE']._serialized_end=1737
-  _globals['_SMOOTHHEADER']._serialized_start=1739
-  _globals['_SMOOTHHEADER']._serialized_end=1789
-  _globals['_FRAMECHUNK']._serialized_start=1791
-  _globals['_FRAMECHUNK']._serialized_end=1840
-  _globals['_SMOOTHREQUEST']._serialized_start=1842
-  _globals['_SMOOTHREQUEST']._serialized_end=1954
-  _globals['_SMOOTHPROGRESS']._serialized_start=1956
-  _globals['_SMOOTHPROGRESS']._serialized_end=2040
-  _globals['_POSECHUNK']._serialized_start=2042
-  _globals['_POSECHUNK']._serialized_end=2095
-  _globals['_SMOOTHSUMMARY']._serialized_start=2097
-  _globals['_SMOOTHSUMMARY']._serialized_end=2200
-  _globals['_SMOOTHRESPONSE']._serialized_start=2203
-  _globals['_SMOOTHRESPONSE']._serialized_end=2367
-  _globals['_HANDGRAPH']._serialized_start=2370
-  _globals['_HANDGRAPH']._serialized_end=2807
+  _globals['_FRAMEPOSES']._serialized_end=1285
+  _globals['_STREAMOPEN']._serialized_start=1287
+  _globals['_STREAMOPEN']._serialized_end=1377
+  _globals['_STREAMREQUEST']._serialized_start=1379
+  _globals['_STREAMREQUEST']._serialized_end=1482
+  _globals['_OPENED']._serialized_start=1484
+  _globals['_OPENED']._serialized_end=1540
+  _globals['_ACK']._serialized_start=1542
+  _globals['_ACK']._serialized_end=1575
+  _globals['_STREAMRESPONSE']._serialized_start=1578
+  _globals['_STREAMRESPONSE']._serialized_end=1766
+  _globals['_SMOOTHHEADER']._serialized_start=1768
+  _globals['_SMOOTHHEADER']._serialized_end=1818
+  _globals['_FRAMECHUNK']._serialized_start=1820
+  _globals['_FRAMECHUNK']._serialized_end=1869
+  _globals['_SMOOTHREQUEST']._serialized_start=1871
+  _globals['_SMOOTHREQUEST']._serialized_end=1983
+  _globals['_SMOOTHPROGRESS']._serialized_start=1985
+  _globals['_SMOOTHPROGRESS']._serialized_end=2069
+  _globals['_POSECHUNK']._serialized_start=2071
+  _globals['_POSECHUNK']._serialized_end=2124
+  _globals['_SMOOTHSUMMARY']._serialized_start=2126
+  _globals['_SMOOTHSUMMARY']._serialized_end=2229
+  _globals['_SMOOTHRESPONSE']._serialized_start=2232
+  _globals['_SMOOTHRESPONSE']._serialized_end=2396
+  _globals['_HANDGRAPH']._serialized_start=2399
+  _globals['_HANDGRAPH']._serialized_end=2836
 # @@protoc_insertion_point(module_scope)

@@ -137,16 +137,18 @@ class HandPose(_message.Message):
     def __init__(self, hand: _Optional[int] = ..., joints: _Optional[_Iterable[float]] = ..., valid: _Optional[_Iterable[bool]] = ..., views: _Optional[_Iterable[int]] = ..., reprojection_error: _Optional[_Iterable[float]] = ..., covariance: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class FramePoses(_message.Message):
-    __slots__ = ("sequence", "frame", "time", "hands")
+    __slots__ = ("sequence", "frame", "time", "hands", "solver_failed_hands")
     SEQUENCE_FIELD_NUMBER: _ClassVar[int]
     FRAME_FIELD_NUMBER: _ClassVar[int]
     TIME_FIELD_NUMBER: _ClassVar[int]
     HANDS_FIELD_NUMBER: _ClassVar[int]
+    SOLVER_FAILED_HANDS_FIELD_NUMBER: _ClassVar[int]
     sequence: int
     frame: int
     time: float
     hands: _containers.RepeatedCompositeFieldContainer[HandPose]
-    def __init__(self, sequence: _Optional[int] = ..., frame: _Optional[int] = ..., time: _Optional[float] = ..., hands: _Optional[_Iterable[_Union[HandPose, _Mapping]]] = ...) -> None: ...
+    solver_failed_hands: _containers.RepeatedScalarFieldContainer[int]
+    def __init__(self, sequence: _Optional[int] = ..., frame: _Optional[int] = ..., time: _Optional[float] = ..., hands: _Optional[_Iterable[_Union[HandPose, _Mapping]]] = ..., solver_failed_hands: _Optional[_Iterable[int]] = ...) -> None: ...
 
 class StreamOpen(_message.Message):
     __slots__ = ("session_id", "resend_results_from")
