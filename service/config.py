@@ -74,8 +74,13 @@ class ServerConfig:
     revision_every: int = 10
     """Frames between revision checks of a stream's recent frames."""
     checkpoint_every: int = 900
-    """Frames between checkpoints of a stream's estimator in the journal (0: none). A restart
-    then replays at most this many frames per session, not the whole session."""
+    """Frames between checkpoints of a stream's estimator in the journal (0: none by frames). A
+    restart then replays at most this many frames per session, not the whole session."""
+    checkpoint_every_s: float = 10.0
+    """Seconds between checkpoints of a live stream's estimator as well (0: none by time), so a
+    young session's reopen is bounded too: at most ~10 s of frames replayed (~1.9 s for 300
+    frames). A checkpoint costs its frame ~15 ms and ~760 KiB of journal writes (the
+    estimator and the 256 kept results), about what 10 s of 30 fps frames write themselves."""
     drain_s: float = 1.0
     """On SIGTERM: health says NOT_SERVING (and streams refuse new frames) this long before the
     server stops taking calls, so load balancers and health checkers can see it."""
@@ -96,6 +101,7 @@ class ServerConfig:
         check(self.journal_sync in ("full", "normal"), "journal_sync", "'full' or 'normal'")
         check(self.revision_every >= 0, "revision_every", ">= 0")
         check(self.checkpoint_every >= 0, "checkpoint_every", ">= 0")
+        check(_finite(self.checkpoint_every_s) and self.checkpoint_every_s >= 0, "checkpoint_every_s", "a finite number >= 0")
         check(_finite(self.grace_s) and self.grace_s >= 0, "grace_s", "a finite number >= 0")
         check(_finite(self.drain_s) and self.drain_s >= 0, "drain_s", "a finite number >= 0")
         check(self.log_level in ("debug", "info", "warning", "error"), "log_level", "debug, info, warning or error")

@@ -81,6 +81,11 @@ class BaseJournal(abc.ABC):
         """Keep a frame (a frame already kept is left as it is) and mark the session active."""
 
     @abc.abstractmethod
+    async def discard(self, principal: str, session_id: str, sequence: int) -> None:
+        """Drop a kept frame that was never acknowledged (its estimate failed): a restart must
+        neither replay it nor count it as committed."""
+
+    @abc.abstractmethod
     async def save_checkpoint(self, principal: str, session_id: str, sequence: int, estimator: bytes, session: bytes) -> None:
         """Keep the session's newest checkpoint (one per session: it replaces the last)."""
 
@@ -220,6 +225,14 @@ class Journal(BaseJournal):
 
         await self._submit(work)
 
+    async def discard(self, principal: str, session_id: str, sequence: int) -> None:
+        def work(db):
+            db.execute(
+                "DELETE FROM frames WHERE principal = ? AND session_id = ? AND sequence = ?", (principal, session_id, sequence)
+            )
+
+        await self._submit(work)
+
     async def save_checkpoint(self, principal: str, session_id: str, sequence: int, estimator: bytes, session: bytes) -> None:
         def work(db):
             db.execute(
@@ -303,6 +316,10 @@ class MemoryJournal(BaseJournal):
             self._frames.setdefault(key, {}).setdefault(sequence, frame)
             if key in self._sessions:
                 self._sessions[key]["last_active"] = now
+
+    async def discard(self, principal: str, session_id: str, sequence: int) -> None:
+        with self._lock:
+            self._frames.get((principal, session_id), {}).pop(sequence, None)
 
     async def save_checkpoint(self, principal: str, session_id: str, sequence: int, estimator: bytes, session: bytes) -> None:
         with self._lock:

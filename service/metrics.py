@@ -38,6 +38,15 @@ class Metrics:
         self.replayed_frames = Counter(
             "handgraph_replayed_frames", "Journaled frames replayed to rebuild an estimator", registry=r
         )
+        self.refused_frames = Counter(
+            "handgraph_refused_frames", "Stream frames whose estimate raised: answered INTERNAL and dropped from the journal", registry=r
+        )
+        self.skipped_replay_frames = Counter(
+            "handgraph_skipped_replay_frames", "Journaled frames a replay skipped: they could not be parsed or estimated", registry=r
+        )
+        self.solver_failures = Counter(
+            "handgraph_solver_failures", "Hands in stream frames the solver could not estimate (answered without them)", registry=r
+        )
         self.restored_checkpoints = Counter(
             "handgraph_restored_checkpoints", "Estimators rebuilt from a checkpoint, then the frames after it", registry=r
         )

@@ -102,7 +102,9 @@ async def start_server(config: ServerConfig) -> RunningServer:
         journal = Journal(config.journal_path, synchronous=config.journal_sync)
         pool = WorkerPool(config.workers)
         await asyncio.to_thread(pool.start)
-        manager = SessionManager(journal, pool, config.limits, metrics, config.revision_every, config.checkpoint_every)
+        manager = SessionManager(
+            journal, pool, config.limits, metrics, config.revision_every, config.checkpoint_every, config.checkpoint_every_s
+        )
         await manager.recover()
 
         servicer = HandGraphServicer(manager, metrics)

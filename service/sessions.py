@@ -4,7 +4,14 @@ A session is keyed by (principal, session id): another principal's session does 
 the caller (NOT_FOUND, never PERMISSION_DENIED, which would confirm the id). Its estimator lives
 in a worker process; whether that worker still holds it is told by the worker's generation, and
 when it does not (a restart, a worker crash) the session is rebuilt before its next frame: from
-its newest checkpoint (every checkpoint_every frames) and the journaled frames after it.
+its newest checkpoint (every checkpoint_every frames, or checkpoint_every_s seconds, whichever
+comes first) and the journaled frames after it.
+
+A frame whose estimate raises (a bug: the estimator answers its own numerical failures with an
+empty estimate and FramePoses.solver_failed_hands) is refused after the fact: answered INTERNAL,
+dropped from the journal, so a restart neither replays it nor counts it as committed, and the
+session's worker state is rebuilt before its next frame. A journaled frame that cannot be
+replayed is logged, counted and skipped: no frame makes its session unopenable.
 """
 
 from __future__ import annotations
@@ -16,7 +23,10 @@ import pickle
 import time
 import uuid
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
+
+from google.protobuf.message import DecodeError
 
 from handgraph.estimators.camera import Rig
 from handgraph.estimators.config import EstimatorConfig
@@ -43,7 +53,7 @@ from .errors import (
 )
 from .journal import BaseJournal, JournalConflict, unix_now
 from .metrics import Metrics
-from .workers import BaseWorkerPool, WorkerFailure, WorkerLost
+from .workers import BaseWorkerPool, FrameFailure, WorkerFailure, WorkerLost
 
 log = logging.getLogger("handgraph.service")
 
@@ -81,6 +91,7 @@ class Session:
     last_time: float = -math.inf  # of the last committed frame
     last_frame: float = -math.inf
     loaded_generation: int | None = None
+    checkpointed_at: float = -math.inf  # the manager's clock at its last checkpoint or load
     closed: bool = False
     stream: StreamLease | None = None
     lock: asyncio.Lock = field(default_factory=asyncio.Lock)
@@ -114,14 +125,16 @@ class FrameOutcome:
 class SessionManager:
     def __init__(
         self, journal: BaseJournal, pool: BaseWorkerPool, limits: Limits, metrics: Metrics, revision_every: int,
-        checkpoint_every: int = 0,
+        checkpoint_every: int = 0, checkpoint_every_s: float = 0.0, clock: Callable[[], float] = time.monotonic,
     ):
         self.journal = journal
         self.pool = pool
         self.limits = limits
         self.metrics = metrics
         self.revision_every = revision_every
-        self.checkpoint_every = checkpoint_every
+        self.checkpoint_every = checkpoint_every  # frames; 0: not by frames
+        self.checkpoint_every_s = checkpoint_every_s  # seconds on ``clock``; 0: not by time
+        self.clock = clock
         self.sessions: dict[tuple[str, str], Session] = {}
         self.stream_capacity = limits.stream_capacity(len(pool.workers))
         self.active_streams = 0
@@ -256,7 +269,8 @@ class SessionManager:
         """Start the session's estimator in its worker from its newest checkpoint that has seen
         no frame after ``upto``, or afresh; returns the last sequence number it has seen."""
         key = (session.principal, session.session_id)
-        saved = await asyncio.to_thread(self.journal.checkpoint, *key, upto) if self.checkpoint_every else None
+        checkpoints = self.checkpoint_every or self.checkpoint_every_s
+        saved = await asyncio.to_thread(self.journal.checkpoint, *key, upto) if checkpoints else None
         if saved is not None:
             sequence, estimator, kept = saved
             try:
@@ -285,12 +299,35 @@ class SessionManager:
 
     async def _ensure_loaded(self, session: Session, upto: int | None = None) -> None:
         """Make the session's worker hold its estimator, replaying journaled frames up to
-        ``upto`` (default: every committed frame). Call with session.lock held."""
+        ``upto`` (default: every committed frame). Call with session.lock held.
+
+        A journaled frame whose replay raises (written by an older version, say) must not make
+        the session unopenable: it is logged, counted and skipped, and as adding it may have
+        left part of it in the estimator, the estimator is rebuilt once more without it."""
         generation = self.pool.generation(session.worker)
         if session.loaded_generation == generation:
             return
-        key = (session.principal, session.session_id)
         upto = session.committed if upto is None else upto
+        skipped: set[int] = set()
+        while True:
+            try:
+                replayed = await self._replay(session, upto, skipped)
+                break
+            except FrameFailure as failure:
+                if failure.sequence in skipped:  # it was not sent: the failure is not the frame's
+                    raise
+                skipped.add(failure.sequence)
+                self._skipped_in_replay(session, failure.sequence, f"{failure.type_name}: {failure.message}")
+        session.loaded_generation = generation
+        session.checkpointed_at = self.clock()
+        if replayed:
+            log.info("session replayed", extra={"event": "replayed", "session": session.session_id, "frames": replayed})
+
+    async def _replay(self, session: Session, upto: int, skipped: set[int]) -> int:
+        """Start the estimator from the newest checkpoint and add the journaled frames after it up
+        to ``upto``, leaving out ``skipped`` (and adding to it the frames that no longer parse);
+        returns how many frames were added."""
+        key = (session.principal, session.session_id)
         session.recent_results.clear()
         after = await self._restore_checkpoint(session, upto)
         # Sequence numbers have no gaps, so the last RECENT_RESULTS of them are the frames whose
@@ -298,12 +335,20 @@ class SessionManager:
         keep_from = upto - RECENT_RESULTS + 1
         replayed = 0
         while rows := await asyncio.to_thread(self.journal.frames, *key, after, upto, REPLAY_BATCH):
+            after = rows[-1][0]
             batch = []
             for sequence, data in rows:
-                frame = frame_from_proto(pb.Frame.FromString(data), session.rig, session.hands, "journal")
+                if sequence in skipped:
+                    continue
+                try:
+                    frame = frame_from_proto(pb.Frame.FromString(data), session.rig, session.hands, "journal")
+                except (DecodeError, WireError) as error:
+                    skipped.add(sequence)
+                    self._skipped_in_replay(session, sequence, str(error))
+                    continue
                 session.last_time, session.last_frame = frame.time, frame.frame
                 batch.append((sequence, frame))
-            after, replayed = rows[-1][0], replayed + len(rows)
+            replayed += len(batch)
             # Results travel back only for the frames whose results are kept.
             old = [item for item in batch if item[0] < keep_from]
             recent = batch[len(old):]
@@ -312,10 +357,15 @@ class SessionManager:
             if recent:
                 results = await self.pool.add_frames(session.worker, key, recent, revision_every=self.revision_every, want_results=True)
                 session.recent_results.extend((sequence, poses) for sequence, poses, _ in results)
-            self.metrics.replayed_frames.inc(len(rows))
-        session.loaded_generation = generation
-        if replayed:
-            log.info("session replayed", extra={"event": "replayed", "session": session.session_id, "frames": replayed})
+            self.metrics.replayed_frames.inc(len(batch))
+        return replayed
+
+    def _skipped_in_replay(self, session: Session, sequence: int, error: str) -> None:
+        self.metrics.skipped_replay_frames.inc()
+        log.error(
+            "journaled frame skipped",
+            extra={"event": "replay_skipped", "session": session.session_id, "sequence": sequence, "error": error},
+        )
 
     # ---- streams ----------------------------------------------------------------------------
 
@@ -402,13 +452,17 @@ class SessionManager:
             except Exception as error:  # noqa: BLE001 - re-raised below, once the estimate is settled
                 journal_error = error
             try:
-                results = await estimate
-            except WorkerLost:
-                # The worker died: rebuild from the journal (this frame excluded) and retry.
-                self.metrics.worker_restarts.inc()
-                session.loaded_generation = None
-                await self._ensure_loaded(session, upto=sequence - 1)
-                results = await self.pool.add_frames(session.worker, key, [(sequence, frame)], revision_every=self.revision_every, want_results=True)
+                try:
+                    results = await estimate
+                except WorkerLost:
+                    # The worker died: rebuild from the journal (this frame excluded) and retry.
+                    self.metrics.worker_restarts.inc()
+                    session.loaded_generation = None
+                    await self._ensure_loaded(session, upto=sequence - 1)
+                    results = await self.pool.add_frames(session.worker, key, [(sequence, frame)], revision_every=self.revision_every, want_results=True)
+            except Exception:  # noqa: BLE001 - re-raised: the client gets INTERNAL with an incident id
+                await self._refuse(session, sequence)
+                raise
             if journal_error is not None:
                 # The estimator has seen a frame the journal lacks: rebuild it before the next.
                 session.loaded_generation = None
@@ -418,15 +472,37 @@ class SessionManager:
             session.last_time, session.last_frame = frame.time, frame.frame
             session.last_active = unix_now()
             _, poses, revisions = results[0]
+            self.metrics.solver_failures.inc(len(poses.solver_failed_hands))
             # Kept here, inside the shielded part: a result computed for a stream that died is
             # still there for the client that resumes.
             session.recent_results.append((sequence, poses))
-            if self.checkpoint_every and (sequence + 1) % self.checkpoint_every == 0:
+            if self._checkpoint_due(session, sequence):
+                session.checkpointed_at = self.clock()
                 try:
                     await self._save_checkpoint(session)
                 except Exception as error:  # noqa: BLE001 - the frame is durable; a checkpoint is an optimisation
                     log.warning("checkpoint failed", extra={"event": "checkpoint_error", "session": session.session_id, "error": str(error)})
         return FrameOutcome(sequence, poses, revisions)
+
+    async def _refuse(self, session: Session, sequence: int) -> None:
+        """The frame's estimate raised (a bug, or a worker that died on it twice). It was never
+        acknowledged, so it leaves the journal: a restart must neither replay it nor count it as
+        committed. The worker's state for the session may hold part of it: it is rebuilt from
+        the checkpoint and the journal before the next frame."""
+        session.loaded_generation = None
+        self.metrics.refused_frames.inc()
+        log.error("frame refused", extra={"event": "frame_refused", "session": session.session_id, "sequence": sequence})
+        try:
+            await self.journal.discard(session.principal, session.session_id, sequence)
+        except Exception as error:  # noqa: BLE001 - still journaled: a replay that fails on it skips it
+            log.error("journal discard failed", extra={"event": "journal_error", "session": session.session_id, "error": str(error)})
+
+    def _checkpoint_due(self, session: Session, sequence: int) -> bool:
+        """Every checkpoint_every frames, and checkpoint_every_s after the last checkpoint (or
+        the estimator's load): a restart then replays at most that many frames or seconds."""
+        by_frames = self.checkpoint_every and (sequence + 1) % self.checkpoint_every == 0
+        by_time = self.checkpoint_every_s and self.clock() - session.checkpointed_at >= self.checkpoint_every_s
+        return bool(by_frames or by_time)
 
     # ---- batch smoothing --------------------------------------------------------------------
 

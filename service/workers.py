@@ -57,10 +57,24 @@ class WorkerFailure(Exception):
         return WorkerFailure, (self.type_name, self.message)
 
 
+class FrameFailure(WorkerFailure):
+    """Adding the frame of sequence number ``sequence`` raised (a bug: the estimator answers
+    its own numerical failures with an empty estimate); the stream's state may have taken part
+    of the frame, so it must be rebuilt without it."""
+
+    def __init__(self, sequence: int, type_name: str, message: str):
+        super().__init__(type_name, message)
+        self.sequence = sequence
+
+    def __reduce__(self):
+        return FrameFailure, (self.sequence, self.type_name, self.message)
+
+
 # The exception types a worker's caller handles by type (a solve past its deadline, input the
-# estimators refuse); they are picklable, so they cross the pipe as themselves. Exact types:
-# a subclass is a different failure, which arrives as a WorkerFailure.
-CROSSING = (DeadlineExceeded, ValueError, ConfigError)
+# estimators refuse, a frame that could not be added); they are picklable, so they cross the
+# pipe as themselves. Exact types: a subclass is a different failure, which arrives as a
+# WorkerFailure.
+CROSSING = (DeadlineExceeded, ValueError, ConfigError, FrameFailure)
 
 
 def crossing(error: Exception) -> Exception:
@@ -117,13 +131,17 @@ class WorkerState:
 
     def add_frames(self, key: StreamKey, frames: list[tuple[int, FrameDetections]], revision_every: int, want_results: bool) -> list:
         """Add frames [(sequence, FrameDetections)] in order; return, for each, (sequence,
-        FramePoses, revisions [(sequence, FramePoses)]), or nothing without ``want_results``."""
+        FramePoses, revisions [(sequence, FramePoses)]), or nothing without ``want_results``.
+        A frame that raises stops the request with a :class:`FrameFailure` naming it."""
         state = self.streams[key]
         # No hand re-roots later than 2 windows back, so older frames can no longer be revised.
         revisable = 2 * state.smoother.config.incremental_window + revision_every
         out = []
         for sequence, frame in frames:
-            poses = state.smoother.add(frame)
+            try:
+                poses = state.smoother.add(frame)
+            except Exception as error:  # noqa: BLE001 - the caller drops this stream's state
+                raise FrameFailure(sequence, type(error).__name__, str(error)) from error
             state.sequence_by_time[frame.time] = sequence
             while len(state.sequence_by_time) > revisable:  # oldest first: dicts keep order
                 state.sent.pop(state.sequence_by_time.pop(next(iter(state.sequence_by_time))), None)

@@ -15,6 +15,7 @@ config file (TOML), every key optional; flags override it:
   tls_cert = "server.pem"   tls_key = "server.key"   tls_client_ca = "clients-ca.pem"
   metrics_port = 9464       journal_sync = "full"    drain_s = 1   grace_s = 10
   revision_every = 10       checkpoint_every = 900   (frames; 0: none)
+  checkpoint_every_s = 10   (seconds, as well; 0: none)
   [limits]
   max_cameras = 32  max_hands = 4  max_sessions = 256  max_sessions_per_principal = 32
   streams_per_worker = 1.5  queue_depth = 64  idle_timeout_s = 900  absolute_timeout_s = 86400

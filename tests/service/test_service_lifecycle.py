@@ -116,7 +116,8 @@ def long_stream():
 def _killed_after_streaming(server_factory, tmp_path, rig, detections, checkpoint_every: int):
     """A server that took STREAMED frames of session "long", was killed -9 and restarted."""
     config = tmp_path / "server.toml"
-    config.write_text(f"[server]\ncheckpoint_every = {checkpoint_every}\n")
+    # Checkpoints by frames only: the frames after the last one are what these tests count.
+    config.write_text(f"[server]\ncheckpoint_every = {checkpoint_every}\ncheckpoint_every_s = 0\n")
     server = server_factory("--metrics-port", "0", "--config", str(config), name=f"long-{checkpoint_every}", workers=1)
     with Client(server.target) as client:
         session = client.create_session(rig, hands=detections.hands, session_id="long")

@@ -5,6 +5,7 @@ server and no subprocess. The real servers keep the kill -9, SIGTERM, TLS and wi
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import pickle
 import time
 
@@ -15,10 +16,10 @@ from handgraph.estimators.config import ConfigError, EstimatorConfig
 from handgraph.estimators.incremental import IncrementalSmoother
 from handgraph.service.config import Limits
 from handgraph.service.errors import AlreadyExists, DeadlineExceeded, InvalidArgument, NotFound, QuotaExceeded
-from handgraph.service.journal import MemoryJournal
+from handgraph.service.journal import Journal, MemoryJournal
 from handgraph.service.metrics import Metrics
 from handgraph.service.sessions import SessionManager
-from handgraph.service.workers import InlineWorkerPool, WorkerFailure, crossing
+from handgraph.service.workers import FrameFailure, InlineWorkerPool, WorkerFailure, crossing
 from handgraph.v1 import handgraph_pb2 as pb
 from handgraph.v1.convert import (
     InvalidFields,
@@ -27,6 +28,8 @@ from handgraph.v1.convert import (
     frame_from_proto,
     frame_to_proto,
     hands_to_proto,
+    poses_from_proto,
+    poses_to_proto,
     rig_to_proto,
 )
 
@@ -36,13 +39,15 @@ REVISION_EVERY = 10
 
 @pytest.fixture
 def managers():
-    """make(journal=None, checkpoint_every=0, **limits) -> a SessionManager on the seam."""
+    """make(journal=None, checkpoint_every=0, checkpoint_every_s=0, clock=time.monotonic, **limits)
+    -> a SessionManager on the seam."""
     pools = []
 
-    def make(journal=None, checkpoint_every: int = 0, **limits) -> SessionManager:
+    def make(journal=None, checkpoint_every: int = 0, checkpoint_every_s: float = 0.0, clock=time.monotonic, **limits) -> SessionManager:
         pools.append(InlineWorkerPool(1))
         return SessionManager(
-            journal or MemoryJournal(), pools[-1], Limits(**limits), Metrics(), REVISION_EVERY, checkpoint_every
+            journal or MemoryJournal(), pools[-1], Limits(**limits), Metrics(), REVISION_EVERY, checkpoint_every,
+            checkpoint_every_s, clock,
         )
 
     yield make
@@ -278,6 +283,166 @@ def test_a_restart_restores_the_checkpoint_and_replays_the_rest(managers, reques
     assert counter(after, "handgraph_replayed_frames_total") == replayed
     for mine, theirs in zip(resumed, reference, strict=True):
         np.testing.assert_array_equal(mine.poses.joints, theirs.poses.joints)
+
+
+def test_a_young_session_is_checkpointed_by_time(managers, request_for, frames):
+    """checkpoint_every_s after the estimator was loaded (or last checkpointed), a frame takes a
+    checkpoint however few frames the session has: a restart restores it and replays only the
+    frames since, with the numbers of an uninterrupted session."""
+    journal, now = MemoryJournal(), [0.0]
+
+    def clock() -> float:
+        return now[0]
+
+    before, after = (managers(journal, checkpoint_every=1000, checkpoint_every_s=5.0, clock=clock) for _ in range(2))
+    uninterrupted = managers()
+
+    async def scenario():
+        session = await before.create(ALICE, request_for("young"))
+        await stream(before, session, frames[:4])  # loaded at 0 s: no checkpoint yet
+        now[0] = 6.0
+        await stream(before, session, frames[4:6])  # frame 4 takes one
+        now[0] = 8.0
+        await stream(before, session, frames[6:9])  # 2 s after it: none
+        assert journal.checkpoint(ALICE, "young", 100)[0] == 4
+        await after.recover()
+        resumed = await stream(after, after.get(ALICE, "young"), frames[9:13])
+        reference = await stream(uninterrupted, await uninterrupted.create(ALICE, request_for()), frames[:13])
+        return resumed, reference[9:]
+
+    resumed, reference = run(scenario())
+    assert counter(after, "handgraph_restored_checkpoints_total") == 1
+    assert counter(after, "handgraph_replayed_frames_total") == 4  # frames 5 to 8
+    for mine, theirs in zip(resumed, reference, strict=True):
+        np.testing.assert_array_equal(mine.poses.joints, theirs.poses.joints)
+
+
+# ---- frames the estimator cannot take ---------------------------------------------------------
+
+
+def _times(messages, times) -> list:
+    """``messages`` with their times replaced."""
+    out = []
+    for message, t in zip(messages, times, strict=True):
+        changed = pb.Frame()
+        changed.CopyFrom(message)
+        changed.time = t
+        out.append(changed)
+    return out
+
+
+def test_frames_the_solver_cannot_take_are_committed_without_those_hands(managers, request_for, frames):
+    """Frames 1e-12 s apart pass every check at the door, yet the temporal factor's sigma makes
+    GTSAM's system indeterminant. Each such frame is committed and answered, the failed hands
+    named and left without an estimate; a restart replays them to the same answers."""
+    journal = MemoryJournal()
+    before, after = managers(journal), managers(journal)
+    uninterrupted = managers()
+    close = _times(frames[:12], [i * 1e-12 for i in range(12)])
+
+    async def scenario():
+        session = await before.create(ALICE, request_for("tight"))
+        first = await stream(before, session, close[:8])
+        assert session.committed == 7 and session.to_proto(before.limits).committed_sequence == 7
+        await after.recover()
+        restarted = after.get(ALICE, "tight")
+        assert restarted.committed == 7
+        resumed = await stream(after, restarted, close[8:])
+        reference = await stream(uninterrupted, await uninterrupted.create(ALICE, request_for()), close)
+        return first + resumed, reference
+
+    outcomes, reference = run(scenario())
+    failed = [outcome.poses.solver_failed_hands for outcome in outcomes]
+    assert any(failed) and not all(failed), failed
+    for outcome in outcomes:
+        broken = list(outcome.poses.solver_failed_hands)
+        assert not outcome.poses.valid[broken].any() and np.isnan(outcome.poses.joints[broken]).all()
+    assert counter(before, "handgraph_solver_failures_total") == sum(len(f) for f in failed[:8])
+    for mine, theirs in zip(outcomes, reference, strict=True):
+        np.testing.assert_array_equal(mine.poses.joints, theirs.poses.joints)
+        assert mine.poses.solver_failed_hands == theirs.poses.solver_failed_hands
+    # The stream's answer carries them across the wire.
+    wire = poses_from_proto(poses_to_proto(outcomes[1].poses, 1), outcomes[1].poses.hands)
+    assert wire.solver_failed_hands == outcomes[1].poses.solver_failed_hands
+
+
+def test_a_frame_whose_estimate_raises_is_refused_and_leaves_the_journal(managers, request_for, frames):
+    """The worker raising on a frame is a bug, not the frame's fault (here: detections whose time
+    is not after the last frame's, past accept_frame's check). The frame was journaled while it
+    was estimated; it is dropped again and never counts as committed, a restart does not see it,
+    and the session goes on from the frame before it with an uninterrupted session's numbers."""
+    journal = MemoryJournal()
+    manager, restarted, uninterrupted = managers(journal), managers(journal), managers()
+
+    async def scenario():
+        session = await manager.create(ALICE, request_for("refused"))
+        await stream(manager, session, frames[:3])
+        lease = await manager.open_stream(session)
+        try:
+            kind, frame = manager.accept_frame(lease, frames[3], "frame")
+            with pytest.raises(FrameFailure) as failure:
+                await manager.process_frame(lease, frames[3], dataclasses.replace(frame, time=frames[1].time))
+            assert (failure.value.sequence, failure.value.type_name) == (3, "ValueError")
+        finally:
+            manager.end_stream(lease)
+        assert session.committed == 2
+        assert [sequence for sequence, _ in journal.frames(ALICE, "refused", -1, 100, 100)] == [0, 1, 2]
+        assert [record.committed for record in journal.open_sessions()] == [2]
+        goes_on = await stream(manager, session, frames[3:6])
+        await restarted.recover()
+        assert restarted.get(ALICE, "refused").committed == 5
+        reference = await stream(uninterrupted, await uninterrupted.create(ALICE, request_for()), frames[:6])
+        return goes_on, reference[3:]
+
+    goes_on, reference = run(scenario())
+    assert counter(manager, "handgraph_refused_frames_total") == 1
+    for mine, theirs in zip(goes_on, reference, strict=True):
+        np.testing.assert_array_equal(mine.poses.joints, theirs.poses.joints)
+
+
+def test_journaled_frames_that_cannot_be_replayed_are_skipped(managers, request_for, frames):
+    """Frames an older version journaled that this one cannot replay: bytes that do not parse
+    (frame 2) and a frame whose estimate raises (frame 3, its time not after frame 1's). The
+    session opens all the same, without them, and goes on from its committed number."""
+    journal = MemoryJournal()
+    older, manager = managers(journal), managers(journal)
+    held = [f.SerializeToString() for f in frames[:6]]
+    held[2] = b"\xff\xff not a frame"
+    held[3] = _times(frames[3:4], [frames[1].time])[0].SerializeToString()
+
+    async def scenario():
+        await older.create(ALICE, request_for("old"))
+        for sequence, data in enumerate(held):
+            await journal.append(ALICE, "old", sequence, data, time.time())
+        await manager.recover()
+        session = manager.get(ALICE, "old")
+        return session, await stream(manager, session, frames[6:9])
+
+    session, resumed = run(scenario())
+    assert counter(manager, "handgraph_skipped_replay_frames_total") == 2
+    assert [sequence for sequence, _ in session.recent_results] == [0, 1, 4, 5, 6, 7, 8]
+    local = IncrementalSmoother(session.rig, EstimatorConfig(), session.hands)
+    expected = [local.add(frame_from_proto(frames[i], session.rig, session.hands, "frame")) for i in (0, 1, 4, 5, 6, 7, 8)]
+    for mine, theirs in zip(resumed, expected[4:], strict=True):
+        np.testing.assert_array_equal(mine.poses.joints, theirs.joints)
+
+
+@pytest.mark.parametrize("kind", ["memory", "sqlite"])
+def test_a_discarded_frame_is_neither_replayed_nor_committed(kind, tmp_path):
+    async def scenario():
+        journal = MemoryJournal() if kind == "memory" else Journal(tmp_path / "journal.sqlite3")
+        try:
+            await journal.create_session(ALICE, "s", b"request", 0.0)
+            for sequence in range(3):
+                await journal.append(ALICE, "s", sequence, b"frame %d" % sequence, 0.0)
+            await journal.discard(ALICE, "s", 2)
+            await journal.discard(ALICE, "s", 7)  # never kept: nothing to do
+            assert [record.committed for record in journal.open_sessions()] == [1]
+            assert journal.frames(ALICE, "s", -1, 10, 10) == [(0, b"frame 0"), (1, b"frame 1")]
+        finally:
+            journal.close()
+
+    run(scenario())
 
 
 # ---- batch smoothing and the worker's exceptions -----------------------------------------------
