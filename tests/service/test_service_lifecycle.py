@@ -3,20 +3,25 @@ SIGTERM drains (health NOT_SERVING, then a clean exit within the grace period)."
 
 from __future__ import annotations
 
+import dataclasses
+import os
+import signal
 import sqlite3
 import threading
 import time
+from pathlib import Path
 
 import grpc
 import numpy as np
 import pytest
 from handgraph.clients.client import Client, ServiceError
+from handgraph.estimators.incremental import IncrementalSmoother
 from handgraph.estimators.methods import estimate
 from handgraph.estimators.simulation import simulate
 from handgraph.service.sessions import RECENT_RESULTS, REPLAY_BATCH
 from handgraph.v1 import handgraph_pb2 as pb
 from handgraph.v1 import handgraph_pb2_grpc as pb_grpc
-from handgraph.v1.convert import frame_to_proto, poses_from_proto, rig_to_proto
+from handgraph.v1.convert import frame_to_proto, poses_from_proto, rig_from_proto, rig_to_proto
 from servers import HeldRequests, float32_detections, metric, scrape, scrape_until
 
 WIRE_TOLERANCE_M = 1e-6
@@ -101,6 +106,87 @@ def test_sessions_survive_a_restart_with_their_estimator_state(server_factory, s
         with pytest.raises(ServiceError) as gone:
             client.get_session("kept-across-restarts")
         assert gone.value.code == grpc.StatusCode.NOT_FOUND
+
+
+def worker_pids(server) -> set[int]:
+    """The server's worker processes (spawned children; not multiprocessing's resource tracker)."""
+    pids = set()
+    for children in Path(f"/proc/{server.proc.pid}/task").glob("*/children"):
+        for pid in map(int, children.read_text().split()):
+            try:
+                if b"spawn_main" in Path(f"/proc/{pid}/cmdline").read_bytes():
+                    pids.add(pid)
+            except FileNotFoundError:
+                pass  # gone meanwhile
+    return pids
+
+
+def test_frames_the_solver_cannot_take_are_acknowledged_and_survive_kill_9(server_factory, stream_sequence):
+    """The finding: frames the door lets through but GTSAM cannot take (here 1e-12 s apart, so
+    the temporal factor's sigma vanishes) used to be journaled, answered INTERNAL, and then make
+    every reopen after a restart fail. Now each is acknowledged with the failed hands named; after
+    kill -9 the session reopens at the acknowledged number and replays to the same answers."""
+    rig, detections = stream_sequence
+    tight = dataclasses.replace(detections.slice(0, 20), times=np.arange(20) * 1e-12)
+    server = server_factory(name="tight", workers=1)
+    with Client(server.target) as client:
+        session = client.create_session(rig, hands=tight.hands, session_id="tight")
+        first = list(session.stream(tight.slice(0, 12)))
+        assert session.committed == 11
+    server.kill()
+    server.start()
+    with Client(server.target) as client:
+        resumed = client.resume_session("tight", rig)
+        assert resumed.committed == 11
+        rest = list(resumed.stream(tight.slice(12, 20)))
+    # Ill-posed frames amplify any difference, so the rig as the server holds it (re-orthonormalised).
+    local = IncrementalSmoother(rig_from_proto(rig_to_proto(rig), len(rig)), None, tight.hands)
+    expected = [local.add(frame) for frame in tight]
+    assert any(p.solver_failed_hands for p in expected) and not all(p.solver_failed_hands for p in expected)
+    for mine, theirs in zip(first + rest, expected, strict=True):
+        assert mine.solver_failed_hands == theirs.solver_failed_hands
+        assert np.array_equal(mine.valid, theirs.valid)
+        np.testing.assert_allclose(mine.joints[mine.valid], theirs.joints[theirs.valid], atol=WIRE_TOLERANCE_M, rtol=0)
+
+
+def test_a_refused_frame_does_not_move_committed_across_kill_9(server_factory, stream_sequence):
+    """A frame whose estimate fails (here: its worker is killed, and so is the one started in
+    its place, so the retry fails too) is answered INTERNAL and leaves the journal. After kill -9
+    the restarted server counts only the acknowledged frames, and the client goes on from there."""
+    rig, detections = stream_sequence
+    server = server_factory(name="refused", workers=1)
+    messages = [frame_to_proto(detections.frame(i), i) for i in range(10)]
+    with grpc.insecure_channel(server.target) as channel:
+        stub = pb_grpc.HandGraphStub(channel)
+        stub.CreateSession(pb.CreateSessionRequest(session_id="refused", rig=rig_to_proto(rig)), timeout=10)
+        opening = pb.StreamRequest(open=pb.StreamOpen(session_id="refused"))
+        acked = list(stub.Stream(iter([opening, *(pb.StreamRequest(frame=m) for m in messages[:5])]), timeout=60))
+        assert acked[-2].ack.committed_sequence == 4
+        (stopped,) = worker_pids(server)
+        os.kill(stopped, signal.SIGSTOP)  # frame 5 will wait in it
+        with HeldRequests(opening, pb.StreamRequest(frame=messages[5])) as requests:
+            call = stub.Stream(iter(requests), timeout=60)
+            time.sleep(0.5)  # frame 5 is journaled and sent to the stopped worker
+            os.kill(stopped, signal.SIGKILL)
+            deadline = time.monotonic() + 30
+            while not (replacements := worker_pids(server) - {stopped}) and time.monotonic() < deadline:
+                time.sleep(0.002)
+            for pid in replacements:
+                os.kill(pid, signal.SIGKILL)  # before it has taken frame 5 again
+            with pytest.raises(grpc.RpcError) as refused:
+                list(call)
+        assert refused.value.code() == grpc.StatusCode.INTERNAL and "incident" in refused.value.details()
+        assert stub.GetSession(pb.GetSessionRequest(session_id="refused"), timeout=10).committed_sequence == 4
+    server.kill()
+    assert journaled_sequences(server.data_dir) == [0, 1, 2, 3, 4]
+    server.start()
+    with Client(server.target) as client:
+        resumed = client.resume_session("refused", rig)
+        assert resumed.committed == 4
+        rest = list(resumed.stream(detections.slice(5, 10)))
+    local = estimate(rig, detections.slice(0, 10), method="incremental")
+    joints = np.stack([p.joints for p in rest])
+    np.testing.assert_allclose(np.nan_to_num(joints), np.nan_to_num(local.joints[5:]), atol=WIRE_TOLERANCE_M, rtol=0)
 
 
 LONG_FRAMES, STREAMED = 600, 560  # streamed before the kill; the rest after the restart
