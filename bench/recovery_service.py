@@ -101,8 +101,10 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         data_dir = Path(tmp) / "data"
         with_checkpoints, without = Path(tmp) / "checkpoints.toml", Path(tmp) / "no-checkpoints.toml"
-        with_checkpoints.write_text(f"[server]\ncheckpoint_every = {args.checkpoint_every}\n")
-        without.write_text("[server]\ncheckpoint_every = 0\n")
+        # Checkpoints by frames only (checkpoint_every_s = 0), so the frames replayed after the
+        # newest one are known: frames % checkpoint_every.
+        with_checkpoints.write_text(f"[server]\ncheckpoint_every = {args.checkpoint_every}\ncheckpoint_every_s = 0\n")
+        without.write_text("[server]\ncheckpoint_every = 0\ncheckpoint_every_s = 0\n")
         proc, port = start_server(data_dir, 1, "--config", str(with_checkpoints))
         try:
             with Client(f"127.0.0.1:{port}") as client:
