@@ -27,7 +27,6 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from google.protobuf.message import DecodeError
-
 from handgraph.estimators.camera import Rig
 from handgraph.estimators.config import EstimatorConfig
 from handgraph.estimators.types import FrameDetections, HandSlot
