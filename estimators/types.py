@@ -18,14 +18,19 @@ HAND_SIDES = ("left", "right")
 
 @dataclass(frozen=True, order=True)
 class HandSlot:
-    """One hand followed through a sequence: the subject's side and a track id."""
+    """One hand followed through a sequence: the subject's side, a track id and, where several
+    people are followed, the person the hand belongs to (a stable integer for the recording;
+    None in single-person data). A (side, track) names one hand; its person never changes."""
 
     side: str
     track: int = 0
+    person: int | None = None
 
     def __post_init__(self):
         if self.side not in HAND_SIDES:
             raise ValueError(f"hand side must be one of {HAND_SIDES}, got {self.side!r}")
+        if self.person is not None and self.person < 0:
+            raise ValueError(f"person must be a non-negative integer or None, got {self.person!r}")
 
     @property
     def label(self) -> str:
@@ -56,6 +61,13 @@ class Detections:
     frames: [T] increasing frame numbers (gaps allowed). times: [T] increasing seconds.
     cameras: [C] camera names, in the order of the rig they were matched with.
     hands: [H] hand slots.
+    assigned: True (the usual case) when each slot is one hand followed across views and time
+    (the association is given). False for detections without a global identity, as a
+    multi-person detector reports them: then slot (side, k) of a view and frame is just the k-th
+    hand of that side the view listed, and an association must find which 3D hand it is.
+    view_track: [T, C, H] a per-camera temporal id from a 2D tracker, -1 = none; or None.
+    body: [T, C, H] a per-camera, per-frame person label (hands of one view and frame with the
+    same label belong to one person), -1 = none; or None.
     """
 
     keypoints: np.ndarray
@@ -64,6 +76,9 @@ class Detections:
     times: np.ndarray
     cameras: tuple[str, ...]
     hands: tuple[HandSlot, ...]
+    assigned: bool = True
+    view_track: np.ndarray | None = None
+    body: np.ndarray | None = None
 
     def __post_init__(self):
         # Copies: the missing-value convention below must not write into the caller's arrays.
@@ -83,6 +98,13 @@ class Detections:
             raise ValueError(f"times must have shape [T] = ({T},), got {self.times.shape}")
         if T > 1 and (np.any(np.diff(self.frames) <= 0) or np.any(np.diff(self.times) <= 0)):
             raise ValueError("frames and times must be strictly increasing")
+        for name in ("view_track", "body"):
+            hint = getattr(self, name)
+            if hint is not None:
+                hint = np.array(hint, dtype=np.int64)
+                if hint.shape != expected[:3]:
+                    raise ValueError(f"{name} must have shape [T, C, H] = {expected[:3]}, got {hint.shape}")
+                setattr(self, name, hint)
         missing = ~np.all(np.isfinite(self.keypoints), axis=-1)
         # One convention for "missing": NaN pixels and zero confidence, whichever way it came in.
         self.keypoints[missing] = np.nan
@@ -104,6 +126,14 @@ class Detections:
     def __iter__(self):
         return (self.frame(i) for i in range(len(self)))
 
+    def _hints(self, index) -> dict:
+        """assigned, view_track and body for the detections' arrays indexed by ``index``."""
+        return dict(
+            assigned=self.assigned,
+            view_track=None if self.view_track is None else self.view_track[index],
+            body=None if self.body is None else self.body[index],
+        )
+
     def slice(self, start: int, stop: int) -> "Detections":
         return Detections(
             self.keypoints[start:stop].copy(),
@@ -112,6 +142,7 @@ class Detections:
             self.times[start:stop],
             self.cameras,
             self.hands,
+            **self._hints(np.s_[start:stop]),
         )
 
     def select_cameras(self, names: Sequence[str]) -> "Detections":
@@ -122,7 +153,13 @@ class Detections:
             raise KeyError(f"cameras {unknown} are not in the detections (have {list(self.cameras)})")
         idx = [lookup[n] for n in names]
         return Detections(
-            self.keypoints[:, idx], self.confidence[:, idx], self.frames, self.times, tuple(names), self.hands
+            self.keypoints[:, idx],
+            self.confidence[:, idx],
+            self.frames,
+            self.times,
+            tuple(names),
+            self.hands,
+            **self._hints(np.s_[:, idx]),
         )
 
     @classmethod

@@ -24,9 +24,11 @@ from .records import (
     check_times_increasing,
     finite,
     frame_number,
+    hand_side,
     hand_slot,
     is_number,
     json_lines,
+    optional_id,
     per_joint,
     show,
     unsupported_extension,
@@ -97,24 +99,38 @@ def _check_keypoint(where: Where, field: str, point: Any) -> None:
         raise where.expected(f"{field}[2]", "a confidence in [0, 1]", conf)
 
 
-def _view_hands(where: Where, field: str, camera: str, hands: Any) -> list[tuple[HandSlot, list]]:
-    """(slot, 21 keypoints [u, v, conf] or None) for each hand one camera saw in one frame."""
+_HINTS = ("view_track", "body")
+
+
+def _view_hands(where: Where, field: str, camera: str, hands: Any) -> list[tuple[HandSlot, bool, dict, list]]:
+    """(slot, assigned, hints, 21 keypoints [u, v, conf] or None) for each hand one camera saw in
+    one frame. A hand with "track": null has no global identity (assigned False): its slot is
+    (side, k) for the k-th such hand of that side in this view. hints: the "view_track" and
+    "body" it gives."""
     if type(hands) is not list:
         raise where.expected(field, 'a list of hands [{"hand": ..., "keypoints": [...]}]', hands)
     seen: dict[HandSlot, int] = {}
+    unassigned_of_side = {"left": 0, "right": 0}
     out = []
     for k, entry in enumerate(hands):
         hfield = f"{field}[{k}]"
         if type(entry) is not dict:
             raise where.expected(hfield, 'a hand object {"hand": ..., "track": ..., "keypoints": [...]}', entry)
-        slot = hand_slot(where, hfield, entry)
-        if slot in seen:
-            raise where.error(
-                hfield,
-                f'hand "{slot.side}" track {slot.track} appears twice in camera {show(camera)} '
-                f"(also at {field}[{seen[slot]}]); give each hand of a side a distinct \"track\" id",
-            )
-        seen[slot] = k
+        assigned = not ("track" in entry and entry["track"] is None)
+        if assigned:
+            slot = hand_slot(where, hfield, entry)
+            if slot in seen:
+                raise where.error(
+                    hfield,
+                    f'hand "{slot.side}" track {slot.track} appears twice in camera {show(camera)} '
+                    f"(also at {field}[{seen[slot]}]); give each hand of a side a distinct \"track\" id",
+                )
+            seen[slot] = k
+        else:
+            side = hand_side(where, hfield, entry)
+            slot = HandSlot(side, unassigned_of_side[side])
+            unassigned_of_side[side] += 1
+        hints = {key: optional_id(where, hfield, entry, key) for key in _HINTS if entry.get(key) is not None}
         points = per_joint(
             where,
             f"{hfield}.keypoints",
@@ -122,7 +138,7 @@ def _view_hands(where: Where, field: str, camera: str, hands: Any) -> list[tuple
             f"a list of {NUM_JOINTS} keypoints ([u, v, conf] or null)",
             _check_keypoint,
         )
-        out.append((slot, points))
+        out.append((slot, assigned, hints, points))
     return out
 
 
@@ -131,8 +147,9 @@ def _read_jsonl(path: Path, rig: tuple[str, ...] | None, fps: float | None) -> D
     times: list[float | None] = []
     linenos: list[int] = []
     camera_index: dict[str, int] = {} if rig is None else {n: i for i, n in enumerate(rig)}
-    # (frame index, camera index, slot, 21 points or None)
-    observations: list[tuple[int, int, HandSlot, list]] = []
+    # (frame index, camera index, slot, hints, 21 points or None)
+    observations: list[tuple[int, int, HandSlot, dict, list]] = []
+    assignment: tuple[bool, int] | None = None  # (assigned, line) of the file's first hand
     previous = None
     for where, obj in json_lines(path):
         frame = frame_number(where, obj, previous)
@@ -159,19 +176,33 @@ def _read_jsonl(path: Path, rig: tuple[str, ...] | None, fps: float | None) -> D
                     raise where.error(field, f"camera {show(camera)} is not in the rig (cameras: {', '.join(rig)})")
                 camera_index[camera] = len(camera_index)
             c = camera_index[camera]
-            observations.extend((t, c, slot, points) for slot, points in _view_hands(where, field, camera, hands))
+            for k, (slot, assigned, hints, points) in enumerate(_view_hands(where, field, camera, hands)):
+                if assignment is None:
+                    assignment = (assigned, where.lineno)
+                elif assigned != assignment[0]:
+                    raise where.error(
+                        f"{field}[{k}].track",
+                        f"{'a track id' if assigned else 'null'} here, but the hands from line {assignment[1]} on have "
+                        f"{'a track id' if assignment[0] else 'null'}: either every hand of a file has a track "
+                        'id (the association is given) or every hand has "track": null (none is)',
+                    )
+                observations.append((t, c, slot, hints, points))
         frames.append(frame)
         times.append(time)
         linenos.append(where.lineno)
 
     cameras = tuple(camera_index) if rig is None else rig
-    hands = tuple(sorted({slot for _, _, slot, _ in observations}))
+    hands = tuple(sorted({slot for _, _, slot, _, _ in observations}))
     T, C, H = len(frames), len(cameras), len(hands)
     slot_index = {s: i for i, s in enumerate(hands)}
     keypoints = np.full((T, C, H, NUM_JOINTS, 2), np.nan)
     confidence = np.zeros((T, C, H, NUM_JOINTS))
-    for t, c, slot, points in observations:
+    given = {key for *_, hints, _ in observations for key in hints}
+    hint_arrays = {key: np.full((T, C, H), -1, dtype=np.int64) for key in given}
+    for t, c, slot, hints, points in observations:
         h = slot_index[slot]
+        for key, value in hints.items():
+            hint_arrays[key][t, c, h] = value
         for j, point in enumerate(points):
             if point is not None:
                 keypoints[t, c, h, j] = point[0], point[1]
@@ -180,7 +211,8 @@ def _read_jsonl(path: Path, rig: tuple[str, ...] | None, fps: float | None) -> D
     times_arr = np.array([f / fps if tm is None else tm for f, tm in zip(frames, times)], dtype=np.float64)
     mixed = " (times from frame / fps where a line has no time)" if any(tm is None for tm in times) else ""
     check_times_increasing(lambda i: Where(path, linenos[i]), times_arr, mixed)
-    return Detections(keypoints, confidence, frames_arr, times_arr, cameras, hands)
+    assigned = True if assignment is None else assignment[0]
+    return Detections(keypoints, confidence, frames_arr, times_arr, cameras, hands, assigned, **hint_arrays)
 
 
 def _write_jsonl(detections: Detections, path: Path) -> None:
@@ -188,6 +220,7 @@ def _write_jsonl(detections: Detections, path: Path) -> None:
     observed = np.all(np.isfinite(keypoints), axis=-1)  # [T, C, H, 21]
     pixels = np.round(keypoints, _PIXEL_DECIMALS)
     conf = np.round(np.nan_to_num(detections.confidence), _CONF_DECIMALS)
+    hints = {key: getattr(detections, key) for key in _HINTS if getattr(detections, key) is not None}
     with open(path, "w", encoding="utf-8", newline="\n") as f:
         for t in range(len(detections.frames)):
             views = {}
@@ -201,7 +234,11 @@ def _write_jsonl(detections: Detections, path: Path) -> None:
                         [p[0], p[1], q] if ok else None
                         for p, q, ok in zip(pixels[t, c, h].tolist(), conf[t, c, h].tolist(), seen.tolist())
                     ]
-                    hands.append({"hand": slot.side, "track": slot.track, "keypoints": points})
+                    entry = {"hand": slot.side, "track": slot.track if detections.assigned else None}
+                    for key, hint in hints.items():
+                        if hint[t, c, h] >= 0:
+                            entry[key] = int(hint[t, c, h])
+                    hands.append(entry | {"keypoints": points})
                 views[camera] = hands
             record = {
                 "frame": int(detections.frames[t]),
@@ -226,6 +263,11 @@ def _write_npz(detections: Detections, path: Path) -> None:
         hand_sides=np.array([h.side for h in detections.hands], dtype=str),
         hand_tracks=np.array([h.track for h in detections.hands], dtype=np.int64),
     )
+    if not detections.assigned:
+        arrays["assigned"] = np.array(False)
+    for key in _HINTS:
+        if getattr(detections, key) is not None:
+            arrays[key] = np.asarray(getattr(detections, key), dtype=np.int64)
     with open(path, "wb") as f:  # a file object: numpy must not append ".npz"
         np.savez(f, **arrays)
 
@@ -246,6 +288,14 @@ def _read_npz(path: Path, rig: tuple[str, ...] | None) -> Detections:
     if far.any():
         bad = keypoints[far][0]
         raise npz.error("keypoints", f"expected NaN (missing) or {_FAR_EXPECTED}, got ({bad[0]:.6g}, {bad[1]:.6g})")
+    assigned = npz.get("assigned", "b", shape=(), required=False)
+    hints = {}
+    for key in _HINTS:
+        hint = npz.get(key, "iu", shape=(T, C, H), required=False)
+        if hint is not None:
+            if np.any(hint < -1):
+                raise npz.error(key, f"expected ids >= 0 (or -1 for none), got {int(hint.min())}")
+            hints[key] = hint.astype(np.int64)
     observed = np.all(np.isfinite(keypoints), axis=-1)
     conf_seen = confidence[observed]
     in_range = np.isfinite(conf_seen) & (conf_seen >= 0.0) & (conf_seen <= 1.0)
@@ -259,9 +309,13 @@ def _read_npz(path: Path, rig: tuple[str, ...] | None) -> Detections:
         lookup = {n: i for i, n in enumerate(cameras)}
         kp = np.full((T, len(rig), H, NUM_JOINTS, 2), np.nan)
         cf = np.zeros((T, len(rig), H, NUM_JOINTS))
+        hn = {key: np.full((T, len(rig), H), -1, dtype=np.int64) for key in hints}
         for r, name in enumerate(rig):
             if name in lookup:
                 kp[:, r] = keypoints[:, lookup[name]]
                 cf[:, r] = confidence[:, lookup[name]]
-        keypoints, confidence, cameras = kp, cf, rig
-    return Detections(keypoints, confidence, frames, times, cameras, hands)
+                for key in hints:
+                    hn[key][:, r] = hints[key][:, lookup[name]]
+        keypoints, confidence, cameras, hints = kp, cf, rig, hn
+    assigned = True if assigned is None else bool(assigned)
+    return Detections(keypoints, confidence, frames, times, cameras, hands, assigned, **hints)

@@ -83,19 +83,24 @@ class NpzArrays:
         return frames, times
 
     def hands(self) -> tuple[HandSlot, ...]:
-        """The hand slots from "hand_sides" and "hand_tracks", in file order."""
+        """The hand slots from "hand_sides", "hand_tracks" and the optional "hand_persons" (-1 =
+        no person), in file order."""
         sides = self.strings("hand_sides")
         tracks = self.get("hand_tracks", "iu", shape=(len(sides),))
+        persons = self.get("hand_persons", "iu", shape=(len(sides),), required=False)
+        persons = [-1] * len(sides) if persons is None else persons.tolist()
         slots = []
-        for i, (side, track) in enumerate(zip(sides, tracks.tolist())):
+        for i, (side, track, person) in enumerate(zip(sides, tracks.tolist(), persons)):
             if side not in HAND_SIDES:
                 raise self.error("hand_sides", f'expected "left" or "right", got {show(side)} at index {i}')
             if track < 0:
                 raise self.error("hand_tracks", f"expected non-negative track ids, got {track} at index {i}")
-            slot = HandSlot(side, int(track))
-            if slot in slots:
+            if person < -1:
+                raise self.error("hand_persons", f"expected person ids >= 0 (or -1 for none), got {person} at index {i}")
+            known = [(s.side, s.track) for s in slots]
+            if (side, track) in known:
                 raise self.error(
-                    "hand_sides", f'hand "{side}" track {track} appears twice (indices {slots.index(slot)} and {i})'
+                    "hand_sides", f'hand "{side}" track {track} appears twice (indices {known.index((side, track))} and {i})'
                 )
-            slots.append(slot)
+            slots.append(HandSlot(side, int(track), None if person < 0 else int(person)))
         return tuple(slots)

@@ -114,9 +114,10 @@ def _write_jsonl(poses: Poses, path: Path) -> None:
                 if not ok.any():
                     continue
                 okl = ok.tolist()
-                entry = {
-                    "hand": slot.side,
-                    "track": slot.track,
+                entry = {"hand": slot.side, "track": slot.track}
+                if slot.person is not None:
+                    entry["person"] = slot.person
+                entry |= {
                     "joints": [p if v else None for p, v in zip(joints[t, h].tolist(), okl)],
                     "views": views[t, h].tolist(),
                     "reprojection_error_px": [
@@ -156,6 +157,8 @@ def _write_npz(poses: Poses, path: Path) -> None:
         hand_sides=np.array([h.side for h in poses.hands], dtype=str),
         hand_tracks=np.array([h.track for h in poses.hands], dtype=np.int64),
     )
+    if any(h.person is not None for h in poses.hands):
+        arrays["hand_persons"] = np.array([-1 if h.person is None else h.person for h in poses.hands], dtype=np.int64)
     if poses.covariance is not None:
         arrays["covariance"] = np.asarray(poses.covariance, dtype=np.float64)
     with open(path, "wb") as f:
@@ -267,6 +270,7 @@ def _read_jsonl(path: Path) -> Poses:
     times: list[float] = []
     linenos: list[int] = []
     entries: list[tuple[int, HandSlot, list, list, list, list | None]] = []
+    persons: dict[tuple[str, int], tuple[int | None, int]] = {}  # (side, track) -> (person, first line)
     previous = None
     for where, obj in json_lines(path):
         frame = frame_number(where, obj, previous)
@@ -277,20 +281,28 @@ def _read_jsonl(path: Path) -> Poses:
         hands = obj.get("hands", MISSING)
         if type(hands) is not list:
             raise where.expected("hands", "a list of hand objects (possibly empty)", hands)
-        seen: dict[HandSlot, int] = {}
+        seen: dict[tuple[str, int], int] = {}
         t = len(frames)
         for k, entry in enumerate(hands):
             field = f"hands[{k}]"
             if type(entry) is not dict:
                 raise where.expected(field, 'a hand object {"hand": ..., "track": ..., "joints": [...]}', entry)
-            slot = hand_slot(where, field, entry)
-            if slot in seen:
+            slot = hand_slot(where, field, entry, with_person=True)
+            key = (slot.side, slot.track)
+            if key in seen:
                 raise where.error(
                     field,
-                    f'hand "{slot.side}" track {slot.track} appears twice in this frame (also at hands[{seen[slot]}]); '
+                    f'hand "{slot.side}" track {slot.track} appears twice in this frame (also at hands[{seen[key]}]); '
                     'give each hand of a side a distinct "track" id',
                 )
-            seen[slot] = k
+            seen[key] = k
+            first = persons.setdefault(key, (slot.person, where.lineno))
+            if first[0] != slot.person:
+                raise where.error(
+                    f"{field}.person",
+                    f'hand "{slot.side}" track {slot.track} belongs to person {first[0]} at line {first[1]}, '
+                    f"got {slot.person}: a hand keeps its person throughout the file",
+                )
             entries.append((t, slot, *_joint_fields(where, field, entry)))
         frames.append(frame)
         times.append(float(time))

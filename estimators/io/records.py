@@ -176,15 +176,30 @@ def frame_number(where: Where, obj: dict, previous: tuple[int, int] | None) -> i
     return frame
 
 
-def hand_slot(where: Where, field: str, entry: dict) -> HandSlot:
-    """The "hand" and "track" of a hand object; a missing track is 0."""
+def hand_side(where: Where, field: str, entry: dict) -> str:
+    """The "hand" of a hand object: "left" or "right"."""
     side = entry.get("hand", MISSING)
     if side not in HAND_SIDES:
         raise where.expected(f"{field}.hand", '"left" or "right"', side)
+    return side
+
+
+def hand_slot(where: Where, field: str, entry: dict, with_person: bool = False) -> HandSlot:
+    """The "hand" and "track" of a hand object (and its "person" where ``with_person``: poses
+    carry one, detections do not); a missing track is 0, a missing person None."""
+    side = hand_side(where, field, entry)
     track = entry.get("track", 0)
     if not is_int(track) or track < 0:
         raise where.expected(f"{field}.track", "a non-negative integer track id", track)
-    return HandSlot(side, track)
+    return HandSlot(side, track, optional_id(where, field, entry, "person") if with_person else None)
+
+
+def optional_id(where: Where, field: str, entry: dict, key: str) -> int | None:
+    """entry[key], a non-negative integer, or None where the key is absent."""
+    value = entry.get(key)
+    if value is not None and (not is_int(value) or value < 0):
+        raise where.expected(f"{field}.{key}", f"a non-negative integer {key} id", value)
+    return value
 
 
 def per_joint(
