@@ -15,16 +15,19 @@ def add_parser(sub) -> None:
         "simulate",
         help="simulate an operating-room recording at a complexity level, with ground truth",
         description=(
-            "Simulate a surgeon's two hands filmed by 12 GoPro-class 4K cameras, with a realistic "
-            "2D detector error model (docs/simulation.md). Writes rig.toml, detections.jsonl, "
-            "truth.jsonl (3D), truth_2d.jsonl and scene.json."
+            "Simulate a surgeon's two hands (L0-L2) or a crew of up to three people (L3-L5) filmed by "
+            "12 GoPro-class 4K cameras, with a realistic 2D detector error model (docs/simulation.md). "
+            "Writes rig.toml, detections.jsonl (L3-L5: without identities), truth.jsonl (3D, L3-L5: "
+            "each hand with its person), truth_2d.jsonl and scene.json."
         ),
     )
     parser.add_argument("--level", choices=sorted(LEVELS), default="L1", help="complexity level (default L1)")
     parser.add_argument("--frames", type=int, default=300, help="frames at 30 fps (default 300)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--distortion", action="store_true", help="give the cameras wide-angle lens distortion")
-    parser.add_argument("--model", help="TOML with [scene] and/or [detector] overrides of the level's parameters")
+    parser.add_argument(
+        "--model", help="TOML with [scene], [detector] (and for L3-L5 [crew]) overrides of the level's parameters"
+    )
     parser.add_argument("--out", required=True, help="output folder")
     parser.set_defaults(func=run)
 
@@ -41,8 +44,9 @@ def run(args) -> int:
     sequence = simulate_operating_room(spec, args.frames, seed=args.seed, distortion=args.distortion)
     paths = write_sequence(sequence, Path(args.out))
     info = sequence.info
+    people = f"{info['people']} people, " if "people" in info else ""
     print(
-        f"{args.out}: {args.level} ({spec.description}), {args.frames} frames; "
+        f"{args.out}: {args.level} ({spec.description}), {people}{args.frames} frames; "
         f"{info['hidden_share'] * 100:.0f}% of joint views occluded, {info['observed_share'] * 100:.0f}% detected; "
         f"wrist speed median {info['wrist_speed_p50_mps']:.2f} m/s, max {info['wrist_speed_max_mps']:.2f} m/s; "
         f"wrote {', '.join(p.name for p in paths.values())}"

@@ -20,7 +20,11 @@ This module holds the complexity levels and the one call that runs the three par
 
 The complexity levels of the published work are presets (:data:`LEVELS`): L0 mostly static with
 every joint visible in at least 2 views; L1 slow motion, small tools, moderate occlusion; L2
-fast motion up to about 1 m/s, large tools, strong occlusion.
+fast motion up to about 1 m/s, large tools, strong occlusion. The multi-person levels add a
+crew (:class:`.crew.CrewModel`) whose detections carry no identity: L3 static multi-person (three
+people, limited motion, good observability); L4 partial observability (people interact, hands
+and tools partly hidden, bodies hiding whole hands from some views); L5 dynamic multi-person
+(people enter and leave, frequent occlusion).
 """
 
 from __future__ import annotations
@@ -37,7 +41,8 @@ from ..camera import Rig
 from ..io import write_detections, write_poses, write_rig_toml
 from ..skeleton import NUM_JOINTS
 from ..types import Detections, HandSlot, Poses
-from .detector import DetectorModel, simulate_detections
+from .crew import CrewModel, crew_hands
+from .detector import DetectorModel, simulate_crew_detections, simulate_detections
 from .occlusion import ensure_min_views, occlusion
 from .room import operating_room_rig
 from .surgeon import SceneModel, surgeon_hands
@@ -52,6 +57,8 @@ class Level:
     min_views: int = 0
     """If > 0, joints occluded in too many views are made visible in the best ones, so every
     joint is seen by at least this many views (L0's definition)."""
+    crew: CrewModel | None = None
+    """Several people (L3-L5); None: one surgeon, whose detections carry their identity."""
 
 
 LEVELS = {
@@ -77,6 +84,31 @@ LEVELS = {
         ),
         DetectorModel(gross_rate=0.03, occluded_missing=0.4, swap_rate=0.005, loss_rate=0.005, view_dropout=0.03),
     ),
+    "L3": Level(
+        "L3",
+        "static multi-person: three people, limited motion, good observability",
+        SceneModel(wrist_speed=0.03, wrist_range=0.02, rotation_range_deg=10.0, articulation=0.3, articulation_rate=0.2),
+        DetectorModel(gross_rate=0.005, swap_rate=0.002),
+        min_views=2,
+        crew=CrewModel(people=3, working_distances=(0.12, 0.12, 0.25)),
+    ),
+    "L4": Level(
+        "L4",
+        "partial observability: three people interacting, hands and tools partly hidden, bodies hiding whole hands",
+        SceneModel(wrist_speed=0.12, wrist_range=0.06, articulation=0.6, tool_radius=0.01, tool_length=0.18),
+        DetectorModel(gross_rate=0.02, swap_rate=0.003, loss_rate=0.005, view_dropout=0.02),
+        crew=CrewModel(people=3, working_distances=(0.04, 0.04, 0.16), body_radius=0.17),
+    ),
+    "L5": Level(
+        "L5",
+        "dynamic multi-person: people enter and leave, frequent occlusion",
+        SceneModel(
+            wrist_speed=0.15, wrist_range=0.08, reach_rate=0.2, reach_peak_speed=0.6, rotation_range_deg=30.0,
+            articulation=0.7, articulation_rate=0.6, tool_radius=0.012, tool_length=0.2,
+        ),
+        DetectorModel(gross_rate=0.02, occluded_missing=0.4, swap_rate=0.004, loss_rate=0.005, view_dropout=0.02),
+        crew=CrewModel(people=3, working_distances=(0.06, 0.06, 0.18), body_radius=0.17, enter_leave=True),
+    ),
 }  # fmt: skip
 
 
@@ -89,12 +121,17 @@ def level(name: str, config_file: str | Path | None = None) -> Level:
     if config_file is None:
         return base
     overrides = tomllib.loads(Path(config_file).read_text())
-    unknown = sorted(set(overrides) - {"scene", "detector"})
+    sections = {"scene", "detector"} | ({"crew"} if base.crew is not None else set())
+    unknown = sorted(set(overrides) - sections)
     if unknown:
-        raise ValueError(f"{config_file}: unknown section(s) {unknown}; expected [scene] and/or [detector]")
+        expected = "[scene], [detector] and/or [crew]" if base.crew is not None else "[scene] and/or [detector]"
+        raise ValueError(f"{config_file}: unknown section(s) {unknown}; expected {expected}")
     scene = _override(base.scene, overrides.get("scene", {}), f"{config_file} [scene]")
     detector = _override(base.detector, overrides.get("detector", {}), f"{config_file} [detector]")
-    return dataclasses.replace(base, scene=scene, detector=detector)
+    spec = dataclasses.replace(base, scene=scene, detector=detector)
+    if base.crew is not None:
+        spec = dataclasses.replace(spec, crew=_override(base.crew, overrides.get("crew", {}), f"{config_file} [crew]"))
+    return spec
 
 
 def _override(model, values: dict, where: str):
@@ -110,62 +147,115 @@ def _override(model, values: dict, where: str):
 
 @dataclass
 class OperatingRoomSequence:
-    """A simulated recording with its truth."""
+    """A simulated recording with its truth. H true hands: 2 for one surgeon (left, right), 2
+    per person with a crew (person p's left hand 2p, right 2p + 1), NaN while a person is absent."""
 
     level: Level
     rig: Rig
-    truth: np.ndarray  # [T, 2, 21, 3]
+    truth: np.ndarray  # [T, H, 21, 3]
     detections: Detections
     truth_2d: Detections
-    hidden: np.ndarray  # [T, C, 2, 21]
-    bone_lengths: np.ndarray  # [2, 20]
+    hidden: np.ndarray  # [T, C, H, 21]
+    bone_lengths: np.ndarray  # [H, 20]
     seed: int
     fps: float
     info: dict = field(default_factory=dict)
+    truth_hands: tuple[HandSlot, ...] = (HandSlot("left"), HandSlot("right"))
+    """[H] the true hands' slots: with a crew (side, p) of person p, carrying ``person`` = p."""
 
     @property
     def hands(self) -> tuple[HandSlot, ...]:
-        return self.detections.hands
+        """The true hands' slots."""
+        return self.truth_hands
 
     def truth_poses(self) -> Poses:
-        T = len(self.truth)
+        T, H = self.truth.shape[:2]
         return Poses(
             frames=self.detections.frames,
             times=self.detections.times,
             joints=self.truth,
-            valid=np.ones((T, 2, NUM_JOINTS), dtype=bool),
+            valid=np.all(np.isfinite(self.truth), axis=-1) if self.level.crew else np.ones((T, H, NUM_JOINTS), dtype=bool),
             views=(self.truth_2d.confidence == 1.0).sum(axis=1),
-            reprojection_error=np.zeros((T, 2, NUM_JOINTS)),
-            hands=self.hands,
+            reprojection_error=np.zeros((T, H, NUM_JOINTS)),
+            hands=self.truth_hands,
         )
 
 
 def simulate_operating_room(
     level_name: str | Level = "L1", frames: int = 300, seed: int = 0, fps: float = 30.0, distortion: bool = False
 ) -> OperatingRoomSequence:
-    """Simulate ``frames`` frames of a surgeon's hands at a complexity level (L0, L1, L2)."""
+    """Simulate ``frames`` frames of a surgeon's hands (L0, L1, L2) or of a crew's (L3, L4, L5)
+    at a complexity level."""
     spec = level_name if isinstance(level_name, Level) else level(level_name)
     rig = operating_room_rig(distortion=distortion, seed=seed)
+    if spec.crew is not None:
+        return _simulate_crew(spec, rig, frames, seed, fps)
     hands = surgeon_hands(frames, spec.scene, fps=fps, seed=seed)
     hidden = occlusion(rig, hands, spec.scene.tool_radius)
     if spec.min_views > 0:
         hidden = ensure_min_views(rig, hands.joints, hidden, spec.min_views)
     detections, truth_2d = simulate_detections(rig, hands.joints, hidden, spec.detector, fps, seed)
+    info = _figures(spec, frames, fps, seed, hands.joints, hidden, detections, truth_2d)
+    return OperatingRoomSequence(spec, rig, hands.joints, detections, truth_2d, hidden, hands.bone_lengths, seed, fps, info)
+
+
+def _simulate_crew(spec: Level, rig: Rig, frames: int, seed: int, fps: float) -> OperatingRoomSequence:
+    crew = crew_hands(frames, spec.scene, spec.crew, fps=fps, seed=seed)
+    hands = crew.hands
+    H = hands.joints.shape[1]
+    hidden = occlusion(rig, hands, spec.scene.tool_radius, chunk=max(25, 500 // H), bodies=crew.bodies, body_radius=spec.crew.body_radius)
+    if spec.min_views > 0:
+        hidden = ensure_min_views(rig, hands.joints, hidden, spec.min_views)
+    detections, truth_2d = simulate_crew_detections(
+        rig, hands.joints, hidden, spec.detector, fps, seed,
+        view_tracks=spec.crew.view_tracks, body_labels=spec.crew.body_labels,
+    )  # fmt: skip
+    info = _figures(spec, frames, fps, seed, hands.joints, hidden, detections, truth_2d)
+    in_image = np.isfinite(truth_2d.keypoints[..., 0])  # [T, C, H, 21]
+    shown = in_image.any(axis=-1)
+    whole_hidden = shown & ~(in_image & ~hidden).any(axis=-1)
+    info.update(
+        {
+            "people": spec.crew.people,
+            "present_share": crew.present.mean(axis=0).round(4).tolist(),
+            "hand_frames": int(crew.present.sum() * 2),
+            "whole_hand_hidden_share": float(whole_hidden.sum() / max(shown.sum(), 1)),
+        }
+    )
+    slots = tuple(HandSlot(side, p, person=p) for p in range(spec.crew.people) for side in ("left", "right"))
+    return OperatingRoomSequence(
+        spec, rig, hands.joints, detections, truth_2d, hidden, hands.bone_lengths, seed, fps, info, slots
+    )
+
+
+def _figures(spec: Level, frames: int, fps: float, seed: int, joints, hidden, detections, truth_2d) -> dict:
+    """scene.json's figures of a run: occlusion, observability, wrist speed, detected share."""
     visible_views = (truth_2d.confidence == 1.0).sum(axis=1)
-    speed = np.linalg.norm(np.diff(hands.joints[:, :, 0], axis=0), axis=-1) * fps
-    info = {
+    in_truth = np.all(np.isfinite(joints), axis=-1)  # an absent person's hands do not count
+    with np.errstate(invalid="ignore"):
+        speed = np.linalg.norm(np.diff(joints[:, :, 0], axis=0), axis=-1) * fps
+    speed = speed[np.isfinite(speed)]
+    shown = in_truth[:, None] if spec.crew is not None else np.ones_like(hidden)
+    detected = (detections.confidence > 0).mean() if spec.crew is None else _detected_share(detections, in_truth)
+    return {
         "level": spec.name,
         "description": spec.description,
         "frames": frames,
         "fps": fps,
         "seed": seed,
-        "hidden_share": float(hidden.mean()),
-        "joints_under_2_visible_views": float((visible_views < 2).mean()),
+        "hidden_share": float(hidden[np.broadcast_to(shown, hidden.shape)].mean()),
+        "joints_under_2_visible_views": float((visible_views[in_truth] < 2).mean()),
         "wrist_speed_p50_mps": float(np.median(speed)) if speed.size else 0.0,
         "wrist_speed_max_mps": float(speed.max()) if speed.size else 0.0,
-        "observed_share": float((detections.confidence > 0).mean()),
+        "observed_share": float(detected),
     }
-    return OperatingRoomSequence(spec, rig, hands.joints, detections, truth_2d, hidden, hands.bone_lengths, seed, fps, info)
+
+
+def _detected_share(detections: Detections, in_truth: np.ndarray) -> float:
+    """Detected joint views over the joint views of the hands present (unassigned detections
+    have no true slot to divide by)."""
+    C = len(detections.cameras)
+    return float((detections.confidence > 0).sum() / max(in_truth.sum() * C, 1))
 
 
 def write_sequence(sequence: OperatingRoomSequence, folder: str | Path) -> dict[str, Path]:
@@ -189,5 +279,7 @@ def write_sequence(sequence: OperatingRoomSequence, folder: str | Path) -> dict[
         "detector": dataclasses.asdict(sequence.level.detector),
         "bone_lengths_m": sequence.bone_lengths.round(5).tolist(),
     }
+    if sequence.level.crew is not None:
+        description["crew"] = dataclasses.asdict(sequence.level.crew)
     paths["scene"].write_text(json.dumps(description, indent=2) + "\n")
     return paths

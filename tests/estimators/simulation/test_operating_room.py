@@ -95,5 +95,5 @@ def test_level_overrides_from_a_file(tmp_path):
     bad.write_text("[detector]\nnoise = 1.0\n")
     with pytest.raises(ValueError, match="noise"):
         sim.level("L1", bad)
-    with pytest.raises(ValueError, match="L3"):
-        sim.level("L3")
+    with pytest.raises(ValueError, match="L9"):
+        sim.level("L9")
