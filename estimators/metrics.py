@@ -9,7 +9,9 @@ every formula and convention):
 * Detections (needs 2D ground truth): MJE (px) and COCO keypoint AP / AP50 / AP75.
 
 Estimate and truth are matched by frame number and by hand slot (side, track); anything in the
-truth that the estimate lacks counts as missing. Mean errors (MPJPE, MRE, MJE) are over the
+truth that the estimate lacks counts as missing. With several people (hand slots naming a
+person) the hands are matched per frame instead, and identity metrics are added
+(:mod:`.identity_metrics`). Mean errors (MPJPE, MRE, MJE) are over the
 joints both estimated and in the truth, each reported with its coverage; PCK is over every
 ground-truth joint, a missing estimate counting as a miss. PCK and coverage are percentages,
 AP a fraction in [0, 1]. An undefined value (nothing to average) is NaN.
@@ -22,6 +24,7 @@ from typing import Sequence
 import numpy as np
 
 from .camera import Rig
+from .identity_metrics import DEFAULT_GATE_MM, identity_scores, match_hands, uses_identities
 from .skeleton import JOINT_NAMES, NUM_JOINTS
 from .types import Detections, HandSlot, Poses
 
@@ -203,6 +206,10 @@ def _camera_regrid(values: np.ndarray, src_cameras: Sequence[str], dst_cameras: 
     return out
 
 
+def _without_person(slots: Sequence[HandSlot]) -> tuple[HandSlot, ...]:
+    return tuple(HandSlot(slot.side, slot.track) for slot in slots)
+
+
 def _slot_union(first: Sequence[HandSlot], second: Sequence[HandSlot]) -> tuple[HandSlot, ...]:
     return tuple(first) + tuple(sorted(set(second) - set(first)))
 
@@ -286,6 +293,8 @@ def evaluate(
     truth_2d: Detections | None = None,
     detections: Detections | None = None,
     mask: np.ndarray | None = None,
+    identity: bool | None = None,
+    gate_mm: float = DEFAULT_GATE_MM,
 ) -> dict[str, float]:
     """Every metric that the given inputs allow, as a flat JSON-serialisable dict.
 
@@ -297,13 +306,26 @@ def evaluate(
     With detections and truth_2d: mje_px, coverage_detections, ap_detections,
     ap50_detections, ap75_detections.
     mask: [21] bool, the joints that count (see joint_mask); default all.
+    identity: match estimated to true hands per frame (identity_metrics.match_hands, within
+    ``gate_mm``) instead of by hand slot, score everything above on the matched hands and add
+    the identity metrics (hand_frames, recall, false_hand_rate, id_switches, idsw_per_1000,
+    idf1, idp, idr, side_error_rate; docs/metrics.md). None (default): where the estimate or
+    the truth names people (multi-person data); single-person data is matched by slot.
     """
     mask = _check_mask(mask)
     if rig is not None and truth_2d is None:
         raise ValueError("rig= needs truth_2d= (the 2D ground truth to compare the reprojections with)")
     if detections is not None and truth_2d is None:
         raise ValueError("detections= needs truth_2d= (the 2D ground truth to compare them with)")
+    if detections is not None and not detections.assigned:
+        raise ValueError("detections= carry no identities (multi-person detections): they cannot be scored by hand slot")
+    identity_results = {}
+    if identity or (identity is None and uses_identities(estimate, truth)):
+        matching = match_hands(estimate, truth, mask, gate_mm)
+        identity_results = identity_scores(matching, estimate, truth)
+        estimate = matching.matched
     results = _score_3d(estimate, truth, mask)
+    results.update(identity_results)
     if truth_2d is None:
         return results
     _check_2d_grid(truth_2d, rig)
@@ -316,9 +338,11 @@ def evaluate(
         }
     )
     if rig is not None:
-        slots = _slot_union(truth_2d.hands, estimate.hands)
-        gt = _regrid(truth_2d.keypoints, truth_2d.frames, truth_2d.hands, truth_2d.frames, slots, 2)
-        est = _regrid(_estimated_joints(estimate), estimate.frames, estimate.hands, truth_2d.frames, slots, 1)
+        # 2D truth names a hand by (side, track) only: a person is a 3D (pose) attribute.
+        truth_slots, estimate_slots = _without_person(truth_2d.hands), _without_person(estimate.hands)
+        slots = _slot_union(truth_slots, estimate_slots)
+        gt = _regrid(truth_2d.keypoints, truth_2d.frames, truth_slots, truth_2d.frames, slots, 2)
+        est = _regrid(_estimated_joints(estimate), estimate.frames, estimate_slots, truth_2d.frames, slots, 1)
         est = np.where(mask[:, None], est, np.nan)
         cameras = rig.subset(truth_2d.cameras)
         projected = np.moveaxis(cameras.project(est), 0, 1)  # [T, C, H, 21, 2]
@@ -379,6 +403,13 @@ def _rows(results: dict) -> list[tuple[str, str, str, str]]:
     for d in PCK3D_THRESHOLDS_MM:
         add(f"PCK3D@{d}mm", f"pck3d_{d}mm", "%", 1)
     add("mPCK3D", "mpck3d", "%", 1)
+    add("Recall", "recall", "", 3, "true hands seen by >= 2 views, matched")
+    add("False hands", "false_hand_rate", "%", 1, "of the estimated hands")
+    add("ID switches", "idsw_per_1000", "/1000", 2, f"{results.get('id_switches', '?')} in all, per 1000 true hand-frames")
+    add("IDF1", "idf1", "", 3)
+    add("IDP", "idp", "", 3)
+    add("IDR", "idr", "", 3)
+    add("Side errors", "side_error_rate", "%", 1, "of the matched hands")
     add("MRE", "mre_px", "px", 2, coverage("coverage_2d"))
     for tau in PCK2D_THRESHOLDS_PX:
         add(f"PCK2D@{tau}px", f"pck2d_{tau}px", "%", 1)
@@ -398,6 +429,12 @@ def format_table(results: dict) -> str:
         lines.append(
             f"frames: {results['frames']} in the truth, {results.get('frames_matched', '?')} estimated; "
             f"3D joints: {results.get('joints', '?')} in the truth, {results.get('joints_estimated', '?')} estimated"
+        )
+    if "hand_frames" in results:
+        lines.append(
+            f"hands: {results['hand_frames']} true hand-frames ({results.get('hand_frames_observable', '?')} seen by "
+            f">= 2 views), {results.get('hand_frames_estimated', '?')} estimated, "
+            f"{results.get('hand_frames_matched', '?')} matched within {results.get('gate_mm', '?'):g} mm"
         )
     if "frames_2d" in results:
         lines.append(

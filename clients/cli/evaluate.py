@@ -9,6 +9,7 @@ import json
 import math
 
 from handgraph.estimators.io import read_detections, read_poses, read_rig
+from handgraph.estimators.identity_metrics import DEFAULT_GATE_MM
 from handgraph.estimators.metrics import evaluate, excluded_joints_label, format_table, joint_mask
 
 from .errors import UsageError
@@ -22,7 +23,9 @@ def add_parser(sub) -> None:
         description=(
             "Score 3D hand estimates against 3D ground truth (MPJPE, PCK3D); with --rig and --truth-2d "
             "also their reprojections against 2D ground truth (MRE, PCK2D, COCO AP), and with "
-            "--detections the 2D detections themselves (MJE, COCO AP). See docs/metrics.md."
+            "--detections the 2D detections themselves (MJE, COCO AP). With several people (hands "
+            "that name a person) the hands are matched per frame and identity metrics are added "
+            "(recall, false hands, identity switches, IDF1, side errors). See docs/metrics.md."
         ),
     )
     parser.add_argument("--poses", required=True, help="estimated 3D poses: .jsonl or .npz")
@@ -35,6 +38,20 @@ def add_parser(sub) -> None:
         dest="joint_mask",
         default="all",
         help="joints that count: 'all' (default), 'paper' (no wrist, no thumb CMC) or indices to exclude, e.g. 0,1,5",
+    )
+    parser.add_argument(
+        "--matching",
+        choices=("auto", "slots", "identity"),
+        default="auto",
+        help="how estimated hands meet true ones: by hand slot, or per frame within --gate-mm with identity "
+        "metrics; auto (default): identity where the estimate or the truth names people",
+    )
+    parser.add_argument(
+        "--gate-mm",
+        dest="gate_mm",
+        type=positive_number,
+        default=DEFAULT_GATE_MM,
+        help=f"identity matching: the largest mean joint error of a match, mm (default {DEFAULT_GATE_MM:g})",
     )
     parser.add_argument("--units", choices=("m", "mm"), default="m", help="units of the rig's translations (default: m)")
     parser.add_argument("--fps", type=positive_number, help="frame rate for 2D frames without a 'time'")
@@ -68,7 +85,16 @@ def run(args) -> int:
         truth_2d = read_detections(args.truth_2d, cameras=rig.names, fps=args.fps)
         if args.detections is not None:
             detections = read_detections(args.detections, cameras=rig.names, fps=args.fps)
-    results = evaluate(estimate, truth, rig=rig, truth_2d=truth_2d, detections=detections, mask=mask)
+    if detections is not None and not detections.assigned:
+        raise UsageError(
+            f"--detections {args.detections}: these detections carry no identities (track null); "
+            "scoring them by hand slot does not apply"
+        )
+    identity = {"auto": None, "slots": False, "identity": True}[args.matching]
+    results = evaluate(
+        estimate, truth, rig=rig, truth_2d=truth_2d, detections=detections, mask=mask,
+        identity=identity, gate_mm=args.gate_mm,
+    )  # fmt: skip
     results["joint_mask"] = f"{args.joint_mask} ({excluded_joints_label(mask)})"
     if args.json:
         print(json.dumps({key: _strict_json(value) for key, value in results.items()}, allow_nan=False))
