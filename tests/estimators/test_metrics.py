@@ -327,3 +327,119 @@ def test_results_are_json_and_tabulate(scene):
         assert label in table
     lines = {line.split()[0]: line for line in table.splitlines() if line.strip()}
     assert lines["MPJPE"].index(" mm ") == lines["mPCK3D"].index(" %") == lines["MRE"].index(" px ")
+
+
+# -- identity metrics (several people) ----------------------------------------------------------
+
+
+def crew_truth(T=10, people=2):
+    """[T, 2P] hands of ``people`` people 0.5 m apart, slots naming each hand's person."""
+    joints = np.concatenate([hands_sequence(T) + [0.0, 0.5 * p, 0.0] for p in range(people)], axis=1)
+    slots = tuple(HandSlot(side, p, person=p) for p in range(people) for side in ("left", "right"))
+    return poses(joints, hands=slots)
+
+
+def estimate_of(truth, order, slots=None, shift_m=0.0):
+    """The truth's hands in the estimated slots ``order`` [T, He] (index of the true hand, -1 =
+    none), each joint moved by ``shift_m``."""
+    order = np.asarray(order)
+    T, He = order.shape
+    picked = truth.joints[np.arange(T)[:, None], np.maximum(order, 0)] + offsets(truth.joints.shape[2:3], shift_m)
+    joints = np.where((order >= 0)[..., None, None], picked, np.nan)
+    slots = slots or tuple(HandSlot(truth.hands[i].side, 10 + k, person=k // 2) for k, i in enumerate(order[0]))
+    return poses(joints, hands=slots)
+
+
+def test_a_perfect_estimate_of_a_crew():
+    truth = crew_truth()
+    est = estimate_of(truth, np.tile([3, 1, 0, 2], (10, 1)))  # other slots and track ids: matched per frame
+    r = evaluate(est, truth)
+    assert r["recall"] == 1.0 and r["id_switches"] == 0 and r["idf1"] == 1.0 and r["idp"] == 1.0 and r["idr"] == 1.0
+    assert r["false_hands"] == 0 and r["false_hand_rate"] == 0.0 and r["side_error_rate"] == 0.0
+    assert r["hand_frames"] == r["hand_frames_matched"] == 40 and r["mpjpe_mm"] == 0.0 and r["coverage_3d"] == 100.0
+
+
+def test_identity_switches_as_clear_mot_counts_them():
+    truth = crew_truth()
+    # Hand 0's track ends at frame 5 and a new track takes over: 1 switch.
+    order = np.tile([0, 1, 2, 3, -1], (10, 1))
+    order[5:, 0], order[5:, 4] = -1, 0
+    slots = tuple(HandSlot(side, k) for k, side in enumerate(("left", "right", "left", "right", "left")))
+    r = evaluate(estimate_of(truth, order, slots), truth, identity=True)
+    assert r["id_switches"] == 1 and r["idsw_per_1000"] == pytest.approx(1000 / 40) and r["recall"] == 1.0
+    # IDF1: hand 0's best track covers 5 of its 10 frames; the other 5 are an unmatched identity.
+    assert r["idf1"] == pytest.approx(2 * 35 / (40 + 40))
+    # Two tracks exchange their hands from frame 5 on: each true hand switches once.
+    order = np.tile([0, 1, 2, 3], (10, 1))
+    order[5:, [0, 2]] = order[5:, [2, 0]]
+    r = evaluate(estimate_of(truth, order, slots[:4]), truth, identity=True)
+    assert r["id_switches"] == 2 and r["side_error_rate"] == 0.0
+    # A switch is counted where the hand is matched again, not while it is unmatched.
+    order = np.tile([0, 1, 2, 3], (10, 1))
+    order[3:5, 0] = -1
+    r = evaluate(estimate_of(truth, order, slots[:4]), truth, identity=True)
+    assert r["id_switches"] == 0 and r["hand_frames_matched"] == 38
+
+
+def test_a_phantom_hand_is_a_false_hand():
+    truth = crew_truth()
+    est = estimate_of(truth, np.tile([0, 1, 2, 3], (10, 1)))
+    phantom = np.concatenate([est.joints, est.joints[:, :1] + [0.0, 0.0, 0.5]], axis=1)  # 0.5 m above hand 0
+    est = poses(phantom, hands=est.hands + (HandSlot("left", 99, person=9),))
+    r = evaluate(est, truth)
+    assert r["false_hands"] == 10 and r["false_hand_rate"] == pytest.approx(100 * 10 / 50)
+    assert r["recall"] == 1.0 and r["id_switches"] == 0 and r["idp"] == pytest.approx(40 / 50)
+
+
+def test_the_gate_decides_a_match():
+    truth = crew_truth()
+    est = estimate_of(truth, np.tile([0, 1, 2, 3], (10, 1)), shift_m=0.06)  # every joint 60 mm off
+    r = evaluate(est, truth)
+    assert r["gate_mm"] == 50.0 and r["recall"] == 0.0 and r["false_hand_rate"] == 100.0 and r["idf1"] == 0.0
+    assert math.isnan(r["mpjpe_mm"]) and r["coverage_3d"] == 0.0
+    r = evaluate(est, truth, gate_mm=70.0)
+    assert r["recall"] == 1.0 and r["mpjpe_mm"] == pytest.approx(60.0)
+    with pytest.raises(ValueError, match="gate_mm"):
+        evaluate(est, truth, gate_mm=0.0)
+
+
+def test_side_errors_and_recall_of_the_observable_hands():
+    truth = crew_truth(T=4)
+    truth.views[:] = 3
+    truth.views[:, 3] = 1  # hand 3 is seen by one view only: not in the recall
+    est = estimate_of(truth, np.tile([0, 1, 2, -1], (4, 1)), slots=tuple(HandSlot(s, k) for k, s in enumerate(("right", "right", "right", "left"))))
+    r = evaluate(est, truth)
+    assert r["hand_frames"] == 16 and r["hand_frames_observable"] == 12 and r["recall"] == 1.0
+    assert r["side_error_rate"] == pytest.approx(100 * 8 / 12)  # slots 0 and 2 carry the wrong side
+    assert "Recall" in format_table(r) and "IDF1" in format_table(r)
+
+
+def test_single_person_scores_exactly_as_before():
+    """Today's figures of an L1 scene, to the last digit (computed before identity matching existed)."""
+    from handgraph.estimators.simulation import simulate_operating_room
+
+    seq = simulate_operating_room("L1", 20, seed=0)
+    truth = seq.truth_poses()
+    rng = np.random.default_rng(0)
+    valid = rng.random(truth.valid.shape) > 0.05
+    est = Poses(truth.frames, truth.times, truth.joints + rng.normal(0, 0.004, truth.joints.shape), valid, truth.views, truth.reprojection_error, truth.hands)
+    r = evaluate(est, truth, rig=seq.rig, truth_2d=seq.truth_2d, detections=seq.detections, mask=joint_mask("paper"))
+    assert r == {
+        'frames': 20, 'frames_matched': 20, 'joints': 760, 'joints_estimated': 727, 'mpjpe_mm': 6.427177845785653,
+        'coverage_3d': 95.65789473684211, 'pck3d_5mm': 31.710526315789473, 'pck3d_10mm': 85.0,
+        'pck3d_25mm': 95.65789473684211, 'pck3d_50mm': 95.65789473684211, 'mpck3d': 77.00657894736842,
+        'frames_2d': 20, 'keypoints_2d': 9120, 'instances_2d': 480, 'mre_px': 6.762690508663417,
+        'coverage_2d': 95.65789473684211, 'pck2d_5px': 42.16008771929825, 'pck2d_10px': 74.51754385964912,
+        'pck2d_20px': 94.56140350877193, 'pck2d_30px': 95.6359649122807, 'mpck2d': 76.71875,
+        'ap_reprojected': 0.12663558546174344, 'ap50_reprojected': 0.7038790159962708,
+        'ap75_reprojected': 6.781500067815e-05, 'mje_px': 26.59334034481141, 'coverage_detections': 82.25877192982456,
+        'ap_detections': 0.0676671446262209, 'ap50_detections': 0.2175708687960552,
+        'ap75_detections': 0.028802880288028805,
+    }  # fmt: skip
+
+
+def test_detections_without_identities_are_not_scored_by_slot():
+    truth = crew_truth(T=2)
+    det = Detections(np.zeros((2, 1, 2, NUM_JOINTS, 2)), np.ones((2, 1, 2, NUM_JOINTS)), [0, 1], [0.0, 0.1], ("cam",), (LEFT, RIGHT), assigned=False)
+    with pytest.raises(ValueError, match="no identities"):
+        evaluate(truth, truth, truth_2d=det, detections=det)
