@@ -288,3 +288,70 @@ def test_pixels_far_outside_any_image_are_refused_as_the_service_does(tmp_path, 
     write_detections(det, tmp_path / "inside.npz")
     assert read_detections(tmp_path / "inside.npz").keypoints[2, 1, 0, 3, 0] == 2e5 - 1
 
+
+
+# -- detections without identities and with hints ---------------------------------------------------
+
+
+def _crew_hand(side, track="absent", **hints):
+    entry = {"hand": side, "keypoints": [[10.0, 20.0, 0.9]] * NUM_JOINTS, **hints}
+    return entry if track == "absent" else entry | {"track": track}
+
+
+def test_unassigned_hands_are_per_view_slots_with_their_hints(tmp_path):
+    path = write_lines(
+        tmp_path / "crew.jsonl",
+        [
+            {"frame": 0, "time": 0.0, "views": {"cam_0": [_crew_hand("left", None, body=1), _crew_hand("left", None, view_track=7)],
+                                                "cam_1": [_crew_hand("right", None)]}},
+            {"frame": 1, "time": 0.1, "views": {"cam_0": [_crew_hand("right", None, view_track=7, body=0)]}},
+        ],
+    )  # fmt: skip
+    det = read_detections(path)
+    assert not det.assigned and det.hands == (HandSlot("left"), HandSlot("left", 1), HandSlot("right"))
+    assert det.body[0, 0].tolist() == [1, -1, -1] and det.view_track[0, 0].tolist() == [-1, 7, -1]
+    assert det.view_track[1, 0].tolist() == [-1, -1, 7] and det.body[1, 0].tolist() == [-1, -1, 0]
+    for name in ("again.jsonl", "again.npz"):
+        write_detections(det, tmp_path / name)
+        back = read_detections(tmp_path / name, cameras=det.cameras)
+        assert not back.assigned
+        assert_detections_close(back, det, pixel_tol=1e-3, conf_tol=1e-4)
+        np.testing.assert_array_equal(back.view_track, det.view_track)
+        np.testing.assert_array_equal(back.body, det.body)
+    assert '"track":null' in (tmp_path / "again.jsonl").read_text()
+    sub = det.select_cameras(("cam_1",)).slice(0, 1)
+    assert not sub.assigned and sub.body.shape == (1, 1, 3)
+
+
+def test_todays_files_stay_assigned_and_write_as_before(tmp_path):
+    det = make_detections()
+    write_detections(det, tmp_path / "a.jsonl")
+    write_detections(det, tmp_path / "a.npz")
+    assert "view_track" not in (tmp_path / "a.jsonl").read_text()
+    assert set(np.load(tmp_path / "a.npz").files) == {
+        "format", "keypoints", "confidence", "frames", "times", "cameras", "hand_sides", "hand_tracks",
+    }  # fmt: skip
+    for name in ("a.jsonl", "a.npz"):
+        back = read_detections(tmp_path / name)
+        assert back.assigned and back.view_track is None and back.body is None
+    # A file without any track reads as today: one slot per side.
+    path = write_lines(tmp_path / "b.jsonl", [{"frame": 0, "time": 0.0, "views": {"cam_0": [_crew_hand("left"), _crew_hand("right")]}}])
+    assert read_detections(path).assigned and read_detections(path).hands == (HandSlot("left"), HandSlot("right"))
+
+
+@pytest.mark.parametrize(
+    "hands, expected",
+    [
+        ([_crew_hand("left", None), _crew_hand("right", 0)], "either every hand of a file has a track id"),
+        ([_crew_hand("left", 0), _crew_hand("right")], None),
+        ([_crew_hand("left", None, body=-1)], "body: expected a non-negative integer body id"),
+        ([_crew_hand("left", None, view_track="a")], "view_track: expected a non-negative integer view_track id"),
+    ],
+)
+def test_unassigned_errors(tmp_path, hands, expected):
+    path = write_lines(tmp_path / "x.jsonl", [{"frame": 0, "time": 0.0, "views": {"cam_0": hands}}])
+    if expected is None:
+        assert read_detections(path).assigned
+    else:
+        with pytest.raises(FormatError, match=expected):
+            read_detections(path)

@@ -203,3 +203,25 @@ def test_unsupported_pose_extensions(tmp_path):
         write_poses(make_poses(), tmp_path / "poses.bvh")
     with pytest.raises(FormatError, match=r"\.jsonl, \.npz"):
         read_poses(tmp_path / "poses.csv")
+
+
+def test_poses_with_persons_round_trip(tmp_path):
+    slots = (HandSlot("left", 0, person=0), HandSlot("left", 1, person=1), HandSlot("right", 0, person=0))
+    poses = make_poses(hands=slots, covariance=False)
+    for name in ("p.jsonl", "p.npz"):
+        write_poses(poses, tmp_path / name)
+        back = read_poses(tmp_path / name)
+        assert back.hands == tuple(sorted(slots))
+    assert '"person":1' in (tmp_path / "p.jsonl").read_text()
+    write_poses(make_poses(covariance=False), tmp_path / "today.jsonl")
+    write_poses(make_poses(covariance=False), tmp_path / "today.npz")
+    assert "person" not in (tmp_path / "today.jsonl").read_text()
+    assert "hand_persons" not in np.load(tmp_path / "today.npz").files
+
+
+def test_a_hand_keeps_its_person(tmp_path):
+    frame = lambda t, person: {"frame": t, "time": t / 30, "hands": [{"hand": "left", "person": person, "joints": [[0.0, 0.0, 1.0]] * NUM_JOINTS}]}  # noqa: E731
+    with pytest.raises(FormatError, match="line 2: hands\\[0\\].person: .*belongs to person 0 at line 1, got 1"):
+        read_poses(write_lines(tmp_path / "p.jsonl", [frame(0, 0), frame(1, 1)]))
+    with pytest.raises(FormatError, match="person: expected a non-negative integer person id"):
+        read_poses(write_lines(tmp_path / "q.jsonl", [frame(0, -2)]))
