@@ -118,3 +118,25 @@ def test_bad_arguments_exit_2_with_one_line(files, capsys, extra, message):
 def test_missing_file_exits_2(files, capsys, tmp_path):
     code, out, err = run_eval(capsys, "--poses", str(tmp_path / "nope.jsonl"), "--truth", files["truth.jsonl"])
     assert code == 2 and len(err.strip().splitlines()) == 1 and "nope.jsonl" in err
+
+
+def test_a_simulated_crew_is_scored_by_identity(tmp_path, capsys):
+    out_dir = tmp_path / "l3"
+    assert main(["simulate", "--level", "L3", "--frames", "4", "--seed", "1", "--out", str(out_dir)]) == 0
+    assert "3 people" in capsys.readouterr().out
+    truth = str(out_dir / "truth.jsonl")
+    common = ["--truth", truth, "--rig", str(out_dir / "rig.toml"), "--truth-2d", str(out_dir / "truth_2d.jsonl")]
+    code, out, err = run_eval(capsys, "--poses", truth, *common, "--json")
+    assert code == 0, err
+    results = json.loads(out)
+    assert results["hand_frames"] == 24 and results["recall"] == 1.0 and results["idf1"] == 1.0
+    assert results["id_switches"] == 0 and results["false_hand_rate"] == 0.0 and results["mre_px"] == pytest.approx(0, abs=1e-3)
+    code, out, err = run_eval(capsys, "--poses", truth, *common)
+    assert code == 0 and "ID switches" in out and "matched within 50 mm" in out
+    code, out, err = run_eval(capsys, "--poses", truth, "--truth", truth, "--matching", "slots", "--json")
+    assert code == 0 and "recall" not in json.loads(out)
+    code, _, err = run_eval(capsys, "--poses", truth, *common, "--detections", str(out_dir / "detections.jsonl"))
+    assert code == 2 and "carry no identities" in err
+    with pytest.raises(SystemExit) as exit_info:
+        run_eval(capsys, "--poses", truth, "--truth", truth, "--gate-mm", "0")
+    assert exit_info.value.code == 2 and "--gate-mm" in capsys.readouterr().err
