@@ -318,7 +318,9 @@ def evaluate(
     if detections is not None and truth_2d is None:
         raise ValueError("detections= needs truth_2d= (the 2D ground truth to compare them with)")
     if detections is not None and not detections.assigned:
-        raise ValueError("detections= carry no identities (multi-person detections): they cannot be scored by hand slot")
+        raise ValueError(
+            "detections= carry no identities (multi-person detections): they cannot be scored by hand slot"
+        )
     identity_results = {}
     if identity or (identity is None and uses_identities(estimate, truth)):
         matching = match_hands(estimate, truth, mask, gate_mm)
@@ -405,7 +407,8 @@ def _rows(results: dict) -> list[tuple[str, str, str, str]]:
     add("mPCK3D", "mpck3d", "%", 1)
     add("Recall", "recall", "", 3, "true hands seen by >= 2 views, matched")
     add("False hands", "false_hand_rate", "%", 1, "of the estimated hands")
-    add("ID switches", "idsw_per_1000", "/1000", 2, f"{results.get('id_switches', '?')} in all, per 1000 true hand-frames")
+    switches = results.get("id_switches", "?")
+    add("ID switches", "idsw_per_1000", "/1000", 2, f"{switches} in all, per 1000 true hand-frames")
     add("IDF1", "idf1", "", 3)
     add("IDP", "idp", "", 3)
     add("IDR", "idr", "", 3)

@@ -96,11 +96,11 @@ class NpzArrays:
             if track < 0:
                 raise self.error("hand_tracks", f"expected non-negative track ids, got {track} at index {i}")
             if person < -1:
-                raise self.error("hand_persons", f"expected person ids >= 0 (or -1 for none), got {person} at index {i}")
+                message = f"expected person ids >= 0 (or -1 for none), got {person} at index {i}"
+                raise self.error("hand_persons", message)
             known = [(s.side, s.track) for s in slots]
             if (side, track) in known:
-                raise self.error(
-                    "hand_sides", f'hand "{side}" track {track} appears twice (indices {known.index((side, track))} and {i})'
-                )
+                first = known.index((side, track))
+                raise self.error("hand_sides", f'hand "{side}" track {track} appears twice (indices {first} and {i})')
             slots.append(HandSlot(side, int(track), None if person < 0 else int(person)))
         return tuple(slots)

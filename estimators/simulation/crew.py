@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..geometry import axis_angle_to_matrix
+from ..skeleton import BONES, NUM_JOINTS
 from .room import SITE
 from .surgeon import HandsTruth, SceneModel, surgeon_hands
 
@@ -87,18 +88,25 @@ def _presence(rng, n_frames: int, fps: float, crew: CrewModel) -> tuple[np.ndarr
     return present, away
 
 
+def _place(points: np.ndarray, shift: np.ndarray, turn: np.ndarray) -> np.ndarray:
+    """points [T, ..., 3] moved by shift [T, 3] and turned by ``turn`` about the site."""
+    return (points - SITE + shift.reshape(shift.shape[:1] + (1,) * (points.ndim - 2) + (3,))) @ turn.T + SITE
+
+
 def crew_hands(n_frames: int, scene: SceneModel, crew: CrewModel, fps: float = 30.0, seed: int = 0) -> CrewTruth:
     """The hands of ``crew.people`` people working around the site, each placed at their
     azimuth: person p's left hand is hand 2p, their right 2p + 1."""
     places = min(len(crew.azimuths_deg), len(crew.working_distances))
     if not 1 <= crew.people <= places:
-        raise ValueError(f"people must be between 1 and {places} (one azimuth and working distance each), got {crew.people}")
+        raise ValueError(
+            f"people must be between 1 and {places} (one azimuth and working distance each), got {crew.people}"
+        )
     rng = np.random.default_rng(seed + 104_729)
     present, away = _presence(rng, n_frames, fps, crew)
     H = 2 * crew.people
-    joints = np.full((n_frames, H) + (21, 3), np.nan)
+    joints = np.full((n_frames, H, NUM_JOINTS, 3), np.nan)
     tools = np.full((n_frames, H, 2, 3), np.nan)
-    lengths = np.zeros((H, 20))
+    lengths = np.zeros((H, len(BONES)))
     bodies = np.full((n_frames, crew.people, 2, 3), np.nan)
     for p in range(crew.people):
         person = surgeon_hands(n_frames, scene, fps=fps, seed=seed + _PERSON_SEED_STRIDE * p)
@@ -106,14 +114,13 @@ def crew_hands(n_frames: int, scene: SceneModel, crew: CrewModel, fps: float = 3
         # The surgeon model works at the -y side of the site; pull back, come in, then turn.
         back = np.array([0.0, -1.0, 0.0])
         shift = (crew.working_distances[p] + crew.approach_m * away[:, p])[:, None] * back  # [T, 3]
-        place = lambda x: (x - SITE + shift.reshape((n_frames,) + (1,) * (x.ndim - 2) + (3,))) @ turn.T + SITE  # noqa: E731
         here = present[:, p]
         hands = slice(2 * p, 2 * p + 2)
-        joints[here, hands] = place(person.joints)[here]
-        tools[here, hands] = place(person.tools)[here]
+        joints[here, hands] = _place(person.joints, shift, turn)[here]
+        tools[here, hands] = _place(person.tools, shift, turn)[here]
         lengths[hands] = person.bone_lengths
         if crew.body_radius > 0:
-            axis = back * crew.body_distance + np.array([[0.0, 0.0, -0.15], [0.0, 0.0, 0.6]])
+            axis = back * crew.body_distance + np.array([[0.0, 0.0, -0.15], [0.0, 0.0, 0.6]])  # hip to head
             body = np.broadcast_to(axis + SITE, (n_frames, 2, 3))
-            bodies[here, p] = place(body)[here]
+            bodies[here, p] = _place(body, shift, turn)[here]
     return CrewTruth(HandsTruth(joints, tools, lengths), present, bodies)

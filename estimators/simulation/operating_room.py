@@ -174,7 +174,7 @@ class OperatingRoomSequence:
             frames=self.detections.frames,
             times=self.detections.times,
             joints=self.truth,
-            valid=np.all(np.isfinite(self.truth), axis=-1) if self.level.crew else np.ones((T, H, NUM_JOINTS), dtype=bool),
+            valid=np.all(np.isfinite(self.truth), axis=-1),  # a crew member's hands are NaN while away
             views=(self.truth_2d.confidence == 1.0).sum(axis=1),
             reprojection_error=np.zeros((T, H, NUM_JOINTS)),
             hands=self.truth_hands,
@@ -203,7 +203,9 @@ def _simulate_crew(spec: Level, rig: Rig, frames: int, seed: int, fps: float) ->
     crew = crew_hands(frames, spec.scene, spec.crew, fps=fps, seed=seed)
     hands = crew.hands
     H = hands.joints.shape[1]
-    hidden = occlusion(rig, hands, spec.scene.tool_radius, chunk=max(25, 500 // H), bodies=crew.bodies, body_radius=spec.crew.body_radius)
+    hidden = occlusion(
+        rig, hands, spec.scene.tool_radius, chunk=max(25, 500 // H), bodies=crew.bodies, body_radius=spec.crew.body_radius
+    )
     if spec.min_views > 0:
         hidden = ensure_min_views(rig, hands.joints, hidden, spec.min_views)
     detections, truth_2d = simulate_crew_detections(
