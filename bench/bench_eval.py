@@ -31,6 +31,7 @@ from handgraph.estimators.simulation import (  # noqa: E402
     GOPRO_SIZE,
     LEVELS,
     SITE,
+    SURGEON_LEVELS,
     occlusion,
     simulate_detections,
     simulate_operating_room,
@@ -71,7 +72,7 @@ def run_method(method: str, rig, detections):
 
 def levels_table(frames: int, seed: int) -> tuple[list[dict], list[str]]:
     rows, detector = [], []
-    for name in LEVELS:
+    for name in SURGEON_LEVELS:
         seq = simulate_operating_room(name, frames, seed=seed)
         truth = seq.truth_poses()
         # The detector's own quality at this level (the same input for every method).
@@ -106,7 +107,7 @@ def levels_table(frames: int, seed: int) -> tuple[list[dict], list[str]]:
 def goals(rows: list[dict]) -> list[str]:
     out = []
     by = {(r["level"], r["method"]): r for r in rows}
-    for name in LEVELS:
+    for name in SURGEON_LEVELS:
         fg, ref, dlt = by[(name, "factor graph, batch")], by[(name, "reference (published)")], by[(name, "weighted DLT")]
         better = fg["mpjpe_mm"] < ref["mpjpe_mm"]
         speed = ref["wall_s"] / fg["wall_s"]
@@ -117,8 +118,8 @@ def goals(rows: list[dict]) -> list[str]:
             f"vs weighted DLT {dlt['mpjpe_mm']:.2f} mm: {100 * (1 - fg['mpjpe_mm'] / dlt['mpjpe_mm']):.0f}% lower"
             + (f" ({'met' if fg['mpjpe_mm'] <= 0.6 * dlt['mpjpe_mm'] else 'missed'}: goal 40% or more on L2)" if name == "L2" else "")
         )
-    fg_walls = [by[(name, "factor graph, batch")]["wall_s"] for name in LEVELS]
-    ref_walls = [by[(name, "reference (published)")]["wall_s"] for name in LEVELS]
+    fg_walls = [by[(name, "factor graph, batch")]["wall_s"] for name in SURGEON_LEVELS]
+    ref_walls = [by[(name, "reference (published)")]["wall_s"] for name in SURGEON_LEVELS]
     out.append(
         f"- Speed in context: the reference here is our reimplementation of the published optimiser "
         f"(per-frame 63-variable L-BFGS-B with analytic numpy gradients), {min(ref_walls):.1f}-{max(ref_walls):.1f} s "
@@ -258,7 +259,7 @@ def plots(rows: list[dict], timings: dict) -> list[str]:
 
     IMAGES.mkdir(parents=True, exist_ok=True)
     fig, ax = plt.subplots(figsize=(8, 4))
-    levels = list(LEVELS)
+    levels = list(SURGEON_LEVELS)
     width = 0.8 / len(METHODS)
     for k, (label, _) in enumerate(METHODS):
         values = [next(r["mpjpe_mm"] for r in rows if r["level"] == lv and r["method"] == label) for lv in levels]

@@ -10,7 +10,16 @@ from .basic import SimulatedSequence, hand_motion, observe, ring_rig, simulate
 from .crew import CrewModel, CrewTruth, crew_hands
 from .detector import DetectorModel, simulate_crew_detections, simulate_detections
 from .occlusion import ensure_min_views, occlusion
-from .operating_room import LEVELS, Level, OperatingRoomSequence, level, simulate_operating_room, write_sequence
+from .operating_room import (
+    CREW_LEVELS,
+    LEVELS,
+    SURGEON_LEVELS,
+    Level,
+    OperatingRoomSequence,
+    level,
+    simulate_operating_room,
+    write_sequence,
+)
 from .room import GOPRO_DISTORTION, GOPRO_FOCAL_PX, GOPRO_SIZE, SITE, operating_room_rig
 from .surgeon import HandsTruth, SceneModel, surgeon_hands
 
@@ -29,6 +38,8 @@ __all__ = [
     "ensure_min_views",
     "occlusion",
     "LEVELS",
+    "SURGEON_LEVELS",
+    "CREW_LEVELS",
     "Level",
     "OperatingRoomSequence",
     "level",

@@ -110,6 +110,10 @@ LEVELS = {
         crew=CrewModel(people=3, working_distances=(0.06, 0.06, 0.18), body_radius=0.17, enter_leave=True),
     ),
 }  # fmt: skip
+SURGEON_LEVELS = tuple(name for name, spec in LEVELS.items() if spec.crew is None)
+"""L0-L2: one surgeon, whose detections carry their identity (what the estimators take today)."""
+CREW_LEVELS = tuple(name for name, spec in LEVELS.items() if spec.crew is not None)
+"""L3-L5: several people, detections without identities."""
 
 
 def level(name: str, config_file: str | Path | None = None) -> Level:
