@@ -26,6 +26,7 @@ DEFAULT_GATE_MM = 50.0
 
 _UNMATCHED = -1
 _OUT_OF_GATE = 1e12  # the Hungarian cost of a pair beyond the gate: never chosen over one within
+_CHUNK_FRAMES = 500
 
 
 def uses_identities(estimate: Poses, truth: Poses) -> bool:
@@ -52,11 +53,14 @@ def hand_distances(estimate: np.ndarray, truth: np.ndarray) -> np.ndarray:
     over the joints both have; NaN where they have none in common.
 
     estimate: [T, He, 21, 3], truth: [T, Ht, 21, 3] metres, NaN where missing."""
-    error = np.linalg.norm(truth[:, :, None] - estimate[:, None], axis=-1) * 1000.0  # [T, Ht, He, 21]
-    both = np.isfinite(error)
-    count = both.sum(axis=-1)
-    with np.errstate(invalid="ignore"):
-        return np.where(count > 0, np.where(both, error, 0.0).sum(axis=-1) / np.maximum(count, 1), np.nan)
+    out = np.full((truth.shape[0], truth.shape[1], estimate.shape[1]), np.nan)
+    for start in range(0, truth.shape[0], _CHUNK_FRAMES):  # bounds the [t, Ht, He, 21, 3] differences
+        frames = slice(start, start + _CHUNK_FRAMES)
+        error = np.linalg.norm(truth[frames, :, None] - estimate[frames, None], axis=-1) * 1000.0  # [t, Ht, He, 21]
+        both = np.isfinite(error)
+        count = both.sum(axis=-1)
+        out[frames] = np.where(count > 0, np.where(both, error, 0.0).sum(axis=-1) / np.maximum(count, 1), np.nan)
+    return out
 
 
 @dataclass
