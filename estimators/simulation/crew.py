@@ -53,6 +53,13 @@ class CrewModel:
     hands of one person within a view and frame (the number itself means nothing across views
     or frames)."""
 
+    def __post_init__(self):
+        places = min(len(self.azimuths_deg), len(self.working_distances))
+        if not 1 <= self.people <= places:
+            raise ValueError(
+                f"crew: people must be between 1 and {places} (one azimuth and working distance each), got {self.people}"
+            )
+
 
 @dataclass
 class CrewTruth:
@@ -96,11 +103,6 @@ def _place(points: np.ndarray, shift: np.ndarray, turn: np.ndarray) -> np.ndarra
 def crew_hands(n_frames: int, scene: SceneModel, crew: CrewModel, fps: float = 30.0, seed: int = 0) -> CrewTruth:
     """The hands of ``crew.people`` people working around the site, each placed at their
     azimuth: person p's left hand is hand 2p, their right 2p + 1."""
-    places = min(len(crew.azimuths_deg), len(crew.working_distances))
-    if not 1 <= crew.people <= places:
-        raise ValueError(
-            f"people must be between 1 and {places} (one azimuth and working distance each), got {crew.people}"
-        )
     rng = np.random.default_rng(seed + 104_729)
     present, away = _presence(rng, n_frames, fps, crew)
     H = 2 * crew.people

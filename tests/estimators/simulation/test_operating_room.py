@@ -195,6 +195,10 @@ def test_identity_hints_on_request(tmp_path):
         bad = tmp_path / "bad.toml"
         bad.write_text("[crew]\npeople = 2\n")
         sim.level("L1", bad)
+    crowd = tmp_path / "crowd.toml"
+    crowd.write_text("[crew]\npeople = 4\n")
+    with pytest.raises(ValueError, match="people must be between 1 and 3"):
+        sim.level("L3", crowd)
 
 
 def test_single_person_levels_are_unchanged(tmp_path):
