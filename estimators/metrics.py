@@ -186,8 +186,8 @@ def _regrid(values, src_frames, src_slots, dst_frames, dst_slots, hand_axis: int
     shape[0], shape[hand_axis] = len(dst_frames), len(dst_slots)
     out = np.full(shape, fill, dtype=values.dtype)
     _, di, si = np.intersect1d(dst_frames, src_frames, assume_unique=True, return_indices=True)
-    lookup = {slot: i for i, slot in enumerate(src_slots)}
-    pairs = [(d, lookup[slot]) for d, slot in enumerate(dst_slots) if slot in lookup]
+    lookup = {(slot.side, slot.track): i for i, slot in enumerate(src_slots)}  # a person is not part of a slot's name
+    pairs = [(d, lookup[key]) for d, key in enumerate((slot.side, slot.track) for slot in dst_slots) if key in lookup]
     if di.size and pairs:
         dh, sh = (np.array(p) for p in zip(*pairs))
         source = np.moveaxis(values[si], hand_axis, 0)[sh]  # [H_match, T_match, ...]
@@ -437,7 +437,7 @@ def format_table(results: dict) -> str:
         lines.append(
             f"hands: {results['hand_frames']} true hand-frames ({results.get('hand_frames_observable', '?')} seen by "
             f">= 2 views), {results.get('hand_frames_estimated', '?')} estimated, "
-            f"{results.get('hand_frames_matched', '?')} matched within {results.get('gate_mm', '?'):g} mm"
+            f"{results.get('hand_frames_matched', '?')} matched within {results.get('gate_mm', DEFAULT_GATE_MM):g} mm"
         )
     if "frames_2d" in results:
         lines.append(
