@@ -42,6 +42,9 @@ def estimate(
     config = config or EstimatorConfig()
     if method not in METHODS:
         raise ValueError(f"method must be one of {sorted(METHODS)}, got {method!r}")
+    if not detections.assigned:
+        # Each slot would be taken for one hand across views and time, which it is not.
+        raise ValueError("detections without identities (assigned False) need the cross-view association first")
     if method == "batch":
         return _batch(rig, detections, config, progress)
     if method == "incremental":

@@ -61,6 +61,11 @@ def run(args) -> int:
     check_server(args)
     rig = read_rig(args.rig, units=args.units)
     detections = read_detections(args.detections, cameras=rig.names, fps=args.fps)
+    if not detections.assigned:
+        raise UsageError(
+            f"--detections {args.detections}: its hands carry no identities (track null, as several-person "
+            "recordings are written); the estimators need each hand's identity until the association lands"
+        )
     config = estimator_config(args)
     poses = estimate_with_progress(args, rig, detections, config)
     out.parent.mkdir(parents=True, exist_ok=True)

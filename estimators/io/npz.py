@@ -83,19 +83,24 @@ class NpzArrays:
         return frames, times
 
     def hands(self) -> tuple[HandSlot, ...]:
-        """The hand slots from "hand_sides" and "hand_tracks", in file order."""
+        """The hand slots from "hand_sides", "hand_tracks" and the optional "hand_persons" (-1 =
+        no person), in file order."""
         sides = self.strings("hand_sides")
         tracks = self.get("hand_tracks", "iu", shape=(len(sides),))
+        persons = self.get("hand_persons", "iu", shape=(len(sides),), required=False)
+        persons = [-1] * len(sides) if persons is None else persons.tolist()
         slots = []
-        for i, (side, track) in enumerate(zip(sides, tracks.tolist())):
+        for i, (side, track, person) in enumerate(zip(sides, tracks.tolist(), persons)):
             if side not in HAND_SIDES:
                 raise self.error("hand_sides", f'expected "left" or "right", got {show(side)} at index {i}')
             if track < 0:
                 raise self.error("hand_tracks", f"expected non-negative track ids, got {track} at index {i}")
-            slot = HandSlot(side, int(track))
-            if slot in slots:
-                raise self.error(
-                    "hand_sides", f'hand "{side}" track {track} appears twice (indices {slots.index(slot)} and {i})'
-                )
-            slots.append(slot)
+            if person < -1:
+                message = f"expected person ids >= 0 (or -1 for none), got {person} at index {i}"
+                raise self.error("hand_persons", message)
+            known = [(s.side, s.track) for s in slots]
+            if (side, track) in known:
+                first = known.index((side, track))
+                raise self.error("hand_sides", f'hand "{side}" track {track} appears twice (indices {first} and {i})')
+            slots.append(HandSlot(side, int(track), None if person < 0 else int(person)))
         return tuple(slots)

@@ -197,3 +197,20 @@ def test_a_rig_camera_without_its_matrix_is_named_not_dropped(inputs, tmp_path, 
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "rig.toml: camera" in err and "field 'matrix' is missing" in err, err
+
+
+def test_detections_without_identities_are_refused_until_the_association_runs(inputs, tmp_path, capsys):
+    """A several-person file (track null) is not taken slot by slot as if each slot were one hand."""
+    import dataclasses
+
+    from handgraph.estimators.methods import estimate
+
+    folder, seq = inputs
+    unassigned = dataclasses.replace(seq.detections, assigned=False)
+    write_detections(unassigned, tmp_path / "crew.jsonl")
+    out = tmp_path / "poses.jsonl"
+    code = main(["smooth", "--rig", str(folder / "rig.toml"), "--detections", str(tmp_path / "crew.jsonl"), "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "carry no identities" in err and not out.exists()
+    with pytest.raises(ValueError, match="without identities"):
+        estimate(seq.rig, unassigned)
