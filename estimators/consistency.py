@@ -1,0 +1,251 @@
+"""Does each camera's video fit its calibration? A check of the detections against the rig.
+
+Videos given in the wrong order, or one camera's detections displaced, are accepted by every
+estimator: the solvers explain the misfit as best they can (swapping two same-size videos of
+the sample clip moved the 3D hands by a median 21 mm and raised the reprojection error from
+0.5 to 5.2 px, with no error). This module measures, per camera, how well its detections agree
+with the other cameras' through the rig's geometry, and names a camera that does not fit.
+
+Two figures per camera, both in *hand sizes* (each residual divided by the diagonal of the
+hand's joints in that view and frame), so that one scale fits a webcam and a 4K camera, a far
+camera and a near one, and noise that grows with the hand's size in pixels:
+
+- the *transfer* residual: the median over the camera's joints of the distance between its
+  detection and the joint triangulated from the OTHER cameras (the robust weighted DLT,
+  leave-one-out) and projected into it. It sees any displacement, but needs three cameras,
+  and its leave-one-out points are only right while most of the others are;
+- the *partner* residual: the median epipolar distance between the camera's joints and the
+  same joints in its best-agreeing other camera. Two cameras are enough and half of a rig
+  may be wrong, but it is blind to a displacement along the epipolar lines.
+
+The thresholds come from the data's own spread, never from pixel constants (defaults chosen
+on a simulator do not transfer): the *reference* is the rig's own agreement, the lower quartile
+over cameras of the partner residuals (a quarter of the cameras agreeing with a partner is
+enough for it, so half of a 4-camera rig may be wrong), and a camera's partner ratio is its
+partner residual over that reference; its transfer ratio is its transfer residual over the
+median of the other cameras'. Its ratio is the larger of the two:
+
+- up to FIT_RATIO the camera fits; beyond, it does not fit (a warning); beyond OFF_RATIO it is
+  far off (the command line refuses);
+- 2 cameras: nothing to compare with; the report says the check needs 3 and decides nothing;
+- 3 cameras: a camera flagged by its transfer ratio alone is named, but a wrong camera drags
+  the other two's leave-one-out points as well, so the report says that which one cannot be
+  told for sure;
+- a rig whose cameras are all off by the same amount (two cameras in symmetric places
+  swapped: a mirror image of the scene fits them) is beyond any ratio: not detected.
+
+Measured (docs/estimation.md): on the real 4-camera recording every camera's ratio is under 2;
+on the simulated operating room (L0-L2, 4 and 12 cameras) clean cameras reach 3.7 (far cameras
+see small hands, whose noise is larger in hand sizes), two swapped cameras 10-22, a camera
+shifted by half a hand 5-20.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .camera import Rig
+from .config import EstimatorConfig
+from .prepare import undistorted_observations
+from .triangulation import triangulate_robust
+from .types import Detections
+
+# Fewer shared joints than this say nothing about a camera or a pair.
+MIN_JOINTS = 20
+# A hand's size is measured on at least this many of its joints in a view and frame.
+MIN_HAND_JOINTS = 5
+# At most this many frames are checked (evenly spaced): medians settle long before.
+MAX_FRAMES = 600
+# How far above its reference a camera's figure may be: up to FIT_RATIO it fits; up to
+# OFF_RATIO it does not fit (a warning); beyond, it is far off (the command line refuses).
+FIT_RATIO = 5.0
+OFF_RATIO = 10.0
+
+
+def _fundamental(rig: Rig, i: int, j: int) -> np.ndarray:
+    """[3, 3] F with x_j^T F x_i = 0 for undistorted pixels of cameras i and j."""
+    a, b = rig[i], rig[j]
+    R = b.R @ a.R.T
+    t = b.t - R @ a.t
+    cross = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
+    return np.linalg.inv(b.K).T @ cross @ R @ np.linalg.inv(a.K)
+
+
+def _line_distance(lines: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+    """[N, 3] lines, [N, 2] pixels -> [N] distances in px."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.abs(lines[:, 0] * pixels[:, 0] + lines[:, 1] * pixels[:, 1] + lines[:, 2]) / np.hypot(lines[:, 0], lines[:, 1])
+
+
+def hand_sizes(pixels: np.ndarray) -> np.ndarray:
+    """[..., 21, 2] pixels (NaN = missing) -> [...] the diagonal of the joints' bounding box in
+    px (NaN with fewer than MIN_HAND_JOINTS joints)."""
+    observed = np.isfinite(pixels).all(axis=-1)
+    with np.errstate(invalid="ignore"), np.testing.suppress_warnings() as quiet:
+        quiet.filter(RuntimeWarning)
+        extent = np.nanmax(pixels, axis=-2) - np.nanmin(pixels, axis=-2)
+    size = np.hypot(extent[..., 0], extent[..., 1])
+    return np.where((observed.sum(axis=-1) >= MIN_HAND_JOINTS) & (size > 0), size, np.nan)
+
+
+def _observations(rig: Rig, detections: Detections, config: EstimatorConfig):
+    """Undistorted pixels [C, N, 2], confidences [C, N] and hand sizes [C, N] (N = frames x
+    hands x joints, at most MAX_FRAMES frames), unused joints NaN / 0."""
+    if tuple(detections.cameras) != rig.names:
+        detections = detections.select_cameras(rig.names)
+    T = len(detections)
+    frames = np.unique(np.linspace(0, T - 1, min(T, MAX_FRAMES)).round().astype(int)) if T else np.zeros(0, int)
+    pixels, confidence = undistorted_observations(rig, detections.keypoints[frames], detections.confidence[frames], config)
+    sizes = np.broadcast_to(hand_sizes(pixels)[..., None], confidence.shape)  # [T, C, H, 21]
+    usable = (confidence > 0) & np.isfinite(sizes)
+    C = len(rig)
+    pixels = np.moveaxis(np.where(usable[..., None], pixels, np.nan), 1, 0).reshape(C, -1, 2)
+    confidence = np.moveaxis(np.where(usable, confidence, 0.0), 1, 0).reshape(C, -1)
+    sizes = np.moveaxis(np.where(usable, sizes, np.nan), 1, 0).reshape(C, -1)
+    return pixels, confidence, sizes
+
+
+def pair_residuals(rig: Rig, pixels: np.ndarray, confidence: np.ndarray, sizes: np.ndarray) -> np.ndarray:
+    """[C, C] median symmetric epipolar distance in hand sizes over the joints both cameras see
+    (NaN on the diagonal and for pairs sharing fewer than MIN_JOINTS joints)."""
+    C = len(rig)
+    residuals = np.full((C, C), np.nan)
+    for i in range(C):
+        for j in range(i + 1, C):
+            both = (confidence[i] > 0) & (confidence[j] > 0)
+            if both.sum() < MIN_JOINTS:
+                continue
+            F = _fundamental(rig, i, j)
+            xi = np.c_[pixels[i, both], np.ones(both.sum())]
+            xj = np.c_[pixels[j, both], np.ones(both.sum())]
+            in_j = _line_distance(xi @ F.T, pixels[j, both]) / sizes[j, both]
+            in_i = _line_distance(xj @ F, pixels[i, both]) / sizes[i, both]
+            residuals[i, j] = residuals[j, i] = float(np.median(0.5 * (in_i + in_j)))
+    return residuals
+
+
+def transfer_residuals(rig: Rig, pixels: np.ndarray, confidence: np.ndarray, sizes: np.ndarray) -> np.ndarray:
+    """[C] per camera, the median distance in hand sizes between its joints and the joints the
+    other cameras triangulate (robust DLT) projected into it; NaN with fewer than 3 cameras or
+    MIN_JOINTS joints. A joint triangulated behind the camera counts as infinitely far."""
+    C = len(rig)
+    residuals = np.full(C, np.nan)
+    if C < 3:
+        return residuals
+    for c in range(C):
+        others = [k for k in range(C) if k != c]
+        tri = triangulate_robust(rig.subset(rig.names[k] for k in others), pixels[others], confidence[others], min_confidence=1e-12)
+        counted = tri.valid & (confidence[c] > 0)
+        if counted.sum() < MIN_JOINTS:
+            continue
+        projected = rig[c].project_undistorted(tri.points[counted])
+        distance = np.linalg.norm(projected - pixels[c, counted], axis=-1) / sizes[c, counted]
+        residuals[c] = float(np.median(np.where(np.isfinite(distance), distance, np.inf)))
+    return residuals
+
+
+@dataclass(frozen=True)
+class CameraFit:
+    """One camera's figures: partner and transfer residuals in hand sizes (NaN: not measured),
+    their ratios to the references, ``ratio`` the larger and ``verdict`` "fits", "does not fit"
+    or "far off" ("not measured" when neither residual could be measured)."""
+
+    name: str
+    partner: float
+    transfer: float
+    partner_ratio: float
+    transfer_ratio: float
+
+    @property
+    def ratio(self) -> float:
+        return float(np.nanmax([self.partner_ratio, self.transfer_ratio, -np.inf]))
+
+    @property
+    def verdict(self) -> str:
+        if not np.isfinite(self.ratio):
+            return "not measured"
+        if self.ratio > OFF_RATIO:
+            return "far off"
+        return "does not fit" if self.ratio > FIT_RATIO else "fits"
+
+    def describe(self) -> str:
+        """'camera cam2 does not fit its calibration: 7.1 x the other cameras' residual (...)'."""
+        by_partner = np.nan_to_num(self.partner_ratio, nan=-1.0) >= np.nan_to_num(self.transfer_ratio, nan=-1.0)
+        figure = (
+            f"its best-agreeing other camera misses it by {self.partner:.3g} hand sizes, {self.partner_ratio:.1f} x the rig's "
+            "agreement (epipolar)"
+            if by_partner
+            else f"the other cameras place its joints {self.transfer:.3g} hand sizes away, {self.transfer_ratio:.1f} x the "
+            "median of the other cameras"
+        )
+        return f"camera {self.name!r} {self.verdict}: {figure}"
+
+
+@dataclass(frozen=True)
+class ConsistencyReport:
+    """Every camera's :class:`CameraFit` in rig order; ``pairs`` [C, C] the pair residuals in
+    hand sizes; ``reference`` the rig's agreement they are measured against; ``note`` what the
+    check could not decide (2 cameras, 3 cameras), or None."""
+
+    cameras: tuple[CameraFit, ...]
+    pairs: np.ndarray
+    reference: float
+    note: str | None = None
+
+    @property
+    def misfits(self) -> tuple[CameraFit, ...]:
+        """The cameras that do not fit or are far off, worst first."""
+        bad = [c for c in self.cameras if c.verdict in ("does not fit", "far off")]
+        return tuple(sorted(bad, key=lambda c: -c.ratio))
+
+    @property
+    def far_off(self) -> bool:
+        return any(c.verdict == "far off" for c in self.cameras)
+
+    def messages(self) -> list[str]:
+        """One line per misfit (worst first), then the note where it applies to them."""
+        lines = [c.describe() for c in self.misfits]
+        if lines and self.note:
+            lines.append(self.note)
+        return lines
+
+
+def check_consistency(rig: Rig, detections: Detections, config: EstimatorConfig | None = None) -> ConsistencyReport:
+    """How well each camera's detections fit the other cameras' through the rig (module
+    docstring). Detections' cameras are matched to the rig by name. ``config``: its
+    ``min_confidence`` and ``wrist_confidence`` pick the joints used (default EstimatorConfig())."""
+    config = config or EstimatorConfig()
+    pixels, confidence, sizes = _observations(rig, detections, config)
+    C = len(rig)
+    pairs = pair_residuals(rig, pixels, confidence, sizes)
+    with np.testing.suppress_warnings() as quiet:
+        quiet.filter(RuntimeWarning)  # all-NaN rows: a camera without shared joints
+        partner = np.nanmin(np.where(np.isnan(pairs), np.inf, pairs), axis=1)
+    partner = np.where(np.isfinite(partner), partner, np.nan)
+    measured = partner[np.isfinite(partner)]
+    reference = float(np.percentile(measured, 25)) if measured.size else float("nan")
+    transfer = transfer_residuals(rig, pixels, confidence, sizes)
+    note = None
+    if C < 3:
+        note = "the check needs 3 cameras or more: with 2, either camera could be the one that does not fit"
+        partner_ratio = transfer_ratio = np.full(C, np.nan)
+    else:
+        partner_ratio = partner / reference if reference > 0 else np.full(C, np.nan)
+        transfer_ratio = np.full(C, np.nan)
+        for c in range(C):
+            others = np.delete(transfer, c)
+            others = others[np.isfinite(others)]
+            if np.isfinite(transfer[c]) and others.size and np.median(others) > 0:
+                transfer_ratio[c] = transfer[c] / np.median(others)
+        if C == 3:
+            note = (
+                "with 3 cameras a camera that does not fit also drags the others' figures: which one it is cannot be "
+                "told for sure"
+            )
+    fits = tuple(
+        CameraFit(name, float(partner[c]), float(transfer[c]), float(partner_ratio[c]), float(transfer_ratio[c]))
+        for c, name in enumerate(rig.names)
+    )
+    return ConsistencyReport(fits, pairs, reference, note)
