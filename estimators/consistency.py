@@ -42,6 +42,7 @@ shifted by half a hand 5-20.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -83,8 +84,8 @@ def hand_sizes(pixels: np.ndarray) -> np.ndarray:
     """[..., 21, 2] pixels (NaN = missing) -> [...] the diagonal of the joints' bounding box in
     px (NaN with fewer than MIN_HAND_JOINTS joints)."""
     observed = np.isfinite(pixels).all(axis=-1)
-    with np.errstate(invalid="ignore"), np.testing.suppress_warnings() as quiet:
-        quiet.filter(RuntimeWarning)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN hands: missing, expected
         extent = np.nanmax(pixels, axis=-2) - np.nanmin(pixels, axis=-2)
     size = np.hypot(extent[..., 0], extent[..., 1])
     return np.where((observed.sum(axis=-1) >= MIN_HAND_JOINTS) & (size > 0), size, np.nan)
@@ -180,7 +181,8 @@ class CameraFit:
             else f"the other cameras place its joints {self.transfer:.3g} hand sizes away, {self.transfer_ratio:.1f} x the "
             "median of the other cameras"
         )
-        return f"camera {self.name!r} {self.verdict}: {figure}"
+        verb = "is far off" if self.verdict == "far off" else self.verdict
+        return f"camera {self.name!r} {verb}: {figure}"
 
 
 @dataclass(frozen=True)
@@ -220,9 +222,7 @@ def check_consistency(rig: Rig, detections: Detections, config: EstimatorConfig 
     pixels, confidence, sizes = _observations(rig, detections, config)
     C = len(rig)
     pairs = pair_residuals(rig, pixels, confidence, sizes)
-    with np.testing.suppress_warnings() as quiet:
-        quiet.filter(RuntimeWarning)  # all-NaN rows: a camera without shared joints
-        partner = np.nanmin(np.where(np.isnan(pairs), np.inf, pairs), axis=1)
+    partner = np.min(np.where(np.isnan(pairs), np.inf, pairs), axis=1)
     partner = np.where(np.isfinite(partner), partner, np.nan)
     measured = partner[np.isfinite(partner)]
     reference = float(np.percentile(measured, 25)) if measured.size else float("nan")
@@ -239,13 +239,11 @@ def check_consistency(rig: Rig, detections: Detections, config: EstimatorConfig 
             others = others[np.isfinite(others)]
             if np.isfinite(transfer[c]) and others.size and np.median(others) > 0:
                 transfer_ratio[c] = transfer[c] / np.median(others)
-        if C == 3:
-            note = (
-                "with 3 cameras a camera that does not fit also drags the others' figures: which one it is cannot be "
-                "told for sure"
-            )
     fits = tuple(
         CameraFit(name, float(partner[c]), float(transfer[c]), float(partner_ratio[c]), float(transfer_ratio[c]))
         for c, name in enumerate(rig.names)
     )
+    # With 3 cameras the two others agreeing (partner) names the camera; its transfer ratio alone does not.
+    if C == 3 and any(f.verdict in ("does not fit", "far off") and not f.partner_ratio > FIT_RATIO for f in fits):
+        note = "with 3 cameras a camera that does not fit also drags the others' figures: which one it is cannot be told for sure"
     return ConsistencyReport(fits, pairs, reference, note)
