@@ -34,10 +34,11 @@ median of the other cameras'. Its ratio is the larger of the two:
 - a rig whose cameras are all off by the same amount (two cameras in symmetric places
   swapped: a mirror image of the scene fits them) is beyond any ratio: not detected.
 
-Measured (docs/estimation.md): on the real 4-camera recording every camera's ratio is under 2;
-on the simulated operating room (L0-L2, 4 and 12 cameras) clean cameras reach 3.7 (far cameras
-see small hands, whose noise is larger in hand sizes), two swapped cameras 10-22, a camera
-shifted by half a hand 5-20.
+Measured (tests/estimators/test_consistency.py): on the real 4-camera recording every camera's
+ratio is under 2 (under 3.6 in its 3-camera parts); on the simulated operating room (L0-L2, 4
+and 12 cameras) clean cameras reach 3.4 (far cameras see small hands, whose noise is larger in
+hand sizes), two swapped cameras 6-22, a camera shifted by three quarters of a hand 9-22 (half
+a hand: 4-11, so not always flagged with 12 cameras).
 """
 
 from __future__ import annotations
