@@ -1,4 +1,5 @@
-"""The front end's input errors: what a caller gave it (a video, a model file, an argument) is at fault.
+"""The front end's input errors: what a caller gave it (a video, a model file, an argument) is at fault;
+and its warning, for an input it accepts but a user should know about.
 
 Each message names the file or the parameter and says what was expected. They subclass
 ValueError, as a bad argument to a function does; any other ValueError from the front end is a
@@ -21,3 +22,9 @@ class FrontEndInputError(ValueError):
 class ModelFileError(FrontEndInputError):
     """A model file that onnxruntime cannot load, or whose inputs or outputs are not those of the
     model it was given as."""
+
+
+class FrontEndWarning(UserWarning):
+    """An input the front end goes on with but whose result may be wrong: a video that ends
+    before the others (every camera is cut to it), a camera whose detections do not fit its
+    calibration (videos in the wrong order). The message names the video or the camera."""

@@ -2,7 +2,8 @@
 
 Frame numbers. Camera c's source frame for the synchronised frame number ``n`` is
 ``offsets[c] + n``; the front end visits ``n = 0, stride, 2 * stride, ...``, and its index
-``t`` (0, 1, 2, ...) is the position in that list. A clip ends where the shortest camera ends.
+``t`` (0, 1, 2, ...) is the position in that list. A clip ends where the shortest camera ends,
+with a :class:`~.errors.FrontEndWarning` naming that camera and the others' lengths.
 
 Memory. The front end reads every frame once in order (person and body pose), then, once per
 hand side, again in random order while it tracks that hand forward *and backward* from its
@@ -19,6 +20,7 @@ from __future__ import annotations
 
 import math
 import re
+import warnings
 from collections import OrderedDict
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -28,7 +30,7 @@ from typing import Self
 import cv2
 import numpy as np
 
-from .errors import FrontEndInputError
+from .errors import FrontEndInputError, FrontEndWarning
 
 __all__ = [
     "IMAGE_SUFFIXES",
@@ -239,9 +241,10 @@ class MultiVideo:
         while t < self.length:
             try:
                 images = self.frames(t)
-            except VideoError:
+            except VideoError as error:
                 if t == 0:
                     raise
+                warnings.warn(f"{error}: every camera is cut to its {t} frames", FrontEndWarning, stacklevel=2)
                 self.truncate(t)
                 return
             yield t, images
@@ -261,6 +264,22 @@ class MultiVideo:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _warn_short(sources: Sequence[FrameSource], lengths: Sequence[int], length: int, stride: int) -> None:
+    """A FrontEndWarning naming each camera that ends before the others where that cuts the clip
+    (lengths: [C] frame indices each camera has after its offset)."""
+    if length < min(lengths) or min(lengths) == max(lengths):
+        return
+    used = f" (every {stride}th frame)" if stride > 1 else ""
+    for c, (source, count) in enumerate(zip(sources, lengths)):
+        if count == length:
+            others = ", ".join(str(n) for k, n in enumerate(lengths) if k != c)
+            warnings.warn(
+                f"{source.path}: ends after {count} frames{used}, the other videos have {others}: every camera is cut to {count}",
+                FrontEndWarning,
+                stacklevel=3,
+            )
 
 
 def open_videos(
@@ -318,6 +337,7 @@ def open_videos(
         length = min(lengths)
         if max_frames is not None:
             length = min(length, int(max_frames))
+        _warn_short(sources, lengths, length, stride)
         per_camera = cache_mb * 1e6 / len(sources)
         cameras = []
         for source, offset in zip(sources, offsets):

@@ -7,6 +7,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from handgraph.clients.frontend.errors import FrontEndWarning
 from handgraph.clients.frontend.video import VideoError, open_videos
 
 SIZE = (64, 48)  # width, height
@@ -100,6 +101,26 @@ def test_a_video_shorter_than_its_header_ends_the_clip(clips):
         assert seen == list(range(40)) and videos.length == 40
         with pytest.raises(IndexError):
             videos.frames(42)
+
+
+def test_a_short_video_that_cuts_the_clip_is_named(clips, recwarn):
+    with open_videos([clips["a"], clips["b"], clips["a"]]) as videos:
+        assert len(videos) == 30
+    messages = [str(w.message) for w in recwarn if w.category is FrontEndWarning]
+    assert messages == [f"{clips['b']}: ends after 30 frames, the other videos have 40, 40: every camera is cut to 30"]
+    recwarn.clear()
+    with open_videos([clips["a"], clips["b"]], offsets=[10, 0]) as videos:  # 30 frames each: nothing cut
+        assert len(videos) == 30
+    with open_videos([clips["a"], clips["b"]], max_frames=20):  # max_frames cuts before either ends
+        pass
+    assert not [w for w in recwarn if w.category is FrontEndWarning]
+
+
+def test_a_video_that_ends_before_its_header_says_is_named(clips):
+    with open_videos([clips["a"]]) as videos:
+        videos.cameras[0].source.count = videos.length = videos.cameras[0].length = 45
+        with pytest.warns(FrontEndWarning, match=r"a\.mp4: frame 40 could not be decoded .*every camera is cut to its 40 frames"):
+            assert len([t for t, _ in videos]) == 40
 
 
 @pytest.mark.parametrize(
