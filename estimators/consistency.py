@@ -19,26 +19,31 @@ camera and a near one, and noise that grows with the hand's size in pixels:
   may be wrong, but it is blind to a displacement along the epipolar lines.
 
 The thresholds come from the data's own spread, never from pixel constants (defaults chosen
-on a simulator do not transfer): the *reference* is the rig's own agreement, the lower quartile
-over cameras of the partner residuals (a quarter of the cameras agreeing with a partner is
-enough for it, so half of a 4-camera rig may be wrong), and a camera's partner ratio is its
-partner residual over that reference; its transfer ratio is its transfer residual over the
-median of the other cameras'. Its ratio is the larger of the two:
+on a simulator do not transfer). The rig's *agreement* is the lower quartile over cameras of
+the partner residuals (so half of a 4-camera rig may be wrong and still leave it right); a
+camera's partner ratio is its partner residual over the agreement, its transfer ratio its
+transfer residual over TRANSFER_SPREAD x the agreement, and its ratio the larger of the two:
+up to FIT_RATIO it fits, beyond it does not fit (a warning), beyond OFF_RATIO it is far off
+(the command line refuses).
 
-- up to FIT_RATIO the camera fits; beyond, it does not fit (a warning); beyond OFF_RATIO it is
-  far off (the command line refuses);
+A wrong camera drags the others' figures while it is in (their leave-one-out points, the
+agreement), so the worst camera is taken out and the rest measured again without it, until
+the worst fits or 2 cameras are left; a camera its partners disown goes before one named by
+its transfer ratio alone (the partner figure is the one a wrong camera drags least). So:
+
 - 2 cameras: nothing to compare with; the report says the check needs 3 and decides nothing;
-- 3 cameras: a camera flagged by its transfer ratio alone is named, but a wrong camera drags
-  the other two's leave-one-out points as well, so the report says that which one cannot be
-  told for sure;
-- a rig whose cameras are all off by the same amount (two cameras in symmetric places
-  swapped: a mirror image of the scene fits them) is beyond any ratio: not detected.
+- 3 cameras: a camera whose two partners agree with each other and not with it is named; one
+  named by its transfer ratio alone is named with a note that which camera it is cannot be
+  told for sure (a displaced camera drags the other two's leave-one-out points as much);
+- two cameras in mirror-symmetric places swapped (opposite each other at one height) fit a
+  mirrored scene nearly as well: they may go unnoticed or the wrong cameras be named.
 
-Measured (tests/estimators/test_consistency.py): on the real 4-camera recording every camera's
-ratio is under 2 (under 3.6 in its 3-camera parts); on the simulated operating room (L0-L2, 4
-and 12 cameras) clean cameras reach 3.4 (far cameras see small hands, whose noise is larger in
-hand sizes), two swapped cameras 6-22, a camera shifted by three quarters of a hand 9-22 (half
-a hand: 4-11, so not always flagged with 12 cameras).
+Measured (tests/estimators/test_consistency.py): on the real 4-camera recording every
+camera's ratio is under 3 (under 3.3 in its 3-camera parts); on the simulated operating room
+(L0-L2, 90 frames, 12 cameras and 4) clean cameras reach 3.8 (far cameras see small hands,
+whose noise is larger in hand sizes), two swapped cameras 8-41, a camera shifted by three
+quarters of a hand 16-30 (by half a hand: 11-14 with 12 cameras); the sample clip with its
+first two videos swapped (the finding above): 19 and 10.
 """
 
 from __future__ import annotations
@@ -59,7 +64,11 @@ MIN_JOINTS = 20
 # A hand's size is measured on at least this many of its joints in a view and frame.
 MIN_HAND_JOINTS = 5
 # At most this many frames are checked (evenly spaced): medians settle long before.
-MAX_FRAMES = 600
+MAX_FRAMES = 300
+# On clean data a camera's transfer residual is 1.3-6 x the rig's agreement (it carries every
+# other camera's noise in both image directions, the epipolar distance one direction of two
+# cameras' noise): it is measured against TRANSFER_SPREAD x the agreement.
+TRANSFER_SPREAD = 2.0
 # How far above its reference a camera's figure may be: up to FIT_RATIO it fits; up to
 # OFF_RATIO it does not fit (a warning); beyond, it is far off (the command line refuses).
 FIT_RATIO = 5.0
@@ -151,8 +160,8 @@ def transfer_residuals(rig: Rig, pixels: np.ndarray, confidence: np.ndarray, siz
 @dataclass(frozen=True)
 class CameraFit:
     """One camera's figures: partner and transfer residuals in hand sizes (NaN: not measured),
-    their ratios to the references, ``ratio`` the larger and ``verdict`` "fits", "does not fit"
-    or "far off" ("not measured" when neither residual could be measured)."""
+    their ratios to the rig's agreement, ``ratio`` the larger and ``verdict`` "fits", "does not
+    fit" or "far off" ("not measured" when neither could be measured)."""
 
     name: str
     partner: float
@@ -172,24 +181,26 @@ class CameraFit:
             return "far off"
         return "does not fit" if self.ratio > FIT_RATIO else "fits"
 
+    @property
+    def by_partner(self) -> bool:
+        """Whether the partner ratio is the larger (the camera is named by its partners)."""
+        return bool(np.nan_to_num(self.partner_ratio, nan=-1.0) >= np.nan_to_num(self.transfer_ratio, nan=-1.0))
+
     def describe(self) -> str:
-        """'camera cam2 does not fit its calibration: 7.1 x the other cameras' residual (...)'."""
-        by_partner = np.nan_to_num(self.partner_ratio, nan=-1.0) >= np.nan_to_num(self.transfer_ratio, nan=-1.0)
+        """"camera 'cam2' is far off: ..." with the figure that says so."""
         figure = (
-            f"its best-agreeing other camera misses it by {self.partner:.3g} hand sizes, {self.partner_ratio:.1f} x the rig's "
-            "agreement (epipolar)"
-            if by_partner
-            else f"the other cameras place its joints {self.transfer:.3g} hand sizes away, {self.transfer_ratio:.1f} x the "
-            "median of the other cameras"
+            f"its best-agreeing other camera misses it by {self.partner:.3g} hand sizes (epipolar)"
+            if self.by_partner
+            else f"the other cameras place its joints {self.transfer:.3g} hand sizes away"
         )
         verb = "is far off" if self.verdict == "far off" else self.verdict
-        return f"camera {self.name!r} {verb}: {figure}"
+        return f"camera {self.name!r} {verb}: {figure}, {self.ratio:.1f} x the rig's own agreement"
 
 
 @dataclass(frozen=True)
 class ConsistencyReport:
     """Every camera's :class:`CameraFit` in rig order; ``pairs`` [C, C] the pair residuals in
-    hand sizes; ``reference`` the rig's agreement they are measured against; ``note`` what the
+    hand sizes; ``reference`` the rig's agreement (all cameras) in hand sizes; ``note`` what the
     check could not decide (2 cameras, 3 cameras), or None."""
 
     cameras: tuple[CameraFit, ...]
@@ -215,36 +226,54 @@ class ConsistencyReport:
         return lines
 
 
+def _fits(rig: Rig, observations, pairs: np.ndarray, active: list[int]) -> tuple[dict[int, CameraFit], float]:
+    """The active cameras' figures among themselves, and the rig's agreement they are measured by."""
+    among = pairs[np.ix_(active, active)]
+    partner = np.min(np.where(np.isnan(among), np.inf, among), axis=1)
+    partner = np.where(np.isfinite(partner), partner, np.nan)
+    measured = partner[np.isfinite(partner)]
+    reference = float(np.percentile(measured, 25)) if measured.size else float("nan")
+    pixels, confidence, sizes = (a[active] for a in observations)
+    transfer = transfer_residuals(rig.subset(rig.names[c] for c in active), pixels, confidence, sizes)
+    scale = reference if reference > 0 else np.nan
+    fits = {
+        c: CameraFit(rig.names[c], float(partner[k]), float(transfer[k]), float(partner[k] / scale), float(transfer[k] / (TRANSFER_SPREAD * scale)))
+        for k, c in enumerate(active)
+    }
+    return fits, reference
+
+
 def check_consistency(rig: Rig, detections: Detections, config: EstimatorConfig | None = None) -> ConsistencyReport:
     """How well each camera's detections fit the other cameras' through the rig (module
     docstring). Detections' cameras are matched to the rig by name. ``config``: its
     ``min_confidence`` and ``wrist_confidence`` pick the joints used (default EstimatorConfig())."""
-    config = config or EstimatorConfig()
-    pixels, confidence, sizes = _observations(rig, detections, config)
+    observations = _observations(rig, detections, config or EstimatorConfig())
+    pairs = pair_residuals(rig, *observations)
     C = len(rig)
-    pairs = pair_residuals(rig, pixels, confidence, sizes)
-    partner = np.min(np.where(np.isnan(pairs), np.inf, pairs), axis=1)
-    partner = np.where(np.isfinite(partner), partner, np.nan)
-    measured = partner[np.isfinite(partner)]
-    reference = float(np.percentile(measured, 25)) if measured.size else float("nan")
-    transfer = transfer_residuals(rig, pixels, confidence, sizes)
-    note = None
     if C < 3:
+        nan = float("nan")
+        fits = tuple(CameraFit(name, nan, nan, nan, nan) for name in rig.names)
         note = "the check needs 3 cameras or more: with 2, either camera could be the one that does not fit"
-        partner_ratio = transfer_ratio = np.full(C, np.nan)
-    else:
-        partner_ratio = partner / reference if reference > 0 else np.full(C, np.nan)
-        transfer_ratio = np.full(C, np.nan)
-        for c in range(C):
-            others = np.delete(transfer, c)
-            others = others[np.isfinite(others)]
-            if np.isfinite(transfer[c]) and others.size and np.median(others) > 0:
-                transfer_ratio[c] = transfer[c] / np.median(others)
-    fits = tuple(
-        CameraFit(name, float(partner[c]), float(transfer[c]), float(partner_ratio[c]), float(transfer_ratio[c]))
-        for c, name in enumerate(rig.names)
-    )
-    # With 3 cameras the two others agreeing (partner) names the camera; its transfer ratio alone does not.
-    if C == 3 and any(f.verdict in ("does not fit", "far off") and not f.partner_ratio > FIT_RATIO for f in fits):
-        note = "with 3 cameras a camera that does not fit also drags the others' figures: which one it is cannot be told for sure"
+        return ConsistencyReport(fits, pairs, nan, note)
+    active = list(range(C))
+    latest, reference = _fits(rig, observations, pairs, active)
+    found: dict[int, CameraFit] = {}
+    note = None
+    # The worst camera out, then the others measured again without it: a wrong camera drags
+    # the others' figures (their leave-one-out points, the rig's agreement) while it is in.
+    # Cameras its partners disown go first: that figure is the one a wrong camera drags least.
+    while len(active) >= 3:
+        disowned = [c for c in active if latest[c].partner_ratio > FIT_RATIO]
+        worst = max(disowned or active, key=lambda c: np.nan_to_num(latest[c].ratio, nan=-np.inf))
+        if latest[worst].verdict not in ("does not fit", "far off"):
+            break
+        found[worst] = latest[worst]
+        if len(active) == 3 and not latest[worst].partner_ratio > FIT_RATIO:
+            note = (
+                f"camera {rig.names[worst]!r} was named among 3 cameras by how far the others place its joints, but a camera "
+                "that does not fit drags the others' figures too: which one it is cannot be told for sure"
+            )
+        active.remove(worst)
+        latest.update(_fits(rig, observations, pairs, active)[0])
+    fits = tuple(found.get(c, latest[c]) for c in range(C))
     return ConsistencyReport(fits, pairs, reference, note)

@@ -83,6 +83,17 @@ def test_three_cameras_name_a_video_from_another_camera(room):
     assert report.note is None  # named by its partners: no ambiguity
 
 
+@pytest.mark.parametrize("cameras", [("near0", "near3", "near6"), ("far0", "near2", "near5")])
+def test_three_cameras_name_a_shifted_camera_or_say_they_cannot_tell(room, cameras):
+    rig, detections = _subset(room, cameras)
+    report = check_consistency(rig, shifted(detections, cameras[1], 1.5))
+    assert report.misfits
+    if report.note is None:  # its two partners agree: named for sure
+        assert [c.name for c in report.misfits] == [cameras[1]]
+    else:  # named by the transfer residual alone (L2's far camera: another one is)
+        assert "cannot be told for sure" in report.note and report.note in report.messages()
+
+
 def test_two_cameras_decide_nothing(room):
     rig, detections = _subset(room, ("near0", "near2"))
     report = check_consistency(rig, swapped(detections, "near0", "near2"))
