@@ -39,10 +39,10 @@ its transfer ratio alone (the partner figure is the one a wrong camera drags lea
   mirrored scene nearly as well: they may go unnoticed or the wrong cameras be named.
 
 Measured (tests/estimators/test_consistency.py): on the real 4-camera recording every
-camera's ratio is under 3 (under 3.3 in its 3-camera parts); on the simulated operating room
+camera's ratio is under 3.2 (under 3.4 in its 3-camera parts); on the simulated operating room
 (L0-L2, 90 frames, 12 cameras and 4) clean cameras reach 3.8 (far cameras see small hands,
 whose noise is larger in hand sizes), two swapped cameras 8-41, a camera shifted by three
-quarters of a hand 16-30 (by half a hand: 11-14 with 12 cameras); the sample clip with its
+quarters of a hand 16-30 (by half a hand: 11-17 with 12 cameras); the sample clip with its
 first two videos swapped (the finding above): 19 and 10.
 """
 
@@ -64,7 +64,7 @@ MIN_JOINTS = 20
 # A hand's size is measured on at least this many of its joints in a view and frame.
 MIN_HAND_JOINTS = 5
 # At most this many frames are checked (evenly spaced): medians settle long before.
-MAX_FRAMES = 300
+MAX_FRAMES = 100
 # On clean data a camera's transfer residual is 1.3-6 x the rig's agreement (it carries every
 # other camera's noise in both image directions, the epipolar distance one direction of two
 # cameras' noise): it is measured against TRANSFER_SPREAD x the agreement.
@@ -147,12 +147,16 @@ def transfer_residuals(rig: Rig, pixels: np.ndarray, confidence: np.ndarray, siz
         return residuals
     for c in range(C):
         others = [k for k in range(C) if k != c]
-        tri = triangulate_robust(rig.subset(rig.names[k] for k in others), pixels[others], confidence[others], min_confidence=1e-12)
-        counted = tri.valid & (confidence[c] > 0)
-        if counted.sum() < MIN_JOINTS:
+        # Only the joints this camera sees and two others could triangulate: the rest cost time.
+        wanted = (confidence[c] > 0) & ((confidence[others] > 0).sum(axis=0) >= 2)
+        if wanted.sum() < MIN_JOINTS:
             continue
-        projected = rig[c].project_undistorted(tri.points[counted])
-        distance = np.linalg.norm(projected - pixels[c, counted], axis=-1) / sizes[c, counted]
+        rest = rig.subset(rig.names[k] for k in others)
+        tri = triangulate_robust(rest, pixels[others][:, wanted], confidence[others][:, wanted], min_confidence=1e-12)
+        if tri.valid.sum() < MIN_JOINTS:
+            continue
+        projected = rig[c].project_undistorted(tri.points[tri.valid])
+        distance = np.linalg.norm(projected - pixels[c, wanted][tri.valid], axis=-1) / sizes[c, wanted][tri.valid]
         residuals[c] = float(np.median(np.where(np.isfinite(distance), distance, np.inf)))
     return residuals
 

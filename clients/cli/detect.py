@@ -1,19 +1,24 @@
 """`handgraph detect` and `handgraph run`: the front end on synchronised videos, then (run) the 3D estimate.
 
-A model that cannot be installed is one line with exit status 1 (EXIT_UNAVAILABLE).
+A model that cannot be installed is one line with exit status 1 (EXIT_UNAVAILABLE). The front
+end's warnings (a video that cuts the clip short, a camera that does not fit its calibration)
+are printed as they come; a camera far off its calibration is refused with exit status 2 once
+the detections are written, unless --allow-inconsistent.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
 
-from handgraph.clients.frontend.errors import FrontEndInputError
+from handgraph.clients.frontend.errors import FrontEndInputError, FrontEndWarning
 from handgraph.clients.frontend.model_store import ModelStoreError
 from handgraph.clients.frontend.pipeline import TRACKERS, build_front_end, check_videos, detect
 from handgraph.clients.frontend.video import MultiVideo, open_videos
@@ -76,6 +81,12 @@ def _add_detect_arguments(parser: argparse.ArgumentParser) -> None:
     models.add_argument("--no-side-check", action="store_true", help="do not let the other views correct a view's left/right")
     models.add_argument("--providers", choices=("cpu", "cuda"), default="cpu", help="onnxruntime providers (default: cpu)")
     models.add_argument("--threads", type=int, help="onnxruntime threads per model (default: one per core)")
+    parser.add_argument(
+        "--allow-inconsistent",
+        action="store_true",
+        help="go on when a camera's detections are far off its calibration (videos in the wrong order?); "
+        "the default refuses, after writing the detections",
+    )
 
 
 def _tracker(spec: str):
@@ -113,10 +124,27 @@ def _front_end(args):
         raise flag_usage_error(error) from None
 
 
+@contextlib.contextmanager
+def front_end_warnings(command: str):
+    """The front end's warnings as 'handgraph COMMAND: warning: ...' lines on stderr, as they come."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", FrontEndWarning)
+        default = warnings.showwarning
+
+        def show(message, category, filename, lineno, file=None, line=None):
+            if issubclass(category, FrontEndWarning):
+                print(f"handgraph {command}: warning: {message}", file=sys.stderr)
+            else:
+                default(message, category, filename, lineno, file, line)
+
+        warnings.showwarning = show
+        yield
+
+
 def _detect(args, rig):
     if not 0.0 <= args.min_confidence <= 1.0:
         raise UsageError(f"--min-confidence must be in [0, 1], got {args.min_confidence}")
-    with open_input_videos(args, args.stride, args.max_frames, args.fps) as videos:
+    with front_end_warnings(args.command), open_input_videos(args, args.stride, args.max_frames, args.fps) as videos:
         check_videos(videos, rig)  # before loading any model: a wrong video is a quick error
         front_end = _front_end(args)
         report: dict = {}
@@ -134,6 +162,19 @@ def _detect_summary(detections, report: dict) -> str:
         f"{T} frames x {C} cameras; {seen}; {report['tracks']} tracks; "
         f"{total:.1f} s ({T / total if total > 0 else float('nan'):.2f} frames/s)"
     )
+
+
+def _refuse_far_off(args, rig, report: dict, written: Path) -> None:
+    """UsageError (one line, exit status 2) when a camera is far off its calibration, unless
+    --allow-inconsistent; the warnings above gave each camera's figure."""
+    far = [camera.name for camera in report["fit"].misfits if camera.verdict == "far off"]
+    if far and not args.allow_inconsistent:
+        raise UsageError(
+            f"{'cameras' if len(far) > 1 else 'camera'} {', '.join(map(repr, far))} {'are' if len(far) > 1 else 'is'} far off "
+            "the rig's calibration (see the warnings): "
+            f"are the videos in the rig's order ({', '.join(rig.names)})? The detections are in {written}; "
+            "--allow-inconsistent goes on"
+        )
 
 
 def _models_unavailable(command: str, error: Exception) -> int:
@@ -157,6 +198,7 @@ def run_detect(args) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     write_detections(detections, out)
     print(f"{out}: {_detect_summary(detections, report)}")
+    _refuse_far_off(args, rig, report, out)
     return 0
 
 
@@ -177,6 +219,7 @@ def run_detect_then_smooth(args) -> int:
     detections_out.parent.mkdir(parents=True, exist_ok=True)
     write_detections(detections, detections_out)
     print(f"{detections_out}: {_detect_summary(detections, report)}")
+    _refuse_far_off(args, rig, report, detections_out)
     started = time.perf_counter()
     where = f" on {args.server}" if args.server else ""
     poses = estimate_with_progress(args, rig, detections, config)

@@ -1,12 +1,17 @@
-"""`handgraph smooth`: 3D hands from multi-view 2D detections, in-process or on a server."""
+"""`handgraph smooth`: 3D hands from multi-view 2D detections, in-process or on a server.
+
+A camera whose detections do not fit the rig (estimators/consistency.py) is a warning on stderr.
+"""
 
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
 
+from handgraph.estimators.consistency import check_consistency
 from handgraph.estimators.io import read_detections, read_rig, write_poses
 from handgraph.estimators.methods import METHODS
 
@@ -59,6 +64,8 @@ def run(args) -> int:
     out = Path(args.out)
     if out.suffix.lower() not in POSES_SUFFIXES:
         raise UsageError(f"--out must end in .jsonl, .npz, .csv or .trc, got {out.name!r}")
+    for line in check_consistency(rig, detections).messages():
+        print(f"handgraph smooth: warning: {line}", file=sys.stderr)
     poses = estimate_with_progress(args, rig, detections, config)
     out.parent.mkdir(parents=True, exist_ok=True)
     write_poses(poses, out)

@@ -13,6 +13,9 @@ The published pipeline, per camera:
 4. **Sides** (:mod:`.sides`): a hand claimed by both tracks of a view keeps one side; with
    three or more cameras, a view whose two sides disagree with the other views is swapped.
 5. Joints under ``min_confidence`` (0.1) are dropped: NaN pixels, confidence 0.
+6. **Fit** (:mod:`handgraph.estimators.consistency`): each camera's detections are checked
+   against the other cameras' through the rig; a camera that does not fit (videos in the
+   wrong order, a wrong calibration) is named in a :class:`~.errors.FrontEndWarning`.
 
 One person per view, the most confident, as in the published pipeline; several people are a
 known limit (the other people's hands are never reported).
@@ -30,15 +33,17 @@ nothing on this CPU; on a GPU it would, see docs/benchmarks.md).
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from handgraph.estimators.camera import Rig
+from handgraph.estimators.consistency import ConsistencyReport, check_consistency
 from handgraph.estimators.types import HAND_SIDES, Detections, HandSlot
 
-from .errors import FrontEndInputError
+from .errors import FrontEndInputError, FrontEndWarning
 from .mediapipe_models import (
     HAND_ROI_JOINTS,
     HandLandmarker,
@@ -76,6 +81,7 @@ __all__ = [
     "TRACKERS",
     "FrontEnd",
     "build_front_end",
+    "check_fit",
     "check_videos",
     "detect",
     "detect_persons",
@@ -389,6 +395,21 @@ def check_videos(videos: MultiVideo, rig: Rig) -> None:
             )
 
 
+def check_fit(videos: MultiVideo, rig: Rig, detections: Detections) -> ConsistencyReport:
+    """The detections' fit to the rig (:func:`~handgraph.estimators.consistency.check_consistency`),
+    with a FrontEndWarning per camera that does not fit, naming its video."""
+    fit = check_consistency(rig, detections)
+    order = ", ".join(rig.names)
+    paths = dict(zip(rig.names, (stream.path for stream in videos.cameras)))
+    for camera in fit.misfits:
+        warnings.warn(
+            f"{paths[camera.name]}: {camera.describe()} (videos go in the rig's order: {order})", FrontEndWarning, stacklevel=3
+        )
+    if fit.misfits and fit.note:
+        warnings.warn(fit.note, FrontEndWarning, stacklevel=3)
+    return fit
+
+
 def _bar(total: int, description: str, progress: bool | None):
     import sys
 
@@ -418,7 +439,9 @@ def detect(
     those of :func:`~.video.open_videos`). front_end: the stages (default: MediaPipe's).
     min_confidence: joints under it are dropped. side_check: let the other views swap a
     view's two sides when they disagree (three cameras or more). progress: tqdm bars on stderr
-    (None: only on a terminal). report: a dict filled with counts and timings.
+    (None: only on a terminal). report: a dict filled with counts, timings and ``fit``, the
+    :class:`~handgraph.estimators.consistency.ConsistencyReport` (a camera that does not fit is
+    also a FrontEndWarning).
     Returns Detections: keypoints [T, C, 2, 21, 2] distorted pixels (hands left, right),
     confidence [T, C, 2, 21], frames = synchronised frame numbers, cameras = the rig's names.
     """
@@ -458,8 +481,11 @@ def detect(
         keypoints[dropped] = np.nan
         confidence[dropped] = 0.0
         counts.timings_s["sides"] = time.perf_counter() - tick
-        counts.timings_s["total"] = time.perf_counter() - started
+        tick = time.perf_counter()
         detections = Detections(keypoints, confidence, videos.frame_numbers, videos.times, rig.names, HAND_SLOTS)
+        fit = check_fit(videos, rig, detections)
+        counts.timings_s["fit"] = time.perf_counter() - tick
+        counts.timings_s["total"] = time.perf_counter() - started
     finally:
         if opened:
             videos.close()
@@ -479,5 +505,6 @@ def detect(
             hands_seen={side: int(seen[:, :, s].sum()) for s, side in enumerate(HAND_SIDES)},
             timings_s=counts.timings_s,
             decoded_blocks=[camera.decoded_blocks for camera in videos.cameras],
+            fit=fit,  # ConsistencyReport: how each camera's detections fit the rig
         )
     return detections

@@ -130,6 +130,27 @@ def test_run_detects_then_smooths_in_one_command(clip, models, capsys):
     assert "4 frames x 4 cameras" in capsys.readouterr().out
 
 
+def test_videos_in_the_wrong_order_are_named_and_refused_unless_allowed(clip, models, tmp_path, capsys):
+    """cam0's and cam1's videos swapped (same size): detect writes the detections, warns naming
+    both cameras and refuses in one line (exit 2); run with --allow-inconsistent goes on."""
+    videos = [clip["videos"][1], clip["videos"][0], *clip["videos"][2:]]
+    out = tmp_path / "det.jsonl"
+    assert main(["detect", "--videos", *videos, "--rig", clip["rig"], "--out", str(out), "--max-frames", "4"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    warnings = [line for line in err if line.startswith("handgraph detect: warning:")]
+    assert any("camera 'cam0' is far off" in line for line in warnings), err
+    assert any("camera 'cam1'" in line for line in warnings), err
+    assert err[-1].startswith("handgraph detect: error: camera") and "'cam0'" in err[-1], err
+    assert "far off the rig's calibration" in err[-1] and "--allow-inconsistent" in err[-1], err
+    assert sum("error:" in line for line in err) == 1
+    assert read_detections(out).keypoints.shape == (4, 4, 2, 21, 2)  # nothing lost
+    poses = tmp_path / "poses.npz"
+    argv = ["run", "--videos", *videos, "--rig", clip["rig"], "--out", str(poses), "--max-frames", "4", "--method", "dlt"]
+    assert main([*argv, "--allow-inconsistent"]) == 0
+    assert len(read_poses(poses)) == 4
+    assert "handgraph run: warning: " in capsys.readouterr().err
+
+
 @pytest.mark.parametrize(
     "change, needle",
     [
