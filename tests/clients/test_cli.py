@@ -11,6 +11,7 @@ import pytest
 from handgraph.clients.cli.main import main
 from handgraph.estimators.io import read_poses, write_detections, write_rig_toml
 from handgraph.estimators.simulation import simulate
+from handgraph.estimators.types import Detections
 
 
 @pytest.fixture(scope="module")
@@ -33,6 +34,19 @@ def test_smooth_writes_poses_close_to_the_truth(inputs, method, capsys):
     error = np.linalg.norm(poses.joints - seq.truth, axis=-1)[poses.valid] * 1000
     assert error.mean() < 2.0
     assert "frames" in capsys.readouterr().out
+
+
+def test_smooth_warns_of_detections_that_do_not_fit_their_cameras(inputs, tmp_path, capsys):
+    folder, seq = inputs
+    det, order = seq.detections, [2, 1, 0, 3, 4, 5]  # cam00's detections given as cam02's, and back
+    swapped = Detections(det.keypoints[:, order], det.confidence[:, order], det.frames, det.times, det.cameras, det.hands)
+    write_detections(swapped, tmp_path / "swapped.jsonl")
+    argv = ["smooth", "--rig", str(folder / "rig.toml"), "--detections", str(tmp_path / "swapped.jsonl"), "--out", str(tmp_path / "o.npz")]
+    assert main([*argv, "--method", "dlt"]) == 0
+    err = capsys.readouterr().err
+    assert "handgraph smooth: warning: camera 'cam00' is far off" in err and "camera 'cam02'" in err, err
+    assert main(["smooth", "--rig", str(folder / "rig.toml"), "--detections", str(folder / "det.jsonl"), "--out", str(tmp_path / "p.npz"), "--method", "dlt"]) == 0
+    assert "warning" not in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("suffix", [".npz", ".csv", ".trc"])
