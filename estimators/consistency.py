@@ -240,8 +240,9 @@ def _fits(rig: Rig, observations, pairs: np.ndarray, active: list[int]) -> tuple
     pixels, confidence, sizes = (a[active] for a in observations)
     transfer = transfer_residuals(rig.subset(rig.names[c] for c in active), pixels, confidence, sizes)
     scale = reference if reference > 0 else np.nan
+    partner_ratio, transfer_ratio = partner / scale, transfer / (TRANSFER_SPREAD * scale)
     fits = {
-        c: CameraFit(rig.names[c], float(partner[k]), float(transfer[k]), float(partner[k] / scale), float(transfer[k] / (TRANSFER_SPREAD * scale)))
+        c: CameraFit(rig.names[c], float(partner[k]), float(transfer[k]), float(partner_ratio[k]), float(transfer_ratio[k]))
         for k, c in enumerate(active)
     }
     return fits, reference
