@@ -1,12 +1,17 @@
-"""`handgraph smooth`: 3D hands from multi-view 2D detections, in-process or on a server."""
+"""`handgraph smooth`: 3D hands from multi-view 2D detections, in-process or on a server.
+
+A camera whose detections do not fit the rig (estimators/consistency.py) is a warning on stderr.
+"""
 
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
 
+from handgraph.estimators.consistency import check_consistency
 from handgraph.estimators.io import read_detections, read_rig, write_poses
 from handgraph.estimators.methods import METHODS
 
@@ -66,6 +71,8 @@ def run(args) -> int:
             f"--detections {args.detections}: its hands carry no identities (track null, as several-person "
             "recordings are written); the estimators need each hand's identity until the association lands"
         )
+    for line in check_consistency(rig, detections).messages():
+        print(f"handgraph smooth: warning: {line}", file=sys.stderr)
     config = estimator_config(args)
     poses = estimate_with_progress(args, rig, detections, config)
     out.parent.mkdir(parents=True, exist_ok=True)
