@@ -462,9 +462,19 @@ def test_deadlines_are_honoured_and_the_solve_is_given_up(server_factory, long_s
     with grpc.insecure_channel(server.target) as channel:
         stub = pb_grpc.HandGraphStub(channel)
         session = create(stub, rig)
-        requests = [pb.SmoothRequest(header=pb.SmoothHeader(session_id=session.session_id, method="reference"))]
-        requests += [pb.SmoothRequest(chunk=pb.FrameChunk(frames=frames[i : i + 100])) for i in range(0, len(frames), 100)]
-        error = refused(stub.Smooth, iter(requests), timeout=1.0)
+
+        def upload(method: str) -> list:
+            requests = [pb.SmoothRequest(header=pb.SmoothHeader(session_id=session.session_id, method=method))]
+            return requests + [pb.SmoothRequest(chunk=pb.FrameChunk(frames=frames[i : i + 100])) for i in range(0, len(frames), 100)]
+
+        # The deadline runs from the call's start, but the solve starts only once the whole upload
+        # is in: a fixed 1 s deadline passed during the upload on a loaded machine, and then no
+        # solve was there to give up. So the deadline is sized by this machine's time for the
+        # same upload with a fast solve (DLT, some 250 times faster than the reference method).
+        started = time.perf_counter()
+        assert list(stub.Smooth(iter(upload("dlt")), timeout=60))[-1].WhichOneof("kind") == "summary"
+        deadline = 1.0 + 4 * (time.perf_counter() - started)
+        error = refused(stub.Smooth, iter(upload("reference")), timeout=deadline)
         assert error.code() == grpc.StatusCode.DEADLINE_EXCEEDED
         # The worker stopped the solve at its next progress step, rather than finishing it for
         # nobody: the server counts it, and the (only) worker takes the next call.
