@@ -35,6 +35,7 @@ from handgraph.estimators.config import ConfigError, EstimatorConfig
 from handgraph.estimators.types import Detections, FrameDetections, HandSlot, Poses
 
 from .errors import DeadlineExceeded
+from .load import WorkerLoad
 
 # Frames whose revised estimate moved less than this (max over joints, metres) are not re-sent:
 # iSAM2 revisions with the constant-position model are mostly under 0.3 mm (4 cameras, 2 px).
@@ -192,10 +193,14 @@ def worker_main(conn) -> None:
 class BaseWorkerPool:
     """Workers that hold the sessions' estimators; a session is pinned to one by its index.
 
-    A subclass says how a request reaches a worker (:meth:`_call`); the protocol is here.
+    A subclass says how a request reaches a worker (:meth:`_serve`, on the worker's own
+    thread); the protocol is here. Each worker's ``load`` is measured here too: the time its
+    ``add_frames`` requests take, by stream (service/load.py).
     """
 
-    workers: list  # each with .index, .generation (bumped when its state is lost), .sessions
+    # each with .index, .generation (bumped when its state is lost), .sessions, .load
+    # (WorkerLoad) and .executor (its one thread)
+    workers: list
 
     def assign(self) -> int:
         """Pin a new session to the least loaded worker."""
@@ -205,6 +210,11 @@ class BaseWorkerPool:
 
     def release(self, index: int) -> None:
         self.workers[index].sessions = max(0, self.workers[index].sessions - 1)
+
+    def move(self, source: int, target: int) -> None:
+        """Count a session moved from worker ``source`` to ``target``."""
+        self.release(source)
+        self.workers[target].sessions += 1
 
     def generation(self, index: int) -> int:
         return self.workers[index].generation
@@ -224,8 +234,10 @@ class BaseWorkerPool:
     async def add_frames(
         self, worker: int, key: StreamKey, frames: list[tuple[int, FrameDetections]], *, revision_every: int, want_results: bool
     ) -> list:
-        """See :meth:`WorkerState.add_frames`."""
-        return await self._call(worker, "add_frames", (key, frames, revision_every, want_results))
+        """See :meth:`WorkerState.add_frames`; the time it took counts in the stream's load."""
+        results, seconds = await self._timed_call(worker, "add_frames", (key, frames, revision_every, want_results))
+        self.workers[worker].load.observe(key, len(frames), seconds)
+        return results
 
     async def smooth(
         self, worker: int, rig: Rig, config: EstimatorConfig, detections: Detections, method: str,
@@ -235,6 +247,24 @@ class BaseWorkerPool:
         return await self._call(worker, "smooth", (rig, config, detections, method, deadline_unix_s), on_progress)
 
     async def _call(self, index: int, op: str, args: tuple, on_progress: Callable[[int], None] | None = None):
+        result, _ = await self._timed_call(index, op, args, on_progress)
+        return result
+
+    async def _timed_call(self, index: int, op: str, args: tuple, on_progress: Callable[[int], None] | None = None):
+        """(result, seconds the worker spent on it): timed on the worker's thread, so a request
+        that waits behind another stream's does not count the wait as its own work."""
+        worker = self.workers[index]
+        forward = self._forwarder(on_progress)
+
+        def timed():
+            tick = time.perf_counter()
+            result = self._serve(worker, op, args, forward)
+            return result, time.perf_counter() - tick
+
+        return await asyncio.get_running_loop().run_in_executor(worker.executor, timed)
+
+    def _serve(self, worker, op: str, args: tuple, on_progress: Callable[[int], None] | None):
+        """Run ``op`` on ``worker`` (called on the worker's thread)."""
         raise NotImplementedError
 
     @staticmethod
@@ -256,6 +286,7 @@ class _Worker:
         self.process = None
         self.conn = None
         self.sessions = 0
+        self.load = WorkerLoad()
 
     def start(self) -> None:
         parent, child = self._context.Pipe(duplex=True)
@@ -325,10 +356,8 @@ class WorkerPool(BaseWorkerPool):
         for worker in self.workers:
             worker.stop()
 
-    async def _call(self, index: int, op: str, args: tuple, on_progress: Callable[[int], None] | None = None):
-        worker = self.workers[index]
-        loop = asyncio.get_running_loop()
-        return await loop.run_in_executor(worker.executor, worker.roundtrip, op, args, self._forwarder(on_progress))
+    def _serve(self, worker: _Worker, op: str, args: tuple, on_progress: Callable[[int], None] | None):
+        return worker.roundtrip(op, args, on_progress)
 
 
 class _InlineWorker:
@@ -339,6 +368,7 @@ class _InlineWorker:
         self.index = index
         self.generation = 1  # its state lives as long as the pool: never lost
         self.sessions = 0
+        self.load = WorkerLoad()
         self.executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"inline-worker-{index}")
         self._on_progress: Callable[[int], None] | None = None
         self.state = WorkerState(self._progress)
@@ -376,8 +406,6 @@ class InlineWorkerPool(BaseWorkerPool):
         for worker in self.workers:
             worker.executor.shutdown(wait=True)
 
-    async def _call(self, index: int, op: str, args: tuple, on_progress: Callable[[int], None] | None = None):
-        worker = self.workers[index]
-        loop = asyncio.get_running_loop()
-        return await loop.run_in_executor(worker.executor, worker.handle, op, args, self._forwarder(on_progress))
+    def _serve(self, worker: _InlineWorker, op: str, args: tuple, on_progress: Callable[[int], None] | None):
+        return worker.handle(op, args, on_progress)
 
