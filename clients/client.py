@@ -194,6 +194,10 @@ class RemoteSession:
         self.hands = tuple(HandSlot(h.side, h.track) for h in message.hands)
         self.committed = message.committed_sequence
         self.reconnects = 0
+        # A live stream that falls behind skips frames (journaled, acknowledged, not estimated:
+        # they yield no estimate); how many so far, and the lag the server last reported.
+        self.skipped = 0
+        self.lag_frames = 0
 
     def __enter__(self) -> RemoteSession:
         return self
@@ -217,7 +221,9 @@ class RemoteSession:
     ) -> Iterator[FramePoses]:
         """Send frames (cameras in rig order, hands as the session's); yield each frame's
         estimate as it comes back, in order. Revisions of earlier frames go to on_revision
-        (sequence, poses). Reconnects and resends after a dropped connection.
+        (sequence, poses). Reconnects and resends after a dropped connection. Frames the server
+        skipped because the stream fell behind yield nothing (``skipped`` counts them; they are
+        journaled, and batch smoothing estimates them).
 
         The frames continue the session: the first gets the sequence number after the last
         one the server committed (``first_sequence`` overrides it)."""
@@ -342,6 +348,15 @@ class _ResumableStream:
                 self._opened(response.opened.committed_sequence, outbox)
             elif kind == "ack":
                 self._acknowledged(response.ack.committed_sequence)
+                self.session.lag_frames = response.ack.lag_frames
+            elif kind == "skipped":
+                skipped = response.skipped
+                count = skipped.last_sequence - skipped.first_sequence + 1
+                self.session.skipped += count
+                self.next_result = max(self.next_result, skipped.last_sequence + 1)
+                self.in_flight = max(0, self.in_flight - count)
+                if not self.exhausted:
+                    self._feed(outbox)
             elif kind == "result":
                 if response.result.sequence < self.next_result:
                     continue  # resent, and the caller has it already

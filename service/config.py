@@ -29,14 +29,30 @@ class Limits:
     max_sessions_per_principal: int = 32
     """Open sessions of one principal."""
     max_streams: int = 0
-    """Live streams at once, all principals; 0: derived from the workers (streams_per_worker)."""
+    """Live streams at once, all principals; 0: derived from the workers (streams_per_worker).
+    An upper bound: within it, a stream is admitted only where a worker has room for it
+    (worker_utilisation)."""
     streams_per_worker: float = 1.5
     """Live 4-camera x 2-hand streams at 30 fps per worker with p99 latency under 50 ms: three
     runs of bench/load_service.py on 2 cores held 4, 3 (a busy machine) and 4 streams with 2
     workers (CPU-bound; docs/benchmarks.md), so the default takes the lowest. Measure on your
     machine and raise it."""
+    worker_utilisation: float = 0.7
+    """A new stream is placed on a worker only if the worker's measured utilisation (the sum
+    over its streams of frame rate x service time per frame) plus the new stream's load stays
+    below this; when no worker has room, the stream is refused. Below 1, for the bursts."""
+    new_stream_load: float = 0.3
+    """The utilisation a stream is assumed to add until it has been measured (30 frames):
+    30 fps x 10 ms, 1.8x what a 4-camera x 2-hand stream measured (5.5 ms per frame), so that
+    a worker takes two new streams at once but not three."""
+    max_lag_frames: int = 10
+    """A live stream with more frames than this waiting for the estimator is behind: it
+    estimates the newest and skips the older ones (journaled and acknowledged, not estimated).
+    A client with at most this many frames in flight is never skipped (ours keeps 8)."""
     queue_depth: int = 64
-    """Frames of one stream received but not yet processed; beyond it the stream is refused."""
+    """Frames of one stream received but not yet processed; beyond it the stream is refused:
+    an Append stream's back-pressure, and for a live stream (which skips frames long before)
+    only a bound on memory against a client that floods."""
     max_smooth_frames: int = 108_000
     """Frames of one batch upload (an hour at 30 fps)."""
     idle_timeout_s: float = 900.0
@@ -113,9 +129,17 @@ class ServerConfig:
             value = getattr(self.limits, f.name)
             if not isinstance(value, (int, float)) or isinstance(value, bool) or not _finite(value) or value < 0:
                 raise ServerConfigError(f"limit {f.name!r} must be a finite number >= 0, got {value!r}")
-        for name in ("max_cameras", "max_hands", "max_sessions", "max_sessions_per_principal", "queue_depth"):
+        for name in ("max_cameras", "max_hands", "max_sessions", "max_sessions_per_principal", "queue_depth", "max_lag_frames"):
             if getattr(self.limits, name) < 1:
                 raise ServerConfigError(f"limit {name!r} must be >= 1, got {getattr(self.limits, name)!r}")
+        if self.limits.max_lag_frames >= self.limits.queue_depth:
+            raise ServerConfigError(
+                f"limit 'max_lag_frames' must be below queue_depth ({self.limits.queue_depth}): a live stream skips frames "
+                f"before its queue is full, got {self.limits.max_lag_frames!r}"
+            )
+        for name in ("worker_utilisation", "new_stream_load"):
+            if not 0 < getattr(self.limits, name) <= 1:
+                raise ServerConfigError(f"limit {name!r} must be within (0, 1], got {getattr(self.limits, name)!r}")
         return self
 
     @property

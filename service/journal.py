@@ -49,6 +49,12 @@ CREATE TABLE IF NOT EXISTS checkpoints (
     session BLOB NOT NULL,          -- the server's side: kept results, last frame time
     PRIMARY KEY (principal, session_id)
 ) WITHOUT ROWID;
+CREATE TABLE IF NOT EXISTS skipped (  -- live frames journaled but not estimated (the stream was behind)
+    principal TEXT NOT NULL,
+    session_id TEXT NOT NULL,
+    sequence INTEGER NOT NULL,
+    PRIMARY KEY (principal, session_id, sequence)
+) WITHOUT ROWID;
 """
 
 SYNC_MODES = ("full", "normal")
@@ -107,6 +113,14 @@ class BaseJournal(abc.ABC):
 
         One batch per call, so a replay holds one batch in memory however long the session.
         """
+
+    @abc.abstractmethod
+    async def mark_skipped(self, principal: str, session_id: str, sequences: list[int]) -> None:
+        """Mark journaled frames as skipped by their live stream: a replay leaves them out."""
+
+    @abc.abstractmethod
+    def skipped(self, principal: str, session_id: str, after: int, upto: int) -> set[int]:
+        """The sequence numbers marked skipped with after < sequence <= upto."""
 
     def close(self) -> None:
         pass
@@ -243,6 +257,7 @@ class Journal(BaseJournal):
             db.execute("UPDATE sessions SET closed = 1 WHERE principal = ? AND session_id = ?", (principal, session_id))
             db.execute("DELETE FROM frames WHERE principal = ? AND session_id = ?", (principal, session_id))
             db.execute("DELETE FROM checkpoints WHERE principal = ? AND session_id = ?", (principal, session_id))
+            db.execute("DELETE FROM skipped WHERE principal = ? AND session_id = ?", (principal, session_id))
 
         await self._submit(work)
 
@@ -274,6 +289,25 @@ class Journal(BaseJournal):
 
         return self._read(work)
 
+    async def mark_skipped(self, principal: str, session_id: str, sequences: list[int]) -> None:
+        def work(db):
+            db.executemany(
+                "INSERT OR IGNORE INTO skipped (principal, session_id, sequence) VALUES (?, ?, ?)",
+                [(principal, session_id, sequence) for sequence in sequences],
+            )
+
+        await self._submit(work)
+
+    def skipped(self, principal: str, session_id: str, after: int, upto: int) -> set[int]:
+        def work(db):
+            rows = db.execute(
+                "SELECT sequence FROM skipped WHERE principal = ? AND session_id = ? AND sequence > ? AND sequence <= ?",
+                (principal, session_id, after, upto),
+            ).fetchall()
+            return {sequence for (sequence,) in rows}
+
+        return self._read(work)
+
     def close(self) -> None:
         self._queue.put(None)
         self._thread.join(timeout=10)
@@ -288,6 +322,7 @@ class MemoryJournal(BaseJournal):
         self._sessions: dict[tuple[str, str], dict] = {}
         self._frames: dict[tuple[str, str], dict[int, bytes]] = {}
         self._checkpoints: dict[tuple[str, str], tuple[int, bytes, bytes]] = {}
+        self._skipped: dict[tuple[str, str], set[int]] = {}
 
     async def create_session(self, principal: str, session_id: str, request: bytes, now: float) -> None:
         with self._lock:
@@ -320,6 +355,7 @@ class MemoryJournal(BaseJournal):
                 self._sessions[key]["closed"] = True
             self._frames.pop(key, None)
             self._checkpoints.pop(key, None)
+            self._skipped.pop(key, None)
 
     async def forget_closed(self, before: float) -> None:
         with self._lock:
@@ -338,6 +374,14 @@ class MemoryJournal(BaseJournal):
         with self._lock:
             held = self._frames.get((principal, session_id), {})
             return [(sequence, held[sequence]) for sequence in sorted(held) if after < sequence <= upto][:limit]
+
+    async def mark_skipped(self, principal: str, session_id: str, sequences: list[int]) -> None:
+        with self._lock:
+            self._skipped.setdefault((principal, session_id), set()).update(sequences)
+
+    def skipped(self, principal: str, session_id: str, after: int, upto: int) -> set[int]:
+        with self._lock:
+            return {s for s in self._skipped.get((principal, session_id), ()) if after < s <= upto}
 
 
 def _settle(future: asyncio.Future, value, error) -> None:

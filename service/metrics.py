@@ -7,6 +7,7 @@ from prometheus_client.exposition import start_http_server
 
 # Milliseconds matter here: a stream frame should take ~10 ms, a 50 ms p99 is the capacity line.
 LATENCY_BUCKETS = (0.002, 0.005, 0.01, 0.015, 0.02, 0.03, 0.05, 0.075, 0.1, 0.2, 0.5, 1.0, 2.5)
+LAG_BUCKETS = (0, 1, 2, 4, 8, 16, 32, 64)
 RPC_BUCKETS = (0.001, 0.005, 0.01, 0.05, 0.1, 0.5, 1.0, 5.0, 30.0, 120.0, 600.0)
 
 
@@ -37,6 +38,21 @@ class Metrics:
         self.worker_restarts = Counter("handgraph_worker_restarts", "Worker processes restarted", registry=r)
         self.replayed_frames = Counter(
             "handgraph_replayed_frames", "Journaled frames replayed to rebuild an estimator", registry=r
+        )
+        self.skipped_frames = Counter(
+            "handgraph_skipped_frames", "Live stream frames journaled and acknowledged but not estimated (the stream was behind)",
+            registry=r,
+        )
+        self.stream_lag = Histogram(
+            "handgraph_stream_lag_frames", "Live stream: frames waiting behind each frame the estimator takes",
+            buckets=LAG_BUCKETS, registry=r,
+        )
+        self.worker_utilisation = Gauge(
+            "handgraph_worker_utilisation", "Fraction of a worker's time its live streams use (frame rate x service time)",
+            ["worker"], registry=r,
+        )
+        self.moved_sessions = Counter(
+            "handgraph_moved_sessions", "Sessions moved to another worker when a stream opened (no room on theirs)", registry=r
         )
         self.restored_checkpoints = Counter(
             "handgraph_restored_checkpoints", "Estimators rebuilt from a checkpoint, then the frames after it", registry=r

@@ -135,7 +135,8 @@ class HandGraphServicer(pb_grpc.HandGraphServicer):
 
     async def _run_stream(self, request_iterator, live: bool):
         """The responses of a stream: opened, then per frame an ack and (live) its result and
-        any revisions. Reading runs as its own task, so frames queue while one is processed."""
+        any revisions. Reading runs as its own task, so frames queue while one is processed; a
+        live stream that falls behind acknowledges the frames it skips, then says which."""
         lease = None
         reader = None
         try:
@@ -144,7 +145,7 @@ class HandGraphServicer(pb_grpc.HandGraphServicer):
             if first.WhichOneof("kind") != "open":
                 raise InvalidArgument.of("open", "the first request of a stream must be 'open'")
             session = self.manager.get(current_principal.get(), first.open.session_id, "open.session_id")
-            lease = await self.manager.open_stream(session)
+            lease = await self.manager.open_stream(session, live=live)
             yield pb.StreamResponse(opened=pb.Opened(session_id=session.session_id, committed_sequence=session.committed))
             if live and first.open.HasField("resend_results_from"):
                 for sequence, poses in list(session.recent_results):
@@ -152,21 +153,29 @@ class HandGraphServicer(pb_grpc.HandGraphServicer):
                         yield pb.StreamResponse(result=poses_to_proto(poses, sequence))
             reader = asyncio.ensure_future(self._read_stream(request_iterator, lease))
             while True:
-                item = await lease.wake.get()
+                item, skipped = await self.manager.next_work(lease)
+                if skipped:
+                    await self.manager.skip_frames(lease, [s[1] for s in skipped], [s[2] for s in skipped])
+                    self.metrics.frames.labels("skipped").inc(len(skipped))
+                    for _, message, _, _ in skipped:
+                        yield pb.StreamResponse(ack=_ack(message.sequence, lease))
+                    lag_s = time.perf_counter() - skipped[0][3]
+                    first, last = skipped[0][1].sequence, skipped[-1][1].sequence
+                    yield pb.StreamResponse(skipped=pb.Skipped(first_sequence=first, last_sequence=last, lag_s=lag_s))
                 kind = item[0]
                 if kind == "frame":
                     _, message, frame, received = item
                     outcome = await self.manager.process_frame(lease, message, frame)
                     self.metrics.frame_latency.observe(time.perf_counter() - received)
                     self.metrics.frames.labels("ok").inc()
-                    yield pb.StreamResponse(ack=pb.Ack(committed_sequence=session.committed))
+                    yield pb.StreamResponse(ack=_ack(session.committed, lease))
                     if live:
                         yield pb.StreamResponse(result=poses_to_proto(outcome.poses, outcome.sequence))
                         for sequence, poses in outcome.revisions:
                             yield pb.StreamResponse(revision=poses_to_proto(poses, sequence))
                 elif kind == "duplicate":
                     self.metrics.frames.labels("duplicate").inc()
-                    yield pb.StreamResponse(ack=pb.Ack(committed_sequence=session.committed))
+                    yield pb.StreamResponse(ack=_ack(session.committed, lease))
                 elif kind == "error":
                     raise item[1]
                 elif kind == "superseded":
@@ -181,7 +190,9 @@ class HandGraphServicer(pb_grpc.HandGraphServicer):
 
     async def _read_stream(self, request_iterator, lease):
         """Accept frames into the lease's queue; an error is queued behind the frames already
-        accepted, so they are still journaled and acknowledged before the stream fails."""
+        accepted, so they are still journaled and acknowledged before the stream fails. A full
+        queue is refused: an Append stream's back-pressure, a live stream's flood (a live
+        stream skips frames long before its queue is full)."""
         depth = self.manager.limits.queue_depth
         try:
             async for request in request_iterator:
@@ -191,7 +202,7 @@ class HandGraphServicer(pb_grpc.HandGraphServicer):
                     raise InvalidArgument.of("open", "a stream is opened once; later requests must be frames")
                 if self.draining:
                     raise Unavailable("the server is shutting down; frames up to the last acknowledgement are durable")
-                if lease.wake.qsize() >= depth:
+                if lease.waiting() >= depth:
                     # Refused before it is accepted: the client sends it again, nothing is lost.
                     raise QuotaExceeded("stream_queue", f"more than {depth} frames are waiting to be processed; slow down")
                 kind, frame = self.manager.accept_frame(lease, request.frame, "frame")
@@ -260,6 +271,10 @@ class HandGraphServicer(pb_grpc.HandGraphServicer):
                 if len(frames) > limit:
                     raise QuotaExceeded("smooth_frames", f"at most {limit} frames per smooth call")
             yield pb.SmoothResponse(progress=pb.SmoothProgress(frames_received=len(frames)))
+
+
+def _ack(committed: int, lease) -> pb.Ack:
+    return pb.Ack(committed_sequence=committed, lag_frames=lease.waiting(), skipped_frames=lease.skipped)
 
 
 async def _progress_until(task: asyncio.Future, progress: asyncio.Queue):

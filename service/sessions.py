@@ -5,6 +5,11 @@ the caller (NOT_FOUND, never PERMISSION_DENIED, which would confirm the id). Its
 in a worker process; whether that worker still holds it is told by the worker's generation, and
 when it does not (a restart, a worker crash) the session is rebuilt before its next frame: from
 its newest checkpoint (every checkpoint_every frames) and the journaled frames after it.
+
+A stream is admitted where a worker has room for it (service/load.py): a session whose worker
+is full moves, by checkpoint, to one that is not, and when none has room the stream is refused.
+A live stream that falls behind skips to its newest frame; the frames it skips are journaled,
+acknowledged and marked in the journal, so that a replay skips them too.
 """
 
 from __future__ import annotations
@@ -42,6 +47,7 @@ from .errors import (
     Unavailable,
 )
 from .journal import BaseJournal, JournalConflict, unix_now
+from .load import StreamLoad, place
 from .metrics import Metrics
 from .workers import BaseWorkerPool, WorkerFailure, WorkerLost
 
@@ -55,16 +61,26 @@ REPLAY_BATCH = 256
 
 @dataclass(eq=False)
 class StreamLease:
-    """One live stream's hold on its session. A newer stream supersedes it (a client that
+    """One stream's hold on its session. A newer stream supersedes it (a client that
     reconnects before the server has noticed the old connection drop)."""
 
     session: Session
     accepted: int  # the highest sequence number accepted into processing
     last_time: float
     last_frame: float
+    worker: int  # where its load is counted: its session's worker once the stream is open
+    live: bool = True  # a live stream skips frames when behind; an Append stream never does
+    load: StreamLoad = field(default_factory=StreamLoad)
+    skipped: int = 0  # frames acknowledged without an estimate, this stream's so far
     superseded: bool = False
     wake: asyncio.Queue = field(default_factory=asyncio.Queue)  # the stream's work items
+    # Items taken from ``wake`` but not yet handled: a live stream looks at them to see its lag.
+    backlog: deque = field(default_factory=deque)
     done: asyncio.Event = field(default_factory=asyncio.Event)
+
+    def waiting(self) -> int:
+        """Work items received and not yet handled (frames, but for at most the stream's end)."""
+        return len(self.backlog) + self.wake.qsize()
 
 
 @dataclass(eq=False)
@@ -125,6 +141,10 @@ class SessionManager:
         self.sessions: dict[tuple[str, str], Session] = {}
         self.stream_capacity = limits.stream_capacity(len(pool.workers))
         self.active_streams = 0
+        for worker in pool.workers:
+            metrics.worker_utilisation.labels(str(worker.index)).set_function(
+                lambda load=worker.load: load.utilisation(limits.new_stream_load)
+            )
 
     # ---- lifecycle ---------------------------------------------------------------------------
 
@@ -293,6 +313,7 @@ class SessionManager:
         upto = session.committed if upto is None else upto
         session.recent_results.clear()
         after = await self._restore_checkpoint(session, upto)
+        skipped = await asyncio.to_thread(self.journal.skipped, *key, after, upto)
         # Sequence numbers have no gaps, so the last RECENT_RESULTS of them are the frames whose
         # results are kept: a client resuming after a restart gets them.
         keep_from = upto - RECENT_RESULTS + 1
@@ -302,7 +323,8 @@ class SessionManager:
             for sequence, data in rows:
                 frame = frame_from_proto(pb.Frame.FromString(data), session.rig, session.hands, "journal")
                 session.last_time, session.last_frame = frame.time, frame.frame
-                batch.append((sequence, frame))
+                if sequence not in skipped:  # the live stream skipped it: so does the replay
+                    batch.append((sequence, frame))
             after, replayed = rows[-1][0], replayed + len(rows)
             # Results travel back only for the frames whose results are kept.
             old = [item for item in batch if item[0] < keep_from]
@@ -319,16 +341,37 @@ class SessionManager:
 
     # ---- streams ----------------------------------------------------------------------------
 
-    async def open_stream(self, session: Session) -> StreamLease:
-        previous = session.stream
-        if previous is None and self.active_streams >= self.stream_capacity:
+    def _admit(self, session: Session) -> int:
+        """The worker a new stream of ``session`` goes to, or QuotaExceeded (at once, no await)."""
+        if self.active_streams >= self.stream_capacity:
             raise QuotaExceeded(
                 "streams", f"the server holds {self.stream_capacity} live streams, its capacity; retry later or elsewhere"
             )
-        # Claim the session before the first await: two opens racing must not both hold it
-        # (their frames would interleave), nor both pass the capacity check.
-        lease = StreamLease(session, accepted=-1, last_time=-math.inf, last_frame=-math.inf)
+        loads = [worker.load for worker in self.pool.workers]
+        prior, target = self.limits.new_stream_load, self.limits.worker_utilisation
+        worker = place(loads, session.worker, prior, target)
+        if worker is None:
+            least = min(load.utilisation(prior) for load in loads)
+            raise QuotaExceeded(
+                "streams",
+                f"no worker has room for another live stream (the least busy is at {least:.0%} of its time, "
+                f"the target {target:.0%}); retry later or elsewhere",
+            )
+        return worker
+
+    async def open_stream(self, session: Session, live: bool = True) -> StreamLease:
+        previous = session.stream
+        key = (session.principal, session.session_id)
+        # A reconnect keeps its stream's place and measured load; a new stream must find room.
+        worker = self._admit(session) if previous is None else previous.worker
+        # Claim the session and the worker's room before the first await: two opens racing must
+        # not both hold the session (their frames would interleave), nor both take the room.
+        lease = StreamLease(
+            session, accepted=-1, last_time=-math.inf, last_frame=-math.inf, worker=worker, live=live,
+            load=previous.load if previous is not None else StreamLoad(),
+        )
         session.stream = lease
+        self.pool.workers[worker].load.streams[key] = lease.load
         if previous is None:
             self.active_streams += 1
             self.metrics.streams.set(self.active_streams)
@@ -339,12 +382,40 @@ class SessionManager:
             if session.pending is not None and not session.pending.done():
                 # A frame of a stream that died mid-frame is finishing: start after it.
                 await asyncio.wait({session.pending})
+            if worker != session.worker:
+                await asyncio.shield(self._move(session, worker))
             await asyncio.shield(self._rebuild(session))
         except BaseException:
             self.end_stream(lease)  # the opener gave up (cancelled, replay failed): free the slot
             raise
         lease.accepted, lease.last_time, lease.last_frame = session.committed, session.last_time, session.last_frame
         return lease
+
+    async def _move(self, session: Session, target: int) -> None:
+        """Pin the session to worker ``target``, its estimator moved there by checkpoint (the
+        numbers go on bit-identical); if that fails it is rebuilt there from the journal."""
+        async with session.lock:
+            source = session.worker
+            if source == target:
+                return  # a racing opener moved it already
+            key = (session.principal, session.session_id)
+            state = None
+            if session.loaded_generation == self.pool.generation(source):
+                try:
+                    state = await self.pool.checkpoint(source, key)
+                    await self.pool.close_stream(source, key)
+                except (WorkerLost, WorkerFailure):
+                    state = None  # its state is gone with the worker: the journal has it
+            session.worker, session.loaded_generation = target, None
+            self.pool.move(source, target)
+            if state is not None:
+                try:
+                    await self.pool.restore(target, key, session.rig, session.config, session.hands, state)
+                    session.loaded_generation = self.pool.generation(target)
+                except (WorkerLost, WorkerFailure, ValueError) as failure:
+                    log.warning("move by checkpoint failed", extra={"event": "move_refused", "session": session.session_id, "error": str(failure)})
+            self.metrics.moved_sessions.inc()
+            log.info("session moved", extra={"event": "session_moved", "session": session.session_id, "worker": target, "from": source})
 
     def supersede(self, lease: StreamLease) -> None:
         if not lease.superseded:
@@ -355,6 +426,7 @@ class SessionManager:
         session = lease.session
         if session.stream is lease:
             session.stream = None
+            self.pool.workers[lease.worker].load.remove((session.principal, session.session_id), lease.load)
             self.active_streams -= 1
             self.metrics.streams.set(self.active_streams)
         lease.done.set()
@@ -368,7 +440,59 @@ class SessionManager:
         session = lease.session
         frame = next_frame_from_proto(message, expected, lease.last_time, lease.last_frame, session.rig, session.hands, field)
         lease.accepted, lease.last_time, lease.last_frame = message.sequence, frame.time, frame.frame
+        lease.load.arrived(frame.time)
         return "new", frame
+
+    async def next_work(self, lease: StreamLease) -> tuple[tuple, list]:
+        """The stream's next work item, and the frame items skipped to reach it.
+
+        A live stream with more than ``max_lag_frames`` frames waiting behind the next one has
+        fallen behind: it goes on with the newest of them and skips the others (see
+        :meth:`skip_frames`), so that its answers are about now, not about the past.
+        """
+        item = lease.backlog.popleft() if lease.backlog else await lease.wake.get()
+        while not lease.wake.empty():
+            lease.backlog.append(lease.wake.get_nowait())
+        if item[0] != "frame" or not lease.live:
+            return item, []
+        behind = 0
+        for queued in lease.backlog:
+            if queued[0] != "frame":
+                break
+            behind += 1
+        self.metrics.stream_lag.observe(behind)
+        if behind <= self.limits.max_lag_frames:
+            return item, []
+        skipped = [item] + [lease.backlog.popleft() for _ in range(behind - 1)]
+        return lease.backlog.popleft(), skipped
+
+    async def skip_frames(self, lease: StreamLease, messages: list[pb.Frame], frames: list[FrameDetections]) -> None:
+        """Journal and commit frames without estimating them: the estimator treats the gap as
+        time passing. Marked skipped in the journal, so a replay leaves them out too and
+        rebuilds the same state. Shielded like :meth:`process_frame`."""
+        task = asyncio.ensure_future(self._skip_frames(lease, messages, frames))
+        lease.session.pending = task
+        await asyncio.shield(task)
+
+    async def _skip_frames(self, lease: StreamLease, messages: list[pb.Frame], frames: list[FrameDetections]) -> None:
+        session = lease.session
+        key = (session.principal, session.session_id)
+        sequences = [message.sequence for message in messages]
+        async with session.lock:
+            now = unix_now()
+            try:
+                await asyncio.gather(*(self.journal.append(*key, m.sequence, m.SerializeToString(), now) for m in messages))
+                # After the frames: a crash between the two leaves frames never acknowledged,
+                # which a replay then estimates (the state the journal describes).
+                await self.journal.mark_skipped(*key, sequences)
+            except Exception as error:  # noqa: BLE001 - the frames are not acknowledged: the client resends them
+                log.error("journal append failed", extra={"event": "journal_error", "session": session.session_id, "error": str(error)})
+                raise Unavailable("the frames could not be journaled; they were not acknowledged, send them again") from None
+            session.committed = sequences[-1]
+            session.last_time, session.last_frame = frames[-1].time, frames[-1].frame
+            session.last_active = now
+        lease.skipped += len(sequences)
+        self.metrics.skipped_frames.inc(len(sequences))
 
     async def process_frame(self, lease: StreamLease, message: pb.Frame, frame: FrameDetections) -> FrameOutcome:
         """Journal the frame and estimate it (concurrently); returns once both are done.

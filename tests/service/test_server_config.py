@@ -18,3 +18,19 @@ def test_non_finite_settings_are_refused_by_name(tmp_path, table, key, value):
     path.write_text(f"[{table}]\n{key} = {text}\n")
     with pytest.raises(ServerConfigError, match=key):
         load_server_config(path).validate()
+
+
+@pytest.mark.parametrize(
+    "limits, key",
+    [
+        ("max_lag_frames = 64", "max_lag_frames"),  # a live stream must skip before its queue is full
+        ("queue_depth = 8", "max_lag_frames"),
+        ("worker_utilisation = 1.5", "worker_utilisation"),
+        ("new_stream_load = 0", "new_stream_load"),
+    ],
+)
+def test_admission_and_lag_limits_are_checked(tmp_path, limits, key):
+    path = tmp_path / "server.toml"
+    path.write_text(f"[limits]\n{limits}\n")
+    with pytest.raises(ServerConfigError, match=key):
+        load_server_config(path)

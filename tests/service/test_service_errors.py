@@ -32,6 +32,7 @@ max_sessions = 6
 max_sessions_per_principal = 4
 streams_per_worker = 1
 queue_depth = 2
+max_lag_frames = 1
 max_smooth_frames = 30
 """
 

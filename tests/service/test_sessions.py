@@ -1,6 +1,8 @@
 """The session manager in-process, on the in-memory seam (MemoryJournal, InlineWorkerPool):
-lifecycle, quotas, duplicates and gaps, resuming, and restarts from a checkpoint, with no
-server and no subprocess. The real servers keep the kill -9, SIGTERM, TLS and wire tests."""
+lifecycle, quotas, duplicates and gaps, resuming, restarts from a checkpoint, and admission by
+the workers' measured load and live streams that skip frames when behind (through the
+servicer's stream loop), with no server and no subprocess. The real servers keep the kill -9,
+SIGTERM, TLS and wire tests."""
 
 from __future__ import annotations
 
@@ -13,10 +15,13 @@ import pytest
 from handgraph.estimators.camera import CalibrationError
 from handgraph.estimators.config import ConfigError, EstimatorConfig
 from handgraph.estimators.incremental import IncrementalSmoother
+from handgraph.service.auth import ANONYMOUS
 from handgraph.service.config import Limits
 from handgraph.service.errors import AlreadyExists, DeadlineExceeded, InvalidArgument, NotFound, QuotaExceeded
 from handgraph.service.journal import MemoryJournal
+from handgraph.service.load import MEASURED_AFTER
 from handgraph.service.metrics import Metrics
+from handgraph.service.servicer import HandGraphServicer
 from handgraph.service.sessions import SessionManager
 from handgraph.service.workers import InlineWorkerPool, WorkerFailure, crossing
 from handgraph.v1 import handgraph_pb2 as pb
@@ -34,13 +39,28 @@ ALICE, BOB = "alice", "bob"
 REVISION_EVERY = 10
 
 
+class SlowWorkerPool(InlineWorkerPool):
+    """In-process workers whose add_frames take ``delay_s`` longer per frame (a busy machine):
+    this test file's scaffolding, around the real worker code."""
+
+    def __init__(self, count: int, delay_s: float):
+        super().__init__(count)
+        self.delay_s = delay_s
+
+    def _serve(self, worker, op, args, on_progress):
+        if op == "add_frames":
+            time.sleep(self.delay_s * len(args[1]))
+        return super()._serve(worker, op, args, on_progress)
+
+
 @pytest.fixture
 def managers():
-    """make(journal=None, checkpoint_every=0, **limits) -> a SessionManager on the seam."""
+    """make(journal=None, checkpoint_every=0, pool=None, **limits) -> a SessionManager on the
+    seam (one in-process worker unless ``pool`` is given)."""
     pools = []
 
-    def make(journal=None, checkpoint_every: int = 0, **limits) -> SessionManager:
-        pools.append(InlineWorkerPool(1))
+    def make(journal=None, checkpoint_every: int = 0, pool=None, **limits) -> SessionManager:
+        pools.append(pool or InlineWorkerPool(1))
         return SessionManager(
             journal or MemoryJournal(), pools[-1], Limits(**limits), Metrics(), REVISION_EVERY, checkpoint_every
         )
@@ -82,6 +102,37 @@ async def stream(manager: SessionManager, session, messages) -> list:
         return results
     finally:
         manager.end_stream(lease)
+
+
+async def serve(manager: SessionManager, session_id: str, bursts, pause_s: float = 0.0, live: bool = True) -> list:
+    """A stream through the servicer's own loop (its reader, skips and answers), its frames
+    arriving in ``bursts`` with ``pause_s`` after each; the responses."""
+
+    async def requests():
+        yield pb.StreamRequest(open=pb.StreamOpen(session_id=session_id))
+        for burst in bursts:
+            for message in burst:  # no await inside a burst: it arrives all at once
+                yield pb.StreamRequest(frame=message)
+            await asyncio.sleep(pause_s)
+
+    servicer = HandGraphServicer(manager, manager.metrics)
+    return [response async for response in servicer._run_stream(requests(), live=live)]
+
+
+def looped(frames: list, count: int) -> list:
+    """``count`` frames: ``frames`` over and over, numbered and stamped on (1/30 s apart)."""
+    out = []
+    for sequence in range(count):
+        message = pb.Frame()
+        message.CopyFrom(frames[sequence % len(frames)])
+        message.sequence = message.frame = sequence
+        message.time = sequence / 30.0
+        out.append(message)
+    return out
+
+
+def kinds(responses: list, kind: str) -> list:
+    return [getattr(r, kind) for r in responses if r.WhichOneof("kind") == kind]
 
 
 def counter(manager: SessionManager, name: str, **labels) -> float:
@@ -322,3 +373,123 @@ def test_worker_exceptions_cross_by_type():
         assert run(pool.close_stream(0, (ALICE, "never-opened"))) is False
     finally:
         pool.stop()
+
+
+# ---- admission by measured load, and live streams that fall behind -------------------------------
+
+
+def test_three_streams_of_one_worker_are_admitted_only_where_they_fit_and_none_is_cut(managers, request_for, frames):
+    """The finding: three streams whose sessions sit on one worker were all admitted, then all
+    cut. Now the second moves to the idle worker, the third (no worker has room) is refused at
+    once, and the two admitted streams get every frame acknowledged."""
+    pool = SlowWorkerPool(2, delay_s=0.015)  # >= 15 ms per frame at 30 fps: >= 45% of a worker
+    manager = managers(pool=pool)
+
+    async def scenario():
+        created = [await manager.create(ANONYMOUS, request_for()) for _ in range(5)]
+        first, second, third = created[0], created[2], created[4]
+        assert (first.worker, second.worker, third.worker) == (0, 0, 0)
+        # 30 fps in real time: the first stream (4 s) outlasts the second's measurement (2 s).
+        longer = [[message] for message in looped(frames, 2 * len(frames))]
+        paced = [[message] for message in frames]
+        streaming = [asyncio.ensure_future(serve(manager, first.session_id, longer, pause_s=1 / 30))]
+        while first.stream is None or first.stream.load.served < MEASURED_AFTER:
+            await asyncio.sleep(0.01)
+        assert pool.workers[0].load.utilisation(manager.limits.new_stream_load) > 0.45
+        streaming.append(asyncio.ensure_future(serve(manager, second.session_id, paced, pause_s=1 / 30)))
+        while second.stream is None:
+            await asyncio.sleep(0.01)
+        assert second.worker == 1  # moved: its own worker had no room
+        while second.stream.load.served < MEASURED_AFTER:
+            await asyncio.sleep(0.01)
+        started = time.perf_counter()
+        with pytest.raises(QuotaExceeded) as refused:
+            await manager.open_stream(third)
+        assert time.perf_counter() - started < 0.05 and refused.value.subject == "streams"
+        assert "no worker has room" in refused.value.description
+        return await asyncio.gather(*streaming)
+
+    for responses, sent in zip(run(scenario()), (2 * len(frames), len(frames)), strict=True):
+        assert [ack.committed_sequence for ack in kinds(responses, "ack")] == list(range(sent))
+        skipped = sum(s.last_sequence - s.first_sequence + 1 for s in kinds(responses, "skipped"))
+        assert len(kinds(responses, "result")) + skipped == sent
+    assert counter(manager, "handgraph_moved_sessions_total") == 1
+    assert manager.active_streams == 0
+    assert all(not worker.load.streams for worker in pool.workers)  # each stream's load left with it
+
+
+def test_a_session_moves_to_a_worker_with_room_by_checkpoint_and_keeps_its_numbers(managers, request_for, frames):
+    pool = SlowWorkerPool(2, delay_s=0.015)
+    manager, uninterrupted = managers(pool=pool), managers()
+
+    async def scenario():
+        moving = await manager.create(ALICE, request_for())  # worker 0
+        await manager.create(ALICE, request_for())  # worker 1
+        busy = await manager.create(ALICE, request_for())  # worker 0
+        before = await stream(manager, moving, frames[:20])  # its estimator is on worker 0
+        lease = await manager.open_stream(busy)
+        try:
+            for message in frames[:MEASURED_AFTER]:  # worker 0 is now measured busy
+                kind, frame = manager.accept_frame(lease, message, "frame")
+                await manager.process_frame(lease, message, frame)
+            after = await stream(manager, moving, frames[20:40])
+            assert moving.worker == 1 and busy.worker == 0
+        finally:
+            manager.end_stream(lease)
+        reference = await stream(uninterrupted, await uninterrupted.create(ALICE, request_for()), frames[:40])
+        return before + after, reference
+
+    moved, reference = run(scenario())
+    assert counter(manager, "handgraph_moved_sessions_total") == 1
+    assert counter(manager, "handgraph_replayed_frames_total") == 0  # by checkpoint, no replay
+    assert [pool.workers[i].sessions for i in (0, 1)] == [1, 2]
+    for mine, theirs in zip(moved, reference, strict=True):
+        np.testing.assert_array_equal(mine.poses.joints, theirs.poses.joints)
+
+
+def test_a_live_stream_that_falls_behind_skips_to_its_newest_frame_and_a_replay_skips_the_same(managers, request_for, frames):
+    """Bursts of 8 frames with at most 3 allowed to wait: the stream goes on with the newest of
+    each burst; every frame is acknowledged, the skipped ones are said, counted and journaled
+    as skipped, and a restarted server's replay rebuilds the very same estimator."""
+    journal = MemoryJournal()
+    live = managers(journal, max_lag_frames=3)
+
+    async def scenario():
+        session = await live.create(ANONYMOUS, request_for("behind"))
+        bursts = [frames[0:8], frames[8:10], frames[10:18], frames[18:20], frames[20:30]]
+        responses = await serve(live, "behind", bursts, pause_s=0.2)
+        restarted = managers(journal, max_lag_frames=3)
+        assert await restarted.recover() == 1
+        resumed = await stream(restarted, restarted.get(ANONYMOUS, "behind"), frames[30:45])
+        continued = await stream(live, session, frames[30:45])
+        return responses, resumed, continued
+
+    responses, resumed, continued = run(scenario())
+    acks = kinds(responses, "ack")
+    assert [ack.committed_sequence for ack in acks] == list(range(30))
+    skipped = [(s.first_sequence, s.last_sequence) for s in kinds(responses, "skipped")]
+    assert skipped == [(0, 6), (10, 16), (20, 28)]
+    assert all(s.lag_s > 0 for s in kinds(responses, "skipped"))
+    assert [r.sequence for r in kinds(responses, "result")] == [7, 8, 9, 17, 18, 19, 29]
+    assert acks[-1].skipped_frames == 23
+    # The lag seen at each frame the estimator took (7 of them): the three bursts' 7, 7 and 9.
+    assert counter(live, "handgraph_stream_lag_frames_count") == 7
+    assert counter(live, "handgraph_stream_lag_frames_bucket", le="4.0") == 4
+    assert counter(live, "handgraph_skipped_frames_total") == 23
+    assert counter(live, "handgraph_frames_total", outcome="skipped") == 23
+    assert journal.skipped(ANONYMOUS, "behind", -1, 100) == {*range(0, 7), *range(10, 17), *range(20, 29)}
+    for mine, theirs in zip(resumed, continued, strict=True):
+        np.testing.assert_array_equal(mine.poses.joints, theirs.poses.joints)
+
+
+def test_an_append_stream_estimates_every_frame_however_far_behind(managers, request_for, frames):
+    manager = managers(max_lag_frames=3)
+
+    async def scenario():
+        session = await manager.create(ANONYMOUS, request_for())
+        return session, await serve(manager, session.session_id, [frames[:20]], live=False)
+
+    session, responses = run(scenario())
+    assert [ack.committed_sequence for ack in kinds(responses, "ack")] == list(range(20))
+    assert not kinds(responses, "skipped") and counter(manager, "handgraph_skipped_frames_total") == 0
+    assert [sequence for sequence, _ in session.recent_results] == list(range(20))

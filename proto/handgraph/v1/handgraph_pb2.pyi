@@ -173,22 +173,38 @@ class Opened(_message.Message):
     def __init__(self, session_id: _Optional[str] = ..., committed_sequence: _Optional[int] = ...) -> None: ...
 
 class Ack(_message.Message):
-    __slots__ = ("committed_sequence",)
+    __slots__ = ("committed_sequence", "lag_frames", "skipped_frames")
     COMMITTED_SEQUENCE_FIELD_NUMBER: _ClassVar[int]
+    LAG_FRAMES_FIELD_NUMBER: _ClassVar[int]
+    SKIPPED_FRAMES_FIELD_NUMBER: _ClassVar[int]
     committed_sequence: int
-    def __init__(self, committed_sequence: _Optional[int] = ...) -> None: ...
+    lag_frames: int
+    skipped_frames: int
+    def __init__(self, committed_sequence: _Optional[int] = ..., lag_frames: _Optional[int] = ..., skipped_frames: _Optional[int] = ...) -> None: ...
+
+class Skipped(_message.Message):
+    __slots__ = ("first_sequence", "last_sequence", "lag_s")
+    FIRST_SEQUENCE_FIELD_NUMBER: _ClassVar[int]
+    LAST_SEQUENCE_FIELD_NUMBER: _ClassVar[int]
+    LAG_S_FIELD_NUMBER: _ClassVar[int]
+    first_sequence: int
+    last_sequence: int
+    lag_s: float
+    def __init__(self, first_sequence: _Optional[int] = ..., last_sequence: _Optional[int] = ..., lag_s: _Optional[float] = ...) -> None: ...
 
 class StreamResponse(_message.Message):
-    __slots__ = ("opened", "ack", "result", "revision")
+    __slots__ = ("opened", "ack", "result", "revision", "skipped")
     OPENED_FIELD_NUMBER: _ClassVar[int]
     ACK_FIELD_NUMBER: _ClassVar[int]
     RESULT_FIELD_NUMBER: _ClassVar[int]
     REVISION_FIELD_NUMBER: _ClassVar[int]
+    SKIPPED_FIELD_NUMBER: _ClassVar[int]
     opened: Opened
     ack: Ack
     result: FramePoses
     revision: FramePoses
-    def __init__(self, opened: _Optional[_Union[Opened, _Mapping]] = ..., ack: _Optional[_Union[Ack, _Mapping]] = ..., result: _Optional[_Union[FramePoses, _Mapping]] = ..., revision: _Optional[_Union[FramePoses, _Mapping]] = ...) -> None: ...
+    skipped: Skipped
+    def __init__(self, opened: _Optional[_Union[Opened, _Mapping]] = ..., ack: _Optional[_Union[Ack, _Mapping]] = ..., result: _Optional[_Union[FramePoses, _Mapping]] = ..., revision: _Optional[_Union[FramePoses, _Mapping]] = ..., skipped: _Optional[_Union[Skipped, _Mapping]] = ...) -> None: ...
 
 class SmoothHeader(_message.Message):
     __slots__ = ("session_id", "method")
