@@ -68,13 +68,16 @@ class Recording:
         return message
 
 
-async def run_stream(stub, recording: Recording, seconds: float, latencies: list, outcome: dict, start_at: float):
-    """One paced live stream; latencies (ms) of its frames go to ``latencies``."""
-    try:
-        session = await stub.CreateSession(pb.CreateSessionRequest(rig=rig_to_proto(recording.rig)), timeout=10)
-    except grpc.aio.AioRpcError as error:
-        outcome["create"] = error.code().name
-        return
+async def run_stream(stub, recording: Recording, seconds: float, latencies: list, outcome: dict, start_at: float, session=None):
+    """One paced live stream (in ``session``, or a new one; closed at the end); latencies (ms)
+    of its frames go to ``latencies``, the frames the server skipped to outcome["skipped"]."""
+    if session is None:
+        try:
+            session = await stub.CreateSession(pb.CreateSessionRequest(rig=rig_to_proto(recording.rig)), timeout=10)
+        except grpc.aio.AioRpcError as error:
+            outcome["create"] = error.code().name
+            return
+    outcome["skipped"] = 0
     count = int(seconds * FPS)
     sent_at: dict[int, float] = {}
 
@@ -97,6 +100,8 @@ async def run_stream(stub, recording: Recording, seconds: float, latencies: list
                 outcome["opened_ms"] = (time.perf_counter() - opened_at) * 1000.0
             elif kind == "result":
                 latencies.append((time.perf_counter() - sent_at[response.result.sequence]) * 1000.0)
+            elif kind == "skipped":
+                outcome["skipped"] += response.skipped.last_sequence - response.skipped.first_sequence + 1
         outcome["stream"] = "OK"
     except grpc.aio.AioRpcError as error:
         outcome["stream"] = error.code().name
@@ -143,7 +148,7 @@ def main() -> int:
     rows = []
     capacity = 0
     with tempfile.TemporaryDirectory() as tmp:
-        proc, port = start_server(Path(tmp) / "ramp", args.workers, "--config", _config(Path(tmp), max_streams=1000))
+        proc, port = start_server(Path(tmp) / "ramp", args.workers, "--config", _config(Path(tmp), max_streams=1000, measured_admission=False))
         try:
             for streams in steps:
                 latencies, outcomes = asyncio.run(step(port, recording, streams, args.seconds))
@@ -203,9 +208,14 @@ def main() -> int:
     return 0
 
 
-def _config(folder: Path, max_streams: int) -> str:
-    path = folder / f"limits-{max_streams}.toml"
-    path.write_text(f"[limits]\nmax_streams = {max_streams}\nmax_sessions = 2000\nmax_sessions_per_principal = 2000\n")
+def _config(folder: Path, max_streams: int, measured_admission: bool = True) -> str:
+    """Limits with the static cap at ``max_streams``; without ``measured_admission`` the
+    workers' measured load refuses nothing (the ramp measures what they hold)."""
+    path = folder / f"limits-{max_streams}-{measured_admission}.toml"
+    text = f"[limits]\nmax_streams = {max_streams}\nmax_sessions = 2000\nmax_sessions_per_principal = 2000\n"
+    if not measured_admission:
+        text += "worker_utilisation = 1.0\nnew_stream_load = 0.001\n"
+    path.write_text(text)
     return str(path)
 
 

@@ -45,10 +45,11 @@ class Limits:
     """The utilisation a stream is assumed to add until it has been measured (30 frames):
     30 fps x 10 ms, 1.8x what a 4-camera x 2-hand stream measured (5.5 ms per frame), so that
     a worker takes two new streams at once but not three."""
-    max_lag_frames: int = 10
-    """A live stream with more frames than this waiting for the estimator is behind: it
-    estimates the newest and skips the older ones (journaled and acknowledged, not estimated).
-    A client with at most this many frames in flight is never skipped (ours keeps 8)."""
+    max_lag_frames: int = 8
+    """A live stream with more frames than this waiting behind the one its estimator takes
+    next is behind: it estimates the newest and skips the older ones (journaled and
+    acknowledged, not estimated). A client that keeps at most this many frames in flight
+    (ours keeps 8) is never skipped; a paced 30 fps stream lags at most ~0.3 s."""
     queue_depth: int = 64
     """Frames of one stream received but not yet processed; beyond it the stream is refused:
     an Append stream's back-pressure, and for a live stream (which skips frames long before)

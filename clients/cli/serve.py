@@ -18,7 +18,7 @@ config file (TOML), every key optional; flags override it:
   [limits]
   max_cameras = 32  max_hands = 4  max_sessions = 256  max_sessions_per_principal = 32
   streams_per_worker = 1.5  worker_utilisation = 0.7  new_stream_load = 0.3
-  max_lag_frames = 10  queue_depth = 64  idle_timeout_s = 900  absolute_timeout_s = 86400
+  max_lag_frames = 8  queue_depth = 64  idle_timeout_s = 900  absolute_timeout_s = 86400
 
 token file: one token per line, "principal token" (tokens of 16 characters or more).
 """

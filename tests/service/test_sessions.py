@@ -18,7 +18,7 @@ from handgraph.estimators.incremental import IncrementalSmoother
 from handgraph.service.auth import ANONYMOUS
 from handgraph.service.config import Limits
 from handgraph.service.errors import AlreadyExists, DeadlineExceeded, InvalidArgument, NotFound, QuotaExceeded
-from handgraph.service.journal import MemoryJournal
+from handgraph.service.journal import Journal, MemoryJournal
 from handgraph.service.load import MEASURED_AFTER
 from handgraph.service.metrics import Metrics
 from handgraph.service.servicer import HandGraphServicer
@@ -397,11 +397,9 @@ def test_three_streams_of_one_worker_are_admitted_only_where_they_fit_and_none_i
             await asyncio.sleep(0.01)
         assert pool.workers[0].load.utilisation(manager.limits.new_stream_load) > 0.45
         streaming.append(asyncio.ensure_future(serve(manager, second.session_id, paced, pause_s=1 / 30)))
-        while second.stream is None:
+        while second.stream is None or second.stream.load.served < MEASURED_AFTER:
             await asyncio.sleep(0.01)
         assert second.worker == 1  # moved: its own worker had no room
-        while second.stream.load.served < MEASURED_AFTER:
-            await asyncio.sleep(0.01)
         started = time.perf_counter()
         with pytest.raises(QuotaExceeded) as refused:
             await manager.open_stream(third)
@@ -447,11 +445,12 @@ def test_a_session_moves_to_a_worker_with_room_by_checkpoint_and_keeps_its_numbe
         np.testing.assert_array_equal(mine.poses.joints, theirs.poses.joints)
 
 
-def test_a_live_stream_that_falls_behind_skips_to_its_newest_frame_and_a_replay_skips_the_same(managers, request_for, frames):
+@pytest.mark.parametrize("kind", ["memory", "sqlite"])
+def test_a_live_stream_that_falls_behind_skips_to_its_newest_frame_and_a_replay_skips_the_same(managers, request_for, frames, kind, tmp_path):
     """Bursts of 8 frames with at most 3 allowed to wait: the stream goes on with the newest of
     each burst; every frame is acknowledged, the skipped ones are said, counted and journaled
     as skipped, and a restarted server's replay rebuilds the very same estimator."""
-    journal = MemoryJournal()
+    journal = MemoryJournal() if kind == "memory" else Journal(tmp_path / "journal.sqlite3")
     live = managers(journal, max_lag_frames=3)
 
     async def scenario():
@@ -480,6 +479,9 @@ def test_a_live_stream_that_falls_behind_skips_to_its_newest_frame_and_a_replay_
     assert journal.skipped(ANONYMOUS, "behind", -1, 100) == {*range(0, 7), *range(10, 17), *range(20, 29)}
     for mine, theirs in zip(resumed, continued, strict=True):
         np.testing.assert_array_equal(mine.poses.joints, theirs.poses.joints)
+    run(journal.close_session(ANONYMOUS, "behind"))
+    assert journal.skipped(ANONYMOUS, "behind", -1, 100) == set()  # a closed session's marks go with it
+    journal.close()
 
 
 def test_an_append_stream_estimates_every_frame_however_far_behind(managers, request_for, frames):

@@ -92,7 +92,8 @@ class HandGraphServicer:
     def Stream(self, request_iterator, context):
         """Live streaming. The first request must be `open`; then frames, in sequence order. The
         server acknowledges each frame once it is journaled (durable), answers each frame with its
-        3D hands at once, and sends revisions of recent frames as the smoother refines them.
+        3D hands at once, and sends revisions of recent frames as the smoother refines them. A
+        stream that falls behind skips to its newest frame and says which it skipped (Skipped).
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
