@@ -240,8 +240,8 @@ class RemoteSession:
 
     def stream_messages(self, messages: Iterable[pb.Frame], on_revision=None, window: int = 8) -> Iterator[FramePoses]:
         """:meth:`stream` on wire frames. At most ``window`` frames are in flight (sent, their
-        result not yet back): the server refuses a stream whose queue overflows, and a deeper
-        pipeline would only add latency."""
+        result not yet back): the server skips frames of a live stream with more than its
+        max_lag_frames (8 by default) waiting, and a deeper pipeline would only add latency."""
         yield from _ResumableStream(self, messages, on_revision, window).results()
 
     # -- batch ------------------------------------------------------------------------------
@@ -311,7 +311,7 @@ class _ResumableStream:
         self.on_revision = on_revision
         self.window = window
         self.unacked: deque[pb.Frame] = deque()  # sent, not yet durable: resent after a reconnect
-        self.in_flight = 0  # sent on this connection, result not yet back
+        self.last_sent = -1  # the sequence of the last frame taken from the source and sent
         self.next_result: int | None = None  # the sequence whose result the caller gets next
         self.exhausted = False  # every message taken from the source
         self.attempts = 0  # failed connections since the last result
@@ -354,7 +354,6 @@ class _ResumableStream:
                 count = skipped.last_sequence - skipped.first_sequence + 1
                 self.session.skipped += count
                 self.next_result = max(self.next_result, skipped.last_sequence + 1)
-                self.in_flight = max(0, self.in_flight - count)
                 if not self.exhausted:
                     self._feed(outbox)
             elif kind == "result":
@@ -362,7 +361,6 @@ class _ResumableStream:
                     continue  # resent, and the caller has it already
                 self.next_result = response.result.sequence + 1
                 self.attempts = 0  # progress: the next failure starts a fresh backoff
-                self.in_flight = max(0, self.in_flight - 1)
                 yield poses_from_proto(response.result, hands)
                 if not self.exhausted:
                     self._feed(outbox)
@@ -376,11 +374,16 @@ class _ResumableStream:
             self.next_result = committed + 1
         for message in self.unacked:
             outbox.put(message)
-        self.in_flight = len(self.unacked)
         if self.exhausted:
             outbox.put(None)
         else:
             self._feed(outbox)
+
+    @property
+    def in_flight(self) -> int:
+        """Frames sent whose result (or skip) has not come back: counted by sequence number, so
+        that results re-sent after a reconnect do not open the window wider."""
+        return max(0, self.last_sent - self.next_result + 1)
 
     def _feed(self, outbox: queue.Queue) -> None:
         """Send new frames until ``window`` are in flight; half-close once the source is empty
@@ -392,7 +395,7 @@ class _ResumableStream:
                 break
             self.unacked.append(message)
             outbox.put(message)
-            self.in_flight += 1
+            self.last_sent = message.sequence
         if self.exhausted:
             outbox.put(None)
 
