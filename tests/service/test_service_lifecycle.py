@@ -116,7 +116,9 @@ def long_stream():
 def _killed_after_streaming(server_factory, tmp_path, rig, detections, checkpoint_every: int):
     """A server that took STREAMED frames of session "long", was killed -9 and restarted."""
     config = tmp_path / "server.toml"
-    config.write_text(f"[server]\ncheckpoint_every = {checkpoint_every}\n")
+    # The resume sends its 40 frames at once: a lag bound above that keeps a live stream from
+    # skipping any (docs/service.md), so that every one of them is estimated and compared.
+    config.write_text(f"[server]\ncheckpoint_every = {checkpoint_every}\n[limits]\nmax_lag_frames = {LONG_FRAMES - STREAMED}\n")
     server = server_factory("--metrics-port", "0", "--config", str(config), name=f"long-{checkpoint_every}", workers=1)
     with Client(server.target) as client:
         session = client.create_session(rig, hands=detections.hands, session_id="long")
