@@ -6,7 +6,7 @@ frames' time stamps and the service time is what its worker's ``add_frames`` cal
 frame (both exponentially weighted averages, so they follow a machine that gets busier). A
 worker's utilisation is the sum over its streams. A new stream is placed where its expected
 load keeps the utilisation below a target; until it has been measured, a stream is assumed to
-cost a conservative prior.
+cost a conservative prior (or more, if its first frames show more).
 """
 
 from __future__ import annotations
@@ -21,8 +21,12 @@ EWMA_WEIGHT = 0.05
 MEASURED_AFTER = 30
 
 
-def _average(current: float | None, value: float) -> float:
-    return value if current is None else current + EWMA_WEIGHT * (value - current)
+def _average(current: float | None, value: float, count: int) -> float:
+    """The running average after its ``count``-th value: the plain mean at first (so one slow
+    first frame does not linger), then exponentially weighted."""
+    if current is None:
+        return value
+    return current + max(EWMA_WEIGHT, 1.0 / count) * (value - current)
 
 
 @dataclass(eq=False)
@@ -32,26 +36,33 @@ class StreamLoad:
     service_s: float | None = None  # worker time per frame
     interval_s: float | None = None  # time between frames, from their time stamps
     served: int = 0  # frames served so far
+    _intervals: int = 0
+    _requests: int = 0
     _last_time: float | None = None
 
     def arrived(self, time: float) -> None:
         """A frame stamped ``time`` (seconds) was accepted: every accepted frame counts, skipped
         or not, since skipping is what the stream would cost without it."""
         if self._last_time is not None and time > self._last_time:
-            self.interval_s = _average(self.interval_s, time - self._last_time)
+            self._intervals += 1
+            self.interval_s = _average(self.interval_s, time - self._last_time, self._intervals)
         self._last_time = time
 
     def observe(self, frames: int, seconds: float) -> None:
         """The worker took ``seconds`` to serve ``frames`` of this stream in one request."""
         if frames:
-            self.service_s = _average(self.service_s, seconds / frames)
+            self._requests += 1
+            self.service_s = _average(self.service_s, seconds / frames, self._requests)
             self.served += frames
 
     def utilisation(self, prior: float) -> float:
-        """The fraction of its worker this stream uses; ``prior`` until it has been measured."""
-        if self.served < MEASURED_AFTER or self.service_s is None or not self.interval_s:
+        """The fraction of its worker this stream uses: until it has been measured, ``prior``
+        or what it has shown so far if that is more (a stream that is heavy from its first
+        frames, or skipping, counts as heavy at once)."""
+        if self.service_s is None or not self.interval_s:
             return prior
-        return self.service_s / self.interval_s
+        measured = self.service_s / self.interval_s
+        return measured if self.served >= MEASURED_AFTER else max(prior, measured)
 
 
 @dataclass(eq=False)

@@ -20,7 +20,14 @@ def test_a_stream_costs_the_prior_until_measured_then_rate_times_service_time():
     load = StreamLoad()
     load.arrived(0.0)
     load.observe(1, 0.006)
-    assert load.utilisation(PRIOR) == PRIOR
+    assert load.utilisation(PRIOR) == PRIOR  # no rate yet
+    load.arrived(1 / 30)
+    assert load.utilisation(PRIOR) == PRIOR  # 0.18 so far: the prior is more
+    heavy = StreamLoad()
+    heavy.arrived(0.0)
+    heavy.arrived(1 / 30)
+    heavy.observe(1, 0.030)
+    assert heavy.utilisation(PRIOR) == pytest.approx(0.9)  # heavy from its first frame: counted heavy at once
     assert measured(0.006).utilisation(PRIOR) == pytest.approx(0.18)
     batch = measured(0.006)
     batch.observe(10, 0.06)  # ten frames in one request: the same time per frame
