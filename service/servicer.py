@@ -157,9 +157,9 @@ class HandGraphServicer(pb_grpc.HandGraphServicer):
                 if skipped:
                     await self.manager.skip_frames(lease, [s[1] for s in skipped], [s[2] for s in skipped])
                     self.metrics.frames.labels("skipped").inc(len(skipped))
+                    lag_s = time.perf_counter() - skipped[0][3]
                     for _, message, _, _ in skipped:
                         yield pb.StreamResponse(ack=_ack(message.sequence, lease))
-                    lag_s = time.perf_counter() - skipped[0][3]
                     first, last = skipped[0][1].sequence, skipped[-1][1].sequence
                     yield pb.StreamResponse(skipped=pb.Skipped(first_sequence=first, last_sequence=last, lag_s=lag_s))
                 kind = item[0]
