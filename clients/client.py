@@ -226,6 +226,10 @@ class RemoteSession:
         self.hands = tuple(HandSlot(h.side, h.track) for h in message.hands)
         self.committed = message.committed_sequence
         self.reconnects = 0
+        # A live stream that falls behind skips frames (journaled, acknowledged, not estimated:
+        # they yield no estimate); how many so far, and the lag the server last reported.
+        self.skipped = 0
+        self.lag_frames = 0
 
     def __enter__(self) -> RemoteSession:
         return self
@@ -249,7 +253,9 @@ class RemoteSession:
     ) -> Iterator[FramePoses]:
         """Send frames (cameras in rig order, hands as the session's); yield each frame's
         estimate as it comes back, in order. Revisions of earlier frames go to on_revision
-        (sequence, poses). Reconnects and resends after a dropped connection.
+        (sequence, poses). Reconnects and resends after a dropped connection. Frames the server
+        skipped because the stream fell behind yield nothing (``skipped`` counts them; they are
+        journaled, and batch smoothing estimates them).
 
         The frames continue the session: the first gets the sequence number after the last
         one the server committed (``first_sequence`` overrides it)."""
@@ -266,8 +272,8 @@ class RemoteSession:
 
     def stream_messages(self, messages: Iterable[pb.Frame], on_revision=None, window: int = 8) -> Iterator[FramePoses]:
         """:meth:`stream` on wire frames. At most ``window`` frames are in flight (sent, their
-        result not yet back): the server refuses a stream whose queue overflows, and a deeper
-        pipeline would only add latency."""
+        result not yet back): the server skips frames of a live stream with more than its
+        max_lag_frames (8 by default) waiting, and a deeper pipeline would only add latency."""
         yield from _ResumableStream(self, messages, on_revision, window).results()
 
     # -- batch ------------------------------------------------------------------------------
@@ -337,7 +343,7 @@ class _ResumableStream:
         self.on_revision = on_revision
         self.window = window
         self.unacked: deque[pb.Frame] = deque()  # sent, not yet durable: resent after a reconnect
-        self.in_flight = 0  # sent on this connection, result not yet back
+        self.last_sent = -1  # the sequence of the last frame taken from the source and sent
         self.next_result: int | None = None  # the sequence whose result the caller gets next
         self.exhausted = False  # every message taken from the source
         self.attempts = 0  # failed connections since the last result
@@ -374,12 +380,19 @@ class _ResumableStream:
                 self._opened(response.opened.committed_sequence, outbox)
             elif kind == "ack":
                 self._acknowledged(response.ack.committed_sequence)
+                self.session.lag_frames = response.ack.lag_frames
+            elif kind == "skipped":
+                skipped = response.skipped
+                count = skipped.last_sequence - skipped.first_sequence + 1
+                self.session.skipped += count
+                self.next_result = max(self.next_result, skipped.last_sequence + 1)
+                if not self.exhausted:
+                    self._feed(outbox)
             elif kind == "result":
                 if response.result.sequence < self.next_result:
                     continue  # resent, and the caller has it already
                 self.next_result = response.result.sequence + 1
                 self.attempts = 0  # progress: the next failure starts a fresh backoff
-                self.in_flight = max(0, self.in_flight - 1)
                 yield poses_from_proto(response.result, hands)
                 if not self.exhausted:
                     self._feed(outbox)
@@ -393,11 +406,16 @@ class _ResumableStream:
             self.next_result = committed + 1
         for message in self.unacked:
             outbox.put(message)
-        self.in_flight = len(self.unacked)
         if self.exhausted:
             outbox.put(None)
         else:
             self._feed(outbox)
+
+    @property
+    def in_flight(self) -> int:
+        """Frames sent whose result (or skip) has not come back: counted by sequence number, so
+        that results re-sent after a reconnect do not open the window wider."""
+        return max(0, self.last_sent - self.next_result + 1)
 
     def _feed(self, outbox: queue.Queue) -> None:
         """Send new frames until ``window`` are in flight; half-close once the source is empty
@@ -409,7 +427,7 @@ class _ResumableStream:
                 break
             self.unacked.append(message)
             outbox.put(message)
-            self.in_flight += 1
+            self.last_sent = message.sequence
         if self.exhausted:
             outbox.put(None)
 
