@@ -195,6 +195,23 @@ class EstimatorConfig:
     [0, MAX_FRAMES]."""
     compute_covariance: bool = False
     """Marginal 3x3 covariance per joint (costly: off by default)."""
+    # -- association (several people: association.py) -------------------------------------------
+    association_gate_m: float = _ranged(0.05, 0.005, 1.0)
+    """A view's 2D hand can belong to a 3D hand track when the confidence-weighted mean distance
+    of its joints from the track's predicted projection is under this, measured in metres at
+    the track's depth (pixels x depth / focal length); the same bound holds two views' rays of
+    a new hand together. Metres rather than pixels, so one gate serves a 720p webcam at 2 m and
+    a 4K camera at 1 m: the detector's noise (a few mm at the hand) and a frame's prediction
+    error (a few mm at 1 m/s) stay far under it, while two hands are rarely within 5 cm joint
+    for joint. The gate widens while a track is unseen. [0.005, 1]: under 5 mm the detector's
+    own noise breaks matches; beyond 1 m every hand in the room fits."""
+    max_people: int = _ranged(4, 1, 100)
+    """At most this many people (2 hand tracks each) are tracked at once; more new hands start
+    no tracks. [1, 100]."""
+    track_confirm_frames: int = _ranged(3, 1, 1000)
+    """A new hand track is reported once it has been triangulated in this many consecutive
+    frames, so a one-frame phantom (two views' stray hands agreeing by chance) never is; a
+    person is tracked within this many frames of being seen by 2 views. [1, 1000]."""
 
     def __post_init__(self):
         self.validate()

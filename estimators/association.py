@@ -1,0 +1,592 @@
+"""Which 2D hand is which: hands associated across views and over time, for several people.
+
+Each frame, every view reports a variable number of 2D hands in no particular order, each with
+the detector's side label (often wrong: 2D models swap sides). :class:`HandAssociator` keeps 3D
+hand tracks and, per frame:
+
+1. predicts each track's joints (constant velocity of the hand as a whole) and matches each
+   view's 2D hands to the tracks by reprojection distance, one Hungarian assignment per view
+   (the cross-view tracking of Chen et al., CVPR 2020: 2D detections against tracked 3D);
+   the distance is the confidence-weighted mean joint distance measured in metres at the
+   track's depth, gated by ``association_gate_m``; the side label and the view's own 2D track
+   id only break near-ties, as small extra costs;
+2. leaves out a view's second 2D hand that fits a track already matched there (a duplicate
+   detection of one hand), triangulates each matched track from its views and drops a view
+   that then disagrees with the others;
+3. clusters the 2D hands still unmatched across views by the distance between their joints'
+   rays (confidence-weighted, all pairs at once; as Pose2Sim and EasyMocap associate people),
+   grows each cluster by reprojection into the other views, and starts a tentative track
+   from each cluster that triangulates into a plausible hand;
+4. confirms a tentative track after ``track_confirm_frames`` consecutive triangulated frames
+   (a one-frame phantom, or a bystander seen by one view, never gets there), and retires a
+   track unseen for longer than ``max_gap_s``;
+5. decides each track's side by the confidence-weighted vote of its views over time (a view
+   whose model swapped the label still gives its keypoints to the right track) and pairs left
+   and right tracks into people (see :meth:`HandAssociator._pair_people`).
+
+Pure numpy/scipy geometry; everything per joint is vectorised, the Python loops run over views
+and tracks. :func:`associate_recording` runs it over a whole recording.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Iterable, Sequence
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from .camera import Rig
+from .config import EstimatorConfig
+from .prepare import MIN_TRIANGULATED_JOINTS, effective_confidence
+from .skeleton import DEFAULT_BONE_LENGTHS, NUM_JOINTS, bone_lengths
+from .triangulation import triangulate
+from .types import HAND_SIDES, FrameDetections
+
+# A 2D hand is compared with a track only on at least this many joints both have.
+MIN_MATCH_JOINTS = 5
+# One joint's distance counts at most this many gates: a grossly wrong joint must not push a
+# right match out of the gate on its own.
+JOINT_DISTANCE_CAP = 2.0
+# While a track is unseen its prediction drifts from the hand: its gate widens this much per
+# second unseen, and it is extrapolated at its last velocity for at most this long.
+GATE_GROWTH_MPS = 0.3
+MAX_EXTRAPOLATION_S = 0.2
+# Weight of a new velocity sample (the rest is the previous estimate): smooths detector noise.
+VELOCITY_SMOOTHING = 0.5
+# Soft cues, in metres of matching cost: a 2D hand whose side label disagrees with the track's
+# (times the probability that it does), a tentative track (confirmed ones win ties), and a bonus
+# for the 2D track id this view gave the track last time.
+SIDE_MISMATCH_COST_M = 0.01
+TENTATIVE_COST_M = 0.005
+VIEW_TRACK_BONUS_M = 0.005
+# A view's side label is taken to be right 9 times in 10; the side belief is bounded so that a
+# track born with the wrong side turns within a few frames of consistent votes.
+SIDE_EVIDENCE = float(np.log(0.9 / 0.1))
+SIDE_LOG_ODDS_LIMIT = 20.0
+# A new hand's bones must be within these ratios of the adult defaults (median over bones):
+# two views' stray hands meeting by chance rarely triangulate into a hand-sized hand.
+PLAUSIBLE_BONE_RATIO = (0.6, 1.6)
+# People: the two hands of one person have their forearms close. A hand's arm anchor is this
+# far back from its wrist, against the direction of its fingers (wrist -> middle MCP).
+ARM_ANCHOR_M = 0.25
+# Left and right tracks are paired when their arm anchors are on average within this...
+PERSON_MAX_ANCHOR_DISTANCE_M = 0.8
+# ...preferring the pairing they already have by this much (people change slowly), and each
+# view that saw both hands with one body detection (or with two) moves them closer (apart) by
+# up to this much.
+PERSON_KEEP_BONUS_M = 0.1
+BODY_HINT_M = 0.5
+
+_SIDE_SIGN = {"left": -1.0, "right": 1.0, None: 0.0}
+
+
+# -- what goes in and comes out ---------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class ViewHands:
+    """One view's 2D hands in one frame, N of them, in any order.
+
+    keypoints: [N, 21, 2] distorted pixels, NaN = missing. confidence: [N, 21] in [0, 1].
+    sides: [N] the detector's side label of each hand ('left', 'right', or None without one):
+    a soft cue only. view_tracks: [N] the view's own 2D tracker id of each hand (-1: none), a
+    soft cue of continuity. bodies: [N] the view's body detection each hand belongs to (-1:
+    unknown): hands of one body are one person's.
+    """
+
+    keypoints: np.ndarray
+    confidence: np.ndarray
+    sides: tuple[str | None, ...] = ()
+    view_tracks: np.ndarray | None = None
+    bodies: np.ndarray | None = None
+
+    def __post_init__(self):
+        keypoints = np.asarray(self.keypoints, dtype=np.float64).reshape(-1, NUM_JOINTS, 2)
+        confidence = np.asarray(self.confidence, dtype=np.float64).reshape(-1, NUM_JOINTS)
+        n = len(keypoints)
+        if len(confidence) != n:
+            raise ValueError(f"confidence must have shape [N={n}, 21], got {np.shape(self.confidence)}")
+        sides = tuple(self.sides) if len(self.sides) else (None,) * n
+        if len(sides) != n or any(s is not None and s not in HAND_SIDES for s in sides):
+            raise ValueError(f"sides must be {n} of {HAND_SIDES} or None, got {sides!r}")
+        for name in ("view_tracks", "bodies"):
+            value = getattr(self, name)
+            ids = np.full(n, -1, dtype=np.int64) if value is None else np.asarray(value, dtype=np.int64).reshape(-1)
+            if ids.shape != (n,):
+                raise ValueError(f"{name} must have shape [N={n}], got {np.shape(value)}")
+            object.__setattr__(self, name, ids)
+        object.__setattr__(self, "keypoints", keypoints)
+        object.__setattr__(self, "confidence", confidence)
+        object.__setattr__(self, "sides", sides)
+
+    def __len__(self) -> int:
+        return len(self.keypoints)
+
+
+@dataclass(frozen=True, eq=False)
+class FrameObservations:
+    """Every view's 2D hands of one frame; views in rig order."""
+
+    frame: int
+    time: float
+    views: tuple[ViewHands, ...]
+
+    @classmethod
+    def from_detections(cls, frame: FrameDetections) -> "FrameObservations":
+        """A fixed-slot frame [C, H, 21, 2] as hand lists: a slot with any observed joint is a
+        hand, labelled with the slot's side; the slot number is its view track id."""
+        views = []
+        for c in range(len(frame.cameras)):
+            present = np.flatnonzero((frame.confidence[c] > 0).any(axis=-1))
+            views.append(
+                ViewHands(
+                    frame.keypoints[c, present],
+                    frame.confidence[c, present],
+                    tuple(frame.hands[h].side for h in present),
+                    view_tracks=present,
+                )
+            )
+        return cls(frame.frame, frame.time, tuple(views))
+
+
+@dataclass(frozen=True, eq=False)
+class AssociatedHand:
+    """One tracked hand in one frame.
+
+    track: its id, stable over time. person: the id of the person it belongs to (the left and
+    right hand of one person share it). side: the side the views have voted for. assignment:
+    [C] per view, the index of this hand in that view's :class:`ViewHands` (-1: not seen
+    there). joints: [21, 3] triangulated this frame from the assigned views (NaN where not).
+    """
+
+    track: int
+    person: int
+    side: str
+    assignment: np.ndarray
+    joints: np.ndarray
+
+
+# -- the associator ---------------------------------------------------------------------------
+
+
+@dataclass(eq=False)
+class _Track:
+    joints: np.ndarray  # [21, 3] last estimate (NaN: never triangulated)
+    seen: float  # time of the last frame it was triangulated in
+    right_log_odds: float  # side belief: log P(right) / P(left)
+    view_tracks: np.ndarray  # [C] the 2D track id each view last gave it (-1)
+    velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))  # [3] m/s, the whole hand
+    hits: int = 1  # consecutive triangulated frames (while tentative)
+    id: int = -1  # given on confirmation
+    person: int = -1
+
+    @property
+    def confirmed(self) -> bool:
+        return self.id >= 0
+
+    @property
+    def side(self) -> str:
+        return "right" if self.right_log_odds >= 0 else "left"
+
+    def predict(self, time: float) -> np.ndarray:
+        """[21, 3] joints expected at ``time``."""
+        return self.joints + self.velocity * min(time - self.seen, MAX_EXTRAPOLATION_S)
+
+
+@dataclass(eq=False)
+class _Hands:
+    """A frame's 2D hands of every view, flattened to M rows.
+
+    view, index: [M] which view and which of its hands. pixels: [M, 21, 2] undistorted (NaN
+    unused). confidence: [M, 21] effective (0 unused). side: [M] +1 right, -1 left, 0 none.
+    view_track, body: [M] (-1: none).
+    """
+
+    view: np.ndarray
+    index: np.ndarray
+    pixels: np.ndarray
+    confidence: np.ndarray
+    side: np.ndarray
+    view_track: np.ndarray
+    body: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.view)
+
+
+class HandAssociator:
+    """Streaming association of several people's 2D hands to 3D hand tracks (module docstring).
+
+    ``step(frame)`` takes one :class:`FrameObservations` (times increasing) and returns the
+    confirmed tracks seen in it, as :class:`AssociatedHand`.
+    """
+
+    def __init__(self, rig: Rig, config: EstimatorConfig | None = None):
+        self.rig = rig
+        self.config = config or EstimatorConfig()
+        cameras = rig.cameras
+        self._Rt = np.stack([np.hstack([c.R, c.t[:, None]]) for c in cameras])  # [C, 3, 4]
+        self._K = np.stack([c.K for c in cameras])  # [C, 3, 3]
+        self._K2_inv = np.linalg.inv(self._K[:, :2, :2])  # [C, 2, 2]
+        self._focal = np.sqrt(self._K[:, 0, 0] * self._K[:, 1, 1])  # [C]
+        self._centres = np.stack([c.center for c in cameras])  # [C, 3]
+        self._tracks: list[_Track] = []
+        self._next_track = 0
+        self._next_person = 0
+        # (left id, right id) -> [sum of arm anchor distances, frames, body votes]
+        self._pair_evidence: dict[tuple[int, int], np.ndarray] = {}
+
+    @property
+    def tracks(self) -> int:
+        """Tracks held now, tentative ones included."""
+        return len(self._tracks)
+
+    def step(self, frame: FrameObservations) -> list[AssociatedHand]:
+        if len(frame.views) != len(self.rig):
+            raise ValueError(f"the frame has {len(frame.views)} views, the rig {len(self.rig)} cameras")
+        time = float(frame.time)
+        self._retire(time)
+        hands = self._gather(frame)
+        assigned, explained = self._match(hands, time)
+        joints = self._update(hands, assigned, time)
+        free = (assigned < 0) & ~explained
+        if np.count_nonzero(free) >= 2 and len(self._tracks) < 2 * self.config.max_people:
+            joints = np.concatenate([joints, self._start_tracks(hands, free, assigned, time)])
+        self._confirm()
+        self._pair_people(hands, assigned, time)
+        return self._report(hands, assigned, joints)
+
+    # -- 1. observations -------------------------------------------------------------------
+
+    def _gather(self, frame: FrameObservations) -> _Hands:
+        views, pixels, confidence, sides, view_tracks, bodies = [], [], [], [], [], []
+        for c, (camera, view) in enumerate(zip(self.rig.cameras, frame.views)):
+            if not len(view):
+                continue
+            undistorted = camera.undistort_points(view.keypoints)
+            conf = effective_confidence(view.confidence, undistorted, self.config)
+            views.append(np.full(len(view), c))
+            pixels.append(np.where((conf > 0)[..., None], undistorted, np.nan))
+            confidence.append(conf)
+            sides.append([_SIDE_SIGN[s] for s in view.sides])
+            view_tracks.append(view.view_tracks)
+            bodies.append(view.bodies)
+        if not views:
+            empty = np.zeros(0, dtype=np.int64)
+            return _Hands(empty, empty, np.zeros((0, NUM_JOINTS, 2)), np.zeros((0, NUM_JOINTS)), np.zeros(0), empty, empty)
+        view = np.concatenate(views)
+        index = np.concatenate([np.arange(len(v)) for v in views])
+        return _Hands(
+            view, index, np.concatenate(pixels), np.concatenate(confidence),
+            np.concatenate(sides), np.concatenate(view_tracks), np.concatenate(bodies),
+        )  # fmt: skip
+
+    # -- 2. matching to the tracks ---------------------------------------------------------
+
+    def _gates(self, time: float) -> np.ndarray:
+        """[K] each track's gate (m): wider the longer it has been unseen."""
+        unseen = np.array([time - t.seen for t in self._tracks])
+        return self.config.association_gate_m + GATE_GROWTH_MPS * unseen
+
+    def _reprojection_cost(self, joints: np.ndarray, hands: _Hands, rows: np.ndarray, gates: np.ndarray) -> np.ndarray:
+        """[M', K] confidence-weighted mean distance (m, at the track's depth) between the 2D
+        hands ``rows`` and the projections of the tracks' joints [K, 21, 3]; inf where fewer
+        than MIN_MATCH_JOINTS joints compare. Each joint counts at most JOINT_DISTANCE_CAP
+        gates [K]."""
+        view = hands.view[rows]
+        Rt = self._Rt[view]  # [M', 3, 4]
+        camera = np.einsum("mij,knj->mkni", Rt[:, :, :3], joints) + Rt[:, None, None, :, 3]  # [M', K, 21, 3]
+        depth = camera[..., 2]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            normalised = camera[..., :2] / depth[..., None]
+        observed = (hands.pixels[rows] - self._K[view, None, :2, 2]) @ self._K2_inv[view].transpose(0, 2, 1)  # [M', 21, 2]
+        # A normalised-coordinate distance times depth is metres across the line of sight.
+        distance = np.linalg.norm(observed[:, None] - normalised, axis=-1) * depth
+        conf = hands.confidence[rows][:, None, :]
+        ok = np.isfinite(distance) & (depth > 1e-6) & (conf > 0)
+        capped = np.minimum(np.where(ok, distance, 0.0), JOINT_DISTANCE_CAP * gates[None, :, None])
+        weights = np.where(ok, conf, 0.0)
+        total = weights.sum(axis=-1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            cost = (weights * capped).sum(axis=-1) / total
+        return np.where(ok.sum(axis=-1) >= MIN_MATCH_JOINTS, cost, np.inf)
+
+    def _match(self, hands: _Hands, time: float) -> tuple[np.ndarray, np.ndarray]:
+        """[M] the track each 2D hand is matched to (-1: none) and [M] whether an unmatched
+        hand fits a track anyway (a duplicate detection of a hand already matched in its view,
+        which must start no track of its own)."""
+        M, K = len(hands), len(self._tracks)
+        assigned = np.full(M, -1)
+        if K == 0 or M == 0:
+            return assigned, np.zeros(M, dtype=bool)
+        gates = self._gates(time)
+        predicted = np.stack([t.predict(time) for t in self._tracks])
+        geometric = self._reprojection_cost(predicted, hands, np.arange(M), gates)
+        within = geometric <= gates[None]
+        p_right = 1.0 / (1.0 + np.exp(-np.array([t.right_log_odds for t in self._tracks])))
+        mismatch = np.where(hands.side[:, None] > 0, 1.0 - p_right, p_right) * (hands.side[:, None] != 0)
+        cost = geometric + SIDE_MISMATCH_COST_M * mismatch
+        cost += TENTATIVE_COST_M * np.array([not t.confirmed for t in self._tracks])[None]
+        last_ids = np.stack([t.view_tracks for t in self._tracks], axis=1)[hands.view]  # [M, K]
+        cost -= VIEW_TRACK_BONUS_M * ((hands.view_track[:, None] >= 0) & (last_ids == hands.view_track[:, None]))
+        cost = np.where(within, cost, 1e9)
+        for view in np.unique(hands.view):
+            rows = np.flatnonzero(hands.view == view)
+            r, k = linear_sum_assignment(cost[rows])
+            keep = within[rows[r], k]
+            assigned[rows[r[keep]]] = k[keep]
+        return assigned, (assigned < 0) & within.any(axis=1)
+
+    # -- 3. triangulation and track updates ------------------------------------------------
+
+    def _triangulate(self, hands: _Hands, rows: np.ndarray, slots: np.ndarray, n_slots: int):
+        """The 2D hands ``rows`` triangulated into ``n_slots`` hands (row i into slots[i]):
+        the :class:`Triangulation` of points [n_slots, 21, 3]."""
+        C = len(self.rig)
+        pixels = np.full((C, n_slots, NUM_JOINTS, 2), np.nan)
+        confidence = np.zeros((C, n_slots, NUM_JOINTS))
+        pixels[hands.view[rows], slots] = hands.pixels[rows]
+        confidence[hands.view[rows], slots] = hands.confidence[rows]
+        return triangulate(self.rig, pixels, confidence, min_confidence=max(self.config.min_confidence, 1e-12))
+
+    def _view_disagreement(self, tri, hands: _Hands, rows: np.ndarray, slots: np.ndarray) -> np.ndarray:
+        """[len(rows)] each 2D hand's mean distance (m, at depth) from its slot's triangulation."""
+        view = hands.view[rows]
+        errors = tri.view_errors[view, slots]  # [R, 21] px
+        depth = np.einsum("rj,rnj->rn", self._Rt[view, 2, :3], tri.points[slots]) + self._Rt[view, 2, 3][:, None]
+        metres = errors * depth / self._focal[view][:, None]
+        ok = np.isfinite(metres) & tri.valid[slots]
+        with np.errstate(invalid="ignore"):
+            return np.where(ok.any(axis=1), np.where(ok, metres, 0.0).sum(axis=1) / ok.sum(axis=1), 0.0)
+
+    def _update(self, hands: _Hands, assigned: np.ndarray, time: float) -> np.ndarray:
+        """Triangulate each matched track, drop views that disagree with it (assigned is
+        updated in place), and move the tracks; tentative tracks not triangulated end.
+        Returns [K, 21, 3] this frame's joints per track (NaN where not triangulated), in the
+        order of the tracks kept."""
+        K = len(self._tracks)
+        rows = np.flatnonzero(assigned >= 0)
+        if K == 0:
+            return np.zeros((0, NUM_JOINTS, 3))
+        tri = self._triangulate(hands, rows, assigned[rows], K)
+        gates = self._gates(time)
+        wrong = self._view_disagreement(tri, hands, rows, assigned[rows]) > gates[assigned[rows]]
+        if np.any(wrong):
+            assigned[rows[wrong]] = -1
+            rows = rows[~wrong]
+            tri = self._triangulate(hands, rows, assigned[rows], K)
+        seen = tri.valid.sum(axis=1) >= MIN_TRIANGULATED_JOINTS
+        for k, track in enumerate(self._tracks):
+            mine = rows[assigned[rows] == k]
+            track.view_tracks[hands.view[mine]] = hands.view_track[mine]
+            if not seen[k]:
+                continue
+            self._move(track, tri.points[k], tri.valid[k], time)
+            weight = hands.confidence[mine].mean(axis=1)
+            track.right_log_odds = float(np.clip(
+                track.right_log_odds + SIDE_EVIDENCE * np.sum(weight * hands.side[mine]),
+                -SIDE_LOG_ODDS_LIMIT, SIDE_LOG_ODDS_LIMIT,
+            ))  # fmt: skip
+        joints = np.where(tri.valid[..., None], tri.points, np.nan)
+        keep = np.array([t.confirmed or seen[k] for k, t in enumerate(self._tracks)])
+        if not keep.all():
+            remap = np.cumsum(keep) - 1
+            assigned[:] = np.where(assigned >= 0, np.where(keep[np.maximum(assigned, 0)], remap[np.maximum(assigned, 0)], -1), -1)
+            self._tracks = [t for t, k in zip(self._tracks, keep) if k]
+        return joints[keep]
+
+    @staticmethod
+    def _move(track: _Track, points: np.ndarray, valid: np.ndarray, time: float) -> None:
+        """The track to this frame's triangulation; joints it lacks follow the hand's motion."""
+        both = valid & np.isfinite(track.joints).all(axis=1)
+        shift = (points[both] - track.joints[both]).mean(axis=0) if both.any() else np.zeros(3)
+        dt = time - track.seen
+        if both.any() and dt > 0:
+            track.velocity = VELOCITY_SMOOTHING * shift / dt + (1.0 - VELOCITY_SMOOTHING) * track.velocity
+        track.joints = np.where(valid[:, None], points, track.joints + shift)
+        if track.seen < time:
+            track.hits += 1
+        track.seen = time
+
+    def _retire(self, time: float) -> None:
+        alive = [t for t in self._tracks if time - t.seen <= self.config.max_gap_s]
+        if len(alive) < len(self._tracks):
+            ids = {t.id for t in alive}
+            self._pair_evidence = {pair: e for pair, e in self._pair_evidence.items() if set(pair) <= ids}
+            self._tracks = alive
+
+    def _confirm(self) -> None:
+        for track in self._tracks:
+            if not track.confirmed and track.hits >= self.config.track_confirm_frames:
+                track.id = self._next_track
+                self._next_track += 1
+
+    # -- 4. new tracks ---------------------------------------------------------------------
+
+    def _rays(self, hands: _Hands, rows: np.ndarray) -> np.ndarray:
+        """[R, 21, 3] unit world directions of the 2D hands' joint rays."""
+        view = hands.view[rows]
+        normalised = (hands.pixels[rows] - self._K[view, None, :2, 2]) @ self._K2_inv[view].transpose(0, 2, 1)
+        in_camera = np.concatenate([normalised, np.ones(normalised.shape[:-1] + (1,))], axis=-1)
+        world = np.einsum("rji,rnj->rni", self._Rt[view, :, :3], in_camera)  # R^T d
+        return world / np.linalg.norm(world, axis=-1, keepdims=True)
+
+    def _ray_affinity(self, hands: _Hands, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """All pairs (a, b) of the 2D hands ``rows`` in different views and [P] the
+        confidence-weighted mean distance (m) between their joints' rays (inf: too few
+        joints in common)."""
+        a, b = np.triu_indices(len(rows), 1)
+        different = hands.view[rows[a]] != hands.view[rows[b]]
+        a, b = a[different], b[different]
+        rays = self._rays(hands, rows)
+        normal = np.cross(rays[a], rays[b])  # [P, 21, 3]
+        length = np.linalg.norm(normal, axis=-1)
+        baseline = self._centres[hands.view[rows[b]]] - self._centres[hands.view[rows[a]]]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            distance = np.abs(np.einsum("pi,pni->pn", baseline, normal)) / length
+        conf = hands.confidence[rows]
+        weights = conf[a] * conf[b]
+        ok = np.isfinite(distance) & (length > 1e-9) & (weights > 0)
+        capped = np.minimum(np.where(ok, distance, 0.0), JOINT_DISTANCE_CAP * self.config.association_gate_m)
+        weights = np.where(ok, weights, 0.0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            affinity = (weights * capped).sum(axis=1) / weights.sum(axis=1)
+        return a, b, np.where(ok.sum(axis=1) >= MIN_MATCH_JOINTS, affinity, np.inf)
+
+    def _start_tracks(self, hands: _Hands, free: np.ndarray, assigned: np.ndarray, time: float) -> np.ndarray:
+        """Tentative tracks from the free 2D hands: the closest pair of rays first, grown by
+        reprojection into the other views, kept when it triangulates into a plausible hand.
+        Their 2D hands are marked in ``assigned``; returns their joints [new, 21, 3]."""
+        rows = np.flatnonzero(free)
+        started = []
+        a, b, affinity = self._ray_affinity(hands, rows)
+        gate = self.config.association_gate_m
+        claimed = np.zeros(len(rows), dtype=bool)
+        for p in np.argsort(affinity):
+            if affinity[p] > gate or len(self._tracks) >= 2 * self.config.max_people:
+                break
+            if claimed[a[p]] or claimed[b[p]]:
+                continue
+            members = np.array([a[p], b[p]])
+            tri = self._triangulate(hands, rows[members], np.zeros(2, dtype=int), 1)
+            if tri.valid.sum() < MIN_TRIANGULATED_JOINTS:
+                continue
+            others = np.flatnonzero(~claimed & ~np.isin(hands.view[rows], hands.view[rows[members]]))
+            if others.size:
+                cost = self._reprojection_cost(tri.points, hands, rows[others], np.array([gate]))[:, 0]
+                best = {}
+                for i in np.argsort(cost):
+                    if cost[i] <= gate:
+                        best.setdefault(hands.view[rows[others[i]]], others[i])
+                if best:
+                    members = np.concatenate([members, list(best.values())])
+                    tri = self._triangulate(hands, rows[members], np.zeros(len(members), dtype=int), 1)
+            if not self._plausible(tri.points[0], tri.valid[0]):
+                continue
+            claimed[members] = True
+            view_tracks = np.full(len(self.rig), -1)
+            view_tracks[hands.view[rows[members]]] = hands.view_track[rows[members]]
+            votes = SIDE_EVIDENCE * np.sum(hands.confidence[rows[members]].mean(axis=1) * hands.side[rows[members]])
+            assigned[rows[members]] = len(self._tracks)
+            joints = np.where(tri.valid[0][:, None], tri.points[0], np.nan)
+            self._tracks.append(_Track(joints, time, float(np.clip(votes, -SIDE_LOG_ODDS_LIMIT, SIDE_LOG_ODDS_LIMIT)), view_tracks))
+            started.append(joints)
+        return np.array(started).reshape(-1, NUM_JOINTS, 3)
+
+    @staticmethod
+    def _plausible(points: np.ndarray, valid: np.ndarray) -> bool:
+        if valid.sum() < MIN_TRIANGULATED_JOINTS:
+            return False
+        ratios = bone_lengths(points) / DEFAULT_BONE_LENGTHS
+        ratios = ratios[np.isfinite(ratios)]
+        low, high = PLAUSIBLE_BONE_RATIO
+        return ratios.size > 0 and low <= float(np.median(ratios)) <= high
+
+    # -- 5. people -------------------------------------------------------------------------
+
+    def _pair_people(self, hands: _Hands, assigned: np.ndarray, time: float) -> None:
+        """Pair confirmed left and right tracks into people.
+
+        Evidence per (left, right) pair, accumulated over the frames both were seen in: the
+        distance between their arm anchors (the two hands of one person have their forearms
+        close, whereas people facing each other across a table may well have their hands
+        closer than their own two), and body hints (views that saw both in one body, or in
+        two). The pairing is a minimum-cost assignment over all of it, recomputed each frame
+        with a bonus for the pairing already held, so it corrects itself as evidence comes
+        in; a person's id stays with the older of its hands' ids.
+        """
+        confirmed = [t for t in self._tracks if t.confirmed]
+        anchors = {}
+        for track in confirmed:
+            wrist, middle = track.joints[0], track.joints[9]
+            fingers = middle - wrist
+            if np.isfinite(fingers).all() and np.linalg.norm(fingers) > 1e-6:
+                anchors[track.id] = wrist - ARM_ANCHOR_M * fingers / np.linalg.norm(fingers)
+        body_of = {}  # (track id, view) -> body id
+        for m in np.flatnonzero((assigned >= 0) & (hands.body >= 0)):
+            track = self._tracks[assigned[m]]
+            if track.confirmed:
+                body_of[track.id, hands.view[m]] = hands.body[m]
+        lefts = [t for t in confirmed if t.side == "left"]
+        rights = [t for t in confirmed if t.side == "right"]
+        cost = np.full((len(lefts), len(rights)), 1e9)
+        for i, left in enumerate(lefts):
+            for j, right in enumerate(rights):
+                evidence = self._pair_evidence.setdefault((left.id, right.id), np.zeros(3))
+                if left.seen == right.seen == time and left.id in anchors and right.id in anchors:
+                    evidence[0] += np.linalg.norm(anchors[left.id] - anchors[right.id])
+                    evidence[1] += 1
+                for view in range(len(self.rig)):
+                    if (left.id, view) in body_of and (right.id, view) in body_of:
+                        evidence[2] += 1.0 if body_of[left.id, view] == body_of[right.id, view] else -1.0
+                if evidence[1] == 0:
+                    continue
+                mean = evidence[0] / evidence[1]
+                body = np.clip(evidence[2] / evidence[1], -1.0, 1.0)
+                if mean <= PERSON_MAX_ANCHOR_DISTANCE_M or body > 0:
+                    paired = left.person >= 0 and left.person == right.person
+                    cost[i, j] = mean - BODY_HINT_M * body - PERSON_KEEP_BONUS_M * paired
+        pairs = [(lefts[i], rights[j]) for i, j in zip(*linear_sum_assignment(cost)) if cost[i, j] < 1e9]
+        taken = set()
+        for left, right in pairs:
+            person = min((p for p in (left.person, right.person) if p >= 0 and p not in taken), default=-1)
+            left.person = right.person = self._new_person() if person < 0 else person
+            taken.add(left.person)
+        paired = {id(t) for pair in pairs for t in pair}
+        for track in confirmed:
+            if id(track) not in paired:
+                if track.person < 0 or track.person in taken:
+                    track.person = self._new_person()
+                taken.add(track.person)
+
+    def _new_person(self) -> int:
+        self._next_person += 1
+        return self._next_person - 1
+
+    # -- the frame's answer ----------------------------------------------------------------
+
+    def _report(self, hands: _Hands, assigned: np.ndarray, joints: np.ndarray) -> list[AssociatedHand]:
+        out = []
+        for k, track in enumerate(self._tracks):
+            mine = np.flatnonzero(assigned == k)
+            if not track.confirmed or mine.size == 0:
+                continue
+            assignment = np.full(len(self.rig), -1)
+            assignment[hands.view[mine]] = hands.index[mine]
+            out.append(AssociatedHand(track.id, track.person, track.side, assignment, joints[k]))
+        return out
+
+
+def associate_recording(
+    rig: Rig, frames: Iterable[FrameObservations], config: EstimatorConfig | None = None
+) -> list[list[AssociatedHand]]:
+    """Every frame of a recording through one :class:`HandAssociator`, in time order: per
+    frame, the confirmed hands seen in it."""
+    associator = HandAssociator(rig, config)
+    return [associator.step(frame) for frame in frames]
+
+
+def observations_from_detections(frames: Sequence[FrameDetections]) -> list[FrameObservations]:
+    """Fixed-slot frames as hand lists (:meth:`FrameObservations.from_detections`)."""
+    return [FrameObservations.from_detections(frame) for frame in frames]
