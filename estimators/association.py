@@ -40,7 +40,6 @@ from .camera import Rig
 from .config import EstimatorConfig
 from .prepare import MIN_TRIANGULATED_JOINTS, effective_confidence
 from .skeleton import DEFAULT_BONE_LENGTHS, NUM_JOINTS, bone_lengths
-from .triangulation import triangulate
 from .types import HAND_SIDES, FrameDetections
 
 # A 2D hand is compared with a track only on at least this many joints both have.
@@ -199,13 +198,17 @@ class _Hands:
     """A frame's 2D hands of every view, flattened to M rows.
 
     view, index: [M] which view and which of its hands. pixels: [M, 21, 2] undistorted (NaN
-    unused). confidence: [M, 21] effective (0 unused). side: [M] +1 right, -1 left, 0 none.
-    view_track, body: [M] (-1: none).
+    unused); normalised: [M, 21, 2] the same in normalised image coordinates; rays: [M, 21, 3]
+    unit world directions of the joints' lines of sight. confidence:
+    [M, 21] effective (0 unused). side: [M] +1 right, -1 left, 0 none. view_track, body: [M]
+    (-1: none).
     """
 
     view: np.ndarray
     index: np.ndarray
     pixels: np.ndarray
+    normalised: np.ndarray
+    rays: np.ndarray
     confidence: np.ndarray
     side: np.ndarray
     view_track: np.ndarray
@@ -235,7 +238,7 @@ class HandAssociator:
         self._next_track = 0
         self._next_person = 0
         # (left id, right id) -> [sum of arm anchor distances, frames, body votes]
-        self._pair_evidence: dict[tuple[int, int], np.ndarray] = {}
+        self._pair_evidence: dict[tuple[int, int], list] = {}
 
     @property
     def tracks(self) -> int:
@@ -260,27 +263,31 @@ class HandAssociator:
     # -- 1. observations -------------------------------------------------------------------
 
     def _gather(self, frame: FrameObservations) -> _Hands:
-        views, pixels, confidence, sides, view_tracks, bodies = [], [], [], [], [], []
-        for c, (camera, view) in enumerate(zip(self.rig.cameras, frame.views)):
-            if not len(view):
-                continue
-            undistorted = camera.undistort_points(view.keypoints)
-            conf = effective_confidence(view.confidence, undistorted, self.config)
-            views.append(np.full(len(view), c))
-            pixels.append(np.where((conf > 0)[..., None], undistorted, np.nan))
-            confidence.append(conf)
-            sides.append([_SIDE_SIGN[s] for s in view.sides])
-            view_tracks.append(view.view_tracks)
-            bodies.append(view.bodies)
+        views = [c for c, view in enumerate(frame.views) if len(view)]
         if not views:
             empty = np.zeros(0, dtype=np.int64)
-            return _Hands(empty, empty, np.zeros((0, NUM_JOINTS, 2)), np.zeros((0, NUM_JOINTS)), np.zeros(0), empty, empty)
-        view = np.concatenate(views)
-        index = np.concatenate([np.arange(len(v)) for v in views])
+            nothing = np.zeros((0, NUM_JOINTS, 2))
+            rays = np.zeros((0, NUM_JOINTS, 3))
+            return _Hands(empty, empty, nothing, nothing, rays, np.zeros((0, NUM_JOINTS)), np.zeros(0), empty, empty)
+        hands = [frame.views[c] for c in views]
+        view = np.concatenate([np.full(len(h), c) for c, h in zip(views, hands)])
+        pixels = np.concatenate([self.rig.cameras[c].undistort_points(h.keypoints) for c, h in zip(views, hands)])
+        confidence = effective_confidence(np.concatenate([h.confidence for h in hands]), pixels, self.config)
+        pixels = np.where((confidence > 0)[..., None], pixels, np.nan)
+        normalised = (pixels - self._K[view, None, :2, 2]) @ self._K2_inv[view].transpose(0, 2, 1)
+        in_camera = np.concatenate([normalised, np.ones(normalised.shape[:-1] + (1,))], axis=-1)
+        rays = in_camera @ self._Rt[view, :, :3]  # R^T d, row by row
         return _Hands(
-            view, index, np.concatenate(pixels), np.concatenate(confidence),
-            np.concatenate(sides), np.concatenate(view_tracks), np.concatenate(bodies),
-        )  # fmt: skip
+            view=view,
+            index=np.concatenate([np.arange(len(h)) for h in hands]),
+            pixels=pixels,
+            normalised=normalised,
+            rays=rays / np.linalg.norm(rays, axis=-1, keepdims=True),
+            confidence=confidence,
+            side=np.array([_SIDE_SIGN[s] for h in hands for s in h.sides]),
+            view_track=np.concatenate([h.view_tracks for h in hands]),
+            body=np.concatenate([h.bodies for h in hands]),
+        )
 
     # -- 2. matching to the tracks ---------------------------------------------------------
 
@@ -289,37 +296,47 @@ class HandAssociator:
         unseen = np.array([time - t.seen for t in self._tracks])
         return self.config.association_gate_m + GATE_GROWTH_MPS * unseen
 
-    def _reprojection_cost(self, joints: np.ndarray, hands: _Hands, rows: np.ndarray, gates: np.ndarray) -> np.ndarray:
-        """[M', K] confidence-weighted mean distance (m, at the track's depth) between the 2D
-        hands ``rows`` and the projections of the tracks' joints [K, 21, 3]; inf where fewer
-        than MIN_MATCH_JOINTS joints compare. Each joint counts at most JOINT_DISTANCE_CAP
-        gates [K]."""
-        view = hands.view[rows]
-        Rt = self._Rt[view]  # [M', 3, 4]
-        camera = np.einsum("mij,knj->mkni", Rt[:, :, :3], joints) + Rt[:, None, None, :, 3]  # [M', K, 21, 3]
+    def _project(self, joints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """[K, 21, 3] joints -> [C, K, 21, 2] normalised image coordinates in every view and
+        [C, K, 21] depths."""
+        flat = joints.reshape(-1, 3)
+        camera = flat @ self._Rt[:, :, :3].transpose(0, 2, 1) + self._Rt[:, None, :, 3]  # [C, K*21, 3]
         depth = camera[..., 2]
         with np.errstate(invalid="ignore", divide="ignore"):
             normalised = camera[..., :2] / depth[..., None]
-        observed = (hands.pixels[rows] - self._K[view, None, :2, 2]) @ self._K2_inv[view].transpose(0, 2, 1)  # [M', 21, 2]
+        C = len(self._Rt)
+        return normalised.reshape((C,) + joints.shape[:-1] + (2,)), depth.reshape((C,) + joints.shape[:-1])
+
+    def _reprojection_cost(
+        self, joints: np.ndarray, hands: _Hands, rows: np.ndarray, gates: np.ndarray, slots: np.ndarray | None = None
+    ) -> np.ndarray:
+        """[M', K] confidence-weighted mean distance (m, at the track's depth) between the 2D
+        hands ``rows`` and the projections of the tracks' joints [K, 21, 3]; inf where fewer
+        than MIN_MATCH_JOINTS joints compare. Each joint counts at most JOINT_DISTANCE_CAP
+        gates [K]. With ``slots`` [M'], only row i against track slots[i]: [M']."""
+        normalised, depth = self._project(joints)
+        view = hands.view[rows]
+        if slots is None:
+            observed, conf = hands.normalised[rows][:, None], hands.confidence[rows][:, None]
+            predicted, depth, cap = normalised[view], depth[view], JOINT_DISTANCE_CAP * gates[None, :, None]
+        else:
+            observed, conf = hands.normalised[rows], hands.confidence[rows]
+            predicted, depth, cap = normalised[view, slots], depth[view, slots], JOINT_DISTANCE_CAP * gates[slots, None]
         # A normalised-coordinate distance times depth is metres across the line of sight.
-        distance = np.linalg.norm(observed[:, None] - normalised, axis=-1) * depth
-        conf = hands.confidence[rows][:, None, :]
-        ok = np.isfinite(distance) & (depth > 1e-6) & (conf > 0)
-        capped = np.minimum(np.where(ok, distance, 0.0), JOINT_DISTANCE_CAP * gates[None, :, None])
+        distance = np.sqrt(np.sum((observed - predicted) ** 2, axis=-1)) * depth
+        ok = (distance >= 0) & (depth > 1e-6) & (conf > 0)  # (NaN compares False)
         weights = np.where(ok, conf, 0.0)
-        total = weights.sum(axis=-1)
         with np.errstate(invalid="ignore", divide="ignore"):
-            cost = (weights * capped).sum(axis=-1) / total
-        return np.where(ok.sum(axis=-1) >= MIN_MATCH_JOINTS, cost, np.inf)
+            cost = np.sum(weights * np.minimum(np.where(ok, distance, 0.0), cap), axis=-1) / np.sum(weights, axis=-1)
+        return np.where(np.sum(ok, axis=-1) >= MIN_MATCH_JOINTS, cost, np.inf)
 
     def _match(self, hands: _Hands, time: float) -> tuple[np.ndarray, np.ndarray]:
         """[M] the track each 2D hand is matched to (-1: none) and [M] whether an unmatched
         hand fits a track anyway (a duplicate detection of a hand already matched in its view,
         which must start no track of its own)."""
         M, K = len(hands), len(self._tracks)
-        assigned = np.full(M, -1)
         if K == 0 or M == 0:
-            return assigned, np.zeros(M, dtype=bool)
+            return np.full(M, -1), np.zeros(M, dtype=bool)
         gates = self._gates(time)
         predicted = np.stack([t.predict(time) for t in self._tracks])
         geometric = self._reprojection_cost(predicted, hands, np.arange(M), gates)
@@ -331,7 +348,14 @@ class HandAssociator:
         last_ids = np.stack([t.view_tracks for t in self._tracks], axis=1)[hands.view]  # [M, K]
         cost -= VIEW_TRACK_BONUS_M * ((hands.view_track[:, None] >= 0) & (last_ids == hands.view_track[:, None]))
         cost = np.where(within, cost, 1e9)
-        for view in np.unique(hands.view):
+        # Where no two hands of a view want the same track, each taking its best is optimal;
+        # only the views where some do need the Hungarian assignment.
+        best = np.argmin(cost, axis=1)
+        wants = within[np.arange(M), best]
+        keys, counts = np.unique(hands.view[wants] * K + best[wants], return_counts=True)
+        contested = np.isin(hands.view, keys[counts > 1] // K)
+        assigned = np.where(wants & ~contested, best, -1)
+        for view in np.unique(hands.view[contested]):
             rows = np.flatnonzero(hands.view == view)
             r, k = linear_sum_assignment(cost[rows])
             keep = within[rows[r], k]
@@ -340,25 +364,46 @@ class HandAssociator:
 
     # -- 3. triangulation and track updates ------------------------------------------------
 
-    def _triangulate(self, hands: _Hands, rows: np.ndarray, slots: np.ndarray, n_slots: int):
+    def _intersect(
+        self, hands: _Hands, rows: np.ndarray, slots: np.ndarray, n_slots: int, centres: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """The 2D hands ``rows`` triangulated into ``n_slots`` hands (row i into slots[i]):
-        the :class:`Triangulation` of points [n_slots, 21, 3]."""
-        C = len(self.rig)
-        pixels = np.full((C, n_slots, NUM_JOINTS, 2), np.nan)
-        confidence = np.zeros((C, n_slots, NUM_JOINTS))
-        pixels[hands.view[rows], slots] = hands.pixels[rows]
-        confidence[hands.view[rows], slots] = hands.confidence[rows]
-        return triangulate(self.rig, pixels, confidence, min_confidence=max(self.config.min_confidence, 1e-12))
+        points [n_slots, 21, 3] (NaN where fewer than 2 views see a joint) and valid
+        [n_slots, 21].
 
-    def _view_disagreement(self, tri, hands: _Hands, rows: np.ndarray, slots: np.ndarray) -> np.ndarray:
-        """[len(rows)] each 2D hand's mean distance (m, at depth) from its slot's triangulation."""
-        view = hands.view[rows]
-        errors = tri.view_errors[view, slots]  # [R, 21] px
-        depth = np.einsum("rj,rnj->rn", self._Rt[view, 2, :3], tri.points[slots]) + self._Rt[view, 2, 3][:, None]
-        metres = errors * depth / self._focal[view][:, None]
-        ok = np.isfinite(metres) & tri.valid[slots]
-        with np.errstate(invalid="ignore"):
-            return np.where(ok.any(axis=1), np.where(ok, metres, 0.0).sum(axis=1) / ok.sum(axis=1), 0.0)
+        Each joint is the point nearest its rays in the weighted least-squares sense, weights
+        confidence / depth^2, so that the distances count as angles, as reprojection errors
+        do; the depths are those of the hands' expected centres [n_slots, 3] where given, else
+        those of a first, unweighted pass. A 3x3 solve per joint: association must stay well
+        under a millisecond a frame, and the full DLT (triangulation.py, 2C rows per joint)
+        costs most of that on its own at 12 cameras.
+        """
+        rays = hands.rays[rows]  # [R, 21, 3]
+        origins = self._centres[hands.view[rows]][:, None, :]  # [R, 1, 3]
+        conf = hands.confidence[rows]
+        observed = conf > 0
+        # Projector onto each ray's normal plane: |P (X - o)| is X's distance from the ray.
+        projector = np.eye(3) - rays[..., :, None] * rays[..., None, :]  # [R, 21, 3, 3]
+        projector[~observed] = 0.0  # (an unobserved joint's ray is NaN)
+        projected_origins = (projector @ origins[..., None])[..., 0]  # [R, 21, 3]
+        member = np.zeros((n_slots, len(rows)))
+        member[slots, np.arange(len(rows))] = 1.0
+        valid = member @ observed >= 2  # [S, 21]
+        known = centres is not None and np.isfinite(centres[slots]).all()
+        if known:
+            weights = np.where(observed, conf / np.sum((centres[slots][:, None] - origins) ** 2, axis=-1), 0.0)
+        else:
+            weights = np.where(observed, conf, 0.0)
+        for _ in range(1 if known else 2):
+            normal = (member @ (weights[..., None, None] * projector).reshape(len(rows), NUM_JOINTS * 9)).reshape(n_slots, NUM_JOINTS, 3, 3)
+            rhs = (member @ (weights[..., None] * projected_origins).reshape(len(rows), NUM_JOINTS * 3)).reshape(n_slots, NUM_JOINTS, 3)
+            normal[~valid] = np.eye(3)  # (views of distinct cameras are never parallel)
+            rhs[~valid] = 0.0
+            points = np.linalg.solve(normal, rhs[..., None])[..., 0]
+            depth = np.sum((points[slots] - origins) * rays, axis=-1)  # [R, 21] along each ray
+            weights = np.where(observed & (depth > 1e-6), conf / np.maximum(depth, 1e-6) ** 2, 0.0)
+        valid &= member @ (weights > 0) >= 2
+        return np.where(valid[..., None], points, np.nan), valid
 
     def _update(self, hands: _Hands, assigned: np.ndarray, time: float) -> np.ndarray:
         """Triangulate each matched track, drop views that disagree with it (assigned is
@@ -369,45 +414,44 @@ class HandAssociator:
         rows = np.flatnonzero(assigned >= 0)
         if K == 0:
             return np.zeros((0, NUM_JOINTS, 3))
-        tri = self._triangulate(hands, rows, assigned[rows], K)
+        # The depths that weight the rays: those of the tracks' last centres.
+        centres = np.nanmean(np.stack([t.joints for t in self._tracks]), axis=1)
+        points, valid = self._intersect(hands, rows, assigned[rows], K, centres)
         gates = self._gates(time)
-        wrong = self._view_disagreement(tri, hands, rows, assigned[rows]) > gates[assigned[rows]]
+        disagreement = self._reprojection_cost(points, hands, rows, gates, slots=assigned[rows])
+        wrong = ~(disagreement <= gates[assigned[rows]])
         if np.any(wrong):
             assigned[rows[wrong]] = -1
             rows = rows[~wrong]
-            tri = self._triangulate(hands, rows, assigned[rows], K)
-        seen = tri.valid.sum(axis=1) >= MIN_TRIANGULATED_JOINTS
+            points, valid = self._intersect(hands, rows, assigned[rows], K, centres)
+        seen = valid.sum(axis=1) >= MIN_TRIANGULATED_JOINTS
+        slots = assigned[rows]
+        table = np.stack([t.view_tracks for t in self._tracks])  # [K, C]
+        table[slots, hands.view[rows]] = hands.view_track[rows]
+        votes = SIDE_EVIDENCE * np.bincount(slots, weights=hands.confidence[rows].mean(axis=1) * hands.side[rows], minlength=K)
+        # The hand moves as a whole: joints not triangulated this frame follow the others.
+        last = np.stack([t.joints for t in self._tracks])
+        both = valid & np.isfinite(last).all(axis=-1)
+        common = both.sum(axis=1)
+        shift = np.where(both[..., None], points - last, 0.0).sum(axis=1) / np.maximum(common, 1)[:, None]  # [K, 3]
+        moved = np.where(valid[..., None], points, last + shift[:, None])
         for k, track in enumerate(self._tracks):
-            mine = rows[assigned[rows] == k]
-            track.view_tracks[hands.view[mine]] = hands.view_track[mine]
+            track.view_tracks = table[k]
             if not seen[k]:
                 continue
-            self._move(track, tri.points[k], tri.valid[k], time)
-            weight = hands.confidence[mine].mean(axis=1)
-            track.right_log_odds = float(np.clip(
-                track.right_log_odds + SIDE_EVIDENCE * np.sum(weight * hands.side[mine]),
-                -SIDE_LOG_ODDS_LIMIT, SIDE_LOG_ODDS_LIMIT,
-            ))  # fmt: skip
-        joints = np.where(tri.valid[..., None], tri.points, np.nan)
+            dt = time - track.seen
+            if dt > 0:
+                track.hits += 1
+                if common[k]:
+                    track.velocity = VELOCITY_SMOOTHING * shift[k] / dt + (1.0 - VELOCITY_SMOOTHING) * track.velocity
+            track.joints, track.seen = moved[k], time
+            track.right_log_odds = min(max(track.right_log_odds + votes[k], -SIDE_LOG_ODDS_LIMIT), SIDE_LOG_ODDS_LIMIT)
         keep = np.array([t.confirmed or seen[k] for k, t in enumerate(self._tracks)])
         if not keep.all():
             remap = np.cumsum(keep) - 1
             assigned[:] = np.where(assigned >= 0, np.where(keep[np.maximum(assigned, 0)], remap[np.maximum(assigned, 0)], -1), -1)
             self._tracks = [t for t, k in zip(self._tracks, keep) if k]
-        return joints[keep]
-
-    @staticmethod
-    def _move(track: _Track, points: np.ndarray, valid: np.ndarray, time: float) -> None:
-        """The track to this frame's triangulation; joints it lacks follow the hand's motion."""
-        both = valid & np.isfinite(track.joints).all(axis=1)
-        shift = (points[both] - track.joints[both]).mean(axis=0) if both.any() else np.zeros(3)
-        dt = time - track.seen
-        if both.any() and dt > 0:
-            track.velocity = VELOCITY_SMOOTHING * shift / dt + (1.0 - VELOCITY_SMOOTHING) * track.velocity
-        track.joints = np.where(valid[:, None], points, track.joints + shift)
-        if track.seen < time:
-            track.hits += 1
-        track.seen = time
+        return points[keep]
 
     def _retire(self, time: float) -> None:
         alive = [t for t in self._tracks if time - t.seen <= self.config.max_gap_s]
@@ -424,14 +468,6 @@ class HandAssociator:
 
     # -- 4. new tracks ---------------------------------------------------------------------
 
-    def _rays(self, hands: _Hands, rows: np.ndarray) -> np.ndarray:
-        """[R, 21, 3] unit world directions of the 2D hands' joint rays."""
-        view = hands.view[rows]
-        normalised = (hands.pixels[rows] - self._K[view, None, :2, 2]) @ self._K2_inv[view].transpose(0, 2, 1)
-        in_camera = np.concatenate([normalised, np.ones(normalised.shape[:-1] + (1,))], axis=-1)
-        world = np.einsum("rji,rnj->rni", self._Rt[view, :, :3], in_camera)  # R^T d
-        return world / np.linalg.norm(world, axis=-1, keepdims=True)
-
     def _ray_affinity(self, hands: _Hands, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """All pairs (a, b) of the 2D hands ``rows`` in different views and [P] the
         confidence-weighted mean distance (m) between their joints' rays (inf: too few
@@ -439,7 +475,7 @@ class HandAssociator:
         a, b = np.triu_indices(len(rows), 1)
         different = hands.view[rows[a]] != hands.view[rows[b]]
         a, b = a[different], b[different]
-        rays = self._rays(hands, rows)
+        rays = hands.rays[rows]
         normal = np.cross(rays[a], rays[b])  # [P, 21, 3]
         length = np.linalg.norm(normal, axis=-1)
         baseline = self._centres[hands.view[rows[b]]] - self._centres[hands.view[rows[a]]]
@@ -469,27 +505,27 @@ class HandAssociator:
             if claimed[a[p]] or claimed[b[p]]:
                 continue
             members = np.array([a[p], b[p]])
-            tri = self._triangulate(hands, rows[members], np.zeros(2, dtype=int), 1)
-            if tri.valid.sum() < MIN_TRIANGULATED_JOINTS:
+            points, valid = self._intersect(hands, rows[members], np.zeros(2, dtype=int), 1)
+            if valid.sum() < MIN_TRIANGULATED_JOINTS:
                 continue
             others = np.flatnonzero(~claimed & ~np.isin(hands.view[rows], hands.view[rows[members]]))
             if others.size:
-                cost = self._reprojection_cost(tri.points, hands, rows[others], np.array([gate]))[:, 0]
+                cost = self._reprojection_cost(points, hands, rows[others], np.array([gate]))[:, 0]
                 best = {}
                 for i in np.argsort(cost):
                     if cost[i] <= gate:
                         best.setdefault(hands.view[rows[others[i]]], others[i])
                 if best:
                     members = np.concatenate([members, list(best.values())])
-                    tri = self._triangulate(hands, rows[members], np.zeros(len(members), dtype=int), 1)
-            if not self._plausible(tri.points[0], tri.valid[0]):
+                    points, valid = self._intersect(hands, rows[members], np.zeros(len(members), dtype=int), 1)
+            if not self._plausible(points[0], valid[0]):
                 continue
             claimed[members] = True
             view_tracks = np.full(len(self.rig), -1)
             view_tracks[hands.view[rows[members]]] = hands.view_track[rows[members]]
             votes = SIDE_EVIDENCE * np.sum(hands.confidence[rows[members]].mean(axis=1) * hands.side[rows[members]])
             assigned[rows[members]] = len(self._tracks)
-            joints = np.where(tri.valid[0][:, None], tri.points[0], np.nan)
+            joints = points[0]
             self._tracks.append(_Track(joints, time, float(np.clip(votes, -SIDE_LOG_ODDS_LIMIT, SIDE_LOG_ODDS_LIMIT)), view_tracks))
             started.append(joints)
         return np.array(started).reshape(-1, NUM_JOINTS, 3)
@@ -517,37 +553,13 @@ class HandAssociator:
         in; a person's id stays with the older of its hands' ids.
         """
         confirmed = [t for t in self._tracks if t.confirmed]
-        anchors = {}
-        for track in confirmed:
-            wrist, middle = track.joints[0], track.joints[9]
-            fingers = middle - wrist
-            if np.isfinite(fingers).all() and np.linalg.norm(fingers) > 1e-6:
-                anchors[track.id] = wrist - ARM_ANCHOR_M * fingers / np.linalg.norm(fingers)
-        body_of = {}  # (track id, view) -> body id
-        for m in np.flatnonzero((assigned >= 0) & (hands.body >= 0)):
-            track = self._tracks[assigned[m]]
-            if track.confirmed:
-                body_of[track.id, hands.view[m]] = hands.body[m]
         lefts = [t for t in confirmed if t.side == "left"]
         rights = [t for t in confirmed if t.side == "right"]
-        cost = np.full((len(lefts), len(rights)), 1e9)
-        for i, left in enumerate(lefts):
-            for j, right in enumerate(rights):
-                evidence = self._pair_evidence.setdefault((left.id, right.id), np.zeros(3))
-                if left.seen == right.seen == time and left.id in anchors and right.id in anchors:
-                    evidence[0] += np.linalg.norm(anchors[left.id] - anchors[right.id])
-                    evidence[1] += 1
-                for view in range(len(self.rig)):
-                    if (left.id, view) in body_of and (right.id, view) in body_of:
-                        evidence[2] += 1.0 if body_of[left.id, view] == body_of[right.id, view] else -1.0
-                if evidence[1] == 0:
-                    continue
-                mean = evidence[0] / evidence[1]
-                body = np.clip(evidence[2] / evidence[1], -1.0, 1.0)
-                if mean <= PERSON_MAX_ANCHOR_DISTANCE_M or body > 0:
-                    paired = left.person >= 0 and left.person == right.person
-                    cost[i, j] = mean - BODY_HINT_M * body - PERSON_KEEP_BONUS_M * paired
-        pairs = [(lefts[i], rights[j]) for i, j in zip(*linear_sum_assignment(cost)) if cost[i, j] < 1e9]
+        if lefts and rights:
+            cost = self._pairing_cost(lefts, rights, hands, assigned, time)
+            pairs = [(lefts[i], rights[j]) for i, j in zip(*linear_sum_assignment(cost)) if cost[i, j] < 1e9]
+        else:
+            pairs = []
         taken = set()
         for left, right in pairs:
             person = min((p for p in (left.person, right.person) if p >= 0 and p not in taken), default=-1)
@@ -559,6 +571,44 @@ class HandAssociator:
                 if track.person < 0 or track.person in taken:
                     track.person = self._new_person()
                 taken.add(track.person)
+
+    def _pairing_cost(self, lefts: list[_Track], rights: list[_Track], hands: _Hands, assigned: np.ndarray, time: float) -> np.ndarray:
+        """[L, R] the cost of pairing each left with each right track (1e9: not allowed), the
+        evidence of this frame added to what each pair has gathered."""
+        tracks = lefts + rights
+        wrist, middle = np.stack([t.joints[0] for t in tracks]), np.stack([t.joints[9] for t in tracks])
+        fingers = middle - wrist
+        with np.errstate(invalid="ignore", divide="ignore"):
+            anchors = wrist - ARM_ANCHOR_M * fingers / np.linalg.norm(fingers, axis=-1, keepdims=True)
+        now = np.array([t.seen == time for t in tracks]) & np.isfinite(anchors).all(axis=1)
+        L = len(lefts)
+        distance = np.linalg.norm(anchors[:L, None] - anchors[None, L:], axis=-1)  # [L, R]
+        measured = now[:L, None] & now[None, L:]
+        # Body hints: +1 for each view that saw both hands in one body, -1 for two bodies.
+        slot = {id(t): i for i, t in enumerate(tracks)}
+        bodies = np.full((len(tracks), len(self.rig)), -1)
+        for m in np.flatnonzero((assigned >= 0) & (hands.body >= 0)):
+            i = slot.get(id(self._tracks[assigned[m]]))
+            if i is not None:
+                bodies[i, hands.view[m]] = hands.body[m]
+        both = (bodies[:L, None] >= 0) & (bodies[None, L:] >= 0)
+        votes = np.sum(np.where(bodies[:L, None] == bodies[None, L:], 1.0, -1.0) * both, axis=-1)
+        cost = np.full((L, len(rights)), 1e9)
+        for i, left in enumerate(lefts):
+            for j, right in enumerate(rights):
+                evidence = self._pair_evidence.setdefault((left.id, right.id), [0.0, 0, 0.0])
+                if measured[i, j]:
+                    evidence[0] += float(distance[i, j])
+                    evidence[1] += 1
+                evidence[2] += float(votes[i, j])
+                if evidence[1] == 0:
+                    continue
+                mean = evidence[0] / evidence[1]
+                body = min(max(evidence[2] / evidence[1], -1.0), 1.0)
+                if mean <= PERSON_MAX_ANCHOR_DISTANCE_M or body > 0:
+                    paired = left.person >= 0 and left.person == right.person
+                    cost[i, j] = mean - BODY_HINT_M * body - PERSON_KEEP_BONUS_M * paired
+        return cost
 
     def _new_person(self) -> int:
         self._next_person += 1
