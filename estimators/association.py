@@ -42,8 +42,10 @@ from .prepare import MIN_TRIANGULATED_JOINTS, effective_confidence
 from .skeleton import DEFAULT_BONE_LENGTHS, NUM_JOINTS, bone_lengths
 from .types import HAND_SIDES, FrameDetections
 
-# A 2D hand is compared with a track only on at least this many joints both have.
-MIN_MATCH_JOINTS = 5
+# A 2D hand is compared with a track only on at least this many joints both have (a hand cut
+# by the image's edge still goes to its track); two views' hands start one only on more.
+MIN_MATCH_JOINTS = MIN_TRIANGULATED_JOINTS
+MIN_BIRTH_JOINTS = 5
 # One joint's distance counts at most this many gates: a grossly wrong joint must not push a
 # right match out of the gate on its own.
 JOINT_DISTANCE_CAP = 2.0
@@ -488,7 +490,7 @@ class HandAssociator:
         weights = np.where(ok, weights, 0.0)
         with np.errstate(invalid="ignore", divide="ignore"):
             affinity = (weights * capped).sum(axis=1) / weights.sum(axis=1)
-        return a, b, np.where(ok.sum(axis=1) >= MIN_MATCH_JOINTS, affinity, np.inf)
+        return a, b, np.where(ok.sum(axis=1) >= MIN_BIRTH_JOINTS, affinity, np.inf)
 
     def _start_tracks(self, hands: _Hands, free: np.ndarray, assigned: np.ndarray, time: float) -> np.ndarray:
         """Tentative tracks from the free 2D hands: the closest pair of rays first, grown by
@@ -521,6 +523,10 @@ class HandAssociator:
             if not self._plausible(points[0], valid[0]):
                 continue
             claimed[members] = True
+            # Another hand that fits the new one in a view is its duplicate: it starts nothing.
+            rest = np.flatnonzero(~claimed)
+            if rest.size:
+                claimed[rest] = self._reprojection_cost(points, hands, rows[rest], np.array([gate]))[:, 0] <= gate
             view_tracks = np.full(len(self.rig), -1)
             view_tracks[hands.view[rows[members]]] = hands.view_track[rows[members]]
             votes = SIDE_EVIDENCE * np.sum(hands.confidence[rows[members]].mean(axis=1) * hands.side[rows[members]])

@@ -1,0 +1,200 @@
+"""Association of several people's 2D hands across views and over time (estimators/association.py).
+
+The scenes come from tests/estimators/multi_person.py: simulated surgeons around the operating
+table, each view's 2D hands in shuffled order, every 2D hand's truth kept beside it.
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from multi_person import BYSTANDER, DUPLICATE, SIDES, THREE_PEOPLE, Person, observe_people, score, surgeons
+
+from handgraph.estimators.association import FrameObservations, HandAssociator, ViewHands, associate_recording
+from handgraph.estimators.config import EstimatorConfig
+from handgraph.estimators.simulation import LEVELS, DetectorModel, simulate
+from handgraph.estimators.simulation.surgeon import SceneModel
+
+TWO_PEOPLE = THREE_PEOPLE[:2]
+
+
+def tracks_of(results):
+    """{track: (side, person)} as last reported."""
+    return {hand.track: (hand.side, hand.person) for hands in results for hand in hands}
+
+
+def assert_people_right(result_score, results):
+    """Each track carried one truth hand, with the right side, and the tracks of one truth
+    person (and only those) share a person id."""
+    reported = tracks_of(results)
+    person_of_truth = {}
+    for track, carried in result_score.carried.items():
+        assert len(carried) == 1, f"track {track} carried hands {carried}"
+        (truth,) = carried
+        side, person = reported[track]
+        assert side == SIDES[truth % 2], f"track {track} is {side}, carries a {SIDES[truth % 2]} hand"
+        person_of_truth.setdefault(truth // 2, set()).add(person)
+    assert all(len(ids) == 1 for ids in person_of_truth.values()), person_of_truth
+    ids = [next(iter(v)) for v in person_of_truth.values()]
+    assert len(set(ids)) == len(ids), person_of_truth
+
+
+def test_noise_free_every_hand_found_no_switch():
+    scene = observe_people(surgeons(THREE_PEOPLE, 45))
+    results = associate_recording(scene.rig, scene.frames)
+    result = score(scene, results)
+    assert result.recall == 1.0
+    assert result.false == 0.0 and result.wrong == 0 and result.switches == 0
+    assert len(result.carried) == 6
+    assert_people_right(result, results)
+    # Every 2D hand of every view is given to its track from the confirmation frame on, but
+    # for those cut by the image's edge to under 3 joints.
+    assert result.hand_frames == 6 * (45 - 2)
+    for t in range(2, 45):
+        given = sum(int(np.sum(hand.assignment >= 0)) for hand in results[t])
+        assert given == sum(int(np.sum((view.confidence > 0).sum(axis=1) >= 3)) for view in scene.frames[t].views)
+
+
+def test_noisy_detector_with_occlusion_meets_the_targets():
+    # Three people at L1: 5 px heavy-tailed noise, gross outliers, occlusion, side swaps, lost
+    # tracks and dropped views.
+    level = LEVELS["L1"]
+    scene = observe_people(surgeons(THREE_PEOPLE, 90, level.scene), level.detector, seed=5, occlude=True)
+    results = associate_recording(scene.rig, scene.frames)
+    result = score(scene, results)
+    assert result.recall >= 0.97
+    assert result.false <= 0.02
+    assert result.switches <= 1
+    assigned = sum(int(np.sum(hand.assignment >= 0)) for hands in results for hand in hands)
+    assert result.wrong <= 0.01 * assigned
+
+
+def crossing(joints: np.ndarray, start: int, stop: int, lift: float = 0.04) -> np.ndarray:
+    """The people's left and right wrists trade places between frames start and stop (a
+    minimum-jerk move across), the left hand passing ``lift`` m above the right."""
+    joints = joints.copy()
+    T = len(joints)
+    s = np.clip((np.arange(T) - start) / (stop - start), 0.0, 1.0)
+    progress = 10 * s**3 - 15 * s**4 + 6 * s**5
+    across = joints[:, :, 1, 0, 0] - joints[:, :, 0, 0, 0]  # [T, P] right wrist x - left wrist x
+    height = lift * np.sin(np.pi * s)
+    joints[:, :, 0, :, 0] += (progress[:, None] * across)[..., None]
+    joints[:, :, 1, :, 0] -= (progress[:, None] * across)[..., None]
+    joints[:, :, 0, :, 2] += height[:, None, None]
+    return joints
+
+
+def test_crossing_hands_keep_their_identities():
+    joints = crossing(surgeons(TWO_PEOPLE, 70), 15, 45)
+    scene = observe_people(joints, DetectorModel(), seed=2, occlude=True)
+    results = associate_recording(scene.rig, scene.frames)
+    result = score(scene, results)
+    assert result.switches == 0
+    assert len(result.carried) == 4
+    assert_people_right(result, results)
+    assert result.recall >= 0.97
+
+
+def test_a_person_entering_and_leaving():
+    people = TWO_PEOPLE + (dataclasses.replace(THREE_PEOPLE[2], enter=20, leave=50),)
+    scene = observe_people(surgeons(people, 90))
+    associator = HandAssociator(scene.rig)
+    results, held = [], []
+    for frame in scene.frames:
+        results.append(associator.step(frame))
+        held.append(associator.tracks)
+    result = score(scene, results)
+    assert result.switches == 0 and result.false == 0.0 and result.wrong == 0
+    assert len(result.carried) == 6
+    for truth in (4, 5):
+        seen_by_two = next(t for t in range(90) if sum(truth in labels for labels in scene.labels[t]) >= 2)
+        tracked = next(t for t, hands in enumerate(results) if any(truth in result.carried[h.track] for h in hands))
+        assert tracked - seen_by_two < 5
+    # Last seen in frame 49; its tracks retire once unseen for more than max_gap_s (0.5 s, 15 frames).
+    assert held[49] == 6 and held[49 + 15] == 6 and held[49 + 16] == 4
+    assert all(len(hands) == 4 for hands in results[50:])
+
+
+def test_a_view_whose_model_swapped_the_sides_is_recovered():
+    scene = observe_people(surgeons(TWO_PEOPLE, 50))
+    swapped_views = (3, 7)
+    for t in range(0, 40):  # from the first frame: the track's side must come from the other views
+        for c in swapped_views:
+            labels = scene.labels[t][c]
+            sides = tuple(SIDES[1 - label % 2] if label // 2 == 0 else SIDES[label % 2] for label in labels)
+            scene.edit_view(t, c, sides=sides)
+    results = associate_recording(scene.rig, scene.frames)
+    result = score(scene, results)
+    assert result.wrong == 0 and result.switches == 0 and result.recall == 1.0
+    assert_people_right(result, results)
+    # The swapped views' keypoints went to the right tracks.
+    owner = {next(iter(hands)): track for track, hands in result.carried.items()}
+    for t in range(2, 40):
+        for hand in results[t]:
+            truth = next(iter(result.carried[hand.track]))
+            for c in swapped_views:
+                assert hand.assignment[c] == scene.hand(t, c, truth), (t, c, truth)
+    assert set(owner) == {0, 1, 2, 3}
+
+
+def test_duplicates_and_a_bystander_start_no_lasting_track():
+    scene = observe_people(surgeons(TWO_PEOPLE, 40))
+    rng = np.random.default_rng(0)
+    stray = surgeons((Person(9, 0.0, (0.0, 0.45)),), 40)[:, 0, 1]  # a hand across the room [T, 21, 3]
+    for t in range(40):
+        # A duplicate detection of person 0's right hand in view 2, a little off and less sure.
+        original = scene.hand(t, 2, 1)
+        view = scene.frames[t].views[2]
+        scene.edit_view(t, 2, view.keypoints[original] + rng.normal(0, 2.0, (21, 2)), 0.8 * view.confidence[original], "right", DUPLICATE)
+        # A bystander's hand that only view 5 sees.
+        bystander = scene.rig[5].project(stray[t])
+        scene.edit_view(t, 5, bystander, np.full(21, 0.9), "left", BYSTANDER)
+    # A one-frame phantom: that hand seen by two views, once.
+    for c in (0, 1):
+        scene.edit_view(20, c, scene.rig[c].project(stray[20]), np.full(21, 0.9), "left", BYSTANDER)
+    associator = HandAssociator(scene.rig)
+    results = [associator.step(frame) for frame in scene.frames]
+    result = score(scene, results)
+    assert result.false == 0.0 and result.wrong == 0 and result.switches == 0 and result.recall == 1.0
+    assert sorted(result.carried) == [0, 1, 2, 3]
+    assert associator.tracks == 4
+    # The better of the two detections in view 2 is the one kept.
+    for t in range(2, 40):
+        kept = [hand.assignment[2] for hand in results[t] if result.carried[hand.track] == {1}]
+        assert kept == [scene.hand(t, 2, 1)]
+
+
+def test_body_hints_pair_hands_wrist_distance_alone_would_not():
+    # Two people side by side, close: one's right hand is nearer the other's left than its own.
+    people = (Person(1, 0.0, (-0.16, 0.0)), Person(2, 0.0, (0.16, 0.0)))
+    scene = observe_people(surgeons(people, 20, SceneModel(wrist_range=0.01, wrist_speed=0.01)))
+    for t, frame in enumerate(scene.frames):
+        views = tuple(ViewHands(v.keypoints, v.confidence, v.sides, bodies=scene.labels[t][c] // 2) for c, v in enumerate(frame.views))
+        scene.frames[t] = FrameObservations(frame.frame, frame.time, views)
+    results = associate_recording(scene.rig, scene.frames)
+    assert_people_right(score(scene, results), results)
+
+
+def test_fixed_slot_detections_become_hand_lists():
+    sequence = simulate(5, 4, noise_px=0.0, seed=1)
+    frames = [FrameObservations.from_detections(frame) for frame in sequence.detections]
+    assert [len(view) for view in frames[0].views] == [2, 2, 2, 2]
+    assert frames[0].views[0].sides == ("left", "right")
+    results = associate_recording(sequence.rig, frames, EstimatorConfig(track_confirm_frames=1))
+    assert [sorted(hand.side for hand in hands) for hands in results] == [["left", "right"]] * 5
+    joints = {hand.side: hand.joints for hand in results[0]}
+    assert np.allclose(joints["left"], sequence.truth[0, 0], atol=1e-6)
+    assert np.allclose(joints["right"], sequence.truth[0, 1], atol=1e-6)
+
+
+def test_view_hands_are_checked():
+    with pytest.raises(ValueError, match="confidence"):
+        ViewHands(np.zeros((2, 21, 2)), np.zeros((3, 21)))
+    with pytest.raises(ValueError, match="sides"):
+        ViewHands(np.zeros((1, 21, 2)), np.zeros((1, 21)), ("up",))
+    empty = ViewHands(np.zeros((0, 21, 2)), np.zeros((0, 21)))
+    assert len(empty) == 0 and empty.view_tracks.shape == (0,)
+    rig = simulate(1, 3).rig
+    with pytest.raises(ValueError, match="views"):
+        HandAssociator(rig).step(FrameObservations(0, 0.0, (empty,)))
+    assert HandAssociator(rig).step(FrameObservations(0, 0.0, (empty,) * 3)) == []
