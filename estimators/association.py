@@ -80,6 +80,32 @@ PERSON_KEEP_BONUS_M = 0.1
 BODY_HINT_M = 0.5
 
 _SIDE_SIGN = {"left": -1.0, "right": 1.0, None: 0.0}
+# The identity as the 6 distinct entries (00, 01, 02, 11, 12, 22) of a symmetric 3x3 matrix.
+_IDENTITY6 = np.array([1.0, 0.0, 0.0, 1.0, 0.0, 1.0])
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """[..., 2 or 3] x [..., 2 or 3] -> [...] dot products over the last axis, written out:
+    numpy reduces an axis that short some 50 times slower than it multiplies (measured: 280 us
+    against 5 us for [72, 6, 21, 2]), and this is the association's inner loop."""
+    total = a[..., 0] * b[..., 0]
+    for i in range(1, a.shape[-1]):
+        total = total + a[..., i] * b[..., i]
+    return total
+
+
+def _solve_symmetric(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Symmetric 3x3 systems [..., 6] (entries 00, 01, 02, 11, 12, 22) with right-hand sides
+    [..., 3] -> [..., 3] solutions (NaN where singular), by the adjugate: as many elementwise
+    operations as a batched np.linalg.solve has calls, at a fraction of its cost."""
+    a00, a01, a02, a11, a12, a22 = np.moveaxis(a, -1, 0)
+    c00, c01, c02 = a11 * a22 - a12 * a12, a02 * a12 - a01 * a22, a01 * a12 - a02 * a11
+    c11, c12, c22 = a00 * a22 - a02 * a02, a01 * a02 - a00 * a12, a00 * a11 - a01 * a01
+    determinant = a00 * c00 + a01 * c01 + a02 * c02
+    b0, b1, b2 = np.moveaxis(b, -1, 0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        scale = np.where(np.abs(determinant) > 1e-300, 1.0 / determinant, np.nan)
+    return np.stack([c00 * b0 + c01 * b1 + c02 * b2, c01 * b0 + c11 * b1 + c12 * b2, c02 * b0 + c12 * b1 + c22 * b2], axis=-1) * scale[..., None]
 
 
 # -- what goes in and comes out ---------------------------------------------------------------
@@ -278,13 +304,14 @@ class HandAssociator:
         pixels = np.where((confidence > 0)[..., None], pixels, np.nan)
         normalised = (pixels - self._K[view, None, :2, 2]) @ self._K2_inv[view].transpose(0, 2, 1)
         in_camera = np.concatenate([normalised, np.ones(normalised.shape[:-1] + (1,))], axis=-1)
+        in_camera /= np.sqrt(1.0 + _dot(normalised, normalised))[..., None]
         rays = in_camera @ self._Rt[view, :, :3]  # R^T d, row by row
         return _Hands(
             view=view,
             index=np.concatenate([np.arange(len(h)) for h in hands]),
             pixels=pixels,
             normalised=normalised,
-            rays=rays / np.linalg.norm(rays, axis=-1, keepdims=True),
+            rays=rays,
             confidence=confidence,
             side=np.array([_SIDE_SIGN[s] for h in hands for s in h.sides]),
             view_track=np.concatenate([h.view_tracks for h in hands]),
@@ -325,7 +352,8 @@ class HandAssociator:
             observed, conf = hands.normalised[rows], hands.confidence[rows]
             predicted, depth, cap = normalised[view, slots], depth[view, slots], JOINT_DISTANCE_CAP * gates[slots, None]
         # A normalised-coordinate distance times depth is metres across the line of sight.
-        distance = np.sqrt(np.sum((observed - predicted) ** 2, axis=-1)) * depth
+        difference = observed - predicted
+        distance = np.sqrt(_dot(difference, difference)) * depth
         ok = (distance >= 0) & (depth > 1e-6) & (conf > 0)  # (NaN compares False)
         weights = np.where(ok, conf, 0.0)
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -380,31 +408,35 @@ class HandAssociator:
         under a millisecond a frame, and the full DLT (triangulation.py, 2C rows per joint)
         costs most of that on its own at 12 cameras.
         """
-        rays = hands.rays[rows]  # [R, 21, 3]
-        origins = self._centres[hands.view[rows]][:, None, :]  # [R, 1, 3]
         conf = hands.confidence[rows]
         observed = conf > 0
-        # Projector onto each ray's normal plane: |P (X - o)| is X's distance from the ray.
-        projector = np.eye(3) - rays[..., :, None] * rays[..., None, :]  # [R, 21, 3, 3]
-        projector[~observed] = 0.0  # (an unobserved joint's ray is NaN)
-        projected_origins = (projector @ origins[..., None])[..., 0]  # [R, 21, 3]
-        member = np.zeros((n_slots, len(rows)))
-        member[slots, np.arange(len(rows))] = 1.0
+        rays = np.where(observed[..., None], hands.rays[rows], 0.0)  # [R, 21, 3]
+        origins = self._centres[hands.view[rows]][:, None, :]  # [R, 1, 3]
+        R = len(rows)
+        # The normal equations sum_i w_i (I - r_i r_i^T) X = sum_i w_i (o_i - r_i (r_i . o_i)):
+        # per row the weight, the 6 distinct entries of r r^T, o and r (r . o), summed per
+        # slot by one matrix product.
+        x, y, z = rays[..., 0], rays[..., 1], rays[..., 2]
+        terms = np.concatenate(
+            [np.ones((R, NUM_JOINTS, 1)), np.stack([x * x, x * y, x * z, y * y, y * z, z * z], axis=-1),
+             np.broadcast_to(origins, rays.shape), rays * _dot(rays, origins)[..., None]],
+            axis=-1,
+        )  # [R, 21, 13]  # fmt: skip
+        member = np.zeros((n_slots, R))
+        member[slots, np.arange(R)] = 1.0
         valid = member @ observed >= 2  # [S, 21]
         known = centres is not None and np.isfinite(centres[slots]).all()
         if known:
-            weights = np.where(observed, conf / np.sum((centres[slots][:, None] - origins) ** 2, axis=-1), 0.0)
+            offset = centres[slots][:, None] - origins
+            weights = np.where(observed, conf / _dot(offset, offset), 0.0)
         else:
             weights = np.where(observed, conf, 0.0)
         for _ in range(1 if known else 2):
-            normal = (member @ (weights[..., None, None] * projector).reshape(len(rows), NUM_JOINTS * 9)).reshape(n_slots, NUM_JOINTS, 3, 3)
-            rhs = (member @ (weights[..., None] * projected_origins).reshape(len(rows), NUM_JOINTS * 3)).reshape(n_slots, NUM_JOINTS, 3)
-            normal[~valid] = np.eye(3)  # (views of distinct cameras are never parallel)
-            rhs[~valid] = 0.0
-            points = np.linalg.solve(normal, rhs[..., None])[..., 0]
-            depth = np.sum((points[slots] - origins) * rays, axis=-1)  # [R, 21] along each ray
+            sums = (member @ (weights[..., None] * terms).reshape(R, -1)).reshape(n_slots, NUM_JOINTS, 13)
+            points = _solve_symmetric(sums[..., 0:1] * _IDENTITY6 - sums[..., 1:7], sums[..., 7:10] - sums[..., 10:13])
+            depth = _dot(points[slots] - origins, rays)  # [R, 21] along each ray
             weights = np.where(observed & (depth > 1e-6), conf / np.maximum(depth, 1e-6) ** 2, 0.0)
-        valid &= member @ (weights > 0) >= 2
+        valid &= (member @ (weights > 0) >= 2) & np.isfinite(points[..., 0])
         return np.where(valid[..., None], points, np.nan), valid
 
     def _update(self, hands: _Hands, assigned: np.ndarray, time: float) -> np.ndarray:
@@ -433,7 +465,7 @@ class HandAssociator:
         votes = SIDE_EVIDENCE * np.bincount(slots, weights=hands.confidence[rows].mean(axis=1) * hands.side[rows], minlength=K)
         # The hand moves as a whole: joints not triangulated this frame follow the others.
         last = np.stack([t.joints for t in self._tracks])
-        both = valid & np.isfinite(last).all(axis=-1)
+        both = valid & np.isfinite(last[..., 0])
         common = both.sum(axis=1)
         shift = np.where(both[..., None], points - last, 0.0).sum(axis=1) / np.maximum(common, 1)[:, None]  # [K, 3]
         moved = np.where(valid[..., None], points, last + shift[:, None])
@@ -479,10 +511,10 @@ class HandAssociator:
         a, b = a[different], b[different]
         rays = hands.rays[rows]
         normal = np.cross(rays[a], rays[b])  # [P, 21, 3]
-        length = np.linalg.norm(normal, axis=-1)
+        length = np.sqrt(_dot(normal, normal))
         baseline = self._centres[hands.view[rows[b]]] - self._centres[hands.view[rows[a]]]
         with np.errstate(invalid="ignore", divide="ignore"):
-            distance = np.abs(np.einsum("pi,pni->pn", baseline, normal)) / length
+            distance = np.abs(_dot(baseline[:, None], normal)) / length
         conf = hands.confidence[rows]
         weights = conf[a] * conf[b]
         ok = np.isfinite(distance) & (length > 1e-9) & (weights > 0)
