@@ -25,13 +25,14 @@ hand tracks and, per frame:
    and right tracks into people (see :meth:`HandAssociator._pair_people`).
 
 Pure numpy/scipy geometry; everything per joint is vectorised, the Python loops run over views
-and tracks. :func:`associate_recording` runs it over a whole recording.
+and tracks. :func:`associate_recording` runs it over a whole recording, forward and then
+backward in time, and :func:`stitch_fragments` joins what the two passes saw.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Iterable, Sequence
+from typing import Iterable
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -667,14 +668,90 @@ class HandAssociator:
 
 
 def associate_recording(
-    rig: Rig, frames: Iterable[FrameObservations], config: EstimatorConfig | None = None
+    rig: Rig, frames: Iterable[FrameObservations], config: EstimatorConfig | None = None, backward: bool = True
 ) -> list[list[AssociatedHand]]:
-    """Every frame of a recording through one :class:`HandAssociator`, in time order: per
-    frame, the confirmed hands seen in it."""
+    """A whole recording's hands, per frame (times increasing): the forward pass of one
+    :class:`HandAssociator`, and unless ``backward`` is False a second pass backward in time,
+    which :func:`stitch_fragments` uses to join fragments of one hand and to fill the frames
+    the forward pass had not confirmed yet."""
+    frames = list(frames)
+    forward = _run(rig, frames, config)
+    if not backward:
+        return forward
+    reversed_frames = [FrameObservations(f.frame, -f.time, f.views) for f in reversed(frames)]
+    return stitch_fragments(forward, _run(rig, reversed_frames, config)[::-1])
+
+
+def _run(rig: Rig, frames: list[FrameObservations], config: EstimatorConfig | None) -> list[list[AssociatedHand]]:
     associator = HandAssociator(rig, config)
     return [associator.step(frame) for frame in frames]
 
 
-def observations_from_detections(frames: Sequence[FrameDetections]) -> list[FrameObservations]:
-    """Fixed-slot frames as hand lists (:meth:`FrameObservations.from_detections`)."""
-    return [FrameObservations.from_detections(frame) for frame in frames]
+def _agrees(a: AssociatedHand, b: AssociatedHand) -> bool:
+    """Whether two passes' hands of one frame share most of their 2D hands."""
+    shared = np.count_nonzero((a.assignment >= 0) & (a.assignment == b.assignment))
+    return 2 * shared > min(np.count_nonzero(a.assignment >= 0), np.count_nonzero(b.assignment >= 0))
+
+
+def stitch_fragments(forward: list[list[AssociatedHand]], backward: list[list[AssociatedHand]]) -> list[list[AssociatedHand]]:
+    """Forward-pass hands per frame, joined and completed with a backward pass over the same
+    frames (its hands per frame, in forward time order).
+
+    A backward track that shares its 2D hands with several forward tracks, one after the
+    other in time and of one side, shows them to be fragments of one hand: the later take the
+    first one's track id, and their person the first one's person id, unless both people
+    show a hand of one side in one frame. Then each forward track gets the backward pass's hands of the frames where it is
+    missing and its backward track is there with 2D hands no forward hand uses: the frames
+    before its confirmation, and those it lost for a while.
+    """
+    spans, sides, seen = {}, {}, {}  # seen: (person, side) -> frames
+    for t, hands in enumerate(forward):
+        for hand in hands:
+            first, _ = spans.get(hand.track, (t, t))
+            spans[hand.track] = (first, t)
+            sides[hand.track] = hand.side
+            seen.setdefault((hand.person, hand.side), set()).add(t)
+    # Which forward tracks each backward track agrees with, and the first such frame.
+    links: dict[int, dict[int, int]] = {}
+    for t, (ahead, behind) in enumerate(zip(forward, backward)):
+        for b in behind:
+            for f in ahead:
+                if _agrees(f, b):
+                    links.setdefault(b.track, {}).setdefault(f.track, t)
+    track_of: dict[int, int] = {}
+    person_of: dict[int, int] = {}
+    for fragments in links.values():
+        chain = sorted(fragments, key=lambda f: spans[f][0])
+        for earlier, later in zip(chain, chain[1:]):
+            root = track_of.get(earlier, earlier)
+            if spans[earlier][1] < spans[later][0] and sides[earlier] == sides[later] and later not in track_of:
+                track_of[later] = root
+    first_person = {}
+    for t, hands in enumerate(forward):
+        for hand in hands:
+            first_person.setdefault(hand.track, hand.person)
+    for later, root in track_of.items():
+        mine, theirs = first_person[later], first_person[root]
+        clash = any(seen.get((mine, side), set()) & seen.get((theirs, side), set()) for side in HAND_SIDES)
+        if mine != theirs and not clash:
+            person_of[mine] = theirs
+    joined = [
+        [AssociatedHand(track_of.get(h.track, h.track), person_of.get(h.person, h.person), h.side, h.assignment, h.joints) for h in hands]
+        for hands in forward
+    ]
+    # The backward pass fills the frames a forward track is missing from.
+    final_of = {b: track_of.get(f, f) for b, fragments in links.items() for f in sorted(fragments, key=lambda f: spans[f][0])[:1]}
+    identity = {h.track: (h.side, h.person) for hands in joined for h in hands}
+    for t, behind in enumerate(backward):
+        present = {h.track for h in joined[t]}
+        taken = {(c, h.assignment[c]) for h in joined[t] for c in np.flatnonzero(h.assignment >= 0)}
+        for b in behind:
+            track = final_of.get(b.track)
+            views = np.flatnonzero(b.assignment >= 0)
+            if track is None or track in present or any((c, b.assignment[c]) in taken for c in views):
+                continue
+            side, person = identity[track]
+            joined[t].append(AssociatedHand(track, person, side, b.assignment, b.joints))
+            present.add(track)
+            taken.update((c, b.assignment[c]) for c in views)
+    return joined

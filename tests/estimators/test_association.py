@@ -10,7 +10,14 @@ import numpy as np
 import pytest
 from multi_person import BYSTANDER, DUPLICATE, SIDES, THREE_PEOPLE, Person, observe_people, score, surgeons
 
-from handgraph.estimators.association import FrameObservations, HandAssociator, ViewHands, associate_recording
+from handgraph.estimators.association import (
+    AssociatedHand,
+    FrameObservations,
+    HandAssociator,
+    ViewHands,
+    associate_recording,
+    stitch_fragments,
+)
 from handgraph.estimators.config import EstimatorConfig
 from handgraph.estimators.simulation import LEVELS, DetectorModel, simulate
 from handgraph.estimators.simulation.surgeon import SceneModel
@@ -47,10 +54,11 @@ def test_noise_free_every_hand_found_no_switch():
     assert result.false == 0.0 and result.wrong == 0 and result.switches == 0
     assert len(result.carried) == 6
     assert_people_right(result, results)
-    # Every 2D hand of every view is given to its track from the confirmation frame on, but
-    # for those cut by the image's edge to under 3 joints.
-    assert result.hand_frames == 6 * (45 - 2)
-    for t in range(2, 45):
+    # Every 2D hand of every view is given to its track, from the first frame (the backward
+    # pass fills the frames before confirmation), but for those cut by the image's edge to
+    # under 3 joints.
+    assert result.hand_frames == 6 * 45
+    for t in range(45):
         given = sum(int(np.sum(hand.assignment >= 0)) for hand in results[t])
         assert given == sum(int(np.sum((view.confidence > 0).sum(axis=1) >= 3)) for view in scene.frames[t].views)
 
@@ -162,6 +170,31 @@ def test_duplicates_and_a_bystander_start_no_lasting_track():
     for t in range(2, 40):
         kept = [hand.assignment[2] for hand in results[t] if result.carried[hand.track] == {1}]
         assert kept == [scene.hand(t, 2, 1)]
+
+
+def test_streaming_reports_a_hand_once_confirmed_and_batch_from_its_first_frame():
+    scene = observe_people(surgeons(TWO_PEOPLE, 10))
+    streamed = associate_recording(scene.rig, scene.frames, backward=False)
+    assert [len(hands) for hands in streamed] == [0, 0] + [4] * 8
+    batch = associate_recording(scene.rig, scene.frames)
+    assert [len(hands) for hands in batch] == [4] * 10
+    assert score(scene, batch, settle_frames=1).recall == 1.0
+
+
+def hand(track, person, side, view_index):
+    return AssociatedHand(track, person, side, np.full(3, view_index), np.zeros((21, 3)))
+
+
+def test_a_backward_pass_stitches_fragments_of_one_hand():
+    # Forward: the left hand lost in frames 4-5 and found again as track 5 of person 3; the
+    # backward pass followed it throughout as its track 7.
+    forward = [[hand(1, 0, "right", 1)] + ([hand(0, 0, "left", 0)] if t < 4 else [hand(5, 3, "left", 0)] if t > 5 else []) for t in range(10)]
+    backward = [[hand(7, 2, "left", 0), hand(8, 2, "right", 1)] for t in range(10)]
+    stitched = stitch_fragments(forward, backward)
+    assert [sorted((h.track, h.person, h.side) for h in hands) for hands in stitched] == [[(0, 0, "left"), (1, 0, "right")]] * 10
+    # Fragments that overlap in time, or of two sides, are two hands.
+    forward[3].append(hand(5, 3, "left", 2))
+    assert {h.track for h in stitch_fragments(forward, backward)[8]} == {1, 5}
 
 
 def test_body_hints_pair_hands_wrist_distance_alone_would_not():
