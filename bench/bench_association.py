@@ -8,9 +8,10 @@ people (the test scene of tests/estimators/multi_person.py: simulated surgeons a
 table, L1 motion, the L1 detector with occlusion), it runs HandAssociator over 150 frames and
 reports the time per frame once the tracks exist (p50 and p99 of frames 10 on, the best of
 three runs), the first frame's (where every track starts), and recall, false hands and
-identity switches against the truth. It prints a table and rewrites its section of
-docs/benchmarks.md. Times are wall clock on a shared machine: the load average is printed
-beside them.
+identity switches against the truth (the streaming associator's: no backward pass). It prints
+a table and rewrites its section of docs/benchmarks.md. Times are the CPU time of the
+associating thread (time.thread_time), which a machine shared with other work inflates less
+than wall time; the load average is printed beside them.
 """
 
 from __future__ import annotations
@@ -39,9 +40,9 @@ def run(scene) -> tuple[np.ndarray, list]:
     associator = HandAssociator(scene.rig)
     times, results = [], []
     for frame in scene.frames:
-        start = time.perf_counter()
+        start = time.thread_time()
         results.append(associator.step(frame))
-        times.append(time.perf_counter() - start)
+        times.append(time.thread_time() - start)
     return np.array(times) * 1000, results
 
 
@@ -94,7 +95,9 @@ def main() -> None:
             f"{args.frames} frames at 30 fps per row; a ring of cameras 2160x3840 at 1.5 m around the site; the people of "
             "tests/estimators/multi_person.py (two facing each other across the table, one at its end) with L1 motion and the L1 "
             "detector (5 px heavy-tailed noise, 1% gross outliers, side swaps, lost tracks, dropped views) and occlusion. "
-            "Per frame: steady state (frame 10 on), best of the repeats; the first frame starts every track.",
+            "Per frame: CPU time of the associating thread, steady state (frame 10 on), best of the repeats; the first frame "
+            "starts every track. Quality: the streaming associator (no backward pass), hands counted from their third frame "
+            "seen by 2 views.",
             "",
             *lines,
             "",

@@ -31,7 +31,7 @@ backward in time, and :func:`stitch_fragments` joins what the two passes saw.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Iterable
 
 import numpy as np
@@ -199,27 +199,61 @@ class AssociatedHand:
 
 
 @dataclass(eq=False)
-class _Track:
-    joints: np.ndarray  # [21, 3] last estimate (NaN: never triangulated)
-    seen: float  # time of the last frame it was triangulated in
-    right_log_odds: float  # side belief: log P(right) / P(left)
-    view_tracks: np.ndarray  # [C] the 2D track id each view last gave it (-1)
-    velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))  # [3] m/s, the whole hand
-    hits: int = 1  # consecutive triangulated frames (while tentative)
-    id: int = -1  # given on confirmation
-    person: int = -1
+class _Tracks:
+    """The associator's K hand tracks, one row each (arrays, so that a frame's work on all
+    tracks is a few array operations).
+
+    joints: [K, 21, 3] last estimate (NaN: never triangulated). velocity: [K, 3] m/s, of the
+    hand as a whole. seen: [K] time of the last frame it was triangulated in. hits: [K]
+    consecutive triangulated frames (what confirms a tentative track). right_log_odds: [K] side
+    belief, log P(right) / P(left). view_tracks: [K, C] the 2D track id each view last gave it
+    (-1). id: [K] given on confirmation (-1: tentative). person: [K] (-1: none yet).
+    """
+
+    joints: np.ndarray
+    velocity: np.ndarray
+    seen: np.ndarray
+    hits: np.ndarray
+    right_log_odds: np.ndarray
+    view_tracks: np.ndarray
+    id: np.ndarray
+    person: np.ndarray
+
+    @classmethod
+    def none(cls, cameras: int) -> "_Tracks":
+        return cls(
+            np.zeros((0, NUM_JOINTS, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0, dtype=int), np.zeros(0),
+            np.zeros((0, cameras), dtype=int), np.zeros(0, dtype=int), np.zeros(0, dtype=int),
+        )  # fmt: skip
+
+    def __len__(self) -> int:
+        return len(self.seen)
 
     @property
-    def confirmed(self) -> bool:
+    def confirmed(self) -> np.ndarray:
         return self.id >= 0
 
     @property
-    def side(self) -> str:
-        return "right" if self.right_log_odds >= 0 else "left"
+    def right(self) -> np.ndarray:
+        return self.right_log_odds >= 0
 
     def predict(self, time: float) -> np.ndarray:
-        """[21, 3] joints expected at ``time``."""
-        return self.joints + self.velocity * min(time - self.seen, MAX_EXTRAPOLATION_S)
+        """[K, 21, 3] joints expected at ``time``."""
+        ahead = np.minimum(time - self.seen, MAX_EXTRAPOLATION_S)
+        return self.joints + (self.velocity * ahead[:, None])[:, None]
+
+    def keep(self, rows: np.ndarray) -> None:
+        for name, value in list(vars(self).items()):
+            setattr(self, name, value[rows])
+
+    def add(self, joints: np.ndarray, seen: float, right_log_odds: float, view_tracks: np.ndarray) -> None:
+        """A new tentative track."""
+        new = {
+            "joints": joints[None], "velocity": np.zeros((1, 3)), "seen": [seen], "hits": [1],
+            "right_log_odds": [right_log_odds], "view_tracks": view_tracks[None], "id": [-1], "person": [-1],
+        }  # fmt: skip
+        for name, value in new.items():
+            setattr(self, name, np.concatenate([getattr(self, name), np.asarray(value, dtype=getattr(self, name).dtype)]))
 
 
 @dataclass(eq=False)
@@ -263,7 +297,8 @@ class HandAssociator:
         self._K2_inv = np.linalg.inv(self._K[:, :2, :2])  # [C, 2, 2]
         self._focal = np.sqrt(self._K[:, 0, 0] * self._K[:, 1, 1])  # [C]
         self._centres = np.stack([c.center for c in cameras])  # [C, 3]
-        self._tracks: list[_Track] = []
+        self._distorted = [c.has_distortion for c in cameras]
+        self._tracks = _Tracks.none(len(cameras))
         self._next_track = 0
         self._next_person = 0
         # (left id, right id) -> [sum of arm anchor distances, frames, body votes]
@@ -299,8 +334,13 @@ class HandAssociator:
             rays = np.zeros((0, NUM_JOINTS, 3))
             return _Hands(empty, empty, nothing, nothing, rays, np.zeros((0, NUM_JOINTS)), np.zeros(0), empty, empty)
         hands = [frame.views[c] for c in views]
-        view = np.concatenate([np.full(len(h), c) for c, h in zip(views, hands)])
-        pixels = np.concatenate([self.rig.cameras[c].undistort_points(h.keypoints) for c, h in zip(views, hands)])
+        counts = np.array([len(h) for h in hands])
+        starts = np.cumsum(counts) - counts
+        view = np.repeat(views, counts)
+        pixels = np.concatenate([h.keypoints for h in hands])
+        for c, start, n in zip(views, starts, counts):
+            if self._distorted[c]:
+                pixels[start : start + n] = self.rig.cameras[c].undistort_points(pixels[start : start + n])
         confidence = effective_confidence(np.concatenate([h.confidence for h in hands]), pixels, self.config)
         pixels = np.where((confidence > 0)[..., None], pixels, np.nan)
         normalised = (pixels - self._K[view, None, :2, 2]) @ self._K2_inv[view].transpose(0, 2, 1)
@@ -309,7 +349,7 @@ class HandAssociator:
         rays = in_camera @ self._Rt[view, :, :3]  # R^T d, row by row
         return _Hands(
             view=view,
-            index=np.concatenate([np.arange(len(h)) for h in hands]),
+            index=np.arange(len(view)) - np.repeat(starts, counts),
             pixels=pixels,
             normalised=normalised,
             rays=rays,
@@ -323,8 +363,7 @@ class HandAssociator:
 
     def _gates(self, time: float) -> np.ndarray:
         """[K] each track's gate (m): wider the longer it has been unseen."""
-        unseen = np.array([time - t.seen for t in self._tracks])
-        return self.config.association_gate_m + GATE_GROWTH_MPS * unseen
+        return self.config.association_gate_m + GATE_GROWTH_MPS * (time - self._tracks.seen)
 
     def _project(self, joints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """[K, 21, 3] joints -> [C, K, 21, 2] normalised image coordinates in every view and
@@ -368,25 +407,25 @@ class HandAssociator:
         M, K = len(hands), len(self._tracks)
         if K == 0 or M == 0:
             return np.full(M, -1), np.zeros(M, dtype=bool)
-        gates = self._gates(time)
-        predicted = np.stack([t.predict(time) for t in self._tracks])
-        geometric = self._reprojection_cost(predicted, hands, np.arange(M), gates)
+        tracks, gates = self._tracks, self._gates(time)
+        geometric = self._reprojection_cost(tracks.predict(time), hands, np.arange(M), gates)
         within = geometric <= gates[None]
-        p_right = 1.0 / (1.0 + np.exp(-np.array([t.right_log_odds for t in self._tracks])))
+        p_right = 1.0 / (1.0 + np.exp(-tracks.right_log_odds))
         mismatch = np.where(hands.side[:, None] > 0, 1.0 - p_right, p_right) * (hands.side[:, None] != 0)
         cost = geometric + SIDE_MISMATCH_COST_M * mismatch
-        cost += TENTATIVE_COST_M * np.array([not t.confirmed for t in self._tracks])[None]
-        last_ids = np.stack([t.view_tracks for t in self._tracks], axis=1)[hands.view]  # [M, K]
+        cost += TENTATIVE_COST_M * ~tracks.confirmed[None]
+        last_ids = tracks.view_tracks.T[hands.view]  # [M, K]
         cost -= VIEW_TRACK_BONUS_M * ((hands.view_track[:, None] >= 0) & (last_ids == hands.view_track[:, None]))
         cost = np.where(within, cost, 1e9)
         # Where no two hands of a view want the same track, each taking its best is optimal;
         # only the views where some do need the Hungarian assignment.
         best = np.argmin(cost, axis=1)
         wants = within[np.arange(M), best]
-        keys, counts = np.unique(hands.view[wants] * K + best[wants], return_counts=True)
-        contested = np.isin(hands.view, keys[counts > 1] // K)
-        assigned = np.where(wants & ~contested, best, -1)
-        for view in np.unique(hands.view[contested]):
+        C = len(self.rig)
+        wanted = np.bincount(hands.view[wants] * K + best[wants], minlength=C * K).reshape(C, K)
+        contested_views = np.flatnonzero((wanted > 1).any(axis=1))
+        assigned = np.where(wants & ~np.isin(hands.view, contested_views), best, -1)
+        for view in contested_views:
             rows = np.flatnonzero(hands.view == view)
             r, k = linear_sum_assignment(cost[rows])
             keep = within[rows[r], k]
@@ -445,12 +484,12 @@ class HandAssociator:
         updated in place), and move the tracks; tentative tracks not triangulated end.
         Returns [K, 21, 3] this frame's joints per track (NaN where not triangulated), in the
         order of the tracks kept."""
-        K = len(self._tracks)
+        tracks, K = self._tracks, len(self._tracks)
         rows = np.flatnonzero(assigned >= 0)
         if K == 0:
             return np.zeros((0, NUM_JOINTS, 3))
         # The depths that weight the rays: those of the tracks' last centres.
-        centres = np.nanmean(np.stack([t.joints for t in self._tracks]), axis=1)
+        centres = np.nanmean(tracks.joints, axis=1)
         points, valid = self._intersect(hands, rows, assigned[rows], K, centres)
         gates = self._gates(time)
         disagreement = self._reprojection_cost(points, hands, rows, gates, slots=assigned[rows])
@@ -461,45 +500,41 @@ class HandAssociator:
             points, valid = self._intersect(hands, rows, assigned[rows], K, centres)
         seen = valid.sum(axis=1) >= MIN_TRIANGULATED_JOINTS
         slots = assigned[rows]
-        table = np.stack([t.view_tracks for t in self._tracks])  # [K, C]
-        table[slots, hands.view[rows]] = hands.view_track[rows]
+        tracks.view_tracks[slots, hands.view[rows]] = hands.view_track[rows]
         votes = SIDE_EVIDENCE * np.bincount(slots, weights=hands.confidence[rows].mean(axis=1) * hands.side[rows], minlength=K)
         # The hand moves as a whole: joints not triangulated this frame follow the others.
-        last = np.stack([t.joints for t in self._tracks])
-        both = valid & np.isfinite(last[..., 0])
+        both = valid & np.isfinite(tracks.joints[..., 0])
         common = both.sum(axis=1)
-        shift = np.where(both[..., None], points - last, 0.0).sum(axis=1) / np.maximum(common, 1)[:, None]  # [K, 3]
-        moved = np.where(valid[..., None], points, last + shift[:, None])
-        for k, track in enumerate(self._tracks):
-            track.view_tracks = table[k]
-            if not seen[k]:
-                continue
-            dt = time - track.seen
-            if dt > 0:
-                track.hits += 1
-                if common[k]:
-                    track.velocity = VELOCITY_SMOOTHING * shift[k] / dt + (1.0 - VELOCITY_SMOOTHING) * track.velocity
-            track.joints, track.seen = moved[k], time
-            track.right_log_odds = min(max(track.right_log_odds + votes[k], -SIDE_LOG_ODDS_LIMIT), SIDE_LOG_ODDS_LIMIT)
-        keep = np.array([t.confirmed or seen[k] for k, t in enumerate(self._tracks)])
+        shift = np.where(both[..., None], points - tracks.joints, 0.0).sum(axis=1) / np.maximum(common, 1)[:, None]  # [K, 3]
+        dt = time - tracks.seen
+        later = seen & (dt > 0)
+        moving = (later & (common > 0))[:, None]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            sample = shift / dt[:, None]
+        tracks.velocity = np.where(moving, VELOCITY_SMOOTHING * sample + (1.0 - VELOCITY_SMOOTHING) * tracks.velocity, tracks.velocity)
+        tracks.hits = tracks.hits + later
+        tracks.joints = np.where(seen[:, None, None], np.where(valid[..., None], points, tracks.joints + shift[:, None]), tracks.joints)
+        tracks.seen = np.where(seen, time, tracks.seen)
+        tracks.right_log_odds = np.clip(tracks.right_log_odds + votes * seen, -SIDE_LOG_ODDS_LIMIT, SIDE_LOG_ODDS_LIMIT)
+        keep = tracks.confirmed | seen
         if not keep.all():
-            remap = np.cumsum(keep) - 1
-            assigned[:] = np.where(assigned >= 0, np.where(keep[np.maximum(assigned, 0)], remap[np.maximum(assigned, 0)], -1), -1)
-            self._tracks = [t for t, k in zip(self._tracks, keep) if k]
+            remap = np.where(keep, np.cumsum(keep) - 1, -1)
+            assigned[:] = np.where(assigned >= 0, remap[assigned], -1)
+            tracks.keep(keep)
         return points[keep]
 
     def _retire(self, time: float) -> None:
-        alive = [t for t in self._tracks if time - t.seen <= self.config.max_gap_s]
-        if len(alive) < len(self._tracks):
-            ids = {t.id for t in alive}
+        alive = time - self._tracks.seen <= self.config.max_gap_s
+        if not alive.all():
+            self._tracks.keep(alive)
+            ids = set(self._tracks.id.tolist())
             self._pair_evidence = {pair: e for pair, e in self._pair_evidence.items() if set(pair) <= ids}
-            self._tracks = alive
 
     def _confirm(self) -> None:
-        for track in self._tracks:
-            if not track.confirmed and track.hits >= self.config.track_confirm_frames:
-                track.id = self._next_track
-                self._next_track += 1
+        tracks = self._tracks
+        new = np.flatnonzero(~tracks.confirmed & (tracks.hits >= self.config.track_confirm_frames))
+        tracks.id[new] = self._next_track + np.arange(len(new))
+        self._next_track += len(new)
 
     # -- 4. new tracks ---------------------------------------------------------------------
 
@@ -564,9 +599,8 @@ class HandAssociator:
             view_tracks[hands.view[rows[members]]] = hands.view_track[rows[members]]
             votes = SIDE_EVIDENCE * np.sum(hands.confidence[rows[members]].mean(axis=1) * hands.side[rows[members]])
             assigned[rows[members]] = len(self._tracks)
-            joints = points[0]
-            self._tracks.append(_Track(joints, time, float(np.clip(votes, -SIDE_LOG_ODDS_LIMIT, SIDE_LOG_ODDS_LIMIT)), view_tracks))
-            started.append(joints)
+            self._tracks.add(points[0], time, float(np.clip(votes, -SIDE_LOG_ODDS_LIMIT, SIDE_LOG_ODDS_LIMIT)), view_tracks)
+            started.append(points[0])
         return np.array(started).reshape(-1, NUM_JOINTS, 3)
 
     @staticmethod
@@ -591,51 +625,49 @@ class HandAssociator:
         with a bonus for the pairing already held, so it corrects itself as evidence comes
         in; a person's id stays with the older of its hands' ids.
         """
-        confirmed = [t for t in self._tracks if t.confirmed]
-        lefts = [t for t in confirmed if t.side == "left"]
-        rights = [t for t in confirmed if t.side == "right"]
-        if lefts and rights:
+        tracks = self._tracks
+        lefts = np.flatnonzero(tracks.confirmed & ~tracks.right)
+        rights = np.flatnonzero(tracks.confirmed & tracks.right)
+        pairs = []
+        if lefts.size and rights.size:
             cost = self._pairing_cost(lefts, rights, hands, assigned, time)
             pairs = [(lefts[i], rights[j]) for i, j in zip(*linear_sum_assignment(cost)) if cost[i, j] < 1e9]
-        else:
-            pairs = []
+        person = tracks.person
         taken = set()
         for left, right in pairs:
-            person = min((p for p in (left.person, right.person) if p >= 0 and p not in taken), default=-1)
-            left.person = right.person = self._new_person() if person < 0 else person
-            taken.add(left.person)
-        paired = {id(t) for pair in pairs for t in pair}
-        for track in confirmed:
-            if id(track) not in paired:
-                if track.person < 0 or track.person in taken:
-                    track.person = self._new_person()
-                taken.add(track.person)
+            held = [p for p in (person[left], person[right]) if p >= 0 and p not in taken]
+            person[left] = person[right] = min(held) if held else self._new_person()
+            taken.add(person[left])
+        paired = {k for pair in pairs for k in pair}
+        for k in np.flatnonzero(tracks.confirmed):
+            if k not in paired:
+                if person[k] < 0 or person[k] in taken:
+                    person[k] = self._new_person()
+                taken.add(person[k])
 
-    def _pairing_cost(self, lefts: list[_Track], rights: list[_Track], hands: _Hands, assigned: np.ndarray, time: float) -> np.ndarray:
+    def _pairing_cost(self, lefts: np.ndarray, rights: np.ndarray, hands: _Hands, assigned: np.ndarray, time: float) -> np.ndarray:
         """[L, R] the cost of pairing each left with each right track (1e9: not allowed), the
         evidence of this frame added to what each pair has gathered."""
-        tracks = lefts + rights
-        wrist, middle = np.stack([t.joints[0] for t in tracks]), np.stack([t.joints[9] for t in tracks])
-        fingers = middle - wrist
+        tracks = self._tracks
+        wrist, fingers = tracks.joints[:, 0], tracks.joints[:, 9] - tracks.joints[:, 0]
         with np.errstate(invalid="ignore", divide="ignore"):
-            anchors = wrist - ARM_ANCHOR_M * fingers / np.linalg.norm(fingers, axis=-1, keepdims=True)
-        now = np.array([t.seen == time for t in tracks]) & np.isfinite(anchors).all(axis=1)
-        L = len(lefts)
-        distance = np.linalg.norm(anchors[:L, None] - anchors[None, L:], axis=-1)  # [L, R]
-        measured = now[:L, None] & now[None, L:]
+            anchors = wrist - ARM_ANCHOR_M * fingers / np.sqrt(_dot(fingers, fingers))[:, None]  # [K, 3]
+        now = (tracks.seen == time) & np.isfinite(anchors[:, 0])
+        offset = anchors[lefts][:, None] - anchors[rights][None]
+        distance = np.sqrt(_dot(offset, offset))  # [L, R]
+        measured = now[lefts][:, None] & now[rights][None]
         # Body hints: +1 for each view that saw both hands in one body, -1 for two bodies.
-        slot = {id(t): i for i, t in enumerate(tracks)}
-        bodies = np.full((len(tracks), len(self.rig)), -1)
-        for m in np.flatnonzero((assigned >= 0) & (hands.body >= 0)):
-            i = slot.get(id(self._tracks[assigned[m]]))
-            if i is not None:
-                bodies[i, hands.view[m]] = hands.body[m]
-        both = (bodies[:L, None] >= 0) & (bodies[None, L:] >= 0)
-        votes = np.sum(np.where(bodies[:L, None] == bodies[None, L:], 1.0, -1.0) * both, axis=-1)
-        cost = np.full((L, len(rights)), 1e9)
+        bodies = np.full((len(tracks), len(self.rig)), -1)  # [K, C]
+        hinted = (assigned >= 0) & (hands.body >= 0)
+        bodies[assigned[hinted], hands.view[hinted]] = hands.body[hinted]
+        left_bodies, right_bodies = bodies[lefts][:, None], bodies[rights][None]
+        both = (left_bodies >= 0) & (right_bodies >= 0)
+        votes = np.sum(np.where(left_bodies == right_bodies, 1.0, -1.0) * both, axis=-1)
+        person, ids = tracks.person, tracks.id
+        cost = np.full((len(lefts), len(rights)), 1e9)
         for i, left in enumerate(lefts):
             for j, right in enumerate(rights):
-                evidence = self._pair_evidence.setdefault((left.id, right.id), [0.0, 0, 0.0])
+                evidence = self._pair_evidence.setdefault((int(ids[left]), int(ids[right])), [0.0, 0, 0.0])
                 if measured[i, j]:
                     evidence[0] += float(distance[i, j])
                     evidence[1] += 1
@@ -645,7 +677,7 @@ class HandAssociator:
                 mean = evidence[0] / evidence[1]
                 body = min(max(evidence[2] / evidence[1], -1.0), 1.0)
                 if mean <= PERSON_MAX_ANCHOR_DISTANCE_M or body > 0:
-                    paired = left.person >= 0 and left.person == right.person
+                    paired = person[left] >= 0 and person[left] == person[right]
                     cost[i, j] = mean - BODY_HINT_M * body - PERSON_KEEP_BONUS_M * paired
         return cost
 
@@ -656,15 +688,14 @@ class HandAssociator:
     # -- the frame's answer ----------------------------------------------------------------
 
     def _report(self, hands: _Hands, assigned: np.ndarray, joints: np.ndarray) -> list[AssociatedHand]:
-        out = []
-        for k, track in enumerate(self._tracks):
-            mine = np.flatnonzero(assigned == k)
-            if not track.confirmed or mine.size == 0:
-                continue
-            assignment = np.full(len(self.rig), -1)
-            assignment[hands.view[mine]] = hands.index[mine]
-            out.append(AssociatedHand(track.id, track.person, track.side, assignment, joints[k]))
-        return out
+        tracks, matched = self._tracks, assigned >= 0
+        table = np.full((len(tracks), len(self.rig)), -1)  # [K, C] each track's 2D hands
+        table[assigned[matched], hands.view[matched]] = hands.index[matched]
+        shown = np.flatnonzero(tracks.confirmed & (table.max(axis=1) >= 0))
+        return [
+            AssociatedHand(int(tracks.id[k]), int(tracks.person[k]), "right" if tracks.right[k] else "left", table[k], joints[k])
+            for k in shown
+        ]
 
 
 def associate_recording(
