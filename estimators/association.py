@@ -97,8 +97,8 @@ def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def _solve_symmetric(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Symmetric 3x3 systems [..., 6] (entries 00, 01, 02, 11, 12, 22) with right-hand sides
-    [..., 3] -> [..., 3] solutions (NaN where singular), by the adjugate: as many elementwise
-    operations as a batched np.linalg.solve has calls, at a fraction of its cost."""
+    [..., 3] -> [..., 3] solutions (NaN where singular), by the adjugate: a few dozen
+    elementwise operations, cheaper than a batched np.linalg.solve of systems this small."""
     a00, a01, a02, a11, a12, a22 = np.moveaxis(a, -1, 0)
     c00, c01, c02 = a11 * a22 - a12 * a12, a02 * a12 - a01 * a22, a01 * a12 - a02 * a11
     c11, c12, c22 = a00 * a22 - a02 * a02, a01 * a02 - a00 * a12, a00 * a11 - a01 * a01

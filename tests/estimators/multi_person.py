@@ -77,6 +77,17 @@ class Scene:
             self.labels[t][c] = np.append(self.labels[t][c], label)
         else:
             view = ViewHands(view.keypoints, view.confidence, sides)
+        self._replace_view(t, c, view)
+
+    def hide(self, t: int, label: int) -> None:
+        """The 2D hands with this truth label gone from every view of frame t."""
+        for c, view in enumerate(self.frames[t].views):
+            keep = self.labels[t][c] != label
+            self.labels[t][c] = self.labels[t][c][keep]
+            sides = tuple(side for side, kept in zip(view.sides, keep) if kept)
+            self._replace_view(t, c, ViewHands(view.keypoints[keep], view.confidence[keep], sides))
+
+    def _replace_view(self, t: int, c: int, view: ViewHands) -> None:
         views = list(self.frames[t].views)
         views[c] = view
         self.frames[t] = FrameObservations(self.frames[t].frame, self.frames[t].time, tuple(views))

@@ -103,6 +103,18 @@ def test_crossing_hands_keep_their_identities():
     assert result.recall >= 0.97
 
 
+def test_a_hand_unseen_for_a_moment_keeps_its_identity():
+    scene = observe_people(surgeons(TWO_PEOPLE, 60, LEVELS["L1"].scene), DetectorModel(), seed=4)
+    for t in range(20, 32):  # 0.4 s with no view seeing person 0's left hand, under max_gap_s
+        scene.hide(t, 0)
+    for backward in (False, True):
+        results = associate_recording(scene.rig, scene.frames, backward=backward)
+        result = score(scene, results)
+        assert result.switches == 0 and result.false == 0.0 and result.recall == 1.0
+        assert len(result.carried) == 4
+        assert all(len(hands) == 3 for hands in results[20:32])
+
+
 def test_a_person_entering_and_leaving():
     people = TWO_PEOPLE + (dataclasses.replace(THREE_PEOPLE[2], enter=20, leave=50),)
     scene = observe_people(surgeons(people, 90))
