@@ -86,6 +86,7 @@ def main() -> None:
             f"{100 * r['false']:.2f} | {r['switches']} | {r['hand_frames']} |"
         )
     target = next(r for r in rows if r["cameras"] == 12 and r["people"] == 3)
+    smallest = rows[0]
     verdict = "met" if target["p50"] <= TARGET_MS else "not met"
     body = "\n".join(
         [
@@ -102,7 +103,9 @@ def main() -> None:
             *lines,
             "",
             f"Against the issue's target of at most {TARGET_MS:g} ms per frame at 12 cameras and 3 people: **{verdict}** "
-            f"(p50 {target['p50']:.2f} ms).",
+            f"(p50 {target['p50']:.2f} ms, at the load average above). Of that, {smallest['p50']:.2f} ms is what a frame costs "
+            "at 4 cameras and 1 person: the part that does not grow with the number of 2D hands (a few hundred small numpy "
+            "operations per frame).",
         ]
     )
     print(body)

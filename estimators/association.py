@@ -260,16 +260,14 @@ class _Tracks:
 class _Hands:
     """A frame's 2D hands of every view, flattened to M rows.
 
-    view, index: [M] which view and which of its hands. pixels: [M, 21, 2] undistorted (NaN
-    unused); normalised: [M, 21, 2] the same in normalised image coordinates; rays: [M, 21, 3]
-    unit world directions of the joints' lines of sight. confidence:
-    [M, 21] effective (0 unused). side: [M] +1 right, -1 left, 0 none. view_track, body: [M]
-    (-1: none).
+    view, index: [M] which view and which of its hands. normalised: [M, 21, 2] the undistorted
+    keypoints in normalised image coordinates (NaN unused). rays: [M, 21, 3] unit world
+    directions of the joints' lines of sight. confidence: [M, 21] effective (0 unused). side:
+    [M] +1 right, -1 left, 0 none. view_track, body: [M] (-1: none).
     """
 
     view: np.ndarray
     index: np.ndarray
-    pixels: np.ndarray
     normalised: np.ndarray
     rays: np.ndarray
     confidence: np.ndarray
@@ -295,7 +293,6 @@ class HandAssociator:
         self._Rt = np.stack([np.hstack([c.R, c.t[:, None]]) for c in cameras])  # [C, 3, 4]
         self._K = np.stack([c.K for c in cameras])  # [C, 3, 3]
         self._K2_inv = np.linalg.inv(self._K[:, :2, :2])  # [C, 2, 2]
-        self._focal = np.sqrt(self._K[:, 0, 0] * self._K[:, 1, 1])  # [C]
         self._centres = np.stack([c.center for c in cameras])  # [C, 3]
         self._distorted = [c.has_distortion for c in cameras]
         self._tracks = _Tracks.none(len(cameras))
@@ -330,9 +327,9 @@ class HandAssociator:
         views = [c for c, view in enumerate(frame.views) if len(view)]
         if not views:
             empty = np.zeros(0, dtype=np.int64)
-            nothing = np.zeros((0, NUM_JOINTS, 2))
-            rays = np.zeros((0, NUM_JOINTS, 3))
-            return _Hands(empty, empty, nothing, nothing, rays, np.zeros((0, NUM_JOINTS)), np.zeros(0), empty, empty)
+            return _Hands(
+                empty, empty, np.zeros((0, NUM_JOINTS, 2)), np.zeros((0, NUM_JOINTS, 3)), np.zeros((0, NUM_JOINTS)), np.zeros(0), empty, empty
+            )
         hands = [frame.views[c] for c in views]
         counts = np.array([len(h) for h in hands])
         starts = np.cumsum(counts) - counts
@@ -350,7 +347,6 @@ class HandAssociator:
         return _Hands(
             view=view,
             index=np.arange(len(view)) - np.repeat(starts, counts),
-            pixels=pixels,
             normalised=normalised,
             rays=rays,
             confidence=confidence,
