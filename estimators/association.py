@@ -95,6 +95,17 @@ def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return total
 
 
+def _mean_distance(distance: np.ndarray, confidence: np.ndarray, cap, min_joints: int) -> np.ndarray:
+    """[..., 21] joint distances (m; NaN where not measured) -> [...] their confidence-weighted
+    mean, each joint counting at most ``cap`` (broadcast); inf where fewer than ``min_joints``
+    joints were measured."""
+    ok = (distance >= 0) & (confidence > 0)  # (NaN compares False)
+    weights = np.where(ok, confidence, 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.sum(weights * np.minimum(np.where(ok, distance, 0.0), cap), axis=-1) / np.sum(weights, axis=-1)
+    return np.where(np.sum(ok, axis=-1) >= min_joints, mean, np.inf)
+
+
 def _solve_symmetric(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Symmetric 3x3 systems [..., 6] (entries 00, 01, 02, 11, 12, 22) with right-hand sides
     [..., 3] -> [..., 3] solutions (NaN where singular), by the adjugate: a few dozen
@@ -372,29 +383,18 @@ class HandAssociator:
         C = len(self._Rt)
         return normalised.reshape((C,) + joints.shape[:-1] + (2,)), depth.reshape((C,) + joints.shape[:-1])
 
-    def _reprojection_cost(
-        self, joints: np.ndarray, hands: _Hands, rows: np.ndarray, gates: np.ndarray, slots: np.ndarray | None = None
-    ) -> np.ndarray:
+    def _reprojection_cost(self, joints: np.ndarray, hands: _Hands, rows: np.ndarray, gates: np.ndarray) -> np.ndarray:
         """[M', K] confidence-weighted mean distance (m, at the track's depth) between the 2D
         hands ``rows`` and the projections of the tracks' joints [K, 21, 3]; inf where fewer
         than MIN_MATCH_JOINTS joints compare. Each joint counts at most JOINT_DISTANCE_CAP
-        gates [K]. With ``slots`` [M'], only row i against track slots[i]: [M']."""
+        gates [K]."""
         normalised, depth = self._project(joints)
         view = hands.view[rows]
-        if slots is None:
-            observed, conf = hands.normalised[rows][:, None], hands.confidence[rows][:, None]
-            predicted, depth, cap = normalised[view], depth[view], JOINT_DISTANCE_CAP * gates[None, :, None]
-        else:
-            observed, conf = hands.normalised[rows], hands.confidence[rows]
-            predicted, depth, cap = normalised[view, slots], depth[view, slots], JOINT_DISTANCE_CAP * gates[slots, None]
+        depth = depth[view]  # [M', K, 21]
         # A normalised-coordinate distance times depth is metres across the line of sight.
-        difference = observed - predicted
-        distance = np.sqrt(_dot(difference, difference)) * depth
-        ok = (distance >= 0) & (depth > 1e-6) & (conf > 0)  # (NaN compares False)
-        weights = np.where(ok, conf, 0.0)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            cost = np.sum(weights * np.minimum(np.where(ok, distance, 0.0), cap), axis=-1) / np.sum(weights, axis=-1)
-        return np.where(np.sum(ok, axis=-1) >= MIN_MATCH_JOINTS, cost, np.inf)
+        difference = hands.normalised[rows][:, None] - normalised[view]
+        distance = np.where(depth > 1e-6, np.sqrt(_dot(difference, difference)) * depth, np.nan)
+        return _mean_distance(distance, hands.confidence[rows][:, None], JOINT_DISTANCE_CAP * gates[None, :, None], MIN_MATCH_JOINTS)
 
     def _match(self, hands: _Hands, time: float) -> tuple[np.ndarray, np.ndarray]:
         """[M] the track each 2D hand is matched to (-1: none) and [M] whether an unmatched
@@ -432,10 +432,11 @@ class HandAssociator:
 
     def _intersect(
         self, hands: _Hands, rows: np.ndarray, slots: np.ndarray, n_slots: int, centres: np.ndarray | None = None
-    ) -> tuple[np.ndarray, np.ndarray]:
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The 2D hands ``rows`` triangulated into ``n_slots`` hands (row i into slots[i]):
-        points [n_slots, 21, 3] (NaN where fewer than 2 views see a joint) and valid
-        [n_slots, 21].
+        points [n_slots, 21, 3] (NaN where fewer than 2 views see a joint), valid
+        [n_slots, 21], and [R, 21] each row's distance (m) from its joints' points (NaN where
+        either is missing).
 
         Each joint is the point nearest its rays in the weighted least-squares sense, weights
         confidence / depth^2, so that the distances count as angles, as reprojection errors
@@ -473,7 +474,10 @@ class HandAssociator:
             depth = _dot(points[slots] - origins, rays)  # [R, 21] along each ray
             weights = np.where(observed & (depth > 1e-6), conf / np.maximum(depth, 1e-6) ** 2, 0.0)
         valid &= (member @ (weights > 0) >= 2) & np.isfinite(points[..., 0])
-        return np.where(valid[..., None], points, np.nan), valid
+        points = np.where(valid[..., None], points, np.nan)
+        offset = points[slots] - origins
+        across = offset - rays * _dot(offset, rays)[..., None]  # from each ray to its point
+        return points, valid, np.where(observed, np.sqrt(_dot(across, across)), np.nan)
 
     def _update(self, hands: _Hands, assigned: np.ndarray, time: float) -> np.ndarray:
         """Triangulate each matched track, drop views that disagree with it (assigned is
@@ -486,14 +490,14 @@ class HandAssociator:
             return np.zeros((0, NUM_JOINTS, 3))
         # The depths that weight the rays: those of the tracks' last centres.
         centres = np.nanmean(tracks.joints, axis=1)
-        points, valid = self._intersect(hands, rows, assigned[rows], K, centres)
-        gates = self._gates(time)
-        disagreement = self._reprojection_cost(points, hands, rows, gates, slots=assigned[rows])
-        wrong = ~(disagreement <= gates[assigned[rows]])
+        points, valid, residuals = self._intersect(hands, rows, assigned[rows], K, centres)
+        gates = self._gates(time)[assigned[rows]]
+        disagreement = _mean_distance(residuals, hands.confidence[rows], JOINT_DISTANCE_CAP * gates[:, None], MIN_MATCH_JOINTS)
+        wrong = ~(disagreement <= gates)
         if np.any(wrong):
             assigned[rows[wrong]] = -1
             rows = rows[~wrong]
-            points, valid = self._intersect(hands, rows, assigned[rows], K, centres)
+            points, valid, _ = self._intersect(hands, rows, assigned[rows], K, centres)
         seen = valid.sum(axis=1) >= MIN_TRIANGULATED_JOINTS
         slots = assigned[rows]
         tracks.view_tracks[slots, hands.view[rows]] = hands.view_track[rows]
@@ -546,15 +550,9 @@ class HandAssociator:
         length = np.sqrt(_dot(normal, normal))
         baseline = self._centres[hands.view[rows[b]]] - self._centres[hands.view[rows[a]]]
         with np.errstate(invalid="ignore", divide="ignore"):
-            distance = np.abs(_dot(baseline[:, None], normal)) / length
+            distance = np.where(length > 1e-9, np.abs(_dot(baseline[:, None], normal)) / length, np.nan)
         conf = hands.confidence[rows]
-        weights = conf[a] * conf[b]
-        ok = np.isfinite(distance) & (length > 1e-9) & (weights > 0)
-        capped = np.minimum(np.where(ok, distance, 0.0), JOINT_DISTANCE_CAP * self.config.association_gate_m)
-        weights = np.where(ok, weights, 0.0)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            affinity = (weights * capped).sum(axis=1) / weights.sum(axis=1)
-        return a, b, np.where(ok.sum(axis=1) >= MIN_BIRTH_JOINTS, affinity, np.inf)
+        return a, b, _mean_distance(distance, conf[a] * conf[b], JOINT_DISTANCE_CAP * self.config.association_gate_m, MIN_BIRTH_JOINTS)
 
     def _start_tracks(self, hands: _Hands, free: np.ndarray, assigned: np.ndarray, time: float) -> np.ndarray:
         """Tentative tracks from the free 2D hands: the closest pair of rays first, grown by
@@ -571,19 +569,18 @@ class HandAssociator:
             if claimed[a[p]] or claimed[b[p]]:
                 continue
             members = np.array([a[p], b[p]])
-            points, valid = self._intersect(hands, rows[members], np.zeros(2, dtype=int), 1)
+            points, valid, _ = self._intersect(hands, rows[members], np.zeros(2, dtype=int), 1)
             if valid.sum() < MIN_TRIANGULATED_JOINTS:
                 continue
             others = np.flatnonzero(~claimed & ~np.isin(hands.view[rows], hands.view[rows[members]]))
             if others.size:
                 cost = self._reprojection_cost(points, hands, rows[others], np.array([gate]))[:, 0]
-                best = {}
-                for i in np.argsort(cost):
-                    if cost[i] <= gate:
-                        best.setdefault(hands.view[rows[others[i]]], others[i])
+                best = {}  # per view, its best-fitting hand within the gate
+                for i in np.argsort(cost)[: np.count_nonzero(cost <= gate)]:
+                    best.setdefault(hands.view[rows[others[i]]], others[i])
                 if best:
                     members = np.concatenate([members, list(best.values())])
-                    points, valid = self._intersect(hands, rows[members], np.zeros(len(members), dtype=int), 1)
+                    points, valid, _ = self._intersect(hands, rows[members], np.zeros(len(members), dtype=int), 1)
             if not self._plausible(points[0], valid[0]):
                 continue
             claimed[members] = True
