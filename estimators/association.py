@@ -469,7 +469,7 @@ class HandAssociator:
         else:
             weights = np.where(observed, conf, 0.0)
         for _ in range(1 if known else 2):
-            sums = (member @ (weights[..., None] * terms).reshape(R, -1)).reshape(n_slots, NUM_JOINTS, 13)
+            sums = (member @ (weights[..., None] * terms).reshape(R, NUM_JOINTS * 13)).reshape(n_slots, NUM_JOINTS, 13)
             points = _solve_symmetric(sums[..., 0:1] * _IDENTITY6 - sums[..., 1:7], sums[..., 7:10] - sums[..., 10:13])
             depth = _dot(points[slots] - origins, rays)  # [R, 21] along each ray
             weights = np.where(observed & (depth > 1e-6), conf / np.maximum(depth, 1e-6) ** 2, 0.0)

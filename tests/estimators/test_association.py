@@ -115,6 +115,16 @@ def test_a_hand_unseen_for_a_moment_keeps_its_identity():
         assert all(len(hands) == 3 for hands in results[20:32])
 
 
+def test_a_frame_without_any_hand_ends_no_track():
+    scene = observe_people(surgeons(TWO_PEOPLE, 12))
+    for t in (6, 7):
+        for label in range(4):
+            scene.hide(t, label)
+    results = associate_recording(scene.rig, scene.frames, backward=False)
+    assert [len(hands) for hands in results] == [0, 0, 4, 4, 4, 4, 0, 0, 4, 4, 4, 4]
+    assert score(scene, results).switches == 0
+
+
 def test_a_person_entering_and_leaving():
     people = TWO_PEOPLE + (dataclasses.replace(THREE_PEOPLE[2], enter=20, leave=50),)
     scene = observe_people(surgeons(people, 90))
