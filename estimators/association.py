@@ -107,14 +107,14 @@ def _mean_distance(distance: np.ndarray, confidence: np.ndarray, cap, min_joints
 
 
 def _solve_symmetric(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Symmetric 3x3 systems [..., 6] (entries 00, 01, 02, 11, 12, 22) with right-hand sides
-    [..., 3] -> [..., 3] solutions (NaN where singular), by the adjugate: a few dozen
+    """Symmetric 3x3 systems [6, ...] (entries 00, 01, 02, 11, 12, 22 first) with right-hand
+    sides [3, ...] -> [..., 3] solutions (NaN where singular), by the adjugate: a few dozen
     elementwise operations, cheaper than a batched np.linalg.solve of systems this small."""
-    a00, a01, a02, a11, a12, a22 = np.moveaxis(a, -1, 0)
+    a00, a01, a02, a11, a12, a22 = a
     c00, c01, c02 = a11 * a22 - a12 * a12, a02 * a12 - a01 * a22, a01 * a12 - a02 * a11
     c11, c12, c22 = a00 * a22 - a02 * a02, a01 * a02 - a00 * a12, a00 * a11 - a01 * a01
     determinant = a00 * c00 + a01 * c01 + a02 * c02
-    b0, b1, b2 = np.moveaxis(b, -1, 0)
+    b0, b1, b2 = b
     with np.errstate(invalid="ignore", divide="ignore"):
         scale = np.where(np.abs(determinant) > 1e-300, 1.0 / determinant, np.nan)
     return np.stack([c00 * b0 + c01 * b1 + c02 * b2, c01 * b0 + c11 * b1 + c12 * b2, c02 * b0 + c12 * b1 + c22 * b2], axis=-1) * scale[..., None]
@@ -451,14 +451,15 @@ class HandAssociator:
         origins = self._centres[hands.view[rows]][:, None, :]  # [R, 1, 3]
         R = len(rows)
         # The normal equations sum_i w_i (I - r_i r_i^T) X = sum_i w_i (o_i - r_i (r_i . o_i)):
-        # per row the weight, the 6 distinct entries of r r^T, o and r (r . o), summed per
-        # slot by one matrix product.
+        # per row the weight, the 6 distinct entries of r r^T, o and r (r . o), term-major so
+        # that each is contiguous, summed per slot by one matrix product.
         x, y, z = rays[..., 0], rays[..., 1], rays[..., 2]
-        terms = np.concatenate(
-            [np.ones((R, NUM_JOINTS, 1)), np.stack([x * x, x * y, x * z, y * y, y * z, z * z], axis=-1),
-             np.broadcast_to(origins, rays.shape), rays * _dot(rays, origins)[..., None]],
-            axis=-1,
-        )  # [R, 21, 13]  # fmt: skip
+        along = _dot(rays, origins)
+        terms = np.empty((13, R, NUM_JOINTS))
+        terms[0] = 1.0
+        terms[1], terms[2], terms[3], terms[4], terms[5], terms[6] = x * x, x * y, x * z, y * y, y * z, z * z
+        terms[7:10] = np.moveaxis(origins, -1, 0)
+        terms[10], terms[11], terms[12] = x * along, y * along, z * along
         member = np.zeros((n_slots, R))
         member[slots, np.arange(R)] = 1.0
         valid = member @ observed >= 2  # [S, 21]
@@ -469,8 +470,8 @@ class HandAssociator:
         else:
             weights = np.where(observed, conf, 0.0)
         for _ in range(1 if known else 2):
-            sums = (member @ (weights[..., None] * terms).reshape(R, NUM_JOINTS * 13)).reshape(n_slots, NUM_JOINTS, 13)
-            points = _solve_symmetric(sums[..., 0:1] * _IDENTITY6 - sums[..., 1:7], sums[..., 7:10] - sums[..., 10:13])
+            sums = member @ (weights * terms)  # [13, S, 21]
+            points = _solve_symmetric(sums[0] * _IDENTITY6[:, None, None] - sums[1:7], sums[7:10] - sums[10:13])
             depth = _dot(points[slots] - origins, rays)  # [R, 21] along each ray
             weights = np.where(observed & (depth > 1e-6), conf / np.maximum(depth, 1e-6) ** 2, 0.0)
         valid &= (member @ (weights > 0) >= 2) & np.isfinite(points[..., 0])
@@ -489,7 +490,8 @@ class HandAssociator:
         if K == 0:
             return np.zeros((0, NUM_JOINTS, 3))
         # The depths that weight the rays: those of the tracks' last centres.
-        centres = np.nanmean(tracks.joints, axis=1)
+        estimated = np.isfinite(tracks.joints[..., 0])
+        centres = np.where(estimated[..., None], tracks.joints, 0.0).sum(axis=1) / np.maximum(estimated.sum(axis=1), 1)[:, None]
         points, valid, residuals = self._intersect(hands, rows, assigned[rows], K, centres)
         gates = self._gates(time)[assigned[rows]]
         disagreement = _mean_distance(residuals, hands.confidence[rows], JOINT_DISTANCE_CAP * gates[:, None], MIN_MATCH_JOINTS)
