@@ -19,7 +19,7 @@ from handgraph.estimators.association import (
     stitch_fragments,
 )
 from handgraph.estimators.config import EstimatorConfig
-from handgraph.estimators.simulation import LEVELS, DetectorModel, simulate
+from handgraph.estimators.simulation import LEVELS, DetectorModel, operating_room_rig, simulate
 from handgraph.estimators.simulation.surgeon import SceneModel
 
 TWO_PEOPLE = THREE_PEOPLE[:2]
@@ -65,9 +65,10 @@ def test_noise_free_every_hand_found_no_switch():
 
 def test_noisy_detector_with_occlusion_meets_the_targets():
     # Three people at L1: 5 px heavy-tailed noise, gross outliers, occlusion, side swaps, lost
-    # tracks and dropped views.
+    # tracks and dropped views; lenses with distortion.
     level = LEVELS["L1"]
-    scene = observe_people(surgeons(THREE_PEOPLE, 90, level.scene), level.detector, seed=5, occlude=True)
+    rig = operating_room_rig(distortion=True)
+    scene = observe_people(surgeons(THREE_PEOPLE, 90, level.scene), level.detector, seed=5, occlude=True, rig=rig)
     results = associate_recording(scene.rig, scene.frames)
     result = score(scene, results)
     assert result.recall >= 0.97
