@@ -100,9 +100,9 @@ def _mean_distance(distance: np.ndarray, confidence: np.ndarray, cap, min_joints
     mean, each joint counting at most ``cap`` (broadcast); inf where fewer than ``min_joints``
     joints were measured."""
     ok = (distance >= 0) & (confidence > 0)  # (NaN compares False)
-    weights = np.where(ok, confidence, 0.0)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mean = np.sum(weights * np.minimum(np.where(ok, distance, 0.0), cap), axis=-1) / np.sum(weights, axis=-1)
+    weights = confidence * ok
+    # fmin takes the cap where a distance is NaN, where its weight is 0: no NaN reaches the sums.
+    mean = np.sum(weights * np.fmin(distance, cap), axis=-1) / np.maximum(np.sum(weights, axis=-1), 1e-300)
     return np.where(np.sum(ok, axis=-1) >= min_joints, mean, np.inf)
 
 
