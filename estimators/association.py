@@ -32,7 +32,7 @@ backward in time, and :func:`stitch_fragments` joins what the two passes saw.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Iterable
+from typing import Iterable, NamedTuple
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -189,8 +189,7 @@ class FrameObservations:
         return cls(frame.frame, frame.time, tuple(views))
 
 
-@dataclass(frozen=True, eq=False)
-class AssociatedHand:
+class AssociatedHand(NamedTuple):
     """One tracked hand in one frame.
 
     track: its id, stable over time. person: the id of the person it belongs to (the left and
@@ -218,7 +217,10 @@ class _Tracks:
     hand as a whole. seen: [K] time of the last frame it was triangulated in. hits: [K]
     consecutive triangulated frames (what confirms a tentative track). right_log_odds: [K] side
     belief, log P(right) / P(left). view_tracks: [K, C] the 2D track id each view last gave it
-    (-1). id: [K] given on confirmation (-1: tentative). person: [K] (-1: none yet).
+    (-1). id: [K] given on confirmation (-1: tentative). person: [K] (-1: none yet). pairs:
+    [K, K, 3] the evidence that rows i (a left hand) and j (a right hand) are one person's,
+    gathered over the frames both were seen in: the sum of their arm anchors' distances, the
+    number of those frames, and the body hints' votes.
     """
 
     joints: np.ndarray
@@ -229,12 +231,13 @@ class _Tracks:
     view_tracks: np.ndarray
     id: np.ndarray
     person: np.ndarray
+    pairs: np.ndarray
 
     @classmethod
     def none(cls, cameras: int) -> "_Tracks":
         return cls(
             np.zeros((0, NUM_JOINTS, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0, dtype=int), np.zeros(0),
-            np.zeros((0, cameras), dtype=int), np.zeros(0, dtype=int), np.zeros(0, dtype=int),
+            np.zeros((0, cameras), dtype=int), np.zeros(0, dtype=int), np.zeros(0, dtype=int), np.zeros((0, 0, 3)),
         )  # fmt: skip
 
     def __len__(self) -> int:
@@ -256,6 +259,7 @@ class _Tracks:
     def keep(self, rows: np.ndarray) -> None:
         for name, value in list(vars(self).items()):
             setattr(self, name, value[rows])
+        self.pairs = self.pairs[:, rows]
 
     def add(self, joints: np.ndarray, seen: float, right_log_odds: float, view_tracks: np.ndarray) -> None:
         """A new tentative track."""
@@ -265,6 +269,7 @@ class _Tracks:
         }  # fmt: skip
         for name, value in new.items():
             setattr(self, name, np.concatenate([getattr(self, name), np.asarray(value, dtype=getattr(self, name).dtype)]))
+        self.pairs = np.pad(self.pairs, ((0, 1), (0, 1), (0, 0)))
 
 
 @dataclass(eq=False)
@@ -309,8 +314,6 @@ class HandAssociator:
         self._tracks = _Tracks.none(len(cameras))
         self._next_track = 0
         self._next_person = 0
-        # (left id, right id) -> [sum of arm anchor distances, frames, body votes]
-        self._pair_evidence: dict[tuple[int, int], list] = {}
 
     @property
     def tracks(self) -> int:
@@ -529,8 +532,6 @@ class HandAssociator:
         alive = time - self._tracks.seen <= self.config.max_gap_s
         if not alive.all():
             self._tracks.keep(alive)
-            ids = set(self._tracks.id.tolist())
-            self._pair_evidence = {pair: e for pair, e in self._pair_evidence.items() if set(pair) <= ids}
 
     def _confirm(self) -> None:
         tracks = self._tracks
@@ -658,23 +659,18 @@ class HandAssociator:
         left_bodies, right_bodies = bodies[lefts][:, None], bodies[rights][None]
         both = (left_bodies >= 0) & (right_bodies >= 0)
         votes = np.sum(np.where(left_bodies == right_bodies, 1.0, -1.0) * both, axis=-1)
-        person, ids = tracks.person, tracks.id
-        cost = np.full((len(lefts), len(rights)), 1e9)
-        for i, left in enumerate(lefts):
-            for j, right in enumerate(rights):
-                evidence = self._pair_evidence.setdefault((int(ids[left]), int(ids[right])), [0.0, 0, 0.0])
-                if measured[i, j]:
-                    evidence[0] += float(distance[i, j])
-                    evidence[1] += 1
-                evidence[2] += float(votes[i, j])
-                if evidence[1] == 0:
-                    continue
-                mean = evidence[0] / evidence[1]
-                body = min(max(evidence[2] / evidence[1], -1.0), 1.0)
-                if mean <= PERSON_MAX_ANCHOR_DISTANCE_M or body > 0:
-                    paired = person[left] >= 0 and person[left] == person[right]
-                    cost[i, j] = mean - BODY_HINT_M * body - PERSON_KEEP_BONUS_M * paired
-        return cost
+        block = np.ix_(lefts, rights)
+        evidence = tracks.pairs[block]  # [L, R, 3]
+        evidence[..., 0] += np.where(measured, distance, 0.0)
+        evidence[..., 1] += measured
+        evidence[..., 2] += votes
+        tracks.pairs[block] = evidence
+        frames = np.maximum(evidence[..., 1], 1)
+        mean, body = evidence[..., 0] / frames, np.clip(evidence[..., 2] / frames, -1.0, 1.0)
+        held = tracks.person[lefts][:, None]
+        paired = (held >= 0) & (held == tracks.person[rights][None])
+        allowed = (evidence[..., 1] > 0) & ((mean <= PERSON_MAX_ANCHOR_DISTANCE_M) | (body > 0))
+        return np.where(allowed, mean - BODY_HINT_M * body - PERSON_KEEP_BONUS_M * paired, 1e9)
 
     def _new_person(self) -> int:
         self._next_person += 1
