@@ -271,7 +271,7 @@ def _warn_short(sources: Sequence[FrameSource], lengths: Sequence[int], length: 
     (lengths: [C] frame indices each camera has after its offset)."""
     if length < min(lengths) or min(lengths) == max(lengths):
         return
-    used = f" (every {stride}th frame)" if stride > 1 else ""
+    used = f" (one frame in {stride})" if stride > 1 else ""
     for c, (source, count) in enumerate(zip(sources, lengths)):
         if count == length:
             others = ", ".join(str(n) for k, n in enumerate(lengths) if k != c)

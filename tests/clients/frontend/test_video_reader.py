@@ -60,7 +60,8 @@ def clips(tmp_path_factory):
 
 
 def test_offsets_and_stride_pick_the_synchronised_frames(clips):
-    with open_videos([clips["a"], clips["b"], clips["images"]], offsets=[0, 3, 1], stride=2) as videos:
+    short = pytest.warns(FrontEndWarning, match=r"images: ends after 12 frames \(one frame in 2\), the other videos have 20, 14")
+    with short, open_videos([clips["a"], clips["b"], clips["images"]], offsets=[0, 3, 1], stride=2) as videos:
         # the shortest after its offset ends the clip: 25 images from 1, every 2nd -> 12
         assert len(videos) == 12
         assert videos.fps == 25.0
@@ -73,7 +74,8 @@ def test_offsets_and_stride_pick_the_synchronised_frames(clips):
 
 
 def test_frames_read_backward_equal_frames_read_forward(clips):
-    with open_videos([clips["a"], clips["images"]], cache_mb=0.3) as videos:
+    short = pytest.warns(FrontEndWarning, match="images: ends after 25 frames, the other videos have 40")
+    with short, open_videos([clips["a"], clips["images"]], cache_mb=0.3) as videos:
         camera = videos.cameras[0]
         assert camera.block == 5  # 0.15 MB a camera: 3 blocks of 5 frames of 64 x 48 x 3 bytes
         forward = [camera.frame(t).copy() for t in range(len(videos))]
@@ -97,7 +99,8 @@ def test_a_video_shorter_than_its_header_ends_the_clip(clips):
     with open_videos([clips["a"]]) as videos:
         # as if the header claimed 45 frames where the file holds 40 (a recording cut short)
         videos.cameras[0].source.count = videos.length = videos.cameras[0].length = 45
-        seen = [t for t, _ in videos]
+        with pytest.warns(FrontEndWarning, match=r"a\.mp4: frame 40 could not be decoded \(its header says 45 frames\)"):
+            seen = [t for t, _ in videos]
         assert seen == list(range(40)) and videos.length == 40
         with pytest.raises(IndexError):
             videos.frames(42)
@@ -152,5 +155,5 @@ def test_an_odd_image_in_a_folder_and_disagreeing_rates_are_named(clips, tmp_pat
     other = write_video(tmp_path / "fast.mp4", 10, fps=50.0)
     with pytest.raises(VideoError, match="frame rates differ"):
         open_videos([clips["a"], other])
-    with open_videos([clips["a"], other], fps=25.0) as videos:
+    with pytest.warns(FrontEndWarning, match="fast.mp4: ends after 10 frames"), open_videos([clips["a"], other], fps=25.0) as videos:
         assert videos.fps == 25.0
