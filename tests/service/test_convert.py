@@ -31,6 +31,7 @@ from handgraph.v1.convert import (
     rig_from_proto,
     rig_to_proto,
 )
+from wire_cases import BAD_RIG_FIELDS, rig_with
 
 MAX_CAMERAS = 6
 
@@ -57,18 +58,6 @@ def violated_fields(call, *args) -> list[str]:
     return [v.field for v in failure.value.violations]
 
 
-def _rig_with(rig, camera: int, **changes) -> pb.Rig:
-    message = rig_to_proto(rig)
-    for name, value in changes.items():
-        field = getattr(message.cameras[camera], name)
-        if isinstance(value, list):
-            del field[:]
-            field.extend(value)
-        else:
-            setattr(message.cameras[camera], name, value)
-    return message
-
-
 def _broken(frame: pb.Frame, edit) -> pb.Frame:
     copy = pb.Frame()
     copy.CopyFrom(frame)
@@ -79,24 +68,13 @@ def _broken(frame: pb.Frame, edit) -> pb.Frame:
 # ---- rigs ------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize(
-    "camera, changes, field",
-    [
-        (1, {"matrix": [1.0, 0.0, 0.0]}, "rig.cameras[1].matrix"),
-        (0, {"matrix": [1000.0, 0, 500, 0, 1000, 400, 0, 0, 2.0]}, "rig.cameras[0].matrix"),
-        (2, {"rotation": [1.0, 0, 0, 0, 1, 0, 0, 0, -1]}, "rig.cameras[2].rotation"),
-        (0, {"translation": [0.0, float("nan"), 1.0]}, "rig.cameras[0].translation"),
-        (3, {"distortion": [0.1, 0.2, 0.3]}, "rig.cameras[3].distortion"),
-        (1, {"width": 0}, "rig.cameras[1].width"),
-        (2, {"name": ""}, "rig.cameras[2].name"),
-    ],
-)
+@pytest.mark.parametrize("camera, changes, field", BAD_RIG_FIELDS)
 def test_bad_rig_fields_are_named(rig, camera, changes, field):
-    assert field in violated_fields(rig_from_proto, _rig_with(rig, camera, **changes), MAX_CAMERAS)
+    assert field in violated_fields(rig_from_proto, rig_with(rig, camera, **changes), MAX_CAMERAS)
 
 
 def test_every_bad_camera_is_reported_at_once(rig):
-    message = _rig_with(rig, 1, width=0)
+    message = rig_with(rig, 1, width=0)
     del message.cameras[3].matrix[:]
     with pytest.raises(InvalidFields) as failure:
         rig_from_proto(message, MAX_CAMERAS)

@@ -23,6 +23,7 @@ from handgraph.v1 import handgraph_pb2 as pb
 from handgraph.v1 import handgraph_pb2_grpc as pb_grpc
 from handgraph.v1.convert import frame_to_proto, hands_to_proto, rig_to_proto
 from servers import HeldRequests, metric, scrape_until
+from wire_cases import BAD_RIG_FIELDS, rig_with
 
 LIMITS = """
 [limits]
@@ -122,41 +123,11 @@ def refused(call, *args, **kwargs) -> grpc.RpcError:
 # ---- INVALID_ARGUMENT: malformed fields -------------------------------------------------------
 
 
-def _rig_with(rig, camera: int, **changes) -> pb.Rig:
-    message = rig_to_proto(rig)
-    for name, value in changes.items():
-        field = getattr(message.cameras[camera], name)
-        if isinstance(value, list):
-            del field[:]
-            field.extend(value)
-        else:
-            setattr(message.cameras[camera], name, value)
-    return message
-
-
-@pytest.mark.parametrize(
-    "camera, changes, field",
-    [
-        (1, {"matrix": [1.0, 0.0, 0.0]}, "rig.cameras[1].matrix"),
-        (0, {"matrix": [1000.0, 0, 500, 0, 1000, 400, 0, 0, 2.0]}, "rig.cameras[0].matrix"),
-        (2, {"rotation": [1.0, 0, 0, 0, 1, 0, 0, 0, -1]}, "rig.cameras[2].rotation"),
-        (0, {"translation": [0.0, float("nan"), 1.0]}, "rig.cameras[0].translation"),
-        (3, {"distortion": [0.1, 0.2, 0.3]}, "rig.cameras[3].distortion"),
-        (1, {"width": 0}, "rig.cameras[1].width"),
-        (2, {"name": ""}, "rig.cameras[2].name"),
-        # Finite, but beyond any camera: GTSAM failed on them (IndeterminantLinearSystem).
-        (1, {"matrix": [900.0, 1e12, 640, 0, 900, 360, 0, 0, 1]}, "rig.cameras[1].matrix"),
-        (2, {"matrix": [1e300, 0, 640, 0, 1e300, 360, 0, 0, 1]}, "rig.cameras[2].matrix"),
-        (3, {"matrix": [900.0, 0, 1e300, 0, 900, 360, 0, 0, 1]}, "rig.cameras[3].matrix"),
-        (0, {"translation": [1e300, 0.0, 1.0]}, "rig.cameras[0].translation"),
-        (1, {"translation": [0.0, 0.0, 2000.0]}, "rig.cameras[1].translation"),
-        (2, {"rotation": [1.0, 0, 0, 0, 1, 0, 0, 0.5, 1]}, "rig.cameras[2].rotation"),
-        (3, {"distortion": [1e300, 0, 0, 0, 0]}, "rig.cameras[3].distortion"),
-        (0, {"height": 200_000}, "rig.cameras[0].height"),
-    ],
-)
+# Every case is a unit test of the conversion (test_convert.py); these check that a real server
+# delivers the field path: one malformed field, and one finite value beyond any camera.
+@pytest.mark.parametrize("camera, changes, field", [BAD_RIG_FIELDS[0], BAD_RIG_FIELDS[8]])
 def test_bad_rig_fields_are_named(stub, rig, camera, changes, field):
-    request = pb.CreateSessionRequest(rig=_rig_with(rig, camera, **changes))
+    request = pb.CreateSessionRequest(rig=rig_with(rig, camera, **changes))
     assert_bad_field(refused(stub.CreateSession, request, timeout=10), field)
 
 
