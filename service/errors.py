@@ -13,7 +13,7 @@ import grpc
 from google.protobuf import any_pb2
 from google.rpc import code_pb2, error_details_pb2, status_pb2
 from grpc_status import rpc_status
-from handgraph.v1.convert import FieldViolation, InvalidFields, OverLimit, SequenceGap, WireError
+from handgraph.v1.convert import FieldViolation, InvalidFields, OverLimit, SequenceGap, WireError, describe
 
 # A status travels in the response's trailing metadata: grpc-message, and the details as
 # base64 in grpc-status-details-bin. A default grpcio client accepts 8 KiB of metadata (its soft
@@ -59,12 +59,8 @@ class InvalidArgument(ServiceError):
     reason = "invalid_argument"
 
     def __init__(self, violations: list[FieldViolation]):
-        if not violations:
-            raise ValueError("InvalidArgument needs at least one field violation")
+        super().__init__(describe(violations))
         self.violations = list(violations)
-        first = violations[0]
-        more = f" (and {len(violations) - 1} more)" if len(violations) > 1 else ""
-        super().__init__(f"{first.field}: {first.description}{more}")
 
     @classmethod
     def of(cls, field: str, description: str) -> InvalidArgument:

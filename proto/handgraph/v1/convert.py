@@ -47,6 +47,15 @@ class FieldViolation:
     description: str
 
 
+def describe(violations: list[FieldViolation]) -> str:
+    """One line for a list of violations: the first, and how many more there are."""
+    if not violations:
+        raise ValueError("a refusal needs at least one field violation")
+    first = violations[0]
+    more = f" (and {len(violations) - 1} more)" if len(violations) > 1 else ""
+    return f"{first.field}: {first.description}{more}"
+
+
 class WireError(Exception):
     """A message the domain objects cannot be made from."""
 
@@ -55,12 +64,8 @@ class InvalidFields(WireError):
     """Malformed fields: every violation found, the first one in the message."""
 
     def __init__(self, violations: list[FieldViolation]):
-        if not violations:
-            raise ValueError("InvalidFields needs at least one field violation")
+        super().__init__(describe(violations))
         self.violations = list(violations)
-        first = violations[0]
-        more = f" (and {len(violations) - 1} more)" if len(violations) > 1 else ""
-        super().__init__(f"{first.field}: {first.description}{more}")
 
     @classmethod
     def of(cls, field: str, description: str) -> InvalidFields:
