@@ -12,8 +12,6 @@ The optional joint-angle limits are the only Python CustomFactor (slow; off by d
 
 from __future__ import annotations
 
-from functools import lru_cache
-
 import gtsam
 import numpy as np
 
@@ -27,6 +25,8 @@ KERNEL_DEFAULTS = {"huber": 1.345, "cauchy": 2.3849, "tukey": 4.6851, "geman_mcc
 # Confidences are quantised to this many levels so a few hundred noise models serve every
 # observation: building a noise model per factor would double the graph construction time.
 _CONFIDENCE_LEVELS = 100
+# Time-step pairs whose constant-velocity terms a builder keeps (a steady frame rate needs a few).
+MAX_CACHED_TIME_STEPS = 256
 
 
 def joint_key(slot: int, hand: int, joint: int, n_hands: int) -> int:
@@ -70,9 +70,10 @@ class FactorBuilder:
         self.kernel_threshold = (
             config.robust_threshold if config.robust_threshold is not None else KERNEL_DEFAULTS[kernel]
         ) if kernel != "none" else None
-        self._noise_for_level = lru_cache(maxsize=None)(self._projection_noise)
-        # A steady frame rate reuses the same few time steps.
-        self._constant_velocity_terms = lru_cache(maxsize=256)(self._constant_velocity_terms_uncached)
+        # Caches in plain dicts, not lru_cache of bound methods: those would refer back to the
+        # builder, a cycle that keeps its GTSAM objects alive until a full garbage collection.
+        self._noise_by_level: dict[int, object] = {}
+        self._velocity_terms_by_dts: dict[tuple[float, float], tuple] = {}
         self._fallback_noise = gtsam.noiseModel.Isotropic.Sigma(3, config.fallback_prior_sigma)
         self._bone_noise = gtsam.noiseModel.Isotropic.Sigma(1, max(config.bone_sigma, 1e-9))
         self._palm_noise = gtsam.noiseModel.Isotropic.Sigma(1, config.palm_sigma)
@@ -82,12 +83,18 @@ class FactorBuilder:
         """Use a new pixel noise for the factors built from now on."""
         if sigma_px != self.sigma_px:
             self.sigma_px = float(sigma_px)
-            self._noise_for_level.cache_clear()
+            self._noise_by_level.clear()
 
     def key(self, slot: int, hand: int, joint: int) -> int:
         return joint_key(slot, hand, joint, self.n_hands)
 
     # -- projection ------------------------------------------------------------------------
+
+    def _noise_for_level(self, level: int):
+        noise = self._noise_by_level.get(level)
+        if noise is None:
+            noise = self._noise_by_level[level] = self._projection_noise(level)
+        return noise
 
     def _projection_noise(self, level: int):
         sigma = self.sigma_px / np.sqrt(level / _CONFIDENCE_LEVELS)
@@ -136,6 +143,16 @@ class FactorBuilder:
         for k0, k1, k2 in keys:
             linear = gtsam.JacobianFactor(k0, a0, k1, a1, k2, a2, self._zeros, noise)
             graph.add(gtsam.LinearContainerFactor(linear, origin))
+
+    def _constant_velocity_terms(self, dt0: float, dt1: float):
+        """A0, A1, A2 [3, 3] and the noise of one constant-velocity factor, cached: a steady
+        frame rate reuses the same few time steps."""
+        terms = self._velocity_terms_by_dts.get((dt0, dt1))
+        if terms is None:
+            if len(self._velocity_terms_by_dts) >= MAX_CACHED_TIME_STEPS:
+                self._velocity_terms_by_dts.pop(next(iter(self._velocity_terms_by_dts)))  # the oldest
+            terms = self._velocity_terms_by_dts[(dt0, dt1)] = self._constant_velocity_terms_uncached(dt0, dt1)
+        return terms
 
     def _constant_velocity_terms_uncached(self, dt0: float, dt1: float):
         noise = gtsam.noiseModel.Isotropic.Sigma(3, self.config.sigma_acceleration * (dt0 + dt1) / 2.0)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import copy
 import pickle
+import weakref
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -97,7 +98,10 @@ class _HandTrack:
     """One hand slot's iSAM2, its time links and its bounded window."""
 
     def __init__(self, smoother: "IncrementalSmoother", hand: int, first_window: int):
-        self.smoother = smoother
+        # A proxy: a plain reference would make the smoother and its tracks a cycle, which keeps
+        # their iSAM2s (C++ memory the garbage collector does not count) alive after the
+        # smoother is dropped, until a full collection happens to run.
+        self.smoother = weakref.proxy(smoother)
         self.hand = hand
         self.window_size = first_window  # then the configured size, from the first re-root on
         self.isam = smoother._new_isam()
