@@ -27,6 +27,7 @@ from .auth import AdmissionInterceptor, read_tokens
 from .config import ServerConfig
 from .journal import Journal
 from .logs import configure as configure_logs
+from .memory import release_when_grown
 from .metrics import Metrics
 from .servicer import HandGraphServicer, method_handlers
 from .sessions import SessionManager
@@ -58,6 +59,7 @@ class RunningServer:
     journal: Journal
     metrics: Metrics
     _reaper: asyncio.Task | None = None
+    _trimmer: asyncio.Task | None = None
 
     async def drain(self) -> None:
         """Stop taking work: health NOT_SERVING, new calls and new frames UNAVAILABLE."""
@@ -68,8 +70,9 @@ class RunningServer:
         await self.drain()
         await asyncio.sleep(self.config.drain_s if drain is None else drain)
         await self.server.stop(self.config.grace_s if grace is None else grace)
-        if self._reaper is not None:
-            self._reaper.cancel()
+        for task in (self._reaper, self._trimmer):
+            if task is not None:
+                task.cancel()
         await asyncio.to_thread(self.pool.stop)
         self.journal.close()
         self.metrics.stop()
@@ -129,6 +132,7 @@ async def start_server(config: ServerConfig) -> RunningServer:
 
     running = RunningServer(server, port, metrics_port, config, manager, servicer, health, pool, journal, metrics)
     running._reaper = asyncio.ensure_future(_expire_periodically(manager))
+    running._trimmer = asyncio.ensure_future(release_when_grown())  # freed message buffers back to the system
     log.info(
         "listening",
         extra={

@@ -35,6 +35,7 @@ from .errors import (
     Unavailable,
     from_wire,
 )
+from .memory import drop_tracebacks
 from .metrics import Metrics
 from .sessions import Session, SessionManager
 
@@ -81,6 +82,12 @@ class HandGraphServicer(pb_grpc.HandGraphServicer):
     # ---- failures -----------------------------------------------------------------------------
 
     async def _fail(self, context, error: Exception):
+        try:
+            await self._abort(context, error)
+        finally:
+            drop_tracebacks(error)  # the status says what the client needs (service/memory.py)
+
+    async def _abort(self, context, error: Exception):
         if isinstance(error, WireError):
             error = from_wire(error)
         if isinstance(error, ServiceError):

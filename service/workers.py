@@ -35,6 +35,7 @@ from handgraph.estimators.config import ConfigError, EstimatorConfig
 from handgraph.estimators.types import Detections, FrameDetections, HandSlot, Poses
 
 from .errors import DeadlineExceeded
+from .memory import release_freed_memory
 
 # Frames whose revised estimate moved less than this (max over joints, metres) are not re-sent:
 # iSAM2 revisions with the constant-position model are mostly under 0.3 mm (4 cameras, 2 px).
@@ -89,6 +90,9 @@ class WorkerState:
     """The streams' estimators held by one worker, and the requests it serves (one at a time)."""
 
     OPERATIONS = frozenset({"open_stream", "checkpoint", "restore", "close_stream", "add_frames", "smooth"})
+    # After these, what the request held (a stream's estimator, a batch solve) is freed: its
+    # pages go back to the system (service/memory.py) rather than stay resident in this process.
+    FREEING = frozenset({"close_stream", "smooth"})
 
     def __init__(self, send_progress: Callable[[int], None]):
         self.streams: dict[StreamKey, _StreamState] = {}
@@ -184,6 +188,9 @@ def worker_main(conn) -> None:
             conn.send(("ok", getattr(state, op)(*args)))
         except Exception as error:  # noqa: BLE001 - reported to the server, which maps it
             conn.send(("error", crossing(error)))
+        if op in WorkerState.FREEING:
+            args = None  # the request's arrays go before the trim
+            release_freed_memory()
 
 
 # ---- the pools, in the server process -----------------------------------------------------------

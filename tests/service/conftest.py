@@ -37,6 +37,18 @@ def shared_server(tmp_path_factory):
     server.stop()
 
 
+@pytest.fixture(scope="module")
+def fuzz_server(tmp_path_factory):
+    """One server with room for a thousand sessions, for the fuzz tests; still serving at the end."""
+    folder = tmp_path_factory.mktemp("fuzz")
+    config = folder / "server.toml"
+    config.write_text("[limits]\nmax_sessions_per_principal = 1000\nmax_sessions = 1000\n")
+    server = ServerProcess(folder / "data", "--config", str(config), workers=1).start()
+    yield server
+    assert server.health() == "SERVING", "the server is still serving after the fuzzing"
+    server.stop()
+
+
 @pytest.fixture(scope="session")
 def stream_sequence():
     """60 frames, 4 cameras, 2 px noise with outliers and dropouts; float32 like the wire."""

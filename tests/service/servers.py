@@ -69,6 +69,15 @@ class ServerProcess:
             response = health_pb2_grpc.HealthStub(channel).Check(health_pb2.HealthCheckRequest(), timeout=timeout)
         return health_pb2.HealthCheckResponse.ServingStatus.Name(response.status)
 
+    def resident_mib(self) -> tuple[float, float]:
+        """Resident memory (MiB, from Linux's /proc) of the server process, and of its worker
+        processes together."""
+        workers = [
+            int(entry.name) for entry in Path("/proc").iterdir()
+            if entry.name.isdigit() and _parent(entry) == self.proc.pid and b"spawn_main" in _read_or_empty(entry / "cmdline")
+        ]
+        return _resident_mib(self.proc.pid), sum(_resident_mib(pid) for pid in workers)
+
     def kill(self) -> None:
         """kill -9: no shutdown code runs. Its workers see their pipe close and exit."""
         self.proc.send_signal(signal.SIGKILL)
@@ -86,6 +95,26 @@ class ServerProcess:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait(10)
+
+
+def _read_or_empty(path: Path) -> bytes:
+    try:
+        return path.read_bytes()
+    except OSError:  # the process has just ended
+        return b""
+
+
+def _parent(proc_entry: Path) -> int | None:
+    stat = _read_or_empty(proc_entry / "stat")
+    # pid (command) state ppid ...: the command may hold spaces and parentheses
+    return int(stat.rsplit(b")", 1)[1].split()[1]) if stat else None
+
+
+def _resident_mib(pid: int) -> float:
+    for line in _read_or_empty(Path(f"/proc/{pid}/status")).splitlines():
+        if line.startswith(b"VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return 0.0
 
 
 class HeldRequests:

@@ -11,38 +11,17 @@ import grpc
 import pytest
 from google.protobuf import struct_pb2
 from handgraph.estimators.config import EstimatorConfig
-from handgraph.v1.convert import frame_to_proto, rig_to_proto
+from fuzzing import DOCUMENTED, mutated_call, outcome, seed_requests
 from handgraph.v1 import handgraph_pb2 as pb
 from handgraph.v1 import handgraph_pb2_grpc as pb_grpc
 from handgraph.v1.convert import frame_to_proto, rig_to_proto
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-DOCUMENTED = {
-    grpc.StatusCode.OK,
-    grpc.StatusCode.INVALID_ARGUMENT,
-    grpc.StatusCode.NOT_FOUND,
-    grpc.StatusCode.ALREADY_EXISTS,
-    grpc.StatusCode.FAILED_PRECONDITION,
-    grpc.StatusCode.RESOURCE_EXHAUSTED,
-}
 FUZZ_SETTINGS = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 floats = st.floats(allow_nan=True, allow_infinity=True, width=32) | st.sampled_from([0.0, -1.0, 1e30, 1.0, 0.5])
 small_lists = st.lists(floats, max_size=12)
-
-
-@pytest.fixture(scope="module")
-def fuzz_server(tmp_path_factory):
-    from servers import ServerProcess
-
-    folder = tmp_path_factory.mktemp("fuzz")
-    config = folder / "server.toml"
-    config.write_text("[limits]\nmax_sessions_per_principal = 1000\nmax_sessions = 1000\n")
-    server = ServerProcess(folder / "data", "--config", str(config), workers=1).start()
-    yield server
-    assert server.health() == "SERVING", "the server is still serving after the fuzzing"
-    server.stop()
 
 
 @pytest.fixture(scope="module")
@@ -55,16 +34,6 @@ def stub(fuzz_server):
 def good_session(stub, stream_sequence):
     rig, _ = stream_sequence
     return stub.CreateSession(pb.CreateSessionRequest(rig=rig_to_proto(rig)), timeout=10)
-
-
-def outcome(call) -> grpc.StatusCode:
-    try:
-        result = call()
-        if hasattr(result, "__iter__") and not hasattr(result, "DESCRIPTOR"):
-            list(result)
-        return grpc.StatusCode.OK
-    except grpc.RpcError as error:
-        return error.code()
 
 
 cameras = st.builds(
@@ -167,61 +136,17 @@ def test_generated_stream_frames(stub, stream_sequence, frames):
 # ---- raw bytes ------------------------------------------------------------------------------
 
 
-def _mutations(seed: bytes, rng: random.Random, count: int) -> list[bytes]:
-    out = []
-    for _ in range(count):
-        data = bytearray(seed)
-        kind = rng.randrange(5)
-        if kind == 0 and data:  # flip bits
-            for _ in range(rng.randint(1, 8)):
-                data[rng.randrange(len(data))] ^= 1 << rng.randrange(8)
-        elif kind == 1:  # truncate
-            data = data[: rng.randrange(len(data) + 1)]
-        elif kind == 2:  # insert random bytes
-            at = rng.randrange(len(data) + 1)
-            data[at:at] = rng.randbytes(rng.randint(1, 16))
-        elif kind == 3 and data:  # duplicate a slice
-            a = rng.randrange(len(data))
-            b = min(len(data), a + rng.randint(1, 32))
-            data[b:b] = data[a:b]
-        else:  # pure noise
-            data = bytearray(rng.randbytes(rng.randint(0, 64)))
-        out.append(bytes(data))
-    return out
-
-
 def test_raw_byte_mutation_corpus(fuzz_server, good_session, stream_sequence):
     rig, detections = stream_sequence
-    frame = frame_to_proto(detections.frame(0), 0).SerializeToString()
-    seeds = {
-        "/handgraph.v1.HandGraph/CreateSession": [pb.CreateSessionRequest(rig=rig_to_proto(rig)).SerializeToString()],
-        "/handgraph.v1.HandGraph/GetSession": [pb.GetSessionRequest(session_id=good_session.session_id).SerializeToString()],
-        "/handgraph.v1.HandGraph/Stream": [
-            pb.StreamRequest(open=pb.StreamOpen(session_id=good_session.session_id)).SerializeToString(),
-            pb.StreamRequest(frame=pb.Frame.FromString(frame)).SerializeToString(),
-        ],
-        "/handgraph.v1.HandGraph/Smooth": [
-            pb.SmoothRequest(header=pb.SmoothHeader(session_id=good_session.session_id)).SerializeToString(),
-            pb.SmoothRequest(chunk=pb.FrameChunk(frames=[pb.Frame.FromString(frame)])).SerializeToString(),
-        ],
-    }
+    seeds = seed_requests(rig, detections, good_session.session_id)
     rng = random.Random(20261214)
     seen: dict[str, set] = {}
     with grpc.insecure_channel(fuzz_server.target) as channel:
         for method, messages in seeds.items():
-            streaming = len(messages) > 1
             for _ in range(60):
                 # Mutate one message of the call, keep the others valid.
-                which = rng.randrange(len(messages))
-                mutated = list(messages)
-                mutated[which] = _mutations(messages[which], rng, 1)[0]
-                if streaming:
-                    call = channel.stream_stream(method, request_serializer=None, response_deserializer=None)
-                    code = outcome(lambda: call(iter(mutated), timeout=20))
-                else:
-                    call = channel.unary_unary(method, request_serializer=None, response_deserializer=None)
-                    code = outcome(lambda: call(mutated[0], timeout=20))
-                assert code in DOCUMENTED, f"{method}: {code} for {mutated[which]!r}"
+                code, mutant, _ = mutated_call(channel, method, messages, rng)
+                assert code in DOCUMENTED, f"{method}: {code} for {mutant!r}"
                 seen.setdefault(method, set()).add(code)
     assert fuzz_server.health() == "SERVING"
     # The corpus reached past parsing: some mutations parse and are judged on their fields.
