@@ -1,11 +1,13 @@
-"""Giving freed memory back to the operating system (glibc's ``malloc_trim``), where it exists.
+"""What keeps the server's and the workers' resident memory flat (docs/service.md, "Memory").
 
-glibc keeps what a process frees for its next allocations and returns to the system only a free
-top of its heaps. After a message near the 8 MiB limit has been received, parsed and dropped,
-the freed pages sit between live allocations and stay resident: measured on the server, 158 MiB
-grew to 295 MiB over 4,000 fuzzed calls (one upload of 1-8 MiB in 50), although its live Python
-objects did not grow, and ``malloc_trim(0)`` brought it back to 188 MiB (docs/benchmarks.md,
-"Service memory"). Elsewhere (macOS, musl) :func:`release_freed_memory` does nothing.
+Measured with a long fuzz run (docs/benchmarks.md, "Service memory"), four things held memory
+that was no longer in use: a refused call's exception, kept in a reference cycle by grpc's abort
+until a rare full collection, with tracebacks whose frames held the call's request (up to
+8 MiB) or its parsed upload (:func:`drop_tracebacks`, :func:`freeze_startup_objects`); glibc's
+per-thread arenas, each fragmented by the threads of gRPC and of the event loop's executor
+(:func:`limit_arenas`); and freed pages that glibc keeps resident between live allocations
+(:func:`release_freed_memory`, :func:`release_when_grown`). Off glibc (macOS, musl) the
+allocator functions do nothing.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from __future__ import annotations
 import asyncio
 import ctypes
 import ctypes.util
+import gc
 import os
 import sys
 
@@ -22,23 +25,38 @@ import sys
 CHECK_EVERY_S = 1.0
 GROWTH_MIB = 16.0
 
+# glibc gives each thread that allocates an arena of its own (up to 8 per core). Measured over
+# 10,000 fuzzed calls (the other measures on): 186 -> 216 MiB from call 3,000 to 10,000 with the
+# default, 180 -> 184 MiB with one arena.
+MALLOC_ARENAS = 1
+_M_ARENA_MAX = -8  # mallopt's parameter number, from glibc's malloc.h
 
-def _malloc_trim():
+
+def _glibc():
     if not sys.platform.startswith("linux"):
         return None
     try:
-        return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim
-    except (OSError, AttributeError):  # not glibc
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        return libc if hasattr(libc, "malloc_trim") and hasattr(libc, "mallopt") else None
+    except OSError:
         return None
 
 
-_MALLOC_TRIM = _malloc_trim()
+_GLIBC = _glibc()
+_MALLOC_TRIM = _GLIBC.malloc_trim if _GLIBC is not None else None
 _PAGE_BYTES = os.sysconf("SC_PAGE_SIZE") if hasattr(os, "sysconf") else 4096
 
 
 def release_freed_memory() -> bool:
     """Return the free pages of every malloc arena to the system; True if any went back."""
     return bool(_MALLOC_TRIM(0)) if _MALLOC_TRIM is not None else False
+
+
+def limit_arenas(count: int = MALLOC_ARENAS) -> None:
+    """Let the threads started from now on share ``count`` malloc arenas (glibc only): call it
+    before the server starts its threads."""
+    if _GLIBC is not None:
+        _GLIBC.mallopt(_M_ARENA_MAX, count)
 
 
 def resident_mib() -> float:
@@ -71,3 +89,13 @@ def drop_tracebacks(error: BaseException) -> None:
         seen.add(id(error))
         error.__traceback__ = None
         error = error.__cause__ or error.__context__
+
+
+def freeze_startup_objects() -> None:
+    """Leave the objects alive at startup (modules, classes: ~90,000) out of every later garbage
+    collection. A full collection then visits only what the server made since, so it is cheap,
+    and it runs often enough that the reference cycles of finished calls (grpc's abort makes
+    one per refused call) do not pile up for thousands of calls before one is collected."""
+    gc.collect()
+    gc.freeze()
+    gc.collect()  # a full collection of the few left resets the count the next one waits for

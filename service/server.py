@@ -27,7 +27,7 @@ from .auth import AdmissionInterceptor, read_tokens
 from .config import ServerConfig
 from .journal import Journal
 from .logs import configure as configure_logs
-from .memory import release_when_grown
+from .memory import freeze_startup_objects, limit_arenas, release_when_grown
 from .metrics import Metrics
 from .servicer import HandGraphServicer, method_handlers
 from .sessions import SessionManager
@@ -82,6 +82,7 @@ async def start_server(config: ServerConfig) -> RunningServer:
     """Bind the ports first, then open the journal and start the workers: a port that is taken
     fails before the data directory is touched, and any later failure stops what was started."""
     config.validate()
+    limit_arenas()  # before gRPC starts its threads (service/memory.py)
     tokens = read_tokens(config.token_file) if config.token_file else None
     metrics = Metrics()
     server = grpc.aio.server(
@@ -133,6 +134,7 @@ async def start_server(config: ServerConfig) -> RunningServer:
     running = RunningServer(server, port, metrics_port, config, manager, servicer, health, pool, journal, metrics)
     running._reaper = asyncio.ensure_future(_expire_periodically(manager))
     running._trimmer = asyncio.ensure_future(release_when_grown())  # freed message buffers back to the system
+    freeze_startup_objects()
     log.info(
         "listening",
         extra={

@@ -332,6 +332,8 @@ def _serialize(message) -> bytes:
 
 
 async def _parsed_stream(request_iterator, parse):
+    """The requests parsed; closed by the handler when its call ends, so that a failed call
+    (whose exception grpc keeps in a reference cycle for a while) holds no request (8 MiB)."""
     async for data in request_iterator:
         yield parse(data)
 
@@ -347,14 +349,17 @@ def method_handlers(servicer: HandGraphServicer) -> grpc.GenericRpcHandler:
         behaviour = getattr(servicer, method.name)
         if method.client_streaming and method.server_streaming:
 
-            def bidi(request_iterator, context, behaviour=behaviour, parse=parse):
-                return behaviour(_parsed_stream(request_iterator, parse), context)
+            async def bidi(request_iterator, context, behaviour=behaviour, parse=parse):
+                async with contextlib.aclosing(_parsed_stream(request_iterator, parse)) as requests:
+                    async for response in behaviour(requests, context):
+                        yield response
 
             handlers[method.name] = grpc.stream_stream_rpc_method_handler(bidi, None, _serialize)
         elif method.client_streaming:
 
             async def client_stream(request_iterator, context, behaviour=behaviour, parse=parse):
-                return await behaviour(_parsed_stream(request_iterator, parse), context)
+                async with contextlib.aclosing(_parsed_stream(request_iterator, parse)) as requests:
+                    return await behaviour(requests, context)
 
             handlers[method.name] = grpc.stream_unary_rpc_method_handler(client_stream, None, _serialize)
         else:
