@@ -92,10 +92,12 @@ def drop_tracebacks(error: BaseException) -> None:
 
 
 def freeze_startup_objects() -> None:
-    """Leave the objects alive at startup (modules, classes: ~90,000) out of every later garbage
-    collection. A full collection then visits only what the server made since, so it is cheap,
-    and it runs often enough that the reference cycles of finished calls (grpc's abort makes
-    one per refused call) do not pile up for thousands of calls before one is collected."""
+    """Leave the objects alive now (modules, classes, the server's own parts: ~90,000) out of
+    every later garbage collection. A full collection then visits only what the server made
+    since, so it is cheap, and it runs often enough that the reference cycles of finished calls
+    (grpc's abort makes one per refused call) do not pile up for thousands of calls before one is
+    collected. Call it before any session exists: a frozen object is never collected, so only
+    what lives as long as the process may be frozen."""
     gc.collect()
     gc.freeze()
     gc.collect()  # a full collection of the few left resets the count the next one waits for

@@ -106,6 +106,7 @@ async def start_server(config: ServerConfig) -> RunningServer:
         journal = Journal(config.journal_path, synchronous=config.journal_sync)
         pool = WorkerPool(config.workers)
         await asyncio.to_thread(pool.start)
+        freeze_startup_objects()  # what lives as long as the process; sessions come after
         manager = SessionManager(journal, pool, config.limits, metrics, config.revision_every, config.checkpoint_every)
         await manager.recover()
 
@@ -134,7 +135,6 @@ async def start_server(config: ServerConfig) -> RunningServer:
     running = RunningServer(server, port, metrics_port, config, manager, servicer, health, pool, journal, metrics)
     running._reaper = asyncio.ensure_future(_expire_periodically(manager))
     running._trimmer = asyncio.ensure_future(release_when_grown())  # freed message buffers back to the system
-    freeze_startup_objects()
     log.info(
         "listening",
         extra={
