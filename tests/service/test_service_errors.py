@@ -442,9 +442,11 @@ def test_deadlines_are_honoured_and_the_solve_is_given_up(server_factory, long_s
         # The deadline runs from the call's start, but the solve starts only once the whole upload
         # is in: a fixed 1 s deadline passed during the upload on a loaded machine, and then no
         # solve was there to give up. So the deadline is sized by this machine's time for the
-        # same upload with a fast solve (DLT, some 250 times faster than the reference method).
-        started = time.perf_counter()
-        assert list(stub.Smooth(iter(upload("dlt")), timeout=60))[-1].WhichOneof("kind") == "summary"
+        # same upload with a fast solve (DLT, some 250 times faster than the reference method),
+        # timed on the second such call: the worker's first solve also pays for its imports.
+        for _ in range(2):
+            started = time.perf_counter()
+            assert list(stub.Smooth(iter(upload("dlt")), timeout=60))[-1].WhichOneof("kind") == "summary"
         deadline = 1.0 + 4 * (time.perf_counter() - started)
         error = refused(stub.Smooth, iter(upload("reference")), timeout=deadline)
         assert error.code() == grpc.StatusCode.DEADLINE_EXCEEDED
