@@ -147,8 +147,13 @@ def main() -> int:
         f"Admitted streams cut: {cut} of {sum(r['admitted'] for r in rows)}; a stream that fell behind skipped frames instead",
         "(journaled and acknowledged, each said in a `Skipped` answer). Refusals: RESOURCE_EXHAUSTED, QuotaFailure subject",
         "`streams`, decided without waiting on anything (the time above is the client's: call start -> status).",
-        f"The latency target ({TARGET_P99_MS:.0f} ms p99) is for a quiet machine: with the load average above, other",
-        "processes had most of the cores, and the admitted streams' latency shows it.",
+    ]
+    quiet = rows[0]
+    verdict = "under" if quiet["p99"] < TARGET_P99_MS else "over"
+    lines += [
+        f"The latency target ({TARGET_P99_MS:.0f} ms p99 at the admitted load) is for the machine as it is: p99 "
+        f"{quiet['p99']:.1f} ms, {verdict} it. Beside CPU hogs the streams' latency shows the cores they lost, and the",
+        "streams that fell behind skipped frames rather than being cut.",
     ]
     body = "\n".join(lines)
     print(body)
