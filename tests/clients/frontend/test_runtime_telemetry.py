@@ -40,7 +40,9 @@ def relu_model(path: Path) -> Path:
 
 def files_left(script: str, model: Path, home: Path) -> list[str]:
     home.mkdir()
-    env = {k: v for k, v in os.environ.items() if k not in ("XDG_CACHE_HOME", "ORT_DISABLE_TELEMETRY")}
+    # onnxruntime collects nothing where CI is set (as on CI machines), which would hide what
+    # this test looks for: both runs are made as on a user's machine.
+    env = {k: v for k, v in os.environ.items() if k not in ("XDG_CACHE_HOME", "ORT_DISABLE_TELEMETRY", "CI")}
     env["HOME"] = str(home)
     subprocess.run([sys.executable, "-c", script, str(model)], env=env, check=True, timeout=60)
     return sorted(str(p.relative_to(home)) for p in home.rglob("*") if p.is_file())
