@@ -11,7 +11,7 @@ import weakref
 
 import grpc
 import pytest
-from fuzzing import fuzz
+from fuzzing import DOCUMENTED, fuzz
 from handgraph.estimators.config import EstimatorConfig
 from handgraph.service.memory import CHECK_EVERY_S, GROWTH_MIB, drop_tracebacks, release_freed_memory
 from handgraph.service.workers import WorkerState
@@ -81,12 +81,14 @@ def test_memory_after_a_long_fuzz_run(fuzz_server, stream_sequence):
     with grpc.insecure_channel(fuzz_server.target) as channel:
         session = pb_grpc.HandGraphStub(channel).CreateSession(pb.CreateSessionRequest(rig=rig_to_proto(rig)), timeout=10)
         started = fuzz_server.resident_mib()
-        fuzz(channel, rig, detections, session.session_id, rng, FIRST_CALLS)
+        codes = fuzz(channel, rig, detections, session.session_id, rng, FIRST_CALLS)
         first = _at_rest(fuzz_server)
-        codes = fuzz(channel, rig, detections, session.session_id, rng, FUZZ_CALLS - FIRST_CALLS)
+        codes += fuzz(channel, rig, detections, session.session_id, rng, FUZZ_CALLS - FIRST_CALLS)
         end = _at_rest(fuzz_server)
     print(f"\nresident MiB (server, workers): at start {started}, after {FIRST_CALLS} calls {first}, after {FUZZ_CALLS} {end}")
-    print("codes of the last calls:", {code.name: n for code, n in codes.items()})
+    print("status codes:", {code.name: n for code, n in codes.items()})
+    # Only documented codes: never INTERNAL or UNKNOWN, over every call.
+    assert set(codes) <= DOCUMENTED and sum(codes.values()) == FUZZ_CALLS, codes
     assert fuzz_server.health() == "SERVING"
     for name, before, after in zip(("server", "workers"), first, end):
         assert after <= 1.10 * before + GROWTH_MIB, f"{name}: {before:.1f} MiB after {FIRST_CALLS} calls, {after:.1f} MiB after {FUZZ_CALLS}"
