@@ -24,6 +24,9 @@ class Limits:
     """Cameras per rig."""
     max_hands: int = 4
     """Hand slots per session."""
+    max_people: int = 4
+    """People an association session follows (its config's max_people): up to twice as many
+    hands, each as costly as a fixed slot's, so such a stream measures heavier (service/load.py)."""
     max_sessions: int = 256
     """Open sessions in total (all principals)."""
     max_sessions_per_principal: int = 32
@@ -136,7 +139,7 @@ class ServerConfig:
             value = getattr(self.limits, f.name)
             if not isinstance(value, (int, float)) or isinstance(value, bool) or not _finite(value) or value < 0:
                 raise ServerConfigError(f"limit {f.name!r} must be a finite number >= 0, got {value!r}")
-        for name in ("max_cameras", "max_hands", "max_sessions", "max_sessions_per_principal", "queue_depth", "max_lag_frames"):
+        for name in ("max_cameras", "max_hands", "max_people", "max_sessions", "max_sessions_per_principal", "queue_depth", "max_lag_frames"):
             if getattr(self.limits, name) < 1:
                 raise ServerConfigError(f"limit {name!r} must be >= 1, got {getattr(self.limits, name)!r}")
         if self.limits.max_lag_frames >= self.limits.queue_depth:

@@ -20,11 +20,12 @@ import grpc
 import numpy as np
 from google.protobuf import message_factory, struct_pb2
 from google.protobuf.message import DecodeError
+from handgraph.estimators.association import FrameObservations
 from handgraph.estimators.methods import METHODS
 from handgraph.estimators.types import Detections, FrameDetections, Poses
 from handgraph.v1 import handgraph_pb2 as pb
 from handgraph.v1 import handgraph_pb2_grpc as pb_grpc
-from handgraph.v1.convert import WireError, json_safe, next_frame_from_proto, poses_to_proto
+from handgraph.v1.convert import WireError, json_safe, poses_to_proto, unassigned_detections
 
 from .auth import current_principal
 from .errors import (
@@ -231,15 +232,17 @@ class HandGraphServicer(pb_grpc.HandGraphServicer):
         send the poses in chunks and a summary."""
         self._check_open()
         session, method = await self._read_smooth_header(request_iterator)
-        frames: list[FrameDetections] = []
+        frames: list[FrameDetections | FrameObservations] = []
         async for progress in self._read_upload(request_iterator, session, frames):
             yield progress
         if not frames:
             raise InvalidArgument.of("chunk", "no frame was sent")
+        # An association session's hands have no identity: the estimator associates them.
+        detections = unassigned_detections(frames, session.rig.names) if session.associate else Detections.from_frames(frames)
         deadline = None if context.time_remaining() is None else time.time() + context.time_remaining()
         progress: asyncio.Queue = asyncio.Queue()
         solve = asyncio.ensure_future(
-            self.manager.smooth(session, Detections.from_frames(frames), method, deadline, progress.put_nowait)
+            self.manager.smooth(session, detections, method, deadline, progress.put_nowait)
         )
         try:
             async for done in _progress_until(solve, progress):
@@ -262,8 +265,9 @@ class HandGraphServicer(pb_grpc.HandGraphServicer):
             raise InvalidArgument.of("header.method", f"must be one of {sorted(METHODS)}, got {method[:40]!r}")
         return session, method
 
-    async def _read_upload(self, request_iterator, session: Session, frames: list[FrameDetections]):
-        """Append the uploaded frames to ``frames``, checked in order; yields the progress
+    async def _read_upload(self, request_iterator, session: Session, frames: list[FrameDetections | FrameObservations]):
+        """Append the uploaded frames to ``frames``, checked in order (an association
+        session's hands each with a side: batch files them by side); yields the progress
         response after each chunk."""
         last_time, last_frame = -np.inf, -np.inf
         limit = self.manager.limits.max_smooth_frames
@@ -272,7 +276,7 @@ class HandGraphServicer(pb_grpc.HandGraphServicer):
                 raise InvalidArgument.of("header", "only the first request is a header; later ones must be chunks")
             for i, message in enumerate(request.chunk.frames):
                 path = f"chunk.frames[{i}]"
-                frame = next_frame_from_proto(message, len(frames), last_time, last_frame, session.rig, session.hands, path)
+                frame = session.read_next_frame(message, len(frames), last_time, last_frame, path, need_sides=True)
                 last_time, last_frame = frame.time, frame.frame
                 frames.append(frame)
                 if len(frames) > limit:

@@ -32,17 +32,24 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from google.protobuf.message import DecodeError
+from handgraph.estimators.association import FrameObservations
 from handgraph.estimators.camera import Rig
 from handgraph.estimators.config import EstimatorConfig
 from handgraph.estimators.types import FrameDetections, HandSlot
 from handgraph.v1 import handgraph_pb2 as pb
 from handgraph.v1.convert import (
+    InvalidFields,
+    OverLimit,
     WireError,
+    association_hands,
     check_session_id,
     config_from_struct,
     frame_from_proto,
     hands_from_proto,
+    hands_to_proto,
     next_frame_from_proto,
+    next_observations_from_proto,
+    observations_from_proto,
     rig_from_proto,
 )
 
@@ -98,7 +105,7 @@ class Session:
     session_id: str
     rig: Rig
     config: EstimatorConfig
-    hands: tuple[HandSlot, ...]
+    hands: tuple[HandSlot, ...] | None  # None: an association session (hands carry no identity)
     created: float
     last_active: float
     worker: int
@@ -115,6 +122,27 @@ class Session:
     # The latest results sent, for a client that resumes after losing some in transit.
     recent_results: deque = field(default_factory=lambda: deque(maxlen=RECENT_RESULTS))
 
+    @property
+    def associate(self) -> bool:
+        """The hands carry no identity and the server associates them."""
+        return self.hands is None
+
+    def read_frame(self, message: pb.Frame, field: str) -> FrameDetections | FrameObservations:
+        """A frame of this session's kind: fixed-slot detections, or each view's hands."""
+        if self.associate:
+            return observations_from_proto(message, self.rig, association_hands(self.config), field)
+        return frame_from_proto(message, self.rig, self.hands, field)
+
+    def read_next_frame(
+        self, message: pb.Frame, expected: int, last_time: float, last_frame: float, field: str, need_sides: bool = False
+    ) -> FrameDetections | FrameObservations:
+        """:meth:`read_frame` for the frame that must come next (convert.next_frame_from_proto);
+        ``need_sides``: an association session's hands must all name their side."""
+        if self.associate:
+            max_hands = association_hands(self.config)
+            return next_observations_from_proto(message, expected, last_time, last_frame, self.rig, max_hands, field, need_sides)
+        return next_frame_from_proto(message, expected, last_time, last_frame, self.rig, self.hands, field)
+
     def expires_at(self, limits: Limits) -> float:
         return min(self.last_active + limits.idle_timeout_s, self.created + limits.absolute_timeout_s)
 
@@ -123,10 +151,11 @@ class Session:
             session_id=self.session_id,
             state=pb.Session.CLOSED if self.closed else pb.Session.OPEN,
             cameras=list(self.rig.names),
-            hands=[pb.HandSlot(side=h.side, track=h.track) for h in self.hands],
+            hands=hands_to_proto(self.hands or ()),
             committed_sequence=self.committed,
             created_unix_s=self.created,
             expires_unix_s=self.expires_at(limits),
+            associate=self.associate,
         )
 
 
@@ -163,10 +192,23 @@ class SessionManager:
     def _parse_request(self, request: pb.CreateSessionRequest):
         rig = rig_from_proto(request.rig, self.limits.max_cameras, "rig")
         config = config_from_struct(request.config, "config")
+        if request.associate:
+            self._check_association(request, config)
+            return rig, config, None
         hands = hands_from_proto(request.hands, self.limits.max_hands, "hands")
         if config.bone_lengths is not None and len(config.bone_lengths) != len(hands):
             raise InvalidArgument.of("config.bone_lengths", f"must hold one profile per hand slot ({len(hands)}), got {len(config.bone_lengths)}")
         return rig, config, hands
+
+    def _check_association(self, request: pb.CreateSessionRequest, config: EstimatorConfig) -> None:
+        """An association session has no hand slots (nor profiles for them), and its people
+        are within the limit."""
+        if request.hands:
+            raise InvalidFields.of("hands", "must be empty in an association session (associate = true): the server finds the hands")
+        if config.bone_lengths is not None:
+            raise InvalidArgument.of("config.bone_lengths", "profiles are per hand slot; an association session has none")
+        if config.max_people > self.limits.max_people:
+            raise OverLimit("people_per_session", f"at most {self.limits.max_people} people per session (config.max_people), got {config.max_people}")
 
     async def create(self, principal: str, request: pb.CreateSessionRequest) -> Session:
         session_id = check_session_id(request.session_id, allow_empty=True) or uuid.uuid4().hex
@@ -363,7 +405,7 @@ class SessionManager:
                 if sequence in unreplayable:
                     continue
                 try:
-                    frame = frame_from_proto(pb.Frame.FromString(data), session.rig, session.hands, "journal")
+                    frame = session.read_frame(pb.Frame.FromString(data), "journal")
                 except (DecodeError, WireError) as error:
                     unreplayable.add(sequence)
                     self._skipped_in_replay(session, sequence, str(error))
@@ -482,14 +524,14 @@ class SessionManager:
             self.metrics.streams.set(self.active_streams)
         lease.done.set()
 
-    def accept_frame(self, lease: StreamLease, message: pb.Frame, field: str) -> tuple[str, FrameDetections | None]:
+    def accept_frame(self, lease: StreamLease, message: pb.Frame, field: str) -> tuple[str, FrameDetections | FrameObservations | None]:
         """Check a streamed frame before it is queued: ("duplicate", None) for a sequence number
         already accepted, ("new", detections) for the next one; raise for anything else."""
         expected = lease.accepted + 1
         if 0 <= message.sequence < expected:
             return "duplicate", None
         session = lease.session
-        frame = next_frame_from_proto(message, expected, lease.last_time, lease.last_frame, session.rig, session.hands, field)
+        frame = session.read_next_frame(message, expected, lease.last_time, lease.last_frame, field)
         lease.accepted, lease.last_time, lease.last_frame = message.sequence, frame.time, frame.frame
         lease.load.arrived(frame.time)
         return "new", frame

@@ -2,7 +2,9 @@
 
 GTSAM holds the Python GIL while it solves (measured: another thread gets ~2% of its normal rate during a solve), so
 no solve may run in the server's process: acknowledgements and health checks would stall. Each
-session is pinned to one worker, which keeps its IncrementalSmoother between frames; a worker
+session is pinned to one worker, which keeps its smoother between frames (an IncrementalSmoother
+for a session's fixed hand slots, an AssociatingSmoother where the server associates the hands:
+``hands`` None in the protocol); a worker
 runs one request at a time, so requests to it are sent from one thread per worker, in order.
 
 If a worker dies (a crash inside GTSAM, the OOM killer), the pool starts a new one and bumps
@@ -30,6 +32,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from handgraph.estimators.association import FrameObservations
 from handgraph.estimators.camera import Rig
 from handgraph.estimators.config import ConfigError, EstimatorConfig
 from handgraph.estimators.types import Detections, FrameDetections, HandSlot, Poses
@@ -97,7 +100,7 @@ class _StreamState:
     smoother: Any
     # sequence number of each frame still in the smoother's window, by frame time
     sequence_by_time: dict = field(default_factory=dict)
-    sent: dict = field(default_factory=dict)  # sequence -> joints last sent [H, 21, 3]
+    sent: dict = field(default_factory=dict)  # sequence -> (hands, joints [H, 21, 3]) last sent
     frames_since_revision: int = 0
 
 
@@ -113,29 +116,41 @@ class WorkerState:
         self.streams: dict[StreamKey, _StreamState] = {}
         self.send_progress = send_progress
 
-    def open_stream(self, key: StreamKey, rig: Rig, config: EstimatorConfig, hands: tuple[HandSlot, ...]) -> None:
-        from handgraph.estimators.incremental import IncrementalSmoother
+    def open_stream(self, key: StreamKey, rig: Rig, config: EstimatorConfig, hands: tuple[HandSlot, ...] | None) -> None:
+        """A new stream's estimator: for ``hands`` (fixed slots), or associating (None)."""
+        if hands is None:
+            from handgraph.estimators.multiperson import AssociatingSmoother
 
-        self.streams[key] = _StreamState(IncrementalSmoother(rig, config, hands))
+            self.streams[key] = _StreamState(AssociatingSmoother(rig, config))
+        else:
+            from handgraph.estimators.incremental import IncrementalSmoother
+
+            self.streams[key] = _StreamState(IncrementalSmoother(rig, config, hands))
 
     def checkpoint(self, key: StreamKey) -> bytes:
         """The stream's state as bytes: the smoother's checkpoint and the revision bookkeeping."""
         state = self.streams[key]
         return pickle.dumps((state.smoother.checkpoint(), state.sequence_by_time, state.frames_since_revision))
 
-    def restore(self, key: StreamKey, rig: Rig, config: EstimatorConfig, hands: tuple[HandSlot, ...], checkpoint: bytes) -> None:
+    def restore(self, key: StreamKey, rig: Rig, config: EstimatorConfig, hands: tuple[HandSlot, ...] | None, checkpoint: bytes) -> None:
         """Hold the stream's estimator as :meth:`checkpoint` saved it."""
-        from handgraph.estimators.incremental import IncrementalSmoother
-
         smoother, sequence_by_time, frames_since_revision = pickle.loads(checkpoint)
-        restored = IncrementalSmoother.restore(rig, config, hands, smoother)
+        if hands is None:
+            from handgraph.estimators.multiperson import AssociatingSmoother
+
+            restored = AssociatingSmoother.restore(rig, config, smoother)
+        else:
+            from handgraph.estimators.incremental import IncrementalSmoother
+
+            restored = IncrementalSmoother.restore(rig, config, hands, smoother)
         self.streams[key] = _StreamState(restored, sequence_by_time, frames_since_revision=frames_since_revision)
 
     def close_stream(self, key: StreamKey) -> bool:
         return self.streams.pop(key, None) is not None
 
-    def add_frames(self, key: StreamKey, frames: list[tuple[int, FrameDetections]], revision_every: int, want_results: bool) -> list:
-        """Add frames [(sequence, FrameDetections)] in order; return, for each, (sequence,
+    def add_frames(self, key: StreamKey, frames: list[tuple[int, FrameDetections | FrameObservations]], revision_every: int, want_results: bool) -> list:
+        """Add frames [(sequence, FrameDetections, or FrameObservations where the stream
+        associates)] in order; return, for each, (sequence,
         FramePoses, revisions [(sequence, FramePoses)]), or nothing without ``want_results``.
         A frame that raises stops the request with a :class:`FrameFailure` naming it."""
         state = self.streams[key]
@@ -156,7 +171,7 @@ class WorkerState:
                 state.frames_since_revision = 0
                 revisions = self._revisions(state, exclude=sequence) if want_results else []
             if want_results:
-                state.sent[sequence] = poses.joints.copy()
+                state.sent[sequence] = (poses.hands, poses.joints.copy())
                 out.append((sequence, poses, revisions))
         return out
 
@@ -167,12 +182,9 @@ class WorkerState:
             sequence = state.sequence_by_time.get(poses.time)
             if sequence is None or sequence == exclude:
                 continue
-            before = state.sent.get(sequence)  # None: never sent (replayed), so send it
-            moved = np.nanmax(np.abs(poses.joints - before), initial=0.0) if before is not None else np.inf
-            changed_validity = before is not None and not np.array_equal(np.isfinite(before), np.isfinite(poses.joints))
-            if moved > REVISION_TOLERANCE_M or changed_validity:
+            if _revised(state.sent.get(sequence), poses):
                 revised.append((sequence, poses))
-                state.sent[sequence] = poses.joints.copy()
+                state.sent[sequence] = (poses.hands, poses.joints.copy())
         return revised
 
     def smooth(self, rig: Rig, config: EstimatorConfig, detections: Detections, method: str, deadline_unix_s: float | None) -> Poses:
@@ -186,6 +198,19 @@ class WorkerState:
             self.send_progress(done)
 
         return estimate(rig, detections, method=method, config=config, progress=progress)
+
+
+def _revised(sent: tuple | None, poses) -> bool:
+    """Whether a frame's estimate differs from what was sent of it, (hands, joints) or None
+    (never sent: replayed): its hands changed (an association session's), a joint moved more
+    than REVISION_TOLERANCE_M, or a joint became valid or invalid."""
+    if sent is None:
+        return True
+    hands, joints = sent
+    if hands != poses.hands:
+        return True
+    moved = np.nanmax(np.abs(poses.joints - joints), initial=0.0)
+    return moved > REVISION_TOLERANCE_M or not np.array_equal(np.isfinite(joints), np.isfinite(poses.joints))
 
 
 def worker_main(conn) -> None:
@@ -244,10 +269,10 @@ class BaseWorkerPool:
     def generation(self, index: int) -> int:
         return self.workers[index].generation
 
-    async def open_stream(self, worker: int, key: StreamKey, rig: Rig, config: EstimatorConfig, hands: tuple[HandSlot, ...]) -> None:
+    async def open_stream(self, worker: int, key: StreamKey, rig: Rig, config: EstimatorConfig, hands: tuple[HandSlot, ...] | None) -> None:
         await self._call(worker, "open_stream", (key, rig, config, hands))
 
-    async def restore(self, worker: int, key: StreamKey, rig: Rig, config: EstimatorConfig, hands: tuple[HandSlot, ...], checkpoint: bytes) -> None:
+    async def restore(self, worker: int, key: StreamKey, rig: Rig, config: EstimatorConfig, hands: tuple[HandSlot, ...] | None, checkpoint: bytes) -> None:
         await self._call(worker, "restore", (key, rig, config, hands, checkpoint))
 
     async def checkpoint(self, worker: int, key: StreamKey) -> bytes:
@@ -257,7 +282,8 @@ class BaseWorkerPool:
         return await self._call(worker, "close_stream", (key,))
 
     async def add_frames(
-        self, worker: int, key: StreamKey, frames: list[tuple[int, FrameDetections]], *, revision_every: int, want_results: bool
+        self, worker: int, key: StreamKey, frames: list[tuple[int, FrameDetections | FrameObservations]], *, revision_every: int,
+        want_results: bool,
     ) -> list:
         """See :meth:`WorkerState.add_frames`; the time it took counts in the stream's load."""
         results, seconds = await self._timed_call(worker, "add_frames", (key, frames, revision_every, want_results))

@@ -27,9 +27,10 @@ from handgraph.estimators.camera import (
     Rig,
     far_outside_image,
 )
+from handgraph.estimators.association import FrameObservations, ViewHands
 from handgraph.estimators.config import ConfigError, EstimatorConfig
 from handgraph.estimators.skeleton import NUM_JOINTS
-from handgraph.estimators.types import FrameDetections, FramePoses, HandSlot
+from handgraph.estimators.types import Detections, FrameDetections, FramePoses, HandSlot
 
 from . import handgraph_pb2 as pb
 
@@ -247,7 +248,25 @@ def hands_from_proto(hands, max_hands: int, field: str = "hands") -> tuple[HandS
 
 
 def hands_to_proto(hands) -> list[pb.HandSlot]:
-    return [pb.HandSlot(side=h.side, track=h.track) for h in hands]
+    return [slot_to_proto(h) for h in hands]
+
+
+def slot_to_proto(slot: HandSlot) -> pb.HandSlot:
+    message = pb.HandSlot(side=slot.side, track=slot.track)
+    if slot.person is not None:
+        message.person = slot.person
+    return message
+
+
+def slot_from_proto(message: pb.HandSlot) -> HandSlot:
+    """A slot the server sent (poses): trusted, as the client trusts its answers."""
+    return HandSlot(message.side, int(message.track), int(message.person) if message.HasField("person") else None)
+
+
+def association_hands(config: EstimatorConfig) -> int:
+    """The most 2D hands one camera view may list per frame in an association session: every
+    person's two hands, and room for a duplicate detection or a bystander's hand."""
+    return 2 * config.max_people + 2
 
 
 # ---- frames ---------------------------------------------------------------------------------
@@ -258,23 +277,16 @@ def frame_from_proto(message: pb.Frame, rig: Rig, hands: tuple[HandSlot, ...], f
     cameras = rig.names
     sizes = [camera.size for camera in rig]
     C, H = len(cameras), len(hands)
-    problems: list[FieldViolation] = []
-    if message.sequence < 0:
-        problems.append(FieldViolation(f"{field}.sequence", f"must be >= 0, got {message.sequence}"))
-    if not math.isfinite(message.time):
-        problems.append(FieldViolation(f"{field}.time", "must be a finite number of seconds"))
+    problems = _frame_problems(message, field)
     keypoints = np.full((C, H, NUM_JOINTS, 2), np.nan)
     confidence = np.zeros((C, H, NUM_JOINTS))
     seen_cameras: set[int] = set()
     for v, view in enumerate(message.views):
         vpath = f"{field}.views[{v}]"
-        if view.camera >= C:
-            problems.append(FieldViolation(f"{vpath}.camera", f"must be a camera index below {C}, got {view.camera}"))
+        problem = _camera_problem(view, C, seen_cameras, vpath)
+        if problem is not None:
+            problems.append(problem)
             continue
-        if view.camera in seen_cameras:
-            problems.append(FieldViolation(f"{vpath}.camera", f"camera {view.camera} appears twice in this frame"))
-            continue
-        seen_cameras.add(view.camera)
         seen_hands: set[int] = set()
         for k, hand in enumerate(view.hands):
             hpath = f"{vpath}.hands[{k}]"
@@ -285,36 +297,14 @@ def frame_from_proto(message: pb.Frame, rig: Rig, hands: tuple[HandSlot, ...], f
                 problems.append(FieldViolation(f"{hpath}.hand", f"hand {hand.hand} appears twice in this view"))
                 continue
             seen_hands.add(hand.hand)
-            if len(hand.keypoints) != 2 * NUM_JOINTS:
-                problems.append(FieldViolation(f"{hpath}.keypoints", f"must hold {2 * NUM_JOINTS} numbers (21 x u, v), got {len(hand.keypoints)}"))
+            hints = [name for name in ("side", "view_track", "body") if _given(hand, name)]
+            if hints:
+                problems.append(FieldViolation(f"{hpath}.{hints[0]}", "is for association sessions only; this session's hands have slots (hand)"))
                 continue
-            if len(hand.confidence) != NUM_JOINTS:
-                problems.append(FieldViolation(f"{hpath}.confidence", f"must hold {NUM_JOINTS} numbers, got {len(hand.confidence)}"))
+            observed = _hand_keypoints(hand, sizes[view.camera], hpath, problems)
+            if observed is None:
                 continue
-            uv = np.asarray(hand.keypoints, dtype=np.float64).reshape(NUM_JOINTS, 2)
-            conf = np.asarray(hand.confidence, dtype=np.float64)
-            bad_conf = ~((conf >= 0.0) & (conf <= 1.0))  # NaN fails both
-            if bad_conf.any():
-                j = int(np.argmax(bad_conf))
-                problems.append(FieldViolation(f"{hpath}.confidence[{j}]", f"must be within [0, 1], got {conf[j]}"))
-                continue
-            if np.isinf(uv).any():
-                j = int(np.argmax(np.isinf(uv).any(axis=1)))
-                problems.append(FieldViolation(f"{hpath}.keypoints[{2 * j}]", "must be finite or NaN (missing), got infinity"))
-                continue
-            width, height = sizes[view.camera]
-            far = far_outside_image(uv, (width, height))
-            if far.any():
-                j = int(np.argmax(far))
-                problems.append(FieldViolation(f"{hpath}.keypoints[{2 * j}]", f"joint {j} at ({uv[j, 0]:.6g}, {uv[j, 1]:.6g}) is more than {FAR_OUTSIDE_IMAGE} image sizes from the centre of the {width}x{height} image"))
-                continue
-            unplaced = (conf > 0) & ~np.isfinite(uv).all(axis=1)
-            if unplaced.any():
-                j = int(np.argmax(unplaced))
-                problems.append(FieldViolation(f"{hpath}.keypoints[{2 * j}]", f"joint {j} has confidence {conf[j]} but no position (NaN)"))
-                continue
-            keypoints[view.camera, hand.hand] = np.where((conf > 0)[:, None], uv, np.nan)
-            confidence[view.camera, hand.hand] = conf
+            keypoints[view.camera, hand.hand], confidence[view.camera, hand.hand] = observed
     if problems:
         raise InvalidFields(problems)
     return FrameDetections(
@@ -327,14 +317,193 @@ def frame_from_proto(message: pb.Frame, rig: Rig, hands: tuple[HandSlot, ...], f
     )
 
 
+def _given(hand: pb.HandKeypoints, name: str) -> bool:
+    return bool(hand.side) if name == "side" else hand.HasField(name)
+
+
+def _hand_keypoints(hand: pb.HandKeypoints, size, hpath: str, problems: list[FieldViolation]):
+    """One hand's keypoints [21, 2] (NaN where the confidence is 0) and confidence [21],
+    checked against the camera's image ``size``; None (the violation added) when malformed."""
+    if len(hand.keypoints) != 2 * NUM_JOINTS:
+        problems.append(FieldViolation(f"{hpath}.keypoints", f"must hold {2 * NUM_JOINTS} numbers (21 x u, v), got {len(hand.keypoints)}"))
+        return None
+    if len(hand.confidence) != NUM_JOINTS:
+        problems.append(FieldViolation(f"{hpath}.confidence", f"must hold {NUM_JOINTS} numbers, got {len(hand.confidence)}"))
+        return None
+    uv = np.asarray(hand.keypoints, dtype=np.float64).reshape(NUM_JOINTS, 2)
+    conf = np.asarray(hand.confidence, dtype=np.float64)
+    bad_conf = ~((conf >= 0.0) & (conf <= 1.0))  # NaN fails both
+    if bad_conf.any():
+        j = int(np.argmax(bad_conf))
+        problems.append(FieldViolation(f"{hpath}.confidence[{j}]", f"must be within [0, 1], got {conf[j]}"))
+        return None
+    if np.isinf(uv).any():
+        j = int(np.argmax(np.isinf(uv).any(axis=1)))
+        problems.append(FieldViolation(f"{hpath}.keypoints[{2 * j}]", "must be finite or NaN (missing), got infinity"))
+        return None
+    width, height = size
+    far = far_outside_image(uv, (width, height))
+    if far.any():
+        j = int(np.argmax(far))
+        problems.append(FieldViolation(f"{hpath}.keypoints[{2 * j}]", f"joint {j} at ({uv[j, 0]:.6g}, {uv[j, 1]:.6g}) is more than {FAR_OUTSIDE_IMAGE} image sizes from the centre of the {width}x{height} image"))
+        return None
+    unplaced = (conf > 0) & ~np.isfinite(uv).all(axis=1)
+    if unplaced.any():
+        j = int(np.argmax(unplaced))
+        problems.append(FieldViolation(f"{hpath}.keypoints[{2 * j}]", f"joint {j} has confidence {conf[j]} but no position (NaN)"))
+        return None
+    return np.where((conf > 0)[:, None], uv, np.nan), conf
+
+
+def _frame_problems(message: pb.Frame, field: str) -> list[FieldViolation]:
+    """The frame's own fields (not its views)."""
+    problems = []
+    if message.sequence < 0:
+        problems.append(FieldViolation(f"{field}.sequence", f"must be >= 0, got {message.sequence}"))
+    if not math.isfinite(message.time):
+        problems.append(FieldViolation(f"{field}.time", "must be a finite number of seconds"))
+    return problems
+
+
+def _camera_problem(view: pb.CameraView, cameras: int, seen: set[int], vpath: str) -> FieldViolation | None:
+    """What is wrong with the view's camera index (out of range, or seen twice), if anything."""
+    if view.camera >= cameras:
+        return FieldViolation(f"{vpath}.camera", f"must be a camera index below {cameras}, got {view.camera}")
+    if view.camera in seen:
+        return FieldViolation(f"{vpath}.camera", f"camera {view.camera} appears twice in this frame")
+    seen.add(view.camera)
+    return None
+
+
+def observations_from_proto(message: pb.Frame, rig: Rig, max_hands: int, field: str, need_sides: bool = False) -> FrameObservations:
+    """The frame of an association session: each view's 2D hands as listed, with their side
+    labels (None where empty) and hints (-1 where not given), at most ``max_hands`` per view
+    (see :func:`association_hands`). ``need_sides``: every hand must give its side (batch
+    smoothing files each hand under its side)."""
+    C = len(rig)
+    sizes = [camera.size for camera in rig]
+    problems = _frame_problems(message, field)
+    lists = [[] for _ in range(C)]  # per camera: (keypoints, confidence, side, view_track, body)
+    seen_cameras: set[int] = set()
+    for v, view in enumerate(message.views):
+        vpath = f"{field}.views[{v}]"
+        problem = _camera_problem(view, C, seen_cameras, vpath)
+        if problem is not None:
+            problems.append(problem)
+            continue
+        if len(view.hands) > max_hands:
+            problems.append(FieldViolation(f"{vpath}.hands", f"must hold at most {max_hands} hands (2 x config.max_people + 2), got {len(view.hands)}"))
+            continue
+        for k, hand in enumerate(view.hands):
+            hpath = f"{vpath}.hands[{k}]"
+            local = []
+            if hand.hand != 0:
+                local.append(FieldViolation(f"{hpath}.hand", "is not used in an association session (its hands have no slots): give side and hints"))
+            if hand.side not in SIDES and (hand.side or need_sides):
+                expected = "'left' or 'right'" if need_sides else "'left', 'right' or empty (unknown)"
+                local.append(FieldViolation(f"{hpath}.side", f"must be {expected}, got {hand.side[:40]!r}"))
+            for name in ("view_track", "body"):
+                if hand.HasField(name) and getattr(hand, name) < 0:
+                    local.append(FieldViolation(f"{hpath}.{name}", f"must be >= 0 when given, got {getattr(hand, name)}"))
+            observed = _hand_keypoints(hand, sizes[view.camera], hpath, local)
+            problems.extend(local)
+            if local:
+                continue
+            track = hand.view_track if hand.HasField("view_track") else -1
+            body = hand.body if hand.HasField("body") else -1
+            lists[view.camera].append((*observed, hand.side or None, track, body))
+    if problems:
+        raise InvalidFields(problems)
+    views = []
+    for hands in lists:
+        keypoints, confidence, sides, tracks, bodies = zip(*hands) if hands else ((), (), (), (), ())
+        views.append(
+            ViewHands(
+                np.reshape(np.array(keypoints, dtype=np.float64), (-1, NUM_JOINTS, 2)),
+                np.reshape(np.array(confidence, dtype=np.float64), (-1, NUM_JOINTS)),
+                tuple(sides), np.array(tracks, dtype=np.int64), np.array(bodies, dtype=np.int64),
+            )
+        )
+    return FrameObservations(int(message.frame), float(message.time), tuple(views))
+
+
+def observations_to_proto(frame: FrameObservations, sequence: int) -> pb.Frame:
+    """An association session's frame on the wire: every listed hand, in its view's order,
+    with its side label and the hints it has; views with no hand are left out."""
+    message = pb.Frame(sequence=sequence, frame=int(frame.frame), time=float(frame.time))
+    for c, view in enumerate(frame.views):
+        if not len(view):
+            continue
+        hands = []
+        for n in range(len(view)):
+            conf = view.confidence[n]
+            uv = np.where((conf > 0)[:, None], view.keypoints[n], np.nan)
+            hand = pb.HandKeypoints(keypoints=uv.ravel().tolist(), confidence=conf.tolist(), side=view.sides[n] or "")
+            if view.view_tracks[n] >= 0:
+                hand.view_track = int(view.view_tracks[n])
+            if view.bodies[n] >= 0:
+                hand.body = int(view.bodies[n])
+            hands.append(hand)
+        message.views.append(pb.CameraView(camera=c, hands=hands))
+    return message
+
+
+def unassigned_detections(frames: list[FrameObservations], cameras: tuple[str, ...]) -> Detections:
+    """An association session's upload as Detections without identities (assigned False,
+    docs/formats.md "Several people"): per view and frame, the hands of one side fill slots
+    (side, 0), (side, 1), ... in listed order; hints go to view_track and body. Every hand must
+    have a side (:func:`observations_from_proto` with ``need_sides``)."""
+    per_side = {side: 1 for side in SIDES}  # at least one slot of each: the axis is never empty
+    for frame in frames:
+        for view in frame.views:
+            for side in SIDES:
+                per_side[side] = max(per_side[side], view.sides.count(side))
+    hands = tuple(HandSlot(side, k) for side in SIDES for k in range(per_side[side]))
+    slot_of = {hand: h for h, hand in enumerate(hands)}
+    T, C, H = len(frames), len(cameras), len(hands)
+    keypoints = np.full((T, C, H, NUM_JOINTS, 2), np.nan)
+    confidence = np.zeros((T, C, H, NUM_JOINTS))
+    view_track = np.full((T, C, H), -1, dtype=np.int64)
+    body = np.full((T, C, H), -1, dtype=np.int64)
+    for t, frame in enumerate(frames):
+        for c, view in enumerate(frame.views):
+            listed = {side: 0 for side in SIDES}
+            for n, side in enumerate(view.sides):
+                h = slot_of[HandSlot(side, listed[side])]
+                listed[side] += 1
+                keypoints[t, c, h], confidence[t, c, h] = view.keypoints[n], view.confidence[n]
+                view_track[t, c, h], body[t, c, h] = view.view_tracks[n], view.bodies[n]
+    return Detections(
+        keypoints, confidence, np.array([f.frame for f in frames]), np.array([f.time for f in frames]), cameras, hands,
+        assigned=False, view_track=view_track, body=body,
+    )
+
+
 def next_frame_from_proto(
     message: pb.Frame, expected: int, last_time: float, last_frame: float, rig: Rig, hands: tuple[HandSlot, ...], field: str
 ) -> FrameDetections:
     """:func:`frame_from_proto` for the frame that must come next in a sequence: sequence number
     ``expected`` (else :class:`SequenceGap`), time and frame number after the previous ones."""
+    _check_sequence(message, expected, field)
+    return _check_order(frame_from_proto(message, rig, hands, field), last_time, last_frame, field)
+
+
+def next_observations_from_proto(
+    message: pb.Frame, expected: int, last_time: float, last_frame: float, rig: Rig, max_hands: int, field: str,
+    need_sides: bool = False,
+) -> FrameObservations:
+    """:func:`observations_from_proto` for the frame that must come next in a sequence, checked
+    as :func:`next_frame_from_proto` checks it."""
+    _check_sequence(message, expected, field)
+    return _check_order(observations_from_proto(message, rig, max_hands, field, need_sides), last_time, last_frame, field)
+
+
+def _check_sequence(message: pb.Frame, expected: int, field: str) -> None:
     if message.sequence != expected:
         raise SequenceGap(f"{field}.sequence", f"expected sequence number {expected}, got {message.sequence}")
-    frame = frame_from_proto(message, rig, hands, field)
+
+
+def _check_order(frame, last_time: float, last_frame: float, field: str):
     if not frame.time > last_time:
         raise InvalidFields.of(f"{field}.time", f"must be after the previous frame's time {last_time}, got {frame.time}")
     if not frame.frame > last_frame:
@@ -363,8 +532,10 @@ def frame_to_proto(frame: FrameDetections, sequence: int) -> pb.Frame:
 
 
 def poses_to_proto(poses: FramePoses, sequence: int) -> pb.FramePoses:
+    """A frame's poses on the wire: the hands with a valid joint, each with its slot."""
     message = pb.FramePoses(
-        sequence=sequence, frame=int(poses.frame), time=float(poses.time), solver_failed_hands=list(poses.solver_failed_hands)
+        sequence=sequence, frame=int(poses.frame), time=float(poses.time), solver_failed_hands=list(poses.solver_failed_hands),
+        solver_failed_slots=[slot_to_proto(poses.hands[h]) for h in poses.solver_failed_hands],
     )
     for h in range(len(poses.hands)):
         if not np.any(poses.valid[h]):
@@ -375,6 +546,7 @@ def poses_to_proto(poses: FramePoses, sequence: int) -> pb.FramePoses:
             valid=np.asarray(poses.valid[h], dtype=bool).tolist(),
             views=np.asarray(poses.views[h]).astype(np.int64).clip(0).tolist(),
             reprojection_error=np.asarray(poses.reprojection_error[h], dtype=np.float64).ravel().tolist(),
+            slot=slot_to_proto(poses.hands[h]),
         )
         if poses.covariance is not None:
             hand.covariance.extend(np.asarray(poses.covariance[h], dtype=np.float64).ravel().tolist())
@@ -382,16 +554,29 @@ def poses_to_proto(poses: FramePoses, sequence: int) -> pb.FramePoses:
     return message
 
 
-def poses_from_proto(message: pb.FramePoses, hands: tuple[HandSlot, ...]) -> FramePoses:
-    """A frame's poses from the wire: hands the message leaves out are not valid."""
+def poses_from_proto(message: pb.FramePoses, hands: tuple[HandSlot, ...] | None) -> FramePoses:
+    """A frame's poses from the wire: hands the message leaves out are not valid.
+
+    ``hands``: the session's slots, which HandPose.hand indexes; None for an association
+    session, whose hands are the frame's own: the slots of the hands sent, then those of the
+    hands the solver failed on (solver_failed_hands then indexes them)."""
+    if hands is None:
+        hands = tuple(slot_from_proto(hand.slot) for hand in message.hands)
+        failed = tuple(slot_from_proto(slot) for slot in message.solver_failed_slots)
+        hands += tuple(slot for slot in failed if slot not in hands)
+        index = {hand: h for h, hand in enumerate(hands)}
+        rows = [index[slot_from_proto(hand.slot)] for hand in message.hands]
+        solver_failed = tuple(index[slot] for slot in failed)
+    else:
+        rows = [hand.hand for hand in message.hands]
+        solver_failed = tuple(int(h) for h in message.solver_failed_hands)
     H = len(hands)
     joints = np.full((H, NUM_JOINTS, 3), np.nan)
     valid = np.zeros((H, NUM_JOINTS), dtype=bool)
     views = np.zeros((H, NUM_JOINTS), dtype=np.int64)
     reprojection = np.full((H, NUM_JOINTS), np.nan)
     covariance = None
-    for hand in message.hands:
-        h = hand.hand
+    for h, hand in zip(rows, message.hands):
         joints[h] = np.asarray(hand.joints, dtype=np.float64).reshape(NUM_JOINTS, 3)
         valid[h] = np.asarray(hand.valid, dtype=bool)
         views[h] = np.asarray(hand.views, dtype=np.int64)
@@ -409,5 +594,5 @@ def poses_from_proto(message: pb.FramePoses, hands: tuple[HandSlot, ...]) -> Fra
         reprojection_error=reprojection,
         hands=tuple(hands),
         covariance=covariance,
-        solver_failed_hands=tuple(int(h) for h in message.solver_failed_hands),
+        solver_failed_hands=solver_failed,
     )

@@ -33,24 +33,28 @@ class Rig(_message.Message):
     def __init__(self, cameras: _Optional[_Iterable[_Union[Camera, _Mapping]]] = ...) -> None: ...
 
 class HandSlot(_message.Message):
-    __slots__ = ("side", "track")
+    __slots__ = ("side", "track", "person")
     SIDE_FIELD_NUMBER: _ClassVar[int]
     TRACK_FIELD_NUMBER: _ClassVar[int]
+    PERSON_FIELD_NUMBER: _ClassVar[int]
     side: str
     track: int
-    def __init__(self, side: _Optional[str] = ..., track: _Optional[int] = ...) -> None: ...
+    person: int
+    def __init__(self, side: _Optional[str] = ..., track: _Optional[int] = ..., person: _Optional[int] = ...) -> None: ...
 
 class CreateSessionRequest(_message.Message):
-    __slots__ = ("session_id", "rig", "config", "hands")
+    __slots__ = ("session_id", "rig", "config", "hands", "associate")
     SESSION_ID_FIELD_NUMBER: _ClassVar[int]
     RIG_FIELD_NUMBER: _ClassVar[int]
     CONFIG_FIELD_NUMBER: _ClassVar[int]
     HANDS_FIELD_NUMBER: _ClassVar[int]
+    ASSOCIATE_FIELD_NUMBER: _ClassVar[int]
     session_id: str
     rig: Rig
     config: _struct_pb2.Struct
     hands: _containers.RepeatedCompositeFieldContainer[HandSlot]
-    def __init__(self, session_id: _Optional[str] = ..., rig: _Optional[_Union[Rig, _Mapping]] = ..., config: _Optional[_Union[_struct_pb2.Struct, _Mapping]] = ..., hands: _Optional[_Iterable[_Union[HandSlot, _Mapping]]] = ...) -> None: ...
+    associate: bool
+    def __init__(self, session_id: _Optional[str] = ..., rig: _Optional[_Union[Rig, _Mapping]] = ..., config: _Optional[_Union[_struct_pb2.Struct, _Mapping]] = ..., hands: _Optional[_Iterable[_Union[HandSlot, _Mapping]]] = ..., associate: _Optional[bool] = ...) -> None: ...
 
 class GetSessionRequest(_message.Message):
     __slots__ = ("session_id",)
@@ -65,7 +69,7 @@ class CloseSessionRequest(_message.Message):
     def __init__(self, session_id: _Optional[str] = ...) -> None: ...
 
 class Session(_message.Message):
-    __slots__ = ("session_id", "state", "cameras", "hands", "committed_sequence", "created_unix_s", "expires_unix_s")
+    __slots__ = ("session_id", "state", "cameras", "hands", "committed_sequence", "created_unix_s", "expires_unix_s", "associate")
     class State(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
         __slots__ = ()
         STATE_UNSPECIFIED: _ClassVar[Session.State]
@@ -81,6 +85,7 @@ class Session(_message.Message):
     COMMITTED_SEQUENCE_FIELD_NUMBER: _ClassVar[int]
     CREATED_UNIX_S_FIELD_NUMBER: _ClassVar[int]
     EXPIRES_UNIX_S_FIELD_NUMBER: _ClassVar[int]
+    ASSOCIATE_FIELD_NUMBER: _ClassVar[int]
     session_id: str
     state: Session.State
     cameras: _containers.RepeatedScalarFieldContainer[str]
@@ -88,17 +93,24 @@ class Session(_message.Message):
     committed_sequence: int
     created_unix_s: float
     expires_unix_s: float
-    def __init__(self, session_id: _Optional[str] = ..., state: _Optional[_Union[Session.State, str]] = ..., cameras: _Optional[_Iterable[str]] = ..., hands: _Optional[_Iterable[_Union[HandSlot, _Mapping]]] = ..., committed_sequence: _Optional[int] = ..., created_unix_s: _Optional[float] = ..., expires_unix_s: _Optional[float] = ...) -> None: ...
+    associate: bool
+    def __init__(self, session_id: _Optional[str] = ..., state: _Optional[_Union[Session.State, str]] = ..., cameras: _Optional[_Iterable[str]] = ..., hands: _Optional[_Iterable[_Union[HandSlot, _Mapping]]] = ..., committed_sequence: _Optional[int] = ..., created_unix_s: _Optional[float] = ..., expires_unix_s: _Optional[float] = ..., associate: _Optional[bool] = ...) -> None: ...
 
 class HandKeypoints(_message.Message):
-    __slots__ = ("hand", "keypoints", "confidence")
+    __slots__ = ("hand", "keypoints", "confidence", "side", "view_track", "body")
     HAND_FIELD_NUMBER: _ClassVar[int]
     KEYPOINTS_FIELD_NUMBER: _ClassVar[int]
     CONFIDENCE_FIELD_NUMBER: _ClassVar[int]
+    SIDE_FIELD_NUMBER: _ClassVar[int]
+    VIEW_TRACK_FIELD_NUMBER: _ClassVar[int]
+    BODY_FIELD_NUMBER: _ClassVar[int]
     hand: int
     keypoints: _containers.RepeatedScalarFieldContainer[float]
     confidence: _containers.RepeatedScalarFieldContainer[float]
-    def __init__(self, hand: _Optional[int] = ..., keypoints: _Optional[_Iterable[float]] = ..., confidence: _Optional[_Iterable[float]] = ...) -> None: ...
+    side: str
+    view_track: int
+    body: int
+    def __init__(self, hand: _Optional[int] = ..., keypoints: _Optional[_Iterable[float]] = ..., confidence: _Optional[_Iterable[float]] = ..., side: _Optional[str] = ..., view_track: _Optional[int] = ..., body: _Optional[int] = ...) -> None: ...
 
 class CameraView(_message.Message):
     __slots__ = ("camera", "hands")
@@ -121,34 +133,38 @@ class Frame(_message.Message):
     def __init__(self, sequence: _Optional[int] = ..., frame: _Optional[int] = ..., time: _Optional[float] = ..., views: _Optional[_Iterable[_Union[CameraView, _Mapping]]] = ...) -> None: ...
 
 class HandPose(_message.Message):
-    __slots__ = ("hand", "joints", "valid", "views", "reprojection_error", "covariance")
+    __slots__ = ("hand", "joints", "valid", "views", "reprojection_error", "covariance", "slot")
     HAND_FIELD_NUMBER: _ClassVar[int]
     JOINTS_FIELD_NUMBER: _ClassVar[int]
     VALID_FIELD_NUMBER: _ClassVar[int]
     VIEWS_FIELD_NUMBER: _ClassVar[int]
     REPROJECTION_ERROR_FIELD_NUMBER: _ClassVar[int]
     COVARIANCE_FIELD_NUMBER: _ClassVar[int]
+    SLOT_FIELD_NUMBER: _ClassVar[int]
     hand: int
     joints: _containers.RepeatedScalarFieldContainer[float]
     valid: _containers.RepeatedScalarFieldContainer[bool]
     views: _containers.RepeatedScalarFieldContainer[int]
     reprojection_error: _containers.RepeatedScalarFieldContainer[float]
     covariance: _containers.RepeatedScalarFieldContainer[float]
-    def __init__(self, hand: _Optional[int] = ..., joints: _Optional[_Iterable[float]] = ..., valid: _Optional[_Iterable[bool]] = ..., views: _Optional[_Iterable[int]] = ..., reprojection_error: _Optional[_Iterable[float]] = ..., covariance: _Optional[_Iterable[float]] = ...) -> None: ...
+    slot: HandSlot
+    def __init__(self, hand: _Optional[int] = ..., joints: _Optional[_Iterable[float]] = ..., valid: _Optional[_Iterable[bool]] = ..., views: _Optional[_Iterable[int]] = ..., reprojection_error: _Optional[_Iterable[float]] = ..., covariance: _Optional[_Iterable[float]] = ..., slot: _Optional[_Union[HandSlot, _Mapping]] = ...) -> None: ...
 
 class FramePoses(_message.Message):
-    __slots__ = ("sequence", "frame", "time", "hands", "solver_failed_hands")
+    __slots__ = ("sequence", "frame", "time", "hands", "solver_failed_hands", "solver_failed_slots")
     SEQUENCE_FIELD_NUMBER: _ClassVar[int]
     FRAME_FIELD_NUMBER: _ClassVar[int]
     TIME_FIELD_NUMBER: _ClassVar[int]
     HANDS_FIELD_NUMBER: _ClassVar[int]
     SOLVER_FAILED_HANDS_FIELD_NUMBER: _ClassVar[int]
+    SOLVER_FAILED_SLOTS_FIELD_NUMBER: _ClassVar[int]
     sequence: int
     frame: int
     time: float
     hands: _containers.RepeatedCompositeFieldContainer[HandPose]
     solver_failed_hands: _containers.RepeatedScalarFieldContainer[int]
-    def __init__(self, sequence: _Optional[int] = ..., frame: _Optional[int] = ..., time: _Optional[float] = ..., hands: _Optional[_Iterable[_Union[HandPose, _Mapping]]] = ..., solver_failed_hands: _Optional[_Iterable[int]] = ...) -> None: ...
+    solver_failed_slots: _containers.RepeatedCompositeFieldContainer[HandSlot]
+    def __init__(self, sequence: _Optional[int] = ..., frame: _Optional[int] = ..., time: _Optional[float] = ..., hands: _Optional[_Iterable[_Union[HandPose, _Mapping]]] = ..., solver_failed_hands: _Optional[_Iterable[int]] = ..., solver_failed_slots: _Optional[_Iterable[_Union[HandSlot, _Mapping]]] = ...) -> None: ...
 
 class StreamOpen(_message.Message):
     __slots__ = ("session_id", "resend_results_from")
