@@ -8,6 +8,10 @@
                 ...
         poses = client.smooth(rig, detections)         # a whole sequence, smoothed
 
+        with client.session(rig, associate=True) as session:   # several people: hands with no slots
+            for poses in session.stream(observations):  # FrameObservations in, FramePoses out,
+                ...                                      # each hand's HandSlot(side, track, person)
+
 ``stream`` survives a dropped connection: it keeps every frame not yet acknowledged, reconnects
 with backoff, learns the last durably committed frame from the server and sends the rest
 again, so no frame is lost or estimated twice, and results lost in transit are asked for again.
@@ -24,10 +28,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import grpc
+import numpy as np
 from google.protobuf import json_format
 from grpc_health.v1 import health_pb2, health_pb2_grpc
+from handgraph.estimators.association import FrameObservations
 from handgraph.estimators.camera import Rig
 from handgraph.estimators.config import EstimatorConfig
+from handgraph.estimators.skeleton import NUM_JOINTS
 from handgraph.estimators.types import (
     Detections,
     FrameDetections,
@@ -43,8 +50,10 @@ from handgraph.v1.convert import (
     config_to_struct,
     frame_to_proto,
     hands_to_proto,
+    observations_to_proto,
     poses_from_proto,
     rig_to_proto,
+    slot_from_proto,
 )
 
 # Upload chunks of about 3 MiB, under gRPC's 4 MiB default message limit: a frame takes ~260
@@ -178,16 +187,21 @@ class Client:
         config: EstimatorConfig | None = None,
         hands: tuple[HandSlot, ...] = DEFAULT_HANDS,
         session_id: str = "",
+        associate: bool = False,
     ) -> RemoteSession:
-        request = pb.CreateSessionRequest(
-            session_id=session_id, rig=rig_to_proto(rig), config=config_to_struct(config), hands=hands_to_proto(hands)
-        )
+        """``associate``: the hands carry no identity (the session has no hand slots; ``hands``
+        is ignored) and the server associates them; frames are then FrameObservations."""
+        request = pb.CreateSessionRequest(session_id=session_id, rig=rig_to_proto(rig), config=config_to_struct(config), associate=associate)
+        if not associate:
+            request.hands.extend(hands_to_proto(hands))
         message = self._unary(self._stub.CreateSession, request, "create session")
         return RemoteSession(self, message, rig)
 
-    def session(self, rig: Rig, config: EstimatorConfig | None = None, hands=DEFAULT_HANDS, session_id: str = "") -> RemoteSession:
+    def session(
+        self, rig: Rig, config: EstimatorConfig | None = None, hands=DEFAULT_HANDS, session_id: str = "", associate: bool = False
+    ) -> RemoteSession:
         """A new session, for ``with``: it is closed when the block ends."""
-        return self.create_session(rig, config, hands, session_id)
+        return self.create_session(rig, config, hands, session_id, associate)
 
     def get_session(self, session_id: str) -> pb.Session:
         return self._unary(self._stub.GetSession, pb.GetSessionRequest(session_id=session_id), f"get session {session_id!r}")
@@ -223,7 +237,9 @@ class RemoteSession:
         self.client = client
         self.id = message.session_id
         self.rig = rig
-        self.hands = tuple(HandSlot(h.side, h.track) for h in message.hands)
+        self.associate = message.associate
+        # None in an association session: each frame's poses name their own hands.
+        self.hands = None if self.associate else tuple(slot_from_proto(h) for h in message.hands)
         self.committed = message.committed_sequence
         self.reconnects = 0
         # A live stream that falls behind skips frames (journaled, acknowledged, not estimated:
@@ -247,12 +263,14 @@ class RemoteSession:
 
     def stream(
         self,
-        frames: Iterable[FrameDetections],
+        frames: Iterable[FrameDetections] | Iterable[FrameObservations],
         on_revision: Callable[[int, FramePoses], None] | None = None,
         first_sequence: int | None = None,
     ) -> Iterator[FramePoses]:
-        """Send frames (cameras in rig order, hands as the session's); yield each frame's
-        estimate as it comes back, in order. Revisions of earlier frames go to on_revision
+        """Send frames (cameras in rig order; hands as the session's, or in an association
+        session each view's list of hands with their side labels and hints); yield each frame's
+        estimate as it comes back, in order (in an association session, the hands estimated in
+        that frame, each with its HandSlot(side, track, person)). Revisions of earlier frames go to on_revision
         (sequence, poses). Reconnects and resends after a dropped connection. Frames the server
         skipped because the stream fell behind yield nothing (``skipped`` counts them; they are
         journaled, and batch smoothing estimates them).
@@ -264,8 +282,9 @@ class RemoteSession:
             # Numbered on first use, after the server's "opened" told the committed number:
             # the frames given continue the session, wherever an earlier client left it.
             start = self.committed + 1 if first_sequence is None else first_sequence
+            to_proto = observations_to_proto if self.associate else frame_to_proto
             for sequence, frame in zip(itertools.count(start), frames):
-                yield frame_to_proto(frame, sequence)
+                yield to_proto(frame, sequence)
 
         messages = numbered()
         yield from self.stream_messages(messages, on_revision)
@@ -280,15 +299,20 @@ class RemoteSession:
 
     def smooth(
         self,
-        detections: Detections,
+        detections: Detections | list[FrameObservations],
         method: str = "batch",
         progress=None,
         timeout_s: float | None = None,
         chunk_bytes: int = DEFAULT_CHUNK_BYTES,
     ) -> Poses:
-        """The whole sequence smoothed by the server, uploaded in chunks of about chunk_bytes."""
+        """The whole sequence smoothed by the server, uploaded in chunks of about chunk_bytes.
+        In an association session: FrameObservations (every hand with its side), and the
+        result's hands are every hand the server found, each with its person."""
         hands = self.hands
-        frames = [frame_to_proto(detections.frame(i), i) for i in range(len(detections))]
+        if self.associate:
+            frames = [observations_to_proto(frame, i) for i, frame in enumerate(detections)]
+        else:
+            frames = [frame_to_proto(detections.frame(i), i) for i in range(len(detections))]
 
         def requests():
             yield pb.SmoothRequest(header=pb.SmoothHeader(session_id=self.id, method=method))
@@ -321,10 +345,27 @@ class RemoteSession:
             raise RuntimeError(f"smooth ended after {len(results)} of {len(frames)} frames without a summary")
         if progress is not None and done < len(frames):
             progress(len(frames) - done)
-        poses = Poses.from_frames(results, hands=hands)
+        poses = Poses.from_frames(results, hands=hands) if hands is not None else _every_hand(results)
         poses.info.update(json_format.MessageToDict(summary.info))
         poses.info.update(method=summary.method, server=self.client.target)
         return poses
+
+
+def _every_hand(frames: list[FramePoses]) -> Poses:
+    """Frames whose hands vary (an association session's) as one Poses over every hand any of
+    them has, in order of first appearance; [T, H, ...] not valid where a frame lacks a hand."""
+    hands = tuple(dict.fromkeys(hand for frame in frames for hand in frame.hands))
+    row = {hand: h for h, hand in enumerate(hands)}
+    T, H = len(frames), len(hands)
+    joints, valid = np.full((T, H, NUM_JOINTS, 3), np.nan), np.zeros((T, H, NUM_JOINTS), dtype=bool)
+    views, reprojection = np.zeros((T, H, NUM_JOINTS), dtype=np.int64), np.full((T, H, NUM_JOINTS), np.nan)
+    for t, frame in enumerate(frames):
+        rows = [row[hand] for hand in frame.hands]
+        joints[t, rows], valid[t, rows], views[t, rows], reprojection[t, rows] = frame.joints, frame.valid, frame.views, frame.reprojection_error
+    return Poses(
+        frames=np.array([f.frame for f in frames]), times=np.array([f.time for f in frames]), joints=joints, valid=valid,
+        views=views, reprojection_error=reprojection, hands=hands,
+    )
 
 
 class _ResumableStream:

@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 from google.protobuf import struct_pb2
 from google.rpc import error_details_pb2
+from handgraph.estimators.association import FrameObservations, ViewHands
 from handgraph.estimators.config import EstimatorConfig
-from handgraph.estimators.types import HandSlot
+from handgraph.estimators.types import FramePoses, HandSlot
 from handgraph.service.errors import from_wire
 from handgraph.v1 import handgraph_pb2 as pb
 from handgraph.v1.convert import (
@@ -26,10 +27,14 @@ from handgraph.v1.convert import (
     hands_from_proto,
     hands_to_proto,
     next_frame_from_proto,
+    next_observations_from_proto,
+    observations_from_proto,
+    observations_to_proto,
     poses_from_proto,
     poses_to_proto,
     rig_from_proto,
     rig_to_proto,
+    unassigned_detections,
 )
 from wire_cases import BAD_RIG_FIELDS, rig_with
 
@@ -203,6 +208,103 @@ def test_frames_and_poses_survive_the_round_trip(rig, hands, stream_sequence):
     again = poses_from_proto(poses_to_proto(poses, 5), hands)
     np.testing.assert_array_equal(again.valid, poses.valid)
     np.testing.assert_allclose(again.joints[poses.valid], poses.joints[poses.valid], rtol=0, atol=1e-6)  # float32 on the wire
+
+
+# ---- association sessions: hands with sides and hints, poses with slots --------------------------
+
+MAX_VIEW_HANDS = 4
+
+
+@pytest.fixture
+def observations(stream_sequence) -> FrameObservations:
+    """Frame 5 as each view's list of hands, the second view's first hand with no side label,
+    the first view's hands with a 2D track id and one body."""
+    frame = FrameObservations.from_detections(stream_sequence[1].frame(5))
+    views = list(frame.views)
+    first, second = views[0], views[1]
+    views[0] = ViewHands(first.keypoints, first.confidence, first.sides, view_tracks=[7, 8][: len(first)], bodies=[0] * len(first))
+    views[1] = ViewHands(second.keypoints, second.confidence, (None,) + second.sides[1:])
+    return FrameObservations(frame.frame, frame.time, tuple(views))
+
+
+def test_observations_survive_the_round_trip(rig, observations):
+    back = observations_from_proto(observations_to_proto(observations, 5), rig, MAX_VIEW_HANDS, "frame")
+    assert (back.frame, back.time, len(back.views)) == (observations.frame, observations.time, len(observations.views))
+    for got, sent in zip(back.views, observations.views):
+        assert got.sides == sent.sides
+        np.testing.assert_array_equal(got.view_tracks, sent.view_tracks)
+        np.testing.assert_array_equal(got.bodies, sent.bodies)
+        np.testing.assert_array_equal(got.confidence, sent.confidence)
+        np.testing.assert_array_equal(got.keypoints, np.where((sent.confidence > 0)[..., None], sent.keypoints, np.nan))
+    assert observations.views[0].view_tracks[0] == 7 and observations.views[1].sides[0] is None
+
+
+@pytest.mark.parametrize(
+    "edit, field",
+    [
+        (lambda f: setattr(f.views[0].hands[0], "side", "middle"), "frame.views[0].hands[0].side"),
+        (lambda f: setattr(f.views[1].hands[0], "view_track", -1), "frame.views[1].hands[0].view_track"),
+        (lambda f: setattr(f.views[1].hands[0], "body", -3), "frame.views[1].hands[0].body"),
+        (lambda f: setattr(f.views[0].hands[0], "hand", 1), "frame.views[0].hands[0].hand"),
+        (lambda f: f.views[0].hands[0].confidence.__setitem__(3, 1.5), "frame.views[0].hands[0].confidence[3]"),
+        (lambda f: f.views[2].hands.extend([f.views[2].hands[0]] * MAX_VIEW_HANDS), "frame.views[2].hands"),
+        (lambda f: setattr(f.views[0], "camera", 9), "frame.views[0].camera"),
+    ],
+)
+def test_bad_association_fields_are_named(rig, observations, edit, field):
+    bad = _broken(observations_to_proto(observations, 5), edit)
+    assert field in violated_fields(observations_from_proto, bad, rig, MAX_VIEW_HANDS, "frame")
+
+
+def test_hints_belong_to_association_sessions_and_batch_needs_sides(rig, hands, frames, observations):
+    hinted = _broken(frames[2], lambda f: setattr(f.views[0].hands[0], "body", 1))
+    assert violated_fields(frame_from_proto, hinted, rig, hands, "frame") == ["frame.views[0].hands[0].body"]
+    # Batch smoothing files each hand under its side: the unlabelled one is refused by name.
+    unlabelled = observations_to_proto(observations, 0)
+    assert violated_fields(next_observations_from_proto, unlabelled, 0, -np.inf, -np.inf, rig, MAX_VIEW_HANDS, "f", True) == [
+        "f.views[1].hands[0].side"
+    ]
+    with pytest.raises(SequenceGap):
+        next_observations_from_proto(unlabelled, 1, -np.inf, -np.inf, rig, MAX_VIEW_HANDS, "f")
+
+
+def test_unassigned_detections_fill_each_sides_slots_in_listed_order(rig):
+    def view(us, sides, **hints):
+        """A view listing one hand per ``us``, every joint at pixel (u, u)."""
+        return ViewHands(np.repeat(np.asarray(us, dtype=np.float64), 42).reshape(-1, 21, 2), np.ones((len(us), 21)), sides, **hints)
+
+    unseen = (view([], ()),) * (len(rig) - 1)
+    one = FrameObservations(0, 0.0, (view([1, 2, 3], ("left", "right", "left"), view_tracks=[4, -1, 6], bodies=[0, 0, 1]),) + unseen)
+    two = FrameObservations(1, 0.1, (view([5], ("right",)),) + unseen)
+    detections = unassigned_detections([one, two], rig.names)
+    assert not detections.assigned
+    assert detections.hands == (HandSlot("left", 0), HandSlot("left", 1), HandSlot("right", 0))
+    assert detections.keypoints[0, 0, :, 0, 0].tolist() == [1.0, 3.0, 2.0]
+    assert detections.view_track[0, 0].tolist() == [4, 6, -1] and detections.body[0, 0].tolist() == [0, 1, 0]
+    assert np.isnan(detections.keypoints[1, 0, :2]).all() and detections.keypoints[1, 0, 2, 0, 0] == 5.0
+    assert (detections.confidence[:, 1:] == 0).all()
+
+
+def test_poses_carry_their_slots(hands):
+    def poses(slots, failed=()):
+        H = len(slots)
+        valid = np.ones((H, 21), dtype=bool)
+        valid[list(failed)] = False
+        joints = np.where(valid[..., None], np.arange(H * 21 * 3, dtype=np.float64).reshape(H, 21, 3), np.nan)
+        return FramePoses(3, 0.1, joints, valid, np.full((H, 21), 2), np.ones((H, 21)), tuple(slots), solver_failed_hands=tuple(failed))
+
+    # A fixed-slot session: each pose names the session's slot too; nothing else changes.
+    fixed = poses_to_proto(poses(hands), 3)
+    assert [(p.hand, p.slot.side, p.slot.track, p.slot.HasField("person")) for p in fixed.hands] == [(0, "left", 0, False), (1, "right", 0, False)]
+    # An association session: the frame's own hands, the one the solver failed on named by its slot.
+    slots = (HandSlot("left", 4, person=2), HandSlot("right", 5, person=2), HandSlot("left", 9, person=0))
+    sent = poses(slots, failed=(1,))
+    message = poses_to_proto(sent, 3)
+    assert [p.slot.person for p in message.hands] == [2, 0] and [s.track for s in message.solver_failed_slots] == [5]
+    back = poses_from_proto(message, None)
+    assert back.hands == (slots[0], slots[2], slots[1]) and back.solver_failed_hands == (2,)
+    np.testing.assert_array_equal(back.joints[:2], sent.joints[[0, 2]])
+    assert not back.valid[2].any()
 
 
 # ---- the server's status for each conversion error -----------------------------------------
