@@ -201,12 +201,14 @@ class SessionManager:
         return rig, config, hands
 
     def _check_association(self, request: pb.CreateSessionRequest, config: EstimatorConfig) -> None:
-        """An association session has no hand slots (nor profiles for them), and its people
-        are within the limit."""
+        """An association session has no hand slots (one hand profile, if any, serves every
+        hand), and its people are within the limit."""
         if request.hands:
             raise InvalidFields.of("hands", "must be empty in an association session (associate = true): the server finds the hands")
-        if config.bone_lengths is not None:
-            raise InvalidArgument.of("config.bone_lengths", "profiles are per hand slot; an association session has none")
+        if config.bone_lengths is not None and len(config.bone_lengths) != 1:
+            raise InvalidArgument.of(
+                "config.bone_lengths", f"must hold one profile in an association session (it serves every hand), got {len(config.bone_lengths)}"
+            )
         if config.max_people > self.limits.max_people:
             raise OverLimit("people_per_session", f"at most {self.limits.max_people} people per session (config.max_people), got {config.max_people}")
 

@@ -41,9 +41,9 @@ def test_an_association_session_refuses_slots_profiles_and_too_many_people(manag
         run(manager.create(ALICE, with_slots))
     assert [v.field for v in failure.value.violations] == ["hands"]
     with pytest.raises(InvalidArgument) as failure:
-        run(manager.create(ALICE, associating(bone_lengths=[[0.03] * 20], max_people=1)))
+        run(manager.create(ALICE, associating(bone_lengths=[[0.03] * 20] * 2, max_people=1)))  # one profile serves all
     assert [v.field for v in failure.value.violations] == ["config.bone_lengths"]
     with pytest.raises(OverLimit) as failure:  # the config's default, 4 people, over the server's 3
         run(manager.create(ALICE, associating()))
     assert failure.value.subject == "people_per_session"
-    assert run(manager.create(ALICE, associating(max_people=3))).config.max_people == 3
+    assert run(manager.create(ALICE, associating(max_people=3, bone_lengths=[[0.03] * 20]))).config.max_people == 3
