@@ -15,6 +15,7 @@ from pathlib import Path
 
 ROBUST_KERNELS = ("none", "huber", "cauchy", "tukey", "geman_mcclure", "gnc")
 MOTION_MODELS = ("none", "constant_position", "constant_velocity")
+ASSOCIATION_MODES = ("auto", "always")
 
 
 @dataclass(frozen=True)
@@ -196,6 +197,11 @@ class EstimatorConfig:
     compute_covariance: bool = False
     """Marginal 3x3 covariance per joint (costly: off by default)."""
     # -- association (several people: association.py) -------------------------------------------
+    association: str = "auto"
+    """Which detections go through the cross-view association (multiperson.py) before a
+    solver: "auto" those without identities (``Detections.assigned`` False, ``"track": null``
+    in a file), "always" every recording, its hand slots then taken as the detector's side
+    labels only (a view whose labels are swapped is recovered)."""
     association_gate_m: float = _ranged(0.05, 0.005, 1.0)
     """A view's 2D hand can belong to a 3D hand track when the confidence-weighted mean distance
     of its joints from the track's predicted projection is under this, measured in metres at
@@ -246,6 +252,7 @@ class EstimatorConfig:
 
         check(self.robust_kernel in ROBUST_KERNELS, "robust_kernel", f"one of {ROBUST_KERNELS}")
         check(self.motion_model in MOTION_MODELS, "motion_model", f"one of {MOTION_MODELS}")
+        check(self.association in ASSOCIATION_MODES, "association", f"one of {ASSOCIATION_MODES}")
         check(
             self.incremental_motion_model is None or self.incremental_motion_model in MOTION_MODELS,
             "incremental_motion_model",

@@ -285,7 +285,10 @@ class IncrementalSmoother:
         rig: Rig,
         config: EstimatorConfig | None = None,
         hands: tuple[HandSlot, ...] = (HandSlot("left"), HandSlot("right")),
+        reroot_offset: int = 0,
     ):
+        """reroot_offset: frames added to every hand's first window, so that smoothers started
+        together (one per hand track, multiperson.py) do not all re-root on the same frame."""
         self.rig = rig
         self.config = config or EstimatorConfig()
         self.hands = tuple(hands)
@@ -299,7 +302,7 @@ class IncrementalSmoother:
         self.builder = FactorBuilder(rig, self.config, H, self._sigma.value, incremental=True)
         # Stagger the hands' re-roots across the window, so no frame pays for two.
         window = self.config.incremental_window
-        self._tracks = [_HandTrack(self, h, window + (h * window) // H) for h in range(H)]
+        self._tracks = [_HandTrack(self, h, window + (h * window) // H + reroot_offset) for h in range(H)]
         if self.config.bone_lengths is not None:
             # A given profile needs no data: estimate_hand_profiles checks it and derives the palm.
             no_frames = np.zeros((0, H, NUM_JOINTS))

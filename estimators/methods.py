@@ -5,7 +5,7 @@ incremental.py, reference.py, or a DLT) -> assemble the :class:`Poses` (results.
 
 from __future__ import annotations
 
-import time
+from time import perf_counter
 from typing import Callable
 
 import numpy as np
@@ -14,6 +14,7 @@ from .batch import BatchSmoother
 from .camera import Rig
 from .config import EstimatorConfig
 from .incremental import IncrementalSmoother
+from .multiperson import assign_detections, config_for_hands, needs_association, stream_recording
 from .prepare import prepare_observations, prepare_recording, time_links, triangulate_every_view, triangulate_observations
 from .reference import ReferenceConfig, solve_recording
 from .results import poses_from_solution, poses_from_triangulation
@@ -42,9 +43,8 @@ def estimate(
     config = config or EstimatorConfig()
     if method not in METHODS:
         raise ValueError(f"method must be one of {sorted(METHODS)}, got {method!r}")
-    if not detections.assigned:
-        # Each slot would be taken for one hand across views and time, which it is not.
-        raise ValueError("detections without identities (assigned False) need the cross-view association first")
+    if needs_association(detections, config):
+        return _associated(rig, detections, method, config, progress)
     if method == "batch":
         return _batch(rig, detections, config, progress)
     if method == "incremental":
@@ -54,12 +54,40 @@ def estimate(
     return _dlt(rig, detections, config, method, progress)
 
 
+def _associated(rig: Rig, detections: Detections, method: str, config: EstimatorConfig, progress) -> Poses:
+    """Detections without identities: associated first (multiperson.py), then solved. The
+    incremental method associates as a live stream does, frame by frame; the others use the
+    whole recording (forward and backward in time)."""
+    started = perf_counter()
+    if method == "incremental":
+        poses, smoother, seconds = stream_recording(rig, detections, config, progress)
+        lat_ms = seconds * 1000.0
+        poses.info.update(
+            method="incremental",
+            wall_s=perf_counter() - started,
+            latency_ms_p50=float(np.percentile(lat_ms, 50)) if lat_ms.size else None,
+            latency_ms_p99=float(np.percentile(lat_ms, 99)) if lat_ms.size else None,
+            reroots=smoother.reroots,
+            solver_failures=smoother.solver_failures,
+        )
+    else:
+        assigned = assign_detections(rig, detections, config)
+        associated = perf_counter()
+        solver_config = config_for_hands(config, len(assigned.hands)).replace(association="auto")
+        poses = estimate(rig, assigned, method, solver_config, progress)
+        poses.info["association_s"] = associated - started
+        poses.info["wall_s"] = perf_counter() - started
+    poses.info["associated"] = True
+    poses.info["people"] = len({slot.person for slot in poses.hands if slot.person is not None})
+    return poses
+
+
 def _batch(rig: Rig, detections: Detections, config: EstimatorConfig, progress) -> Poses:
-    started = time.perf_counter()
+    started = perf_counter()
     prepared = prepare_recording(rig, detections, config)
-    prepare_s = time.perf_counter() - started
+    prepare_s = perf_counter() - started
     joints, covariance, figures = BatchSmoother(rig, config).solve(prepared, progress)
-    solved = time.perf_counter()
+    solved = perf_counter()
     observations = prepared.observations
     poses = poses_from_solution(
         rig, observations.detections, prepared.gated_confidence, joints, prepared.present, prepared.links,
@@ -73,34 +101,34 @@ def _batch(rig: Rig, detections: Detections, config: EstimatorConfig, progress) 
         prepare_s=prepare_s,
         build_s=figures["build_s"],
         solve_s=figures["solve_s"],
-        wall_s=time.perf_counter() - started,
+        wall_s=perf_counter() - started,
         outlier_threshold_px=prepared.triangulation.threshold_px,
         sigma_px=prepared.sigma_px,
         bone_lengths=prepared.bone_lengths.tolist(),
     )
-    poses.info["report_s"] = time.perf_counter() - solved
+    poses.info["report_s"] = perf_counter() - solved
     return poses
 
 
 def _incremental(rig: Rig, detections: Detections, config: EstimatorConfig, progress) -> Poses:
     """The stream a live session gets, replayed: the smoother sees one frame at a time and
     prepares and assembles each itself (see IncrementalSmoother.add)."""
-    started = time.perf_counter()
+    started = perf_counter()
     smoother = IncrementalSmoother(rig, config, detections.hands)
     if tuple(detections.cameras) != rig.names:
         detections = detections.select_cameras(rig.names)
     frames, latencies = [], []
     for frame in detections:
-        tick = time.perf_counter()
+        tick = perf_counter()
         frames.append(smoother.add(frame))
-        latencies.append(time.perf_counter() - tick)
+        latencies.append(perf_counter() - tick)
         if progress:
             progress(1)
     poses = Poses.from_frames(frames, hands=detections.hands)
     lat_ms = np.array(latencies) * 1000.0
     poses.info.update(
         method="incremental",
-        wall_s=time.perf_counter() - started,
+        wall_s=perf_counter() - started,
         latency_ms_p50=float(np.percentile(lat_ms, 50)) if lat_ms.size else None,
         latency_ms_p99=float(np.percentile(lat_ms, 99)) if lat_ms.size else None,
         reroots=smoother.reroots,
@@ -110,14 +138,14 @@ def _incremental(rig: Rig, detections: Detections, config: EstimatorConfig, prog
 
 
 def _dlt(rig: Rig, detections: Detections, config: EstimatorConfig, method: str, progress) -> Poses:
-    started = time.perf_counter()
+    started = perf_counter()
     observations = prepare_observations(rig, detections, config)
     triangulate = triangulate_observations if method == "robust-dlt" else triangulate_every_view
     tri = triangulate(rig, observations.pixels, observations.confidence, config)
     poses = poses_from_triangulation(rig, observations.detections, observations.confidence, tri, method)
     if progress:
         progress(len(detections))
-    poses.info["wall_s"] = time.perf_counter() - started
+    poses.info["wall_s"] = perf_counter() - started
     return poses
 
 
@@ -136,14 +164,14 @@ def reference_estimate(
     method's weights, windows and solver settings (default: the published ones).
     progress, if given, is called with the number of frames newly finished after each window.
     """
-    started = time.perf_counter()
+    started = perf_counter()
     config = (config or EstimatorConfig()).replace(wrist_confidence=1.0)
     reference = reference or ReferenceConfig()
     observations = prepare_observations(rig, detections, config)
     tri = triangulate_observations(rig, observations.pixels, observations.confidence, config)
-    prepared = time.perf_counter()
+    prepared = perf_counter()
     joints, present, figures = solve_recording(rig, observations, tri, reference, config.max_gap_s, progress)
-    solved = time.perf_counter()
+    solved = perf_counter()
     links = time_links(observations.detections.times, present, config.max_gap_s)
     poses = poses_from_solution(
         rig, observations.detections, observations.confidence, joints, present, links, tri.threshold_px,
@@ -154,7 +182,7 @@ def reference_estimate(
         **figures,
         prepare_s=prepared - started,
         solve_s=solved - prepared,
-        wall_s=time.perf_counter() - started,
+        wall_s=perf_counter() - started,
         outlier_threshold_px=tri.threshold_px,
         reference=reference.to_dict(),
     )

@@ -14,6 +14,7 @@ from tqdm import tqdm
 from handgraph.clients.client import DEFAULT_PORT, Client, TlsFiles, server_address
 from handgraph.estimators.config import EstimatorConfig, load_config
 from handgraph.estimators.methods import METHODS, estimate
+from handgraph.estimators.multiperson import needs_association
 
 from .errors import UsageError
 
@@ -51,10 +52,15 @@ def estimate_with_progress(args, rig, detections, config):
     """``args.method`` on the detections, with a progress bar: on the server ``args.server``
     where given (see :func:`add_remote_arguments`), else in-process."""
     # Checked here because the estimator reports this mismatch of two inputs as a plain ValueError.
-    if config.bone_lengths is not None and len(config.bone_lengths) != len(detections.hands):
-        raise UsageError(
-            f"--config {args.config}: bone_lengths has {len(config.bone_lengths)} hands, the detections {len(detections.hands)} hand slots"
-        )
+    if config.bone_lengths is not None:
+        if needs_association(detections, config):
+            # Which hands the association will find is not known beforehand.
+            expected, what = 1, "1 (the detections are associated: one hand's profile serves every hand)"
+        else:
+            expected = len(detections.hands)
+            what = f"{expected}, the detections' hand slots"
+        if len(config.bone_lengths) != expected:
+            raise UsageError(f"--config {args.config}: bone_lengths has {len(config.bone_lengths)} hands, expected {what}")
     where = f" on {args.server}" if args.server else ""
     with tqdm(total=len(detections), desc=args.method + where, unit="frame", file=sys.stderr, disable=None, leave=False) as bar:
         if args.server:

@@ -14,6 +14,7 @@ import numpy as np
 from handgraph.estimators.consistency import check_consistency
 from handgraph.estimators.io import read_detections, read_rig, write_poses
 from handgraph.estimators.methods import METHODS
+from handgraph.estimators.multiperson import assign_detections, needs_association
 
 from .errors import UsageError
 from .estimate import METHODS_EPILOG, add_remote_arguments, check_server, estimate_with_progress, estimator_config
@@ -39,6 +40,12 @@ def add_parser(sub) -> None:
     parser.add_argument("--fps", type=positive_number, help="frame rate for frames without a 'time'")
     parser.add_argument("--units", choices=("m", "mm"), default="m", help="units of the rig's translations (default: m)")
     parser.add_argument("--workers", type=int, help="processes for batch windows (default: from config, 1)")
+    parser.add_argument(
+        "--associate",
+        action="store_true",
+        help="associate the hands across views and time even where the file gives identities (its sides are then only the "
+        "detector's labels: a swapped view is recovered); detections with \"track\": null always are",
+    )
     add_remote_arguments(parser)
     parser.set_defaults(func=run)
 
@@ -51,11 +58,15 @@ def summary(poses) -> str:
     present = np.any(valid, axis=-1)
     with np.errstate(invalid="ignore"):
         reprojection = np.nanmedian(poses.reprojection_error) if np.any(valid) else float("nan")
-    hands = ", ".join(f"{slot.label} in {int(present[:, h].sum())} frames" for h, slot in enumerate(poses.hands))
+    hands = ", ".join(f"{_name(slot)} in {int(present[:, h].sum())} frames" for h, slot in enumerate(poses.hands))
     return (
         f"{len(poses)} frames; {hands}; {valid.mean() * 100:.1f}% of joints valid; "
         f"median reprojection error {reprojection:.2f} px (to the detections); {poses.info.get('wall_s', float('nan')):.2f} s"
     )
+
+
+def _name(slot) -> str:
+    return slot.label if slot.person is None else f"person {slot.person} {slot.label}"
 
 
 def run(args) -> int:
@@ -66,14 +77,18 @@ def run(args) -> int:
     check_server(args)
     rig = read_rig(args.rig, units=args.units)
     detections = read_detections(args.detections, cameras=rig.names, fps=args.fps)
-    if not detections.assigned:
+    config = estimator_config(args)
+    if args.associate:
+        config = config.replace(association="always")
+    if needs_association(detections, config) and args.server:
         raise UsageError(
             f"--detections {args.detections}: its hands carry no identities (track null, as several-person "
-            "recordings are written); the estimators need each hand's identity until the association lands"
+            "recordings are written); --server does not associate them yet: smooth them in-process"
         )
-    for line in check_consistency(rig, detections).messages():
+    # The camera check compares each hand across views, so it needs the hands' identities.
+    checked = assign_detections(rig, detections, config) if needs_association(detections, config) else detections
+    for line in check_consistency(rig, checked).messages():
         print(f"handgraph smooth: warning: {line}", file=sys.stderr)
-    config = estimator_config(args)
     poses = estimate_with_progress(args, rig, detections, config)
     out.parent.mkdir(parents=True, exist_ok=True)
     write_poses(poses, out)

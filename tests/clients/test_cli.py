@@ -213,18 +213,44 @@ def test_a_rig_camera_without_its_matrix_is_named_not_dropped(inputs, tmp_path, 
     assert err.count("\n") == 1 and "rig.toml: camera" in err and "field 'matrix' is missing" in err, err
 
 
-def test_detections_without_identities_are_refused_until_the_association_runs(inputs, tmp_path, capsys):
-    """A several-person file (track null) is not taken slot by slot as if each slot were one hand."""
+def test_simulate_a_crew_then_smooth_then_eval_with_identities(tmp_path, capsys):
+    """A several-person file (track null) is associated across views and time before the solver."""
+    assert main(["simulate", "--level", "L3", "--frames", "20", "--seed", "1", "--out", str(tmp_path)]) == 0
+    assert '"track":null' in (tmp_path / "detections.jsonl").read_text().splitlines()[0]
+    capsys.readouterr()
+    out = tmp_path / "poses.jsonl"
+    assert main(["smooth", "--rig", str(tmp_path / "rig.toml"), "--detections", str(tmp_path / "detections.jsonl"), "--out", str(out)]) == 0
+    assert "person 2" in capsys.readouterr().out
+    assert main(["eval", "--poses", str(out), "--truth", str(tmp_path / "truth.jsonl"), "--json"]) == 0
+    figures = json.loads(capsys.readouterr().out)
+    assert figures["recall"] >= 0.95 and figures["id_switches"] == 0 and figures["mpjpe_mm"] < 10.0
+
+
+def test_associate_recovers_a_view_with_swapped_sides(inputs, tmp_path, capsys):
+    folder, seq = inputs
+    keypoints, confidence = seq.detections.keypoints.copy(), seq.detections.confidence.copy()
+    keypoints[:, 0], confidence[:, 0] = keypoints[:, 0, ::-1], confidence[:, 0, ::-1]
+    swapped = Detections(keypoints, confidence, seq.detections.frames, seq.detections.times, seq.detections.cameras, seq.detections.hands)
+    write_detections(swapped, tmp_path / "swapped.jsonl")
+    errors = {}
+    for flag in ([], ["--associate"]):
+        out = tmp_path / f"poses{len(flag)}.jsonl"
+        assert main(["smooth", "--rig", str(folder / "rig.toml"), "--detections", str(tmp_path / "swapped.jsonl"), "--out", str(out), *flag]) == 0
+        poses = read_poses(out)
+        assert sorted(slot.side for slot in poses.hands) == ["left", "right"]
+        order = [[slot.side for slot in seq.hands].index(slot.side) for slot in poses.hands]
+        errors[bool(flag)] = np.nanmean(np.linalg.norm(poses.joints - seq.truth[:, order], axis=-1))
+    capsys.readouterr()
+    assert errors[True] < errors[False]
+
+
+def test_detections_without_identities_are_refused_on_a_server_until_it_associates(inputs, tmp_path, capsys):
     import dataclasses
 
-    from handgraph.estimators.methods import estimate
-
     folder, seq = inputs
-    unassigned = dataclasses.replace(seq.detections, assigned=False)
-    write_detections(unassigned, tmp_path / "crew.jsonl")
+    write_detections(dataclasses.replace(seq.detections, assigned=False), tmp_path / "crew.jsonl")
     out = tmp_path / "poses.jsonl"
-    code = main(["smooth", "--rig", str(folder / "rig.toml"), "--detections", str(tmp_path / "crew.jsonl"), "--out", str(out)])
+    argv = ["smooth", "--rig", str(folder / "rig.toml"), "--detections", str(tmp_path / "crew.jsonl"), "--out", str(out)]
+    code = main([*argv, "--server", "127.0.0.1:1"])
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1 and "carry no identities" in err and not out.exists()
-    with pytest.raises(ValueError, match="without identities"):
-        estimate(seq.rig, unassigned)

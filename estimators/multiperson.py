@@ -1,0 +1,348 @@
+"""Several people, any number of hands: the association (association.py) in front of the solvers.
+
+Detections without identities (``Detections.assigned`` False: each view lists the hands it saw,
+under the detector's side labels) cannot go to a solver as they are, since a solver takes each
+hand slot for one hand across views and time. Two ways in:
+
+* a recording: :func:`assign_detections` associates it forward and backward in time
+  (:func:`association.associate_recording`) and re-slots it: one hand slot per associated hand
+  track, ``HandSlot(side, track, person)``, holding in each frame the 2D hands of the views that
+  track was assigned there and NaN elsewhere. Every method then solves it as a recording of
+  given identities; a hand absent from a frame gets no variables there, so the factor graph's
+  cost per frame follows the hands present, however many come and go.
+* a stream: :class:`AssociatingSmoother` runs the streaming associator and gives each hand track
+  its own one-hand :class:`IncrementalSmoother`, created when the track is confirmed and dropped
+  (its iSAM2 freed) once the track has been unseen for longer than ``max_gap_s``.
+
+A slot's side and person are the ones its track had in most of its frames (a track's side vote
+can turn in its first frames; one physical hand has one side), and tracks and people are
+numbered 0, 1, ... in the order they first appear.
+"""
+
+from __future__ import annotations
+
+import pickle
+from time import perf_counter
+from collections import Counter
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+
+from .association import AssociatedHand, FrameObservations, HandAssociator, ViewHands, associate_recording
+from .camera import Rig
+from .config import EstimatorConfig
+from .incremental import IncrementalSmoother
+from .skeleton import NUM_JOINTS
+from .types import Detections, FrameDetections, FramePoses, HandSlot, Poses
+
+CHECKPOINT_VERSION = 1
+# One-hand smoothers started on the same frame would re-root on the same frame; each starts its
+# first window this fraction of a window after the previous track's (the golden ratio spreads
+# any number of tracks evenly).
+_REROOT_SPREAD = 0.618
+
+
+# -- a recording ------------------------------------------------------------------------------
+
+
+def needs_association(detections: Detections, config: EstimatorConfig) -> bool:
+    """Whether ``detections`` go through the association before a solver (config.association)."""
+    return not detections.assigned or config.association == "always"
+
+
+def config_for_hands(config: EstimatorConfig, hands: int) -> EstimatorConfig:
+    """The config a solver of ``hands`` associated hand slots runs with: a hand profile
+    (bone_lengths) given for one hand serves every hand, since which slots the association
+    will find is not known beforehand."""
+    if config.bone_lengths is None:
+        return config
+    if len(config.bone_lengths) != 1:
+        raise ValueError(
+            f"config field 'bone_lengths' has {len(config.bone_lengths)} hands; detections without identities "
+            "(associated across views) take one hand's 20 lengths, used for every hand"
+        )
+    return config.replace(bone_lengths=[list(config.bone_lengths[0])] * hands)
+
+
+def frame_hands(detections: Detections, t: int) -> tuple[FrameObservations, list[np.ndarray]]:
+    """Frame ``t`` of ``detections`` as the associator's input, and per view the slot index of
+    each of its listed hands (a slot with any observed joint is a hand, under the slot's side;
+    the view's hints ride along where the detections carry them, else the slot number is the
+    view track id, which keeps a fixed-slot recording's continuity)."""
+    views, slots = [], []
+    for c in range(len(detections.cameras)):
+        present = np.flatnonzero((detections.confidence[t, c] > 0).any(axis=-1))
+        view_track = present if detections.view_track is None else detections.view_track[t, c, present]
+        body = None if detections.body is None else detections.body[t, c, present]
+        views.append(
+            ViewHands(
+                detections.keypoints[t, c, present],
+                detections.confidence[t, c, present],
+                tuple(detections.hands[h].side for h in present),
+                view_tracks=view_track,
+                bodies=body,
+            )
+        )
+        slots.append(present)
+    return FrameObservations(int(detections.frames[t]), float(detections.times[t]), tuple(views)), slots
+
+
+def assign_detections(rig: Rig, detections: Detections, config: EstimatorConfig | None = None) -> Detections:
+    """Detections (any slots; cameras in any order the rig names) -> the same 2D hands with
+    identities: one slot per associated hand track (module docstring), cameras in rig order,
+    ``assigned`` True. A 2D hand no track took is left out."""
+    config = config or EstimatorConfig()
+    config_for_hands(config, 1)  # a wrong hand profile is refused before the work
+    if tuple(detections.cameras) != rig.names:
+        detections = detections.select_cameras(rig.names)
+    listed = [frame_hands(detections, t) for t in range(len(detections))]
+    associated = associate_recording(rig, [frame for frame, _ in listed], config)
+    slots, column = _slots_of(associated)
+    T, C = len(detections), len(rig)
+    keypoints = np.full((T, C, len(slots), NUM_JOINTS, 2), np.nan)
+    confidence = np.zeros((T, C, len(slots), NUM_JOINTS))
+    for t, hands in enumerate(associated):
+        view_slots = listed[t][1]
+        for hand in hands:
+            k = column[hand.track]
+            for c in np.flatnonzero(hand.assignment >= 0):
+                slot = view_slots[c][hand.assignment[c]]
+                keypoints[t, c, k] = detections.keypoints[t, c, slot]
+                confidence[t, c, k] = detections.confidence[t, c, slot]
+    return Detections(keypoints, confidence, detections.frames, detections.times, rig.names, slots)
+
+
+def _slots_of(per_frame: Sequence[Sequence[AssociatedHand]]) -> tuple[tuple[HandSlot, ...], dict[int, int]]:
+    """The hand slots of associated hands over a recording (module docstring: the side and person
+    of most frames, tracks and people renumbered by first appearance), and the column of each
+    association track id."""
+    identities: dict[int, Counter] = {}
+    people: dict[int, int] = {}
+    for hands in per_frame:
+        for hand in hands:
+            identities.setdefault(hand.track, Counter())[(hand.side, hand.person)] += 1
+            if hand.person >= 0:
+                people.setdefault(hand.person, len(people))
+    slots, column = [], {}
+    for k, (track, votes) in enumerate(identities.items()):
+        sides = Counter()
+        persons = Counter()
+        for (side, person), n in votes.items():
+            sides[side] += n
+            persons[person] += n
+        person = persons.most_common(1)[0][0]
+        slots.append(HandSlot(sides.most_common(1)[0][0], k, people.get(person)))
+        column[track] = k
+    return tuple(slots), column
+
+
+# -- a stream ---------------------------------------------------------------------------------
+
+
+@dataclass(eq=False)
+class _Follower:
+    """One hand track's smoother. slot: the smoother's own hand slot (the side the track had
+    when it started); the reported side and person are the association's of each frame."""
+
+    slot: HandSlot
+    smoother: IncrementalSmoother
+    last_time: float
+
+
+class AssociatingSmoother:
+    """Streaming estimator of any number of hands without identities: :meth:`add` takes a
+    frame's 2D hands of every view and returns the 3D hands associated in it, each with its
+    ``HandSlot(side, track, person)`` (track and person stable for the stream)."""
+
+    def __init__(self, rig: Rig, config: EstimatorConfig | None = None):
+        self.rig = rig
+        self.config = config or EstimatorConfig()
+        self._hand_config = config_for_hands(self.config, 1)  # each hand's own smoother
+        self._associator = HandAssociator(rig, self.config)
+        self._followers: dict[int, _Follower] = {}
+        self._identity: dict[int, HandSlot] = {}  # each followed track's slot as last reported
+        self._last_time = -np.inf
+        self._started = 0  # tracks followed so far (spreads their re-roots)
+        self._retired_reroots = self._retired_failures = 0
+
+    @property
+    def hands(self) -> int:
+        """Hand tracks followed now."""
+        return len(self._followers)
+
+    @property
+    def reroots(self) -> int:
+        return self._retired_reroots + sum(f.smoother.reroots for f in self._followers.values())
+
+    @property
+    def solver_failures(self) -> int:
+        return self._retired_failures + sum(f.smoother.solver_failures for f in self._followers.values())
+
+    def add(self, frame: FrameObservations) -> FramePoses:
+        """Add one frame (views in rig order, times increasing); return its 3D hands at once."""
+        if frame.time <= self._last_time:
+            raise ValueError(f"frame time {frame.time} is not after the previous frame's {self._last_time}")
+        self._last_time = frame.time
+        estimates = []
+        for hand in self._associator.step(frame):
+            follower = self._followers.get(hand.track) or self._follow(hand)
+            hand_poses = follower.smoother.add(_one_hand_frame(frame, hand, follower.slot, self.rig.names))
+            follower.last_time = frame.time
+            slot = HandSlot(hand.side, hand.track, hand.person if hand.person >= 0 else None)
+            self._identity[hand.track] = slot
+            estimates.append((slot, hand_poses))
+        self._retire(frame.time)
+        return _combine(frame.frame, frame.time, estimates)
+
+    def refine(self, iterations: int = 3) -> None:
+        """Extra iSAM2 iterations over every followed hand's window (IncrementalSmoother.refine)."""
+        for follower in self._followers.values():
+            follower.smoother.refine(iterations)
+
+    def window_estimates(self) -> list[FramePoses]:
+        """The current (revised) estimates of every frame some followed hand may still revise,
+        oldest first, each with the hands whose smoother holds that frame."""
+        by_frame: dict[tuple[int, float], list] = {}
+        for track, follower in self._followers.items():
+            for hand_poses in follower.smoother.window_estimates():
+                by_frame.setdefault((hand_poses.frame, hand_poses.time), []).append((self._identity[track], hand_poses))
+        return [_combine(frame, time, hands) for (frame, time), hands in sorted(by_frame.items(), key=lambda kv: kv[0][1])]
+
+    def checkpoint(self) -> bytes:
+        """The smoother's state as bytes; :meth:`restore` continues from it with exactly the
+        numbers this smoother would give (each hand's smoother stores its bounded window)."""
+        state = {
+            "version": CHECKPOINT_VERSION,
+            "cameras": self.rig.names,
+            "associator": self._associator,
+            "followers": {t: (f.slot, f.last_time, f.smoother.checkpoint()) for t, f in self._followers.items()},
+            "identity": self._identity,
+            "last_time": self._last_time,
+            "started": self._started,
+            "retired": (self._retired_reroots, self._retired_failures),
+        }
+        return pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL)
+
+    @classmethod
+    def restore(cls, rig: Rig, config: EstimatorConfig | None, checkpoint: bytes) -> "AssociatingSmoother":
+        """A smoother that continues from :meth:`checkpoint`'s bytes (same rig and config).
+
+        The bytes are trusted (pickle): only a checkpoint this process's own kind wrote."""
+        state = pickle.loads(checkpoint)
+        if state.get("version") != CHECKPOINT_VERSION:
+            raise ValueError(f"checkpoint version {state.get('version')}, expected {CHECKPOINT_VERSION}")
+        if tuple(state["cameras"]) != rig.names:
+            raise ValueError("the checkpoint is of another rig")
+        smoother = cls(rig, config)
+        smoother._associator = state["associator"]
+        smoother._followers = {
+            track: _Follower(slot, IncrementalSmoother.restore(rig, smoother._hand_config, (slot,), saved), last_time)
+            for track, (slot, last_time, saved) in state["followers"].items()
+        }
+        smoother._identity = state["identity"]
+        smoother._last_time = state["last_time"]
+        smoother._started = state["started"]
+        smoother._retired_reroots, smoother._retired_failures = state["retired"]
+        return smoother
+
+    # -- internals ---------------------------------------------------------------------------
+
+    def _follow(self, hand: AssociatedHand) -> _Follower:
+        slot = HandSlot(hand.side, hand.track)
+        window = self.config.incremental_window
+        offset = int(self._started * _REROOT_SPREAD * window) % window
+        self._started += 1
+        follower = _Follower(slot, IncrementalSmoother(self.rig, self._hand_config, (slot,), reroot_offset=offset), -np.inf)
+        self._followers[hand.track] = follower
+        return follower
+
+    def _retire(self, time: float) -> None:
+        """Drop the smoothers of tracks unseen for longer than max_gap_s: the associator has
+        retired those tracks, so nothing will come for them (a returning hand is a new track)."""
+        for track in [t for t, f in self._followers.items() if time - f.last_time > self.config.max_gap_s]:
+            follower = self._followers.pop(track)
+            self._retired_reroots += follower.smoother.reroots
+            self._retired_failures += follower.smoother.solver_failures
+            del self._identity[track]
+
+
+def _one_hand_frame(frame: FrameObservations, hand: AssociatedHand, slot: HandSlot, cameras: tuple[str, ...]) -> FrameDetections:
+    """The 2D hands the association gave ``hand`` in ``frame``, as a one-slot frame."""
+    C = len(frame.views)
+    keypoints = np.full((C, 1, NUM_JOINTS, 2), np.nan)
+    confidence = np.zeros((C, 1, NUM_JOINTS))
+    for c in np.flatnonzero(hand.assignment >= 0):
+        view = frame.views[c]
+        keypoints[c, 0] = view.keypoints[hand.assignment[c]]
+        confidence[c, 0] = view.confidence[hand.assignment[c]]
+    return FrameDetections(frame.frame, frame.time, keypoints, confidence, cameras, (slot,))
+
+
+def _combine(frame: int, time: float, hands: Sequence[tuple[HandSlot, FramePoses]]) -> FramePoses:
+    """One-hand estimates of one frame -> one FramePoses of all of them, under their slots."""
+    if not hands:
+        empty = np.zeros((0, NUM_JOINTS))
+        return FramePoses(frame, time, np.zeros((0, NUM_JOINTS, 3)), empty.astype(bool), empty.astype(int), empty, ())
+    poses = [p for _, p in hands]
+    covariance = None
+    if all(p.covariance is not None for p in poses):
+        covariance = np.concatenate([p.covariance for p in poses])
+    return FramePoses(
+        frame=frame,
+        time=time,
+        joints=np.concatenate([p.joints for p in poses]),
+        valid=np.concatenate([p.valid for p in poses]),
+        views=np.concatenate([p.views for p in poses]),
+        reprojection_error=np.concatenate([p.reprojection_error for p in poses]),
+        hands=tuple(slot for slot, _ in hands),
+        covariance=covariance,
+        solver_failed_hands=tuple(k for k, p in enumerate(poses) if p.solver_failed_hands),
+    )
+
+
+def stream_recording(
+    rig: Rig, detections: Detections, config: EstimatorConfig, progress: Callable[[int], None] | None = None
+) -> tuple[Poses, AssociatingSmoother, np.ndarray]:
+    """A recording through :class:`AssociatingSmoother`, one frame at a time (what a live stream
+    gets), as Poses with one slot per hand track (module docstring); also the smoother and the
+    seconds each frame took."""
+    if tuple(detections.cameras) != rig.names:
+        detections = detections.select_cameras(rig.names)
+    smoother = AssociatingSmoother(rig, config)
+    frames, seconds = [], []
+    for t in range(len(detections)):
+        observations, _ = frame_hands(detections, t)
+        tick = perf_counter()
+        frames.append(smoother.add(observations))
+        seconds.append(perf_counter() - tick)
+        if progress:
+            progress(1)
+    return _lay_out(frames), smoother, np.array(seconds)
+
+
+def _lay_out(frames: Sequence[FramePoses]) -> Poses:
+    """Per-frame poses with varying hands -> Poses with one slot per track (module docstring)."""
+    per_frame = [
+        [AssociatedHand(h.track, -1 if h.person is None else h.person, h.side, np.zeros(0), np.zeros(0)) for h in f.hands]
+        for f in frames
+    ]
+    slots, column = _slots_of(per_frame)
+    T, K = len(frames), len(slots)
+    joints = np.full((T, K, NUM_JOINTS, 3), np.nan)
+    valid = np.zeros((T, K, NUM_JOINTS), dtype=bool)
+    views = np.zeros((T, K, NUM_JOINTS), dtype=np.int64)
+    reprojection = np.full((T, K, NUM_JOINTS), np.nan)
+    for t, f in enumerate(frames):
+        for i, hand in enumerate(f.hands):
+            k = column[hand.track]
+            joints[t, k], valid[t, k], views[t, k], reprojection[t, k] = f.joints[i], f.valid[i], f.views[i], f.reprojection_error[i]
+    return Poses(
+        frames=np.array([f.frame for f in frames], dtype=np.int64),
+        times=np.array([f.time for f in frames]),
+        joints=joints,
+        valid=valid,
+        views=views,
+        reprojection_error=reprojection,
+        hands=slots,
+    )

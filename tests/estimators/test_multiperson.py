@@ -1,0 +1,165 @@
+"""Several people through the solvers: detections without identities are associated first
+(estimators/multiperson.py), in batch over the recording and in a stream frame by frame."""
+
+import numpy as np
+import pytest
+from multi_person import Person, observe_people, surgeons
+
+from handgraph.estimators.config import EstimatorConfig
+from handgraph.estimators.metrics import evaluate
+from handgraph.estimators.methods import estimate
+from handgraph.estimators.multiperson import AssociatingSmoother, assign_detections, frame_hands
+from handgraph.estimators.simulation.operating_room import simulate_operating_room
+from handgraph.estimators.skeleton import DEFAULT_BONE_LENGTHS
+from handgraph.estimators.types import Detections
+
+
+@pytest.fixture(scope="module")
+def crew():
+    """L3: three people around the table, unassigned detections with swaps and occlusion."""
+    return simulate_operating_room("L3", frames=45, seed=0)
+
+
+def _identity_scores(poses, sequence):
+    return evaluate(poses, sequence.truth_poses(), identity=True)
+
+
+def test_batch_finds_every_hand_of_a_crew_with_its_person_and_side(crew):
+    assert not crew.detections.assigned
+    poses = estimate(crew.rig, crew.detections, "batch")
+    scores = _identity_scores(poses, crew)
+    assert scores["recall"] >= 0.97
+    assert scores["false_hand_rate"] <= 2.0  # percent
+    assert scores["id_switches"] == 0
+    assert scores["side_error_rate"] == 0.0
+    assert scores["mpjpe_mm"] < 5.0
+    assert poses.info["associated"] and poses.info["people"] == 3
+    # Each person has one left and one right hand.
+    people = {}
+    for slot in poses.hands:
+        people.setdefault(slot.person, []).append(slot.side)
+    assert sorted(sorted(sides) for sides in people.values()) == [["left", "right"]] * 3
+
+
+@pytest.mark.parametrize("method", ["incremental", "robust-dlt", "dlt"])
+def test_every_method_takes_detections_without_identities(crew, method):
+    poses = estimate(crew.rig, crew.detections, method)
+    scores = _identity_scores(poses, crew)
+    # The stream reports a hand once confirmed (track_confirm_frames), so a little less recall.
+    assert scores["recall"] >= 0.95, scores
+    assert scores["id_switches"] == 0
+    assert scores["false_hand_rate"] <= 2.0  # percent
+    assert all(slot.person is not None for slot in poses.hands)
+
+
+def test_assigned_detections_keep_their_slots(crew):
+    assigned = assign_detections(crew.rig, crew.detections)
+    assert assigned.assigned and len(assigned.hands) == 6
+    assert len({(slot.side, slot.track) for slot in assigned.hands}) == 6
+    # Every 2D hand the detector listed went to some hand (none was left out on this scene).
+    listed = (crew.detections.confidence > 0).any(axis=-1).sum()
+    taken = (assigned.confidence > 0).any(axis=-1).sum()
+    assert taken >= 0.99 * listed
+
+
+def test_incremental_equals_batch_on_a_crew_when_its_window_covers_the_sequence(crew):
+    profile = [list(DEFAULT_BONE_LENGTHS)]  # one hand's profile serves every associated hand
+    config = EstimatorConfig(
+        incremental_window=10_000, bone_lengths=profile, outlier_threshold_px=10.0, sigma_px=1.5, incremental_motion_model=None,
+        relinearize_threshold=1e-6,  # the detector's gross errors make the robust kernel's weights matter
+    )  # fmt: skip
+    batch = estimate(crew.rig, crew.detections, "batch", config)
+    smoother = AssociatingSmoother(crew.rig, config)
+    for t in range(len(crew.detections)):
+        smoother.add(frame_hands(crew.detections, t)[0])
+    smoother.refine(5)
+    smoother_frames = smoother.window_estimates()
+    assert smoother.reroots == 0
+    differences = []
+    for frame in smoother_frames:
+        t = int(np.flatnonzero(batch.frames == frame.frame)[0])
+        for k in range(len(frame.hands)):
+            # The batch hand nearest to this one (the two number their tracks apart).
+            distance = np.nanmean(np.linalg.norm(batch.joints[t] - frame.joints[k], axis=-1), axis=-1)
+            nearest = int(np.nanargmin(distance))
+            assert batch.hands[nearest].side == frame.hands[k].side
+            differences.append(distance[nearest] * 1000)
+    assert len(differences) >= 0.9 * 6 * len(crew.detections)
+    # Equal up to what the stream cannot know: the frames before a track was confirmed, which
+    # the batch's backward pass gives it.
+    assert np.median(differences) < 0.1
+    assert np.max(differences) < 2.0
+
+
+def _scene_with_entry_and_exit():
+    people = (Person(1, 0.0, (-0.2, -0.05)), Person(2, 180.0, (0.2, 0.05), enter=15, leave=45))
+    return observe_people(surgeons(people, 75), seed=3)
+
+
+def test_a_stream_tracks_a_person_entering_and_frees_their_hands_after_they_leave():
+    scene = _scene_with_entry_and_exit()
+    config = EstimatorConfig()
+    smoother = AssociatingSmoother(scene.rig, config)
+    hands_per_frame, followed = [], []
+    for frame in scene.frames:
+        poses = smoother.add(frame)
+        hands_per_frame.append(len(poses.hands))
+        followed.append(smoother.hands)
+        assert len({slot.track for slot in poses.hands}) == len(poses.hands)
+    hands_per_frame = np.array(hands_per_frame)
+    # Tracked within track_confirm_frames of being seen (every view sees both at once here).
+    assert (hands_per_frame[15 + config.track_confirm_frames : 45] == 4).all()
+    assert (hands_per_frame[: 15 + config.track_confirm_frames - 1] <= 2).all()
+    # Gone: their hands' smoothers (and iSAM2s) are dropped once unseen for max_gap_s.
+    gone = 45 + int(np.ceil(config.max_gap_s * 30)) + 1
+    assert followed[44] == 4 and followed[gone] == 2
+    assert (hands_per_frame[46:] == 2).all()
+
+
+def test_a_stream_restored_from_a_checkpoint_continues_identically():
+    scene = _scene_with_entry_and_exit()
+    config = EstimatorConfig(incremental_window=8)  # re-roots within the run
+    original = AssociatingSmoother(scene.rig, config)
+    for frame in scene.frames[:30]:
+        original.add(frame)
+    restored = AssociatingSmoother.restore(scene.rig, config, original.checkpoint())
+    for frame in scene.frames[30:]:
+        a, b = original.add(frame), restored.add(frame)
+        assert a.hands == b.hands
+        np.testing.assert_array_equal(a.joints, b.joints)
+        np.testing.assert_array_equal(a.valid, b.valid)
+    assert original.reroots == restored.reroots > 0
+    with pytest.raises(ValueError, match="another rig"):
+        AssociatingSmoother.restore(scene.rig.subset(scene.rig.names[:4]), config, original.checkpoint())
+
+
+def _swap_one_view(detections: Detections, camera: int) -> Detections:
+    keypoints, confidence = detections.keypoints.copy(), detections.confidence.copy()
+    keypoints[:, camera] = keypoints[:, camera, ::-1]
+    confidence[:, camera] = confidence[:, camera, ::-1]
+    return Detections(keypoints, confidence, detections.frames, detections.times, detections.cameras, detections.hands)
+
+
+def test_association_always_recovers_a_view_whose_sides_are_swapped():
+    surgeon = simulate_operating_room("L1", frames=30, seed=1)
+    swapped = _swap_one_view(surgeon.detections, camera=2)
+    truth = surgeon.truth_poses()
+    clean = evaluate(estimate(surgeon.rig, surgeon.detections, "batch"), truth)
+    given = evaluate(estimate(surgeon.rig, swapped, "batch"), truth)
+    associated = estimate(surgeon.rig, swapped, "batch", EstimatorConfig(association="always"))
+    recovered = evaluate(associated, truth, identity=True)
+    assert [slot.side for slot in associated.hands] == ["left", "right"]
+    assert recovered["side_error_rate"] == 0.0
+    assert recovered["mpjpe_mm"] <= 1.05 * clean["mpjpe_mm"]
+    # Taken as given, the swapped view's hands are outliers the solver must fight.
+    assert given["mpjpe_mm"] > recovered["mpjpe_mm"]
+
+
+def test_a_hand_profile_for_associated_hands_is_one_hand():
+    surgeon = simulate_operating_room("L0", frames=10, seed=0)
+    two_hands = EstimatorConfig(association="always", bone_lengths=[list(DEFAULT_BONE_LENGTHS)] * 2)
+    with pytest.raises(ValueError, match="bone_lengths.*one hand"):
+        estimate(surgeon.rig, surgeon.detections, "batch", two_hands)
+    poses = estimate(surgeon.rig, surgeon.detections, "batch", two_hands.replace(bone_lengths=[list(DEFAULT_BONE_LENGTHS)]))
+    assert sorted(slot.side for slot in poses.hands) == ["left", "right"]
+    assert len({slot.person for slot in poses.hands}) == 1 and poses.valid.mean() > 0.95
