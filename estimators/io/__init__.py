@@ -9,7 +9,15 @@ message naming the file, the place in it and what was expected.
 from .caliscope import read_caliscope_holistic
 from .calibration import read_rig, write_rig_opencv, write_rig_toml
 from .detections import DETECTIONS_FORMAT, read_detections, write_detections
-from .poses import POSES_CSV_COLUMNS, POSES_FORMAT, read_poses, trc_marker_names, write_poses
+from .poses import (
+    POSES_CSV_COLUMNS,
+    POSES_CSV_PERSON_COLUMN,
+    POSES_FORMAT,
+    read_poses,
+    trc_hand_slots,
+    trc_marker_names,
+    write_poses,
+)
 from .records import FormatError
 
 __all__ = [
@@ -17,12 +25,14 @@ __all__ = [
     "DETECTIONS_FORMAT",
     "POSES_FORMAT",
     "POSES_CSV_COLUMNS",
+    "POSES_CSV_PERSON_COLUMN",
     "read_detections",
     "write_detections",
     "read_poses",
     "write_poses",
     "read_caliscope_holistic",
     "trc_marker_names",
+    "trc_hand_slots",
     "read_rig",
     "write_rig_toml",
     "write_rig_opencv",

@@ -1,5 +1,7 @@
 """3D poses files: JSON Lines and NPZ ("handgraph.poses.v1") to read and write; long CSV and
-OpenSim TRC (as Pose2Sim writes it) to write only.
+OpenSim TRC (as Pose2Sim writes it) to write only. Every format carries each hand's identity
+(side, track and, where known, person); :func:`trc_hand_slots` reads it back from TRC marker
+names.
 
 The layouts are specified in docs/formats.md; other tools rely on them exactly.
 """
@@ -10,6 +12,7 @@ import csv
 import json
 import math
 import os
+import re
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -22,6 +25,7 @@ from .npz import NpzArrays
 from .records import (
     MISSING,
     TIME_DECIMALS,
+    FormatError,
     Where,
     check_times_increasing,
     finite,
@@ -41,6 +45,9 @@ POSES_WRITE_EXTENSIONS = (".jsonl", ".npz", ".csv", ".trc")
 POSES_CSV_COLUMNS = (
     "frame", "time", "hand", "track", "joint", "joint_name", "x", "y", "z", "views", "reprojection_error_px",
 )  # fmt: skip
+# Appended to POSES_CSV_COLUMNS where any hand has a person (last, so that the columns of a
+# single-person file keep their positions).
+POSES_CSV_PERSON_COLUMN = "person"
 
 # Decimals written to text formats.
 _JOINT_DECIMALS = 6  # micrometres
@@ -80,12 +87,44 @@ def read_poses(path: str | os.PathLike) -> Poses:
 
 
 def trc_marker_names(hands: Sequence[HandSlot]) -> list[str]:
-    """TRC marker names: ``<side>_<joint_name>`` (``<side>_track<k>_<joint_name>`` for track k > 0)."""
+    """TRC marker names, 21 per hand slot: ``<side>_<joint_name>``, with ``_track<k>`` after the
+    side for track k > 0 and ``p<person>_`` in front where the hand has a person, e.g.
+    ``left_wrist``, ``right_track2_index_tip``, ``p1_left_track1_wrist``."""
     names = []
     for slot in hands:
         prefix = slot.side if slot.track == 0 else f"{slot.side}_track{slot.track}"
+        if slot.person is not None:
+            prefix = f"p{slot.person}_{prefix}"
         names.extend(f"{prefix}_{joint}" for joint in JOINT_NAMES)
     return names
+
+
+_TRC_MARKER = re.compile(r"(?:p(?P<person>\d+)_)?(?P<side>left|right)(?:_track(?P<track>\d+))?_(?P<joint>.+)")
+
+
+def trc_hand_slots(markers: Sequence[str]) -> tuple[HandSlot, ...]:
+    """The hand slots, in order, that :func:`trc_marker_names` gave ``markers`` (a TRC file's
+    marker names, 21 per slot in joint order); FormatError for names it does not write."""
+    if len(markers) % NUM_JOINTS:
+        raise FormatError(f"TRC markers: expected {NUM_JOINTS} per hand, got {len(markers)} markers")
+    slots: list[HandSlot] = []
+    for start in range(0, len(markers), NUM_JOINTS):
+        first = None  # (person, side, track) as the slot's first marker writes them
+        for j, name in enumerate(markers[start : start + NUM_JOINTS]):
+            match = _TRC_MARKER.fullmatch(name)
+            hand = None if match is None else match.group("person", "side", "track")
+            if match is None or match["joint"] != JOINT_NAMES[j] or (j and hand != first):
+                expected = f"[p<person>_]<side>[_track<k>]_{JOINT_NAMES[j]}"
+                if j:
+                    expected += f" with the prefix of {markers[start]!r}"
+                raise FormatError(f"TRC marker {start + j + 1}: expected {expected}, got {name!r}")
+            first = first or hand
+        person, side, track = first
+        slot = HandSlot(side, 0 if track is None else int(track), None if person is None else int(person))
+        if any((s.side, s.track) == (slot.side, slot.track) for s in slots):
+            raise FormatError(f"TRC marker {start + 1}: hand {slot.side!r} track {slot.track} appears twice")
+        slots.append(slot)
+    return tuple(slots)
 
 
 # -- writing --------------------------------------------------------------------------------------
@@ -172,12 +211,14 @@ def _fmt(value: float, decimals: int) -> str:
 
 def _write_csv(poses: Poses, path: Path) -> None:
     valid = _valid_joints(poses)
+    with_persons = any(slot.person is not None for slot in poses.hands)
     with atomic_open(path, "w", encoding="utf-8", newline="") as f:
         writer = csv.writer(f, lineterminator="\n")
-        writer.writerow(POSES_CSV_COLUMNS)
+        writer.writerow(POSES_CSV_COLUMNS + ((POSES_CSV_PERSON_COLUMN,) if with_persons else ()))
         for t, h, j in zip(*np.nonzero(valid)):
             slot = poses.hands[h]
             x, y, z = poses.joints[t, h, j].tolist()
+            person = (("" if slot.person is None else slot.person),) if with_persons else ()
             writer.writerow(
                 (
                     int(poses.frames[t]),
@@ -191,6 +232,7 @@ def _write_csv(poses: Poses, path: Path) -> None:
                     _fmt(z, _JOINT_DECIMALS),
                     int(poses.views[t, h, j]),
                     _fmt(float(poses.reprojection_error[t, h, j]), _REPROJ_DECIMALS),
+                    *person,
                 )
             )
 
