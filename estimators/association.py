@@ -174,7 +174,8 @@ class FrameObservations:
     @classmethod
     def from_detections(cls, frame: FrameDetections) -> "FrameObservations":
         """A fixed-slot frame [C, H, 21, 2] as hand lists: a slot with any observed joint is a
-        hand, labelled with the slot's side; the slot number is its view track id."""
+        hand, labelled with the slot's side; its view track id is the frame's ``view_track``
+        hint where given (else the slot number), its body the ``body`` hint where given."""
         views = []
         for c in range(len(frame.cameras)):
             present = np.flatnonzero((frame.confidence[c] > 0).any(axis=-1))
@@ -183,7 +184,8 @@ class FrameObservations:
                     frame.keypoints[c, present],
                     frame.confidence[c, present],
                     tuple(frame.hands[h].side for h in present),
-                    view_tracks=present,
+                    view_tracks=present if frame.view_track is None else frame.view_track[c, present],
+                    bodies=None if frame.body is None else frame.body[c, present],
                 )
             )
         return cls(frame.frame, frame.time, tuple(views))

@@ -42,6 +42,7 @@ class FrameDetections:
     """All views' 2D hand keypoints of one frame.
 
     keypoints: [C, H, 21, 2] distorted pixels, NaN = missing. confidence: [C, H, 21] in [0, 1].
+    assigned, view_track [C, H] and body [C, H]: one frame of :class:`Detections`' hints.
     """
 
     frame: int
@@ -50,6 +51,9 @@ class FrameDetections:
     confidence: np.ndarray
     cameras: tuple[str, ...]
     hands: tuple[HandSlot, ...]
+    assigned: bool = True
+    view_track: np.ndarray | None = None
+    body: np.ndarray | None = None
 
 
 @dataclass(eq=False)
@@ -121,6 +125,7 @@ class Detections:
             self.confidence[index],
             self.cameras,
             self.hands,
+            **self._hints(index),
         )
 
     def __iter__(self):
@@ -164,9 +169,18 @@ class Detections:
 
     @classmethod
     def from_frames(cls, frames: Iterable[FrameDetections]) -> "Detections":
+        """The frames as one sequence; a hint some frames lack is -1 (none) there."""
         frames = list(frames)
         if not frames:
             raise ValueError("no frames")
+        if len({f.assigned for f in frames}) > 1:
+            raise ValueError("frames mix assigned and unassigned detections")
+        hints = {}
+        for name in ("view_track", "body"):
+            values = [getattr(f, name) for f in frames]
+            if any(v is not None for v in values):
+                none = np.full(frames[0].confidence.shape[:2], -1)  # [C, H]
+                hints[name] = np.stack([none if v is None else v for v in values])
         return cls(
             np.stack([f.keypoints for f in frames]),
             np.stack([f.confidence for f in frames]),
@@ -174,6 +188,8 @@ class Detections:
             np.array([f.time for f in frames]),
             frames[0].cameras,
             frames[0].hands,
+            assigned=frames[0].assigned,
+            **hints,
         )
 
 
