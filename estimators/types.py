@@ -42,7 +42,8 @@ class FrameDetections:
     """All views' 2D hand keypoints of one frame.
 
     keypoints: [C, H, 21, 2] distorted pixels, NaN = missing. confidence: [C, H, 21] in [0, 1].
-    assigned, view_track [C, H] and body [C, H]: one frame of :class:`Detections`' hints.
+    assigned, view_track: [C, H] and body: [C, H] (-1 = none; or None): this frame's share of
+    the :class:`Detections` hints of the same names.
     """
 
     frame: int
