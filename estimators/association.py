@@ -177,8 +177,7 @@ class FrameObservations:
         hand, labelled with the slot's side; its view track id is the frame's ``view_track``
         hint where given (else the slot number), its body the ``body`` hint where given."""
         views = []
-        for c in range(len(frame.cameras)):
-            present = np.flatnonzero((frame.confidence[c] > 0).any(axis=-1))
+        for c, present in enumerate(listed_slots(frame)):
             views.append(
                 ViewHands(
                     frame.keypoints[c, present],
@@ -189,6 +188,12 @@ class FrameObservations:
                 )
             )
         return cls(frame.frame, frame.time, tuple(views))
+
+
+def listed_slots(frame: FrameDetections) -> list[np.ndarray]:
+    """Per view, the slots of ``frame`` that :meth:`FrameObservations.from_detections` lists as
+    that view's hands, in its order (a slot with any observed joint)."""
+    return [np.flatnonzero((confidence > 0).any(axis=-1)) for confidence in frame.confidence]
 
 
 class AssociatedHand(NamedTuple):

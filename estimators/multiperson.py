@@ -29,7 +29,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from .association import AssociatedHand, FrameObservations, HandAssociator, ViewHands, associate_recording
+from .association import AssociatedHand, FrameObservations, HandAssociator, associate_recording, listed_slots
 from .camera import Rig
 from .config import EstimatorConfig
 from .incremental import IncrementalSmoother
@@ -66,26 +66,10 @@ def config_for_hands(config: EstimatorConfig, hands: int) -> EstimatorConfig:
 
 
 def frame_hands(detections: Detections, t: int) -> tuple[FrameObservations, list[np.ndarray]]:
-    """Frame ``t`` of ``detections`` as the associator's input, and per view the slot index of
-    each of its listed hands (a slot with any observed joint is a hand, under the slot's side;
-    the view's hints ride along where the detections carry them, else the slot number is the
-    view track id, which keeps a fixed-slot recording's continuity)."""
-    views, slots = [], []
-    for c in range(len(detections.cameras)):
-        present = np.flatnonzero((detections.confidence[t, c] > 0).any(axis=-1))
-        view_track = present if detections.view_track is None else detections.view_track[t, c, present]
-        body = None if detections.body is None else detections.body[t, c, present]
-        views.append(
-            ViewHands(
-                detections.keypoints[t, c, present],
-                detections.confidence[t, c, present],
-                tuple(detections.hands[h].side for h in present),
-                view_tracks=view_track,
-                bodies=body,
-            )
-        )
-        slots.append(present)
-    return FrameObservations(int(detections.frames[t]), float(detections.times[t]), tuple(views)), slots
+    """Frame ``t`` of ``detections`` as the associator's input (FrameObservations.from_detections:
+    the hints ride along), and per view the slot index of each hand it lists."""
+    frame = detections.frame(t)
+    return FrameObservations.from_detections(frame), listed_slots(frame)
 
 
 def assign_detections(rig: Rig, detections: Detections, config: EstimatorConfig | None = None) -> Detections:
