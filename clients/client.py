@@ -34,6 +34,7 @@ from grpc_health.v1 import health_pb2, health_pb2_grpc
 from handgraph.estimators.association import FrameObservations
 from handgraph.estimators.camera import Rig
 from handgraph.estimators.config import EstimatorConfig
+from handgraph.estimators.multiperson import frame_hands
 from handgraph.estimators.skeleton import NUM_JOINTS
 from handgraph.estimators.types import (
     Detections,
@@ -225,11 +226,14 @@ class Client:
         timeout_s: float | None = None,
         chunk_bytes: int = DEFAULT_CHUNK_BYTES,
     ) -> Poses:
-        """Smooth a whole sequence remotely: the same result as estimators.methods.estimate."""
+        """Smooth a whole sequence remotely: the same result as estimators.methods.estimate.
+        Detections without identities (``assigned`` False) go to an association session."""
         if tuple(detections.cameras) != rig.names:
             detections = detections.select_cameras(rig.names)
-        with self.session(rig, config, detections.hands) as session:
-            return session.smooth(detections, method=method, progress=progress, timeout_s=timeout_s, chunk_bytes=chunk_bytes)
+        associate = not detections.assigned
+        with self.session(rig, config, detections.hands, associate=associate) as session:
+            frames = [frame_hands(detections, t)[0] for t in range(len(detections))] if associate else detections
+            return session.smooth(frames, method=method, progress=progress, timeout_s=timeout_s, chunk_bytes=chunk_bytes)
 
 
 class RemoteSession:

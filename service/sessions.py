@@ -35,6 +35,7 @@ from google.protobuf.message import DecodeError
 from handgraph.estimators.association import FrameObservations
 from handgraph.estimators.camera import Rig
 from handgraph.estimators.config import EstimatorConfig
+from handgraph.estimators.multiperson import config_for_hands
 from handgraph.estimators.types import FrameDetections, HandSlot
 from handgraph.v1 import handgraph_pb2 as pb
 from handgraph.v1.convert import (
@@ -205,10 +206,10 @@ class SessionManager:
         hand), and its people are within the limit."""
         if request.hands:
             raise InvalidFields.of("hands", "must be empty in an association session (associate = true): the server finds the hands")
-        if config.bone_lengths is not None and len(config.bone_lengths) != 1:
-            raise InvalidArgument.of(
-                "config.bone_lengths", f"must hold one profile in an association session (it serves every hand), got {len(config.bone_lengths)}"
-            )
+        try:
+            config_for_hands(config, 1)
+        except ValueError as error:
+            raise InvalidArgument.of("config.bone_lengths", str(error)) from None
         if config.max_people > self.limits.max_people:
             raise OverLimit("people_per_session", f"at most {self.limits.max_people} people per session (config.max_people), got {config.max_people}")
 

@@ -57,6 +57,16 @@ def stream_sequence():
 
 
 @pytest.fixture(scope="session")
+def crew_sequence():
+    """30 frames of level L3 (three people, 12 cameras): detections without identities (each
+    view lists the hands it saw, under the detector's side labels), float32 like the wire."""
+    from handgraph.estimators.simulation.operating_room import simulate_operating_room
+
+    seq = simulate_operating_room("L3", frames=30, seed=1)
+    return seq.rig, float32_detections(seq.detections)
+
+
+@pytest.fixture(scope="session")
 def long_sequence():
     """300 frames, 4 cameras: long enough that the reference method takes seconds."""
     seq = simulate(300, 4, noise_px=2.0, seed=12)

@@ -157,6 +157,9 @@ def float32_detections(detections: Detections) -> Detections:
         times=detections.times,
         cameras=detections.cameras,
         hands=detections.hands,
+        assigned=detections.assigned,
+        view_track=detections.view_track,
+        body=detections.body,
     )
 
 

@@ -1,14 +1,28 @@
 """Association sessions on the in-process seam (MemoryJournal, InlineWorkerPool): sessions
-whose hands carry no identity, created, checked and streamed; the seam's helpers are
+whose hands carry no identity, created, checked, streamed (the in-process AssociatingSmoother's
+numbers, identities included), restarted from a checkpoint and smoothed; the seam's helpers are
 test_sessions.py's."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
-from handgraph.service.errors import InvalidArgument
+from handgraph.estimators.methods import estimate
+from handgraph.estimators.multiperson import AssociatingSmoother, frame_hands
+from handgraph.service.errors import InvalidArgument, from_wire
+from handgraph.service.journal import MemoryJournal
 from handgraph.v1 import handgraph_pb2 as pb
-from handgraph.v1.convert import InvalidFields, OverLimit, hands_to_proto, rig_to_proto
-from test_sessions import ALICE, managers, run  # noqa: F401  (managers: the seam's fixture)
+from handgraph.v1.convert import (
+    InvalidFields,
+    OverLimit,
+    hands_to_proto,
+    observations_to_proto,
+    poses_from_proto,
+    poses_to_proto,
+    rig_to_proto,
+    unassigned_detections,
+)
+from test_sessions import ALICE, counter, managers, run, stream  # noqa: F401  (managers: the seam's fixture)
 
 
 @pytest.fixture
@@ -47,3 +61,111 @@ def test_an_association_session_refuses_slots_profiles_and_too_many_people(manag
         run(manager.create(ALICE, associating()))
     assert failure.value.subject == "people_per_session"
     assert run(manager.create(ALICE, associating(max_people=3, bone_lengths=[[0.03] * 20]))).config.max_people == 3
+
+
+# ---- a crew's stream ----------------------------------------------------------------------
+
+
+@pytest.fixture
+def crew_request(crew_sequence):
+    def make(session_id: str = "") -> pb.CreateSessionRequest:
+        return pb.CreateSessionRequest(session_id=session_id, rig=rig_to_proto(crew_sequence[0]), associate=True)
+
+    return make
+
+
+@pytest.fixture
+def crew_frames(crew_sequence) -> list[pb.Frame]:
+    """The crew's frames on the wire: each view's hands with their side labels."""
+    detections = crew_sequence[1]
+    return [observations_to_proto(frame_hands(detections, t)[0], t) for t in range(len(detections))]
+
+
+def assert_same_frame(got, expected):
+    assert got.hands == expected.hands and (got.frame, got.time) == (expected.frame, expected.time)
+    np.testing.assert_array_equal(got.joints, expected.joints)
+    np.testing.assert_array_equal(got.valid, expected.valid)
+    assert got.solver_failed_hands == expected.solver_failed_hands
+
+
+def test_a_crew_stream_gives_the_associating_smoothers_hands_and_identities(managers, crew_request, crew_frames):
+    manager = managers()
+
+    async def scenario():
+        session = await manager.create(ALICE, crew_request())
+        return session, await stream(manager, session, crew_frames)
+
+    session, outcomes = run(scenario())
+    local = AssociatingSmoother(session.rig, session.config)
+    for outcome in outcomes:
+        assert_same_frame(outcome.poses, local.add(session.read_frame(crew_frames[outcome.sequence], "frame")))
+    last = outcomes[-1].poses
+    assert len(last.hands) == 6 and len({hand.person for hand in last.hands}) == 3, "three people, two hands each"
+    # On the wire: every pose names its hand, so the client gets the same slots back.
+    back = poses_from_proto(poses_to_proto(last, len(outcomes) - 1), None)
+    assert back.hands == tuple(h for h, valid in zip(last.hands, last.valid.any(axis=1)) if valid)
+    revised = [(sequence, poses) for outcome in outcomes for sequence, poses in outcome.revisions]
+    assert revised and all(poses.hands for _, poses in revised), "revisions come with their hands"
+
+
+def test_a_restarted_crew_session_continues_from_its_checkpoint_identically(managers, crew_request, crew_frames):
+    journal = MemoryJournal()
+    before, after, uninterrupted = managers(journal, checkpoint_every=10), managers(journal, checkpoint_every=10), managers()
+
+    async def scenario():
+        await stream(before, await before.create(ALICE, crew_request("crew")), crew_frames[:15])
+        assert await after.recover() == 1
+        resumed = await stream(after, after.get(ALICE, "crew"), crew_frames[15:])
+        reference = await stream(uninterrupted, await uninterrupted.create(ALICE, crew_request()), crew_frames)
+        return resumed, reference[15:]
+
+    resumed, reference = run(scenario())
+    assert counter(after, "handgraph_restored_checkpoints_total") == 1
+    assert counter(after, "handgraph_replayed_frames_total") == 5  # frames 10-14, after the checkpoint
+    for mine, theirs in zip(resumed, reference, strict=True):
+        assert_same_frame(mine.poses, theirs.poses)
+
+
+def test_bad_sides_and_too_many_hands_are_refused_by_name(managers, crew_request, crew_frames):
+    manager = managers()
+
+    async def scenario():
+        session = await manager.create(ALICE, crew_request())
+        lease = await manager.open_stream(session)
+        try:
+            refused = []
+            for edit in (
+                lambda f: setattr(f.views[2].hands[1], "side", "Left"),
+                lambda f: f.views[0].hands.extend([f.views[0].hands[0]] * 10),  # 2 x 4 people + 2 = 10 at most
+            ):
+                bad = pb.Frame()
+                bad.CopyFrom(crew_frames[0])
+                edit(bad)
+                with pytest.raises(InvalidFields) as failure:
+                    manager.accept_frame(lease, bad, "frame")
+                refused.append(from_wire(failure.value))
+            assert lease.accepted == -1
+            return refused
+        finally:
+            manager.end_stream(lease)
+
+    side, crowd = run(scenario())
+    assert side.code.name == crowd.code.name == "INVALID_ARGUMENT"
+    assert [v.field for v in side.violations] == ["frame.views[2].hands[1].side"]
+    assert [v.field for v in crowd.violations] == ["frame.views[0].hands"]
+
+
+def test_smoothing_a_crew_session_associates_as_in_process(managers, crew_request, crew_frames, crew_sequence):
+    manager = managers()
+    rig, detections = crew_sequence
+
+    async def scenario():
+        session = await manager.create(ALICE, crew_request())
+        # What the servicer makes of the upload: each frame's hands filed by side.
+        upload = [session.read_frame(message, "chunk") for message in crew_frames]
+        return session, await manager.smooth(session, unassigned_detections(upload, session.rig.names), "batch", None, None)
+
+    session, remote = run(scenario())
+    local = estimate(session.rig, detections, method="batch")
+    assert remote.hands == local.hands and len({hand.person for hand in local.hands}) == 3
+    np.testing.assert_array_equal(remote.joints, local.joints)

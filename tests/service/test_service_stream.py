@@ -8,12 +8,13 @@ import threading
 import grpc
 import numpy as np
 import pytest
-from handgraph.clients.client import Client
+from handgraph.clients.client import Client, ServiceError
 from handgraph.estimators.incremental import IncrementalSmoother
 from handgraph.estimators.methods import estimate
+from handgraph.estimators.multiperson import AssociatingSmoother, frame_hands
 from handgraph.v1 import handgraph_pb2 as pb
 from handgraph.v1 import handgraph_pb2_grpc as pb_grpc
-from handgraph.v1.convert import frame_to_proto
+from handgraph.v1.convert import frame_to_proto, observations_to_proto
 from servers import HeldRequests
 
 # The wire carries float32: 1 um is far below anything a hand estimate resolves, far above
@@ -70,6 +71,38 @@ def test_batch_equals_in_process_batch(shared_server, stream_sequence):
     assert_same_poses(remote.joints, remote.valid, local.joints, local.valid)
     assert sum(done) == len(detections)
     assert remote.info["method"] == "batch" and remote.info["iterations"] == local.info["iterations"]
+
+
+def test_a_crew_streams_and_smooths_with_identities(shared_server, crew_sequence):
+    """Three people's hands without identities: each streamed frame's hands are the in-process
+    AssociatingSmoother's, slots (side, track, person) included; the batch result is
+    estimate()'s; a bad side label is INVALID_ARGUMENT naming the field."""
+    rig, detections = crew_sequence
+    observations = [frame_hands(detections, t)[0] for t in range(len(detections))]
+    with Client(shared_server.target) as client:
+        with client.session(rig, associate=True) as session:
+            assert session.associate and session.hands is None
+            streamed = list(session.stream(observations))
+        bad = observations_to_proto(observations[0], 0)
+        bad.views[1].hands[0].side = "centre"
+        with client.session(rig, associate=True) as session, pytest.raises(ServiceError) as refused:
+            list(session.stream_messages([bad]))
+        remote = client.smooth(rig, detections)
+    assert refused.value.code == grpc.StatusCode.INVALID_ARGUMENT
+    assert refused.value.details.startswith("frame.views[1].hands[0].side: ")
+    local = AssociatingSmoother(rig)
+    for poses, frame in zip(streamed, observations, strict=True):
+        expected = local.add(frame)
+        shown = expected.valid.any(axis=1)
+        assert poses.hands == tuple(hand for hand, valid in zip(expected.hands, shown) if valid)
+        assert_same_poses(poses.joints, poses.valid, expected.joints[shown], expected.valid[shown])
+    assert len({hand.person for hand in streamed[-1].hands}) == 3
+    batch = estimate(rig, detections, method="batch")
+    columns = [remote.hands.index(hand) for hand in batch.hands if hand in remote.hands]
+    assert len(columns) == sum(batch.valid.any(axis=(0, 2))), "every hand found comes back, with its person"
+    seen = [hand for hand in batch.hands if hand in remote.hands]
+    keep = [batch.hands.index(hand) for hand in seen]
+    assert_same_poses(remote.joints[:, columns], remote.valid[:, columns], batch.joints[:, keep], batch.valid[:, keep])
 
 
 def test_other_methods_run_remotely(shared_server, stream_sequence):
