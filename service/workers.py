@@ -100,7 +100,7 @@ class _StreamState:
     smoother: Any
     # sequence number of each frame still in the smoother's window, by frame time
     sequence_by_time: dict = field(default_factory=dict)
-    sent: dict = field(default_factory=dict)  # sequence -> (hands, joints [H, 21, 3]) last sent
+    sent: dict = field(default_factory=dict)  # sequence -> {hand slot: joints [21, 3] last sent}
     frames_since_revision: int = 0
 
 
@@ -171,7 +171,7 @@ class WorkerState:
                 state.frames_since_revision = 0
                 revisions = self._revisions(state, exclude=sequence) if want_results else []
             if want_results:
-                state.sent[sequence] = (poses.hands, poses.joints.copy())
+                state.sent[sequence] = _by_hand(poses)
                 out.append((sequence, poses, revisions))
         return out
 
@@ -184,7 +184,7 @@ class WorkerState:
                 continue
             if _revised(state.sent.get(sequence), poses):
                 revised.append((sequence, poses))
-                state.sent[sequence] = (poses.hands, poses.joints.copy())
+                state.sent.setdefault(sequence, {}).update(_by_hand(poses))
         return revised
 
     def smooth(self, rig: Rig, config: EstimatorConfig, detections: Detections, method: str, deadline_unix_s: float | None) -> Poses:
@@ -200,17 +200,26 @@ class WorkerState:
         return estimate(rig, detections, method=method, config=config, progress=progress)
 
 
-def _revised(sent: tuple | None, poses) -> bool:
-    """Whether a frame's estimate differs from what was sent of it, (hands, joints) or None
-    (never sent: replayed): its hands changed (an association session's), a joint moved more
-    than REVISION_TOLERANCE_M, or a joint became valid or invalid."""
+def _by_hand(poses) -> dict:
+    """{hand slot: joints [21, 3]} of a frame's poses, as sent."""
+    return {hand: poses.joints[h].copy() for h, hand in enumerate(poses.hands)}
+
+
+def _revised(sent: dict | None, poses) -> bool:
+    """Whether a frame's estimate differs from what was sent of it ({hand: joints}, or None:
+    never sent, replayed): a hand not sent for that frame (an association session's window
+    estimate holds the hands whose smoother still has the frame, under their latest identity),
+    a joint moved more than REVISION_TOLERANCE_M, or a joint became valid or invalid."""
     if sent is None:
         return True
-    hands, joints = sent
-    if hands != poses.hands:
-        return True
-    moved = np.nanmax(np.abs(poses.joints - joints), initial=0.0)
-    return moved > REVISION_TOLERANCE_M or not np.array_equal(np.isfinite(joints), np.isfinite(poses.joints))
+    for h, hand in enumerate(poses.hands):
+        before = sent.get(hand)
+        if before is None:
+            return True
+        moved = np.nanmax(np.abs(poses.joints[h] - before), initial=0.0)
+        if moved > REVISION_TOLERANCE_M or not np.array_equal(np.isfinite(before), np.isfinite(poses.joints[h])):
+            return True
+    return False
 
 
 def worker_main(conn) -> None:

@@ -70,8 +70,9 @@ class HandGraphServicer:
     """Missing associated documentation comment in .proto file."""
 
     def CreateSession(self, request, context):
-        """A session holds a rig, an estimator configuration and the hand slots; streams and batch
-        smoothing run inside one. Sessions belong to the principal that created them.
+        """A session holds a rig, an estimator configuration and the hand slots (or, in an association
+        session, none: the server finds the hands); streams and batch smoothing run inside one.
+        Sessions belong to the principal that created them.
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
