@@ -11,6 +11,7 @@ from handgraph.estimators.methods import estimate
 from handgraph.estimators.multiperson import AssociatingSmoother, frame_hands
 from handgraph.service.errors import InvalidArgument, from_wire
 from handgraph.service.journal import MemoryJournal
+from handgraph.service.load import MEASURED_AFTER
 from handgraph.v1 import handgraph_pb2 as pb
 from handgraph.v1.convert import (
     InvalidFields,
@@ -22,7 +23,7 @@ from handgraph.v1.convert import (
     rig_to_proto,
     unassigned_detections,
 )
-from test_sessions import ALICE, counter, managers, run, stream  # noqa: F401  (managers: the seam's fixture)
+from test_sessions import ALICE, SlowWorkerPool, counter, frames, managers, request_for, run, stream  # noqa: F401  (fixtures)
 
 
 @pytest.fixture
@@ -123,6 +124,34 @@ def test_a_restarted_crew_session_continues_from_its_checkpoint_identically(mana
     assert counter(after, "handgraph_restored_checkpoints_total") == 1
     assert counter(after, "handgraph_replayed_frames_total") == 5  # frames 10-14, after the checkpoint
     for mine, theirs in zip(resumed, reference, strict=True):
+        assert_same_frame(mine.poses, theirs.poses)
+
+
+def test_a_crew_session_moves_to_a_worker_with_room_by_checkpoint(managers, crew_request, crew_frames, request_for, frames):
+    pool = SlowWorkerPool(2, delay_s=0.015)
+    manager, uninterrupted = managers(pool=pool), managers()
+
+    async def scenario():
+        moving = await manager.create(ALICE, crew_request())  # worker 0
+        await manager.create(ALICE, request_for())  # worker 1
+        busy = await manager.create(ALICE, request_for())  # worker 0
+        before = await stream(manager, moving, crew_frames[:15])
+        lease = await manager.open_stream(busy)
+        try:
+            for message in frames[:MEASURED_AFTER]:  # worker 0 is now measured busy
+                kind, frame = manager.accept_frame(lease, message, "frame")
+                await manager.process_frame(lease, message, frame)
+            after = await stream(manager, moving, crew_frames[15:])
+            assert moving.worker == 1
+        finally:
+            manager.end_stream(lease)
+        reference = await stream(uninterrupted, await uninterrupted.create(ALICE, crew_request()), crew_frames)
+        return before + after, reference
+
+    moved, reference = run(scenario())
+    assert counter(manager, "handgraph_moved_sessions_total") == 1
+    assert counter(manager, "handgraph_replayed_frames_total") == 0  # by checkpoint, no replay
+    for mine, theirs in zip(moved, reference, strict=True):
         assert_same_frame(mine.poses, theirs.poses)
 
 
