@@ -6,6 +6,7 @@ A camera whose detections do not fit the rig (estimators/consistency.py) is a wa
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -77,14 +78,10 @@ def run(args) -> int:
     check_server(args)
     rig = read_rig(args.rig, units=args.units)
     detections = read_detections(args.detections, cameras=rig.names, fps=args.fps)
-    config = estimator_config(args)
     if args.associate:
-        config = config.replace(association="always")
-    if needs_association(detections, config) and args.server:
-        raise UsageError(
-            f"--detections {args.detections}: its hands carry no identities (track null, as several-person "
-            "recordings are written); --server does not associate them yet: smooth them in-process"
-        )
+        # Its slots become only the detector's side labels, in-process and on a server alike.
+        detections = dataclasses.replace(detections, assigned=False)
+    config = estimator_config(args)
     # The camera check compares each hand across views, so it needs the hands' identities.
     checked = assign_detections(rig, detections, config) if needs_association(detections, config) else detections
     for line in check_consistency(rig, checked).messages():

@@ -242,15 +242,3 @@ def test_associate_recovers_a_view_with_swapped_sides(inputs, tmp_path, capsys):
         errors[bool(flag)] = np.nanmean(np.linalg.norm(poses.joints - seq.truth[:, order], axis=-1))
     capsys.readouterr()
     assert errors[True] < errors[False]
-
-
-def test_detections_without_identities_are_refused_on_a_server_until_it_associates(inputs, tmp_path, capsys):
-    import dataclasses
-
-    folder, seq = inputs
-    write_detections(dataclasses.replace(seq.detections, assigned=False), tmp_path / "crew.jsonl")
-    out = tmp_path / "poses.jsonl"
-    argv = ["smooth", "--rig", str(folder / "rig.toml"), "--detections", str(tmp_path / "crew.jsonl"), "--out", str(out)]
-    code = main([*argv, "--server", "127.0.0.1:1"])
-    err = capsys.readouterr().err
-    assert code == 2 and err.count("\n") == 1 and "carry no identities" in err and not out.exists()

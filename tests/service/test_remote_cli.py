@@ -54,3 +54,19 @@ def test_remote_run_equals_in_process(server_factory, tmp_path, models, bus_phot
     local, served = read_poses(tmp_path / "local.npz"), read_poses(tmp_path / "remote.npz")
     assert np.array_equal(local.valid, served.valid) and local.valid.mean() > 0.8
     np.testing.assert_allclose(served.joints[served.valid], local.joints[local.valid], atol=5e-5, rtol=0)
+
+
+def test_remote_smooth_of_several_people_equals_in_process(server_factory, crew_sequence, tmp_path):
+    """A file without identities (track null) is associated on the server as in-process."""
+    rig, detections = crew_sequence
+    write_rig_toml(rig, tmp_path / "rig.toml")
+    write_detections(detections, tmp_path / "crew.jsonl")
+    server = server_factory(name="cli-crew", workers=1)
+    common = ["smooth", "--rig", str(tmp_path / "rig.toml"), "--detections", str(tmp_path / "crew.jsonl"), "--method", "batch"]
+    assert main(common + ["--out", str(tmp_path / "local.npz")]) == 0
+    assert main(common + ["--out", str(tmp_path / "remote.npz"), "--server", server.target]) == 0
+    local, served = read_poses(tmp_path / "local.npz"), read_poses(tmp_path / "remote.npz")
+    assert len(local.hands) == 6 and {slot.person for slot in local.hands} == {0, 1, 2}
+    assert served.hands == local.hands
+    assert np.array_equal(local.valid, served.valid)
+    np.testing.assert_allclose(served.joints[served.valid], local.joints[local.valid], atol=5e-5, rtol=0)
