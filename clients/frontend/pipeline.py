@@ -17,8 +17,11 @@ The published pipeline, per camera:
    against the other cameras' through the rig; a camera that does not fit (videos in the
    wrong order, a wrong calibration) is named in a :class:`~.errors.FrontEndWarning`.
 
-One person per view, the most confident, as in the published pipeline; several people are a
-known limit (the other people's hands are never reported).
+That is one person per view, the most confident, as in the published pipeline. With
+``people`` > 1 the front end finds everyone instead (:mod:`.people`): every person in every view
+and frame (up to ``people``), each of their hands, duplicates suppressed, followed per camera by
+a 2D tracker (:mod:`.view_tracks`), written as detections without identities (``assigned``
+False, with ``view_track`` and ``body``) for the estimators' association to resolve.
 
 Stages are pluggable (:class:`FrontEnd`): :func:`build_front_end` gives the MediaPipe defaults,
 or the published pipeline's ONNX models (YOLO11 / YOLOX / RTMDet, RTMPose whole-body, RTMPose
@@ -44,20 +47,11 @@ from handgraph.estimators.consistency import ConsistencyReport, check_consistenc
 from handgraph.estimators.types import HAND_SIDES, Detections, HandSlot
 
 from .errors import FrontEndInputError, FrontEndWarning
-from .mediapipe_models import (
-    HAND_ROI_JOINTS,
-    HandLandmarker,
-    PalmDetector,
-    PoseDetector,
-    PoseLandmarker,
-    hand_box_from_landmarks,
-    hand_box_from_pose,
-)
+from .mediapipe_models import HandLandmarker, PalmDetector, PoseDetector, PoseLandmarker
+from .people import FoundHand, estimate_all_poses, find_people, hands_of_view, seed_box
 from .sides import harmonise_views, resolve_shared_hands
 from .stages import (
     BodyPose,
-    HandBox,
-    HandJoints,
     HandKeypointModel,
     HandKeypoints,
     HandTracker,
@@ -74,6 +68,7 @@ from .tracking import (
     schedule_tracks,
 )
 from .video import MultiVideo, VideoError, open_videos
+from .view_tracks import ViewTracker
 
 __all__ = [
     "DEFAULT_MIN_CONFIDENCE",
@@ -92,7 +87,6 @@ DEFAULT_MIN_CONFIDENCE = 0.1  # joints less confident than this are dropped
 TRACKERS = ("landmarks", "mil", "kcf", "csrt")
 PERSON_MODEL_TYPES = ("auto", "yolo11", "yolox", "rtmdet")
 HAND_SLOTS = tuple(HandSlot(side) for side in HAND_SIDES)
-_SEED_MIN_SCORE = 0.1  # body joints under this do not place a seed box
 
 TrackerFactory = Callable[[], "HandTracker | VideoObjectTracker"]
 
@@ -210,29 +204,6 @@ def estimate_poses(model: PoseEstimator, images: Sequence[np.ndarray], persons: 
     return poses
 
 
-def _seed_box(points: np.ndarray, scores: np.ndarray, joints: HandJoints) -> HandBox | None:
-    """The hand box the body model's joints of one hand give (None if they are too unsure).
-
-    Whole-body models (21 hand joints): MediaPipe's hand ROI from the palm joints, or the
-    joints' square bounds x 1.5 where the palm is incomplete. Body-only models (wrist, pinky,
-    index, thumb): MediaPipe's holistic ROI from wrist, pinky and index.
-    """
-    ok = np.isfinite(points).all(axis=1) & (scores >= _SEED_MIN_SCORE)
-    if joints.full_hand:
-        if ok.sum() < 5:
-            return None
-        if ok[list(HAND_ROI_JOINTS)].all():
-            return hand_box_from_landmarks(points, joints.side)
-        low, high = points[ok].min(axis=0), points[ok].max(axis=0)
-        side = 1.5 * max(float(np.max(high - low)), 8.0)
-        return HandBox(tuple((low + high) / 2), (side, side), 0.0, joints.side)
-    if len(points) >= 3 and ok[:3].all():
-        wrist, pinky, index = points[0], points[1], points[2]
-        if np.hypot(*((2 * index + pinky) / 3 - wrist)) > 1.0:
-            return hand_box_from_pose(wrist, pinky, index, joints.side)
-    return None
-
-
 @dataclass
 class _BodyPass:
     """What the first pass keeps (small): per frame, camera and side.
@@ -266,7 +237,7 @@ def _body_pass(videos: MultiVideo, front: FrontEnd, bar) -> _BodyPass:
                 placed = np.isfinite(points).all(axis=1)
                 scores[t, c, s] = float(np.mean(np.where(placed, joint_scores, 0.0)))  # a missing joint counts 0
                 wrists[t, c, s], wrist_scores[t, c, s] = points[0], joint_scores[0]
-                seeds[t][c][s] = _seed_box(points, joint_scores, joints)
+                seeds[t][c][s] = seed_box(points, joint_scores, joints)
         bar.update(1)
     T = videos.length  # a video may have ended early
     return _BodyPass(scores[:T], seeds[:T], wrists[:T], wrist_scores[:T])
@@ -418,6 +389,83 @@ def _bar(total: int, description: str, progress: bool | None):
     return tqdm(total=total, desc=description, unit="frame", file=sys.stderr, disable=None if progress is None else not progress, leave=False)
 
 
+# ---------------------------------------------------------------------------------------------
+# Several people: every person's hands, unassigned
+
+
+def _people_pass(videos: MultiVideo, front: FrontEnd, max_people: int, bar) -> tuple[list, int]:
+    """Per frame and camera, the hands found (:mod:`.people`) with their view_track ids
+    (:class:`~.view_tracks.ViewTracker`), forward in time; and the most people one view held."""
+    C = len(videos.cameras)
+    trackers = [ViewTracker() for _ in range(C)]
+    previous: list[list[FoundHand]] = [[] for _ in range(C)]
+    found, most_people = [], 0
+    for t, images in videos:
+        people = find_people(front.person, images, max_people)
+        poses = estimate_all_poses(front.pose, images, people, max_people)
+        most_people = max([most_people, *map(len, poses)])
+        frame = []
+        for c, image in enumerate(images):
+            hands = hands_of_view(front.hand, front.palm, image, poses[c], front.pose.hand_joints, previous[c], max_people)
+            ids = trackers[c].update(np.array([hand.keypoints for hand in hands]).reshape(-1, 21, 2))
+            frame.append(sorted(zip(hands, ids.tolist()), key=lambda pair: pair[1]))
+            previous[c] = hands
+        found.append(frame)
+        bar.update(1)
+    return found[: videos.length], most_people  # a video may have ended early
+
+
+def _unassigned(found: list, videos: MultiVideo, rig: Rig, min_confidence: float) -> Detections:
+    """Detections without identities (docs/formats.md, "Several people"): slot (side, k) of a
+    view and frame is its k-th hand of that side, listed by view_track; with view_track and body."""
+    T, C = len(found), len(rig)
+    most = {side: max((sum(hand.side == side for hand, _ in view) for frame in found for view in frame), default=0) for side in HAND_SIDES}
+    slots = tuple(HandSlot(side, k) for side in HAND_SIDES for k in range(most[side]))
+    index = {slot: i for i, slot in enumerate(slots)}
+    H = len(slots)
+    keypoints = np.full((T, C, H, 21, 2), np.nan)
+    confidence = np.zeros((T, C, H, 21))
+    view_track = np.full((T, C, H), -1, dtype=np.int64)
+    body = np.full((T, C, H), -1, dtype=np.int64)
+    for t, frame in enumerate(found):
+        for c, view in enumerate(frame):
+            listed = {side: 0 for side in HAND_SIDES}
+            for hand, track in view:
+                h = index[HandSlot(hand.side, listed[hand.side])]
+                listed[hand.side] += 1
+                keypoints[t, c, h], confidence[t, c, h] = hand.keypoints, hand.scores
+                view_track[t, c, h], body[t, c, h] = track, hand.body
+    dropped = ~(confidence >= max(min_confidence, 1e-12)) | ~np.isfinite(keypoints).all(axis=-1)
+    keypoints[dropped] = np.nan
+    confidence[dropped] = 0.0
+    gone = ~(confidence > 0).any(axis=-1)  # a hand none of whose joints is left has no hints either
+    view_track[gone], body[gone] = -1, -1
+    return Detections(keypoints, confidence, videos.frame_numbers, videos.times, rig.names, slots, False, view_track, body)
+
+
+def _detect_people(videos: MultiVideo, rig: Rig, front: FrontEnd, people: int, min_confidence: float, progress, report) -> Detections:
+    started = time.perf_counter()
+    with _bar(videos.length, f"people ({len(rig)} cameras)", progress) as bar:
+        found, most_people = _people_pass(videos, front, people, bar)
+    detections = _unassigned(found, videos, rig, min_confidence)
+    if report is not None:
+        seen = (detections.confidence > 0).any(axis=-1)  # [T, C, H]
+        sides = np.array([slot.side for slot in detections.hands])
+        report.update(
+            frames=len(detections),
+            cameras=len(rig),
+            fps=videos.fps,
+            people=most_people,  # the most people one view held in one frame
+            tracks=int(sum(len(np.unique(detections.view_track[:, c][seen[:, c]])) for c in range(len(rig)))),
+            hands_seen={side: int(seen[:, :, sides == side].sum()) for side in HAND_SIDES},
+            timings_s={"people": time.perf_counter() - started, "total": time.perf_counter() - started},
+            decoded_blocks=[camera.decoded_blocks for camera in videos.cameras],
+            fit=None,  # the fit check needs each hand's identity across views: the association's
+        )
+    return detections
+
+
+
 def detect(
     videos: MultiVideo | Sequence[str | Path],
     rig: Rig,
@@ -429,6 +477,7 @@ def detect(
     fps: float | None = None,
     min_confidence: float = DEFAULT_MIN_CONFIDENCE,
     side_check: bool = True,
+    people: int = 1,
     progress: bool | None = None,
     report: dict | None = None,
 ) -> Detections:
@@ -444,15 +493,26 @@ def detect(
     also a FrontEndWarning).
     Returns Detections: keypoints [T, C, 2, 21, 2] distorted pixels (hands left, right),
     confidence [T, C, 2, 21], frames = synchronised frame numbers, cameras = the rig's names.
+
+    people: 1 (the default) is the above. More finds up to that many people per view, forward in
+    time, and returns unassigned Detections (``assigned`` False): keypoints [T, C, H, 21, 2] whose
+    slot (side, k) is only the k-th hand of that side a view listed in a frame (listed by
+    view_track), ``view_track`` [T, C, H] per-camera track ids, ``body`` [T, C, H] the person's
+    index in that view and frame (-1: none); ``tracker`` and ``side_check`` do not apply, and
+    ``report["fit"]`` is None (the fit check needs the hands' identities).
     """
     if not 0.0 <= float(min_confidence) <= 1.0:
         raise ValueError(f"min_confidence must be in [0, 1], got {min_confidence}")
+    if not (isinstance(people, (int, np.integer)) and people >= 1):
+        raise ValueError(f"people must be a whole number >= 1, got {people!r}")
     opened = not isinstance(videos, MultiVideo)
     if opened:
         videos = open_videos(videos, offsets, stride, max_frames, fps)
     try:
         check_videos(videos, rig)
         front = front_end if front_end is not None else build_front_end()
+        if people > 1:
+            return _detect_people(videos, rig, front, people, min_confidence, progress, report)
         counts = _Counts()
         started = time.perf_counter()
         C = len(rig)
