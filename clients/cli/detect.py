@@ -62,6 +62,14 @@ def _add_detect_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--min-confidence", type=float, default=0.1, help="drop joints less confident than this (default: 0.1)"
     )
+    parser.add_argument(
+        "--people",
+        type=int,
+        default=1,
+        metavar="N",
+        help="find up to N people per view and write their hands without identities (track null, with view_track and "
+        "body) for the association; default 1: the most confident person, hands left and right (docs/frontend.md)",
+    )
     models = parser.add_argument_group(
         "models", "the published pipeline's ONNX models (default: MediaPipe's, installed on first use)"
     )
@@ -145,12 +153,20 @@ def front_end_warnings(command: str):
 def _detect(args, rig):
     if not 0.0 <= args.min_confidence <= 1.0:
         raise UsageError(f"--min-confidence must be in [0, 1], got {args.min_confidence}")
+    if args.people < 1:
+        raise UsageError(f"--people must be 1 or more, got {args.people}")
     with front_end_warnings(args.command), open_input_videos(args, args.stride, args.max_frames, args.fps) as videos:
         check_videos(videos, rig)  # before loading any model: a wrong video is a quick error
         front_end = _front_end(args)
         report: dict = {}
         detections = detect(
-            videos, rig, front_end, min_confidence=args.min_confidence, side_check=not args.no_side_check, report=report
+            videos,
+            rig,
+            front_end,
+            min_confidence=args.min_confidence,
+            side_check=not args.no_side_check,
+            people=args.people,
+            report=report,
         )
     return detections, report
 
@@ -159,15 +175,19 @@ def _detect_summary(detections, report: dict) -> str:
     T, C = len(detections), len(detections.cameras)
     seen = ", ".join(f"{side} in {count} of {T * C} views" for side, count in report["hands_seen"].items())
     total = report["timings_s"]["total"]
+    people = f"up to {report['people']} people per view, {report['hands']} hands; " if "people" in report else ""
     return (
-        f"{T} frames x {C} cameras; {seen}; {report['tracks']} tracks; "
+        f"{T} frames x {C} cameras; {people}{seen}; {report['tracks']} tracks; "
         f"{total:.1f} s ({T / total if total > 0 else float('nan'):.2f} frames/s)"
     )
 
 
 def _refuse_far_off(args, rig, report: dict, written: Path) -> None:
     """UsageError (one line, exit status 2) when a camera is far off its calibration, unless
-    --allow-inconsistent; the warnings above gave each camera's figure."""
+    --allow-inconsistent; the warnings above gave each camera's figure. Several people's
+    detections are not checked (report["fit"] None): the check needs the hands' identities."""
+    if report["fit"] is None:
+        return
     far = [camera.name for camera in report["fit"].misfits if camera.verdict == "far off"]
     if far and not args.allow_inconsistent:
         raise UsageError(
@@ -222,6 +242,11 @@ def run_detect_then_smooth(args) -> int:
     check_server(args)
     rig = read_rig(args.rig, units=args.units)
     config = estimator_config(args)
+    if args.people > config.max_people:
+        raise UsageError(
+            f"--people {args.people}: the estimator follows at most max_people = {config.max_people} people "
+            "(raise it with --config)"
+        )
     try:
         detections, report = _detect(args, rig)
     except ModelStoreError as error:

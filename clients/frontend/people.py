@@ -13,7 +13,8 @@ Per frame and view (:func:`find_people`, :func:`estimate_all_poses`, :func:`hand
    already (their NMS merges duplicates). Up to 2 x ``max_people`` candidates go on.
 2. **Bodies**: the pose model on every candidate (MediaPipe's: all of a frame's views as one
    batch); those it confirms (any joint placed) are the people, at most ``max_people``, the
-   detector's most confident first.
+   detector's most confident first; two poses whose joints lie within a tenth of the body's
+   size of each other are one person found twice, kept once.
 3. **Hands**: each body's seed box per side (:func:`seed_box`), then the hand model there as
    the landmark tracker starts a track (:class:`~.tracking.LandmarkTracker`: the hand model on
    the seed, or on a palm found near it, then on the box its own keypoints give). A hand found
@@ -57,6 +58,7 @@ __all__ = [
     "estimate_all_poses",
     "find_people",
     "hands_of_view",
+    "same_body",
     "seed_box",
     "tiles",
 ]
@@ -64,6 +66,7 @@ __all__ = [
 TILE_FRACTION = 0.6  # a tile's side over the image's shorter side
 PERSON_IOU = 0.3  # boxes of one person found in several tiles overlap more than this
 SAME_PERSON_FRACTION = 0.25  # hip centres of one person found twice lie within this x its radius
+SAME_BODY_FRACTION = 0.1  # joints of one person's two poses lie within this x the body's size
 MAX_CARRY = 10  # frames a hand no body claims is still followed
 SEED_MIN_SCORE = 0.1  # body joints under this do not place a seed box
 MASK_VALUE = 128  # grey: what a found person's face is painted over with before the next round
@@ -169,8 +172,8 @@ def estimate_all_poses(
     model: PoseEstimator, images: Sequence[np.ndarray], people: Sequence[PersonBoxes], max_people: int
 ) -> list[list[BodyPose]]:
     """Per image, the poses of its people that the pose model confirms (a pose with any joint
-    placed), at most ``max_people``, the detector's most confident first. MediaPipe's pose model
-    runs all of them as one batch."""
+    placed), at most ``max_people``, the detector's most confident first; one person found
+    twice is kept once (:func:`same_body`). MediaPipe's pose model runs all of them as one batch."""
     chosen = [(i, people[i].person(k)) for i in range(len(images)) for k in range(len(people[i]))]
     if isinstance(model, PoseLandmarker):
         results = model.landmarks([(images[i], model.roi_for(person)) for i, person in chosen])
@@ -179,9 +182,20 @@ def estimate_all_poses(
         estimated = [model(images[i], person) for i, person in chosen]
     poses: list[list[BodyPose]] = [[] for _ in images]
     for (i, _), pose in zip(chosen, estimated):
-        if len(poses[i]) < max_people and np.isfinite(pose.keypoints).all(axis=1).any():
+        if len(poses[i]) < max_people and np.isfinite(pose.keypoints).all(axis=1).any() and not any(same_body(pose, p) for p in poses[i]):
             poses[i].append(pose)
     return poses
+
+
+def same_body(a: BodyPose, b: BodyPose, fraction: float = SAME_BODY_FRACTION) -> bool:
+    """Whether two poses are one person found twice: the median distance between their joints
+    (those both place) is under ``fraction`` of the larger body's size (its joints' extent)."""
+    both = np.isfinite(a.keypoints).all(axis=1) & np.isfinite(b.keypoints).all(axis=1)
+    if not both.any():
+        return False
+    distance = float(np.median(np.linalg.norm(a.keypoints[both] - b.keypoints[both], axis=1)))
+    size = max(float(np.max(np.ptp(pose.keypoints[both], axis=0))) for pose in (a, b))
+    return distance < fraction * size
 
 
 # ---------------------------------------------------------------------------------------------

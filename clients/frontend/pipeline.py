@@ -456,8 +456,9 @@ def _detect_people(videos: MultiVideo, rig: Rig, front: FrontEnd, people: int, m
             cameras=len(rig),
             fps=videos.fps,
             people=most_people,  # the most people one view held in one frame
+            hands=int(seen.sum()),  # hands found, all frames and views
             tracks=int(sum(len(np.unique(detections.view_track[:, c][seen[:, c]])) for c in range(len(rig)))),
-            hands_seen={side: int(seen[:, :, sides == side].sum()) for side in HAND_SIDES},
+            hands_seen={side: int(seen[:, :, sides == side].any(axis=-1).sum()) for side in HAND_SIDES},  # views
             timings_s={"people": time.perf_counter() - started, "total": time.perf_counter() - started},
             decoded_blocks=[camera.decoded_blocks for camera in videos.cameras],
             fit=None,  # the fit check needs each hand's identity across views: the association's
