@@ -22,7 +22,7 @@ from handgraph.clients.frontend.paper_models import (
     YOLO11PersonDetector,
 )
 from handgraph.clients.frontend.pipeline import build_front_end, detect
-from handgraph.estimators.io import read_detections, write_rig_toml
+from handgraph.estimators.io import read_detections, write_detections, write_rig_toml
 from handgraph.estimators.simulation import ring_rig
 from onnx import TensorProto, helper, numpy_helper
 
@@ -149,3 +149,24 @@ def test_the_command_line_takes_the_model_files(paper_models, clip, tmp_path, ca
     np.testing.assert_array_equal(det.frames, [0, 2, 4])
     assert (det.confidence > 0).any(axis=-1).all(), "every view finds both hands"
     assert "3 frames x 3 cameras" in capsys.readouterr().out
+
+
+def test_several_people_mode_runs_on_the_paper_stages(paper_models, clip, tmp_path):
+    rig, _, views = clip
+    front = build_front_end(paper_models["person"], paper_models["pose"], paper_models["hand"], redetect=False)
+    report = {}
+    det = detect(views, rig, front, people=3, report=report, progress=False)
+    assert not det.assigned and [slot.label for slot in det.hands] == ["left", "right"]
+    assert report["people"] == 1 and report["hands"] == 5 * 3 * 2 and report["fit"] is None
+    assert (det.confidence > 0).all()
+    np.testing.assert_array_equal(det.body, 0)  # the one person's hands, in every view and frame
+    for c in range(3):
+        for s, side in enumerate(("left", "right")):
+            assert len(np.unique(det.view_track[:, c, s])) == 1, "one 2D track per hand and camera"
+            assert (np.linalg.norm(det.keypoints[:, c, s, 0] - HANDS[side], axis=-1) < 25).all()
+    path = tmp_path / "people.npz"
+    write_detections(det, path)
+    back = read_detections(path)
+    assert not back.assigned
+    np.testing.assert_array_equal(back.view_track, det.view_track)
+    np.testing.assert_array_equal(back.body, det.body)
