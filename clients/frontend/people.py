@@ -46,7 +46,6 @@ from .mediapipe_models import (
     hand_box_from_landmarks,
     hand_box_from_pose,
 )
-from .preprocess import nms
 from .sides import SAME_HAND_FRACTION
 from .stages import BodyPose, HandBox, HandJoints, HandKeypointModel, PersonBoxes, PersonDetector, PoseEstimator
 from .tracking import LandmarkTracker, hand_found
@@ -64,7 +63,6 @@ __all__ = [
 ]
 
 TILE_FRACTION = 0.6  # a tile's side over the image's shorter side
-PERSON_IOU = 0.3  # boxes of one person found in several tiles overlap more than this
 SAME_PERSON_FRACTION = 0.25  # hip centres of one person found twice lie within this x its radius
 SAME_BODY_FRACTION = 0.1  # joints of one person's two poses lie within this x the body's size
 MAX_CARRY = 10  # frames a hand no body claims is still followed
@@ -78,10 +76,10 @@ MASK_VALUE = 128  # grey: what a found person's face is painted over with before
 
 def tiles(shape: Sequence[int], fraction: float = TILE_FRACTION) -> list[tuple[int, int, int, int]]:
     """[x0, y0, x1, y1] square tiles covering an image of ``shape`` (H, W, ...), each of side
-    ``fraction`` x the shorter side, about half a tile apart, the whole image first."""
+    ``fraction`` x the shorter side, about half a tile apart."""
     height, width = int(shape[0]), int(shape[1])
     side = max(1, round(fraction * min(height, width)))
-    found = [(0, 0, width, height)]
+    found = []
 
     def starts(length: int) -> np.ndarray:
         steps = max(1, math.ceil((length - side) / (side / 2)))
@@ -135,27 +133,24 @@ def _masked_rounds(detector: PoseDetector, images: Sequence[np.ndarray], rounds:
 def find_people(detector: PersonDetector, images: Sequence[np.ndarray], max_people: int) -> list[PersonBoxes]:
     """Each image's people (module docstring, 1), most confident first, duplicates merged: up to
     2 x ``max_people`` candidates, for the pose model to confirm."""
-    if not isinstance(detector, PoseDetector):
-        found = [detector(image) for image in images]
-    else:
-        crops, origins = [], []
-        for i, image in enumerate(images):
-            for x0, y0, x1, y1 in tiles(image.shape)[1:]:
-                crops.append(np.ascontiguousarray(image[y0:y1, x0:x1]))
-                origins.append((i, x0, y0))
-        per_image = [[detector.person_boxes(whole)] for whole in _masked_rounds(detector, images, max_people)]
-        for (i, x0, y0), detections in zip(origins, detector.detect_many(crops) if crops else []):
-            per_image[i].append(_in_image(detector.person_boxes(detections), x0, y0))
-        found = [_concatenate(parts) for parts in per_image]
+    if not isinstance(detector, PoseDetector):  # their own NMS has merged duplicates
+        return [_select(people, np.arange(min(len(people), 2 * max_people))) for people in (detector(image) for image in images)]
+    crops, origins = [], []
+    for i, image in enumerate(images):
+        for x0, y0, x1, y1 in tiles(image.shape):
+            crops.append(np.ascontiguousarray(image[y0:y1, x0:x1]))
+            origins.append((i, x0, y0))
+    per_image = [[detector.person_boxes(whole)] for whole in _masked_rounds(detector, images, max_people)]
+    for (i, x0, y0), detections in zip(origins, detector.detect_many(crops) if crops else []):
+        per_image[i].append(_in_image(detector.person_boxes(detections), x0, y0))
+    found = [_concatenate(parts) for parts in per_image]
     return [_select(people, _distinct(people, 2 * max_people)) for people in found]
 
 
 def _distinct(people: PersonBoxes, most: int) -> np.ndarray:
-    """Indices of the people kept, most confident first: pose_detection's people are one when
-    their hip centres lie within a quarter of the body's radius (their body boxes, circles'
-    bounds, overlap for people side by side); other detectors' boxes by NMS."""
-    if people.keypoints is None:
-        return nms(people.boxes, people.scores, PERSON_IOU, most)
+    """Indices of pose_detection's people kept, most confident first: two are one when their
+    hip centres lie within a quarter of the body's radius (their body boxes, the bounds of a
+    circle around the whole body, overlap for people side by side)."""
     hips = people.keypoints[:, 0]
     radius = np.linalg.norm(people.keypoints[:, 1] - hips, axis=1)
     kept: list[int] = []
