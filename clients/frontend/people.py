@@ -1,12 +1,13 @@
 """Every person in a view, and each person's hands: the front end's several-people pass.
 
-Per frame and view (:func:`find_people`, :func:`estimate_all_poses`, :func:`hands_of_view`):
+Per frame and view (:func:`find_people`, :func:`estimate_all_poses`, :func:`find_palms`,
+:func:`hands_of_view`):
 
 1. **People**: the person detector on the whole image. MediaPipe's pose_detection is trained
    to find one prominent person and misses the others beside them (in bus.jpg it finds one of
    four), so it runs in rounds, each person found painted over (its face box, where the
    detector looks) before the next, up to ``max_people`` rounds, and once more on overlapping
-   square tiles (side 0.6 x the image's shorter side, half a tile apart) for people too small
+   square tiles (side 0.6 x the image's shorter side, overlapping by a quarter or more) for people too small
    in the whole image; all images of a round, and all tiles, as one batch. One person found
    twice is one when the hip centres lie within a quarter of the body's radius (the most
    confident kept). The YOLO, YOLOX and RTMDet adapters find several people on the whole image
@@ -23,24 +24,35 @@ Per frame and view (:func:`find_people`, :func:`estimate_all_poses`, :func:`hand
 4. **Hands carried over**: a hand of the previous frame that no body claims now (the body
    model missed the person, or the hand) is looked for where its keypoints say it is, as the
    landmark tracker follows a hand; it keeps its side, with no ``body`` (-1), for at most
-   ``max_carry`` frames (10) since a body last claimed it.
-5. **Duplicates**: two hands that are one (median joint distance under a quarter of the hand's
+   ``max_carry`` frames (10) since a body (or a palm, 5) last found it.
+5. **Hands without a body**: with MediaPipe's palm detector (the front end's ``palm``), palms
+   anywhere in the view, on the whole image and the same tiles (every ``PALM_EVERY`` = 5th
+   frame, the caller's choice: a hand found is carried over in between), whose hand model
+   finds a hand that none of the above holds: an arm reaching into the view from a person out
+   of it, a person the pose detector cannot see (no face). Their side is the hand model's
+   handedness; ``body`` -1. A carried hand a palm lies on counts as found again.
+6. **Duplicates**: two hands that are one (median joint distance under a quarter of the hand's
    size, :data:`~.sides.SAME_HAND_FRACTION`) -- one body's left and right seeds on one hand,
    two detections of one person, a hand carried over and found again by its body -- keep one:
-   a body's hand before a carried one, then the one whose body wrist is nearest the hand's
-   wrist, then the surer one. At most 2 x ``max_people`` hands, the same order.
+   a body's hand first (the one whose body wrist is nearest the hand's wrist), then a palm's,
+   then a carried one, the surer first among equals. At most 2 x ``max_people`` hands, in
+   that order.
+7. **Bodies claim hands**: a hand left without a body (carried, or a palm's) goes to a body
+   that has no hand of some side in this frame and whose wrist on that side lies within half a
+   hand's size of the hand's wrist, nearest first; it takes that side and body.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from .mediapipe_models import (
     HAND_ROI_JOINTS,
+    PalmDetector,
     PoseDetector,
     PoseLandmarker,
     hand_box_from_landmarks,
@@ -53,8 +65,10 @@ from .view_tracks import hand_distance
 
 __all__ = [
     "MAX_CARRY",
+    "PALM_EVERY",
     "FoundHand",
     "estimate_all_poses",
+    "find_palms",
     "find_people",
     "hands_of_view",
     "same_body",
@@ -63,9 +77,12 @@ __all__ = [
 ]
 
 TILE_FRACTION = 0.6  # a tile's side over the image's shorter side
+TILE_OVERLAP = 0.25  # neighbouring tiles share at least this fraction of a side
 SAME_PERSON_FRACTION = 0.25  # hip centres of one person found twice lie within this x its radius
 SAME_BODY_FRACTION = 0.1  # joints of one person's two poses lie within this x the body's size
 MAX_CARRY = 10  # frames a hand no body claims is still followed
+PALM_EVERY = 5  # frames between two searches for palms (hands found are carried in between)
+WRIST_CLAIM = 0.5  # hand sizes between a body's wrist and a hand's that let the body claim it
 SEED_MIN_SCORE = 0.1  # body joints under this do not place a seed box
 MASK_VALUE = 128  # grey: what a found person's face is painted over with before the next round
 
@@ -74,15 +91,16 @@ MASK_VALUE = 128  # grey: what a found person's face is painted over with before
 # People
 
 
-def tiles(shape: Sequence[int], fraction: float = TILE_FRACTION) -> list[tuple[int, int, int, int]]:
+def tiles(shape: Sequence[int], fraction: float = TILE_FRACTION, overlap: float = TILE_OVERLAP) -> list[tuple[int, int, int, int]]:
     """[x0, y0, x1, y1] square tiles covering an image of ``shape`` (H, W, ...), each of side
-    ``fraction`` x the shorter side, about half a tile apart."""
+    ``fraction`` x the shorter side, overlapping by at least ``overlap`` of it (a face cut by
+    one tile's edge is whole in the next)."""
     height, width = int(shape[0]), int(shape[1])
     side = max(1, round(fraction * min(height, width)))
     found = []
 
     def starts(length: int) -> np.ndarray:
-        steps = max(1, math.ceil((length - side) / (side / 2)))
+        steps = max(1, math.ceil((length - side) / ((1 - overlap) * side)))
         return np.linspace(0, length - side, steps + 1).round().astype(int)
 
     for y0 in starts(height):
@@ -227,7 +245,7 @@ class FoundHand:
     keypoints: [21, 2] image pixels; scores: [21]. side: the subject's side (the body's, or the
     hand's earlier one where carried over). body: the person's index in this view and frame, -1
     for a hand no body claims. wrist_offset: its wrist's distance to the body model's wrist, in
-    hand sizes (inf without a body). carried: frames since a body last claimed it (0: now).
+    hand sizes (inf without a body). carried: frames since a body or a palm last found it (0: now).
     """
 
     keypoints: np.ndarray
@@ -282,6 +300,44 @@ def _carried_over(model: HandKeypointModel, image: np.ndarray, previous: Sequenc
     return found
 
 
+def find_palms(palm_detector: PalmDetector, images: Sequence[np.ndarray]) -> list[list[HandBox]]:
+    """Each image's palms as hand boxes, from the whole image and its tiles (:func:`tiles`: a
+    hand far from the camera is a few pixels at the detector's 192 px), all as one batch; the
+    whole image's first, each image's most confident first."""
+    crops, origins = [], []
+    for i, image in enumerate(images):
+        for x0, y0, x1, y1 in [(0, 0, image.shape[1], image.shape[0]), *tiles(image.shape)]:
+            crops.append(np.ascontiguousarray(image[y0:y1, x0:x1]))
+            origins.append((i, x0, y0))
+    boxes: list[list[HandBox]] = [[] for _ in images]
+    for (i, x0, y0), palms in zip(origins, palm_detector.detect_many(crops)):
+        for palm in palms:
+            box = palm.hand_box
+            boxes[i].append(HandBox((box.centre[0] + x0, box.centre[1] + y0), box.size, box.rotation))
+    return boxes
+
+
+def _inside_any(point: Sequence[float], hands: Sequence[FoundHand]) -> bool:
+    """Whether ``point`` lies within the joints' bounds of one of ``hands``."""
+    return any(
+        bool(np.all(point >= np.nanmin(hand.keypoints, axis=0)) and np.all(point <= np.nanmax(hand.keypoints, axis=0))) for hand in hands
+    )
+
+
+def _palms_hands(model: HandKeypointModel, image: np.ndarray, palms: Sequence[HandBox], known: Sequence[FoundHand]) -> list[FoundHand]:
+    """Hands of the palms that lie on no hand found already: bodies' hands, hands carried over,
+    or an earlier palm's (one palm is found in several tiles). The side is the hand model's
+    handedness (no body tells it); a hand model without one cannot place them."""
+    found: list[FoundHand] = []
+    for box in palms:
+        if _inside_any(np.asarray(box.centre), [*known, *found]):
+            continue
+        hand = _hand_in(model, None, image, box)
+        if hand is not None and hand.side is not None:
+            found.append(FoundHand(hand.keypoints, hand.scores, hand.side, -1, math.inf))
+    return found
+
+
 def _without_duplicates(hands: list[FoundHand], most: int) -> list[FoundHand]:
     order = sorted(hands, key=lambda h: (h.carried > 0, h.wrist_offset, -float(np.mean(h.scores))))
     kept: list[FoundHand] = []
@@ -302,15 +358,47 @@ def hands_of_view(
     hand_joints,
     previous: Sequence[FoundHand],
     max_people: int,
+    palms: Sequence[HandBox] = (),
     max_carry: int = MAX_CARRY,
 ) -> list[FoundHand]:
-    """The hands of one view and frame (module docstring, 3-5).
+    """The hands of one view and frame (module docstring, 3-7).
 
     model: the hand keypoint model; palm: MediaPipe's palm detector for hands the seed box
     misses (or None). poses: this view's bodies (:func:`estimate_all_poses`); hand_joints: the
     pose model's :attr:`~.stages.PoseEstimator.hand_joints`. previous: this view's hands of the
-    previous frame. Returns at most 2 x ``max_people`` hands, bodies' hands first.
+    previous frame. palms: this view's palms (:func:`find_palms`), for hands without a body.
+    Returns at most 2 x ``max_people`` hands, bodies' hands first.
     """
     claimed = _bodies_hands(model, palm, image, poses, hand_joints)
     carried = _carried_over(model, image, previous, claimed, max_carry)
-    return _without_duplicates(claimed + carried, 2 * max_people)
+    # a carried hand that a palm lies on is found again: its count starts anew
+    carried = [replace(hand, carried=0) if any(_inside_any(np.asarray(box.centre), [hand]) for box in palms) else hand for hand in carried]
+    unclaimed = _palms_hands(model, image, palms, claimed + carried)
+    return _claimed_by_wrists(_without_duplicates(claimed + carried + unclaimed, 2 * max_people), poses, hand_joints)
+
+
+def _claimed_by_wrists(hands: list[FoundHand], poses: Sequence[BodyPose], hand_joints) -> list[FoundHand]:
+    """Hands without a body given to a body whose hand of a side is missing, where that body's
+    wrist lies within :data:`WRIST_CLAIM` hand sizes of the hand's wrist (nearest first): the
+    body model saw the arm, its seed box just did not give the hand."""
+    taken = {(hand.body, hand.side) for hand in hands if hand.body >= 0}
+    offers = []
+    for h, hand in enumerate(hands):
+        if hand.body >= 0:
+            continue
+        size = max(_size(hand.keypoints), 1.0)
+        for body, pose in enumerate(poses):
+            for side, joints in hand_joints.items():
+                wrist, score = pose.keypoints[joints.indices[0]], pose.scores[joints.indices[0]]
+                if (body, side) not in taken and np.isfinite(wrist).all() and score >= SEED_MIN_SCORE:
+                    offset = float(np.linalg.norm(hand.keypoints[0] - wrist)) / size
+                    if offset < WRIST_CLAIM:
+                        offers.append((offset, h, body, side))
+    hands = list(hands)
+    given: set[int] = set()
+    for offset, h, body, side in sorted(offers):
+        if h not in given and (body, side) not in taken:
+            hands[h] = replace(hands[h], side=side, body=body, wrist_offset=offset)
+            given.add(h)
+            taken.add((body, side))
+    return hands

@@ -48,7 +48,7 @@ from handgraph.estimators.types import HAND_SIDES, Detections, HandSlot
 
 from .errors import FrontEndInputError, FrontEndWarning
 from .mediapipe_models import HandLandmarker, PalmDetector, PoseDetector, PoseLandmarker
-from .people import FoundHand, estimate_all_poses, find_people, hands_of_view, seed_box
+from .people import PALM_EVERY, FoundHand, estimate_all_poses, find_palms, find_people, hands_of_view, seed_box
 from .sides import harmonise_views, resolve_shared_hands
 from .stages import (
     BodyPose,
@@ -400,13 +400,15 @@ def _people_pass(videos: MultiVideo, front: FrontEnd, max_people: int, bar) -> t
     trackers = [ViewTracker() for _ in range(C)]
     previous: list[list[FoundHand]] = [[] for _ in range(C)]
     found, most_people = [], 0
-    for t, images in videos:
+    for _, images in videos:
         people = find_people(front.person, images, max_people)
         poses = estimate_all_poses(front.pose, images, people, max_people)
+        search = front.palm is not None and len(found) % PALM_EVERY == 0
+        palms = find_palms(front.palm, images) if search else [[] for _ in images]
         most_people = max([most_people, *map(len, poses)])
         frame = []
         for c, image in enumerate(images):
-            hands = hands_of_view(front.hand, front.palm, image, poses[c], front.pose.hand_joints, previous[c], max_people)
+            hands = hands_of_view(front.hand, front.palm, image, poses[c], front.pose.hand_joints, previous[c], max_people, palms[c])
             ids = trackers[c].update(np.array([hand.keypoints for hand in hands]).reshape(-1, 21, 2))
             frame.append(sorted(zip(hands, ids.tolist()), key=lambda pair: pair[1]))
             previous[c] = hands

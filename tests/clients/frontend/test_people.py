@@ -5,7 +5,8 @@ of that wheel, fetched with pip, never shipped here):
 
 - ``bus.jpg`` whole: four people by a bus. MediaPipe's pose detector alone finds one of them; the
   front end finds the man in black too, whose two hands are in the open (his left on his chest,
-  his right by his side), and the man in the beige coat, whose hands are hidden (arms crossed).
+  his right by his side), beside the man in the beige coat, whose hands are hidden (arms
+  crossed), and the one hand of a person cut off by the photo's left edge (no body).
 - a pair built from it: the man in black beside his own mirror image, two people with two hands
   each, side by side, close enough that their body boxes overlap.
 
@@ -22,7 +23,7 @@ import cv2
 import numpy as np
 import pytest
 from handgraph.clients.cli.main import main
-from handgraph.clients.frontend.people import estimate_all_poses, find_people, hands_of_view
+from handgraph.clients.frontend.people import estimate_all_poses, find_palms, find_people, hands_of_view
 from handgraph.clients.frontend.pipeline import build_front_end
 from handgraph.clients.frontend.sample_clip import to_photo, write_sample_clip
 from handgraph.estimators.io import read_detections, read_rig
@@ -53,7 +54,8 @@ def front(models):
 def _hands(front, image, max_people=4):
     people = find_people(front.person, [image], max_people)
     poses = estimate_all_poses(front.pose, [image], people, max_people)
-    return poses[0], hands_of_view(front.hand, front.palm, image, poses[0], front.pose.hand_joints, [], max_people)
+    palms = find_palms(front.palm, [image])[0]
+    return poses[0], hands_of_view(front.hand, front.palm, image, poses[0], front.pose.hand_joints, [], max_people, palms)
 
 
 def _assert_distinct(hands) -> None:
@@ -74,6 +76,9 @@ def test_bus_photo_the_man_in_black_is_found_beside_the_man_the_detector_prefers
     chest, side = sorted(his, key=lambda hand: hand.keypoints[0, 1])
     assert (chest.side, side.side) == ("left", "right")
     assert side.keypoints[0, 1] - chest.keypoints[0, 1] > 60
+    # the person cut off by the photo's left edge shows one hand, no face: found by its palm
+    edge = [hand for hand in hands if hand.keypoints[0, 0] < 120 and 700 < hand.keypoints[0, 1] < 820]
+    assert len(edge) == 1 and edge[0].body == -1
     _assert_distinct(hands)
 
 
