@@ -184,10 +184,7 @@ def _detect_summary(detections, report: dict) -> str:
 
 def _refuse_far_off(args, rig, report: dict, written: Path) -> None:
     """UsageError (one line, exit status 2) when a camera is far off its calibration, unless
-    --allow-inconsistent; the warnings above gave each camera's figure. Several people's
-    detections are not checked (report["fit"] None): the check needs the hands' identities."""
-    if report["fit"] is None:
-        return
+    --allow-inconsistent; the warnings above gave each camera's figure."""
     far = [camera.name for camera in report["fit"].misfits if camera.verdict == "far off"]
     if far and not args.allow_inconsistent:
         raise UsageError(
@@ -247,6 +244,8 @@ def run_detect_then_smooth(args) -> int:
             f"--people {args.people}: the estimator follows at most max_people = {config.max_people} people "
             "(raise it with --config)"
         )
+    if args.people > 1 and args.server:
+        raise UsageError(f"--people {args.people} with --server: the server does not associate hands yet; run without --server")
     try:
         detections, report = _detect(args, rig)
     except ModelStoreError as error:

@@ -44,6 +44,7 @@ from pathlib import Path
 import numpy as np
 from handgraph.estimators.camera import Rig
 from handgraph.estimators.consistency import ConsistencyReport, check_consistency
+from handgraph.estimators.multiperson import assign_detections
 from handgraph.estimators.types import HAND_SIDES, Detections, HandSlot
 
 from .errors import FrontEndInputError, FrontEndWarning
@@ -450,6 +451,10 @@ def _detect_people(videos: MultiVideo, rig: Rig, front: FrontEnd, people: int, m
     with _bar(videos.length, f"people ({len(rig)} cameras)", progress) as bar:
         found, most_people = _people_pass(videos, front, people, bar)
     detections = _unassigned(found, videos, rig, min_confidence)
+    tick = time.perf_counter()
+    # The fit check compares each hand across views: on the hands the association identifies.
+    fit = check_fit(videos, rig, assign_detections(rig, detections))
+    fit_s = time.perf_counter() - tick
     if report is not None:
         seen = (detections.confidence > 0).any(axis=-1)  # [T, C, H]
         sides = np.array([slot.side for slot in detections.hands])
@@ -461,9 +466,9 @@ def _detect_people(videos: MultiVideo, rig: Rig, front: FrontEnd, people: int, m
             hands=int(seen.sum()),  # hands found, all frames and views
             tracks=int(sum(len(np.unique(detections.view_track[:, c][seen[:, c]])) for c in range(len(rig)))),
             hands_seen={side: int(seen[:, :, sides == side].any(axis=-1).sum()) for side in HAND_SIDES},  # views
-            timings_s={"people": time.perf_counter() - started, "total": time.perf_counter() - started},
+            timings_s={"people": tick - started, "fit": fit_s, "total": time.perf_counter() - started},
             decoded_blocks=[camera.decoded_blocks for camera in videos.cameras],
-            fit=None,  # the fit check needs each hand's identity across views: the association's
+            fit=fit,
         )
     return detections
 
@@ -502,7 +507,7 @@ def detect(
     slot (side, k) is only the k-th hand of that side a view listed in a frame (listed by
     view_track), ``view_track`` [T, C, H] per-camera track ids, ``body`` [T, C, H] the person's
     index in that view and frame (-1: none); ``tracker`` and ``side_check`` do not apply, and
-    ``report["fit"]`` is None (the fit check needs the hands' identities).
+    the fit check runs on the hands as the association identifies them.
     """
     if not 0.0 <= float(min_confidence) <= 1.0:
         raise ValueError(f"min_confidence must be in [0, 1], got {min_confidence}")

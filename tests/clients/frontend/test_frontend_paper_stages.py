@@ -157,7 +157,7 @@ def test_several_people_mode_runs_on_the_paper_stages(paper_models, clip, tmp_pa
     report = {}
     det = detect(views, rig, front, people=3, report=report, progress=False)
     assert not det.assigned and [slot.label for slot in det.hands] == ["left", "right"]
-    assert report["people"] == 1 and report["hands"] == 5 * 3 * 2 and report["fit"] is None
+    assert report["people"] == 1 and report["hands"] == 5 * 3 * 2 and report["fit"] is not None
     assert (det.confidence > 0).all()
     np.testing.assert_array_equal(det.body, 0)  # the one person's hands, in every view and frame
     for c in range(3):
