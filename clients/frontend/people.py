@@ -38,8 +38,9 @@ Per frame and view (:func:`find_people`, :func:`estimate_all_poses`, :func:`find
    then a carried one, the surer first among equals. At most 2 x ``max_people`` hands, in
    that order.
 7. **Bodies claim hands**: a hand left without a body (carried, or a palm's) goes to a body
-   that has no hand of some side in this frame and whose wrist on that side lies within half a
-   hand's size of the hand's wrist, nearest first; it takes that side and body.
+   that has no hand of some side in this frame and whose wrist on that side lies within a
+   hand's size of the hand's wrist (the body model's wrist is rough where the seed box gave
+   no hand), nearest first; it takes that side and body.
 """
 
 from __future__ import annotations
@@ -82,7 +83,7 @@ SAME_PERSON_FRACTION = 0.25  # hip centres of one person found twice lie within 
 SAME_BODY_FRACTION = 0.1  # joints of one person's two poses lie within this x the body's size
 MAX_CARRY = 10  # frames a hand no body claims is still followed
 PALM_EVERY = 5  # frames between two searches for palms (hands found are carried in between)
-WRIST_CLAIM = 0.5  # hand sizes between a body's wrist and a hand's that let the body claim it
+WRIST_CLAIM = 1.0  # hand sizes between a body's wrist and a hand's that let the body claim it
 SEED_MIN_SCORE = 0.1  # body joints under this do not place a seed box
 MASK_VALUE = 128  # grey: what a found person's face is painted over with before the next round
 

@@ -195,26 +195,31 @@ def plane(t: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.array([0.01 * s, 0.0, 1.0 + 0.005 * s]), np.array([math.cos(yaw), math.sin(yaw), 0.0]), np.array([0.0, 0.0, -1.0])
 
 
-def homography(camera: Camera, t: int, shape) -> np.ndarray:
-    """[3, 3] photo pixels -> the camera's pixels at frame t (both with (0, 0) at a pixel centre)."""
+def homography(camera: Camera, t: int, shape, metres_per_pixel: float = METRES_PER_PIXEL) -> np.ndarray:
+    """[3, 3] photo pixels -> the camera's pixels at frame t (both with (0, 0) at a pixel centre),
+    the photo's pixels ``metres_per_pixel`` apart on its plane."""
     centre, ex, ey = plane(t)
     height, width = shape[:2]
-    origin = centre - METRES_PER_PIXEL * ((width - 1) / 2 * ex + (height - 1) / 2 * ey)
-    return camera.K @ np.stack([METRES_PER_PIXEL * camera.R @ ex, METRES_PER_PIXEL * camera.R @ ey, camera.R @ origin + camera.t], axis=1)
+    m = metres_per_pixel
+    origin = centre - m * ((width - 1) / 2 * ex + (height - 1) / 2 * ey)
+    return camera.K @ np.stack([m * camera.R @ ex, m * camera.R @ ey, camera.R @ origin + camera.t], axis=1)
 
 
-def to_photo(camera: Camera, t: int, shape, pixels: np.ndarray) -> np.ndarray:
+def to_photo(camera: Camera, t: int, shape, pixels: np.ndarray, metres_per_pixel: float = METRES_PER_PIXEL) -> np.ndarray:
     """[..., 2] camera pixels -> photo pixels at frame t."""
-    inverse = np.linalg.inv(homography(camera, t, shape))
+    inverse = np.linalg.inv(homography(camera, t, shape, metres_per_pixel))
     flat = pixels.reshape(-1, 2)
     mapped = np.c_[flat, np.ones(len(flat))] @ inverse.T
     return (mapped[:, :2] / mapped[:, 2:]).reshape(pixels.shape)
 
 
-def render_views(photo: np.ndarray, rig: Rig, frames: int = FRAMES) -> list[list[np.ndarray]]:
+def render_views(photo: np.ndarray, rig: Rig, frames: int = FRAMES, metres_per_pixel: float = METRES_PER_PIXEL) -> list[list[np.ndarray]]:
     """Per camera, its ``frames`` views of the photo: [H, W, 3] uint8 BGR at the camera's size."""
     return [
-        [cv2.warpPerspective(photo, homography(camera, t, photo.shape), camera.size, borderValue=BACKGROUND) for t in range(frames)]
+        [
+            cv2.warpPerspective(photo, homography(camera, t, photo.shape, metres_per_pixel), camera.size, borderValue=BACKGROUND)
+            for t in range(frames)
+        ]
         for camera in rig
     ]
 
@@ -274,7 +279,7 @@ class SampleClip:
         return shlex.join(["handgraph", "run", "--videos", *map(str, self.videos), "--rig", str(self.rig), "--out", str(target)])
 
 
-def _truth(rig: Rig, frames: int, shape) -> dict:
+def _truth(rig: Rig, frames: int, shape, metres_per_pixel: float) -> dict:
     per_frame = []
     for t in range(frames):
         centre, ex, ey = plane(t)
@@ -291,13 +296,15 @@ def _truth(rig: Rig, frames: int, shape) -> dict:
             "crop_rows": [MAN_BY_THE_BUS[0].start, MAN_BY_THE_BUS[0].stop],
             "crop_columns": [MAN_BY_THE_BUS[1].start, MAN_BY_THE_BUS[1].stop],
             "size": [int(shape[1]), int(shape[0])],
-            "metres_per_pixel": METRES_PER_PIXEL,
+            "metres_per_pixel": metres_per_pixel,
             "subject": "a man by a bus: his left hand on his chest, his right by his side",
         },
         "frames": frames,
         "fps": FPS,
         "plane": per_frame,
-        "homographies": {camera.name: [homography(camera, t, shape).round(9).tolist() for t in range(frames)] for camera in rig},
+        "homographies": {
+            camera.name: [homography(camera, t, shape, metres_per_pixel).round(9).tolist() for t in range(frames)] for camera in rig
+        },
     }
 
 
@@ -309,15 +316,20 @@ def write_sample_clip(
     cache_dir: str | Path | None = None,
     wheel: str | Path | None = None,
     progress: Progress | None = None,
+    metres_per_pixel: float = METRES_PER_PIXEL,
 ) -> SampleClip:
     """Write the sample clip into ``out_dir`` (created; files of the same names are replaced).
 
     frames: the clip's length, 1 to MAX_FRAMES. photo: the [H, W, 3] BGR image to film (default:
     :func:`load_photo`, which fetches it where it is not cached; cache_dir, wheel and progress go
-    to it). Raises ValueError for bad arguments, SamplePhotoError where the photo cannot be had.
+    to it). metres_per_pixel: the photo's scale on its plane (the default makes the man by the bus
+    0.8 x 1.2 m; a photo of other people may need another to keep its hands life-size). Raises
+    ValueError for bad arguments, SamplePhotoError where the photo cannot be had.
     """
     if not isinstance(frames, (int, np.integer)) or not 1 <= frames <= MAX_FRAMES:
         raise ValueError(f"frames must be a whole number from 1 to {MAX_FRAMES}, got {frames!r}")
+    if not float(metres_per_pixel) > 0:
+        raise ValueError(f"metres_per_pixel must be positive, got {metres_per_pixel!r}")
     folder = Path(out_dir)
     if folder.exists() and not folder.is_dir():
         raise ValueError(f"{folder}: exists and is not a folder")
@@ -327,7 +339,8 @@ def write_sample_clip(
     rig = scene_rig()
     rig_path = folder / "rig.toml"
     write_rig_toml(rig, rig_path)
-    videos = tuple(write_video(folder / f"{camera.name}.mp4", views) for camera, views in zip(rig, render_views(photo, rig, frames)))
+    views = render_views(photo, rig, frames, metres_per_pixel)
+    videos = tuple(write_video(folder / f"{camera.name}.mp4", camera_views) for camera, camera_views in zip(rig, views))
     truth_path = folder / "truth.json"
-    atomic_write(truth_path, json.dumps(_truth(rig, frames, photo.shape), indent=1) + "\n")
+    atomic_write(truth_path, json.dumps(_truth(rig, frames, photo.shape, metres_per_pixel), indent=1) + "\n")
     return SampleClip(folder, videos, rig_path, truth_path, frames, FPS, tuple(photo.shape))

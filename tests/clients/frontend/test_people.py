@@ -10,8 +10,11 @@ of that wheel, fetched with pip, never shipped here):
 - a pair built from it: the man in black beside his own mirror image, two people with two hands
   each, side by side, close enough that their body boxes overlap.
 
-And a multi-person clip: the pair as the sample clip's textured plane (clients/frontend/
-sample_clip.py), filmed by its four cameras, through ``handgraph detect --people 2``.
+And a multi-person clip: such a pair (upper bodies, the mirror image 30 px lower so that no two
+hands are at one height: the cameras stand side by side, and hands at one height would lie on
+one epipolar line) as the sample clip's textured plane (clients/frontend/sample_clip.py) at
+3 mm a pixel, so that the hands are life-size (the association only starts hands of an adult's
+size), filmed by its four cameras, through ``handgraph detect --people 2``, then ``smooth``.
 """
 
 from __future__ import annotations
@@ -25,11 +28,13 @@ import pytest
 from handgraph.clients.cli.main import main
 from handgraph.clients.frontend.people import estimate_all_poses, find_palms, find_people, hands_of_view
 from handgraph.clients.frontend.pipeline import build_front_end
-from handgraph.clients.frontend.sample_clip import to_photo, write_sample_clip
-from handgraph.estimators.io import read_detections, read_rig
+from handgraph.clients.frontend.sample_clip import plane, to_photo, write_sample_clip
+from handgraph.estimators.io import read_detections, read_poses, read_rig
 
 MAN_IN_BLACK = (slice(350, 950), slice(200, 360))  # rows, columns of bus.jpg: the man in black alone
-FRAMES = 4
+FRAMES = 6
+CLIP_METRES_PER_PIXEL = 0.003  # the clip's pair on its plane: hands about 18 cm long
+PALM = [0, 5, 9, 13, 17]  # wrist and finger MCPs
 
 
 @pytest.fixture(scope="module")
@@ -109,13 +114,20 @@ def test_hands_no_body_claims_any_more_are_carried_over_for_a_while(front, pair)
 
 
 @pytest.fixture(scope="module")
-def clip(pair, models, tmp_path_factory) -> dict:
-    written = write_sample_clip(tmp_path_factory.mktemp("pair"), FRAMES, photo=pair)
+def clip_photo(bus) -> np.ndarray:
+    """[400, 320, 3] the man in black's upper body, and his mirror image 30 px lower."""
+    columns = MAN_IN_BLACK[1]
+    return np.ascontiguousarray(np.concatenate([bus[380:780, columns], bus[410:810, columns][:, ::-1]], axis=1))
+
+
+@pytest.fixture(scope="module")
+def clip(clip_photo, models, tmp_path_factory) -> dict:
+    written = write_sample_clip(tmp_path_factory.mktemp("pair"), FRAMES, photo=clip_photo, metres_per_pixel=CLIP_METRES_PER_PIXEL)
     out = written.folder / "det.jsonl"
     argv = ["detect", "--videos", *map(str, written.videos), "--rig", str(written.rig), "--people", "2", "--out", str(out)]
     with contextlib.redirect_stdout(io.StringIO()) as printed:
         assert main(argv) == 0
-    return {"rig": read_rig(written.rig), "detections": out, "shape": pair.shape, "written": written, "printed": printed.getvalue()}
+    return {"rig": read_rig(written.rig), "detections": out, "shape": clip_photo.shape, "written": written, "printed": printed.getvalue()}
 
 
 def test_detect_people_writes_every_persons_hands_unassigned_and_the_reader_accepts_them(clip):
@@ -125,7 +137,12 @@ def test_detect_people_writes_every_persons_hands_unassigned_and_the_reader_acce
     assert sorted(slot.label for slot in det.hands) == ["left", "left#1", "right", "right#1"]
     seen = (det.confidence > 0).sum(axis=-1) >= 15  # [T, C, H]
     assert seen.all(), f"four hands in every view and frame: {seen.sum(axis=-1)}"
-    photo = np.stack([np.stack([to_photo(camera, t, clip["shape"], det.keypoints[t, c, :, 0]) for c, camera in enumerate(rig)]) for t in range(FRAMES)])
+    photo = np.stack(
+        [
+            np.stack([to_photo(camera, t, clip["shape"], det.keypoints[t, c, :, 0], CLIP_METRES_PER_PIXEL) for c, camera in enumerate(rig)])
+            for t in range(FRAMES)
+        ]
+    )
     left_half = photo[..., 0] < clip["shape"][1] / 2  # [T, C, H]: whose hand it is
     for t in range(FRAMES):
         for c in range(len(rig)):
@@ -138,7 +155,22 @@ def test_detect_people_writes_every_persons_hands_unassigned_and_the_reader_acce
         for track in np.unique(det.view_track[:, c]):
             where = photo[:, c][det.view_track[:, c] == track]
             assert len(where) == FRAMES and np.ptp(where, axis=0).max() < 10, f"view {c}, track {track}: {where.round()}"
-    assert "up to 2 people per view, 64 hands" in clip["printed"]
+    assert f"up to 2 people per view, {FRAMES * 4 * 4} hands" in clip["printed"]
+
+
+def test_smooth_associates_the_two_people_and_puts_their_hands_on_the_plane(clip, tmp_path):
+    out = tmp_path / "poses.jsonl"
+    argv = ["smooth", "--rig", str(clip["written"].rig), "--detections", str(clip["detections"]), "--out", str(out), "--method", "dlt"]
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert main(argv) == 0
+    poses = read_poses(out)
+    people = {}
+    for slot in poses.hands:
+        people.setdefault(slot.person, []).append(slot.side)
+    assert sorted(sorted(sides) for sides in people.values()) == [["left", "right"]] * 2, poses.hands
+    assert poses.valid[-1][:, PALM].all(), "all four hands in the last frame"
+    distance = np.stack([np.abs((poses.joints[t][:, PALM] - plane(t)[0]) @ np.cross(plane(t)[1], plane(t)[2])) for t in range(FRAMES)])
+    assert np.nanmedian(distance) < 0.005 and np.nanpercentile(distance, 95) < 0.03, f"m from the plane: {np.nanpercentile(distance, [50, 95])}"
 
 
 def test_people_options_are_checked(clip, tmp_path, capsys):
