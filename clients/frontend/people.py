@@ -265,11 +265,13 @@ def _hand_in(model: HandKeypointModel, palm, image: np.ndarray, box: HandBox):
 
 
 def _size(keypoints: np.ndarray) -> float:
+    """A hand's size in pixels: its joints' largest extent. keypoints: [21, 2]."""
     extent = np.nanmax(keypoints, axis=0) - np.nanmin(keypoints, axis=0)
     return float(np.max(extent))
 
 
 def _bodies_hands(model: HandKeypointModel, palm, image: np.ndarray, poses: Sequence[BodyPose], hand_joints) -> list[FoundHand]:
+    """Each body's hands, from its seed boxes (module docstring, 3)."""
     found = []
     for body, pose in enumerate(poses):
         for side, joints in hand_joints.items():
@@ -340,6 +342,7 @@ def _palms_hands(model: HandKeypointModel, image: np.ndarray, palms: Sequence[Ha
 
 
 def _without_duplicates(hands: list[FoundHand], most: int) -> list[FoundHand]:
+    """One of each set of hands that are one hand, at most ``most`` (module docstring, 6)."""
     order = sorted(hands, key=lambda h: (h.carried > 0, h.wrist_offset, -float(np.mean(h.scores))))
     kept: list[FoundHand] = []
     for hand in order:
