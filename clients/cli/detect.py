@@ -244,8 +244,6 @@ def run_detect_then_smooth(args) -> int:
             f"--people {args.people}: the estimator follows at most max_people = {config.max_people} people "
             "(raise it with --config)"
         )
-    if args.people > 1 and args.server:
-        raise UsageError(f"--people {args.people} with --server: the server does not associate hands yet; run without --server")
     try:
         detections, report = _detect(args, rig)
     except ModelStoreError as error:

@@ -180,5 +180,3 @@ def test_people_options_are_checked(clip, tmp_path, capsys):
     assert "--people must be 1 or more" in capsys.readouterr().err
     assert main(["run", *base, "--people", "5", "--out", str(tmp_path / "p.jsonl")]) == 2
     assert "at most max_people = 4" in capsys.readouterr().err
-    assert main(["run", *base, "--people", "2", "--server", "127.0.0.1:1", "--out", str(tmp_path / "p.jsonl")]) == 2
-    assert "the server does not associate hands yet" in capsys.readouterr().err
