@@ -1,4 +1,5 @@
-"""Reading and writing files: rig calibrations, 2D detections, 3D poses, and the caliscope import.
+"""Reading and writing files: rig calibrations, 2D detections, 3D poses, and the caliscope and
+OpenPose imports.
 
 The detections and poses formats are specified in docs/formats.md; the calibration layouts in
 :mod:`.calibration`. A bad detections or poses file raises :class:`FormatError`, a bad
@@ -9,6 +10,7 @@ message naming the file, the place in it and what was expected.
 from .caliscope import read_caliscope_holistic
 from .calibration import read_rig, write_rig_opencv, write_rig_toml
 from .detections import DETECTIONS_FORMAT, read_detections, write_detections
+from .openpose import OpenPoseImport, read_openpose
 from .poses import (
     POSES_CSV_COLUMNS,
     POSES_CSV_PERSON_COLUMN,
@@ -31,6 +33,8 @@ __all__ = [
     "read_poses",
     "write_poses",
     "read_caliscope_holistic",
+    "read_openpose",
+    "OpenPoseImport",
     "trc_marker_names",
     "trc_hand_slots",
     "read_rig",

@@ -86,23 +86,23 @@ def camera_names(cameras: Any, argument: str = "cameras") -> tuple[str, ...]:
 
 
 class Where:
-    """Error context: one line of one file."""
+    """Error context: one line of one file, or a whole file (lineno None: one JSON document)."""
 
     __slots__ = ("path", "lineno")
 
-    def __init__(self, path: Path, lineno: int):
+    def __init__(self, path: Path, lineno: int | None = None):
         self.path = path
         self.lineno = lineno
 
     def error(self, field: str, message: str) -> FormatError:
-        prefix = f"{self.path} line {self.lineno}"
+        prefix = f"{self.path}" if self.lineno is None else f"{self.path} line {self.lineno}"
         return FormatError(f"{prefix}: {field}: {message}" if field else f"{prefix}: {message}")
 
     def expected(self, field: str, expected: str, got: Any) -> FormatError:
         return self.error(field, f"expected {expected}, got {show(got)}")
 
 
-# -- JSON Lines ---------------------------------------------------------------------------------
+# -- JSON -------------------------------------------------------------------------------------------
 
 
 class _DuplicateKey(Exception):
@@ -126,6 +126,25 @@ def _reject_constant(name):
     raise _BadConstant(name)
 
 
+def strict_json(where: Where, text: str) -> Any:
+    """The JSON value of ``text``; invalid JSON, a duplicate key or NaN/Infinity raises FormatError.
+
+    A syntax error is located by column within a line (``where.lineno`` given) or by line and
+    column within a whole file.
+    """
+    try:
+        return json.loads(text, object_pairs_hook=_pairs_hook, parse_constant=_reject_constant)
+    except json.JSONDecodeError as e:
+        place = f"column {e.colno}" if where.lineno is not None else f"line {e.lineno} column {e.colno}"
+        raise where.error("", f"invalid JSON: {e.msg} at {place}") from None
+    except _DuplicateKey as e:
+        raise where.error("", f"invalid JSON: duplicate key {show(e.args[0])} in an object") from None
+    except _BadConstant as e:
+        raise where.error("", f"invalid JSON: {e.args[0]} is not allowed (use null for a missing value)") from None
+    except RecursionError:
+        raise where.error("", "invalid JSON: nested too deeply") from None
+
+
 def json_lines(path: Path) -> Iterator[tuple[Where, dict]]:
     """(context, object) for each non-blank line; malformed JSON raises FormatError."""
     empty = True
@@ -141,17 +160,7 @@ def json_lines(path: Path) -> Iterator[tuple[Where, dict]]:
             if not text.strip():
                 continue
             empty = False
-            try:
-                obj = json.loads(text, object_pairs_hook=_pairs_hook, parse_constant=_reject_constant)
-            except json.JSONDecodeError as e:
-                raise where.error("", f"invalid JSON: {e.msg} at column {e.colno}") from None
-            except _DuplicateKey as e:
-                raise where.error("", f"invalid JSON: duplicate key {show(e.args[0])} in an object") from None
-            except _BadConstant as e:
-                message = f"invalid JSON: {e.args[0]} is not allowed (use null for a missing value)"
-                raise where.error("", message) from None
-            except RecursionError:
-                raise where.error("", "invalid JSON: nested too deeply") from None
+            obj = strict_json(where, text)
             if not isinstance(obj, dict):
                 raise where.expected("", "a JSON object", obj)
             yield where, obj
