@@ -13,7 +13,7 @@ import sys
 
 from handgraph.clients.client import ServiceError
 
-from . import demo, detect, evaluate, import_caliscope, models, render, sample_clip, serve, simulate, smooth
+from . import demo, detect, evaluate, import_caliscope, import_openpose, models, render, sample_clip, serve, simulate, smooth
 from .errors import EXIT_INTERRUPTED, EXIT_REMOTE, EXIT_USAGE, INPUT_ERRORS
 
 
@@ -35,6 +35,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
     smooth.add_parser(sub)
     import_caliscope.add_parser(sub)
+    import_openpose.add_parser(sub)
     demo.add_parser(sub)
     simulate.add_parser(sub)
     evaluate.add_parser(sub)
