@@ -59,6 +59,10 @@ def add_parser(sub) -> None:
 
 def folder_cameras(folders: list[str], cameras: list[str] | None, rig_names: tuple[str, ...]) -> dict[str, str]:
     """camera name -> folder: by --cameras where given, else by order (folder i is rig camera i)."""
+    resolved = [Path(folder).resolve() for folder in folders]
+    repeated = sorted({folder for folder, path in zip(folders, resolved) if resolved.count(path) > 1})
+    if repeated:
+        raise UsageError(f"--folders: {', '.join(repeated)} given more than once; give each camera its own folder")
     if cameras is None:
         if len(folders) != len(rig_names):
             raise UsageError(

@@ -168,30 +168,32 @@ def read_openpose(
 def _hand_points(where: Where, field: str, person: dict, side: str) -> np.ndarray | None:
     """[21, 3] (x, y, c) of one side's hand of a person (NaN x, y and c 0 where missing), or None
     for no hand."""
-    key = HAND_KEYS[side]
-    value = person.get(key)
+    key, value, offset = HAND_KEYS[side], person.get(HAND_KEYS[side]), 0
     if value is None or value == []:
         pose = person.get(POSE_KEY)
         if type(pose) is not list or len(pose) != 3 * WHOLE_BODY_POINTS:
             return None
-        start = 3 * WHOLE_BODY_HANDS[side]
-        value, key = pose[start : start + 3 * NUM_JOINTS], f"{POSE_KEY}[{start}:{start + 3 * NUM_JOINTS}]"
-    field = f"{field}.{key}"
-    if type(value) is not list or len(value) != 3 * NUM_JOINTS:
-        raise where.expected(field, _POINTS_EXPECTED, value)
+        key, offset = POSE_KEY, 3 * WHOLE_BODY_HANDS[side]
+        value = pose[offset : offset + 3 * NUM_JOINTS]
+    elif type(value) is not list or len(value) != 3 * NUM_JOINTS:
+        raise where.expected(f"{field}.{key}", _POINTS_EXPECTED, value)
+
+    def at(i: int) -> str:  # the field of value[i], indexed as in the file
+        return f"{field}.{key}[{offset + i}]"
+
     for i, number in enumerate(value):
         if not (is_number(number) and finite(number)):
-            raise where.expected(f"{field}[{i}]", "a finite number", number)
+            raise where.expected(at(i), "a finite number", number)
     points = np.array(value, dtype=np.float64).reshape(NUM_JOINTS, 3)
     negative = np.flatnonzero(points[:, 2] < 0)
     if negative.size:
         i = 3 * int(negative[0]) + 2
-        raise where.expected(f"{field}[{i}]", "a confidence >= 0", value[i])
+        raise where.expected(at(i), "a confidence >= 0", value[i])
     seen = points[:, 2] > 0
     far = np.flatnonzero(seen & far_outside_image(points[:, :2]))
     if far.size:
-        j = int(far[0])
-        raise where.expected(f"{field}[{3 * j}:{3 * j + 2}]", _FAR_EXPECTED, value[3 * j : 3 * j + 2])
+        i = 3 * int(far[0])
+        raise where.expected(f"{field}.{key}[{offset + i}:{offset + i + 2}]", _FAR_EXPECTED, value[i : i + 2])
     points[~seen] = (np.nan, np.nan, 0.0)
     points[:, 2] = np.minimum(points[:, 2], 1.0)
     return points

@@ -150,6 +150,7 @@ def test_bad_input_is_one_line_and_exit_2(crew, tmp_path, capsys):
         (["--folders", str(folders[0]), "--cameras", names[0], "--single-person"], "single-person import takes at most one"),
         (["--folders", str(tmp_path / "nowhere"), "--cameras", names[0]], "nowhere: no such folder"),
         (["--folders", *map(str, folders[::-1])], f"is named after camera {names[-1]!r} but is in the place of camera {names[0]!r}"),
+        (["--folders", str(folders[0]), str(folders[0]), "--cameras", *names[:2]], "given more than once"),
     ]
     for args, needle in cases:
         assert main(["import-openpose", *args, *rig, "--out", str(tmp_path / "o.jsonl")]) == 2, args

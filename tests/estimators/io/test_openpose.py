@@ -88,6 +88,10 @@ def test_whole_body_points_give_the_hands_where_the_hand_keys_are_empty(tmp_path
     write_frame(tmp_path / "a", "a_000000.json", [entry])
     det = read_openpose({"cam_a": tmp_path / "a"}, ["cam_a"], fps=30.0).detections
     np.testing.assert_array_equal(det.keypoints[0, 0], np.stack([hand(100), hand(200)])[..., :2])
+    entry["pose_keypoints_2d"][3 * WHOLE_BODY_HANDS["right"] + 5] = -1.0  # joint 1's confidence
+    write_frame(tmp_path / "a", "a_000000.json", [entry])
+    with pytest.raises(FormatError, match=r"people\[0\].pose_keypoints_2d\[341\]: expected a confidence >= 0"):
+        read_openpose({"cam_a": tmp_path / "a"}, ["cam_a"], fps=30.0)
 
 
 def test_single_person_gives_assigned_left_and_right(tmp_path, recording):
@@ -117,6 +121,11 @@ def test_progress_is_reported_per_file(recording):
 GOOD = person(hand(100))
 
 
+def with_hand(values, key: str = "hand_left_keypoints_2d") -> str:
+    """A file whose one person has ``values`` as its hand key."""
+    return json.dumps({"people": [GOOD | {key: values}]})
+
+
 @pytest.mark.parametrize(
     "content, needle",
     [
@@ -126,11 +135,11 @@ GOOD = person(hand(100))
         ('{"people": {}}', "people: expected a list of people"),
         ('[1, 2]', 'expected a JSON object {"people": [...]}'),
         (json.dumps({"people": [GOOD, 3]}), "people[1]: expected a person"),
-        (json.dumps({"people": [GOOD | {"hand_left_keypoints_2d": [1.0] * 62}]}), "people[0].hand_left_keypoints_2d: expected 63 numbers"),
-        (json.dumps({"people": [GOOD | {"hand_right_keypoints_2d": {"x": 1}}]}), "people[0].hand_right_keypoints_2d: expected 63 numbers"),
-        (json.dumps({"people": [GOOD | {"hand_left_keypoints_2d": [1.0] * 10 + ["a"] + [1.0] * 52}]}), 'hand_left_keypoints_2d[10]: expected a finite number, got "a"'),
-        (json.dumps({"people": [GOOD | {"hand_left_keypoints_2d": [1.0, 1.0, -0.5] + [1.0] * 60}]}), "hand_left_keypoints_2d[2]: expected a confidence >= 0, got -0.5"),
-        (json.dumps({"people": [GOOD | {"hand_left_keypoints_2d": [1e9, 1.0, 0.5] + [1.0] * 60}]}), "hand_left_keypoints_2d[0:2]: expected pixel coordinates within"),
+        (with_hand([1.0] * 62), "people[0].hand_left_keypoints_2d: expected 63 numbers"),
+        (with_hand({"x": 1}, "hand_right_keypoints_2d"), "people[0].hand_right_keypoints_2d: expected 63 numbers"),
+        (with_hand([1.0] * 10 + ["a"] + [1.0] * 52), 'hand_left_keypoints_2d[10]: expected a finite number, got "a"'),
+        (with_hand([1.0, 1.0, -0.5] + [1.0] * 60), "hand_left_keypoints_2d[2]: expected a confidence >= 0, got -0.5"),
+        (with_hand([1e9, 1.0, 0.5] + [1.0] * 60), "hand_left_keypoints_2d[0:2]: expected pixel coordinates within"),
         ('{"people": [{"hand_left_keypoints_2d": [NaN' + ", 1" * 62 + "]}]}", "invalid JSON: NaN is not allowed"),
     ],
 )
