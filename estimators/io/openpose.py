@@ -37,7 +37,7 @@ WHOLE_BODY_POINTS = 133
 WHOLE_BODY_HANDS = {"left": 91, "right": 112}
 
 # The frame number ends the file name, before OpenPose's "_keypoints" and ".json".
-_FRAME_NAME = re.compile(r"(\d+)(?:_keypoints)?\.json", re.IGNORECASE)
+_FRAME_NAME = re.compile(r".*?(\d+)(?:_keypoints)?\.json", re.IGNORECASE)
 _POINTS_EXPECTED = f"{3 * NUM_JOINTS} numbers ({NUM_JOINTS} x, y, c triples), or [] for no hand"
 # As detections files are held (docs/formats.md), so that the written file reads back.
 _FAR_EXPECTED = f"pixel coordinates within {FAR_OUTSIDE_IMAGE} image sizes of an image ({MAX_IMAGE_SIDE} px at most) from its centre"
@@ -64,10 +64,14 @@ def openpose_files(folder: str | os.PathLike) -> dict[int, Path]:
     folder = Path(folder)
     if not folder.is_dir():
         raise FormatError(f"{folder}: {'not a folder' if folder.exists() else 'no such folder'} (expected a folder of OpenPose JSON files)")
+    try:
+        listed = sorted(p for p in folder.iterdir() if p.suffix.lower() == ".json" and p.is_file())
+    except OSError as error:
+        raise FormatError(f"{folder}: cannot be listed ({error.strerror or error})") from None
     files: dict[int, Path] = {}
-    for path in sorted(p for p in folder.iterdir() if p.suffix.lower() == ".json" and p.is_file()):
-        match = _FRAME_NAME.search(path.name)
-        if match is None or match.end() != len(path.name):
+    for path in listed:
+        match = _FRAME_NAME.fullmatch(path.name)
+        if match is None:
             raise FormatError(
                 f"{path}: file name: expected a frame number ending the name, as in cam01_000000000012_keypoints.json "
                 "or cam01_000012.json"
@@ -95,6 +99,8 @@ def read_openpose_people(path: str | os.PathLike) -> list[dict[str, np.ndarray]]
         text = path.read_bytes().decode("utf-8-sig")
     except UnicodeDecodeError:
         raise where.error("", "not UTF-8 text") from None
+    except OSError as error:
+        raise where.error("", f"cannot be read ({error.strerror or error})") from None
     document = strict_json(where, text)
     if type(document) is not dict:
         raise where.expected("", 'a JSON object {"people": [...]}', document)

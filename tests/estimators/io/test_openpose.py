@@ -159,6 +159,8 @@ def test_a_bad_file_is_named_with_its_field(tmp_path, content, needle):
     [
         (["cam_a_keypoints.json"], "file name: expected a frame number ending the name"),
         (["cam_a_12_copy.json"], "file name: expected a frame number ending the name"),
+        (["12.json", "cam_a_13_KEYPOINTS.JSON", "cam_a_12_copy.json"], "cam_a_12_copy.json: file name: expected a frame"),
+        (["cam_a_000000000003_keypoints.json", "cam_a_3.json"], "file name: frame 3 is also"),
         (["a_000001.json", "b_1_keypoints.json"], "file name: frame 1 is also a_000001.json"),
         ([], "no OpenPose JSON files (*.json) in the folder"),
     ],
