@@ -83,15 +83,21 @@ BODY_HINT_M = 0.5
 _SIDE_SIGN = {"left": -1.0, "right": 1.0, None: 0.0}
 # The identity as the 6 distinct entries (00, 01, 02, 11, 12, 22) of a symmetric 3x3 matrix.
 _IDENTITY6 = np.array([1.0, 0.0, 0.0, 1.0, 0.0, 1.0])
+# Those entries' products: rays' r r^T; a symmetric matrix's cofactors, each p q - r s; and its
+# adjugate's rows.
+_OUTER_ROWS, _OUTER_COLUMNS = [0, 0, 0, 1, 1, 2], [0, 1, 2, 1, 2, 2]
+_COFACTOR_TERMS = ([3, 2, 1, 0, 1, 0], [5, 4, 4, 5, 2, 3], [4, 1, 2, 2, 0, 1], [4, 5, 3, 2, 4, 1])
+_ADJUGATE = [[0, 1, 2], [1, 3, 4], [2, 4, 5]]
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """[..., 2 or 3] x [..., 2 or 3] -> [...] dot products over the last axis, written out:
-    numpy reduces an axis that short some 50 times slower than it multiplies (measured: 280 us
-    against 5 us for [72, 6, 21, 2]), and this is the association's inner loop."""
-    total = a[..., 0] * b[..., 0]
-    for i in range(1, a.shape[-1]):
-        total = total + a[..., i] * b[..., i]
+    """[2 or 3, ...] x [2 or 3, ...] -> [...] dot products of vectors held as planes (their
+    components first), written out: numpy reduces a 2- or 3-long axis some 50 times slower
+    than it multiplies (measured: 280 us against 5 us for [72, 6, 21, 2]), and this is the
+    association's inner loop."""
+    total = a[0] * b[0]
+    for i in range(1, len(a)):
+        total = total + a[i] * b[i]
     return total
 
 
@@ -102,22 +108,20 @@ def _mean_distance(distance: np.ndarray, confidence: np.ndarray, cap, min_joints
     ok = (distance >= 0) & (confidence > 0)  # (NaN compares False)
     weights = confidence * ok
     # fmin takes the cap where a distance is NaN, where its weight is 0: no NaN reaches the sums.
-    mean = np.sum(weights * np.fmin(distance, cap), axis=-1) / np.maximum(np.sum(weights, axis=-1), 1e-300)
-    return np.where(np.sum(ok, axis=-1) >= min_joints, mean, np.inf)
+    mean = (weights * np.fmin(distance, cap)).sum(axis=-1) / np.maximum(weights.sum(axis=-1), 1e-300)
+    return np.where(ok.sum(axis=-1) >= min_joints, mean, np.inf)
 
 
 def _solve_symmetric(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Symmetric 3x3 systems [6, ...] (entries 00, 01, 02, 11, 12, 22 first) with right-hand
-    sides [3, ...] -> [..., 3] solutions (NaN where singular), by the adjugate: a few dozen
-    elementwise operations, cheaper than a batched np.linalg.solve of systems this small."""
-    a00, a01, a02, a11, a12, a22 = a
-    c00, c01, c02 = a11 * a22 - a12 * a12, a02 * a12 - a01 * a22, a01 * a12 - a02 * a11
-    c11, c12, c22 = a00 * a22 - a02 * a02, a01 * a02 - a00 * a12, a00 * a11 - a01 * a01
-    determinant = a00 * c00 + a01 * c01 + a02 * c02
-    b0, b1, b2 = b
-    with np.errstate(invalid="ignore", divide="ignore"):
-        scale = np.where(np.abs(determinant) > 1e-300, 1.0 / determinant, np.nan)
-    return np.stack([c00 * b0 + c01 * b1 + c02 * b2, c01 * b0 + c11 * b1 + c12 * b2, c02 * b0 + c12 * b1 + c22 * b2], axis=-1) * scale[..., None]
+    sides [3, ...] -> [3, ...] solutions (NaN where singular, under the caller's errstate), by
+    the adjugate: some twenty array operations, cheaper than a batched np.linalg.solve of
+    systems this small."""
+    p, q, r, s = _COFACTOR_TERMS
+    cofactors = a[p] * a[q] - a[r] * a[s]  # [6, ...]
+    determinant = _dot(a[:3], cofactors[:3])
+    scale = np.where(np.abs(determinant) > 1e-300, 1.0 / determinant, np.nan)
+    return _dot(cofactors[_ADJUGATE].swapaxes(0, 1), b[:, None]) * scale
 
 
 # -- what goes in and comes out ---------------------------------------------------------------
@@ -276,9 +280,10 @@ class _Tracks:
 class _Hands:
     """A frame's 2D hands of every view, flattened to M rows.
 
-    view, index: [M] which view and which of its hands. normalised: [M, 21, 2] the undistorted
-    keypoints in normalised image coordinates (NaN unused). rays: [M, 21, 3] unit world
-    directions of the joints' lines of sight. confidence: [M, 21] effective (0 unused). side:
+    view, index: [M] which view and which of its hands. normalised: [2, M, 21] the undistorted
+    keypoints in normalised image coordinates, x and y apart (NaN unused): planes, so that
+    the matching's arithmetic runs on contiguous arrays. rays: [3, M, 21] unit world
+    directions of the joints' lines of sight, as planes too (0 unused). confidence: [M, 21] effective (0 unused). side:
     [M] +1 right, -1 left, 0 none. view_track, body: [M] (-1: none).
     """
 
@@ -307,10 +312,14 @@ class HandAssociator:
         self.config = config or EstimatorConfig()
         cameras = rig.cameras
         self._Rt = np.stack([np.hstack([c.R, c.t[:, None]]) for c in cameras])  # [C, 3, 4]
-        self._K = np.stack([c.K for c in cameras])  # [C, 3, 3]
-        self._K2_inv = np.linalg.inv(self._K[:, :2, :2])  # [C, 2, 2]
+        K = np.stack([c.K for c in cameras])  # [C, 3, 3]
+        # Pixels to normalised coordinates, per camera: the principal point [2, C] and the
+        # inverse of K's upper left 2x2, entries 00, 01, 10, 11 [4, C].
+        self._principal = K[:, :2, 2].T.copy()
+        self._K2_inv = np.linalg.inv(K[:, :2, :2]).reshape(-1, 4).T.copy()
         self._centres = np.stack([c.center for c in cameras])  # [C, 3]
-        self._distorted = [c.has_distortion for c in cameras]
+        self._distorted = [c for c, camera in enumerate(cameras) if camera.has_distortion]
+        self._camera_index = np.arange(len(cameras))
         self._tracks = _Tracks.none(len(cameras))
         self._next_track = 0
         self._next_person = 0
@@ -324,49 +333,56 @@ class HandAssociator:
         if len(frame.views) != len(self.rig):
             raise ValueError(f"the frame has {len(frame.views)} views, the rig {len(self.rig)} cameras")
         time = float(frame.time)
-        self._retire(time)
-        hands = self._gather(frame)
-        assigned, explained = self._match(hands, time)
-        joints = self._update(hands, assigned, time)
-        free = (assigned < 0) & ~explained
-        if np.count_nonzero(free) >= 2 and len(self._tracks) < 2 * self.config.max_people:
-            joints = np.concatenate([joints, self._start_tracks(hands, free, assigned, time)])
-        self._confirm()
-        self._pair_people(hands, assigned, time)
-        return self._report(hands, assigned, joints)
+        # NaN stands for what is missing throughout (a joint not seen, a track never
+        # triangulated), so its warnings are noise; one errstate for the whole frame, as
+        # entering one costs microseconds.
+        with np.errstate(invalid="ignore", divide="ignore"):
+            self._retire(time)
+            hands = self._gather(frame)
+            assigned, explained = self._match(hands, time)
+            joints = self._update(hands, assigned, time)
+            free = (assigned < 0) & ~explained
+            if np.count_nonzero(free) >= 2 and len(self._tracks) < 2 * self.config.max_people:
+                joints = np.concatenate([joints, self._start_tracks(hands, free, assigned, time)])
+            self._confirm()
+            self._pair_people(hands, assigned, time)
+            return self._report(hands, assigned, joints)
 
     # -- 1. observations -------------------------------------------------------------------
 
     def _gather(self, frame: FrameObservations) -> _Hands:
-        views = [c for c, view in enumerate(frame.views) if len(view)]
-        if not views:
-            empty = np.zeros(0, dtype=np.int64)
-            return _Hands(
-                empty, empty, np.zeros((0, NUM_JOINTS, 2)), np.zeros((0, NUM_JOINTS, 3)), np.zeros((0, NUM_JOINTS)), np.zeros(0), empty, empty
-            )
-        hands = [frame.views[c] for c in views]
-        counts = np.array([len(h) for h in hands])
+        views = frame.views
+        counts = np.array([len(view) for view in views])
         starts = np.cumsum(counts) - counts
-        view = np.repeat(views, counts)
-        pixels = np.concatenate([h.keypoints for h in hands])
-        for c, start, n in zip(views, starts, counts):
-            if self._distorted[c]:
-                pixels[start : start + n] = self.rig.cameras[c].undistort_points(pixels[start : start + n])
-        confidence = effective_confidence(np.concatenate([h.confidence for h in hands]), pixels, self.config)
-        pixels = np.where((confidence > 0)[..., None], pixels, np.nan)
-        normalised = (pixels - self._K[view, None, :2, 2]) @ self._K2_inv[view].transpose(0, 2, 1)
-        in_camera = np.concatenate([normalised, np.ones(normalised.shape[:-1] + (1,))], axis=-1)
-        in_camera /= np.sqrt(1.0 + _dot(normalised, normalised))[..., None]
-        rays = in_camera @ self._Rt[view, :, :3]  # R^T d, row by row
+        view = np.repeat(self._camera_index, counts)
+        pixels = np.concatenate([v.keypoints for v in views])  # [M, 21, 2]
+        for c in self._distorted:
+            if counts[c]:
+                pixels[starts[c] : starts[c] + counts[c]] = self.rig.cameras[c].undistort_points(pixels[starts[c] : starts[c] + counts[c]])
+        confidence = effective_confidence(np.concatenate([v.confidence for v in views]), pixels, self.config)
+        unused = confidence <= 0
+        # x = K^-1 (pixel - principal point), written out per entry (a 2x2 matmul per hand
+        # costs more than the whole of this).
+        principal, inverse = self._principal[:, view, None], self._K2_inv[:, view, None]  # [2 or 4, M, 1]
+        du, dv = pixels[..., 0] - principal[0], pixels[..., 1] - principal[1]
+        normalised = np.empty((2,) + du.shape)
+        x, y = normalised
+        np.add(du * inverse[0], dv * inverse[1], out=x)
+        np.add(du * inverse[2], dv * inverse[3], out=y)
+        length = np.sqrt(1.0 + (x * x + y * y))
+        in_camera = np.empty(x.shape + (3,))  # [M, 21, 3] unit directions
+        in_camera[..., 0], in_camera[..., 1], in_camera[..., 2] = x / length, y / length, 1.0 / length
+        in_camera[unused] = 0.0
+        normalised[:, unused] = np.nan
         return _Hands(
             view=view,
             index=np.arange(len(view)) - np.repeat(starts, counts),
             normalised=normalised,
-            rays=rays,
+            rays=(in_camera @ self._Rt[view, :, :3]).transpose(2, 0, 1),  # R^T d, row by row
             confidence=confidence,
-            side=np.array([_SIDE_SIGN[s] for h in hands for s in h.sides]),
-            view_track=np.concatenate([h.view_tracks for h in hands]),
-            body=np.concatenate([h.bodies for h in hands]),
+            side=np.array([_SIDE_SIGN[side] for v in views for side in v.sides]),
+            view_track=np.concatenate([v.view_tracks for v in views]),
+            body=np.concatenate([v.bodies for v in views]),
         )
 
     # -- 2. matching to the tracks ---------------------------------------------------------
@@ -375,28 +391,25 @@ class HandAssociator:
         """[K] each track's gate (m): wider the longer it has been unseen."""
         return self.config.association_gate_m + GATE_GROWTH_MPS * (time - self._tracks.seen)
 
-    def _project(self, joints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """[K, 21, 3] joints -> [C, K, 21, 2] normalised image coordinates in every view and
-        [C, K, 21] depths."""
-        flat = joints.reshape(-1, 3)
-        camera = flat @ self._Rt[:, :, :3].transpose(0, 2, 1) + self._Rt[:, None, :, 3]  # [C, K*21, 3]
-        depth = camera[..., 2]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            normalised = camera[..., :2] / depth[..., None]
-        C = len(self._Rt)
-        return normalised.reshape((C,) + joints.shape[:-1] + (2,)), depth.reshape((C,) + joints.shape[:-1])
+    def _project(self, joints: np.ndarray) -> np.ndarray:
+        """[K, 21, 3] joints -> [3, C, K, 21] in every view their normalised image coordinates
+        x and y, and their depths."""
+        camera = joints.reshape(-1, 3) @ self._Rt[:, :, :3].transpose(0, 2, 1) + self._Rt[:, None, :, 3]  # [C, K*21, 3]
+        projected = np.empty((3,) + camera.shape[:2])
+        projected[2] = camera[..., 2]
+        np.divide(camera[..., 0], projected[2], out=projected[0])
+        np.divide(camera[..., 1], projected[2], out=projected[1])
+        return projected.reshape((3, len(self._Rt)) + joints.shape[:-1])
 
     def _reprojection_cost(self, joints: np.ndarray, hands: _Hands, rows: np.ndarray, gates: np.ndarray) -> np.ndarray:
         """[M', K] confidence-weighted mean distance (m, at the track's depth) between the 2D
         hands ``rows`` and the projections of the tracks' joints [K, 21, 3]; inf where fewer
         than MIN_MATCH_JOINTS joints compare. Each joint counts at most JOINT_DISTANCE_CAP
         gates [K]."""
-        normalised, depth = self._project(joints)
-        view = hands.view[rows]
-        depth = depth[view]  # [M', K, 21]
+        x, y, depth = self._project(joints)[:, hands.view[rows]]  # [M', K, 21] each
         # A normalised-coordinate distance times depth is metres across the line of sight.
-        difference = hands.normalised[rows][:, None] - normalised[view]
-        distance = np.where(depth > 1e-6, np.sqrt(_dot(difference, difference)) * depth, np.nan)
+        dx, dy = hands.normalised[0, rows, None] - x, hands.normalised[1, rows, None] - y
+        distance = np.where(depth > 1e-6, np.sqrt(dx * dx + dy * dy) * depth, np.nan)
         return _mean_distance(distance, hands.confidence[rows][:, None], JOINT_DISTANCE_CAP * gates[None, :, None], MIN_MATCH_JOINTS)
 
     def _match(self, hands: _Hands, time: float) -> tuple[np.ndarray, np.ndarray]:
@@ -446,42 +459,41 @@ class HandAssociator:
         do; the depths are those of the hands' expected centres [n_slots, 3] where given, else
         those of a first, unweighted pass. A 3x3 solve per joint: association must stay well
         under a millisecond a frame, and the full DLT (triangulation.py, 2C rows per joint)
-        costs most of that on its own at 12 cameras.
+        costs most of that on its own at 12 cameras. Vectors are planes here ([3, R, 21]).
         """
         conf = hands.confidence[rows]
         observed = conf > 0
-        rays = np.where(observed[..., None], hands.rays[rows], 0.0)  # [R, 21, 3]
-        origins = self._centres[hands.view[rows]][:, None, :]  # [R, 1, 3]
+        rays = hands.rays[:, rows]  # [3, R, 21], 0 where not observed
+        origins = self._centres.T[:, hands.view[rows], None]  # [3, R, 1]
         R = len(rows)
         # The normal equations sum_i w_i (I - r_i r_i^T) X = sum_i w_i (o_i - r_i (r_i . o_i)):
         # per row the weight, the 6 distinct entries of r r^T, o and r (r . o), term-major so
         # that each is contiguous, summed per slot by one matrix product.
-        x, y, z = rays[..., 0], rays[..., 1], rays[..., 2]
-        along = _dot(rays, origins)
         terms = np.empty((13, R, NUM_JOINTS))
         terms[0] = 1.0
-        terms[1], terms[2], terms[3], terms[4], terms[5], terms[6] = x * x, x * y, x * z, y * y, y * z, z * z
-        terms[7:10] = np.moveaxis(origins, -1, 0)
-        terms[10], terms[11], terms[12] = x * along, y * along, z * along
+        np.multiply(rays[_OUTER_ROWS], rays[_OUTER_COLUMNS], out=terms[1:7])
+        terms[7:10] = origins
+        np.multiply(rays, _dot(rays, origins), out=terms[10:13])
         member = np.zeros((n_slots, R))
         member[slots, np.arange(R)] = 1.0
         valid = member @ observed >= 2  # [S, 21]
         known = centres is not None and np.isfinite(centres[slots]).all()
         if known:
-            offset = centres[slots][:, None] - origins
+            offset = centres[slots].T[..., None] - origins
             weights = np.where(observed, conf / _dot(offset, offset), 0.0)
         else:
             weights = np.where(observed, conf, 0.0)
         for _ in range(1 if known else 2):
             sums = member @ (weights * terms)  # [13, S, 21]
-            points = _solve_symmetric(sums[0] * _IDENTITY6[:, None, None] - sums[1:7], sums[7:10] - sums[10:13])
-            depth = _dot(points[slots] - origins, rays)  # [R, 21] along each ray
+            points = _solve_symmetric(sums[0] * _IDENTITY6[:, None, None] - sums[1:7], sums[7:10] - sums[10:13])  # [3, S, 21]
+            depth = _dot(points[:, slots] - origins, rays)  # [R, 21] along each ray
             weights = np.where(observed & (depth > 1e-6), conf / np.maximum(depth, 1e-6) ** 2, 0.0)
-        valid &= (member @ (weights > 0) >= 2) & np.isfinite(points[..., 0])
-        points = np.where(valid[..., None], points, np.nan)
-        offset = points[slots] - origins
-        across = offset - rays * _dot(offset, rays)[..., None]  # from each ray to its point
-        return points, valid, np.where(observed, np.sqrt(_dot(across, across)), np.nan)
+        valid &= (member @ (weights > 0) >= 2) & np.isfinite(points[0])
+        points = np.where(valid, points, np.nan)
+        offset = points[:, slots] - origins
+        across = offset - rays * _dot(offset, rays)  # from each ray to its point
+        # (points contiguous as [S, 21, 3]: the callers' sums over joints then add in the same order)
+        return points.transpose(1, 2, 0).copy(), valid, np.where(observed, np.sqrt(_dot(across, across)), np.nan)
 
     def _update(self, hands: _Hands, assigned: np.ndarray, time: float) -> np.ndarray:
         """Triangulate each matched track, drop views that disagree with it (assigned is
@@ -514,8 +526,7 @@ class HandAssociator:
         dt = time - tracks.seen
         later = seen & (dt > 0)
         moving = (later & (common > 0))[:, None]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            sample = shift / dt[:, None]
+        sample = shift / dt[:, None]
         tracks.velocity = np.where(moving, VELOCITY_SMOOTHING * sample + (1.0 - VELOCITY_SMOOTHING) * tracks.velocity, tracks.velocity)
         tracks.hits = tracks.hits + later
         tracks.joints = np.where(seen[:, None, None], np.where(valid[..., None], points, tracks.joints + shift[:, None]), tracks.joints)
@@ -548,12 +559,11 @@ class HandAssociator:
         a, b = np.triu_indices(len(rows), 1)
         different = hands.view[rows[a]] != hands.view[rows[b]]
         a, b = a[different], b[different]
-        rays = hands.rays[rows]
-        normal = np.cross(rays[a], rays[b])  # [P, 21, 3]
+        rays = hands.rays[:, rows]
+        normal = np.cross(rays[:, a], rays[:, b], axis=0)  # [3, P, 21]
         length = np.sqrt(_dot(normal, normal))
-        baseline = self._centres[hands.view[rows[b]]] - self._centres[hands.view[rows[a]]]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            distance = np.where(length > 1e-9, np.abs(_dot(baseline[:, None], normal)) / length, np.nan)
+        baseline = (self._centres[hands.view[rows[b]]] - self._centres[hands.view[rows[a]]]).T[..., None]  # [3, P, 1]
+        distance = np.where(length > 1e-9, np.abs(_dot(baseline, normal)) / length, np.nan)
         conf = hands.confidence[rows]
         return a, b, _mean_distance(distance, conf[a] * conf[b], JOINT_DISTANCE_CAP * self.config.association_gate_m, MIN_BIRTH_JOINTS)
 
@@ -645,11 +655,10 @@ class HandAssociator:
         """[L, R] the cost of pairing each left with each right track (1e9: not allowed), the
         evidence of this frame added to what each pair has gathered."""
         tracks = self._tracks
-        wrist, fingers = tracks.joints[:, 0], tracks.joints[:, 9] - tracks.joints[:, 0]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            anchors = wrist - ARM_ANCHOR_M * fingers / np.sqrt(_dot(fingers, fingers))[:, None]  # [K, 3]
-        now = (tracks.seen == time) & np.isfinite(anchors[:, 0])
-        offset = anchors[lefts][:, None] - anchors[rights][None]
+        wrist, fingers = tracks.joints[:, 0].T, (tracks.joints[:, 9] - tracks.joints[:, 0]).T  # [3, K]
+        anchors = wrist - ARM_ANCHOR_M * fingers / np.sqrt(_dot(fingers, fingers))  # [3, K]
+        now = (tracks.seen == time) & np.isfinite(anchors[0])
+        offset = anchors[:, lefts, None] - anchors[:, None, rights]
         distance = np.sqrt(_dot(offset, offset))  # [L, R]
         measured = now[lefts][:, None] & now[rights][None]
         # Body hints: +1 for each view that saw both hands in one body, -1 for two bodies.
