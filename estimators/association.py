@@ -105,11 +105,10 @@ def _mean_distance(distance: np.ndarray, confidence: np.ndarray, cap, min_joints
     """[..., 21] joint distances (m; NaN where not measured) -> [...] their confidence-weighted
     mean, each joint counting at most ``cap`` (broadcast); inf where fewer than ``min_joints``
     joints were measured."""
-    ok = (distance >= 0) & (confidence > 0)  # (NaN compares False)
-    weights = confidence * ok
+    weights = confidence * (distance >= 0)  # (NaN compares False)
     # fmin takes the cap where a distance is NaN, where its weight is 0: no NaN reaches the sums.
     mean = (weights * np.fmin(distance, cap)).sum(axis=-1) / np.maximum(weights.sum(axis=-1), 1e-300)
-    return np.where(ok.sum(axis=-1) >= min_joints, mean, np.inf)
+    return np.where((weights > 0).sum(axis=-1) >= min_joints, mean, np.inf)
 
 
 def _solve_symmetric(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -393,23 +392,24 @@ class HandAssociator:
 
     def _project(self, joints: np.ndarray) -> np.ndarray:
         """[K, 21, 3] joints -> [3, C, K, 21] in every view their normalised image coordinates
-        x and y, and their depths."""
+        x and y, and their depths (NaN where not in front of the camera, by 1 um)."""
         camera = joints.reshape(-1, 3) @ self._Rt[:, :, :3].transpose(0, 2, 1) + self._Rt[:, None, :, 3]  # [C, K*21, 3]
         projected = np.empty((3,) + camera.shape[:2])
-        projected[2] = camera[..., 2]
-        np.divide(camera[..., 0], projected[2], out=projected[0])
-        np.divide(camera[..., 1], projected[2], out=projected[1])
+        depth = camera[..., 2]
+        np.divide(camera[..., 0], depth, out=projected[0])
+        np.divide(camera[..., 1], depth, out=projected[1])
+        projected[2] = np.where(depth > 1e-6, depth, np.nan)
         return projected.reshape((3, len(self._Rt)) + joints.shape[:-1])
 
-    def _reprojection_cost(self, joints: np.ndarray, hands: _Hands, rows: np.ndarray, gates: np.ndarray) -> np.ndarray:
+    def _reprojection_cost(self, joints: np.ndarray, hands: _Hands, rows: np.ndarray | slice, gates: np.ndarray) -> np.ndarray:
         """[M', K] confidence-weighted mean distance (m, at the track's depth) between the 2D
-        hands ``rows`` and the projections of the tracks' joints [K, 21, 3]; inf where fewer
+        hands ``rows`` (indices, or a slice) and the projections of the tracks' joints [K, 21, 3]; inf where fewer
         than MIN_MATCH_JOINTS joints compare. Each joint counts at most JOINT_DISTANCE_CAP
         gates [K]."""
         x, y, depth = self._project(joints)[:, hands.view[rows]]  # [M', K, 21] each
         # A normalised-coordinate distance times depth is metres across the line of sight.
         dx, dy = hands.normalised[0, rows, None] - x, hands.normalised[1, rows, None] - y
-        distance = np.where(depth > 1e-6, np.sqrt(dx * dx + dy * dy) * depth, np.nan)
+        distance = np.sqrt(dx * dx + dy * dy) * depth
         return _mean_distance(distance, hands.confidence[rows][:, None], JOINT_DISTANCE_CAP * gates[None, :, None], MIN_MATCH_JOINTS)
 
     def _match(self, hands: _Hands, time: float) -> tuple[np.ndarray, np.ndarray]:
@@ -420,24 +420,25 @@ class HandAssociator:
         if K == 0 or M == 0:
             return np.full(M, -1), np.zeros(M, dtype=bool)
         tracks, gates = self._tracks, self._gates(time)
-        geometric = self._reprojection_cost(tracks.predict(time), hands, np.arange(M), gates)
-        within = geometric <= gates[None]
+        geometric = self._reprojection_cost(tracks.predict(time), hands, slice(None), gates)
+        within = geometric <= gates
         p_right = 1.0 / (1.0 + np.exp(-tracks.right_log_odds))
         mismatch = np.where(hands.side[:, None] > 0, 1.0 - p_right, p_right) * (hands.side[:, None] != 0)
         cost = geometric + SIDE_MISMATCH_COST_M * mismatch
         cost += TENTATIVE_COST_M * ~tracks.confirmed[None]
-        last_ids = tracks.view_tracks.T[hands.view]  # [M, K]
-        cost -= VIEW_TRACK_BONUS_M * ((hands.view_track[:, None] >= 0) & (last_ids == hands.view_track[:, None]))
+        if (hands.view_track >= 0).any():
+            last_ids = tracks.view_tracks.T[hands.view]  # [M, K]
+            cost -= VIEW_TRACK_BONUS_M * ((hands.view_track[:, None] >= 0) & (last_ids == hands.view_track[:, None]))
         cost = np.where(within, cost, 1e9)
         # Where no two hands of a view want the same track, each taking its best is optimal;
         # only the views where some do need the Hungarian assignment.
-        best = np.argmin(cost, axis=1)
+        best = cost.argmin(axis=1)
         wants = within[np.arange(M), best]
         C = len(self.rig)
         wanted = np.bincount(hands.view[wants] * K + best[wants], minlength=C * K).reshape(C, K)
-        contested_views = np.flatnonzero((wanted > 1).any(axis=1))
-        assigned = np.where(wants & ~np.isin(hands.view, contested_views), best, -1)
-        for view in contested_views:
+        contested = (wanted > 1).any(axis=1)  # [C]
+        assigned = np.where(wants & ~contested[hands.view], best, -1)
+        for view in np.flatnonzero(contested):
             rows = np.flatnonzero(hands.view == view)
             r, k = linear_sum_assignment(cost[rows])
             keep = within[rows[r], k]
@@ -511,14 +512,14 @@ class HandAssociator:
         gates = self._gates(time)[assigned[rows]]
         disagreement = _mean_distance(residuals, hands.confidence[rows], JOINT_DISTANCE_CAP * gates[:, None], MIN_MATCH_JOINTS)
         wrong = ~(disagreement <= gates)
-        if np.any(wrong):
+        if wrong.any():
             assigned[rows[wrong]] = -1
             rows = rows[~wrong]
             points, valid, _ = self._intersect(hands, rows, assigned[rows], K, centres)
         seen = valid.sum(axis=1) >= MIN_TRIANGULATED_JOINTS
         slots = assigned[rows]
         tracks.view_tracks[slots, hands.view[rows]] = hands.view_track[rows]
-        votes = SIDE_EVIDENCE * np.bincount(slots, weights=hands.confidence[rows].mean(axis=1) * hands.side[rows], minlength=K)
+        votes = SIDE_EVIDENCE * np.bincount(slots, weights=hands.confidence[rows].sum(axis=1) / NUM_JOINTS * hands.side[rows], minlength=K)
         # The hand moves as a whole: joints not triangulated this frame follow the others.
         both = valid & np.isfinite(tracks.joints[..., 0])
         common = both.sum(axis=1)
@@ -531,7 +532,7 @@ class HandAssociator:
         tracks.hits = tracks.hits + later
         tracks.joints = np.where(seen[:, None, None], np.where(valid[..., None], points, tracks.joints + shift[:, None]), tracks.joints)
         tracks.seen = np.where(seen, time, tracks.seen)
-        tracks.right_log_odds = np.clip(tracks.right_log_odds + votes * seen, -SIDE_LOG_ODDS_LIMIT, SIDE_LOG_ODDS_LIMIT)
+        tracks.right_log_odds = np.minimum(np.maximum(tracks.right_log_odds + votes * seen, -SIDE_LOG_ODDS_LIMIT), SIDE_LOG_ODDS_LIMIT)
         keep = tracks.confirmed | seen
         if not keep.all():
             remap = np.where(keep, np.cumsum(keep) - 1, -1)
@@ -662,12 +663,14 @@ class HandAssociator:
         distance = np.sqrt(_dot(offset, offset))  # [L, R]
         measured = now[lefts][:, None] & now[rights][None]
         # Body hints: +1 for each view that saw both hands in one body, -1 for two bodies.
-        bodies = np.full((len(tracks), len(self.rig)), -1)  # [K, C]
         hinted = (assigned >= 0) & (hands.body >= 0)
-        bodies[assigned[hinted], hands.view[hinted]] = hands.body[hinted]
-        left_bodies, right_bodies = bodies[lefts][:, None], bodies[rights][None]
-        both = (left_bodies >= 0) & (right_bodies >= 0)
-        votes = np.sum(np.where(left_bodies == right_bodies, 1.0, -1.0) * both, axis=-1)
+        votes = 0.0
+        if hinted.any():
+            bodies = np.full((len(tracks), len(self.rig)), -1)  # [K, C]
+            bodies[assigned[hinted], hands.view[hinted]] = hands.body[hinted]
+            left_bodies, right_bodies = bodies[lefts][:, None], bodies[rights][None]
+            both = (left_bodies >= 0) & (right_bodies >= 0)
+            votes = (np.where(left_bodies == right_bodies, 1.0, -1.0) * both).sum(axis=-1)
         block = np.ix_(lefts, rights)
         evidence = tracks.pairs[block]  # [L, R, 3]
         evidence[..., 0] += np.where(measured, distance, 0.0)
@@ -675,7 +678,7 @@ class HandAssociator:
         evidence[..., 2] += votes
         tracks.pairs[block] = evidence
         frames = np.maximum(evidence[..., 1], 1)
-        mean, body = evidence[..., 0] / frames, np.clip(evidence[..., 2] / frames, -1.0, 1.0)
+        mean, body = evidence[..., 0] / frames, np.minimum(np.maximum(evidence[..., 2] / frames, -1.0), 1.0)
         held = tracks.person[lefts][:, None]
         paired = (held >= 0) & (held == tracks.person[rights][None])
         allowed = (evidence[..., 1] > 0) & ((mean <= PERSON_MAX_ANCHOR_DISTANCE_M) | (body > 0))
@@ -692,10 +695,8 @@ class HandAssociator:
         table = np.full((len(tracks), len(self.rig)), -1)  # [K, C] each track's 2D hands
         table[assigned[matched], hands.view[matched]] = hands.index[matched]
         shown = np.flatnonzero(tracks.confirmed & (table.max(axis=1) >= 0))
-        return [
-            AssociatedHand(int(tracks.id[k]), int(tracks.person[k]), "right" if tracks.right[k] else "left", table[k], joints[k])
-            for k in shown
-        ]
+        ids, people, right = tracks.id[shown].tolist(), tracks.person[shown].tolist(), tracks.right[shown].tolist()
+        return [AssociatedHand(ids[i], people[i], "right" if right[i] else "left", table[k], joints[k]) for i, k in enumerate(shown)]
 
 
 def associate_recording(
