@@ -111,6 +111,13 @@ def _mean_distance(distance: np.ndarray, confidence: np.ndarray, cap, min_joints
     return np.where((weights > 0).sum(axis=-1) >= min_joints, mean, np.inf)
 
 
+def _centres(joints: np.ndarray) -> np.ndarray:
+    """[K, 21, 3] joints (NaN: missing) -> [K, 3] the mean of each hand's joints (0 where it
+    has none; a track always has some)."""
+    estimated = np.isfinite(joints[..., 0])
+    return np.where(estimated[..., None], joints, 0.0).sum(axis=1) / np.maximum(estimated.sum(axis=1), 1)[:, None]
+
+
 def _solve_symmetric(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Symmetric 3x3 systems [6, ...] (entries 00, 01, 02, 11, 12, 22 first) with right-hand
     sides [3, ...] -> [3, ...] solutions (NaN where singular, under the caller's errstate), by
@@ -217,7 +224,9 @@ class _Tracks:
     tracks is a few array operations).
 
     joints: [K, 21, 3] last estimate (NaN: never triangulated). velocity: [K, 3] m/s, of the
-    hand as a whole. seen: [K] time of the last frame it was triangulated in. hits: [K]
+    hand as a whole. seen: [K] time of the last frame it was triangulated in. inside: [K] time
+    of the last frame its wrist was inside the monitored volume (config.monitored_volume; its
+    birth without one). hits: [K]
     consecutive triangulated frames (what confirms a tentative track). right_log_odds: [K] side
     belief, log P(right) / P(left). view_tracks: [K, C] the 2D track id each view last gave it
     (-1). id: [K] given on confirmation (-1: tentative). person: [K] (-1: none yet). pairs:
@@ -229,6 +238,7 @@ class _Tracks:
     joints: np.ndarray
     velocity: np.ndarray
     seen: np.ndarray
+    inside: np.ndarray
     hits: np.ndarray
     right_log_odds: np.ndarray
     view_tracks: np.ndarray
@@ -239,7 +249,7 @@ class _Tracks:
     @classmethod
     def none(cls, cameras: int) -> "_Tracks":
         return cls(
-            np.zeros((0, NUM_JOINTS, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0, dtype=int), np.zeros(0),
+            np.zeros((0, NUM_JOINTS, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0), np.zeros(0, dtype=int), np.zeros(0),
             np.zeros((0, cameras), dtype=int), np.zeros(0, dtype=int), np.zeros(0, dtype=int), np.zeros((0, 0, 3)),
         )  # fmt: skip
 
@@ -267,7 +277,7 @@ class _Tracks:
     def add(self, joints: np.ndarray, seen: float, right_log_odds: float, view_tracks: np.ndarray) -> None:
         """A new tentative track."""
         new = {
-            "joints": joints[None], "velocity": np.zeros((1, 3)), "seen": [seen], "hits": [1],
+            "joints": joints[None], "velocity": np.zeros((1, 3)), "seen": [seen], "inside": [seen], "hits": [1],
             "right_log_odds": [right_log_odds], "view_tracks": view_tracks[None], "id": [-1], "person": [-1],
         }  # fmt: skip
         for name, value in new.items():
@@ -318,6 +328,8 @@ class HandAssociator:
         self._K2_inv = np.linalg.inv(K[:, :2, :2]).reshape(-1, 4).T.copy()
         self._centres = np.stack([c.center for c in cameras])  # [C, 3]
         self._distorted = [c for c, camera in enumerate(cameras) if camera.has_distortion]
+        volume = self.config.monitored_volume
+        self._volume = None if volume is None else np.asarray(volume, dtype=np.float64).reshape(3, 2)  # [xyz, (min, max)]
         self._camera_index = np.arange(len(cameras))
         self._tracks = _Tracks.none(len(cameras))
         self._next_track = 0
@@ -507,7 +519,7 @@ class HandAssociator:
             return np.zeros((0, NUM_JOINTS, 3))
         # The depths that weight the rays: those of the tracks' last centres.
         estimated = np.isfinite(tracks.joints[..., 0])
-        centres = np.where(estimated[..., None], tracks.joints, 0.0).sum(axis=1) / np.maximum(estimated.sum(axis=1), 1)[:, None]
+        centres = _centres(tracks.joints)
         points, valid, residuals = self._intersect(hands, rows, assigned[rows], K, centres)
         gates = self._gates(time)[assigned[rows]]
         disagreement = _mean_distance(residuals, hands.confidence[rows], JOINT_DISTANCE_CAP * gates[:, None], MIN_MATCH_JOINTS)
@@ -532,6 +544,8 @@ class HandAssociator:
         tracks.hits = tracks.hits + later
         tracks.joints = np.where(seen[:, None, None], np.where(valid[..., None], points, tracks.joints + shift[:, None]), tracks.joints)
         tracks.seen = np.where(seen, time, tracks.seen)
+        if self._volume is not None:
+            tracks.inside = np.where(seen & self._inside(tracks.joints), time, tracks.inside)
         tracks.right_log_odds = np.minimum(np.maximum(tracks.right_log_odds + votes * seen, -SIDE_LOG_ODDS_LIMIT), SIDE_LOG_ODDS_LIMIT)
         keep = tracks.confirmed | seen
         if not keep.all():
@@ -542,6 +556,8 @@ class HandAssociator:
 
     def _retire(self, time: float) -> None:
         alive = time - self._tracks.seen <= self.config.max_gap_s
+        if self._volume is not None:
+            alive &= time - self._tracks.inside <= self.config.max_gap_s
         if not alive.all():
             self._tracks.keep(alive)
 
@@ -598,6 +614,8 @@ class HandAssociator:
             if not self._plausible(points[0], valid[0]):
                 continue
             claimed[members] = True
+            if self._volume is not None and not self._inside(points[:1])[0]:
+                continue  # someone outside the monitored volume: its 2D hands start nothing
             # Another hand that fits the new one in a view is its duplicate: it starts nothing.
             rest = np.flatnonzero(~claimed)
             if rest.size:
@@ -609,6 +627,13 @@ class HandAssociator:
             self._tracks.add(points[0], time, float(np.clip(votes, -SIDE_LOG_ODDS_LIMIT, SIDE_LOG_ODDS_LIMIT)), view_tracks)
             started.append(points[0])
         return np.array(started).reshape(-1, NUM_JOINTS, 3)
+
+    def _inside(self, joints: np.ndarray) -> np.ndarray:
+        """[K, 21, 3] hands -> [K] whether each one's wrist (the centre of its joints where the
+        wrist is missing) is inside the monitored volume."""
+        wrist = np.where(np.isfinite(joints[:, :1, 0]), joints[:, 0], _centres(joints))  # [K, 3]
+        low, high = self._volume.T
+        return np.all((wrist >= low) & (wrist <= high), axis=1)
 
     @staticmethod
     def _plausible(points: np.ndarray, valid: np.ndarray) -> bool:

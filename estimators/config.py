@@ -62,6 +62,9 @@ def _ranged(default, low: float, high: float, **bounds):
 MAX_FRAMES = 1_000_000
 # A hand's bones are millimetres to centimetres long (the thumb's metacarpal about 5 cm).
 BONE_LENGTH_RANGE = Range(1e-3, 1.0)
+# A monitored volume's bounds, in rig metres: a room is metres across; beyond 1 km is a typo (or
+# millimetres).
+VOLUME_BOUND_RANGE = Range(-1000.0, 1000.0)
 
 
 class ConfigError(ValueError):
@@ -212,6 +215,13 @@ class EstimatorConfig:
     """A new hand track is reported once it has been triangulated in this many consecutive
     frames, so a one-frame phantom (two views' stray hands agreeing by chance) never is; a
     person is tracked within this many frames of being seen by 2 views. [1, 1000]."""
+    monitored_volume: list[float] | None = None
+    """Where people are tracked: an axis-aligned box [xmin, xmax, ymin, ymax, zmin, zmax] in rig
+    metres. A new hand track starts only with its wrist inside it, and a track whose wrist has
+    been outside it for longer than max_gap_s ends, so a person outside the monitored area (a
+    bystander seen through a door, a nurse at the wall) leaves no lasting track. None: the
+    whole room. Each bound within [-1000, 1000] (VOLUME_BOUND_RANGE), each minimum below its
+    maximum."""
 
     def __post_init__(self):
         self.validate()
@@ -260,6 +270,15 @@ class EstimatorConfig:
                 for hand in self.bone_lengths
             )
             check(ok, "bone_lengths", f"a list per hand slot of 20 lengths (m) within {BONE_LENGTH_RANGE}")
+        if self.monitored_volume is not None:
+            box = self.monitored_volume
+            ok = (
+                isinstance(box, (list, tuple))
+                and len(box) == 6
+                and all(isinstance(v, (int, float)) and not isinstance(v, bool) and v in VOLUME_BOUND_RANGE for v in box)
+                and all(low < high for low, high in zip(box[0::2], box[1::2]))
+            )
+            check(ok, "monitored_volume", f"null or [xmin, xmax, ymin, ymax, zmin, zmax] (m) within {VOLUME_BOUND_RANGE}, each minimum below its maximum")
 
     @property
     def streaming_motion_model(self) -> str:
@@ -302,4 +321,6 @@ def load_config(path: str | Path) -> EstimatorConfig:
         raise ConfigError(f"{path}: {error}", field=error.field) from None
 
 
-__all__ = ["EstimatorConfig", "ConfigError", "Range", "load_config", "ROBUST_KERNELS", "MOTION_MODELS", "MAX_FRAMES", "BONE_LENGTH_RANGE"]
+__all__ = [
+    "EstimatorConfig", "ConfigError", "Range", "load_config", "ROBUST_KERNELS", "MOTION_MODELS", "MAX_FRAMES", "BONE_LENGTH_RANGE", "VOLUME_BOUND_RANGE",
+]  # fmt: skip

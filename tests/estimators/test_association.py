@@ -195,6 +195,57 @@ def test_duplicates_and_a_bystander_start_no_lasting_track():
         assert kept == [scene.hand(t, 2, 1)]
 
 
+# Around the two people at the table (their wrists stay within x -0.5..0.43, y -0.28..0.18).
+MONITORED = [-0.8, 1.0, -0.6, 0.6, 0.5, 2.0]
+
+
+def with_a_bystander(frames: int, hand: np.ndarray, views=(1, 2, 3)):
+    """Two people at the table, and a bystander's hand [T, 21, 3] that ``views`` see."""
+    scene = observe_people(surgeons(TWO_PEOPLE, frames))
+    for t in range(frames):
+        for c in views:
+            scene.edit_view(t, c, scene.rig[c].project(hand[t]), np.full(21, 0.9), "left", BYSTANDER)
+    return scene
+
+
+def run_streaming(scene, config=None):
+    associator = HandAssociator(scene.rig, config)
+    return associator, [associator.step(frame) for frame in scene.frames]
+
+
+def test_a_bystander_outside_the_monitored_volume_starts_no_track():
+    hand = surgeons((Person(9, 0.0, (1.2, 0.0)),), 30)[:, 0, 1]  # at the table's end, 1.2 m out
+    assert hand[:, 0, 0].min() > MONITORED[1]
+    scene = with_a_bystander(30, hand)
+    associator, results = run_streaming(scene, EstimatorConfig(monitored_volume=MONITORED))
+    result = score(scene, results)
+    assert result.false == 0.0 and result.wrong == 0 and result.recall == 1.0
+    assert sorted(result.carried) == [0, 1, 2, 3] and associator.tracks == 4
+    # Inside the volume (or with none) the same hand is a track.
+    for config in (EstimatorConfig(monitored_volume=MONITORED[:1] + [1.6] + MONITORED[2:]), None):
+        associator, results = run_streaming(scene, config)
+        assert associator.tracks == 5 and all(len(hands) == 5 for hands in results[3:])
+
+
+def test_a_track_that_leaves_the_monitored_volume_ends():
+    # A bystander's hand inside the volume, then moving 0.6 m out along the table (2 cm a
+    # frame, frames 20 to 50), and staying out.
+    T = 90
+    hand = surgeons((Person(9, 0.0, (0.6, 0.0)),), T)[:, 0, 1]
+    hand[:, :, 0] += 0.6 * np.clip((np.arange(T) - 20) / 30, 0.0, 1.0)[:, None]
+    out = np.flatnonzero(hand[:, 0, 0] > MONITORED[1])
+    assert hand[:20, 0, 0].max() < MONITORED[1] and out.size and np.all(np.diff(out) == 1) and out[-1] == T - 1
+    scene = with_a_bystander(T, hand, views=(1, 2, 3, 7))
+    associator, results = run_streaming(scene, EstimatorConfig(monitored_volume=MONITORED))
+    reported = [len(hands) for hands in results]
+    # Tracked while inside and for max_gap_s (0.5 s, 15 frames) after its wrist left; then gone.
+    assert reported[2 : out[0] + 15] == [5] * (out[0] + 13)
+    assert reported[out[0] + 16 :] == [4] * (T - out[0] - 16) and associator.tracks == 4
+    # Without a volume it is tracked throughout.
+    associator, results = run_streaming(scene)
+    assert [len(hands) for hands in results[3:]] == [5] * (T - 3)
+
+
 def test_streaming_reports_a_hand_once_confirmed_and_batch_from_its_first_frame():
     scene = observe_people(surgeons(TWO_PEOPLE, 10))
     streamed = associate_recording(scene.rig, scene.frames, backward=False)
