@@ -195,6 +195,29 @@ def test_duplicates_and_a_bystander_start_no_lasting_track():
         assert kept == [scene.hand(t, 2, 1)]
 
 
+def test_duplicates_in_several_views_at_once_start_no_track():
+    # Person 1's left hand detected twice in three views from the first frame: an exact copy in
+    # one (a tie), copies 1 px off in two, so that the duplicates could meet across views.
+    scene = observe_people(surgeons(TWO_PEOPLE, 30))
+    rng = np.random.default_rng(1)
+    for t in range(30):
+        for c, noise_px in ((2, 0.0), (5, 1.0), (8, 1.0)):
+            view = scene.frames[t].views[c]
+            original = scene.hand(t, c, 2)
+            scene.edit_view(t, c, view.keypoints[original] + rng.normal(0, noise_px, (21, 2)), view.confidence[original], "left", DUPLICATE)
+    for backward in (False, True):
+        results = associate_recording(scene.rig, scene.frames, backward=backward)
+        result = score(scene, results)
+        assert result.false == 0.0 and result.switches == 0 and result.recall == 1.0
+        assert sorted(result.carried) == [0, 1, 2, 3]
+        for t in range(0 if backward else 2, 30):
+            (hand,) = [hand for hand in results[t] if result.carried[hand.track] == {2}]
+            # Each view gave the hand one of its two detections (both fit it as well as the
+            # prediction can tell), and the other started nothing.
+            assert all(scene.labels[t][c][hand.assignment[c]] in (2, DUPLICATE) for c in (2, 5, 8)), t
+    assert run_streaming(scene)[0].tracks == 4  # (no tentative track of duplicates either)
+
+
 # Around the two people at the table (their wrists stay within x -0.5..0.43, y -0.28..0.18).
 MONITORED = [-0.8, 1.0, -0.6, 0.6, 0.5, 2.0]
 
