@@ -518,18 +518,17 @@ class HandAssociator:
         if K == 0:
             return np.zeros((0, NUM_JOINTS, 3))
         # The depths that weight the rays: those of the tracks' last centres.
-        estimated = np.isfinite(tracks.joints[..., 0])
         centres = _centres(tracks.joints)
-        points, valid, residuals = self._intersect(hands, rows, assigned[rows], K, centres)
-        gates = self._gates(time)[assigned[rows]]
+        slots = assigned[rows]
+        points, valid, residuals = self._intersect(hands, rows, slots, K, centres)
+        gates = self._gates(time)[slots]
         disagreement = _mean_distance(residuals, hands.confidence[rows], JOINT_DISTANCE_CAP * gates[:, None], MIN_MATCH_JOINTS)
         wrong = ~(disagreement <= gates)
         if wrong.any():
             assigned[rows[wrong]] = -1
-            rows = rows[~wrong]
-            points, valid, _ = self._intersect(hands, rows, assigned[rows], K, centres)
+            rows, slots = rows[~wrong], slots[~wrong]
+            points, valid, _ = self._intersect(hands, rows, slots, K, centres)
         seen = valid.sum(axis=1) >= MIN_TRIANGULATED_JOINTS
-        slots = assigned[rows]
         tracks.view_tracks[slots, hands.view[rows]] = hands.view_track[rows]
         votes = SIDE_EVIDENCE * np.bincount(slots, weights=hands.confidence[rows].sum(axis=1) / NUM_JOINTS * hands.side[rows], minlength=K)
         # The hand moves as a whole: joints not triangulated this frame follow the others.
@@ -658,24 +657,27 @@ class HandAssociator:
         in; a person's id stays with the older of its hands' ids.
         """
         tracks = self._tracks
-        lefts = np.flatnonzero(tracks.confirmed & ~tracks.right)
-        rights = np.flatnonzero(tracks.confirmed & tracks.right)
+        confirmed, right = tracks.confirmed, tracks.right
+        lefts, rights = np.flatnonzero(confirmed & ~right), np.flatnonzero(confirmed & right)
         pairs = []
         if lefts.size and rights.size:
             cost = self._pairing_cost(lefts, rights, hands, assigned, time)
-            pairs = [(lefts[i], rights[j]) for i, j in zip(*linear_sum_assignment(cost)) if cost[i, j] < 1e9]
-        person = tracks.person
+            i, j = linear_sum_assignment(cost)
+            kept = cost[i, j] < 1e9
+            pairs = list(zip(lefts[i[kept]].tolist(), rights[j[kept]].tolist()))
+        person = tracks.person.tolist()  # (Python ints: this loop is all scalars)
         taken = set()
         for left, right in pairs:
             held = [p for p in (person[left], person[right]) if p >= 0 and p not in taken]
             person[left] = person[right] = min(held) if held else self._new_person()
             taken.add(person[left])
         paired = {k for pair in pairs for k in pair}
-        for k in np.flatnonzero(tracks.confirmed):
+        for k in np.flatnonzero(confirmed).tolist():
             if k not in paired:
                 if person[k] < 0 or person[k] in taken:
                     person[k] = self._new_person()
                 taken.add(person[k])
+        tracks.person[:] = person
 
     def _pairing_cost(self, lefts: np.ndarray, rights: np.ndarray, hands: _Hands, assigned: np.ndarray, time: float) -> np.ndarray:
         """[L, R] the cost of pairing each left with each right track (1e9: not allowed), the
@@ -688,19 +690,17 @@ class HandAssociator:
         distance = np.sqrt(_dot(offset, offset))  # [L, R]
         measured = now[lefts][:, None] & now[rights][None]
         # Body hints: +1 for each view that saw both hands in one body, -1 for two bodies.
+        block = lefts[:, None], rights
+        evidence = tracks.pairs[block]  # [L, R, 3]
+        evidence[..., 0] += np.where(measured, distance, 0.0)
+        evidence[..., 1] += measured
         hinted = (assigned >= 0) & (hands.body >= 0)
-        votes = 0.0
         if hinted.any():
             bodies = np.full((len(tracks), len(self.rig)), -1)  # [K, C]
             bodies[assigned[hinted], hands.view[hinted]] = hands.body[hinted]
             left_bodies, right_bodies = bodies[lefts][:, None], bodies[rights][None]
             both = (left_bodies >= 0) & (right_bodies >= 0)
-            votes = (np.where(left_bodies == right_bodies, 1.0, -1.0) * both).sum(axis=-1)
-        block = np.ix_(lefts, rights)
-        evidence = tracks.pairs[block]  # [L, R, 3]
-        evidence[..., 0] += np.where(measured, distance, 0.0)
-        evidence[..., 1] += measured
-        evidence[..., 2] += votes
+            evidence[..., 2] += (np.where(left_bodies == right_bodies, 1.0, -1.0) * both).sum(axis=-1)
         tracks.pairs[block] = evidence
         frames = np.maximum(evidence[..., 1], 1)
         mean, body = evidence[..., 0] / frames, np.minimum(np.maximum(evidence[..., 2] / frames, -1.0), 1.0)
