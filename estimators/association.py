@@ -83,11 +83,11 @@ BODY_HINT_M = 0.5
 _SIDE_SIGN = {"left": -1.0, "right": 1.0, None: 0.0}
 # The identity as the 6 distinct entries (00, 01, 02, 11, 12, 22) of a symmetric 3x3 matrix.
 _IDENTITY6 = np.array([1.0, 0.0, 0.0, 1.0, 0.0, 1.0])
-# Those entries' products: rays' r r^T; a symmetric matrix's cofactors, each p q - r s; and its
-# adjugate's rows.
-_OUTER_ROWS, _OUTER_COLUMNS = [0, 0, 0, 1, 1, 2], [0, 1, 2, 1, 2, 2]
-_COFACTOR_TERMS = ([3, 2, 1, 0, 1, 0], [5, 4, 4, 5, 2, 3], [4, 1, 2, 2, 0, 1], [4, 5, 3, 2, 4, 1])
-_ADJUGATE = [[0, 1, 2], [1, 3, 4], [2, 4, 5]]
+# Those entries' products: rays' r r^T (each r_i r_j); a symmetric matrix's cofactors (each
+# p q - r s of its entries); and its adjugate's rows.
+_OUTER = np.array([[0, 0, 0, 1, 1, 2], [0, 1, 2, 1, 2, 2]])
+_COFACTOR_TERMS = np.array([[3, 2, 1, 0, 1, 0], [5, 4, 4, 5, 2, 3], [4, 1, 2, 2, 0, 1], [4, 5, 3, 2, 4, 1]])
+_ADJUGATE = np.array([[0, 1, 2], [1, 3, 4], [2, 4, 5]])
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -123,8 +123,8 @@ def _solve_symmetric(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     sides [3, ...] -> [3, ...] solutions (NaN where singular, under the caller's errstate), by
     the adjugate: some twenty array operations, cheaper than a batched np.linalg.solve of
     systems this small."""
-    p, q, r, s = _COFACTOR_TERMS
-    cofactors = a[p] * a[q] - a[r] * a[s]  # [6, ...]
+    p, q, r, s = a[_COFACTOR_TERMS]
+    cofactors = p * q - r * s  # [6, ...]
     determinant = _dot(a[:3], cofactors[:3])
     scale = np.where(np.abs(determinant) > 1e-300, 1.0 / determinant, np.nan)
     return _dot(cofactors[_ADJUGATE].swapaxes(0, 1), b[:, None]) * scale
@@ -484,12 +484,11 @@ class HandAssociator:
         # that each is contiguous, summed per slot by one matrix product.
         terms = np.empty((13, R, NUM_JOINTS))
         terms[0] = 1.0
-        np.multiply(rays[_OUTER_ROWS], rays[_OUTER_COLUMNS], out=terms[1:7])
+        np.multiply(*rays[_OUTER], out=terms[1:7])
         terms[7:10] = origins
         np.multiply(rays, _dot(rays, origins), out=terms[10:13])
         member = np.zeros((n_slots, R))
         member[slots, np.arange(R)] = 1.0
-        valid = member @ observed >= 2  # [S, 21]
         known = centres is not None and np.isfinite(centres[slots]).all()
         if known:
             offset = centres[slots].T[..., None] - origins
@@ -500,8 +499,9 @@ class HandAssociator:
             sums = member @ (weights * terms)  # [13, S, 21]
             points = _solve_symmetric(sums[0] * _IDENTITY6[:, None, None] - sums[1:7], sums[7:10] - sums[10:13])  # [3, S, 21]
             depth = _dot(points[:, slots] - origins, rays)  # [R, 21] along each ray
-            weights = np.where(observed & (depth > 1e-6), conf / np.maximum(depth, 1e-6) ** 2, 0.0)
-        valid &= (member @ (weights > 0) >= 2) & np.isfinite(points[0])
+            weights = np.where(observed & (depth > 1e-6), conf / depth**2, 0.0)
+        # (A weight is positive only where a joint is observed.)
+        valid = (member @ (weights > 0) >= 2) & np.isfinite(points[0])  # [S, 21]
         points = np.where(valid, points, np.nan)
         offset = points[:, slots] - origins
         across = offset - rays * _dot(offset, rays)  # from each ray to its point
