@@ -321,6 +321,9 @@ class HandAssociator:
         self.config = config or EstimatorConfig()
         cameras = rig.cameras
         self._Rt = np.stack([np.hstack([c.R, c.t[:, None]]) for c in cameras])  # [C, 3, 4]
+        # Every camera's R^T side by side [3, C*3], so that projecting into all of them is one
+        # matrix product.
+        self._R_rows = np.ascontiguousarray(self._Rt[:, :, :3].transpose(2, 0, 1).reshape(3, -1))
         K = np.stack([c.K for c in cameras])  # [C, 3, 3]
         # Pixels to normalised coordinates, per camera: the principal point [2, C] and the
         # inverse of K's upper left 2x2, entries 00, 01, 10, 11 [4, C].
@@ -405,13 +408,14 @@ class HandAssociator:
     def _project(self, joints: np.ndarray) -> np.ndarray:
         """[K, 21, 3] joints -> [3, C, K, 21] in every view their normalised image coordinates
         x and y, and their depths (NaN where not in front of the camera, by 1 um)."""
-        camera = joints.reshape(-1, 3) @ self._Rt[:, :, :3].transpose(0, 2, 1) + self._Rt[:, None, :, 3]  # [C, K*21, 3]
+        C = len(self._Rt)
+        camera = (joints.reshape(-1, 3) @ self._R_rows).reshape(-1, C, 3).transpose(1, 0, 2) + self._Rt[:, None, :, 3]  # [C, K*21, 3]
         projected = np.empty((3,) + camera.shape[:2])
         depth = camera[..., 2]
         np.divide(camera[..., 0], depth, out=projected[0])
         np.divide(camera[..., 1], depth, out=projected[1])
         projected[2] = np.where(depth > 1e-6, depth, np.nan)
-        return projected.reshape((3, len(self._Rt)) + joints.shape[:-1])
+        return projected.reshape((3, C) + joints.shape[:-1])
 
     def _reprojection_cost(self, joints: np.ndarray, hands: _Hands, rows: np.ndarray | slice, gates: np.ndarray) -> np.ndarray:
         """[M', K] confidence-weighted mean distance (m, at the track's depth) between the 2D
