@@ -499,13 +499,15 @@ class HandAssociator:
             weights = np.where(observed, conf / _dot(offset, offset), 0.0)
         else:
             weights = np.where(observed, conf, 0.0)
-        for _ in range(1 if known else 2):
+        while True:
             sums = member @ (weights * terms)  # [13, S, 21]
             points = _solve_symmetric(sums[0] * _IDENTITY6[:, None, None] - sums[1:7], sums[7:10] - sums[10:13])  # [3, S, 21]
             depth = _dot(points[:, slots] - origins, rays)  # [R, 21] along each ray
-            weights = np.where(observed & (depth > 1e-6), conf / depth**2, 0.0)
-        # (A weight is positive only where a joint is observed.)
-        valid = (member @ (weights > 0) >= 2) & np.isfinite(points[0])  # [S, 21]
+            ahead = observed & (depth > 1e-6)  # the rays whose point lies in front of their camera
+            if known:
+                break
+            known, weights = True, np.where(ahead, conf / depth**2, 0.0)  # a second pass at the first's depths
+        valid = (member @ ahead >= 2) & np.isfinite(points[0])  # [S, 21]
         points = np.where(valid, points, np.nan)
         offset = points[:, slots] - origins
         across = offset - rays * _dot(offset, rays)  # from each ray to its point
