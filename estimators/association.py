@@ -366,7 +366,7 @@ class HandAssociator:
 
     def _gather(self, frame: FrameObservations) -> _Hands:
         views = frame.views
-        counts = np.array([len(view) for view in views])
+        counts = np.array([len(v.keypoints) for v in views])
         starts = np.cumsum(counts) - counts
         view = np.repeat(self._camera_index, counts)
         pixels = np.concatenate([v.keypoints for v in views])  # [M, 21, 2]
@@ -375,8 +375,8 @@ class HandAssociator:
                 pixels[starts[c] : starts[c] + counts[c]] = self.rig.cameras[c].undistort_points(pixels[starts[c] : starts[c] + counts[c]])
         confidence = effective_confidence(np.concatenate([v.confidence for v in views]), pixels, self.config)
         unused = confidence <= 0
-        # x = K^-1 (pixel - principal point), written out per entry (a 2x2 matmul per hand
-        # costs more than the whole of this).
+        # x = K^-1 (pixel - principal point), written out per entry: cheaper than a stack of
+        # 2x2 matrix products, and the same numbers.
         principal, inverse = self._principal[:, view, None], self._K2_inv[:, view, None]  # [2 or 4, M, 1]
         du, dv = pixels[..., 0] - principal[0], pixels[..., 1] - principal[1]
         normalised = np.empty((2,) + du.shape)
