@@ -292,8 +292,9 @@ class _Hands:
     view, index: [M] which view and which of its hands. normalised: [2, M, 21] the undistorted
     keypoints in normalised image coordinates, x and y apart (NaN unused): planes, so that
     the matching's arithmetic runs on contiguous arrays. rays: [3, M, 21] unit world
-    directions of the joints' lines of sight, as planes too (0 unused). confidence: [M, 21] effective (0 unused). side:
-    [M] +1 right, -1 left, 0 none. view_track, body: [M] (-1: none).
+    directions of the joints' lines of sight, as planes too (0 unused). confidence: [M, 21]
+    effective (0 unused). side: [M] +1 right, -1 left, 0 none. view_track, body: [M] (-1:
+    none).
     """
 
     view: np.ndarray
@@ -419,9 +420,9 @@ class HandAssociator:
 
     def _reprojection_cost(self, joints: np.ndarray, hands: _Hands, rows: np.ndarray | slice, gates: np.ndarray) -> np.ndarray:
         """[M', K] confidence-weighted mean distance (m, at the track's depth) between the 2D
-        hands ``rows`` (indices, or a slice) and the projections of the tracks' joints [K, 21, 3]; inf where fewer
-        than MIN_MATCH_JOINTS joints compare. Each joint counts at most JOINT_DISTANCE_CAP
-        gates [K]."""
+        hands ``rows`` (indices, or a slice) and the projections of the tracks' joints
+        [K, 21, 3]; inf where fewer than MIN_MATCH_JOINTS joints compare. Each joint counts at
+        most JOINT_DISTANCE_CAP gates [K]."""
         x, y, depth = self._project(joints)[:, hands.view[rows]]  # [M', K, 21] each
         # A normalised-coordinate distance times depth is metres across the line of sight.
         dx, dy = hands.normalised[0, rows, None] - x, hands.normalised[1, rows, None] - y
