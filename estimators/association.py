@@ -393,7 +393,7 @@ class HandAssociator:
             view=view,
             index=np.arange(len(view)) - np.repeat(starts, counts),
             normalised=normalised,
-            rays=(in_camera @ self._Rt[view, :, :3]).transpose(2, 0, 1),  # R^T d, row by row
+            rays=np.ascontiguousarray((in_camera @ self._Rt[view, :, :3]).transpose(2, 0, 1)),  # R^T d, row by row
             confidence=confidence,
             side=np.array([_SIDE_SIGN[side] for v in views for side in v.sides]),
             view_track=np.concatenate([v.view_tracks for v in views]),
@@ -418,16 +418,18 @@ class HandAssociator:
         projected[2] = np.where(depth > 1e-6, depth, np.nan)
         return projected.reshape((3, C) + joints.shape[:-1])
 
-    def _reprojection_cost(self, joints: np.ndarray, hands: _Hands, rows: np.ndarray | slice, gates: np.ndarray) -> np.ndarray:
+    def _reprojection_cost(self, joints: np.ndarray, hands: _Hands, rows: np.ndarray, gates: np.ndarray) -> np.ndarray:
         """[M', K] confidence-weighted mean distance (m, at the track's depth) between the 2D
-        hands ``rows`` (indices, or a slice) and the projections of the tracks' joints
+        hands ``rows`` and the projections of the tracks' joints
         [K, 21, 3]; inf where fewer than MIN_MATCH_JOINTS joints compare. Each joint counts at
         most JOINT_DISTANCE_CAP gates [K]."""
-        x, y, depth = self._project(joints)[:, hands.view[rows]]  # [M', K, 21] each
+        # (take: some times faster than indexing with an array)
+        x, y, depth = self._project(joints).take(hands.view.take(rows), axis=1)  # [M', K, 21] each
+        normalised = hands.normalised.take(rows, axis=1)[..., None, :]  # [2, M', 1, 21]
         # A normalised-coordinate distance times depth is metres across the line of sight.
-        dx, dy = hands.normalised[0, rows, None] - x, hands.normalised[1, rows, None] - y
+        dx, dy = normalised[0] - x, normalised[1] - y
         distance = np.sqrt(dx * dx + dy * dy) * depth
-        return _mean_distance(distance, hands.confidence[rows][:, None], JOINT_DISTANCE_CAP * gates[None, :, None], MIN_MATCH_JOINTS)
+        return _mean_distance(distance, hands.confidence.take(rows, axis=0)[:, None], JOINT_DISTANCE_CAP * gates[None, :, None], MIN_MATCH_JOINTS)
 
     def _match(self, hands: _Hands, time: float) -> tuple[np.ndarray, np.ndarray]:
         """[M] the track each 2D hand is matched to (-1: none) and [M] whether an unmatched
@@ -437,7 +439,7 @@ class HandAssociator:
         if K == 0 or M == 0:
             return np.full(M, -1), np.zeros(M, dtype=bool)
         tracks, gates = self._tracks, self._gates(time)
-        geometric = self._reprojection_cost(tracks.predict(time), hands, slice(None), gates)
+        geometric = self._reprojection_cost(tracks.predict(time), hands, np.arange(M), gates)
         within = geometric <= gates
         p_right = 1.0 / (1.0 + np.exp(-tracks.right_log_odds))
         mismatch = np.where(hands.side[:, None] > 0, 1.0 - p_right, p_right) * (hands.side[:, None] != 0)
@@ -479,10 +481,10 @@ class HandAssociator:
         under a millisecond a frame, and the full DLT (triangulation.py, 2C rows per joint)
         costs most of that on its own at 12 cameras. Vectors are planes here ([3, R, 21]).
         """
-        conf = hands.confidence[rows]
+        conf = hands.confidence.take(rows, axis=0)
         observed = conf > 0
-        rays = hands.rays[:, rows]  # [3, R, 21], 0 where not observed
-        origins = self._centres.T[:, hands.view[rows], None]  # [3, R, 1]
+        rays = hands.rays.take(rows, axis=1)  # [3, R, 21], 0 where not observed
+        origins = self._centres.T.take(hands.view.take(rows), axis=1)[..., None]  # [3, R, 1]
         R = len(rows)
         # The normal equations sum_i w_i (I - r_i r_i^T) X = sum_i w_i (o_i - r_i (r_i . o_i)):
         # per row the weight, the 6 distinct entries of r r^T, o and r (r . o), term-major so
@@ -503,14 +505,14 @@ class HandAssociator:
         while True:
             sums = member @ (weights * terms)  # [13, S, 21]
             points = _solve_symmetric(sums[0] * _IDENTITY6[:, None, None] - sums[1:7], sums[7:10] - sums[10:13])  # [3, S, 21]
-            depth = _dot(points[:, slots] - origins, rays)  # [R, 21] along each ray
+            depth = _dot(points.take(slots, axis=1) - origins, rays)  # [R, 21] along each ray
             ahead = observed & (depth > 1e-6)  # the rays whose point lies in front of their camera
             if known:
                 break
             known, weights = True, np.where(ahead, conf / depth**2, 0.0)  # a second pass at the first's depths
         valid = (member @ ahead >= 2) & np.isfinite(points[0])  # [S, 21]
         points = np.where(valid, points, np.nan)
-        offset = points[:, slots] - origins
+        offset = points.take(slots, axis=1) - origins
         across = offset - rays * _dot(offset, rays)  # from each ray to its point
         # (points contiguous as [S, 21, 3]: the callers' sums over joints then add in the same order)
         return points.transpose(1, 2, 0).copy(), valid, np.where(observed, np.sqrt(_dot(across, across)), np.nan)
