@@ -531,7 +531,7 @@ class HandAssociator:
         slots = assigned[rows]
         points, valid, residuals = self._intersect(hands, rows, slots, K, centres)
         gates = self._gates(time)[slots]
-        disagreement = _mean_distance(residuals, hands.confidence[rows], JOINT_DISTANCE_CAP * gates[:, None], MIN_MATCH_JOINTS)
+        disagreement = _mean_distance(residuals, hands.confidence.take(rows, axis=0), JOINT_DISTANCE_CAP * gates[:, None], MIN_MATCH_JOINTS)
         wrong = ~(disagreement <= gates)
         if wrong.any():
             assigned[rows[wrong]] = -1
@@ -539,7 +539,7 @@ class HandAssociator:
             points, valid, _ = self._intersect(hands, rows, slots, K, centres)
         seen = valid.sum(axis=1) >= MIN_TRIANGULATED_JOINTS
         tracks.view_tracks[slots, hands.view[rows]] = hands.view_track[rows]
-        votes = SIDE_EVIDENCE * np.bincount(slots, weights=hands.confidence[rows].sum(axis=1) / NUM_JOINTS * hands.side[rows], minlength=K)
+        votes = SIDE_EVIDENCE * np.bincount(slots, weights=hands.confidence.take(rows, axis=0).sum(axis=1) / NUM_JOINTS * hands.side[rows], minlength=K)
         # The hand moves as a whole: joints not triangulated this frame follow the others.
         both = valid & np.isfinite(tracks.joints[..., 0])
         common = both.sum(axis=1)
