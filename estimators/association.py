@@ -322,6 +322,7 @@ class HandAssociator:
         self.config = config or EstimatorConfig()
         cameras = rig.cameras
         self._Rt = np.stack([np.hstack([c.R, c.t[:, None]]) for c in cameras])  # [C, 3, 4]
+        self._R = self._Rt[:, :, :3].copy()  # [C, 3, 3]
         # Every camera's R^T side by side [3, C*3], so that projecting into all of them is one
         # matrix product.
         self._R_rows = np.ascontiguousarray(self._Rt[:, :, :3].transpose(2, 0, 1).reshape(3, -1))
@@ -378,7 +379,7 @@ class HandAssociator:
         unused = confidence <= 0
         # x = K^-1 (pixel - principal point), written out per entry: cheaper than a stack of
         # 2x2 matrix products, and the same numbers.
-        principal, inverse = self._principal[:, view, None], self._K2_inv[:, view, None]  # [2 or 4, M, 1]
+        principal, inverse = self._principal.take(view, axis=1)[..., None], self._K2_inv.take(view, axis=1)[..., None]  # [2 or 4, M, 1]
         du, dv = pixels[..., 0] - principal[0], pixels[..., 1] - principal[1]
         normalised = np.empty((2,) + du.shape)
         x, y = normalised
@@ -393,7 +394,7 @@ class HandAssociator:
             view=view,
             index=np.arange(len(view)) - np.repeat(starts, counts),
             normalised=normalised,
-            rays=np.ascontiguousarray((in_camera @ self._Rt[view, :, :3]).transpose(2, 0, 1)),  # R^T d, row by row
+            rays=np.ascontiguousarray((in_camera @ self._R.take(view, axis=0)).transpose(2, 0, 1)),  # R^T d, row by row
             confidence=confidence,
             side=np.array([_SIDE_SIGN[side] for v in views for side in v.sides]),
             view_track=np.concatenate([v.view_tracks for v in views]),
