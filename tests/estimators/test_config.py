@@ -96,6 +96,19 @@ def test_bone_lengths_must_be_finite_lengths_in_metres(length):
         EstimatorConfig(bone_lengths=[hand[:-1] + [length]])
 
 
+@pytest.mark.parametrize(
+    "volume",
+    [[1.0, -1.0, -1.0, 1.0, 0.0, 2.0], [0.0, 0.0, -1.0, 1.0, 0.0, 2.0], [-1.0, 1.0], [float("nan")] * 6, [-1.0, 1.0, -1.0, 1.0, 0.0, 2e3], [True] * 6, "room", 2.0],
+)
+def test_a_monitored_volume_is_a_box_in_metres(volume):
+    box = [-1.5, 1.5, -1.0, 1.0, 0.5, 2.5]
+    assert EstimatorConfig(monitored_volume=box).monitored_volume == box
+    assert EstimatorConfig().monitored_volume is None
+    with pytest.raises(ConfigError, match="monitored_volume") as info:
+        EstimatorConfig(monitored_volume=volume)
+    assert info.value.field == "monitored_volume"
+
+
 def test_the_same_ranges_apply_to_files(tmp_path):
     path = tmp_path / "c.json"
     path.write_text('{"sigma_px": 1e300}')
