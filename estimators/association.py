@@ -111,7 +111,7 @@ def _mean_distance(distance: np.ndarray, confidence: np.ndarray, cap, min_joints
     return np.where((weights > 0).sum(axis=-1) >= min_joints, mean, np.inf)
 
 
-def _centres(joints: np.ndarray) -> np.ndarray:
+def _hand_centres(joints: np.ndarray) -> np.ndarray:
     """[K, 21, 3] joints (NaN: missing) -> [K, 3] the mean of each hand's joints (0 where it
     has none; a track always has some)."""
     estimated = np.isfinite(joints[..., 0])
@@ -528,7 +528,7 @@ class HandAssociator:
         if K == 0:
             return np.zeros((0, NUM_JOINTS, 3))
         # The depths that weight the rays: those of the tracks' last centres.
-        centres = _centres(tracks.joints)
+        centres = _hand_centres(tracks.joints)
         slots = assigned[rows]
         points, valid, residuals = self._intersect(hands, rows, slots, K, centres)
         gates = self._gates(time)[slots]
@@ -640,7 +640,7 @@ class HandAssociator:
     def _inside(self, joints: np.ndarray) -> np.ndarray:
         """[K, 21, 3] hands -> [K] whether each one's wrist (the centre of its joints where the
         wrist is missing) is inside the monitored volume."""
-        wrist = np.where(np.isfinite(joints[:, :1, 0]), joints[:, 0], _centres(joints))  # [K, 3]
+        wrist = np.where(np.isfinite(joints[:, :1, 0]), joints[:, 0], _hand_centres(joints))  # [K, 3]
         low, high = self._volume.T
         return np.all((wrist >= low) & (wrist <= high), axis=1)
 
