@@ -83,15 +83,21 @@ BODY_HINT_M = 0.5
 _SIDE_SIGN = {"left": -1.0, "right": 1.0, None: 0.0}
 # The identity as the 6 distinct entries (00, 01, 02, 11, 12, 22) of a symmetric 3x3 matrix.
 _IDENTITY6 = np.array([1.0, 0.0, 0.0, 1.0, 0.0, 1.0])
+# Those entries' products: rays' r r^T (each r_i r_j); a symmetric matrix's cofactors (each
+# p q - r s of its entries); and its adjugate's rows.
+_OUTER = np.array([[0, 0, 0, 1, 1, 2], [0, 1, 2, 1, 2, 2]])
+_COFACTOR_TERMS = np.array([[3, 2, 1, 0, 1, 0], [5, 4, 4, 5, 2, 3], [4, 1, 2, 2, 0, 1], [4, 5, 3, 2, 4, 1]])
+_ADJUGATE = np.array([[0, 1, 2], [1, 3, 4], [2, 4, 5]])
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """[..., 2 or 3] x [..., 2 or 3] -> [...] dot products over the last axis, written out:
-    numpy reduces an axis that short some 50 times slower than it multiplies (measured: 280 us
-    against 5 us for [72, 6, 21, 2]), and this is the association's inner loop."""
-    total = a[..., 0] * b[..., 0]
-    for i in range(1, a.shape[-1]):
-        total = total + a[..., i] * b[..., i]
+    """[2 or 3, ...] x [2 or 3, ...] -> [...] dot products of vectors held as planes (their
+    components first), written out: numpy reduces a 2- or 3-long axis some 50 times slower
+    than it multiplies (measured: 280 us against 5 us for [72, 6, 21, 2]), and this is the
+    association's inner loop."""
+    total = a[0] * b[0]
+    for i in range(1, len(a)):
+        total = total + a[i] * b[i]
     return total
 
 
@@ -99,25 +105,29 @@ def _mean_distance(distance: np.ndarray, confidence: np.ndarray, cap, min_joints
     """[..., 21] joint distances (m; NaN where not measured) -> [...] their confidence-weighted
     mean, each joint counting at most ``cap`` (broadcast); inf where fewer than ``min_joints``
     joints were measured."""
-    ok = (distance >= 0) & (confidence > 0)  # (NaN compares False)
-    weights = confidence * ok
+    weights = confidence * (distance >= 0)  # (NaN compares False)
     # fmin takes the cap where a distance is NaN, where its weight is 0: no NaN reaches the sums.
-    mean = np.sum(weights * np.fmin(distance, cap), axis=-1) / np.maximum(np.sum(weights, axis=-1), 1e-300)
-    return np.where(np.sum(ok, axis=-1) >= min_joints, mean, np.inf)
+    mean = (weights * np.fmin(distance, cap)).sum(axis=-1) / np.maximum(weights.sum(axis=-1), 1e-300)
+    return np.where((weights > 0).sum(axis=-1) >= min_joints, mean, np.inf)
+
+
+def _hand_centres(joints: np.ndarray) -> np.ndarray:
+    """[K, 21, 3] joints (NaN: missing) -> [K, 3] the mean of each hand's joints (0 where it
+    has none; a track always has some)."""
+    estimated = np.isfinite(joints[..., 0])
+    return np.where(estimated[..., None], joints, 0.0).sum(axis=1) / np.maximum(estimated.sum(axis=1), 1)[:, None]
 
 
 def _solve_symmetric(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Symmetric 3x3 systems [6, ...] (entries 00, 01, 02, 11, 12, 22 first) with right-hand
-    sides [3, ...] -> [..., 3] solutions (NaN where singular), by the adjugate: a few dozen
-    elementwise operations, cheaper than a batched np.linalg.solve of systems this small."""
-    a00, a01, a02, a11, a12, a22 = a
-    c00, c01, c02 = a11 * a22 - a12 * a12, a02 * a12 - a01 * a22, a01 * a12 - a02 * a11
-    c11, c12, c22 = a00 * a22 - a02 * a02, a01 * a02 - a00 * a12, a00 * a11 - a01 * a01
-    determinant = a00 * c00 + a01 * c01 + a02 * c02
-    b0, b1, b2 = b
-    with np.errstate(invalid="ignore", divide="ignore"):
-        scale = np.where(np.abs(determinant) > 1e-300, 1.0 / determinant, np.nan)
-    return np.stack([c00 * b0 + c01 * b1 + c02 * b2, c01 * b0 + c11 * b1 + c12 * b2, c02 * b0 + c12 * b1 + c22 * b2], axis=-1) * scale[..., None]
+    sides [3, ...] -> [3, ...] solutions (NaN where singular, under the caller's errstate), by
+    the adjugate: some twenty array operations, cheaper than a batched np.linalg.solve of
+    systems this small."""
+    p, q, r, s = a[_COFACTOR_TERMS]
+    cofactors = p * q - r * s  # [6, ...]
+    determinant = _dot(a[:3], cofactors[:3])
+    scale = np.where(np.abs(determinant) > 1e-300, 1.0 / determinant, np.nan)
+    return _dot(cofactors[_ADJUGATE].swapaxes(0, 1), b[:, None]) * scale
 
 
 # -- what goes in and comes out ---------------------------------------------------------------
@@ -221,7 +231,9 @@ class _Tracks:
     tracks is a few array operations).
 
     joints: [K, 21, 3] last estimate (NaN: never triangulated). velocity: [K, 3] m/s, of the
-    hand as a whole. seen: [K] time of the last frame it was triangulated in. hits: [K]
+    hand as a whole. seen: [K] time of the last frame it was triangulated in. inside: [K] time
+    of the last frame its wrist was inside the monitored volume (config.monitored_volume; its
+    birth without one). hits: [K]
     consecutive triangulated frames (what confirms a tentative track). right_log_odds: [K] side
     belief, log P(right) / P(left). view_tracks: [K, C] the 2D track id each view last gave it
     (-1). id: [K] given on confirmation (-1: tentative). person: [K] (-1: none yet). pairs:
@@ -233,6 +245,7 @@ class _Tracks:
     joints: np.ndarray
     velocity: np.ndarray
     seen: np.ndarray
+    inside: np.ndarray
     hits: np.ndarray
     right_log_odds: np.ndarray
     view_tracks: np.ndarray
@@ -243,7 +256,7 @@ class _Tracks:
     @classmethod
     def none(cls, cameras: int) -> "_Tracks":
         return cls(
-            np.zeros((0, NUM_JOINTS, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0, dtype=int), np.zeros(0),
+            np.zeros((0, NUM_JOINTS, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0), np.zeros(0, dtype=int), np.zeros(0),
             np.zeros((0, cameras), dtype=int), np.zeros(0, dtype=int), np.zeros(0, dtype=int), np.zeros((0, 0, 3)),
         )  # fmt: skip
 
@@ -271,7 +284,7 @@ class _Tracks:
     def add(self, joints: np.ndarray, seen: float, right_log_odds: float, view_tracks: np.ndarray) -> None:
         """A new tentative track."""
         new = {
-            "joints": joints[None], "velocity": np.zeros((1, 3)), "seen": [seen], "hits": [1],
+            "joints": joints[None], "velocity": np.zeros((1, 3)), "seen": [seen], "inside": [seen], "hits": [1],
             "right_log_odds": [right_log_odds], "view_tracks": view_tracks[None], "id": [-1], "person": [-1],
         }  # fmt: skip
         for name, value in new.items():
@@ -283,10 +296,12 @@ class _Tracks:
 class _Hands:
     """A frame's 2D hands of every view, flattened to M rows.
 
-    view, index: [M] which view and which of its hands. normalised: [M, 21, 2] the undistorted
-    keypoints in normalised image coordinates (NaN unused). rays: [M, 21, 3] unit world
-    directions of the joints' lines of sight. confidence: [M, 21] effective (0 unused). side:
-    [M] +1 right, -1 left, 0 none. view_track, body: [M] (-1: none).
+    view, index: [M] which view and which of its hands. normalised: [2, M, 21] the undistorted
+    keypoints in normalised image coordinates, x and y apart (NaN unused): planes, so that
+    the matching's arithmetic runs on contiguous arrays. rays: [3, M, 21] unit world
+    directions of the joints' lines of sight, as planes too (0 unused). confidence: [M, 21]
+    effective (0 unused). side: [M] +1 right, -1 left, 0 none. view_track, body: [M] (-1:
+    none).
     """
 
     view: np.ndarray
@@ -314,10 +329,20 @@ class HandAssociator:
         self.config = config or EstimatorConfig()
         cameras = rig.cameras
         self._Rt = np.stack([np.hstack([c.R, c.t[:, None]]) for c in cameras])  # [C, 3, 4]
-        self._K = np.stack([c.K for c in cameras])  # [C, 3, 3]
-        self._K2_inv = np.linalg.inv(self._K[:, :2, :2])  # [C, 2, 2]
+        self._R = self._Rt[:, :, :3].copy()  # [C, 3, 3]
+        # Every camera's R^T side by side [3, C*3], so that projecting into all of them is one
+        # matrix product.
+        self._R_rows = np.ascontiguousarray(self._Rt[:, :, :3].transpose(2, 0, 1).reshape(3, -1))
+        K = np.stack([c.K for c in cameras])  # [C, 3, 3]
+        # Pixels to normalised coordinates, per camera: the principal point [2, C] and the
+        # inverse of K's upper left 2x2, entries 00, 01, 10, 11 [4, C].
+        self._principal = K[:, :2, 2].T.copy()
+        self._K2_inv = np.linalg.inv(K[:, :2, :2]).reshape(-1, 4).T.copy()
         self._centres = np.stack([c.center for c in cameras])  # [C, 3]
-        self._distorted = [c.has_distortion for c in cameras]
+        self._distorted = [c for c, camera in enumerate(cameras) if camera.has_distortion]
+        volume = self.config.monitored_volume
+        self._volume = None if volume is None else np.asarray(volume, dtype=np.float64).reshape(3, 2)  # [xyz, (min, max)]
+        self._camera_index = np.arange(len(cameras))
         self._tracks = _Tracks.none(len(cameras))
         self._next_track = 0
         self._next_person = 0
@@ -331,49 +356,56 @@ class HandAssociator:
         if len(frame.views) != len(self.rig):
             raise ValueError(f"the frame has {len(frame.views)} views, the rig {len(self.rig)} cameras")
         time = float(frame.time)
-        self._retire(time)
-        hands = self._gather(frame)
-        assigned, explained = self._match(hands, time)
-        joints = self._update(hands, assigned, time)
-        free = (assigned < 0) & ~explained
-        if np.count_nonzero(free) >= 2 and len(self._tracks) < 2 * self.config.max_people:
-            joints = np.concatenate([joints, self._start_tracks(hands, free, assigned, time)])
-        self._confirm()
-        self._pair_people(hands, assigned, time)
-        return self._report(hands, assigned, joints)
+        # NaN stands for what is missing throughout (a joint not seen, a track never
+        # triangulated), so its warnings are noise; one errstate for the whole frame, as
+        # entering one costs microseconds.
+        with np.errstate(invalid="ignore", divide="ignore"):
+            self._retire(time)
+            hands = self._gather(frame)
+            assigned, explained = self._match(hands, time)
+            joints = self._update(hands, assigned, time)
+            free = (assigned < 0) & ~explained
+            if np.count_nonzero(free) >= 2 and len(self._tracks) < 2 * self.config.max_people:
+                joints = np.concatenate([joints, self._start_tracks(hands, free, assigned, time)])
+            self._confirm()
+            self._pair_people(hands, assigned, time)
+            return self._report(hands, assigned, joints)
 
     # -- 1. observations -------------------------------------------------------------------
 
     def _gather(self, frame: FrameObservations) -> _Hands:
-        views = [c for c, view in enumerate(frame.views) if len(view)]
-        if not views:
-            empty = np.zeros(0, dtype=np.int64)
-            return _Hands(
-                empty, empty, np.zeros((0, NUM_JOINTS, 2)), np.zeros((0, NUM_JOINTS, 3)), np.zeros((0, NUM_JOINTS)), np.zeros(0), empty, empty
-            )
-        hands = [frame.views[c] for c in views]
-        counts = np.array([len(h) for h in hands])
+        views = frame.views
+        counts = np.array([len(v.keypoints) for v in views])
         starts = np.cumsum(counts) - counts
-        view = np.repeat(views, counts)
-        pixels = np.concatenate([h.keypoints for h in hands])
-        for c, start, n in zip(views, starts, counts):
-            if self._distorted[c]:
-                pixels[start : start + n] = self.rig.cameras[c].undistort_points(pixels[start : start + n])
-        confidence = effective_confidence(np.concatenate([h.confidence for h in hands]), pixels, self.config)
-        pixels = np.where((confidence > 0)[..., None], pixels, np.nan)
-        normalised = (pixels - self._K[view, None, :2, 2]) @ self._K2_inv[view].transpose(0, 2, 1)
-        in_camera = np.concatenate([normalised, np.ones(normalised.shape[:-1] + (1,))], axis=-1)
-        in_camera /= np.sqrt(1.0 + _dot(normalised, normalised))[..., None]
-        rays = in_camera @ self._Rt[view, :, :3]  # R^T d, row by row
+        view = np.repeat(self._camera_index, counts)
+        pixels = np.concatenate([v.keypoints for v in views])  # [M, 21, 2]
+        for c in self._distorted:
+            if counts[c]:
+                pixels[starts[c] : starts[c] + counts[c]] = self.rig.cameras[c].undistort_points(pixels[starts[c] : starts[c] + counts[c]])
+        confidence = effective_confidence(np.concatenate([v.confidence for v in views]), pixels, self.config)
+        unused = confidence <= 0
+        # x = K^-1 (pixel - principal point), written out per entry: cheaper than a stack of
+        # 2x2 matrix products, and the same numbers.
+        principal, inverse = self._principal.take(view, axis=1)[..., None], self._K2_inv.take(view, axis=1)[..., None]  # [2 or 4, M, 1]
+        du, dv = pixels[..., 0] - principal[0], pixels[..., 1] - principal[1]
+        normalised = np.empty((2,) + du.shape)
+        x, y = normalised
+        np.add(du * inverse[0], dv * inverse[1], out=x)
+        np.add(du * inverse[2], dv * inverse[3], out=y)
+        length = np.sqrt(1.0 + (x * x + y * y))
+        in_camera = np.empty(x.shape + (3,))  # [M, 21, 3] unit directions
+        in_camera[..., 0], in_camera[..., 1], in_camera[..., 2] = x / length, y / length, 1.0 / length
+        in_camera[unused] = 0.0
+        normalised[:, unused] = np.nan
         return _Hands(
             view=view,
             index=np.arange(len(view)) - np.repeat(starts, counts),
             normalised=normalised,
-            rays=rays,
+            rays=np.ascontiguousarray((in_camera @ self._R.take(view, axis=0)).transpose(2, 0, 1)),  # R^T d, row by row
             confidence=confidence,
-            side=np.array([_SIDE_SIGN[s] for h in hands for s in h.sides]),
-            view_track=np.concatenate([h.view_tracks for h in hands]),
-            body=np.concatenate([h.bodies for h in hands]),
+            side=np.array([_SIDE_SIGN[side] for v in views for side in v.sides]),
+            view_track=np.concatenate([v.view_tracks for v in views]),
+            body=np.concatenate([v.bodies for v in views]),
         )
 
     # -- 2. matching to the tracks ---------------------------------------------------------
@@ -382,29 +414,30 @@ class HandAssociator:
         """[K] each track's gate (m): wider the longer it has been unseen."""
         return self.config.association_gate_m + GATE_GROWTH_MPS * (time - self._tracks.seen)
 
-    def _project(self, joints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """[K, 21, 3] joints -> [C, K, 21, 2] normalised image coordinates in every view and
-        [C, K, 21] depths."""
-        flat = joints.reshape(-1, 3)
-        camera = flat @ self._Rt[:, :, :3].transpose(0, 2, 1) + self._Rt[:, None, :, 3]  # [C, K*21, 3]
-        depth = camera[..., 2]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            normalised = camera[..., :2] / depth[..., None]
+    def _project(self, joints: np.ndarray) -> np.ndarray:
+        """[K, 21, 3] joints -> [3, C, K, 21] in every view their normalised image coordinates
+        x and y, and their depths (NaN where not in front of the camera, by 1 um)."""
         C = len(self._Rt)
-        return normalised.reshape((C,) + joints.shape[:-1] + (2,)), depth.reshape((C,) + joints.shape[:-1])
+        camera = (joints.reshape(-1, 3) @ self._R_rows).reshape(-1, C, 3).transpose(1, 0, 2) + self._Rt[:, None, :, 3]  # [C, K*21, 3]
+        projected = np.empty((3,) + camera.shape[:2])
+        depth = camera[..., 2]
+        np.divide(camera[..., 0], depth, out=projected[0])
+        np.divide(camera[..., 1], depth, out=projected[1])
+        projected[2] = np.where(depth > 1e-6, depth, np.nan)
+        return projected.reshape((3, C) + joints.shape[:-1])
 
     def _reprojection_cost(self, joints: np.ndarray, hands: _Hands, rows: np.ndarray, gates: np.ndarray) -> np.ndarray:
         """[M', K] confidence-weighted mean distance (m, at the track's depth) between the 2D
-        hands ``rows`` and the projections of the tracks' joints [K, 21, 3]; inf where fewer
-        than MIN_MATCH_JOINTS joints compare. Each joint counts at most JOINT_DISTANCE_CAP
-        gates [K]."""
-        normalised, depth = self._project(joints)
-        view = hands.view[rows]
-        depth = depth[view]  # [M', K, 21]
+        hands ``rows`` and the projections of the tracks' joints
+        [K, 21, 3]; inf where fewer than MIN_MATCH_JOINTS joints compare. Each joint counts at
+        most JOINT_DISTANCE_CAP gates [K]."""
+        # (take: some times faster than indexing with an array)
+        x, y, depth = self._project(joints).take(hands.view.take(rows), axis=1)  # [M', K, 21] each
+        normalised = hands.normalised.take(rows, axis=1)[..., None, :]  # [2, M', 1, 21]
         # A normalised-coordinate distance times depth is metres across the line of sight.
-        difference = hands.normalised[rows][:, None] - normalised[view]
-        distance = np.where(depth > 1e-6, np.sqrt(_dot(difference, difference)) * depth, np.nan)
-        return _mean_distance(distance, hands.confidence[rows][:, None], JOINT_DISTANCE_CAP * gates[None, :, None], MIN_MATCH_JOINTS)
+        dx, dy = normalised[0] - x, normalised[1] - y
+        distance = np.sqrt(dx * dx + dy * dy) * depth
+        return _mean_distance(distance, hands.confidence.take(rows, axis=0)[:, None], JOINT_DISTANCE_CAP * gates[None, :, None], MIN_MATCH_JOINTS)
 
     def _match(self, hands: _Hands, time: float) -> tuple[np.ndarray, np.ndarray]:
         """[M] the track each 2D hand is matched to (-1: none) and [M] whether an unmatched
@@ -415,23 +448,24 @@ class HandAssociator:
             return np.full(M, -1), np.zeros(M, dtype=bool)
         tracks, gates = self._tracks, self._gates(time)
         geometric = self._reprojection_cost(tracks.predict(time), hands, np.arange(M), gates)
-        within = geometric <= gates[None]
+        within = geometric <= gates
         p_right = 1.0 / (1.0 + np.exp(-tracks.right_log_odds))
         mismatch = np.where(hands.side[:, None] > 0, 1.0 - p_right, p_right) * (hands.side[:, None] != 0)
         cost = geometric + SIDE_MISMATCH_COST_M * mismatch
         cost += TENTATIVE_COST_M * ~tracks.confirmed[None]
-        last_ids = tracks.view_tracks.T[hands.view]  # [M, K]
-        cost -= VIEW_TRACK_BONUS_M * ((hands.view_track[:, None] >= 0) & (last_ids == hands.view_track[:, None]))
+        if (hands.view_track >= 0).any():
+            last_ids = tracks.view_tracks.T[hands.view]  # [M, K]
+            cost -= VIEW_TRACK_BONUS_M * ((hands.view_track[:, None] >= 0) & (last_ids == hands.view_track[:, None]))
         cost = np.where(within, cost, 1e9)
         # Where no two hands of a view want the same track, each taking its best is optimal;
         # only the views where some do need the Hungarian assignment.
-        best = np.argmin(cost, axis=1)
+        best = cost.argmin(axis=1)
         wants = within[np.arange(M), best]
         C = len(self.rig)
         wanted = np.bincount(hands.view[wants] * K + best[wants], minlength=C * K).reshape(C, K)
-        contested_views = np.flatnonzero((wanted > 1).any(axis=1))
-        assigned = np.where(wants & ~np.isin(hands.view, contested_views), best, -1)
-        for view in contested_views:
+        contested = (wanted > 1).any(axis=1)  # [C]
+        assigned = np.where(wants & ~contested[hands.view], best, -1)
+        for view in np.flatnonzero(contested):
             rows = np.flatnonzero(hands.view == view)
             r, k = linear_sum_assignment(cost[rows])
             keep = within[rows[r], k]
@@ -453,42 +487,43 @@ class HandAssociator:
         do; the depths are those of the hands' expected centres [n_slots, 3] where given, else
         those of a first, unweighted pass. A 3x3 solve per joint: association must stay well
         under a millisecond a frame, and the full DLT (triangulation.py, 2C rows per joint)
-        costs most of that on its own at 12 cameras.
+        costs most of that on its own at 12 cameras. Vectors are planes here ([3, R, 21]).
         """
-        conf = hands.confidence[rows]
+        conf = hands.confidence.take(rows, axis=0)
         observed = conf > 0
-        rays = np.where(observed[..., None], hands.rays[rows], 0.0)  # [R, 21, 3]
-        origins = self._centres[hands.view[rows]][:, None, :]  # [R, 1, 3]
+        rays = hands.rays.take(rows, axis=1)  # [3, R, 21], 0 where not observed
+        origins = self._centres.T.take(hands.view.take(rows), axis=1)[..., None]  # [3, R, 1]
         R = len(rows)
         # The normal equations sum_i w_i (I - r_i r_i^T) X = sum_i w_i (o_i - r_i (r_i . o_i)):
         # per row the weight, the 6 distinct entries of r r^T, o and r (r . o), term-major so
         # that each is contiguous, summed per slot by one matrix product.
-        x, y, z = rays[..., 0], rays[..., 1], rays[..., 2]
-        along = _dot(rays, origins)
         terms = np.empty((13, R, NUM_JOINTS))
         terms[0] = 1.0
-        terms[1], terms[2], terms[3], terms[4], terms[5], terms[6] = x * x, x * y, x * z, y * y, y * z, z * z
-        terms[7:10] = np.moveaxis(origins, -1, 0)
-        terms[10], terms[11], terms[12] = x * along, y * along, z * along
+        np.multiply(*rays[_OUTER], out=terms[1:7])
+        terms[7:10] = origins
+        np.multiply(rays, _dot(rays, origins), out=terms[10:13])
         member = np.zeros((n_slots, R))
         member[slots, np.arange(R)] = 1.0
-        valid = member @ observed >= 2  # [S, 21]
         known = centres is not None and np.isfinite(centres[slots]).all()
         if known:
-            offset = centres[slots][:, None] - origins
+            offset = centres[slots].T[..., None] - origins
             weights = np.where(observed, conf / _dot(offset, offset), 0.0)
         else:
             weights = np.where(observed, conf, 0.0)
-        for _ in range(1 if known else 2):
+        while True:
             sums = member @ (weights * terms)  # [13, S, 21]
-            points = _solve_symmetric(sums[0] * _IDENTITY6[:, None, None] - sums[1:7], sums[7:10] - sums[10:13])
-            depth = _dot(points[slots] - origins, rays)  # [R, 21] along each ray
-            weights = np.where(observed & (depth > 1e-6), conf / np.maximum(depth, 1e-6) ** 2, 0.0)
-        valid &= (member @ (weights > 0) >= 2) & np.isfinite(points[..., 0])
-        points = np.where(valid[..., None], points, np.nan)
-        offset = points[slots] - origins
-        across = offset - rays * _dot(offset, rays)[..., None]  # from each ray to its point
-        return points, valid, np.where(observed, np.sqrt(_dot(across, across)), np.nan)
+            points = _solve_symmetric(sums[0] * _IDENTITY6[:, None, None] - sums[1:7], sums[7:10] - sums[10:13])  # [3, S, 21]
+            depth = _dot(points.take(slots, axis=1) - origins, rays)  # [R, 21] along each ray
+            ahead = observed & (depth > 1e-6)  # the rays whose point lies in front of their camera
+            if known:
+                break
+            known, weights = True, np.where(ahead, conf / depth**2, 0.0)  # a second pass at the first's depths
+        valid = (member @ ahead >= 2) & np.isfinite(points[0])  # [S, 21]
+        points = np.where(valid, points, np.nan)
+        offset = points.take(slots, axis=1) - origins
+        across = offset - rays * _dot(offset, rays)  # from each ray to its point
+        # (points contiguous as [S, 21, 3]: the callers' sums over joints then add in the same order)
+        return points.transpose(1, 2, 0).copy(), valid, np.where(observed, np.sqrt(_dot(across, across)), np.nan)
 
     def _update(self, hands: _Hands, assigned: np.ndarray, time: float) -> np.ndarray:
         """Triangulate each matched track, drop views that disagree with it (assigned is
@@ -500,20 +535,19 @@ class HandAssociator:
         if K == 0:
             return np.zeros((0, NUM_JOINTS, 3))
         # The depths that weight the rays: those of the tracks' last centres.
-        estimated = np.isfinite(tracks.joints[..., 0])
-        centres = np.where(estimated[..., None], tracks.joints, 0.0).sum(axis=1) / np.maximum(estimated.sum(axis=1), 1)[:, None]
-        points, valid, residuals = self._intersect(hands, rows, assigned[rows], K, centres)
-        gates = self._gates(time)[assigned[rows]]
-        disagreement = _mean_distance(residuals, hands.confidence[rows], JOINT_DISTANCE_CAP * gates[:, None], MIN_MATCH_JOINTS)
-        wrong = ~(disagreement <= gates)
-        if np.any(wrong):
-            assigned[rows[wrong]] = -1
-            rows = rows[~wrong]
-            points, valid, _ = self._intersect(hands, rows, assigned[rows], K, centres)
-        seen = valid.sum(axis=1) >= MIN_TRIANGULATED_JOINTS
+        centres = _hand_centres(tracks.joints)
         slots = assigned[rows]
+        points, valid, residuals = self._intersect(hands, rows, slots, K, centres)
+        gates = self._gates(time)[slots]
+        disagreement = _mean_distance(residuals, hands.confidence.take(rows, axis=0), JOINT_DISTANCE_CAP * gates[:, None], MIN_MATCH_JOINTS)
+        wrong = ~(disagreement <= gates)
+        if wrong.any():
+            assigned[rows[wrong]] = -1
+            rows, slots = rows[~wrong], slots[~wrong]
+            points, valid, _ = self._intersect(hands, rows, slots, K, centres)
+        seen = valid.sum(axis=1) >= MIN_TRIANGULATED_JOINTS
         tracks.view_tracks[slots, hands.view[rows]] = hands.view_track[rows]
-        votes = SIDE_EVIDENCE * np.bincount(slots, weights=hands.confidence[rows].mean(axis=1) * hands.side[rows], minlength=K)
+        votes = SIDE_EVIDENCE * np.bincount(slots, weights=hands.confidence.take(rows, axis=0).sum(axis=1) / NUM_JOINTS * hands.side[rows], minlength=K)
         # The hand moves as a whole: joints not triangulated this frame follow the others.
         both = valid & np.isfinite(tracks.joints[..., 0])
         common = both.sum(axis=1)
@@ -521,13 +555,14 @@ class HandAssociator:
         dt = time - tracks.seen
         later = seen & (dt > 0)
         moving = (later & (common > 0))[:, None]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            sample = shift / dt[:, None]
+        sample = shift / dt[:, None]
         tracks.velocity = np.where(moving, VELOCITY_SMOOTHING * sample + (1.0 - VELOCITY_SMOOTHING) * tracks.velocity, tracks.velocity)
         tracks.hits = tracks.hits + later
         tracks.joints = np.where(seen[:, None, None], np.where(valid[..., None], points, tracks.joints + shift[:, None]), tracks.joints)
         tracks.seen = np.where(seen, time, tracks.seen)
-        tracks.right_log_odds = np.clip(tracks.right_log_odds + votes * seen, -SIDE_LOG_ODDS_LIMIT, SIDE_LOG_ODDS_LIMIT)
+        if self._volume is not None:
+            tracks.inside = np.where(seen & self._inside(tracks.joints), time, tracks.inside)
+        tracks.right_log_odds = np.minimum(np.maximum(tracks.right_log_odds + votes * seen, -SIDE_LOG_ODDS_LIMIT), SIDE_LOG_ODDS_LIMIT)
         keep = tracks.confirmed | seen
         if not keep.all():
             remap = np.where(keep, np.cumsum(keep) - 1, -1)
@@ -537,6 +572,8 @@ class HandAssociator:
 
     def _retire(self, time: float) -> None:
         alive = time - self._tracks.seen <= self.config.max_gap_s
+        if self._volume is not None:
+            alive &= time - self._tracks.inside <= self.config.max_gap_s
         if not alive.all():
             self._tracks.keep(alive)
 
@@ -555,12 +592,11 @@ class HandAssociator:
         a, b = np.triu_indices(len(rows), 1)
         different = hands.view[rows[a]] != hands.view[rows[b]]
         a, b = a[different], b[different]
-        rays = hands.rays[rows]
-        normal = np.cross(rays[a], rays[b])  # [P, 21, 3]
+        rays = hands.rays[:, rows]
+        normal = np.cross(rays[:, a], rays[:, b], axis=0)  # [3, P, 21]
         length = np.sqrt(_dot(normal, normal))
-        baseline = self._centres[hands.view[rows[b]]] - self._centres[hands.view[rows[a]]]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            distance = np.where(length > 1e-9, np.abs(_dot(baseline[:, None], normal)) / length, np.nan)
+        baseline = (self._centres[hands.view[rows[b]]] - self._centres[hands.view[rows[a]]]).T[..., None]  # [3, P, 1]
+        distance = np.where(length > 1e-9, np.abs(_dot(baseline, normal)) / length, np.nan)
         conf = hands.confidence[rows]
         return a, b, _mean_distance(distance, conf[a] * conf[b], JOINT_DISTANCE_CAP * self.config.association_gate_m, MIN_BIRTH_JOINTS)
 
@@ -594,6 +630,8 @@ class HandAssociator:
             if not self._plausible(points[0], valid[0]):
                 continue
             claimed[members] = True
+            if self._volume is not None and not self._inside(points[:1])[0]:
+                continue  # someone outside the monitored volume: its 2D hands start nothing
             # Another hand that fits the new one in a view is its duplicate: it starts nothing.
             rest = np.flatnonzero(~claimed)
             if rest.size:
@@ -605,6 +643,13 @@ class HandAssociator:
             self._tracks.add(points[0], time, float(np.clip(votes, -SIDE_LOG_ODDS_LIMIT, SIDE_LOG_ODDS_LIMIT)), view_tracks)
             started.append(points[0])
         return np.array(started).reshape(-1, NUM_JOINTS, 3)
+
+    def _inside(self, joints: np.ndarray) -> np.ndarray:
+        """[K, 21, 3] hands -> [K] whether each one's wrist (the centre of its joints where the
+        wrist is missing) is inside the monitored volume."""
+        wrist = np.where(np.isfinite(joints[:, :1, 0]), joints[:, 0], _hand_centres(joints))  # [K, 3]
+        low, high = self._volume.T
+        return np.all((wrist >= low) & (wrist <= high), axis=1)
 
     @staticmethod
     def _plausible(points: np.ndarray, valid: np.ndarray) -> bool:
@@ -629,51 +674,53 @@ class HandAssociator:
         in; a person's id stays with the older of its hands' ids.
         """
         tracks = self._tracks
-        lefts = np.flatnonzero(tracks.confirmed & ~tracks.right)
-        rights = np.flatnonzero(tracks.confirmed & tracks.right)
+        confirmed, right = tracks.confirmed, tracks.right
+        lefts, rights = np.flatnonzero(confirmed & ~right), np.flatnonzero(confirmed & right)
         pairs = []
         if lefts.size and rights.size:
             cost = self._pairing_cost(lefts, rights, hands, assigned, time)
-            pairs = [(lefts[i], rights[j]) for i, j in zip(*linear_sum_assignment(cost)) if cost[i, j] < 1e9]
-        person = tracks.person
+            i, j = linear_sum_assignment(cost)
+            kept = cost[i, j] < 1e9
+            pairs = list(zip(lefts[i[kept]].tolist(), rights[j[kept]].tolist()))
+        person = tracks.person.tolist()  # (Python ints: this loop is all scalars)
         taken = set()
         for left, right in pairs:
             held = [p for p in (person[left], person[right]) if p >= 0 and p not in taken]
             person[left] = person[right] = min(held) if held else self._new_person()
             taken.add(person[left])
         paired = {k for pair in pairs for k in pair}
-        for k in np.flatnonzero(tracks.confirmed):
+        for k in np.flatnonzero(confirmed).tolist():
             if k not in paired:
                 if person[k] < 0 or person[k] in taken:
                     person[k] = self._new_person()
                 taken.add(person[k])
+        tracks.person[:] = person
 
     def _pairing_cost(self, lefts: np.ndarray, rights: np.ndarray, hands: _Hands, assigned: np.ndarray, time: float) -> np.ndarray:
         """[L, R] the cost of pairing each left with each right track (1e9: not allowed), the
         evidence of this frame added to what each pair has gathered."""
         tracks = self._tracks
-        wrist, fingers = tracks.joints[:, 0], tracks.joints[:, 9] - tracks.joints[:, 0]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            anchors = wrist - ARM_ANCHOR_M * fingers / np.sqrt(_dot(fingers, fingers))[:, None]  # [K, 3]
-        now = (tracks.seen == time) & np.isfinite(anchors[:, 0])
-        offset = anchors[lefts][:, None] - anchors[rights][None]
+        wrist, fingers = tracks.joints[:, 0].T, (tracks.joints[:, 9] - tracks.joints[:, 0]).T  # [3, K]
+        anchors = wrist - ARM_ANCHOR_M * fingers / np.sqrt(_dot(fingers, fingers))  # [3, K]
+        now = (tracks.seen == time) & np.isfinite(anchors[0])
+        offset = anchors[:, lefts, None] - anchors[:, None, rights]
         distance = np.sqrt(_dot(offset, offset))  # [L, R]
         measured = now[lefts][:, None] & now[rights][None]
         # Body hints: +1 for each view that saw both hands in one body, -1 for two bodies.
-        bodies = np.full((len(tracks), len(self.rig)), -1)  # [K, C]
-        hinted = (assigned >= 0) & (hands.body >= 0)
-        bodies[assigned[hinted], hands.view[hinted]] = hands.body[hinted]
-        left_bodies, right_bodies = bodies[lefts][:, None], bodies[rights][None]
-        both = (left_bodies >= 0) & (right_bodies >= 0)
-        votes = np.sum(np.where(left_bodies == right_bodies, 1.0, -1.0) * both, axis=-1)
-        block = np.ix_(lefts, rights)
+        block = lefts[:, None], rights
         evidence = tracks.pairs[block]  # [L, R, 3]
         evidence[..., 0] += np.where(measured, distance, 0.0)
         evidence[..., 1] += measured
-        evidence[..., 2] += votes
+        hinted = (assigned >= 0) & (hands.body >= 0)
+        if hinted.any():
+            bodies = np.full((len(tracks), len(self.rig)), -1)  # [K, C]
+            bodies[assigned[hinted], hands.view[hinted]] = hands.body[hinted]
+            left_bodies, right_bodies = bodies[lefts][:, None], bodies[rights][None]
+            both = (left_bodies >= 0) & (right_bodies >= 0)
+            evidence[..., 2] += (np.where(left_bodies == right_bodies, 1.0, -1.0) * both).sum(axis=-1)
         tracks.pairs[block] = evidence
         frames = np.maximum(evidence[..., 1], 1)
-        mean, body = evidence[..., 0] / frames, np.clip(evidence[..., 2] / frames, -1.0, 1.0)
+        mean, body = evidence[..., 0] / frames, np.minimum(np.maximum(evidence[..., 2] / frames, -1.0), 1.0)
         held = tracks.person[lefts][:, None]
         paired = (held >= 0) & (held == tracks.person[rights][None])
         allowed = (evidence[..., 1] > 0) & ((mean <= PERSON_MAX_ANCHOR_DISTANCE_M) | (body > 0))
@@ -690,10 +737,8 @@ class HandAssociator:
         table = np.full((len(tracks), len(self.rig)), -1)  # [K, C] each track's 2D hands
         table[assigned[matched], hands.view[matched]] = hands.index[matched]
         shown = np.flatnonzero(tracks.confirmed & (table.max(axis=1) >= 0))
-        return [
-            AssociatedHand(int(tracks.id[k]), int(tracks.person[k]), "right" if tracks.right[k] else "left", table[k], joints[k])
-            for k in shown
-        ]
+        ids, people, right = tracks.id[shown].tolist(), tracks.person[shown].tolist(), tracks.right[shown].tolist()
+        return [AssociatedHand(ids[i], people[i], "right" if right[i] else "left", table[k], joints[k]) for i, k in enumerate(shown)]
 
 
 def associate_recording(
