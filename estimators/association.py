@@ -50,6 +50,16 @@ MIN_BIRTH_JOINTS = 5
 # One joint's distance counts at most this many gates: a grossly wrong joint must not push a
 # right match out of the gate on its own.
 JOINT_DISTANCE_CAP = 2.0
+# The gate follows the data: at least association_gate_m, and GATE_PER_SPREAD times the median
+# matching distance of the last SPREAD_SAMPLES 2D hands matched to confirmed tracks (once
+# MIN_SPREAD_SAMPLES are in), at most MAX_GATE_M. Measured: on the simulator's detector the
+# median is a few millimetres, so the configured gate holds; on the real caliscope recording
+# (720p webcams, MediaPipe Holistic) the 2D hands lie a median 22 mm from their batch estimate
+# (90th percentile 80 mm), and a 5 cm gate broke one person's two hands into seven tracks.
+GATE_PER_SPREAD = 5.0
+SPREAD_SAMPLES = 512
+MIN_SPREAD_SAMPLES = 50
+MAX_GATE_M = 0.25
 # While a track is unseen its prediction drifts from the hand: its gate widens this much per
 # second unseen, and it is extrapolated at its last velocity for at most this long.
 GATE_GROWTH_MPS = 0.3
@@ -346,6 +356,9 @@ class HandAssociator:
         self._tracks = _Tracks.none(len(cameras))
         self._next_track = 0
         self._next_person = 0
+        self.gate_m = self.config.association_gate_m  # the gate now (see GATE_PER_SPREAD)
+        self._spread = np.zeros(SPREAD_SAMPLES)  # a ring of matching distances (m)
+        self._spread_count = 0
 
     @property
     def tracks(self) -> int:
@@ -362,13 +375,14 @@ class HandAssociator:
         with np.errstate(invalid="ignore", divide="ignore"):
             self._retire(time)
             hands = self._gather(frame)
-            assigned, explained = self._match(hands, time)
+            assigned, explained, distances = self._match(hands, time)
             joints = self._update(hands, assigned, time)
             free = (assigned < 0) & ~explained
             if np.count_nonzero(free) >= 2 and len(self._tracks) < 2 * self.config.max_people:
                 joints = np.concatenate([joints, self._start_tracks(hands, free, assigned, time)])
             self._confirm()
             self._pair_people(hands, assigned, time)
+            self._learn_gate(distances)  # for the next frame
             return self._report(hands, assigned, joints)
 
     # -- 1. observations -------------------------------------------------------------------
@@ -412,7 +426,20 @@ class HandAssociator:
 
     def _gates(self, time: float) -> np.ndarray:
         """[K] each track's gate (m): wider the longer it has been unseen."""
-        return self.config.association_gate_m + GATE_GROWTH_MPS * (time - self._tracks.seen)
+        return self.gate_m + GATE_GROWTH_MPS * (time - self._tracks.seen)
+
+    def _learn_gate(self, distances: np.ndarray) -> None:
+        """Add this frame's matching distances of confirmed tracks (m) and set the gate from
+        their spread (GATE_PER_SPREAD)."""
+        n = min(len(distances), SPREAD_SAMPLES)
+        if n == 0:
+            return
+        at = (self._spread_count + np.arange(n)) % SPREAD_SAMPLES
+        self._spread[at] = distances[:n]
+        self._spread_count += n
+        if self._spread_count >= MIN_SPREAD_SAMPLES:
+            spread = float(np.median(self._spread[: min(self._spread_count, SPREAD_SAMPLES)]))
+            self.gate_m = float(np.clip(GATE_PER_SPREAD * spread, self.config.association_gate_m, MAX_GATE_M))
 
     def _project(self, joints: np.ndarray) -> np.ndarray:
         """[K, 21, 3] joints -> [3, C, K, 21] in every view their normalised image coordinates
@@ -439,13 +466,14 @@ class HandAssociator:
         distance = np.sqrt(dx * dx + dy * dy) * depth
         return _mean_distance(distance, hands.confidence.take(rows, axis=0)[:, None], JOINT_DISTANCE_CAP * gates[None, :, None], MIN_MATCH_JOINTS)
 
-    def _match(self, hands: _Hands, time: float) -> tuple[np.ndarray, np.ndarray]:
-        """[M] the track each 2D hand is matched to (-1: none) and [M] whether an unmatched
-        hand fits a track anyway (a duplicate detection of a hand already matched in its view,
-        which must start no track of its own)."""
+    def _match(self, hands: _Hands, time: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """[M] the track each 2D hand is matched to (-1: none), [M] whether an unmatched hand
+        fits a track anyway (a duplicate detection of a hand already matched in its view,
+        which must start no track of its own), and the matching distances (m) of the hands
+        matched to confirmed tracks (what the gate learns from)."""
         M, K = len(hands), len(self._tracks)
         if K == 0 or M == 0:
-            return np.full(M, -1), np.zeros(M, dtype=bool)
+            return np.full(M, -1), np.zeros(M, dtype=bool), np.zeros(0)
         tracks, gates = self._tracks, self._gates(time)
         geometric = self._reprojection_cost(tracks.predict(time), hands, np.arange(M), gates)
         within = geometric <= gates
@@ -470,7 +498,9 @@ class HandAssociator:
             r, k = linear_sum_assignment(cost[rows])
             keep = within[rows[r], k]
             assigned[rows[r[keep]]] = k[keep]
-        return assigned, (assigned < 0) & within.any(axis=1)
+        matched = np.flatnonzero(assigned >= 0)
+        matched = matched[tracks.confirmed[assigned[matched]]]
+        return assigned, (assigned < 0) & within.any(axis=1), geometric[matched, assigned[matched]]
 
     # -- 3. triangulation and track updates ------------------------------------------------
 
@@ -598,7 +628,7 @@ class HandAssociator:
         baseline = (self._centres[hands.view[rows[b]]] - self._centres[hands.view[rows[a]]]).T[..., None]  # [3, P, 1]
         distance = np.where(length > 1e-9, np.abs(_dot(baseline, normal)) / length, np.nan)
         conf = hands.confidence[rows]
-        return a, b, _mean_distance(distance, conf[a] * conf[b], JOINT_DISTANCE_CAP * self.config.association_gate_m, MIN_BIRTH_JOINTS)
+        return a, b, _mean_distance(distance, conf[a] * conf[b], JOINT_DISTANCE_CAP * self.gate_m, MIN_BIRTH_JOINTS)
 
     def _start_tracks(self, hands: _Hands, free: np.ndarray, assigned: np.ndarray, time: float) -> np.ndarray:
         """Tentative tracks from the free 2D hands: the closest pair of rays first, grown by
@@ -607,7 +637,7 @@ class HandAssociator:
         rows = np.flatnonzero(free)
         started = []
         a, b, affinity = self._ray_affinity(hands, rows)
-        gate = self.config.association_gate_m
+        gate = self.gate_m
         claimed = np.zeros(len(rows), dtype=bool)
         for p in np.argsort(affinity):
             if affinity[p] > gate or len(self._tracks) >= 2 * self.config.max_people:

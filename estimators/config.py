@@ -212,8 +212,11 @@ class EstimatorConfig:
     a new hand together. Metres rather than pixels, so one gate serves a 720p webcam at 2 m and
     a 4K camera at 1 m: the detector's noise (a few mm at the hand) and a frame's prediction
     error (a few mm at 1 m/s) stay far under it, while two hands are rarely within 5 cm joint
-    for joint. The gate widens while a track is unseen. [0.005, 1]: under 5 mm the detector's
-    own noise breaks matches; beyond 1 m every hand in the room fits."""
+    for joint. This is the least gate: the association widens it to 5 times the median matching
+    distance of the hands it has matched (up to 0.25 m), since coarse cameras and a real
+    detector put 2D hands centimetres off (the real caliscope recording: a median 22 mm), and it
+    widens while a track is unseen. [0.005, 1]: under 5 mm the detector's own noise breaks
+    matches; beyond 1 m every hand in the room fits."""
     max_people: int = _ranged(4, 1, 100)
     """At most this many people (2 hand tracks each) are tracked at once; more new hands start
     no tracks. [1, 100]."""

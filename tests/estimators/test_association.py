@@ -328,3 +328,31 @@ def test_view_hands_are_checked():
     with pytest.raises(ValueError, match="views"):
         HandAssociator(rig).step(FrameObservations(0, 0.0, (empty,)))
     assert HandAssociator(rig).step(FrameObservations(0, 0.0, (empty,) * 3)) == []
+
+
+def _webcam_rig():
+    """4 webcams (720p, 700 px focal) 1.5 m around the site: the few, coarse views a small
+    clinic has, where a 2D hand lies centimetres from its 3D hand's projection."""
+    from handgraph.estimators.simulation import SITE, ring_rig
+
+    return ring_rig(4, radius=1.5, height=1.8, target=tuple(SITE), size=(720, 1280), focal_px=700.0)
+
+
+def test_the_gate_widens_to_the_data_and_keeps_two_people_apart():
+    detector = DetectorModel(noise_px=8.0, reference_hand_px=100.0, gross_rate=0.03)
+    scene = observe_people(surgeons(TWO_PEOPLE, 90), detector=detector, seed=2, rig=_webcam_rig(), occlude=True)
+    config = EstimatorConfig()
+    associator = HandAssociator(scene.rig, config)
+    results = [associator.step(frame) for frame in scene.frames]
+    result = score(scene, results)
+    # Measured with the gate held at 5 cm: 11 tracks for the 4 hands, recall 0.95, 7 switches.
+    assert associator.gate_m > 2 * config.association_gate_m
+    assert len(tracks_of(results)) <= 6 and result.recall >= 0.97 and result.switches <= 2 and result.false == 0.0
+
+
+def test_the_gate_holds_its_configured_value_where_the_detections_are_precise():
+    scene = observe_people(surgeons(TWO_PEOPLE, 40))  # 12 cameras, noise-free detector
+    associator = HandAssociator(scene.rig)
+    for frame in scene.frames:
+        associator.step(frame)
+    assert associator.gate_m == EstimatorConfig().association_gate_m

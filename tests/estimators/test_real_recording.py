@@ -69,3 +69,21 @@ def test_factor_graph_bones_are_steadier_than_dlt(results):
     for method in ("batch", "incremental"):
         spread = _bone_spread(results[method])
         assert np.all(spread < dlt), (method, np.argwhere(spread >= dlt))
+
+
+def test_the_association_finds_the_one_person_the_labels_give(recording, results):
+    """Associated by geometry alone (the side labels only a cue), the real recording is one
+    person's two hands, close to what the labels give: the gate widens to the data's own spread
+    (720p webcams, MediaPipe Holistic: a 5 cm gate broke it into seven tracks)."""
+    from handgraph.estimators.config import EstimatorConfig
+
+    rig, detections = recording
+    associated = estimate(rig, detections, "batch", EstimatorConfig(association="always"))
+    given = results["batch"]
+    assert sorted(slot.side for slot in associated.hands) == ["left", "right"]
+    assert len({slot.person for slot in associated.hands}) == 1
+    assert associated.valid.mean() >= 0.97 * given.valid.mean()
+    for k, slot in enumerate(associated.hands):
+        h = [s.side for s in given.hands].index(slot.side)
+        both = associated.valid[:, k] & given.valid[:, h]
+        assert np.median(np.linalg.norm(associated.joints[:, k] - given.joints[:, h], axis=-1)[both]) < 0.005
