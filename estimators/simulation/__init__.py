@@ -8,7 +8,7 @@ occlusion and a realistic detector error model; docs/simulation.md).
 
 from .basic import SimulatedSequence, hand_motion, observe, ring_rig, simulate
 from .crew import CrewModel, CrewTruth, crew_hands
-from .detector import DetectorModel, simulate_crew_detections, simulate_detections
+from .detector import DetectorModel, simulate_crew_detections, simulate_detections, simulate_oracle_detections
 from .occlusion import ensure_min_views, occlusion
 from .operating_room import (
     CREW_LEVELS,
@@ -35,6 +35,7 @@ __all__ = [
     "DetectorModel",
     "simulate_crew_detections",
     "simulate_detections",
+    "simulate_oracle_detections",
     "ensure_min_views",
     "occlusion",
     "LEVELS",

@@ -156,6 +156,27 @@ def simulate_detections(
     return detections, truth_2d
 
 
+def simulate_oracle_detections(
+    rig: Rig,
+    joints: np.ndarray,
+    hidden: np.ndarray,
+    model: DetectorModel,
+    fps: float,
+    seed: int,
+    hands: tuple[HandSlot, ...],
+) -> Detections:
+    """The detections that :func:`simulate_detections` or :func:`simulate_crew_detections`
+    make from the same arguments, with the true association: every detected hand under the
+    slot of the hand it truly is (``hands``, one per true hand of joints [T, H, 21, 3]),
+    ``assigned`` True. A view whose labels were swapped still lists its pixels under the true
+    hands: what a method scores with a perfect association."""
+    seen = _detect(rig, joints, hidden, model, seed)  # the same seed: the same errors
+    if len(hands) != seen.confidence.shape[2]:
+        raise ValueError(f"hands must name the {seen.confidence.shape[2]} true hands, got {len(hands)}")
+    frames = np.arange(joints.shape[0])
+    return Detections(seen.pixels, seen.confidence, frames, frames / fps, rig.names, hands)
+
+
 def simulate_crew_detections(
     rig: Rig,
     joints: np.ndarray,

@@ -43,7 +43,7 @@ from ..io.atomic import atomic_write
 from ..skeleton import NUM_JOINTS
 from ..types import Detections, HandSlot, Poses
 from .crew import CrewModel, crew_hands
-from .detector import DetectorModel, simulate_crew_detections, simulate_detections
+from .detector import DetectorModel, simulate_crew_detections, simulate_detections, simulate_oracle_detections
 from .occlusion import ensure_min_views, occlusion
 from .room import operating_room_rig
 from .surgeon import SceneModel, surgeon_hands
@@ -172,6 +172,14 @@ class OperatingRoomSequence:
     def hands(self) -> tuple[HandSlot, ...]:
         """The true hands' slots."""
         return self.truth_hands
+
+    def oracle_detections(self) -> Detections:
+        """The detections with the true association (slots :attr:`hands`, ``assigned`` True):
+        the same pixels and confidences, swapped views included, each under the hand it truly
+        is; recomputed from the seed, so the same every time."""
+        return simulate_oracle_detections(
+            self.rig, self.truth, self.hidden, self.level.detector, self.fps, self.seed, self.truth_hands
+        )
 
     def truth_poses(self) -> Poses:
         T, H = self.truth.shape[:2]
