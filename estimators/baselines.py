@@ -12,8 +12,6 @@ each a hand slot (side, k) with no person. The detector's hints (view_track, bod
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
@@ -146,11 +144,10 @@ def _distances(
             continue
         along = (offset * hand_rays).sum(axis=-1, keepdims=True)
         distance[m] = np.linalg.norm(offset - along * hand_rays, axis=-1)
-    count = np.isfinite(distance).sum(axis=-1)
-    with np.errstate(invalid="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # pairs without a joint in common
-        median = np.nanmedian(distance, axis=-1)
-    return np.where(count >= MIN_TRIANGULATED_JOINTS, median, np.inf)
+    count = np.isfinite(distance).sum(axis=-1, keepdims=True)
+    ordered = np.sort(distance, axis=-1)  # NaN last; a median by hand (np.nanmedian is slow here)
+    low, high = (np.take_along_axis(ordered, np.maximum(k, 0), axis=-1) for k in ((count - 1) // 2, count // 2))
+    return np.where(count >= MIN_TRIANGULATED_JOINTS, (low + high) / 2.0, np.inf)[..., 0]
 
 
 def _triangulate(rig: Rig, members: np.ndarray, pixels: np.ndarray, confidence: np.ndarray, config: EstimatorConfig) -> np.ndarray:
