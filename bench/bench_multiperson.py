@@ -19,9 +19,10 @@ DLT, nearest-wrist linking) runs once per level. Scores: estimators/metrics.py e
 identity=True (per-frame Hungarian matching of estimated to true hands within 50 mm; all joints),
 the mean over the seeds; time is wall time per frame of the whole call, association included.
 On L5, how soon an entering hand is tracked: frames from the first frame it is detected in 2
-views to the first frame an estimated hand is matched to it. Then the incremental latency of a
-3-person, 12-camera stream through AssociatingSmoother. It prints a table and rewrites its
-section of docs/benchmarks.md.
+views to the first frame an estimated hand is matched to it. Then the per-frame latency of a
+3-person, 12-camera stream: the incremental rows' own figures, and AssociatingSmoother alone on
+bench/bench_association.py's 12-camera ring with three people. It prints the tables and
+rewrites its section of docs/benchmarks.md.
 """
 
 from __future__ import annotations
@@ -37,18 +38,31 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))
+sys.path.insert(0, str(ROOT / "tests" / "estimators"))
+from multi_person import THREE_PEOPLE, observe_people, surgeons  # noqa: E402
 from report import command_line, machine, write_section  # noqa: E402
 
 from handgraph.estimators.baselines import naive_estimate  # noqa: E402
 from handgraph.estimators.identity_metrics import DEFAULT_GATE_MM, match_hands  # noqa: E402
 from handgraph.estimators.methods import estimate  # noqa: E402
 from handgraph.estimators.metrics import evaluate  # noqa: E402
-from handgraph.estimators.simulation import CREW_LEVELS, LEVELS, SURGEON_LEVELS, simulate_operating_room  # noqa: E402
+from handgraph.estimators.multiperson import AssociatingSmoother  # noqa: E402
+from handgraph.estimators.simulation import (  # noqa: E402
+    CREW_LEVELS,
+    GOPRO_FOCAL_PX,
+    GOPRO_SIZE,
+    LEVELS,
+    SITE,
+    SURGEON_LEVELS,
+    ring_rig,
+    simulate_operating_room,
+)
 from handgraph.estimators.skeleton import NUM_JOINTS  # noqa: E402
 
 METHODS = ("batch", "incremental", "robust-dlt", "dlt", "reference")
 VARIANTS = ("associated", "given", "oracle", "naive")
 SCORES = ("mpjpe_mm", "recall", "false_hand_rate", "idsw_per_1000", "idf1", "side_error_rate", "ms_per_frame")
+STREAM_TARGET_MS = 30.0  # the issue's: incremental p99 per frame, 3 people, 12 cameras
 ENTRY_FRAMES = 5  # the issue's: a person entering is tracked within 5 frames of being seen by 2 views
 
 
@@ -84,6 +98,8 @@ def entry_latencies(poses, seq) -> list[float]:
 def score(poses, seq, seconds: float) -> dict:
     figures = evaluate(poses, seq.truth_poses(), identity=True)
     figures["ms_per_frame"] = 1000.0 * seconds / len(seq.detections)
+    if poses.info.get("latency_ms_p99") is not None:  # the incremental method's per-frame figures
+        figures["latency_ms"] = (poses.info["latency_ms_p50"], poses.info["latency_ms_p99"])
     if seq.level.crew is not None and seq.level.crew.enter_leave:
         figures["entry_latencies"] = entry_latencies(poses, seq)
     return figures
@@ -120,6 +136,8 @@ def mean_row(level: str, method: str, variant: str, runs: list[dict]) -> dict:
     for key in SCORES:
         values = np.array([r[key] for r in runs], dtype=np.float64)
         row[key] = float(np.nanmean(values)) if np.isfinite(values).any() else float("nan")
+    if "latency_ms" in runs[0]:  # the worst seed's
+        row["latency_ms"] = tuple(max(r["latency_ms"][i] for r in runs) for i in (0, 1))
     if "entry_latencies" in runs[0]:
         row["entry_latencies"] = [latency for r in runs for latency in r["entry_latencies"]]
     return row
@@ -155,7 +173,31 @@ def entries(rows: list[dict]) -> list[str]:
     return lines
 
 
-def targets(rows: list[dict]) -> list[str]:
+def latencies(rows: list[dict]) -> list[str]:
+    lines = ["| level | detections | per frame p50 ms | p99 ms |", "|---|---|---:|---:|"]
+    for r in rows:
+        if "latency_ms" in r:
+            lines.append(f"| {r['level']} | {r['variant']} | {r['latency_ms'][0]:.1f} | {r['latency_ms'][1]:.1f} |")
+    return lines
+
+
+def stream_latency(frames: int) -> dict:
+    """Per-frame wall time of AssociatingSmoother.add on bench_association.py's 12-camera ring
+    with its three people (L1 motion and detector, occlusion): p50, p99 and max from frame 10."""
+    rig = ring_rig(12, radius=1.5, height=1.6, target=tuple(SITE), size=GOPRO_SIZE, focal_px=GOPRO_FOCAL_PX)
+    level = LEVELS["L1"]
+    scene = observe_people(surgeons(THREE_PEOPLE, frames, level.scene), level.detector, seed=15, occlude=True, rig=rig)
+    smoother = AssociatingSmoother(rig)
+    seconds = []
+    for frame in scene.frames:
+        started = time.perf_counter()
+        smoother.add(frame)
+        seconds.append(time.perf_counter() - started)
+    steady = np.array(seconds[10:]) * 1000.0
+    return {"frames": frames, "p50": float(np.percentile(steady, 50)), "p99": float(np.percentile(steady, 99)), "max": float(steady.max())}
+
+
+def targets(rows: list[dict], stream: dict | None) -> list[str]:
     """The issue's targets, for the factor-graph methods on associated detections."""
     by = {(r["level"], r["method"], r["variant"]): r for r in rows}
     out = []
@@ -184,6 +226,9 @@ def targets(rows: list[dict]) -> list[str]:
             out.append(f"- {name}, {method}: " + "; ".join(
                 f"{label}: {'met' if ok else '**not met**'} ({value})" for label, ok, value in checks
             ))  # fmt: skip
+    if stream is not None:
+        verdict = "met" if stream["p99"] < STREAM_TARGET_MS else "**not met**"
+        out.append(f"- a 3-person, 12-camera stream: incremental p99 under {STREAM_TARGET_MS:g} ms per frame: {verdict} ({stream['p99']:.1f} ms)")
     return out
 
 
@@ -195,11 +240,12 @@ def main() -> None:
     parser.add_argument("--methods", default=",".join(METHODS))
     parser.add_argument("--variants", default=",".join(VARIANTS))
     parser.add_argument("--reference-levels", default="L0,L1,L2,L3", help="where the (slow) reference method runs")
+    parser.add_argument("--stream-frames", type=int, default=300, help="frames of the stream latency run (0: none)")
     parser.add_argument("--quick", action="store_true", help="40 frames, one seed, print only")
     parser.add_argument("--no-write", action="store_true")
     args = parser.parse_args()
     if args.quick:
-        args.frames, args.seeds, args.no_write = 40, "1", True
+        args.frames, args.seeds, args.stream_frames, args.no_write = 40, "1", 60, True
     seeds = [int(s) for s in args.seeds.split(",")]
     levels, methods, variants, reference_levels = (
         tuple(v.split(",")) for v in (args.levels, args.methods, args.variants, args.reference_levels)
@@ -207,6 +253,7 @@ def main() -> None:
 
     started, load_before = time.perf_counter(), os.getloadavg()[0]
     rows = [row for name in levels for row in run_level(name, args.frames, seeds, methods, variants, reference_levels)]
+    stream = stream_latency(args.stream_frames) if args.stream_frames else None
     minutes, load_after = (time.perf_counter() - started) / 60.0, os.getloadavg()[0]
     body = "\n".join(
         [
@@ -230,9 +277,24 @@ def main() -> None:
             "",
             *entries(rows),
             "",
+            "The incremental method per frame (the stream a live session gets: association and solve of each frame; "
+            "L3-L5 are 12 cameras and 3 people; the worst seed):",
+            "",
+            *latencies(rows),
+            "",
+            *(
+                [
+                    f"AssociatingSmoother.add alone on bench/bench_association.py's 12-camera ring with its three people (L1 "
+                    f"motion and detector, occlusion), {stream['frames']} frames, wall time per frame from frame 10: p50 "
+                    f"{stream['p50']:.1f} ms, p99 {stream['p99']:.1f} ms, max {stream['max']:.1f} ms.",
+                    "",
+                ]
+                if stream
+                else []
+            ),
             "Against the issue's targets (associated detections):",
             "",
-            *(targets(rows) or ["- no associated rows in this run"]),
+            *(targets(rows, stream) or ["- no associated rows in this run"]),
         ]
     )
     print(body)
