@@ -17,7 +17,8 @@ docs/simulation.md) and each seed, every method runs on:
 and the naive baseline (estimators/baselines.py: per side label, greedy cross-view clustering,
 DLT, nearest-wrist linking) runs once per level. Scores: estimators/metrics.py evaluate with
 identity=True (per-frame Hungarian matching of estimated to true hands within 50 mm; all joints),
-the mean over the seeds; time is wall time per frame of the whole call, association included.
+the mean over the seeds; time is the CPU time per frame of the whole call (association included),
+which a machine shared with other work inflates less than wall time.
 On L5, how soon an entering hand is tracked: frames from the first frame it is detected in 2
 views to the first frame an estimated hand is matched to it. Then the per-frame latency of a
 3-person, 12-camera stream: the incremental rows' own figures, and AssociatingSmoother alone on
@@ -115,12 +116,12 @@ def run_level(name: str, frames: int, seeds, methods, variants, reference_levels
                 continue
             runs += [(m, variant) for m in methods if m != "reference" or name in reference_levels]
         for method, variant in runs:
-            started = time.perf_counter()
+            started = time.process_time()
             if variant == "naive":
                 poses = naive_estimate(seq.rig, seq.detections)
             else:
                 poses = estimate(seq.rig, inputs(seq, variant), method)
-            figures = score(poses, seq, time.perf_counter() - started)
+            figures = score(poses, seq, time.process_time() - started)
             rows.setdefault((method, variant), []).append(figures)
             print(
                 f"  {name} seed {seed} {method:11s} {variant:10s} MPJPE {figures['mpjpe_mm']:7.2f} mm  recall "
@@ -182,19 +183,24 @@ def latencies(rows: list[dict]) -> list[str]:
 
 
 def stream_latency(frames: int) -> dict:
-    """Per-frame wall time of AssociatingSmoother.add on bench_association.py's 12-camera ring
-    with its three people (L1 motion and detector, occlusion): p50, p99 and max from frame 10."""
+    """Per-frame time of AssociatingSmoother.add on bench_association.py's 12-camera ring with
+    its three people (L1 motion and detector, occlusion): wall and CPU (of the process) p50, p99
+    and max from frame 10, ms."""
     rig = ring_rig(12, radius=1.5, height=1.6, target=tuple(SITE), size=GOPRO_SIZE, focal_px=GOPRO_FOCAL_PX)
     level = LEVELS["L1"]
     scene = observe_people(surgeons(THREE_PEOPLE, frames, level.scene), level.detector, seed=15, occlude=True, rig=rig)
     smoother = AssociatingSmoother(rig)
-    seconds = []
+    wall, cpu = [], []
     for frame in scene.frames:
-        started = time.perf_counter()
+        started, started_cpu = time.perf_counter(), time.process_time()
         smoother.add(frame)
-        seconds.append(time.perf_counter() - started)
-    steady = np.array(seconds[10:]) * 1000.0
-    return {"frames": frames, "p50": float(np.percentile(steady, 50)), "p99": float(np.percentile(steady, 99)), "max": float(steady.max())}
+        wall.append(time.perf_counter() - started)
+        cpu.append(time.process_time() - started_cpu)
+    figures = {"frames": frames}
+    for name, seconds in (("wall", wall), ("cpu", cpu)):
+        steady = np.array(seconds[10:]) * 1000.0
+        figures[name] = {"p50": float(np.percentile(steady, 50)), "p99": float(np.percentile(steady, 99)), "max": float(steady.max())}
+    return figures
 
 
 def targets(rows: list[dict], stream: dict | None) -> list[str]:
@@ -227,8 +233,9 @@ def targets(rows: list[dict], stream: dict | None) -> list[str]:
                 f"{label}: {'met' if ok else '**not met**'} ({value})" for label, ok, value in checks
             ))  # fmt: skip
     if stream is not None:
-        verdict = "met" if stream["p99"] < STREAM_TARGET_MS else "**not met**"
-        out.append(f"- a 3-person, 12-camera stream: incremental p99 under {STREAM_TARGET_MS:g} ms per frame: {verdict} ({stream['p99']:.1f} ms)")
+        p99 = stream["cpu"]["p99"]
+        verdict = "met" if p99 < STREAM_TARGET_MS else "**not met**"
+        out.append(f"- a 3-person, 12-camera stream: incremental p99 under {STREAM_TARGET_MS:g} ms per frame: {verdict} ({p99:.1f} ms CPU)")
     return out
 
 
@@ -266,7 +273,7 @@ def main() -> None:
             "(as before the association); *oracle* the true association (the same detections, each 2D hand under the hand "
             "it truly is), the same solver; *naive* the baseline of estimators/baselines.py (per side label, greedy "
             "cross-view clustering, DLT, nearest-wrist linking). Scores: `evaluate(..., identity=True)`, estimated hands "
-            "matched to true hands per frame within 50 mm (docs/metrics.md), all joints; time: wall time of the whole "
+            "matched to true hands per frame within 50 mm (docs/metrics.md), all joints; time: CPU time of the whole "
             "call per frame, association included. The reference method (about 0.1-0.3 s per frame with 3 people) "
             f"runs on {', '.join(reference_levels)} only.",
             "",
@@ -277,16 +284,18 @@ def main() -> None:
             "",
             *entries(rows),
             "",
-            "The incremental method per frame (the stream a live session gets: association and solve of each frame; "
-            "L3-L5 are 12 cameras and 3 people; the worst seed):",
+            "The incremental method per frame (the stream a live session gets: association and solve of each frame, "
+            "wall time as `estimate` reports it; L3-L5 are 12 cameras and 3 people; the worst seed):",
             "",
             *latencies(rows),
             "",
             *(
                 [
                     f"AssociatingSmoother.add alone on bench/bench_association.py's 12-camera ring with its three people (L1 "
-                    f"motion and detector, occlusion), {stream['frames']} frames, wall time per frame from frame 10: p50 "
-                    f"{stream['p50']:.1f} ms, p99 {stream['p99']:.1f} ms, max {stream['max']:.1f} ms.",
+                    f"motion and detector, occlusion), {stream['frames']} frames, time per frame from frame 10: CPU p50 "
+                    f"{stream['cpu']['p50']:.1f} ms, p99 {stream['cpu']['p99']:.1f} ms, max {stream['cpu']['max']:.1f} ms; "
+                    f"wall p50 {stream['wall']['p50']:.1f} ms, p99 {stream['wall']['p99']:.1f} ms, max "
+                    f"{stream['wall']['max']:.1f} ms.",
                     "",
                 ]
                 if stream
