@@ -33,7 +33,8 @@ def naive_estimate(rig: Rig, detections: Detections, config: EstimatorConfig | N
     """3D hands of multi-person detections (slots need not be assigned) by the naive baseline:
     :func:`naive_association`, then the weighted DLT of every frame (method "dlt")."""
     config = config or EstimatorConfig()
-    poses = estimate(rig, naive_association(rig, detections, config), "dlt", config)
+    # The naive association's slots are the identity: "auto" keeps estimate's own association out.
+    poses = estimate(rig, naive_association(rig, detections, config), "dlt", config.replace(association="auto"))
     poses.info["method"] = "naive"
     return poses
 
