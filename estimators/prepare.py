@@ -89,15 +89,25 @@ def _dlt_min_confidence(config: EstimatorConfig) -> float:
     return max(config.min_confidence, 1e-12)
 
 
-def triangulate_observations(rig: Rig, pixels: np.ndarray, confidence: np.ndarray, config: EstimatorConfig) -> Triangulation:
-    """Robust weighted DLT of [T, C, H, 21, 2] (or [C, H, 21, 2]) -> points [T, H, 21, 3]."""
+_FROM_CONFIG = object()
+
+
+def triangulate_observations(
+    rig: Rig, pixels: np.ndarray, confidence: np.ndarray, config: EstimatorConfig, threshold_px=_FROM_CONFIG
+) -> Triangulation:
+    """Robust weighted DLT of [T, C, H, 21, 2] (or [C, H, 21, 2]) -> points [T, H, 21, 3].
+    threshold_px: the outlier threshold (None: estimated from the data); by default the
+    config's (a stream passes its own without building a config per frame: that costs more
+    than the triangulation of a hand)."""
+    if threshold_px is _FROM_CONFIG:
+        threshold_px = config.outlier_threshold_px
     camera_axis = pixels.ndim - 4
     return triangulate_robust(
         rig,
         np.moveaxis(pixels, camera_axis, 0),
         np.moveaxis(confidence, camera_axis, 0),
         min_confidence=_dlt_min_confidence(config),
-        threshold_px=config.outlier_threshold_px,
+        threshold_px=threshold_px,
     )
 
 
@@ -279,7 +289,7 @@ def prepare_frame(rig: Rig, frame: FrameDetections, config: EstimatorConfig, thr
     """``frame`` (cameras in rig order) through stages 1 to 3; ``threshold_px`` is the outlier
     threshold the stream has settled on, or None while the frame's own data should pick it."""
     pixels, confidence = undistorted_observations(rig, frame.keypoints, frame.confidence, config)
-    tri = triangulate_observations(rig, pixels, confidence, config.replace(outlier_threshold_px=threshold_px))
+    tri = triangulate_observations(rig, pixels, confidence, config, threshold_px)
     return PreparedFrame(
         pixels=pixels,
         gated_confidence=gate_observations(confidence, tri, config),
