@@ -12,6 +12,7 @@ from handgraph.clients.frontend.errors import FrontEndInputError
 from handgraph.estimators.camera import CalibrationError
 from handgraph.estimators.config import ConfigError
 from handgraph.estimators.io import FormatError
+from handgraph.estimators.kinematics import KinematicsError
 from handgraph.service.auth import TokenFileError
 from handgraph.service.config import ServerConfigError
 
@@ -32,6 +33,7 @@ INPUT_ERRORS: tuple[type[Exception], ...] = (
     ConfigError,
     FormatError,
     FrontEndInputError,  # VideoError, ModelFileError
+    KinematicsError,
     ServerConfigError,
     TokenFileError,
 )

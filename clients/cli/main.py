@@ -13,7 +13,7 @@ import sys
 
 from handgraph.clients.client import ServiceError
 
-from . import demo, detect, evaluate, import_caliscope, models, render, sample_clip, serve, simulate, smooth
+from . import demo, detect, evaluate, import_caliscope, kinematics, models, render, sample_clip, serve, simulate, smooth
 from .errors import EXIT_INTERRUPTED, EXIT_REMOTE, EXIT_USAGE, INPUT_ERRORS
 
 
@@ -38,6 +38,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_parser(sub)
     simulate.add_parser(sub)
     evaluate.add_parser(sub)
+    kinematics.add_parser(sub)
     serve.add_parser(sub)
     detect.add_parsers(sub)
     render.add_parser(sub)
