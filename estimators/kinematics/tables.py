@@ -233,7 +233,8 @@ def _gap_notes(measured: np.ndarray, hands: tuple[HandSlot, ...], grid: TimeGrid
     """One line per hand whose wrist trajectory is split by gaps or too short for any metric."""
     notes = []
     for h, slot in enumerate(hands):
-        track = point_track(np.zeros((grid.size, 3)), measured[:, h, WRIST], grid.dt, config)
+        seen = measured[:, h, WRIST]
+        track = point_track(np.where(seen[:, None], 0.0, np.nan), seen, grid.dt, config)
         segments = int(track.segment.max()) + 1
         name = slot.label if slot.person is None else f"person {slot.person} {slot.label}"
         if segments == 0:

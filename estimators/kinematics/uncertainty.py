@@ -72,6 +72,6 @@ def confidence_intervals(estimate: dict, samples: list[dict], confidence: float)
         if not np.isfinite(value) or len(drawn) < 2:
             intervals[key] = (float("nan"), float("nan"))
             continue
-        low, middle, high = np.quantile(drawn, [q, 0.5, 1 - q])
-        intervals[key] = (float(value - (middle - low)), float(value + (high - middle)))
+        low, high = np.quantile(drawn, [q, 1 - q])
+        intervals[key] = (float(2 * value - high), float(2 * value - low))
     return intervals

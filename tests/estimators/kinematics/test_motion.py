@@ -1,0 +1,150 @@
+"""Motion metrics against analytic trajectories with known answers (issue 14's tests)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from kinematic_scenes import circle, hand_poses, minimum_jerk, reaches, still
+
+from handgraph.estimators.kinematics import KinematicsConfig, kinematics, motion
+from handgraph.estimators.kinematics.trajectory import point_track
+
+NO_CI = KinematicsConfig(resamples=0)
+MINIMUM_JERK_LDLJ = -np.log(720 / 1.875**2)  # -ln(204.8): integral of the jerk^2, 720 D^2/T^5; peak speed 1.875 D/T
+
+
+def value(result, metric, point="wrist", hand="right", whole=True):
+    """The metric's value over the whole recording (or the list of window values)."""
+    found = [r.value for r in result.rows if r.metric == metric and r.point == point and r.hand == hand]
+    return found[0] if whole else found[1:]
+
+
+def test_a_circles_path_length_is_its_circumference():
+    fps, radius, period = 30.0, 0.1, 2.0
+    result = kinematics(hand_poses(circle(301, fps, radius, period)), NO_CI)
+    duration = 301 / fps
+    assert value(result, "path_length") == pytest.approx(2 * np.pi * radius * duration / period, rel=1e-3)
+    assert value(result, "mean_speed") == pytest.approx(2 * np.pi * radius / period, rel=1e-3)
+    # Centripetal acceleration v^2 / r, constant round the circle.
+    assert value(result, "rms_acceleration") == pytest.approx((2 * np.pi / period) ** 2 * radius, rel=1e-2)
+    assert value(result, "depth_range") == pytest.approx(0.0, abs=1e-12)  # a horizontal circle
+    assert value(result, "duration") == pytest.approx(duration)
+
+
+def test_ldlj_of_a_minimum_jerk_reach_is_its_closed_form():
+    fps, duration = 1000.0, 1.0
+    x = minimum_jerk(0.3, duration, fps)
+    tau = np.linspace(0, 1, len(x))
+    speed = 0.3 / duration * (30 * tau**2 - 60 * tau**3 + 30 * tau**4)
+    jerk = 0.3 / duration**3 * (60 - 360 * tau + 360 * tau**2)
+    assert motion.ldlj(np.stack([jerk, 0 * jerk, 0 * jerk], 1), speed, 1 / fps) == pytest.approx(MINIMUM_JERK_LDLJ, abs=0.01)
+
+
+def test_sparc_of_a_minimum_jerk_reach_is_the_published_value():
+    # Balasubramanian et al. 2015 (J NeuroEng Rehabil 12:112): about -1.40 for a minimum-jerk reach,
+    # whatever its duration and amplitude (SPARC is dimensionless).
+    for duration, distance in ((1.0, 0.3), (2.5, 0.05)):
+        tau = np.linspace(0, 1, int(duration * 1000) + 1)
+        speed = distance / duration * (30 * tau**2 - 60 * tau**3 + 30 * tau**4)
+        assert motion.sparc(speed, 1e-3, KinematicsConfig()) == pytest.approx(-1.40, abs=0.01)
+
+
+def test_a_smoothed_reach_keeps_its_smoothness_figures():
+    """From 30 fps samples, through segmentation and Savitzky-Golay derivatives: close to the
+    closed forms (the issue's targets: LDLJ within 0.5, SPARC within 0.1)."""
+    result = kinematics(hand_poses(reaches(1, 30.0)), NO_CI)
+    assert value(result, "movement_count") == 1
+    assert value(result, "ldlj_movement_mean") == pytest.approx(MINIMUM_JERK_LDLJ, abs=0.5)
+    assert value(result, "sparc_movement_mean") == pytest.approx(-1.40, abs=0.1)
+
+
+def test_jerkier_movement_scores_less_smooth():
+    smooth = kinematics(hand_poses(reaches(1, 30.0)), NO_CI)
+    wobble = reaches(1, 30.0)
+    wobble[:, 1] = 0.01 * np.sin(2 * np.pi * 3 * np.arange(len(wobble)) / 30.0)  # 3 Hz sub-movements
+    jerky = kinematics(hand_poses(wobble), NO_CI)
+    assert value(jerky, "ldlj") < value(smooth, "ldlj") - 1
+    assert value(jerky, "sparc") < value(smooth, "sparc")
+
+
+@pytest.mark.parametrize("count", [1, 3, 6])
+def test_separated_reaches_are_as_many_movements(count):
+    result = kinematics(hand_poses(reaches(count, 30.0)), NO_CI)
+    assert value(result, "movement_count") == count
+    assert value(result, "economy_of_motion") == pytest.approx(count if count % 2 else float("nan"), rel=0.02, nan_ok=True)
+
+
+def test_a_still_hand_is_idle_all_the_time():
+    result = kinematics(hand_poses(still(150)), NO_CI)
+    assert value(result, "idle_time") == pytest.approx(150 / 30.0)
+    assert value(result, "movement_count") == 0
+    assert value(result, "path_length") == pytest.approx(0.0, abs=1e-12)
+    assert value(result, "working_volume_hull") == 0.0
+
+
+def test_idle_time_of_reaches_is_the_rests():
+    fps = 30.0
+    result = kinematics(hand_poses(reaches(2, fps, rest_s=1.0)), NO_CI)
+    rests = 3 * 1.0  # before, between and after
+    assert value(result, "idle_time") == pytest.approx(rests, rel=0.15)  # the reaches' slow ends are idle too
+
+
+def test_a_10_hz_tremor_is_in_the_tremor_band():
+    fps = 60.0
+    t = np.arange(240) / fps
+    wrist = still(240) + 0.002 * np.sin(2 * np.pi * 10 * t)[:, None] * np.array([1.0, 0.0, 0.0])
+    result = kinematics(hand_poses(wrist, fps=fps), NO_CI)
+    assert value(result, "tremor_band_power") > 0.95
+    slow = still(240) + 0.02 * np.sin(2 * np.pi * 1 * t)[:, None] * np.array([1.0, 0.0, 0.0])
+    assert value(kinematics(hand_poses(slow, fps=fps), NO_CI), "tremor_band_power") < 0.05
+
+
+def test_grip_and_flexion_of_a_rigid_hand_do_not_change():
+    result = kinematics(hand_poses(circle(90, 30.0, 0.1, 2.0)), NO_CI)
+    assert value(result, "grip_aperture_range", point="thumb_index") == pytest.approx(0.0, abs=1e-12)
+    assert value(result, "grip_cycles", point="thumb_index") == 0
+    assert value(result, "flexion_range", point="index_pip") == pytest.approx(0.0, abs=1e-6)
+
+
+def test_grip_cycles_count_openings():
+    from kinematic_scenes import HAND_OFFSETS
+
+    poses = hand_poses(still(150))
+    opening = 0.02 * (1 - np.cos(2 * np.pi * np.arange(150) / 30.0)) / 2  # 5 open/close cycles
+    direction = (HAND_OFFSETS[8] - HAND_OFFSETS[4]) / np.linalg.norm(HAND_OFFSETS[8] - HAND_OFFSETS[4])
+    poses.joints[:, 0, 8] += opening[:, None] * direction
+    assert value(kinematics(poses, NO_CI), "grip_cycles", point="thumb_index") in (4, 5)  # a peak at an end is no cycle
+
+
+def test_bimanual_metrics_of_mirrored_hands():
+    fps = 30.0
+    right = reaches(2, fps)
+    left = right * np.array([-1.0, 1.0, 1.0]) + np.array([-0.4, 0.0, 0.0])
+    result = kinematics(hand_poses(np.stack([right, left], axis=1), fps=fps), NO_CI)
+    assert value(result, "speed_correlation", hand="both") == pytest.approx(1.0, abs=1e-9)
+    assert value(result, "path_length_ratio", hand="both") == pytest.approx(1.0, abs=1e-9)
+    assert value(result, "both_moving_time", hand="both") > 1.0
+    assert value(result, "inter_hand_distance_mean", hand="both") > 0.4
+
+
+def test_windows_tile_the_recording():
+    result = kinematics(hand_poses(circle(300, 30.0, 0.1, 2.0)), KinematicsConfig(window_s=4.0, resamples=0))
+    lengths = value(result, "path_length", whole=False)
+    assert len(lengths) == 3  # 4 s, 4 s, 2 s
+    assert sum(lengths) == pytest.approx(value(result, "path_length"), rel=1e-9)
+    bounds = sorted({(r.window_start_s, r.window_end_s) for r in result.rows})
+    assert bounds == [(0.0, 4.0), (0.0, 10.0), (4.0, 8.0), (8.0, 10.0)]
+
+
+def test_a_short_gap_is_bridged_and_a_long_one_splits():
+    wrist = circle(300, 30.0, 0.1, 2.0)
+    short, long = wrist.copy(), wrist.copy()
+    short[100:102] = np.nan  # 2 frames: bridged
+    long[100:130] = np.nan  # 1 s: two segments
+    full = value(kinematics(hand_poses(wrist), NO_CI), "path_length")
+    assert value(kinematics(hand_poses(short), NO_CI), "path_length") == pytest.approx(full, rel=1e-3)
+    split = kinematics(hand_poses(long), NO_CI)
+    assert value(split, "path_length") == pytest.approx(full * 270 / 300, rel=1e-2)  # not interpolated across
+    assert any("2 segments" in note for note in split.notes), split.notes
+    track = point_track(hand_poses(long).joints[:, 0, 0], hand_poses(long).valid[:, 0, 0], 1 / 30.0, KinematicsConfig())
+    assert np.all(np.isnan(track.velocity[100:130])) and np.all(track.segment[100:130] == -1)
