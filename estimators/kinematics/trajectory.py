@@ -57,13 +57,12 @@ def time_grid(frames: np.ndarray, times: np.ndarray, min_frames: int) -> TimeGri
     steps = np.diff(frames)
     if np.any(steps <= 0):
         raise KinematicsError("frame numbers must increase")
-    dt = float(np.median(np.diff(times) / steps))
+    dt = float((times[-1] - times[0]) / (frames[-1] - frames[0]))  # the mean period: not biased by rounded times
     if not np.isfinite(dt) or dt <= 0:
         raise KinematicsError("times must increase with the frame numbers")
-    offset = times - (times[0] + (frames - frames[0]) * dt)
-    if np.max(np.abs(offset)) > 0.25 * dt:
+    if np.max(np.abs(np.diff(times) / steps - dt)) > 0.25 * dt:
         raise KinematicsError(
-            f"times do not follow one frame rate ({1 / dt:.3g} fps from the median step): motion metrics need "
+            f"times do not follow one frame rate ({1 / dt:.3g} fps on average): motion metrics need "
             "uniformly sampled frames"
         )
     return TimeGrid(float(times[0]), dt, int(frames[-1] - frames[0] + 1), frames - frames[0])

@@ -10,11 +10,13 @@ The noise of each joint at each frame is drawn
   (trajectory.estimated_noise_sigma), one sigma per hand and joint.
 Draws are independent across frames (the marginals say nothing of correlations in time).
 
-Interval: [v - (m - q_lo), v + (q_hi - m)], v the estimate, m the median of the draws and
-q_lo, q_hi their (1 -/+ confidence)/2 quantiles: the draws' spread, centred on the estimate. The
-draws' median is not used to correct a bias: for a smoothed estimate the noise drawn here is
-rougher than the estimate's own error, so such a correction would move the interval by an
-artefact of the draws.
+Interval: the basic bootstrap [2 v - q_hi, 2 v - q_lo], v the estimate and q_lo, q_hi the
+(1 -/+ confidence)/2 quantiles of the draws (Davison & Hinkley, Bootstrap Methods 1997, eq. 5.6).
+Noise biases metrics such as path length and peak speed upwards; the draws add the same bias a
+second time, so reflecting them about the estimate removes it to first order. Caveats: metrics
+of high derivatives (rms_jerk, ldlj) at millimetre noise are dominated by a bias that is not
+linear in the noise and no interval corrects; and for a smoothed estimate, whose own error is
+correlated in time, white draws overstate the bias, so intervals sit somewhat low there.
 """
 
 from __future__ import annotations

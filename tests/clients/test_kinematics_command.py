@@ -1,0 +1,78 @@
+"""`handgraph kinematics` on a small simulated recording smoothed by `handgraph smooth`."""
+
+from __future__ import annotations
+
+import csv
+import math
+import sys
+
+import pytest
+
+from handgraph.clients.cli.main import main
+from handgraph.estimators.kinematics import METRIC_COLUMNS
+
+
+@pytest.fixture(scope="module")
+def poses_file(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("kinematics")
+    assert main(["simulate", "--level", "L1", "--frames", "45", "--seed", "3", "--out", str(folder)]) == 0
+    poses = folder / "poses.jsonl"
+    assert main(["smooth", "--rig", str(folder / "rig.toml"), "--detections", str(folder / "detections.jsonl"), "--out", str(poses), "--method", "dlt"]) == 0
+    return poses
+
+
+def _read(path):
+    with open(path, newline="") as stream:
+        return list(csv.DictReader(stream))
+
+
+def test_writes_the_tidy_metrics_and_the_frames(poses_file, tmp_path, capsys):
+    capsys.readouterr()
+    out = tmp_path / "kin"
+    assert main(["kinematics", "--poses", str(poses_file), "--out", str(out), "--window", "1", "--resamples", "5"]) == 0
+    summary = capsys.readouterr().out
+    assert "3 hand(s) over 3 window(s)" in summary and "draws of white noise" in summary, summary  # left, right, both
+    with open(out / "metrics.csv", newline="") as stream:
+        assert next(csv.reader(stream)) == list(METRIC_COLUMNS)
+    rows = _read(out / "metrics.csv")
+    assert {r["person"] for r in rows} == {""}  # a single-person file
+    assert {r["hand"] for r in rows} == {"left", "right", "both"}
+    assert {(r["window_start_s"], r["window_end_s"]) for r in rows} == {("0.0", "1.5"), ("0.0", "1.0"), ("1.0", "1.5")}
+    lengths = [r for r in rows if r["metric"] == "path_length" and r["point"] == "wrist" and r["window_start_s"] == "0.0" and r["window_end_s"] == "1.5"]
+    assert len(lengths) == 2 and all(r["unit"] == "m" and float(r["ci_low"]) <= float(r["ci_high"]) for r in lengths)
+    assert {"sparc", "ldlj", "tremor_band_power", "flexion_mean", "speed_correlation"} <= {r["metric"] for r in rows}
+    frames = _read(out / "frames.csv")
+    assert len(frames) == 2 * 45
+    assert {"wrist_x", "wrist_vx", "wrist_speed", "wrist_valid", "index_tip_speed", "grip_aperture", "index_pip_flexion"} <= set(frames[0])
+    assert all(math.isfinite(float(f["wrist_speed"])) for f in frames)
+
+
+def test_parquet(poses_file, tmp_path):
+    pq = pytest.importorskip("pyarrow.parquet")
+    assert main(["kinematics", "--poses", str(poses_file), "--out", str(tmp_path), "--format", "parquet", "--resamples", "0"]) == 0
+    table = pq.read_table(tmp_path / "metrics.parquet")
+    assert table.column_names == list(METRIC_COLUMNS)
+    assert pq.read_table(tmp_path / "frames.parquet").num_rows == 2 * 45
+
+
+def test_parquet_without_pyarrow_says_how_to_get_it(poses_file, tmp_path, monkeypatch, capsys):
+    monkeypatch.setitem(sys.modules, "pyarrow", None)  # import pyarrow then fails
+    monkeypatch.setitem(sys.modules, "pyarrow.parquet", None)
+    assert main(["kinematics", "--poses", str(poses_file), "--out", str(tmp_path), "--format", "parquet"]) == 2
+    assert capsys.readouterr().err.strip() == (
+        "handgraph kinematics: error: --format parquet needs pyarrow: pip install 'handgraph[parquet]'"
+    )
+
+
+def test_too_few_frames_is_a_usage_error(tmp_path, capsys):
+    assert main(["simulate", "--level", "L0", "--frames", "4", "--seed", "1", "--out", str(tmp_path)]) == 0
+    assert main(["kinematics", "--poses", str(tmp_path / "truth.jsonl"), "--out", str(tmp_path / "k")]) == 2
+    assert "handgraph kinematics: error: too few frames for motion metrics: 4, at least 9 are needed" in capsys.readouterr().err
+
+
+def test_help(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["kinematics", "--help"])
+    assert exit_.value.code == 0
+    text = capsys.readouterr().out
+    assert "--window" in text and "--format {csv,parquet}" in text and "metrics.csv" in text
