@@ -136,12 +136,10 @@ def _point_metrics(track: PointTrack, mask: np.ndarray, dt: float, config: Kinem
         "rms_jerk": motion.rms(track.jerk, mask),
     }
     pieces = [(a, b) for a, b in motion.runs(mask) if b - a >= smoothing_window(config, dt)]
-    if pieces:  # smoothness over the whole stretch: LDLJ's integrals add up; SPARC per piece, weighted by duration
-        duration = sum(b - a for a, b in pieces) * dt
-        peak = max(float(np.max(speed[a:b])) for a, b in pieces)
-        integral = sum(float(np.sum(track.jerk[a:b] ** 2)) for a, b in pieces) * dt
-        values["ldlj"] = float(-np.log(duration**3 / peak**2 * integral)) if peak > 0 and integral > 0 else float("nan")
-        values["sparc"] = sum(motion.sparc(speed[a:b], dt, config) * (b - a) for a, b in pieces) * dt / duration
+    if pieces:  # smoothness over the whole stretch: LDLJ's duration and integral add up; SPARC per piece, weighted by duration
+        inside = np.concatenate([np.arange(a, b) for a, b in pieces])
+        values["ldlj"] = motion.ldlj(track.jerk[inside], speed[inside], dt)
+        values["sparc"] = sum(motion.sparc(speed[a:b], dt, config) * (b - a) for a, b in pieces) / len(inside)
     if wrist:
         points = track.position[mask]
         found = motion.movements(speed, mask, dt, config)
@@ -273,11 +271,10 @@ def kinematics(poses: Poses, config: KinematicsConfig = KinematicsConfig(), prog
         if progress is not None:
             progress(k + 1)
     intervals = confidence_intervals(estimate, samples, config.confidence)
-    rows = [
-        MetricRow(person, hand, point, spans[w].start_s, spans[w].end_s, metric, value, *intervals[key], UNITS[metric])
-        for key, value in estimate.items()
-        for person, hand, point, w, metric in [key]
-    ]
+    rows = []
+    for key, value in estimate.items():
+        person, hand, point, w, metric = key
+        rows.append(MetricRow(person, hand, point, spans[w].start_s, spans[w].end_s, metric, value, *intervals[key], UNITS[metric]))
     return Kinematics(rows, notes, uncertainty)
 
 
@@ -286,6 +283,8 @@ def frame_table(poses: Poses, config: KinematicsConfig = KinematicsConfig()) -> 
     the hand seen at that frame; for each of the wrist and fingertips its position (m), velocity
     (m/s), speed (m/s) and whether it was estimated at that frame (valid); the grip aperture (m)
     and the flexion angles (rad). Velocities are NaN outside segments."""
+    if not poses.hands:
+        raise KinematicsError("the poses have no hands")
     dt_guess = float(np.median(np.diff(poses.times))) if len(poses) > 1 else 1.0
     grid = time_grid(poses.frames, poses.times, min_frames=smoothing_window(config, dt_guess))
     joints = _on_grid(poses.joints, grid, np.nan)

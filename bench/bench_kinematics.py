@@ -1,0 +1,125 @@
+"""Why smoothing matters, measured: motion metrics (estimators/kinematics) from the truth and
+from each estimator on the simulated operating room (issue 14 item 2).
+
+    python bench/bench_kinematics.py                       # L0-L2, 300 frames: a few minutes on 2 cores
+    python bench/bench_kinematics.py --levels L1 --no-write
+
+For each level it simulates one recording, estimates it with batch, incremental and weighted
+DLT, computes the metrics of the truth and of each estimate over the whole recording (no
+confidence intervals: they do not change the values) and prints, per hand's wrist, each metric
+side by side, with the issue's targets for batch checked. It rewrites its section of
+docs/benchmarks.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "bench"))
+from report import command_line, machine, write_section  # noqa: E402
+
+from handgraph.estimators.kinematics import KinematicsConfig, kinematics  # noqa: E402
+from handgraph.estimators.methods import estimate  # noqa: E402
+from handgraph.estimators.simulation import simulate_operating_room  # noqa: E402
+
+METHODS = ("batch", "incremental", "dlt")
+METRICS = ("path_length", "mean_speed", "rms_jerk", "ldlj", "sparc", "idle_time", "movement_count")
+# The issue's targets for batch against the truth: (kind, tolerance); "rel" relative, "abs" absolute.
+TARGETS = {"path_length": ("rel", 0.03), "ldlj": ("abs", 0.5), "sparc": ("abs", 0.1), "idle_time": ("rel", 0.05), "movement_count": ("rel", 0.10)}
+CONFIG = KinematicsConfig(resamples=0)
+
+
+def wrist_metrics(poses) -> dict[tuple[str, str], float]:
+    """{(hand, metric): value} of each hand's wrist over the whole recording."""
+    rows = kinematics(poses, CONFIG).rows
+    whole = (rows[0].window_start_s, max(r.window_end_s for r in rows))
+    return {
+        (r.hand, r.metric): r.value
+        for r in rows
+        if r.point == "wrist" and r.hand != "both" and (r.window_start_s, r.window_end_s) == whole and r.metric in METRICS
+    }
+
+
+def off(metric: str, value: float, truth: float) -> str:
+    """How far ``value`` is from the truth: percent for the relative targets, difference otherwise."""
+    kind = TARGETS.get(metric, ("rel", None))[0]
+    if not (np.isfinite(value) and np.isfinite(truth)):
+        return "n/a"
+    if kind == "abs":
+        return f"{value - truth:+.2f}"
+    return f"{100 * (value - truth) / truth:+.0f}%" if truth else f"{value - truth:+.3g}"
+
+
+def met(metric: str, value: float, truth: float) -> bool | None:
+    if metric not in TARGETS or not (np.isfinite(value) and np.isfinite(truth)):
+        return None
+    kind, tolerance = TARGETS[metric]
+    error = abs(value - truth) / abs(truth) if kind == "rel" and truth else abs(value - truth)
+    return error <= tolerance
+
+
+def level_rows(level: str, frames: int, seed: int) -> tuple[list[str], list[bool]]:
+    seq = simulate_operating_room(level, frames, seed=seed)
+    truth = wrist_metrics(seq.truth_poses())
+    estimates = {}
+    for method in METHODS:
+        estimates[method] = wrist_metrics(estimate(seq.rig, seq.detections, method=method))
+        print(f"  {level} {method} done", file=sys.stderr)
+    lines, verdicts = [], []
+    for hand, metric in truth:
+        t = truth[hand, metric]
+        cells = []
+        for method in METHODS:
+            v = estimates[method].get((hand, metric), float("nan"))
+            cells.append(f"{v:.4g} ({off(metric, v, t)})")
+        verdict = met(metric, estimates["batch"].get((hand, metric), float("nan")), t)
+        if verdict is not None:
+            verdicts.append(verdict)
+        mark = "" if verdict is None else (" yes" if verdict else " **no**")
+        lines.append(f"| {level} | {hand} | {metric} | {t:.4g} | " + " | ".join(cells) + f" |{mark} |")
+    return lines, verdicts
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--levels", nargs="+", default=["L0", "L1", "L2"])
+    parser.add_argument("--frames", type=int, default=300)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--no-write", action="store_true")
+    args = parser.parse_args()
+    lines = [
+        "| level | hand | metric (wrist) | truth | batch | incremental | DLT | batch within target |",
+        "|---|---|---|---:|---:|---:|---:|---|",
+    ]
+    verdicts = []
+    for level in args.levels:
+        rows, found = level_rows(level, args.frames, args.seed)
+        lines += rows
+        verdicts += found
+    targets = ", ".join(f"{m} within {t * 100:g}%" if k == "rel" else f"{m} within {t:g}" for m, (k, t) in TARGETS.items())
+    body = "\n".join(
+        [
+            "## Motion metrics: truth against each estimator",
+            "",
+            f"Command: `{command_line()}` ({machine()}). One simulated recording per level ({args.frames} frames at 30 fps, "
+            f"seed {args.seed}); the metrics of docs/kinematics.md over the whole recording, of each hand's wrist, from the "
+            "truth and from each estimate (in brackets: how far from the truth's, percent or difference). Units: m, m/s, "
+            "m/s^3, s; LDLJ and SPARC dimensionless.",
+            "",
+            *lines,
+            "",
+            f"The issue's targets for batch ({targets}): {sum(verdicts)} of {len(verdicts)} met.",
+        ]
+    )
+    print(body)
+    if not args.no_write:
+        write_section("bench_kinematics", body)
+
+
+if __name__ == "__main__":
+    main()
