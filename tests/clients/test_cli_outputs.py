@@ -28,6 +28,7 @@ COMMANDS = {
     "render": (["render", "--videos", "FRAMES", "--rig", "RIG", "--detections", "DET", "--out", "OUT"], "folder", "", "FRAMES"),
     "simulate": (["simulate", "--frames", "300", "--model", "MODEL", "--out", "OUT"], "folder", "", "MODEL"),
     "demo": (["demo", "--frames", "300", "--out", "OUT"], "folder", "", None),
+    "kinematics": (["kinematics", "--poses", "POSES", "--out", "OUT"], "folder", "", "POSES"),
     "sample-clip": (["sample-clip", "--frames", "4", "--wheel", "MODEL", "--out", "OUT"], "folder", "", "MODEL"),
 }
 
