@@ -15,9 +15,10 @@ class KinematicsConfig:
     """Length of the windows the metrics are also given over, s (the whole recording always is)."""
     window_step_s: float | None = None
     """Start-to-start step of the windows, s; None: the window length (windows that tile)."""
-    smoothing_window_s: float = 0.3
-    """Savitzky-Golay window for the derivatives, s (9 frames at 30 fps)."""
-    polyorder: int = 4
+    smoothing_window_s: float = 0.5
+    """Savitzky-Golay window for the derivatives, s (15 frames at 30 fps; chosen on the simulator,
+    docs/kinematics.md: shorter windows let the estimators' sub-millimetre jitter into jerk)."""
+    polyorder: int = 3
     """Savitzky-Golay polynomial order (at least 3: jerk is the third derivative)."""
     max_gap_s: float = 0.1
     """Longest gap bridged by linear interpolation, s; longer ones split the trajectory."""

@@ -67,7 +67,7 @@ def test_parquet_without_pyarrow_says_how_to_get_it(poses_file, tmp_path, monkey
 def test_too_few_frames_is_a_usage_error(tmp_path, capsys):
     assert main(["simulate", "--level", "L0", "--frames", "4", "--seed", "1", "--out", str(tmp_path)]) == 0
     assert main(["kinematics", "--poses", str(tmp_path / "truth.jsonl"), "--out", str(tmp_path / "k")]) == 2
-    assert "handgraph kinematics: error: too few frames for motion metrics: 4, at least 9 are needed" in capsys.readouterr().err
+    assert "handgraph kinematics: error: too few frames for motion metrics: 4, at least 15 are needed" in capsys.readouterr().err
 
 
 def test_help(capsys):

@@ -12,7 +12,7 @@ NO_CI = KinematicsConfig(resamples=0)
 
 
 def test_too_few_frames():
-    with pytest.raises(KinematicsError, match=r"too few frames for motion metrics: 5, at least 9"):
+    with pytest.raises(KinematicsError, match=r"too few frames for motion metrics: 5, at least 15"):
         kinematics(hand_poses(still(5)), NO_CI)
 
 
@@ -29,9 +29,9 @@ def test_a_hand_with_only_short_stretches_says_so():
     assert not kinematics(hand_poses(wrist), NO_CI).notes
     broken = circle(90, 30.0, 0.1, 2.0)
     for start in range(0, 90, 12):
-        broken[start + 6 : start + 12] = np.nan  # 6 frames seen, 6 missing: never a 9-frame stretch
+        broken[start + 6 : start + 12] = np.nan  # 6 frames seen, 6 missing: never a 15-frame stretch
     result = kinematics(hand_poses(broken), NO_CI)
-    assert result.notes == ["right: no stretch of 9 frames without a gap longer than 0.1 s; its trajectory metrics are left out"]
+    assert result.notes == ["right: no stretch of 15 frames without a gap longer than 0.1 s; its trajectory metrics are left out"]
     assert not [r for r in result.rows if r.metric == "path_length"]
 
 

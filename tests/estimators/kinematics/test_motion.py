@@ -20,13 +20,14 @@ def value(result, metric, point="wrist", hand="right", whole=True):
 
 
 def test_a_circles_path_length_is_its_circumference():
-    fps, radius, period = 30.0, 0.1, 2.0
+    fps, radius, period = 30.0, 0.1, 4.0
     result = kinematics(hand_poses(circle(301, fps, radius, period)), NO_CI)
     duration = 301 / fps
     assert value(result, "path_length") == pytest.approx(2 * np.pi * radius * duration / period, rel=1e-3)
     assert value(result, "mean_speed") == pytest.approx(2 * np.pi * radius / period, rel=1e-3)
-    # Centripetal acceleration v^2 / r, constant round the circle.
-    assert value(result, "rms_acceleration") == pytest.approx((2 * np.pi / period) ** 2 * radius, rel=1e-2)
+    # Centripetal acceleration v^2 / r, constant round the circle (the 0.5 s cubic smoothing takes 1% off
+    # at 0.25 Hz, 4% at 0.5 Hz: docs/kinematics.md).
+    assert value(result, "rms_acceleration") == pytest.approx((2 * np.pi / period) ** 2 * radius, rel=2e-2)
     assert value(result, "depth_range") == pytest.approx(0.0, abs=1e-12)  # a horizontal circle
     assert value(result, "duration") == pytest.approx(duration)
 
