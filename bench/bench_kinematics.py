@@ -31,6 +31,7 @@ METHODS = ("batch", "incremental", "dlt")
 METRICS = ("path_length", "mean_speed", "rms_jerk", "ldlj", "sparc", "idle_time", "movement_count")
 # The issue's targets for batch against the truth: (kind, tolerance); "rel" relative, "abs" absolute.
 TARGETS = {"path_length": ("rel", 0.03), "ldlj": ("abs", 0.5), "sparc": ("abs", 0.1), "idle_time": ("rel", 0.05), "movement_count": ("rel", 0.10)}
+TARGET_TEXT = ", ".join(f"{m} within {t * 100:g}%" if k == "rel" else f"{m} within {t:g}" for m, (k, t) in TARGETS.items())
 CONFIG = KinematicsConfig(resamples=0)
 
 
@@ -63,26 +64,53 @@ def met(metric: str, value: float, truth: float) -> bool | None:
     return error <= tolerance
 
 
-def level_rows(level: str, frames: int, seed: int) -> tuple[list[str], list[bool]]:
+def level_rows(level: str, frames: int, seed: int) -> tuple[list[str], list[dict]]:
+    """The table's lines for one level, and one record per (hand, metric): truth, each method's
+    value, and whether batch meets its target (None: no target)."""
     seq = simulate_operating_room(level, frames, seed=seed)
     truth = wrist_metrics(seq.truth_poses())
     estimates = {}
     for method in METHODS:
         estimates[method] = wrist_metrics(estimate(seq.rig, seq.detections, method=method))
         print(f"  {level} {method} done", file=sys.stderr)
-    lines, verdicts = [], []
+    lines, records = [], []
     for hand, metric in truth:
         t = truth[hand, metric]
-        cells = []
-        for method in METHODS:
-            v = estimates[method].get((hand, metric), float("nan"))
-            cells.append(f"{v:.4g} ({off(metric, v, t)})")
-        verdict = met(metric, estimates["batch"].get((hand, metric), float("nan")), t)
-        if verdict is not None:
-            verdicts.append(verdict)
+        values = {method: estimates[method].get((hand, metric), float("nan")) for method in METHODS}
+        verdict = met(metric, values["batch"], t)
+        records.append({"level": level, "hand": hand, "metric": metric, "truth": t, **values, "met": verdict})
         mark = "" if verdict is None else (" yes" if verdict else " **no**")
-        lines.append(f"| {level} | {hand} | {metric} | {t:.4g} | " + " | ".join(cells) + f" |{mark} |")
-    return lines, verdicts
+        cells = " | ".join(f"{values[m]:.4g} ({off(metric, values[m], t)})" for m in METHODS)
+        lines.append(f"| {level} | {hand} | {metric} | {t:.4g} | {cells} |{mark} |")
+    return lines, records
+
+
+def findings(records: list[dict]) -> list[str]:
+    """Sentences on where batch misses its targets, and how far DLT's figures are off."""
+    judged = [r for r in records if r["met"] is not None]
+    missed = sorted({r["level"] for r in judged if not r["met"]})
+    text = [f"The issue's targets for batch ({TARGET_TEXT}): {sum(r['met'] for r in judged)} of {len(judged)} met."]
+    for level in missed:
+        speeds = [r["truth"] for r in records if r["level"] == level and r["metric"] == "mean_speed"]
+        names = sorted({r["metric"] for r in judged if r["level"] == level and not r["met"]})
+        why = ""
+        if max(speeds) < 2 * CONFIG.movement_off_speed:  # a nearly still hand: the estimate's jitter is all there is to measure
+            why = (
+                f", where the true wrists barely move (mean speed {min(speeds) * 100:.1f}-{max(speeds) * 100:.1f} cm/s): "
+                "there the estimate's sub-millimetre jitter, not motion, sets the jerk and the smoothness figures and "
+                "lifts part of the idle time above the idle speed"
+            )
+        text.append(f"Missed at {level} ({', '.join(names)}){why}.")
+    def spread(metric: str, relative: bool) -> str:
+        offs = [(r["dlt"] - r["truth"]) / r["truth"] * 100 if relative else r["dlt"] - r["truth"]
+                for r in records if r["metric"] == metric and np.isfinite(r["dlt"])]  # fmt: skip
+        return f"{min(offs):+.0f}% to {max(offs):+.0f}%" if relative else f"{min(offs):+.2f} to {max(offs):+.2f}"
+    text.append(
+        f"Weighted DLT, unsmoothed: path length {spread('path_length', True)} off the truth's, rms jerk "
+        f"{spread('rms_jerk', True)}, LDLJ {spread('ldlj', False)}, SPARC {spread('sparc', False)}: the noise of raw "
+        "triangulations reads as extra distance and as jerky, less smooth movement."
+    )
+    return text
 
 
 def main() -> None:
@@ -96,12 +124,11 @@ def main() -> None:
         "| level | hand | metric (wrist) | truth | batch | incremental | DLT | batch within target |",
         "|---|---|---|---:|---:|---:|---:|---|",
     ]
-    verdicts = []
+    records = []
     for level in args.levels:
         rows, found = level_rows(level, args.frames, args.seed)
         lines += rows
-        verdicts += found
-    targets = ", ".join(f"{m} within {t * 100:g}%" if k == "rel" else f"{m} within {t:g}" for m, (k, t) in TARGETS.items())
+        records += found
     body = "\n".join(
         [
             "## Motion metrics: truth against each estimator",
@@ -113,7 +140,7 @@ def main() -> None:
             "",
             *lines,
             "",
-            f"The issue's targets for batch ({targets}): {sum(verdicts)} of {len(verdicts)} met.",
+            " ".join(findings(records)),
         ]
     )
     print(body)

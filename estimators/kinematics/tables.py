@@ -17,7 +17,7 @@ from ..skeleton import FINGERTIPS, JOINT_NAMES
 from ..types import HandSlot, Poses
 from . import motion
 from .config import KinematicsConfig, KinematicsError
-from .trajectory import PointTrack, TimeGrid, point_track, smoothing_window, time_grid
+from .trajectory import PointTrack, TimeGrid, point_track, runs, smoothing_window, time_grid
 from .uncertainty import confidence_intervals, noise_draws
 
 WRIST = 0
@@ -135,7 +135,7 @@ def _point_metrics(track: PointTrack, mask: np.ndarray, dt: float, config: Kinem
         "rms_acceleration": motion.rms(track.acceleration, mask),
         "rms_jerk": motion.rms(track.jerk, mask),
     }
-    pieces = [(a, b) for a, b in motion.runs(mask) if b - a >= smoothing_window(config, dt)]
+    pieces = [(a, b) for a, b in runs(mask) if b - a >= smoothing_window(config, dt)]
     if pieces:  # smoothness over the whole stretch: LDLJ's duration and integral add up; SPARC per piece, weighted by duration
         inside = np.concatenate([np.arange(a, b) for a, b in pieces])
         values["ldlj"] = motion.ldlj(track.jerk[inside], speed[inside], dt)
