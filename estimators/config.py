@@ -15,7 +15,7 @@ from pathlib import Path
 
 ROBUST_KERNELS = ("none", "huber", "cauchy", "tukey", "geman_mcclure", "gnc")
 MOTION_MODELS = ("none", "constant_position", "constant_velocity")
-ASSOCIATION_MODES = ("auto", "always")
+ASSOCIATION_MODES = ("auto", "always", "never")
 
 
 @dataclass(frozen=True)
@@ -202,9 +202,12 @@ class EstimatorConfig:
     # -- association (several people: association.py) -------------------------------------------
     association: str = "auto"
     """Which detections go through the cross-view association (multiperson.py) before a
-    solver: "auto" those without identities (``Detections.assigned`` False, ``"track": null``
-    in a file), "always" every recording, its hand slots then taken as the detector's side
-    labels only (a view whose labels are swapped is recovered)."""
+    solver: "auto" those without identities (``Detections.assigned`` False: a file whose hands
+    have no track id), "always" every recording, its hand slots then taken as the detector's
+    side labels only (a view whose labels are swapped is recovered), "never" none: every slot
+    is solved as one hand across views and time, as before the association (for a file
+    without track ids whose views list at most one hand of each side, that takes the side
+    labels as the identities)."""
     association_gate_m: float = _ranged(0.05, 0.005, 1.0)
     """A view's 2D hand can belong to a 3D hand track when the confidence-weighted mean distance
     of its joints from the track's predicted projection is under this, measured in metres at

@@ -48,6 +48,8 @@ _REROOT_SPREAD = 0.618
 
 def needs_association(detections: Detections, config: EstimatorConfig) -> bool:
     """Whether ``detections`` go through the association before a solver (config.association)."""
+    if config.association == "never":
+        return False
     return not detections.assigned or config.association == "always"
 
 

@@ -42,10 +42,10 @@ def add_parser(sub) -> None:
     parser.add_argument("--units", choices=("m", "mm"), default="m", help="units of the rig's translations (default: m)")
     parser.add_argument("--workers", type=int, help="processes for batch windows (default: from config, 1)")
     parser.add_argument(
-        "--associate",
-        action="store_true",
-        help="associate the hands across views and time even where the file gives identities (its sides are then only the "
-        "detector's labels: a swapped view is recovered); detections with \"track\": null always are",
+        "--association",
+        choices=("auto", "always", "never"),
+        help="associate the hands across views and time: auto (default) where the file gives no track ids, always "
+        "(a file's sides then only the detector's labels: a swapped view is recovered), never (each hand slot is one hand)",
     )
     add_remote_arguments(parser)
     parser.set_defaults(func=run)
@@ -78,10 +78,15 @@ def run(args) -> int:
     check_server(args)
     rig = read_rig(args.rig, units=args.units)
     detections = read_detections(args.detections, cameras=rig.names, fps=args.fps)
-    if args.associate:
-        # Its slots become only the detector's side labels, in-process and on a server alike.
-        detections = dataclasses.replace(detections, assigned=False)
     config = estimator_config(args)
+    if args.association is not None:
+        config = config.replace(association=args.association)
+    # The choice travels in the detections, so that a server (which associates detections
+    # without identities) does what the in-process estimate would.
+    if config.association == "always":
+        detections = dataclasses.replace(detections, assigned=False)  # its slots only side labels
+    elif config.association == "never":
+        detections = dataclasses.replace(detections, assigned=True)  # each slot one hand
     # The camera check compares each hand across views, so it needs the hands' identities.
     checked = assign_detections(rig, detections, config) if needs_association(detections, config) else detections
     for line in check_consistency(rig, checked).messages():

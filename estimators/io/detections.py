@@ -103,34 +103,45 @@ def _check_keypoint(where: Where, field: str, point: Any) -> None:
 _HINTS = ("view_track", "body")
 
 
-def _view_hands(where: Where, field: str, camera: str, hands: Any) -> list[tuple[HandSlot, bool, dict, list]]:
-    """(slot, assigned, hints, 21 keypoints [u, v, conf] or None) for each hand one camera saw in
-    one frame. A hand with "track": null has no global identity (assigned False): its slot is
-    (side, k) for the k-th such hand of that side in this view. hints: the "view_track" and
-    "body" it gives."""
+# How a hand in a file names its identity: a track id, "track": null, or no "track" at all.
+GIVEN, NULL, ABSENT = "given", "null", "absent"
+
+
+def _view_hands(where: Where, field: str, camera: str, hands: Any) -> list[tuple[HandSlot, str, dict, list, Exception | None, int]]:
+    """(slot, identity, hints, 21 keypoints [u, v, conf] or None, duplicate, k) for each hand
+    one camera saw in one frame, k being its place among the view's hands of its side. identity: GIVEN (a track id: slot (side, track)), NULL ("track":
+    null, no global identity: slot (side, k) for the k-th hand of that side in this view) or
+    ABSENT (no "track": slot (side, 0) if the file turns out to give identities, else (side,
+    k) as for NULL; see _read_jsonl). hints: the "view_track" and "body" it gives. duplicate:
+    for an ABSENT hand, the error to raise if the file gives identities and this hand's slot
+    (side, 0) is taken twice in the view (else None)."""
     if type(hands) is not list:
         raise where.expected(field, 'a list of hands [{"hand": ..., "keypoints": [...]}]', hands)
     seen: dict[HandSlot, int] = {}
-    unassigned_of_side = {"left": 0, "right": 0}
+    of_side = {"left": 0, "right": 0}
     out = []
     for k, entry in enumerate(hands):
         hfield = f"{field}[{k}]"
         if type(entry) is not dict:
             raise where.expected(hfield, 'a hand object {"hand": ..., "track": ..., "keypoints": [...]}', entry)
-        assigned = not ("track" in entry and entry["track"] is None)
-        if assigned:
+        identity = ABSENT if "track" not in entry else NULL if entry["track"] is None else GIVEN
+        duplicate = None
+        if identity == NULL:
+            side = hand_side(where, hfield, entry)
+            slot = HandSlot(side, of_side[side])
+        else:
             slot = hand_slot(where, hfield, entry)
+            side = slot.side
             if slot in seen:
-                raise where.error(
+                message = where.error(
                     hfield,
                     f'hand "{slot.side}" track {slot.track} appears twice in camera {show(camera)} '
                     f"(also at {field}[{seen[slot]}]); give each hand of a side a distinct \"track\" id",
                 )
-            seen[slot] = k
-        else:
-            side = hand_side(where, hfield, entry)
-            slot = HandSlot(side, unassigned_of_side[side])
-            unassigned_of_side[side] += 1
+                if identity == GIVEN:
+                    raise message
+                duplicate = message
+            seen.setdefault(slot, k)
         hints = {key: optional_id(where, hfield, entry, key) for key in _HINTS if entry.get(key) is not None}
         points = per_joint(
             where,
@@ -139,7 +150,8 @@ def _view_hands(where: Where, field: str, camera: str, hands: Any) -> list[tuple
             f"a list of {NUM_JOINTS} keypoints ([u, v, conf] or null)",
             _check_keypoint,
         )
-        out.append((slot, assigned, hints, points))
+        out.append((slot, identity, hints, points, duplicate, of_side[side]))
+        of_side[side] += 1
     return out
 
 
@@ -148,9 +160,10 @@ def _read_jsonl(path: Path, rig: tuple[str, ...] | None, fps: float | None) -> D
     times: list[float | None] = []
     linenos: list[int] = []
     camera_index: dict[str, int] = {} if rig is None else {n: i for i, n in enumerate(rig)}
-    # (frame index, camera index, slot, hints, 21 points or None)
-    observations: list[tuple[int, int, HandSlot, dict, list]] = []
-    assignment: tuple[bool, int] | None = None  # (assigned, line) of the file's first hand
+    # (frame index, camera index, slot, hints, 21 points or None, identity, k-th of its side)
+    observations: list[tuple[int, int, HandSlot, dict, list, str, int]] = []
+    named: tuple[str, int] | None = None  # (GIVEN or NULL, line) of the file's first hand with a "track"
+    first_duplicate = None  # the error for a (side, 0) taken twice by hands without a "track"
     previous = None
     for where, obj in json_lines(path):
         frame = frame_number(where, obj, previous)
@@ -177,30 +190,40 @@ def _read_jsonl(path: Path, rig: tuple[str, ...] | None, fps: float | None) -> D
                     raise where.error(field, f"camera {show(camera)} is not in the rig (cameras: {', '.join(rig)})")
                 camera_index[camera] = len(camera_index)
             c = camera_index[camera]
-            for k, (slot, assigned, hints, points) in enumerate(_view_hands(where, field, camera, hands)):
-                if assignment is None:
-                    assignment = (assigned, where.lineno)
-                elif assigned != assignment[0]:
-                    raise where.error(
-                        f"{field}[{k}].track",
-                        f"{'a track id' if assigned else 'null'} here, but the hands from line {assignment[1]} on have "
-                        f"{'a track id' if assignment[0] else 'null'}: either every hand of a file has a track "
-                        'id (the association is given) or every hand has "track": null (none is)',
-                    )
-                observations.append((t, c, slot, hints, points))
+            for k, (slot, identity, hints, points, duplicate, listed) in enumerate(_view_hands(where, field, camera, hands)):
+                if identity != ABSENT:
+                    if named is None:
+                        named = (identity, where.lineno)
+                    elif identity != named[0]:
+                        raise where.error(
+                            f"{field}[{k}].track",
+                            f"{'a track id' if identity == GIVEN else 'null'} here, but the hands from line {named[1]} on have "
+                            f"{'a track id' if named[0] == GIVEN else 'null'}: either the hands of a file have track ids "
+                            '(the association is given) or none has (then the association finds them)',
+                        )
+                if duplicate is not None and first_duplicate is None:
+                    first_duplicate = duplicate
+                observations.append((t, c, slot, hints, points, identity, listed))
         frames.append(frame)
         times.append(time)
         linenos.append(where.lineno)
 
+    # A file whose hands all leave "track" out gives no identities (the association finds
+    # them); one where some hand has a track id gives them, a missing track being 0.
+    assigned = named[0] == GIVEN if named is not None else not observations  # no hand at all: nothing to find
+    if assigned and first_duplicate is not None:
+        raise first_duplicate
+    if not assigned:
+        observations = [(t, c, HandSlot(slot.side, listed), hints, points, i, listed) for t, c, slot, hints, points, i, listed in observations]
     cameras = tuple(camera_index) if rig is None else rig
-    hands = tuple(sorted({slot for _, _, slot, _, _ in observations}))
+    hands = tuple(sorted({slot for _, _, slot, *_ in observations}))
     T, C, H = len(frames), len(cameras), len(hands)
     slot_index = {s: i for i, s in enumerate(hands)}
     keypoints = np.full((T, C, H, NUM_JOINTS, 2), np.nan)
     confidence = np.zeros((T, C, H, NUM_JOINTS))
-    given = {key for *_, hints, _ in observations for key in hints}
+    given = {key for *_, hints, _, _, _ in observations for key in hints}
     hint_arrays = {key: np.full((T, C, H), -1, dtype=np.int64) for key in given}
-    for t, c, slot, hints, points in observations:
+    for t, c, slot, hints, points, _, _ in observations:
         h = slot_index[slot]
         for key, value in hints.items():
             hint_arrays[key][t, c, h] = value
@@ -212,7 +235,6 @@ def _read_jsonl(path: Path, rig: tuple[str, ...] | None, fps: float | None) -> D
     times_arr = np.array([f / fps if tm is None else tm for f, tm in zip(frames, times)], dtype=np.float64)
     mixed = " (times from frame / fps where a line has no time)" if any(tm is None for tm in times) else ""
     check_times_increasing(lambda i: Where(path, linenos[i]), times_arr, mixed)
-    assigned = True if assignment is None else assignment[0]
     return Detections(keypoints, confidence, frames_arr, times_arr, cameras, hands, assigned, **hint_arrays)
 
 

@@ -233,12 +233,12 @@ def test_associate_recovers_a_view_with_swapped_sides(inputs, tmp_path, capsys):
     swapped = Detections(keypoints, confidence, seq.detections.frames, seq.detections.times, seq.detections.cameras, seq.detections.hands)
     write_detections(swapped, tmp_path / "swapped.jsonl")
     errors = {}
-    for flag in ([], ["--associate"]):
-        out = tmp_path / f"poses{len(flag)}.jsonl"
+    for flag in (["--association", "never"], ["--association", "always"]):
+        out = tmp_path / f"poses_{flag[1]}.jsonl"
         assert main(["smooth", "--rig", str(folder / "rig.toml"), "--detections", str(tmp_path / "swapped.jsonl"), "--out", str(out), *flag]) == 0
         poses = read_poses(out)
         assert sorted(slot.side for slot in poses.hands) == ["left", "right"]
         order = [[slot.side for slot in seq.hands].index(slot.side) for slot in poses.hands]
-        errors[bool(flag)] = np.nanmean(np.linalg.norm(poses.joints - seq.truth[:, order], axis=-1))
+        errors[flag[1]] = np.nanmean(np.linalg.norm(poses.joints - seq.truth[:, order], axis=-1))
     capsys.readouterr()
-    assert errors[True] < errors[False]
+    assert errors["always"] < errors["never"]

@@ -334,15 +334,24 @@ def test_todays_files_stay_assigned_and_write_as_before(tmp_path):
     for name in ("a.jsonl", "a.npz"):
         back = read_detections(tmp_path / name)
         assert back.assigned and back.view_track is None and back.body is None
-    # A file without any track reads as today: one slot per side.
+    # A file in which no hand has a track gives no identities: its sides are the detector's
+    # labels, and the association finds the hands (issue 11); its slots read as before.
     path = write_lines(tmp_path / "b.jsonl", [{"frame": 0, "time": 0.0, "views": {"cam_0": [_crew_hand("left"), _crew_hand("right")]}}])
-    assert read_detections(path).assigned and read_detections(path).hands == (HandSlot("left"), HandSlot("right"))
+    assert not read_detections(path).assigned and read_detections(path).hands == (HandSlot("left"), HandSlot("right"))
+    # So it may list two hands of one side in a view (several people), which a file with track
+    # ids may not.
+    two_left = [{"frame": 0, "time": 0.0, "views": {"cam_0": [_crew_hand("left"), _crew_hand("left")]}}]
+    back = read_detections(write_lines(tmp_path / "c.jsonl", two_left))
+    assert not back.assigned and back.hands == (HandSlot("left"), HandSlot("left", 1))
+    with_a_track = [{"frame": 0, "time": 0.0, "views": {"cam_0": [_crew_hand("left"), _crew_hand("left"), _crew_hand("right", 0)]}}]
+    with pytest.raises(FormatError, match='hand "left" track 0 appears twice'):
+        read_detections(write_lines(tmp_path / "d.jsonl", with_a_track))
 
 
 @pytest.mark.parametrize(
     "hands, expected",
     [
-        ([_crew_hand("left", None), _crew_hand("right", 0)], "either every hand of a file has a track id"),
+        ([_crew_hand("left", None), _crew_hand("right", 0)], "either the hands of a file have track ids"),
         ([_crew_hand("left", 0), _crew_hand("right")], None),
         ([_crew_hand("left", None, body=-1)], "body: expected a non-negative integer body id"),
         ([_crew_hand("left", None, view_track="a")], "view_track: expected a non-negative integer view_track id"),
