@@ -40,6 +40,7 @@ class WindowProblem:
     bones: np.ndarray  # [H, 20]
     palms: np.ndarray  # [H, 6]
     sigma_px: float
+    motion_sigmas: np.ndarray  # [H] the motion prior's sigma per hand
 
 
 def build_graph(problem: WindowProblem) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values, list[int]]:
@@ -79,12 +80,12 @@ def build_graph(problem: WindowProblem) -> tuple[gtsam.NonlinearFactorGraph, gts
                 continue
             dt = problem.times[t] - problem.times[prev]
             if cfg.motion_model == "constant_position":
-                builder.add_constant_position(graph, prev, t, h, dt)
+                builder.add_constant_position(graph, prev, t, h, dt, problem.motion_sigmas[h])
             elif cfg.motion_model == "constant_velocity":
                 prev2 = problem.links[prev, h]
                 if prev2 >= 0:
                     dt0 = problem.times[prev] - problem.times[prev2]
-                    builder.add_constant_velocity(graph, (prev2, prev, t), h, (dt0, dt), origin)
+                    builder.add_constant_velocity(graph, (prev2, prev, t), h, (dt0, dt), problem.motion_sigmas[h], origin)
         mark_inliers(start)
     return graph, values, known_inliers
 
@@ -218,7 +219,7 @@ class BatchSmoother:
         return WindowProblem(
             self.rig, self.config, prepared.observations.pixels[a:b], prepared.gated_confidence[a:b],
             prepared.observations.detections.times[a:b], init[a:b], filled[a:b], prepared.present[a:b], local_links,
-            prepared.bone_lengths, prepared.palm_distances, prepared.sigma_px,
+            prepared.bone_lengths, prepared.palm_distances, prepared.sigma_px, prepared.motion_sigmas,
         )  # fmt: skip
 
     def _solve_all(self, problems, bounds, progress):

@@ -61,6 +61,9 @@ def _ranged(default, low: float, high: float, **bounds):
 # Frame counts: 10^6 frames is 9 hours at 30 fps; more is a typo, and windows or warm-ups that
 # long would only hold memory.
 MAX_FRAMES = 1_000_000
+# The temporal prior's sigmas when not learnt (and where the data cannot tell).
+DEFAULT_SIGMA_VELOCITY = 0.5
+DEFAULT_SIGMA_ACCELERATION = 5.0
 # A hand's bones are millimetres to centimetres long (the thumb's metacarpal about 5 cm).
 BONE_LENGTH_RANGE = Range(1e-3, 1.0)
 
@@ -128,15 +131,16 @@ class EstimatorConfig:
     (bench/bench_core.py, docs/benchmarks.md): for a causal estimate constant velocity gains
     1-7% MPJPE but costs about 35% more per frame (its three-frame factors double iSAM2's
     root clique), so streams default to constant position."""
-    sigma_velocity: float = _ranged(0.5, 1e-3, 10.0)
-    """constant_position: m/s; the displacement over dt has sigma sigma_velocity * dt.
-    [0.001, 10]: 1 mm/s already holds the hand still (1e-300 makes the weight infinite); a
-    hand never moves at 10 m/s."""
-    sigma_acceleration: float = _ranged(5.0, 0.1, 1000.0)
+    sigma_velocity: float | None = _ranged(DEFAULT_SIGMA_VELOCITY, 1e-3, 10.0)
+    """constant_position: m/s; the displacement over dt has sigma sigma_velocity * dt. None:
+    learnt per hand from the data (motion_noise.py; a stream learns it over its first
+    bone_warmup_frames frames, then freezes it). Null or [0.001, 10]: 1 mm/s already holds the
+    hand still (1e-300 makes the weight infinite); a hand never moves at 10 m/s."""
+    sigma_acceleration: float | None = _ranged(DEFAULT_SIGMA_ACCELERATION, 0.1, 1000.0)
     """constant_velocity: m/s^2; the velocity change over a frame pair has sigma
-    sigma_acceleration * (dt1 + dt0) / 2. [0.1, 1000]: the same reasoning as sigma_velocity, one
-    derivative up (a hand's acceleration stays within a few hundred m/s^2; 0.001 fails in
-    iSAM2)."""
+    sigma_acceleration * (dt1 + dt0) / 2. None: learnt per hand, as sigma_velocity. Null or
+    [0.1, 1000]: the same reasoning as sigma_velocity, one derivative up (a hand's acceleration
+    stays within a few hundred m/s^2; 0.001 fails in iSAM2)."""
     max_gap_s: float = _ranged(0.5, 0.0, 86_400.0, open_low=True)
     """Frames further apart than this are not linked in time (the hand starts a new segment).
     (0, 86400]: a day."""

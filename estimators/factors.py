@@ -4,7 +4,8 @@ Every term of the model is a native GTSAM factor, built in bulk from numpy masks
 - projection: TriangulationFactorCal3_S2 on undistorted pixels (the camera is fixed), noise
   sigma_px / sqrt(confidence) (sigma_px given or estimated from the data), wrapped in the configured robust kernel;
 - temporal: BetweenFactorPoint3 (constant position) or a linear three-frame factor on the
-  second difference (constant velocity), both scaled by the real time step;
+  second difference (constant velocity), both scaled by the real time step, with each hand's
+  sigma (configured or learnt: motion_noise.py);
 - skeleton: RangeFactor3 per bone, and per pair across the rigid palm (the shape prior);
 - weak PriorFactorPoint3 on joints initialised without triangulation.
 The optional joint-angle limits are the only Python CustomFactor (slow; off by default).
@@ -73,7 +74,7 @@ class FactorBuilder:
         # Caches in plain dicts, not lru_cache of bound methods: those would refer back to the
         # builder, a cycle that keeps its GTSAM objects alive until a full garbage collection.
         self._noise_by_level: dict[int, object] = {}
-        self._velocity_terms_by_dts: dict[tuple[float, float], tuple] = {}
+        self._velocity_terms_by_dts: dict[tuple[float, float, float], tuple] = {}
         self._fallback_noise = gtsam.noiseModel.Isotropic.Sigma(3, config.fallback_prior_sigma)
         self._bone_noise = gtsam.noiseModel.Isotropic.Sigma(1, max(config.bone_sigma, 1e-9))
         self._palm_noise = gtsam.noiseModel.Isotropic.Sigma(1, config.palm_sigma)
@@ -119,21 +120,24 @@ class FactorBuilder:
 
     # -- time --------------------------------------------------------------------------------
 
-    def add_constant_position(self, graph, slot_prev: int, slot: int, hand: int, dt: float) -> None:
-        noise = gtsam.noiseModel.Isotropic.Sigma(3, self.config.sigma_velocity * dt)
+    def add_constant_position(self, graph, slot_prev: int, slot: int, hand: int, dt: float, sigma: float) -> None:
+        """x1 - x0 = 0 with sigma ``sigma`` (the hand's sigma_velocity) * dt."""
+        noise = gtsam.noiseModel.Isotropic.Sigma(3, sigma * dt)
         for j in range(NUM_JOINTS):
             graph.add(gtsam.BetweenFactorPoint3(self.key(slot_prev, hand, j), self.key(slot, hand, j), self._zeros, noise))
 
     def add_constant_velocity(
-        self, graph, slots: tuple[int, int, int], hand: int, dts: tuple[float, float], origin: gtsam.Values | None = None
+        self, graph, slots: tuple[int, int, int], hand: int, dts: tuple[float, float], sigma: float,
+        origin: gtsam.Values | None = None,
     ) -> None:
-        """(x2 - x1) / dt1 - (x1 - x0) / dt0 = 0 with sigma sigma_acceleration * (dt0 + dt1) / 2.
+        """(x2 - x1) / dt1 - (x1 - x0) / dt0 = 0 with sigma ``sigma`` (the hand's
+        sigma_acceleration) * (dt0 + dt1) / 2.
 
         The residual is linear in the positions, so a linear factor linearised at the origin is
         exact everywhere. ``origin``: zeros for (at least) these keys; pass one Values for a
         whole window to avoid building one per factor.
         """
-        a0, a1, a2, noise = self._constant_velocity_terms(float(dts[0]), float(dts[1]))
+        a0, a1, a2, noise = self._constant_velocity_terms(float(dts[0]), float(dts[1]), float(sigma))
         keys = [[self.key(s, hand, j) for s in slots] for j in range(NUM_JOINTS)]
         if origin is None:
             origin = gtsam.Values()
@@ -144,18 +148,18 @@ class FactorBuilder:
             linear = gtsam.JacobianFactor(k0, a0, k1, a1, k2, a2, self._zeros, noise)
             graph.add(gtsam.LinearContainerFactor(linear, origin))
 
-    def _constant_velocity_terms(self, dt0: float, dt1: float):
+    def _constant_velocity_terms(self, dt0: float, dt1: float, sigma: float):
         """A0, A1, A2 [3, 3] and the noise of one constant-velocity factor, cached: a steady
-        frame rate reuses the same few time steps."""
-        terms = self._velocity_terms_by_dts.get((dt0, dt1))
+        frame rate and a hand's one sigma reuse the same few."""
+        terms = self._velocity_terms_by_dts.get((dt0, dt1, sigma))
         if terms is None:
             if len(self._velocity_terms_by_dts) >= MAX_CACHED_TIME_STEPS:
                 self._velocity_terms_by_dts.pop(next(iter(self._velocity_terms_by_dts)))  # the oldest
-            terms = self._velocity_terms_by_dts[(dt0, dt1)] = self._constant_velocity_terms_uncached(dt0, dt1)
+            terms = self._velocity_terms_by_dts[(dt0, dt1, sigma)] = self._constant_velocity_terms_uncached(dt0, dt1, sigma)
         return terms
 
-    def _constant_velocity_terms_uncached(self, dt0: float, dt1: float):
-        noise = gtsam.noiseModel.Isotropic.Sigma(3, self.config.sigma_acceleration * (dt0 + dt1) / 2.0)
+    def _constant_velocity_terms_uncached(self, dt0: float, dt1: float, sigma: float):
+        noise = gtsam.noiseModel.Isotropic.Sigma(3, sigma * (dt0 + dt1) / 2.0)
         eye = np.eye(3)
         return eye / dt0, -(1.0 / dt0 + 1.0 / dt1) * eye, eye / dt1, noise
 

@@ -34,6 +34,7 @@ from .camera import Rig
 from .config import EstimatorConfig
 from .factors import FactorBuilder
 from .initialisation import place_canonical_hand
+from .motion_noise import DEFAULT_SIGMA, SIGMA_FIELD, configured_sigma, learn_motion_sigma, sigma_bounds
 from .prepare import DEFAULT_OUTLIER_THRESHOLD_PX, DEFAULT_PIXEL_SIGMA, estimate_hand_profiles, prepare_frame
 from .results import MIN_ANCHOR_VIEWS, inlier_views, view_errors, view_figures
 from .skeleton import NUM_JOINTS
@@ -84,7 +85,7 @@ class _FrameRecord:
 # was when the current iSAM2 started, and replays that iSAM2's inputs from there).
 _TRACK_STATE = (
     "window_size", "last_slot", "prev_slot", "last_time", "prev_time", "last_estimate",
-    "frames_since_anchor", "bones", "palms", "warmup", "reroots",
+    "frames_since_anchor", "bones", "palms", "warmup", "reroots", "motion_sigma", "motion_warmup",
 )
 CHECKPOINT_VERSION = 1
 
@@ -120,6 +121,14 @@ class _HandTrack:
         self.bones: np.ndarray | None = None
         self.palms: np.ndarray | None = None
         self.warmup: list[tuple[np.ndarray, np.ndarray, np.ndarray]] | None = []
+        # The motion prior's sigma: configured, else the default until the first frames tell.
+        model = smoother.motion_model
+        configured = configured_sigma(smoother.config, model)
+        self.motion_sigma = configured if configured is not None else DEFAULT_SIGMA.get(model, np.nan)
+        # (time, points, valid, linked) of this hand's first frames, while the sigma is learnt
+        self.motion_warmup: list[tuple[float, np.ndarray, np.ndarray, bool]] | None = (
+            [] if configured is None and model in SIGMA_FIELD else None
+        )
         self.retired_isam: gtsam.ISAM2 | None = None
         self.retired_graphs: deque[gtsam.NonlinearFactorGraph] = deque()
         self.reroots = 0
@@ -167,10 +176,10 @@ class _HandTrack:
         if linked:
             dt = time - self.last_time
             if self.smoother.motion_model == "constant_position":
-                builder.add_constant_position(graph, self.last_slot, slot, h, dt)
+                builder.add_constant_position(graph, self.last_slot, slot, h, dt, self.motion_sigma)
             elif self.smoother.motion_model == "constant_velocity" and self.prev_slot >= 0:
                 dt0 = self.last_time - self.prev_time
-                builder.add_constant_velocity(graph, (self.prev_slot, self.last_slot, slot), h, (dt0, dt))
+                builder.add_constant_velocity(graph, (self.prev_slot, self.last_slot, slot), h, (dt0, dt), self.motion_sigma)
             self.prev_slot, self.prev_time = self.last_slot, self.last_time
         else:
             self.prev_slot, self.prev_time = -1, -np.inf
@@ -184,6 +193,7 @@ class _HandTrack:
         joints = self.read(slot)
         self.last_estimate = joints
         self.warm_up_profile(points, valid, views)
+        self.warm_up_motion(time, points, valid, linked)
         return joints
 
     def read(self, slot: int) -> np.ndarray:
@@ -237,6 +247,23 @@ class _HandTrack:
         self.bones, self.palms = bones[0], palms[0]
         if len(self.warmup) >= cfg.bone_warmup_frames:
             self.warmup = None  # frozen from here on
+
+    def warm_up_motion(self, time: float, points, valid, linked: bool) -> None:
+        """Without a configured motion sigma, learn it from this hand's first
+        bone_warmup_frames frames (motion_noise.py), then freeze it: the frames before use the
+        default. One fit of a few tens of milliseconds, on one frame of the stream."""
+        if self.motion_warmup is None:
+            return
+        self.motion_warmup.append((time, points, valid, linked))
+        if len(self.motion_warmup) < self.smoother.config.bone_warmup_frames:
+            return
+        times, p, v, linked_back = (np.array([w[i] for w in self.motion_warmup]) for i in range(4))
+        links = np.where(linked_back, np.arange(len(times)) - 1, -1)
+        model = self.smoother.motion_model
+        learnt = learn_motion_sigma(p, v, times, links, np.ones(len(times), bool), model, self.motion_sigma, sigma_bounds(model))
+        if learnt is not None:
+            self.motion_sigma = learnt
+        self.motion_warmup = None  # frozen from here on
 
     def reroot(self) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
         """Start a fresh iSAM2 whose history is the joint marginal of the newest frame(s).
@@ -324,6 +351,11 @@ class IncrementalSmoother:
     @property
     def reroots(self) -> int:
         return sum(t.reroots for t in self._tracks)
+
+    @property
+    def motion_sigmas(self) -> list[float]:
+        """Per hand, the motion prior's sigma in use (configured, default or learnt)."""
+        return [float(t.motion_sigma) for t in self._tracks]
 
     # -- the public interface ----------------------------------------------------------------
 

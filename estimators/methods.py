@@ -104,6 +104,7 @@ def _batch(rig: Rig, detections: Detections, config: EstimatorConfig, progress) 
         wall_s=perf_counter() - started,
         outlier_threshold_px=prepared.triangulation.threshold_px,
         sigma_px=prepared.sigma_px,
+        motion_sigmas=[None if np.isnan(sigma) else sigma for sigma in prepared.motion_sigmas.tolist()],
         bone_lengths=prepared.bone_lengths.tolist(),
     )
     poses.info["report_s"] = perf_counter() - solved
@@ -133,6 +134,7 @@ def _incremental(rig: Rig, detections: Detections, config: EstimatorConfig, prog
         latency_ms_p99=float(np.percentile(lat_ms, 99)) if lat_ms.size else None,
         reroots=smoother.reroots,
         solver_failures=smoother.solver_failures,
+        motion_sigmas=[None if np.isnan(sigma) else sigma for sigma in smoother.motion_sigmas],
     )
     return poses
 

@@ -4,14 +4,14 @@
    override and the threshold), unused ones NaN / 0;
 2. triangulation: the robust confidence-weighted DLT of every joint;
 3. noise estimates and what the factor graph needs: the pixel noise, the gate (observations far
-   from their joint's robust DLT left out), which hands are present when, their time links and
-   the hand profiles (bone lengths, palm distances).
+   from their joint's robust DLT left out), which hands are present when, their time links,
+   the hand profiles (bone lengths, palm distances) and each hand's motion noise.
 
 A recording is prepared once, here, and handed to the method that solves it
 (:func:`prepare_recording` for the factor graph; the DLT methods and the published method need
 only the first stages). The incremental smoother prepares each frame as it arrives
 (:func:`prepare_frame`) with the same stage functions, and estimates the pixel noise, the
-outlier threshold and the hand profiles from its first frames.
+outlier threshold, the hand profiles and the motion noise from its first frames.
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ import numpy as np
 
 from .camera import Rig
 from .config import EstimatorConfig
+from .motion_noise import hand_motion_sigmas
 from .skeleton import BONES, DEFAULT_BONE_LENGTHS, NUM_JOINTS, PALM_PAIRS, articulated_hand, pair_distances
 from .triangulation import Triangulation, triangulate, triangulate_robust
 from .types import Detections, FrameDetections, HandSlot
@@ -232,7 +233,8 @@ class PreparedRecording:
     observation (configured, else estimated). gated_confidence: [T, C, H, 21] the effective
     confidences with gated observations at 0 (what the graph uses and its views count).
     present: [T, H]. links: [T, H] (see :func:`time_links`). bone_lengths: [H, 20].
-    palm_distances: [H, 6].
+    palm_distances: [H, 6]. motion_sigmas: [H] the sigma of the motion model's prior per hand
+    (configured, else learnt: motion_noise.py; NaN for no motion model).
     """
 
     observations: Observations
@@ -243,6 +245,7 @@ class PreparedRecording:
     links: np.ndarray
     bone_lengths: np.ndarray
     palm_distances: np.ndarray
+    motion_sigmas: np.ndarray
 
 
 def prepare_recording(rig: Rig, detections: Detections, config: EstimatorConfig) -> PreparedRecording:
@@ -254,7 +257,8 @@ def prepare_recording(rig: Rig, detections: Detections, config: EstimatorConfig)
     present = hands_present(tri.valid)
     links = time_links(observations.detections.times, present, config.max_gap_s)
     bones, palms = estimate_hand_profiles(tri.points, tri.valid, tri.views, observations.detections.hands, config)
-    return PreparedRecording(observations, tri, sigma_px, gated, present, links, bones, palms)
+    motion_sigmas = hand_motion_sigmas(tri.points, tri.valid, observations.detections.times, links, present, config.motion_model, config)
+    return PreparedRecording(observations, tri, sigma_px, gated, present, links, bones, palms, motion_sigmas)
 
 
 @dataclass(eq=False)

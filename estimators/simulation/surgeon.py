@@ -39,6 +39,9 @@ class SceneModel:
     tool_length: float = 0.0
     hand_scale_spread: float = 0.08
     """Per-hand random scale of the adult default bone lengths (standard deviation)."""
+    speed: float = 1.0
+    """The scene's clock rate: every motion (wrists, reaches, rotations, fingers) runs ``speed``
+    times as fast as its parameters say (2: twice as fast; 0.5: half as fast)."""
 
 
 # Anatomical flexion ranges (radians) per finger and joint: [5, 3] lower and upper.
@@ -98,6 +101,7 @@ class HandsTruth:
 def surgeon_hands(n_frames: int, scene: SceneModel, fps: float = 30.0, seed: int = 0) -> HandsTruth:
     """A surgeon's left and right hands over the site, and the tools they hold."""
     rng = np.random.default_rng(seed)
+    fps = fps / scene.speed  # the scene's own clock: the frames sample it speed times as far apart
     joints = np.zeros((n_frames, 2, NUM_JOINTS, 3))
     tools = np.full((n_frames, 2, 2, 3), np.nan)
     lengths = np.zeros((2, len(BONES)))

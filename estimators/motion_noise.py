@@ -1,0 +1,195 @@
+"""The temporal prior's strength learnt from the data: the motion noise of each hand.
+
+The factor graph's motion model says that a joint's k-th difference over time is Gaussian: the
+displacement over dt has sigma ``sigma_velocity * dt`` (constant position, k = 1), the velocity
+change over a frame pair sigma ``sigma_acceleration * (dt0 + dt1) / 2`` (constant velocity,
+k = 2). Its sigma is learnt here per hand by maximising the marginal likelihood of that model
+on the hand's robust-DLT tracks: each joint and axis is a linear-Gaussian state-space series
+(the motion prior) observed through the DLT with a noise of its own, a nuisance learnt jointly.
+The DLT's noise is exactly what makes a naive estimate (the spread of the DLT's own second
+differences) useless at 30 fps, where it dominates; the marginal likelihood separates the two
+from how the differences grow with the lag. Per series the posterior precision is banded (k
+off-diagonals), so one likelihood costs a banded Cholesky per joint and segment: about a
+millisecond for a hand's 300 frames, about 50 ms per hand for the whole fit.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import cho_solve_banded, cholesky_banded
+from scipy.optimize import minimize
+
+from .config import DEFAULT_SIGMA_ACCELERATION, DEFAULT_SIGMA_VELOCITY, EstimatorConfig
+from .skeleton import NUM_JOINTS
+
+# The difference order of each motion model's prior (its null space: k free values per series).
+MODEL_ORDER = {"constant_position": 1, "constant_velocity": 2}
+# Each motion model's config field and the value it takes where the data cannot tell.
+SIGMA_FIELD = {"constant_position": "sigma_velocity", "constant_velocity": "sigma_acceleration"}
+DEFAULT_SIGMA = {"constant_position": DEFAULT_SIGMA_VELOCITY, "constant_velocity": DEFAULT_SIGMA_ACCELERATION}
+# The DLT noise (m, per axis) the fit starts from and the range it may take: far below a
+# millimetre, no detector; beyond 10 cm, no hand.
+_START_DLT_SIGMA = 0.003
+_DLT_SIGMA_BOUNDS = (1e-5, 0.1)
+# A joint's series in a segment counts only with this many observed frames beyond the prior's
+# null space: fewer say nothing about the noise.
+MIN_OBSERVED_BEYOND_ORDER = 3
+# Fewer observed values than this in a hand (joints x frames) and its motion noise stays the default.
+MIN_SAMPLES = 200
+
+
+@dataclass(frozen=True)
+class _Series:
+    """Every joint series of a hand, one after the other: one banded system, block diagonal.
+
+    prior_band: D'D [order + 1, N] in upper banded form (unscaled by the sigma), each series'
+    block after the last; observed [N]; values [N, 3] (0 where unobserved); free: the rows of
+    D summed over the series (the prior's rank)."""
+
+    prior_band: np.ndarray
+    observed: np.ndarray
+    values: np.ndarray
+    free: int
+
+
+def _prior_band(times: np.ndarray, order: int) -> np.ndarray:
+    """D'D in upper banded form [order + 1, n], D the motion model's differences of a segment
+    at ``times`` [n], each row whitened by its time scale (so the prior is D'D / sigma^2)."""
+    dt = np.diff(times)
+    if order == 1:
+        rows = np.stack([-1.0 / dt, 1.0 / dt], axis=1)
+    else:
+        dt0, dt1 = dt[:-1], dt[1:]
+        scale = (dt0 + dt1) / 2.0
+        rows = np.stack([1.0 / dt0, -(1.0 / dt0 + 1.0 / dt1), 1.0 / dt1], axis=1) / scale[:, None]
+    n = len(times)
+    band = np.zeros((order + 1, n))
+    for i, row in enumerate(rows):  # row i touches columns i .. i + order
+        for a in range(order + 1):
+            for b in range(a, order + 1):
+                band[order + a - b, i + b] += row[a] * row[b]
+    return band
+
+
+def _segments(links: np.ndarray) -> list[np.ndarray]:
+    """Frame indices [n] of each chain of time links (``links`` [T]: the frame each one links
+    back to, -1 for none; absent frames link nowhere and nothing links to them)."""
+    chains: list[list[int]] = []
+    chain_of: dict[int, int] = {}
+    for t, prev in enumerate(links.tolist()):
+        if prev >= 0 and prev in chain_of:
+            chain_of[t] = chain_of.pop(prev)
+            chains[chain_of[t]].append(t)
+        else:
+            chain_of[t] = len(chains)
+            chains.append([t])
+    return [np.array(c) for c in chains]
+
+
+def _series(points, valid, times, links, present, order: int) -> _Series | None:
+    bands, observed, values, free = [], [], [], 0
+    for segment in _segments(np.where(present, links, -2)):
+        segment = segment[present[segment]]
+        if len(segment) < order + MIN_OBSERVED_BEYOND_ORDER:
+            continue
+        band = _prior_band(times[segment], order)
+        for j in range(NUM_JOINTS):
+            seen = valid[segment, j]
+            if seen.sum() >= order + MIN_OBSERVED_BEYOND_ORDER:
+                # A block's band holds zeros above its first columns, so blocks concatenate.
+                bands.append(band)
+                observed.append(seen.astype(np.float64))
+                values.append(np.where(seen[:, None], points[segment, j], 0.0))
+                free += len(segment) - order
+    if not bands:
+        return None
+    return _Series(np.concatenate(bands, axis=1), np.concatenate(observed), np.concatenate(values), free)
+
+
+def _negative_log_likelihood(log_sigmas: np.ndarray, series: _Series, order: int) -> float:
+    """-log p(DLT tracks | motion sigma, DLT sigma), up to a constant, summed over the series
+    and the three axes (which share one precision matrix)."""
+    motion_precision, dlt_precision = np.exp(-2.0 * log_sigmas)
+    band = motion_precision * series.prior_band
+    band[order] += dlt_precision * series.observed
+    try:
+        factor = cholesky_banded(band)
+    except np.linalg.LinAlgError:
+        return np.inf
+    rhs = dlt_precision * series.values
+    fitted = cho_solve_banded((factor, False), rhs)
+    log_det = 2.0 * np.log(factor[order]).sum()
+    quadratic = dlt_precision * np.sum(series.values**2) - np.sum(rhs * fitted)
+    log_likelihood = 1.5 * (series.free * np.log(motion_precision) + series.observed.sum() * np.log(dlt_precision) - log_det)
+    return -(log_likelihood - 0.5 * quadratic)
+
+
+def learn_motion_sigma(
+    points: np.ndarray,
+    valid: np.ndarray,
+    times: np.ndarray,
+    links: np.ndarray,
+    present: np.ndarray,
+    model: str,
+    start: float,
+    bounds: tuple[float, float],
+) -> float | None:
+    """The maximum-marginal-likelihood sigma of ``model``'s prior for one hand, or None when its
+    tracks are too short to tell.
+
+    points [T, 21, 3] and valid [T, 21]: the hand's robust DLT; times [T]; links [T] (the frame
+    each frame links back to, -1 none: :func:`prepare.time_links`); present [T]. ``start``: the
+    sigma the search starts from; ``bounds``: the range the result is clipped to (the config
+    field's).
+    """
+    order = MODEL_ORDER[model]
+    series = _series(points, valid, times, links, present, order)
+    if series is None or series.observed.sum() < MIN_SAMPLES:
+        return None
+    x0 = np.log([np.clip(start, *bounds), _START_DLT_SIGMA])
+    limits = [tuple(np.log(bounds)), tuple(np.log(_DLT_SIGMA_BOUNDS))]
+    # Per observed value, so the tolerances mean the same for any length; Nelder-Mead needs
+    # no gradient and converges in about 40 likelihoods (L-BFGS-B's numeric gradient took 75).
+    scale = 1.0 / series.observed.sum()
+    objective = lambda z: scale * _negative_log_likelihood(z, series, order)  # noqa: E731
+    result = minimize(objective, x0, method="Nelder-Mead", bounds=limits, options={"xatol": 1e-3, "fatol": 1e-3})
+    if not np.isfinite(result.fun):
+        return None
+    return float(np.clip(np.exp(result.x[0]), *bounds))
+
+
+def configured_sigma(config: EstimatorConfig, model: str) -> float | None:
+    """The sigma ``config`` gives ``model``'s prior; None: learn it (or no motion model)."""
+    return getattr(config, SIGMA_FIELD[model]) if model in SIGMA_FIELD else None
+
+
+def sigma_bounds(model: str) -> tuple[float, float]:
+    """The range ``model``'s sigma field accepts, which a learnt value also keeps to."""
+    allowed = next(f for f in dataclasses.fields(EstimatorConfig) if f.name == SIGMA_FIELD[model]).metadata["range"]
+    return allowed.low, allowed.high
+
+
+def hand_motion_sigmas(
+    points: np.ndarray, valid: np.ndarray, times: np.ndarray, links: np.ndarray, present: np.ndarray,
+    model: str, config: EstimatorConfig,
+) -> np.ndarray:
+    """[H] the sigma of ``model``'s prior per hand: the configured value if there is one, else
+    learnt from the hand's robust DLT (points [T, H, 21, 3], valid [T, H, 21], times [T], links
+    and present [T, H]), the default where the data cannot tell. NaN for no motion model."""
+    H = present.shape[1]
+    if model not in SIGMA_FIELD:
+        return np.full(H, np.nan)
+    fixed = configured_sigma(config, model)
+    if fixed is not None:
+        return np.full(H, float(fixed))
+    learnt = [
+        learn_motion_sigma(points[:, h], valid[:, h], times, links[:, h], present[:, h], model, DEFAULT_SIGMA[model], sigma_bounds(model))
+        for h in range(H)
+    ]
+    return np.array([DEFAULT_SIGMA[model] if sigma is None else sigma for sigma in learnt])
+
+
+__all__ = ["learn_motion_sigma", "hand_motion_sigmas", "configured_sigma", "sigma_bounds", "MODEL_ORDER", "SIGMA_FIELD", "DEFAULT_SIGMA", "MIN_SAMPLES"]
