@@ -1,0 +1,117 @@
+"""The motion noise learnt from the data (motion_noise.py), in batch and over a stream's warm-up."""
+
+import numpy as np
+import pytest
+
+from handgraph.estimators.config import DEFAULT_SIGMA_VELOCITY, EstimatorConfig
+from handgraph.estimators.incremental import IncrementalSmoother
+from handgraph.estimators.methods import estimate
+from handgraph.estimators.motion_noise import learn_motion_sigma, sigma_bounds
+from handgraph.estimators.prepare import prepare_recording
+from handgraph.estimators.simulation import hand_motion, observe, ring_rig
+
+FPS = 30.0
+
+
+def process(model: str, sigma: float, frames: int, rng) -> np.ndarray:
+    """[T, 21, 3] joints whose k-th difference is the motion model's process noise of ``sigma``:
+    a random walk (constant position) or a random walk of the velocity (constant velocity)."""
+    dt = 1.0 / FPS
+    if model == "constant_position":
+        return np.cumsum(rng.normal(0.0, sigma * dt, (frames, 21, 3)), axis=0)
+    velocity = np.cumsum(rng.normal(0.0, sigma * dt, (frames, 21, 3)), axis=0)
+    return np.cumsum(velocity * dt, axis=0)
+
+
+@pytest.mark.parametrize(
+    "model, sigma", [("constant_velocity", 1.0), ("constant_velocity", 20.0), ("constant_position", 0.05), ("constant_position", 0.5)]
+)
+def test_learnt_noise_recovers_a_known_process_noise(model, sigma):
+    """Observed through 3 mm of noise with a fifth of the values missing and a break in the
+    track, the process noise comes back within 20%."""
+    rng = np.random.default_rng(3)
+    frames = 300
+    truth = process(model, sigma, frames, rng)
+    observed = truth + rng.normal(0.0, 0.003, truth.shape)
+    valid = rng.random((frames, 21)) > 0.2
+    links = np.arange(frames) - 1
+    links[150] = -1  # a new segment
+    times = np.arange(frames) / FPS
+    learnt = learn_motion_sigma(observed, valid, times, links, np.ones(frames, bool), model, 3.0 * sigma, sigma_bounds(model))
+    assert learnt == pytest.approx(sigma, rel=0.2)
+
+
+def test_too_short_a_track_says_nothing():
+    rng = np.random.default_rng(0)
+    points = process("constant_velocity", 5.0, 5, rng)
+    args = (np.ones((5, 21), bool), np.arange(5) / FPS, np.arange(5) - 1, np.ones(5, bool), "constant_velocity", 5.0, (0.1, 1000.0))
+    assert learn_motion_sigma(points, *args) is None
+
+
+def still_and_reaching(frames: int, reach_start: int):
+    """A ring rig and two hands: the left one still, the right one still but for a fast 25 cm
+    reach (minimum jerk, 0.4 s: peak about 1.2 m/s) from ``reach_start``."""
+    rig = ring_rig(6)
+    truth = hand_motion(frames, speed=0.0, articulation=0.0)
+    tau = np.clip((np.arange(frames) - reach_start) / (0.4 * FPS), 0.0, 1.0)
+    stroke = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
+    truth[:, 1] += (0.25 * stroke)[:, None, None] * np.array([0.0, 1.0, 0.0])
+    return rig, truth, observe(rig, truth, noise_px=1.0, seed=4)
+
+
+@pytest.mark.parametrize("field, model", [("sigma_acceleration", "constant_velocity"), ("sigma_velocity", "constant_position")])
+def test_a_still_hand_and_a_fast_reach_get_their_own_values(field, model):
+    rig, _, detections = still_and_reaching(90, 30)
+    prepared = prepare_recording(rig, detections, EstimatorConfig(motion_model=model, **{field: None}))
+    still, reaching = prepared.motion_sigmas
+    assert reaching > 5.0 * still
+
+
+def test_a_configured_value_wins():
+    rig, truth, detections = still_and_reaching(60, 20)
+    prepared = prepare_recording(rig, detections, EstimatorConfig(sigma_acceleration=2.0))
+    assert prepared.motion_sigmas.tolist() == [2.0, 2.0]
+    stream = IncrementalSmoother(rig, EstimatorConfig(sigma_velocity=0.3, bone_warmup_frames=10), detections.hands)
+    for frame in detections:
+        stream.add(frame)
+    assert stream.motion_sigmas == [0.3, 0.3]
+
+
+def test_batch_with_the_learnt_noise_reports_it_and_gains_on_a_still_scene():
+    rig, truth, detections = still_and_reaching(60, 20)
+    learnt = estimate(rig, detections, "batch", EstimatorConfig(sigma_acceleration=None))
+    fixed = estimate(rig, detections, "batch")
+    assert learnt.info["motion_sigmas"][0] < learnt.info["motion_sigmas"][1]
+    assert fixed.info["motion_sigmas"] == [5.0, 5.0]
+    error = {name: np.nanmean(np.linalg.norm(p.joints[:, 0] - truth[:, 0], axis=-1)) for name, p in (("learnt", learnt), ("fixed", fixed))}
+    assert error["learnt"] < error["fixed"]  # the still hand, held by its small learnt noise
+
+
+def test_a_stream_learns_its_hands_noise_over_the_warm_up_then_freezes_it():
+    rig, _, detections = still_and_reaching(50, 5)
+    config = EstimatorConfig(sigma_velocity=None, bone_warmup_frames=30)
+    stream = IncrementalSmoother(rig, config, detections.hands)
+    seen = []
+    for frame in detections:
+        stream.add(frame)
+        seen.append(stream.motion_sigmas)
+    assert seen[28] == [DEFAULT_SIGMA_VELOCITY] * 2  # the default until the warm-up ends
+    still, reaching = seen[29]
+    assert reaching > 5.0 * still
+    assert seen[-1] == seen[29]  # frozen
+
+
+def test_a_restored_stream_keeps_its_learnt_noise_and_its_numbers():
+    rig, _, detections = still_and_reaching(45, 5)
+    config = EstimatorConfig(sigma_velocity=None, bone_warmup_frames=20, incremental_window=8)
+    frames = list(detections)
+    for cut in (12, 30):
+        original = IncrementalSmoother(rig, config, detections.hands)
+        for frame in frames[:cut]:
+            original.add(frame)
+        restored = IncrementalSmoother.restore(rig, config, detections.hands, original.checkpoint())
+        assert restored.motion_sigmas == original.motion_sigmas
+        for frame in frames[cut:]:
+            a, b = original.add(frame), restored.add(frame)
+            assert np.array_equal(a.joints, b.joints, equal_nan=True), cut
+        assert restored.motion_sigmas == original.motion_sigmas
