@@ -1,7 +1,7 @@
 """The motion noise learnt from the data against a sweep of fixed values (issue 12).
 
 For each simulated scene (L0, L1, L2, each at its own speed and at half and twice that speed:
-the scene's ``speed``), batch (constant velocity: sigma_acceleration) and incremental (constant
+``simulate_operating_room(speed=...)``), batch (constant velocity: sigma_acceleration) and incremental (constant
 position: sigma_velocity) run with every fixed sigma of a sweep and with the sigma learnt per
 hand (motion_noise.py). It prints, and writes to docs/benchmarks.md, the learnt values, the MPJPE
 of each, the best fixed value, and whether learnt is within 5% of the best and no worse than
@@ -14,7 +14,6 @@ today's default.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -26,7 +25,7 @@ from report import command_line, machine, write_section  # noqa: E402
 
 from handgraph.estimators.config import DEFAULT_SIGMA_ACCELERATION, DEFAULT_SIGMA_VELOCITY, EstimatorConfig  # noqa: E402
 from handgraph.estimators.methods import estimate  # noqa: E402
-from handgraph.estimators.simulation import level, simulate_operating_room  # noqa: E402
+from handgraph.estimators.simulation import simulate_operating_room  # noqa: E402
 
 # What each method sweeps: its motion model's field, the fixed values and today's default.
 SWEEPS = {
@@ -48,9 +47,7 @@ def mpjpe_mm(poses, truth: np.ndarray) -> float:
 
 
 def scene(level_name: str, speed: float, frames: int, seed: int):
-    spec = level(level_name)
-    spec = dataclasses.replace(spec, scene=dataclasses.replace(spec.scene, speed=speed))
-    return simulate_operating_room(spec, frames=frames, seed=seed)
+    return simulate_operating_room(level_name, frames=frames, seed=seed, speed=speed)
 
 
 def run_scene(sequence, method: str, sweep) -> dict:
@@ -128,7 +125,7 @@ def main() -> None:
         "## Motion noise learnt from the data\n\n"
         f"`{command_line()}` on {machine()}: {frames} frames per scene, seed {args.seed}, the operating-room "
         "simulator at L0-L2, each at its own speed and at half (`slower`) and twice (`faster`) that "
-        "(the scene's `speed`). Learnt: the config's sigma null, learnt per hand by the marginal likelihood "
+        "(`simulate_operating_room(speed=...)`). Learnt: the config's sigma null, learnt per hand by the marginal likelihood "
         "of the motion model on the robust-DLT tracks (docs/estimation.md). Target: learnt MPJPE within 5% "
         "of the sweep's best and no worse than the default.\n\n" + "\n\n".join(sections)
         + f"\n\nTarget met on every scene and method: **{'yes' if met else 'no'}**."

@@ -187,20 +187,26 @@ class OperatingRoomSequence:
 
 
 def simulate_operating_room(
-    level_name: str | Level = "L1", frames: int = 300, seed: int = 0, fps: float = 30.0, distortion: bool = False
+    level_name: str | Level = "L1", frames: int = 300, seed: int = 0, fps: float = 30.0, distortion: bool = False,
+    speed: float = 1.0,
 ) -> OperatingRoomSequence:
     """Simulate ``frames`` frames of a surgeon's hands (L0, L1, L2) or of a crew's (L3, L4, L5)
-    at a complexity level."""
+    at a complexity level. speed: a surgeon's motion runs this many times as fast as the level
+    says (:func:`.surgeon.surgeon_hands`; the slower and faster motion variants)."""
     spec = level_name if isinstance(level_name, Level) else level(level_name)
     rig = operating_room_rig(distortion=distortion, seed=seed)
     if spec.crew is not None:
+        if speed != 1.0:
+            raise ValueError("speed is for a surgeon's levels (L0-L2)")
         return _simulate_crew(spec, rig, frames, seed, fps)
-    hands = surgeon_hands(frames, spec.scene, fps=fps, seed=seed)
+    hands = surgeon_hands(frames, spec.scene, fps=fps, seed=seed, speed=speed)
     hidden = occlusion(rig, hands, spec.scene.tool_radius)
     if spec.min_views > 0:
         hidden = ensure_min_views(rig, hands.joints, hidden, spec.min_views)
     detections, truth_2d = simulate_detections(rig, hands.joints, hidden, spec.detector, fps, seed)
     info = _figures(spec, frames, fps, seed, hands.joints, hidden, detections, truth_2d)
+    if speed != 1.0:  # (only then: a level's files stay as they were)
+        info["speed"] = speed
     return OperatingRoomSequence(spec, rig, hands.joints, detections, truth_2d, hidden, hands.bone_lengths, seed, fps, info)
 
 

@@ -39,9 +39,6 @@ class SceneModel:
     tool_length: float = 0.0
     hand_scale_spread: float = 0.08
     """Per-hand random scale of the adult default bone lengths (standard deviation)."""
-    speed: float = 1.0
-    """The scene's clock rate: every motion (wrists, reaches, rotations, fingers) runs ``speed``
-    times as fast as its parameters say (2: twice as fast; 0.5: half as fast)."""
 
 
 # Anatomical flexion ranges (radians) per finger and joint: [5, 3] lower and upper.
@@ -98,10 +95,13 @@ class HandsTruth:
     bone_lengths: np.ndarray  # [2, 20]
 
 
-def surgeon_hands(n_frames: int, scene: SceneModel, fps: float = 30.0, seed: int = 0) -> HandsTruth:
-    """A surgeon's left and right hands over the site, and the tools they hold."""
+def surgeon_hands(n_frames: int, scene: SceneModel, fps: float = 30.0, seed: int = 0, speed: float = 1.0) -> HandsTruth:
+    """A surgeon's left and right hands over the site, and the tools they hold.
+
+    speed: the scene's clock rate: every motion (wrists, reaches, rotations, fingers) runs this
+    many times as fast as ``scene`` says (2: twice as fast; 0.5: half as fast)."""
     rng = np.random.default_rng(seed)
-    fps = fps / scene.speed  # the scene's own clock: the frames sample it speed times as far apart
+    fps = fps / speed  # frames on the scene's own clock: speed times as far apart
     joints = np.zeros((n_frames, 2, NUM_JOINTS, 3))
     tools = np.full((n_frames, 2, 2, 3), np.nan)
     lengths = np.zeros((2, len(BONES)))

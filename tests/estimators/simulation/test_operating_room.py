@@ -214,3 +214,14 @@ def test_single_person_levels_are_unchanged(tmp_path):
         "truth_2d": "7a1b03e78b350cf8e77dbfc46fbecd67bf3c21088ec9cfbddf36cbdacacaa22e",
         "scene": "942beecd667ed9ab51f7b3c649802a2b73538426783ec87d161976158cf9fdf9",
     }
+
+
+def test_a_faster_scene_is_the_same_motion_on_a_faster_clock():
+    """speed 2 at 30 fps is the level's scene sampled at 15 fps: every motion twice as fast."""
+    scene = sim.level("L1").scene
+    faster = sim.surgeon_hands(40, scene, fps=30.0, seed=2, speed=2.0)
+    sampled = sim.surgeon_hands(40, scene, fps=15.0, seed=2)
+    assert np.array_equal(faster.joints, sampled.joints)
+    sequence = sim.simulate_operating_room("L0", 20, seed=1, speed=0.5)
+    assert sequence.info["speed"] == 0.5
+    assert "speed" not in sim.simulate_operating_room("L0", 20, seed=1).info
