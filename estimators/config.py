@@ -133,7 +133,7 @@ class EstimatorConfig:
     root clique), so streams default to constant position."""
     sigma_velocity: float | None = _ranged(DEFAULT_SIGMA_VELOCITY, 1e-3, 10.0)
     """constant_position: m/s; the displacement over dt has sigma sigma_velocity * dt. None:
-    learnt per hand from the data (motion_noise.py; a stream learns it over its first
+    learnt per hand from the data (motion_noise.py; a stream fits it after 1, 3 and 10 x
     bone_warmup_frames frames, then freezes it). Null or [0.001, 10]: 1 mm/s already holds the
     hand still (1e-300 makes the weight infinite); a hand never moves at 10 m/s."""
     sigma_acceleration: float | None = _ranged(DEFAULT_SIGMA_ACCELERATION, 0.1, 1000.0)
@@ -194,7 +194,8 @@ class EstimatorConfig:
     bone_warmup_frames: int = _ranged(30, 1, MAX_FRAMES)
     """Incremental: frames over which what the data must tell is estimated, then frozen: the
     bone lengths (refined each frame from the fifth on), the pixel noise and the outlier
-    threshold (when those are None). [1, MAX_FRAMES]."""
+    threshold (when those are None); a null motion sigma is fitted after 1, 3 and 10 times this
+    many frames. [1, MAX_FRAMES]."""
     interpolate_frames: int = _ranged(10, 0, MAX_FRAMES)
     """A joint without 2 views is still reported valid within this many frames of one with 2.
     [0, MAX_FRAMES]."""

@@ -40,6 +40,13 @@ from .results import MIN_ANCHOR_VIEWS, inlier_views, view_errors, view_figures
 from .skeleton import NUM_JOINTS
 from .types import FrameDetections, FramePoses, HandSlot
 
+# A stream fits its motion noise after these multiples of bone_warmup_frames frames (30, 90 and
+# 300 by default), each time on every frame so far, then freezes it: fitted on 30 frames of the
+# simulator's band-limited motion the sigma came out about half what 300 frames give
+# (L0: 0.016 and 0.025 m/s against 0.032 and 0.037; L1 at half speed 0.069 and 0.080 against
+# 0.10 and 0.12), and with the 30-frame fit alone the stream's MPJPE came out up to 22% above
+# the best fixed sigma's (bench/bench_motion_noise.py).
+MOTION_REFITS = (1, 3, 10)
 # Frames of a hand before its bone lengths are first estimated from the data (when no hand
 # profile is given); five medians are already steadier than any single frame.
 MIN_WARMUP_FRAMES = 5
@@ -249,21 +256,25 @@ class _HandTrack:
             self.warmup = None  # frozen from here on
 
     def warm_up_motion(self, time: float, points, valid, linked: bool) -> None:
-        """Without a configured motion sigma, learn it from this hand's first
-        bone_warmup_frames frames (motion_noise.py), then freeze it: the frames before use the
-        default. One fit of a few tens of milliseconds, on one frame of the stream."""
+        """Without a configured motion sigma, learn it from this hand's first frames
+        (motion_noise.py): fitted after MOTION_REFITS x bone_warmup_frames frames, each fit on
+        every frame so far, then frozen; the frames before the first fit use the default. Each
+        fit takes a few tens of milliseconds, on one frame of the stream."""
         if self.motion_warmup is None:
             return
         self.motion_warmup.append((time, points, valid, linked))
-        if len(self.motion_warmup) < self.smoother.config.bone_warmup_frames:
+        frames = len(self.motion_warmup)
+        refits = [k * self.smoother.config.bone_warmup_frames for k in MOTION_REFITS]
+        if frames not in refits:
             return
         times, p, v, linked_back = (np.array([w[i] for w in self.motion_warmup]) for i in range(4))
-        links = np.where(linked_back, np.arange(len(times)) - 1, -1)
+        links = np.where(linked_back, np.arange(frames) - 1, -1)
         model = self.smoother.motion_model
-        learnt = learn_motion_sigma(p, v, times, links, np.ones(len(times), bool), model, self.motion_sigma, sigma_bounds(model))
+        learnt = learn_motion_sigma(p, v, times, links, np.ones(frames, bool), model, self.motion_sigma, sigma_bounds(model))
         if learnt is not None:
             self.motion_sigma = learnt
-        self.motion_warmup = None  # frozen from here on
+        if frames == refits[-1]:
+            self.motion_warmup = None  # frozen from here on
 
     def reroot(self) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
         """Start a fresh iSAM2 whose history is the joint marginal of the newest frame(s).

@@ -88,22 +88,26 @@ def test_batch_with_the_learnt_noise_reports_it_and_gains_on_a_still_scene():
 
 
 def test_a_stream_learns_its_hands_noise_over_the_warm_up_then_freezes_it():
-    rig, _, detections = still_and_reaching(50, 5)
-    config = EstimatorConfig(sigma_velocity=None, bone_warmup_frames=30)
+    """Fitted after 1, 3 and 10 x bone_warmup_frames frames (10, 30, 100 here), then frozen."""
+    rig, _, detections = still_and_reaching(110, 2)
+    config = EstimatorConfig(sigma_velocity=None, bone_warmup_frames=10)
     stream = IncrementalSmoother(rig, config, detections.hands)
     seen = []
     for frame in detections:
         stream.add(frame)
         seen.append(stream.motion_sigmas)
-    assert seen[28] == [DEFAULT_SIGMA_VELOCITY] * 2  # the default until the warm-up ends
+    assert seen[8] == [DEFAULT_SIGMA_VELOCITY] * 2  # the default until the first fit
+    assert seen[9] != seen[8] and seen[10:29] == [seen[9]] * 19
     still, reaching = seen[29]
     assert reaching > 5.0 * still
-    assert seen[-1] == seen[29]  # frozen
+    assert seen[-1] == seen[99]  # frozen after the last fit
 
 
 def test_a_restored_stream_keeps_its_learnt_noise_and_its_numbers():
+    """Checkpoints between the fits: the restored stream fits the same values on the same
+    frames and gives the same numbers."""
     rig, _, detections = still_and_reaching(45, 5)
-    config = EstimatorConfig(sigma_velocity=None, bone_warmup_frames=20, incremental_window=8)
+    config = EstimatorConfig(sigma_velocity=None, bone_warmup_frames=10, incremental_window=8)
     frames = list(detections)
     for cut in (12, 30):
         original = IncrementalSmoother(rig, config, detections.hands)
