@@ -130,7 +130,7 @@ def main() -> None:
         "of the sweep's best and no worse than the default.\n\n" + "\n\n".join(sections)
         + f"\n\nTarget met on every scene and method: **{'yes' if met else 'no'}**."
     )
-    write_section("motion-noise", body)
+    write_section("bench_motion_noise", body)
 
 
 if __name__ == "__main__":
