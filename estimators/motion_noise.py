@@ -9,8 +9,9 @@ on the hand's robust-DLT tracks: each joint and axis is a linear-Gaussian state-
 The DLT's noise is exactly what makes a naive estimate (the spread of the DLT's own second
 differences) useless at 30 fps, where it dominates; the marginal likelihood separates the two
 from how the differences grow with the lag. Per series the posterior precision is banded (k
-off-diagonals), so one likelihood costs a banded Cholesky per joint and segment: about a
-millisecond for a hand's 300 frames, about 50 ms per hand for the whole fit.
+off-diagonals), and a hand's series concatenate into one banded system, so a likelihood costs
+one banded Cholesky: about a millisecond for a hand's 300 frames, about 0.1 s per hand for the
+whole fit (Nelder-Mead, about 40 likelihoods). Measured effect: docs/estimation.md.
 """
 
 from __future__ import annotations
