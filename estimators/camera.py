@@ -231,6 +231,28 @@ class Camera:
     def with_name(self, name: str) -> "Camera":
         return Camera(name, self.K, self.dist, self.R, self.t, self.size)
 
+    def rescaled(self, size: tuple[int, int]) -> "Camera":
+        """The same camera recording images resized to ``size`` = (width, height).
+
+        fx, skew and cx scale with the width, fy and cy with the height; the principal point
+        scales about the image's corner edge, not pixel (0, 0)'s centre (pixel-centre
+        convention: u' + 0.5 = s (u + 0.5)). Distortion acts on normalised coordinates, so it
+        holds as it is.
+        """
+        width, height = (int(v) for v in size)
+        sx, sy = width / self.size[0], height / self.size[1]
+        K = self.K.copy()
+        K[0, :2] *= sx
+        K[1, 1] *= sy
+        K[0, 2] = sx * (K[0, 2] + 0.5) - 0.5
+        K[1, 2] = sy * (K[1, 2] + 0.5) - 0.5
+        return Camera(self.name, K, self.dist, self.R, self.t, (width, height))
+
+    def with_size(self, size: tuple[int, int]) -> "Camera":
+        """The same camera and intrinsics, its images ``size`` = (width, height) (codec padding
+        or cropping at the right and bottom edges leaves every pixel where it was)."""
+        return Camera(self.name, self.K, self.dist, self.R, self.t, tuple(size))
+
     @classmethod
     def look_at(
         cls, name: str, eye, target, up=(0.0, 0.0, 1.0), *, focal_px: float, size: tuple[int, int], dist=()

@@ -151,12 +151,15 @@ def front_end_warnings(command: str):
 
 
 def _detect(args, rig):
+    """(detections, report, the rig as it recorded the videos: check_videos)."""
     if not 0.0 <= args.min_confidence <= 1.0:
         raise UsageError(f"--min-confidence must be in [0, 1], got {args.min_confidence}")
     if args.people < 1:
         raise UsageError(f"--people must be 1 or more, got {args.people}")
     with front_end_warnings(args.command), open_input_videos(args, args.stride, args.max_frames, args.fps) as videos:
-        check_videos(videos, rig)  # before loading any model: a wrong video is a quick error
+        # Before loading any model: a wrong video is a quick error. A rescaled video's camera
+        # has its intrinsics scaled: the detections are in its pixels, and so is the estimate.
+        rig = check_videos(videos, rig)
         front_end = _front_end(args)
         report: dict = {}
         detections = detect(
@@ -168,7 +171,7 @@ def _detect(args, rig):
             people=args.people,
             report=report,
         )
-    return detections, report
+    return detections, report, rig
 
 
 def _detect_summary(detections, report: dict) -> str:
@@ -216,7 +219,7 @@ def run_detect(args) -> int:
     check_output(out, _inputs(args))
     rig = read_rig(args.rig, units=args.units)
     try:
-        detections, report = _detect(args, rig)
+        detections, report, rig = _detect(args, rig)
     except ModelStoreError as error:
         return _models_unavailable("detect", error)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -245,7 +248,7 @@ def run_detect_then_smooth(args) -> int:
             "(raise it with --config)"
         )
     try:
-        detections, report = _detect(args, rig)
+        detections, report, rig = _detect(args, rig)
     except ModelStoreError as error:
         return _models_unavailable("run", error)
     out.parent.mkdir(parents=True, exist_ok=True)

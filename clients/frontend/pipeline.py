@@ -42,7 +42,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from handgraph.estimators.camera import Rig
+from handgraph.estimators.camera import Camera, Rig
 from handgraph.estimators.consistency import ConsistencyReport, check_consistency
 from handgraph.estimators.multiperson import assign_detections
 from handgraph.estimators.types import HAND_SIDES, Detections, HandSlot
@@ -72,11 +72,13 @@ from .video import MultiVideo, VideoError, open_videos
 from .view_tracks import ViewTracker
 
 __all__ = [
+    "CODEC_PADDING_PX",
     "DEFAULT_MIN_CONFIDENCE",
     "PERSON_MODEL_TYPES",
     "TRACKERS",
     "FrontEnd",
     "build_front_end",
+    "camera_for_video",
     "check_fit",
     "check_videos",
     "detect",
@@ -352,19 +354,68 @@ def _camera_arrays(results: _HandResults, body: _BodyPass, c: int, counts: _Coun
     return keypoints, confidence
 
 
-def check_videos(videos: MultiVideo, rig: Rig) -> None:
-    """One video per rig camera, each of the size the camera is calibrated at (VideoError otherwise)."""
+# Codecs pad frames to whole macroblocks at the right and bottom edges (1080 rows stored as
+# 1088): at most this many pixels in one dimension, the other one unchanged.
+CODEC_PADDING_PX = 16
+
+
+def camera_for_video(camera: Camera, size: tuple[int, int], path: Path) -> Camera:
+    """The camera as it recorded a video of ``size`` = (width, height) px.
+
+    The calibrated size: the camera itself. Codec padding (one dimension within
+    CODEC_PADDING_PX, the other equal; either way): its pixels are where they were, so the
+    intrinsics hold, with a FrontEndWarning. An exact rescale (width and height in the same
+    ratio): the intrinsics scaled to the video (:meth:`~handgraph.estimators.camera.Camera.rescaled`),
+    with a FrontEndWarning saying so. Anything else: VideoError naming the camera and both sizes.
+    """
+    (width, height), (calibrated_w, calibrated_h) = (int(v) for v in size), camera.size
+    if (width, height) == (calibrated_w, calibrated_h):
+        return camera
+    sizes = f"{path}: frames are {width}x{height}, but camera {camera.name!r} of the rig is calibrated at {calibrated_w}x{calibrated_h}"
+    difference = (abs(width - calibrated_w), abs(height - calibrated_h))
+    if min(difference) == 0 and max(difference) <= CODEC_PADDING_PX:
+        warnings.warn(
+            f"{sizes}: taken as codec padding at the right or bottom edge, the calibration's intrinsics kept",
+            FrontEndWarning,
+            stacklevel=3,
+        )
+        return camera.with_size((width, height))
+    if width * calibrated_h == height * calibrated_w:
+        scaled = camera.rescaled((width, height))
+        warnings.warn(
+            f"{sizes}: an exact rescale (x {width / calibrated_w:g}), so its intrinsics are scaled to the video: "
+            f"fx, fy {camera.K[0, 0]:.6g}, {camera.K[1, 1]:.6g} -> {scaled.K[0, 0]:.6g}, {scaled.K[1, 1]:.6g}; "
+            f"cx, cy {camera.K[0, 2]:.6g}, {camera.K[1, 2]:.6g} -> {scaled.K[0, 2]:.6g}, {scaled.K[1, 2]:.6g} "
+            "(the detections are in the video's pixels)",
+            FrontEndWarning,
+            stacklevel=3,
+        )
+        return scaled
+    raise VideoError(
+        f"{sizes}; accepted are that size, codec padding (one side within {CODEC_PADDING_PX} px, the other equal) "
+        "or an exact rescale (both sides in one ratio)"
+    )
+
+
+def check_videos(videos: MultiVideo, rig: Rig) -> Rig:
+    """One video per rig camera, each of a size its camera fits (:func:`camera_for_video`);
+    VideoError otherwise. Returns the rig as it recorded these videos (the rig itself where every
+    video has its calibrated size); the detections of these videos are in its pixels."""
     if len(videos.cameras) != len(rig):
         raise VideoError(
             f"{len(videos.cameras)} videos for a rig of {len(rig)} cameras; give one video per camera, in the rig's order "
             f"({', '.join(rig.names)})"
         )
+    order = f" (videos go in the rig's order: {', '.join(rig.names)})"
+    cameras = []
     for stream, camera in zip(videos.cameras, rig.cameras):
-        if tuple(stream.source.size) != tuple(camera.size):
-            raise VideoError(
-                f"{stream.path}: frames are {stream.source.size[0]}x{stream.source.size[1]}, but camera {camera.name!r} of the rig "
-                f"is calibrated at {camera.size[0]}x{camera.size[1]} (videos go in the rig's order: {', '.join(rig.names)})"
-            )
+        try:
+            cameras.append(camera_for_video(camera, stream.source.size, stream.path))
+        except VideoError as error:
+            raise VideoError(f"{error}{order}") from None
+    if all(fitted is camera for fitted, camera in zip(cameras, rig.cameras)):
+        return rig
+    return Rig(cameras)
 
 
 def check_fit(videos: MultiVideo, rig: Rig, detections: Detections) -> ConsistencyReport:
@@ -517,7 +568,7 @@ def detect(
     if opened:
         videos = open_videos(videos, offsets, stride, max_frames, fps)
     try:
-        check_videos(videos, rig)
+        rig = check_videos(videos, rig)
         front = front_end if front_end is not None else build_front_end()
         if people > 1:
             return _detect_people(videos, rig, front, people, min_confidence, progress, report)

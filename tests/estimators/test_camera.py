@@ -139,3 +139,23 @@ def test_real_cameras_stay_within_the_ranges(size, focal, skew, principal):
     K = [[focal, skew, principal[0]], [0.0, focal, principal[1]], [0.0, 0.0, 1.0]]
     cam = Camera("cam", K, DISTORTIONS[8], np.eye(3), [999.0, 0.0, 0.0], size)
     assert cam.size == size and cam.K[0, 0] == focal
+
+
+@pytest.mark.parametrize("size", [(320, 240), (1280, 960)])
+def test_a_rescaled_camera_sees_the_same_image_resized(size):
+    """Pixel edges scale, pixel centres sit half a pixel in: (u' + 0.5) = s (u + 0.5)."""
+    camera = _camera(dist=[-0.2, 0.05, 0.001, -0.001, 0.01])
+    scale = np.array(size) / np.array(camera.size)
+    scaled = camera.rescaled(size)
+    assert scaled.size == size
+    np.testing.assert_array_equal(scaled.dist, camera.dist)
+    points = np.random.default_rng(0).uniform([-0.5, -0.5, 3.0], [0.5, 0.5, 4.0], (20, 3))
+    np.testing.assert_allclose(scaled.project(points) + 0.5, scale * (camera.project(points) + 0.5), atol=1e-9)
+
+
+def test_a_camera_with_another_image_size_keeps_its_intrinsics():
+    camera = _camera()
+    padded = camera.with_size((camera.size[0], camera.size[1] + 8))
+    assert padded.size == (camera.size[0], camera.size[1] + 8)
+    np.testing.assert_array_equal(padded.K, camera.K)
+    np.testing.assert_allclose(padded.R, camera.R, atol=1e-15)
