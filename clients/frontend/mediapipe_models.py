@@ -70,7 +70,9 @@ __all__ = [
     "hand_box_from_landmarks",
     "hand_box_from_pose",
     "hand_boxes_from_pose",
+    "rotated_bounds",
     "ssd_anchor_centres",
+    "upright_rotation",
 ]
 
 # BlazePose's 33 landmarks: each side's wrist, pinky, index, thumb (subject's side, wrist first).
@@ -115,7 +117,7 @@ def _normalize_radians(angle: float) -> float:
     return angle - 2 * math.pi * math.floor((angle + math.pi) / (2 * math.pi))
 
 
-def _upright_rotation(start: np.ndarray, end: np.ndarray) -> float:
+def upright_rotation(start: np.ndarray, end: np.ndarray) -> float:
     """Rotation that turns the start -> end vector to point up (DetectionsToRects ComputeRotation)."""
     return _normalize_radians(HALF_PI - math.atan2(-(end[1] - start[1]), end[0] - start[0]))
 
@@ -134,7 +136,7 @@ def _transform_rect(rect: RotatedRect, scale: float, shift_y: float = 0.0) -> Ro
 def _alignment_rect(centre: np.ndarray, scale_point: np.ndarray) -> RotatedRect:
     """AlignmentPointsRectsCalculator: a square of side 2 x |scale_point - centre|, upright."""
     side = 2.0 * float(np.hypot(*(np.asarray(scale_point) - np.asarray(centre))))
-    return RotatedRect((float(centre[0]), float(centre[1])), (side, side), _upright_rotation(centre, scale_point))
+    return RotatedRect((float(centre[0]), float(centre[1])), (side, side), upright_rotation(centre, scale_point))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -490,7 +492,7 @@ def hand_box_from_pose(wrist: np.ndarray, pinky: np.ndarray, index: np.ndarray, 
     wrist, pinky, index = (np.asarray(p, dtype=np.float64) for p in (wrist, pinky, index))
     middle = (2.0 * index + pinky) / 3.0
     size = 2.0 * float(np.hypot(*(middle - wrist)))
-    rect = RotatedRect((float(middle[0]), float(middle[1])), (size, size), _upright_rotation(wrist, middle))
+    rect = RotatedRect((float(middle[0]), float(middle[1])), (size, size), upright_rotation(wrist, middle))
     return _transform_rect(rect, 2.7, shift_y=-0.1).hand_box(side)
 
 
@@ -554,7 +556,7 @@ class PalmDetector(_AnchorDetector):
             palm = RotatedRect(
                 (float(centre[0]), float(centre[1])),
                 (float(size[0]), float(size[1])),
-                _upright_rotation(image_points[0], image_points[2]),
+                upright_rotation(image_points[0], image_points[2]),
             )
             hand = _transform_rect(palm, 2.6, shift_y=-0.5).hand_box()
             found.append(PalmDetection(corners.reshape(4), image_points, score, hand))
@@ -569,6 +571,17 @@ class PalmDetector(_AnchorDetector):
 HAND_ROI_JOINTS = (0, 1, 2, 3, 5, 6, 9, 10, 13, 14, 17, 18)
 
 
+def rotated_bounds(points: np.ndarray, rotation: float) -> tuple[np.ndarray, np.ndarray]:
+    """The smallest box turned by ``rotation`` around ``points`` [N, 2]: its centre [2] in the
+    image and its size [2] (width, height) along its own axes."""
+    centre = (points.min(axis=0) + points.max(axis=0)) / 2
+    c, s = math.cos(rotation), math.sin(rotation)
+    local = (points - centre) @ np.array([[c, -s], [s, c]])  # into the rect's own axes
+    low, high = local.min(axis=0), local.max(axis=0)
+    middle = (low + high) / 2
+    return centre + np.array([middle[0] * c - middle[1] * s, middle[0] * s + middle[1] * c]), high - low
+
+
 def hand_box_from_landmarks(keypoints: np.ndarray, side: str | None = None) -> HandBox:
     """The next frame's hand ROI from 21 hand keypoints (pixels): MediaPipe's
     HandLandmarkLandmarksToRoi, i.e. the bounds of the palm joints in the frame turned so the
@@ -577,14 +590,9 @@ def hand_box_from_landmarks(keypoints: np.ndarray, side: str | None = None) -> H
     wrist = points[0]
     # mean of index and ring MCP, averaged with middle MCP (partial indices 4, 8, 6)
     towards = ((points[4] + points[8]) / 2 + points[6]) / 2
-    rotation = _upright_rotation(wrist, towards)
-    centre = (points.min(axis=0) + points.max(axis=0)) / 2
-    c, s = math.cos(rotation), math.sin(rotation)
-    local = (points - centre) @ np.array([[c, -s], [s, c]])  # into the rect's own axes
-    low, high = local.min(axis=0), local.max(axis=0)
-    middle = (low + high) / 2
-    box_centre = centre + np.array([middle[0] * c - middle[1] * s, middle[0] * s + middle[1] * c])
-    size = np.maximum(high - low, 1e-6)
+    rotation = upright_rotation(wrist, towards)
+    box_centre, extent = rotated_bounds(points, rotation)
+    size = np.maximum(extent, 1e-6)
     rect = RotatedRect((float(box_centre[0]), float(box_centre[1])), (float(size[0]), float(size[1])), rotation)
     return _transform_rect(rect, 2.0, shift_y=-0.1).hand_box(side)
 

@@ -58,6 +58,8 @@ from .mediapipe_models import (
     PoseLandmarker,
     hand_box_from_landmarks,
     hand_box_from_pose,
+    rotated_bounds,
+    upright_rotation,
 )
 from .sides import SAME_HAND_FRACTION
 from .stages import BodyPose, HandBox, HandJoints, HandKeypointModel, PersonBoxes, PersonDetector, PoseEstimator
@@ -85,6 +87,7 @@ MAX_CARRY = 10  # frames a hand no body claims is still followed
 PALM_EVERY = 5  # frames between two searches for palms (hands found are carried in between)
 WRIST_CLAIM = 1.0  # hand sizes between a body's wrist and a hand's that let the body claim it
 SEED_MIN_SCORE = 0.1  # body joints under this do not place a seed box
+MIDDLE_KNUCKLE = 9  # the middle finger's MCP: wrist -> it points up in an upright hand crop
 MASK_VALUE = 128  # grey: what a found person's face is painted over with before the next round
 
 
@@ -219,9 +222,12 @@ def same_body(a: BodyPose, b: BodyPose, fraction: float = SAME_BODY_FRACTION) ->
 def seed_box(points: np.ndarray, scores: np.ndarray, joints: HandJoints) -> HandBox | None:
     """The hand box the body model's joints of one hand give (None if they are too unsure).
 
-    Whole-body models (21 hand joints): MediaPipe's hand ROI from the palm joints, or the
-    joints' square bounds x 1.5 where the palm is incomplete. Body-only models (wrist, pinky,
-    index, thumb): MediaPipe's holistic ROI from wrist, pinky and index.
+    Whole-body models (21 hand joints): MediaPipe's hand ROI from the palm joints; where the
+    palm is incomplete, a square on the placed joints' bounds x 1.5, turned upright from the
+    wrist to the middle knuckle (joint 9) when both are placed, as MediaPipe's crops are (the
+    hand model is trained on upright hands: a sideways one in an axis-aligned crop is lost).
+    Body-only models (wrist, pinky, index, thumb): MediaPipe's holistic ROI from wrist, pinky
+    and index.
     """
     ok = np.isfinite(points).all(axis=1) & (scores >= SEED_MIN_SCORE)
     if joints.full_hand:
@@ -229,9 +235,12 @@ def seed_box(points: np.ndarray, scores: np.ndarray, joints: HandJoints) -> Hand
             return None
         if ok[list(HAND_ROI_JOINTS)].all():
             return hand_box_from_landmarks(points, joints.side)
-        low, high = points[ok].min(axis=0), points[ok].max(axis=0)
-        side = 1.5 * max(float(np.max(high - low)), 8.0)
-        return HandBox(tuple((low + high) / 2), (side, side), 0.0, joints.side)
+        wrist, knuckle = points[0], points[MIDDLE_KNUCKLE]
+        upright = ok[0] and ok[MIDDLE_KNUCKLE] and not np.array_equal(wrist, knuckle)
+        rotation = upright_rotation(wrist, knuckle) if upright else 0.0
+        centre, extent = rotated_bounds(points[ok], rotation)
+        side = 1.5 * max(float(np.max(extent)), 8.0)
+        return HandBox(tuple(centre), (side, side), rotation, joints.side)
     if len(points) >= 3 and ok[:3].all():
         wrist, pinky, index = points[0], points[1], points[2]
         if np.hypot(*((2 * index + pinky) / 3 - wrist)) > 1.0:

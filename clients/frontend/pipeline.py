@@ -519,6 +519,7 @@ def _detect_people(videos: MultiVideo, rig: Rig, front: FrontEnd, people: int, m
             hands_seen={side: int(seen[:, :, sides == side].any(axis=-1).sum()) for side in HAND_SIDES},  # views
             timings_s={"people": tick - started, "fit": fit_s, "total": time.perf_counter() - started},
             decoded_blocks=[camera.decoded_blocks for camera in videos.cameras],
+            decoded_frames=[camera.decoded_frames for camera in videos.cameras],
             fit=fit,
         )
     return detections
@@ -624,6 +625,7 @@ def detect(
             hands_seen={side: int(seen[:, :, s].sum()) for s, side in enumerate(HAND_SIDES)},
             timings_s=counts.timings_s,
             decoded_blocks=[camera.decoded_blocks for camera in videos.cameras],
+            decoded_frames=[camera.decoded_frames for camera in videos.cameras],
             fit=fit,  # ConsistencyReport: how each camera's detections fit the rig
         )
     return detections

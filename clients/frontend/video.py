@@ -172,6 +172,7 @@ class CameraStream:
         self.block, self.blocks = max(1, int(block)), max(1, int(blocks))
         self._cache: OrderedDict[int, list[np.ndarray]] = OrderedDict()
         self.decoded_blocks = 0  # how many blocks were decoded (a figure for the benchmarks)
+        self.decoded_frames = 0  # how many frames those blocks held (frames decoded, seeks aside)
 
     @property
     def path(self) -> Path:
@@ -188,6 +189,7 @@ class CameraStream:
             count = min(self.block, self.length - start)
             frames = self.source.read(self.offset + start * self.stride, count, self.stride)
             self.decoded_blocks += 1
+            self.decoded_frames += len(frames)
             self._cache[number] = frames
             while len(self._cache) > self.blocks:
                 self._cache.popitem(last=False)

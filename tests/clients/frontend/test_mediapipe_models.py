@@ -23,7 +23,8 @@ import numpy as np
 import pytest
 from handgraph.clients.frontend import mediapipe_models as mm
 from handgraph.clients.frontend import sample_clip
-from handgraph.clients.frontend.stages import HandBox, PersonBox
+from handgraph.clients.frontend.people import seed_box
+from handgraph.clients.frontend.stages import HandBox, HandJoints, PersonBox
 
 GRACE_HOPPER = Path(__import__("matplotlib").get_data_path()) / "sample_data" / "grace_hopper.jpg"
 
@@ -273,3 +274,25 @@ def test_rotated_rect_maps_its_corners():
     rect = mm.RotatedRect((50.0, 40.0), (20.0, 10.0), math.pi / 2)
     np.testing.assert_allclose(rect.to_image(np.array([0.5, 0.5])), [50.0, 40.0])
     np.testing.assert_allclose(rect.to_image(np.array([1.0, 0.5])), [50.0, 50.0], atol=1e-9)  # +x axis turned to +y
+
+
+def test_the_fallback_seed_box_turns_a_sideways_hand_upright_and_keeps_it(detectors, man_by_the_bus):
+    """The photo turned 90 degrees counter-clockwise: his right hand, hanging by his side, now
+    points right. A whole-body model's joints of that hand without the thumb (palm incomplete)
+    give the fallback box; turned upright from the wrist to the middle knuckle, the hand model
+    finds the hand in it, where the axis-aligned box of the same size loses it."""
+    height, width = man_by_the_bus.shape[:2]
+    lower = max(detectors["palm"](man_by_the_bus), key=lambda p: p.box[1])  # his right hand, by his side
+    hand = detectors["hand"](man_by_the_bus, lower.hand_box)
+    assert hand.side == "right" and hand.presence > 0.5
+    turned = np.ascontiguousarray(cv2.rotate(man_by_the_bus, cv2.ROTATE_90_COUNTERCLOCKWISE))
+    truth = np.stack([hand.keypoints[:, 1], width - 1 - hand.keypoints[:, 0]], axis=1)  # (x, y) -> (y, W - 1 - x)
+    scores = np.full(21, 0.9)
+    scores[[1, 2, 3]] = 0.0  # the thumb's CMC, MCP and IP not placed: the palm is incomplete
+    box = seed_box(truth, scores, HandJoints("right", tuple(range(21)), full_hand=True))
+    assert abs(abs(box.rotation) - math.pi / 2) < 0.5, f"turned a quarter: {box.rotation:.2f} rad"
+    kept = detectors["hand"](turned, box)
+    assert kept.presence > 0.5 and np.median(np.linalg.norm(kept.keypoints - truth, axis=1)) < 5.0
+    axis_aligned = detectors["hand"](turned, HandBox(box.centre, box.size, 0.0, "right"))
+    assert axis_aligned.presence < 0.5, f"the sideways hand in an axis-aligned crop: presence {axis_aligned.presence:.2f}"
+    assert turned.shape[:2] == (width, height)
