@@ -6,7 +6,8 @@ The published pipeline, per camera:
    whole-body) model on the most confident person. Each hand's keyframe score is the mean
    confidence of its joints in the body model; its seed box comes from those joints.
 2. **Keyframes and tracks** (:mod:`.tracking`): for each hand, tracks run forward and backward
-   from the best keyframes until every keyframe above 0.3 is covered.
+   from the best keyframes until every keyframe above 0.3 is covered. A camera's two hands walk
+   side by side, sharing the frames decoded (:func:`_walk_together`).
 3. **Hand keypoints** on the tracked boxes, at the crop size of the hand model from the full
    resolution frame (near-native resolution for the hand, whatever the frame size), mapped
    back to image pixels; the offline tracker computes them as it tracks.
@@ -66,9 +67,9 @@ from .tracking import (
     LandmarkTracker,
     VideoObjectHandTracker,
     opencv_tracker,
-    schedule_tracks,
+    walk_tracks,
 )
-from .video import MultiVideo, VideoError, open_videos
+from .video import CameraStream, MultiVideo, VideoError, open_videos
 from .view_tracks import ViewTracker
 
 __all__ = [
@@ -275,38 +276,74 @@ class _Counts:
     timings_s: dict = field(default_factory=dict)
 
 
+def _track_side(T: int, c: int, s: int, body: _BodyPass, front: FrontEnd, results: _HandResults, counts: _Counts, bar):
+    """One camera's hand of side ``s`` through the schedule: a generator asking for frames as
+    (index, step) and sent their images (see :func:`_walk_together`)."""
+    seeds = [body.seeds[t][c][s] for t in range(T)]
+    # a frame whose joints place no box cannot start a track, however confident
+    scores = np.where([box is not None for box in seeds], body.scores[:, c, s], np.nan)
+
+    def follow(keyframe: int, step: int, limit: int):
+        tracker = front.new_tracker()
+        tracker.init((yield keyframe, step), seeds[keyframe])
+        if results.boxes[keyframe][s] is None:
+            results.boxes[keyframe][s] = seeds[keyframe]
+            results.hands[keyframe][s] = getattr(tracker, "last", None)
+            bar.update(1)
+        tracked = 0
+        for t in range(keyframe + step, limit, step):
+            box = tracker.update((yield t, step))
+            if box is None:
+                break
+            results.boxes[t][s] = box
+            results.hands[t][s] = getattr(tracker, "last", None)
+            tracked += 1
+            bar.update(1)
+        counts.redetections += getattr(tracker, "redetections", 0)
+        return tracked
+
+    counts.keyframes += int((np.nan_to_num(scores, nan=-1.0) > KEYFRAME_THRESHOLD).sum())
+    tracks = yield from walk_tracks(scores, follow, KEYFRAME_THRESHOLD)
+    counts.tracks += len(tracks)
+    counts.tracked_frames += sum(len(track) for track in tracks)
+
+
+def _walk_together(stream: CameraStream, walks: list) -> None:
+    """Run generators that ask for frames of one camera (yield (index, step), are sent its image)
+    to their ends, sharing decoded frames where their orders allow: a walk whose frame is in the
+    camera's cache goes first; else one heading towards another's frame (it decodes the frames
+    on the way, where the other then finds them); else the first. The walks are independent,
+    so which one goes first changes no result, only how often frames are decoded."""
+    requests = {}
+    for i, walk in enumerate(walks):
+        try:
+            requests[i] = next(walk)
+        except StopIteration:
+            pass
+    while requests:
+        i = _next_walk(stream, requests)
+        try:
+            requests[i] = walks[i].send(stream.frame(requests[i][0]))
+        except StopIteration:
+            del requests[i]
+
+
+def _next_walk(stream: CameraStream, requests: dict) -> int:
+    """The walk of :func:`_walk_together` to advance: requests are {walk: (frame index, step)}."""
+    for i, (t, _) in requests.items():
+        if stream.cached(t):
+            return i
+    for i, (t, step) in requests.items():
+        if any(step * (other - t) > 0 for j, (other, _) in requests.items() if j != i):
+            return i
+    return next(iter(requests))
+
+
 def _track_camera(videos: MultiVideo, c: int, body: _BodyPass, front: FrontEnd, counts: _Counts, bar) -> _HandResults:
-    stream = videos.cameras[c]
-    T = videos.length
-    results = _HandResults.empty(T)
-    for s in range(2):
-        seeds = [body.seeds[t][c][s] for t in range(T)]
-        # a frame whose joints place no box cannot start a track, however confident
-        scores = np.where([box is not None for box in seeds], body.scores[:, c, s], np.nan)
-
-        def follow(keyframe: int, step: int, limit: int, s=s, seeds=seeds) -> int:
-            tracker = front.new_tracker()
-            tracker.init(stream.frame(keyframe), seeds[keyframe])
-            if results.boxes[keyframe][s] is None:
-                results.boxes[keyframe][s] = seeds[keyframe]
-                results.hands[keyframe][s] = getattr(tracker, "last", None)
-                bar.update(1)
-            tracked = 0
-            for t in range(keyframe + step, limit, step):
-                box = tracker.update(stream.frame(t))
-                if box is None:
-                    break
-                results.boxes[t][s] = box
-                results.hands[t][s] = getattr(tracker, "last", None)
-                tracked += 1
-                bar.update(1)
-            counts.redetections += getattr(tracker, "redetections", 0)
-            return tracked
-
-        counts.keyframes += int((np.nan_to_num(scores, nan=-1.0) > KEYFRAME_THRESHOLD).sum())
-        tracks = schedule_tracks(scores, follow, KEYFRAME_THRESHOLD)
-        counts.tracks += len(tracks)
-        counts.tracked_frames += sum(len(track) for track in tracks)
+    """Both hands of camera ``c`` tracked side by side over one walk of its video."""
+    results = _HandResults.empty(videos.length)
+    walks = [_track_side(videos.length, c, s, body, front, results, counts, bar) for s in range(2)]
+    _walk_together(videos.cameras[c], walks)
     return results
 
 

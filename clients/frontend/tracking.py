@@ -30,7 +30,7 @@ Both keep the keypoints they computed on the box they return in ``last`` (a
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Generator
 from dataclasses import dataclass
 
 import cv2
@@ -48,6 +48,7 @@ from .stages import (
 __all__ = [
     "KEYFRAME_THRESHOLD",
     "Follow",
+    "FollowSteps",
     "LandmarkTracker",
     "Track",
     "VideoObjectHandTracker",
@@ -55,6 +56,7 @@ __all__ = [
     "keyframe_order",
     "opencv_tracker",
     "schedule_tracks",
+    "walk_tracks",
 ]
 
 KEYFRAME_THRESHOLD = 0.3  # the published pipeline's minimum mean hand-joint confidence of a keyframe
@@ -63,6 +65,9 @@ KEYFRAME_THRESHOLD = 0.3  # the published pipeline's minimum mean hand-joint con
 # keyframe + step, keyframe + 2 step, ... but never reaching ``limit`` (exclusive), and returns
 # how many frames it tracked before the tracker failed.
 Follow = Callable[[int, int, int], int]
+# The same as a generator function, for follows that share frames with others: it yields each
+# frame it needs, as (frame index, step), is sent that frame's image, and returns the count.
+FollowSteps = Callable[[int, int, int], Generator[tuple[int, int], np.ndarray, int]]
 
 
 @dataclass(frozen=True)
@@ -99,6 +104,25 @@ def schedule_tracks(scores: np.ndarray, follow: Follow, threshold: float = KEYFR
     keyframe, with ``limit`` the nearest frame already covered in that direction (or -1 / T).
     Returns the tracks in the order they were run; they never overlap.
     """
+
+    def asks_for_nothing(keyframe: int, step: int, limit: int):
+        return follow(keyframe, step, limit)
+        yield  # makes this a generator (of no requests), as walk_tracks wants
+
+    walk = walk_tracks(scores, asks_for_nothing, threshold)
+    try:
+        next(walk)
+    except StopIteration as done:
+        return done.value
+    raise AssertionError("a follow without frame requests asked for one")
+
+
+def walk_tracks(scores: np.ndarray, follow: FollowSteps, threshold: float = KEYFRAME_THRESHOLD) -> Generator:
+    """:func:`schedule_tracks` as a generator, for a ``follow`` that is one too
+    (:data:`FollowSteps`): it passes on what ``follow`` yields and is sent, and returns the tracks.
+    The pipeline runs both hands' schedules of a camera this way, side by side over one decode
+    of its video, deciding which one advances (each one's own order is that of schedule_tracks).
+    """
     T = len(np.asarray(scores).reshape(-1))
     covered = np.zeros(T, dtype=bool)
     tracks = []
@@ -110,8 +134,8 @@ def schedule_tracks(scores: np.ndarray, follow: Follow, threshold: float = KEYFR
         behind = np.flatnonzero(covered[:keyframe])
         forward_limit = keyframe + 1 + int(ahead[0]) if ahead.size else T
         backward_limit = int(behind[-1]) if behind.size else -1
-        forward = _checked(follow(keyframe, +1, forward_limit), forward_limit - keyframe - 1)
-        backward = _checked(follow(keyframe, -1, backward_limit), keyframe - backward_limit - 1)
+        forward = _checked((yield from follow(keyframe, +1, forward_limit)), forward_limit - keyframe - 1)
+        backward = _checked((yield from follow(keyframe, -1, backward_limit)), keyframe - backward_limit - 1)
         track = Track(keyframe, keyframe - backward, keyframe + forward)
         covered[track.first : track.last + 1] = True
         tracks.append(track)

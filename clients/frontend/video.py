@@ -5,15 +5,15 @@ Frame numbers. Camera c's source frame for the synchronised frame number ``n`` i
 ``t`` (0, 1, 2, ...) is the position in that list. A clip ends where the shortest camera ends,
 with a :class:`~.errors.FrontEndWarning` naming that camera and the others' lengths.
 
-Memory. The front end reads every frame once in order (person and body pose), then, once per
-hand side, again in random order while it tracks that hand forward *and backward* from its
-keyframes, so a clip longer than the cache is decoded about three times. Holding a whole 4K
-clip is out of the question (25 MB a frame and camera), and decoding from the start for every
-backward step is quadratic, so each camera keeps a small cache of decoded *blocks* of
-consecutive frames (least recently used first out) within a memory budget: a miss decodes the
-whole block after one seek (``CAP_PROP_POS_FRAMES``, verified, and re-decoding from the start
-where a container does not seek exactly). Walking backward then costs one seek per block, not
-one per frame. Folders of images are random access anyway and use the same cache.
+Memory. The front end reads every frame once in order (person and body pose), then again while
+it tracks both hands forward *and backward* from their keyframes (side by side, sharing what is
+decoded: :mod:`.pipeline`), so a clip longer than the cache is decoded up to about twice.
+Holding a whole 4K clip is out of the question (25 MB a frame and camera), and decoding from the
+start for every backward step is quadratic, so each camera keeps a small cache of decoded
+*blocks* of consecutive frames (least recently used first out) within a memory budget: a miss
+decodes the whole block after one seek (``CAP_PROP_POS_FRAMES``, verified, and re-decoding from
+the start where a container does not seek exactly). Walking backward then costs one seek per
+block, not one per frame. Folders of images are random access anyway and use the same cache.
 """
 
 from __future__ import annotations
@@ -201,6 +201,10 @@ class CameraStream:
                 f"{self.source.path}: frame {source_index} could not be decoded (its header says {self.source.count} frames)"
             )
         return frames[within]
+
+    def cached(self, t: int) -> bool:
+        """Whether :meth:`frame` has index ``t`` without decoding."""
+        return t // self.block in self._cache
 
     def close(self) -> None:
         self._cache.clear()

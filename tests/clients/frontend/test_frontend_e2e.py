@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 from handgraph.clients.cli.main import main
 from handgraph.clients.frontend import mediapipe_models as mm
+from handgraph.clients.frontend.pipeline import detect
 from handgraph.clients.frontend.sample_clip import (
     VIEW_SIZE,
     load_photo,
@@ -33,6 +34,7 @@ from handgraph.clients.frontend.tracking import (
     VideoObjectHandTracker,
     opencv_tracker,
 )
+from handgraph.clients.frontend.video import open_videos
 from handgraph.estimators.io import read_detections, read_poses, read_rig
 
 FRAMES = 10
@@ -128,6 +130,27 @@ def test_run_detects_then_smooths_in_one_command(clip, models, capsys):
     assert len(poses) == 4 and poses.valid[:, :, PALM].all()
     assert read_detections(out.with_name("poses.detections.jsonl")).keypoints.shape == (4, 4, 2, 21, 2)
     assert "4 frames x 4 cameras" in capsys.readouterr().out
+
+
+def test_both_hands_are_tracked_over_one_decode_with_the_same_keypoints(clip, models):
+    """A cache of 2-frame blocks, 3 a camera (a 4K clip's are 6 frames): the body pass decodes
+    each frame once, and both hands' tracks, forward and backward, walk side by side over at
+    most one more decode (one after the other they took 66 decodes of the 40 frames here, 106
+    in all). A cache that holds the whole clip lets each hand run to its end in turn, the old
+    order: the keypoints are the same to the bit."""
+    rig = read_rig(clip["rig"])
+    runs = {}
+    for cache_mb in (35, 2048):
+        report = {}
+        with open_videos(clip["videos"], cache_mb=cache_mb) as videos:
+            blocks = {camera.block for camera in videos.cameras}
+            runs[cache_mb] = detect(videos, rig, progress=False, report=report), report
+    assert blocks == {32} and runs[2048][1]["decoded_frames"] == [FRAMES] * 4
+    small = runs[35][1]
+    assert sum(small["decoded_frames"]) <= 2 * FRAMES * 4, small["decoded_frames"]
+    for name in ("keypoints", "confidence"):
+        a, b = getattr(runs[35][0], name), getattr(runs[2048][0], name)
+        assert a.tobytes() == b.tobytes(), name
 
 
 def test_videos_in_the_wrong_order_are_named_and_refused_unless_allowed(clip, models, tmp_path, capsys):
