@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from handgraph.clients.frontend.tracking import Track, keyframe_order, schedule_tracks
+from handgraph.clients.frontend.tracking import Track, keyframe_order, schedule_tracks, walk_tracks
 
 
 def tracker_over(trackable: np.ndarray, calls: list | None = None):
@@ -83,3 +83,32 @@ def test_nothing_confident_means_no_track():
 def test_a_follow_that_overruns_its_limit_is_an_error():
     with pytest.raises(ValueError, match="expected 0..2"):
         schedule_tracks(np.array([0.9, 0.1, 0.1]), lambda keyframe, step, limit: 5)
+
+
+def test_the_walk_asks_for_each_frame_of_the_schedule_in_order_and_gives_the_same_tracks():
+    """walk_tracks passes on what a generator follow asks for (frame, step) and what it is sent."""
+    scores = np.array([0.4, 0.5, 0.6, 0.95, 0.7, 0.5, 0.2, 0.35, 0.9, 0.4])
+    trackable = np.ones(10, bool)
+    trackable[6] = False
+
+    def follow(keyframe: int, step: int, limit: int):
+        assert (yield keyframe, step) == f"image {keyframe}"
+        tracked = 0
+        for t in range(keyframe + step, limit, step):
+            assert (yield t, step) == f"image {t}"
+            if not trackable[t]:
+                break
+            tracked += 1
+        return tracked
+
+    walk = walk_tracks(scores, follow)
+    asked = [next(walk)]
+    try:
+        while True:
+            asked.append(walk.send(f"image {asked[-1][0]}"))
+    except StopIteration as done:
+        tracks = done.value
+    assert tracks == schedule_tracks(scores, tracker_over(trackable)) == [Track(3, 0, 5), Track(8, 7, 9)]
+    frames = [t for t, _ in asked]
+    assert frames == [3, 4, 5, 6, 3, 2, 1, 0, 8, 9, 8, 7, 6]
+    assert [step for _, step in asked] == [1] * 4 + [-1] * 4 + [1] * 2 + [-1] * 3
