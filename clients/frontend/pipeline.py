@@ -6,7 +6,8 @@ The published pipeline, per camera:
    whole-body) model on the most confident person. Each hand's keyframe score is the mean
    confidence of its joints in the body model; its seed box comes from those joints.
 2. **Keyframes and tracks** (:mod:`.tracking`): for each hand, tracks run forward and backward
-   from the best keyframes until every keyframe above 0.3 is covered.
+   from the best keyframes until every keyframe above 0.3 is covered. A camera's two hands walk
+   side by side, sharing the frames decoded (:func:`_walk_together`).
 3. **Hand keypoints** on the tracked boxes, at the crop size of the hand model from the full
    resolution frame (near-native resolution for the hand, whatever the frame size), mapped
    back to image pixels; the offline tracker computes them as it tracks.
@@ -42,7 +43,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from handgraph.estimators.camera import Rig
+from handgraph.estimators.camera import Camera, Rig
 from handgraph.estimators.consistency import ConsistencyReport, check_consistency
 from handgraph.estimators.multiperson import assign_detections
 from handgraph.estimators.types import HAND_SIDES, Detections, HandSlot
@@ -66,17 +67,19 @@ from .tracking import (
     LandmarkTracker,
     VideoObjectHandTracker,
     opencv_tracker,
-    schedule_tracks,
+    walk_tracks,
 )
-from .video import MultiVideo, VideoError, open_videos
+from .video import CameraStream, MultiVideo, VideoError, open_videos
 from .view_tracks import ViewTracker
 
 __all__ = [
+    "CODEC_PADDING_PX",
     "DEFAULT_MIN_CONFIDENCE",
     "PERSON_MODEL_TYPES",
     "TRACKERS",
     "FrontEnd",
     "build_front_end",
+    "camera_for_video",
     "check_fit",
     "check_videos",
     "detect",
@@ -273,38 +276,74 @@ class _Counts:
     timings_s: dict = field(default_factory=dict)
 
 
+def _track_side(T: int, c: int, s: int, body: _BodyPass, front: FrontEnd, results: _HandResults, counts: _Counts, bar):
+    """One camera's hand of side ``s`` through the schedule: a generator asking for frames as
+    (index, step) and sent their images (see :func:`_walk_together`)."""
+    seeds = [body.seeds[t][c][s] for t in range(T)]
+    # a frame whose joints place no box cannot start a track, however confident
+    scores = np.where([box is not None for box in seeds], body.scores[:, c, s], np.nan)
+
+    def follow(keyframe: int, step: int, limit: int):
+        tracker = front.new_tracker()
+        tracker.init((yield keyframe, step), seeds[keyframe])
+        if results.boxes[keyframe][s] is None:
+            results.boxes[keyframe][s] = seeds[keyframe]
+            results.hands[keyframe][s] = getattr(tracker, "last", None)
+            bar.update(1)
+        tracked = 0
+        for t in range(keyframe + step, limit, step):
+            box = tracker.update((yield t, step))
+            if box is None:
+                break
+            results.boxes[t][s] = box
+            results.hands[t][s] = getattr(tracker, "last", None)
+            tracked += 1
+            bar.update(1)
+        counts.redetections += getattr(tracker, "redetections", 0)
+        return tracked
+
+    counts.keyframes += int((np.nan_to_num(scores, nan=-1.0) > KEYFRAME_THRESHOLD).sum())
+    tracks = yield from walk_tracks(scores, follow, KEYFRAME_THRESHOLD)
+    counts.tracks += len(tracks)
+    counts.tracked_frames += sum(len(track) for track in tracks)
+
+
+def _walk_together(stream: CameraStream, walks: list) -> None:
+    """Run generators that ask for frames of one camera (yield (index, step), are sent its image)
+    to their ends, sharing decoded frames where their orders allow: a walk whose frame is in the
+    camera's cache goes first; else one heading towards another's frame (it decodes the frames
+    on the way, where the other then finds them); else the first. The walks are independent,
+    so which one goes first changes no result, only how often frames are decoded."""
+    requests = {}
+    for i, walk in enumerate(walks):
+        try:
+            requests[i] = next(walk)
+        except StopIteration:
+            pass
+    while requests:
+        i = _next_walk(stream, requests)
+        try:
+            requests[i] = walks[i].send(stream.frame(requests[i][0]))
+        except StopIteration:
+            del requests[i]
+
+
+def _next_walk(stream: CameraStream, requests: dict) -> int:
+    """The walk of :func:`_walk_together` to advance: requests are {walk: (frame index, step)}."""
+    for i, (t, _) in requests.items():
+        if stream.cached(t):
+            return i
+    for i, (t, step) in requests.items():
+        if any(step * (other - t) > 0 for j, (other, _) in requests.items() if j != i):
+            return i
+    return next(iter(requests))
+
+
 def _track_camera(videos: MultiVideo, c: int, body: _BodyPass, front: FrontEnd, counts: _Counts, bar) -> _HandResults:
-    stream = videos.cameras[c]
-    T = videos.length
-    results = _HandResults.empty(T)
-    for s in range(2):
-        seeds = [body.seeds[t][c][s] for t in range(T)]
-        # a frame whose joints place no box cannot start a track, however confident
-        scores = np.where([box is not None for box in seeds], body.scores[:, c, s], np.nan)
-
-        def follow(keyframe: int, step: int, limit: int, s=s, seeds=seeds) -> int:
-            tracker = front.new_tracker()
-            tracker.init(stream.frame(keyframe), seeds[keyframe])
-            if results.boxes[keyframe][s] is None:
-                results.boxes[keyframe][s] = seeds[keyframe]
-                results.hands[keyframe][s] = getattr(tracker, "last", None)
-                bar.update(1)
-            tracked = 0
-            for t in range(keyframe + step, limit, step):
-                box = tracker.update(stream.frame(t))
-                if box is None:
-                    break
-                results.boxes[t][s] = box
-                results.hands[t][s] = getattr(tracker, "last", None)
-                tracked += 1
-                bar.update(1)
-            counts.redetections += getattr(tracker, "redetections", 0)
-            return tracked
-
-        counts.keyframes += int((np.nan_to_num(scores, nan=-1.0) > KEYFRAME_THRESHOLD).sum())
-        tracks = schedule_tracks(scores, follow, KEYFRAME_THRESHOLD)
-        counts.tracks += len(tracks)
-        counts.tracked_frames += sum(len(track) for track in tracks)
+    """Both hands of camera ``c`` tracked side by side over one walk of its video."""
+    results = _HandResults.empty(videos.length)
+    walks = [_track_side(videos.length, c, s, body, front, results, counts, bar) for s in range(2)]
+    _walk_together(videos.cameras[c], walks)
     return results
 
 
@@ -352,19 +391,68 @@ def _camera_arrays(results: _HandResults, body: _BodyPass, c: int, counts: _Coun
     return keypoints, confidence
 
 
-def check_videos(videos: MultiVideo, rig: Rig) -> None:
-    """One video per rig camera, each of the size the camera is calibrated at (VideoError otherwise)."""
+# Codecs pad frames to whole macroblocks at the right and bottom edges (1080 rows stored as
+# 1088): at most this many pixels in one dimension, the other one unchanged.
+CODEC_PADDING_PX = 16
+
+
+def camera_for_video(camera: Camera, size: tuple[int, int], path: Path) -> Camera:
+    """The camera as it recorded a video of ``size`` = (width, height) px.
+
+    The calibrated size: the camera itself. Codec padding (one dimension within
+    CODEC_PADDING_PX, the other equal; either way): its pixels are where they were, so the
+    intrinsics hold, with a FrontEndWarning. An exact rescale (width and height in the same
+    ratio): the intrinsics scaled to the video (:meth:`~handgraph.estimators.camera.Camera.rescaled`),
+    with a FrontEndWarning saying so. Anything else: VideoError naming the camera and both sizes.
+    """
+    (width, height), (calibrated_w, calibrated_h) = (int(v) for v in size), camera.size
+    if (width, height) == (calibrated_w, calibrated_h):
+        return camera
+    sizes = f"{path}: frames are {width}x{height}, but camera {camera.name!r} of the rig is calibrated at {calibrated_w}x{calibrated_h}"
+    difference = (abs(width - calibrated_w), abs(height - calibrated_h))
+    if min(difference) == 0 and max(difference) <= CODEC_PADDING_PX:
+        warnings.warn(
+            f"{sizes}: taken as codec padding at the right or bottom edge, the calibration's intrinsics kept",
+            FrontEndWarning,
+            stacklevel=3,
+        )
+        return camera.with_size((width, height))
+    if width * calibrated_h == height * calibrated_w:
+        scaled = camera.rescaled((width, height))
+        warnings.warn(
+            f"{sizes}: an exact rescale (x {width / calibrated_w:g}), so its intrinsics are scaled to the video: "
+            f"fx, fy {camera.K[0, 0]:.6g}, {camera.K[1, 1]:.6g} -> {scaled.K[0, 0]:.6g}, {scaled.K[1, 1]:.6g}; "
+            f"cx, cy {camera.K[0, 2]:.6g}, {camera.K[1, 2]:.6g} -> {scaled.K[0, 2]:.6g}, {scaled.K[1, 2]:.6g} "
+            "(the detections are in the video's pixels)",
+            FrontEndWarning,
+            stacklevel=3,
+        )
+        return scaled
+    raise VideoError(
+        f"{sizes}; accepted are that size, codec padding (one side within {CODEC_PADDING_PX} px, the other equal) "
+        "or an exact rescale (both sides in one ratio)"
+    )
+
+
+def check_videos(videos: MultiVideo, rig: Rig) -> Rig:
+    """One video per rig camera, each of a size its camera fits (:func:`camera_for_video`);
+    VideoError otherwise. Returns the rig as it recorded these videos (the rig itself where every
+    video has its calibrated size); the detections of these videos are in its pixels."""
     if len(videos.cameras) != len(rig):
         raise VideoError(
             f"{len(videos.cameras)} videos for a rig of {len(rig)} cameras; give one video per camera, in the rig's order "
             f"({', '.join(rig.names)})"
         )
+    order = f" (videos go in the rig's order: {', '.join(rig.names)})"
+    cameras = []
     for stream, camera in zip(videos.cameras, rig.cameras):
-        if tuple(stream.source.size) != tuple(camera.size):
-            raise VideoError(
-                f"{stream.path}: frames are {stream.source.size[0]}x{stream.source.size[1]}, but camera {camera.name!r} of the rig "
-                f"is calibrated at {camera.size[0]}x{camera.size[1]} (videos go in the rig's order: {', '.join(rig.names)})"
-            )
+        try:
+            cameras.append(camera_for_video(camera, stream.source.size, stream.path))
+        except VideoError as error:
+            raise VideoError(f"{error}{order}") from None
+    if all(fitted is camera for fitted, camera in zip(cameras, rig.cameras)):
+        return rig
+    return Rig(cameras)
 
 
 def check_fit(videos: MultiVideo, rig: Rig, detections: Detections) -> ConsistencyReport:
@@ -468,6 +556,7 @@ def _detect_people(videos: MultiVideo, rig: Rig, front: FrontEnd, people: int, m
             hands_seen={side: int(seen[:, :, sides == side].any(axis=-1).sum()) for side in HAND_SIDES},  # views
             timings_s={"people": tick - started, "fit": fit_s, "total": time.perf_counter() - started},
             decoded_blocks=[camera.decoded_blocks for camera in videos.cameras],
+            decoded_frames=[camera.decoded_frames for camera in videos.cameras],
             fit=fit,
         )
     return detections
@@ -517,7 +606,7 @@ def detect(
     if opened:
         videos = open_videos(videos, offsets, stride, max_frames, fps)
     try:
-        check_videos(videos, rig)
+        rig = check_videos(videos, rig)
         front = front_end if front_end is not None else build_front_end()
         if people > 1:
             return _detect_people(videos, rig, front, people, min_confidence, progress, report)
@@ -573,6 +662,7 @@ def detect(
             hands_seen={side: int(seen[:, :, s].sum()) for s, side in enumerate(HAND_SIDES)},
             timings_s=counts.timings_s,
             decoded_blocks=[camera.decoded_blocks for camera in videos.cameras],
+            decoded_frames=[camera.decoded_frames for camera in videos.cameras],
             fit=fit,  # ConsistencyReport: how each camera's detections fit the rig
         )
     return detections
