@@ -1,7 +1,8 @@
-"""3D poses files: JSON Lines and NPZ ("handgraph.poses.v1") to read and write; long CSV and
-OpenSim TRC (as Pose2Sim writes it) to write only. Every format carries each hand's identity
-(side, track and, where known, person); :func:`trc_hand_slots` reads it back from TRC marker
-names.
+"""3D poses files: JSON Lines and NPZ ("handgraph.poses.v1") to read and write; long CSV,
+OpenSim TRC (as Pose2Sim writes it) and C3D (through ezc3d, the optional extra "c3d") to write.
+Every format carries each hand's identity (side, track and, where known, person);
+:func:`trc_hand_slots` reads it back from TRC and C3D marker names, and :func:`read_poses_c3d`
+reads back a C3D file that :func:`write_poses` wrote.
 
 The layouts are specified in docs/formats.md; other tools rely on them exactly.
 """
@@ -20,7 +21,7 @@ import numpy as np
 
 from ..skeleton import JOINT_NAMES, NUM_JOINTS
 from ..types import HandSlot, Poses
-from .atomic import atomic_open
+from .atomic import atomic_open, atomic_path
 from .npz import NpzArrays
 from .records import (
     MISSING,
@@ -41,7 +42,7 @@ from .records import (
 
 POSES_FORMAT = "handgraph.poses.v1"
 POSES_READ_EXTENSIONS = (".jsonl", ".npz")
-POSES_WRITE_EXTENSIONS = (".jsonl", ".npz", ".csv", ".trc")
+POSES_WRITE_EXTENSIONS = (".jsonl", ".npz", ".csv", ".trc", ".c3d")
 POSES_CSV_COLUMNS = (
     "frame", "time", "hand", "track", "joint", "joint_name", "x", "y", "z", "views", "reprojection_error_px",
 )  # fmt: skip
@@ -54,17 +55,25 @@ _JOINT_DECIMALS = 6  # micrometres
 _REPROJ_DECIMALS = 3
 _COV_SIGNIFICANT = 8  # covariance entries are tiny (m^2): significant digits, not decimals
 
-_TRC_FALLBACK_RATE = 30.0  # DataRate written for a sequence with fewer than two frames
+_FALLBACK_RATE = 30.0  # frame rate written (TRC, C3D) for a sequence with fewer than two frames
+
+C3D_UNITS = "mm"  # what C3D files and their readers expect (POINT:UNITS); handgraph's others are m
+C3D_FORMAT = "handgraph.poses.c3d.v1"  # HANDGRAPH:FORMAT, the version of the group below
+C3D_GROUP = "HANDGRAPH"  # the parameter group naming the hand slots
+_C3D_SCALES = {"mm": 1e-3, "m": 1.0}  # POINT:UNITS read -> metres
+_C3D_MAX_HEADER_FRAME = 65534  # the header's first frame is a 16-bit word (1-based)
 
 
 def write_poses(poses: Poses, path: str | os.PathLike) -> None:
-    """Write poses by extension: ``.jsonl``, ``.npz``, ``.csv`` (long) or ``.trc`` (OpenSim)."""
+    """Write poses by extension: ``.jsonl``, ``.npz``, ``.csv`` (long), ``.trc`` (OpenSim) or
+    ``.c3d`` (needs ezc3d: :func:`require_ezc3d`)."""
     path = Path(path)
     writers = {
         ".jsonl": _write_jsonl,
         ".npz": _write_npz,
         ".csv": _write_csv,
         ".trc": _write_trc,
+        ".c3d": _write_c3d,
     }
     ext = path.suffix.lower()
     if ext not in writers:
@@ -87,7 +96,7 @@ def read_poses(path: str | os.PathLike) -> Poses:
 
 
 def trc_marker_names(hands: Sequence[HandSlot]) -> list[str]:
-    """TRC marker names, 21 per hand slot: ``<side>_<joint_name>``, with ``_track<k>`` after the
+    """TRC (and C3D) marker names, 21 per hand slot: ``<side>_<joint_name>``, with ``_track<k>`` after the
     side for track k > 0 and ``p<person>_`` in front where the hand has a person, e.g.
     ``left_wrist``, ``right_track2_index_tip``, ``p1_left_track1_wrist``."""
     names = []
@@ -103,8 +112,8 @@ _TRC_MARKER = re.compile(r"(?:p(?P<person>\d+)_)?(?P<side>left|right)(?:_track(?
 
 
 def trc_hand_slots(markers: Sequence[str]) -> tuple[HandSlot, ...]:
-    """The hand slots, in order, that :func:`trc_marker_names` gave ``markers`` (a TRC file's
-    marker names, 21 per slot in joint order); FormatError for names it does not write."""
+    """The hand slots, in order, that :func:`trc_marker_names` gave ``markers`` (a TRC or C3D
+    file's marker names, 21 per slot in joint order); FormatError for names it does not write."""
     if len(markers) % NUM_JOINTS:
         raise FormatError(f"TRC markers: expected {NUM_JOINTS} per hand, got {len(markers)} markers")
     slots: list[HandSlot] = []
@@ -237,18 +246,19 @@ def _write_csv(poses: Poses, path: Path) -> None:
             )
 
 
-def _trc_rate(frames: np.ndarray, times: np.ndarray) -> float:
+def _frame_rate(frames: np.ndarray, times: np.ndarray) -> float:
+    """Frames per second of a sequence [T]: 1 / median(Δtime / Δframe), so gaps do not lower it."""
     if len(frames) < 2:
-        return _TRC_FALLBACK_RATE
+        return _FALLBACK_RATE
     interval = float(np.median(np.diff(times) / np.diff(frames)))  # seconds per frame number
-    return 1.0 / interval if interval > 0 else _TRC_FALLBACK_RATE
+    return 1.0 / interval if interval > 0 else _FALLBACK_RATE
 
 
 def _write_trc(poses: Poses, path: Path) -> None:
     valid = _valid_joints(poses)
     markers = trc_marker_names(poses.hands)
     T = len(poses.frames)
-    rate = f"{_trc_rate(poses.frames, poses.times):.6g}"
+    rate = f"{_frame_rate(poses.frames, poses.times):.6g}"
     start = int(poses.frames[0]) if T else 0
     header = [
         f"PathFileType\t4\t(X/Y/Z)\t{path.name}",
@@ -265,6 +275,64 @@ def _write_trc(poses: Poses, path: Path) -> None:
         for t in range(T):
             cells = [_fmt(v, _JOINT_DECIMALS) for v in flat[t].tolist()]
             f.write("\t".join([str(int(poses.frames[t])), _fmt(float(poses.times[t]), TIME_DECIMALS), *cells]) + "\n")
+
+
+# -- C3D --------------------------------------------------------------------------------------
+
+
+def require_ezc3d():
+    """The ezc3d module, which C3D files need; an ImportError naming the extra that installs it."""
+    try:
+        import ezc3d
+    except ImportError:
+        raise ImportError("C3D files need ezc3d, the optional extra 'c3d': pip install 'handgraph[c3d]'") from None
+    return ezc3d
+
+
+def _write_c3d(poses: Poses, path: Path) -> None:
+    ezc3d = require_ezc3d()
+    T = len(poses.frames)
+    if T == 0:
+        raise FormatError(f"{path}: a C3D file needs at least one frame; these poses have none")
+    # C3D frames are evenly spaced: one per frame number from the first to the last, the
+    # frames of a gap with every point invalid.
+    frames = np.asarray(poses.frames, dtype=np.int64)
+    first = int(frames[0])
+    rows = frames - first
+    N = int(rows[-1]) + 1
+    markers = trc_marker_names(poses.hands)
+    M = len(markers)
+    valid = np.zeros((N, M), dtype=bool)
+    valid[rows] = _valid_joints(poses).reshape(T, M)
+    joints = np.asarray(poses.joints, dtype=np.float64).reshape(T, M, 3) / _C3D_SCALES[C3D_UNITS]
+    points = np.zeros((4, M, N))  # ezc3d's layout: [x, y, z, 1] x markers x frames
+    points[3] = 1.0
+    points[:3, :, rows] = np.where(valid[rows][..., None], joints, 0.0).transpose(2, 1, 0)
+
+    c3d = ezc3d.c3d()
+    c3d["parameters"]["POINT"]["RATE"]["value"] = [_frame_rate(frames, poses.times)]
+    c3d["parameters"]["POINT"]["LABELS"]["value"] = markers
+    c3d.add_parameter("POINT", "UNITS", [C3D_UNITS])
+    hands = poses.hands
+    c3d.add_parameter(C3D_GROUP, "FORMAT", [C3D_FORMAT], "the layout of this group")
+    c3d["parameters"][C3D_GROUP]["__METADATA__"]["DESCRIPTION"] = "handgraph's hand slots, in POINT:LABELS order"
+    c3d.add_parameter(C3D_GROUP, "SIDES", [h.side for h in hands], "each hand slot's side; 21 markers a slot")
+    c3d.add_parameter(C3D_GROUP, "TRACKS", [h.track for h in hands], "each hand slot's track id")
+    persons = [-1 if h.person is None else h.person for h in hands]
+    c3d.add_parameter(C3D_GROUP, "PERSONS", persons, "each hand slot's person, -1 where unknown")
+    c3d.add_parameter(C3D_GROUP, "FIRST_FRAME", float(first), "frame number of the first frame")
+    c3d["data"]["points"] = points
+    c3d["data"]["meta_points"]["residuals"] = np.where(valid, 0.0, -1.0).T[None]  # -1: C3D's invalid point
+    # The header's frame numbers are 16-bit words: a later first frame is in FIRST_FRAME only.
+    c3d["header"]["points"]["first_frame"] = first if 0 <= first and first + N - 1 <= _C3D_MAX_HEADER_FRAME else 0
+    with atomic_path(path) as temporary:
+        written = temporary.with_suffix(".c3d")  # ezc3d appends ".c3d" to any other name ("x.C3D")
+        try:
+            c3d.write(str(written))
+            os.replace(written, temporary)
+        except BaseException:
+            written.unlink(missing_ok=True)
+            raise
 
 
 # -- reading ----------------------------------------------------------------------------------
@@ -410,3 +478,72 @@ def _read_npz(path: Path) -> Poses:
         hands=hands,
         covariance=None if cov is None else cov.astype(np.float64),
     )
+
+
+def read_poses_c3d(path: str | os.PathLike) -> Poses:
+    """Read a C3D file that :func:`write_poses` wrote (or any whose markers it names, from
+    :func:`trc_marker_names`): points in metres whatever its POINT:UNITS (``mm`` or ``m``), a
+    point with a negative residual (C3D's invalid point) not valid.
+
+    A C3D file has no times: frame n reads at time n / POINT:RATE. It has no views or
+    reprojection errors either (0 and NaN) and no covariance (None).
+    """
+    ezc3d = require_ezc3d()
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such file")
+    try:
+        c3d = ezc3d.c3d(str(path))
+    except (OSError, RuntimeError, ValueError, IndexError) as error:  # ezc3d's for a bad file
+        raise FormatError(f"{path}: not a readable C3D file ({error})") from None
+    parameters = c3d["parameters"]
+    point = parameters["POINT"]
+    labels = list(point["LABELS"]["value"])
+    k = 2
+    while f"LABELS{k}" in point:  # C3D lists at most 255 labels a parameter
+        labels += point[f"LABELS{k}"]["value"]
+        k += 1
+    units = point["UNITS"]["value"][0].strip() if point["UNITS"]["value"] else ""
+    if units not in _C3D_SCALES:
+        raise FormatError(f"{path}: POINT:UNITS: expected one of {', '.join(_C3D_SCALES)}, got {units!r}")
+    rate = float(point["RATE"]["value"][0])
+    if not rate > 0:
+        raise FormatError(f"{path}: POINT:RATE: expected a positive frame rate, got {rate}")
+    hands, first = _c3d_hands(path, parameters, labels)
+    if first is None:
+        first = int(c3d["header"]["points"]["first_frame"])
+    points = c3d["data"]["points"][:3].transpose(2, 1, 0) * _C3D_SCALES[units]  # [N, M, 3]
+    N, H = points.shape[0], len(hands)
+    valid = (c3d["data"]["meta_points"]["residuals"][0].T >= 0) & np.all(np.isfinite(points), axis=-1)
+    frames = first + np.arange(N, dtype=np.int64)
+    return Poses(
+        frames=frames,
+        times=frames / rate,
+        joints=points.reshape(N, H, NUM_JOINTS, 3),
+        valid=valid.reshape(N, H, NUM_JOINTS),
+        views=np.zeros((N, H, NUM_JOINTS), dtype=np.int64),
+        reprojection_error=np.full((N, H, NUM_JOINTS), np.nan),
+        hands=hands,
+    )
+
+
+def _c3d_hands(path: Path, parameters, labels: list[str]) -> tuple[tuple[HandSlot, ...], int | None]:
+    """(hand slots, first frame number or None) from a C3D file's HANDGRAPH group, else from its
+    marker names."""
+    if C3D_GROUP not in parameters:
+        try:
+            return trc_hand_slots(labels), None
+        except FormatError as error:
+            raise FormatError(f"{path}: {error}") from None
+    group = parameters[C3D_GROUP]
+    version = group["FORMAT"]["value"] if "FORMAT" in group else []
+    if version != [C3D_FORMAT]:
+        raise FormatError(f"{path}: {C3D_GROUP}:FORMAT: expected {C3D_FORMAT!r}, got {version!r}")
+    sides, tracks, persons = (group[name]["value"] for name in ("SIDES", "TRACKS", "PERSONS"))
+    hands = tuple(
+        HandSlot(side, int(track), None if person < 0 else int(person))
+        for side, track, person in zip(sides, tracks, persons, strict=True)
+    )
+    if trc_marker_names(hands) != labels:
+        raise FormatError(f"{path}: POINT:LABELS: expected the markers of the {C3D_GROUP} hand slots, {len(hands)} x 21")
+    return hands, int(group["FIRST_FRAME"]["value"][0])
