@@ -27,7 +27,7 @@ from handgraph.estimators.methods import METHODS
 
 from .errors import EXIT_UNAVAILABLE, UsageError, flag_usage_error
 from .estimate import METHODS_EPILOG, add_remote_arguments, check_server, estimate_with_progress, estimator_config
-from .outputs import check_output
+from .outputs import POSES_OUT_HELP, check_output, check_poses_format
 
 _VIDEO_HELP = "one video file (or folder of images) per camera, in the rig's camera order"
 
@@ -228,8 +228,7 @@ def run_detect(args) -> int:
 
 def run_detect_then_smooth(args) -> int:
     out = Path(args.out)
-    if out.suffix.lower() not in (".jsonl", ".npz", ".csv", ".trc"):
-        raise UsageError(f"--out must end in .jsonl, .npz, .csv or .trc, got {out.name!r}")
+    check_poses_format(out)
     detections_out = Path(args.detections_out) if args.detections_out else out.with_name(out.stem + ".detections.jsonl")
     if detections_out.suffix.lower() not in (".jsonl", ".npz"):
         raise UsageError(f"--detections-out must end in .jsonl or .npz, got {detections_out.name!r}")
@@ -293,7 +292,7 @@ def add_parsers(sub) -> None:
         epilog=METHODS_EPILOG,
     )
     _add_detect_arguments(parser)
-    parser.add_argument("--out", required=True, help="3D output: .jsonl, .npz, .csv or .trc (its folder is created)")
+    parser.add_argument("--out", required=True, help=POSES_OUT_HELP)
     parser.add_argument("--detections-out", help="where the 2D detections go (default: OUT's name + .detections.jsonl)")
     parser.add_argument("--method", choices=sorted(METHODS), default="batch", help="estimator (default: batch)")
     parser.add_argument("--config", help="estimator configuration, .toml or .json (see EstimatorConfig)")

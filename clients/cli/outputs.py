@@ -16,7 +16,12 @@ import tempfile
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 
+from handgraph.estimators.io import require_ezc3d
+from handgraph.estimators.io.poses import POSES_WRITE_EXTENSIONS
+
 from .errors import UsageError
+
+POSES_OUT_HELP = "3D output: .jsonl, .npz, .csv, .trc or .c3d (its folder is created)"
 
 KINDS = ("file", "folder")
 
@@ -55,6 +60,20 @@ def check_output(
         raise UsageError(f"{where}: {existing} is not a folder")
     _check_writable(existing, where)
     return path
+
+
+def check_poses_format(path: Path) -> None:
+    """UsageError unless ``path`` names a poses format that can be written here: a known
+    extension, and for .c3d the optional ezc3d installed (before the estimate, not after)."""
+    suffix = path.suffix.lower()
+    if suffix not in POSES_WRITE_EXTENSIONS:
+        *others, last = POSES_WRITE_EXTENSIONS
+        raise UsageError(f"--out must end in {', '.join(others)} or {last}, got {path.name!r}")
+    if suffix == ".c3d":
+        try:
+            require_ezc3d()
+        except ImportError as error:
+            raise UsageError(f"--out {path}: {error}") from None
 
 
 def _same_path(a: Path, b: Path) -> bool:

@@ -17,13 +17,9 @@ from handgraph.estimators.io import read_detections, read_rig, write_poses
 from handgraph.estimators.methods import METHODS
 from handgraph.estimators.multiperson import assign_detections, needs_association
 
-from .errors import UsageError
 from .estimate import METHODS_EPILOG, add_remote_arguments, check_server, estimate_with_progress, estimator_config
 from .options import positive_number
-from .outputs import check_output
-
-POSES_SUFFIXES = (".jsonl", ".npz", ".csv", ".trc")
-
+from .outputs import POSES_OUT_HELP, check_output, check_poses_format
 
 def add_parser(sub) -> None:
     parser = sub.add_parser(
@@ -35,7 +31,7 @@ def add_parser(sub) -> None:
     )
     parser.add_argument("--rig", required=True, help="calibration: anipose/Pose2Sim/caliscope .toml or OpenCV .yaml/.json")
     parser.add_argument("--detections", required=True, help="2D detections: .jsonl or .npz (docs/formats.md)")
-    parser.add_argument("--out", required=True, help="3D output: .jsonl, .npz, .csv or .trc (its folder is created)")
+    parser.add_argument("--out", required=True, help=POSES_OUT_HELP)
     parser.add_argument("--method", choices=sorted(METHODS), default="batch", help="estimator (default: batch)")
     parser.add_argument("--config", help="estimator configuration, .toml or .json (see EstimatorConfig)")
     parser.add_argument("--fps", type=positive_number, help="frame rate for frames without a 'time'")
@@ -72,8 +68,7 @@ def _name(slot) -> str:
 
 def run(args) -> int:
     out = Path(args.out)
-    if out.suffix.lower() not in POSES_SUFFIXES:
-        raise UsageError(f"--out must end in .jsonl, .npz, .csv or .trc, got {out.name!r}")
+    check_poses_format(out)
     check_output(out, [args.rig, args.detections, args.config, args.token_file, args.tls_ca, args.tls_cert, args.tls_key])
     check_server(args)
     rig = read_rig(args.rig, units=args.units)
