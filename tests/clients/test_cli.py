@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from handgraph.clients.cli.main import main
-from handgraph.estimators.io import read_poses, write_detections, write_rig_toml
+from handgraph.estimators.io import read_poses, read_poses_c3d, write_detections, write_rig_toml
 from handgraph.estimators.simulation import simulate
 from handgraph.estimators.types import Detections
 
@@ -49,12 +49,33 @@ def test_smooth_warns_of_detections_that_do_not_fit_their_cameras(inputs, tmp_pa
     assert "warning" not in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("suffix", [".npz", ".csv", ".trc"])
+@pytest.mark.parametrize("suffix", [".npz", ".csv", ".trc", ".c3d"])
 def test_smooth_output_forms(inputs, suffix):
     folder, _ = inputs
     out = folder / f"out{suffix}"
     assert main(["smooth", "--rig", str(folder / "rig.toml"), "--detections", str(folder / "det.jsonl"), "--out", str(out), "--method", "dlt"]) == 0
     assert out.stat().st_size > 1000
+
+
+def test_smooth_writes_c3d_as_jsonl_within_float32(inputs):
+    folder, _ = inputs
+    argv = ["smooth", "--rig", str(folder / "rig.toml"), "--detections", str(folder / "det.jsonl"), "--method", "dlt"]
+    assert main([*argv, "--out", str(folder / "same.c3d")]) == 0 and main([*argv, "--out", str(folder / "same.npz")]) == 0
+    c3d, npz = read_poses_c3d(folder / "same.c3d"), read_poses(folder / "same.npz")
+    assert c3d.hands == npz.hands and np.array_equal(c3d.frames, npz.frames) and np.array_equal(c3d.valid, npz.valid)
+    np.testing.assert_allclose(c3d.joints[c3d.valid], npz.joints[npz.valid], rtol=2e-7, atol=1e-9)
+
+
+def test_c3d_without_ezc3d_is_refused_before_any_work(inputs, tmp_path, monkeypatch, capsys):
+    folder, _ = inputs
+    monkeypatch.setitem(sys.modules, "ezc3d", None)  # import ezc3d now raises ImportError
+    out = tmp_path / "o.c3d"
+    inputs = {"smooth": ["--detections", str(folder / "det.jsonl")], "run": ["--videos", "cam0.mp4", "cam1.mp4"]}
+    for command, given in inputs.items():  # run: before it opens the videos
+        assert main([command, *given, "--rig", str(folder / "rig.toml"), "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert "C3D files need ezc3d, the optional extra 'c3d': pip install 'handgraph[c3d]'" in err, err
+        assert err.count("\n") == 1 and err.startswith(f"handgraph {command}: error: --out {out}: ") and not out.exists()
 
 
 def test_config_file_is_used(inputs):
