@@ -96,8 +96,8 @@ def read_poses(path: str | os.PathLike) -> Poses:
 
 
 def trc_marker_names(hands: Sequence[HandSlot]) -> list[str]:
-    """TRC (and C3D) marker names, 21 per hand slot: ``<side>_<joint_name>``, with ``_track<k>`` after the
-    side for track k > 0 and ``p<person>_`` in front where the hand has a person, e.g.
+    """TRC and C3D marker names, 21 per hand slot: ``<side>_<joint_name>``, with ``_track<k>``
+    after the side for track k > 0 and ``p<person>_`` in front where the hand has a person, e.g.
     ``left_wrist``, ``right_track2_index_tip``, ``p1_left_track1_wrist``."""
     names = []
     for slot in hands:
@@ -539,11 +539,16 @@ def _c3d_hands(path: Path, parameters, labels: list[str]) -> tuple[tuple[HandSlo
     version = group["FORMAT"]["value"] if "FORMAT" in group else []
     if version != [C3D_FORMAT]:
         raise FormatError(f"{path}: {C3D_GROUP}:FORMAT: expected {C3D_FORMAT!r}, got {version!r}")
-    sides, tracks, persons = (group[name]["value"] for name in ("SIDES", "TRACKS", "PERSONS"))
-    hands = tuple(
-        HandSlot(side, int(track), None if person < 0 else int(person))
-        for side, track, person in zip(sides, tracks, persons, strict=True)
-    )
+    try:
+        sides, tracks, persons = (group[name]["value"] for name in ("SIDES", "TRACKS", "PERSONS"))
+        hands = tuple(
+            HandSlot(side, int(track), None if person < 0 else int(person))
+            for side, track, person in zip(sides, tracks, persons, strict=True)
+        )
+        first = int(group["FIRST_FRAME"]["value"][0])
+    except (KeyError, IndexError, ValueError, TypeError):
+        expected = "SIDES ('left' or 'right'), TRACKS and PERSONS, one per hand slot, and FIRST_FRAME"
+        raise FormatError(f"{path}: {C3D_GROUP}: expected {expected}") from None
     if trc_marker_names(hands) != labels:
         raise FormatError(f"{path}: POINT:LABELS: expected the markers of the {C3D_GROUP} hand slots, {len(hands)} x 21")
-    return hands, int(group["FIRST_FRAME"]["value"][0])
+    return hands, first

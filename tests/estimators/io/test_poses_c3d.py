@@ -159,3 +159,19 @@ def test_without_ezc3d_the_message_names_the_extra(tmp_path, monkeypatch):
     with pytest.raises(ImportError, match=message):
         write_poses(make_poses(), tmp_path / "poses.c3d")
     assert not list(tmp_path.iterdir())
+
+
+def test_a_handgraph_group_that_does_not_fit_is_refused(tmp_path):
+    path = write_and_path(make_poses(T=3, covariance=False), tmp_path / "poses.c3d")
+    cases = [
+        ("FORMAT", ["handgraph.poses.c3d.v9"], r"HANDGRAPH:FORMAT: expected 'handgraph.poses.c3d.v1', got \['handgraph.poses.c3d.v9'\]"),
+        ("SIDES", ["left", "up", "right"], r"HANDGRAPH: expected SIDES \('left' or 'right'\), TRACKS and PERSONS"),
+        ("TRACKS", [0, 0], r"HANDGRAPH: expected SIDES"),
+        ("TRACKS", [0, 1, 2], r"POINT:LABELS: expected the markers of the HANDGRAPH hand slots, 3 x 21"),
+    ]
+    for name, value, message in cases:
+        c3d = ezc3d.c3d(str(path))
+        c3d.add_parameter("HANDGRAPH", name, value)
+        c3d.write(str(tmp_path / "changed.c3d"))
+        with pytest.raises(FormatError, match=r"changed\.c3d: " + message):
+            read_poses_c3d(tmp_path / "changed.c3d")
