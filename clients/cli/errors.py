@@ -8,6 +8,7 @@ our own code included, is a bug and shows its traceback (exit status 1, by Pytho
 
 from __future__ import annotations
 
+from handgraph.clients.archive.manifest import ManifestError
 from handgraph.clients.frontend.errors import FrontEndInputError
 from handgraph.estimators.camera import CalibrationError
 from handgraph.estimators.config import ConfigError
@@ -19,6 +20,7 @@ from handgraph.service.config import ServerConfigError
 EXIT_USAGE = 2  # a bad argument or input file
 EXIT_REMOTE = 1  # the server refused or failed the call
 EXIT_UNAVAILABLE = 1  # models or the sample photo could not be had (no registry access, for example)
+EXIT_FAILED_RECORDINGS = 1  # handgraph batch: some recording failed (the others are done)
 EXIT_INTERRUPTED = 130  # Ctrl-C, as a shell reports SIGINT
 
 
@@ -34,6 +36,7 @@ INPUT_ERRORS: tuple[type[Exception], ...] = (
     FormatError,
     FrontEndInputError,  # VideoError, ModelFileError
     KinematicsError,
+    ManifestError,
     ServerConfigError,
     TokenFileError,
 )

@@ -8,21 +8,13 @@ status 1; the estimation itself shows a progress bar on stderr and a short summa
 from __future__ import annotations
 
 import argparse
-import importlib.metadata
 import sys
 
+from handgraph.clients import installed_version
 from handgraph.clients.client import ServiceError
 
-from . import demo, detect, evaluate, import_caliscope, import_openpose, kinematics, models, render, sample_clip, serve, simulate, smooth
+from . import batch, demo, detect, evaluate, import_caliscope, import_openpose, kinematics, models, render, sample_clip, serve, simulate, smooth
 from .errors import EXIT_INTERRUPTED, EXIT_REMOTE, EXIT_USAGE, INPUT_ERRORS
-
-
-def _version() -> str:
-    """The installed distribution's version (pyproject.toml's, once installed)."""
-    try:
-        return importlib.metadata.version("handgraph")
-    except importlib.metadata.PackageNotFoundError:  # run from a source tree that is not installed
-        return "(not installed)"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -30,7 +22,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="handgraph",
         description="Multi-view 3D hand pose estimation with GTSAM factor graphs.",
     )
-    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {installed_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     smooth.add_parser(sub)
@@ -45,6 +37,7 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_parser(sub)
     models.add_parser(sub)
     sample_clip.add_parser(sub)
+    batch.add_parser(sub)
     return parser
 
 

@@ -1,0 +1,62 @@
+"""The recordings of an archive spread over local worker processes, with one progress bar and a
+summary table.
+
+Each recording is one task, :func:`.steps.process_recording`, in a plain
+``concurrent.futures.ProcessPoolExecutor``: GTSAM holds the GIL while it solves, so threads
+would not run two solves at once. A failing recording is an outcome like any other; only a
+worker process that dies (killed, out of memory) fails the recordings it was running, and a
+rerun finishes them.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
+from pathlib import Path
+
+from tqdm import tqdm
+
+from .manifest import Recording
+from .steps import Outcome, process_recording
+
+STATUSES = ("done", "skipped", "failed")
+
+
+def run_archive(recordings: Sequence[Recording], out: Path, steps: tuple[str, ...], jobs: int) -> list[Outcome]:
+    """Every recording's outcome, in the manifest's order, once all have run (``jobs`` at a time)."""
+    outcomes: dict[str, Outcome] = {}
+    with ProcessPoolExecutor(max_workers=max(1, min(jobs, len(recordings)))) as pool, tqdm(
+        total=len(recordings), unit="recording", file=sys.stderr, disable=None
+    ) as bar:
+        futures = {pool.submit(process_recording, recording, out, steps): recording for recording in recordings}
+        frames = 0
+        for future in as_completed(futures):
+            name = futures[future].name
+            try:
+                outcome = future.result()
+            except BrokenProcessPool:
+                outcome = Outcome(name, "failed", reason="its worker process died (killed, or out of memory); rerun to finish it")
+            outcomes[name] = outcome
+            frames += outcome.frames
+            bar.set_postfix(frames=frames, failed=sum(o.status == "failed" for o in outcomes.values()), refresh=False)
+            bar.update()
+    return [outcomes[recording.name] for recording in recordings]
+
+
+def summary_table(outcomes: Sequence[Outcome]) -> str:
+    """A table of the outcomes, one row each, and a line of totals (frames per second over the
+    recordings done in this run)."""
+    rows = [("recording", "status", "frames", "seconds", "frames/s", "reason")]
+    for o in outcomes:
+        rate = f"{o.frames / o.seconds:.1f}" if o.seconds > 0 and o.frames else "-"
+        rows.append((o.name, o.status, str(o.frames), f"{o.seconds:.1f}", rate, o.reason))
+    widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]) - 1)]
+    lines = ["  ".join(cell.ljust(width) for cell, width in zip(row, widths)) + "  " + row[-1] for row in rows]
+    done = [o for o in outcomes if o.status == "done"]
+    frames, seconds = sum(o.frames for o in done), sum(o.seconds for o in done)
+    counts = ", ".join(f"{sum(o.status == status for o in outcomes)} {status}" for status in STATUSES)
+    rate = f"{frames / seconds:.1f} frames/s of step time" if seconds > 0 else "no step run"
+    lines.append(f"{len(outcomes)} recordings: {counts}; {frames} frames done in this run, {rate}")
+    return "\n".join(line.rstrip() for line in lines)

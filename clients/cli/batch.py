@@ -1,0 +1,58 @@
+"""`handgraph batch`: every recording of a manifest through detect and smooth, in local worker
+processes, resumable (clients/archive/, docs/archive.md).
+
+A mistake in the manifest is one line and exit status 2 before any work; a recording that fails
+is a row of the summary table, the others go on, and the exit status is then 1.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+from handgraph.clients.archive.manifest import STEPS, read_manifest
+from handgraph.clients.archive.runner import run_archive, summary_table
+
+from .errors import EXIT_FAILED_RECORDINGS, UsageError
+from .outputs import check_output
+
+
+def add_parser(sub) -> None:
+    parser = sub.add_parser(
+        "batch",
+        help="an archive of recordings through detect and smooth, resumable",
+        description=(
+            "Run every recording of a manifest (docs/archive.md) through handgraph detect (where it has videos) and "
+            "handgraph smooth, into OUT/<name>/, in local worker processes. A rerun skips the recordings whose "
+            "OUT/<name>/done.json matches their inputs and options."
+        ),
+    )
+    parser.add_argument("--manifest", required=True, help="the recordings: a TOML file of [[recording]] tables")
+    parser.add_argument("--out", required=True, help="output folder: one folder per recording (created)")
+    parser.add_argument("--steps", default=",".join(STEPS), help=f"comma-separated steps to run (default: {','.join(STEPS)})")
+    parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes (default: one per core)")
+    parser.set_defaults(func=run)
+
+
+def _steps(text: str) -> tuple[str, ...]:
+    given = [step.strip() for step in text.split(",") if step.strip()]
+    unknown = [step for step in given if step not in STEPS]
+    if unknown or not given:
+        raise UsageError(f"--steps must be a comma-separated list of {', '.join(STEPS)}, got {text!r}")
+    return tuple(step for step in STEPS if step in given)  # in the chain's order
+
+
+def run(args) -> int:
+    steps = _steps(args.steps)
+    if args.jobs < 1:
+        raise UsageError(f"--jobs must be 1 or more, got {args.jobs}")
+    out = check_output(args.out, [args.manifest], kind="folder")
+    recordings = read_manifest(args.manifest)
+    out.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    outcomes = run_archive(recordings, out.resolve(), steps, args.jobs)
+    wall = time.perf_counter() - started
+    print(summary_table(outcomes))
+    frames = sum(o.frames for o in outcomes if o.status == "done")
+    print(f"{wall:.1f} s wall clock with {args.jobs} jobs ({frames / wall:.1f} frames/s overall)")
+    return EXIT_FAILED_RECORDINGS if any(o.status == "failed" for o in outcomes) else 0
