@@ -1,0 +1,106 @@
+"""`handgraph batch` on a manifest of three small simulated recordings, one with a bad rig."""
+
+from __future__ import annotations
+
+import json
+import re
+
+import pytest
+
+from handgraph.clients.cli.main import main
+
+
+@pytest.fixture(scope="module")
+def recordings(tmp_path_factory):
+    """Three simulated recordings (rec0, rec1, rec2), rec2 with a rig whose cameras are renamed."""
+    root = tmp_path_factory.mktemp("archive")
+    for seed in range(3):
+        assert main(["simulate", "--level", "L0", "--frames", "8", "--seed", str(seed), "--out", str(root / f"rec{seed}")]) == 0
+    rig = (root / "rec2" / "rig.toml").read_text()
+    (root / "rec2" / "bad_rig.toml").write_text(re.sub(r'name = "([^"]+)"', r'name = "other-\1"', rig))
+    return root
+
+
+def _manifest(root, config_text: str) -> str:
+    (root / "estimator.toml").write_text(config_text)
+    manifest = root / "recordings.toml"
+    manifest.write_text(
+        """
+[[recording]]
+name = "a"
+rig = "rec0/rig.toml"
+detections = "rec0/detections.jsonl"
+
+[[recording]]
+name = "b"
+rig = "rec1/rig.toml"
+detections = "rec1/detections.jsonl"
+method = "incremental"
+config = "estimator.toml"
+
+[[recording]]
+name = "c"
+rig = "rec2/bad_rig.toml"
+detections = "rec2/detections.jsonl"
+"""
+    )
+    return str(manifest)
+
+
+def _statuses(stdout: str) -> dict[str, str]:
+    """recording -> status, from the summary table."""
+    rows = [line.split() for line in stdout.splitlines()]
+    return {row[0]: row[1] for row in rows if len(row) > 1 and row[1] in ("done", "skipped", "failed")}
+
+
+def test_two_done_one_failed_then_skipped_then_only_the_changed_one_again(recordings, tmp_path, capsys):
+    out = tmp_path / "out"
+    manifest = _manifest(recordings, 'robust_kernel = "huber"\n')
+    assert main(["batch", "--manifest", manifest, "--out", str(out), "--jobs", "2"]) == 1  # one failed
+    stdout = capsys.readouterr().out
+    assert _statuses(stdout) == {"a": "done", "b": "done", "c": "failed"}, stdout
+    assert 'camera "far0" is not in the rig' in stdout  # c's reason, naming the field at fault
+    assert not (out / "c" / "done.json").exists()
+
+    # The outputs are what `handgraph smooth` writes for the same inputs and options.
+    expected = tmp_path / "expected"
+    for name, extra in (("a", []), ("b", ["--method", "incremental", "--config", str(recordings / "estimator.toml")])):
+        rec = recordings / f"rec{'ab'.index(name)}"
+        poses = expected / f"{name}.jsonl"
+        assert main(["smooth", "--rig", str(rec / "rig.toml"), "--detections", str(rec / "detections.jsonl"), "--out", str(poses), *extra]) == 0
+        assert (out / name / "poses.jsonl").read_bytes() == poses.read_bytes()
+    done = json.loads((out / "b" / "done.json").read_text())
+    assert done["frames"] == 8 and done["outputs"] == ["poses.jsonl"] and done["options"] == {"smooth": {"method": "incremental", "config": str(recordings / "estimator.toml")}}
+    assert set(done["inputs"]) == {"rig", "detections", "config"} and done["steps"]["smooth"]["seconds"] > 0
+    capsys.readouterr()
+
+    assert main(["batch", "--manifest", manifest, "--out", str(out), "--jobs", "2"]) == 1
+    assert _statuses(capsys.readouterr().out) == {"a": "skipped", "b": "skipped", "c": "failed"}
+    a_done = (out / "a" / "done.json").read_bytes()
+
+    _manifest(recordings, 'robust_kernel = "cauchy"\n')  # b's config changes: b alone runs again
+    assert main(["batch", "--manifest", manifest, "--out", str(out), "--jobs", "2"]) == 1
+    assert _statuses(capsys.readouterr().out) == {"a": "skipped", "b": "done", "c": "failed"}
+    assert (out / "a" / "done.json").read_bytes() == a_done
+
+
+@pytest.mark.parametrize(
+    "table, needle",
+    [
+        ('detections = "rec0/nothere.jsonl"', "recording 'x': detections: "),
+        ('detections = "rec0/detections.jsonl"\nfoo = 1', "recording 'x': foo: not an option of handgraph detect or handgraph smooth"),
+        ('detections = "rec0/detections.jsonl"\nmethod = "fast"', "recording 'x': method: argument --method: invalid choice: 'fast'"),
+        ('detections = "rec0/detections.jsonl"\npeople = 2', "recording 'x': people: an option of handgraph detect"),
+        ('detections = "rec0/detections.jsonl"\nconfig = "none.toml"', "recording 'x': config: "),
+        ('videos = ["rec0/rig.toml"]\nno_redetect = "yes"', "recording 'x': no_redetect: the option takes no value"),
+        ('detections = "rec0/detections.jsonl"\nout = "elsewhere.jsonl"', "recording 'x': out: set by handgraph batch itself"),
+        ('detections = "rec0/detections.jsonl"\n[[recording]]\nname = "x"\nrig = "rec0/rig.toml"\ndetections = "rec0/detections.jsonl"', "name: also the name of recording number 1"),
+    ],
+)
+def test_a_mistake_in_the_manifest_is_one_line_naming_recording_and_field_before_any_work(recordings, tmp_path, table, needle, capsys):
+    manifest = recordings / f"bad-{abs(hash(table))}.toml"
+    manifest.write_text(f'[[recording]]\nname = "x"\nrig = "rec0/rig.toml"\n{table}\n')
+    assert main(["batch", "--manifest", str(manifest), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("handgraph batch: error: ") and needle in err and err.count("\n") == 1, err
+    assert not (tmp_path / "out").exists()
