@@ -104,3 +104,24 @@ def test_a_mistake_in_the_manifest_is_one_line_naming_recording_and_field_before
     err = capsys.readouterr().err
     assert err.startswith("handgraph batch: error: ") and needle in err and err.count("\n") == 1, err
     assert not (tmp_path / "out").exists()
+
+
+def test_videos_go_through_detect_then_smooth_as_the_two_commands_would(bus_photo_path, models, tmp_path, capsys):
+    from handgraph.clients.frontend.sample_clip import load_photo, write_sample_clip
+
+    clip = write_sample_clip(tmp_path / "clip", 3, photo=load_photo())
+    videos = [str(v.relative_to(clip.folder)) for v in clip.videos]
+    manifest = clip.folder / "recordings.toml"
+    manifest.write_text(f'[[recording]]\nname = "clip"\nrig = "{clip.rig.name}"\nvideos = {json.dumps(videos)}\nmethod = "dlt"\nmax_frames = 2\n')
+    out = tmp_path / "out"
+    assert main(["batch", "--manifest", str(manifest), "--out", str(out), "--jobs", "1"]) == 0
+    assert _statuses(capsys.readouterr().out) == {"clip": "done"}
+
+    detections, poses = tmp_path / "detections.jsonl", tmp_path / "poses.jsonl"
+    assert main(["detect", "--videos", *map(str, clip.videos), "--rig", str(clip.rig), "--out", str(detections), "--max-frames", "2"]) == 0
+    assert main(["smooth", "--rig", str(clip.rig), "--detections", str(detections), "--out", str(poses), "--method", "dlt"]) == 0
+    assert (out / "clip" / "detections.jsonl").read_bytes() == detections.read_bytes()
+    assert (out / "clip" / "poses.jsonl").read_bytes() == poses.read_bytes()
+    done = json.loads((out / "clip" / "done.json").read_text())
+    assert list(done["steps"]) == ["detect", "smooth"] and done["options"]["detect"] == {"max-frames": 2}
+    assert done["options"]["smooth"] == {"method": "dlt"} and len(done["inputs"]["videos"]["sha256"]) == 4
