@@ -32,12 +32,9 @@ def file_hash(path: Path) -> str:
     return digest.hexdigest()
 
 
-def input_hashes(recording: Recording) -> dict[str, str | list[str]]:
-    """manifest field -> SHA-256 of each file the recording reads."""
-    return {
-        field: [file_hash(p) for p in paths] if isinstance(paths, tuple) else file_hash(paths)
-        for field, paths in recording.input_files().items()
-    }
+def input_hashes(files: dict[str, Path | tuple[Path, ...]]) -> dict[str, str | list[str]]:
+    """field -> SHA-256 of its file (a list for a field of several files, videos)."""
+    return {field: [file_hash(p) for p in paths] if isinstance(paths, tuple) else file_hash(paths) for field, paths in files.items()}
 
 
 def recording_key(recording: Recording, steps: tuple[str, ...], hashes: dict[str, Any]) -> str:

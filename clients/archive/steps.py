@@ -54,10 +54,12 @@ def process_recording(recording: Recording, out: Path, steps: tuple[str, ...]) -
     chain = recording.steps(steps)
     if not chain:
         return Outcome(recording.name, "skipped", reason=f"no step of {','.join(steps)} applies (it has detections, not videos)")
+    files = _input_files(recording, folder, chain)
     try:
-        hashes = input_hashes(recording)
+        hashes = input_hashes(files)
     except OSError as error:  # an input removed or unreadable since the manifest was read
-        return Outcome(recording.name, "failed", reason=f"{error.filename}: cannot read ({error.strerror})")
+        missing = error.filename == str(folder / DETECTIONS)
+        return Outcome(recording.name, "failed", reason=f"{error.filename}: cannot read ({error.strerror}){'; run the detect step first' if missing else ''}")
     key = recording_key(recording, chain, hashes)
     if is_done(folder, key):
         done = read_done(folder)
@@ -79,7 +81,7 @@ def process_recording(recording: Recording, out: Path, steps: tuple[str, ...]) -
     record |= {
         "version": installed_version(),
         "key": key,
-        "inputs": {field: {"path": _paths(paths), "sha256": hashes[field]} for field, paths in recording.input_files().items()},
+        "inputs": {field: {"path": _paths(paths), "sha256": hashes[field]} for field, paths in files.items()},
         "options": {step: recording.options[step] for step in chain},
         "outputs": [DETECTIONS if step == "detect" else POSES for step in chain],
         "frames": last["frames"],
@@ -118,6 +120,15 @@ def run_command(arguments: list[str], log) -> None:
         lines = [line for line in errors.getvalue().splitlines() if line.strip()]
         message = lines[-1] if lines else f"exit status {status}"
         raise StepFailed(message.removeprefix(f"handgraph {arguments[0]}: ").removeprefix("error: "))
+
+
+def _input_files(recording: Recording, folder: Path, chain: tuple[str, ...]) -> dict:
+    """Every file the chain reads, by field: the recording's, and where smooth runs without
+    detect on a recording of videos, the detections an earlier run wrote."""
+    files = recording.input_files()
+    if recording.videos is not None and "detect" not in chain:
+        files["detections"] = folder / DETECTIONS
+    return files
 
 
 def _lines(path: Path) -> int:

@@ -125,3 +125,21 @@ def test_videos_go_through_detect_then_smooth_as_the_two_commands_would(bus_phot
     done = json.loads((out / "clip" / "done.json").read_text())
     assert list(done["steps"]) == ["detect", "smooth"] and done["options"]["detect"] == {"max-frames": 2}
     assert done["options"]["smooth"] == {"method": "dlt"} and len(done["inputs"]["videos"]["sha256"]) == 4
+
+    # Smooth alone: the earlier detections are among its inputs, and a second time it is skipped.
+    for status in ("done", "skipped"):
+        assert main(["batch", "--manifest", str(manifest), "--out", str(out), "--steps", "smooth"]) == 0
+        assert _statuses(capsys.readouterr().out) == {"clip": status}
+    assert json.loads((out / "clip" / "done.json").read_text())["inputs"]["detections"]["path"] == str(out / "clip" / "detections.jsonl")
+    assert (out / "clip" / "poses.jsonl").read_bytes() == poses.read_bytes()
+
+
+@pytest.mark.parametrize(
+    "options, needle",
+    [(["--steps", "detect,fit"], "--steps must be a comma-separated list of detect, smooth"), (["--jobs", "0"], "--jobs must be 1 or more")],
+)
+def test_bad_options_are_one_line(recordings, tmp_path, options, needle, capsys):
+    manifest = _manifest(recordings, "")
+    assert main(["batch", "--manifest", manifest, "--out", str(tmp_path / "out"), *options]) == 2
+    err = capsys.readouterr().err
+    assert needle in err and err.count("\n") == 1, err

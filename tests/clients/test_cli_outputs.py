@@ -30,6 +30,7 @@ COMMANDS = {
     "demo": (["demo", "--frames", "300", "--out", "OUT"], "folder", "", None),
     "kinematics": (["kinematics", "--poses", "POSES", "--out", "OUT"], "folder", "", "POSES"),
     "sample-clip": (["sample-clip", "--frames", "4", "--wheel", "MODEL", "--out", "OUT"], "folder", "", "MODEL"),
+    "batch": (["batch", "--manifest", "MODEL", "--out", "OUT"], "folder", "", "MODEL"),  # the file as its manifest
 }
 
 
