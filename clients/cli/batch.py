@@ -1,5 +1,5 @@
 """`handgraph batch`: every recording of a manifest through detect and smooth, in local worker
-processes, resumable (clients/archive/, docs/archive.md).
+processes or as Ray tasks (--ray), resumable (clients/archive/, docs/archive.md).
 
 A mistake in the manifest is one line and exit status 2 before any work; a recording that fails
 is a row of the summary table, the others go on, and the exit status is then 1.
@@ -11,6 +11,7 @@ import os
 import time
 
 from handgraph.clients.archive.manifest import STEPS, read_manifest
+from handgraph.clients.archive.ray_runner import RayMissing, import_ray, run_archive_on_ray
 from handgraph.clients.archive.runner import run_archive, summary_table
 
 from .errors import EXIT_FAILED_RECORDINGS, UsageError
@@ -30,7 +31,13 @@ def add_parser(sub) -> None:
     parser.add_argument("--manifest", required=True, help="the recordings: a TOML file of [[recording]] tables")
     parser.add_argument("--out", required=True, help="output folder: one folder per recording (created)")
     parser.add_argument("--steps", default=",".join(STEPS), help=f"comma-separated steps to run (default: {','.join(STEPS)})")
-    parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes (default: one per core)")
+    parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes, or --ray local's CPUs (default: one per core)")
+    parser.add_argument(
+        "--ray",
+        metavar="local|auto|ADDRESS",
+        help="run the recordings as Ray tasks: on a local Ray cluster started for the run, the cluster this machine is "
+        "part of, or the cluster at ADDRESS (needs the extra: pip install 'handgraph[cluster]')",
+    )
     parser.set_defaults(func=run)
 
 
@@ -46,13 +53,22 @@ def run(args) -> int:
     steps = _steps(args.steps)
     if args.jobs < 1:
         raise UsageError(f"--jobs must be 1 or more, got {args.jobs}")
+    if args.ray is not None:
+        try:
+            import_ray()
+        except RayMissing as error:
+            raise UsageError(f"--ray {args.ray}: {error}") from None
     out = check_output(args.out, [args.manifest], kind="folder")
     recordings = read_manifest(args.manifest)
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
-    outcomes = run_archive(recordings, out.resolve(), steps, args.jobs)
+    if args.ray is None:
+        outcomes = run_archive(recordings, out.resolve(), steps, args.jobs)
+    else:
+        outcomes = run_archive_on_ray(recordings, out.resolve(), steps, args.ray, args.jobs)
     wall = time.perf_counter() - started
     print(summary_table(outcomes))
     frames = sum(o.frames for o in outcomes if o.status == "done")
-    print(f"{wall:.1f} s wall clock with {args.jobs} jobs ({frames / wall:.1f} frames/s overall)")
+    where = f"{args.jobs} jobs" if args.ray is None else f"Ray ({args.ray})"
+    print(f"{wall:.1f} s wall clock with {where} ({frames / wall:.1f} frames/s overall)")
     return EXIT_FAILED_RECORDINGS if any(o.status == "failed" for o in outcomes) else 0

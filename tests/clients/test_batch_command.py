@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import re
+import sys
 
 import pytest
 
@@ -143,3 +144,20 @@ def test_bad_options_are_one_line(recordings, tmp_path, options, needle, capsys)
     assert main(["batch", "--manifest", manifest, "--out", str(tmp_path / "out"), *options]) == 2
     err = capsys.readouterr().err
     assert needle in err and err.count("\n") == 1, err
+
+
+@pytest.mark.ray
+def test_ray_local_gives_the_local_processes_outcomes_and_files(recordings, tmp_path, capsys):
+    pytest.importorskip("ray")
+    manifest = _manifest(recordings, 'robust_kernel = "huber"\n')
+    for folder, runner in (("processes", []), ("ray", ["--ray", "local"])):
+        assert main(["batch", "--manifest", manifest, "--out", str(tmp_path / folder), "--jobs", "2", *runner]) == 1
+        assert _statuses(capsys.readouterr().out) == {"a": "done", "b": "done", "c": "failed"}
+    for name in ("a", "b"):
+        assert (tmp_path / "ray" / name / "poses.jsonl").read_bytes() == (tmp_path / "processes" / name / "poses.jsonl").read_bytes()
+
+
+def test_ray_without_ray_says_how_to_get_it(recordings, tmp_path, monkeypatch, capsys):
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray then fails
+    assert main(["batch", "--manifest", _manifest(recordings, ""), "--out", str(tmp_path / "out"), "--ray", "local"]) == 2
+    assert capsys.readouterr().err.strip() == "handgraph batch: error: --ray local: Ray is not installed: pip install 'handgraph[cluster]'"
