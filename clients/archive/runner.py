@@ -3,9 +3,8 @@ summary table.
 
 Each recording is one task, :func:`.steps.process_recording`, in a plain
 ``concurrent.futures.ProcessPoolExecutor``: GTSAM holds the GIL while it solves, so threads
-would not run two solves at once. A failing recording is an outcome like any other; only a
-worker process that dies (killed, out of memory) fails the recordings it was running, and a
-rerun finishes them.
+would not run two solves at once. A failing recording is an outcome like any other, and so is one
+that kills its worker process (see :func:`run_archive`).
 """
 
 from __future__ import annotations
@@ -25,24 +24,40 @@ STATUSES = ("done", "skipped", "failed")
 
 
 def run_archive(recordings: Sequence[Recording], out: Path, steps: tuple[str, ...], jobs: int) -> list[Outcome]:
-    """Every recording's outcome, in the manifest's order, once all have run (``jobs`` at a time)."""
+    """Every recording's outcome, in the manifest's order, once all have run (``jobs`` at a time).
+
+    A worker process that dies (killed, out of memory, a crash in native code) breaks the pool and
+    every recording it held. Those run once more, each in a pool of its own, so that only a
+    recording that kills its worker on its own fails (with that reason); the others are done.
+    """
     outcomes: dict[str, Outcome] = {}
-    with ProcessPoolExecutor(max_workers=max(1, min(jobs, len(recordings)))) as pool, tqdm(
-        total=len(recordings), unit="recording", file=sys.stderr, disable=None
-    ) as bar:
-        futures = {pool.submit(process_recording, recording, out, steps): recording for recording in recordings}
-        frames = 0
-        for future in as_completed(futures):
-            name = futures[future].name
-            try:
-                outcome = future.result()
-            except BrokenProcessPool:
-                outcome = Outcome(name, "failed", reason="its worker process died (killed, or out of memory); rerun to finish it")
-            outcomes[name] = outcome
-            frames += outcome.frames
-            bar.set_postfix(frames=frames, failed=sum(o.status == "failed" for o in outcomes.values()), refresh=False)
+    with tqdm(total=len(recordings), unit="recording", file=sys.stderr, disable=None) as bar:
+
+        def report(outcome: Outcome) -> None:
+            outcomes[outcome.name] = outcome
+            bar.set_postfix(
+                frames=sum(o.frames for o in outcomes.values()), failed=sum(o.status == "failed" for o in outcomes.values()), refresh=False
+            )
             bar.update()
+
+        broken = _run_pool(recordings, out, steps, jobs, report)
+        for recording in broken:
+            if _run_pool([recording], out, steps, 1, report):
+                report(Outcome(recording.name, "failed", reason="it killed its worker process, twice (out of memory? a crash in native code?)"))
     return [outcomes[recording.name] for recording in recordings]
+
+
+def _run_pool(recordings: Sequence[Recording], out: Path, steps: tuple[str, ...], jobs: int, report) -> list[Recording]:
+    """Run the recordings in one pool, reporting each outcome; the recordings whose worker died."""
+    broken: list[Recording] = []
+    with ProcessPoolExecutor(max_workers=max(1, min(jobs, len(recordings)))) as pool:
+        futures = {pool.submit(process_recording, recording, out, steps): recording for recording in recordings}
+        for future in as_completed(futures):
+            try:
+                report(future.result())
+            except BrokenProcessPool:
+                broken.append(futures[future])
+    return broken
 
 
 def summary_table(outcomes: Sequence[Outcome]) -> str:

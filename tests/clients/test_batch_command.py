@@ -146,6 +146,24 @@ def test_bad_options_are_one_line(recordings, tmp_path, options, needle, capsys)
     assert needle in err and err.count("\n") == 1, err
 
 
+def test_a_recording_that_kills_its_worker_fails_alone(recordings, bus_photo_path, tmp_path, monkeypatch, capsys):
+    """detect imports --tracker's module: this one ends its process, as a crash or the OOM killer would."""
+    from handgraph.clients.frontend.sample_clip import load_photo, write_sample_clip
+
+    (tmp_path / "process_killer.py").write_text("import os\n\nos._exit(9)\n")
+    monkeypatch.syspath_prepend(str(tmp_path))  # the workers are forked: they see it too
+    clip = write_sample_clip(tmp_path / "clip", 2, photo=load_photo())
+    manifest = tmp_path / "recordings.toml"
+    manifest.write_text(
+        f'[[recording]]\nname = "crash"\nrig = "{clip.rig}"\nvideos = {json.dumps([str(v) for v in clip.videos])}\ntracker = "process_killer:tracker"\n'
+        + "".join(f'[[recording]]\nname = "{name}"\nrig = "{recordings}/rec{i}/rig.toml"\ndetections = "{recordings}/rec{i}/detections.jsonl"\n' for i, name in enumerate("ab"))
+    )
+    assert main(["batch", "--manifest", str(manifest), "--out", str(tmp_path / "out"), "--jobs", "2"]) == 1
+    stdout = capsys.readouterr().out
+    assert _statuses(stdout) == {"crash": "failed", "a": "done", "b": "done"}, stdout
+    assert "it killed its worker process, twice" in stdout
+
+
 @pytest.mark.ray
 def test_ray_local_gives_the_local_processes_outcomes_and_files(recordings, tmp_path, capsys):
     pytest.importorskip("ray")
