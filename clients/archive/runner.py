@@ -9,6 +9,7 @@ that kills its worker process (see :func:`run_archive`).
 
 from __future__ import annotations
 
+import os
 import sys
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -16,6 +17,8 @@ from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 from tqdm import tqdm
+
+from handgraph.clients.cli.errors import EXIT_INTERRUPTED
 
 from .manifest import Recording
 from .steps import Outcome, process_recording
@@ -51,13 +54,26 @@ def _run_pool(recordings: Sequence[Recording], out: Path, steps: tuple[str, ...]
     """Run the recordings in one pool, reporting each outcome; the recordings whose worker died."""
     broken: list[Recording] = []
     with ProcessPoolExecutor(max_workers=max(1, min(jobs, len(recordings)))) as pool:
-        futures = {pool.submit(process_recording, recording, out, steps): recording for recording in recordings}
-        for future in as_completed(futures):
-            try:
-                report(future.result())
-            except BrokenProcessPool:
-                broken.append(futures[future])
+        futures = {pool.submit(_in_worker, recording, out, steps): recording for recording in recordings}
+        try:
+            for future in as_completed(futures):
+                try:
+                    report(future.result())
+                except BrokenProcessPool:
+                    broken.append(futures[future])
+        except KeyboardInterrupt:  # Ctrl-C (the workers have it too): start nothing more
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
     return broken
+
+
+def _in_worker(recording: Recording, out: Path, steps: tuple[str, ...]) -> Outcome:
+    """process_recording in a worker process, which Ctrl-C ends (once the step's own cleanup has
+    run) instead of letting it take the next recording from the queue."""
+    try:
+        return process_recording(recording, out, steps)
+    except KeyboardInterrupt:
+        os._exit(EXIT_INTERRUPTED)
 
 
 def summary_table(outcomes: Sequence[Outcome]) -> str:

@@ -104,6 +104,7 @@ def step_arguments(recording: Recording, step: str, folder: Path) -> list[str]:
 
 def run_command(arguments: list[str], log) -> None:
     """``handgraph ARGUMENTS`` in this process, its output into ``log``; StepFailed if it fails."""
+    from handgraph.clients.cli.errors import EXIT_INTERRUPTED
     from handgraph.clients.cli.main import main  # the command line, whose batch command imports this module
 
     errors = io.StringIO()
@@ -116,6 +117,8 @@ def run_command(arguments: list[str], log) -> None:
         log.write(errors.getvalue() + traceback.format_exc())
         raise StepFailed(f"{type(error).__name__}: {error} (traceback in {LOG})") from None
     log.write(errors.getvalue())
+    if status == EXIT_INTERRUPTED:  # the command took the Ctrl-C for itself: it is the whole run's
+        raise KeyboardInterrupt
     if status != 0:
         lines = [line for line in errors.getvalue().splitlines() if line.strip()]
         message = lines[-1] if lines else f"exit status {status}"
