@@ -102,7 +102,10 @@ def read_manifest(path: str | os.PathLike) -> list[Recording]:
     for index, table in enumerate(tables, start=1):
         recording = _recording(path, index, table, parsers)
         if recording.name in seen:
-            raise ManifestError(f"{path}: recording {recording.name!r} (number {index}): name: also the name of recording number {seen[recording.name]}; names must be unique")
+            raise ManifestError(
+                f"{path}: recording {recording.name!r} (number {index}): name: also the name of recording number "
+                f"{seen[recording.name]}; names must be unique"
+            )
         seen[recording.name] = index
         recordings.append(recording)
     return recordings
@@ -112,8 +115,10 @@ def _recording(path: Path, index: int, table: Any, parsers: dict[str, argparse.A
     if not isinstance(table, dict):
         raise ManifestError(f"{path}: recording number {index}: expected a table")
     name = table.get("name")
-    if not isinstance(name, str) or not name or name in (".", "..") or "/" in name or "\\" in name or name.startswith("."):
-        raise ManifestError(f"{path}: recording number {index}: name: expected a folder name (text without slashes, not starting with '.'), got {name!r}")
+    if not isinstance(name, str) or not name or "/" in name or "\\" in name or name.startswith("."):  # "." and ".." too
+        raise ManifestError(
+            f"{path}: recording number {index}: name: expected a folder name (text without slashes, not starting with '.'), got {name!r}"
+        )
     where = f"{path}: recording {name!r}"
     folder = path.parent
 
@@ -149,7 +154,7 @@ def _recording(path: Path, index: int, table: Any, parsers: dict[str, argparse.A
         flags[flag] = key
         if flag in _RESERVED:
             raise ManifestError(f"{where}: {key}: set by handgraph batch itself, not by the manifest")
-        if not isinstance(value, (str, int, float, bool, list)) or (isinstance(value, list) and not all(isinstance(v, (str, int, float)) and not isinstance(v, bool) for v in value)):
+        if not _option_value(value):
             raise ManifestError(f"{where}: {key}: expected text, a number, true/false or a list of them, got {value!r}")
         if flag in PATH_OPTIONS:
             value = str(existing(key, value))
@@ -161,6 +166,13 @@ def _recording(path: Path, index: int, table: Any, parsers: dict[str, argparse.A
         for step in steps:
             options[step][flag] = value
     return Recording(name, rig, videos, detections, options)
+
+
+def _option_value(value: Any) -> bool:
+    """Text, a number, true/false, or a list of texts and numbers (an option of several values)."""
+    if isinstance(value, list):
+        return all(isinstance(v, (str, int, float)) and not isinstance(v, bool) for v in value)
+    return isinstance(value, (str, int, float, bool))
 
 
 class _Refused(Exception):
@@ -184,7 +196,7 @@ def _step_parser(step: str) -> argparse.ArgumentParser:
     return parser
 
 
-def step_stub(step: str) -> list[str]:
+def _step_stub(step: str) -> list[str]:
     """The required arguments of ``handgraph STEP``, as placeholders for checking options."""
     inputs = ["--videos", "v"] if step == "detect" else ["--detections", "d.jsonl"]
     return [*inputs, "--rig", "r.toml", "--out", "o.jsonl"]
@@ -194,7 +206,7 @@ def _check_option(parser: argparse.ArgumentParser, step: str, flag: str, value: 
     """Whether ``flag`` is an option of ``parser``; ManifestError if it is and ``value`` is bad."""
     probe = option_arguments({flag: True if value is False else value})  # false: is the flag there at all?
     try:
-        _, unknown = parser.parse_known_args(step_stub(step) + probe)
+        _, unknown = parser.parse_known_args(_step_stub(step) + probe)
     except (_Refused, argparse.ArgumentError) as error:
         raise ManifestError(f"{where}: {error}") from None
     if f"--{flag}" in unknown:

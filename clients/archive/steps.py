@@ -59,7 +59,8 @@ def process_recording(recording: Recording, out: Path, steps: tuple[str, ...]) -
         hashes = input_hashes(files)
     except OSError as error:  # an input removed or unreadable since the manifest was read
         missing = error.filename == str(folder / DETECTIONS)
-        return Outcome(recording.name, "failed", reason=f"{error.filename}: cannot read ({error.strerror}){'; run the detect step first' if missing else ''}")
+        hint = "; run the detect step first" if missing else ""
+        return Outcome(recording.name, "failed", reason=f"{error.filename}: cannot read ({error.strerror}){hint}")
     key = recording_key(recording, chain, hashes)
     if is_done(folder, key):
         done = read_done(folder)
@@ -76,7 +77,8 @@ def process_recording(recording: Recording, out: Path, steps: tuple[str, ...]) -
             except StepFailed as error:
                 return Outcome(recording.name, "failed", seconds=_total(record), reason=f"{step}: {error}")
             output = folder / (DETECTIONS if step == "detect" else POSES)
-            record["steps"][step] = {"command": ["handgraph", *arguments], "seconds": round(time.perf_counter() - started, 3), "frames": _lines(output)}
+            seconds = round(time.perf_counter() - started, 3)
+            record["steps"][step] = {"command": ["handgraph", *arguments], "seconds": seconds, "frames": _lines(output)}
     last = record["steps"][chain[-1]]
     record |= {
         "version": installed_version(),

@@ -71,7 +71,8 @@ def test_two_done_one_failed_then_skipped_then_only_the_changed_one_again(record
         assert main(["smooth", "--rig", str(rec / "rig.toml"), "--detections", str(rec / "detections.jsonl"), "--out", str(poses), *extra]) == 0
         assert (out / name / "poses.jsonl").read_bytes() == poses.read_bytes()
     done = json.loads((out / "b" / "done.json").read_text())
-    assert done["frames"] == 8 and done["outputs"] == ["poses.jsonl"] and done["options"] == {"smooth": {"method": "incremental", "config": str(recordings / "estimator.toml")}}
+    assert done["frames"] == 8 and done["outputs"] == ["poses.jsonl"]
+    assert done["options"] == {"smooth": {"method": "incremental", "config": str(recordings / "estimator.toml")}}
     assert set(done["inputs"]) == {"rig", "detections", "config"} and done["steps"]["smooth"]["seconds"] > 0
     capsys.readouterr()
 
@@ -156,7 +157,10 @@ def test_a_recording_that_kills_its_worker_fails_alone(recordings, bus_photo_pat
     manifest = tmp_path / "recordings.toml"
     manifest.write_text(
         f'[[recording]]\nname = "crash"\nrig = "{clip.rig}"\nvideos = {json.dumps([str(v) for v in clip.videos])}\ntracker = "process_killer:tracker"\n'
-        + "".join(f'[[recording]]\nname = "{name}"\nrig = "{recordings}/rec{i}/rig.toml"\ndetections = "{recordings}/rec{i}/detections.jsonl"\n' for i, name in enumerate("ab"))
+        + "".join(
+            f'[[recording]]\nname = "{name}"\nrig = "{recordings}/rec{i}/rig.toml"\ndetections = "{recordings}/rec{i}/detections.jsonl"\n'
+            for i, name in enumerate("ab")
+        )
     )
     assert main(["batch", "--manifest", str(manifest), "--out", str(tmp_path / "out"), "--jobs", "2"]) == 1
     stdout = capsys.readouterr().out
