@@ -59,6 +59,10 @@ class Limits:
     only a bound on memory against a client that floods."""
     max_smooth_frames: int = 108_000
     """Frames of one batch upload (an hour at 30 fps)."""
+    max_kinematics_resamples: int = 100
+    """Noise draws behind the motion metrics' confidence intervals, per call (Smooth's
+    kinematics_resamples, GetKinematics' resamples): each recomputes every metric, ~0.03 s of
+    worker time per draw for 2 hands and 60 frames (docs/kinematics.md)."""
     idle_timeout_s: float = 900.0
     """A session with no traffic for this long expires."""
     absolute_timeout_s: float = 86_400.0

@@ -13,6 +13,7 @@ import contextlib
 import functools
 import inspect
 import logging
+import math
 import time
 import uuid
 
@@ -21,11 +22,21 @@ import numpy as np
 from google.protobuf import message_factory, struct_pb2
 from google.protobuf.message import DecodeError
 from handgraph.estimators.association import FrameObservations
+from handgraph.estimators.kinematics import KinematicsConfig
 from handgraph.estimators.methods import METHODS
 from handgraph.estimators.types import Detections, FrameDetections, Poses
 from handgraph.v1 import handgraph_pb2 as pb
 from handgraph.v1 import handgraph_pb2_grpc as pb_grpc
-from handgraph.v1.convert import WireError, json_safe, poses_to_proto, unassigned_detections
+from handgraph.v1.convert import (
+    InvalidFields,
+    KinematicsSpan,
+    WireError,
+    json_safe,
+    kinematics_config,
+    kinematics_to_proto,
+    poses_to_proto,
+    unassigned_detections,
+)
 
 from .auth import current_principal
 from .errors import (
@@ -45,6 +56,8 @@ log = logging.getLogger("handgraph.service")
 # Poses per response chunk: ~0.8 kB per frame for two hands (measured), so ~0.8 MiB, and under
 # 4 MiB for the most hands a session may have.
 POSES_PER_CHUNK = 1024
+# The most a summary's motion metrics may take (~90 bytes a row): the client receives 8 MiB.
+KINEMATICS_BYTES = 6 * 1024 * 1024
 
 
 def reports_failures(handler):
@@ -123,6 +136,16 @@ class HandGraphServicer(pb_grpc.HandGraphServicer):
     async def CloseSession(self, request, context):
         session = await self.manager.close(current_principal.get(), request.session_id)
         return session.to_proto(self.manager.limits)
+
+    @reports_failures
+    async def GetKinematics(self, request, context):
+        session = self.manager.get(current_principal.get(), request.session_id)
+        since_s = request.since_s if request.HasField("since_s") else None
+        if since_s is not None and not np.isfinite(since_s):
+            raise InvalidFields.of("since_s", f"must be a finite time in seconds, got {since_s!r}")
+        resamples = request.resamples if request.HasField("resamples") else None
+        config = kinematics_config(request.window_s, resamples, self.manager.limits.max_kinematics_resamples, 0, "window_s", "resamples")
+        return kinematics_to_proto(await self.manager.kinematics(session, since_s, config))
 
     # ---- live streams -------------------------------------------------------------------------
 
@@ -231,7 +254,7 @@ class HandGraphServicer(pb_grpc.HandGraphServicer):
         """Read the upload (progress after each chunk), solve it (progress as frames are done),
         send the poses in chunks and a summary."""
         self._check_open()
-        session, method = await self._read_smooth_header(request_iterator)
+        session, method, kinematics = await self._read_smooth_header(request_iterator)
         frames: list[FrameDetections | FrameObservations] = []
         async for progress in self._read_upload(request_iterator, session, frames):
             yield progress
@@ -242,7 +265,7 @@ class HandGraphServicer(pb_grpc.HandGraphServicer):
         deadline = None if context.time_remaining() is None else time.time() + context.time_remaining()
         progress: asyncio.Queue = asyncio.Queue()
         solve = asyncio.ensure_future(
-            self.manager.smooth(session, detections, method, deadline, progress.put_nowait)
+            self.manager.smooth(session, detections, method, deadline, progress.put_nowait, kinematics)
         )
         try:
             async for done in _progress_until(solve, progress):
@@ -252,10 +275,11 @@ class HandGraphServicer(pb_grpc.HandGraphServicer):
                 # The call ended first (deadline, cancel): the worker gives the solve up at its
                 # next progress step; its outcome is only for the metrics, not for anyone.
                 solve.add_done_callback(lambda task: task.cancelled() or task.exception())
-        for response in _smooth_results(solve.result(), method):
+        for response in _smooth_results(*solve.result(), method):
             yield response
 
-    async def _read_smooth_header(self, request_iterator) -> tuple[Session, str]:
+    async def _read_smooth_header(self, request_iterator) -> tuple[Session, str, KinematicsConfig | None]:
+        """The header's session, method, and the motion metrics' parameters (None: not asked)."""
         first = await _first(request_iterator, "header")
         if first.WhichOneof("kind") != "header":
             raise InvalidArgument.of("header", "the first request of a smooth call must be 'header'")
@@ -263,7 +287,15 @@ class HandGraphServicer(pb_grpc.HandGraphServicer):
         method = first.header.method or "batch"
         if method not in METHODS:
             raise InvalidArgument.of("header.method", f"must be one of {sorted(METHODS)}, got {method[:40]!r}")
-        return session, method
+        header = first.header
+        kinematics = None
+        if header.kinematics:
+            resamples = header.kinematics_resamples if header.HasField("kinematics_resamples") else None
+            kinematics = kinematics_config(
+                header.kinematics_window_s, resamples, self.manager.limits.max_kinematics_resamples, KinematicsConfig.resamples,
+                "header.kinematics_window_s", "header.kinematics_resamples",
+            )  # fmt: skip
+        return session, method, kinematics
 
     async def _read_upload(self, request_iterator, session: Session, frames: list[FrameDetections | FrameObservations]):
         """Append the uploaded frames to ``frames``, checked in order (an association
@@ -301,16 +333,31 @@ async def _progress_until(task: asyncio.Future, progress: asyncio.Queue):
             waiter.cancel()
 
 
-def _smooth_results(poses: Poses, method: str):
-    """The responses that carry a solved sequence: poses in chunks, then the summary."""
+def _smooth_results(poses: Poses, kinematics: KinematicsSpan | None, method: str):
+    """The responses that carry a solved sequence: poses in chunks, then the summary (with the
+    motion metrics, if asked for)."""
     for start in range(0, len(poses), POSES_PER_CHUNK):
         chunk = pb.PoseChunk(frames=[poses_to_proto(poses.frame(i), i) for i in range(start, min(start + POSES_PER_CHUNK, len(poses)))])
         yield pb.SmoothResponse(chunk=chunk)
     info = struct_pb2.Struct()
     info.update(_jsonable(poses.info))
-    yield pb.SmoothResponse(
-        summary=pb.SmoothSummary(frames=len(poses), method=method, solve_s=float(poses.info.get("wall_s", 0.0)), info=info)
-    )
+    summary = pb.SmoothSummary(frames=len(poses), method=method, solve_s=float(poses.info.get("wall_s", 0.0)), info=info)
+    if kinematics is not None:
+        summary.kinematics.CopyFrom(_fitting(kinematics_to_proto(kinematics)))
+    yield pb.SmoothResponse(summary=summary)
+
+
+def _fitting(kinematics: pb.Kinematics) -> pb.Kinematics:
+    """The metrics, or, where their rows would not fit a response, none and a note saying
+    which window would fit (the rows grow with the number of windows)."""
+    size = kinematics.ByteSize()
+    if size <= KINEMATICS_BYTES:
+        return kinematics
+    windows = len({row.window_start_s for row in kinematics.rows})  # the whole span starts with the first window
+    fitting = math.ceil((kinematics.last_time_s - kinematics.first_time_s) / max(1, int(windows * KINEMATICS_BYTES / size)))
+    del kinematics.rows[:]
+    kinematics.notes.append(f"the metrics' {size} bytes exceed a response's {KINEMATICS_BYTES}: ask for windows of at least {fitting} s")
+    return kinematics
 
 
 async def _first(request_iterator, expected: str):

@@ -17,6 +17,10 @@ A stream is admitted where a worker has room for it (service/load.py): a session
 is full moves, by checkpoint, to one that is not, and when none has room the stream is refused.
 A live stream that falls behind skips to its newest frame; the frames it skips are journaled,
 acknowledged and marked in the journal, so that a replay skips them too.
+
+The motion metrics of a session's results so far (:meth:`SessionManager.kinematics`) are computed
+in its worker, from the last workers.KINEMATICS_FRAMES frames' estimates that the worker keeps
+(in its checkpoints too, so a restart or a move rebuilds the same span).
 """
 
 from __future__ import annotations
@@ -35,11 +39,13 @@ from google.protobuf.message import DecodeError
 from handgraph.estimators.association import FrameObservations
 from handgraph.estimators.camera import Rig
 from handgraph.estimators.config import EstimatorConfig
+from handgraph.estimators.kinematics import KinematicsConfig, KinematicsError
 from handgraph.estimators.multiperson import config_for_hands
-from handgraph.estimators.types import FrameDetections, HandSlot
+from handgraph.estimators.types import FrameDetections, HandSlot, Poses
 from handgraph.v1 import handgraph_pb2 as pb
 from handgraph.v1.convert import (
     InvalidFields,
+    KinematicsSpan,
     OverLimit,
     WireError,
     association_hands,
@@ -58,6 +64,7 @@ from .config import Limits
 from .errors import (
     AlreadyExists,
     DeadlineExceeded,
+    FailedPrecondition,
     InvalidArgument,
     NotFound,
     QuotaExceeded,
@@ -676,9 +683,16 @@ class SessionManager:
 
     # ---- batch smoothing --------------------------------------------------------------------
 
-    async def smooth(self, session: Session, detections, method: str, deadline_unix_s: float | None, on_progress):
+    async def smooth(
+        self, session: Session, detections, method: str, deadline_unix_s: float | None, on_progress,
+        kinematics: KinematicsConfig | None = None,
+    ) -> tuple[Poses, KinematicsSpan | None]:
+        """The sequence solved in the session's worker, and its motion metrics where
+        ``kinematics`` asks for them (computed there too)."""
         try:
-            poses = await self.pool.smooth(session.worker, session.rig, session.config, detections, method, deadline_unix_s, on_progress)
+            poses, metrics = await self.pool.smooth(
+                session.worker, session.rig, session.config, detections, method, deadline_unix_s, on_progress, kinematics
+            )
         except DeadlineExceeded:
             self.metrics.abandoned_solves.labels("deadline").inc()
             raise
@@ -690,4 +704,28 @@ class SessionManager:
             raise Unavailable("the worker solving this sequence died; the session is intact, retry") from None
         session.last_active = unix_now()
         self.metrics.smoothed_frames.inc(len(detections))
-        return poses
+        return poses, metrics
+
+    # ---- motion metrics ---------------------------------------------------------------------
+
+    async def kinematics(self, session: Session, since_s: float | None, config: KinematicsConfig) -> KinematicsSpan:
+        """The motion metrics of the session's committed results (from ``since_s`` on), from
+        the frames its worker keeps; FailedPrecondition where there are too few of them."""
+        if session.associate:
+            raise FailedPrecondition(
+                "kinematics", "session", "GetKinematics serves fixed-slot sessions; an association session's hands vary by frame "
+                "(smooth its frames with kinematics = true instead)",
+            )  # fmt: skip
+        key = (session.principal, session.session_id)
+        async with session.lock:  # after the frame in progress, on the estimator it left
+            await self._ensure_loaded(session)
+            try:
+                span = await self.pool.kinematics(session.worker, key, session.hands, since_s, config)
+            except WorkerLost:
+                self.metrics.worker_restarts.inc()
+                session.loaded_generation = None
+                raise Unavailable("the worker holding this session died; the session is intact, retry") from None
+            except KinematicsError as error:
+                raise FailedPrecondition("kinematics", "frames", str(error)) from None
+        session.last_active = unix_now()
+        return span

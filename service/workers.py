@@ -12,7 +12,7 @@ its generation; sessions pinned to it notice the new generation and are rebuilt 
 checkpoint and journal (sessions.py), so no acknowledged frame is lost with the process.
 
 The pool's methods are the protocol (open_stream, add_frames, checkpoint, restore,
-close_stream, smooth). An exception raised in a worker comes back as itself when its type is
+close_stream, smooth, kinematics). An exception raised in a worker comes back as itself when its type is
 in :data:`CROSSING`, and as a :class:`WorkerFailure` naming its type otherwise.
 :class:`InlineWorkerPool` serves the same protocol from threads of this process, for tests.
 """
@@ -26,6 +26,7 @@ import pickle
 import signal
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -35,7 +36,10 @@ import numpy as np
 from handgraph.estimators.association import FrameObservations
 from handgraph.estimators.camera import Rig
 from handgraph.estimators.config import ConfigError, EstimatorConfig
-from handgraph.estimators.types import Detections, FrameDetections, HandSlot, Poses
+from handgraph.estimators.kinematics import Kinematics, KinematicsConfig, KinematicsError
+from handgraph.estimators.skeleton import NUM_JOINTS
+from handgraph.estimators.types import Detections, FrameDetections, FramePoses, HandSlot, Poses
+from handgraph.v1.convert import KinematicsSpan
 
 from .errors import DeadlineExceeded
 from .load import WorkerLoad
@@ -44,6 +48,10 @@ from .memory import release_freed_memory
 # Frames whose revised estimate moved less than this (max over joints, metres) are not re-sent:
 # iSAM2 revisions with the constant-position model are mostly under 0.3 mm (4 cameras, 2 px).
 REVISION_TOLERANCE_M = 0.0002
+# Committed frames a stream keeps for its motion metrics (GetKinematics): 2 minutes at 30 fps,
+# ~0.3 kB per hand and frame (float32 joints, as sent), so ~2 MiB for two hands, in memory and
+# in each checkpoint. Older frames drop out: the metrics so far cover at most this many frames.
+KINEMATICS_FRAMES = 3600
 
 
 class WorkerLost(Exception):
@@ -79,7 +87,7 @@ class FrameFailure(WorkerFailure):
 # estimators refuse, a frame that could not be added); they are picklable, so they cross the
 # pipe as themselves. Exact types: a subclass is a different failure, which arrives as a
 # WorkerFailure.
-CROSSING = (DeadlineExceeded, ValueError, ConfigError, FrameFailure)
+CROSSING = (DeadlineExceeded, ValueError, ConfigError, KinematicsError, FrameFailure)
 
 
 def crossing(error: Exception) -> Exception:
@@ -102,12 +110,15 @@ class _StreamState:
     sequence_by_time: dict = field(default_factory=dict)
     sent: dict = field(default_factory=dict)  # sequence -> {hand slot: joints [21, 3] last sent}
     frames_since_revision: int = 0
+    # Each added frame's first estimate, as sent (joints float32), for the motion metrics: the
+    # last KINEMATICS_FRAMES of them. None in an association stream (its hands vary by frame).
+    committed: deque | None = field(default_factory=lambda: deque(maxlen=KINEMATICS_FRAMES))
 
 
 class WorkerState:
     """The streams' estimators held by one worker, and the requests it serves (one at a time)."""
 
-    OPERATIONS = frozenset({"open_stream", "checkpoint", "restore", "close_stream", "add_frames", "smooth"})
+    OPERATIONS = frozenset({"open_stream", "checkpoint", "restore", "close_stream", "add_frames", "smooth", "kinematics"})
     # After these, what the request held (a stream's estimator, a batch solve) is freed: its
     # pages go back to the system (service/memory.py) rather than stay resident in this process.
     FREEING = frozenset({"close_stream", "smooth"})
@@ -121,20 +132,21 @@ class WorkerState:
         if hands is None:
             from handgraph.estimators.multiperson import AssociatingSmoother
 
-            self.streams[key] = _StreamState(AssociatingSmoother(rig, config))
+            self.streams[key] = _StreamState(AssociatingSmoother(rig, config), committed=None)
         else:
             from handgraph.estimators.incremental import IncrementalSmoother
 
             self.streams[key] = _StreamState(IncrementalSmoother(rig, config, hands))
 
     def checkpoint(self, key: StreamKey) -> bytes:
-        """The stream's state as bytes: the smoother's checkpoint and the revision bookkeeping."""
+        """The stream's state as bytes: the smoother's checkpoint, the revision bookkeeping and
+        the frames kept for the motion metrics."""
         state = self.streams[key]
-        return pickle.dumps((state.smoother.checkpoint(), state.sequence_by_time, state.frames_since_revision))
+        return pickle.dumps((state.smoother.checkpoint(), state.sequence_by_time, state.frames_since_revision, None if state.committed is None else list(state.committed)))
 
     def restore(self, key: StreamKey, rig: Rig, config: EstimatorConfig, hands: tuple[HandSlot, ...] | None, checkpoint: bytes) -> None:
         """Hold the stream's estimator as :meth:`checkpoint` saved it."""
-        smoother, sequence_by_time, frames_since_revision = pickle.loads(checkpoint)
+        smoother, sequence_by_time, frames_since_revision, committed = pickle.loads(checkpoint)
         if hands is None:
             from handgraph.estimators.multiperson import AssociatingSmoother
 
@@ -143,7 +155,8 @@ class WorkerState:
             from handgraph.estimators.incremental import IncrementalSmoother
 
             restored = IncrementalSmoother.restore(rig, config, hands, smoother)
-        self.streams[key] = _StreamState(restored, sequence_by_time, frames_since_revision=frames_since_revision)
+        kept = None if committed is None else deque(committed, maxlen=KINEMATICS_FRAMES)
+        self.streams[key] = _StreamState(restored, sequence_by_time, frames_since_revision=frames_since_revision, committed=kept)
 
     def close_stream(self, key: StreamKey) -> bool:
         return self.streams.pop(key, None) is not None
@@ -163,6 +176,8 @@ class WorkerState:
             except Exception as error:  # noqa: BLE001 - the caller drops this stream's state
                 raise FrameFailure(sequence, type(error).__name__, str(error)) from error
             state.sequence_by_time[frame.time] = sequence
+            if state.committed is not None:
+                state.committed.append(_as_sent(poses))
             while len(state.sequence_by_time) > revisable:  # oldest first: dicts keep order
                 state.sent.pop(state.sequence_by_time.pop(next(iter(state.sequence_by_time))), None)
             revisions = []
@@ -187,9 +202,14 @@ class WorkerState:
                 state.sent.setdefault(sequence, {}).update(_by_hand(poses))
         return revised
 
-    def smooth(self, rig: Rig, config: EstimatorConfig, detections: Detections, method: str, deadline_unix_s: float | None) -> Poses:
-        """The whole sequence estimated by ``method``; progress is sent as frames are done, and
-        the solve is given up (DeadlineExceeded) at the first step after the deadline."""
+    def smooth(
+        self, rig: Rig, config: EstimatorConfig, detections: Detections, method: str, deadline_unix_s: float | None,
+        kinematics: KinematicsConfig | None = None,
+    ) -> tuple[Poses, KinematicsSpan | None]:
+        """The whole sequence estimated by ``method``, and its motion metrics where
+        ``kinematics`` asks for them; progress is sent as frames are done, and the solve is
+        given up (DeadlineExceeded) at the first step after the deadline. Poses the metrics
+        refuse (too few frames) still return, the refusal a note of the metrics."""
         from handgraph.estimators.methods import estimate
 
         def progress(done: int):
@@ -197,7 +217,53 @@ class WorkerState:
                 raise DeadlineExceeded("the client's deadline passed during the solve")
             self.send_progress(done)
 
-        return estimate(rig, detections, method=method, config=config, progress=progress)
+        poses = estimate(rig, detections, method=method, config=config, progress=progress)
+        if kinematics is None:
+            return poses, None
+        try:
+            metrics = _metrics(poses, kinematics)
+        except KinematicsError as error:
+            metrics = KinematicsSpan(Kinematics([], [f"no motion metrics: {error}"]), len(poses), *_span(poses.times))
+        return poses, metrics
+
+    def kinematics(self, key: StreamKey, hands: tuple[HandSlot, ...], since_s: float | None, config: KinematicsConfig) -> KinematicsSpan:
+        """The motion metrics of the stream's kept frames (from ``since_s`` on, if given) as
+        poses of the session's ``hands``; KinematicsError where they cannot be computed."""
+        kept = [f for f in self.streams[key].committed if since_s is None or f.time >= since_s]
+        shape = (len(kept), len(hands), NUM_JOINTS)
+        poses = Poses(
+            frames=[f.frame for f in kept], times=[f.time for f in kept],
+            joints=np.stack([f.joints for f in kept]) if kept else np.zeros((*shape, 3)),
+            valid=np.stack([f.valid for f in kept]) if kept else np.zeros(shape, dtype=bool),
+            views=np.zeros(shape, dtype=np.int64), reprojection_error=np.full(shape, np.nan), hands=hands,
+        )  # fmt: skip
+        return _metrics(poses, config)
+
+
+def _metrics(poses: Poses, config: KinematicsConfig) -> KinematicsSpan:
+    from handgraph.estimators.kinematics import kinematics
+
+    return KinematicsSpan(kinematics(poses, config), len(poses), *_span(poses.times))
+
+
+def _span(times: np.ndarray) -> tuple[float, float]:
+    """The first and last time, s (NaN for none)."""
+    return (float(times[0]), float(times[-1])) if len(times) else (float("nan"), float("nan"))
+
+
+@dataclass(frozen=True)
+class _Kept:
+    """A frame's estimate kept for the motion metrics, as the wire carries it to the client
+    (joints float32), so that the metrics are those of the results sent."""
+
+    frame: int
+    time: float
+    joints: np.ndarray  # [H, 21, 3] float32 m
+    valid: np.ndarray  # [H, 21]
+
+
+def _as_sent(poses: FramePoses) -> _Kept:
+    return _Kept(int(poses.frame), float(poses.time), poses.joints.astype(np.float32), poses.valid.copy())
 
 
 def _by_hand(poses) -> dict:
@@ -301,10 +367,14 @@ class BaseWorkerPool:
 
     async def smooth(
         self, worker: int, rig: Rig, config: EstimatorConfig, detections: Detections, method: str,
-        deadline_unix_s: float | None, on_progress: Callable[[int], None] | None = None,
-    ) -> Poses:
+        deadline_unix_s: float | None, on_progress: Callable[[int], None] | None = None, kinematics: KinematicsConfig | None = None,
+    ) -> tuple[Poses, KinematicsSpan | None]:
         """See :meth:`WorkerState.smooth`; ``on_progress(frames_done)`` runs on the event loop."""
-        return await self._call(worker, "smooth", (rig, config, detections, method, deadline_unix_s), on_progress)
+        return await self._call(worker, "smooth", (rig, config, detections, method, deadline_unix_s, kinematics), on_progress)
+
+    async def kinematics(self, worker: int, key: StreamKey, hands: tuple[HandSlot, ...], since_s: float | None, config: KinematicsConfig) -> KinematicsSpan:
+        """See :meth:`WorkerState.kinematics`."""
+        return await self._call(worker, "kinematics", (key, hands, since_s, config))
 
     async def _call(self, index: int, op: str, args: tuple, on_progress: Callable[[int], None] | None = None):
         result, _ = await self._timed_call(index, op, args, on_progress)

@@ -29,6 +29,7 @@ from handgraph.estimators.camera import (
 )
 from handgraph.estimators.association import FrameObservations, ViewHands
 from handgraph.estimators.config import ConfigError, EstimatorConfig
+from handgraph.estimators.kinematics import Kinematics, KinematicsConfig, MetricRow
 from handgraph.estimators.skeleton import NUM_JOINTS
 from handgraph.estimators.types import Detections, FrameDetections, FramePoses, HandSlot
 
@@ -596,3 +597,68 @@ def poses_from_proto(message: pb.FramePoses, hands: tuple[HandSlot, ...] | None)
         covariance=covariance,
         solver_failed_hands=solver_failed,
     )
+
+
+# ---- motion metrics -------------------------------------------------------------------------
+
+
+# Shortest metrics window a request may ask for: the derivatives' smoothing window is 0.5 s, and
+# each window adds ~200 rows (two hands), which must fit the responses.
+MIN_KINEMATICS_WINDOW_S = 1.0
+
+
+@dataclass(frozen=True)
+class KinematicsSpan:
+    """Motion metrics (the Kinematics message) and the frames they come from: how many, and the
+    first's and last's time (s; NaN without frames)."""
+
+    metrics: Kinematics
+    frames: int
+    first_time_s: float
+    last_time_s: float
+
+
+def kinematics_config(
+    window_s: float, resamples: int | None, max_resamples: int, default_resamples: int, window_field: str, resamples_field: str
+) -> KinematicsConfig:
+    """The metrics' parameters from a request: windows of ``window_s`` (0: the default 10 s),
+    ``resamples`` noise draws (None: ``default_resamples``), at most ``max_resamples``."""
+    problems = []
+    if not (math.isfinite(window_s) and (window_s == 0 or window_s >= MIN_KINEMATICS_WINDOW_S)):
+        problems.append(
+            FieldViolation(window_field, f"must be at least {MIN_KINEMATICS_WINDOW_S:g} s (0: {KinematicsConfig.window_s:g} s), got {window_s!r}")
+        )
+    resamples = default_resamples if resamples is None else resamples
+    if resamples > max_resamples:
+        problems.append(FieldViolation(resamples_field, f"at most {max_resamples} noise draws, got {resamples}"))
+    if problems:
+        raise InvalidFields(problems)
+    return KinematicsConfig(window_s=window_s or KinematicsConfig.window_s, resamples=resamples)
+
+
+def kinematics_to_proto(span: KinematicsSpan) -> pb.Kinematics:
+    metrics = span.metrics
+    rows = [
+        pb.MetricRow(
+            person=row.person, hand=row.hand, point=row.point, window_start_s=row.window_start_s, window_end_s=row.window_end_s,
+            metric=row.metric, value=row.value, ci_low=row.ci_low, ci_high=row.ci_high, unit=row.unit,
+        )  # fmt: skip
+        for row in metrics.rows
+    ]
+    return pb.Kinematics(
+        rows=rows, notes=metrics.notes, uncertainty=metrics.uncertainty, frames=span.frames,
+        first_time_s=span.first_time_s, last_time_s=span.last_time_s,
+    )  # fmt: skip
+
+
+def kinematics_from_proto(message: pb.Kinematics) -> KinematicsSpan:
+    """The metrics as estimators.kinematics gives them (the client's side: no validation)."""
+    rows = [
+        MetricRow(
+            row.person if row.HasField("person") else None, row.hand, row.point, row.window_start_s, row.window_end_s,
+            row.metric, row.value, row.ci_low, row.ci_high, row.unit,
+        )  # fmt: skip
+        for row in message.rows
+    ]
+    metrics = Kinematics(rows, list(message.notes), message.uncertainty)
+    return KinematicsSpan(metrics, int(message.frames), message.first_time_s, message.last_time_s)

@@ -225,12 +225,18 @@ class StreamResponse(_message.Message):
     def __init__(self, opened: _Optional[_Union[Opened, _Mapping]] = ..., ack: _Optional[_Union[Ack, _Mapping]] = ..., result: _Optional[_Union[FramePoses, _Mapping]] = ..., revision: _Optional[_Union[FramePoses, _Mapping]] = ..., skipped: _Optional[_Union[Skipped, _Mapping]] = ...) -> None: ...
 
 class SmoothHeader(_message.Message):
-    __slots__ = ("session_id", "method")
+    __slots__ = ("session_id", "method", "kinematics", "kinematics_window_s", "kinematics_resamples")
     SESSION_ID_FIELD_NUMBER: _ClassVar[int]
     METHOD_FIELD_NUMBER: _ClassVar[int]
+    KINEMATICS_FIELD_NUMBER: _ClassVar[int]
+    KINEMATICS_WINDOW_S_FIELD_NUMBER: _ClassVar[int]
+    KINEMATICS_RESAMPLES_FIELD_NUMBER: _ClassVar[int]
     session_id: str
     method: str
-    def __init__(self, session_id: _Optional[str] = ..., method: _Optional[str] = ...) -> None: ...
+    kinematics: bool
+    kinematics_window_s: float
+    kinematics_resamples: int
+    def __init__(self, session_id: _Optional[str] = ..., method: _Optional[str] = ..., kinematics: _Optional[bool] = ..., kinematics_window_s: _Optional[float] = ..., kinematics_resamples: _Optional[int] = ...) -> None: ...
 
 class FrameChunk(_message.Message):
     __slots__ = ("frames",)
@@ -263,16 +269,18 @@ class PoseChunk(_message.Message):
     def __init__(self, frames: _Optional[_Iterable[_Union[FramePoses, _Mapping]]] = ...) -> None: ...
 
 class SmoothSummary(_message.Message):
-    __slots__ = ("frames", "method", "solve_s", "info")
+    __slots__ = ("frames", "method", "solve_s", "info", "kinematics")
     FRAMES_FIELD_NUMBER: _ClassVar[int]
     METHOD_FIELD_NUMBER: _ClassVar[int]
     SOLVE_S_FIELD_NUMBER: _ClassVar[int]
     INFO_FIELD_NUMBER: _ClassVar[int]
+    KINEMATICS_FIELD_NUMBER: _ClassVar[int]
     frames: int
     method: str
     solve_s: float
     info: _struct_pb2.Struct
-    def __init__(self, frames: _Optional[int] = ..., method: _Optional[str] = ..., solve_s: _Optional[float] = ..., info: _Optional[_Union[_struct_pb2.Struct, _Mapping]] = ...) -> None: ...
+    kinematics: Kinematics
+    def __init__(self, frames: _Optional[int] = ..., method: _Optional[str] = ..., solve_s: _Optional[float] = ..., info: _Optional[_Union[_struct_pb2.Struct, _Mapping]] = ..., kinematics: _Optional[_Union[Kinematics, _Mapping]] = ...) -> None: ...
 
 class SmoothResponse(_message.Message):
     __slots__ = ("progress", "chunk", "summary")
@@ -283,3 +291,55 @@ class SmoothResponse(_message.Message):
     chunk: PoseChunk
     summary: SmoothSummary
     def __init__(self, progress: _Optional[_Union[SmoothProgress, _Mapping]] = ..., chunk: _Optional[_Union[PoseChunk, _Mapping]] = ..., summary: _Optional[_Union[SmoothSummary, _Mapping]] = ...) -> None: ...
+
+class MetricRow(_message.Message):
+    __slots__ = ("person", "hand", "point", "window_start_s", "window_end_s", "metric", "value", "ci_low", "ci_high", "unit")
+    PERSON_FIELD_NUMBER: _ClassVar[int]
+    HAND_FIELD_NUMBER: _ClassVar[int]
+    POINT_FIELD_NUMBER: _ClassVar[int]
+    WINDOW_START_S_FIELD_NUMBER: _ClassVar[int]
+    WINDOW_END_S_FIELD_NUMBER: _ClassVar[int]
+    METRIC_FIELD_NUMBER: _ClassVar[int]
+    VALUE_FIELD_NUMBER: _ClassVar[int]
+    CI_LOW_FIELD_NUMBER: _ClassVar[int]
+    CI_HIGH_FIELD_NUMBER: _ClassVar[int]
+    UNIT_FIELD_NUMBER: _ClassVar[int]
+    person: int
+    hand: str
+    point: str
+    window_start_s: float
+    window_end_s: float
+    metric: str
+    value: float
+    ci_low: float
+    ci_high: float
+    unit: str
+    def __init__(self, person: _Optional[int] = ..., hand: _Optional[str] = ..., point: _Optional[str] = ..., window_start_s: _Optional[float] = ..., window_end_s: _Optional[float] = ..., metric: _Optional[str] = ..., value: _Optional[float] = ..., ci_low: _Optional[float] = ..., ci_high: _Optional[float] = ..., unit: _Optional[str] = ...) -> None: ...
+
+class Kinematics(_message.Message):
+    __slots__ = ("rows", "notes", "uncertainty", "frames", "first_time_s", "last_time_s")
+    ROWS_FIELD_NUMBER: _ClassVar[int]
+    NOTES_FIELD_NUMBER: _ClassVar[int]
+    UNCERTAINTY_FIELD_NUMBER: _ClassVar[int]
+    FRAMES_FIELD_NUMBER: _ClassVar[int]
+    FIRST_TIME_S_FIELD_NUMBER: _ClassVar[int]
+    LAST_TIME_S_FIELD_NUMBER: _ClassVar[int]
+    rows: _containers.RepeatedCompositeFieldContainer[MetricRow]
+    notes: _containers.RepeatedScalarFieldContainer[str]
+    uncertainty: str
+    frames: int
+    first_time_s: float
+    last_time_s: float
+    def __init__(self, rows: _Optional[_Iterable[_Union[MetricRow, _Mapping]]] = ..., notes: _Optional[_Iterable[str]] = ..., uncertainty: _Optional[str] = ..., frames: _Optional[int] = ..., first_time_s: _Optional[float] = ..., last_time_s: _Optional[float] = ...) -> None: ...
+
+class GetKinematicsRequest(_message.Message):
+    __slots__ = ("session_id", "window_s", "since_s", "resamples")
+    SESSION_ID_FIELD_NUMBER: _ClassVar[int]
+    WINDOW_S_FIELD_NUMBER: _ClassVar[int]
+    SINCE_S_FIELD_NUMBER: _ClassVar[int]
+    RESAMPLES_FIELD_NUMBER: _ClassVar[int]
+    session_id: str
+    window_s: float
+    since_s: float
+    resamples: int
+    def __init__(self, session_id: _Optional[str] = ..., window_s: _Optional[float] = ..., since_s: _Optional[float] = ..., resamples: _Optional[int] = ...) -> None: ...

@@ -64,6 +64,11 @@ class HandGraphStub:
                 request_serializer=handgraph_dot_v1_dot_handgraph__pb2.SmoothRequest.SerializeToString,
                 response_deserializer=handgraph_dot_v1_dot_handgraph__pb2.SmoothResponse.FromString,
                 _registered_method=True)
+        self.GetKinematics = channel.unary_unary(
+                '/handgraph.v1.HandGraph/GetKinematics',
+                request_serializer=handgraph_dot_v1_dot_handgraph__pb2.GetKinematicsRequest.SerializeToString,
+                response_deserializer=handgraph_dot_v1_dot_handgraph__pb2.Kinematics.FromString,
+                _registered_method=True)
 
 
 class HandGraphServicer:
@@ -116,6 +121,15 @@ class HandGraphServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def GetKinematics(self, request, context):
+        """The motion metrics (docs/kinematics.md) of a live session's committed results so far, over
+        the whole span asked for and over windows: rolling figures for a backend that streams a
+        live procedure. Fixed-slot sessions; the worker keeps the last max_kinematics_frames.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_HandGraphServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -148,6 +162,11 @@ def add_HandGraphServicer_to_server(servicer, server):
                     servicer.Smooth,
                     request_deserializer=handgraph_dot_v1_dot_handgraph__pb2.SmoothRequest.FromString,
                     response_serializer=handgraph_dot_v1_dot_handgraph__pb2.SmoothResponse.SerializeToString,
+            ),
+            'GetKinematics': grpc.unary_unary_rpc_method_handler(
+                    servicer.GetKinematics,
+                    request_deserializer=handgraph_dot_v1_dot_handgraph__pb2.GetKinematicsRequest.FromString,
+                    response_serializer=handgraph_dot_v1_dot_handgraph__pb2.Kinematics.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -312,6 +331,33 @@ class HandGraph:
             '/handgraph.v1.HandGraph/Smooth',
             handgraph_dot_v1_dot_handgraph__pb2.SmoothRequest.SerializeToString,
             handgraph_dot_v1_dot_handgraph__pb2.SmoothResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def GetKinematics(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/handgraph.v1.HandGraph/GetKinematics',
+            handgraph_dot_v1_dot_handgraph__pb2.GetKinematicsRequest.SerializeToString,
+            handgraph_dot_v1_dot_handgraph__pb2.Kinematics.FromString,
             options,
             channel_credentials,
             insecure,
