@@ -8,6 +8,10 @@
                 ...
         poses = client.smooth(rig, detections)         # a whole sequence, smoothed
 
+        with client.session(rig) as session:           # motion metrics (docs/kinematics.md)
+            poses, metrics = session.smooth_kinematics(detections, window_s=10)
+            rolling = session.kinematics(window_s=10, since_s=t)   # a live session's so far
+
         with client.session(rig, associate=True) as session:   # several people: hands with no slots
             for poses in session.stream(observations):  # FrameObservations in, FramePoses out,
                 ...                                      # each hand's HandSlot(side, track, person)
@@ -48,9 +52,11 @@ from handgraph.v1 import handgraph_pb2 as pb
 from handgraph.v1 import handgraph_pb2_grpc as pb_grpc
 from handgraph.v1.convert import (
     DEFAULT_HANDS,
+    KinematicsSpan,
     config_to_struct,
     frame_to_proto,
     hands_to_proto,
+    kinematics_from_proto,
     observations_to_proto,
     poses_from_proto,
     rig_to_proto,
@@ -312,6 +318,41 @@ class RemoteSession:
         """The whole sequence smoothed by the server, uploaded in chunks of about chunk_bytes.
         In an association session: FrameObservations (every hand with its side), and the
         result's hands are every hand the server found, each with its person."""
+        header = pb.SmoothHeader(session_id=self.id, method=method)
+        return self._smooth(detections, header, progress, timeout_s, chunk_bytes)[0]
+
+    def smooth_kinematics(
+        self,
+        detections: Detections | list[FrameObservations],
+        method: str = "batch",
+        window_s: float = 0.0,
+        resamples: int | None = None,
+        progress=None,
+        timeout_s: float | None = None,
+        chunk_bytes: int = DEFAULT_CHUNK_BYTES,
+    ) -> tuple[Poses, KinematicsSpan]:
+        """:meth:`smooth`, and the motion metrics of its poses, computed by the server over the
+        whole sequence and windows of ``window_s`` (0: 10 s), with intervals from ``resamples``
+        noise draws (None: 100): what estimators.kinematics.kinematics gives for those poses."""
+        header = pb.SmoothHeader(session_id=self.id, method=method, kinematics=True, kinematics_window_s=window_s)
+        if resamples is not None:
+            header.kinematics_resamples = resamples
+        poses, summary = self._smooth(detections, header, progress, timeout_s, chunk_bytes)
+        return poses, kinematics_from_proto(summary.kinematics)
+
+    def kinematics(self, window_s: float = 0.0, since_s: float | None = None, resamples: int | None = None) -> KinematicsSpan:
+        """The motion metrics of this live session's results so far (the frames the server
+        keeps: the last 3600), from ``since_s`` on, over that span and windows of ``window_s``
+        (0: 10 s), with intervals from ``resamples`` noise draws (None: 0, values alone)."""
+        request = pb.GetKinematicsRequest(session_id=self.id, window_s=window_s)
+        if since_s is not None:
+            request.since_s = since_s
+        if resamples is not None:
+            request.resamples = resamples
+        return kinematics_from_proto(self.client._unary(self.client._stub.GetKinematics, request, f"kinematics of session {self.id!r}"))
+
+    def _smooth(self, detections, header: pb.SmoothHeader, progress, timeout_s: float | None, chunk_bytes: int) -> tuple[Poses, pb.SmoothSummary]:
+        """The upload under ``header``; the poses and the summary."""
         hands = self.hands
         if self.associate:
             frames = [observations_to_proto(frame, i) for i, frame in enumerate(detections)]
@@ -319,7 +360,7 @@ class RemoteSession:
             frames = [frame_to_proto(detections.frame(i), i) for i in range(len(detections))]
 
         def requests():
-            yield pb.SmoothRequest(header=pb.SmoothHeader(session_id=self.id, method=method))
+            yield pb.SmoothRequest(header=header)
             chunk, size = [], 0
             for message in frames:
                 chunk.append(message)
@@ -352,7 +393,7 @@ class RemoteSession:
         poses = Poses.from_frames(results, hands=hands) if hands is not None else _every_hand(results)
         poses.info.update(json_format.MessageToDict(summary.info))
         poses.info.update(method=summary.method, server=self.client.target)
-        return poses
+        return poses, summary
 
 
 def _every_hand(frames: list[FramePoses]) -> Poses:

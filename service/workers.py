@@ -20,6 +20,7 @@ in :data:`CROSSING`, and as a :class:`WorkerFailure` naming its type otherwise.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import multiprocessing
 import os
 import pickle
@@ -221,7 +222,7 @@ class WorkerState:
         if kinematics is None:
             return poses, None
         try:
-            metrics = _metrics(poses, kinematics)
+            metrics = _metrics(_as_sent_poses(poses), kinematics)
         except KinematicsError as error:
             metrics = KinematicsSpan(Kinematics([], [f"no motion metrics: {error}"]), len(poses), *_span(poses.times))
         return poses, metrics
@@ -244,6 +245,16 @@ def _metrics(poses: Poses, config: KinematicsConfig) -> KinematicsSpan:
     from handgraph.estimators.kinematics import kinematics
 
     return KinematicsSpan(kinematics(poses, config), len(poses), *_span(poses.times))
+
+
+def _as_sent_poses(poses: Poses) -> Poses:
+    """The poses as the wire carries them to the client (joints and covariances float32), so
+    that the metrics are those of the poses the client receives."""
+
+    def rounded(values):
+        return None if values is None else values.astype(np.float32).astype(np.float64)
+
+    return dataclasses.replace(poses, joints=rounded(poses.joints), covariance=rounded(poses.covariance))
 
 
 def _span(times: np.ndarray) -> tuple[float, float]:

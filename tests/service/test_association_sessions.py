@@ -192,7 +192,8 @@ def test_smoothing_a_crew_session_associates_as_in_process(managers, crew_reques
         session = await manager.create(ALICE, crew_request())
         # What the servicer makes of the upload: each frame's hands filed by side.
         upload = [session.read_frame(message, "chunk") for message in crew_frames]
-        return session, await manager.smooth(session, unassigned_detections(upload, session.rig.names), "batch", None, None)
+        poses, _ = await manager.smooth(session, unassigned_detections(upload, session.rig.names), "batch", None, None)
+        return session, poses
 
     session, remote = run(scenario())
     local = estimate(session.rig, detections, method="batch")

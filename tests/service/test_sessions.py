@@ -507,7 +507,8 @@ def test_smooth_gives_up_at_the_deadline_and_refuses_what_the_estimators_refuse(
     async def scenario():
         session = await manager.create(ALICE, request_for())
         done = []
-        poses = await manager.smooth(session, detections, "incremental", None, done.append)
+        poses, metrics = await manager.smooth(session, detections, "incremental", None, done.append)
+        assert metrics is None  # not asked for
         assert len(poses) == len(detections) and sum(done) == len(detections)
         with pytest.raises(DeadlineExceeded):
             await manager.smooth(session, detections, "incremental", time.time() - 1.0, done.append)

@@ -1,0 +1,123 @@
+"""Motion metrics from the service (issue 14, item 5) on the in-process seam (MemoryJournal,
+InlineWorkerPool): the Smooth summary's metrics, GetKinematics on a live session's committed
+results (across a restart too), and the refusals; then one real-server round trip."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import grpc
+import numpy as np
+import pytest
+from handgraph.clients.client import Client, ServiceError
+from handgraph.estimators.kinematics import KinematicsConfig, kinematics
+from handgraph.estimators.types import Poses
+from handgraph.service.errors import FailedPrecondition
+from handgraph.service.journal import MemoryJournal
+from handgraph.v1 import handgraph_pb2 as pb
+from handgraph.v1.convert import InvalidFields, kinematics_config, kinematics_from_proto, kinematics_to_proto
+
+from test_sessions import ALICE, counter, frames, managers, request_for, run, stream  # noqa: F401  (fixtures)
+
+# Windows of 1 s over the 2 s test sequence; a few draws, so that the intervals are compared too.
+CONFIG = KinematicsConfig(window_s=1.0, resamples=4)
+
+
+def assert_same_rows(mine, theirs) -> None:
+    """Equal metric tables, NaN equal to NaN."""
+    assert len(mine) == len(theirs) > 0
+    np.testing.assert_equal([dataclasses.astuple(r) for r in mine], [dataclasses.astuple(r) for r in theirs])
+
+
+def as_sent(poses: Poses) -> Poses:
+    """The poses a client receives (joints and covariances float32 on the wire)."""
+    rounded = dataclasses.replace(poses, joints=poses.joints.astype(np.float32))
+    if poses.covariance is not None:
+        rounded.covariance = poses.covariance.astype(np.float32).astype(np.float64)
+    return rounded
+
+
+def test_the_smooth_summary_carries_the_metrics_of_its_poses(managers, request_for, stream_sequence):
+    manager = managers()
+    detections = stream_sequence[1]
+
+    async def scenario():
+        session = await manager.create(ALICE, request_for())
+        return await manager.smooth(session, detections, "batch", None, None, CONFIG)
+
+    poses, span = run(scenario())
+    assert (span.frames, span.first_time_s, span.last_time_s) == (len(poses), poses.times[0], poses.times[-1])
+    assert_same_rows(span.metrics.rows, kinematics(as_sent(poses), CONFIG).rows)
+    wire = kinematics_from_proto(pb.Kinematics.FromString(kinematics_to_proto(span).SerializeToString()))
+    assert_same_rows(wire.metrics.rows, span.metrics.rows)
+    assert (wire.metrics.notes, wire.metrics.uncertainty, wire.frames) == (span.metrics.notes, span.metrics.uncertainty, span.frames)
+
+
+def test_get_kinematics_gives_the_metrics_of_the_committed_results(managers, request_for, frames, stream_sequence):
+    manager = managers()
+    hands = stream_sequence[1].hands
+
+    async def scenario():
+        session = await manager.create(ALICE, request_for())
+        results = [outcome.poses for outcome in await stream(manager, session, frames[:40])]
+        since = results[10].time
+        return results, await manager.kinematics(session, None, CONFIG), await manager.kinematics(session, since, CONFIG)
+
+    results, whole, recent = run(scenario())
+    assert whole.frames == 40 and recent.frames == 30
+    assert_same_rows(whole.metrics.rows, kinematics(as_sent(Poses.from_frames(results, hands)), CONFIG).rows)
+    assert_same_rows(recent.metrics.rows, kinematics(as_sent(Poses.from_frames(results[10:], hands)), CONFIG).rows)
+
+
+def test_a_restart_keeps_the_frames_of_the_metrics(managers, request_for, frames):
+    """The kept frames travel in the checkpoint: a restarted server (checkpoint after frame 29,
+    then replay) gives the same metrics as the server that streamed them."""
+    journal = MemoryJournal()
+    before, after = managers(journal, 15), managers(journal, 15)
+
+    async def scenario():
+        session = await before.create(ALICE, request_for("s"))
+        await stream(before, session, frames[:36])
+        first = await before.kinematics(session, None, CONFIG)
+        await after.recover()
+        return first, await after.kinematics(after.get(ALICE, "s"), None, CONFIG)
+
+    first, restarted = run(scenario())
+    assert counter(after, "handgraph_restored_checkpoints_total") == 1
+    assert first.frames == restarted.frames == 36
+    assert_same_rows(restarted.metrics.rows, first.metrics.rows)
+
+
+def test_too_few_frames_are_a_failed_precondition(managers, request_for, frames):
+    manager = managers()
+
+    async def scenario():
+        session = await manager.create(ALICE, request_for())
+        await stream(manager, session, frames[:5])
+        await manager.kinematics(session, None, CONFIG)
+
+    with pytest.raises(FailedPrecondition, match="too few frames"):
+        run(scenario())
+
+
+@pytest.mark.parametrize("window_s, resamples, field", [(-1.0, 0, "window_s"), (0.2, 0, "window_s"), (float("nan"), 0, "window_s"), (10.0, 101, "resamples")])
+def test_bad_metrics_parameters_name_their_field(window_s, resamples, field):
+    with pytest.raises(InvalidFields) as refused:
+        kinematics_config(window_s, resamples, 100, 0, "window_s", "resamples")
+    assert [v.field for v in refused.value.violations] == [field]
+
+
+def test_the_metrics_over_a_real_server(shared_server, stream_sequence):
+    """Smooth with the metrics, GetKinematics on the streamed session, and a bad window."""
+    rig, detections = stream_sequence
+    with Client(shared_server.target) as client, client.session(rig, hands=detections.hands) as session:
+        poses, smoothed = session.smooth_kinematics(detections, window_s=1.0, resamples=4)
+        assert_same_rows(smoothed.metrics.rows, kinematics(poses, CONFIG).rows)
+        results = list(session.stream(detections.slice(0, 40)))
+        live = session.kinematics(window_s=1.0, resamples=4)
+        assert live.frames == 40
+        assert_same_rows(live.metrics.rows, kinematics(Poses.from_frames(results, session.hands), CONFIG).rows)
+        with pytest.raises(ServiceError) as refused:
+            session.kinematics(window_s=-1.0)
+    assert refused.value.code == grpc.StatusCode.INVALID_ARGUMENT
+    assert "window_s" in refused.value.details
