@@ -60,9 +60,13 @@ class Limits:
     max_smooth_frames: int = 108_000
     """Frames of one batch upload (an hour at 30 fps)."""
     max_kinematics_resamples: int = 100
-    """Noise draws behind the motion metrics' confidence intervals, per call (Smooth's
-    kinematics_resamples, GetKinematics' resamples): each recomputes every metric, ~0.03 s of
-    worker time per draw for 2 hands and 60 frames (docs/kinematics.md)."""
+    """Noise draws behind the motion metrics' confidence intervals in a Smooth call
+    (kinematics_resamples): each recomputes every metric, ~0.03 s of worker time per draw for
+    2 hands and 60 frames (docs/kinematics.md)."""
+    max_live_kinematics_resamples: int = 10
+    """The same for GetKinematics (resamples), which holds a live session's worker while it
+    computes: ~1 s per draw over its 3600 kept frames (2 hands, measured), so the streams on that
+    worker wait that long and may skip frames."""
     idle_timeout_s: float = 900.0
     """A session with no traffic for this long expires."""
     absolute_timeout_s: float = 86_400.0

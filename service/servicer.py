@@ -144,7 +144,7 @@ class HandGraphServicer(pb_grpc.HandGraphServicer):
         if since_s is not None and not np.isfinite(since_s):
             raise InvalidFields.of("since_s", f"must be a finite time in seconds, got {since_s!r}")
         resamples = request.resamples if request.HasField("resamples") else None
-        config = kinematics_config(request.window_s, resamples, self.manager.limits.max_kinematics_resamples, 0, "window_s", "resamples")
+        config = kinematics_config(request.window_s, resamples, self.manager.limits.max_live_kinematics_resamples, 0, "window_s", "resamples")
         return kinematics_to_proto(await self.manager.kinematics(session, since_s, config))
 
     # ---- live streams -------------------------------------------------------------------------

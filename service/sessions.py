@@ -713,7 +713,7 @@ class SessionManager:
         the frames its worker keeps; FailedPrecondition where there are too few of them."""
         if session.associate:
             raise FailedPrecondition(
-                "kinematics", "session", "GetKinematics serves fixed-slot sessions; an association session's hands vary by frame "
+                "KINEMATICS", "session", "GetKinematics serves fixed-slot sessions; an association session's hands vary by frame "
                 "(smooth its frames with kinematics = true instead)",
             )  # fmt: skip
         key = (session.principal, session.session_id)
@@ -726,6 +726,6 @@ class SessionManager:
                 session.loaded_generation = None
                 raise Unavailable("the worker holding this session died; the session is intact, retry") from None
             except KinematicsError as error:
-                raise FailedPrecondition("kinematics", "frames", str(error)) from None
+                raise FailedPrecondition("KINEMATICS", "frames", str(error)) from None
         session.last_active = unix_now()
         return span

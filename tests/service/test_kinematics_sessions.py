@@ -17,6 +17,7 @@ from handgraph.service.journal import MemoryJournal
 from handgraph.v1 import handgraph_pb2 as pb
 from handgraph.v1.convert import InvalidFields, kinematics_config, kinematics_from_proto, kinematics_to_proto
 
+from test_association_sessions import crew_request  # noqa: F401  (a fixture)
 from test_sessions import ALICE, counter, frames, managers, request_for, run, stream  # noqa: F401  (fixtures)
 
 # Windows of 1 s over the 2 s test sequence; a few draws, so that the intervals are compared too.
@@ -96,8 +97,20 @@ def test_too_few_frames_are_a_failed_precondition(managers, request_for, frames)
         await stream(manager, session, frames[:5])
         await manager.kinematics(session, None, CONFIG)
 
-    with pytest.raises(FailedPrecondition, match="too few frames"):
+    with pytest.raises(FailedPrecondition, match="too few frames") as refused:
         run(scenario())
+    assert (refused.value.kind, refused.value.subject) == ("KINEMATICS", "frames")
+
+
+def test_an_association_session_has_no_live_metrics(managers, crew_request):
+    manager = managers()
+
+    async def scenario():
+        await manager.kinematics(await manager.create(ALICE, crew_request()), None, CONFIG)
+
+    with pytest.raises(FailedPrecondition) as refused:
+        run(scenario())
+    assert (refused.value.kind, refused.value.subject) == ("KINEMATICS", "session")
 
 
 @pytest.mark.parametrize("window_s, resamples, field", [(-1.0, 0, "window_s"), (0.2, 0, "window_s"), (float("nan"), 0, "window_s"), (10.0, 101, "resamples")])
@@ -117,7 +130,8 @@ def test_the_metrics_over_a_real_server(shared_server, stream_sequence):
         live = session.kinematics(window_s=1.0, resamples=4)
         assert live.frames == 40
         assert_same_rows(live.metrics.rows, kinematics(Poses.from_frames(results, session.hands), CONFIG).rows)
-        with pytest.raises(ServiceError) as refused:
-            session.kinematics(window_s=-1.0)
-    assert refused.value.code == grpc.StatusCode.INVALID_ARGUMENT
-    assert "window_s" in refused.value.details
+        for bad, field in (({"window_s": -1.0}, "window_s"), ({"since_s": float("nan")}, "since_s")):
+            with pytest.raises(ServiceError) as refused:
+                session.kinematics(**bad)
+            assert refused.value.code == grpc.StatusCode.INVALID_ARGUMENT
+            assert field in refused.value.details

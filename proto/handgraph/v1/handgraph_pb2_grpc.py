@@ -124,7 +124,7 @@ class HandGraphServicer:
     def GetKinematics(self, request, context):
         """The motion metrics (docs/kinematics.md) of a live session's committed results so far, over
         the whole span asked for and over windows: rolling figures for a backend that streams a
-        live procedure. Fixed-slot sessions; the worker keeps the last max_kinematics_frames.
+        live procedure. Fixed-slot sessions; from the last 3600 committed frames (docs/service.md).
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
