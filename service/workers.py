@@ -143,7 +143,8 @@ class WorkerState:
         """The stream's state as bytes: the smoother's checkpoint, the revision bookkeeping and
         the frames kept for the motion metrics."""
         state = self.streams[key]
-        return pickle.dumps((state.smoother.checkpoint(), state.sequence_by_time, state.frames_since_revision, None if state.committed is None else list(state.committed)))
+        kept = None if state.committed is None else list(state.committed)
+        return pickle.dumps((state.smoother.checkpoint(), state.sequence_by_time, state.frames_since_revision, kept))
 
     def restore(self, key: StreamKey, rig: Rig, config: EstimatorConfig, hands: tuple[HandSlot, ...] | None, checkpoint: bytes) -> None:
         """Hold the stream's estimator as :meth:`checkpoint` saved it."""

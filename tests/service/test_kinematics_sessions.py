@@ -12,6 +12,7 @@ import pytest
 from handgraph.clients.client import Client, ServiceError
 from handgraph.estimators.kinematics import KinematicsConfig, kinematics
 from handgraph.estimators.types import Poses
+from handgraph.service import servicer
 from handgraph.service.errors import FailedPrecondition
 from handgraph.service.journal import MemoryJournal
 from handgraph.v1 import handgraph_pb2 as pb
@@ -118,6 +119,20 @@ def test_bad_metrics_parameters_name_their_field(window_s, resamples, field):
     with pytest.raises(InvalidFields) as refused:
         kinematics_config(window_s, resamples, 100, 0, "window_s", "resamples")
     assert [v.field for v in refused.value.violations] == [field]
+
+
+def test_metrics_too_large_for_a_response_are_replaced_by_a_note(managers, request_for, stream_sequence, monkeypatch):
+    manager = managers()
+
+    async def scenario():
+        return await manager.smooth(await manager.create(ALICE, request_for()), stream_sequence[1], "dlt", None, None, CONFIG)
+
+    poses, span = run(scenario())
+    message = kinematics_to_proto(span)
+    monkeypatch.setattr(servicer, "KINEMATICS_BYTES", message.ByteSize() // 2)
+    *_, response = servicer._smooth_results(poses, span, "dlt")
+    assert not response.summary.kinematics.rows and response.summary.frames == len(poses)
+    assert response.summary.kinematics.notes[-1].endswith("ask for windows of at least 2 s")
 
 
 def test_the_metrics_over_a_real_server(shared_server, stream_sequence):
