@@ -68,6 +68,7 @@ def seed_requests(rig, detections, session_id: str) -> dict[str, list[bytes]]:
     return {
         CREATE_SESSION: [pb.CreateSessionRequest(rig=rig_to_proto(rig)).SerializeToString()],
         "/handgraph.v1.HandGraph/GetSession": [pb.GetSessionRequest(session_id=session_id).SerializeToString()],
+        "/handgraph.v1.HandGraph/GetKinematics": [pb.GetKinematicsRequest(session_id=session_id, window_s=1.0).SerializeToString()],
         "/handgraph.v1.HandGraph/Stream": [
             pb.StreamRequest(open=pb.StreamOpen(session_id=session_id)).SerializeToString(),
             pb.StreamRequest(frame=frame).SerializeToString(),
