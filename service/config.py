@@ -59,6 +59,14 @@ class Limits:
     only a bound on memory against a client that floods."""
     max_smooth_frames: int = 108_000
     """Frames of one batch upload (an hour at 30 fps)."""
+    max_kinematics_resamples: int = 100
+    """Noise draws behind the motion metrics' confidence intervals in a Smooth call
+    (kinematics_resamples): each recomputes every metric, ~0.03 s of worker time per draw for
+    2 hands and 60 frames (docs/kinematics.md)."""
+    max_live_kinematics_resamples: int = 10
+    """The same for GetKinematics (resamples), which holds a live session's worker while it
+    computes: ~1 s per draw over its 3600 kept frames (2 hands, measured), so the streams on that
+    worker wait that long and may skip frames."""
     idle_timeout_s: float = 900.0
     """A session with no traffic for this long expires."""
     absolute_timeout_s: float = 86_400.0
@@ -100,7 +108,8 @@ class ServerConfig:
     """Seconds between checkpoints of a live stream's estimator as well (0: none by time), so a
     young session's reopen is bounded too: at most ~10 s of frames replayed (~1.9 s for 300
     frames). A checkpoint costs its frame ~15 ms and ~760 KiB of journal writes (the
-    estimator and the 256 kept results), about what 10 s of 30 fps frames write themselves."""
+    estimator and the 256 kept results), about what 10 s of 30 fps frames write themselves, plus
+    the frames kept for the motion metrics (up to 2.2 MiB for two hands: workers.KINEMATICS_FRAMES)."""
     drain_s: float = 1.0
     """On SIGTERM: health says NOT_SERVING (and streams refuse new frames) this long before the
     server stops taking calls, so load balancers and health checkers can see it."""
