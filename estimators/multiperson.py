@@ -22,10 +22,10 @@ numbered 0, 1, ... in the order they first appear.
 from __future__ import annotations
 
 import pickle
-from time import perf_counter
 from collections import Counter
 from dataclasses import dataclass
-from typing import Callable, Sequence
+from time import perf_counter
+from typing import Callable, Iterable, Sequence
 
 import numpy as np
 
@@ -84,7 +84,7 @@ def assign_detections(rig: Rig, detections: Detections, config: EstimatorConfig 
         detections = detections.select_cameras(rig.names)
     listed = [frame_hands(detections, t) for t in range(len(detections))]
     associated = associate_recording(rig, [frame for frame, _ in listed], config)
-    slots, column = _slots_of(associated)
+    slots, column = _slots_of((h.track, h.side, h.person) for hands in associated for h in hands)
     T, C = len(detections), len(rig)
     keypoints = np.full((T, C, len(slots), NUM_JOINTS, 2), np.nan)
     confidence = np.zeros((T, C, len(slots), NUM_JOINTS))
@@ -99,17 +99,17 @@ def assign_detections(rig: Rig, detections: Detections, config: EstimatorConfig 
     return Detections(keypoints, confidence, detections.frames, detections.times, rig.names, slots)
 
 
-def _slots_of(per_frame: Sequence[Sequence[AssociatedHand]]) -> tuple[tuple[HandSlot, ...], dict[int, int]]:
-    """The hand slots of associated hands over a recording (module docstring: the side and person
-    of most frames, tracks and people renumbered by first appearance), and the column of each
+def _slots_of(seen: Iterable[tuple[int, str, int]]) -> tuple[tuple[HandSlot, ...], dict[int, int]]:
+    """The hand slots of a recording's associated hands, given (track, side, person) of every
+    hand in every frame, in time order (person -1: none): module docstring (the side and person
+    of most frames, tracks and people renumbered by first appearance); and the column of each
     association track id."""
     identities: dict[int, Counter] = {}
     people: dict[int, int] = {}
-    for hands in per_frame:
-        for hand in hands:
-            identities.setdefault(hand.track, Counter())[(hand.side, hand.person)] += 1
-            if hand.person >= 0:
-                people.setdefault(hand.person, len(people))
+    for track, side, person in seen:
+        identities.setdefault(track, Counter())[(side, person)] += 1
+        if person >= 0:
+            people.setdefault(person, len(people))
     slots, column = [], {}
     for k, (track, votes) in enumerate(identities.items()):
         sides = Counter()
@@ -309,11 +309,7 @@ def stream_recording(
 
 def _lay_out(frames: Sequence[FramePoses]) -> Poses:
     """Per-frame poses with varying hands -> Poses with one slot per track (module docstring)."""
-    per_frame = [
-        [AssociatedHand(h.track, -1 if h.person is None else h.person, h.side, np.zeros(0), np.zeros(0)) for h in f.hands]
-        for f in frames
-    ]
-    slots, column = _slots_of(per_frame)
+    slots, column = _slots_of((h.track, h.side, -1 if h.person is None else h.person) for f in frames for h in f.hands)
     T, K = len(frames), len(slots)
     joints = np.full((T, K, NUM_JOINTS, 3), np.nan)
     valid = np.zeros((T, K, NUM_JOINTS), dtype=bool)
