@@ -663,9 +663,13 @@ class HandAssociator:
             if self._volume is not None and not self._inside(points[:1])[0]:
                 continue  # someone outside the monitored volume: its 2D hands start nothing
             # Another hand that fits the new one in a view is its duplicate: it starts nothing.
+            # Fitting means within the configured gate, not the learnt one: this frame's own
+            # triangulation has no prediction error to allow for, and a wide gate would take
+            # the person's other hand, entering beside this one, for a duplicate.
             rest = np.flatnonzero(~claimed)
             if rest.size:
-                claimed[rest] = self._reprojection_cost(points, hands, rows[rest], np.array([gate]))[:, 0] <= gate
+                tight = self.config.association_gate_m
+                claimed[rest] = self._reprojection_cost(points, hands, rows[rest], np.array([tight]))[:, 0] <= tight
             view_tracks = np.full(len(self.rig), -1)
             view_tracks[hands.view[rows[members]]] = hands.view_track[rows[members]]
             votes = SIDE_EVIDENCE * np.sum(hands.confidence[rows[members]].mean(axis=1) * hands.side[rows[members]])
