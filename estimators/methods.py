@@ -61,15 +61,7 @@ def _associated(rig: Rig, detections: Detections, method: str, config: Estimator
     started = perf_counter()
     if method == "incremental":
         poses, smoother, seconds = stream_recording(rig, detections, config, progress)
-        lat_ms = seconds * 1000.0
-        poses.info.update(
-            method="incremental",
-            wall_s=perf_counter() - started,
-            latency_ms_p50=float(np.percentile(lat_ms, 50)) if lat_ms.size else None,
-            latency_ms_p99=float(np.percentile(lat_ms, 99)) if lat_ms.size else None,
-            reroots=smoother.reroots,
-            solver_failures=smoother.solver_failures,
-        )
+        poses.info.update(_stream_figures(smoother, seconds, started))
     else:
         assigned = assign_detections(rig, detections, config)
         associated = perf_counter()
@@ -126,17 +118,24 @@ def _incremental(rig: Rig, detections: Detections, config: EstimatorConfig, prog
         if progress:
             progress(1)
     poses = Poses.from_frames(frames, hands=detections.hands)
-    lat_ms = np.array(latencies) * 1000.0
     poses.info.update(
+        _stream_figures(smoother, np.array(latencies), started),
+        motion_sigmas=[None if np.isnan(sigma) else sigma for sigma in smoother.motion_sigmas],
+    )
+    return poses
+
+
+def _stream_figures(smoother, seconds: np.ndarray, started: float) -> dict:
+    """The figures of a recording streamed frame by frame: ``seconds`` each frame took."""
+    lat_ms = seconds * 1000.0
+    return dict(
         method="incremental",
         wall_s=perf_counter() - started,
         latency_ms_p50=float(np.percentile(lat_ms, 50)) if lat_ms.size else None,
         latency_ms_p99=float(np.percentile(lat_ms, 99)) if lat_ms.size else None,
         reroots=smoother.reroots,
         solver_failures=smoother.solver_failures,
-        motion_sigmas=[None if np.isnan(sigma) else sigma for sigma in smoother.motion_sigmas],
     )
-    return poses
 
 
 def _dlt(rig: Rig, detections: Detections, config: EstimatorConfig, method: str, progress) -> Poses:
