@@ -54,6 +54,7 @@ from .people import PALM_EVERY, FoundHand, estimate_all_poses, find_palms, find_
 from .sides import harmonise_views, resolve_shared_hands
 from .stages import (
     BodyPose,
+    HandBox,
     HandKeypointModel,
     HandKeypoints,
     HandTracker,
@@ -75,16 +76,20 @@ from .view_tracks import ViewTracker
 __all__ = [
     "CODEC_PADDING_PX",
     "DEFAULT_MIN_CONFIDENCE",
+    "BodySeed",
     "PERSON_MODEL_TYPES",
     "TRACKERS",
     "FrontEnd",
+    "body_seeds",
     "build_front_end",
     "camera_for_video",
     "check_fit",
     "check_videos",
     "detect",
     "detect_persons",
+    "drop_unconfident",
     "estimate_poses",
+    "hand_arrays",
 ]
 
 DEFAULT_MIN_CONFIDENCE = 0.1  # joints less confident than this are dropped
@@ -208,6 +213,35 @@ def estimate_poses(model: PoseEstimator, images: Sequence[np.ndarray], persons: 
     return poses
 
 
+@dataclass(frozen=True)
+class BodySeed:
+    """What the body model says of one hand in one view: its keyframe score (the mean
+    confidence of its joints, a missing joint counting 0), the wrist [2] and its score, and the
+    seed box a track starts from (None: the joints place no box)."""
+
+    score: float
+    wrist: np.ndarray
+    wrist_score: float
+    box: HandBox | None
+
+
+def body_seeds(model: PoseEstimator, pose: BodyPose | None) -> list[BodySeed | None]:
+    """Each side's :class:`BodySeed` (left, right) from one view's body pose; None where there
+    is no pose or the model has no joints for that side."""
+    seeds: list[BodySeed | None] = [None, None]
+    if pose is None:
+        return seeds
+    for s, side in enumerate(HAND_SIDES):
+        joints = model.hand_joints.get(side)
+        if joints is None:
+            continue
+        points, joint_scores = joints.take(pose)
+        placed = np.isfinite(points).all(axis=1)
+        score = float(np.mean(np.where(placed, joint_scores, 0.0)))  # a missing joint counts 0
+        seeds[s] = BodySeed(score, points[0], float(joint_scores[0]), seed_box(points, joint_scores, joints))
+    return seeds
+
+
 @dataclass
 class _BodyPass:
     """What the first pass keeps (small): per frame, camera and side.
@@ -231,17 +265,9 @@ def _body_pass(videos: MultiVideo, front: FrontEnd, bar) -> _BodyPass:
     for t, images in videos:
         poses = estimate_poses(front.pose, images, detect_persons(front.person, images))
         for c, pose in enumerate(poses):
-            if pose is None:
-                continue
-            for s, side in enumerate(HAND_SIDES):
-                joints = front.pose.hand_joints.get(side)
-                if joints is None:
-                    continue
-                points, joint_scores = joints.take(pose)
-                placed = np.isfinite(points).all(axis=1)
-                scores[t, c, s] = float(np.mean(np.where(placed, joint_scores, 0.0)))  # a missing joint counts 0
-                wrists[t, c, s], wrist_scores[t, c, s] = points[0], joint_scores[0]
-                seeds[t][c][s] = seed_box(points, joint_scores, joints)
+            for s, seed in enumerate(body_seeds(front.pose, pose)):
+                if seed is not None:
+                    scores[t, c, s], wrists[t, c, s], wrist_scores[t, c, s], seeds[t][c][s] = seed.score, seed.wrist, seed.wrist_score, seed.box
         bar.update(1)
     T = videos.length  # a video may have ended early
     return _BodyPass(scores[:T], seeds[:T], wrists[:T], wrist_scores[:T])
@@ -367,6 +393,28 @@ def _keypoints_for_untracked(videos: MultiVideo, results: list[_HandResults], mo
 # Assembly
 
 
+def hand_arrays(hands) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, int]:
+    """One view's two tracked hands (left, right; HandKeypoints or None) as arrays: keypoints
+    [2, 21, 2], confidence [2, 21], the hand model's signed handedness vote for each slot's own
+    side [2] (see :func:`~.sides.resolve_shared_hands`), and how many hands had a vote and how
+    many of those disagreed with their slot."""
+    keypoints = np.full((2, 21, 2), np.nan)
+    confidence = np.zeros((2, 21))
+    handedness = np.zeros(2)
+    checked = disagreed = 0
+    for s, side in enumerate(HAND_SIDES):
+        hand: HandKeypoints | None = hands[s]
+        if hand is None:
+            continue
+        keypoints[s], confidence[s] = hand.keypoints, hand.scores
+        if hand.side is not None and np.isfinite(hand.keypoints).any():
+            agree = hand.side == side
+            handedness[s] = (1.0 if agree else -1.0) * float(hand.side_score or 0.0)
+            checked += 1
+            disagreed += int(not agree)
+    return keypoints, confidence, handedness, checked, disagreed
+
+
 def _camera_arrays(results: _HandResults, body: _BodyPass, c: int, counts: _Counts):
     """keypoints [T, 2, 21, 2], confidence [T, 2, 21] of one camera, shared hands resolved."""
     T = len(results.hands)
@@ -374,21 +422,22 @@ def _camera_arrays(results: _HandResults, body: _BodyPass, c: int, counts: _Coun
     confidence = np.zeros((T, 2, 21))
     handedness = np.zeros((T, 2))
     for t in range(T):
-        for s, side in enumerate(HAND_SIDES):
-            hand: HandKeypoints | None = results.hands[t][s]
-            if hand is None:
-                continue
-            keypoints[t, s], confidence[t, s] = hand.keypoints, hand.scores
-            if hand.side is not None and np.isfinite(hand.keypoints).any():
-                agree = hand.side == side
-                handedness[t, s] = (1.0 if agree else -1.0) * float(hand.side_score or 0.0)
-                counts.handedness_checked += 1
-                counts.handedness_disagreed += int(not agree)
+        keypoints[t], confidence[t], handedness[t], checked, disagreed = hand_arrays(results.hands[t])
+        counts.handedness_checked += checked
+        counts.handedness_disagreed += disagreed
     keep = resolve_shared_hands(keypoints, confidence, handedness, body.wrists[:, c], body.wrist_scores[:, c])
     counts.shared_hands += int((~keep).sum())
     keypoints[~keep] = np.nan
     confidence[~keep] = 0.0
     return keypoints, confidence
+
+
+def drop_unconfident(keypoints: np.ndarray, confidence: np.ndarray, min_confidence: float) -> None:
+    """In place: joints under ``min_confidence`` (or not placed) become missing, NaN pixels and
+    confidence 0. keypoints [..., 21, 2], confidence [..., 21]."""
+    dropped = ~(confidence >= max(min_confidence, 1e-12)) | ~np.isfinite(keypoints).all(axis=-1)
+    keypoints[dropped] = np.nan
+    confidence[dropped] = 0.0
 
 
 # Codecs pad frames to whole macroblocks at the right and bottom edges (1080 rows stored as
@@ -526,9 +575,7 @@ def _unassigned(found: list, videos: MultiVideo, rig: Rig, min_confidence: float
                 listed[hand.side] += 1
                 keypoints[t, c, h], confidence[t, c, h] = hand.keypoints, hand.scores
                 view_track[t, c, h], body[t, c, h] = track, hand.body
-    dropped = ~(confidence >= max(min_confidence, 1e-12)) | ~np.isfinite(keypoints).all(axis=-1)
-    keypoints[dropped] = np.nan
-    confidence[dropped] = 0.0
+    drop_unconfident(keypoints, confidence, min_confidence)
     gone = ~(confidence > 0).any(axis=-1)  # a hand none of whose joints is left has no hints either
     view_track[gone], body[gone] = -1, -1
     return Detections(keypoints, confidence, videos.frame_numbers, videos.times, rig.names, slots, False, view_track, body)
@@ -634,9 +681,7 @@ def detect(
             keypoints[swap] = keypoints[swap][:, ::-1]
             confidence[swap] = confidence[swap][:, ::-1]
             counts.views_swapped = int(swap.sum())
-        dropped = ~(confidence >= max(min_confidence, 1e-12)) | ~np.isfinite(keypoints).all(axis=-1)
-        keypoints[dropped] = np.nan
-        confidence[dropped] = 0.0
+        drop_unconfident(keypoints, confidence, min_confidence)
         counts.timings_s["sides"] = time.perf_counter() - tick
         tick = time.perf_counter()
         detections = Detections(keypoints, confidence, videos.frame_numbers, videos.times, rig.names, HAND_SLOTS)

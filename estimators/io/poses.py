@@ -20,7 +20,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from ..skeleton import JOINT_NAMES, NUM_JOINTS
-from ..types import HandSlot, Poses
+from ..types import FramePoses, HandSlot, Poses
 from .atomic import atomic_open, atomic_path
 from .npz import NpzArrays
 from .records import (
@@ -148,48 +148,47 @@ def _round_significant(values: list, digits: int) -> list:
 
 
 def _write_jsonl(poses: Poses, path: Path) -> None:
-    valid = _valid_joints(poses)
-    joints = np.round(np.asarray(poses.joints, dtype=np.float64), _JOINT_DECIMALS)
-    reproj = np.asarray(poses.reprojection_error, dtype=np.float64)
+    with atomic_open(path, "w", encoding="utf-8", newline="\n") as f:
+        for frame in poses:
+            f.write(poses_jsonl_line(frame))
+
+
+def poses_jsonl_line(frame: FramePoses) -> str:
+    """One frame's record of a poses ``.jsonl`` file (docs/formats.md), with its newline: what
+    :func:`write_poses` writes for that frame, for writers that stream frames as they come."""
+    valid = np.asarray(frame.valid, dtype=bool) & np.all(np.isfinite(frame.joints), axis=-1)
+    joints = np.round(np.asarray(frame.joints, dtype=np.float64), _JOINT_DECIMALS)
+    reproj = np.asarray(frame.reprojection_error, dtype=np.float64)
     reproj_ok = np.isfinite(reproj)
     reproj = np.round(np.where(reproj_ok, reproj, 0.0), _REPROJ_DECIMALS)
-    views = np.asarray(poses.views, dtype=np.int64)
-    cov = None if poses.covariance is None else np.asarray(poses.covariance, dtype=np.float64)
-    with atomic_open(path, "w", encoding="utf-8", newline="\n") as f:
-        for t in range(len(poses.frames)):
-            hands = []
-            for h, slot in enumerate(poses.hands):
-                ok = valid[t, h]
-                if not ok.any():
-                    continue
-                okl = ok.tolist()
-                entry = {"hand": slot.side, "track": slot.track}
-                if slot.person is not None:
-                    entry["person"] = slot.person
-                entry |= {
-                    "joints": [p if v else None for p, v in zip(joints[t, h].tolist(), okl)],
-                    "views": views[t, h].tolist(),
-                    "reprojection_error_px": [
-                        e if good else None for e, good in zip(reproj[t, h].tolist(), reproj_ok[t, h].tolist())
-                    ],
-                }
-                if cov is not None:
-                    matrices = []
-                    for j in range(NUM_JOINTS):
-                        m = cov[t, h, j]
-                        if okl[j] and np.all(np.isfinite(m)):
-                            matrices.append([_round_significant(row, _COV_SIGNIFICANT) for row in m.tolist()])
-                        else:
-                            matrices.append(None)
-                    entry["covariance"] = matrices
-                hands.append(entry)
-            record = {
-                "frame": int(poses.frames[t]),
-                "time": round(float(poses.times[t]), TIME_DECIMALS),
-                "hands": hands,
-            }
-            f.write(json.dumps(record, separators=(",", ":")))
-            f.write("\n")
+    views = np.asarray(frame.views, dtype=np.int64)
+    cov = None if frame.covariance is None else np.asarray(frame.covariance, dtype=np.float64)
+    hands = []
+    for h, slot in enumerate(frame.hands):
+        ok = valid[h]
+        if not ok.any():
+            continue
+        okl = ok.tolist()
+        entry = {"hand": slot.side, "track": slot.track}
+        if slot.person is not None:
+            entry["person"] = slot.person
+        entry |= {
+            "joints": [p if v else None for p, v in zip(joints[h].tolist(), okl)],
+            "views": views[h].tolist(),
+            "reprojection_error_px": [e if good else None for e, good in zip(reproj[h].tolist(), reproj_ok[h].tolist())],
+        }
+        if cov is not None:
+            matrices = []
+            for j in range(NUM_JOINTS):
+                m = cov[h, j]
+                if okl[j] and np.all(np.isfinite(m)):
+                    matrices.append([_round_significant(row, _COV_SIGNIFICANT) for row in m.tolist()])
+                else:
+                    matrices.append(None)
+            entry["covariance"] = matrices
+        hands.append(entry)
+    record = {"frame": int(frame.frame), "time": round(float(frame.time), TIME_DECIMALS), "hands": hands}
+    return json.dumps(record, separators=(",", ":")) + "\n"
 
 
 def _write_npz(poses: Poses, path: Path) -> None:
