@@ -276,6 +276,7 @@ class RemoteSession:
         frames: Iterable[FrameDetections] | Iterable[FrameObservations],
         on_revision: Callable[[int, FramePoses], None] | None = None,
         first_sequence: int | None = None,
+        window: int = 8,
     ) -> Iterator[FramePoses]:
         """Send frames (cameras in rig order; hands as the session's, or in an association
         session each view's list of hands with their side labels and hints); yield each frame's
@@ -286,7 +287,9 @@ class RemoteSession:
         journaled, and batch smoothing estimates them).
 
         The frames continue the session: the first gets the sequence number after the last
-        one the server committed (``first_sequence`` overrides it)."""
+        one the server committed (``first_sequence`` overrides it). ``window``: frames in flight
+        (see :meth:`stream_messages`); a live source whose next frame is not ready yet wants 1,
+        since the next result is read only once the next frame is sent."""
 
         def numbered():
             # Numbered on first use, after the server's "opened" told the committed number:
@@ -297,7 +300,7 @@ class RemoteSession:
                 yield to_proto(frame, sequence)
 
         messages = numbered()
-        yield from self.stream_messages(messages, on_revision)
+        yield from self.stream_messages(messages, on_revision, window)
 
     def stream_messages(self, messages: Iterable[pb.Frame], on_revision=None, window: int = 8) -> Iterator[FramePoses]:
         """:meth:`stream` on wire frames. At most ``window`` frames are in flight (sent, their

@@ -70,6 +70,17 @@ def _add_detect_arguments(parser: argparse.ArgumentParser) -> None:
         help="find up to N people per view and write their hands without identities (track null, with view_track and "
         "body) for the association; default 1: the most confident person, hands left and right (docs/frontend.md)",
     )
+    add_model_arguments(parser)
+    parser.add_argument(
+        "--allow-inconsistent",
+        action="store_true",
+        help="go on when a camera's detections are far off its calibration (videos in the wrong order?); "
+        "the default refuses, after writing the detections",
+    )
+
+
+def add_model_arguments(parser: argparse.ArgumentParser) -> None:
+    """The front end's models and tracker options (read back by :func:`front_end_from_args`)."""
     models = parser.add_argument_group(
         "models", "the published pipeline's ONNX models (default: MediaPipe's, installed on first use)"
     )
@@ -90,12 +101,6 @@ def _add_detect_arguments(parser: argparse.ArgumentParser) -> None:
     models.add_argument("--no-side-check", action="store_true", help="do not let the other views correct a view's left/right")
     models.add_argument("--providers", choices=("cpu", "cuda"), default="cpu", help="onnxruntime providers (default: cpu)")
     models.add_argument("--threads", type=int, help="onnxruntime threads per model (default: one per core)")
-    parser.add_argument(
-        "--allow-inconsistent",
-        action="store_true",
-        help="go on when a camera's detections are far off its calibration (videos in the wrong order?); "
-        "the default refuses, after writing the detections",
-    )
 
 
 def _tracker(spec: str):
@@ -113,7 +118,8 @@ def _tracker(spec: str):
     return factory
 
 
-def _front_end(args):
+def front_end_from_args(args):
+    """The FrontEnd of :func:`add_model_arguments`' options; a bad one is a UsageError."""
     for option in ("person_model", "pose_model", "hand_model"):
         path = getattr(args, option)
         if path and not Path(path).is_file():
@@ -160,7 +166,7 @@ def _detect(args, rig):
         # Before loading any model: a wrong video is a quick error. A rescaled video's camera
         # has its intrinsics scaled: the detections are in its pixels, and so is the estimate.
         rig = check_videos(videos, rig)
-        front_end = _front_end(args)
+        front_end = front_end_from_args(args)
         report: dict = {}
         detections = detect(
             videos,

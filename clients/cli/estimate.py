@@ -74,6 +74,13 @@ def smooth_remotely(args, rig, detections, config, progress):
     args: the parsed options of :func:`add_remote_arguments` and ``method``. A bad token or TLS
     option raises UsageError.
     """
+    with connect(args) as client:
+        return client.smooth(rig, detections, config, method=args.method, progress=progress)
+
+
+def connect(args) -> Client:
+    """A Client of the server ``args.server`` with the token and TLS files of
+    :func:`add_remote_arguments`; a bad token or TLS option raises UsageError."""
     token = None
     if args.token_file:
         try:
@@ -87,5 +94,4 @@ def smooth_remotely(args, rig, detections, config, progress):
         if bool(args.tls_cert) != bool(args.tls_key):
             raise UsageError("--tls-cert and --tls-key go together (the client certificate for mTLS)")
         tls = TlsFiles(ca=args.tls_ca, cert=args.tls_cert, key=args.tls_key)
-    with Client(args.server, token=token, tls=tls) as client:
-        return client.smooth(rig, detections, config, method=args.method, progress=progress)
+    return Client(args.server, token=token, tls=tls)

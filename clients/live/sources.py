@@ -1,0 +1,394 @@
+"""Camera sources for live capture: one reader thread per camera that keeps only its newest frame.
+
+A source is named on the command line as a device (``/dev/video0`` or an index such as ``0``),
+a network stream (``rtsp://...``, ``http://...``: OpenCV's FFmpeg backend) or a video file.
+A file is read as fast as it decodes, or with ``realtime`` at its own frame rate, as a camera
+would deliver it (for tests and replays); either way its end is the camera's end.
+
+Each :class:`CameraReader` runs a supervisor thread and, per connection, a thread that reads
+frames. The newest frame (with its capture time) is published on a :class:`FrameBoard` shared
+by all cameras; older frames are dropped, so a slow consumer never makes a reader queue up.
+A connection that fails to open, loses its stream, or delivers nothing for ``stall_s`` (a
+stalled read cannot be interrupted: its thread is abandoned and its late frames ignored) is
+replaced after an exponential backoff whose delay is bounded (:func:`backoff_delay`), while the
+other cameras go on. Capture times are ``time.monotonic()`` seconds: a device's or stream's
+frame is stamped when it arrives, a real-time file's frame with the time it was due.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+import cv2
+import numpy as np
+
+from handgraph.clients.frontend.errors import FrontEndInputError
+
+__all__ = [
+    "BACKOFF_BASE_S",
+    "BACKOFF_MAX_S",
+    "STALL_S",
+    "Capture",
+    "CameraReader",
+    "FrameBoard",
+    "ReplayClock",
+    "SourceEnded",
+    "SourceError",
+    "TimedFrame",
+    "backoff_delay",
+    "open_source",
+    "parse_source",
+]
+
+BACKOFF_BASE_S = 0.1  # the first reconnect waits this long, each next one twice as long ...
+BACKOFF_MAX_S = 5.0  # ... up to this
+STALL_S = 2.0  # a connection that delivers no frame for this long is replaced
+_URL_SCHEMES = ("rtsp://", "rtsps://", "rtmp://", "http://", "https://", "udp://", "tcp://", "srt://")
+
+
+class SourceError(FrontEndInputError):
+    """A camera source that cannot be used as given (a file that does not exist, a bad name)."""
+
+
+class SourceEnded(Exception):
+    """The source has no more frames and never will (the end of a file): no reconnect."""
+
+
+@dataclass(frozen=True, eq=False)
+class TimedFrame:
+    """One camera frame. image: [H, W, 3] uint8 BGR. time: capture time, ``time.monotonic()``
+    seconds. index: the reader's count of frames delivered before this one (all connections)."""
+
+    image: np.ndarray
+    time: float
+    index: int
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(width, height) px."""
+        return int(self.image.shape[1]), int(self.image.shape[0])
+
+
+class Capture(Protocol):
+    """One open connection to a camera (what :func:`open_source` gives)."""
+
+    fps: float | None  # the frame rate the source states, None where it states none
+
+    def read(self) -> tuple[np.ndarray, float] | None:
+        """The next frame and its capture time; None when the connection is lost (reconnect);
+        raises SourceEnded at the source's definite end."""
+
+    def close(self) -> None: ...
+
+
+def backoff_delay(attempt: int, base_s: float = BACKOFF_BASE_S, max_s: float = BACKOFF_MAX_S) -> float:
+    """Seconds to wait before reconnect ``attempt`` (1, 2, ...): base, 2 base, 4 base, ... <= max."""
+    return min(max_s, base_s * 2 ** max(0, attempt - 1))
+
+
+# ---------------------------------------------------------------------------------------------
+# OpenCV sources
+
+
+class _OpenCVCapture:
+    """A device or a network stream: frames as they arrive, stamped on arrival."""
+
+    def __init__(self, target: int | str, backend: int):
+        self._capture = cv2.VideoCapture(target, backend)
+        if not self._capture.isOpened():
+            self._capture.release()
+            raise OSError(f"cannot open {target!r}")
+        fps = float(self._capture.get(cv2.CAP_PROP_FPS))
+        self.fps = fps if math.isfinite(fps) and 0 < fps < 1000 else None
+
+    def read(self) -> tuple[np.ndarray, float] | None:
+        ok, image = self._capture.read()
+        return (image, time.monotonic()) if ok else None
+
+    def close(self) -> None:
+        self._capture.release()
+
+
+class _FileCapture:
+    """A video file; with ``realtime``, frame i is given at start + i / fps (the wait is on
+    ``stop``, so a stopping reader does not sit out a frame period), stamped with that time, and
+    frames already a period overdue are skipped undecoded, as a camera's driver drops frames a
+    slow reader missed. ``fps`` overrides the file's rate (a replay slowed down, for one).
+    ``clock``: shared by the files of one replay, so that their frame i is due at one time."""
+
+    def __init__(self, path: Path, realtime: bool, fps: float | None, stop: threading.Event, clock: ReplayClock | None = None):
+        self._capture = cv2.VideoCapture(str(path))
+        if not self._capture.isOpened():
+            self._capture.release()
+            raise OSError(f"{path}: cannot be opened as a video")
+        stated = float(self._capture.get(cv2.CAP_PROP_FPS))
+        self.fps = fps or (stated if math.isfinite(stated) and stated > 0 else None)
+        if realtime and self.fps is None:
+            self._capture.release()
+            raise SourceError(f"{path}: the video states no frame rate, so it cannot be played in real time")
+        self._realtime, self._stop, self._path = realtime, stop, path
+        self._next = 0  # the index of the next frame in the file
+        self._start = clock.start() if clock is not None else time.monotonic()
+
+    def read(self) -> tuple[np.ndarray, float] | None:
+        if not self._realtime:
+            ok, image = self._capture.read()
+            if not ok:
+                raise SourceEnded(f"{self._path} ended after {self._next} frames")
+            self._next += 1
+            return image, time.monotonic()
+        period = 1.0 / self.fps
+        while time.monotonic() - (self._start + self._next * period) > period:  # overdue: skip it
+            if not self._capture.grab():
+                raise SourceEnded(f"{self._path} ended after {self._next} frames")
+            self._next += 1
+        due = self._start + self._next * period
+        self._stop.wait(max(0.0, due - time.monotonic()))
+        ok, image = self._capture.read()
+        if not ok:
+            raise SourceEnded(f"{self._path} ended after {self._next} frames")
+        self._next += 1
+        return image, due
+
+    def close(self) -> None:
+        self._capture.release()
+
+
+class ReplayClock:
+    """The common start of the video files replayed together: the first file opened sets it,
+    the others' frame i is due at the same time as its frame i (the files play in sync)."""
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._start: float | None = None
+
+    def start(self) -> float:
+        with self._lock:
+            if self._start is None:
+                self._start = time.monotonic()
+            return self._start
+
+
+def parse_source(text: str) -> tuple[str, int | str]:
+    """What a ``--cameras`` entry names: ("device", index or /dev path), ("stream", url) or
+    ("file", path). SourceError for an empty name or a file that does not exist."""
+    text = str(text).strip()
+    if not text:
+        raise SourceError("cameras: an empty source name; give a device (/dev/video0 or 0), a stream URL or a video file", "cameras")
+    if text.isdigit():
+        return "device", int(text)
+    if text.startswith("/dev/"):
+        return "device", text
+    if text.lower().startswith(_URL_SCHEMES):
+        return "stream", text
+    if not Path(text).is_file():
+        raise SourceError(f"{text}: no such video file (a source is a device such as /dev/video0 or 0, a stream URL or a video file)")
+    return "file", text
+
+
+def open_source(
+    text: str, *, realtime: bool = False, fps: float | None = None, clock: ReplayClock | None = None
+) -> Callable[[threading.Event], Capture]:
+    """A function that opens one connection to the source ``text`` (see :func:`parse_source`),
+    given the reader's stop event; it raises OSError where the source cannot be opened now.
+    realtime, fps, clock: for files only (:class:`_FileCapture`)."""
+    kind, target = parse_source(text)
+    if kind == "file":
+        return lambda stop: _FileCapture(Path(target), realtime, fps, stop, clock)
+    backend = cv2.CAP_FFMPEG if kind == "stream" else cv2.CAP_ANY
+    return lambda stop: _OpenCVCapture(target, backend)
+
+
+# ---------------------------------------------------------------------------------------------
+# The readers
+
+
+class FrameBoard:
+    """The newest frame of every camera, and one condition that a reader notifies whenever it
+    publishes a frame or changes state (so a consumer waits on all cameras at once)."""
+
+    def __init__(self, cameras: int):
+        self.condition = threading.Condition()
+        self.frames: list[TimedFrame | None] = [None] * cameras
+        self.ended = [False] * cameras
+
+    def publish(self, camera: int, frame: TimedFrame) -> None:
+        with self.condition:
+            self.frames[camera] = frame
+            self.condition.notify_all()
+
+    def end(self, camera: int) -> None:
+        with self.condition:
+            self.ended[camera] = True
+            self.condition.notify_all()
+
+
+class CameraReader:
+    """One camera: connections opened by ``opener`` (:func:`open_source`), the newest frame
+    published on ``board`` at index ``camera``, lost and stalled connections replaced after a
+    bounded exponential backoff (module docstring).
+
+    Figures (:meth:`stats`): frames delivered, reconnects, stalls, the backoff delays waited
+    (``delays``, the last 32) and the state: "connecting", "live", "waiting" (backoff), "ended".
+    """
+
+    def __init__(
+        self,
+        name: str,
+        opener: Callable[[threading.Event], Capture],
+        board: FrameBoard,
+        camera: int,
+        *,
+        stall_s: float = STALL_S,
+        backoff_base_s: float = BACKOFF_BASE_S,
+        backoff_max_s: float = BACKOFF_MAX_S,
+    ):
+        self.name, self.board, self.camera = name, board, camera
+        self._opener = opener
+        self.stall_s, self.backoff_base_s, self.backoff_max_s = float(stall_s), float(backoff_base_s), float(backoff_max_s)
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._changed = threading.Condition(self._lock)  # a frame, a lost connection or the end
+        self._generation = 0  # the current connection; frames of older ones are ignored
+        self._lost = False
+        self._ended: str | None = None  # why the source ended
+        self._last_frame_at = 0.0
+        self.frames = 0
+        self.reconnects = 0
+        self.stalls = 0
+        self.delays: list[float] = []  # backoff waits, s, the last 32
+        self.state = "connecting"
+        self.fps: float | None = None
+        self.error: str | None = None  # the last connection failure
+        self._thread = threading.Thread(target=self._supervise, name=f"camera {name}", daemon=True)
+
+    # -- control ----------------------------------------------------------------------------
+
+    def start(self) -> CameraReader:
+        self._thread.start()
+        return self
+
+    def stop(self, timeout: float = 5.0) -> None:
+        self._stop.set()
+        with self._changed:
+            self._changed.notify_all()
+        self._thread.join(timeout)
+
+    def stats(self) -> dict:
+        with self._lock:
+            return {
+                "name": self.name, "state": self.state, "frames": self.frames, "reconnects": self.reconnects,
+                "stalls": self.stalls, "fps": self.fps, "error": self.error, "ended": self._ended,
+            }  # fmt: skip
+
+    def wait_for(self, predicate: Callable[[CameraReader], bool], timeout: float) -> bool:
+        """Wait until ``predicate(self)`` holds (checked at every frame and state change), at
+        most ``timeout`` seconds; whether it holds."""
+        deadline = time.monotonic() + timeout
+        with self._changed:
+            while not predicate(self):
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._changed.wait(left)
+            return True
+
+    # -- threads ----------------------------------------------------------------------------
+
+    def _supervise(self) -> None:
+        try:
+            self._connect_until_ended()
+        finally:
+            self._end(None)
+
+    def _connect_until_ended(self) -> None:
+        attempt = 0
+        while not self._stop.is_set():
+            try:
+                capture = self._opener(self._stop)
+            except (OSError, cv2.error) as error:
+                capture, self.error = None, str(error)
+            except SourceError as error:  # the source can never work: a file without a rate
+                self._ended = str(error)
+                return
+            if capture is not None:
+                got_frame = self._watch(capture)
+                if self._ended is not None or self._stop.is_set():
+                    return
+                if got_frame:
+                    attempt = 0  # it worked for a while: start the backoff afresh
+            attempt += 1
+            delay = backoff_delay(attempt, self.backoff_base_s, self.backoff_max_s)
+            with self._changed:
+                self.state = "waiting"
+                self.reconnects += 1
+                self.delays = [*self.delays[-31:], delay]
+                self._changed.notify_all()
+            self._stop.wait(delay)
+
+    def _watch(self, capture: Capture) -> bool:
+        """Run one connection until it is lost, stalls, ends or the reader stops; whether it
+        delivered a frame."""
+        with self._changed:
+            self._generation += 1
+            generation = self._generation
+            self._lost = False
+            self.fps = capture.fps
+            self.state = "live"
+            self._last_frame_at = time.monotonic()
+            frames_before = self.frames
+            self._changed.notify_all()
+        threading.Thread(target=self._read, args=(capture, generation), name=f"camera {self.name} reader", daemon=True).start()
+        with self._changed:
+            while not (self._lost or self._ended is not None or self._stop.is_set()):
+                stalled_at = self._last_frame_at + self.stall_s
+                if time.monotonic() >= stalled_at:
+                    self.stalls += 1
+                    break
+                self._changed.wait(stalled_at - time.monotonic())
+            self._generation += 1  # the reading thread, if still blocked, drops what it reads next
+            self.state = "connecting"
+            return self.frames > frames_before
+
+    def _read(self, capture: Capture, generation: int) -> None:
+        try:
+            while True:
+                try:
+                    got = capture.read()
+                except SourceEnded as end:
+                    with self._changed:
+                        if generation == self._generation:
+                            self._ended = str(end)
+                            self._changed.notify_all()
+                    return
+                except (OSError, cv2.error):
+                    got = None
+                with self._changed:
+                    if generation != self._generation:
+                        return  # replaced (stalled) or stopping
+                    if got is None:
+                        self._lost = True
+                        self._changed.notify_all()
+                        return
+                    image, captured = got
+                    frame = TimedFrame(image, captured, self.frames)
+                    self.frames += 1
+                    self._last_frame_at = time.monotonic()
+                    self._changed.notify_all()
+                self.board.publish(self.camera, frame)
+        finally:
+            capture.close()
+
+    def _end(self, why: str | None) -> None:
+        with self._changed:
+            self.state = "ended"
+            if why is not None:
+                self._ended = why
+            self._changed.notify_all()
+        self.board.end(self.camera)
