@@ -46,6 +46,7 @@ class LiveFigures:
         self.sets_detected = 0
         self.results = 0
         self.revisions = 0
+        self.pending_max = 0  # the most sets at once taken in (grouped, not dropped) and not yet in 3D
         self._latencies: deque[float] = deque(maxlen=LATENCY_WINDOW)
         self._result_times: deque[float] = deque()
         self._skews = [deque(maxlen=SKEW_WINDOW) for _ in self.cameras]
@@ -59,6 +60,7 @@ class LiveFigures:
         """A frame set was formed; skew [C] s (NaN: the camera is absent from it)."""
         with self._lock:
             self.sets_grouped += 1
+            self.pending_max = max(self.pending_max, self.sets_grouped - self.sets_dropped - self.results)
             for c, value in enumerate(np.asarray(skew, dtype=np.float64)):
                 if np.isfinite(value):
                     self._skews[c].append(abs(float(value)))
@@ -100,7 +102,8 @@ class LiveFigures:
         """The figures now, as a dict of plain values (JSON-ready): elapsed_s, sets grouped,
         dropped (newest wins), detected (2D) and estimated (3D results), frames_per_s (3D
         results over the last RATE_WINDOW_S), latency_ms from capture to 3D result (p50, p99,
-        max over the last LATENCY_WINDOW results), revisions, and per camera its reader's
+        max over the last LATENCY_WINDOW results), revisions, pending_max (the most sets held at once
+        between grouping and their 3D result: bounded by the queues, whatever the load), and per camera its reader's
         figures with skew_ms (|frame time - set time|: p50, p99, max) and the sets it missed."""
         now = self._clock()
         cameras = self._camera_stats() if self._camera_stats is not None else [{"name": name} for name in self.cameras]
@@ -121,6 +124,7 @@ class LiveFigures:
                 "frames_per_s": round(recent / window, 3) if window > 0 else None,
                 "latency_ms": _percentiles_ms(list(self._latencies)),
                 "revisions": self.revisions,
+                "pending_max": self.pending_max,
                 "cameras": per_camera,
                 "front_end": dict(self.front_end),
                 "remote": dict(self.remote),
