@@ -46,6 +46,7 @@ def add_parser(sub) -> None:
     parser.add_argument("--units", choices=("m", "mm"), default="m", help="units of the rig's translations (default: m)")
     parser.add_argument("--out", help="3D poses as they come, one JSON line per frame set (.jsonl); refined frames go to OUT's name + .revisions.jsonl")
     parser.add_argument("--realtime", action="store_true", help="play video files at their own frame rate, as cameras would deliver them")
+    parser.add_argument("--loop", action="store_true", help="play video files over and over (with --realtime: a soak run or a demo)")
     parser.add_argument("--fps", type=positive_number, help="the cameras' frame rate for grouping (default: the sources', else 30)")
     parser.add_argument("--max-frames", type=int, metavar="N", help="stop after N frame sets")
     parser.add_argument("--duration", type=positive_number, metavar="S", help="stop after S seconds")
@@ -86,7 +87,7 @@ def run_live(args) -> int:
     config = load_config(args.config) if args.config else EstimatorConfig()
     try:
         clock = ReplayClock()  # the files replayed play in sync
-        openers = [open_source(text, realtime=args.realtime, clock=clock) for text in args.cameras]
+        openers = [open_source(text, realtime=args.realtime, clock=clock, loop=args.loop) for text in args.cameras]
     except FrontEndInputError as error:
         raise flag_usage_error(error) from None
     client = connect(args) if args.server else None

@@ -120,41 +120,52 @@ class _FileCapture:
     ``stop``, so a stopping reader does not sit out a frame period), stamped with that time, and
     frames already a period overdue are skipped undecoded, as a camera's driver drops frames a
     slow reader missed. ``fps`` overrides the file's rate (a replay slowed down, for one).
-    ``clock``: shared by the files of one replay, so that their frame i is due at one time."""
+    ``clock``: shared by the files of one replay, so that their frame i is due at one time.
+    ``loop``: at the end, start again from the first frame, times going on (soak runs, demos)."""
 
-    def __init__(self, path: Path, realtime: bool, fps: float | None, stop: threading.Event, clock: ReplayClock | None = None):
-        self._capture = cv2.VideoCapture(str(path))
-        if not self._capture.isOpened():
-            self._capture.release()
-            raise OSError(f"{path}: cannot be opened as a video")
+    def __init__(self, path: Path, realtime: bool, fps: float | None, stop: threading.Event, clock: ReplayClock | None = None, loop: bool = False):
+        self._path, self._capture = path, self._open(path)
         stated = float(self._capture.get(cv2.CAP_PROP_FPS))
         self.fps = fps or (stated if math.isfinite(stated) and stated > 0 else None)
         if realtime and self.fps is None:
             self._capture.release()
             raise SourceError(f"{path}: the video states no frame rate, so it cannot be played in real time")
-        self._realtime, self._stop, self._path = realtime, stop, path
-        self._next = 0  # the index of the next frame in the file
+        self._realtime, self._stop, self._loop = realtime, stop, loop
+        self._next = 0  # frames given or skipped so far (all loops)
+        self._in_file = 0  # of them, in this pass over the file
         self._start = clock.start() if clock is not None else time.monotonic()
+
+    @staticmethod
+    def _open(path: Path):
+        capture = cv2.VideoCapture(str(path))
+        if not capture.isOpened():
+            capture.release()
+            raise OSError(f"{path}: cannot be opened as a video")
+        return capture
+
+    def _advance(self, decode: bool) -> np.ndarray | None:
+        """The next frame (decoded, or only grabbed), going round at the end when looping."""
+        for attempt in range(2):
+            ok, image = self._capture.read() if decode else (self._capture.grab(), None)
+            if ok:
+                self._next += 1
+                self._in_file += 1
+                return image
+            if not self._loop or attempt or self._in_file == 0:
+                break
+            self._capture.release()
+            self._capture, self._in_file = self._open(self._path), 0
+        raise SourceEnded(f"{self._path} ended after {self._in_file} frames")
 
     def read(self) -> tuple[np.ndarray, float] | None:
         if not self._realtime:
-            ok, image = self._capture.read()
-            if not ok:
-                raise SourceEnded(f"{self._path} ended after {self._next} frames")
-            self._next += 1
-            return image, time.monotonic()
+            return self._advance(True), time.monotonic()
         period = 1.0 / self.fps
         while time.monotonic() - (self._start + self._next * period) > period:  # overdue: skip it
-            if not self._capture.grab():
-                raise SourceEnded(f"{self._path} ended after {self._next} frames")
-            self._next += 1
+            self._advance(False)
         due = self._start + self._next * period
         self._stop.wait(max(0.0, due - time.monotonic()))
-        ok, image = self._capture.read()
-        if not ok:
-            raise SourceEnded(f"{self._path} ended after {self._next} frames")
-        self._next += 1
-        return image, due
+        return self._advance(True), due
 
     def close(self) -> None:
         self._capture.release()
@@ -193,14 +204,14 @@ def parse_source(text: str) -> tuple[str, int | str]:
 
 
 def open_source(
-    text: str, *, realtime: bool = False, fps: float | None = None, clock: ReplayClock | None = None
+    text: str, *, realtime: bool = False, fps: float | None = None, clock: ReplayClock | None = None, loop: bool = False
 ) -> Callable[[threading.Event], Capture]:
     """A function that opens one connection to the source ``text`` (see :func:`parse_source`),
     given the reader's stop event; it raises OSError where the source cannot be opened now.
-    realtime, fps, clock: for files only (:class:`_FileCapture`)."""
+    realtime, fps, clock, loop: for files only (:class:`_FileCapture`)."""
     kind, target = parse_source(text)
     if kind == "file":
-        return lambda stop: _FileCapture(Path(target), realtime, fps, stop, clock)
+        return lambda stop: _FileCapture(Path(target), realtime, fps, stop, clock, loop)
     backend = cv2.CAP_FFMPEG if kind == "stream" else cv2.CAP_ANY
     return lambda stop: _OpenCVCapture(target, backend)
 

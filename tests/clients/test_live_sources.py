@@ -247,3 +247,22 @@ def test_source_names_are_devices_streams_or_existing_files(tmp_path):
         parse_source(str(tmp_path / "missing.mp4"))
     with pytest.raises(SourceError, match="^cameras: an empty source name"):
         parse_source(" ")
+
+
+def test_a_file_plays_in_real_time_on_the_shared_clock_and_goes_round_when_looped(tmp_path):
+    from handgraph.clients.frontend.sample_clip import write_video
+    from handgraph.clients.live.sources import ReplayClock, open_source
+
+    shades = [0, 100, 200]
+    path = write_video(tmp_path / "v.mp4", [np.full((32, 32, 3), v, np.uint8) for v in shades], fps=10.0)
+    stop, clock = threading.Event(), ReplayClock()
+    timed = open_source(str(path), realtime=True, fps=4.0, clock=clock)(stop)  # slow enough never to skip one
+    times = [timed.read()[1] for _ in range(3)]
+    assert times == [clock.start() + i / 4.0 for i in range(3)]  # frame i is due at start + i / fps
+    with pytest.raises(SourceEnded, match="ended after 3 frames"):
+        timed.read()
+    looped = open_source(str(path), loop=True)(stop)
+    seen = [float(looped.read()[0].mean()) for _ in range(7)]
+    np.testing.assert_allclose(seen, [0, 100, 200, 0, 100, 200, 0], atol=8)  # mp4v is lossy
+    timed.close()
+    looped.close()
