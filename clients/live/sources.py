@@ -117,9 +117,11 @@ class _OpenCVCapture:
 
 class _FileCapture:
     """A video file; with ``realtime``, frame i is given at start + i / fps (the wait is on
-    ``stop``, so a stopping reader does not sit out a frame period), stamped with that time, and
-    frames already a period overdue are skipped undecoded, as a camera's driver drops frames a
-    slow reader missed. ``fps`` overrides the file's rate (a replay slowed down, for one).
+    ``stop``, so a stopping reader does not sit out a frame period), stamped with that time;
+    where decoding falls behind the file's rate, frames come as fast as they decode, each
+    stamped when decoded (skipping frames would cost a decode each all the same: video codecs
+    decode every frame to reach the next). ``fps`` overrides the file's rate (a replay slowed
+    down, for one).
     ``clock``: shared by the files of one replay, so that their frame i is due at one time.
     ``loop``: at the end, start again from the first frame, times going on (soak runs, demos)."""
 
@@ -131,7 +133,7 @@ class _FileCapture:
             self._capture.release()
             raise SourceError(f"{path}: the video states no frame rate, so it cannot be played in real time")
         self._realtime, self._stop, self._loop = realtime, stop, loop
-        self._next = 0  # frames given or skipped so far (all loops)
+        self._next = 0  # frames given so far (all loops)
         self._in_file = 0  # of them, in this pass over the file
         self._start = clock.start() if clock is not None else time.monotonic()
 
@@ -143,10 +145,10 @@ class _FileCapture:
             raise OSError(f"{path}: cannot be opened as a video")
         return capture
 
-    def _advance(self, decode: bool) -> np.ndarray | None:
-        """The next frame (decoded, or only grabbed), going round at the end when looping."""
+    def _advance(self) -> np.ndarray:
+        """The next frame, going round at the end when looping."""
         for attempt in range(2):
-            ok, image = self._capture.read() if decode else (self._capture.grab(), None)
+            ok, image = self._capture.read()
             if ok:
                 self._next += 1
                 self._in_file += 1
@@ -159,13 +161,15 @@ class _FileCapture:
 
     def read(self) -> tuple[np.ndarray, float] | None:
         if not self._realtime:
-            return self._advance(True), time.monotonic()
+            return self._advance(), time.monotonic()
         period = 1.0 / self.fps
-        while time.monotonic() - (self._start + self._next * period) > period:  # overdue: skip it
-            self._advance(False)
         due = self._start + self._next * period
         self._stop.wait(max(0.0, due - time.monotonic()))
-        return self._advance(True), due
+        image = self._advance()
+        decoded = time.monotonic()
+        # A frame decoded more than a period after it was due (decoding is slower than the
+        # file's rate) was not there to capture any earlier: it is stamped when it is.
+        return image, due if decoded - due <= period else decoded
 
     def close(self) -> None:
         self._capture.release()

@@ -1,0 +1,141 @@
+"""Benchmark of `handgraph live`: sustained frame sets per second, capture-to-3D latency and
+memory over a run, with video files played in real time as cameras.
+
+    python bench/bench_live.py                                  # 4 cameras, 1080p, 30 fps, 60 s
+    python bench/bench_live.py --size 4K --duration 30
+    python bench/bench_live.py --cameras 8 --duration 30        # cameras 4-7 repeat 0-3's views
+
+The clip is bench_frontend's scene (the man by the bus on a plane moving in front of four
+calibrated cameras, 90 % of the frame's height), 30 frames forward then the same backward, so
+that played with --loop it goes on without a jump. The run is the CLI's own pipeline
+(:class:`handgraph.clients.live.pipeline.LiveRun`: MediaPipe's models, one onnxruntime thread
+each, the in-process IncrementalSmoother). Every ``--every`` seconds it samples the live figures
+(LiveFigures.snapshot) and the process's resident memory, prints a row, and at the end writes
+its section of docs/benchmarks.md (unless --no-write). Absolute figures depend on how busy the
+shared machine is; the table says what the load average was.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import cv2
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_frontend import RESOLUTIONS, scene_clip  # noqa: E402
+from handgraph.clients.frontend.pipeline import build_front_end  # noqa: E402
+from handgraph.clients.frontend.sample_clip import load_photo, write_video  # noqa: E402
+from handgraph.clients.live.causal import warm_up  # noqa: E402
+from handgraph.clients.live.pipeline import LiveRun, LiveSettings  # noqa: E402
+from handgraph.clients.live.sources import ReplayClock, open_source  # noqa: E402
+from handgraph.estimators.camera import Rig  # noqa: E402
+from report import command_line, machine, write_section  # noqa: E402
+
+HALF_LOOP = 30  # frames forward, then back
+
+
+def resident_mib() -> float:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def looping_clip(size: tuple[int, int], cameras: int, folder: Path) -> tuple[Rig, list[str]]:
+    """The scene's 4 cameras (repeated up to ``cameras``), each video 30 frames forward then back."""
+    rig, paths = scene_clip(load_photo(), size, HALF_LOOP, folder)
+    looped = []
+    for path in paths:
+        capture, frames = cv2.VideoCapture(str(path)), []
+        while len(frames) < HALF_LOOP and (grabbed := capture.read())[0]:
+            frames.append(grabbed[1])
+        capture.release()
+        looped.append(str(write_video(path.with_name("loop_" + path.name), frames + frames[::-1], fps=30.0)))
+    rig = Rig(tuple(rig.cameras[c % 4].with_name(f"cam{c}") for c in range(cameras)))
+    return rig, [looped[c % 4] for c in range(cameras)]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--size", choices=sorted(RESOLUTIONS), default="1080p")
+    parser.add_argument("--cameras", type=int, default=4)
+    parser.add_argument("--duration", type=float, default=60.0, help="seconds of live run (default 60)")
+    parser.add_argument("--every", type=float, default=10.0, help="seconds between samples (default 10)")
+    parser.add_argument("--no-write", action="store_true", help="print only; leave docs/benchmarks.md alone")
+    args = parser.parse_args()
+
+    size = RESOLUTIONS[args.size]
+    front = build_front_end(threads=1)
+    warm_up(front, size)
+    with tempfile.TemporaryDirectory(prefix="handgraph-bench-live-") as scratch:
+        rig, videos = looping_clip(size, args.cameras, Path(scratch))
+        clock = ReplayClock()
+        openers = [open_source(v, realtime=True, loop=True, clock=clock) for v in videos]
+        run = LiveRun(rig, openers, videos, front, LiveSettings(duration_s=args.duration, report_every_s=None))
+        rows, stop = [], threading.Event()
+
+        def sample():
+            started = time.monotonic()
+            previous = None
+            while not stop.wait(args.every):
+                snapshot = run.figures.snapshot()
+                done = snapshot["sets_estimated"] - (previous["sets_estimated"] if previous else 0)
+                interval = args.every
+                rows.append((time.monotonic() - started, done / interval, snapshot, resident_mib(), os.getloadavg()[0]))
+                previous = snapshot
+                r = rows[-1]
+                print(
+                    f"{r[0]:6.1f} s  {r[1]:5.2f} sets/s  p50 {snapshot['latency_ms']['p50']} ms  p99 {snapshot['latency_ms']['p99']} ms  "
+                    f"dropped {snapshot['sets_dropped']}/{snapshot['sets_grouped']}  pending max {snapshot['pending_max']}  "
+                    f"{r[3]:.0f} MiB  load {r[4]:.1f}",
+                    flush=True,
+                )
+
+        sampler = threading.Thread(target=sample, daemon=True)
+        memory_before = resident_mib()
+        sampler.start()
+        final = run.run()
+        stop.set()
+        sampler.join()
+
+    skew = max((c["skew_ms"]["p99"] or 0.0) for c in final["cameras"])
+    lines = [
+        f"## Live: {args.cameras} cameras at {args.size} ({size[0]}x{size[1]}), 30 fps files played in real time",
+        "",
+        (
+            f"Command: `{command_line()}` ({machine()}; MediaPipe's models on onnxruntime's CPU provider, one thread each; "
+            "in-process IncrementalSmoother; 2 cores shared with other work: the load average is in the table). "
+            f"Resident memory before the cameras started: {memory_before:.0f} MiB."
+        ),
+        "",
+        "| time | sets/s (interval) | latency p50 (last 1000) | p99 | dropped / grouped (so far) | pending max | resident memory | load average |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for t, rate, snapshot, mib, load in rows:
+        latency = snapshot["latency_ms"]
+        lines.append(
+            f"| {t:.0f} s | {rate:.2f} | {latency['p50']} ms | {latency['p99']} ms | {snapshot['sets_dropped']} / {snapshot['sets_grouped']} "
+            f"| {snapshot['pending_max']} | {mib:.0f} MiB | {load:.1f} |"
+        )
+    lines += [
+        "",
+        (
+            f"Whole run: {final['sets_estimated']} sets in 3D in {final['elapsed_s']:.0f} s "
+            f"({final['sets_estimated'] / final['elapsed_s']:.2f} sets/s), {final['sets_dropped']} of {final['sets_grouped']} sets dropped, "
+            f"per-camera skew p99 at most {skew:.1f} ms (files replayed on one clock), front end: {final['front_end']}."
+        ),
+    ]
+    body = "\n".join(lines)
+    print(body)
+    if not args.no_write:
+        write_section(f"bench_live_{args.cameras}x{args.size}", body)
+
+
+if __name__ == "__main__":
+    main()
