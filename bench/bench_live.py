@@ -26,12 +26,13 @@ import time
 from pathlib import Path
 
 import cv2
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_frontend import RESOLUTIONS, scene_clip  # noqa: E402
 from handgraph.clients.frontend.pipeline import build_front_end  # noqa: E402
 from handgraph.clients.frontend.sample_clip import load_photo, write_video  # noqa: E402
-from handgraph.clients.live.causal import warm_up  # noqa: E402
+from handgraph.clients.live.causal import CausalFrontEnd, warm_up  # noqa: E402
 from handgraph.clients.live.pipeline import LiveRun, LiveSettings  # noqa: E402
 from handgraph.clients.live.sources import ReplayClock, open_source  # noqa: E402
 from handgraph.estimators.camera import Rig  # noqa: E402
@@ -61,12 +62,32 @@ def looping_clip(size: tuple[int, int], cameras: int, folder: Path) -> tuple[Rig
     return rig, [looped[c % 4] for c in range(cameras)]
 
 
+def step_ms(rig: Rig, videos: list[str], fronts: dict, sets: int = 8, rounds: int = 2) -> dict:
+    """Median ms per frame set of the causal front end on the clip's first ``sets`` sets, for
+    each front end of ``fronts`` (label -> FrontEnd), taken in turns so that the machine's load
+    weighs on all of them alike."""
+    captures = [cv2.VideoCapture(v) for v in videos]
+    frames = [[c.read()[1] for c in captures] for _ in range(sets)]
+    for capture in captures:
+        capture.release()
+    samples = {label: [] for label in fronts}
+    for _ in range(rounds):
+        for label, front in fronts.items():
+            causal = CausalFrontEnd(front, rig)
+            for images in frames:
+                tick = time.perf_counter()
+                causal.step(images)
+                samples[label].append((time.perf_counter() - tick) * 1000)
+    return {label: float(np.median(values)) for label, values in samples.items()}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--size", choices=sorted(RESOLUTIONS), default="1080p")
     parser.add_argument("--cameras", type=int, default=4)
     parser.add_argument("--duration", type=float, default=60.0, help="seconds of live run (default 60)")
     parser.add_argument("--every", type=float, default=10.0, help="seconds between samples (default 10)")
+    parser.add_argument("--no-threads-check", action="store_true", help="skip the front end's one-thread vs default-threads measurement")
     parser.add_argument("--no-write", action="store_true", help="print only; leave docs/benchmarks.md alone")
     args = parser.parse_args()
 
@@ -75,6 +96,13 @@ def main() -> None:
     warm_up(front, size)
     with tempfile.TemporaryDirectory(prefix="handgraph-bench-live-") as scratch:
         rig, videos = looping_clip(size, args.cameras, Path(scratch))
+        threads = None
+        if not args.no_threads_check:
+            pooled = build_front_end()
+            warm_up(pooled, size)
+            threads = step_ms(rig, videos, {"1": front, "default": pooled})
+            del pooled
+            print(f"front end per set: one thread {threads['1']:.0f} ms, default threads {threads['default']:.0f} ms", flush=True)
         clock = ReplayClock()
         openers = [open_source(v, realtime=True, loop=True, clock=clock) for v in videos]
         run = LiveRun(rig, openers, videos, front, LiveSettings(duration_s=args.duration, report_every_s=None))
@@ -131,6 +159,15 @@ def main() -> None:
             f"per-camera skew p99 at most {skew:.1f} ms (files replayed on one clock), front end: {final['front_end']}."
         ),
     ]
+    if threads is not None:
+        lines += [
+            "",
+            (
+                f"The causal front end per set on the clip's first 8 sets, in turns (median): one onnxruntime thread per model "
+                f"{threads['1']:.0f} ms, onnxruntime's default threads {threads['default']:.0f} ms "
+                f"({threads['default'] / threads['1']:.2f} x): why `live` runs one thread per model by default."
+            ),
+        ]
     body = "\n".join(lines)
     print(body)
     if not args.no_write:

@@ -68,27 +68,29 @@ class PosesWriter:
 
     def __init__(self, path: Path):
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.path, "w", encoding="utf-8", newline="\n")
-        self._revisions = None
+        self._file = self._revisions = None  # opened with their first record: a run that fails at the start writes nothing
         self.frames = self.revised = 0
 
     def frame(self, poses: FramePoses) -> None:
+        if self._file is None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._file = open(self.path, "w", encoding="utf-8", newline="\n")
         self._file.write(poses_jsonl_line(poses))
         self._file.flush()
         self.frames += 1
 
     def revision(self, poses: FramePoses) -> None:
         if self._revisions is None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
             self._revisions = open(revisions_path(self.path), "w", encoding="utf-8", newline="\n")
         self._revisions.write(poses_jsonl_line(poses))
         self._revisions.flush()
         self.revised += 1
 
     def close(self) -> None:
-        self._file.close()
-        if self._revisions is not None:
-            self._revisions.close()
+        for file in (self._file, self._revisions):
+            if file is not None:
+                file.close()
 
 
 class LocalEstimator:
@@ -272,7 +274,7 @@ class LiveRun:
             self._errors.append(error)
             self.stop()
             if target == self._detect:
-                self._detections.put(None)
+                self._put(None)
 
     def _first_frames(self) -> tuple[list[tuple[int, int]], float]:
         """Every camera's first frame size, and the earliest capture time (the run's zero)."""
@@ -323,10 +325,11 @@ class LiveRun:
             self._put(frame)
             sent += 1
         self.stop()
-        self._detections.put(None)
+        self._put(None)  # the end
 
-    def _put(self, frame: FrameDetections) -> None:
-        """Into the 3D stage's queue, waiting while it is full (the slot drops sets meanwhile)."""
+    def _put(self, frame: FrameDetections | None) -> None:
+        """Into the 3D stage's queue, waiting while it is full (the slot drops sets meanwhile);
+        given up once some thread failed (the 3D stage may be the one gone)."""
         while True:
             try:
                 self._detections.put(frame, timeout=0.5)
