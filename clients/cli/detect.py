@@ -79,8 +79,9 @@ def _add_detect_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def add_model_arguments(parser: argparse.ArgumentParser) -> None:
-    """The front end's models and tracker options (read back by :func:`front_end_from_args`)."""
+def add_model_arguments(parser: argparse.ArgumentParser, threads_default: str = "one per core") -> None:
+    """The front end's models and tracker options (read back by :func:`front_end_from_args`);
+    ``threads_default`` says in --threads' help what the command does without it."""
     models = parser.add_argument_group(
         "models", "the published pipeline's ONNX models (default: MediaPipe's, installed on first use)"
     )
@@ -100,7 +101,7 @@ def add_model_arguments(parser: argparse.ArgumentParser) -> None:
     models.add_argument("--no-redetect", action="store_true", help="do not look for lost hands with the palm detector")
     models.add_argument("--no-side-check", action="store_true", help="do not let the other views correct a view's left/right")
     models.add_argument("--providers", choices=("cpu", "cuda"), default="cpu", help="onnxruntime providers (default: cpu)")
-    models.add_argument("--threads", type=int, help="onnxruntime threads per model (default: one per core)")
+    models.add_argument("--threads", type=int, help=f"onnxruntime threads per model (default: {threads_default})")
 
 
 def _tracker(spec: str):

@@ -55,7 +55,7 @@ def add_parser(sub) -> None:
     parser.add_argument("--figures-out", metavar="JSON", help="write the final figures there as JSON")
     parser.add_argument("--min-confidence", type=float, default=0.1, help="drop joints less confident than this (default: 0.1)")
     parser.add_argument("--config", help="estimator configuration, .toml or .json (see EstimatorConfig)")
-    add_model_arguments(parser)
+    add_model_arguments(parser, threads_default="1: the cameras, the front end and the 3D stage share the cores")
     add_remote_arguments(parser)
     parser.set_defaults(func=run_live)
 
