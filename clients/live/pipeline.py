@@ -286,7 +286,11 @@ class LiveRun:
                     break
                 self.board.condition.wait(left)
             frames = list(self.board.frames)
-        silent = [f"{reader.name} ({source}{': ' + reader.error if reader.error else ''})" for reader, source, frame in zip(self.readers, self.sources, frames) if frame is None]
+        silent = []
+        for reader, source, frame in zip(self.readers, self.sources, frames):
+            if frame is None:
+                why = reader.stats()["ended"] or reader.error  # what ended it, or its last failure to connect
+                silent.append(f"{reader.name} ({source}{': ' + why if why else ''})")
         if silent:
             raise VideoError(f"cameras: no frame from {', '.join(silent)} within {self.settings.start_timeout_s:g} s", "cameras")
         return [frame.size for frame in frames], min(frame.time for frame in frames)

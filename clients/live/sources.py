@@ -282,6 +282,7 @@ class CameraReader:
         self.fps: float | None = None
         self.error: str | None = None  # the last connection failure
         self._thread = threading.Thread(target=self._supervise, name=f"camera {name}", daemon=True)
+        self._reading: list[threading.Thread] = []  # connections' reading threads not known to have ended
 
     # -- control ----------------------------------------------------------------------------
 
@@ -290,10 +291,17 @@ class CameraReader:
         return self
 
     def stop(self, timeout: float = 5.0) -> None:
+        """Stop, and wait (at most ``timeout`` s in all) for the threads to end: the process may
+        exit next, and a thread still decoding in OpenCV then would abort it. A read that hangs
+        is not waited for beyond the timeout."""
+        deadline = time.monotonic() + timeout
         self._stop.set()
         with self._changed:
+            self._generation += 1  # what the reading thread reads next is dropped, and it ends
             self._changed.notify_all()
         self._thread.join(timeout)
+        for thread in self._reading:
+            thread.join(max(0.0, deadline - time.monotonic()))
 
     def stats(self) -> dict:
         with self._lock:
@@ -359,7 +367,9 @@ class CameraReader:
             self._last_frame_at = time.monotonic()
             frames_before = self.frames
             self._changed.notify_all()
-        threading.Thread(target=self._read, args=(capture, generation), name=f"camera {self.name} reader", daemon=True).start()
+        reading = threading.Thread(target=self._read, args=(capture, generation), name=f"camera {self.name} reader", daemon=True)
+        self._reading = [thread for thread in self._reading if thread.is_alive()] + [reading]
+        reading.start()
         with self._changed:
             while not (self._lost or self._ended is not None or self._stop.is_set()):
                 stalled_at = self._last_frame_at + self.stall_s

@@ -228,7 +228,7 @@ def test_a_source_that_ends_is_not_reconnected_and_a_stopped_reader_ends():
         assert ending.wait_for(lambda r: r.state == "ended", WAIT_S)
         assert ending.stats()["reconnects"] == 0 and ending.stats()["frames"] == 2
         assert blocked.wait_for(lambda r: r.frames == 1, WAIT_S)
-        blocked.stop()
+        blocked.stop(timeout=0.5)  # its read hangs: not waited for beyond the timeout
         assert blocked.stats()["state"] == "ended" and board.ended == [True, True]
     finally:
         release.set()
