@@ -39,6 +39,7 @@ from handgraph.estimators.config import EstimatorConfig
 from handgraph.estimators.incremental import IncrementalSmoother
 from handgraph.estimators.io.poses import poses_jsonl_line
 from handgraph.estimators.types import HAND_SIDES, FrameDetections, FramePoses, HandSlot
+from handgraph.service.memory import CHECK_EVERY_S, GROWTH_MIB, limit_arenas, release_freed_memory, resident_mib
 from handgraph.service.workers import _by_hand as joints_by_hand
 from handgraph.service.workers import _revised as revised_since
 
@@ -228,6 +229,7 @@ class LiveRun:
         """Run until the sources end, ``max_sets`` or ``duration_s`` is reached, or :meth:`stop`
         (Ctrl-C stops it too); the final figures (:meth:`LiveFigures.snapshot`)."""
         try:
+            limit_arenas()  # before the threads start: frames freed in other threads than made them fragment per-thread arenas
             for reader in self.readers:
                 reader.start()
             sizes, self._start = self._first_frames()
@@ -241,6 +243,7 @@ class LiveRun:
                 threading.Thread(target=self._guard, args=(self._group,), name="live grouper", daemon=True),
                 threading.Thread(target=self._guard, args=(self._detect, front), name="live front end", daemon=True),
             ]
+            threads.append(threading.Thread(target=self._guard, args=(self._release_memory,), name="live memory", daemon=True))
             if self.settings.report_every_s:
                 threads.append(threading.Thread(target=self._guard, args=(self._print_figures,), name="live figures", daemon=True))
             for thread in threads:
@@ -362,6 +365,16 @@ class LiveRun:
                 self.writer.revision(poses)
 
         estimator.run(self._frames(), on_result, on_revision)
+
+    def _release_memory(self) -> None:
+        """Give freed pages back to the system once resident memory has grown by GROWTH_MIB
+        (as the service does, handgraph.service.memory): every frame set is megabytes of images,
+        made in one thread and freed in another, and glibc otherwise keeps the pages."""
+        floor = resident_mib()
+        while not self._stop.wait(CHECK_EVERY_S):
+            if resident_mib() > floor + GROWTH_MIB:
+                release_freed_memory()
+                floor = resident_mib()
 
     def _print_figures(self) -> None:
         while not self._stop.wait(self.settings.report_every_s):
