@@ -299,7 +299,8 @@ class CameraReader:
         with self._changed:
             self._generation += 1  # what the reading thread reads next is dropped, and it ends
             self._changed.notify_all()
-        self._thread.join(timeout)
+        if self._thread.ident is not None:  # started
+            self._thread.join(timeout)
         for thread in self._reading:
             thread.join(max(0.0, deadline - time.monotonic()))
 
