@@ -304,11 +304,12 @@ def stream_recording(
         seconds.append(perf_counter() - tick)
         if progress:
             progress(1)
-    return _lay_out(frames), smoother, np.array(seconds)
+    return poses_by_track(frames), smoother, np.array(seconds)
 
 
-def _lay_out(frames: Sequence[FramePoses]) -> Poses:
-    """Per-frame poses with varying hands -> Poses with one slot per track (module docstring)."""
+def poses_by_track(frames: Sequence[FramePoses]) -> Poses:
+    """Per-frame poses with varying hands (an :class:`AssociatingSmoother`'s) -> Poses with one
+    slot per track (module docstring)."""
     slots, column = _slots_of((h.track, h.side, -1 if h.person is None else h.person) for f in frames for h in f.hands)
     T, K = len(frames), len(slots)
     joints = np.full((T, K, NUM_JOINTS, 3), np.nan)

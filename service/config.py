@@ -109,7 +109,8 @@ class ServerConfig:
     young session's reopen is bounded too: at most ~10 s of frames replayed (~1.9 s for 300
     frames). A checkpoint costs its frame ~15 ms and ~760 KiB of journal writes (the
     estimator and the 256 kept results), about what 10 s of 30 fps frames write themselves, plus
-    the frames kept for the motion metrics (up to 2.2 MiB for two hands: workers.KINEMATICS_FRAMES)."""
+    the frames kept for the motion metrics (up to 2.2 MiB for two hands, ~8 MiB for 8:
+    workers.KINEMATICS_FRAMES)."""
     drain_s: float = 1.0
     """On SIGTERM: health says NOT_SERVING (and streams refuse new frames) this long before the
     server stops taking calls, so load balancers and health checkers can see it."""

@@ -711,16 +711,11 @@ class SessionManager:
     async def kinematics(self, session: Session, since_s: float | None, config: KinematicsConfig) -> KinematicsSpan:
         """The motion metrics of the session's committed results (from ``since_s`` on), from
         the frames its worker keeps; FailedPrecondition where there are too few of them."""
-        if session.associate:
-            raise FailedPrecondition(
-                "KINEMATICS", "session", "GetKinematics serves fixed-slot sessions; an association session's hands vary by frame "
-                "(smooth its frames with kinematics = true instead)",
-            )  # fmt: skip
         key = (session.principal, session.session_id)
         async with session.lock:  # after the frame in progress, on the estimator it left
             await self._ensure_loaded(session)
             try:
-                span = await self.pool.kinematics(session.worker, key, session.hands, since_s, config)
+                span = await self.pool.kinematics(session.worker, key, session.hands, since_s, config)  # hands None: associating
             except WorkerLost:
                 self.metrics.worker_restarts.inc()
                 session.loaded_generation = None

@@ -112,8 +112,8 @@ class _StreamState:
     sent: dict = field(default_factory=dict)  # sequence -> {hand slot: joints [21, 3] last sent}
     frames_since_revision: int = 0
     # Each added frame's first estimate, as sent (joints float32), for the motion metrics: the
-    # last KINEMATICS_FRAMES of them. None in an association stream (its hands vary by frame).
-    committed: deque | None = field(default_factory=lambda: deque(maxlen=KINEMATICS_FRAMES))
+    # last KINEMATICS_FRAMES of them.
+    committed: deque = field(default_factory=lambda: deque(maxlen=KINEMATICS_FRAMES))
 
 
 class WorkerState:
@@ -133,7 +133,7 @@ class WorkerState:
         if hands is None:
             from handgraph.estimators.multiperson import AssociatingSmoother
 
-            self.streams[key] = _StreamState(AssociatingSmoother(rig, config), committed=None)
+            self.streams[key] = _StreamState(AssociatingSmoother(rig, config))
         else:
             from handgraph.estimators.incremental import IncrementalSmoother
 
@@ -143,8 +143,7 @@ class WorkerState:
         """The stream's state as bytes: the smoother's checkpoint, the revision bookkeeping and
         the frames kept for the motion metrics."""
         state = self.streams[key]
-        kept = None if state.committed is None else list(state.committed)
-        return pickle.dumps((state.smoother.checkpoint(), state.sequence_by_time, state.frames_since_revision, kept))
+        return pickle.dumps((state.smoother.checkpoint(), state.sequence_by_time, state.frames_since_revision, list(state.committed)))
 
     def restore(self, key: StreamKey, rig: Rig, config: EstimatorConfig, hands: tuple[HandSlot, ...] | None, checkpoint: bytes) -> None:
         """Hold the stream's estimator as :meth:`checkpoint` saved it."""
@@ -157,7 +156,8 @@ class WorkerState:
             from handgraph.estimators.incremental import IncrementalSmoother
 
             restored = IncrementalSmoother.restore(rig, config, hands, smoother)
-        kept = None if committed is None else deque(committed, maxlen=KINEMATICS_FRAMES)
+        # An association stream checkpointed before its frames were kept for the metrics has None.
+        kept = deque(committed or (), maxlen=KINEMATICS_FRAMES)
         self.streams[key] = _StreamState(restored, sequence_by_time, frames_since_revision=frames_since_revision, committed=kept)
 
     def close_stream(self, key: StreamKey) -> bool:
@@ -178,8 +178,7 @@ class WorkerState:
             except Exception as error:  # noqa: BLE001 - the caller drops this stream's state
                 raise FrameFailure(sequence, type(error).__name__, str(error)) from error
             state.sequence_by_time[frame.time] = sequence
-            if state.committed is not None:
-                state.committed.append(_as_sent(poses))
+            state.committed.append(_as_sent(poses))
             while len(state.sequence_by_time) > revisable:  # oldest first: dicts keep order
                 state.sent.pop(state.sequence_by_time.pop(next(iter(state.sequence_by_time))), None)
             revisions = []
@@ -228,10 +227,16 @@ class WorkerState:
             metrics = KinematicsSpan(Kinematics([], [f"no motion metrics: {error}"]), len(poses), *_span(poses.times))
         return poses, metrics
 
-    def kinematics(self, key: StreamKey, hands: tuple[HandSlot, ...], since_s: float | None, config: KinematicsConfig) -> KinematicsSpan:
+    def kinematics(self, key: StreamKey, hands: tuple[HandSlot, ...] | None, since_s: float | None, config: KinematicsConfig) -> KinematicsSpan:
         """The motion metrics of the stream's kept frames (from ``since_s`` on, if given) as
-        poses of the session's ``hands``; KinematicsError where they cannot be computed."""
+        poses of the session's ``hands``, or, in an association stream (``hands`` None), one slot
+        per hand track as :func:`~handgraph.estimators.multiperson.poses_by_track` lays them out;
+        KinematicsError where they cannot be computed."""
         kept = [f for f in self.streams[key].committed if since_s is None or f.time >= since_s]
+        if hands is None:
+            from handgraph.estimators.multiperson import poses_by_track
+
+            return _metrics(poses_by_track([f.as_frame_poses() for f in kept]), config)
         shape = (len(kept), len(hands), NUM_JOINTS)
         poses = Poses(
             frames=[f.frame for f in kept], times=[f.time for f in kept],
@@ -272,10 +277,20 @@ class _Kept:
     time: float
     joints: np.ndarray  # [H, 21, 3] float32 m
     valid: np.ndarray  # [H, 21]
+    # The frame's hands: an association stream's vary by frame. (A checkpoint written before
+    # they were kept has none: only fixed-slot streams kept frames then, and theirs are the
+    # session's.)
+    hands: tuple[HandSlot, ...] = ()
+
+    def as_frame_poses(self) -> FramePoses:
+        shape = self.valid.shape
+        return FramePoses(
+            self.frame, self.time, self.joints.astype(np.float64), self.valid, np.zeros(shape, dtype=np.int64), np.full(shape, np.nan), self.hands,
+        )  # fmt: skip
 
 
 def _as_sent(poses: FramePoses) -> _Kept:
-    return _Kept(int(poses.frame), float(poses.time), poses.joints.astype(np.float32), poses.valid.copy())
+    return _Kept(int(poses.frame), float(poses.time), poses.joints.astype(np.float32), poses.valid.copy(), tuple(poses.hands))
 
 
 def _by_hand(poses) -> dict:
@@ -384,7 +399,7 @@ class BaseWorkerPool:
         """See :meth:`WorkerState.smooth`; ``on_progress(frames_done)`` runs on the event loop."""
         return await self._call(worker, "smooth", (rig, config, detections, method, deadline_unix_s, kinematics), on_progress)
 
-    async def kinematics(self, worker: int, key: StreamKey, hands: tuple[HandSlot, ...], since_s: float | None, config: KinematicsConfig) -> KinematicsSpan:
+    async def kinematics(self, worker: int, key: StreamKey, hands: tuple[HandSlot, ...] | None, since_s: float | None, config: KinematicsConfig) -> KinematicsSpan:
         """See :meth:`WorkerState.kinematics`."""
         return await self._call(worker, "kinematics", (key, hands, since_s, config))
 

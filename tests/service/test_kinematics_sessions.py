@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from handgraph.clients.client import Client, ServiceError
 from handgraph.estimators.kinematics import KinematicsConfig, kinematics
+from handgraph.estimators.multiperson import poses_by_track
 from handgraph.estimators.types import Poses
 from handgraph.service import servicer
 from handgraph.service.errors import FailedPrecondition
@@ -18,7 +19,7 @@ from handgraph.service.journal import MemoryJournal
 from handgraph.v1 import handgraph_pb2 as pb
 from handgraph.v1.convert import InvalidFields, kinematics_config, kinematics_from_proto, kinematics_to_proto
 
-from test_association_sessions import crew_request  # noqa: F401  (a fixture)
+from test_association_sessions import crew_frames, crew_request  # noqa: F401  (fixtures)
 from test_sessions import ALICE, counter, frames, managers, request_for, run, stream  # noqa: F401  (fixtures)
 
 # Windows of 1 s over the 2 s test sequence; a few draws, so that the intervals are compared too.
@@ -103,15 +104,26 @@ def test_too_few_frames_are_a_failed_precondition(managers, request_for, frames)
     assert (refused.value.kind, refused.value.subject) == ("KINEMATICS", "frames")
 
 
-def test_an_association_session_has_no_live_metrics(managers, crew_request):
-    manager = managers()
+def test_an_association_session_gives_the_metrics_of_its_hand_tracks(managers, crew_request, crew_frames):
+    """Its hands vary by frame: the metrics are those of one slot per hand track, as a recording
+    streamed through the AssociatingSmoother lays them out (and across a restart too)."""
+    journal = MemoryJournal()
+    manager, restarted = managers(journal, 10), managers(journal, 10)
 
     async def scenario():
-        await manager.kinematics(await manager.create(ALICE, crew_request()), None, CONFIG)
+        session = await manager.create(ALICE, crew_request("crew"))
+        results = [outcome.poses for outcome in await stream(manager, session, crew_frames)]
+        live = await manager.kinematics(session, None, CONFIG)
+        await restarted.recover()
+        return results, live, await restarted.kinematics(restarted.get(ALICE, "crew"), None, CONFIG)
 
-    with pytest.raises(FailedPrecondition) as refused:
-        run(scenario())
-    assert (refused.value.kind, refused.value.subject) == ("KINEMATICS", "session")
+    results, live, after_restart = run(scenario())
+    tracks = poses_by_track([dataclasses.replace(frame, joints=frame.joints.astype(np.float32).astype(np.float64)) for frame in results])
+    assert live.frames == len(crew_frames) and len(tracks.hands) >= 6
+    expected = kinematics(tracks, CONFIG)
+    assert_same_rows(live.metrics.rows, expected.rows)
+    assert {row.person for row in live.metrics.rows} == {0, 1, 2}, "three people's metrics"
+    assert_same_rows(after_restart.metrics.rows, expected.rows)
 
 
 @pytest.mark.parametrize("window_s, resamples, field", [(-1.0, 0, "window_s"), (0.2, 0, "window_s"), (float("nan"), 0, "window_s"), (10.0, 101, "resamples")])

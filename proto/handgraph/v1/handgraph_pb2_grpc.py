@@ -124,7 +124,8 @@ class HandGraphServicer:
     def GetKinematics(self, request, context):
         """The motion metrics (docs/kinematics.md) of a live session's committed results so far, over
         the whole span asked for and over windows: rolling figures for a backend that streams a
-        live procedure. Fixed-slot sessions; from the last 3600 committed frames (docs/service.md).
+        live procedure. From the last 3600 committed frames; an association session's per hand
+        track (docs/service.md).
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
