@@ -1,7 +1,7 @@
 """Why smoothing matters, measured: motion metrics (estimators/kinematics) from the truth and
 from each estimator on the simulated operating room (issue 14 item 2).
 
-    python bench/bench_kinematics.py                       # L0-L2, 300 frames: a few minutes on 2 cores
+    python bench/bench_kinematics.py                       # L0-L5, 300 frames: ~10 minutes on 2 cores
     python bench/bench_kinematics.py --levels L1 --no-write
 
 For each level it simulates one recording, estimates it with batch, incremental and weighted
@@ -9,6 +9,12 @@ DLT, computes the metrics of the truth and of each estimate over the whole recor
 confidence intervals: they do not change the values) and prints, per hand's wrist, each metric
 side by side, with the issue's targets for batch checked. It rewrites its section of
 docs/benchmarks.md.
+
+On the crew levels (L3-L5) the estimate's hands are associated without their identities, so
+each estimated hand track is first given the true hand it is matched to in most frames
+(identity_metrics.match_hands, per frame within 50 mm): a true hand's estimate is every track
+given to it, so that a hand split into fragments, or a fragment of another hand, shows in its
+figures rather than being matched away frame by frame.
 """
 
 from __future__ import annotations
@@ -23,9 +29,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))
 from report import command_line, machine, write_section  # noqa: E402
 
+from handgraph.estimators.identity_metrics import match_hands  # noqa: E402
 from handgraph.estimators.kinematics import KinematicsConfig, kinematics  # noqa: E402
 from handgraph.estimators.methods import estimate  # noqa: E402
-from handgraph.estimators.simulation import simulate_operating_room  # noqa: E402
+from handgraph.estimators.simulation import CREW_LEVELS, simulate_operating_room  # noqa: E402
+from handgraph.estimators.skeleton import NUM_JOINTS  # noqa: E402
+from handgraph.estimators.types import Poses  # noqa: E402
 
 METHODS = ("batch", "incremental", "dlt")
 METRICS = ("path_length", "mean_speed", "rms_jerk", "ldlj", "sparc", "idle_time", "movement_count")
@@ -36,14 +45,41 @@ CONFIG = KinematicsConfig(resamples=0)
 
 
 def wrist_metrics(poses) -> dict[tuple[str, str], float]:
-    """{(hand, metric): value} of each hand's wrist over the whole recording."""
+    """{(hand, metric): value} of each hand's wrist over the whole recording; a hand is named
+    with its person where the poses have people ("p1 left")."""
     rows = kinematics(poses, CONFIG).rows
     whole = (rows[0].window_start_s, max(r.window_end_s for r in rows))
     return {
-        (r.hand, r.metric): r.value
+        (r.hand if r.person is None else f"p{r.person} {r.hand}", r.metric): r.value
         for r in rows
         if r.point == "wrist" and r.hand != "both" and (r.window_start_s, r.window_end_s) == whole and r.metric in METRICS
     }
+
+
+def on_true_hands(estimate: Poses, truth: Poses) -> Poses:
+    """The estimate with the truth's hand slots: each estimated track under the true hand it is
+    matched to in most frames (module docstring); where two tracks given to one true hand share
+    a frame, the one matched to it in more frames."""
+    partner = match_hands(estimate, truth, np.ones(NUM_JOINTS, dtype=bool)).partner  # [T, Ht] estimated hand or -1
+    T, Ht = partner.shape
+    votes = np.zeros((len(estimate.hands), Ht), dtype=np.int64)
+    for k in range(Ht):
+        matched = partner[:, k] >= 0
+        np.add.at(votes[:, k], partner[matched, k], 1)
+    joints = np.full((T, Ht, NUM_JOINTS, 3), np.nan)
+    valid = np.zeros((T, Ht, NUM_JOINTS), dtype=bool)
+    on_truth_frames = np.searchsorted(truth.frames, estimate.frames)
+    for e in np.argsort(votes.max(axis=1)):  # fewest votes first: the best-matched track is written last
+        if votes[e].max() == 0:
+            continue  # matched to no true hand: a false hand, not a true hand's figures
+        k = int(votes[e].argmax())
+        present = estimate.valid[:, e].any(axis=-1)
+        rows = on_truth_frames[present]
+        joints[rows, k], valid[rows, k] = estimate.joints[present, e], estimate.valid[present, e]
+    return Poses(
+        frames=truth.frames, times=truth.times, joints=joints, valid=valid, views=np.zeros((T, Ht, NUM_JOINTS), dtype=np.int64),
+        reprojection_error=np.full((T, Ht, NUM_JOINTS), np.nan), hands=truth.hands,
+    )  # fmt: skip
 
 
 def off(metric: str, value: float, truth: float) -> str:
@@ -68,10 +104,12 @@ def level_rows(level: str, frames: int, seed: int) -> tuple[list[str], list[dict
     """The table's lines for one level, and one record per (hand, metric): truth, each method's
     value, and whether batch meets its target (None: no target)."""
     seq = simulate_operating_room(level, frames, seed=seed)
-    truth = wrist_metrics(seq.truth_poses())
+    true_poses = seq.truth_poses()
+    truth = wrist_metrics(true_poses)
     estimates = {}
     for method in METHODS:
-        estimates[method] = wrist_metrics(estimate(seq.rig, seq.detections, method=method))
+        poses = estimate(seq.rig, seq.detections, method=method)
+        estimates[method] = wrist_metrics(on_true_hands(poses, true_poses) if level in CREW_LEVELS else poses)
         print(f"  {level} {method} done", file=sys.stderr)
     lines, records = [], []
     for hand, metric in truth:
@@ -115,7 +153,7 @@ def findings(records: list[dict]) -> list[str]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--levels", nargs="+", default=["L0", "L1", "L2"])
+    parser.add_argument("--levels", nargs="+", default=["L0", "L1", "L2", *CREW_LEVELS])
     parser.add_argument("--frames", type=int, default=300)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-write", action="store_true")
@@ -136,7 +174,9 @@ def main() -> None:
             f"Command: `{command_line()}` ({machine()}). One simulated recording per level ({args.frames} frames at 30 fps, "
             f"seed {args.seed}); the metrics of docs/kinematics.md over the whole recording, of each hand's wrist, from the "
             "truth and from each estimate (in brackets: how far from the truth's, percent or difference). Units: m, m/s, "
-            "m/s^3, s; LDLJ and SPARC dimensionless.",
+            "m/s^3, s; LDLJ and SPARC dimensionless. On L3-L5 (three people, associated without identities) each "
+            "estimated hand track is scored as the true hand it matches in most frames (the bench's docstring); a "
+            "person's hands away from the room are gaps in truth and estimate alike.",
             "",
             *lines,
             "",
