@@ -36,10 +36,11 @@ _VIDEO_HELP = "one video file (or folder of images) per camera, in the rig's cam
 # Options
 
 
-def add_video_arguments(parser: argparse.ArgumentParser) -> None:
-    """--videos, --rig, --units and --offsets: the synchronised videos and their calibration."""
-    parser.add_argument("--videos", nargs="+", required=True, metavar="VIDEO", help=_VIDEO_HELP)
-    parser.add_argument("--rig", required=True, help="calibration: anipose/Pose2Sim/caliscope .toml or OpenCV .yaml/.json")
+def add_video_arguments(parser: argparse.ArgumentParser, required: bool = True) -> None:
+    """--videos, --rig, --units and --offsets: the synchronised videos and their calibration
+    (``required=False``: optional, for a command that can do without videos)."""
+    parser.add_argument("--videos", nargs="+", required=required, metavar="VIDEO", help=_VIDEO_HELP)
+    parser.add_argument("--rig", required=required, help="calibration: anipose/Pose2Sim/caliscope .toml or OpenCV .yaml/.json")
     parser.add_argument("--units", choices=("m", "mm"), default="m", help="units of the rig's translations (default: m)")
     parser.add_argument(
         "--offsets", nargs="+", type=int, metavar="N", help="frames to skip at the start of each video to synchronise them (default: 0 ...)"

@@ -13,7 +13,7 @@ import sys
 from handgraph.clients import installed_version
 from handgraph.clients.client import ServiceError
 
-from . import batch, demo, detect, evaluate, import_caliscope, import_openpose, kinematics, models, render, sample_clip, serve, simulate, smooth
+from . import batch, demo, detect, evaluate, import_caliscope, import_openpose, kinematics, models, render, report, sample_clip, serve, simulate, smooth
 from .errors import EXIT_INTERRUPTED, EXIT_REMOTE, EXIT_USAGE, INPUT_ERRORS
 
 
@@ -32,6 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.add_parser(sub)
     evaluate.add_parser(sub)
     kinematics.add_parser(sub)
+    report.add_parser(sub)
     serve.add_parser(sub)
     detect.add_parsers(sub)
     render.add_parser(sub)
