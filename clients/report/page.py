@@ -159,7 +159,7 @@ def _cameras_section(cameras: Sequence[CameraFrame]) -> str:
     )
     return (
         f'<section id="cameras"><h2>The cameras at frame {cameras[0].frame}</h2><p class="hint">The estimated hands '
-        f"reprojected into each camera (white), at the frame where the most joints were estimated.</p>"
+        f"reprojected into each camera (white), at the frame where the most joints were estimated; each view cut to the region of the hands.</p>"
         f'<div class="camera-grid">{figures}</div></section>'
     )
 

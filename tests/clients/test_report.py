@@ -149,7 +149,8 @@ def test_the_camera_frames_with_the_overlay(clip, tmp_path):
         page.wait_for("[...document.images].every(i => i.complete)")
         images = page.evaluate("[...document.querySelectorAll('figure.camera img')].map(i => [i.src.slice(0, 23), i.naturalWidth])")
         assert page.errors == []
-    assert images == [["data:image/jpeg;base64,", WIDTH]] * 2
+    assert [src for src, _ in images] == ["data:image/jpeg;base64,"] * 2
+    assert all(0 < width <= WIDTH for _, width in images), images  # cut to the hands, never wider than 640 px
 
 
 def _fails(argv, capsys, *expected) -> str:
