@@ -29,6 +29,7 @@ COMMANDS = {
     "simulate": (["simulate", "--frames", "300", "--model", "MODEL", "--out", "OUT"], "folder", "", "MODEL"),
     "demo": (["demo", "--frames", "300", "--out", "OUT"], "folder", "", None),
     "kinematics": (["kinematics", "--poses", "POSES", "--out", "OUT"], "folder", "", "POSES"),
+    "report": (["report", "--poses", "POSES", "--out", "OUT"], "file", ".html", "POSES"),
     "sample-clip": (["sample-clip", "--frames", "4", "--wheel", "MODEL", "--out", "OUT"], "folder", "", "MODEL"),
     "batch": (["batch", "--manifest", "MODEL", "--out", "OUT"], "folder", "", "MODEL"),  # the file as its manifest
 }
