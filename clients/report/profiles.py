@@ -81,8 +81,9 @@ def _periods(ranges: list[tuple[int, int]], times: np.ndarray, dt: float) -> lis
     return [(round(float(times[a]), 6), round(float(times[b - 1] + dt), 6)) for a, b in ranges]
 
 
-def profiles(poses: Poses, config: KinematicsConfig) -> Profiles:
-    """The series of every hand of ``poses`` (KinematicsError for poses the metrics refuse)."""
+def profiles(poses: Poses, config: KinematicsConfig, max_samples: int = MAX_SAMPLES) -> Profiles:
+    """The series of every hand of ``poses``, thinned to at most ``max_samples`` samples
+    (KinematicsError for poses the metrics refuse)."""
     dt_guess = float(np.median(np.diff(poses.times))) if len(poses) > 1 else 1.0
     grid = time_grid(poses.frames, poses.times, min_frames=smoothing_window(config, dt_guess))
     joints = np.full((grid.size, *poses.joints.shape[1:]), np.nan)  # [N, H, 21, 3] on the grid
@@ -90,7 +91,7 @@ def profiles(poses: Poses, config: KinematicsConfig) -> Profiles:
     measured = np.zeros((grid.size, *poses.valid.shape[1:]), dtype=bool)
     measured[grid.index] = poses.valid
     times = grid.times
-    step = max(1, math.ceil(grid.size / MAX_SAMPLES))
+    step = max(1, math.ceil(grid.size / max_samples))
     shown = np.arange(0, grid.size, step)
     people = list(dict.fromkeys(slot.person for slot in poses.hands))
     hands = []

@@ -13,6 +13,7 @@ from handgraph.clients.cli.main import main
 from handgraph.clients.frontend.sample_clip import write_video
 from handgraph.clients.report.definitions import DEFINITIONS
 from handgraph.clients.report.frames import WIDTH, fullest_frame
+from handgraph.clients.report.profiles import profiles
 from handgraph.estimators.camera import Rig
 from handgraph.estimators.io import read_poses, read_rig, write_poses, write_rig_toml
 from handgraph.estimators.kinematics import UNITS, KinematicsConfig, kinematics
@@ -71,7 +72,12 @@ def test_the_scrubber_moves_the_3d_view_and_the_time_cursor(surgeon_report):
         page.evaluate("view3d.dispatchEvent(new PointerEvent('pointerdown', {clientX: 100, clientY: 100, pointerId: 1}));"
                       "view3d.dispatchEvent(new PointerEvent('pointermove', {clientX: 180, clientY: 120, pointerId: 1}))")  # fmt: skip
         turned = page.evaluate("view3d.toDataURL()")
+        page.evaluate("scrub.value = '0'; scrub.dispatchEvent(new Event('input')); play.click()")
+        page.wait_for("Number(view3d.dataset.frame) > 10", timeout=10)  # playing, at the recording's speed
+        page.evaluate("play.click()")
+        label = page.evaluate("play.textContent")
         assert page.errors == []
+    assert label == "Play"  # paused again
     assert before[1] == "0" and after[1] == "60"
     assert after[0] != before[0] and turned != after[0]
     assert float(after[2]) > float(before[2])
@@ -93,6 +99,17 @@ def test_the_marked_movements_and_idle_periods_are_the_metrics(surgeon, surgeon_
         assert idle == len(hand["idle"])
         assert sum(b - a for a, b in hand["idle"]) == pytest.approx(whole[slot.label, "idle_time"], abs=1e-6)
     assert any(n > 0 for n, _ in marked)
+
+
+def test_long_recordings_are_thinned_for_the_page_but_not_their_periods(surgeon):
+    poses = read_poses(surgeon[1])
+    config = KinematicsConfig(resamples=0)
+    full, thin = profiles(poses, config), profiles(poses, config, max_samples=20)
+    assert len(full.times) == 90 and thin.times == full.times[::5] and thin.frames == full.frames[::5]
+    for whole, thinned in zip(full.hands, thin.hands):
+        assert len(thinned.speed) == len(thinned.aperture) == len(thinned.joints) == 18
+        assert thinned.speed == whole.speed[::5]
+        assert thinned.movements == whole.movements and thinned.idle == whole.idle
 
 
 def test_the_file_is_self_contained(surgeon_report):
