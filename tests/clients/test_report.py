@@ -17,6 +17,7 @@ from handgraph.clients.report.profiles import profiles
 from handgraph.estimators.camera import Rig
 from handgraph.estimators.io import read_poses, read_rig, write_poses, write_rig_toml
 from handgraph.estimators.kinematics import UNITS, KinematicsConfig, kinematics
+from handgraph.estimators.types import Poses
 
 from browser import open_page  # tests/browser.py (tests/ is on the path, as for accuracy.py)
 
@@ -187,8 +188,14 @@ def test_bad_input_is_one_clear_line(surgeon, clip, tmp_path, capsys):
     _fails(["report", "--poses", str(poses), "--rig", str(rig), "--out", out], capsys, "--rig needs --videos")
     _fails(["report", "--poses", str(poses), "--videos", str(videos[0]), "--rig", str(rig), "--out", out], capsys, "1 videos for a rig of 2 cameras")
     _fails(["report", "--poses", str(poses), "--out", str(tmp_path / "report.pdf")], capsys, "--out must end in .html")
-    short = read_poses(poses)
+    estimate = read_poses(poses)
+    later = tmp_path / "later.jsonl"  # the same hands from frame 100 on: past the clip's 2 frames
+    write_poses(Poses(estimate.frames + 100, estimate.times + 100 / 30, estimate.joints, estimate.valid, estimate.views,
+                      estimate.reprojection_error, estimate.hands), later)  # fmt: skip
+    _fails(["report", "--poses", str(later), "--videos", *map(str, videos), "--rig", str(rig), "--out", out], capsys, "frame 100 is past the videos' end")
     few = tmp_path / "few.jsonl"
-    write_poses(type(short)(short.frames[:8], short.times[:8], short.joints[:8], short.valid[:8], short.views[:8], short.reprojection_error[:8], short.hands), few)
+    first = slice(0, 8)
+    write_poses(Poses(estimate.frames[first], estimate.times[first], estimate.joints[first], estimate.valid[first], estimate.views[first],
+                      estimate.reprojection_error[first], estimate.hands), few)  # fmt: skip
     _fails(["report", "--poses", str(few), "--out", out], capsys, "too few frames")
     assert not (tmp_path / "report.html").exists()
