@@ -44,6 +44,11 @@ def format_value(value: float, unit: str) -> str:
     return f"{value:.3g}"
 
 
+def _seconds(time: float) -> str:
+    """A window bound for reading: to the tenth of a second."""
+    return f"{round(time, 1):g}"
+
+
 def _interval(row: MetricRow) -> str:
     if not (math.isfinite(row.ci_low) and math.isfinite(row.ci_high)):
         return "–"
@@ -95,7 +100,7 @@ def _windows_table(rows: list[MetricRow], spans: list[tuple[float, float]]) -> s
     cells: dict[tuple, dict] = {}
     for r in rows:
         cells.setdefault((r.person, r.hand, r.point, r.metric, r.unit), {})[r.window_start_s, r.window_end_s] = r
-    head = "".join(f'<th class="num">{a:g}–{b:g} s</th>' for a, b in spans)
+    head = "".join(f'<th class="num">{_seconds(a)}–{_seconds(b)} s</th>' for a, b in spans)
     body = []
     for (person, hand, point, metric, unit), by_window in cells.items():
         values = "".join(
@@ -113,7 +118,11 @@ def _windows_table(rows: list[MetricRow], spans: list[tuple[float, float]]) -> s
 def _metrics_section(result: Kinematics, config: KinematicsConfig) -> str:
     start = min(r.window_start_s for r in result.rows)
     end = max(r.window_end_s for r in result.rows)
-    whole = [r for r in result.rows if (r.window_start_s, r.window_end_s) == (start, end)]
+    whole_by_key: dict[tuple, MetricRow] = {}
+    for r in result.rows:  # a recording no longer than one window has that window too, with the same bounds: once is enough
+        if (r.window_start_s, r.window_end_s) == (start, end):
+            whole_by_key.setdefault((r.person, r.hand, r.point, r.metric), r)
+    whole = list(whole_by_key.values())
     subjects = list(dict.fromkeys((r.person, r.hand) for r in whole))
     tables = "".join(_subject_tables([r for r in whole if (r.person, r.hand) == s], _subject_name(*s), config.confidence) for s in subjects)
     spans = sorted({(r.window_start_s, r.window_end_s) for r in result.rows} - {(start, end)})
@@ -125,7 +134,7 @@ def _metrics_section(result: Kinematics, config: KinematicsConfig) -> str:
     else:
         windows = f"<p>The recording is not longer than one {config.window_s:g} s window: no windowed figures.</p>"
     return (
-        f'<section id="metrics"><h2>Metrics of the whole recording ({start:g}–{end:g} s)</h2>'
+        f'<section id="metrics"><h2>Metrics of the whole recording ({_seconds(start)}–{_seconds(end)} s)</h2>'
         f'<p class="hint">Each value with its {config.confidence:.0%} confidence interval: {_e(result.uncertainty)}. '
         "The intervals remove the bias that measurement noise adds (basic bootstrap), so on a noisy estimate they can sit "
         "beside the value: smooth first (batch or incremental). "

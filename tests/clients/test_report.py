@@ -132,7 +132,10 @@ def test_a_multi_person_file(tmp_path):
     with open_page(out, ready=READY) as page:
         captions = page.evaluate("[...document.querySelectorAll('table.metrics caption')].map(c => c.textContent)")
         colours = page.evaluate("JSON.parse(document.getElementById('report-data').textContent).hands.map(h => h.colour)")
+        lengths = page.evaluate("document.querySelectorAll('tr[data-metric=path_length][data-point=wrist]').length")
+        windows = page.evaluate("document.querySelectorAll('details.windows').length")
         assert page.errors == []
+    assert lengths == len(colours) and windows == 0  # 2 s in one 10 s window: each metric once, no windowed table
     for person in people:
         assert any(c.startswith(f"person {person} ") for c in captions), captions
     assert len(set(colours)) == len(colours)  # every hand its own colour
