@@ -3,7 +3,7 @@
 The tables are written here, as HTML, so that they read without the script; the per-frame series
 (profiles.py) travel as one JSON block that ``assets/report.js`` draws (SVG plots, the 3D view on
 a canvas); the camera frames are JPEG data: URIs. Nothing is fetched when the page is viewed:
-no library, no font, no network.
+no library, no font, no network (an empty data: icon, so that a browser asks for no favicon).
 """
 
 from __future__ import annotations
@@ -196,7 +196,7 @@ def build_report(
     )
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><meta name="viewport" content="width=device-width, initial-scale=1">
-<title>Hand motion report: {_e(title)}</title>
+<title>Hand motion report: {_e(title)}</title><link rel="icon" href="data:,">
 <style>{_asset("report.css")}</style></head>
 <body>
 <header><h1>Hand motion report</h1>
