@@ -61,6 +61,7 @@ class Page:
             [
                 chromium_path(), "--headless=new", "--no-sandbox", "--disable-gpu", "--no-first-run",
                 "--no-default-browser-check", "--disable-extensions", "--hide-scrollbars", "--mute-audio",
+                "--disable-dev-shm-usage",  # containers often have a small /dev/shm
                 f"--user-data-dir={self._profile}", "--remote-debugging-port=0", f"--window-size={width},{height}",
                 "about:blank",
             ],
