@@ -68,7 +68,7 @@ def _subject_name(person, hand: str) -> str:
 
 def _table(rows: list[MetricRow], caption: str, confidence: float) -> str:
     body = "".join(
-        f'<tr data-metric="{_e(r.metric)}" data-point="{_e(r.point)}"><th scope="row">{_e(_metric_label(r.metric))}'
+        f'<tr data-person="{"" if r.person is None else r.person}" data-hand="{_e(r.hand)}" data-metric="{_e(r.metric)}" data-point="{_e(r.point)}"><th scope="row">{_e(_metric_label(r.metric))}'
         f' <code>{_e(r.metric)}</code></th><td>{_e(r.point)}</td><td class="num">{_e(format_value(r.value, r.unit))}</td>'
         f'<td class="num">{_e(_interval(r))}</td><td>{_e(r.unit)}</td><td class="definition">{_e(DEFINITIONS[r.metric])}</td></tr>'
         for r in rows

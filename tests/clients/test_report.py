@@ -13,6 +13,7 @@ from handgraph.clients.cli.main import main
 from handgraph.clients.frontend.sample_clip import write_video
 from handgraph.clients.report.definitions import DEFINITIONS
 from handgraph.clients.report.frames import WIDTH, fullest_frame
+from handgraph.clients.report.page import format_value
 from handgraph.clients.report.profiles import profiles
 from handgraph.estimators.camera import Rig
 from handgraph.estimators.io import read_poses, read_rig, write_poses, write_rig_toml
@@ -82,6 +83,22 @@ def test_the_scrubber_moves_the_3d_view_and_the_time_cursor(surgeon_report):
     assert before[1] == "0" and after[1] == "60"
     assert after[0] != before[0] and turned != after[0]
     assert float(after[2]) > float(before[2])
+
+
+def test_the_table_shows_the_metrics_and_intervals_of_kinematics(surgeon, surgeon_report):
+    rows = kinematics(read_poses(surgeon[1]), KinematicsConfig(window_s=1, resamples=5)).rows  # the command's options
+    whole = [r for r in rows if (r.window_start_s, r.window_end_s) == (0.0, 3.0)]
+    with open_page(surgeon_report, ready=READY) as page:
+        shown = page.evaluate(
+            "[...document.querySelectorAll('table.metrics:not(.windows) tr[data-metric]')].map(r => [r.dataset.hand, r.dataset.point,"
+            " r.dataset.metric, r.cells[2].textContent, r.cells[3].textContent, r.cells[4].textContent])"
+        )
+    expected = []
+    for r in whole:
+        interval = "–" if np.isnan(r.ci_low) else f"{format_value(r.ci_low, r.unit)} to {format_value(r.ci_high, r.unit)}"
+        expected.append([r.hand, r.point, r.metric, format_value(r.value, r.unit), interval, r.unit])
+    assert sorted(shown) == sorted(expected)
+    assert len(shown) > 100
 
 
 def test_the_marked_movements_and_idle_periods_are_the_metrics(surgeon, surgeon_report):
