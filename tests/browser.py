@@ -28,6 +28,7 @@ import subprocess
 import tempfile
 import time
 import urllib.request
+from collections.abc import Callable
 from pathlib import Path
 
 import websocket
@@ -71,6 +72,7 @@ class Page:
         self.errors: list[str] = []
         self.requests: list[str] = []
         self.failed: list[str] = []
+        self._urls: dict[str, str] = {}  # request id -> URL, to name a failed request
         self._next_id = 0
         try:
             self._socket = websocket.create_connection(self._page_socket_url(), timeout=COMMAND_TIMEOUT_S, suppress_origin=True)
@@ -130,8 +132,9 @@ class Page:
             self.errors.append(f"log: {params['entry'].get('text', '')} {params['entry'].get('url', '')}".strip())
         elif method == "Network.requestWillBeSent":
             self.requests.append(params["request"]["url"])
+            self._urls[params["requestId"]] = params["request"]["url"]
         elif method == "Network.loadingFailed":
-            self.failed.append(f"{params.get('requestId')}: {params.get('errorText', 'failed')}")
+            self.failed.append(f"{self._urls.get(params['requestId'], params['requestId'])}: {params.get('errorText', 'failed')}")
 
     # -- what tests use ------------------------------------------------------------------------
 
@@ -152,11 +155,17 @@ class Page:
             raise BrowserError(f"{expression!r} threw: {details.get('exception', {}).get('description', details.get('text'))}")
         return result["result"].get("value")
 
-    def wait_for(self, condition: str, timeout: float = COMMAND_TIMEOUT_S):
-        """Evaluate ``condition`` until it is truthy, at most ``timeout`` s; its value."""
+    def wait_for(self, condition: str | Callable[[], object], timeout: float = COMMAND_TIMEOUT_S):
+        """Wait until ``condition`` is truthy, at most ``timeout`` s; its value. condition: a
+        JavaScript expression, or a Python callable checked after each round trip to the page
+        (for what the events say, e.g. ``lambda: page.failed``)."""
         deadline = time.monotonic() + timeout
         while True:
-            value = self.evaluate(condition)
+            if callable(condition):
+                self.evaluate("0")  # a round trip: the events sent before it are recorded
+                value = condition()
+            else:
+                value = self.evaluate(condition)
             if value:
                 return value
             if time.monotonic() > deadline:

@@ -60,6 +60,13 @@ def test_a_clean_page_over_http_its_dom_and_screenshot(tmp_path):
     assert process.poll() is not None  # the browser is gone
 
 
+def test_a_failed_request_is_named(tmp_path):
+    (tmp_path / "page.html").write_text(PAGE % "" + '<img src="missing.png">')
+    with open_page(tmp_path / "page.html") as page:
+        failed = list(page.wait_for(lambda: page.failed))
+    assert len(failed) == 1 and failed[0].startswith((tmp_path / "missing.png").as_uri()), failed
+
+
 def test_a_condition_that_never_holds_fails_within_its_bound(tmp_path):
     (tmp_path / "page.html").write_text(PAGE % "")
     with open_page(tmp_path / "page.html") as page:
