@@ -186,6 +186,13 @@ class Client:
         response = self._health.Check(health_pb2.HealthCheckRequest(service=service), timeout=self.timeout_s)
         return health_pb2.HealthCheckResponse.ServingStatus.Name(response.status)
 
+    def server_info(self, timeout_s: float | None = None) -> pb.ServerInfo:
+        """The server's replica name and load (clients/replicas.py places sessions by them)."""
+        try:
+            return self._stub.GetServer(pb.GetServerRequest(), timeout=timeout_s or self.timeout_s, metadata=self._metadata)
+        except grpc.RpcError as error:
+            raise ServiceError(error, f"server info of {self.target}") from None
+
     # -- sessions ---------------------------------------------------------------------------
 
     def create_session(

@@ -9,9 +9,15 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
+
+
+# A DNS label (a Kubernetes pod's name fits) of at most 31 characters: session ids are the name,
+# a dot and 32 hex digits, within the 64 characters a session id may have.
+REPLICA_NAME = re.compile(r"[a-z0-9]([a-z0-9-]{0,29}[a-z0-9])?")
 
 
 class ServerConfigError(ValueError):
@@ -115,6 +121,10 @@ class ServerConfig:
     server stops taking calls, so load balancers and health checkers can see it."""
     grace_s: float = 10.0
     """Then calls in flight get this long to finish before they are cancelled."""
+    replica_name: str | None = None
+    """This server's name among several replicas (docs/deployment.md): its session ids begin
+    with it and a dot, so that clients route each call to the replica holding the session. A
+    replica restarted on its journal must keep its name. None: a server run alone."""
     reflection: bool = False
     log_level: str = "info"
     limits: Limits = field(default_factory=Limits)
@@ -133,6 +143,10 @@ class ServerConfig:
         check(_finite(self.checkpoint_every_s) and self.checkpoint_every_s >= 0, "checkpoint_every_s", "a finite number >= 0")
         check(_finite(self.grace_s) and self.grace_s >= 0, "grace_s", "a finite number >= 0")
         check(_finite(self.drain_s) and self.drain_s >= 0, "drain_s", "a finite number >= 0")
+        check(
+            self.replica_name is None or (isinstance(self.replica_name, str) and REPLICA_NAME.fullmatch(self.replica_name) is not None),
+            "replica_name", "1-31 characters of [a-z0-9-] that begin and end with a letter or digit (a DNS label)",
+        )
         check(self.log_level in ("debug", "info", "warning", "error"), "log_level", "debug, info, warning or error")
         check((self.tls_cert is None) == (self.tls_key is None), "tls_key", "given together with tls_cert")
         check(self.tls_client_ca is None or self.tls_cert is not None, "tls_client_ca", "used with tls_cert and tls_key")

@@ -108,7 +108,8 @@ async def start_server(config: ServerConfig) -> RunningServer:
         await asyncio.to_thread(pool.start)
         freeze_startup_objects()  # what lives as long as the process; sessions come after
         manager = SessionManager(
-            journal, pool, config.limits, metrics, config.revision_every, config.checkpoint_every, config.checkpoint_every_s
+            journal, pool, config.limits, metrics, config.revision_every, config.checkpoint_every, config.checkpoint_every_s,
+            replica=config.replica_name or "",
         )
         await manager.recover()
 
@@ -143,7 +144,7 @@ async def start_server(config: ServerConfig) -> RunningServer:
             "event": "listening", "address": f"{config.host}:{port}", "tls": bool(config.tls_cert),
             "mtls": bool(config.tls_client_ca), "tokens": tokens is not None, "workers": config.workers,
             "metrics_port": metrics_port, "sessions_recovered": len(manager.sessions),
-            "stream_capacity": manager.stream_capacity,
+            "stream_capacity": manager.stream_capacity, "replica": config.replica_name,
         },
     )
     return running

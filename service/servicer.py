@@ -147,6 +147,15 @@ class HandGraphServicer(pb_grpc.HandGraphServicer):
         config = kinematics_config(request.window_s, resamples, self.manager.limits.max_live_kinematics_resamples, 0, "window_s", "resamples")
         return kinematics_to_proto(await self.manager.kinematics(session, since_s, config))
 
+    @reports_failures
+    async def GetServer(self, request, context):
+        """The replica's name and load, for clients that place sessions over several replicas."""
+        manager = self.manager
+        return pb.ServerInfo(
+            replica=manager.replica, open_sessions=len(manager.sessions), live_streams=manager.active_streams,
+            stream_capacity=manager.stream_capacity,
+        )
+
     # ---- live streams -------------------------------------------------------------------------
 
     @reports_failures

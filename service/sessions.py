@@ -178,7 +178,10 @@ class SessionManager:
     def __init__(
         self, journal: BaseJournal, pool: BaseWorkerPool, limits: Limits, metrics: Metrics, revision_every: int,
         checkpoint_every: int = 0, checkpoint_every_s: float = 0.0, clock: Callable[[], float] = time.monotonic,
+        replica: str = "",
     ):
+        """replica: this server's name among several (ServerConfig.replica_name); its session
+        ids begin with it and a dot. Empty: a server run alone, ids as the client gives them."""
         self.journal = journal
         self.pool = pool
         self.limits = limits
@@ -187,6 +190,7 @@ class SessionManager:
         self.checkpoint_every = checkpoint_every  # frames; 0: not by frames
         self.checkpoint_every_s = checkpoint_every_s  # seconds on ``clock``; 0: not by time
         self.clock = clock
+        self.replica = replica
         self.sessions: dict[tuple[str, str], Session] = {}
         self.stream_capacity = limits.stream_capacity(len(pool.workers))
         self.active_streams = 0
@@ -221,7 +225,7 @@ class SessionManager:
             raise OverLimit("people_per_session", f"at most {self.limits.max_people} people per session (config.max_people), got {config.max_people}")
 
     async def create(self, principal: str, request: pb.CreateSessionRequest) -> Session:
-        session_id = check_session_id(request.session_id, allow_empty=True) or uuid.uuid4().hex
+        session_id = self._new_session_id(request.session_id)
         rig, config, hands = self._parse_request(request)
         if (principal, session_id) in self.sessions:
             raise AlreadyExists(f"session {session_id!r} exists")
@@ -247,10 +251,26 @@ class SessionManager:
         log.info("session created", extra={"event": "session_created", "principal": principal, "session": session_id, "cameras": len(rig), "worker": session.worker})
         return session
 
+    def _new_session_id(self, requested: str) -> str:
+        """The client's id for a new session, or a fresh one. On a named replica it begins with
+        the replica's name and a dot: the client routes every later call by it."""
+        session_id = check_session_id(requested, allow_empty=True)
+        if not self.replica:
+            return session_id or uuid.uuid4().hex
+        if not session_id:
+            return f"{self.replica}.{uuid.uuid4().hex}"
+        if not session_id.startswith(f"{self.replica}."):
+            raise InvalidFields.of(
+                "session_id", f"must begin with {self.replica + '.'!r} on replica {self.replica!r} (or be empty), got {session_id!r}"
+            )
+        return session_id
+
     def get(self, principal: str, session_id: str, field: str = "session_id") -> Session:
         check_session_id(session_id, field)
         session = self.sessions.get((principal, session_id))
         if session is None or session.closed:
+            if self.replica and not session_id.startswith(f"{self.replica}."):
+                raise NotFound(f"session {session_id!r} not found: this is replica {self.replica!r}, whose session ids begin {self.replica + '.'!r}")
             raise NotFound(f"session {session_id!r} not found")
         if unix_now() > session.expires_at(self.limits) and session.stream is None:
             raise NotFound(f"session {session_id!r} expired")
@@ -306,6 +326,13 @@ class SessionManager:
         self.metrics.sessions.set(len(self.sessions))
         if records:
             log.info("sessions recovered", extra={"event": "recovered", "sessions": len(self.sessions)})
+        unroutable = [session_id for _, session_id in self.sessions if self.replica and not session_id.startswith(f"{self.replica}.")]
+        if unroutable:
+            # Served, but a client routing by id sends their calls elsewhere: the journal was
+            # written under another name (or none). A replica keeps its name with its journal.
+            log.warning(
+                "sessions of another replica name", extra={"event": "unroutable_sessions", "replica": self.replica, "sessions": len(unroutable)}
+            )
         return len(self.sessions)
 
     async def expire(self) -> int:

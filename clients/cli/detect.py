@@ -26,7 +26,7 @@ from handgraph.estimators.io import read_rig, write_detections, write_poses
 from handgraph.estimators.methods import METHODS
 
 from .errors import EXIT_UNAVAILABLE, UsageError, flag_usage_error
-from .estimate import METHODS_EPILOG, add_remote_arguments, check_server, estimate_with_progress, estimator_config
+from .estimate import METHODS_EPILOG, add_remote_arguments, check_server, estimate_with_progress, estimator_config, remote_where
 from .outputs import POSES_OUT_HELP, check_output, check_poses_format
 
 _VIDEO_HELP = "one video file (or folder of images) per camera, in the rig's camera order"
@@ -256,7 +256,7 @@ def run_detect_then_smooth(args) -> int:
     print(f"{detections_out}: {_detect_summary(detections, report)}")
     _refuse_far_off(args, rig, report, detections_out)
     started = time.perf_counter()
-    where = f" on {args.server}" if args.server else ""
+    where = remote_where(args)
     poses = estimate_with_progress(args, rig, detections, config)
     write_poses(poses, out)
     valid = poses.valid

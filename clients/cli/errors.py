@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from handgraph.clients.archive.manifest import ManifestError
 from handgraph.clients.frontend.errors import FrontEndInputError
+from handgraph.clients.replicas import ReplicaError
 from handgraph.estimators.camera import CalibrationError
 from handgraph.estimators.config import ConfigError
 from handgraph.estimators.io import FormatError
@@ -37,6 +38,7 @@ INPUT_ERRORS: tuple[type[Exception], ...] = (
     FrontEndInputError,  # VideoError, ModelFileError
     KinematicsError,
     ManifestError,
+    ReplicaError,  # --servers: a replica without a name, two of one name, a session of none
     ServerConfigError,
     TokenFileError,
 )

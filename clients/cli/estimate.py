@@ -1,4 +1,5 @@
-"""The estimate a command asks for: in-process, or on a handgraph server (``--server HOST[:PORT]``).
+"""The estimate a command asks for: in-process, or on a handgraph server (``--server HOST[:PORT]``,
+or ``--servers H1:P1,H2:P2`` for the least loaded of several replicas, docs/deployment.md).
 
 Shared by ``handgraph smooth`` and ``handgraph run``: the same options, the same estimate.
 """
@@ -12,6 +13,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from handgraph.clients.client import DEFAULT_PORT, Client, TlsFiles, server_address
+from handgraph.clients.replicas import ReplicaRouter
 from handgraph.estimators.config import EstimatorConfig, load_config
 from handgraph.estimators.methods import METHODS, estimate
 from handgraph.estimators.multiperson import needs_association
@@ -25,19 +27,41 @@ def add_remote_arguments(parser: argparse.ArgumentParser) -> None:
     """The options that send the estimate to a server (``handgraph serve``)."""
     remote = parser.add_argument_group("remote", "run the same estimate on a handgraph server (handgraph serve)")
     remote.add_argument("--server", metavar="HOST[:PORT]", help=f"the server's address (port default: {DEFAULT_PORT}, handgraph serve's)")
+    remote.add_argument(
+        "--servers", metavar="H1:P1,H2:P2", type=_replica_list,
+        help="instead of --server: replicas started with --replica-name; the estimate runs on the least loaded (docs/deployment.md)",
+    )
     remote.add_argument("--token-file", help="a file holding the bearer token")
     remote.add_argument("--tls-ca", help="CA certificate that signed the server's (PEM); turns TLS on")
     remote.add_argument("--tls-cert", help="this client's certificate (PEM), for mTLS")
     remote.add_argument("--tls-key", help="this client's private key (PEM), for mTLS")
 
 
+def _replica_list(text: str) -> list[str]:
+    """``--servers``' addresses, as argparse's type: a bad one exits 2 naming the option."""
+    targets = [target.strip() for target in text.split(",")]
+    try:
+        return [server_address(target) for target in targets]
+    except ValueError as error:  # server_address's check of the text; its message quotes it
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
 def check_server(args) -> None:
     """``--server`` with the default port filled in, checked before any work; UsageError if bad."""
+    if args.server is not None and args.servers is not None:
+        raise UsageError("--server and --servers exclude each other: one server, or a list of replicas")
     if args.server is not None:
         try:
             args.server = server_address(args.server)
         except ValueError as error:  # server_address's check of the text; its message quotes it
             raise UsageError(f"--server {error}") from None
+
+
+def remote_where(args) -> str:
+    """" on ADDRESS" (or the replicas' addresses) where the estimate runs remotely, else ""."""
+    if args.servers:
+        return f" on {','.join(args.servers)}"
+    return f" on {args.server}" if args.server else ""
 
 
 def estimator_config(args) -> EstimatorConfig:
@@ -61,15 +85,15 @@ def estimate_with_progress(args, rig, detections, config):
             what = f"{expected}, the detections' hand slots"
         if len(config.bone_lengths) != expected:
             raise UsageError(f"--config {args.config}: bone_lengths has {len(config.bone_lengths)} hands, expected {what}")
-    where = f" on {args.server}" if args.server else ""
-    with tqdm(total=len(detections), desc=args.method + where, unit="frame", file=sys.stderr, disable=None, leave=False) as bar:
-        if args.server:
+    with tqdm(total=len(detections), desc=args.method + remote_where(args), unit="frame", file=sys.stderr, disable=None, leave=False) as bar:
+        if args.server or args.servers:
             return smooth_remotely(args, rig, detections, config, bar.update)
         return estimate(rig, detections, method=args.method, config=config, progress=bar.update)
 
 
 def smooth_remotely(args, rig, detections, config, progress):
-    """The same estimate as in-process, computed by a handgraph server.
+    """The same estimate as in-process, computed by a handgraph server (or the least loaded
+    replica of ``--servers``).
 
     args: the parsed options of :func:`add_remote_arguments` and ``method``. A bad token or TLS
     option raises UsageError.
@@ -87,5 +111,6 @@ def smooth_remotely(args, rig, detections, config, progress):
         if bool(args.tls_cert) != bool(args.tls_key):
             raise UsageError("--tls-cert and --tls-key go together (the client certificate for mTLS)")
         tls = TlsFiles(ca=args.tls_ca, cert=args.tls_cert, key=args.tls_key)
-    with Client(args.server, token=token, tls=tls) as client:
-        return client.smooth(rig, detections, config, method=args.method, progress=progress)
+    remote = ReplicaRouter(args.servers, token=token, tls=tls) if args.servers else Client(args.server, token=token, tls=tls)
+    with remote:
+        return remote.smooth(rig, detections, config, method=args.method, progress=progress)

@@ -16,6 +16,7 @@ config file (TOML), every key optional; flags override it:
   metrics_port = 9464       journal_sync = "full"    drain_s = 1   grace_s = 10
   revision_every = 10       checkpoint_every = 900   (frames; 0: none)
   checkpoint_every_s = 10   (seconds, as well; 0: none)
+  replica_name = "or3-a"    (one of several replicas: its session ids begin "or3-a.")
   [limits]
   max_cameras = 32  max_hands = 4  max_sessions = 256  max_sessions_per_principal = 32
   streams_per_worker = 1.5  worker_utilisation = 0.7  new_stream_load = 0.3
@@ -50,6 +51,11 @@ def add_parser(sub) -> None:
     parser.add_argument("--drain", dest="drain_s", type=float, help="seconds health says NOT_SERVING before calls are refused, on SIGTERM (default 1)")
     parser.add_argument("--grace", dest="grace_s", type=float, help="seconds calls in flight then get to finish (default 10)")
     parser.add_argument("--journal-sync", dest="journal_sync", choices=("full", "normal"), help="SQLite synchronous mode")
+    parser.add_argument(
+        "--replica-name", dest="replica_name",
+        help="this server's name among several replicas (a DNS label, e.g. the pod's name): its session ids begin with it "
+        "and a dot, and clients route by it (docs/deployment.md); keep it with the journal",
+    )
     parser.add_argument("--reflection", action="store_true", default=None, help="enable gRPC server reflection (off by default)")
     parser.add_argument("--log-level", dest="log_level", choices=("debug", "info", "warning", "error"))
     parser.set_defaults(func=run)
@@ -60,7 +66,7 @@ def run(args) -> int:
         name: getattr(args, name)
         for name in (
             "host", "port", "data_dir", "workers", "token_file", "tls_cert", "tls_key", "tls_client_ca",
-            "metrics_port", "drain_s", "grace_s", "journal_sync", "reflection", "log_level",
+            "metrics_port", "drain_s", "grace_s", "journal_sync", "replica_name", "reflection", "log_level",
         )
     }
     config = load_server_config(args.config, **overrides)

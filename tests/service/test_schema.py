@@ -32,6 +32,7 @@ def test_the_schema_is_versioned_and_complete():
         "Append": (True, False),
         "Smooth": (True, True),
         "GetKinematics": (False, False),
+        "GetServer": (False, False),
     }
     # Keypoints and poses travel packed (proto3's default for repeated scalars).
     keypoints = pb.HandKeypoints.DESCRIPTOR.fields_by_name["keypoints"]

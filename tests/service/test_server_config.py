@@ -34,3 +34,20 @@ def test_admission_and_lag_limits_are_checked(tmp_path, limits, key):
     path.write_text(f"[limits]\n{limits}\n")
     with pytest.raises(ServerConfigError, match=key):
         load_server_config(path)
+
+
+@pytest.mark.parametrize("name", ["", "Or3", "or3.a", "-or3", "or3-", "a" * 32, "or3_a"])
+def test_a_replica_name_must_be_a_short_dns_label(name):
+    """Session ids are the name, a dot and 32 hex digits: a dot in the name would break the
+    routing, more than 31 characters the 64-character ids."""
+    with pytest.raises(ServerConfigError, match="replica_name.*DNS label"):
+        load_server_config(None, replica_name=name)
+
+
+def test_a_replica_name_from_the_file(tmp_path):
+    path = tmp_path / "server.toml"
+    path.write_text('[server]\nreplica_name = "handgraph-0"\n')
+    assert load_server_config(path).replica_name == "handgraph-0"
+    path.write_text("[server]\nreplica_name = 3\n")
+    with pytest.raises(ServerConfigError, match="replica_name"):
+        load_server_config(path)

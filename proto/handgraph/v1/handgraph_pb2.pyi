@@ -343,3 +343,19 @@ class GetKinematicsRequest(_message.Message):
     since_s: float
     resamples: int
     def __init__(self, session_id: _Optional[str] = ..., window_s: _Optional[float] = ..., since_s: _Optional[float] = ..., resamples: _Optional[int] = ...) -> None: ...
+
+class GetServerRequest(_message.Message):
+    __slots__ = ()
+    def __init__(self) -> None: ...
+
+class ServerInfo(_message.Message):
+    __slots__ = ("replica", "open_sessions", "live_streams", "stream_capacity")
+    REPLICA_FIELD_NUMBER: _ClassVar[int]
+    OPEN_SESSIONS_FIELD_NUMBER: _ClassVar[int]
+    LIVE_STREAMS_FIELD_NUMBER: _ClassVar[int]
+    STREAM_CAPACITY_FIELD_NUMBER: _ClassVar[int]
+    replica: str
+    open_sessions: int
+    live_streams: int
+    stream_capacity: int
+    def __init__(self, replica: _Optional[str] = ..., open_sessions: _Optional[int] = ..., live_streams: _Optional[int] = ..., stream_capacity: _Optional[int] = ...) -> None: ...

@@ -69,6 +69,11 @@ class HandGraphStub:
                 request_serializer=handgraph_dot_v1_dot_handgraph__pb2.GetKinematicsRequest.SerializeToString,
                 response_deserializer=handgraph_dot_v1_dot_handgraph__pb2.Kinematics.FromString,
                 _registered_method=True)
+        self.GetServer = channel.unary_unary(
+                '/handgraph.v1.HandGraph/GetServer',
+                request_serializer=handgraph_dot_v1_dot_handgraph__pb2.GetServerRequest.SerializeToString,
+                response_deserializer=handgraph_dot_v1_dot_handgraph__pb2.ServerInfo.FromString,
+                _registered_method=True)
 
 
 class HandGraphServicer:
@@ -130,6 +135,14 @@ class HandGraphServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def GetServer(self, request, context):
+        """Which replica this server is and how loaded: what a client spreading sessions over several
+        replicas needs (docs/deployment.md). Session ids of a named replica begin "<replica>.".
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_HandGraphServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -167,6 +180,11 @@ def add_HandGraphServicer_to_server(servicer, server):
                     servicer.GetKinematics,
                     request_deserializer=handgraph_dot_v1_dot_handgraph__pb2.GetKinematicsRequest.FromString,
                     response_serializer=handgraph_dot_v1_dot_handgraph__pb2.Kinematics.SerializeToString,
+            ),
+            'GetServer': grpc.unary_unary_rpc_method_handler(
+                    servicer.GetServer,
+                    request_deserializer=handgraph_dot_v1_dot_handgraph__pb2.GetServerRequest.FromString,
+                    response_serializer=handgraph_dot_v1_dot_handgraph__pb2.ServerInfo.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -358,6 +376,33 @@ class HandGraph:
             '/handgraph.v1.HandGraph/GetKinematics',
             handgraph_dot_v1_dot_handgraph__pb2.GetKinematicsRequest.SerializeToString,
             handgraph_dot_v1_dot_handgraph__pb2.Kinematics.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def GetServer(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/handgraph.v1.HandGraph/GetServer',
+            handgraph_dot_v1_dot_handgraph__pb2.GetServerRequest.SerializeToString,
+            handgraph_dot_v1_dot_handgraph__pb2.ServerInfo.FromString,
             options,
             channel_credentials,
             insecure,
