@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from handgraph.service.config import load_server_config
+from handgraph.service.config import ServerConfig, load_server_config
 from handgraph.service.server import serve
 
 SERVE_EPILOG = """\
@@ -62,6 +62,11 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
+    return serve(server_config(args))
+
+
+def server_config(args) -> ServerConfig:
+    """The configuration the parsed flags ask for: the --config file's, with the flags over it."""
     overrides = {
         name: getattr(args, name)
         for name in (
@@ -69,5 +74,4 @@ def run(args) -> int:
             "metrics_port", "drain_s", "grace_s", "journal_sync", "replica_name", "reflection", "log_level",
         )
     }
-    config = load_server_config(args.config, **overrides)
-    return serve(config)
+    return load_server_config(args.config, **overrides)
