@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import logging
 import pickle
 import time
 
@@ -662,3 +663,30 @@ def test_an_append_stream_estimates_every_frame_however_far_behind(managers, req
     assert [ack.committed_sequence for ack in kinds(responses, "ack")] == list(range(20))
     assert not kinds(responses, "skipped") and counter(manager, "handgraph_skipped_frames_total") == 0
     assert [sequence for sequence, _ in session.recent_results] == list(range(20))
+
+
+def test_a_named_replica_begins_its_ids_with_its_name_and_serves_a_journal_of_another_name(request_for, caplog):
+    """Session ids carry their replica (clients route by it); a journal recovered under another
+    name is still served, and the log says that clients will route its sessions elsewhere."""
+    journal, pool = MemoryJournal(), InlineWorkerPool(1)
+    named = SessionManager(journal, pool, Limits(), Metrics(), REVISION_EVERY, replica="or3-a")
+
+    async def scenario():
+        fresh = await named.create(ANONYMOUS, request_for())
+        assert fresh.session_id.startswith("or3-a.") and len(fresh.session_id) == len("or3-a.") + 32
+        chosen = await named.create(ANONYMOUS, request_for("or3-a.theatre-7"))
+        with pytest.raises(InvalidFields, match="session_id.*must begin with 'or3-a.' on replica 'or3-a'"):
+            await named.create(ANONYMOUS, request_for("or3-b.theatre-8"))
+        with pytest.raises(NotFound, match="this is replica 'or3-a', whose session ids begin 'or3-a.'"):
+            named.get(ANONYMOUS, "or3-b.theatre-8")
+        renamed = SessionManager(journal, pool, Limits(), Metrics(), REVISION_EVERY, replica="or3-b")
+        with caplog.at_level(logging.WARNING, logger="handgraph.service"):
+            assert await renamed.recover() == 2
+        assert renamed.get(ANONYMOUS, chosen.session_id).session_id == chosen.session_id
+        warnings = [record for record in caplog.records if getattr(record, "event", None) == "unroutable_sessions"]
+        assert len(warnings) == 1 and warnings[0].sessions == 2 and warnings[0].replica == "or3-b"
+
+    try:
+        run(scenario())
+    finally:
+        pool.stop()
