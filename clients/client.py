@@ -16,6 +16,9 @@
             for poses in session.stream(observations):  # FrameObservations in, FramePoses out,
                 ...                                      # each hand's HandSlot(side, track, person)
 
+Several replicas (``handgraph serve --replica-name``): clients/replicas.py's ReplicaRouter
+spreads new sessions over them and sends each later call to its session's replica.
+
 ``stream`` survives a dropped connection: it keeps every frame not yet acknowledged, reconnects
 with backoff, learns the last durably committed frame from the server and sends the rest
 again, so no frame is lost or estimated twice, and results lost in transit are asked for again.
