@@ -59,10 +59,11 @@ def test_sessions_spread_over_the_replicas_and_stay_on_the_one_their_id_names(re
             assert refused.value.code == grpc.StatusCode.NOT_FOUND
             assert f"this is replica {other.server_info().replica!r}" in refused.value.details
 
-        # A stream, then get and close by id alone, each on the session's replica.
+        # A stream, its motion metrics, then get and close by id alone: each on the session's replica.
         streamed = sessions[1]
         results = list(streamed.stream(detections))
         assert_equals_in_process(results, rig, detections)
+        assert streamed.kinematics(window_s=1.0).frames == len(detections)
         assert router.get_session(streamed.id).committed_sequence == len(detections) - 1
         assert at_b.server_info().open_sessions == 2 and at_a.server_info().open_sessions == 2
         for session in sessions:
