@@ -133,7 +133,7 @@ def test_a_replica_killed_mid_stream_comes_back_on_its_journal_while_the_other_s
         streamed, quiet_b, quiet_a = (router.create_session(rig, hands=detections.hands) for _ in range(3))
         assert [replica_of(s.id) for s in (streamed, quiet_b, quiet_a)] == ["or3-a", "or3-b", "or3-a"]
         results, errors = [], []
-        reached = threading.Event()
+        reached, killed = threading.Event(), threading.Event()
 
         def stream():
             try:
@@ -141,6 +141,9 @@ def test_a_replica_killed_mid_stream_comes_back_on_its_journal_while_the_other_s
                     results.append(poses)
                     if len(results) == kill_after:
                         reached.set()
+                        # Held here (the client sends no new frame until it takes a result), so
+                        # the kill lands mid-stream however slowly the test's thread wakes.
+                        killed.wait(STREAM_TIMEOUT_S)
             except Exception as error:  # noqa: BLE001 - reported by the assertion below
                 errors.append(error)
             finally:
@@ -150,6 +153,7 @@ def test_a_replica_killed_mid_stream_comes_back_on_its_journal_while_the_other_s
         streaming.start()
         assert reached.wait(STREAM_TIMEOUT_S) and not errors, errors
         a.kill()
+        killed.set()
         acknowledged = streamed.committed
         assert acknowledged >= kill_after - 1
 
