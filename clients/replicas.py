@@ -75,7 +75,11 @@ class ReplicaRouter:
             raise ReplicaError("expected at least one replica address")
         self.clients = [Client(target, token, tls, timeout_s, reconnect_attempts) for target in targets]
         self._by_name: dict[str, Client] = {}  # replica name -> its Client, as learnt from it
-        self._discover()
+        try:
+            self._discover()
+        except BaseException:
+            self.close()  # a refused list leaves no channel open
+            raise
 
     # -- plumbing ---------------------------------------------------------------------------
 

@@ -176,3 +176,19 @@ def test_tokens_never_reach_the_log(servers):
         assert text, "the server logs"
         for token in (GOOD, OTHER, WRONG):
             assert token not in text
+
+
+def test_get_server_needs_a_token_and_a_refused_router_says_so(servers):
+    """GetServer (a replica's name and load) is a HandGraph call like the others: without the
+    right token it is refused, and ReplicaRouter reports the refusal instead of taking the
+    replica for one that is down."""
+    from handgraph.clients.replicas import ReplicaError, ReplicaRouter
+
+    target = servers["insecure"].target
+    with Client(target, token=GOOD) as client:
+        assert client.server_info().replica == ""  # run alone: no replica name
+    with pytest.raises(ServiceError) as refused:
+        ReplicaRouter([target], token=WRONG)
+    assert refused.value.code == grpc.StatusCode.UNAUTHENTICATED
+    with pytest.raises(ReplicaError, match="has no replica name"):
+        ReplicaRouter([target], token=GOOD)
