@@ -96,6 +96,14 @@ def overlay_frame(image: np.ndarray, camera: Camera, keypoints: np.ndarray, conf
         extent = np.nanmax(np.ptp(pixels, axis=0)) if np.isfinite(pixels).any() else 0.0
         width = int(np.clip(extent / 60, 1, 4))
         _draw_bones(canvas, pixels, np.isfinite(pixels).all(axis=1), ESTIMATE_BGR, width)
+    draw_detections(canvas, keypoints, confidence, sides)
+    return canvas
+
+
+def draw_detections(canvas: np.ndarray, keypoints: np.ndarray, confidence: np.ndarray, sides) -> None:
+    """Draw one camera's 2D hands on ``canvas`` (BGR, in place), each in its side's colour:
+    keypoints [H, 21, 2] pixels, confidence [H, 21] (0 or NaN pixels: not drawn), sides [H].
+    Dots scale with each hand's size in the image and with their confidence."""
     for points, conf, side in zip(keypoints, confidence, sides):
         seen = (conf > 0) & np.isfinite(points).all(axis=1)
         if not seen.any():
@@ -106,7 +114,6 @@ def overlay_frame(image: np.ndarray, camera: Camera, keypoints: np.ndarray, conf
         for (u, v), c in zip(points[seen], conf[seen]):
             radius = int(np.rint(np.clip(extent / 40, 1.5, 8) * (0.5 + 0.5 * c)))
             cv2.circle(canvas, _pixel((u, v)), radius, colour, -1, cv2.LINE_AA)
-    return canvas
 
 
 def label(image: np.ndarray, text: str) -> np.ndarray:
