@@ -219,16 +219,19 @@ def shown(key: str) -> str:
     return f"(document.querySelector('[data-key=\"{key}\"]') || {{}}).textContent"
 
 
-def hand_pixels_js(css: str) -> str:
-    """A JavaScript expression: how many canvas pixels have the colour ``css`` (#rrggbb), within 12."""
+def hand_pixels_js(css: str, centre: bool = False) -> str:
+    """A JavaScript expression: how many canvas pixels have the colour ``css`` (#rrggbb), within
+    12 per channel; with ``centre``, [count, mean x, mean y]."""
     r, g, b = (int(css[k : k + 2], 16) for k in (1, 3, 5))
     return f"""(() => {{
         const c = document.getElementById('scene');
         const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
-        let n = 0;
+        let n = 0, x = 0, y = 0;
         for (let i = 0; i < d.length; i += 4)
-            if (Math.abs(d[i] - {r}) <= 12 && Math.abs(d[i + 1] - {g}) <= 12 && Math.abs(d[i + 2] - {b}) <= 12) n++;
-        return n;
+            if (Math.abs(d[i] - {r}) <= 12 && Math.abs(d[i + 1] - {g}) <= 12 && Math.abs(d[i + 2] - {b}) <= 12) {{
+                n++; x += (i / 4) % c.width; y += Math.floor(i / 4 / c.width);
+            }}
+        return {'[n, x / n, y / n]' if centre else 'n'};
     }})()"""
 
 
@@ -266,13 +269,21 @@ def test_page_shows_cameras_hands_and_figures_and_updates(sequence, tmp_path):
             for slot in last.poses.hands:
                 assert page.evaluate(hand_pixels_js(css_colour(slot))) > 30, f"the {slot.label} hand is not drawn"
             assert "left: 21/21 joints" in page.evaluate("document.getElementById('legend').textContent")
-            yaw = float(page.evaluate("document.getElementById('scene').dataset.yaw"))
+            turn = json.loads(page.evaluate("document.getElementById('scene').dataset.turn"))
+            np.testing.assert_allclose(np.array(turn) @ np.array(turn).T, np.eye(3), atol=1e-9)
+            assert turn[1][2] > 0.8, "the rig's z points up the screen at first"
+            left = css_colour(last.poses.hands[0])
+            before = page.evaluate(hand_pixels_js(left, centre=True))
             box = page.evaluate("(() => { const r = document.getElementById('scene').getBoundingClientRect(); return [r.x + r.width / 2, r.y + r.height / 2]; })()")
             page.send("Input.dispatchMouseEvent", type="mousePressed", x=box[0], y=box[1], button="left", buttons=1, clickCount=1)
             page.send("Input.dispatchMouseEvent", type="mouseMoved", x=box[0] + 80, y=box[1] + 20, button="left", buttons=1)
             page.send("Input.dispatchMouseEvent", type="mouseReleased", x=box[0] + 80, y=box[1] + 20, button="left", buttons=1, clickCount=1)
-            assert float(page.evaluate("document.getElementById('scene').dataset.yaw")) == pytest.approx(yaw + 0.8, abs=0.002)
-            assert page.evaluate(hand_pixels_js(css_colour(last.poses.hands[0]))) > 30
+            turned = np.array(json.loads(page.evaluate("document.getElementById('scene').dataset.turn")))
+            np.testing.assert_allclose(turned @ turned.T, np.eye(3), atol=1e-9)
+            # 80 px across turns the view 0.8 rad about the screen's vertical (the vertical drag then tilts it)
+            assert np.degrees(np.arccos(np.dot(turn[0], turned[0]))) == pytest.approx(np.degrees(0.8), abs=0.01)
+            after = page.evaluate(hand_pixels_js(left, centre=True))
+            assert after[0] > 30 and np.hypot(after[1] - before[1], after[2] - before[2]) > 5, "the hand moved on the canvas"
 
             # The page follows new sets: the last one's sequence number, figures and frame.
             publisher.go_on.set()
