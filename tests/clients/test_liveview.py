@@ -10,6 +10,7 @@ the shape of the live run's ``LiveFigures.snapshot()`` plus a key the page does 
 from __future__ import annotations
 
 import json
+import re
 import threading
 import urllib.error
 import urllib.request
@@ -25,7 +26,7 @@ from handgraph.clients.rendering import hand_colour, overlay_frame
 from handgraph.estimators.incremental import IncrementalSmoother
 from handgraph.estimators.simulation.basic import hand_motion, observe, ring_rig
 from handgraph.estimators.skeleton import BONES
-from handgraph.estimators.types import FrameDetections, FramePoses
+from handgraph.estimators.types import FrameDetections, FramePoses, HandSlot
 
 from browser import open_page
 
@@ -129,7 +130,8 @@ def test_binds_to_loopback_by_default():
         assert view.port > 0
         status, kind, body = get(view.url)
         assert (status, kind) == (200, "text/html; charset=utf-8")
-        assert b"<canvas" in body and b"//" not in body.split(b"<script>")[0].replace(b"http://", b"")  # no CDN
+        assert b"<canvas" in body
+        assert re.search(rb"(src|href)=\"(https?:)?//", body) is None, "the page loads nothing from elsewhere"
 
 
 def test_state_schema_images_and_lazy_encoding(sequence):
@@ -194,6 +196,24 @@ def test_state_is_strict_json_with_odd_figures(sequence):
         status, _, body = get(view.url + "state")
         assert status == 200
         assert json.loads(body)["figures"] == {"nan_ms": None, "array": [0, 1, 2], "count": 4, "ok": True}
+
+
+def test_hands_are_coloured_per_side_and_person(sequence):
+    """One subject's hands have the overlay's colours; each further person turns both."""
+    overlay = {side: "#{2:02x}{1:02x}{0:02x}".format(*hand_colour(side).bgr) for side in ("left", "right")}
+    for side in ("left", "right"):
+        assert css_colour(HandSlot(side)) == css_colour(HandSlot(side, person=0)) == overlay[side]
+    colours = [css_colour(HandSlot(side, track=p, person=p)) for p in range(4) for side in ("left", "right")]
+    assert len(set(colours)) == 8, colours
+    s = sequence[0]
+    people = FramePoses(s.poses.frame, s.poses.time, s.poses.joints, s.poses.valid, s.poses.views, s.poses.reprojection_error,
+                        (HandSlot("left", 1, person=1), HandSlot("right", 1, person=1)))  # fmt: skip
+    with LiveView() as view:
+        view.publish(None, None, people, None)
+        hands = get_state(view)["poses"]["hands"]
+    assert [(h["label"], h["person"], h["colour"]) for h in hands] == [
+        ("left#1", 1, css_colour(people.hands[0])), ("right#1", 1, css_colour(people.hands[1]))
+    ]
 
 
 def test_publish_rejects_bad_input_naming_the_field(sequence):
