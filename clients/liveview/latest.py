@@ -1,8 +1,9 @@
 """The latest frame set a live run published, as the view serves it: thread-safe, lazily encoded.
 
 :class:`LatestSet` keeps one thing per camera, the newest frame that camera had (with its 2D
-hands), and the newest 3D poses and figures. Publishing only stores references and bumps the
-sequence number: nothing is resized or encoded until a page asks for a camera's image, and then
+hands), and the newest 3D poses and figures, each kept until a publish brings a new one (so the
+images and the 3D hands may come from different threads of a run, each publishing its part).
+Publishing only stores references and bumps the sequence number: nothing is resized or encoded until a page asks for a camera's image, and then
 at most once per camera per published set (:class:`CameraFrame` caches its JPEG). A camera
 absent from a set keeps showing its last frame, with the sequence number it came from, so a
 page never asks for an image that is not there.
@@ -184,19 +185,28 @@ class LatestSet:
         self.encodes = 0
 
     def publish(self, frame_set: dict | None, detections: FrameDetections | None, poses: FramePoses | None, figures: dict | None) -> int:
-        """Store a frame set (checked first, so nothing half-published); its sequence number."""
+        """Store a frame set (checked first, so nothing half-published); its sequence number.
+        A part given as None keeps the last one published."""
         if frame_set is not None:
             check_frame_set(frame_set)
         check_detections(detections)
         check_poses(poses)
         if figures is not None and not isinstance(figures, dict):
             raise TypeError(f"figures must be a dict, got {type(figures).__name__}")
-        pose_state, figure_state = poses_json(poses), plain(figures or {})  # here: the caller may reuse its arrays
+        # Converted now: the caller may reuse its arrays for the next set.
+        pose_state = None if poses is None else poses_json(poses)
+        figure_state = None if figures is None else plain(figures)
         with self._lock:
-            seq = self._published.seq + 1
+            previous = self._published
+            seq = previous.seq + 1
             for name, image in (frame_set or {}).items():
                 self._cameras[name] = CameraFrame(seq, image, *hands_of(detections, name))
-            self._published = _Published(seq, time.time(), pose_state, figure_state)
+            self._published = _Published(
+                seq,
+                time.time(),
+                previous.poses if pose_state is None else pose_state,
+                previous.figures if figure_state is None else figure_state,
+            )
         return seq
 
     def jpeg(self, camera: str) -> bytes | None:

@@ -68,12 +68,13 @@ class LiveView:
     ) -> int:
         """Show a new frame set; its sequence number. Only the latest set is kept.
 
-        frame_set: camera name -> BGR image [H, W, 3] uint8 (None, or a camera left out: that
-        camera keeps its last frame). The images are kept by reference until a page asks for
-        them, so do not write into them after publishing. detections2d: the set's 2D hands
-        (keypoints [C, H, 21, 2] pixels, confidence [C, H, 21], drawn on the images in each
-        side's colour); poses: its 3D hands; figures: the run's figures (e.g.
-        ``LiveFigures.snapshot()``), any JSON-like dict.
+        frame_set: camera name -> BGR image [H, W, 3] uint8 (a camera left out keeps its last
+        frame). The images are kept by reference until a page asks for them, so do not write
+        into them after publishing. detections2d: the set's 2D hands (keypoints [C, H, 21, 2]
+        pixels, confidence [C, H, 21], drawn on that set's images in each side's colour);
+        poses: its 3D hands; figures: the run's figures (e.g. ``LiveFigures.snapshot()``), any
+        JSON-like dict. A part given as None keeps the last one published, so the stage that has
+        the images and the one that has the 3D hands may each publish their own part.
         """
         return self.latest.publish(frame_set, detections2d, poses, figures)
 

@@ -178,9 +178,18 @@ def test_state_schema_images_and_lazy_encoding(sequence):
         assert view.publish(partial, second.detections, None, {}) == 2
         state = get_state(view)
         assert {c["name"]: c["seq"] for c in state["cameras"]} == {"cam00": 2, "cam01": 2, "cam02": 2, "cam03": 1}
-        assert state["poses"] is None and state["figures"] == {}
+        assert state["poses"]["frame"] == first.poses.frame, "poses=None keeps the last 3D hands"
+        assert state["figures"] == {}, "an empty dict is new figures, none"
         get(view.url + "frame/cam03.jpg")
         assert view.latest.encodes == 4
+        get(view.url + "frame/cam00.jpg")
+        assert view.latest.encodes == 5
+
+        # The 3D hands published on their own (as a run's estimating thread would): the images stay.
+        assert view.publish(None, None, second.poses, None) == 3
+        state = get_state(view)
+        assert state["poses"]["frame"] == second.poses.frame and state["figures"] == {}
+        assert {c["name"]: c["seq"] for c in state["cameras"]} == {"cam00": 2, "cam01": 2, "cam02": 2, "cam03": 1}
         get(view.url + "frame/cam00.jpg")
         assert view.latest.encodes == 5
 
