@@ -134,6 +134,22 @@ def test_binds_to_loopback_by_default():
         assert re.search(rb"(src|href)=\"(https?:)?//", body) is None, "the page loads nothing from elsewhere"
 
 
+def test_a_port_in_use_is_a_clear_error():
+    with LiveView() as view:
+        with pytest.raises(OSError, match=f"the live view cannot listen on 127.0.0.1:{view.port}: "):
+            LiveView(port=view.port)
+
+
+def test_camera_names_that_need_quoting(sequence):
+    image = sequence[0].images["cam00"]
+    with LiveView() as view:
+        view.publish({"left cam/1 é?": image})
+        (camera,) = get_state(view)["cameras"]
+        assert camera["name"] == "left cam/1 é?" and camera["image"].startswith("/frame/left%20cam%2F1%20")
+        status, kind, body = get(view.url.rstrip("/") + camera["image"])
+        assert (status, kind) == (200, "image/jpeg") and body[:2] == b"\xff\xd8"
+
+
 def test_state_schema_images_and_lazy_encoding(sequence):
     first, second = sequence[0], sequence[1]
     with LiveView() as view:
