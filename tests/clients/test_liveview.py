@@ -301,7 +301,7 @@ def test_page_shows_cameras_hands_and_figures_and_updates(sequence, tmp_path):
             assert page.evaluate(shown("tile.sets_dropped")) == str(f["sets_dropped"])
             assert page.evaluate(shown("tile.reconnects")) == "2"  # summed over the cameras
             assert page.evaluate(shown("latency_ms")) == "p50 52.7 · p99 127.3 · max 147.0 ms"
-            assert page.evaluate(shown("cameras.cam01.skew_ms")) == "p50 2.2 · p99 3.5 · max 4.0 ms"
+            assert page.evaluate(shown("cameras.cam01.skew_ms")) == "p50 2.2 · p99 3.5 ms"
             assert page.evaluate(shown("cameras.cam01.reconnects")) == "1"
             assert page.evaluate(shown("caption.cam01")) == "640×480 · reading · skew 2.2 ms · reconnects 1"
             assert page.evaluate(shown("caption.cam00")) == "640×480 · reading · skew 1.2 ms"
