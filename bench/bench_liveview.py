@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import threading
 import time
@@ -28,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from report import command_line, machine, write_section  # noqa: E402
 
 from handgraph.clients.liveview import LiveView  # noqa: E402
-from handgraph.clients.liveview.latest import JPEG_QUALITY  # noqa: E402
+from handgraph.clients.liveview.latest import JPEG_QUALITY, CameraFrame, hands_of  # noqa: E402
 from handgraph.clients.rendering import overlay_frame  # noqa: E402
 from handgraph.estimators.simulation.basic import hand_motion, observe, ring_rig  # noqa: E402
 
@@ -57,9 +58,10 @@ def get(url: str) -> bytes:
 
 
 def costs(size: tuple[int, int], sets: int) -> dict:
-    """Mean publish time, first and cached image request, and a full-size encode, at ``size``."""
+    """Publish time, first and cached image request, the view's encode in-process, and a
+    full-size encode, at ``size``."""
     images, frames = scene(size, sets)
-    publish, first, cached, full, small_bytes, full_bytes = [], [], [], [], [], []
+    publish, first, cached, inproc, full, small_bytes, full_bytes = [], [], [], [], [], [], []
     with LiveView() as view:
         for i in range(sets):
             start = time.perf_counter()
@@ -73,6 +75,10 @@ def costs(size: tuple[int, int], sets: int) -> dict:
                 start = time.perf_counter()
                 get(f"{view.url}frame/{name}.jpg")
                 cached.append(time.perf_counter() - start)
+                frame = CameraFrame(i, image, *hands_of(frames[i], name))
+                start = time.perf_counter()
+                frame.jpeg(lambda: None)
+                inproc.append(time.perf_counter() - start)
                 start = time.perf_counter()
                 ok, encoded = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
                 full.append(time.perf_counter() - start)
@@ -81,7 +87,7 @@ def costs(size: tuple[int, int], sets: int) -> dict:
         assert view.latest.encodes == sets * CAMERAS
     ms = lambda values: 1000 * float(np.median(values))  # the median: the machine is shared
     return {
-        "publish_ms": ms(publish), "first_ms": ms(first), "cached_ms": ms(cached), "full_ms": ms(full),
+        "publish_ms": ms(publish), "first_ms": ms(first), "cached_ms": ms(cached), "inproc_ms": ms(inproc), "full_ms": ms(full),
         "small_kb": np.mean(small_bytes) / 1024, "full_kb": np.mean(full_bytes) / 1024, "state_kb": len(state) / 1024,
     }  # fmt: skip
 
@@ -125,26 +131,28 @@ def main() -> None:
     parser.add_argument("--no-write", action="store_true", help="print only; do not write docs/benchmarks.md")
     args = parser.parse_args()
 
+    load = os.getloadavg()[0]
     rows = []
     for label, size in (("1080p", (1920, 1080)), ("4K", (3840, 2160))):
         c = costs(size, args.sets)
         rows.append(
-            f"| {label} | {c['publish_ms']:.3f} | {c['first_ms']:.1f} | {c['cached_ms']:.2f} | {c['full_ms']:.1f} | "
-            f"{c['full_ms'] / c['first_ms']:.1f} x | {c['small_kb']:.0f} | {c['full_kb']:.0f} | {c['state_kb']:.1f} |"
+            f"| {label} | {c['publish_ms']:.3f} | {c['first_ms']:.1f} | {c['cached_ms']:.2f} | {c['inproc_ms']:.1f} | "
+            f"{c['full_ms']:.1f} | {c['full_ms'] / c['inproc_ms']:.1f} x | {c['small_kb']:.0f} | {c['full_kb']:.0f} | {c['state_kb']:.1f} |"
         )
     run = watched_run((1920, 1080), 30.0, args.seconds)
     body = f"""## Live view: what serving the browser costs a live run
 
 `{command_line()}` ({machine()}; {CAMERAS} cameras, {args.sets} frame sets per size, a shared
-2-core machine: medians, compare within a row). *publish*: `LiveView.publish` of one set with its 2D
+2-core machine, load average {load:.1f} at the start: medians, compare within a row). *publish*: `LiveView.publish` of one set with its 2D
 hands (stores references: no resize, no encode). *first image*: a page's request for one
 camera's frame over HTTP on 127.0.0.1, which downscales it to 480 px wide, draws the hands and
-encodes it (once per camera per set); *again*: the same request answered from the cache. *full
-encode*: `cv2.imencode` of the full frame at the same quality, what a view that served the
-frames as captured would pay per camera, and its ratio to the view's first request.
+encodes it (once per camera per set); *again*: the same request answered from the cache; *view
+encode*: that downscale, drawing and encode alone, in-process (no HTTP). *full encode*:
+`cv2.imencode` of the full frame at the same quality, what a view that served the frames as
+captured would pay per camera, and its ratio to the view's encode.
 
-| Size | publish ms/set | first image ms | again ms | full encode ms | full / first | view JPEG kB | full JPEG kB | /state kB |
-| --- | --- | --- | --- | --- | --- | --- | --- | --- |
+| Size | publish ms/set | first image ms | again ms | view encode ms | full encode ms | full / view | view JPEG kB | full JPEG kB | /state kB |
+| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |
 {chr(10).join(rows)}
 
 Watched run (1080p): {run['published_per_s']:.1f} sets published per second for {args.seconds:g} s
