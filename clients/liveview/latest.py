@@ -95,6 +95,7 @@ def hands_of(detections: FrameDetections | None, camera: str) -> tuple[np.ndarra
 
 
 def check_detections(detections: FrameDetections | None) -> None:
+    """A clear error unless ``detections`` is None or FrameDetections of consistent shapes."""
     if detections is None:
         return
     if not isinstance(detections, FrameDetections):
@@ -107,6 +108,7 @@ def check_detections(detections: FrameDetections | None) -> None:
 
 
 def check_poses(poses: FramePoses | None) -> None:
+    """A clear error unless ``poses`` is None or FramePoses of consistent shapes."""
     if poses is None:
         return
     if not isinstance(poses, FramePoses):
