@@ -111,19 +111,41 @@ async def stream(manager: SessionManager, session, messages) -> list:
         manager.end_stream(lease)
 
 
-async def serve(manager: SessionManager, session_id: str, bursts, pause_s: float = 0.0, live: bool = True) -> list:
+async def serve(
+    manager: SessionManager, session_id: str, bursts, pause_s: float = 0.0, live: bool = True, settle: bool = False
+) -> list:
     """A stream through the servicer's own loop (its reader, skips and answers), its frames
-    arriving in ``bursts`` with ``pause_s`` after each; the responses."""
+    arriving in ``bursts`` with ``pause_s`` after each; the responses. With ``settle``, each
+    burst waits instead until every frame sent before it is acknowledged (estimated or
+    skipped), so the bursts stay apart however slow the machine is."""
+    responses = []
+    sent = 0
+
+    async def settled():
+        deadline = time.monotonic() + SETTLE_TIMEOUT_S
+        while len(kinds(responses, "ack")) < sent:
+            assert time.monotonic() < deadline, f"{sent} frames sent, {len(kinds(responses, 'ack'))} acknowledged after {SETTLE_TIMEOUT_S} s"
+            await asyncio.sleep(0.005)
 
     async def requests():
+        nonlocal sent
         yield pb.StreamRequest(open=pb.StreamOpen(session_id=session_id))
         for burst in bursts:
+            if settle:
+                await settled()
             for message in burst:  # no await inside a burst: it arrives all at once
                 yield pb.StreamRequest(frame=message)
+            sent += len(burst)
             await asyncio.sleep(pause_s)
 
     servicer = HandGraphServicer(manager, manager.metrics)
-    return [response async for response in servicer._run_stream(requests(), live=live)]
+    async for response in servicer._run_stream(requests(), live=live):
+        responses.append(response)
+    return responses
+
+
+# How long serve(settle=True) waits for a burst's frames to be answered before the test fails.
+SETTLE_TIMEOUT_S = 60.0
 
 
 def looped(frames: list, count: int) -> list:
@@ -568,10 +590,12 @@ def test_three_streams_of_one_worker_are_admitted_only_where_they_fit_and_none_i
         while second.stream is None or second.stream.load.served < MEASURED_AFTER:
             await asyncio.sleep(0.01)
         assert second.worker == 1  # moved: its own worker had no room
-        started = time.perf_counter()
+        # Refused at once: on the opener's first step, before it awaits anything (a worker, a
+        # measurement), which a wall-clock bound could only approximate on a loaded machine.
+        opening = manager.open_stream(third)
         with pytest.raises(QuotaExceeded) as refused:
-            await manager.open_stream(third)
-        assert time.perf_counter() - started < 0.05 and refused.value.subject == "streams"
+            opening.send(None)
+        assert refused.value.subject == "streams"
         assert "no worker has room" in refused.value.description
         return await asyncio.gather(*streaming)
 
@@ -624,7 +648,7 @@ def test_a_live_stream_that_falls_behind_skips_to_its_newest_frame_and_a_replay_
     async def scenario():
         session = await live.create(ANONYMOUS, request_for("behind"))
         bursts = [frames[0:8], frames[8:10], frames[10:18], frames[18:20], frames[20:30]]
-        responses = await serve(live, "behind", bursts, pause_s=0.2)
+        responses = await serve(live, "behind", bursts, settle=True)
         restarted = managers(journal, max_lag_frames=3)
         assert await restarted.recover() == 1
         resumed = await stream(restarted, restarted.get(ANONYMOUS, "behind"), frames[30:45])
