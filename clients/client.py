@@ -16,6 +16,9 @@
             for poses in session.stream(observations):  # FrameObservations in, FramePoses out,
                 ...                                      # each hand's HandSlot(side, track, person)
 
+Several replicas (``handgraph serve --replica-name``): clients/replicas.py's ReplicaRouter
+spreads new sessions over them and sends each later call to its session's replica.
+
 ``stream`` survives a dropped connection: it keeps every frame not yet acknowledged, reconnects
 with backoff, learns the last durably committed frame from the server and sends the rest
 again, so no frame is lost or estimated twice, and results lost in transit are asked for again.
@@ -185,6 +188,13 @@ class Client:
         """SERVING, NOT_SERVING, ...; needs no token."""
         response = self._health.Check(health_pb2.HealthCheckRequest(service=service), timeout=self.timeout_s)
         return health_pb2.HealthCheckResponse.ServingStatus.Name(response.status)
+
+    def server_info(self, timeout_s: float | None = None) -> pb.ServerInfo:
+        """The server's replica name and load (clients/replicas.py places sessions by them)."""
+        try:
+            return self._stub.GetServer(pb.GetServerRequest(), timeout=timeout_s or self.timeout_s, metadata=self._metadata)
+        except grpc.RpcError as error:
+            raise ServiceError(error, f"server info of {self.target}") from None
 
     # -- sessions ---------------------------------------------------------------------------
 

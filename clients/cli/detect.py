@@ -26,7 +26,7 @@ from handgraph.estimators.io import read_rig, write_detections, write_poses
 from handgraph.estimators.methods import METHODS
 
 from .errors import EXIT_UNAVAILABLE, UsageError, flag_usage_error
-from .estimate import METHODS_EPILOG, add_remote_arguments, check_server, estimate_with_progress, estimator_config
+from .estimate import METHODS_EPILOG, add_remote_arguments, check_server, estimate_with_progress, estimator_config, remote_where
 from .outputs import POSES_OUT_HELP, check_output, check_poses_format
 
 _VIDEO_HELP = "one video file (or folder of images) per camera, in the rig's camera order"
@@ -36,10 +36,11 @@ _VIDEO_HELP = "one video file (or folder of images) per camera, in the rig's cam
 # Options
 
 
-def add_video_arguments(parser: argparse.ArgumentParser) -> None:
-    """--videos, --rig, --units and --offsets: the synchronised videos and their calibration."""
-    parser.add_argument("--videos", nargs="+", required=True, metavar="VIDEO", help=_VIDEO_HELP)
-    parser.add_argument("--rig", required=True, help="calibration: anipose/Pose2Sim/caliscope .toml or OpenCV .yaml/.json")
+def add_video_arguments(parser: argparse.ArgumentParser, required: bool = True) -> None:
+    """--videos, --rig, --units and --offsets: the synchronised videos and their calibration
+    (``required=False``: optional, for a command that can do without videos)."""
+    parser.add_argument("--videos", nargs="+", required=required, metavar="VIDEO", help=_VIDEO_HELP)
+    parser.add_argument("--rig", required=required, help="calibration: anipose/Pose2Sim/caliscope .toml or OpenCV .yaml/.json")
     parser.add_argument("--units", choices=("m", "mm"), default="m", help="units of the rig's translations (default: m)")
     parser.add_argument(
         "--offsets", nargs="+", type=int, metavar="N", help="frames to skip at the start of each video to synchronise them (default: 0 ...)"
@@ -263,7 +264,7 @@ def run_detect_then_smooth(args) -> int:
     print(f"{detections_out}: {_detect_summary(detections, report)}")
     _refuse_far_off(args, rig, report, detections_out)
     started = time.perf_counter()
-    where = f" on {args.server}" if args.server else ""
+    where = remote_where(args)
     poses = estimate_with_progress(args, rig, detections, config)
     write_poses(poses, out)
     valid = poses.valid

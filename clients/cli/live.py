@@ -90,7 +90,7 @@ def run_live(args) -> int:
         openers = [open_source(text, realtime=args.realtime, clock=clock, loop=args.loop) for text in args.cameras]
     except FrontEndInputError as error:
         raise flag_usage_error(error) from None
-    client = connect(args) if args.server else None
+    client = connect(args) if args.server or args.servers else None
     try:
         with front_end_warnings("live"):
             if args.threads is None:

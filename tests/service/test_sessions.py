@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import logging
 import pickle
 import time
 
@@ -110,19 +111,41 @@ async def stream(manager: SessionManager, session, messages) -> list:
         manager.end_stream(lease)
 
 
-async def serve(manager: SessionManager, session_id: str, bursts, pause_s: float = 0.0, live: bool = True) -> list:
+async def serve(
+    manager: SessionManager, session_id: str, bursts, pause_s: float = 0.0, live: bool = True, settle: bool = False
+) -> list:
     """A stream through the servicer's own loop (its reader, skips and answers), its frames
-    arriving in ``bursts`` with ``pause_s`` after each; the responses."""
+    arriving in ``bursts`` with ``pause_s`` after each; the responses. With ``settle``, each
+    burst waits instead until every frame sent before it is acknowledged (estimated or
+    skipped), so the bursts stay apart however slow the machine is."""
+    responses = []
+    sent = 0
+
+    async def settled():
+        deadline = time.monotonic() + SETTLE_TIMEOUT_S
+        while len(kinds(responses, "ack")) < sent:
+            assert time.monotonic() < deadline, f"{sent} frames sent, {len(kinds(responses, 'ack'))} acknowledged after {SETTLE_TIMEOUT_S} s"
+            await asyncio.sleep(0.005)
 
     async def requests():
+        nonlocal sent
         yield pb.StreamRequest(open=pb.StreamOpen(session_id=session_id))
         for burst in bursts:
+            if settle:
+                await settled()
             for message in burst:  # no await inside a burst: it arrives all at once
                 yield pb.StreamRequest(frame=message)
+            sent += len(burst)
             await asyncio.sleep(pause_s)
 
     servicer = HandGraphServicer(manager, manager.metrics)
-    return [response async for response in servicer._run_stream(requests(), live=live)]
+    async for response in servicer._run_stream(requests(), live=live):
+        responses.append(response)
+    return responses
+
+
+# How long serve(settle=True) waits for a burst's frames to be answered before the test fails.
+SETTLE_TIMEOUT_S = 60.0
 
 
 def looped(frames: list, count: int) -> list:
@@ -567,10 +590,12 @@ def test_three_streams_of_one_worker_are_admitted_only_where_they_fit_and_none_i
         while second.stream is None or second.stream.load.served < MEASURED_AFTER:
             await asyncio.sleep(0.01)
         assert second.worker == 1  # moved: its own worker had no room
-        started = time.perf_counter()
+        # Refused at once: on the opener's first step, before it awaits anything (a worker, a
+        # measurement), which a wall-clock bound could only approximate on a loaded machine.
+        opening = manager.open_stream(third)
         with pytest.raises(QuotaExceeded) as refused:
-            await manager.open_stream(third)
-        assert time.perf_counter() - started < 0.05 and refused.value.subject == "streams"
+            opening.send(None)
+        assert refused.value.subject == "streams"
         assert "no worker has room" in refused.value.description
         return await asyncio.gather(*streaming)
 
@@ -623,7 +648,7 @@ def test_a_live_stream_that_falls_behind_skips_to_its_newest_frame_and_a_replay_
     async def scenario():
         session = await live.create(ANONYMOUS, request_for("behind"))
         bursts = [frames[0:8], frames[8:10], frames[10:18], frames[18:20], frames[20:30]]
-        responses = await serve(live, "behind", bursts, pause_s=0.2)
+        responses = await serve(live, "behind", bursts, settle=True)
         restarted = managers(journal, max_lag_frames=3)
         assert await restarted.recover() == 1
         resumed = await stream(restarted, restarted.get(ANONYMOUS, "behind"), frames[30:45])
@@ -662,3 +687,30 @@ def test_an_append_stream_estimates_every_frame_however_far_behind(managers, req
     assert [ack.committed_sequence for ack in kinds(responses, "ack")] == list(range(20))
     assert not kinds(responses, "skipped") and counter(manager, "handgraph_skipped_frames_total") == 0
     assert [sequence for sequence, _ in session.recent_results] == list(range(20))
+
+
+def test_a_named_replica_begins_its_ids_with_its_name_and_serves_a_journal_of_another_name(request_for, caplog):
+    """Session ids carry their replica (clients route by it); a journal recovered under another
+    name is still served, and the log says that clients will route its sessions elsewhere."""
+    journal, pool = MemoryJournal(), InlineWorkerPool(1)
+    named = SessionManager(journal, pool, Limits(), Metrics(), REVISION_EVERY, replica="or3-a")
+
+    async def scenario():
+        fresh = await named.create(ANONYMOUS, request_for())
+        assert fresh.session_id.startswith("or3-a.") and len(fresh.session_id) == len("or3-a.") + 32
+        chosen = await named.create(ANONYMOUS, request_for("or3-a.theatre-7"))
+        with pytest.raises(InvalidFields, match="session_id.*must begin with 'or3-a.' on replica 'or3-a'"):
+            await named.create(ANONYMOUS, request_for("or3-b.theatre-8"))
+        with pytest.raises(NotFound, match="this is replica 'or3-a', whose session ids begin 'or3-a.'"):
+            named.get(ANONYMOUS, "or3-b.theatre-8")
+        renamed = SessionManager(journal, pool, Limits(), Metrics(), REVISION_EVERY, replica="or3-b")
+        with caplog.at_level(logging.WARNING, logger="handgraph.service"):
+            assert await renamed.recover() == 2
+        assert renamed.get(ANONYMOUS, chosen.session_id).session_id == chosen.session_id
+        warnings = [record for record in caplog.records if getattr(record, "event", None) == "unroutable_sessions"]
+        assert len(warnings) == 1 and warnings[0].sessions == 2 and warnings[0].replica == "or3-b"
+
+    try:
+        run(scenario())
+    finally:
+        pool.stop()
