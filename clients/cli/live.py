@@ -18,6 +18,7 @@ from handgraph.clients.live.causal import warm_up
 from handgraph.clients.live.figures import format_figures
 from handgraph.clients.live.pipeline import LiveRun, LiveSettings, LocalEstimator, PosesWriter, RemoteEstimator, revisions_path
 from handgraph.clients.live.sources import STALL_S, ReplayClock, open_source
+from handgraph.clients.liveview import LiveView
 from handgraph.estimators.config import EstimatorConfig, load_config
 from handgraph.estimators.io import read_rig
 
@@ -53,6 +54,15 @@ def add_parser(sub) -> None:
     parser.add_argument("--stall-timeout", type=positive_number, default=STALL_S, metavar="S", help=f"reconnect a camera that delivers nothing for S seconds (default: {STALL_S:g})")
     parser.add_argument("--report-every", type=float, default=5.0, metavar="S", help="print the live figures every S seconds on stderr (0: only at the end; default: 5)")
     parser.add_argument("--figures-out", metavar="JSON", help="write the final figures there as JSON")
+    parser.add_argument(
+        "--view-port", type=int, metavar="PORT",
+        help="serve a live view in the browser on this port (0: any free port): each camera's latest frame with its 2D hands, "
+        "the 3D hands and the figures",
+    )  # fmt: skip
+    parser.add_argument(
+        "--view-host", default="127.0.0.1",
+        help="address the live view listens on (default: 127.0.0.1; the view has no authentication, so open it wider only on a trusted network)",
+    )  # fmt: skip
     parser.add_argument("--min-confidence", type=float, default=0.1, help="drop joints less confident than this (default: 0.1)")
     parser.add_argument("--config", help="estimator configuration, .toml or .json (see EstimatorConfig)")
     add_model_arguments(parser, threads_default="1: the cameras, the front end and the 3D stage share the cores")
@@ -67,6 +77,8 @@ def _check(args) -> None:
         raise UsageError(f"--min-confidence must be in [0, 1], got {args.min_confidence}")
     if args.report_every < 0:
         raise UsageError(f"--report-every must be 0 or more, got {args.report_every}")
+    if args.view_port is not None and not 0 <= args.view_port <= 65535:
+        raise UsageError(f"--view-port must be a port number, 0-65535 (0: any free port), got {args.view_port}")
     if args.out is not None:
         out = Path(args.out)
         if out.suffix.lower() != ".jsonl":
@@ -77,6 +89,18 @@ def _check(args) -> None:
     if args.figures_out is not None:
         check_output(Path(args.figures_out), [args.rig, *args.cameras], option="--figures-out", outputs={"--out": args.out} if args.out else None)
     check_server(args)
+
+
+def open_view(args) -> LiveView | None:
+    """The live view of ``--view-port``, listening (its address said on stderr), or None."""
+    if args.view_port is None:
+        return None
+    try:
+        view = LiveView(args.view_host, args.view_port)
+    except OSError as error:
+        raise UsageError(f"--view-port {args.view_port}: {error}") from None
+    print(f"handgraph live: the live view is at {view.url}", file=sys.stderr, flush=True)
+    return view
 
 
 def run_live(args) -> int:
@@ -91,6 +115,7 @@ def run_live(args) -> int:
     except FrontEndInputError as error:
         raise flag_usage_error(error) from None
     client = connect(args) if args.server or args.servers else None
+    view = None
     try:
         with front_end_warnings("live"):
             if args.threads is None:
@@ -114,7 +139,8 @@ def run_live(args) -> int:
                 estimator = lambda fitted, figures: RemoteEstimator(client, fitted, config, figures)  # noqa: E731
             else:
                 estimator = lambda fitted, figures: LocalEstimator(fitted, config)  # noqa: E731
-            run = LiveRun(rig, openers, args.cameras, front, settings, estimator, writer)
+            view = open_view(args)
+            run = LiveRun(rig, openers, args.cameras, front, settings, estimator, writer, view=view)
             try:
                 figures = run.run()
             except FrontEndInputError as error:
@@ -122,6 +148,8 @@ def run_live(args) -> int:
     finally:
         if client is not None:
             client.close()
+        if view is not None:
+            view.close()
     print(f"handgraph live: {format_figures(figures)}")
     if args.out:
         print(f"{args.out}: {figures['sets_estimated']} frame sets; {figures['revisions']} revisions")

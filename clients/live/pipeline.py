@@ -12,7 +12,10 @@ Threads and what lies between them (every queue bounded, so memory stays flat):
 - the 3D stage (:class:`LocalEstimator`, an in-process IncrementalSmoother, or
   :class:`RemoteEstimator`, the service's Stream through the client library, which resumes
   after a dropped connection) gives each frame's FramePoses, written as they come
-  (:class:`PosesWriter`), and revisions of recent frames the smoother refined.
+  (:class:`PosesWriter`), and revisions of recent frames the smoother refined;
+- with a live view (:class:`~handgraph.clients.liveview.LiveView`, ``--view-port``), the front
+  end publishes each set's images and 2D hands to it and the 3D stage each result and the
+  figures (it keeps only the latest, and encodes images only when a page asks).
 
 Frame numbers are the sets' indices (a dropped set is a gap); times are capture times in
 seconds from the run's start (the first camera's first frame), so a replayed file's frame i is
@@ -34,6 +37,7 @@ from pathlib import Path
 from handgraph.clients.frontend.errors import FrontEndWarning
 from handgraph.clients.frontend.pipeline import DEFAULT_MIN_CONFIDENCE, FrontEnd, camera_for_video
 from handgraph.clients.frontend.video import VideoError
+from handgraph.clients.liveview import LiveView
 from handgraph.estimators.camera import Rig
 from handgraph.estimators.config import EstimatorConfig
 from handgraph.estimators.incremental import IncrementalSmoother
@@ -181,8 +185,9 @@ class LiveRun:
     sources: their names, for messages. front: the front end's stages, run causally.
     estimator: makes the 3D stage once the rig is fitted to the cameras' frame sizes
     (``estimator(rig, figures)``: a LocalEstimator, the default, or a RemoteEstimator). writer: --out,
-    or None. :meth:`run` starts the cameras and returns when the run ends; :attr:`figures` can
-    be read meanwhile from any thread, and :meth:`stop` ends the run.
+    or None. view: a LiveView to publish to, or None. :meth:`run` starts the cameras and returns
+    when the run ends; :attr:`figures` can be read meanwhile from any thread, and :meth:`stop`
+    ends the run.
     """
 
     def __init__(
@@ -195,13 +200,14 @@ class LiveRun:
         estimator: Callable[[Rig, LiveFigures], LocalEstimator | RemoteEstimator] | None = None,
         writer: PosesWriter | None = None,
         report: Callable[[str], None] | None = None,
+        view: LiveView | None = None,
     ):
         if len(openers) != len(rig) or len(sources) != len(rig):
             raise ValueError(f"expected one opener and one source name per camera ({len(rig)}), got {len(openers)} and {len(sources)}")
         self.rig, self.sources, self.front = rig, list(sources), front
         self.settings = settings or LiveSettings()
         self._make_estimator = estimator or (lambda fitted, figures: LocalEstimator(fitted))
-        self.writer = writer
+        self.writer, self.view = writer, view
         self.board = FrameBoard(len(rig))
         self.readers = [
             CameraReader(name, opener, self.board, c, stall_s=self.settings.stall_s) for c, (name, opener) in enumerate(zip(rig.names, openers))
@@ -329,6 +335,8 @@ class LiveRun:
             frame = FrameDetections(frame_set.index, frame_set.time - self._start, keypoints, confidence, self.fitted_rig.names, HAND_SLOTS)
             self._capture_times[frame.frame] = frame_set.time
             self.figures.set_detected(front.counts)
+            if self.view is not None:
+                self.view.publish({name: image for name, image in zip(self.fitted_rig.names, images) if image is not None}, frame)
             self._put(frame)
             sent += 1
         self.stop()
@@ -358,6 +366,8 @@ class LiveRun:
                 self.figures.result(time.monotonic() - captured)
             if self.writer is not None:
                 self.writer.frame(poses)
+            if self.view is not None:
+                self.view.publish(None, poses=poses, figures=self.figures.snapshot())
 
         def on_revision(poses: FramePoses) -> None:
             self.figures.revision()

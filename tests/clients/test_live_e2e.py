@@ -26,10 +26,12 @@ from handgraph.clients.frontend.video import open_videos
 from handgraph.clients.live.causal import warm_up
 from handgraph.clients.live.pipeline import LiveRun, LiveSettings, PosesWriter
 from handgraph.clients.live.sources import ReplayClock, SourceEnded, open_source
+from handgraph.clients.liveview import LiveView
 from handgraph.estimators.io import read_poses, read_rig
 from handgraph.estimators.types import HandSlot
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "service"))
+from browser import open_page  # noqa: E402  (headless chromium, tests/browser.py)
 from servers import ServerProcess  # noqa: E402  (the service tests' helper module)
 
 FRAMES = 10
@@ -239,3 +241,30 @@ def test_overload_drops_whole_sets_and_keeps_the_queues_bounded(clip, front, tmp
     assert figures["pending_max"] <= 6  # the slot, the front end, the queue of two, the 3D stage
     assert (np.diff(live.frames) > 1).any(), "the sets estimated skip the dropped ones"
     assert live.valid[:, :, PALM].all()
+
+
+def test_the_live_view_follows_a_live_run(clip, front):
+    """`live --view-port`'s wiring: the run publishes each set's images and 2D hands and each 3D
+    result with the figures, and the page, in headless chromium, shows the cameras, the hands and
+    the figures, and follows the run as it goes (the files looped, until the test stops it)."""
+    clock = ReplayClock()
+    opens = [open_source(video, realtime=True, clock=clock, loop=True) for video in clip["videos"]]
+    ended = {}
+    with LiveView() as view:
+        run = LiveRun(read_rig(clip["rig"]), opens, clip["videos"], front, LiveSettings(report_every_s=None), view=view)
+        thread = threading.Thread(target=lambda: ended.update(figures=run.run()), daemon=True)
+        thread.start()
+        try:
+            with open_page(view.url, ready="Number(document.body.dataset.seq) >= 1", timeout=WAIT_S) as page:
+                images = "[...document.querySelectorAll('#cameras img')]"
+                page.wait_for(f"{images}.length === 4 && {images}.every(i => i.complete && i.naturalWidth > 0)", WAIT_S)
+                page.wait_for("/left: [1-9][0-9]*\\/21 joints/.test(document.getElementById('legend').textContent)", WAIT_S)
+                page.wait_for("/fps$/.test(document.querySelector('[data-key=\"tile.frames_per_s\"]').textContent)", WAIT_S)
+                shown = int(page.evaluate("document.body.dataset.seq"))
+                page.wait_for(f"Number(document.body.dataset.seq) > {shown}", WAIT_S)  # it follows the run
+                assert "frame " in page.evaluate("document.getElementById('frame').textContent")
+                assert page.errors == []
+        finally:
+            run.stop()
+            thread.join(WAIT_S)
+    assert not thread.is_alive() and ended["figures"]["sets_estimated"] >= 2
