@@ -3,9 +3,7 @@
 Each window is an independent factor graph (projection + temporal + skeleton factors) solved
 from weighted-DLT initial values; consecutive windows share ``batch_overlap`` frames, blended
 with linear weights, so memory stays bounded by the window however long the recording is.
-No factor links two hand slots, so each (window, hand) is solved as its own problem: each stops
-when its own cost settles, and a hand whose steps keep being rejected costs no solves of the
-other's. Problems can be solved in worker processes (GTSAM holds the GIL while it solves).
+Windows can be solved in worker processes (GTSAM holds the GIL while it solves).
 """
 
 from __future__ import annotations
@@ -25,21 +23,24 @@ from .initialisation import initial_values
 from .prepare import PreparedRecording
 from .skeleton import NUM_JOINTS
 
-# Fewer projections than this (all problems together) are solved in this process even when
-# ``workers`` > 1: starting the pool and sending the problems across costs more than it saves.
-MIN_PARALLEL_OBSERVATIONS = 10_000
 # Levenberg-Marquardt's damping never goes below this (GTSAM's default starts at 1e-5 and divides
-# by 10 per accepted step). Damping adds lambda to each variable's curvature, and no joint's is
-# below 1/fallback_prior_sigma^2 >= 11 m^-2 (projections give ~1e6): damping under 1 leaves the
-# steps as they are, so a rejected step used to climb through 6-10 solves that all gave the same
-# trial cost before reaching a damping that mattered (simulated L2: 25 solves -> 15, same result).
+# by 10 per accepted step). Damping adds lambda to each variable's curvature: a joint without a
+# triangulation has at least 1/fallback_prior_sigma^2 >= 11 m^-2, a triangulated one ~1e6 from
+# its projections, so damping under 1 leaves the steps as they are, and a rejected step used to
+# climb through 6-10 solves that all gave the same trial cost (simulated L2) before reaching a
+# damping that mattered.
 MIN_LM_LAMBDA = 1.0
+# Fewer projections than this (all windows together) are solved in this process even when
+# ``workers`` > 1: starting the pool and sending the problems across costs more than it saves
+# (measured: 60 frames x 4 cameras x 2 hands, 10,080 observations in 2 windows, took 2.2-3.0 s
+# on 2 workers against 1.8-2.3 s in one process; 300 x 12 x 2, about 140,000, took 0.66x in docs/benchmarks.md's
+# estimation core).
+MIN_PARALLEL_OBSERVATIONS = 20_000
 
 
 @dataclass(eq=False)
 class WindowProblem:
-    """Everything one window's solve needs (picklable, for worker processes); the batch smoother
-    gives each problem one hand slot (H = 1)."""
+    """Everything one window's solve needs (picklable, for worker processes)."""
 
     rig: Rig
     config: EstimatorConfig
@@ -200,23 +201,19 @@ class BatchSmoother:
         )
         T, H = present.shape
         bounds = window_bounds(T, cfg.batch_window, cfg.batch_overlap)
-        # One problem per (window, hand), windows in order; hands never seen in a window have none.
-        slots = [(w, h) for w, (a, b) in enumerate(bounds) for h in range(H) if present[a:b, h].any()]
-        problems = [self._problem(prepared, init, filled, *bounds[w], h) for w, h in slots]
+        problems = [self._window(prepared, init, filled, a, b) for a, b in bounds]
         initialised = time.perf_counter()
 
         joints = np.zeros((T, H, NUM_JOINTS, 3))
         weight_sum = np.zeros((T, H, NUM_JOINTS, 1))
         covariance = np.zeros((T, H, NUM_JOINTS, 3, 3)) if cfg.compute_covariance else None
-        weights = blend_weights(bounds)
         figures = []
-        for (w, h), (solution, cov, info) in zip(slots, self._solve_all(problems, slots, bounds, progress)):
-            a, b = bounds[w]
-            weight = np.where(np.isfinite(solution), weights[w][:, None, None, None], 0.0)[..., :1]
-            joints[a:b, h : h + 1] += np.nan_to_num(solution) * weight
-            weight_sum[a:b, h : h + 1] += weight
+        for (a, b), weights, (solution, cov, info) in zip(bounds, blend_weights(bounds), self._solve_all(problems, bounds, progress)):
+            w = np.where(np.isfinite(solution), weights[:, None, None, None], 0.0)[..., :1]
+            joints[a:b] += np.nan_to_num(solution) * w
+            weight_sum[a:b] += w
             if covariance is not None:
-                covariance[a:b, h : h + 1] += np.nan_to_num(cov) * weight[..., None]
+                covariance[a:b] += np.nan_to_num(cov) * w[..., None]
             figures.append(info)
         with np.errstate(invalid="ignore", divide="ignore"):
             joints = np.where(weight_sum > 0, joints / weight_sum, np.nan)
@@ -224,54 +221,43 @@ class BatchSmoother:
                 covariance = np.where(weight_sum[..., None] > 0, covariance / weight_sum[..., None], np.nan)
         return joints, covariance, {
             "windows": len(bounds),
-            "problems": len(problems),
             "factors": sum(f["factors"] for f in figures),
-            # Per problem, in the order (window, hand).
             "iterations": [f.get("iterations") for f in figures],
-            # Building the problem: the initial values, then each problem's graph.
+            # Building the problem: the initial values, then each window's graph.
             "build_s": initialised - started + sum(f["build_s"] for f in figures),
             "solve_s": sum(f["solve_s"] for f in figures),
         }
 
-    def _problem(self, prepared: PreparedRecording, init, filled, a: int, b: int, hand: int) -> WindowProblem:
-        """Frames a..b of one hand slot as a problem of its own (H = 1)."""
-        links = prepared.links[a:b, hand : hand + 1]
-        local_links = links - a
-        local_links[links < a] = -1  # a link to a frame before the window is cut
-        one = slice(hand, hand + 1)
+    def _window(self, prepared: PreparedRecording, init, filled, a, b) -> WindowProblem:
+        links = prepared.links
+        local_links = links[a:b] - a
+        local_links[(links[a:b] < a)] = -1  # a link to a frame before the window is cut
         return WindowProblem(
-            self.rig, self.config, prepared.observations.pixels[a:b, :, one], prepared.gated_confidence[a:b, :, one],
-            prepared.observations.detections.times[a:b], init[a:b, one], filled[a:b, one], prepared.present[a:b, one],
-            local_links, prepared.bone_lengths[one], prepared.palm_distances[one], prepared.sigma_px,
-            prepared.motion_sigmas[one],
+            self.rig, self.config, prepared.observations.pixels[a:b], prepared.gated_confidence[a:b],
+            prepared.observations.detections.times[a:b], init[a:b], filled[a:b], prepared.present[a:b], local_links,
+            prepared.bone_lengths, prepared.palm_distances, prepared.sigma_px, prepared.motion_sigmas,
         )  # fmt: skip
 
-    def _parallel(self, problems: list[WindowProblem]) -> bool:
-        """Worker processes only when configured and when the problems are big enough to pay
-        for starting them and for sending the problems and solutions across."""
-        if self.config.workers <= 1 or len(problems) <= 1:
-            return False
-        observations = sum(int(np.count_nonzero(p.confidence)) for p in problems)
-        return observations >= MIN_PARALLEL_OBSERVATIONS
-
-    def _solve_all(self, problems, slots, bounds, progress):
-        """Each problem's solution in order; progress reported as each window's last problem ends."""
-        if self._parallel(problems):
-            pool = ProcessPoolExecutor(max_workers=min(self.config.workers, len(problems)))
-            results = pool.map(solve_window, problems)
+    def _solve_all(self, problems, bounds, progress):
+        observations = sum(int(np.count_nonzero(problem.confidence)) for problem in problems)
+        if self.config.workers > 1 and len(problems) > 1 and observations >= MIN_PARALLEL_OBSERVATIONS:
+            with ProcessPoolExecutor(max_workers=self.config.workers) as pool:
+                results = pool.map(solve_window, problems)
+                for finished, result in zip(self._new_frames(bounds), results):
+                    if progress:
+                        progress(finished)
+                    yield result
         else:
-            pool, results = None, map(solve_window, problems)
-        last_of_window = {window: i for i, (window, _) in enumerate(slots)}
-        try:
-            done = 0  # frames reported: each window's beyond its predecessors, when its last problem ends
-            for i, result in enumerate(results):
-                window = slots[i][0]
-                if progress and last_of_window[window] == i:
-                    progress(bounds[window][1] - done)
-                    done = bounds[window][1]
+            for finished, problem in zip(self._new_frames(bounds), problems):
+                result = solve_window(problem)
+                if progress:
+                    progress(finished)
                 yield result
-            if progress and done < bounds[-1][1]:
-                progress(bounds[-1][1] - done)  # trailing windows without any hand
-        finally:
-            if pool is not None:
-                pool.shutdown()
+
+    @staticmethod
+    def _new_frames(bounds):
+        """Frames each window adds beyond its predecessors (the progress increments)."""
+        done = 0
+        for _, stop in bounds:
+            yield stop - done
+            done = stop

@@ -185,8 +185,9 @@ class EstimatorConfig:
     batch_overlap: int = _ranged(30, 0, MAX_FRAMES - 1)
     """Frames shared by consecutive windows; blended linearly. [0, batch_window)."""
     workers: int = _ranged(1, 1, 1024)
-    """Processes for batch windows (GTSAM holds the GIL while it solves). [1, 1024]: more
-    processes than any machine's cores only compete."""
+    """Processes for batch windows (GTSAM holds the GIL while it solves), used once a recording
+    has batch.MIN_PARALLEL_OBSERVATIONS observations (smaller ones cost more to send across
+    than they take to solve). [1, 1024]: more processes than any machine's cores only compete."""
     incremental_window: int = _ranged(15, 2, 10_000)
     """Frames kept in the incremental smoother before it re-roots on a marginal prior, which
     keeps its per-frame cost flat however long the stream runs. [2, 10000]: a longer window
