@@ -23,6 +23,20 @@ from .initialisation import initial_values
 from .prepare import PreparedRecording
 from .skeleton import NUM_JOINTS
 
+# Levenberg-Marquardt's damping never goes below this (GTSAM's default starts at 1e-5 and divides
+# by 10 per accepted step). Damping adds lambda to each variable's curvature: a joint without a
+# triangulation has at least 1/fallback_prior_sigma^2 >= 11 m^-2, a triangulated one ~1e6 from
+# its projections, so damping under 1 leaves the steps as they are, and a rejected step used to
+# climb through 6-10 solves that all gave the same trial cost (simulated L2) before reaching a
+# damping that mattered.
+MIN_LM_LAMBDA = 1.0
+# Fewer projections than this (all windows together) are solved in this process even when
+# ``workers`` > 1: starting the pool and sending the problems across costs more than it saves
+# (measured: 60 frames x 4 cameras x 2 hands, 10,080 observations in 2 windows, took 2.2-3.0 s
+# on 2 workers against 1.8-2.3 s in one process; 300 x 12 x 2, about 140,000, took 0.66x in docs/benchmarks.md's
+# estimation core).
+MIN_PARALLEL_OBSERVATIONS = 20_000
+
 
 @dataclass(eq=False)
 class WindowProblem:
@@ -107,6 +121,8 @@ def solve_window(problem: WindowProblem) -> tuple[np.ndarray, np.ndarray | None,
     params.setMaxIterations(cfg.max_iterations)
     params.setRelativeErrorTol(cfg.relative_error_tol)
     params.setAbsoluteErrorTol(1e-9)
+    params.setlambdaInitial(MIN_LM_LAMBDA)
+    params.setlambdaLowerBound(MIN_LM_LAMBDA)
     if cfg.robust_kernel == "gnc":
         gnc_params = gtsam.GncLMParams(params)
         gnc_params.setLossType(gtsam.GncLossType.TLS)
@@ -121,13 +137,13 @@ def solve_window(problem: WindowProblem) -> tuple[np.ndarray, np.ndarray | None,
         optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
         result = optimizer.optimize()
         figures["iterations"] = optimizer.iterations()
-    marginals = gtsam.Marginals(graph, result) if cfg.compute_covariance else None
-    for t, h in zip(*np.nonzero(problem.present)):
-        for j in range(NUM_JOINTS):
-            key = joint_key(t, h, j, H)
-            out[t, h, j] = result.atPoint3(key)
-            if marginals is not None:
-                covariance[t, h, j] = marginals.marginalCovariance(key)
+    # Every value is a joint, in key order: present (frame, hand) pairs row-major, then joints.
+    out[problem.present] = gtsam.utilities.extractPoint3(result).reshape(-1, NUM_JOINTS, 3)
+    if cfg.compute_covariance:
+        marginals = gtsam.Marginals(graph, result)
+        for t, h in zip(*np.nonzero(problem.present)):
+            for j in range(NUM_JOINTS):
+                covariance[t, h, j] = marginals.marginalCovariance(joint_key(t, h, j, H))
     figures["solve_s"] = time.perf_counter() - built
     return out, covariance, figures
 
@@ -223,7 +239,8 @@ class BatchSmoother:
         )  # fmt: skip
 
     def _solve_all(self, problems, bounds, progress):
-        if self.config.workers > 1 and len(problems) > 1:
+        observations = sum(int(np.count_nonzero(problem.confidence)) for problem in problems)
+        if self.config.workers > 1 and len(problems) > 1 and observations >= MIN_PARALLEL_OBSERVATIONS:
             with ProcessPoolExecutor(max_workers=self.config.workers) as pool:
                 results = pool.map(solve_window, problems)
                 for finished, result in zip(self._new_frames(bounds), results):
