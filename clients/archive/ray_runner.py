@@ -1,25 +1,28 @@
-"""The recordings of an archive as Ray tasks: the same :func:`.steps.process_recording`, on a
-local Ray cluster started for the run (``--ray local``) or on a running one (``auto``, or its
-address). Ray is the optional extra ``cluster``.
+"""The recordings of an archive as chains of Ray tasks, one task per step, on a local Ray cluster
+started for the run (``--ray local``) or on a running one (``auto``, or its address). Ray is the
+optional extra ``cluster``.
 
-Each recording is one task declaring one CPU, retried by Ray (:data:`RETRIES` times) when its
-worker or node dies; a retry of a recording that had finished is a skip (its done.json). The
-outputs, the progress bar and the outcomes are those of :func:`.runner.run_archive`.
+A recording's chain is one task per step (:func:`.steps.run_step`), each taking the one
+before's result as its argument, so that Ray runs them in order, each where its resources are
+(:func:`step_resources`: detect on a GPU when the cluster has one). The first task also makes
+the key and checks done.json (:func:`.steps.start_recording`), the last writes done.json. A task
+lost with its worker or node runs again elsewhere (:data:`RETRIES` times); a step's own failure
+(a bad input) is an Outcome, not an exception, so it is reported and never retried. The outputs,
+the progress bar and the outcomes are those of :func:`.runner.run_archive`.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from tqdm import tqdm
-
 from .manifest import Recording
-from .steps import Outcome, process_recording
+from .runner import ArchiveProgress
+from .steps import Outcome, Underway, run_step, start_recording
 
-RETRIES = 2  # a task whose worker died runs again this many times before its recording fails
+RETRIES = 2  # a task whose worker or node died runs again this many times before its recording fails
 EXTRA_HINT = "pip install 'handgraph[cluster]'"
 
 
@@ -36,32 +39,84 @@ def import_ray():
     return ray
 
 
-def run_archive_on_ray(recordings: Sequence[Recording], out: Path, steps: tuple[str, ...], address: str, cpus: int) -> list[Outcome]:
-    """Every recording's outcome, in the manifest's order, computed by Ray tasks.
+def step_resources(step: str, cluster: dict[str, float]) -> dict[str, float]:
+    """The Ray resources a task of ``step`` asks for, given the cluster's totals
+    (``ray.cluster_resources()``): detect a GPU where the cluster has one (its models on the
+    GPU, video decoding on its CPU), one CPU otherwise; smooth one CPU (GTSAM)."""
+    if step == "detect" and cluster.get("GPU", 0) >= 1:
+        return {"num_cpus": 1, "num_gpus": 1}
+    return {"num_cpus": 1}
 
-    address: "local" (a new local cluster of ``cpus`` CPUs, stopped at the end), "auto" (the
-    cluster this machine is part of) or a cluster's address.
-    """
+
+def _step_task(recording: Recording, out: Path, steps: tuple[str, ...], step: str, previous: Underway | Outcome | None) -> Underway | Outcome:
+    """One step on a Ray worker: the chain's first (previous None) starts the recording too."""
+    import ray
+
+    state = start_recording(recording, out, steps) if previous is None else previous
+    return run_step(recording, out, state, step, ray.get_runtime_context().get_node_id())
+
+
+def run_archive_on_ray(recordings: Sequence[Recording], out: Path, steps: tuple[str, ...], address: str, cpus: int) -> list[Outcome]:
+    """Every recording's outcome, in the manifest's order, computed by Ray tasks on the cluster
+    :func:`connected` to ``address`` (``cpus``: a local cluster's size)."""
+    with connected(address, cpus) as ray:
+        return run_chains(ray, recordings, out, steps)
+
+
+@contextlib.contextmanager
+def connected(address: str, cpus: int):
+    """The ray module, connected: "local" (a new local cluster of ``cpus`` CPUs, stopped at the
+    end), "auto" (the cluster this machine is part of) or a cluster's address."""
     ray = import_ray()
     local = address == "local"
     ray.init(address=address, num_cpus=cpus if local else None, include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING)
     try:
-        task = ray.remote(num_cpus=1, max_retries=RETRIES)(process_recording)
-        pending = {task.remote(recording, out, steps): recording.name for recording in recordings}
-        outcomes: dict[str, Outcome] = {}
-        with tqdm(total=len(recordings), unit="recording", file=sys.stderr, disable=None) as bar:
-            frames = 0
-            while pending:
-                ready, _ = ray.wait(list(pending), num_returns=1)
-                name = pending.pop(ready[0])
-                try:
-                    outcome = ray.get(ready[0])
-                except ray.exceptions.RayError as error:  # retries spent: its worker or node kept dying
-                    outcome = Outcome(name, "failed", reason=f"its Ray task failed {RETRIES + 1} times ({type(error).__name__}); rerun to finish it")
-                outcomes[name] = outcome
-                frames += outcome.frames
-                bar.set_postfix(frames=frames, failed=sum(o.status == "failed" for o in outcomes.values()), refresh=False)
-                bar.update()
+        yield ray
     finally:
         ray.shutdown()
-    return [outcomes[recording.name] for recording in recordings]
+
+
+def run_chains(ray, recordings: Sequence[Recording], out: Path, steps: tuple[str, ...]) -> list[Outcome]:
+    """Every recording's chain of step tasks on the connected cluster; the outcomes in the
+    manifest's order. Ctrl-C cancels the tasks in flight (their commands remove their partial
+    files) and starts no other."""
+    cluster = ray.cluster_resources()
+    tasks = {step: ray.remote(max_retries=RETRIES, **step_resources(step, cluster))(_step_task) for step in ("detect", "smooth")}
+    with ArchiveProgress(len(recordings)) as progress:
+        pending: dict = {}  # ObjectRef -> (recording, whether its chain's last step)
+        for recording in recordings:
+            chain = recording.steps(steps)
+            if not chain:  # nothing to run: start_recording says so without reading a file
+                progress.finished(start_recording(recording, out, steps))
+                continue
+            previous = None
+            for index, step in enumerate(chain):
+                previous = tasks[step].remote(recording, out, steps, step, previous)
+                pending[previous] = (recording.name, index == len(chain) - 1)
+        try:
+            while pending:
+                ready, _ = ray.wait(list(pending), num_returns=1)
+                name, last = pending.pop(ready[0])
+                try:
+                    state = ray.get(ready[0])
+                except ray.exceptions.RayError as error:  # the chain's last step fails with its steps' errors
+                    if last:
+                        progress.finished(Outcome(name, "failed", reason=_task_failure(ray, error)))
+                    continue
+                if last:
+                    progress.finished(state)
+                elif isinstance(state, Underway):
+                    progress.ran(name, state.runs)
+        except KeyboardInterrupt:
+            for ref in pending:
+                ray.cancel(ref)
+            raise
+    return [progress.outcomes[recording.name] for recording in recordings]
+
+
+def _task_failure(ray, error: Exception) -> str:
+    """The reason of a recording whose task raised: a bug in a step (never retried), or its
+    worker or node lost more times than the retries."""
+    if isinstance(error, ray.exceptions.RayTaskError):
+        return f"{type(error.cause).__name__}: {error.cause} (a bug in a step, not retried)"
+    return f"a Ray task of it was lost {RETRIES + 1} times ({type(error).__name__}); rerun to finish it"

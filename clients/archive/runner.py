@@ -21,9 +21,10 @@ from tqdm import tqdm
 from handgraph.clients.cli.errors import EXIT_INTERRUPTED
 
 from .manifest import Recording
-from .steps import Outcome, process_recording
+from .steps import Outcome, StepRun, process_recording
 
 STATUSES = ("done", "skipped", "failed")
+NODE_ID = 12  # digits of a Ray node id in the node table (56 in done.json)
 
 
 def run_archive(recordings: Sequence[Recording], out: Path, steps: tuple[str, ...], jobs: int) -> list[Outcome]:
@@ -33,21 +34,48 @@ def run_archive(recordings: Sequence[Recording], out: Path, steps: tuple[str, ..
     every recording it held. Those run once more, each in a pool of its own, so that only a
     recording that kills its worker on its own fails (with that reason); the others are done.
     """
-    outcomes: dict[str, Outcome] = {}
-    with tqdm(total=len(recordings), unit="recording", file=sys.stderr, disable=None) as bar:
-
-        def report(outcome: Outcome) -> None:
-            outcomes[outcome.name] = outcome
-            bar.set_postfix(
-                frames=sum(o.frames for o in outcomes.values()), failed=sum(o.status == "failed" for o in outcomes.values()), refresh=False
-            )
-            bar.update()
-
-        broken = _run_pool(recordings, out, steps, jobs, report)
+    with ArchiveProgress(len(recordings)) as progress:
+        broken = _run_pool(recordings, out, steps, jobs, progress.finished)
         for recording in broken:
-            if _run_pool([recording], out, steps, 1, report):
-                report(Outcome(recording.name, "failed", reason="it killed its worker process, twice (out of memory? a crash in native code?)"))
-    return [outcomes[recording.name] for recording in recordings]
+            if _run_pool([recording], out, steps, 1, progress.finished):
+                progress.finished(Outcome(recording.name, "failed", reason="it killed its worker process, twice (out of memory? a crash in native code?)"))
+    return [progress.outcomes[recording.name] for recording in recordings]
+
+
+class ArchiveProgress:
+    """One progress bar over the archive on stderr, the same for every runner: recordings
+    finished out of all, with the frames the steps of this run have made and the failures so
+    far. A runner that sees steps finish (Ray) reports each with :meth:`ran`; every runner
+    reports each recording's outcome with :meth:`finished`."""
+
+    def __init__(self, recordings: int) -> None:
+        self.outcomes: dict[str, Outcome] = {}
+        self._counted: set[tuple[str, str]] = set()  # (recording, step): its frames are in self._frames
+        self._frames = 0
+        self._bar = tqdm(total=recordings, unit="recording", file=sys.stderr, disable=None)
+
+    def __enter__(self) -> ArchiveProgress:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._bar.close()
+
+    def ran(self, name: str, runs: Sequence[StepRun]) -> None:
+        """Steps of recording ``name`` have run: their frames join the count (once each)."""
+        for run in runs:
+            if (name, run.step) not in self._counted:
+                self._counted.add((name, run.step))
+                self._frames += run.frames
+        self._show()
+
+    def finished(self, outcome: Outcome) -> None:
+        self.outcomes[outcome.name] = outcome
+        self.ran(outcome.name, outcome.runs)
+        self._bar.update()
+
+    def _show(self) -> None:
+        failed = sum(o.status == "failed" for o in self.outcomes.values())
+        self._bar.set_postfix(frames=self._frames, failed=failed, refresh=False)
 
 
 def _run_pool(recordings: Sequence[Recording], out: Path, steps: tuple[str, ...], jobs: int, report) -> list[Recording]:
@@ -91,3 +119,22 @@ def summary_table(outcomes: Sequence[Outcome]) -> str:
     rate = f"{frames / seconds:.1f} frames/s of step time" if seconds > 0 else "no step run"
     lines.append(f"{len(outcomes)} recordings: {counts}; {frames} frames done in this run, {rate}")
     return "\n".join(line.rstrip() for line in lines)
+
+
+def node_table(outcomes: Sequence[Outcome], wall: float) -> str:
+    """A table of the steps that ran in this run by node (a Ray node id cut to NODE_ID digits,
+    or the host's name): steps, frames of their outputs, their seconds, frames per second of
+    step time and over the run's ``wall`` seconds; empty when no step ran."""
+    by_node: dict[str, list[StepRun]] = {}
+    for outcome in outcomes:
+        for run in outcome.runs:
+            by_node.setdefault(run.node[:NODE_ID], []).append(run)
+    if not by_node:
+        return ""
+    rows = [("node", "steps", "frames", "seconds", "frames/s", "frames/s of wall clock")]
+    for node, runs in by_node.items():
+        frames, seconds = sum(r.frames for r in runs), sum(r.seconds for r in runs)
+        rate = f"{frames / seconds:.1f}" if seconds > 0 else "-"
+        rows.append((node, str(len(runs)), str(frames), f"{seconds:.1f}", rate, f"{frames / wall:.1f}" if wall > 0 else "-"))
+    widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
+    return "\n".join("  ".join(cell.ljust(width) for cell, width in zip(row, widths)).rstrip() for row in rows)

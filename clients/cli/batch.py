@@ -12,7 +12,7 @@ import time
 
 from handgraph.clients.archive.manifest import STEPS, read_manifest
 from handgraph.clients.archive.ray_runner import RayMissing, import_ray, run_archive_on_ray
-from handgraph.clients.archive.runner import run_archive, summary_table
+from handgraph.clients.archive.runner import node_table, run_archive, summary_table
 
 from .errors import EXIT_FAILED_RECORDINGS, UsageError
 from .outputs import check_output
@@ -71,4 +71,6 @@ def run(args) -> int:
     frames = sum(o.frames for o in outcomes if o.status == "done")
     where = f"{args.jobs} jobs" if args.ray is None else f"Ray ({args.ray})"
     print(f"{wall:.1f} s wall clock with {where} ({frames / wall:.1f} frames/s overall)")
+    if nodes := node_table(outcomes, wall):
+        print(nodes)
     return EXIT_FAILED_RECORDINGS if any(o.status == "failed" for o in outcomes) else 0

@@ -1,0 +1,154 @@
+"""An archive of recordings through `handgraph batch`: sequential, local processes, Ray, and a
+3-node Ray cluster that loses a node, in one run, the outputs checked identical.
+
+    python bench/bench_archive.py                 # 8 recordings of 300 frames (a few minutes)
+    python bench/bench_archive.py --no-write      # print only
+
+The recordings are simulated detections files (`handgraph simulate`, level --level), so each goes
+through smooth only: detection from videos runs the MediaPipe models on the CPU at tens of ms an
+image, minutes per recording here, and is measured by bench_frontend.py. The same recordings
+then run:
+
+- sequential: :func:`process_recording` one after the other in this process, as a loop of
+  `handgraph smooth` would;
+- processes: `run_archive` with --jobs CPUs (local worker processes);
+- Ray local: a local Ray cluster of --jobs CPUs; its wall clock with and without starting the
+  cluster (`connected`), and the scheduling overhead per recording: the CPU slots' time
+  (tasks' wall clock times CPUs) minus the steps' own seconds, over the recordings (an upper
+  bound: it counts the idle slot of an uneven end too);
+- lost node: `handgraph batch --ray` on a LocalCluster (a head without CPUs and two worker nodes
+  of one CPU each, each its own `ray start`), worker-2 killed as soon as it has finished a
+  recording.
+
+Each run writes into a fresh folder; every poses.jsonl is compared with the sequential run's. The
+machine is shared: the load average (`uptime`) is printed beside the figures. It prints a table
+and rewrites its section of docs/benchmarks.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "bench"))
+from report import command_line, machine, write_section  # noqa: E402
+
+from handgraph.clients.archive.local_cluster import LocalCluster, batch_losing_a_node  # noqa: E402
+from handgraph.clients.archive.manifest import read_manifest  # noqa: E402
+from handgraph.clients.archive.ray_runner import connected, run_chains  # noqa: E402
+from handgraph.clients.archive.runner import run_archive  # noqa: E402
+from handgraph.clients.archive.steps import POSES, process_recording  # noqa: E402
+from handgraph.clients.cli.main import main as handgraph  # noqa: E402
+
+STEPS = ("smooth",)
+
+
+def simulate_archive(root: Path, recordings: int, frames: int, level: str) -> Path:
+    """``recordings`` simulated recordings (seeds 0..) and their manifest."""
+    tables = []
+    for seed in range(recordings):
+        folder = root / f"rec{seed}"
+        assert handgraph(["simulate", "--level", level, "--frames", str(frames), "--seed", str(seed), "--out", str(folder)]) == 0
+        tables.append(f'[[recording]]\nname = "r{seed}"\nrig = "{folder}/rig.toml"\ndetections = "{folder}/detections.jsonl"\n')
+    manifest = root / "recordings.toml"
+    manifest.write_text("\n".join(tables))
+    return manifest
+
+
+def load() -> str:
+    return " ".join(f"{value:.2f}" for value in os.getloadavg())
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--recordings", type=int, default=8)
+    parser.add_argument("--frames", type=int, default=300)
+    parser.add_argument("--level", default="L1", help="the simulation's level (default L1: slow motion, small tools, moderate occlusion)")
+    parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="processes and Ray local CPUs (default: one per core)")
+    parser.add_argument("--no-write", action="store_true", help="print only; leave docs/benchmarks.md alone")
+    args = parser.parse_args()
+    command = command_line()
+    root = Path(tempfile.mkdtemp(prefix="bench-archive-"))
+    manifest = simulate_archive(root, args.recordings, args.frames, args.level)
+    recordings = read_manifest(manifest)
+    rows = []  # (run, wall seconds, step seconds, outcome statuses, load average after)
+
+    def record(run: str, out: Path, wall: float, outcomes) -> None:
+        steps = sum(o.seconds for o in outcomes)
+        different = [o.name for o in outcomes if (out / o.name / POSES).read_bytes() != (root / "sequential" / o.name / POSES).read_bytes()]
+        rows.append((run, wall, steps, sorted({o.status for o in outcomes}), different, load()))
+        print(f"{run}: {wall:.1f} s wall, {steps:.1f} s of steps, load {load()}", file=sys.stderr)
+
+    started = time.perf_counter()
+    outcomes = [process_recording(recording, root / "sequential", STEPS) for recording in recordings]
+    record("sequential (one process)", root / "sequential", time.perf_counter() - started, outcomes)
+
+    started = time.perf_counter()
+    outcomes = run_archive(recordings, root / "processes", STEPS, args.jobs)
+    record(f"local processes (--jobs {args.jobs})", root / "processes", time.perf_counter() - started, outcomes)
+
+    started = time.perf_counter()
+    with connected("local", args.jobs) as ray:
+        tasks_started = time.perf_counter()
+        outcomes = run_chains(ray, recordings, root / "ray", STEPS)
+        tasks = time.perf_counter() - tasks_started
+    whole = time.perf_counter() - started
+    record(f"--ray local ({args.jobs} CPUs), tasks only", root / "ray", tasks, outcomes)
+    rows.append((f"--ray local ({args.jobs} CPUs), with the cluster's start and stop", whole, *rows[-1][2:]))
+    overhead = (tasks * args.jobs - sum(o.seconds for o in outcomes)) / len(recordings)
+
+    with LocalCluster(workers=2, cpus=1) as cluster:
+        lost = batch_losing_a_node(cluster, manifest, root / "lost-node")
+        ids = cluster.node_ids
+    done = {p.parent.name: json.loads(p.read_text()) for p in (root / "lost-node").glob("*/done.json")}
+    names = {node_id: name for name, node_id in ids.items()}
+    spread = {name: sum(names[d["steps"]["smooth"]["node"]] == name for d in done.values()) for name in ("worker-1", "worker-2")}
+    different = [n for n in done if (root / "lost-node" / n / POSES).read_bytes() != (root / "sequential" / n / POSES).read_bytes()]
+    steps = sum(d["seconds"] for d in done.values())
+    status = ["done"] if len(done) == len(recordings) and lost.returncode == 0 else [f"exit {lost.returncode}, {len(done)} done"]
+    rows.append(("3-node cluster, worker-2 killed mid-run", lost.seconds, steps, status, different, load()))
+
+    sequential = rows[0][1]
+    lines = [
+        "## An archive on Ray: sequential, processes, Ray local, a node lost",
+        "",
+        f"`{command}` on {machine()}, {os.cpu_count()} cores shared with other work. "
+        f"{args.recordings} simulated recordings ({args.level}) of {args.frames} frames from detections files, "
+        "through smooth (bench/bench_archive.py's docstring says why not detect). Every run's poses.jsonl "
+        "compared byte for byte with the sequential run's. Load average (1, 5, 15 min) after each run.",
+        "",
+        "| run | wall s | steps' own s | speed-up over sequential | outcomes | outputs differing | load average |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for run, wall, steps, statuses, different, average in rows:
+        lines.append(f"| {run} | {wall:.1f} | {steps:.1f} | {sequential / wall:.2f}x | {', '.join(statuses)} | {len(different)} | {average} |")
+    lines += [
+        "",
+        f"Ray's scheduling overhead per recording ({args.jobs} CPU slots x tasks' wall clock, minus the steps' own "
+        f"seconds, over {args.recordings} recordings): **{overhead:.2f} s** (target under 0.5 s: {'met' if overhead < 0.5 else 'missed'}). "
+        f"Speed-up of --ray local over sequential, tasks only: **{sequential / rows[2][1]:.2f}x**, with the cluster's start: "
+        f"{sequential / rows[3][1]:.2f}x (target 1.8x).",
+        "",
+        f"Lost node: {lost.done_at_kill} of {args.recordings} recordings had their done.json when worker-2 was killed; the run "
+        f"ended with exit status {lost.returncode}, {len(done)} recordings done, {len(different)} outputs differing from the "
+        f"sequential run; recordings by node (smooth step): worker-1 {spread['worker-1']}, worker-2 {spread['worker-2']} "
+        "(the head has no CPU). The run's summary:",
+        "",
+        "```",
+        lost.stdout.strip(),
+        "```",
+    ]
+    section = "\n".join(lines)
+    print(section)
+    if not args.no_write:
+        write_section("bench_archive", section)
+
+
+if __name__ == "__main__":
+    main()

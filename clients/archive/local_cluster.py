@@ -1,0 +1,172 @@
+"""A Ray cluster of several nodes on this machine, to see what a real one does when it loses a
+node (tests/clients/test_batch_cluster.py, bench/bench_archive.py): :class:`LocalCluster`, and
+:func:`batch_losing_a_node`, a ``handgraph batch`` run on it that loses a worker node mid-run.
+
+Each node is its own ``ray start --block`` process in a session of its own, so that killing its
+process group (:meth:`LocalCluster.kill`) takes the node's raylet and every worker process on it
+at once, as a machine that dies would. The head has no CPU: the tasks run on the workers only.
+All listen on 127.0.0.1.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+START_TIMEOUT = 120.0  # seconds for every node to join (a loaded 2-core machine takes tens)
+KILL_TIMEOUT = 180.0  # seconds for the node to be killed to finish its first recording
+RUN_TIMEOUT = 300.0  # seconds for the run to end once the node is killed
+
+
+class ClusterError(RuntimeError):
+    """The cluster did not come up in time; the message holds what the nodes printed."""
+
+
+class LocalCluster:
+    """``with LocalCluster(workers=2) as cluster:`` a head and ``workers`` worker nodes of
+    ``cpus`` CPUs each; ``cluster.address`` for ``ray.init`` or ``--ray``; ``cluster.node_ids``
+    node name ("worker-1", ...) -> Ray node id; every node stopped at the end."""
+
+    def __init__(self, workers: int = 2, cpus: int = 1) -> None:
+        self.workers, self.cpus = workers, cpus
+        self.address = f"127.0.0.1:{_free_port()}"
+        self.node_ids: dict[str, str] = {}
+        self._nodes: dict[str, subprocess.Popen] = {}
+        self._logs = Path(tempfile.mkdtemp(prefix="handgraph-cluster-"))
+
+    def __enter__(self) -> LocalCluster:
+        try:
+            head = ["--head", f"--port={self.address.split(':')[1]}", "--num-cpus=0", "--include-dashboard=false", f"--temp-dir={self._logs / 'ray'}"]
+            self._start("head", head)
+            for index in range(1, self.workers + 1):
+                self._start(f"worker-{index}", [f"--address={self.address}", f"--num-cpus={self.cpus}"])
+            self.node_ids = self._wait_for_nodes()
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def kill(self, name: str) -> None:
+        """Kill node ``name``'s process group (its raylet and workers) with SIGKILL, at once."""
+        process = self._nodes[name]
+        os.killpg(process.pid, signal.SIGKILL)
+        process.wait(timeout=30)
+
+    def stop(self) -> None:
+        """Stop every node still running: SIGTERM (ray start --block stops its processes), then
+        SIGKILL for what is left after a bounded wait."""
+        for process in self._nodes.values():
+            if process.poll() is None:
+                os.killpg(process.pid, signal.SIGTERM)
+        for process in self._nodes.values():
+            try:
+                process.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                os.killpg(process.pid, signal.SIGKILL)
+                process.wait(timeout=30)
+        for process in self._nodes.values():
+            try:  # the node's children may outlive ray start: the group goes too
+                os.killpg(process.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+
+    def _start(self, name: str, options: list[str]) -> None:
+        ray = Path(sys.executable).with_name("ray")
+        command = [str(ray), "start", "--block", "--node-ip-address=127.0.0.1", f"--node-name={name}", "--disable-usage-stats", *options]
+        log = open(self._logs / f"{name}.log", "wb")
+        self._nodes[name] = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        log.close()
+
+    def _wait_for_nodes(self) -> dict[str, str]:
+        """Node name -> node id, once all are alive (bounded by START_TIMEOUT)."""
+        import ray
+
+        deadline = time.monotonic() + START_TIMEOUT
+        host, port = self.address.split(":")
+        while True:  # the head's GCS first: ray.init would wait long on a port nobody listens on
+            self._check_running()
+            try:
+                socket.create_connection((host, int(port)), timeout=1).close()
+                break
+            except OSError:
+                if time.monotonic() > deadline:
+                    raise ClusterError(f"the head did not listen in {START_TIMEOUT:.0f} s: {self._output()}") from None
+                time.sleep(0.5)
+        ray.init(address=self.address, log_to_driver=False, logging_level="ERROR")
+        try:
+            while True:
+                alive = {node["NodeName"]: node["NodeID"] for node in ray.nodes() if node["Alive"]}
+                if set(self._nodes) <= set(alive):
+                    return alive
+                self._check_running()
+                if time.monotonic() > deadline:
+                    raise ClusterError(f"nodes alive after {START_TIMEOUT:.0f} s: {sorted(alive)}: {self._output()}")
+                time.sleep(0.5)
+        finally:
+            ray.shutdown()
+
+    def _check_running(self) -> None:
+        ended = [name for name, process in self._nodes.items() if process.poll() is not None]
+        if ended:
+            raise ClusterError(f"ray start of {', '.join(ended)} ended: {self._output()}")
+
+    def _output(self) -> str:
+        return " | ".join(f"{log.stem}: {log.read_text(errors='replace')[-2000:]}" for log in sorted(self._logs.glob("*.log")))
+
+
+@dataclasses.dataclass(frozen=True)
+class LostNodeRun:
+    """A batch run that lost a node: its exit status and output, how many recordings had their
+    done.json when the node was killed, and the run's seconds."""
+
+    returncode: int
+    stdout: str
+    stderr: str
+    done_at_kill: int
+    seconds: float
+
+
+def batch_losing_a_node(cluster: LocalCluster, manifest: Path, out: Path, node: str = "worker-2") -> LostNodeRun:
+    """``handgraph batch --ray`` on ``cluster`` in a process of its own, ``node`` killed as soon
+    as it has finished a recording (it has then taken the next one, which is lost with it)."""
+    command = [str(Path(sys.executable).with_name("handgraph")), "batch", "--manifest", str(manifest), "--out", str(out), "--ray", cluster.address]
+    started = time.perf_counter()
+    run = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + KILL_TIMEOUT
+        while not any(node_id == cluster.node_ids[node] for node_id in _step_nodes(out)):
+            if run.poll() is not None:
+                raise ClusterError(f"the run ended before {node} finished a recording: {run.communicate()}")
+            if time.monotonic() > deadline:
+                raise ClusterError(f"{node} finished no recording in {KILL_TIMEOUT:.0f} s")
+            time.sleep(0.1)
+        cluster.kill(node)
+        done_at_kill = len(list(out.glob("*/done.json")))
+        stdout, stderr = run.communicate(timeout=RUN_TIMEOUT)
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.communicate()
+    return LostNodeRun(run.returncode, stdout, stderr, done_at_kill, time.perf_counter() - started)
+
+
+def _step_nodes(out: Path) -> list[str]:
+    """The node of every step in the done.json files written so far (atomically: each whole)."""
+    return [step["node"] for path in out.glob("*/done.json") for step in json.loads(path.read_text())["steps"].values()]
+
+
+def _free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]

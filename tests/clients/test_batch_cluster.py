@@ -1,0 +1,72 @@
+"""`handgraph batch --ray ADDRESS` on a 3-node Ray cluster on this machine (a head without CPUs
+and two worker nodes of one CPU, each `ray start` its own process group): a recording's steps as
+a chain of tasks, and a worker node killed mid-run losing nothing."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from handgraph.clients.archive.local_cluster import LocalCluster, batch_losing_a_node
+from handgraph.clients.archive.ray_runner import step_resources
+from handgraph.clients.cli.main import main
+from handgraph.estimators.io.atomic import PART_SUFFIX
+
+RECORDINGS = 6
+FRAMES = 120
+
+pytestmark = pytest.mark.cluster
+
+
+def test_detect_asks_for_a_gpu_where_the_cluster_has_one_and_smooth_for_a_cpu():
+    assert step_resources("detect", {"CPU": 16.0, "GPU": 2.0}) == {"num_cpus": 1, "num_gpus": 1}
+    assert step_resources("detect", {"CPU": 16.0}) == {"num_cpus": 1}
+    assert step_resources("detect", {"CPU": 16.0, "GPU": 0.0}) == {"num_cpus": 1}
+    assert step_resources("smooth", {"CPU": 16.0, "GPU": 2.0}) == {"num_cpus": 1}
+
+
+@pytest.fixture(scope="module")
+def archive(tmp_path_factory):
+    """RECORDINGS simulated recordings of FRAMES frames from detections files, their manifest,
+    and what the sequential run (one local process) wrote for them."""
+    root = tmp_path_factory.mktemp("archive")
+    tables = []
+    for seed in range(RECORDINGS):
+        assert main(["simulate", "--level", "L0", "--frames", str(FRAMES), "--seed", str(seed), "--out", str(root / f"rec{seed}")]) == 0
+        tables.append(f'[[recording]]\nname = "r{seed}"\nrig = "rec{seed}/rig.toml"\ndetections = "rec{seed}/detections.jsonl"\n')
+    manifest = root / "recordings.toml"
+    manifest.write_text("\n".join(tables))
+    assert main(["batch", "--manifest", str(manifest), "--out", str(root / "sequential"), "--jobs", "1"]) == 0
+    return manifest, root / "sequential"
+
+
+@pytest.fixture()
+def cluster():
+    with LocalCluster(workers=2, cpus=1) as running:
+        yield running
+
+
+def _done(out: Path) -> dict[str, dict]:
+    """recording -> its done.json."""
+    return {path.parent.name: json.loads(path.read_text()) for path in out.glob("*/done.json")}
+
+
+def test_a_worker_node_killed_mid_run_loses_nothing(archive, cluster, tmp_path):
+    manifest, sequential = archive
+    out = tmp_path / "out"
+    victim, survivor = cluster.node_ids["worker-2"], cluster.node_ids["worker-1"]
+    run = batch_losing_a_node(cluster, manifest, out, node="worker-2")
+    assert run.returncode == 0, run.stderr
+    assert run.done_at_kill < RECORDINGS  # the node died mid-run, with recordings left to do
+    done = _done(out)
+    assert sorted(done) == [f"r{seed}" for seed in range(RECORDINGS)], run.stdout
+    for name in done:
+        assert (out / name / "poses.jsonl").read_bytes() == (sequential / name / "poses.jsonl").read_bytes(), name
+    nodes = {d["steps"]["smooth"]["node"] for d in done.values()}
+    assert nodes == {victim, survivor}, nodes  # spread across both workers, the head ran none
+    assert not list(out.glob(f"*/.*{PART_SUFFIX}*")), "a temporary file of a lost task was left behind"
+    assert f"{RECORDINGS} recordings: {RECORDINGS} done, 0 skipped, 0 failed" in run.stdout
+    table = run.stdout[run.stdout.index("node  "):].splitlines()
+    assert sorted(row.split()[0] for row in table[1:]) == sorted(node[:12] for node in nodes), run.stdout
