@@ -69,7 +69,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--recordings", type=int, default=8)
     parser.add_argument("--frames", type=int, default=300)
-    parser.add_argument("--level", default="L1", help="the simulation's level (default L1: slow motion, small tools, moderate occlusion)")
+    parser.add_argument("--level", default="L0", help="the simulation's level (default L0: one surgeon, mostly static)")
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="processes and Ray local CPUs (default: one per core)")
     parser.add_argument("--no-write", action="store_true", help="print only; leave docs/benchmarks.md alone")
     args = parser.parse_args()

@@ -24,6 +24,7 @@ from pathlib import Path
 START_TIMEOUT = 120.0  # seconds for every node to join (a loaded 2-core machine takes tens)
 KILL_TIMEOUT = 180.0  # seconds for the node to be killed to finish its first recording
 RUN_TIMEOUT = 300.0  # seconds for the run to end once the node is killed
+STOP_TIMEOUT = 10.0  # seconds for a node to stop on SIGTERM before it is killed
 
 
 class ClusterError(RuntimeError):
@@ -46,9 +47,7 @@ class LocalCluster:
         try:
             head = ["--head", f"--port={self.address.split(':')[1]}", "--num-cpus=0", "--include-dashboard=false", f"--temp-dir={self._logs / 'ray'}"]
             self._start("head", head)
-            for index in range(1, self.workers + 1):
-                self._start(f"worker-{index}", [f"--address={self.address}", f"--num-cpus={self.cpus}"])
-            self.node_ids = self._wait_for_nodes()
+            self.node_ids = self._join_workers(time.monotonic() + START_TIMEOUT)
         except BaseException:
             self.stop()
             raise
@@ -65,13 +64,14 @@ class LocalCluster:
 
     def stop(self) -> None:
         """Stop every node still running: SIGTERM (ray start --block stops its processes), then
-        SIGKILL for what is left after a bounded wait."""
+        SIGKILL for what is left after STOP_TIMEOUT."""
         for process in self._nodes.values():
             if process.poll() is None:
                 os.killpg(process.pid, signal.SIGTERM)
+        deadline = time.monotonic() + STOP_TIMEOUT
         for process in self._nodes.values():
             try:
-                process.wait(timeout=30)
+                process.wait(timeout=max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
                 os.killpg(process.pid, signal.SIGKILL)
                 process.wait(timeout=30)
@@ -83,38 +83,53 @@ class LocalCluster:
 
     def _start(self, name: str, options: list[str]) -> None:
         ray = Path(sys.executable).with_name("ray")
-        command = [str(ray), "start", "--block", "--node-ip-address=127.0.0.1", f"--node-name={name}", "--disable-usage-stats", *options]
+        # Ports of their own: two nodes on one host would both take the fixed defaults (the agent's 52365).
+        ports = [f"--{port}-port={_free_port()}" for port in ("node-manager", "object-manager", "metrics-export", "dashboard-agent-listen", "dashboard-agent-grpc", "runtime-env-agent")]
+        command = [str(ray), "start", "--block", "--node-ip-address=127.0.0.1", f"--node-name={name}", "--disable-usage-stats", *ports, *options]
         log = open(self._logs / f"{name}.log", "wb")
         self._nodes[name] = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
         log.close()
 
-    def _wait_for_nodes(self) -> dict[str, str]:
-        """Node name -> node id, once all are alive (bounded by START_TIMEOUT)."""
-        import ray
-
-        deadline = time.monotonic() + START_TIMEOUT
+    def _wait_for_head(self, deadline: float) -> None:
+        """Until the head's GCS accepts connections (bounded by ``deadline``)."""
         host, port = self.address.split(":")
-        while True:  # the head's GCS first: ray.init would wait long on a port nobody listens on
+        while True:
             self._check_running()
             try:
                 socket.create_connection((host, int(port)), timeout=1).close()
-                break
+                return
             except OSError:
                 if time.monotonic() > deadline:
                     raise ClusterError(f"the head did not listen in {START_TIMEOUT:.0f} s: {self._output()}") from None
                 time.sleep(0.5)
+
+    def _join_workers(self, deadline: float) -> dict[str, str]:
+        """Start the worker nodes once the head is up (a raylet that cannot register with the
+        GCS in 30 s gives up: on a loaded machine, a head still starting makes it so); node name
+        -> node id once all are alive (bounded by ``deadline``)."""
+        import ray
+
+        self._wait_for_head(deadline)
         ray.init(address=self.address, log_to_driver=False, logging_level="ERROR")
         try:
-            while True:
-                alive = {node["NodeName"]: node["NodeID"] for node in ray.nodes() if node["Alive"]}
-                if set(self._nodes) <= set(alive):
-                    return alive
-                self._check_running()
-                if time.monotonic() > deadline:
-                    raise ClusterError(f"nodes alive after {START_TIMEOUT:.0f} s: {sorted(alive)}: {self._output()}")
-                time.sleep(0.5)
+            alive = self._wait_alive(ray, deadline)
+            for index in range(1, self.workers + 1):  # one at a time: nodes starting together may pick the same free port
+                self._start(f"worker-{index}", [f"--address={self.address}", f"--num-cpus={self.cpus}"])
+                alive = self._wait_alive(ray, deadline)
+            return alive
         finally:
             ray.shutdown()
+
+    def _wait_alive(self, ray, deadline: float) -> dict[str, str]:
+        """Node name -> node id, once every node started is alive (bounded by ``deadline``)."""
+        while True:
+            alive = {node["NodeName"]: node["NodeID"] for node in ray.nodes() if node["Alive"]}
+            if set(self._nodes) <= set(alive):
+                return alive
+            self._check_running()
+            if time.monotonic() > deadline:
+                raise ClusterError(f"nodes alive after {START_TIMEOUT:.0f} s: {sorted(alive)}: {self._output()}")
+            time.sleep(0.5)
 
     def _check_running(self) -> None:
         ended = [name for name, process in self._nodes.items() if process.poll() is not None]

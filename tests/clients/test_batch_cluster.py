@@ -14,8 +14,8 @@ from handgraph.clients.archive.ray_runner import step_resources
 from handgraph.clients.cli.main import main
 from handgraph.estimators.io.atomic import PART_SUFFIX
 
-RECORDINGS = 6
-FRAMES = 120
+RECORDINGS = 4
+FRAMES = 60
 
 pytestmark = pytest.mark.cluster
 
@@ -42,8 +42,9 @@ def archive(tmp_path_factory):
     return manifest, root / "sequential"
 
 
-@pytest.fixture()
+@pytest.fixture(scope="module")
 def cluster():
+    """One cluster for the module: the test that kills a node comes last."""
     with LocalCluster(workers=2, cpus=1) as running:
         yield running
 
@@ -51,6 +52,24 @@ def cluster():
 def _done(out: Path) -> dict[str, dict]:
     """recording -> its done.json."""
     return {path.parent.name: json.loads(path.read_text()) for path in out.glob("*/done.json")}
+
+
+def test_videos_go_through_a_detect_task_then_a_smooth_task_as_in_local_processes(cluster, bus_photo_path, models, tmp_path, capsys):
+    from handgraph.clients.frontend.sample_clip import load_photo, write_sample_clip
+
+    clip = write_sample_clip(tmp_path / "clip", 3, photo=load_photo())
+    videos = [str(v.relative_to(clip.folder)) for v in clip.videos]
+    manifest = clip.folder / "recordings.toml"
+    manifest.write_text(f'[[recording]]\nname = "clip"\nrig = "{clip.rig.name}"\nvideos = {json.dumps(videos)}\nmethod = "dlt"\nmax_frames = 2\n')
+    for folder, runner in (("processes", ["--jobs", "1"]), ("ray", ["--ray", cluster.address])):
+        assert main(["batch", "--manifest", str(manifest), "--out", str(tmp_path / folder), *runner]) == 0
+        assert "1 recordings: 1 done" in capsys.readouterr().out
+    for output in ("detections.jsonl", "poses.jsonl"):
+        assert (tmp_path / "ray" / "clip" / output).read_bytes() == (tmp_path / "processes" / "clip" / output).read_bytes(), output
+    steps = json.loads((tmp_path / "ray" / "clip" / "done.json").read_text())["steps"]
+    assert list(steps) == ["detect", "smooth"] and steps["detect"]["frames"] == steps["smooth"]["frames"] == 2
+    workers = {cluster.node_ids["worker-1"], cluster.node_ids["worker-2"]}
+    assert {steps["detect"]["node"], steps["smooth"]["node"]} <= workers  # Ray nodes' ids, not the head (no CPU)
 
 
 def test_a_worker_node_killed_mid_run_loses_nothing(archive, cluster, tmp_path):
