@@ -12,10 +12,9 @@ then run:
 - sequential: :func:`process_recording` one after the other in this process, as a loop of
   `handgraph smooth` would;
 - processes: `run_archive` with --jobs CPUs (local worker processes);
-- Ray local: a local Ray cluster of --jobs CPUs; its wall clock with and without starting the
-  cluster (`connected`), and the scheduling overhead per recording: the CPU slots' time
-  (tasks' wall clock times CPUs) minus the steps' own seconds, over the recordings (an upper
-  bound: it counts the idle slot of an uneven end too);
+- Ray local: a local Ray cluster of --jobs CPUs (`connected`); the tasks alone once one worker
+  process per CPU has started and made its imports, and the whole (start, imports, tasks, stop);
+  the scheduling overhead per recording (:func:`slot_overhead`) beside the local processes';
 - lost node: `handgraph batch --ray` on a LocalCluster (a head without CPUs and two worker nodes
   of one CPU each, each its own `ray start`), worker-2 killed as soon as it has finished a
   recording.
@@ -61,6 +60,18 @@ def simulate_archive(root: Path, recordings: int, frames: int, level: str) -> Pa
     return manifest
 
 
+def _import_handgraph() -> None:
+    """On a Ray worker: the imports (handgraph, GTSAM) its first step would otherwise pay."""
+    import handgraph.clients.cli.main  # noqa: F401
+
+
+def slot_overhead(wall: float, slots: int, outcomes) -> float:
+    """Seconds per recording that the CPU slots spent on something else than the steps
+    themselves: slots x wall clock, minus the steps' own seconds, over the recordings (an
+    upper bound on the runner's overhead: the idle slots of an uneven end count too)."""
+    return (wall * slots - sum(o.seconds for o in outcomes)) / len(outcomes)
+
+
 def load() -> str:
     return " ".join(f"{value:.2f}" for value in os.getloadavg())
 
@@ -92,16 +103,19 @@ def main() -> None:
     started = time.perf_counter()
     outcomes = run_archive(recordings, root / "processes", STEPS, args.jobs)
     record(f"local processes (--jobs {args.jobs})", root / "processes", time.perf_counter() - started, outcomes)
+    overheads = {"processes": slot_overhead(rows[-1][1], args.jobs, outcomes)}
 
     started = time.perf_counter()
     with connected("local", args.jobs) as ray:
+        warm_up = ray.remote(num_cpus=1)(_import_handgraph)
+        ray.get([warm_up.remote() for _ in range(args.jobs)])  # one worker process per CPU, its imports done
         tasks_started = time.perf_counter()
         outcomes = run_chains(ray, recordings, root / "ray", STEPS)
         tasks = time.perf_counter() - tasks_started
     whole = time.perf_counter() - started
-    record(f"--ray local ({args.jobs} CPUs), tasks only", root / "ray", tasks, outcomes)
-    rows.append((f"--ray local ({args.jobs} CPUs), with the cluster's start and stop", whole, *rows[-1][2:]))
-    overhead = (tasks * args.jobs - sum(o.seconds for o in outcomes)) / len(recordings)
+    record(f"--ray local ({args.jobs} CPUs), workers warm: the tasks alone", root / "ray", tasks, outcomes)
+    rows.append((f"--ray local ({args.jobs} CPUs), whole: the cluster's start, workers' imports, tasks, stop", whole, *rows[-1][2:]))
+    overheads["ray"] = slot_overhead(tasks, args.jobs, outcomes)
 
     with LocalCluster(workers=2, cpus=1) as cluster:
         lost = batch_losing_a_node(cluster, manifest, root / "lost-node")
@@ -130,9 +144,11 @@ def main() -> None:
         lines.append(f"| {run} | {wall:.1f} | {steps:.1f} | {sequential / wall:.2f}x | {', '.join(statuses)} | {len(different)} | {average} |")
     lines += [
         "",
-        f"Ray's scheduling overhead per recording ({args.jobs} CPU slots x tasks' wall clock, minus the steps' own "
-        f"seconds, over {args.recordings} recordings): **{overhead:.2f} s** (target under 0.5 s: {'met' if overhead < 0.5 else 'missed'}). "
-        f"Speed-up of --ray local over sequential, tasks only: **{sequential / rows[2][1]:.2f}x**, with the cluster's start: "
+        f"Scheduling overhead per recording ({args.jobs} CPU slots x wall clock, minus the steps' own seconds, over "
+        f"{args.recordings} recordings; the idle slot of an uneven end counts too): --ray local with warm workers "
+        f"**{overheads['ray']:.2f} s** (target under 0.5 s: {'met' if overheads['ray'] < 0.5 else 'missed'}), local processes "
+        f"{overheads['processes']:.2f} s; the workers' start and imports are the difference between the two Ray rows. "
+        f"Speed-up of --ray local over sequential, warm workers: **{sequential / rows[2][1]:.2f}x**, whole: "
         f"{sequential / rows[3][1]:.2f}x (target 1.8x).",
         "",
         f"Lost node: {lost.done_at_kill} of {args.recordings} recordings had their done.json when worker-2 was killed; the run "

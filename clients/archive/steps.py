@@ -73,7 +73,6 @@ class Underway:
     inputs; steps: done.json's record of each step done so far; runs: the same as StepRuns;
     log: what the steps so far printed (log.txt, rewritten whole by each step)."""
 
-    name: str
     chain: tuple[str, ...]
     key: str
     hashes: dict
@@ -117,7 +116,7 @@ def start_recording(recording: Recording, out: Path, steps: tuple[str, ...]) -> 
         return Outcome(recording.name, "skipped", done["frames"], done["seconds"], "done before, inputs and options unchanged")
     folder.mkdir(parents=True, exist_ok=True)
     forget_done(folder)
-    return Underway(recording.name, chain, key, hashes, files, {}, (), "")
+    return Underway(chain, key, hashes, files, {}, (), "")
 
 
 def run_step(recording: Recording, out: Path, state: Underway | Outcome, step: str, node: str) -> Underway | Outcome:

@@ -1,5 +1,6 @@
 """`handgraph batch`: every recording of a manifest through detect and smooth, in local worker
-processes or as Ray tasks (--ray), resumable (clients/archive/, docs/archive.md).
+processes or as a chain of Ray tasks per recording (--ray), resumable (clients/archive/,
+docs/archive.md).
 
 A mistake in the manifest is one line and exit status 2 before any work; a recording that fails
 is a row of the summary table, the others go on, and the exit status is then 1.
@@ -35,8 +36,9 @@ def add_parser(sub) -> None:
     parser.add_argument(
         "--ray",
         metavar="local|auto|ADDRESS",
-        help="run the recordings as Ray tasks: on a local Ray cluster started for the run, the cluster this machine is "
-        "part of, or the cluster at ADDRESS (needs the extra: pip install 'handgraph[cluster]')",
+        help="run each recording's steps as Ray tasks, one per step (detect on a GPU where the cluster has one): on a "
+        "local Ray cluster started for the run, the cluster this machine is part of, or the cluster at ADDRESS (needs "
+        "the extra: pip install 'handgraph[cluster]')",
     )
     parser.set_defaults(func=run)
 

@@ -5,6 +5,7 @@ a chain of tasks, and a worker node killed mid-run losing nothing."""
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -54,16 +55,23 @@ def _done(out: Path) -> dict[str, dict]:
     return {path.parent.name: json.loads(path.read_text()) for path in out.glob("*/done.json")}
 
 
-def test_videos_go_through_a_detect_task_then_a_smooth_task_as_in_local_processes(cluster, bus_photo_path, models, tmp_path, capsys):
+def test_a_detect_task_then_a_smooth_task_as_in_local_processes_and_a_bad_input_reported(cluster, bus_photo_path, models, tmp_path, capsys):
     from handgraph.clients.frontend.sample_clip import load_photo, write_sample_clip
 
     clip = write_sample_clip(tmp_path / "clip", 3, photo=load_photo())
     videos = [str(v.relative_to(clip.folder)) for v in clip.videos]
+    # and a recording whose rig does not name its detections' cameras: a step's own failure, reported
+    assert main(["simulate", "--level", "L0", "--frames", "4", "--out", str(tmp_path / "bad")]) == 0
+    (tmp_path / "bad" / "rig.toml").write_text(re.sub(r'name = "([^"]+)"', r'name = "other-\1"', (tmp_path / "bad" / "rig.toml").read_text()))
     manifest = clip.folder / "recordings.toml"
-    manifest.write_text(f'[[recording]]\nname = "clip"\nrig = "{clip.rig.name}"\nvideos = {json.dumps(videos)}\nmethod = "dlt"\nmax_frames = 2\n')
+    manifest.write_text(
+        f'[[recording]]\nname = "clip"\nrig = "{clip.rig.name}"\nvideos = {json.dumps(videos)}\nmethod = "dlt"\nmax_frames = 2\n'
+        f'[[recording]]\nname = "bad"\nrig = "{tmp_path}/bad/rig.toml"\ndetections = "{tmp_path}/bad/detections.jsonl"\n'
+    )
     for folder, runner in (("processes", ["--jobs", "1"]), ("ray", ["--ray", cluster.address])):
-        assert main(["batch", "--manifest", str(manifest), "--out", str(tmp_path / folder), *runner]) == 0
-        assert "1 recordings: 1 done" in capsys.readouterr().out
+        assert main(["batch", "--manifest", str(manifest), "--out", str(tmp_path / folder), *runner]) == 1
+        stdout = capsys.readouterr().out
+        assert "2 recordings: 1 done, 0 skipped, 1 failed" in stdout and "smooth: " in stdout and "is not in the rig" in stdout, stdout
     for output in ("detections.jsonl", "poses.jsonl"):
         assert (tmp_path / "ray" / "clip" / output).read_bytes() == (tmp_path / "processes" / "clip" / output).read_bytes(), output
     steps = json.loads((tmp_path / "ray" / "clip" / "done.json").read_text())["steps"]
