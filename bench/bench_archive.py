@@ -16,8 +16,8 @@ then run:
   process per CPU has started and made its imports, and the whole (start, imports, tasks, stop);
   the scheduling overhead per recording (:func:`slot_overhead`) beside the local processes';
 - lost node: `handgraph batch --ray` on a LocalCluster (a head without CPUs and two worker nodes
-  of one CPU each, each its own `ray start`), worker-2 killed as soon as it has finished a
-  recording.
+  of one CPU each, each its own `ray start`), worker-2 killed while it runs a recording
+  (`batch_losing_a_node`).
 
 Each run writes into a fresh folder; every poses.jsonl is compared with the sequential run's. The
 machine is shared: the load average (`uptime`) is printed beside the figures. It prints a table
@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import sys
 import tempfile
 import time
@@ -151,7 +152,9 @@ def main() -> None:
         f"Speed-up of --ray local over sequential, warm workers: **{sequential / rows[2][1]:.2f}x**, whole: "
         f"{sequential / rows[3][1]:.2f}x (target 1.8x).",
         "",
-        f"Lost node: {lost.done_at_kill} of {args.recordings} recordings had their done.json when worker-2 was killed; the run "
+        f"Lost node: worker-2 killed while it ran a recording (it had finished one, and both workers held one); "
+        f"{lost.done_at_kill} of {args.recordings} recordings had their done.json then; Ray reported "
+        f"{lost.stdout.count('retries remaining')} task(s) retried; the run "
         f"ended with exit status {lost.returncode}, {len(done)} recordings done, {len(different)} outputs differing from the "
         f"sequential run; recordings by node (smooth step): worker-1 {spread['worker-1']}, worker-2 {spread['worker-2']} "
         "(the head has no CPU). The run's summary:",
@@ -161,6 +164,7 @@ def main() -> None:
         "```",
     ]
     section = "\n".join(lines)
+    shutil.rmtree(root)
     print(section)
     if not args.no_write:
         write_section("bench_archive", section)

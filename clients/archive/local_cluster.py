@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -22,7 +23,7 @@ import time
 from pathlib import Path
 
 START_TIMEOUT = 120.0  # seconds for every node to join (a loaded 2-core machine takes tens)
-KILL_TIMEOUT = 180.0  # seconds for the node to be killed to finish its first recording
+KILL_TIMEOUT = 180.0  # seconds for the node to be killed to finish a recording and take another
 RUN_TIMEOUT = 300.0  # seconds for the run to end once the node is killed
 STOP_TIMEOUT = 10.0  # seconds for a node to stop on SIGTERM before it is killed
 
@@ -64,7 +65,7 @@ class LocalCluster:
 
     def stop(self) -> None:
         """Stop every node still running: SIGTERM (ray start --block stops its processes), then
-        SIGKILL for what is left after STOP_TIMEOUT."""
+        SIGKILL for what is left after STOP_TIMEOUT; remove the nodes' files."""
         for process in self._nodes.values():
             if process.poll() is None:
                 os.killpg(process.pid, signal.SIGTERM)
@@ -80,6 +81,7 @@ class LocalCluster:
                 os.killpg(process.pid, signal.SIGKILL)
             except ProcessLookupError:
                 pass
+        shutil.rmtree(self._logs, ignore_errors=True)  # the nodes' logs and Ray's session folder
 
     def _start(self, name: str, options: list[str]) -> None:
         ray = Path(sys.executable).with_name("ray")
@@ -153,18 +155,21 @@ class LostNodeRun:
 
 
 def batch_losing_a_node(cluster: LocalCluster, manifest: Path, out: Path, node: str = "worker-2") -> LostNodeRun:
-    """``handgraph batch --ray`` on ``cluster`` in a process of its own, ``node`` killed as soon
-    as it has finished a recording (it has then taken the next one, which is lost with it)."""
+    """``handgraph batch --ray`` on ``cluster`` in a process of its own (into a new ``out``),
+    ``node`` killed while it runs a recording: once it has finished one and every CPU of the
+    cluster holds one (a recording's folder without done.json: its task has started), so that
+    a task is lost with it and Ray must run it again. Needs recordings enough for that."""
     command = [str(Path(sys.executable).with_name("handgraph")), "batch", "--manifest", str(manifest), "--out", str(out), "--ray", cluster.address]
     started = time.perf_counter()
     run = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + KILL_TIMEOUT
-        while not any(node_id == cluster.node_ids[node] for node_id in _step_nodes(out)):
+        slots = cluster.workers * cluster.cpus
+        while not (cluster.node_ids[node] in _step_nodes(out) and _started(out) == slots):
             if run.poll() is not None:
-                raise ClusterError(f"the run ended before {node} finished a recording: {run.communicate()}")
+                raise ClusterError(f"the run ended before {node} had finished a recording and taken another: {run.communicate()}")
             if time.monotonic() > deadline:
-                raise ClusterError(f"{node} finished no recording in {KILL_TIMEOUT:.0f} s")
+                raise ClusterError(f"{node} did not finish a recording and take another in {KILL_TIMEOUT:.0f} s")
             time.sleep(0.1)
         cluster.kill(node)
         done_at_kill = len(list(out.glob("*/done.json")))
@@ -179,6 +184,11 @@ def batch_losing_a_node(cluster: LocalCluster, manifest: Path, out: Path, node: 
 def _step_nodes(out: Path) -> list[str]:
     """The node of every step in the done.json files written so far (atomically: each whole)."""
     return [step["node"] for path in out.glob("*/done.json") for step in json.loads(path.read_text())["steps"].values()]
+
+
+def _started(out: Path) -> int:
+    """Recordings whose first task has started (made the folder) and whose last has not ended."""
+    return sum(1 for folder in out.glob("*/") if not (folder / "done.json").exists())
 
 
 def _free_port() -> int:

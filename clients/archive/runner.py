@@ -69,6 +69,7 @@ class ArchiveProgress:
         self._show()
 
     def finished(self, outcome: Outcome) -> None:
+        """A recording's outcome: one more recording on the bar, its steps' frames counted."""
         self.outcomes[outcome.name] = outcome
         self.ran(outcome.name, outcome.runs)
         self._bar.update()

@@ -15,7 +15,7 @@ from handgraph.clients.archive.ray_runner import step_resources
 from handgraph.clients.cli.main import main
 from handgraph.estimators.io.atomic import PART_SUFFIX
 
-RECORDINGS = 4
+RECORDINGS = 6  # enough that worker-2, its first recording done, takes another
 FRAMES = 60
 
 pytestmark = pytest.mark.cluster
@@ -86,7 +86,7 @@ def test_a_worker_node_killed_mid_run_loses_nothing(archive, cluster, tmp_path):
     victim, survivor = cluster.node_ids["worker-2"], cluster.node_ids["worker-1"]
     run = batch_losing_a_node(cluster, manifest, out, node="worker-2")
     assert run.returncode == 0, run.stderr
-    assert run.done_at_kill < RECORDINGS  # the node died mid-run, with recordings left to do
+    assert run.done_at_kill <= RECORDINGS - 2  # the node died mid-run, a recording on each worker
     done = _done(out)
     assert sorted(done) == [f"r{seed}" for seed in range(RECORDINGS)], run.stdout
     for name in done:
