@@ -147,6 +147,13 @@ class EstimatorConfig:
     max_gap_s: float = _ranged(0.5, 0.0, 86_400.0, open_low=True)
     """Frames further apart than this are not linked in time (the hand starts a new segment).
     (0, 86400]: a day."""
+    single_view_bridge_frames: int = _ranged(10, 0, MAX_FRAMES)
+    """Batch: a hand seen by one view only (too few joints triangulate) still gets an estimate
+    in a gap of at most this many frames between two time-linked frames where it is seen by 2
+    or more views: the temporal and bone priors fix its depth along the view's rays. Such
+    hand-frames are marked single_view (docs/formats.md) and carry a larger covariance along
+    the ray. 0: never. [0, MAX_FRAMES]; the default was measured (docs/benchmarks.md,
+    "Hands seen by one camera")."""
     # -- skeleton --------------------------------------------------------------------------
     bone_sigma: float = _ranged(0.004, 1e-4, 0.1, off_at_or_below=0.0)
     """Bone-length factor sigma (m); 0 or less disables the bone-length factors. Else

@@ -84,6 +84,7 @@ def _batch(rig: Rig, detections: Detections, config: EstimatorConfig, progress) 
     poses = poses_from_solution(
         rig, observations.detections, prepared.gated_confidence, joints, prepared.present, prepared.links,
         prepared.triangulation.threshold_px, config.interpolate_frames, covariance=covariance, bidirectional=True,
+        single_view=prepared.single_view,
     )  # fmt: skip
     poses.info.update(
         method="batch",
@@ -98,6 +99,7 @@ def _batch(rig: Rig, detections: Detections, config: EstimatorConfig, progress) 
         sigma_px=prepared.sigma_px,
         motion_sigmas=[None if np.isnan(sigma) else sigma for sigma in prepared.motion_sigmas.tolist()],
         bone_lengths=prepared.bone_lengths.tolist(),
+        single_view_hand_frames=int(poses.single_view.sum()),
     )
     poses.info["report_s"] = perf_counter() - solved
     return poses

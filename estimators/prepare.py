@@ -180,6 +180,29 @@ def time_links(times: np.ndarray, present: np.ndarray, max_gap_s: float) -> np.n
     return links
 
 
+def hands_seen_by_one_view(confidence: np.ndarray) -> np.ndarray:
+    """[T, C, H, 21] effective confidences -> [T, H] whether some single view sees at least
+    MIN_TRIANGULATED_JOINTS of the hand's joints (what a one-view hand-frame needs to be bridged)."""
+    return np.any((confidence > 0).sum(axis=-1) >= MIN_TRIANGULATED_JOINTS, axis=1)
+
+
+def single_view_bridges(present: np.ndarray, seen: np.ndarray, links: np.ndarray, max_frames: int) -> np.ndarray:
+    """[T, H] the hand-frames that are not present but seen by a view, inside a gap of at most
+    ``max_frames`` frames between two time-linked present frames of their hand.
+
+    Only a gap closed on both sides is bridged: there the temporal prior fixes the depth along
+    the view's rays from both ends; a hand never present is never bridged.
+    """
+    bridged = np.zeros_like(present)
+    if max_frames <= 0:
+        return bridged
+    for t, h in zip(*np.nonzero(present & (links >= 0))):
+        before = links[t, h]
+        if 1 < t - before <= max_frames + 1:
+            bridged[before + 1 : t, h] = seen[before + 1 : t, h]
+    return bridged
+
+
 def robust_lengths(samples: np.ndarray, weights_ok: np.ndarray, min_samples: int, defaults: np.ndarray) -> np.ndarray:
     """Median of [N, P] samples per column where ok; columns with too few samples fall back to
     the defaults scaled by the median ratio of the measured columns (one hand's size)."""
@@ -242,7 +265,9 @@ class PreparedRecording:
     triangulation: robust DLT, points [T, H, 21, 3]. sigma_px: the pixel noise of a confidence-1
     observation (configured, else estimated). gated_confidence: [T, C, H, 21] the effective
     confidences with gated observations at 0 (what the graph uses and its views count).
-    present: [T, H]. links: [T, H] (see :func:`time_links`). bone_lengths: [H, 20].
+    present: [T, H] the hand-frames that get variables, single_view ones included. single_view:
+    [T, H] those bridged from one view between present frames (:func:`single_view_bridges`).
+    links: [T, H] (see :func:`time_links`) between present frames. bone_lengths: [H, 20].
     palm_distances: [H, 6]. motion_sigmas: [H] the sigma of the motion model's prior per hand
     (configured, else learnt: motion_noise.py; NaN for no motion model).
     """
@@ -252,6 +277,7 @@ class PreparedRecording:
     sigma_px: float
     gated_confidence: np.ndarray
     present: np.ndarray
+    single_view: np.ndarray
     links: np.ndarray
     bone_lengths: np.ndarray
     palm_distances: np.ndarray
@@ -264,11 +290,17 @@ def prepare_recording(rig: Rig, detections: Detections, config: EstimatorConfig)
     tri = triangulate_observations(rig, observations.pixels, observations.confidence, config)
     sigma_px = config.sigma_px or estimate_pixel_sigma(tri, observations.confidence) or DEFAULT_PIXEL_SIGMA
     gated = gate_observations(observations.confidence, tri, config)
+    times = observations.detections.times
     present = hands_present(tri.valid)
-    links = time_links(observations.detections.times, present, config.max_gap_s)
+    links = time_links(times, present, config.max_gap_s)
     bones, palms = estimate_hand_profiles(tri.points, tri.valid, tri.views, observations.detections.hands, config)
-    motion_sigmas = hand_motion_sigmas(tri.points, tri.valid, observations.detections.times, links, present, config.motion_model, config)
-    return PreparedRecording(observations, tri, sigma_px, gated, present, links, bones, palms, motion_sigmas)
+    # The motion noise is learnt from the triangulated tracks alone: a bridged frame has none.
+    motion_sigmas = hand_motion_sigmas(tri.points, tri.valid, times, links, present, config.motion_model, config)
+    single_view = single_view_bridges(present, hands_seen_by_one_view(gated), links, config.single_view_bridge_frames)
+    if np.any(single_view):
+        present = present | single_view
+        links = time_links(times, present, config.max_gap_s)
+    return PreparedRecording(observations, tri, sigma_px, gated, present, single_view, links, bones, palms, motion_sigmas)
 
 
 @dataclass(eq=False)

@@ -88,12 +88,16 @@ def poses_from_solution(
     reach: int,
     covariance: np.ndarray | None = None,
     bidirectional: bool = True,
+    single_view: np.ndarray | None = None,
 ) -> Poses:
     """Poses from joints [T, H, 21, 3] solved for the ``present`` [T, H] hands.
 
     detections: cameras in rig order. confidence: [T, C, H, 21] the confidences the method
     used. links: [T, H] time links (segments). threshold_px: the distance within which a view
     agrees with the estimate. reach: frames a joint stays valid from an anchored frame.
+    single_view: [T, H] the present hand-frames bridged from one view (their validity class;
+    they are valid by the same rule as the others, which their 0 or 1 agreeing views put
+    within ``reach`` of the anchored frames around them).
     """
     joints = np.where(present[..., None, None], joints, np.nan)
     errors = view_errors(rig, joints, detections.keypoints)
@@ -110,6 +114,7 @@ def poses_from_solution(
         reprojection_error=np.where(valid, reprojection, np.nan),
         hands=detections.hands,
         covariance=covariance,
+        single_view=None if single_view is None else single_view & valid.any(axis=-1),
     )
 
 

@@ -204,6 +204,8 @@ class FramePoses:
     covariance: [H, 21, 3, 3] marginal covariance in m^2, or None when not computed.
     solver_failed_hands: indices into ``hands`` of the hands the solver could not estimate in
     this frame (a numerical failure, not a missing hand): not valid, and their track restarts.
+    single_view: [H] bool, the hands of validity class single_view (see :class:`Poses`); None
+    reads as none.
     """
 
     frame: int
@@ -215,11 +217,18 @@ class FramePoses:
     hands: tuple[HandSlot, ...]
     covariance: np.ndarray | None = None
     solver_failed_hands: tuple[int, ...] = ()
+    single_view: np.ndarray | None = None
 
 
 @dataclass(eq=False)
 class Poses:
-    """3D hands of a whole sequence; the per-frame fields of :class:`FramePoses` with a leading T."""
+    """3D hands of a whole sequence; the per-frame fields of :class:`FramePoses` with a leading T.
+
+    single_view: [T, H] bool, the validity class of a hand-frame: True where the hand was seen
+    by fewer than 2 views in that frame and its valid joints were bridged by the temporal and
+    skeleton priors from the frames around it (batch only: less certain along the view's rays,
+    as their covariance says). None reads as all False: every valid joint of the ordinary class.
+    """
 
     frames: np.ndarray
     times: np.ndarray
@@ -230,6 +239,7 @@ class Poses:
     hands: tuple[HandSlot, ...]
     covariance: np.ndarray | None = None
     info: dict = field(default_factory=dict)  # solver figures: method, iterations, timings
+    single_view: np.ndarray | None = None
 
     def __post_init__(self):
         self.frames = np.asarray(self.frames, dtype=np.int64)
@@ -245,6 +255,9 @@ class Poses:
         for name in ("valid", "views", "reprojection_error"):
             if getattr(self, name).shape != (T, H, NUM_JOINTS):
                 raise ValueError(f"{name} must have shape [T, H, 21], got {getattr(self, name).shape}")
+        self.single_view = np.zeros((T, H), bool) if self.single_view is None else np.asarray(self.single_view, dtype=bool)
+        if self.single_view.shape != (T, H):
+            raise ValueError(f"single_view must have shape [T, H] = {(T, H)}, got {self.single_view.shape}")
         self.joints[~self.valid] = np.nan
 
     def __len__(self) -> int:
@@ -260,6 +273,7 @@ class Poses:
             self.reprojection_error[index],
             self.hands,
             None if self.covariance is None else self.covariance[index],
+            single_view=self.single_view[index],
         )
 
     def __iter__(self):
@@ -287,4 +301,5 @@ class Poses:
             hands=hands,
             covariance=covariance,
             info=dict(info),
+            single_view=np.stack([np.zeros(H, bool) if f.single_view is None else f.single_view for f in frames]) if frames else None,
         )

@@ -54,6 +54,9 @@ POSES_CSV_PERSON_COLUMN = "person"
 _JOINT_DECIMALS = 6  # micrometres
 _REPROJ_DECIMALS = 3
 _COV_SIGNIFICANT = 8  # covariance entries are tiny (m^2): significant digits, not decimals
+# A hand-frame's validity class (Poses.single_view): a file names only the lower one.
+MULTI_VIEW, SINGLE_VIEW = "multi_view", "single_view"
+VALIDITY_CLASSES = (MULTI_VIEW, SINGLE_VIEW)
 
 _FALLBACK_RATE = 30.0  # frame rate written (TRC, C3D) for a sequence with fewer than two frames
 
@@ -182,6 +185,8 @@ def _write_jsonl(poses: Poses, path: Path) -> None:
                         else:
                             matrices.append(None)
                     entry["covariance"] = matrices
+                if poses.single_view[t, h]:
+                    entry["validity"] = SINGLE_VIEW
                 hands.append(entry)
             record = {
                 "frame": int(poses.frames[t]),
@@ -210,6 +215,8 @@ def _write_npz(poses: Poses, path: Path) -> None:
         arrays["hand_persons"] = np.array([-1 if h.person is None else h.person for h in poses.hands], dtype=np.int64)
     if poses.covariance is not None:
         arrays["covariance"] = np.asarray(poses.covariance, dtype=np.float64)
+    if poses.single_view.any():
+        arrays["single_view"] = poses.single_view
     with atomic_open(path, "wb") as f:
         np.savez(f, **arrays)
 
@@ -382,6 +389,7 @@ def _read_jsonl(path: Path) -> Poses:
     linenos: list[int] = []
     entries: list[tuple[int, HandSlot, list, list, list, list | None]] = []
     persons: dict[tuple[str, int], tuple[int | None, int]] = {}  # (side, track) -> (person, first line)
+    single_view_entries: list[tuple[int, HandSlot]] = []
     previous = None
     for where, obj in json_lines(path):
         frame = frame_number(where, obj, previous)
@@ -415,6 +423,8 @@ def _read_jsonl(path: Path) -> Poses:
                     f"got {slot.person}: a hand keeps its person throughout the file",
                 )
             entries.append((t, slot, *_joint_fields(where, field, entry)))
+            if _validity(where, field, entry) == SINGLE_VIEW:
+                single_view_entries.append((t, slot))
         frames.append(frame)
         times.append(float(time))
         linenos.append(where.lineno)
@@ -439,6 +449,9 @@ def _read_jsonl(path: Path) -> Poses:
             if cov is not None and cov[j] is not None:
                 cov_arr[t, h, j] = cov[j]
         views_arr[t, h] = views
+    single_view = np.zeros((T, H), dtype=bool)
+    for t, slot in single_view_entries:
+        single_view[t, index[slot]] = True
     times_arr = np.array(times, dtype=np.float64)
     check_times_increasing(lambda i: Where(path, linenos[i]), times_arr, "")
     return Poses(
@@ -450,7 +463,16 @@ def _read_jsonl(path: Path) -> Poses:
         reprojection_error=reproj_arr,
         hands=hands,
         covariance=cov_arr,
+        single_view=single_view,
     )
+
+
+def _validity(where: Where, field: str, entry: dict) -> str:
+    """A hand object's validity class: its optional "validity", MULTI_VIEW where absent."""
+    validity = entry.get("validity", MULTI_VIEW)
+    if validity not in VALIDITY_CLASSES:
+        raise where.expected(f"{field}.validity", " or ".join(f'"{name}"' for name in VALIDITY_CLASSES) + " (or no field)", validity)
+    return validity
 
 
 def _read_npz(path: Path) -> Poses:
@@ -464,6 +486,7 @@ def _read_npz(path: Path) -> Poses:
     views = npz.get("views", "iu", shape=(T, H, NUM_JOINTS)).astype(np.int64)
     reproj = npz.get("reprojection_error", "fiu", shape=(T, H, NUM_JOINTS)).astype(np.float64)
     cov = npz.get("covariance", "fiu", shape=(T, H, NUM_JOINTS, 3, 3), required=False)
+    single_view = npz.get("single_view", "b", shape=(T, H), required=False)
     if not np.all(np.isfinite(joints[valid])):
         raise npz.error("joints", "expected finite coordinates wherever 'valid' is true")
     if np.any(views < 0):
@@ -477,6 +500,7 @@ def _read_npz(path: Path) -> Poses:
         reprojection_error=reproj,
         hands=hands,
         covariance=None if cov is None else cov.astype(np.float64),
+        single_view=single_view,
     )
 
 

@@ -1,0 +1,107 @@
+"""Hands seen by one camera: bridged by batch between frames seen by two views, never invented."""
+
+import numpy as np
+import pytest
+
+from handgraph.estimators.config import EstimatorConfig
+from handgraph.estimators.io import read_poses, write_poses
+from handgraph.estimators.methods import estimate
+from handgraph.estimators.prepare import single_view_bridges
+from handgraph.estimators.simulation import hand_motion, observe, ring_rig
+
+# chi-square with 3 degrees of freedom at the probability of a 1D 3-sigma interval (99.73 %):
+# the 3-sigma ellipsoid of a 3D joint.
+CHI2_3_THREE_SIGMA = 14.16
+
+
+def _four_cameras(frames: int, seed: int, only_camera_zero: dict[int, slice]):
+    """A 4-camera ring, two moving hands, 1 px noise; hand h seen by camera 0 alone in the
+    frames only_camera_zero[h]."""
+    rig = ring_rig(4)
+    truth = hand_motion(frames, seed=seed)
+    det = observe(rig, truth, noise_px=1.0, seed=seed)
+    for h, span in only_camera_zero.items():
+        det.confidence[span, 1:, h] = 0.0
+    det.keypoints[det.confidence == 0] = np.nan
+    return rig, truth, det
+
+
+@pytest.fixture(scope="module")
+def five_frame_gap():
+    rig, truth, det = _four_cameras(40, seed=21, only_camera_zero={0: slice(15, 20)})
+    poses = estimate(rig, det, method="batch", config=EstimatorConfig(compute_covariance=True))
+    return rig, truth, poses
+
+
+def test_five_frames_seen_by_one_camera_are_estimated_within_their_covariance(five_frame_gap):
+    rig, truth, poses = five_frame_gap
+    assert poses.single_view[:, 0].tolist() == [15 <= t < 20 for t in range(40)]
+    assert not poses.single_view[:, 1].any()
+    assert poses.valid[15:20, 0].all()
+    assert poses.info["single_view_hand_frames"] == 5
+    error = (poses.joints - truth)[15:20, 0]  # [5, 21, 3]
+    covariance = poses.covariance[15:20, 0]  # [5, 21, 3, 3]
+    mahalanobis2 = np.einsum("tji,tjik,tjk->tj", error, np.linalg.inv(covariance), error)
+    assert np.mean(mahalanobis2 <= CHI2_3_THREE_SIGMA) >= 0.95
+    # An honest covariance, not only a wide one: the squared distances average about 3.
+    assert 1.0 < mahalanobis2.mean() < 4.5
+    assert np.linalg.norm(error, axis=-1).mean() < 0.003
+
+
+def test_a_bridged_joint_is_least_certain_along_its_camera_ray(five_frame_gap):
+    rig, truth, poses = five_frame_gap
+    covariance = poses.covariance[15:20, 0]
+    ray = truth[15:20, 0] - rig.cameras[0].center
+    ray /= np.linalg.norm(ray, axis=-1, keepdims=True)
+    along = np.einsum("tji,tjik,tjk->tj", ray, covariance, ray)
+    eigenvalues, eigenvectors = np.linalg.eigh(covariance)
+    assert np.all(np.abs(np.einsum("tji,tji->tj", eigenvectors[..., :, 2], ray)) > 0.99)
+    # Along the ray at least twice the spread of any direction across it.
+    assert np.all(np.sqrt(along / eigenvalues[..., 1]) > 2.0)
+    seen_by_two = poses.covariance[10:15, 0]
+    assert np.all(np.linalg.eigvalsh(covariance)[..., 2] > 4 * np.linalg.eigvalsh(seen_by_two)[..., 2].max())
+
+
+def test_a_hand_only_ever_seen_by_one_camera_is_not_estimated():
+    rig, truth, det = _four_cameras(30, seed=22, only_camera_zero={1: slice(None)})
+    poses = estimate(rig, det, method="batch")
+    assert not poses.valid[:, 1].any()
+    assert not poses.single_view.any()
+    assert poses.valid[:, 0].all()
+
+
+@pytest.mark.parametrize("span", [slice(8, 20), slice(0, 5), slice(35, 40)], ids=["too-long", "start", "end"])
+def test_one_view_frames_outside_a_bridged_gap_get_nothing(span):
+    """A gap longer than single_view_bridge_frames, or one open at the recording's start or end."""
+    rig, truth, det = _four_cameras(40, seed=23, only_camera_zero={0: span})
+    poses = estimate(rig, det, method="batch", config=EstimatorConfig(single_view_bridge_frames=10))
+    assert not poses.valid[span, 0].any()
+    assert not poses.single_view.any()
+    assert poses.valid[:, 1].all()
+
+
+def test_bridging_off_leaves_the_gap_unestimated():
+    rig, truth, det = _four_cameras(40, seed=21, only_camera_zero={0: slice(15, 20)})
+    poses = estimate(rig, det, method="batch", config=EstimatorConfig(single_view_bridge_frames=0))
+    assert not poses.valid[15:20, 0].any() and not poses.single_view.any()
+
+
+def test_only_gaps_between_linked_frames_are_bridged():
+    present = np.array([1, 0, 0, 1, 0, 1, 0, 0, 0, 1], bool)[:, None]
+    seen = np.ones_like(present)
+    links = np.array([-1, -1, -1, 0, -1, 3, -1, -1, -1, -1])[:, None]  # frame 9 starts anew
+    bridged = single_view_bridges(present, seen, links, max_frames=2)
+    assert bridged[:, 0].tolist() == [False, True, True, False, True, False, False, False, False, False]
+    assert not single_view_bridges(present, seen, links, max_frames=1)[1:3].any()
+    seen[2] = False  # a frame no view sees gets no variables
+    assert single_view_bridges(present, seen, links, max_frames=2)[:3, 0].tolist() == [False, True, False]
+
+
+@pytest.mark.parametrize("suffix", [".jsonl", ".npz"])
+def test_the_validity_class_survives_a_file(five_frame_gap, tmp_path, suffix):
+    poses = five_frame_gap[2]
+    path = tmp_path / f"poses{suffix}"
+    write_poses(poses, path)
+    back = read_poses(path)
+    np.testing.assert_array_equal(back.single_view, poses.single_view)
+    np.testing.assert_array_equal(back.valid, poses.valid)
