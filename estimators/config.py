@@ -154,6 +154,11 @@ class EstimatorConfig:
     hand-frames are marked single_view (docs/formats.md) and carry a larger covariance along
     the ray. 0: never. [0, MAX_FRAMES]; the default was measured (docs/benchmarks.md,
     "Hands seen by one camera")."""
+    single_view_end_frames: int = _ranged(0, 0, MAX_FRAMES)
+    """Batch: likewise for a hand seen by one view in the frames just before its track starts
+    or after it ends (within this many frames and max_gap_s of the nearest frame seen by 2
+    views): only one end fixes its depth, so its covariance grows with the distance. 0: never.
+    [0, MAX_FRAMES]; the default was measured as single_view_bridge_frames."""
     # -- skeleton --------------------------------------------------------------------------
     bone_sigma: float = _ranged(0.004, 1e-4, 0.1, off_at_or_below=0.0)
     """Bone-length factor sigma (m); 0 or less disables the bone-length factors. Else

@@ -186,21 +186,61 @@ def hands_seen_by_one_view(confidence: np.ndarray) -> np.ndarray:
     return np.any((confidence > 0).sum(axis=-1) >= MIN_TRIANGULATED_JOINTS, axis=1)
 
 
-def single_view_bridges(present: np.ndarray, seen: np.ndarray, links: np.ndarray, max_frames: int) -> np.ndarray:
-    """[T, H] the hand-frames that are not present but seen by a view, inside a gap of at most
-    ``max_frames`` frames between two time-linked present frames of their hand.
+def segment_starts(present: np.ndarray, links: np.ndarray) -> np.ndarray:
+    """[T, H] the first frame of each present frame's time-linked segment (-1 where absent)."""
+    T, H = present.shape
+    starts = np.full((T, H), -1)
+    for t, h in zip(*np.nonzero(present)):
+        starts[t, h] = t if links[t, h] < 0 else starts[links[t, h], h]
+    return starts
 
-    Only a gap closed on both sides is bridged: there the temporal prior fixes the depth along
-    the view's rays from both ends; a hand never present is never bridged.
+
+def single_view_bridges(
+    present: np.ndarray, seen: np.ndarray, times: np.ndarray, links: np.ndarray, gap_frames: int, end_frames: int, max_gap_s: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Which hand-frames seen by one view get variables, and the time links through them.
+
+    present, seen: [T, H] (seen: :func:`hands_seen_by_one_view`); links: [T, H] between the
+    present frames. A frame that is seen but not present is bridged when it lies in a gap of at
+    most ``gap_frames`` frames between two time-linked present frames (both ends fix its depth),
+    or within ``end_frames`` frames and ``max_gap_s`` of its segment's first or last present
+    frame (one end does). A hand never present is never bridged, and bridging never joins two
+    segments: each bridged frame belongs to one, and links only within it.
+
+    -> bridged [T, H], links [T, H] over ``present | bridged`` (see :func:`time_links`).
     """
-    bridged = np.zeros_like(present)
-    if max_frames <= 0:
-        return bridged
-    for t, h in zip(*np.nonzero(present & (links >= 0))):
-        before = links[t, h]
-        if 1 < t - before <= max_frames + 1:
-            bridged[before + 1 : t, h] = seen[before + 1 : t, h]
-    return bridged
+    T, H = present.shape
+    segment = segment_starts(present, links)
+    owner = np.where(present, segment, -1)  # the segment each frame with variables belongs to
+
+    def claim(t: int, h: int, anchor: int) -> None:
+        if seen[t, h] and abs(times[t] - times[anchor]) <= max_gap_s:
+            owner[t, h] = segment[anchor, h]
+
+    for h in range(H):
+        frames = np.flatnonzero(present[:, h])
+        if frames.size == 0:
+            continue
+        for before, after in zip(frames[:-1], frames[1:]):
+            linked = links[after, h] == before
+            for t in range(before + 1, after):
+                if linked and after - before - 1 <= gap_frames:
+                    claim(t, h, before)
+                elif not linked and min(t - before, after - t) <= end_frames:
+                    # Between two segments: the nearer end reaches out.
+                    claim(t, h, before if t - before <= after - t else after)
+        for t in range(max(frames[0] - end_frames, 0), frames[0]):
+            claim(t, h, frames[0])
+        for t in range(frames[-1] + 1, min(frames[-1] + 1 + end_frames, T)):
+            claim(t, h, frames[-1])
+    bridged = (owner >= 0) & ~present
+    if not np.any(bridged):
+        return bridged, links
+    bridged_links = time_links(times, owner >= 0, max_gap_s)
+    for t, h in zip(*np.nonzero(bridged_links >= 0)):
+        if owner[bridged_links[t, h], h] != owner[t, h]:
+            bridged_links[t, h] = -1
+    return bridged, bridged_links
 
 
 def robust_lengths(samples: np.ndarray, weights_ok: np.ndarray, min_samples: int, defaults: np.ndarray) -> np.ndarray:
@@ -296,10 +336,11 @@ def prepare_recording(rig: Rig, detections: Detections, config: EstimatorConfig)
     bones, palms = estimate_hand_profiles(tri.points, tri.valid, tri.views, observations.detections.hands, config)
     # The motion noise is learnt from the triangulated tracks alone: a bridged frame has none.
     motion_sigmas = hand_motion_sigmas(tri.points, tri.valid, times, links, present, config.motion_model, config)
-    single_view = single_view_bridges(present, hands_seen_by_one_view(gated), links, config.single_view_bridge_frames)
-    if np.any(single_view):
-        present = present | single_view
-        links = time_links(times, present, config.max_gap_s)
+    single_view, links = single_view_bridges(
+        present, hands_seen_by_one_view(gated), times, links,
+        config.single_view_bridge_frames, config.single_view_end_frames, config.max_gap_s,
+    )  # fmt: skip
+    present = present | single_view
     return PreparedRecording(observations, tri, sigma_px, gated, present, single_view, links, bones, palms, motion_sigmas)
 
 

@@ -74,7 +74,8 @@ def test_a_hand_only_ever_seen_by_one_camera_is_not_estimated():
 def test_one_view_frames_outside_a_bridged_gap_get_nothing(span):
     """A gap longer than single_view_bridge_frames, or one open at the recording's start or end."""
     rig, truth, det = _four_cameras(40, seed=23, only_camera_zero={0: span})
-    poses = estimate(rig, det, method="batch", config=EstimatorConfig(single_view_bridge_frames=10))
+    config = EstimatorConfig(single_view_bridge_frames=10, single_view_end_frames=0)
+    poses = estimate(rig, det, method="batch", config=config)
     assert not poses.valid[span, 0].any()
     assert not poses.single_view.any()
     assert poses.valid[:, 1].all()
@@ -86,15 +87,26 @@ def test_bridging_off_leaves_the_gap_unestimated():
     assert not poses.valid[15:20, 0].any() and not poses.single_view.any()
 
 
-def test_only_gaps_between_linked_frames_are_bridged():
-    present = np.array([1, 0, 0, 1, 0, 1, 0, 0, 0, 1], bool)[:, None]
+def test_only_gaps_between_linked_frames_are_bridged_and_ends_only_when_asked():
+    present = np.array([0, 1, 0, 0, 1, 0, 1, 0, 0, 0, 1, 0], bool)[:, None]
     seen = np.ones_like(present)
-    links = np.array([-1, -1, -1, 0, -1, 3, -1, -1, -1, -1])[:, None]  # frame 9 starts anew
-    bridged = single_view_bridges(present, seen, links, max_frames=2)
-    assert bridged[:, 0].tolist() == [False, True, True, False, True, False, False, False, False, False]
-    assert not single_view_bridges(present, seen, links, max_frames=1)[1:3].any()
-    seen[2] = False  # a frame no view sees gets no variables
-    assert single_view_bridges(present, seen, links, max_frames=2)[:3, 0].tolist() == [False, True, False]
+    times = np.arange(12) / 30.0
+    links = np.array([-1, -1, -1, -1, 1, -1, 4, -1, -1, -1, -1, -1])[:, None]  # frame 10 starts anew
+
+    def bridged(gap_frames, end_frames, seen=seen, max_gap_s=0.5):
+        return single_view_bridges(present, seen, times, links, gap_frames, end_frames, max_gap_s)
+
+    assert np.flatnonzero(bridged(2, 0)[0]).tolist() == [2, 3, 5]
+    assert np.flatnonzero(bridged(1, 0)[0]).tolist() == [5]
+    assert np.flatnonzero(bridged(2, 1)[0]).tolist() == [0, 2, 3, 5, 7, 9, 11]
+    # Between two segments each end takes the frames nearer to it, and the links stay apart.
+    single_view, new_links = bridged(2, 2)
+    assert np.flatnonzero(single_view[:, 0]).tolist() == [0, 2, 3, 5, 7, 8, 9, 11]
+    assert new_links[:, 0].tolist() == [-1, 0, 1, 2, 3, 4, 5, 6, 7, -1, 9, 10]
+    assert bridged(2, 2, max_gap_s=0.05)[0][7:10, 0].tolist() == [True, False, True]  # ends within max_gap_s
+    unseen = seen.copy()
+    unseen[2] = False  # a frame no view sees gets no variables
+    assert np.flatnonzero(bridged(2, 0, seen=unseen)[0]).tolist() == [3, 5]
 
 
 @pytest.mark.parametrize("suffix", [".jsonl", ".npz"])
