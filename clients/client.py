@@ -404,12 +404,15 @@ def _every_hand(frames: list[FramePoses]) -> Poses:
     T, H = len(frames), len(hands)
     joints, valid = np.full((T, H, NUM_JOINTS, 3), np.nan), np.zeros((T, H, NUM_JOINTS), dtype=bool)
     views, reprojection = np.zeros((T, H, NUM_JOINTS), dtype=np.int64), np.full((T, H, NUM_JOINTS), np.nan)
+    single_view = np.zeros((T, H), dtype=bool)
     for t, frame in enumerate(frames):
         rows = [row[hand] for hand in frame.hands]
         joints[t, rows], valid[t, rows], views[t, rows], reprojection[t, rows] = frame.joints, frame.valid, frame.views, frame.reprojection_error
+        if frame.single_view is not None:
+            single_view[t, rows] = frame.single_view
     return Poses(
         frames=np.array([f.frame for f in frames]), times=np.array([f.time for f in frames]), joints=joints, valid=valid,
-        views=views, reprojection_error=reprojection, hands=hands,
+        views=views, reprojection_error=reprojection, hands=hands, single_view=single_view,
     )
 
 

@@ -307,6 +307,14 @@ def test_poses_carry_their_slots(hands):
     assert not back.valid[2].any()
 
 
+def test_poses_carry_their_validity_class(hands):
+    valid = np.ones((2, 21), dtype=bool)
+    joints = np.arange(2 * 21 * 3, dtype=np.float64).reshape(2, 21, 3)
+    sent = FramePoses(3, 0.1, joints, valid, np.ones((2, 21)), np.ones((2, 21)), tuple(hands), single_view=np.array([False, True]))
+    assert [p.single_view for p in poses_to_proto(sent, 3).hands] == [False, True]
+    assert poses_from_proto(poses_to_proto(sent, 3), hands).single_view.tolist() == [False, True]
+
+
 # ---- the server's status for each conversion error -----------------------------------------
 
 

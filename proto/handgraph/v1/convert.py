@@ -548,6 +548,7 @@ def poses_to_proto(poses: FramePoses, sequence: int) -> pb.FramePoses:
             views=np.asarray(poses.views[h]).astype(np.int64).clip(0).tolist(),
             reprojection_error=np.asarray(poses.reprojection_error[h], dtype=np.float64).ravel().tolist(),
             slot=slot_to_proto(poses.hands[h]),
+            single_view=poses.single_view is not None and bool(poses.single_view[h]),
         )
         if poses.covariance is not None:
             hand.covariance.extend(np.asarray(poses.covariance[h], dtype=np.float64).ravel().tolist())
@@ -577,7 +578,9 @@ def poses_from_proto(message: pb.FramePoses, hands: tuple[HandSlot, ...] | None)
     views = np.zeros((H, NUM_JOINTS), dtype=np.int64)
     reprojection = np.full((H, NUM_JOINTS), np.nan)
     covariance = None
+    single_view = np.zeros(H, dtype=bool)
     for h, hand in zip(rows, message.hands):
+        single_view[h] = hand.single_view
         joints[h] = np.asarray(hand.joints, dtype=np.float64).reshape(NUM_JOINTS, 3)
         valid[h] = np.asarray(hand.valid, dtype=bool)
         views[h] = np.asarray(hand.views, dtype=np.int64)
@@ -596,6 +599,7 @@ def poses_from_proto(message: pb.FramePoses, hands: tuple[HandSlot, ...] | None)
         hands=tuple(hands),
         covariance=covariance,
         solver_failed_hands=solver_failed,
+        single_view=single_view,
     )
 
 

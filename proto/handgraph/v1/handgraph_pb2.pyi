@@ -133,7 +133,7 @@ class Frame(_message.Message):
     def __init__(self, sequence: _Optional[int] = ..., frame: _Optional[int] = ..., time: _Optional[float] = ..., views: _Optional[_Iterable[_Union[CameraView, _Mapping]]] = ...) -> None: ...
 
 class HandPose(_message.Message):
-    __slots__ = ("hand", "joints", "valid", "views", "reprojection_error", "covariance", "slot")
+    __slots__ = ("hand", "joints", "valid", "views", "reprojection_error", "covariance", "slot", "single_view")
     HAND_FIELD_NUMBER: _ClassVar[int]
     JOINTS_FIELD_NUMBER: _ClassVar[int]
     VALID_FIELD_NUMBER: _ClassVar[int]
@@ -141,6 +141,7 @@ class HandPose(_message.Message):
     REPROJECTION_ERROR_FIELD_NUMBER: _ClassVar[int]
     COVARIANCE_FIELD_NUMBER: _ClassVar[int]
     SLOT_FIELD_NUMBER: _ClassVar[int]
+    SINGLE_VIEW_FIELD_NUMBER: _ClassVar[int]
     hand: int
     joints: _containers.RepeatedScalarFieldContainer[float]
     valid: _containers.RepeatedScalarFieldContainer[bool]
@@ -148,7 +149,8 @@ class HandPose(_message.Message):
     reprojection_error: _containers.RepeatedScalarFieldContainer[float]
     covariance: _containers.RepeatedScalarFieldContainer[float]
     slot: HandSlot
-    def __init__(self, hand: _Optional[int] = ..., joints: _Optional[_Iterable[float]] = ..., valid: _Optional[_Iterable[bool]] = ..., views: _Optional[_Iterable[int]] = ..., reprojection_error: _Optional[_Iterable[float]] = ..., covariance: _Optional[_Iterable[float]] = ..., slot: _Optional[_Union[HandSlot, _Mapping]] = ...) -> None: ...
+    single_view: bool
+    def __init__(self, hand: _Optional[int] = ..., joints: _Optional[_Iterable[float]] = ..., valid: _Optional[_Iterable[bool]] = ..., views: _Optional[_Iterable[int]] = ..., reprojection_error: _Optional[_Iterable[float]] = ..., covariance: _Optional[_Iterable[float]] = ..., slot: _Optional[_Union[HandSlot, _Mapping]] = ..., single_view: _Optional[bool] = ...) -> None: ...
 
 class FramePoses(_message.Message):
     __slots__ = ("sequence", "frame", "time", "hands", "solver_failed_hands", "solver_failed_slots")
