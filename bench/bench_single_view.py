@@ -30,7 +30,7 @@ from handgraph.estimators.simulation import simulate_operating_room  # noqa: E40
 
 CALISCOPE = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "caliscope-4cam"
 # (single_view_bridge_frames, single_view_end_frames); the first is today's estimate.
-SWEEP = [(0, 0), (5, 0), (10, 0), (10, 3), (10, 5), (10, 10)]
+SWEEP = [(0, 0), (5, 0), (10, 0), (10, 5), (10, 10)]
 
 
 def held_out(rig, detections, config) -> tuple[list[float], float, float]:
@@ -51,6 +51,22 @@ def held_out(rig, detections, config) -> tuple[list[float], float, float]:
     return per_camera, float(np.median(single)) if single.size else np.nan, float(np.median(np.concatenate(multi)))
 
 
+NEAR_FRAMES = 10
+
+
+def movement(base, poses, near: bool) -> str:
+    """How far the joints of frames seen by 2 views moved from ``base`` (mm: median / 99th
+    percentile / max), within NEAR_FRAMES frames of a single-view frame of their hand or not."""
+    T = len(poses)
+    distance_to_bridge = np.full(poses.single_view.shape, np.inf)
+    for t, h in zip(*np.nonzero(poses.single_view)):
+        distance_to_bridge[:, h] = np.minimum(distance_to_bridge[:, h], np.abs(np.arange(T) - t))
+    close = (distance_to_bridge <= NEAR_FRAMES) == near
+    both = base.valid & poses.valid & (~poses.single_view & close)[..., None]
+    d = np.linalg.norm(poses.joints - base.joints, axis=-1)[both] * 1000
+    return f"{np.median(d):.2f} / {np.percentile(d, 99):.1f} / {d.max():.1f}" if d.size else "-"
+
+
 def real_recording() -> list[str]:
     rig = read_rig(CALISCOPE / "calibration.toml")
     detections = read_caliscope_holistic(CALISCOPE / "detections_holistic.csv", rig.names)
@@ -61,10 +77,11 @@ def real_recording() -> list[str]:
         f"valid joint; weighted DLT has {dlt_frames}. Held-out: each camera left out in turn, the estimate from the "
         "other 3 projected into it, median distance to its detections (px), per camera and their median; "
         "then pooled over the 4 runs for the single-view joints (of those runs) and the others. Moved: how far "
-        "the joints of frames seen by 2 views moved from today's estimate (0, 0), median / 99th percentile / max.",
+        "the joints of frames seen by 2 views moved from today's estimate (0, 0), median / 99th percentile / max, "
+        f"within {NEAR_FRAMES} frames of a single-view frame of their hand and further.",
         "",
-        "| bridge, end frames | hand-frames | vs DLT | single-view | held-out px (per camera) | held-out single-view / others px | moved mm | wall s |",
-        "|---|---:|---:|---:|---|---|---|---:|",
+        "| bridge, end frames | hand-frames | vs DLT | single-view | held-out px (per camera) | held-out single-view / others px | moved mm, near | moved mm, further | wall s |",
+        "|---|---:|---:|---:|---|---|---|---|---:|",
     ]
     base = None
     for gap, end in SWEEP:
@@ -75,11 +92,9 @@ def real_recording() -> list[str]:
         frames = int(poses.valid.any(axis=-1).sum())
         per_camera, single, multi = held_out(rig, detections, config)
         if base is None:
-            base, moved = poses, "-"
+            base, moved = poses, "- | -"
         else:
-            both = base.valid & poses.valid & ~poses.single_view[..., None]
-            d = np.linalg.norm(poses.joints - base.joints, axis=-1)[both] * 1000
-            moved = f"{np.median(d):.2f} / {np.percentile(d, 99):.1f} / {d.max():.1f}"
+            moved = " | ".join(movement(base, poses, near) for near in (True, False))
         lines.append(
             f"| {gap}, {end} | {frames} | {100 * (frames / dlt_frames - 1):+.1f} % | {int(poses.single_view.sum())} | "
             + " / ".join(f"{v:.1f}" for v in per_camera)
@@ -140,7 +155,7 @@ def main() -> None:
         body += real_recording()
     else:
         body += [f"The caliscope recording is not at {CALISCOPE}; its table is skipped."]
-    body += [""] + simulator(("L1", "L2", "L4"), args.frames, args.seed, [(0, 0), default])
+    body += [""] + simulator(("L1", "L2", "L4"), args.frames, args.seed, [(0, 0), (10, 0), (10, 10)])
     text = "\n".join(body)
     print(text)
     if not args.no_write:

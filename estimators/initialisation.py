@@ -36,26 +36,34 @@ def initial_values(
 
     A joint that did not triangulate takes its value from the nearest frame of the same
     time-linked segment where it did (previous first); failing that, from a canonical hand fitted
-    to the frame's triangulated joints.
+    to the frame's triangulated joints. A frame with none (a hand bridged from one view) then
+    takes its neighbours' completed values.
     """
     T, H = present.shape
     init = np.where(valid[..., None], points, np.nan)
     filled = present[..., None] & ~valid
     for h in range(H):
-        # Forward then backward fill along each segment.
-        for order in (range(T), range(T - 1, -1, -1)):
-            last = None
-            for t in order:
-                if not present[t, h]:
-                    last = None
-                    continue
-                if last is not None and (links[t, h] == last or links[last, h] == t):
-                    missing = ~np.all(np.isfinite(init[t, h]), axis=-1)
-                    init[t, h, missing] = init[last, h, missing]
-                last = t
-        for t in np.flatnonzero(present[:, h]):
+        _fill_along_segments(init, present, links, h)
+        for t in np.flatnonzero(present[:, h] & valid[:, h].any(axis=-1)):
             missing = ~np.all(np.isfinite(init[t, h]), axis=-1)
             if np.any(missing):
                 template = place_canonical_hand(points[t, h], valid[t, h], hands[h].side, bones[h])
                 init[t, h, missing] = template[missing]
+        _fill_along_segments(init, present, links, h)
     return init, filled
+
+
+def _fill_along_segments(init: np.ndarray, present: np.ndarray, links: np.ndarray, h: int) -> None:
+    """Hand h's missing initial values [T, 21, 3] (NaN) from its time-linked neighbours, forward
+    then backward, in place."""
+    T = present.shape[0]
+    for order in (range(T), range(T - 1, -1, -1)):
+        last = None
+        for t in order:
+            if not present[t, h]:
+                last = None
+                continue
+            if last is not None and (links[t, h] == last or links[last, h] == t):
+                missing = ~np.all(np.isfinite(init[t, h]), axis=-1)
+                init[t, h, missing] = init[last, h, missing]
+            last = t

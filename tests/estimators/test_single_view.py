@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from handgraph.estimators.config import EstimatorConfig
-from handgraph.estimators.io import read_poses, write_poses
+from handgraph.estimators.io import FormatError, read_poses, write_poses
 from handgraph.estimators.methods import estimate
 from handgraph.estimators.prepare import single_view_bridges
 from handgraph.estimators.simulation import hand_motion, observe, ring_rig
@@ -117,3 +117,31 @@ def test_the_validity_class_survives_a_file(five_frame_gap, tmp_path, suffix):
     back = read_poses(path)
     np.testing.assert_array_equal(back.single_view, poses.single_view)
     np.testing.assert_array_equal(back.valid, poses.valid)
+
+
+def test_an_unknown_validity_class_is_named(five_frame_gap, tmp_path):
+    path = tmp_path / "poses.jsonl"
+    write_poses(five_frame_gap[2], path)
+    lines = path.read_text().splitlines()
+    assert '"validity":"single_view"' in lines[15] and '"validity"' not in lines[14]
+    lines[15] = lines[15].replace('"validity":"single_view"', '"validity":"one view"')
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(FormatError, match=r'line 16.*hands\[0\]\.validity.*"multi_view" or "single_view"'):
+        read_poses(path)
+
+
+def test_the_frames_before_a_track_starts_are_bridged_when_asked():
+    rig, truth, det = _four_cameras(40, seed=24, only_camera_zero={0: slice(0, 5)})
+    det.confidence[5, 1:, 0, 20] = 0.0  # the first frame seen by 2 views lacks a joint
+    det.keypoints[det.confidence == 0] = np.nan
+    config = EstimatorConfig(single_view_end_frames=5, compute_covariance=True)
+    poses = estimate(rig, det, method="batch", config=config)
+    assert poses.single_view[:, 0].tolist() == [t < 5 for t in range(40)]
+    assert poses.valid[:5, 0].all()
+    error = (poses.joints - truth)[:5, 0]
+    covariance = poses.covariance[:5, 0]
+    mahalanobis2 = np.einsum("tji,tjik,tjk->tj", error, np.linalg.inv(covariance), error)
+    assert np.mean(mahalanobis2 <= CHI2_3_THREE_SIGMA) >= 0.95
+    # One end only: the further from it, the less certain.
+    largest = np.linalg.eigvalsh(covariance)[..., 2].mean(axis=-1)  # [5], frames 0-4
+    assert np.all(np.diff(largest) < 0)
