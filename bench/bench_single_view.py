@@ -143,12 +143,11 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-write", action="store_true", help="print the section, leave docs/benchmarks.md alone")
     args = parser.parse_args()
-    default = (EstimatorConfig().single_view_bridge_frames, EstimatorConfig().single_view_end_frames)
     body = [
         "## Hands seen by one camera",
         "",
         f"Command: `{command_line()}` ({machine()}; 2 shared cores, so wall times vary). Method batch, default "
-        f"config but for single_view_bridge_frames and single_view_end_frames (defaults {default[0]}, {default[1]}).",
+        "config but for single_view_bridge_frames and single_view_end_frames (each row's pair).",
         "",
     ]
     if (CALISCOPE / "calibration.toml").exists():

@@ -4,8 +4,9 @@
    override and the threshold), unused ones NaN / 0;
 2. triangulation: the robust confidence-weighted DLT of every joint;
 3. noise estimates and what the factor graph needs: the pixel noise, the gate (observations far
-   from their joint's robust DLT left out), which hands are present when, their time links,
-   the hand profiles (bone lengths, palm distances) and each hand's motion noise.
+   from their joint's robust DLT left out), which hands are present when (a recording's
+   hand-frames seen by one view included where frames seen by two bridge them), their time
+   links, the hand profiles (bone lengths, palm distances) and each hand's motion noise.
 
 A recording is prepared once, here, and handed to the method that solves it
 (:func:`prepare_recording` for the factor graph; the DLT methods and the published method need

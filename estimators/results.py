@@ -95,9 +95,9 @@ def poses_from_solution(
     detections: cameras in rig order. confidence: [T, C, H, 21] the confidences the method
     used. links: [T, H] time links (segments). threshold_px: the distance within which a view
     agrees with the estimate. reach: frames a joint stays valid from an anchored frame.
-    single_view: [T, H] the present hand-frames bridged from one view (their validity class;
-    they are valid by the same rule as the others, which their 0 or 1 agreeing views put
-    within ``reach`` of the anchored frames around them).
+    single_view: [T, H] the present hand-frames bridged from one view, reported as their
+    validity class; their joints are valid by the same rule as the others (anchored, or
+    within ``reach`` of an anchored frame).
     """
     joints = np.where(present[..., None, None], joints, np.nan)
     errors = view_errors(rig, joints, detections.keypoints)
