@@ -30,7 +30,7 @@ from handgraph.estimators.simulation import simulate_operating_room  # noqa: E40
 
 CALISCOPE = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "caliscope-4cam"
 # (single_view_bridge_frames, single_view_end_frames); the first is today's estimate.
-SWEEP = [(0, 0), (5, 0), (10, 0), (10, 5), (10, 10)]
+SWEEP = [(0, 0), (5, 0), (10, 0), (5, 5)]
 
 
 def held_out(rig, detections, config) -> tuple[list[float], float, float]:
@@ -154,7 +154,7 @@ def main() -> None:
         body += real_recording()
     else:
         body += [f"The caliscope recording is not at {CALISCOPE}; its table is skipped."]
-    body += [""] + simulator(("L1", "L2", "L4"), args.frames, args.seed, [(0, 0), (10, 0), (10, 10)])
+    body += [""] + simulator(("L1", "L2", "L4"), args.frames, args.seed, [(0, 0), (5, 0)])
     text = "\n".join(body)
     print(text)
     if not args.no_write:

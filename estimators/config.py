@@ -147,7 +147,7 @@ class EstimatorConfig:
     max_gap_s: float = _ranged(0.5, 0.0, 86_400.0, open_low=True)
     """Frames further apart than this are not linked in time (the hand starts a new segment).
     (0, 86400]: a day."""
-    single_view_bridge_frames: int = _ranged(10, 0, MAX_FRAMES)
+    single_view_bridge_frames: int = _ranged(5, 0, MAX_FRAMES)
     """Batch: a hand seen by one view only (too few joints triangulate) still gets an estimate
     in a gap of at most this many frames between two time-linked frames where it is seen by 2
     or more views: the temporal and bone priors fix its depth along the view's rays. Such
@@ -159,6 +159,12 @@ class EstimatorConfig:
     or after it ends (within this many frames and max_gap_s of the nearest frame seen by 2
     views): only one end fixes its depth, so its covariance grows with the distance. 0: never.
     [0, MAX_FRAMES]; the default was measured as single_view_bridge_frames."""
+    single_view_gate_m: float = _ranged(0.05, 0.005, 1.0)
+    """A view bridges a hand-frame only where its detections lie within this (the median over
+    the joints, metres at the hand's depth) of where the frames seen by 2 views around it put
+    the hand: a single view has no other to outvote a wrong detection (the other hand, a swapped
+    label). [0.005, 1]: as association_gate_m; the default was measured as
+    single_view_bridge_frames."""
     # -- skeleton --------------------------------------------------------------------------
     bone_sigma: float = _ranged(0.004, 1e-4, 0.1, off_at_or_below=0.0)
     """Bone-length factor sigma (m); 0 or less disables the bone-length factors. Else

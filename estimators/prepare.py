@@ -244,6 +244,47 @@ def single_view_bridges(
     return bridged, bridged_links
 
 
+def single_view_agreement(
+    rig: Rig, pixels: np.ndarray, confidence: np.ndarray, tri: Triangulation, present: np.ndarray, links: np.ndarray,
+    bridged: np.ndarray, times: np.ndarray, gate_m: float,
+) -> np.ndarray:
+    """[T, C, H] which views of the ``bridged`` hand-frames agree with where the hand's frames
+    seen by 2 views put it: the median distance of the view's detections from the predicted
+    joints' projections, in metres at their depth, is within ``gate_m``.
+
+    A single view has no second one to outvote a wrong detection (the other hand, a stray hand,
+    a swapped label), so it is checked against the motion instead: the robust DLT of the nearest
+    frames seen by 2 views before and after, interpolated in time within a segment, else the
+    nearer one's. A view with fewer than MIN_TRIANGULATED_JOINTS joints to compare disagrees.
+    pixels: [T, C, H, 21, 2] undistorted; confidence: [T, C, H, 21]; present, links: [T, H]
+    before bridging.
+    """
+    T, C, H = confidence.shape[:3]
+    agree = np.zeros((T, C, H), dtype=bool)
+    segment = segment_starts(present, links)
+    focal = np.array([camera.K[0, 0] for camera in rig.cameras])
+    for h in range(H):
+        frames = np.flatnonzero(present[:, h])
+        for t in np.flatnonzero(bridged[:, h]):
+            k = np.searchsorted(frames, t)
+            before = frames[k - 1] if k > 0 else None
+            after = frames[k] if k < len(frames) else None
+            if before is not None and after is not None and segment[before, h] == segment[after, h]:
+                w = (times[t] - times[before]) / (times[after] - times[before])
+                predicted = (1 - w) * tri.points[before, h] + w * tri.points[after, h]
+                known = tri.valid[before, h] & tri.valid[after, h]
+            else:
+                nearest = before if after is None or (before is not None and t - before <= after - t) else after
+                predicted, known = tri.points[nearest, h], tri.valid[nearest, h]
+            projected = rig.project_undistorted(predicted)  # [C, 21, 2]
+            depth = rig.depths(predicted)  # [C, 21]
+            metres = np.linalg.norm(projected - pixels[t, :, h], axis=-1) * depth / focal[:, None]
+            compared = known[None] & (confidence[t, :, h] > 0) & np.isfinite(metres)
+            for c in np.flatnonzero(compared.sum(axis=-1) >= MIN_TRIANGULATED_JOINTS):
+                agree[t, c, h] = np.median(metres[c][compared[c]]) <= gate_m
+    return agree
+
+
 def robust_lengths(samples: np.ndarray, weights_ok: np.ndarray, min_samples: int, defaults: np.ndarray) -> np.ndarray:
     """Median of [N, P] samples per column where ok; columns with too few samples fall back to
     the defaults scaled by the median ratio of the measured columns (one hand's size)."""
@@ -295,6 +336,30 @@ def estimate_hand_profiles(
     return bones, palms
 
 
+def bridge_single_views(
+    rig: Rig, pixels: np.ndarray, gated: np.ndarray, tri: Triangulation, present: np.ndarray, links: np.ndarray,
+    times: np.ndarray, config: EstimatorConfig,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The hand-frames seen by one view that batch bridges (:func:`single_view_bridges`), with
+    the views that disagree with the hand's motion (:func:`single_view_agreement`) left out.
+
+    -> bridged [T, H], the gated confidences [T, C, H, 21] with those views' at 0, links [T, H].
+    """
+    def bridges(confidence):
+        return single_view_bridges(
+            present, hands_seen_by_one_view(confidence), times, links,
+            config.single_view_bridge_frames, config.single_view_end_frames, config.max_gap_s,
+        )  # fmt: skip
+
+    candidates, _ = bridges(gated)
+    if not np.any(candidates):
+        return candidates, gated, links
+    agree = single_view_agreement(rig, pixels, gated, tri, present, links, candidates, times, config.single_view_gate_m)
+    gated = np.where((candidates[:, None] & ~agree)[..., None], 0.0, gated)
+    bridged, bridged_links = bridges(gated)
+    return bridged, gated, bridged_links
+
+
 # -- a recording, or a frame, through the stages ----------------------------------------------
 
 
@@ -337,10 +402,7 @@ def prepare_recording(rig: Rig, detections: Detections, config: EstimatorConfig)
     bones, palms = estimate_hand_profiles(tri.points, tri.valid, tri.views, observations.detections.hands, config)
     # The motion noise is learnt from the triangulated tracks alone: a bridged frame has none.
     motion_sigmas = hand_motion_sigmas(tri.points, tri.valid, times, links, present, config.motion_model, config)
-    single_view, links = single_view_bridges(
-        present, hands_seen_by_one_view(gated), times, links,
-        config.single_view_bridge_frames, config.single_view_end_frames, config.max_gap_s,
-    )  # fmt: skip
+    single_view, gated, links = bridge_single_views(rig, observations.pixels, gated, tri, present, links, times, config)
     present = present | single_view
     return PreparedRecording(observations, tri, sigma_px, gated, present, single_view, links, bones, palms, motion_sigmas)
 
