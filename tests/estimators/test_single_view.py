@@ -145,3 +145,11 @@ def test_the_frames_before_a_track_starts_are_bridged_when_asked():
     # One end only: the further from it, the less certain.
     largest = np.linalg.eigvalsh(covariance)[..., 2].mean(axis=-1)  # [5], frames 0-4
     assert np.all(np.diff(largest) < 0)
+
+
+def test_a_single_view_showing_the_other_hand_is_not_bridged():
+    rig, truth, det = _four_cameras(40, seed=21, only_camera_zero={0: slice(15, 20)})
+    det.keypoints[15:20, 0, 0] = det.keypoints[15:20, 0, 1]  # camera 0 labels the right hand left
+    poses = estimate(rig, det, method="batch")
+    assert not poses.single_view.any()
+    assert not poses.valid[15:20, 0].any()
