@@ -107,7 +107,7 @@ def real_recording() -> list[str]:
 def simulator(levels, frames: int, seed: int, settings) -> list[str]:
     lines = [
         f"The simulator ({frames} frames, seed {seed}, its 12 cameras and the same scenes with only the first 4): "
-        "truth hand-frames, coverage (share of true joints estimated), MPJPE over every estimated joint and "
+        "the single-view hand-frames, coverage (share of true joints estimated), MPJPE over every estimated joint and "
         "over the single-view joints alone, for today's estimate (0, 0) and the bridged one.",
         "",
         "| level | cameras | bridge, end frames | single-view hand-frames | coverage % | MPJPE mm | single-view MPJPE mm |",
