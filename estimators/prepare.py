@@ -4,8 +4,9 @@
    override and the threshold), unused ones NaN / 0;
 2. triangulation: the robust confidence-weighted DLT of every joint;
 3. noise estimates and what the factor graph needs: the pixel noise, the gate (observations far
-   from their joint's robust DLT left out), which hands are present when, their time links,
-   the hand profiles (bone lengths, palm distances) and each hand's motion noise.
+   from their joint's robust DLT left out), which hands are present when (a recording's
+   hand-frames seen by one view included where frames seen by two bridge them), their time
+   links, the hand profiles (bone lengths, palm distances) and each hand's motion noise.
 
 A recording is prepared once, here, and handed to the method that solves it
 (:func:`prepare_recording` for the factor graph; the DLT methods and the published method need
@@ -180,6 +181,110 @@ def time_links(times: np.ndarray, present: np.ndarray, max_gap_s: float) -> np.n
     return links
 
 
+def hands_seen_by_one_view(confidence: np.ndarray) -> np.ndarray:
+    """[T, C, H, 21] effective confidences -> [T, H] whether some single view sees at least
+    MIN_TRIANGULATED_JOINTS of the hand's joints (what a one-view hand-frame needs to be bridged)."""
+    return np.any((confidence > 0).sum(axis=-1) >= MIN_TRIANGULATED_JOINTS, axis=1)
+
+
+def segment_starts(present: np.ndarray, links: np.ndarray) -> np.ndarray:
+    """[T, H] the first frame of each present frame's time-linked segment (-1 where absent)."""
+    T, H = present.shape
+    starts = np.full((T, H), -1)
+    for t, h in zip(*np.nonzero(present)):
+        starts[t, h] = t if links[t, h] < 0 else starts[links[t, h], h]
+    return starts
+
+
+def single_view_bridges(
+    present: np.ndarray, seen: np.ndarray, times: np.ndarray, links: np.ndarray, gap_frames: int, end_frames: int, max_gap_s: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Which hand-frames seen by one view get variables, and the time links through them.
+
+    present, seen: [T, H] (seen: :func:`hands_seen_by_one_view`); links: [T, H] between the
+    present frames. A frame that is seen but not present is bridged when it lies in a gap of at
+    most ``gap_frames`` frames between two time-linked present frames (both ends fix its depth),
+    or within ``end_frames`` frames and ``max_gap_s`` of its segment's first or last present
+    frame (one end does). A hand never present is never bridged, and bridging never joins two
+    segments: each bridged frame belongs to one, and links only within it.
+
+    -> bridged [T, H], links [T, H] over ``present | bridged`` (see :func:`time_links`).
+    """
+    T, H = present.shape
+    segment = segment_starts(present, links)
+    owner = np.where(present, segment, -1)  # the segment each frame with variables belongs to
+
+    def claim(t: int, h: int, anchor: int) -> None:
+        if seen[t, h] and abs(times[t] - times[anchor]) <= max_gap_s:
+            owner[t, h] = segment[anchor, h]
+
+    for h in range(H):
+        frames = np.flatnonzero(present[:, h])
+        if frames.size == 0:
+            continue
+        for before, after in zip(frames[:-1], frames[1:]):
+            linked = links[after, h] == before
+            for t in range(before + 1, after):
+                if linked and after - before - 1 <= gap_frames:
+                    claim(t, h, before)
+                elif not linked and min(t - before, after - t) <= end_frames:
+                    # Between two segments: the nearer end reaches out.
+                    claim(t, h, before if t - before <= after - t else after)
+        for t in range(max(frames[0] - end_frames, 0), frames[0]):
+            claim(t, h, frames[0])
+        for t in range(frames[-1] + 1, min(frames[-1] + 1 + end_frames, T)):
+            claim(t, h, frames[-1])
+    bridged = (owner >= 0) & ~present
+    if not np.any(bridged):
+        return bridged, links
+    bridged_links = time_links(times, owner >= 0, max_gap_s)
+    for t, h in zip(*np.nonzero(bridged_links >= 0)):
+        if owner[bridged_links[t, h], h] != owner[t, h]:
+            bridged_links[t, h] = -1
+    return bridged, bridged_links
+
+
+def single_view_agreement(
+    rig: Rig, pixels: np.ndarray, confidence: np.ndarray, tri: Triangulation, present: np.ndarray, links: np.ndarray,
+    bridged: np.ndarray, times: np.ndarray, gate_m: float,
+) -> np.ndarray:
+    """[T, C, H] which views of the ``bridged`` hand-frames agree with where the hand's frames
+    seen by 2 views put it: the median distance of the view's detections from the predicted
+    joints' projections, in metres at their depth, is within ``gate_m``.
+
+    A single view has no second one to outvote a wrong detection (the other hand, a stray hand,
+    a swapped label), so it is checked against the motion instead: the robust DLT of the nearest
+    frames seen by 2 views before and after, interpolated in time within a segment, else the
+    nearer one's. A view with fewer than MIN_TRIANGULATED_JOINTS joints to compare disagrees.
+    pixels: [T, C, H, 21, 2] undistorted; confidence: [T, C, H, 21]; present, links: [T, H]
+    before bridging.
+    """
+    T, C, H = confidence.shape[:3]
+    agree = np.zeros((T, C, H), dtype=bool)
+    segment = segment_starts(present, links)
+    focal = np.array([camera.K[0, 0] for camera in rig.cameras])
+    for h in range(H):
+        frames = np.flatnonzero(present[:, h])
+        for t in np.flatnonzero(bridged[:, h]):
+            k = np.searchsorted(frames, t)
+            before = frames[k - 1] if k > 0 else None
+            after = frames[k] if k < len(frames) else None
+            if before is not None and after is not None and segment[before, h] == segment[after, h]:
+                w = (times[t] - times[before]) / (times[after] - times[before])
+                predicted = (1 - w) * tri.points[before, h] + w * tri.points[after, h]
+                known = tri.valid[before, h] & tri.valid[after, h]
+            else:
+                nearest = before if after is None or (before is not None and t - before <= after - t) else after
+                predicted, known = tri.points[nearest, h], tri.valid[nearest, h]
+            projected = rig.project_undistorted(predicted)  # [C, 21, 2]
+            depth = rig.depths(predicted)  # [C, 21]
+            metres = np.linalg.norm(projected - pixels[t, :, h], axis=-1) * depth / focal[:, None]
+            compared = known[None] & (confidence[t, :, h] > 0) & np.isfinite(metres)
+            for c in np.flatnonzero(compared.sum(axis=-1) >= MIN_TRIANGULATED_JOINTS):
+                agree[t, c, h] = np.median(metres[c][compared[c]]) <= gate_m
+    return agree
+
+
 def robust_lengths(samples: np.ndarray, weights_ok: np.ndarray, min_samples: int, defaults: np.ndarray) -> np.ndarray:
     """Median of [N, P] samples per column where ok; columns with too few samples fall back to
     the defaults scaled by the median ratio of the measured columns (one hand's size)."""
@@ -231,6 +336,30 @@ def estimate_hand_profiles(
     return bones, palms
 
 
+def bridge_single_views(
+    rig: Rig, pixels: np.ndarray, gated: np.ndarray, tri: Triangulation, present: np.ndarray, links: np.ndarray,
+    times: np.ndarray, config: EstimatorConfig,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The hand-frames seen by one view that batch bridges (:func:`single_view_bridges`), with
+    the views that disagree with the hand's motion (:func:`single_view_agreement`) left out.
+
+    -> bridged [T, H], the gated confidences [T, C, H, 21] with those views' at 0, links [T, H].
+    """
+    def bridges(confidence):
+        return single_view_bridges(
+            present, hands_seen_by_one_view(confidence), times, links,
+            config.single_view_bridge_frames, config.single_view_end_frames, config.max_gap_s,
+        )  # fmt: skip
+
+    candidates, _ = bridges(gated)
+    if not np.any(candidates):
+        return candidates, gated, links
+    agree = single_view_agreement(rig, pixels, gated, tri, present, links, candidates, times, config.single_view_gate_m)
+    gated = np.where((candidates[:, None] & ~agree)[..., None], 0.0, gated)
+    bridged, bridged_links = bridges(gated)
+    return bridged, gated, bridged_links
+
+
 # -- a recording, or a frame, through the stages ----------------------------------------------
 
 
@@ -242,7 +371,9 @@ class PreparedRecording:
     triangulation: robust DLT, points [T, H, 21, 3]. sigma_px: the pixel noise of a confidence-1
     observation (configured, else estimated). gated_confidence: [T, C, H, 21] the effective
     confidences with gated observations at 0 (what the graph uses and its views count).
-    present: [T, H]. links: [T, H] (see :func:`time_links`). bone_lengths: [H, 20].
+    present: [T, H] the hand-frames that get variables, single_view ones included. single_view:
+    [T, H] those bridged from one view between present frames (:func:`single_view_bridges`).
+    links: [T, H] (see :func:`time_links`) between present frames. bone_lengths: [H, 20].
     palm_distances: [H, 6]. motion_sigmas: [H] the sigma of the motion model's prior per hand
     (configured, else learnt: motion_noise.py; NaN for no motion model).
     """
@@ -252,6 +383,7 @@ class PreparedRecording:
     sigma_px: float
     gated_confidence: np.ndarray
     present: np.ndarray
+    single_view: np.ndarray
     links: np.ndarray
     bone_lengths: np.ndarray
     palm_distances: np.ndarray
@@ -264,11 +396,15 @@ def prepare_recording(rig: Rig, detections: Detections, config: EstimatorConfig)
     tri = triangulate_observations(rig, observations.pixels, observations.confidence, config)
     sigma_px = config.sigma_px or estimate_pixel_sigma(tri, observations.confidence) or DEFAULT_PIXEL_SIGMA
     gated = gate_observations(observations.confidence, tri, config)
+    times = observations.detections.times
     present = hands_present(tri.valid)
-    links = time_links(observations.detections.times, present, config.max_gap_s)
+    links = time_links(times, present, config.max_gap_s)
     bones, palms = estimate_hand_profiles(tri.points, tri.valid, tri.views, observations.detections.hands, config)
-    motion_sigmas = hand_motion_sigmas(tri.points, tri.valid, observations.detections.times, links, present, config.motion_model, config)
-    return PreparedRecording(observations, tri, sigma_px, gated, present, links, bones, palms, motion_sigmas)
+    # The motion noise is learnt from the triangulated tracks alone: a bridged frame has none.
+    motion_sigmas = hand_motion_sigmas(tri.points, tri.valid, times, links, present, config.motion_model, config)
+    single_view, gated, links = bridge_single_views(rig, observations.pixels, gated, tri, present, links, times, config)
+    present = present | single_view
+    return PreparedRecording(observations, tri, sigma_px, gated, present, single_view, links, bones, palms, motion_sigmas)
 
 
 @dataclass(eq=False)

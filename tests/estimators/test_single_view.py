@@ -1,0 +1,155 @@
+"""Hands seen by one camera: bridged by batch between frames seen by two views, never invented."""
+
+import numpy as np
+import pytest
+
+from handgraph.estimators.config import EstimatorConfig
+from handgraph.estimators.io import FormatError, read_poses, write_poses
+from handgraph.estimators.methods import estimate
+from handgraph.estimators.prepare import single_view_bridges
+from handgraph.estimators.simulation import hand_motion, observe, ring_rig
+
+# chi-square with 3 degrees of freedom at the probability of a 1D 3-sigma interval (99.73 %):
+# the 3-sigma ellipsoid of a 3D joint.
+CHI2_3_THREE_SIGMA = 14.16
+
+
+def _four_cameras(frames: int, seed: int, only_camera_zero: dict[int, slice]):
+    """A 4-camera ring, two moving hands, 1 px noise; hand h seen by camera 0 alone in the
+    frames only_camera_zero[h]."""
+    rig = ring_rig(4)
+    truth = hand_motion(frames, seed=seed)
+    det = observe(rig, truth, noise_px=1.0, seed=seed)
+    for h, span in only_camera_zero.items():
+        det.confidence[span, 1:, h] = 0.0
+    det.keypoints[det.confidence == 0] = np.nan
+    return rig, truth, det
+
+
+@pytest.fixture(scope="module")
+def five_frame_gap():
+    rig, truth, det = _four_cameras(40, seed=21, only_camera_zero={0: slice(15, 20)})
+    poses = estimate(rig, det, method="batch", config=EstimatorConfig(compute_covariance=True))
+    return rig, truth, poses
+
+
+def test_five_frames_seen_by_one_camera_are_estimated_within_their_covariance(five_frame_gap):
+    rig, truth, poses = five_frame_gap
+    assert poses.single_view[:, 0].tolist() == [15 <= t < 20 for t in range(40)]
+    assert not poses.single_view[:, 1].any()
+    assert poses.valid[15:20, 0].all()
+    assert poses.info["single_view_hand_frames"] == 5
+    error = (poses.joints - truth)[15:20, 0]  # [5, 21, 3]
+    covariance = poses.covariance[15:20, 0]  # [5, 21, 3, 3]
+    mahalanobis2 = np.einsum("tji,tjik,tjk->tj", error, np.linalg.inv(covariance), error)
+    assert np.mean(mahalanobis2 <= CHI2_3_THREE_SIGMA) >= 0.95
+    # An honest covariance, not only a wide one: the squared distances average about 3.
+    assert 1.0 < mahalanobis2.mean() < 4.5
+    assert np.linalg.norm(error, axis=-1).mean() < 0.003
+
+
+def test_a_bridged_joint_is_least_certain_along_its_camera_ray(five_frame_gap):
+    rig, truth, poses = five_frame_gap
+    covariance = poses.covariance[15:20, 0]
+    ray = truth[15:20, 0] - rig.cameras[0].center
+    ray /= np.linalg.norm(ray, axis=-1, keepdims=True)
+    along = np.einsum("tji,tjik,tjk->tj", ray, covariance, ray)
+    eigenvalues, eigenvectors = np.linalg.eigh(covariance)
+    assert np.all(np.abs(np.einsum("tji,tji->tj", eigenvectors[..., :, 2], ray)) > 0.99)
+    # Along the ray at least twice the spread of any direction across it.
+    assert np.all(np.sqrt(along / eigenvalues[..., 1]) > 2.0)
+    seen_by_two = poses.covariance[10:15, 0]
+    assert np.all(np.linalg.eigvalsh(covariance)[..., 2] > 4 * np.linalg.eigvalsh(seen_by_two)[..., 2].max())
+
+
+def test_a_hand_only_ever_seen_by_one_camera_is_not_estimated():
+    rig, truth, det = _four_cameras(30, seed=22, only_camera_zero={1: slice(None)})
+    poses = estimate(rig, det, method="batch")
+    assert not poses.valid[:, 1].any()
+    assert not poses.single_view.any()
+    assert poses.valid[:, 0].all()
+
+
+@pytest.mark.parametrize("span", [slice(8, 20), slice(0, 5), slice(35, 40)], ids=["too-long", "start", "end"])
+def test_one_view_frames_outside_a_bridged_gap_get_nothing(span):
+    """A gap longer than single_view_bridge_frames, or one open at the recording's start or end."""
+    rig, truth, det = _four_cameras(40, seed=23, only_camera_zero={0: span})
+    config = EstimatorConfig(single_view_bridge_frames=10, single_view_end_frames=0)
+    poses = estimate(rig, det, method="batch", config=config)
+    assert not poses.valid[span, 0].any()
+    assert not poses.single_view.any()
+    assert poses.valid[:, 1].all()
+
+
+def test_bridging_off_leaves_the_gap_unestimated():
+    rig, truth, det = _four_cameras(40, seed=21, only_camera_zero={0: slice(15, 20)})
+    poses = estimate(rig, det, method="batch", config=EstimatorConfig(single_view_bridge_frames=0))
+    assert not poses.valid[15:20, 0].any() and not poses.single_view.any()
+
+
+def test_only_gaps_between_linked_frames_are_bridged_and_ends_only_when_asked():
+    present = np.array([0, 1, 0, 0, 1, 0, 1, 0, 0, 0, 1, 0], bool)[:, None]
+    seen = np.ones_like(present)
+    times = np.arange(12) / 30.0
+    links = np.array([-1, -1, -1, -1, 1, -1, 4, -1, -1, -1, -1, -1])[:, None]  # frame 10 starts anew
+
+    def bridged(gap_frames, end_frames, seen=seen, max_gap_s=0.5):
+        return single_view_bridges(present, seen, times, links, gap_frames, end_frames, max_gap_s)
+
+    assert np.flatnonzero(bridged(2, 0)[0]).tolist() == [2, 3, 5]
+    assert np.flatnonzero(bridged(1, 0)[0]).tolist() == [5]
+    assert np.flatnonzero(bridged(2, 1)[0]).tolist() == [0, 2, 3, 5, 7, 9, 11]
+    # Between two segments each end takes the frames nearer to it, and the links stay apart.
+    single_view, new_links = bridged(2, 2)
+    assert np.flatnonzero(single_view[:, 0]).tolist() == [0, 2, 3, 5, 7, 8, 9, 11]
+    assert new_links[:, 0].tolist() == [-1, 0, 1, 2, 3, 4, 5, 6, 7, -1, 9, 10]
+    assert bridged(2, 2, max_gap_s=0.05)[0][7:10, 0].tolist() == [True, False, True]  # ends within max_gap_s
+    unseen = seen.copy()
+    unseen[2] = False  # a frame no view sees gets no variables
+    assert np.flatnonzero(bridged(2, 0, seen=unseen)[0]).tolist() == [3, 5]
+
+
+@pytest.mark.parametrize("suffix", [".jsonl", ".npz"])
+def test_the_validity_class_survives_a_file(five_frame_gap, tmp_path, suffix):
+    poses = five_frame_gap[2]
+    path = tmp_path / f"poses{suffix}"
+    write_poses(poses, path)
+    back = read_poses(path)
+    np.testing.assert_array_equal(back.single_view, poses.single_view)
+    np.testing.assert_array_equal(back.valid, poses.valid)
+
+
+def test_an_unknown_validity_class_is_named(five_frame_gap, tmp_path):
+    path = tmp_path / "poses.jsonl"
+    write_poses(five_frame_gap[2], path)
+    lines = path.read_text().splitlines()
+    assert '"validity":"single_view"' in lines[15] and '"validity"' not in lines[14]
+    lines[15] = lines[15].replace('"validity":"single_view"', '"validity":"one view"')
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(FormatError, match=r'line 16.*hands\[0\]\.validity.*"multi_view" or "single_view"'):
+        read_poses(path)
+
+
+def test_the_frames_before_a_track_starts_are_bridged_when_asked():
+    rig, truth, det = _four_cameras(40, seed=24, only_camera_zero={0: slice(0, 5)})
+    det.confidence[5, 1:, 0, 20] = 0.0  # the first frame seen by 2 views lacks a joint
+    det.keypoints[det.confidence == 0] = np.nan
+    config = EstimatorConfig(single_view_end_frames=5, compute_covariance=True)
+    poses = estimate(rig, det, method="batch", config=config)
+    assert poses.single_view[:, 0].tolist() == [t < 5 for t in range(40)]
+    assert poses.valid[:5, 0].all()
+    error = (poses.joints - truth)[:5, 0]
+    covariance = poses.covariance[:5, 0]
+    mahalanobis2 = np.einsum("tji,tjik,tjk->tj", error, np.linalg.inv(covariance), error)
+    assert np.mean(mahalanobis2 <= CHI2_3_THREE_SIGMA) >= 0.95
+    # One end only: the further from it, the less certain.
+    largest = np.linalg.eigvalsh(covariance)[..., 2].mean(axis=-1)  # [5], frames 0-4
+    assert np.all(np.diff(largest) < 0)
+
+
+def test_a_single_view_showing_the_other_hand_is_not_bridged():
+    rig, truth, det = _four_cameras(40, seed=21, only_camera_zero={0: slice(15, 20)})
+    det.keypoints[15:20, 0, 0] = det.keypoints[15:20, 0, 1]  # camera 0 labels the right hand left
+    poses = estimate(rig, det, method="batch")
+    assert not poses.single_view.any()
+    assert not poses.valid[15:20, 0].any()
