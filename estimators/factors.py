@@ -79,6 +79,13 @@ class FactorBuilder:
         self._bone_noise = gtsam.noiseModel.Isotropic.Sigma(1, max(config.bone_sigma, 1e-9))
         self._palm_noise = gtsam.noiseModel.Isotropic.Sigma(1, config.palm_sigma)
         self._zeros = np.zeros(3)
+        self._unit_by_rows: dict[int, object] = {}
+        # The undistorted pinhole cameras as arrays, for linearising projections in bulk.
+        self._R = np.stack([c.R for c in rig.cameras])  # [C, 3, 3]
+        self._R_T = self._R.transpose(0, 2, 1).copy()
+        self._t = np.stack([c.t for c in rig.cameras])  # [C, 3]
+        self._K2 = np.stack([c.K[:2, :2] for c in rig.cameras])  # [C, 2, 2] focal lengths and skew
+        self._principal = np.stack([c.K[:2, 2] for c in rig.cameras])  # [C, 2]
 
     def set_pixel_sigma(self, sigma_px: float) -> None:
         """Use a new pixel noise for the factors built from now on."""
@@ -117,6 +124,66 @@ class FactorBuilder:
         for c, level, uv, key in zip(cams.tolist(), levels.tolist(), measured, keys.tolist()):
             graph.add(factor(cameras[c], uv, noise(level), key))
         return len(keys)
+
+    def add_linearised_projections(
+        self, graph, slot: int, hand: int, pixels: np.ndarray, confidence: np.ndarray, point: np.ndarray, origin: gtsam.Values
+    ) -> int:
+        """One hand's projection factors of one frame, linearised at ``point`` [21, 3] (where
+        the joints' variables start): per joint one linear factor stacking the whitened,
+        kernel-weighted rows of all its views, exactly the system iSAM2 builds from the
+        :meth:`add_projections` factors at that point, but one factor per joint instead of one
+        per view (the per-factor cost of iSAM2 and of building factors from Python was most of
+        a streamed frame's time). iSAM2 only ever moves it as a quadratic: the Jacobians and the
+        kernel weights stay those of ``point``, a difference measured as none on the streams'
+        accuracy (docs/benchmarks.md, "A stream's cost"). pixels: [C, 21, 2] undistorted;
+        confidence: [C, 21] (0 = unused); origin: holds ``point``'s values under their keys.
+        Returns the number of views used."""
+        camera = point @ self._R_T + self._t[:, None]  # [C, 21, 3]
+        usable = (confidence > 0) & (camera[..., 2] > 0)  # GTSAM's camera refuses a point behind it
+        if not usable.any():
+            return 0
+        js, cs = np.nonzero(usable.T)  # grouped by joint
+        x, y, z = camera[cs, js].T
+        # d(pixel) / d(point) = K2 [[1/z, 0, -x/z^2], [0, 1/z, -y/z^2]] R
+        K2 = self._K2[cs]
+        normalised = np.zeros((len(cs), 2, 3))
+        normalised[:, 0, 0] = normalised[:, 1, 1] = 1.0 / z
+        normalised[:, 0, 2], normalised[:, 1, 2] = -x / z**2, -y / z**2
+        jacobian = K2 @ normalised @ self._R[cs]  # [N, 2, 3]
+        projected = (K2 @ np.stack([x / z, y / z], axis=-1)[..., None])[..., 0] + self._principal[cs]
+        levels = np.clip(np.rint(confidence[cs, js] * _CONFIDENCE_LEVELS), 1, _CONFIDENCE_LEVELS)
+        sigma = self.sigma_px / np.sqrt(levels / _CONFIDENCE_LEVELS)
+        whitened = (projected - pixels[cs, js]) / sigma[:, None]
+        # The whitened system's rows: GTSAM's Robust noise scales a factor's rows by the square
+        # root of its kernel weight.
+        root_weight = np.sqrt(self._kernel_weight(np.sqrt(np.einsum("ni,ni->n", whitened, whitened))))
+        rows_a = jacobian * (root_weight / sigma)[:, None, None]
+        rows_b = -whitened * root_weight[:, None]
+        bounds = np.searchsorted(js, np.arange(NUM_JOINTS + 1)).tolist()
+        for j in np.unique(js).tolist():
+            a, b = rows_a[bounds[j] : bounds[j + 1]].reshape(-1, 3), rows_b[bounds[j] : bounds[j + 1]].reshape(-1)
+            linear = gtsam.JacobianFactor(self.key(slot, hand, j), a, b, self._unit_noise(len(b)))
+            graph.add(gtsam.LinearContainerFactor(linear, origin))
+        return len(cs)
+
+    def _kernel_weight(self, error: np.ndarray) -> np.ndarray:
+        """The configured kernel's weight of whitened errors (GTSAM's mEstimator weight)."""
+        k = self.kernel_threshold
+        if self.kernel == "huber":
+            return np.where(error <= k, 1.0, k / np.maximum(error, k))
+        if self.kernel == "cauchy":
+            return 1.0 / (1.0 + (error / k) ** 2)
+        if self.kernel == "tukey":
+            return np.where(error <= k, (1.0 - (error / k) ** 2) ** 2, 0.0)
+        if self.kernel == "geman_mcclure":
+            return k**4 / (k**2 + error**2) ** 2
+        return np.ones_like(error)
+
+    def _unit_noise(self, rows: int):
+        noise = self._unit_by_rows.get(rows)
+        if noise is None:
+            noise = self._unit_by_rows[rows] = gtsam.noiseModel.Unit.Create(rows)
+        return noise
 
     # -- time --------------------------------------------------------------------------------
 

@@ -328,3 +328,37 @@ def test_long_stream_stays_bounded():
             memory.append(rss_mib())
     assert max(sizes[5:]) <= max(sizes[1:5]) * 1.05
     assert memory[-1] - memory[5] < 20.0  # MiB
+
+
+@pytest.mark.parametrize("kernel", ["huber", "cauchy", "tukey", "geman_mcclure", "none"])
+def test_linearised_projections_are_the_projection_factors_linearised(kernel):
+    """One linear factor per joint (the stream's) is the same Gaussian system as the per-view
+    projection factors linearised at the same point, robust kernel weights included: equal
+    information matrix and gradient. Views that disagree by many pixels put some residuals
+    past every kernel's threshold; a joint seen by no view gets no factor."""
+    rig = ring_rig(6)
+    rng = np.random.default_rng(5)
+    truth = hand_motion(1, seed=5)[0, 0]  # [21, 3]
+    point = truth + rng.normal(0.0, 0.002, truth.shape)  # a linearisation point off the truth
+    pixels = rig.project_undistorted(truth) + rng.normal(0.0, 3.0, (len(rig), NUM_JOINTS, 2))
+    pixels[0, :5] += 40.0  # gross errors
+    confidence = rng.uniform(0.3, 1.0, (len(rig), NUM_JOINTS))
+    confidence[:, 7] = 0.0  # never seen
+    confidence[2:, 8] = 0.0  # seen by two views
+    builder = FactorBuilder(rig, EstimatorConfig(robust_kernel=kernel), n_hands=1, sigma_px=2.0, incremental=True)
+    values = gtsam.Values()
+    for j in range(NUM_JOINTS):
+        values.insert(builder.key(0, 0, j), point[j])
+    per_view, per_joint = gtsam.NonlinearFactorGraph(), gtsam.NonlinearFactorGraph()
+    views = builder.add_projections(per_view, 0, pixels[:, None], confidence[:, None], np.ones(1, dtype=bool))
+    assert builder.add_linearised_projections(per_joint, 0, 0, pixels, confidence, point, values) == views
+    assert per_joint.size() == NUM_JOINTS - 1
+    ordering = gtsam.Ordering()
+    for j in range(NUM_JOINTS):
+        if j != 7:
+            ordering.push_back(builder.key(0, 0, j))
+    expected = per_view.linearize(values).augmentedHessian(ordering)
+    actual = per_joint.linearize(values).augmentedHessian(ordering)
+    # The last row and column hold the gradient and the constant, which a quadratic with the
+    # same minimum need not share: compare the information matrix and the gradient.
+    np.testing.assert_allclose(actual[:-1, :], expected[:-1, :], rtol=1e-9, atol=1e-9 * np.abs(expected).max())
