@@ -35,7 +35,7 @@ from .config import EstimatorConfig
 from .factors import FactorBuilder
 from .initialisation import place_canonical_hand
 from .motion_noise import DEFAULT_SIGMA, SIGMA_FIELD, configured_sigma, learn_motion_sigma, sigma_bounds
-from .prepare import DEFAULT_OUTLIER_THRESHOLD_PX, DEFAULT_PIXEL_SIGMA, estimate_hand_profiles, prepare_frame
+from .prepare import DEFAULT_OUTLIER_THRESHOLD_PX, DEFAULT_PIXEL_SIGMA, PreparedFrame, estimate_hand_profiles, prepare_frame
 from .results import MIN_ANCHOR_VIEWS, inlier_views, view_errors, view_figures
 from .skeleton import NUM_JOINTS
 from .types import FrameDetections, FramePoses, HandSlot
@@ -73,6 +73,25 @@ class _WarmupEstimate:
         return True
 
 
+class StreamNoise:
+    """What a stream learns of its detector from its first frames, frozen afterwards (which
+    also spares later frames the threshold estimate): the pixel noise and the outlier
+    threshold, each fixed from the start where configured. One per stream: an
+    AssociatingSmoother's one-hand smoothers share their stream's."""
+
+    def __init__(self, config: EstimatorConfig):
+        warmup = config.bone_warmup_frames
+        self.sigma = _WarmupEstimate(config.sigma_px, DEFAULT_PIXEL_SIGMA, warmup)
+        self.threshold = _WarmupEstimate(config.outlier_threshold_px, DEFAULT_OUTLIER_THRESHOLD_PX, warmup)
+
+    def prepare(self, rig: Rig, frame: FrameDetections, config: EstimatorConfig) -> PreparedFrame:
+        """``frame`` through prepare_frame (every hand at once), learning from it."""
+        prepared = prepare_frame(rig, frame, config, self.threshold.value if self.threshold.frozen else None)
+        self.sigma.update(prepared.pixel_sigma)
+        self.threshold.update(prepared.outlier_threshold_px)
+        return prepared
+
+
 @dataclass(eq=False)
 class _FrameRecord:
     """What the smoother keeps of a frame while some hand may still revise it."""
@@ -94,7 +113,25 @@ _TRACK_STATE = (
     "window_size", "last_slot", "prev_slot", "last_time", "prev_time", "last_estimate",
     "frames_since_anchor", "bones", "palms", "warmup", "reroots", "motion_sigma", "motion_warmup",
 )
-CHECKPOINT_VERSION = 1
+# Version 2: the projections are linearised factors (FactorBuilder.add_linearised_projections)
+# and a refinement relinearises them, so version 1's replays would not give its numbers.
+CHECKPOINT_VERSION = 2
+# An entry of _TrackOrigin.inputs for a refine (with the pixel noise it used), not a frame.
+_REFINE = "refine"
+
+
+@dataclass(eq=False)
+class _WindowFrame:
+    """A frame of a track's window: its factors and what its projections were built from.
+
+    pixels: [C, 21, 2] this hand's undistorted pixels; confidence: [C, 21] gated; projections:
+    the iSAM2 indices of its linearised projection factors (refine replaces them)."""
+
+    slot: int
+    graph: gtsam.NonlinearFactorGraph
+    pixels: np.ndarray
+    confidence: np.ndarray
+    projections: list[int]
 
 
 @dataclass(eq=False)
@@ -105,7 +142,8 @@ class _TrackOrigin:
     state: dict  # the track's _TRACK_STATE when this iSAM2 started
     prior: gtsam.NonlinearFactorGraph | None = None  # the re-root's marginal, if it began at one
     prior_values: gtsam.Values | None = None
-    # (slot, time, pixels, confidence, points, valid, views, pixel sigma) of each add since
+    # (slot, time, pixels, confidence, points, valid, views, pixel sigma) of each add since,
+    # and (_REFINE, pixel sigma) of each refine
     inputs: list = field(default_factory=list)
 
 
@@ -120,7 +158,7 @@ class _HandTrack:
         self.hand = hand
         self.window_size = first_window  # then the configured size, from the first re-root on
         self.isam = smoother._new_isam()
-        self.window: deque[tuple[int, gtsam.NonlinearFactorGraph]] = deque()  # (slot, its factors)
+        self.window: deque[_WindowFrame] = deque()
         self.last_slot = self.prev_slot = -1
         self.last_time = self.prev_time = -np.inf
         self.last_estimate: np.ndarray | None = None
@@ -192,16 +230,33 @@ class _HandTrack:
             self.prev_slot, self.prev_time = -1, -np.inf
             self.frames_since_anchor[:] = np.inf
         self.last_slot, self.last_time = slot, time
-        only_this_hand = np.zeros(len(s.hands), dtype=bool)
-        only_this_hand[h] = True
-        builder.add_projections(graph, slot, pixels, confidence, only_this_hand)
-        self.isam.update(graph, values)
-        self.window.append((slot, graph))
+        first_projection = graph.size()
+        builder.add_linearised_projections(graph, slot, h, pixels[:, h], confidence[:, h], init, values)
+        added = self.isam.update(graph, values).getNewFactorsIndices()
+        self.window.append(_WindowFrame(slot, graph, pixels[:, h], confidence[:, h], list(added[first_projection:])))
         joints = self.read(slot)
         self.last_estimate = joints
         self.warm_up_profile(points, valid, views)
         self.warm_up_motion(time, points, valid, linked)
         return joints
+
+    def refine(self) -> None:
+        """One more iSAM2 iteration over the window, with every frame's projections
+        relinearised at the current estimate (their Jacobians and robust kernel weights), as
+        Gauss-Newton on the projection factors themselves would do."""
+        builder, graph, removed, owners = self.smoother.builder, gtsam.NonlinearFactorGraph(), [], []
+        for frame in self.window:
+            current = self.read(frame.slot)
+            origin = gtsam.Values()
+            for j in range(NUM_JOINTS):
+                origin.insert(builder.key(frame.slot, self.hand, j), current[j])
+            first = graph.size()
+            builder.add_linearised_projections(graph, frame.slot, self.hand, frame.pixels, frame.confidence, current, origin)
+            removed += frame.projections
+            owners.append((frame, first, graph.size()))
+        added = self.isam.update(graph, gtsam.Values(), removed).getNewFactorsIndices()
+        for frame, first, end in owners:
+            frame.projections = list(added[first:end])
 
     def read(self, slot: int) -> np.ndarray:
         key = self.smoother.builder.key
@@ -222,7 +277,7 @@ class _HandTrack:
         are final, and the next segment starts in a fresh one. Otherwise a hand that leaves
         before its window fills would hold its window open, and with it every later frame's
         record, for as long as it stays away."""
-        self.retired_graphs.extend(g for _, g in self.window)
+        self.retired_graphs.extend(f.graph for f in self.window)
         self.window.clear()
         self.retired_isam = self.isam
         self.isam = self.smoother._new_isam()
@@ -298,7 +353,7 @@ class _HandTrack:
                 graph.add(gtsam.LinearContainerFactor(marginal.at(i), linearisation_point))
             for k in keys:
                 values.insert(k, self.isam.calculateEstimatePoint3(k))
-        self.retired_graphs.extend(g for _, g in self.window)
+        self.retired_graphs.extend(f.graph for f in self.window)
         self.window.clear()
         self.retired_isam = self.isam
         self.isam = self.smoother._new_isam()
@@ -324,20 +379,19 @@ class IncrementalSmoother:
         config: EstimatorConfig | None = None,
         hands: tuple[HandSlot, ...] = (HandSlot("left"), HandSlot("right")),
         reroot_offset: int = 0,
+        noise: StreamNoise | None = None,
     ):
         """reroot_offset: frames added to every hand's first window, so that smoothers started
-        together (one per hand track, multiperson.py) do not all re-root on the same frame."""
+        together (one per hand track, multiperson.py) do not all re-root on the same frame.
+        noise: the stream's noise estimates when its owner shares them with other smoothers
+        (and updates them, preparing every hand of a frame at once); by default its own."""
         self.rig = rig
         self.config = config or EstimatorConfig()
         self.hands = tuple(hands)
         self.motion_model = self.config.streaming_motion_model
         H = len(self.hands)
-        warmup = self.config.bone_warmup_frames
-        # Without configured values, the first frames estimate the pixel noise and the outlier
-        # threshold; frozen afterwards, which also spares later frames the threshold estimate.
-        self._sigma = _WarmupEstimate(self.config.sigma_px, DEFAULT_PIXEL_SIGMA, warmup)
-        self._threshold = _WarmupEstimate(self.config.outlier_threshold_px, DEFAULT_OUTLIER_THRESHOLD_PX, warmup)
-        self.builder = FactorBuilder(rig, self.config, H, self._sigma.value, incremental=True)
+        self.noise = noise or StreamNoise(self.config)
+        self.builder = FactorBuilder(rig, self.config, H, self.noise.sigma.value, incremental=True)
         # Stagger the hands' re-roots across the window, so no frame pays for two.
         window = self.config.incremental_window
         self._tracks = [_HandTrack(self, h, window + (h * window) // H + reroot_offset) for h in range(H)]
@@ -373,21 +427,27 @@ class IncrementalSmoother:
     def add(self, frame: FrameDetections) -> FramePoses:
         """Add one frame (cameras in rig order, hands as given at construction); return its
         estimate, available before any later frame arrives."""
-        cfg, H = self.config, len(self.hands)
         if tuple(frame.cameras) != self.rig.names:
             raise ValueError(f"frame cameras {list(frame.cameras)} differ from the rig's {list(self.rig.names)}")
         if tuple(frame.hands) != self.hands:
             raise ValueError(f"frame hands {frame.hands} differ from the smoother's {self.hands}")
         if self._records and frame.time <= self._records[-1].time:
             raise ValueError(f"frame time {frame.time} is not after the previous frame's {self._records[-1].time}")
+        prepared = self.noise.prepare(self.rig, frame, self.config)
+        joints, failed = self.solve(frame, prepared)
+        errors = view_errors(self.rig, joints[None], frame.keypoints[None])[0]
+        return self.finish(frame, prepared, joints, failed, errors)
+
+    def solve(self, frame: FrameDetections, prepared: PreparedFrame) -> tuple[np.ndarray, list[int]]:
+        """The solver's part of :meth:`add`, for a frame :meth:`add` has checked and
+        ``self.noise`` prepared (the owner of a shared noise prepares every hand of a frame in
+        one call): each present hand's factors into its iSAM2. Returns the joints [H, 21, 3]
+        (NaN where absent or failed) and the hands the solver failed on."""
         self._slot += 1
         slot = self._slot
-        prepared = prepare_frame(self.rig, frame, cfg, self._threshold.value if self._threshold.frozen else None)
-        if self._sigma.update(prepared.pixel_sigma):
-            self.builder.set_pixel_sigma(self._sigma.value)
+        self.builder.set_pixel_sigma(self.noise.sigma.value)
         pixels, confidence, tri, present = prepared.pixels, prepared.gated_confidence, prepared.triangulation, prepared.present
-
-        joints = np.full((H, NUM_JOINTS, 3), np.nan)
+        joints = np.full((len(self.hands), NUM_JOINTS, 3), np.nan)
         failed = []
         for h, track in enumerate(self._tracks):
             if present[h]:
@@ -401,21 +461,26 @@ class IncrementalSmoother:
                 if track.end_segment_if_gone(frame.time):
                     self._read_final_estimates(h, track)
                     track.retire_window()
-        self._threshold.update(prepared.outlier_threshold_px)
+        return joints, failed
+
+    def finish(self, frame: FrameDetections, prepared: PreparedFrame, joints: np.ndarray, failed: list[int], errors: np.ndarray) -> FramePoses:
+        """The rest of :meth:`add` after :meth:`solve`: the frame's figures and its record.
+        errors: [C, H, 21] the distorted-pixel distance of the joints' projections to the
+        frame's detections (results.view_errors)."""
         # The figures are assembled here, frame by frame, rather than by results.poses_from_solution
         # over the recording: a stream's answer is due before the next frame, and whether a
         # joint is still supported (anchored within interpolate_frames) is state carried
         # from frame to frame (causal: only past anchors count).
-        errors = view_errors(self.rig, joints[None], frame.keypoints[None])[0]
-        anchored = inlier_views(errors, confidence, self._threshold.value).sum(axis=0) >= MIN_ANCHOR_VIEWS
-        supported = np.zeros((H, NUM_JOINTS), dtype=bool)
+        confidence, present = prepared.gated_confidence, prepared.present
+        anchored = inlier_views(errors, confidence, self.noise.threshold.value).sum(axis=0) >= MIN_ANCHOR_VIEWS
+        supported = np.zeros((len(self.hands), NUM_JOINTS), dtype=bool)
         for h, track in enumerate(self._tracks):
             if present[h]:
                 track.frames_since_anchor = np.where(anchored[h], 0.0, track.frames_since_anchor + 1.0)
-                supported[h] = track.frames_since_anchor <= cfg.interpolate_frames
+                supported[h] = track.frames_since_anchor <= self.config.interpolate_frames
         self.solver_failures += len(failed)
         self._records.append(
-            _FrameRecord(slot, frame.frame, frame.time, frame.keypoints, confidence, present, supported, joints, tuple(failed))
+            _FrameRecord(self._slot, frame.frame, frame.time, frame.keypoints, confidence, present, supported, joints, tuple(failed))
         )
         self._forget_final_records()
         return self._assemble(self._records[-1], errors)
@@ -424,8 +489,8 @@ class IncrementalSmoother:
         """Extra iSAM2 iterations over the current windows (relinearisation without new data)."""
         for _ in range(iterations):
             for track in self._tracks:
-                track.isam.update()
-                track.origin.inputs.append(None)  # an update without new data, for checkpoints
+                track.refine()
+                track.origin.inputs.append((_REFINE, self.builder.sigma_px))  # for checkpoints
 
     def window_estimates(self) -> list[FramePoses]:
         """The current (revised) estimates of every frame a hand may still revise, oldest first."""
@@ -457,8 +522,8 @@ class IncrementalSmoother:
             "version": CHECKPOINT_VERSION,
             "hands": self.hands,
             "cameras": self.rig.names,
-            "sigma": self._sigma,
-            "threshold": self._threshold,
+            "sigma": self.noise.sigma,
+            "threshold": self.noise.threshold,
             "builder_sigma": self.builder.sigma_px,
             "slot": self._slot,
             "solver_failures": self.solver_failures,
@@ -480,7 +545,7 @@ class IncrementalSmoother:
         smoother = cls(rig, config, hands)
         if tuple(state["hands"]) != smoother.hands or tuple(state["cameras"]) != rig.names:
             raise ValueError("the checkpoint is of another rig or other hands")
-        smoother._sigma, smoother._threshold = state["sigma"], state["threshold"]
+        smoother.noise.sigma, smoother.noise.threshold = state["sigma"], state["threshold"]
         smoother._slot = state["slot"]
         smoother.solver_failures = state.get("solver_failures", 0)  # absent from older checkpoints
         smoother._records = deque(state["records"])
@@ -498,13 +563,13 @@ class IncrementalSmoother:
                 track.pending_prior = (graph, values)
             track.origin = origin
             for entry in saved["inputs"]:
-                if entry is None:
-                    track.isam.update()
-                    origin.inputs.append(None)
-                    continue
                 *frame_inputs, sigma = entry
                 smoother.builder.set_pixel_sigma(sigma)
-                track.add(*frame_inputs)
+                if entry[0] == _REFINE:
+                    track.refine()
+                    origin.inputs.append(entry)
+                else:
+                    track.add(*frame_inputs)
             track.frames_since_anchor = saved["frames_since_anchor"]
         smoother.builder.set_pixel_sigma(state["builder_sigma"])
         return smoother
@@ -519,12 +584,12 @@ class IncrementalSmoother:
 
     def _forget_final_records(self) -> None:
         """Drop frames that no hand can revise any more (older than every hand's window)."""
-        oldest = min((t.window[0][0] for t in self._tracks if t.window), default=self._slot)
+        oldest = min((t.window[0].slot for t in self._tracks if t.window), default=self._slot)
         while self._records and self._records[0].slot < oldest:
             self._records.popleft()
 
     def _assemble(self, record: _FrameRecord, errors: np.ndarray) -> FramePoses:
-        views, reprojection = view_figures(errors, record.confidence, self._threshold.value, camera_axis=0)
+        views, reprojection = view_figures(errors, record.confidence, self.noise.threshold.value, camera_axis=0)
         valid = record.present[:, None] & record.supported & np.all(np.isfinite(record.joints), axis=-1)
         return FramePoses(
             frame=int(record.frame),

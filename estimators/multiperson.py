@@ -32,11 +32,12 @@ import numpy as np
 from .association import AssociatedHand, FrameObservations, HandAssociator, associate_recording, listed_slots
 from .camera import Rig
 from .config import EstimatorConfig
-from .incremental import IncrementalSmoother
+from .incremental import IncrementalSmoother, StreamNoise
+from .results import view_errors
 from .skeleton import NUM_JOINTS
 from .types import Detections, FrameDetections, FramePoses, HandSlot, Poses
 
-CHECKPOINT_VERSION = 1
+CHECKPOINT_VERSION = 2  # 2: the stream's noise estimates, shared by its hands
 # One-hand smoothers started on the same frame would re-root on the same frame; each starts its
 # first window this fraction of a window after the previous track's (the golden ratio spreads
 # any number of tracks evenly).
@@ -146,6 +147,7 @@ class AssociatingSmoother:
         self.config = config or EstimatorConfig()
         self._hand_config = config_for_hands(self.config, 1)  # each hand's own smoother
         self._associator = HandAssociator(rig, self.config)
+        self._noise = StreamNoise(self._hand_config)  # one pixel noise and threshold for every hand
         self._followers: dict[int, _Follower] = {}
         self._identity: dict[int, HandSlot] = {}  # each followed track's slot as last reported
         self._last_time = -np.inf
@@ -170,14 +172,28 @@ class AssociatingSmoother:
         if frame.time <= self._last_time:
             raise ValueError(f"frame time {frame.time} is not after the previous frame's {self._last_time}")
         self._last_time = frame.time
+        hands = self._associator.step(frame)
+        followers = [self._followers.get(hand.track) or self._follow(hand) for hand in hands]
+        frames = [_one_hand_frame(frame, hand, follower.slot, self.rig.names) for hand, follower in zip(hands, followers)]
         estimates = []
-        for hand in self._associator.step(frame):
-            follower = self._followers.get(hand.track) or self._follow(hand)
-            hand_poses = follower.smoother.add(_one_hand_frame(frame, hand, follower.slot, self.rig.names))
-            follower.last_time = frame.time
-            slot = HandSlot(hand.side, hand.track, hand.person if hand.person >= 0 else None)
-            self._identity[hand.track] = slot
-            estimates.append((slot, hand_poses))
+        if hands:
+            # Every hand prepared in one call, and its projections measured in one: per hand,
+            # their numpy calls cost more than the arithmetic.
+            keypoints = np.concatenate([f.keypoints for f in frames], axis=1)  # [C, H, 21, 2]
+            together = FrameDetections(
+                frame.frame, frame.time, keypoints, np.concatenate([f.confidence for f in frames], axis=1),
+                self.rig.names, tuple(f.slot for f in followers),
+            )  # fmt: skip
+            prepared = self._noise.prepare(self.rig, together, self._hand_config)
+            parts = [prepared.hand(i) for i in range(len(hands))]
+            solved = [f.smoother.solve(one, part) for f, one, part in zip(followers, frames, parts)]
+            errors = view_errors(self.rig, np.concatenate([joints for joints, _ in solved])[None], keypoints[None])[0]
+            for i, (hand, follower, one, part, (joints, failed)) in enumerate(zip(hands, followers, frames, parts, solved)):
+                hand_poses = follower.smoother.finish(one, part, joints, failed, errors[:, i : i + 1])
+                follower.last_time = frame.time
+                slot = HandSlot(hand.side, hand.track, hand.person if hand.person >= 0 else None)
+                self._identity[hand.track] = slot
+                estimates.append((slot, hand_poses))
         self._retire(frame.time)
         return _combine(frame.frame, frame.time, estimates)
 
@@ -204,6 +220,7 @@ class AssociatingSmoother:
             "associator": self._associator,
             "followers": {t: (f.slot, f.last_time, f.smoother.checkpoint()) for t, f in self._followers.items()},
             "identity": self._identity,
+            "noise": self._noise,
             "last_time": self._last_time,
             "started": self._started,
             "retired": (self._retired_reroots, self._retired_failures),
@@ -222,10 +239,13 @@ class AssociatingSmoother:
             raise ValueError("the checkpoint is of another rig")
         smoother = cls(rig, config)
         smoother._associator = state["associator"]
+        smoother._noise = state["noise"]
         smoother._followers = {
             track: _Follower(slot, IncrementalSmoother.restore(rig, smoother._hand_config, (slot,), saved), last_time)
             for track, (slot, last_time, saved) in state["followers"].items()
         }
+        for follower in smoother._followers.values():
+            follower.smoother.noise = smoother._noise
         smoother._identity = state["identity"]
         smoother._last_time = state["last_time"]
         smoother._started = state["started"]
@@ -239,7 +259,8 @@ class AssociatingSmoother:
         window = self.config.incremental_window
         offset = int(self._started * _REROOT_SPREAD * window) % window
         self._started += 1
-        follower = _Follower(slot, IncrementalSmoother(self.rig, self._hand_config, (slot,), reroot_offset=offset), -np.inf)
+        smoother = IncrementalSmoother(self.rig, self._hand_config, (slot,), reroot_offset=offset, noise=self._noise)
+        follower = _Follower(slot, smoother, -np.inf)
         self._followers[hand.track] = follower
         return follower
 

@@ -288,6 +288,22 @@ class PreparedFrame:
     pixel_sigma: float | None
     outlier_threshold_px: float | None
 
+    def hand(self, h: int) -> "PreparedFrame":
+        """Hand ``h`` alone ([C, 1, 21, 2] and so on): what preparing it by itself gives under the
+        same outlier threshold, as every point is triangulated on its own; the noise samples
+        stay the frame's."""
+        k, tri = slice(h, h + 1), self.triangulation
+        return PreparedFrame(
+            pixels=self.pixels[:, k],
+            gated_confidence=self.gated_confidence[:, k],
+            triangulation=Triangulation(
+                tri.points[k], tri.valid[k], tri.views[k], tri.used[:, k], tri.view_errors[:, k], tri.reprojection_error[k], tri.threshold_px
+            ),
+            present=self.present[k],
+            pixel_sigma=self.pixel_sigma,
+            outlier_threshold_px=self.outlier_threshold_px,
+        )
+
 
 def prepare_frame(rig: Rig, frame: FrameDetections, config: EstimatorConfig, threshold_px: float | None) -> PreparedFrame:
     """``frame`` (cameras in rig order) through stages 1 to 3; ``threshold_px`` is the outlier
