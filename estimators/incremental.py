@@ -303,9 +303,7 @@ class _HandTrack:
         cfg = self.smoother.config
         p, v, n = (np.stack([w[i] for w in self.warmup])[:, None] for i in range(3))
         samples = min(cfg.min_bone_samples, len(self.warmup))
-        bones, palms = estimate_hand_profiles(
-            p, v, n, (self.smoother.hands[self.hand],), cfg.replace(bone_lengths=None, min_bone_samples=samples)
-        )
+        bones, palms = estimate_hand_profiles(p, v, n, (self.smoother.hands[self.hand],), self.smoother._warmup_config(samples))
         self.bones, self.palms = bones[0], palms[0]
         if len(self.warmup) >= cfg.bone_warmup_frames:
             self.warmup = None  # frozen from here on
@@ -404,6 +402,7 @@ class IncrementalSmoother:
             for track, b, p in zip(self._tracks, bones, palms):
                 track.bones, track.palms, track.warmup = b, p, None
         self._slot = -1
+        self._warmup_configs: dict[int, EstimatorConfig] = {}
         self._records: deque[_FrameRecord] = deque()
         self.solver_failures = 0  # (frame, hand) pairs whose factors the solver could not take
 
@@ -416,6 +415,13 @@ class IncrementalSmoother:
     @property
     def reroots(self) -> int:
         return sum(t.reroots for t in self._tracks)
+
+    def _warmup_config(self, samples: int) -> EstimatorConfig:
+        """The config a warm-up frame estimates a hand profile with (checked once, not per frame)."""
+        config = self._warmup_configs.get(samples)
+        if config is None:
+            config = self._warmup_configs[samples] = self.config.replace(bone_lengths=None, min_bone_samples=samples)
+        return config
 
     @property
     def motion_sigmas(self) -> list[float]:

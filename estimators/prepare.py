@@ -16,6 +16,7 @@ outlier threshold, the hand profiles and the motion noise from its first frames.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -180,13 +181,22 @@ def time_links(times: np.ndarray, present: np.ndarray, max_gap_s: float) -> np.n
     return links
 
 
+def nan_median(values: np.ndarray, axis: int = 0) -> np.ndarray:
+    """np.nanmedian along ``axis``, the same numbers (the mean of the two middle values of an
+    even count), without its masked-array path for small arrays, which cost a stream's warm-up
+    frames a few milliseconds per hand. NaN where a lane holds no number."""
+    ordered = np.sort(values, axis=axis)  # NaN last
+    count = (~np.isnan(values)).sum(axis=axis, keepdims=True)
+    low, high = (np.take_along_axis(ordered, np.maximum(k, 0), axis=axis) for k in ((count - 1) // 2, count // 2))
+    return np.squeeze(np.where(count > 0, (low + high) / 2.0, np.nan), axis=axis)
+
+
 def robust_lengths(samples: np.ndarray, weights_ok: np.ndarray, min_samples: int, defaults: np.ndarray) -> np.ndarray:
     """Median of [N, P] samples per column where ok; columns with too few samples fall back to
     the defaults scaled by the median ratio of the measured columns (one hand's size)."""
     samples = np.where(weights_ok, samples, np.nan)
     counts = np.sum(np.isfinite(samples), axis=0)
-    with np.errstate(all="ignore"):
-        medians = np.nanmedian(np.where(counts[None] > 0, samples, 0.0), axis=0)
+    medians = nan_median(np.where(counts[None] > 0, samples, 0.0), axis=0)
     enough = counts >= min_samples
     if np.any(enough):
         scale = float(np.median(medians[enough] / defaults[enough]))
@@ -198,6 +208,15 @@ def robust_lengths(samples: np.ndarray, weights_ok: np.ndarray, min_samples: int
 def palm_distances_from_bones(bone_lengths: np.ndarray, side: str) -> np.ndarray:
     """[6] palm-pair distances implied by a hand profile through the hand model."""
     return pair_distances(articulated_hand(side, lengths=bone_lengths), PALM_PAIRS)
+
+
+@functools.cache
+def _default_palm_distances(side: str) -> np.ndarray:
+    """The default hand's palm distances (read only): a stream re-estimates its hands' profiles
+    on every warm-up frame, and building the hand model each time cost more than the median."""
+    distances = palm_distances_from_bones(DEFAULT_BONE_LENGTHS, side)
+    distances.flags.writeable = False
+    return distances
 
 
 def estimate_hand_profiles(
@@ -221,7 +240,7 @@ def estimate_hand_profiles(
         p = points[:, h].reshape(-1, NUM_JOINTS, 3)
         v = valid[:, h].reshape(-1, NUM_JOINTS)
         n = views[:, h].reshape(-1, NUM_JOINTS)
-        default_palm = palm_distances_from_bones(DEFAULT_BONE_LENGTHS, slot.side)
+        default_palm = _default_palm_distances(slot.side)
         for pairs, defaults, out in ((BONES, DEFAULT_BONE_LENGTHS, bones), (PALM_PAIRS, default_palm, palms)):
             samples = pair_distances(p, pairs)
             both = v[:, pairs[:, 0]] & v[:, pairs[:, 1]]

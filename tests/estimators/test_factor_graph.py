@@ -12,7 +12,7 @@ from handgraph.estimators.config import EstimatorConfig
 from handgraph.estimators.factors import FactorBuilder
 from handgraph.estimators.incremental import IncrementalSmoother
 from handgraph.estimators.methods import estimate
-from handgraph.estimators.prepare import palm_distances_from_bones
+from handgraph.estimators.prepare import nan_median, palm_distances_from_bones
 from handgraph.estimators.simulation import hand_motion, observe, ring_rig, simulate
 from handgraph.estimators.skeleton import DEFAULT_BONE_LENGTHS, NUM_JOINTS, articulated_hand
 from handgraph.estimators.types import HandSlot
@@ -362,3 +362,16 @@ def test_linearised_projections_are_the_projection_factors_linearised(kernel):
     # The last row and column hold the gradient and the constant, which a quadratic with the
     # same minimum need not share: compare the information matrix and the gradient.
     np.testing.assert_allclose(actual[:-1, :], expected[:-1, :], rtol=1e-9, atol=1e-9 * np.abs(expected).max())
+
+
+def test_nan_median_gives_numpy_s_numbers():
+    """The hand profiles' median (prepare.nan_median) is np.nanmedian's, bit for bit: odd and
+    even counts, lanes without any number, arrays on both sides of numpy's small-array path."""
+    rng = np.random.default_rng(3)
+    for rows in (1, 2, 5, 30, 700):
+        values = rng.normal(0.03, 0.01, (rows, 26))
+        values[rng.random(values.shape) < 0.4] = np.nan
+        values[:, 3] = np.nan
+        with np.errstate(all="ignore"), pytest.warns(RuntimeWarning):  # numpy warns of the empty lane
+            expected = np.nanmedian(values, axis=0)
+        assert np.array_equal(nan_median(values, axis=0), expected, equal_nan=True), rows
