@@ -3,6 +3,7 @@ from each estimator on the simulated operating room (issue 14 item 2).
 
     python bench/bench_kinematics.py                       # L0-L5, 300 frames: ~10 minutes on 2 cores
     python bench/bench_kinematics.py --levels L1 --no-write
+    python bench/bench_kinematics.py --levels L0 L3 --no-write --config fixed.json   # other estimator settings
 
 For each level it simulates one recording, estimates it with batch, incremental and weighted
 DLT, computes the metrics of the truth and of each estimate over the whole recording (no
@@ -29,6 +30,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))
 from report import command_line, machine, write_section  # noqa: E402
 
+from handgraph.estimators.config import EstimatorConfig, load_config  # noqa: E402
 from handgraph.estimators.identity_metrics import match_hands  # noqa: E402
 from handgraph.estimators.kinematics import KinematicsConfig, kinematics  # noqa: E402
 from handgraph.estimators.methods import estimate  # noqa: E402
@@ -100,7 +102,7 @@ def met(metric: str, value: float, truth: float) -> bool | None:
     return error <= tolerance
 
 
-def level_rows(level: str, frames: int, seed: int) -> tuple[list[str], list[dict]]:
+def level_rows(level: str, frames: int, seed: int, config: EstimatorConfig | None = None) -> tuple[list[str], list[dict]]:
     """The table's lines for one level, and one record per (hand, metric): truth, each method's
     value, and whether batch meets its target (None: no target)."""
     seq = simulate_operating_room(level, frames, seed=seed)
@@ -108,7 +110,7 @@ def level_rows(level: str, frames: int, seed: int) -> tuple[list[str], list[dict
     truth = wrist_metrics(true_poses)
     estimates = {}
     for method in METHODS:
-        poses = estimate(seq.rig, seq.detections, method=method)
+        poses = estimate(seq.rig, seq.detections, method=method, config=config)
         estimates[method] = wrist_metrics(on_true_hands(poses, true_poses) if level in CREW_LEVELS else poses)
         print(f"  {level} {method} done", file=sys.stderr)
     lines, records = [], []
@@ -157,14 +159,16 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=300)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-write", action="store_true")
+    parser.add_argument("--config", type=Path, default=None, help="estimator config (TOML or JSON); default: the defaults")
     args = parser.parse_args()
+    config = load_config(args.config) if args.config else None
     lines = [
         "| level | hand | metric (wrist) | truth | batch | incremental | DLT | batch within target |",
         "|---|---|---|---:|---:|---:|---:|---|",
     ]
     records = []
     for level in args.levels:
-        rows, found = level_rows(level, args.frames, args.seed)
+        rows, found = level_rows(level, args.frames, args.seed, config)
         lines += rows
         records += found
     body = "\n".join(

@@ -1,19 +1,22 @@
 """The motion noise learnt from the data against a sweep of fixed values (issue 12).
 
 For each simulated scene (L0, L1, L2, each at its own speed and at half and twice that speed:
-``simulate_operating_room(speed=...)``), batch (constant velocity: sigma_acceleration) and incremental (constant
+``simulate_operating_room(speed=...)``; and, lest the method fit our simulator, L1 and L2 with
+another detector: twice or half the pixel noise, five times the gross outliers), batch (constant velocity: sigma_acceleration) and incremental (constant
 position: sigma_velocity) run with every fixed sigma of a sweep and with the sigma learnt per
 hand (motion_noise.py). It prints, and writes to docs/benchmarks.md, the learnt values, the MPJPE
 of each, the best fixed value, and whether learnt is within 5% of the best and no worse than
-today's default.
+the old fixed default (5 m/s^2; sigma_velocity's 0.5 m/s is still the default).
 
     python bench/bench_motion_noise.py           # the full sweep (about 20 minutes on 2 cores)
+    python bench/bench_motion_noise.py --methods batch --frames 150   # batch alone, shorter scenes
     python bench/bench_motion_noise.py --quick   # fewer frames, scenes and values (no write)
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -25,11 +28,11 @@ from report import command_line, machine, write_section  # noqa: E402
 
 from handgraph.estimators.config import DEFAULT_SIGMA_ACCELERATION, DEFAULT_SIGMA_VELOCITY, EstimatorConfig  # noqa: E402
 from handgraph.estimators.methods import estimate  # noqa: E402
-from handgraph.estimators.simulation import simulate_operating_room  # noqa: E402
+from handgraph.estimators.simulation import level, simulate_operating_room  # noqa: E402
 
 # What each method sweeps: its motion model's field, the fixed values and today's default.
 SWEEPS = {
-    "batch": ("sigma_acceleration", (0.5, 1.0, 2.0, 3.5, 5.0, 10.0, 20.0, 50.0), DEFAULT_SIGMA_ACCELERATION),
+    "batch": ("sigma_acceleration", (0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0), DEFAULT_SIGMA_ACCELERATION),
     "incremental": ("sigma_velocity", (0.05, 0.1, 0.2, 0.35, 0.5, 1.0, 2.0), DEFAULT_SIGMA_VELOCITY),
 }
 QUICK_SWEEPS = {
@@ -37,6 +40,12 @@ QUICK_SWEEPS = {
     "incremental": ("sigma_velocity", (0.1, 0.2, 0.5, 2.0), DEFAULT_SIGMA_VELOCITY),
 }
 SPEEDS = {"slower": 0.5, "as level": 1.0, "faster": 2.0}
+# Other detectors than the levels' (at the level's speed): name, level, DetectorModel changes.
+DETECTOR_VARIANTS = (
+    ("L1 2x pixel noise", "L1", {"noise_px": 10.0}),
+    ("L1 5x outliers", "L1", {"gross_rate": 0.05}),
+    ("L2 half pixel noise", "L2", {"noise_px": 2.5}),
+)
 TARGET = 1.05  # learnt within 5% of the best fixed value
 
 
@@ -46,8 +55,15 @@ def mpjpe_mm(poses, truth: np.ndarray) -> float:
     return float(error[mask].mean())
 
 
-def scene(level_name: str, speed: float, frames: int, seed: int):
-    return simulate_operating_room(level_name, frames=frames, seed=seed, speed=speed)
+def scenes(levels, speeds, frames: int, seed: int, detectors: bool):
+    """(name, sequence) of every scene: each level at each speed, then the detector variants."""
+    for level_name in levels:
+        for variant, speed in speeds.items():
+            yield f"{level_name} {variant}", simulate_operating_room(level_name, frames=frames, seed=seed, speed=speed)
+    for name, level_name, changes in DETECTOR_VARIANTS if detectors else ():
+        spec = level(level_name)
+        spec = dataclasses.replace(spec, detector=dataclasses.replace(spec.detector, **changes))
+        yield name, simulate_operating_room(spec, frames=frames, seed=seed)
 
 
 def run_scene(sequence, method: str, sweep) -> dict:
@@ -72,7 +88,7 @@ def run_scene(sequence, method: str, sweep) -> dict:
 
 def table(method: str, sweep, rows: dict) -> str:
     field, values, default = sweep
-    head = f"| scene | learnt {field} (per hand) | learnt MPJPE | best fixed (MPJPE) | default {default:g} | learnt / best | met |"
+    head = f"| scene | learnt {field} (per hand) | learnt MPJPE | best fixed (MPJPE) | fixed {default:g} (old default) | learnt / best | met |"
     lines = [head, "|" + "---|" * 7]
     for name, r in rows.items():
         ratio = r["learnt"] / r["fixed"][r["best"]]
@@ -95,22 +111,20 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=None)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-write", action="store_true")
+    parser.add_argument("--methods", nargs="+", choices=tuple(SWEEPS), default=tuple(SWEEPS), help="which methods to sweep (default: both)")
     args = parser.parse_args()
     frames = args.frames or (100 if args.quick else 300)
     levels = ("L0", "L1") if args.quick else ("L0", "L1", "L2")
     speeds = {k: v for k, v in SPEEDS.items() if not args.quick or k != "slower"}
-    sweeps = QUICK_SWEEPS if args.quick else SWEEPS
+    sweeps = {method: sweep for method, sweep in (QUICK_SWEEPS if args.quick else SWEEPS).items() if method in args.methods}
     started = time.perf_counter()
     results = {method: {} for method in sweeps}
-    for level_name in levels:
-        for variant, speed in speeds.items():
-            sequence = scene(level_name, speed, frames, args.seed)
-            name = f"{level_name} {variant}"
-            for method, sweep in sweeps.items():
-                results[method][name] = run_scene(sequence, method, sweep)
-                r = results[method][name]
-                print(f"{method:12s} {name:12s} learnt {r['learnt_sigmas']} -> {r['learnt']:.2f} mm; best fixed "
-                      f"{r['best']:g} {r['fixed'][r['best']]:.2f} mm; default {r['default']:.2f} mm", flush=True)
+    for name, sequence in scenes(levels, speeds, frames, args.seed, detectors=not args.quick):
+        for method, sweep in sweeps.items():
+            results[method][name] = run_scene(sequence, method, sweep)
+            r = results[method][name]
+            print(f"{method:12s} {name:20s} learnt {r['learnt_sigmas']} -> {r['learnt']:.2f} mm; best fixed "
+                  f"{r['best']:g} {r['fixed'][r['best']]:.2f} mm; fixed {sweep[2]:g} {r['default']:.2f} mm", flush=True)
     sections = []
     for method, sweep in sweeps.items():
         sections.append(f"**{method}** ({sweep[0]}):\n\n" + table(method, sweep, results[method]))
@@ -125,9 +139,10 @@ def main() -> None:
         "## Motion noise learnt from the data\n\n"
         f"`{command_line()}` on {machine()}: {frames} frames per scene, seed {args.seed}, the operating-room "
         "simulator at L0-L2, each at its own speed and at half (`slower`) and twice (`faster`) that "
-        "(`simulate_operating_room(speed=...)`). Learnt: the config's sigma null, learnt per hand by the marginal likelihood "
-        "of the motion model on the robust-DLT tracks (docs/estimation.md). Target: learnt MPJPE within 5% "
-        "of the sweep's best and no worse than the default.\n\n" + "\n\n".join(sections)
+        "(`simulate_operating_room(speed=...)`), then L1 and L2 with other detectors (`DETECTOR_VARIANTS`). Learnt: the "
+        "config's sigma null (batch's default), per hand: batch by cross-validation on held-out DLT points after a "
+        "Student-t fit of the DLT noise, streams by the marginal likelihood (docs/estimation.md). Target: learnt MPJPE "
+        "within 5% of the sweep's best and no worse than the old fixed default.\n\n" + "\n\n".join(sections)
         + f"\n\nTarget met on every scene and method: **{'yes' if met else 'no'}**."
     )
     write_section("bench_motion_noise", body)

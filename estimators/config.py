@@ -61,7 +61,7 @@ def _ranged(default, low: float, high: float, **bounds):
 # Frame counts: 10^6 frames is 9 hours at 30 fps; more is a typo, and windows or warm-ups that
 # long would only hold memory.
 MAX_FRAMES = 1_000_000
-# The temporal prior's sigmas when not learnt (and where the data cannot tell).
+# The temporal prior's sigmas where the data cannot tell (and sigma_velocity's default).
 DEFAULT_SIGMA_VELOCITY = 0.5
 DEFAULT_SIGMA_ACCELERATION = 5.0
 # A hand's bones are millimetres to centimetres long (the thumb's metacarpal about 5 cm).
@@ -139,9 +139,11 @@ class EstimatorConfig:
     learnt per hand from the data (motion_noise.py; a stream fits it after 1, 3 and 10 x
     bone_warmup_frames frames, then freezes it). Null or [0.001, 10]: 1 mm/s already holds the
     hand still (1e-300 makes the weight infinite); a hand never moves at 10 m/s."""
-    sigma_acceleration: float | None = _ranged(DEFAULT_SIGMA_ACCELERATION, 0.1, 1000.0)
+    sigma_acceleration: float | None = _ranged(None, 0.1, 1000.0)
     """constant_velocity: m/s^2; the velocity change over a frame pair has sigma
-    sigma_acceleration * (dt1 + dt0) / 2. None: learnt per hand, as sigma_velocity. Null or
+    sigma_acceleration * (dt1 + dt0) / 2. None (the default): learnt per hand, as
+    sigma_velocity; within 5% of the best fixed value on every simulated level and speed
+    (docs/estimation.md "The motion noise"), where no fixed value was. Null or
     [0.1, 1000]: the same reasoning as sigma_velocity, one derivative up (a hand's acceleration
     stays within a few hundred m/s^2; 0.001 fails in iSAM2)."""
     max_gap_s: float = _ranged(0.5, 0.0, 86_400.0, open_low=True)

@@ -38,6 +38,16 @@ _DLT_SIGMA_BOUNDS = (1e-5, 0.1)
 # A joint's series in a segment counts only with this many observed frames beyond the prior's
 # null space: fewer say nothing about the noise.
 MIN_OBSERVED_BEYOND_ORDER = 3
+# The DLT's noise is a Student-t of this many degrees of freedom, fitted in this many EM rounds:
+# occluded views and gross detections put outliers in the DLT that a Gaussian makes the motion
+# explain (its sigma came out twice the best on L2).
+STUDENT_DOF = 3.0
+ROBUST_ROUNDS = 3
+# Cross-validation: folds, and the grid of motion sigmas it compares, in ratios to the
+# likelihood's (which overestimates on moving scenes: docs/estimation.md).
+CV_FOLDS = 10
+CV_RANGE = (1.0 / 8.0, 2.0)
+CV_STEP = np.sqrt(2.0)
 # Fewer observed values than this in a hand (joints x frames) and its motion noise stays the default.
 MIN_SAMPLES = 200
 
@@ -110,22 +120,81 @@ def _series(points, valid, times, links, present, order: int) -> _Series | None:
     return _Series(np.concatenate(bands, axis=1), np.concatenate(observed), np.concatenate(values), free)
 
 
-def _negative_log_likelihood(log_sigmas: np.ndarray, series: _Series, order: int) -> float:
+def _negative_log_likelihood(log_sigmas: np.ndarray, series: _Series, order: int, weights: np.ndarray) -> float:
     """-log p(DLT tracks | motion sigma, DLT sigma), up to a constant, summed over the series
-    and the three axes (which share one precision matrix)."""
+    and the three axes (which share one precision matrix); ``weights`` [N] scale each observed
+    value's precision (the Student-t noise's current weights, 0 where unobserved)."""
     motion_precision, dlt_precision = np.exp(-2.0 * log_sigmas)
     band = motion_precision * series.prior_band
-    band[order] += dlt_precision * series.observed
+    band[order] += dlt_precision * weights
     try:
         factor = cholesky_banded(band)
     except np.linalg.LinAlgError:
         return np.inf
-    rhs = dlt_precision * series.values
+    rhs = dlt_precision * weights[:, None] * series.values
     fitted = cho_solve_banded((factor, False), rhs)
     log_det = 2.0 * np.log(factor[order]).sum()
-    quadratic = dlt_precision * np.sum(series.values**2) - np.sum(rhs * fitted)
+    quadratic = dlt_precision * np.sum(weights[:, None] * series.values**2) - np.sum(rhs * fitted)
     log_likelihood = 1.5 * (series.free * np.log(motion_precision) + series.observed.sum() * np.log(dlt_precision) - log_det)
     return -(log_likelihood - 0.5 * quadratic)
+
+
+def _smoothed(series: _Series, order: int, motion_sigma: float, dlt_sigma: float, weights: np.ndarray) -> np.ndarray:
+    """[N, 3] the posterior mean of every series given both sigmas and the values' weights [N]."""
+    band = series.prior_band / motion_sigma**2
+    band[order] += weights / dlt_sigma**2
+    return cho_solve_banded((cholesky_banded(band), False), weights[:, None] * series.values / dlt_sigma**2)
+
+
+def _likelihood_fit(series: _Series, order: int, start: np.ndarray, limits, rounds: int) -> tuple[float, float, np.ndarray] | None:
+    """The maximum-likelihood motion sigma and the DLT's noise (its scale, m, and each value's
+    weight [N]): Gaussian for ``rounds`` 1, else a Student-t fitted by EM in that many rounds.
+
+    Each round maximises the marginal likelihood of both sigmas given the weights (Nelder-Mead
+    in the log-sigmas from the last round's), then reweights each value by its residual from
+    the posterior mean. None when a likelihood is not finite."""
+    weights = series.observed.copy()
+    # Per observed value, so the tolerances mean the same for any length; Nelder-Mead needs
+    # no gradient and converges in about 40 likelihoods (L-BFGS-B's numeric gradient took 75).
+    scale = 1.0 / series.observed.sum()
+    x = start
+    for _ in range(rounds):
+        objective = lambda z: scale * _negative_log_likelihood(z, series, order, weights)  # noqa: E731
+        result = minimize(objective, x, method="Nelder-Mead", bounds=limits, options={"xatol": 1e-3, "fatol": 1e-3})
+        if not np.isfinite(result.fun):
+            return None
+        x = result.x
+        if rounds == 1:
+            break
+        motion_sigma, dlt_sigma = np.exp(x)
+        residual2 = np.sum((series.values - _smoothed(series, order, motion_sigma, dlt_sigma, weights)) ** 2, axis=1)
+        weights = series.observed * (STUDENT_DOF + 3.0) / (STUDENT_DOF + residual2 / dlt_sigma**2)
+    motion_sigma, dlt_sigma = np.exp(x)
+    return float(motion_sigma), float(dlt_sigma), weights
+
+
+def _held_out_error(series: _Series, order: int, motion_sigma: float, dlt_sigma: float, weights: np.ndarray) -> float:
+    """The weighted squared error of every value predicted with its fold held out (every
+    CV_FOLDS-th value of each series is one fold's)."""
+    fold = np.arange(series.observed.size) % CV_FOLDS
+    error = 0.0
+    for f in range(CV_FOLDS):
+        held = (fold == f) & (series.observed > 0)
+        predicted = _smoothed(series, order, motion_sigma, dlt_sigma, np.where(held, 0.0, weights))
+        error += float(np.sum(weights[held] * np.sum((series.values[held] - predicted[held]) ** 2, axis=1)))
+    return error
+
+
+def _prepared(points, valid, times, links, present, model, start, bounds):
+    """A hand's series and the likelihood's starting point and limits, or None when its tracks
+    are too short to tell."""
+    order = MODEL_ORDER[model]
+    series = _series(points, valid, times, links, present, order)
+    if series is None or series.observed.sum() < MIN_SAMPLES:
+        return None
+    x0 = np.log([np.clip(start, *bounds), _START_DLT_SIGMA])
+    limits = [tuple(np.log(bounds)), tuple(np.log(_DLT_SIGMA_BOUNDS))]
+    return series, order, x0, limits
 
 
 def learn_motion_sigma(
@@ -138,28 +207,60 @@ def learn_motion_sigma(
     start: float,
     bounds: tuple[float, float],
 ) -> float | None:
-    """The maximum-marginal-likelihood sigma of ``model``'s prior for one hand, or None when its
-    tracks are too short to tell.
+    """The maximum-marginal-likelihood sigma of ``model``'s prior for one hand (Gaussian DLT
+    noise), or None when its tracks are too short to tell. What a stream fits over its warm-up.
 
     points [T, 21, 3] and valid [T, 21]: the hand's robust DLT; times [T]; links [T] (the frame
     each frame links back to, -1 none: :func:`prepare.time_links`); present [T]. ``start``: the
     sigma the search starts from; ``bounds``: the range the result is clipped to (the config
     field's).
     """
-    order = MODEL_ORDER[model]
-    series = _series(points, valid, times, links, present, order)
-    if series is None or series.observed.sum() < MIN_SAMPLES:
+    prepared = _prepared(points, valid, times, links, present, model, start, bounds)
+    if prepared is None:
         return None
-    x0 = np.log([np.clip(start, *bounds), _START_DLT_SIGMA])
-    limits = [tuple(np.log(bounds)), tuple(np.log(_DLT_SIGMA_BOUNDS))]
-    # Per observed value, so the tolerances mean the same for any length; Nelder-Mead needs
-    # no gradient and converges in about 40 likelihoods (L-BFGS-B's numeric gradient took 75).
-    scale = 1.0 / series.observed.sum()
-    objective = lambda z: scale * _negative_log_likelihood(z, series, order)  # noqa: E731
-    result = minimize(objective, x0, method="Nelder-Mead", bounds=limits, options={"xatol": 1e-3, "fatol": 1e-3})
-    if not np.isfinite(result.fun):
+    fit = _likelihood_fit(*prepared, rounds=1)
+    return None if fit is None else float(np.clip(fit[0], *bounds))
+
+
+def cross_validated_motion_sigma(
+    points: np.ndarray,
+    valid: np.ndarray,
+    times: np.ndarray,
+    links: np.ndarray,
+    present: np.ndarray,
+    model: str,
+    start: float,
+    bounds: tuple[float, float],
+) -> float | None:
+    """The sigma of ``model``'s prior for one hand that best predicts held-out DLT points, or
+    None when its tracks are too short to tell. What batch uses; arguments as
+    :func:`learn_motion_sigma`'s.
+
+    First the DLT's noise, a Student-t, by EM on the marginal likelihood; then the motion sigma
+    by CV_FOLDS-fold cross-validation on a grid of CV_RANGE around the likelihood's own value
+    (which is up to twice the best on moving scenes: docs/estimation.md).
+    """
+    prepared = _prepared(points, valid, times, links, present, model, start, bounds)
+    if prepared is None:
         return None
-    return float(np.clip(np.exp(result.x[0]), *bounds))
+    series, order = prepared[:2]
+    fit = _likelihood_fit(*prepared, rounds=ROBUST_ROUNDS)
+    if fit is None:
+        return None
+    likelihood_sigma, dlt_sigma, weights = fit
+    low, high = bounds
+    grid = likelihood_sigma * CV_STEP ** np.arange(np.log(CV_RANGE[0]) / np.log(CV_STEP), np.log(CV_RANGE[1]) / np.log(CV_STEP) + 0.5)
+    grid = grid[(grid >= low) & (grid <= high)]
+    if len(grid) < 3:  # the likelihood's value is at (or beyond) a bound
+        return float(np.clip(likelihood_sigma, low, high))
+    errors = np.array([_held_out_error(series, order, sigma, dlt_sigma, weights) for sigma in grid])
+    if np.ptp(errors) <= 1e-6 * errors.min():  # the DLT noise fitted at its floor: every sigma interpolates alike
+        return float(np.clip(likelihood_sigma, low, high))
+    best = int(np.argmin(errors))
+    if 0 < best < len(grid) - 1:  # the parabola through the best and its neighbours, in log sigma
+        e0, e1, e2 = errors[best - 1 : best + 2]
+        return float(np.clip(grid[best] * CV_STEP ** (0.5 * (e0 - e2) / (e0 - 2.0 * e1 + e2)), low, high))
+    return float(grid[best])
 
 
 def configured_sigma(config: EstimatorConfig, model: str) -> float | None:
@@ -187,10 +288,10 @@ def hand_motion_sigmas(
     if fixed is not None:
         return np.full(H, float(fixed))
     learnt = [
-        learn_motion_sigma(points[:, h], valid[:, h], times, links[:, h], present[:, h], model, DEFAULT_SIGMA[model], sigma_bounds(model))
+        cross_validated_motion_sigma(points[:, h], valid[:, h], times, links[:, h], present[:, h], model, DEFAULT_SIGMA[model], sigma_bounds(model))
         for h in range(H)
     ]
     return np.array([DEFAULT_SIGMA[model] if sigma is None else sigma for sigma in learnt])
 
 
-__all__ = ["learn_motion_sigma", "hand_motion_sigmas", "configured_sigma", "sigma_bounds", "MODEL_ORDER", "SIGMA_FIELD", "DEFAULT_SIGMA", "MIN_SAMPLES"]
+__all__ = ["learn_motion_sigma", "cross_validated_motion_sigma", "hand_motion_sigmas", "configured_sigma", "sigma_bounds", "MODEL_ORDER", "SIGMA_FIELD", "DEFAULT_SIGMA", "MIN_SAMPLES"]

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from handgraph.estimators.config import DEFAULT_SIGMA_VELOCITY, EstimatorConfig
+from handgraph.estimators.config import DEFAULT_SIGMA_ACCELERATION, DEFAULT_SIGMA_VELOCITY, EstimatorConfig
 from handgraph.estimators.incremental import IncrementalSmoother
 from handgraph.estimators.methods import estimate
-from handgraph.estimators.motion_noise import learn_motion_sigma, sigma_bounds
+from handgraph.estimators.motion_noise import cross_validated_motion_sigma, learn_motion_sigma, sigma_bounds
 from handgraph.estimators.prepare import prepare_recording
 from handgraph.estimators.simulation import hand_motion, observe, ring_rig
 
@@ -23,22 +23,45 @@ def process(model: str, sigma: float, frames: int, rng) -> np.ndarray:
     return np.cumsum(velocity * dt, axis=0)
 
 
-@pytest.mark.parametrize(
-    "model, sigma", [("constant_velocity", 1.0), ("constant_velocity", 20.0), ("constant_position", 0.05), ("constant_position", 0.5)]
-)
-def test_learnt_noise_recovers_a_known_process_noise(model, sigma):
-    """Observed through 3 mm of noise with a fifth of the values missing and a break in the
-    track, the process noise comes back within 20%."""
-    rng = np.random.default_rng(3)
+def observed_process(model: str, sigma: float, rng, outliers: float = 0.0):
+    """300 frames of :func:`process` observed through 3 mm of noise, with a fifth of the
+    values missing, a break in the track and a share ``outliers`` of the values 5 cm off:
+    the learners' arguments but the start and bounds."""
     frames = 300
     truth = process(model, sigma, frames, rng)
     observed = truth + rng.normal(0.0, 0.003, truth.shape)
+    wrong = rng.random((frames, 21)) < outliers
+    observed[wrong] += 0.05 * rng.choice([-1.0, 1.0], (wrong.sum(), 3))
     valid = rng.random((frames, 21)) > 0.2
     links = np.arange(frames) - 1
     links[150] = -1  # a new segment
-    times = np.arange(frames) / FPS
-    learnt = learn_motion_sigma(observed, valid, times, links, np.ones(frames, bool), model, 3.0 * sigma, sigma_bounds(model))
+    return observed, valid, np.arange(frames) / FPS, links, np.ones(frames, bool), model
+
+
+PROCESSES = [("constant_velocity", 1.0), ("constant_velocity", 20.0), ("constant_position", 0.05), ("constant_position", 0.5)]
+
+
+@pytest.mark.parametrize("model, sigma", PROCESSES)
+def test_learnt_noise_recovers_a_known_process_noise(model, sigma):
+    """Observed through 3 mm of noise with a fifth of the values missing and a break in the
+    track, the process noise comes back within 20%."""
+    args = observed_process(model, sigma, np.random.default_rng(3))
+    learnt = learn_motion_sigma(*args, 3.0 * sigma, sigma_bounds(model))
     assert learnt == pytest.approx(sigma, rel=0.2)
+
+
+@pytest.mark.parametrize("model, sigma", PROCESSES)
+def test_cross_validated_noise_recovers_a_known_process_noise(model, sigma):
+    """Batch's learner, on the same tracks: within 20% too."""
+    args = observed_process(model, sigma, np.random.default_rng(3))
+    learnt = cross_validated_motion_sigma(*args, 3.0 * sigma, sigma_bounds(model))
+    assert learnt == pytest.approx(sigma, rel=0.2)
+
+
+def test_cross_validated_noise_shrugs_off_gross_outliers():
+    """With 3% of the DLT points 5 cm off, batch's learner stays within 20% of the process noise."""
+    args = observed_process("constant_velocity", 1.0, np.random.default_rng(3), outliers=0.03)
+    assert cross_validated_motion_sigma(*args, 3.0, sigma_bounds("constant_velocity")) == pytest.approx(1.0, rel=0.2)
 
 
 def test_too_short_a_track_says_nothing():
@@ -80,11 +103,20 @@ def test_a_configured_value_wins():
 def test_batch_with_the_learnt_noise_reports_it_and_gains_on_a_still_scene():
     rig, truth, detections = still_and_reaching(60, 20)
     learnt = estimate(rig, detections, "batch", EstimatorConfig(sigma_acceleration=None))
-    fixed = estimate(rig, detections, "batch")
+    fixed = estimate(rig, detections, "batch", EstimatorConfig(sigma_acceleration=DEFAULT_SIGMA_ACCELERATION))
     assert learnt.info["motion_sigmas"][0] < learnt.info["motion_sigmas"][1]
     assert fixed.info["motion_sigmas"] == [5.0, 5.0]
     error = {name: np.nanmean(np.linalg.norm(p.joints[:, 0] - truth[:, 0], axis=-1)) for name, p in (("learnt", learnt), ("fixed", fixed))}
     assert error["learnt"] < error["fixed"]  # the still hand, held by its small learnt noise
+
+
+def test_batch_learns_its_motion_noise_by_default():
+    """The default config leaves sigma_acceleration null: batch learns it; streams keep their
+    fixed sigma_velocity."""
+    assert EstimatorConfig().sigma_acceleration is None and EstimatorConfig().sigma_velocity == DEFAULT_SIGMA_VELOCITY
+    rig, _, detections = still_and_reaching(60, 20)
+    still, reaching = estimate(rig, detections, "batch").info["motion_sigmas"]
+    assert reaching > 5.0 * still
 
 
 def test_a_stream_learns_its_hands_noise_over_the_warm_up_then_freezes_it():
