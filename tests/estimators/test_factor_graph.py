@@ -8,7 +8,7 @@ import pytest
 from accuracy import mpjpe_mm
 from unchecked import UncheckedConfig
 
-from handgraph.estimators.config import EstimatorConfig
+from handgraph.estimators.config import DEFAULT_SIGMA_ACCELERATION, EstimatorConfig
 from handgraph.estimators.factors import FactorBuilder
 from handgraph.estimators.incremental import IncrementalSmoother
 from handgraph.estimators.methods import estimate
@@ -42,8 +42,9 @@ def test_incremental_equals_batch_when_its_window_covers_the_sequence(noisy_sequ
     seq = noisy_sequence
     profile = [list(DEFAULT_BONE_LENGTHS)] * 2  # the same bone lengths for both solvers
     config = EstimatorConfig(
-        incremental_window=10_000, bone_lengths=profile, outlier_threshold_px=10.0, sigma_px=1.5, incremental_motion_model=None
-    )
+        incremental_window=10_000, bone_lengths=profile, outlier_threshold_px=10.0, sigma_px=1.5, incremental_motion_model=None,
+        sigma_acceleration=DEFAULT_SIGMA_ACCELERATION,  # one fixed value: batch learns its own from the whole sequence
+    )  # fmt: skip
     batch = estimate(seq.rig, seq.detections, "batch", config)
     smoother = IncrementalSmoother(seq.rig, config, seq.hands)
     filtered = _stream(smoother, seq.detections)
