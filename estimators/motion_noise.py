@@ -35,6 +35,9 @@ DEFAULT_SIGMA = {"constant_position": DEFAULT_SIGMA_VELOCITY, "constant_velocity
 # millimetre, no detector; beyond 10 cm, no hand.
 _START_DLT_SIGMA = 0.003
 _DLT_SIGMA_BOUNDS = (1e-5, 0.1)
+# A fitted DLT noise at or below this (m) is its bound, not a measurement: cross-validation
+# then cannot tell the motion sigmas apart and the likelihood's value stands.
+_DLT_SIGMA_FLOOR_TRUSTED = 1.01 * _DLT_SIGMA_BOUNDS[0]
 # A joint's series in a segment counts only with this many observed frames beyond the prior's
 # null space: fewer say nothing about the noise.
 MIN_OBSERVED_BEYOND_ORDER = 3
@@ -249,13 +252,15 @@ def cross_validated_motion_sigma(
         return None
     likelihood_sigma, dlt_sigma, weights = fit
     low, high = bounds
+    if dlt_sigma <= _DLT_SIGMA_FLOOR_TRUSTED:
+        # The DLT noise fitted at its floor: the held-out points would be interpolated alike by
+        # any sigma (seen on a fast reach and on random walks far above the noise).
+        return float(np.clip(likelihood_sigma, low, high))
     grid = likelihood_sigma * CV_STEP ** np.arange(np.log(CV_RANGE[0]) / np.log(CV_STEP), np.log(CV_RANGE[1]) / np.log(CV_STEP) + 0.5)
     grid = grid[(grid >= low) & (grid <= high)]
     if len(grid) < 3:  # the likelihood's value is at (or beyond) a bound
         return float(np.clip(likelihood_sigma, low, high))
     errors = np.array([_held_out_error(series, order, sigma, dlt_sigma, weights) for sigma in grid])
-    if np.ptp(errors) <= 1e-6 * errors.min():  # the DLT noise fitted at its floor: every sigma interpolates alike
-        return float(np.clip(likelihood_sigma, low, high))
     best = int(np.argmin(errors))
     if 0 < best < len(grid) - 1:  # the parabola through the best and its neighbours, in log sigma
         e0, e1, e2 = errors[best - 1 : best + 2]
