@@ -142,8 +142,9 @@ class EstimatorConfig:
     sigma_acceleration: float | None = _ranged(None, 0.1, 1000.0)
     """constant_velocity: m/s^2; the velocity change over a frame pair has sigma
     sigma_acceleration * (dt1 + dt0) / 2. None (the default): learnt per hand, as
-    sigma_velocity; within 5% of the best fixed value on every simulated level and speed
-    (docs/estimation.md "The motion noise"), where no fixed value was. Null or
+    sigma_velocity (batch: cross-validated, motion_noise.py); within 5% of the best fixed value
+    on every simulated level, speed and detector measured, where no fixed value was
+    (docs/estimation.md "The motion noise"). Null or
     [0.1, 1000]: the same reasoning as sigma_velocity, one derivative up (a hand's acceleration
     stays within a few hundred m/s^2; 0.001 fails in iSAM2)."""
     max_gap_s: float = _ranged(0.5, 0.0, 86_400.0, open_low=True)
