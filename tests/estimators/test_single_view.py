@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from handgraph.estimators.config import EstimatorConfig
+from handgraph.estimators.config import DEFAULT_SIGMA_ACCELERATION, EstimatorConfig
 from handgraph.estimators.io import FormatError, read_poses, write_poses
 from handgraph.estimators.methods import estimate
 from handgraph.estimators.prepare import single_view_bridges
@@ -48,18 +48,36 @@ def test_five_frames_seen_by_one_camera_are_estimated_within_their_covariance(fi
     assert np.linalg.norm(error, axis=-1).mean() < 0.003
 
 
-def test_a_bridged_joint_is_least_certain_along_its_camera_ray(five_frame_gap):
-    rig, truth, poses = five_frame_gap
+@pytest.fixture(scope="module")
+def five_frame_gap_fixed_motion_noise():
+    """The same scene under the fixed motion prior (sigma_acceleration 5 m/s^2) the bridging was
+    first measured with: a looser prior than the one batch learns on this slow scene, so the
+    depth along the ray is left to it more."""
+    rig, truth, det = _four_cameras(40, seed=21, only_camera_zero={0: slice(15, 20)})
+    config = EstimatorConfig(compute_covariance=True, sigma_acceleration=DEFAULT_SIGMA_ACCELERATION)
+    return rig, truth, estimate(rig, det, method="batch", config=config)
+
+
+# At least how much larger a bridged joint's spread is along the ray than across it, and its
+# largest variance than any joint's seen by two views: under the learnt motion noise (a tighter
+# prior on this slow scene, which pins the depth better; measured 1.5-2.0x and 2.0-2.5x) and
+# under the fixed 5 m/s^2 (measured 3.1-5.5x, and over 4x).
+@pytest.mark.parametrize(
+    "scene, along_over_across, over_two_views",
+    [("five_frame_gap", 1.2, 1.5), ("five_frame_gap_fixed_motion_noise", 2.0, 4.0)],
+    ids=["learnt", "fixed"],
+)
+def test_a_bridged_joint_is_least_certain_along_its_camera_ray(scene, along_over_across, over_two_views, request):
+    rig, truth, poses = request.getfixturevalue(scene)
     covariance = poses.covariance[15:20, 0]
     ray = truth[15:20, 0] - rig.cameras[0].center
     ray /= np.linalg.norm(ray, axis=-1, keepdims=True)
     along = np.einsum("tji,tjik,tjk->tj", ray, covariance, ray)
     eigenvalues, eigenvectors = np.linalg.eigh(covariance)
     assert np.all(np.abs(np.einsum("tji,tji->tj", eigenvectors[..., :, 2], ray)) > 0.99)
-    # Along the ray at least twice the spread of any direction across it.
-    assert np.all(np.sqrt(along / eigenvalues[..., 1]) > 2.0)
+    assert np.all(np.sqrt(along / eigenvalues[..., 1]) > along_over_across)
     seen_by_two = poses.covariance[10:15, 0]
-    assert np.all(np.linalg.eigvalsh(covariance)[..., 2] > 4 * np.linalg.eigvalsh(seen_by_two)[..., 2].max())
+    assert np.all(np.linalg.eigvalsh(covariance)[..., 2] > over_two_views * np.linalg.eigvalsh(seen_by_two)[..., 2].max())
 
 
 def test_a_hand_only_ever_seen_by_one_camera_is_not_estimated():
