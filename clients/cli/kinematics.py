@@ -41,8 +41,14 @@ def add_parser(sub) -> None:
     )
     parser.add_argument("--poses", required=True, help="3D poses: .jsonl or .npz (e.g. from handgraph smooth)")
     parser.add_argument("--out", required=True, help="output folder (created; metrics and frames files of the same names are replaced)")
-    parser.add_argument("--window", type=positive_number, default=KinematicsConfig.window_s, help="window length, s (default 10)")
     parser.add_argument("--format", choices=FORMATS, default="csv", help="table format (default csv; parquet needs pyarrow)")
+    add_metric_arguments(parser)
+    parser.set_defaults(func=run)
+
+
+def add_metric_arguments(parser) -> None:
+    """--window, --resamples and --seed: how the metrics are computed (here and in `report`)."""
+    parser.add_argument("--window", type=positive_number, default=KinematicsConfig.window_s, help="window length of the windowed metrics, s (default 10)")
     parser.add_argument(
         "--resamples",
         type=int,
@@ -50,7 +56,6 @@ def add_parser(sub) -> None:
         help=f"noise draws behind the confidence intervals (default {DEFAULT_RESAMPLES}; 0: no intervals)",
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of the noise draws")
-    parser.set_defaults(func=run)
 
 
 def _cell(value):

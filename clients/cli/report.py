@@ -20,8 +20,7 @@ from handgraph.estimators.kinematics import KinematicsConfig
 
 from .detect import add_video_arguments, open_input_videos
 from .errors import UsageError
-from .kinematics import DEFAULT_RESAMPLES
-from .options import positive_number
+from .kinematics import add_metric_arguments
 from .outputs import check_output
 
 
@@ -39,14 +38,7 @@ def add_parser(sub) -> None:
     )
     parser.add_argument("--poses", required=True, help="3D poses: .jsonl or .npz (e.g. from handgraph smooth)")
     add_video_arguments(parser, required=False)
-    parser.add_argument("--window", type=positive_number, default=KinematicsConfig.window_s, help="window length of the windowed metrics, s (default 10)")
-    parser.add_argument(
-        "--resamples",
-        type=int,
-        default=DEFAULT_RESAMPLES,
-        help=f"noise draws behind the confidence intervals (default {DEFAULT_RESAMPLES}; 0: no intervals)",
-    )
-    parser.add_argument("--seed", type=int, default=0, help="seed of the noise draws")
+    add_metric_arguments(parser)
     parser.add_argument("--out", required=True, help="the HTML file to write (its folder is created)")
     parser.set_defaults(func=run)
 
