@@ -117,6 +117,7 @@ def run_live(args) -> int:
     client = connect(args) if args.server or args.servers else None
     view = None
     try:
+        view = open_view(args)  # first: a busy port is refused before the models load
         with front_end_warnings("live"):
             if args.threads is None:
                 # One onnxruntime thread per model: the readers, the front end and the 3D stage
@@ -139,7 +140,6 @@ def run_live(args) -> int:
                 estimator = lambda fitted, figures: RemoteEstimator(client, fitted, config, figures)  # noqa: E731
             else:
                 estimator = lambda fitted, figures: LocalEstimator(fitted, config)  # noqa: E731
-            view = open_view(args)
             run = LiveRun(rig, openers, args.cameras, front, settings, estimator, writer, view=view)
             try:
                 figures = run.run()
