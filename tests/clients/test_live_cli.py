@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import socket
+
 import numpy as np
 import pytest
 from handgraph.clients.cli.main import main
@@ -41,6 +43,12 @@ def test_bad_options_and_sources_are_one_line_errors(rig_file, tmp_path, capsys)
     (tmp_path / "folder.jsonl").mkdir()
     fails([*base, "--cameras", *sources, "--out", str(tmp_path / "folder.jsonl")], capsys, "folder.jsonl: is a folder")
     fails([*base, "--cameras", *sources, "--server", "host:99999"], capsys, "--server", "port must be a number from 1 to 65535")
+    fails([*base, "--cameras", *sources, "--view-port", "70000"], capsys, "--view-port must be a port number")
+    with socket.socket() as taken:  # a busy port, refused before any model loads
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        fails([*base, "--cameras", *sources, "--view-port", str(port)], capsys, f"--view-port {port}", "Address already in use")
 
 
 def test_a_camera_whose_frames_do_not_fit_its_calibration_is_refused_by_name(models, rig_file, tmp_path, capsys):
