@@ -206,8 +206,8 @@ def test_a_camera_that_ends_and_one_that_stalls_while_the_others_go_on(clip, off
 
 
 class FastCapture:
-    """A source faster than the machine: the clip's frames over and over at 100 frames per
-    second (their capture times paced on the shared clock), 300 of them, then the end."""
+    """A source faster than the machine: ``frames`` over and over at 100 frames per second
+    (their capture times paced on the shared clock), 300 of them, then the end."""
 
     def __init__(self, frames, clock: ReplayClock, stop: threading.Event):
         self.frames, self.stop = frames, stop
@@ -229,8 +229,13 @@ class FastCapture:
 
 
 def test_overload_drops_whole_sets_and_keeps_the_queues_bounded(clip, front, tmp_path):
+    # Each camera's first clip frame, still: which sets the overload drops depends on the
+    # machine's load, and the moving clip looped with arbitrary gaps between the sets kept jumps
+    # up to its whole travel (about 10 cm) between two estimated frames, where a track may be lost in a
+    # view for a frame (failed here once in a loaded CI run). A still scene keeps what is tested
+    # here, whole sets dropped and every set kept estimated, independent of that.
     clock = ReplayClock()
-    opens = [lambda stop, frames=frames: FastCapture(frames, clock, stop) for frames in clip["frames"]]
+    opens = [lambda stop, frames=frames: FastCapture(frames[:1], clock, stop) for frames in clip["frames"]]
     out = tmp_path / "live.jsonl"
     run = LiveRun(read_rig(clip["rig"]), opens, [f"fast{c}" for c in range(4)], front, LiveSettings(report_every_s=None), writer=PosesWriter(out))
     figures = run.run()
