@@ -24,6 +24,7 @@ from .steps import Outcome, Underway, run_step, start_recording
 
 RETRIES = 2  # a task whose worker or node died runs again this many times before its recording fails
 EXTRA_HINT = "pip install 'handgraph[cluster]'"
+LOOPBACK = "127.0.0.1"
 
 
 class RayMissing(ImportError):
@@ -69,7 +70,13 @@ def connected(address: str, cpus: int):
     end), "auto" (the cluster this machine is part of) or a cluster's address."""
     ray = import_ray()
     local = address == "local"
-    ray.init(address=address, num_cpus=cpus if local else None, include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING)
+    # A cluster on this machine talks over the loopback interface only: Ray would otherwise name
+    # each node by the host's own network address and send its traffic there.
+    loopback = {"_node_ip_address": LOOPBACK} if local or address.rsplit(":", 1)[0] in (LOOPBACK, "localhost") else {}
+    ray.init(
+        address=address, num_cpus=cpus if local else None, include_dashboard=False, log_to_driver=False,
+        logging_level=logging.WARNING, **loopback,
+    )  # fmt: skip
     try:
         yield ray
     finally:
