@@ -379,7 +379,7 @@ def test_sessions_per_principal_and_in_total(stub, rig):
     close(stub, create(stub, rig).session_id)
 
 
-def test_live_streams_beyond_capacity_are_refused_quickly(stub, rig, frames):
+def test_live_streams_beyond_capacity_are_refused_not_queued(stub, rig, frames):
     # One worker, streams_per_worker = 1: the second live stream is over capacity.
     first, second = create(stub, rig), create(stub, rig)
     try:
@@ -387,9 +387,11 @@ def test_live_streams_beyond_capacity_are_refused_quickly(stub, rig, frames):
         with HeldRequests(pb.StreamRequest(open=pb.StreamOpen(session_id=first.session_id)), pb.StreamRequest(frame=frames[0])) as requests:
             held = iter(stub.Stream(iter(requests), timeout=30))
             assert next(held).WhichOneof("kind") == "opened"
-            started = time.perf_counter()
+            # Refused while the first stream still holds the slot: a server that queued the
+            # second stream instead would answer only after the first ended (never, here), so
+            # the call would end in DEADLINE_EXCEEDED, not in the quota error. No wall-clock
+            # bound: how fast the refusal comes is the machine's load, not the property.
             error = refused(_stream, stub, second.session_id, frames[0])
-            assert time.perf_counter() - started < 1.0
             assert_quota(error, "streams")
             requests.end()
             list(held)  # the first stream ends normally
