@@ -17,7 +17,7 @@ import numpy as np
 from handgraph.clients.rendering import hand_colour
 from handgraph.estimators.kinematics import KinematicsConfig
 from handgraph.estimators.kinematics.motion import grip_aperture, movements
-from handgraph.estimators.kinematics.trajectory import point_track, runs, smoothing_window, time_grid
+from handgraph.estimators.kinematics.trajectory import point_track, poses_on_grid, runs
 from handgraph.estimators.types import HandSlot, Poses
 
 MAX_SAMPLES = 3000  # per series on the page: keeps an hour-long recording's page a few MB
@@ -84,12 +84,8 @@ def _periods(ranges: list[tuple[int, int]], times: np.ndarray, dt: float) -> lis
 def profiles(poses: Poses, config: KinematicsConfig, max_samples: int = MAX_SAMPLES) -> Profiles:
     """The series of every hand of ``poses``, thinned to at most ``max_samples`` samples
     (KinematicsError for poses the metrics refuse)."""
-    dt_guess = float(np.median(np.diff(poses.times))) if len(poses) > 1 else 1.0
-    grid = time_grid(poses.frames, poses.times, min_frames=smoothing_window(config, dt_guess))
-    joints = np.full((grid.size, *poses.joints.shape[1:]), np.nan)  # [N, H, 21, 3] on the grid
-    joints[grid.index] = poses.joints
-    measured = np.zeros((grid.size, *poses.valid.shape[1:]), dtype=bool)
-    measured[grid.index] = poses.valid
+    on = poses_on_grid(poses, config)
+    grid, joints, measured = on.grid, on.joints, on.measured  # [N, H, 21, 3], [N, H, 21] on the grid
     times = grid.times
     step = max(1, math.ceil(grid.size / max_samples))
     shown = np.arange(0, grid.size, step)

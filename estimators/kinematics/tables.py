@@ -17,7 +17,7 @@ from ..skeleton import FINGERTIPS, JOINT_NAMES
 from ..types import HandSlot, Poses
 from . import motion
 from .config import KinematicsConfig, KinematicsError
-from .trajectory import PointTrack, TimeGrid, point_track, runs, smoothing_window, time_grid
+from .trajectory import PointTrack, TimeGrid, on_grid, point_track, poses_on_grid, runs, smoothing_window
 from .uncertainty import confidence_intervals, noise_draws
 
 WRIST = 0
@@ -111,13 +111,6 @@ def windows(grid: TimeGrid, config: KinematicsConfig) -> list[Window]:
 def _seconds(time: float) -> float:
     """A window bound rounded to the microsecond (the times of the poses files)."""
     return round(time, TIME_DECIMALS)
-
-
-def _on_grid(values: np.ndarray, grid: TimeGrid, fill) -> np.ndarray:
-    """A per-frame array [T, ...] placed on the grid [N, ...]; ``fill`` where there is no frame."""
-    out = np.full((grid.size, *values.shape[1:]), fill, dtype=values.dtype)
-    out[grid.index] = values
-    return out
 
 
 def _point_metrics(track: PointTrack, mask: np.ndarray, dt: float, config: KinematicsConfig, wrist: bool, tremor: bool) -> dict:
@@ -248,12 +241,8 @@ def _gap_notes(measured: np.ndarray, hands: tuple[HandSlot, ...], grid: TimeGrid
 def kinematics(poses: Poses, config: KinematicsConfig = KinematicsConfig(), progress: Callable[[int], None] | None = None) -> Kinematics:
     """Every metric of ``poses`` with its confidence interval. ``progress(n)`` is called after each
     of the config.resamples noise draws. Raises KinematicsError for poses it cannot use."""
-    if not poses.hands:
-        raise KinematicsError("the poses have no hands")
-    dt_guess = float(np.median(np.diff(poses.times))) if len(poses) > 1 else 1.0
-    grid = time_grid(poses.frames, poses.times, min_frames=smoothing_window(config, dt_guess))
-    joints = _on_grid(poses.joints, grid, np.nan)
-    measured = _on_grid(poses.valid, grid, False)
+    on = poses_on_grid(poses, config)
+    grid, joints, measured = on.grid, on.joints, on.measured
     spans = windows(grid, config)
     notes = _gap_notes(measured, poses.hands, grid, config)
     try:
@@ -263,7 +252,7 @@ def kinematics(poses: Poses, config: KinematicsConfig = KinematicsConfig(), prog
         tremor = False
         notes.append(f"tremor_band_power left out: {error}")
     estimate = recording_metrics(joints, measured, poses.hands, grid, spans, config, tremor)
-    covariance = None if poses.covariance is None else _on_grid(poses.covariance, grid, np.nan)
+    covariance = None if poses.covariance is None else on_grid(poses.covariance, grid, np.nan)
     draws, uncertainty = noise_draws(joints, measured, covariance, grid.dt, config)
     samples = []
     for k, noise in enumerate(draws):
@@ -283,12 +272,8 @@ def frame_table(poses: Poses, config: KinematicsConfig = KinematicsConfig()) -> 
     the hand seen at that frame; for each of the wrist and fingertips its position (m), velocity
     (m/s), speed (m/s) and whether it was estimated at that frame (valid); the grip aperture (m)
     and the flexion angles (rad). Velocities are NaN outside segments."""
-    if not poses.hands:
-        raise KinematicsError("the poses have no hands")
-    dt_guess = float(np.median(np.diff(poses.times))) if len(poses) > 1 else 1.0
-    grid = time_grid(poses.frames, poses.times, min_frames=smoothing_window(config, dt_guess))
-    joints = _on_grid(poses.joints, grid, np.nan)
-    measured = _on_grid(poses.valid, grid, False)
+    on = poses_on_grid(poses, config)
+    grid, joints, measured = on.grid, on.joints, on.measured
     frames = poses.frames[0] + np.arange(grid.size)
     table: dict[str, list] = {name: [] for name in ("frame", "time", "person", "hand")}
     for h, slot in enumerate(poses.hands):

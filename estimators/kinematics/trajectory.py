@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import savgol_filter
 
+from ..types import Poses
 from .config import KinematicsConfig, KinematicsError
 
 
@@ -66,6 +67,33 @@ def time_grid(frames: np.ndarray, times: np.ndarray, min_frames: int) -> TimeGri
             "uniformly sampled frames"
         )
     return TimeGrid(float(times[0]), dt, int(frames[-1] - frames[0] + 1), frames - frames[0])
+
+
+def on_grid(values: np.ndarray, grid: TimeGrid, fill) -> np.ndarray:
+    """A per-frame array [T, ...] placed on the grid [N, ...]; ``fill`` where there is no frame."""
+    out = np.full((grid.size, *values.shape[1:]), fill, dtype=values.dtype)
+    out[grid.index] = values
+    return out
+
+
+@dataclass(frozen=True)
+class GridPoses:
+    """A Poses on its uniform time grid: joints [N, H, 21, 3] m (NaN where there is no frame),
+    measured [N, H, 21] (False there)."""
+
+    grid: TimeGrid
+    joints: np.ndarray
+    measured: np.ndarray
+
+
+def poses_on_grid(poses: Poses, config: KinematicsConfig) -> GridPoses:
+    """The joints of ``poses`` on its time grid; KinematicsError for poses without hands, with
+    fewer frames than one smoothing window, or off one frame rate."""
+    if not poses.hands:
+        raise KinematicsError("the poses have no hands")
+    dt_guess = float(np.median(np.diff(poses.times))) if len(poses) > 1 else 1.0
+    grid = time_grid(poses.frames, poses.times, min_frames=smoothing_window(config, dt_guess))
+    return GridPoses(grid, on_grid(poses.joints, grid, np.nan), on_grid(poses.valid, grid, False))
 
 
 @dataclass(frozen=True)
