@@ -115,8 +115,7 @@ def idle_time(speed: np.ndarray, mask: np.ndarray, dt: float, config: Kinematics
 
 
 def ldlj(jerk: np.ndarray, speed: np.ndarray, dt: float) -> float:
-    """Log dimensionless jerk of one movement (or of stretches laid end to end: their durations and
-    integrals add up): -ln( T^3 / v_peak^2 * integral |d3x/dt3|^2 dt ),
+    """Log dimensionless jerk of one movement: -ln( T^3 / v_peak^2 * integral |d3x/dt3|^2 dt ),
     T its duration (Hogan & Sternad, J Mot Behav 2009; the velocity-peak form recommended by
     Balasubramanian et al., J NeuroEng Rehabil 2015, eq. 3). jerk [K, 3] m/s^3, speed [K] m/s.
     A minimum-jerk reach gives -ln(204.8) = -5.32; less smooth movements are more negative."""

@@ -17,7 +17,7 @@ from ..skeleton import FINGERTIPS, JOINT_NAMES
 from ..types import HandSlot, Poses
 from . import motion
 from .config import KinematicsConfig, KinematicsError
-from .trajectory import PointTrack, TimeGrid, on_grid, point_track, poses_on_grid, runs, smoothing_window
+from .trajectory import PointTrack, TimeGrid, on_grid, point_track, poses_on_grid, smoothing_window
 from .uncertainty import confidence_intervals, noise_draws
 
 WRIST = 0
@@ -128,14 +128,13 @@ def _point_metrics(track: PointTrack, mask: np.ndarray, dt: float, config: Kinem
         "rms_acceleration": motion.rms(track.acceleration, mask),
         "rms_jerk": motion.rms(track.jerk, mask),
     }
-    pieces = [(a, b) for a, b in runs(mask) if b - a >= smoothing_window(config, dt)]
-    if pieces:  # smoothness over the whole stretch: LDLJ's duration and integral add up; SPARC per piece, weighted by duration
-        inside = np.concatenate([np.arange(a, b) for a, b in pieces])
-        values["ldlj"] = motion.ldlj(track.jerk[inside], speed[inside], dt)
-        values["sparc"] = sum(motion.sparc(speed[a:b], dt, config) * (b - a) for a, b in pieces) / len(inside)
+    found = motion.movements(speed, mask, dt, config)
+    if found:  # smoothness is defined per movement (docs/kinematics.md): the duration-weighted mean over them
+        weights = np.array([b - a for a, b in found], dtype=np.float64)
+        values["ldlj"] = float(np.average([motion.ldlj(track.jerk[a:b], speed[a:b], dt) for a, b in found], weights=weights))
+        values["sparc"] = float(np.average([motion.sparc(speed[a:b], dt, config) for a, b in found], weights=weights))
     if wrist:
         points = track.position[mask]
-        found = motion.movements(speed, mask, dt, config)
         values.update(
             duration=float(np.sum(mask) * dt),
             working_volume_hull=motion.hull_volume(points),
@@ -227,7 +226,7 @@ def _gap_notes(measured: np.ndarray, hands: tuple[HandSlot, ...], grid: TimeGrid
         seen = measured[:, h, WRIST]
         track = point_track(np.where(seen[:, None], 0.0, np.nan), seen, grid.dt, config)
         segments = int(track.segment.max()) + 1
-        name = slot.label if slot.person is None else f"person {slot.person} {slot.label}"
+        name = _hand_name(slot)
         if segments == 0:
             notes.append(
                 f"{name}: no stretch of {smoothing_window(config, grid.dt)} frames without a gap longer than "
@@ -236,6 +235,21 @@ def _gap_notes(measured: np.ndarray, hands: tuple[HandSlot, ...], grid: TimeGrid
         elif segments > 1:
             notes.append(f"{name}: {segments} segments (gaps longer than {config.max_gap_s:g} s are not bridged)")
     return notes
+
+
+def _hand_name(slot: HandSlot) -> str:
+    """How notes name a hand: "left", or "person 1 left" in a file with people."""
+    return slot.label if slot.person is None else f"person {slot.person} {slot.label}"
+
+
+def _still_notes(estimate: dict, hands: tuple[HandSlot, ...], config: KinematicsConfig) -> list[str]:
+    """One line per hand whose wrist has a trajectory but no movement in the whole recording (window 0)."""
+    return [
+        f"{_hand_name(slot)}: no movement (the wrist never faster than {config.movement_on_speed:g} m/s); "
+        "ldlj and sparc, defined per movement, are left out"
+        for slot in hands
+        if (slot.person, slot.label, "wrist", 0, "path_length") in estimate and (slot.person, slot.label, "wrist", 0, "ldlj") not in estimate
+    ]
 
 
 def kinematics(poses: Poses, config: KinematicsConfig = KinematicsConfig(), progress: Callable[[int], None] | None = None) -> Kinematics:
@@ -252,6 +266,7 @@ def kinematics(poses: Poses, config: KinematicsConfig = KinematicsConfig(), prog
         tremor = False
         notes.append(f"tremor_band_power left out: {error}")
     estimate = recording_metrics(joints, measured, poses.hands, grid, spans, config, tremor)
+    notes += _still_notes(estimate, poses.hands, config)
     covariance = None if poses.covariance is None else on_grid(poses.covariance, grid, np.nan)
     draws, uncertainty = noise_draws(joints, measured, covariance, grid.dt, config)
     samples = []

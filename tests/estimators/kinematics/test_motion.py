@@ -68,6 +68,25 @@ def test_jerkier_movement_scores_less_smooth():
     assert value(jerky, "sparc") < value(smooth, "sparc")
 
 
+def test_smoothness_is_the_movements_not_the_rests():
+    """SPARC and LDLJ are defined per movement (Balasubramanian et al. 2015): rests between the
+    reaches add duration but no movement, and do not make the recording score less smooth."""
+    result = kinematics(hand_poses(reaches(3, 30.0, rest_s=1.5)), NO_CI)
+    assert value(result, "movement_count") == 3
+    assert value(result, "ldlj") == pytest.approx(value(result, "ldlj_movement_mean"), abs=0.05)  # three equal reaches
+    assert value(result, "ldlj") == pytest.approx(MINIMUM_JERK_LDLJ, abs=0.5)
+    assert value(result, "sparc") == pytest.approx(-1.40, abs=0.1)
+
+
+def test_a_still_hand_has_no_smoothness_figures():
+    """The sub-millimetre jitter of a still hand is no movement: no ldlj or sparc, and a note says why."""
+    wrist = still(150) + np.random.default_rng(3).normal(0.0, 0.0005, (150, 3))
+    result = kinematics(hand_poses(wrist), NO_CI)
+    assert value(result, "movement_count") == 0
+    assert not [r for r in result.rows if r.metric in ("ldlj", "sparc")]
+    assert result.notes == ["right: no movement (the wrist never faster than 0.05 m/s); ldlj and sparc, defined per movement, are left out"]
+
+
 @pytest.mark.parametrize("count", [1, 3, 6])
 def test_separated_reaches_are_as_many_movements(count):
     result = kinematics(hand_poses(reaches(count, 30.0)), NO_CI)
