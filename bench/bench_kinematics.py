@@ -47,15 +47,22 @@ CONFIG = KinematicsConfig(resamples=0)
 
 
 def wrist_metrics(poses) -> dict[tuple[str, str], float]:
-    """{(hand, metric): value} of each hand's wrist over the whole recording; a hand is named
-    with its person where the poses have people ("p1 left")."""
+    """{(hand, metric): value} of each hand's wrist over the whole recording, NaN for a metric
+    left out (ldlj and sparc of a wrist without movements); a hand is named with its person where
+    the poses have people ("p1 left")."""
     rows = kinematics(poses, CONFIG).rows
     whole = (rows[0].window_start_s, max(r.window_end_s for r in rows))
-    return {
+    found = {
         (r.hand if r.person is None else f"p{r.person} {r.hand}", r.metric): r.value
         for r in rows
         if r.point == "wrist" and r.hand != "both" and (r.window_start_s, r.window_end_s) == whole and r.metric in METRICS
     }
+    hands = dict.fromkeys(hand for hand, _ in found)
+    return {(hand, metric): found.get((hand, metric), float("nan")) for hand in hands for metric in METRICS}
+
+
+def number(value: float) -> str:
+    return f"{value:.4g}" if np.isfinite(value) else "n/a"
 
 
 def on_true_hands(estimate: Poses, truth: Poses) -> Poses:
@@ -95,8 +102,11 @@ def off(metric: str, value: float, truth: float) -> str:
 
 
 def met(metric: str, value: float, truth: float) -> bool | None:
-    if metric not in TARGETS or not (np.isfinite(value) and np.isfinite(truth)):
+    """Whether ``value`` meets the metric's target; None without a target or a truth value to meet."""
+    if metric not in TARGETS or not np.isfinite(truth):
         return None
+    if not np.isfinite(value):
+        return False  # the truth has a figure the estimate lacks
     kind, tolerance = TARGETS[metric]
     error = abs(value - truth) / abs(truth) if kind == "rel" and truth else abs(value - truth)
     return error <= tolerance
@@ -118,32 +128,42 @@ def level_rows(level: str, frames: int, seed: int, config: EstimatorConfig | Non
         t = truth[hand, metric]
         values = {method: estimates[method].get((hand, metric), float("nan")) for method in METHODS}
         verdict = met(metric, values["batch"], t)
-        records.append({"level": level, "hand": hand, "metric": metric, "truth": t, **values, "met": verdict})
+        records.append({"level": level, "hand": hand, "metric": metric, "truth": t, **values, "met": verdict, "fps": seq.fps})
         mark = "" if verdict is None else (" yes" if verdict else " **no**")
-        cells = " | ".join(f"{values[m]:.4g} ({off(metric, values[m], t)})" for m in METHODS)
-        lines.append(f"| {level} | {hand} | {metric} | {t:.4g} | {cells} |{mark} |")
+        cells = " | ".join(number(values[m]) + ("" if np.isnan(t) or np.isnan(values[m]) else f" ({off(metric, values[m], t)})") for m in METHODS)
+        mark = " undefined (no movement)" if metric in TARGETS and np.isnan(t) else mark
+        lines.append(f"| {level} | {hand} | {metric} | {number(t)} | {cells} |{mark} |")
     return lines, records
+
+
+def miss(record: dict) -> str:
+    """How far batch is off on a missed target; idle time in frames (its resolution)."""
+    truth, value = record["truth"], record["batch"]
+    if record["metric"] == "idle_time":
+        fps = record["fps"]
+        return f"{(value - truth) * fps:+.0f} frames against a tolerance of {TARGETS['idle_time'][1] * truth * fps:.2g}"
+    return f"{number(value)} against {truth:.4g}"
 
 
 def findings(records: list[dict]) -> list[str]:
     """Sentences on where batch misses its targets, and how far DLT's figures are off."""
-    judged = [r for r in records if r["met"] is not None]
+    targets = [r for r in records if r["metric"] in TARGETS]
+    judged = [r for r in targets if r["met"] is not None]
+    undefined = [r for r in targets if np.isnan(r["truth"])]
     missed = sorted({r["level"] for r in judged if not r["met"]})
-    text = [f"The issue's targets for batch ({TARGET_TEXT}): {sum(r['met'] for r in judged)} of {len(judged)} met."]
+    text = [
+        f"The issue's targets for batch ({TARGET_TEXT}): {sum(r['met'] for r in judged)} of {len(judged)} met"
+        + (f"; {len(undefined)} of the {len(targets)} have no truth value (a wrist without movements has no "
+           "smoothness: docs/kinematics.md)" if undefined else "") + "."
+    ]  # fmt: skip
     for level in missed:
-        speeds = [r["truth"] for r in records if r["level"] == level and r["metric"] == "mean_speed"]
-        names = sorted({r["metric"] for r in judged if r["level"] == level and not r["met"]})
-        why = ""
-        if max(speeds) < 2 * CONFIG.movement_off_speed:  # a nearly still hand: the estimate's jitter is all there is to measure
-            why = (
-                f", where the true wrists barely move (mean speed {min(speeds) * 100:.1f}-{max(speeds) * 100:.1f} cm/s): "
-                "there the estimate's sub-millimetre jitter, not motion, sets the jerk and the smoothness figures and "
-                "lifts part of the idle time above the idle speed"
-            )
-        text.append(f"Missed at {level} ({', '.join(names)}){why}.")
+        misses = [r for r in judged if r["level"] == level and not r["met"]]
+        text.append(f"Missed at {level}: " + ", ".join(f"{r['hand']} {r['metric']} ({miss(r)})" for r in misses) + ".")
     def spread(metric: str, relative: bool) -> str:
         offs = [(r["dlt"] - r["truth"]) / r["truth"] * 100 if relative else r["dlt"] - r["truth"]
-                for r in records if r["metric"] == metric and np.isfinite(r["dlt"])]  # fmt: skip
+                for r in records if r["metric"] == metric and np.isfinite(r["dlt"]) and np.isfinite(r["truth"])]  # fmt: skip
+        if not offs:
+            return "n/a"
         return f"{min(offs):+.0f}% to {max(offs):+.0f}%" if relative else f"{min(offs):+.2f} to {max(offs):+.2f}"
     text.append(
         f"Weighted DLT, unsmoothed: path length {spread('path_length', True)} off the truth's, rms jerk "
