@@ -37,6 +37,27 @@ class HandSlot:
         return self.side if self.track == 0 else f"{self.side}#{self.track}"
 
 
+def hand_labels(hands: Sequence[HandSlot]) -> list[str]:
+    """Each hand's label among its person's hands: the side, and "#k" for the person's k-th
+    further track of that side (k = 1, 2, ... in track order), so that an associated track reads
+    "left" rather than "left#5". Hands without a person keep HandSlot.label (its track id)."""
+    labels = []
+    for slot in hands:
+        if slot.person is None:
+            labels.append(slot.label)
+            continue
+        tracks = sorted({s.track for s in hands if s.person == slot.person and s.side == slot.side})
+        rank = tracks.index(slot.track)
+        labels.append(slot.side if rank == 0 else f"{slot.side}#{rank}")
+    return labels
+
+
+def hand_names(hands: Sequence[HandSlot]) -> list[str]:
+    """How people read each hand: its label (:func:`hand_labels`), after "person P " where the
+    hand has a person ("person 0 left")."""
+    return [label if slot.person is None else f"person {slot.person} {label}" for slot, label in zip(hands, hand_labels(hands))]
+
+
 @dataclass(frozen=True, eq=False)
 class FrameDetections:
     """All views' 2D hand keypoints of one frame.

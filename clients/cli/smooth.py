@@ -16,6 +16,7 @@ from handgraph.estimators.consistency import check_consistency
 from handgraph.estimators.io import read_detections, read_rig, write_poses
 from handgraph.estimators.methods import METHODS
 from handgraph.estimators.multiperson import assign_detections, needs_association
+from handgraph.estimators.types import hand_names
 
 from .estimate import METHODS_EPILOG, add_remote_arguments, check_server, estimate_with_progress, estimator_config
 from .options import positive_number
@@ -55,15 +56,11 @@ def summary(poses) -> str:
     present = np.any(valid, axis=-1)
     with np.errstate(invalid="ignore"):
         reprojection = np.nanmedian(poses.reprojection_error) if np.any(valid) else float("nan")
-    hands = ", ".join(f"{_name(slot)} in {int(present[:, h].sum())} frames" for h, slot in enumerate(poses.hands))
+    hands = ", ".join(f"{name} in {int(present[:, h].sum())} frames" for h, name in enumerate(hand_names(poses.hands)))
     return (
         f"{len(poses)} frames; {hands}; {valid.mean() * 100:.1f}% of joints valid; "
         f"median reprojection error {reprojection:.2f} px (to the detections); {poses.info.get('wall_s', float('nan')):.2f} s"
     )
-
-
-def _name(slot) -> str:
-    return slot.label if slot.person is None else f"person {slot.person} {slot.label}"
 
 
 def run(args) -> int:

@@ -17,11 +17,11 @@ from importlib import resources
 
 from handgraph.estimators.kinematics import Kinematics, KinematicsConfig, MetricRow, kinematics
 from handgraph.estimators.skeleton import BONES
-from handgraph.estimators.types import Poses
+from handgraph.estimators.types import Poses, hand_names
 
 from .definitions import DEFINITIONS
 from .frames import CameraFrame
-from .profiles import Profiles, hand_name, profiles
+from .profiles import Profiles, profiles
 
 # Which table a metric's point goes in: the wrist first, open; the rest folded away.
 FINGERTIP_POINTS = ("thumb_tip", "index_tip", "middle_tip", "ring_tip", "pinky_tip")
@@ -187,7 +187,7 @@ def build_report(
     result = kinematics(poses, config, progress)
     series = profiles(poses, config)
     duration = series.times[-1] - series.times[0] + 1.0 / series.fps
-    hands = ", ".join(hand_name(slot) for slot in poses.hands)
+    hands = ", ".join(hand_names(poses.hands))
     notes = "".join(f"<li>{_e(note)}</li>" for note in result.notes)
     profile_blocks = "".join(
         f'<div class="profile" data-hand="{h}"><h3><span class="swatch" style="background:{hand.colour}"></span>{_e(hand.name)}</h3>'

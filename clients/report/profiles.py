@@ -18,7 +18,7 @@ from handgraph.clients.rendering import hand_colour
 from handgraph.estimators.kinematics import KinematicsConfig
 from handgraph.estimators.kinematics.motion import grip_aperture, movements
 from handgraph.estimators.kinematics.trajectory import point_track, poses_on_grid, runs
-from handgraph.estimators.types import HandSlot, Poses
+from handgraph.estimators.types import HandSlot, Poses, hand_names
 
 MAX_SAMPLES = 3000  # per series on the page: keeps an hour-long recording's page a few MB
 WRIST = 0
@@ -56,11 +56,6 @@ class Profiles:
     hands: list[HandProfile]
 
 
-def hand_name(slot: HandSlot) -> str:
-    """How the page names a hand: "left", or "person 1 left" in a multi-person file."""
-    return slot.label if slot.person is None else f"person {slot.person} {slot.label}"
-
-
 def colour_of(slot: HandSlot, people: list) -> str:
     """The hand's colour as #rrggbb."""
     rank = people.index(slot.person)
@@ -91,7 +86,7 @@ def profiles(poses: Poses, config: KinematicsConfig, max_samples: int = MAX_SAMP
     shown = np.arange(0, grid.size, step)
     people = list(dict.fromkeys(slot.person for slot in poses.hands))
     hands = []
-    for h, slot in enumerate(poses.hands):
+    for h, (slot, name) in enumerate(zip(poses.hands, hand_names(poses.hands))):
         track = point_track(joints[:, h, WRIST], measured[:, h, WRIST], grid.dt, config)
         speed = track.speed
         found = movements(speed, track.in_segment, grid.dt, config)  # kept apart: two may touch
@@ -100,7 +95,7 @@ def profiles(poses: Poses, config: KinematicsConfig, max_samples: int = MAX_SAMP
         hand_joints = [_rounded(joints[k, h].ravel()) if seen[k] else None for k in shown]
         hands.append(
             HandProfile(
-                hand_name(slot), slot, colour_of(slot, people), _rounded(speed[shown]), _rounded(grip_aperture(joints[shown, h])),
+                name, slot, colour_of(slot, people), _rounded(speed[shown]), _rounded(grip_aperture(joints[shown, h])),
                 hand_joints, _periods(found, times, grid.dt), _periods(runs(idle), times, grid.dt),
             )
         )  # fmt: skip

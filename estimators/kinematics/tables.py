@@ -14,7 +14,7 @@ import numpy as np
 
 from ..io.records import TIME_DECIMALS
 from ..skeleton import FINGERTIPS, JOINT_NAMES
-from ..types import HandSlot, Poses
+from ..types import HandSlot, Poses, hand_labels, hand_names
 from . import motion
 from .config import KinematicsConfig, KinematicsError
 from .trajectory import PointTrack, TimeGrid, on_grid, point_track, poses_on_grid, smoothing_window
@@ -192,15 +192,15 @@ def recording_metrics(
     joints: [N, H, 21, 3] m on the grid (NaN missing); measured: [N, H, 21]."""
     values: dict[tuple, float] = {}
     wrists: dict[int, PointTrack] = {}
-    for h, slot in enumerate(hands):
+    for h, (slot, label) in enumerate(zip(hands, hand_labels(hands))):
         tracks = {j: point_track(joints[:, h, j], measured[:, h, j], grid.dt, config) for j in POINTS}
         wrists[h] = tracks[WRIST]
         for w, span in enumerate(spans):
             for j, track in tracks.items():
                 for metric, value in _point_metrics(track, span.mask, grid.dt, config, j == WRIST, tremor).items():
-                    values[slot.person, slot.label, JOINT_NAMES[j], w, metric] = value
+                    values[slot.person, label, JOINT_NAMES[j], w, metric] = value
             for (point, metric), value in _shape_metrics(joints[:, h], span.mask, config).items():
-                values[slot.person, slot.label, point, w, metric] = value
+                values[slot.person, label, point, w, metric] = value
     for person, (left, right) in _hand_pairs(hands).items():
         for w, span in enumerate(spans):
             for metric, value in _bimanual_metrics(wrists[left], wrists[right], span.mask, grid.dt, config).items():
@@ -222,11 +222,10 @@ def _hand_pairs(hands: tuple[HandSlot, ...]) -> dict[int | None, tuple[int, int]
 def _gap_notes(measured: np.ndarray, hands: tuple[HandSlot, ...], grid: TimeGrid, config: KinematicsConfig) -> list[str]:
     """One line per hand whose wrist trajectory is split by gaps or too short for any metric."""
     notes = []
-    for h, slot in enumerate(hands):
+    for h, name in enumerate(hand_names(hands)):
         seen = measured[:, h, WRIST]
         track = point_track(np.where(seen[:, None], 0.0, np.nan), seen, grid.dt, config)
         segments = int(track.segment.max()) + 1
-        name = _hand_name(slot)
         if segments == 0:
             notes.append(
                 f"{name}: no stretch of {smoothing_window(config, grid.dt)} frames without a gap longer than "
@@ -237,18 +236,13 @@ def _gap_notes(measured: np.ndarray, hands: tuple[HandSlot, ...], grid: TimeGrid
     return notes
 
 
-def _hand_name(slot: HandSlot) -> str:
-    """How notes name a hand: "left", or "person 1 left" in a file with people."""
-    return slot.label if slot.person is None else f"person {slot.person} {slot.label}"
-
-
 def _still_notes(estimate: dict, hands: tuple[HandSlot, ...], config: KinematicsConfig) -> list[str]:
     """One line per hand whose wrist has a trajectory but no movement in the whole recording (window 0)."""
     return [
-        f"{_hand_name(slot)}: no movement (the wrist never faster than {config.movement_on_speed:g} m/s); "
+        f"{name}: no movement (the wrist never faster than {config.movement_on_speed:g} m/s); "
         "ldlj and sparc, defined per movement, are left out"
-        for slot in hands
-        if (slot.person, slot.label, "wrist", 0, "path_length") in estimate and (slot.person, slot.label, "wrist", 0, "ldlj") not in estimate
+        for slot, label, name in zip(hands, hand_labels(hands), hand_names(hands))
+        if (slot.person, label, "wrist", 0, "path_length") in estimate and (slot.person, label, "wrist", 0, "ldlj") not in estimate
     ]
 
 
@@ -291,12 +285,12 @@ def frame_table(poses: Poses, config: KinematicsConfig = KinematicsConfig()) -> 
     grid, joints, measured = on.grid, on.joints, on.measured
     frames = poses.frames[0] + np.arange(grid.size)
     table: dict[str, list] = {name: [] for name in ("frame", "time", "person", "hand")}
-    for h, slot in enumerate(poses.hands):
+    for h, (slot, label) in enumerate(zip(poses.hands, hand_labels(poses.hands))):
         seen = np.any(measured[:, h], axis=-1)
         table["frame"] += frames[seen].tolist()
         table["time"] += grid.times[seen].tolist()
         table["person"] += [slot.person] * int(seen.sum())
-        table["hand"] += [slot.label] * int(seen.sum())
+        table["hand"] += [label] * int(seen.sum())
         for j in POINTS:
             track = point_track(joints[:, h, j], measured[:, h, j], grid.dt, config)
             name = JOINT_NAMES[j]
