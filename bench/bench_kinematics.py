@@ -141,7 +141,7 @@ def miss(record: dict) -> str:
     truth, value = record["truth"], record["batch"]
     if record["metric"] == "idle_time":
         fps = record["fps"]
-        return f"{(value - truth) * fps:+.0f} frames against a tolerance of {TARGETS['idle_time'][1] * truth * fps:.2g}"
+        return f"{(value - truth) * fps:+.0f} frames against a tolerance of {TARGETS['idle_time'][1] * truth * fps:.2g} frames"
     return f"{number(value)} against {truth:.4g}"
 
 
