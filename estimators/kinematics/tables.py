@@ -239,7 +239,7 @@ def _gap_notes(measured: np.ndarray, hands: tuple[HandSlot, ...], grid: TimeGrid
 def _still_notes(estimate: dict, hands: tuple[HandSlot, ...], config: KinematicsConfig) -> list[str]:
     """One line per hand whose wrist has a trajectory but no movement in the whole recording (window 0)."""
     return [
-        f"{name}: no movement (the wrist never faster than {config.movement_on_speed:g} m/s); "
+        f"{name}: no movement (the wrist never above {config.movement_on_speed:g} m/s for {config.min_movement_s:g} s); "
         "ldlj and sparc, defined per movement, are left out"
         for slot, label, name in zip(hands, hand_labels(hands), hand_names(hands))
         if (slot.person, label, "wrist", 0, "path_length") in estimate and (slot.person, label, "wrist", 0, "ldlj") not in estimate

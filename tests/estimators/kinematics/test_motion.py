@@ -84,7 +84,7 @@ def test_a_still_hand_has_no_smoothness_figures():
     result = kinematics(hand_poses(wrist), NO_CI)
     assert value(result, "movement_count") == 0
     assert not [r for r in result.rows if r.metric in ("ldlj", "sparc")]
-    assert result.notes == ["right: no movement (the wrist never faster than 0.05 m/s); ldlj and sparc, defined per movement, are left out"]
+    assert result.notes == ["right: no movement (the wrist never above 0.05 m/s for 0.15 s); ldlj and sparc, defined per movement, are left out"]
 
 
 @pytest.mark.parametrize("count", [1, 3, 6])
