@@ -14,10 +14,10 @@ import numpy as np
 
 from ..io.records import TIME_DECIMALS
 from ..skeleton import FINGERTIPS, JOINT_NAMES
-from ..types import HandSlot, Poses
+from ..types import HandSlot, Poses, hand_labels, hand_names
 from . import motion
 from .config import KinematicsConfig, KinematicsError
-from .trajectory import PointTrack, TimeGrid, point_track, runs, smoothing_window, time_grid
+from .trajectory import PointTrack, TimeGrid, on_grid, point_track, poses_on_grid, smoothing_window
 from .uncertainty import confidence_intervals, noise_draws
 
 WRIST = 0
@@ -113,13 +113,6 @@ def _seconds(time: float) -> float:
     return round(time, TIME_DECIMALS)
 
 
-def _on_grid(values: np.ndarray, grid: TimeGrid, fill) -> np.ndarray:
-    """A per-frame array [T, ...] placed on the grid [N, ...]; ``fill`` where there is no frame."""
-    out = np.full((grid.size, *values.shape[1:]), fill, dtype=values.dtype)
-    out[grid.index] = values
-    return out
-
-
 def _point_metrics(track: PointTrack, mask: np.ndarray, dt: float, config: KinematicsConfig, wrist: bool, tremor: bool) -> dict:
     """The metrics of one point over the grid positions of ``mask`` that lie in a segment."""
     mask = mask & track.in_segment
@@ -135,14 +128,13 @@ def _point_metrics(track: PointTrack, mask: np.ndarray, dt: float, config: Kinem
         "rms_acceleration": motion.rms(track.acceleration, mask),
         "rms_jerk": motion.rms(track.jerk, mask),
     }
-    pieces = [(a, b) for a, b in runs(mask) if b - a >= smoothing_window(config, dt)]
-    if pieces:  # smoothness over the whole stretch: LDLJ's duration and integral add up; SPARC per piece, weighted by duration
-        inside = np.concatenate([np.arange(a, b) for a, b in pieces])
-        values["ldlj"] = motion.ldlj(track.jerk[inside], speed[inside], dt)
-        values["sparc"] = sum(motion.sparc(speed[a:b], dt, config) * (b - a) for a, b in pieces) / len(inside)
+    found = motion.movements(speed, mask, dt, config)
+    if found:  # smoothness is defined per movement (docs/kinematics.md): the duration-weighted mean over them
+        weights = np.array([b - a for a, b in found], dtype=np.float64)
+        values["ldlj"] = float(np.average([motion.ldlj(track.jerk[a:b], speed[a:b], dt) for a, b in found], weights=weights))
+        values["sparc"] = float(np.average([motion.sparc(speed[a:b], dt, config) for a, b in found], weights=weights))
     if wrist:
         points = track.position[mask]
-        found = motion.movements(speed, mask, dt, config)
         values.update(
             duration=float(np.sum(mask) * dt),
             working_volume_hull=motion.hull_volume(points),
@@ -200,15 +192,15 @@ def recording_metrics(
     joints: [N, H, 21, 3] m on the grid (NaN missing); measured: [N, H, 21]."""
     values: dict[tuple, float] = {}
     wrists: dict[int, PointTrack] = {}
-    for h, slot in enumerate(hands):
+    for h, (slot, label) in enumerate(zip(hands, hand_labels(hands))):
         tracks = {j: point_track(joints[:, h, j], measured[:, h, j], grid.dt, config) for j in POINTS}
         wrists[h] = tracks[WRIST]
         for w, span in enumerate(spans):
             for j, track in tracks.items():
                 for metric, value in _point_metrics(track, span.mask, grid.dt, config, j == WRIST, tremor).items():
-                    values[slot.person, slot.label, JOINT_NAMES[j], w, metric] = value
+                    values[slot.person, label, JOINT_NAMES[j], w, metric] = value
             for (point, metric), value in _shape_metrics(joints[:, h], span.mask, config).items():
-                values[slot.person, slot.label, point, w, metric] = value
+                values[slot.person, label, point, w, metric] = value
     for person, (left, right) in _hand_pairs(hands).items():
         for w, span in enumerate(spans):
             for metric, value in _bimanual_metrics(wrists[left], wrists[right], span.mask, grid.dt, config).items():
@@ -230,11 +222,10 @@ def _hand_pairs(hands: tuple[HandSlot, ...]) -> dict[int | None, tuple[int, int]
 def _gap_notes(measured: np.ndarray, hands: tuple[HandSlot, ...], grid: TimeGrid, config: KinematicsConfig) -> list[str]:
     """One line per hand whose wrist trajectory is split by gaps or too short for any metric."""
     notes = []
-    for h, slot in enumerate(hands):
+    for h, name in enumerate(hand_names(hands)):
         seen = measured[:, h, WRIST]
         track = point_track(np.where(seen[:, None], 0.0, np.nan), seen, grid.dt, config)
         segments = int(track.segment.max()) + 1
-        name = slot.label if slot.person is None else f"person {slot.person} {slot.label}"
         if segments == 0:
             notes.append(
                 f"{name}: no stretch of {smoothing_window(config, grid.dt)} frames without a gap longer than "
@@ -245,15 +236,21 @@ def _gap_notes(measured: np.ndarray, hands: tuple[HandSlot, ...], grid: TimeGrid
     return notes
 
 
+def _still_notes(estimate: dict, hands: tuple[HandSlot, ...], config: KinematicsConfig) -> list[str]:
+    """One line per hand whose wrist has a trajectory but no movement in the whole recording (window 0)."""
+    return [
+        f"{name}: no movement (the wrist never above {config.movement_on_speed:g} m/s for {config.min_movement_s:g} s); "
+        "ldlj and sparc, defined per movement, are left out"
+        for slot, label, name in zip(hands, hand_labels(hands), hand_names(hands))
+        if (slot.person, label, "wrist", 0, "path_length") in estimate and (slot.person, label, "wrist", 0, "ldlj") not in estimate
+    ]
+
+
 def kinematics(poses: Poses, config: KinematicsConfig = KinematicsConfig(), progress: Callable[[int], None] | None = None) -> Kinematics:
     """Every metric of ``poses`` with its confidence interval. ``progress(n)`` is called after each
     of the config.resamples noise draws. Raises KinematicsError for poses it cannot use."""
-    if not poses.hands:
-        raise KinematicsError("the poses have no hands")
-    dt_guess = float(np.median(np.diff(poses.times))) if len(poses) > 1 else 1.0
-    grid = time_grid(poses.frames, poses.times, min_frames=smoothing_window(config, dt_guess))
-    joints = _on_grid(poses.joints, grid, np.nan)
-    measured = _on_grid(poses.valid, grid, False)
+    on = poses_on_grid(poses, config)
+    grid, joints, measured = on.grid, on.joints, on.measured
     spans = windows(grid, config)
     notes = _gap_notes(measured, poses.hands, grid, config)
     try:
@@ -263,7 +260,8 @@ def kinematics(poses: Poses, config: KinematicsConfig = KinematicsConfig(), prog
         tremor = False
         notes.append(f"tremor_band_power left out: {error}")
     estimate = recording_metrics(joints, measured, poses.hands, grid, spans, config, tremor)
-    covariance = None if poses.covariance is None else _on_grid(poses.covariance, grid, np.nan)
+    notes += _still_notes(estimate, poses.hands, config)
+    covariance = None if poses.covariance is None else on_grid(poses.covariance, grid, np.nan)
     draws, uncertainty = noise_draws(joints, measured, covariance, grid.dt, config)
     samples = []
     for k, noise in enumerate(draws):
@@ -283,20 +281,16 @@ def frame_table(poses: Poses, config: KinematicsConfig = KinematicsConfig()) -> 
     the hand seen at that frame; for each of the wrist and fingertips its position (m), velocity
     (m/s), speed (m/s) and whether it was estimated at that frame (valid); the grip aperture (m)
     and the flexion angles (rad). Velocities are NaN outside segments."""
-    if not poses.hands:
-        raise KinematicsError("the poses have no hands")
-    dt_guess = float(np.median(np.diff(poses.times))) if len(poses) > 1 else 1.0
-    grid = time_grid(poses.frames, poses.times, min_frames=smoothing_window(config, dt_guess))
-    joints = _on_grid(poses.joints, grid, np.nan)
-    measured = _on_grid(poses.valid, grid, False)
+    on = poses_on_grid(poses, config)
+    grid, joints, measured = on.grid, on.joints, on.measured
     frames = poses.frames[0] + np.arange(grid.size)
     table: dict[str, list] = {name: [] for name in ("frame", "time", "person", "hand")}
-    for h, slot in enumerate(poses.hands):
+    for h, (slot, label) in enumerate(zip(poses.hands, hand_labels(poses.hands))):
         seen = np.any(measured[:, h], axis=-1)
         table["frame"] += frames[seen].tolist()
         table["time"] += grid.times[seen].tolist()
         table["person"] += [slot.person] * int(seen.sum())
-        table["hand"] += [slot.label] * int(seen.sum())
+        table["hand"] += [label] * int(seen.sum())
         for j in POINTS:
             track = point_track(joints[:, h, j], measured[:, h, j], grid.dt, config)
             name = JOINT_NAMES[j]
