@@ -4,6 +4,7 @@ memory over a run, with video files played in real time as cameras.
     python bench/bench_live.py                                  # 4 cameras, 1080p, 30 fps, 60 s
     python bench/bench_live.py --size 4K --duration 30
     python bench/bench_live.py --cameras 8 --duration 30        # cameras 4-7 repeat 0-3's views
+    python bench/bench_live.py --redetect-every 1 --no-write    # detectors on every untracked set (before the schedule)
 
 The clip is bench_frontend's scene (the man by the bus on a plane moving in front of four
 calibrated cameras, 90 % of the frame's height), 30 frames forward then the same backward, so
@@ -32,7 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_frontend import RESOLUTIONS, scene_clip  # noqa: E402
 from handgraph.clients.frontend.pipeline import build_front_end  # noqa: E402
 from handgraph.clients.frontend.sample_clip import load_photo, write_video  # noqa: E402
-from handgraph.clients.live.causal import CausalFrontEnd, warm_up  # noqa: E402
+from handgraph.clients.live.causal import REDETECT_EVERY, CausalFrontEnd, warm_up  # noqa: E402
 from handgraph.clients.live.pipeline import LiveRun, LiveSettings  # noqa: E402
 from handgraph.clients.live.sources import ReplayClock, open_source  # noqa: E402
 from handgraph.estimators.camera import Rig  # noqa: E402
@@ -88,6 +89,7 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=60.0, help="seconds of live run (default 60)")
     parser.add_argument("--every", type=float, default=10.0, help="seconds between samples (default 10)")
     parser.add_argument("--no-threads-check", action="store_true", help="skip the front end's one-thread vs default-threads measurement")
+    parser.add_argument("--redetect-every", type=int, default=REDETECT_EVERY, help=f"the front end's keyframe schedule, sets (default {REDETECT_EVERY})")
     parser.add_argument("--no-write", action="store_true", help="print only; leave docs/benchmarks.md alone")
     args = parser.parse_args()
 
@@ -105,7 +107,7 @@ def main() -> None:
             print(f"front end per set: one thread {threads['1']:.0f} ms, default threads {threads['default']:.0f} ms", flush=True)
         clock = ReplayClock()
         openers = [open_source(v, realtime=True, loop=True, clock=clock) for v in videos]
-        run = LiveRun(rig, openers, videos, front, LiveSettings(duration_s=args.duration, report_every_s=None))
+        run = LiveRun(rig, openers, videos, front, LiveSettings(duration_s=args.duration, report_every_s=None, redetect_every=args.redetect_every))
         rows, stop = [], threading.Event()
 
         def sample():

@@ -64,6 +64,12 @@ def add_parser(sub) -> None:
         help="address the live view listens on (default: 127.0.0.1; the view has no authentication, so open it wider only on a trusted network)",
     )  # fmt: skip
     parser.add_argument("--min-confidence", type=float, default=0.1, help="drop joints less confident than this (default: 0.1)")
+    parser.add_argument(
+        "--people", type=int, default=1, metavar="N",
+        help="find up to N people per view (the offline `detect --people N` pass, forward only) and associate their hands "
+        "across views and time in the 3D stage (in-process, or an association session with --server); the output's hands "
+        "carry person (default 1: the most confident person, hands left and right)",
+    )  # fmt: skip
     parser.add_argument("--config", help="estimator configuration, .toml or .json (see EstimatorConfig)")
     add_model_arguments(parser, threads_default="1: the cameras, the front end and the 3D stage share the cores")
     add_remote_arguments(parser)
@@ -75,6 +81,8 @@ def _check(args) -> None:
         raise UsageError(f"--max-frames must be 1 or more, got {args.max_frames}")
     if not 0.0 <= args.min_confidence <= 1.0:
         raise UsageError(f"--min-confidence must be in [0, 1], got {args.min_confidence}")
+    if args.people < 1:
+        raise UsageError(f"--people must be 1 or more, got {args.people}")
     if args.report_every < 0:
         raise UsageError(f"--report-every must be 0 or more, got {args.report_every}")
     if args.view_port is not None and not 0 <= args.view_port <= 65535:
@@ -109,6 +117,8 @@ def run_live(args) -> int:
     if len(args.cameras) != len(rig):
         raise UsageError(f"--cameras: {len(args.cameras)} sources for a rig of {len(rig)} cameras ({', '.join(rig.names)}); give one per camera, in that order")
     config = load_config(args.config) if args.config else EstimatorConfig()
+    if args.people > config.max_people:
+        raise UsageError(f"--people {args.people}: the estimator follows at most max_people = {config.max_people} people (raise it with --config)")
     try:
         clock = ReplayClock()  # the files replayed play in sync
         openers = [open_source(text, realtime=args.realtime, clock=clock, loop=args.loop) for text in args.cameras]
@@ -133,13 +143,13 @@ def run_live(args) -> int:
             settings = LiveSettings(
                 period_s=1.0 / args.fps if args.fps else None, max_sets=args.max_frames, duration_s=args.duration,
                 report_every_s=args.report_every or None, stall_s=args.stall_timeout, min_confidence=args.min_confidence,
-                side_check=not args.no_side_check,
+                side_check=not args.no_side_check, people=args.people,
             )  # fmt: skip
             writer = PosesWriter(Path(args.out)) if args.out else None
             if client is not None:
-                estimator = lambda fitted, figures: RemoteEstimator(client, fitted, config, figures)  # noqa: E731
+                estimator = lambda fitted, figures: RemoteEstimator(client, fitted, config, figures, people=args.people)  # noqa: E731
             else:
-                estimator = lambda fitted, figures: LocalEstimator(fitted, config)  # noqa: E731
+                estimator = lambda fitted, figures: LocalEstimator(fitted, config, people=args.people)  # noqa: E731
             run = LiveRun(rig, openers, args.cameras, front, settings, estimator, writer, view=view)
             try:
                 figures = run.run()

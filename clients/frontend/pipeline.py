@@ -531,38 +531,59 @@ def _bar(total: int, description: str, progress: bool | None):
 # Several people: every person's hands, unassigned
 
 
+class PeopleFinder:
+    """Every person's hands in each of ``cameras`` views (:mod:`.people`), one frame set at a
+    time, forward only, each hand with its view_track id (:class:`~.view_tracks.ViewTracker`):
+    the offline several-people pass and ``handgraph live --people N`` share it."""
+
+    def __init__(self, front: FrontEnd, cameras: int, max_people: int):
+        self.front, self.max_people = front, int(max_people)
+        self._trackers = [ViewTracker() for _ in range(cameras)]
+        self._previous: list[list[FoundHand]] = [[] for _ in range(cameras)]
+        self._sets = 0
+        self.most_people = 0  # the most people one view held so far
+
+    def step(self, images: Sequence[np.ndarray | None]) -> list[list[tuple[FoundHand, int]]]:
+        """images per camera ([H, W, 3] uint8 BGR; None: absent, its tracks end) -> per camera,
+        its hands with their view_track ids, by id."""
+        present = [c for c, image in enumerate(images) if image is not None]
+        batch = [images[c] for c in present]
+        people = find_people(self.front.person, batch, self.max_people)
+        poses = estimate_all_poses(self.front.pose, batch, people, self.max_people)
+        search = self.front.palm is not None and self._sets % PALM_EVERY == 0
+        palms = find_palms(self.front.palm, batch) if search else [[] for _ in batch]
+        self.most_people = max([self.most_people, *map(len, poses)])
+        frame: list[list[tuple[FoundHand, int]]] = [[] for _ in images]
+        for c in range(len(images)):
+            if images[c] is None:  # the hand will have moved: start afresh when the camera is back
+                self._trackers[c], self._previous[c] = ViewTracker(), []
+        for i, c in enumerate(present):
+            hands = hands_of_view(self.front.hand, self.front.palm, batch[i], poses[i], self.front.pose.hand_joints, self._previous[c], self.max_people, palms[i])
+            ids = self._trackers[c].update(np.array([hand.keypoints for hand in hands]).reshape(-1, 21, 2))
+            frame[c] = sorted(zip(hands, ids.tolist()), key=lambda pair: pair[1])
+            self._previous[c] = hands
+        self._sets += 1
+        return frame
+
+
 def _people_pass(videos: MultiVideo, front: FrontEnd, max_people: int, bar) -> tuple[list, int]:
-    """Per frame and camera, the hands found (:mod:`.people`) with their view_track ids
-    (:class:`~.view_tracks.ViewTracker`), forward in time; and the most people one view held."""
-    C = len(videos.cameras)
-    trackers = [ViewTracker() for _ in range(C)]
-    previous: list[list[FoundHand]] = [[] for _ in range(C)]
-    found, most_people = [], 0
+    """Per frame and camera, the hands found with their view_track ids (:class:`PeopleFinder`),
+    forward in time; and the most people one view held."""
+    finder = PeopleFinder(front, len(videos.cameras), max_people)
+    found = []
     for _, images in videos:
-        people = find_people(front.person, images, max_people)
-        poses = estimate_all_poses(front.pose, images, people, max_people)
-        search = front.palm is not None and len(found) % PALM_EVERY == 0
-        palms = find_palms(front.palm, images) if search else [[] for _ in images]
-        most_people = max([most_people, *map(len, poses)])
-        frame = []
-        for c, image in enumerate(images):
-            hands = hands_of_view(front.hand, front.palm, image, poses[c], front.pose.hand_joints, previous[c], max_people, palms[c])
-            ids = trackers[c].update(np.array([hand.keypoints for hand in hands]).reshape(-1, 21, 2))
-            frame.append(sorted(zip(hands, ids.tolist()), key=lambda pair: pair[1]))
-            previous[c] = hands
-        found.append(frame)
+        found.append(finder.step(images))
         bar.update(1)
-    return found[: videos.length], most_people  # a video may have ended early
+    return found[: videos.length], finder.most_people  # a video may have ended early
 
 
-def _unassigned(found: list, videos: MultiVideo, rig: Rig, min_confidence: float) -> Detections:
-    """Detections without identities (docs/formats.md, "Several people"): slot (side, k) of a
-    view and frame is its k-th hand of that side, listed by view_track; with view_track and body."""
-    T, C = len(found), len(rig)
-    most = {side: max((sum(hand.side == side for hand, _ in view) for frame in found for view in frame), default=0) for side in HAND_SIDES}
-    slots = tuple(HandSlot(side, k) for side in HAND_SIDES for k in range(most[side]))
+def people_arrays(found: list, cameras: int, slots: Sequence[HandSlot], min_confidence: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Frames of :meth:`PeopleFinder.step` in ``slots`` (side, k): slot (side, k) of a view and
+    frame is its k-th hand of that side, listed by view_track (hands beyond the slots are left
+    out); keypoints [T, C, H, 21, 2], confidence [T, C, H, 21], view_track and body [T, C, H]
+    (-1: none), joints under ``min_confidence`` dropped."""
+    T, C, H = len(found), cameras, len(slots)
     index = {slot: i for i, slot in enumerate(slots)}
-    H = len(slots)
     keypoints = np.full((T, C, H, 21, 2), np.nan)
     confidence = np.zeros((T, C, H, 21))
     view_track = np.full((T, C, H), -1, dtype=np.int64)
@@ -571,13 +592,23 @@ def _unassigned(found: list, videos: MultiVideo, rig: Rig, min_confidence: float
         for c, view in enumerate(frame):
             listed = {side: 0 for side in HAND_SIDES}
             for hand, track in view:
-                h = index[HandSlot(hand.side, listed[hand.side])]
+                h = index.get(HandSlot(hand.side, listed[hand.side]))
                 listed[hand.side] += 1
-                keypoints[t, c, h], confidence[t, c, h] = hand.keypoints, hand.scores
-                view_track[t, c, h], body[t, c, h] = track, hand.body
+                if h is not None:
+                    keypoints[t, c, h], confidence[t, c, h] = hand.keypoints, hand.scores
+                    view_track[t, c, h], body[t, c, h] = track, hand.body
     drop_unconfident(keypoints, confidence, min_confidence)
     gone = ~(confidence > 0).any(axis=-1)  # a hand none of whose joints is left has no hints either
     view_track[gone], body[gone] = -1, -1
+    return keypoints, confidence, view_track, body
+
+
+def _unassigned(found: list, videos: MultiVideo, rig: Rig, min_confidence: float) -> Detections:
+    """Detections without identities (docs/formats.md, "Several people"): slot (side, k) of a
+    view and frame is its k-th hand of that side, listed by view_track; with view_track and body."""
+    most = {side: max((sum(hand.side == side for hand, _ in view) for frame in found for view in frame), default=0) for side in HAND_SIDES}
+    slots = tuple(HandSlot(side, k) for side in HAND_SIDES for k in range(most[side]))
+    keypoints, confidence, view_track, body = people_arrays(found, len(rig), slots, min_confidence)
     return Detections(keypoints, confidence, videos.frame_numbers, videos.times, rig.names, slots, False, view_track, body)
 
 

@@ -6,12 +6,17 @@ there is no future, so per camera and hand (the subject's left or right):
 
 1. a hand with a track goes on with it: the tracker (the landmark tracker by default, with its
    palm re-detection near the last box) gives this frame's box and keypoints;
-2. a hand without one (at the start, or because its track failed just now or earlier) needs a
-   keyframe: the person detector and body model run on that view (all such views of the set as
-   one batch), and where the hand's keyframe score is above the published threshold (0.3) and
-   its joints place a box, a new track starts there, at once, on this same frame. A track that
-   fails is so re-detected in the frame it fails in. The body model runs only where a hand
-   needs it, so a set whose hands are all tracked costs the hand model alone.
+2. a hand without one needs a keyframe: the person detector and body model run on that view
+   (all such views of the set as one batch), and where the hand's keyframe score is above the
+   published threshold (0.3) and its joints place a box, a new track starts there, at once, on
+   this same frame. As MediaPipe's own live graphs do, the detectors run when a track is lost
+   (a track that fails is re-detected in the frame it fails in, and a view seen for the first
+   time, or again after an absence, is detected at once), and otherwise, for a hand that has
+   no track (not in view, or below the threshold), only on a keyframe schedule: every
+   ``redetect_every`` sets of that view. Without the schedule a view with one hand out of
+   sight paid the person and body models on every set (in the 4-camera benchmark clip, every
+   set: docs/benchmarks.md, "Live: profile"); a set whose hands are all tracked, or whose
+   views are not due, costs the hand model alone.
 
 Then, as offline: a hand claimed by both of a view's tracks keeps one side
 (:func:`~handgraph.clients.frontend.sides.resolve_shared_hands`, with the body model's wrists
@@ -30,18 +35,23 @@ import numpy as np
 from handgraph.clients.frontend.pipeline import (
     DEFAULT_MIN_CONFIDENCE,
     FrontEnd,
+    PeopleFinder,
     body_seeds,
     detect_persons,
     drop_unconfident,
     estimate_poses,
     hand_arrays,
+    people_arrays,
 )
 from handgraph.clients.frontend.sides import harmonise_views, resolve_shared_hands
 from handgraph.clients.frontend.stages import HandBox, HandTracker, PersonBox
 from handgraph.clients.frontend.tracking import KEYFRAME_THRESHOLD
 from handgraph.estimators.camera import Rig
+from handgraph.estimators.types import HAND_SIDES, FrameDetections, HandSlot
 
-__all__ = ["CausalFrontEnd", "warm_up"]
+__all__ = ["REDETECT_EVERY", "CausalFrontEnd", "CausalPeopleFrontEnd", "warm_up"]
+
+REDETECT_EVERY = 10  # sets between keyframe runs for a view's untracked hand (1/3 s at 30 fps)
 
 
 def warm_up(front: FrontEnd, size: tuple[int, int] = (640, 480)) -> None:
@@ -60,14 +70,22 @@ def warm_up(front: FrontEnd, size: tuple[int, int] = (640, 480)) -> None:
 
 class CausalFrontEnd:
     """The front end ``front`` run one frame set at a time (module docstring), for ``rig``'s
-    cameras in its order (the rig as the sources record: sizes fitted)."""
+    cameras in its order (the rig as the sources record: sizes fitted). redetect_every: the
+    keyframe schedule for untracked hands, in sets (1: every set, as before the schedule)."""
 
-    def __init__(self, front: FrontEnd, rig: Rig, *, min_confidence: float = DEFAULT_MIN_CONFIDENCE, side_check: bool = True):
+    def __init__(
+        self, front: FrontEnd, rig: Rig, *, min_confidence: float = DEFAULT_MIN_CONFIDENCE, side_check: bool = True,
+        redetect_every: int = REDETECT_EVERY,
+    ):  # fmt: skip
         if not 0.0 <= float(min_confidence) <= 1.0:
             raise ValueError(f"min_confidence must be in [0, 1], got {min_confidence}")
+        if int(redetect_every) < 1:
+            raise ValueError(f"redetect_every must be 1 or more sets, got {redetect_every}")
         self.front, self.rig = front, rig
         self.min_confidence, self.side_check = float(min_confidence), side_check
+        self.redetect_every = int(redetect_every)
         self._tracks: list[list[HandTracker | None]] = [[None, None] for _ in rig.cameras]
+        self._since_keyframe: list[int | None] = [None] * len(rig)  # sets since a view's body run (None: due now)
         self.counts = {"sets": 0, "body_runs": 0, "keyframes": 0, "tracks_ended": 0, "redetections": 0, "shared_hands": 0, "views_swapped": 0}
 
     def step(self, images: Sequence[np.ndarray | None]) -> tuple[np.ndarray, np.ndarray]:
@@ -80,11 +98,13 @@ class CausalFrontEnd:
         hands = [[None, None] for _ in range(C)]
         for c, image in enumerate(images):
             if image is None:
-                self._tracks[c] = [None, None]
+                self._tracks[c], self._since_keyframe[c] = [None, None], None
                 continue
             for s, tracker in enumerate(self._tracks[c]):
                 if tracker is not None:
                     hands[c][s] = self._follow(c, s, tracker, image)
+                    if self._tracks[c][s] is None:  # lost just now: re-detected in this set
+                        self._since_keyframe[c] = None
         wrists, wrist_scores = self._start_tracks(images, hands)
         keypoints = np.full((C, 2, 21, 2), np.nan)
         confidence = np.zeros((C, 2, 21))
@@ -103,6 +123,16 @@ class CausalFrontEnd:
         self.counts["sets"] += 1
         return keypoints, confidence
 
+    @property
+    def hands(self) -> tuple[HandSlot, ...]:
+        """The slots of :meth:`frame`'s detections: the left and right hand."""
+        return tuple(HandSlot(side) for side in HAND_SIDES)
+
+    def frame(self, index: int, time: float, images: Sequence[np.ndarray | None]) -> FrameDetections:
+        """:meth:`step` as the frame ``index`` at ``time`` s of the rig's cameras."""
+        keypoints, confidence = self.step(images)
+        return FrameDetections(index, time, keypoints, confidence, self.rig.names, self.hands)
+
     def _follow(self, c: int, s: int, tracker: HandTracker, image: np.ndarray):
         """This frame's hand of a live track, or None where the track fails (it ends)."""
         before = getattr(tracker, "redetections", 0)
@@ -115,12 +145,22 @@ class CausalFrontEnd:
         hand = getattr(tracker, "last", None)
         return hand if hand is not None else self.front.hand(image, box)  # a tracker without keypoints
 
+    def _due(self, c: int) -> bool:
+        """Whether view ``c``'s untracked hands get a keyframe run in this set (module docstring, 2)."""
+        since = self._since_keyframe[c]
+        return since is None or since + 1 >= self.redetect_every
+
     def _start_tracks(self, images, hands) -> tuple[np.ndarray, np.ndarray]:
         """Keyframes for the hands without a track (module docstring, 2); the body model's
         wrists [C, 2, 2] and their scores [C, 2] where it ran (NaN and 0 elsewhere)."""
         C = len(images)
         wrists, wrist_scores = np.full((C, 2, 2), np.nan), np.zeros((C, 2))
-        views = [c for c, image in enumerate(images) if image is not None and None in self._tracks[c]]
+        views = [c for c, image in enumerate(images) if image is not None and None in self._tracks[c] and self._due(c)]
+        for c, image in enumerate(images):
+            if image is not None and self._since_keyframe[c] is not None:
+                self._since_keyframe[c] += 1
+        for c in views:
+            self._since_keyframe[c] = 0
         if not views:
             return wrists, wrist_scores
         batch = [images[c] for c in views]
@@ -140,3 +180,38 @@ class CausalFrontEnd:
                 hand = getattr(tracker, "last", None)
                 hands[c][s] = hand if hand is not None else self.front.hand(images[c], seed.box)
         return wrists, wrist_scores
+
+
+class CausalPeopleFrontEnd:
+    """Every person of each view, one frame set at a time (``handgraph live --people N``): the
+    offline several-people pass (:class:`~handgraph.clients.frontend.pipeline.PeopleFinder`),
+    which already runs forward only, so each set's hands are what offline ``detect --people N``
+    gives for that frame, given the same earlier frames. Its detections carry no identity
+    (``assigned`` False) but each hand's ``view_track`` and ``body`` hints, in ``2 N`` slots
+    per side (slot (side, k): a view's k-th hand of that side, by view_track), for the
+    association (:class:`~handgraph.estimators.multiperson.AssociatingSmoother`)."""
+
+    def __init__(self, front: FrontEnd, rig: Rig, people: int, *, min_confidence: float = DEFAULT_MIN_CONFIDENCE):
+        if int(people) < 2:
+            raise ValueError(f"people must be 2 or more (1: CausalFrontEnd), got {people}")
+        if not 0.0 <= float(min_confidence) <= 1.0:
+            raise ValueError(f"min_confidence must be in [0, 1], got {min_confidence}")
+        self.rig, self.min_confidence = rig, float(min_confidence)
+        self._finder = PeopleFinder(front, len(rig), int(people))
+        # A view holds at most 2 N hands (people.py, 6), all of one side where the body model
+        # swapped some: 2 N slots per side hold every one.
+        self.hands = tuple(HandSlot(side, k) for side in HAND_SIDES for k in range(2 * int(people)))
+        self.counts = {"sets": 0, "hands": 0, "most_people": 0}
+
+    def frame(self, index: int, time: float, images: Sequence[np.ndarray | None]) -> FrameDetections:
+        """images per camera in rig order ([H, W, 3] uint8 BGR, None: absent) -> the frame
+        ``index`` at ``time`` s: keypoints [C, 4 N, 21, 2], confidence [C, 4 N, 21], view_track
+        and body [C, 4 N] (-1: none)."""
+        if len(images) != len(self.rig):
+            raise ValueError(f"expected {len(self.rig)} images (one per camera, None where absent), got {len(images)}")
+        found = self._finder.step(images)
+        keypoints, confidence, view_track, body = people_arrays([found], len(self.rig), self.hands, self.min_confidence)
+        self.counts["sets"] += 1
+        self.counts["hands"] += int((confidence[0] > 0).any(axis=-1).sum())
+        self.counts["most_people"] = self._finder.most_people
+        return FrameDetections(index, time, keypoints[0], confidence[0], self.rig.names, self.hands, False, view_track[0], body[0])

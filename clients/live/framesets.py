@@ -18,6 +18,7 @@ front-end step and memory holds at most one waiting set.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections.abc import Sequence
@@ -73,6 +74,7 @@ class FrameSetGrouper:
             raise ValueError(f"period_s must be > 0, got {period_s}")
         self.board, self.period_s = board, float(period_s)
         self._used = [-1] * len(board.frames)  # per camera, the index of the last frame put in a set
+        self._last_time = -math.inf  # the last set's time
         self.sets = 0
 
     def _fresh(self) -> list[bool]:
@@ -80,9 +82,32 @@ class FrameSetGrouper:
 
     def next_set(self, stop: threading.Event, timeout: float | None = None) -> FrameSet | None:
         """The next set; None once every camera has ended (and nothing new is left), when
-        ``stop`` is set, or after ``timeout`` seconds without any new frame."""
-        board = self.board
+        ``stop`` is set, or after ``timeout`` seconds without any new frame. Frames that would
+        make a set no later than the last one (a lagging camera's frame, come after its set was
+        formed without it) are dropped: the 3D stage takes frames in time order."""
         deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            candidates = self._candidates(stop, deadline)
+            if candidates is None:
+                return None
+            set_time, members, skew = group_frames(candidates, self.period_s)
+            if set_time > self._last_time:
+                break
+            for c, candidate in enumerate(candidates):
+                if candidate is not None and candidate.time <= self._last_time:
+                    self._used[c] = candidate.index
+        for c, (candidate, member) in enumerate(zip(candidates, members)):
+            # A member is used; a frame too far behind the set is dropped (its camera lags: its
+            # next frame may fit the next set); one too far ahead waits for the next set.
+            if member is not None or (candidate is not None and candidate.time < set_time):
+                self._used[c] = candidate.index
+        self.sets += 1
+        self._last_time = set_time
+        return FrameSet(self.sets - 1, set_time, tuple(members), skew)
+
+    def _candidates(self, stop: threading.Event, deadline: float | None) -> list[TimedFrame | None] | None:
+        """Per camera its new frame or None, once some camera has one (None: as next_set)."""
+        board = self.board
         with board.condition:
             while not any(self._fresh()):
                 if stop.is_set() or all(board.ended):
@@ -98,16 +123,7 @@ class FrameSetGrouper:
                 if left <= 0 or stop.is_set():
                     break
                 board.condition.wait(left)
-            fresh = self._fresh()
-            candidates = [frame if new else None for frame, new in zip(board.frames, fresh)]
-        set_time, members, skew = group_frames(candidates, self.period_s)
-        for c, (candidate, member) in enumerate(zip(candidates, members)):
-            # A member is used; a frame too far behind the set is dropped (its camera lags: its
-            # next frame may fit the next set); one too far ahead waits for the next set.
-            if member is not None or (candidate is not None and candidate.time < set_time):
-                self._used[c] = candidate.index
-        self.sets += 1
-        return FrameSet(self.sets - 1, set_time, tuple(members), skew)
+            return [frame if new else None for frame, new in zip(board.frames, self._fresh())]
 
 
 class LatestSlot:

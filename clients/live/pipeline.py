@@ -38,16 +38,18 @@ from handgraph.clients.frontend.errors import FrontEndWarning
 from handgraph.clients.frontend.pipeline import DEFAULT_MIN_CONFIDENCE, FrontEnd, camera_for_video
 from handgraph.clients.frontend.video import VideoError
 from handgraph.clients.liveview import LiveView
+from handgraph.estimators.association import FrameObservations
 from handgraph.estimators.camera import Rig
 from handgraph.estimators.config import EstimatorConfig
 from handgraph.estimators.incremental import IncrementalSmoother
+from handgraph.estimators.multiperson import AssociatingSmoother
 from handgraph.estimators.io.poses import poses_jsonl_line
 from handgraph.estimators.types import HAND_SIDES, FrameDetections, FramePoses, HandSlot
 from handgraph.service.memory import CHECK_EVERY_S, GROWTH_MIB, limit_arenas, release_freed_memory, resident_mib
 from handgraph.service.workers import _by_hand as joints_by_hand
 from handgraph.service.workers import _revised as revised_since
 
-from .causal import CausalFrontEnd
+from .causal import REDETECT_EVERY, CausalFrontEnd, CausalPeopleFrontEnd
 from .figures import LiveFigures, format_figures
 from .framesets import FrameSet, FrameSetGrouper, LatestSlot
 from .sources import STALL_S, CameraReader, FrameBoard
@@ -99,18 +101,22 @@ class PosesWriter:
 
 
 class LocalEstimator:
-    """3D in this process: an IncrementalSmoother over the two hand slots; every
-    REVISION_EVERY frames the frames still in its window whose estimate moved (more than the
-    service's REVISION_TOLERANCE_M, or a joint became valid or invalid) are revisions."""
+    """3D in this process: an IncrementalSmoother over the two hand slots, or with ``people``
+    above 1 an AssociatingSmoother (the frames' hands carry no identity: it associates them and
+    each result's hands carry ``person``); every REVISION_EVERY frames the frames still in its
+    window whose estimate moved (more than the service's REVISION_TOLERANCE_M, or a joint
+    became valid or invalid) are revisions."""
 
-    def __init__(self, rig: Rig, config: EstimatorConfig | None = None, revision_every: int = REVISION_EVERY):
-        self.smoother = IncrementalSmoother(rig, config or EstimatorConfig(), HAND_SLOTS)
+    def __init__(self, rig: Rig, config: EstimatorConfig | None = None, revision_every: int = REVISION_EVERY, people: int = 1):
+        config = config or EstimatorConfig()
+        self.people = int(people)
+        self.smoother = AssociatingSmoother(rig, config) if self.people > 1 else IncrementalSmoother(rig, config, HAND_SLOTS)
         self.revision_every = revision_every
 
     def run(self, frames: Iterator[FrameDetections], on_result: Callable[[FramePoses], None], on_revision: Callable[[FramePoses], None]) -> None:
         sent: dict[int, dict] = {}  # frame -> {hand: joints} as last written
         for count, frame in enumerate(frames, start=1):
-            poses = self.smoother.add(frame)
+            poses = self.smoother.add(FrameObservations.from_detections(frame) if self.people > 1 else frame)
             sent[poses.frame] = joints_by_hand(poses)
             on_result(poses)
             if self.revision_every and count % self.revision_every == 0:
@@ -125,15 +131,21 @@ class LocalEstimator:
 
 
 class RemoteEstimator:
-    """3D on a handgraph server: one session over the two hand slots, frames through its Stream
+    """3D on a handgraph server: one session over the two hand slots (with ``people`` above 1,
+    an association session: the server associates the hands, as for ``handgraph smooth`` of
+    detections without identities), frames through its Stream
     (:meth:`~handgraph.clients.client.RemoteSession.stream`: reconnects and resends after a
     dropped connection; revisions come from the server)."""
 
-    def __init__(self, client, rig: Rig, config: EstimatorConfig | None = None, figures: LiveFigures | None = None):
+    def __init__(self, client, rig: Rig, config: EstimatorConfig | None = None, figures: LiveFigures | None = None, people: int = 1):
         self.client, self.rig, self.config, self.figures = client, rig, config, figures
+        self.people = int(people)
 
     def run(self, frames: Iterator[FrameDetections], on_result, on_revision) -> None:
-        with self.client.session(self.rig, self.config, HAND_SLOTS) as session:
+        associate = self.people > 1
+        if associate:
+            frames = (FrameObservations.from_detections(frame) for frame in frames)
+        with self.client.session(self.rig, self.config, HAND_SLOTS, associate=associate) as session:
             # One frame in flight: the next frame is not ready when a result comes, and a wider
             # window would hold each result back until the frames after it were sent.
             for poses in session.stream(frames, on_revision=lambda sequence, revised: on_revision(revised), window=1):
@@ -166,7 +178,10 @@ class LiveSettings:
     3D stage; duration_s: after this long (None: until the sources end or the run is stopped).
     report_every_s: print the figures this often (None: never). start_timeout_s: how long the
     cameras have to deliver their first frames. stall_s: a camera silent this long is
-    reconnected. min_confidence, side_check: the front end's (:class:`~.causal.CausalFrontEnd`)."""
+    reconnected. min_confidence, side_check, redetect_every: the front end's
+    (:class:`~.causal.CausalFrontEnd`).
+    people: every person of a view, up to this many (:class:`~.causal.CausalPeopleFrontEnd`;
+    the 3D stage must then associate: LocalEstimator's or RemoteEstimator's ``people``)."""
 
     period_s: float | None = None
     max_sets: int | None = None
@@ -176,6 +191,8 @@ class LiveSettings:
     stall_s: float = STALL_S
     min_confidence: float = DEFAULT_MIN_CONFIDENCE
     side_check: bool = True
+    redetect_every: int = REDETECT_EVERY
+    people: int = 1
 
 
 class LiveRun:
@@ -243,7 +260,13 @@ class LiveRun:
                 rates = [reader.fps for reader in self.readers if reader.fps]
                 self.period_s = 1.0 / (max(rates) if rates else DEFAULT_FPS)
             self.fitted_rig = fit_rig(self.rig, sizes, self.sources)
-            front = CausalFrontEnd(self.front, self.fitted_rig, min_confidence=self.settings.min_confidence, side_check=self.settings.side_check)
+            if self.settings.people > 1:
+                front = CausalPeopleFrontEnd(self.front, self.fitted_rig, self.settings.people, min_confidence=self.settings.min_confidence)
+            else:
+                front = CausalFrontEnd(
+                    self.front, self.fitted_rig, min_confidence=self.settings.min_confidence, side_check=self.settings.side_check,
+                    redetect_every=self.settings.redetect_every,
+                )  # fmt: skip
             estimator = self._make_estimator(self.fitted_rig, self.figures)
             threads = [
                 threading.Thread(target=self._guard, args=(self._group,), name="live grouper", daemon=True),
@@ -316,7 +339,7 @@ class LiveRun:
                 self.figures.set_dropped()
         self._slot.close()
 
-    def _detect(self, front: CausalFrontEnd) -> None:
+    def _detect(self, front: CausalFrontEnd | CausalPeopleFrontEnd) -> None:
         sizes = [camera.size for camera in self.fitted_rig.cameras]
         warned: set[int] = set()
         sent = 0
@@ -331,8 +354,7 @@ class LiveRun:
                     if c not in warned:
                         warned.add(c)
                         warnings.warn(f"{self.sources[c]}: frames are now {image.shape[1]}x{image.shape[0]}, not {sizes[c][0]}x{sizes[c][1]}: left out", FrontEndWarning, stacklevel=2)
-            keypoints, confidence = front.step(images)
-            frame = FrameDetections(frame_set.index, frame_set.time - self._start, keypoints, confidence, self.fitted_rig.names, HAND_SLOTS)
+            frame = front.frame(frame_set.index, frame_set.time - self._start, images)
             self._capture_times[frame.frame] = frame_set.time
             self.figures.set_detected(front.counts)
             if self.view is not None:

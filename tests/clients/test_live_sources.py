@@ -83,6 +83,21 @@ def test_the_grouper_keeps_a_frame_ahead_for_the_next_set_drops_one_behind_and_n
     assert grouper.next_set(stop) is None
 
 
+def test_the_grouper_drops_a_lagging_frame_that_would_make_a_set_no_later_than_the_last():
+    board = FrameBoard(2)
+    grouper = FrameSetGrouper(board, period_s=0.1)
+    stop = threading.Event()
+    board.publish(0, frame(1.0, 0))
+    first = grouper.next_set(stop, timeout=0.01)  # camera 1's frame 0 is not there in time
+    assert first.time == 1.0 and first.frames[1] is None
+    board.publish(1, frame(1.0, 0))  # it comes after its set was formed: no set of its own at 1.0
+    assert grouper.next_set(stop, timeout=0.05) is None
+    board.publish(0, frame(1.1, 1))
+    board.publish(1, frame(1.1, 1))
+    second = grouper.next_set(stop)
+    assert second.index == 1 and second.time == pytest.approx(1.1) and all(f is not None for f in second.frames)
+
+
 def test_the_grouper_gives_up_after_its_timeout_or_when_stopped():
     board = FrameBoard(2)
     grouper = FrameSetGrouper(board, period_s=0.1)
