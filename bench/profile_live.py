@@ -34,7 +34,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_frontend import RESOLUTIONS  # noqa: E402
-from bench_live import looping_clip  # noqa: E402
+from bench_live import HALF_LOOP, looping_clip  # noqa: E402
 from handgraph.clients.frontend import mediapipe_models  # noqa: E402
 from handgraph.clients.frontend.pipeline import build_front_end  # noqa: E402
 from handgraph.clients.live import causal  # noqa: E402
@@ -68,9 +68,11 @@ class Stopwatch:
         self.calls.clear()
 
 
-def decode(videos: list[str]) -> tuple[list[list[np.ndarray]], dict]:
-    """Every frame of the videos ([T][C] images), and the median ms of grab() and retrieve() per frame."""
-    grabs, retrieves, frames = [], [], []
+def decode(videos: list[str], keep: set[int]) -> tuple[dict[int, list[np.ndarray]], dict]:
+    """The frames numbered in ``keep`` of every video ({t: [C] images}), and the median ms of
+    grab() and retrieve() per frame over every frame (the others freed at once, as a reader
+    frees the frames no set took: holding them all would measure memory pressure instead)."""
+    grabs, retrieves, frames = [], [], {t: [] for t in keep}
     for video in videos:
         capture = cv2.VideoCapture(video)
         for t in range(10**6):
@@ -81,9 +83,8 @@ def decode(videos: list[str]) -> tuple[list[list[np.ndarray]], dict]:
             _, image = capture.retrieve()
             retrieves.append((time.perf_counter() - grabbed) * 1000)
             grabs.append((grabbed - tick) * 1000)
-            if t == len(frames):
-                frames.append([])
-            frames[t].append(image)
+            if t in frames:
+                frames[t].append(image)
         capture.release()
     return frames, {"grab": float(np.median(grabs)), "retrieve": float(np.median(retrieves))}
 
@@ -113,8 +114,9 @@ def main() -> None:
     warm_up(front, size)
     with tempfile.TemporaryDirectory(prefix="handgraph-profile-live-") as scratch:
         rig, videos = looping_clip(size, args.cameras, Path(scratch))
-        clip, decode_ms = decode(videos)
-    frames = [clip[(t * args.stride) % len(clip)] for t in range(args.sets)]
+        numbers = [(t * args.stride) % (2 * HALF_LOOP) for t in range(args.sets)]
+        clip, decode_ms = decode(videos, set(numbers))
+    frames = [clip[number] for number in numbers]
     watch = Stopwatch()
     instrument(front, watch)
     variants = {"before (detectors on every set)": 1, f"after (keyframes every {REDETECT_EVERY} sets)": REDETECT_EVERY}
