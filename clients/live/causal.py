@@ -22,8 +22,11 @@ Then, as offline: a hand claimed by both of a view's tracks keeps one side
 (:func:`~handgraph.clients.frontend.sides.resolve_shared_hands`, with the body model's wrists
 where it ran on this frame), a view whose two sides disagree with three or more other views is
 swapped (:func:`~handgraph.clients.frontend.sides.harmonise_views`), and joints under
-``min_confidence`` are dropped. A camera absent from a set loses its tracks (the hand will have
-moved): it starts again from a keyframe when it is back.
+``min_confidence`` are dropped. A camera absent from a set (its reader was late for it, or it
+reconnects) keeps its tracks: its next frame is one more frame period on, no farther than after
+a dropped set, and a track that fails there is re-detected at once; its untracked hands are
+looked for as soon as it is back. (Ending a view's tracks whenever its camera missed a set made
+every such return a keyframe for both hands: under load, most of the body runs of a live run.)
 """
 
 from __future__ import annotations
@@ -98,7 +101,7 @@ class CausalFrontEnd:
         hands = [[None, None] for _ in range(C)]
         for c, image in enumerate(images):
             if image is None:
-                self._tracks[c], self._since_keyframe[c] = [None, None], None
+                self._since_keyframe[c] = None
                 continue
             for s, tracker in enumerate(self._tracks[c]):
                 if tracker is not None:

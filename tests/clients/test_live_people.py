@@ -23,7 +23,8 @@ import pytest
 from handgraph.clients.cli.main import main
 from handgraph.clients.frontend.pipeline import build_front_end
 from handgraph.clients.client import Client
-from handgraph.clients.frontend.sample_clip import plane, write_sample_clip
+from handgraph.clients.frontend.sample_clip import load_photo, plane, write_sample_clip
+from handgraph.clients.frontend.video import open_videos
 from handgraph.clients.live.causal import CausalFrontEnd, CausalPeopleFrontEnd, warm_up
 from handgraph.clients.live.pipeline import LiveRun, LiveSettings, LocalEstimator, PosesWriter, RemoteEstimator
 from handgraph.clients.live.sources import ReplayClock, open_source
@@ -69,6 +70,21 @@ def test_untracked_hands_are_looked_for_on_the_keyframe_schedule(front, sample_r
         CausalFrontEnd(front, rig, redetect_every=0)
     with pytest.raises(ValueError, match="people must be 2 or more"):
         CausalPeopleFrontEnd(front, rig, 1)
+
+
+def test_a_camera_absent_from_a_set_keeps_its_tracks(front, tmp_path):
+    written = write_sample_clip(tmp_path / "sample", 3, photo=load_photo())
+    rig = read_rig(written.rig)
+    with open_videos([str(v) for v in written.videos]) as videos:
+        sets = [images for _, images in videos]
+    causal = CausalFrontEnd(front, rig)
+    causal.step(sets[0])
+    started = dict(causal.counts)
+    assert started["keyframes"] == 2 * len(rig), "both hands tracked in every view from the first set"
+    causal.step([None, *sets[1][1:]])  # camera 0's frame missed this set
+    keypoints, _ = causal.step(sets[2])
+    assert causal.counts["keyframes"] == started["keyframes"] and causal.counts["body_runs"] == started["body_runs"]
+    assert np.isfinite(keypoints[0]).all(axis=(-1, -2)).any(axis=-1).all(), "camera 0's two hands, followed on from before"
 
 
 @pytest.fixture(scope="module")
