@@ -176,3 +176,16 @@ def test_people_option_is_checked(pair_clip, tmp_path, capsys):
     assert "--people must be 1 or more" in capsys.readouterr().err
     assert main([*base, "--people", "5"]) == 2
     assert "at most max_people = 4" in capsys.readouterr().err
+
+
+def test_live_people_from_the_command_line(pair_clip, tmp_path):
+    # Played in real time, the several-people pass keeps up with few of the clip's sets here, too
+    # few for the association to start tracks in: this checks the command's wiring (its front
+    # end and in-process associating 3D stage); the paced runs above check what it estimates.
+    out, figures_out = tmp_path / "live.jsonl", tmp_path / "figures.json"
+    argv = ["live", "--cameras", *pair_clip["videos"], "--rig", pair_clip["rig"], "--realtime", "--people", "2", "--out", str(out)]
+    assert main([*argv, "--report-every", "0", "--figures-out", str(figures_out)]) == 0
+    figures = json.loads(figures_out.read_text())
+    assert figures["sets_estimated"] == figures["sets_detected"] == figures["front_end"]["sets"] >= 1
+    assert figures["front_end"]["most_people"] == 2, "the several-people front end ran"
+    assert len(out.read_text().splitlines()) == figures["sets_estimated"]
