@@ -37,7 +37,8 @@ def initial_values(
     A joint that did not triangulate takes its value from the nearest frame of the same
     time-linked segment where it did (previous first); failing that, from a canonical hand fitted
     to the frame's triangulated joints. A frame with none (a hand bridged from one view) then
-    takes its neighbours' completed values.
+    takes its neighbours' completed values, across the frames no view saw where its link skips
+    them.
     """
     T, H = present.shape
     init = np.where(valid[..., None], points, np.nan)
@@ -50,6 +51,7 @@ def initial_values(
                 template = place_canonical_hand(points[t, h], valid[t, h], hands[h].side, bones[h])
                 init[t, h, missing] = template[missing]
         _fill_along_segments(init, present, links, h)
+        _fill_across_gaps(init, present, links, h)
     return init, filled
 
 
@@ -67,3 +69,20 @@ def _fill_along_segments(init: np.ndarray, present: np.ndarray, links: np.ndarra
                 missing = ~np.all(np.isfinite(init[t, h]), axis=-1)
                 init[t, h, missing] = init[last, h, missing]
             last = t
+
+
+def _fill_across_gaps(init: np.ndarray, present: np.ndarray, links: np.ndarray, h: int) -> None:
+    """Hand h's frames still without values [T, 21, 3] from the frames they are time-linked to,
+    forward then backward, in place: a frame bridged from one view whose link skips frames no
+    view saw (the track's end reaching out over them) has no adjacent neighbour to copy, and a
+    NaN starting value stops Levenberg-Marquardt before its first step. Every other frame is
+    complete by now, so only those change."""
+    T = present.shape[0]
+    later = np.full(T, -1)
+    for t in np.flatnonzero(present[:, h] & (links[:, h] >= 0)):
+        later[links[t, h]] = t
+    for order, neighbour in ((range(T), links[:, h]), (range(T - 1, -1, -1), later)):
+        for t in order:
+            if present[t, h] and neighbour[t] >= 0:
+                missing = ~np.all(np.isfinite(init[t, h]), axis=-1)
+                init[t, h, missing] = init[neighbour[t], h, missing]

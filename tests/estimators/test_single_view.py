@@ -171,3 +171,23 @@ def test_a_single_view_showing_the_other_hand_is_not_bridged():
     poses = estimate(rig, det, method="batch")
     assert not poses.single_view.any()
     assert not poses.valid[15:20, 0].any()
+
+
+def test_a_track_end_reaching_over_an_unseen_frame_is_solved():
+    """The frames before a track starts seen by one camera, with one frame between them that no
+    camera sees: the end's link skips that frame, so the bridged frames have no adjacent frame
+    to take starting values from. They used to start as NaN, and Levenberg-Marquardt then
+    stopped before its first step, leaving every joint of the recording at its DLT."""
+    rig, truth, det = _four_cameras(40, seed=25, only_camera_zero={0: slice(0, 5)})
+    det.confidence[3, :, 0] = 0.0  # frame 3: no camera sees the left hand
+    det.keypoints[det.confidence == 0] = np.nan
+    ends = estimate(rig, det, method="batch", config=EstimatorConfig(single_view_end_frames=5))
+    assert ends.info["iterations"][0] > 0
+    # Frames 0-2 get variables too, but validity does not reach over a frame without any.
+    assert ends.single_view[:, 0].tolist() == [t == 4 for t in range(40)]
+    error = np.linalg.norm(ends.joints - truth, axis=-1)  # [T, H, 21]
+    assert np.all(error[4, 0] < 0.01)
+    # The frames seen by 2 views end where they end without the bridged frames.
+    plain = estimate(rig, det, method="batch", config=EstimatorConfig(single_view_end_frames=0))
+    moved = np.linalg.norm(ends.joints - plain.joints, axis=-1)[5:]
+    assert np.nanmedian(moved) < 1e-4 and np.nanmax(moved) < 2e-3
