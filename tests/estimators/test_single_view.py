@@ -191,3 +191,24 @@ def test_a_track_end_reaching_over_an_unseen_frame_is_solved():
     plain = estimate(rig, det, method="batch", config=EstimatorConfig(single_view_end_frames=0))
     moved = np.linalg.norm(ends.joints - plain.joints, axis=-1)[5:]
     assert np.nanmedian(moved) < 1e-4 and np.nanmax(moved) < 2e-3
+
+
+def test_a_joint_no_camera_sees_is_estimated_near_frames_that_saw_it_and_says_so():
+    """A hand seen by every camera with one fingertip hidden from all of them: weighted DLT
+    has no such joint; batch holds it by the bones and the motion, reports it with 0 views
+    and no reprojection error, and only within interpolate_frames of a frame that saw it."""
+    rig, truth, det = _four_cameras(60, seed=26, only_camera_zero={})
+    det.confidence[10:16, :, 0, 8] = 0.0  # the left index tip, 6 frames
+    det.confidence[20:45, :, 0, 12] = 0.0  # the left middle tip, 25 frames
+    det.keypoints[det.confidence == 0] = np.nan
+    config = EstimatorConfig()
+    dlt = estimate(rig, det, method="dlt")
+    poses = estimate(rig, det, method="batch", config=config)
+    assert not dlt.valid[10:16, 0, 8].any() and not dlt.valid[20:45, 0, 12].any()
+    assert poses.valid[10:16, 0, 8].all()
+    assert np.all(poses.views[10:16, 0, 8] == 0) and np.all(np.isnan(poses.reprojection_error[10:16, 0, 8]))
+    assert np.all(np.linalg.norm(poses.joints - truth, axis=-1)[10:16, 0, 8] < 0.003)  # measured under 1 mm
+    reach = config.interpolate_frames
+    assert poses.valid[20 : 20 + reach, 0, 12].all() and poses.valid[45 - reach : 45, 0, 12].all()
+    assert not poses.valid[20 + reach : 45 - reach, 0, 12].any()
+    assert not poses.single_view.any()
