@@ -52,6 +52,11 @@ def initial_values(
                 init[t, h, missing] = template[missing]
         _fill_along_segments(init, present, links, h)
         _fill_across_gaps(init, present, links, h)
+    # A NaN starting value makes the first linearisation NaN, and Levenberg-Marquardt then
+    # returns the starting values unchanged without a word: refuse instead.
+    unset = present & ~np.all(np.isfinite(init), axis=(-1, -2))
+    if np.any(unset):
+        raise RuntimeError(f"no starting value for the (frame, hand) pairs {np.argwhere(unset)[:5].tolist()}")
     return init, filled
 
 

@@ -4,10 +4,13 @@ import numpy as np
 import pytest
 
 from handgraph.estimators.config import DEFAULT_SIGMA_ACCELERATION, EstimatorConfig
+from handgraph.estimators.initialisation import initial_values
 from handgraph.estimators.io import FormatError, read_poses, write_poses
 from handgraph.estimators.methods import estimate
 from handgraph.estimators.prepare import single_view_bridges
 from handgraph.estimators.simulation import hand_motion, observe, ring_rig
+from handgraph.estimators.skeleton import DEFAULT_BONE_LENGTHS
+from handgraph.estimators.types import HandSlot
 
 # chi-square with 3 degrees of freedom at the probability of a 1D 3-sigma interval (99.73 %):
 # the 3-sigma ellipsoid of a 3D joint.
@@ -191,6 +194,17 @@ def test_a_track_end_reaching_over_an_unseen_frame_is_solved():
     plain = estimate(rig, det, method="batch", config=EstimatorConfig(single_view_end_frames=0))
     moved = np.linalg.norm(ends.joints - plain.joints, axis=-1)[5:]
     assert np.nanmedian(moved) < 1e-4 and np.nanmax(moved) < 2e-3
+
+
+def test_a_hand_frame_left_without_starting_values_is_refused():
+    """A hand-frame with variables but nothing to start them from (no joint triangulated, no
+    time link) is refused, not handed to Levenberg-Marquardt as NaN."""
+    points = np.where(np.arange(3)[:, None, None, None] == 0, 0.5, np.nan) * np.ones((3, 1, 21, 3))
+    valid = np.isfinite(points[..., 0])
+    present = np.array([[True], [False], [True]])  # frame 2: no joint and no link
+    links = np.full((3, 1), -1)
+    with pytest.raises(RuntimeError, match=r"no starting value .*\[\[2, 0\]\]"):
+        initial_values(points, valid, present, links, (HandSlot("left"),), DEFAULT_BONE_LENGTHS[None])
 
 
 def test_a_joint_no_camera_sees_is_estimated_near_frames_that_saw_it_and_says_so():
