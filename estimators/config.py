@@ -161,7 +161,9 @@ class EstimatorConfig:
     """Batch: likewise for a hand seen by one view in the frames just before its track starts
     or after it ends (within this many frames and max_gap_s of the nearest frame seen by 2
     views): only one end fixes its depth, so its covariance grows with the distance. 0: never.
-    [0, MAX_FRAMES]; the default was measured as single_view_bridge_frames."""
+    [0, MAX_FRAMES]; measured as single_view_bridge_frames: 5 adds hand-frames at no cost in
+    held-out error on the real recording, but off by default as the simulator's L2 seen by 4
+    cameras then scores 0.5 % worse over all its joints (the added ones are harder)."""
     single_view_gate_m: float = _ranged(0.05, 0.005, 1.0)
     """A view bridges a hand-frame only where its detections lie within this (the median over
     the joints, metres at the hand's depth) of where the frames seen by 2 views around it put
