@@ -3,10 +3,11 @@
     python bench/bench_single_view.py              # the report (a few minutes on 2 cores)
     python bench/bench_single_view.py --no-write   # print only
 
-On the real caliscope recording: hand-frames with estimated joints against weighted DLT's, the
-held-out-camera error (estimate from 3 cameras, project into the 4th) over every joint and over
-the single-view joints alone, and how far the joints of frames seen by 2 views move, for a sweep
-of single_view_bridge_frames and single_view_end_frames. On the simulator (L1, L2, L4): the
+On the real caliscope recording: hand-frames with estimated joints and joint-frames against
+weighted DLT's, the held-out-camera error (estimate from 3 cameras, project into the 4th) over
+every joint, over the single-view joints (in gaps, at track ends) and over the joints DLT lacks,
+and how far the joints of frames seen by 2 views move, for a sweep of single_view_bridge_frames
+and single_view_end_frames. On the simulator (L1, L2, L4): the
 coverage gained and the error of the bridged joints. Writes its section of docs/benchmarks.md.
 """
 
@@ -55,9 +56,10 @@ def at_track_ends(poses, gap_frames: int) -> np.ndarray:
     return ends
 
 
-def held_out(rig, detections, config) -> tuple[list[float], dict[str, float]]:
+def held_out(rig, detections, config) -> tuple[list[float], dict[str, tuple[float, int]]]:
     """Per camera: the median distance (px) between the joints estimated from the other cameras
-    projected into it and its detections; and the medians of the POOLS, pooled over the cameras."""
+    projected into it and its detections; and per pool of POOLS, pooled over the cameras, the
+    median distance and how many joints it holds."""
     per_camera, pools = [], {name: [] for name in POOLS}
     for c, name in enumerate(rig.names):
         others = [n for n in rig.names if n != name]
@@ -71,8 +73,9 @@ def held_out(rig, detections, config) -> tuple[list[float], dict[str, float]]:
         bridged = seen & poses.single_view[..., None]
         ends = at_track_ends(poses, config.single_view_bridge_frames)[..., None]
         masks = {
-            "single-view": bridged, "gaps": bridged & ~ends, "ends": bridged & ends, "others": seen & ~bridged, "lacks, 1 view": seen & ~dlt & (seen_by == 1),
-            "lacks, 0 views": seen & ~dlt & (seen_by == 0), "lacks": seen & ~dlt, "has": seen & dlt,
+            "single-view": bridged, "gaps": bridged & ~ends, "ends": bridged & ends, "others": seen & ~bridged,
+            "lacks, 1 view": seen & ~dlt & (seen_by == 1), "lacks, 0 views": seen & ~dlt & (seen_by == 0),
+            "lacks": seen & ~dlt, "has": seen & dlt,
         }  # fmt: skip
         for pool, mask in masks.items():
             pools[pool].append(distance[mask])
