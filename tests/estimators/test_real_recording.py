@@ -8,6 +8,7 @@ over every detection of the joints both report), and its bone lengths are steadi
 import numpy as np
 import pytest
 
+from handgraph.estimators.config import EstimatorConfig
 from handgraph.estimators.io import read_caliscope_holistic, read_rig
 from handgraph.estimators.methods import estimate
 from handgraph.estimators.results import view_errors
@@ -87,3 +88,18 @@ def test_the_association_finds_the_one_person_the_labels_give(recording, results
         h = [s.side for s in given.hands].index(slot.side)
         both = associated.valid[:, k] & given.valid[:, h]
         assert np.median(np.linalg.norm(associated.joints[:, k] - given.joints[:, h], axis=-1)[both]) < 0.005
+
+
+def test_bridging_the_track_ends_leaves_the_rest_of_the_solve_as_it_was(recording, results):
+    """single_view_end_frames 5 bridges hand-frames seen by one camera at the tracks' ends, some
+    linked over a frame where the hand has no variables. Those once started as NaN, so
+    Levenberg-Marquardt stopped before its first step and every joint kept its starting value
+    (15.7 mm median from the solve's estimate, docs/benchmarks.md)."""
+    rig, detections = recording
+    base = results["batch"]
+    ends = estimate(rig, detections, method="batch", config=EstimatorConfig(single_view_end_frames=5))
+    assert ends.info["iterations"][0] > 0
+    assert ends.single_view.sum() > base.single_view.sum()
+    both = base.valid & ends.valid & ~ends.single_view[..., None]
+    moved = np.linalg.norm(ends.joints - base.joints, axis=-1)[both]
+    assert np.median(moved) < 0.001  # measured 0.05 mm
