@@ -4,10 +4,13 @@ import numpy as np
 import pytest
 
 from handgraph.estimators.config import DEFAULT_SIGMA_ACCELERATION, EstimatorConfig
+from handgraph.estimators.initialisation import initial_values
 from handgraph.estimators.io import FormatError, read_poses, write_poses
 from handgraph.estimators.methods import estimate
 from handgraph.estimators.prepare import single_view_bridges
 from handgraph.estimators.simulation import hand_motion, observe, ring_rig
+from handgraph.estimators.skeleton import DEFAULT_BONE_LENGTHS
+from handgraph.estimators.types import HandSlot
 
 # chi-square with 3 degrees of freedom at the probability of a 1D 3-sigma interval (99.73 %):
 # the 3-sigma ellipsoid of a 3D joint.
@@ -171,3 +174,55 @@ def test_a_single_view_showing_the_other_hand_is_not_bridged():
     poses = estimate(rig, det, method="batch")
     assert not poses.single_view.any()
     assert not poses.valid[15:20, 0].any()
+
+
+def test_a_track_end_reaching_over_an_unseen_frame_is_solved():
+    """The frames before a track starts seen by one camera, with one frame between them that no
+    camera sees: the end's link skips that frame, so the bridged frames have no adjacent frame
+    to take starting values from. They used to start as NaN, and Levenberg-Marquardt then
+    stopped before its first step, leaving every joint of the recording at its DLT."""
+    rig, truth, det = _four_cameras(40, seed=25, only_camera_zero={0: slice(0, 5)})
+    det.confidence[3, :, 0] = 0.0  # frame 3: no camera sees the left hand
+    det.keypoints[det.confidence == 0] = np.nan
+    ends = estimate(rig, det, method="batch", config=EstimatorConfig(single_view_end_frames=5))
+    assert ends.info["iterations"][0] > 0
+    # Frames 0-2 get variables too, but validity does not reach over a frame without any.
+    assert ends.single_view[:, 0].tolist() == [t == 4 for t in range(40)]
+    error = np.linalg.norm(ends.joints - truth, axis=-1)  # [T, H, 21]
+    assert np.all(error[4, 0] < 0.01)
+    # The frames seen by 2 views end where they end without the bridged frames.
+    plain = estimate(rig, det, method="batch", config=EstimatorConfig(single_view_end_frames=0))
+    moved = np.linalg.norm(ends.joints - plain.joints, axis=-1)[5:]
+    assert np.nanmedian(moved) < 1e-4 and np.nanmax(moved) < 2e-3
+
+
+def test_a_hand_frame_left_without_starting_values_is_refused():
+    """A hand-frame with variables but nothing to start them from (no joint triangulated, no
+    time link) is refused, not handed to Levenberg-Marquardt as NaN."""
+    points = np.where(np.arange(3)[:, None, None, None] == 0, 0.5, np.nan) * np.ones((3, 1, 21, 3))
+    valid = np.isfinite(points[..., 0])
+    present = np.array([[True], [False], [True]])  # frame 2: no joint and no link
+    links = np.full((3, 1), -1)
+    with pytest.raises(RuntimeError, match=r"no starting value .*\[\[2, 0\]\]"):
+        initial_values(points, valid, present, links, (HandSlot("left"),), DEFAULT_BONE_LENGTHS[None])
+
+
+def test_a_joint_no_camera_sees_is_estimated_near_frames_that_saw_it_and_says_so():
+    """A hand seen by every camera with one fingertip hidden from all of them: weighted DLT
+    has no such joint; batch holds it by the bones and the motion, reports it with 0 views
+    and no reprojection error, and only within interpolate_frames of a frame that saw it."""
+    rig, truth, det = _four_cameras(60, seed=26, only_camera_zero={})
+    det.confidence[10:16, :, 0, 8] = 0.0  # the left index tip, 6 frames
+    det.confidence[20:45, :, 0, 12] = 0.0  # the left middle tip, 25 frames
+    det.keypoints[det.confidence == 0] = np.nan
+    config = EstimatorConfig()
+    dlt = estimate(rig, det, method="dlt")
+    poses = estimate(rig, det, method="batch", config=config)
+    assert not dlt.valid[10:16, 0, 8].any() and not dlt.valid[20:45, 0, 12].any()
+    assert poses.valid[10:16, 0, 8].all()
+    assert np.all(poses.views[10:16, 0, 8] == 0) and np.all(np.isnan(poses.reprojection_error[10:16, 0, 8]))
+    assert np.all(np.linalg.norm(poses.joints - truth, axis=-1)[10:16, 0, 8] < 0.003)  # measured under 1 mm
+    reach = config.interpolate_frames
+    assert poses.valid[20 : 20 + reach, 0, 12].all() and poses.valid[45 - reach : 45, 0, 12].all()
+    assert not poses.valid[20 + reach : 45 - reach, 0, 12].any()
+    assert not poses.single_view.any()
