@@ -71,6 +71,7 @@ from handgraph.v1.convert import (
 DEFAULT_CHUNK_BYTES = 3 * 1024 * 1024
 # Status codes after which a stream reconnects: the connection or the server went away.
 RETRYABLE = (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.ABORTED, grpc.StatusCode.CANCELLED)
+CREATE_SESSION = "create session"  # ServiceError.what of a refused CreateSession
 DEFAULT_PORT = ServerConfig.port  # handgraph serve's port unless told otherwise (docs/service.md)
 # gRPC's own target syntax (name resolvers): passed through as it is.
 _GRPC_SCHEMES = ("dns:", "unix:", "unix-abstract:", "ipv4:", "ipv6:", "vsock:")
@@ -109,6 +110,7 @@ class ServiceError(Exception):
     def __init__(self, error: grpc.RpcError, what: str):
         self.code = error.code()
         self.details = error.details()
+        self.what = what  # the call refused, e.g. CREATE_SESSION
         super().__init__(f"{what}: {self.code.name}: {self.details}")
         self.rpc_error = error
 
@@ -211,7 +213,7 @@ class Client:
         request = pb.CreateSessionRequest(session_id=session_id, rig=rig_to_proto(rig), config=config_to_struct(config), associate=associate)
         if not associate:
             request.hands.extend(hands_to_proto(hands))
-        message = self._unary(self._stub.CreateSession, request, "create session")
+        message = self._unary(self._stub.CreateSession, request, CREATE_SESSION)
         return RemoteSession(self, message, rig)
 
     def session(

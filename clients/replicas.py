@@ -16,6 +16,11 @@ open sessions per stream slot, and every later call of a session goes to the rep
 names: its estimator state and its journal are there. The session's RemoteSession is bound to
 that replica's Client, so a stream cut by the replica's death reconnects to the same address
 (its own resumption) and goes on once the replica is back on its journal (docs/deployment.md).
+
+A create refused because the replica is full or leaving, or that timed out, is tried on the next
+replica; a session the router placed moves to another replica if its first stream is refused at
+open for want of room, as long as it holds no frame (:class:`RoutedSession`). From its first
+frame on a session is pinned.
 """
 
 from __future__ import annotations
@@ -29,7 +34,7 @@ from handgraph.estimators.types import Detections, Poses
 from handgraph.v1 import handgraph_pb2 as pb
 from handgraph.v1.convert import DEFAULT_HANDS
 
-from .client import Client, RemoteSession, ServiceError, TlsFiles
+from .client import CREATE_SESSION, Client, RemoteSession, ServiceError, TlsFiles
 
 # Between a replica's name and the rest of its session ids; replica names hold no dot.
 SEPARATOR = "."
@@ -141,14 +146,17 @@ class ReplicaRouter:
             raise failure
         return sorted(answers, key=lambda client: answers[client].open_sessions / max(1, answers[client].stream_capacity))
 
-    def _on_least_loaded(self, call):
-        """``call(client)`` on the least loaded replica, or on the next where it is full or leaving."""
-        refusal = None
+    def _on_least_loaded(self, call, skip: Sequence[Client] = (), refusal: ServiceError | None = None):
+        """``call(client)`` on the least loaded replica but those of ``skip``, or on the next
+        where it is full or leaving, or did not answer a create in time (:func:`_try_next`); the
+        last refusal (``refusal`` where every replica that answers is skipped) if none takes it."""
         for client in self._least_loaded():
+            if client in skip:
+                continue
             try:
                 return call(client)
             except ServiceError as error:
-                if error.code not in TRY_NEXT:
+                if not _try_next(error):
                     raise
                 refusal = error
         raise refusal
@@ -168,7 +176,8 @@ class ReplicaRouter:
         dot: the session is created there."""
         if session_id:
             return self.client_of(session_id).create_session(rig, config, hands, session_id, associate)
-        return self._on_least_loaded(lambda client: client.create_session(rig, config, hands, "", associate))
+        create = lambda client: client.create_session(rig, config, hands, "", associate)  # noqa: E731
+        return RoutedSession(self, self._on_least_loaded(create), create)
 
     def session(self, rig: Rig, config: EstimatorConfig | None = None, hands=DEFAULT_HANDS, session_id: str = "", associate: bool = False) -> RemoteSession:
         """A new session, for ``with``: it is closed when the block ends."""
@@ -189,3 +198,66 @@ class ReplicaRouter:
     def smooth(self, rig: Rig, detections: Detections, config: EstimatorConfig | None = None, method: str = "batch", **options) -> Poses:
         """Client.smooth (same options) on the least loaded replica."""
         return self._on_least_loaded(lambda client: client.smooth(rig, detections, config, method=method, **options))
+
+
+def _try_next(error: ServiceError) -> bool:
+    """Whether a refusal of a new session means trying the next replica: it is full or leaving
+    (TRY_NEXT), or its create timed out (DEADLINE_EXCEEDED: a replica too busy to answer; if it
+    made the session after all, that one expires unused after its idle_timeout_s)."""
+    return error.code in TRY_NEXT or (error.code == grpc.StatusCode.DEADLINE_EXCEEDED and error.what == CREATE_SESSION)
+
+
+class RoutedSession(RemoteSession):
+    """A session the router placed (no id chosen by the caller). Until it holds a frame it is
+    not yet bound to its replica: a stream refused at open for want of room there
+    (RESOURCE_EXHAUSTED: no worker has room for another live stream) moves it to the least
+    loaded replica that has not refused it, as a new session (a new id, naming that replica;
+    the empty one closed). From its first frame on it is pinned: its estimator and journal are
+    on its replica, and a refusal is the caller's, as on Client."""
+
+    def __init__(self, router: ReplicaRouter, placed: RemoteSession, create):
+        self._adopt(placed)
+        self._router = router
+        self._create = create  # client -> a new RemoteSession there, as this one was made
+
+    def _adopt(self, placed: RemoteSession) -> None:
+        vars(self).update(vars(placed))  # its client, id, hands, committed sequence, counters
+
+    def stream_messages(self, messages, on_revision=None, window: int = 8):
+        source = _Taken(messages)
+        refused: list[Client] = []
+        while True:
+            try:
+                yield from super().stream_messages(source, on_revision, window)
+                return
+            except ServiceError as error:
+                # Refused at open, before any frame left here, on a session that holds none: move it.
+                if error.code != grpc.StatusCode.RESOURCE_EXHAUSTED or source.taken or self.committed >= 0:
+                    raise
+                refused.append(self.client)
+                self._move(refused, error)
+
+    def _move(self, refused: list[Client], refusal: ServiceError) -> None:
+        """To a new session on the least loaded replica not in ``refused``; ``refusal`` if none is left."""
+        old_client, old_id = self.client, self.id
+        self._adopt(self._router._on_least_loaded(self._create, skip=refused, refusal=refusal))
+        try:
+            old_client.close_session(old_id)
+        except ServiceError:
+            pass  # it holds nothing, and expires unused after the replica's idle_timeout_s
+
+
+class _Taken:
+    """An iterator that says whether anything was taken from it."""
+
+    def __init__(self, items):
+        self._items = iter(items)
+        self.taken = False
+
+    def __iter__(self):
+        return self
+
+    def __next__(self):
+        item = next(self._items)
+        self.taken = True
+        return item

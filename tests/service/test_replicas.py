@@ -5,6 +5,7 @@ journal while the other serves on."""
 
 from __future__ import annotations
 
+import sqlite3
 import threading
 
 import grpc
@@ -176,3 +177,76 @@ def test_a_replica_killed_mid_stream_comes_back_on_its_journal_while_the_other_s
         assert_equals_in_process(results, rig, detections)
         assert router.get_session(streamed.id).committed_sequence == len(detections) - 1 >= acknowledged
         assert router.get_session(quiet_a.id).session_id == quiet_a.id, "A's other session came back with its journal"
+
+
+@pytest.fixture
+def full_and_free(server_factory, tmp_path):
+    """Replica or3-a, which has no room for any live stream (a new stream's expected load,
+    new_stream_load, is over its worker_utilisation target), and replica or3-b, which has."""
+    config = tmp_path / "full.toml"
+    config.write_text("[limits]\nnew_stream_load = 0.9\nworker_utilisation = 0.7\n")
+    a = server_factory("--replica-name", "or3-a", "--config", str(config), name="or3-a", workers=1)
+    b = server_factory("--replica-name", "or3-b", name="or3-b", workers=1)
+    return a, b
+
+
+def test_a_stream_refused_at_open_for_want_of_room_moves_to_the_other_replica(full_and_free, stream_sequence):
+    rig, detections = stream_sequence
+    a, b = full_and_free
+    with ReplicaRouter([a.target, b.target]) as router, Client(a.target) as at_a, Client(b.target) as at_b:
+        session = router.create_session(rig, hands=detections.hands)
+        placed = session.id
+        assert replica_of(placed) == "or3-a", "placed on the first of two empty replicas"
+        half = len(detections) // 2
+        frames = list(detections)
+        results = list(session.stream(frames[:half]))
+        # Refused at open on or3-a (no worker has room): the session moved, as a new one, to or3-b.
+        assert replica_of(session.id) == "or3-b" and session.client.target == b.target
+        assert at_b.get_session(session.id).committed_sequence == half - 1
+        assert at_a.server_info().open_sessions == 0, "the empty session left behind on or3-a was closed"
+        with pytest.raises(ServiceError) as gone:
+            at_a.get_session(placed)
+        assert gone.value.code == grpc.StatusCode.NOT_FOUND
+
+        # Once it holds frames it is pinned: its next stream goes on on or3-b, where its frames are.
+        moved = session.id
+        results += list(session.stream(frames[half:]))
+        assert session.id == moved and session.client.target == b.target
+        assert_equals_in_process(results, rig, detections)
+        session.close()
+
+        # An id chosen by the caller is the caller's: it never moves, the refusal is the caller's.
+        chosen = router.create_session(rig, hands=detections.hands, session_id="or3-a.theatre-1")
+        with pytest.raises(ServiceError) as refused:
+            list(chosen.stream(detections))
+        assert refused.value.code == grpc.StatusCode.RESOURCE_EXHAUSTED and "no worker has room" in refused.value.details
+        assert chosen.id == "or3-a.theatre-1"
+        chosen.close()
+
+
+def test_a_create_that_times_out_on_one_replica_is_made_on_the_other(full_and_free, stream_sequence):
+    """or3-a answers GetServer (the router's probe) but its CreateSession cannot finish: its
+    journal's write lock is held here. The create's deadline passes and or3-b makes the session."""
+    rig, detections = stream_sequence
+    a, b = full_and_free
+    journal = sqlite3.connect(a.data_dir / "journal.sqlite3", isolation_level=None)
+    try:
+        with ReplicaRouter([a.target, b.target], timeout_s=2.0) as router:
+            journal.execute("BEGIN IMMEDIATE")  # the server's next write waits for it (SQLite's busy timeout)
+            try:
+                session = router.create_session(rig, hands=detections.hands)
+            finally:
+                journal.execute("ROLLBACK")
+            assert replica_of(session.id) == "or3-b" and session.client.target == b.target
+            with Client(b.target) as at_b:
+                assert at_b.get_session(session.id).session_id == session.id
+            # A batch upload's create too: or3-a made to time out again, or3-b smooths.
+            journal.execute("BEGIN IMMEDIATE")
+            try:
+                poses = router.smooth(rig, detections, method="batch")
+            finally:
+                journal.execute("ROLLBACK")
+            assert poses.valid.mean() > 0.8
+            session.close()
+    finally:
+        journal.close()
