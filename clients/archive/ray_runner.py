@@ -4,7 +4,8 @@ optional extra ``cluster``.
 
 A recording's chain is one task per step (:func:`.steps.run_step`), each taking the one
 before's result as its argument, so that Ray runs them in order, each where its resources are
-(:func:`step_resources`: detect on a GPU when the cluster has one). The first task also makes
+(:func:`step_resources`: detect on a GPU when the cluster has one), a bounded window of recordings
+in flight at once (:func:`run_chains`). The first task also makes
 the key and checks done.json (:func:`.steps.start_recording`), the last writes done.json. A task
 lost with its worker or node runs again elsewhere (:data:`RETRIES` times); a step's own failure
 (a bad input) is an Outcome, not an exception, so it is reported and never retried. The outputs,
@@ -19,12 +20,16 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from .manifest import Recording
+from .ray_messages import RayMessages
 from .runner import ArchiveProgress
 from .steps import Outcome, Underway, run_step, start_recording
 
 RETRIES = 2  # a task whose worker or node died runs again this many times before its recording fails
 EXTRA_HINT = "pip install 'handgraph[cluster]'"
 LOOPBACK = "127.0.0.1"
+# Recordings in flight per CPU or GPU of the cluster: enough queued that no slot waits for the
+# driver to submit, few enough that each wait of the driver is over a short list.
+WINDOW_PER_SLOT = 4
 
 
 class RayMissing(ImportError):
@@ -57,41 +62,58 @@ def _step_task(recording: Recording, out: Path, steps: tuple[str, ...], step: st
     return run_step(recording, out, state, step, ray.get_runtime_context().get_node_id())
 
 
-def run_archive_on_ray(recordings: Sequence[Recording], out: Path, steps: tuple[str, ...], address: str, cpus: int) -> list[Outcome]:
+def run_archive_on_ray(
+    recordings: Sequence[Recording], out: Path, steps: tuple[str, ...], address: str, cpus: int, window: int | None = None
+) -> tuple[list[Outcome], RayMessages]:
     """Every recording's outcome, in the manifest's order, computed by Ray tasks on the cluster
-    :func:`connected` to ``address`` (``cpus``: a local cluster's size)."""
-    with connected(address, cpus) as ray:
-        return run_chains(ray, recordings, out, steps)
+    :func:`connected` to ``address`` (``cpus``: a local cluster's size; ``window``: see
+    :func:`run_chains`), and what Ray printed meanwhile."""
+    messages = RayMessages()
+    with connected(address, cpus, messages) as ray:
+        return run_chains(ray, recordings, out, steps, window), messages
 
 
 @contextlib.contextmanager
-def connected(address: str, cpus: int):
+def connected(address: str, cpus: int, messages: RayMessages | None = None):
     """The ray module, connected: "local" (a new local cluster of ``cpus`` CPUs, stopped at the
-    end), "auto" (the cluster this machine is part of) or a cluster's address."""
+    end), "auto" (the cluster this machine is part of) or a cluster's address. What Ray prints on
+    stdout meanwhile goes to ``messages`` (a new RayMessages where None)."""
     ray = import_ray()
     local = address == "local"
     # A cluster on this machine talks over the loopback interface only: Ray would otherwise name
     # each node by the host's own network address and send its traffic there.
     loopback = {"_node_ip_address": LOOPBACK} if local or address.rsplit(":", 1)[0] in (LOOPBACK, "localhost") else {}
-    ray.init(
-        address=address, num_cpus=cpus if local else None, include_dashboard=False, log_to_driver=False,
-        logging_level=logging.WARNING, **loopback,
-    )  # fmt: skip
-    try:
-        yield ray
-    finally:
-        ray.shutdown()
+    with (messages or RayMessages()).captured():
+        ray.init(
+            address=address, num_cpus=cpus if local else None, include_dashboard=False, log_to_driver=False,
+            logging_level=logging.WARNING, **loopback,
+        )  # fmt: skip
+        try:
+            yield ray
+        finally:
+            ray.shutdown()
 
 
-def run_chains(ray, recordings: Sequence[Recording], out: Path, steps: tuple[str, ...]) -> list[Outcome]:
+def default_window(cluster: dict[str, float]) -> int:
+    """Recordings in flight at once on a cluster of these totals (``ray.cluster_resources()``)."""
+    return max(1, int(cluster.get("CPU", 0) + cluster.get("GPU", 0))) * WINDOW_PER_SLOT
+
+
+def run_chains(ray, recordings: Sequence[Recording], out: Path, steps: tuple[str, ...], window: int | None = None) -> list[Outcome]:
     """Every recording's chain of step tasks on the connected cluster; the outcomes in the
-    manifest's order. Ctrl-C cancels the tasks in flight (their commands remove their partial
-    files) and starts no other."""
+    manifest's order. At most ``window`` recordings are in flight (their chains submitted, their
+    last step not back; :func:`default_window` where None): a new chain is submitted as one
+    finishes, so the driver waits on a bounded list of tasks however long the archive. Ctrl-C
+    cancels the tasks in flight (their commands remove their partial files) and starts no other."""
     cluster = ray.cluster_resources()
+    window = window or default_window(cluster)
     tasks = {step: ray.remote(max_retries=RETRIES, **step_resources(step, cluster))(_step_task) for step in ("detect", "smooth")}
-    with ArchiveProgress(len(recordings)) as progress:
-        pending: dict = {}  # ObjectRef -> (recording, whether its chain's last step)
-        for recording in recordings:
+    waiting = iter(recordings)
+    pending: dict = {}  # ObjectRef -> (recording, whether its chain's last step)
+
+    def submit(progress: ArchiveProgress, count: int) -> int:
+        """Chains of the next recordings until ``window`` are in flight (``count`` now); how many then."""
+        while count < window and (recording := next(waiting, None)) is not None:
             chain = recording.steps(steps)
             if not chain:  # nothing to run: start_recording says so without reading a file
                 progress.finished(start_recording(recording, out, steps))
@@ -100,25 +122,41 @@ def run_chains(ray, recordings: Sequence[Recording], out: Path, steps: tuple[str
             for index, step in enumerate(chain):
                 previous = tasks[step].remote(recording, out, steps, step, previous)
                 pending[previous] = (recording.name, index == len(chain) - 1)
+            count += 1
+        return count
+
+    with ArchiveProgress(len(recordings)) as progress:
         try:
+            in_flight = submit(progress, 0)  # recordings whose last step is pending
             while pending:
-                ready, _ = ray.wait(list(pending), num_returns=1)
-                name, last = pending.pop(ready[0])
-                try:
-                    state = ray.get(ready[0])
-                except ray.exceptions.RayError as error:  # the chain's last step fails with its steps' errors
+                for ref in _ready(ray, list(pending)):
+                    name, last = pending.pop(ref)
+                    in_flight -= 1 if last else 0
+                    try:
+                        state = ray.get(ref)
+                    except ray.exceptions.RayError as error:  # the chain's last step fails with its steps' errors
+                        if last:
+                            progress.finished(Outcome(name, "failed", reason=_task_failure(ray, error)))
+                        continue
                     if last:
-                        progress.finished(Outcome(name, "failed", reason=_task_failure(ray, error)))
-                    continue
-                if last:
-                    progress.finished(state)
-                elif isinstance(state, Underway):
-                    progress.ran(name, state.runs)
+                        progress.finished(state)
+                    elif isinstance(state, Underway):
+                        progress.ran(name, state.runs)
+                in_flight = submit(progress, 0)  # recordings whose last step is pending
         except KeyboardInterrupt:
             for ref in pending:
                 ray.cancel(ref)
             raise
     return [progress.outcomes[recording.name] for recording in recordings]
+
+
+def _ready(ray, refs: list) -> list:
+    """The tasks of ``refs`` that have ended, once one has: every one ready by then, in two
+    waits over the list (not one wait per task)."""
+    ready, _ = ray.wait(refs, num_returns=1)
+    if len(refs) > 1:
+        ready, _ = ray.wait(refs, num_returns=len(refs), timeout=0)
+    return ready
 
 
 def _task_failure(ray, error: Exception) -> str:

@@ -131,6 +131,7 @@ def run_step(recording: Recording, out: Path, state: Underway | Outcome, step: s
     arguments = step_arguments(recording, step, folder)
     log = io.StringIO(state.log)
     log.seek(0, io.SEEK_END)
+    began = datetime.now(timezone.utc).isoformat(timespec="microseconds")
     started = time.perf_counter()
     try:
         run_command(arguments, log)
@@ -140,7 +141,7 @@ def run_step(recording: Recording, out: Path, state: Underway | Outcome, step: s
         atomic_write(folder / LOG, log.getvalue())
     seconds = round(time.perf_counter() - started, 3)
     frames = _lines(output)
-    steps = state.steps | {step: {"command": ["handgraph", *arguments], "seconds": seconds, "frames": frames, "node": node}}
+    steps = state.steps | {step: {"command": ["handgraph", *arguments], "started": began, "seconds": seconds, "frames": frames, "node": node}}
     state = dataclasses.replace(state, steps=steps, runs=(*state.runs, StepRun(step, node, frames, seconds)), log=log.getvalue())
     return _finish(recording, folder, state) if step == state.chain[-1] else state
 

@@ -18,6 +18,8 @@ from handgraph.clients.archive.runner import node_table, run_archive, summary_ta
 from .errors import EXIT_FAILED_RECORDINGS, UsageError
 from .outputs import check_output
 
+RAY_LOG = "ray-messages.log"  # in --out: what Ray printed during the runs, in full
+
 
 def add_parser(sub) -> None:
     parser = sub.add_parser(
@@ -64,12 +66,18 @@ def run(args) -> int:
     recordings = read_manifest(args.manifest)
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
+    messages = None
     if args.ray is None:
         outcomes = run_archive(recordings, out.resolve(), steps, args.jobs)
     else:
-        outcomes = run_archive_on_ray(recordings, out.resolve(), steps, args.ray, args.jobs)
+        outcomes, messages = run_archive_on_ray(recordings, out.resolve(), steps, args.ray, args.jobs)
     wall = time.perf_counter() - started
     print(summary_table(outcomes))
+    if messages is not None and (lines := messages.summary()):
+        log = out / RAY_LOG
+        with open(log, "a", encoding="utf-8") as stream:  # each run's messages after the earlier runs'
+            stream.write(messages.text)
+        print("; ".join(lines) + f" (in full: {log})")
     frames = sum(o.frames for o in outcomes if o.status == "done")
     where = f"{args.jobs} jobs" if args.ray is None else f"Ray ({args.ray})"
     print(f"{wall:.1f} s wall clock with {where} ({frames / wall:.1f} frames/s overall)")

@@ -12,6 +12,7 @@ import pytest
 
 from handgraph.clients.archive.local_cluster import LocalCluster, batch_losing_a_node
 from handgraph.clients.archive.ray_runner import step_resources
+from handgraph.clients.cli.batch import RAY_LOG
 from handgraph.clients.cli.main import main
 from handgraph.estimators.io.atomic import PART_SUFFIX
 
@@ -95,5 +96,9 @@ def test_a_worker_node_killed_mid_run_loses_nothing(archive, cluster, tmp_path):
     assert nodes == {victim, survivor}, nodes  # spread across both workers, the head ran none
     assert not list(out.glob(f"*/.*{PART_SUFFIX}*")), "a temporary file of a lost task was left behind"
     assert f"{RECORDINGS} recordings: {RECORDINGS} done, 0 skipped, 0 failed" in run.stdout
+    # Ray's own messages are off our output, summed up under the tables, in full in a log file.
+    assert "(raylet)" not in run.stdout + run.stderr, run.stdout
+    assert "Ray retried 1 task whose worker or node was lost" in run.stdout, run.stdout
+    assert "retries remaining" in (out / RAY_LOG).read_text()
     table = run.stdout[run.stdout.index("node  "):].splitlines()
     assert sorted(row.split()[0] for row in table[1:]) == sorted(node[:12] for node in nodes), run.stdout

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 import sys
@@ -183,3 +184,27 @@ def test_ray_without_ray_says_how_to_get_it(recordings, tmp_path, monkeypatch, c
     monkeypatch.setitem(sys.modules, "ray", None)  # import ray then fails
     assert main(["batch", "--manifest", _manifest(recordings, ""), "--out", str(tmp_path / "out"), "--ray", "local"]) == 2
     assert capsys.readouterr().err.strip() == "handgraph batch: error: --ray local: Ray is not installed: pip install 'handgraph[cluster]'"
+
+
+@pytest.mark.ray
+def test_ray_holds_at_most_the_window_of_recordings_in_flight(recordings, tmp_path):
+    """With a window of one on two CPUs, each recording starts only once the one before is done
+    (without the window both would run at once), and all end as in local processes."""
+    from datetime import datetime
+
+    from handgraph.clients.archive.manifest import read_manifest
+    from handgraph.clients.archive.ray_runner import run_archive_on_ray
+    from handgraph.clients.archive.runner import run_archive
+
+    manifest = _manifest(recordings, "")
+    a, b = (r for r in read_manifest(manifest) if r.name in ("a", "b"))
+    copies = [dataclasses.replace(recording, name=f"{recording.name}{i}") for i, recording in enumerate((a, b, a))]
+    outcomes, messages = run_archive_on_ray(copies, tmp_path / "ray", ("smooth",), "local", 2, window=1)
+    assert [o.status for o in outcomes] == ["done"] * 3 and messages.summary() == []
+    for before, after in zip(copies, copies[1:]):
+        finished = (tmp_path / "ray" / before.name / "done.json").stat().st_mtime
+        started = json.loads((tmp_path / "ray" / after.name / "done.json").read_text())["steps"]["smooth"]["started"]
+        assert datetime.fromisoformat(started).timestamp() > finished, (before.name, after.name)
+    run_archive(copies, tmp_path / "processes", ("smooth",), 2)
+    for recording in copies:
+        assert (tmp_path / "ray" / recording.name / "poses.jsonl").read_bytes() == (tmp_path / "processes" / recording.name / "poses.jsonl").read_bytes()
