@@ -13,8 +13,12 @@ then run:
   `handgraph smooth` would;
 - processes: `run_archive` with --jobs CPUs (local worker processes);
 - Ray local: a local Ray cluster of --jobs CPUs (`connected`); the tasks alone once one worker
-  process per CPU has started and made its imports, and the whole (start, imports, tasks, stop);
+  process per CPU has started and made its imports, and each fixed cost around them timed on its
+  own (import ray, ray.init, the workers' start and imports, the stop: :func:`ray_breakdown`);
   the scheduling overhead per recording (:func:`slot_overhead`) beside the local processes';
+- whole commands: `handgraph batch --jobs 1` (sequential, one worker process) and
+  `handgraph batch --ray local`, each a process of its own timed from its start to its exit
+  (Python's start, the imports, Ray's start and stop included);
 - lost node: `handgraph batch --ray` on a LocalCluster (a head without CPUs and two worker nodes
   of one CPU each, each its own `ray start`), worker-2 killed while it runs a recording
   (`batch_losing_a_node`).
@@ -30,6 +34,7 @@ import argparse
 import json
 import os
 import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -41,9 +46,10 @@ from report import command_line, machine, write_section  # noqa: E402
 
 from handgraph.clients.archive.local_cluster import LocalCluster, batch_losing_a_node  # noqa: E402
 from handgraph.clients.archive.manifest import read_manifest  # noqa: E402
-from handgraph.clients.archive.ray_runner import connected, run_chains  # noqa: E402
+from handgraph.clients.archive.ray_runner import connected, import_ray, run_chains  # noqa: E402
 from handgraph.clients.archive.runner import run_archive  # noqa: E402
 from handgraph.clients.archive.steps import POSES, process_recording  # noqa: E402
+from handgraph.clients.cli.batch import RAY_LOG  # noqa: E402
 from handgraph.clients.cli.main import main as handgraph  # noqa: E402
 
 STEPS = ("smooth",)
@@ -64,6 +70,34 @@ def simulate_archive(root: Path, recordings: int, frames: int, level: str) -> Pa
 def _import_handgraph() -> None:
     """On a Ray worker: the imports (handgraph, GTSAM) its first step would otherwise pay."""
     import handgraph.clients.cli.main  # noqa: F401
+
+
+def ray_breakdown(recordings, out: Path, jobs: int) -> tuple[dict[str, float], float, list]:
+    """A --ray local run with each of its parts timed: seconds by part, the whole, the outcomes."""
+    started = time.perf_counter()
+    import_ray()
+    parts = {"import ray (driver)": time.perf_counter() - started}
+    mark = time.perf_counter()
+    with connected("local", jobs) as ray:
+        parts["ray.init: the local cluster's processes"] = time.perf_counter() - mark
+        mark = time.perf_counter()
+        warm_up = ray.remote(num_cpus=1)(_import_handgraph)
+        ray.get([warm_up.remote() for _ in range(jobs)])  # one worker process per CPU, its imports done
+        parts["workers' start and imports (one per CPU, at once)"] = time.perf_counter() - mark
+        mark = time.perf_counter()
+        outcomes = run_chains(ray, recordings, out, STEPS)
+        parts["tasks"] = time.perf_counter() - mark
+        mark = time.perf_counter()
+    parts["ray.shutdown"] = time.perf_counter() - mark
+    return parts, time.perf_counter() - started, outcomes
+
+
+def whole_command(manifest: Path, out: Path, runner: list[str]) -> float:
+    """Seconds of `handgraph batch` in a process of its own, from its start to its exit."""
+    command = [str(Path(sys.executable).with_name("handgraph")), "batch", "--manifest", str(manifest), "--out", str(out), *runner]
+    started = time.perf_counter()
+    subprocess.run(command, check=True, stdout=subprocess.DEVNULL)
+    return time.perf_counter() - started
 
 
 def slot_overhead(wall: float, slots: int, outcomes) -> float:
@@ -106,17 +140,18 @@ def main() -> None:
     record(f"local processes (--jobs {args.jobs})", root / "processes", time.perf_counter() - started, outcomes)
     overheads = {"processes": slot_overhead(rows[-1][1], args.jobs, outcomes)}
 
-    started = time.perf_counter()
-    with connected("local", args.jobs) as ray:
-        warm_up = ray.remote(num_cpus=1)(_import_handgraph)
-        ray.get([warm_up.remote() for _ in range(args.jobs)])  # one worker process per CPU, its imports done
-        tasks_started = time.perf_counter()
-        outcomes = run_chains(ray, recordings, root / "ray", STEPS)
-        tasks = time.perf_counter() - tasks_started
-    whole = time.perf_counter() - started
-    record(f"--ray local ({args.jobs} CPUs), workers warm: the tasks alone", root / "ray", tasks, outcomes)
-    rows.append((f"--ray local ({args.jobs} CPUs), whole: the cluster's start, workers' imports, tasks, stop", whole, *rows[-1][2:]))
-    overheads["ray"] = slot_overhead(tasks, args.jobs, outcomes)
+    parts, whole, outcomes = ray_breakdown(recordings, root / "ray", args.jobs)
+    record(f"--ray local ({args.jobs} CPUs), workers warm: the tasks alone", root / "ray", parts["tasks"], outcomes)
+    rows.append((f"--ray local ({args.jobs} CPUs), whole: import ray, the cluster's start, workers' imports, tasks, stop", whole, *rows[-1][2:]))
+    overheads["ray"] = slot_overhead(parts["tasks"], args.jobs, outcomes)
+
+    # The two commands a user would run, each a process of its own (outputs compared too).
+    commands = {}
+    for run, folder, runner in (("sequential", "cmd-sequential", ["--jobs", "1"]), ("ray", "cmd-ray", ["--ray", "local", "--jobs", str(args.jobs)])):
+        wall = whole_command(manifest, root / folder, runner)
+        done = [json.loads(p.read_text()) for p in sorted((root / folder).glob("*/done.json"))]
+        different = [r.name for r in recordings if (root / folder / r.name / POSES).read_bytes() != (root / "sequential" / r.name / POSES).read_bytes()]
+        commands[run] = (wall, sum(d["seconds"] for d in done), len(done), different, load())
 
     with LocalCluster(workers=2, cpus=1) as cluster:
         lost = batch_losing_a_node(cluster, manifest, root / "lost-node")
@@ -152,9 +187,29 @@ def main() -> None:
         f"Speed-up of --ray local over sequential, warm workers: **{sequential / rows[2][1]:.2f}x**, whole: "
         f"{sequential / rows[3][1]:.2f}x (target 1.8x).",
         "",
+        "The whole --ray local run above, part by part (seconds, one run):",
+        "",
+        "| part | s |",
+        "|---|---|",
+        *(f"| {part} | {seconds:.2f} |" for part, seconds in parts.items()),
+        f"| **fixed cost (all but the tasks)** | **{whole - parts['tasks']:.2f}** |",
+        "",
+        "The two commands a user runs, each a process of its own from its start to its exit (Python's start, the "
+        "imports, for --ray Ray's start and stop):",
+        "",
+        "| command | wall s | steps' own s | recordings done | outputs differing | load average |",
+        "|---|---|---|---|---|---|",
+        *(
+            f"| `handgraph batch {'--jobs 1' if run == 'sequential' else f'--ray local --jobs {args.jobs}'}` | {wall:.1f} | {steps:.1f} | {done} | {len(different)} | {average} |"
+            for run, (wall, steps, done, different, average) in commands.items()
+        ),
+        "",
+        f"Speed-up of the whole `--ray local` command over the whole sequential one: **{commands['sequential'][0] / commands['ray'][0]:.2f}x** "
+        "(target 1.8x).",
+        "",
         f"Lost node: worker-2 killed while it ran a recording (it had finished one, and both workers held one); "
-        f"{lost.done_at_kill} of {args.recordings} recordings had their done.json then; Ray reported "
-        f"{lost.stdout.count('retries remaining')} task(s) retried; the run "
+        f"{lost.done_at_kill} of {args.recordings} recordings had their done.json then; Ray's own messages summed up "
+        f"under the tables (in full in OUT/{RAY_LOG}); the run "
         f"ended with exit status {lost.returncode}, {len(done)} recordings done, {len(different)} outputs differing from the "
         f"sequential run; recordings by node (smooth step): worker-1 {spread['worker-1']}, worker-2 {spread['worker-2']} "
         "(the head has no CPU). The run's summary:",
