@@ -6,8 +6,9 @@
 
 The recordings are simulated detections files (`handgraph simulate`, level --level), so each goes
 through smooth only: detection from videos runs the MediaPipe models on the CPU at tens of ms an
-image, minutes per recording here, and is measured by bench_frontend.py. The same recordings
-then run:
+image (3.9 frames/s for 4 cameras at 1080p, bench_frontend.py: about 77 s per 300-frame recording,
+so 8 of them take 10 minutes sequentially here), and the real recording in shared/data has its
+detections but no videos. The same recordings then run:
 
 - sequential: :func:`process_recording` one after the other in this process, as a loop of
   `handgraph smooth` would;

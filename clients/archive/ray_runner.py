@@ -111,8 +111,9 @@ def run_chains(ray, recordings: Sequence[Recording], out: Path, steps: tuple[str
     waiting = iter(recordings)
     pending: dict = {}  # ObjectRef -> (recording, whether its chain's last step)
 
-    def submit(progress: ArchiveProgress, count: int) -> int:
-        """Chains of the next recordings until ``window`` are in flight (``count`` now); how many then."""
+    def submit(progress: ArchiveProgress) -> None:
+        """Chains of the next recordings until ``window`` are in flight (their last step pending)."""
+        count = sum(last for _, last in pending.values())
         while count < window and (recording := next(waiting, None)) is not None:
             chain = recording.steps(steps)
             if not chain:  # nothing to run: start_recording says so without reading a file
@@ -123,15 +124,13 @@ def run_chains(ray, recordings: Sequence[Recording], out: Path, steps: tuple[str
                 previous = tasks[step].remote(recording, out, steps, step, previous)
                 pending[previous] = (recording.name, index == len(chain) - 1)
             count += 1
-        return count
 
     with ArchiveProgress(len(recordings)) as progress:
         try:
-            in_flight = submit(progress, 0)  # recordings whose last step is pending
+            submit(progress)
             while pending:
                 for ref in _ready(ray, list(pending)):
                     name, last = pending.pop(ref)
-                    in_flight -= 1 if last else 0
                     try:
                         state = ray.get(ref)
                     except ray.exceptions.RayError as error:  # the chain's last step fails with its steps' errors
@@ -142,7 +141,7 @@ def run_chains(ray, recordings: Sequence[Recording], out: Path, steps: tuple[str
                         progress.finished(state)
                     elif isinstance(state, Underway):
                         progress.ran(name, state.runs)
-                in_flight = submit(progress, 0)  # recordings whose last step is pending
+                submit(progress)
         except KeyboardInterrupt:
             for ref in pending:
                 ray.cancel(ref)

@@ -188,8 +188,10 @@ def test_ray_without_ray_says_how_to_get_it(recordings, tmp_path, monkeypatch, c
 
 @pytest.mark.ray
 def test_ray_holds_at_most_the_window_of_recordings_in_flight(recordings, tmp_path):
-    """With a window of one on two CPUs, each recording starts only once the one before is done
-    (without the window both would run at once), and all end as in local processes."""
+    """With a window of two on three CPUs, never more than two recordings run at once, each one's
+    time from its step's start to its done.json: while a long recording runs, the short ones go
+    one at a time (a window that let each finished one in with a new pair would run three). All
+    end as in local processes."""
     from datetime import datetime
 
     from handgraph.clients.archive.manifest import read_manifest
@@ -198,13 +200,18 @@ def test_ray_holds_at_most_the_window_of_recordings_in_flight(recordings, tmp_pa
 
     manifest = _manifest(recordings, "")
     a, b = (r for r in read_manifest(manifest) if r.name in ("a", "b"))
-    copies = [dataclasses.replace(recording, name=f"{recording.name}{i}") for i, recording in enumerate((a, b, a))]
-    outcomes, messages = run_archive_on_ray(copies, tmp_path / "ray", ("smooth",), "local", 2, window=1)
-    assert [o.status for o in outcomes] == ["done"] * 3 and messages.summary() == []
-    for before, after in zip(copies, copies[1:]):
-        finished = (tmp_path / "ray" / before.name / "done.json").stat().st_mtime
-        started = json.loads((tmp_path / "ray" / after.name / "done.json").read_text())["steps"]["smooth"]["started"]
-        assert datetime.fromisoformat(started).timestamp() > finished, (before.name, after.name)
+    assert main(["simulate", "--level", "L0", "--frames", "150", "--seed", "5", "--out", str(tmp_path / "long")]) == 0
+    long = dataclasses.replace(a, name="long", rig=tmp_path / "long" / "rig.toml", detections=tmp_path / "long" / "detections.jsonl")
+    copies = [long] + [dataclasses.replace(recording, name=f"{recording.name}{i}") for i, recording in enumerate((a, b, a, b))]
+    outcomes, messages = run_archive_on_ray(copies, tmp_path / "ray", ("smooth",), "local", 3, window=2)
+    assert [o.status for o in outcomes] == ["done"] * len(copies) and messages.summary() == []
+    spans = []  # (started, done.json written) of each recording, in seconds since the epoch
+    for recording in copies:
+        done = tmp_path / "ray" / recording.name / "done.json"
+        started = datetime.fromisoformat(json.loads(done.read_text())["steps"]["smooth"]["started"]).timestamp()
+        spans.append((started, done.stat().st_mtime))
+    running = [sum(start <= moment < end for start, end in spans) for moment, _ in spans]
+    assert max(running) <= 2, spans
     run_archive(copies, tmp_path / "processes", ("smooth",), 2)
     for recording in copies:
         assert (tmp_path / "ray" / recording.name / "poses.jsonl").read_bytes() == (tmp_path / "processes" / recording.name / "poses.jsonl").read_bytes()
