@@ -212,6 +212,7 @@ def test_ray_holds_at_most_the_window_of_recordings_in_flight(recordings, tmp_pa
         spans.append((started, done.stat().st_mtime))
     running = [sum(start <= moment < end for start, end in spans) for moment, _ in spans]
     assert max(running) <= 2, spans
-    run_archive(copies, tmp_path / "processes", ("smooth",), 2)
+    local = run_archive(copies, tmp_path / "processes", ("smooth",), 2)
+    assert [o.status for o in local] == ["done"] * len(copies), local
     for recording in copies:
         assert (tmp_path / "ray" / recording.name / "poses.jsonl").read_bytes() == (tmp_path / "processes" / recording.name / "poses.jsonl").read_bytes()
