@@ -191,12 +191,12 @@ def test_ray_holds_at_most_the_window_of_recordings_in_flight(recordings, tmp_pa
     """With a window of two on three CPUs, never more than two recordings run at once, each one's
     time from its step's start to its done.json: while a long recording runs, the short ones go
     one at a time (a window that let each finished one in with a new pair would run three). All
-    end as in local processes."""
+    end as in the sequential run."""
     from datetime import datetime
 
     from handgraph.clients.archive.manifest import read_manifest
     from handgraph.clients.archive.ray_runner import run_archive_on_ray
-    from handgraph.clients.archive.runner import run_archive
+    from handgraph.clients.archive.steps import process_recording
 
     manifest = _manifest(recordings, "")
     a, b = (r for r in read_manifest(manifest) if r.name in ("a", "b"))
@@ -212,7 +212,8 @@ def test_ray_holds_at_most_the_window_of_recordings_in_flight(recordings, tmp_pa
         spans.append((started, done.stat().st_mtime))
     running = [sum(start <= moment < end for start, end in spans) for moment, _ in spans]
     assert max(running) <= 2, spans
-    local = run_archive(copies, tmp_path / "processes", ("smooth",), 2)
+    # The sequential run, in this process (a process pool forked after Ray ran here would inherit its threads).
+    local = [process_recording(recording, tmp_path / "sequential", ("smooth",)) for recording in copies]
     assert [o.status for o in local] == ["done"] * len(copies), local
     for recording in copies:
-        assert (tmp_path / "ray" / recording.name / "poses.jsonl").read_bytes() == (tmp_path / "processes" / recording.name / "poses.jsonl").read_bytes()
+        assert (tmp_path / "ray" / recording.name / "poses.jsonl").read_bytes() == (tmp_path / "sequential" / recording.name / "poses.jsonl").read_bytes()
