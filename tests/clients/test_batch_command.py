@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 import sys
@@ -183,3 +184,36 @@ def test_ray_without_ray_says_how_to_get_it(recordings, tmp_path, monkeypatch, c
     monkeypatch.setitem(sys.modules, "ray", None)  # import ray then fails
     assert main(["batch", "--manifest", _manifest(recordings, ""), "--out", str(tmp_path / "out"), "--ray", "local"]) == 2
     assert capsys.readouterr().err.strip() == "handgraph batch: error: --ray local: Ray is not installed: pip install 'handgraph[cluster]'"
+
+
+@pytest.mark.ray
+def test_ray_holds_at_most_the_window_of_recordings_in_flight(recordings, tmp_path):
+    """With a window of two on three CPUs, never more than two recordings run at once, each one's
+    time from its step's start to its done.json: while a long recording runs, the short ones go
+    one at a time (a window that let each finished one in with a new pair would run three). All
+    end as in the sequential run."""
+    from datetime import datetime
+
+    from handgraph.clients.archive.manifest import read_manifest
+    from handgraph.clients.archive.ray_runner import run_archive_on_ray
+    from handgraph.clients.archive.steps import process_recording
+
+    manifest = _manifest(recordings, "")
+    a, b = (r for r in read_manifest(manifest) if r.name in ("a", "b"))
+    assert main(["simulate", "--level", "L0", "--frames", "150", "--seed", "5", "--out", str(tmp_path / "long")]) == 0
+    long = dataclasses.replace(a, name="long", rig=tmp_path / "long" / "rig.toml", detections=tmp_path / "long" / "detections.jsonl")
+    copies = [long] + [dataclasses.replace(recording, name=f"{recording.name}{i}") for i, recording in enumerate((a, b, a, b))]
+    outcomes, messages = run_archive_on_ray(copies, tmp_path / "ray", ("smooth",), "local", 3, window=2)
+    assert [o.status for o in outcomes] == ["done"] * len(copies) and messages.summary() == []
+    spans = []  # (started, done.json written) of each recording, in seconds since the epoch
+    for recording in copies:
+        done = tmp_path / "ray" / recording.name / "done.json"
+        started = datetime.fromisoformat(json.loads(done.read_text())["steps"]["smooth"]["started"]).timestamp()
+        spans.append((started, done.stat().st_mtime))
+    running = [sum(start <= moment < end for start, end in spans) for moment, _ in spans]
+    assert max(running) <= 2, spans
+    # The sequential run, in this process (a process pool forked after Ray ran here would inherit its threads).
+    local = [process_recording(recording, tmp_path / "sequential", ("smooth",)) for recording in copies]
+    assert [o.status for o in local] == ["done"] * len(copies), local
+    for recording in copies:
+        assert (tmp_path / "ray" / recording.name / "poses.jsonl").read_bytes() == (tmp_path / "sequential" / recording.name / "poses.jsonl").read_bytes()
