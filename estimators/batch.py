@@ -55,6 +55,8 @@ class WindowProblem:
     palms: np.ndarray  # [H, 6]
     sigma_px: float
     motion_sigmas: np.ndarray  # [H] the motion prior's sigma per hand
+    bone_sigmas: np.ndarray  # [H, 20] the bone-length factors' sigmas
+    palm_sigmas: np.ndarray  # [H, 6] the palm factors' sigmas
 
 
 def build_graph(problem: WindowProblem) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values, list[int]]:
@@ -86,7 +88,7 @@ def build_graph(problem: WindowProblem) -> tuple[gtsam.NonlinearFactorGraph, gts
         builder.add_projections(graph, t, problem.pixels[t], problem.confidence[t], hands)
         start = graph.size()
         for h in np.flatnonzero(hands):
-            builder.add_skeleton(graph, t, h, problem.bones[h], problem.palms[h])
+            builder.add_skeleton(graph, t, h, problem.bones[h], problem.palms[h], problem.bone_sigmas[h], problem.palm_sigmas[h])
             for j in np.flatnonzero(problem.filled[t, h]):
                 builder.add_fallback_prior(graph, t, h, j, problem.init[t, h, j])
             prev = problem.links[t, h]
@@ -236,6 +238,7 @@ class BatchSmoother:
             self.rig, self.config, prepared.observations.pixels[a:b], prepared.gated_confidence[a:b],
             prepared.observations.detections.times[a:b], init[a:b], filled[a:b], prepared.present[a:b], local_links,
             prepared.bone_lengths, prepared.palm_distances, prepared.sigma_px, prepared.motion_sigmas,
+            prepared.bone_sigmas, prepared.palm_sigmas,
         )  # fmt: skip
 
     def _solve_all(self, problems, bounds, progress):

@@ -64,6 +64,10 @@ MAX_FRAMES = 1_000_000
 # The temporal prior's sigmas where the data cannot tell (and sigma_velocity's default).
 DEFAULT_SIGMA_VELOCITY = 0.5
 DEFAULT_SIGMA_ACCELERATION = 5.0
+# The bone-length and palm priors' sigmas (m) where the data cannot tell, and what a stream uses
+# for a null one.
+DEFAULT_BONE_SIGMA = 0.004
+DEFAULT_PALM_SIGMA = 0.004
 # A hand's bones are millimetres to centimetres long (the thumb's metacarpal about 5 cm).
 BONE_LENGTH_RANGE = Range(1e-3, 1.0)
 # A monitored volume's bounds, in rig metres: a room is metres across; beyond 1 km is a typo (or
@@ -169,10 +173,12 @@ class EstimatorConfig:
     label). [0.005, 1]: as association_gate_m; the default was measured as
     single_view_bridge_frames."""
     # -- skeleton --------------------------------------------------------------------------
-    bone_sigma: float = _ranged(0.004, 1e-4, 0.1, off_at_or_below=0.0)
-    """Bone-length factor sigma (m); 0 or less disables the bone-length factors. Else
-    [0.0001, 0.1]: 0.1 mm is below any bone's variation (1e-6 already fails in iSAM2); 10 cm
-    is longer than most of the hand's bones."""
+    bone_sigma: float | None = _ranged(None, 1e-4, 0.1, off_at_or_below=0.0)
+    """Bone-length factor sigma (m); 0 or less disables the bone-length factors. None (the
+    default): learnt per hand and bone from the spread of the robust DLT's bone-length samples
+    (batch: shape_noise.py; docs/estimation.md "The bone-length and palm priors' strength";
+    streams use DEFAULT_BONE_SIGMA, 4 mm). Else [0.0001, 0.1]: 0.1 mm is below any bone's
+    variation (1e-6 already fails in iSAM2); 10 cm is longer than most of the hand's bones."""
     bone_lengths: list[list[float]] | None = None
     """A hand profile: per hand slot, 20 bone lengths in skeleton.BONES order. None: estimated
     from the data (median of well-triangulated frames; defaults where too few). Each length
@@ -181,8 +187,9 @@ class EstimatorConfig:
     shape_prior: bool = True
     """Fix the distances across the nearly rigid palm (skeleton.PALM_PAIRS): the rotation
     invariant shape-consistency prior."""
-    palm_sigma: float = _ranged(0.004, 1e-4, 0.1)
-    """Palm shape prior sigma (m); [0.0001, 0.1] as bone_sigma."""
+    palm_sigma: float | None = _ranged(None, 1e-4, 0.1)
+    """Palm shape prior sigma (m). None (the default): learnt per hand and palm distance, as
+    bone_sigma (streams: DEFAULT_PALM_SIGMA, 4 mm). Else [0.0001, 0.1] as bone_sigma."""
     joint_limits: bool = False
     """Biomechanical bend-angle limits per finger joint (off: the published ablation found
     them harmful). A slow Python factor, only for experiments."""

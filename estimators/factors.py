@@ -17,7 +17,7 @@ import gtsam
 import numpy as np
 
 from .camera import Rig
-from .config import EstimatorConfig
+from .config import DEFAULT_BONE_SIGMA, DEFAULT_PALM_SIGMA, EstimatorConfig
 from .skeleton import BEND_LIMITS, BONES, FINGERS, NUM_JOINTS, PALM_PAIRS
 
 # Default kernel parameters in units of sigma: 95% asymptotic efficiency on Gaussian noise.
@@ -76,8 +76,8 @@ class FactorBuilder:
         self._noise_by_level: dict[int, object] = {}
         self._velocity_terms_by_dts: dict[tuple[float, float, float], tuple] = {}
         self._fallback_noise = gtsam.noiseModel.Isotropic.Sigma(3, config.fallback_prior_sigma)
-        self._bone_noise = gtsam.noiseModel.Isotropic.Sigma(1, max(config.bone_sigma, 1e-9))
-        self._palm_noise = gtsam.noiseModel.Isotropic.Sigma(1, config.palm_sigma)
+        # The skeleton factors' noise models by sigma: a hand's learnt sigmas are a few dozen.
+        self._range_noise: dict[float, object] = {}
         self._zeros = np.zeros(3)
         self._unit_by_rows: dict[int, object] = {}
         # The undistorted pinhole cameras as arrays, for linearising projections in bulk.
@@ -232,16 +232,31 @@ class FactorBuilder:
 
     # -- skeleton ------------------------------------------------------------------------------
 
-    def add_skeleton(self, graph, slot: int, hand: int, bone_lengths: np.ndarray, palm_distances: np.ndarray) -> None:
-        """Bone-length factors [20] and, with the shape prior on, palm-distance factors [6]."""
-        if self.config.bone_sigma > 0:
-            for (parent, child), length in zip(BONES.tolist(), bone_lengths.tolist()):
-                graph.add(gtsam.RangeFactor3(self.key(slot, hand, parent), self.key(slot, hand, child), length, self._bone_noise))
-        if self.config.shape_prior:
-            for (a, b), distance in zip(PALM_PAIRS.tolist(), palm_distances.tolist()):
-                graph.add(gtsam.RangeFactor3(self.key(slot, hand, a), self.key(slot, hand, b), distance, self._palm_noise))
+    def add_skeleton(
+        self, graph, slot: int, hand: int, bone_lengths: np.ndarray, palm_distances: np.ndarray,
+        bone_sigmas: np.ndarray | None = None, palm_sigmas: np.ndarray | None = None,
+    ) -> None:
+        """Bone-length factors [20] and, with the shape prior on, palm-distance factors [6], with
+        their sigmas [20] and [6] (m; None: the config's, its default where it has none)."""
+        cfg = self.config
+        if cfg.bone_sigma is None or cfg.bone_sigma > 0:
+            if bone_sigmas is None:
+                bone_sigmas = np.full(len(BONES), DEFAULT_BONE_SIGMA if cfg.bone_sigma is None else cfg.bone_sigma)
+            for (parent, child), length, sigma in zip(BONES.tolist(), bone_lengths.tolist(), bone_sigmas.tolist()):
+                graph.add(gtsam.RangeFactor3(self.key(slot, hand, parent), self.key(slot, hand, child), length, self._range_noise_for(sigma)))
+        if cfg.shape_prior:
+            if palm_sigmas is None:
+                palm_sigmas = np.full(len(PALM_PAIRS), DEFAULT_PALM_SIGMA if cfg.palm_sigma is None else cfg.palm_sigma)
+            for (a, b), distance, sigma in zip(PALM_PAIRS.tolist(), palm_distances.tolist(), palm_sigmas.tolist()):
+                graph.add(gtsam.RangeFactor3(self.key(slot, hand, a), self.key(slot, hand, b), distance, self._range_noise_for(sigma)))
         if self.config.joint_limits:
             self.add_joint_limits(graph, slot, hand)
+
+    def _range_noise_for(self, sigma: float):
+        noise = self._range_noise.get(sigma)
+        if noise is None:
+            noise = self._range_noise[sigma] = gtsam.noiseModel.Isotropic.Sigma(1, sigma)
+        return noise
 
     def add_joint_limits(self, graph, slot: int, hand: int) -> None:
         noise = gtsam.noiseModel.Isotropic.Sigma(1, self.config.joint_limit_sigma)

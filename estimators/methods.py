@@ -99,6 +99,8 @@ def _batch(rig: Rig, detections: Detections, config: EstimatorConfig, progress) 
         sigma_px=prepared.sigma_px,
         motion_sigmas=[None if np.isnan(sigma) else sigma for sigma in prepared.motion_sigmas.tolist()],
         bone_lengths=prepared.bone_lengths.tolist(),
+        bone_sigmas=prepared.bone_sigmas.tolist(),
+        palm_sigmas=prepared.palm_sigmas.tolist(),
         single_view_hand_frames=int(poses.single_view.sum()),
     )
     poses.info["report_s"] = perf_counter() - solved

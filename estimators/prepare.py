@@ -25,6 +25,7 @@ import numpy as np
 from .camera import Rig
 from .config import EstimatorConfig
 from .motion_noise import hand_motion_sigmas
+from .shape_noise import hand_shape_sigmas, profile_samples
 from .skeleton import BONES, DEFAULT_BONE_LENGTHS, NUM_JOINTS, PALM_PAIRS, articulated_hand, pair_distances
 from .triangulation import Triangulation, triangulate, triangulate_robust
 from .types import Detections, FrameDetections, HandSlot
@@ -345,11 +346,8 @@ def estimate_hand_profiles(
         n = views[:, h].reshape(-1, NUM_JOINTS)
         default_palm = _default_palm_distances(slot.side)
         for pairs, defaults, out in ((BONES, DEFAULT_BONE_LENGTHS, bones), (PALM_PAIRS, default_palm, palms)):
-            samples = pair_distances(p, pairs)
-            both = v[:, pairs[:, 0]] & v[:, pairs[:, 1]]
-            strong = both & (np.minimum(n[:, pairs[:, 0]], n[:, pairs[:, 1]]) >= 3)
-            ok = np.where((strong.sum(axis=0) >= config.min_bone_samples)[None], strong, both)
-            out[h] = robust_lengths(samples, ok, config.min_bone_samples, defaults)
+            ok = profile_samples(v, n, pairs, config.min_bone_samples)
+            out[h] = robust_lengths(pair_distances(p, pairs), ok, config.min_bone_samples, defaults)
     return bones, palms
 
 
@@ -392,7 +390,8 @@ class PreparedRecording:
     [T, H] those bridged from one view between present frames (:func:`single_view_bridges`).
     links: [T, H] (see :func:`time_links`) between present frames. bone_lengths: [H, 20].
     palm_distances: [H, 6]. motion_sigmas: [H] the sigma of the motion model's prior per hand
-    (configured, else learnt: motion_noise.py; NaN for no motion model).
+    (configured, else learnt: motion_noise.py; NaN for no motion model). bone_sigmas [H, 20] and
+    palm_sigmas [H, 6]: the skeleton factors' sigmas (configured, else learnt: shape_noise.py).
     """
 
     observations: Observations
@@ -405,6 +404,8 @@ class PreparedRecording:
     bone_lengths: np.ndarray
     palm_distances: np.ndarray
     motion_sigmas: np.ndarray
+    bone_sigmas: np.ndarray
+    palm_sigmas: np.ndarray
 
 
 def prepare_recording(rig: Rig, detections: Detections, config: EstimatorConfig) -> PreparedRecording:
@@ -417,11 +418,14 @@ def prepare_recording(rig: Rig, detections: Detections, config: EstimatorConfig)
     present = hands_present(tri.valid)
     links = time_links(times, present, config.max_gap_s)
     bones, palms = estimate_hand_profiles(tri.points, tri.valid, tri.views, observations.detections.hands, config)
+    bone_sigmas, palm_sigmas = hand_shape_sigmas(tri, bones, palms, config)
     # The motion noise is learnt from the triangulated tracks alone: a bridged frame has none.
     motion_sigmas = hand_motion_sigmas(tri.points, tri.valid, times, links, present, config.motion_model, config)
     single_view, gated, links = bridge_single_views(rig, observations.pixels, gated, tri, present, links, times, config)
     present = present | single_view
-    return PreparedRecording(observations, tri, sigma_px, gated, present, single_view, links, bones, palms, motion_sigmas)
+    return PreparedRecording(
+        observations, tri, sigma_px, gated, present, single_view, links, bones, palms, motion_sigmas, bone_sigmas, palm_sigmas
+    )
 
 
 @dataclass(eq=False)

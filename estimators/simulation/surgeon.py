@@ -39,6 +39,13 @@ class SceneModel:
     tool_length: float = 0.0
     hand_scale_spread: float = 0.08
     """Per-hand random scale of the adult default bone lengths (standard deviation)."""
+    bone_variation: float = 0.0
+    """Frame-to-frame variation of each bone's length (relative standard deviation): the
+    joint centres a real keypoint detector marks are not a rigid skeleton's, they slide with the
+    skin as the finger bends and the hand turns, so its triangulated bones stretch and shrink by
+    a few per cent. Each bone's length follows its own band-limited wave (about BONE_VARIATION_HZ
+    on the scene's clock); the truth is those joint centres, as a detector's keypoints aim at
+    them. 0 (every level's): rigid bones."""
 
 
 # Anatomical flexion ranges (radians) per finger and joint: [5, 3] lower and upper.
@@ -83,6 +90,13 @@ def _reach_strokes(rng, n: int, fps: float, rate: float, peak_speed: float) -> n
     return out
 
 
+# The typical frequency (Hz, on the scene's clock) of the bones' variation: it follows the pose,
+# about as fast as fingers and wrists turn.
+BONE_VARIATION_HZ = 0.5
+# The bones' variation draws from its own generator, so a scene without it is the same as before.
+_BONE_VARIATION_SEED = 6_700_417
+
+
 # Hand frame -> world for a working pose: palm down, fingers pointing across the table (+y) and
 # slightly down towards the site.
 _WORK_POSE = axis_angle_to_matrix(np.array([np.radians(-25.0), 0.0, 0.0])) @ PALM_DOWN
@@ -92,7 +106,7 @@ _WORK_POSE = axis_angle_to_matrix(np.array([np.radians(-25.0), 0.0, 0.0])) @ PAL
 class HandsTruth:
     joints: np.ndarray  # [T, 2, 21, 3]
     tools: np.ndarray  # [T, 2, 2, 3] each hand's tool segment (NaN when no tool)
-    bone_lengths: np.ndarray  # [2, 20]
+    bone_lengths: np.ndarray  # [2, 20] each hand's (its bones' mean lengths with bone_variation)
 
 
 def surgeon_hands(n_frames: int, scene: SceneModel, fps: float = 30.0, seed: int = 0, speed: float = 1.0) -> HandsTruth:
@@ -105,6 +119,7 @@ def surgeon_hands(n_frames: int, scene: SceneModel, fps: float = 30.0, seed: int
     joints = np.zeros((n_frames, 2, NUM_JOINTS, 3))
     tools = np.full((n_frames, 2, 2, 3), np.nan)
     lengths = np.zeros((2, len(BONES)))
+    variation_rng = np.random.default_rng(seed + _BONE_VARIATION_SEED)
     for h, side in enumerate(("left", "right")):
         lengths[h] = DEFAULT_BONE_LENGTHS * np.exp(rng.normal(0.0, scene.hand_scale_spread))
         home = SITE + np.array([-0.13 if side == "left" else 0.13, -0.08, 0.08])
@@ -120,8 +135,11 @@ def surgeon_hands(n_frames: int, scene: SceneModel, fps: float = 30.0, seed: int
         amount = rest + scene.articulation * (wave - rest)
         flexion = _FLEX_LOW.reshape(-1) + amount * (_FLEX_HIGH - _FLEX_LOW).reshape(-1)
         abduction = _ABDUCTION * scene.articulation * np.tanh(_smooth_noise(rng, n_frames, fps, scene.articulation_rate, 5))
+        stretch = np.ones((n_frames, len(BONES)))
+        if scene.bone_variation > 0:
+            stretch += scene.bone_variation * _smooth_noise(variation_rng, n_frames, fps, BONE_VARIATION_HZ, len(BONES))
         for i in range(n_frames):
-            local = articulated_hand(side, flexion[i].reshape(5, 3), abduction[i], lengths[h])
+            local = articulated_hand(side, flexion[i].reshape(5, 3), abduction[i], lengths[h] * stretch[i])
             joints[i, h] = local @ R[i].T + wrist[i]
         if scene.tool_radius > 0 and scene.tool_length > 0:
             grip = 0.5 * (joints[:, h, FINGERTIPS[0]] + joints[:, h, FINGERTIPS[1]])

@@ -8,7 +8,7 @@ import pytest
 from accuracy import mpjpe_mm
 from unchecked import UncheckedConfig
 
-from handgraph.estimators.config import DEFAULT_SIGMA_ACCELERATION, EstimatorConfig
+from handgraph.estimators.config import DEFAULT_BONE_SIGMA, DEFAULT_PALM_SIGMA, DEFAULT_SIGMA_ACCELERATION, EstimatorConfig
 from handgraph.estimators.factors import FactorBuilder
 from handgraph.estimators.incremental import IncrementalSmoother
 from handgraph.estimators.methods import estimate
@@ -44,6 +44,7 @@ def test_incremental_equals_batch_when_its_window_covers_the_sequence(noisy_sequ
     config = EstimatorConfig(
         incremental_window=10_000, bone_lengths=profile, outlier_threshold_px=10.0, sigma_px=1.5, incremental_motion_model=None,
         sigma_acceleration=DEFAULT_SIGMA_ACCELERATION,  # one fixed value: batch learns its own from the whole sequence
+        bone_sigma=DEFAULT_BONE_SIGMA, palm_sigma=DEFAULT_PALM_SIGMA,  # likewise the skeleton's (shape_noise.py)
     )  # fmt: skip
     batch = estimate(seq.rig, seq.detections, "batch", config)
     smoother = IncrementalSmoother(seq.rig, config, seq.hands)
