@@ -1,9 +1,14 @@
-"""The bone-length and palm priors' strength against batch MPJPE (issue 12, deliverable 2).
+"""The bone-length and palm priors' strength: learnt from the data against fixed values (issue 12,
+deliverable 2).
 
 Batch, with its learnt motion noise (the default), on the scenes of bench_motion_noise.py (L0-L2
-at half, their own and twice their speed, and the detector variants), with ``bone_sigma`` and
-``palm_sigma`` both at each value of a sweep. It prints, and writes to docs/benchmarks.md, the
-MPJPE of each and each value's ratio to the default's (4 mm).
+at half, their own and twice their speed, and the detector variants) and on scenes whose bones
+are not rigid (``SceneModel.bone_variation``: a real detector's joint centres stretch a hand's
+bones by a few per cent), with ``bone_sigma`` and ``palm_sigma`` both at each fixed value of a
+sweep and both null (learnt per hand and pair: shape_noise.py). Then the real caliscope
+recording's held-out-camera error (bench_single_view.py's) for each. It prints, and writes to
+docs/benchmarks.md, the MPJPE of each, the learnt sigmas, and learnt against the best fixed
+value and against the old default (4 mm).
 
     python bench/bench_shape_prior.py --frames 150
 """
@@ -11,6 +16,7 @@ MPJPE of each and each value's ratio to the default's (4 mm).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -19,13 +25,57 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_motion_noise import SPEEDS, mpjpe_mm, scenes  # noqa: E402
+from bench_single_view import CALISCOPE, held_out  # noqa: E402
 from report import command_line, machine, write_section  # noqa: E402
 
-from handgraph.estimators.config import EstimatorConfig  # noqa: E402
+from handgraph.estimators.config import DEFAULT_BONE_SIGMA, EstimatorConfig  # noqa: E402
+from handgraph.estimators.io import read_caliscope_holistic, read_rig  # noqa: E402
 from handgraph.estimators.methods import estimate  # noqa: E402
+from handgraph.estimators.prepare import estimate_hand_profiles, prepare_observations, triangulate_observations  # noqa: E402
+from handgraph.estimators.shape_noise import hand_shape_sigmas  # noqa: E402
+from handgraph.estimators.simulation import level, simulate_operating_room  # noqa: E402
 
 SIGMAS_MM = (2.0, 4.0, 8.0)
-DEFAULT_MM = EstimatorConfig().bone_sigma * 1000
+OLD_DEFAULT_MM = DEFAULT_BONE_SIGMA * 1000
+# Scenes whose bones vary (at the level's speed and detector): name, level, bone_variation.
+BONE_VARIANTS = (("L1 bones 3%", "L1", 0.03), ("L1 bones 6%", "L1", 0.06), ("L2 bones 3%", "L2", 0.03))
+TARGET = 1.05  # learnt within 5% of the best fixed value
+
+
+def all_scenes(frames: int, seed: int):
+    yield from scenes(("L0", "L1", "L2"), SPEEDS, frames, seed, detectors=True)
+    for name, level_name, variation in BONE_VARIANTS:
+        spec = level(level_name)
+        spec = dataclasses.replace(spec, scene=dataclasses.replace(spec.scene, bone_variation=variation))
+        yield name, simulate_operating_room(spec, frames=frames, seed=seed)
+
+
+def learner_seconds(sequence, config: EstimatorConfig) -> float:
+    """The learner's own time on a scene (its inputs prepared first, untimed)."""
+    observations = prepare_observations(sequence.rig, sequence.detections, config)
+    tri = triangulate_observations(sequence.rig, observations.pixels, observations.confidence, config)
+    bones, palms = estimate_hand_profiles(tri.points, tri.valid, tri.views, observations.detections.hands, config)
+    started = time.perf_counter()
+    hand_shape_sigmas(tri, bones, palms, config)
+    return time.perf_counter() - started
+
+
+def fixed(sigma_mm: float) -> EstimatorConfig:
+    return EstimatorConfig(bone_sigma=sigma_mm / 1000, palm_sigma=sigma_mm / 1000)
+
+
+def real_recording() -> list[str]:
+    rig = read_rig(CALISCOPE / "calibration.toml")
+    detections = read_caliscope_holistic(CALISCOPE / "detections_holistic.csv", rig.names)
+    lines = [
+        "| bone and palm sigma | held-out px per camera | median |",
+        "|---|---|---:|",
+    ]
+    for name, config in [(f"{s:g} mm", fixed(s)) for s in SIGMAS_MM] + [("learnt", EstimatorConfig())]:
+        per_camera, _, _ = held_out(rig, detections, config)
+        lines.append(f"| {name} | " + " / ".join(f"{v:.2f}" for v in per_camera) + f" | {np.median(per_camera):.2f} |")
+        print(lines[-1], flush=True)
+    return lines
 
 
 def main() -> None:
@@ -36,29 +86,45 @@ def main() -> None:
     args = parser.parse_args()
     started = time.perf_counter()
     rows = []
-    for name, sequence in scenes(("L0", "L1", "L2"), SPEEDS, args.frames, args.seed, detectors=True):
-        errors = {}
-        for sigma_mm in SIGMAS_MM:
-            config = EstimatorConfig(bone_sigma=sigma_mm / 1000, palm_sigma=sigma_mm / 1000)
-            errors[sigma_mm] = mpjpe_mm(estimate(sequence.rig, sequence.detections, "batch", config), sequence.truth)
-        rows.append((name, errors))
-        print(f"{name:20s} " + "  ".join(f"{s:g} mm: {e:.3f}" for s, e in errors.items()), flush=True)
-    head = "| scene | " + " | ".join(f"{s:g} mm" for s in SIGMAS_MM) + " | " + " | ".join(f"{s:g} / {DEFAULT_MM:g}" for s in SIGMAS_MM if s != DEFAULT_MM) + " |"
-    lines = [head, "|" + "---|" * (1 + 2 * len(SIGMAS_MM) - 1)]
-    for name, errors in rows:
-        ratios = [errors[s] / errors[DEFAULT_MM] for s in SIGMAS_MM if s != DEFAULT_MM]
-        lines.append(f"| {name} | " + " | ".join(f"{errors[s]:.2f}" for s in SIGMAS_MM) + " | " + " | ".join(f"{r:.3f}" for r in ratios) + " |")
-    ratios = {s: np.array([errors[s] / errors[DEFAULT_MM] for _, errors in rows]) for s in SIGMAS_MM if s != DEFAULT_MM}
-    summary = "; ".join(f"{s:g} mm against {DEFAULT_MM:g} mm: ratio {r.min():.3f} to {r.max():.3f}, mean {r.mean():.3f}" for s, r in ratios.items())
+    for name, sequence in all_scenes(args.frames, args.seed):
+        errors = {s: mpjpe_mm(estimate(sequence.rig, sequence.detections, "batch", fixed(s)), sequence.truth) for s in SIGMAS_MM}
+        poses = estimate(sequence.rig, sequence.detections, "batch", EstimatorConfig())
+        learnt = mpjpe_mm(poses, sequence.truth)
+        sigmas = [f"{1000 * np.median(b):.1f} / {1000 * np.median(p):.1f}" for b, p in zip(poses.info["bone_sigmas"], poses.info["palm_sigmas"])]
+        rows.append((name, errors, learnt, sigmas, learner_seconds(sequence, EstimatorConfig())))
+        print(f"{name:20s} " + "  ".join(f"{s:g} mm: {e:.3f}" for s, e in errors.items()) + f"  learnt: {learnt:.3f} ({'; '.join(sigmas)})", flush=True)
+    head = "| scene | " + " | ".join(f"{s:g} mm" for s in SIGMAS_MM) + " | learnt | learnt sigma mm, bones / palm (median, per hand) | learnt / best | learnt / 4 mm |"
+    lines = [head, "|" + "---|" * (len(SIGMAS_MM) + 5)]
+    to_best, to_old = [], []
+    for name, errors, learnt, sigmas, _ in rows:
+        to_best.append(learnt / min(errors.values()))
+        to_old.append(learnt / errors[OLD_DEFAULT_MM])
+        lines.append(
+            f"| {name} | " + " | ".join(f"{errors[s]:.3f}" for s in SIGMAS_MM) + f" | {learnt:.3f} | {'; '.join(sigmas)} | {to_best[-1]:.3f} | {to_old[-1]:.3f} |"
+        )
+    to_best, to_old = np.array(to_best), np.array(to_old)
+    seconds = np.array([r[4] for r in rows])
+    summary = (
+        f"Learnt against the best fixed value: ratio {to_best.min():.3f} to {to_best.max():.3f}, within {100 * (TARGET - 1):.0f}% on "
+        f"{int((to_best <= TARGET).sum())} of {len(rows)} scenes; against the old default ({OLD_DEFAULT_MM:g} mm): {to_old.min():.3f} to "
+        f"{to_old.max():.3f}, mean {to_old.mean():.3f}. The learner's own time: {1000 * seconds.mean():.1f} ms per scene (2 hands) on average, "
+        f"at most {1000 * seconds.max():.1f} ms."
+    )
     table = "\n".join(lines)
-    print("\n" + table + "\n\n" + summary + f"\n{time.perf_counter() - started:.0f} s")
+    print("\n" + table + "\n\n" + summary, flush=True)
+    real = real_recording()
+    print(f"{time.perf_counter() - started:.0f} s")
     if args.no_write:
         return
     body = (
         "## Bone-length and palm prior strength\n\n"
         f"`{command_line()}` on {machine()}: {args.frames} frames per scene, seed {args.seed}, the scenes of "
-        "bench_motion_noise.py; batch with its learnt motion noise, `bone_sigma` and `palm_sigma` both at each value. "
-        "MPJPE (mm), and each value's ratio to the default's:\n\n" + table + f"\n\n{summary}."
+        "bench_motion_noise.py and three whose bones vary (`SceneModel.bone_variation`, relative standard deviation); batch "
+        "with its learnt motion noise, `bone_sigma` and `palm_sigma` both at each fixed value, then both null (learnt per "
+        "hand and pair, shape_noise.py; the default). MPJPE (mm):\n\n" + table + f"\n\n{summary}\n\n"
+        "The real caliscope recording (4 webcams, 267 frames): each camera left out in turn, batch from the other 3 "
+        "projected into it, the median distance to its detections (px; bench_single_view.py's held-out error):\n\n"
+        + "\n".join(real)
     )
     write_section("bench_shape_prior", body)
 
