@@ -21,9 +21,12 @@ from .config import DEFAULT_BONE_SIGMA, DEFAULT_PALM_SIGMA, EstimatorConfig
 from .skeleton import BONES, PALM_PAIRS, pair_distances
 from .triangulation import Triangulation
 
-# The range a learnt sigma keeps to (m): the config fields' (a stiffer prior than 0.1 mm is
-# beyond what any keypoint can tell; 10 cm says nothing).
-SIGMA_BOUNDS = (1e-4, 0.1)
+# The range a learnt sigma keeps to (m). No detector's joint centres hold a bone to better than
+# a millimetre, nor is the profile's median known better from a short recording; a stiffer prior
+# made batch's covariance overconfident (a bridged hand's joints outside their 3-sigma ellipsoids
+# on tests/estimators/test_single_view.py's 1 px scene, where the data alone said 0.5 mm).
+# 10 cm says nothing (the config field's bound).
+SIGMA_BOUNDS = (1e-3, 0.1)
 # Fewer consecutive-frame pairs of samples than this and a pair's sigma stays the default.
 MIN_SAMPLES = 30
 # Deviations further than this many robust spreads (MAD) from the profile are left out: a DLT

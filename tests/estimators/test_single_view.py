@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from handgraph.estimators.config import DEFAULT_SIGMA_ACCELERATION, EstimatorConfig
+from handgraph.estimators.config import DEFAULT_BONE_SIGMA, DEFAULT_PALM_SIGMA, DEFAULT_SIGMA_ACCELERATION, EstimatorConfig
 from handgraph.estimators.io import FormatError, read_poses, write_poses
 from handgraph.estimators.methods import estimate
 from handgraph.estimators.prepare import single_view_bridges
@@ -52,19 +52,31 @@ def test_five_frames_seen_by_one_camera_are_estimated_within_their_covariance(fi
 def five_frame_gap_fixed_motion_noise():
     """The same scene under the fixed motion prior (sigma_acceleration 5 m/s^2) the bridging was
     first measured with: a looser prior than the one batch learns on this slow scene, so the
-    depth along the ray is left to it more."""
+    depth along the ray is left to it more; and the skeleton priors at the fixed 4 mm."""
     rig, truth, det = _four_cameras(40, seed=21, only_camera_zero={0: slice(15, 20)})
-    config = EstimatorConfig(compute_covariance=True, sigma_acceleration=DEFAULT_SIGMA_ACCELERATION)
+    config = EstimatorConfig(
+        compute_covariance=True, sigma_acceleration=DEFAULT_SIGMA_ACCELERATION, bone_sigma=DEFAULT_BONE_SIGMA, palm_sigma=DEFAULT_PALM_SIGMA
+    )
+    return rig, truth, estimate(rig, det, method="batch", config=config)
+
+
+@pytest.fixture(scope="module")
+def five_frame_gap_fixed_skeleton():
+    """The same scene with the learnt motion noise and the bone-length and palm priors at the
+    fixed 4 mm the bridging was measured with (batch learns 1 mm, its floor, on this 1 px scene:
+    :func:`test_a_stiff_learnt_skeleton_moves_a_bridged_hand_as_one`)."""
+    rig, truth, det = _four_cameras(40, seed=21, only_camera_zero={0: slice(15, 20)})
+    config = EstimatorConfig(compute_covariance=True, bone_sigma=DEFAULT_BONE_SIGMA, palm_sigma=DEFAULT_PALM_SIGMA)
     return rig, truth, estimate(rig, det, method="batch", config=config)
 
 
 # At least how much larger a bridged joint's spread is along the ray than across it, and its
 # largest variance than any joint's seen by two views: under the learnt motion noise (a tighter
 # prior on this slow scene, which pins the depth better; measured 1.5-2.0x and 2.0-2.5x) and
-# under the fixed 5 m/s^2 (measured 3.1-5.5x, and over 4x).
+# under the fixed 5 m/s^2 (measured 3.1-5.5x, and over 4x), both with the 4 mm skeleton priors.
 @pytest.mark.parametrize(
     "scene, along_over_across, over_two_views",
-    [("five_frame_gap", 1.2, 1.5), ("five_frame_gap_fixed_motion_noise", 2.0, 4.0)],
+    [("five_frame_gap_fixed_skeleton", 1.2, 1.5), ("five_frame_gap_fixed_motion_noise", 2.0, 4.0)],
     ids=["learnt", "fixed"],
 )
 def test_a_bridged_joint_is_least_certain_along_its_camera_ray(scene, along_over_across, over_two_views, request):
@@ -78,6 +90,22 @@ def test_a_bridged_joint_is_least_certain_along_its_camera_ray(scene, along_over
     assert np.all(np.sqrt(along / eigenvalues[..., 1]) > along_over_across)
     seen_by_two = poses.covariance[10:15, 0]
     assert np.all(np.linalg.eigvalsh(covariance)[..., 2] > over_two_views * np.linalg.eigvalsh(seen_by_two)[..., 2].max())
+
+
+def test_a_stiff_learnt_skeleton_moves_a_bridged_hand_as_one(five_frame_gap):
+    """With the skeleton priors batch learns on this clean scene (their floor, 1 mm), a bridged
+    hand's joints are uncertain together: the least certain direction is the hand's, within 30
+    degrees of each joint's ray (measured 22 at most), and still wider than any joint's seen by
+    two views (measured 1.26x)."""
+    rig, truth, poses = five_frame_gap
+    assert np.max(poses.info["bone_sigmas"]) < 0.002
+    covariance = poses.covariance[15:20, 0]
+    ray = truth[15:20, 0] - rig.cameras[0].center
+    ray /= np.linalg.norm(ray, axis=-1, keepdims=True)
+    eigenvalues, eigenvectors = np.linalg.eigh(covariance)
+    assert np.all(np.abs(np.einsum("tji,tji->tj", eigenvectors[..., :, 2], ray)) > np.cos(np.radians(30.0)))
+    seen_by_two = poses.covariance[10:15, 0]
+    assert np.all(eigenvalues[..., 2] > np.linalg.eigvalsh(seen_by_two)[..., 2].max())
 
 
 def test_a_hand_only_ever_seen_by_one_camera_is_not_estimated():
