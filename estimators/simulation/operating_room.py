@@ -300,6 +300,8 @@ def write_sequence(sequence: OperatingRoomSequence, folder: str | Path) -> dict[
         "detector": dataclasses.asdict(sequence.level.detector),
         "bone_lengths_m": sequence.bone_lengths.round(5).tolist(),
     }
+    if sequence.level.scene.bone_variation == 0:  # (only then: a level's files stay as they were)
+        del description["scene"]["bone_variation"]
     if sequence.level.crew is not None:
         description["crew"] = dataclasses.asdict(sequence.level.crew)
     atomic_write(paths["scene"], json.dumps(description, indent=2) + "\n")
