@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from multi_person import Person, observe_people, surgeons
 
-from handgraph.estimators.config import DEFAULT_SIGMA_ACCELERATION, EstimatorConfig
+from handgraph.estimators.config import DEFAULT_BONE_SIGMA, DEFAULT_PALM_SIGMA, DEFAULT_SIGMA_ACCELERATION, EstimatorConfig
 from handgraph.estimators.metrics import evaluate
 from handgraph.estimators.methods import estimate
 from handgraph.estimators.multiperson import AssociatingSmoother, assign_detections, frame_hands
@@ -68,6 +68,7 @@ def test_incremental_equals_batch_on_a_crew_when_its_window_covers_the_sequence(
         incremental_window=10_000, bone_lengths=profile, outlier_threshold_px=10.0, sigma_px=1.5, incremental_motion_model=None,
         relinearize_threshold=1e-6,  # the detector's gross errors make the robust kernel's weights matter
         sigma_acceleration=DEFAULT_SIGMA_ACCELERATION,  # one fixed value: batch learns its own from the whole sequence
+        bone_sigma=DEFAULT_BONE_SIGMA, palm_sigma=DEFAULT_PALM_SIGMA,  # likewise the skeleton's (shape_noise.py)
     )  # fmt: skip
     batch = estimate(crew.rig, crew.detections, "batch", config)
     smoother = AssociatingSmoother(crew.rig, config)
