@@ -35,7 +35,9 @@ from .config import EstimatorConfig
 from .factors import FactorBuilder
 from .initialisation import place_canonical_hand
 from .motion_noise import DEFAULT_SIGMA, SIGMA_FIELD, configured_sigma, learn_motion_sigma, sigma_bounds
-from .prepare import DEFAULT_OUTLIER_THRESHOLD_PX, DEFAULT_PIXEL_SIGMA, PreparedFrame, estimate_hand_profiles, prepare_frame
+from .prepare import (
+    DEFAULT_OUTLIER_THRESHOLD_PX, DEFAULT_PIXEL_SIGMA, HandProfileWarmup, PreparedFrame, estimate_hand_profiles, prepare_frame,
+)  # fmt: skip
 from .results import MIN_ANCHOR_VIEWS, inlier_views, view_errors, view_figures
 from .skeleton import NUM_JOINTS
 from .types import FrameDetections, FramePoses, HandSlot
@@ -115,7 +117,8 @@ _TRACK_STATE = (
 )
 # Version 2: the projections are linearised factors (FactorBuilder.add_linearised_projections)
 # and a refinement relinearises them, so version 1's replays would not give its numbers.
-CHECKPOINT_VERSION = 2
+# Version 3: a track's warm-up hand profile is a prepare.HandProfileWarmup (was a list of frames).
+CHECKPOINT_VERSION = 3
 # An entry of _TrackOrigin.inputs for a refine (with the pixel noise it used), not a frame.
 _REFINE = "refine"
 
@@ -165,7 +168,9 @@ class _HandTrack:
         self.frames_since_anchor = np.full(NUM_JOINTS, np.inf)
         self.bones: np.ndarray | None = None
         self.palms: np.ndarray | None = None
-        self.warmup: list[tuple[np.ndarray, np.ndarray, np.ndarray]] | None = []
+        config = smoother.config
+        frames = max(config.bone_warmup_frames, MIN_WARMUP_FRAMES)
+        self.warmup: HandProfileWarmup | None = HandProfileWarmup(smoother.hands[hand].side, frames, config.min_bone_samples)
         # The motion prior's sigma: configured, else the default until the first frames tell.
         model = smoother.motion_model
         configured = configured_sigma(smoother.config, model)
@@ -297,15 +302,11 @@ class _HandTrack:
         time), frozen after bone_warmup_frames."""
         if self.warmup is None:
             return
-        self.warmup.append((points, valid, views))
-        if len(self.warmup) < MIN_WARMUP_FRAMES:
+        self.warmup.add(points, valid, views)
+        if self.warmup.frames < MIN_WARMUP_FRAMES:
             return
-        cfg = self.smoother.config
-        p, v, n = (np.stack([w[i] for w in self.warmup])[:, None] for i in range(3))
-        samples = min(cfg.min_bone_samples, len(self.warmup))
-        bones, palms = estimate_hand_profiles(p, v, n, (self.smoother.hands[self.hand],), self.smoother._warmup_config(samples))
-        self.bones, self.palms = bones[0], palms[0]
-        if len(self.warmup) >= cfg.bone_warmup_frames:
+        self.bones, self.palms = self.warmup.profile()
+        if self.warmup.frames >= self.smoother.config.bone_warmup_frames:
             self.warmup = None  # frozen from here on
 
     def warm_up_motion(self, time: float, points, valid, linked: bool) -> None:
@@ -402,7 +403,6 @@ class IncrementalSmoother:
             for track, b, p in zip(self._tracks, bones, palms):
                 track.bones, track.palms, track.warmup = b, p, None
         self._slot = -1
-        self._warmup_configs: dict[int, EstimatorConfig] = {}
         self._records: deque[_FrameRecord] = deque()
         self.solver_failures = 0  # (frame, hand) pairs whose factors the solver could not take
 
@@ -415,13 +415,6 @@ class IncrementalSmoother:
     @property
     def reroots(self) -> int:
         return sum(t.reroots for t in self._tracks)
-
-    def _warmup_config(self, samples: int) -> EstimatorConfig:
-        """The config a warm-up frame estimates a hand profile with (checked once, not per frame)."""
-        config = self._warmup_configs.get(samples)
-        if config is None:
-            config = self._warmup_configs[samples] = self.config.replace(bone_lengths=None, min_bone_samples=samples)
-        return config
 
     @property
     def motion_sigmas(self) -> list[float]:

@@ -343,14 +343,58 @@ def estimate_hand_profiles(
         p = points[:, h].reshape(-1, NUM_JOINTS, 3)
         v = valid[:, h].reshape(-1, NUM_JOINTS)
         n = views[:, h].reshape(-1, NUM_JOINTS)
-        default_palm = _default_palm_distances(slot.side)
-        for pairs, defaults, out in ((BONES, DEFAULT_BONE_LENGTHS, bones), (PALM_PAIRS, default_palm, palms)):
-            samples = pair_distances(p, pairs)
-            both = v[:, pairs[:, 0]] & v[:, pairs[:, 1]]
-            strong = both & (np.minimum(n[:, pairs[:, 0]], n[:, pairs[:, 1]]) >= 3)
-            ok = np.where((strong.sum(axis=0) >= config.min_bone_samples)[None], strong, both)
-            out[h] = robust_lengths(samples, ok, config.min_bone_samples, defaults)
+        for pairs, defaults, out in ((BONES, DEFAULT_BONE_LENGTHS, bones), (PALM_PAIRS, _default_palm_distances(slot.side), palms)):
+            out[h] = _profile_lengths(*_pair_samples(p, v, n, pairs), config.min_bone_samples, defaults)
     return bones, palms
+
+
+def _pair_samples(points: np.ndarray, valid: np.ndarray, views: np.ndarray, pairs: np.ndarray) -> tuple[np.ndarray, ...]:
+    """One hand's frames [F, 21, 3], [F, 21], [F, 21] -> per frame and joint pair [F, P]: the
+    distance, whether both joints are triangulated, and whether both from at least 3 views."""
+    samples = pair_distances(points, pairs)
+    both = valid[:, pairs[:, 0]] & valid[:, pairs[:, 1]]
+    strong = both & (np.minimum(views[:, pairs[:, 0]], views[:, pairs[:, 1]]) >= 3)
+    return samples, both, strong
+
+
+def _profile_lengths(samples, both, strong, min_samples: int, defaults: np.ndarray) -> np.ndarray:
+    """[P] lengths from _pair_samples' [F, P] (estimate_hand_profiles' rule)."""
+    ok = np.where((strong.sum(axis=0) >= min_samples)[None], strong, both)
+    return robust_lengths(samples, ok, min_samples, defaults)
+
+
+class HandProfileWarmup:
+    """A stream's hand profile from its first frames, frame by frame: after each frame the
+    numbers estimate_hand_profiles gives on every frame so far (with min_bone_samples capped at
+    the frames so far), but each frame's pair distances computed once, when it arrives, rather
+    than every frame's again on every frame (most of a warm-up frame's cost)."""
+
+    def __init__(self, side: str, frames: int, min_samples: int):
+        """frames: the most frames it will take; min_samples: the config's min_bone_samples."""
+        self.frames = 0
+        self._min_samples = min_samples
+        self._defaults = (DEFAULT_BONE_LENGTHS, _default_palm_distances(side))
+        # per pair set (bones, palm): [frames, P] distances, both triangulated, both from 3 views
+        self._samples = [
+            (np.zeros((frames, len(pairs))), np.zeros((frames, len(pairs)), bool), np.zeros((frames, len(pairs)), bool))
+            for pairs in (BONES, PALM_PAIRS)
+        ]  # fmt: skip
+
+    def add(self, points: np.ndarray, valid: np.ndarray, views: np.ndarray) -> None:
+        """One frame's triangulation of the hand: [21, 3], [21], [21]."""
+        for pairs, stored in zip((BONES, PALM_PAIRS), self._samples):
+            for into, sample in zip(stored, _pair_samples(points[None], valid[None], views[None], pairs)):
+                into[self.frames] = sample[0]
+        self.frames += 1
+
+    def profile(self) -> tuple[np.ndarray, np.ndarray]:
+        """The profile of the frames so far: bone lengths [20] and palm distances [6]."""
+        min_samples = min(self._min_samples, self.frames)
+        bones, palms = (
+            _profile_lengths(*(a[: self.frames] for a in stored), min_samples, defaults)
+            for stored, defaults in zip(self._samples, self._defaults)
+        )  # fmt: skip
+        return bones, palms
 
 
 def bridge_single_views(

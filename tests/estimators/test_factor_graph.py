@@ -12,7 +12,7 @@ from handgraph.estimators.config import DEFAULT_SIGMA_ACCELERATION, EstimatorCon
 from handgraph.estimators.factors import FactorBuilder
 from handgraph.estimators.incremental import IncrementalSmoother
 from handgraph.estimators.methods import estimate
-from handgraph.estimators.prepare import nan_median, palm_distances_from_bones
+from handgraph.estimators.prepare import HandProfileWarmup, estimate_hand_profiles, nan_median, palm_distances_from_bones
 from handgraph.estimators.simulation import hand_motion, observe, ring_rig, simulate
 from handgraph.estimators.skeleton import DEFAULT_BONE_LENGTHS, NUM_JOINTS, articulated_hand
 from handgraph.estimators.types import HandSlot
@@ -376,3 +376,26 @@ def test_nan_median_gives_numpy_s_numbers():
         with np.errstate(all="ignore"), pytest.warns(RuntimeWarning):  # numpy warns of the empty lane
             expected = np.nanmedian(values, axis=0)
         assert np.array_equal(nan_median(values, axis=0), expected, equal_nan=True), rows
+
+
+@pytest.mark.parametrize("side", ["left", "right"])
+def test_hand_profile_warmup_gives_estimate_hand_profiles_numbers(side):
+    """A stream's warm-up profile (prepare.HandProfileWarmup, each frame's pair distances kept
+    from when it arrived) is estimate_hand_profiles' on every frame so far, bit for bit, with
+    min_bone_samples capped at the frames so far: joints missing, seen by 2 or by 3+ views, and
+    a joint never triangulated (its bones fall back to the defaults scaled)."""
+    rng = np.random.default_rng(8)
+    frames, min_samples = 30, 10
+    points = articulated_hand(side)[None] + rng.normal(0.0, 0.002, (frames, NUM_JOINTS, 3))
+    valid = rng.random((frames, NUM_JOINTS)) > 0.2
+    valid[:, 20] = False
+    views = rng.integers(2, 6, (frames, NUM_JOINTS))
+    points[~valid] = np.nan
+    warmup = HandProfileWarmup(side, frames, min_samples)
+    for t in range(frames):
+        warmup.add(points[t], valid[t], views[t])
+        config = EstimatorConfig(min_bone_samples=min(min_samples, t + 1))
+        expected = estimate_hand_profiles(points[: t + 1, None], valid[: t + 1, None], views[: t + 1, None], (HandSlot(side),), config)
+        for actual, wanted in zip(warmup.profile(), expected):
+            assert np.array_equal(actual, wanted[0]), t
+
