@@ -294,6 +294,14 @@ def nan_median(values: np.ndarray, axis: int = 0) -> np.ndarray:
     return np.squeeze(np.where(count > 0, (low + high) / 2.0, np.nan), axis=axis)
 
 
+def small_median(values: np.ndarray) -> float:
+    """np.median of a short 1-D array without NaN, the same number (the mean of the two middle
+    values of an even count; (x + x) / 2 is x), at a fraction of its cost on a few values: a
+    stream's warm-up frames take two per hand."""
+    ordered = np.sort(values)
+    return float((ordered[(len(ordered) - 1) // 2] + ordered[len(ordered) // 2]) / 2.0)
+
+
 def robust_lengths(samples: np.ndarray, weights_ok: np.ndarray, min_samples: int, defaults: np.ndarray) -> np.ndarray:
     """Median of [N, P] samples per column where ok; columns with too few samples fall back to
     the defaults scaled by the median ratio of the measured columns (one hand's size)."""
@@ -302,7 +310,7 @@ def robust_lengths(samples: np.ndarray, weights_ok: np.ndarray, min_samples: int
     medians = nan_median(np.where(counts[None] > 0, samples, 0.0), axis=0)
     enough = counts >= min_samples
     if np.any(enough):
-        scale = float(np.median(medians[enough] / defaults[enough]))
+        scale = small_median(medians[enough] / defaults[enough])
     else:
         scale = 1.0
     return np.where(enough, medians, defaults * scale)

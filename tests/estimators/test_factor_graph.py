@@ -12,7 +12,7 @@ from handgraph.estimators.config import DEFAULT_SIGMA_ACCELERATION, EstimatorCon
 from handgraph.estimators.factors import FactorBuilder
 from handgraph.estimators.incremental import IncrementalSmoother
 from handgraph.estimators.methods import estimate
-from handgraph.estimators.prepare import HandProfileWarmup, estimate_hand_profiles, nan_median, palm_distances_from_bones
+from handgraph.estimators.prepare import HandProfileWarmup, estimate_hand_profiles, nan_median, palm_distances_from_bones, small_median
 from handgraph.estimators.simulation import hand_motion, observe, ring_rig, simulate
 from handgraph.estimators.skeleton import DEFAULT_BONE_LENGTHS, NUM_JOINTS, articulated_hand
 from handgraph.estimators.types import HandSlot
@@ -398,4 +398,13 @@ def test_hand_profile_warmup_gives_estimate_hand_profiles_numbers(side):
         expected = estimate_hand_profiles(points[: t + 1, None], valid[: t + 1, None], views[: t + 1, None], (HandSlot(side),), config)
         for actual, wanted in zip(warmup.profile(), expected):
             assert np.array_equal(actual, wanted[0]), t
+
+
+def test_small_median_gives_numpy_s_numbers():
+    """The hand profiles' scale (prepare.small_median) is np.median's, bit for bit, odd and even counts."""
+    rng = np.random.default_rng(4)
+    for count in (1, 2, 3, 6, 19, 20, 26):
+        for _ in range(50):
+            values = rng.lognormal(0.0, 0.2, count)
+            assert small_median(values) == float(np.median(values)), count
 
