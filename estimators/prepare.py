@@ -25,7 +25,7 @@ import numpy as np
 from .camera import Rig
 from .config import EstimatorConfig
 from .motion_noise import hand_motion_sigmas
-from .shape_noise import hand_shape_sigmas, profile_samples
+from .shape_noise import choose_profile_samples, hand_shape_sigmas, pair_support
 from .skeleton import BONES, DEFAULT_BONE_LENGTHS, NUM_JOINTS, PALM_PAIRS, articulated_hand, pair_distances
 from .triangulation import Triangulation, triangulate, triangulate_robust
 from .types import Detections, FrameDetections, HandSlot
@@ -295,6 +295,14 @@ def nan_median(values: np.ndarray, axis: int = 0) -> np.ndarray:
     return np.squeeze(np.where(count > 0, (low + high) / 2.0, np.nan), axis=axis)
 
 
+def small_median(values: np.ndarray) -> float:
+    """np.median of a short 1-D array without NaN, the same number (the mean of the two middle
+    values of an even count; (x + x) / 2 is x), at a fraction of its cost on a few values: a
+    stream's warm-up frames take two per hand."""
+    ordered = np.sort(values)
+    return float((ordered[(len(ordered) - 1) // 2] + ordered[len(ordered) // 2]) / 2.0)
+
+
 def robust_lengths(samples: np.ndarray, weights_ok: np.ndarray, min_samples: int, defaults: np.ndarray) -> np.ndarray:
     """Median of [N, P] samples per column where ok; columns with too few samples fall back to
     the defaults scaled by the median ratio of the measured columns (one hand's size)."""
@@ -303,7 +311,7 @@ def robust_lengths(samples: np.ndarray, weights_ok: np.ndarray, min_samples: int
     medians = nan_median(np.where(counts[None] > 0, samples, 0.0), axis=0)
     enough = counts >= min_samples
     if np.any(enough):
-        scale = float(np.median(medians[enough] / defaults[enough]))
+        scale = small_median(medians[enough] / defaults[enough])
     else:
         scale = 1.0
     return np.where(enough, medians, defaults * scale)
@@ -344,11 +352,54 @@ def estimate_hand_profiles(
         p = points[:, h].reshape(-1, NUM_JOINTS, 3)
         v = valid[:, h].reshape(-1, NUM_JOINTS)
         n = views[:, h].reshape(-1, NUM_JOINTS)
-        default_palm = _default_palm_distances(slot.side)
-        for pairs, defaults, out in ((BONES, DEFAULT_BONE_LENGTHS, bones), (PALM_PAIRS, default_palm, palms)):
-            ok = profile_samples(v, n, pairs, config.min_bone_samples)
-            out[h] = robust_lengths(pair_distances(p, pairs), ok, config.min_bone_samples, defaults)
+        for pairs, defaults, out in ((BONES, DEFAULT_BONE_LENGTHS, bones), (PALM_PAIRS, _default_palm_distances(slot.side), palms)):
+            out[h] = _profile_lengths(*_pair_samples(p, v, n, pairs), config.min_bone_samples, defaults)
     return bones, palms
+
+
+def _pair_samples(points: np.ndarray, valid: np.ndarray, views: np.ndarray, pairs: np.ndarray) -> tuple[np.ndarray, ...]:
+    """One hand's frames [F, 21, 3], [F, 21], [F, 21] -> per frame and joint pair [F, P]: the
+    distance, whether both joints are triangulated, and whether both from at least 3 views."""
+    return (pair_distances(points, pairs), *pair_support(valid, views, pairs))
+
+
+def _profile_lengths(samples, both, strong, min_samples: int, defaults: np.ndarray) -> np.ndarray:
+    """[P] lengths from _pair_samples' [F, P] (estimate_hand_profiles' rule)."""
+    return robust_lengths(samples, choose_profile_samples(both, strong, min_samples), min_samples, defaults)
+
+
+class HandProfileWarmup:
+    """A stream's hand profile from its first frames, frame by frame: after each frame the
+    numbers estimate_hand_profiles gives on every frame so far (with min_bone_samples capped at
+    the frames so far), but each frame's pair distances computed once, when it arrives, rather
+    than every frame's again on every frame (most of a warm-up frame's cost)."""
+
+    def __init__(self, side: str, frames: int, min_samples: int):
+        """frames: the most frames it will take; min_samples: the config's min_bone_samples."""
+        self.frames = 0
+        self._min_samples = min_samples
+        self._defaults = (DEFAULT_BONE_LENGTHS, _default_palm_distances(side))
+        # per pair set (bones, palm): [frames, P] distances, both triangulated, both from 3 views
+        self._samples = [
+            (np.zeros((frames, len(pairs))), np.zeros((frames, len(pairs)), bool), np.zeros((frames, len(pairs)), bool))
+            for pairs in (BONES, PALM_PAIRS)
+        ]  # fmt: skip
+
+    def add(self, points: np.ndarray, valid: np.ndarray, views: np.ndarray) -> None:
+        """One frame's triangulation of the hand: [21, 3], [21], [21]."""
+        for pairs, stored in zip((BONES, PALM_PAIRS), self._samples):
+            for into, sample in zip(stored, _pair_samples(points[None], valid[None], views[None], pairs)):
+                into[self.frames] = sample[0]
+        self.frames += 1
+
+    def profile(self) -> tuple[np.ndarray, np.ndarray]:
+        """The profile of the frames so far: bone lengths [20] and palm distances [6]."""
+        min_samples = min(self._min_samples, self.frames)
+        bones, palms = (
+            _profile_lengths(*(a[: self.frames] for a in stored), min_samples, defaults)
+            for stored, defaults in zip(self._samples, self._defaults)
+        )  # fmt: skip
+        return bones, palms
 
 
 def bridge_single_views(

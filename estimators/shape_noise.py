@@ -39,14 +39,24 @@ VARIATION_FACTOR = 2.0
 NOISE_FACTOR = 0.75
 
 
-def profile_samples(valid: np.ndarray, views: np.ndarray, pairs: np.ndarray, min_samples: int) -> np.ndarray:
-    """[N, P] which frames' distances of the joint ``pairs`` [P, 2] a hand profile takes: both
-    joints triangulated from at least 3 views, or from 2 where that leaves fewer than
-    ``min_samples`` of a pair. valid, views: [N, 21] one hand's triangulation."""
+def pair_support(valid: np.ndarray, views: np.ndarray, pairs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """[N, P] per frame and joint pair of ``pairs`` [P, 2]: both joints triangulated, and both
+    from at least 3 views. valid, views: [N, 21] one hand's triangulation."""
     both = valid[:, pairs[:, 0]] & valid[:, pairs[:, 1]]
     strong = both & (np.minimum(views[:, pairs[:, 0]], views[:, pairs[:, 1]]) >= 3)
+    return both, strong
+
+
+def choose_profile_samples(both: np.ndarray, strong: np.ndarray, min_samples: int) -> np.ndarray:
+    """[N, P] which frames' distances a hand profile takes: the ``strong`` ones (3 views), or the
+    ``both`` ones (2 views) for a pair left with fewer than ``min_samples`` strong ones."""
     return np.where((strong.sum(axis=0) >= min_samples)[None], strong, both)
 
+
+def profile_samples(valid: np.ndarray, views: np.ndarray, pairs: np.ndarray, min_samples: int) -> np.ndarray:
+    """[N, P] the frames a hand profile takes for ``pairs`` [P, 2] (choose_profile_samples).
+    valid, views: [N, 21] one hand's triangulation."""
+    return choose_profile_samples(*pair_support(valid, views, pairs), min_samples)
 
 
 def variation_and_noise(deviations: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
