@@ -61,7 +61,7 @@ def _ranged(default, low: float, high: float, **bounds):
 # Frame counts: 10^6 frames is 9 hours at 30 fps; more is a typo, and windows or warm-ups that
 # long would only hold memory.
 MAX_FRAMES = 1_000_000
-# The temporal prior's sigmas where the data cannot tell (and sigma_velocity's default).
+# The temporal prior's sigmas where the data cannot tell (and before a stream's first fit).
 DEFAULT_SIGMA_VELOCITY = 0.5
 DEFAULT_SIGMA_ACCELERATION = 5.0
 # A hand's bones are millimetres to centimetres long (the thumb's metacarpal about 5 cm).
@@ -134,10 +134,11 @@ class EstimatorConfig:
     (bench/bench_core.py, docs/benchmarks.md): for a causal estimate constant velocity gains
     1-7% MPJPE but costs about 35% more per frame (its three-frame factors double iSAM2's
     root clique), so streams default to constant position."""
-    sigma_velocity: float | None = _ranged(DEFAULT_SIGMA_VELOCITY, 1e-3, 10.0)
-    """constant_position: m/s; the displacement over dt has sigma sigma_velocity * dt. None:
-    learnt per hand from the data (motion_noise.py; a stream fits it after 1, 3 and 10 x
-    bone_warmup_frames frames, then freezes it). Null or [0.001, 10]: 1 mm/s already holds the
+    sigma_velocity: float | None = _ranged(None, 1e-3, 10.0)
+    """constant_position: m/s; the displacement over dt has sigma sigma_velocity * dt. None (the
+    default): learnt per hand from the data (motion_noise.py; a stream fits it after 1, 3 and
+    10 x bone_warmup_frames frames, with DEFAULT_SIGMA_VELOCITY until the first fit, then
+    freezes it; batch cross-validates it). Null or [0.001, 10]: 1 mm/s already holds the
     hand still (1e-300 makes the weight infinite); a hand never moves at 10 m/s."""
     sigma_acceleration: float | None = _ranged(None, 0.1, 1000.0)
     """constant_velocity: m/s^2; the velocity change over a frame pair has sigma

@@ -111,12 +111,44 @@ def test_batch_with_the_learnt_noise_reports_it_and_gains_on_a_still_scene():
 
 
 def test_batch_learns_its_motion_noise_by_default():
-    """The default config leaves sigma_acceleration null: batch learns it; streams keep their
-    fixed sigma_velocity."""
-    assert EstimatorConfig().sigma_acceleration is None and EstimatorConfig().sigma_velocity == DEFAULT_SIGMA_VELOCITY
+    """The default config leaves both motion sigmas null: batch learns sigma_acceleration."""
+    assert EstimatorConfig().sigma_acceleration is None and EstimatorConfig().sigma_velocity is None
     rig, _, detections = still_and_reaching(60, 20)
     still, reaching = estimate(rig, detections, "batch").info["motion_sigmas"]
     assert reaching > 5.0 * still
+
+
+def test_a_stream_learns_its_motion_noise_by_default():
+    """The default config: a stream's still hand and its fast reach each get their own
+    sigma_velocity, the default until the first fit."""
+    rig, _, detections = still_and_reaching(40, 2)
+    stream = IncrementalSmoother(rig, EstimatorConfig(bone_warmup_frames=10), detections.hands)
+    seen = []
+    for frame in detections:
+        stream.add(frame)
+        seen.append(stream.motion_sigmas)
+    assert seen[8] == [DEFAULT_SIGMA_VELOCITY] * 2
+    still, reaching = seen[-1]
+    assert reaching > 5.0 * still
+
+
+@pytest.mark.parametrize("model, sigma", [("constant_position", 0.05), ("constant_position", 0.5), ("constant_velocity", 1.0)])
+def test_a_stream_recovers_a_known_process_noise(model, sigma):
+    """Every joint of both hands a random walk of ``sigma`` (of the position or of the
+    velocity) about a still hand, seen by a ring of cameras with 1 px of noise: the stream's
+    fit over its warm-up (the last on all 100 frames) is within 20% of the process noise."""
+    frames = 100
+    rig = ring_rig(6)
+    truth = hand_motion(frames, speed=0.0, articulation=0.0)
+    rng = np.random.default_rng(5)
+    for h in range(truth.shape[1]):
+        truth[:, h] += process(model, sigma, frames, rng)
+    detections = observe(rig, truth, noise_px=1.0, seed=6)
+    config = EstimatorConfig(incremental_motion_model=model, bone_warmup_frames=10)
+    stream = IncrementalSmoother(rig, config, detections.hands)
+    for frame in detections:
+        stream.add(frame)
+    assert stream.motion_sigmas == pytest.approx([sigma, sigma], rel=0.2)
 
 
 def test_a_stream_learns_its_hands_noise_over_the_warm_up_then_freezes_it():
