@@ -6,7 +6,7 @@ another detector: twice or half the pixel noise, five times the gross outliers),
 position: sigma_velocity) run with every fixed sigma of a sweep and with the sigma learnt per
 hand (motion_noise.py). It prints, and writes to docs/benchmarks.md, the learnt values, the MPJPE
 of each, the best fixed value, and whether learnt is within 5% of the best and no worse than
-the old fixed default (5 m/s^2; sigma_velocity's 0.5 m/s is still the default).
+the old fixed default (5 m/s^2 and 0.5 m/s; both are learnt by default now).
 
     python bench/bench_motion_noise.py           # the full sweep (about 20 minutes on 2 cores)
     python bench/bench_motion_noise.py --methods batch --frames 150   # batch alone, shorter scenes
@@ -112,6 +112,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-write", action="store_true")
     parser.add_argument("--methods", nargs="+", choices=tuple(SWEEPS), default=tuple(SWEEPS), help="which methods to sweep (default: both)")
+    parser.add_argument("--scenes", nargs="+", default=None, help="only these scenes, by name (e.g. 'L2 faster'); implies --no-write")
     args = parser.parse_args()
     frames = args.frames or (100 if args.quick else 300)
     levels = ("L0", "L1") if args.quick else ("L0", "L1", "L2")
@@ -120,6 +121,8 @@ def main() -> None:
     started = time.perf_counter()
     results = {method: {} for method in sweeps}
     for name, sequence in scenes(levels, speeds, frames, args.seed, detectors=not args.quick):
+        if args.scenes and name not in args.scenes:
+            continue
         for method, sweep in sweeps.items():
             results[method][name] = run_scene(sequence, method, sweep)
             r = results[method][name]
@@ -133,7 +136,7 @@ def main() -> None:
         r["learnt"] / r["fixed"][r["best"]] <= TARGET and r["learnt"] <= r["default"] for rows in results.values() for r in rows.values()
     )
     print(f"\ntarget met on every scene and method: {met}; {time.perf_counter() - started:.0f} s")
-    if args.quick or args.no_write:
+    if args.quick or args.no_write or args.scenes:
         return
     body = (
         "## Motion noise learnt from the data\n\n"

@@ -10,8 +10,9 @@ The DLT's noise is exactly what makes a naive estimate (the spread of the DLT's 
 differences) useless at 30 fps, where it dominates; the marginal likelihood separates the two
 from how the differences grow with the lag. Per series the posterior precision is banded (k
 off-diagonals), and a hand's series concatenate into one banded system, so a likelihood costs
-one banded Cholesky: about a millisecond for a hand's 300 frames, about 0.1 s per hand for the
-whole fit (Nelder-Mead, about 40 likelihoods). Measured effect: docs/estimation.md.
+one banded Cholesky: about a millisecond for a hand's 300 frames. The DLT noise's scale has a
+closed form given the ratio of the two sigmas, so the fit searches that ratio alone (about 20
+likelihoods). Measured effect and cost: docs/estimation.md.
 """
 
 from __future__ import annotations
@@ -61,12 +62,14 @@ class _Series:
 
     prior_band: D'D [order + 1, N] in upper banded form (unscaled by the sigma), each series'
     block after the last; observed [N]; values [N, 3] (0 where unobserved); free: the rows of
-    D summed over the series (the prior's rank)."""
+    D summed over the series (the prior's rank); segments: (first value, joints, times [n]) of
+    each time segment, whose joints' series lie one after the other from that value on."""
 
     prior_band: np.ndarray
     observed: np.ndarray
     values: np.ndarray
     free: int
+    segments: tuple[tuple[int, int, np.ndarray], ...]
 
 
 def _prior_band(times: np.ndarray, order: int) -> np.ndarray:
@@ -104,12 +107,13 @@ def _segments(links: np.ndarray) -> list[np.ndarray]:
 
 
 def _series(points, valid, times, links, present, order: int) -> _Series | None:
-    bands, observed, values, free = [], [], [], 0
+    bands, observed, values, free, segments, offset = [], [], [], 0, [], 0
     for segment in _segments(np.where(present, links, -2)):
         segment = segment[present[segment]]
         if len(segment) < order + MIN_OBSERVED_BEYOND_ORDER:
             continue
         band = _prior_band(times[segment], order)
+        joints = 0
         for j in range(NUM_JOINTS):
             seen = valid[segment, j]
             if seen.sum() >= order + MIN_OBSERVED_BEYOND_ORDER:
@@ -118,9 +122,13 @@ def _series(points, valid, times, links, present, order: int) -> _Series | None:
                 observed.append(seen.astype(np.float64))
                 values.append(np.where(seen[:, None], points[segment, j], 0.0))
                 free += len(segment) - order
+                joints += 1
+        if joints:
+            segments.append((offset, joints, times[segment]))
+            offset += joints * len(segment)
     if not bands:
         return None
-    return _Series(np.concatenate(bands, axis=1), np.concatenate(observed), np.concatenate(values), free)
+    return _Series(np.concatenate(bands, axis=1), np.concatenate(observed), np.concatenate(values), free, tuple(segments))
 
 
 def _negative_log_likelihood(log_sigmas: np.ndarray, series: _Series, order: int, weights: np.ndarray) -> float:
@@ -149,24 +157,62 @@ def _smoothed(series: _Series, order: int, motion_sigma: float, dlt_sigma: float
     return cho_solve_banded((cholesky_banded(band), False), weights[:, None] * series.values / dlt_sigma**2)
 
 
+def _profiled_likelihood(log_ratio: float, series: _Series, order: int, weights: np.ndarray) -> tuple[float, float]:
+    """-log p(DLT tracks | motion sigma / DLT sigma = exp(log_ratio), best DLT sigma), as
+    :func:`_negative_log_likelihood`, and that log DLT sigma.
+
+    At a fixed ratio the precision matrix is the DLT precision p times a fixed B (the prior's
+    band over the ratio squared plus the weights), so the likelihood in p is
+    1.5 c log p - p Q / 2 (c = free + observed - values, Q the fitted quadratic form): best at
+    p = 3 c / Q, clipped to the DLT noise's range (exactly the best within it: the likelihood
+    is concave in log p). One banded Cholesky per ratio, and a search in one dimension."""
+    ratio_precision = np.exp(-2.0 * log_ratio)  # motion precision / DLT precision
+    band = ratio_precision * series.prior_band
+    band[order] += weights
+    try:
+        factor = cholesky_banded(band)
+    except np.linalg.LinAlgError:
+        return np.inf, np.log(_START_DLT_SIGMA)
+    rhs = weights[:, None] * series.values
+    quadratic = np.sum(rhs * series.values) - np.sum(rhs * cho_solve_banded((factor, False), rhs))
+    count = series.free + series.observed.sum() - series.observed.size
+    log_dlt_sigma = float(np.clip(-0.5 * np.log(3.0 * count / quadratic), *np.log(_DLT_SIGMA_BOUNDS)))
+    dlt_precision = np.exp(-2.0 * log_dlt_sigma)
+    log_det = 2.0 * np.log(factor[order]).sum()
+    log_likelihood = 1.5 * (series.free * np.log(ratio_precision) + count * np.log(dlt_precision) - log_det)
+    return -(log_likelihood - 0.5 * dlt_precision * quadratic), log_dlt_sigma
+
+
 def _likelihood_fit(series: _Series, order: int, start: np.ndarray, limits, rounds: int) -> tuple[float, float, np.ndarray] | None:
     """The maximum-likelihood motion sigma and the DLT's noise (its scale, m, and each value's
     weight [N]): Gaussian for ``rounds`` 1, else a Student-t fitted by EM in that many rounds.
 
     Each round maximises the marginal likelihood of both sigmas given the weights (Nelder-Mead
-    in the log-sigmas from the last round's), then reweights each value by its residual from
-    the posterior mean. None when a likelihood is not finite."""
+    in their log ratio, from the last round's, the DLT sigma profiled out; in both log-sigmas
+    where the motion sigma's best is beyond its limits), then reweights each value by its
+    residual from the posterior mean. None when a likelihood is not finite."""
     weights = series.observed.copy()
     # Per observed value, so the tolerances mean the same for any length; Nelder-Mead needs
-    # no gradient and converges in about 40 likelihoods (L-BFGS-B's numeric gradient took 75).
+    # no gradient: about 20 likelihoods in one dimension, 40 in two (L-BFGS-B's numeric
+    # gradient took 75).
     scale = 1.0 / series.observed.sum()
+    (motion_low, motion_high), (dlt_low, dlt_high) = limits
     x = start
     for _ in range(rounds):
-        objective = lambda z: scale * _negative_log_likelihood(z, series, order, weights)  # noqa: E731
-        result = minimize(objective, x, method="Nelder-Mead", bounds=limits, options={"xatol": 1e-3, "fatol": 1e-3})
+        profiled = lambda r: scale * _profiled_likelihood(r[0], series, order, weights)[0]  # noqa: E731
+        ratio_limits = [(motion_low - dlt_high, motion_high - dlt_low)]
+        result = minimize(profiled, [x[0] - x[1]], method="Nelder-Mead", bounds=ratio_limits, options={"xatol": 1e-3, "fatol": 1e-3})
         if not np.isfinite(result.fun):
             return None
-        x = result.x
+        log_dlt_sigma = _profiled_likelihood(result.x[0], series, order, weights)[1]
+        x = np.array([result.x[0] + log_dlt_sigma, log_dlt_sigma])
+        if not motion_low <= x[0] <= motion_high:
+            objective = lambda z: scale * _negative_log_likelihood(z, series, order, weights)  # noqa: E731
+            x[0] = np.clip(x[0], motion_low, motion_high)
+            result = minimize(objective, x, method="Nelder-Mead", bounds=limits, options={"xatol": 1e-3, "fatol": 1e-3})
+            if not np.isfinite(result.fun):
+                return None
+            x = result.x
         if rounds == 1:
             break
         motion_sigma, dlt_sigma = np.exp(x)
@@ -176,16 +222,46 @@ def _likelihood_fit(series: _Series, order: int, start: np.ndarray, limits, roun
     return float(motion_sigma), float(dlt_sigma), weights
 
 
-def _held_out_error(series: _Series, order: int, motion_sigma: float, dlt_sigma: float, weights: np.ndarray) -> float:
-    """The weighted squared error of every value predicted with its fold held out (every
-    CV_FOLDS-th value of each series is one fold's)."""
-    fold = np.arange(series.observed.size) % CV_FOLDS
-    error = 0.0
-    for f in range(CV_FOLDS):
-        held = (fold == f) & (series.observed > 0)
-        predicted = _smoothed(series, order, motion_sigma, dlt_sigma, np.where(held, 0.0, weights))
-        error += float(np.sum(weights[held] * np.sum((series.values[held] - predicted[held]) ** 2, axis=1)))
-    return error
+def _held_out_errors(series: _Series, order: int, motion_sigmas: np.ndarray, dlt_sigma: float, weights: np.ndarray) -> np.ndarray:
+    """[G] for each motion sigma of ``motion_sigmas`` [G], the weighted squared error of every
+    value predicted with its fold held out (every CV_FOLDS-th value of each series is one
+    fold's).
+
+    Each time segment's systems (motion precision x D'D + diag(data precision)) x = rhs, one per
+    sigma, fold and joint [G, F, J], are solved at once: a banded Cholesky along time, each step
+    vectorised over the systems, the held-out errors summed as the back substitution reaches
+    them. LAPACK's banded Cholesky takes one system a call and spends about as long per value
+    on these thin bands (order 1 or 2) as this does on a few hundred systems."""
+    errors = np.zeros(len(motion_sigmas))
+    precision = (1.0 / np.asarray(motion_sigmas) ** 2)[:, None, None]  # [G, 1, 1]
+    for offset, joints, times in series.segments:
+        n = len(times)
+        band = series.prior_band[:, offset : offset + n]  # D'D, alike for the segment's joints
+        block = slice(offset, offset + joints * n)
+        values = np.ascontiguousarray(series.values[block].reshape(joints, n, 3).transpose(1, 0, 2))  # [n, J, 3]
+        weight = weights[block].reshape(joints, n).T  # [n, J]
+        fold = np.arange(offset, offset + joints * n).reshape(joints, n).T % CV_FOLDS  # [n, J]
+        held = (fold[:, None, :] == np.arange(CV_FOLDS)[:, None]) & (series.observed[block].reshape(joints, n).T > 0)[:, None, :]  # [n, F, J]
+        kept = np.where(held, 0.0, weight[:, None, :]) / dlt_sigma**2  # [n, F, J]
+        root = np.empty((n,) + precision.shape[:1] + kept.shape[1:])  # L[t, t] [n, G, F, J]
+        lower = np.zeros((order + 1,) + root.shape)  # lower[d, t] = L[t, t - d]
+        z = np.empty(root.shape + (3,))
+        for t in range(n):
+            for d in range(min(order, t), 0, -1):
+                entry = precision * band[order - d, t]
+                for m in range(d + 1, min(order, t) + 1):
+                    entry = entry - lower[m, t] * lower[m - d, t - d]
+                lower[d, t] = entry / root[t - d]
+            root[t] = np.sqrt(precision * band[order, t] + kept[t] - np.sum(lower[1:, t] ** 2, axis=0))
+            entry = (kept[t][..., None] * values[t]) - sum(lower[d, t][..., None] * z[t - d] for d in range(1, min(order, t) + 1))
+            z[t] = entry / root[t][..., None]
+        x = z  # overwritten from the end: x[t] needs z[t] and the x after it only
+        for t in range(n - 1, -1, -1):
+            entry = z[t] - sum(lower[d, t + d][..., None] * x[t + d] for d in range(1, min(order, n - 1 - t) + 1))
+            x[t] = entry / root[t][..., None]
+            squared = np.sum((values[t] - x[t]) ** 2, axis=-1)  # [G, F, J]
+            errors += np.sum(np.where(held[t], weight[t] * squared, 0.0), axis=(1, 2))
+    return errors
 
 
 def _prepared(points, valid, times, links, present, model, start, bounds):
@@ -260,11 +336,17 @@ def cross_validated_motion_sigma(
     grid = grid[(grid >= low) & (grid <= high)]
     if len(grid) < 3:  # the likelihood's value is at (or beyond) a bound
         return float(np.clip(likelihood_sigma, low, high))
-    errors = np.array([_held_out_error(series, order, sigma, dlt_sigma, weights) for sigma in grid])
+    errors = _held_out_errors(series, order, grid, dlt_sigma, weights)
+    return _grid_minimum(grid, errors, bounds)
+
+
+def _grid_minimum(grid: np.ndarray, errors: np.ndarray, bounds: tuple[float, float]) -> float:
+    """The sigma of least error on a grid [G] of CV_STEP steps: the vertex of the parabola
+    through the best and its neighbours, in log sigma, or the best where it is the grid's end."""
     best = int(np.argmin(errors))
-    if 0 < best < len(grid) - 1:  # the parabola through the best and its neighbours, in log sigma
+    if 0 < best < len(grid) - 1:
         e0, e1, e2 = errors[best - 1 : best + 2]
-        return float(np.clip(grid[best] * CV_STEP ** (0.5 * (e0 - e2) / (e0 - 2.0 * e1 + e2)), low, high))
+        return float(np.clip(grid[best] * CV_STEP ** (0.5 * (e0 - e2) / (e0 - 2.0 * e1 + e2)), *bounds))
     return float(grid[best])
 
 
