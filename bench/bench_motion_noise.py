@@ -113,11 +113,14 @@ def main() -> None:
     parser.add_argument("--no-write", action="store_true")
     parser.add_argument("--methods", nargs="+", choices=tuple(SWEEPS), default=tuple(SWEEPS), help="which methods to sweep (default: both)")
     parser.add_argument("--scenes", nargs="+", default=None, help="only these scenes, by name (e.g. 'L2 faster'); implies --no-write")
+    parser.add_argument("--values", nargs="+", type=float, default=None, help="only these fixed values (and the old default); implies --no-write")
     args = parser.parse_args()
     frames = args.frames or (100 if args.quick else 300)
     levels = ("L0", "L1") if args.quick else ("L0", "L1", "L2")
     speeds = {k: v for k, v in SPEEDS.items() if not args.quick or k != "slower"}
     sweeps = {method: sweep for method, sweep in (QUICK_SWEEPS if args.quick else SWEEPS).items() if method in args.methods}
+    if args.values:
+        sweeps = {method: (field, tuple(args.values), default) for method, (field, _, default) in sweeps.items()}
     started = time.perf_counter()
     results = {method: {} for method in sweeps}
     for name, sequence in scenes(levels, speeds, frames, args.seed, detectors=not args.quick):
@@ -136,7 +139,7 @@ def main() -> None:
         r["learnt"] / r["fixed"][r["best"]] <= TARGET and r["learnt"] <= r["default"] for rows in results.values() for r in rows.values()
     )
     print(f"\ntarget met on every scene and method: {met}; {time.perf_counter() - started:.0f} s")
-    if args.quick or args.no_write or args.scenes:
+    if args.quick or args.no_write or args.scenes or args.values:
         return
     body = (
         "## Motion noise learnt from the data\n\n"

@@ -176,6 +176,8 @@ def _profiled_likelihood(log_ratio: float, series: _Series, order: int, weights:
     rhs = weights[:, None] * series.values
     quadratic = np.sum(rhs * series.values) - np.sum(rhs * cho_solve_banded((factor, False), rhs))
     count = series.free + series.observed.sum() - series.observed.size
+    if not quadratic > 0.0:  # the tracks fitted exactly (or a numerical breakdown): no noise to tell
+        return np.inf, np.log(_START_DLT_SIGMA)
     log_dlt_sigma = float(np.clip(-0.5 * np.log(3.0 * count / quadratic), *np.log(_DLT_SIGMA_BOUNDS)))
     dlt_precision = np.exp(-2.0 * log_dlt_sigma)
     log_det = 2.0 * np.log(factor[order]).sum()
