@@ -232,8 +232,8 @@ def _held_out_errors(series: _Series, order: int, motion_sigmas: np.ndarray, dlt
     Each time segment's systems (motion precision x D'D + diag(data precision)) x = rhs, one per
     sigma, fold and joint [G, F, J], are solved at once: a banded Cholesky along time, each step
     vectorised over the systems, the held-out errors summed as the back substitution reaches
-    them. LAPACK's banded Cholesky takes one system a call and spends about as long per value
-    on these thin bands (order 1 or 2) as this does on a few hundred systems."""
+    them: one pass instead of a LAPACK banded solve per sigma and fold (docs/benchmarks.md
+    "The motion-noise learner's cost")."""
     errors = np.zeros(len(motion_sigmas))
     precision = (1.0 / np.asarray(motion_sigmas) ** 2)[:, None, None]  # [G, 1, 1]
     for offset, joints, times in series.segments:
