@@ -171,13 +171,15 @@ def load_photo(cache_dir: str | Path | None = None, *, wheel: str | Path | None 
 # The scene: the photo on a moving plane, four cameras in front of it
 
 
-def scene_rig() -> Rig:
-    """Four cameras 2.5 m from the plane, 25 degrees left to 25 right, at two heights."""
-    cameras = []
-    for i, azimuth in enumerate(np.radians(np.linspace(-25, 25, 4))):
+def scene_rig(cameras: int = 4, size: tuple[int, int] = VIEW_SIZE, focal_px: float = FOCAL_PX) -> Rig:
+    """``cameras`` cameras (cam0, cam1, ...) 2.5 m from the plane, 25 degrees left to 25 right,
+    at two heights; each ``size`` (width, height) pixels with ``focal_px``. The defaults are the
+    sample clip's; bench/bench_archive.py films the same scene at other sizes."""
+    rig = []
+    for i, azimuth in enumerate(np.radians(np.linspace(-25, 25, cameras))):
         eye = (2.5 * math.sin(azimuth), -2.5 * math.cos(azimuth), 1.0 + 0.15 * (i % 2))
-        cameras.append(Camera.look_at(f"cam{i}", eye, (0.0, 0.0, 1.0), focal_px=FOCAL_PX, size=VIEW_SIZE))
-    return Rig(tuple(cameras))
+        rig.append(Camera.look_at(f"cam{i}", eye, (0.0, 0.0, 1.0), focal_px=focal_px, size=size))
+    return Rig(tuple(rig))
 
 
 def _swing(t: int) -> int:

@@ -81,6 +81,24 @@ def test_the_motion_swings_back_and_stays_in_view():
             assert (xy > -60).all() and (xy < np.array(camera.size) + 60).all(), (camera.name, t, xy)
 
 
+def test_the_scene_filmed_by_other_rigs_keeps_the_plane_in_view_filling_the_height():
+    """bench/bench_archive.py --detect: more cameras, landscape HD frames, the focal that makes
+    the 1.2 m plane 90 % of the height at 2.5 m (its edges may leave the frame by a few pixels as
+    it swings, as in the sample clip)."""
+    shape = (600, 400)
+    corners = np.array([[0, 0, 1], [399, 0, 1], [0, 599, 1], [399, 599, 1]], float)
+    for cameras, (width, height) in ((6, (1920, 1080)), (2, (1280, 720))):
+        rig = sample_clip.scene_rig(cameras, (width, height), focal_px=0.9 * height * 2.5 / 1.2)
+        assert [camera.name for camera in rig] == [f"cam{i}" for i in range(cameras)]
+        assert all(camera.size == (width, height) for camera in rig)
+        for t in range(2 * sample_clip.SWING):
+            for camera in rig:
+                mapped = corners @ sample_clip.homography(camera, t, shape).T
+                xy = mapped[:, :2] / mapped[:, 2:]
+                assert (xy > -0.05 * height).all() and (xy < np.array(camera.size) + 0.05 * height).all(), (camera.name, t, xy)
+                assert np.ptp(xy[:, 1]) > 0.8 * height, (camera.name, t, xy)
+
+
 @pytest.mark.parametrize(
     "argv, needle",
     [
