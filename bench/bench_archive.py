@@ -53,10 +53,15 @@ get the same setting; `--threads 2` measures the sequential run with two.
 
 Both runs' detections.jsonl and poses.jsonl are compared byte for byte, recording by recording.
 It prints a table (wall clock, the detect and smooth steps' own seconds from done.json, the
-recordings done, the outputs differing, the load average), the speed-up of the whole --ray local
+recordings done, the outputs differing, the load average before and after), the speed-up of the whole --ray local
 command over the whole sequential one against the target (1.8x), and the --ray local command's
 own summary (recordings, and steps by node); it rewrites its own section of docs/benchmarks.md
 ("An archive on Ray, from videos").
+
+Run it on a quiet machine: --ray local's two workers gain only from cores no other work holds.
+In a trial here (4 recordings of 60 frames at 1080p) with another process busy on one of the 2
+cores, one detect step alone took 28 s (103 % of a core) and two at once 50 s each (53 % each),
+and the --ray local command was 0.77x the sequential one.
 """
 
 from __future__ import annotations
@@ -198,11 +203,12 @@ def detect_archive(args, command: str) -> str:
     rendering = time.perf_counter() - started
     print(f"rendered {args.recordings} recordings in {rendering:.1f} s, load {load()}", file=sys.stderr)
     names = [recording.name for recording in read_manifest(manifest)]
-    rows = []  # (command, wall seconds, step -> seconds, recordings done, output -> names differing, load average after)
+    rows = []  # (command, wall seconds, step -> seconds, recordings done, output -> names differing, load averages before, after)
     for run, folder, runner in (
         ("`handgraph batch --jobs 1`", "sequential", ["--jobs", "1"]),
         (f"`handgraph batch --ray local --jobs {args.jobs}`", "ray", ["--ray", "local", "--jobs", str(args.jobs)]),
     ):
+        before = load()
         wall, summary = whole_command(manifest, root / folder, runner)
         done = [json.loads((root / folder / name / "done.json").read_text()) for name in names]
         steps = {step: sum(d["steps"][step]["seconds"] for d in done) for step in DETECT_STEPS}
@@ -210,7 +216,7 @@ def detect_archive(args, command: str) -> str:
             output: [n for n in names if (root / folder / n / output).read_bytes() != (root / "sequential" / n / output).read_bytes()]
             for output in (DETECTIONS, POSES)
         }
-        rows.append((run, wall, steps, len(done), different, load()))
+        rows.append((run, wall, steps, len(done), different, before, load()))
         print(f"{run}: {wall:.1f} s wall, load {load()}", file=sys.stderr)
     seen = [(read_detections(root / "sequential" / n / DETECTIONS).confidence > 0).any(axis=-1).mean() for n in names]
     shutil.rmtree(root)
@@ -228,14 +234,15 @@ def detect_archive(args, command: str) -> str:
         f"through detect (threads = {args.threads}: onnxruntime threads per model, in both runs) and smooth (batch). "
         "Each command a process of its own, timed from its start to its exit (Python's start, the imports, for --ray "
         "the local cluster's start and stop); its detections.jsonl and poses.jsonl compared byte for byte with the "
-        "sequential run's. Load average (1, 5, 15 min) after each run.",
+        "sequential run's. Load average (1, 5, 15 min) before and after each run: the Ray run's two workers only "
+        "gain where both cores are free.",
         "",
-        "| command | wall s | detect s | smooth s | recordings done | detections differing | poses differing | load average |",
-        "|---|---|---|---|---|---|---|---|",
+        "| command | wall s | detect s | smooth s | recordings done | detections differing | poses differing | load before | load after |",
+        "|---|---|---|---|---|---|---|---|---|",
         *(
             f"| {run} | {wall:.1f} | {steps['detect']:.1f} | {steps['smooth']:.1f} | {done} | {len(different[DETECTIONS])} | "
-            f"{len(different[POSES])} | {average} |"
-            for run, wall, steps, done, different, average in rows
+            f"{len(different[POSES])} | {before} | {after} |"
+            for run, wall, steps, done, different, before, after in rows
         ),
         "",
         f"Speed-up of the whole `--ray local` command over the whole sequential one: **{speed_up:.2f}x** (target 1.8x: "
