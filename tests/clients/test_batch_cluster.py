@@ -12,7 +12,7 @@ import pytest
 
 from handgraph.clients.archive.local_cluster import LocalCluster, batch_losing_a_node
 from handgraph.clients.archive.ray_runner import step_resources
-from handgraph.clients.cli.batch import RAY_LOG
+from handgraph.clients.archive.manifest import RAY_MESSAGES_LOG
 from handgraph.clients.cli.main import main
 from handgraph.estimators.io.atomic import PART_SUFFIX
 
@@ -98,7 +98,14 @@ def test_a_worker_node_killed_mid_run_loses_nothing(archive, cluster, tmp_path):
     assert f"{RECORDINGS} recordings: {RECORDINGS} done, 0 skipped, 0 failed" in run.stdout
     # Ray's own messages are off our output, summed up under the tables, in full in a log file.
     assert "(raylet)" not in run.stdout + run.stderr, run.stdout
-    assert "Ray retried 1 task whose worker or node was lost" in run.stdout, run.stdout
-    assert "retries remaining" in (out / RAY_LOG).read_text()
+    # Which of Ray's messages about the lost node reach the driver before it disconnects is Ray's
+    # timing (a run printed the node's death but not the task's retry): at least one does, and
+    # each that does is summed up.
+    log = (out / RAY_MESSAGES_LOG).read_text()
+    assert "retries remaining" in log or "marked dead" in log, log
+    if "retries remaining" in log:
+        assert "Ray retried 1 task whose worker or node was lost" in run.stdout, run.stdout
+    if "marked dead" in log:
+        assert f"Ray lost node worker-2 ({victim[:12]})" in run.stdout, run.stdout
     table = run.stdout[run.stdout.index("node  "):].splitlines()
     assert sorted(row.split()[0] for row in table[1:]) == sorted(node[:12] for node in nodes), run.stdout
