@@ -85,7 +85,7 @@ from handgraph.clients.archive.manifest import read_manifest  # noqa: E402
 from handgraph.clients.archive.ray_runner import connected, import_ray, run_chains  # noqa: E402
 from handgraph.clients.archive.runner import run_archive  # noqa: E402
 from handgraph.clients.archive.steps import DETECTIONS, POSES, process_recording  # noqa: E402
-from handgraph.clients.cli.batch import RAY_LOG  # noqa: E402
+from handgraph.clients.archive.manifest import RAY_MESSAGES_LOG  # noqa: E402
 from handgraph.clients.cli.main import main as handgraph  # noqa: E402
 from handgraph.clients.frontend.sample_clip import SWING, load_photo, render_views, scene_rig, write_video  # noqa: E402
 from handgraph.estimators.camera import Rig  # noqa: E402
@@ -369,7 +369,7 @@ def main() -> None:
         "",
         f"Lost node: worker-2 killed while it ran a recording (it had finished one, and both workers held one); "
         f"{lost.done_at_kill} of {args.recordings} recordings had their done.json then; Ray's own messages summed up "
-        f"under the tables (in full in OUT/{RAY_LOG}); the run "
+        f"under the tables (in full in OUT/{RAY_MESSAGES_LOG}); the run "
         f"ended with exit status {lost.returncode}, {len(done)} recordings done, {len(different)} outputs differing from the "
         f"sequential run; recordings by node (smooth step): worker-1 {spread['worker-1']}, worker-2 {spread['worker-2']} "
         "(the head has no CPU). The run's summary:",

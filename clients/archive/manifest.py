@@ -24,6 +24,9 @@ STEPS = ("detect", "smooth")
 
 # Options the batch sets itself for every recording: a manifest may not give them.
 _RESERVED = {"rig", "videos", "detections", "out", "detections-out", "server", "token-file", "tls-ca", "tls-cert", "tls-key", "help"}
+# What a run writes into --out beside the recordings' folders: no recording may take its name.
+RAY_MESSAGES_LOG = "ray-messages.log"  # what Ray printed during a --ray run, in full
+RUN_FILES = (RAY_MESSAGES_LOG,)
 # Options that name a file: relative to the manifest, and part of the inputs' hash.
 PATH_OPTIONS = ("config", "person-model", "pose-model", "hand-model")
 
@@ -119,6 +122,8 @@ def _recording(path: Path, index: int, table: Any, parsers: dict[str, argparse.A
         raise ManifestError(
             f"{path}: recording number {index}: name: expected a folder name (text without slashes, not starting with '.'), got {name!r}"
         )
+    if name in RUN_FILES:
+        raise ManifestError(f"{path}: recording number {index}: name: {name!r} is the name of a file the run writes into --out")
     where = f"{path}: recording {name!r}"
     folder = path.parent
 

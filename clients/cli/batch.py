@@ -11,14 +11,12 @@ from __future__ import annotations
 import os
 import time
 
-from handgraph.clients.archive.manifest import STEPS, read_manifest
+from handgraph.clients.archive.manifest import RAY_MESSAGES_LOG, STEPS, read_manifest
 from handgraph.clients.archive.ray_runner import RayMissing, import_ray, run_archive_on_ray
 from handgraph.clients.archive.runner import node_table, run_archive, summary_table
 
 from .errors import EXIT_FAILED_RECORDINGS, UsageError
 from .outputs import check_output
-
-RAY_LOG = "ray-messages.log"  # in --out: what Ray printed during the runs, in full
 
 
 def add_parser(sub) -> None:
@@ -74,7 +72,7 @@ def run(args) -> int:
     wall = time.perf_counter() - started
     print(summary_table(outcomes))
     if messages is not None and (lines := messages.summary()):
-        log = out / RAY_LOG
+        log = out / RAY_MESSAGES_LOG
         with open(log, "a", encoding="utf-8") as stream:  # each run's messages after the earlier runs'
             stream.write(messages.text)
         print("; ".join(lines) + f" (in full: {log})")

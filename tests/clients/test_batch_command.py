@@ -109,6 +109,14 @@ def test_a_mistake_in_the_manifest_is_one_line_naming_recording_and_field_before
     assert not (tmp_path / "out").exists()
 
 
+def test_a_recording_may_not_take_the_name_of_a_file_the_run_writes(recordings, tmp_path, capsys):
+    manifest = recordings / "reserved-name.toml"
+    manifest.write_text('[[recording]]\nname = "ray-messages.log"\nrig = "rec0/rig.toml"\ndetections = "rec0/detections.jsonl"\n')
+    assert main(["batch", "--manifest", str(manifest), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "recording number 1: name: 'ray-messages.log' is the name of a file the run writes into --out" in err, err
+    assert err.count("\n") == 1 and not (tmp_path / "out").exists()
+
 def test_videos_go_through_detect_then_smooth_as_the_two_commands_would(bus_photo_path, models, tmp_path, capsys):
     from handgraph.clients.frontend.sample_clip import load_photo, write_sample_clip
 
