@@ -2,6 +2,7 @@
 
     python bench/profile_live.py                      # 4 cameras, 1080p, 30 sets per variant, every 10th frame
     python bench/profile_live.py --stride 1 --no-write  # consecutive frames (a front end that keeps up)
+    python bench/profile_live.py --compare batch        # each track's hand crop alone, against one batch a set
 
 The clip is bench_live's (bench_frontend's scene played 30 frames forward then back), taken
 every ``--stride``-th frame (default 10: the sets a live run on this machine gets to, the others
@@ -13,9 +14,11 @@ retrieve() (the colour conversion to BGR and the copy); then per set the causal 
 the crops' resampling and colour conversion (``mediapipe_models._crop``), the side checks, and
 the rest (tracking bookkeeping, post-processing: the step's time minus the parts timed);
 grouping the set (:func:`~handgraph.clients.live.framesets.group_frames`); and the 3D stage (the
-in-process IncrementalSmoother, LocalEstimator's). The variants (``redetect_every`` 1: detectors
-on every set a hand is untracked, as before the schedule; and the default schedule) run in
-turns over the same decoded sets, so the machine's load weighs on both alike. It prints a table
+in-process IncrementalSmoother, LocalEstimator's). The variants run in turns over the same
+decoded sets, so the machine's load weighs on both alike: with ``--compare schedule`` (the
+default) ``redetect_every`` 1 (detectors on every set a hand is untracked, as before the
+schedule) against the default schedule; with ``--compare batch`` each track's hand crop run on
+its own (``batch_hands`` False, the CPU's default) against the set's crops in one batch. It prints a table
 and writes its section of docs/benchmarks.md (unless --no-write).
 """
 
@@ -106,6 +109,7 @@ def main() -> None:
     parser.add_argument("--sets", type=int, default=30, help="frame sets per variant and round (default 30)")
     parser.add_argument("--stride", type=int, default=10, help="every N-th frame of the looped clip (default 10)")
     parser.add_argument("--rounds", type=int, default=2)
+    parser.add_argument("--compare", choices=("schedule", "batch"), default="schedule", help="the two variants (module docstring)")
     parser.add_argument("--no-write", action="store_true")
     args = parser.parse_args()
 
@@ -119,13 +123,16 @@ def main() -> None:
     frames = [clip[number] for number in numbers]
     watch = Stopwatch()
     instrument(front, watch)
-    variants = {"before (detectors on every set)": 1, f"after (keyframes every {REDETECT_EVERY} sets)": REDETECT_EVERY}
+    if args.compare == "schedule":
+        variants = {"before (detectors on every set)": {"redetect_every": 1}, f"after (keyframes every {REDETECT_EVERY} sets)": {}}
+    else:
+        variants = {"one hand-model run per track": {"batch_hands": False}, "a set's crops in one batch": {"batch_hands": True}}
     results = {label: defaultdict(list) for label in variants}
     counts = {}
     period = 1 / 30
     for _ in range(args.rounds):
-        for label, every in variants.items():
-            front_end, estimator = CausalFrontEnd(front, rig, redetect_every=every), LocalEstimator(rig)
+        for label, options in variants.items():
+            front_end, estimator = CausalFrontEnd(front, rig, **options), LocalEstimator(rig)
             totals = defaultdict(float)
             for t, images in enumerate(frames):
                 watch.reset()
@@ -159,7 +166,7 @@ def main() -> None:
     ]  # fmt: skip
     C = args.cameras
     lines = [
-        f"## Live: profile of a frame set, {C} cameras at {args.size}",
+        f"## Live: profile of a frame set, {C} cameras at {args.size}" + ("" if args.compare == "schedule" else ", hand crops one by one and batched"),
         "",
         (
             f"Command: `{command_line()}` ({machine()}; MediaPipe's models, one onnxruntime thread each; one thread, stages one "
@@ -184,13 +191,13 @@ def main() -> None:
     before, after = (per_set[label]["front end, whole step"] for label in labels)
     lines += [
         "",
-        f"Front end per set: {before * 1000:.0f} ms before, {after * 1000:.0f} ms after ({before / after:.2f} x); counts of the "
-        f"last round: before {counts[labels[0]]}; after {counts[labels[1]]}.",
+        f"Front end per set: {before * 1000:.0f} ms {labels[0]}, {after * 1000:.0f} ms {labels[1]} ({before / after:.2f} x); "
+        f"counts of the last round: {labels[0]} {counts[labels[0]]}; {labels[1]} {counts[labels[1]]}.",
     ]
     body = "\n".join(lines)
     print(body)
     if not args.no_write:
-        write_section(f"profile_live_{C}x{args.size}", body)
+        write_section(f"profile_live_{C}x{args.size}" + ("" if args.compare == "schedule" else f"_{args.compare}"), body)
 
 
 if __name__ == "__main__":

@@ -650,8 +650,14 @@ class HandLandmarker(_Model, HandKeypointModel):
 
     def estimate_many(self, image: np.ndarray, boxes: Sequence[HandBox]) -> list[HandKeypoints]:
         """One HandKeypoints per box, run as one batch."""
-        if not boxes:
+        return self.estimate_crops([(image, box) for box in boxes])
+
+    def estimate_crops(self, crops: Sequence[tuple[np.ndarray, HandBox]]) -> list[HandKeypoints]:
+        """One HandKeypoints per (image, box), the images possibly different (several cameras'
+        tracks), run as one batch: each crop's outputs equal its own run's (the batch axis is
+        dynamic, tflite_onnx.py)."""
+        if not crops:
             return []
-        prepared = [self.preprocess(image, box) for box in boxes]
+        prepared = [self.preprocess(image, box) for image, box in crops]
         outputs = self.run_each([tensor for tensor, _ in prepared])
-        return [self.postprocess(raw, rect, box) for raw, (_, rect), box in zip(outputs, prepared, boxes)]
+        return [self.postprocess(raw, rect, box) for raw, (_, rect), (_, box) in zip(outputs, prepared, crops)]

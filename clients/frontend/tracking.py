@@ -24,7 +24,10 @@ track and direction:
   ends the track when no hand is in it.
 
 Both keep the keypoints they computed on the box they return in ``last`` (a
-:class:`~.stages.HandKeypoints`), so the front end need not run the hand model twice.
+:class:`~.stages.HandKeypoints`), so the front end need not run the hand model twice. Live, one
+frame set's landmark tracks of every camera advance together
+(:func:`update_landmark_trackers`): one hand-model call for all their crops, as each track's own
+update would give them.
 """
 
 from __future__ import annotations
@@ -53,9 +56,11 @@ __all__ = [
     "Track",
     "VideoObjectHandTracker",
     "hand_found",
+    "hands_in",
     "keyframe_order",
     "opencv_tracker",
     "schedule_tracks",
+    "update_landmark_trackers",
     "walk_tracks",
 ]
 
@@ -196,7 +201,8 @@ class LandmarkTracker(HandTracker):
         self._next: HandBox | None = None
         self._side: str | None = None
 
-    def _found(self, hand: HandKeypoints) -> bool:
+    def found(self, hand: HandKeypoints) -> bool:
+        """Whether ``hand`` (the hand model's) holds a hand, by this tracker's thresholds."""
         return hand_found(hand, self.min_presence, self.min_score)
 
     def init(self, image: np.ndarray, box: HandBox) -> None:
@@ -207,20 +213,30 @@ class LandmarkTracker(HandTracker):
         next frame's box; with no hand found, the keyframe's box itself is the next."""
         self._side = box.side
         hand = self.hand_model(image, box)
-        if not self._found(hand):
+        if not self.found(hand):
             hand = self._redetect(image, box) or hand
-        if self._found(hand):
+        if self.found(hand):
             refined = self.hand_model(image, hand_box_from_landmarks(hand.keypoints, box.side))
-            hand = refined if self._found(refined) else hand
+            hand = refined if self.found(refined) else hand
         self.last = hand
-        self._next = hand_box_from_landmarks(hand.keypoints, box.side) if self._found(hand) else box
+        self._next = hand_box_from_landmarks(hand.keypoints, box.side) if self.found(hand) else box
 
     def update(self, image: np.ndarray) -> HandBox | None:
+        hand = self.hand_model(image, self.next_box)
+        return self.settle(hand if self.found(hand) else self._redetect(image, self._next))
+
+    @property
+    def next_box(self) -> HandBox:
+        """The box the next :meth:`update` runs the hand model in (from the last keypoints)."""
         if self._next is None:
             raise RuntimeError("LandmarkTracker.update() before init()")
-        hand = self.hand_model(image, self._next)
-        if not self._found(hand):
-            hand = self._redetect(image, self._next)
+        return self._next
+
+    def settle(self, hand: HandKeypoints | None) -> HandBox | None:
+        """The end of :meth:`update`, given this frame's hand: the hand model's in
+        :attr:`next_box` where it found one there, else the re-detected one, else None (the
+        track ends). For a caller that runs several tracks' crops as one batch
+        (:func:`update_landmark_trackers`)."""
         if hand is None:
             self.last = None
             return None
@@ -229,7 +245,10 @@ class LandmarkTracker(HandTracker):
         self._next = hand_box_from_landmarks(hand.keypoints, self._side)
         return HandBox(used.centre, used.size, used.rotation, self._side)
 
-    def _redetect(self, image: np.ndarray, around: HandBox) -> HandKeypoints | None:
+    def search_window(self, image: np.ndarray, around: HandBox) -> tuple[np.ndarray, int, int] | None:
+        """The window palm re-detection looks in around ``around`` (``search_scale`` x its
+        size): the [h, w, 3] pixels and their origin x0, y0; None without a palm detector or
+        where the window is under 16 px."""
         if self.palm_detector is None:
             return None
         height, width = image.shape[:2]
@@ -238,16 +257,22 @@ class LandmarkTracker(HandTracker):
         x1, y1 = min(width, int(around.centre[0] + half) + 1), min(height, int(around.centre[1] + half) + 1)
         if x1 - x0 < 16 or y1 - y0 < 16:
             return None
-        window = np.ascontiguousarray(image[y0:y1, x0:x1])
-        palms = self.palm_detector(window)
+        return np.ascontiguousarray(image[y0:y1, x0:x1]), x0, y0
+
+    def candidates(self, palms, x0: int, y0: int, around: HandBox) -> list[HandBox]:
+        """The hand boxes of the palms found in the window at (x0, y0) that re-detection tries,
+        nearest to ``around`` first (those within its size)."""
         boxes = [_shift(p.hand_box, x0, y0, self._side) for p in palms]
         boxes.sort(key=lambda b: math.dist(b.centre, around.centre))
+        return [box for box in boxes if math.dist(box.centre, around.centre) <= max(around.size)]
+
+    def pick(self, hands) -> HandKeypoints | None:
+        """The re-detected hand among the hand model's keypoints in :meth:`candidates`' boxes
+        (an iterable, nearest first, consumed no further than needed): the first hand found
+        whose handedness agrees with the track's side, else the first found."""
         fallback = None
-        for box in boxes:
-            if math.dist(box.centre, around.centre) > max(around.size):
-                break
-            hand = self.hand_model(image, box)
-            if not self._found(hand):
+        for hand in hands:
+            if not self.found(hand):
                 continue
             if self._side is None or hand.side is None or hand.side == self._side:
                 self.redetections += 1
@@ -256,6 +281,43 @@ class LandmarkTracker(HandTracker):
         if fallback is not None:
             self.redetections += 1
         return fallback
+
+    def _redetect(self, image: np.ndarray, around: HandBox) -> HandKeypoints | None:
+        window = self.search_window(image, around)
+        if window is None:
+            return None
+        pixels, x0, y0 = window
+        boxes = self.candidates(self.palm_detector(pixels), x0, y0, around)
+        return self.pick(self.hand_model(image, box) for box in boxes)  # lazily: the first hand found ends it
+
+
+def hands_in(model: HandKeypointModel, crops) -> list[HandKeypoints]:
+    """The hand model's keypoints in each (image, box) of ``crops``: one batched run where the
+    model takes crops of several images at once (``estimate_crops``), else one run each."""
+    many = getattr(model, "estimate_crops", None)
+    return many(crops) if many is not None else [model(image, box) for image, box in crops]
+
+
+def update_landmark_trackers(trackers, images) -> list[HandBox | None]:
+    """:meth:`LandmarkTracker.update` of each tracker on its image (trackers [N] sharing one
+    hand model and palm detector, images [N], an image shared by several trackers as it may be),
+    with one hand-model run for all their crops, one palm-detector run for the windows of the
+    hands not found, and one hand-model run for the palms found there: each track's result is
+    the one its own update gives (the models' outputs for a crop do not depend on the batch),
+    though a re-detection runs the hand model on all its palms, not only up to the first hand."""
+    if not trackers:
+        return []
+    first = trackers[0]
+    hands = hands_in(first.hand_model, [(image, tracker.next_box) for tracker, image in zip(trackers, images)])
+    lost = [i for i, hand in enumerate(hands) if not trackers[i].found(hand)]
+    windows = {i: trackers[i].search_window(images[i], trackers[i].next_box) for i in lost}
+    searched = [i for i in lost if windows[i] is not None]
+    palms = first.palm_detector.detect_many([windows[i][0] for i in searched]) if searched else []
+    boxes = {i: trackers[i].candidates(found, windows[i][1], windows[i][2], trackers[i].next_box) for i, found in zip(searched, palms)}
+    crops = [(images[i], box) for i in searched for box in boxes[i]]
+    tried = iter(hands_in(first.hand_model, crops))
+    redetected = {i: trackers[i].pick([next(tried) for _ in boxes[i]]) for i in searched}
+    return [tracker.settle(redetected.get(i) if i in lost else hand) for i, (tracker, hand) in enumerate(zip(trackers, hands))]
 
 
 class VideoObjectHandTracker(HandTracker):

@@ -5,7 +5,8 @@ the body model on every frame, picks the best keyframes and tracks forward and b
 there is no future, so per camera and hand (the subject's left or right):
 
 1. a hand with a track goes on with it: the tracker (the landmark tracker by default, with its
-   palm re-detection near the last box) gives this frame's box and keypoints;
+   palm re-detection near the last box) gives this frame's box and keypoints (on an
+   accelerator, every view's landmark tracks in one hand-model run: ``batch_hands``);
 2. a hand without one needs a keyframe: the person detector and body model run on that view
    (all such views of the set as one batch), and where the hand's keyframe score is above the
    published threshold (0.3) and its joints place a box, a new track starts there, at once, on
@@ -48,7 +49,7 @@ from handgraph.clients.frontend.pipeline import (
 )
 from handgraph.clients.frontend.sides import harmonise_views, resolve_shared_hands
 from handgraph.clients.frontend.stages import HandBox, HandTracker, PersonBox
-from handgraph.clients.frontend.tracking import KEYFRAME_THRESHOLD
+from handgraph.clients.frontend.tracking import KEYFRAME_THRESHOLD, LandmarkTracker, update_landmark_trackers
 from handgraph.estimators.camera import Rig
 from handgraph.estimators.types import HAND_SIDES, FrameDetections, HandSlot
 
@@ -71,14 +72,26 @@ def warm_up(front: FrontEnd, size: tuple[int, int] = (640, 480)) -> None:
         front.palm(image)
 
 
+def _on_accelerator(model) -> bool:
+    """Whether ``model``'s onnxruntime session runs on another provider than the CPU."""
+    session = getattr(model, "session", None)
+    providers = session.get_providers() if session is not None else []
+    return bool(providers) and providers[0] != "CPUExecutionProvider"
+
+
 class CausalFrontEnd:
     """The front end ``front`` run one frame set at a time (module docstring), for ``rig``'s
     cameras in its order (the rig as the sources record: sizes fitted). redetect_every: the
-    keyframe schedule for untracked hands, in sets (1: every set, as before the schedule)."""
+    keyframe schedule for untracked hands, in sets (1: every set, as before the schedule).
+    batch_hands: the set's landmark tracks advance together, one hand-model run for all their
+    crops (False: one run per track; the same keypoints either way, :meth:`_follow_tracks`);
+    None: batched where the hand model runs on an accelerator (onnxruntime's CPU provider runs
+    a batch of crops slower than as many single runs: docs/benchmarks.md, "Live: profile of a
+    frame set, 4 cameras at 1080p, hand crops one by one and batched")."""
 
     def __init__(
         self, front: FrontEnd, rig: Rig, *, min_confidence: float = DEFAULT_MIN_CONFIDENCE, side_check: bool = True,
-        redetect_every: int = REDETECT_EVERY,
+        redetect_every: int = REDETECT_EVERY, batch_hands: bool | None = None,
     ):  # fmt: skip
         if not 0.0 <= float(min_confidence) <= 1.0:
             raise ValueError(f"min_confidence must be in [0, 1], got {min_confidence}")
@@ -87,6 +100,7 @@ class CausalFrontEnd:
         self.front, self.rig = front, rig
         self.min_confidence, self.side_check = float(min_confidence), side_check
         self.redetect_every = int(redetect_every)
+        self.batch_hands = _on_accelerator(front.hand) if batch_hands is None else bool(batch_hands)
         self._tracks: list[list[HandTracker | None]] = [[None, None] for _ in rig.cameras]
         self._since_keyframe: list[int | None] = [None] * len(rig)  # sets since a view's body run (None: due now)
         self.counts = {"sets": 0, "body_runs": 0, "keyframes": 0, "tracks_ended": 0, "redetections": 0, "shared_hands": 0, "views_swapped": 0}
@@ -102,12 +116,7 @@ class CausalFrontEnd:
         for c, image in enumerate(images):
             if image is None:
                 self._since_keyframe[c] = None
-                continue
-            for s, tracker in enumerate(self._tracks[c]):
-                if tracker is not None:
-                    hands[c][s] = self._follow(c, s, tracker, image)
-                    if self._tracks[c][s] is None:  # lost just now: re-detected in this set
-                        self._since_keyframe[c] = None
+        self._follow_tracks(images, hands)
         wrists, wrist_scores = self._start_tracks(images, hands)
         keypoints = np.full((C, 2, 21, 2), np.nan)
         confidence = np.zeros((C, 2, 21))
@@ -136,17 +145,25 @@ class CausalFrontEnd:
         keypoints, confidence = self.step(images)
         return FrameDetections(index, time, keypoints, confidence, self.rig.names, self.hands)
 
-    def _follow(self, c: int, s: int, tracker: HandTracker, image: np.ndarray):
-        """This frame's hand of a live track, or None where the track fails (it ends)."""
-        before = getattr(tracker, "redetections", 0)
-        box = tracker.update(image)
-        self.counts["redetections"] += getattr(tracker, "redetections", 0) - before
-        if box is None:
-            self._tracks[c][s] = None
-            self.counts["tracks_ended"] += 1
-            return None
-        hand = getattr(tracker, "last", None)
-        return hand if hand is not None else self.front.hand(image, box)  # a tracker without keypoints
+    def _follow_tracks(self, images, hands) -> None:
+        """Every live track one frame on, into ``hands`` [C][2]: the landmark tracks of all
+        views in one batch (:func:`~handgraph.clients.frontend.tracking.update_landmark_trackers`,
+        with ``batch_hands``), any others one by one. A track that fails ends, and its view is
+        due a keyframe run in this set."""
+        live = [(c, s, tracker) for c, image in enumerate(images) if image is not None for s, tracker in enumerate(self._tracks[c]) if tracker is not None]
+        before = [getattr(tracker, "redetections", 0) for _, _, tracker in live]
+        together = [k for k, (_, _, tracker) in enumerate(live) if self.batch_hands and isinstance(tracker, LandmarkTracker)]
+        boxes = dict(zip(together, update_landmark_trackers([live[k][2] for k in together], [images[live[k][0]] for k in together])))
+        for k, ((c, s, tracker), redetections) in enumerate(zip(live, before)):
+            box = boxes[k] if k in boxes else tracker.update(images[c])
+            self.counts["redetections"] += getattr(tracker, "redetections", 0) - redetections
+            if box is None:
+                self._tracks[c][s] = None
+                self._since_keyframe[c] = None  # lost just now: re-detected in this set
+                self.counts["tracks_ended"] += 1
+                continue
+            hand = getattr(tracker, "last", None)
+            hands[c][s] = hand if hand is not None else self.front.hand(images[c], box)  # a tracker without keypoints
 
     def _due(self, c: int) -> bool:
         """Whether view ``c``'s untracked hands get a keyframe run in this set (module docstring, 2)."""

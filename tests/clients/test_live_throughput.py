@@ -1,0 +1,86 @@
+"""What the live front end saves per frame set, and that it changes no result.
+
+Batched hand crops: a set's landmark tracks of every camera advance in one hand-model run (and
+one palm-detector run for the hands lost), giving each track exactly what its own update gives
+(so offline `detect`, which updates tracks one by one, is unchanged). The sample clip is taken
+every third frame, so that hands move far enough between sets for some tracks to be re-detected.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from handgraph.clients.frontend.pipeline import build_front_end
+from handgraph.clients.frontend.stages import HandBox
+from handgraph.clients.frontend.sample_clip import load_photo, write_sample_clip
+from handgraph.clients.frontend.tracking import LandmarkTracker, update_landmark_trackers
+from handgraph.clients.frontend.video import open_videos
+from handgraph.clients.live.causal import CausalFrontEnd, warm_up
+from handgraph.estimators.io import read_rig
+
+STRIDE = 3
+FRAMES = 12
+
+
+@pytest.fixture(scope="module")
+def front(models):
+    front = build_front_end(threads=1)
+    warm_up(front)
+    return front
+
+
+@pytest.fixture(scope="module")
+def strided(tmp_path_factory, bus_photo_path):
+    """The sample clip's rig and every STRIDE-th frame set ([C] BGR images each)."""
+    written = write_sample_clip(tmp_path_factory.mktemp("sample"), FRAMES, photo=load_photo())
+    with open_videos([str(v) for v in written.videos]) as videos:
+        sets = [images for t, (_, images) in enumerate(videos) if t % STRIDE == 0]
+    return read_rig(written.rig), sets
+
+
+def test_one_batch_of_every_views_hand_crops_equals_the_crops_run_one_by_one(front, strided):
+    rig, sets = strided
+    crops = []
+    for image in sets[0]:  # three boxes of different places, sizes and turns in each view
+        height, width = image.shape[:2]
+        crops += [(image, HandBox((width * f, height * f), (height * f / 2, height * f / 2), f - 0.5)) for f in (0.3, 0.5, 0.7)]
+    batched = front.hand.estimate_crops(crops)
+    assert len(batched) == len(crops)
+    for (image, box), hand in zip(crops, batched):
+        alone = front.hand(image, box)
+        assert np.array_equal(alone.keypoints, hand.keypoints, equal_nan=True) and np.array_equal(alone.scores, hand.scores)
+        assert (alone.side, alone.side_score, alone.presence) == (hand.side, hand.side_score, hand.presence)
+
+
+def test_tracks_advanced_together_are_the_tracks_advanced_one_by_one(front, strided):
+    rig, sets = strided
+    batched, alone = CausalFrontEnd(front, rig, batch_hands=True), CausalFrontEnd(front, rig, batch_hands=False)
+    for images in sets:
+        keypoints, confidence = batched.step(images)
+        expected, expected_confidence = alone.step(images)
+        assert np.array_equal(keypoints, expected, equal_nan=True) and np.array_equal(confidence, expected_confidence)
+    assert batched.counts == alone.counts
+    assert batched.counts["keyframes"] > 0 and batched.counts["redetections"] > 0, "the clip exercises tracking and re-detection"
+
+
+def test_update_landmark_trackers_gives_each_tracker_its_own_update(front, strided):
+    rig, sets = strided
+    seeds = CausalFrontEnd(front, rig)
+    seeds.step(sets[0])  # keyframes: each view's tracks start here
+    starts = [(c, s) for c in range(len(rig)) for s in range(2) if seeds._tracks[c][s] is not None]
+    assert starts
+    pairs = []
+    for c, s in starts:
+        box = seeds._tracks[c][s]._next
+        one, other = LandmarkTracker(front.hand, front.palm), LandmarkTracker(front.hand, front.palm)
+        one.init(sets[0][c], box)
+        other.init(sets[0][c], box)
+        pairs.append((c, one, other))
+    for images in sets[1:]:
+        together = update_landmark_trackers([other for _, _, other in pairs], [images[c] for c, _, _ in pairs])
+        for (c, one, other), box in zip(pairs, together):
+            assert one.update(images[c]) == box
+            assert (one.last is None) == (other.last is None)
+            if one.last is not None:
+                assert np.array_equal(one.last.keypoints, other.last.keypoints, equal_nan=True)
+            assert one.redetections == other.redetections
