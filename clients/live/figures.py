@@ -68,8 +68,16 @@ class LiveFigures:
                     self._missing[c] += 1
 
     def set_dropped(self) -> None:
+        """A set was replaced in the slot before the front end took it."""
         with self._lock:
             self.sets_dropped += 1
+
+    def sets_skipped(self, count: int) -> None:
+        """``count`` instants no set was formed of (framesets.FrameSet.skipped: their frames were
+        not converted while the front end was busy): grouped, and dropped."""
+        with self._lock:
+            self.sets_grouped += count
+            self.sets_dropped += count
 
     def set_detected(self, front_end: dict) -> None:
         """The front end has a set's 2D hands; ``front_end``: its counts so far."""

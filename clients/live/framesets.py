@@ -10,7 +10,11 @@ cannot pull the set away from the rest. Each member's skew (its time minus the s
 newer than the last set's, it waits at most half a period for the others' new frames (a camera
 that stalls holds the set up no longer than that), then groups what it has; a camera that has
 not delivered a new frame since the last set is absent, never repeated. A frame left out of a
-set because it is half a period ahead of it waits for the next set; one as far behind is dropped. :class:`LatestSlot` is
+set because it is half a period ahead of it waits for the next set; one as far behind is dropped.
+A frame a camera grabbed but never delivered (not converted while the front end was busy:
+sources.py, or superseded on the board before the grouper saw it) is an instant no set was
+formed of: each set says how many such sets were skipped before it (the most frames any of its
+cameras skipped), and its index counts them. :class:`LatestSlot` is
 the one-place mailbox between the grouper and the front end: a set put while the previous one
 still waits replaces it (newest wins) and counts as dropped, so latency stays bounded by one
 front-end step and memory holds at most one waiting set.
@@ -36,12 +40,13 @@ class FrameSet:
     """One instant of every camera. index: sets grouped before this one (so a dropped set is a
     gap). time: the set's capture time (monotonic s). frames: per camera, in rig order, its
     TimedFrame or None (absent). skew: [C] s, each member's capture time minus ``time`` (NaN
-    where absent)."""
+    where absent). skipped: the sets not formed just before this one (module docstring)."""
 
     index: int
     time: float
     frames: tuple[TimedFrame | None, ...]
     skew: np.ndarray
+    skipped: int = 0
 
     @property
     def images(self) -> list[np.ndarray | None]:
@@ -96,14 +101,15 @@ class FrameSetGrouper:
             for c, candidate in enumerate(candidates):
                 if candidate is not None and candidate.time <= self._last_time:
                     self._used[c] = candidate.index
+        skipped = max([0] + [member.index - self._used[c] - 1 for c, member in enumerate(members) if member is not None])
         for c, (candidate, member) in enumerate(zip(candidates, members)):
             # A member is used; a frame too far behind the set is dropped (its camera lags: its
             # next frame may fit the next set); one too far ahead waits for the next set.
             if member is not None or (candidate is not None and candidate.time < set_time):
                 self._used[c] = candidate.index
-        self.sets += 1
+        self.sets += skipped + 1
         self._last_time = set_time
-        return FrameSet(self.sets - 1, set_time, tuple(members), skew)
+        return FrameSet(self.sets - 1, set_time, tuple(members), skew, skipped)
 
     def _candidates(self, stop: threading.Event, deadline: float | None) -> list[TimedFrame | None] | None:
         """Per camera its new frame or None, once some camera has one (None: as next_set)."""

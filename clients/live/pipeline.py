@@ -2,7 +2,10 @@
 
 Threads and what lies between them (every queue bounded, so memory stays flat):
 
-- one :class:`~.sources.CameraReader` per camera, each keeping only its newest frame;
+- one :class:`~.sources.CameraReader` per camera, each keeping only its newest frame, and
+  converting frames (retrieve(): to BGR) only while the front end asks for a set (the board's
+  :class:`~.sources.Demand`: asked when the front end waits for a set, met when the grouper
+  puts one in the slot), so a frame no set will take costs its decoding alone;
 - the grouper (:class:`~.framesets.FrameSetGrouper`) forms frame sets at the cameras' rate and
   puts each into a :class:`~.framesets.LatestSlot`: a set the front end has not taken by the
   time the next one is formed is dropped (newest wins) and counted;
@@ -334,7 +337,10 @@ class LiveRun:
             frame_set = grouper.next_set(self._stop, None if end is None else max(0.0, end - time.monotonic()))
             if frame_set is None or (end is not None and time.monotonic() >= end):
                 break
+            if frame_set.skipped:
+                self.figures.sets_skipped(frame_set.skipped)
             self.figures.set_grouped(frame_set.skew)
+            self.board.demand.met()  # before the put: the front end may ask again as soon as it has the set
             if self._slot.put(frame_set):
                 self.figures.set_dropped()
         self._slot.close()
@@ -344,6 +350,7 @@ class LiveRun:
         warned: set[int] = set()
         sent = 0
         while self.settings.max_sets is None or sent < self.settings.max_sets:
+            self.board.demand.ask()  # the readers convert their newest frames for the next set
             frame_set: FrameSet | None = self._slot.get()
             if frame_set is None:
                 break

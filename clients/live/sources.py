@@ -13,6 +13,15 @@ stalled read cannot be interrupted: its thread is abandoned and its late frames 
 replaced after an exponential backoff whose delay is bounded (:func:`backoff_delay`), while the
 other cameras go on. Capture times are ``time.monotonic()`` seconds: a device's or stream's
 frame is stamped when it arrives, a real-time file's frame with the time it was due.
+
+Frames are converted only when wanted. Every frame is grabbed (demuxed and decoded: video
+codecs need each frame to reach the next), but OpenCV's retrieve() (the conversion to BGR and
+the copy, 40 % of a 1080p frame's decoding) runs only while the board's :class:`Demand` says
+the front end wants a set: a frame grabbed while it is busy with one is left unconverted, and
+converted at once if it is still its camera's newest when the front end asks (a file waiting
+for its next frame's time), else superseded (a device blocks in grab() until its next frame,
+which is then converted). A frame never converted is a frame set not formed, counted as
+dropped (framesets.py). A board nobody asks of (the default: always wanted) converts every frame.
 """
 
 from __future__ import annotations
@@ -36,6 +45,7 @@ __all__ = [
     "STALL_S",
     "Capture",
     "CameraReader",
+    "Demand",
     "FrameBoard",
     "ReplayClock",
     "SourceEnded",
@@ -63,7 +73,8 @@ class SourceEnded(Exception):
 @dataclass(frozen=True, eq=False)
 class TimedFrame:
     """One camera frame. image: [H, W, 3] uint8 BGR. time: capture time, ``time.monotonic()``
-    seconds. index: the reader's count of frames delivered before this one (all connections)."""
+    seconds. index: the reader's count of frames grabbed before this one (all connections; those
+    never converted included, so a gap is frames no set was formed of)."""
 
     image: np.ndarray
     time: float
@@ -76,7 +87,11 @@ class TimedFrame:
 
 
 class Capture(Protocol):
-    """One open connection to a camera (what :func:`open_source` gives)."""
+    """One open connection to a camera (what :func:`open_source` gives).
+
+    :meth:`read` is all a capture needs; one that also has ``due``, ``grab`` and ``retrieve``
+    (:class:`LazyCapture`: this module's) is read in two steps, converting only the frames wanted
+    (module docstring)."""
 
     fps: float | None  # the frame rate the source states, None where it states none
 
@@ -85,6 +100,24 @@ class Capture(Protocol):
         raises SourceEnded at the source's definite end."""
 
     def close(self) -> None: ...
+
+
+class LazyCapture(Capture, Protocol):
+    """A capture whose frames are grabbed and converted apart (read() is both, with the wait)."""
+
+    def due(self) -> float | None:
+        """When the next frame is due (``time.monotonic()`` s); None: whenever grab() is called."""
+
+    def grab(self) -> float | None:
+        """Grab (decode) the next frame without converting it; its capture time, None when the
+        connection is lost; raises SourceEnded at the source's definite end."""
+
+    def retrieve(self) -> np.ndarray:
+        """The last grabbed frame, [H, W, 3] uint8 BGR; OSError where it cannot be converted."""
+
+
+def _is_lazy(capture) -> bool:
+    return all(callable(getattr(capture, name, None)) for name in ("due", "grab", "retrieve"))
 
 
 def backoff_delay(attempt: int, base_s: float = BACKOFF_BASE_S, max_s: float = BACKOFF_MAX_S) -> float:
@@ -111,8 +144,24 @@ class _OpenCVCapture:
         ok, image = self._capture.read()
         return (image, time.monotonic()) if ok else None
 
+    def due(self) -> None:
+        return None  # grab() waits for the device's next frame
+
+    def grab(self) -> float | None:
+        return time.monotonic() if self._capture.grab() else None
+
+    def retrieve(self) -> np.ndarray:
+        return _retrieved(self._capture, "the camera")
+
     def close(self) -> None:
         self._capture.release()
+
+
+def _retrieved(capture, what: str) -> np.ndarray:
+    ok, image = capture.retrieve()
+    if not ok:
+        raise OSError(f"{what}: the frame grabbed could not be converted")
+    return image
 
 
 class _FileCapture:
@@ -145,31 +194,39 @@ class _FileCapture:
             raise OSError(f"{path}: cannot be opened as a video")
         return capture
 
-    def _advance(self) -> np.ndarray:
-        """The next frame, going round at the end when looping."""
+    def _advance(self) -> None:
+        """Grab the next frame, going round at the end when looping."""
         for attempt in range(2):
-            ok, image = self._capture.read()
-            if ok:
+            if self._capture.grab():
                 self._next += 1
                 self._in_file += 1
-                return image
+                return
             if not self._loop or attempt or self._in_file == 0:
                 break
             self._capture.release()
             self._capture, self._in_file = self._open(self._path), 0
         raise SourceEnded(f"{self._path} ended after {self._in_file} frames")
 
-    def read(self) -> tuple[np.ndarray, float] | None:
-        if not self._realtime:
-            return self._advance(), time.monotonic()
-        period = 1.0 / self.fps
-        due = self._start + self._next * period
-        self._stop.wait(max(0.0, due - time.monotonic()))
-        image = self._advance()
+    def due(self) -> float | None:
+        return self._start + self._next / self.fps if self._realtime else None
+
+    def grab(self) -> float:
+        due = self.due()
+        self._advance()
         decoded = time.monotonic()
         # A frame decoded more than a period after it was due (decoding is slower than the
         # file's rate) was not there to capture any earlier: it is stamped when it is.
-        return image, due if decoded - due <= period else decoded
+        return due if due is not None and decoded - due <= 1.0 / self.fps else decoded
+
+    def retrieve(self) -> np.ndarray:
+        return _retrieved(self._capture, str(self._path))
+
+    def read(self) -> tuple[np.ndarray, float] | None:
+        due = self.due()
+        if due is not None:
+            self._stop.wait(max(0.0, due - time.monotonic()))
+        captured = self.grab()
+        return self.retrieve(), captured
 
     def close(self) -> None:
         self._capture.release()
@@ -224,14 +281,55 @@ def open_source(
 # The readers
 
 
+class Demand:
+    """Whether the front end wants a frame set now (module docstring): :meth:`ask` when it waits
+    for one, :meth:`met` once one is on its way; the readers convert frames only while it is
+    wanted. Wanted from the start, so a board nobody asks of converts every frame."""
+
+    def __init__(self):
+        self._condition = threading.Condition()
+        self._wanted = True
+
+    @property
+    def wanted(self) -> bool:
+        return self._wanted
+
+    def ask(self) -> None:
+        with self._condition:
+            self._wanted = True
+            self._condition.notify_all()
+
+    def met(self) -> None:
+        with self._condition:
+            self._wanted = False
+
+    def wait(self, until: float, stop: threading.Event) -> bool:
+        """Wait until a set is wanted, ``stop`` is set (see :meth:`wake`) or ``until``
+        (monotonic s) has come; whether one is wanted."""
+        with self._condition:
+            while not self._wanted and not stop.is_set():
+                left = until - time.monotonic()
+                if left <= 0:
+                    break
+                self._condition.wait(left)
+            return self._wanted
+
+    def wake(self) -> None:
+        """Make the waiters look at their stop events."""
+        with self._condition:
+            self._condition.notify_all()
+
+
 class FrameBoard:
     """The newest frame of every camera, and one condition that a reader notifies whenever it
-    publishes a frame or changes state (so a consumer waits on all cameras at once)."""
+    publishes a frame or changes state (so a consumer waits on all cameras at once); ``demand``:
+    whether the readers convert their frames (:class:`Demand`)."""
 
     def __init__(self, cameras: int):
         self.condition = threading.Condition()
         self.frames: list[TimedFrame | None] = [None] * cameras
         self.ended = [False] * cameras
+        self.demand = Demand()
 
     def publish(self, camera: int, frame: TimedFrame) -> None:
         with self.condition:
@@ -296,6 +394,7 @@ class CameraReader:
         is not waited for beyond the timeout."""
         deadline = time.monotonic() + timeout
         self._stop.set()
+        self.board.demand.wake()  # a reading thread waiting for the next frame's time or a demand
         with self._changed:
             self._generation += 1  # what the reading thread reads next is dropped, and it ends
             self._changed.notify_all()
@@ -383,10 +482,16 @@ class CameraReader:
             return self.frames > frames_before
 
     def _read(self, capture: Capture, generation: int) -> None:
+        lazy = _is_lazy(capture)
+        pending: tuple[float, int] | None = None  # a lazy capture's last grab, not converted: time, index
         try:
             while True:
+                if lazy:
+                    pending = self._serve_until_due(capture, generation, pending)
                 try:
-                    got = capture.read()
+                    got = capture.grab() if lazy else capture.read()
+                    if lazy and got is not None:
+                        got = (capture.retrieve() if self.board.demand.wanted else None), got
                 except SourceEnded as end:
                     with self._changed:
                         if generation == self._generation:
@@ -403,13 +508,34 @@ class CameraReader:
                         self._changed.notify_all()
                         return
                     image, captured = got
-                    frame = TimedFrame(image, captured, self.frames)
+                    index = self.frames
                     self.frames += 1
                     self._last_frame_at = time.monotonic()
                     self._changed.notify_all()
-                self.board.publish(self.camera, frame)
+                pending = None if image is not None else (captured, index)
+                if image is not None:
+                    self.board.publish(self.camera, TimedFrame(image, captured, index))
         finally:
             capture.close()
+
+    def _serve_until_due(self, capture: LazyCapture, generation: int, pending: tuple[float, int] | None):
+        """Wait for the lazy ``capture``'s next frame time, converting and publishing the frame
+        grabbed last (``pending``) if a set is wanted meanwhile; what is still pending then."""
+        due = capture.due()
+        if due is None:
+            return pending
+        if pending is not None and self.board.demand.wait(due, self._stop) and not self._stop.is_set():
+            try:
+                image = capture.retrieve()
+            except (OSError, cv2.error):
+                image = None  # this frame is lost; the next grab tells whether the connection is
+            with self._changed:
+                current = generation == self._generation
+            if image is not None and current:  # else replaced: the next grab's frame is dropped too
+                self.board.publish(self.camera, TimedFrame(image, *pending))
+            pending = None
+        self._stop.wait(max(0.0, due - time.monotonic()))
+        return pending
 
     def _end(self, why: str | None) -> None:
         with self._changed:

@@ -4,9 +4,15 @@ Batched hand crops: a set's landmark tracks of every camera advance in one hand-
 one palm-detector run for the hands lost), giving each track exactly what its own update gives
 (so offline `detect`, which updates tracks one by one, is unchanged). The sample clip is taken
 every third frame, so that hands move far enough between sets for some tracks to be re-detected.
+
+Frames converted on demand: a reader grabs every frame but converts one only while the front end
+wants a set, and then at once the newest it has; frames no set was formed of count as skipped
+sets (grouped and dropped), so a run's figures still add up.
 """
 
 from __future__ import annotations
+
+import threading
 
 import numpy as np
 import pytest
@@ -15,11 +21,16 @@ from handgraph.clients.frontend.stages import HandBox
 from handgraph.clients.frontend.sample_clip import load_photo, write_sample_clip
 from handgraph.clients.frontend.tracking import LandmarkTracker, update_landmark_trackers
 from handgraph.clients.frontend.video import open_videos
+from handgraph.clients.frontend.sample_clip import write_video
 from handgraph.clients.live.causal import CausalFrontEnd, warm_up
+from handgraph.clients.live.figures import LiveFigures
+from handgraph.clients.live.framesets import FrameSetGrouper
+from handgraph.clients.live.sources import CameraReader, FrameBoard, TimedFrame, open_source
 from handgraph.estimators.io import read_rig
 
 STRIDE = 3
 FRAMES = 12
+WAIT_S = 30.0  # bounds for condition waits: a loaded machine is slow, never wrong
 
 
 @pytest.fixture(scope="module")
@@ -84,3 +95,46 @@ def test_update_landmark_trackers_gives_each_tracker_its_own_update(front, strid
             if one.last is not None:
                 assert np.array_equal(one.last.keypoints, other.last.keypoints, equal_nan=True)
             assert one.redetections == other.redetections
+
+
+# ---------------------------------------------------------------------------------------------
+# Readers convert only the frames a set takes
+
+
+def test_a_reader_converts_frames_only_while_a_set_is_wanted_and_then_the_newest_at_once(tmp_path):
+    shades = [0, 40, 80, 120, 160, 200, 240]
+    path = write_video(tmp_path / "v.mp4", [np.full((32, 32, 3), v, np.uint8) for v in shades], fps=10.0)
+    board = FrameBoard(1)
+    board.demand.met()  # the front end is busy: nothing is converted
+    reader = CameraReader("cam0", open_source(str(path), realtime=True, fps=20.0), board, 0).start()
+    try:
+        assert reader.wait_for(lambda r: r.frames >= 3, WAIT_S)
+        assert board.frames[0] is None, "frames grabbed while no set is wanted are not converted"
+        board.demand.ask()
+        with board.condition:
+            assert board.condition.wait_for(lambda: board.frames[0] is not None, WAIT_S)
+            first = board.frames[0]
+        assert first.index >= 2, "the newest frame grabbed when the set was asked for, not the first"
+        assert abs(float(first.image.mean()) - shades[first.index]) < 8  # that frame's own pixels (mp4v is lossy)
+        assert reader.wait_for(lambda r: r.state == "ended", WAIT_S)
+        assert board.frames[0].index == len(shades) - 1, "while wanted, every frame is converted"
+    finally:
+        reader.stop()
+
+
+def test_frames_no_set_was_formed_of_are_counted_as_sets_skipped():
+    board = FrameBoard(2)
+    grouper = FrameSetGrouper(board, period_s=0.1)
+    stop = threading.Event()
+    for c in range(2):
+        board.publish(c, TimedFrame(np.zeros((4, 6, 3), np.uint8), 1.0, 0))
+    assert grouper.next_set(stop).skipped == 0
+    board.publish(0, TimedFrame(np.zeros((4, 6, 3), np.uint8), 1.3, 3))  # frames 1 and 2 never converted
+    board.publish(1, TimedFrame(np.zeros((4, 6, 3), np.uint8), 1.3, 3))
+    later = grouper.next_set(stop)
+    assert (later.skipped, later.index) == (2, 3), "two sets skipped: this one is the fourth instant"
+    figures = LiveFigures(("cam0", "cam1"))
+    figures.sets_skipped(later.skipped)
+    figures.set_grouped(later.skew)
+    snapshot = figures.snapshot()
+    assert (snapshot["sets_grouped"], snapshot["sets_dropped"]) == (3, 2)
