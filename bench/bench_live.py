@@ -158,7 +158,8 @@ def main() -> None:
         (
             f"Whole run: {final['sets_estimated']} sets in 3D in {final['elapsed_s']:.0f} s "
             f"({final['sets_estimated'] / final['elapsed_s']:.2f} sets/s), {final['sets_dropped']} of {final['sets_grouped']} sets dropped, "
-            f"per-camera skew p99 at most {skew:.1f} ms (files replayed on one clock), front end: {final['front_end']}."
+            f"per-camera skew p99 at most {skew:.1f} ms (files replayed on one clock), sets each camera was absent from "
+            f"{[c['missing_sets'] for c in final['cameras']]}, front end: {final['front_end']}."
         ),
     ]
     if threads is not None:

@@ -8,13 +8,15 @@ cannot pull the set away from the rest. Each member's skew (its time minus the s
 
 :class:`FrameSetGrouper` forms sets from the readers' newest frames: once a camera has a frame
 newer than the last set's, it waits at most half a period for the others' new frames (a camera
-that stalls holds the set up no longer than that), then groups what it has; a camera that has
+that stalls holds the set up no longer than that; a frame a reader is converting for this set,
+up to CONVERTING_PERIODS periods), then groups what it has; a camera that has
 not delivered a new frame since the last set is absent, never repeated. A frame left out of a
 set because it is half a period ahead of it waits for the next set; one as far behind is dropped.
 A frame a camera grabbed but never delivered (not converted while the front end was busy:
 sources.py, or superseded on the board before the grouper saw it) is an instant no set was
-formed of: each set says how many such sets were skipped before it (the most frames any of its
-cameras skipped), and its index counts them. :class:`LatestSlot` is
+formed of: each set says how many such sets were skipped before it (the fewest frames any of
+its cameras skipped), and its index counts them. Sets are formed only while the front end wants
+one (the board's :class:`~.sources.Demand`). :class:`LatestSlot` is
 the one-place mailbox between the grouper and the front end: a set put while the previous one
 still waits replaces it (newest wins) and counts as dropped, so latency stays bounded by one
 front-end step and memory holds at most one waiting set.
@@ -32,7 +34,9 @@ import numpy as np
 
 from .sources import FrameBoard, TimedFrame
 
-__all__ = ["FrameSet", "FrameSetGrouper", "LatestSlot", "group_frames"]
+__all__ = ["CONVERTING_PERIODS", "FrameSet", "FrameSetGrouper", "LatestSlot", "group_frames"]
+
+CONVERTING_PERIODS = 5  # the longest a set waits for a frame being converted for it, in frame periods
 
 
 @dataclass(frozen=True, eq=False)
@@ -101,7 +105,9 @@ class FrameSetGrouper:
             for c, candidate in enumerate(candidates):
                 if candidate is not None and candidate.time <= self._last_time:
                     self._used[c] = candidate.index
-        skipped = max([0] + [member.index - self._used[c] - 1 for c, member in enumerate(members) if member is not None])
+        # The fewest frames a member skipped: a camera left out of the last set (a period ahead
+        # of it) skipped one more than the instants between the two sets.
+        skipped = max(0, min((member.index - self._used[c] - 1 for c, member in enumerate(members) if member is not None), default=0))
         for c, (candidate, member) in enumerate(zip(candidates, members)):
             # A member is used; a frame too far behind the set is dropped (its camera lags: its
             # next frame may fit the next set); one too far ahead waits for the next set.
@@ -115,17 +121,24 @@ class FrameSetGrouper:
         """Per camera its new frame or None, once some camera has one (None: as next_set)."""
         board = self.board
         with board.condition:
-            while not any(self._fresh()):
+            # Only while a set is wanted (sources.Demand): a frame published as the last set was
+            # formed (a camera a period ahead of it) would otherwise make a set of its own, of
+            # one camera, that the front end takes stale once done with the last.
+            while not (board.demand.wanted and any(self._fresh())):
                 if stop.is_set() or all(board.ended):
                     return None
                 left = None if deadline is None else deadline - time.monotonic()
                 if left is not None and left <= 0:
                     return None
                 board.condition.wait(0.1 if left is None else min(left, 0.1))  # polls ``stop``
-            # Wait for the other live cameras' new frames, at most half a period.
-            gather_until = time.monotonic() + self.period_s / 2
+            # Wait for the other live cameras' new frames, at most half a period; for a frame a
+            # reader is converting for this set (grabbed before it was asked for: sources.py),
+            # until it comes, at most CONVERTING_PERIODS periods (it is the instant the others
+            # give, and under load its conversion takes longer than half a period).
+            started = time.monotonic()
             while not all(fresh or ended for fresh, ended in zip(self._fresh(), board.ended)):
-                left = gather_until - time.monotonic()
+                converting = any(c and not f and not e for c, f, e in zip(board.converting, self._fresh(), board.ended))
+                left = started + self.period_s * (CONVERTING_PERIODS if converting else 0.5) - time.monotonic()
                 if left <= 0 or stop.is_set():
                     break
                 board.condition.wait(left)

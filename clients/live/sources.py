@@ -329,11 +329,20 @@ class FrameBoard:
         self.condition = threading.Condition()
         self.frames: list[TimedFrame | None] = [None] * cameras
         self.ended = [False] * cameras
+        self.converting = [False] * cameras  # a reader converting a frame for the set asked for
         self.demand = Demand()
 
     def publish(self, camera: int, frame: TimedFrame) -> None:
         with self.condition:
             self.frames[camera] = frame
+            self.converting[camera] = False
+            self.condition.notify_all()
+
+    def converting_now(self, camera: int, converting: bool = True) -> None:
+        """``camera``'s reader is converting (or no longer) a frame it grabbed before the set was
+        asked for: the grouper waits for it (framesets.py), as it is the instant the others give."""
+        with self.condition:
+            self.converting[camera] = converting
             self.condition.notify_all()
 
     def end(self, camera: int) -> None:
@@ -525,6 +534,7 @@ class CameraReader:
         if due is None:
             return pending
         if pending is not None and self.board.demand.wait(due, self._stop) and not self._stop.is_set():
+            self.board.converting_now(self.camera)
             try:
                 image = capture.retrieve()
             except (OSError, cv2.error):
@@ -533,6 +543,8 @@ class CameraReader:
                 current = generation == self._generation
             if image is not None and current:  # else replaced: the next grab's frame is dropped too
                 self.board.publish(self.camera, TimedFrame(image, *pending))
+            else:
+                self.board.converting_now(self.camera, False)
             pending = None
         self._stop.wait(max(0.0, due - time.monotonic()))
         return pending

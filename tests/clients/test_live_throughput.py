@@ -138,3 +138,14 @@ def test_frames_no_set_was_formed_of_are_counted_as_sets_skipped():
     figures.set_grouped(later.skew)
     snapshot = figures.snapshot()
     assert (snapshot["sets_grouped"], snapshot["sets_dropped"]) == (3, 2)
+
+
+def test_no_set_is_formed_while_none_is_wanted():
+    board = FrameBoard(1)
+    grouper = FrameSetGrouper(board, period_s=0.1)
+    stop = threading.Event()
+    board.demand.met()
+    board.publish(0, TimedFrame(np.zeros((4, 6, 3), np.uint8), 1.0, 0))  # a frame converted just as the last set was formed
+    assert grouper.next_set(stop, timeout=0.3) is None
+    board.demand.ask()
+    assert grouper.next_set(stop, timeout=WAIT_S).frames[0].index == 0
