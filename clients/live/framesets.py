@@ -8,8 +8,8 @@ cannot pull the set away from the rest. Each member's skew (its time minus the s
 
 :class:`FrameSetGrouper` forms sets from the readers' newest frames: once a camera has a frame
 newer than the last set's, it waits at most half a period for the others' new frames (a camera
-that stalls holds the set up no longer than that; a frame a reader is converting for this set,
-up to CONVERTING_PERIODS periods), then groups what it has; a camera that has
+that stalls holds the set up no longer than that; one whose reader is busy grabbing or
+converting a frame, up to DELIVERING_PERIODS periods), then groups what it has; a camera that has
 not delivered a new frame since the last set is absent, never repeated. A frame left out of a
 set because it is half a period ahead of it waits for the next set; one as far behind is dropped.
 A frame a camera grabbed but never delivered (not converted while the front end was busy:
@@ -34,9 +34,9 @@ import numpy as np
 
 from .sources import FrameBoard, TimedFrame
 
-__all__ = ["CONVERTING_PERIODS", "FrameSet", "FrameSetGrouper", "LatestSlot", "group_frames"]
+__all__ = ["DELIVERING_PERIODS", "FrameSet", "FrameSetGrouper", "LatestSlot", "group_frames"]
 
-CONVERTING_PERIODS = 5  # the longest a set waits for a frame being converted for it, in frame periods
+DELIVERING_PERIODS = 5  # the longest a set waits for a frame a reader is busy with, in frame periods
 
 
 @dataclass(frozen=True, eq=False)
@@ -132,13 +132,13 @@ class FrameSetGrouper:
                     return None
                 board.condition.wait(0.1 if left is None else min(left, 0.1))  # polls ``stop``
             # Wait for the other live cameras' new frames, at most half a period; for a frame a
-            # reader is converting for this set (grabbed before it was asked for: sources.py),
-            # until it comes, at most CONVERTING_PERIODS periods (it is the instant the others
-            # give, and under load its conversion takes longer than half a period).
+            # reader is grabbing or converting now (sources.FrameBoard.deliver), until it comes,
+            # at most DELIVERING_PERIODS periods (under load, decoding and converting take
+            # longer than half a period).
             started = time.monotonic()
             while not all(fresh or ended for fresh, ended in zip(self._fresh(), board.ended)):
-                converting = any(c and not f and not e for c, f, e in zip(board.converting, self._fresh(), board.ended))
-                left = started + self.period_s * (CONVERTING_PERIODS if converting else 0.5) - time.monotonic()
+                busy = any(d and not f and not e for d, f, e in zip(board.delivering, self._fresh(), board.ended))
+                left = started + self.period_s * (DELIVERING_PERIODS if busy else 0.5) - time.monotonic()
                 if left <= 0 or stop.is_set():
                     break
                 board.condition.wait(left)

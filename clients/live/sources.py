@@ -329,20 +329,22 @@ class FrameBoard:
         self.condition = threading.Condition()
         self.frames: list[TimedFrame | None] = [None] * cameras
         self.ended = [False] * cameras
-        self.converting = [False] * cameras  # a reader converting a frame for the set asked for
+        self.delivering = [False] * cameras  # a lazy reader grabbing or converting a frame
         self.demand = Demand()
 
     def publish(self, camera: int, frame: TimedFrame) -> None:
         with self.condition:
             self.frames[camera] = frame
-            self.converting[camera] = False
+            self.delivering[camera] = False
             self.condition.notify_all()
 
-    def converting_now(self, camera: int, converting: bool = True) -> None:
-        """``camera``'s reader is converting (or no longer) a frame it grabbed before the set was
-        asked for: the grouper waits for it (framesets.py), as it is the instant the others give."""
+    def deliver(self, camera: int, delivering: bool = True) -> None:
+        """``camera``'s (lazy) reader is grabbing or converting a frame (True), or is done
+        without one to publish (False): while a set is wanted, a frame it is busy with is
+        published next, so the grouper waits for it longer (framesets.py): decoding and
+        converting under load take longer than half a period."""
         with self.condition:
-            self.converting[camera] = converting
+            self.delivering[camera] = delivering
             self.condition.notify_all()
 
     def end(self, camera: int) -> None:
@@ -497,6 +499,7 @@ class CameraReader:
             while True:
                 if lazy:
                     pending = self._serve_until_due(capture, generation, pending)
+                    self.board.deliver(self.camera)
                 try:
                     got = capture.grab() if lazy else capture.read()
                     if lazy and got is not None:
@@ -524,7 +527,11 @@ class CameraReader:
                 pending = None if image is not None else (captured, index)
                 if image is not None:
                     self.board.publish(self.camera, TimedFrame(image, captured, index))
+                elif lazy:
+                    self.board.deliver(self.camera, False)
         finally:
+            if lazy:
+                self.board.deliver(self.camera, False)
             capture.close()
 
     def _serve_until_due(self, capture: LazyCapture, generation: int, pending: tuple[float, int] | None):
@@ -534,7 +541,7 @@ class CameraReader:
         if due is None:
             return pending
         if pending is not None and self.board.demand.wait(due, self._stop) and not self._stop.is_set():
-            self.board.converting_now(self.camera)
+            self.board.deliver(self.camera)
             try:
                 image = capture.retrieve()
             except (OSError, cv2.error):
@@ -544,7 +551,7 @@ class CameraReader:
             if image is not None and current:  # else replaced: the next grab's frame is dropped too
                 self.board.publish(self.camera, TimedFrame(image, *pending))
             else:
-                self.board.converting_now(self.camera, False)
+                self.board.deliver(self.camera, False)
             pending = None
         self._stop.wait(max(0.0, due - time.monotonic()))
         return pending
