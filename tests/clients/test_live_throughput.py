@@ -17,11 +17,10 @@ import threading
 import numpy as np
 import pytest
 from handgraph.clients.frontend.pipeline import build_front_end
+from handgraph.clients.frontend.sample_clip import load_photo, write_sample_clip, write_video
 from handgraph.clients.frontend.stages import HandBox
-from handgraph.clients.frontend.sample_clip import load_photo, write_sample_clip
 from handgraph.clients.frontend.tracking import LandmarkTracker, update_landmark_trackers
 from handgraph.clients.frontend.video import open_videos
-from handgraph.clients.frontend.sample_clip import write_video
 from handgraph.clients.live.causal import CausalFrontEnd, warm_up
 from handgraph.clients.live.figures import LiveFigures
 from handgraph.clients.live.framesets import FrameSetGrouper
@@ -50,7 +49,7 @@ def strided(tmp_path_factory, bus_photo_path):
 
 
 def test_one_batch_of_every_views_hand_crops_equals_the_crops_run_one_by_one(front, strided):
-    rig, sets = strided
+    _, sets = strided
     crops = []
     for image in sets[0]:  # three boxes of different places, sizes and turns in each view
         height, width = image.shape[:2]
@@ -82,7 +81,7 @@ def test_update_landmark_trackers_gives_each_tracker_its_own_update(front, strid
     assert starts
     pairs = []
     for c, s in starts:
-        box = seeds._tracks[c][s]._next
+        box = seeds._tracks[c][s].next_box  # where each view's hand is after the keyframe
         one, other = LandmarkTracker(front.hand, front.palm), LandmarkTracker(front.hand, front.palm)
         one.init(sets[0][c], box)
         other.init(sets[0][c], box)
