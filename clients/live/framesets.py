@@ -8,9 +8,15 @@ cannot pull the set away from the rest. Each member's skew (its time minus the s
 
 :class:`FrameSetGrouper` forms sets from the readers' newest frames: once a camera has a frame
 newer than the last set's, it waits at most half a period for the others' new frames (a camera
-that stalls holds the set up no longer than that), then groups what it has; a camera that has
+that stalls holds the set up no longer than that; one whose reader is busy grabbing or
+converting a frame, up to DELIVERING_PERIODS periods), then groups what it has; a camera that has
 not delivered a new frame since the last set is absent, never repeated. A frame left out of a
-set because it is half a period ahead of it waits for the next set; one as far behind is dropped. :class:`LatestSlot` is
+set because it is half a period ahead of it waits for the next set; one as far behind is dropped.
+A frame a camera grabbed but never delivered (not converted while the front end was busy:
+sources.py, or superseded on the board before the grouper saw it) is an instant no set was
+formed of: each set says how many such sets were skipped before it (the fewest frames any of
+its cameras skipped), and its index counts them. Sets are formed only while the front end wants
+one (the board's :class:`~.sources.Demand`). :class:`LatestSlot` is
 the one-place mailbox between the grouper and the front end: a set put while the previous one
 still waits replaces it (newest wins) and counts as dropped, so latency stays bounded by one
 front-end step and memory holds at most one waiting set.
@@ -28,7 +34,9 @@ import numpy as np
 
 from .sources import FrameBoard, TimedFrame
 
-__all__ = ["FrameSet", "FrameSetGrouper", "LatestSlot", "group_frames"]
+__all__ = ["DELIVERING_PERIODS", "FrameSet", "FrameSetGrouper", "LatestSlot", "group_frames"]
+
+DELIVERING_PERIODS = 5  # the longest a set waits for a frame a reader is busy with, in frame periods
 
 
 @dataclass(frozen=True, eq=False)
@@ -36,12 +44,13 @@ class FrameSet:
     """One instant of every camera. index: sets grouped before this one (so a dropped set is a
     gap). time: the set's capture time (monotonic s). frames: per camera, in rig order, its
     TimedFrame or None (absent). skew: [C] s, each member's capture time minus ``time`` (NaN
-    where absent)."""
+    where absent). skipped: the sets not formed just before this one (module docstring)."""
 
     index: int
     time: float
     frames: tuple[TimedFrame | None, ...]
     skew: np.ndarray
+    skipped: int = 0
 
     @property
     def images(self) -> list[np.ndarray | None]:
@@ -96,30 +105,40 @@ class FrameSetGrouper:
             for c, candidate in enumerate(candidates):
                 if candidate is not None and candidate.time <= self._last_time:
                     self._used[c] = candidate.index
+        # The fewest frames a member skipped: a camera left out of the last set (a period ahead
+        # of it) skipped one more than the instants between the two sets.
+        skipped = max(0, min((member.index - self._used[c] - 1 for c, member in enumerate(members) if member is not None), default=0))
         for c, (candidate, member) in enumerate(zip(candidates, members)):
             # A member is used; a frame too far behind the set is dropped (its camera lags: its
             # next frame may fit the next set); one too far ahead waits for the next set.
             if member is not None or (candidate is not None and candidate.time < set_time):
                 self._used[c] = candidate.index
-        self.sets += 1
+        self.sets += skipped + 1
         self._last_time = set_time
-        return FrameSet(self.sets - 1, set_time, tuple(members), skew)
+        return FrameSet(self.sets - 1, set_time, tuple(members), skew, skipped)
 
     def _candidates(self, stop: threading.Event, deadline: float | None) -> list[TimedFrame | None] | None:
         """Per camera its new frame or None, once some camera has one (None: as next_set)."""
         board = self.board
         with board.condition:
-            while not any(self._fresh()):
+            # Only while a set is wanted (sources.Demand): a frame published as the last set was
+            # formed (a camera a period ahead of it) would otherwise make a set of its own, of
+            # one camera, that the front end takes stale once done with the last.
+            while not (board.demand.wanted and any(self._fresh())):
                 if stop.is_set() or all(board.ended):
                     return None
                 left = None if deadline is None else deadline - time.monotonic()
                 if left is not None and left <= 0:
                     return None
                 board.condition.wait(0.1 if left is None else min(left, 0.1))  # polls ``stop``
-            # Wait for the other live cameras' new frames, at most half a period.
-            gather_until = time.monotonic() + self.period_s / 2
+            # Wait for the other live cameras' new frames, at most half a period; for a frame a
+            # reader is grabbing or converting now (sources.FrameBoard.deliver), until it comes,
+            # at most DELIVERING_PERIODS periods (under load, decoding and converting take
+            # longer than half a period).
+            started = time.monotonic()
             while not all(fresh or ended for fresh, ended in zip(self._fresh(), board.ended)):
-                left = gather_until - time.monotonic()
+                busy = any(d and not f and not e for d, f, e in zip(board.delivering, self._fresh(), board.ended))
+                left = started + self.period_s * (DELIVERING_PERIODS if busy else 0.5) - time.monotonic()
                 if left <= 0 or stop.is_set():
                     break
                 board.condition.wait(left)
