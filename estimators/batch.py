@@ -22,6 +22,7 @@ from .factors import KERNEL_DEFAULTS, FactorBuilder, joint_key
 from .initialisation import initial_values
 from .prepare import PreparedRecording
 from .skeleton import NUM_JOINTS
+from .temporal_kernel import REWEIGHT_ROUNDS, temporal_residuals, temporal_weights
 
 # Levenberg-Marquardt's damping never goes below this (GTSAM's default starts at 1e-5 and divides
 # by 10 per accepted step). Damping adds lambda to each variable's curvature: a joint without a
@@ -59,9 +60,12 @@ class WindowProblem:
     palm_sigmas: np.ndarray  # [H, 6] the palm factors' sigmas
 
 
-def build_graph(problem: WindowProblem) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values, list[int]]:
+def build_graph(
+    problem: WindowProblem, temporal_weights: np.ndarray | None = None
+) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values, list[int]]:
     """The window's factor graph, its initial values and the indices of its non-projection
-    factors (the known inliers for GNC)."""
+    factors (the known inliers for GNC). temporal_weights [W, H, 21]: each temporal factor's
+    precision's factor, by its last frame (a heavy-tailed kernel's; None: 1)."""
     cfg = problem.config
     W, H = problem.present.shape
     builder = FactorBuilder(problem.rig, cfg, H, problem.sigma_px)
@@ -95,13 +99,14 @@ def build_graph(problem: WindowProblem) -> tuple[gtsam.NonlinearFactorGraph, gts
             if prev < 0:
                 continue
             dt = problem.times[t] - problem.times[prev]
+            sigma = problem.motion_sigmas[h] if temporal_weights is None else problem.motion_sigmas[h] / np.sqrt(temporal_weights[t, h])
             if cfg.motion_model == "constant_position":
-                builder.add_constant_position(graph, prev, t, h, dt, problem.motion_sigmas[h])
+                builder.add_constant_position(graph, prev, t, h, dt, sigma)
             elif cfg.motion_model == "constant_velocity":
                 prev2 = problem.links[prev, h]
                 if prev2 >= 0:
                     dt0 = problem.times[prev] - problem.times[prev2]
-                    builder.add_constant_velocity(graph, (prev2, prev, t), h, (dt0, dt), problem.motion_sigmas[h], origin)
+                    builder.add_constant_velocity(graph, (prev2, prev, t), h, (dt0, dt), sigma, origin)
         mark_inliers(start)
     return graph, values, known_inliers
 
@@ -119,6 +124,29 @@ def solve_window(problem: WindowProblem) -> tuple[np.ndarray, np.ndarray | None,
     if values.size() == 0:
         figures["solve_s"] = 0.0
         return out, covariance, figures
+    result, figures["iterations"] = _optimise(graph, values, known_inliers, cfg)
+    # Every value is a joint, in key order: present (frame, hand) pairs row-major, then joints.
+    out[problem.present] = gtsam.utilities.extractPoint3(result).reshape(-1, NUM_JOINTS, 3)
+    if cfg.temporal_kernel != "gaussian" and cfg.motion_model != "none":
+        for _ in range(REWEIGHT_ROUNDS):
+            residuals = temporal_residuals(out, problem.times, problem.links, cfg.motion_model, problem.motion_sigmas)
+            graph, _, known_inliers = build_graph(problem, temporal_weights(cfg.temporal_kernel, residuals))
+            result, iterations = _optimise(graph, result, known_inliers, cfg)
+            out[problem.present] = gtsam.utilities.extractPoint3(result).reshape(-1, NUM_JOINTS, 3)
+            if figures["iterations"] is not None:
+                figures["iterations"] += iterations
+    if cfg.compute_covariance:
+        marginals = gtsam.Marginals(graph, result)
+        for t, h in zip(*np.nonzero(problem.present)):
+            for j in range(NUM_JOINTS):
+                covariance[t, h, j] = marginals.marginalCovariance(joint_key(t, h, j, H))
+    figures["solve_s"] = time.perf_counter() - built
+    return out, covariance, figures
+
+
+def _optimise(graph, values, known_inliers: list[int], cfg: EstimatorConfig) -> tuple[gtsam.Values, int | None]:
+    """Levenberg-Marquardt (or GNC over it) from ``values``: the solution and its iterations
+    (None under GNC)."""
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(cfg.max_iterations)
     params.setRelativeErrorTol(cfg.relative_error_tol)
@@ -133,21 +161,9 @@ def solve_window(problem: WindowProblem) -> tuple[np.ndarray, np.ndarray | None,
         optimizer = gtsam.GncLMOptimizer(graph, values, gnc_params)
         threshold = cfg.robust_threshold if cfg.robust_threshold is not None else KERNEL_DEFAULTS["gnc"]
         optimizer.setInlierCostThresholds(0.5 * threshold**2)
-        result = optimizer.optimize()
-        figures["iterations"] = None
-    else:
-        optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
-        result = optimizer.optimize()
-        figures["iterations"] = optimizer.iterations()
-    # Every value is a joint, in key order: present (frame, hand) pairs row-major, then joints.
-    out[problem.present] = gtsam.utilities.extractPoint3(result).reshape(-1, NUM_JOINTS, 3)
-    if cfg.compute_covariance:
-        marginals = gtsam.Marginals(graph, result)
-        for t, h in zip(*np.nonzero(problem.present)):
-            for j in range(NUM_JOINTS):
-                covariance[t, h, j] = marginals.marginalCovariance(joint_key(t, h, j, H))
-    figures["solve_s"] = time.perf_counter() - built
-    return out, covariance, figures
+        return optimizer.optimize(), None
+    optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
+    return optimizer.optimize(), optimizer.iterations()
 
 
 def window_bounds(n_frames: int, window: int, overlap: int) -> list[tuple[int, int]]:

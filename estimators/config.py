@@ -15,6 +15,7 @@ from pathlib import Path
 
 ROBUST_KERNELS = ("none", "huber", "cauchy", "tukey", "geman_mcclure", "gnc")
 MOTION_MODELS = ("none", "constant_position", "constant_velocity")
+TEMPORAL_KERNELS = ("gaussian", "huber", "cauchy", "student_t", "mixture")
 ASSOCIATION_MODES = ("auto", "always", "never")
 
 
@@ -152,6 +153,13 @@ class EstimatorConfig:
     (docs/estimation.md "The motion noise"). Null or
     [0.1, 1000]: the same reasoning as sigma_velocity, one derivative up (a hand's acceleration
     stays within a few hundred m/s^2; 0.001 fails in iSAM2)."""
+    temporal_kernel: str = "gaussian"
+    """Batch: the temporal factors' noise, scaled by the hand's motion sigma: gaussian, or a
+    heavy-tailed kernel that lets a fast reach's large accelerations cost less than their
+    square (huber and cauchy at their 95%-efficiency constants, student_t with 3 degrees of
+    freedom, mixture: two Gaussians fitted to the residuals by EM), solved by reweighting the
+    temporal factors from the last solution (temporal_kernel.py; docs/estimation.md "A
+    heavy-tailed temporal kernel"). Streams keep gaussian."""
     max_gap_s: float = _ranged(0.5, 0.0, 86_400.0, open_low=True)
     """Frames further apart than this are not linked in time (the hand starts a new segment).
     (0, 86400]: a day."""
@@ -305,6 +313,7 @@ class EstimatorConfig:
 
         check(self.robust_kernel in ROBUST_KERNELS, "robust_kernel", f"one of {ROBUST_KERNELS}")
         check(self.motion_model in MOTION_MODELS, "motion_model", f"one of {MOTION_MODELS}")
+        check(self.temporal_kernel in TEMPORAL_KERNELS, "temporal_kernel", f"one of {TEMPORAL_KERNELS}")
         check(self.association in ASSOCIATION_MODES, "association", f"one of {ASSOCIATION_MODES}")
         check(
             self.incremental_motion_model is None or self.incremental_motion_model in MOTION_MODELS,
@@ -372,5 +381,5 @@ def load_config(path: str | Path) -> EstimatorConfig:
 
 
 __all__ = [
-    "EstimatorConfig", "ConfigError", "Range", "load_config", "ROBUST_KERNELS", "MOTION_MODELS", "MAX_FRAMES", "BONE_LENGTH_RANGE", "VOLUME_BOUND_RANGE",
+    "EstimatorConfig", "ConfigError", "Range", "load_config", "ROBUST_KERNELS", "MOTION_MODELS", "TEMPORAL_KERNELS", "MAX_FRAMES", "BONE_LENGTH_RANGE", "VOLUME_BOUND_RANGE",
 ]  # fmt: skip

@@ -35,6 +35,21 @@ def joint_key(slot: int, hand: int, joint: int, n_hands: int) -> int:
     return (slot * n_hands + hand) * NUM_JOINTS + joint
 
 
+def kernel_weight(kernel: str, threshold: float | None, error: np.ndarray) -> np.ndarray:
+    """A robust kernel's weight [N] of whitened errors [N] (GTSAM's mEstimator weight; 1 for
+    "none" and "gnc")."""
+    k = threshold
+    if kernel == "huber":
+        return np.where(error <= k, 1.0, k / np.maximum(error, k))
+    if kernel == "cauchy":
+        return 1.0 / (1.0 + (error / k) ** 2)
+    if kernel == "tukey":
+        return np.where(error <= k, (1.0 - (error / k) ** 2) ** 2, 0.0)
+    if kernel == "geman_mcclure":
+        return k**4 / (k**2 + error**2) ** 2
+    return np.ones_like(error)
+
+
 def gtsam_cameras(rig: Rig) -> list[gtsam.PinholeCameraCal3_S2]:
     """Undistorted pinhole cameras (world pose = camera -> world)."""
     cameras = []
@@ -168,16 +183,7 @@ class FactorBuilder:
 
     def _kernel_weight(self, error: np.ndarray) -> np.ndarray:
         """The configured kernel's weight of whitened errors (GTSAM's mEstimator weight)."""
-        k = self.kernel_threshold
-        if self.kernel == "huber":
-            return np.where(error <= k, 1.0, k / np.maximum(error, k))
-        if self.kernel == "cauchy":
-            return 1.0 / (1.0 + (error / k) ** 2)
-        if self.kernel == "tukey":
-            return np.where(error <= k, (1.0 - (error / k) ** 2) ** 2, 0.0)
-        if self.kernel == "geman_mcclure":
-            return k**4 / (k**2 + error**2) ** 2
-        return np.ones_like(error)
+        return kernel_weight(self.kernel, self.kernel_threshold, error)
 
     def _unit_noise(self, rows: int):
         noise = self._unit_by_rows.get(rows)
@@ -187,31 +193,40 @@ class FactorBuilder:
 
     # -- time --------------------------------------------------------------------------------
 
-    def add_constant_position(self, graph, slot_prev: int, slot: int, hand: int, dt: float, sigma: float) -> None:
-        """x1 - x0 = 0 with sigma ``sigma`` (the hand's sigma_velocity) * dt."""
-        noise = gtsam.noiseModel.Isotropic.Sigma(3, sigma * dt)
-        for j in range(NUM_JOINTS):
+    def add_constant_position(self, graph, slot_prev: int, slot: int, hand: int, dt: float, sigma) -> None:
+        """x1 - x0 = 0 with sigma ``sigma`` (the hand's sigma_velocity; or one per joint [21])
+        * dt."""
+        if np.ndim(sigma) == 0:
+            noises = [gtsam.noiseModel.Isotropic.Sigma(3, sigma * dt)] * NUM_JOINTS
+        else:
+            noises = [gtsam.noiseModel.Isotropic.Sigma(3, s * dt) for s in sigma.tolist()]
+        for j, noise in enumerate(noises):
             graph.add(gtsam.BetweenFactorPoint3(self.key(slot_prev, hand, j), self.key(slot, hand, j), self._zeros, noise))
 
     def add_constant_velocity(
-        self, graph, slots: tuple[int, int, int], hand: int, dts: tuple[float, float], sigma: float,
+        self, graph, slots: tuple[int, int, int], hand: int, dts: tuple[float, float], sigma,
         origin: gtsam.Values | None = None,
     ) -> None:
         """(x2 - x1) / dt1 - (x1 - x0) / dt0 = 0 with sigma ``sigma`` (the hand's
-        sigma_acceleration) * (dt0 + dt1) / 2.
+        sigma_acceleration; or one per joint [21], a reweighted kernel's) * (dt0 + dt1) / 2.
 
         The residual is linear in the positions, so a linear factor linearised at the origin is
         exact everywhere. ``origin``: zeros for (at least) these keys; pass one Values for a
         whole window to avoid building one per factor.
         """
-        a0, a1, a2, noise = self._constant_velocity_terms(float(dts[0]), float(dts[1]), float(sigma))
+        if np.ndim(sigma) == 0:
+            a0, a1, a2, noise = self._constant_velocity_terms(float(dts[0]), float(dts[1]), float(sigma))
+            noises = [noise] * NUM_JOINTS
+        else:  # per joint: few repeat, so past the cache
+            a0, a1, a2, _ = self._constant_velocity_terms(float(dts[0]), float(dts[1]), 1.0)
+            noises = [gtsam.noiseModel.Isotropic.Sigma(3, s * (dts[0] + dts[1]) / 2.0) for s in sigma.tolist()]
         keys = [[self.key(s, hand, j) for s in slots] for j in range(NUM_JOINTS)]
         if origin is None:
             origin = gtsam.Values()
             for triple in keys:
                 for k in triple:
                     origin.insert(k, self._zeros)
-        for k0, k1, k2 in keys:
+        for (k0, k1, k2), noise in zip(keys, noises):
             linear = gtsam.JacobianFactor(k0, a0, k1, a1, k2, a2, self._zeros, noise)
             graph.add(gtsam.LinearContainerFactor(linear, origin))
 

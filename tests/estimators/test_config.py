@@ -26,6 +26,7 @@ def test_load_toml_and_json(tmp_path):
     "text, needle",
     [
         ("robust_kernel = 'l1'", "robust_kernel"),
+        ("temporal_kernel = 'laplace'", "temporal_kernel"),
         ("min_confidence = 2.0", "min_confidence"),
         ("nonsense = 1", "unknown config field"),
         ("sigma_px = 'big'", "sigma_px"),
