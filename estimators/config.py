@@ -15,7 +15,7 @@ from pathlib import Path
 
 ROBUST_KERNELS = ("none", "huber", "cauchy", "tukey", "geman_mcclure", "gnc")
 MOTION_MODELS = ("none", "constant_position", "constant_velocity")
-TEMPORAL_KERNELS = ("gaussian", "huber", "cauchy", "student_t", "mixture")
+TEMPORAL_KERNELS = ("gaussian", "student_t", "mixture")
 ASSOCIATION_MODES = ("auto", "always", "never")
 
 
@@ -156,10 +156,9 @@ class EstimatorConfig:
     temporal_kernel: str = "gaussian"
     """Batch: the temporal factors' noise, scaled by the hand's motion sigma: gaussian, or a
     heavy-tailed kernel that lets a fast reach's large accelerations cost less than their
-    square (huber and cauchy at their 95%-efficiency constants, student_t with 3 degrees of
-    freedom, mixture: two Gaussians fitted to the residuals by EM), solved by reweighting the
-    temporal factors from the last solution (temporal_kernel.py; docs/estimation.md "A
-    heavy-tailed temporal kernel"). Streams keep gaussian."""
+    square (student_t: 3 degrees of freedom; mixture: two Gaussians fitted to the residuals by
+    EM), solved by reweighting the temporal factors from the last solution (temporal_kernel.py;
+    docs/estimation.md "A heavy-tailed temporal kernel"). Streams keep gaussian."""
     max_gap_s: float = _ranged(0.5, 0.0, 86_400.0, open_low=True)
     """Frames further apart than this are not linked in time (the hand starts a new segment).
     (0, 86400]: a day."""

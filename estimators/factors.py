@@ -35,21 +35,6 @@ def joint_key(slot: int, hand: int, joint: int, n_hands: int) -> int:
     return (slot * n_hands + hand) * NUM_JOINTS + joint
 
 
-def kernel_weight(kernel: str, threshold: float | None, error: np.ndarray) -> np.ndarray:
-    """A robust kernel's weight [N] of whitened errors [N] (GTSAM's mEstimator weight; 1 for
-    "none" and "gnc")."""
-    k = threshold
-    if kernel == "huber":
-        return np.where(error <= k, 1.0, k / np.maximum(error, k))
-    if kernel == "cauchy":
-        return 1.0 / (1.0 + (error / k) ** 2)
-    if kernel == "tukey":
-        return np.where(error <= k, (1.0 - (error / k) ** 2) ** 2, 0.0)
-    if kernel == "geman_mcclure":
-        return k**4 / (k**2 + error**2) ** 2
-    return np.ones_like(error)
-
-
 def gtsam_cameras(rig: Rig) -> list[gtsam.PinholeCameraCal3_S2]:
     """Undistorted pinhole cameras (world pose = camera -> world)."""
     cameras = []
@@ -183,7 +168,16 @@ class FactorBuilder:
 
     def _kernel_weight(self, error: np.ndarray) -> np.ndarray:
         """The configured kernel's weight of whitened errors (GTSAM's mEstimator weight)."""
-        return kernel_weight(self.kernel, self.kernel_threshold, error)
+        k = self.kernel_threshold
+        if self.kernel == "huber":
+            return np.where(error <= k, 1.0, k / np.maximum(error, k))
+        if self.kernel == "cauchy":
+            return 1.0 / (1.0 + (error / k) ** 2)
+        if self.kernel == "tukey":
+            return np.where(error <= k, (1.0 - (error / k) ** 2) ** 2, 0.0)
+        if self.kernel == "geman_mcclure":
+            return k**4 / (k**2 + error**2) ** 2
+        return np.ones_like(error)
 
     def _unit_noise(self, rows: int):
         noise = self._unit_by_rows.get(rows)

@@ -339,7 +339,9 @@ def cross_validated_motion_sigma(
     if len(grid) < 3:  # the likelihood's value is at (or beyond) a bound
         return float(np.clip(likelihood_sigma, low, high))
     errors = _held_out_errors(series, order, grid, dlt_sigma, weights)
-    return _grid_minimum(grid, errors, bounds)
+    # Never above the likelihood's: its value errs high on smooth motion (above), so a held-out
+    # score that asks for more is its flat noise (L2 at twice its speed: docs/estimation.md).
+    return min(_grid_minimum(grid, errors, bounds), float(np.clip(likelihood_sigma, low, high)))
 
 
 def _grid_minimum(grid: np.ndarray, errors: np.ndarray, bounds: tuple[float, float]) -> float:

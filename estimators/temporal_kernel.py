@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from .factors import KERNEL_DEFAULTS, kernel_weight
-
 # The Student-t's degrees of freedom: the DLT noise's (motion_noise.STUDENT_DOF), a heavy tail
 # with a finite variance, not a value tuned on the kernel's effect.
 STUDENT_DOF = 3.0
@@ -95,10 +93,8 @@ def temporal_weights(kernel: str, residuals: np.ndarray) -> np.ndarray:
         return weights
     if kernel == "student_t":
         weights = (STUDENT_DOF + 3.0) / (STUDENT_DOF + error**2)  # a 3-vector's t weight
-    elif kernel == "gaussian":
-        weights = np.ones_like(error)
     else:
-        weights = kernel_weight(kernel, KERNEL_DEFAULTS[kernel], error)
+        weights = np.ones_like(error)
     return np.where(np.isnan(residuals), 1.0, weights)
 
 

@@ -62,7 +62,6 @@ def test_student_t_and_gaussian_weights():
     residuals = np.array([[[0.0, 1.0, 10.0, np.nan]]])
     assert np.array_equal(temporal_weights("gaussian", residuals), np.ones_like(residuals))
     assert temporal_weights("student_t", residuals) == pytest.approx(np.array([[[2.0, 1.5, 6.0 / 103.0, 1.0]]]))
-    assert temporal_weights("huber", residuals)[0, 0, 2] == pytest.approx(1.345 / 10.0)
 
 
 @pytest.mark.parametrize("kernel", ["student_t", "mixture"])
