@@ -319,7 +319,7 @@ def cross_validated_motion_sigma(
 
     First the DLT's noise, a Student-t, by EM on the marginal likelihood; then the motion sigma
     by CV_FOLDS-fold cross-validation on a grid of CV_RANGE around the likelihood's own value
-    (which is up to twice the best on moving scenes: docs/estimation.md).
+    (which is up to twice the best on moving scenes: docs/estimation.md), never above it.
     """
     prepared = _prepared(points, valid, times, links, present, model, start, bounds)
     if prepared is None:

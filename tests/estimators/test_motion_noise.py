@@ -6,7 +6,7 @@ import pytest
 from handgraph.estimators.config import DEFAULT_SIGMA_ACCELERATION, DEFAULT_SIGMA_VELOCITY, EstimatorConfig
 from handgraph.estimators.incremental import IncrementalSmoother
 from handgraph.estimators.methods import estimate
-from handgraph.estimators.motion_noise import cross_validated_motion_sigma, learn_motion_sigma, sigma_bounds
+from handgraph.estimators.motion_noise import ROBUST_ROUNDS, _likelihood_fit, _prepared, cross_validated_motion_sigma, learn_motion_sigma, sigma_bounds
 from handgraph.estimators.prepare import prepare_recording
 from handgraph.estimators.simulation import hand_motion, observe, ring_rig
 
@@ -56,6 +56,15 @@ def test_cross_validated_noise_recovers_a_known_process_noise(model, sigma):
     args = observed_process(model, sigma, np.random.default_rng(3))
     learnt = cross_validated_motion_sigma(*args, 3.0 * sigma, sigma_bounds(model))
     assert learnt == pytest.approx(sigma, rel=0.2)
+
+
+@pytest.mark.parametrize("model, sigma", PROCESSES)
+def test_cross_validated_noise_is_never_above_the_likelihoods(model, sigma):
+    """On tracks drawn from the model the held-out score asks for a weaker prior than the
+    likelihood's (2-20% above it, measured), which batch does not follow."""
+    args = observed_process(model, sigma, np.random.default_rng(4))
+    likelihood = _likelihood_fit(*_prepared(*args, 3.0 * sigma, sigma_bounds(model)), rounds=ROBUST_ROUNDS)[0]
+    assert cross_validated_motion_sigma(*args, 3.0 * sigma, sigma_bounds(model)) == pytest.approx(likelihood, rel=1e-12)
 
 
 def test_cross_validated_noise_shrugs_off_gross_outliers():
