@@ -3,7 +3,9 @@
 Each window is an independent factor graph (projection + temporal + skeleton factors) solved
 from weighted-DLT initial values; consecutive windows share ``batch_overlap`` frames, blended
 with linear weights, so memory stays bounded by the window however long the recording is.
-Windows can be solved in worker processes (GTSAM holds the GIL while it solves).
+Windows can be solved in worker processes (GTSAM holds the GIL while it solves). With a
+heavy-tailed ``temporal_kernel`` each window's temporal factors are reweighted from its solution
+and it is solved again (temporal_kernel.py).
 """
 
 from __future__ import annotations
