@@ -319,7 +319,7 @@ def cross_validated_motion_sigma(
 
     First the DLT's noise, a Student-t, by EM on the marginal likelihood; then the motion sigma
     by CV_FOLDS-fold cross-validation on a grid of CV_RANGE around the likelihood's own value
-    (which is up to twice the best on moving scenes: docs/estimation.md).
+    (which is up to twice the best on moving scenes: docs/estimation.md), never above it.
     """
     prepared = _prepared(points, valid, times, links, present, model, start, bounds)
     if prepared is None:
@@ -339,7 +339,9 @@ def cross_validated_motion_sigma(
     if len(grid) < 3:  # the likelihood's value is at (or beyond) a bound
         return float(np.clip(likelihood_sigma, low, high))
     errors = _held_out_errors(series, order, grid, dlt_sigma, weights)
-    return _grid_minimum(grid, errors, bounds)
+    # Never above the likelihood's: its value errs high on smooth motion (above), so a held-out
+    # score that asks for more is its flat noise (L2 at twice its speed: docs/estimation.md).
+    return min(_grid_minimum(grid, errors, bounds), float(np.clip(likelihood_sigma, low, high)))
 
 
 def _grid_minimum(grid: np.ndarray, errors: np.ndarray, bounds: tuple[float, float]) -> float:
