@@ -8,8 +8,9 @@ from each estimator on the simulated operating room (issue 14 item 2).
 For each level it simulates one recording, estimates it with batch, incremental and weighted
 DLT, computes the metrics of the truth and of each estimate over the whole recording (no
 confidence intervals: they do not change the values) and prints, per hand's wrist, each metric
-side by side, with the issue's targets for batch checked. It rewrites its section of
-docs/benchmarks.md.
+side by side, with the issue's targets for batch checked: strictly, and with idle time read to
+its resolution of one frame (docs/kinematics.md, "Idle time is counted in frames"). It rewrites
+its section of docs/benchmarks.md.
 
 On the crew levels (L3-L5) the estimate's hands are associated without their identities, so
 each estimated hand track is first given the true hand it is matched to in most frames
@@ -101,13 +102,17 @@ def off(metric: str, value: float, truth: float) -> str:
     return f"{100 * (value - truth) / truth:+.0f}%" if truth else f"{value - truth:+.3g}"
 
 
-def met(metric: str, value: float, truth: float) -> bool | None:
-    """Whether ``value`` meets the metric's target; None without a target or a truth value to meet."""
+def met(metric: str, value: float, truth: float, frame_s: float = 0.0) -> bool | None:
+    """Whether ``value`` meets the metric's target; None without a target or a truth value to meet.
+    With ``frame_s`` (the frame period, s), idle time is read at its resolution: also met within
+    one frame period of the truth's (docs/kinematics.md, "Idle time is counted in frames")."""
     if metric not in TARGETS or not np.isfinite(truth):
         return None
     if not np.isfinite(value):
         return False  # the truth has a figure the estimate lacks
     kind, tolerance = TARGETS[metric]
+    if metric == "idle_time" and abs(value - truth) <= frame_s * (1 + 1e-9):  # a rounding margin: both are whole frames
+        return True
     error = abs(value - truth) / abs(truth) if kind == "rel" and truth else abs(value - truth)
     return error <= tolerance
 
@@ -127,9 +132,11 @@ def level_rows(level: str, frames: int, seed: int, config: EstimatorConfig | Non
     for hand, metric in truth:
         t = truth[hand, metric]
         values = {method: estimates[method].get((hand, metric), float("nan")) for method in METHODS}
-        verdict = met(metric, values["batch"], t)
-        records.append({"level": level, "hand": hand, "metric": metric, "truth": t, **values, "met": verdict, "fps": seq.fps})
-        mark = "" if verdict is None else (" yes" if verdict else " **no**")
+        verdict, at_frames = met(metric, values["batch"], t), met(metric, values["batch"], t, 1.0 / seq.fps)
+        records.append(
+            {"level": level, "hand": hand, "metric": metric, "truth": t, **values, "met": verdict, "met_at_frames": at_frames, "fps": seq.fps}
+        )  # fmt: skip
+        mark = "" if verdict is None else (" yes" if verdict else " within one frame" if at_frames else " **no**")
         cells = " | ".join(number(values[m]) + ("" if np.isnan(t) or np.isnan(values[m]) else f" ({off(metric, values[m], t)})") for m in METHODS)
         mark = " undefined (no movement)" if metric in TARGETS and np.isnan(t) else mark
         lines.append(f"| {level} | {hand} | {metric} | {number(t)} | {cells} |{mark} |")
@@ -151,14 +158,22 @@ def findings(records: list[dict]) -> list[str]:
     judged = [r for r in targets if r["met"] is not None]
     undefined = [r for r in targets if np.isnan(r["truth"])]
     missed = sorted({r["level"] for r in judged if not r["met"]})
+    frame_only = [r for r in judged if r["met_at_frames"] and not r["met"]]
     text = [
-        f"The issue's targets for batch ({TARGET_TEXT}): {sum(r['met'] for r in judged)} of {len(judged)} met"
+        f"The issue's targets for batch ({TARGET_TEXT}): {sum(r['met'] for r in judged)} of {len(judged)} met strictly, "
+        f"{sum(r['met_at_frames'] for r in judged)} of {len(judged)} with idle time read to its resolution (within 5% or "
+        f"one frame period, docs/kinematics.md: {len(frame_only)} idle time{'s' if len(frame_only) != 1 else ''} "
+        "one frame off where 5% of the truth's is under a frame, marked \"within one frame\")"
         + (f"; {len(undefined)} of the {len(targets)} have no truth value (a wrist without movements has no "
            "smoothness: docs/kinematics.md)" if undefined else "") + "."
     ]  # fmt: skip
     for level in missed:
         misses = [r for r in judged if r["level"] == level and not r["met"]]
-        text.append(f"Missed at {level}: " + ", ".join(f"{r['hand']} {r['metric']} ({miss(r)})" for r in misses) + ".")
+        text.append(
+            f"Missed strictly at {level}: "
+            + ", ".join(f"{r['hand']} {r['metric']} ({miss(r)}{'; within one frame' if r['met_at_frames'] else ''})" for r in misses)
+            + "."
+        )  # fmt: skip
     def spread(metric: str, relative: bool) -> str:
         offs = [(r["dlt"] - r["truth"]) / r["truth"] * 100 if relative else r["dlt"] - r["truth"]
                 for r in records if r["metric"] == metric and np.isfinite(r["dlt"]) and np.isfinite(r["truth"])]  # fmt: skip
