@@ -29,7 +29,8 @@ class KinematicsConfig:
     movement_off_speed: float = 0.03
     """Speed that ends a movement, m/s."""
     min_movement_s: float = 0.15
-    """Shortest movement counted, s."""
+    """Shortest movement counted, s: from the speed's rise above movement_on_speed to its fall
+    below movement_off_speed (or the segment's end), before the movement's ends move out."""
     sparc_cutoff_hz: float = 10.0
     """SPARC's largest cut-off frequency, Hz (Balasubramanian et al. 2015: 10 Hz)."""
     sparc_amplitude: float = 0.05

@@ -80,10 +80,13 @@ def rms(vectors: np.ndarray, mask: np.ndarray) -> float:
 def movements(speed: np.ndarray, mask: np.ndarray, dt: float, config: KinematicsConfig) -> list[tuple[int, int]]:
     """Sub-movements, [(start, stop)] sample ranges within one run of mask each: a movement starts
     when the speed rises above movement_on_speed and lasts until it falls below
-    movement_off_speed (hysteresis, so noise around one threshold does not split a movement), at
-    least min_movement_s; then its ends are moved out to the speed minima on either side, so that
-    it holds the whole bell of the speed (onset and offset at the minima, as in Rohrer et al.,
-    J Neurosci 2002): smoothness measures change a lot when a movement's ends are cut."""
+    movement_off_speed (hysteresis, so noise around one threshold does not split a movement), and
+    counts if that lasts at least min_movement_s (the minimum duration of a detected movement,
+    judged before its ends move: a blip of noise, or the first frames of a movement that the
+    recording's end cuts off, is not one however slow its flanks); then its ends are moved out to
+    the speed minima on either side, so that it holds the whole bell of the speed (onset and offset
+    at the minima, as in Rohrer et al., J Neurosci 2002): smoothness measures change a lot when a
+    movement's ends are cut."""
     found = []
     min_len = max(int(round(config.min_movement_s / dt)), 1)
     for a, b in runs(mask):
@@ -96,6 +99,7 @@ def movements(speed: np.ndarray, mask: np.ndarray, dt: float, config: Kinematics
                 crossings.append((start, i))
         if moving:
             crossings.append((start, b))
+        crossings = [(start, stop) for start, stop in crossings if stop - start >= min_len]
         floor = a
         for k, (start, stop) in enumerate(crossings):
             ceiling = crossings[k + 1][0] if k + 1 < len(crossings) else b
@@ -103,8 +107,7 @@ def movements(speed: np.ndarray, mask: np.ndarray, dt: float, config: Kinematics
                 start -= 1
             while stop < ceiling and speed[stop] < speed[stop - 1]:
                 stop += 1
-            if stop - start >= min_len:
-                found.append((start, stop))
+            found.append((start, stop))
             floor = stop
     return found
 

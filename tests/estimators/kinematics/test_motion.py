@@ -94,6 +94,16 @@ def test_separated_reaches_are_as_many_movements(count):
     assert value(result, "economy_of_motion") == pytest.approx(count if count % 2 else float("nan"), rel=0.02, nan_ok=True)
 
 
+def test_a_movement_lasts_the_minimum_duration_before_its_ends_move():
+    """min_movement_s is judged on the detected movement (above the start speed until below the
+    end speed), not on its bell after the ends move out to the speed minima: a reach that the
+    recording's end cuts 0.1 s after it passes the start speed is no movement, though its slow
+    start lasts long; cut 0.3 s later, it is one."""
+    reach = reaches(1, 30.0)  # 0.7 s rest (21 frames), then the reach passes 0.05 m/s at about frame 23
+    assert value(kinematics(hand_poses(reach[:26]), NO_CI), "movement_count") == 0
+    assert value(kinematics(hand_poses(reach[:32]), NO_CI), "movement_count") == 1
+
+
 def test_a_still_hand_is_idle_all_the_time():
     result = kinematics(hand_poses(still(150)), NO_CI)
     assert value(result, "idle_time") == pytest.approx(150 / 30.0)
