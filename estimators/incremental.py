@@ -34,7 +34,7 @@ from .camera import Rig
 from .config import EstimatorConfig
 from .factors import FactorBuilder
 from .initialisation import place_canonical_hand
-from .motion_noise import DEFAULT_SIGMA, SIGMA_FIELD, configured_sigma, learn_motion_sigma, sigma_bounds
+from .motion_noise import DEFAULT_SIGMA, SIGMA_FIELD, MotionSigmaSearch, configured_sigma, motion_series, sigma_bounds
 from .prepare import (
     DEFAULT_OUTLIER_THRESHOLD_PX, DEFAULT_PIXEL_SIGMA, HandProfileWarmup, PreparedFrame, estimate_hand_profiles, prepare_frame,
 )  # fmt: skip
@@ -113,12 +113,13 @@ class _FrameRecord:
 # was when the current iSAM2 started, and replays that iSAM2's inputs from there).
 _TRACK_STATE = (
     "window_size", "last_slot", "prev_slot", "last_time", "prev_time", "last_estimate",
-    "frames_since_anchor", "bones", "palms", "warmup", "reroots", "motion_sigma", "motion_warmup",
+    "frames_since_anchor", "bones", "palms", "warmup", "reroots", "motion_sigma", "motion_warmup", "motion_search",
 )
 # Version 2: the projections are linearised factors (FactorBuilder.add_linearised_projections)
 # and a refinement relinearises them, so version 1's replays would not give its numbers.
 # Version 3: a track's warm-up hand profile is a prepare.HandProfileWarmup (was a list of frames).
-CHECKPOINT_VERSION = 3
+# Version 4: a track's motion-noise fit is a resumable search (motion_search), which may span frames.
+CHECKPOINT_VERSION = 4
 # An entry of _TrackOrigin.inputs for a refine (with the pixel noise it used), not a frame.
 _REFINE = "refine"
 
@@ -179,6 +180,8 @@ class _HandTrack:
         self.motion_warmup: list[tuple[float, np.ndarray, np.ndarray, bool]] | None = (
             [] if configured is None and model in SIGMA_FIELD else None
         )
+        self.motion_search: MotionSigmaSearch | None = None  # a fit under way
+        self._motion_series = None  # the running fit's series, rebuilt from motion_warmup when missing
         self.retired_isam: gtsam.ISAM2 | None = None
         self.retired_graphs: deque[gtsam.NonlinearFactorGraph] = deque()
         self.reroots = 0
@@ -312,23 +315,50 @@ class _HandTrack:
     def warm_up_motion(self, time: float, points, valid, linked: bool) -> None:
         """Without a configured motion sigma, learn it from this hand's first frames
         (motion_noise.py): fitted after MOTION_REFITS x bone_warmup_frames frames, each fit on
-        every frame so far, then frozen; the frames before the first fit use the default. Each
-        fit takes a few tens of milliseconds, on one frame of the stream."""
+        every frame so far, then frozen; the frames before the first fit's end use the default.
+        A fit takes about 23 likelihoods (at 300 frames about 16 ms in all); the smoother's
+        ``motion_fit_values`` spreads them over the next adds (motion_noise.MotionSigmaSearch)."""
         if self.motion_warmup is None:
             return
-        self.motion_warmup.append((time, points, valid, linked))
-        frames = len(self.motion_warmup)
         refits = [k * self.smoother.config.bone_warmup_frames for k in MOTION_REFITS]
-        if frames not in refits:
-            return
-        times, p, v, linked_back = (np.array([w[i] for w in self.motion_warmup]) for i in range(4))
-        links = np.where(linked_back, np.arange(frames) - 1, -1)
-        model = self.smoother.motion_model
-        learnt = learn_motion_sigma(p, v, times, links, np.ones(frames, bool), model, self.motion_sigma, sigma_bounds(model))
-        if learnt is not None:
-            self.motion_sigma = learnt
-        if frames == refits[-1]:
+        if len(self.motion_warmup) < refits[-1]:
+            self.motion_warmup.append((time, points, valid, linked))
+            if len(self.motion_warmup) in refits:
+                if self.motion_search is not None:  # the previous fit is still under way: end it first
+                    self._advance_motion_search(None)
+                self._start_motion_search(len(self.motion_warmup))
+        if self.motion_search is not None:
+            self._advance_motion_search(self.smoother.motion_fit_values)
+        if self.motion_search is None and len(self.motion_warmup) == refits[-1]:
             self.motion_warmup = None  # frozen from here on
+
+    def _fit_series(self, frames: int):
+        """The series of this hand's first ``frames`` warm-up frames (motion_noise.motion_series)."""
+        times, p, v, linked_back = (np.array([w[i] for w in self.motion_warmup[:frames]]) for i in range(4))
+        links = np.where(linked_back, np.arange(frames) - 1, -1)
+        return motion_series(p, v, times, links, np.ones(frames, bool), self.smoother.motion_model)
+
+    def _start_motion_search(self, frames: int) -> None:
+        self._motion_series = self._fit_series(frames)
+        if self._motion_series is not None:  # else too few samples: the sigma stays
+            self.motion_search = MotionSigmaSearch.start(frames, self.smoother.motion_model, sigma_bounds(self.smoother.motion_model))
+
+    def _advance_motion_search(self, values: int | None) -> None:
+        """Evaluate about ``values`` likelihood values of the running fit (at least one
+        likelihood; None: to its end); at its end, take its sigma."""
+        search = self.motion_search
+        if self._motion_series is None:  # restored from a checkpoint mid-fit
+            self._motion_series = self._fit_series(search.frames)
+        series, order = self._motion_series
+        steps = np.inf if values is None else max(1, values // series.observed.size)
+        while steps > 0 and not search.done:
+            search.step(series, order)
+            steps -= 1
+        if search.done:
+            learnt = search.result(sigma_bounds(self.smoother.motion_model))
+            if learnt is not None:
+                self.motion_sigma = learnt
+            self.motion_search = self._motion_series = None
 
     def reroot(self) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
         """Start a fresh iSAM2 whose history is the joint marginal of the newest frame(s).
@@ -379,15 +409,21 @@ class IncrementalSmoother:
         hands: tuple[HandSlot, ...] = (HandSlot("left"), HandSlot("right")),
         reroot_offset: int = 0,
         noise: StreamNoise | None = None,
+        motion_fit_values: int | None = None,
     ):
         """reroot_offset: frames added to every hand's first window, so that smoothers started
         together (one per hand track, multiperson.py) do not all re-root on the same frame.
         noise: the stream's noise estimates when its owner shares them with other smoothers
-        (and updates them, preparing every hand of a frame at once); by default its own."""
+        (and updates them, preparing every hand of a frame at once); by default its own.
+        motion_fit_values: how much of a learnt motion sigma's fit one add may do, in values
+        of the fit's banded system per add (at least one likelihood, whatever its size), so
+        that several hands fitting at once spread it over frames; None: a fit ends on the
+        frame it starts (the same sigma either way, taken up later when spread)."""
         self.rig = rig
         self.config = config or EstimatorConfig()
         self.hands = tuple(hands)
         self.motion_model = self.config.streaming_motion_model
+        self.motion_fit_values = motion_fit_values
         H = len(self.hands)
         self.noise = noise or StreamNoise(self.config)
         self.builder = FactorBuilder(rig, self.config, H, self.noise.sigma.value, incremental=True)
@@ -524,6 +560,7 @@ class IncrementalSmoother:
             "sigma": self.noise.sigma,
             "threshold": self.noise.threshold,
             "builder_sigma": self.builder.sigma_px,
+            "motion_fit_values": self.motion_fit_values,
             "slot": self._slot,
             "solver_failures": self.solver_failures,
             "records": list(self._records),
@@ -541,7 +578,7 @@ class IncrementalSmoother:
         state = pickle.loads(checkpoint)
         if state.get("version") != CHECKPOINT_VERSION:
             raise ValueError(f"checkpoint version {state.get('version')}, expected {CHECKPOINT_VERSION}")
-        smoother = cls(rig, config, hands)
+        smoother = cls(rig, config, hands, motion_fit_values=state["motion_fit_values"])
         if tuple(state["hands"]) != smoother.hands or tuple(state["cameras"]) != rig.names:
             raise ValueError("the checkpoint is of another rig or other hands")
         smoother.noise.sigma, smoother.noise.threshold = state["sigma"], state["threshold"]

@@ -269,13 +269,89 @@ def _held_out_errors(series: _Series, order: int, motion_sigmas: np.ndarray, dlt
 def _prepared(points, valid, times, links, present, model, start, bounds):
     """A hand's series and the likelihood's starting point and limits, or None when its tracks
     are too short to tell."""
+    prepared = motion_series(points, valid, times, links, present, model)
+    if prepared is None:
+        return None
+    series, order = prepared
+    x0 = np.log([np.clip(start, *bounds), _START_DLT_SIGMA])
+    limits = [tuple(np.log(bounds)), tuple(np.log(_DLT_SIGMA_BOUNDS))]
+    return series, order, x0, limits
+
+
+@dataclass
+class MotionSigmaSearch:
+    """The stream's fit of one hand's motion sigma, resumable: a golden-section search for the
+    maximum of the profiled marginal likelihood (Gaussian DLT noise) in the log ratio of the
+    motion sigma to the DLT's, one likelihood per :meth:`step`, so that a stream may spread a
+    fit over several frames (at 300 frames a likelihood takes about 0.75 ms, the whole fit
+    about 23). Its state is a few floats (a checkpoint keeps it); the series it searches on
+    is rebuilt from the tracks when not at hand (:func:`motion_series`).
+
+    frames: how many of the hand's warm-up frames it fits on; low, high: the bracket; inner:
+    [(log ratio, -log likelihood or None before it is evaluated, log DLT sigma)] of the two
+    inner points, lower first."""
+
+    frames: int
+    low: float
+    high: float
+    inner: list
+
+    @classmethod
+    def start(cls, frames: int, model: str, bounds: tuple[float, float]) -> "MotionSigmaSearch":
+        """A search over every ratio the bounds of the motion sigma (``bounds``, the config
+        field's) and of the DLT's noise allow."""
+        (motion_low, motion_high), (dlt_low, dlt_high) = np.log(bounds), np.log(_DLT_SIGMA_BOUNDS)
+        low, high = motion_low - dlt_high, motion_high - dlt_low
+        search = cls(frames, float(low), float(high), [])
+        search.inner = [[search._point(0), None, None], [search._point(1), None, None]]
+        return search
+
+    def _point(self, side: int) -> float:
+        step = _INVERSE_GOLDEN * (self.high - self.low)
+        return float(self.high - step if side == 0 else self.low + step)
+
+    @property
+    def done(self) -> bool:
+        return self.high - self.low <= _SEARCH_TOLERANCE and all(p[1] is not None for p in self.inner)
+
+    def step(self, series: _Series, order: int) -> None:
+        """One likelihood more: an inner point not yet evaluated, else shrink the bracket
+        towards the better inner point and evaluate the new one."""
+        pending = next((p for p in self.inner if p[1] is None), None)
+        if pending is None:
+            (c, fc, lc), (d, fd, ld) = self.inner
+            if fc < fd:
+                self.high = d
+                self.inner = [[self._point(0), None, None], [c, fc, lc]]
+            else:
+                self.low = c
+                self.inner = [[d, fd, ld], [self._point(1), None, None]]
+            pending = next(p for p in self.inner if p[1] is None)
+        value, log_dlt_sigma = _profiled_likelihood(pending[0], series, order, series.observed)
+        pending[1], pending[2] = float(value), float(log_dlt_sigma)
+
+    def result(self, bounds: tuple[float, float]) -> float | None:
+        """The fitted motion sigma, within ``bounds``; None when no likelihood was finite."""
+        ratio, value, log_dlt_sigma = min(self.inner, key=lambda p: p[1])
+        if not np.isfinite(value):
+            return None
+        return float(np.clip(np.exp(ratio + log_dlt_sigma), *bounds))
+
+
+_INVERSE_GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0
+# The bracket's width (log ratio) at which the search ends: 0.1%, as the batch fit's Nelder-Mead
+# tolerance; about 23 likelihoods from the whole range.
+_SEARCH_TOLERANCE = 1e-3
+
+
+def motion_series(points, valid, times, links, present, model) -> tuple[_Series, int] | None:
+    """A hand's series for :class:`MotionSigmaSearch` and the model's order, or None when its
+    tracks are too short to tell (arguments as :func:`learn_motion_sigma`'s)."""
     order = MODEL_ORDER[model]
     series = _series(points, valid, times, links, present, order)
     if series is None or series.observed.sum() < MIN_SAMPLES:
         return None
-    x0 = np.log([np.clip(start, *bounds), _START_DLT_SIGMA])
-    limits = [tuple(np.log(bounds)), tuple(np.log(_DLT_SIGMA_BOUNDS))]
-    return series, order, x0, limits
+    return series, order
 
 
 def learn_motion_sigma(
@@ -289,18 +365,22 @@ def learn_motion_sigma(
     bounds: tuple[float, float],
 ) -> float | None:
     """The maximum-marginal-likelihood sigma of ``model``'s prior for one hand (Gaussian DLT
-    noise), or None when its tracks are too short to tell. What a stream fits over its warm-up.
+    noise), or None when its tracks are too short to tell: a :class:`MotionSigmaSearch` run
+    to its end, as a stream fits over its warm-up.
 
     points [T, 21, 3] and valid [T, 21]: the hand's robust DLT; times [T]; links [T] (the frame
-    each frame links back to, -1 none: :func:`prepare.time_links`); present [T]. ``start``: the
-    sigma the search starts from; ``bounds``: the range the result is clipped to (the config
-    field's).
+    each frame links back to, -1 none: :func:`prepare.time_links`); present [T]. ``start``:
+    unused since the search brackets every ratio the bounds allow (it was a local search's
+    starting point; kept for the callers); ``bounds``: the range the result is clipped to
+    (the config field's).
     """
-    prepared = _prepared(points, valid, times, links, present, model, start, bounds)
+    prepared = motion_series(points, valid, times, links, present, model)
     if prepared is None:
         return None
-    fit = _likelihood_fit(*prepared, rounds=1)
-    return None if fit is None else float(np.clip(fit[0], *bounds))
+    search = MotionSigmaSearch.start(len(times), model, bounds)
+    while not search.done:
+        search.step(*prepared)
+    return search.result(bounds)
 
 
 def cross_validated_motion_sigma(
@@ -383,4 +463,4 @@ def hand_motion_sigmas(
     return np.array([DEFAULT_SIGMA[model] if sigma is None else sigma for sigma in learnt])
 
 
-__all__ = ["learn_motion_sigma", "cross_validated_motion_sigma", "hand_motion_sigmas", "configured_sigma", "sigma_bounds", "MODEL_ORDER", "SIGMA_FIELD", "DEFAULT_SIGMA", "MIN_SAMPLES"]
+__all__ = ["learn_motion_sigma", "MotionSigmaSearch", "motion_series", "cross_validated_motion_sigma", "hand_motion_sigmas", "configured_sigma", "sigma_bounds", "MODEL_ORDER", "SIGMA_FIELD", "DEFAULT_SIGMA", "MIN_SAMPLES"]

@@ -42,6 +42,11 @@ CHECKPOINT_VERSION = 2  # 2: the stream's noise estimates, shared by its hands
 # first window this fraction of a window after the previous track's (the golden ratio spreads
 # any number of tracks evenly).
 _REROOT_SPREAD = 0.618
+# Hands followed from the same frame would fit their motion noise on the same frames (a fit of
+# 300 frames takes about 16 ms): each add of a hand does at most this many values' worth of its
+# fit (one likelihood of 300 frames, about 0.75 ms; a 30-frame fit in 4 adds, a 90-frame one in
+# 12), so six hands fitting together add a few milliseconds to each frame, not 100.
+_MOTION_FIT_VALUES = 4000
 
 
 # -- a recording ------------------------------------------------------------------------------
@@ -259,7 +264,9 @@ class AssociatingSmoother:
         window = self.config.incremental_window
         offset = int(self._started * _REROOT_SPREAD * window) % window
         self._started += 1
-        smoother = IncrementalSmoother(self.rig, self._hand_config, (slot,), reroot_offset=offset, noise=self._noise)
+        smoother = IncrementalSmoother(
+            self.rig, self._hand_config, (slot,), reroot_offset=offset, noise=self._noise, motion_fit_values=_MOTION_FIT_VALUES
+        )
         follower = _Follower(slot, smoother, -np.inf)
         self._followers[hand.track] = follower
         return follower
