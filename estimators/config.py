@@ -223,8 +223,15 @@ class EstimatorConfig:
     """Frames kept in the incremental smoother before it re-roots on a marginal prior, which
     keeps its per-frame cost flat however long the stream runs. [2, 10000]: a longer window
     makes each frame slower than real time."""
-    relinearize_threshold: float = _ranged(0.0005, 1e-9, 1.0)
-    """iSAM2 relinearisation threshold (m). [1e-9, 1]: below a nanometre every update
+    relinearize_threshold: float = _ranged(0.002, 1e-9, 1.0)
+    """iSAM2 relinearisation threshold (m): a joint whose estimate has moved this far from its
+    linearisation point is relinearised. A stream's only nonlinear factors are the bone and
+    palm lengths (its projections and time links are linear), whose linearisation error after
+    a move d across a bone of length L is about d^2 / 2L: at 2 mm and a 2 cm bone 0.1 mm, a
+    fortieth of their 4 mm sigma. So the threshold follows the skeleton, not the motion prior:
+    at 0.5 mm a learnt (tighter) motion prior, which moves more of the window with each frame,
+    relinearised 2.2x the joints per frame of sigma_velocity 0.5 (docs/benchmarks.md "A
+    stream's per-frame work and its motion prior"). [1e-9, 1]: below a nanometre every update
     relinearises everything; above 1 m nothing ever is."""
     bone_warmup_frames: int = _ranged(30, 1, MAX_FRAMES)
     """Incremental: frames over which what the data must tell is estimated, then frozen: the
