@@ -317,7 +317,7 @@ class _HandTrack:
         (motion_noise.py): fitted after MOTION_REFITS x bone_warmup_frames frames, each fit on
         every frame so far, then frozen; the frames before the first fit's end use the default.
         A fit takes about 23 likelihoods (at 300 frames about 16 ms in all); the smoother's
-        ``motion_fit_values`` spreads them over the next adds (motion_noise.MotionSigmaSearch)."""
+        ``motion_fit_values`` spreads a large one over the next adds (motion_noise.MotionSigmaSearch)."""
         if self.motion_warmup is None:
             return
         refits = [k * self.smoother.config.bone_warmup_frames for k in MOTION_REFITS]
@@ -344,16 +344,15 @@ class _HandTrack:
             self.motion_search = MotionSigmaSearch.start(frames, self.smoother.motion_model, sigma_bounds(self.smoother.motion_model))
 
     def _advance_motion_search(self, values: int | None) -> None:
-        """Evaluate about ``values`` likelihood values of the running fit (at least one
-        likelihood; None: to its end); at its end, take its sigma."""
+        """Go on with the running fit: to its end if its banded system has at most ``values``
+        values (None: any size), else one likelihood; at its end, take its sigma."""
         search = self.motion_search
         if self._motion_series is None:  # restored from a checkpoint mid-fit
             self._motion_series = self._fit_series(search.frames)
         series, order = self._motion_series
-        steps = np.inf if values is None else max(1, values // series.observed.size)
-        while steps > 0 and not search.done:
+        search.step(series, order)
+        while not search.done and (values is None or series.observed.size <= values):
             search.step(series, order)
-            steps -= 1
         if search.done:
             learnt = search.result(sigma_bounds(self.smoother.motion_model))
             if learnt is not None:
@@ -415,9 +414,9 @@ class IncrementalSmoother:
         together (one per hand track, multiperson.py) do not all re-root on the same frame.
         noise: the stream's noise estimates when its owner shares them with other smoothers
         (and updates them, preparing every hand of a frame at once); by default its own.
-        motion_fit_values: how much of a learnt motion sigma's fit one add may do, in values
-        of the fit's banded system per add (at least one likelihood, whatever its size), so
-        that several hands fitting at once spread it over frames; None: a fit ends on the
+        motion_fit_values: a learnt motion sigma's fit whose banded system has more values
+        than this (21 per frame fitted on) takes one likelihood per add, so that several hands
+        fitting at once spread it over frames; a smaller one, and any with None, ends on the
         frame it starts (the same sigma either way, taken up later when spread)."""
         self.rig = rig
         self.config = config or EstimatorConfig()

@@ -42,11 +42,12 @@ CHECKPOINT_VERSION = 2  # 2: the stream's noise estimates, shared by its hands
 # first window this fraction of a window after the previous track's (the golden ratio spreads
 # any number of tracks evenly).
 _REROOT_SPREAD = 0.618
-# Hands followed from the same frame would fit their motion noise on the same frames (a fit of
-# 300 frames takes about 16 ms): each add of a hand does at most this many values' worth of its
-# fit (one likelihood of 300 frames, about 0.75 ms; a 30-frame fit in 4 adds, a 90-frame one in
-# 12), so six hands fitting together add a few milliseconds to each frame, not 100.
-_MOTION_FIT_VALUES = 4000
+# Hands followed from the same frame fit their motion noise on the same frames: the fits on up
+# to 100 frames (2,100 values; a few ms per hand) end on their frame, as a one-person stream's,
+# since a learnt sigma taken up later costs accuracy (each frame of delay of the 30- and 90-frame
+# fits: about 0.07% of L3's MPJPE over 200 frames); a longer one (the 300-frame fit, 16 ms per
+# hand: six hands made a 100 ms frame) takes one likelihood (0.75 ms) per frame, 23 frames.
+_MOTION_FIT_VALUES = 2100
 
 
 # -- a recording ------------------------------------------------------------------------------

@@ -186,23 +186,23 @@ def test_a_restored_stream_keeps_its_learnt_noise_and_its_numbers():
 
 
 def test_a_fit_spread_over_frames_reaches_the_same_sigma_later():
-    """With motion_fit_values a fit spans several adds: until it ends the sigma stays the
-    previous one, and it ends on exactly the sigma the fit on one frame gives."""
-    rig, _, detections = still_and_reaching(60, 2)
-    config = EstimatorConfig(bone_warmup_frames=10)
+    """With motion_fit_values a fit over more values spans several adds: until it ends the
+    sigma stays the previous one, and it ends on exactly the sigma the fit on one frame gives;
+    a smaller fit still ends on its frame."""
+    rig, _, detections = still_and_reaching(90, 2)
+    config = EstimatorConfig(bone_warmup_frames=20)  # fits after 20 frames (420 values) and 60 (1,260)
     whole = IncrementalSmoother(rig, config, detections.hands)
-    spread = IncrementalSmoother(rig, config, detections.hands, motion_fit_values=1000)
+    spread = IncrementalSmoother(rig, config, detections.hands, motion_fit_values=500)
     seen_whole, seen_spread = [], []
     for frame in detections:
         whole.add(frame)
         spread.add(frame)
         seen_whole.append(whole.motion_sigmas)
         seen_spread.append(spread.motion_sigmas)
-    assert seen_whole[9] != seen_whole[8]  # the 10-frame fit, on its frame
-    assert seen_spread[9] == seen_spread[8] == [DEFAULT_SIGMA_VELOCITY] * 2  # under way
-    first_end = next(i for i, s in enumerate(seen_spread) if s != seen_spread[8])
-    assert 9 < first_end < 29 and seen_spread[first_end] == seen_whole[9]
-    assert seen_spread[29] == seen_spread[first_end] and seen_spread[-1] == seen_whole[-1]  # the 30-frame fit, later
+    assert seen_spread[19] == seen_whole[19] != seen_whole[18]  # the small fit, on its frame
+    assert seen_whole[59] != seen_whole[58] and seen_spread[59] == seen_spread[58]  # the larger under way
+    end = next(i for i in range(59, 90) if seen_spread[i] != seen_spread[58])
+    assert 59 < end < 89 and seen_spread[end] == seen_whole[59] == seen_spread[-1]
 
 
 def test_a_stream_restored_mid_fit_goes_on_with_the_same_numbers():
@@ -211,7 +211,7 @@ def test_a_stream_restored_mid_fit_goes_on_with_the_same_numbers():
     rig, _, detections = still_and_reaching(45, 5)
     config = EstimatorConfig(bone_warmup_frames=10, incremental_window=8)
     frames = list(detections)
-    original = IncrementalSmoother(rig, config, detections.hands, motion_fit_values=1000)
+    original = IncrementalSmoother(rig, config, detections.hands, motion_fit_values=100)
     for frame in frames[:12]:
         original.add(frame)
     assert original.motion_sigmas == [DEFAULT_SIGMA_VELOCITY] * 2  # the 10-frame fit under way
