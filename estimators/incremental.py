@@ -341,7 +341,7 @@ class _HandTrack:
     def _start_motion_search(self, frames: int) -> None:
         self._motion_series = self._fit_series(frames)
         if self._motion_series is not None:  # else too few samples: the sigma stays
-            self.motion_search = MotionSigmaSearch.start(frames, self.smoother.motion_model, sigma_bounds(self.smoother.motion_model))
+            self.motion_search = MotionSigmaSearch.start(frames, sigma_bounds(self.smoother.motion_model))
 
     def _advance_motion_search(self, values: int | None) -> None:
         """Go on with the running fit: to its end if its banded system has at most ``values``

@@ -297,7 +297,7 @@ class MotionSigmaSearch:
     inner: list
 
     @classmethod
-    def start(cls, frames: int, model: str, bounds: tuple[float, float]) -> "MotionSigmaSearch":
+    def start(cls, frames: int, bounds: tuple[float, float]) -> "MotionSigmaSearch":
         """A search over every ratio the bounds of the motion sigma (``bounds``, the config
         field's) and of the DLT's noise allow."""
         (motion_low, motion_high), (dlt_low, dlt_high) = np.log(bounds), np.log(_DLT_SIGMA_BOUNDS)
@@ -377,7 +377,7 @@ def learn_motion_sigma(
     prepared = motion_series(points, valid, times, links, present, model)
     if prepared is None:
         return None
-    search = MotionSigmaSearch.start(len(times), model, bounds)
+    search = MotionSigmaSearch.start(len(times), bounds)
     while not search.done:
         search.step(*prepared)
     return search.result(bounds)

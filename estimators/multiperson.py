@@ -44,9 +44,9 @@ CHECKPOINT_VERSION = 2  # 2: the stream's noise estimates, shared by its hands
 _REROOT_SPREAD = 0.618
 # Hands followed from the same frame fit their motion noise on the same frames: the fits on up
 # to 100 frames (2,100 values; a few ms per hand) end on their frame, as a one-person stream's,
-# since a learnt sigma taken up later costs accuracy (each frame of delay of the 30- and 90-frame
-# fits: about 0.07% of L3's MPJPE over 200 frames); a longer one (the 300-frame fit, 16 ms per
-# hand: six hands made a 100 ms frame) takes one likelihood (0.75 ms) per frame, 23 frames.
+# since a learnt sigma taken up later costs accuracy (spreading the 30- and 90-frame fits too,
+# which took them up 3 and 11 frames later, cost L3 0.3% of its 200-frame MPJPE); the 300-frame
+# fit (16 ms per hand, six hands 100 ms on one frame) takes one likelihood (0.75 ms) per frame.
 _MOTION_FIT_VALUES = 2100
 
 
