@@ -42,6 +42,12 @@ CHECKPOINT_VERSION = 2  # 2: the stream's noise estimates, shared by its hands
 # first window this fraction of a window after the previous track's (the golden ratio spreads
 # any number of tracks evenly).
 _REROOT_SPREAD = 0.618
+# Hands followed from the same frame fit their motion noise on the same frames: the fits on up
+# to 100 frames (2,100 values; a few ms per hand) end on their frame, as a one-person stream's,
+# since a learnt sigma taken up later costs accuracy (spreading the 30- and 90-frame fits too,
+# which took them up 3 and 11 frames later, cost L3 0.3% of its 200-frame MPJPE); the 300-frame
+# fit (16 ms per hand, six hands 100 ms on one frame) takes one likelihood (0.75 ms) per frame.
+_MOTION_FIT_VALUES = 2100
 
 
 # -- a recording ------------------------------------------------------------------------------
@@ -259,7 +265,9 @@ class AssociatingSmoother:
         window = self.config.incremental_window
         offset = int(self._started * _REROOT_SPREAD * window) % window
         self._started += 1
-        smoother = IncrementalSmoother(self.rig, self._hand_config, (slot,), reroot_offset=offset, noise=self._noise)
+        smoother = IncrementalSmoother(
+            self.rig, self._hand_config, (slot,), reroot_offset=offset, noise=self._noise, motion_fit_values=_MOTION_FIT_VALUES
+        )
         follower = _Follower(slot, smoother, -np.inf)
         self._followers[hand.track] = follower
         return follower
