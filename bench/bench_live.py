@@ -5,6 +5,7 @@ memory over a run, with video files played in real time as cameras.
     python bench/bench_live.py --size 4K --duration 30
     python bench/bench_live.py --cameras 8 --duration 30        # cameras 4-7 repeat 0-3's views
     python bench/bench_live.py --redetect-every 1 --no-write    # detectors on every untracked set (before the schedule)
+    python bench/bench_live.py --no-predict --no-write          # tracks' boxes from the last keypoints alone (before prediction)
 
 The clip is bench_frontend's scene (the man by the bus on a plane moving in front of four
 calibrated cameras, 90 % of the frame's height), 30 frames forward then the same backward, so
@@ -90,6 +91,7 @@ def main() -> None:
     parser.add_argument("--every", type=float, default=10.0, help="seconds between samples (default 10)")
     parser.add_argument("--no-threads-check", action="store_true", help="skip the front end's one-thread vs default-threads measurement")
     parser.add_argument("--redetect-every", type=int, default=REDETECT_EVERY, help=f"the front end's keyframe schedule, sets (default {REDETECT_EVERY})")
+    parser.add_argument("--no-predict", action="store_true", help="tracks' boxes from their last keypoints alone, not moved on to each set's capture time")
     parser.add_argument("--no-write", action="store_true", help="print only; leave docs/benchmarks.md alone")
     args = parser.parse_args()
 
@@ -107,7 +109,7 @@ def main() -> None:
             print(f"front end per set: one thread {threads['1']:.0f} ms, default threads {threads['default']:.0f} ms", flush=True)
         clock = ReplayClock()
         openers = [open_source(v, realtime=True, loop=True, clock=clock) for v in videos]
-        run = LiveRun(rig, openers, videos, front, LiveSettings(duration_s=args.duration, report_every_s=None, redetect_every=args.redetect_every))
+        run = LiveRun(rig, openers, videos, front, LiveSettings(duration_s=args.duration, report_every_s=None, redetect_every=args.redetect_every, predict_boxes=not args.no_predict))
         rows, stop = [], threading.Event()
 
         def sample():

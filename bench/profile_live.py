@@ -3,6 +3,7 @@
     python bench/profile_live.py                      # 4 cameras, 1080p, 30 sets per variant, every 10th frame
     python bench/profile_live.py --stride 1 --no-write  # consecutive frames (a front end that keeps up)
     python bench/profile_live.py --compare batch        # each track's hand crop alone, against one batch a set
+    python bench/profile_live.py --compare predict      # tracks' boxes from the last keypoints, against moved on
 
 The clip is bench_live's (bench_frontend's scene played 30 frames forward then back), taken
 every ``--stride``-th frame (default 10: the sets a live run on this machine gets to, the others
@@ -18,7 +19,10 @@ in-process IncrementalSmoother, LocalEstimator's). The variants run in turns ove
 decoded sets, so the machine's load weighs on both alike: with ``--compare schedule`` (the
 default) ``redetect_every`` 1 (detectors on every set a hand is untracked, as before the
 schedule) against the default schedule; with ``--compare batch`` each track's hand crop run on
-its own (``batch_hands`` False, the CPU's default) against the set's crops in one batch. It prints a table
+its own (``batch_hands`` False, the CPU's default) against the set's crops in one batch; with ``--compare
+predict`` each track's box from its last keypoints alone (``predict_boxes`` False) against the box
+moved on with the hand's motion to the set's capture time (frame number / 30 fps, as a live run's
+readers stamp them). It prints a table
 and writes its section of docs/benchmarks.md (unless --no-write).
 """
 
@@ -109,7 +113,7 @@ def main() -> None:
     parser.add_argument("--sets", type=int, default=30, help="frame sets per variant and round (default 30)")
     parser.add_argument("--stride", type=int, default=10, help="every N-th frame of the looped clip (default 10)")
     parser.add_argument("--rounds", type=int, default=2)
-    parser.add_argument("--compare", choices=("schedule", "batch"), default="schedule", help="the two variants (module docstring)")
+    parser.add_argument("--compare", choices=("schedule", "batch", "predict"), default="schedule", help="the two variants (module docstring)")
     parser.add_argument("--no-write", action="store_true")
     args = parser.parse_args()
 
@@ -125,8 +129,11 @@ def main() -> None:
     instrument(front, watch)
     if args.compare == "schedule":
         variants = {"before (detectors on every set)": {"redetect_every": 1}, f"after (keyframes every {REDETECT_EVERY} sets)": {}}
-    else:
+    elif args.compare == "batch":
         variants = {"one hand-model run per track": {"batch_hands": False}, "a set's crops in one batch": {"batch_hands": True}}
+    else:
+        variants = {"boxes from the last keypoints": {"predict_boxes": False}, "boxes moved on to the capture time": {"predict_boxes": True}}
+    titles = {"schedule": "", "batch": ", hand crops one by one and batched", "predict": ", tracks' boxes predicted between sets"}
     results = {label: defaultdict(list) for label in variants}
     counts = {}
     period = 1 / 30
@@ -137,7 +144,7 @@ def main() -> None:
             for t, images in enumerate(frames):
                 watch.reset()
                 tick = time.perf_counter()
-                keypoints, confidence = front_end.step(images)
+                keypoints, confidence = front_end.step(images, [t * args.stride * period] * len(images))
                 stepped = time.perf_counter()
                 group_frames([TimedFrame(image, t * period, t) for image in images], period)
                 grouped = time.perf_counter()
@@ -166,7 +173,7 @@ def main() -> None:
     ]  # fmt: skip
     C = args.cameras
     lines = [
-        f"## Live: profile of a frame set, {C} cameras at {args.size}" + ("" if args.compare == "schedule" else ", hand crops one by one and batched"),
+        f"## Live: profile of a frame set, {C} cameras at {args.size}" + titles[args.compare],
         "",
         (
             f"Command: `{command_line()}` ({machine()}; MediaPipe's models, one onnxruntime thread each; one thread, stages one "

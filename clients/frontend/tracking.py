@@ -158,6 +158,9 @@ def _checked(count: int, most: int) -> int:
 # Trackers
 
 
+MAX_AHEAD = 2.0  # LandmarkTracker.predict: at most twice the last two frames' motion, and one box size
+
+
 def hand_found(hand: HandKeypoints, min_presence: float = 0.5, min_score: float = 0.3) -> bool:
     """Whether a hand model found a hand: its presence when it gives one (MediaPipe), else the
     mean joint score (RTMPose), and at least half the joints placed."""
@@ -182,6 +185,14 @@ class LandmarkTracker(HandTracker):
     last box around it (at the window's resolution, not the whole frame's, so small hands in
     4K frames stay visible), and the hand model on the palms found there, nearest first,
     preferring a hand whose handedness agrees with the track's side. No hand: the track ends.
+
+    Live, the frames a track sees can be several frame periods apart (the sets the front end
+    gets to), and a moving hand leaves the box its last keypoints give. A caller that knows
+    each frame's capture time says so with :meth:`predict` before :meth:`init` and each
+    :meth:`update`: from the second timed frame on, the box moves on at the crop centre's
+    velocity over the last two frames (constant velocity, the size kept; at most ``MAX_AHEAD``
+    times the motion between them, and one box size). Offline nothing
+    calls it, so the box is the last keypoints' as before.
     """
 
     def __init__(
@@ -198,8 +209,11 @@ class LandmarkTracker(HandTracker):
         self.min_presence, self.min_score, self.search_scale = float(min_presence), float(min_score), float(search_scale)
         self.last: HandKeypoints | None = None
         self.redetections = 0
+        self.predictions = 0  # updates whose box moved on with the track's motion (predict)
         self._next: HandBox | None = None
         self._side: str | None = None
+        self._time: float | None = None  # the coming frame's capture time, s (predict)
+        self._seen: list[tuple[float, tuple[float, float]]] = []  # the last two timed frames' (time, next box centre)
 
     def found(self, hand: HandKeypoints) -> bool:
         """Whether ``hand`` (the hand model's) holds a hand, by this tracker's thresholds."""
@@ -220,6 +234,36 @@ class LandmarkTracker(HandTracker):
             hand = refined if self.found(refined) else hand
         self.last = hand
         self._next = hand_box_from_landmarks(hand.keypoints, box.side) if self.found(hand) else box
+        self._remember()
+
+    def predict(self, time: float) -> None:
+        """The next :meth:`init` or :meth:`update` runs on a frame captured at ``time`` s: after
+        two timed frames, :attr:`next_box` moves on by the velocity of its centre between them
+        times the time since the last (class docstring)."""
+        time = float(time)
+        if not math.isfinite(time):
+            raise ValueError(f"capture time must be a finite number of seconds, got {time}")
+        if self._next is not None and len(self._seen) == 2:
+            (t0, (x0, y0)), (t1, (x1, y1)) = self._seen
+            if t1 > t0 and time > t1:
+                # Bounded, so that the few pixels a still hand's box moves from one frame to the
+                # next (its keypoints settling) are not multiplied by a long gap after a short one,
+                # and the re-detection window around the moved box still holds the unmoved one.
+                ahead = min((time - t1) / (t1 - t0), MAX_AHEAD)
+                dx, dy = (x1 - x0) * ahead, (y1 - y0) * ahead
+                most = max(self._next.size) / math.hypot(dx, dy) if dx or dy else 1.0
+                self._next = _shift(self._next, dx * min(1.0, most), dy * min(1.0, most), self._next.side)
+                self.predictions += 1
+        self._time = time
+
+    def _remember(self) -> None:
+        """Keep the frame just run's time and next box centre for :meth:`predict` (an untimed
+        frame forgets the motion: its time is unknown)."""
+        if self._time is None:
+            self._seen.clear()
+            return
+        self._seen = [*self._seen[-1:], (self._time, tuple(self._next.centre))]
+        self._time = None
 
     def update(self, image: np.ndarray) -> HandBox | None:
         hand = self.hand_model(image, self.next_box)
@@ -243,6 +287,7 @@ class LandmarkTracker(HandTracker):
         self.last = hand
         used = hand.box if hand.box is not None else self._next
         self._next = hand_box_from_landmarks(hand.keypoints, self._side)
+        self._remember()
         return HandBox(used.centre, used.size, used.rotation, self._side)
 
     def search_window(self, image: np.ndarray, around: HandBox) -> tuple[np.ndarray, int, int] | None:

@@ -19,6 +19,12 @@ there is no future, so per camera and hand (the subject's left or right):
    set: docs/benchmarks.md, "Live: profile"); a set whose hands are all tracked, or whose
    views are not due, costs the hand model alone.
 
+Live sets are far apart in time where the front end cannot keep up with the cameras (under
+load, every tenth frame or so), and a moving hand leaves the box its last keypoints give: the
+track failed and the palm detector ran (docs/benchmarks.md, "Live: profile"). Given each
+frame's capture time, a landmark track's box moves on at the hand's speed over its last two
+frames (:meth:`~handgraph.clients.frontend.tracking.LandmarkTracker.predict`, ``predict_boxes``).
+
 Then, as offline: a hand claimed by both of a view's tracks keeps one side
 (:func:`~handgraph.clients.frontend.sides.resolve_shared_hands`, with the body model's wrists
 where it ran on this frame), a view whose two sides disagree with three or more other views is
@@ -87,11 +93,13 @@ class CausalFrontEnd:
     crops (False: one run per track; the same keypoints either way, :meth:`_follow_tracks`);
     None: batched where the hand model runs on an accelerator (onnxruntime's CPU provider runs
     a batch of crops slower than as many single runs: docs/benchmarks.md, "Live: profile of a
-    frame set, 4 cameras at 1080p, hand crops one by one and batched")."""
+    frame set, 4 cameras at 1080p, hand crops one by one and batched"). predict_boxes: move each
+    landmark track's box on with the hand's motion to the capture time of the frame it runs on
+    (module docstring; only where :meth:`step` is given the times)."""
 
     def __init__(
         self, front: FrontEnd, rig: Rig, *, min_confidence: float = DEFAULT_MIN_CONFIDENCE, side_check: bool = True,
-        redetect_every: int = REDETECT_EVERY, batch_hands: bool | None = None,
+        redetect_every: int = REDETECT_EVERY, batch_hands: bool | None = None, predict_boxes: bool = True,
     ):  # fmt: skip
         if not 0.0 <= float(min_confidence) <= 1.0:
             raise ValueError(f"min_confidence must be in [0, 1], got {min_confidence}")
@@ -101,17 +109,23 @@ class CausalFrontEnd:
         self.min_confidence, self.side_check = float(min_confidence), side_check
         self.redetect_every = int(redetect_every)
         self.batch_hands = _on_accelerator(front.hand) if batch_hands is None else bool(batch_hands)
+        self.predict_boxes = bool(predict_boxes)
         self._tracks: list[list[HandTracker | None]] = [[None, None] for _ in rig.cameras]
+        self._times: Sequence[float | None] = [None] * len(rig)  # this set's capture times per view, where predicted
         self._since_keyframe: list[int | None] = [None] * len(rig)  # sets since a view's body run (None: due now)
-        self.counts = {"sets": 0, "body_runs": 0, "keyframes": 0, "tracks_ended": 0, "redetections": 0, "shared_hands": 0, "views_swapped": 0}
+        self.counts = {"sets": 0, "body_runs": 0, "keyframes": 0, "tracks_ended": 0, "redetections": 0, "predictions": 0, "shared_hands": 0, "views_swapped": 0}
 
-    def step(self, images: Sequence[np.ndarray | None]) -> tuple[np.ndarray, np.ndarray]:
+    def step(self, images: Sequence[np.ndarray | None], times: Sequence[float | None] | None = None) -> tuple[np.ndarray, np.ndarray]:
         """One set: images per camera in rig order ([H, W, 3] uint8 BGR, None: absent) ->
         keypoints [C, 2, 21, 2] distorted pixels (hands left, right; NaN where missing) and
-        confidence [C, 2, 21]."""
+        confidence [C, 2, 21]. times: [C] each image's capture time, s (None: unknown, the
+        tracks' boxes are then their last keypoints' alone)."""
         C = len(self.rig)
         if len(images) != C:
             raise ValueError(f"expected {C} images (one per camera, None where absent), got {len(images)}")
+        if times is not None and len(times) != C:
+            raise ValueError(f"expected {C} capture times (one per camera, None where absent), got {len(times)}")
+        self._times = times if self.predict_boxes and times is not None else [None] * C
         hands = [[None, None] for _ in range(C)]
         for c, image in enumerate(images):
             if image is None:
@@ -140,9 +154,10 @@ class CausalFrontEnd:
         """The slots of :meth:`frame`'s detections: the left and right hand."""
         return tuple(HandSlot(side) for side in HAND_SIDES)
 
-    def frame(self, index: int, time: float, images: Sequence[np.ndarray | None]) -> FrameDetections:
-        """:meth:`step` as the frame ``index`` at ``time`` s of the rig's cameras."""
-        keypoints, confidence = self.step(images)
+    def frame(self, index: int, time: float, images: Sequence[np.ndarray | None], times: Sequence[float | None] | None = None) -> FrameDetections:
+        """:meth:`step` as the frame ``index`` at ``time`` s of the rig's cameras; times: [C] each
+        image's own capture time, s (None: ``time`` for every camera)."""
+        keypoints, confidence = self.step(images, [time] * len(images) if times is None else times)
         return FrameDetections(index, time, keypoints, confidence, self.rig.names, self.hands)
 
     def _follow_tracks(self, images, hands) -> None:
@@ -151,6 +166,8 @@ class CausalFrontEnd:
         with ``batch_hands``), any others one by one. A track that fails ends, and its view is
         due a keyframe run in this set."""
         live = [(c, s, tracker) for c, image in enumerate(images) if image is not None for s, tracker in enumerate(self._tracks[c]) if tracker is not None]
+        for c, _, tracker in live:
+            self._predict(tracker, c)
         before = [getattr(tracker, "redetections", 0) for _, _, tracker in live]
         together = [k for k, (_, _, tracker) in enumerate(live) if self.batch_hands and isinstance(tracker, LandmarkTracker)]
         boxes = dict(zip(together, update_landmark_trackers([live[k][2] for k in together], [images[live[k][0]] for k in together])))
@@ -164,6 +181,13 @@ class CausalFrontEnd:
                 continue
             hand = getattr(tracker, "last", None)
             hands[c][s] = hand if hand is not None else self.front.hand(images[c], box)  # a tracker without keypoints
+
+    def _predict(self, tracker: HandTracker, c: int) -> None:
+        """Tell a landmark track view ``c``'s capture time in this set, where known (module docstring)."""
+        if self._times[c] is not None and isinstance(tracker, LandmarkTracker):
+            before = tracker.predictions
+            tracker.predict(self._times[c])
+            self.counts["predictions"] += tracker.predictions - before
 
     def _due(self, c: int) -> bool:
         """Whether view ``c``'s untracked hands get a keyframe run in this set (module docstring, 2)."""
@@ -194,6 +218,7 @@ class CausalFrontEnd:
                 if self._tracks[c][s] is not None or seed.box is None or not seed.score > KEYFRAME_THRESHOLD:
                     continue
                 tracker = self.front.new_tracker()
+                self._predict(tracker, c)
                 tracker.init(images[c], seed.box)
                 self._tracks[c][s] = tracker
                 self.counts["keyframes"] += 1

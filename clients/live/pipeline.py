@@ -181,7 +181,7 @@ class LiveSettings:
     3D stage; duration_s: after this long (None: until the sources end or the run is stopped).
     report_every_s: print the figures this often (None: never). start_timeout_s: how long the
     cameras have to deliver their first frames. stall_s: a camera silent this long is
-    reconnected. min_confidence, side_check, redetect_every: the front end's
+    reconnected. min_confidence, side_check, redetect_every, predict_boxes: the front end's
     (:class:`~.causal.CausalFrontEnd`).
     people: every person of a view, up to this many (:class:`~.causal.CausalPeopleFrontEnd`;
     the 3D stage must then associate: LocalEstimator's or RemoteEstimator's ``people``)."""
@@ -195,6 +195,7 @@ class LiveSettings:
     min_confidence: float = DEFAULT_MIN_CONFIDENCE
     side_check: bool = True
     redetect_every: int = REDETECT_EVERY
+    predict_boxes: bool = True
     people: int = 1
 
 
@@ -268,7 +269,7 @@ class LiveRun:
             else:
                 front = CausalFrontEnd(
                     self.front, self.fitted_rig, min_confidence=self.settings.min_confidence, side_check=self.settings.side_check,
-                    redetect_every=self.settings.redetect_every,
+                    redetect_every=self.settings.redetect_every, predict_boxes=self.settings.predict_boxes,
                 )  # fmt: skip
             estimator = self._make_estimator(self.fitted_rig, self.figures)
             threads = [
@@ -361,7 +362,11 @@ class LiveRun:
                     if c not in warned:
                         warned.add(c)
                         warnings.warn(f"{self.sources[c]}: frames are now {image.shape[1]}x{image.shape[0]}, not {sizes[c][0]}x{sizes[c][1]}: left out", FrontEndWarning, stacklevel=2)
-            frame = front.frame(frame_set.index, frame_set.time - self._start, images)
+            if isinstance(front, CausalFrontEnd):  # each camera's own capture time, for its tracks' boxes
+                times = [None if member is None else member.time - self._start for member in frame_set.frames]
+                frame = front.frame(frame_set.index, frame_set.time - self._start, images, times)
+            else:
+                frame = front.frame(frame_set.index, frame_set.time - self._start, images)
             self._capture_times[frame.frame] = frame_set.time
             self.figures.set_detected(front.counts)
             if self.view is not None:
