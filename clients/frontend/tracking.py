@@ -158,7 +158,8 @@ def _checked(count: int, most: int) -> int:
 # Trackers
 
 
-MAX_AHEAD = 2.0  # LandmarkTracker.predict: at most twice the last two frames' motion, and one box size
+MAX_AHEAD = 2.0  # LandmarkTracker.predict: at most twice the motion between the last two frames,
+MAX_SHIFT = 0.5  # and at most half the box's size
 
 
 def hand_found(hand: HandKeypoints, min_presence: float = 0.5, min_score: float = 0.3) -> bool:
@@ -191,7 +192,8 @@ class LandmarkTracker(HandTracker):
     each frame's capture time says so with :meth:`predict` before :meth:`init` and each
     :meth:`update`: from the second timed frame on, the box moves on at the crop centre's
     velocity over the last two frames (constant velocity, the size kept; at most ``MAX_AHEAD``
-    times the motion between them, and one box size). Offline nothing
+    times the motion between them, and ``MAX_SHIFT`` of the box's size). Where the hand is not
+    in the moved box, re-detection looks around the unmoved one (:attr:`search_box`). Offline nothing
     calls it, so the box is the last keypoints' as before.
     """
 
@@ -211,6 +213,7 @@ class LandmarkTracker(HandTracker):
         self.redetections = 0
         self.predictions = 0  # updates whose box moved on with the track's motion (predict)
         self._next: HandBox | None = None
+        self._kept: HandBox | None = None  # the box the last keypoints give, not moved by predict
         self._side: str | None = None
         self._time: float | None = None  # the coming frame's capture time, s (predict)
         self._seen: list[tuple[float, tuple[float, float]]] = []  # the last two timed frames' (time, next box centre)
@@ -233,7 +236,7 @@ class LandmarkTracker(HandTracker):
             refined = self.hand_model(image, hand_box_from_landmarks(hand.keypoints, box.side))
             hand = refined if self.found(refined) else hand
         self.last = hand
-        self._next = hand_box_from_landmarks(hand.keypoints, box.side) if self.found(hand) else box
+        self._next = self._kept = hand_box_from_landmarks(hand.keypoints, box.side) if self.found(hand) else box
         self._remember()
 
     def predict(self, time: float) -> None:
@@ -248,11 +251,11 @@ class LandmarkTracker(HandTracker):
             if t1 > t0 and time > t1:
                 # Bounded, so that the few pixels a still hand's box moves from one frame to the
                 # next (its keypoints settling) are not multiplied by a long gap after a short one,
-                # and the re-detection window around the moved box still holds the unmoved one.
+                # and a wrong guess (a hand that stopped or turned back) keeps most of the hand.
                 ahead = min((time - t1) / (t1 - t0), MAX_AHEAD)
                 dx, dy = (x1 - x0) * ahead, (y1 - y0) * ahead
-                most = max(self._next.size) / math.hypot(dx, dy) if dx or dy else 1.0
-                self._next = _shift(self._next, dx * min(1.0, most), dy * min(1.0, most), self._next.side)
+                most = MAX_SHIFT * max(self._kept.size) / math.hypot(dx, dy) if dx or dy else 1.0
+                self._next = _shift(self._kept, dx * min(1.0, most), dy * min(1.0, most), self._kept.side)
                 self.predictions += 1
         self._time = time
 
@@ -267,7 +270,7 @@ class LandmarkTracker(HandTracker):
 
     def update(self, image: np.ndarray) -> HandBox | None:
         hand = self.hand_model(image, self.next_box)
-        return self.settle(hand if self.found(hand) else self._redetect(image, self._next))
+        return self.settle(hand if self.found(hand) else self._redetect(image, self.search_box))
 
     @property
     def next_box(self) -> HandBox:
@@ -275,6 +278,15 @@ class LandmarkTracker(HandTracker):
         if self._next is None:
             raise RuntimeError("LandmarkTracker.update() before init()")
         return self._next
+
+    @property
+    def search_box(self) -> HandBox:
+        """The box re-detection looks around when the hand is not in :attr:`next_box`: the one
+        the last keypoints give, unmoved by :meth:`predict` (a hand that stopped or turned back
+        is near it, not near the moved one), so a wrong guess costs what no guess would."""
+        if self._kept is None:
+            raise RuntimeError("LandmarkTracker.update() before init()")
+        return self._kept
 
     def settle(self, hand: HandKeypoints | None) -> HandBox | None:
         """The end of :meth:`update`, given this frame's hand: the hand model's in
@@ -286,7 +298,7 @@ class LandmarkTracker(HandTracker):
             return None
         self.last = hand
         used = hand.box if hand.box is not None else self._next
-        self._next = hand_box_from_landmarks(hand.keypoints, self._side)
+        self._next = self._kept = hand_box_from_landmarks(hand.keypoints, self._side)
         self._remember()
         return HandBox(used.centre, used.size, used.rotation, self._side)
 
@@ -355,10 +367,10 @@ def update_landmark_trackers(trackers, images) -> list[HandBox | None]:
     first = trackers[0]
     hands = hands_in(first.hand_model, [(image, tracker.next_box) for tracker, image in zip(trackers, images)])
     lost = [i for i, hand in enumerate(hands) if not trackers[i].found(hand)]
-    windows = {i: trackers[i].search_window(images[i], trackers[i].next_box) for i in lost}
+    windows = {i: trackers[i].search_window(images[i], trackers[i].search_box) for i in lost}
     searched = [i for i in lost if windows[i] is not None]
     palms = first.palm_detector.detect_many([windows[i][0] for i in searched]) if searched else []
-    boxes = {i: trackers[i].candidates(found, windows[i][1], windows[i][2], trackers[i].next_box) for i, found in zip(searched, palms)}
+    boxes = {i: trackers[i].candidates(found, windows[i][1], windows[i][2], trackers[i].search_box) for i, found in zip(searched, palms)}
     crops = [(images[i], box) for i in searched for box in boxes[i]]
     tried = iter(hands_in(first.hand_model, crops))
     redetected = {i: trackers[i].pick([next(tried) for _ in boxes[i]]) for i in searched}
