@@ -30,16 +30,21 @@ VELOCITY = np.array([5.0, 2.0])  # px per frame
 FPS = 30.0
 
 
-@pytest.fixture(scope="module")
-def sliding(bus_photo_path) -> list[tuple[float, np.ndarray]]:
-    """The sets taken: (capture time s, the photo moved on to that frame), every STRIDE-th frame."""
+def _slide(velocity: np.ndarray) -> list[tuple[float, np.ndarray]]:
+    """The sets taken: (capture time s, the photo moved on to that frame at ``velocity`` px a
+    frame), every STRIDE-th frame."""
     photo = load_photo()
     shape = (photo.shape[1], photo.shape[0])
     frames = []
     for t in range(0, SETS * STRIDE, STRIDE):
-        dx, dy = VELOCITY * t
+        dx, dy = velocity * t
         frames.append((t / FPS, cv2.warpAffine(photo, np.float32([[1, 0, dx], [0, 1, dy]]), shape, borderMode=cv2.BORDER_REPLICATE)))
     return frames
+
+
+@pytest.fixture(scope="module")
+def sliding(bus_photo_path) -> list[tuple[float, np.ndarray]]:
+    return _slide(VELOCITY)
 
 
 @pytest.fixture(scope="module")
@@ -82,6 +87,28 @@ def test_a_steadily_moving_hand_keeps_its_track_with_prediction_and_loses_it_wit
     assert np.linalg.norm(errors, axis=1).max() < 4.0, errors
 
 
+def test_a_hand_that_turns_back_is_re_detected_around_its_unmoved_box(chest_hand, bus_photo_path):
+    # 56 px a set (most of the 72 px box): a hand that turns back is 112 px from where its
+    # motion said (a box moved by a whole box size would be), too far for the palms near the
+    # moved box; it is near the unmoved one. The move is at most half the box (MAX_SHIFT), less
+    # than this hand's: each set re-detects, and none loses the track.
+    fast = np.array([10.0, 5.0])
+    sliding = _slide(fast)
+    palm, hand_model, box = chest_hand
+    tracker = LandmarkTracker(hand_model, palm)
+    order = [0, 1, 2, 3, 2, 1]  # sets taken at steady times while the hand goes on, then back
+    tracker.predict(0.0)
+    tracker.init(sliding[0][1], box)
+    wrist = tracker.last.keypoints[0]
+    for k, index in enumerate(order[1:], 1):
+        tracker.predict(k * STRIDE / FPS)
+        assert tracker.update(sliding[index][1]) is not None, f"set {k}: the track goes on"
+        error = tracker.last.keypoints[0] - wrist - fast * STRIDE * index
+        assert np.linalg.norm(error) < 4.0, (k, error)
+    assert tracker.predictions == len(order) - 2
+    assert tracker.redetections == len(order) - 1
+
+
 def test_untimed_updates_leave_the_box_at_the_last_keypoints_as_offline(chest_hand, sliding):
     palm, hand_model, box = chest_hand
     tracker = LandmarkTracker(hand_model, palm)
@@ -115,13 +142,16 @@ def test_the_causal_front_end_predicts_only_where_given_capture_times(models, st
     front = build_front_end(threads=1)
     warm_up(front)
     rig, sets = strided
-    untimed, off, on = (CausalFrontEnd(front, rig, predict_boxes=p) for p in (True, False, True))
+    untimed, off, on = (CausalFrontEnd(front, rig, predict_boxes=p, batch_hands=False) for p in (True, False, True))
+    batched = CausalFrontEnd(front, rig, batch_hands=True)
     for images, times in sets:
         keypoints, confidence = untimed.step(images)
         expected, expected_confidence = off.step(images, times)
         assert np.array_equal(keypoints, expected, equal_nan=True) and np.array_equal(confidence, expected_confidence)
-        on.step(images, times)
+        keypoints, confidence = on.step(images, times)
+        expected, expected_confidence = batched.step(images, times)  # predicted boxes, tracks advanced together
+        assert np.array_equal(keypoints, expected, equal_nan=True) and np.array_equal(confidence, expected_confidence)
     assert untimed.counts == off.counts and off.counts["predictions"] == 0
-    assert on.counts["predictions"] > 0
+    assert on.counts == batched.counts and on.counts["predictions"] > 0
     with pytest.raises(ValueError, match="expected 4 capture times"):
         on.step(sets[0][0], [0.0])
