@@ -85,7 +85,7 @@ def build_graph(
         hands = problem.present[t]
         if not np.any(hands):
             continue
-        for h in np.flatnonzero(hands):
+        for h in np.flatnonzero(hands).tolist():  # Python ints: GTSAM converts numpy ones to keys slowly
             for j in range(NUM_JOINTS):
                 key = builder.key(t, h, j)
                 values.insert(key, problem.init[t, h, j])
@@ -93,11 +93,11 @@ def build_graph(
                     origin.insert(key, zero)
         builder.add_projections(graph, t, problem.pixels[t], problem.confidence[t], hands)
         start = graph.size()
-        for h in np.flatnonzero(hands):
+        for h in np.flatnonzero(hands).tolist():
             builder.add_skeleton(graph, t, h, problem.bones[h], problem.palms[h], problem.bone_sigmas[h], problem.palm_sigmas[h])
-            for j in np.flatnonzero(problem.filled[t, h]):
+            for j in np.flatnonzero(problem.filled[t, h]).tolist():
                 builder.add_fallback_prior(graph, t, h, j, problem.init[t, h, j])
-            prev = problem.links[t, h]
+            prev = int(problem.links[t, h])
             if prev < 0:
                 continue
             dt = problem.times[t] - problem.times[prev]
@@ -105,7 +105,7 @@ def build_graph(
             if cfg.motion_model == "constant_position":
                 builder.add_constant_position(graph, prev, t, h, dt, sigma)
             elif cfg.motion_model == "constant_velocity":
-                prev2 = problem.links[prev, h]
+                prev2 = int(problem.links[prev, h])
                 if prev2 >= 0:
                     dt0 = problem.times[prev] - problem.times[prev2]
                     builder.add_constant_velocity(graph, (prev2, prev, t), h, (dt0, dt), sigma, origin)
