@@ -189,7 +189,12 @@ class _HandTrack:
         self.pending_prior: tuple[gtsam.NonlinearFactorGraph, gtsam.Values] | None = None  # on restore
 
     def state(self) -> dict:
-        return copy.deepcopy({name: getattr(self, name) for name in _TRACK_STATE})
+        """A snapshot of the track's _TRACK_STATE. The motion warm-up (up to 300 frames of
+        points while the sigma is learnt) is a new list of the same entries, which nothing
+        changes in place: deep-copying it on every re-root took up to 4 ms of a frame."""
+        snapshot = copy.deepcopy({name: getattr(self, name) for name in _TRACK_STATE if name != "motion_warmup"})
+        snapshot["motion_warmup"] = None if self.motion_warmup is None else list(self.motion_warmup)
+        return snapshot
 
     def linked(self, time: float) -> bool:
         return self.last_slot >= 0 and time - self.last_time <= self.smoother.config.max_gap_s
