@@ -119,7 +119,8 @@ _TRACK_STATE = (
 # and a refinement relinearises them, so version 1's replays would not give its numbers.
 # Version 3: a track's warm-up hand profile is a prepare.HandProfileWarmup (was a list of frames).
 # Version 4: a track's motion-noise fit is a resumable search (motion_search), which may span frames.
-CHECKPOINT_VERSION = 4
+# Version 5: a smoother's motion_fit_lead (when its motion-noise fits run).
+CHECKPOINT_VERSION = 5
 # An entry of _TrackOrigin.inputs for a refine (with the pixel noise it used), not a frame.
 _REFINE = "refine"
 
@@ -325,7 +326,7 @@ class _HandTrack:
         ``motion_fit_values`` spreads a large one over the next adds (motion_noise.MotionSigmaSearch)."""
         if self.motion_warmup is None:
             return
-        refits = [k * self.smoother.config.bone_warmup_frames for k in MOTION_REFITS]
+        refits = [max(k * self.smoother.config.bone_warmup_frames - self.smoother.motion_fit_lead, 1) for k in MOTION_REFITS]
         if len(self.motion_warmup) < refits[-1]:
             self.motion_warmup.append((time, points, valid, linked))
             if len(self.motion_warmup) in refits:
@@ -414,6 +415,7 @@ class IncrementalSmoother:
         reroot_offset: int = 0,
         noise: StreamNoise | None = None,
         motion_fit_values: int | None = None,
+        motion_fit_lead: int = 0,
     ):
         """reroot_offset: frames added to every hand's first window, so that smoothers started
         together (one per hand track, multiperson.py) do not all re-root on the same frame.
@@ -422,12 +424,16 @@ class IncrementalSmoother:
         motion_fit_values: a learnt motion sigma's fit whose banded system has more values
         than this (21 per frame fitted on) takes one likelihood per add, so that several hands
         fitting at once spread it over frames; a smaller one, and any with None, ends on the
-        frame it starts (the same sigma either way, taken up later when spread)."""
+        frame it starts (the same sigma either way, taken up later when spread).
+        motion_fit_lead: frames by which a learnt motion sigma's fits come early (each on the
+        frames so far), so that hands followed from the same frame (one smoother each,
+        multiperson.py) fit on different frames without taking up their sigma later."""
         self.rig = rig
         self.config = config or EstimatorConfig()
         self.hands = tuple(hands)
         self.motion_model = self.config.streaming_motion_model
         self.motion_fit_values = motion_fit_values
+        self.motion_fit_lead = motion_fit_lead
         H = len(self.hands)
         self.noise = noise or StreamNoise(self.config)
         self.builder = FactorBuilder(rig, self.config, H, self.noise.sigma.value, incremental=True)
@@ -565,6 +571,7 @@ class IncrementalSmoother:
             "threshold": self.noise.threshold,
             "builder_sigma": self.builder.sigma_px,
             "motion_fit_values": self.motion_fit_values,
+            "motion_fit_lead": self.motion_fit_lead,
             "slot": self._slot,
             "solver_failures": self.solver_failures,
             "records": list(self._records),
@@ -582,7 +589,7 @@ class IncrementalSmoother:
         state = pickle.loads(checkpoint)
         if state.get("version") != CHECKPOINT_VERSION:
             raise ValueError(f"checkpoint version {state.get('version')}, expected {CHECKPOINT_VERSION}")
-        smoother = cls(rig, config, hands, motion_fit_values=state["motion_fit_values"])
+        smoother = cls(rig, config, hands, motion_fit_values=state["motion_fit_values"], motion_fit_lead=state["motion_fit_lead"])
         if tuple(state["hands"]) != smoother.hands or tuple(state["cameras"]) != rig.names:
             raise ValueError("the checkpoint is of another rig or other hands")
         smoother.noise.sigma, smoother.noise.threshold = state["sigma"], state["threshold"]

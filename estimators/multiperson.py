@@ -48,6 +48,12 @@ _REROOT_SPREAD = 0.618
 # which took them up 3 and 11 frames later, cost L3 0.3% of its 200-frame MPJPE); the 300-frame
 # fit (16 ms per hand, six hands 100 ms on one frame) takes one likelihood (0.75 ms) per frame.
 _MOTION_FIT_VALUES = 2100
+# And each fit of the k-th track followed comes k frames early (k modulo this: the default
+# max_people's 8 hands), on the frames it has so far: the six hands of three people followed
+# from one frame fitted together on frames 31 and 91 (about 16 and 34 ms more than a frame
+# without fits), and delaying fits cost accuracy where fitting early on fewer frames did not
+# (docs/benchmarks.md, "A stream's cost per frame").
+_MOTION_FIT_STAGGER = 8
 
 
 # -- a recording ------------------------------------------------------------------------------
@@ -266,7 +272,8 @@ class AssociatingSmoother:
         offset = int(self._started * _REROOT_SPREAD * window) % window
         self._started += 1
         smoother = IncrementalSmoother(
-            self.rig, self._hand_config, (slot,), reroot_offset=offset, noise=self._noise, motion_fit_values=_MOTION_FIT_VALUES
+            self.rig, self._hand_config, (slot,), reroot_offset=offset, noise=self._noise, motion_fit_values=_MOTION_FIT_VALUES,
+            motion_fit_lead=(self._started - 1) % _MOTION_FIT_STAGGER,
         )
         follower = _Follower(slot, smoother, -np.inf)
         self._followers[hand.track] = follower

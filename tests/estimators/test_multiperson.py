@@ -8,6 +8,7 @@ from multi_person import Person, observe_people, surgeons
 from handgraph.estimators.config import DEFAULT_BONE_SIGMA, DEFAULT_PALM_SIGMA, DEFAULT_SIGMA_ACCELERATION, EstimatorConfig
 from handgraph.estimators.metrics import evaluate
 from handgraph.estimators.methods import estimate
+from handgraph.estimators.motion_noise import DEFAULT_SIGMA
 from handgraph.estimators.multiperson import AssociatingSmoother, assign_detections, frame_hands
 from handgraph.estimators.simulation.operating_room import simulate_operating_room
 from handgraph.estimators.skeleton import DEFAULT_BONE_LENGTHS
@@ -133,6 +134,25 @@ def test_a_stream_restored_from_a_checkpoint_continues_identically():
     assert original.reroots == restored.reroots > 0
     with pytest.raises(ValueError, match="another rig"):
         AssociatingSmoother.restore(scene.rig.subset(scene.rig.names[:4]), config, original.checkpoint())
+
+
+def test_hands_followed_from_one_frame_fit_their_motion_noise_on_different_frames(crew):
+    # Six hands fitting on one frame made the slowest frames of a crew's stream; each track's
+    # fit comes a frame earlier than the one before's (on fewer frames), never later.
+    smoother = AssociatingSmoother(crew.rig, EstimatorConfig())
+    followed_on: dict[int, int] = {}
+    learnt_on: dict[int, int] = {}
+    for t in range(len(crew.detections)):
+        smoother.add(frame_hands(crew.detections, t)[0])
+        for track, follower in smoother._followers.items():
+            followed_on.setdefault(track, t)
+            if track not in learnt_on and follower.smoother.motion_sigmas != [DEFAULT_SIGMA["constant_position"]]:
+                learnt_on[track] = t - followed_on[track]
+    first = [track for track, t in followed_on.items() if t == min(followed_on.values())]
+    assert len(first) == 6 and set(first) <= set(learnt_on)
+    frames = [learnt_on[track] for track in first]
+    assert len(set(frames)) == len(frames)
+    assert max(frames) < EstimatorConfig().bone_warmup_frames
 
 
 def _swap_one_view(detections: Detections, camera: int) -> Detections:
