@@ -126,7 +126,8 @@ class FactorBuilder:
         return len(keys)
 
     def add_linearised_projections(
-        self, graph, slot: int, hand: int, pixels: np.ndarray, confidence: np.ndarray, point: np.ndarray, origin: gtsam.Values
+        self, graph, slot: int, hand: int, pixels: np.ndarray, confidence: np.ndarray, point: np.ndarray, origin: gtsam.Values,
+        rows: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     ) -> int:
         """One hand's projection factors of one frame, linearised at ``point`` [21, 3] (where
         the joints' variables start): per joint one linear factor stacking the whitened,
@@ -136,12 +137,27 @@ class FactorBuilder:
         a streamed frame's time). iSAM2 only ever moves it as a quadratic: the Jacobians and the
         kernel weights stay those of ``point``, a difference measured as none on the streams'
         accuracy (docs/benchmarks.md, "A stream's cost"). pixels: [C, 21, 2] undistorted;
-        confidence: [C, 21] (0 = unused); origin: holds ``point``'s values under their keys.
-        Returns the number of views used."""
-        camera = point @ self._R_T + self._t[:, None]  # [C, 21, 3]
+        confidence: [C, 21] (0 = unused); origin: holds ``point``'s values under their keys;
+        rows: this hand's :meth:`projection_rows`, where computed together with other hands'
+        (the same numbers), else computed here. Returns the number of views used."""
+        js, rows_a, rows_b = rows if rows is not None else self.projection_rows(pixels, confidence, point)
+        bounds = np.searchsorted(js, np.arange(NUM_JOINTS + 1)).tolist()
+        for j in np.unique(js).tolist():
+            a, b = rows_a[bounds[j] : bounds[j + 1]].reshape(-1, 3), rows_b[bounds[j] : bounds[j + 1]].reshape(-1)
+            linear = gtsam.JacobianFactor(self.key(slot, hand, j), a, b, self._unit_noise(len(b)))
+            graph.add(gtsam.LinearContainerFactor(linear, origin))
+        return len(js)
+
+    def projection_rows(self, pixels: np.ndarray, confidence: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The whitened, kernel-weighted projection rows of N joints (of one hand or several:
+        21 per hand, in order) linearised at ``points`` [N, 3]: pixels [C, N, 2] undistorted,
+        confidence [C, N] (0 = unused). Returns, per usable (joint, view) grouped by joint: the
+        joint's index [M] (ascending), the rows' Jacobians [M, 2, 3] and right-hand sides
+        [M, 2]. Several hands in one call cost about what one does (numpy's per-call cost is
+        most of it); each hand's numbers are the ones its own call gives, bit for bit."""
+        # Camera coordinates a hand at a time: a matrix product's rounding may follow its size.
+        camera = np.concatenate([p @ self._R_T + self._t[:, None] for p in np.split(points, len(points) // NUM_JOINTS)], axis=1)
         usable = (confidence > 0) & (camera[..., 2] > 0)  # GTSAM's camera refuses a point behind it
-        if not usable.any():
-            return 0
         js, cs = np.nonzero(usable.T)  # grouped by joint
         x, y, z = camera[cs, js].T
         # d(pixel) / d(point) = K2 [[1/z, 0, -x/z^2], [0, 1/z, -y/z^2]] R
@@ -149,7 +165,7 @@ class FactorBuilder:
         normalised = np.zeros((len(cs), 2, 3))
         normalised[:, 0, 0] = normalised[:, 1, 1] = 1.0 / z
         normalised[:, 0, 2], normalised[:, 1, 2] = -x / z**2, -y / z**2
-        jacobian = K2 @ normalised @ self._R[cs]  # [N, 2, 3]
+        jacobian = K2 @ normalised @ self._R[cs]  # [M, 2, 3]
         projected = (K2 @ np.stack([x / z, y / z], axis=-1)[..., None])[..., 0] + self._principal[cs]
         levels = np.clip(np.rint(confidence[cs, js] * _CONFIDENCE_LEVELS), 1, _CONFIDENCE_LEVELS)
         sigma = self.sigma_px / np.sqrt(levels / _CONFIDENCE_LEVELS)
@@ -157,14 +173,7 @@ class FactorBuilder:
         # The whitened system's rows: GTSAM's Robust noise scales a factor's rows by the square
         # root of its kernel weight.
         root_weight = np.sqrt(self._kernel_weight(np.sqrt(np.einsum("ni,ni->n", whitened, whitened))))
-        rows_a = jacobian * (root_weight / sigma)[:, None, None]
-        rows_b = -whitened * root_weight[:, None]
-        bounds = np.searchsorted(js, np.arange(NUM_JOINTS + 1)).tolist()
-        for j in np.unique(js).tolist():
-            a, b = rows_a[bounds[j] : bounds[j + 1]].reshape(-1, 3), rows_b[bounds[j] : bounds[j + 1]].reshape(-1)
-            linear = gtsam.JacobianFactor(self.key(slot, hand, j), a, b, self._unit_noise(len(b)))
-            graph.add(gtsam.LinearContainerFactor(linear, origin))
-        return len(cs)
+        return js, jacobian * (root_weight / sigma)[:, None, None], -whitened * root_weight[:, None]
 
     def _kernel_weight(self, error: np.ndarray) -> np.ndarray:
         """The configured kernel's weight of whitened errors (GTSAM's mEstimator weight)."""

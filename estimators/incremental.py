@@ -200,11 +200,28 @@ class _HandTrack:
     def linked(self, time: float) -> bool:
         return self.last_slot >= 0 and time - self.last_time <= self.smoother.config.max_gap_s
 
-    def add(self, slot: int, time: float, pixels, confidence, points, valid, views) -> np.ndarray:
+    def initial_point(self, time: float, points, valid) -> np.ndarray:
+        """Where this hand's joints [21, 3] start in a frame at ``time`` with this triangulation
+        (points [21, 3], valid [21]): the triangulated points, the missing ones from the last
+        estimate (or a canonical hand placed on the rest, after a gap)."""
+        init = points.copy()
+        missing = ~valid
+        if np.any(missing):
+            if self.linked(time) and self.last_estimate is not None:
+                init[missing] = self.last_estimate[missing]
+            else:
+                template = place_canonical_hand(points, valid, self.smoother.hands[self.hand].side, self.bones)
+                init[missing] = template[missing]
+        return init
+
+    def add(self, slot: int, time: float, pixels, confidence, points, valid, views, rows=None) -> np.ndarray:
         """Add this hand's factors for a frame in which it is present (points, valid and views:
-        this hand's triangulation); return its [21, 3]."""
-        s, builder, h = self.smoother, self.smoother.builder, self.hand
+        this hand's triangulation); return its [21, 3]. rows: the projection rows
+        (FactorBuilder.projection_rows) at :meth:`initial_point`, where computed with other
+        hands' (the same numbers), else computed here."""
+        builder, h = self.smoother.builder, self.hand
         self.release_retired()
+        init = self.initial_point(time, points, valid)
         linked = self.linked(time)
         if self.pending_prior is not None:  # the first frame replayed from a checkpoint
             (graph, values), self.pending_prior = self.pending_prior, None
@@ -218,14 +235,7 @@ class _HandTrack:
         else:
             graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
         self.origin.inputs.append((slot, time, pixels, confidence, points, valid, views, builder.sigma_px))
-        init = points.copy()
         missing = ~valid
-        if np.any(missing):
-            if linked and self.last_estimate is not None:
-                init[missing] = self.last_estimate[missing]
-            else:
-                template = place_canonical_hand(points, valid, s.hands[h].side, self.bones)
-                init[missing] = template[missing]
         for j in range(NUM_JOINTS):
             values.insert(builder.key(slot, h, j), init[j])
             if missing[j]:
@@ -245,7 +255,7 @@ class _HandTrack:
             self.frames_since_anchor[:] = np.inf
         self.last_slot, self.last_time = slot, time
         first_projection = graph.size()
-        builder.add_linearised_projections(graph, slot, h, pixels[:, h], confidence[:, h], init, values)
+        builder.add_linearised_projections(graph, slot, h, pixels[:, h], confidence[:, h], init, values, rows)
         added = self.isam.update(graph, values).getNewFactorsIndices()
         self.window.append(_WindowFrame(slot, graph, pixels[:, h], confidence[:, h], list(added[first_projection:])))
         joints = self.read(slot)
@@ -483,11 +493,19 @@ class IncrementalSmoother:
         errors = view_errors(self.rig, joints[None], frame.keypoints[None])[0]
         return self.finish(frame, prepared, joints, failed, errors)
 
-    def solve(self, frame: FrameDetections, prepared: PreparedFrame) -> tuple[np.ndarray, list[int]]:
+    def initial_joints(self, time: float, prepared: PreparedFrame) -> np.ndarray:
+        """Where each hand's joints [H, 21, 3] start in the frame :meth:`solve` is given next
+        (_HandTrack.initial_point), for its owner to linearise the projections of several
+        smoothers' hands at once (FactorBuilder.projection_rows)."""
+        tri = prepared.triangulation
+        return np.stack([track.initial_point(time, tri.points[h], tri.valid[h]) for h, track in enumerate(self._tracks)])
+
+    def solve(self, frame: FrameDetections, prepared: PreparedFrame, rows: list | None = None) -> tuple[np.ndarray, list[int]]:
         """The solver's part of :meth:`add`, for a frame :meth:`add` has checked and
         ``self.noise`` prepared (the owner of a shared noise prepares every hand of a frame in
-        one call): each present hand's factors into its iSAM2. Returns the joints [H, 21, 3]
-        (NaN where absent or failed) and the hands the solver failed on."""
+        one call): each present hand's factors into its iSAM2. rows: per hand, its projection
+        rows at :meth:`initial_joints` where the owner computed them, else None. Returns the
+        joints [H, 21, 3] (NaN where absent or failed) and the hands the solver failed on."""
         self._slot += 1
         slot = self._slot
         self.builder.set_pixel_sigma(self.noise.sigma.value)
@@ -497,7 +515,8 @@ class IncrementalSmoother:
         for h, track in enumerate(self._tracks):
             if present[h]:
                 try:
-                    joints[h] = track.add(slot, frame.time, pixels, confidence, tri.points[h], tri.valid[h], tri.views[h])
+                    hand_rows = None if rows is None else rows[h]
+                    joints[h] = track.add(slot, frame.time, pixels, confidence, tri.points[h], tri.valid[h], tri.views[h], hand_rows)
                 except RuntimeError:  # how GTSAM's C++ exceptions arrive (IndeterminantLinearSystem...)
                     track.restart()
                     failed.append(h)

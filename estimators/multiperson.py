@@ -198,7 +198,8 @@ class AssociatingSmoother:
             )  # fmt: skip
             prepared = self._noise.prepare(self.rig, together, self._hand_config)
             parts = [prepared.hand(i) for i in range(len(hands))]
-            solved = [f.smoother.solve(one, part) for f, one, part in zip(followers, frames, parts)]
+            rows = self._projection_rows(followers, frame.time, prepared, parts)
+            solved = [f.smoother.solve(one, part, [r]) for f, one, part, r in zip(followers, frames, parts, rows)]
             errors = view_errors(self.rig, np.concatenate([joints for joints, _ in solved])[None], keypoints[None])[0]
             for i, (hand, follower, one, part, (joints, failed)) in enumerate(zip(hands, followers, frames, parts, solved)):
                 hand_poses = follower.smoother.finish(one, part, joints, failed, errors[:, i : i + 1])
@@ -265,6 +266,21 @@ class AssociatingSmoother:
         return smoother
 
     # -- internals ---------------------------------------------------------------------------
+
+    def _projection_rows(self, followers: list[_Follower], time: float, prepared, parts) -> list[tuple]:
+        """Each followed hand's linearised projection rows (FactorBuilder.projection_rows) at
+        where its joints start, computed for every hand in one call: per hand, its numpy calls
+        cost more than the arithmetic. prepared: the frame's hands together [C, K, ...];
+        parts: each hand's prepared.hand(i)."""
+        starts = np.concatenate([f.smoother.initial_joints(time, part) for f, part in zip(followers, parts)])  # [K, 21, 3]
+        K = len(followers)
+        pixels = prepared.pixels.reshape(len(self.rig), K * NUM_JOINTS, 2)
+        confidence = prepared.gated_confidence.reshape(len(self.rig), K * NUM_JOINTS)
+        builder = followers[0].smoother.builder  # every hand's has the same rig and config
+        builder.set_pixel_sigma(self._noise.sigma.value)  # as each smoother's solve sets its own
+        js, rows_a, rows_b = builder.projection_rows(pixels, confidence, starts.reshape(-1, 3))
+        bounds = np.searchsorted(js, np.arange(K + 1) * NUM_JOINTS).tolist()
+        return [(js[lo:hi] - k * NUM_JOINTS, rows_a[lo:hi], rows_b[lo:hi]) for k, (lo, hi) in enumerate(zip(bounds, bounds[1:]))]
 
     def _follow(self, hand: AssociatedHand) -> _Follower:
         slot = HandSlot(hand.side, hand.track)

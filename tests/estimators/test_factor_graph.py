@@ -366,6 +366,32 @@ def test_linearised_projections_are_the_projection_factors_linearised(kernel):
     np.testing.assert_allclose(actual[:-1, :], expected[:-1, :], rtol=1e-9, atol=1e-9 * np.abs(expected).max())
 
 
+def test_projection_rows_of_several_hands_in_one_call_are_each_hand_s_own():
+    """A stream linearises the projections of every hand of a frame in one call
+    (AssociatingSmoother): each hand's rows are those of its own call, bit for bit, hands seen
+    by no view and a joint behind every camera included."""
+    rig = ring_rig(12)
+    rng = np.random.default_rng(8)
+    hands = hand_motion(3, seed=8)[:, 0]  # three poses as three hands [3, 21, 3]
+    points = hands + rng.normal(0.0, 0.002, hands.shape)
+    pixels = np.stack([rig.project_undistorted(h) for h in hands], axis=1) + rng.normal(0.0, 3.0, (len(rig), 3, NUM_JOINTS, 2))
+    confidence = rng.uniform(0.3, 1.0, (len(rig), 3, NUM_JOINTS))
+    confidence[:, 1] = 0.0  # the middle hand unseen
+    points[2, 4] = (0.0, 0.0, 50.0)  # far above the ring, behind every camera (they look down at the site)
+    builder = FactorBuilder(rig, EstimatorConfig(), n_hands=1, sigma_px=2.0, incremental=True)
+    js, rows_a, rows_b = builder.projection_rows(pixels.reshape(len(rig), -1, 2), confidence.reshape(len(rig), -1), points.reshape(-1, 3))
+    bounds = np.searchsorted(js, np.arange(4) * NUM_JOINTS)
+    for h in range(3):
+        own = builder.projection_rows(pixels[:, h], confidence[:, h], points[h])
+        lo, hi = bounds[h], bounds[h + 1]
+        np.testing.assert_array_equal(js[lo:hi] - h * NUM_JOINTS, own[0])
+        np.testing.assert_array_equal(rows_a[lo:hi], own[1])
+        np.testing.assert_array_equal(rows_b[lo:hi], own[2])
+        if h == 2:
+            assert 4 not in own[0] and 5 in own[0]
+    assert bounds[1] == bounds[2] and bounds[0] < bounds[1] < bounds[3]
+
+
 def test_nan_median_gives_numpy_s_numbers():
     """The hand profiles' median (prepare.nan_median) is np.nanmedian's, bit for bit: odd and
     even counts, lanes without any number, arrays on both sides of numpy's small-array path."""
