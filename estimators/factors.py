@@ -175,6 +175,16 @@ class FactorBuilder:
         root_weight = np.sqrt(self._kernel_weight(np.sqrt(np.einsum("ni,ni->n", whitened, whitened))))
         return js, jacobian * (root_weight / sigma)[:, None, None], -whitened * root_weight[:, None]
 
+    def hands_projection_rows(self, pixels: np.ndarray, confidence: np.ndarray, points: np.ndarray) -> list[tuple]:
+        """:meth:`projection_rows` of K hands in one call, split per hand (joints 0-20 each):
+        pixels [C, K, 21, 2] undistorted, confidence [C, K, 21], points [K, 21, 3]."""
+        C, K = confidence.shape[:2]
+        js, rows_a, rows_b = self.projection_rows(
+            pixels.reshape(C, K * NUM_JOINTS, 2), confidence.reshape(C, K * NUM_JOINTS), points.reshape(-1, 3)
+        )
+        bounds = np.searchsorted(js, np.arange(K + 1) * NUM_JOINTS).tolist()
+        return [(js[lo:hi] - k * NUM_JOINTS, rows_a[lo:hi], rows_b[lo:hi]) for k, (lo, hi) in enumerate(zip(bounds, bounds[1:]))]
+
     def _kernel_weight(self, error: np.ndarray) -> np.ndarray:
         """The configured kernel's weight of whitened errors (GTSAM's mEstimator weight)."""
         k = self.kernel_threshold

@@ -504,7 +504,8 @@ class IncrementalSmoother:
         """The solver's part of :meth:`add`, for a frame :meth:`add` has checked and
         ``self.noise`` prepared (the owner of a shared noise prepares every hand of a frame in
         one call): each present hand's factors into its iSAM2. rows: per hand, its projection
-        rows at :meth:`initial_joints` where the owner computed them, else None. Returns the
+        rows at :meth:`initial_joints` where the owner computed them (None: computed here, the
+        present hands' in one call). Returns the
         joints [H, 21, 3] (NaN where absent or failed) and the hands the solver failed on."""
         self._slot += 1
         slot = self._slot
@@ -512,11 +513,12 @@ class IncrementalSmoother:
         pixels, confidence, tri, present = prepared.pixels, prepared.gated_confidence, prepared.triangulation, prepared.present
         joints = np.full((len(self.hands), NUM_JOINTS, 3), np.nan)
         failed = []
+        if rows is None:
+            rows = self._projection_rows(frame.time, prepared)
         for h, track in enumerate(self._tracks):
             if present[h]:
                 try:
-                    hand_rows = None if rows is None else rows[h]
-                    joints[h] = track.add(slot, frame.time, pixels, confidence, tri.points[h], tri.valid[h], tri.views[h], hand_rows)
+                    joints[h] = track.add(slot, frame.time, pixels, confidence, tri.points[h], tri.valid[h], tri.views[h], rows[h])
                 except RuntimeError:  # how GTSAM's C++ exceptions arrive (IndeterminantLinearSystem...)
                     track.restart()
                     failed.append(h)
@@ -526,6 +528,20 @@ class IncrementalSmoother:
                     self._read_final_estimates(h, track)
                     track.retire_window()
         return joints, failed
+
+    def _projection_rows(self, time: float, prepared: PreparedFrame) -> list:
+        """Per hand, the projection rows of the present hands at :meth:`initial_joints`, in one
+        call (FactorBuilder.hands_projection_rows); None for an absent hand, and for a hand
+        alone, whose rows are computed where its factors are added."""
+        rows = [None] * len(self.hands)
+        present = np.flatnonzero(prepared.present)
+        if len(present) > 1:
+            tri = prepared.triangulation
+            starts = np.stack([self._tracks[h].initial_point(time, tri.points[h], tri.valid[h]) for h in present])
+            together = self.builder.hands_projection_rows(prepared.pixels[:, present], prepared.gated_confidence[:, present], starts)
+            for h, hand_rows in zip(present.tolist(), together):
+                rows[h] = hand_rows
+        return rows
 
     def finish(self, frame: FrameDetections, prepared: PreparedFrame, joints: np.ndarray, failed: list[int], errors: np.ndarray) -> FramePoses:
         """The rest of :meth:`add` after :meth:`solve`: the frame's figures and its record.

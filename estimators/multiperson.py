@@ -273,14 +273,9 @@ class AssociatingSmoother:
         cost more than the arithmetic. prepared: the frame's hands together [C, K, ...];
         parts: each hand's prepared.hand(i)."""
         starts = np.concatenate([f.smoother.initial_joints(time, part) for f, part in zip(followers, parts)])  # [K, 21, 3]
-        K = len(followers)
-        pixels = prepared.pixels.reshape(len(self.rig), K * NUM_JOINTS, 2)
-        confidence = prepared.gated_confidence.reshape(len(self.rig), K * NUM_JOINTS)
         builder = followers[0].smoother.builder  # every hand's has the same rig and config
         builder.set_pixel_sigma(self._noise.sigma.value)  # as each smoother's solve sets its own
-        js, rows_a, rows_b = builder.projection_rows(pixels, confidence, starts.reshape(-1, 3))
-        bounds = np.searchsorted(js, np.arange(K + 1) * NUM_JOINTS).tolist()
-        return [(js[lo:hi] - k * NUM_JOINTS, rows_a[lo:hi], rows_b[lo:hi]) for k, (lo, hi) in enumerate(zip(bounds, bounds[1:]))]
+        return builder.hands_projection_rows(prepared.pixels, prepared.gated_confidence, starts)
 
     def _follow(self, hand: AssociatedHand) -> _Follower:
         slot = HandSlot(hand.side, hand.track)

@@ -368,7 +368,7 @@ def test_linearised_projections_are_the_projection_factors_linearised(kernel):
 
 def test_projection_rows_of_several_hands_in_one_call_are_each_hand_s_own():
     """A stream linearises the projections of every hand of a frame in one call
-    (AssociatingSmoother): each hand's rows are those of its own call, bit for bit, hands seen
+    (AssociatingSmoother, IncrementalSmoother): each hand's rows are its own call's, bit for bit, hands seen
     by no view and a joint behind every camera included."""
     rig = ring_rig(12)
     rng = np.random.default_rng(8)
@@ -379,17 +379,15 @@ def test_projection_rows_of_several_hands_in_one_call_are_each_hand_s_own():
     confidence[:, 1] = 0.0  # the middle hand unseen
     points[2, 4] = (0.0, 0.0, 50.0)  # far above the ring, behind every camera (they look down at the site)
     builder = FactorBuilder(rig, EstimatorConfig(), n_hands=1, sigma_px=2.0, incremental=True)
-    js, rows_a, rows_b = builder.projection_rows(pixels.reshape(len(rig), -1, 2), confidence.reshape(len(rig), -1), points.reshape(-1, 3))
-    bounds = np.searchsorted(js, np.arange(4) * NUM_JOINTS)
-    for h in range(3):
+    together = builder.hands_projection_rows(pixels, confidence, points)
+    assert len(together) == 3
+    for h, (js, rows_a, rows_b) in enumerate(together):
         own = builder.projection_rows(pixels[:, h], confidence[:, h], points[h])
-        lo, hi = bounds[h], bounds[h + 1]
-        np.testing.assert_array_equal(js[lo:hi] - h * NUM_JOINTS, own[0])
-        np.testing.assert_array_equal(rows_a[lo:hi], own[1])
-        np.testing.assert_array_equal(rows_b[lo:hi], own[2])
-        if h == 2:
-            assert 4 not in own[0] and 5 in own[0]
-    assert bounds[1] == bounds[2] and bounds[0] < bounds[1] < bounds[3]
+        np.testing.assert_array_equal(js, own[0])
+        np.testing.assert_array_equal(rows_a, own[1])
+        np.testing.assert_array_equal(rows_b, own[2])
+    assert len(together[1][0]) == 0 and len(together[0][0]) > 0
+    assert 4 not in together[2][0] and 5 in together[2][0]
 
 
 def test_nan_median_gives_numpy_s_numbers():
