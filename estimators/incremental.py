@@ -119,7 +119,8 @@ _TRACK_STATE = (
 # and a refinement relinearises them, so version 1's replays would not give its numbers.
 # Version 3: a track's warm-up hand profile is a prepare.HandProfileWarmup (was a list of frames).
 # Version 4: a track's motion-noise fit is a resumable search (motion_search), which may span frames.
-CHECKPOINT_VERSION = 4
+# Version 5: a smoother's motion_fit_lead (when its motion-noise fits run).
+CHECKPOINT_VERSION = 5
 # An entry of _TrackOrigin.inputs for a refine (with the pixel noise it used), not a frame.
 _REFINE = "refine"
 
@@ -189,16 +190,38 @@ class _HandTrack:
         self.pending_prior: tuple[gtsam.NonlinearFactorGraph, gtsam.Values] | None = None  # on restore
 
     def state(self) -> dict:
-        return copy.deepcopy({name: getattr(self, name) for name in _TRACK_STATE})
+        """A snapshot of the track's _TRACK_STATE. The motion warm-up (up to 300 frames of
+        points while the sigma is learnt) is a new list of the same entries, which nothing
+        changes in place: deep-copying it on every re-root took up to 4 ms of a frame."""
+        snapshot = copy.deepcopy({name: getattr(self, name) for name in _TRACK_STATE if name != "motion_warmup"})
+        snapshot["motion_warmup"] = None if self.motion_warmup is None else list(self.motion_warmup)
+        return snapshot
 
     def linked(self, time: float) -> bool:
         return self.last_slot >= 0 and time - self.last_time <= self.smoother.config.max_gap_s
 
-    def add(self, slot: int, time: float, pixels, confidence, points, valid, views) -> np.ndarray:
+    def initial_point(self, time: float, points, valid) -> np.ndarray:
+        """Where this hand's joints [21, 3] start in a frame at ``time`` with this triangulation
+        (points [21, 3], valid [21]): the triangulated points, the missing ones from the last
+        estimate (or a canonical hand placed on the rest, after a gap)."""
+        init = points.copy()
+        missing = ~valid
+        if np.any(missing):
+            if self.linked(time) and self.last_estimate is not None:
+                init[missing] = self.last_estimate[missing]
+            else:
+                template = place_canonical_hand(points, valid, self.smoother.hands[self.hand].side, self.bones)
+                init[missing] = template[missing]
+        return init
+
+    def add(self, slot: int, time: float, pixels, confidence, points, valid, views, rows=None) -> np.ndarray:
         """Add this hand's factors for a frame in which it is present (points, valid and views:
-        this hand's triangulation); return its [21, 3]."""
-        s, builder, h = self.smoother, self.smoother.builder, self.hand
+        this hand's triangulation); return its [21, 3]. rows: the projection rows
+        (FactorBuilder.projection_rows) at :meth:`initial_point`, where computed with other
+        hands' (the same numbers), else computed here."""
+        builder, h = self.smoother.builder, self.hand
         self.release_retired()
+        init = self.initial_point(time, points, valid)
         linked = self.linked(time)
         if self.pending_prior is not None:  # the first frame replayed from a checkpoint
             (graph, values), self.pending_prior = self.pending_prior, None
@@ -212,14 +235,7 @@ class _HandTrack:
         else:
             graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
         self.origin.inputs.append((slot, time, pixels, confidence, points, valid, views, builder.sigma_px))
-        init = points.copy()
         missing = ~valid
-        if np.any(missing):
-            if linked and self.last_estimate is not None:
-                init[missing] = self.last_estimate[missing]
-            else:
-                template = place_canonical_hand(points, valid, s.hands[h].side, self.bones)
-                init[missing] = template[missing]
         for j in range(NUM_JOINTS):
             values.insert(builder.key(slot, h, j), init[j])
             if missing[j]:
@@ -239,7 +255,7 @@ class _HandTrack:
             self.frames_since_anchor[:] = np.inf
         self.last_slot, self.last_time = slot, time
         first_projection = graph.size()
-        builder.add_linearised_projections(graph, slot, h, pixels[:, h], confidence[:, h], init, values)
+        builder.add_linearised_projections(graph, slot, h, pixels[:, h], confidence[:, h], init, values, rows)
         added = self.isam.update(graph, values).getNewFactorsIndices()
         self.window.append(_WindowFrame(slot, graph, pixels[:, h], confidence[:, h], list(added[first_projection:])))
         joints = self.read(slot)
@@ -320,7 +336,7 @@ class _HandTrack:
         ``motion_fit_values`` spreads a large one over the next adds (motion_noise.MotionSigmaSearch)."""
         if self.motion_warmup is None:
             return
-        refits = [k * self.smoother.config.bone_warmup_frames for k in MOTION_REFITS]
+        refits = [max(k * self.smoother.config.bone_warmup_frames - self.smoother.motion_fit_lead, 1) for k in MOTION_REFITS]
         if len(self.motion_warmup) < refits[-1]:
             self.motion_warmup.append((time, points, valid, linked))
             if len(self.motion_warmup) in refits:
@@ -409,6 +425,7 @@ class IncrementalSmoother:
         reroot_offset: int = 0,
         noise: StreamNoise | None = None,
         motion_fit_values: int | None = None,
+        motion_fit_lead: int = 0,
     ):
         """reroot_offset: frames added to every hand's first window, so that smoothers started
         together (one per hand track, multiperson.py) do not all re-root on the same frame.
@@ -417,12 +434,16 @@ class IncrementalSmoother:
         motion_fit_values: a learnt motion sigma's fit whose banded system has more values
         than this (21 per frame fitted on) takes one likelihood per add, so that several hands
         fitting at once spread it over frames; a smaller one, and any with None, ends on the
-        frame it starts (the same sigma either way, taken up later when spread)."""
+        frame it starts (the same sigma either way, taken up later when spread).
+        motion_fit_lead: frames by which a learnt motion sigma's fits come early (each on the
+        frames so far), so that hands followed from the same frame (one smoother each,
+        multiperson.py) fit on different frames without taking up their sigma later."""
         self.rig = rig
         self.config = config or EstimatorConfig()
         self.hands = tuple(hands)
         self.motion_model = self.config.streaming_motion_model
         self.motion_fit_values = motion_fit_values
+        self.motion_fit_lead = motion_fit_lead
         H = len(self.hands)
         self.noise = noise or StreamNoise(self.config)
         self.builder = FactorBuilder(rig, self.config, H, self.noise.sigma.value, incremental=True)
@@ -472,21 +493,32 @@ class IncrementalSmoother:
         errors = view_errors(self.rig, joints[None], frame.keypoints[None])[0]
         return self.finish(frame, prepared, joints, failed, errors)
 
-    def solve(self, frame: FrameDetections, prepared: PreparedFrame) -> tuple[np.ndarray, list[int]]:
+    def initial_joints(self, time: float, prepared: PreparedFrame) -> np.ndarray:
+        """Where each hand's joints [H, 21, 3] start in the frame :meth:`solve` is given next
+        (_HandTrack.initial_point), for its owner to linearise the projections of several
+        smoothers' hands at once (FactorBuilder.projection_rows)."""
+        tri = prepared.triangulation
+        return np.stack([track.initial_point(time, tri.points[h], tri.valid[h]) for h, track in enumerate(self._tracks)])
+
+    def solve(self, frame: FrameDetections, prepared: PreparedFrame, rows: list | None = None) -> tuple[np.ndarray, list[int]]:
         """The solver's part of :meth:`add`, for a frame :meth:`add` has checked and
         ``self.noise`` prepared (the owner of a shared noise prepares every hand of a frame in
-        one call): each present hand's factors into its iSAM2. Returns the joints [H, 21, 3]
-        (NaN where absent or failed) and the hands the solver failed on."""
+        one call): each present hand's factors into its iSAM2. rows: per hand, its projection
+        rows at :meth:`initial_joints` where the owner computed them (None: computed here, the
+        present hands' in one call). Returns the
+        joints [H, 21, 3] (NaN where absent or failed) and the hands the solver failed on."""
         self._slot += 1
         slot = self._slot
         self.builder.set_pixel_sigma(self.noise.sigma.value)
         pixels, confidence, tri, present = prepared.pixels, prepared.gated_confidence, prepared.triangulation, prepared.present
         joints = np.full((len(self.hands), NUM_JOINTS, 3), np.nan)
         failed = []
+        if rows is None:
+            rows = self._projection_rows(frame.time, prepared)
         for h, track in enumerate(self._tracks):
             if present[h]:
                 try:
-                    joints[h] = track.add(slot, frame.time, pixels, confidence, tri.points[h], tri.valid[h], tri.views[h])
+                    joints[h] = track.add(slot, frame.time, pixels, confidence, tri.points[h], tri.valid[h], tri.views[h], rows[h])
                 except RuntimeError:  # how GTSAM's C++ exceptions arrive (IndeterminantLinearSystem...)
                     track.restart()
                     failed.append(h)
@@ -496,6 +528,20 @@ class IncrementalSmoother:
                     self._read_final_estimates(h, track)
                     track.retire_window()
         return joints, failed
+
+    def _projection_rows(self, time: float, prepared: PreparedFrame) -> list:
+        """Per hand, the projection rows of the present hands at :meth:`initial_joints`, in one
+        call (FactorBuilder.hands_projection_rows); None for an absent hand, and for a hand
+        alone, whose rows are computed where its factors are added."""
+        rows = [None] * len(self.hands)
+        present = np.flatnonzero(prepared.present)
+        if len(present) > 1:
+            tri = prepared.triangulation
+            starts = np.stack([self._tracks[h].initial_point(time, tri.points[h], tri.valid[h]) for h in present])
+            together = self.builder.hands_projection_rows(prepared.pixels[:, present], prepared.gated_confidence[:, present], starts)
+            for h, hand_rows in zip(present.tolist(), together):
+                rows[h] = hand_rows
+        return rows
 
     def finish(self, frame: FrameDetections, prepared: PreparedFrame, joints: np.ndarray, failed: list[int], errors: np.ndarray) -> FramePoses:
         """The rest of :meth:`add` after :meth:`solve`: the frame's figures and its record.
@@ -560,6 +606,7 @@ class IncrementalSmoother:
             "threshold": self.noise.threshold,
             "builder_sigma": self.builder.sigma_px,
             "motion_fit_values": self.motion_fit_values,
+            "motion_fit_lead": self.motion_fit_lead,
             "slot": self._slot,
             "solver_failures": self.solver_failures,
             "records": list(self._records),
@@ -577,7 +624,7 @@ class IncrementalSmoother:
         state = pickle.loads(checkpoint)
         if state.get("version") != CHECKPOINT_VERSION:
             raise ValueError(f"checkpoint version {state.get('version')}, expected {CHECKPOINT_VERSION}")
-        smoother = cls(rig, config, hands, motion_fit_values=state["motion_fit_values"])
+        smoother = cls(rig, config, hands, motion_fit_values=state["motion_fit_values"], motion_fit_lead=state["motion_fit_lead"])
         if tuple(state["hands"]) != smoother.hands or tuple(state["cameras"]) != rig.names:
             raise ValueError("the checkpoint is of another rig or other hands")
         smoother.noise.sigma, smoother.noise.threshold = state["sigma"], state["threshold"]

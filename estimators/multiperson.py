@@ -48,6 +48,12 @@ _REROOT_SPREAD = 0.618
 # which took them up 3 and 11 frames later, cost L3 0.3% of its 200-frame MPJPE); the 300-frame
 # fit (16 ms per hand, six hands 100 ms on one frame) takes one likelihood (0.75 ms) per frame.
 _MOTION_FIT_VALUES = 2100
+# And each fit of the k-th track followed comes k frames early (k modulo this: the default
+# max_people's 8 hands), on the frames it has so far: the six hands of three people followed
+# from one frame fitted together on frames 31 and 91 (about 16 and 34 ms more than a frame
+# without fits), and delaying fits cost accuracy where fitting early on fewer frames did not
+# (docs/benchmarks.md, "A stream's cost per frame").
+_MOTION_FIT_STAGGER = 8
 
 
 # -- a recording ------------------------------------------------------------------------------
@@ -192,7 +198,8 @@ class AssociatingSmoother:
             )  # fmt: skip
             prepared = self._noise.prepare(self.rig, together, self._hand_config)
             parts = [prepared.hand(i) for i in range(len(hands))]
-            solved = [f.smoother.solve(one, part) for f, one, part in zip(followers, frames, parts)]
+            rows = self._projection_rows(followers, frame.time, prepared, parts)
+            solved = [f.smoother.solve(one, part, [r]) for f, one, part, r in zip(followers, frames, parts, rows)]
             errors = view_errors(self.rig, np.concatenate([joints for joints, _ in solved])[None], keypoints[None])[0]
             for i, (hand, follower, one, part, (joints, failed)) in enumerate(zip(hands, followers, frames, parts, solved)):
                 hand_poses = follower.smoother.finish(one, part, joints, failed, errors[:, i : i + 1])
@@ -260,13 +267,24 @@ class AssociatingSmoother:
 
     # -- internals ---------------------------------------------------------------------------
 
+    def _projection_rows(self, followers: list[_Follower], time: float, prepared, parts) -> list[tuple]:
+        """Each followed hand's linearised projection rows (FactorBuilder.projection_rows) at
+        where its joints start, computed for every hand in one call: per hand, its numpy calls
+        cost more than the arithmetic. prepared: the frame's hands together [C, K, ...];
+        parts: each hand's prepared.hand(i)."""
+        starts = np.concatenate([f.smoother.initial_joints(time, part) for f, part in zip(followers, parts)])  # [K, 21, 3]
+        builder = followers[0].smoother.builder  # every hand's has the same rig and config
+        builder.set_pixel_sigma(self._noise.sigma.value)  # as each smoother's solve sets its own
+        return builder.hands_projection_rows(prepared.pixels, prepared.gated_confidence, starts)
+
     def _follow(self, hand: AssociatedHand) -> _Follower:
         slot = HandSlot(hand.side, hand.track)
         window = self.config.incremental_window
         offset = int(self._started * _REROOT_SPREAD * window) % window
         self._started += 1
         smoother = IncrementalSmoother(
-            self.rig, self._hand_config, (slot,), reroot_offset=offset, noise=self._noise, motion_fit_values=_MOTION_FIT_VALUES
+            self.rig, self._hand_config, (slot,), reroot_offset=offset, noise=self._noise, motion_fit_values=_MOTION_FIT_VALUES,
+            motion_fit_lead=(self._started - 1) % _MOTION_FIT_STAGGER,
         )
         follower = _Follower(slot, smoother, -np.inf)
         self._followers[hand.track] = follower
