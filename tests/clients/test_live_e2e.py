@@ -20,10 +20,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from handgraph.clients.cli.main import main
-from handgraph.clients.frontend.pipeline import build_front_end
 from handgraph.clients.frontend.sample_clip import load_photo, plane, write_sample_clip, write_video
 from handgraph.clients.frontend.video import open_videos
-from handgraph.clients.live.causal import warm_up
 from handgraph.clients.live.pipeline import LiveRun, LiveSettings, PosesWriter
 from handgraph.clients.live.sources import ReplayClock, SourceEnded, open_source
 from handgraph.clients.liveview import LiveView
@@ -61,13 +59,6 @@ def offline(clip):
     argv = ["run", "--videos", *clip["videos"], "--rig", clip["rig"], "--method", "incremental", "--out", str(out)]
     assert main(argv) == 0
     return read_poses(out)
-
-
-@pytest.fixture(scope="module")
-def front():
-    front = build_front_end(threads=1)
-    warm_up(front)
-    return front
 
 
 def matched(live, offline) -> tuple[list[int], np.ndarray]:

@@ -21,11 +21,10 @@ import cv2
 import numpy as np
 import pytest
 from handgraph.clients.cli.main import main
-from handgraph.clients.frontend.pipeline import build_front_end
 from handgraph.clients.client import Client
 from handgraph.clients.frontend.sample_clip import load_photo, plane, write_sample_clip
 from handgraph.clients.frontend.video import open_videos
-from handgraph.clients.live.causal import CausalFrontEnd, CausalPeopleFrontEnd, warm_up
+from handgraph.clients.live.causal import CausalFrontEnd, CausalPeopleFrontEnd
 from handgraph.clients.live.pipeline import LiveRun, LiveSettings, LocalEstimator, PosesWriter, RemoteEstimator
 from handgraph.clients.live.sources import ReplayClock, open_source
 from handgraph.estimators.io import read_poses, read_rig
@@ -36,13 +35,6 @@ from servers import ServerProcess  # noqa: E402  (the service tests' helper modu
 from test_people import CLIP_METRES_PER_PIXEL, FRAMES, MAN_IN_BLACK, PALM  # noqa: E402  (the clip's definition)
 
 WAIT_S = 120.0
-
-
-@pytest.fixture(scope="module")
-def front(models):
-    front = build_front_end(threads=1)
-    warm_up(front)
-    return front
 
 
 @pytest.fixture(scope="module")

@@ -16,12 +16,11 @@ import threading
 
 import numpy as np
 import pytest
-from handgraph.clients.frontend.pipeline import build_front_end
 from handgraph.clients.frontend.sample_clip import load_photo, write_sample_clip, write_video
 from handgraph.clients.frontend.stages import HandBox
 from handgraph.clients.frontend.tracking import LandmarkTracker, update_landmark_trackers
 from handgraph.clients.frontend.video import open_videos
-from handgraph.clients.live.causal import CausalFrontEnd, warm_up
+from handgraph.clients.live.causal import CausalFrontEnd
 from handgraph.clients.live.figures import LiveFigures
 from handgraph.clients.live.framesets import FrameSetGrouper
 from handgraph.clients.live.sources import CameraReader, FrameBoard, TimedFrame, open_source
@@ -30,13 +29,6 @@ from handgraph.estimators.io import read_rig
 STRIDE = 3
 FRAMES = 12
 WAIT_S = 30.0  # bounds for condition waits: a loaded machine is slow, never wrong
-
-
-@pytest.fixture(scope="module")
-def front(models):
-    front = build_front_end(threads=1)
-    warm_up(front)
-    return front
 
 
 @pytest.fixture(scope="module")
