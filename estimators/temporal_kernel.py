@@ -65,18 +65,21 @@ def mixture_weights(residuals: np.ndarray) -> np.ndarray:
     # Start from a narrow and a wide component around the residuals' own spread.
     variances, shares = total * np.array([0.5, 2.0]), np.array([0.5, 0.5])
     for _ in range(MIXTURE_ROUNDS):
-        log_density = np.log(shares) - 1.5 * np.log(variances) - 0.5 * r2[:, None] / variances  # [N, 2]
-        posterior = np.exp(log_density - log_density.max(axis=1, keepdims=True))
-        posterior /= posterior.sum(axis=1, keepdims=True)
+        posterior = _component_posterior(r2, shares, variances)
         mass = posterior.sum(axis=0)
         if np.any(mass < 1e-9 * len(r2)):
             break  # one component emptied: a single Gaussian
         shares = mass / len(r2)
         variances = np.maximum((posterior * r2[:, None]).sum(axis=0) / (3.0 * mass), 1e-12 * total)
+    posterior = _component_posterior(r2, shares, variances)
+    return posterior @ (np.sum(shares * variances) / variances)
+
+
+def _component_posterior(r2: np.ndarray, shares: np.ndarray, variances: np.ndarray) -> np.ndarray:
+    """[N, 2] p(component | residual) of isotropic 3D Gaussians for squared residuals r2 [N]."""
     log_density = np.log(shares) - 1.5 * np.log(variances) - 0.5 * r2[:, None] / variances
     posterior = np.exp(log_density - log_density.max(axis=1, keepdims=True))
-    posterior /= posterior.sum(axis=1, keepdims=True)
-    return posterior @ (np.sum(shares * variances) / variances)
+    return posterior / posterior.sum(axis=1, keepdims=True)
 
 
 def temporal_weights(kernel: str, residuals: np.ndarray) -> np.ndarray:
