@@ -68,8 +68,11 @@ def crew_sequence():
 
 @pytest.fixture(scope="session")
 def long_sequence():
-    """300 frames, 4 cameras: long enough that the reference method takes seconds."""
-    seq = simulate(300, 4, noise_px=2.0, seed=12)
+    """1,500 frames, 4 cameras: the reference method takes several times a deadline sized by
+    the DLT upload of the same frames (test_service_errors). At 300 frames it took 1.6 s on an
+    idle machine, as long as the deadline (1 s + 4 uploads), and sometimes ended between two
+    progress steps after it: the deadline was then the client's alone, and no solve was given up."""
+    seq = simulate(1500, 4, noise_px=2.0, seed=12)
     return seq.rig, float32_detections(seq.detections)
 
 
