@@ -99,10 +99,10 @@ def test_a_worker_node_killed_mid_run_loses_nothing(archive, cluster, tmp_path):
     # Ray's own messages are off our output, summed up under the tables, in full in a log file.
     assert "(raylet)" not in run.stdout + run.stderr, run.stdout
     # Which of Ray's messages about the lost node reach the driver before it disconnects is Ray's
-    # timing (a run printed the node's death but not the task's retry): at least one does, and
-    # each that does is summed up.
-    log = (out / RAY_MESSAGES_LOG).read_text()
-    assert "retries remaining" in log or "marked dead" in log, log
+    # timing (one run printed the node's death but not the task's retry, another neither, and
+    # then wrote no log): each that does is summed up, in full in the log.
+    log_path = out / RAY_MESSAGES_LOG
+    log = log_path.read_text() if log_path.exists() else ""
     if "retries remaining" in log:
         assert "Ray retried 1 task whose worker or node was lost" in run.stdout, run.stdout
     if "marked dead" in log:
