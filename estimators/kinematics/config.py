@@ -18,6 +18,13 @@ class KinematicsConfig:
     smoothing_window_s: float = 0.5
     """Savitzky-Golay window for the derivatives, s (15 frames at 30 fps; chosen on the simulator,
     docs/kinematics.md: shorter windows let the estimators' sub-millimetre jitter into jerk)."""
+    movement_jerk_fraction: float = 0.35
+    """The Savitzky-Golay window for a movement's jerk (its LDLJ), as a fraction of the movement's
+    own time scale, its equivalent minimum-jerk duration (trajectory.equivalent_duration); never
+    shorter than smoothing_window_s, so it lengthens the window only for movements slower than a
+    minimum-jerk reach of about 1.4 s. 0.35: the largest fraction with which a clean minimum-jerk
+    reach of any duration keeps its LDLJ within 0.5 of the closed form (docs/kinematics.md, "The
+    jerk of a slow movement"). 0: the smoothing window for every movement."""
     polyorder: int = 3
     """Savitzky-Golay polynomial order (at least 3: jerk is the third derivative)."""
     max_gap_s: float = 0.1
@@ -59,8 +66,8 @@ class KinematicsConfig:
             raise KinematicsError(f"window_step_s must be > 0 or None, got {self.window_step_s!r}")
         if self.polyorder < 3:
             raise KinematicsError(f"polyorder must be at least 3 (jerk is a third derivative), got {self.polyorder}")
-        if self.max_gap_s < 0 or self.min_movement_s < 0 or self.resamples < 0:
-            raise KinematicsError("max_gap_s, min_movement_s and resamples must be >= 0")
+        if self.max_gap_s < 0 or self.min_movement_s < 0 or self.resamples < 0 or self.movement_jerk_fraction < 0:
+            raise KinematicsError("max_gap_s, min_movement_s, resamples and movement_jerk_fraction must be >= 0")
         if self.movement_off_speed > self.movement_on_speed:
             raise KinematicsError("movement_off_speed must not exceed movement_on_speed (hysteresis)")
         low, high = self.tremor_band_hz

@@ -17,7 +17,7 @@ from ..skeleton import FINGERTIPS, JOINT_NAMES
 from ..types import HandSlot, Poses, hand_labels, hand_names
 from . import motion
 from .config import KinematicsConfig, KinematicsError
-from .trajectory import PointTrack, TimeGrid, on_grid, point_track, poses_on_grid, smoothing_window
+from .trajectory import PointTrack, TimeGrid, movement_jerk, on_grid, point_track, poses_on_grid, smoothing_window
 from .uncertainty import confidence_intervals, noise_draws
 
 WRIST = 0
@@ -129,10 +129,13 @@ def _point_metrics(track: PointTrack, mask: np.ndarray, dt: float, config: Kinem
         "rms_jerk": motion.rms(track.jerk, mask),
     }
     found = motion.movements(speed, mask, dt, config)
-    if found:  # smoothness is defined per movement (docs/kinematics.md): the duration-weighted mean over them
+    # Smoothness is defined per movement (docs/kinematics.md), each movement's jerk from a window on its own time scale.
+    ldljs = [motion.ldlj(movement_jerk(track, a, b, dt, config), speed[a:b], dt) for a, b in found]
+    sparcs = [motion.sparc(speed[a:b], dt, config) for a, b in found]
+    if found:  # the duration-weighted mean over the movements
         weights = np.array([b - a for a, b in found], dtype=np.float64)
-        values["ldlj"] = float(np.average([motion.ldlj(track.jerk[a:b], speed[a:b], dt) for a, b in found], weights=weights))
-        values["sparc"] = float(np.average([motion.sparc(speed[a:b], dt, config) for a, b in found], weights=weights))
+        values["ldlj"] = float(np.average(ldljs, weights=weights))
+        values["sparc"] = float(np.average(sparcs, weights=weights))
     if wrist:
         points = track.position[mask]
         values.update(
@@ -142,8 +145,8 @@ def _point_metrics(track: PointTrack, mask: np.ndarray, dt: float, config: Kinem
             depth_range=motion.depth_range(points),
             movement_count=float(len(found)),
             idle_time=motion.idle_time(speed, mask, dt, config),
-            ldlj_movement_mean=float(np.mean([motion.ldlj(track.jerk[a:b], speed[a:b], dt) for a, b in found])) if found else float("nan"),
-            sparc_movement_mean=float(np.mean([motion.sparc(speed[a:b], dt, config) for a, b in found])) if found else float("nan"),
+            ldlj_movement_mean=float(np.mean(ldljs)) if found else float("nan"),
+            sparc_movement_mean=float(np.mean(sparcs)) if found else float("nan"),
         )  # fmt: skip
         if tremor:
             values["tremor_band_power"] = motion.tremor_band_power(track.position, mask & track.measured, dt, config)

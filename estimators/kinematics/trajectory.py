@@ -167,6 +167,42 @@ def point_track(position: np.ndarray, measured: np.ndarray, dt: float, config: K
     return PointTrack(filled, *derivatives, measured=measured.copy(), segment=segment)
 
 
+def equivalent_duration(velocity: np.ndarray, acceleration: np.ndarray) -> float:
+    """A movement's time scale, s: the duration of the minimum-jerk reach whose velocity and
+    acceleration energies have the same ratio, sqrt(12 sum|v|^2 / sum|a|^2), from velocity [K, 3]
+    m/s and acceleration [K, 3] m/s^2. A minimum-jerk reach of duration D (Flash & Hogan 1985)
+    integrates |v|^2 to 10/7 X^2/D and |a|^2 to 120/7 X^2/D^3, so it gets D; the same movement
+    played k times slower gets k D. Infinite without acceleration."""
+    energy = float(np.sum(acceleration**2))
+    return float(np.sqrt(12.0 * np.sum(velocity**2) / energy)) if energy > 0 else float("inf")
+
+
+def movement_jerk(track: PointTrack, start: int, stop: int, dt: float, config: KinematicsConfig) -> np.ndarray:
+    """[stop - start, 3] the jerk of one movement (grid positions start:stop of one segment of
+    ``track``), m/s^3, from a Savitzky-Golay fit whose window follows the movement's time scale:
+    movement_jerk_fraction of its equivalent duration, at least the smoothing window, at most the
+    segment. Why: an estimate's error, correlated in time, sits at frequencies that the fixed
+    window passes into a slow movement's jerk, while the movement itself needs far less
+    bandwidth; a window that scales with the movement passes the same share of its spectrum
+    whatever its speed, as LDLJ, dimensionless, is the same for a movement played slower
+    (docs/kinematics.md, "The jerk of a slow movement")."""
+    base = smoothing_window(config, dt)
+    duration = equivalent_duration(track.velocity[start:stop], track.acceleration[start:stop])
+    scaled = config.movement_jerk_fraction * duration / dt if config.movement_jerk_fraction > 0 else 0.0
+    window = max(base, int(round(min(scaled, 1e9))))  # a movement without acceleration: the whole segment
+    window += 1 - window % 2
+    inside = np.flatnonzero(track.segment == track.segment[start])
+    first, end = int(inside[0]), int(inside[-1]) + 1
+    if window > end - first:
+        window = end - first - (1 - (end - first) % 2)
+    if window <= base:
+        return track.jerk[start:stop]
+    # The fit over the movement and half a window either side gives the whole segment's fit there.
+    low, high = max(first, start - window // 2), min(end, stop + window // 2)
+    jerk = savgol_filter(track.position[low:high], window, config.polyorder, deriv=3, delta=dt, axis=0, mode="interp")
+    return jerk[start - low : stop - low]
+
+
 def estimated_noise_sigma(position: np.ndarray, measured: np.ndarray, dt: float, config: KinematicsConfig) -> float:
     """The white measurement noise (m, per axis) that the Savitzky-Golay residual of one point
     implies: for a fit that reproduces the motion, the residual of white noise of variance s^2

@@ -48,3 +48,5 @@ def test_bad_configuration():
         KinematicsConfig(polyorder=2)
     with pytest.raises(KinematicsError, match="movement_off_speed must not exceed"):
         KinematicsConfig(movement_on_speed=0.01, movement_off_speed=0.02)
+    with pytest.raises(KinematicsError, match="movement_jerk_fraction must be >= 0"):
+        KinematicsConfig(movement_jerk_fraction=-0.1)

@@ -7,9 +7,10 @@ import pytest
 from kinematic_scenes import circle, hand_poses, minimum_jerk, reaches, still
 
 from handgraph.estimators.kinematics import KinematicsConfig, kinematics, motion
-from handgraph.estimators.kinematics.trajectory import point_track
+from handgraph.estimators.kinematics.trajectory import equivalent_duration, movement_jerk, point_track
 
 NO_CI = KinematicsConfig(resamples=0)
+FIXED_WINDOW = KinematicsConfig(resamples=0, movement_jerk_fraction=0.0)  # every movement's jerk through the 0.5 s window
 MINIMUM_JERK_LDLJ = -np.log(720 / 1.875**2)  # -ln(204.8): integral of the jerk^2, 720 D^2/T^5; peak speed 1.875 D/T
 
 
@@ -57,6 +58,73 @@ def test_a_smoothed_reach_keeps_its_smoothness_figures():
     assert value(result, "movement_count") == 1
     assert value(result, "ldlj_movement_mean") == pytest.approx(MINIMUM_JERK_LDLJ, abs=0.5)
     assert value(result, "sparc_movement_mean") == pytest.approx(-1.40, abs=0.1)
+
+
+def test_the_equivalent_duration_of_a_minimum_jerk_reach_is_its_duration():
+    for duration in (0.8, 3.0):
+        tau = np.linspace(0, 1, int(duration * 1000) + 1)
+        speed = 0.2 / duration * (30 * tau**2 - 60 * tau**3 + 30 * tau**4)
+        acceleration = 0.2 / duration**2 * (60 * tau - 180 * tau**2 + 120 * tau**3)
+        zero = np.zeros_like(tau)
+        assert equivalent_duration(np.stack([speed, zero, zero], 1), np.stack([acceleration, zero, zero], 1)) == pytest.approx(duration, rel=1e-3)
+
+
+@pytest.mark.parametrize("duration_s", [1.0, 2.0, 4.0])
+def test_a_clean_slow_reach_is_not_over_smoothed(duration_s):
+    """A movement's jerk window follows its time scale (trajectory.movement_jerk): a clean reach of
+    any duration keeps its LDLJ within 0.5 of the closed form; a 1 s reach keeps the 0.5 s window."""
+    result = kinematics(hand_poses(reaches(1, 30.0, duration_s=duration_s, rest_s=1.0)), NO_CI)
+    assert value(result, "movement_count") == 1
+    assert value(result, "ldlj") == pytest.approx(MINIMUM_JERK_LDLJ, abs=0.5)
+    assert value(result, "sparc") == pytest.approx(-1.40, abs=0.1)
+    if duration_s == 1.0:
+        assert value(result, "ldlj") == value(kinematics(hand_poses(reaches(1, 30.0, rest_s=1.0)), FIXED_WINDOW), "ldlj")
+
+
+def test_the_jerk_of_a_slow_noisy_reach_is_the_reachs_not_the_noises():
+    """A 4 s minimum-jerk reach with 0.3 mm white noise, over the reach's own samples: through the
+    window on the movement's time scale its LDLJ stays within 0.1 of the clean reach's and 0.5 of
+    the closed form; through the fixed 0.5 s window the noise's jerk puts it 2 below."""
+    reach, dt = reaches(1, 30.0, duration_s=4.0, rest_s=1.0), 1 / 30.0
+    start, stop = 30, 151  # the reach, rest to rest
+    measured = np.ones(len(reach), dtype=bool)
+
+    def ldlj(wrist, config):
+        track = point_track(wrist, measured, dt, config)
+        return motion.ldlj(movement_jerk(track, start, stop, dt, config), track.speed[start:stop], dt)
+
+    clean = ldlj(reach, NO_CI)
+    assert clean == pytest.approx(MINIMUM_JERK_LDLJ, abs=0.5)
+    for seed in range(3):
+        noisy = reach + np.random.default_rng(seed).normal(0.0, 0.0003, reach.shape)
+        assert ldlj(noisy, NO_CI) == pytest.approx(clean, abs=0.1)
+        assert ldlj(noisy, FIXED_WINDOW) < MINIMUM_JERK_LDLJ - 1.5
+
+
+def test_a_slow_noisy_reach_through_the_whole_pipeline():
+    """The same through segmentation: the noise moves the movement's ends to nearby speed minima
+    (a shorter T reads smoother), so the tolerance is wider, but the fixed window is far off."""
+    reach = reaches(1, 30.0, duration_s=4.0, rest_s=1.0)
+    noisy = hand_poses(reach + np.random.default_rng(5).normal(0.0, 0.0003, reach.shape))
+    assert value(kinematics(noisy, NO_CI), "movement_count") == 1
+    assert value(kinematics(noisy, NO_CI), "ldlj") == pytest.approx(MINIMUM_JERK_LDLJ, abs=1.0)
+    assert value(kinematics(noisy, FIXED_WINDOW), "ldlj") < MINIMUM_JERK_LDLJ - 1.5
+
+
+def test_a_movements_jerk_is_the_whole_segments_fit():
+    """movement_jerk fits only the movement and half a window either side: the same jerk as the
+    Savitzky-Golay fit of the whole segment with that window."""
+    from scipy.signal import savgol_filter
+
+    reach, dt = reaches(2, 30.0, duration_s=3.0, rest_s=0.5), 1 / 30.0
+    wrist = reach + np.random.default_rng(1).normal(0.0, 0.0002, reach.shape)
+    track = point_track(wrist, np.ones(len(wrist), dtype=bool), dt, NO_CI)
+    start, stop = 15, 106  # the first reach
+    window = int(round(0.35 * equivalent_duration(track.velocity[start:stop], track.acceleration[start:stop]) / dt))
+    window += 1 - window % 2
+    assert window > 15  # longer than the smoothing window
+    whole = savgol_filter(track.position, window, 3, deriv=3, delta=dt, axis=0, mode="interp")
+    np.testing.assert_allclose(movement_jerk(track, start, stop, dt, NO_CI), whole[start:stop], rtol=1e-9, atol=1e-12)
 
 
 def test_jerkier_movement_scores_less_smooth():
