@@ -4,6 +4,7 @@ from each estimator on the simulated operating room (issue 14 item 2).
     python bench/bench_kinematics.py                       # L0-L5, 300 frames: ~10 minutes on 2 cores
     python bench/bench_kinematics.py --levels L1 --no-write
     python bench/bench_kinematics.py --levels L0 L3 --no-write --config fixed.json   # other estimator settings
+    python bench/bench_kinematics.py --no-write --movement-jerk-fraction 0           # every movement's jerk at 0.5 s
 
 For each level it simulates one recording, estimates it with batch, incremental and weighted
 DLT, computes the metrics of the truth and of each estimate over the whole recording (no
@@ -47,11 +48,11 @@ TARGET_TEXT = ", ".join(f"{m} within {t * 100:g}%" if k == "rel" else f"{m} with
 CONFIG = KinematicsConfig(resamples=0)
 
 
-def wrist_metrics(poses) -> dict[tuple[str, str], float]:
+def wrist_metrics(poses, config: KinematicsConfig = CONFIG) -> dict[tuple[str, str], float]:
     """{(hand, metric): value} of each hand's wrist over the whole recording, NaN for a metric
     left out (ldlj and sparc of a wrist without movements); a hand is named with its person where
     the poses have people ("p1 left")."""
-    rows = kinematics(poses, CONFIG).rows
+    rows = kinematics(poses, config).rows
     whole = (rows[0].window_start_s, max(r.window_end_s for r in rows))
     found = {
         (r.hand if r.person is None else f"p{r.person} {r.hand}", r.metric): r.value
@@ -117,16 +118,18 @@ def met(metric: str, value: float, truth: float, frame_s: float = 0.0) -> bool |
     return error <= tolerance
 
 
-def level_rows(level: str, frames: int, seed: int, config: EstimatorConfig | None = None) -> tuple[list[str], list[dict]]:
+def level_rows(
+    level: str, frames: int, seed: int, config: EstimatorConfig | None = None, metrics: KinematicsConfig = CONFIG
+) -> tuple[list[str], list[dict]]:
     """The table's lines for one level, and one record per (hand, metric): truth, each method's
     value, and whether batch meets its target (None: no target)."""
     seq = simulate_operating_room(level, frames, seed=seed)
     true_poses = seq.truth_poses()
-    truth = wrist_metrics(true_poses)
+    truth = wrist_metrics(true_poses, metrics)
     estimates = {}
     for method in METHODS:
         poses = estimate(seq.rig, seq.detections, method=method, config=config)
-        estimates[method] = wrist_metrics(on_true_hands(poses, true_poses) if level in CREW_LEVELS else poses)
+        estimates[method] = wrist_metrics(on_true_hands(poses, true_poses) if level in CREW_LEVELS else poses, metrics)
         print(f"  {level} {method} done", file=sys.stderr)
     lines, records = [], []
     for hand, metric in truth:
@@ -195,15 +198,20 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-write", action="store_true")
     parser.add_argument("--config", type=Path, default=None, help="estimator config (TOML or JSON); default: the defaults")
+    parser.add_argument(
+        "--movement-jerk-fraction", type=float, default=CONFIG.movement_jerk_fraction,
+        help="KinematicsConfig.movement_jerk_fraction (0: every movement's jerk through the smoothing window)",
+    )  # fmt: skip
     args = parser.parse_args()
     config = load_config(args.config) if args.config else None
+    metrics = KinematicsConfig(resamples=0, movement_jerk_fraction=args.movement_jerk_fraction)
     lines = [
         "| level | hand | metric (wrist) | truth | batch | incremental | DLT | batch within target |",
         "|---|---|---|---:|---:|---:|---:|---|",
     ]
     records = []
     for level in args.levels:
-        rows, found = level_rows(level, args.frames, args.seed, config)
+        rows, found = level_rows(level, args.frames, args.seed, config, metrics)
         lines += rows
         records += found
     body = "\n".join(

@@ -177,28 +177,42 @@ def equivalent_duration(velocity: np.ndarray, acceleration: np.ndarray) -> float
     return float(np.sqrt(12.0 * np.sum(velocity**2) / energy)) if energy > 0 else float("inf")
 
 
-def movement_jerk(track: PointTrack, start: int, stop: int, dt: float, config: KinematicsConfig) -> np.ndarray:
-    """[stop - start, 3] the jerk of one movement (grid positions start:stop of one segment of
-    ``track``), m/s^3, from a Savitzky-Golay fit whose window follows the movement's time scale:
-    movement_jerk_fraction of its equivalent duration, at least the smoothing window, at most the
-    segment. Why: an estimate's error, correlated in time, sits at frequencies that the fixed
-    window passes into a slow movement's jerk, while the movement itself needs far less
-    bandwidth; a window that scales with the movement passes the same share of its spectrum
-    whatever its speed, as LDLJ, dimensionless, is the same for a movement played slower
-    (docs/kinematics.md, "The jerk of a slow movement")."""
+def segment_bounds(track: PointTrack, at: int) -> tuple[int, int]:
+    """(first, stop) grid positions of the segment that holds position ``at``, stop exclusive."""
+    inside = np.flatnonzero(track.segment == track.segment[at])
+    return int(inside[0]), int(inside[-1]) + 1
+
+
+def movement_window(track: PointTrack, start: int, stop: int, dt: float, config: KinematicsConfig) -> int:
+    """The Savitzky-Golay window, frames (odd), for the jerk of one movement (grid positions
+    start:stop of one segment of ``track``): movement_jerk_fraction of its equivalent duration,
+    at least the smoothing window, at most the segment. Why a window that follows the movement:
+    an estimate's error, correlated in time, has power that the fixed window passes into a slow
+    movement's jerk, while the movement itself needs far less bandwidth; a window that scales with
+    the movement passes the same share of its spectrum whatever its speed, as LDLJ, dimensionless,
+    is the same for a movement played slower (docs/kinematics.md, "The jerk of a slow movement")."""
     base = smoothing_window(config, dt)
     duration = equivalent_duration(track.velocity[start:stop], track.acceleration[start:stop])
     scaled = config.movement_jerk_fraction * duration / dt if config.movement_jerk_fraction > 0 else 0.0
     window = max(base, int(round(min(scaled, 1e9))))  # a movement without acceleration: the whole segment
     window += 1 - window % 2
-    inside = np.flatnonzero(track.segment == track.segment[start])
-    first, end = int(inside[0]), int(inside[-1]) + 1
-    if window > end - first:
-        window = end - first - (1 - (end - first) % 2)
-    if window <= base:
+    first, end = segment_bounds(track, start)
+    return min(window, end - first - (1 - (end - first) % 2))
+
+
+def movement_jerk(track: PointTrack, start: int, stop: int, dt: float, config: KinematicsConfig) -> np.ndarray:
+    """[stop - start, 3] the jerk of one movement (grid positions start:stop of one segment of
+    ``track``), m/s^3, through the window of :func:`movement_window`: the whole segment's
+    Savitzky-Golay fit with that window, over the movement."""
+    window = movement_window(track, start, stop, dt, config)
+    if window <= smoothing_window(config, dt):
         return track.jerk[start:stop]
-    # The fit over the movement and half a window either side gives the whole segment's fit there.
+    # Fitting the movement and half a window either side (or up to the segment's end) gives the
+    # whole segment's fit there; at least one window of samples, as the end fits need.
+    first, end = segment_bounds(track, start)
     low, high = max(first, start - window // 2), min(end, stop + window // 2)
+    high = min(end, max(high, low + window))
+    low = max(first, min(low, high - window))
     jerk = savgol_filter(track.position[low:high], window, config.polyorder, deriv=3, delta=dt, axis=0, mode="interp")
     return jerk[start - low : stop - low]
 

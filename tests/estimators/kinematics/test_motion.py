@@ -7,7 +7,7 @@ import pytest
 from kinematic_scenes import circle, hand_poses, minimum_jerk, reaches, still
 
 from handgraph.estimators.kinematics import KinematicsConfig, kinematics, motion
-from handgraph.estimators.kinematics.trajectory import equivalent_duration, movement_jerk, point_track
+from handgraph.estimators.kinematics.trajectory import equivalent_duration, movement_jerk, movement_window, point_track
 
 NO_CI = KinematicsConfig(resamples=0)
 FIXED_WINDOW = KinematicsConfig(resamples=0, movement_jerk_fraction=0.0)  # every movement's jerk through the 0.5 s window
@@ -113,18 +113,21 @@ def test_a_slow_noisy_reach_through_the_whole_pipeline():
 
 def test_a_movements_jerk_is_the_whole_segments_fit():
     """movement_jerk fits only the movement and half a window either side: the same jerk as the
-    Savitzky-Golay fit of the whole segment with that window."""
+    Savitzky-Golay fit of the whole segment with that window, also for a movement at either end of
+    its segment and one shorter than half the window."""
     from scipy.signal import savgol_filter
 
     reach, dt = reaches(2, 30.0, duration_s=3.0, rest_s=0.5), 1 / 30.0
     wrist = reach + np.random.default_rng(1).normal(0.0, 0.0002, reach.shape)
-    track = point_track(wrist, np.ones(len(wrist), dtype=bool), dt, NO_CI)
-    start, stop = 15, 106  # the first reach
-    window = int(round(0.35 * equivalent_duration(track.velocity[start:stop], track.acceleration[start:stop]) / dt))
-    window += 1 - window % 2
-    assert window > 15  # longer than the smoothing window
-    whole = savgol_filter(track.position, window, 3, deriv=3, delta=dt, axis=0, mode="interp")
-    np.testing.assert_allclose(movement_jerk(track, start, stop, dt, NO_CI), whole[start:stop], rtol=1e-9, atol=1e-12)
+    n = len(wrist)
+    # Fractions that give these stretches windows longer than the smoothing window and shorter than the segment.
+    for fraction, start, stop in ((1.0, 15, 106), (1.0, 3, 60), (3.0, 0, 10), (3.0, n - 8, n), (3.0, 100, 104)):
+        config = KinematicsConfig(resamples=0, movement_jerk_fraction=fraction)
+        track = point_track(wrist, np.ones(n, dtype=bool), dt, config)
+        window = movement_window(track, start, stop, dt, config)
+        assert 15 < window < n
+        whole = savgol_filter(track.position, window, 3, deriv=3, delta=dt, axis=0, mode="interp")
+        np.testing.assert_allclose(movement_jerk(track, start, stop, dt, config), whole[start:stop], rtol=1e-9, atol=1e-12)
 
 
 def test_jerkier_movement_scores_less_smooth():
