@@ -21,8 +21,8 @@ class KinematicsConfig:
     movement_jerk_fraction: float = 0.35
     """The Savitzky-Golay window for a movement's jerk (its LDLJ), as a fraction of the movement's
     own time scale, its equivalent minimum-jerk duration (trajectory.equivalent_duration); never
-    shorter than smoothing_window_s, so it lengthens the window only for movements slower than a
-    minimum-jerk reach of about 1.4 s. 0.35: the largest fraction with which a clean minimum-jerk
+    shorter than smoothing_window_s, so it lengthens the window only for movements whose
+    equivalent duration exceeds smoothing_window_s / movement_jerk_fraction (1.43 s). 0.35: the largest fraction with which a clean minimum-jerk
     reach of any duration keeps its LDLJ within 0.5 of the closed form (docs/kinematics.md, "The
     jerk of a slow movement"). 0: the smoothing window for every movement."""
     polyorder: int = 3
