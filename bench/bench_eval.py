@@ -208,6 +208,15 @@ def scaling(frame_counts, camera_counts, seed: int, reference_max_frames: int) -
     return lines, timings
 
 
+def bone_spread_mm(poses) -> float:
+    """The median over hands and bones of the interquartile range of each bone's length across
+    the frames where both its joints are estimated (mm)."""
+    lengths = bone_lengths(poses.joints)
+    both = poses.valid[..., BONES[:, 0]] & poses.valid[..., BONES[:, 1]]
+    q75, q25 = np.nanpercentile(np.where(both, lengths, np.nan), [75, 25], axis=0)
+    return float(np.nanmedian(q75 - q25) * 1000)
+
+
 def real_recording() -> list[str]:
     if not (CALISCOPE / "calibration.toml").exists():
         return [f"The caliscope recording is not at {CALISCOPE}; section skipped."]
@@ -240,10 +249,7 @@ def real_recording() -> list[str]:
             distance = np.linalg.norm(projected - detections.keypoints[:, c], axis=-1)
             seen = (detections.confidence[:, c] > 0) & held_out.valid & np.isfinite(distance)
             loo.append(np.median(distance[seen]) if seen.any() else np.nan)
-        lengths = bone_lengths(poses.joints)
-        both = poses.valid[..., BONES[:, 0]] & poses.valid[..., BONES[:, 1]]
-        q75, q25 = np.nanpercentile(np.where(both, lengths, np.nan), [75, 25], axis=0)
-        spread = np.nanmedian(q75 - q25) * 1000
+        spread = bone_spread_mm(poses)
         lines.append(
             f"| {label} | {residual:.1f} | " + " / ".join(f"{v:.1f}" for v in loo) + f" (median {np.nanmedian(loo):.1f}) | {spread:.2f} | {wall:.2f} |"
         )

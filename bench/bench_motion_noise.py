@@ -11,6 +11,7 @@ the old fixed default (5 m/s^2 and 0.5 m/s; both are learnt by default now).
     python bench/bench_motion_noise.py           # the full sweep (about 20 minutes on 2 cores)
     python bench/bench_motion_noise.py --methods batch --frames 150   # batch alone, shorter scenes
     python bench/bench_motion_noise.py --quick   # fewer frames, scenes and values (no write)
+    python bench/bench_motion_noise.py --methods batch --frames 150 --seeds 0 1 2   # each scene at 3 seeds
 """
 
 from __future__ import annotations
@@ -110,6 +111,7 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="100 frames, L0 and L1 at two speeds, fewer values; no write")
     parser.add_argument("--frames", type=int, default=None)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seeds", nargs="+", type=int, default=None, help="several seeds, each scene at each (rows named 'scene, seed N'); overrides --seed")
     parser.add_argument("--no-write", action="store_true")
     parser.add_argument("--methods", nargs="+", choices=tuple(SWEEPS), default=tuple(SWEEPS), help="which methods to sweep (default: both)")
     parser.add_argument("--scenes", nargs="+", default=None, help="only these scenes, by name (e.g. 'L2 faster'); implies --no-write")
@@ -122,14 +124,16 @@ def main() -> None:
     if args.values:
         sweeps = {method: (field, tuple(args.values), default) for method, (field, _, default) in sweeps.items()}
     started = time.perf_counter()
+    seeds = args.seeds or [args.seed]
     results = {method: {} for method in sweeps}
-    for name, sequence in scenes(levels, speeds, frames, args.seed, detectors=not args.quick):
+    for seed, (name, sequence) in ((seed, scene) for seed in seeds for scene in scenes(levels, speeds, frames, seed, detectors=not args.quick)):
         if args.scenes and name not in args.scenes:
             continue
+        row = name if len(seeds) == 1 else f"{name}, seed {seed}"
         for method, sweep in sweeps.items():
-            results[method][name] = run_scene(sequence, method, sweep)
-            r = results[method][name]
-            print(f"{method:12s} {name:20s} learnt {r['learnt_sigmas']} -> {r['learnt']:.2f} mm; best fixed "
+            results[method][row] = run_scene(sequence, method, sweep)
+            r = results[method][row]
+            print(f"{method:12s} {row:28s} learnt {r['learnt_sigmas']} -> {r['learnt']:.2f} mm; best fixed "
                   f"{r['best']:g} {r['fixed'][r['best']]:.2f} mm; fixed {sweep[2]:g} {r['default']:.2f} mm", flush=True)
     sections = []
     for method, sweep in sweeps.items():
@@ -143,7 +147,7 @@ def main() -> None:
         return
     body = (
         "## Motion noise learnt from the data\n\n"
-        f"`{command_line()}` on {machine()}: {frames} frames per scene, seed {args.seed}, the operating-room "
+        f"`{command_line()}` on {machine()}: {frames} frames per scene, seed{'s' if len(seeds) > 1 else ''} {', '.join(map(str, seeds))}, the operating-room "
         "simulator at L0-L2, each at its own speed and at half (`slower`) and twice (`faster`) that "
         "(`simulate_operating_room(speed=...)`), then L1 and L2 with other detectors (`DETECTOR_VARIANTS`). Learnt: the "
         "config's sigma null (batch's default), per hand: batch by cross-validation on held-out DLT points after a "

@@ -6,11 +6,13 @@ at half, their own and twice their speed, and the detector variants) and on scen
 are not rigid (``SceneModel.bone_variation``: a real detector's joint centres stretch a hand's
 bones by a few per cent), with ``bone_sigma`` and ``palm_sigma`` both at each fixed value of a
 sweep and both null (learnt per hand and pair: shape_noise.py). Then the real caliscope
-recording's held-out-camera error (bench_single_view.py's) for each. It prints, and writes to
-docs/benchmarks.md, the MPJPE of each, the learnt sigmas, and learnt against the best fixed
-value and against the old default (4 mm).
+recording's held-out-camera error (bench_single_view.py's) and bone spread (bench_eval.py's) for
+each, and where the learner's persistent part comes from there (:func:`camera_halves`). It
+prints, and writes to docs/benchmarks.md, the MPJPE of each, the learnt sigmas, and learnt
+against the best fixed value and against the old default (4 mm).
 
     python bench/bench_shape_prior.py --frames 150
+    python bench/bench_shape_prior.py --real-only   # the real recording's part alone (no write)
 """
 
 from __future__ import annotations
@@ -24,15 +26,17 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_eval import bone_spread_mm  # noqa: E402
 from bench_motion_noise import SPEEDS, mpjpe_mm, scenes  # noqa: E402
 from bench_single_view import CALISCOPE, held_out  # noqa: E402
 from report import command_line, machine, write_section  # noqa: E402
 
-from handgraph.estimators.config import DEFAULT_BONE_SIGMA, EstimatorConfig  # noqa: E402
+from handgraph.estimators.config import DEFAULT_BONE_SIGMA, DEFAULT_SIGMA_ACCELERATION, EstimatorConfig  # noqa: E402
 from handgraph.estimators.io import read_caliscope_holistic, read_rig  # noqa: E402
 from handgraph.estimators.methods import estimate  # noqa: E402
 from handgraph.estimators.prepare import estimate_hand_profiles, prepare_observations, triangulate_observations  # noqa: E402
-from handgraph.estimators.shape_noise import hand_shape_sigmas  # noqa: E402
+from handgraph.estimators.shape_noise import _MAD_TO_SIGMA, TRIM_SIGMAS, hand_shape_sigmas, profile_samples, variation_and_noise  # noqa: E402
+from handgraph.estimators.skeleton import BONES, pair_distances  # noqa: E402
 from handgraph.estimators.simulation import level, simulate_operating_room  # noqa: E402
 
 SIGMAS_MM = (2.0, 4.0, 8.0)
@@ -68,12 +72,67 @@ def real_recording() -> list[str]:
     rig = read_rig(CALISCOPE / "calibration.toml")
     detections = read_caliscope_holistic(CALISCOPE / "detections_holistic.csv", rig.names)
     lines = [
-        "| bone and palm sigma | held-out px per camera | median |",
-        "|---|---|---:|",
+        "| bone and palm sigma | held-out px per camera | median | bone spread mm (all 4 cameras) | bone sigma mm (median, per hand) |",
+        "|---|---|---:|---:|---|",
     ]
-    for name, config in [(f"{s:g} mm", fixed(s)) for s in SIGMAS_MM] + [("learnt", EstimatorConfig())]:
-        per_camera, _, _ = held_out(rig, detections, config)
-        lines.append(f"| {name} | " + " / ".join(f"{v:.2f}" for v in per_camera) + f" | {np.median(per_camera):.2f} |")
+    old_defaults = dataclasses.replace(fixed(OLD_DEFAULT_MM), sigma_acceleration=DEFAULT_SIGMA_ACCELERATION)
+    rows = [(f"{s:g} mm", fixed(s)) for s in SIGMAS_MM] + [("learnt", EstimatorConfig()), ("4 mm, sigma_acceleration 5 (the old defaults)", old_defaults)]
+    for name, config in rows:
+        per_camera, _ = held_out(rig, detections, config)
+        poses = estimate(rig, detections, "batch", config)
+        sigmas = "; ".join(f"{1000 * np.median(b):.1f}" for b in poses.info["bone_sigmas"])
+        lines.append(
+            f"| {name} | " + " / ".join(f"{v:.2f}" for v in per_camera) + f" | {np.median(per_camera):.2f} | {bone_spread_mm(poses):.2f} | {sigmas} |"
+        )
+        print(lines[-1], flush=True)
+    return lines
+
+
+def _bone_deviations(rig, detections, config) -> tuple[np.ndarray, np.ndarray]:
+    """[T, H, 20] each bone's robust-DLT length minus its median over the frames, and [T, H, 20]
+    the frames the learner takes (profile_samples), from ``rig``'s cameras alone."""
+    observations = prepare_observations(rig, detections, config)
+    tri = triangulate_observations(rig, observations.pixels, observations.confidence, config)
+    lengths = np.stack([pair_distances(tri.points[:, h], BONES) for h in range(tri.points.shape[1])], axis=1)
+    ok = np.stack([profile_samples(tri.valid[:, h], tri.views[:, h], BONES, config.min_bone_samples) for h in range(lengths.shape[1])], axis=1)
+    return lengths - np.nanmedian(np.where(ok, lengths, np.nan), axis=0), ok
+
+
+def _trimmed(deviations: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    """The deviations where ``ok`` and within TRIM_SIGMAS robust spreads (as the learner), else NaN."""
+    r = np.where(ok, deviations, np.nan)
+    return np.where(np.abs(r) <= TRIM_SIGMAS * _MAD_TO_SIGMA * np.nanmedian(np.abs(r), axis=0), r, np.nan)
+
+
+def camera_halves() -> list[str]:
+    """Whether the learner's persistent part on the real recording lies in the hand's joint
+    centres (seen alike by any cameras) or in each camera's detections: for each split of the 4
+    cameras into two pairs, the persistent part (the learner's lag-1 moment) in each pair's own
+    DLT, and the part the two pairs share (their deviations' covariance in the same frames;
+    independent detector errors do not covary), median over bones (mm), per hand."""
+    rig = read_rig(CALISCOPE / "calibration.toml")
+    detections = read_caliscope_holistic(CALISCOPE / "detections_holistic.csv", rig.names)
+    config = EstimatorConfig()
+    names = list(rig.names)
+    full, ok = _bone_deviations(rig, detections, config)
+    persistent = [variation_and_noise(full[:, h], ok[:, h])[0] for h in range(full.shape[1])]
+    lines = [
+        f"All 4 cameras: persistent part {' / '.join(f'{1000 * np.nanmedian(v):.1f}' for v in persistent)} mm (the learner's, per hand).",
+        "",
+        "| cameras A | cameras B | persistent in A | persistent in B | shared by A and B | frames shared (median over bones) |",
+        "|---|---|---|---|---|---:|",
+    ]
+    for partner in names[1:]:
+        a = [names[0], partner]
+        b = [n for n in names if n not in a]
+        (da, oka), (db, okb) = (_bone_deviations(rig.subset(c), detections.select_cameras(c), config) for c in (a, b))
+        within = [[variation_and_noise(d[:, h], o[:, h])[0] for h in range(d.shape[1])] for d, o in ((da, oka), (db, okb))]
+        ta, tb = _trimmed(da, oka), _trimmed(db, okb)
+        both = np.isfinite(ta) & np.isfinite(tb)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            shared = np.sqrt(np.maximum(np.where(both, ta * tb, 0.0).sum(axis=0) / both.sum(axis=0), 0.0))  # [H, 20]
+        cell = lambda parts: " / ".join(f"{1000 * np.nanmedian(v):.1f}" for v in parts)  # noqa: E731
+        lines.append(f"| {' + '.join(a)} | {' + '.join(b)} | {cell(within[0])} | {cell(within[1])} | {cell(shared)} | {np.median(both.sum(axis=0)):.0f} |")
         print(lines[-1], flush=True)
     return lines
 
@@ -83,7 +142,12 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=150)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-write", action="store_true")
+    parser.add_argument("--real-only", action="store_true", help="the real recording's part alone (no write)")
     args = parser.parse_args()
+    if args.real_only:
+        real_recording()
+        camera_halves()
+        return
     started = time.perf_counter()
     rows = []
     for name, sequence in all_scenes(args.frames, args.seed):
@@ -113,6 +177,7 @@ def main() -> None:
     table = "\n".join(lines)
     print("\n" + table + "\n\n" + summary, flush=True)
     real = real_recording()
+    halves = camera_halves()
     print(f"{time.perf_counter() - started:.0f} s")
     if args.no_write:
         return
@@ -123,8 +188,14 @@ def main() -> None:
         "with its learnt motion noise, `bone_sigma` and `palm_sigma` both at each fixed value, then both null (learnt per "
         "hand and pair, shape_noise.py; the default). MPJPE (mm):\n\n" + table + f"\n\n{summary}\n\n"
         "The real caliscope recording (4 webcams, 267 frames): each camera left out in turn, batch from the other 3 "
-        "projected into it, the median distance to its detections (px; bench_single_view.py's held-out error):\n\n"
+        "projected into it, the median distance to its detections (px; bench_single_view.py's held-out error); the bone spread "
+        "of batch from all 4 (bench_eval.py's: the median over bones of the interquartile range of each bone's length over "
+        "frames); the bone sigmas batch used:\n\n"
         + "\n".join(real)
+        + "\n\nWhere the learner's persistent part comes from on that recording (`camera_halves`: the cameras split into two "
+        "pairs, each pair's own DLT; a part the two pairs share lies in the hand's joint centres, a part they do not in each "
+        "camera's detections), mm, median over bones, per hand:\n\n"
+        + "\n".join(halves)
     )
     write_section("bench_shape_prior", body)
 
