@@ -104,36 +104,46 @@ def _trimmed(deviations: np.ndarray, ok: np.ndarray) -> np.ndarray:
     return np.where(np.abs(r) <= TRIM_SIGMAS * _MAD_TO_SIGMA * np.nanmedian(np.abs(r), axis=0), r, np.nan)
 
 
-def camera_halves() -> list[str]:
-    """Whether the learner's persistent part on the real recording lies in the hand's joint
-    centres (seen alike by any cameras) or in each camera's detections: for each split of the 4
-    cameras into two pairs, the persistent part (the learner's lag-1 moment) in each pair's own
-    DLT, and the part the two pairs share (their deviations' covariance in the same frames;
-    independent detector errors do not covary), median over bones (mm), per hand."""
-    rig = read_rig(CALISCOPE / "calibration.toml")
-    detections = read_caliscope_holistic(CALISCOPE / "detections_holistic.csv", rig.names)
+def camera_halves(frames: int, seed: int) -> list[str]:
+    """Whether the learner's persistent part lies in the hand's joint centres (seen alike by any
+    cameras) or in each camera's detections: the cameras split into two disjoint sets (the real
+    recording's 4 in each of its three ways into pairs; a simulated scene's 12 into the even and
+    the odd ones), the persistent part (the learner's lag-1 moment) in each set's own DLT, and the
+    part the two share (their deviations' covariance in the same frames; independent detector
+    errors do not covary), median over bones (mm), per hand. The simulated scenes, whose bones
+    are rigid or vary by a known share, show what each reads where the truth is known."""
     config = EstimatorConfig()
-    names = list(rig.names)
-    full, ok = _bone_deviations(rig, detections, config)
-    persistent = [variation_and_noise(full[:, h], ok[:, h])[0] for h in range(full.shape[1])]
+    rig = read_rig(CALISCOPE / "calibration.toml")
+    recordings = [("caliscope", rig, read_caliscope_holistic(CALISCOPE / "detections_holistic.csv", rig.names), None)]
+    for name, level_name, variation in (("L1", "L1", 0.0), BONE_VARIANTS[1]):
+        spec = level(level_name)
+        sequence = simulate_operating_room(dataclasses.replace(spec, scene=dataclasses.replace(spec.scene, bone_variation=variation)), frames=frames, seed=seed)
+        truth = [np.nanmedian(np.nanstd(pair_distances(sequence.truth[:, h], BONES), axis=0)) for h in range(sequence.truth.shape[1])]
+        recordings.append((name, sequence.rig, sequence.detections, truth))
     lines = [
-        f"All 4 cameras: persistent part {' / '.join(f'{1000 * np.nanmedian(v):.1f}' for v in persistent)} mm (the learner's, per hand).",
-        "",
-        "| cameras A | cameras B | persistent in A | persistent in B | shared by A and B | frames shared (median over bones) |",
-        "|---|---|---|---|---|---:|",
+        "| recording | cameras A | cameras B | persistent, all cameras | persistent in A | persistent in B | shared by A and B | true bone spread (std) | frames shared |",
+        "|---|---|---|---|---|---|---|---|---:|",
     ]
-    for partner in names[1:]:
-        a = [names[0], partner]
-        b = [n for n in names if n not in a]
-        (da, oka), (db, okb) = (_bone_deviations(rig.subset(c), detections.select_cameras(c), config) for c in (a, b))
-        within = [[variation_and_noise(d[:, h], o[:, h])[0] for h in range(d.shape[1])] for d, o in ((da, oka), (db, okb))]
-        ta, tb = _trimmed(da, oka), _trimmed(db, okb)
-        both = np.isfinite(ta) & np.isfinite(tb)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            shared = np.sqrt(np.maximum(np.where(both, ta * tb, 0.0).sum(axis=0) / both.sum(axis=0), 0.0))  # [H, 20]
-        cell = lambda parts: " / ".join(f"{1000 * np.nanmedian(v):.1f}" for v in parts)  # noqa: E731
-        lines.append(f"| {' + '.join(a)} | {' + '.join(b)} | {cell(within[0])} | {cell(within[1])} | {cell(shared)} | {np.median(both.sum(axis=0)):.0f} |")
-        print(lines[-1], flush=True)
+    cell = lambda parts: " / ".join(f"{1000 * np.nanmedian(v):.1f}" for v in parts)  # noqa: E731
+    for name, rig, detections, truth in recordings:
+        names = list(rig.names)
+        splits = [[names[0], partner] for partner in names[1:]] if len(names) == 4 else [names[::2]]
+        full, ok = _bone_deviations(rig, detections, config)
+        persistent = [variation_and_noise(full[:, h], ok[:, h])[0] for h in range(full.shape[1])]
+        for a in splits:
+            b = [n for n in names if n not in a]
+            (da, oka), (db, okb) = (_bone_deviations(rig.subset(c), detections.select_cameras(c), config) for c in (a, b))
+            within = [[variation_and_noise(d[:, h], o[:, h])[0] for h in range(d.shape[1])] for d, o in ((da, oka), (db, okb))]
+            ta, tb = _trimmed(da, oka), _trimmed(db, okb)
+            both = np.isfinite(ta) & np.isfinite(tb)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                shared = np.sqrt(np.maximum(np.where(both, ta * tb, 0.0).sum(axis=0) / both.sum(axis=0), 0.0))  # [H, 20]
+            sets = (" + ".join(a), " + ".join(b)) if len(names) == 4 else ("even", "odd")
+            lines.append(
+                f"| {name} | {sets[0]} | {sets[1]} | {cell(persistent)} | {cell(within[0])} | {cell(within[1])} | {cell(shared)} "
+                f"| {'unknown' if truth is None else cell(truth)} | {np.median(both.sum(axis=0)):.0f} |"
+            )
+            print(lines[-1], flush=True)
     return lines
 
 
@@ -146,7 +156,7 @@ def main() -> None:
     args = parser.parse_args()
     if args.real_only:
         real_recording()
-        camera_halves()
+        camera_halves(args.frames, args.seed)
         return
     started = time.perf_counter()
     rows = []
@@ -177,7 +187,7 @@ def main() -> None:
     table = "\n".join(lines)
     print("\n" + table + "\n\n" + summary, flush=True)
     real = real_recording()
-    halves = camera_halves()
+    halves = camera_halves(args.frames, args.seed)
     print(f"{time.perf_counter() - started:.0f} s")
     if args.no_write:
         return
@@ -192,9 +202,9 @@ def main() -> None:
         "of batch from all 4 (bench_eval.py's: the median over bones of the interquartile range of each bone's length over "
         "frames); the bone sigmas batch used:\n\n"
         + "\n".join(real)
-        + "\n\nWhere the learner's persistent part comes from on that recording (`camera_halves`: the cameras split into two "
-        "pairs, each pair's own DLT; a part the two pairs share lies in the hand's joint centres, a part they do not in each "
-        "camera's detections), mm, median over bones, per hand:\n\n"
+        + "\n\nWhere the learner's persistent part comes from (`camera_halves`: the cameras split into two disjoint sets, each "
+        "set's own DLT; a part the two share lies in the hand's joint centres, a part they do not in each camera's detections; "
+        "on that recording and on two simulated scenes, rigid bones and 6% variation), mm, median over bones, per hand:\n\n"
         + "\n".join(halves)
     )
     write_section("bench_shape_prior", body)
