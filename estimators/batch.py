@@ -5,7 +5,8 @@ from weighted-DLT initial values; consecutive windows share ``batch_overlap`` fr
 with linear weights, so memory stays bounded by the window however long the recording is.
 Windows can be solved in worker processes (GTSAM holds the GIL while it solves). With a
 heavy-tailed ``temporal_kernel`` each window's temporal factors are reweighted from its solution
-and it is solved again (temporal_kernel.py).
+and it is solved again (temporal_kernel.py). Levenberg-Marquardt linearises the projections in
+bulk (bulk_lm.py); GNC, which reweights factors itself, runs GTSAM's optimiser on the whole graph.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from typing import Callable
 import gtsam
 import numpy as np
 
+from . import bulk_lm
 from .camera import Rig
 from .config import EstimatorConfig
 from .factors import KERNEL_DEFAULTS, FactorBuilder, joint_key
@@ -33,6 +35,9 @@ from .temporal_kernel import REWEIGHT_ROUNDS, temporal_residuals, temporal_weigh
 # climb through 6-10 solves that all gave the same trial cost (simulated L2) before reaching a
 # damping that mattered.
 MIN_LM_LAMBDA = 1.0
+# Levenberg-Marquardt stops when an iteration lowers the cost by less than this (or by less than
+# the config's relative_error_tol).
+ABSOLUTE_ERROR_TOL = 1e-9
 # Fewer projections than this (all windows together) are solved in this process even when
 # ``workers`` > 1: starting the pool and sending the problems across costs more than it saves
 # (measured: 60 frames x 4 cameras x 2 hands, 10,080 observations in 2 windows, took 2.2-3.0 s
@@ -63,11 +68,12 @@ class WindowProblem:
 
 
 def build_graph(
-    problem: WindowProblem, temporal_weights: np.ndarray | None = None
+    problem: WindowProblem, temporal_weights: np.ndarray | None = None, *, projections: bool = True
 ) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values, list[int]]:
     """The window's factor graph, its initial values and the indices of its non-projection
     factors (the known inliers for GNC). temporal_weights [W, H, 21]: each temporal factor's
-    precision's factor, by its last frame (a heavy-tailed kernel's; None: 1)."""
+    precision's factor, by its last frame (a heavy-tailed kernel's; None: 1). projections:
+    False leaves the projection factors out (:func:`bulk_projections` stands for them)."""
     cfg = problem.config
     W, H = problem.present.shape
     builder = FactorBuilder(problem.rig, cfg, H, problem.sigma_px)
@@ -91,7 +97,8 @@ def build_graph(
                 values.insert(key, problem.init[t, h, j])
                 if origin is not None:
                     origin.insert(key, zero)
-        builder.add_projections(graph, t, problem.pixels[t], problem.confidence[t], hands)
+        if projections:
+            builder.add_projections(graph, t, problem.pixels[t], problem.confidence[t], hands)
         start = graph.size()
         for h in np.flatnonzero(hands).tolist():
             builder.add_skeleton(graph, t, h, problem.bones[h], problem.palms[h], problem.bone_sigmas[h], problem.palm_sigmas[h])
@@ -113,32 +120,49 @@ def build_graph(
     return graph, values, known_inliers
 
 
+def bulk_projections(problem: WindowProblem) -> bulk_lm.BulkProjections:
+    """The window's projection factors as arrays, for its variables in key order (present
+    (frame, hand) pairs row-major, then joints): exactly the factors build_graph adds."""
+    W, H = problem.present.shape
+    ts, hs = np.nonzero(problem.present)
+    C = problem.confidence.shape[1]
+    pixels = problem.pixels[ts, :, hs].transpose(1, 0, 2, 3).reshape(C, -1, 2)  # [C, N, 2]
+    confidence = problem.confidence[ts, :, hs].transpose(1, 0, 2).reshape(C, -1)  # [C, N]
+    keys = (((ts * H + hs) * NUM_JOINTS)[:, None] + np.arange(NUM_JOINTS)).ravel().tolist()
+    builder = FactorBuilder(problem.rig, problem.config, H, problem.sigma_px)
+    return bulk_lm.BulkProjections(builder, pixels, confidence, keys)
+
+
 def solve_window(problem: WindowProblem) -> tuple[np.ndarray, np.ndarray | None, dict]:
     """-> optimised joints [W, H, 21, 3] (NaN where absent), covariances or None, figures."""
     cfg = problem.config
     started = time.perf_counter()
-    graph, values, known_inliers = build_graph(problem)
+    bulk = cfg.robust_kernel != "gnc"
+    graph, values, known_inliers = build_graph(problem, projections=not bulk)
+    projections = bulk_projections(problem) if bulk else None
     built = time.perf_counter()
     W, H = problem.present.shape
     out = np.full((W, H, NUM_JOINTS, 3), np.nan)
     covariance = np.full((W, H, NUM_JOINTS, 3, 3), np.nan) if cfg.compute_covariance else None
-    figures = {"factors": graph.size(), "variables": values.size(), "build_s": built - started}
+    factors = graph.size() + (projections.count() if bulk else 0)
+    figures = {"factors": factors, "variables": values.size(), "build_s": built - started}
     if values.size() == 0:
         figures["solve_s"] = 0.0
         return out, covariance, figures
-    result, figures["iterations"] = _optimise(graph, values, known_inliers, cfg)
+    result, figures["iterations"] = _optimise(graph, values, known_inliers, projections, cfg)
     # Every value is a joint, in key order: present (frame, hand) pairs row-major, then joints.
     out[problem.present] = gtsam.utilities.extractPoint3(result).reshape(-1, NUM_JOINTS, 3)
     if cfg.temporal_kernel != "gaussian" and cfg.motion_model != "none":
         for _ in range(REWEIGHT_ROUNDS):
             residuals = temporal_residuals(out, problem.times, problem.links, cfg.motion_model, problem.motion_sigmas)
-            graph, _, known_inliers = build_graph(problem, temporal_weights(cfg.temporal_kernel, residuals))
-            result, iterations = _optimise(graph, result, known_inliers, cfg)
+            graph, _, known_inliers = build_graph(problem, temporal_weights(cfg.temporal_kernel, residuals), projections=not bulk)
+            result, iterations = _optimise(graph, result, known_inliers, projections, cfg)
             out[problem.present] = gtsam.utilities.extractPoint3(result).reshape(-1, NUM_JOINTS, 3)
             if figures["iterations"] is not None:
                 figures["iterations"] += iterations
     if cfg.compute_covariance:
-        marginals = gtsam.Marginals(graph, result)
+        # Bulk: the same Gauss-Newton system at the solution as the whole graph's.
+        marginals = gtsam.Marginals(bulk_lm.linear_system(graph, result, projections), result) if bulk else gtsam.Marginals(graph, result)
         for t, h in zip(*np.nonzero(problem.present)):
             for j in range(NUM_JOINTS):
                 covariance[t, h, j] = marginals.marginalCovariance(joint_key(t, h, j, H))
@@ -146,26 +170,35 @@ def solve_window(problem: WindowProblem) -> tuple[np.ndarray, np.ndarray | None,
     return out, covariance, figures
 
 
-def _optimise(graph, values, known_inliers: list[int], cfg: EstimatorConfig) -> tuple[gtsam.Values, int | None]:
-    """Levenberg-Marquardt (or GNC over it) from ``values``: the solution and its iterations
-    (None under GNC)."""
+def lm_params(cfg: EstimatorConfig) -> gtsam.LevenbergMarquardtParams:
+    """GTSAM's Levenberg-Marquardt parameters for the batch (the bulk loop mirrors them)."""
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(cfg.max_iterations)
     params.setRelativeErrorTol(cfg.relative_error_tol)
-    params.setAbsoluteErrorTol(1e-9)
+    params.setAbsoluteErrorTol(ABSOLUTE_ERROR_TOL)
     params.setlambdaInitial(MIN_LM_LAMBDA)
     params.setlambdaLowerBound(MIN_LM_LAMBDA)
-    if cfg.robust_kernel == "gnc":
-        gnc_params = gtsam.GncLMParams(params)
-        gnc_params.setLossType(gtsam.GncLossType.TLS)
-        gnc_params.setKnownInliers(known_inliers)
-        gnc_params.setAllowNonNoiseModelFactors(True)  # the linear constant-velocity factors
-        optimizer = gtsam.GncLMOptimizer(graph, values, gnc_params)
-        threshold = cfg.robust_threshold if cfg.robust_threshold is not None else KERNEL_DEFAULTS["gnc"]
-        optimizer.setInlierCostThresholds(0.5 * threshold**2)
-        return optimizer.optimize(), None
-    optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
-    return optimizer.optimize(), optimizer.iterations()
+    return params
+
+
+def _optimise(
+    graph, values, known_inliers: list[int], projections: bulk_lm.BulkProjections | None, cfg: EstimatorConfig
+) -> tuple[gtsam.Values, int | None]:
+    """Levenberg-Marquardt in bulk, where ``projections`` stand for the projection factors left
+    out of ``graph``; else (GNC, which reweights the projection factors itself) GNC over GTSAM's
+    Levenberg-Marquardt on the whole graph. From ``values``: the solution and its iterations
+    (None under GNC)."""
+    if projections is not None:
+        settings = bulk_lm.LMSettings(cfg.max_iterations, cfg.relative_error_tol, ABSOLUTE_ERROR_TOL, MIN_LM_LAMBDA, MIN_LM_LAMBDA)
+        return bulk_lm.optimise(graph, values, projections, settings)
+    gnc_params = gtsam.GncLMParams(lm_params(cfg))
+    gnc_params.setLossType(gtsam.GncLossType.TLS)
+    gnc_params.setKnownInliers(known_inliers)
+    gnc_params.setAllowNonNoiseModelFactors(True)  # the linear constant-velocity factors
+    optimizer = gtsam.GncLMOptimizer(graph, values, gnc_params)
+    threshold = cfg.robust_threshold if cfg.robust_threshold is not None else KERNEL_DEFAULTS["gnc"]
+    optimizer.setInlierCostThresholds(0.5 * threshold**2)
+    return optimizer.optimize(), None
 
 
 def window_bounds(n_frames: int, window: int, overlap: int) -> list[tuple[int, int]]:

@@ -155,25 +155,54 @@ class FactorBuilder:
         joint's index [M] (ascending), the rows' Jacobians [M, 2, 3] and right-hand sides
         [M, 2]. Several hands in one call cost about what one does (numpy's per-call cost is
         most of it); each hand's numbers are the ones its own call gives, bit for bit."""
-        # Camera coordinates a hand at a time: a matrix product's rounding may follow its size.
-        camera = np.concatenate([p @ self._R_T + self._t[:, None] for p in np.split(points, len(points) // NUM_JOINTS)], axis=1)
-        usable = (confidence > 0) & (camera[..., 2] > 0)  # GTSAM's camera refuses a point behind it
-        js, cs = np.nonzero(usable.T)  # grouped by joint
-        x, y, z = camera[cs, js].T
+        js, cs, camera, sigma, whitened = self._whitened_projections(pixels, confidence, points)
+        x, y, z = camera.T
         # d(pixel) / d(point) = K2 [[1/z, 0, -x/z^2], [0, 1/z, -y/z^2]] R
-        K2 = self._K2[cs]
         normalised = np.zeros((len(cs), 2, 3))
         normalised[:, 0, 0] = normalised[:, 1, 1] = 1.0 / z
         normalised[:, 0, 2], normalised[:, 1, 2] = -x / z**2, -y / z**2
-        jacobian = K2 @ normalised @ self._R[cs]  # [M, 2, 3]
-        projected = (K2 @ np.stack([x / z, y / z], axis=-1)[..., None])[..., 0] + self._principal[cs]
-        levels = np.clip(np.rint(confidence[cs, js] * _CONFIDENCE_LEVELS), 1, _CONFIDENCE_LEVELS)
-        sigma = self.sigma_px / np.sqrt(levels / _CONFIDENCE_LEVELS)
-        whitened = (projected - pixels[cs, js]) / sigma[:, None]
+        jacobian = self._K2[cs] @ normalised @ self._R[cs]  # [M, 2, 3]
         # The whitened system's rows: GTSAM's Robust noise scales a factor's rows by the square
         # root of its kernel weight.
         root_weight = np.sqrt(self._kernel_weight(np.sqrt(np.einsum("ni,ni->n", whitened, whitened))))
         return js, jacobian * (root_weight / sigma)[:, None, None], -whitened * root_weight[:, None]
+
+    def projection_cost(self, pixels: np.ndarray, confidence: np.ndarray, points: np.ndarray) -> float:
+        """The summed error (GTSAM's ``graph.error``) of the :meth:`add_projections` factors of
+        N joints at ``points`` [N, 3]: pixels [C, N, 2] undistorted, confidence [C, N] (0 =
+        unused). A point behind a camera costs what GTSAM's TriangulationFactor charges for
+        it: an error of 2 fx in both coordinates."""
+        _, _, _, _, whitened = self._whitened_projections(pixels, confidence, points)
+        cost = self._kernel_loss(np.sqrt(np.einsum("ni,ni->n", whitened, whitened))).sum()
+        behind = self._camera_coordinates(points)[..., 2] <= 0
+        cs, js = np.nonzero((confidence > 0) & behind)
+        if len(cs):
+            sigma = self._sigma(confidence[cs, js])
+            cost += self._kernel_loss(np.sqrt(2.0) * 2.0 * self._K2[cs, 0, 0] / sigma).sum()
+        return float(cost)
+
+    def _camera_coordinates(self, points: np.ndarray) -> np.ndarray:
+        """Points [N, 3] (21 per hand) in every camera's frame: [C, N, 3]."""
+        # A hand at a time: a matrix product's rounding may follow its size.
+        return np.concatenate([p @ self._R_T + self._t[:, None] for p in np.split(points, len(points) // NUM_JOINTS)], axis=1)
+
+    def _sigma(self, confidence: np.ndarray) -> np.ndarray:
+        """Pixel sigmas of observations of these confidences (quantised as the factors' are)."""
+        levels = np.clip(np.rint(confidence * _CONFIDENCE_LEVELS), 1, _CONFIDENCE_LEVELS)
+        return self.sigma_px / np.sqrt(levels / _CONFIDENCE_LEVELS)
+
+    def _whitened_projections(self, pixels: np.ndarray, confidence: np.ndarray, points: np.ndarray) -> tuple:
+        """Per usable (joint, view) in front of its camera, grouped by joint: the joint's index
+        [M], the camera's [M], the point in camera coordinates [M, 3], the pixel sigma [M] and
+        the whitened error (projected - measured) / sigma [M, 2]."""
+        camera = self._camera_coordinates(points)
+        usable = (confidence > 0) & (camera[..., 2] > 0)  # GTSAM's camera refuses a point behind it
+        js, cs = np.nonzero(usable.T)  # grouped by joint
+        in_camera = camera[cs, js]
+        x, y, z = in_camera.T
+        projected = (self._K2[cs] @ np.stack([x / z, y / z], axis=-1)[..., None])[..., 0] + self._principal[cs]
+        sigma = self._sigma(confidence[cs, js])
+        return js, cs, in_camera, sigma, (projected - pixels[cs, js]) / sigma[:, None]
 
     def hands_projection_rows(self, pixels: np.ndarray, confidence: np.ndarray, points: np.ndarray) -> list[tuple]:
         """:meth:`projection_rows` of K hands in one call, split per hand (joints 0-20 each):
@@ -197,6 +226,20 @@ class FactorBuilder:
         if self.kernel == "geman_mcclure":
             return k**4 / (k**2 + error**2) ** 2
         return np.ones_like(error)
+
+    def _kernel_loss(self, error: np.ndarray) -> np.ndarray:
+        """The configured kernel's loss of whitened errors (GTSAM's mEstimator loss; 0.5 e^2
+        without a kernel, and under GNC, whose factors are plain)."""
+        k = self.kernel_threshold
+        if self.kernel == "huber":
+            return np.where(error <= k, 0.5 * error**2, k * error - 0.5 * k**2)
+        if self.kernel == "cauchy":
+            return 0.5 * k**2 * np.log1p((error / k) ** 2)
+        if self.kernel == "tukey":
+            return np.where(error <= k, k**2 / 6.0 * (1.0 - (1.0 - (error / k) ** 2) ** 3), k**2 / 6.0)
+        if self.kernel == "geman_mcclure":
+            return 0.5 * k**2 * error**2 / (k**2 + error**2)
+        return 0.5 * error**2
 
     def _unit_noise(self, rows: int):
         noise = self._unit_by_rows.get(rows)

@@ -1,0 +1,162 @@
+"""Levenberg-Marquardt for a batch window whose projections are linearised in bulk.
+
+The projections are about 90% of a window's factors (one TriangulationFactor per joint and
+view). GTSAM linearises each in C++ but then eliminates ~150k small factors per step. Here all
+projections are linearised in one numpy pass per iteration, kernel weights included (IRLS:
+exactly what GTSAM's Robust noise does when it linearises), and summed per joint into ONE 3x3
+HessianFactor (J^T W J, J^T W r, r^T W r: the same Gauss-Newton system). GTSAM linearises the
+rest of the graph (skeleton, priors, temporal factors) and eliminates the sum (COLAMD).
+
+The loop is GTSAM's LevenbergMarquardtOptimizer (LevenbergMarquardtOptimizer.cpp and
+internal/LevenbergMarquardtState.h, GTSAM 4.3) with the batch's parameters: lambda added to
+every variable's diagonal (here folded into its unary factor), a fixed factor of 10 up and down
+with a floor, a step accepted where its model fidelity exceeds 1e-3, the true nonlinear robust
+cost to judge it (projections in numpy with the kernel's rho, the rest with ``graph.error``),
+and the same relative/absolute error stopping rule and maximum of iterations. It reaches
+GTSAM's optimum to rounding (tests/estimators/test_bulk_lm.py; docs/benchmarks.md, "Batch
+speed against the reference optimiser").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+
+from .factors import FactorBuilder
+
+# GTSAM's LevenbergMarquardtParams defaults, which the batch keeps.
+LAMBDA_FACTOR = 10.0
+LAMBDA_UPPER_BOUND = 1e5
+MIN_MODEL_FIDELITY = 1e-3
+
+
+@dataclass(frozen=True)
+class LMSettings:
+    """The batch's Levenberg-Marquardt parameters (GTSAM's names)."""
+
+    max_iterations: int
+    relative_error_tol: float
+    absolute_error_tol: float
+    lambda_initial: float
+    lambda_lower_bound: float
+
+
+class BulkProjections:
+    """A window's projection factors as arrays, for N joint variables (21 per hand, in key
+    order): pixels [C, N, 2] undistorted, confidence [C, N] (0 = unused), keys [N] (every
+    variable's GTSAM key, ascending, as ``gtsam.utilities.extractPoint3`` orders them)."""
+
+    def __init__(self, builder: FactorBuilder, pixels: np.ndarray, confidence: np.ndarray, keys: list[int]):
+        self.builder = builder
+        self.pixels = pixels
+        self.confidence = confidence
+        self.keys = keys
+
+    def count(self) -> int:
+        """The number of projection factors these stand for."""
+        return int(np.count_nonzero(self.confidence > 0))
+
+    def cost(self, points: np.ndarray) -> float:
+        """Their summed robust error at ``points`` [N, 3] (GTSAM's graph.error of the factors)."""
+        return self.builder.projection_cost(self.pixels, self.confidence, points)
+
+    def normal_equations(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Linearised at ``points`` [N, 3], per joint: the information G [N, 3, 3], the linear
+        term g [N, 3] and the constant f [N] of 0.5 (f - 2 g.d + d.G.d), the kernel-weighted
+        squared error of the step d (zeros for a joint no camera sees)."""
+        js, rows_a, rows_b = self.builder.projection_rows(self.pixels, self.confidence, points)
+        n = len(points)
+        G, g, f = np.zeros((n, 3, 3)), np.zeros((n, 3)), np.zeros(n)
+        if len(js):
+            joints, starts = np.unique(js, return_index=True)  # js is grouped by joint
+            G[joints] = np.add.reduceat(np.einsum("mri,mrj->mij", rows_a, rows_a), starts)
+            g[joints] = np.add.reduceat(np.einsum("mri,mr->mi", rows_a, rows_b), starts)
+            f[joints] = np.add.reduceat(np.einsum("mr,mr->m", rows_b, rows_b), starts)
+        return G, g, f
+
+    def factors(self, G: np.ndarray, g: np.ndarray, f: np.ndarray, damping: float = 0.0) -> list[gtsam.HessianFactor]:
+        """One unary HessianFactor per joint of :meth:`normal_equations`' terms, ``damping``
+        added to its diagonal (Levenberg-Marquardt's lambda)."""
+        damped = G + damping * np.eye(3) if damping else G
+        return [gtsam.HessianFactor(key, Gi, gi, fi) for key, Gi, gi, fi in zip(self.keys, damped, g, f.tolist())]
+
+
+def linear_system(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, projections: BulkProjections) -> gtsam.GaussianFactorGraph:
+    """The whole window's Gauss-Newton system at ``values``: ``graph`` (everything but the
+    projections) linearised by GTSAM, plus the projections' per-joint factors."""
+    linear = graph.linearize(values)
+    for factor in projections.factors(*projections.normal_equations(_points(values))):
+        linear.push_back(factor)
+    return linear
+
+
+def optimise(
+    graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, projections: BulkProjections, settings: LMSettings
+) -> tuple[gtsam.Values, int]:
+    """Levenberg-Marquardt on ``graph`` plus ``projections`` from ``values`` (exactly the
+    variables of ``projections.keys``): the solution and its (accepted) iterations."""
+    lam, iterations = settings.lambda_initial, 0
+    error = _cost(graph, values, projections)
+    if error <= 0.0:
+        return values, iterations
+    ordering = None
+    while iterations < settings.max_iterations:
+        previous = error
+        # One outer iteration: linearise, then raise lambda until a step is accepted or useless.
+        linear = graph.linearize(values)
+        G, g, f = projections.normal_equations(_points(values))
+        zero = None
+        while True:
+            damped = gtsam.GaussianFactorGraph()
+            damped.push_back(linear)
+            for factor in projections.factors(G, g, f, lam):  # every variable's: damps them all
+                damped.push_back(factor)
+            if ordering is None:  # the structure stays: one ordering serves every step
+                ordering = gtsam.Ordering.ColamdGaussianFactorGraph(damped)
+            delta = damped.optimize(ordering)
+            if zero is None:
+                zero = gtsam.VectorValues.Zero(delta)
+            d = delta.vector().reshape(-1, 3)  # key order
+            old_linear = linear.error(zero) + 0.5 * f.sum()
+            new_linear = linear.error(delta) + 0.5 * (f - 2 * np.einsum("ni,ni->n", g, d) + np.einsum("ni,nij,nj->n", d, G, d)).sum()
+            linear_change = old_linear - new_linear
+            accepted = stop = False
+            if linear_change >= 0:
+                trial = values.retract(delta)
+                trial_error = _cost(graph, trial, projections)
+                change = error - trial_error
+                if linear_change > np.finfo(float).eps * old_linear:
+                    accepted = change / linear_change > MIN_MODEL_FIDELITY
+                stop = abs(change) < settings.relative_error_tol * error
+            if accepted:
+                values, error = trial, trial_error
+                lam = max(settings.lambda_lower_bound, lam / LAMBDA_FACTOR)
+                iterations += 1
+                break
+            if stop:
+                break
+            lam *= LAMBDA_FACTOR
+            if lam >= LAMBDA_UPPER_BOUND:
+                break
+        if not np.isfinite(previous) or _converged(previous, error, settings):
+            break
+    return values, iterations
+
+
+def _converged(previous: float, error: float, settings: LMSettings) -> bool:
+    """GTSAM's checkConvergence (errorTol 0)."""
+    if error <= 0.0:
+        return True
+    decrease = previous - error
+    return decrease / previous <= settings.relative_error_tol or decrease <= settings.absolute_error_tol
+
+
+def _cost(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, projections: BulkProjections) -> float:
+    return graph.error(values) + projections.cost(_points(values))
+
+
+def _points(values: gtsam.Values) -> np.ndarray:
+    return gtsam.utilities.extractPoint3(values).reshape(-1, 3)
+
