@@ -1,5 +1,6 @@
-"""Where one batch estimate's time goes: its stages, cProfile's top entries, Levenberg-Marquardt's
-iterations (linearise against solve, from GTSAM's own summary).
+"""Where one batch estimate's time goes: its stages, cProfile's top entries, and for comparison
+GTSAM's own Levenberg-Marquardt on the window's whole graph (projection factors included: the
+path batch took before bulk_lm.py), with its per-iteration summary (linearise against solve).
 
     OPENBLAS_NUM_THREADS=1 python bench/profile_batch.py [--frames 300] [--top 25]
 
@@ -44,13 +45,13 @@ def main() -> None:
     core.estimate(rig, detections, method="batch", config=config)
     profile.disable()
     pstats.Stats(profile).sort_stats("tottime").print_stats(args.top)
-    # The one window's solve again, with GTSAM's per-iteration summary (lin_time, solve_time).
+    # The one window's whole graph under GTSAM's optimiser, with its per-iteration summary.
     prepared = prepare_recording(rig, detections, config)
     tri = prepared.triangulation
     init, filled = initial_values(tri.points, tri.valid, prepared.present, prepared.links, detections.hands, prepared.bone_lengths)
     problem = batch.BatchSmoother(rig, config)._window(prepared, init, filled, 0, args.frames)
     graph, values, _ = batch.build_graph(problem)
-    params = batch._lm_params(config)
+    params = batch.lm_params(config)
     params.setVerbosityLM("SUMMARY")
     gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
 

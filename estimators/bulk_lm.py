@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
-from .factors import FactorBuilder
+from .factors import FactorBuilder, ProjectionErrors
 
 # GTSAM's LevenbergMarquardtParams defaults, which the batch keeps.
 LAMBDA_FACTOR = 10.0
@@ -58,19 +58,25 @@ class BulkProjections:
         """The number of projection factors these stand for."""
         return int(np.count_nonzero(self.confidence > 0))
 
-    def cost(self, points: np.ndarray) -> float:
-        """Their summed robust error at ``points`` [N, 3] (GTSAM's graph.error of the factors)."""
-        return self.builder.projection_cost(self.pixels, self.confidence, points)
+    def errors(self, points: np.ndarray) -> ProjectionErrors:
+        """Their errors at ``points`` [N, 3] (for :meth:`cost` and :meth:`normal_equations`)."""
+        return self.builder.projection_errors(self.pixels, self.confidence, points)
 
-    def normal_equations(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Linearised at ``points`` [N, 3], per joint: the information G [N, 3, 3], the linear
-        term g [N, 3] and the constant f [N] of 0.5 (f - 2 g.d + d.G.d), the kernel-weighted
-        squared error of the step d (zeros for a joint no camera sees)."""
-        js, rows_a, rows_b = self.builder.projection_rows(self.pixels, self.confidence, points)
+    def cost(self, errors: ProjectionErrors) -> float:
+        """Their summed robust error (GTSAM's graph.error of the factors) at ``errors``' point."""
+        return self.builder.projection_cost(errors)
+
+    def normal_equations(self, points: np.ndarray, errors: ProjectionErrors) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Linearised at ``points`` [N, 3] (whose :meth:`errors` ``errors`` are), per joint: the
+        information G [N, 3, 3], the linear term g [N, 3] and the constant f [N] of
+        0.5 (f - 2 g.d + d.G.d), the kernel-weighted squared error of the step d (zeros for a
+        joint no camera sees)."""
+        js, rows_a, rows_b = self.builder.projection_rows(self.pixels, self.confidence, points, errors)
         n = len(points)
         G, g, f = np.zeros((n, 3, 3)), np.zeros((n, 3)), np.zeros(n)
         if len(js):
-            joints, starts = np.unique(js, return_index=True)  # js is grouped by joint
+            starts = np.concatenate([[0], np.flatnonzero(np.diff(js)) + 1])  # js is grouped by joint
+            joints = js[starts]
             G[joints] = np.add.reduceat(np.einsum("mri,mrj->mij", rows_a, rows_a), starts)
             g[joints] = np.add.reduceat(np.einsum("mri,mr->mi", rows_a, rows_b), starts)
             f[joints] = np.add.reduceat(np.einsum("mr,mr->m", rows_b, rows_b), starts)
@@ -87,7 +93,8 @@ def linear_system(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, proje
     """The whole window's Gauss-Newton system at ``values``: ``graph`` (everything but the
     projections) linearised by GTSAM, plus the projections' per-joint factors."""
     linear = graph.linearize(values)
-    for factor in projections.factors(*projections.normal_equations(_points(values))):
+    points = _points(values)
+    for factor in projections.factors(*projections.normal_equations(points, projections.errors(points))):
         linear.push_back(factor)
     return linear
 
@@ -98,7 +105,9 @@ def optimise(
     """Levenberg-Marquardt on ``graph`` plus ``projections`` from ``values`` (exactly the
     variables of ``projections.keys``): the solution and its (accepted) iterations."""
     lam, iterations = settings.lambda_initial, 0
-    error = _cost(graph, values, projections)
+    points = _points(values)
+    errors = projections.errors(points)
+    error = graph.error(values) + projections.cost(errors)
     if error <= 0.0:
         return values, iterations
     ordering = None
@@ -106,7 +115,7 @@ def optimise(
         previous = error
         # One outer iteration: linearise, then raise lambda until a step is accepted or useless.
         linear = graph.linearize(values)
-        G, g, f = projections.normal_equations(_points(values))
+        G, g, f = projections.normal_equations(points, errors)
         zero = None
         while True:
             damped = gtsam.GaussianFactorGraph()
@@ -125,13 +134,15 @@ def optimise(
             accepted = stop = False
             if linear_change >= 0:
                 trial = values.retract(delta)
-                trial_error = _cost(graph, trial, projections)
+                trial_points = _points(trial)
+                trial_errors = projections.errors(trial_points)  # kept for the next linearisation
+                trial_error = graph.error(trial) + projections.cost(trial_errors)
                 change = error - trial_error
                 if linear_change > np.finfo(float).eps * old_linear:
                     accepted = change / linear_change > MIN_MODEL_FIDELITY
                 stop = abs(change) < settings.relative_error_tol * error
             if accepted:
-                values, error = trial, trial_error
+                values, points, errors, error = trial, trial_points, trial_errors, trial_error
                 lam = max(settings.lambda_lower_bound, lam / LAMBDA_FACTOR)
                 iterations += 1
                 break
@@ -151,10 +162,6 @@ def _converged(previous: float, error: float, settings: LMSettings) -> bool:
         return True
     decrease = previous - error
     return decrease / previous <= settings.relative_error_tol or decrease <= settings.absolute_error_tol
-
-
-def _cost(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, projections: BulkProjections) -> float:
-    return graph.error(values) + projections.cost(_points(values))
 
 
 def _points(values: gtsam.Values) -> np.ndarray:

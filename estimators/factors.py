@@ -13,6 +13,8 @@ The optional joint-angle limits are the only Python CustomFactor (slow; off by d
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import gtsam
 import numpy as np
 
@@ -28,6 +30,21 @@ KERNEL_DEFAULTS = {"huber": 1.345, "cauchy": 2.3849, "tukey": 4.6851, "geman_mcc
 _CONFIDENCE_LEVELS = 100
 # Time-step pairs whose constant-velocity terms a builder keeps (a steady frame rate needs a few).
 MAX_CACHED_TIME_STEPS = 256
+
+
+class ProjectionErrors(NamedTuple):
+    """Projection factors' errors at a point (FactorBuilder.projection_errors). Per factor in
+    front of its camera, grouped by joint: the joint's index [M], the camera's [M], the point
+    in camera coordinates [M, 3], the pixel sigma [M], the whitened error (projected -
+    measured) / sigma [M, 2]; per factor behind its camera: the camera [B], the pixel sigma [B]."""
+
+    js: np.ndarray
+    cs: np.ndarray
+    camera: np.ndarray
+    sigma: np.ndarray
+    whitened: np.ndarray
+    behind: np.ndarray
+    behind_sigma: np.ndarray
 
 
 def joint_key(slot: int, hand: int, joint: int, n_hands: int) -> int:
@@ -148,15 +165,19 @@ class FactorBuilder:
             graph.add(gtsam.LinearContainerFactor(linear, origin))
         return len(js)
 
-    def projection_rows(self, pixels: np.ndarray, confidence: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def projection_rows(
+        self, pixels: np.ndarray, confidence: np.ndarray, points: np.ndarray, errors: ProjectionErrors | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The whitened, kernel-weighted projection rows of N joints (of one hand or several:
         21 per hand, in order) linearised at ``points`` [N, 3]: pixels [C, N, 2] undistorted,
-        confidence [C, N] (0 = unused). Returns, per usable (joint, view) grouped by joint: the
+        confidence [C, N] (0 = unused); errors: :meth:`projection_errors` of these, where
+        already computed. Returns, per usable (joint, view) grouped by joint: the
         joint's index [M] (ascending), the rows' Jacobians [M, 2, 3] and right-hand sides
         [M, 2]. Several hands in one call cost about what one does (numpy's per-call cost is
         most of it); each hand's numbers are the ones its own call gives, bit for bit."""
-        js, cs, camera, sigma, whitened = self._whitened_projections(pixels, confidence, points)
-        x, y, z = camera.T
+        errors = errors if errors is not None else self.projection_errors(pixels, confidence, points)
+        js, cs, sigma, whitened = errors.js, errors.cs, errors.sigma, errors.whitened
+        x, y, z = errors.camera.T
         # d(pixel) / d(point) = K2 [[1/z, 0, -x/z^2], [0, 1/z, -y/z^2]] R
         normalised = np.zeros((len(cs), 2, 3))
         normalised[:, 0, 0] = normalised[:, 1, 1] = 1.0 / z
@@ -167,42 +188,36 @@ class FactorBuilder:
         root_weight = np.sqrt(self._kernel_weight(np.sqrt(np.einsum("ni,ni->n", whitened, whitened))))
         return js, jacobian * (root_weight / sigma)[:, None, None], -whitened * root_weight[:, None]
 
-    def projection_cost(self, pixels: np.ndarray, confidence: np.ndarray, points: np.ndarray) -> float:
-        """The summed error (GTSAM's ``graph.error``) of the :meth:`add_projections` factors of
-        N joints at ``points`` [N, 3]: pixels [C, N, 2] undistorted, confidence [C, N] (0 =
-        unused). A point behind a camera costs what GTSAM's TriangulationFactor charges for
-        it: an error of 2 fx in both coordinates."""
-        _, _, _, _, whitened = self._whitened_projections(pixels, confidence, points)
-        cost = self._kernel_loss(np.sqrt(np.einsum("ni,ni->n", whitened, whitened))).sum()
-        behind = self._camera_coordinates(points)[..., 2] <= 0
-        cs, js = np.nonzero((confidence > 0) & behind)
-        if len(cs):
-            sigma = self._sigma(confidence[cs, js])
-            cost += self._kernel_loss(np.sqrt(2.0) * 2.0 * self._K2[cs, 0, 0] / sigma).sum()
+    def projection_cost(self, errors: ProjectionErrors) -> float:
+        """The summed error (GTSAM's ``graph.error``) of the :meth:`add_projections` factors
+        whose :meth:`projection_errors` these are. A point behind a camera costs what GTSAM's
+        TriangulationFactor charges for it: an error of 2 fx in both coordinates."""
+        cost = self._kernel_loss(np.sqrt(np.einsum("ni,ni->n", errors.whitened, errors.whitened))).sum()
+        if len(errors.behind):
+            cost += self._kernel_loss(np.sqrt(2.0) * 2.0 * self._K2[errors.behind, 0, 0] / errors.behind_sigma).sum()
         return float(cost)
 
-    def _camera_coordinates(self, points: np.ndarray) -> np.ndarray:
-        """Points [N, 3] (21 per hand) in every camera's frame: [C, N, 3]."""
-        # A hand at a time: a matrix product's rounding may follow its size.
-        return np.concatenate([p @ self._R_T + self._t[:, None] for p in np.split(points, len(points) // NUM_JOINTS)], axis=1)
-
-    def _sigma(self, confidence: np.ndarray) -> np.ndarray:
-        """Pixel sigmas of observations of these confidences (quantised as the factors' are)."""
-        levels = np.clip(np.rint(confidence * _CONFIDENCE_LEVELS), 1, _CONFIDENCE_LEVELS)
-        return self.sigma_px / np.sqrt(levels / _CONFIDENCE_LEVELS)
-
-    def _whitened_projections(self, pixels: np.ndarray, confidence: np.ndarray, points: np.ndarray) -> tuple:
-        """Per usable (joint, view) in front of its camera, grouped by joint: the joint's index
-        [M], the camera's [M], the point in camera coordinates [M, 3], the pixel sigma [M] and
-        the whitened error (projected - measured) / sigma [M, 2]."""
-        camera = self._camera_coordinates(points)
-        usable = (confidence > 0) & (camera[..., 2] > 0)  # GTSAM's camera refuses a point behind it
+    def projection_errors(self, pixels: np.ndarray, confidence: np.ndarray, points: np.ndarray) -> ProjectionErrors:
+        """The projection factors' errors of N joints (21 per hand, in order) at ``points``
+        [N, 3]: pixels [C, N, 2] undistorted, confidence [C, N] (0 = unused)."""
+        # Camera coordinates a hand at a time: a matrix product's rounding may follow its size.
+        camera = np.concatenate([p @ self._R_T + self._t[:, None] for p in np.split(points, len(points) // NUM_JOINTS)], axis=1)
+        used = confidence > 0
+        usable = used & (camera[..., 2] > 0)  # GTSAM's camera refuses a point behind it
         js, cs = np.nonzero(usable.T)  # grouped by joint
         in_camera = camera[cs, js]
         x, y, z = in_camera.T
         projected = (self._K2[cs] @ np.stack([x / z, y / z], axis=-1)[..., None])[..., 0] + self._principal[cs]
         sigma = self._sigma(confidence[cs, js])
-        return js, cs, in_camera, sigma, (projected - pixels[cs, js]) / sigma[:, None]
+        behind_cs, behind_js = np.nonzero(used & ~usable)
+        return ProjectionErrors(
+            js, cs, in_camera, sigma, (projected - pixels[cs, js]) / sigma[:, None], behind_cs, self._sigma(confidence[behind_cs, behind_js])
+        )
+
+    def _sigma(self, confidence: np.ndarray) -> np.ndarray:
+        """Pixel sigmas of observations of these confidences (quantised as the factors' are)."""
+        levels = np.clip(np.rint(confidence * _CONFIDENCE_LEVELS), 1, _CONFIDENCE_LEVELS)
+        return self.sigma_px / np.sqrt(levels / _CONFIDENCE_LEVELS)
 
     def hands_projection_rows(self, pixels: np.ndarray, confidence: np.ndarray, points: np.ndarray) -> list[tuple]:
         """:meth:`projection_rows` of K hands in one call, split per hand (joints 0-20 each):

@@ -1,0 +1,126 @@
+"""Batch's bulk Levenberg-Marquardt (bulk_lm.py) is GTSAM's on the whole graph: the projections
+linearised in numpy are GTSAM's linearisation, their cost GTSAM's error, and the loop reaches
+GTSAM's optimum, iterations and covariances."""
+
+import dataclasses
+
+import gtsam
+import numpy as np
+import pytest
+
+from handgraph.estimators import bulk_lm
+from handgraph.estimators.batch import BatchSmoother, build_graph, bulk_projections, lm_params, solve_window
+from handgraph.estimators.config import EstimatorConfig
+from handgraph.estimators.factors import FactorBuilder, joint_key
+from handgraph.estimators.initialisation import initial_values
+from handgraph.estimators.prepare import prepare_recording
+from handgraph.estimators.simulation import hand_motion, observe, ring_rig
+from handgraph.estimators.skeleton import NUM_JOINTS
+
+KERNELS = ["huber", "cauchy", "tukey", "geman_mcclure", "none"]
+
+
+def _two_hands_seen_badly(kernel: str):
+    """Two hands' joints in 6 views, linearised off the truth: gross errors past every kernel's
+    threshold, a joint no view sees, one seen by two, one behind every camera. -> the bulk
+    projections, the same factors in a GTSAM graph, and the point as Values."""
+    rig = ring_rig(6)
+    rng = np.random.default_rng(11)
+    truth = hand_motion(2, seed=11)[:, 0].reshape(-1, 3)  # two poses as two hands [42, 3]
+    point = truth + rng.normal(0.0, 0.002, truth.shape)
+    point[30] = (0.0, 0.0, 50.0)  # far above the ring, behind every camera (they look down at the site)
+    pixels = rig.project_undistorted(truth) + rng.normal(0.0, 3.0, (len(rig), 2 * NUM_JOINTS, 2))
+    pixels[0, :5] += 40.0  # gross errors
+    confidence = rng.uniform(0.3, 1.0, (len(rig), 2 * NUM_JOINTS))
+    confidence[:, 7] = 0.0  # never seen
+    confidence[2:, 8] = 0.0  # seen by two views
+    builder = FactorBuilder(rig, EstimatorConfig(robust_kernel=kernel), n_hands=2, sigma_px=2.0)
+    keys = list(range(2 * NUM_JOINTS))  # frame 0, hands 0 and 1: joint_key order
+    projections = bulk_lm.BulkProjections(builder, pixels, confidence, keys)
+    graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    builder.add_projections(graph, 0, pixels.reshape(len(rig), 2, NUM_JOINTS, 2), confidence.reshape(len(rig), 2, NUM_JOINTS), np.ones(2, dtype=bool))
+    for key in keys:
+        values.insert(key, point[key])
+    return projections, graph, values, point
+
+
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_bulk_linearisation_is_gtsams(kernel):
+    """The per-joint normal equations are the projection factors' Gauss-Newton system as GTSAM
+    linearises them (kernel weights included): information matrix and gradient to 1e-9
+    relative (the constant, where a point is behind a camera, need not agree: it moves no step);
+    their cost is GTSAM's graph.error, the point behind the cameras included."""
+    projections, graph, values, point = _two_hands_seen_badly(kernel)
+    errors = projections.errors(point)
+    G, g, f = projections.normal_equations(point, errors)
+    assert not G[7].any() and not g[7].any()  # no view sees joint 7: GTSAM's graph has no variable for it
+    linear, ordering = gtsam.GaussianFactorGraph(), gtsam.Ordering()
+    for key, factor in zip(projections.keys, projections.factors(G, g, f)):
+        if key != 7:
+            linear.push_back(factor)
+            ordering.push_back(key)
+    expected = graph.linearize(values).augmentedHessian(ordering)
+    actual = linear.augmentedHessian(ordering)
+    np.testing.assert_allclose(actual[:-1], expected[:-1], rtol=1e-9, atol=1e-9 * np.abs(expected).max())
+    assert np.abs(expected[:-1, -1]).max() > 0  # a gradient to compare
+    assert len(errors.behind) > 0  # the point behind the cameras is costed, not dropped
+    assert projections.cost(errors) == pytest.approx(graph.error(values), rel=1e-12)
+
+
+def _one_window(config: EstimatorConfig, frames: int = 30, seed: int = 4):
+    """A hard little recording's one window: 4 cameras, 3 px noise, 10% outliers, 10% dropouts."""
+    rig = ring_rig(4)
+    detections = observe(rig, hand_motion(frames, seed=seed), seed=seed, noise_px=3.0, outlier_fraction=0.1, dropout=0.1)
+    prepared = prepare_recording(rig, detections, config)
+    tri = prepared.triangulation
+    init, filled = initial_values(tri.points, tri.valid, prepared.present, prepared.links, detections.hands, prepared.bone_lengths)
+    return BatchSmoother(rig, config)._window(prepared, init, filled, 0, frames)
+
+
+@pytest.mark.parametrize("kernel", ["huber", "cauchy"])
+def test_bulk_levenberg_marquardt_reaches_gtsams_optimum(kernel):
+    """On the whole window graph (projection factors included) GTSAM's LM and the bulk loop on
+    the rest plus the bulk projections reach the same solution (to a nanometre), in as many
+    iterations, after moving the joints by millimetres; and the covariances from the bulk
+    linear system are the nonlinear graph's Marginals' to 1e-9 relative."""
+    config = EstimatorConfig(robust_kernel=kernel, compute_covariance=True)
+    problem = _one_window(config)
+    graph, values, _ = build_graph(problem)
+    optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, lm_params(config))
+    optimum = optimizer.optimize()
+    expected = gtsam.utilities.extractPoint3(optimum)
+
+    joints, covariance, figures = solve_window(problem)
+    actual = joints[problem.present].reshape(-1, 3)
+    assert figures["iterations"] == optimizer.iterations() > 1
+    assert figures["factors"] == graph.size()
+    assert np.abs(actual - expected).max() < 1e-9
+    assert np.abs(expected - gtsam.utilities.extractPoint3(values)).max() > 1e-3
+
+    marginals = gtsam.Marginals(graph, optimum)
+    H = problem.present.shape[1]
+    for t, h in list(zip(*np.nonzero(problem.present)))[::7]:
+        for j in (0, 8, 20):
+            want = marginals.marginalCovariance(joint_key(t, h, j, H))
+            np.testing.assert_allclose(covariance[t, h, j], want, rtol=1e-9, atol=1e-9 * np.abs(want).max())
+
+
+def test_bulk_levenberg_marquardt_takes_gtsams_rejected_steps():
+    """Started 30 cm off with a tiny damping under Tukey's kernel, GTSAM's LM rejects steps and
+    raises lambda; the bulk loop follows it to the same solution and iteration count."""
+    config = EstimatorConfig(robust_kernel="tukey")
+    problem = _one_window(config, frames=12, seed=9)
+    rng = np.random.default_rng(9)
+    problem = dataclasses.replace(problem, init=problem.init + rng.normal(0.0, 0.3, problem.init.shape))
+    graph, values, _ = build_graph(problem)
+    params = lm_params(config)
+    params.setlambdaInitial(1e-6)
+    params.setlambdaLowerBound(1e-6)
+    optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
+    optimum = optimizer.optimize()
+    rest, values, _ = build_graph(problem, projections=False)
+    settings = bulk_lm.LMSettings(config.max_iterations, config.relative_error_tol, 1e-9, 1e-6, 1e-6)
+    solution, iterations = bulk_lm.optimise(rest, values, bulk_projections(problem), settings)
+    assert optimizer.lambda_() > 1e-6  # lambda was raised: steps were rejected
+    assert iterations == optimizer.iterations()
+    assert np.abs(gtsam.utilities.extractPoint3(solution) - gtsam.utilities.extractPoint3(optimum)).max() < 1e-9
