@@ -23,8 +23,10 @@ from dataclasses import dataclass
 
 import gtsam
 import numpy as np
+from scipy import linalg, sparse
 
 from .factors import FactorBuilder, ProjectionErrors
+from .skeleton import NUM_JOINTS
 
 # GTSAM's LevenbergMarquardtParams defaults, which the batch keeps.
 LAMBDA_FACTOR = 10.0
@@ -99,6 +101,69 @@ def linear_system(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, proje
     return linear
 
 
+class BandedSystem:
+    """A window's damped Gauss-Newton system in a variable order where it is banded: hand slot
+    by hand slot, then frame by frame (key order within a hand). A hand's factors couple its
+    joints within a frame and, through the temporal factors, with the two frames before, so
+    the band is about 2 x 63 wide; LAPACK's banded Cholesky (scipy.linalg.solveh_banded)
+    solves it in about half the time of GTSAM's multifrontal elimination (COLAMD) of the same
+    system, to rounding (docs/benchmarks.md, "Batch speed against the reference optimiser").
+
+    keys [N]: every variable's key, ascending (Point3s, 3 dimensions each); n_hands: hand slots
+    (key // 21 % n_hands is a key's slot, as factors.joint_key makes them)."""
+
+    def __init__(self, keys: list[int], n_hands: int):
+        self.keys = np.asarray(keys)
+        slot_order = np.lexsort((self.keys, (self.keys // NUM_JOINTS) % n_hands))  # new variable -> old
+        self.position = np.empty(len(keys), dtype=int)  # old variable -> its first dimension's new index
+        self.position[slot_order] = 3 * np.arange(len(keys))
+        self.n = 3 * len(keys)
+
+    def linearise(self, linear: gtsam.GaussianFactorGraph, G: np.ndarray, g: np.ndarray) -> None:
+        """Load the system of ``linear`` (GTSAM's linearisation of the graph without the
+        projections, Jacobian factors only) plus the projections' per-joint G [N, 3, 3] and g
+        [N, 3] (:meth:`BulkProjections.normal_equations`)."""
+        rest_keys = np.asarray(list(gtsam.KeyVector(linear.keys())))  # the columns' order (ascending)
+        triplets = linear.sparseJacobian_() if len(rest_keys) else np.zeros((3, 0))
+        rows, cols, entries = triplets[0].astype(int) - 1, triplets[1].astype(int) - 1, triplets[2]
+        is_b = cols == 3 * len(rest_keys)  # the last column holds the right-hand side
+        m = rows.max() + 1 if len(rows) else 0
+        self.b = np.zeros(m)
+        self.b[rows[is_b]] = entries[is_b]
+        cols = self.position[np.searchsorted(self.keys, rest_keys[cols[~is_b] // 3])] + cols[~is_b] % 3
+        self.J = sparse.csr_matrix((entries[~is_b], (rows[~is_b], cols)), shape=(m, self.n))
+        self.G, self.g = G, g
+        self.rhs = self.J.T @ self.b
+        for d in range(3):
+            self.rhs[self.position + d] += g[:, d]
+        information = (self.J.T @ self.J).tocoo()
+        upper = information.col >= information.row
+        rows, cols = information.row[upper], information.col[upper]
+        self.width = max(int((cols - rows).max()) if len(rows) else 0, 2)
+        self.band = np.zeros((self.width + 1, self.n))  # LAPACK's upper banded storage
+        self.band[self.width + rows - cols, cols] = information.data[upper]
+        for a in range(3):
+            for c in range(a, 3):
+                self.band[self.width + a - c, self.position + c] += G[:, a, c]
+
+    def solve(self, damping: float) -> np.ndarray:
+        """The step d [N, 3] (key order) of the system with ``damping`` added to its diagonal."""
+        band = self.band.copy()
+        band[self.width] += damping
+        x = linalg.solveh_banded(band, self.rhs, check_finite=False)
+        return x[self.position[:, None] + np.arange(3)]
+
+    def linearised_errors(self, f: np.ndarray, d: np.ndarray) -> tuple[float, float]:
+        """The undamped linear system's error at no step and at step d [N, 3]; f [N]: the
+        projections' constants (:meth:`BulkProjections.normal_equations`)."""
+        x = np.zeros(self.n)
+        x[self.position[:, None] + np.arange(3)] = d
+        residual = self.J @ x - self.b
+        old = 0.5 * (self.b @ self.b + f.sum())
+        quadratic = f - 2 * np.einsum("ni,ni->n", self.g, d) + np.einsum("ni,nij,nj->n", d, self.G, d)
+        return old, 0.5 * (residual @ residual + quadratic.sum())
+
+
 def optimise(
     graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, projections: BulkProjections, settings: LMSettings
 ) -> tuple[gtsam.Values, int]:
@@ -110,30 +175,19 @@ def optimise(
     error = graph.error(values) + projections.cost(errors)
     if error <= 0.0:
         return values, iterations
-    ordering = None
+    system = BandedSystem(projections.keys, projections.builder.n_hands)
     while iterations < settings.max_iterations:
         previous = error
         # One outer iteration: linearise, then raise lambda until a step is accepted or useless.
-        linear = graph.linearize(values)
         G, g, f = projections.normal_equations(points, errors)
-        zero = None
+        system.linearise(graph.linearize(values), G, g)
         while True:
-            damped = gtsam.GaussianFactorGraph()
-            damped.push_back(linear)
-            for factor in projections.factors(G, g, f, lam):  # every variable's: damps them all
-                damped.push_back(factor)
-            if ordering is None:  # the structure stays: one ordering serves every step
-                ordering = gtsam.Ordering.ColamdGaussianFactorGraph(damped)
-            delta = damped.optimize(ordering)
-            if zero is None:
-                zero = gtsam.VectorValues.Zero(delta)
-            d = delta.vector().reshape(-1, 3)  # key order
-            old_linear = linear.error(zero) + 0.5 * f.sum()
-            new_linear = linear.error(delta) + 0.5 * (f - 2 * np.einsum("ni,ni->n", g, d) + np.einsum("ni,nij,nj->n", d, G, d)).sum()
+            d = system.solve(lam)
+            old_linear, new_linear = system.linearised_errors(f, d)
             linear_change = old_linear - new_linear
             accepted = stop = False
             if linear_change >= 0:
-                trial = values.retract(delta)
+                trial = values.retract(_vector_values(projections.keys, d))
                 trial_points = _points(trial)
                 trial_errors = projections.errors(trial_points)  # kept for the next linearisation
                 trial_error = graph.error(trial) + projections.cost(trial_errors)
@@ -154,6 +208,13 @@ def optimise(
         if not np.isfinite(previous) or _converged(previous, error, settings):
             break
     return values, iterations
+
+
+def _vector_values(keys: list[int], d: np.ndarray) -> gtsam.VectorValues:
+    delta = gtsam.VectorValues()
+    for key, step in zip(keys, d):
+        delta.insert(key, step)
+    return delta
 
 
 def _converged(previous: float, error: float, settings: LMSettings) -> bool:
