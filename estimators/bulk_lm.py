@@ -148,9 +148,12 @@ class BandedSystem:
 
     def solve(self, damping: float) -> np.ndarray:
         """The step d [N, 3] (key order) of the system with ``damping`` added to its diagonal."""
-        band = self.band.copy()
-        band[self.width] += damping
-        x = linalg.solveh_banded(band, self.rhs, check_finite=False)
+        diagonal = self.band[self.width].copy()
+        self.band[self.width] = diagonal + damping
+        try:
+            x = linalg.solveh_banded(self.band, self.rhs, check_finite=False)  # factorises a copy
+        finally:
+            self.band[self.width] = diagonal
         return x[self.position[:, None] + np.arange(3)]
 
     def linearised_errors(self, f: np.ndarray, d: np.ndarray) -> tuple[float, float]:
