@@ -1,20 +1,20 @@
 """Levenberg-Marquardt for a batch window whose projections are linearised in bulk.
 
 The projections are about 90% of a window's factors (one TriangulationFactor per joint and
-view). GTSAM linearises each in C++ but then eliminates ~150k small factors per step. Here all
+view). GTSAM's optimiser linearises each and eliminates ~150k small factors per step. Here all
 projections are linearised in one numpy pass per iteration, kernel weights included (IRLS:
-exactly what GTSAM's Robust noise does when it linearises), and summed per joint into ONE 3x3
-HessianFactor (J^T W J, J^T W r, r^T W r: the same Gauss-Newton system). GTSAM linearises the
-rest of the graph (skeleton, priors, temporal factors) and eliminates the sum (COLAMD).
+exactly what GTSAM's Robust noise does when it linearises), and summed per joint into one 3x3
+system (J^T W J, J^T W r, r^T W r: the same Gauss-Newton system). GTSAM linearises the rest of
+the graph (skeleton, priors, temporal factors, joint limits); the sum is solved by a banded
+Cholesky (:class:`BandedSystem`).
 
 The loop is GTSAM's LevenbergMarquardtOptimizer (LevenbergMarquardtOptimizer.cpp and
 internal/LevenbergMarquardtState.h, GTSAM 4.3) with the batch's parameters: lambda added to
-every variable's diagonal (here folded into its unary factor), a fixed factor of 10 up and down
-with a floor, a step accepted where its model fidelity exceeds 1e-3, the true nonlinear robust
-cost to judge it (projections in numpy with the kernel's rho, the rest with ``graph.error``),
-and the same relative/absolute error stopping rule and maximum of iterations. It reaches
-GTSAM's optimum to rounding (tests/estimators/test_bulk_lm.py; docs/benchmarks.md, "Batch
-speed against the reference optimiser").
+every variable's diagonal, a fixed factor of 10 up and down with a floor, a step accepted where
+its model fidelity exceeds 1e-3, the true nonlinear robust cost to judge it (projections in
+numpy with the kernel's rho, the rest with ``graph.error``), and the same relative/absolute
+error stopping rule and maximum of iterations. It reaches GTSAM's optimum to rounding
+(tests/estimators/test_bulk_lm.py; docs/estimation.md, "Solvers").
 """
 
 from __future__ import annotations
@@ -84,11 +84,10 @@ class BulkProjections:
             f[joints] = np.add.reduceat(np.einsum("mr,mr->m", rows_b, rows_b), starts)
         return G, g, f
 
-    def factors(self, G: np.ndarray, g: np.ndarray, f: np.ndarray, damping: float = 0.0) -> list[gtsam.HessianFactor]:
-        """One unary HessianFactor per joint of :meth:`normal_equations`' terms, ``damping``
-        added to its diagonal (Levenberg-Marquardt's lambda)."""
-        damped = G + damping * np.eye(3) if damping else G
-        return [gtsam.HessianFactor(key, Gi, gi, fi) for key, Gi, gi, fi in zip(self.keys, damped, g, f.tolist())]
+    def factors(self, G: np.ndarray, g: np.ndarray, f: np.ndarray) -> list[gtsam.HessianFactor]:
+        """One unary HessianFactor per joint of :meth:`normal_equations`' terms (GTSAM's form of
+        them, for its Marginals)."""
+        return [gtsam.HessianFactor(key, Gi, gi, fi) for key, Gi, gi, fi in zip(self.keys, G, g, f.tolist())]
 
 
 def linear_system(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, projections: BulkProjections) -> gtsam.GaussianFactorGraph:

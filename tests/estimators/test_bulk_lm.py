@@ -77,13 +77,22 @@ def _one_window(config: EstimatorConfig, frames: int = 30, seed: int = 4):
     return BatchSmoother(rig, config)._window(prepared, init, filled, 0, frames)
 
 
-@pytest.mark.parametrize("kernel", ["huber", "cauchy"])
-def test_bulk_levenberg_marquardt_reaches_gtsams_optimum(kernel):
+@pytest.mark.parametrize(
+    "changes",
+    [
+        {"robust_kernel": "huber"},
+        {"robust_kernel": "cauchy"},
+        {"motion_model": "constant_position"},  # other band structures
+        {"motion_model": "none"},
+        {"joint_limits": True},  # CustomFactors among the factors GTSAM linearises
+    ],
+)
+def test_bulk_levenberg_marquardt_reaches_gtsams_optimum(changes):
     """On the whole window graph (projection factors included) GTSAM's LM and the bulk loop on
     the rest plus the bulk projections reach the same solution (to a nanometre), in as many
     iterations, after moving the joints by millimetres; and the covariances from the bulk
     linear system are the nonlinear graph's Marginals' to 1e-9 relative."""
-    config = EstimatorConfig(robust_kernel=kernel, compute_covariance=True)
+    config = EstimatorConfig(compute_covariance=True, **changes)
     problem = _one_window(config)
     graph, values, _ = build_graph(problem)
     optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, lm_params(config))
