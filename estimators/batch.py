@@ -123,7 +123,7 @@ def build_graph(
 def bulk_projections(problem: WindowProblem) -> bulk_lm.BulkProjections:
     """The window's projection factors as arrays, for its variables in key order (present
     (frame, hand) pairs row-major, then joints): exactly the factors build_graph adds."""
-    W, H = problem.present.shape
+    H = problem.present.shape[1]
     ts, hs = np.nonzero(problem.present)
     C = problem.confidence.shape[1]
     pixels = problem.pixels[ts, :, hs].transpose(1, 0, 2, 3).reshape(C, -1, 2)  # [C, N, 2]
