@@ -127,12 +127,12 @@ def render(speed: list[dict], levels: list[dict], cores: list[Core], frames: int
     if levels:
         lines += ["", f"### Batch at every level ({frames} frames, seed 0)", ""]
         lines += [
-            f"| level | MPJPE mm, {baseline} | MPJPE mm, {tree} | wall s, {baseline} | wall s, {tree} | CPU s, {baseline} | CPU s, {tree} |",
-            "|---|---:|---:|---:|---:|---:|---:|",
+            f"| level | MPJPE mm, {baseline} | MPJPE mm, {tree} | difference mm | wall s, {baseline} | wall s, {tree} | CPU s, {baseline} | CPU s, {tree} |",
+            "|---|---:|---:|---:|---:|---:|---:|---:|",
         ]
         for row in levels:
             (e0, w0, c0), (e1, w1, c1) = row[baseline], row[tree]
-            lines.append(f"| {row['level']} | {e0:.3f} | {e1:.3f} | {w0:.2f} | {w1:.2f} | {c0:.2f} | {c1:.2f} |")
+            lines.append(f"| {row['level']} | {e0:.3f} | {e1:.3f} | {e1 - e0:+.1e} | {w0:.2f} | {w1:.2f} | {c0:.2f} | {c1:.2f} |")
         worse = [row["level"] for row in levels if round(row[tree][0], 3) > round(row[baseline][0], 3)]
         lines += ["", "Accuracy equal or better on every level: " + ("**yes**." if not worse else f"**no** ({', '.join(worse)})")]
     return "\n".join(lines)
