@@ -84,6 +84,7 @@ def _one_window(config: EstimatorConfig, frames: int = 30, seed: int = 4):
         {"robust_kernel": "cauchy"},
         {"motion_model": "constant_position"},  # other band structures
         {"motion_model": "none"},
+        {"motion_model": "none", "bone_sigma": 0.0, "shape_prior": False},  # most joints in no other factor
         {"joint_limits": True},  # CustomFactors among the factors GTSAM linearises
     ],
 )
