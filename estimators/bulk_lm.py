@@ -1,0 +1,232 @@
+"""Levenberg-Marquardt for a batch window whose projections are linearised in bulk.
+
+The projections are about 90% of a window's factors (one TriangulationFactor per joint and
+view). GTSAM's optimiser linearises each and eliminates ~150k small factors per step. Here all
+projections are linearised in one numpy pass per iteration, kernel weights included (IRLS:
+exactly what GTSAM's Robust noise does when it linearises), and summed per joint into one 3x3
+system (J^T W J, J^T W r, r^T W r: the same Gauss-Newton system). GTSAM linearises the rest of
+the graph (skeleton, priors, temporal factors, joint limits); the sum is solved by a banded
+Cholesky (:class:`BandedSystem`).
+
+The loop is GTSAM's LevenbergMarquardtOptimizer (LevenbergMarquardtOptimizer.cpp and
+internal/LevenbergMarquardtState.h, GTSAM 4.3) with the batch's parameters: lambda added to
+every variable's diagonal, a fixed factor of 10 up and down with a floor, a step accepted where
+its model fidelity exceeds 1e-3, the true nonlinear robust cost to judge it (projections in
+numpy with the kernel's rho, the rest with ``graph.error``), and the same relative/absolute
+error stopping rule and maximum of iterations. It reaches GTSAM's optimum to rounding
+(tests/estimators/test_bulk_lm.py; docs/estimation.md, "Solvers").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+from scipy import linalg, sparse
+
+from .factors import FactorBuilder, ProjectionErrors
+from .skeleton import NUM_JOINTS
+
+# GTSAM's LevenbergMarquardtParams defaults, which the batch keeps.
+LAMBDA_FACTOR = 10.0
+LAMBDA_UPPER_BOUND = 1e5
+MIN_MODEL_FIDELITY = 1e-3
+
+
+@dataclass(frozen=True)
+class LMSettings:
+    """The batch's Levenberg-Marquardt parameters (GTSAM's names)."""
+
+    max_iterations: int
+    relative_error_tol: float
+    absolute_error_tol: float
+    lambda_initial: float
+    lambda_lower_bound: float
+
+
+class BulkProjections:
+    """A window's projection factors as arrays, for N joint variables (21 per hand, in key
+    order): pixels [C, N, 2] undistorted, confidence [C, N] (0 = unused), keys [N] (every
+    variable's GTSAM key, ascending, as ``gtsam.utilities.extractPoint3`` orders them)."""
+
+    def __init__(self, builder: FactorBuilder, pixels: np.ndarray, confidence: np.ndarray, keys: list[int]):
+        self.builder = builder
+        self.pixels = pixels
+        self.confidence = confidence
+        self.keys = keys
+
+    def count(self) -> int:
+        """The number of projection factors these stand for."""
+        return int(np.count_nonzero(self.confidence > 0))
+
+    def errors(self, points: np.ndarray) -> ProjectionErrors:
+        """Their errors at ``points`` [N, 3] (for :meth:`cost` and :meth:`normal_equations`)."""
+        return self.builder.projection_errors(self.pixels, self.confidence, points)
+
+    def cost(self, errors: ProjectionErrors) -> float:
+        """Their summed robust error (GTSAM's graph.error of the factors) at ``errors``' point."""
+        return self.builder.projection_cost(errors)
+
+    def normal_equations(self, points: np.ndarray, errors: ProjectionErrors) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Linearised at ``points`` [N, 3] (whose :meth:`errors` ``errors`` are), per joint: the
+        information G [N, 3, 3], the linear term g [N, 3] and the constant f [N] of
+        0.5 (f - 2 g.d + d.G.d), the kernel-weighted squared error of the step d (zeros for a
+        joint no camera sees)."""
+        js, rows_a, rows_b = self.builder.projection_rows(self.pixels, self.confidence, points, errors)
+        n = len(points)
+        G, g, f = np.zeros((n, 3, 3)), np.zeros((n, 3)), np.zeros(n)
+        if len(js):
+            starts = np.concatenate([[0], np.flatnonzero(np.diff(js)) + 1])  # js is grouped by joint
+            joints = js[starts]
+            G[joints] = np.add.reduceat(np.einsum("mri,mrj->mij", rows_a, rows_a), starts)
+            g[joints] = np.add.reduceat(np.einsum("mri,mr->mi", rows_a, rows_b), starts)
+            f[joints] = np.add.reduceat(np.einsum("mr,mr->m", rows_b, rows_b), starts)
+        return G, g, f
+
+    def factors(self, G: np.ndarray, g: np.ndarray, f: np.ndarray) -> list[gtsam.HessianFactor]:
+        """One unary HessianFactor per joint of :meth:`normal_equations`' terms (GTSAM's form of
+        them, for its Marginals)."""
+        return [gtsam.HessianFactor(key, Gi, gi, fi) for key, Gi, gi, fi in zip(self.keys, G, g, f.tolist())]
+
+
+def linear_system(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, projections: BulkProjections) -> gtsam.GaussianFactorGraph:
+    """The whole window's Gauss-Newton system at ``values``: ``graph`` (everything but the
+    projections) linearised by GTSAM, plus the projections' per-joint factors."""
+    linear = graph.linearize(values)
+    points = _points(values)
+    for factor in projections.factors(*projections.normal_equations(points, projections.errors(points))):
+        linear.push_back(factor)
+    return linear
+
+
+class BandedSystem:
+    """A window's damped Gauss-Newton system in a variable order where it is banded: hand slot
+    by hand slot, then frame by frame (key order within a hand). A hand's factors couple its
+    joints within a frame and, through the temporal factors, with the two frames before, so
+    the band is about 2 x 63 wide; LAPACK's banded Cholesky (scipy.linalg.solveh_banded)
+    solves it in about half the time of GTSAM's multifrontal elimination (COLAMD) of the same
+    system, to rounding (docs/benchmarks.md, "Batch speed against the reference optimiser").
+
+    keys [N]: every variable's key, ascending (Point3s, 3 dimensions each); n_hands: hand slots
+    (key // 21 % n_hands is a key's slot, as factors.joint_key makes them)."""
+
+    def __init__(self, keys: list[int], n_hands: int):
+        self.keys = np.asarray(keys)
+        slot_order = np.lexsort((self.keys, (self.keys // NUM_JOINTS) % n_hands))  # new variable -> old
+        self.position = np.empty(len(keys), dtype=int)  # old variable -> its first dimension's new index
+        self.position[slot_order] = 3 * np.arange(len(keys))
+        self.n = 3 * len(keys)
+
+    def linearise(self, linear: gtsam.GaussianFactorGraph, G: np.ndarray, g: np.ndarray) -> None:
+        """Load the system of ``linear`` (GTSAM's linearisation of the graph without the
+        projections, Jacobian factors only) plus the projections' per-joint G [N, 3, 3] and g
+        [N, 3] (:meth:`BulkProjections.normal_equations`)."""
+        rest_keys = np.asarray(list(gtsam.KeyVector(linear.keys())))  # the columns' order (ascending)
+        triplets = linear.sparseJacobian_() if len(rest_keys) else np.zeros((3, 0))
+        rows, cols, entries = triplets[0].astype(int) - 1, triplets[1].astype(int) - 1, triplets[2]
+        is_b = cols == 3 * len(rest_keys)  # the last column holds the right-hand side
+        m = rows.max() + 1 if len(rows) else 0
+        self.b = np.zeros(m)
+        self.b[rows[is_b]] = entries[is_b]
+        cols = self.position[np.searchsorted(self.keys, rest_keys[cols[~is_b] // 3])] + cols[~is_b] % 3
+        self.J = sparse.csr_matrix((entries[~is_b], (rows[~is_b], cols)), shape=(m, self.n))
+        self.G, self.g = G, g
+        self.rhs = self.J.T @ self.b
+        for d in range(3):
+            self.rhs[self.position + d] += g[:, d]
+        information = (self.J.T @ self.J).tocoo()
+        upper = information.col >= information.row
+        rows, cols = information.row[upper], information.col[upper]
+        self.width = max(int((cols - rows).max()) if len(rows) else 0, 2)
+        self.band = np.zeros((self.width + 1, self.n))  # LAPACK's upper banded storage
+        self.band[self.width + rows - cols, cols] = information.data[upper]
+        for a in range(3):
+            for c in range(a, 3):
+                self.band[self.width + a - c, self.position + c] += G[:, a, c]
+
+    def solve(self, damping: float) -> np.ndarray:
+        """The step d [N, 3] (key order) of the system with ``damping`` added to its diagonal."""
+        diagonal = self.band[self.width].copy()
+        self.band[self.width] = diagonal + damping
+        try:
+            x = linalg.solveh_banded(self.band, self.rhs, check_finite=False)  # factorises a copy
+        finally:
+            self.band[self.width] = diagonal
+        return x[self.position[:, None] + np.arange(3)]
+
+    def linearised_errors(self, f: np.ndarray, d: np.ndarray) -> tuple[float, float]:
+        """The undamped linear system's error at no step and at step d [N, 3]; f [N]: the
+        projections' constants (:meth:`BulkProjections.normal_equations`)."""
+        x = np.zeros(self.n)
+        x[self.position[:, None] + np.arange(3)] = d
+        residual = self.J @ x - self.b
+        old = 0.5 * (self.b @ self.b + f.sum())
+        quadratic = f - 2 * np.einsum("ni,ni->n", self.g, d) + np.einsum("ni,nij,nj->n", d, self.G, d)
+        return old, 0.5 * (residual @ residual + quadratic.sum())
+
+
+def optimise(
+    graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, projections: BulkProjections, settings: LMSettings
+) -> tuple[gtsam.Values, int]:
+    """Levenberg-Marquardt on ``graph`` plus ``projections`` from ``values`` (exactly the
+    variables of ``projections.keys``): the solution and its (accepted) iterations."""
+    lam, iterations = settings.lambda_initial, 0
+    points = _points(values)
+    errors = projections.errors(points)
+    error = graph.error(values) + projections.cost(errors)
+    if error <= 0.0:
+        return values, iterations
+    system = BandedSystem(projections.keys, projections.builder.n_hands)
+    while iterations < settings.max_iterations:
+        previous = error
+        # One outer iteration: linearise, then raise lambda until a step is accepted or useless.
+        G, g, f = projections.normal_equations(points, errors)
+        system.linearise(graph.linearize(values), G, g)
+        while True:
+            d = system.solve(lam)
+            old_linear, new_linear = system.linearised_errors(f, d)
+            linear_change = old_linear - new_linear
+            accepted = stop = False
+            if linear_change >= 0:
+                trial = values.retract(_vector_values(projections.keys, d))
+                trial_points = _points(trial)
+                trial_errors = projections.errors(trial_points)  # kept for the next linearisation
+                trial_error = graph.error(trial) + projections.cost(trial_errors)
+                change = error - trial_error
+                if linear_change > np.finfo(float).eps * old_linear:
+                    accepted = change / linear_change > MIN_MODEL_FIDELITY
+                stop = abs(change) < settings.relative_error_tol * error
+            if accepted:
+                values, points, errors, error = trial, trial_points, trial_errors, trial_error
+                lam = max(settings.lambda_lower_bound, lam / LAMBDA_FACTOR)
+                iterations += 1
+                break
+            if stop:
+                break
+            lam *= LAMBDA_FACTOR
+            if lam >= LAMBDA_UPPER_BOUND:
+                break
+        if not np.isfinite(previous) or _converged(previous, error, settings):
+            break
+    return values, iterations
+
+
+def _vector_values(keys: list[int], d: np.ndarray) -> gtsam.VectorValues:
+    delta = gtsam.VectorValues()
+    for key, step in zip(keys, d):
+        delta.insert(key, step)
+    return delta
+
+
+def _converged(previous: float, error: float, settings: LMSettings) -> bool:
+    """GTSAM's checkConvergence (errorTol 0)."""
+    if error <= 0.0:
+        return True
+    decrease = previous - error
+    return decrease / previous <= settings.relative_error_tol or decrease <= settings.absolute_error_tol
+
+
+def _points(values: gtsam.Values) -> np.ndarray:
+    return gtsam.utilities.extractPoint3(values).reshape(-1, 3)
+
