@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 from scipy import linalg, sparse
+from scipy.sparse import linalg as sparse_linalg
 
 from .factors import FactorBuilder, ProjectionErrors
 from .skeleton import NUM_JOINTS
@@ -32,6 +33,10 @@ from .skeleton import NUM_JOINTS
 LAMBDA_FACTOR = 10.0
 LAMBDA_UPPER_BOUND = 1e5
 MIN_MODEL_FIDELITY = 1e-3
+# The band's storage is capped at this many entries (256 MiB): a window whose factors couple
+# variables far apart in the hand-major, frame-major order (none does today: a hand's temporal
+# links reach only its previous present frames) is solved as a general sparse system instead.
+MAX_BAND_ENTRIES = 2**25
 
 
 @dataclass(frozen=True)
@@ -109,10 +114,12 @@ class BandedSystem:
     system, to rounding (docs/benchmarks.md, "Batch speed against the reference optimiser").
 
     keys [N]: every variable's key, ascending (Point3s, 3 dimensions each); n_hands: hand slots
-    (key // 21 % n_hands is a key's slot, as factors.joint_key makes them)."""
+    (key // 21 % n_hands is a key's slot, as factors.joint_key makes them); max_band_entries:
+    above this band size the system is solved by sparse LU instead (the same step)."""
 
-    def __init__(self, keys: list[int], n_hands: int):
+    def __init__(self, keys: list[int], n_hands: int, max_band_entries: int = MAX_BAND_ENTRIES):
         self.keys = np.asarray(keys)
+        self.max_band_entries = max_band_entries
         slot_order = np.lexsort((self.keys, (self.keys // NUM_JOINTS) % n_hands))  # new variable -> old
         self.position = np.empty(len(keys), dtype=int)  # old variable -> its first dimension's new index
         self.position[slot_order] = 3 * np.arange(len(keys))
@@ -139,6 +146,13 @@ class BandedSystem:
         upper = information.col >= information.row
         rows, cols = information.row[upper], information.col[upper]
         self.width = max(int((cols - rows).max()) if len(rows) else 0, 2)
+        if (self.width + 1) * self.n > self.max_band_entries:
+            self.band = None
+            blocks = self.position[:, None] + np.arange(3)  # [N, 3] each joint's indices in this order
+            rows_g = np.broadcast_to(blocks[:, :, None], G.shape).ravel()
+            cols_g = np.broadcast_to(blocks[:, None, :], G.shape).ravel()
+            self.sparse = (information + sparse.coo_matrix((G.ravel(), (rows_g, cols_g)), shape=information.shape)).tocsc()
+            return
         self.band = np.zeros((self.width + 1, self.n))  # LAPACK's upper banded storage
         self.band[self.width + rows - cols, cols] = information.data[upper]
         for a in range(3):
@@ -147,6 +161,9 @@ class BandedSystem:
 
     def solve(self, damping: float) -> np.ndarray:
         """The step d [N, 3] (key order) of the system with ``damping`` added to its diagonal."""
+        if self.band is None:
+            x = sparse_linalg.spsolve(self.sparse + damping * sparse.identity(self.n, format="csc"), self.rhs)
+            return x[self.position[:, None] + np.arange(3)]
         diagonal = self.band[self.width].copy()
         self.band[self.width] = diagonal + damping
         try:

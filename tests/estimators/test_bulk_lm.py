@@ -134,3 +134,22 @@ def test_bulk_levenberg_marquardt_takes_gtsams_rejected_steps():
     assert optimizer.lambda_() > 1e-6  # lambda was raised: steps were rejected
     assert iterations == optimizer.iterations()
     assert np.abs(gtsam.utilities.extractPoint3(solution) - gtsam.utilities.extractPoint3(optimum)).max() < 1e-9
+
+
+def test_a_band_too_wide_to_store_is_solved_sparse_to_the_same_step():
+    """Above its storage cap the system is solved by sparse LU: the same damped step as the
+    banded Cholesky's, to rounding."""
+    config = EstimatorConfig()
+    problem = _one_window(config)
+    rest, values, _ = build_graph(problem, projections=False)
+    projections = bulk_projections(problem)
+    points = gtsam.utilities.extractPoint3(values).reshape(-1, 3)
+    G, g, _ = projections.normal_equations(points, projections.errors(points))
+    steps = []
+    for cap in (bulk_lm.MAX_BAND_ENTRIES, 0):
+        system = bulk_lm.BandedSystem(projections.keys, projections.builder.n_hands, max_band_entries=cap)
+        system.linearise(rest.linearize(values), G, g)
+        assert (system.band is None) == (cap == 0)
+        steps.append(system.solve(1.0))
+    assert np.abs(steps[0]).max() > 1e-4  # a step of millimetres to compare
+    np.testing.assert_allclose(steps[1], steps[0], rtol=0, atol=1e-12)
