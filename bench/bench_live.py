@@ -6,14 +6,17 @@ memory over a run, with video files played in real time as cameras.
     python bench/bench_live.py --cameras 8 --duration 30        # cameras 4-7 repeat 0-3's views
     python bench/bench_live.py --redetect-every 1 --no-write    # detectors on every untracked set (before the schedule)
     python bench/bench_live.py --no-predict --no-write          # tracks' boxes from the last keypoints alone (before prediction)
+    python bench/bench_live.py --hand-precision fp32 int8 --duration 120   # one run per hand model precision, back to back
 
 The clip is bench_frontend's scene (the man by the bus on a plane moving in front of four
 calibrated cameras, 90 % of the frame's height), 30 frames forward then the same backward, so
 that played with --loop it goes on without a jump. The run is the CLI's own pipeline
 (:class:`handgraph.clients.live.pipeline.LiveRun`: MediaPipe's models, one onnxruntime thread
 each, the in-process IncrementalSmoother). Every ``--every`` seconds it samples the live figures
-(LiveFigures.snapshot) and the process's resident memory, prints a row, and at the end writes
-its section of docs/benchmarks.md (unless --no-write). Absolute figures depend on how busy the
+(LiveFigures.snapshot) and the process's resident memory, and the latency percentiles of the
+results of that interval alone (besides the snapshot's, over the last 1000 results), prints a
+row, and at the end writes its section of docs/benchmarks.md (unless --no-write). With several
+``--hand-precision`` values, one run per value, back to back in this process, on the same clip. Absolute figures depend on how busy the
 shared machine is; the table says what the load average was.
 """
 
@@ -33,6 +36,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_frontend import RESOLUTIONS, scene_clip  # noqa: E402
 from handgraph.clients.frontend.pipeline import build_front_end  # noqa: E402
+from handgraph.clients.frontend.quantize import PRECISIONS  # noqa: E402
 from handgraph.clients.frontend.sample_clip import load_photo, write_video  # noqa: E402
 from handgraph.clients.live.causal import REDETECT_EVERY, CausalFrontEnd, warm_up  # noqa: E402
 from handgraph.clients.live.pipeline import LiveRun, LiveSettings  # noqa: E402
@@ -83,6 +87,53 @@ def step_ms(rig: Rig, videos: list[str], fronts: dict, sets: int = 8, rounds: in
     return {label: float(np.median(values)) for label, values in samples.items()}
 
 
+def live_run(rig: Rig, videos: list[str], front, args) -> tuple[list, dict, float]:
+    """One live run of ``args.duration`` s on the looped videos: the rows sampled every
+    ``args.every`` s (time, sets/s, the interval's latency (p50, p99) ms, snapshot, MiB, load),
+    the final figures, and the resident memory before the cameras started."""
+    clock = ReplayClock()
+    openers = [open_source(v, realtime=True, loop=True, clock=clock) for v in videos]
+    settings = LiveSettings(duration_s=args.duration, report_every_s=None, redetect_every=args.redetect_every, predict_boxes=not args.no_predict)
+    run = LiveRun(rig, openers, videos, front, settings)
+    latencies, taken = [], threading.Lock()
+    recorded = run.figures.result
+
+    def result(latency_s: float) -> None:  # the interval's latencies, besides the figures' window
+        with taken:
+            latencies.append(latency_s)
+        recorded(latency_s)
+
+    run.figures.result = result
+    rows, stop = [], threading.Event()
+
+    def sample():
+        started = time.monotonic()
+        previous = 0
+        while not stop.wait(args.every):
+            snapshot = run.figures.snapshot()
+            with taken:
+                interval = np.asarray(latencies[previous:]) * 1000
+                previous = len(latencies)
+            percentiles = tuple(float(np.percentile(interval, q)) for q in (50, 99)) if interval.size else (float("nan"),) * 2
+            done = interval.size
+            rows.append((time.monotonic() - started, done / args.every, percentiles, snapshot, resident_mib(), os.getloadavg()[0]))
+            r = rows[-1]
+            print(
+                f"{r[0]:6.1f} s  {r[1]:5.2f} sets/s  interval p50 {percentiles[0]:.0f} ms p99 {percentiles[1]:.0f} ms  "
+                f"dropped {snapshot['sets_dropped']}/{snapshot['sets_grouped']}  pending max {snapshot['pending_max']}  "
+                f"{r[4]:.0f} MiB  load {r[5]:.1f}",
+                flush=True,
+            )
+
+    sampler = threading.Thread(target=sample, daemon=True)
+    memory_before = resident_mib()
+    sampler.start()
+    final = run.run()
+    stop.set()
+    sampler.join()
+    return rows, final, memory_before
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--size", choices=sorted(RESOLUTIONS), default="1080p")
@@ -92,6 +143,9 @@ def main() -> None:
     parser.add_argument("--no-threads-check", action="store_true", help="skip the front end's one-thread vs default-threads measurement")
     parser.add_argument("--redetect-every", type=int, default=REDETECT_EVERY, help=f"the front end's keyframe schedule, sets (default {REDETECT_EVERY})")
     parser.add_argument("--no-predict", action="store_true", help="tracks' boxes from their last keypoints alone, not moved on to each set's capture time")
+    parser.add_argument(
+        "--hand-precision", nargs="+", choices=PRECISIONS, default=["fp32"], help="the hand model's precision; several: one run each, back to back"
+    )
     parser.add_argument("--no-write", action="store_true", help="print only; leave docs/benchmarks.md alone")
     args = parser.parse_args()
 
@@ -107,63 +161,42 @@ def main() -> None:
             threads = step_ms(rig, videos, {"1": front, "default": pooled})
             del pooled
             print(f"front end per set: one thread {threads['1']:.0f} ms, default threads {threads['default']:.0f} ms", flush=True)
-        clock = ReplayClock()
-        openers = [open_source(v, realtime=True, loop=True, clock=clock) for v in videos]
-        run = LiveRun(rig, openers, videos, front, LiveSettings(duration_s=args.duration, report_every_s=None, redetect_every=args.redetect_every, predict_boxes=not args.no_predict))
-        rows, stop = [], threading.Event()
-
-        def sample():
-            started = time.monotonic()
-            previous = None
-            while not stop.wait(args.every):
-                snapshot = run.figures.snapshot()
-                done = snapshot["sets_estimated"] - (previous["sets_estimated"] if previous else 0)
-                interval = args.every
-                rows.append((time.monotonic() - started, done / interval, snapshot, resident_mib(), os.getloadavg()[0]))
-                previous = snapshot
-                r = rows[-1]
-                print(
-                    f"{r[0]:6.1f} s  {r[1]:5.2f} sets/s  p50 {snapshot['latency_ms']['p50']} ms  p99 {snapshot['latency_ms']['p99']} ms  "
-                    f"dropped {snapshot['sets_dropped']}/{snapshot['sets_grouped']}  pending max {snapshot['pending_max']}  "
-                    f"{r[3]:.0f} MiB  load {r[4]:.1f}",
-                    flush=True,
-                )
-
-        sampler = threading.Thread(target=sample, daemon=True)
-        memory_before = resident_mib()
-        sampler.start()
-        final = run.run()
-        stop.set()
-        sampler.join()
-
-    skew = max((c["skew_ms"]["p99"] or 0.0) for c in final["cameras"])
+        runs = {}
+        for precision in args.hand_precision:
+            chosen = front if precision == "fp32" else build_front_end(threads=1, hand_precision=precision)
+            warm_up(chosen, size)
+            runs[precision] = live_run(rig, videos, chosen, args)
+    several = len(runs) > 1
+    title = f"## Live: {args.cameras} cameras at {args.size} ({size[0]}x{size[1]}), 30 fps files played in real time"
     lines = [
-        f"## Live: {args.cameras} cameras at {args.size} ({size[0]}x{size[1]}), 30 fps files played in real time",
+        title + (", the hand model in " + " and ".join(runs) + ", runs back to back" if several else ""),
         "",
         (
             f"Command: `{command_line()}` ({machine()}; MediaPipe's models on onnxruntime's CPU provider, one thread each; "
             "in-process IncrementalSmoother; 2 cores shared with other work: the load average is in the table). "
-            f"Resident memory before the cameras started: {memory_before:.0f} MiB."
+            "Latency of the interval: the results of that interval alone; of the last 1000: the live figures' own window."
         ),
         "",
-        "| time | sets/s (interval) | latency p50 (last 1000) | p99 | dropped / grouped (so far) | pending max | resident memory | load average |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| run | time | sets/s (interval) | latency p50 / p99 (interval) | p50 / p99 (last 1000) | dropped / grouped (so far) | pending max | resident memory | load average |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    for t, rate, snapshot, mib, load in rows:
-        latency = snapshot["latency_ms"]
+    for precision, (rows, final, memory_before) in runs.items():
+        for t, rate, interval, snapshot, mib, load in rows:
+            latency = snapshot["latency_ms"]
+            lines.append(
+                f"| {precision} | {t:.0f} s | {rate:.2f} | {interval[0]:.0f} / {interval[1]:.0f} ms | {latency['p50']:.0f} / {latency['p99']:.0f} ms "
+                f"| {snapshot['sets_dropped']} / {snapshot['sets_grouped']} | {snapshot['pending_max']} | {mib:.0f} MiB | {load:.1f} |"
+            )
+    lines.append("")
+    for precision, (rows, final, memory_before) in runs.items():
+        skew = max((c["skew_ms"]["p99"] or 0.0) for c in final["cameras"])
         lines.append(
-            f"| {t:.0f} s | {rate:.2f} | {latency['p50']} ms | {latency['p99']} ms | {snapshot['sets_dropped']} / {snapshot['sets_grouped']} "
-            f"| {snapshot['pending_max']} | {mib:.0f} MiB | {load:.1f} |"
-        )
-    lines += [
-        "",
-        (
-            f"Whole run: {final['sets_estimated']} sets in 3D in {final['elapsed_s']:.0f} s "
+            f"Whole run{f' ({precision})' if several else ''}: {final['sets_estimated']} sets in 3D in {final['elapsed_s']:.0f} s "
             f"({final['sets_estimated'] / final['elapsed_s']:.2f} sets/s), {final['sets_dropped']} of {final['sets_grouped']} sets dropped, "
             f"per-camera skew p99 at most {skew:.1f} ms (files replayed on one clock), sets each camera was absent from "
-            f"{[c['missing_sets'] for c in final['cameras']]}, front end: {final['front_end']}."
-        ),
-    ]
+            f"{[c['missing_sets'] for c in final['cameras']]}, front end: {final['front_end']}; resident memory before the "
+            f"cameras started {memory_before:.0f} MiB."
+        )
     if threads is not None:
         lines += [
             "",
@@ -176,7 +209,7 @@ def main() -> None:
     body = "\n".join(lines)
     print(body)
     if not args.no_write:
-        write_section(f"bench_live_{args.cameras}x{args.size}", body)
+        write_section(f"bench_live_{args.cameras}x{args.size}" + ("_precision" if several else ""), body)
 
 
 if __name__ == "__main__":

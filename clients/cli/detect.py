@@ -120,8 +120,9 @@ def _tracker(spec: str):
     return factory
 
 
-def front_end_from_args(args):
-    """The FrontEnd of :func:`add_model_arguments`' options; a bad one is a UsageError."""
+def front_end_from_args(args, hand_precision: str = "fp32"):
+    """The FrontEnd of :func:`add_model_arguments`' options; a bad one is a UsageError.
+    hand_precision: build_front_end's (``live --hand-precision``; offline detect keeps fp32)."""
     for option in ("person_model", "pose_model", "hand_model"):
         path = getattr(args, option)
         if path and not Path(path).is_file():
@@ -136,6 +137,7 @@ def front_end_from_args(args):
             redetect=not args.no_redetect,
             providers=args.providers,
             threads=args.threads,
+            hand_precision=hand_precision,
         )
     except FrontEndInputError as error:
         raise flag_usage_error(error) from None

@@ -14,6 +14,8 @@ from pathlib import Path
 
 from handgraph.clients.frontend.errors import FrontEndInputError
 from handgraph.clients.frontend.model_store import ModelStoreError
+from handgraph.clients.frontend.quantize import PRECISIONS
+from handgraph.clients.live.causal import HAND_PRECISION as LIVE_HAND_PRECISION
 from handgraph.clients.live.causal import warm_up
 from handgraph.clients.live.figures import format_figures
 from handgraph.clients.live.pipeline import LiveRun, LiveSettings, LocalEstimator, PosesWriter, RemoteEstimator, revisions_path
@@ -72,6 +74,11 @@ def add_parser(sub) -> None:
     )  # fmt: skip
     parser.add_argument("--config", help="estimator configuration, .toml or .json (see EstimatorConfig)")
     add_model_arguments(parser, threads_default="1: the cameras, the front end and the 3D stage share the cores")
+    parser.add_argument(
+        "--hand-precision", choices=PRECISIONS, default=LIVE_HAND_PRECISION,
+        help="MediaPipe's hand model in fp32, or int8 (statically quantised, built and cached on first use; faster on the CPU, "
+        f"keypoints a little off fp32's: docs/live.md) (default: {LIVE_HAND_PRECISION}; offline detect is always fp32)",
+    )  # fmt: skip
     add_remote_arguments(parser)
     parser.set_defaults(func=run_live)
 
@@ -135,7 +142,7 @@ def run_live(args) -> int:
                 # against 0.2 s per 4-camera set, docs/live.md).
                 args.threads = 1
             try:
-                front = front_end_from_args(args)  # before the cameras start: loading takes seconds
+                front = front_end_from_args(args, args.hand_precision)  # before the cameras start: loading takes seconds
                 warm_up(front)
             except ModelStoreError as error:
                 print(f"handgraph live: error: {error}", file=sys.stderr)

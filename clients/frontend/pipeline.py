@@ -165,6 +165,7 @@ def build_front_end(
     redetect: bool = True,
     providers=None,
     threads: int | None = None,
+    hand_precision: str = "fp32",
 ) -> FrontEnd:
     """The stages: the published pipeline's ONNX models where their paths are given, MediaPipe's
     (installed on first use) for the rest.
@@ -173,16 +174,30 @@ def build_front_end(
     the two from ``person_type`` or the file name). pose_model: RTMPose / RTMW / DWPose
     whole-body (133 keypoints). hand_model: RTMPose hand (21). redetect: whether the landmark
     tracker looks for lost hands with MediaPipe's palm detector. providers: "cpu", "cuda" or
-    onnxruntime provider names (:func:`.runtime.resolve_providers`).
+    onnxruntime provider names (:func:`.runtime.resolve_providers`). hand_precision: "fp32"
+    (the default, and offline ``detect``'s), or "int8": MediaPipe's hand model statically
+    quantised (:mod:`.quantize`, built and cached on first use), for a live front end that must
+    keep up.
     """
     from . import paper_models as pm
+    from .quantize import PRECISIONS, ensure_int8_models
 
     if person_type not in PERSON_MODEL_TYPES:
         raise ValueError(f"person_type must be one of {PERSON_MODEL_TYPES}, got {person_type!r}")
+    if hand_precision not in PRECISIONS:
+        raise FrontEndInputError(f"hand_precision must be one of {', '.join(PRECISIONS)}, got {hand_precision!r}", "hand_precision")
+    if hand_precision != "fp32" and hand_model:
+        raise FrontEndInputError(
+            f"hand_precision {hand_precision} applies to MediaPipe's hand model only, not to a given hand model ({hand_model})", "hand_precision"
+        )
     options = {"providers": providers, "threads": threads}
     person = _person_detector(Path(person_model), person_type, providers, threads) if person_model else PoseDetector(**options)
     pose = pm.RTMPoseWholeBody(pose_model, **options) if pose_model else PoseLandmarker(**options)
-    hand = pm.RTMPoseHand(hand_model, **options) if hand_model else HandLandmarker(**options)
+    if hand_model:
+        hand = pm.RTMPoseHand(hand_model, **options)
+    else:
+        int8 = ensure_int8_models()["hand_landmark_full"] if hand_precision == "int8" else None
+        hand = HandLandmarker(int8, **options)
     palm = PalmDetector(**options) if redetect and tracker == "landmarks" else None
     return FrontEnd(person, pose, hand, palm, tracker)
 

@@ -59,9 +59,12 @@ from handgraph.clients.frontend.tracking import KEYFRAME_THRESHOLD, LandmarkTrac
 from handgraph.estimators.camera import Rig
 from handgraph.estimators.types import HAND_SIDES, FrameDetections, HandSlot
 
-__all__ = ["REDETECT_EVERY", "CausalFrontEnd", "CausalPeopleFrontEnd", "warm_up"]
+__all__ = ["HAND_PRECISION", "REDETECT_EVERY", "CausalFrontEnd", "CausalPeopleFrontEnd", "warm_up"]
 
 REDETECT_EVERY = 10  # sets between keyframe runs for a view's untracked hand (1/3 s at 30 fps)
+# `live`'s hand model precision (build_front_end's hand_precision), chosen by measurement:
+# docs/benchmarks.md, "Live: the hand model in int8".
+HAND_PRECISION = "fp32"
 
 
 def warm_up(front: FrontEnd, size: tuple[int, int] = (640, 480)) -> None:
