@@ -7,6 +7,7 @@ memory over a run, with video files played in real time as cameras.
     python bench/bench_live.py --redetect-every 1 --no-write    # detectors on every untracked set (before the schedule)
     python bench/bench_live.py --no-predict --no-write          # tracks' boxes from the last keypoints alone (before prediction)
     python bench/bench_live.py --hand-precision fp32 int8 --duration 120   # one run per hand model precision, back to back
+    python bench/bench_live.py --views-per-set all 2 --duration 120        # every view of a set, then 2 in turn
 
 The clip is bench_frontend's scene (the man by the bus on a plane moving in front of four
 calibrated cameras, 90 % of the frame's height), 30 frames forward then the same backward, so
@@ -16,7 +17,8 @@ each, the in-process IncrementalSmoother). Every ``--every`` seconds it samples 
 (LiveFigures.snapshot) and the process's resident memory, and the latency percentiles of the
 results of that interval alone (besides the snapshot's, over the last 1000 results), prints a
 row, and at the end writes its section of docs/benchmarks.md (unless --no-write). With several
-``--hand-precision`` values, one run per value, back to back in this process, on the same clip. Absolute figures depend on how busy the
+``--hand-precision`` or ``--views-per-set`` values, one run per combination, back to back in
+this process, on the same clip. Absolute figures depend on how busy the
 shared machine is; the table says what the load average was.
 """
 
@@ -87,13 +89,16 @@ def step_ms(rig: Rig, videos: list[str], fronts: dict, sets: int = 8, rounds: in
     return {label: float(np.median(values)) for label, values in samples.items()}
 
 
-def live_run(rig: Rig, videos: list[str], front, args) -> tuple[list, dict, float]:
-    """One live run of ``args.duration`` s on the looped videos: the rows sampled every
+def live_run(rig: Rig, videos: list[str], front, args, views: int | None) -> tuple[list, dict, float]:
+    """One live run of ``args.duration`` s on the looped videos, the models on ``views`` views
+    a set (None: all): the rows sampled every
     ``args.every`` s (time, sets/s, the interval's latency (p50, p99) ms, snapshot, MiB, load),
     the final figures, and the resident memory before the cameras started."""
     clock = ReplayClock()
     openers = [open_source(v, realtime=True, loop=True, clock=clock) for v in videos]
-    settings = LiveSettings(duration_s=args.duration, report_every_s=None, redetect_every=args.redetect_every, predict_boxes=not args.no_predict)
+    settings = LiveSettings(
+        duration_s=args.duration, report_every_s=None, redetect_every=args.redetect_every, predict_boxes=not args.no_predict, views_per_set=views,
+    )  # fmt: skip
     run = LiveRun(rig, openers, videos, front, settings)
     latencies, taken = [], threading.Lock()
     recorded = run.figures.result
@@ -146,6 +151,10 @@ def main() -> None:
     parser.add_argument(
         "--hand-precision", nargs="+", choices=PRECISIONS, default=["fp32"], help="the hand model's precision; several: one run each, back to back"
     )
+    parser.add_argument(
+        "--views-per-set", nargs="+", type=lambda text: None if text == "all" else int(text), default=[None], metavar="N",
+        help="the front end's views a set (all, or a count, taken in turn); several: one run each, back to back",
+    )  # fmt: skip
     parser.add_argument("--no-write", action="store_true", help="print only; leave docs/benchmarks.md alone")
     args = parser.parse_args()
 
@@ -165,11 +174,13 @@ def main() -> None:
         for precision in args.hand_precision:
             chosen = front if precision == "fp32" else build_front_end(threads=1, hand_precision=precision)
             warm_up(chosen, size)
-            runs[precision] = live_run(rig, videos, chosen, args)
+            for views in args.views_per_set:
+                label = precision + ("" if views is None else f", {views} views a set")
+                runs[label] = live_run(rig, videos, chosen, args, views)
     several = len(runs) > 1
     title = f"## Live: {args.cameras} cameras at {args.size} ({size[0]}x{size[1]}), 30 fps files played in real time"
     lines = [
-        title + (", the hand model in " + " and ".join(runs) + ", runs back to back" if several else ""),
+        title + (": " + ", against ".join(runs) + ", runs back to back" if several else ""),
         "",
         (
             f"Command: `{command_line()}` ({machine()}; MediaPipe's models on onnxruntime's CPU provider, one thread each; "
@@ -180,18 +191,18 @@ def main() -> None:
         "| run | time | sets/s (interval) | latency p50 / p99 (interval) | p50 / p99 (last 1000) | dropped / grouped (so far) | pending max | resident memory | load average |",
         "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    for precision, (rows, final, memory_before) in runs.items():
+    for label, (rows, final, memory_before) in runs.items():
         for t, rate, interval, snapshot, mib, load in rows:
             latency = snapshot["latency_ms"]
             lines.append(
-                f"| {precision} | {t:.0f} s | {rate:.2f} | {interval[0]:.0f} / {interval[1]:.0f} ms | {latency['p50']:.0f} / {latency['p99']:.0f} ms "
+                f"| {label} | {t:.0f} s | {rate:.2f} | {interval[0]:.0f} / {interval[1]:.0f} ms | {latency['p50']:.0f} / {latency['p99']:.0f} ms "
                 f"| {snapshot['sets_dropped']} / {snapshot['sets_grouped']} | {snapshot['pending_max']} | {mib:.0f} MiB | {load:.1f} |"
             )
     lines.append("")
-    for precision, (rows, final, memory_before) in runs.items():
+    for label, (rows, final, memory_before) in runs.items():
         skew = max((c["skew_ms"]["p99"] or 0.0) for c in final["cameras"])
         lines.append(
-            f"Whole run{f' ({precision})' if several else ''}: {final['sets_estimated']} sets in 3D in {final['elapsed_s']:.0f} s "
+            f"Whole run{f' ({label})' if several else ''}: {final['sets_estimated']} sets in 3D in {final['elapsed_s']:.0f} s "
             f"({final['sets_estimated'] / final['elapsed_s']:.2f} sets/s), {final['sets_dropped']} of {final['sets_grouped']} sets dropped, "
             f"per-camera skew p99 at most {skew:.1f} ms (files replayed on one clock), sets each camera was absent from "
             f"{[c['missing_sets'] for c in final['cameras']]}, front end: {final['front_end']}; resident memory before the "
@@ -209,7 +220,8 @@ def main() -> None:
     body = "\n".join(lines)
     print(body)
     if not args.no_write:
-        write_section(f"bench_live_{args.cameras}x{args.size}" + ("_precision" if several else ""), body)
+        compared = ("_precision" if len(args.hand_precision) > 1 else "") + ("_views" if len(args.views_per_set) > 1 else "")
+        write_section(f"bench_live_{args.cameras}x{args.size}{compared}", body)
 
 
 if __name__ == "__main__":

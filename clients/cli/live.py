@@ -72,6 +72,11 @@ def add_parser(sub) -> None:
         "across views and time in the 3D stage (in-process, or an association session with --server); the output's hands "
         "carry person (default 1: the most confident person, hands left and right)",
     )  # fmt: skip
+    parser.add_argument(
+        "--views-per-set", type=int, metavar="N",
+        help="run the models on N of each frame set's cameras only, taken in turn (round robin), the others left out of "
+        "that set as a missing camera's: fewer model calls a set, each view refreshed every C/N sets (default: every camera)",
+    )  # fmt: skip
     parser.add_argument("--config", help="estimator configuration, .toml or .json (see EstimatorConfig)")
     add_model_arguments(parser, threads_default="1: the cameras, the front end and the 3D stage share the cores")
     parser.add_argument(
@@ -124,6 +129,10 @@ def run_live(args) -> int:
     if len(args.cameras) != len(rig):
         raise UsageError(f"--cameras: {len(args.cameras)} sources for a rig of {len(rig)} cameras ({', '.join(rig.names)}); give one per camera, in that order")
     config = load_config(args.config) if args.config else EstimatorConfig()
+    if args.views_per_set is not None and not 1 <= args.views_per_set <= len(rig):
+        raise UsageError(f"--views-per-set must be from 1 to the rig's {len(rig)} cameras, got {args.views_per_set}")
+    if args.views_per_set is not None and args.people > 1:
+        raise UsageError("--views-per-set applies to the one-person front end; --people N runs every view of every set")
     if args.people > config.max_people:
         raise UsageError(f"--people {args.people}: the estimator follows at most max_people = {config.max_people} people (raise it with --config)")
     try:
@@ -150,7 +159,7 @@ def run_live(args) -> int:
             settings = LiveSettings(
                 period_s=1.0 / args.fps if args.fps else None, max_sets=args.max_frames, duration_s=args.duration,
                 report_every_s=args.report_every or None, stall_s=args.stall_timeout, min_confidence=args.min_confidence,
-                side_check=not args.no_side_check, people=args.people,
+                side_check=not args.no_side_check, people=args.people, views_per_set=args.views_per_set,
             )  # fmt: skip
             writer = PosesWriter(Path(args.out)) if args.out else None
             if client is not None:

@@ -98,11 +98,15 @@ class CausalFrontEnd:
     a batch of crops slower than as many single runs: docs/benchmarks.md, "Live: profile of a
     frame set, 4 cameras at 1080p, hand crops one by one and batched"). predict_boxes: move each
     landmark track's box on with the hand's motion to the capture time of the frame it runs on
-    (module docstring; only where :meth:`step` is given the times)."""
+    (module docstring; only where :meth:`step` is given the times). views_per_set: run the
+    models on at most this many of a set's views, taken in turn (round robin over the cameras),
+    the others left out of that set as an absent camera's are but keeping their keyframe
+    schedule; the 3D stage then uses the views each set has (None: every view, the default)."""
 
     def __init__(
         self, front: FrontEnd, rig: Rig, *, min_confidence: float = DEFAULT_MIN_CONFIDENCE, side_check: bool = True,
         redetect_every: int = REDETECT_EVERY, batch_hands: bool | None = None, predict_boxes: bool = True,
+        views_per_set: int | None = None,
     ):  # fmt: skip
         if not 0.0 <= float(min_confidence) <= 1.0:
             raise ValueError(f"min_confidence must be in [0, 1], got {min_confidence}")
@@ -113,10 +117,14 @@ class CausalFrontEnd:
         self.redetect_every = int(redetect_every)
         self.batch_hands = _on_accelerator(front.hand) if batch_hands is None else bool(batch_hands)
         self.predict_boxes = bool(predict_boxes)
+        if views_per_set is not None and not 1 <= int(views_per_set) <= len(rig):
+            raise ValueError(f"views_per_set must be from 1 to the rig's {len(rig)} cameras, or None (every view), got {views_per_set}")
+        self.views_per_set = None if views_per_set is None else int(views_per_set)
+        self._next_view = 0  # where the round robin of views_per_set starts in the next set
         self._tracks: list[list[HandTracker | None]] = [[None, None] for _ in rig.cameras]
         self._times: Sequence[float | None] = [None] * len(rig)  # this set's capture times per view, where predicted
         self._since_keyframe: list[int | None] = [None] * len(rig)  # sets since a view's body run (None: due now)
-        self.counts = {"sets": 0, "body_runs": 0, "keyframes": 0, "tracks_ended": 0, "redetections": 0, "predictions": 0, "shared_hands": 0, "views_swapped": 0}
+        self.counts = {"sets": 0, "body_runs": 0, "keyframes": 0, "tracks_ended": 0, "redetections": 0, "predictions": 0, "shared_hands": 0, "views_swapped": 0, "views_left_out": 0}
 
     def step(self, images: Sequence[np.ndarray | None], times: Sequence[float | None] | None = None) -> tuple[np.ndarray, np.ndarray]:
         """One set: images per camera in rig order ([H, W, 3] uint8 BGR, None: absent) ->
@@ -133,6 +141,7 @@ class CausalFrontEnd:
         for c, image in enumerate(images):
             if image is None:
                 self._since_keyframe[c] = None
+        images = self._round_robin(images)
         self._follow_tracks(images, hands)
         wrists, wrist_scores = self._start_tracks(images, hands)
         keypoints = np.full((C, 2, 21, 2), np.nan)
@@ -162,6 +171,18 @@ class CausalFrontEnd:
         image's own capture time, s (None: ``time`` for every camera)."""
         keypoints, confidence = self.step(images, [time] * len(images) if times is None else times)
         return FrameDetections(index, time, keypoints, confidence, self.rig.names, self.hands)
+
+    def _round_robin(self, images: Sequence[np.ndarray | None]) -> list[np.ndarray | None]:
+        """``images`` with all but ``views_per_set`` of the present views left out (None), the
+        views taken in turn from where the last set's ended."""
+        C = len(images)
+        present = [c for c in range(C) if images[c] is not None]
+        if self.views_per_set is None or len(present) <= self.views_per_set:
+            return list(images)
+        taken = sorted(present, key=lambda c: (c - self._next_view) % C)[: self.views_per_set]
+        self._next_view = (taken[-1] + 1) % C
+        self.counts["views_left_out"] += len(present) - len(taken)
+        return [images[c] if c in taken else None for c in range(C)]
 
     def _follow_tracks(self, images, hands) -> None:
         """Every live track one frame on, into ``hands`` [C][2]: the landmark tracks of all

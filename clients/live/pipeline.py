@@ -181,8 +181,8 @@ class LiveSettings:
     3D stage; duration_s: after this long (None: until the sources end or the run is stopped).
     report_every_s: print the figures this often (None: never). start_timeout_s: how long the
     cameras have to deliver their first frames. stall_s: a camera silent this long is
-    reconnected. min_confidence, side_check, redetect_every, predict_boxes: the front end's
-    (:class:`~.causal.CausalFrontEnd`).
+    reconnected. min_confidence, side_check, redetect_every, predict_boxes, views_per_set: the
+    front end's (:class:`~.causal.CausalFrontEnd`).
     people: every person of a view, up to this many (:class:`~.causal.CausalPeopleFrontEnd`;
     the 3D stage must then associate: LocalEstimator's or RemoteEstimator's ``people``)."""
 
@@ -196,6 +196,7 @@ class LiveSettings:
     side_check: bool = True
     redetect_every: int = REDETECT_EVERY
     predict_boxes: bool = True
+    views_per_set: int | None = None
     people: int = 1
 
 
@@ -270,6 +271,7 @@ class LiveRun:
                 front = CausalFrontEnd(
                     self.front, self.fitted_rig, min_confidence=self.settings.min_confidence, side_check=self.settings.side_check,
                     redetect_every=self.settings.redetect_every, predict_boxes=self.settings.predict_boxes,
+                    views_per_set=self.settings.views_per_set,
                 )  # fmt: skip
             estimator = self._make_estimator(self.fitted_rig, self.figures)
             threads = [
