@@ -1,20 +1,19 @@
-"""INT8 copies of MediaPipe's hand models, for a front end that must keep up with live cameras.
+"""An int8 copy of MediaPipe's hand model, for a live front end that must keep up with its cameras.
 
 The live front end spends most of a frame set in the hand-landmark model (about 11 calls a set
-at 4 cameras) and the palm detector (docs/benchmarks.md, "Live: profile"). onnxruntime's CPU
-provider runs a statically quantised copy of each (QDQ: int8 weights per output channel, uint8
-activations, their scales calibrated on real crops) several times as fast where the CPU has
-int8 dot products (AVX-512 VNNI / AVX-VNNI), at a small cost in keypoint accuracy: measured in
-docs/benchmarks.md, "Live: the hand models in int8". Offline ``detect`` always runs the fp32
-models; ``live --hand-precision int8`` asks for these.
+at 4 cameras; docs/benchmarks.md, "Live: profile"). onnxruntime's CPU provider runs a statically
+quantised copy of it (QDQ: int8 weights per output channel, uint8 activations, their ranges
+calibrated on real crops; the output heads in float) 1.26-1.43 x as fast here, its keypoints
+0.39 px from fp32's (median) on a live run's crops: docs/benchmarks.md, "Live: the hand models
+in int8". Offline ``detect`` always runs fp32; ``live --hand-precision int8`` asks for this copy.
 
 Calibration crops come from the sample clip's photo (the man by the bus, both hands visible:
 :func:`.sample_clip.load_photo`, the cached photo the tests and ``handgraph sample-clip`` use):
 the fp32 models find its two hands, and each hand's box is turned, scaled, shifted and mirrored
 with a fixed seed, so that the activations' ranges cover the boxes a tracker gives. The palm
-detector's crops are the photo turned, scaled and shifted on a grey background, as a camera
-sees it. The copies are built on first use (a few seconds each) and cached beside the fp32
-models, never shipped:
+detector's crops (for bench/bench_live_int8.py, which shows why it is not quantised) are the
+photo turned, scaled and shifted on a grey background, as a camera sees it. The copy is built
+on first use (seconds) and cached beside the fp32 models, never shipped:
 
     <cache root>/models/mediapipe-0.10.21/{name}.int8.onnx, {name}.int8.json
 
@@ -50,7 +49,7 @@ __all__ = [
 
 PRECISIONS = ("fp32", "int8")
 # The palm detector is not among them: its PReLUs (Relu, Min, Mul, Add after conversion) stay
-# float, and its copy ran 0.36 x as fast as fp32 with int8 activations; with uint8 its upsampling
+# float, and its copy ran 0.35 x as fast as fp32 with int8 activations; with uint8 its upsampling
 # (Resize, sizes on axes 2-3, between QDQ pairs) fails onnxruntime 1.32's shape inference at
 # load. bench/bench_live_int8.py measures it again.
 QUANTIZABLE = ("hand_landmark_full",)
