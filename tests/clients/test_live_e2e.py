@@ -22,9 +22,10 @@ import pytest
 from handgraph.clients.cli.main import main
 from handgraph.clients.frontend.sample_clip import load_photo, plane, write_sample_clip, write_video
 from handgraph.clients.frontend.video import open_videos
-from handgraph.clients.live.pipeline import LiveRun, LiveSettings, PosesWriter
+from handgraph.clients.live.pipeline import LiveRun, LiveSettings, LocalEstimator, PosesWriter
 from handgraph.clients.live.sources import ReplayClock, SourceEnded, open_source
 from handgraph.clients.liveview import LiveView
+from handgraph.estimators.config import EstimatorConfig
 from handgraph.estimators.io import read_poses, read_rig
 from handgraph.estimators.types import HandSlot
 
@@ -225,18 +226,45 @@ def test_overload_drops_whole_sets_and_keeps_the_queues_bounded(clip, front, tmp
     # up to its whole travel (about 10 cm) between two estimated frames, where a track may be lost in a
     # view for a frame (failed here once in a loaded CI run). A still scene keeps what is tested
     # here, whole sets dropped and every set kept estimated, independent of that.
+    # Under load a camera's reader may also miss a set (absent from it: the grouper does not
+    # wait for it long), so a set may reach the 3D stage with a hand in fewer than two views (a
+    # CI run had one). What the 3D stage was given is recorded, and every set whose palms two
+    # views saw must be estimated.
     clock = ReplayClock()
     opens = [lambda stop, frames=frames: FastCapture(frames[:1], clock, stop) for frames in clip["frames"]]
     out = tmp_path / "live.jsonl"
-    run = LiveRun(read_rig(clip["rig"]), opens, [f"fast{c}" for c in range(4)], front, LiveSettings(report_every_s=None), writer=PosesWriter(out))
+    given: dict[int, np.ndarray] = {}  # frame -> [C, 2, 21] the confidences the 3D stage got
+    run = LiveRun(
+        read_rig(clip["rig"]), opens, [f"fast{c}" for c in range(4)], front, LiveSettings(report_every_s=None),
+        estimator=lambda rig, figures: RecordingEstimator(rig, given), writer=PosesWriter(out),
+    )  # fmt: skip
     figures = run.run()
     live = read_poses(out)
     assert figures["sets_dropped"] > 0
     assert figures["sets_grouped"] == figures["sets_dropped"] + figures["sets_detected"]
-    assert figures["sets_detected"] == figures["sets_estimated"] == len(live)
+    assert figures["sets_detected"] == figures["sets_estimated"] == len(live) == len(given)
     assert figures["pending_max"] <= 6  # the slot, the front end, the queue of two, the 3D stage
     assert (np.diff(live.frames) > 1).any(), "the sets estimated skip the dropped ones"
-    assert live.valid[:, :, PALM].all()
+    min_confidence = EstimatorConfig().min_confidence
+    seen_twice = np.array([((given[frame][:, :, PALM] >= min_confidence).sum(axis=0) >= 2).all() for frame in live.frames.tolist()])
+    assert seen_twice.sum() >= len(live) // 2, "most sets had both palms in two views (the check below is not empty)"
+    assert live.valid[seen_twice][:, :, PALM].all(), "every set whose palms two views saw has them estimated"
+
+
+class RecordingEstimator(LocalEstimator):
+    """live's default 3D stage, keeping each frame's detection confidences as it is given them."""
+
+    def __init__(self, rig, given: dict[int, np.ndarray]):
+        super().__init__(rig)
+        self.given = given
+
+    def run(self, frames, on_result, on_revision) -> None:
+        def recorded():
+            for frame in frames:
+                self.given[frame.frame] = frame.confidence.copy()
+                yield frame
+
+        super().run(recorded(), on_result, on_revision)
 
 
 def test_the_live_view_follows_a_live_run(clip, front):
