@@ -180,7 +180,7 @@ def main() -> None:
     several = len(runs) > 1
     title = f"## Live: {args.cameras} cameras at {args.size} ({size[0]}x{size[1]}), 30 fps files played in real time"
     lines = [
-        title + (": " + ", against ".join(runs) + ", runs back to back" if several else ""),
+        title + (": " + " / ".join(runs) + ", runs back to back" if several else ""),
         "",
         (
             f"Command: `{command_line()}` ({machine()}; MediaPipe's models on onnxruntime's CPU provider, one thread each; "

@@ -104,7 +104,8 @@ def main() -> None:
     off, off_n = agreement(rig, offline, offline_3d.joints)
     seen_offline = float((offline.confidence > 0).any(axis=-1).mean())
     lines = [
-        f"## Live: 2D agreement with the triangulation, live against offline `detect` (4 cameras at {args.size})",
+        f"## Live: 2D agreement with the triangulation, live against offline `detect` (4 cameras at {args.size})"
+        + (", by hand-model precision and views a set" if len(lives) > 1 else ""),
         "",
         (
             f"Command: `{command_line()}` ({machine()}; MediaPipe's models; {len(offline)} frames of bench_live's clip, every "
