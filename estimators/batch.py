@@ -6,7 +6,8 @@ with linear weights, so memory stays bounded by the window however long the reco
 Windows can be solved in worker processes (GTSAM holds the GIL while it solves). With a
 heavy-tailed ``temporal_kernel`` each window's temporal factors are reweighted from its solution
 and it is solved again (temporal_kernel.py). Levenberg-Marquardt linearises the projections in
-bulk (bulk_lm.py); GNC, which reweights factors itself, runs GTSAM's optimiser on the whole graph.
+bulk (bulk_lm.py) and takes the temporal factors, which are linear, as constant rows; GNC,
+which reweights factors itself, runs GTSAM's optimiser on the whole graph.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from typing import Callable
 
 import gtsam
 import numpy as np
+from scipy import sparse
 
 from . import bulk_lm
 from .camera import Rig
@@ -68,12 +70,13 @@ class WindowProblem:
 
 
 def build_graph(
-    problem: WindowProblem, temporal_weights: np.ndarray | None = None, *, projections: bool = True
+    problem: WindowProblem, temporal_weights: np.ndarray | None = None, *, projections: bool = True, temporal: bool = True
 ) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values, list[int]]:
     """The window's factor graph, its initial values and the indices of its non-projection
     factors (the known inliers for GNC). temporal_weights [W, H, 21]: each temporal factor's
     precision's factor, by its last frame (a heavy-tailed kernel's; None: 1). projections:
-    False leaves the projection factors out (:func:`bulk_projections` stands for them)."""
+    False leaves the projection factors out (:func:`bulk_projections` stands for them);
+    temporal: False leaves the temporal factors out (:func:`temporal_factors` stands for them)."""
     cfg = problem.config
     W, H = problem.present.shape
     builder = FactorBuilder(problem.rig, cfg, H, problem.sigma_px)
@@ -85,7 +88,7 @@ def build_graph(
         known_inliers.extend(range(start, graph.size()))
 
     # Zeros for every variable: the linearisation point of the linear constant-velocity factors.
-    origin = gtsam.Values() if cfg.motion_model == "constant_velocity" else None
+    origin = gtsam.Values() if cfg.motion_model == "constant_velocity" and temporal else None
     zero = np.zeros(3)
     for t in range(W):
         hands = problem.present[t]
@@ -105,7 +108,7 @@ def build_graph(
             for j in np.flatnonzero(problem.filled[t, h]).tolist():
                 builder.add_fallback_prior(graph, t, h, j, problem.init[t, h, j])
             prev = int(problem.links[t, h])
-            if prev < 0:
+            if prev < 0 or not temporal:
                 continue
             dt = problem.times[t] - problem.times[prev]
             sigma = problem.motion_sigmas[h] if temporal_weights is None else problem.motion_sigmas[h] / np.sqrt(temporal_weights[t, h])
@@ -133,36 +136,88 @@ def bulk_projections(problem: WindowProblem) -> bulk_lm.BulkProjections:
     return bulk_lm.BulkProjections(builder, pixels, confidence, keys)
 
 
+def temporal_factors(problem: WindowProblem, temporal_weights: np.ndarray | None = None) -> bulk_lm.LinearFactors:
+    """The window's temporal factors, exactly those :func:`build_graph` adds (the same
+    coefficients and sigmas), as whitened linear rows over its variables in key order (as
+    :func:`bulk_projections`'): per factor 3 rows, sum_i a_i x_i / sigma over its frames' joint.
+    temporal_weights: as build_graph's."""
+    cfg = problem.config
+    W, H = problem.present.shape
+    index = np.full((W, H), -1)
+    index[problem.present] = np.arange(np.count_nonzero(problem.present))  # (frame, hand) -> its variables' rank
+    n = 3 * NUM_JOINTS * np.count_nonzero(problem.present)
+    if cfg.motion_model not in ("constant_velocity", "constant_position"):
+        return bulk_lm.LinearFactors(sparse.csr_matrix((0, n)), 0)
+    ts, hs = np.nonzero(problem.present & (problem.links >= 0))
+    prev = problem.links[ts, hs]
+    if cfg.motion_model == "constant_velocity":
+        keep = problem.links[prev, hs] >= 0
+        ts, hs, prev = ts[keep], hs[keep], prev[keep]
+        prev2 = problem.links[prev, hs]
+    sigma = problem.motion_sigmas[hs][:, None]  # [K, 1] or, reweighted, per joint [K, 21]
+    if temporal_weights is not None:
+        sigma = sigma / np.sqrt(temporal_weights[ts, hs])
+    dt = problem.times[ts] - problem.times[prev]
+    if cfg.motion_model == "constant_velocity":
+        dt0 = problem.times[prev] - problem.times[prev2]
+        frames = (prev2, prev, ts)
+        coefficients = (1.0 / dt0, -(1.0 / dt0 + 1.0 / dt), 1.0 / dt)
+        sigma = sigma * ((dt0 + dt) / 2.0)[:, None]
+    else:  # x1 - x0, BetweenFactorPoint3's error
+        frames, coefficients = (prev, ts), (-np.ones_like(dt), np.ones_like(dt))
+        sigma = sigma * dt[:, None]
+    inverse = np.broadcast_to(1.0 / sigma, (len(ts), NUM_JOINTS))  # GTSAM whitens by 1 / sigma
+    factor_rows = 3 * np.arange(len(ts) * NUM_JOINTS).reshape(-1, NUM_JOINTS, 1) + np.arange(3)  # [K, 21, 3]
+    rows, cols, data = [], [], []
+    for frame, coefficient in zip(frames, coefficients):
+        variables = index[frame, hs][:, None] * NUM_JOINTS + np.arange(NUM_JOINTS)  # [K, 21]
+        rows.append(factor_rows.ravel())
+        cols.append((3 * variables[..., None] + np.arange(3)).ravel())
+        data.append(np.broadcast_to((coefficient[:, None] * inverse)[..., None], factor_rows.shape).ravel())
+    A = sparse.csr_matrix((np.concatenate(data), (np.concatenate(rows), np.concatenate(cols))), shape=(3 * len(ts) * NUM_JOINTS, n))
+    return bulk_lm.LinearFactors(A, len(ts) * NUM_JOINTS)
+
+
 def solve_window(problem: WindowProblem) -> tuple[np.ndarray, np.ndarray | None, dict]:
     """-> optimised joints [W, H, 21, 3] (NaN where absent), covariances or None, figures."""
     cfg = problem.config
     started = time.perf_counter()
     bulk = cfg.robust_kernel != "gnc"
-    graph, values, known_inliers = build_graph(problem, projections=not bulk)
+    # In bulk only the skeleton, the priors and the joint limits are GTSAM factors.
+    graph, values, known_inliers = build_graph(problem, projections=not bulk, temporal=not bulk)
     projections = bulk_projections(problem) if bulk else None
+    temporal = temporal_factors(problem) if bulk else None
     built = time.perf_counter()
     W, H = problem.present.shape
     out = np.full((W, H, NUM_JOINTS, 3), np.nan)
     covariance = np.full((W, H, NUM_JOINTS, 3, 3), np.nan) if cfg.compute_covariance else None
-    factors = graph.size() + (projections.count() if bulk else 0)
+    factors = graph.size() + (projections.count() + temporal.count() if bulk else 0)
     figures = {"factors": factors, "variables": values.size(), "build_s": built - started}
     if values.size() == 0:
         figures["solve_s"] = 0.0
         return out, covariance, figures
-    result, figures["iterations"] = _optimise(graph, values, known_inliers, projections, cfg)
+    result, figures["iterations"] = _optimise(graph, values, known_inliers, projections, temporal, cfg)
     # Every value is a joint, in key order: present (frame, hand) pairs row-major, then joints.
     out[problem.present] = gtsam.utilities.extractPoint3(result).reshape(-1, NUM_JOINTS, 3)
+    weights = None
     if cfg.temporal_kernel != "gaussian" and cfg.motion_model != "none":
         for _ in range(REWEIGHT_ROUNDS):
             residuals = temporal_residuals(out, problem.times, problem.links, cfg.motion_model, problem.motion_sigmas)
-            graph, _, known_inliers = build_graph(problem, temporal_weights(cfg.temporal_kernel, residuals), projections=not bulk)
-            result, iterations = _optimise(graph, result, known_inliers, projections, cfg)
+            weights = temporal_weights(cfg.temporal_kernel, residuals)
+            if bulk:  # only the temporal factors change
+                temporal = temporal_factors(problem, weights)
+            else:
+                graph, _, known_inliers = build_graph(problem, weights)
+            result, iterations = _optimise(graph, result, known_inliers, projections, temporal, cfg)
             out[problem.present] = gtsam.utilities.extractPoint3(result).reshape(-1, NUM_JOINTS, 3)
             if figures["iterations"] is not None:
                 figures["iterations"] += iterations
     if cfg.compute_covariance:
-        # Bulk: the same Gauss-Newton system at the solution as the whole graph's.
-        marginals = gtsam.Marginals(bulk_lm.linear_system(graph, result, projections), result) if bulk else gtsam.Marginals(graph, result)
+        if bulk:  # the same Gauss-Newton system at the solution as the whole graph's
+            with_temporal, _, _ = build_graph(problem, weights, projections=False)
+            marginals = gtsam.Marginals(bulk_lm.linear_system(with_temporal, result, projections), result)
+        else:
+            marginals = gtsam.Marginals(graph, result)
         for t, h in zip(*np.nonzero(problem.present)):
             for j in range(NUM_JOINTS):
                 covariance[t, h, j] = marginals.marginalCovariance(joint_key(t, h, j, H))
@@ -182,15 +237,16 @@ def lm_params(cfg: EstimatorConfig) -> gtsam.LevenbergMarquardtParams:
 
 
 def _optimise(
-    graph, values, known_inliers: list[int], projections: bulk_lm.BulkProjections | None, cfg: EstimatorConfig
+    graph, values, known_inliers: list[int], projections: bulk_lm.BulkProjections | None, temporal: bulk_lm.LinearFactors | None,
+    cfg: EstimatorConfig,
 ) -> tuple[gtsam.Values, int | None]:
-    """Levenberg-Marquardt in bulk, where ``projections`` stand for the projection factors left
-    out of ``graph``; else (GNC, which reweights the projection factors itself) GNC over GTSAM's
-    Levenberg-Marquardt on the whole graph. From ``values``: the solution and its iterations
-    (None under GNC)."""
+    """Levenberg-Marquardt in bulk, where ``projections`` and ``temporal`` stand for the
+    projection and temporal factors left out of ``graph``; else (GNC, which reweights the
+    projection factors itself) GNC over GTSAM's Levenberg-Marquardt on the whole graph. From
+    ``values``: the solution and its iterations (None under GNC)."""
     if projections is not None:
         settings = bulk_lm.LMSettings(cfg.max_iterations, cfg.relative_error_tol, ABSOLUTE_ERROR_TOL, MIN_LM_LAMBDA, MIN_LM_LAMBDA)
-        return bulk_lm.optimise(graph, values, projections, settings)
+        return bulk_lm.optimise(graph, values, projections, settings, temporal)
     gnc_params = gtsam.GncLMParams(lm_params(cfg))
     gnc_params.setLossType(gtsam.GncLossType.TLS)
     gnc_params.setKnownInliers(known_inliers)

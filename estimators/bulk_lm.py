@@ -4,9 +4,10 @@ The projections are about 90% of a window's factors (one TriangulationFactor per
 view). GTSAM's optimiser linearises each and eliminates ~150k small factors per step. Here all
 projections are linearised in one numpy pass per iteration, kernel weights included (IRLS:
 exactly what GTSAM's Robust noise does when it linearises), and summed per joint into one 3x3
-system (J^T W J, J^T W r, r^T W r: the same Gauss-Newton system). GTSAM linearises the rest of
-the graph (skeleton, priors, temporal factors, joint limits); the sum is solved by a banded
-Cholesky (:class:`BandedSystem`).
+system (J^T W J, J^T W r, r^T W r: the same Gauss-Newton system). The temporal factors are
+linear (:class:`LinearFactors`): their information enters the system once, only their right-hand
+side follows the point. GTSAM linearises the rest of the graph (skeleton, priors, joint limits);
+the sum is solved by a banded Cholesky (:class:`BandedSystem`).
 
 The loop is GTSAM's LevenbergMarquardtOptimizer (LevenbergMarquardtOptimizer.cpp and
 internal/LevenbergMarquardtState.h, GTSAM 4.3) with the batch's parameters: lambda added to
@@ -95,6 +96,25 @@ class BulkProjections:
         return [gtsam.HessianFactor(key, Gi, gi, fi) for key, Gi, gi, fi in zip(self.keys, G, g, f.tolist())]
 
 
+class LinearFactors:
+    """Factors whose whitened error is A x, linear in the variables with no constant (the
+    temporal factors: their measurement is zero), for N variables: A [R, 3N] sparse, column
+    3 * variable + dimension in key order; count: how many factors its rows stand for. Their
+    Gauss-Newton system at any point x is A d = -A x: the information A^T A never changes."""
+
+    def __init__(self, A: sparse.csr_matrix, count: int):
+        self.A = A
+        self._count = count
+
+    def count(self) -> int:
+        return self._count
+
+    def cost(self, points: np.ndarray) -> float:
+        """Their summed error 0.5 |A x|^2 (GTSAM's graph.error of the factors) at ``points`` [N, 3]."""
+        residual = self.A @ points.ravel()
+        return 0.5 * float(residual @ residual)
+
+
 def linear_system(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, projections: BulkProjections) -> gtsam.GaussianFactorGraph:
     """The whole window's Gauss-Newton system at ``values``: ``graph`` (everything but the
     projections) linearised by GTSAM, plus the projections' per-joint factors."""
@@ -115,34 +135,53 @@ class BandedSystem:
 
     keys [N]: every variable's key, ascending (Point3s, 3 dimensions each); n_hands: hand slots
     (key // 21 % n_hands is a key's slot, as factors.joint_key makes them); max_band_entries:
-    above this band size the system is solved by sparse LU instead (the same step)."""
+    above this band size the system is solved by sparse LU instead (the same step);
+    linear_factors: factors linear in the variables (:class:`LinearFactors`; None: none), whose
+    information is computed here once."""
 
-    def __init__(self, keys: list[int], n_hands: int, max_band_entries: int = MAX_BAND_ENTRIES):
+    def __init__(
+        self, keys: list[int], n_hands: int, max_band_entries: int = MAX_BAND_ENTRIES, linear_factors: LinearFactors | None = None
+    ):
         self.keys = np.asarray(keys)
         self.max_band_entries = max_band_entries
         slot_order = np.lexsort((self.keys, (self.keys // NUM_JOINTS) % n_hands))  # new variable -> old
         self.position = np.empty(len(keys), dtype=int)  # old variable -> its first dimension's new index
         self.position[slot_order] = 3 * np.arange(len(keys))
         self.n = 3 * len(keys)
+        self._indices = (self.position[:, None] + np.arange(3)).ravel()  # key-order dimension -> its index here
+        if linear_factors is None:
+            self.linear_rows = sparse.csr_matrix((0, self.n))
+        else:
+            A = linear_factors.A.tocoo()
+            self.linear_rows = sparse.csr_matrix((A.data, (A.row, self._indices[A.col])), shape=A.shape)
+        self.linear_information = (self.linear_rows.T @ self.linear_rows).tocsr()
 
-    def linearise(self, linear: gtsam.GaussianFactorGraph, G: np.ndarray, g: np.ndarray) -> None:
+    def linearise(self, linear: gtsam.GaussianFactorGraph, G: np.ndarray, g: np.ndarray, points: np.ndarray | None = None) -> None:
         """Load the system of ``linear`` (GTSAM's linearisation of the graph without the
-        projections, Jacobian factors only) plus the projections' per-joint G [N, 3, 3] and g
-        [N, 3] (:meth:`BulkProjections.normal_equations`)."""
+        projections and the linear factors, Jacobian factors only) plus the projections'
+        per-joint G [N, 3, 3] and g [N, 3] (:meth:`BulkProjections.normal_equations`) and the
+        linear factors' system at ``points`` [N, 3] (needed only where there are some)."""
         rest_keys = np.asarray(list(gtsam.KeyVector(linear.keys())))  # the columns' order (ascending)
         triplets = linear.sparseJacobian_() if len(rest_keys) else np.zeros((3, 0))
         rows, cols, entries = triplets[0].astype(int) - 1, triplets[1].astype(int) - 1, triplets[2]
         is_b = cols == 3 * len(rest_keys)  # the last column holds the right-hand side
         m = rows.max() + 1 if len(rows) else 0
-        self.b = np.zeros(m)
-        self.b[rows[is_b]] = entries[is_b]
+        b = np.zeros(m)
+        b[rows[is_b]] = entries[is_b]
         cols = self.position[np.searchsorted(self.keys, rest_keys[cols[~is_b] // 3])] + cols[~is_b] % 3
-        self.J = sparse.csr_matrix((entries[~is_b], (rows[~is_b], cols)), shape=(m, self.n))
+        J = sparse.csr_matrix((entries[~is_b], (rows[~is_b], cols)), shape=(m, self.n))
+        information = J.T @ J
+        if self.linear_rows.shape[0]:
+            x = np.empty(self.n)
+            x[self._indices] = points.ravel()
+            J, b = sparse.vstack([J, self.linear_rows], format="csr"), np.concatenate([b, -(self.linear_rows @ x)])
+            information = information + self.linear_information
+        self.J, self.b = J, b
         self.G, self.g = G, g
         self.rhs = self.J.T @ self.b
         for d in range(3):
             self.rhs[self.position + d] += g[:, d]
-        information = (self.J.T @ self.J).tocoo()
+        information = information.tocoo()
         upper = information.col >= information.row
         rows, cols = information.row[upper], information.col[upper]
         self.width = max(int((cols - rows).max()) if len(rows) else 0, 2)
@@ -184,22 +223,29 @@ class BandedSystem:
 
 
 def optimise(
-    graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, projections: BulkProjections, settings: LMSettings
+    graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, projections: BulkProjections, settings: LMSettings,
+    linear_factors: LinearFactors | None = None,
 ) -> tuple[gtsam.Values, int]:
-    """Levenberg-Marquardt on ``graph`` plus ``projections`` from ``values`` (exactly the
-    variables of ``projections.keys``): the solution and its (accepted) iterations."""
+    """Levenberg-Marquardt on ``graph`` plus ``projections`` and ``linear_factors`` (None: none)
+    from ``values`` (exactly the variables of ``projections.keys``): the solution and its
+    (accepted) iterations."""
+
+    def cost(values: gtsam.Values, points: np.ndarray, errors: ProjectionErrors) -> float:
+        linear = linear_factors.cost(points) if linear_factors is not None else 0.0
+        return graph.error(values) + projections.cost(errors) + linear
+
     lam, iterations = settings.lambda_initial, 0
     points = _points(values)
     errors = projections.errors(points)
-    error = graph.error(values) + projections.cost(errors)
+    error = cost(values, points, errors)
     if error <= 0.0:
         return values, iterations
-    system = BandedSystem(projections.keys, projections.builder.n_hands)
+    system = BandedSystem(projections.keys, projections.builder.n_hands, linear_factors=linear_factors)
     while iterations < settings.max_iterations:
         previous = error
         # One outer iteration: linearise, then raise lambda until a step is accepted or useless.
         G, g, f = projections.normal_equations(points, errors)
-        system.linearise(graph.linearize(values), G, g)
+        system.linearise(graph.linearize(values), G, g, points)
         while True:
             d = system.solve(lam)
             old_linear, new_linear = system.linearised_errors(f, d)
@@ -209,7 +255,7 @@ def optimise(
                 trial = values.retract(_vector_values(projections.keys, d))
                 trial_points = _points(trial)
                 trial_errors = projections.errors(trial_points)  # kept for the next linearisation
-                trial_error = graph.error(trial) + projections.cost(trial_errors)
+                trial_error = cost(trial, trial_points, trial_errors)
                 change = error - trial_error
                 if linear_change > np.finfo(float).eps * old_linear:
                     accepted = change / linear_change > MIN_MODEL_FIDELITY
