@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from handgraph.estimators import bulk_lm
-from handgraph.estimators.batch import BatchSmoother, build_graph, bulk_projections, lm_params, solve_window
+from handgraph.estimators.batch import BatchSmoother, build_graph, bulk_projections, lm_params, solve_window, temporal_factors
 from handgraph.estimators.config import EstimatorConfig
 from handgraph.estimators.factors import FactorBuilder, joint_key
 from handgraph.estimators.initialisation import initial_values
@@ -153,3 +153,60 @@ def test_a_band_too_wide_to_store_is_solved_sparse_to_the_same_step():
         steps.append(system.solve(1.0))
     assert np.abs(steps[0]).max() > 1e-4  # a step of millimetres to compare
     np.testing.assert_allclose(steps[1], steps[0], rtol=0, atol=1e-12)
+
+
+def _temporal_only(graph: gtsam.NonlinearFactorGraph) -> gtsam.NonlinearFactorGraph:
+    """The temporal factors of a build_graph graph (BetweenFactorPoint3 for constant position,
+    LinearContainerFactor for constant velocity)."""
+    temporal = gtsam.NonlinearFactorGraph()
+    for i in range(graph.size()):
+        if type(graph.at(i)).__name__ in ("BetweenFactorPoint3", "LinearContainerFactor"):
+            temporal.add(graph.at(i))
+    return temporal
+
+
+@pytest.mark.parametrize("motion_model", ["constant_velocity", "constant_position"])
+@pytest.mark.parametrize("reweighted", [False, True])
+def test_temporal_rows_are_gtsams_temporal_factors(motion_model, reweighted):
+    """The temporal factors as linear rows (jittered time stamps give uneven time steps; a
+    heavy-tailed kernel's weights give every joint its own sigma) are GTSAM's factors: the same
+    count, the same augmented Gauss-Newton system at a point (information, gradient and
+    constant) to 1e-9 relative, and the same error."""
+    config = EstimatorConfig(motion_model=motion_model)
+    problem = _one_window(config)
+    rng = np.random.default_rng(3)
+    problem = dataclasses.replace(problem, times=problem.times + rng.uniform(0.0, 0.01, problem.times.shape))
+    weights = rng.uniform(0.2, 1.0, problem.present.shape + (NUM_JOINTS,)) if reweighted else None
+    graph, values, _ = build_graph(problem, weights, projections=False)
+    expected_factors = _temporal_only(graph)
+    rows = temporal_factors(problem, weights)
+    assert rows.count() == expected_factors.size() > 0
+    points = gtsam.utilities.extractPoint3(values).reshape(-1, 3)
+    keys = bulk_projections(problem).keys
+    ordering = gtsam.Ordering()
+    for key in keys:
+        ordering.push_back(key)
+    expected = expected_factors.linearize(values).augmentedHessian(ordering)
+    b = -(rows.A @ points.ravel())  # the rows' system at the point: A d = -A x
+    actual = np.block([[(rows.A.T @ rows.A).toarray(), (rows.A.T @ b)[:, None]], [(b @ rows.A)[None], np.array([[b @ b]])]])
+    np.testing.assert_allclose(actual, expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max())
+    assert np.abs(expected[:-1, -1]).max() > 0  # a gradient to compare
+    assert rows.cost(points) == pytest.approx(expected_factors.error(values), rel=1e-12)
+
+
+@pytest.mark.parametrize("motion_model", ["constant_velocity", "constant_position"])
+def test_bulk_levenberg_marquardt_with_reweighted_temporal_rows_reaches_gtsams_optimum(motion_model):
+    """With every temporal factor reweighted (a heavy-tailed kernel's round), the bulk loop on
+    the skeleton and priors plus the projections and temporal rows reaches GTSAM's LM's optimum
+    on the whole graph, to a nanometre, in as many iterations."""
+    config = EstimatorConfig(motion_model=motion_model, robust_kernel="cauchy")
+    problem = _one_window(config, seed=6)
+    weights = np.random.default_rng(6).uniform(0.05, 1.0, problem.present.shape + (NUM_JOINTS,))
+    graph, values, _ = build_graph(problem, weights)
+    optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, lm_params(config))
+    optimum = optimizer.optimize()
+    rest, values, _ = build_graph(problem, weights, projections=False, temporal=False)
+    settings = bulk_lm.LMSettings(config.max_iterations, config.relative_error_tol, 1e-9, 1.0, 1.0)
+    solution, iterations = bulk_lm.optimise(rest, values, bulk_projections(problem), settings, temporal_factors(problem, weights))
+    assert iterations == optimizer.iterations() > 1
+    assert np.abs(gtsam.utilities.extractPoint3(solution) - gtsam.utilities.extractPoint3(optimum)).max() < 1e-9
