@@ -5,9 +5,10 @@ from weighted-DLT initial values; consecutive windows share ``batch_overlap`` fr
 with linear weights, so memory stays bounded by the window however long the recording is.
 Windows can be solved in worker processes (GTSAM holds the GIL while it solves). With a
 heavy-tailed ``temporal_kernel`` each window's temporal factors are reweighted from its solution
-and it is solved again (temporal_kernel.py). Levenberg-Marquardt linearises the projections in
-bulk (bulk_lm.py) and takes the temporal factors, which are linear, as constant rows; GNC,
-which reweights factors itself, runs GTSAM's optimiser on the whole graph.
+and it is solved again (temporal_kernel.py). Levenberg-Marquardt linearises the projections and
+the skeleton's distance factors in bulk and takes the temporal factors, which are linear, as
+constant rows (bulk_lm.py); GNC, which reweights factors itself, runs GTSAM's optimiser on the
+whole graph.
 """
 
 from __future__ import annotations
@@ -23,11 +24,11 @@ from scipy import sparse
 
 from . import bulk_lm
 from .camera import Rig
-from .config import EstimatorConfig
+from .config import DEFAULT_BONE_SIGMA, DEFAULT_PALM_SIGMA, EstimatorConfig
 from .factors import KERNEL_DEFAULTS, FactorBuilder, joint_key
 from .initialisation import initial_values
 from .prepare import PreparedRecording
-from .skeleton import NUM_JOINTS
+from .skeleton import BONES, NUM_JOINTS, PALM_PAIRS
 from .temporal_kernel import REWEIGHT_ROUNDS, temporal_residuals, temporal_weights
 
 # Levenberg-Marquardt's damping never goes below this (GTSAM's default starts at 1e-5 and divides
@@ -70,13 +71,15 @@ class WindowProblem:
 
 
 def build_graph(
-    problem: WindowProblem, temporal_weights: np.ndarray | None = None, *, projections: bool = True, temporal: bool = True
+    problem: WindowProblem, temporal_weights: np.ndarray | None = None, *, projections: bool = True, temporal: bool = True,
+    ranges: bool = True,
 ) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values, list[int]]:
     """The window's factor graph, its initial values and the indices of its non-projection
     factors (the known inliers for GNC). temporal_weights [W, H, 21]: each temporal factor's
     precision's factor, by its last frame (a heavy-tailed kernel's; None: 1). projections:
     False leaves the projection factors out (:func:`bulk_projections` stands for them);
-    temporal: False leaves the temporal factors out (:func:`temporal_factors` stands for them)."""
+    temporal: False leaves the temporal factors out (:func:`temporal_factors` stands for them);
+    ranges: False leaves the bone and palm factors out (:func:`skeleton_ranges` stands for them)."""
     cfg = problem.config
     W, H = problem.present.shape
     builder = FactorBuilder(problem.rig, cfg, H, problem.sigma_px)
@@ -104,7 +107,10 @@ def build_graph(
             builder.add_projections(graph, t, problem.pixels[t], problem.confidence[t], hands)
         start = graph.size()
         for h in np.flatnonzero(hands).tolist():
-            builder.add_skeleton(graph, t, h, problem.bones[h], problem.palms[h], problem.bone_sigmas[h], problem.palm_sigmas[h])
+            if ranges:
+                builder.add_skeleton(graph, t, h, problem.bones[h], problem.palms[h], problem.bone_sigmas[h], problem.palm_sigmas[h])
+            elif cfg.joint_limits:
+                builder.add_joint_limits(graph, t, h)
             for j in np.flatnonzero(problem.filled[t, h]).tolist():
                 builder.add_fallback_prior(graph, t, h, j, problem.init[t, h, j])
             prev = int(problem.links[t, h])
@@ -178,25 +184,51 @@ def temporal_factors(problem: WindowProblem, temporal_weights: np.ndarray | None
     return bulk_lm.LinearFactors(A, len(ts) * NUM_JOINTS)
 
 
+def skeleton_ranges(problem: WindowProblem) -> bulk_lm.RangeFactors:
+    """The window's bone and palm factors, exactly those :func:`build_graph` adds
+    (FactorBuilder.add_skeleton's), over its variables in key order (as :func:`bulk_projections`')."""
+    cfg = problem.config
+    present = np.count_nonzero(problem.present)
+    ranks = np.arange(present)[:, None] * NUM_JOINTS  # each present (frame, hand)'s first variable
+    hands = np.nonzero(problem.present)[1]
+    first, second, lengths, sigmas = [], [], [], []
+    for on, pairs, hand_lengths, hand_sigmas, default in (
+        (cfg.bone_sigma is None or cfg.bone_sigma > 0, BONES, problem.bones, problem.bone_sigmas, DEFAULT_BONE_SIGMA if cfg.bone_sigma is None else cfg.bone_sigma),
+        (cfg.shape_prior, PALM_PAIRS, problem.palms, problem.palm_sigmas, DEFAULT_PALM_SIGMA if cfg.palm_sigma is None else cfg.palm_sigma),
+    ):  # fmt: skip
+        if not on:
+            continue
+        if hand_sigmas is None:
+            hand_sigmas = np.full(hand_lengths.shape, default)
+        first.append((ranks + pairs[:, 0]).ravel())
+        second.append((ranks + pairs[:, 1]).ravel())
+        lengths.append(hand_lengths[hands].ravel())
+        sigmas.append(hand_sigmas[hands].ravel())
+    if not first:
+        return bulk_lm.RangeFactors(*(np.zeros(0, dtype=int),) * 2, np.zeros(0), np.ones(0))
+    return bulk_lm.RangeFactors(*(np.concatenate(parts) for parts in (first, second, lengths, sigmas)))
+
+
 def solve_window(problem: WindowProblem) -> tuple[np.ndarray, np.ndarray | None, dict]:
     """-> optimised joints [W, H, 21, 3] (NaN where absent), covariances or None, figures."""
     cfg = problem.config
     started = time.perf_counter()
     bulk = cfg.robust_kernel != "gnc"
-    # In bulk only the skeleton, the priors and the joint limits are GTSAM factors.
-    graph, values, known_inliers = build_graph(problem, projections=not bulk, temporal=not bulk)
+    # In bulk only the fallback priors and the joint limits are GTSAM factors.
+    graph, values, known_inliers = build_graph(problem, projections=not bulk, temporal=not bulk, ranges=not bulk)
     projections = bulk_projections(problem) if bulk else None
     temporal = temporal_factors(problem) if bulk else None
+    ranges = skeleton_ranges(problem) if bulk else None
     built = time.perf_counter()
     W, H = problem.present.shape
     out = np.full((W, H, NUM_JOINTS, 3), np.nan)
     covariance = np.full((W, H, NUM_JOINTS, 3, 3), np.nan) if cfg.compute_covariance else None
-    factors = graph.size() + (projections.count() + temporal.count() if bulk else 0)
+    factors = graph.size() + (projections.count() + temporal.count() + ranges.count() if bulk else 0)
     figures = {"factors": factors, "variables": values.size(), "build_s": built - started}
     if values.size() == 0:
         figures["solve_s"] = 0.0
         return out, covariance, figures
-    result, figures["iterations"] = _optimise(graph, values, known_inliers, projections, temporal, cfg)
+    result, figures["iterations"] = _optimise(graph, values, known_inliers, projections, temporal, ranges, cfg)
     # Every value is a joint, in key order: present (frame, hand) pairs row-major, then joints.
     out[problem.present] = gtsam.utilities.extractPoint3(result).reshape(-1, NUM_JOINTS, 3)
     weights = None
@@ -208,7 +240,7 @@ def solve_window(problem: WindowProblem) -> tuple[np.ndarray, np.ndarray | None,
                 temporal = temporal_factors(problem, weights)
             else:
                 graph, _, known_inliers = build_graph(problem, weights)
-            result, iterations = _optimise(graph, result, known_inliers, projections, temporal, cfg)
+            result, iterations = _optimise(graph, result, known_inliers, projections, temporal, ranges, cfg)
             out[problem.present] = gtsam.utilities.extractPoint3(result).reshape(-1, NUM_JOINTS, 3)
             if figures["iterations"] is not None:
                 figures["iterations"] += iterations
@@ -238,15 +270,15 @@ def lm_params(cfg: EstimatorConfig) -> gtsam.LevenbergMarquardtParams:
 
 def _optimise(
     graph, values, known_inliers: list[int], projections: bulk_lm.BulkProjections | None, temporal: bulk_lm.LinearFactors | None,
-    cfg: EstimatorConfig,
+    ranges: bulk_lm.RangeFactors | None, cfg: EstimatorConfig,
 ) -> tuple[gtsam.Values, int | None]:
-    """Levenberg-Marquardt in bulk, where ``projections`` and ``temporal`` stand for the
-    projection and temporal factors left out of ``graph``; else (GNC, which reweights the
+    """Levenberg-Marquardt in bulk, where ``projections``, ``temporal`` and ``ranges`` stand for
+    the projection, temporal and skeleton factors left out of ``graph``; else (GNC, which reweights the
     projection factors itself) GNC over GTSAM's Levenberg-Marquardt on the whole graph. From
     ``values``: the solution and its iterations (None under GNC)."""
     if projections is not None:
         settings = bulk_lm.LMSettings(cfg.max_iterations, cfg.relative_error_tol, ABSOLUTE_ERROR_TOL, MIN_LM_LAMBDA, MIN_LM_LAMBDA)
-        return bulk_lm.optimise(graph, values, projections, settings, temporal)
+        return bulk_lm.optimise(graph, values, projections, settings, temporal, ranges)
     gnc_params = gtsam.GncLMParams(lm_params(cfg))
     gnc_params.setLossType(gtsam.GncLossType.TLS)
     gnc_params.setKnownInliers(known_inliers)

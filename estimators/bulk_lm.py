@@ -6,8 +6,9 @@ projections are linearised in one numpy pass per iteration, kernel weights inclu
 exactly what GTSAM's Robust noise does when it linearises), and summed per joint into one 3x3
 system (J^T W J, J^T W r, r^T W r: the same Gauss-Newton system). The temporal factors are
 linear (:class:`LinearFactors`): their information enters the system once, only their right-hand
-side follows the point. GTSAM linearises the rest of the graph (skeleton, priors, joint limits);
-the sum is solved by a banded Cholesky (:class:`BandedSystem`).
+side follows the point; the skeleton's distance factors are linearised in numpy too
+(:class:`RangeFactors`). GTSAM linearises the rest of the graph (the fallback priors, the joint
+limits); the sum is solved by a banded Cholesky (:class:`BandedSystem`).
 
 The loop is GTSAM's LevenbergMarquardtOptimizer (LevenbergMarquardtOptimizer.cpp and
 internal/LevenbergMarquardtState.h, GTSAM 4.3) with the batch's parameters: lambda added to
@@ -115,6 +116,38 @@ class LinearFactors:
         return 0.5 * float(residual @ residual)
 
 
+class RangeFactors:
+    """Distance factors |x_second - x_first| = length (GTSAM's RangeFactor3: the skeleton's
+    bones and palm pairs), for N variables: first, second [F] variable indices (key order),
+    lengths [F] and sigmas [F] (m). Linearised in numpy as GTSAM does: the row of a factor is
+    the unit vector between its points, -u at the first and +u at the second."""
+
+    def __init__(self, first: np.ndarray, second: np.ndarray, lengths: np.ndarray, sigmas: np.ndarray):
+        self.first, self.second, self.lengths = first, second, lengths
+        self.inverse_sigma = 1.0 / sigmas  # GTSAM whitens by 1 / sigma
+
+    def count(self) -> int:
+        return len(self.lengths)
+
+    def _offsets(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The offsets x_second - x_first [F, 3] and their lengths [F] at ``points`` [N, 3]."""
+        offset = points[self.second] - points[self.first]
+        return offset, np.sqrt(np.einsum("fi,fi->f", offset, offset))
+
+    def cost(self, points: np.ndarray) -> float:
+        """Their summed error (GTSAM's graph.error of the factors) at ``points`` [N, 3]."""
+        _, distance = self._offsets(points)
+        whitened = (distance - self.lengths) * self.inverse_sigma
+        return 0.5 * float(whitened @ whitened)
+
+    def rows(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Their whitened linearisation at ``points`` [N, 3]: the Jacobian's rows at the first
+        and the second point [F, 3] each (negatives of each other) and right-hand sides [F]."""
+        offset, distance = self._offsets(points)
+        at_second = offset * (1.0 / distance)[:, None] * self.inverse_sigma[:, None]
+        return -at_second, at_second, -(distance - self.lengths) * self.inverse_sigma
+
+
 def linear_system(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, projections: BulkProjections) -> gtsam.GaussianFactorGraph:
     """The whole window's Gauss-Newton system at ``values``: ``graph`` (everything but the
     projections) linearised by GTSAM, plus the projections' per-joint factors."""
@@ -137,10 +170,12 @@ class BandedSystem:
     (key // 21 % n_hands is a key's slot, as factors.joint_key makes them); max_band_entries:
     above this band size the system is solved by sparse LU instead (the same step);
     linear_factors: factors linear in the variables (:class:`LinearFactors`; None: none), whose
-    information is computed here once."""
+    information is computed here once; range_factors: distance factors linearised here
+    (:class:`RangeFactors`; None: none)."""
 
     def __init__(
-        self, keys: list[int], n_hands: int, max_band_entries: int = MAX_BAND_ENTRIES, linear_factors: LinearFactors | None = None
+        self, keys: list[int], n_hands: int, max_band_entries: int = MAX_BAND_ENTRIES,
+        linear_factors: LinearFactors | None = None, range_factors: RangeFactors | None = None,
     ):
         self.keys = np.asarray(keys)
         self.max_band_entries = max_band_entries
@@ -155,12 +190,20 @@ class BandedSystem:
             A = linear_factors.A.tocoo()
             self.linear_rows = sparse.csr_matrix((A.data, (A.row, self._indices[A.col])), shape=A.shape)
         self.linear_information = (self.linear_rows.T @ self.linear_rows).tocsr()
+        self.range_factors = range_factors
+        if range_factors is not None:  # each factor's row: 3 columns at its first point, 3 at its second
+            count = range_factors.count()
+            self._range_rows = np.repeat(np.arange(count), 6)
+            self._range_cols = (
+                np.stack([self.position[range_factors.first], self.position[range_factors.second]], axis=1)[:, :, None] + np.arange(3)
+            ).ravel()
 
     def linearise(self, linear: gtsam.GaussianFactorGraph, G: np.ndarray, g: np.ndarray, points: np.ndarray | None = None) -> None:
         """Load the system of ``linear`` (GTSAM's linearisation of the graph without the
-        projections and the linear factors, Jacobian factors only) plus the projections'
-        per-joint G [N, 3, 3] and g [N, 3] (:meth:`BulkProjections.normal_equations`) and the
-        linear factors' system at ``points`` [N, 3] (needed only where there are some)."""
+        projections, the linear and the range factors, Jacobian factors only) plus the
+        projections' per-joint G [N, 3, 3] and g [N, 3] (:meth:`BulkProjections.normal_equations`)
+        and the linear and range factors' systems at ``points`` [N, 3] (needed only where there
+        are some)."""
         rest_keys = np.asarray(list(gtsam.KeyVector(linear.keys())))  # the columns' order (ascending)
         triplets = linear.sparseJacobian_() if len(rest_keys) else np.zeros((3, 0))
         rows, cols, entries = triplets[0].astype(int) - 1, triplets[1].astype(int) - 1, triplets[2]
@@ -170,6 +213,11 @@ class BandedSystem:
         b[rows[is_b]] = entries[is_b]
         cols = self.position[np.searchsorted(self.keys, rest_keys[cols[~is_b] // 3])] + cols[~is_b] % 3
         J = sparse.csr_matrix((entries[~is_b], (rows[~is_b], cols)), shape=(m, self.n))
+        if self.range_factors is not None:
+            at_first, at_second, range_b = self.range_factors.rows(points)
+            entries = np.stack([at_first, at_second], axis=1).ravel()
+            ranges = sparse.csr_matrix((entries, (self._range_rows, self._range_cols)), shape=(len(range_b), self.n))
+            J, b = sparse.vstack([J, ranges], format="csr"), np.concatenate([b, range_b])
         information = J.T @ J
         if self.linear_rows.shape[0]:
             x = np.empty(self.n)
@@ -224,15 +272,15 @@ class BandedSystem:
 
 def optimise(
     graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, projections: BulkProjections, settings: LMSettings,
-    linear_factors: LinearFactors | None = None,
+    linear_factors: LinearFactors | None = None, range_factors: RangeFactors | None = None,
 ) -> tuple[gtsam.Values, int]:
-    """Levenberg-Marquardt on ``graph`` plus ``projections`` and ``linear_factors`` (None: none)
-    from ``values`` (exactly the variables of ``projections.keys``): the solution and its
-    (accepted) iterations."""
+    """Levenberg-Marquardt on ``graph`` plus ``projections``, ``linear_factors`` and
+    ``range_factors`` (None: none) from ``values`` (exactly the variables of
+    ``projections.keys``): the solution and its (accepted) iterations."""
+    in_numpy = [factors for factors in (linear_factors, range_factors) if factors is not None]
 
     def cost(values: gtsam.Values, points: np.ndarray, errors: ProjectionErrors) -> float:
-        linear = linear_factors.cost(points) if linear_factors is not None else 0.0
-        return graph.error(values) + projections.cost(errors) + linear
+        return graph.error(values) + projections.cost(errors) + sum(factors.cost(points) for factors in in_numpy)
 
     lam, iterations = settings.lambda_initial, 0
     points = _points(values)
@@ -240,7 +288,7 @@ def optimise(
     error = cost(values, points, errors)
     if error <= 0.0:
         return values, iterations
-    system = BandedSystem(projections.keys, projections.builder.n_hands, linear_factors=linear_factors)
+    system = BandedSystem(projections.keys, projections.builder.n_hands, linear_factors=linear_factors, range_factors=range_factors)
     while iterations < settings.max_iterations:
         previous = error
         # One outer iteration: linearise, then raise lambda until a step is accepted or useless.

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from handgraph.estimators import bulk_lm
-from handgraph.estimators.batch import BatchSmoother, build_graph, bulk_projections, lm_params, solve_window, temporal_factors
+from handgraph.estimators.batch import BatchSmoother, build_graph, bulk_projections, lm_params, skeleton_ranges, solve_window, temporal_factors
 from handgraph.estimators.config import EstimatorConfig
 from handgraph.estimators.factors import FactorBuilder, joint_key
 from handgraph.estimators.initialisation import initial_values
@@ -155,14 +155,29 @@ def test_a_band_too_wide_to_store_is_solved_sparse_to_the_same_step():
     np.testing.assert_allclose(steps[1], steps[0], rtol=0, atol=1e-12)
 
 
-def _temporal_only(graph: gtsam.NonlinearFactorGraph) -> gtsam.NonlinearFactorGraph:
-    """The temporal factors of a build_graph graph (BetweenFactorPoint3 for constant position,
-    LinearContainerFactor for constant velocity)."""
-    temporal = gtsam.NonlinearFactorGraph()
+def _factors_of(graph: gtsam.NonlinearFactorGraph, *types: str) -> gtsam.NonlinearFactorGraph:
+    """The factors of ``graph`` of these GTSAM types (by class name)."""
+    chosen = gtsam.NonlinearFactorGraph()
     for i in range(graph.size()):
-        if type(graph.at(i)).__name__ in ("BetweenFactorPoint3", "LinearContainerFactor"):
-            temporal.add(graph.at(i))
-    return temporal
+        if type(graph.at(i)).__name__ in types:
+            chosen.add(graph.at(i))
+    return chosen
+
+
+def _key_ordering(problem, graph: gtsam.NonlinearFactorGraph) -> tuple[gtsam.Ordering, np.ndarray]:
+    """The window's variables that ``graph`` holds, in key order, and their columns among all
+    the window's variables' dimensions (3 per variable, key order)."""
+    keys = np.asarray(bulk_projections(problem).keys)
+    held = np.isin(keys, list(gtsam.KeyVector(graph.keys())))
+    ordering = gtsam.Ordering()
+    for key in keys[held].tolist():
+        ordering.push_back(key)
+    return ordering, (3 * np.flatnonzero(held)[:, None] + np.arange(3)).ravel()
+
+
+def _augmented(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """GTSAM's augmentedHessian of the whitened system A d = b: [[A^T A, A^T b], [b^T A, b^T b]]."""
+    return np.block([[A.T @ A, (A.T @ b)[:, None]], [(b @ A)[None], np.array([[b @ b]])]])
 
 
 @pytest.mark.parametrize("motion_model", ["constant_velocity", "constant_position"])
@@ -178,17 +193,14 @@ def test_temporal_rows_are_gtsams_temporal_factors(motion_model, reweighted):
     problem = dataclasses.replace(problem, times=problem.times + rng.uniform(0.0, 0.01, problem.times.shape))
     weights = rng.uniform(0.2, 1.0, problem.present.shape + (NUM_JOINTS,)) if reweighted else None
     graph, values, _ = build_graph(problem, weights, projections=False)
-    expected_factors = _temporal_only(graph)
+    expected_factors = _factors_of(graph, "BetweenFactorPoint3", "LinearContainerFactor")  # the temporal factors
     rows = temporal_factors(problem, weights)
     assert rows.count() == expected_factors.size() > 0
     points = gtsam.utilities.extractPoint3(values).reshape(-1, 3)
-    keys = bulk_projections(problem).keys
-    ordering = gtsam.Ordering()
-    for key in keys:
-        ordering.push_back(key)
+    ordering, columns = _key_ordering(problem, expected_factors)
     expected = expected_factors.linearize(values).augmentedHessian(ordering)
-    b = -(rows.A @ points.ravel())  # the rows' system at the point: A d = -A x
-    actual = np.block([[(rows.A.T @ rows.A).toarray(), (rows.A.T @ b)[:, None]], [(b @ rows.A)[None], np.array([[b @ b]])]])
+    actual = _augmented(rows.A.toarray()[:, columns], -(rows.A @ points.ravel()))  # the rows' system at the point: A d = -A x
+    assert rows.A[:, np.setdiff1d(np.arange(points.size), columns)].nnz == 0  # nothing on variables GTSAM's factors lack
     np.testing.assert_allclose(actual, expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max())
     assert np.abs(expected[:-1, -1]).max() > 0  # a gradient to compare
     assert rows.cost(points) == pytest.approx(expected_factors.error(values), rel=1e-12)
@@ -210,3 +222,26 @@ def test_bulk_levenberg_marquardt_with_reweighted_temporal_rows_reaches_gtsams_o
     solution, iterations = bulk_lm.optimise(rest, values, bulk_projections(problem), settings, temporal_factors(problem, weights))
     assert iterations == optimizer.iterations() > 1
     assert np.abs(gtsam.utilities.extractPoint3(solution) - gtsam.utilities.extractPoint3(optimum)).max() < 1e-9
+
+
+@pytest.mark.parametrize("changes", [{}, {"shape_prior": False}, {"bone_sigma": 0.0}, {"bone_sigma": 0.004, "palm_sigma": 0.002}])
+def test_skeleton_ranges_are_gtsams_range_factors(changes):
+    """The bone and palm factors linearised in numpy are GTSAM's RangeFactor3s (learnt sigmas,
+    configured ones, either set off): the same count, the same augmented Gauss-Newton system
+    off the optimum (information, gradient, constant) to 1e-9 relative, and the same error."""
+    problem = _one_window(EstimatorConfig(**changes))
+    graph, values, _ = build_graph(problem, projections=False, temporal=False)
+    expected_factors = _factors_of(graph, "RangeFactor3")
+    ranges = skeleton_ranges(problem)
+    assert ranges.count() == expected_factors.size() > 0
+    points = gtsam.utilities.extractPoint3(values).reshape(-1, 3)
+    at_first, at_second, b = ranges.rows(points)
+    J = np.zeros((ranges.count(), points.size))
+    for columns, rows in ((ranges.first, at_first), (ranges.second, at_second)):
+        J[np.arange(ranges.count())[:, None], 3 * columns[:, None] + np.arange(3)] = rows
+    ordering, columns = _key_ordering(problem, expected_factors)
+    expected = expected_factors.linearize(values).augmentedHessian(ordering)
+    assert not np.delete(J, columns, axis=1).any()  # nothing on variables GTSAM's factors lack
+    np.testing.assert_allclose(_augmented(J[:, columns], b), expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max())
+    assert np.abs(b).max() > 0  # lengths off their profile: a gradient to compare
+    assert ranges.cost(points) == pytest.approx(expected_factors.error(values), rel=1e-12)
