@@ -2,6 +2,7 @@
 
     python bench/bench_batch_speed.py --baseline e7bab91            # about 10 minutes on 2 shared cores
     python bench/bench_batch_speed.py --baseline e7bab91 --levels L0 --reps 1 --no-write   # a look
+    python bench/bench_batch_speed.py --baseline 58754da --also 7992f91    # one more revision's speed row
 
 Measures, in one run on one machine:
 1. 300 frames x 12 cameras x 2 hands (bench_core.py's recording: 2 px noise, 3% outliers, 5%
@@ -9,9 +10,10 @@ Measures, in one run on one machine:
    (estimators/reference.py: the published method, per frame and hand L-BFGS-B on
    reprojection, smoothness and shape), of batch (this tree, one process and two worker
    processes, as bench_core.py) and of the baseline revision's batch, in alternating repetitions (medians), with
-   MPJPE beside each;
+   MPJPE beside each (and of the ``--also`` revisions' batch, speed rows only);
 2. batch MPJPE at every simulated level (L0-L5, 300 frames, seed 0) for the baseline and this
-   tree, with their wall times.
+   tree, with their wall times and the largest difference of their joints (``--variants``:
+   also L1 under other batch configurations, covariances included).
 The baseline is a git revision's whole estimators package, loaded beside this tree's
 (compare_core.py). Absolute times drift by tens of percent on a shared machine: read the ratios
 within this run. It prints a table and rewrites its section of docs/benchmarks.md.
@@ -21,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 import time
 from pathlib import Path
@@ -48,17 +51,17 @@ def timed(call):
     return result, time.perf_counter() - wall, time.process_time() - cpu
 
 
-def speed_rows(cores: list[Core], frames: int, reps: int) -> list[dict]:
-    """Each run's median wall and CPU time over ``reps`` alternating repetitions, and MPJPE."""
+def speed_rows(cores: list[Core], frames: int, reps: int, others: list[Core] = ()) -> list[dict]:
+    """Each run's median wall and CPU time over ``reps`` alternating repetitions, and MPJPE;
+    ``others``: more baselines, their batch timed beside."""
     baseline, tree = cores
     runs = [
         ("reference (published per-frame optimiser)", tree, "reference", {}),
         ("batch, this tree", tree, "batch", {}),
         ("batch, this tree, 2 windows on 2 workers", tree, "batch", {"batch_window": 165, "batch_overlap": 30, "workers": 2}),
-        (f"batch, {baseline.label}", baseline, "batch", {}),
-    ]
-    recordings = {id(core): core.recording(12, frames, 0) for core in cores}
-    for core in cores:  # warm imports and caches
+    ] + [(f"batch, {core.label}", core, "batch", {}) for core in [baseline, *others]]
+    recordings = {id(core): core.recording(12, frames, 0) for core in [*cores, *others]}
+    for core in [*cores, *others]:  # warm imports and caches
         rig, _, detections = recordings[id(core)]
         core.estimate(rig, detections.slice(0, 5), method="batch")
     samples = {label: [] for label, *_ in runs}
@@ -82,28 +85,58 @@ def speed_rows(cores: list[Core], frames: int, reps: int) -> list[dict]:
     ]
 
 
-def level_rows(cores: list[Core], packages: list[str], levels: list[str], frames: int) -> list[dict]:
-    """Batch on each simulated level, each package on its own simulator's recording (same seed)."""
+# --variants: batch configurations scored on L1 besides the defaults (what else the solver
+# takes: heavy-tailed temporal kernels, constant position, another kernel, the single-view
+# options, no palm prior, covariances).
+VARIANTS = (
+    {"temporal_kernel": "student_t"},
+    {"temporal_kernel": "mixture"},
+    {"motion_model": "constant_position"},
+    {"robust_kernel": "cauchy"},
+    {"single_view_bridge_frames": 0},
+    {"single_view_end_frames": 3},
+    {"shape_prior": False},
+    {"compute_covariance": True},
+)
+
+
+def level_rows(cores: list[Core], packages: list[str], levels: list[str], frames: int, variants=()) -> list[dict]:
+    """Batch on each simulated level (and on L1 with each of ``variants``' config changes), each
+    package on its own simulator's recording (same seed); with the largest difference of the
+    two estimates' joints (and covariances, where computed)."""
     rows = []
-    for name in levels:
-        row = {"level": name}
+    for name, changes in [(name, {}) for name in levels] + [("L1", changes) for changes in variants]:
+        label = ", ".join([name] + [f"{field}={value}" for field, value in changes.items()])
+        row = {"level": label}
+        estimates = []
         for core, package in zip(cores, packages):
             simulation = importlib.import_module(f"{package}.simulation")
             evaluate = importlib.import_module(f"{package}.metrics").evaluate
             seq = simulation.simulate_operating_room(name, frames, seed=0)
-            poses, wall, cpu = timed(lambda: core.estimate(seq.rig, seq.detections, method="batch"))
+            config = core.config(**changes)
+            poses, wall, cpu = timed(lambda: core.estimate(seq.rig, seq.detections, method="batch", config=config))
             row[core.label] = (evaluate(poses, seq.truth_poses())["mpjpe_mm"], wall, cpu)
-            print(f"  {name} {core.label:20s} {row[core.label][0]:.3f} mm {wall:6.2f} s wall {cpu:6.2f} s CPU", file=sys.stderr)
+            estimates.append(poses)
+            print(f"  {label} {core.label:20s} {row[core.label][0]:.6f} mm {wall:6.2f} s wall {cpu:6.2f} s CPU", file=sys.stderr)
+        old, new = estimates
+        row["joints_mm"] = float(np.nanmax(np.abs(new.joints - old.joints))) * 1000
+        if new.covariance is not None:
+            row["covariance_rel"] = float(np.nanmax(np.abs(new.covariance - old.covariance)) / np.nanmax(np.abs(old.covariance)))
         rows.append(row)
     return rows
 
 
-def render(speed: list[dict], levels: list[dict], cores: list[Core], frames: int, reps: int, command: str) -> str:
+def render(
+    speed: list[dict], levels: list[dict], cores: list[Core], frames: int, reps: int, command: str, loads: tuple[float, float],
+    others: list[Core] = (),
+) -> str:
     baseline, tree = (core.label for core in cores)
     reference = speed[0]
     lines = ["## Batch speed against the reference optimiser", ""]
+    threads = os.environ.get("OPENBLAS_NUM_THREADS")
     lines.append(
-        f"Command: `{command}` ({machine()}). {frames} frames x 12 cameras x 2 hands, bench_core.py's recording; "
+        f"Command: `{f'OPENBLAS_NUM_THREADS={threads} ' if threads else ''}{command}` ({machine()}; load average "
+        f"{loads[0]:.1f} before, {loads[1]:.1f} after). {frames} frames x 12 cameras x 2 hands, bench_core.py's recording; "
         f"medians of {reps} alternating repetitions of each whole `estimate()` call. CPU is this process's "
         "(the 2-worker row's solves run in its workers, so its CPU is not comparable). Batch's window "
         "is 300 frames by default: one window, one process."
@@ -121,18 +154,22 @@ def render(speed: list[dict], levels: list[dict], cores: list[Core], frames: int
         "",
         f"Target (batch wall time at most 1.0x the reference's, MPJPE at most half): **{'met' if met else 'missed'}** "
         f"({batch['wall_s'] / reference['wall_s']:.2f}x, MPJPE {batch['mpjpe_mm'] / reference['mpjpe_mm']:.2f}x). "
-        f"Batch against {baseline}: {batch['wall_s'] / old['wall_s']:.2f}x its wall time, "
-        f"{batch['cpu_s'] / old['cpu_s']:.2f}x its CPU time.",
+        + " ".join(
+            f"Batch against {row['label'][len('batch, '):]}: {batch['wall_s'] / row['wall_s']:.2f}x its wall time, "
+            f"{batch['cpu_s'] / row['cpu_s']:.2f}x its CPU time."
+            for row in [old] + [row for row in speed if any(row["label"].endswith(core.label) for core in others)]
+        ),
     ]
     if levels:
         lines += ["", f"### Batch at every level ({frames} frames, seed 0)", ""]
         lines += [
-            f"| level | MPJPE mm, {baseline} | MPJPE mm, {tree} | difference mm | wall s, {baseline} | wall s, {tree} | CPU s, {baseline} | CPU s, {tree} |",
-            "|---|---:|---:|---:|---:|---:|---:|---:|",
+            f"| level | MPJPE mm, {baseline} | MPJPE mm, {tree} | difference mm | largest joint difference mm | wall s, {baseline} | wall s, {tree} | CPU s, {baseline} | CPU s, {tree} |",
+            "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
         ]
         for row in levels:
             (e0, w0, c0), (e1, w1, c1) = row[baseline], row[tree]
-            lines.append(f"| {row['level']} | {e0:.3f} | {e1:.3f} | {e1 - e0:+.1e} | {w0:.2f} | {w1:.2f} | {c0:.2f} | {c1:.2f} |")
+            joints = f"{row['joints_mm']:.1e}" + (f" (covariance {row['covariance_rel']:.1e} relative)" if "covariance_rel" in row else "")
+            lines.append(f"| {row['level']} | {e0:.3f} | {e1:.3f} | {e1 - e0:+.1e} | {joints} | {w0:.2f} | {w1:.2f} | {c0:.2f} | {c1:.2f} |")
         worse = [row["level"] for row in levels if round(row[tree][0], 3) > round(row[baseline][0], 3)]
         lines += ["", "Accuracy equal or better on every level: " + ("**yes**." if not worse else f"**no** ({', '.join(worse)})")]
     return "\n".join(lines)
@@ -141,19 +178,25 @@ def render(speed: list[dict], levels: list[dict], cores: list[Core], frames: int
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--baseline", required=True, help="git revision whose batch to compare with")
+    parser.add_argument("--also", nargs="*", default=[], metavar="REVISION", help="more revisions whose batch to time beside (speed rows only)")
     parser.add_argument("--frames", type=int, default=300)
     parser.add_argument("--reps", type=int, default=3)
     parser.add_argument("--levels", nargs="*", default=list(LEVEL_NAMES), choices=LEVEL_NAMES, help="levels to score (none: skip)")
+    parser.add_argument("--variants", action="store_true", help="also score L1 under each of VARIANTS' config changes")
     parser.add_argument("--no-write", action="store_true", help="print only; leave docs/benchmarks.md alone")
     args = parser.parse_args()
     if args.reps < 1 or args.frames < 10:
         parser.error("--reps must be at least 1 and --frames at least 10")
     command = command_line()
+    if args.baseline in args.also:
+        parser.error("--also lists the --baseline revision")
+    loaded = os.getloadavg()[0]
     cores = [load_baseline(args.baseline), Core("this tree", "handgraph.estimators")]
+    others = [load_baseline(revision, f"handgraph_baseline{i + 2}") for i, revision in enumerate(args.also)]
     packages = ["handgraph_baseline.estimators", "handgraph.estimators"]
-    speed = speed_rows(cores, args.frames, args.reps)
-    levels = level_rows(cores, packages, args.levels, args.frames)
-    section = render(speed, levels, cores, args.frames, args.reps, command)
+    speed = speed_rows(cores, args.frames, args.reps, others)
+    levels = level_rows(cores, packages, args.levels, args.frames, VARIANTS if args.variants else ())
+    section = render(speed, levels, cores, args.frames, args.reps, command, (loaded, os.getloadavg()[0]), others)
     print(section)
     if not args.no_write:
         write_section("bench_batch_speed", section)

@@ -56,15 +56,16 @@ class Core:
         return rig, truth, self.simulation.observe(rig, truth, seed=seed, **NOISE)
 
 
-def load_baseline(revision: str) -> Core:
-    """The revision's estimators package, importable as handgraph_baseline.estimators."""
+def load_baseline(revision: str, package: str = BASELINE_PACKAGE) -> Core:
+    """The revision's estimators package, importable as ``package``.estimators (another name
+    for each revision loaded beside it)."""
     root = Path(tempfile.mkdtemp(prefix="handgraph-baseline-"))
     archive = subprocess.run(
-        ["git", "archive", f"--prefix={BASELINE_PACKAGE}/", revision, "estimators"], cwd=REPO, check=True, capture_output=True
+        ["git", "archive", f"--prefix={package}/", revision, "estimators"], cwd=REPO, check=True, capture_output=True
     ).stdout
     subprocess.run(["tar", "-x", "-C", str(root)], input=archive, check=True)
-    sys.path.insert(0, str(root))  # handgraph_baseline is a namespace package there
-    return Core(f"baseline {revision}", f"{BASELINE_PACKAGE}.estimators")
+    sys.path.insert(0, str(root))  # the package is a namespace package there
+    return Core(f"baseline {revision}", f"{package}.estimators")
 
 
 def mpjpe_mm(poses, truth) -> float:
