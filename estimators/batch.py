@@ -191,11 +191,13 @@ def skeleton_ranges(problem: WindowProblem) -> bulk_lm.RangeFactors:
     present = np.count_nonzero(problem.present)
     ranks = np.arange(present)[:, None] * NUM_JOINTS  # each present (frame, hand)'s first variable
     hands = np.nonzero(problem.present)[1]
+    bone_sigma = DEFAULT_BONE_SIGMA if cfg.bone_sigma is None else cfg.bone_sigma  # where no sigmas are learnt
+    palm_sigma = DEFAULT_PALM_SIGMA if cfg.palm_sigma is None else cfg.palm_sigma
     first, second, lengths, sigmas = [], [], [], []
     for on, pairs, hand_lengths, hand_sigmas, default in (
-        (cfg.bone_sigma is None or cfg.bone_sigma > 0, BONES, problem.bones, problem.bone_sigmas, DEFAULT_BONE_SIGMA if cfg.bone_sigma is None else cfg.bone_sigma),
-        (cfg.shape_prior, PALM_PAIRS, problem.palms, problem.palm_sigmas, DEFAULT_PALM_SIGMA if cfg.palm_sigma is None else cfg.palm_sigma),
-    ):  # fmt: skip
+        (bone_sigma > 0, BONES, problem.bones, problem.bone_sigmas, bone_sigma),
+        (cfg.shape_prior, PALM_PAIRS, problem.palms, problem.palm_sigmas, palm_sigma),
+    ):
         if not on:
             continue
         if hand_sigmas is None:
