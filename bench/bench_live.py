@@ -8,6 +8,7 @@ memory over a run, with video files played in real time as cameras.
     python bench/bench_live.py --no-predict --no-write          # tracks' boxes from the last keypoints alone (before prediction)
     python bench/bench_live.py --hand-precision fp32 int8 --duration 120   # one run per hand model precision, back to back
     python bench/bench_live.py --views-per-set all 2 --duration 120        # every view of a set, then 2 in turn
+    python bench/bench_live.py --hand-precision int8 --views-per-set 2 --duration 600 --every 60   # the soak: its own section
 
 The clip is bench_frontend's scene (the man by the bus on a plane moving in front of four
 calibrated cameras, 90 % of the frame's height), 30 frames forward then the same backward, so
@@ -18,8 +19,10 @@ each, the in-process IncrementalSmoother). Every ``--every`` seconds it samples 
 results of that interval alone (besides the snapshot's, over the last 1000 results), prints a
 row, and at the end writes its section of docs/benchmarks.md (unless --no-write). With several
 ``--hand-precision`` or ``--views-per-set`` values, one run per combination, back to back in
-this process, on the same clip. Absolute figures depend on how busy the
-shared machine is; the table says what the load average was.
+this process, on the same clip; a single run with an option (int8, or views a set) gets a
+section of its own, beside the default's. Each run's section says which intervals met issue 13's
+targets (10 sets/s, p50 under 150 ms, p99 under 300 ms) and whether resident memory stayed flat.
+Absolute figures depend on how busy the shared machine is; the table says what the load average was.
 """
 
 from __future__ import annotations
@@ -139,6 +142,45 @@ def live_run(rig: Rig, videos: list[str], front, args, views: int | None) -> tup
     return rows, final, memory_before
 
 
+TARGET_SETS_PER_S, TARGET_P50_MS, TARGET_P99_MS = 10.0, 150.0, 300.0  # issue 13's targets
+MEMORY_FLAT_MIB = 50.0  # the later half's peak resident memory over the earlier half's that still counts as flat
+
+
+def interval_counts(before: dict | None, snapshot: dict) -> tuple[int, int, list[int]]:
+    """Sets dropped and grouped, and the sets each camera was absent from, between two
+    snapshots (``before`` None: since the start)."""
+    earlier = lambda key: 0 if before is None else before[key]
+    absent = [c["missing_sets"] - (0 if before is None else b["missing_sets"]) for c, b in zip(snapshot["cameras"], (before or snapshot)["cameras"])]
+    return snapshot["sets_dropped"] - earlier("sets_dropped"), snapshot["sets_grouped"] - earlier("sets_grouped"), absent
+
+
+def target_verdict(rows: list) -> str:
+    """Whether each sampled interval met issue 13's targets (sets/s, the interval's p50 and p99)
+    and resident memory stayed flat, in words."""
+    misses = []
+    for t, rate, (p50, p99), *_ in rows:
+        missed = [
+            f"{what} {value:.{digits}f}"
+            for what, value, bad, digits in (
+                ("sets/s", rate, rate < TARGET_SETS_PER_S, 2), ("p50 ms", p50, not p50 < TARGET_P50_MS, 0), ("p99 ms", p99, not p99 < TARGET_P99_MS, 0),
+            )
+            if bad
+        ]  # fmt: skip
+        if missed:
+            misses.append(f"{t:.0f} s ({', '.join(missed)})")
+    memory = [row[4] for row in rows]
+    half = (len(memory) + 1) // 2
+    rise = max(memory[half:], default=memory[-1]) - max(memory[:half])  # the later half's peak over the earlier half's
+    met = len(rows) - len(misses)
+    return (
+        f"{met} of {len(rows)} intervals met {TARGET_SETS_PER_S:.0f} sets/s, p50 under {TARGET_P50_MS:.0f} ms and p99 under {TARGET_P99_MS:.0f} ms"
+        + (f"; missed: {'; '.join(misses)}" if misses else "")
+        + f"; resident memory {memory[0]:.0f} MiB at the first sample, {memory[-1]:.0f} MiB at the last, {min(memory):.0f}-{max(memory):.0f} MiB, "
+        + f"the later half's peak {rise:+.0f} MiB from the earlier half's ({'flat' if rise < MEMORY_FLAT_MIB else 'rising'}: "
+        + f"under {MEMORY_FLAT_MIB:.0f} MiB counts as flat)."
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--size", choices=sorted(RESOLUTIONS), default="1080p")
@@ -179,8 +221,10 @@ def main() -> None:
                 runs[label] = live_run(rig, videos, chosen, args, views)
     several = len(runs) > 1
     title = f"## Live: {args.cameras} cameras at {args.size} ({size[0]}x{size[1]}), 30 fps files played in real time"
+    (only,) = runs if not several else (None,)
+    optioned = only is not None and only != "fp32"  # a single run with the options: its own section, beside the default's
     lines = [
-        title + (": " + ", against ".join(runs) + ", runs back to back" if several else ""),
+        title + (": " + ", against ".join(runs) + ", runs back to back" if several else f", {only}" if optioned else ""),
         "",
         (
             f"Command: `{command_line()}` ({machine()}; MediaPipe's models on onnxruntime's CPU provider, one thread each; "
@@ -188,15 +232,19 @@ def main() -> None:
             "Latency of the interval: the results of that interval alone; of the last 1000: the live figures' own window."
         ),
         "",
-        "| run | time | sets/s (interval) | latency p50 / p99 (interval) | p50 / p99 (last 1000) | dropped / grouped (so far) | pending max | resident memory | load average |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| run | time | sets/s (interval) | latency p50 / p99 (interval) | p50 / p99 (last 1000) | dropped / grouped (interval) "
+        "| sets each camera was absent from (interval) | pending max | resident memory | load average |",
+        "|---|---:|---:|---:|---:|---:|---|---:|---:|---:|",
     ]
     for label, (rows, final, memory_before) in runs.items():
+        before = None
         for t, rate, interval, snapshot, mib, load in rows:
             latency = snapshot["latency_ms"]
+            dropped, grouped, absent = interval_counts(before, snapshot)
+            before = snapshot
             lines.append(
                 f"| {label} | {t:.0f} s | {rate:.2f} | {interval[0]:.0f} / {interval[1]:.0f} ms | {latency['p50']:.0f} / {latency['p99']:.0f} ms "
-                f"| {snapshot['sets_dropped']} / {snapshot['sets_grouped']} | {snapshot['pending_max']} | {mib:.0f} MiB | {load:.1f} |"
+                f"| {dropped} / {grouped} | {absent} | {snapshot['pending_max']} | {mib:.0f} MiB | {load:.1f} |"
             )
     lines.append("")
     for label, (rows, final, memory_before) in runs.items():
@@ -208,6 +256,7 @@ def main() -> None:
             f"{[c['missing_sets'] for c in final['cameras']]}, front end: {final['front_end']}; resident memory before the "
             f"cameras started {memory_before:.0f} MiB."
         )
+        lines.append(f"Issue 13's target{f' ({label})' if several else ''}: {target_verdict(rows)}")
     if threads is not None:
         lines += [
             "",
@@ -221,6 +270,8 @@ def main() -> None:
     print(body)
     if not args.no_write:
         compared = ("_precision" if len(args.hand_precision) > 1 else "") + ("_views" if len(args.views_per_set) > 1 else "")
+        if optioned:
+            compared = f"_{args.hand_precision[0]}" + ("" if args.views_per_set[0] is None else f"_{args.views_per_set[0]}views")
         write_section(f"bench_live_{args.cameras}x{args.size}{compared}", body)
 
 
