@@ -20,7 +20,7 @@ from handgraph.estimators.io.atomic import atomic_open, atomic_path
 from handgraph.estimators.kinematics import METRIC_COLUMNS, KinematicsConfig, frame_table, kinematics
 
 from .errors import UsageError
-from .options import positive_number
+from .options import non_negative_number, positive_number
 from .outputs import check_output
 
 FORMATS = ("csv", "parquet")
@@ -47,7 +47,8 @@ def add_parser(sub) -> None:
 
 
 def add_metric_arguments(parser) -> None:
-    """--window, --resamples and --seed: how the metrics are computed (here and in `report`)."""
+    """--window, --resamples, --seed and --movement-jerk-fraction: how the metrics are computed
+    (here and in `report`)."""
     parser.add_argument("--window", type=positive_number, default=KinematicsConfig.window_s, help="window length of the windowed metrics, s (default 10)")
     parser.add_argument(
         "--resamples",
@@ -56,6 +57,21 @@ def add_metric_arguments(parser) -> None:
         help=f"noise draws behind the confidence intervals (default {DEFAULT_RESAMPLES}; 0: no intervals)",
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of the noise draws")
+    parser.add_argument(
+        "--movement-jerk-fraction",
+        type=non_negative_number,
+        default=KinematicsConfig.movement_jerk_fraction,
+        help=f"a movement's jerk (its LDLJ) from a smoothing window of this fraction of the movement's own time scale, never "
+        f"shorter than the {KinematicsConfig.smoothing_window_s:g} s window (default {KinematicsConfig.movement_jerk_fraction:g}; "
+        "0: that window for every movement; docs/kinematics.md)",
+    )  # fmt: skip
+
+
+def metric_config(args) -> KinematicsConfig:
+    """The KinematicsConfig of :func:`add_metric_arguments`' options."""
+    return KinematicsConfig(
+        window_s=args.window, resamples=args.resamples, seed=args.seed, movement_jerk_fraction=args.movement_jerk_fraction
+    )
 
 
 def _cell(value):
@@ -94,7 +110,7 @@ def run(args) -> int:
         _check_parquet()
     out = check_output(args.out, [args.poses], kind="folder")
     poses = read_poses(args.poses)
-    config = KinematicsConfig(window_s=args.window, resamples=args.resamples, seed=args.seed)
+    config = metric_config(args)
     with tqdm(total=config.resamples, desc="noise draws", unit="draw", file=sys.stderr, disable=None, leave=False) as bar:
         result = kinematics(poses, config, progress=lambda n: bar.update(n - bar.n))
     for note in result.notes:

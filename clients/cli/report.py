@@ -16,11 +16,10 @@ from handgraph.clients.report import build_report, camera_frames
 from handgraph.clients.report.frames import fullest_frame
 from handgraph.estimators.io import read_poses, read_rig
 from handgraph.estimators.io.atomic import atomic_open
-from handgraph.estimators.kinematics import KinematicsConfig
 
 from .detect import add_video_arguments, open_input_videos
 from .errors import UsageError
-from .kinematics import add_metric_arguments
+from .kinematics import add_metric_arguments, metric_config
 from .outputs import check_output
 
 
@@ -73,7 +72,7 @@ def run(args) -> int:
     poses = read_poses(args.poses)
     if not len(poses):
         raise UsageError(f"--poses {args.poses}: no frames")
-    config = KinematicsConfig(window_s=args.window, resamples=args.resamples, seed=args.seed)
+    config = metric_config(args)
     cameras = _camera_pictures(args, poses)
     with tqdm(total=config.resamples, desc="noise draws", unit="draw", file=sys.stderr, disable=None, leave=False) as bar:
         page = build_report(poses, config, title=Path(args.poses).name, cameras=cameras, progress=lambda n: bar.update(n - bar.n))

@@ -76,3 +76,26 @@ def test_help(capsys):
     assert exit_.value.code == 0
     text = capsys.readouterr().out
     assert "--window" in text and "--format {csv,parquet}" in text and "metrics.csv" in text
+
+
+def test_movement_jerk_fraction_reaches_the_ldlj_and_a_negative_one_is_refused(poses_file, tmp_path, capsys):
+    """--movement-jerk-fraction sets each movement's jerk window: 0 keeps the 0.5 s window for
+    every movement, a large fraction lengthens it for the recording's movements and so changes
+    their LDLJ (and nothing that does not come from jerk); a negative one is a usage error."""
+    ldlj = {}
+    for fraction in ("0", "5"):
+        out = tmp_path / fraction
+        assert main(["kinematics", "--poses", str(poses_file), "--out", str(out), "--resamples", "0", "--movement-jerk-fraction", fraction]) == 0
+        rows = _read(out / "metrics.csv")
+        ldlj[fraction] = {(r["hand"], r["point"], r["window_start_s"]): r["value"] for r in rows if r["metric"] == "ldlj" and r["value"]}
+        path = {(r["hand"], r["point"], r["window_start_s"]): r["value"] for r in rows if r["metric"] == "path_length"}
+        if fraction == "0":
+            path_at_zero = path
+    assert ldlj["0"] and ldlj["0"].keys() == ldlj["5"].keys()
+    assert any(ldlj["0"][key] != ldlj["5"][key] for key in ldlj["0"])
+    assert path == path_at_zero
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exit_:
+        main(["kinematics", "--poses", str(poses_file), "--out", str(tmp_path / "bad"), "--movement-jerk-fraction", "-1"])
+    assert exit_.value.code == 2
+    assert "argument --movement-jerk-fraction: must be a number >= 0, got -1" in capsys.readouterr().err
