@@ -153,6 +153,15 @@ def render(rows, extra, stream, command: str) -> str:
             + ", ".join(f"{i}: {m:.0f}" for i, m in _thin(mem, 8))
             + ".",
         ]
+        worst_p50 = max(stream["early_p50"], stream["late_p50"])
+        worst_p99 = max(stream["early_p99"], stream["late_p99"])
+        lines += [
+            "",
+            "Against issue 12's stream target at 12 cameras x 2 hands (p50 under 8 ms, p99 under 15 ms, flat): p50 "
+            f"**{'met' if worst_p50 < 8 else 'missed'}** ({worst_p50:.2f} ms at most), p99 "
+            f"**{'met' if worst_p99 < 15 else 'missed'}** ({worst_p99:.2f} ms at most), flat "
+            f"**{'met' if ratio <= 1.2 else 'missed'}** (the ratio above).",
+        ]
     return "\n".join(lines)
 
 
