@@ -102,6 +102,37 @@ def movement(base, poses, near: bool) -> str:
     return f"{np.median(d):.2f} / {np.percentile(d, 99):.1f} / {d.max():.1f}" if d.size else "-"
 
 
+def coverage_bound(dlt_valid: np.ndarray, seen_by: np.ndarray) -> str:
+    """What bridging one-view frames could add to weighted DLT's hand-frames at most: the
+    hand-frames DLT lacks by how many views saw the hand (0 or 1; 2+ where its fit failed), and
+    the one-view ones by where they lie (in a gap between DLT's frames of the hand, or beyond its
+    first or last) and how many frames from the nearest frame DLT has. dlt_valid, seen_by:
+    [T, H, 21]."""
+    has, views = dlt_valid.any(axis=-1), seen_by.max(axis=-1)
+    lacks = ~has
+    one = lacks & (views == 1)
+    in_gap, distances = 0, []
+    for t, h in zip(*np.nonzero(one)):
+        frames = np.flatnonzero(has[:, h])
+        if frames.size == 0:
+            continue
+        in_gap += bool(frames[0] < t < frames[-1])
+        distances.append(int(np.abs(frames - t).min()))
+    distances = np.array(distances)
+    bins = ((1, 5), (6, 15), (16, 10**6))
+    by_distance = ", ".join(
+        f"{int(((distances >= a) & (distances <= b)).sum())} at {a}-{b} frames" if b < 10**6 else f"{int((distances >= a).sum())} at {a} or more"
+        for a, b in bins
+    )
+    return (
+        f"What bridging could add at most: weighted DLT lacks {int(lacks.sum())} hand-frames; no view saw the hand in "
+        f"{int((lacks & (views == 0)).sum())}, one in {int(one.sum())} ({100 * one.sum() / has.sum():.1f} % of DLT's "
+        f"{int(has.sum())}), 2 or more in {int((lacks & (views >= 2)).sum())}. Of the one-view ones {in_gap} lie in "
+        f"gaps between frames DLT has, {int(one.sum()) - in_gap} beyond a track's first or last; by distance to the "
+        f"nearest frame DLT has: {by_distance}."
+    )
+
+
 def real_recording() -> list[str]:
     rig = read_rig(CALISCOPE / "calibration.toml")
     detections = read_caliscope_holistic(CALISCOPE / "detections_holistic.csv", rig.names)
@@ -158,6 +189,8 @@ def real_recording() -> list[str]:
         "| bridge, end frames | joint-frames | vs DLT | DLT lacks, seen by 2+ / 1 / 0 views | held-out px: DLT lacks / of them 1 view / 0 views / DLT has |",
         "|---|---:|---:|---|---|",
         *joint_rows,
+        "",
+        coverage_bound(dlt.valid, seen_by),
     ]
 
 
