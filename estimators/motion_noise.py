@@ -36,9 +36,6 @@ DEFAULT_SIGMA = {"constant_position": DEFAULT_SIGMA_VELOCITY, "constant_velocity
 # millimetre, no detector; beyond 10 cm, no hand.
 _START_DLT_SIGMA = 0.003
 _DLT_SIGMA_BOUNDS = (1e-5, 0.1)
-# A fitted DLT noise at or below this (m) is its bound, not a measurement: cross-validation
-# then cannot tell the motion sigmas apart and the likelihood's value stands.
-_DLT_SIGMA_FLOOR_TRUSTED = 1.01 * _DLT_SIGMA_BOUNDS[0]
 # A joint's series in a segment counts only with this many observed frames beyond the prior's
 # null space: fewer say nothing about the noise.
 MIN_OBSERVED_BEYOND_ORDER = 3
@@ -52,6 +49,13 @@ ROBUST_ROUNDS = 3
 CV_FOLDS = 10
 CV_RANGE = (1.0 / 8.0, 2.0)
 CV_STEP = np.sqrt(2.0)
+# How far the held-out score must vary across the grid, in its standard errors, before its
+# minimum is trusted: below the first, not at all (the likelihood's value stands), from the
+# second, fully, in between a geometric blend of the two values, so the learnt sigma is
+# continuous in the data. Measured: 0.03-0.1 where the DLT noise fits at its bound (every sigma
+# predicts the held-out points alike), 4.5 or more on every hand of bench_motion_noise.py's
+# scenes (docs/estimation.md).
+CV_TRUSTED_SPREAD = (1.0, 2.0)
 # Fewer observed values than this in a hand (joints x frames) and its motion noise stays the default.
 MIN_SAMPLES = 200
 
@@ -225,16 +229,16 @@ def _likelihood_fit(series: _Series, order: int, start: np.ndarray, limits, roun
 
 
 def _held_out_errors(series: _Series, order: int, motion_sigmas: np.ndarray, dlt_sigma: float, weights: np.ndarray) -> np.ndarray:
-    """[G] for each motion sigma of ``motion_sigmas`` [G], the weighted squared error of every
-    value predicted with its fold held out (every CV_FOLDS-th value of each series is one
-    fold's).
+    """[G, F] for each motion sigma of ``motion_sigmas`` [G] and each of the CV_FOLDS folds, the
+    weighted squared error of the fold's values predicted with the fold held out (every
+    CV_FOLDS-th value of each series is one fold's).
 
     Each time segment's systems (motion precision x D'D + diag(data precision)) x = rhs, one per
     sigma, fold and joint [G, F, J], are solved at once: a banded Cholesky along time, each step
     vectorised over the systems, the held-out errors summed as the back substitution reaches
     them: one pass instead of a LAPACK banded solve per sigma and fold (docs/benchmarks.md
     "The motion-noise learner's cost")."""
-    errors = np.zeros(len(motion_sigmas))
+    errors = np.zeros((len(motion_sigmas), CV_FOLDS))
     precision = (1.0 / np.asarray(motion_sigmas) ** 2)[:, None, None]  # [G, 1, 1]
     for offset, joints, times in series.segments:
         n = len(times)
@@ -262,7 +266,7 @@ def _held_out_errors(series: _Series, order: int, motion_sigmas: np.ndarray, dlt
             entry = z[t] - sum(lower[d, t + d][..., None] * x[t + d] for d in range(1, min(order, n - 1 - t) + 1))
             x[t] = entry / root[t][..., None]
             squared = np.sum((values[t] - x[t]) ** 2, axis=-1)  # [G, F, J]
-            errors += np.sum(np.where(held[t], weight[t] * squared, 0.0), axis=(1, 2))
+            errors += np.sum(np.where(held[t], weight[t] * squared, 0.0), axis=2)
     return errors
 
 
@@ -399,7 +403,9 @@ def cross_validated_motion_sigma(
 
     First the DLT's noise, a Student-t, by EM on the marginal likelihood; then the motion sigma
     by CV_FOLDS-fold cross-validation on a grid of CV_RANGE around the likelihood's own value
-    (which is up to twice the best on moving scenes: docs/estimation.md), never above it.
+    (which is up to twice the best on moving scenes: docs/estimation.md), never above it, and
+    trusted as far as the held-out score resolves the grid's sigmas (:func:`_trusted_share`).
+    Continuous in the data: no threshold flips the answer.
     """
     prepared = _prepared(points, valid, times, links, present, model, start, bounds)
     if prepared is None:
@@ -409,29 +415,52 @@ def cross_validated_motion_sigma(
     if fit is None:
         return None
     likelihood_sigma, dlt_sigma, weights = fit
-    low, high = bounds
-    if dlt_sigma <= _DLT_SIGMA_FLOOR_TRUSTED:
-        # The DLT noise fitted at its floor: the held-out points would be interpolated alike by
-        # any sigma (seen on a fast reach and on random walks far above the noise).
-        return float(np.clip(likelihood_sigma, low, high))
-    grid = likelihood_sigma * CV_STEP ** np.arange(np.log(CV_RANGE[0]) / np.log(CV_STEP), np.log(CV_RANGE[1]) / np.log(CV_STEP) + 0.5)
-    grid = grid[(grid >= low) & (grid <= high)]
-    if len(grid) < 3:  # the likelihood's value is at (or beyond) a bound
-        return float(np.clip(likelihood_sigma, low, high))
-    errors = _held_out_errors(series, order, grid, dlt_sigma, weights)
+    likelihood = float(np.clip(likelihood_sigma, *bounds))
+    # The whole grid, even beyond the bounds (only the answer is clipped): a grid cut at a bound
+    # would change its points, and the answer, by a step as the likelihood's value crosses it.
+    steps = np.arange(np.log(CV_RANGE[0]) / np.log(CV_STEP), np.log(CV_RANGE[1]) / np.log(CV_STEP) + 0.5)
+    grid = likelihood_sigma * CV_STEP**steps
+    errors = _held_out_errors(series, order, grid, dlt_sigma, weights)  # [G, F]
+    at_likelihood = int(np.argmin(np.abs(steps)))
+    share = _trusted_share(errors, at_likelihood)
     # Never above the likelihood's: its value errs high on smooth motion (above), so a held-out
     # score that asks for more is its flat noise (L2 at twice its speed: docs/estimation.md).
-    return min(_grid_minimum(grid, errors, bounds), float(np.clip(likelihood_sigma, low, high)))
+    validated = min(_grid_minimum(grid, errors.sum(axis=1), bounds), likelihood)
+    return validated if share >= 1.0 else likelihood * (validated / likelihood) ** share
+
+
+def _trusted_share(errors: np.ndarray, at_likelihood: int) -> float:
+    """How far the cross-validated sigma is trusted over the likelihood's, 0 to 1, from the
+    held-out errors [G, F] (grid x folds): the spread of the score (summed over the folds)
+    across the grid, in standard errors of the score at the likelihood's value
+    (``at_likelihood``, its grid index; the folds' spread), mapped linearly from
+    CV_TRUSTED_SPREAD's first to its second to 0-1. Where the fitted DLT noise is tiny every
+    sigma predicts the held-out points alike: the score is flat within its standard error and
+    its minimum says nothing."""
+    score = errors.sum(axis=1)
+    standard_error = np.sqrt(errors.shape[1]) * np.std(errors[at_likelihood], ddof=1)
+    if not standard_error > 0.0:
+        return 1.0 if score.max() > score.min() else 0.0
+    spread = (score.max() - score.min()) / standard_error
+    low, high = CV_TRUSTED_SPREAD
+    return float(np.clip((spread - low) / (high - low), 0.0, 1.0))
 
 
 def _grid_minimum(grid: np.ndarray, errors: np.ndarray, bounds: tuple[float, float]) -> float:
-    """The sigma of least error on a grid [G] of CV_STEP steps: the vertex of the parabola
-    through the best and its neighbours, in log sigma, or the best where it is the grid's end."""
+    """The sigma of least error on a grid [G] of CV_STEP steps: the vertex of the parabola in
+    log sigma through the best and its neighbours (the grid's first or last three where the best
+    is an end), kept within the grid and the bounds; the grid's end where that parabola has no
+    minimum inside. Continuous in the errors: where two grid values tie for the best, the
+    parabolas on either side put their vertex at the same point, halfway between."""
     best = int(np.argmin(errors))
-    if 0 < best < len(grid) - 1:
-        e0, e1, e2 = errors[best - 1 : best + 2]
-        return float(np.clip(grid[best] * CV_STEP ** (0.5 * (e0 - e2) / (e0 - 2.0 * e1 + e2)), *bounds))
-    return float(grid[best])
+    centre = min(max(best, 1), len(grid) - 2)
+    e0, e1, e2 = errors[centre - 1 : centre + 2]
+    curvature = e0 - 2.0 * e1 + e2
+    if curvature > 0.0:
+        offset = np.clip(0.5 * (e0 - e2) / curvature, -1.0, 1.0)  # in grid steps from the centre
+    else:  # a straight or concave run at an end (the best is interior only with a convex one)
+        offset = -1.0 if e0 <= e2 else 1.0
+    return float(np.clip(grid[centre] * CV_STEP**offset, *bounds))
 
 
 def configured_sigma(config: EstimatorConfig, model: str) -> float | None:
