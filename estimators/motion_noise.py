@@ -55,7 +55,7 @@ CV_STEP = np.sqrt(2.0)
 # continuous in the data. Measured: 0.03-0.1 where the DLT noise fits at its bound (every sigma
 # predicts the held-out points alike), 4.5 or more on every hand of bench_motion_noise.py's
 # scenes (docs/estimation.md).
-CV_TRUSTED_SPREAD = (1.0, 2.0)
+CV_TRUSTED_SPREAD = (1.0, 4.0)
 # Fewer observed values than this in a hand (joints x frames) and its motion noise stays the default.
 MIN_SAMPLES = 200
 
@@ -414,7 +414,13 @@ def cross_validated_motion_sigma(
     fit = _likelihood_fit(*prepared, rounds=ROBUST_ROUNDS)
     if fit is None:
         return None
-    likelihood_sigma, dlt_sigma, weights = fit
+    return validated_motion_sigma(series, order, *fit, bounds)
+
+
+def validated_motion_sigma(series: _Series, order: int, likelihood_sigma: float, dlt_sigma: float, weights: np.ndarray, bounds: tuple[float, float]) -> float:
+    """The cross-validated motion sigma of a hand's ``series`` given the likelihood's fit (its
+    motion sigma, the DLT noise's scale and each value's Student-t weight [N]), within
+    ``bounds``: :func:`cross_validated_motion_sigma`'s second step, continuous in all of them."""
     likelihood = float(np.clip(likelihood_sigma, *bounds))
     # The whole grid, even beyond the bounds (only the answer is clipped): a grid cut at a bound
     # would change its points, and the answer, by a step as the likelihood's value crosses it.

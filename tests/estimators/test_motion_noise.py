@@ -6,7 +6,9 @@ import pytest
 from handgraph.estimators.config import DEFAULT_SIGMA_ACCELERATION, DEFAULT_SIGMA_VELOCITY, EstimatorConfig
 from handgraph.estimators.incremental import IncrementalSmoother
 from handgraph.estimators.methods import estimate
-from handgraph.estimators.motion_noise import ROBUST_ROUNDS, _likelihood_fit, _prepared, cross_validated_motion_sigma, learn_motion_sigma, sigma_bounds
+from handgraph.estimators.motion_noise import (
+    ROBUST_ROUNDS, _likelihood_fit, _prepared, cross_validated_motion_sigma, learn_motion_sigma, sigma_bounds, validated_motion_sigma,
+)
 from handgraph.estimators.prepare import prepare_recording
 from handgraph.estimators.simulation import hand_motion, observe, ring_rig
 
@@ -89,6 +91,45 @@ def still_and_reaching(frames: int, reach_start: int):
     stroke = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
     truth[:, 1] += (0.25 * stroke)[:, None, None] * np.array([0.0, 1.0, 0.0])
     return rig, truth, observe(rig, truth, noise_px=1.0, seed=4)
+
+
+def reaching_hand_tracks(frames: int = 60, reach_start: int = 20):
+    """The reaching hand's robust DLT of :func:`still_and_reaching` (its DLT noise fits at its
+    bound, 1e-5 m): the learners' arguments but the model, start and bounds."""
+    rig, _, detections = still_and_reaching(frames, reach_start)
+    prepared = prepare_recording(rig, detections, EstimatorConfig(sigma_acceleration=5.0))
+    tri = prepared.triangulation
+    present = prepared.present & ~prepared.single_view
+    return tri.points[:, 1], tri.valid[:, 1], detections.times, prepared.links[:, 1], present[:, 1]
+
+
+def test_batch_learner_is_continuous_across_the_dlt_noise():
+    """The DLT noise swept in 2% steps from its bound (1e-5 m, where every sigma predicts the
+    held-out points alike) to 1 mm: the learnt sigma moves by under 25% a step (the old cutoff
+    at 1.01e-5 m jumped by 8x), is the likelihood's at the bound and the cross-validated one,
+    below it, at 1 mm."""
+    model, bounds = "constant_velocity", sigma_bounds("constant_velocity")
+    prepared = _prepared(*reaching_hand_tracks(), model, 5.0, bounds)
+    series, order = prepared[:2]
+    likelihood, dlt_sigma, weights = _likelihood_fit(*prepared, rounds=ROBUST_ROUNDS)
+    assert dlt_sigma == pytest.approx(1e-5, rel=0.02)  # the scene the old cutoff split
+    learnt = np.array([validated_motion_sigma(series, order, likelihood, d, weights, bounds) for d in np.geomspace(1e-5, 1e-3, 234)])
+    steps = learnt[1:] / learnt[:-1]
+    assert np.all((steps > 1 / 1.25) & (steps < 1.25)), steps.min()
+    assert learnt[0] == pytest.approx(likelihood, rel=1e-12)
+    assert learnt[np.searchsorted(np.geomspace(1e-5, 1e-3, 234), 3e-4)] < 0.5 * likelihood
+
+
+def test_batch_learner_shrugs_off_rounding_of_the_dlt():
+    """The reaching hand's DLT points moved by 1e-15 m (the rounding of another way to compute
+    them, which moved its fitted DLT noise across the old cutoff and its learnt sigma from 1.85
+    to 0.23 m/s^2): the learnt sigma stays within 1%."""
+    points, *rest = reaching_hand_tracks()
+    bounds = sigma_bounds("constant_velocity")
+    exact = cross_validated_motion_sigma(points, *rest, "constant_velocity", 5.0, bounds)
+    for seed in range(3):
+        moved = points + 1e-15 * np.random.default_rng(seed).standard_normal(points.shape)
+        assert cross_validated_motion_sigma(moved, *rest, "constant_velocity", 5.0, bounds) == pytest.approx(exact, rel=0.01)
 
 
 @pytest.mark.parametrize("field, model", [("sigma_acceleration", "constant_velocity"), ("sigma_velocity", "constant_position")])
