@@ -12,12 +12,16 @@ the old fixed default (5 m/s^2 and 0.5 m/s; both are learnt by default now).
     python bench/bench_motion_noise.py --methods batch --frames 150   # batch alone, shorter scenes
     python bench/bench_motion_noise.py --quick   # fewer frames, scenes and values (no write)
     python bench/bench_motion_noise.py --methods batch --frames 150 --seeds 0 1 2   # each scene at 3 seeds
+    python bench/bench_motion_noise.py --methods batch --frames 150 --values 5 --baseline main   # the learnt
+        # rows with a revision's learner beside this tree's (prints only)
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
+import importlib
 import sys
 import time
 from pathlib import Path
@@ -25,8 +29,10 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from compare_core import BASELINE_PACKAGE, load_baseline  # noqa: E402
 from report import command_line, machine, write_section  # noqa: E402
 
+from handgraph.estimators import prepare  # noqa: E402
 from handgraph.estimators.config import DEFAULT_SIGMA_ACCELERATION, DEFAULT_SIGMA_VELOCITY, EstimatorConfig  # noqa: E402
 from handgraph.estimators.methods import estimate  # noqa: E402
 from handgraph.estimators.simulation import level, simulate_operating_room  # noqa: E402
@@ -67,7 +73,21 @@ def scenes(levels, speeds, frames: int, seed: int, detectors: bool):
         yield name, simulate_operating_room(spec, frames=frames, seed=seed)
 
 
-def run_scene(sequence, method: str, sweep) -> dict:
+@contextlib.contextmanager
+def learner(hand_motion_sigmas):
+    """Batch's preparation learning its motion sigmas with ``hand_motion_sigmas`` (another
+    revision's motion_noise.hand_motion_sigmas), the rest of the estimator this tree's."""
+    own = prepare.hand_motion_sigmas
+    prepare.hand_motion_sigmas = hand_motion_sigmas
+    try:
+        yield
+    finally:
+        prepare.hand_motion_sigmas = own
+
+
+def run_scene(sequence, method: str, sweep, baseline=None) -> dict:
+    """The sweep's MPJPE, the learnt sigmas and their MPJPE; with ``baseline`` (a revision's
+    hand_motion_sigmas) also the learnt row with that learner ("baseline_sigmas", "baseline")."""
     field, values, default = sweep
     fixed = {}
     for value in values:
@@ -78,13 +98,18 @@ def run_scene(sequence, method: str, sweep) -> dict:
         fixed[default] = mpjpe_mm(poses, sequence.truth)
     poses = estimate(sequence.rig, sequence.detections, method, EstimatorConfig(**{field: None}))
     best = min(fixed, key=fixed.get)
-    return {
+    row = {
         "learnt_sigmas": poses.info["motion_sigmas"],
         "learnt": mpjpe_mm(poses, sequence.truth),
         "fixed": fixed,
         "best": best,
         "default": fixed[default],
     }
+    if baseline is not None:
+        with learner(baseline):
+            poses = estimate(sequence.rig, sequence.detections, method, EstimatorConfig(**{field: None}))
+        row.update(baseline_sigmas=poses.info["motion_sigmas"], baseline=mpjpe_mm(poses, sequence.truth))
+    return row
 
 
 def table(method: str, sweep, rows: dict) -> str:
@@ -116,7 +141,12 @@ def main() -> None:
     parser.add_argument("--methods", nargs="+", choices=tuple(SWEEPS), default=tuple(SWEEPS), help="which methods to sweep (default: both)")
     parser.add_argument("--scenes", nargs="+", default=None, help="only these scenes, by name (e.g. 'L2 faster'); implies --no-write")
     parser.add_argument("--values", nargs="+", type=float, default=None, help="only these fixed values (and the old default); implies --no-write")
+    parser.add_argument("--baseline", default=None, help="a git revision: the learnt rows also with its motion-noise learner (4 decimals); implies --no-write")
     args = parser.parse_args()
+    baseline = None
+    if args.baseline:
+        load_baseline(args.baseline)
+        baseline = importlib.import_module(f"{BASELINE_PACKAGE}.estimators.motion_noise").hand_motion_sigmas
     frames = args.frames or (100 if args.quick else 300)
     levels = ("L0", "L1") if args.quick else ("L0", "L1", "L2")
     speeds = {k: v for k, v in SPEEDS.items() if not args.quick or k != "slower"}
@@ -131,10 +161,13 @@ def main() -> None:
             continue
         row = name if len(seeds) == 1 else f"{name}, seed {seed}"
         for method, sweep in sweeps.items():
-            results[method][row] = run_scene(sequence, method, sweep)
+            results[method][row] = run_scene(sequence, method, sweep, baseline)
             r = results[method][row]
-            print(f"{method:12s} {row:28s} learnt {r['learnt_sigmas']} -> {r['learnt']:.2f} mm; best fixed "
-                  f"{r['best']:g} {r['fixed'][r['best']]:.2f} mm; fixed {sweep[2]:g} {r['default']:.2f} mm", flush=True)
+            print(f"{method:12s} {row:28s} learnt {r['learnt_sigmas']} -> {r['learnt']:.4f} mm; best fixed "
+                  f"{r['best']:g} {r['fixed'][r['best']]:.4f} mm; fixed {sweep[2]:g} {r['default']:.4f} mm", flush=True)
+            if baseline is not None:
+                print(f"{'':12s} {row:28s} {args.baseline}'s learner {r['baseline_sigmas']} -> {r['baseline']:.4f} mm "
+                      f"(this tree's {100 * (r['learnt'] / r['baseline'] - 1):+.3f}%)", flush=True)
     sections = []
     for method, sweep in sweeps.items():
         sections.append(f"**{method}** ({sweep[0]}):\n\n" + table(method, sweep, results[method]))
@@ -143,7 +176,7 @@ def main() -> None:
         r["learnt"] / r["fixed"][r["best"]] <= TARGET and r["learnt"] <= r["default"] for rows in results.values() for r in rows.values()
     )
     print(f"\ntarget met on every scene and method: {met}; {time.perf_counter() - started:.0f} s")
-    if args.quick or args.no_write or args.scenes or args.values:
+    if args.quick or args.no_write or args.scenes or args.values or args.baseline:
         return
     body = (
         "## Motion noise learnt from the data\n\n"
