@@ -445,7 +445,7 @@ def _trusted_share(errors: np.ndarray, at_likelihood: int) -> float:
     its minimum says nothing."""
     score = errors.sum(axis=1)
     standard_error = np.sqrt(errors.shape[1]) * np.std(errors[at_likelihood], ddof=1)
-    if not standard_error > 0.0:
+    if not standard_error > 0.0:  # folds all alike: any spread is infinitely many standard errors
         return 1.0 if score.max() > score.min() else 0.0
     spread = (score.max() - score.min()) / standard_error
     low, high = CV_TRUSTED_SPREAD
