@@ -5,6 +5,7 @@ from each estimator on the simulated operating room (issue 14 item 2).
     python bench/bench_kinematics.py --levels L1 --no-write
     python bench/bench_kinematics.py --levels L0 L3 --no-write --config fixed.json   # other estimator settings
     python bench/bench_kinematics.py --no-write --movement-jerk-fraction 0           # every movement's jerk at 0.5 s
+    python bench/bench_kinematics.py --seed 1 --no-write --poses-cache /tmp/kin      # estimates kept for the next run
 
 For each level it simulates one recording, estimates it with batch, incremental and weighted
 DLT, computes the metrics of the truth and of each estimate over the whole recording (no
@@ -18,11 +19,18 @@ each estimated hand track is first given the true hand it is matched to in most 
 (identity_metrics.match_hands, per frame within 50 mm): a true hand's estimate is every track
 given to it, so that a hand split into fragments, or a fragment of another hand, shows in its
 figures rather than being matched away frame by frame.
+
+With --poses-cache DIR each level's truth and estimates are written to DIR (a pickle per level,
+seed, frame count and estimator config) and read from there by the next run: a change of the
+metrics alone is then measured on the same estimates in seconds rather than minutes. The cache
+knows nothing of the estimators' code: empty it when that changes.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
+import pickle
 import sys
 from pathlib import Path
 
@@ -32,7 +40,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))
 from report import command_line, machine, write_section  # noqa: E402
 
-from handgraph.estimators.config import EstimatorConfig, load_config  # noqa: E402
+from handgraph.estimators.config import load_config  # noqa: E402
 from handgraph.estimators.identity_metrics import match_hands  # noqa: E402
 from handgraph.estimators.kinematics import KinematicsConfig, kinematics  # noqa: E402
 from handgraph.estimators.methods import estimate  # noqa: E402
@@ -118,26 +126,49 @@ def met(metric: str, value: float, truth: float, frame_s: float = 0.0) -> bool |
     return error <= tolerance
 
 
-def level_rows(
-    level: str, frames: int, seed: int, config: EstimatorConfig | None = None, metrics: KinematicsConfig = CONFIG
-) -> tuple[list[str], list[dict]]:
-    """The table's lines for one level, and one record per (hand, metric): truth, each method's
-    value, and whether batch meets its target (None: no target)."""
+def level_poses(
+    level: str, frames: int, seed: int, config_path: Path | None = None, cache: Path | None = None
+) -> tuple[Poses, dict[str, Poses], float]:
+    """One level's recording: the truth's poses, each method's estimate (on the truth's hand slots
+    at the crew levels) and the frame rate; read from ``cache`` when it holds them, else computed
+    (and written there)."""
+    key = hashlib.sha256(config_path.read_bytes()).hexdigest()[:12] if config_path else "defaults"
+    path = cache / f"{level}_seed{seed}_frames{frames}_{key}.pkl" if cache else None
+    if path is not None and path.exists():
+        with path.open("rb") as file:
+            return pickle.load(file)
+    config = load_config(config_path) if config_path else None
     seq = simulate_operating_room(level, frames, seed=seed)
     true_poses = seq.truth_poses()
-    truth = wrist_metrics(true_poses, metrics)
     estimates = {}
     for method in METHODS:
         poses = estimate(seq.rig, seq.detections, method=method, config=config)
-        estimates[method] = wrist_metrics(on_true_hands(poses, true_poses) if level in CREW_LEVELS else poses, metrics)
+        estimates[method] = on_true_hands(poses, true_poses) if level in CREW_LEVELS else poses
         print(f"  {level} {method} done", file=sys.stderr)
+    found = (true_poses, estimates, float(seq.fps))
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with path.open("wb") as file:
+            pickle.dump(found, file)
+    return found
+
+
+def level_rows(
+    level: str, frames: int, seed: int, config_path: Path | None = None, metrics: KinematicsConfig = CONFIG,
+    cache: Path | None = None,
+) -> tuple[list[str], list[dict]]:
+    """The table's lines for one level, and one record per (hand, metric): truth, each method's
+    value, and whether batch meets its target (None: no target)."""
+    true_poses, poses, fps = level_poses(level, frames, seed, config_path, cache)
+    truth = wrist_metrics(true_poses, metrics)
+    estimates = {method: wrist_metrics(poses[method], metrics) for method in METHODS}
     lines, records = [], []
     for hand, metric in truth:
         t = truth[hand, metric]
         values = {method: estimates[method].get((hand, metric), float("nan")) for method in METHODS}
-        verdict, at_frames = met(metric, values["batch"], t), met(metric, values["batch"], t, 1.0 / seq.fps)
+        verdict, at_frames = met(metric, values["batch"], t), met(metric, values["batch"], t, 1.0 / fps)
         records.append(
-            {"level": level, "hand": hand, "metric": metric, "truth": t, **values, "met": verdict, "met_at_frames": at_frames, "fps": seq.fps}
+            {"level": level, "hand": hand, "metric": metric, "truth": t, **values, "met": verdict, "met_at_frames": at_frames, "fps": fps}
         )  # fmt: skip
         mark = "" if verdict is None else (" yes" if verdict else " within one frame" if at_frames else " **no**")
         cells = " | ".join(number(values[m]) + ("" if np.isnan(t) or np.isnan(values[m]) else f" ({off(metric, values[m], t)})") for m in METHODS)
@@ -202,8 +233,8 @@ def main() -> None:
         "--movement-jerk-fraction", type=float, default=CONFIG.movement_jerk_fraction,
         help="KinematicsConfig.movement_jerk_fraction (0: every movement's jerk through the smoothing window)",
     )  # fmt: skip
+    parser.add_argument("--poses-cache", type=Path, default=None, help="folder that keeps each level's truth and estimates between runs")
     args = parser.parse_args()
-    config = load_config(args.config) if args.config else None
     metrics = KinematicsConfig(resamples=0, movement_jerk_fraction=args.movement_jerk_fraction)
     lines = [
         "| level | hand | metric (wrist) | truth | batch | incremental | DLT | batch within target |",
@@ -211,7 +242,7 @@ def main() -> None:
     ]
     records = []
     for level in args.levels:
-        rows, found = level_rows(level, args.frames, args.seed, config, metrics)
+        rows, found = level_rows(level, args.frames, args.seed, args.config, metrics, args.poses_cache)
         lines += rows
         records += found
     body = "\n".join(
