@@ -60,7 +60,7 @@ def learner_seconds(sequence, config: EstimatorConfig) -> float:
     tri = triangulate_observations(sequence.rig, observations.pixels, observations.confidence, config)
     bones, palms = estimate_hand_profiles(tri.points, tri.valid, tri.views, observations.detections.hands, config)
     started = time.perf_counter()
-    hand_shape_sigmas(tri, bones, palms, config)
+    hand_shape_sigmas(sequence.rig, observations.pixels, observations.confidence, tri, bones, palms, config)
     return time.perf_counter() - started
 
 

@@ -469,7 +469,7 @@ def prepare_recording(rig: Rig, detections: Detections, config: EstimatorConfig)
     present = hands_present(tri.valid)
     links = time_links(times, present, config.max_gap_s)
     bones, palms = estimate_hand_profiles(tri.points, tri.valid, tri.views, observations.detections.hands, config)
-    bone_sigmas, palm_sigmas = hand_shape_sigmas(tri, bones, palms, config)
+    bone_sigmas, palm_sigmas = hand_shape_sigmas(rig, observations.pixels, observations.confidence, tri, bones, palms, config)
     # The motion noise is learnt from the triangulated tracks alone: a bridged frame has none.
     motion_sigmas = hand_motion_sigmas(tri.points, tri.valid, times, links, present, config.motion_model, config)
     single_view, gated, links = bridge_single_views(rig, observations.pixels, gated, tri, present, links, times, config)

@@ -6,20 +6,32 @@ per-frame robust-DLT lengths the profile's medians come from. Their deviations f
 hold two parts that time tells apart: the joint centres' own variation (a real detector's
 keypoints slide with the skin as the hand bends and turns, so their bones stretch by a few per
 cent), which follows the pose and so persists from one frame to the next at 30 fps; and the
-DLT's noise (gross detections included), new in every frame. By the method of moments on
-consecutive frames: the persistent variance is the deviations' lag-1 autocovariance, the noise's
-half the mean squared frame-to-frame change, each with the samples beyond TRIM_SIGMAS left out.
-The prior's sigma combines them (:func:`prior_sigma`; the weights measured on the simulator,
-docs/estimation.md "The bone-length and palm priors' strength"). A hand costs a few milliseconds.
+DLT's noise (gross detections included), new in every frame. By the method of moments: the
+noise's variance is half the mean squared frame-to-frame change of the deviations; the
+variation's is the lag-1 covariance of two disjoint camera sets' own DLT deviations (one set's
+in a frame with the other's in the next, :func:`shared_variation`): the variation persists and
+both sets see it, while a camera's detection error shows in its own set alone, even a tracking
+detector's, which persists over frames and which the deviations' own lag-1 moment reads as
+variation. A hand seen by fewer than 4 cameras cannot be split so (nor a pair too few frames
+of both sets triangulate): its variation is that lag-1 autocovariance. Samples beyond
+TRIM_SIGMAS are left out of each moment. The prior's sigma combines the two parts
+(:func:`prior_sigma`; the weights measured on the simulator, docs/estimation.md "The bone-length
+and palm priors' strength"). A recording costs a few tens of milliseconds, most of it the camera
+sets' DLT (:func:`split_triangulations`).
 """
 
 from __future__ import annotations
 
+import itertools
+import math
+import warnings
+
 import numpy as np
 
+from .camera import Rig
 from .config import DEFAULT_BONE_SIGMA, DEFAULT_PALM_SIGMA, EstimatorConfig
 from .skeleton import BONES, PALM_PAIRS, pair_distances
-from .triangulation import Triangulation
+from .triangulation import Triangulation, triangulate_camera_sets
 
 # The range a learnt sigma keeps to (m). No detector's joint centres hold a bone to better than
 # a millimetre, nor is the profile's median known better from a short recording; a stiffer prior
@@ -37,6 +49,12 @@ _MAD_TO_SIGMA = 1.4826
 # The prior's sigma from the two parts (prior_sigma).
 VARIATION_FACTOR = 2.0
 NOISE_FACTOR = 0.75
+# How many splits of the cameras into two disjoint sets the shared variation pools: every
+# balanced one where there are no more (4 cameras: its 3 ways into pairs), else the interleaved
+# one and the rest drawn with SPLIT_SEED. Each split's estimate is unbiased; more splits cut its
+# variance, and each costs two DLTs of the recording.
+MAX_SPLITS = 4
+SPLIT_SEED = 0
 
 
 def pair_support(valid: np.ndarray, views: np.ndarray, pairs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -76,6 +94,81 @@ def variation_and_noise(deviations: np.ndarray, ok: np.ndarray) -> tuple[np.ndar
     return np.where(enough, np.sqrt(np.maximum(persistent, 0.0)), np.nan), np.where(enough, np.sqrt(fresh), np.nan)
 
 
+def camera_splits(n_cameras: int) -> np.ndarray:
+    """[S, C] bool: one set of each split of ``n_cameras`` cameras into two disjoint sets of at
+    least 2 (the other set is the rest), balanced (sizes C // 2 and the rest). None under 4
+    cameras; every such split when they are at most MAX_SPLITS; else the interleaved one (even
+    and odd cameras: a ring's cameras in order each see the hand from all round) and
+    MAX_SPLITS - 1 others drawn with SPLIT_SEED."""
+    if n_cameras < 4:
+        return np.zeros((0, n_cameras), bool)
+    size = n_cameras // 2
+    # A split is its set holding camera 0 (sizes equal) or its smaller set (sizes differ).
+    def key(members) -> tuple[int, ...]:
+        members = set(members)
+        if 2 * size == n_cameras and 0 not in members:
+            members = set(range(n_cameras)) - members
+        return tuple(sorted(members))
+
+    balanced = math.comb(n_cameras, size) // (2 if 2 * size == n_cameras else 1)
+    if balanced <= MAX_SPLITS:
+        chosen = sorted({key(c) for c in itertools.combinations(range(n_cameras), size)})
+    else:
+        chosen = [key(range(0, n_cameras, 2))]
+        rng = np.random.default_rng(SPLIT_SEED)
+        while len(chosen) < MAX_SPLITS:
+            drawn = key(rng.permutation(n_cameras)[:size].tolist())
+            if drawn not in chosen:
+                chosen.append(drawn)
+    masks = np.zeros((len(chosen), n_cameras), bool)
+    for i, members in enumerate(chosen):
+        masks[i, list(members)] = True
+    return masks
+
+
+def split_triangulations(
+    rig: Rig, pixels: np.ndarray, confidence: np.ndarray, tri: Triangulation
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each split's (camera_splits) two camera sets' own DLT: points [S, 2, T, H, 21, 3] and
+    valid [S, 2, T, H, 21]. A set's DLT is the robust DLT's last solve over the set's own
+    views: ``tri``'s inliers (tri.used [C, T, H, 21]) among its cameras, from the undistorted
+    ``pixels`` [T, C, H, 21, 2] and effective ``confidence`` [T, C, H, 21] ``tri`` came from."""
+    splits = camera_splits(len(rig))
+    inliers = np.where(tri.used & tri.valid[None], np.moveaxis(confidence, 1, 0), 0.0)
+    sets = np.stack([splits, ~splits], axis=1).reshape(-1, len(rig))  # [2S, C]: A, B, A, B, ...
+    points, valid = triangulate_camera_sets(rig, np.moveaxis(pixels, 1, 0), inliers, sets, tri.points)
+    return points.reshape((len(splits), 2) + tri.points.shape), valid.reshape((len(splits), 2) + tri.valid.shape)
+
+
+def shared_variation(lengths: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    """Per pair, the standard deviation (m) of the persistent length variation two disjoint
+    camera sets share: lengths [S, 2, T, P] each split's two sets' per-frame lengths (frames in
+    time order) where ``ok`` [S, 2, T, P]. Each set's deviations from its own median, beyond
+    TRIM_SIGMAS robust spreads left out; the mean product of one set's deviation with the
+    other's in the next frame, both ways round, pooled over the splits: the lag-1 moment of
+    variation_and_noise, across the sets. The hand's own variation is seen by both sets and
+    persists over a frame; a camera's own error, persistent or not, shows in one set alone. Not
+    in the same frame: the robust DLT chose each frame's inliers about a point every view
+    pulled, so each set keeps the views whose errors lean the way the other set pulled it, and
+    the sets' errors covary within a frame (1.7 mm^2 of 29 per coordinate on L2), not across
+    frames (-0.2). NaN where fewer than MIN_SAMPLES products in all."""
+    r = np.where(ok, lengths, np.nan)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a set that never has the pair: all NaN
+        r = r - np.nanmedian(r, axis=2, keepdims=True)
+        spread = _MAD_TO_SIGMA * np.nanmedian(np.abs(r), axis=2, keepdims=True)
+    with np.errstate(invalid="ignore"):
+        r = np.where(np.abs(r) <= TRIM_SIGMAS * spread, r, np.nan)
+    total, count = 0.0, 0
+    for now, after in ((r[:, 0, :-1], r[:, 1, 1:]), (r[:, 1, :-1], r[:, 0, 1:])):
+        both = np.isfinite(now) & np.isfinite(after)
+        total = total + np.where(both, now * after, 0.0).sum(axis=(0, 1))
+        count = count + both.sum(axis=(0, 1))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        shared = total / count
+    return np.where(count >= MIN_SAMPLES, np.sqrt(np.maximum(shared, 0.0)), np.nan)
+
+
 def prior_sigma(variation: np.ndarray, noise: np.ndarray, default: float) -> np.ndarray:
     """The prior's sigma of each pair from its deviations' persistent and frame-to-frame parts
     (m): sqrt((VARIATION_FACTOR variation)^2 + (NOISE_FACTOR noise)^2), ``default`` where the
@@ -84,12 +177,19 @@ def prior_sigma(variation: np.ndarray, noise: np.ndarray, default: float) -> np.
     return np.clip(np.where(np.isfinite(sigma), sigma, default), *SIGMA_BOUNDS)
 
 
-def hand_shape_sigmas(tri: Triangulation, bones: np.ndarray, palms: np.ndarray, config: EstimatorConfig) -> tuple[np.ndarray, np.ndarray]:
+def hand_shape_sigmas(
+    rig: Rig, pixels: np.ndarray, confidence: np.ndarray, tri: Triangulation, bones: np.ndarray, palms: np.ndarray,
+    config: EstimatorConfig,
+) -> tuple[np.ndarray, np.ndarray]:
     """[H, 20] the bone-length factors' sigmas and [H, 6] the palm factors': the configured
-    value where there is one, else learnt per hand and pair from its robust DLT (tri.points
-    [T, H, 21, 3], frames in time order) about its profile (``bones`` [H, 20], ``palms``
-    [H, 6]), the default where the data cannot tell."""
+    value where there is one, else learnt per hand and pair from its robust DLT (``tri`` of
+    the undistorted ``pixels`` [T, C, H, 21, 2] with effective ``confidence`` [T, C, H, 21],
+    points [T, H, 21, 3], frames in time order) about its profile (``bones`` [H, 20], ``palms``
+    [H, 6]), the default where the data cannot tell. The variation is what disjoint camera sets
+    share (4 cameras or more), else the lag-1 moment."""
     H = bones.shape[0]
+    learns = config.bone_sigma is None or config.palm_sigma is None
+    set_points, set_valid = split_triangulations(rig, pixels, confidence, tri) if learns else (None, None)
     sigmas = []
     for pairs, lengths, value, default in ((BONES, bones, config.bone_sigma, DEFAULT_BONE_SIGMA), (PALM_PAIRS, palms, config.palm_sigma, DEFAULT_PALM_SIGMA)):
         if value is not None:
@@ -98,7 +198,9 @@ def hand_shape_sigmas(tri: Triangulation, bones: np.ndarray, palms: np.ndarray, 
         learnt = np.zeros((H, len(pairs)))
         for h in range(H):
             ok = profile_samples(tri.valid[:, h], tri.views[:, h], pairs, config.min_bone_samples)
-            variation, noise = variation_and_noise(pair_distances(tri.points[:, h], pairs) - lengths[h], ok)
-            learnt[h] = prior_sigma(variation, noise, default)
+            persistent, noise = variation_and_noise(pair_distances(tri.points[:, h], pairs) - lengths[h], ok)
+            set_ok = set_valid[..., h, pairs[:, 0]] & set_valid[..., h, pairs[:, 1]]  # [S, 2, T, P]
+            shared = shared_variation(pair_distances(set_points[..., h, :, :], pairs), set_ok)
+            learnt[h] = prior_sigma(np.where(np.isfinite(shared), shared, persistent), noise, default)
         sigmas.append(learnt)
     return sigmas[0], sigmas[1]

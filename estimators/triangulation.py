@@ -83,11 +83,16 @@ def _weighted_solve(geom: _RigGeometry, normalised: np.ndarray, weights: np.ndar
     )  # [2C, N, 4]
     rows = rows.transpose(1, 0, 2)  # [N, 2C, 4]
     augmented = rows.transpose(0, 2, 1) @ rows  # [N, 4, 4]
+    return _solve_normal_equations(augmented, (weights > 0).sum(axis=0) >= 2)
+
+
+def _solve_normal_equations(augmented: np.ndarray, solvable: np.ndarray) -> np.ndarray:
+    """[N, 3] points from the DLT's augmented normal matrices [N, 4, 4]; NaN where not
+    ``solvable`` [N] (fewer than 2 weighted views) or singular."""
     normal = augmented[:, :3, :3]
     rhs = -augmented[:, :3, 3]
-    solvable = (weights > 0).sum(axis=0) >= 2
     # Keep singular systems out of the batched solve: they are discarded below anyway.
-    solvable &= np.isfinite(normal).all(axis=(1, 2)) & np.isfinite(rhs).all(axis=1)
+    solvable = solvable & np.isfinite(normal).all(axis=(1, 2)) & np.isfinite(rhs).all(axis=1)
     normal[~solvable] = np.eye(3)
     rhs[~solvable] = 0.0
     try:
@@ -102,6 +107,39 @@ def _weighted_solve(geom: _RigGeometry, normalised: np.ndarray, weights: np.ndar
         points = np.linalg.solve(normal, rhs[..., None])[..., 0]
     points[~solvable] = np.nan
     return points
+
+
+def triangulate_camera_sets(
+    rig: Rig, pixels: np.ndarray, confidence: np.ndarray, sets: np.ndarray, near: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each camera set's own weighted DLT, in one pass: pixels [C, N..., 2] (undistorted) with
+    confidences [C, N...] (0 = unused), ``sets`` [S, C] bool -> points [S, N..., 3] (NaN where
+    a set has fewer than 2 views) and valid [S, N...].
+
+    The views are weighted as :func:`triangulate`'s last pass, sqrt(conf) * f / depth, at the
+    depths of ``near`` [N..., 3] (a solution from every view: depths that differ by millimetres
+    change no weight that matters), so no set needs a pass of its own. Then a view's rows add
+    the same [4, 4] block to the normal matrix, whichever set it is in: a set's is a sum of
+    per-view coefficients times four fixed matrices per camera, one product for all points."""
+    geom = _RigGeometry(rig)
+    flat_pixels, weights, observed, out_shape = _prepare(rig, pixels, confidence, 0.0)
+    xy = np.where(observed[..., None], geom.normalise(flat_pixels), 0.0)  # [C, N, 2]
+    w2 = _depth_weights(geom, near.reshape(-1, 3), weights) ** 2  # [C, N]
+    # rows w (x p2 - p0), w (y p2 - p1) of P = [p0; p1; p2]: their outer products' sum is
+    # w^2 ((x^2 + y^2) p2 p2' - x (p2 p0' + p0 p2') - y (p2 p1' + p1 p2') + p0 p0' + p1 p1').
+    p0, p1, p2 = (geom.Rt[:, i] for i in range(3))  # [C, 4]
+    outer = lambda a, b: a[:, :, None] * b[:, None, :]  # noqa: E731
+    fixed = np.stack(
+        [outer(p2, p2), -(outer(p2, p0) + outer(p0, p2)), -(outer(p2, p1) + outer(p1, p2)), outer(p0, p0) + outer(p1, p1)], axis=1
+    )  # [C, 4, 4, 4]
+    coefficients = w2[..., None] * np.stack([(xy**2).sum(axis=-1), xy[..., 0], xy[..., 1], np.ones_like(w2)], axis=-1)  # [C, N, 4]
+    N = w2.shape[1]
+    points = np.empty((len(sets), N, 3))
+    for s, members in enumerate(np.asarray(sets, bool)):
+        augmented = np.moveaxis(coefficients[members], 1, 0).reshape(N, -1) @ fixed[members].reshape(-1, 16)
+        points[s] = _solve_normal_equations(augmented.reshape(N, 4, 4), (w2[members] > 0).sum(axis=0) >= 2)
+    valid = np.all(np.isfinite(points), axis=-1)
+    return points.reshape((len(sets),) + out_shape + (3,)), valid.reshape((len(sets),) + out_shape)
 
 
 def _depth_weights(geom: _RigGeometry, points: np.ndarray, base: np.ndarray) -> np.ndarray:

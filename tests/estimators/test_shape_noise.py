@@ -113,7 +113,10 @@ def test_too_few_samples_keep_the_default():
     prepared = prepare_recording(rig, detections, EstimatorConfig())
     assert np.all(prepared.bone_sigmas == DEFAULT_BONE_SIGMA) and np.all(prepared.palm_sigmas == DEFAULT_PALM_SIGMA)
     tri = prepared.triangulation
-    bones, palms = hand_shape_sigmas(tri, prepared.bone_lengths, prepared.palm_distances, EstimatorConfig(bone_sigma=0.002))
+    observations = prepared.observations
+    bones, palms = hand_shape_sigmas(
+        rig, observations.pixels, observations.confidence, tri, prepared.bone_lengths, prepared.palm_distances, EstimatorConfig(bone_sigma=0.002)
+    )
     assert np.all(bones == 0.002) and np.all(palms == DEFAULT_PALM_SIGMA)
 
 
