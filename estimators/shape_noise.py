@@ -49,12 +49,20 @@ _MAD_TO_SIGMA = 1.4826
 # The prior's sigma from the two parts (prior_sigma).
 VARIATION_FACTOR = 2.0
 NOISE_FACTOR = 0.75
+# The variation's weight where it comes from the camera sets (shared_variation): a little more,
+# as the sets' weaker DLTs read the simulator's bone variation 5-10% low (palms more) where the
+# lag-1 moment of every camera's reads it right; measured on the bench's varied bones
+# (docs/estimation.md "The bone-length and palm priors' strength").
+SETS_VARIATION_FACTOR = 2.25
 # How many splits of the cameras into two disjoint sets the shared variation pools: every
 # balanced one where there are no more (4 cameras: its 3 ways into pairs), else the interleaved
 # one and the rest drawn with SPLIT_SEED. Each split's estimate is unbiased; more splits cut its
 # variance, and each costs two DLTs of the recording.
 MAX_SPLITS = 4
 SPLIT_SEED = 0
+# The frame lags whose cross-set products shared_variation pools: the variation persists over
+# them at 30 fps (a bone's stretch follows the pose), and two lags halve the products' noise.
+SHARED_LAGS = (1, 2)
 
 
 def pair_support(valid: np.ndarray, views: np.ndarray, pairs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -103,11 +111,13 @@ def camera_splits(n_cameras: int) -> np.ndarray:
     if n_cameras < 4:
         return np.zeros((0, n_cameras), bool)
     size = n_cameras // 2
-    # A split is its set holding camera 0 (sizes equal) or its smaller set (sizes differ).
+
     def key(members) -> tuple[int, ...]:
+        """A split named by its smaller set, or by the one holding camera 0 (sizes equal)."""
         members = set(members)
-        if 2 * size == n_cameras and 0 not in members:
-            members = set(range(n_cameras)) - members
+        rest = set(range(n_cameras)) - members
+        if len(members) > len(rest) or (len(members) == len(rest) and 0 not in members):
+            members = rest
         return tuple(sorted(members))
 
     balanced = math.comb(n_cameras, size) // (2 if 2 * size == n_cameras else 1)
@@ -145,13 +155,13 @@ def shared_variation(lengths: np.ndarray, ok: np.ndarray) -> np.ndarray:
     camera sets share: lengths [S, 2, T, P] each split's two sets' per-frame lengths (frames in
     time order) where ``ok`` [S, 2, T, P]. Each set's deviations from its own median, beyond
     TRIM_SIGMAS robust spreads left out; the mean product of one set's deviation with the
-    other's in the next frame, both ways round, pooled over the splits: the lag-1 moment of
-    variation_and_noise, across the sets. The hand's own variation is seen by both sets and
-    persists over a frame; a camera's own error, persistent or not, shows in one set alone. Not
-    in the same frame: the robust DLT chose each frame's inliers about a point every view
-    pulled, so each set keeps the views whose errors lean the way the other set pulled it, and
-    the sets' errors covary within a frame (1.7 mm^2 of 29 per coordinate on L2), not across
-    frames (-0.2). NaN where fewer than MIN_SAMPLES products in all."""
+    other's SHARED_LAGS frames later, both ways round, pooled over the lags and splits: the
+    lag-1 moment of variation_and_noise, across the sets. The hand's own variation is seen by
+    both sets and persists over those frames; a camera's own error, persistent or not, shows in
+    one set alone. Not in the same frame: the robust DLT chose each frame's inliers about a
+    point every view pulled, so each set keeps the views whose errors lean the way the other set
+    pulled it, and the sets' errors covary within a frame (1.7 mm^2 of 29 per coordinate on
+    L2), not across frames (-0.2). NaN where fewer than MIN_SAMPLES products in all."""
     r = np.where(ok, lengths, np.nan)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # a set that never has the pair: all NaN
@@ -160,21 +170,43 @@ def shared_variation(lengths: np.ndarray, ok: np.ndarray) -> np.ndarray:
     with np.errstate(invalid="ignore"):
         r = np.where(np.abs(r) <= TRIM_SIGMAS * spread, r, np.nan)
     total, count = 0.0, 0
-    for now, after in ((r[:, 0, :-1], r[:, 1, 1:]), (r[:, 1, :-1], r[:, 0, 1:])):
-        both = np.isfinite(now) & np.isfinite(after)
-        total = total + np.where(both, now * after, 0.0).sum(axis=(0, 1))
-        count = count + both.sum(axis=(0, 1))
+    for lag in SHARED_LAGS:
+        for now, after in ((r[:, 0, :-lag], r[:, 1, lag:]), (r[:, 1, :-lag], r[:, 0, lag:])):
+            both = np.isfinite(now) & np.isfinite(after)
+            total = total + np.where(both, now * after, 0.0).sum(axis=(0, 1))
+            count = count + both.sum(axis=(0, 1))
     with np.errstate(invalid="ignore", divide="ignore"):
         shared = total / count
     return np.where(count >= MIN_SAMPLES, np.sqrt(np.maximum(shared, 0.0)), np.nan)
 
 
-def prior_sigma(variation: np.ndarray, noise: np.ndarray, default: float) -> np.ndarray:
+def prior_sigma(variation: np.ndarray, noise: np.ndarray, default: float, variation_factor=VARIATION_FACTOR) -> np.ndarray:
     """The prior's sigma of each pair from its deviations' persistent and frame-to-frame parts
-    (m): sqrt((VARIATION_FACTOR variation)^2 + (NOISE_FACTOR noise)^2), ``default`` where the
-    data could not tell, within SIGMA_BOUNDS."""
-    sigma = np.hypot(VARIATION_FACTOR * variation, NOISE_FACTOR * noise)
+    (m): sqrt((variation_factor variation)^2 + (NOISE_FACTOR noise)^2), ``default`` where the
+    data could not tell, within SIGMA_BOUNDS. variation_factor: a number, or one per pair."""
+    sigma = np.hypot(variation_factor * variation, NOISE_FACTOR * noise)
     return np.clip(np.where(np.isfinite(sigma), sigma, default), *SIGMA_BOUNDS)
+
+
+def pair_parts(
+    tri: Triangulation, split: tuple[np.ndarray, np.ndarray], pairs: np.ndarray, lengths: np.ndarray, min_samples: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """[H, P] each hand's variation and [H, P] its noise (standard deviations, m) for ``pairs``
+    [P, 2] about its profile ``lengths`` [H, P], and [H, P] where the variation is the sets':
+    the variation the camera sets of ``split`` (split_triangulations of ``tri``) share, the
+    lag-1 one of tri's own where they cannot tell (fewer than 4 cameras, too few frames); the
+    noise from tri. NaN where neither can tell."""
+    H = lengths.shape[0]
+    set_points, set_valid = split
+    variation, noise, from_sets = np.zeros((H, len(pairs))), np.zeros((H, len(pairs))), np.zeros((H, len(pairs)), bool)
+    for h in range(H):
+        ok = profile_samples(tri.valid[:, h], tri.views[:, h], pairs, min_samples)
+        persistent, noise[h] = variation_and_noise(pair_distances(tri.points[:, h], pairs) - lengths[h], ok)
+        set_ok = set_valid[..., h, pairs[:, 0]] & set_valid[..., h, pairs[:, 1]]  # [S, 2, T, P]
+        shared = shared_variation(pair_distances(set_points[..., h, :, :], pairs), set_ok)
+        from_sets[h] = np.isfinite(shared)
+        variation[h] = np.where(from_sets[h], shared, persistent)
+    return variation, noise, from_sets
 
 
 def hand_shape_sigmas(
@@ -185,22 +217,15 @@ def hand_shape_sigmas(
     value where there is one, else learnt per hand and pair from its robust DLT (``tri`` of
     the undistorted ``pixels`` [T, C, H, 21, 2] with effective ``confidence`` [T, C, H, 21],
     points [T, H, 21, 3], frames in time order) about its profile (``bones`` [H, 20], ``palms``
-    [H, 6]), the default where the data cannot tell. The variation is what disjoint camera sets
-    share (4 cameras or more), else the lag-1 moment."""
+    [H, 6]) (pair_parts), the default where the data cannot tell."""
     H = bones.shape[0]
     learns = config.bone_sigma is None or config.palm_sigma is None
-    set_points, set_valid = split_triangulations(rig, pixels, confidence, tri) if learns else (None, None)
+    split = split_triangulations(rig, pixels, confidence, tri) if learns else None
     sigmas = []
     for pairs, lengths, value, default in ((BONES, bones, config.bone_sigma, DEFAULT_BONE_SIGMA), (PALM_PAIRS, palms, config.palm_sigma, DEFAULT_PALM_SIGMA)):
-        if value is not None:
+        if value is None:
+            variation, noise, from_sets = pair_parts(tri, split, pairs, lengths, config.min_bone_samples)
+            sigmas.append(prior_sigma(variation, noise, default, np.where(from_sets, SETS_VARIATION_FACTOR, VARIATION_FACTOR)))
+        else:
             sigmas.append(np.full((H, len(pairs)), float(value)))
-            continue
-        learnt = np.zeros((H, len(pairs)))
-        for h in range(H):
-            ok = profile_samples(tri.valid[:, h], tri.views[:, h], pairs, config.min_bone_samples)
-            persistent, noise = variation_and_noise(pair_distances(tri.points[:, h], pairs) - lengths[h], ok)
-            set_ok = set_valid[..., h, pairs[:, 0]] & set_valid[..., h, pairs[:, 1]]  # [S, 2, T, P]
-            shared = shared_variation(pair_distances(set_points[..., h, :, :], pairs), set_ok)
-            learnt[h] = prior_sigma(np.where(np.isfinite(shared), shared, persistent), noise, default)
-        sigmas.append(learnt)
     return sigmas[0], sigmas[1]

@@ -9,9 +9,19 @@ import pytest
 from handgraph.estimators.config import DEFAULT_BONE_SIGMA, DEFAULT_PALM_SIGMA, ConfigError, EstimatorConfig, load_config
 from handgraph.estimators.incremental import IncrementalSmoother
 from handgraph.estimators.prepare import estimate_hand_profiles, prepare_observations, prepare_recording, triangulate_observations
-from handgraph.estimators.shape_noise import SIGMA_BOUNDS, hand_shape_sigmas, profile_samples, variation_and_noise
+from handgraph.estimators.shape_noise import (
+    SIGMA_BOUNDS,
+    camera_splits,
+    hand_shape_sigmas,
+    pair_parts,
+    prior_sigma,
+    profile_samples,
+    split_triangulations,
+    variation_and_noise,
+)
 from handgraph.estimators.simulation import hand_motion, level, observe, ring_rig, simulate_operating_room
 from handgraph.estimators.skeleton import BONES, PALM_PAIRS, pair_distances
+from handgraph.estimators.types import Detections
 
 FRAMES = 120
 
@@ -71,6 +81,86 @@ def test_learnt_variation_recovers_a_known_bone_variation_within_20_percent(vari
     variation, noise, truth = learnt_parts(varied)
     for h in range(2):
         assert rms(variation[h]) == pytest.approx(rms(truth[h]), rel=0.2), h
+
+
+def tracked(n_cameras: int, frames: int = FRAMES, seed: int = 1, correlation: float = 0.9, error_px: float = 4.0):
+    """A ring rig and its detections of two moving hands whose bones are rigid, each camera's
+    each joint off by its own AR(1) error (``correlation`` from one frame to the next,
+    ``error_px`` per axis), as a tracking detector's persist, on top of 1 px of fresh noise."""
+    rig = ring_rig(n_cameras)
+    detections = observe(rig, hand_motion(frames, seed=seed), noise_px=1.0, seed=seed)
+    rng = np.random.default_rng(seed)
+    error = np.zeros(detections.keypoints.shape)  # [T, C, H, 21, 2]
+    error[0] = rng.normal(0.0, error_px, error.shape[1:])
+    for t in range(1, frames):
+        error[t] = correlation * error[t - 1] + np.sqrt(1 - correlation**2) * rng.normal(0.0, error_px, error.shape[1:])
+    keypoints = detections.keypoints + error
+    return rig, Detections(keypoints, detections.confidence, detections.frames, detections.times, detections.cameras, detections.hands)
+
+
+def bone_parts(rig, detections):
+    """The learner's bone variation [H, 20] (from the camera sets), today's rule's (the lag-1
+    moment of the DLT of every camera) and the noise [H, 20] (m), and the prepared recording."""
+    prepared = prepare_recording(rig, detections, EstimatorConfig())
+    tri, observations = prepared.triangulation, prepared.observations
+    split = split_triangulations(rig, observations.pixels, observations.confidence, tri)
+    shared, noise, from_sets = pair_parts(tri, split, BONES, prepared.bone_lengths, EstimatorConfig().min_bone_samples)
+    assert np.all(from_sets)  # 8 or 12 cameras: every bone's from the sets
+    no_sets = (split[0][:0], split[1][:0])
+    lag1, _, _ = pair_parts(tri, no_sets, BONES, prepared.bone_lengths, EstimatorConfig().min_bone_samples)
+    return shared, lag1, noise, prepared
+
+
+def test_camera_splits_are_disjoint_balanced_and_fixed():
+    """Under 4 cameras none; 4: their 3 ways into pairs; more: the interleaved split and others
+    drawn with a fixed seed, each a set of C // 2 cameras (the other set the rest)."""
+    assert camera_splits(3).shape == (0, 3)
+    four = camera_splits(4)
+    assert four.shape == (3, 4) and np.all(four.sum(axis=1) == 2) and np.all(four[:, 0])
+    assert len({tuple(row) for row in four}) == 3
+    twelve = camera_splits(12)
+    assert twelve.shape == (4, 12) and np.all(twelve.sum(axis=1) == 6) and len({tuple(row) for row in twelve}) == 4
+    np.testing.assert_array_equal(twelve[0], np.arange(12) % 2 == 0)
+    np.testing.assert_array_equal(twelve, camera_splits(12))
+    assert np.all(camera_splits(5).sum(axis=1) == 2)
+
+
+def test_the_camera_sets_recover_a_known_bone_variation_within_20_percent(varied):
+    """The variation the learner takes on 12 cameras (the camera sets'), RMS over each hand's
+    bones, is within 20% of the truth's, as today's rule's was."""
+    shared, _, _, _ = bone_parts(varied.rig, varied.detections)
+    truth = np.nanstd(pair_distances(varied.truth, BONES), axis=0)
+    for h in range(2):
+        assert rms(shared[h]) == pytest.approx(rms(truth[h]), rel=0.2), h
+
+
+def test_a_persistent_per_camera_error_is_not_learnt_as_variation():
+    """Rigid bones, 8 cameras whose errors persist over frames (AR(1), 0.9), 8 s: today's rule
+    reads the errors as 1.57-1.72 mm of variation (median over the bones of both hands; seeds
+    0-7), the camera sets share 0-0.35 mm (at most 22% of it), so the bone factors keep 1.0-1.04
+    mm where today's rule had 3.2-3.5 mm (at most 32% of it)."""
+    shared, lag1, noise, prepared = bone_parts(*tracked(8, frames=240))
+    assert np.median(lag1) > 1e-3  # the defect: today's rule is fooled
+    assert np.median(shared) < np.median(lag1) / 3.0 and np.median(shared) < 0.6e-3
+    todays = prior_sigma(lag1, noise, DEFAULT_BONE_SIGMA)
+    assert np.median(prepared.bone_sigmas) < 0.5 * np.median(todays) and np.median(todays) > 2.5e-3
+
+
+def test_fewer_than_4_cameras_learn_by_todays_rule_exactly():
+    """3 cameras cannot be split into two sets that each triangulate: the sigmas are today's
+    rule's (the lag-1 moment of the deviations from the profile), to the bit."""
+    rig, detections = tracked(3)
+    prepared = prepare_recording(rig, detections, EstimatorConfig())
+    tri = prepared.triangulation
+    for pairs, lengths, learnt, default in (
+        (BONES, prepared.bone_lengths, prepared.bone_sigmas, DEFAULT_BONE_SIGMA),
+        (PALM_PAIRS, prepared.palm_distances, prepared.palm_sigmas, DEFAULT_PALM_SIGMA),
+    ):
+        for h in range(2):
+            ok = profile_samples(tri.valid[:, h], tri.views[:, h], pairs, EstimatorConfig().min_bone_samples)
+            todays = prior_sigma(*variation_and_noise(pair_distances(tri.points[:, h], pairs) - lengths[h], ok), default)
+            np.testing.assert_array_equal(learnt[h], todays)
+    assert np.all(prepared.bone_sigmas > 2e-3)  # and fooled, as today: the persistent errors read as variation
 
 
 def test_rigid_bones_learn_little_variation_and_more_pixel_noise_a_weaker_prior(rigid, varied):

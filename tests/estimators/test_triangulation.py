@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from handgraph.estimators.simulation import hand_motion, observe, ring_rig
-from handgraph.estimators.triangulation import triangulate, triangulate_robust
+from handgraph.estimators.triangulation import triangulate, triangulate_camera_sets, triangulate_robust
 
 
 def _views(rig, detections):
@@ -83,3 +83,23 @@ def test_weights_follow_confidence():
         confidence[0] = c0
         shifted[c0] = np.nanmean(np.linalg.norm(triangulate(rig, pixels, confidence).points - truth, axis=-1))
     assert shifted[0.2] < 0.5 * shifted[1.0]
+
+
+def test_camera_sets_are_each_their_own_cameras_dlt_in_one_pass():
+    """Each set's point is the weighted DLT of its cameras alone (their rows weighted at the
+    depths of a point near it); a set left with one view has no point."""
+    rig = ring_rig(8)
+    truth = hand_motion(10, seed=3)
+    pixels, confidence = _views(rig, observe(rig, truth, noise_px=2.0, seed=3))
+    confidence[2:, 4, 1, 6] = 0.0  # frame 4, hand 1, joint 6: cameras 0 and 1 only
+    sets = np.array([[True] * 4 + [False] * 4, [False] * 4 + [True] * 4, [True] * 8])
+    everyone = triangulate(rig, pixels, confidence)
+    points, valid = triangulate_camera_sets(rig, pixels, confidence, sets, everyone.points)
+    assert points.shape == (3,) + truth.shape and valid.shape == (3,) + truth.shape[:-1]
+    np.testing.assert_allclose(points[2], everyone.points, atol=1e-5)  # its weights from its first pass: within 10 um
+    for s, members in enumerate(sets[:2]):
+        own = triangulate(rig.subset(np.array(rig.names)[members]), pixels[members], confidence[members])
+        np.testing.assert_array_equal(valid[s], own.valid)
+        np.testing.assert_allclose(points[s][own.valid], own.points[own.valid], atol=1e-5)
+    assert not valid[1, 4, 1, 6] and np.all(np.isnan(points[1, 4, 1, 6])) and valid[0, 4, 1, 6]
+    assert valid[1].sum() == valid[1].size - 1
