@@ -50,9 +50,10 @@ _MAD_TO_SIGMA = 1.4826
 VARIATION_FACTOR = 2.0
 NOISE_FACTOR = 0.75
 # The variation's weight where it comes from the camera sets (shared_variation): a little more,
-# as the sets' weaker DLTs read the simulator's bone variation 5-10% low (palms more) where the
-# lag-1 moment of every camera's reads it right; measured on the bench's varied bones
-# (docs/estimation.md "The bone-length and palm priors' strength").
+# as the sets' weaker DLTs read the simulator's varied bones 1-9% low and palms 6-42% low (L1,
+# 3% and 6%) where the lag-1 moment of every camera's DLT reads them within 10%; with 2.0, batch
+# was 1.5% worse on L1 with 6% bone variation (docs/estimation.md "The bone-length and palm
+# priors' strength").
 SETS_VARIATION_FACTOR = 2.25
 # How many splits of the cameras into two disjoint sets the shared variation pools: every
 # balanced one where there are no more (4 cameras: its 3 ways into pairs), else the interleaved

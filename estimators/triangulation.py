@@ -83,16 +83,11 @@ def _weighted_solve(geom: _RigGeometry, normalised: np.ndarray, weights: np.ndar
     )  # [2C, N, 4]
     rows = rows.transpose(1, 0, 2)  # [N, 2C, 4]
     augmented = rows.transpose(0, 2, 1) @ rows  # [N, 4, 4]
-    return _solve_normal_equations(augmented, (weights > 0).sum(axis=0) >= 2)
-
-
-def _solve_normal_equations(augmented: np.ndarray, solvable: np.ndarray) -> np.ndarray:
-    """[N, 3] points from the DLT's augmented normal matrices [N, 4, 4]; NaN where not
-    ``solvable`` [N] (fewer than 2 weighted views) or singular."""
     normal = augmented[:, :3, :3]
     rhs = -augmented[:, :3, 3]
+    solvable = (weights > 0).sum(axis=0) >= 2
     # Keep singular systems out of the batched solve: they are discarded below anyway.
-    solvable = solvable & np.isfinite(normal).all(axis=(1, 2)) & np.isfinite(rhs).all(axis=1)
+    solvable &= np.isfinite(normal).all(axis=(1, 2)) & np.isfinite(rhs).all(axis=1)
     normal[~solvable] = np.eye(3)
     rhs[~solvable] = 0.0
     try:
@@ -123,8 +118,10 @@ def triangulate_camera_sets(
     per-view coefficients times four fixed matrices per camera, one product for all points."""
     geom = _RigGeometry(rig)
     flat_pixels, weights, observed, out_shape = _prepare(rig, pixels, confidence, 0.0)
-    xy = np.where(observed[..., None], geom.normalise(flat_pixels), 0.0)  # [C, N, 2]
     w2 = _depth_weights(geom, near.reshape(-1, 3), weights) ** 2  # [C, N]
+    live = np.flatnonzero((w2 > 0).sum(axis=0) >= 2)  # no set of a point seen by fewer has one
+    w2 = w2[:, live].T  # [N', C]
+    xy = np.moveaxis(np.where(observed[:, live, None], geom.normalise(flat_pixels[:, live]), 0.0), 0, 1)  # [N', C, 2]
     # rows w (x p2 - p0), w (y p2 - p1) of P = [p0; p1; p2]: their outer products' sum is
     # w^2 ((x^2 + y^2) p2 p2' - x (p2 p0' + p0 p2') - y (p2 p1' + p1 p2') + p0 p0' + p1 p1').
     p0, p1, p2 = (geom.Rt[:, i] for i in range(3))  # [C, 4]
@@ -132,14 +129,27 @@ def triangulate_camera_sets(
     fixed = np.stack(
         [outer(p2, p2), -(outer(p2, p0) + outer(p0, p2)), -(outer(p2, p1) + outer(p1, p2)), outer(p0, p0) + outer(p1, p1)], axis=1
     )  # [C, 4, 4, 4]
-    coefficients = w2[..., None] * np.stack([(xy**2).sum(axis=-1), xy[..., 0], xy[..., 1], np.ones_like(w2)], axis=-1)  # [C, N, 4]
-    N = w2.shape[1]
-    points = np.empty((len(sets), N, 3))
+    coefficients = w2[..., None] * np.stack([(xy**2).sum(axis=-1), xy[..., 0], xy[..., 1], np.ones_like(w2)], axis=-1)  # [N', C, 4]
+    points = np.full((len(sets), flat_pixels.shape[1], 3), np.nan)
     for s, members in enumerate(np.asarray(sets, bool)):
-        augmented = np.moveaxis(coefficients[members], 1, 0).reshape(N, -1) @ fixed[members].reshape(-1, 16)
-        points[s] = _solve_normal_equations(augmented.reshape(N, 4, 4), (w2[members] > 0).sum(axis=0) >= 2)
+        augmented = (coefficients[:, members].reshape(len(live), -1) @ fixed[members].reshape(-1, 16)).reshape(-1, 4, 4)
+        solved = _solve_symmetric_3x3(augmented[:, :3, :3], -augmented[:, :3, 3])
+        points[s, live] = np.where(((w2[:, members] > 0).sum(axis=1) >= 2)[:, None], solved, np.nan)
     valid = np.all(np.isfinite(points), axis=-1)
     return points.reshape((len(sets),) + out_shape + (3,)), valid.reshape((len(sets),) + out_shape)
+
+
+def _solve_symmetric_3x3(normal: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """[N, 3] solutions of symmetric [N, 3, 3] systems with right-hand sides [N, 3], by their
+    cofactors (many times faster than a batched LU for 3 x 3); NaN where (nearly) singular."""
+    a, b, c, d, e, f = (normal[:, i, j] for i, j in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)))
+    adjugate = np.stack([d * f - e * e, c * e - b * f, b * e - c * d, a * f - c * c, b * c - a * e, a * d - b * b], axis=-1)
+    det = a * adjugate[:, 0] + b * adjugate[:, 1] + c * adjugate[:, 2]
+    rows = adjugate[:, [[0, 1, 2], [1, 3, 4], [2, 4, 5]]]  # [N, 3, 3]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        solved = np.einsum("nij,nj->ni", rows, rhs) / det[:, None]
+    scale = np.abs(a + d + f) ** 3
+    return np.where((np.abs(det) > 1e-12 * scale)[:, None] & np.isfinite(det)[:, None], solved, np.nan)
 
 
 def _depth_weights(geom: _RigGeometry, points: np.ndarray, base: np.ndarray) -> np.ndarray:
