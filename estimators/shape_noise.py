@@ -8,9 +8,9 @@ keypoints slide with the skin as the hand bends and turns, so their bones stretc
 cent), which follows the pose and so persists from one frame to the next at 30 fps; and the
 DLT's noise (gross detections included), new in every frame. By the method of moments: the
 noise's variance is half the mean squared frame-to-frame change of the deviations; the
-variation's is the lag-1 covariance of two disjoint camera sets' own DLT deviations (one set's
-in a frame with the other's in the next, :func:`shared_variation`): the variation persists and
-both sets see it, while a camera's detection error shows in its own set alone, even a tracking
+variation's is the covariance of two disjoint camera sets' own DLT deviations a frame or two
+apart (one set's in a frame with the other's in the next two, :func:`shared_variation`): the
+variation persists and both sets see it, while a camera's detection error shows in its own set alone, even a tracking
 detector's, which persists over frames and which the deviations' own lag-1 moment reads as
 variation. A hand seen by fewer than 4 cameras cannot be split so (nor a pair too few frames
 of both sets triangulate): its variation is that lag-1 autocovariance. Samples beyond
@@ -58,7 +58,7 @@ SETS_VARIATION_FACTOR = 2.25
 # How many splits of the cameras into two disjoint sets the shared variation pools: every
 # balanced one where there are no more (4 cameras: its 3 ways into pairs), else the interleaved
 # one and the rest drawn with SPLIT_SEED. Each split's estimate is unbiased; more splits cut its
-# variance, and each costs two DLTs of the recording.
+# variance a little (they share cameras), and each adds two sets' solves.
 MAX_SPLITS = 4
 SPLIT_SEED = 0
 # The frame lags whose cross-set products shared_variation pools: the variation persists over
@@ -157,7 +157,7 @@ def shared_variation(lengths: np.ndarray, ok: np.ndarray) -> np.ndarray:
     time order) where ``ok`` [S, 2, T, P]. Each set's deviations from its own median, beyond
     TRIM_SIGMAS robust spreads left out; the mean product of one set's deviation with the
     other's SHARED_LAGS frames later, both ways round, pooled over the lags and splits: the
-    lag-1 moment of variation_and_noise, across the sets. The hand's own variation is seen by
+    lag-1 moment of variation_and_noise, across the sets (and at lag 2). The hand's own variation is seen by
     both sets and persists over those frames; a camera's own error, persistent or not, shows in
     one set alone. Not in the same frame: the robust DLT chose each frame's inliers about a
     point every view pulled, so each set keeps the views whose errors lean the way the other set
