@@ -113,6 +113,54 @@ def _weighted_solve(geom: _RigGeometry, normalised: np.ndarray, weights: np.ndar
     return points
 
 
+def triangulate_camera_sets(
+    rig: Rig, pixels: np.ndarray, confidence: np.ndarray, sets: np.ndarray, near: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each camera set's own weighted DLT, in one pass: pixels [C, N..., 2] (undistorted) with
+    confidences [C, N...] (0 = unused), ``sets`` [S, C] bool -> points [S, N..., 3] (NaN where
+    a set has fewer than 2 views) and valid [S, N...].
+
+    The views are weighted as :func:`triangulate`'s last pass, sqrt(conf) * f / depth, at the
+    depths of ``near`` [N..., 3] (a solution from every view: depths that differ by millimetres
+    change no weight that matters), so no set needs a pass of its own. Then a view's rows add
+    the same [4, 4] block to the normal matrix, whichever set it is in: a set's is a sum of
+    per-view coefficients times four fixed matrices per camera, one product for all points."""
+    geom = _RigGeometry(rig)
+    flat_pixels, weights, observed, out_shape = _prepare(rig, pixels, confidence, 0.0)
+    w2 = _depth_weights(geom, near.reshape(-1, 3), weights) ** 2  # [C, N]
+    live = np.flatnonzero((w2 > 0).sum(axis=0) >= 2)  # no set of a point seen by fewer has one
+    w2 = w2[:, live].T  # [N', C]
+    xy = np.moveaxis(np.where(observed[:, live, None], geom.normalise(flat_pixels[:, live]), 0.0), 0, 1)  # [N', C, 2]
+    # rows w (x p2 - p0), w (y p2 - p1) of P = [p0; p1; p2]: their outer products' sum is
+    # w^2 ((x^2 + y^2) p2 p2' - x (p2 p0' + p0 p2') - y (p2 p1' + p1 p2') + p0 p0' + p1 p1').
+    p0, p1, p2 = (geom.Rt[:, i] for i in range(3))  # [C, 4]
+    outer = lambda a, b: a[:, :, None] * b[:, None, :]  # noqa: E731
+    fixed = np.stack(
+        [outer(p2, p2), -(outer(p2, p0) + outer(p0, p2)), -(outer(p2, p1) + outer(p1, p2)), outer(p0, p0) + outer(p1, p1)], axis=1
+    )  # [C, 4, 4, 4]
+    coefficients = w2[..., None] * np.stack([(xy**2).sum(axis=-1), xy[..., 0], xy[..., 1], np.ones_like(w2)], axis=-1)  # [N', C, 4]
+    points = np.full((len(sets), flat_pixels.shape[1], 3), np.nan)
+    for s, members in enumerate(np.asarray(sets, bool)):
+        augmented = (coefficients[:, members].reshape(len(live), -1) @ fixed[members].reshape(-1, 16)).reshape(-1, 4, 4)
+        solved = _solve_symmetric_3x3(augmented[:, :3, :3], -augmented[:, :3, 3])
+        points[s, live] = np.where(((w2[:, members] > 0).sum(axis=1) >= 2)[:, None], solved, np.nan)
+    valid = np.all(np.isfinite(points), axis=-1)
+    return points.reshape((len(sets),) + out_shape + (3,)), valid.reshape((len(sets),) + out_shape)
+
+
+def _solve_symmetric_3x3(normal: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """[N, 3] solutions of symmetric [N, 3, 3] systems with right-hand sides [N, 3], by their
+    cofactors (many times faster than a batched LU for 3 x 3); NaN where (nearly) singular."""
+    a, b, c, d, e, f = (normal[:, i, j] for i, j in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)))
+    adjugate = np.stack([d * f - e * e, c * e - b * f, b * e - c * d, a * f - c * c, b * c - a * e, a * d - b * b], axis=-1)
+    det = a * adjugate[:, 0] + b * adjugate[:, 1] + c * adjugate[:, 2]
+    rows = adjugate[:, [[0, 1, 2], [1, 3, 4], [2, 4, 5]]]  # [N, 3, 3]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        solved = np.einsum("nij,nj->ni", rows, rhs) / det[:, None]
+    scale = np.abs(a + d + f) ** 3
+    return np.where((np.abs(det) > 1e-12 * scale)[:, None] & np.isfinite(det)[:, None], solved, np.nan)
+
+
 def _depth_weights(geom: _RigGeometry, points: np.ndarray, base: np.ndarray) -> np.ndarray:
     """Row weights sqrt(w) * f / depth; a view with the point behind it gets weight 0."""
     depth = geom.depths(np.where(np.isfinite(points), points, 0.0))
