@@ -34,7 +34,7 @@ from .camera import Rig
 from .config import EstimatorConfig
 from .factors import FactorBuilder
 from .initialisation import place_canonical_hand
-from .motion_noise import DEFAULT_SIGMA, SIGMA_FIELD, MotionSigmaSearch, configured_sigma, motion_series, sigma_bounds
+from .motion_noise import DEFAULT_SIGMA, SIGMA_FIELD, MotionSigmaSearch, configured_sigma, joints_per_segment, motion_series, sigma_bounds
 from .prepare import (
     DEFAULT_OUTLIER_THRESHOLD_PX, DEFAULT_PIXEL_SIGMA, HandProfileWarmup, PreparedFrame, estimate_hand_profiles, prepare_frame,
 )  # fmt: skip
@@ -47,7 +47,8 @@ from .types import FrameDetections, FramePoses, HandSlot
 # simulator's band-limited motion the sigma came out about half what 300 frames give
 # (L0: 0.016 and 0.025 m/s against 0.032 and 0.037; L1 at half speed 0.069 and 0.080 against
 # 0.10 and 0.12), and with the 30-frame fit alone the stream's MPJPE came out up to 22% above
-# the best fixed sigma's (bench/bench_motion_noise.py).
+# the best fixed sigma's (bench/bench_motion_noise.py). Each fit takes the upper end of its
+# likelihood interval, which is wide on the early fits (MotionSigmaSearch.result).
 MOTION_REFITS = (1, 3, 10)
 # Frames of a hand before its bone lengths are first estimated from the data (when no hand
 # profile is given); five medians are already steadier than any single frame.
@@ -120,7 +121,9 @@ _TRACK_STATE = (
 # Version 3: a track's warm-up hand profile is a prepare.HandProfileWarmup (was a list of frames).
 # Version 4: a track's motion-noise fit is a resumable search (motion_search), which may span frames.
 # Version 5: a smoother's motion_fit_lead (when its motion-noise fits run).
-CHECKPOINT_VERSION = 5
+# Version 6: a motion-noise fit ends with a probe above its maximum and takes the upper end of the
+# likelihood interval (MotionSigmaSearch.probe), so version 5's fits under way would not give its sigmas.
+CHECKPOINT_VERSION = 6
 # An entry of _TrackOrigin.inputs for a refine (with the pixel noise it used), not a frame.
 _REFINE = "refine"
 
@@ -332,7 +335,7 @@ class _HandTrack:
         """Without a configured motion sigma, learn it from this hand's first frames
         (motion_noise.py): fitted after MOTION_REFITS x bone_warmup_frames frames, each fit on
         every frame so far, then frozen; the frames before the first fit's end use the default.
-        A fit takes about 23 likelihoods (at 300 frames about 16 ms in all); the smoother's
+        A fit takes about 24 likelihoods (at 300 frames about 17 ms in all); the smoother's
         ``motion_fit_values`` spreads a large one over the next adds (motion_noise.MotionSigmaSearch)."""
         if self.motion_warmup is None:
             return
@@ -370,7 +373,7 @@ class _HandTrack:
         while not search.done and (values is None or series.observed.size <= values):
             search.step(series, order)
         if search.done:
-            learnt = search.result(sigma_bounds(self.smoother.motion_model))
+            learnt = search.result(sigma_bounds(self.smoother.motion_model), joints_per_segment(series))
             if learnt is not None:
                 self.motion_sigma = learnt
             self.motion_search = self._motion_series = None

@@ -286,19 +286,22 @@ def _prepared(points, valid, times, links, present, model, start, bounds):
 class MotionSigmaSearch:
     """The stream's fit of one hand's motion sigma, resumable: a golden-section search for the
     maximum of the profiled marginal likelihood (Gaussian DLT noise) in the log ratio of the
-    motion sigma to the DLT's, one likelihood per :meth:`step`, so that a stream may spread a
-    fit over several frames (at 300 frames a likelihood takes about 0.75 ms, the whole fit
-    about 23). Its state is a few floats (a checkpoint keeps it); the series it searches on
-    is rebuilt from the tracks when not at hand (:func:`motion_series`).
+    motion sigma to the DLT's, then one likelihood above it for the upper end of the motion
+    sigma's likelihood interval (:meth:`result`), one likelihood per :meth:`step`, so that a
+    stream may spread a fit over several frames (at 300 frames a likelihood takes about 0.75 ms,
+    the whole fit about 24). Its state is a few floats (a checkpoint keeps it); the series it
+    searches on is rebuilt from the tracks when not at hand (:func:`motion_series`).
 
     frames: how many of the hand's warm-up frames it fits on; low, high: the bracket; inner:
     [(log ratio, -log likelihood or None before it is evaluated, log DLT sigma)] of the two
-    inner points, lower first."""
+    inner points, lower first; probe: -log likelihood UPPER_PROBE above the maximum's log motion
+    sigma (the DLT sigma the maximum's), None before it is evaluated."""
 
     frames: int
     low: float
     high: float
     inner: list
+    probe: float | None = None
 
     @classmethod
     def start(cls, frames: int, bounds: tuple[float, float]) -> "MotionSigmaSearch":
@@ -315,12 +318,21 @@ class MotionSigmaSearch:
         return float(self.high - step if side == 0 else self.low + step)
 
     @property
-    def done(self) -> bool:
+    def _bracketed(self) -> bool:
         return self.high - self.low <= _SEARCH_TOLERANCE and all(p[1] is not None for p in self.inner)
+
+    @property
+    def done(self) -> bool:
+        return self._bracketed and self.probe is not None
 
     def step(self, series: _Series, order: int) -> None:
         """One likelihood more: an inner point not yet evaluated, else shrink the bracket
-        towards the better inner point and evaluate the new one."""
+        towards the better inner point and evaluate the new one; once bracketed, the probe."""
+        if self._bracketed:
+            ratio, _, log_dlt_sigma = self._maximum()
+            log_sigmas = np.array([ratio + log_dlt_sigma + UPPER_PROBE, log_dlt_sigma])
+            self.probe = float(_negative_log_likelihood(log_sigmas, series, order, series.observed))
+            return
         pending = next((p for p in self.inner if p[1] is None), None)
         if pending is None:
             (c, fc, lc), (d, fd, ld) = self.inner
@@ -334,18 +346,52 @@ class MotionSigmaSearch:
         value, log_dlt_sigma = _profiled_likelihood(pending[0], series, order, series.observed)
         pending[1], pending[2] = float(value), float(log_dlt_sigma)
 
-    def result(self, bounds: tuple[float, float]) -> float | None:
-        """The fitted motion sigma, within ``bounds``; None when no likelihood was finite."""
-        ratio, value, log_dlt_sigma = min(self.inner, key=lambda p: p[1])
+    def _maximum(self) -> list:
+        return min(self.inner, key=lambda p: p[1])
+
+    def maximum_likelihood(self, bounds: tuple[float, float]) -> float | None:
+        """The maximum-likelihood motion sigma, within ``bounds``; None when no likelihood was
+        finite."""
+        ratio, value, log_dlt_sigma = self._maximum()
         if not np.isfinite(value):
             return None
         return float(np.clip(np.exp(ratio + log_dlt_sigma), *bounds))
+
+    def result(self, bounds: tuple[float, float], joints: float) -> float | None:
+        """The fitted motion sigma, within ``bounds``: the upper end of its likelihood interval,
+        where the hand's likelihood has dropped by half from its maximum (the quadratic in log
+        sigma through the maximum and the probe, the DLT sigma held at the maximum's); the
+        maximum-likelihood sigma where the probe's likelihood is not finite or not below the
+        maximum's; None when no likelihood was finite. The hand's likelihood is the joints'
+        divided by ``joints``, the joints per segment (:func:`joints_per_segment`): a hand's
+        joints repeat one motion, which their product counts that many times, so the interval
+        is the hand motion's and not that of 21 independent series. A stream's sigma errs
+        towards too large since a too-small one costs it much more (its estimate lags), most
+        where the fit is uncertain, on the early frames; the interval narrows as the frames
+        grow, so the result converges to the maximum-likelihood value."""
+        likeliest = self.maximum_likelihood(bounds)
+        rise = self.probe - self._maximum()[1]
+        if likeliest is None or not (np.isfinite(rise) and rise > 0.0):
+            return likeliest
+        ratio, _, log_dlt_sigma = self._maximum()
+        upper = ratio + log_dlt_sigma + UPPER_PROBE * np.sqrt(0.5 * joints / rise)
+        return float(np.clip(np.exp(upper), *bounds))
+
+
+def joints_per_segment(series: _Series) -> float:
+    """The joint series per time segment of a hand's ``series`` (21 where every joint is seen
+    often enough): how many times its likelihood counts the hand's motion."""
+    return sum(joints for _, joints, _ in series.segments) / len(series.segments)
 
 
 _INVERSE_GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0
 # The bracket's width (log ratio) at which the search ends: 0.1%, as the batch fit's Nelder-Mead
 # tolerance; about 23 likelihoods from the whole range.
 _SEARCH_TOLERANCE = 1e-3
+# How far above the maximum (log motion sigma) the likelihood interval's probe lies: of the order
+# of the interval's half-width on a fit of a few tens of frames, where the interval matters, so
+# the quadratic through it is good there.
+UPPER_PROBE = 0.25
 
 
 def motion_series(points, valid, times, links, present, model) -> tuple[_Series, int] | None:
@@ -368,9 +414,9 @@ def learn_motion_sigma(
     start: float,
     bounds: tuple[float, float],
 ) -> float | None:
-    """The maximum-marginal-likelihood sigma of ``model``'s prior for one hand (Gaussian DLT
-    noise), or None when its tracks are too short to tell: a :class:`MotionSigmaSearch` run
-    to its end, as a stream fits over its warm-up.
+    """The sigma of ``model``'s prior for one hand that a stream takes, the upper end of the
+    marginal likelihood's interval (Gaussian DLT noise), or None when its tracks are too short
+    to tell: a :class:`MotionSigmaSearch` run to its end, as a stream fits over its warm-up.
 
     points [T, 21, 3] and valid [T, 21]: the hand's robust DLT; times [T]; links [T] (the frame
     each frame links back to, -1 none: :func:`prepare.time_links`); present [T]. ``start``:
@@ -384,7 +430,7 @@ def learn_motion_sigma(
     search = MotionSigmaSearch.start(len(times), bounds)
     while not search.done:
         search.step(*prepared)
-    return search.result(bounds)
+    return search.result(bounds, joints_per_segment(prepared[0]))
 
 
 def cross_validated_motion_sigma(
@@ -500,4 +546,4 @@ def hand_motion_sigmas(
     return np.array([DEFAULT_SIGMA[model] if sigma is None else sigma for sigma in learnt])
 
 
-__all__ = ["learn_motion_sigma", "MotionSigmaSearch", "motion_series", "cross_validated_motion_sigma", "hand_motion_sigmas", "configured_sigma", "sigma_bounds", "MODEL_ORDER", "SIGMA_FIELD", "DEFAULT_SIGMA", "MIN_SAMPLES"]
+__all__ = ["learn_motion_sigma", "MotionSigmaSearch", "joints_per_segment", "motion_series", "cross_validated_motion_sigma", "hand_motion_sigmas", "configured_sigma", "sigma_bounds", "MODEL_ORDER", "SIGMA_FIELD", "DEFAULT_SIGMA", "MIN_SAMPLES"]
