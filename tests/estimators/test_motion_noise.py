@@ -1,5 +1,7 @@
 """The motion noise learnt from the data (motion_noise.py), in batch and over a stream's warm-up."""
 
+import pickle
+
 import numpy as np
 import pytest
 
@@ -7,7 +9,8 @@ from handgraph.estimators.config import DEFAULT_SIGMA_ACCELERATION, DEFAULT_SIGM
 from handgraph.estimators.incremental import IncrementalSmoother
 from handgraph.estimators.methods import estimate
 from handgraph.estimators.motion_noise import (
-    ROBUST_ROUNDS, _likelihood_fit, _prepared, cross_validated_motion_sigma, learn_motion_sigma, sigma_bounds, validated_motion_sigma,
+    ROBUST_ROUNDS, MotionSigmaSearch, _likelihood_fit, _prepared, cross_validated_motion_sigma, joints_per_segment, learn_motion_sigma,
+    motion_series, sigma_bounds, validated_motion_sigma,
 )
 from handgraph.estimators.prepare import prepare_recording
 from handgraph.estimators.simulation import hand_motion, observe, ring_rig
@@ -271,3 +274,47 @@ def test_a_stream_restored_mid_fit_goes_on_with_the_same_numbers():
         assert np.array_equal(a.joints, b.joints, equal_nan=True)
         assert restored.motion_sigmas == original.motion_sigmas
     assert original.motion_sigmas != [DEFAULT_SIGMA_VELOCITY] * 2
+
+
+@pytest.mark.parametrize("model, sigma", PROCESSES)
+def test_a_streams_fit_is_never_below_the_likelihoods_and_converges_to_it(model, sigma):
+    """On tracks from the model (3 mm of DLT noise), the stream's fit (the upper end of the
+    likelihood interval) is at or above the maximum-likelihood sigma on the same frames, by
+    less as the frames grow (about as one over their square root), and within 5% at 1,200."""
+    frames = (30, 90, 300, 1200)
+    rng = np.random.default_rng(3)
+    observed = process(model, sigma, frames[-1], rng) + rng.normal(0.0, 0.003, (frames[-1], 21, 3))
+    bounds = sigma_bounds(model)
+    excess = []
+    for n in frames:
+        series, order = motion_series(observed[:n], np.ones((n, 21), bool), np.arange(n) / FPS, np.arange(n) - 1, np.ones(n, bool), model)
+        search = MotionSigmaSearch.start(n, bounds)
+        while not search.done:
+            search.step(series, order)
+        likeliest = search.maximum_likelihood(bounds)
+        fitted = search.result(bounds, joints_per_segment(series))
+        assert fitted >= likeliest, n
+        excess.append(fitted / likeliest - 1.0)
+    assert all(a > b for a, b in zip(excess, excess[1:])), excess
+    assert excess[-1] < 0.05 and excess[-1] < excess[0] / 3.0, excess
+
+
+def test_a_streams_fit_resumed_from_any_step_ends_on_the_same_sigma():
+    """The search pickled after every one of its likelihoods (the probe above the maximum
+    included) and resumed from the copy ends on exactly the sigma of the search run through."""
+    model = "constant_position"
+    observed, valid, times, links, present, _ = observed_process(model, 0.05, np.random.default_rng(4))
+    series, order = motion_series(observed[:60], valid[:60], times[:60], links[:60], present[:60], model)
+    bounds = sigma_bounds(model)
+    whole = MotionSigmaSearch.start(60, bounds)
+    copies = []
+    while not whole.done:
+        whole.step(series, order)
+        copies.append(pickle.dumps(whole))
+    expected = whole.result(bounds, joints_per_segment(series))
+    assert expected > whole.maximum_likelihood(bounds)
+    for copy in copies:
+        resumed = pickle.loads(copy)
+        while not resumed.done:
+            resumed.step(series, order)
+        assert resumed.result(bounds, joints_per_segment(series)) == expected
