@@ -141,7 +141,7 @@ def triangulate_camera_sets(
     coefficients = w2[..., None] * np.stack([(xy**2).sum(axis=-1), xy[..., 0], xy[..., 1], np.ones_like(w2)], axis=-1)  # [N', C, 4]
     points = np.full((len(sets), flat_pixels.shape[1], 3), np.nan)
     for s, members in enumerate(np.asarray(sets, bool)):
-        augmented = (coefficients[:, members].reshape(len(live), -1) @ fixed[members].reshape(-1, 16)).reshape(-1, 4, 4)
+        augmented = (coefficients[:, members].reshape(len(live), 4 * members.sum()) @ fixed[members].reshape(-1, 16)).reshape(-1, 4, 4)
         solved = _solve_symmetric_3x3(augmented[:, :3, :3], -augmented[:, :3, 3])
         points[s, live] = np.where(((w2[:, members] > 0).sum(axis=1) >= 2)[:, None], solved, np.nan)
     valid = np.all(np.isfinite(points), axis=-1)

@@ -103,3 +103,17 @@ def test_camera_sets_are_each_their_own_cameras_dlt_in_one_pass():
         np.testing.assert_allclose(points[s][own.valid], own.points[own.valid], atol=1e-5)
     assert not valid[1, 4, 1, 6] and np.all(np.isnan(points[1, 4, 1, 6])) and valid[0, 4, 1, 6]
     assert valid[1].sum() == valid[1].size - 1
+
+
+def test_camera_sets_of_points_no_two_views_see_are_all_missing():
+    """No point seen by 2 views (here: no frame at all, and frames where one view sees each
+    point): every set's points are NaN and invalid, not an error."""
+    rig = ring_rig(6)
+    sets = np.array([[True] * 3 + [False] * 3, [False] * 3 + [True] * 3])
+    for frames in (0, 3):
+        pixels = np.full((6, frames, 2, 21, 2), 100.0)
+        confidence = np.zeros((6, frames, 2, 21))
+        confidence[0] = 1.0  # one view only
+        points, valid = triangulate_camera_sets(rig, pixels, confidence, sets, np.full((frames, 2, 21, 3), 1.0))
+        assert points.shape == (2, frames, 2, 21, 3) and valid.shape == (2, frames, 2, 21)
+        assert not valid.any() and np.isnan(points).all()
