@@ -35,6 +35,11 @@ class KinematicsConfig:
     """Speed that starts a movement, m/s (hysteresis: it ends below movement_off_speed)."""
     movement_off_speed: float = 0.03
     """Speed that ends a movement, m/s."""
+    movement_minimum_prominence: float = 0.05
+    """A speed minimum ends a movement (its onset or offset) only where the speed rises out of it
+    by more than this fraction of the movement's peak speed before falling below it by as much
+    (motion.boundary_minimum): a wobble within that band is passed. Chosen on analytic reaches
+    with added noise (docs/kinematics.md, "Prominent movement ends")."""
     min_movement_s: float = 0.15
     """Shortest movement counted, s: from the speed's rise above movement_on_speed to its fall
     below movement_off_speed (or the segment's end), before the movement's ends move out."""
@@ -66,6 +71,8 @@ class KinematicsConfig:
             raise KinematicsError(f"window_step_s must be > 0 or None, got {self.window_step_s!r}")
         if self.polyorder < 3:
             raise KinematicsError(f"polyorder must be at least 3 (jerk is a third derivative), got {self.polyorder}")
+        if not 0 <= self.movement_minimum_prominence < 1:
+            raise KinematicsError(f"movement_minimum_prominence must be in [0, 1), got {self.movement_minimum_prominence!r}")
         if self.max_gap_s < 0 or self.min_movement_s < 0 or self.resamples < 0 or self.movement_jerk_fraction < 0:
             raise KinematicsError("max_gap_s, min_movement_s, resamples and movement_jerk_fraction must be >= 0")
         if self.movement_off_speed > self.movement_on_speed:

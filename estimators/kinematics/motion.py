@@ -84,9 +84,9 @@ def movements(speed: np.ndarray, mask: np.ndarray, dt: float, config: Kinematics
     counts if that lasts at least min_movement_s (the minimum duration of a detected movement,
     judged before its ends move: a blip of noise, or the first frames of a movement that the
     recording's end cuts off, is not one however slow its flanks); then its ends are moved out to
-    the speed minima on either side, so that it holds the whole bell of the speed (onset and offset
-    at the minima, as in Rohrer et al., J Neurosci 2002): smoothness measures change a lot when a
-    movement's ends are cut."""
+    the prominent speed minima on either side (``boundary_minimum``), so that it holds the whole
+    bell of the speed (onset and offset at the minima, as in Rohrer et al., J Neurosci 2002):
+    smoothness measures change a lot when a movement's ends are cut."""
     found = []
     min_len = max(int(round(config.min_movement_s / dt)), 1)
     for a, b in runs(mask):
@@ -103,13 +103,33 @@ def movements(speed: np.ndarray, mask: np.ndarray, dt: float, config: Kinematics
         floor = a
         for k, (start, stop) in enumerate(crossings):
             ceiling = crossings[k + 1][0] if k + 1 < len(crossings) else b
-            while start > floor and speed[start - 1] < speed[start]:
-                start -= 1
-            while stop < ceiling and speed[stop] < speed[stop - 1]:
-                stop += 1
+            margin = config.movement_minimum_prominence * float(np.max(speed[start:stop]))
+            start -= boundary_minimum(speed[floor : start + 1][::-1], margin, config.idle_speed)
+            stop += boundary_minimum(speed[stop - 1 : ceiling], margin, config.idle_speed)
             found.append((start, stop))
             floor = stop
     return found
+
+
+def boundary_minimum(outward: np.ndarray, margin: float, idle_speed: float) -> int:
+    """Where a movement ends, as an offset into ``outward`` [K], the speeds from its last detected
+    sample outwards (towards the neighbouring movement or the segment's end; reversed for its
+    start): the first speed minimum that is under ``idle_speed`` (the hand is idle there) or that
+    the speed does not fall below by more than ``margin`` m/s before it rises above it by more than
+    ``margin`` (the peak-valley criterion with a dead band: a valley counts once the speed moves
+    away from it by more than the band, upwards). A wobble within the band on the falling side is
+    passed; a pause, a slow drift, or the next movement rising out of the valley ends the movement
+    there, and so does a rest, whose noise would otherwise lead the end on to its lowest sample."""
+    k = 0
+    while True:
+        while k + 1 < len(outward) and outward[k + 1] < outward[k]:
+            k += 1  # down to the next minimum
+        if outward[k] < idle_speed:
+            return k
+        beyond = np.flatnonzero(np.abs(outward[k + 1 :] - outward[k]) > margin)
+        if len(beyond) == 0 or outward[k + 1 + beyond[0]] > outward[k]:
+            return k  # the speed rises out of this valley (or stays in the band): a boundary
+        k += 1 + int(beyond[0])  # it falls further: the minimum was a wobble
 
 
 def idle_time(speed: np.ndarray, mask: np.ndarray, dt: float, config: KinematicsConfig) -> float:

@@ -57,3 +57,16 @@ def reaches(count: int, fps: float, distance=0.3, duration_s=1.0, rest_s=0.7) ->
         position += step[-1]
     x = np.concatenate(x)
     return np.stack([x, np.zeros_like(x), np.zeros_like(x)], axis=1)
+
+
+def from_speed(knots: list[tuple[float, float]], fps: float, smoothing_s: float = 0.1) -> np.ndarray:
+    """[T, 3] a wrist moving along x with the speed through ``knots`` [(time s, speed m/s)]
+    (linear between them, then Gaussian-smoothed over ``smoothing_s`` so that it has no corners),
+    sampled at ``fps`` from 0 to the last knot's time."""
+    from scipy.ndimage import gaussian_filter1d
+
+    times, speeds = np.asarray(knots, dtype=np.float64).T
+    t = np.arange(int(round(times[-1] * fps)) + 1) / fps
+    speed = gaussian_filter1d(np.interp(t, times, speeds), smoothing_s * fps, mode="nearest")
+    x = np.concatenate([[0.0], np.cumsum((speed[1:] + speed[:-1]) / 2) / fps])
+    return np.stack([x, np.zeros_like(x), np.zeros_like(x)], axis=1)

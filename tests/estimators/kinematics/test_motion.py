@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from kinematic_scenes import circle, hand_poses, minimum_jerk, reaches, still
+from kinematic_scenes import circle, from_speed, hand_poses, minimum_jerk, reaches, still
 
 from handgraph.estimators.kinematics import KinematicsConfig, kinematics, motion
 from handgraph.estimators.kinematics.trajectory import equivalent_duration, movement_jerk, movement_window, point_track
@@ -173,6 +173,60 @@ def test_a_movement_lasts_the_minimum_duration_before_its_ends_move():
     reach = reaches(1, 30.0)  # 0.7 s rest (21 frames), then the reach passes 0.05 m/s at about frame 23
     assert value(kinematics(hand_poses(reach[:26]), NO_CI), "movement_count") == 0
     assert value(kinematics(hand_poses(reach[:32]), NO_CI), "movement_count") == 1
+
+
+def wrist_movements(wrist, config=NO_CI):
+    """The wrist's speed [N] and its movements [(start, stop)], as movement_count segments them."""
+    dt = 1 / 30.0
+    track = point_track(wrist, np.ones(len(wrist), dtype=bool), dt, config)
+    return track.speed, motion.movements(track.speed, track.in_segment, dt, config)
+
+
+# A bell to 0.2 m/s, after which the speed falls slowly through 2.8-2.4 cm/s (between the idle and
+# the end speed) before the hand stops; WOBBLE rises by about 0.1 cm/s on the way.
+BELL = [(0.0, 0.0), (0.5, 0.0), (1.0, 0.2), (1.5, 0.028), (2.0, 0.025)]
+TAIL = [(2.7, 0.024), (3.4, 0.0), (4.5, 0.0)]
+WOBBLE, FLAT = BELL + [(2.35, 0.0272)] + TAIL, BELL + [(2.35, 0.0245)] + TAIL
+
+
+def test_a_small_wobble_on_the_falling_side_does_not_end_the_movement():
+    """A speed minimum is a movement's end only where the speed rises out of it by more than
+    movement_minimum_prominence of the peak speed (1 cm/s here): a 0.1 cm/s wobble in the falling
+    speed leaves the movement as it is without it; were every minimum an end, it would cut it there."""
+    speed, found = wrist_movements(from_speed(WOBBLE, 30.0))
+    low = 45 + int(np.argmin(speed[45:75]))  # the wobble's valley, and the rise after it
+    rise = speed[low : low + 20].max() - speed[low]
+    assert speed[low] > NO_CI.idle_speed and 0.0008 < rise < 0.0015
+    assert found == wrist_movements(from_speed(FLAT, 30.0))[1]
+    assert len(found) == 1 and found[0][1] > low + 20  # on to where the hand stops
+    every_minimum = KinematicsConfig(resamples=0, movement_minimum_prominence=0.0)
+    assert wrist_movements(from_speed(WOBBLE, 30.0), every_minimum)[1] == [(found[0][0], low + 1)]
+
+
+@pytest.mark.parametrize("drift_speed, valley_speed", [(0.04, 0.023), (0.015, 0.005)])
+def test_a_reach_followed_by_a_slow_drift_ends_where_the_drift_begins(drift_speed, valley_speed):
+    """After a bell to 0.2 m/s the hand slows to a valley and drifts on, under the start speed:
+    faster than the idle speed (the speed rises out of the valley by 1.7 cm/s, more than the 1 cm/s
+    margin) or slower (the valley is idle). The movement ends at the valley: the drift is not part
+    of the reach's bell."""
+    knots = [(0.0, 0.0), (0.5, 0.0), (1.0, 0.2), (1.6, valley_speed), (2.2, drift_speed), (4.0, drift_speed), (4.5, 0.0), (5.5, 0.0)]
+    speed, found = wrist_movements(from_speed(knots, 30.0))
+    valley = 30 + int(np.argmin(speed[30:66]))
+    assert found == [(found[0][0], valley + 1)]
+    assert speed[valley + 1 :].max() > speed[valley] + 0.005  # the drift is there, and it is left out
+
+
+@pytest.mark.parametrize("pause_speed", [0.0, 0.025])
+def test_two_reaches_separated_by_a_pause_are_two_movements(pause_speed):
+    """Two bells to 0.2 m/s with a 0.5 s pause between them, the hand still or slowed to 2.5 cm/s
+    (above the idle speed): two movements, the pause's valley between them."""
+    knots = [(0.0, 0.0), (0.5, 0.0), (1.0, 0.2), (1.5, pause_speed), (2.0, pause_speed), (2.5, 0.2), (3.0, 0.0), (4.0, 0.0)]
+    speed, found = wrist_movements(from_speed(knots, 30.0))
+    assert len(found) == 2
+    (_, first_stop), (second_start, _) = found
+    assert first_stop <= second_start and 45 <= first_stop - 1 and second_start <= 60  # both ends in the pause
+    if pause_speed > 0:  # one valley between the bells: the first ends at it, the second starts after it
+        assert first_stop == second_start == 46 + int(np.argmin(speed[46:60])) + 1
 
 
 def test_a_still_hand_is_idle_all_the_time():
