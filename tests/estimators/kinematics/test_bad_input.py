@@ -50,3 +50,5 @@ def test_bad_configuration():
         KinematicsConfig(movement_on_speed=0.01, movement_off_speed=0.02)
     with pytest.raises(KinematicsError, match="movement_jerk_fraction must be >= 0"):
         KinematicsConfig(movement_jerk_fraction=-0.1)
+    with pytest.raises(KinematicsError, match=r"movement_minimum_prominence must be in \[0, 1\), got 1.5"):
+        KinematicsConfig(movement_minimum_prominence=1.5)
