@@ -36,10 +36,11 @@ class KinematicsConfig:
     movement_off_speed: float = 0.03
     """Speed that ends a movement, m/s."""
     movement_minimum_prominence: float = 0.05
-    """A speed minimum ends a movement (its onset or offset) only where the speed rises out of it
-    by more than this fraction of the movement's peak speed before falling below it by as much
-    (motion.boundary_minimum): a wobble within that band is passed. Chosen on analytic reaches
-    with added noise (docs/kinematics.md, "Prominent movement ends")."""
+    """A speed minimum ends a movement (its onset or offset) only where the hand is idle (under
+    idle_speed) or the speed rises out of it by more than this fraction of the movement's peak
+    speed before falling below it by as much (motion.boundary_minimum): a wobble within that band
+    is passed. 0: every minimum ends it. Chosen on analytic reaches with added noise
+    (docs/kinematics.md, "Prominent movement ends"; bench/movement_prominence.py)."""
     min_movement_s: float = 0.15
     """Shortest movement counted, s: from the speed's rise above movement_on_speed to its fall
     below movement_off_speed (or the segment's end), before the movement's ends move out."""
