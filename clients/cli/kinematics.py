@@ -20,7 +20,7 @@ from handgraph.estimators.io.atomic import atomic_open, atomic_path
 from handgraph.estimators.kinematics import METRIC_COLUMNS, KinematicsConfig, frame_table, kinematics
 
 from .errors import UsageError
-from .options import non_negative_number, positive_number
+from .options import fraction_below_one, non_negative_number, positive_number
 from .outputs import check_output
 
 FORMATS = ("csv", "parquet")
@@ -47,8 +47,8 @@ def add_parser(sub) -> None:
 
 
 def add_metric_arguments(parser) -> None:
-    """--window, --resamples, --seed and --movement-jerk-fraction: how the metrics are computed
-    (here and in `report`)."""
+    """--window, --resamples, --seed, --movement-jerk-fraction and --movement-minimum-prominence:
+    how the metrics are computed (here and in `report`)."""
     parser.add_argument("--window", type=positive_number, default=KinematicsConfig.window_s, help="window length of the windowed metrics, s (default 10)")
     parser.add_argument(
         "--resamples",
@@ -65,12 +65,21 @@ def add_metric_arguments(parser) -> None:
         f"shorter than the {KinematicsConfig.smoothing_window_s:g} s window (default {KinematicsConfig.movement_jerk_fraction:g}; "
         "0: that window for every movement; docs/kinematics.md)",
     )  # fmt: skip
+    parser.add_argument(
+        "--movement-minimum-prominence",
+        type=fraction_below_one,
+        default=KinematicsConfig.movement_minimum_prominence,
+        help="a movement's ends move out past the speed minima that the speed falls below again by more than this fraction "
+        "of the movement's peak speed before it rises out of them by as much (wobbles), never past one under the idle "
+        f"speed (default {KinematicsConfig.movement_minimum_prominence:g}; 0: to the first minimum; docs/kinematics.md)",
+    )  # fmt: skip
 
 
 def metric_config(args) -> KinematicsConfig:
     """The KinematicsConfig of :func:`add_metric_arguments`' options."""
     return KinematicsConfig(
-        window_s=args.window, resamples=args.resamples, seed=args.seed, movement_jerk_fraction=args.movement_jerk_fraction
+        window_s=args.window, resamples=args.resamples, seed=args.seed, movement_jerk_fraction=args.movement_jerk_fraction,
+        movement_minimum_prominence=args.movement_minimum_prominence,
     )
 
 

@@ -26,3 +26,11 @@ def non_negative_number(text: str) -> float:
     if not (math.isfinite(value) and value >= 0):
         raise argparse.ArgumentTypeError(f"must be a number >= 0, got {text}")
     return value
+
+
+def fraction_below_one(text: str) -> float:
+    """argparse type: a number in [0, 1)."""
+    value = non_negative_number(text)
+    if not value < 1:
+        raise argparse.ArgumentTypeError(f"must be a number in [0, 1), got {text}")
+    return value

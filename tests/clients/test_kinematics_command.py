@@ -99,3 +99,30 @@ def test_movement_jerk_fraction_reaches_the_ldlj_and_a_negative_one_is_refused(p
         main(["kinematics", "--poses", str(poses_file), "--out", str(tmp_path / "bad"), "--movement-jerk-fraction", "-1"])
     assert exit_.value.code == 2
     assert "argument --movement-jerk-fraction: must be a number >= 0, got -1" in capsys.readouterr().err
+
+
+def test_movement_minimum_prominence_reaches_the_movements_and_one_is_refused(tmp_path, capsys):
+    """--movement-minimum-prominence sets where a movement's ends stop: 0 at the first speed
+    minimum, 0.05 (the default) past the wobbles within 5% of the movement's peak speed, which on
+    the DLT of L3's slow movements moves some movement's ends and so its LDLJ (and leaves the path
+    length alone); 1 or more is a usage error naming the option."""
+    assert main(["simulate", "--level", "L3", "--frames", "150", "--seed", "3", "--out", str(tmp_path)]) == 0
+    poses_file = tmp_path / "poses.jsonl"
+    assert main(["smooth", "--rig", str(tmp_path / "rig.toml"), "--detections", str(tmp_path / "detections.jsonl"), "--out", str(poses_file), "--method", "dlt"]) == 0
+    ldlj = {}
+    for margin in ("0", "0.05"):
+        out = tmp_path / margin
+        assert main(["kinematics", "--poses", str(poses_file), "--out", str(out), "--resamples", "0", "--movement-minimum-prominence", margin]) == 0
+        rows = _read(out / "metrics.csv")
+        ldlj[margin] = {(r["person"], r["hand"], r["point"], r["window_start_s"]): r["value"] for r in rows if r["metric"] == "ldlj" and r["value"]}
+        path = {(r["person"], r["hand"], r["point"], r["window_start_s"]): r["value"] for r in rows if r["metric"] == "path_length"}
+        if margin == "0":
+            path_at_zero = path
+    assert ldlj["0"] and ldlj["0"].keys() == ldlj["0.05"].keys()
+    assert any(ldlj["0"][key] != ldlj["0.05"][key] for key in ldlj["0"])
+    assert path == path_at_zero
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exit_:
+        main(["kinematics", "--poses", str(poses_file), "--out", str(tmp_path / "bad"), "--movement-minimum-prominence", "1"])
+    assert exit_.value.code == 2
+    assert "argument --movement-minimum-prominence: must be a number in [0, 1), got 1" in capsys.readouterr().err
