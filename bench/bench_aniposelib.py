@@ -17,7 +17,7 @@ noise, 3% confident gross outliers, 5% dropouts): wall time and MPJPE of batch, 
 (estimators/reference.py, the published per-frame L-BFGS-B) and of aniposelib under its
 defaults (``optim_points``' scale_smooth 4, scale_length 2, reproj_error_threshold 15 px,
 n_deriv_smooth 1; a plain first DLT), with the detections under anipose's score threshold left
-out, in alternating repetitions (medians); and the cost per point of its RANSAC first DLT. The two hands are one
+out, in repetitions, each method in turn (medians); and the cost per point of its RANSAC first DLT. The two hands are one
 42-joint skeleton to aniposelib, each hand's 20 bones its constraints. It prints a table and
 rewrites its section of docs/benchmarks.md.
 """
@@ -25,7 +25,6 @@ rewrites its section of docs/benchmarks.md.
 from __future__ import annotations
 
 import argparse
-import json
 import subprocess
 import sys
 import tempfile
@@ -66,7 +65,7 @@ def run_aniposelib(python: str, rig_path: Path, names, points, constraints, call
     """-> ([T, H * 21, 3] aniposelib's points of its last call, [calls] each call's wall s);
     ``task`` "ransac": its RANSAC triangulation of RANSAC_POINTS points alone (no points)."""
     source, result = workdir / "points.npz", workdir / "result.npz"
-    np.savez(source, names=np.array(names), points=points, constraints=constraints, options=json.dumps({}), calls=calls, task=task, ransac_points=RANSAC_POINTS)
+    np.savez(source, names=np.array(names), points=points, constraints=constraints, calls=calls, task=task, ransac_points=RANSAC_POINTS)
     subprocess.run([python, str(WORKER), str(rig_path), str(source), str(result)], check=True, stdout=subprocess.DEVNULL)
     out = np.load(result)
     return out["points3d"], out["seconds"]
@@ -121,7 +120,7 @@ def render(rows: list[dict], ransac_s: float, frames: int, reps: int, command: s
         "## Batch against aniposelib's sequence optimiser",
         "",
         f"Command: `{command}` ({machine()}). {frames} frames x 12 cameras x 2 hands, bench_core.py's recording; "
-        f"medians of {reps} alternating repetitions. aniposelib 0.8.0 `CameraGroup.triangulate_optim` with its defaults "
+        f"medians of {reps} repetitions, each method in turn. aniposelib 0.8.0 `CameraGroup.triangulate_optim` with its defaults "
         f"(a plain first DLT; detections under anipose's score threshold {SCORE_THRESHOLD} left out), in a process of its own; its time is "
         "the optimiser's own call, after a first that compiled its numba functions (batch's and the reference's are "
         "whole `estimate()` calls).",
