@@ -64,6 +64,8 @@ SPLIT_SEED = 0
 # The frame lags whose cross-set products shared_variation pools: the variation persists over
 # them at 30 fps (a bone's stretch follows the pose), and two lags halve the products' noise.
 SHARED_LAGS = (1, 2)
+# Frames of a recording whose camera sets are triangulated at once (split_triangulations).
+SPLIT_CHUNK_FRAMES = 1024
 
 
 def pair_support(valid: np.ndarray, views: np.ndarray, pairs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -145,9 +147,15 @@ def split_triangulations(
     views: ``tri``'s inliers (tri.used [C, T, H, 21]) among its cameras, from the undistorted
     ``pixels`` [T, C, H, 21, 2] and effective ``confidence`` [T, C, H, 21] ``tri`` came from."""
     splits = camera_splits(len(rig))
-    inliers = np.where(tri.used & tri.valid[None], np.moveaxis(confidence, 1, 0), 0.0)
     sets = np.stack([splits, ~splits], axis=1).reshape(-1, len(rig))  # [2S, C]: A, B, A, B, ...
-    points, valid = triangulate_camera_sets(rig, np.moveaxis(pixels, 1, 0), inliers, sets, tri.points)
+    points = np.empty((len(sets),) + tri.points.shape)
+    valid = np.empty((len(sets),) + tri.valid.shape, bool)
+    # A few numbers per point and camera while each chunk is solved: chunks of frames keep that
+    # bounded on long recordings (18,000 frames x 12 cameras would hold about 290 MB at once).
+    for start in range(0, len(tri.points), SPLIT_CHUNK_FRAMES):
+        chunk = slice(start, start + SPLIT_CHUNK_FRAMES)
+        inliers = np.where(tri.used[:, chunk] & tri.valid[None, chunk], np.moveaxis(confidence[chunk], 1, 0), 0.0)
+        points[:, chunk], valid[:, chunk] = triangulate_camera_sets(rig, np.moveaxis(pixels[chunk], 1, 0), inliers, sets, tri.points[chunk])
     return points.reshape((len(splits), 2) + tri.points.shape), valid.reshape((len(splits), 2) + tri.valid.shape)
 
 

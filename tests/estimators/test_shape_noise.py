@@ -6,6 +6,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from handgraph.estimators import shape_noise
 from handgraph.estimators.config import DEFAULT_BONE_SIGMA, DEFAULT_PALM_SIGMA, ConfigError, EstimatorConfig, load_config
 from handgraph.estimators.incremental import IncrementalSmoother
 from handgraph.estimators.prepare import estimate_hand_profiles, prepare_observations, prepare_recording, triangulate_observations
@@ -241,3 +242,17 @@ def test_a_bad_sigma_in_a_config_file_names_the_file_and_the_field(tmp_path):
     assert info.value.field == "bone_sigma" and str(path) in str(info.value) and "[0.0001, 0.1]" in str(info.value)
     path.write_text("[estimator]\nbone_sigma = 0.003\n")
     assert load_config(path).bone_sigma == 0.003 and load_config(path).palm_sigma is None
+
+
+def test_the_camera_sets_are_triangulated_alike_in_chunks_of_frames(monkeypatch):
+    """A recording longer than a chunk of frames gets, chunk by chunk, exactly the camera sets'
+    points that one pass over all its frames gives (chunks bound the memory, not the result)."""
+    rig, detections = tracked(8, frames=40)
+    prepared = prepare_recording(rig, detections, EstimatorConfig())
+    arguments = (rig, prepared.observations.pixels, prepared.observations.confidence, prepared.triangulation)
+    whole = split_triangulations(*arguments)
+    monkeypatch.setattr(shape_noise, "SPLIT_CHUNK_FRAMES", 7)  # 6 chunks, the last one short
+    chunked = split_triangulations(*arguments)
+    np.testing.assert_array_equal(chunked[1], whole[1])
+    np.testing.assert_array_equal(chunked[0], whole[0])
+    assert whole[1].any()
