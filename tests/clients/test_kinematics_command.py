@@ -78,27 +78,35 @@ def test_help(capsys):
     assert "--window" in text and "--format {csv,parquet}" in text and "metrics.csv" in text
 
 
+def _ldlj_and_path_length(poses_file, out, option: str, value: str) -> tuple[dict, dict]:
+    """`kinematics` of ``poses_file`` into ``out`` with no intervals and ``option`` ``value``:
+    its LDLJ and path length rows, by (person, hand, point, window start)."""
+    assert main(["kinematics", "--poses", str(poses_file), "--out", str(out), "--resamples", "0", option, value]) == 0
+    rows = _read(out / "metrics.csv")
+    key = lambda r: (r["person"], r["hand"], r["point"], r["window_start_s"])  # noqa: E731
+    ldlj = {key(r): r["value"] for r in rows if r["metric"] == "ldlj" and r["value"]}
+    return ldlj, {key(r): r["value"] for r in rows if r["metric"] == "path_length"}
+
+
+def _usage_error(poses_file, out, option: str, value: str, capsys) -> str:
+    """`kinematics` with ``option`` ``value`` exits 2: its message."""
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exit_:
+        main(["kinematics", "--poses", str(poses_file), "--out", str(out), option, value])
+    assert exit_.value.code == 2
+    return capsys.readouterr().err
+
+
 def test_movement_jerk_fraction_reaches_the_ldlj_and_a_negative_one_is_refused(poses_file, tmp_path, capsys):
     """--movement-jerk-fraction sets each movement's jerk window: 0 keeps the 0.5 s window for
     every movement, a large fraction lengthens it for the recording's movements and so changes
     their LDLJ (and nothing that does not come from jerk); a negative one is a usage error."""
-    ldlj = {}
-    for fraction in ("0", "5"):
-        out = tmp_path / fraction
-        assert main(["kinematics", "--poses", str(poses_file), "--out", str(out), "--resamples", "0", "--movement-jerk-fraction", fraction]) == 0
-        rows = _read(out / "metrics.csv")
-        ldlj[fraction] = {(r["hand"], r["point"], r["window_start_s"]): r["value"] for r in rows if r["metric"] == "ldlj" and r["value"]}
-        path = {(r["hand"], r["point"], r["window_start_s"]): r["value"] for r in rows if r["metric"] == "path_length"}
-        if fraction == "0":
-            path_at_zero = path
-    assert ldlj["0"] and ldlj["0"].keys() == ldlj["5"].keys()
-    assert any(ldlj["0"][key] != ldlj["5"][key] for key in ldlj["0"])
-    assert path == path_at_zero
-    capsys.readouterr()
-    with pytest.raises(SystemExit) as exit_:
-        main(["kinematics", "--poses", str(poses_file), "--out", str(tmp_path / "bad"), "--movement-jerk-fraction", "-1"])
-    assert exit_.value.code == 2
-    assert "argument --movement-jerk-fraction: must be a number >= 0, got -1" in capsys.readouterr().err
+    (ldlj_0, path_0), (ldlj_5, path_5) = (_ldlj_and_path_length(poses_file, tmp_path / v, "--movement-jerk-fraction", v) for v in ("0", "5"))
+    assert ldlj_0 and ldlj_0.keys() == ldlj_5.keys()
+    assert any(ldlj_0[key] != ldlj_5[key] for key in ldlj_0)
+    assert path_5 == path_0
+    error = _usage_error(poses_file, tmp_path / "bad", "--movement-jerk-fraction", "-1", capsys)
+    assert "argument --movement-jerk-fraction: must be a number >= 0, got -1" in error
 
 
 def test_movement_minimum_prominence_reaches_the_movements_and_one_is_refused(tmp_path, capsys):
@@ -109,20 +117,9 @@ def test_movement_minimum_prominence_reaches_the_movements_and_one_is_refused(tm
     assert main(["simulate", "--level", "L3", "--frames", "150", "--seed", "3", "--out", str(tmp_path)]) == 0
     poses_file = tmp_path / "poses.jsonl"
     assert main(["smooth", "--rig", str(tmp_path / "rig.toml"), "--detections", str(tmp_path / "detections.jsonl"), "--out", str(poses_file), "--method", "dlt"]) == 0
-    ldlj = {}
-    for margin in ("0", "0.05"):
-        out = tmp_path / margin
-        assert main(["kinematics", "--poses", str(poses_file), "--out", str(out), "--resamples", "0", "--movement-minimum-prominence", margin]) == 0
-        rows = _read(out / "metrics.csv")
-        ldlj[margin] = {(r["person"], r["hand"], r["point"], r["window_start_s"]): r["value"] for r in rows if r["metric"] == "ldlj" and r["value"]}
-        path = {(r["person"], r["hand"], r["point"], r["window_start_s"]): r["value"] for r in rows if r["metric"] == "path_length"}
-        if margin == "0":
-            path_at_zero = path
-    assert ldlj["0"] and ldlj["0"].keys() == ldlj["0.05"].keys()
-    assert any(ldlj["0"][key] != ldlj["0.05"][key] for key in ldlj["0"])
-    assert path == path_at_zero
-    capsys.readouterr()
-    with pytest.raises(SystemExit) as exit_:
-        main(["kinematics", "--poses", str(poses_file), "--out", str(tmp_path / "bad"), "--movement-minimum-prominence", "1"])
-    assert exit_.value.code == 2
-    assert "argument --movement-minimum-prominence: must be a number in [0, 1), got 1" in capsys.readouterr().err
+    (ldlj_0, path_0), (ldlj_5, path_5) = (_ldlj_and_path_length(poses_file, tmp_path / v, "--movement-minimum-prominence", v) for v in ("0", "0.05"))
+    assert ldlj_0 and ldlj_0.keys() == ldlj_5.keys()
+    assert any(ldlj_0[key] != ldlj_5[key] for key in ldlj_0)
+    assert path_5 == path_0
+    error = _usage_error(poses_file, tmp_path / "bad", "--movement-minimum-prominence", "1", capsys)
+    assert "argument --movement-minimum-prominence: must be a number in [0, 1), got 1" in error
