@@ -30,7 +30,10 @@ def non_negative_number(text: str) -> float:
 
 def fraction_below_one(text: str) -> float:
     """argparse type: a number in [0, 1)."""
-    value = non_negative_number(text)
-    if not value < 1:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1), got {text!r}") from None
+    if not 0 <= value < 1:
         raise argparse.ArgumentTypeError(f"must be a number in [0, 1), got {text}")
     return value
