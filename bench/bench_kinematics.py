@@ -87,6 +87,9 @@ def on_true_hands(estimate: Poses, truth: Poses) -> Poses:
         np.add.at(votes[:, k], partner[matched, k], 1)
     joints = np.full((T, Ht, NUM_JOINTS, 3), np.nan)
     valid = np.zeros((T, Ht, NUM_JOINTS), dtype=bool)
+    # The uncertainty travels with its track (bench_kinematics_coverage.py reads it).
+    carried = {name: getattr(estimate, name) for name in ("covariance", "lag_covariance") if getattr(estimate, name, None) is not None}
+    moved = {name: np.full((T, Ht, *array.shape[2:]), np.nan) for name, array in carried.items()}
     on_truth_frames = np.searchsorted(truth.frames, estimate.frames)
     for e in np.argsort(votes.max(axis=1)):  # fewest votes first: the best-matched track is written last
         if votes[e].max() == 0:
@@ -95,9 +98,11 @@ def on_true_hands(estimate: Poses, truth: Poses) -> Poses:
         present = estimate.valid[:, e].any(axis=-1)
         rows = on_truth_frames[present]
         joints[rows, k], valid[rows, k] = estimate.joints[present, e], estimate.valid[present, e]
+        for name, array in carried.items():
+            moved[name][rows, k] = array[present, e]
     return Poses(
         frames=truth.frames, times=truth.times, joints=joints, valid=valid, views=np.zeros((T, Ht, NUM_JOINTS), dtype=np.int64),
-        reprojection_error=np.full((T, Ht, NUM_JOINTS), np.nan), hands=truth.hands,
+        reprojection_error=np.full((T, Ht, NUM_JOINTS), np.nan), hands=truth.hands, **moved,
     )  # fmt: skip
 
 
