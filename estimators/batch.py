@@ -22,7 +22,7 @@ import gtsam
 import numpy as np
 from scipy import sparse
 
-from . import bulk_lm
+from . import bulk_lm, posterior
 from .camera import Rig
 from .config import DEFAULT_BONE_SIGMA, DEFAULT_PALM_SIGMA, EstimatorConfig
 from .factors import KERNEL_DEFAULTS, FactorBuilder, joint_key
@@ -30,6 +30,7 @@ from .initialisation import initial_values
 from .prepare import PreparedRecording
 from .skeleton import BONES, NUM_JOINTS, PALM_PAIRS
 from .temporal_kernel import REWEIGHT_ROUNDS, temporal_residuals, temporal_weights
+from .types import COVARIANCE_LAGS
 
 # Levenberg-Marquardt's damping never goes below this (GTSAM's default starts at 1e-5 and divides
 # by 10 per accepted step). Damping adds lambda to each variable's curvature: a joint without a
@@ -137,9 +138,16 @@ def bulk_projections(problem: WindowProblem) -> bulk_lm.BulkProjections:
     C = problem.confidence.shape[1]
     pixels = problem.pixels[ts, :, hs].transpose(1, 0, 2, 3).reshape(C, -1, 2)  # [C, N, 2]
     confidence = problem.confidence[ts, :, hs].transpose(1, 0, 2).reshape(C, -1)  # [C, N]
-    keys = (((ts * H + hs) * NUM_JOINTS)[:, None] + np.arange(NUM_JOINTS)).ravel().tolist()
     builder = FactorBuilder(problem.rig, problem.config, H, problem.sigma_px)
-    return bulk_lm.BulkProjections(builder, pixels, confidence, keys)
+    return bulk_lm.BulkProjections(builder, pixels, confidence, window_keys(problem))
+
+
+def window_keys(problem: WindowProblem) -> list[int]:
+    """The window's variables' keys in key order: present (frame, hand) pairs row-major, then
+    joints (ascending)."""
+    H = problem.present.shape[1]
+    ts, hs = np.nonzero(problem.present)
+    return (((ts * H + hs) * NUM_JOINTS)[:, None] + np.arange(NUM_JOINTS)).ravel().tolist()
 
 
 def temporal_factors(problem: WindowProblem, temporal_weights: np.ndarray | None = None) -> bulk_lm.LinearFactors:
@@ -211,8 +219,10 @@ def skeleton_ranges(problem: WindowProblem) -> bulk_lm.RangeFactors:
     return bulk_lm.RangeFactors(*(np.concatenate(parts) for parts in (first, second, lengths, sigmas)))
 
 
-def solve_window(problem: WindowProblem) -> tuple[np.ndarray, np.ndarray | None, dict]:
-    """-> optimised joints [W, H, 21, 3] (NaN where absent), covariances or None, figures."""
+def solve_window(problem: WindowProblem) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, dict]:
+    """-> optimised joints [W, H, 21, 3] (NaN where absent), their covariances [W, H, 21, 3, 3]
+    and lag covariances [W, H, 21, 2, 3, 3] (:func:`window_posterior`; None unless the config's
+    compute_covariance), figures."""
     cfg = problem.config
     started = time.perf_counter()
     bulk = cfg.robust_kernel != "gnc"
@@ -224,12 +234,15 @@ def solve_window(problem: WindowProblem) -> tuple[np.ndarray, np.ndarray | None,
     built = time.perf_counter()
     W, H = problem.present.shape
     out = np.full((W, H, NUM_JOINTS, 3), np.nan)
-    covariance = np.full((W, H, NUM_JOINTS, 3, 3), np.nan) if cfg.compute_covariance else None
+    covariance = lag_covariance = None
+    if cfg.compute_covariance:
+        covariance = np.full((W, H, NUM_JOINTS, 3, 3), np.nan)
+        lag_covariance = np.full((W, H, NUM_JOINTS, len(COVARIANCE_LAGS), 3, 3), np.nan)
     factors = graph.size() + (projections.count() + temporal.count() + ranges.count() if bulk else 0)
     figures = {"factors": factors, "variables": values.size(), "build_s": built - started}
     if values.size() == 0:
         figures["solve_s"] = 0.0
-        return out, covariance, figures
+        return out, covariance, lag_covariance, figures
     result, figures["iterations"] = _optimise(graph, values, known_inliers, projections, temporal, ranges, cfg)
     # Every value is a joint, in key order: present (frame, hand) pairs row-major, then joints.
     out[problem.present] = gtsam.utilities.extractPoint3(result).reshape(-1, NUM_JOINTS, 3)
@@ -247,16 +260,64 @@ def solve_window(problem: WindowProblem) -> tuple[np.ndarray, np.ndarray | None,
             if figures["iterations"] is not None:
                 figures["iterations"] += iterations
     if cfg.compute_covariance:
-        if bulk:  # the same Gauss-Newton system at the solution as the whole graph's
-            with_temporal, _, _ = build_graph(problem, weights, projections=False)
-            marginals = gtsam.Marginals(bulk_lm.linear_system(with_temporal, result, projections), result)
-        else:
-            marginals = gtsam.Marginals(graph, result)
-        for t, h in zip(*np.nonzero(problem.present)):
-            for j in range(NUM_JOINTS):
-                covariance[t, h, j] = marginals.marginalCovariance(joint_key(t, h, j, H))
+        covariance, lag_covariance = window_posterior(problem, result, weights)
     figures["solve_s"] = time.perf_counter() - built
-    return out, covariance, figures
+    return out, covariance, lag_covariance, figures
+
+
+def window_posterior(
+    problem: WindowProblem, solution: gtsam.Values, temporal_weights: np.ndarray | None = None,
+    max_band_entries: int = bulk_lm.MAX_BAND_ENTRIES,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The posterior covariances of the window's ``solution`` (every present joint): the
+    inverse of the whole graph's Gauss-Newton system at it, what gtsam.Marginals of the graph
+    computes, read off its banded Cholesky factor (posterior.py). temporal_weights: the
+    temporal factors' reweighting the solution was solved with (build_graph's).
+
+    -> each joint's marginal covariance [W, H, 21, 3, 3] and its cross-covariance with itself
+    1 and 2 frames before [W, H, 21, 2, 3, 3] (posterior.window_covariances; NaN where absent).
+    A system whose band would pass ``max_band_entries`` (none today) goes to gtsam.Marginals
+    instead: per joint marginalCovariance, and jointMarginalCovariance with its earlier frames."""
+    H = problem.present.shape[1]
+    points = gtsam.utilities.extractPoint3(solution).reshape(-1, 3)
+    if problem.config.robust_kernel != "gnc":  # the projection, temporal and range factors in numpy, as bulk_lm.optimise
+        rest, _, _ = build_graph(problem, projections=False, temporal=False, ranges=False)
+        projections = bulk_projections(problem)
+        G, g, _ = projections.normal_equations(points, projections.errors(points))
+        system = bulk_lm.BandedSystem(
+            projections.keys, H, max_band_entries, temporal_factors(problem, temporal_weights), skeleton_ranges(problem)
+        )
+        system.linearise(rest.linearize(solution), G, g, points)
+    else:  # GNC's graph is GTSAM's whole: all of it linearised by GTSAM
+        graph, _, _ = build_graph(problem, temporal_weights)
+        n = len(points)
+        system = bulk_lm.BandedSystem(window_keys(problem), H, max_band_entries)
+        system.linearise(graph.linearize(solution), np.zeros((n, 3, 3)), np.zeros((n, 3)))
+    if system.band is not None:
+        return posterior.window_covariances(system, problem.present)
+    if problem.config.robust_kernel != "gnc":
+        with_temporal, _, _ = build_graph(problem, temporal_weights, projections=False)
+        linear = bulk_lm.linear_system(with_temporal, solution, projections)
+    else:
+        linear = graph.linearize(solution)
+    return _gtsam_posterior(gtsam.Marginals(linear, solution), problem.present)
+
+
+def _gtsam_posterior(marginals: gtsam.Marginals, present: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`window_posterior`'s covariances from GTSAM's ``marginals`` of the window's system."""
+    W, H = present.shape
+    covariance = np.full((W, H, NUM_JOINTS, 3, 3), np.nan)
+    lagged = np.full((W, H, NUM_JOINTS, len(COVARIANCE_LAGS), 3, 3), np.nan)
+    for t, h in zip(*np.nonzero(present)):
+        earlier = [(index, t - lag) for index, lag in enumerate(COVARIANCE_LAGS) if t >= lag and present[t - lag, h]]
+        for j in range(NUM_JOINTS):
+            key = joint_key(t, h, j, H)
+            covariance[t, h, j] = marginals.marginalCovariance(key)
+            if earlier:
+                joint = marginals.jointMarginalCovariance([key] + [joint_key(s, h, j, H) for _, s in earlier])
+                for index, s in earlier:
+                    lagged[t, h, j, index] = joint.at(key, joint_key(s, h, j, H))
+    return covariance, lagged
 
 
 def lm_params(cfg: EstimatorConfig) -> gtsam.LevenbergMarquardtParams:
@@ -330,9 +391,15 @@ class BatchSmoother:
 
     def solve(
         self, prepared: PreparedRecording, progress: Callable[[int], None] | None = None
-    ) -> tuple[np.ndarray, np.ndarray | None, dict]:
+    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, dict]:
         """-> joints [T, H, 21, 3] (NaN where no hand is present), covariances [T, H, 21, 3, 3]
-        (None unless configured) and the solver's figures.
+        and lag covariances [T, H, 21, 2, 3, 3] (Poses.lag_covariance; None unless configured)
+        and the solver's figures.
+
+        Windows' estimates and covariances are blended across their shared frames with the same
+        linear weights. A lag entry (t, t - l) is blended from the windows that hold both rows:
+        at a seam the next window's first l rows have none (their frame t - l is before it),
+        so the entry there is the earlier window's alone.
 
         progress, if given, is called with the number of frames newly finished after each window.
         """
@@ -349,20 +416,29 @@ class BatchSmoother:
 
         joints = np.zeros((T, H, NUM_JOINTS, 3))
         weight_sum = np.zeros((T, H, NUM_JOINTS, 1))
-        covariance = np.zeros((T, H, NUM_JOINTS, 3, 3)) if cfg.compute_covariance else None
+        covariance = lag_covariance = None
+        if cfg.compute_covariance:
+            covariance = np.zeros((T, H, NUM_JOINTS, 3, 3))
+            lag_covariance = np.zeros((T, H, NUM_JOINTS, len(COVARIANCE_LAGS), 3, 3))
+            lag_weight_sum = np.zeros((T, H, NUM_JOINTS, len(COVARIANCE_LAGS), 1, 1))
         figures = []
-        for (a, b), weights, (solution, cov, info) in zip(bounds, blend_weights(bounds), self._solve_all(problems, bounds, progress)):
+        solved = self._solve_all(problems, bounds, progress)
+        for (a, b), weights, (solution, cov, lag, info) in zip(bounds, blend_weights(bounds), solved):
             w = np.where(np.isfinite(solution), weights[:, None, None, None], 0.0)[..., :1]
             joints[a:b] += np.nan_to_num(solution) * w
             weight_sum[a:b] += w
             if covariance is not None:
                 covariance[a:b] += np.nan_to_num(cov) * w[..., None]
+                lag_w = np.where(np.isfinite(lag[..., :1, :1]), weights[:, None, None, None, None, None], 0.0)
+                lag_covariance[a:b] += np.nan_to_num(lag) * lag_w
+                lag_weight_sum[a:b] += lag_w
             figures.append(info)
         with np.errstate(invalid="ignore", divide="ignore"):
             joints = np.where(weight_sum > 0, joints / weight_sum, np.nan)
             if covariance is not None:
                 covariance = np.where(weight_sum[..., None] > 0, covariance / weight_sum[..., None], np.nan)
-        return joints, covariance, {
+                lag_covariance = np.where(lag_weight_sum > 0, lag_covariance / lag_weight_sum, np.nan)
+        return joints, covariance, lag_covariance, {
             "windows": len(bounds),
             "factors": sum(f["factors"] for f in figures),
             "iterations": [f.get("iterations") for f in figures],

@@ -14,6 +14,8 @@ import numpy as np
 from .skeleton import NUM_JOINTS
 
 HAND_SIDES = ("left", "right")
+# The lags (rows back) of Poses.lag_covariance's cross-covariances.
+COVARIANCE_LAGS = (1, 2)
 
 
 @dataclass(frozen=True, order=True)
@@ -249,6 +251,15 @@ class Poses:
     by fewer than 2 views in that frame and its valid joints were bridged by the temporal and
     skeleton priors from the frames around it (batch only: less certain along the view's rays,
     as their covariance says). None reads as all False: every valid joint of the ordinary class.
+
+    covariance: [T, H, 21, 3, 3] each joint's marginal covariance (m^2) or None.
+    lag_covariance: [T, H, 21, 2, 3, 3] or None: [t, h, j, l - 1] = Cov(x_t, x_{t-l}) =
+    E[e_t e_{t-l}^T] of joint j of hand h, e the estimate's error, for l = 1, 2 rows before
+    (the estimator's time steps; m^2), NaN where row t - l lacks the hand or t - l < 0. With
+    ``covariance`` it gives each joint's error as a process in time (its correlation from frame
+    to frame). Batch computes it with its covariances (``compute_covariance``, from the same
+    banded inverse); incremental, DLT and files without it: None. Per frame it has no meaning
+    alone: :meth:`frame` and :meth:`from_frames` do not carry it.
     """
 
     frames: np.ndarray
@@ -261,6 +272,7 @@ class Poses:
     covariance: np.ndarray | None = None
     info: dict = field(default_factory=dict)  # solver figures: method, iterations, timings
     single_view: np.ndarray | None = None
+    lag_covariance: np.ndarray | None = None
 
     def __post_init__(self):
         self.frames = np.asarray(self.frames, dtype=np.int64)
@@ -279,6 +291,11 @@ class Poses:
         self.single_view = np.zeros((T, H), bool) if self.single_view is None else np.asarray(self.single_view, dtype=bool)
         if self.single_view.shape != (T, H):
             raise ValueError(f"single_view must have shape [T, H] = {(T, H)}, got {self.single_view.shape}")
+        if self.lag_covariance is not None:
+            self.lag_covariance = np.asarray(self.lag_covariance, dtype=np.float64)
+            expected = (T, H, NUM_JOINTS, len(COVARIANCE_LAGS), 3, 3)
+            if self.lag_covariance.shape != expected:
+                raise ValueError(f"lag_covariance must have shape [T, H, 21, 2, 3, 3] = {expected}, got {self.lag_covariance.shape}")
         self.joints[~self.valid] = np.nan
 
     def __len__(self) -> int:

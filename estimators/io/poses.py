@@ -20,7 +20,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from ..skeleton import JOINT_NAMES, NUM_JOINTS
-from ..types import FramePoses, HandSlot, Poses
+from ..types import COVARIANCE_LAGS, FramePoses, HandSlot, Poses
 from .atomic import atomic_open, atomic_path
 from .npz import NpzArrays
 from .records import (
@@ -152,13 +152,14 @@ def _round_significant(values: list, digits: int) -> list:
 
 def _write_jsonl(poses: Poses, path: Path) -> None:
     with atomic_open(path, "w", encoding="utf-8", newline="\n") as f:
-        for frame in poses:
-            f.write(poses_jsonl_line(frame))
+        for t, frame in enumerate(poses):
+            f.write(poses_jsonl_line(frame, None if poses.lag_covariance is None else poses.lag_covariance[t]))
 
 
-def poses_jsonl_line(frame: FramePoses) -> str:
+def poses_jsonl_line(frame: FramePoses, lag_covariance: np.ndarray | None = None) -> str:
     """One frame's record of a poses ``.jsonl`` file (docs/formats.md), with its newline: what
-    :func:`write_poses` writes for that frame, for writers that stream frames as they come."""
+    :func:`write_poses` writes for that frame, for writers that stream frames as they come.
+    lag_covariance: [H, 21, 2, 3, 3] the frame's row of Poses.lag_covariance, or None."""
     valid = np.asarray(frame.valid, dtype=bool) & np.all(np.isfinite(frame.joints), axis=-1)
     joints = np.round(np.asarray(frame.joints, dtype=np.float64), _JOINT_DECIMALS)
     reproj = np.asarray(frame.reprojection_error, dtype=np.float64)
@@ -189,11 +190,20 @@ def poses_jsonl_line(frame: FramePoses) -> str:
                 else:
                     matrices.append(None)
             entry["covariance"] = matrices
+        if lag_covariance is not None:
+            entry["lag_covariance"] = [_lag_matrices(lag_covariance[h, j]) if okl[j] else None for j in range(NUM_JOINTS)]
         if frame.single_view is not None and frame.single_view[h]:
             entry["validity"] = SINGLE_VIEW
         hands.append(entry)
     record = {"frame": int(frame.frame), "time": round(float(frame.time), TIME_DECIMALS), "hands": hands}
     return json.dumps(record, separators=(",", ":")) + "\n"
+
+
+def _lag_matrices(lags: np.ndarray) -> list | None:
+    """One joint's lag covariances [2, 3, 3] as the JSON file writes them: a 3x3 nested list per
+    lag (null where not finite), or null where neither is."""
+    matrices = [[_round_significant(row, _COV_SIGNIFICANT) for row in m.tolist()] if np.all(np.isfinite(m)) else None for m in lags]
+    return None if all(m is None for m in matrices) else matrices
 
 
 def _write_npz(poses: Poses, path: Path) -> None:
@@ -214,6 +224,8 @@ def _write_npz(poses: Poses, path: Path) -> None:
         arrays["hand_persons"] = np.array([-1 if h.person is None else h.person for h in poses.hands], dtype=np.int64)
     if poses.covariance is not None:
         arrays["covariance"] = np.asarray(poses.covariance, dtype=np.float64)
+    if poses.lag_covariance is not None:
+        arrays["lag_covariance"] = poses.lag_covariance
     if poses.single_view.any():
         arrays["single_view"] = poses.single_view
     with atomic_open(path, "wb") as f:
@@ -364,9 +376,18 @@ def _check_covariance(where: Where, field: str, m: Any) -> None:
         raise where.expected(field, "a 3x3 nested list of finite numbers (m^2) or null", m)
 
 
-def _joint_fields(where: Where, field: str, entry: dict) -> tuple[list, list, list, list | None]:
-    """(joints, views, reprojection errors, covariance or None) of one hand object, each a list
-    per joint; absent optional fields get their defaults (0 views, null errors)."""
+def _check_lag_covariance(where: Where, field: str, lags: Any) -> None:
+    if not (type(lags) is list and len(lags) == len(COVARIANCE_LAGS)):
+        raise where.expected(field, f"a list of {len(COVARIANCE_LAGS)} 3x3 matrices or nulls (lags {COVARIANCE_LAGS}), or null", lags)
+    for k, m in enumerate(lags):
+        if m is not None:
+            _check_covariance(where, f"{field}[{k}]", m)
+
+
+def _joint_fields(where: Where, field: str, entry: dict) -> tuple[list, list, list, list | None, list | None]:
+    """(joints, views, reprojection errors, covariance or None, lag covariance or None) of one
+    hand object, each a list per joint; absent optional fields get their defaults (0 views, null
+    errors)."""
     joints = entry.get("joints", MISSING)
     per_joint(where, f"{field}.joints", joints, f"a list of {NUM_JOINTS} joints ([x, y, z] or null)", _check_position)
     views = entry.get("views", [0] * NUM_JOINTS)
@@ -379,14 +400,18 @@ def _joint_fields(where: Where, field: str, entry: dict) -> tuple[list, list, li
     if cov is not None:
         expected = f"a list of {NUM_JOINTS} 3x3 matrices or nulls"
         per_joint(where, f"{field}.covariance", cov, expected, _check_covariance)
-    return joints, views, reproj, cov
+    lags = entry.get("lag_covariance")
+    if lags is not None:
+        expected = f"a list of {NUM_JOINTS} lists of {len(COVARIANCE_LAGS)} 3x3 matrices (or nulls)"
+        per_joint(where, f"{field}.lag_covariance", lags, expected, _check_lag_covariance)
+    return joints, views, reproj, cov, lags
 
 
 def _read_jsonl(path: Path) -> Poses:
     frames: list[int] = []
     times: list[float] = []
     linenos: list[int] = []
-    entries: list[tuple[int, HandSlot, list, list, list, list | None]] = []
+    entries: list[tuple[int, HandSlot, list, list, list, list | None, list | None]] = []
     persons: dict[tuple[str, int], tuple[int | None, int]] = {}  # (side, track) -> (person, first line)
     single_view_entries: list[tuple[int, HandSlot]] = []
     previous = None
@@ -435,9 +460,11 @@ def _read_jsonl(path: Path) -> Poses:
     valid = np.zeros((T, H, NUM_JOINTS), dtype=bool)
     views_arr = np.zeros((T, H, NUM_JOINTS), dtype=np.int64)
     reproj_arr = np.full((T, H, NUM_JOINTS), np.nan)
-    any_covariance = any(cov is not None for *_, cov in entries)
+    any_covariance = any(cov is not None for *_, cov, _ in entries)
     cov_arr = np.full((T, H, NUM_JOINTS, 3, 3), np.nan) if any_covariance else None
-    for t, slot, joints, views, reproj, cov in entries:
+    any_lags = any(lags is not None for *_, lags in entries)
+    lag_arr = np.full((T, H, NUM_JOINTS, len(COVARIANCE_LAGS), 3, 3), np.nan) if any_lags else None
+    for t, slot, joints, views, reproj, cov, lags in entries:
         h = index[slot]
         for j in range(NUM_JOINTS):
             if joints[j] is not None:
@@ -447,6 +474,9 @@ def _read_jsonl(path: Path) -> Poses:
                 reproj_arr[t, h, j] = reproj[j]
             if cov is not None and cov[j] is not None:
                 cov_arr[t, h, j] = cov[j]
+            for k, m in enumerate([] if lags is None or lags[j] is None else lags[j]):
+                if m is not None:
+                    lag_arr[t, h, j, k] = m
         views_arr[t, h] = views
     single_view = np.zeros((T, H), dtype=bool)
     for t, slot in single_view_entries:
@@ -463,6 +493,7 @@ def _read_jsonl(path: Path) -> Poses:
         hands=hands,
         covariance=cov_arr,
         single_view=single_view,
+        lag_covariance=lag_arr,
     )
 
 
@@ -485,6 +516,7 @@ def _read_npz(path: Path) -> Poses:
     views = npz.get("views", "iu", shape=(T, H, NUM_JOINTS)).astype(np.int64)
     reproj = npz.get("reprojection_error", "fiu", shape=(T, H, NUM_JOINTS)).astype(np.float64)
     cov = npz.get("covariance", "fiu", shape=(T, H, NUM_JOINTS, 3, 3), required=False)
+    lags = npz.get("lag_covariance", "fiu", shape=(T, H, NUM_JOINTS, len(COVARIANCE_LAGS), 3, 3), required=False)
     single_view = npz.get("single_view", "b", shape=(T, H), required=False)
     if not np.all(np.isfinite(joints[valid])):
         raise npz.error("joints", "expected finite coordinates wherever 'valid' is true")
@@ -500,6 +532,7 @@ def _read_npz(path: Path) -> Poses:
         hands=hands,
         covariance=None if cov is None else cov.astype(np.float64),
         single_view=single_view,
+        lag_covariance=None if lags is None else lags.astype(np.float64),
     )
 
 

@@ -110,6 +110,9 @@ POSE_CASES = [
     ("views float", _pose_frame(views=[2] * 20 + [2.5]), "line 2: hands[0].views[20]: expected a non-negative integer"),
     ("reprojection string", _pose_frame(reprojection_error_px=["x"] + [None] * 20), "line 2: hands[0].reprojection_error_px[0]: expected a non-negative number"),
     ("covariance 2x2", _pose_frame(covariance=[None] * 9 + [[[1, 0], [0, 1]]] + [None] * 11), "line 2: hands[0].covariance[9]: expected a 3x3 nested list"),
+    ("lag covariance 2x2", _pose_frame(lag_covariance=[None] * 9 + [[None, [[1, 0], [0, 1]]]] + [None] * 11), "line 2: hands[0].lag_covariance[9][1]: expected a 3x3 nested list"),
+    ("lag covariance one lag", _pose_frame(lag_covariance=[None] * 9 + [[[[1, 0, 0]] * 3]] + [None] * 11), "line 2: hands[0].lag_covariance[9]: expected a list of 2 3x3 matrices"),
+    ("lag covariance short", _pose_frame(lag_covariance=[None] * 20), "line 2: hands[0].lag_covariance: expected a list of 21 lists of 2 3x3 matrices"),
     ("bad side", _pose_frame(hand="up"), 'line 2: hands[0].hand: expected "left" or "right", got "up"'),
     ("time missing", {"frame": 1, "hands": []}, "line 2: time: expected a time in seconds"),
     ("hands missing", {"frame": 1, "time": 0.1}, "line 2: hands: expected a list of hand objects"),
@@ -225,3 +228,59 @@ def test_a_hand_keeps_its_person(tmp_path):
         read_poses(write_lines(tmp_path / "p.jsonl", [frame(0, 0), frame(1, 1)]))
     with pytest.raises(FormatError, match="person: expected a non-negative integer person id"):
         read_poses(write_lines(tmp_path / "q.jsonl", [frame(0, -2)]))
+
+
+def _with_lag_covariance(poses: Poses, seed=2) -> Poses:
+    """The poses with random lag covariances, NaN where their earlier row is before the first
+    or lacks the hand (as batch writes them)."""
+    rng = np.random.default_rng(seed)
+    T, H = poses.valid.shape[:2]
+    lags = rng.normal(0, 1e-6, size=(T, H, NUM_JOINTS, 2, 3, 3))
+    present = poses.valid.any(axis=-1)
+    for index, lag in enumerate((1, 2)):
+        lags[:lag, :, :, index] = np.nan
+        lags[lag:, :, :, index][~present[:-lag]] = np.nan
+    poses.lag_covariance = lags
+    return poses
+
+
+@pytest.mark.parametrize("suffix", [".jsonl", ".npz"])
+def test_poses_lag_covariance_round_trip(tmp_path, suffix):
+    """Lag covariances come back from both files: exactly from NPZ, to 8 significant digits from
+    JSON Lines (on valid joints, the only ones it writes), NaN where there is none."""
+    poses = _with_lag_covariance(make_poses())
+    assert np.isnan(poses.lag_covariance).any() and np.isfinite(poses.lag_covariance).any()
+    path = tmp_path / f"poses{suffix}"
+    write_poses(poses, path)
+    back = read_poses(path)
+    assert_poses_close(poses, back, tol=5e-7 + 1e-12)
+    v = poses.valid
+    if suffix == ".npz":
+        np.testing.assert_array_equal(back.lag_covariance, poses.lag_covariance)
+    else:
+        np.testing.assert_allclose(back.lag_covariance[v], poses.lag_covariance[v], rtol=1e-7, atol=1e-15, equal_nan=True)
+        assert np.isnan(back.lag_covariance[~v]).all()
+        hand = json.loads(path.read_text().splitlines()[0])["hands"][0]
+        j = int(np.flatnonzero(v[0, 0])[0])
+        assert hand["lag_covariance"][j] is None  # the first frame has no earlier one
+    write_poses(make_poses(), path)
+    assert read_poses(path).lag_covariance is None  # absent: None, as before
+
+
+def test_poses_npz_lag_covariance_of_a_wrong_shape_is_refused(tmp_path):
+    poses = make_poses()
+    path = tmp_path / "poses.npz"
+    write_poses(poses, path)
+    with np.load(path, allow_pickle=False) as z:
+        arrays = dict(z)
+    arrays["lag_covariance"] = np.zeros(poses.joints.shape[:3] + (3, 3))  # one lag's shape, not two
+    np.savez(path, **arrays)
+    with pytest.raises(FormatError, match=r"'lag_covariance'.*expected shape \(4, 3, 21, 2, 3, 3\), got \(4, 3, 21, 3, 3\)"):
+        read_poses(path)
+
+
+def test_poses_refuse_lag_covariance_of_a_wrong_shape():
+    poses = make_poses()
+    with pytest.raises(ValueError, match=r"lag_covariance must have shape \[T, H, 21, 2, 3, 3\] = \(4, 3, 21, 2, 3, 3\)"):
+        Poses(poses.frames, poses.times, poses.joints, poses.valid, poses.views, poses.reprojection_error, poses.hands,
+              lag_covariance=np.zeros((4, 3, 21, 3, 3)))  # fmt: skip

@@ -1,0 +1,130 @@
+"""The posterior covariance of a window's estimate, read off its banded Gauss-Newton system.
+
+The batch's window system H (bulk_lm.BandedSystem: the information at the solution) is banded
+in its hand-major, frame-major order. Its inverse is the estimate's covariance (Laplace's
+approximation, what gtsam.Marginals computes). The joints' marginal covariances and their
+cross-covariances with the same joint one and two frames earlier all lie within a band about
+2 x 63 wide, and the entries of H^-1 within a band follow from H's banded Cholesky factor
+alone (Takahashi, Fagan and Chen 1973, "Formation of a sparse bus impedance matrix and its
+application to short circuit study"): with H = U^T U, for i <= j,
+
+    U_ii S_ij = delta_ij / U_ii - sum_{k = i+1 .. i+w} U_ik S_kj,
+
+row by row from the last. Here it runs in blocks of at least the band's width, where U is block
+upper bidiagonal and the recursion reads, from the last block up,
+
+    S_I,I+1 = -U_II^-1 U_I,I+1 S_I+1,I+1,
+    S_II = U_II^-1 U_II^-T + (U_II^-1 U_I,I+1) S_I+1,I+1 (U_II^-1 U_I,I+1)^T,
+
+so the Python loop runs once per block and the work is in triangular solves and products of
+blocks: O(n w^2) for n variables, against one sparse elimination per key for GTSAM's
+Marginals.marginalCovariance.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import linalg
+
+from .bulk_lm import BandedSystem
+from .skeleton import NUM_JOINTS
+from .types import COVARIANCE_LAGS
+
+
+def selected_inverse(band: np.ndarray, width: int | None = None, block: int | None = None) -> np.ndarray:
+    """The entries of H^-1 within ``width`` of the diagonal, in LAPACK's upper banded storage
+    [width + 1, n] (entry (i, j), i <= j, at [width + i - j, j]).
+
+    band: [w + 1, n] H, symmetric positive definite, in the same storage (w its half
+    bandwidth). width: the band of the inverse to return, any size (default w): entries beyond
+    H's band follow from those within (the recursion stays inside any band at least w wide).
+    block: rows per step of the recursion, at least max(w, width) (the default)."""
+    w, n = band.shape[0] - 1, band.shape[1]
+    width = w if width is None else width
+    block = max(w, width, 1) if block is None else block
+    if block < max(w, width):
+        raise ValueError(f"block must be at least the bands' widths ({max(w, width)}), got {block}")
+    U = linalg.cholesky_banded(band, lower=False, check_finite=False)
+    inverse = np.zeros((width + 1, n))
+    after = None  # S of the block below the current one: (its first row, the block)
+    for start in range(((n - 1) // block) * block, -1, -block):
+        stop = min(start + block, n)
+        diagonal = _dense_block(U, start, stop, start, stop)
+        diagonal_inverse = linalg.solve_triangular(diagonal, np.eye(stop - start), check_finite=False)
+        S = diagonal_inverse @ diagonal_inverse.T
+        if after is not None:
+            coupling = linalg.solve_triangular(diagonal, _dense_block(U, start, stop, stop, stop + len(after)), check_finite=False)
+            off_diagonal = -coupling @ after  # S_I,I+1
+            S -= off_diagonal @ coupling.T
+            _store(inverse, off_diagonal, start, stop)
+        _store(inverse, S, start, start)
+        after = S
+    return inverse
+
+
+def inverse_blocks(inverse: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """The 3x3 blocks S[rows_k : rows_k + 3, cols_k : cols_k + 3] [K, 3, 3] of a symmetric matrix
+    kept in upper banded storage ``inverse`` (:func:`selected_inverse`); rows, cols [K] first
+    indices, each block within the band (|rows_k - cols_k| + 2 at most its width)."""
+    width = inverse.shape[0] - 1
+    i = np.asarray(rows)[:, None, None] + np.arange(3)[:, None]
+    j = np.asarray(cols)[:, None, None] + np.arange(3)[None, :]
+    low, high = np.minimum(i, j), np.maximum(i, j)
+    if np.any(high - low > width):
+        raise ValueError(f"a block reaches {int((high - low).max())} off the diagonal, beyond the band's {width}")
+    return inverse[width + low - high, high]
+
+
+def window_covariances(system: BandedSystem, present: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A window's posterior covariances from its loaded, undamped ``system`` (band not None;
+    its variables the window's joints in key order: present (frame, hand) pairs row-major, then
+    joints). present: [W, H] the hands solved per frame.
+
+    -> each joint's marginal covariance [W, H, 21, 3, 3] and its cross-covariances
+    E[e_t e_{t-l}^T] with itself l = 1, 2 frames before [W, H, 21, 2, 3, 3] (m^2, NaN where the
+    hand is absent at t or at t - l, or t - l < 0)."""
+    W, H = present.shape
+    rank = np.full((W, H), -1)
+    rank[present] = np.arange(np.count_nonzero(present))
+    joints = np.arange(NUM_JOINTS)
+
+    def positions(ts, hs):  # [K, 21] each joint's first index in the band's order
+        return system.position[rank[ts, hs][:, None] * NUM_JOINTS + joints]
+
+    pairs = []  # (rows at t, rows at t - l, (t, h) of the entries, lag index)
+    for index, lag in enumerate(COVARIANCE_LAGS):
+        ts, hs = np.nonzero(present[lag:] & present[:-lag])
+        pairs.append((positions(ts + lag, hs), positions(ts, hs), ts + lag, hs, index))
+    reach = max([int((later - earlier).max()) + 2 for later, earlier, *_ in pairs if later.size] + [system.width])
+    inverse = selected_inverse(system.band, width=reach)
+
+    covariance = np.full((W, H, NUM_JOINTS, 3, 3), np.nan)
+    ts, hs = np.nonzero(present)
+    own = positions(ts, hs).ravel()
+    covariance[ts, hs] = inverse_blocks(inverse, own, own).reshape(-1, NUM_JOINTS, 3, 3)
+    lagged = np.full((W, H, NUM_JOINTS, len(COVARIANCE_LAGS), 3, 3), np.nan)
+    for later, earlier, ts, hs, index in pairs:
+        lagged[ts, hs, :, index] = inverse_blocks(inverse, later.ravel(), earlier.ravel()).reshape(-1, NUM_JOINTS, 3, 3)
+    return covariance, lagged
+
+
+def _dense_block(U: np.ndarray, row_start: int, row_stop: int, col_start: int, col_stop: int) -> np.ndarray:
+    """U[row_start:row_stop, col_start:col_stop] dense, from U's upper banded storage (clipped
+    to U's size)."""
+    w, n = U.shape[0] - 1, U.shape[1]
+    i = np.arange(row_start, row_stop)[:, None]
+    j = np.arange(col_start, min(col_stop, n))[None, :]
+    offset = j - i
+    inside = (offset >= 0) & (offset <= w)
+    return np.where(inside, U[np.clip(w - offset, 0, w), np.broadcast_to(j, inside.shape)], 0.0)
+
+
+def _store(inverse: np.ndarray, values: np.ndarray, row_start: int, col_start: int) -> None:
+    """Write the block ``values`` of S at (row_start, col_start) into the banded storage
+    ``inverse``: its entries on or above the diagonal within the band."""
+    width = inverse.shape[0] - 1
+    i = row_start + np.arange(values.shape[0])[:, None]
+    j = col_start + np.arange(values.shape[1])[None, :]
+    offset = j - i
+    inside = (offset >= 0) & (offset <= width)
+    inverse[(width - offset)[inside], np.broadcast_to(j, inside.shape)[inside]] = values[inside]

@@ -1,0 +1,174 @@
+"""The posterior covariances from the banded system (posterior.py): the selected inverse is the
+dense inverse within its band, and batch's covariances and lag covariances are GTSAM's
+Marginals of the window's graph, blended across windows."""
+
+import gtsam
+import numpy as np
+import pytest
+
+from handgraph.estimators import estimate
+from handgraph.estimators.batch import BatchSmoother, blend_weights, build_graph, solve_window, window_bounds, window_posterior
+from handgraph.estimators.config import EstimatorConfig
+from handgraph.estimators.factors import joint_key
+from handgraph.estimators.initialisation import initial_values
+from handgraph.estimators.posterior import inverse_blocks, selected_inverse
+from handgraph.estimators.prepare import prepare_recording
+from handgraph.estimators.simulation import hand_motion, observe, ring_rig
+from handgraph.estimators.skeleton import NUM_JOINTS
+
+
+def _banded_spd(n: int, w: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """A random SPD matrix [n, n] of half bandwidth w, L L^T of a random banded L (diagonally
+    dominant, so that H is well conditioned), and its upper banded storage [w + 1, n]."""
+    rng = np.random.default_rng(seed)
+    offsets = np.subtract.outer(np.arange(n), np.arange(n))
+    L = np.where((offsets > 0) & (offsets <= w), rng.normal(size=(n, n)), 0.0)
+    L[np.diag_indices(n)] = 0.5 + np.abs(L).sum(axis=1) * rng.uniform(0.6, 1.0, n)
+    H = L @ L.T
+    band = np.zeros((w + 1, n))
+    for k in range(w + 1):
+        band[w - k, k:] = np.diagonal(H, k)
+    return H, band
+
+
+@pytest.mark.parametrize(
+    "n, w, width, block",
+    [(60, 3, None, None), (60, 3, 9, None), (97, 8, 8, 13), (97, 8, 20, 31), (130, 25, 27, None), (12, 4, 11, 11), (7, 2, 2, 100)],
+)
+def test_selected_inverse_is_the_dense_inverse_within_its_band(n, w, width, block):
+    """Every entry within the band asked for (wider than H's too), any block size (a last block
+    shorter than the others, one block for all), to 1e-9 of the inverse's largest entry."""
+    H, band = _banded_spd(n, w, seed=n + w)
+    expected = np.linalg.inv(H)
+    inverse = selected_inverse(band, width, block)
+    width = w if width is None else width
+    assert inverse.shape == (width + 1, n)
+    i, j = np.triu_indices(n)
+    inside = j - i <= width
+    i, j = i[inside], j[inside]
+    np.testing.assert_allclose(inverse[width + i - j, j], expected[i, j], rtol=1e-9, atol=1e-9 * np.abs(expected).max())
+    rows = np.array([0, n - 3, n // 2])
+    cols = np.array([min(width - 2, n - 3), n - 3 - min(width - 2, n - 3), n // 2])  # both sides of the diagonal
+    want = np.stack([expected[r : r + 3, c : c + 3] for r, c in zip(rows, cols)])
+    np.testing.assert_allclose(inverse_blocks(inverse, rows, cols), want, rtol=1e-9, atol=1e-9 * np.abs(expected).max())
+
+
+def test_selected_inverse_refuses_a_block_narrower_than_the_bands():
+    _, band = _banded_spd(20, 4, seed=0)
+    with pytest.raises(ValueError, match="block must be at least the bands' widths \\(6\\), got 5"):
+        selected_inverse(band, width=6, block=5)
+    with pytest.raises(ValueError, match="beyond the band's 4"):
+        inverse_blocks(selected_inverse(band), np.array([0]), np.array([3]))
+
+
+def _recording(frames: int, seed: int = 4):
+    """A hard little recording: 4 cameras, 2 hands, 3 px noise, 10% outliers, 10% dropouts."""
+    rig = ring_rig(4)
+    return rig, observe(rig, hand_motion(frames, seed=seed), seed=seed, noise_px=3.0, outlier_fraction=0.1, dropout=0.1)
+
+
+def _problems(rig, detections, config):
+    """The recording's prepared observations and its batch windows' problems, with their bounds."""
+    prepared = prepare_recording(rig, detections, config)
+    tri = prepared.triangulation
+    init, filled = initial_values(tri.points, tri.valid, prepared.present, prepared.links, detections.hands, prepared.bone_lengths)
+    bounds = window_bounds(len(detections), config.batch_window, config.batch_overlap)
+    smoother = BatchSmoother(rig, config)
+    return prepared, bounds, [smoother._window(prepared, init, filled, a, b) for a, b in bounds]
+
+
+def _values(joints: np.ndarray, present: np.ndarray) -> gtsam.Values:
+    """Solved joints [W, H, 21, 3] as the window's Values."""
+    values = gtsam.Values()
+    H = present.shape[1]
+    for t, h in zip(*np.nonzero(present)):
+        for j in range(NUM_JOINTS):
+            values.insert(joint_key(t, h, j, H), joints[t, h, j])
+    return values
+
+
+@pytest.mark.parametrize(
+    "changes, reweighted",
+    [({}, False), ({"motion_model": "constant_position"}, False), ({"robust_kernel": "cauchy"}, True), ({"robust_kernel": "gnc"}, False)],
+    ids=["constant-velocity", "constant-position", "cauchy-reweighted-temporal", "gnc"],
+)
+def test_window_covariances_are_gtsams_joint_marginals(changes, reweighted):
+    """Each joint's covariance and its cross-covariances with itself 1 and 2 frames before are
+    GTSAM's jointMarginalCovariance of its keys at t, t-1 and t-2 in the window's whole graph
+    (projections included) at the solution, to 1e-8 relative; NaN where a frame is missing.
+    reweighted: with the temporal factors' precisions scaled per joint (a heavy-tailed temporal
+    kernel's weights)."""
+    config = EstimatorConfig(compute_covariance=True, **changes)
+    rig, detections = _recording(14)
+    _, _, (problem,) = _problems(rig, detections, config)
+    joints, covariance, lag_covariance, _ = solve_window(problem)
+    present = problem.present
+    H = present.shape[1]
+    assert lag_covariance.shape == present.shape + (NUM_JOINTS, 2, 3, 3)
+    values = _values(joints, present)
+    weights = None
+    if reweighted:
+        weights = np.random.default_rng(3).uniform(0.2, 1.0, present.shape + (NUM_JOINTS,))
+        covariance, lag_covariance = window_posterior(problem, values, weights)
+    graph, _, _ = build_graph(problem, weights)
+    marginals = gtsam.Marginals(graph, values)
+    triples = [(t, h) for t, h in zip(*np.nonzero(present)) if t >= 2 and present[t - 1, h] and present[t - 2, h]]
+    assert len(triples) >= 10
+    for t, h in triples[::3]:
+        for j in (0, 9, 20):
+            keys = [joint_key(t - lag, h, j, H) for lag in (0, 1, 2)]
+            joint = marginals.jointMarginalCovariance(keys)
+            for got, (a, b) in zip(
+                (covariance[t, h, j], lag_covariance[t, h, j, 0], lag_covariance[t, h, j, 1]), ((0, 0), (0, 1), (0, 2))
+            ):
+                want = joint.at(keys[a], keys[b])
+                np.testing.assert_allclose(got, want, rtol=1e-8, atol=1e-8 * np.abs(want).max())
+    assert np.isnan(lag_covariance[0]).all() and np.isnan(lag_covariance[1, :, :, 1]).all()
+    for lag in (1, 2):  # missing exactly where the hand is absent at t or t - lag
+        has = np.isfinite(lag_covariance[lag:, :, :, lag - 1]).all(axis=(-1, -2, -3))
+        np.testing.assert_array_equal(has, present[lag:] & present[:-lag])
+
+
+def test_a_band_too_wide_to_store_takes_gtsams_marginals_to_the_same_covariances():
+    """Above the band's storage cap the covariances come from gtsam.Marginals (per key, and
+    jointly with the earlier frames): the banded inverse's, to 1e-9 relative."""
+    config = EstimatorConfig(compute_covariance=True)
+    rig, detections = _recording(6, seed=7)
+    _, _, (problem,) = _problems(rig, detections, config)
+    joints, covariance, lag_covariance, _ = solve_window(problem)
+    fallback_covariance, fallback_lags = window_posterior(problem, _values(joints, problem.present), max_band_entries=0)
+    scale = np.nanmax(np.abs(covariance))
+    np.testing.assert_allclose(fallback_covariance, covariance, rtol=1e-9, atol=1e-9 * scale)
+    np.testing.assert_allclose(fallback_lags, lag_covariance, rtol=1e-9, atol=1e-9 * scale)
+    assert np.isfinite(lag_covariance).any()
+
+
+def test_lag_covariances_are_blended_from_the_windows_holding_both_frames():
+    """Over several windows, a lag entry is the windows' blend (their linear weights) among
+    those that hold both frames t and t - l: at a window's first l frames the earlier window's
+    alone. The estimate's Poses carry the blend."""
+    config = EstimatorConfig(compute_covariance=True, batch_window=16, batch_overlap=6)
+    rig, detections = _recording(34, seed=5)
+    prepared, bounds, problems = _problems(rig, detections, config)
+    assert len(bounds) >= 3
+    joints, covariance, lag_covariance, _ = BatchSmoother(rig, config).solve(prepared)
+    windows = [solve_window(problem) for problem in problems]
+    weights = blend_weights(bounds)
+    present = prepared.present
+    (a0, b0), (a1, _) = bounds[:2]
+    earlier, later = windows[0][2], windows[1][2]
+    for lag in (1, 2):
+        for t in range(a1, b0):
+            hands = present[t] & present[t - lag]
+            assert hands.any()
+            first = earlier[t - a0, hands, :, lag - 1]
+            if t - lag < a1:  # the later window lacks frame t - lag: the earlier window's alone
+                assert np.isnan(later[t - a1, :, :, lag - 1]).all()
+                np.testing.assert_allclose(lag_covariance[t, hands, :, lag - 1], first, rtol=1e-12)  # w x / w
+            else:
+                w0, w1 = weights[0][t - a0], weights[1][t - a1]
+                blend = (w0 * first + w1 * later[t - a1, hands, :, lag - 1]) / (w0 + w1)
+                np.testing.assert_allclose(lag_covariance[t, hands, :, lag - 1], blend, rtol=1e-12)
+    poses = estimate(rig, detections, method="batch", config=config)
+    np.testing.assert_array_equal(poses.lag_covariance, lag_covariance)
+    np.testing.assert_array_equal(poses.covariance, covariance)
