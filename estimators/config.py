@@ -249,7 +249,9 @@ class EstimatorConfig:
     """A joint without 2 views is still reported valid within this many frames of one with 2.
     [0, MAX_FRAMES]."""
     compute_covariance: bool = False
-    """Marginal 3x3 covariance per joint (costly: off by default)."""
+    """Each joint's marginal 3x3 covariance and its cross-covariances with itself 1 and 2 frames
+    before (Poses.covariance, Poses.lag_covariance), batch only. Off by default: at L1 they add
+    about a third of batch's solve time (docs/estimation.md, "Batch's covariances")."""
     # -- association (several people: association.py) -------------------------------------------
     association: str = "auto"
     """Which detections go through the cross-view association (multiperson.py) before a

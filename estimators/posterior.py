@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 from scipy import linalg
+from scipy.linalg import lapack
 
 from .bulk_lm import BandedSystem
 from .skeleton import NUM_JOINTS
@@ -46,18 +47,29 @@ def selected_inverse(band: np.ndarray, width: int | None = None, block: int | No
         raise ValueError(f"block must be at least the bands' widths ({max(w, width)}), got {block}")
     U = linalg.cholesky_banded(band, lower=False, check_finite=False)
     inverse = np.zeros((width + 1, n))
-    after = None  # S of the block below the current one: (its first row, the block)
+    patterns: dict = {}  # the band's pattern within a block, by its shape and place (all but the last blocks share them)
+
+    def pattern(rows: int, cols: int, shift: int, band_width: int):
+        key = (rows, cols, shift, band_width)
+        if key not in patterns:
+            patterns[key] = _band_pattern(rows, cols, shift, band_width)
+        return patterns[key]
+
+    after = None  # S of the block below the current one
     for start in range(((n - 1) // block) * block, -1, -block):
         stop = min(start + block, n)
-        diagonal = _dense_block(U, start, stop, start, stop)
-        diagonal_inverse = linalg.solve_triangular(diagonal, np.eye(stop - start), check_finite=False)
+        diagonal = _dense_block(U, start, stop - start, start, stop - start, pattern)
+        diagonal_inverse, info = lapack.dtrtri(diagonal, lower=0)
+        if info:
+            raise np.linalg.LinAlgError(f"the Cholesky factor's block at row {start} is singular")
         S = diagonal_inverse @ diagonal_inverse.T
         if after is not None:
-            coupling = linalg.solve_triangular(diagonal, _dense_block(U, start, stop, stop, stop + len(after)), check_finite=False)
+            coupling = _dense_block(U, start, stop - start, stop, len(after), pattern)
+            coupling = linalg.solve_triangular(diagonal, coupling, check_finite=False)
             off_diagonal = -coupling @ after  # S_I,I+1
             S -= off_diagonal @ coupling.T
-            _store(inverse, off_diagonal, start, stop)
-        _store(inverse, S, start, start)
+            _store(inverse, off_diagonal, start, stop, pattern)
+        _store(inverse, S, start, start, pattern)
         after = S
     return inverse
 
@@ -108,23 +120,28 @@ def window_covariances(system: BandedSystem, present: np.ndarray) -> tuple[np.nd
     return covariance, lagged
 
 
-def _dense_block(U: np.ndarray, row_start: int, row_stop: int, col_start: int, col_stop: int) -> np.ndarray:
-    """U[row_start:row_stop, col_start:col_stop] dense, from U's upper banded storage (clipped
-    to U's size)."""
-    w, n = U.shape[0] - 1, U.shape[1]
-    i = np.arange(row_start, row_stop)[:, None]
-    j = np.arange(col_start, min(col_stop, n))[None, :]
-    offset = j - i
-    inside = (offset >= 0) & (offset <= w)
-    return np.where(inside, U[np.clip(w - offset, 0, w), np.broadcast_to(j, inside.shape)], 0.0)
+def _band_pattern(rows: int, cols: int, shift: int, width: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where a block [rows, cols] whose first column is ``shift`` right of its first row meets
+    a band of half width ``width`` (on or above the diagonal): the entries' flat indices in
+    the block, their rows in banded storage and their columns from the block's first."""
+    i = np.arange(rows)[:, None]
+    j = np.arange(cols)[None, :]
+    offset = shift + j - i
+    inside = ((offset >= 0) & (offset <= width)).ravel()
+    return np.flatnonzero(inside), (width - offset).ravel()[inside], np.broadcast_to(j, offset.shape).ravel()[inside]
 
 
-def _store(inverse: np.ndarray, values: np.ndarray, row_start: int, col_start: int) -> None:
+def _dense_block(U: np.ndarray, row_start: int, rows: int, col_start: int, cols: int, pattern) -> np.ndarray:
+    """U[row_start : row_start + rows, col_start : col_start + cols] dense, from U's upper
+    banded storage; pattern: :func:`_band_pattern`, cached."""
+    flat, band_rows, band_cols = pattern(rows, cols, col_start - row_start, U.shape[0] - 1)
+    dense = np.zeros(rows * cols)
+    dense[flat] = U[band_rows, col_start + band_cols]
+    return dense.reshape(rows, cols)
+
+
+def _store(inverse: np.ndarray, values: np.ndarray, row_start: int, col_start: int, pattern) -> None:
     """Write the block ``values`` of S at (row_start, col_start) into the banded storage
     ``inverse``: its entries on or above the diagonal within the band."""
-    width = inverse.shape[0] - 1
-    i = row_start + np.arange(values.shape[0])[:, None]
-    j = col_start + np.arange(values.shape[1])[None, :]
-    offset = j - i
-    inside = (offset >= 0) & (offset <= width)
-    inverse[(width - offset)[inside], np.broadcast_to(j, inside.shape)[inside]] = values[inside]
+    flat, band_rows, band_cols = pattern(*values.shape, col_start - row_start, inverse.shape[0] - 1)
+    inverse[band_rows, col_start + band_cols] = values.ravel()[flat]

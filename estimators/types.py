@@ -258,8 +258,8 @@ class Poses:
     (the estimator's time steps; m^2), NaN where row t - l lacks the hand or t - l < 0. With
     ``covariance`` it gives each joint's error as a process in time (its correlation from frame
     to frame). Batch computes it with its covariances (``compute_covariance``, from the same
-    banded inverse); incremental, DLT and files without it: None. Per frame it has no meaning
-    alone: :meth:`frame` and :meth:`from_frames` do not carry it.
+    banded inverse); incremental and the DLT methods do not (None), nor do files without it.
+    Per frame it has no meaning alone: :meth:`frame` and :meth:`from_frames` do not carry it.
     """
 
     frames: np.ndarray
