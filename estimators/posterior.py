@@ -23,6 +23,8 @@ Marginals.marginalCovariance.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from scipy import linalg
 from scipy.linalg import lapack
@@ -47,29 +49,19 @@ def selected_inverse(band: np.ndarray, width: int | None = None, block: int | No
         raise ValueError(f"block must be at least the bands' widths ({max(w, width)}), got {block}")
     U = linalg.cholesky_banded(band, lower=False, check_finite=False)
     inverse = np.zeros((width + 1, n))
-    patterns: dict = {}  # the band's pattern within a block, by its shape and place (all but the last blocks share them)
-
-    def pattern(rows: int, cols: int, shift: int, band_width: int):
-        key = (rows, cols, shift, band_width)
-        if key not in patterns:
-            patterns[key] = _band_pattern(rows, cols, shift, band_width)
-        return patterns[key]
-
     after = None  # S of the block below the current one
     for start in range(((n - 1) // block) * block, -1, -block):
         stop = min(start + block, n)
-        diagonal = _dense_block(U, start, stop - start, start, stop - start, pattern)
-        diagonal_inverse, info = lapack.dtrtri(diagonal, lower=0)
-        if info:
-            raise np.linalg.LinAlgError(f"the Cholesky factor's block at row {start} is singular")
+        diagonal = _dense_block(U, start, stop - start, start, stop - start)
+        diagonal_inverse, _ = lapack.dtrtri(diagonal, lower=0)  # nonsingular: Cholesky's diagonal is positive
         S = diagonal_inverse @ diagonal_inverse.T
         if after is not None:
-            coupling = _dense_block(U, start, stop - start, stop, len(after), pattern)
+            coupling = _dense_block(U, start, stop - start, stop, len(after))
             coupling = linalg.solve_triangular(diagonal, coupling, check_finite=False)
             off_diagonal = -coupling @ after  # S_I,I+1
             S -= off_diagonal @ coupling.T
-            _store(inverse, off_diagonal, start, stop, pattern)
-        _store(inverse, S, start, start, pattern)
+            _store(inverse, off_diagonal, start, stop)
+        _store(inverse, S, start, start)
         after = S
     return inverse
 
@@ -120,6 +112,7 @@ def window_covariances(system: BandedSystem, present: np.ndarray) -> tuple[np.nd
     return covariance, lagged
 
 
+@functools.lru_cache(maxsize=16)  # every block but the last has the same few
 def _band_pattern(rows: int, cols: int, shift: int, width: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Where a block [rows, cols] whose first column is ``shift`` right of its first row meets
     a band of half width ``width`` (on or above the diagonal): the entries' flat indices in
@@ -131,17 +124,17 @@ def _band_pattern(rows: int, cols: int, shift: int, width: int) -> tuple[np.ndar
     return np.flatnonzero(inside), (width - offset).ravel()[inside], np.broadcast_to(j, offset.shape).ravel()[inside]
 
 
-def _dense_block(U: np.ndarray, row_start: int, rows: int, col_start: int, cols: int, pattern) -> np.ndarray:
+def _dense_block(U: np.ndarray, row_start: int, rows: int, col_start: int, cols: int) -> np.ndarray:
     """U[row_start : row_start + rows, col_start : col_start + cols] dense, from U's upper
-    banded storage; pattern: :func:`_band_pattern`, cached."""
-    flat, band_rows, band_cols = pattern(rows, cols, col_start - row_start, U.shape[0] - 1)
+    banded storage."""
+    flat, band_rows, band_cols = _band_pattern(rows, cols, col_start - row_start, U.shape[0] - 1)
     dense = np.zeros(rows * cols)
     dense[flat] = U[band_rows, col_start + band_cols]
     return dense.reshape(rows, cols)
 
 
-def _store(inverse: np.ndarray, values: np.ndarray, row_start: int, col_start: int, pattern) -> None:
+def _store(inverse: np.ndarray, values: np.ndarray, row_start: int, col_start: int) -> None:
     """Write the block ``values`` of S at (row_start, col_start) into the banded storage
     ``inverse``: its entries on or above the diagonal within the band."""
-    flat, band_rows, band_cols = pattern(*values.shape, col_start - row_start, inverse.shape[0] - 1)
+    flat, band_rows, band_cols = _band_pattern(*values.shape, col_start - row_start, inverse.shape[0] - 1)
     inverse[band_rows, col_start + band_cols] = values.ravel()[flat]
