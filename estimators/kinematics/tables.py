@@ -265,7 +265,11 @@ def kinematics(poses: Poses, config: KinematicsConfig = KinematicsConfig(), prog
     estimate = recording_metrics(joints, measured, poses.hands, grid, spans, config, tremor)
     notes += _still_notes(estimate, poses.hands, config)
     covariance = None if poses.covariance is None else on_grid(poses.covariance, grid, np.nan)
-    draws, uncertainty = noise_draws(joints, measured, covariance, grid.dt, config)
+    # Each row's lags refer to the file's previous rows; on the grid they follow their row, and a
+    # grid position without a frame (NaN) restarts the draws' chain there.
+    lag_covariance = getattr(poses, "lag_covariance", None)
+    lag_covariance = None if lag_covariance is None else on_grid(lag_covariance, grid, np.nan)
+    draws, uncertainty = noise_draws(joints, measured, covariance, grid.dt, config, lag_covariance)
     samples = []
     for k, noise in enumerate(draws):
         samples.append(recording_metrics(joints + noise, measured, poses.hands, grid, spans, config, tremor))

@@ -4,34 +4,140 @@ interval is the spread of those draws placed around the estimate.
 
 The noise of each joint at each frame is drawn
 - from the marginal covariance of that joint at that frame, where the Poses carries it (the
-  factor graph's, EstimatorConfig.compute_covariance), or
+  factor graph's, EstimatorConfig.compute_covariance), and, where it also carries the lag
+  covariances (each joint's cross-covariance with itself 1 and 2 frames earlier), correlated
+  across frames as they say: the Gaussian Markov process of order 2 with those moments
+  (:func:`markov_chain`); or
 - without covariances, from white Gaussian noise of the size that the joint's own trajectory
   shows: the Savitzky-Golay residual, corrected for the fit's share of the noise
-  (trajectory.estimated_noise_sigma), one sigma per hand and joint.
-Draws are independent across frames (the marginals say nothing of correlations in time).
+  (trajectory.estimated_noise_sigma), one sigma per hand and joint, independent across frames.
+
+Why correlated draws: a smoothed estimate's error is strongly correlated in time, and white
+draws of its marginals put their noise at high frequencies where the estimate has none, so the
+intervals of path length, speed and jerk miss the truth (docs/kinematics.md, "Confidence
+intervals"). The posterior of a smoother with a second-difference (constant-velocity) prior has
+a precision that is banded, two frames either side, for one joint: it is exactly Markov of
+order 2 in time, so a chain that matches lags 0, 1 and 2 reproduces its whole correlation.
 
 Interval: the basic bootstrap [2 v - q_hi, 2 v - q_lo], v the estimate and q_lo, q_hi the
 (1 -/+ confidence)/2 quantiles of the draws (Davison & Hinkley, Bootstrap Methods 1997, eq. 5.6).
 Noise biases metrics such as path length and peak speed upwards; the draws add the same bias a
 second time, so reflecting them about the estimate removes it to first order. Caveats: metrics
 of high derivatives (rms_jerk, ldlj) at millimetre noise are dominated by a bias that is not
-linear in the noise and no interval corrects; and for a smoothed estimate, whose own error is
-correlated in time, white draws overstate the bias, so intervals sit somewhat low there.
+linear in the noise and no interval corrects; and a smoother's own bias (its error is not
+zero-mean where the motion's acceleration is large against its prior) is in no draw.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
-from .config import KinematicsConfig
+from .config import KinematicsConfig, KinematicsError
 from .trajectory import estimated_noise_sigma
 
 
+# A conditional covariance whose smallest eigenvalue lies below -PSD_TOLERANCE times the trace of
+# the joint's marginal is not rounding: that step falls back to a lower order.
+PSD_TOLERANCE = 1e-6
+
+
+@dataclass(frozen=True)
+class MarkovChain:
+    """Draws of e_n given e_{n-2}, e_{n-1}: e_n = gain[n] (e_{n-2}, e_{n-1}) + factor[n] z_n, z_n
+    standard normal. gain: [N, H, J, 3, 6] (zero where a lower order is used); factor:
+    [N, H, J, 3, 3] of the conditional covariance; order: [N, H, J] 0, 1 or 2 (the previous grid
+    positions each step conditions on)."""
+
+    gain: np.ndarray
+    factor: np.ndarray
+    order: np.ndarray
+
+    def draw(self, normals: np.ndarray) -> np.ndarray:
+        """[R, N, H, J, 3] the chain driven by ``normals`` [R, N, H, J, 3] (overwritten)."""
+        draws = normals
+        past = np.zeros((*normals.shape[:1], *normals.shape[2:-1], 6))  # [R, H, J, 6]: (e_{n-2}, e_{n-1})
+        for n in range(draws.shape[1]):
+            drawn = np.einsum("hjab,rhjb->rhja", self.gain[n], past) + np.einsum("hjab,rhjb->rhja", self.factor[n], draws[:, n])
+            draws[:, n] = drawn
+            past = np.concatenate([past[..., 3:], drawn], axis=-1)
+        return draws
+
+
+def _symmetric(matrix: np.ndarray) -> np.ndarray:
+    return (matrix + np.swapaxes(matrix, -1, -2)) / 2
+
+
+def _previous(values: np.ndarray, fill) -> np.ndarray:
+    """``values`` [N, ...] shifted one grid position later: out[n] = values[n - 1], ``fill`` at 0."""
+    out = np.empty_like(values)
+    out[0] = fill
+    out[1:] = values[:-1]
+    return out
+
+
+def _conditional(past: np.ndarray, cross: np.ndarray, marginal: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The Gaussian conditional of e given the past: gain = cross past^+, covariance = marginal -
+    gain cross^T, and its factor; over any leading dimensions [...]. past: [..., d, d] the
+    covariance of the past p; cross: [..., 3, d] = E[e p^T]; marginal: [..., 3, 3]. Returns gain
+    [..., 3, d], factor [..., 3, 3] and whether the past's and the conditional covariances are
+    PSD [...] (up to PSD_TOLERANCE; the small negative eigenvalues of rounding are clipped)."""
+    values, vectors = np.linalg.eigh(_symmetric(past))
+    # The pseudo-inverse: a smoothed estimate's errors one frame apart are nearly collinear.
+    cutoff = 1e-12 * np.max(np.abs(values), axis=-1, keepdims=True)
+    inverse_values = np.where(values > cutoff, 1.0 / np.where(values > cutoff, values, 1.0), 0.0)
+    gain = cross @ (vectors * inverse_values[..., None, :]) @ np.swapaxes(vectors, -1, -2)
+    covariance = _symmetric(marginal - gain @ np.swapaxes(cross, -1, -2))
+    c_values, c_vectors = np.linalg.eigh(covariance)
+    scale = np.trace(marginal, axis1=-2, axis2=-1)
+    psd = (c_values[..., 0] >= -PSD_TOLERANCE * scale) & np.all(values >= -PSD_TOLERANCE * scale[..., None], axis=-1)
+    return gain, c_vectors * np.sqrt(np.clip(c_values, 0.0, None))[..., None, :], psd
+
+
+def markov_chain(covariance: np.ndarray, lag_covariance: np.ndarray, usable: np.ndarray, factor: np.ndarray) -> MarkovChain:
+    """The Gaussian Markov chain of order 2 whose lag 0, 1, 2 moments are the given ones.
+
+    covariance: [N, H, J, 3, 3] m^2; lag_covariance: [N, H, J, 2, 3, 3] m^2, [n, h, j, l - 1] =
+    E[e_n e_{n-l}^T] on the grid (NaN where unknown); usable: [N, H, J] the positions drawn from
+    their covariance; factor: [N, H, J, 3, 3] the marginal draw of each position (order 0).
+
+    A step conditions on the previous two grid positions where both are usable and the lags are
+    known, on the previous one where only it is, and on none (a restart) otherwise: at a gap, a
+    grid position without a frame (the file's previous row is not the previous grid position, so
+    its lags are not ours), or a chain start. Where the conditional covariance is not PSD
+    (inconsistent moments, e.g. at the seams of blended windows) the step falls back to a lower
+    order. Order 2 also needs the previous step to have used order 1 or more: only then do the
+    draws' (e_{n-2}, e_{n-1}) have the joint covariance that the conditional assumes."""
+    marginal = _symmetric(np.where(usable[..., None, None], covariance, 0.0))
+    lag1, lag2 = lag_covariance[..., 0, :, :], lag_covariance[..., 1, :, :]
+    finite = lambda array: np.all(np.isfinite(array), axis=(-2, -1))  # noqa: E731
+    one = usable & _previous(usable, False) & finite(lag1)
+    two = one & _previous(one, False) & finite(lag2)
+    lag1 = np.where(one[..., None, None], lag1, 0.0)
+    lag2 = np.where(two[..., None, None], lag2, 0.0)
+    before = _previous(marginal, 0.0)  # [n] the covariance of e_{n-1}
+    gain1, factor1, psd1 = _conditional(before, lag1, marginal)
+    between = _previous(lag1, 0.0)  # [n] E[e_{n-1} e_{n-2}^T]
+    past = np.block([[_previous(before, 0.0), np.swapaxes(between, -1, -2)], [between, before]])  # of (e_{n-2}, e_{n-1})
+    gain2, factor2, psd2 = _conditional(past, np.concatenate([lag2, lag1], axis=-1), marginal)
+    order = np.zeros(usable.shape, dtype=np.int8)
+    for n in range(len(order)):
+        previous = order[n - 1] if n > 0 else 0
+        order[n] = np.where(two[n] & psd2[n] & (previous >= 1), 2, np.where(one[n] & psd1[n], 1, 0))
+    first, second = (order == 1)[..., None, None], (order == 2)[..., None, None]
+    gain = np.where(second, gain2, np.concatenate([np.zeros_like(gain1), np.where(first, gain1, 0.0)], axis=-1))
+    return MarkovChain(gain, np.where(second, factor2, np.where(first, factor1, factor)), order)
+
+
 def noise_draws(
-    joints: np.ndarray, measured: np.ndarray, covariance: np.ndarray | None, dt: float, config: KinematicsConfig
-) -> tuple[list[np.ndarray], str]:
-    """``config.resamples`` noise arrays [N, H, 21, 3] m, and one line saying where they come
-    from. joints: [N, H, 21, 3]; measured: [N, H, 21]; covariance: [N, H, 21, 3, 3] m^2 or None."""
+    joints: np.ndarray, measured: np.ndarray, covariance: np.ndarray | None, dt: float, config: KinematicsConfig,
+    lag_covariance: np.ndarray | None = None,
+) -> tuple[list[np.ndarray], str]:  # fmt: skip
+    """``config.resamples`` noise arrays [N, H, J, 3] m (J joints, 21), and one line saying where
+    they come from. joints: [N, H, J, 3]; measured: [N, H, J]; covariance: [N, H, J, 3, 3] m^2 or
+    None; lag_covariance: [N, H, J, 2, 3, 3] m^2, [n, h, j, l - 1] = E[e_n e_{n-l}^T], or None
+    (draws independent across frames)."""
     rng = np.random.default_rng(config.seed)
     N, H, J, _ = joints.shape
     factor = np.zeros((N, H, J, 3, 3))
@@ -46,7 +152,17 @@ def noise_draws(
     for h, j in zip(*np.nonzero(np.any(fallback, axis=0))):
         sigma = estimated_noise_sigma(joints[:, h, j], measured[:, h, j], dt, config)
         factor[fallback[:, h, j], h, j] = sigma * np.eye(3)
-    draws = [np.einsum("nhjab,nhjb->nhja", factor, rng.standard_normal((N, H, J, 3))) for _ in range(config.resamples)]
+    chain = None
+    if lag_covariance is not None and np.any(from_covariance):
+        if lag_covariance.shape != (N, H, J, 2, 3, 3):
+            raise KinematicsError(f"lag_covariance must have shape [T, H, 21, 2, 3, 3] = {(N, H, J, 2, 3, 3)} on the grid, got {lag_covariance.shape}")
+        chain = markov_chain(covariance, lag_covariance, from_covariance, factor)
+        chain = chain if np.any(chain.order > 0) else None
+    if chain is None:
+        draws = [np.einsum("nhjab,nhjb->nhja", factor, rng.standard_normal((N, H, J, 3))) for _ in range(config.resamples)]
+    else:
+        draws = list(chain.draw(np.stack([rng.standard_normal((N, H, J, 3)) for _ in range(config.resamples)])))
+    source = "the marginal covariances" if chain is None else "the marginal covariances, correlated across frames as their lag covariances say"
     if config.resamples == 0:
         how = "no confidence intervals (resamples = 0)"
     elif covariance is None:
@@ -55,12 +171,9 @@ def noise_draws(
             "Savitzky-Golay residual (the file has no covariances)"
         )
     elif np.all(from_covariance == measured):
-        how = f"confidence intervals from {config.resamples} draws of the marginal covariances"
+        how = f"confidence intervals from {config.resamples} draws of {source}"
     else:
-        how = (
-            f"confidence intervals from {config.resamples} draws of the marginal covariances, and of the residual's "
-            "noise where a joint has none"
-        )
+        how = f"confidence intervals from {config.resamples} draws of {source}, and of the residual's noise where a joint has none"
     return draws, how
 
 

@@ -1,0 +1,227 @@
+"""Noise draws correlated in time, from the marginal and lag covariances (a Gaussian Markov chain
+of order 2): they reproduce the given moments, the whole correlation of a second-difference
+smoother's posterior, restart where the moments stop, and make intervals of a smoothed estimate
+cover the truth where white draws of its marginals do not."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from kinematic_scenes import hand_poses, reaches
+
+from handgraph.estimators.kinematics import KinematicsConfig, kinematics
+from handgraph.estimators.kinematics.trajectory import on_grid, time_grid
+from handgraph.estimators.kinematics.uncertainty import markov_chain, noise_draws
+
+DT = 1 / 30
+
+
+def _second_difference(T: int) -> np.ndarray:
+    """[T - 2, T] the second-difference operator D2."""
+    return np.diff(np.eye(T), 2, axis=0)
+
+
+def _smoother_posterior(information: np.ndarray, q: float) -> np.ndarray:
+    """[3T, 3T] the dense posterior covariance of a constant-velocity smoother of one joint:
+    precision = the per-frame measurement information (information [T, 3, 3], block diagonal)
+    + q^-1 D2^T D2 per axis."""
+    T = len(information)
+    precision = np.kron(_second_difference(T).T @ _second_difference(T), np.eye(3)) / q
+    for t in range(T):
+        precision[3 * t : 3 * t + 3, 3 * t : 3 * t + 3] += information[t]
+    return np.linalg.inv(precision)
+
+
+def _moments(dense: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Of a dense covariance [3T, 3T]: the marginals [T, 3, 3] and the lags [T, 2, 3, 3]
+    ([t, l - 1] = E[e_t e_{t-l}^T], NaN where t < l)."""
+    T = len(dense) // 3
+    blocks = dense.reshape(T, 3, T, 3).transpose(0, 2, 1, 3)  # [t, s] = E[e_t e_s^T]
+    lags = np.full((T, 2, 3, 3), np.nan)
+    for lag in (1, 2):
+        lags[lag:, lag - 1] = blocks[np.arange(lag, T), np.arange(T - lag)]
+    return blocks[np.arange(T), np.arange(T)].copy(), lags
+
+
+def _draws_of(denses: list[np.ndarray], resamples: int, seed: int = 0) -> np.ndarray:
+    """[R, T, J, 3] draws of J joints (one hand), joint j from the moments of denses[j]."""
+    moments = [_moments(dense) for dense in denses]
+    covariance = np.stack([c for c, _ in moments], axis=1)[:, None]  # [T, 1, J, 3, 3]
+    lags = np.stack([lag for _, lag in moments], axis=1)[:, None]  # [T, 1, J, 2, 3, 3]
+    T, _, J = covariance.shape[:3]
+    draws, how = noise_draws(
+        np.zeros((T, 1, J, 3)), np.ones((T, 1, J), bool), covariance, DT, KinematicsConfig(resamples=resamples, seed=seed), lags
+    )  # fmt: skip
+    assert how == f"confidence intervals from {resamples} draws of the marginal covariances, correlated across frames as their lag covariances say"
+    return np.stack(draws)[:, :, 0]
+
+
+def _correlation_error(draws: np.ndarray, dense: np.ndarray) -> np.ndarray:
+    """[T, T] the largest difference, over the 3x3 block, between the draws' sample covariance
+    (draws [R, T, 3]) and ``dense``, in units of the two marginal sigmas (a correlation)."""
+    T = draws.shape[1]
+    flat = draws.reshape(len(draws), -1)
+    sigma = np.sqrt(np.diag(dense))
+    error = np.abs(flat.T @ flat / len(flat) - dense) / np.outer(sigma, sigma)
+    return error.reshape(T, 3, T, 3).max(axis=(1, 3))
+
+
+def _lag_mask(T: int, lags) -> np.ndarray:
+    distance = np.abs(np.subtract.outer(np.arange(T), np.arange(T)))
+    return np.isin(distance, list(lags))
+
+
+def test_the_draws_have_the_given_covariances_at_lags_0_1_2():
+    rng = np.random.default_rng(3)
+    T, J = 14, 4
+    # Any Gaussian process, its sigma growing along the recording: non-stationary, not Markov.
+    denses = []
+    for _ in range(J):
+        factor = rng.normal(size=(3 * T, 3 * T)) * np.repeat(np.linspace(0.5, 2.0, T), 3)[:, None] * 1e-3
+        denses.append(factor @ factor.T)
+    draws = _draws_of(denses, resamples=20000)
+    for j, dense in enumerate(denses):
+        error = _correlation_error(draws[:, :, j], dense)
+        assert np.all(error[_lag_mask(T, (0, 1, 2))] < 0.05), (j, error.max())
+
+
+def test_a_smoothers_posterior_is_reproduced_at_every_lag():
+    rng = np.random.default_rng(4)
+    T, J = 36, 3
+    denses = []
+    for _ in range(J):
+        # Measurement information that changes along the recording and couples the axes.
+        noise = rng.normal(size=(T, 3, 3))
+        information = (noise @ np.swapaxes(noise, -1, -2) + np.eye(3)) / 0.002**2 * np.linspace(0.2, 3.0, T)[:, None, None]
+        denses.append(_smoother_posterior(information, q=1e-9))
+    draws = _draws_of(denses, resamples=20000)
+    far = _lag_mask(T, range(3, 11))
+    for j, dense in enumerate(denses):
+        sigma = np.sqrt(np.diag(dense))
+        correlation = (np.abs(dense) / np.outer(sigma, sigma)).reshape(T, 3, T, 3).max(axis=(1, 3))
+        assert np.median(correlation[far]) > 0.5  # white draws, zero there, would be far off
+        error = _correlation_error(draws[:, :, j], dense)
+        assert np.all(error[far] < 0.05), (j, error[far].max())
+
+
+def _stationary_moments(T: int, J: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """Marginals [T, 1, J, 3, 3] and lags [T, 1, J, 2, 3, 3] of a smoother with equal
+    measurements, for chain-structure tests."""
+    covariance, lags = _moments(_smoother_posterior(np.broadcast_to(np.eye(3) / 0.002**2, (T, 3, 3)), q=1e-6))
+    return (np.broadcast_to(covariance[:, None, None], (T, 1, J, 3, 3)).copy(),
+            np.broadcast_to(lags[:, None, None], (T, 1, J, 2, 3, 3)).copy())  # fmt: skip
+
+
+def _order(covariance, lags, usable) -> np.ndarray:
+    """[T] the order of the chain of joint 0 at each grid position."""
+    return markov_chain(covariance, lags, usable, np.zeros((*usable.shape, 3, 3))).order[:, 0, 0]
+
+
+def test_the_chain_restarts_at_gaps_and_unknown_lags():
+    T = 12
+    covariance, lags = _stationary_moments(T)
+    usable = np.ones((T, 1, 1), bool)
+    assert _order(covariance, lags, usable).tolist() == [0, 1] + [2] * 10
+    usable[5] = False  # a gap
+    lags[9, 0, 0, 1] = np.nan  # the lag-2 block unknown (the row two earlier lacks the hand)
+    assert _order(covariance, lags, usable).tolist() == [0, 1, 2, 2, 2, 0, 0, 1, 2, 1, 2, 2]
+
+
+def test_inconsistent_moments_fall_back_to_a_lower_order():
+    T = 10
+    covariance, lags = _stationary_moments(T)
+    lags[6, 0, 0, 0] = 1.5 * covariance[6, 0, 0]  # a lag-1 correlation of 1.5: no covariance has it
+    usable = np.ones((T, 1, 1), bool)
+    order = _order(covariance, lags, usable)
+    assert order.tolist() == [0, 1, 2, 2, 2, 2, 0, 1, 2, 2]
+    draws, _ = noise_draws(np.zeros((T, 1, 1, 3)), usable, covariance, DT, KinematicsConfig(resamples=4000), lags)
+    draws = np.stack(draws)[:, :, 0, 0]  # [R, T, 3]
+    assert np.all(np.isfinite(draws))
+    # Every position keeps its marginal, the restarted one too.
+    variance = np.einsum("rta,rta->ta", draws, draws) / len(draws)
+    expected = np.diagonal(covariance[:, 0, 0], axis1=-2, axis2=-1)
+    assert variance == pytest.approx(expected, rel=0.1)
+
+
+def test_a_frame_missing_from_the_file_restarts_the_chain_on_the_grid():
+    frames = np.array([0, 1, 2, 3, 4, 6, 7, 8, 9])  # frame 5 missing: row 5's lags refer to frames 4 and 3
+    covariance, lags = _stationary_moments(len(frames))
+    grid = time_grid(frames, frames * DT, min_frames=3)
+    on = on_grid(covariance, grid, np.nan), on_grid(lags, grid, np.nan)
+    usable = on_grid(np.ones((len(frames), 1, 1), bool), grid, False)
+    assert _order(*on, usable).tolist() == [0, 1, 2, 2, 2, 0, 0, 1, 2, 2]
+
+
+def test_kinematics_draws_from_the_lag_covariances_of_its_poses():
+    path = reaches(1, 30.0, rest_s=0.3)
+    covariance, lags = _stationary_moments(len(path), J=21)
+    poses = hand_poses(path, covariance=covariance)
+    poses.lag_covariance = lags  # the field another branch adds to Poses
+    result = kinematics(poses, KinematicsConfig(resamples=10))
+    assert result.uncertainty == (
+        "confidence intervals from 10 draws of the marginal covariances, correlated across frames as their lag covariances say"
+    )
+    white = kinematics(hand_poses(path, covariance=covariance), KinematicsConfig(resamples=10))
+    assert white.uncertainty == "confidence intervals from 10 draws of the marginal covariances"
+
+
+# Coverage on a smoothed estimate. The smoother's prior: second differences of sd sqrt(Q) per
+# frame, 2 mm, an acceleration of 1.8 m/s^2 at 30 fps, about the reaches' peak (5.77 D / T^2 =
+# 1.73 m/s^2): a prior much tighter than that would pull the estimate off the truth where the
+# hand accelerates (a bias no interval of the noise holds), one much looser would barely smooth.
+SIGMA, Q = 0.002, 4e-6
+COVERED = ("path_length", "mean_speed", "rms_jerk")
+
+
+def _wrist_path() -> np.ndarray:
+    """[126, 3] three reaches with a sideways and vertical sway."""
+    path = reaches(3, 30.0, rest_s=0.3)
+    t = np.arange(len(path)) / 30.0
+    return path + 0.03 * np.stack([0 * t, np.sin(1.3 * t), np.cos(0.9 * t)], axis=1)
+
+
+def _wrist(result, metric):
+    return next(r for r in result.rows if r.metric == metric and r.point == "wrist" and r.hand == "right")
+
+
+def _smoothed_coverage(seeds: int, resamples: int) -> dict[str, dict[str, float]]:
+    """{"correlated" | "white": {metric: share of seeds whose interval holds the truth}}: every
+    joint measured with white noise of SIGMA, smoothed by the dense constant-velocity smoother,
+    its intervals from draws of the smoother's posterior with and without its lag covariances."""
+    truth = hand_poses(_wrist_path())
+    T = len(truth)
+    posterior = np.linalg.inv(np.eye(T) / SIGMA**2 + _second_difference(T).T @ _second_difference(T) / Q)  # per axis
+    covariance = np.broadcast_to(np.diag(posterior)[:, None, None, None, None] * np.eye(3), (T, 1, 21, 3, 3)).copy()
+    lags = np.full((T, 1, 21, 2, 3, 3), np.nan)
+    for lag in (1, 2):
+        lags[lag:, :, :, lag - 1] = np.diagonal(posterior, -lag)[:, None, None, None, None] * np.eye(3)
+    true = kinematics(truth, KinematicsConfig(resamples=0))
+    hits = {kind: dict.fromkeys(COVERED, 0) for kind in ("correlated", "white")}
+    for seed in range(seeds):
+        measured = truth.joints + np.random.default_rng(2000 + seed).normal(0.0, SIGMA, truth.joints.shape)
+        estimate = (posterior @ measured.reshape(T, -1) / SIGMA**2).reshape(measured.shape)
+        for kind in hits:
+            poses = hand_poses(estimate[:, 0, 0], covariance=covariance)
+            poses.joints[:] = estimate
+            if kind == "correlated":
+                poses.lag_covariance = lags
+            result = kinematics(poses, KinematicsConfig(resamples=resamples, seed=seed))
+            for metric in COVERED:
+                row = _wrist(result, metric)
+                hits[kind][metric] += row.ci_low <= _wrist(true, metric).value <= row.ci_high
+    return {kind: {metric: count / seeds for metric, count in shares.items()} for kind, shares in hits.items()}
+
+
+def test_correlated_draws_cover_a_smoothed_estimates_truth():
+    coverage = _smoothed_coverage(seeds=8, resamples=30)
+    assert all(share >= 0.6 for share in coverage["correlated"].values()), coverage
+    # White draws of the same marginals miss path length and speed (their noise sits at high frequencies).
+    for metric in ("path_length", "mean_speed"):
+        assert coverage["white"][metric] < coverage["correlated"][metric], coverage
+
+
+@pytest.mark.slow
+def test_correlated_draws_cover_a_smoothed_estimates_truth_at_their_nominal_rate():
+    coverage = _smoothed_coverage(seeds=100, resamples=100)
+    assert all(0.85 <= share <= 1.0 for share in coverage["correlated"].values()), coverage
+    assert coverage["white"]["path_length"] <= 0.7 and coverage["white"]["mean_speed"] <= 0.7, coverage
