@@ -70,3 +70,49 @@ def from_speed(knots: list[tuple[float, float]], fps: float, smoothing_s: float 
     speed = gaussian_filter1d(np.interp(t, times, speeds), smoothing_s * fps, mode="nearest")
     x = np.concatenate([[0.0], np.cumsum((speed[1:] + speed[:-1]) / 2) / fps])
     return np.stack([x, np.zeros_like(x), np.zeros_like(x)], axis=1)
+
+
+def smoother_posterior(information: np.ndarray, q: float) -> np.ndarray:
+    """[3T, 3T] the dense posterior covariance, m^2, of a constant-velocity smoother of one joint
+    (rows 3t..3t+2: frame t): precision = the per-frame measurement information (information
+    [T, 3, 3] 1/m^2, block diagonal) + q^-1 D2^T D2 per axis, D2 the second-difference operator
+    [T - 2, T] and q the variance of a second difference, m^2."""
+    T = len(information)
+    second_difference = np.diff(np.eye(T), 2, axis=0)
+    precision = np.kron(second_difference.T @ second_difference, np.eye(3)) / q
+    for t in range(T):
+        precision[3 * t : 3 * t + 3, 3 * t : 3 * t + 3] += information[t]
+    return np.linalg.inv(precision)
+
+
+def posterior_moments(dense: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Of a dense covariance [3T, 3T]: the marginals [T, 3, 3] and the lag covariances
+    [T, 2, 3, 3] ([t, l - 1] = E[e_t e_{t-l}^T], NaN where t < l), as Poses carries them."""
+    T = len(dense) // 3
+    blocks = dense.reshape(T, 3, T, 3).transpose(0, 2, 1, 3)  # [t, s] = E[e_t e_s^T]
+    lags = np.full((T, 2, 3, 3), np.nan)
+    for lag in (1, 2):
+        lags[lag:, lag - 1] = blocks[np.arange(lag, T), np.arange(T - lag)]
+    return blocks[np.arange(T), np.arange(T)].copy(), lags
+
+
+def smoothed(truth: Poses, sigma: float, q: float, seed: int | None) -> Poses:
+    """``truth`` measured with white noise of ``sigma`` m per axis and smoothed, every joint, by
+    the dense constant-velocity smoother (smoother_posterior): the posterior mean, with its
+    marginal covariances and, as the attribute ``lag_covariance``, its lag covariances. Seed
+    None: the truth itself smoothed, whose offset from the truth is the smoother's bias."""
+    T, H, J, _ = truth.joints.shape
+    dense = smoother_posterior(np.broadcast_to(np.eye(3) / sigma**2, (T, 3, 3)), q)
+    covariance, lags = posterior_moments(dense)
+    measured = truth.joints.copy()
+    if seed is not None:
+        measured += np.random.default_rng(seed).normal(0.0, sigma, truth.joints.shape)
+    per_joint = measured.transpose(1, 2, 0, 3).reshape(H * J, 3 * T)  # [H J, 3T]
+    mean = (per_joint @ dense.T / sigma**2).reshape(H, J, T, 3).transpose(2, 0, 1, 3)
+    poses = Poses(
+        frames=truth.frames, times=truth.times, joints=mean, valid=truth.valid, views=truth.views,
+        reprojection_error=truth.reprojection_error, hands=truth.hands,
+        covariance=np.broadcast_to(covariance[:, None, None], (T, H, J, 3, 3)).copy(),
+    )  # fmt: skip
+    poses.lag_covariance = np.broadcast_to(lags[:, None, None], (T, H, J, 2, 3, 3)).copy()
+    return poses

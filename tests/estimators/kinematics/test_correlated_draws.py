@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from kinematic_scenes import hand_poses, reaches
+from kinematic_scenes import hand_poses, posterior_moments, reaches, smoothed, smoother_posterior
 
 from handgraph.estimators.kinematics import KinematicsConfig, kinematics
 from handgraph.estimators.kinematics.trajectory import on_grid, time_grid
@@ -16,36 +16,9 @@ from handgraph.estimators.kinematics.uncertainty import markov_chain, noise_draw
 DT = 1 / 30
 
 
-def _second_difference(T: int) -> np.ndarray:
-    """[T - 2, T] the second-difference operator D2."""
-    return np.diff(np.eye(T), 2, axis=0)
-
-
-def _smoother_posterior(information: np.ndarray, q: float) -> np.ndarray:
-    """[3T, 3T] the dense posterior covariance of a constant-velocity smoother of one joint:
-    precision = the per-frame measurement information (information [T, 3, 3], block diagonal)
-    + q^-1 D2^T D2 per axis."""
-    T = len(information)
-    precision = np.kron(_second_difference(T).T @ _second_difference(T), np.eye(3)) / q
-    for t in range(T):
-        precision[3 * t : 3 * t + 3, 3 * t : 3 * t + 3] += information[t]
-    return np.linalg.inv(precision)
-
-
-def _moments(dense: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Of a dense covariance [3T, 3T]: the marginals [T, 3, 3] and the lags [T, 2, 3, 3]
-    ([t, l - 1] = E[e_t e_{t-l}^T], NaN where t < l)."""
-    T = len(dense) // 3
-    blocks = dense.reshape(T, 3, T, 3).transpose(0, 2, 1, 3)  # [t, s] = E[e_t e_s^T]
-    lags = np.full((T, 2, 3, 3), np.nan)
-    for lag in (1, 2):
-        lags[lag:, lag - 1] = blocks[np.arange(lag, T), np.arange(T - lag)]
-    return blocks[np.arange(T), np.arange(T)].copy(), lags
-
-
 def _draws_of(denses: list[np.ndarray], resamples: int, seed: int = 0) -> np.ndarray:
     """[R, T, J, 3] draws of J joints (one hand), joint j from the moments of denses[j]."""
-    moments = [_moments(dense) for dense in denses]
+    moments = [posterior_moments(dense) for dense in denses]
     covariance = np.stack([c for c, _ in moments], axis=1)[:, None]  # [T, 1, J, 3, 3]
     lags = np.stack([lag for _, lag in moments], axis=1)[:, None]  # [T, 1, J, 2, 3, 3]
     T, _, J = covariance.shape[:3]
@@ -93,7 +66,7 @@ def test_a_smoothers_posterior_is_reproduced_at_every_lag():
         # Measurement information that changes along the recording and couples the axes.
         noise = rng.normal(size=(T, 3, 3))
         information = (noise @ np.swapaxes(noise, -1, -2) + np.eye(3)) / 0.002**2 * np.linspace(0.2, 3.0, T)[:, None, None]
-        denses.append(_smoother_posterior(information, q=1e-9))
+        denses.append(smoother_posterior(information, q=1e-9))
     draws = _draws_of(denses, resamples=20000)
     far = _lag_mask(T, range(3, 11))
     for j, dense in enumerate(denses):
@@ -107,7 +80,7 @@ def test_a_smoothers_posterior_is_reproduced_at_every_lag():
 def _stationary_moments(T: int, J: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """Marginals [T, 1, J, 3, 3] and lags [T, 1, J, 2, 3, 3] of a smoother with equal
     measurements, for chain-structure tests."""
-    covariance, lags = _moments(_smoother_posterior(np.broadcast_to(np.eye(3) / 0.002**2, (T, 3, 3)), q=1e-6))
+    covariance, lags = posterior_moments(smoother_posterior(np.broadcast_to(np.eye(3) / 0.002**2, (T, 3, 3)), q=1e-6))
     return (np.broadcast_to(covariance[:, None, None], (T, 1, J, 3, 3)).copy(),
             np.broadcast_to(lags[:, None, None], (T, 1, J, 2, 3, 3)).copy())  # fmt: skip
 
@@ -173,47 +146,39 @@ SIGMA, Q = 0.002, 4e-6
 COVERED = ("path_length", "mean_speed", "rms_jerk")
 
 
-def _wrist_path() -> np.ndarray:
+def wrist_path() -> np.ndarray:
     """[126, 3] three reaches with a sideways and vertical sway."""
     path = reaches(3, 30.0, rest_s=0.3)
     t = np.arange(len(path)) / 30.0
     return path + 0.03 * np.stack([0 * t, np.sin(1.3 * t), np.cos(0.9 * t)], axis=1)
 
 
-def _wrist(result, metric):
+def wrist_row(result, metric):
     return next(r for r in result.rows if r.metric == metric and r.point == "wrist" and r.hand == "right")
 
 
-def _smoothed_coverage(seeds: int, resamples: int) -> dict[str, dict[str, float]]:
+def smoothed_coverage(seeds: int, resamples: int) -> dict[str, dict[str, float]]:
     """{"correlated" | "white": {metric: share of seeds whose interval holds the truth}}: every
-    joint measured with white noise of SIGMA, smoothed by the dense constant-velocity smoother,
-    its intervals from draws of the smoother's posterior with and without its lag covariances."""
-    truth = hand_poses(_wrist_path())
-    T = len(truth)
-    posterior = np.linalg.inv(np.eye(T) / SIGMA**2 + _second_difference(T).T @ _second_difference(T) / Q)  # per axis
-    covariance = np.broadcast_to(np.diag(posterior)[:, None, None, None, None] * np.eye(3), (T, 1, 21, 3, 3)).copy()
-    lags = np.full((T, 1, 21, 2, 3, 3), np.nan)
-    for lag in (1, 2):
-        lags[lag:, :, :, lag - 1] = np.diagonal(posterior, -lag)[:, None, None, None, None] * np.eye(3)
+    joint measured with white noise of SIGMA and smoothed by the dense constant-velocity smoother
+    (kinematic_scenes.smoothed), its intervals from draws of the smoother's posterior with its
+    lag covariances and without them (white draws of the same marginals)."""
+    truth = hand_poses(wrist_path())
     true = kinematics(truth, KinematicsConfig(resamples=0))
     hits = {kind: dict.fromkeys(COVERED, 0) for kind in ("correlated", "white")}
     for seed in range(seeds):
-        measured = truth.joints + np.random.default_rng(2000 + seed).normal(0.0, SIGMA, truth.joints.shape)
-        estimate = (posterior @ measured.reshape(T, -1) / SIGMA**2).reshape(measured.shape)
+        estimate = smoothed(truth, SIGMA, Q, seed=2000 + seed)
         for kind in hits:
-            poses = hand_poses(estimate[:, 0, 0], covariance=covariance)
-            poses.joints[:] = estimate
-            if kind == "correlated":
-                poses.lag_covariance = lags
-            result = kinematics(poses, KinematicsConfig(resamples=resamples, seed=seed))
+            if kind == "white":
+                estimate.lag_covariance = None
+            result = kinematics(estimate, KinematicsConfig(resamples=resamples, seed=seed))
             for metric in COVERED:
-                row = _wrist(result, metric)
-                hits[kind][metric] += row.ci_low <= _wrist(true, metric).value <= row.ci_high
+                row = wrist_row(result, metric)
+                hits[kind][metric] += row.ci_low <= wrist_row(true, metric).value <= row.ci_high
     return {kind: {metric: count / seeds for metric, count in shares.items()} for kind, shares in hits.items()}
 
 
 def test_correlated_draws_cover_a_smoothed_estimates_truth():
-    coverage = _smoothed_coverage(seeds=8, resamples=30)
+    coverage = smoothed_coverage(seeds=8, resamples=30)
     assert all(share >= 0.6 for share in coverage["correlated"].values()), coverage
     # White draws of the same marginals miss path length and speed (their noise sits at high frequencies).
     for metric in ("path_length", "mean_speed"):
@@ -222,6 +187,6 @@ def test_correlated_draws_cover_a_smoothed_estimates_truth():
 
 @pytest.mark.slow
 def test_correlated_draws_cover_a_smoothed_estimates_truth_at_their_nominal_rate():
-    coverage = _smoothed_coverage(seeds=100, resamples=100)
+    coverage = smoothed_coverage(seeds=100, resamples=100)
     assert all(0.85 <= share <= 1.0 for share in coverage["correlated"].values()), coverage
     assert coverage["white"]["path_length"] <= 0.7 and coverage["white"]["mean_speed"] <= 0.7, coverage

@@ -1,0 +1,89 @@
+"""What the confidence intervals' noise draws cost when they follow the lag covariances (a Gaussian
+Markov chain of order 2, estimators/kinematics/uncertainty.py) against white draws of the same
+marginals, side by side in one process (docs/benchmarks.md, "Motion metrics: noise draws
+correlated in time").
+
+    python bench/correlated_draws.py                 # ~2 minutes on 2 cores
+    python bench/correlated_draws.py --frames 300 --resamples 30
+
+The scene: two hands doing minimum-jerk reaches, every joint measured with 2 mm white noise and
+smoothed by the dense constant-velocity smoother of the tests (kinematic_scenes.smoothed), which
+gives the marginal and lag covariances. Timed: noise_draws alone (best of --repeat), then the
+whole kinematics() (the metrics of the estimate and of every draw), once each. Then the
+smoother's bias behind the coverage test's choice of q: the wrist metrics of the test's
+noiseless reaches smoothed, minus the truth's, for q around the test's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests" / "estimators" / "kinematics"))
+from kinematic_scenes import hand_poses, reaches, smoothed  # noqa: E402
+from test_correlated_draws import COVERED, Q, SIGMA, wrist_path, wrist_row  # noqa: E402
+
+from handgraph.estimators.kinematics import KinematicsConfig, kinematics  # noqa: E402
+from handgraph.estimators.kinematics.trajectory import on_grid, poses_on_grid  # noqa: E402
+from handgraph.estimators.kinematics.uncertainty import noise_draws  # noqa: E402
+
+
+def scene(frames: int):
+    """Two smoothed hands over ``frames`` frames, with their covariances and lag covariances."""
+    path = reaches(int(np.ceil(frames / 39)) + 1, 30.0, rest_s=0.3)[:frames]
+    wrists = np.stack([path, path[::-1] + [0.0, 0.3, 0.0]], axis=1)  # [T, 2, 3]
+    return smoothed(hand_poses(wrists), SIGMA, Q, seed=1)
+
+
+def best_of(repeat: int, work) -> float:
+    times = []
+    for _ in range(repeat):
+        start = time.perf_counter()
+        work()
+        times.append(time.perf_counter() - start)
+    return min(times)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=900)
+    parser.add_argument("--resamples", type=int, default=100)
+    parser.add_argument("--repeat", type=int, default=3)
+    args = parser.parse_args()
+    poses = scene(args.frames)
+    config = KinematicsConfig(resamples=args.resamples)
+    on = poses_on_grid(poses, config)
+    covariance, lags = on_grid(poses.covariance, on.grid, np.nan), on_grid(poses.lag_covariance, on.grid, np.nan)
+    print(f"{args.frames} frames, {len(poses.hands)} hands, {args.resamples} draws")
+    timed = {}
+    for kind, lag in (("white", None), ("correlated", lags)):
+        timed[kind] = best_of(args.repeat, lambda: noise_draws(on.joints, on.measured, covariance, on.grid.dt, config, lag))
+    print(f"noise_draws: white {timed['white']:.3f} s, correlated {timed['correlated']:.3f} s, "
+          f"ratio {timed['correlated'] / timed['white']:.1f}")  # fmt: skip
+    whole = {}
+    for kind in ("white", "correlated"):
+        lag_covariance = poses.lag_covariance
+        if kind == "white":
+            poses.lag_covariance = None
+        start = time.perf_counter()
+        kinematics(poses, config)
+        whole[kind] = time.perf_counter() - start
+        poses.lag_covariance = lag_covariance
+    print(f"kinematics(): white {whole['white']:.2f} s, correlated {whole['correlated']:.2f} s, "
+          f"ratio {whole['correlated'] / whole['white']:.3f}")  # fmt: skip
+
+    truth = hand_poses(wrist_path())
+    true = kinematics(truth, KinematicsConfig(resamples=0))
+    for q in (Q / 4, Q, 4 * Q):
+        bias = kinematics(smoothed(truth, SIGMA, q, seed=None), KinematicsConfig(resamples=0))
+        shifts = ", ".join(f"{m} {wrist_row(bias, m).value - wrist_row(true, m).value:+.5f}" for m in COVERED)
+        print(f"smoother's bias, q = {q:g} m^2: {shifts}")
+
+
+if __name__ == "__main__":
+    main()
