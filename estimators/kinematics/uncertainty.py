@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .config import KinematicsConfig, KinematicsError
+from .config import KinematicsConfig
 from .trajectory import estimated_noise_sigma
 
 
@@ -153,16 +153,16 @@ def noise_draws(
         sigma = estimated_noise_sigma(joints[:, h, j], measured[:, h, j], dt, config)
         factor[fallback[:, h, j], h, j] = sigma * np.eye(3)
     chain = None
-    if lag_covariance is not None and np.any(from_covariance):
-        if lag_covariance.shape != (N, H, J, 2, 3, 3):
-            raise KinematicsError(f"lag_covariance must have shape [T, H, 21, 2, 3, 3] = {(N, H, J, 2, 3, 3)} on the grid, got {lag_covariance.shape}")
+    if lag_covariance is not None and np.any(from_covariance) and config.resamples > 0:
         chain = markov_chain(covariance, lag_covariance, from_covariance, factor)
         chain = chain if np.any(chain.order > 0) else None
     if chain is None:
         draws = [np.einsum("nhjab,nhjb->nhja", factor, rng.standard_normal((N, H, J, 3))) for _ in range(config.resamples)]
     else:
         draws = list(chain.draw(np.stack([rng.standard_normal((N, H, J, 3)) for _ in range(config.resamples)])))
-    source = "the marginal covariances" if chain is None else "the marginal covariances, correlated across frames as their lag covariances say"
+    source = "the marginal covariances"
+    if chain is not None:
+        source += ", correlated across frames as their lag covariances say"
     if config.resamples == 0:
         how = "no confidence intervals (resamples = 0)"
     elif covariance is None:
