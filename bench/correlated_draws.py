@@ -3,15 +3,16 @@ Markov chain of order 2, estimators/kinematics/uncertainty.py) against white dra
 marginals, side by side in one process (docs/benchmarks.md, "Motion metrics: noise draws
 correlated in time").
 
-    python bench/correlated_draws.py                 # ~2 minutes on 2 cores
+    python bench/correlated_draws.py                 # ~1 minute on 2 cores
     python bench/correlated_draws.py --frames 300 --resamples 30
 
 The scene: two hands doing minimum-jerk reaches, every joint measured with 2 mm white noise and
 smoothed by the dense constant-velocity smoother of the tests (kinematic_scenes.smoothed), which
 gives the marginal and lag covariances. Timed: noise_draws alone (best of --repeat), then the
-whole kinematics() (the metrics of the estimate and of every draw), once each. Then the
+whole kinematics() (the metrics of the estimate and of every draw), the best of two each. Then the
 smoother's bias behind the coverage test's choice of q: the wrist metrics of the test's
-noiseless reaches smoothed, minus the truth's, for q around the test's.
+noiseless reaches smoothed, minus the truth's, for q around the test's, beside the half-width
+of one seed's correlated 95% interval (100 draws).
 """
 
 from __future__ import annotations
@@ -65,15 +66,15 @@ def main() -> None:
         timed[kind] = best_of(args.repeat, lambda: noise_draws(on.joints, on.measured, covariance, on.grid.dt, config, lag))
     print(f"noise_draws: white {timed['white']:.3f} s, correlated {timed['correlated']:.3f} s, "
           f"ratio {timed['correlated'] / timed['white']:.1f}")  # fmt: skip
-    whole = {}
-    for kind in ("white", "correlated"):
-        lag_covariance = poses.lag_covariance
-        if kind == "white":
-            poses.lag_covariance = None
-        start = time.perf_counter()
-        kinematics(poses, config)
-        whole[kind] = time.perf_counter() - start
-        poses.lag_covariance = lag_covariance
+    whole = {"white": [], "correlated": []}
+    lag_covariance = poses.lag_covariance
+    for _ in range(2):  # alternating, the best of two each: the machine is shared
+        for kind in whole:
+            poses.lag_covariance = None if kind == "white" else lag_covariance
+            start = time.perf_counter()
+            kinematics(poses, config)
+            whole[kind].append(time.perf_counter() - start)
+    whole = {kind: min(times) for kind, times in whole.items()}
     print(f"kinematics(): white {whole['white']:.2f} s, correlated {whole['correlated']:.2f} s, "
           f"ratio {whole['correlated'] / whole['white']:.3f}")  # fmt: skip
 
@@ -81,7 +82,12 @@ def main() -> None:
     true = kinematics(truth, KinematicsConfig(resamples=0))
     for q in (Q / 4, Q, 4 * Q):
         bias = kinematics(smoothed(truth, SIGMA, q, seed=None), KinematicsConfig(resamples=0))
-        shifts = ", ".join(f"{m} {wrist_row(bias, m).value - wrist_row(true, m).value:+.5f}" for m in COVERED)
+        noisy = kinematics(smoothed(truth, SIGMA, q, seed=2000), KinematicsConfig(resamples=100))
+        shifts = ", ".join(
+            f"{m} {wrist_row(bias, m).value - wrist_row(true, m).value:+.5f} "
+            f"(interval half-width {(wrist_row(noisy, m).ci_high - wrist_row(noisy, m).ci_low) / 2:.5f})"
+            for m in COVERED
+        )
         print(f"smoother's bias, q = {q:g} m^2: {shifts}")
 
 
