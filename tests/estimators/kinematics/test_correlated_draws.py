@@ -208,3 +208,16 @@ def test_lag_covariances_of_the_wrong_shape_are_refused_by_name():
     poses.lag_covariance = lags[:, :, :, 0]  # [T, H, 21, 3, 3]: the lag axis missing
     with pytest.raises(KinematicsError, match=r"lag_covariance must have shape \[T, H, 21, 2, 3, 3\] = \(48, 1, 21, 2, 3, 3\), got \(48, 1, 21, 3, 3\)"):
         kinematics(poses, KinematicsConfig(resamples=10))
+
+
+def test_without_usable_lags_the_draws_are_the_white_ones():
+    T = 20
+    covariance, lags = _stationary_moments(T, J=2)
+    args = np.zeros((T, 1, 2, 3)), np.ones((T, 1, 2), bool), covariance, DT, KinematicsConfig(resamples=5)
+    white, how = noise_draws(*args)
+    unknown, unknown_how = noise_draws(*args, np.full_like(lags, np.nan))
+    assert how == unknown_how == "confidence intervals from 5 draws of the marginal covariances"
+    assert all(np.array_equal(a, b) for a, b in zip(white, unknown))
+    correlated, _ = noise_draws(*args, lags)
+    # The same normals drive both: a chain's first position is its marginal draw.
+    assert np.allclose(correlated[0][0], white[0][0], rtol=1e-12, atol=0) and not np.allclose(correlated[0][1:], white[0][1:])
