@@ -159,7 +159,10 @@ def noise_draws(
     if chain is None:
         draws = [np.einsum("nhjab,nhjb->nhja", factor, rng.standard_normal((N, H, J, 3))) for _ in range(config.resamples)]
     else:
-        draws = list(chain.draw(np.stack([rng.standard_normal((N, H, J, 3)) for _ in range(config.resamples)])))
+        normals = np.empty((config.resamples, N, H, J, 3))
+        for r in range(config.resamples):  # in place, the white draws' stream: no second copy of every draw
+            rng.standard_normal(out=normals[r])
+        draws = list(chain.draw(normals))
     source = "the marginal covariances"
     if chain is not None:
         source += ", correlated across frames as their lag covariances say"
