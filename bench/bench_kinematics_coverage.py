@@ -86,14 +86,12 @@ def level_poses(level: str, frames: int, seed: int, cache: Path | None) -> tuple
 
 def with_draws(batch: Poses, draws: str) -> Poses | None:
     """``batch`` with only the uncertainty ``draws`` reads; None where it has none to read."""
-    lag = getattr(batch, "lag_covariance", None)
-    if draws == "correlated" and lag is None:
+    if draws == "correlated" and batch.lag_covariance is None:
         return None
-    keep = {"residual": (None, None), "marginal": (batch.covariance, None), "correlated": (batch.covariance, lag)}[draws]
-    poses = dataclasses.replace(batch, covariance=keep[0])
-    if hasattr(batch, "lag_covariance"):
-        poses.lag_covariance = keep[1]
-    return poses
+    covariance, lag_covariance = {
+        "residual": (None, None), "marginal": (batch.covariance, None), "correlated": (batch.covariance, batch.lag_covariance),
+    }[draws]  # fmt: skip
+    return dataclasses.replace(batch, covariance=covariance, lag_covariance=lag_covariance)
 
 
 def main() -> None:

@@ -13,7 +13,7 @@ from typing import Callable
 import numpy as np
 
 from ..io.records import TIME_DECIMALS
-from ..skeleton import FINGERTIPS, JOINT_NAMES, NUM_JOINTS
+from ..skeleton import FINGERTIPS, JOINT_NAMES
 from ..types import HandSlot, Poses, hand_labels, hand_names
 from . import motion
 from .config import KinematicsConfig, KinematicsError
@@ -267,12 +267,7 @@ def kinematics(poses: Poses, config: KinematicsConfig = KinematicsConfig(), prog
     covariance = None if poses.covariance is None else on_grid(poses.covariance, grid, np.nan)
     # Each row's lags refer to the file's previous rows; on the grid they follow their row, and a
     # grid position without a frame (NaN) restarts the draws' chain there.
-    lag_covariance = getattr(poses, "lag_covariance", None)
-    if lag_covariance is not None:
-        expected = (len(poses), len(poses.hands), NUM_JOINTS, 2, 3, 3)
-        if np.shape(lag_covariance) != expected:
-            raise KinematicsError(f"lag_covariance must have shape [T, H, 21, 2, 3, 3] = {expected}, got {np.shape(lag_covariance)}")
-        lag_covariance = on_grid(np.asarray(lag_covariance, dtype=np.float64), grid, np.nan)
+    lag_covariance = None if poses.lag_covariance is None else on_grid(poses.lag_covariance, grid, np.nan)
     draws, uncertainty = noise_draws(joints, measured, covariance, grid.dt, config, lag_covariance)
     samples = []
     for k, noise in enumerate(draws):

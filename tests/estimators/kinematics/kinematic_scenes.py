@@ -13,7 +13,9 @@ HAND_OFFSETS = np.random.default_rng(7).normal(0.0, 0.03, (NUM_JOINTS, 3))
 HAND_OFFSETS[0] = 0.0
 
 
-def hand_poses(wrists: np.ndarray, fps: float = 30.0, hands: tuple[HandSlot, ...] | None = None, covariance=None) -> Poses:
+def hand_poses(
+    wrists: np.ndarray, fps: float = 30.0, hands: tuple[HandSlot, ...] | None = None, covariance=None, lag_covariance=None
+) -> Poses:
     """Poses of rigid hands whose wrists follow ``wrists`` [T, H, 3] (or [T, 3], one right hand);
     a NaN wrist marks the hand missing at that frame."""
     wrists = np.asarray(wrists, dtype=np.float64)
@@ -26,6 +28,7 @@ def hand_poses(wrists: np.ndarray, fps: float = 30.0, hands: tuple[HandSlot, ...
     return Poses(
         frames=np.arange(T), times=np.arange(T) / fps, joints=np.nan_to_num(joints), valid=valid,
         views=np.where(valid, 4, 0), reprojection_error=np.zeros((T, H, NUM_JOINTS)), hands=hands, covariance=covariance,
+        lag_covariance=lag_covariance,
     )  # fmt: skip
 
 
@@ -113,6 +116,6 @@ def smoothed(truth: Poses, sigma: float, q: float, seed: int | None) -> Poses:
         frames=truth.frames, times=truth.times, joints=mean, valid=truth.valid, views=truth.views,
         reprojection_error=truth.reprojection_error, hands=truth.hands,
         covariance=np.broadcast_to(covariance[:, None, None], (T, H, J, 3, 3)).copy(),
+        lag_covariance=np.broadcast_to(lags[:, None, None], (T, H, J, 2, 3, 3)).copy(),
     )  # fmt: skip
-    poses.lag_covariance = np.broadcast_to(lags[:, None, None], (T, H, J, 2, 3, 3)).copy()
     return poses
