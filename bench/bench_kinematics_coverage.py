@@ -94,6 +94,30 @@ def with_draws(batch: Poses, draws: str) -> Poses | None:
     return dataclasses.replace(batch, covariance=covariance, lag_covariance=lag_covariance)
 
 
+def error_against_posterior(truth: Poses, batch: Poses) -> tuple[float, float, float, float]:
+    """How batch's actual error e = batch - truth compares with what its posterior says:
+    (mean e^T S^-1 e / 3, 1 where the marginals S fit), and the rms of e, of its first and of its
+    second differences over frames, each over the rms the covariances and lag covariances give
+    it (1 where they fit)."""
+    e, S, lags = batch.joints - truth.joints, batch.covariance, batch.lag_covariance
+    lag1, lag2 = lags[..., 0, :, :], lags[..., 1, :, :]
+
+    def trace(m):
+        return np.trace(m, axis1=-2, axis2=-1)
+
+    ok = np.all(np.isfinite(e), axis=-1) & np.all(np.isfinite(S), axis=(-2, -1))
+    mahalanobis = float(np.mean(np.einsum("ni,nij,nj->n", e[ok], np.linalg.pinv(S[ok]), e[ok]))) / 3
+    ratios = []
+    for difference, predicted in (
+        (e, trace(S)),
+        (e[1:] - e[:-1], trace(S[1:]) + trace(S[:-1]) - 2 * trace(lag1[1:])),
+        (e[2:] - 2 * e[1:-1] + e[:-2], trace(S[2:]) + 4 * trace(S[1:-1]) + trace(S[:-2]) - 4 * trace(lag1[2:]) - 4 * trace(lag1[1:-1]) + 2 * trace(lag2[2:])),
+    ):  # fmt: skip
+        usable = np.all(np.isfinite(difference), axis=-1) & np.isfinite(predicted)
+        ratios.append(float(np.sqrt(np.mean(np.sum(difference[usable] ** 2, axis=-1)) / np.mean(predicted[usable]))))
+    return (mahalanobis, *ratios)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--levels", nargs="+", default=["L0", "L1", "L2", *CREW_LEVELS])
@@ -108,10 +132,13 @@ def main() -> None:
     widths = {draws: {metric: [] for metric in METRICS} for draws in DRAWS}
     errors = {metric: [] for metric in METRICS}
     misses = []  # target misses of batch's wrist figures, with each way's interval
+    calibration = []
     for level in args.levels:
         for seed in args.seeds:
             truth, batch = level_poses(level, args.frames, seed, args.poses_cache)
             true_values = whole_recording(truth, values_only)
+            if batch.lag_covariance is not None:
+                calibration.append((f"{level} seed {seed}", *error_against_posterior(truth, batch)))
             for draws in DRAWS:
                 poses = with_draws(batch, draws)
                 if poses is None:
@@ -153,6 +180,11 @@ def main() -> None:
             f"[{m[d][0]:.4g}, {m[d][1]:.4g}]" + (" covers" if m[d][0] <= m["truth"] <= m[d][1] else "") if d in m else "n/a" for d in present
         )
         miss_lines.append(f"| {m['where']} | {m['metric']} | {m['truth']:.4g} | {m['batch']:.4g} | {cells} |")
+    calibration_lines = [
+        "| recording | e^T S^-1 e / 3 | rms error / posterior's | of first differences | of second differences |",
+        "|---|---:|---:|---:|---:|",
+        *(f"| {where} | {m:.2f} | {r0:.2f} | {r1:.2f} | {r2:.2f} |" for where, m, r0, r1, r2 in calibration),
+    ]
     body = "\n".join(
         [
             "## Motion metrics: do the intervals cover the truth?",
@@ -170,6 +202,12 @@ def main() -> None:
             f"{len(misses)} here, with their intervals:",
             "",
             *(miss_lines if misses else ["none"]),
+            "",
+            "Batch's actual error e = batch - truth (every valid joint of every frame) against what its covariances and lag "
+            "covariances say of it: the mean Mahalanobis square per dimension, and the rms of e, of its first differences "
+            "(frame to frame) and of its second differences over the rms the moments give each (1 where they fit):",
+            "",
+            *calibration_lines,
         ]
     )
     print(body)
