@@ -26,6 +26,7 @@ again, so no frame is lost or estimated twice, and results lost in transit are a
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import queue
 import time
@@ -54,6 +55,7 @@ from handgraph.service.config import ServerConfig
 from handgraph.v1 import handgraph_pb2 as pb
 from handgraph.v1 import handgraph_pb2_grpc as pb_grpc
 from handgraph.v1.convert import (
+    LAG_COVARIANCE_SHAPE,
     DEFAULT_HANDS,
     KinematicsSpan,
     config_to_struct,
@@ -405,29 +407,51 @@ class RemoteSession:
             raise RuntimeError(f"smooth ended after {len(results)} of {len(frames)} frames without a summary")
         if progress is not None and done < len(frames):
             progress(len(frames) - done)
-        poses = Poses.from_frames(results, hands=hands) if hands is not None else _every_hand(results)
+        poses = Poses.from_frames(_uncertainty_filled(results), hands=hands) if hands is not None else _every_hand(results)
         poses.info.update(json_format.MessageToDict(summary.info))
         poses.info.update(method=summary.method, server=self.client.target)
         return poses, summary
 
 
+# A Smooth result's per-frame uncertainty fields, [H, ...] with one hand's shape of each here. The
+# wire carries them per hand sent, so a frame without a valid hand has none: it gets NaN ones
+# when the other frames have them, so that the sequence keeps them (Poses.from_frames would not).
+_UNCERTAINTY = {"covariance": (NUM_JOINTS, 3, 3), "lag_covariance": LAG_COVARIANCE_SHAPE}
+
+
+def _uncertainty_filled(frames: list[FramePoses]) -> list[FramePoses]:
+    """The frames, each with the uncertainty fields any of them has (NaN where it had none)."""
+    for name, shape in _UNCERTAINTY.items():
+        if any(getattr(frame, name) is not None for frame in frames):
+            empty = {name: np.full((len(frames[0].hands), *shape), np.nan)}
+            frames = [frame if getattr(frame, name) is not None else dataclasses.replace(frame, **empty) for frame in frames]
+    return frames
+
+
 def _every_hand(frames: list[FramePoses]) -> Poses:
     """Frames whose hands vary (an association session's) as one Poses over every hand any of
-    them has, in order of first appearance; [T, H, ...] not valid where a frame lacks a hand."""
+    them has, in order of first appearance; [T, H, ...] not valid (covariances NaN) where a frame
+    lacks a hand."""
     hands = tuple(dict.fromkeys(hand for frame in frames for hand in frame.hands))
     row = {hand: h for h, hand in enumerate(hands)}
     T, H = len(frames), len(hands)
     joints, valid = np.full((T, H, NUM_JOINTS, 3), np.nan), np.zeros((T, H, NUM_JOINTS), dtype=bool)
     views, reprojection = np.zeros((T, H, NUM_JOINTS), dtype=np.int64), np.full((T, H, NUM_JOINTS), np.nan)
     single_view = np.zeros((T, H), dtype=bool)
+    uncertainty = {
+        name: np.full((T, H, *shape), np.nan) for name, shape in _UNCERTAINTY.items() if any(getattr(f, name) is not None for f in frames)
+    }
     for t, frame in enumerate(frames):
         rows = [row[hand] for hand in frame.hands]
         joints[t, rows], valid[t, rows], views[t, rows], reprojection[t, rows] = frame.joints, frame.valid, frame.views, frame.reprojection_error
         if frame.single_view is not None:
             single_view[t, rows] = frame.single_view
+        for name, values in uncertainty.items():
+            if getattr(frame, name) is not None:
+                values[t, rows] = getattr(frame, name)
     return Poses(
         frames=np.array([f.frame for f in frames]), times=np.array([f.time for f in frames]), joints=joints, valid=valid,
-        views=views, reprojection_error=reprojection, hands=hands, single_view=single_view,
+        views=views, reprojection_error=reprojection, hands=hands, single_view=single_view, **uncertainty,
     )
 
 

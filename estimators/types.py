@@ -229,6 +229,10 @@ class FramePoses:
     this frame (a numerical failure, not a missing hand): not valid, and their track restarts.
     single_view: [H] bool, the hands of validity class single_view (see :class:`Poses`); None
     reads as none.
+    lag_covariance: [H, 21, 2, 3, 3] this frame's row of :attr:`Poses.lag_covariance` (m^2), or
+    None: each joint's cross-covariance with itself 1 and 2 rows earlier in the sequence the
+    frame belongs to, so it means something only beside those rows (a batch result sent frame by
+    frame, as the service's Smooth does).
     """
 
     frame: int
@@ -241,6 +245,7 @@ class FramePoses:
     covariance: np.ndarray | None = None
     solver_failed_hands: tuple[int, ...] = ()
     single_view: np.ndarray | None = None
+    lag_covariance: np.ndarray | None = None
 
 
 @dataclass(eq=False)
@@ -259,7 +264,9 @@ class Poses:
     ``covariance`` it gives each joint's error as a process in time (its correlation from frame
     to frame). Batch computes it with its covariances (``compute_covariance``, from the same
     banded inverse); incremental and the DLT methods do not (None), nor do files without it.
-    Per frame it has no meaning alone: :meth:`frame` and :meth:`from_frames` do not carry it.
+    :meth:`frame` gives each frame its row and :meth:`from_frames` stacks the rows back when every
+    frame has one (as ``covariance``): a row refers to the rows before it, so the frames must be
+    the whole sequence, in order.
     """
 
     frames: np.ndarray
@@ -312,6 +319,7 @@ class Poses:
             self.hands,
             None if self.covariance is None else self.covariance[index],
             single_view=self.single_view[index],
+            lag_covariance=None if self.lag_covariance is None else self.lag_covariance[index],
         )
 
     def __iter__(self):
@@ -327,6 +335,9 @@ class Poses:
         covariance = None
         if frames and all(f.covariance is not None for f in frames):
             covariance = np.stack([f.covariance for f in frames])
+        lag_covariance = None
+        if frames and all(f.lag_covariance is not None for f in frames):
+            lag_covariance = np.stack([f.lag_covariance for f in frames])
         return cls(
             frames=np.array([f.frame for f in frames], dtype=np.int64),
             times=np.array([f.time for f in frames], dtype=np.float64),
@@ -340,4 +351,5 @@ class Poses:
             covariance=covariance,
             info=dict(info),
             single_view=np.stack([np.zeros(H, bool) if f.single_view is None else f.single_view for f in frames]) if frames else None,
+            lag_covariance=lag_covariance,
         )

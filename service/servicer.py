@@ -53,9 +53,11 @@ from .sessions import Session, SessionManager
 
 log = logging.getLogger("handgraph.service")
 
-# Poses per response chunk: ~0.8 kB per frame for two hands (measured), so ~0.8 MiB, and under
-# 4 MiB for the most hands a session may have.
+# Poses per response chunk at most, and the size at which a chunk stops growing (the client
+# receives 8 MiB): ~0.8 kB a frame for two hands (measured), ~5.3 kB with covariances and lag
+# covariances, so 1,024 frames of the most hands a session may have would not fit.
 POSES_PER_CHUNK = 1024
+POSE_CHUNK_BYTES = 4 * 1024 * 1024
 # The most a summary's motion metrics may take (~90 bytes a row): the client receives 8 MiB.
 KINEMATICS_BYTES = 6 * 1024 * 1024
 
@@ -345,8 +347,15 @@ async def _progress_until(task: asyncio.Future, progress: asyncio.Queue):
 def _smooth_results(poses: Poses, kinematics: KinematicsSpan | None, method: str):
     """The responses that carry a solved sequence: poses in chunks, then the summary (with the
     motion metrics, if asked for)."""
-    for start in range(0, len(poses), POSES_PER_CHUNK):
-        chunk = pb.PoseChunk(frames=[poses_to_proto(poses.frame(i), i) for i in range(start, min(start + POSES_PER_CHUNK, len(poses)))])
+    chunk, size = pb.PoseChunk(), 0
+    for i in range(len(poses)):
+        message = poses_to_proto(poses.frame(i), i)
+        if chunk.frames and (len(chunk.frames) == POSES_PER_CHUNK or size + message.ByteSize() > POSE_CHUNK_BYTES):
+            yield pb.SmoothResponse(chunk=chunk)
+            chunk, size = pb.PoseChunk(), 0
+        chunk.frames.append(message)
+        size += message.ByteSize()
+    if chunk.frames:
         yield pb.SmoothResponse(chunk=chunk)
     info = struct_pb2.Struct()
     info.update(_jsonable(poses.info))

@@ -254,13 +254,15 @@ def _metrics(poses: Poses, config: KinematicsConfig) -> KinematicsSpan:
 
 
 def _as_sent_poses(poses: Poses) -> Poses:
-    """The poses as the wire carries them to the client (joints and covariances float32), so
-    that the metrics are those of the poses the client receives."""
+    """The poses as the wire carries them to the client (joints, covariances and lag covariances
+    float32), so that the metrics are those of the poses the client receives."""
 
     def rounded(values):
         return None if values is None else values.astype(np.float32).astype(np.float64)
 
-    return dataclasses.replace(poses, joints=rounded(poses.joints), covariance=rounded(poses.covariance))
+    return dataclasses.replace(
+        poses, joints=rounded(poses.joints), covariance=rounded(poses.covariance), lag_covariance=rounded(poses.lag_covariance)
+    )
 
 
 def _span(times: np.ndarray) -> tuple[float, float]:

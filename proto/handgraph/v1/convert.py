@@ -31,7 +31,7 @@ from handgraph.estimators.association import FrameObservations, ViewHands
 from handgraph.estimators.config import ConfigError, EstimatorConfig
 from handgraph.estimators.kinematics import Kinematics, KinematicsConfig, MetricRow
 from handgraph.estimators.skeleton import NUM_JOINTS
-from handgraph.estimators.types import Detections, FrameDetections, FramePoses, HandSlot
+from handgraph.estimators.types import COVARIANCE_LAGS, Detections, FrameDetections, FramePoses, HandSlot
 
 from . import handgraph_pb2 as pb
 
@@ -552,6 +552,8 @@ def poses_to_proto(poses: FramePoses, sequence: int) -> pb.FramePoses:
         )
         if poses.covariance is not None:
             hand.covariance.extend(np.asarray(poses.covariance[h], dtype=np.float64).ravel().tolist())
+        if poses.lag_covariance is not None:
+            hand.lag_covariance.extend(np.asarray(poses.lag_covariance[h], dtype=np.float64).ravel().tolist())
         message.hands.append(hand)
     return message
 
@@ -577,9 +579,9 @@ def poses_from_proto(message: pb.FramePoses, hands: tuple[HandSlot, ...] | None)
     valid = np.zeros((H, NUM_JOINTS), dtype=bool)
     views = np.zeros((H, NUM_JOINTS), dtype=np.int64)
     reprojection = np.full((H, NUM_JOINTS), np.nan)
-    covariance = None
+    covariance = lag_covariance = None
     single_view = np.zeros(H, dtype=bool)
-    for h, hand in zip(rows, message.hands):
+    for i, (h, hand) in enumerate(zip(rows, message.hands)):
         single_view[h] = hand.single_view
         joints[h] = np.asarray(hand.joints, dtype=np.float64).reshape(NUM_JOINTS, 3)
         valid[h] = np.asarray(hand.valid, dtype=bool)
@@ -589,6 +591,11 @@ def poses_from_proto(message: pb.FramePoses, hands: tuple[HandSlot, ...] | None)
             if covariance is None:
                 covariance = np.full((H, NUM_JOINTS, 3, 3), np.nan)
             covariance[h] = np.asarray(hand.covariance, dtype=np.float64).reshape(NUM_JOINTS, 3, 3)
+        # A message from before the field (or without lags) has none: None, as a file without them.
+        if len(hand.lag_covariance):
+            if lag_covariance is None:
+                lag_covariance = np.full((H, *LAG_COVARIANCE_SHAPE), np.nan)
+            lag_covariance[h] = _lag_matrices(hand.lag_covariance, f"hands[{i}].lag_covariance")
     return FramePoses(
         frame=int(message.frame),
         time=float(message.time),
@@ -600,7 +607,21 @@ def poses_from_proto(message: pb.FramePoses, hands: tuple[HandSlot, ...] | None)
         covariance=covariance,
         solver_failed_hands=solver_failed,
         single_view=single_view,
+        lag_covariance=lag_covariance,
     )
+
+
+# One hand's lag covariances on the wire: [21, 2, 3, 3], the lags of COVARIANCE_LAGS.
+LAG_COVARIANCE_SHAPE = (NUM_JOINTS, len(COVARIANCE_LAGS), 3, 3)
+
+
+def _lag_matrices(values, field: str) -> np.ndarray:
+    """A HandPose's lag covariances [21, 2, 3, 3]; InvalidFields naming ``field`` when there are
+    not that many values."""
+    expected = math.prod(LAG_COVARIANCE_SHAPE)
+    if len(values) != expected:
+        raise InvalidFields.of(field, f"must have {expected} values ([21, 2, 3, 3]), got {len(values)}")
+    return np.asarray(values, dtype=np.float64).reshape(LAG_COVARIANCE_SHAPE)
 
 
 # ---- motion metrics -------------------------------------------------------------------------
