@@ -4,6 +4,8 @@ server reports each conversion error with the status and details of docs/service
 
 from __future__ import annotations
 
+import dataclasses
+
 import grpc
 import numpy as np
 import pytest
@@ -11,7 +13,7 @@ from google.protobuf import struct_pb2
 from google.rpc import error_details_pb2
 from handgraph.estimators.association import FrameObservations, ViewHands
 from handgraph.estimators.config import EstimatorConfig
-from handgraph.estimators.types import FramePoses, HandSlot
+from handgraph.estimators.types import FramePoses, HandSlot, Poses
 from handgraph.service.errors import from_wire
 from handgraph.v1 import handgraph_pb2 as pb
 from handgraph.v1.convert import (
@@ -313,6 +315,86 @@ def test_poses_carry_their_validity_class(hands):
     sent = FramePoses(3, 0.1, joints, valid, np.ones((2, 21)), np.ones((2, 21)), tuple(hands), single_view=np.array([False, True]))
     assert [p.single_view for p in poses_to_proto(sent, 3).hands] == [False, True]
     assert poses_from_proto(poses_to_proto(sent, 3), hands).single_view.tolist() == [False, True]
+
+
+def frame_with_lags(hands) -> FramePoses:
+    """Frame 3 of a batch result with covariances: the second hand's lags NaN as a hand's first
+    frame has them, the first hand's a NaN at one entry too (its value there is undefined)."""
+    rng = np.random.default_rng(3)
+    valid = np.ones((2, 21), dtype=bool)
+    joints = rng.normal(size=(2, 21, 3))
+    covariance = rng.normal(size=(2, 21, 3, 3))
+    lags = rng.normal(size=(2, 21, 2, 3, 3))
+    lags[1], lags[0, 4, 1, 2, 0] = np.nan, np.nan
+    return FramePoses(3, 0.1, joints, valid, np.ones((2, 21)), np.ones((2, 21)), tuple(hands), covariance=covariance, lag_covariance=lags)
+
+
+def test_poses_carry_their_lag_covariances(hands):
+    sent = frame_with_lags(hands)
+    message = poses_to_proto(sent, 3)
+    assert [len(p.lag_covariance) for p in message.hands] == [21 * 2 * 3 * 3] * 2
+    back = poses_from_proto(pb.FramePoses.FromString(message.SerializeToString()), hands)
+    np.testing.assert_array_equal(back.lag_covariance, sent.lag_covariance.astype(np.float32))  # float32 on the wire, NaN kept
+    np.testing.assert_array_equal(back.covariance, sent.covariance.astype(np.float32))
+    # Without lag covariances (incremental, DLT, a config without covariances) none is sent.
+    plain = poses_to_proto(dataclasses.replace(sent, lag_covariance=None), 3)
+    assert [len(p.lag_covariance) for p in plain.hands] == [0, 0]
+    assert poses_from_proto(plain, hands).lag_covariance is None
+
+
+def schema_before_lag_covariances():
+    """The HandPose message of the schema before field 9 (lag_covariance), built from today's
+    descriptor without that field in a pool of its own: what an older peer compiled."""
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    file = descriptor_pb2.FileDescriptorProto(name="old/handgraph.proto", package="handgraph.v1", syntax="proto3")
+    pb.HandSlot.DESCRIPTOR.CopyToProto(file.message_type.add())
+    hand = file.message_type.add()
+    pb.HandPose.DESCRIPTOR.CopyToProto(hand)
+    (lags,) = [i for i, field in enumerate(hand.field) if field.name == "lag_covariance"]
+    del hand.field[lags]
+    pool = descriptor_pool.DescriptorPool()
+    pool.Add(file)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName("handgraph.v1.HandPose"))
+
+
+def test_the_lag_covariances_are_compatible_with_the_schema_before_them(hands):
+    """An older client reads a HandPose with lag covariances as before (the field is unknown to
+    it); a HandPose an older server wrote reads as poses without lag covariances, covariances kept."""
+    OldHandPose = schema_before_lag_covariances()
+    sent = poses_to_proto(frame_with_lags(hands), 3)
+    old = OldHandPose.FromString(sent.hands[0].SerializeToString())
+    assert list(old.joints) == list(sent.hands[0].joints) and list(old.covariance) == list(sent.hands[0].covariance)
+    assert old.slot.side == "left" and not hasattr(old, "lag_covariance")
+
+    written = pb.FramePoses(sequence=3, frame=3, time=0.1)
+    for hand in sent.hands:
+        old = OldHandPose.FromString(hand.SerializeToString())
+        old.DiscardUnknownFields()  # an older server never had the field to send
+        written.hands.add().MergeFromString(old.SerializeToString())
+    back = poses_from_proto(pb.FramePoses.FromString(written.SerializeToString()), hands)
+    assert back.lag_covariance is None
+    np.testing.assert_array_equal(back.covariance, poses_from_proto(sent, hands).covariance)
+
+
+def test_lag_covariances_of_the_wrong_size_are_named(hands):
+    message = poses_to_proto(frame_with_lags(hands), 3)
+    del message.hands[1].lag_covariance[-9:]
+    with pytest.raises(InvalidFields) as refused:
+        poses_from_proto(message, hands)
+    assert [v.field for v in refused.value.violations] == ["hands[1].lag_covariance"]
+    assert "378 values" in str(refused.value) and "got 369" in str(refused.value)
+
+
+def test_a_sequence_keeps_its_lag_covariances_frame_by_frame(hands):
+    """Poses.frame gives each frame its row and Poses.from_frames stacks them back, only when
+    every frame has one (as covariance)."""
+    frames = [dataclasses.replace(frame_with_lags(hands), frame=t, time=t / 30) for t in range(3)]
+    poses = Poses.from_frames(frames, hands)
+    np.testing.assert_array_equal(poses.lag_covariance, np.stack([f.lag_covariance for f in frames]))
+    np.testing.assert_array_equal(poses.frame(1).lag_covariance, frames[1].lag_covariance)
+    frames[2] = dataclasses.replace(frames[2], lag_covariance=None)
+    assert Poses.from_frames(frames, hands).lag_covariance is None
 
 
 # ---- the server's status for each conversion error -----------------------------------------
