@@ -10,7 +10,9 @@ import grpc
 import numpy as np
 import pytest
 from handgraph.clients.client import Client, ServiceError
+from handgraph.estimators.config import EstimatorConfig
 from handgraph.estimators.kinematics import KinematicsConfig, kinematics
+from handgraph.estimators.methods import estimate
 from handgraph.estimators.multiperson import poses_by_track
 from handgraph.estimators.types import Poses
 from handgraph.service import servicer
@@ -33,10 +35,12 @@ def assert_same_rows(mine, theirs) -> None:
 
 
 def as_sent(poses: Poses) -> Poses:
-    """The poses a client receives (joints and covariances float32 on the wire)."""
+    """The poses a client receives (joints, covariances and lag covariances float32 on the wire)."""
     rounded = dataclasses.replace(poses, joints=poses.joints.astype(np.float32))
     if poses.covariance is not None:
         rounded.covariance = poses.covariance.astype(np.float32).astype(np.float64)
+    if poses.lag_covariance is not None:
+        rounded.lag_covariance = poses.lag_covariance.astype(np.float32).astype(np.float64)
     return rounded
 
 
@@ -162,3 +166,21 @@ def test_the_metrics_over_a_real_server(shared_server, stream_sequence):
                 session.kinematics(**bad)
             assert refused.value.code == grpc.StatusCode.INVALID_ARGUMENT
             assert field in refused.value.details
+
+
+def test_a_smooth_with_covariances_returns_their_lags_and_correlated_metrics(shared_server, stream_sequence):
+    """With compute_covariance, Smooth's poses carry the lag covariances of an in-process batch
+    estimate (float32 on the wire), and the summary's metrics, those of the poses as received,
+    draw their noise from them."""
+    rig, detections = stream_sequence
+    config = EstimatorConfig(compute_covariance=True)
+    local = estimate(rig, detections, method="batch", config=config)
+    with Client(shared_server.target) as client, client.session(rig, config, hands=detections.hands) as session:
+        poses, smoothed = session.smooth_kinematics(detections, window_s=1.0, resamples=4)
+    assert poses.lag_covariance is not None and np.isfinite(poses.lag_covariance).mean() > 0.9
+    np.testing.assert_array_equal(poses.lag_covariance, as_sent(local).lag_covariance)  # NaN where local has NaN
+    np.testing.assert_array_equal(poses.covariance, as_sent(local).covariance)
+    mine = kinematics(poses, CONFIG)
+    assert_same_rows(smoothed.metrics.rows, mine.rows)
+    assert_same_rows(smoothed.metrics.rows, kinematics(as_sent(local), CONFIG).rows)
+    assert smoothed.metrics.uncertainty == mine.uncertainty
