@@ -171,7 +171,7 @@ def test_the_metrics_over_a_real_server(shared_server, stream_sequence):
 def test_a_smooth_with_covariances_returns_their_lags_and_correlated_metrics(shared_server, stream_sequence):
     """With compute_covariance, Smooth's poses carry the lag covariances of an in-process batch
     estimate (float32 on the wire), and the summary's metrics, those of the poses as received,
-    draw their noise from them."""
+    draw their noise correlated across frames from them."""
     rig, detections = stream_sequence
     config = EstimatorConfig(compute_covariance=True)
     local = estimate(rig, detections, method="batch", config=config)
@@ -184,3 +184,4 @@ def test_a_smooth_with_covariances_returns_their_lags_and_correlated_metrics(sha
     assert_same_rows(smoothed.metrics.rows, mine.rows)
     assert_same_rows(smoothed.metrics.rows, kinematics(as_sent(local), CONFIG).rows)
     assert smoothed.metrics.uncertainty == mine.uncertainty
+    assert "correlated across frames" in smoothed.metrics.uncertainty
