@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from handgraph.clients.cli.main import main
@@ -70,3 +72,27 @@ def test_remote_smooth_of_several_people_equals_in_process(server_factory, crew_
     assert served.hands == local.hands
     assert np.array_equal(local.valid, served.valid)
     np.testing.assert_allclose(served.joints[served.valid], local.joints[local.valid], atol=5e-5, rtol=0)
+
+
+def test_remote_smooth_writes_the_lag_covariances(shared_server, stream_sequence, tmp_path):
+    """`smooth --server` with a config that computes covariances saves the lag covariances the
+    in-process smooth saves, frames where no hand was seen (none sent) NaN in both."""
+    rig, detections = stream_sequence
+    confidence = detections.confidence.copy()
+    confidence[20:40] = 0  # 20 frames without a hand: longer than batch bridges, so not valid
+    write_rig_toml(rig, tmp_path / "rig.toml")
+    write_detections(dataclasses.replace(detections, confidence=confidence), tmp_path / "det.jsonl")
+    (tmp_path / "covariances.toml").write_text("compute_covariance = true\n")
+    common = ["smooth", "--rig", str(tmp_path / "rig.toml"), "--detections", str(tmp_path / "det.jsonl"), "--config", str(tmp_path / "covariances.toml")]
+    assert main(common + ["--out", str(tmp_path / "local.npz")]) == 0
+    assert main(common + ["--out", str(tmp_path / "remote.npz"), "--server", shared_server.target]) == 0
+    local, served = read_poses(tmp_path / "local.npz"), read_poses(tmp_path / "remote.npz")
+    assert not served.valid[20:40].any() and served.lag_covariance is not None
+    assert np.isnan(served.lag_covariance[20:40]).all()
+    np.testing.assert_array_equal(np.isnan(served.lag_covariance), np.isnan(local.lag_covariance))
+    assert np.isfinite(served.lag_covariance).mean() > 0.5
+    # As the joints (test_remote_smooth_equals_in_process): the wire's float32 pixels move the
+    # solution by micrometres, and the covariances, evaluated there, by a fraction of a percent.
+    finite = np.isfinite(local.lag_covariance)
+    scale = np.abs(local.lag_covariance[finite]).max()
+    np.testing.assert_allclose(served.lag_covariance[finite], local.lag_covariance[finite], rtol=1e-2, atol=1e-3 * scale)
