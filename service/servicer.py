@@ -53,9 +53,9 @@ from .sessions import Session, SessionManager
 
 log = logging.getLogger("handgraph.service")
 
-# Poses per response chunk at most, and the size at which a chunk stops growing (the client
-# receives 8 MiB): ~0.8 kB a frame for two hands (measured), ~5.3 kB with covariances and lag
-# covariances, so 1,024 frames of the most hands a session may have would not fit.
+# Poses per response chunk at most, and the frames' bytes at which a chunk stops growing (the
+# client receives 8 MiB): a frame of two hands is ~0.8 kB (measured), ~5.4 kB with covariances
+# and lag covariances, so 1,024 frames of the most hands a session may have would not fit.
 POSES_PER_CHUNK = 1024
 POSE_CHUNK_BYTES = 4 * 1024 * 1024
 # The most a summary's motion metrics may take (~90 bytes a row): the client receives 8 MiB.

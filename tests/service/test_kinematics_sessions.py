@@ -19,7 +19,7 @@ from handgraph.service import servicer
 from handgraph.service.errors import FailedPrecondition
 from handgraph.service.journal import MemoryJournal
 from handgraph.v1 import handgraph_pb2 as pb
-from handgraph.v1.convert import InvalidFields, kinematics_config, kinematics_from_proto, kinematics_to_proto
+from handgraph.v1.convert import InvalidFields, kinematics_config, kinematics_from_proto, kinematics_to_proto, poses_from_proto, poses_to_proto
 
 from test_association_sessions import crew_frames, crew_request  # noqa: F401  (fixtures)
 from test_sessions import ALICE, counter, frames, managers, request_for, run, stream  # noqa: F401  (fixtures)
@@ -168,14 +168,23 @@ def test_the_metrics_over_a_real_server(shared_server, stream_sequence):
             assert field in refused.value.details
 
 
-def test_a_smooth_with_covariances_returns_their_lags_and_correlated_metrics(shared_server, stream_sequence):
+COVARIANCES = EstimatorConfig(compute_covariance=True)
+
+
+@pytest.fixture(scope="module")
+def with_covariances(stream_sequence) -> Poses:
+    """The in-process batch estimate of the test sequence with covariances and lag covariances."""
+    rig, detections = stream_sequence
+    return estimate(rig, detections, method="batch", config=COVARIANCES)
+
+
+def test_a_smooth_with_covariances_returns_their_lags_and_correlated_metrics(shared_server, stream_sequence, with_covariances):
     """With compute_covariance, Smooth's poses carry the lag covariances of an in-process batch
     estimate (float32 on the wire), and the summary's metrics, those of the poses as received,
     draw their noise correlated across frames from them."""
     rig, detections = stream_sequence
-    config = EstimatorConfig(compute_covariance=True)
-    local = estimate(rig, detections, method="batch", config=config)
-    with Client(shared_server.target) as client, client.session(rig, config, hands=detections.hands) as session:
+    local = with_covariances
+    with Client(shared_server.target) as client, client.session(rig, COVARIANCES, hands=detections.hands) as session:
         poses, smoothed = session.smooth_kinematics(detections, window_s=1.0, resamples=4)
     assert poses.lag_covariance is not None and np.isfinite(poses.lag_covariance).mean() > 0.9
     np.testing.assert_array_equal(poses.lag_covariance, as_sent(local).lag_covariance)  # NaN where local has NaN
@@ -185,3 +194,18 @@ def test_a_smooth_with_covariances_returns_their_lags_and_correlated_metrics(sha
     assert_same_rows(smoothed.metrics.rows, kinematics(as_sent(local), CONFIG).rows)
     assert smoothed.metrics.uncertainty == mine.uncertainty
     assert "correlated across frames" in smoothed.metrics.uncertainty
+
+
+def test_pose_chunks_stay_under_their_size_with_lag_covariances(with_covariances, monkeypatch):
+    """A frame with covariances and lag covariances is ~7x one without: Smooth's pose chunks are
+    cut by size too, so the most hands a session may have still fit a response."""
+    poses = with_covariances
+    frame_bytes = [poses_to_proto(poses.frame(i), i).ByteSize() for i in range(len(poses))]
+    monkeypatch.setattr(servicer, "POSE_CHUNK_BYTES", 10 * max(frame_bytes))
+    *chunks, summary = servicer._smooth_results(poses, None, "batch")
+    sizes = [sum(frame.ByteSize() for frame in response.chunk.frames) for response in chunks]
+    assert len(chunks) == 6 and max(sizes) <= servicer.POSE_CHUNK_BYTES and summary.summary.frames == len(poses)
+    sent = [frame for response in chunks for frame in response.chunk.frames]
+    assert [frame.sequence for frame in sent] == list(range(len(poses)))
+    received = Poses.from_frames([poses_from_proto(frame, poses.hands) for frame in sent], poses.hands)
+    np.testing.assert_array_equal(received.lag_covariance, as_sent(poses).lag_covariance)
