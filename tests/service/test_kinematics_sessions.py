@@ -19,7 +19,14 @@ from handgraph.service import servicer
 from handgraph.service.errors import FailedPrecondition
 from handgraph.service.journal import MemoryJournal
 from handgraph.v1 import handgraph_pb2 as pb
-from handgraph.v1.convert import InvalidFields, kinematics_config, kinematics_from_proto, kinematics_to_proto, poses_from_proto, poses_to_proto
+from handgraph.v1.convert import (
+    InvalidFields,
+    kinematics_config,
+    kinematics_from_proto,
+    kinematics_to_proto,
+    poses_from_proto,
+    poses_to_proto,
+)
 
 from test_association_sessions import crew_frames, crew_request  # noqa: F401  (fixtures)
 from test_sessions import ALICE, counter, frames, managers, request_for, run, stream  # noqa: F401  (fixtures)

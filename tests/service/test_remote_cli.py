@@ -83,7 +83,8 @@ def test_remote_smooth_writes_the_lag_covariances(shared_server, stream_sequence
     write_rig_toml(rig, tmp_path / "rig.toml")
     write_detections(dataclasses.replace(detections, confidence=confidence), tmp_path / "det.jsonl")
     (tmp_path / "covariances.toml").write_text("compute_covariance = true\n")
-    common = ["smooth", "--rig", str(tmp_path / "rig.toml"), "--detections", str(tmp_path / "det.jsonl"), "--config", str(tmp_path / "covariances.toml")]
+    common = ["smooth", "--rig", str(tmp_path / "rig.toml"), "--detections", str(tmp_path / "det.jsonl")]
+    common += ["--config", str(tmp_path / "covariances.toml")]
     assert main(common + ["--out", str(tmp_path / "local.npz")]) == 0
     assert main(common + ["--out", str(tmp_path / "remote.npz"), "--server", shared_server.target]) == 0
     local, served = read_poses(tmp_path / "local.npz"), read_poses(tmp_path / "remote.npz")
