@@ -55,8 +55,8 @@ from handgraph.service.config import ServerConfig
 from handgraph.v1 import handgraph_pb2 as pb
 from handgraph.v1 import handgraph_pb2_grpc as pb_grpc
 from handgraph.v1.convert import (
-    LAG_COVARIANCE_SHAPE,
     DEFAULT_HANDS,
+    LAG_COVARIANCE_SHAPE,
     KinematicsSpan,
     config_to_struct,
     frame_to_proto,
@@ -413,9 +413,10 @@ class RemoteSession:
         return poses, summary
 
 
-# A Smooth result's per-frame uncertainty fields, [H, ...] with one hand's shape of each here. The
-# wire carries them per hand sent, so a frame without a valid hand has none: it gets NaN ones
-# when the other frames have them, so that the sequence keeps them (Poses.from_frames would not).
+# The uncertainty fields a Smooth result may carry, with one hand's shape of each. The wire
+# carries them with each hand sent, so a frame without a valid hand has none: it gets NaN ones
+# where other frames have them, so that the sequence keeps them (Poses.from_frames drops a field
+# that a frame lacks).
 _UNCERTAINTY = {"covariance": (NUM_JOINTS, 3, 3), "lag_covariance": LAG_COVARIANCE_SHAPE}
 
 
