@@ -97,3 +97,30 @@ def test_remote_smooth_writes_the_lag_covariances(shared_server, stream_sequence
     finite = np.isfinite(local.lag_covariance)
     scale = np.abs(local.lag_covariance[finite]).max()
     np.testing.assert_allclose(served.lag_covariance[finite], local.lag_covariance[finite], rtol=1e-2, atol=1e-3 * scale)
+
+
+def test_remote_smooth_of_several_people_writes_their_covariances(shared_server, crew_sequence, tmp_path):
+    """An association session's hands vary by frame on the wire: the client lays each frame's
+    covariances and lag covariances under its hands' rows, NaN where a frame lacks a hand."""
+    rig, detections = crew_sequence
+    confidence = detections.confidence.copy()
+    confidence[10:25] = 0  # no hand seen for half a second: frames sent without hands
+    write_rig_toml(rig, tmp_path / "rig.toml")
+    write_detections(dataclasses.replace(detections, confidence=confidence), tmp_path / "crew.jsonl")
+    (tmp_path / "covariances.toml").write_text("compute_covariance = true\n")
+    common = ["smooth", "--rig", str(tmp_path / "rig.toml"), "--detections", str(tmp_path / "crew.jsonl")]
+    common += ["--config", str(tmp_path / "covariances.toml")]
+    assert main(common + ["--out", str(tmp_path / "local.npz")]) == 0
+    assert main(common + ["--out", str(tmp_path / "remote.npz"), "--server", shared_server.target]) == 0
+    local, served = read_poses(tmp_path / "local.npz"), read_poses(tmp_path / "remote.npz")
+    assert served.hands == local.hands and not served.valid[10:25].any()
+    # Every valid joint has its covariance, and its lag l where it was valid l frames before too.
+    assert np.isfinite(served.covariance[served.valid]).all()
+    for lag in (1, 2):
+        both = served.valid[lag:] & served.valid[:-lag]
+        assert both.any() and np.isfinite(served.lag_covariance[lag:, :, :, lag - 1][both]).all()
+    for name in ("covariance", "lag_covariance"):
+        mine, theirs = getattr(served, name), getattr(local, name)
+        finite = np.isfinite(theirs)
+        np.testing.assert_array_equal(np.isfinite(mine), finite)
+        np.testing.assert_allclose(mine[finite], theirs[finite], rtol=1e-2, atol=1e-3 * np.abs(theirs[finite]).max())
