@@ -14,7 +14,9 @@ draws) in each of the ways the kinematics module can draw the noise:
 - ``marginal``: each frame drawn independently from the joint's marginal covariance (a file with
   covariances only);
 - ``correlated``: the covariances and their correlation across frames (``Poses.lag_covariance``),
-  where the estimator wrote it.
+  where the estimator wrote it;
+and, from the correlated draws, the percentile interval [q_lo, q_hi] beside the basic bootstrap
+interval [2 v - q_hi, 2 v - q_lo] that the module reports (docs/kinematics.md).
 It prints, per metric, the share of points (wrist and fingertips of every hand, every level and
 seed) whose truth lies inside batch's interval, and the intervals' median width against the
 median error |batch - truth|. Then each of batch's wrist figures that misses the issue's target
@@ -51,6 +53,8 @@ METRICS = (
     "idle_time", "movement_count", "working_volume_hull", "depth_range", "grip_aperture_mean", "flexion_mean",
 )  # fmt: skip
 DRAWS = ("residual", "marginal", "correlated")
+# The percentile interval of the correlated draws, [q_lo, q_hi], beside the module's basic one.
+PERCENTILE = "correlated, percentile"
 
 
 def whole_recording(poses: Poses, config: KinematicsConfig) -> dict[tuple, tuple[float, float, float]]:
@@ -128,7 +132,7 @@ def main() -> None:
     parser.add_argument("--poses-cache", type=Path, default=None, help="folder that keeps each recording's truth and estimate between runs")
     args = parser.parse_args()
     values_only, with_intervals = KinematicsConfig(resamples=0), KinematicsConfig(resamples=args.resamples)
-    covered = {draws: {metric: [] for metric in METRICS} for draws in DRAWS}
+    covered = {draws: {metric: [] for metric in METRICS} for draws in (*DRAWS, PERCENTILE)}
     widths = {draws: {metric: [] for metric in METRICS} for draws in DRAWS}
     errors = {metric: [] for metric in METRICS}
     misses = []  # target misses of batch's wrist figures, with each way's interval
@@ -150,6 +154,8 @@ def main() -> None:
                     metric = key[3]
                     covered[draws][metric].append(low <= t <= high)
                     widths[draws][metric].append(high - low)
+                    if draws == "correlated":  # the draws' quantiles: the basic interval reflected back about the value
+                        covered[PERCENTILE][metric].append(2 * value - high <= t <= 2 * value - low)
                     if draws == "residual":
                         errors[metric].append(abs(value - t))
                     if key[2] == "wrist" and key[1] != "both" and met(metric, value, t, frame_s=float(np.median(np.diff(truth.times)))) is False:
@@ -159,25 +165,27 @@ def main() -> None:
                         interval = next(m for m in misses if m["where"] == f"{level} seed {seed} {hand}" and m["metric"] == metric)
                         interval[draws] = (low, high)
             print(f"  {level} seed {seed} scored", file=sys.stderr)
-    present = [draws for draws in DRAWS if any(covered[draws][m] for m in METRICS)]
+    present = [draws for draws in (*DRAWS, PERCENTILE) if any(covered[draws][m] for m in METRICS)]
     lines = [
         "| metric | points | " + " | ".join(f"{d}: covers" for d in present) + " | median error | "
-        + " | ".join(f"{d}: median width" for d in present) + " |",
-        "|---|---:|" + "---:|" * (2 * len(present) + 1),
+        + " | ".join(f"{d}: median width" for d in present if d != PERCENTILE) + " |",
+        "|---|---:|" + "---:|" * (2 * len(present)),
     ]  # fmt: skip
     for metric in METRICS:
         if not errors[metric]:
             continue
         cover = " | ".join(f"{np.mean(covered[d][metric]):.0%}" for d in present)
-        width = " | ".join(f"{np.median(widths[d][metric]):.3g}" for d in present)
+        width = " | ".join(f"{np.median(widths[d][metric]):.3g}" for d in present if d != PERCENTILE)
         lines.append(f"| {metric} | {len(errors[metric])} | {cover} | {np.median(errors[metric]):.3g} | {width} |")
     miss_lines = [
-        "| recording, hand | metric (wrist) | truth | batch | " + " | ".join(f"{d} interval" for d in present) + " |",
-        "|---|---|---:|---:|" + "---|" * len(present),
+        "| recording, hand | metric (wrist) | truth | batch | " + " | ".join(f"{d} interval" for d in DRAWS if d in present) + " |",
+        "|---|---|---:|---:|" + "---|" * len([d for d in DRAWS if d in present]),
     ]
     for m in misses:
         cells = " | ".join(
-            f"[{m[d][0]:.4g}, {m[d][1]:.4g}]" + (" covers" if m[d][0] <= m["truth"] <= m[d][1] else "") if d in m else "n/a" for d in present
+            f"[{m[d][0]:.4g}, {m[d][1]:.4g}]" + (" covers" if m[d][0] <= m["truth"] <= m[d][1] else "") if d in m else "n/a"
+            for d in DRAWS
+            if d in present
         )
         miss_lines.append(f"| {m['where']} | {m['metric']} | {m['truth']:.4g} | {m['batch']:.4g} | {cells} |")
     calibration_lines = [

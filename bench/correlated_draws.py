@@ -5,6 +5,7 @@ correlated in time").
 
     python bench/correlated_draws.py                 # ~1 minute on 2 cores
     python bench/correlated_draws.py --frames 300 --resamples 30
+    python bench/correlated_draws.py --rule-seeds 40      # and the two interval rules' coverage
 
 The scene: two hands doing minimum-jerk reaches, every joint measured with 2 mm white noise and
 smoothed by the dense constant-velocity smoother of the tests (kinematic_scenes.smoothed), which
@@ -12,7 +13,10 @@ gives the marginal and lag covariances. Timed: noise_draws alone (best of --repe
 whole kinematics() (the metrics of the estimate and of every draw), the best of two each. Then the
 smoother's bias behind the coverage test's choice of q: the wrist metrics of the test's
 noiseless reaches smoothed, minus the truth's, for q around the test's, beside the half-width
-of one seed's correlated 95% interval (100 draws).
+of one seed's correlated 95% interval (100 draws). With --rule-seeds N, last, the coverage of
+the coverage test's scene (N seeds, 60 correlated draws each) by the basic bootstrap interval the
+module uses, [2 v - q_hi, 2 v - q_lo], and by the percentile interval [q_lo, q_hi] (the draws'
+own quantiles, the posterior's credible interval), both from the same draws.
 """
 
 from __future__ import annotations
@@ -55,6 +59,7 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=900)
     parser.add_argument("--resamples", type=int, default=100)
     parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--rule-seeds", type=int, default=0, help="seeds of the interval rules' coverage (0: not measured)")
     args = parser.parse_args()
     poses = scene(args.frames)
     config = KinematicsConfig(resamples=args.resamples)
@@ -89,6 +94,26 @@ def main() -> None:
             for m in COVERED
         )
         print(f"smoother's bias, q = {q:g} m^2: {shifts}")
+    if args.rule_seeds:
+        print(interval_rules(truth, true, args.rule_seeds))
+
+
+def interval_rules(truth, true, seeds: int) -> str:
+    """The share of ``seeds`` smoothed estimates of ``truth`` whose 95% interval holds the truth's
+    value, by the basic bootstrap interval and by the percentile interval of the same draws."""
+    metrics = (*COVERED, "rms_acceleration", "peak_speed", "ldlj", "sparc")
+    hits = {"basic": dict.fromkeys(metrics, 0), "percentile": dict.fromkeys(metrics, 0)}
+    for seed in range(seeds):
+        result = kinematics(smoothed(truth, SIGMA, Q, seed=2000 + seed), KinematicsConfig(resamples=60, seed=seed))
+        for m in metrics:
+            row, value = wrist_row(result, m), wrist_row(true, m).value
+            hits["basic"][m] += row.ci_low <= value <= row.ci_high
+            # The draws' quantiles, recovered from the basic interval's reflection about the value.
+            hits["percentile"][m] += 2 * row.value - row.ci_high <= value <= 2 * row.value - row.ci_low
+    return "\n".join(
+        f"coverage by the {rule} interval over {seeds} seeds: " + ", ".join(f"{m} {n / seeds:.2f}" for m, n in shares.items())
+        for rule, shares in hits.items()
+    )
 
 
 if __name__ == "__main__":
