@@ -26,7 +26,7 @@ from handgraph.estimators.io import read_rig, write_detections, write_poses
 from handgraph.estimators.methods import METHODS
 
 from .errors import EXIT_UNAVAILABLE, UsageError, flag_usage_error
-from .estimate import METHODS_EPILOG, add_remote_arguments, check_server, estimate_with_progress, estimator_config, remote_where
+from .estimate import METHODS_EPILOG, add_covariance_argument, add_remote_arguments, check_server, estimate_with_progress, estimator_config, remote_where
 from .outputs import POSES_OUT_HELP, check_output, check_poses_format
 
 _VIDEO_HELP = "one video file (or folder of images) per camera, in the rig's camera order"
@@ -310,5 +310,6 @@ def add_parsers(sub) -> None:
     parser.add_argument("--method", choices=sorted(METHODS), default="batch", help="estimator (default: batch)")
     parser.add_argument("--config", help="estimator configuration, .toml or .json (see EstimatorConfig)")
     parser.add_argument("--workers", type=int, help="processes for batch windows (default: from config, 1)")
+    add_covariance_argument(parser)
     add_remote_arguments(parser)
     parser.set_defaults(func=run_detect_then_smooth)

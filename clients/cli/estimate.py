@@ -64,11 +64,26 @@ def remote_where(args) -> str:
     return f" on {args.server}" if args.server else ""
 
 
+def add_covariance_argument(parser: argparse.ArgumentParser) -> None:
+    """``--covariance``: the estimator's covariances in the poses written (batch)."""
+    parser.add_argument(
+        "--covariance", action="store_true",
+        help="write each joint's posterior covariance and its cross-covariance with itself 1 and 2 frames earlier "
+        "(batch only; compute_covariance of the config): the motion metrics' confidence intervals draw from them "
+        "(docs/kinematics.md); JSON Lines files grow about 11x, NPZ about 6x",
+    )  # fmt: skip
+
+
 def estimator_config(args) -> EstimatorConfig:
-    """The configuration of ``--config`` (default: EstimatorConfig()) with ``--workers`` over it."""
+    """The configuration of ``--config`` (default: EstimatorConfig()) with ``--workers`` and
+    ``--covariance`` over it."""
     config = load_config(args.config) if args.config else EstimatorConfig()
     if args.workers is not None:
         config = config.replace(workers=args.workers)
+    if getattr(args, "covariance", False):
+        if args.method != "batch":
+            raise UsageError(f"--covariance: only the batch method computes covariances, not --method {args.method}")
+        config = config.replace(compute_covariance=True)
     return config
 
 

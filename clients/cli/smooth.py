@@ -18,7 +18,7 @@ from handgraph.estimators.methods import METHODS
 from handgraph.estimators.multiperson import assign_detections, needs_association
 from handgraph.estimators.types import hand_names
 
-from .estimate import METHODS_EPILOG, add_remote_arguments, check_server, estimate_with_progress, estimator_config
+from .estimate import METHODS_EPILOG, add_covariance_argument, add_remote_arguments, check_server, estimate_with_progress, estimator_config
 from .options import positive_number
 from .outputs import POSES_OUT_HELP, check_output, check_poses_format
 
@@ -38,6 +38,7 @@ def add_parser(sub) -> None:
     parser.add_argument("--fps", type=positive_number, help="frame rate for frames without a 'time'")
     parser.add_argument("--units", choices=("m", "mm"), default="m", help="units of the rig's translations (default: m)")
     parser.add_argument("--workers", type=int, help="processes for batch windows (default: from config, 1)")
+    add_covariance_argument(parser)
     parser.add_argument(
         "--association",
         choices=("auto", "always", "never"),

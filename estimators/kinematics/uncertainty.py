@@ -171,7 +171,8 @@ def noise_draws(
     elif covariance is None:
         how = (
             f"confidence intervals from {config.resamples} draws of white noise of the size of each joint's "
-            "Savitzky-Golay residual (the file has no covariances)"
+            "Savitzky-Golay residual (the file has no covariances): too narrow for a smoothed estimate, whose error is "
+            "far larger than its residual; estimate with covariances for intervals that cover (`smooth --covariance`)"
         )
     elif np.all(from_covariance == measured):
         how = f"confidence intervals from {config.resamples} draws of {source}"

@@ -49,6 +49,23 @@ def test_smooth_warns_of_detections_that_do_not_fit_their_cameras(inputs, tmp_pa
     assert "warning" not in capsys.readouterr().err
 
 
+def test_smooth_with_covariance_writes_what_the_kinematics_intervals_draw_from(inputs, tmp_path, capsys):
+    folder, _ = inputs
+    argv = ["smooth", "--rig", str(folder / "rig.toml"), "--detections", str(folder / "det.jsonl")]
+    assert main([*argv, "--out", str(tmp_path / "plain.jsonl")]) == 0
+    assert main([*argv, "--out", str(tmp_path / "cov.jsonl"), "--covariance"]) == 0
+    plain, poses = read_poses(tmp_path / "plain.jsonl"), read_poses(tmp_path / "cov.jsonl")
+    assert plain.covariance is None and plain.lag_covariance is None
+    assert np.allclose(poses.joints, plain.joints, equal_nan=True)  # the estimate itself is the same
+    variances = np.trace(poses.covariance[poses.valid], axis1=-2, axis2=-1)
+    assert np.all(variances > 0) and np.all(np.isfinite(poses.lag_covariance[2:][poses.valid[2:]]))
+    kinematics_out = tmp_path / "kin"
+    assert main(["kinematics", "--poses", str(tmp_path / "cov.jsonl"), "--out", str(kinematics_out), "--resamples", "5"]) == 0
+    assert "correlated across frames as their lag covariances say" in capsys.readouterr().out
+    assert main([*argv, "--out", str(tmp_path / "dlt.jsonl"), "--covariance", "--method", "dlt"]) == 2
+    assert "--covariance: only the batch method computes covariances, not --method dlt" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("suffix", [".npz", ".csv", ".trc", ".c3d"])
 def test_smooth_output_forms(inputs, suffix):
     folder, _ = inputs
