@@ -74,20 +74,25 @@ def test_remote_smooth_of_several_people_equals_in_process(server_factory, crew_
     np.testing.assert_allclose(served.joints[served.valid], local.joints[local.valid], atol=5e-5, rtol=0)
 
 
+def smooth_with_covariances_here_and_there(sequence, unseen: slice, server, tmp_path):
+    """(in-process, served) poses of `smooth --covariance` of ``sequence``'s detections with no
+    hand seen in the frames ``unseen``, read back from the files each wrote."""
+    rig, detections = sequence
+    confidence = detections.confidence.copy()
+    confidence[unseen] = 0
+    write_rig_toml(rig, tmp_path / "rig.toml")
+    write_detections(dataclasses.replace(detections, confidence=confidence), tmp_path / "det.jsonl")
+    common = ["smooth", "--rig", str(tmp_path / "rig.toml"), "--detections", str(tmp_path / "det.jsonl"), "--covariance"]
+    assert main(common + ["--out", str(tmp_path / "local.npz")]) == 0
+    assert main(common + ["--out", str(tmp_path / "remote.npz"), "--server", server.target]) == 0
+    return read_poses(tmp_path / "local.npz"), read_poses(tmp_path / "remote.npz")
+
+
 def test_remote_smooth_writes_the_lag_covariances(shared_server, stream_sequence, tmp_path):
     """`smooth --server` with a config that computes covariances saves the lag covariances the
     in-process smooth saves, frames where no hand was seen (none sent) NaN in both."""
-    rig, detections = stream_sequence
-    confidence = detections.confidence.copy()
-    confidence[20:40] = 0  # 20 frames without a hand: longer than batch bridges, so not valid
-    write_rig_toml(rig, tmp_path / "rig.toml")
-    write_detections(dataclasses.replace(detections, confidence=confidence), tmp_path / "det.jsonl")
-    (tmp_path / "covariances.toml").write_text("compute_covariance = true\n")
-    common = ["smooth", "--rig", str(tmp_path / "rig.toml"), "--detections", str(tmp_path / "det.jsonl")]
-    common += ["--config", str(tmp_path / "covariances.toml")]
-    assert main(common + ["--out", str(tmp_path / "local.npz")]) == 0
-    assert main(common + ["--out", str(tmp_path / "remote.npz"), "--server", shared_server.target]) == 0
-    local, served = read_poses(tmp_path / "local.npz"), read_poses(tmp_path / "remote.npz")
+    # 20 frames without a hand: longer than batch bridges, so not valid
+    local, served = smooth_with_covariances_here_and_there(stream_sequence, slice(20, 40), shared_server, tmp_path)
     assert not served.valid[20:40].any() and served.lag_covariance is not None
     assert np.isnan(served.lag_covariance[20:40]).all()
     np.testing.assert_array_equal(np.isnan(served.lag_covariance), np.isnan(local.lag_covariance))
@@ -102,17 +107,8 @@ def test_remote_smooth_writes_the_lag_covariances(shared_server, stream_sequence
 def test_remote_smooth_of_several_people_writes_their_covariances(shared_server, crew_sequence, tmp_path):
     """An association session's hands vary by frame on the wire: the client lays each frame's
     covariances and lag covariances under its hands' rows, NaN where a frame lacks a hand."""
-    rig, detections = crew_sequence
-    confidence = detections.confidence.copy()
-    confidence[10:25] = 0  # no hand seen for half a second: frames sent without hands
-    write_rig_toml(rig, tmp_path / "rig.toml")
-    write_detections(dataclasses.replace(detections, confidence=confidence), tmp_path / "crew.jsonl")
-    (tmp_path / "covariances.toml").write_text("compute_covariance = true\n")
-    common = ["smooth", "--rig", str(tmp_path / "rig.toml"), "--detections", str(tmp_path / "crew.jsonl")]
-    common += ["--config", str(tmp_path / "covariances.toml")]
-    assert main(common + ["--out", str(tmp_path / "local.npz")]) == 0
-    assert main(common + ["--out", str(tmp_path / "remote.npz"), "--server", shared_server.target]) == 0
-    local, served = read_poses(tmp_path / "local.npz"), read_poses(tmp_path / "remote.npz")
+    # no hand seen for half a second: frames sent without hands
+    local, served = smooth_with_covariances_here_and_there(crew_sequence, slice(10, 25), shared_server, tmp_path)
     assert served.hands == local.hands and not served.valid[10:25].any()
     # Every valid joint has its covariance, and its lag l where it was valid l frames before too.
     assert np.isfinite(served.covariance[served.valid]).all()
