@@ -89,7 +89,7 @@ def smooth_with_covariances_here_and_there(sequence, unseen: slice, server, tmp_
 
 
 def test_remote_smooth_writes_the_lag_covariances(shared_server, stream_sequence, tmp_path):
-    """`smooth --server` with a config that computes covariances saves the lag covariances the
+    """`smooth --covariance --server` saves the lag covariances the
     in-process smooth saves, frames where no hand was seen (none sent) NaN in both."""
     # 20 frames without a hand: longer than batch bridges, so not valid
     local, served = smooth_with_covariances_here_and_there(stream_sequence, slice(20, 40), shared_server, tmp_path)
