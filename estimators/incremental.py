@@ -12,6 +12,12 @@ however long the stream runs. The hands re-root on different frames, so no frame
 Within a window, earlier frames keep being refined;
 :meth:`IncrementalSmoother.window_estimates` reads those revisions.
 
+With ``compute_covariance``, each frame's estimate as :meth:`IncrementalSmoother.add` returns it
+(the filtered one, which ``estimate(method="incremental")`` and a live session keep) carries its
+joints' covariances and lag covariances, read off the track's iSAM2 right after the frame's
+update (stream_covariance.py); the revisions of :meth:`IncrementalSmoother.window_estimates`
+carry none.
+
 A numerical failure of GTSAM on one hand's factors (an ill-posed system: weights that overflow
 or vanish) never escapes :meth:`IncrementalSmoother.add`: that hand gets no estimate for the
 frame, its track starts afresh as after a gap longer than ``max_gap_s``, and the frame's
@@ -40,7 +46,8 @@ from .prepare import (
 )  # fmt: skip
 from .results import MIN_ANCHOR_VIEWS, inlier_views, view_errors, view_figures
 from .skeleton import NUM_JOINTS
-from .types import FrameDetections, FramePoses, HandSlot
+from .stream_covariance import ReRootBridge, frame_covariances
+from .types import COVARIANCE_LAGS, FrameDetections, FramePoses, HandSlot
 
 # A stream fits its motion noise after these multiples of bone_warmup_frames frames (30, 90 and
 # 300 by default), each time on every frame so far, then freezes it: fitted on 30 frames of the
@@ -188,6 +195,10 @@ class _HandTrack:
         self._motion_series = None  # the running fit's series, rebuilt from motion_warmup when missing
         self.retired_isam: gtsam.ISAM2 | None = None
         self.retired_graphs: deque[gtsam.NonlinearFactorGraph] = deque()
+        # The old tree's link to the frame before the current tree's start (compute_covariance
+        # only): needed on the frame right after a re-root, which also makes it, so a
+        # checkpoint need not keep it.
+        self.bridge: ReRootBridge | None = None
         self.reroots = 0
         self.origin = _TrackOrigin(self.state())
         self.pending_prior: tuple[gtsam.NonlinearFactorGraph, gtsam.Values] | None = None  # on restore
@@ -290,7 +301,18 @@ class _HandTrack:
         return np.array([self.isam.calculateEstimatePoint3(key(slot, self.hand, j)) for j in range(NUM_JOINTS)])
 
     def holds(self, slot: int) -> bool:
-        return self.isam.valueExists(self.smoother.builder.key(slot, self.hand, 0))
+        return slot >= 0 and self.isam.valueExists(self.smoother.builder.key(slot, self.hand, 0))
+
+    def frame_keys(self, slot: int) -> list[int]:
+        key = self.smoother.builder.key
+        return [key(slot, self.hand, j) for j in range(NUM_JOINTS)]
+
+    def covariances(self, slot: int, lags: list[int]) -> tuple[np.ndarray, np.ndarray]:
+        """The covariances [21, 3, 3] and lag covariances [21, 2, 3, 3] of frame ``slot``'s
+        estimate, just added (stream_covariance.frame_covariances); lags: those l whose frame
+        slot - l has an estimate of this hand (the others are NaN)."""
+        earlier = {lag: slot - lag if self.holds(slot - lag) else None for lag in lags}
+        return frame_covariances(self.isam, self.frame_keys, slot, earlier, self.bridge)
 
     def end_segment_if_gone(self, time: float) -> bool:
         """End the hand's segment once it has been gone longer than max_gap_s; True if it ends now."""
@@ -308,6 +330,7 @@ class _HandTrack:
         self.window.clear()
         self.retired_isam = self.isam
         self.isam = self.smoother._new_isam()
+        self.bridge = None
         self.origin = _TrackOrigin(self.state())
 
     def restart(self) -> None:
@@ -391,8 +414,13 @@ class _HandTrack:
         slots = [self.last_slot]
         if self.smoother.motion_model == "constant_velocity":
             slots.append(self.prev_slot)
-        keys = [key(s, self.hand, j) for s in dict.fromkeys(slots) if s >= 0 for j in range(NUM_JOINTS)]
+        kept = [s for s in dict.fromkeys(slots) if s >= 0]
+        keys = [key(s, self.hand, j) for s in kept for j in range(NUM_JOINTS)]
         keys = [k for k in keys if self.isam.valueExists(k)]
+        self.bridge = None
+        if self.smoother.config.compute_covariance and kept == [self.last_slot] and self.holds(self.last_slot) and self.holds(self.last_slot - 1):
+            # The next frame's lag 2 reaches the frame before the one kept (stream_covariance.py).
+            self.bridge = ReRootBridge.read(self.isam, self.frame_keys, self.last_slot)
         if keys:
             marginal = self.isam.jointBayesNet(keys)
             linearisation_point = self.isam.getLinearizationPoint()
@@ -463,6 +491,9 @@ class IncrementalSmoother:
                 track.bones, track.palms, track.warmup = b, p, None
         self._slot = -1
         self._records: deque[_FrameRecord] = deque()
+        # [H] per recent frame, newest last: the hands estimated in it (present, not failed), for
+        # the lag covariances' NaN where the hand lacks an estimate l frames before
+        self._estimated: deque[np.ndarray] = deque(maxlen=max(COVARIANCE_LAGS))
         self.solver_failures = 0  # (frame, hand) pairs whose factors the solver could not take
 
     def _new_isam(self) -> gtsam.ISAM2:
@@ -562,11 +593,15 @@ class IncrementalSmoother:
                 track.frames_since_anchor = np.where(anchored[h], 0.0, track.frames_since_anchor + 1.0)
                 supported[h] = track.frames_since_anchor <= self.config.interpolate_frames
         self.solver_failures += len(failed)
+        estimated = present.copy()
+        estimated[failed] = False
+        covariances = self._read_covariances(estimated) if self.config.compute_covariance else (None, None)
+        self._estimated.append(estimated)
         self._records.append(
             _FrameRecord(self._slot, frame.frame, frame.time, frame.keypoints, confidence, present, supported, joints, tuple(failed))
         )
         self._forget_final_records()
-        return self._assemble(self._records[-1], errors)
+        return self._assemble(self._records[-1], errors, *covariances)
 
     def refine(self, iterations: int = 3) -> None:
         """Extra iSAM2 iterations over the current windows (relinearisation without new data)."""
@@ -613,6 +648,7 @@ class IncrementalSmoother:
             "slot": self._slot,
             "solver_failures": self.solver_failures,
             "records": list(self._records),
+            "estimated": list(self._estimated),
             "tracks": tracks,
         }
         return pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL)
@@ -634,6 +670,7 @@ class IncrementalSmoother:
         smoother._slot = state["slot"]
         smoother.solver_failures = state.get("solver_failures", 0)  # absent from older checkpoints
         smoother._records = deque(state["records"])
+        smoother._estimated.extend(state.get("estimated", ()))  # absent from older checkpoints: lags NaN on 2 frames
         for track, saved in zip(smoother._tracks, state["tracks"], strict=True):
             for name, value in copy.deepcopy(saved["origin_state"]).items():
                 setattr(track, name, value)
@@ -661,6 +698,18 @@ class IncrementalSmoother:
 
     # -- internals ---------------------------------------------------------------------------
 
+    def _read_covariances(self, estimated: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The covariances [H, 21, 3, 3] and lag covariances [H, 21, 2, 3, 3] of the frame just
+        solved (NaN where a hand has no estimate in it, or none l frames before); estimated: [H]
+        the hands estimated in it."""
+        H = len(self.hands)
+        covariance = np.full((H, NUM_JOINTS, 3, 3), np.nan)
+        lagged = np.full((H, NUM_JOINTS, len(COVARIANCE_LAGS), 3, 3), np.nan)
+        for h in np.flatnonzero(estimated).tolist():
+            lags = [lag for lag in COVARIANCE_LAGS if len(self._estimated) >= lag and self._estimated[-lag][h]]
+            covariance[h], lagged[h] = self._tracks[h].covariances(self._slot, lags)
+        return covariance, lagged
+
     def _read_final_estimates(self, hand: int, track: _HandTrack) -> None:
         """Store the last estimates of the frames in ``track``'s window, before it retires."""
         for record in self._records:
@@ -673,7 +722,9 @@ class IncrementalSmoother:
         while self._records and self._records[0].slot < oldest:
             self._records.popleft()
 
-    def _assemble(self, record: _FrameRecord, errors: np.ndarray) -> FramePoses:
+    def _assemble(self, record: _FrameRecord, errors: np.ndarray, covariance=None, lag_covariance=None) -> FramePoses:
+        """The record's FramePoses; covariance [H, 21, 3, 3] and lag_covariance [H, 21, 2, 3, 3]
+        where given (a frame's estimate as first emitted)."""
         views, reprojection = view_figures(errors, record.confidence, self.noise.threshold.value, camera_axis=0)
         valid = record.present[:, None] & record.supported & np.all(np.isfinite(record.joints), axis=-1)
         return FramePoses(
@@ -684,5 +735,7 @@ class IncrementalSmoother:
             views=np.where(valid, views, 0),
             reprojection_error=np.where(valid, reprojection, np.nan),
             hands=self.hands,
+            covariance=covariance,
             solver_failed_hands=record.solver_failed_hands,
+            lag_covariance=lag_covariance,
         )
