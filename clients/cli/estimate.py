@@ -64,12 +64,16 @@ def remote_where(args) -> str:
     return f" on {args.server}" if args.server else ""
 
 
+# The methods whose compute_covariance gives Poses.covariance and lag_covariance.
+COVARIANCE_METHODS = ("batch", "incremental")
+
+
 def add_covariance_argument(parser: argparse.ArgumentParser) -> None:
-    """``--covariance``: the estimator's covariances in the poses written (batch)."""
+    """``--covariance``: the estimator's covariances in the poses written (batch, incremental)."""
     parser.add_argument(
         "--covariance", action="store_true",
         help="write each joint's posterior covariance and its cross-covariance with itself 1 and 2 frames earlier "
-        "(batch only; compute_covariance of the config): the motion metrics' confidence intervals draw from them "
+        "(batch and incremental; compute_covariance of the config): the motion metrics' confidence intervals draw from them "
         "(docs/kinematics.md); JSON Lines files grow about 11x, NPZ about 6x",
     )  # fmt: skip
 
@@ -81,8 +85,8 @@ def estimator_config(args) -> EstimatorConfig:
     if args.workers is not None:
         config = config.replace(workers=args.workers)
     if getattr(args, "covariance", False):
-        if args.method != "batch":
-            raise UsageError(f"--covariance: only the batch method computes covariances, not --method {args.method}")
+        if args.method not in COVARIANCE_METHODS:
+            raise UsageError(f"--covariance: only the batch and incremental methods compute covariances, not --method {args.method}")
         config = config.replace(compute_covariance=True)
     return config
 

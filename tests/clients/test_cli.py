@@ -63,7 +63,23 @@ def test_smooth_with_covariance_writes_what_the_kinematics_intervals_draw_from(i
     assert main(["kinematics", "--poses", str(tmp_path / "cov.jsonl"), "--out", str(kinematics_out), "--resamples", "5"]) == 0
     assert "correlated across frames as their lag covariances say" in capsys.readouterr().out
     assert main([*argv, "--out", str(tmp_path / "dlt.jsonl"), "--covariance", "--method", "dlt"]) == 2
-    assert "--covariance: only the batch method computes covariances, not --method dlt" in capsys.readouterr().err
+    assert "--covariance: only the batch and incremental methods compute covariances, not --method dlt" in capsys.readouterr().err
+
+
+def test_smooth_incremental_with_covariance_writes_the_stream_s_covariances(inputs, tmp_path):
+    """The live stream's covariances (what it had at each frame) through the file path; the
+    joints are the stream's without them."""
+    folder, _ = inputs
+    argv = ["smooth", "--rig", str(folder / "rig.toml"), "--detections", str(folder / "det.jsonl"), "--method", "incremental"]
+    assert main([*argv, "--out", str(tmp_path / "plain.npz")]) == 0
+    assert main([*argv, "--out", str(tmp_path / "cov.npz"), "--covariance"]) == 0
+    plain, poses = read_poses(tmp_path / "plain.npz"), read_poses(tmp_path / "cov.npz")
+    assert plain.covariance is None and plain.lag_covariance is None
+    assert np.array_equal(poses.joints, plain.joints, equal_nan=True)
+    T, H = poses.valid.shape[:2]
+    assert poses.covariance.shape == (T, H, 21, 3, 3) and poses.lag_covariance.shape == (T, H, 21, 2, 3, 3)
+    assert np.all(np.trace(poses.covariance[poses.valid], axis1=-2, axis2=-1) > 0)
+    assert np.all(np.isfinite(poses.lag_covariance[2:][poses.valid[2:]]))
 
 
 @pytest.mark.parametrize("suffix", [".npz", ".csv", ".trc", ".c3d"])
