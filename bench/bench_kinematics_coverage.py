@@ -5,10 +5,12 @@ per-joint uncertainty into each metric").
     python bench/bench_kinematics_coverage.py                        # L0-L5, seeds 0-2, 150 frames
     python bench/bench_kinematics_coverage.py --levels L1 --seeds 0 --no-write
     python bench/bench_kinematics_coverage.py --poses-cache /tmp/kincov   # estimates kept for the next run
+    python bench/bench_kinematics_coverage.py --method incremental --levels L1 L2 --seeds 0 1
 
-For each level and seed it simulates one recording, estimates it with batch with
+For each level and seed it simulates one recording, estimates it with ``--method`` (batch by
+default, or incremental: the per-frame estimates a live stream keeps) with
 ``compute_covariance`` on, and computes the metrics of docs/kinematics.md over the whole
-recording from the truth (values alone) and from batch with 95% intervals (``--resamples``
+recording from the truth (values alone) and from the estimate with 95% intervals (``--resamples``
 draws) in each of the ways the kinematics module can draw the noise:
 - ``residual``: white noise of each joint's Savitzky-Golay residual (a file without covariances);
 - ``marginal``: each frame drawn independently from the joint's marginal covariance (a file with
@@ -18,8 +20,8 @@ draws) in each of the ways the kinematics module can draw the noise:
 and, from the correlated draws, the percentile interval [q_lo, q_hi] beside the basic bootstrap
 interval [2 v - q_hi, 2 v - q_lo] that the module reports (docs/kinematics.md).
 It prints, per metric, the share of points (wrist and fingertips of every hand, every level and
-seed) whose truth lies inside batch's interval, and the intervals' median width against the
-median error |batch - truth|. Then each of batch's wrist figures that misses the issue's target
+seed) whose truth lies inside the estimate's interval, and the intervals' median width against the
+median error |estimate - truth|. Then each of the estimate's wrist figures that misses the issue's target
 (bench/bench_kinematics.py's targets), with its intervals: whether the interval says how far
 the figure may be off. On L3-L5 each estimated track is scored as the true hand it is
 matched to in most frames (bench_kinematics.on_true_hands), its uncertainty with it; where two
@@ -68,42 +70,42 @@ def whole_recording(poses: Poses, config: KinematicsConfig) -> dict[tuple, tuple
     }
 
 
-def level_poses(level: str, frames: int, seed: int, cache: Path | None) -> tuple[Poses, Poses]:
-    """(truth, batch with its covariances) of one simulated recording; read from ``cache`` when
-    it holds them, else computed (and written there)."""
-    path = cache / f"{level}_seed{seed}_frames{frames}_covariance.pkl" if cache else None
+def level_poses(level: str, frames: int, seed: int, cache: Path | None, method: str = "batch") -> tuple[Poses, Poses]:
+    """(truth, ``method``'s estimate with its covariances) of one simulated recording; read from
+    ``cache`` when it holds them, else computed (and written there)."""
+    path = cache / f"{level}_seed{seed}_frames{frames}_{method}_covariance.pkl" if cache else None
     if path is not None and path.exists():
         with path.open("rb") as file:
             return pickle.load(file)
     seq = simulate_operating_room(level, frames, seed=seed)
     truth = seq.truth_poses()
-    batch = estimate(seq.rig, seq.detections, method="batch", config=dataclasses.replace(EstimatorConfig(), compute_covariance=True))
+    estimated = estimate(seq.rig, seq.detections, method=method, config=dataclasses.replace(EstimatorConfig(), compute_covariance=True))
     if level in CREW_LEVELS:
-        batch = on_true_hands(batch, truth)
+        estimated = on_true_hands(estimated, truth)
     print(f"  {level} seed {seed} estimated", file=sys.stderr)
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
         with path.open("wb") as file:
-            pickle.dump((truth, batch), file)
-    return truth, batch
+            pickle.dump((truth, estimated), file)
+    return truth, estimated
 
 
-def with_draws(batch: Poses, draws: str) -> Poses | None:
-    """``batch`` with only the uncertainty ``draws`` reads; None where it has none to read."""
-    if draws == "correlated" and batch.lag_covariance is None:
+def with_draws(estimated: Poses, draws: str) -> Poses | None:
+    """``estimated`` with only the uncertainty ``draws`` reads; None where it has none to read."""
+    if draws == "correlated" and estimated.lag_covariance is None:
         return None
     covariance, lag_covariance = {
-        "residual": (None, None), "marginal": (batch.covariance, None), "correlated": (batch.covariance, batch.lag_covariance),
+        "residual": (None, None), "marginal": (estimated.covariance, None), "correlated": (estimated.covariance, estimated.lag_covariance),
     }[draws]  # fmt: skip
-    return dataclasses.replace(batch, covariance=covariance, lag_covariance=lag_covariance)
+    return dataclasses.replace(estimated, covariance=covariance, lag_covariance=lag_covariance)
 
 
-def error_against_posterior(truth: Poses, batch: Poses) -> tuple[float, float, float, float]:
-    """How batch's actual error e = batch - truth compares with what its posterior says:
+def error_against_posterior(truth: Poses, estimated: Poses) -> tuple[float, float, float, float]:
+    """How the estimate's actual error e = estimate - truth compares with what its posterior says:
     (mean e^T S^-1 e / 3, 1 where the marginals S fit), and the rms of e, of its first and of its
     second differences over frames, each over the rms the covariances and lag covariances give
     it (1 where they fit)."""
-    e, S, lags = batch.joints - truth.joints, batch.covariance, batch.lag_covariance
+    e, S, lags = estimated.joints - truth.joints, estimated.covariance, estimated.lag_covariance
     lag1, lag2 = lags[..., 0, :, :], lags[..., 1, :, :]
 
     def trace(m):
@@ -127,6 +129,7 @@ def main() -> None:
     parser.add_argument("--levels", nargs="+", default=["L0", "L1", "L2", *CREW_LEVELS])
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     parser.add_argument("--frames", type=int, default=150)
+    parser.add_argument("--method", choices=["batch", "incremental"], default="batch", help="the estimator whose intervals are scored")
     parser.add_argument("--resamples", type=int, default=100)
     parser.add_argument("--no-write", action="store_true")
     parser.add_argument("--poses-cache", type=Path, default=None, help="folder that keeps each recording's truth and estimate between runs")
@@ -135,16 +138,16 @@ def main() -> None:
     covered = {draws: {metric: [] for metric in METRICS} for draws in (*DRAWS, PERCENTILE)}
     widths = {draws: {metric: [] for metric in METRICS} for draws in DRAWS}
     errors = {metric: [] for metric in METRICS}
-    misses = []  # target misses of batch's wrist figures, with each way's interval
+    misses = []  # target misses of the estimate's wrist figures, with each way's interval
     calibration = []
     for level in args.levels:
         for seed in args.seeds:
-            truth, batch = level_poses(level, args.frames, seed, args.poses_cache)
+            truth, estimated = level_poses(level, args.frames, seed, args.poses_cache, args.method)
             true_values = whole_recording(truth, values_only)
-            if batch.lag_covariance is not None:
-                calibration.append((f"{level} seed {seed}", *error_against_posterior(truth, batch)))
+            if estimated.lag_covariance is not None:
+                calibration.append((f"{level} seed {seed}", *error_against_posterior(truth, estimated)))
             for draws in DRAWS:
-                poses = with_draws(batch, draws)
+                poses = with_draws(estimated, draws)
                 if poses is None:
                     continue
                 for key, (value, low, high) in whole_recording(poses, with_intervals).items():
@@ -161,7 +164,7 @@ def main() -> None:
                     if key[2] == "wrist" and key[1] != "both" and met(metric, value, t, frame_s=float(np.median(np.diff(truth.times)))) is False:
                         hand = key[1] if key[0] is None else f"p{key[0]} {key[1]}"
                         if draws == "residual":
-                            misses.append({"where": f"{level} seed {seed} {hand}", "metric": metric, "truth": t, "batch": value})
+                            misses.append({"where": f"{level} seed {seed} {hand}", "metric": metric, "truth": t, "estimate": value})
                         interval = next(m for m in misses if m["where"] == f"{level} seed {seed} {hand}" and m["metric"] == metric)
                         interval[draws] = (low, high)
             print(f"  {level} seed {seed} scored", file=sys.stderr)
@@ -178,7 +181,7 @@ def main() -> None:
         width = " | ".join(f"{np.median(widths[d][metric]):.3g}" for d in present if d != PERCENTILE)
         lines.append(f"| {metric} | {len(errors[metric])} | {cover} | {np.median(errors[metric]):.3g} | {width} |")
     miss_lines = [
-        "| recording, hand | metric (wrist) | truth | batch | " + " | ".join(f"{d} interval" for d in DRAWS if d in present) + " |",
+        f"| recording, hand | metric (wrist) | truth | {args.method} | " + " | ".join(f"{d} interval" for d in DRAWS if d in present) + " |",
         "|---|---|---:|---:|" + "---|" * len([d for d in DRAWS if d in present]),
     ]
     for m in misses:
@@ -187,31 +190,32 @@ def main() -> None:
             for d in DRAWS
             if d in present
         )
-        miss_lines.append(f"| {m['where']} | {m['metric']} | {m['truth']:.4g} | {m['batch']:.4g} | {cells} |")
+        miss_lines.append(f"| {m['where']} | {m['metric']} | {m['truth']:.4g} | {m['estimate']:.4g} | {cells} |")
     calibration_lines = [
         "| recording | e^T S^-1 e / 3 | rms error / posterior's | of first differences | of second differences |",
         "|---|---:|---:|---:|---:|",
         *(f"| {where} | {m:.2f} | {r0:.2f} | {r1:.2f} | {r2:.2f} |" for where, m, r0, r1, r2 in calibration),
     ]
+    method = args.method
     body = "\n".join(
         [
-            "## Motion metrics: do the intervals cover the truth?",
+            "## Motion metrics: do the intervals cover the truth?" + ("" if method == "batch" else f" ({method})"),
             "",
             f"Command: `{command_line()}` ({machine()}). Levels {' '.join(args.levels)}, seeds "
-            f"{' '.join(map(str, args.seeds))}, {args.frames} frames each; batch with compute_covariance; 95% intervals from "
+            f"{' '.join(map(str, args.seeds))}, {args.frames} frames each; {method} with compute_covariance; 95% intervals from "
             f"{args.resamples} draws; every point (wrist, fingertips, thumb-index, flexion joints) of every hand over the "
             "whole recording (bench/bench_kinematics_coverage.py's docstring says how the noise is drawn each way). "
-            "'covers': the share of points whose truth lies in batch's interval (nominal 95%); widths and errors in the "
+            f"'covers': the share of points whose truth lies in {method}'s interval (nominal 95%); widths and errors in the "
             "metric's unit (docs/kinematics.md).",
             "",
             *lines,
             "",
-            f"Batch's wrist figures that miss the issue's targets ({', '.join(TARGETS)}; idle time read to one frame), "
+            f"{method.capitalize()}'s wrist figures that miss the issue's targets ({', '.join(TARGETS)}; idle time read to one frame), "
             f"{len(misses)} here, with their intervals:",
             "",
             *(miss_lines if misses else ["none"]),
             "",
-            "Batch's actual error e = batch - truth (every valid joint of every frame) against what its covariances and lag "
+            f"{method.capitalize()}'s actual error e = {method} - truth (every valid joint of every frame) against what its covariances and lag "
             "covariances say of it: the mean Mahalanobis square per dimension, and the rms of e, of its first differences "
             "(frame to frame) and of its second differences over the rms the moments give each (1 where they fit):",
             "",
@@ -220,7 +224,7 @@ def main() -> None:
     )
     print(body)
     if not args.no_write:
-        write_section("bench_kinematics_coverage", body)
+        write_section("bench_kinematics_coverage" + ("" if method == "batch" else f"_{method}"), body)
 
 
 if __name__ == "__main__":

@@ -250,8 +250,10 @@ class EstimatorConfig:
     [0, MAX_FRAMES]."""
     compute_covariance: bool = False
     """Each joint's marginal 3x3 covariance and its cross-covariances with itself 1 and 2 frames
-    before (Poses.covariance, Poses.lag_covariance), batch only. Off by default: at L1 they add
-    about a third of batch's solve time (docs/estimation.md, "Batch's covariances")."""
+    before (Poses.covariance, Poses.lag_covariance), batch and incremental (each frame's as it is
+    emitted). Off by default: at L1 they add about a third of batch's solve time
+    (docs/estimation.md, "Batch's covariances"), and to incremental's frames one joint marginal
+    per hand ("Incremental's covariances")."""
     # -- association (several people: association.py) -------------------------------------------
     association: str = "auto"
     """Which detections go through the cross-view association (multiperson.py) before a

@@ -263,7 +263,8 @@ class Poses:
     (the estimator's time steps; m^2), NaN where row t - l lacks the hand or t - l < 0. With
     ``covariance`` it gives each joint's error as a process in time (its correlation from frame
     to frame). Batch computes it with its covariances (``compute_covariance``, from the same
-    banded inverse); incremental and the DLT methods do not (None), nor do files without it.
+    banded inverse), incremental too (each frame's at its emission, stream_covariance.py); the
+    DLT methods do not (None), nor do files without it.
     :meth:`frame` gives each frame its row and :meth:`from_frames` stacks the rows back when every
     frame has one (as ``covariance``): a row refers to the rows before it, so the frames must be
     the whole sequence, in order.
