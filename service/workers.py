@@ -111,8 +111,8 @@ class _StreamState:
     sequence_by_time: dict = field(default_factory=dict)
     sent: dict = field(default_factory=dict)  # sequence -> {hand slot: joints [21, 3] last sent}
     frames_since_revision: int = 0
-    # Each added frame's first estimate, as sent (joints float32), for the motion metrics: the
-    # last KINEMATICS_FRAMES of them.
+    # Each added frame's first estimate, as sent (joints float32; its covariances too where the
+    # config computes them), for the motion metrics: the last KINEMATICS_FRAMES of them.
     committed: deque = field(default_factory=lambda: deque(maxlen=KINEMATICS_FRAMES))
 
 
@@ -238,11 +238,17 @@ class WorkerState:
 
             return _metrics(poses_by_track([f.as_frame_poses() for f in kept]), config)
         shape = (len(kept), len(hands), NUM_JOINTS)
+
+        def stacked(name):  # a covariance field where every kept frame has it (compute_covariance), else None
+            values = [getattr(f, name) for f in kept]
+            return np.stack(values).astype(np.float64) if kept and all(v is not None for v in values) else None
+
         poses = Poses(
             frames=[f.frame for f in kept], times=[f.time for f in kept],
             joints=np.stack([f.joints for f in kept]) if kept else np.zeros((*shape, 3)),
             valid=np.stack([f.valid for f in kept]) if kept else np.zeros(shape, dtype=bool),
             views=np.zeros(shape, dtype=np.int64), reprojection_error=np.full(shape, np.nan), hands=hands,
+            covariance=stacked("covariance"), lag_covariance=stacked("lag_covariance"),
         )  # fmt: skip
         return _metrics(poses, config)
 
@@ -273,7 +279,7 @@ def _span(times: np.ndarray) -> tuple[float, float]:
 @dataclass(frozen=True)
 class _Kept:
     """A frame's estimate kept for the motion metrics, as the wire carries it to the client
-    (joints float32), so that the metrics are those of the results sent."""
+    (joints and covariances float32), so that the metrics are those of the results sent."""
 
     frame: int
     time: float
@@ -283,6 +289,10 @@ class _Kept:
     # they were kept has none: only fixed-slot streams kept frames then, and theirs are the
     # session's.)
     hands: tuple[HandSlot, ...] = ()
+    # [H, 21, 3, 3] and [H, 21, 2, 3, 3] float32 m^2 where the config computes them (a fixed-slot
+    # stream's IncrementalSmoother), else None (and in checkpoints written before they were kept)
+    covariance: np.ndarray | None = None
+    lag_covariance: np.ndarray | None = None
 
     def as_frame_poses(self) -> FramePoses:
         shape = self.valid.shape
@@ -292,7 +302,13 @@ class _Kept:
 
 
 def _as_sent(poses: FramePoses) -> _Kept:
-    return _Kept(int(poses.frame), float(poses.time), poses.joints.astype(np.float32), poses.valid.copy(), tuple(poses.hands))
+    def rounded(values):
+        return None if values is None else values.astype(np.float32)
+
+    return _Kept(
+        int(poses.frame), float(poses.time), poses.joints.astype(np.float32), poses.valid.copy(), tuple(poses.hands),
+        rounded(poses.covariance), rounded(poses.lag_covariance),
+    )  # fmt: skip
 
 
 def _by_hand(poses) -> dict:

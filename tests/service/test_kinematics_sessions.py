@@ -216,3 +216,19 @@ def test_pose_chunks_stay_under_their_size_with_lag_covariances(with_covariances
     assert [frame.sequence for frame in sent] == list(range(len(poses)))
     received = Poses.from_frames([poses_from_proto(frame, poses.hands) for frame in sent], poses.hands)
     np.testing.assert_array_equal(received.lag_covariance, as_sent(poses).lag_covariance)
+
+
+def test_a_live_session_with_covariances_draws_its_metrics_from_them(shared_server, stream_sequence):
+    """A live session whose config computes covariances keeps them with its committed frames:
+    GetKinematics' intervals draw from them, correlated across frames, and its metrics are those
+    of the streamed results (covariances included, float32 on the wire)."""
+    rig, detections = stream_sequence
+    with Client(shared_server.target) as client, client.session(rig, COVARIANCES, hands=detections.hands) as session:
+        results = list(session.stream(detections.slice(0, 40)))
+        live = session.kinematics(window_s=1.0, resamples=4)
+    streamed = Poses.from_frames(results, detections.hands)
+    assert streamed.lag_covariance is not None and np.isfinite(streamed.lag_covariance[2:][streamed.valid[2:]]).all()
+    mine = kinematics(streamed, CONFIG)
+    assert live.frames == 40 and live.metrics.uncertainty == mine.uncertainty
+    assert "correlated across frames" in live.metrics.uncertainty
+    assert_same_rows(live.metrics.rows, mine.rows)
