@@ -103,3 +103,21 @@ def test_a_restored_checkpoint_gives_the_same_covariances(motion_model):
             assert np.array_equal(a.joints, b.joints, equal_nan=True), (cut, i)
             assert np.array_equal(a.covariance, b.covariance, equal_nan=True), (cut, i)
             assert np.array_equal(a.lag_covariance, b.lag_covariance, equal_nan=True), (cut, i)
+
+
+def test_a_lag_to_an_earlier_segment_is_zero():
+    """A hand gone longer than max_gap_s (here one frame, 1 s long) starts a new segment in a
+    fresh iSAM2: its lag to its estimate of the old segment is zero (independent systems), not
+    NaN, since it has an estimate there."""
+    seq = simulate(16, 4, noise_px=1.0, seed=24)
+    times = seq.detections.times.copy()
+    times[10:] += 1.0  # frame 10 comes 1 s after frame 9
+    confidence = seq.detections.confidence.copy()
+    confidence[10, :, 0] = 0.0  # ... and lacks the left hand
+    detections = dataclasses.replace(seq.detections, times=times, confidence=confidence)
+    poses = estimate(seq.rig, detections, "incremental", EstimatorConfig(compute_covariance=True))
+    assert np.isnan(poses.lag_covariance[11, 0, :, 0]).all()  # frame 10: no left hand
+    assert np.array_equal(poses.lag_covariance[11, 0, :, 1], np.zeros((NUM_JOINTS, 3, 3)))  # frame 9: the old segment
+    # The right hand stayed, in one tree, but nothing links its frames across the second either.
+    assert np.abs(poses.lag_covariance[11, 1, :, 0]).max() > 0 and np.abs(poses.lag_covariance[11, 1, :, 1]).max() < 1e-20
+    assert np.abs(poses.lag_covariance[13, 0, :, 1]).max() > 0  # within the new segment
