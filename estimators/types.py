@@ -232,7 +232,7 @@ class FramePoses:
     lag_covariance: [H, 21, 2, 3, 3] this frame's row of :attr:`Poses.lag_covariance` (m^2), or
     None: each joint's cross-covariance with itself 1 and 2 rows earlier in the sequence the
     frame belongs to, so it means something only beside those rows (a batch result sent frame by
-    frame, as the service's Smooth does).
+    frame, as the service's Smooth does, or a stream's frames in the order they were added).
     """
 
     frame: int
