@@ -232,7 +232,7 @@ class FramePoses:
     lag_covariance: [H, 21, 2, 3, 3] this frame's row of :attr:`Poses.lag_covariance` (m^2), or
     None: each joint's cross-covariance with itself 1 and 2 rows earlier in the sequence the
     frame belongs to, so it means something only beside those rows (a batch result sent frame by
-    frame, as the service's Smooth does).
+    frame, as the service's Smooth does, or a stream's frames in the order they were added).
     """
 
     frame: int
@@ -263,7 +263,8 @@ class Poses:
     (the estimator's time steps; m^2), NaN where row t - l lacks the hand or t - l < 0. With
     ``covariance`` it gives each joint's error as a process in time (its correlation from frame
     to frame). Batch computes it with its covariances (``compute_covariance``, from the same
-    banded inverse); incremental and the DLT methods do not (None), nor do files without it.
+    banded inverse), incremental too (each frame's at its emission, stream_covariance.py); the
+    DLT methods do not (None), nor do files without it.
     :meth:`frame` gives each frame its row and :meth:`from_frames` stacks the rows back when every
     frame has one (as ``covariance``): a row refers to the rows before it, so the frames must be
     the whole sequence, in order.
