@@ -269,10 +269,12 @@ def window_posterior(
     problem: WindowProblem, solution: gtsam.Values, temporal_weights: np.ndarray | None = None,
     max_band_entries: int = bulk_lm.MAX_BAND_ENTRIES,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The posterior covariances of the window's ``solution`` (every present joint): the
-    inverse of the whole graph's Gauss-Newton system at it, what gtsam.Marginals of the graph
-    computes, read off its banded Cholesky factor (posterior.py). temporal_weights: the
-    temporal factors' reweighting the solution was solved with (build_graph's).
+    """The covariances of the window's ``solution`` (every present joint), of the config's
+    covariance_kind: the posterior, the inverse of the whole graph's Gauss-Newton system at it,
+    what gtsam.Marginals of the graph computes, read off its banded Cholesky factor
+    (posterior.py); or the sampling covariance, that inverse about the projections' share.
+    temporal_weights: the temporal factors' reweighting the solution was solved with
+    (build_graph's).
 
     -> each joint's marginal covariance [W, H, 21, 3, 3] and its cross-covariance with itself
     1 and 2 frames before [W, H, 21, 2, 3, 3] (posterior.window_covariances; NaN where absent).
@@ -293,8 +295,11 @@ def window_posterior(
         n = len(points)
         system = bulk_lm.BandedSystem(window_keys(problem), H, max_band_entries)
         system.linearise(graph.linearize(solution), np.zeros((n, 3, 3)), np.zeros((n, 3)))
+    kind = problem.config.covariance_kind
     if system.band is not None:
-        return posterior.window_covariances(system, problem.present)
+        return posterior.window_covariances(system, problem.present, kind)
+    if kind == "sampling":  # GTSAM's Marginals give the posterior alone
+        raise ValueError(f"covariance_kind 'sampling' needs a banded window system, and this one's band passes {max_band_entries} entries")
     if problem.config.robust_kernel != "gnc":
         with_temporal, _, _ = build_graph(problem, temporal_weights, projections=False)
         linear = bulk_lm.linear_system(with_temporal, solution, projections)

@@ -242,9 +242,19 @@ class BandedSystem:
             return
         self.band = np.zeros((self.width + 1, self.n))  # LAPACK's upper banded storage
         self.band[self.width + rows - cols, cols] = information.data[upper]
+        self._add_joint_blocks(self.band, G)
+
+    def projection_band(self) -> np.ndarray:
+        """The projections' share of ``band``: their per-joint G blocks alone, in its storage."""
+        band = np.zeros_like(self.band)
+        self._add_joint_blocks(band, self.G)
+        return band
+
+    def _add_joint_blocks(self, band: np.ndarray, blocks: np.ndarray) -> None:
+        """Add ``blocks`` [N, 3, 3] (key order, one per joint) to the diagonal of ``band``."""
         for a in range(3):
             for c in range(a, 3):
-                self.band[self.width + a - c, self.position + c] += G[:, a, c]
+                band[self.width + a - c, self.position + c] += blocks[:, a, c]
 
     def solve(self, damping: float) -> np.ndarray:
         """The step d [N, 3] (key order) of the system with ``damping`` added to its diagonal."""

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 ROBUST_KERNELS = ("none", "huber", "cauchy", "tukey", "geman_mcclure", "gnc")
+COVARIANCE_KINDS = ("posterior", "sampling")
 MOTION_MODELS = ("none", "constant_position", "constant_velocity")
 TEMPORAL_KERNELS = ("gaussian", "student_t", "mixture")
 ASSOCIATION_MODES = ("auto", "always", "never")
@@ -254,6 +255,15 @@ class EstimatorConfig:
     emitted). Off by default: at L1 they add about a third of batch's solve time
     (docs/estimation.md, "Batch's covariances"), and to incremental's frames one joint marginal
     per hand ("Incremental's covariances")."""
+    covariance_kind: str = "posterior"
+    """Which covariances compute_covariance gives (docs/estimation.md, "Batch's covariances"):
+    "posterior", the inverse of the graph's information at the estimate H^-1 (Laplace's
+    approximation, what gtsam.Marginals computes), or "sampling" (batch only, not with
+    robust_kernel "gnc"; estimate(method="incremental") refuses it, and a live session's stream
+    computes its filter's posterior whatever this says), H^-1 G H^-1 with G the projections' share of H: how the estimate
+    would spread over re-drawn keypoints with the priors held, the error model whose roughness
+    is the noise's through the smoother rather than the motion prior's (the motion metrics'
+    intervals, docs/kinematics.md)."""
     # -- association (several people: association.py) -------------------------------------------
     association: str = "auto"
     """Which detections go through the cross-view association (multiperson.py) before a
@@ -325,6 +335,12 @@ class EstimatorConfig:
         check(self.motion_model in MOTION_MODELS, "motion_model", f"one of {MOTION_MODELS}")
         check(self.temporal_kernel in TEMPORAL_KERNELS, "temporal_kernel", f"one of {TEMPORAL_KERNELS}")
         check(self.association in ASSOCIATION_MODES, "association", f"one of {ASSOCIATION_MODES}")
+        check(self.covariance_kind in COVARIANCE_KINDS, "covariance_kind", f"one of {COVARIANCE_KINDS}")
+        check(
+            self.covariance_kind != "sampling" or self.robust_kernel != "gnc",
+            "covariance_kind",
+            "'posterior' with robust_kernel 'gnc' (GTSAM linearises GNC's graph whole: the projections' share is not apart)",
+        )
         check(
             self.incremental_motion_model is None or self.incremental_motion_model in MOTION_MODELS,
             "incremental_motion_model",

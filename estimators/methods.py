@@ -12,7 +12,7 @@ import numpy as np
 
 from .batch import BatchSmoother
 from .camera import Rig
-from .config import EstimatorConfig
+from .config import ConfigError, EstimatorConfig
 from .incremental import IncrementalSmoother
 from .multiperson import assign_detections, config_for_hands, needs_association, stream_recording
 from .prepare import prepare_observations, prepare_recording, time_links, triangulate_every_view, triangulate_observations
@@ -43,6 +43,14 @@ def estimate(
     config = config or EstimatorConfig()
     if method not in METHODS:
         raise ValueError(f"method must be one of {sorted(METHODS)}, got {method!r}")
+    if method == "incremental" and config.compute_covariance and config.covariance_kind != "posterior":
+        # A filter's estimates come from a different system at each frame: no one information to
+        # re-draw the keypoints through. (A live session's stream computes its posterior whatever
+        # the field says: the same session's Smooth may want the batch's sampling ones.)
+        raise ConfigError(
+            f"config field 'covariance_kind' must be 'posterior' for the incremental method, got {config.covariance_kind!r}",
+            field="covariance_kind",
+        )
     if needs_association(detections, config):
         return _associated(rig, detections, method, config, progress)
     if method == "batch":

@@ -19,6 +19,12 @@ upper bidiagonal and the recursion reads, from the last block up,
 so the Python loop runs once per block and the work is in triangular solves and products of
 blocks: O(n w^2) for n variables, against one sparse elimination per key for GTSAM's
 Marginals.marginalCovariance.
+
+The sampling covariance H^-1 G H^-1 (G the projections' share of H: how the estimate spreads
+over re-drawn keypoints with the priors held, the sandwich of M-estimation) has no banded
+factor of its own, but it is a derivative of the same inverse: d/db (H + b G)^-1 = -(H + b G)^-1
+G (H + b G)^-1, so its band is the central difference of two selected inverses (H -/+ h G),
+accurate to O(h^2) (:func:`sampling_inverse`).
 """
 
 from __future__ import annotations
@@ -66,6 +72,20 @@ def selected_inverse(band: np.ndarray, width: int | None = None, block: int | No
     return inverse
 
 
+# The central difference's step in sampling_inverse, relative to G: its error is O(h^2), about
+# 1e-6 of the entries (tests/estimators/test_posterior.py), and its rounding O(eps / h).
+SAMPLING_STEP = 1e-3
+
+
+def sampling_inverse(band: np.ndarray, data_band: np.ndarray, width: int | None = None) -> np.ndarray:
+    """The entries of H^-1 G H^-1 within ``width`` of the diagonal, in the storage of
+    :func:`selected_inverse`. band: H [w + 1, n]; data_band: G [w + 1, n] in the same storage,
+    positive semidefinite and part of H (H - G positive semidefinite, so H - h G stays positive
+    definite)."""
+    h = SAMPLING_STEP
+    return (selected_inverse(band - h * data_band, width) - selected_inverse(band + h * data_band, width)) / (2 * h)
+
+
 def inverse_blocks(inverse: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
     """The 3x3 blocks S[rows_k : rows_k + 3, cols_k : cols_k + 3] [K, 3, 3] of a symmetric matrix
     kept in upper banded storage ``inverse`` (:func:`selected_inverse`); rows, cols [K] first
@@ -79,10 +99,11 @@ def inverse_blocks(inverse: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> n
     return inverse[width + low - high, high]
 
 
-def window_covariances(system: BandedSystem, present: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """A window's posterior covariances from its loaded, undamped ``system`` (band not None;
-    its variables the window's joints in key order: present (frame, hand) pairs row-major, then
-    joints). present: [W, H] the hands solved per frame.
+def window_covariances(system: BandedSystem, present: np.ndarray, kind: str = "posterior") -> tuple[np.ndarray, np.ndarray]:
+    """A window's covariances from its loaded, undamped ``system`` (band not None; its
+    variables the window's joints in key order: present (frame, hand) pairs row-major, then
+    joints). present: [W, H] the hands solved per frame. kind: "posterior" (H^-1) or "sampling"
+    (H^-1 G H^-1, G the system's projections: EstimatorConfig.covariance_kind).
 
     -> each joint's marginal covariance [W, H, 21, 3, 3] and its cross-covariances
     E[e_t e_{t-l}^T] with itself l = 1, 2 frames before [W, H, 21, 2, 3, 3] (m^2, NaN where the
@@ -100,7 +121,10 @@ def window_covariances(system: BandedSystem, present: np.ndarray) -> tuple[np.nd
         ts, hs = np.nonzero(present[lag:] & present[:-lag])
         pairs.append((positions(ts + lag, hs), positions(ts, hs), ts + lag, hs, index))
     reach = max([int((later - earlier).max()) + 2 for later, earlier, *_ in pairs if later.size] + [system.width])
-    inverse = selected_inverse(system.band, width=reach)
+    if kind == "sampling":
+        inverse = sampling_inverse(system.band, system.projection_band(), width=reach)
+    else:
+        inverse = selected_inverse(system.band, width=reach)
 
     covariance = np.full((W, H, NUM_JOINTS, 3, 3), np.nan)
     ts, hs = np.nonzero(present)

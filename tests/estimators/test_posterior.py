@@ -1,6 +1,7 @@
-"""The posterior covariances from the banded system (posterior.py): the selected inverse is the
-dense inverse within its band, and batch's covariances and lag covariances are GTSAM's
-Marginals of the window's graph, blended across windows."""
+"""The covariances from the banded system (posterior.py): the selected inverse is the dense
+inverse within its band, and batch's covariances and lag covariances are GTSAM's Marginals of
+the window's graph, blended across windows; the sampling covariances are the dense sandwich
+H^-1 G H^-1 of the same graph's information."""
 
 import gtsam
 import numpy as np
@@ -8,10 +9,10 @@ import pytest
 
 from handgraph.estimators import estimate
 from handgraph.estimators.batch import BatchSmoother, blend_weights, build_graph, solve_window, window_bounds, window_posterior
-from handgraph.estimators.config import EstimatorConfig
+from handgraph.estimators.config import ConfigError, EstimatorConfig
 from handgraph.estimators.factors import joint_key
 from handgraph.estimators.initialisation import initial_values
-from handgraph.estimators.posterior import inverse_blocks, selected_inverse
+from handgraph.estimators.posterior import inverse_blocks, sampling_inverse, selected_inverse
 from handgraph.estimators.prepare import prepare_recording
 from handgraph.estimators.simulation import hand_motion, observe, ring_rig
 from handgraph.estimators.skeleton import NUM_JOINTS
@@ -59,6 +60,27 @@ def test_selected_inverse_refuses_a_block_narrower_than_the_bands():
         selected_inverse(band, width=6, block=5)
     with pytest.raises(ValueError, match="beyond the band's 4"):
         inverse_blocks(selected_inverse(band), np.array([0]), np.array([3]))
+
+
+@pytest.mark.parametrize("n, w, width", [(60, 3, None), (97, 8, 20), (45, 6, 6)])
+def test_sampling_inverse_is_the_dense_sandwich_within_its_band(n, w, width):
+    """H^-1 G H^-1 for G a block diagonal share of H (3x3 blocks, as the projections' G), to
+    1e-5 of its largest entry (the central difference's O(h^2))."""
+    P, _ = _banded_spd(n, w, seed=n)
+    rng = np.random.default_rng(n + 1)
+    G = np.zeros((n, n))
+    for start in range(0, n - 2, 3):
+        root = rng.normal(size=(3, 3))
+        G[start : start + 3, start : start + 3] = root @ root.T
+    H = P + G
+    band, data_band = (np.stack([np.pad(np.diagonal(M, k), (k, 0)) for k in range(w, -1, -1)]) for M in (H, G))
+    H_inv = np.linalg.inv(H)
+    expected = H_inv @ G @ H_inv
+    inverse = sampling_inverse(band, data_band, width)
+    width = w if width is None else width
+    i, j = np.triu_indices(n)
+    inside = j - i <= width
+    np.testing.assert_allclose(inverse[width + i[inside] - j[inside], j[inside]], expected[i[inside], j[inside]], rtol=0, atol=1e-5 * np.abs(expected).max())
 
 
 def _recording(frames: int, seed: int = 4):
@@ -127,6 +149,61 @@ def test_window_covariances_are_gtsams_joint_marginals(changes, reweighted):
     for lag in (1, 2):  # missing exactly where the hand is absent at t or t - lag
         has = np.isfinite(lag_covariance[lag:, :, :, lag - 1]).all(axis=(-1, -2, -3))
         np.testing.assert_array_equal(has, present[lag:] & present[:-lag])
+
+
+def test_sampling_covariances_are_the_sandwich_of_the_windows_information():
+    """covariance_kind "sampling": each joint's covariance and lag covariances are the blocks of
+    H^-1 G H^-1, H the window graph's dense information at the solution (GTSAM's hessian) and G
+    its projection factors' share, to 1e-5 relative; the estimate is the posterior run's, and
+    the posterior exceeds the sampling covariance by H^-1 (H - G) H^-1, positive semidefinite."""
+    rig, detections = _recording(10)
+    posterior_config = EstimatorConfig(compute_covariance=True, robust_kernel="cauchy")
+    config = posterior_config.replace(covariance_kind="sampling")
+    _, _, (problem,) = _problems(rig, detections, config)
+    joints, covariance, lag_covariance, _ = solve_window(problem)
+    _, _, (posterior_problem,) = _problems(rig, detections, posterior_config)
+    posterior_joints, posterior_covariance, _, _ = solve_window(posterior_problem)
+    np.testing.assert_array_equal(joints, posterior_joints)
+    present = problem.present
+    H = present.shape[1]
+    values = _values(joints, present)
+    keys = sorted(values.keys())
+    ordering = gtsam.Ordering()
+    for key in keys:
+        ordering.push_back(key)
+    graph, _, _ = build_graph(problem)
+    priors, _, _ = build_graph(problem, projections=False)
+    information = graph.linearize(values).hessian(ordering)[0]
+    G = information - priors.linearize(values).hessian(ordering)[0]
+    H_inv = np.linalg.inv(information)
+    sandwich = H_inv @ G @ H_inv
+    index = {key: 3 * k for k, key in enumerate(keys)}
+    scale = np.abs(np.diagonal(sandwich)).max()
+    checked = 0
+    for t, h in zip(*np.nonzero(present)):
+        for j in (0, 12):
+            a = index[joint_key(t, h, j, H)]
+            np.testing.assert_allclose(covariance[t, h, j], sandwich[a : a + 3, a : a + 3], rtol=0, atol=1e-5 * scale)
+            difference = np.linalg.eigvalsh(posterior_covariance[t, h, j] - covariance[t, h, j])
+            assert difference.min() > -1e-9 * scale and difference.max() > 0
+            for lag in (1, 2):
+                if t >= lag and present[t - lag, h]:
+                    b = index[joint_key(t - lag, h, j, H)]
+                    np.testing.assert_allclose(lag_covariance[t, h, j, lag - 1], sandwich[a : a + 3, b : b + 3], rtol=0, atol=1e-5 * scale)
+                    checked += 1
+    assert checked >= 20
+
+
+def test_sampling_covariances_are_refused_where_no_projections_share_exists():
+    """GNC's graph and a stream's filter have no one information to re-draw keypoints through:
+    the config says which field, and why."""
+    with pytest.raises(ConfigError, match="'covariance_kind' must be 'posterior' with robust_kernel 'gnc'"):
+        EstimatorConfig(compute_covariance=True, covariance_kind="sampling", robust_kernel="gnc")
+    with pytest.raises(ConfigError, match="'covariance_kind' must be one of"):
+        EstimatorConfig(covariance_kind="bootstrap")
+    rig, detections = _recording(4)
+    with pytest.raises(ConfigError, match="'covariance_kind' must be 'posterior' for the incremental method"):
+        estimate(rig, detections, method="incremental", config=EstimatorConfig(compute_covariance=True, covariance_kind="sampling"))
 
 
 def test_a_band_too_wide_to_store_takes_gtsams_marginals_to_the_same_covariances():
