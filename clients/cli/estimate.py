@@ -14,7 +14,7 @@ from tqdm import tqdm
 
 from handgraph.clients.client import DEFAULT_PORT, Client, TlsFiles, server_address
 from handgraph.clients.replicas import ReplicaRouter
-from handgraph.estimators.config import EstimatorConfig, load_config
+from handgraph.estimators.config import COVARIANCE_KINDS, EstimatorConfig, load_config
 from handgraph.estimators.methods import METHODS, estimate
 from handgraph.estimators.multiperson import needs_association
 
@@ -71,10 +71,12 @@ COVARIANCE_METHODS = ("batch", "incremental")
 def add_covariance_argument(parser: argparse.ArgumentParser) -> None:
     """``--covariance``: the estimator's covariances in the poses written (batch, incremental)."""
     parser.add_argument(
-        "--covariance", action="store_true",
-        help="write each joint's posterior covariance and its cross-covariance with itself 1 and 2 frames earlier "
+        "--covariance", nargs="?", const="posterior", choices=COVARIANCE_KINDS, default=None,
+        help="write each joint's covariance and its cross-covariance with itself 1 and 2 frames earlier "
         "(batch and incremental; compute_covariance of the config): the motion metrics' confidence intervals draw from them "
-        "(docs/kinematics.md); JSON Lines files grow about 11x, NPZ about 6x",
+        "(docs/kinematics.md); JSON Lines files grow about 11x, NPZ about 6x. 'posterior' (the default): the factor graph's "
+        "marginals; 'sampling' (batch only): the estimate's spread over re-drawn keypoints, whose intervals cover the truth "
+        "more often for speeds, path length, derivatives and volumes, less for hand-shape means (docs/kinematics.md)",
     )  # fmt: skip
 
 
@@ -84,10 +86,13 @@ def estimator_config(args) -> EstimatorConfig:
     config = load_config(args.config) if args.config else EstimatorConfig()
     if args.workers is not None:
         config = config.replace(workers=args.workers)
-    if getattr(args, "covariance", False):
+    kind = getattr(args, "covariance", None)
+    if kind is not None:
         if args.method not in COVARIANCE_METHODS:
             raise UsageError(f"--covariance: only the batch and incremental methods compute covariances, not --method {args.method}")
-        config = config.replace(compute_covariance=True)
+        if kind == "sampling" and args.method != "batch":
+            raise UsageError(f"--covariance sampling: only the batch method computes sampling covariances, not --method {args.method}")
+        config = config.replace(compute_covariance=True, covariance_kind=kind)
     return config
 
 

@@ -64,6 +64,14 @@ def test_smooth_with_covariance_writes_what_the_kinematics_intervals_draw_from(i
     assert "correlated across frames as their lag covariances say" in capsys.readouterr().out
     assert main([*argv, "--out", str(tmp_path / "dlt.jsonl"), "--covariance", "--method", "dlt"]) == 2
     assert "--covariance: only the batch and incremental methods compute covariances, not --method dlt" in capsys.readouterr().err
+    # The sampling covariances: the same estimate, each joint's spread smaller than the posterior's.
+    assert main([*argv, "--out", str(tmp_path / "sampling.npz"), "--covariance", "sampling"]) == 0
+    sampling = read_poses(tmp_path / "sampling.npz")
+    assert np.allclose(sampling.joints, plain.joints, rtol=0, atol=1e-6, equal_nan=True)  # plain: JSON Lines, 6 decimals
+    sampling_variances = np.trace(sampling.covariance[poses.valid], axis1=-2, axis2=-1)
+    assert np.all(sampling_variances > 0) and np.all(sampling_variances < variances)
+    assert main([*argv, "--out", str(tmp_path / "inc.npz"), "--covariance", "sampling", "--method", "incremental"]) == 2
+    assert "--covariance sampling: only the batch method computes sampling covariances, not --method incremental" in capsys.readouterr().err
 
 
 def test_smooth_incremental_with_covariance_writes_the_stream_s_covariances(inputs, tmp_path):
