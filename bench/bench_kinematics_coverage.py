@@ -6,10 +6,12 @@ per-joint uncertainty into each metric").
     python bench/bench_kinematics_coverage.py --levels L1 --seeds 0 --no-write
     python bench/bench_kinematics_coverage.py --poses-cache /tmp/kincov   # estimates kept for the next run
     python bench/bench_kinematics_coverage.py --method incremental --levels L1 L2 --seeds 0 1
+    python bench/bench_kinematics_coverage.py --covariance-kind sampling   # batch's sampling covariances
 
 For each level and seed it simulates one recording, estimates it with ``--method`` (batch by
 default, or incremental: the per-frame estimates a live stream keeps) with
-``compute_covariance`` on, and computes the metrics of docs/kinematics.md over the whole
+``compute_covariance`` on (``--covariance-kind``: batch's posterior, by default, or its sampling
+covariances, EstimatorConfig.covariance_kind), and computes the metrics of docs/kinematics.md over the whole
 recording from the truth (values alone) and from the estimate with 95% intervals (``--resamples``
 draws) in each of the ways the kinematics module can draw the noise:
 - ``residual``: white noise of each joint's Savitzky-Golay residual (a file without covariances);
@@ -44,7 +46,7 @@ sys.path.insert(0, str(ROOT / "bench"))
 from bench_kinematics import TARGETS, met, on_true_hands  # noqa: E402
 from report import command_line, machine, write_section  # noqa: E402
 
-from handgraph.estimators.config import EstimatorConfig  # noqa: E402
+from handgraph.estimators.config import COVARIANCE_KINDS, EstimatorConfig  # noqa: E402
 from handgraph.estimators.kinematics import KinematicsConfig, kinematics  # noqa: E402
 from handgraph.estimators.methods import estimate  # noqa: E402
 from handgraph.estimators.simulation import CREW_LEVELS, simulate_operating_room  # noqa: E402
@@ -55,6 +57,9 @@ METRICS = (
     "idle_time", "movement_count", "working_volume_hull", "depth_range", "grip_aperture_mean", "flexion_mean",
 )  # fmt: skip
 DRAWS = ("residual", "marginal", "correlated")
+# The metrics whose signed error the bench reports per level: a smoother's pull towards its
+# motion prior lowers the derivatives' figures, not their noise.
+BIAS_METRICS = ("path_length", "peak_speed", "rms_acceleration", "rms_jerk")
 # The percentile interval of the correlated draws, [q_lo, q_hi], beside the module's basic one.
 PERCENTILE = "correlated, percentile"
 
@@ -70,16 +75,19 @@ def whole_recording(poses: Poses, config: KinematicsConfig) -> dict[tuple, tuple
     }
 
 
-def level_poses(level: str, frames: int, seed: int, cache: Path | None, method: str = "batch") -> tuple[Poses, Poses]:
-    """(truth, ``method``'s estimate with its covariances) of one simulated recording; read from
-    ``cache`` when it holds them, else computed (and written there)."""
-    path = cache / f"{level}_seed{seed}_frames{frames}_{method}_covariance.pkl" if cache else None
+def level_poses(
+    level: str, frames: int, seed: int, cache: Path | None, method: str = "batch", kind: str = "posterior"
+) -> tuple[Poses, Poses]:
+    """(truth, ``method``'s estimate with its covariances of ``kind``) of one simulated
+    recording; read from ``cache`` when it holds them, else computed (and written there)."""
+    name = f"{level}_seed{seed}_frames{frames}_{method}" + ("" if kind == "posterior" else f"_{kind}")
+    path = cache / f"{name}_covariance.pkl" if cache else None
     if path is not None and path.exists():
         with path.open("rb") as file:
             return pickle.load(file)
     seq = simulate_operating_room(level, frames, seed=seed)
     truth = seq.truth_poses()
-    estimated = estimate(seq.rig, seq.detections, method=method, config=dataclasses.replace(EstimatorConfig(), compute_covariance=True))
+    estimated = estimate(seq.rig, seq.detections, method=method, config=EstimatorConfig(compute_covariance=True, covariance_kind=kind))
     if level in CREW_LEVELS:
         estimated = on_true_hands(estimated, truth)
     print(f"  {level} seed {seed} estimated", file=sys.stderr)
@@ -130,6 +138,7 @@ def main() -> None:
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     parser.add_argument("--frames", type=int, default=150)
     parser.add_argument("--method", choices=["batch", "incremental"], default="batch", help="the estimator whose intervals are scored")
+    parser.add_argument("--covariance-kind", choices=COVARIANCE_KINDS, default="posterior", help="which covariances the estimator computes (batch only: sampling)")
     parser.add_argument("--resamples", type=int, default=100)
     parser.add_argument("--no-write", action="store_true")
     parser.add_argument("--poses-cache", type=Path, default=None, help="folder that keeps each recording's truth and estimate between runs")
@@ -138,11 +147,12 @@ def main() -> None:
     covered = {draws: {metric: [] for metric in METRICS} for draws in (*DRAWS, PERCENTILE)}
     widths = {draws: {metric: [] for metric in METRICS} for draws in DRAWS}
     errors = {metric: [] for metric in METRICS}
+    signed = {}  # (level, metric): the estimate's relative errors (v - t) / |t|, the smoother's bias shows in their sign
     misses = []  # target misses of the estimate's wrist figures, with each way's interval
     calibration = []
     for level in args.levels:
         for seed in args.seeds:
-            truth, estimated = level_poses(level, args.frames, seed, args.poses_cache, args.method)
+            truth, estimated = level_poses(level, args.frames, seed, args.poses_cache, args.method, args.covariance_kind)
             true_values = whole_recording(truth, values_only)
             if estimated.lag_covariance is not None:
                 calibration.append((f"{level} seed {seed}", *error_against_posterior(truth, estimated)))
@@ -161,6 +171,8 @@ def main() -> None:
                         covered[PERCENTILE][metric].append(2 * value - high <= t <= 2 * value - low)
                     if draws == "residual":
                         errors[metric].append(abs(value - t))
+                        if metric in BIAS_METRICS and t != 0:
+                            signed.setdefault((level, metric), []).append((value - t) / abs(t))
                     if key[2] == "wrist" and key[1] != "both" and met(metric, value, t, frame_s=float(np.median(np.diff(truth.times)))) is False:
                         hand = key[1] if key[0] is None else f"p{key[0]} {key[1]}"
                         if draws == "residual":
@@ -191,18 +203,33 @@ def main() -> None:
             if d in present
         )
         miss_lines.append(f"| {m['where']} | {m['metric']} | {m['truth']:.4g} | {m['estimate']:.4g} | {cells} |")
+    bias_lines = [
+        "| level | " + " | ".join(f"{m}: median, share above" for m in BIAS_METRICS) + " |",
+        "|---|" + "---:|" * len(BIAS_METRICS),
+        *(
+            f"| {level} | "
+            + " | ".join(
+                f"{np.median(signed[level, m]):+.1%}, {np.mean(np.array(signed[level, m]) > 0):.0%}" if (level, m) in signed else "n/a"
+                for m in BIAS_METRICS
+            )
+            + " |"
+            for level in args.levels
+        ),
+    ]
     calibration_lines = [
-        "| recording | e^T S^-1 e / 3 | rms error / posterior's | of first differences | of second differences |",
+        "| recording | e^T S^-1 e / 3 | rms error / the covariances' | of first differences | of second differences |",
         "|---|---:|---:|---:|---:|",
         *(f"| {where} | {m:.2f} | {r0:.2f} | {r1:.2f} | {r2:.2f} |" for where, m, r0, r1, r2 in calibration),
     ]
     method = args.method
+    heading = [] if method == "batch" else [method]
+    heading += [] if args.covariance_kind == "posterior" else [f"{args.covariance_kind} covariances"]
     body = "\n".join(
         [
-            "## Motion metrics: do the intervals cover the truth?" + ("" if method == "batch" else f" ({method})"),
+            "## Motion metrics: do the intervals cover the truth?" + (f" ({', '.join(heading)})" if heading else ""),
             "",
             f"Command: `{command_line()}` ({machine()}). Levels {' '.join(args.levels)}, seeds "
-            f"{' '.join(map(str, args.seeds))}, {args.frames} frames each; {method} with compute_covariance; 95% intervals from "
+            f"{' '.join(map(str, args.seeds))}, {args.frames} frames each; {method} with compute_covariance ({args.covariance_kind}); 95% intervals from "
             f"{args.resamples} draws; every point (wrist, fingertips, thumb-index, flexion joints) of every hand over the "
             "whole recording (bench/bench_kinematics_coverage.py's docstring says how the noise is drawn each way). "
             f"'covers': the share of points whose truth lies in {method}'s interval (nominal 95%); widths and errors in the "
@@ -220,11 +247,16 @@ def main() -> None:
             "(frame to frame) and of its second differences over the rms the moments give each (1 where they fit):",
             "",
             *calibration_lines,
+            "",
+            f"The estimate's own bias, which no draw holds: per level, the median of {method}'s relative error (v - t) / |t| over "
+            "the points (every seed) and the share of points where it lies above the truth:",
+            "",
+            *bias_lines,
         ]
     )
     print(body)
     if not args.no_write:
-        write_section("bench_kinematics_coverage" + ("" if method == "batch" else f"_{method}"), body)
+        write_section("_".join(["bench_kinematics_coverage", *(h.split()[0] for h in heading)]), body)
 
 
 if __name__ == "__main__":
