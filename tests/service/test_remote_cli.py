@@ -74,15 +74,15 @@ def test_remote_smooth_of_several_people_equals_in_process(server_factory, crew_
     np.testing.assert_allclose(served.joints[served.valid], local.joints[local.valid], atol=5e-5, rtol=0)
 
 
-def smooth_with_covariances_here_and_there(sequence, unseen: slice, server, tmp_path):
-    """(in-process, served) poses of `smooth --covariance` of ``sequence``'s detections with no
-    hand seen in the frames ``unseen``, read back from the files each wrote."""
+def smooth_with_covariances_here_and_there(sequence, unseen: slice, server, tmp_path, kind: str = "posterior"):
+    """(in-process, served) poses of `smooth --covariance KIND` of ``sequence``'s detections with
+    no hand seen in the frames ``unseen``, read back from the files each wrote."""
     rig, detections = sequence
     confidence = detections.confidence.copy()
     confidence[unseen] = 0
     write_rig_toml(rig, tmp_path / "rig.toml")
     write_detections(dataclasses.replace(detections, confidence=confidence), tmp_path / "det.jsonl")
-    common = ["smooth", "--rig", str(tmp_path / "rig.toml"), "--detections", str(tmp_path / "det.jsonl"), "--covariance"]
+    common = ["smooth", "--rig", str(tmp_path / "rig.toml"), "--detections", str(tmp_path / "det.jsonl"), "--covariance", kind]
     assert main(common + ["--out", str(tmp_path / "local.npz")]) == 0
     assert main(common + ["--out", str(tmp_path / "remote.npz"), "--server", server.target]) == 0
     return read_poses(tmp_path / "local.npz"), read_poses(tmp_path / "remote.npz")
@@ -106,9 +106,10 @@ def test_remote_smooth_writes_the_lag_covariances(shared_server, stream_sequence
 
 def test_remote_smooth_of_several_people_writes_their_covariances(shared_server, crew_sequence, tmp_path):
     """An association session's hands vary by frame on the wire: the client lays each frame's
-    covariances and lag covariances under its hands' rows, NaN where a frame lacks a hand."""
+    covariances and lag covariances under its hands' rows, NaN where a frame lacks a hand. Here
+    the sampling covariances: the session's config takes the kind to the server's batch."""
     # no hand seen for half a second: frames sent without hands
-    local, served = smooth_with_covariances_here_and_there(crew_sequence, slice(10, 25), shared_server, tmp_path)
+    local, served = smooth_with_covariances_here_and_there(crew_sequence, slice(10, 25), shared_server, tmp_path, "sampling")
     assert served.hands == local.hands and not served.valid[10:25].any()
     # Every valid joint has its covariance, and its lag l where it was valid l frames before too.
     assert np.isfinite(served.covariance[served.valid]).all()
