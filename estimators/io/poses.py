@@ -152,14 +152,14 @@ def _round_significant(values: list, digits: int) -> list:
 
 def _write_jsonl(poses: Poses, path: Path) -> None:
     with atomic_open(path, "w", encoding="utf-8", newline="\n") as f:
-        for t, frame in enumerate(poses):
-            f.write(poses_jsonl_line(frame, None if poses.lag_covariance is None else poses.lag_covariance[t]))
+        for frame in poses:
+            f.write(poses_jsonl_line(frame))
 
 
-def poses_jsonl_line(frame: FramePoses, lag_covariance: np.ndarray | None = None) -> str:
+def poses_jsonl_line(frame: FramePoses) -> str:
     """One frame's record of a poses ``.jsonl`` file (docs/formats.md), with its newline: what
-    :func:`write_poses` writes for that frame, for writers that stream frames as they come.
-    lag_covariance: [H, 21, 2, 3, 3] the frame's row of Poses.lag_covariance, or None."""
+    :func:`write_poses` writes for that frame, for writers that stream frames as they come
+    (with the lag covariances where the frame carries them, FramePoses.lag_covariance)."""
     valid = np.asarray(frame.valid, dtype=bool) & np.all(np.isfinite(frame.joints), axis=-1)
     joints = np.round(np.asarray(frame.joints, dtype=np.float64), _JOINT_DECIMALS)
     reproj = np.asarray(frame.reprojection_error, dtype=np.float64)
@@ -167,6 +167,7 @@ def poses_jsonl_line(frame: FramePoses, lag_covariance: np.ndarray | None = None
     reproj = np.round(np.where(reproj_ok, reproj, 0.0), _REPROJ_DECIMALS)
     views = np.asarray(frame.views, dtype=np.int64)
     cov = None if frame.covariance is None else np.asarray(frame.covariance, dtype=np.float64)
+    lag_covariance = frame.lag_covariance
     hands = []
     for h, slot in enumerate(frame.hands):
         ok = valid[h]
