@@ -8,6 +8,6 @@ the metrics, trajectories, uncertainty and tables are separate responsibilities.
 """
 
 from .config import KinematicsConfig, KinematicsError
-from .tables import METRIC_COLUMNS, UNITS, Kinematics, MetricRow, frame_table, kinematics
+from .tables import METRIC_COLUMNS, RANGES, UNITS, Kinematics, MetricRow, frame_table, kinematics
 
-__all__ = ["KinematicsConfig", "KinematicsError", "Kinematics", "MetricRow", "METRIC_COLUMNS", "UNITS", "frame_table", "kinematics"]
+__all__ = ["KinematicsConfig", "KinematicsError", "Kinematics", "MetricRow", "METRIC_COLUMNS", "RANGES", "UNITS", "frame_table", "kinematics"]

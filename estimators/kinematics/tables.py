@@ -18,40 +18,45 @@ from ..types import HandSlot, Poses, hand_labels, hand_names
 from . import motion
 from .config import KinematicsConfig, KinematicsError
 from .trajectory import PointTrack, TimeGrid, movement_jerk, on_grid, point_track, poses_on_grid, smoothing_window
-from .uncertainty import confidence_intervals, noise_draws
+from .uncertainty import UNBOUNDED, Range, confidence_intervals, noise_draws
 
 WRIST = 0
 POINTS = (WRIST, *(int(j) for j in FINGERTIPS))  # wrist and fingertips: the points with trajectory metrics
 
-# Every metric: its unit (SI; "1" dimensionless, "count" a number of events). docs/kinematics.md.
-UNITS = {
-    "duration": "s",
-    "path_length": "m",
-    "economy_of_motion": "1",
-    "working_volume_hull": "m^3",
-    "working_volume_ellipsoid": "m^3",
-    "depth_range": "m",
-    "mean_speed": "m/s",
-    "peak_speed": "m/s",
-    "rms_acceleration": "m/s^2",
-    "rms_jerk": "m/s^3",
-    "movement_count": "count",
-    "idle_time": "s",
-    "ldlj": "1",
-    "sparc": "1",
-    "ldlj_movement_mean": "1",
-    "sparc_movement_mean": "1",
-    "tremor_band_power": "1",
-    "grip_aperture_mean": "m",
-    "grip_aperture_range": "m",
-    "grip_cycles": "count",
-    "flexion_mean": "rad",
-    "flexion_range": "rad",
-    "speed_correlation": "1",
-    "both_moving_time": "s",
-    "inter_hand_distance_mean": "m",
-    "path_length_ratio": "1",
+NON_NEGATIVE, COUNT = Range(0.0), Range(0.0, integer=True)
+ANGLE = Range(0.0, float(np.pi))  # between two bones: 0 straight, pi folded back
+# Every metric: its unit (SI; "1" dimensionless, "count" a number of events) and the values it can
+# take, which its confidence interval keeps to (uncertainty.ranged_interval). docs/kinematics.md.
+METRICS = {
+    "duration": ("s", NON_NEGATIVE),
+    "path_length": ("m", NON_NEGATIVE),
+    "economy_of_motion": ("1", Range(1.0)),  # a path is no shorter than its net displacement
+    "working_volume_hull": ("m^3", NON_NEGATIVE),
+    "working_volume_ellipsoid": ("m^3", NON_NEGATIVE),
+    "depth_range": ("m", NON_NEGATIVE),
+    "mean_speed": ("m/s", NON_NEGATIVE),
+    "peak_speed": ("m/s", NON_NEGATIVE),
+    "rms_acceleration": ("m/s^2", NON_NEGATIVE),
+    "rms_jerk": ("m/s^3", NON_NEGATIVE),
+    "movement_count": ("count", COUNT),
+    "idle_time": ("s", NON_NEGATIVE),
+    "ldlj": ("1", UNBOUNDED),  # the log of a positive figure
+    "sparc": ("1", Range(high=-1.0)),  # an arc over a unit of frequency is at least 1 long
+    "ldlj_movement_mean": ("1", UNBOUNDED),
+    "sparc_movement_mean": ("1", Range(high=-1.0)),
+    "tremor_band_power": ("1", Range(0.0, 1.0)),  # a share of the spectrum's power
+    "grip_aperture_mean": ("m", NON_NEGATIVE),
+    "grip_aperture_range": ("m", NON_NEGATIVE),
+    "grip_cycles": ("count", COUNT),
+    "flexion_mean": ("rad", ANGLE),
+    "flexion_range": ("rad", ANGLE),
+    "speed_correlation": ("1", Range(-1.0, 1.0)),
+    "both_moving_time": ("s", NON_NEGATIVE),
+    "inter_hand_distance_mean": ("m", NON_NEGATIVE),
+    "path_length_ratio": ("1", NON_NEGATIVE),
 }
+UNITS = {metric: unit for metric, (unit, _) in METRICS.items()}
+RANGES = {metric: bounds for metric, (_, bounds) in METRICS.items()}
 BOTH_HANDS = "both"  # the hand column of the bimanual metrics
 
 
@@ -249,9 +254,22 @@ def _still_notes(estimate: dict, hands: tuple[HandSlot, ...], config: Kinematics
     ]
 
 
-def kinematics(poses: Poses, config: KinematicsConfig = KinematicsConfig(), progress: Callable[[int], None] | None = None) -> Kinematics:
-    """Every metric of ``poses`` with its confidence interval. ``progress(n)`` is called after each
-    of the config.resamples noise draws. Raises KinematicsError for poses it cannot use."""
+@dataclass
+class MetricDraws:
+    """The metrics of a Poses' estimate and of each noise draw, before intervals: estimate and
+    each of samples {(person, hand, point, window, metric): value} (:func:`recording_metrics`);
+    spans: the windows indexed by the keys; notes and uncertainty as in :class:`Kinematics`."""
+
+    estimate: dict[tuple, float]
+    samples: list[dict[tuple, float]]
+    spans: list[Window]
+    notes: list[str]
+    uncertainty: str
+
+
+def metric_draws(poses: Poses, config: KinematicsConfig = KinematicsConfig(), progress: Callable[[int], None] | None = None) -> MetricDraws:
+    """Every metric of ``poses`` and of config.resamples draws of its noise (uncertainty.py);
+    ``progress(n)`` is called after each draw. Raises KinematicsError for poses it cannot use."""
     on = poses_on_grid(poses, config)
     grid, joints, measured = on.grid, on.joints, on.measured
     spans = windows(grid, config)
@@ -274,12 +292,22 @@ def kinematics(poses: Poses, config: KinematicsConfig = KinematicsConfig(), prog
         samples.append(recording_metrics(joints + noise, measured, poses.hands, grid, spans, config, tremor))
         if progress is not None:
             progress(k + 1)
-    intervals = confidence_intervals(estimate, samples, config.confidence)
+    return MetricDraws(estimate, samples, spans, notes, uncertainty)
+
+
+def kinematics(poses: Poses, config: KinematicsConfig = KinematicsConfig(), progress: Callable[[int], None] | None = None) -> Kinematics:
+    """Every metric of ``poses`` with its confidence interval, each within the metric's range
+    (RANGES). ``progress(n)`` is called after each of the config.resamples noise draws. Raises
+    KinematicsError for poses it cannot use."""
+    found = metric_draws(poses, config, progress)
+    ranges = {key: RANGES[key[-1]] for key in found.estimate}
+    intervals = confidence_intervals(found.estimate, found.samples, config.confidence, ranges)
     rows = []
-    for key, value in estimate.items():
+    for key, value in found.estimate.items():
         person, hand, point, w, metric = key
-        rows.append(MetricRow(person, hand, point, spans[w].start_s, spans[w].end_s, metric, value, *intervals[key], UNITS[metric]))
-    return Kinematics(rows, notes, uncertainty)
+        span = found.spans[w]
+        rows.append(MetricRow(person, hand, point, span.start_s, span.end_s, metric, value, *intervals[key], UNITS[metric]))
+    return Kinematics(rows, found.notes, found.uncertainty)
 
 
 def frame_table(poses: Poses, config: KinematicsConfig = KinematicsConfig()) -> dict[str, list]:

@@ -22,7 +22,10 @@ order 2 in time, so a chain that matches lags 0, 1 and 2 reproduces its whole co
 Interval: the basic bootstrap [2 v - q_hi, 2 v - q_lo], v the estimate and q_lo, q_hi the
 (1 -/+ confidence)/2 quantiles of the draws (Davison & Hinkley, Bootstrap Methods 1997, eq. 5.6).
 Noise biases metrics such as path length and peak speed upwards; the draws add the same bias a
-second time, so reflecting them about the estimate removes it to first order. Caveats: metrics
+second time, so reflecting them about the estimate removes it to first order. Reflected on the
+metric's own scale it can leave the metric's range (a negative path length, a share below 0), so
+it is taken on a scale where that range is unbounded (:class:`Range`, :func:`ranged_interval`;
+Davison & Hinkley 1997, section 5.2.1, on transformed basic intervals). Caveats: metrics
 of high derivatives (rms_jerk, ldlj) at millimetre noise are dominated by a bias that is not
 linear in the noise and no interval corrects; and a smoother's own bias (its error is not
 zero-mean where the motion's acceleration is large against its prior) is in no draw.
@@ -33,6 +36,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.special import expit
 
 from .config import KinematicsConfig
 from .trajectory import estimated_noise_sigma
@@ -181,16 +185,104 @@ def noise_draws(
     return draws, how
 
 
-def confidence_intervals(estimate: dict, samples: list[dict], confidence: float) -> dict:
-    """{key: (low, high)} for each key of ``estimate`` (NaN, NaN without draws or a finite value)."""
+@dataclass(frozen=True)
+class Range:
+    """The values a metric can take, [low, high] (either end may be infinite), integers only
+    where ``integer`` (counts). Its interval is reflected on the scale g(x) that maps the open
+    range (low, high) onto the whole line (:meth:`scale`)."""
+
+    low: float = -np.inf
+    high: float = np.inf
+    integer: bool = False
+
+    @property
+    def bounded(self) -> bool:
+        return bool(np.isfinite(self.low) or np.isfinite(self.high))
+
+    def inside(self, x: float) -> bool:
+        """Whether x lies strictly inside the range, where g is finite."""
+        return bool(self.low < x < self.high)
+
+    def scale(self, x: float) -> float:
+        """g(x), increasing: logit((x - low) / (high - low)) on a finite range (for a correlation
+        in [-1, 1] that is 2 atanh x), log(x - low) above a lower bound alone (log for a
+        non-negative quantity, log(x - 1) for economy of motion), -log(high - x) below an upper
+        bound alone, x itself where unbounded."""
+        if np.isfinite(self.low) and np.isfinite(self.high):
+            share = (x - self.low) / (self.high - self.low)
+            return float(np.log(share) - np.log1p(-share))
+        if np.isfinite(self.low):
+            return float(np.log(x - self.low))
+        if np.isfinite(self.high):
+            return float(-np.log(self.high - x))
+        return float(x)
+
+    def unscale(self, y: float) -> float:
+        """g^-1(y), which maps -inf and inf to the bounds."""
+        if np.isfinite(self.low) and np.isfinite(self.high):
+            return float(self.low + (self.high - self.low) * expit(y))
+        if np.isfinite(self.low):
+            return float(self.low + np.exp(y))
+        if np.isfinite(self.high):
+            return float(self.high - np.exp(-y))
+        return float(y)
+
+    def clip(self, low: float, high: float) -> tuple[float, float]:
+        """(low, high) inside the range, rounded outwards to integers where the metric counts."""
+        # Each end into the range: a plain interval wholly past a bound becomes that bound.
+        low, high = (float(np.clip(end, self.low, self.high)) for end in (low, high))
+        if self.integer:  # outwards, but not past an integer that rounding error only grazes
+            low, high = float(np.floor(low + INTEGER_TOLERANCE)), float(np.ceil(high - INTEGER_TOLERANCE))
+        return low, high
+
+
+UNBOUNDED = Range()
+INTEGER_TOLERANCE = 1e-9  # a count's interval end within this of an integer is that integer
+
+
+def basic_interval(value: float, q_low: float, q_high: float) -> tuple[float, float]:
+    """The basic bootstrap interval [2 v - q_hi, 2 v - q_lo] on the metric's own scale."""
+    return 2 * value - q_high, 2 * value - q_low
+
+
+def ranged_interval(value: float, q_low: float, q_high: float, bounds: Range) -> tuple[float, float]:
+    """The basic interval on the scale of ``bounds``, mapped back: g^-1(2 g(v) - g(q_hi)) ..
+    g^-1(2 g(v) - g(q_lo)), so it lies within the range (unchanged for an unbounded metric).
+    Where v or a quantile is on a bound (or past it), g is infinite there: then the plain basic
+    interval clipped to the range (an idle time of 0 whose draws are 0 too gets [0, 0]; one of
+    0.2 s whose draws reach 0 keeps its plain interval, cut at 0). Counts' ends are rounded
+    outwards to integers."""
+    if not bounds.bounded:
+        return basic_interval(value, q_low, q_high)
+    if bounds.inside(value) and bounds.inside(q_low) and bounds.inside(q_high):
+        # A quantile equal to v reflects onto v exactly (a duration's draws all are), not v's round trip through g.
+        reflect = lambda q: value if q == value else bounds.unscale(2 * bounds.scale(value) - bounds.scale(q))  # noqa: E731
+        low, high = reflect(q_high), reflect(q_low)
+    else:
+        low, high = basic_interval(value, q_low, q_high)
+    return bounds.clip(low, high)
+
+
+def draw_quantiles(estimate: dict, samples: list[dict], confidence: float) -> dict:
+    """{key: (q_lo, q_hi)}, the (1 -/+ confidence)/2 quantiles of each key's finite draws, for the
+    keys of ``estimate`` with a finite value and at least 2 finite draws."""
     q = (1 - confidence) / 2
-    intervals = {}
+    quantiles = {}
     for key, value in estimate.items():
         drawn = np.array([s.get(key, np.nan) for s in samples], dtype=np.float64)
         drawn = drawn[np.isfinite(drawn)]
-        if not np.isfinite(value) or len(drawn) < 2:
-            intervals[key] = (float("nan"), float("nan"))
-            continue
-        low, high = np.quantile(drawn, [q, 1 - q])
-        intervals[key] = (float(2 * value - high), float(2 * value - low))
-    return intervals
+        if np.isfinite(value) and len(drawn) >= 2:
+            low, high = np.quantile(drawn, [q, 1 - q])
+            quantiles[key] = (float(low), float(high))
+    return quantiles
+
+
+def confidence_intervals(estimate: dict, samples: list[dict], confidence: float, ranges: dict | None = None) -> dict:
+    """{key: (low, high)} for each key of ``estimate`` (NaN, NaN without draws or a finite value):
+    :func:`ranged_interval` in ``ranges[key]`` (a :class:`Range`; unbounded where absent)."""
+    ranges = ranges or {}
+    quantiles = draw_quantiles(estimate, samples, confidence)
+    return {
+        key: ranged_interval(value, *quantiles[key], ranges.get(key, UNBOUNDED)) if key in quantiles else (float("nan"), float("nan"))
+        for key, value in estimate.items()
+    }
