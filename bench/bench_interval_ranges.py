@@ -13,7 +13,7 @@ are applied to the same draws, side by side:
   (uncertainty.ranged_interval; what kinematics() reports);
 - ``ranged where needed``: the basic interval where it lies within the range, the ranged one
   where it does not.
-Per metric: how many intervals leave the range (and how many values lie outside it, which no
+Per metric: how many intervals leave the range (that of its row: tables.row_ranges) (and how many values lie outside it, which no
 rule changes), and the share of intervals holding the truth.
 """
 
@@ -31,7 +31,7 @@ from bench_kinematics_coverage import DRAWS, level_poses, with_draws  # noqa: E4
 from report import command_line, machine, write_section  # noqa: E402
 
 from handgraph.estimators.kinematics import RANGES, KinematicsConfig  # noqa: E402
-from handgraph.estimators.kinematics.tables import metric_draws  # noqa: E402
+from handgraph.estimators.kinematics.tables import TIME_WITHIN, metric_draws, row_ranges  # noqa: E402
 from handgraph.estimators.kinematics.uncertainty import Range, basic_interval, draw_quantiles, ranged_interval  # noqa: E402
 from handgraph.estimators.simulation import CREW_LEVELS  # noqa: E402
 
@@ -72,10 +72,11 @@ def main() -> None:
                     continue
                 found = metric_draws(poses, config)
                 quantiles = draw_quantiles(found.estimate, found.samples, config.confidence)
+                ranges = row_ranges(found.estimate, found.spans)
                 for key, (q_low, q_high) in quantiles.items():
                     if key[3] != 0:  # the whole recording only, as the coverage bench
                         continue
-                    metric, value, bounds = key[-1], found.estimate[key], RANGES[key[-1]]
+                    metric, value, bounds = key[-1], found.estimate[key], ranges[key]
                     t = true_values.get(key, np.nan)
                     counts = tally.setdefault(draws, {}).setdefault(metric, {"n": 0, "value out": 0, **{r: [0, 0, 0] for r in RULES}})
                     counts["n"] += 1
@@ -98,7 +99,7 @@ def main() -> None:
         ]  # fmt: skip
         for metric, counts in metrics.items():
             bounds = RANGES[metric]
-            span = f"[{bounds.low:g}, {bounds.high:g}]" + (" integer" if bounds.integer else "")
+            span = f"[{bounds.low:g}, {TIME_WITHIN.get(metric, f'{bounds.high:g}')}]" + (" integer" if bounds.integer else "")
             out = " | ".join(str(counts[r][0]) for r in RULES)
             cover = " | ".join(f"{counts[r][1] / counts[r][2]:.1%}" if counts[r][2] else "n/a" for r in RULES)
             lines.append(f"| {metric} | {span} | {counts['n']} | {counts['value out']} | {out} | {cover} |")

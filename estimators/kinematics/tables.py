@@ -57,6 +57,9 @@ METRICS = {
 }
 UNITS = {metric: unit for metric, (unit, _) in METRICS.items()}
 RANGES = {metric: bounds for metric, (_, bounds) in METRICS.items()}
+# Times within a window are also at most a time of that row's window (row_ranges): idle time the
+# wrist's duration there (the same samples), both hands moving the window's length.
+TIME_WITHIN = {"idle_time": "duration", "both_moving_time": "window"}
 BOTH_HANDS = "both"  # the hand column of the bimanual metrics
 
 
@@ -295,12 +298,28 @@ def metric_draws(poses: Poses, config: KinematicsConfig = KinematicsConfig(), pr
     return MetricDraws(estimate, samples, spans, notes, uncertainty)
 
 
+def row_ranges(estimate: dict[tuple, float], spans: list[Window]) -> dict[tuple, Range]:
+    """{key: the values its metric can take there} for the keys of ``estimate``: RANGES, the
+    times of TIME_WITHIN capped at their window's."""
+    ranges = {}
+    for key in estimate:
+        person, hand, _, w, metric = key
+        bounds = RANGES[metric]
+        cap = TIME_WITHIN.get(metric)
+        if cap == "duration":
+            bounds = Range(bounds.low, estimate.get((person, hand, "wrist", w, "duration"), bounds.high))
+        elif cap == "window":
+            bounds = Range(bounds.low, spans[w].end_s - spans[w].start_s)
+        ranges[key] = bounds
+    return ranges
+
+
 def kinematics(poses: Poses, config: KinematicsConfig = KinematicsConfig(), progress: Callable[[int], None] | None = None) -> Kinematics:
     """Every metric of ``poses`` with its confidence interval, each within the metric's range
-    (RANGES). ``progress(n)`` is called after each of the config.resamples noise draws. Raises
+    (row_ranges). ``progress(n)`` is called after each of the config.resamples noise draws. Raises
     KinematicsError for poses it cannot use."""
     found = metric_draws(poses, config, progress)
-    ranges = {key: RANGES[key[-1]] for key in found.estimate}
+    ranges = row_ranges(found.estimate, found.spans)
     intervals = confidence_intervals(found.estimate, found.samples, config.confidence, ranges)
     rows = []
     for key, value in found.estimate.items():

@@ -9,7 +9,7 @@ import pytest
 from kinematic_scenes import hand_poses, reaches, still
 
 from handgraph.estimators.kinematics import RANGES, UNITS, KinematicsConfig, kinematics, motion
-from handgraph.estimators.kinematics.tables import metric_draws
+from handgraph.estimators.kinematics.tables import metric_draws, row_ranges
 from handgraph.estimators.kinematics.uncertainty import Range, basic_interval, confidence_intervals, draw_quantiles, ranged_interval
 
 SHARE, NON_NEGATIVE, CORRELATION, COUNT = Range(0.0, 1.0), Range(0.0), Range(-1.0, 1.0), Range(0.0, integer=True)
@@ -98,6 +98,21 @@ def test_a_still_hand_is_idle_on_its_bound():
     assert idle.ci_low <= idle.value <= idle.ci_high and idle.ci_low >= 0
 
 
+def test_idle_time_is_at_most_its_windows_duration():
+    """A still wrist is idle all its duration D; draws of 3 mm noise move it now and then, so their
+    idle time is below D and the basic interval reaches above D. The interval stops at D."""
+    poses = hand_poses(still(90), covariance=np.broadcast_to(0.003**2 * np.eye(3), (90, 1, 21, 3, 3)).copy())
+    config = KinematicsConfig(resamples=30)
+    found = metric_draws(poses, config)
+    key = next(k for k in found.estimate if k[3] == 0 and k[4] == "idle_time")
+    duration = found.estimate[(*key[:4], "duration")]
+    assert found.estimate[key] == duration
+    assert basic_interval(found.estimate[key], *draw_quantiles(found.estimate, found.samples, config.confidence)[key])[1] > duration
+    assert row_ranges(found.estimate, found.spans)[key] == Range(0.0, duration)
+    idle = _whole(kinematics(poses, config), "idle_time")
+    assert 0 <= idle.ci_low <= idle.ci_high == duration
+
+
 def test_counts_get_integer_bounds_rounded_outwards():
     low, high = ranged_interval(3.0, 2.0, 5.0, COUNT)  # on the log scale 9 / 5 = 1.8 and 9 / 2 = 4.5
     assert (low, high) == (1.0, 5.0)
@@ -118,8 +133,13 @@ def test_every_interval_of_a_noisy_recording_is_within_its_metrics_range():
     result = kinematics(poses, KinematicsConfig(resamples=30))
     intervals = [r for r in result.rows if np.isfinite(r.ci_low)]
     assert len(intervals) > 100 and {r.metric for r in intervals} == set(RANGES)
+    durations = {(r.hand, r.window_start_s): r.value for r in result.rows if r.metric == "duration"}
     for r in intervals:
         assert _within(r.ci_low, r.ci_high, RANGES[r.metric]), (r.metric, r.point, r.ci_low, r.ci_high)
+        if r.metric == "idle_time":
+            assert r.ci_high <= durations[r.hand, r.window_start_s]
+        if r.metric == "both_moving_time":
+            assert r.ci_high <= r.window_end_s - r.window_start_s
 
 
 def _old_confidence_intervals(estimate: dict, samples: list[dict], confidence: float) -> dict:
