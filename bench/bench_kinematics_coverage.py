@@ -16,7 +16,8 @@ draws) in each of the ways the kinematics module can draw the noise:
 - ``correlated``: the covariances and their correlation across frames (``Poses.lag_covariance``),
   where the estimator wrote it;
 and, from the correlated draws, the percentile interval [q_lo, q_hi] beside the basic bootstrap
-interval [2 v - q_hi, 2 v - q_lo] that the module reports (docs/kinematics.md).
+interval [2 v - q_hi, 2 v - q_lo], taken on the scale of the metric's range, that the module reports
+(docs/kinematics.md).
 It prints, per metric, the share of points (wrist and fingertips of every hand, every level and
 seed) whose truth lies inside batch's interval, and the intervals' median width against the
 median error |batch - truth|. Then each of batch's wrist figures that misses the issue's target
@@ -43,7 +44,9 @@ from bench_kinematics import TARGETS, met, on_true_hands  # noqa: E402
 from report import command_line, machine, write_section  # noqa: E402
 
 from handgraph.estimators.config import EstimatorConfig  # noqa: E402
-from handgraph.estimators.kinematics import KinematicsConfig, kinematics  # noqa: E402
+from handgraph.estimators.kinematics import KinematicsConfig  # noqa: E402
+from handgraph.estimators.kinematics.tables import metric_draws, row_ranges  # noqa: E402
+from handgraph.estimators.kinematics.uncertainty import confidence_intervals, draw_quantiles  # noqa: E402
 from handgraph.estimators.methods import estimate  # noqa: E402
 from handgraph.estimators.simulation import CREW_LEVELS, simulate_operating_room  # noqa: E402
 from handgraph.estimators.types import Poses  # noqa: E402
@@ -57,14 +60,18 @@ DRAWS = ("residual", "marginal", "correlated")
 PERCENTILE = "correlated, percentile"
 
 
-def whole_recording(poses: Poses, config: KinematicsConfig) -> dict[tuple, tuple[float, float, float]]:
-    """{(person, hand, point, metric): (value, ci_low, ci_high)} over the whole recording."""
-    rows = kinematics(poses, config).rows
-    whole = (rows[0].window_start_s, max(r.window_end_s for r in rows))
+def whole_recording(poses: Poses, config: KinematicsConfig) -> dict[tuple, tuple[float, float, float, float, float]]:
+    """{(person, hand, point, metric): (value, ci_low, ci_high, q_lo, q_hi)} over the whole
+    recording (window 0): the interval kinematics() reports and the draws' quantiles (NaN
+    without draws)."""
+    found = metric_draws(poses, config)
+    intervals = confidence_intervals(found.estimate, found.samples, config.confidence, row_ranges(found.estimate, found.spans))
+    quantiles = draw_quantiles(found.estimate, found.samples, config.confidence)
     return {
-        (r.person, r.hand, r.point, r.metric): (r.value, r.ci_low, r.ci_high)
-        for r in rows
-        if (r.window_start_s, r.window_end_s) == whole and r.metric in METRICS
+        (person, hand, point, metric): (value, *intervals[key], *quantiles.get(key, (np.nan, np.nan)))
+        for key, value in found.estimate.items()
+        for person, hand, point, w, metric in [key]
+        if w == 0 and metric in METRICS
     }
 
 
@@ -147,15 +154,15 @@ def main() -> None:
                 poses = with_draws(batch, draws)
                 if poses is None:
                     continue
-                for key, (value, low, high) in whole_recording(poses, with_intervals).items():
+                for key, (value, low, high, q_low, q_high) in whole_recording(poses, with_intervals).items():
                     t = true_values.get(key, (np.nan,))[0]
                     if not (np.isfinite(t) and np.isfinite(value) and np.isfinite(low) and np.isfinite(high)):
                         continue
                     metric = key[3]
                     covered[draws][metric].append(low <= t <= high)
                     widths[draws][metric].append(high - low)
-                    if draws == "correlated":  # the draws' quantiles: the basic interval reflected back about the value
-                        covered[PERCENTILE][metric].append(2 * value - high <= t <= 2 * value - low)
+                    if draws == "correlated":
+                        covered[PERCENTILE][metric].append(q_low <= t <= q_high)
                     if draws == "residual":
                         errors[metric].append(abs(value - t))
                     if key[2] == "wrist" and key[1] != "both" and met(metric, value, t, frame_s=float(np.median(np.diff(truth.times)))) is False:

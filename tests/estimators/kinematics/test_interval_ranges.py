@@ -15,6 +15,15 @@ from handgraph.estimators.kinematics.uncertainty import Range, basic_interval, c
 SHARE, NON_NEGATIVE, CORRELATION, COUNT = Range(0.0, 1.0), Range(0.0), Range(-1.0, 1.0), Range(0.0, integer=True)
 
 
+def _measured(wrists: np.ndarray, sigma: float, noise_seed: int | None = None):
+    """Rigid hands along ``wrists`` [T, 3] or [T, H, 3] with isotropic covariances of ``sigma`` m,
+    and that white noise added where ``noise_seed`` is given."""
+    if noise_seed is not None:
+        wrists = wrists + np.random.default_rng(noise_seed).normal(0.0, sigma, wrists.shape)
+    hands = 1 if wrists.ndim == 2 else wrists.shape[1]
+    return hand_poses(wrists, covariance=np.broadcast_to(sigma**2 * np.eye(3), (len(wrists), hands, 21, 3, 3)).copy())
+
+
 def _within(low: float, high: float, bounds: Range) -> bool:
     return bounds.low <= low <= high <= bounds.high
 
@@ -34,7 +43,7 @@ def test_the_tremor_share_of_a_smooth_estimate_whose_draws_add_10_hz_power():
     whose white draws put power at 10 Hz, far above the estimate's: the basic interval is wholly
     negative, the ranged one lies inside [0, 1]."""
     truth = reaches(3, 30.0)
-    poses = hand_poses(truth, covariance=np.broadcast_to(0.003**2 * np.eye(3), (len(truth), 1, 21, 3, 3)).copy())
+    poses = _measured(truth, 0.003)
     config = KinematicsConfig(resamples=40)
     found = metric_draws(poses, config)
     key = next(k for k in found.estimate if k[2] == "wrist" and k[3] == 0 and k[4] == "tremor_band_power")
@@ -53,7 +62,7 @@ def test_a_non_negative_metric_near_zero():
     """A nearly still wrist measured with 2 mm covariances: its draws travel far more than it
     does, so the basic interval of path length (and speed) goes below 0; the ranged one does not."""
     path = still(90) + np.random.default_rng(3).normal(0.0, 1e-5, (90, 3))
-    poses = hand_poses(path, covariance=np.broadcast_to(0.002**2 * np.eye(3), (90, 1, 21, 3, 3)).copy())
+    poses = _measured(path, 0.002)
     config = KinematicsConfig(resamples=30)
     found = metric_draws(poses, config)
     quantiles = draw_quantiles(found.estimate, found.samples, config.confidence)
@@ -71,7 +80,8 @@ def test_a_correlation_near_one_is_reflected_through_atanh():
     low, high = ranged_interval(value, q_low, q_high, CORRELATION)
     assert -1 < low <= high < 1
     # logit of (r + 1) / 2 is 2 atanh r: the interval is the Fisher-z one
-    assert (low, high) == pytest.approx((np.tanh(2 * np.arctanh(value) - np.arctanh(q_high)), np.tanh(2 * np.arctanh(value) - np.arctanh(q_low))), rel=1e-12)
+    fisher = lambda q: np.tanh(2 * np.arctanh(value) - np.arctanh(q))  # noqa: E731
+    assert (low, high) == pytest.approx((fisher(q_high), fisher(q_low)), rel=1e-12)
 
 
 def test_an_estimate_on_its_bound_gets_the_plain_interval_clipped():
@@ -90,7 +100,7 @@ def test_an_estimate_on_its_bound_gets_the_plain_interval_clipped():
 
 def test_a_still_hand_is_idle_on_its_bound():
     """Idle the whole time and never moving: the intervals sit on their bounds, not past them."""
-    poses = hand_poses(still(90), covariance=np.broadcast_to(1e-7 * np.eye(3), (90, 1, 21, 3, 3)).copy())
+    poses = _measured(still(90), 0.0003)
     result = kinematics(poses, KinematicsConfig(resamples=20))
     count = _whole(result, "movement_count")
     assert count.value == 0 and (count.ci_low, count.ci_high) == (0.0, 0.0)
@@ -101,7 +111,7 @@ def test_a_still_hand_is_idle_on_its_bound():
 def test_idle_time_is_at_most_its_windows_duration():
     """A still wrist is idle all its duration D; draws of 3 mm noise move it now and then, so their
     idle time is below D and the basic interval reaches above D. The interval stops at D."""
-    poses = hand_poses(still(90), covariance=np.broadcast_to(0.003**2 * np.eye(3), (90, 1, 21, 3, 3)).copy())
+    poses = _measured(still(90), 0.003)
     config = KinematicsConfig(resamples=30)
     found = metric_draws(poses, config)
     key = next(k for k in found.estimate if k[3] == 0 and k[4] == "idle_time")
@@ -118,7 +128,7 @@ def test_counts_get_integer_bounds_rounded_outwards():
     assert (low, high) == (1.0, 5.0)
     assert ranged_interval(3.0, 3.0, 3.0, COUNT) == (3.0, 3.0)
     truth = reaches(4, 30.0)
-    poses = hand_poses(truth + np.random.default_rng(5).normal(0.0, 0.002, truth.shape), covariance=np.broadcast_to(0.002**2 * np.eye(3), (len(truth), 1, 21, 3, 3)).copy())
+    poses = _measured(truth, 0.002, noise_seed=5)
     rows = [r for r in kinematics(poses, KinematicsConfig(resamples=30)).rows if RANGES[r.metric].integer]
     assert {r.metric for r in rows} == {"movement_count", "grip_cycles"}
     for r in rows:
@@ -129,7 +139,7 @@ def test_every_interval_of_a_noisy_recording_is_within_its_metrics_range():
     """Two hands, reaches measured with 3 mm noise and drawn from 3 mm covariances."""
     truth = reaches(3, 30.0)
     wrists = np.stack([truth, truth[::-1] + [0.0, 0.4, 0.0]], axis=1)
-    poses = hand_poses(wrists + np.random.default_rng(8).normal(0.0, 0.003, wrists.shape), covariance=np.broadcast_to(0.003**2 * np.eye(3), (len(truth), 2, 21, 3, 3)).copy())
+    poses = _measured(wrists, 0.003, noise_seed=8)
     result = kinematics(poses, KinematicsConfig(resamples=30))
     intervals = [r for r in result.rows if np.isfinite(r.ci_low)]
     assert len(intervals) > 100 and {r.metric for r in intervals} == set(RANGES)
@@ -159,7 +169,7 @@ def _old_confidence_intervals(estimate: dict, samples: list[dict], confidence: f
 
 def test_unbounded_metrics_keep_exactly_the_basic_interval():
     truth = reaches(3, 30.0)
-    poses = hand_poses(truth + np.random.default_rng(9).normal(0.0, 0.001, truth.shape), covariance=np.broadcast_to(1e-6 * np.eye(3), (len(truth), 1, 21, 3, 3)).copy())
+    poses = _measured(truth, 0.001, noise_seed=9)
     config = KinematicsConfig(resamples=30)
     found = metric_draws(poses, config)
     old = _old_confidence_intervals(found.estimate, found.samples, config.confidence)
