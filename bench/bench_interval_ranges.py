@@ -9,10 +9,11 @@ read, and written where a recording is missing), the metrics of every point over
 recording and their noise draws are computed once per way of drawing, and three interval rules
 are applied to the same draws, side by side:
 - ``basic``: [2 v - q_hi, 2 v - q_lo] on the metric's own scale (the rule before ranges);
-- ``ranged``: the basic interval on the scale of the metric's range, mapped back
-  (uncertainty.ranged_interval; what kinematics() reports);
-- ``ranged where needed``: the basic interval where it lies within the range, the ranged one
-  where it does not.
+- ``transformed``: the basic interval on the scale of the metric's range, mapped back, for every
+  bounded metric (uncertainty.transformed_interval);
+- ``transformed where needed``: the basic interval where it lies within the range (counts'
+  ends rounded outwards), the transformed one where it does not (uncertainty.ranged_interval:
+  what kinematics() reports).
 Per metric: how many intervals leave the range (that of its row: tables.row_ranges) (and how many values lie outside it, which no
 rule changes), and the share of intervals holding the truth.
 """
@@ -32,10 +33,10 @@ from report import command_line, machine, write_section  # noqa: E402
 
 from handgraph.estimators.kinematics import RANGES, KinematicsConfig  # noqa: E402
 from handgraph.estimators.kinematics.tables import TIME_WITHIN, metric_draws, row_ranges  # noqa: E402
-from handgraph.estimators.kinematics.uncertainty import Range, basic_interval, draw_quantiles, ranged_interval  # noqa: E402
+from handgraph.estimators.kinematics.uncertainty import Range, basic_interval, draw_quantiles, ranged_interval, transformed_interval  # noqa: E402
 from handgraph.estimators.simulation import CREW_LEVELS  # noqa: E402
 
-RULES = ("basic", "ranged", "ranged where needed")
+RULES = ("basic", "transformed", "transformed where needed")
 
 
 def within(low: float, high: float, bounds: Range) -> bool:
@@ -43,10 +44,9 @@ def within(low: float, high: float, bounds: Range) -> bool:
 
 
 def interval(rule: str, value: float, q_low: float, q_high: float, bounds: Range) -> tuple[float, float]:
-    basic = basic_interval(value, q_low, q_high)
-    if rule == "basic" or (rule == "ranged where needed" and within(*basic, bounds)):
-        return basic
-    return ranged_interval(value, q_low, q_high, bounds)
+    if rule == "basic":
+        return basic_interval(value, q_low, q_high)
+    return (transformed_interval if rule == "transformed" else ranged_interval)(value, q_low, q_high, bounds)
 
 
 def main() -> None:

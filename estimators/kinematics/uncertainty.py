@@ -23,9 +23,9 @@ Interval: the basic bootstrap [2 v - q_hi, 2 v - q_lo], v the estimate and q_lo,
 (1 -/+ confidence)/2 quantiles of the draws (Davison & Hinkley, Bootstrap Methods 1997, eq. 5.6).
 Noise biases metrics such as path length and peak speed upwards; the draws add the same bias a
 second time, so reflecting them about the estimate removes it to first order. Reflected on the
-metric's own scale it can leave the metric's range (a negative path length, a share below 0), so
-it is taken on a scale where that range is unbounded (:class:`Range`, :func:`ranged_interval`;
-Davison & Hinkley 1997, section 5.2.1, on transformed basic intervals). Caveats: metrics
+metric's own scale it can leave the metric's range (a negative path length, a share below 0);
+there it is taken on a scale where that range is unbounded and mapped back (:class:`Range`,
+:func:`ranged_interval`; Davison & Hinkley 1997, section 5.2.1, on transformed basic intervals). Caveats: metrics
 of high derivatives (rms_jerk, ldlj) at millimetre noise are dominated by a bias that is not
 linear in the noise and no interval corrects; and a smoother's own bias (its error is not
 zero-mean where the motion's acceleration is large against its prior) is in no draw.
@@ -245,13 +245,13 @@ def basic_interval(value: float, q_low: float, q_high: float) -> tuple[float, fl
     return 2 * value - q_high, 2 * value - q_low
 
 
-def ranged_interval(value: float, q_low: float, q_high: float, bounds: Range) -> tuple[float, float]:
+def transformed_interval(value: float, q_low: float, q_high: float, bounds: Range) -> tuple[float, float]:
     """The basic interval on the scale of ``bounds``, mapped back: g^-1(2 g(v) - g(q_hi)) ..
-    g^-1(2 g(v) - g(q_lo)), so it lies within the range (unchanged for an unbounded metric).
+    g^-1(2 g(v) - g(q_lo)), within the range (the basic interval itself for an unbounded metric).
     Where v or a quantile is on a bound (or past it), g is infinite there: then the plain basic
-    interval clipped to the range (an idle time of 0 whose draws are 0 too gets [0, 0]; one of
-    0.2 s whose draws reach 0 keeps its plain interval, cut at 0). Counts' ends are rounded
-    outwards to integers."""
+    interval with each end clipped into the range (an idle time of 0 whose draws are 0 and above
+    gets [0, 0]; one of 0.05 s whose draws reach 0 keeps its plain interval, cut at 0). Counts'
+    ends are rounded outwards to integers."""
     if not bounds.bounded:
         return basic_interval(value, q_low, q_high)
     if bounds.inside(value) and bounds.inside(q_low) and bounds.inside(q_high):
@@ -261,6 +261,19 @@ def ranged_interval(value: float, q_low: float, q_high: float, bounds: Range) ->
     else:
         low, high = basic_interval(value, q_low, q_high)
     return bounds.clip(low, high)
+
+
+def ranged_interval(value: float, q_low: float, q_high: float, bounds: Range) -> tuple[float, float]:
+    """The interval a metric reports: the basic interval where it lies within the range (a
+    count's ends rounded outwards to integers), else :func:`transformed_interval`. Measured on
+    the simulator, taking the transformed scale everywhere lowers the coverage of flexion_range,
+    idle_time and both_moving_time by 1-5 points, and taking it only where needed lowers no
+    metric's by more than 0.4 (docs/benchmarks.md, "Motion metrics: intervals within each
+    metric's range")."""
+    basic = basic_interval(value, q_low, q_high)
+    if bounds.low <= basic[0] and basic[1] <= bounds.high:
+        return bounds.clip(*basic)
+    return transformed_interval(value, q_low, q_high, bounds)
 
 
 def draw_quantiles(estimate: dict, samples: list[dict], confidence: float) -> dict:

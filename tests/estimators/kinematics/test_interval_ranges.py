@@ -1,6 +1,7 @@
-"""Confidence intervals keep to each metric's range (tables.RANGES): reflected on a scale where
-the range is unbounded, the plain basic interval clipped where the estimate or a quantile is on a
-bound, counts' ends integers; unbounded metrics keep the basic interval exactly."""
+"""Confidence intervals keep to each metric's range (tables.RANGES, row_ranges): the basic
+interval where it lies within the range, else reflected on a scale where the range is unbounded
+(the plain basic interval clipped where the estimate or a quantile is on a bound); counts' ends
+integers; unbounded metrics, and intervals within the range, keep the basic interval exactly."""
 
 from __future__ import annotations
 
@@ -10,7 +11,9 @@ from kinematic_scenes import hand_poses, reaches, still
 
 from handgraph.estimators.kinematics import RANGES, UNITS, KinematicsConfig, kinematics, motion
 from handgraph.estimators.kinematics.tables import metric_draws, row_ranges
-from handgraph.estimators.kinematics.uncertainty import Range, basic_interval, confidence_intervals, draw_quantiles, ranged_interval
+from handgraph.estimators.kinematics.uncertainty import (
+    Range, basic_interval, confidence_intervals, draw_quantiles, ranged_interval, transformed_interval,
+)  # fmt: skip
 
 SHARE, NON_NEGATIVE, CORRELATION, COUNT = Range(0.0, 1.0), Range(0.0), Range(-1.0, 1.0), Range(0.0, integer=True)
 
@@ -124,8 +127,9 @@ def test_idle_time_is_at_most_its_windows_duration():
 
 
 def test_counts_get_integer_bounds_rounded_outwards():
-    low, high = ranged_interval(3.0, 2.0, 5.0, COUNT)  # on the log scale 9 / 5 = 1.8 and 9 / 2 = 4.5
-    assert (low, high) == (1.0, 5.0)
+    assert transformed_interval(3.0, 2.0, 5.0, COUNT) == (1.0, 5.0)  # on the log scale 9 / 5 = 1.8 and 9 / 2 = 4.5
+    assert ranged_interval(3.0, 2.5, 4.5, COUNT) == (1.0, 4.0)  # the basic [1.5, 3.5], within the range
+    assert ranged_interval(1.0, 1.0, 3.5, COUNT) == (0.0, 1.0)  # the basic [-1.5, 1], past 0: on the log scale [0.29, 1]
     assert ranged_interval(3.0, 3.0, 3.0, COUNT) == (3.0, 3.0)
     truth = reaches(4, 30.0)
     poses = _measured(truth, 0.002, noise_seed=5)
@@ -167,16 +171,21 @@ def _old_confidence_intervals(estimate: dict, samples: list[dict], confidence: f
     return intervals
 
 
-def test_unbounded_metrics_keep_exactly_the_basic_interval():
+def test_unbounded_metrics_and_intervals_within_range_keep_exactly_the_basic_interval():
     truth = reaches(3, 30.0)
     poses = _measured(truth, 0.001, noise_seed=9)
     config = KinematicsConfig(resamples=30)
     found = metric_draws(poses, config)
     old = _old_confidence_intervals(found.estimate, found.samples, config.confidence)
-    new = confidence_intervals(found.estimate, found.samples, config.confidence, {key: RANGES[key[-1]] for key in found.estimate})
+    ranges = row_ranges(found.estimate, found.spans)
+    new = confidence_intervals(found.estimate, found.samples, config.confidence, ranges)
     unbounded = [key for key in found.estimate if not RANGES[key[-1]].bounded]
     assert {key[-1] for key in unbounded} == {"ldlj", "ldlj_movement_mean"}
     for key in unbounded:
+        assert new[key] == old[key]
+    kept = [key for key in found.estimate if np.isfinite(old[key][0]) and not ranges[key].integer and _within(*old[key], ranges[key])]
+    assert len(kept) > 50 and {"path_length", "sparc", "flexion_mean"} <= {key[-1] for key in kept}
+    for key in kept:
         assert new[key] == old[key]
     # and the rows kinematics() reports are those
     rows = {(r.point, r.metric): (r.ci_low, r.ci_high) for r in kinematics(poses, config).rows if r.window_start_s == 0.0}
