@@ -175,8 +175,9 @@ def noise_draws(
     elif covariance is None:
         how = (
             f"confidence intervals from {config.resamples} draws of white noise of the size of each joint's "
-            "Savitzky-Golay residual (the file has no covariances): too narrow for a smoothed estimate, whose error is "
-            "far larger than its residual; estimate with covariances for intervals that cover (`smooth --covariance`)"
+            "Savitzky-Golay residual (the file has no covariances): about right for a filtered stream (incremental), "
+            "too narrow for a smoothed estimate (batch), whose error is far larger than its residual; for batch, write "
+            "its covariances (`smooth --covariance sampling` for motion metrics, `--covariance` for hand shape)"
         )
     elif np.all(from_covariance == measured):
         how = f"confidence intervals from {config.resamples} draws of {source}"
