@@ -265,21 +265,14 @@ def solve_window(problem: WindowProblem) -> tuple[np.ndarray, np.ndarray | None,
     return out, covariance, lag_covariance, figures
 
 
-def window_posterior(
+def window_system(
     problem: WindowProblem, solution: gtsam.Values, temporal_weights: np.ndarray | None = None,
     max_band_entries: int = bulk_lm.MAX_BAND_ENTRIES,
-) -> tuple[np.ndarray, np.ndarray]:
-    """The covariances of the window's ``solution`` (every present joint), of the config's
-    covariance_kind: the posterior, the inverse of the whole graph's Gauss-Newton system at it,
-    what gtsam.Marginals of the graph computes, read off its banded Cholesky factor
-    (posterior.py); or the sampling covariance, that inverse about the projections' share.
-    temporal_weights: the temporal factors' reweighting the solution was solved with
-    (build_graph's).
-
-    -> each joint's marginal covariance [W, H, 21, 3, 3] and its cross-covariance with itself
-    1 and 2 frames before [W, H, 21, 2, 3, 3] (posterior.window_covariances; NaN where absent).
-    A system whose band would pass ``max_band_entries`` (none today) goes to gtsam.Marginals
-    instead: per joint marginalCovariance, and jointMarginalCovariance with its earlier frames."""
+) -> bulk_lm.BandedSystem:
+    """The window's whole undamped Gauss-Newton system at ``solution``, loaded (its band None
+    where it would pass ``max_band_entries``): the projection, temporal and range factors in
+    numpy, as bulk_lm.optimise, or for GNC every factor linearised by GTSAM (G zero).
+    temporal_weights: as :func:`window_posterior`'s."""
     H = problem.present.shape[1]
     points = gtsam.utilities.extractPoint3(solution).reshape(-1, 3)
     if problem.config.robust_kernel != "gnc":  # the projection, temporal and range factors in numpy, as bulk_lm.optimise
@@ -295,6 +288,25 @@ def window_posterior(
         n = len(points)
         system = bulk_lm.BandedSystem(window_keys(problem), H, max_band_entries)
         system.linearise(graph.linearize(solution), np.zeros((n, 3, 3)), np.zeros((n, 3)))
+    return system
+
+
+def window_posterior(
+    problem: WindowProblem, solution: gtsam.Values, temporal_weights: np.ndarray | None = None,
+    max_band_entries: int = bulk_lm.MAX_BAND_ENTRIES,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The covariances of the window's ``solution`` (every present joint), of the config's
+    covariance_kind: the posterior, the inverse of the whole graph's Gauss-Newton system at it,
+    what gtsam.Marginals of the graph computes, read off its banded Cholesky factor
+    (posterior.py); or the sampling covariance, that inverse about the projections' share.
+    temporal_weights: the temporal factors' reweighting the solution was solved with
+    (build_graph's).
+
+    -> each joint's marginal covariance [W, H, 21, 3, 3] and its cross-covariance with itself
+    1 and 2 frames before [W, H, 21, 2, 3, 3] (posterior.window_covariances; NaN where absent).
+    A system whose band would pass ``max_band_entries`` (none today) goes to gtsam.Marginals
+    instead: per joint marginalCovariance, and jointMarginalCovariance with its earlier frames."""
+    system = window_system(problem, solution, temporal_weights, max_band_entries)
     kind = problem.config.covariance_kind
     if system.band is not None:
         return posterior.window_covariances(system, problem.present, kind)
@@ -302,9 +314,9 @@ def window_posterior(
         raise ValueError(f"covariance_kind 'sampling' needs a banded window system, and this one's band passes {max_band_entries} entries")
     if problem.config.robust_kernel != "gnc":
         with_temporal, _, _ = build_graph(problem, temporal_weights, projections=False)
-        linear = bulk_lm.linear_system(with_temporal, solution, projections)
+        linear = bulk_lm.linear_system(with_temporal, solution, bulk_projections(problem))
     else:
-        linear = graph.linearize(solution)
+        linear = build_graph(problem, temporal_weights)[0].linearize(solution)
     return _gtsam_posterior(gtsam.Marginals(linear, solution), problem.present)
 
 
