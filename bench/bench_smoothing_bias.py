@@ -51,6 +51,7 @@ from bench_kinematics_coverage import whole_recording  # noqa: E402
 from report import command_line, machine, write_section  # noqa: E402
 
 from handgraph.estimators.batch import BatchSmoother, solve_window, window_bounds, window_keys, window_system  # noqa: E402
+from handgraph.estimators.bulk_lm import BandedSystem  # noqa: E402
 from handgraph.estimators.config import EstimatorConfig  # noqa: E402
 from handgraph.estimators.initialisation import initial_values  # noqa: E402
 from handgraph.estimators.kinematics import KinematicsConfig  # noqa: E402
@@ -67,15 +68,16 @@ VALUES_ONLY = KinematicsConfig(resamples=0)
 
 @dataclasses.dataclass
 class Window:
-    """One recording's batch window solved, with its system at the solution.
+    """One recording's batch window solved, with its system at the solution, and the truth.
 
-    poses: batch's estimate as estimate() reports it (on the truth's hands for L3-L5).
+    poses: batch's estimate as estimate() reports it (its own hand slots; on the truth's
+    through :meth:`with_offset`).
     present: [T, H] the solved (frame, hand) pairs; points [N, 3] their joints in key order."""
 
     poses: Poses
     present: np.ndarray
     points: np.ndarray
-    system: object  # bulk_lm.BandedSystem, loaded and banded
+    system: BandedSystem  # loaded at the solution, banded
     factor: np.ndarray  # H's upper banded Cholesky factor
     crew: bool
     truth: Poses
@@ -107,8 +109,8 @@ class Window:
         return on_true_hands(poses, self.truth) if self.crew else poses
 
 
-def solved_window(level: str, frames: int, seed: int) -> tuple[Poses, Window]:
-    """(truth, batch's window) of one simulated recording."""
+def solved_window(level: str, frames: int, seed: int) -> Window:
+    """Batch's window of one simulated recording."""
     seq = simulate_operating_room(level, frames, seed=seed)
     truth = seq.truth_poses()
     config, detections = EstimatorConfig(), seq.detections
@@ -133,7 +135,7 @@ def solved_window(level: str, frames: int, seed: int) -> tuple[Poses, Window]:
         tri.threshold_px, config.interpolate_frames, bidirectional=True, single_view=prepared.single_view,
     )  # fmt: skip
     factor = linalg.cholesky_banded(system.band, lower=False, check_finite=False)
-    return truth, Window(poses, problem.present, points, system, factor, level in CREW_LEVELS, truth)
+    return Window(poses, problem.present, points, system, factor, level in CREW_LEVELS, truth)
 
 
 def biases(window: Window) -> dict[str, np.ndarray]:
@@ -177,7 +179,7 @@ def joint_errors(estimate: Poses, truth: Poses) -> tuple[np.ndarray, np.ndarray]
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--levels", nargs="+", default=["L1", "L2", "L4"])
+    parser.add_argument("--levels", nargs="+", choices=[f"L{i}" for i in range(6)], default=["L1", "L2", "L4"])
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1])
     parser.add_argument("--frames", type=int, default=150, help="at most batch_window (one window per recording)")
     parser.add_argument("--draws", type=int, default=50, help="noise draws per interval (0: no intervals)")
@@ -189,11 +191,12 @@ def main() -> None:
         parser.error(f"--draws must be 0 (no intervals) or at least 2, got {args.draws}")
     signed = {name: {} for name in ESTIMATES}  # estimate -> (level, metric) -> [(v - t) / |t|]
     absolute = {name: {m: [] for m in METRICS} for name in ESTIMATES}
-    covered = {name: {m: [] for m in METRICS} for name in ESTIMATES}
+    covered = {name: {} for name in ESTIMATES}  # estimate -> (level, metric) -> [truth inside the interval]
     squares = {name: {} for name in ESTIMATES}  # estimate -> level -> ([e^2], [second difference^2])
     for level in args.levels:
         for seed in args.seeds:
-            truth, window = solved_window(level, args.frames, seed)
+            window = solved_window(level, args.frames, seed)
+            truth = window.truth
             true_values = whole_recording(truth, VALUES_ONLY)
             draws = noise_draws(window, args.draws, seed) if args.draws else {}
             for name, bias in biases(window).items():  # the oracle on L0-L2 only
@@ -212,7 +215,7 @@ def main() -> None:
                     samples = np.array([d.get(key, (np.nan,))[0] for d in drawn])
                     if drawn and np.all(np.isfinite(samples)):
                         low, high = np.quantile(samples, [0.025, 0.975])
-                        covered[name][key[3]].append(2 * value - high <= t <= 2 * value - low)
+                        covered[name].setdefault((level, key[3]), []).append(2 * value - high <= t <= 2 * value - low)
             print(f"  {level} seed {seed} done", file=sys.stderr)
 
     def pooled(name, metric):
@@ -221,7 +224,8 @@ def main() -> None:
     def median_share(values):
         return f"{np.median(values):+.2%}, {np.mean(values > 0):.0%}" if len(values) else "n/a"
 
-    def share(flags):
+    def share(name, metric, levels):
+        flags = [f for level in levels for f in covered[name].get((level, metric), [])]
         return f"{np.mean(flags):.0%}" if flags else "n/a"
 
     names = [n for n in ESTIMATES if signed[n]]  # the oracle where a level has it
@@ -264,7 +268,18 @@ def main() -> None:
             "",
             "| metric | " + " | ".join(f"{n}: covers" for n in names) + " |",
             "|---|" + "---:|" * len(names),
-            *(f"| {m} | " + " | ".join(share(covered[n][m]) for n in names) + " |" for m in METRICS),
+            *(f"| {m} | " + " | ".join(share(n, m, args.levels) for n in names) + " |" for m in METRICS),
+            "",
+            "The same per level:",
+            "",
+            "| level | estimate | " + " | ".join(f"{m}: covers" for m in METRICS) + " |",
+            "|---|---|" + "---:|" * len(METRICS),
+            *(
+                f"| {level} | {n} | " + " | ".join(share(n, m, [level]) for m in METRICS) + " |"
+                for level in args.levels
+                for n in names
+                if level in squares[n]
+            ),
             "",
         ]
     body = "\n".join(
