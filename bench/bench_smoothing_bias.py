@@ -18,7 +18,9 @@ system at the solution (batch.window_system), estimates that bias in two ways:
   length rather than towards 0, the linearisation about the solution (H - G = J^T J);
 and the debiased estimate x_tilde = x_hat - b (one banded solve each). On L0-L2, where the solved
 hand slots are the truth's, also ``oracle, temporal``: x_hat - b with b = -H^-1 Q_t x from the
-truth x, the bias the linear model gives batch, which the plug-in can at best reach. It compares x_hat and
+truth x, the bias the linear model gives batch, which the plug-in can at best reach. And
+``debiased twice, temporal``: x_hat - b - A b with A = H^-1 Q_t, since x_tilde's own bias is
+-A^2 x (a second step of the same correction; its noise (I + A + A^2) times batch's). It compares x_hat and
 each x_tilde with the truth: per point (wrist, fingertips) the whole recording's path length,
 peak speed, RMS acceleration and jerk, LDLJ and SPARC (the kinematics module's, values only),
 and per joint the rms error and the rms of the error's second differences over frames (how
@@ -62,7 +64,8 @@ from handgraph.estimators.simulation import CREW_LEVELS, simulate_operating_room
 from handgraph.estimators.types import Poses  # noqa: E402
 
 METRICS = ("path_length", "peak_speed", "rms_acceleration", "rms_jerk", "ldlj", "sparc")
-ESTIMATES = ("batch", "debiased, temporal", "debiased, all priors", "oracle, temporal")
+TEMPORAL, ALL_PRIORS, TWICE, ORACLE = "debiased, temporal", "debiased, all priors", "debiased twice, temporal", "oracle, temporal"
+ESTIMATES = ("batch", TEMPORAL, ALL_PRIORS, TWICE, ORACLE)
 VALUES_ONLY = KinematicsConfig(resamples=0)
 
 
@@ -145,26 +148,31 @@ def biases(window: Window) -> dict[str, np.ndarray]:
     temporal = window.solve(-(system.linear_information @ x))
     # system.b holds the priors' whitened residuals negated (GTSAM's b = -error), J their Jacobian.
     every_prior = window.solve(system.J.T @ system.b)
-    found = {"batch": np.zeros_like(window.points), ESTIMATES[1]: window.in_keys(temporal), ESTIMATES[2]: window.in_keys(every_prior)}
+    # The second step's bias -(A + A^2) x_hat, A = H^-1 Q_t: x_tilde's own bias is -A^2 x.
+    twice = temporal + window.solve(system.linear_information @ temporal)
+    found = {"batch": np.zeros_like(window.points), TEMPORAL: window.in_keys(temporal), ALL_PRIORS: window.in_keys(every_prior), TWICE: window.in_keys(twice)}
     if not window.crew:  # the truth's hands are the solved slots: the linear model's own bias, -H^-1 Q_t x
         true_points = window.truth.joints[window.present].reshape(-1, 3)
-        found[ESTIMATES[3]] = window.in_keys(window.solve(-(system.linear_information @ window.in_band(true_points))))
+        found[ORACLE] = window.in_keys(window.solve(-(system.linear_information @ window.in_band(true_points))))
     return found
 
 
 def noise_draws(window: Window, count: int, seed: int) -> dict[str, np.ndarray]:
     """{estimate: its noise [count, N, 3] (key order)}: batch's H^-1 G^(1/2) z and each debiased
-    estimate's (I + H^-1 Q) times it, Q its bias's information (Q_t, or J^T J)."""
+    estimate's (I + H^-1 Q) times it, Q its bias's information (Q_t, or J^T J; twice:
+    I + A + A^2, A = H^-1 Q_t)."""
     system = window.system
     values, vectors = np.linalg.eigh(system.G)  # [N, 3], [N, 3, 3]: G's blocks are positive semidefinite
     root = np.einsum("nij,nj,nkj->nik", vectors, np.sqrt(np.clip(values, 0, None)), vectors)
     z = np.random.default_rng(seed).standard_normal((count, len(window.points), 3))
     batch = window.solve(window.in_band(np.einsum("nij,dnj->dni", root, z)))  # [n, count]
     draws = {"batch": batch}
-    for name, Q in ((ESTIMATES[1], system.linear_information), (ESTIMATES[2], (system.J.T @ system.J).tocsr())):
+    for name, Q in ((TEMPORAL, system.linear_information), (ALL_PRIORS, (system.J.T @ system.J).tocsr())):
         draws[name] = batch + window.solve(Q @ batch)
+    once = draws[TEMPORAL] - batch  # A n
+    draws[TWICE] = draws[TEMPORAL] + window.solve(system.linear_information @ once)  # (I + A + A^2) n
     draws = {name: window.in_keys(d) for name, d in draws.items()}
-    draws[ESTIMATES[3]] = draws["batch"]  # x_hat - b(x): b(x) is no draw's
+    draws[ORACLE] = draws["batch"]  # x_hat - b(x): b(x) is no draw's
     return draws
 
 
@@ -289,7 +297,8 @@ def main() -> None:
             f"Command: `{command_line()}` ({machine()}). Levels {' '.join(args.levels)}, seeds {' '.join(map(str, args.seeds))}, "
             f"{args.frames} frames each (one batch window); every point (wrist, fingertips) of every hand over the whole recording. "
             "'batch': its estimate x_hat; 'debiased': x_tilde = x_hat - b, b = -H^-1 Q_t x_hat (temporal) or -H^-1 J^T r(x_hat) "
-            "(all priors; bench/bench_smoothing_bias.py's docstring). Per metric, the median relative error (v - t) / |t|, the share "
+            "(all priors); 'debiased twice': x_hat + A x_hat + A^2 x_hat, A = H^-1 Q_t; 'oracle': x_hat + H^-1 Q_t x from the truth x "
+            "(L0-L2 only; bench/bench_smoothing_bias.py's docstring). Per metric, the median relative error (v - t) / |t|, the share "
             "of points above the truth, and the median |v - t| (the metric's unit, docs/kinematics.md):",
             "",
             *bias_lines,
