@@ -150,7 +150,8 @@ def biases(window: Window) -> dict[str, np.ndarray]:
     every_prior = window.solve(system.J.T @ system.b)
     # The second step's bias -(A + A^2) x_hat, A = H^-1 Q_t: x_tilde's own bias is -A^2 x.
     twice = temporal + window.solve(system.linear_information @ temporal)
-    found = {"batch": np.zeros_like(window.points), TEMPORAL: window.in_keys(temporal), ALL_PRIORS: window.in_keys(every_prior), TWICE: window.in_keys(twice)}
+    found = {"batch": np.zeros_like(window.points)}
+    found.update({name: window.in_keys(bias) for name, bias in ((TEMPORAL, temporal), (ALL_PRIORS, every_prior), (TWICE, twice))})
     if not window.crew:  # the truth's hands are the solved slots: the linear model's own bias, -H^-1 Q_t x
         true_points = window.truth.joints[window.present].reshape(-1, 3)
         found[ORACLE] = window.in_keys(window.solve(-(system.linear_information @ window.in_band(true_points))))
