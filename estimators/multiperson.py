@@ -35,7 +35,7 @@ from .config import EstimatorConfig
 from .incremental import IncrementalSmoother, StreamNoise
 from .results import view_errors
 from .skeleton import NUM_JOINTS
-from .types import Detections, FrameDetections, FramePoses, HandSlot, Poses
+from .types import COVARIANCE_LAGS, Detections, FrameDetections, FramePoses, HandSlot, Poses
 
 CHECKPOINT_VERSION = 2  # 2: the stream's noise estimates, shared by its hands
 # One-hand smoothers started on the same frame would re-root on the same frame; each starts its
@@ -318,9 +318,11 @@ def _combine(frame: int, time: float, hands: Sequence[tuple[HandSlot, FramePoses
         empty = np.zeros((0, NUM_JOINTS))
         return FramePoses(frame, time, np.zeros((0, NUM_JOINTS, 3)), empty.astype(bool), empty.astype(int), empty, ())
     poses = [p for _, p in hands]
-    covariance = None
+    covariance = lag_covariance = None
     if all(p.covariance is not None for p in poses):
         covariance = np.concatenate([p.covariance for p in poses])
+    if all(p.lag_covariance is not None for p in poses):  # each hand's smoother's own: its lags are its track's
+        lag_covariance = np.concatenate([p.lag_covariance for p in poses])
     return FramePoses(
         frame=frame,
         time=time,
@@ -331,6 +333,7 @@ def _combine(frame: int, time: float, hands: Sequence[tuple[HandSlot, FramePoses
         hands=tuple(slot for slot, _ in hands),
         covariance=covariance,
         solver_failed_hands=tuple(k for k, p in enumerate(poses) if p.solver_failed_hands),
+        lag_covariance=lag_covariance,
     )
 
 
@@ -356,17 +359,29 @@ def stream_recording(
 
 def poses_by_track(frames: Sequence[FramePoses]) -> Poses:
     """Per-frame poses with varying hands (an :class:`AssociatingSmoother`'s) -> Poses with one
-    slot per track (module docstring)."""
+    slot per track (module docstring); with the frames' covariances and lag covariances where
+    every frame with hands has them (NaN in a track's rows where it has no hand: a lag refers to
+    the same track's row l frames before)."""
     slots, column = _slots_of((h.track, h.side, -1 if h.person is None else h.person) for f in frames for h in f.hands)
     T, K = len(frames), len(slots)
     joints = np.full((T, K, NUM_JOINTS, 3), np.nan)
     valid = np.zeros((T, K, NUM_JOINTS), dtype=bool)
     views = np.zeros((T, K, NUM_JOINTS), dtype=np.int64)
     reprojection = np.full((T, K, NUM_JOINTS), np.nan)
+    with_hands = [f for f in frames if f.hands]
+    covariance = lag_covariance = None
+    if with_hands and all(f.covariance is not None for f in with_hands):
+        covariance = np.full((T, K, NUM_JOINTS, 3, 3), np.nan)
+        if all(f.lag_covariance is not None for f in with_hands):
+            lag_covariance = np.full((T, K, NUM_JOINTS, len(COVARIANCE_LAGS), 3, 3), np.nan)
     for t, f in enumerate(frames):
         for i, hand in enumerate(f.hands):
             k = column[hand.track]
             joints[t, k], valid[t, k], views[t, k], reprojection[t, k] = f.joints[i], f.valid[i], f.views[i], f.reprojection_error[i]
+            if covariance is not None:
+                covariance[t, k] = f.covariance[i]
+            if lag_covariance is not None:
+                lag_covariance[t, k] = f.lag_covariance[i]
     return Poses(
         frames=np.array([f.frame for f in frames], dtype=np.int64),
         times=np.array([f.time for f in frames]),
@@ -375,4 +390,6 @@ def poses_by_track(frames: Sequence[FramePoses]) -> Poses:
         views=views,
         reprojection_error=reprojection,
         hands=slots,
+        covariance=covariance,
+        lag_covariance=lag_covariance,
     )

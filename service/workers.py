@@ -289,15 +289,20 @@ class _Kept:
     # they were kept has none: only fixed-slot streams kept frames then, and theirs are the
     # session's.)
     hands: tuple[HandSlot, ...] = ()
-    # [H, 21, 3, 3] and [H, 21, 2, 3, 3] float32 m^2 where the config computes them (a fixed-slot
-    # stream's IncrementalSmoother), else None (and in checkpoints written before they were kept)
+    # [H, 21, 3, 3] and [H, 21, 2, 3, 3] float32 m^2 where the config computes them (a stream's
+    # IncrementalSmoothers), else None (and in checkpoints written before they were kept)
     covariance: np.ndarray | None = None
     lag_covariance: np.ndarray | None = None
 
     def as_frame_poses(self) -> FramePoses:
         shape = self.valid.shape
+
+        def widened(values):
+            return None if values is None else values.astype(np.float64)
+
         return FramePoses(
             self.frame, self.time, self.joints.astype(np.float64), self.valid, np.zeros(shape, dtype=np.int64), np.full(shape, np.nan), self.hands,
+            covariance=widened(self.covariance), lag_covariance=widened(self.lag_covariance),
         )  # fmt: skip
 
 

@@ -53,6 +53,21 @@ def test_every_method_takes_detections_without_identities(crew, method):
     assert all(slot.person is not None for slot in poses.hands)
 
 
+def test_a_streamed_crew_carries_each_tracks_covariances(crew):
+    """With compute_covariance, each hand track's rows hold its smoother's covariances and lag
+    covariances (its own earlier frames); the joints are those of the stream without them."""
+    plain = estimate(crew.rig, crew.detections, "incremental")
+    poses = estimate(crew.rig, crew.detections, "incremental", EstimatorConfig(compute_covariance=True))
+    assert poses.hands == plain.hands
+    np.testing.assert_array_equal(poses.joints, plain.joints)
+    T, K = poses.valid.shape[:2]
+    assert poses.covariance.shape == (T, K, 21, 3, 3) and poses.lag_covariance.shape == (T, K, 21, 2, 3, 3)
+    assert np.all(np.trace(poses.covariance[poses.valid], axis1=-2, axis2=-1) > 0)
+    for lag in (1, 2):
+        both = poses.valid[lag:] & poses.valid[:-lag]
+        assert both.any() and np.isfinite(poses.lag_covariance[lag:, :, :, lag - 1][both]).mean() > 0.99
+
+
 def test_assigned_detections_keep_their_slots(crew):
     assigned = assign_detections(crew.rig, crew.detections)
     assert assigned.assigned and len(assigned.hands) == 6

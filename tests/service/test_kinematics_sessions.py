@@ -21,6 +21,7 @@ from handgraph.service.journal import MemoryJournal
 from handgraph.v1 import handgraph_pb2 as pb
 from handgraph.v1.convert import (
     InvalidFields,
+    config_to_struct,
     kinematics_config,
     kinematics_from_proto,
     kinematics_to_proto,
@@ -135,6 +136,37 @@ def test_an_association_session_gives_the_metrics_of_its_hand_tracks(managers, c
     assert_same_rows(live.metrics.rows, expected.rows)
     assert {row.person for row in live.metrics.rows} == {0, 1, 2}, "three people's metrics"
     assert_same_rows(after_restart.metrics.rows, expected.rows)
+
+
+def test_an_association_session_with_covariances_draws_its_metrics_from_them(managers, crew_request, crew_frames):
+    """With compute_covariance, each hand track's smoother gives its frames covariances and lag
+    covariances: the track's slot carries them (poses_by_track), and GetKinematics' intervals
+    draw from them correlated across frames, as a client's own metrics of the frames sent do."""
+    manager = managers(MemoryJournal(), 10)
+    request = crew_request("crew-covariances")
+    request.config.CopyFrom(config_to_struct(COVARIANCES))
+
+    async def scenario():
+        session = await manager.create(ALICE, request)
+        results = [outcome.poses for outcome in await stream(manager, session, crew_frames)]
+        return results, await manager.kinematics(session, None, CONFIG)
+
+    results, live = run(scenario())
+
+    def sent(frame):  # joints and covariances as the wire carries them, float32 (None in a frame without hands)
+        return dataclasses.replace(frame, **{
+            name: getattr(frame, name).astype(np.float32).astype(np.float64)
+            for name in ("joints", "covariance", "lag_covariance") if getattr(frame, name) is not None
+        })  # fmt: skip
+
+    tracks = poses_by_track([sent(frame) for frame in results])
+    assert tracks.lag_covariance is not None and len(tracks.hands) >= 6
+    assert np.isfinite(tracks.covariance[tracks.valid]).all()
+    both = tracks.valid[1:] & tracks.valid[:-1]
+    assert np.isfinite(tracks.lag_covariance[1:, :, :, 0][both]).mean() > 0.99
+    expected = kinematics(tracks, CONFIG)
+    assert "correlated across frames" in live.metrics.uncertainty and live.metrics.uncertainty == expected.uncertainty
+    assert_same_rows(live.metrics.rows, expected.rows)
 
 
 @pytest.mark.parametrize("window_s, resamples, field", [(-1.0, 0, "window_s"), (0.2, 0, "window_s"), (float("nan"), 0, "window_s"), (10.0, 101, "resamples")])
