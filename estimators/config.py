@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 ROBUST_KERNELS = ("none", "huber", "cauchy", "tukey", "geman_mcclure", "gnc")
-COVARIANCE_KINDS = ("posterior", "sampling")
+COVARIANCE_KINDS = ("posterior", "sampling", "debiased")
 MOTION_MODELS = ("none", "constant_position", "constant_velocity")
 TEMPORAL_KERNELS = ("gaussian", "student_t", "mixture")
 ASSOCIATION_MODES = ("auto", "always", "never")
@@ -263,7 +263,12 @@ class EstimatorConfig:
     computes its filter's posterior whatever this says), H^-1 G H^-1 with G the projections' share of H: how the estimate
     would spread over re-drawn keypoints with the priors held, the error model whose roughness
     is the noise's through the smoother rather than the motion prior's (the motion metrics'
-    intervals, docs/kinematics.md)."""
+    intervals, docs/kinematics.md); or "debiased" (batch only, as "sampling"): batch also
+    estimates its own smoothing bias (Poses.smoothing_bias, b = -H^-1 Q x at the estimate, Q the
+    temporal factors' information), and the covariances are those of the debiased estimate
+    joints - b over re-drawn keypoints, (2 H^-1 - H^-1 G H^-1) G (2 H^-1 - H^-1 G H^-1)
+    (posterior.debiased_inverse): the motion metrics of high derivatives computed from it are
+    nearly unbiased, at the cost of more noise."""
     # -- association (several people: association.py) -------------------------------------------
     association: str = "auto"
     """Which detections go through the cross-view association (multiperson.py) before a
@@ -337,7 +342,7 @@ class EstimatorConfig:
         check(self.association in ASSOCIATION_MODES, "association", f"one of {ASSOCIATION_MODES}")
         check(self.covariance_kind in COVARIANCE_KINDS, "covariance_kind", f"one of {COVARIANCE_KINDS}")
         check(
-            self.covariance_kind != "sampling" or self.robust_kernel != "gnc",
+            self.covariance_kind == "posterior" or self.robust_kernel != "gnc",
             "covariance_kind",
             "'posterior' with robust_kernel 'gnc' (GTSAM linearises GNC's graph whole: the projections' share is not apart)",
         )

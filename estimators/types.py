@@ -233,6 +233,7 @@ class FramePoses:
     None: each joint's cross-covariance with itself 1 and 2 rows earlier in the sequence the
     frame belongs to, so it means something only beside those rows (a batch result sent frame by
     frame, as the service's Smooth does, or a stream's frames in the order they were added).
+    smoothing_bias: [H, 21, 3] this frame's row of :attr:`Poses.smoothing_bias` (m), or None.
     """
 
     frame: int
@@ -246,6 +247,7 @@ class FramePoses:
     solver_failed_hands: tuple[int, ...] = ()
     single_view: np.ndarray | None = None
     lag_covariance: np.ndarray | None = None
+    smoothing_bias: np.ndarray | None = None
 
 
 @dataclass(eq=False)
@@ -268,6 +270,15 @@ class Poses:
     :meth:`frame` gives each frame its row and :meth:`from_frames` stacks the rows back when every
     frame has one (as ``covariance``): a row refers to the rows before it, so the frames must be
     the whole sequence, in order.
+
+    smoothing_bias: [T, H, 21, 3] or None: batch's estimate of its own smoothing bias, b ~
+    E[joints] - truth (m; NaN where a joint is not valid): a smoother's prior pulls its estimate
+    towards constant velocity, so it undershoots fast motion, and b = -H^-1 Q x, the linearised
+    window's bias (H its information, Q the temporal factors'), evaluated at the estimate.
+    ``joints - smoothing_bias`` is the debiased estimate, which motion metrics of high
+    derivatives (RMS acceleration, jerk) want. Where it is given, ``covariance`` and
+    ``lag_covariance`` are the debiased estimate's, not the joints' (``covariance_kind``
+    "debiased"; posterior.py). None for every other kind and method.
     """
 
     frames: np.ndarray
@@ -281,6 +292,7 @@ class Poses:
     info: dict = field(default_factory=dict)  # solver figures: method, iterations, timings
     single_view: np.ndarray | None = None
     lag_covariance: np.ndarray | None = None
+    smoothing_bias: np.ndarray | None = None
 
     def __post_init__(self):
         self.frames = np.asarray(self.frames, dtype=np.int64)
@@ -304,6 +316,11 @@ class Poses:
             expected = (T, H, NUM_JOINTS, len(COVARIANCE_LAGS), 3, 3)
             if self.lag_covariance.shape != expected:
                 raise ValueError(f"lag_covariance must have shape [T, H, 21, 2, 3, 3] = {expected}, got {self.lag_covariance.shape}")
+        if self.smoothing_bias is not None:
+            self.smoothing_bias = np.array(self.smoothing_bias, dtype=np.float64)  # a copy: NaN is written below
+            if self.smoothing_bias.shape != self.joints.shape:
+                raise ValueError(f"smoothing_bias must have shape [T, H, 21, 3] = {self.joints.shape}, got {self.smoothing_bias.shape}")
+            self.smoothing_bias[~self.valid] = np.nan
         self.joints[~self.valid] = np.nan
 
     def __len__(self) -> int:
@@ -321,6 +338,7 @@ class Poses:
             None if self.covariance is None else self.covariance[index],
             single_view=self.single_view[index],
             lag_covariance=None if self.lag_covariance is None else self.lag_covariance[index],
+            smoothing_bias=None if self.smoothing_bias is None else self.smoothing_bias[index],
         )
 
     def __iter__(self):
@@ -339,6 +357,9 @@ class Poses:
         lag_covariance = None
         if frames and all(f.lag_covariance is not None for f in frames):
             lag_covariance = np.stack([f.lag_covariance for f in frames])
+        smoothing_bias = None
+        if frames and all(f.smoothing_bias is not None for f in frames):
+            smoothing_bias = np.stack([f.smoothing_bias for f in frames])
         return cls(
             frames=np.array([f.frame for f in frames], dtype=np.int64),
             times=np.array([f.time for f in frames], dtype=np.float64),
@@ -353,4 +374,5 @@ class Poses:
             info=dict(info),
             single_view=np.stack([np.zeros(H, bool) if f.single_view is None else f.single_view for f in frames]) if frames else None,
             lag_covariance=lag_covariance,
+            smoothing_bias=smoothing_bias,
         )

@@ -90,8 +90,8 @@ def estimator_config(args) -> EstimatorConfig:
     if kind is not None:
         if args.method not in COVARIANCE_METHODS:
             raise UsageError(f"--covariance: only the batch and incremental methods compute covariances, not --method {args.method}")
-        if kind == "sampling" and args.method != "batch":
-            raise UsageError(f"--covariance sampling: only the batch method computes sampling covariances, not --method {args.method}")
+        if kind != "posterior" and args.method != "batch":
+            raise UsageError(f"--covariance {kind}: only the batch method computes {kind} covariances, not --method {args.method}")
         config = config.replace(compute_covariance=True, covariance_kind=kind)
     return config
 
