@@ -159,7 +159,7 @@ def _write_jsonl(poses: Poses, path: Path) -> None:
 def poses_jsonl_line(frame: FramePoses) -> str:
     """One frame's record of a poses ``.jsonl`` file (docs/formats.md), with its newline: what
     :func:`write_poses` writes for that frame, for writers that stream frames as they come
-    (with the lag covariances where the frame carries them, FramePoses.lag_covariance)."""
+    (with the lag covariances and smoothing bias where the frame carries them)."""
     valid = np.asarray(frame.valid, dtype=bool) & np.all(np.isfinite(frame.joints), axis=-1)
     joints = np.round(np.asarray(frame.joints, dtype=np.float64), _JOINT_DECIMALS)
     reproj = np.asarray(frame.reprojection_error, dtype=np.float64)
@@ -168,6 +168,7 @@ def poses_jsonl_line(frame: FramePoses) -> str:
     views = np.asarray(frame.views, dtype=np.int64)
     cov = None if frame.covariance is None else np.asarray(frame.covariance, dtype=np.float64)
     lag_covariance = frame.lag_covariance
+    bias = None if frame.smoothing_bias is None else np.round(np.asarray(frame.smoothing_bias, dtype=np.float64), _JOINT_DECIMALS)
     hands = []
     for h, slot in enumerate(frame.hands):
         ok = valid[h]
@@ -193,6 +194,8 @@ def poses_jsonl_line(frame: FramePoses) -> str:
             entry["covariance"] = matrices
         if lag_covariance is not None:
             entry["lag_covariance"] = [_lag_matrices(lag_covariance[h, j]) if okl[j] else None for j in range(NUM_JOINTS)]
+        if bias is not None:  # null where not finite too (JSON has no NaN): reading then names the joint
+            entry["smoothing_bias"] = [b if v and np.all(np.isfinite(b)) else None for b, v in zip(bias[h].tolist(), okl)]
         if frame.single_view is not None and frame.single_view[h]:
             entry["validity"] = SINGLE_VIEW
         hands.append(entry)
@@ -227,6 +230,8 @@ def _write_npz(poses: Poses, path: Path) -> None:
         arrays["covariance"] = np.asarray(poses.covariance, dtype=np.float64)
     if poses.lag_covariance is not None:
         arrays["lag_covariance"] = poses.lag_covariance
+    if poses.smoothing_bias is not None:
+        arrays["smoothing_bias"] = poses.smoothing_bias
     if poses.single_view.any():
         arrays["single_view"] = poses.single_view
     with atomic_open(path, "wb") as f:
@@ -385,10 +390,10 @@ def _check_lag_covariance(where: Where, field: str, lags: Any) -> None:
             _check_covariance(where, f"{field}[{k}]", m)
 
 
-def _joint_fields(where: Where, field: str, entry: dict) -> tuple[list, list, list, list | None, list | None]:
-    """(joints, views, reprojection errors, covariance or None, lag covariance or None) of one
-    hand object, each a list per joint; absent optional fields get their defaults (0 views, null
-    errors)."""
+def _joint_fields(where: Where, field: str, entry: dict) -> tuple[list, list, list, list | None, list | None, list | None]:
+    """(joints, views, reprojection errors, covariance or None, lag covariance or None, smoothing
+    bias or None) of one hand object, each a list per joint; absent optional fields get their
+    defaults (0 views, null errors)."""
     joints = entry.get("joints", MISSING)
     per_joint(where, f"{field}.joints", joints, f"a list of {NUM_JOINTS} joints ([x, y, z] or null)", _check_position)
     views = entry.get("views", [0] * NUM_JOINTS)
@@ -405,16 +410,32 @@ def _joint_fields(where: Where, field: str, entry: dict) -> tuple[list, list, li
     if lags is not None:
         expected = f"a list of {NUM_JOINTS} lists of {len(COVARIANCE_LAGS)} 3x3 matrices (or nulls)"
         per_joint(where, f"{field}.lag_covariance", lags, expected, _check_lag_covariance)
-    return joints, views, reproj, cov, lags
+    bias = entry.get("smoothing_bias")
+    if bias is not None:
+        _check_smoothing_bias(where, f"{field}.smoothing_bias", bias, joints)
+    return joints, views, reproj, cov, lags, bias
+
+
+def _check_smoothing_bias(where: Where, field: str, bias: Any, joints: list) -> None:
+    """A hand's smoothing bias: the debiased estimate is joints - smoothing_bias, so a finite
+    [x, y, z] for each joint given and null for each null one."""
+    if type(bias) is not list or len(bias) != NUM_JOINTS:
+        raise where.expected(field, f"a list of {NUM_JOINTS} biases ([x, y, z] where the joint is given, else null)", bias)
+    for j, (b, p) in enumerate(zip(bias, joints)):
+        if p is None and b is not None:
+            raise where.expected(f"{field}[{j}]", "null (the joint is null)", b)
+        if p is not None and not finite_numbers(b, 3):
+            raise where.expected(f"{field}[{j}]", "[x, y, z] (finite numbers, metres; the joint is given)", b)
 
 
 def _read_jsonl(path: Path) -> Poses:
     frames: list[int] = []
     times: list[float] = []
     linenos: list[int] = []
-    entries: list[tuple[int, HandSlot, list, list, list, list | None, list | None]] = []
+    entries: list[tuple[int, HandSlot, list, list, list, list | None, list | None, list | None]] = []
     persons: dict[tuple[str, int], tuple[int | None, int]] = {}  # (side, track) -> (person, first line)
     single_view_entries: list[tuple[int, HandSlot]] = []
+    bias_line: dict[bool, int] = {}  # with a smoothing bias or not -> the first hand's line
     previous = None
     for where, obj in json_lines(path):
         frame = frame_number(where, obj, previous)
@@ -447,7 +468,14 @@ def _read_jsonl(path: Path) -> Poses:
                     f'hand "{slot.side}" track {slot.track} belongs to person {first[0]} at line {first[1]}, '
                     f"got {slot.person}: a hand keeps its person throughout the file",
                 )
-            entries.append((t, slot, *_joint_fields(where, field, entry)))
+            fields = _joint_fields(where, field, entry)
+            # A bias for some hands only would leave valid joints without one (no debiased estimate).
+            with_bias = fields[-1] is not None
+            if (not with_bias) in bias_line:
+                message = "present here but missing" if with_bias else "missing here but present"
+                raise where.error(f"{field}.smoothing_bias", f"{message} at line {bias_line[not with_bias]}: a file gives every hand one or none")
+            bias_line.setdefault(with_bias, where.lineno)
+            entries.append((t, slot, *fields))
             if _validity(where, field, entry) == SINGLE_VIEW:
                 single_view_entries.append((t, slot))
         frames.append(frame)
@@ -461,11 +489,12 @@ def _read_jsonl(path: Path) -> Poses:
     valid = np.zeros((T, H, NUM_JOINTS), dtype=bool)
     views_arr = np.zeros((T, H, NUM_JOINTS), dtype=np.int64)
     reproj_arr = np.full((T, H, NUM_JOINTS), np.nan)
-    any_covariance = any(cov is not None for *_, cov, _ in entries)
+    any_covariance = any(cov is not None for *_, cov, _, _ in entries)
     cov_arr = np.full((T, H, NUM_JOINTS, 3, 3), np.nan) if any_covariance else None
-    any_lags = any(lags is not None for *_, lags in entries)
+    any_lags = any(lags is not None for *_, lags, _ in entries)
     lag_arr = np.full((T, H, NUM_JOINTS, len(COVARIANCE_LAGS), 3, 3), np.nan) if any_lags else None
-    for t, slot, joints, views, reproj, cov, lags in entries:
+    bias_arr = np.full((T, H, NUM_JOINTS, 3), np.nan) if True in bias_line else None
+    for t, slot, joints, views, reproj, cov, lags, bias in entries:
         h = index[slot]
         for j in range(NUM_JOINTS):
             if joints[j] is not None:
@@ -478,6 +507,8 @@ def _read_jsonl(path: Path) -> Poses:
             for k, m in enumerate([] if lags is None or lags[j] is None else lags[j]):
                 if m is not None:
                     lag_arr[t, h, j, k] = m
+            if bias is not None and bias[j] is not None:
+                bias_arr[t, h, j] = bias[j]
         views_arr[t, h] = views
     single_view = np.zeros((T, H), dtype=bool)
     for t, slot in single_view_entries:
@@ -495,6 +526,7 @@ def _read_jsonl(path: Path) -> Poses:
         covariance=cov_arr,
         single_view=single_view,
         lag_covariance=lag_arr,
+        smoothing_bias=bias_arr,
     )
 
 
@@ -519,8 +551,11 @@ def _read_npz(path: Path) -> Poses:
     cov = npz.get("covariance", "fiu", shape=(T, H, NUM_JOINTS, 3, 3), required=False)
     lags = npz.get("lag_covariance", "fiu", shape=(T, H, NUM_JOINTS, len(COVARIANCE_LAGS), 3, 3), required=False)
     single_view = npz.get("single_view", "b", shape=(T, H), required=False)
+    bias = npz.get("smoothing_bias", "fiu", shape=(T, H, NUM_JOINTS, 3), required=False)
     if not np.all(np.isfinite(joints[valid])):
         raise npz.error("joints", "expected finite coordinates wherever 'valid' is true")
+    if bias is not None and not np.all(np.isfinite(bias[valid])):
+        raise npz.error("smoothing_bias", "expected finite biases (m) wherever 'valid' is true")
     if np.any(views < 0):
         raise npz.error("views", "expected non-negative view counts")
     return Poses(
@@ -534,6 +569,7 @@ def _read_npz(path: Path) -> Poses:
         covariance=None if cov is None else cov.astype(np.float64),
         single_view=single_view,
         lag_covariance=None if lags is None else lags.astype(np.float64),
+        smoothing_bias=None if bias is None else bias.astype(np.float64),
     )
 
 

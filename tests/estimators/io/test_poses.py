@@ -4,6 +4,7 @@ output, and the error messages."""
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 
 import numpy as np
@@ -284,3 +285,85 @@ def test_poses_refuse_lag_covariance_of_a_wrong_shape():
     with pytest.raises(ValueError, match=r"lag_covariance must have shape \[T, H, 21, 2, 3, 3\] = \(4, 3, 21, 2, 3, 3\)"):
         Poses(poses.frames, poses.times, poses.joints, poses.valid, poses.views, poses.reprojection_error, poses.hands,
               lag_covariance=np.zeros((4, 3, 21, 3, 3)))  # fmt: skip
+
+
+def _with_smoothing_bias(poses: Poses, seed=3) -> Poses:
+    """The poses with a random smoothing bias of a few millimetres on their valid joints."""
+    bias = np.random.default_rng(seed).normal(0, 3e-3, size=poses.joints.shape)
+    return dataclasses.replace(poses, smoothing_bias=bias)  # __post_init__ writes NaN where not valid
+
+
+@pytest.mark.parametrize("suffix", [".jsonl", ".npz"])
+def test_poses_smoothing_bias_round_trip(tmp_path, suffix):
+    """The smoothing bias comes back from both files: exactly from NPZ, to the joints' micrometres
+    from JSON Lines (per joint as joints are, null where the joint is); a file without it reads
+    as None."""
+    poses = _with_smoothing_bias(make_poses())
+    assert np.isnan(poses.smoothing_bias[~poses.valid]).all() and np.isfinite(poses.smoothing_bias[poses.valid]).all()
+    path = tmp_path / f"poses{suffix}"
+    write_poses(poses, path)
+    back = read_poses(path)
+    assert_poses_close(poses, back, tol=5e-7 + 1e-12)
+    if suffix == ".npz":
+        np.testing.assert_array_equal(back.smoothing_bias, poses.smoothing_bias)
+    else:
+        np.testing.assert_allclose(back.smoothing_bias, poses.smoothing_bias, atol=5e-7 + 1e-12, equal_nan=True)
+        hand = json.loads(path.read_text().splitlines()[0])["hands"][0]
+        assert [b is None for b in hand["smoothing_bias"]] == [p is None for p in hand["joints"]]
+        assert any(p is None for p in hand["joints"])
+    write_poses(make_poses(), path)
+    assert read_poses(path).smoothing_bias is None
+
+
+_BIAS = [[0.001, -0.002, 0.0005]] * NUM_JOINTS
+SMOOTHING_BIAS_CASES = [
+    ("short", _pose_frame(smoothing_bias=_BIAS[:20]), "line 2: hands[0].smoothing_bias: expected a list of 21 biases"),
+    ("a string", _pose_frame(smoothing_bias="0.001"), 'line 2: hands[0].smoothing_bias: expected a list of 21 biases ([x, y, z] where the joint is given, else null), got "0.001"'),
+    ("2 numbers", _pose_frame(smoothing_bias=_BIAS[:4] + [[0.001, 0.0]] + _BIAS[5:]), "line 2: hands[0].smoothing_bias[4]: expected [x, y, z] (finite numbers, metres; the joint is given), got [0.001, 0.0]"),
+    ("a string component", _pose_frame(smoothing_bias=_BIAS[:4] + [[0.001, "x", 0.0]] + _BIAS[5:]), "line 2: hands[0].smoothing_bias[4]: expected [x, y, z]"),
+    ("null for a given joint", _pose_frame(smoothing_bias=_BIAS[:7] + [None] + _BIAS[8:]), "line 2: hands[0].smoothing_bias[7]: expected [x, y, z] (finite numbers, metres; the joint is given), got null"),
+    ("a bias for a null joint", _pose_frame(joints=[[0.0, 0.0, 0.5]] * 20 + [None], smoothing_bias=_BIAS), "line 2: hands[0].smoothing_bias[20]: expected null (the joint is null)"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("record, expected", [c[1:] for c in SMOOTHING_BIAS_CASES], ids=[c[0] for c in SMOOTHING_BIAS_CASES])
+def test_poses_jsonl_smoothing_bias_errors(tmp_path, record, expected):
+    good = {"frame": 0, "time": 0.0, "hands": []}
+    path = write_lines(tmp_path / "poses.jsonl", [good, record])
+    with pytest.raises(FormatError) as info:
+        read_poses(path)
+    message = str(info.value)
+    assert message.startswith(f"{path} line 2: ") and expected in message and "\n" not in message
+
+
+def test_poses_jsonl_smoothing_bias_on_some_hands_only_is_refused(tmp_path):
+    """A bias on some hands only would leave valid joints without a debiased estimate."""
+    with_bias, without = _pose_frame(smoothing_bias=_BIAS), _pose_frame()
+    without["frame"], without["time"] = 2, 0.2
+    path = write_lines(tmp_path / "poses.jsonl", [with_bias, without])
+    with pytest.raises(FormatError, match=r"line 2: hands\[0\].smoothing_bias: missing here but present at line 1: a file gives every hand one or none"):
+        read_poses(path)
+    path = write_lines(tmp_path / "poses.jsonl", [without, {**with_bias, "frame": 3, "time": 0.3}])
+    with pytest.raises(FormatError, match=r"line 2: hands\[0\].smoothing_bias: present here but missing at line 1"):
+        read_poses(path)
+
+
+@pytest.mark.parametrize(
+    "bad, expected",
+    [
+        (lambda bias: bias[..., :2], r"'smoothing_bias'.*expected shape \(4, 3, 21, 3\), got \(4, 3, 21, 2\)"),
+        (lambda bias: np.where(np.isnan(bias), 0.0, np.inf), r"'smoothing_bias': expected finite biases \(m\) wherever 'valid' is true"),
+        (lambda bias: np.full(bias.shape, "x"), r"'smoothing_bias': expected a numeric array, got dtype <U1"),
+    ],
+    ids=["wrong shape", "not finite where valid", "strings"],
+)
+def test_poses_npz_bad_smoothing_bias_is_refused(tmp_path, bad, expected):
+    poses = _with_smoothing_bias(make_poses())
+    path = tmp_path / "poses.npz"
+    write_poses(poses, path)
+    with np.load(path, allow_pickle=False) as z:
+        arrays = dict(z)
+    arrays["smoothing_bias"] = bad(arrays["smoothing_bias"])
+    np.savez(path, **arrays)
+    with pytest.raises(FormatError, match=expected):
+        read_poses(path)
