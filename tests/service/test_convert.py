@@ -342,17 +342,20 @@ def test_poses_carry_their_lag_covariances(hands):
     assert poses_from_proto(plain, hands).lag_covariance is None
 
 
-def schema_before_lag_covariances():
-    """The HandPose message of the schema before field 9 (lag_covariance), built from today's
-    descriptor without that field in a pool of its own: what an older peer compiled."""
+def schema_without(*names: str):
+    """The HandPose message of an older schema, before the fields ``names`` (e.g. field 9,
+    lag_covariance, and those after it), built from today's descriptor without them in a pool of
+    its own: what an older peer compiled."""
     from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
     file = descriptor_pb2.FileDescriptorProto(name="old/handgraph.proto", package="handgraph.v1", syntax="proto3")
     pb.HandSlot.DESCRIPTOR.CopyToProto(file.message_type.add())
     hand = file.message_type.add()
     pb.HandPose.DESCRIPTOR.CopyToProto(hand)
-    (lags,) = [i for i, field in enumerate(hand.field) if field.name == "lag_covariance"]
-    del hand.field[lags]
+    kept = [field for field in hand.field if field.name not in names]
+    assert len(kept) == len(hand.field) - len(names)
+    del hand.field[:]
+    hand.field.extend(kept)
     pool = descriptor_pool.DescriptorPool()
     pool.Add(file)
     return message_factory.GetMessageClass(pool.FindMessageTypeByName("handgraph.v1.HandPose"))
@@ -361,7 +364,7 @@ def schema_before_lag_covariances():
 def test_the_lag_covariances_are_compatible_with_the_schema_before_them(hands):
     """An older client reads a HandPose with lag covariances as before (the field is unknown to
     it); a HandPose an older server wrote reads as poses without lag covariances, covariances kept."""
-    OldHandPose = schema_before_lag_covariances()
+    OldHandPose = schema_without("lag_covariance", "smoothing_bias")
     sent = poses_to_proto(frame_with_lags(hands), 3)
     old = OldHandPose.FromString(sent.hands[0].SerializeToString())
     assert list(old.joints) == list(sent.hands[0].joints) and list(old.covariance) == list(sent.hands[0].covariance)
@@ -395,6 +398,64 @@ def test_a_sequence_keeps_its_lag_covariances_frame_by_frame(hands):
     np.testing.assert_array_equal(poses.frame(1).lag_covariance, frames[1].lag_covariance)
     frames[2] = dataclasses.replace(frames[2], lag_covariance=None)
     assert Poses.from_frames(frames, hands).lag_covariance is None
+
+
+def frame_with_bias(hands) -> FramePoses:
+    """frame_with_lags with a smoothing bias of a few millimetres, NaN on the second hand's
+    invalid joints."""
+    sent = frame_with_lags(hands)
+    sent.valid[1, 15:] = False
+    bias = np.random.default_rng(4).normal(0, 3e-3, size=(2, 21, 3))
+    bias[1, 15:] = np.nan
+    return dataclasses.replace(sent, smoothing_bias=bias)
+
+
+def test_poses_carry_their_smoothing_bias(hands):
+    sent = frame_with_bias(hands)
+    message = poses_to_proto(sent, 3)
+    assert [len(p.smoothing_bias) for p in message.hands] == [21 * 3] * 2
+    back = poses_from_proto(pb.FramePoses.FromString(message.SerializeToString()), hands)
+    np.testing.assert_array_equal(back.smoothing_bias, sent.smoothing_bias.astype(np.float32))  # float32, NaN kept
+    np.testing.assert_array_equal(back.lag_covariance, sent.lag_covariance.astype(np.float32))
+    # Every other covariance kind and method has none: none is sent, and it reads as None.
+    plain = poses_to_proto(dataclasses.replace(sent, smoothing_bias=None), 3)
+    assert [len(p.smoothing_bias) for p in plain.hands] == [0, 0]
+    assert poses_from_proto(plain, hands).smoothing_bias is None
+
+
+def test_the_smoothing_bias_is_compatible_with_the_schema_before_it(hands):
+    """An older client reads a HandPose with a smoothing bias as before (field 10 is unknown to
+    it); a HandPose an older server wrote reads as poses without one, lag covariances kept."""
+    OldHandPose = schema_without("smoothing_bias")
+    sent = poses_to_proto(frame_with_bias(hands), 3)
+    old = OldHandPose.FromString(sent.hands[0].SerializeToString())
+    assert list(old.joints) == list(sent.hands[0].joints) and not hasattr(old, "smoothing_bias")
+    np.testing.assert_array_equal(old.lag_covariance, sent.hands[0].lag_covariance)  # NaN where undefined
+
+    written = pb.FramePoses(sequence=3, frame=3, time=0.1)
+    for hand in sent.hands:
+        old = OldHandPose.FromString(hand.SerializeToString())
+        old.DiscardUnknownFields()  # an older server never had the field to send
+        written.hands.add().MergeFromString(old.SerializeToString())
+    back = poses_from_proto(pb.FramePoses.FromString(written.SerializeToString()), hands)
+    assert back.smoothing_bias is None
+    np.testing.assert_array_equal(back.lag_covariance, poses_from_proto(sent, hands).lag_covariance)
+
+
+def test_a_smoothing_bias_of_the_wrong_size_is_named(hands):
+    message = poses_to_proto(frame_with_bias(hands), 3)
+    del message.hands[1].smoothing_bias[-3:]
+    with pytest.raises(InvalidFields) as refused:
+        poses_from_proto(message, hands)
+    assert [v.field for v in refused.value.violations] == ["hands[1].smoothing_bias"]
+    assert "must have 63 values ([21, 3]), got 60" in str(refused.value)
+
+
+def test_a_sequence_keeps_its_smoothing_bias_frame_by_frame(hands):
+    frames = [dataclasses.replace(frame_with_bias(hands), frame=t, time=t / 30) for t in range(3)]
+    poses = Poses.from_frames(frames, hands)
+    np.testing.assert_array_equal(poses.smoothing_bias, np.stack([f.smoothing_bias for f in frames]))
+    np.testing.assert_array_equal(poses.frame(1).smoothing_bias, frames[1].smoothing_bias)
 
 
 # ---- the server's status for each conversion error -----------------------------------------

@@ -554,6 +554,8 @@ def poses_to_proto(poses: FramePoses, sequence: int) -> pb.FramePoses:
             hand.covariance.extend(np.asarray(poses.covariance[h], dtype=np.float64).ravel().tolist())
         if poses.lag_covariance is not None:
             hand.lag_covariance.extend(np.asarray(poses.lag_covariance[h], dtype=np.float64).ravel().tolist())
+        if poses.smoothing_bias is not None:
+            hand.smoothing_bias.extend(np.asarray(poses.smoothing_bias[h], dtype=np.float64).ravel().tolist())
         message.hands.append(hand)
     return message
 
@@ -579,7 +581,7 @@ def poses_from_proto(message: pb.FramePoses, hands: tuple[HandSlot, ...] | None)
     valid = np.zeros((H, NUM_JOINTS), dtype=bool)
     views = np.zeros((H, NUM_JOINTS), dtype=np.int64)
     reprojection = np.full((H, NUM_JOINTS), np.nan)
-    covariance = lag_covariance = None
+    covariance = lag_covariance = smoothing_bias = None
     single_view = np.zeros(H, dtype=bool)
     for i, (h, hand) in enumerate(zip(rows, message.hands)):
         single_view[h] = hand.single_view
@@ -596,6 +598,10 @@ def poses_from_proto(message: pb.FramePoses, hands: tuple[HandSlot, ...] | None)
             if lag_covariance is None:
                 lag_covariance = np.full((H, *LAG_COVARIANCE_SHAPE), np.nan)
             lag_covariance[h] = _lag_matrices(hand.lag_covariance, f"hands[{i}].lag_covariance")
+        if len(hand.smoothing_bias):  # likewise: absent before field 10, and for every kind but "debiased"
+            if smoothing_bias is None:
+                smoothing_bias = np.full((H, NUM_JOINTS, 3), np.nan)
+            smoothing_bias[h] = _per_joint_points(hand.smoothing_bias, f"hands[{i}].smoothing_bias")
     return FramePoses(
         frame=int(message.frame),
         time=float(message.time),
@@ -608,7 +614,16 @@ def poses_from_proto(message: pb.FramePoses, hands: tuple[HandSlot, ...] | None)
         solver_failed_hands=solver_failed,
         single_view=single_view,
         lag_covariance=lag_covariance,
+        smoothing_bias=smoothing_bias,
     )
+
+
+def _per_joint_points(values, field: str) -> np.ndarray:
+    """A HandPose's [21, 3] values (its smoothing bias); InvalidFields naming ``field`` when there
+    are not that many."""
+    if len(values) != NUM_JOINTS * 3:
+        raise InvalidFields.of(field, f"must have {NUM_JOINTS * 3} values ([21, 3]), got {len(values)}")
+    return np.asarray(values, dtype=np.float64).reshape(NUM_JOINTS, 3)
 
 
 # One hand's lag covariances on the wire: [21, 2, 3, 3], the lags of COVARIANCE_LAGS.
