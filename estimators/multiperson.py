@@ -318,11 +318,13 @@ def _combine(frame: int, time: float, hands: Sequence[tuple[HandSlot, FramePoses
         empty = np.zeros((0, NUM_JOINTS))
         return FramePoses(frame, time, np.zeros((0, NUM_JOINTS, 3)), empty.astype(bool), empty.astype(int), empty, ())
     poses = [p for _, p in hands]
-    covariance = lag_covariance = None
+    covariance = lag_covariance = smoothing_bias = None
     if all(p.covariance is not None for p in poses):
         covariance = np.concatenate([p.covariance for p in poses])
     if all(p.lag_covariance is not None for p in poses):  # each hand's smoother's own: its lags are its track's
         lag_covariance = np.concatenate([p.lag_covariance for p in poses])
+    if all(p.smoothing_bias is not None for p in poses):
+        smoothing_bias = np.concatenate([p.smoothing_bias for p in poses])
     return FramePoses(
         frame=frame,
         time=time,
@@ -334,6 +336,7 @@ def _combine(frame: int, time: float, hands: Sequence[tuple[HandSlot, FramePoses
         covariance=covariance,
         solver_failed_hands=tuple(k for k, p in enumerate(poses) if p.solver_failed_hands),
         lag_covariance=lag_covariance,
+        smoothing_bias=smoothing_bias,
     )
 
 
@@ -359,9 +362,9 @@ def stream_recording(
 
 def poses_by_track(frames: Sequence[FramePoses]) -> Poses:
     """Per-frame poses with varying hands (an :class:`AssociatingSmoother`'s) -> Poses with one
-    slot per track (module docstring); with the frames' covariances and lag covariances where
-    every frame with hands has them (NaN in a track's rows where it has no hand: a lag refers to
-    the same track's row l frames before)."""
+    slot per track (module docstring); with the frames' covariances, lag covariances and smoothing
+    biases where every frame with hands has them (NaN in a track's rows where it has no hand: a
+    lag refers to the same track's row l frames before)."""
     slots, column = _slots_of((h.track, h.side, -1 if h.person is None else h.person) for f in frames for h in f.hands)
     T, K = len(frames), len(slots)
     joints = np.full((T, K, NUM_JOINTS, 3), np.nan)
@@ -369,11 +372,13 @@ def poses_by_track(frames: Sequence[FramePoses]) -> Poses:
     views = np.zeros((T, K, NUM_JOINTS), dtype=np.int64)
     reprojection = np.full((T, K, NUM_JOINTS), np.nan)
     with_hands = [f for f in frames if f.hands]
-    covariance = lag_covariance = None
+    covariance = lag_covariance = smoothing_bias = None
     if with_hands and all(f.covariance is not None for f in with_hands):
         covariance = np.full((T, K, NUM_JOINTS, 3, 3), np.nan)
         if all(f.lag_covariance is not None for f in with_hands):
             lag_covariance = np.full((T, K, NUM_JOINTS, len(COVARIANCE_LAGS), 3, 3), np.nan)
+    if with_hands and all(f.smoothing_bias is not None for f in with_hands):
+        smoothing_bias = np.full((T, K, NUM_JOINTS, 3), np.nan)
     for t, f in enumerate(frames):
         for i, hand in enumerate(f.hands):
             k = column[hand.track]
@@ -382,6 +387,8 @@ def poses_by_track(frames: Sequence[FramePoses]) -> Poses:
                 covariance[t, k] = f.covariance[i]
             if lag_covariance is not None:
                 lag_covariance[t, k] = f.lag_covariance[i]
+            if smoothing_bias is not None:
+                smoothing_bias[t, k] = f.smoothing_bias[i]
     return Poses(
         frames=np.array([f.frame for f in frames], dtype=np.int64),
         times=np.array([f.time for f in frames]),
@@ -392,4 +399,5 @@ def poses_by_track(frames: Sequence[FramePoses]) -> Poses:
         hands=slots,
         covariance=covariance,
         lag_covariance=lag_covariance,
+        smoothing_bias=smoothing_bias,
     )

@@ -1,6 +1,8 @@
 """Several people through the solvers: detections without identities are associated first
 (estimators/multiperson.py), in batch over the recording and in a stream frame by frame."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from multi_person import Person, observe_people, surgeons
@@ -9,10 +11,10 @@ from handgraph.estimators.config import DEFAULT_BONE_SIGMA, DEFAULT_PALM_SIGMA, 
 from handgraph.estimators.metrics import evaluate
 from handgraph.estimators.methods import estimate
 from handgraph.estimators.motion_noise import DEFAULT_SIGMA
-from handgraph.estimators.multiperson import AssociatingSmoother, assign_detections, frame_hands
+from handgraph.estimators.multiperson import AssociatingSmoother, _combine, assign_detections, frame_hands, poses_by_track
 from handgraph.estimators.simulation.operating_room import simulate_operating_room
 from handgraph.estimators.skeleton import DEFAULT_BONE_LENGTHS
-from handgraph.estimators.types import Detections
+from handgraph.estimators.types import Detections, FramePoses, HandSlot
 
 
 @pytest.fixture(scope="module")
@@ -66,6 +68,42 @@ def test_a_streamed_crew_carries_each_tracks_covariances(crew):
     for lag in (1, 2):
         both = poses.valid[lag:] & poses.valid[:-lag]
         assert both.any() and np.isfinite(poses.lag_covariance[lag:, :, :, lag - 1][both]).mean() > 0.99
+
+
+def _one_hand_estimate(slot: HandSlot, frame: int, seed: int, with_bias: bool = True) -> FramePoses:
+    """A one-hand smoother's estimate of ``frame``, built by hand: joints 6 to 20 not valid, a
+    smoothing bias of a few millimetres on the others (NaN on those) where ``with_bias``."""
+    rng = np.random.default_rng(seed)
+    valid = np.ones((1, 21), dtype=bool)
+    valid[0, 6:] = False
+    bias = np.where(valid[..., None], rng.normal(0, 3e-3, size=(1, 21, 3)), np.nan) if with_bias else None
+    joints = np.where(valid[..., None], rng.normal(0, 0.3, size=(1, 21, 3)), np.nan)
+    return FramePoses(frame, frame / 30, joints, valid, np.full((1, 21), 2), np.ones((1, 21)), (slot,), smoothing_bias=bias)
+
+
+def test_an_association_stream_carries_each_tracks_smoothing_bias():
+    """_combine stacks each hand's smoother's own smoothing bias under its slot, and
+    poses_by_track lays them out per track, NaN where a track has no hand in a frame; a frame
+    with a hand lacking one gives none (as the covariances)."""
+    left, right = HandSlot("left", 7, person=3), HandSlot("right", 9, person=3)
+    hands = {0: [(left, 0), (right, 1)], 1: [(right, 2)], 2: []}  # frame -> (slot, seed)
+    estimates = {t: [(slot, _one_hand_estimate(slot, t, seed)) for slot, seed in these] for t, these in hands.items()}
+    frames = [_combine(t, t / 30, estimates[t]) for t in hands]
+    np.testing.assert_array_equal(frames[0].smoothing_bias, np.concatenate([p.smoothing_bias for _, p in estimates[0]]))
+    assert frames[0].hands == (left, right) and frames[2].smoothing_bias is None  # no hands: nothing to carry
+
+    tracks = poses_by_track(frames)
+    assert [(slot.side, slot.track) for slot in tracks.hands] == [("left", 0), ("right", 1)]
+    assert tracks.smoothing_bias.shape == (3, 2, 21, 3)
+    np.testing.assert_array_equal(tracks.smoothing_bias[0], frames[0].smoothing_bias)
+    np.testing.assert_array_equal(tracks.smoothing_bias[1, 1], estimates[1][0][1].smoothing_bias[0])
+    assert np.isnan(tracks.smoothing_bias[1, 0]).all() and np.isnan(tracks.smoothing_bias[2]).all()
+    np.testing.assert_array_equal(np.isfinite(tracks.smoothing_bias).all(axis=-1), tracks.valid)
+
+    without = _combine(1, 1 / 30, [(right, _one_hand_estimate(right, 1, 2, with_bias=False)), (left, _one_hand_estimate(left, 1, 5))])
+    assert without.smoothing_bias is None
+    assert poses_by_track([frames[0], without]).smoothing_bias is None
+    assert poses_by_track([dataclasses.replace(f, smoothing_bias=None) for f in frames]).smoothing_bias is None
 
 
 def test_assigned_detections_keep_their_slots(crew):
