@@ -413,11 +413,11 @@ class RemoteSession:
         return poses, summary
 
 
-# The uncertainty fields a Smooth result may carry, with one hand's shape of each. The wire
-# carries them with each hand sent, so a frame without a valid hand has none: it gets NaN ones
-# where other frames have them, so that the sequence keeps them (Poses.from_frames drops a field
-# that a frame lacks).
-_UNCERTAINTY = {"covariance": (NUM_JOINTS, 3, 3), "lag_covariance": LAG_COVARIANCE_SHAPE}
+# The uncertainty fields a Smooth result may carry (with the smoothing bias, which says what the
+# covariances are those of), with one hand's shape of each. The wire carries them with each hand
+# sent, so a frame without a valid hand has none: it gets NaN ones where other frames have them,
+# so that the sequence keeps them (Poses.from_frames drops a field that a frame lacks).
+_UNCERTAINTY = {"covariance": (NUM_JOINTS, 3, 3), "lag_covariance": LAG_COVARIANCE_SHAPE, "smoothing_bias": (NUM_JOINTS, 3)}
 
 
 def _uncertainty_filled(frames: list[FramePoses]) -> list[FramePoses]:

@@ -239,7 +239,7 @@ class WorkerState:
             return _metrics(poses_by_track([f.as_frame_poses() for f in kept]), config)
         shape = (len(kept), len(hands), NUM_JOINTS)
 
-        def stacked(name):  # a covariance field where every kept frame has it (compute_covariance), else None
+        def stacked(name):  # an uncertainty field where every kept frame has it (compute_covariance), else None
             values = [getattr(f, name) for f in kept]
             return np.stack(values).astype(np.float64) if kept and all(v is not None for v in values) else None
 
@@ -248,7 +248,7 @@ class WorkerState:
             joints=np.stack([f.joints for f in kept]) if kept else np.zeros((*shape, 3)),
             valid=np.stack([f.valid for f in kept]) if kept else np.zeros(shape, dtype=bool),
             views=np.zeros(shape, dtype=np.int64), reprojection_error=np.full(shape, np.nan), hands=hands,
-            covariance=stacked("covariance"), lag_covariance=stacked("lag_covariance"),
+            covariance=stacked("covariance"), lag_covariance=stacked("lag_covariance"), smoothing_bias=stacked("smoothing_bias"),
         )  # fmt: skip
         return _metrics(poses, config)
 
@@ -260,15 +260,16 @@ def _metrics(poses: Poses, config: KinematicsConfig) -> KinematicsSpan:
 
 
 def _as_sent_poses(poses: Poses) -> Poses:
-    """The poses as the wire carries them to the client (joints, covariances and lag covariances
-    float32), so that the metrics are those of the poses the client receives."""
+    """The poses as the wire carries them to the client (joints, covariances, lag covariances and
+    smoothing bias float32), so that the metrics are those of the poses the client receives."""
 
     def rounded(values):
         return None if values is None else values.astype(np.float32).astype(np.float64)
 
     return dataclasses.replace(
-        poses, joints=rounded(poses.joints), covariance=rounded(poses.covariance), lag_covariance=rounded(poses.lag_covariance)
-    )
+        poses, joints=rounded(poses.joints), covariance=rounded(poses.covariance), lag_covariance=rounded(poses.lag_covariance),
+        smoothing_bias=rounded(poses.smoothing_bias),
+    )  # fmt: skip
 
 
 def _span(times: np.ndarray) -> tuple[float, float]:
@@ -293,6 +294,9 @@ class _Kept:
     # IncrementalSmoothers), else None (and in checkpoints written before they were kept)
     covariance: np.ndarray | None = None
     lag_covariance: np.ndarray | None = None
+    # [H, 21, 3] float32 m where the frame has one (FramePoses.smoothing_bias: batch's, which a
+    # stream's smoothers do not compute today), else None (and in checkpoints before it was kept)
+    smoothing_bias: np.ndarray | None = None
 
     def as_frame_poses(self) -> FramePoses:
         shape = self.valid.shape
@@ -302,7 +306,7 @@ class _Kept:
 
         return FramePoses(
             self.frame, self.time, self.joints.astype(np.float64), self.valid, np.zeros(shape, dtype=np.int64), np.full(shape, np.nan), self.hands,
-            covariance=widened(self.covariance), lag_covariance=widened(self.lag_covariance),
+            covariance=widened(self.covariance), lag_covariance=widened(self.lag_covariance), smoothing_bias=widened(self.smoothing_bias),
         )  # fmt: skip
 
 
@@ -312,7 +316,7 @@ def _as_sent(poses: FramePoses) -> _Kept:
 
     return _Kept(
         int(poses.frame), float(poses.time), poses.joints.astype(np.float32), poses.valid.copy(), tuple(poses.hands),
-        rounded(poses.covariance), rounded(poses.lag_covariance),
+        rounded(poses.covariance), rounded(poses.lag_covariance), rounded(poses.smoothing_bias),
     )  # fmt: skip
 
 

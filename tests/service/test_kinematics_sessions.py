@@ -5,6 +5,7 @@ results (across a restart too), and the refusals; then one real-server round tri
 from __future__ import annotations
 
 import dataclasses
+import pickle
 
 import grpc
 import numpy as np
@@ -14,7 +15,7 @@ from handgraph.estimators.config import EstimatorConfig
 from handgraph.estimators.kinematics import KinematicsConfig, kinematics
 from handgraph.estimators.methods import estimate
 from handgraph.estimators.multiperson import poses_by_track
-from handgraph.estimators.types import Poses
+from handgraph.estimators.types import FramePoses, HandSlot, Poses
 from handgraph.service import servicer
 from handgraph.service.errors import FailedPrecondition
 from handgraph.service.journal import MemoryJournal
@@ -264,3 +265,23 @@ def test_a_live_session_with_covariances_draws_its_metrics_from_them(shared_serv
     assert live.frames == 40 and live.metrics.uncertainty == mine.uncertainty
     assert "correlated across frames" in live.metrics.uncertainty
     assert_same_rows(live.metrics.rows, mine.rows)
+
+
+def test_kept_frames_keep_a_smoothing_bias_as_sent():
+    """A frame kept for GetKinematics keeps its smoothing bias as the wire carried it (float32),
+    NaN where its joints are not valid; one kept before the field existed (an older checkpoint's)
+    has none, so its metrics come from the joints as before."""
+    from handgraph.service.workers import _as_sent
+
+    rng = np.random.default_rng(5)
+    hands = (HandSlot("left"), HandSlot("right"))
+    valid = rng.random((2, 21)) > 0.3
+    bias = np.where(valid[..., None], rng.normal(0, 3e-3, size=(2, 21, 3)), np.nan)
+    frame = FramePoses(4, 0.2, rng.normal(size=(2, 21, 3)), valid, np.ones((2, 21)), np.ones((2, 21)), hands, smoothing_bias=bias)
+    kept = _as_sent(frame)
+    assert kept.smoothing_bias.dtype == np.float32
+    np.testing.assert_array_equal(kept.as_frame_poses().smoothing_bias, bias.astype(np.float32).astype(np.float64))
+    assert _as_sent(dataclasses.replace(frame, smoothing_bias=None)).as_frame_poses().smoothing_bias is None
+    older = _as_sent(frame)
+    del older.__dict__["smoothing_bias"]  # what a checkpoint pickled before the field holds
+    assert pickle.loads(pickle.dumps(older)).as_frame_poses().smoothing_bias is None
