@@ -88,7 +88,7 @@ def on_true_hands(estimate: Poses, truth: Poses) -> Poses:
     joints = np.full((T, Ht, NUM_JOINTS, 3), np.nan)
     valid = np.zeros((T, Ht, NUM_JOINTS), dtype=bool)
     # The uncertainty travels with its track (bench_kinematics_coverage.py reads it).
-    carried = {name: getattr(estimate, name) for name in ("covariance", "lag_covariance") if getattr(estimate, name) is not None}
+    carried = {name: getattr(estimate, name) for name in ("covariance", "lag_covariance", "smoothing_bias") if getattr(estimate, name) is not None}
     moved = {name: np.full((T, Ht, *array.shape[2:]), np.nan) for name, array in carried.items()}
     on_truth_frames = np.searchsorted(truth.frames, estimate.frames)
     for e in np.argsort(votes.max(axis=1)):  # fewest votes first: the best-matched track is written last

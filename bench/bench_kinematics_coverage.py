@@ -7,11 +7,13 @@ per-joint uncertainty into each metric").
     python bench/bench_kinematics_coverage.py --poses-cache /tmp/kincov   # estimates kept for the next run
     python bench/bench_kinematics_coverage.py --method incremental --levels L1 L2 --seeds 0 1
     python bench/bench_kinematics_coverage.py --covariance-kind sampling   # batch's sampling covariances
+    python bench/bench_kinematics_coverage.py --covariance-kind debiased   # the debiased estimate's metrics
 
 For each level and seed it simulates one recording, estimates it with ``--method`` (batch by
 default, or incremental: the per-frame estimates a live stream keeps) with
-``compute_covariance`` on (``--covariance-kind``: batch's posterior, by default, or its sampling
-covariances, EstimatorConfig.covariance_kind), and computes the metrics of docs/kinematics.md over the whole
+``compute_covariance`` on (``--covariance-kind``: batch's posterior, by default, its sampling
+covariances, or "debiased": its smoothing bias and the debiased estimate's covariances, whose
+metrics kinematics then computes; EstimatorConfig.covariance_kind), and computes the metrics of docs/kinematics.md over the whole
 recording from the truth (values alone) and from the estimate with 95% intervals (``--resamples``
 draws) in each of the ways the kinematics module can draw the noise:
 - ``residual``: white noise of each joint's Savitzky-Golay residual (a file without covariances);
@@ -120,7 +122,8 @@ def error_against_posterior(truth: Poses, estimated: Poses) -> tuple[float, floa
     (mean e^T S^-1 e / 3, 1 where the marginals S fit), and the rms of e, of its first and of its
     second differences over frames, each over the rms the covariances and lag covariances give
     it (1 where they fit)."""
-    e, S, lags = estimated.joints - truth.joints, estimated.covariance, estimated.lag_covariance
+    joints = estimated.joints if estimated.smoothing_bias is None else estimated.joints - estimated.smoothing_bias  # what S describes
+    e, S, lags = joints - truth.joints, estimated.covariance, estimated.lag_covariance
     lag1, lag2 = lags[..., 0, :, :], lags[..., 1, :, :]
 
     def trace(m):
@@ -145,7 +148,7 @@ def main() -> None:
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     parser.add_argument("--frames", type=int, default=150)
     parser.add_argument("--method", choices=["batch", "incremental"], default="batch", help="the estimator whose intervals are scored")
-    parser.add_argument("--covariance-kind", choices=COVARIANCE_KINDS, default="posterior", help="which covariances the estimator computes (batch only: sampling)")
+    parser.add_argument("--covariance-kind", choices=COVARIANCE_KINDS, default="posterior", help="which covariances the estimator computes (batch only: sampling, debiased)")
     parser.add_argument("--resamples", type=int, default=100)
     parser.add_argument("--no-write", action="store_true")
     parser.add_argument("--poses-cache", type=Path, default=None, help="folder that keeps each recording's truth and estimate between runs")

@@ -127,7 +127,7 @@ def solved_window(level: str, frames: int, seed: int) -> Window:
     init, filled = initial_values(tri.points, tri.valid, prepared.present, prepared.links, detections.hands, prepared.bone_lengths)
     ((a, b),) = window_bounds(len(detections), config.batch_window, config.batch_overlap)
     problem = BatchSmoother(seq.rig, config)._window(prepared, init, filled, a, b)
-    joints, _, _, _ = solve_window(problem)
+    joints, _, _ = solve_window(problem)
     points = joints[problem.present].reshape(-1, 3)
     solution = gtsam.Values()
     for key, point in zip(window_keys(problem), points):

@@ -51,6 +51,25 @@ MIN_PARALLEL_OBSERVATIONS = 20_000
 
 
 @dataclass(eq=False)
+class Uncertainty:
+    """What batch says of its joints' error, beside the joints (of a window, or of the recording
+    blended from its windows; NaN where a hand is absent): each joint's covariance [W, H, 21, 3,
+    3] and its cross-covariances with itself 1 and 2 frames before [W, H, 21, 2, 3, 3] (m^2;
+    Poses.covariance and lag_covariance), of the config's covariance_kind; for the kind
+    "debiased", the estimated smoothing bias [W, H, 21, 3] (m; Poses.smoothing_bias), else None."""
+
+    covariance: np.ndarray
+    lag_covariance: np.ndarray
+    smoothing_bias: np.ndarray | None = None
+
+    @classmethod
+    def absent(cls, W: int, H: int, kind: str) -> "Uncertainty":
+        """Every entry NaN: a window without a joint to solve."""
+        bias = np.full((W, H, NUM_JOINTS, 3), np.nan) if kind == "debiased" else None
+        return cls(np.full((W, H, NUM_JOINTS, 3, 3), np.nan), np.full((W, H, NUM_JOINTS, len(COVARIANCE_LAGS), 3, 3), np.nan), bias)
+
+
+@dataclass(eq=False)
 class WindowProblem:
     """Everything one window's solve needs (picklable, for worker processes)."""
 
@@ -219,10 +238,9 @@ def skeleton_ranges(problem: WindowProblem) -> bulk_lm.RangeFactors:
     return bulk_lm.RangeFactors(*(np.concatenate(parts) for parts in (first, second, lengths, sigmas)))
 
 
-def solve_window(problem: WindowProblem) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, dict]:
-    """-> optimised joints [W, H, 21, 3] (NaN where absent), their covariances [W, H, 21, 3, 3]
-    and lag covariances [W, H, 21, 2, 3, 3] (:func:`window_posterior`; None unless the config's
-    compute_covariance), figures."""
+def solve_window(problem: WindowProblem) -> tuple[np.ndarray, Uncertainty | None, dict]:
+    """-> optimised joints [W, H, 21, 3] (NaN where absent), their :class:`Uncertainty`
+    (:func:`window_posterior`; None unless the config's compute_covariance), figures."""
     cfg = problem.config
     started = time.perf_counter()
     bulk = cfg.robust_kernel != "gnc"
@@ -234,15 +252,11 @@ def solve_window(problem: WindowProblem) -> tuple[np.ndarray, np.ndarray | None,
     built = time.perf_counter()
     W, H = problem.present.shape
     out = np.full((W, H, NUM_JOINTS, 3), np.nan)
-    covariance = lag_covariance = None
-    if cfg.compute_covariance:
-        covariance = np.full((W, H, NUM_JOINTS, 3, 3), np.nan)
-        lag_covariance = np.full((W, H, NUM_JOINTS, len(COVARIANCE_LAGS), 3, 3), np.nan)
     factors = graph.size() + (projections.count() + temporal.count() + ranges.count() if bulk else 0)
     figures = {"factors": factors, "variables": values.size(), "build_s": built - started}
     if values.size() == 0:
         figures["solve_s"] = 0.0
-        return out, covariance, lag_covariance, figures
+        return out, Uncertainty.absent(W, H, cfg.covariance_kind) if cfg.compute_covariance else None, figures
     result, figures["iterations"] = _optimise(graph, values, known_inliers, projections, temporal, ranges, cfg)
     # Every value is a joint, in key order: present (frame, hand) pairs row-major, then joints.
     out[problem.present] = gtsam.utilities.extractPoint3(result).reshape(-1, NUM_JOINTS, 3)
@@ -259,10 +273,9 @@ def solve_window(problem: WindowProblem) -> tuple[np.ndarray, np.ndarray | None,
             out[problem.present] = gtsam.utilities.extractPoint3(result).reshape(-1, NUM_JOINTS, 3)
             if figures["iterations"] is not None:
                 figures["iterations"] += iterations
-    if cfg.compute_covariance:
-        covariance, lag_covariance = window_posterior(problem, result, weights)
+    uncertainty = window_posterior(problem, result, weights) if cfg.compute_covariance else None
     figures["solve_s"] = time.perf_counter() - built
-    return out, covariance, lag_covariance, figures
+    return out, uncertainty, figures
 
 
 def window_system(
@@ -294,30 +307,39 @@ def window_system(
 def window_posterior(
     problem: WindowProblem, solution: gtsam.Values, temporal_weights: np.ndarray | None = None,
     max_band_entries: int = bulk_lm.MAX_BAND_ENTRIES,
-) -> tuple[np.ndarray, np.ndarray]:
+) -> Uncertainty:
     """The covariances of the window's ``solution`` (every present joint), of the config's
     covariance_kind: the posterior, the inverse of the whole graph's Gauss-Newton system at it,
     what gtsam.Marginals of the graph computes, read off its banded Cholesky factor
-    (posterior.py); or the sampling covariance, that inverse about the projections' share.
+    (posterior.py); the sampling covariance, that inverse about the projections' share; or,
+    "debiased", the smoothing bias and the debiased estimate's sampling covariance.
     temporal_weights: the temporal factors' reweighting the solution was solved with
     (build_graph's).
 
     -> each joint's marginal covariance [W, H, 21, 3, 3] and its cross-covariance with itself
-    1 and 2 frames before [W, H, 21, 2, 3, 3] (posterior.window_covariances; NaN where absent).
-    A system whose band would pass ``max_band_entries`` (none today) goes to gtsam.Marginals
-    instead: per joint marginalCovariance, and jointMarginalCovariance with its earlier frames."""
+    1 and 2 frames before [W, H, 21, 2, 3, 3] (posterior.window_covariances; NaN where absent),
+    and the bias [W, H, 21, 3] (posterior.smoothing_bias) for "debiased". A system whose band
+    would pass ``max_band_entries`` (none today) goes to gtsam.Marginals instead: per joint
+    marginalCovariance, and jointMarginalCovariance with its earlier frames."""
     system = window_system(problem, solution, temporal_weights, max_band_entries)
     kind = problem.config.covariance_kind
     if system.band is not None:
-        return posterior.window_covariances(system, problem.present, kind)
-    if kind == "sampling":  # GTSAM's Marginals give the posterior alone
-        raise ValueError(f"covariance_kind 'sampling' needs a banded window system, and this one's band passes {max_band_entries} entries")
+        covariance, lag_covariance = posterior.window_covariances(system, problem.present, kind)
+        bias = None
+        if kind == "debiased":
+            W, H = problem.present.shape
+            bias = np.full((W, H, NUM_JOINTS, 3), np.nan)
+            points = gtsam.utilities.extractPoint3(solution).reshape(-1, 3)
+            bias[problem.present] = posterior.smoothing_bias(system, points).reshape(-1, NUM_JOINTS, 3)
+        return Uncertainty(covariance, lag_covariance, bias)
+    if kind != "posterior":  # GTSAM's Marginals give the posterior alone
+        raise ValueError(f"covariance_kind {kind!r} needs a banded window system, and this one's band passes {max_band_entries} entries")
     if problem.config.robust_kernel != "gnc":
         with_temporal, _, _ = build_graph(problem, temporal_weights, projections=False)
         linear = bulk_lm.linear_system(with_temporal, solution, bulk_projections(problem))
     else:
         linear = build_graph(problem, temporal_weights)[0].linearize(solution)
-    return _gtsam_posterior(gtsam.Marginals(linear, solution), problem.present)
+    return Uncertainty(*_gtsam_posterior(gtsam.Marginals(linear, solution), problem.present))
 
 
 def _gtsam_posterior(marginals: gtsam.Marginals, present: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -408,13 +430,12 @@ class BatchSmoother:
 
     def solve(
         self, prepared: PreparedRecording, progress: Callable[[int], None] | None = None
-    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, dict]:
-        """-> joints [T, H, 21, 3] (NaN where no hand is present), covariances [T, H, 21, 3, 3]
-        and lag covariances [T, H, 21, 2, 3, 3] (Poses.lag_covariance; None unless configured)
-        and the solver's figures.
+    ) -> tuple[np.ndarray, Uncertainty | None, dict]:
+        """-> joints [T, H, 21, 3] (NaN where no hand is present), their :class:`Uncertainty`
+        (None unless compute_covariance) and the solver's figures.
 
-        Windows' estimates and covariances are blended across their shared frames with the same
-        linear weights. A lag entry (t, t - l) is blended from the windows that hold both rows:
+        Windows' estimates, covariances and biases are blended across their shared frames with
+        the same linear weights. A lag entry (t, t - l) is blended from the windows that hold both rows:
         at a seam the next window's first l rows have none (their frame t - l is before it),
         so the entry there is the earlier window's alone.
 
@@ -433,29 +454,35 @@ class BatchSmoother:
 
         joints = np.zeros((T, H, NUM_JOINTS, 3))
         weight_sum = np.zeros((T, H, NUM_JOINTS, 1))
-        covariance = lag_covariance = None
+        blended = None
         if cfg.compute_covariance:
-            covariance = np.zeros((T, H, NUM_JOINTS, 3, 3))
-            lag_covariance = np.zeros((T, H, NUM_JOINTS, len(COVARIANCE_LAGS), 3, 3))
+            blended = Uncertainty(np.zeros((T, H, NUM_JOINTS, 3, 3)), np.zeros((T, H, NUM_JOINTS, len(COVARIANCE_LAGS), 3, 3)))
+            if cfg.covariance_kind == "debiased":
+                blended.smoothing_bias = np.zeros((T, H, NUM_JOINTS, 3))
             lag_weight_sum = np.zeros((T, H, NUM_JOINTS, len(COVARIANCE_LAGS), 1, 1))
         figures = []
         solved = self._solve_all(problems, bounds, progress)
-        for (a, b), weights, (solution, cov, lag, info) in zip(bounds, blend_weights(bounds), solved):
+        for (a, b), weights, (solution, uncertainty, info) in zip(bounds, blend_weights(bounds), solved):
             w = np.where(np.isfinite(solution), weights[:, None, None, None], 0.0)[..., :1]
             joints[a:b] += np.nan_to_num(solution) * w
             weight_sum[a:b] += w
-            if covariance is not None:
-                covariance[a:b] += np.nan_to_num(cov) * w[..., None]
+            if blended is not None:
+                blended.covariance[a:b] += np.nan_to_num(uncertainty.covariance) * w[..., None]
+                lag = uncertainty.lag_covariance
                 lag_w = np.where(np.isfinite(lag[..., :1, :1]), weights[:, None, None, None, None, None], 0.0)
-                lag_covariance[a:b] += np.nan_to_num(lag) * lag_w
+                blended.lag_covariance[a:b] += np.nan_to_num(lag) * lag_w
                 lag_weight_sum[a:b] += lag_w
+                if blended.smoothing_bias is not None:
+                    blended.smoothing_bias[a:b] += np.nan_to_num(uncertainty.smoothing_bias) * w
             figures.append(info)
         with np.errstate(invalid="ignore", divide="ignore"):
             joints = np.where(weight_sum > 0, joints / weight_sum, np.nan)
-            if covariance is not None:
-                covariance = np.where(weight_sum[..., None] > 0, covariance / weight_sum[..., None], np.nan)
-                lag_covariance = np.where(lag_weight_sum > 0, lag_covariance / lag_weight_sum, np.nan)
-        return joints, covariance, lag_covariance, {
+            if blended is not None:
+                blended.covariance = np.where(weight_sum[..., None] > 0, blended.covariance / weight_sum[..., None], np.nan)
+                blended.lag_covariance = np.where(lag_weight_sum > 0, blended.lag_covariance / lag_weight_sum, np.nan)
+                if blended.smoothing_bias is not None:
+                    blended.smoothing_bias = np.where(weight_sum > 0, blended.smoothing_bias / weight_sum, np.nan)
+        return joints, blended, {
             "windows": len(bounds),
             "factors": sum(f["factors"] for f in figures),
             "iterations": [f.get("iterations") for f in figures],

@@ -220,8 +220,7 @@ class BandedSystem:
             J, b = sparse.vstack([J, ranges], format="csr"), np.concatenate([b, range_b])
         information = J.T @ J
         if self.linear_rows.shape[0]:
-            x = np.empty(self.n)
-            x[self._indices] = points.ravel()
+            x = self.in_band_order(points)
             J, b = sparse.vstack([J, self.linear_rows], format="csr"), np.concatenate([b, -(self.linear_rows @ x)])
             information = information + self.linear_information
         self.J, self.b = J, b
@@ -244,6 +243,16 @@ class BandedSystem:
         self.band[self.width + rows - cols, cols] = information.data[upper]
         self._add_joint_blocks(self.band, G)
 
+    def in_band_order(self, points: np.ndarray) -> np.ndarray:
+        """[N, 3] per variable (key order) -> [n] in this system's order."""
+        x = np.empty(self.n)
+        x[self._indices] = np.asarray(points).ravel()
+        return x
+
+    def in_key_order(self, x: np.ndarray) -> np.ndarray:
+        """The inverse of :meth:`in_band_order`: [n] -> [N, 3]."""
+        return x[self.position[:, None] + np.arange(3)]
+
     def projection_band(self) -> np.ndarray:
         """The projections' share of ``band``: their per-joint G blocks alone, in its storage."""
         band = np.zeros_like(self.band)
@@ -260,14 +269,14 @@ class BandedSystem:
         """The step d [N, 3] (key order) of the system with ``damping`` added to its diagonal."""
         if self.band is None:
             x = sparse_linalg.spsolve(self.sparse + damping * sparse.identity(self.n, format="csc"), self.rhs)
-            return x[self.position[:, None] + np.arange(3)]
+            return self.in_key_order(x)
         diagonal = self.band[self.width].copy()
         self.band[self.width] = diagonal + damping
         try:
             x = linalg.solveh_banded(self.band, self.rhs, check_finite=False)  # factorises a copy
         finally:
             self.band[self.width] = diagonal
-        return x[self.position[:, None] + np.arange(3)]
+        return self.in_key_order(x)
 
     def linearised_errors(self, f: np.ndarray, d: np.ndarray) -> tuple[float, float]:
         """The undamped linear system's error at no step and at step d [N, 3]; f [N]: the

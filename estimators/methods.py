@@ -86,13 +86,13 @@ def _batch(rig: Rig, detections: Detections, config: EstimatorConfig, progress) 
     started = perf_counter()
     prepared = prepare_recording(rig, detections, config)
     prepare_s = perf_counter() - started
-    joints, covariance, lag_covariance, figures = BatchSmoother(rig, config).solve(prepared, progress)
+    joints, uncertainty, figures = BatchSmoother(rig, config).solve(prepared, progress)
     solved = perf_counter()
     observations = prepared.observations
     poses = poses_from_solution(
         rig, observations.detections, prepared.gated_confidence, joints, prepared.present, prepared.links,
-        prepared.triangulation.threshold_px, config.interpolate_frames, covariance=covariance, bidirectional=True,
-        single_view=prepared.single_view, lag_covariance=lag_covariance,
+        prepared.triangulation.threshold_px, config.interpolate_frames, bidirectional=True,
+        single_view=prepared.single_view, **(vars(uncertainty) if uncertainty is not None else {}),  # its fields are Poses'
     )  # fmt: skip
     poses.info.update(
         method="batch",

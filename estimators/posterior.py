@@ -25,6 +25,18 @@ over re-drawn keypoints with the priors held, the sandwich of M-estimation) has 
 factor of its own, but it is a derivative of the same inverse: d/db (H + b G)^-1 = -(H + b G)^-1
 G (H + b G)^-1, so its band is the central difference of two selected inverses (H -/+ h G),
 accurate to O(h^2) (:func:`sampling_inverse`).
+
+The smoother's own bias and the debiased estimate. In the window's linearised model the
+estimate is x_hat = H^-1 (G x + noise), so E[x_hat] - x = -H^-1 Q x, Q = H - G the priors'
+information: the motion prior pulls a fast movement towards constant velocity. Its plug-in
+b = -H^-1 Q_t x_hat (Q_t the temporal factors', which are linear; :func:`smoothing_bias`) is
+what batch reports as Poses.smoothing_bias, and x_tilde = x_hat - b = (I + H^-1 Q_t) x_hat is
+the debiased estimate: its bias is -(H^-1 Q_t)^2 x, second order in the prior's pull
+(docs/benchmarks.md, "Batch's smoothing bias: estimated and removed"). Its spread over
+re-drawn keypoints is M G M^T with M = (I + H^-1 Q) H^-1 = 2 H^-1 - H^-1 G H^-1, that is
+4 S_1 - 4 S_2 + S_3 with S_k = H^-1 (G H^-1)^k, and S_k is (-1)^k / k! times the k-th
+derivative of f(b) = (H + b G)^-1 at 0: its band follows from five selected inverses at
+b = 0, +/-h, +/-2h (:func:`debiased_inverse`).
 """
 
 from __future__ import annotations
@@ -86,6 +98,33 @@ def sampling_inverse(band: np.ndarray, data_band: np.ndarray, width: int | None 
     return (selected_inverse(band - h * data_band, width) - selected_inverse(band + h * data_band, width)) / (2 * h)
 
 
+# The finite differences' step in debiased_inverse, relative to G. The third derivative's stencil
+# is accurate to O(h^2): about 5 h^2 = 2e-5 of the entries (its fifth-derivative term, S_5 <= the
+# result), and its rounding grows as eps / h^3 (tests/estimators/test_posterior.py).
+DEBIASED_STEP = 2e-3
+
+
+def debiased_inverse(band: np.ndarray, data_band: np.ndarray, width: int | None = None) -> np.ndarray:
+    """The entries of M G M^T, M = 2 H^-1 - H^-1 G H^-1 (the debiased estimate's sampling
+    covariance), within ``width`` of the diagonal, in the storage of :func:`selected_inverse`.
+    band, data_band: H and G as :func:`sampling_inverse`'s (H - 2 h G stays positive definite)."""
+    h = DEBIASED_STEP
+    f = {k: selected_inverse(band + k * h * data_band, width) for k in (-2, -1, 0, 1, 2)}
+    first = (f[-2] - 8 * f[-1] + 8 * f[1] - f[2]) / (12 * h)  # O(h^4)
+    second = (-f[-2] + 16 * f[-1] - 30 * f[0] + 16 * f[1] - f[2]) / (12 * h**2)  # O(h^4)
+    third = (-f[-2] + 2 * f[-1] - 2 * f[1] + f[2]) / (2 * h**3)  # O(h^2)
+    return -4 * first - 2 * second - third / 6  # the first three derivatives are -S_1, 2 S_2, -6 S_3
+
+
+def smoothing_bias(system: BandedSystem, points: np.ndarray) -> np.ndarray:
+    """b = -H^-1 Q_t x_hat [N, 3] (key order, m): the window's estimated smoothing bias at its
+    estimate ``points`` [N, 3] (key order), Q_t the system's linear (temporal) factors'
+    information, H its band (loaded at the estimate, undamped)."""
+    U = linalg.cholesky_banded(system.band, lower=False, check_finite=False)
+    pull = system.linear_information @ system.in_band_order(points)
+    return system.in_key_order(-linalg.cho_solve_banded((U, False), pull, check_finite=False))
+
+
 def inverse_blocks(inverse: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
     """The 3x3 blocks S[rows_k : rows_k + 3, cols_k : cols_k + 3] [K, 3, 3] of a symmetric matrix
     kept in upper banded storage ``inverse`` (:func:`selected_inverse`); rows, cols [K] first
@@ -102,8 +141,9 @@ def inverse_blocks(inverse: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> n
 def window_covariances(system: BandedSystem, present: np.ndarray, kind: str = "posterior") -> tuple[np.ndarray, np.ndarray]:
     """A window's covariances from its loaded, undamped ``system`` (band not None; its
     variables the window's joints in key order: present (frame, hand) pairs row-major, then
-    joints). present: [W, H] the hands solved per frame. kind: "posterior" (H^-1) or "sampling"
-    (H^-1 G H^-1, G the system's projections: EstimatorConfig.covariance_kind).
+    joints). present: [W, H] the hands solved per frame. kind: "posterior" (H^-1), "sampling"
+    (H^-1 G H^-1, G the system's projections) or "debiased" (:func:`debiased_inverse`, the
+    debiased estimate's): EstimatorConfig.covariance_kind.
 
     -> each joint's marginal covariance [W, H, 21, 3, 3] and its cross-covariances
     E[e_t e_{t-l}^T] with itself l = 1, 2 frames before [W, H, 21, 2, 3, 3] (m^2, NaN where the
@@ -123,6 +163,8 @@ def window_covariances(system: BandedSystem, present: np.ndarray, kind: str = "p
     reach = max([int((later - earlier).max()) + 2 for later, earlier, *_ in pairs if later.size] + [system.width])
     if kind == "sampling":
         inverse = sampling_inverse(system.band, system.projection_band(), width=reach)
+    elif kind == "debiased":
+        inverse = debiased_inverse(system.band, system.projection_band(), width=reach)
     else:
         inverse = selected_inverse(system.band, width=reach)
 

@@ -90,6 +90,7 @@ def poses_from_solution(
     bidirectional: bool = True,
     single_view: np.ndarray | None = None,
     lag_covariance: np.ndarray | None = None,
+    smoothing_bias: np.ndarray | None = None,
 ) -> Poses:
     """Poses from joints [T, H, 21, 3] solved for the ``present`` [T, H] hands.
 
@@ -98,7 +99,8 @@ def poses_from_solution(
     agrees with the estimate. reach: frames a joint stays valid from an anchored frame.
     single_view: [T, H] the present hand-frames bridged from one view, reported as their
     validity class; their joints are valid by the same rule as the others (anchored, or
-    within ``reach`` of an anchored frame). covariance, lag_covariance: Poses' fields.
+    within ``reach`` of an anchored frame). covariance, lag_covariance, smoothing_bias: Poses'
+    fields.
     """
     joints = np.where(present[..., None, None], joints, np.nan)
     errors = view_errors(rig, joints, detections.keypoints)
@@ -117,6 +119,7 @@ def poses_from_solution(
         covariance=covariance,
         single_view=None if single_view is None else single_view & valid.any(axis=-1),
         lag_covariance=lag_covariance,
+        smoothing_bias=smoothing_bias,
     )
 
 

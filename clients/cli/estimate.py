@@ -76,7 +76,10 @@ def add_covariance_argument(parser: argparse.ArgumentParser) -> None:
         "(batch and incremental; compute_covariance of the config): the motion metrics' confidence intervals draw from them "
         "(docs/kinematics.md); JSON Lines files grow about 11x, NPZ about 6x. 'posterior' (the default): the factor graph's "
         "marginals; 'sampling' (batch only): the estimate's spread over re-drawn keypoints, whose intervals cover the truth "
-        "more often for speeds, path length, derivatives and volumes, less for hand-shape means (docs/kinematics.md)",
+        "more often for speeds, path length, derivatives and volumes, less for hand-shape means; 'debiased' (batch only): "
+        "also batch's estimate of its own smoothing bias (smoothing_bias), and the covariances of the debiased estimate "
+        "joints - smoothing_bias, from which kinematics computes the motion metrics: nearly unbiased peak speeds and "
+        "accelerations, at more noise (docs/kinematics.md)",
     )  # fmt: skip
 
 

@@ -290,6 +290,8 @@ def metric_draws(poses: Poses, config: KinematicsConfig = KinematicsConfig(), pr
     # grid position without a frame (NaN) restarts the draws' chain there.
     lag_covariance = None if poses.lag_covariance is None else on_grid(poses.lag_covariance, grid, np.nan)
     draws, uncertainty = noise_draws(joints, measured, covariance, grid.dt, config, lag_covariance)
+    if poses.smoothing_bias is not None:
+        uncertainty = f"metrics of the debiased estimate (joints - smoothing_bias, batch's covariance_kind 'debiased'); {uncertainty}"
     samples = []
     for k, noise in enumerate(draws):
         samples.append(recording_metrics(joints + noise, measured, poses.hands, grid, spans, config, tremor))

@@ -87,13 +87,16 @@ class GridPoses:
 
 
 def poses_on_grid(poses: Poses, config: KinematicsConfig) -> GridPoses:
-    """The joints of ``poses`` on its time grid; KinematicsError for poses without hands, with
-    fewer frames than one smoothing window, or off one frame rate."""
+    """The joints of ``poses`` on its time grid, debiased (joints - smoothing_bias) where the
+    poses carry batch's smoothing bias: their covariances are then the debiased estimate's, and
+    its metrics of high derivatives are nearly unbiased (Poses.smoothing_bias). KinematicsError
+    for poses without hands, with fewer frames than one smoothing window, or off one frame rate."""
     if not poses.hands:
         raise KinematicsError("the poses have no hands")
     dt_guess = float(np.median(np.diff(poses.times))) if len(poses) > 1 else 1.0
     grid = time_grid(poses.frames, poses.times, min_frames=smoothing_window(config, dt_guess))
-    return GridPoses(grid, on_grid(poses.joints, grid, np.nan), on_grid(poses.valid, grid, False))
+    joints = poses.joints if poses.smoothing_bias is None else poses.joints - np.nan_to_num(poses.smoothing_bias)
+    return GridPoses(grid, on_grid(joints, grid, np.nan), on_grid(poses.valid, grid, False))
 
 
 @dataclass(frozen=True)

@@ -26,7 +26,7 @@ def _one_window(frames: int, seed: int):
 
 def test_damping_floor_gives_what_gtsams_default_damping_gives():
     problem = _one_window(40, seed=3)
-    joints, _, _, _ = solve_window(problem)
+    joints, _, _ = solve_window(problem)
 
     graph, values, _ = build_graph(problem)
     params = gtsam.LevenbergMarquardtParams()  # GTSAM's own damping: from 1e-5, no floor

@@ -100,7 +100,8 @@ def test_bulk_levenberg_marquardt_reaches_gtsams_optimum(changes):
     optimum = optimizer.optimize()
     expected = gtsam.utilities.extractPoint3(optimum)
 
-    joints, covariance, _, figures = solve_window(problem)
+    joints, uncertainty, figures = solve_window(problem)
+    covariance = uncertainty.covariance
     actual = joints[problem.present].reshape(-1, 3)
     assert figures["iterations"] == optimizer.iterations() > 1
     assert figures["factors"] == graph.size()

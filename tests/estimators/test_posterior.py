@@ -12,7 +12,7 @@ from handgraph.estimators.batch import BatchSmoother, blend_weights, build_graph
 from handgraph.estimators.config import ConfigError, EstimatorConfig
 from handgraph.estimators.factors import joint_key
 from handgraph.estimators.initialisation import initial_values
-from handgraph.estimators.posterior import inverse_blocks, sampling_inverse, selected_inverse
+from handgraph.estimators.posterior import debiased_inverse, inverse_blocks, sampling_inverse, selected_inverse
 from handgraph.estimators.prepare import prepare_recording
 from handgraph.estimators.simulation import hand_motion, observe, ring_rig
 from handgraph.estimators.skeleton import NUM_JOINTS
@@ -123,7 +123,9 @@ def test_window_covariances_are_gtsams_joint_marginals(changes, reweighted):
     config = EstimatorConfig(compute_covariance=True, **changes)
     rig, detections = _recording(14)
     _, _, (problem,) = _problems(rig, detections, config)
-    joints, covariance, lag_covariance, _ = solve_window(problem)
+    joints, uncertainty, _ = solve_window(problem)
+    covariance, lag_covariance = uncertainty.covariance, uncertainty.lag_covariance
+    assert uncertainty.smoothing_bias is None  # the "debiased" kind's alone
     present = problem.present
     H = present.shape[1]
     assert lag_covariance.shape == present.shape + (NUM_JOINTS, 2, 3, 3)
@@ -131,7 +133,8 @@ def test_window_covariances_are_gtsams_joint_marginals(changes, reweighted):
     weights = None
     if reweighted:
         weights = np.random.default_rng(3).uniform(0.2, 1.0, present.shape + (NUM_JOINTS,))
-        covariance, lag_covariance = window_posterior(problem, values, weights)
+        reweighted_uncertainty = window_posterior(problem, values, weights)
+        covariance, lag_covariance = reweighted_uncertainty.covariance, reweighted_uncertainty.lag_covariance
     graph, _, _ = build_graph(problem, weights)
     marginals = gtsam.Marginals(graph, values)
     triples = [(t, h) for t, h in zip(*np.nonzero(present)) if t >= 2 and present[t - 1, h] and present[t - 2, h]]
@@ -160,9 +163,11 @@ def test_sampling_covariances_are_the_sandwich_of_the_windows_information():
     posterior_config = EstimatorConfig(compute_covariance=True, robust_kernel="cauchy")
     config = posterior_config.replace(covariance_kind="sampling")
     _, _, (problem,) = _problems(rig, detections, config)
-    joints, covariance, lag_covariance, _ = solve_window(problem)
+    joints, uncertainty, _ = solve_window(problem)
+    covariance, lag_covariance = uncertainty.covariance, uncertainty.lag_covariance
     _, _, (posterior_problem,) = _problems(rig, detections, posterior_config)
-    posterior_joints, posterior_covariance, _, _ = solve_window(posterior_problem)
+    posterior_joints, posterior_uncertainty, _ = solve_window(posterior_problem)
+    posterior_covariance = posterior_uncertainty.covariance
     np.testing.assert_array_equal(joints, posterior_joints)
     present = problem.present
     H = present.shape[1]
@@ -212,8 +217,10 @@ def test_a_band_too_wide_to_store_takes_gtsams_marginals_to_the_same_covariances
     config = EstimatorConfig(compute_covariance=True)
     rig, detections = _recording(6, seed=7)
     _, _, (problem,) = _problems(rig, detections, config)
-    joints, covariance, lag_covariance, _ = solve_window(problem)
-    fallback_covariance, fallback_lags = window_posterior(problem, _values(joints, problem.present), max_band_entries=0)
+    joints, uncertainty, _ = solve_window(problem)
+    covariance, lag_covariance = uncertainty.covariance, uncertainty.lag_covariance
+    fallback = window_posterior(problem, _values(joints, problem.present), max_band_entries=0)
+    fallback_covariance, fallback_lags = fallback.covariance, fallback.lag_covariance
     scale = np.nanmax(np.abs(covariance))
     np.testing.assert_allclose(fallback_covariance, covariance, rtol=1e-9, atol=1e-9 * scale)
     np.testing.assert_allclose(fallback_lags, lag_covariance, rtol=1e-9, atol=1e-9 * scale)
@@ -228,12 +235,13 @@ def test_lag_covariances_are_blended_from_the_windows_holding_both_frames():
     rig, detections = _recording(34, seed=5)
     prepared, bounds, problems = _problems(rig, detections, config)
     assert len(bounds) >= 3
-    joints, covariance, lag_covariance, _ = BatchSmoother(rig, config).solve(prepared)
+    joints, blended, _ = BatchSmoother(rig, config).solve(prepared)
+    covariance, lag_covariance = blended.covariance, blended.lag_covariance
     windows = [solve_window(problem) for problem in problems]
     weights = blend_weights(bounds)
     present = prepared.present
     (a0, b0), (a1, _) = bounds[:2]
-    earlier, later = windows[0][2], windows[1][2]
+    earlier, later = windows[0][1].lag_covariance, windows[1][1].lag_covariance
     for lag in (1, 2):
         for t in range(a1, b0):
             hands = present[t] & present[t - lag]
@@ -249,3 +257,110 @@ def test_lag_covariances_are_blended_from_the_windows_holding_both_frames():
     poses = estimate(rig, detections, method="batch", config=config)
     np.testing.assert_array_equal(poses.lag_covariance, lag_covariance)
     np.testing.assert_array_equal(poses.covariance, covariance)
+
+
+@pytest.mark.parametrize("n, w, width", [(60, 3, None), (97, 8, 20)])
+def test_debiased_inverse_is_the_dense_debiased_covariance_within_its_band(n, w, width):
+    """M G M^T, M = 2 H^-1 - H^-1 G H^-1, for G a block diagonal share of H, to 1e-4 of its
+    largest entry (the third derivative's O(h^2))."""
+    P, _ = _banded_spd(n, w, seed=n)
+    rng = np.random.default_rng(n + 2)
+    G = np.zeros((n, n))
+    for start in range(0, n - 2, 3):
+        root = rng.normal(size=(3, 3))
+        G[start : start + 3, start : start + 3] = root @ root.T
+    H = P + G
+    band, data_band = (np.stack([np.pad(np.diagonal(M, k), (k, 0)) for k in range(w, -1, -1)]) for M in (H, G))
+    H_inv = np.linalg.inv(H)
+    M = 2 * H_inv - H_inv @ G @ H_inv
+    expected = M @ G @ M.T
+    inverse = debiased_inverse(band, data_band, width)
+    width = w if width is None else width
+    i, j = np.triu_indices(n)
+    inside = j - i <= width
+    np.testing.assert_allclose(inverse[width + i[inside] - j[inside], j[inside]], expected[i[inside], j[inside]], rtol=0, atol=1e-4 * np.abs(expected).max())
+
+
+def test_debiased_kind_gives_the_dense_bias_and_the_debiased_estimates_covariances():
+    """covariance_kind "debiased" on a window's graph, against its dense information H (GTSAM's
+    hessian), G its projections' share and Q_t its temporal factors': the smoothing bias is
+    -H^-1 Q_t x_hat at the estimate x_hat (1e-8 relative), and the covariances and lag
+    covariances are the blocks of M G M^T, M = 2 H^-1 - H^-1 G H^-1 (1e-4 of the largest). The
+    estimate is the posterior run's, and the debiased estimate's spread exceeds the sampling
+    covariances' (M G M^T - H^-1 G H^-1 is positive semidefinite: its eigenvalues
+    lambda (2 - lambda)^2 - lambda >= 0 for the eigenvalues lambda of H^-1 G in [0, 1])."""
+    rig, detections = _recording(10)
+    config = EstimatorConfig(compute_covariance=True, covariance_kind="debiased")
+    _, _, (problem,) = _problems(rig, detections, config)
+    joints, uncertainty, _ = solve_window(problem)
+    _, _, (sampling_problem,) = _problems(rig, detections, config.replace(covariance_kind="sampling"))
+    sampling_joints, sampling, _ = solve_window(sampling_problem)
+    np.testing.assert_array_equal(joints, sampling_joints)
+    present = problem.present
+    H = present.shape[1]
+    values = _values(joints, present)
+    keys = sorted(values.keys())
+    ordering = gtsam.Ordering()
+    for key in keys:
+        ordering.push_back(key)
+
+    def information(graph):
+        return graph.linearize(values).hessian(ordering)[0]
+
+    whole = information(build_graph(problem)[0])
+    priors = information(build_graph(problem, projections=False)[0])
+    G, Q_t = whole - priors, priors - information(build_graph(problem, projections=False, temporal=False)[0])
+    H_inv = np.linalg.inv(whole)
+    x = np.concatenate([values.atPoint3(key) for key in keys])
+    bias = -H_inv @ Q_t @ x
+    M = 2 * H_inv - H_inv @ G @ H_inv
+    debiased = M @ G @ M.T
+    index = {key: 3 * k for k, key in enumerate(keys)}
+    scale = np.abs(np.diagonal(debiased)).max()
+    bias_scale = np.abs(bias).max()
+    assert bias_scale > 1e-5  # the recording's motion is fast enough for the prior to pull
+    checked = 0
+    for t, h in zip(*np.nonzero(present)):
+        for j in range(NUM_JOINTS):
+            a = index[joint_key(t, h, j, H)]
+            np.testing.assert_allclose(uncertainty.smoothing_bias[t, h, j], bias[a : a + 3], rtol=0, atol=1e-8 * bias_scale)
+            if j not in (0, 12):
+                continue
+            np.testing.assert_allclose(uncertainty.covariance[t, h, j], debiased[a : a + 3, a : a + 3], rtol=0, atol=1e-4 * scale)
+            wider = np.linalg.eigvalsh(uncertainty.covariance[t, h, j] - sampling.covariance[t, h, j])
+            assert wider.min() > -1e-4 * scale and wider.max() > 0
+            for lag in (1, 2):
+                if t >= lag and present[t - lag, h]:
+                    b = index[joint_key(t - lag, h, j, H)]
+                    np.testing.assert_allclose(uncertainty.lag_covariance[t, h, j, lag - 1], debiased[a : a + 3, b : b + 3], rtol=0, atol=1e-4 * scale)
+                    checked += 1
+    assert checked >= 20
+    assert np.isnan(uncertainty.smoothing_bias[~present]).all()
+
+
+def test_the_smoothing_bias_is_blended_across_windows_into_the_poses():
+    """covariance_kind "debiased" over several windows: Poses.smoothing_bias is the windows'
+    biases blended with their linear weights (NaN where a joint is not valid), and the joints
+    are the posterior run's."""
+    config = EstimatorConfig(compute_covariance=True, covariance_kind="debiased", batch_window=16, batch_overlap=6)
+    rig, detections = _recording(34, seed=5)
+    prepared, bounds, problems = _problems(rig, detections, config)
+    windows = [solve_window(problem) for problem in problems]
+    weights = blend_weights(bounds)
+    poses = estimate(rig, detections, method="batch", config=config)
+    plain = estimate(rig, detections, method="batch", config=config.replace(covariance_kind="posterior"))
+    np.testing.assert_array_equal(poses.joints, plain.joints)
+    assert plain.smoothing_bias is None
+    bias = poses.smoothing_bias
+    assert bias.shape == poses.joints.shape
+    np.testing.assert_array_equal(np.isfinite(bias).all(axis=-1), poses.valid)
+    (a0, b0), (a1, _) = bounds[:2]
+    checked = 0
+    for t in range(a1, b0):
+        w0, w1 = weights[0][t - a0], weights[1][t - a1]
+        blend = (w0 * windows[0][1].smoothing_bias[t - a0] + w1 * windows[1][1].smoothing_bias[t - a1]) / (w0 + w1)
+        valid = poses.valid[t]
+        np.testing.assert_allclose(bias[t][valid], blend[valid], rtol=1e-12, atol=1e-15)
+        checked += int(valid.sum())
+    assert checked > 100
+    assert 1e-6 < np.nanmax(np.abs(bias)) < 0.01  # a pull of micrometres to millimetres, not noise's size

@@ -68,8 +68,8 @@ def test_student_t_and_gaussian_weights():
 def test_a_heavy_tailed_kernel_reweights_the_temporal_factors_only(kernel):
     gaussian = _one_window(40, seed=3)
     reweighted = _one_window(40, seed=3, temporal_kernel=kernel)
-    joints, _, _, figures = solve_window(gaussian)
-    robust, _, _, robust_figures = solve_window(reweighted)
+    joints, _, figures = solve_window(gaussian)
+    robust, _, robust_figures = solve_window(reweighted)
     assert np.array_equal(np.isfinite(joints), np.isfinite(robust))
     moved = np.nanmax(np.linalg.norm(robust - joints, axis=-1))
     assert 1e-6 < moved < 0.02  # a different estimate, of the same hand

@@ -99,23 +99,35 @@ def posterior_moments(dense: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return blocks[np.arange(T), np.arange(T)].copy(), lags
 
 
-def smoothed(truth: Poses, sigma: float, q: float, seed: int | None) -> Poses:
+def smoothed(truth: Poses, sigma: float, q: float, seed: int | None, kind: str = "posterior") -> Poses:
     """``truth`` measured with white noise of ``sigma`` m per axis and smoothed, every joint, by
-    the dense constant-velocity smoother (smoother_posterior): the posterior mean, with its
-    marginal covariances and, as the attribute ``lag_covariance``, its lag covariances. Seed
-    None: the truth itself smoothed, whose offset from the truth is the smoother's bias."""
+    the dense constant-velocity smoother (smoother_posterior): the posterior mean, with the
+    marginal and lag covariances of ``kind`` (EstimatorConfig.covariance_kind, dense): "posterior"
+    P = H^-1, "sampling" P G P (G = I / sigma^2 the measurements' information), or "debiased",
+    then with the smoothing bias b = -P Q x_hat (Q = H - G, the smoother's prior) as
+    smoothing_bias and M G M^T, M = 2 P - P G P, the debiased estimate's. Seed None: the truth
+    itself smoothed, whose offset from the truth is the smoother's bias."""
     T, H, J, _ = truth.joints.shape
     dense = smoother_posterior(np.broadcast_to(np.eye(3) / sigma**2, (T, 3, 3)), q)
-    covariance, lags = posterior_moments(dense)
     measured = truth.joints.copy()
     if seed is not None:
         measured += np.random.default_rng(seed).normal(0.0, sigma, truth.joints.shape)
     per_joint = measured.transpose(1, 2, 0, 3).reshape(H * J, 3 * T)  # [H J, 3T]
-    mean = (per_joint @ dense.T / sigma**2).reshape(H, J, T, 3).transpose(2, 0, 1, 3)
+    mean = per_joint @ dense.T / sigma**2
+    spread, bias = dense, None
+    if kind == "sampling":
+        spread = dense @ dense / sigma**2
+    elif kind == "debiased":
+        second_difference = np.diff(np.eye(T), 2, axis=0)
+        prior = np.kron(second_difference.T @ second_difference, np.eye(3)) / q
+        bias = (-(mean @ (dense @ prior).T)).reshape(H, J, T, 3).transpose(2, 0, 1, 3)
+        M = 2 * dense - dense @ dense / sigma**2
+        spread = M @ M.T / sigma**2
+    covariance, lags = posterior_moments(spread)
     poses = Poses(
-        frames=truth.frames, times=truth.times, joints=mean, valid=truth.valid, views=truth.views,
-        reprojection_error=truth.reprojection_error, hands=truth.hands,
+        frames=truth.frames, times=truth.times, joints=mean.reshape(H, J, T, 3).transpose(2, 0, 1, 3), valid=truth.valid,
+        views=truth.views, reprojection_error=truth.reprojection_error, hands=truth.hands,
         covariance=np.broadcast_to(covariance[:, None, None], (T, H, J, 3, 3)).copy(),
-        lag_covariance=np.broadcast_to(lags[:, None, None], (T, H, J, 2, 3, 3)).copy(),
+        lag_covariance=np.broadcast_to(lags[:, None, None], (T, H, J, 2, 3, 3)).copy(), smoothing_bias=bias,
     )  # fmt: skip
     return poses
