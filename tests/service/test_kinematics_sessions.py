@@ -44,12 +44,15 @@ def assert_same_rows(mine, theirs) -> None:
 
 
 def as_sent(poses: Poses) -> Poses:
-    """The poses a client receives (joints, covariances and lag covariances float32 on the wire)."""
+    """The poses a client receives (joints, covariances, lag covariances and smoothing bias
+    float32 on the wire)."""
     rounded = dataclasses.replace(poses, joints=poses.joints.astype(np.float32))
     if poses.covariance is not None:
         rounded.covariance = poses.covariance.astype(np.float32).astype(np.float64)
     if poses.lag_covariance is not None:
         rounded.lag_covariance = poses.lag_covariance.astype(np.float32).astype(np.float64)
+    if poses.smoothing_bias is not None:
+        rounded.smoothing_bias = poses.smoothing_bias.astype(np.float32).astype(np.float64)
     return rounded
 
 
@@ -234,6 +237,29 @@ def test_a_smooth_with_covariances_returns_their_lags_and_correlated_metrics(sha
     assert_same_rows(smoothed.metrics.rows, kinematics(as_sent(local), CONFIG).rows)
     assert smoothed.metrics.uncertainty == mine.uncertainty
     assert "correlated across frames" in smoothed.metrics.uncertainty
+
+
+DEBIASED = EstimatorConfig(compute_covariance=True, covariance_kind="debiased")
+
+
+def test_a_debiased_smooth_returns_the_smoothing_bias_of_an_in_process_estimate(shared_server, stream_sequence):
+    """With covariance_kind "debiased", Smooth's poses carry batch's smoothing bias as the
+    in-process estimate computes it (float32 on the wire, NaN where a joint is not valid), and the
+    summary's metrics are those of the poses as received, bias included."""
+    rig, detections = stream_sequence
+    local = estimate(rig, detections, method="batch", config=DEBIASED)
+    assert local.smoothing_bias is not None
+    with Client(shared_server.target) as client, client.session(rig, DEBIASED, hands=detections.hands) as session:
+        poses, smoothed = session.smooth_kinematics(detections, window_s=1.0, resamples=4)
+    assert poses.smoothing_bias is not None and np.isfinite(poses.smoothing_bias[poses.valid]).all()
+    np.testing.assert_array_equal(poses.valid, local.valid)
+    # float32's rounding (half an ulp) of values the worker's process computes to within ~1e-12
+    # relative of these (their last float64 digits move, unlike the posterior kind's), so at most
+    # an ulp apart; the debiased covariances' smallest entries move by ~1e-13 of the largest.
+    np.testing.assert_allclose(poses.smoothing_bias, local.smoothing_bias, rtol=2.0**-23, atol=1e-15, equal_nan=True)
+    scale = np.nanmax(np.abs(local.covariance))
+    np.testing.assert_allclose(poses.covariance, local.covariance, rtol=2.0**-23, atol=1e-6 * scale, equal_nan=True)
+    assert_same_rows(smoothed.metrics.rows, kinematics(poses, CONFIG).rows)
 
 
 def test_pose_chunks_stay_under_their_size_with_lag_covariances(with_covariances, monkeypatch):

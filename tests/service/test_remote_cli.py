@@ -121,3 +121,17 @@ def test_remote_smooth_of_several_people_writes_their_covariances(shared_server,
         finite = np.isfinite(theirs)
         np.testing.assert_array_equal(np.isfinite(mine), finite)
         np.testing.assert_allclose(mine[finite], theirs[finite], rtol=1e-2, atol=1e-3 * np.abs(theirs[finite]).max())
+
+
+def test_remote_smooth_writes_the_smoothing_bias(shared_server, stream_sequence, tmp_path):
+    """`smooth --covariance debiased --server` saves the smoothing bias the in-process smooth
+    saves, NaN where no joint is valid (frames where no hand was seen, none sent)."""
+    local, served = smooth_with_covariances_here_and_there(stream_sequence, slice(20, 40), shared_server, tmp_path, "debiased")
+    assert served.smoothing_bias is not None and not served.valid[20:40].any()
+    np.testing.assert_array_equal(np.isnan(served.smoothing_bias), ~served.valid[..., None].repeat(3, axis=-1))
+    np.testing.assert_array_equal(np.isnan(served.smoothing_bias), np.isnan(local.smoothing_bias))
+    # As the joints (test_remote_smooth_equals_in_process): the wire's float32 pixels move the
+    # solution by micrometres, and the bias, evaluated there, by about as much (~1 um measured).
+    v = served.valid
+    assert np.abs(local.smoothing_bias[v]).max() > 1e-4  # biases far above the tolerance
+    np.testing.assert_allclose(served.smoothing_bias[v], local.smoothing_bias[v], rtol=0, atol=1e-5)
