@@ -5,6 +5,7 @@ results (across a restart too), and the refusals; then one real-server round tri
 from __future__ import annotations
 
 import dataclasses
+import pickle
 
 import grpc
 import numpy as np
@@ -14,7 +15,7 @@ from handgraph.estimators.config import EstimatorConfig
 from handgraph.estimators.kinematics import KinematicsConfig, kinematics
 from handgraph.estimators.methods import estimate
 from handgraph.estimators.multiperson import poses_by_track
-from handgraph.estimators.types import Poses
+from handgraph.estimators.types import FramePoses, HandSlot, Poses
 from handgraph.service import servicer
 from handgraph.service.errors import FailedPrecondition
 from handgraph.service.journal import MemoryJournal
@@ -43,12 +44,15 @@ def assert_same_rows(mine, theirs) -> None:
 
 
 def as_sent(poses: Poses) -> Poses:
-    """The poses a client receives (joints, covariances and lag covariances float32 on the wire)."""
+    """The poses a client receives (joints, covariances, lag covariances and smoothing bias
+    float32 on the wire)."""
     rounded = dataclasses.replace(poses, joints=poses.joints.astype(np.float32))
     if poses.covariance is not None:
         rounded.covariance = poses.covariance.astype(np.float32).astype(np.float64)
     if poses.lag_covariance is not None:
         rounded.lag_covariance = poses.lag_covariance.astype(np.float32).astype(np.float64)
+    if poses.smoothing_bias is not None:
+        rounded.smoothing_bias = poses.smoothing_bias.astype(np.float32).astype(np.float64)
     return rounded
 
 
@@ -235,6 +239,29 @@ def test_a_smooth_with_covariances_returns_their_lags_and_correlated_metrics(sha
     assert "correlated across frames" in smoothed.metrics.uncertainty
 
 
+DEBIASED = EstimatorConfig(compute_covariance=True, covariance_kind="debiased")
+
+
+def test_a_debiased_smooth_returns_the_smoothing_bias_of_an_in_process_estimate(shared_server, stream_sequence):
+    """With covariance_kind "debiased", Smooth's poses carry batch's smoothing bias as the
+    in-process estimate computes it (float32 on the wire, NaN where a joint is not valid), and the
+    summary's metrics are those of the poses as received, bias included."""
+    rig, detections = stream_sequence
+    local = estimate(rig, detections, method="batch", config=DEBIASED)
+    assert local.smoothing_bias is not None
+    with Client(shared_server.target) as client, client.session(rig, DEBIASED, hands=detections.hands) as session:
+        poses, smoothed = session.smooth_kinematics(detections, window_s=1.0, resamples=4)
+    assert poses.smoothing_bias is not None and np.isfinite(poses.smoothing_bias[poses.valid]).all()
+    np.testing.assert_array_equal(poses.valid, local.valid)
+    # float32's rounding (half an ulp) of values the worker's process computes to within ~1e-12
+    # relative of these (their last float64 digits move, unlike the posterior kind's), so at most
+    # an ulp apart; the debiased covariances' smallest entries move by ~1e-13 of the largest.
+    np.testing.assert_allclose(poses.smoothing_bias, local.smoothing_bias, rtol=2.0**-23, atol=1e-15, equal_nan=True)
+    scale = np.nanmax(np.abs(local.covariance))
+    np.testing.assert_allclose(poses.covariance, local.covariance, rtol=2.0**-23, atol=1e-6 * scale, equal_nan=True)
+    assert_same_rows(smoothed.metrics.rows, kinematics(poses, CONFIG).rows)
+
+
 def test_pose_chunks_stay_under_their_size_with_lag_covariances(with_covariances, monkeypatch):
     """A frame with covariances and lag covariances is ~7x one without: Smooth's pose chunks are
     cut by size too, so the most hands a session may have still fit a response."""
@@ -264,3 +291,23 @@ def test_a_live_session_with_covariances_draws_its_metrics_from_them(shared_serv
     assert live.frames == 40 and live.metrics.uncertainty == mine.uncertainty
     assert "correlated across frames" in live.metrics.uncertainty
     assert_same_rows(live.metrics.rows, mine.rows)
+
+
+def test_kept_frames_keep_a_smoothing_bias_as_sent():
+    """A frame kept for GetKinematics keeps its smoothing bias as the wire carried it (float32),
+    NaN where its joints are not valid; one kept before the field existed (an older checkpoint's)
+    has none, so its metrics come from the joints as before."""
+    from handgraph.service.workers import _as_sent
+
+    rng = np.random.default_rng(5)
+    hands = (HandSlot("left"), HandSlot("right"))
+    valid = rng.random((2, 21)) > 0.3
+    bias = np.where(valid[..., None], rng.normal(0, 3e-3, size=(2, 21, 3)), np.nan)
+    frame = FramePoses(4, 0.2, rng.normal(size=(2, 21, 3)), valid, np.ones((2, 21)), np.ones((2, 21)), hands, smoothing_bias=bias)
+    kept = _as_sent(frame)
+    assert kept.smoothing_bias.dtype == np.float32
+    np.testing.assert_array_equal(kept.as_frame_poses().smoothing_bias, bias.astype(np.float32).astype(np.float64))
+    assert _as_sent(dataclasses.replace(frame, smoothing_bias=None)).as_frame_poses().smoothing_bias is None
+    older = _as_sent(frame)
+    del older.__dict__["smoothing_bias"]  # what a checkpoint pickled before the field holds
+    assert pickle.loads(pickle.dumps(older)).as_frame_poses().smoothing_bias is None
