@@ -72,6 +72,18 @@ def test_smooth_with_covariance_writes_what_the_kinematics_intervals_draw_from(i
     assert np.all(sampling_variances > 0) and np.all(sampling_variances < variances)
     assert main([*argv, "--out", str(tmp_path / "inc.npz"), "--covariance", "sampling", "--method", "incremental"]) == 2
     assert "--covariance sampling: only the batch method computes sampling covariances, not --method incremental" in capsys.readouterr().err
+    # The debiased kind: the same estimate with its smoothing bias, whose debiased estimate kinematics reads.
+    assert main([*argv, "--out", str(tmp_path / "debiased.jsonl"), "--covariance", "debiased"]) == 0
+    debiased = read_poses(tmp_path / "debiased.jsonl")
+    assert np.allclose(debiased.joints, plain.joints, equal_nan=True)
+    np.testing.assert_array_equal(np.isfinite(debiased.smoothing_bias).all(axis=-1), debiased.valid)
+    assert np.abs(debiased.smoothing_bias[debiased.valid]).max() > 1e-5
+    debiased_variances = np.trace(debiased.covariance[poses.valid], axis1=-2, axis2=-1)
+    assert np.all(debiased_variances > sampling_variances)
+    assert main(["kinematics", "--poses", str(tmp_path / "debiased.jsonl"), "--out", str(tmp_path / "kin_debiased"), "--resamples", "5"]) == 0
+    assert "metrics of the debiased estimate (joints - smoothing_bias" in capsys.readouterr().out
+    assert main([*argv, "--out", str(tmp_path / "inc.npz"), "--covariance", "debiased", "--method", "incremental"]) == 2
+    assert "--covariance debiased: only the batch method computes debiased covariances, not --method incremental" in capsys.readouterr().err
 
 
 def test_smooth_incremental_with_covariance_writes_the_stream_s_covariances(inputs, tmp_path):
