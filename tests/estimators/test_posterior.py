@@ -66,21 +66,33 @@ def test_selected_inverse_refuses_a_block_narrower_than_the_bands():
 def test_sampling_inverse_is_the_dense_sandwich_within_its_band(n, w, width):
     """H^-1 G H^-1 for G a block diagonal share of H (3x3 blocks, as the projections' G), to
     1e-5 of its largest entry (the central difference's O(h^2))."""
-    P, _ = _banded_spd(n, w, seed=n)
-    rng = np.random.default_rng(n + 1)
+    H, G, band, data_band = _with_projection_share(n, w, seed=n)
+    H_inv = np.linalg.inv(H)
+    _assert_band_is(sampling_inverse(band, data_band, width), H_inv @ G @ H_inv, w if width is None else width, 1e-5)
+
+
+def _with_projection_share(n: int, w: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """H = P + G [n, n], P a random SPD matrix of half bandwidth w (_banded_spd) and G a random
+    block diagonal PSD share (3x3 blocks, as the projections' G), and both in upper banded
+    storage [w + 1, n]: (H, G, H's band, G's band)."""
+    P, _ = _banded_spd(n, w, seed=seed)
+    rng = np.random.default_rng(seed + 1)
     G = np.zeros((n, n))
     for start in range(0, n - 2, 3):
         root = rng.normal(size=(3, 3))
         G[start : start + 3, start : start + 3] = root @ root.T
     H = P + G
     band, data_band = (np.stack([np.pad(np.diagonal(M, k), (k, 0)) for k in range(w, -1, -1)]) for M in (H, G))
-    H_inv = np.linalg.inv(H)
-    expected = H_inv @ G @ H_inv
-    inverse = sampling_inverse(band, data_band, width)
-    width = w if width is None else width
-    i, j = np.triu_indices(n)
+    return H, G, band, data_band
+
+
+def _assert_band_is(inverse: np.ndarray, expected: np.ndarray, width: int, tolerance: float) -> None:
+    """Every entry of banded ``inverse`` [width + 1, n] is dense ``expected``'s within ``tolerance``
+    of its largest entry."""
+    i, j = np.triu_indices(len(expected))
     inside = j - i <= width
-    np.testing.assert_allclose(inverse[width + i[inside] - j[inside], j[inside]], expected[i[inside], j[inside]], rtol=0, atol=1e-5 * np.abs(expected).max())
+    atol = tolerance * np.abs(expected).max()
+    np.testing.assert_allclose(inverse[width + i[inside] - j[inside], j[inside]], expected[i[inside], j[inside]], rtol=0, atol=atol)
 
 
 def _recording(frames: int, seed: int = 4):
@@ -263,22 +275,10 @@ def test_lag_covariances_are_blended_from_the_windows_holding_both_frames():
 def test_debiased_inverse_is_the_dense_debiased_covariance_within_its_band(n, w, width):
     """M G M^T, M = 2 H^-1 - H^-1 G H^-1, for G a block diagonal share of H, to 1e-4 of its
     largest entry (the third derivative's O(h^2))."""
-    P, _ = _banded_spd(n, w, seed=n)
-    rng = np.random.default_rng(n + 2)
-    G = np.zeros((n, n))
-    for start in range(0, n - 2, 3):
-        root = rng.normal(size=(3, 3))
-        G[start : start + 3, start : start + 3] = root @ root.T
-    H = P + G
-    band, data_band = (np.stack([np.pad(np.diagonal(M, k), (k, 0)) for k in range(w, -1, -1)]) for M in (H, G))
+    H, G, band, data_band = _with_projection_share(n, w, seed=n + 1)
     H_inv = np.linalg.inv(H)
     M = 2 * H_inv - H_inv @ G @ H_inv
-    expected = M @ G @ M.T
-    inverse = debiased_inverse(band, data_band, width)
-    width = w if width is None else width
-    i, j = np.triu_indices(n)
-    inside = j - i <= width
-    np.testing.assert_allclose(inverse[width + i[inside] - j[inside], j[inside]], expected[i[inside], j[inside]], rtol=0, atol=1e-4 * np.abs(expected).max())
+    _assert_band_is(debiased_inverse(band, data_band, width), M @ G @ M.T, w if width is None else width, 1e-4)
 
 
 def test_debiased_kind_gives_the_dense_bias_and_the_debiased_estimates_covariances():
