@@ -34,7 +34,9 @@ def add_parser(sub) -> None:
         description=(
             "Compute surgical-skill motion metrics from a 3D poses file: per person, hand and point (wrist, "
             "fingertips), over the whole recording and over windows, each with a confidence interval from the "
-            "file's covariances or, without them, from resampling the measurement noise. Writes metrics.csv "
+            "file's covariances or, without them, from resampling the measurement noise. A file with batch's "
+            "smoothing bias (handgraph smooth --covariance debiased, the choice for motion metrics) is scored as its "
+            "debiased estimate, joints - smoothing_bias. Writes metrics.csv "
             "(columns " + ", ".join(METRIC_COLUMNS) + ") and frames.csv (positions, velocities, speeds, grip "
             "aperture, joint angles, validity per frame). See docs/kinematics.md."
         ),
