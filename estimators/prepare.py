@@ -24,8 +24,9 @@ import numpy as np
 
 from .camera import Rig
 from .config import EstimatorConfig
+from .medians import nan_median, small_median
 from .motion_noise import hand_motion_sigmas
-from .shape_noise import choose_profile_samples, hand_shape_sigmas, pair_support
+from .shape_noise import choose_profile_samples, hand_shape_sigmas, pair_support, variation_and_noise
 from .skeleton import BONES, DEFAULT_BONE_LENGTHS, NUM_JOINTS, PALM_PAIRS, articulated_hand, pair_distances
 from .triangulation import Triangulation, triangulate, triangulate_robust
 from .types import Detections, FrameDetections, HandSlot
@@ -42,6 +43,10 @@ MIN_PIXEL_SIGMA = 0.3
 # until its first frames do; likewise a stream's outlier threshold.
 DEFAULT_PIXEL_SIGMA = 2.0
 DEFAULT_OUTLIER_THRESHOLD_PX = 20.0
+# A hand profile's length is never shortened below this share of its median by the noise's
+# lengthening (noise_lengthening_removed): it removes a small bias, and a spread that would take
+# more is no small noise.
+LENGTHENING_FLOOR = 0.5
 
 
 # -- 1. observations ------------------------------------------------------------------------
@@ -285,36 +290,48 @@ def single_view_agreement(
             for c in np.flatnonzero(compared.sum(axis=-1) >= MIN_TRIANGULATED_JOINTS):
                 agree[t, c, h] = np.median(metres[c][compared[c]]) <= gate_m
     return agree
-def nan_median(values: np.ndarray, axis: int = 0) -> np.ndarray:
-    """np.nanmedian along ``axis``, the same numbers (the mean of the two middle values of an
-    even count), without its masked-array path for small arrays, which cost a stream's warm-up
-    frames a few milliseconds per hand. NaN where a lane holds no number."""
-    ordered = np.sort(values, axis=axis)  # NaN last
-    count = (~np.isnan(values)).sum(axis=axis, keepdims=True)
-    low, high = (np.take_along_axis(ordered, np.maximum(k, 0), axis=axis) for k in ((count - 1) // 2, count // 2))
-    return np.squeeze(np.where(count > 0, (low + high) / 2.0, np.nan), axis=axis)
-
-
-def small_median(values: np.ndarray) -> float:
-    """np.median of a short 1-D array without NaN, the same number (the mean of the two middle
-    values of an even count; (x + x) / 2 is x), at a fraction of its cost on a few values: a
-    stream's warm-up frames take two per hand."""
-    ordered = np.sort(values)
-    return float((ordered[(len(ordered) - 1) // 2] + ordered[len(ordered) // 2]) / 2.0)
-
-
 def robust_lengths(samples: np.ndarray, weights_ok: np.ndarray, min_samples: int, defaults: np.ndarray) -> np.ndarray:
-    """Median of [N, P] samples per column where ok; columns with too few samples fall back to
-    the defaults scaled by the median ratio of the measured columns (one hand's size)."""
+    """[P] lengths from [N, P] samples (frames in time order) where ok: each column's median less
+    the noise's lengthening (:func:`noise_lengthening_removed`); columns with too few samples
+    fall back to the defaults scaled by the measured columns' median ratio (one hand's size)."""
+    medians, counts = pair_medians(samples, weights_ok)
+    noise = variation_and_noise(samples - medians, weights_ok, min_samples)[1]
+    return lengths_or_defaults(noise_lengthening_removed(medians, noise), counts >= min_samples, defaults)
+
+
+def pair_medians(samples: np.ndarray, weights_ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """[P] the median of [N, P] samples per column where ok (NaN where none) and [P] how many."""
     samples = np.where(weights_ok, samples, np.nan)
     counts = np.sum(np.isfinite(samples), axis=0)
-    medians = nan_median(np.where(counts[None] > 0, samples, 0.0), axis=0)
-    enough = counts >= min_samples
-    if np.any(enough):
-        scale = small_median(medians[enough] / defaults[enough])
-    else:
-        scale = 1.0
-    return np.where(enough, medians, defaults * scale)
+    return nan_median(np.where(counts[None] > 0, samples, 0.0), axis=0), counts
+
+
+def noise_lengthening_removed(medians: np.ndarray, noise: np.ndarray) -> np.ndarray:
+    """[P] each pair's length from the median of its noisy distances ``medians`` [P] and their
+    frame-to-frame noise ``noise`` [P] (standard deviation, m; NaN: not known, left as it is).
+
+    A distance between two triangulated joints is d = |D + e|, D the true offset (length L) and
+    e the two joints' error, Gaussian with variance s^2 per axis. To first order in s^2 / L^2,
+    d = L + e_par + |e_perp|^2 / (2 L): the error along the pair, symmetric, plus the two
+    perpendicular axes' lengthening, whose mean s^2 / L shifts the median by as much. So
+    median(d) = L + s^2 / L, var(d) = s^2, and L = median - s^2 / median. It assumes the error
+    isotropic (the error along the pair, which the spread measures, as large as across it) and
+    the frame-to-frame spread the triangulation's noise: the persistent part of a spread (a
+    real detector's joint centres sliding with the pose, shape_noise.py) is no noise and does
+    not lengthen the median, which is why the noise is the frame-to-frame part
+    (shape_noise.variation_and_noise) rather than the whole spread. Never below
+    LENGTHENING_FLOOR of the median: a spread that large is not small noise.
+    """
+    with np.errstate(invalid="ignore", divide="ignore"):  # a pair whose joints coincide: left as it is
+        corrected = np.maximum(medians - noise**2 / medians, LENGTHENING_FLOOR * medians)
+    return np.where(np.isfinite(corrected), corrected, medians)
+
+
+def lengths_or_defaults(lengths: np.ndarray, enough: np.ndarray, defaults: np.ndarray) -> np.ndarray:
+    """[P] ``lengths`` where ``enough`` [P] samples, else ``defaults`` [P] scaled by the median
+    ratio of the lengths to the defaults where enough (1 where none is)."""
+    scale = small_median(lengths[enough] / defaults[enough]) if np.any(enough) else 1.0
+    return np.where(enough, lengths, defaults * scale)
 
 
 def palm_distances_from_bones(bone_lengths: np.ndarray, side: str) -> np.ndarray:
@@ -337,7 +354,9 @@ def estimate_hand_profiles(
     """Per hand slot [H, 20] bone lengths and [H, 6] palm distances.
 
     From the config's hand profile if given; else the median over frames where both joints are
-    triangulated from at least 3 views (2 when that leaves too few), the defaults otherwise.
+    triangulated from at least 3 views (2 when that leaves too few), less the lengthening the
+    triangulation's noise gives a distance (:func:`robust_lengths`), the defaults otherwise.
+    points [F, H, 21, 3], valid and views [F, H, 21]: frames in time order.
     """
     H = len(hands)
     if config.bone_lengths is not None:
