@@ -75,16 +75,22 @@ def number(value: float) -> str:
     return f"{value:.4g}" if np.isfinite(value) else "n/a"
 
 
+def track_votes(estimate: Poses, truth: Poses) -> np.ndarray:
+    """[He, Ht] in how many frames each estimated track is matched to each true hand."""
+    partner = match_hands(estimate, truth, np.ones(NUM_JOINTS, dtype=bool)).partner  # [T, Ht] estimated hand or -1
+    votes = np.zeros((len(estimate.hands), partner.shape[1]), dtype=np.int64)
+    for k in range(partner.shape[1]):
+        matched = partner[:, k] >= 0
+        np.add.at(votes[:, k], partner[matched, k], 1)
+    return votes
+
+
 def on_true_hands(estimate: Poses, truth: Poses) -> Poses:
     """The estimate with the truth's hand slots: each estimated track under the true hand it is
     matched to in most frames (module docstring); where two tracks given to one true hand share
     a frame, the one matched to it in more frames."""
-    partner = match_hands(estimate, truth, np.ones(NUM_JOINTS, dtype=bool)).partner  # [T, Ht] estimated hand or -1
-    T, Ht = partner.shape
-    votes = np.zeros((len(estimate.hands), Ht), dtype=np.int64)
-    for k in range(Ht):
-        matched = partner[:, k] >= 0
-        np.add.at(votes[:, k], partner[matched, k], 1)
+    votes = track_votes(estimate, truth)
+    T, Ht = len(truth.frames), len(truth.hands)
     joints = np.full((T, Ht, NUM_JOINTS, 3), np.nan)
     valid = np.zeros((T, Ht, NUM_JOINTS), dtype=bool)
     # The uncertainty travels with its track (bench_kinematics_coverage.py reads it).
