@@ -8,15 +8,14 @@ Batch and incremental take each hand's bone lengths and palm distances from the 
 per joint pair the median over frames of its distance, which the triangulation's noise makes
 s^2 / L long (prepare.noise_lengthening_removed). For each recording (on L3-L5 the detections
 associated first, as estimate() does) the bench computes both rules from the same
-triangulation: ``old``, the plain median (estimate_hand_profiles without lengthening_removed,
-the centre the priors' strength is learnt about), and ``new``, the profile (the median less the
-lengthening), and reports:
+triangulation: ``old``, the plain median (prepare.pair_medians, the short pairs filled from the
+defaults as before), and ``new``, estimate_hand_profiles' (the median less the lengthening), and
+reports:
 - each profile's error against the truth's lengths (the mean over frames of the true hand's
   distances; on L3-L5 each hand slot's true hand is the one its estimated track is matched to
   in most frames), bones and palm pairs, mean and rms (mm);
-- the bone and palm sigmas shape_noise.hand_shape_sigmas would learn about the new profile
-  against those about the old (what prepare_recording learns them about): the median and the
-  largest ratio;
+- the learnt bone sigmas (shape_noise.hand_shape_sigmas) about each profile: the median and
+  the largest ratio new / old;
 - batch's estimate with each: joint error (MPJPE, mm), its bones' mean length error (mm, over
   every frame's joints) and the hand-shape metrics' median |v - t| against the truth's
   (grip_aperture_mean in mm, flexion_mean in degrees, each hand over the whole recording). The
@@ -43,16 +42,34 @@ from handgraph.estimators.config import EstimatorConfig  # noqa: E402
 from handgraph.estimators.kinematics import KinematicsConfig  # noqa: E402
 from handgraph.estimators.methods import estimate  # noqa: E402
 from handgraph.estimators.multiperson import assign_detections, config_for_hands, needs_association  # noqa: E402
-from handgraph.estimators.prepare import estimate_hand_profiles, prepare_observations, triangulate_observations  # noqa: E402
-from handgraph.estimators.shape_noise import hand_shape_sigmas  # noqa: E402
+from handgraph.estimators.prepare import (  # noqa: E402
+    _default_palm_distances, _pair_samples, estimate_hand_profiles, lengths_or_defaults, pair_medians,
+    prepare_observations, triangulate_observations,
+)  # fmt: skip
+from handgraph.estimators.shape_noise import choose_profile_samples, hand_shape_sigmas  # noqa: E402
 from handgraph.estimators.simulation import simulate_operating_room  # noqa: E402
-from handgraph.estimators.skeleton import BONES, PALM_PAIRS, pair_distances  # noqa: E402
+from handgraph.estimators.skeleton import BONES, DEFAULT_BONE_LENGTHS, NUM_JOINTS, PALM_PAIRS, pair_distances  # noqa: E402
 
 VALUES_ONLY = KinematicsConfig(resamples=0)
 RULES = ("old", "new")
 ESTIMATES = ("old", "new", "new, learnt palms")
 SHAPE_METRICS = ("grip_aperture_mean", "flexion_mean")
 SHAPE_UNITS = {"grip_aperture_mean": ("mm", 1e3), "flexion_mean": ("deg", 180.0 / np.pi)}
+
+
+def plain_profiles(tri, hands, config: EstimatorConfig) -> tuple[np.ndarray, np.ndarray]:
+    """[H, 20], [H, 6]: the profile's rule before the correction, each pair's plain median over
+    the frames estimate_hand_profiles takes (the short pairs from the defaults, scaled)."""
+    profiles = []
+    for pairs in (BONES, PALM_PAIRS):
+        out = np.zeros((len(hands), len(pairs)))
+        for h, slot in enumerate(hands):
+            defaults = DEFAULT_BONE_LENGTHS if pairs is BONES else _default_palm_distances(slot.side)
+            samples, both, strong = _pair_samples(tri.points[:, h], tri.valid[:, h], tri.views[:, h], pairs)
+            medians, counts = pair_medians(samples, choose_profile_samples(both, strong, config.min_bone_samples))
+            out[h] = lengths_or_defaults(medians, counts >= config.min_bone_samples, defaults)
+        profiles.append(out)
+    return profiles[0], profiles[1]
 
 
 def true_lengths(truth, pairs: np.ndarray) -> np.ndarray:
@@ -94,7 +111,7 @@ def recording(level: str, frames: int, seed: int) -> dict:
     observations = prepare_observations(seq.rig, detections, config)
     tri = triangulate_observations(seq.rig, observations.pixels, observations.confidence, config)
     profiles = {
-        "old": estimate_hand_profiles(tri.points, tri.valid, tri.views, detections.hands, config, lengthening_removed=False),
+        "old": plain_profiles(tri, detections.hands, config),
         "new": estimate_hand_profiles(tri.points, tri.valid, tri.views, detections.hands, config),
     }
     sigmas = {
@@ -143,7 +160,7 @@ def main() -> None:
         return f"{values.mean():+.3f} / {np.sqrt(np.mean(values**2)):.3f}" if len(values) else "n/a"
 
     profile_lines = [
-        "| level | bones old: mean / rms | bones new | palms old | palms new | sigmas about new / about old: median, largest \\|ratio - 1\\| |",
+        "| level | bones old: mean / rms | bones new | palms old | palms new | bone and palm sigmas new/old: median, largest \\|ratio - 1\\| |",
         "|---|---:|---:|---:|---:|---:|",
     ]
     estimate_lines = [
@@ -168,8 +185,7 @@ def main() -> None:
             "",
             f"`{command_line()}` ({machine()}; {args.frames} frames, seeds {', '.join(map(str, args.seeds))}; both rules "
             "from the same triangulation of each recording, bench/bench_bone_profile.py's docstring). The profile: its "
-            "lengths minus the truth's (mm), mean / rms over every hand slot's pairs; the bone and palm sigmas learnt about each "
-            "profile (batch learns them about the old one, the distances' own centre, docs/estimation.md).",
+            "lengths minus the truth's (mm), mean / rms over every hand slot's pairs; the learnt sigmas about each profile.",
             "",
             *profile_lines,
             "",

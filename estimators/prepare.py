@@ -290,17 +290,13 @@ def single_view_agreement(
             for c in np.flatnonzero(compared.sum(axis=-1) >= MIN_TRIANGULATED_JOINTS):
                 agree[t, c, h] = np.median(metres[c][compared[c]]) <= gate_m
     return agree
-def robust_lengths(
-    samples: np.ndarray, weights_ok: np.ndarray, min_samples: int, defaults: np.ndarray, lengthening_removed: bool = True
-) -> np.ndarray:
+def robust_lengths(samples: np.ndarray, weights_ok: np.ndarray, min_samples: int, defaults: np.ndarray) -> np.ndarray:
     """[P] lengths from [N, P] samples (frames in time order) where ok: each column's median less
-    the noise's lengthening (:func:`noise_lengthening_removed`; the plain median where not
-    ``lengthening_removed``); columns with too few samples fall back to the defaults scaled by
-    the measured columns' median ratio (one hand's size)."""
+    the noise's lengthening (:func:`noise_lengthening_removed`); columns with too few samples
+    fall back to the defaults scaled by the measured columns' median ratio (one hand's size)."""
     medians, counts = pair_medians(samples, weights_ok)
-    if lengthening_removed:
-        medians = noise_lengthening_removed(medians, variation_and_noise(samples - medians, weights_ok, min_samples)[1])
-    return lengths_or_defaults(medians, counts >= min_samples, defaults)
+    noise = variation_and_noise(samples - medians, weights_ok, min_samples)[1]
+    return lengths_or_defaults(noise_lengthening_removed(medians, noise), counts >= min_samples, defaults)
 
 
 def pair_medians(samples: np.ndarray, weights_ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -353,17 +349,14 @@ def _default_palm_distances(side: str) -> np.ndarray:
 
 
 def estimate_hand_profiles(
-    points: np.ndarray, valid: np.ndarray, views: np.ndarray, hands: tuple[HandSlot, ...], config: EstimatorConfig,
-    lengthening_removed: bool = True,
+    points: np.ndarray, valid: np.ndarray, views: np.ndarray, hands: tuple[HandSlot, ...], config: EstimatorConfig
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per hand slot [H, 20] bone lengths and [H, 6] palm distances.
 
     From the config's hand profile if given; else the median over frames where both joints are
     triangulated from at least 3 views (2 when that leaves too few), less the lengthening the
     triangulation's noise gives a distance (:func:`robust_lengths`), the defaults otherwise.
-    points [F, H, 21, 3], valid and views [F, H, 21]: frames in time order. Not
-    ``lengthening_removed``: the plain medians, the triangulated distances' own centre (what
-    the priors' strength is learnt about, prepare_recording).
+    points [F, H, 21, 3], valid and views [F, H, 21]: frames in time order.
     """
     H = len(hands)
     if config.bone_lengths is not None:
@@ -379,7 +372,7 @@ def estimate_hand_profiles(
         v = valid[:, h].reshape(-1, NUM_JOINTS)
         n = views[:, h].reshape(-1, NUM_JOINTS)
         for pairs, defaults, out in ((BONES, DEFAULT_BONE_LENGTHS, bones), (PALM_PAIRS, _default_palm_distances(slot.side), palms)):
-            out[h] = _profile_lengths(*_pair_samples(p, v, n, pairs), config.min_bone_samples, defaults, lengthening_removed)
+            out[h] = _profile_lengths(*_pair_samples(p, v, n, pairs), config.min_bone_samples, defaults)
     return bones, palms
 
 
@@ -389,9 +382,9 @@ def _pair_samples(points: np.ndarray, valid: np.ndarray, views: np.ndarray, pair
     return (pair_distances(points, pairs), *pair_support(valid, views, pairs))
 
 
-def _profile_lengths(samples, both, strong, min_samples: int, defaults: np.ndarray, lengthening_removed: bool = True) -> np.ndarray:
+def _profile_lengths(samples, both, strong, min_samples: int, defaults: np.ndarray) -> np.ndarray:
     """[P] lengths from _pair_samples' [F, P] (estimate_hand_profiles' rule)."""
-    return robust_lengths(samples, choose_profile_samples(both, strong, min_samples), min_samples, defaults, lengthening_removed)
+    return robust_lengths(samples, choose_profile_samples(both, strong, min_samples), min_samples, defaults)
 
 
 class HandProfileWarmup:
@@ -494,13 +487,8 @@ def prepare_recording(rig: Rig, detections: Detections, config: EstimatorConfig)
     times = observations.detections.times
     present = hands_present(tri.valid)
     links = time_links(times, present, config.max_gap_s)
-    hands = observations.detections.hands
-    bones, palms = estimate_hand_profiles(tri.points, tri.valid, tri.views, hands, config)
-    # The priors' strength is learnt from the samples' deviations about their own centre, the
-    # plain median: about the shorter profile the outlier trim sat off-centre and took other
-    # samples in or out, and the lag-1 moment read the offset as variation (docs/estimation.md).
-    centres = estimate_hand_profiles(tri.points, tri.valid, tri.views, hands, config, lengthening_removed=False)
-    bone_sigmas, palm_sigmas = hand_shape_sigmas(rig, observations.pixels, observations.confidence, tri, *centres, config)
+    bones, palms = estimate_hand_profiles(tri.points, tri.valid, tri.views, observations.detections.hands, config)
+    bone_sigmas, palm_sigmas = hand_shape_sigmas(rig, observations.pixels, observations.confidence, tri, bones, palms, config)
     # The motion noise is learnt from the triangulated tracks alone: a bridged frame has none.
     motion_sigmas = hand_motion_sigmas(tri.points, tri.valid, times, links, present, config.motion_model, config)
     single_view, gated, links = bridge_single_views(rig, observations.pixels, gated, tri, present, links, times, config)

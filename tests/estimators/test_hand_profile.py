@@ -4,9 +4,7 @@ distance (prepare.robust_lengths: the median less the noise's lengthening)."""
 import numpy as np
 
 from handgraph.estimators.config import EstimatorConfig
-from handgraph.estimators.prepare import estimate_hand_profiles, noise_lengthening_removed, pair_medians, prepare_recording
-from handgraph.estimators.shape_noise import hand_shape_sigmas
-from handgraph.estimators.simulation import simulate_operating_room
+from handgraph.estimators.prepare import estimate_hand_profiles, noise_lengthening_removed, pair_medians
 from handgraph.estimators.skeleton import BONES, DEFAULT_BONE_LENGTHS, NUM_JOINTS, PALM_PAIRS, articulated_hand, pair_distances
 from handgraph.estimators.types import HandSlot
 
@@ -102,18 +100,3 @@ def test_the_correction_never_takes_more_than_half_a_length():
         noise_lengthening_removed(np.array([0.02, 0.02, 0.02]), np.array([0.002, 0.05, np.nan])),
         np.array([0.02 - 0.002**2 / 0.02, 0.01, 0.02]),
     )
-
-
-def test_batch_learns_the_priors_strength_about_the_distances_own_centre():
-    """prepare_recording's profile is the medians less the lengthening, shorter on every bone of
-    a simulated recording; its bone and palm sigmas are those learnt about the plain medians
-    (the distances' own centre), as they were before the correction."""
-    sequence = simulate_operating_room("L1", 60, seed=0)
-    config = EstimatorConfig()
-    prepared = prepare_recording(sequence.rig, sequence.detections, config)
-    observations, tri = prepared.observations, prepared.triangulation
-    medians = estimate_hand_profiles(tri.points, tri.valid, tri.views, sequence.detections.hands, config, lengthening_removed=False)
-    assert np.all(prepared.bone_lengths < medians[0]) and np.all(prepared.palm_distances < medians[1])
-    sigmas = hand_shape_sigmas(sequence.rig, observations.pixels, observations.confidence, tri, *medians, config)
-    np.testing.assert_array_equal(prepared.bone_sigmas, sigmas[0])
-    np.testing.assert_array_equal(prepared.palm_sigmas, sigmas[1])
