@@ -290,6 +290,8 @@ def single_view_agreement(
             for c in np.flatnonzero(compared.sum(axis=-1) >= MIN_TRIANGULATED_JOINTS):
                 agree[t, c, h] = np.median(metres[c][compared[c]]) <= gate_m
     return agree
+
+
 def robust_lengths(samples: np.ndarray, weights_ok: np.ndarray, min_samples: int, defaults: np.ndarray) -> np.ndarray:
     """[P] lengths from [N, P] samples (frames in time order) where ok: each column's median less
     the noise's lengthening (:func:`noise_lengthening_removed`); columns with too few samples
