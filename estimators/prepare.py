@@ -297,7 +297,7 @@ def robust_lengths(samples: np.ndarray, weights_ok: np.ndarray, min_samples: int
     the noise's lengthening (:func:`noise_lengthening_removed`); columns with too few samples
     fall back to the defaults scaled by the measured columns' median ratio (one hand's size)."""
     medians, counts = pair_medians(samples, weights_ok)
-    noise = variation_and_noise(samples - medians, weights_ok, min_samples)[1]
+    noise = variation_and_noise(samples - medians, weights_ok)[1]
     return lengths_or_defaults(noise_lengthening_removed(medians, noise), counts >= min_samples, defaults)
 
 
@@ -321,8 +321,9 @@ def noise_lengthening_removed(medians: np.ndarray, noise: np.ndarray) -> np.ndar
     the frame-to-frame spread the triangulation's noise: the persistent part of a spread (a
     real detector's joint centres sliding with the pose, shape_noise.py) is no noise and does
     not lengthen the median, which is why the noise is the frame-to-frame part
-    (shape_noise.variation_and_noise) rather than the whole spread. Never below
-    LENGTHENING_FLOOR of the median: a spread that large is not small noise.
+    (shape_noise.variation_and_noise, with the learnt sigmas' minimum of consecutive frames)
+    rather than the whole spread. Never below LENGTHENING_FLOOR of the median: a spread that
+    large is not small noise.
     """
     with np.errstate(invalid="ignore", divide="ignore"):  # a pair whose joints coincide: left as it is
         corrected = np.maximum(medians - noise**2 / medians, LENGTHENING_FLOOR * medians)

@@ -89,10 +89,10 @@ def profile_samples(valid: np.ndarray, views: np.ndarray, pairs: np.ndarray, min
     return choose_profile_samples(*pair_support(valid, views, pairs), min_samples)
 
 
-def variation_and_noise(deviations: np.ndarray, ok: np.ndarray, min_samples: int = MIN_SAMPLES) -> tuple[np.ndarray, np.ndarray]:
+def variation_and_noise(deviations: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per pair, the persistent and the frame-to-frame parts (standard deviations, m) of its
     deviations from the profile: deviations [T, P] (a sample minus the profile length; frames
-    in time order) where ``ok`` [T, P]. NaN where fewer than ``min_samples`` consecutive frames."""
+    in time order) where ``ok`` [T, P]. NaN where fewer than MIN_SAMPLES consecutive frames."""
     r = np.where(ok, deviations, np.nan)
     spread = _MAD_TO_SIGMA * nan_median(np.abs(r), axis=0)[None] if np.any(ok) else np.full((1, r.shape[1]), np.nan)
     r = np.where(np.abs(r) <= TRIM_SIGMAS * spread, r, np.nan)
@@ -102,7 +102,7 @@ def variation_and_noise(deviations: np.ndarray, ok: np.ndarray, min_samples: int
     with np.errstate(invalid="ignore", divide="ignore"):
         persistent = np.where(both, now * after, 0.0).sum(axis=0) / count
         fresh = np.where(both, (after - now) ** 2, 0.0).sum(axis=0) / (2.0 * count)
-    enough = count >= min_samples
+    enough = count >= MIN_SAMPLES
     return np.where(enough, np.sqrt(np.maximum(persistent, 0.0)), np.nan), np.where(enough, np.sqrt(fresh), np.nan)
 
 
