@@ -30,6 +30,7 @@ import numpy as np
 
 from .camera import Rig
 from .config import DEFAULT_BONE_SIGMA, DEFAULT_PALM_SIGMA, EstimatorConfig
+from .medians import nan_median
 from .skeleton import BONES, PALM_PAIRS, pair_distances
 from .triangulation import Triangulation, triangulate_camera_sets
 
@@ -93,7 +94,7 @@ def variation_and_noise(deviations: np.ndarray, ok: np.ndarray) -> tuple[np.ndar
     deviations from the profile: deviations [T, P] (a sample minus the profile length; frames
     in time order) where ``ok`` [T, P]. NaN where fewer than MIN_SAMPLES consecutive frames."""
     r = np.where(ok, deviations, np.nan)
-    spread = _MAD_TO_SIGMA * np.nanmedian(np.abs(r), axis=0, keepdims=True) if np.any(ok) else np.full((1, r.shape[1]), np.nan)
+    spread = _MAD_TO_SIGMA * nan_median(np.abs(r), axis=0)[None] if np.any(ok) else np.full((1, r.shape[1]), np.nan)
     r = np.where(np.abs(r) <= TRIM_SIGMAS * spread, r, np.nan)
     now, after = r[:-1], r[1:]
     both = np.isfinite(now) & np.isfinite(after)
