@@ -329,8 +329,7 @@ def window_posterior(
         if kind == "debiased":
             W, H = problem.present.shape
             bias = np.full((W, H, NUM_JOINTS, 3), np.nan)
-            points = gtsam.utilities.extractPoint3(solution).reshape(-1, 3)
-            bias[problem.present] = posterior.smoothing_bias(system, points).reshape(-1, NUM_JOINTS, 3)
+            bias[problem.present] = posterior.smoothing_bias(system).reshape(-1, NUM_JOINTS, 3)
         return Uncertainty(covariance, lag_covariance, bias)
     if kind != "posterior":  # GTSAM's Marginals give the posterior alone
         raise ValueError(f"covariance_kind {kind!r} needs a banded window system, and this one's band passes {max_band_entries} entries")

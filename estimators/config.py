@@ -264,9 +264,9 @@ class EstimatorConfig:
     would spread over re-drawn keypoints with the priors held, the error model whose roughness
     is the noise's through the smoother rather than the motion prior's (the motion metrics'
     intervals, docs/kinematics.md); or "debiased" (batch only, as "sampling"): batch also
-    estimates its own smoothing bias (Poses.smoothing_bias, b = -H^-1 Q x at the estimate, Q the
-    temporal factors' information), and the covariances are those of the debiased estimate
-    joints - b over re-drawn keypoints, (2 H^-1 - H^-1 G H^-1) G (2 H^-1 - H^-1 G H^-1)
+    estimates its own smoothing bias (Poses.smoothing_bias, b = -H^-1 J^T r at the estimate: the
+    priors' pull, r their residuals, mostly the temporal factors' -H^-1 Q x), and the covariances
+    are those of the debiased estimate joints - b over re-drawn keypoints, (2 H^-1 - H^-1 G H^-1) G (2 H^-1 - H^-1 G H^-1)
     (posterior.debiased_inverse): the motion metrics of high derivatives computed from it are
     nearly unbiased, at the cost of more noise."""
     # -- association (several people: association.py) -------------------------------------------

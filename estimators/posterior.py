@@ -27,13 +27,16 @@ G (H + b G)^-1, so its band is the central difference of two selected inverses (
 accurate to O(h^2) (:func:`sampling_inverse`).
 
 The smoother's own bias and the debiased estimate. In the window's linearised model the
-estimate is x_hat = H^-1 (G x + noise), so E[x_hat] - x = -H^-1 Q x, Q = H - G the priors'
-information: the motion prior pulls a fast movement towards constant velocity. Its plug-in
-b = -H^-1 Q_t x_hat (Q_t the temporal factors', which are linear; :func:`smoothing_bias`) is
-what batch reports as Poses.smoothing_bias, and x_tilde = x_hat - b = (I + H^-1 Q_t) x_hat is
-the debiased estimate: its bias is -(H^-1 Q_t)^2 x, second order in the prior's pull
-(docs/benchmarks.md, "Batch's smoothing bias: estimated and removed"). Its spread over
-re-drawn keypoints is M G M^T with M = (I + H^-1 Q) H^-1 = 2 H^-1 - H^-1 G H^-1, that is
+estimate is x_hat = H^-1 (G x + noise) about the priors' own targets, so its bias is the
+priors' pull, -H^-1 J^T r(x), r the priors' whitened residuals and J their Jacobian (Q = J^T J
+= H - G their information): the motion prior pulls a fast movement towards constant velocity,
+the bone ranges a bone towards the profile's length. Its plug-in at the estimate,
+b = -H^-1 J^T r(x_hat) (for the temporal factors, which are linear, -H^-1 Q_t x_hat;
+:func:`smoothing_bias`), is what batch reports as Poses.smoothing_bias, and x_tilde = x_hat - b
+is the debiased estimate: as a function of x_hat it is (I + H^-1 Q) x_hat to first order, so its
+bias is -(H^-1 Q)^2 times the truth's pull, second order (docs/benchmarks.md, "Batch's smoothing
+bias: estimated and removed"). Its spread over re-drawn keypoints is M G M^T with M =
+(I + H^-1 Q) H^-1 = 2 H^-1 - H^-1 G H^-1, that is
 4 S_1 - 4 S_2 + S_3 with S_k = H^-1 (G H^-1)^k, and S_k is (-1)^k / k! times the k-th
 derivative of f(b) = (H + b G)^-1 at 0: its band follows from five selected inverses at
 b = 0, +/-h, +/-2h (:func:`debiased_inverse`).
@@ -116,13 +119,16 @@ def debiased_inverse(band: np.ndarray, data_band: np.ndarray, width: int | None 
     return -4 * first - 2 * second - third / 6  # the first three derivatives are -S_1, 2 S_2, -6 S_3
 
 
-def smoothing_bias(system: BandedSystem, points: np.ndarray) -> np.ndarray:
-    """b = -H^-1 Q_t x_hat [N, 3] (key order, m): the window's estimated smoothing bias at its
-    estimate ``points`` [N, 3] (key order), Q_t the system's linear (temporal) factors'
-    information, H its band (loaded at the estimate, undamped)."""
+def smoothing_bias(system: BandedSystem) -> np.ndarray:
+    """b = -H^-1 J^T r [N, 3] (key order, m): the window's estimated smoothing bias, the pull of
+    every prior (the temporal factors, the bone and palm ranges, the fallback priors and joint
+    limits: r their whitened residuals, J their Jacobian) at the estimate the ``system`` is
+    loaded at (undamped; H its band). Every prior, not the temporal factors alone, so that the
+    debiased estimate's noise is (I + H^-1 (H - G)) H^-1 times the keypoints', whose spread
+    :func:`debiased_inverse` gives."""
     U = linalg.cholesky_banded(system.band, lower=False, check_finite=False)
-    pull = system.linear_information @ system.in_band_order(points)
-    return system.in_key_order(-linalg.cho_solve_banded((U, False), pull, check_finite=False))
+    # system.b holds the priors' whitened residuals negated (GTSAM's b = -error).
+    return system.in_key_order(linalg.cho_solve_banded((U, False), system.J.T @ system.b, check_finite=False))
 
 
 def inverse_blocks(inverse: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:

@@ -273,8 +273,9 @@ class Poses:
 
     smoothing_bias: [T, H, 21, 3] or None: batch's estimate of its own smoothing bias, b ~
     E[joints] - truth (m; NaN where a joint is not valid): a smoother's prior pulls its estimate
-    towards constant velocity, so it undershoots fast motion, and b = -H^-1 Q x, the linearised
-    window's bias (H its information, Q the temporal factors'), evaluated at the estimate.
+    towards constant velocity, so it undershoots fast motion, and b = -H^-1 J^T r, the linearised
+    window's bias (H its information, r and J the priors' whitened residuals and Jacobian: the
+    temporal factors' pull, and the bone ranges'), evaluated at the estimate.
     ``joints - smoothing_bias`` is the debiased estimate, which motion metrics of high
     derivatives (RMS acceleration, jerk) want. Where it is given, ``covariance`` and
     ``lag_covariance`` are the debiased estimate's, not the joints' (``covariance_kind``

@@ -283,12 +283,14 @@ def test_debiased_inverse_is_the_dense_debiased_covariance_within_its_band(n, w,
 
 def test_debiased_kind_gives_the_dense_bias_and_the_debiased_estimates_covariances():
     """covariance_kind "debiased" on a window's graph, against its dense information H (GTSAM's
-    hessian), G its projections' share and Q_t its temporal factors': the smoothing bias is
-    -H^-1 Q_t x_hat at the estimate x_hat (1e-8 relative), and the covariances and lag
-    covariances are the blocks of M G M^T, M = 2 H^-1 - H^-1 G H^-1 (1e-4 of the largest). The
-    estimate is the posterior run's, and the debiased estimate's spread exceeds the sampling
-    covariances' (M G M^T - H^-1 G H^-1 is positive semidefinite: its eigenvalues
-    lambda (2 - lambda)^2 - lambda >= 0 for the eigenvalues lambda of H^-1 G in [0, 1])."""
+    hessian), G its projections' share and the priors' (every factor but the projections)
+    gradient J^T b there: the smoothing bias is H^-1 J^T b (b = -r, the priors' whitened
+    residuals negated, GTSAM's eta) at the estimate (1e-8 relative), the temporal factors' share
+    of it -H^-1 Q_t x_hat, and the covariances and lag covariances are the blocks of M G M^T,
+    M = 2 H^-1 - H^-1 G H^-1 (1e-4 of the largest). The estimate is the sampling run's, and the
+    debiased estimate's spread exceeds the sampling covariances' (M G M^T - H^-1 G H^-1 is
+    positive semidefinite: its eigenvalues lambda (2 - lambda)^2 - lambda >= 0 for the
+    eigenvalues lambda of H^-1 G in [0, 1])."""
     rig, detections = _recording(10)
     config = EstimatorConfig(compute_covariance=True, covariance_kind="debiased")
     _, _, (problem,) = _problems(rig, detections, config)
@@ -304,15 +306,17 @@ def test_debiased_kind_gives_the_dense_bias_and_the_debiased_estimates_covarianc
     for key in keys:
         ordering.push_back(key)
 
-    def information(graph):
-        return graph.linearize(values).hessian(ordering)[0]
+    def system(graph):
+        return graph.linearize(values).hessian(ordering)
 
-    whole = information(build_graph(problem)[0])
-    priors = information(build_graph(problem, projections=False)[0])
-    G, Q_t = whole - priors, priors - information(build_graph(problem, projections=False, temporal=False)[0])
+    whole, _ = system(build_graph(problem)[0])
+    priors, pull = system(build_graph(problem, projections=False)[0])
+    without_temporal, temporal_pull = system(build_graph(problem, projections=False, temporal=False)[0])
+    G, Q_t = whole - priors, priors - without_temporal
     H_inv = np.linalg.inv(whole)
     x = np.concatenate([values.atPoint3(key) for key in keys])
-    bias = -H_inv @ Q_t @ x
+    bias = H_inv @ pull
+    np.testing.assert_allclose(H_inv @ (pull - temporal_pull), -H_inv @ Q_t @ x, rtol=0, atol=1e-9 * np.abs(bias).max())
     M = 2 * H_inv - H_inv @ G @ H_inv
     debiased = M @ G @ M.T
     index = {key: 3 * k for k, key in enumerate(keys)}
