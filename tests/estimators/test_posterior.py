@@ -111,6 +111,17 @@ def _problems(rig, detections, config):
     return prepared, bounds, [smoother._window(prepared, init, filled, a, b) for a, b in bounds]
 
 
+def _ordered_values(joints: np.ndarray, present: np.ndarray) -> tuple[gtsam.Values, list[int], gtsam.Ordering]:
+    """Solved joints [W, H, 21, 3] as the window's Values, their keys ascending and that
+    ordering (the dense Hessians' rows, 3 per key)."""
+    values = _values(joints, present)
+    keys = sorted(values.keys())
+    ordering = gtsam.Ordering()
+    for key in keys:
+        ordering.push_back(key)
+    return values, keys, ordering
+
+
 def _values(joints: np.ndarray, present: np.ndarray) -> gtsam.Values:
     """Solved joints [W, H, 21, 3] as the window's Values."""
     values = gtsam.Values()
@@ -183,11 +194,7 @@ def test_sampling_covariances_are_the_sandwich_of_the_windows_information():
     np.testing.assert_array_equal(joints, posterior_joints)
     present = problem.present
     H = present.shape[1]
-    values = _values(joints, present)
-    keys = sorted(values.keys())
-    ordering = gtsam.Ordering()
-    for key in keys:
-        ordering.push_back(key)
+    values, keys, ordering = _ordered_values(joints, present)
     graph, _, _ = build_graph(problem)
     priors, _, _ = build_graph(problem, projections=False)
     information = graph.linearize(values).hessian(ordering)[0]
@@ -300,11 +307,7 @@ def test_debiased_kind_gives_the_dense_bias_and_the_debiased_estimates_covarianc
     np.testing.assert_array_equal(joints, sampling_joints)
     present = problem.present
     H = present.shape[1]
-    values = _values(joints, present)
-    keys = sorted(values.keys())
-    ordering = gtsam.Ordering()
-    for key in keys:
-        ordering.push_back(key)
+    values, keys, ordering = _ordered_values(joints, present)
 
     def system(graph):
         return graph.linearize(values).hessian(ordering)

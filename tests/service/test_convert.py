@@ -342,6 +342,17 @@ def test_poses_carry_their_lag_covariances(hands):
     assert poses_from_proto(plain, hands).lag_covariance is None
 
 
+def as_an_older_server_sends(sent: pb.FramePoses, OldHandPose) -> pb.FramePoses:
+    """``sent`` as a server whose schema is ``OldHandPose`` (schema_without) would send it: each
+    hand without the fields that schema lacks."""
+    written = pb.FramePoses(sequence=3, frame=3, time=0.1)
+    for hand in sent.hands:
+        old = OldHandPose.FromString(hand.SerializeToString())
+        old.DiscardUnknownFields()  # an older server never had the field to send
+        written.hands.add().MergeFromString(old.SerializeToString())
+    return pb.FramePoses.FromString(written.SerializeToString())
+
+
 def schema_without(*names: str):
     """The HandPose message of an older schema, before the fields ``names`` (e.g. field 9,
     lag_covariance, and those after it), built from today's descriptor without them in a pool of
@@ -370,12 +381,7 @@ def test_the_lag_covariances_are_compatible_with_the_schema_before_them(hands):
     assert list(old.joints) == list(sent.hands[0].joints) and list(old.covariance) == list(sent.hands[0].covariance)
     assert old.slot.side == "left" and not hasattr(old, "lag_covariance")
 
-    written = pb.FramePoses(sequence=3, frame=3, time=0.1)
-    for hand in sent.hands:
-        old = OldHandPose.FromString(hand.SerializeToString())
-        old.DiscardUnknownFields()  # an older server never had the field to send
-        written.hands.add().MergeFromString(old.SerializeToString())
-    back = poses_from_proto(pb.FramePoses.FromString(written.SerializeToString()), hands)
+    back = poses_from_proto(as_an_older_server_sends(sent, OldHandPose), hands)
     assert back.lag_covariance is None
     np.testing.assert_array_equal(back.covariance, poses_from_proto(sent, hands).covariance)
 
@@ -432,12 +438,7 @@ def test_the_smoothing_bias_is_compatible_with_the_schema_before_it(hands):
     assert list(old.joints) == list(sent.hands[0].joints) and not hasattr(old, "smoothing_bias")
     np.testing.assert_array_equal(old.lag_covariance, sent.hands[0].lag_covariance)  # NaN where undefined
 
-    written = pb.FramePoses(sequence=3, frame=3, time=0.1)
-    for hand in sent.hands:
-        old = OldHandPose.FromString(hand.SerializeToString())
-        old.DiscardUnknownFields()  # an older server never had the field to send
-        written.hands.add().MergeFromString(old.SerializeToString())
-    back = poses_from_proto(pb.FramePoses.FromString(written.SerializeToString()), hands)
+    back = poses_from_proto(as_an_older_server_sends(sent, OldHandPose), hands)
     assert back.smoothing_bias is None
     np.testing.assert_array_equal(back.lag_covariance, poses_from_proto(sent, hands).lag_covariance)
 

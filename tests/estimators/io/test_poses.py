@@ -122,6 +122,12 @@ POSE_CASES = [
 
 @pytest.mark.parametrize("record, expected", [c[1:] for c in POSE_CASES], ids=[c[0] for c in POSE_CASES])
 def test_pose_errors_name_line_and_field(tmp_path, record, expected):
+    _assert_refused_on_line_2(tmp_path, record, expected)
+
+
+def _assert_refused_on_line_2(tmp_path, record, expected):
+    """A poses file whose second line is ``record`` is refused with a one-line message that
+    names line 2 and says ``expected``."""
     good = {"frame": 0, "time": 0.0, "hands": []}
     path = write_lines(tmp_path / "poses.jsonl", [good, record])
     with pytest.raises(FormatError) as info:
@@ -328,12 +334,7 @@ SMOOTHING_BIAS_CASES = [
 
 @pytest.mark.parametrize("record, expected", [c[1:] for c in SMOOTHING_BIAS_CASES], ids=[c[0] for c in SMOOTHING_BIAS_CASES])
 def test_poses_jsonl_smoothing_bias_errors(tmp_path, record, expected):
-    good = {"frame": 0, "time": 0.0, "hands": []}
-    path = write_lines(tmp_path / "poses.jsonl", [good, record])
-    with pytest.raises(FormatError) as info:
-        read_poses(path)
-    message = str(info.value)
-    assert message.startswith(f"{path} line 2: ") and expected in message and "\n" not in message
+    _assert_refused_on_line_2(tmp_path, record, expected)
 
 
 def test_poses_jsonl_smoothing_bias_on_some_hands_only_is_refused(tmp_path):
