@@ -597,11 +597,11 @@ def poses_from_proto(message: pb.FramePoses, hands: tuple[HandSlot, ...] | None)
         if len(hand.lag_covariance):
             if lag_covariance is None:
                 lag_covariance = np.full((H, *LAG_COVARIANCE_SHAPE), np.nan)
-            lag_covariance[h] = _lag_matrices(hand.lag_covariance, f"hands[{i}].lag_covariance")
+            lag_covariance[h] = _shaped(hand.lag_covariance, LAG_COVARIANCE_SHAPE, f"hands[{i}].lag_covariance")
         if len(hand.smoothing_bias):  # likewise: absent before field 10, and for every kind but "debiased"
             if smoothing_bias is None:
                 smoothing_bias = np.full((H, NUM_JOINTS, 3), np.nan)
-            smoothing_bias[h] = _per_joint_points(hand.smoothing_bias, f"hands[{i}].smoothing_bias")
+            smoothing_bias[h] = _shaped(hand.smoothing_bias, (NUM_JOINTS, 3), f"hands[{i}].smoothing_bias")
     return FramePoses(
         frame=int(message.frame),
         time=float(message.time),
@@ -618,25 +618,18 @@ def poses_from_proto(message: pb.FramePoses, hands: tuple[HandSlot, ...] | None)
     )
 
 
-def _per_joint_points(values, field: str) -> np.ndarray:
-    """A HandPose's [21, 3] values (its smoothing bias); InvalidFields naming ``field`` when there
-    are not that many."""
-    if len(values) != NUM_JOINTS * 3:
-        raise InvalidFields.of(field, f"must have {NUM_JOINTS * 3} values ([21, 3]), got {len(values)}")
-    return np.asarray(values, dtype=np.float64).reshape(NUM_JOINTS, 3)
-
-
 # One hand's lag covariances on the wire: [21, 2, 3, 3], the lags of COVARIANCE_LAGS.
 LAG_COVARIANCE_SHAPE = (NUM_JOINTS, len(COVARIANCE_LAGS), 3, 3)
 
 
-def _lag_matrices(values, field: str) -> np.ndarray:
-    """A HandPose's lag covariances [21, 2, 3, 3]; InvalidFields naming ``field`` when there are
-    not that many values."""
-    expected = math.prod(LAG_COVARIANCE_SHAPE)
+def _shaped(values, shape: tuple[int, ...], field: str) -> np.ndarray:
+    """A HandPose's repeated field as an array of ``shape`` (its lag covariances [21, 2, 3, 3],
+    its smoothing bias [21, 3]); InvalidFields naming ``field`` when there are not that many
+    values."""
+    expected = math.prod(shape)
     if len(values) != expected:
-        raise InvalidFields.of(field, f"must have {expected} values ([21, 2, 3, 3]), got {len(values)}")
-    return np.asarray(values, dtype=np.float64).reshape(LAG_COVARIANCE_SHAPE)
+        raise InvalidFields.of(field, f"must have {expected} values ({list(shape)}), got {len(values)}")
+    return np.asarray(values, dtype=np.float64).reshape(shape)
 
 
 # ---- motion metrics -------------------------------------------------------------------------
