@@ -49,10 +49,10 @@ PSD_TOLERANCE = 1e-6
 
 @dataclass(frozen=True)
 class MarkovChain:
-    """Draws of e_n given e_{n-2}, e_{n-1}: e_n = gain[n] (e_{n-2}, e_{n-1}) + factor[n] z_n, z_n
-    standard normal. gain: [N, H, J, 3, 6] (zero where a lower order is used); factor:
-    [N, H, J, 3, 3] of the conditional covariance; order: [N, H, J] 0, 1 or 2 (the previous grid
-    positions each step conditions on)."""
+    """Draws of e_n given the L positions before it: e_n = gain[n] (e_{n-L}, ..., e_{n-1}) +
+    factor[n] z_n, z_n standard normal. gain: [N, H, J, 3, 3 L] (zero on the positions a lower
+    order leaves out, the oldest); factor: [N, H, J, 3, 3] of the conditional covariance; order:
+    [N, H, J] 0 to L (the previous grid positions each step conditions on)."""
 
     gain: np.ndarray
     factor: np.ndarray
@@ -61,7 +61,7 @@ class MarkovChain:
     def draw(self, normals: np.ndarray) -> np.ndarray:
         """[R, N, H, J, 3] the chain driven by ``normals`` [R, N, H, J, 3] (overwritten)."""
         draws = normals
-        past = np.zeros((*normals.shape[:1], *normals.shape[2:-1], 6))  # [R, H, J, 6]: (e_{n-2}, e_{n-1})
+        past = np.zeros((*normals.shape[:1], *normals.shape[2:-1], self.gain.shape[-1]))  # [R, H, J, 3 L], oldest first
         for n in range(draws.shape[1]):
             drawn = np.einsum("hjab,rhjb->rhja", self.gain[n], past) + np.einsum("hjab,rhjb->rhja", self.factor[n], draws[:, n])
             draws[:, n] = drawn
@@ -73,11 +73,12 @@ def _symmetric(matrix: np.ndarray) -> np.ndarray:
     return (matrix + np.swapaxes(matrix, -1, -2)) / 2
 
 
-def _previous(values: np.ndarray, fill) -> np.ndarray:
-    """``values`` [N, ...] shifted one grid position later: out[n] = values[n - 1], ``fill`` at 0."""
+def _earlier(values: np.ndarray, fill, by: int = 1) -> np.ndarray:
+    """``values`` [N, ...] shifted ``by`` grid positions later: out[n] = values[n - by], ``fill``
+    before."""
     out = np.empty_like(values)
-    out[0] = fill
-    out[1:] = values[:-1]
+    out[:by] = fill
+    out[by:] = values[: len(values) - by]
     return out
 
 
@@ -100,38 +101,58 @@ def _conditional(past: np.ndarray, cross: np.ndarray, marginal: np.ndarray) -> t
 
 
 def markov_chain(covariance: np.ndarray, lag_covariance: np.ndarray, usable: np.ndarray, factor: np.ndarray) -> MarkovChain:
-    """The Gaussian Markov chain of order 2 whose lag 0, 1, 2 moments are the given ones.
+    """The Gaussian Markov chain of order L whose lag 0 to L moments are the given ones.
 
-    covariance: [N, H, J, 3, 3] m^2; lag_covariance: [N, H, J, 2, 3, 3] m^2, [n, h, j, l - 1] =
+    covariance: [N, H, J, 3, 3] m^2; lag_covariance: [N, H, J, L, 3, 3] m^2, [n, h, j, l - 1] =
     E[e_n e_{n-l}^T] on the grid (NaN where unknown); usable: [N, H, J] the positions drawn from
     their covariance; factor: [N, H, J, 3, 3] the marginal draw of each position (order 0).
 
-    A step conditions on the previous two grid positions where both are usable and the lags are
-    known, on the previous one where only it is, and on none (a restart) otherwise: at a gap, a
-    grid position without a frame (the file's previous row is not the previous grid position, so
-    its lags are not ours), or a chain start. Where the conditional covariance is not PSD
-    (inconsistent moments, e.g. at the seams of blended windows) the step falls back to a lower
-    order. Order 2 also needs the previous step to have used order 1 or more: only then do the
-    draws' (e_{n-2}, e_{n-1}) have the joint covariance that the conditional assumes."""
+    A step conditions on the previous k grid positions, k as large as L allows: where they are
+    usable and the lags 1 to k are known (fewer at a gap, a grid position without a frame, whose
+    previous row is not the previous grid position so that its lags are not ours, or a chain
+    start, where it restarts at 0). Order k also needs the previous step to have used order
+    k - 1 or more: only then do the draws of the k positions before have the joint covariance
+    that the conditional assumes. Where the conditional covariance is not PSD (inconsistent
+    moments, e.g. at the seams of blended windows) the step falls back to a lower order."""
+    L = lag_covariance.shape[-3]
     marginal = _symmetric(np.where(usable[..., None, None], covariance, 0.0))
-    lag1, lag2 = lag_covariance[..., 0, :, :], lag_covariance[..., 1, :, :]
     finite = lambda array: np.all(np.isfinite(array), axis=(-2, -1))  # noqa: E731
-    one = usable & _previous(usable, False) & finite(lag1)
-    two = one & _previous(one, False) & finite(lag2)
-    lag1 = np.where(one[..., None, None], lag1, 0.0)
-    lag2 = np.where(two[..., None, None], lag2, 0.0)
-    before = _previous(marginal, 0.0)  # [n] the covariance of e_{n-1}
-    gain1, factor1, psd1 = _conditional(before, lag1, marginal)
-    between = _previous(lag1, 0.0)  # [n] E[e_{n-1} e_{n-2}^T]
-    past = np.block([[_previous(before, 0.0), np.swapaxes(between, -1, -2)], [between, before]])  # of (e_{n-2}, e_{n-1})
-    gain2, factor2, psd2 = _conditional(past, np.concatenate([lag2, lag1], axis=-1), marginal)
+    # known[k - 1]: positions whose lags 1..k are known and whose k previous positions are usable
+    known, lags = [], []
+    reach = usable.copy()
+    for k in range(1, L + 1):
+        reach = reach & _earlier(usable, False, k) & finite(lag_covariance[..., k - 1, :, :])
+        known.append(reach)
+        lags.append(np.where(reach[..., None, None], lag_covariance[..., k - 1, :, :], 0.0))
+
+    def moment(later: int, earlier: int) -> np.ndarray:  # E[e_{n-later} e_{n-earlier}^T], later <= earlier
+        if later == earlier:
+            return _earlier(marginal, 0.0, later)
+        return _earlier(lags[earlier - later - 1], 0.0, later)
+
+    gains, factors, possible = [], [], []
+    for k in range(1, L + 1):
+        ages = range(k, 0, -1)  # the past (e_{n-k}, ..., e_{n-1}), oldest first
+        past = np.concatenate(
+            [np.concatenate([moment(a, b) if a <= b else np.swapaxes(moment(b, a), -1, -2) for b in ages], axis=-1) for a in ages], axis=-2
+        )  # fmt: skip
+        cross = np.concatenate([lags[a - 1] for a in ages], axis=-1)  # E[e_n e_{n-a}^T]
+        gain, conditional_factor, psd = _conditional(past, cross, marginal)
+        gains.append(gain)
+        factors.append(conditional_factor)
+        possible.append(known[k - 1] & psd)
     order = np.zeros(usable.shape, dtype=np.int8)
     for n in range(len(order)):
-        previous = order[n - 1] if n > 0 else 0
-        order[n] = np.where(two[n] & psd2[n] & (previous >= 1), 2, np.where(one[n] & psd1[n], 1, 0))
-    first, second = (order == 1)[..., None, None], (order == 2)[..., None, None]
-    gain = np.where(second, gain2, np.concatenate([np.zeros_like(gain1), np.where(first, gain1, 0.0)], axis=-1))
-    return MarkovChain(gain, np.where(second, factor2, np.where(first, factor1, factor)), order)
+        previous = order[n - 1] if n > 0 else np.zeros_like(order[0])
+        for k in range(1, L + 1):
+            order[n] = np.where(possible[k - 1][n] & (previous >= k - 1), k, order[n])
+    gain = np.zeros((*usable.shape, 3, 3 * L))
+    chosen = factor.copy()
+    for k in range(1, L + 1):
+        at = (order == k)[..., None, None]
+        gain[..., 3 * (L - k) :] = np.where(at, gains[k - 1], gain[..., 3 * (L - k) :])
+        chosen = np.where(at, factors[k - 1], chosen)
+    return MarkovChain(gain, chosen, order)
 
 
 def noise_draws(
