@@ -85,6 +85,47 @@ def test_a_smoothers_posterior_is_reproduced_at_every_lag():
         assert np.all(error[far] < 0.05), (j, error[far].max())
 
 
+def _moments(dense: np.ndarray, lags: int) -> tuple[np.ndarray, np.ndarray]:
+    """Marginals [T, 3, 3] and lags 1..lags [T, lags, 3, 3] of a dense covariance [3T, 3T]."""
+    T = len(dense) // 3
+    blocks = dense.reshape(T, 3, T, 3).transpose(0, 2, 1, 3)
+    out = np.full((T, lags, 3, 3), np.nan)
+    for lag in range(1, lags + 1):
+        out[lag:, lag - 1] = blocks[np.arange(lag, T), np.arange(T - lag)]
+    return blocks[np.arange(T), np.arange(T)].copy(), out
+
+
+def test_a_chain_of_order_4_reproduces_a_smoothers_sampling_covariance_where_order_2_does_not():
+    """The sampling covariance P G P of a constant-velocity smoother (P its posterior, G the
+    measurements' information) has the precision P^-1 G^-1 P^-1, banded four frames either side:
+    Markov of order 4, so the chain from lags 1..4 reproduces it exactly (its linear map M M^T),
+    while the chain from lags 1 and 2 alone, as files had them, understates the variance of a
+    time average (the recording's mean position) by more than a tenth."""
+    rng = np.random.default_rng(5)
+    T = 40
+    noise = rng.normal(size=(T, 3, 3))
+    information = (noise @ np.swapaxes(noise, -1, -2) + np.eye(3)) / 0.002**2 * np.linspace(0.3, 2.0, T)[:, None, None]
+    P = smoother_posterior(information, q=1e-7)
+    G = np.zeros_like(P)
+    for t in range(T):
+        G[3 * t : 3 * t + 3, 3 * t : 3 * t + 3] = information[t]
+    dense = P @ G @ P
+    mean = np.tile(np.eye(3), (1, T)) / T  # [3, 3T]: the mean position over the recording
+    variances = {}
+    for lags in (2, 4):
+        covariance, lag_covariance = _moments(dense, lags)
+        marginal_factor = np.linalg.cholesky(covariance)[:, None, None]
+        chain = markov_chain(covariance[:, None, None], lag_covariance[:, None, None], np.ones((T, 1, 1), bool), marginal_factor)
+        assert chain.order[:, 0, 0].tolist() == list(range(lags)) + [lags] * (T - lags)
+        linear_map = chain.draw(np.eye(3 * T).reshape(3 * T, T, 1, 1, 3)).reshape(3 * T, 3 * T).T
+        drawn = linear_map @ linear_map.T
+        variances[lags] = np.trace(mean @ drawn @ mean.T)
+        if lags == 4:
+            assert np.allclose(drawn, dense, rtol=0, atol=1e-8 * np.max(np.diag(dense)))
+    true = np.trace(mean @ dense @ mean.T)
+    assert variances[2] < 0.9 * true and variances[4] == pytest.approx(true, rel=1e-6), (variances, true)
+
+
 def _stationary_moments(T: int, J: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """Marginals [T, 1, J, 3, 3] and lags [T, 1, J, 2, 3, 3] of a smoother with equal
     measurements, for chain-structure tests."""
