@@ -14,8 +14,27 @@ import numpy as np
 from .skeleton import NUM_JOINTS
 
 HAND_SIDES = ("left", "right")
-# The lags (rows back) of Poses.lag_covariance's cross-covariances.
+# The lags (rows back) of Poses.lag_covariance's cross-covariances that every producer gives at
+# least (incremental and the posterior give just these); a lag covariance may carry more.
 COVARIANCE_LAGS = (1, 2)
+# The most lags a lag covariance carries (lags 1..L, 2 <= L <= 8, L its shape[-3]): batch's debiased
+# kind gives 4, as a Markov chain of order 2 understates its error's time averages.
+MAX_COVARIANCE_LAGS = 8
+
+
+def lag_shape_error(shape: tuple, leading: tuple) -> str | None:
+    """None if ``shape`` is a lag covariance's, leading + (L, 3, 3) with 2 <= L <= MAX_COVARIANCE_LAGS
+    (leading: (T, H, 21), (H, 21) or (21,)); else the shape it should have, for an error message
+    ("shape [T, H, 21, 2, 3, 3] = (...) (L lags, 2 <= L <= 8), got (...)")."""
+    shape, leading = tuple(shape), tuple(leading)
+    lo, hi = len(COVARIANCE_LAGS), MAX_COVARIANCE_LAGS
+    names = ", ".join(("T", "H", "21")[-len(leading) :])
+    if len(shape) == len(leading) + 3 and shape[: len(leading)] == leading and shape[-2:] == (3, 3):
+        if lo <= shape[-3] <= hi:
+            return None
+        return f"{lo} to {hi} lags: shape [{names}, L, 3, 3] with {lo} <= L <= {hi}, got {shape}"
+    L = shape[-3] if len(shape) == len(leading) + 3 and lo <= shape[-3] <= hi else lo
+    return f"shape [{names}, {L}, 3, 3] = {leading + (L, 3, 3)} (L lags, {lo} <= L <= {hi}), got {shape}"
 
 
 @dataclass(frozen=True, order=True)
@@ -229,9 +248,9 @@ class FramePoses:
     this frame (a numerical failure, not a missing hand): not valid, and their track restarts.
     single_view: [H] bool, the hands of validity class single_view (see :class:`Poses`); None
     reads as none.
-    lag_covariance: [H, 21, 2, 3, 3] this frame's row of :attr:`Poses.lag_covariance` (m^2), or
-    None: each joint's cross-covariance with itself 1 and 2 rows earlier in the sequence the
-    frame belongs to, so it means something only beside those rows (a batch result sent frame by
+    lag_covariance: [H, 21, L, 3, 3] this frame's row of :attr:`Poses.lag_covariance` (m^2), or
+    None: L lags (2 to 8), lag l at index l - 1: each joint's cross-covariance with itself 1 to L
+    rows earlier in the sequence the frame belongs to, so it means something only beside those rows (a batch result sent frame by
     frame, as the service's Smooth does, or a stream's frames in the order they were added).
     smoothing_bias: [H, 21, 3] this frame's row of :attr:`Poses.smoothing_bias` (m), or None.
     """
@@ -260,15 +279,16 @@ class Poses:
     as their covariance says). None reads as all False: every valid joint of the ordinary class.
 
     covariance: [T, H, 21, 3, 3] each joint's marginal covariance (m^2) or None.
-    lag_covariance: [T, H, 21, 2, 3, 3] or None: [t, h, j, l - 1] = Cov(x_t, x_{t-l}) =
-    E[e_t e_{t-l}^T] of joint j of hand h, e the estimate's error, for l = 1, 2 rows before
-    (the estimator's time steps; m^2), NaN where row t - l lacks the hand or t - l < 0. With
+    lag_covariance: [T, H, 21, L, 3, 3] or None: L lags (2 to 8, L = shape[-3]), lag l at index
+    l - 1: [t, h, j, l - 1] = Cov(x_t, x_{t-l}) = E[e_t e_{t-l}^T] of joint j of hand h, e the
+    estimate's error, for l = 1, ..., L rows before (the estimator's time steps; m^2), NaN where row t - l lacks the hand or t - l < 0. With
     ``covariance`` it gives each joint's error as a process in time (its correlation from frame
     to frame). Batch computes it with its covariances (``compute_covariance``, from the same
     banded inverse), incremental too (each frame's at its emission, stream_covariance.py); the
-    DLT methods do not (None), nor do files without it.
+    DLT methods do not (None), nor do files without it. Incremental and the posterior give 2 lags
+    (COVARIANCE_LAGS), batch's debiased kind 4.
     :meth:`frame` gives each frame its row and :meth:`from_frames` stacks the rows back when every
-    frame has one (as ``covariance``): a row refers to the rows before it, so the frames must be
+    frame has one (as ``covariance``; frames of different L: ValueError): a row refers to the rows before it, so the frames must be
     the whole sequence, in order.
 
     smoothing_bias: [T, H, 21, 3] or None: batch's estimate of its own smoothing bias, b ~
@@ -314,9 +334,9 @@ class Poses:
             raise ValueError(f"single_view must have shape [T, H] = {(T, H)}, got {self.single_view.shape}")
         if self.lag_covariance is not None:
             self.lag_covariance = np.asarray(self.lag_covariance, dtype=np.float64)
-            expected = (T, H, NUM_JOINTS, len(COVARIANCE_LAGS), 3, 3)
-            if self.lag_covariance.shape != expected:
-                raise ValueError(f"lag_covariance must have shape [T, H, 21, 2, 3, 3] = {expected}, got {self.lag_covariance.shape}")
+            message = lag_shape_error(self.lag_covariance.shape, (T, H, NUM_JOINTS))
+            if message:
+                raise ValueError(f"lag_covariance must have {message}")
         if self.smoothing_bias is not None:
             self.smoothing_bias = np.array(self.smoothing_bias, dtype=np.float64)  # a copy: NaN is written below
             if self.smoothing_bias.shape != self.joints.shape:
@@ -357,6 +377,9 @@ class Poses:
             covariance = np.stack([f.covariance for f in frames])
         lag_covariance = None
         if frames and all(f.lag_covariance is not None for f in frames):
+            counts = sorted({np.shape(f.lag_covariance)[-3] for f in frames})
+            if len(counts) > 1:
+                raise ValueError(f"frames' lag_covariance have different numbers of lags L: {counts}")
             lag_covariance = np.stack([f.lag_covariance for f in frames])
         smoothing_bias = None
         if frames and all(f.smoothing_bias is not None for f in frames):
