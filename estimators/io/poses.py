@@ -20,7 +20,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from ..skeleton import JOINT_NAMES, NUM_JOINTS
-from ..types import COVARIANCE_LAGS, FramePoses, HandSlot, Poses
+from ..types import COVARIANCE_LAGS, MAX_COVARIANCE_LAGS, FramePoses, HandSlot, Poses, lag_shape_error
 from .atomic import atomic_open, atomic_path
 from .npz import NpzArrays
 from .records import (
@@ -204,10 +204,11 @@ def poses_jsonl_line(frame: FramePoses) -> str:
 
 
 def _lag_matrices(lags: np.ndarray) -> list | None:
-    """One joint's lag covariances [2, 3, 3] as the JSON file writes them: a 3x3 nested list per
-    lag (null where not finite), or null where neither is."""
+    """One joint's lag covariances [L, 3, 3] as the JSON file writes them: a 3x3 nested list per
+    lag (null where not finite), or, with 2 lags, null where none is (with more, L nulls: a
+    reader takes L from the lists)."""
     matrices = [[_round_significant(row, _COV_SIGNIFICANT) for row in m.tolist()] if np.all(np.isfinite(m)) else None for m in lags]
-    return None if all(m is None for m in matrices) else matrices
+    return None if len(matrices) == len(COVARIANCE_LAGS) and all(m is None for m in matrices) else matrices
 
 
 def _write_npz(poses: Poses, path: Path) -> None:
@@ -383,8 +384,13 @@ def _check_covariance(where: Where, field: str, m: Any) -> None:
 
 
 def _check_lag_covariance(where: Where, field: str, lags: Any) -> None:
-    if not (type(lags) is list and len(lags) == len(COVARIANCE_LAGS)):
-        raise where.expected(field, f"a list of {len(COVARIANCE_LAGS)} 3x3 matrices or nulls (lags {COVARIANCE_LAGS}), or null", lags)
+    """One joint's lag covariances: a list of L 3x3 matrices or nulls (lags 1 to L), 2 <= L <= 8."""
+    if not (type(lags) is list and len(COVARIANCE_LAGS) <= len(lags) <= MAX_COVARIANCE_LAGS):
+        expected = (
+            f"a list of {len(COVARIANCE_LAGS)} 3x3 matrices or nulls (lags {COVARIANCE_LAGS}), or of L (lags 1 to L, "
+            f"L <= {MAX_COVARIANCE_LAGS}), or null"
+        )
+        raise where.expected(field, expected, lags)
     for k, m in enumerate(lags):
         if m is not None:
             _check_covariance(where, f"{field}[{k}]", m)
@@ -408,7 +414,7 @@ def _joint_fields(where: Where, field: str, entry: dict) -> tuple[list, list, li
         per_joint(where, f"{field}.covariance", cov, expected, _check_covariance)
     lags = entry.get("lag_covariance")
     if lags is not None:
-        expected = f"a list of {NUM_JOINTS} lists of {len(COVARIANCE_LAGS)} 3x3 matrices (or nulls)"
+        expected = f"a list of {NUM_JOINTS} lists of {len(COVARIANCE_LAGS)} 3x3 matrices (or of L, L <= {MAX_COVARIANCE_LAGS}; or nulls)"
         per_joint(where, f"{field}.lag_covariance", lags, expected, _check_lag_covariance)
     bias = entry.get("smoothing_bias")
     if bias is not None:
@@ -436,6 +442,7 @@ def _read_jsonl(path: Path) -> Poses:
     persons: dict[tuple[str, int], tuple[int | None, int]] = {}  # (side, track) -> (person, first line)
     single_view_entries: list[tuple[int, HandSlot]] = []
     bias_line: dict[bool, int] = {}  # with a smoothing bias or not -> the first hand's line
+    lag_count: tuple[int, int] | None = None  # (L, line) of the file's first joint with lag covariances
     previous = None
     for where, obj in json_lines(path):
         frame = frame_number(where, obj, previous)
@@ -469,6 +476,7 @@ def _read_jsonl(path: Path) -> Poses:
                     f"got {slot.person}: a hand keeps its person throughout the file",
                 )
             fields = _joint_fields(where, field, entry)
+            lag_count = _same_lag_count(where, f"{field}.lag_covariance", fields[4], lag_count)
             # A bias for some hands only would leave valid joints without one (no debiased estimate).
             with_bias = fields[-1] is not None
             if (not with_bias) in bias_line:
@@ -492,7 +500,8 @@ def _read_jsonl(path: Path) -> Poses:
     any_covariance = any(cov is not None for *_, cov, _, _ in entries)
     cov_arr = np.full((T, H, NUM_JOINTS, 3, 3), np.nan) if any_covariance else None
     any_lags = any(lags is not None for *_, lags, _ in entries)
-    lag_arr = np.full((T, H, NUM_JOINTS, len(COVARIANCE_LAGS), 3, 3), np.nan) if any_lags else None
+    L = len(COVARIANCE_LAGS) if lag_count is None else lag_count[0]  # every joint null: 2 lags
+    lag_arr = np.full((T, H, NUM_JOINTS, L, 3, 3), np.nan) if any_lags else None
     bias_arr = np.full((T, H, NUM_JOINTS, 3), np.nan) if True in bias_line else None
     for t, slot, joints, views, reproj, cov, lags, bias in entries:
         h = index[slot]
@@ -530,6 +539,24 @@ def _read_jsonl(path: Path) -> Poses:
     )
 
 
+def _same_lag_count(where: Where, field: str, lags: list | None, first: tuple[int, int] | None) -> tuple[int, int] | None:
+    """(L, line) of the file's lag covariances: ``first``, or this hand's L if it is the first to
+    give one; a joint with another L than the first's is refused (a file has one L)."""
+    for j, joint in enumerate(lags or ()):
+        if joint is None:
+            continue
+        if first is None:
+            first = (len(joint), where.lineno)
+        elif len(joint) != first[0]:
+            L, line = first
+            raise where.error(
+                f"{field}[{j}]",
+                f"expected a list of {L} 3x3 matrices or nulls (lags 1 to {L}, as at line {line}: a file's lag covariances "
+                f"all have the same lags), got {len(joint)}",
+            )
+    return first
+
+
 def _validity(where: Where, field: str, entry: dict) -> str:
     """A hand object's validity class: its optional "validity", MULTI_VIEW where absent."""
     validity = entry.get("validity", MULTI_VIEW)
@@ -549,7 +576,11 @@ def _read_npz(path: Path) -> Poses:
     views = npz.get("views", "iu", shape=(T, H, NUM_JOINTS)).astype(np.int64)
     reproj = npz.get("reprojection_error", "fiu", shape=(T, H, NUM_JOINTS)).astype(np.float64)
     cov = npz.get("covariance", "fiu", shape=(T, H, NUM_JOINTS, 3, 3), required=False)
-    lags = npz.get("lag_covariance", "fiu", shape=(T, H, NUM_JOINTS, len(COVARIANCE_LAGS), 3, 3), required=False)
+    lags = npz.get("lag_covariance", "fiu", required=False)
+    if lags is not None and lag_shape_error(lags.shape, (T, H, NUM_JOINTS)):
+        L = lags.shape[3] if lags.ndim == 6 and len(COVARIANCE_LAGS) <= lags.shape[3] <= MAX_COVARIANCE_LAGS else len(COVARIANCE_LAGS)
+        message = f"expected shape {(T, H, NUM_JOINTS, L, 3, 3)}, got {lags.shape} ([T, H, 21, L, 3, 3]: L lags, {len(COVARIANCE_LAGS)} <= L <= {MAX_COVARIANCE_LAGS})"
+        raise npz.error("lag_covariance", message)
     single_view = npz.get("single_view", "b", shape=(T, H), required=False)
     bias = npz.get("smoothing_bias", "fiu", shape=(T, H, NUM_JOINTS, 3), required=False)
     if not np.all(np.isfinite(joints[valid])):

@@ -237,14 +237,14 @@ def test_a_hand_keeps_its_person(tmp_path):
         read_poses(write_lines(tmp_path / "q.jsonl", [frame(0, -2)]))
 
 
-def _with_lag_covariance(poses: Poses, seed=2) -> Poses:
-    """The poses with random lag covariances, NaN where their earlier row is before the first
-    or lacks the hand (as batch writes them)."""
+def _with_lag_covariance(poses: Poses, seed=2, count=2) -> Poses:
+    """The poses with random lag covariances of lags 1 to ``count``, NaN where their earlier row
+    is before the first or lacks the hand (as batch writes them)."""
     rng = np.random.default_rng(seed)
     T, H = poses.valid.shape[:2]
-    lags = rng.normal(0, 1e-6, size=(T, H, NUM_JOINTS, 2, 3, 3))
+    lags = rng.normal(0, 1e-6, size=(T, H, NUM_JOINTS, count, 3, 3))
     present = poses.valid.any(axis=-1)
-    for index, lag in enumerate((1, 2)):
+    for index, lag in enumerate(range(1, count + 1)):
         lags[:lag, :, :, index] = np.nan
         lags[lag:, :, :, index][~present[:-lag]] = np.nan
     poses.lag_covariance = lags
@@ -291,6 +291,85 @@ def test_poses_refuse_lag_covariance_of_a_wrong_shape():
     with pytest.raises(ValueError, match=r"lag_covariance must have shape \[T, H, 21, 2, 3, 3\] = \(4, 3, 21, 2, 3, 3\)"):
         Poses(poses.frames, poses.times, poses.joints, poses.valid, poses.views, poses.reprojection_error, poses.hands,
               lag_covariance=np.zeros((4, 3, 21, 3, 3)))  # fmt: skip
+
+
+@pytest.mark.parametrize("suffix", [".jsonl", ".npz"])
+def test_poses_of_four_lags_round_trip(tmp_path, suffix):
+    """A lag covariance of 4 lags (batch's debiased kind) comes back with its 4 lags from both
+    files, NaN where it was NaN (lag 4 of the first 4 rows, and wherever the earlier row lacks the
+    hand), and a file of one frame (every lag NaN) still reads as 4 lags."""
+    poses = _with_lag_covariance(make_poses(T=6), count=4)
+    lags = poses.lag_covariance
+    assert np.isfinite(lags[:, :, :, 3]).any() and np.isnan(lags[:, :, :, 3]).any()
+    path = tmp_path / f"poses{suffix}"
+    write_poses(poses, path)
+    back = read_poses(path)
+    assert back.lag_covariance.shape == (6, 3, NUM_JOINTS, 4, 3, 3)
+    v = poses.valid
+    if suffix == ".npz":
+        np.testing.assert_array_equal(back.lag_covariance, lags)
+    else:
+        np.testing.assert_allclose(back.lag_covariance[v], lags[v], rtol=1e-7, atol=1e-15, equal_nan=True)
+        assert np.array_equal(np.isnan(back.lag_covariance[v]), np.isnan(lags[v]))
+        assert np.isnan(back.lag_covariance[~v]).all()
+        hands = [json.loads(line)["hands"] for line in path.read_text().splitlines()]
+        j = int(np.flatnonzero(v[0, 0])[0])
+        assert hands[0][0]["lag_covariance"][j] == [None] * 4  # no earlier row: 4 nulls, so that L reads back
+    first = Poses.from_frames([poses.frame(0)])
+    write_poses(first, path)
+    assert np.isnan(read_poses(path).lag_covariance).all() and read_poses(path).lag_covariance.shape[3] == 4
+
+
+def test_poses_lag_covariance_of_mixed_lags_is_refused(tmp_path):
+    """A file's lines give one number of lags: a later line with 4 where the first had 2 is
+    refused, the message naming the line, the joint and the lags expected."""
+    two, four = ([[[1e-6, 0, 0], [0, 1e-6, 0], [0, 0, 1e-6]]] * n for n in (2, 4))
+    first = _pose_frame(lag_covariance=[None] * 3 + [two] + [None] * 17)
+    first["frame"], first["time"] = 0, 0.0
+    path = write_lines(tmp_path / "poses.jsonl", [first, _pose_frame(lag_covariance=[None] * 5 + [four] + [None] * 15)])
+    with pytest.raises(FormatError) as info:
+        read_poses(path)
+    message = str(info.value)
+    assert message.startswith(f"{path} line 2: hands[0].lag_covariance[5]: expected a list of 2 3x3 matrices or nulls")
+    assert "as at line 1" in message and message.endswith("got 4") and "\n" not in message
+    # Within a line too, and the other way round.
+    path = write_lines(tmp_path / "poses.jsonl", [{"frame": 0, "time": 0.0, "hands": []}, _pose_frame(lag_covariance=[four] + [two] + [None] * 19)])
+    with pytest.raises(FormatError, match=r"line 2: hands\[0\]\.lag_covariance\[1\]: expected a list of 4 3x3 matrices .*as at line 2.*got 2$"):
+        read_poses(path)
+    path = write_lines(tmp_path / "poses.jsonl", [first, _pose_frame(lag_covariance=[None] * 5 + [two] + [None] * 15)])
+    assert read_poses(path).lag_covariance.shape[3] == 2  # the same lags: read
+
+
+@pytest.mark.parametrize("count", [1, 9])
+def test_lag_counts_outside_2_to_8_are_refused(tmp_path, count):
+    """Poses, FramePoses' stacking and both readers take 2 to 8 lags, no fewer, no more."""
+    poses = make_poses()
+    with pytest.raises(ValueError, match=rf"lag_covariance must have 2 to 8 lags: shape \[T, H, 21, L, 3, 3\] with 2 <= L <= 8, got \(4, 3, 21, {count}, 3, 3\)"):
+        dataclasses.replace(poses, lag_covariance=np.zeros((4, 3, 21, count, 3, 3)))
+    matrix = [[1e-6, 0, 0], [0, 1e-6, 0], [0, 0, 1e-6]]
+    record = _pose_frame(lag_covariance=[None] * 2 + [[matrix] * count] + [None] * 18)
+    _assert_refused_on_line_2(tmp_path, record, "hands[0].lag_covariance[2]: expected a list of 2 3x3 matrices or nulls")
+    path = tmp_path / "poses.npz"
+    write_poses(poses, path)
+    with np.load(path, allow_pickle=False) as z:
+        arrays = dict(z)
+    arrays["lag_covariance"] = np.zeros((4, 3, 21, count, 3, 3))
+    np.savez(path, **arrays)
+    with pytest.raises(FormatError, match=rf"'lag_covariance': expected shape \(4, 3, 21, 2, 3, 3\), got \(4, 3, 21, {count}, 3, 3\) \(\[T, H, 21, L, 3, 3\]: L lags, 2 <= L <= 8\)"):
+        read_poses(path)
+
+
+def test_frames_of_different_lags_do_not_stack():
+    """Poses.frame gives each frame its L lags and from_frames stacks them back; frames of
+    different L (rows of different sequences) are refused, naming the counts."""
+    poses = _with_lag_covariance(make_poses(), count=4)
+    poses = dataclasses.replace(poses)  # checked: 4 lags are a Poses' own
+    frames = list(poses)
+    assert frames[1].lag_covariance.shape == (3, NUM_JOINTS, 4, 3, 3)
+    np.testing.assert_array_equal(Poses.from_frames(frames).lag_covariance, poses.lag_covariance)
+    frames[2] = dataclasses.replace(frames[2], lag_covariance=frames[2].lag_covariance[:, :, :2])
+    with pytest.raises(ValueError, match=r"lag_covariance have different numbers of lags L: \[2, 4\]"):
+        Poses.from_frames(frames)
 
 
 def _with_smoothing_bias(poses: Poses, seed=3) -> Poses:
