@@ -317,14 +317,15 @@ def test_poses_carry_their_validity_class(hands):
     assert poses_from_proto(poses_to_proto(sent, 3), hands).single_view.tolist() == [False, True]
 
 
-def frame_with_lags(hands) -> FramePoses:
-    """Frame 3 of a batch result with covariances: the second hand's lags NaN as a hand's first
-    frame has them, the first hand's a NaN at one entry too (its value there is undefined)."""
+def frame_with_lags(hands, count=2) -> FramePoses:
+    """Frame 3 of a batch result with covariances and ``count`` lags: the second hand's lags NaN
+    as a hand's first frame has them, the first hand's a NaN at one entry too (its value there is
+    undefined)."""
     rng = np.random.default_rng(3)
     valid = np.ones((2, 21), dtype=bool)
     joints = rng.normal(size=(2, 21, 3))
     covariance = rng.normal(size=(2, 21, 3, 3))
-    lags = rng.normal(size=(2, 21, 2, 3, 3))
+    lags = rng.normal(size=(2, 21, count, 3, 3))
     lags[1], lags[0, 4, 1, 2, 0] = np.nan, np.nan
     return FramePoses(3, 0.1, joints, valid, np.ones((2, 21)), np.ones((2, 21)), tuple(hands), covariance=covariance, lag_covariance=lags)
 
@@ -404,6 +405,63 @@ def test_a_sequence_keeps_its_lag_covariances_frame_by_frame(hands):
     np.testing.assert_array_equal(poses.frame(1).lag_covariance, frames[1].lag_covariance)
     frames[2] = dataclasses.replace(frames[2], lag_covariance=None)
     assert Poses.from_frames(frames, hands).lag_covariance is None
+
+
+def test_poses_carry_four_lags_in_two_fields(hands):
+    """A lag covariance of 4 lags (batch's debiased kind): lags 1 and 2 in field 9 as before,
+    lags 3 and 4 in field 11, read back as 4 lags; 2 lags send no field 11."""
+    sent = frame_with_lags(hands, count=4)
+    sent.lag_covariance[0, 7, 3] = np.nan  # a NaN in a further lag too
+    message = poses_to_proto(sent, 3)
+    assert [(len(p.lag_covariance), len(p.further_lag_covariance)) for p in message.hands] == [(21 * 2 * 9, 21 * 2 * 9)] * 2
+    np.testing.assert_array_equal(np.reshape(message.hands[0].further_lag_covariance, (21, 2, 3, 3)), sent.lag_covariance[0, :, 2:].astype(np.float32))
+    back = poses_from_proto(pb.FramePoses.FromString(message.SerializeToString()), hands)
+    assert back.lag_covariance.shape == (2, 21, 4, 3, 3)
+    np.testing.assert_array_equal(back.lag_covariance, sent.lag_covariance.astype(np.float32))  # float32, NaN kept
+    assert [len(p.further_lag_covariance) for p in poses_to_proto(frame_with_lags(hands), 3).hands] == [0, 0]
+    assert Poses.from_frames([back, back], hands).lag_covariance.shape == (2, 2, 21, 4, 3, 3)
+
+
+def test_further_lags_are_compatible_with_the_schema_before_them(hands):
+    """A peer that ignores field 11 reads a 4-lag HandPose's lags 1 and 2 (field 9, unchanged);
+    a HandPose an older server wrote (field 9 only) reads as 2 lags."""
+    OldHandPose = schema_without("further_lag_covariance")
+    sent_frame = frame_with_lags(hands, count=4)
+    sent = poses_to_proto(sent_frame, 3)
+    old = OldHandPose.FromString(sent.hands[0].SerializeToString())
+    assert not hasattr(old, "further_lag_covariance")
+    np.testing.assert_array_equal(np.reshape(old.lag_covariance, (21, 2, 3, 3)), sent_frame.lag_covariance[0, :, :2].astype(np.float32))
+
+    back = poses_from_proto(as_an_older_server_sends(sent, OldHandPose), hands)
+    assert back.lag_covariance.shape == (2, 21, 2, 3, 3)
+    np.testing.assert_array_equal(back.lag_covariance, sent_frame.lag_covariance[:, :, :2].astype(np.float32))
+    np.testing.assert_array_equal(back.covariance, poses_from_proto(sent, hands).covariance)
+
+
+def _refused_field(message, hands) -> tuple[list[str], str]:
+    """The fields poses_from_proto names refusing ``message``, and its message."""
+    with pytest.raises(InvalidFields) as refused:
+        poses_from_proto(message, hands)
+    return [v.field for v in refused.value.violations], str(refused.value)
+
+
+def test_further_lags_of_the_wrong_size_or_alone_are_named(hands):
+    message = poses_to_proto(frame_with_lags(hands, count=4), 3)
+    del message.hands[1].further_lag_covariance[-9:]  # not whole lags
+    fields, text = _refused_field(message, hands)
+    assert fields == ["hands[1].further_lag_covariance"] and "multiple of 189 values" in text and "got 369" in text
+    message = poses_to_proto(frame_with_lags(hands, count=9), 3)  # 7 further lags: one too many
+    fields, text = _refused_field(message, hands)
+    assert fields == ["hands[0].further_lag_covariance"] and "at most 1134" in text and "got 1323" in text
+    assert poses_from_proto(poses_to_proto(frame_with_lags(hands, count=8), 3), hands).lag_covariance.shape[2] == 8
+    message = poses_to_proto(frame_with_lags(hands, count=4), 3)
+    del message.hands[0].lag_covariance[:]  # field 11 without field 9
+    fields, text = _refused_field(message, hands)
+    assert fields == ["hands[0].further_lag_covariance"] and "must come with lag_covariance" in text
+    message = poses_to_proto(frame_with_lags(hands, count=4), 3)
+    del message.hands[1].further_lag_covariance[:]  # the second hand of 2 lags, the first of 4
+    fields, text = _refused_field(message, hands)
+    assert fields == ["hands[1].further_lag_covariance"] and "4 in all" in text and "got 2" in text
 
 
 def frame_with_bias(hands) -> FramePoses:

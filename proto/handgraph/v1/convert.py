@@ -31,7 +31,7 @@ from handgraph.estimators.association import FrameObservations, ViewHands
 from handgraph.estimators.config import ConfigError, EstimatorConfig
 from handgraph.estimators.kinematics import Kinematics, KinematicsConfig, MetricRow
 from handgraph.estimators.skeleton import NUM_JOINTS
-from handgraph.estimators.types import COVARIANCE_LAGS, Detections, FrameDetections, FramePoses, HandSlot
+from handgraph.estimators.types import COVARIANCE_LAGS, MAX_COVARIANCE_LAGS, Detections, FrameDetections, FramePoses, HandSlot
 
 from . import handgraph_pb2 as pb
 
@@ -552,8 +552,10 @@ def poses_to_proto(poses: FramePoses, sequence: int) -> pb.FramePoses:
         )
         if poses.covariance is not None:
             hand.covariance.extend(np.asarray(poses.covariance[h], dtype=np.float64).ravel().tolist())
-        if poses.lag_covariance is not None:
-            hand.lag_covariance.extend(np.asarray(poses.lag_covariance[h], dtype=np.float64).ravel().tolist())
+        if poses.lag_covariance is not None:  # lags 1 and 2 in field 9, any further ones in field 11
+            lags = np.asarray(poses.lag_covariance[h], dtype=np.float64)
+            hand.lag_covariance.extend(lags[:, : len(COVARIANCE_LAGS)].ravel().tolist())
+            hand.further_lag_covariance.extend(lags[:, len(COVARIANCE_LAGS) :].ravel().tolist())
         if poses.smoothing_bias is not None:
             hand.smoothing_bias.extend(np.asarray(poses.smoothing_bias[h], dtype=np.float64).ravel().tolist())
         message.hands.append(hand)
@@ -593,11 +595,18 @@ def poses_from_proto(message: pb.FramePoses, hands: tuple[HandSlot, ...] | None)
             if covariance is None:
                 covariance = np.full((H, NUM_JOINTS, 3, 3), np.nan)
             covariance[h] = np.asarray(hand.covariance, dtype=np.float64).reshape(NUM_JOINTS, 3, 3)
-        # A message from before the field (or without lags) has none: None, as a file without them.
-        if len(hand.lag_covariance):
-            if lag_covariance is None:
-                lag_covariance = np.full((H, *LAG_COVARIANCE_SHAPE), np.nan)
-            lag_covariance[h] = _shaped(hand.lag_covariance, LAG_COVARIANCE_SHAPE, f"hands[{i}].lag_covariance")
+        # A message from before the field (or without lags) has none: None, as a file without them;
+        # one from before field 11 (or of 2 lags) has lags 1 and 2 only.
+        if len(hand.lag_covariance) or len(hand.further_lag_covariance):
+            lags = _lag_covariance(hand, f"hands[{i}]")
+            if lag_covariance is None:  # the frame's L: its first hand's
+                lag_covariance = np.full((H, NUM_JOINTS, lags.shape[1], 3, 3), np.nan)
+            elif lags.shape[1] != lag_covariance.shape[2]:
+                raise InvalidFields.of(
+                    f"hands[{i}].further_lag_covariance",
+                    f"must give the frame's every hand the same lags: {lag_covariance.shape[2]} in all, as its first hand's, got {lags.shape[1]}",
+                )
+            lag_covariance[h] = lags
         if len(hand.smoothing_bias):  # likewise: absent before field 10, and for every kind but "debiased"
             if smoothing_bias is None:
                 smoothing_bias = np.full((H, NUM_JOINTS, 3), np.nan)
@@ -618,8 +627,31 @@ def poses_from_proto(message: pb.FramePoses, hands: tuple[HandSlot, ...] | None)
     )
 
 
-# One hand's lag covariances on the wire: [21, 2, 3, 3], the lags of COVARIANCE_LAGS.
+# One hand's lag covariances on the wire: [21, 2, 3, 3], the lags of COVARIANCE_LAGS, in field 9;
+# the further lags 3..L, [21, L - 2, 3, 3], in field 11 (none where L = 2).
 LAG_COVARIANCE_SHAPE = (NUM_JOINTS, len(COVARIANCE_LAGS), 3, 3)
+MAX_FURTHER_LAGS = MAX_COVARIANCE_LAGS - len(COVARIANCE_LAGS)
+
+
+def _lag_covariance(hand: pb.HandPose, field: str) -> np.ndarray:
+    """A HandPose's lag covariances [21, L, 3, 3]: field 9's lags 1 and 2, then field 11's
+    further lags (L - 2 of 21 3x3 matrices each, at most MAX_FURTHER_LAGS); InvalidFields naming
+    the hand's field when field 11 comes without field 9 or has a length that is not lags'."""
+    further = hand.further_lag_covariance
+    if len(further) and not len(hand.lag_covariance):
+        raise InvalidFields.of(f"{field}.further_lag_covariance", "must come with lag_covariance (lags 1 and 2), which is absent")
+    first = _shaped(hand.lag_covariance, LAG_COVARIANCE_SHAPE, f"{field}.lag_covariance")
+    per_lag = NUM_JOINTS * 9
+    count = len(further) // per_lag
+    if len(further) % per_lag or count > MAX_FURTHER_LAGS:
+        raise InvalidFields.of(
+            f"{field}.further_lag_covariance",
+            f"must have a multiple of {per_lag} values ([21, L - 2, 3, 3], lags 3 to L, L <= {MAX_COVARIANCE_LAGS}: "
+            f"at most {MAX_FURTHER_LAGS * per_lag}), got {len(further)}",
+        )
+    if not count:
+        return first
+    return np.concatenate([first, _shaped(further, (NUM_JOINTS, count, 3, 3), f"{field}.further_lag_covariance")], axis=1)
 
 
 def _shaped(values, shape: tuple[int, ...], field: str) -> np.ndarray:

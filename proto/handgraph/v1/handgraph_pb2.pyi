@@ -133,7 +133,7 @@ class Frame(_message.Message):
     def __init__(self, sequence: _Optional[int] = ..., frame: _Optional[int] = ..., time: _Optional[float] = ..., views: _Optional[_Iterable[_Union[CameraView, _Mapping]]] = ...) -> None: ...
 
 class HandPose(_message.Message):
-    __slots__ = ("hand", "joints", "valid", "views", "reprojection_error", "covariance", "slot", "single_view", "lag_covariance", "smoothing_bias")
+    __slots__ = ("hand", "joints", "valid", "views", "reprojection_error", "covariance", "slot", "single_view", "lag_covariance", "smoothing_bias", "further_lag_covariance")
     HAND_FIELD_NUMBER: _ClassVar[int]
     JOINTS_FIELD_NUMBER: _ClassVar[int]
     VALID_FIELD_NUMBER: _ClassVar[int]
@@ -144,6 +144,7 @@ class HandPose(_message.Message):
     SINGLE_VIEW_FIELD_NUMBER: _ClassVar[int]
     LAG_COVARIANCE_FIELD_NUMBER: _ClassVar[int]
     SMOOTHING_BIAS_FIELD_NUMBER: _ClassVar[int]
+    FURTHER_LAG_COVARIANCE_FIELD_NUMBER: _ClassVar[int]
     hand: int
     joints: _containers.RepeatedScalarFieldContainer[float]
     valid: _containers.RepeatedScalarFieldContainer[bool]
@@ -154,7 +155,8 @@ class HandPose(_message.Message):
     single_view: bool
     lag_covariance: _containers.RepeatedScalarFieldContainer[float]
     smoothing_bias: _containers.RepeatedScalarFieldContainer[float]
-    def __init__(self, hand: _Optional[int] = ..., joints: _Optional[_Iterable[float]] = ..., valid: _Optional[_Iterable[bool]] = ..., views: _Optional[_Iterable[int]] = ..., reprojection_error: _Optional[_Iterable[float]] = ..., covariance: _Optional[_Iterable[float]] = ..., slot: _Optional[_Union[HandSlot, _Mapping]] = ..., single_view: _Optional[bool] = ..., lag_covariance: _Optional[_Iterable[float]] = ..., smoothing_bias: _Optional[_Iterable[float]] = ...) -> None: ...
+    further_lag_covariance: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, hand: _Optional[int] = ..., joints: _Optional[_Iterable[float]] = ..., valid: _Optional[_Iterable[bool]] = ..., views: _Optional[_Iterable[int]] = ..., reprojection_error: _Optional[_Iterable[float]] = ..., covariance: _Optional[_Iterable[float]] = ..., slot: _Optional[_Union[HandSlot, _Mapping]] = ..., single_view: _Optional[bool] = ..., lag_covariance: _Optional[_Iterable[float]] = ..., smoothing_bias: _Optional[_Iterable[float]] = ..., further_lag_covariance: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class FramePoses(_message.Message):
     __slots__ = ("sequence", "frame", "time", "hands", "solver_failed_hands", "solver_failed_slots")
