@@ -56,7 +56,6 @@ from handgraph.v1 import handgraph_pb2 as pb
 from handgraph.v1 import handgraph_pb2_grpc as pb_grpc
 from handgraph.v1.convert import (
     DEFAULT_HANDS,
-    LAG_COVARIANCE_SHAPE,
     KinematicsSpan,
     config_to_struct,
     frame_to_proto,
@@ -414,16 +413,24 @@ class RemoteSession:
 
 
 # The uncertainty fields a Smooth result may carry (with the smoothing bias, which says what the
-# covariances are those of), with one hand's shape of each. The wire carries them with each hand
-# sent, so a frame without a valid hand has none: it gets NaN ones where other frames have them,
-# so that the sequence keeps them (Poses.from_frames drops a field that a frame lacks).
-_UNCERTAINTY = {"covariance": (NUM_JOINTS, 3, 3), "lag_covariance": LAG_COVARIANCE_SHAPE, "smoothing_bias": (NUM_JOINTS, 3)}
+# covariances are those of). The wire carries them with each hand sent, so a frame without a valid
+# hand has none: it gets NaN ones where other frames have them, so that the sequence keeps them
+# (Poses.from_frames drops a field that a frame lacks), of the first frame's shape that has them
+# (the lag covariances' [21, L, 3, 3], L that of the result's).
+_UNCERTAINTY = ("covariance", "lag_covariance", "smoothing_bias")
+
+
+def _hand_shape(frames: list[FramePoses], name: str) -> tuple[int, ...] | None:
+    """One hand's shape of the field ``name`` in the first of the frames that has it; None if none has."""
+    values = next((getattr(frame, name) for frame in frames if getattr(frame, name) is not None), None)
+    return None if values is None else np.shape(values)[1:]
 
 
 def _uncertainty_filled(frames: list[FramePoses]) -> list[FramePoses]:
     """The frames, each with the uncertainty fields any of them has (NaN where it had none)."""
-    for name, shape in _UNCERTAINTY.items():
-        if any(getattr(frame, name) is not None for frame in frames):
+    for name in _UNCERTAINTY:
+        shape = _hand_shape(frames, name)
+        if shape is not None:
             empty = {name: np.full((len(frames[0].hands), *shape), np.nan)}
             frames = [frame if getattr(frame, name) is not None else dataclasses.replace(frame, **empty) for frame in frames]
     return frames
@@ -439,9 +446,8 @@ def _every_hand(frames: list[FramePoses]) -> Poses:
     joints, valid = np.full((T, H, NUM_JOINTS, 3), np.nan), np.zeros((T, H, NUM_JOINTS), dtype=bool)
     views, reprojection = np.zeros((T, H, NUM_JOINTS), dtype=np.int64), np.full((T, H, NUM_JOINTS), np.nan)
     single_view = np.zeros((T, H), dtype=bool)
-    uncertainty = {
-        name: np.full((T, H, *shape), np.nan) for name, shape in _UNCERTAINTY.items() if any(getattr(f, name) is not None for f in frames)
-    }
+    shapes = {name: _hand_shape(frames, name) for name in _UNCERTAINTY}
+    uncertainty = {name: np.full((T, H, *shape), np.nan) for name, shape in shapes.items() if shape is not None}
     for t, frame in enumerate(frames):
         rows = [row[hand] for hand in frame.hands]
         joints[t, rows], valid[t, rows], views[t, rows], reprojection[t, rows] = frame.joints, frame.valid, frame.views, frame.reprojection_error

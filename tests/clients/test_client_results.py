@@ -12,9 +12,9 @@ from handgraph.v1.convert import poses_from_proto, poses_to_proto
 HANDS = (HandSlot("left"), HandSlot("right"))
 
 
-def batch_result(seed=0) -> Poses:
-    """A batch result of 4 frames with covariances, lag covariances and a smoothing bias; no
-    hand valid in frame 2 (the server sends it without hands)."""
+def batch_result(seed=0, lags=2) -> Poses:
+    """A batch result of 4 frames with covariances, lag covariances of ``lags`` lags and a
+    smoothing bias; no hand valid in frame 2 (the server sends it without hands)."""
     rng = np.random.default_rng(seed)
     T, H = 4, len(HANDS)
     valid = rng.random((T, H, 21)) > 0.2
@@ -22,7 +22,7 @@ def batch_result(seed=0) -> Poses:
     a = rng.normal(0, 1e-3, size=(T, H, 21, 3, 3))
     return Poses(
         np.arange(T), np.arange(T) / 30, rng.normal(0, 0.3, size=(T, H, 21, 3)), valid, np.full((T, H, 21), 2),
-        np.ones((T, H, 21)), HANDS, covariance=a @ np.swapaxes(a, -1, -2), lag_covariance=rng.normal(0, 1e-7, size=(T, H, 21, 2, 3, 3)),
+        np.ones((T, H, 21)), HANDS, covariance=a @ np.swapaxes(a, -1, -2), lag_covariance=rng.normal(0, 1e-7, size=(T, H, 21, lags, 3, 3)),
         smoothing_bias=rng.normal(0, 3e-3, size=(T, H, 21, 3)),
     )  # fmt: skip
 
@@ -56,3 +56,15 @@ def test_an_association_session_keeps_each_hands_smoothing_bias_under_its_row():
     np.testing.assert_array_equal(poses.smoothing_bias, float32(sent.smoothing_bias))
     plain = _every_hand(received(Poses(**{**vars(sent), "smoothing_bias": None}), None))
     assert plain.smoothing_bias is None and plain.lag_covariance is not None
+
+
+def test_a_smooth_of_four_lags_keeps_them_for_fixed_and_varying_hands():
+    """Batch's debiased kind sends 4 lags (fields 9 and 11): the client's Poses has all 4, NaN in
+    the frame sent without hands, for a session's fixed slots and an association session's."""
+    sent = batch_result(2, lags=4)
+    frames = received(sent, HANDS)
+    assert frames[0].lag_covariance.shape == (2, 21, 4, 3, 3) and frames[2].lag_covariance is None
+    for poses in (Poses.from_frames(_uncertainty_filled(frames), hands=HANDS), _every_hand(received(sent, None))):
+        assert poses.hands == HANDS and poses.lag_covariance.shape == (4, 2, 21, 4, 3, 3)
+        np.testing.assert_array_equal(poses.lag_covariance[sent.valid], float32(sent.lag_covariance[sent.valid]))
+        assert np.isnan(poses.lag_covariance[2]).all()
