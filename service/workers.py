@@ -290,8 +290,9 @@ class _Kept:
     # they were kept has none: only fixed-slot streams kept frames then, and theirs are the
     # session's.)
     hands: tuple[HandSlot, ...] = ()
-    # [H, 21, 3, 3] and [H, 21, 2, 3, 3] float32 m^2 where the config computes them (a stream's
-    # IncrementalSmoothers), else None (and in checkpoints written before they were kept)
+    # [H, 21, 3, 3] and [H, 21, L, 3, 3] float32 m^2 (L lags as the frame has them: a stream's
+    # IncrementalSmoothers give 2) where the config computes them, else None (and in checkpoints
+    # written before they were kept)
     covariance: np.ndarray | None = None
     lag_covariance: np.ndarray | None = None
     # [H, 21, 3] float32 m where the frame has one (FramePoses.smoothing_bias: batch's, which a

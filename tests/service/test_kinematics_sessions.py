@@ -311,3 +311,23 @@ def test_kept_frames_keep_a_smoothing_bias_as_sent():
     older = _as_sent(frame)
     del older.__dict__["smoothing_bias"]  # what a checkpoint pickled before the field holds
     assert pickle.loads(pickle.dumps(older)).as_frame_poses().smoothing_bias is None
+
+
+def test_kept_frames_keep_lag_covariances_of_any_lags_through_a_checkpoint():
+    """A kept frame keeps its lag covariances' own L (4 here, as batch's debiased kind gives
+    them) as the wire carried them (float32), through a checkpoint's pickle, and kept frames stack
+    back into poses of 4 lags."""
+    from handgraph.service.workers import _as_sent
+
+    rng = np.random.default_rng(6)
+    hands = (HandSlot("left"), HandSlot("right"))
+    valid = np.ones((2, 21), dtype=bool)
+    frames = []
+    for t in range(3):
+        lags = rng.normal(0, 1e-7, size=(2, 21, 4, 3, 3))
+        lags[:, :, t:] = np.nan  # row t has no row t - l for l > t
+        frames.append(FramePoses(t, t / 30, rng.normal(size=(2, 21, 3)), valid, np.ones((2, 21)), np.ones((2, 21)), hands, lag_covariance=lags))
+    kept = [pickle.loads(pickle.dumps(_as_sent(frame))) for frame in frames]
+    assert kept[2].lag_covariance.dtype == np.float32 and kept[2].lag_covariance.shape == (2, 21, 4, 3, 3)
+    poses = Poses.from_frames([k.as_frame_poses() for k in kept], hands)
+    np.testing.assert_array_equal(poses.lag_covariance, np.stack([f.lag_covariance for f in frames]).astype(np.float32).astype(np.float64))
