@@ -35,7 +35,7 @@ from .config import EstimatorConfig
 from .incremental import IncrementalSmoother, StreamNoise
 from .results import view_errors
 from .skeleton import NUM_JOINTS
-from .types import COVARIANCE_LAGS, Detections, FrameDetections, FramePoses, HandSlot, Poses
+from .types import Detections, FrameDetections, FramePoses, HandSlot, Poses
 
 CHECKPOINT_VERSION = 2  # 2: the stream's noise estimates, shared by its hands
 # One-hand smoothers started on the same frame would re-root on the same frame; each starts its
@@ -322,7 +322,7 @@ def _combine(frame: int, time: float, hands: Sequence[tuple[HandSlot, FramePoses
     if all(p.covariance is not None for p in poses):
         covariance = np.concatenate([p.covariance for p in poses])
     if all(p.lag_covariance is not None for p in poses):  # each hand's smoother's own: its lags are its track's
-        lag_covariance = np.concatenate([p.lag_covariance for p in poses])
+        lag_covariance = np.concatenate(_same_lags([p.lag_covariance for p in poses], f"frame {frame}'s hands"))
     if all(p.smoothing_bias is not None for p in poses):
         smoothing_bias = np.concatenate([p.smoothing_bias for p in poses])
     return FramePoses(
@@ -338,6 +338,15 @@ def _combine(frame: int, time: float, hands: Sequence[tuple[HandSlot, FramePoses
         lag_covariance=lag_covariance,
         smoothing_bias=smoothing_bias,
     )
+
+
+def _same_lags(lags: list[np.ndarray], what: str) -> list[np.ndarray]:
+    """Lag covariances [.., 21, L, 3, 3] to stack, all of one L (ValueError naming ``what`` and
+    their L where they differ)."""
+    counts = sorted({np.shape(a)[-3] for a in lags})
+    if len(counts) > 1:
+        raise ValueError(f"{what} have lag covariances of different numbers of lags L: {counts}")
+    return lags
 
 
 def stream_recording(
@@ -376,7 +385,8 @@ def poses_by_track(frames: Sequence[FramePoses]) -> Poses:
     if with_hands and all(f.covariance is not None for f in with_hands):
         covariance = np.full((T, K, NUM_JOINTS, 3, 3), np.nan)
         if all(f.lag_covariance is not None for f in with_hands):
-            lag_covariance = np.full((T, K, NUM_JOINTS, len(COVARIANCE_LAGS), 3, 3), np.nan)
+            L = _same_lags([f.lag_covariance for f in with_hands], "the frames")[0].shape[-3]
+            lag_covariance = np.full((T, K, NUM_JOINTS, L, 3, 3), np.nan)
     if with_hands and all(f.smoothing_bias is not None for f in with_hands):
         smoothing_bias = np.full((T, K, NUM_JOINTS, 3), np.nan)
     for t, f in enumerate(frames):

@@ -106,6 +106,37 @@ def test_an_association_stream_carries_each_tracks_smoothing_bias():
     assert poses_by_track([dataclasses.replace(f, smoothing_bias=None) for f in frames]).smoothing_bias is None
 
 
+def _with_lags(estimate: FramePoses, count: int, seed: int) -> FramePoses:
+    """The one-hand estimate with covariances and lag covariances of ``count`` lags."""
+    rng = np.random.default_rng(seed)
+    a = rng.normal(0, 1e-3, size=(1, 21, 3, 3))
+    lags = rng.normal(0, 1e-7, size=(1, 21, count, 3, 3))
+    return dataclasses.replace(estimate, covariance=a @ np.swapaxes(a, -1, -2), lag_covariance=lags)
+
+
+def test_an_association_stream_carries_each_tracks_lag_covariances_of_4_lags():
+    """_combine stacks one-hand estimates' lag covariances of 4 lags under their slots and
+    poses_by_track lays them out per track with their 4 lags (NaN where a track has no hand);
+    hands or frames of different L are refused, naming the numbers of lags."""
+    left, right = HandSlot("left", 7, person=3), HandSlot("right", 9, person=3)
+    hands = {0: [(left, 0), (right, 1)], 1: [(right, 2)], 2: []}  # frame -> (slot, seed)
+    estimates = {t: [(slot, _with_lags(_one_hand_estimate(slot, t, seed), 4, seed)) for slot, seed in these] for t, these in hands.items()}
+    frames = [_combine(t, t / 30, estimates[t]) for t in hands]
+    assert frames[0].lag_covariance.shape == (2, 21, 4, 3, 3)
+    np.testing.assert_array_equal(frames[0].lag_covariance, np.concatenate([p.lag_covariance for _, p in estimates[0]]))
+    tracks = poses_by_track(frames)
+    assert tracks.lag_covariance.shape == (3, 2, 21, 4, 3, 3)
+    np.testing.assert_array_equal(tracks.lag_covariance[0], frames[0].lag_covariance)
+    np.testing.assert_array_equal(tracks.lag_covariance[1, 1], estimates[1][0][1].lag_covariance[0])
+    assert np.isnan(tracks.lag_covariance[1, 0]).all() and np.isnan(tracks.lag_covariance[2]).all()
+
+    two = _with_lags(_one_hand_estimate(left, 1, 5), 2, 5)
+    with pytest.raises(ValueError, match=r"frame 1's hands have lag covariances of different numbers of lags L: \[2, 4\]"):
+        _combine(1, 1 / 30, [(right, estimates[1][0][1]), (left, two)])
+    with pytest.raises(ValueError, match=r"the frames have lag covariances of different numbers of lags L: \[2, 4\]"):
+        poses_by_track([frames[0], _combine(1, 1 / 30, [(left, two)])])
+
+
 def test_assigned_detections_keep_their_slots(crew):
     assigned = assign_detections(crew.rig, crew.detections)
     assert assigned.assigned and len(assigned.hands) == 6
