@@ -25,7 +25,7 @@ MAX_COVARIANCE_LAGS = 8
 def lag_shape_error(shape: tuple, leading: tuple) -> str | None:
     """None if ``shape`` is a lag covariance's, leading + (L, 3, 3) with 2 <= L <= MAX_COVARIANCE_LAGS
     (leading: (T, H, 21), (H, 21) or (21,)); else the shape it should have, for an error message
-    ("shape [T, H, 21, 2, 3, 3] = (...) (L lags, 2 <= L <= 8), got (...)")."""
+    ("shape [T, H, 21, 2, 3, 3] = (...), got (...) (L lags, 2 <= L <= 8)")."""
     shape, leading = tuple(shape), tuple(leading)
     lo, hi = len(COVARIANCE_LAGS), MAX_COVARIANCE_LAGS
     names = ", ".join(("T", "H", "21")[-len(leading) :])
@@ -34,7 +34,7 @@ def lag_shape_error(shape: tuple, leading: tuple) -> str | None:
             return None
         return f"{lo} to {hi} lags: shape [{names}, L, 3, 3] with {lo} <= L <= {hi}, got {shape}"
     L = shape[-3] if len(shape) == len(leading) + 3 and lo <= shape[-3] <= hi else lo
-    return f"shape [{names}, {L}, 3, 3] = {leading + (L, 3, 3)} (L lags, {lo} <= L <= {hi}), got {shape}"
+    return f"shape [{names}, {L}, 3, 3] = {leading + (L, 3, 3)}, got {shape} (L lags, {lo} <= L <= {hi})"
 
 
 @dataclass(frozen=True, order=True)
