@@ -43,6 +43,17 @@ def assert_same_rows(mine, theirs) -> None:
     np.testing.assert_equal([dataclasses.astuple(r) for r in mine], [dataclasses.astuple(r) for r in theirs])
 
 
+def assert_close_rows(mine, theirs) -> None:
+    """Metric tables whose labels are equal and whose figures agree to 1e-6 relative (metrics of
+    poses an ulp of float32 apart), NaN equal to NaN."""
+    assert len(mine) == len(theirs) > 0
+    for a, b in zip(mine, theirs):
+        assert (a.person, a.hand, a.point, a.window_start_s, a.window_end_s, a.metric, a.unit) == (
+            b.person, b.hand, b.point, b.window_start_s, b.window_end_s, b.metric, b.unit
+        )  # fmt: skip
+        np.testing.assert_allclose([a.value, a.ci_low, a.ci_high], [b.value, b.ci_low, b.ci_high], rtol=1e-6, atol=1e-12, equal_nan=True)
+
+
 def as_sent(poses: Poses) -> Poses:
     """The poses a client receives (joints, covariances, lag covariances and smoothing bias
     float32 on the wire)."""
@@ -230,11 +241,15 @@ def test_a_smooth_with_covariances_returns_their_lags_and_correlated_metrics(sha
     with Client(shared_server.target) as client, client.session(rig, COVARIANCES, hands=detections.hands) as session:
         poses, smoothed = session.smooth_kinematics(detections, window_s=1.0, resamples=4)
     assert poses.lag_covariance is not None and np.isfinite(poses.lag_covariance).mean() > 0.9
-    np.testing.assert_array_equal(poses.lag_covariance, as_sent(local).lag_covariance)  # NaN where local has NaN
-    np.testing.assert_array_equal(poses.covariance, as_sent(local).covariance)
+    # float32's rounding of values the worker's process computes to within ~1e-15 relative of
+    # these: where a value lies that close to a float32 rounding boundary (a few in 1e4 on some
+    # machines' BLAS), the two round to neighbouring floats, so equal to an ulp, NaN where NaN.
+    scale = np.nanmax(np.abs(local.covariance))
+    np.testing.assert_allclose(poses.lag_covariance, local.lag_covariance, rtol=2.0**-23, atol=1e-12 * scale, equal_nan=True)
+    np.testing.assert_allclose(poses.covariance, local.covariance, rtol=2.0**-23, atol=1e-12 * scale, equal_nan=True)
     mine = kinematics(poses, CONFIG)
     assert_same_rows(smoothed.metrics.rows, mine.rows)
-    assert_same_rows(smoothed.metrics.rows, kinematics(as_sent(local), CONFIG).rows)
+    assert_close_rows(smoothed.metrics.rows, kinematics(as_sent(local), CONFIG).rows)
     assert smoothed.metrics.uncertainty == mine.uncertainty
     assert "correlated across frames" in smoothed.metrics.uncertainty
 

@@ -201,14 +201,32 @@ def test_identity_hints_on_request(tmp_path):
         sim.level("L3", crowd)
 
 
+def _rounded(value):
+    """A TOML document's values with every float to 10 significant digits."""
+    if isinstance(value, float):
+        return float(f"{value:.10g}")
+    if isinstance(value, list):
+        return [_rounded(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _rounded(v) for k, v in value.items()}
+    return value
+
+
 def test_single_person_levels_are_unchanged(tmp_path):
-    """`handgraph simulate --level L1 --frames 30 --seed 0`: the files as before the crews came."""
+    """`handgraph simulate --level L1 --frames 30 --seed 0`: the files as before the crews came.
+    The rig's numbers to 10 significant digits: they are written in full, and their last bits
+    follow the machine's vectorised sin and cos (numpy picks its SIMD kernels by CPU), where the
+    other files' numbers are rounded when written."""
     import hashlib
+    import json
+    import tomllib
 
     paths = sim.write_sequence(sim.simulate_operating_room("L1", 30, seed=0), tmp_path)
-    digests = {name: hashlib.sha256(path.read_bytes()).hexdigest() for name, path in paths.items()}
+    digests = {name: hashlib.sha256(path.read_bytes()).hexdigest() for name, path in paths.items() if name != "rig"}
+    rig = _rounded(tomllib.loads(paths["rig"].read_text()))
+    digests["rig"] = hashlib.sha256(json.dumps(rig, sort_keys=True).encode()).hexdigest()
     assert digests == {
-        "rig": "6f7a3674ee0c4533649bbd94abe737ba93ef13d11d0c80db61f331bddab45aff",
+        "rig": "8c2eac4454d5f4178522c6cedecebd8cc932771eae44f729fc56db9e24a8c614",
         "detections": "22137dad5693b9097a024063365589d8b697d9d1c6d15d73f706c70cd916a6f6",
         "truth": "c30e54b32fa542fa31cd01b1902c98b89e2285fec36a2a82a957187efc46ae00",
         "truth_2d": "7a1b03e78b350cf8e77dbfc46fbecd67bf3c21088ec9cfbddf36cbdacacaa22e",
