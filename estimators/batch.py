@@ -54,8 +54,9 @@ MIN_PARALLEL_OBSERVATIONS = 20_000
 class Uncertainty:
     """What batch says of its joints' error, beside the joints (of a window, or of the recording
     blended from its windows; NaN where a hand is absent): each joint's covariance [W, H, 21, 3,
-    3] and its cross-covariances with itself 1 and 2 frames before [W, H, 21, 2, 3, 3] (m^2;
-    Poses.covariance and lag_covariance), of the config's covariance_kind; for the kind
+    3] and its cross-covariances with itself l frames before [W, H, 21, L, 3, 3], l in
+    posterior.KIND_LAGS of the kind (1, 2 for the posterior; 1 to 4 for "sampling" and
+    "debiased") (m^2; Poses.covariance and lag_covariance), of the config's covariance_kind; for the kind
     "debiased", the estimated smoothing bias [W, H, 21, 3] (m; Poses.smoothing_bias), else None."""
 
     covariance: np.ndarray
@@ -66,7 +67,8 @@ class Uncertainty:
     def absent(cls, W: int, H: int, kind: str) -> "Uncertainty":
         """Every entry NaN: a window without a joint to solve."""
         bias = np.full((W, H, NUM_JOINTS, 3), np.nan) if kind == "debiased" else None
-        return cls(np.full((W, H, NUM_JOINTS, 3, 3), np.nan), np.full((W, H, NUM_JOINTS, len(COVARIANCE_LAGS), 3, 3), np.nan), bias)
+        lags = len(posterior.KIND_LAGS[kind])
+        return cls(np.full((W, H, NUM_JOINTS, 3, 3), np.nan), np.full((W, H, NUM_JOINTS, lags, 3, 3), np.nan), bias)
 
 
 @dataclass(eq=False)
@@ -317,8 +319,8 @@ def window_posterior(
     (build_graph's).
 
     -> each joint's marginal covariance [W, H, 21, 3, 3] and its cross-covariance with itself
-    1 and 2 frames before [W, H, 21, 2, 3, 3] (posterior.window_covariances; NaN where absent),
-    and the bias [W, H, 21, 3] (posterior.smoothing_bias) for "debiased". A system whose band
+    l frames before [W, H, 21, L, 3, 3], l in posterior.KIND_LAGS of the kind
+    (posterior.window_covariances; NaN where absent), and the bias [W, H, 21, 3] (posterior.smoothing_bias) for "debiased". A system whose band
     would pass ``max_band_entries`` (none today) goes to gtsam.Marginals instead: per joint
     marginalCovariance, and jointMarginalCovariance with its earlier frames."""
     system = window_system(problem, solution, temporal_weights, max_band_entries)
@@ -455,10 +457,11 @@ class BatchSmoother:
         weight_sum = np.zeros((T, H, NUM_JOINTS, 1))
         blended = None
         if cfg.compute_covariance:
-            blended = Uncertainty(np.zeros((T, H, NUM_JOINTS, 3, 3)), np.zeros((T, H, NUM_JOINTS, len(COVARIANCE_LAGS), 3, 3)))
+            lags = len(posterior.KIND_LAGS[cfg.covariance_kind])
+            blended = Uncertainty(np.zeros((T, H, NUM_JOINTS, 3, 3)), np.zeros((T, H, NUM_JOINTS, lags, 3, 3)))
             if cfg.covariance_kind == "debiased":
                 blended.smoothing_bias = np.zeros((T, H, NUM_JOINTS, 3))
-            lag_weight_sum = np.zeros((T, H, NUM_JOINTS, len(COVARIANCE_LAGS), 1, 1))
+            lag_weight_sum = np.zeros((T, H, NUM_JOINTS, lags, 1, 1))
         figures = []
         solved = self._solve_all(problems, bounds, progress)
         for (a, b), weights, (solution, uncertainty, info) in zip(bounds, blend_weights(bounds), solved):

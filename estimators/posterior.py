@@ -55,36 +55,82 @@ from .skeleton import NUM_JOINTS
 from .types import COVARIANCE_LAGS
 
 
+def _inverse_rows(band: np.ndarray, reach: int, block: int):
+    """The recursion of :func:`selected_inverse`, from the last block row up: yields (start,
+    blocks), blocks the dense S_I,I .. S_I,I+reach of the block row starting at ``start`` (fewer
+    near the end). band: H [w + 1, n] in upper banded storage; block: rows per step, at least w."""
+    n = band.shape[1]
+    U = linalg.cholesky_banded(band, lower=False, check_finite=False)
+    below: list[np.ndarray] = []  # the row of S below the current one: S_I+1,I+1 .. S_I+1,I+reach
+    for start in range(((n - 1) // block) * block, -1, -block):
+        stop = min(start + block, n)
+        diagonal = _dense_block(U, start, stop - start, start, stop - start)
+        diagonal_inverse, _ = lapack.dtrtri(diagonal, lower=0)  # nonsingular: Cholesky's diagonal is positive
+        S = diagonal_inverse @ diagonal_inverse.T
+        row = []
+        if below:
+            coupling = _dense_block(U, start, stop - start, stop, len(below[0]))
+            coupling = linalg.solve_triangular(diagonal, coupling, check_finite=False)
+            row = [-coupling @ later for later in below[:reach]]  # S_I,I+1 .. S_I,I+reach
+            S -= row[0] @ coupling.T
+        below = [S, *row]
+        yield start, below
+
+
+def _block_size(band: np.ndarray, block: int | None) -> int:
+    """Rows per step of the recursion: ``block``, or H's half bandwidth w; never below w, where U
+    would not be block bidiagonal."""
+    w = band.shape[0] - 1
+    block = max(w, 1) if block is None else block
+    if block < max(w, 1):
+        raise ValueError(f"block must be at least the band's width ({w}), got {block}")
+    return block
+
+
 def selected_inverse(band: np.ndarray, width: int | None = None, block: int | None = None) -> np.ndarray:
     """The entries of H^-1 within ``width`` of the diagonal, in LAPACK's upper banded storage
     [width + 1, n] (entry (i, j), i <= j, at [width + i - j, j]).
 
     band: [w + 1, n] H, symmetric positive definite, in the same storage (w its half
     bandwidth). width: the band of the inverse to return, any size (default w): entries beyond
-    H's band follow from those within (the recursion stays inside any band at least w wide).
-    block: rows per step of the recursion, at least max(w, width) (the default)."""
-    w, n = band.shape[0] - 1, band.shape[1]
-    width = w if width is None else width
-    block = max(w, width, 1) if block is None else block
-    if block < max(w, width):
-        raise ValueError(f"block must be at least the bands' widths ({max(w, width)}), got {block}")
-    U = linalg.cholesky_banded(band, lower=False, check_finite=False)
-    inverse = np.zeros((width + 1, n))
-    after = None  # S of the block below the current one
-    for start in range(((n - 1) // block) * block, -1, -block):
-        stop = min(start + block, n)
-        diagonal = _dense_block(U, start, stop - start, start, stop - start)
-        diagonal_inverse, _ = lapack.dtrtri(diagonal, lower=0)  # nonsingular: Cholesky's diagonal is positive
-        S = diagonal_inverse @ diagonal_inverse.T
-        if after is not None:
-            coupling = _dense_block(U, start, stop - start, stop, len(after))
-            coupling = linalg.solve_triangular(diagonal, coupling, check_finite=False)
-            off_diagonal = -coupling @ after  # S_I,I+1
-            S -= off_diagonal @ coupling.T
-            _store(inverse, off_diagonal, start, stop)
-        _store(inverse, S, start, start)
-        after = S
+    H's band follow from those within. block: rows per step of the recursion, at least w (the
+    default): U is then block upper bidiagonal, and a block row of S reaches ceil(width / block)
+    blocks right of its diagonal, each S_I,I+k = -(U_II^-1 U_I,I+1) S_I+1,I+k from the row below,
+    so a band twice H's costs one more product per block rather than blocks twice as large
+    (8 times the work)."""
+    width = band.shape[0] - 1 if width is None else width
+    block = _block_size(band, block)
+    inverse = np.zeros((width + 1, band.shape[1]))
+    for start, blocks in _inverse_rows(band, max(-(-width // block), 1), block):
+        column = start
+        for values in blocks:
+            _store(inverse, values, start, column)
+            column += values.shape[1]
     return inverse
+
+
+def selected_blocks(band: np.ndarray, rows: np.ndarray, cols: np.ndarray, block: int | None = None) -> np.ndarray:
+    """The 3x3 blocks H^-1[rows_k : rows_k + 3, cols_k : cols_k + 3] [K, 3, 3], by the recursion
+    of :func:`selected_inverse`, read off its dense blocks as they pass: what a window's
+    covariances need, without the banded storage's scatter (most of their cost when they were
+    read from it). band, block: as selected_inverse's; any distance from the diagonal."""
+    block = _block_size(band, block)
+    i = np.asarray(rows)[:, None, None] + np.arange(3)[:, None]
+    j = np.asarray(cols)[:, None, None] + np.arange(3)[None, :]
+    low, high = np.broadcast_arrays(np.minimum(i, j), np.maximum(i, j))  # S is symmetric: read on or above the diagonal
+    low, high = low.ravel(), high.ravel()
+    row_of = low // block
+    right = high // block - row_of  # which block right of the diagonal one
+    order = np.argsort(row_of, kind="stable")
+    bounds = np.searchsorted(row_of[order], np.arange(-(-band.shape[1] // block) + 1))
+    out = np.empty(low.size)
+    for start, blocks in _inverse_rows(band, max(int(right.max()) if right.size else 0, 1), block):
+        I = start // block
+        mine = order[bounds[I] : bounds[I + 1]]
+        for k, values in enumerate(blocks):
+            at = mine[right[mine] == k]
+            out[at] = values[low[at] - start, high[at] - (I + k) * block]
+    return out.reshape(-1, 3, 3)
 
 
 # The central difference's step in sampling_inverse, relative to G: its error is O(h^2), about
@@ -97,8 +143,14 @@ def sampling_inverse(band: np.ndarray, data_band: np.ndarray, width: int | None 
     :func:`selected_inverse`. band: H [w + 1, n]; data_band: G [w + 1, n] in the same storage,
     positive semidefinite and part of H (H - G positive semidefinite, so H - h G stays positive
     definite)."""
+    return _sampling(lambda b: selected_inverse(band + b * data_band, width))
+
+
+def _sampling(f):
+    """H^-1 G H^-1 = -f'(0), f(b) = (H + b G)^-1 read some way (its band, some of its blocks),
+    by the central difference."""
     h = SAMPLING_STEP
-    return (selected_inverse(band - h * data_band, width) - selected_inverse(band + h * data_band, width)) / (2 * h)
+    return (f(-h) - f(h)) / (2 * h)
 
 
 # The finite differences' step in debiased_inverse, relative to G. The third derivative's stencil
@@ -111,8 +163,14 @@ def debiased_inverse(band: np.ndarray, data_band: np.ndarray, width: int | None 
     """The entries of M G M^T, M = 2 H^-1 - H^-1 G H^-1 (the debiased estimate's sampling
     covariance), within ``width`` of the diagonal, in the storage of :func:`selected_inverse`.
     band, data_band: H and G as :func:`sampling_inverse`'s (H - 2 h G stays positive definite)."""
+    return _debiased(lambda b: selected_inverse(band + b * data_band, width))
+
+
+def _debiased(f):
+    """M G M^T = 4 S_1 - 4 S_2 + S_3 from f(b) = (H + b G)^-1 read some way, its first three
+    derivatives at 0 by finite differences over b = 0, +/-h, +/-2h."""
     h = DEBIASED_STEP
-    f = {k: selected_inverse(band + k * h * data_band, width) for k in (-2, -1, 0, 1, 2)}
+    f = {k: f(k * h) for k in (-2, -1, 0, 1, 2)}
     first = (f[-2] - 8 * f[-1] + 8 * f[1] - f[2]) / (12 * h)  # O(h^4)
     second = (-f[-2] + 16 * f[-1] - 30 * f[0] + 16 * f[1] - f[2]) / (12 * h**2)  # O(h^4)
     third = (-f[-2] + 2 * f[-1] - 2 * f[1] + f[2]) / (2 * h**3)  # O(h^2)
@@ -144,6 +202,16 @@ def inverse_blocks(inverse: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> n
     return inverse[width + low - high, high]
 
 
+# The lags (frames back) of each kind's lag covariances. The posterior's precision H couples a
+# hand's joints with the two frames either side, so its error is a Gauss-Markov process of order 2
+# and lags 1 and 2 carry its whole correlation in time. The sampling covariance's precision,
+# H G^-1 H where G is invertible, couples four frames either side, and the debiased estimate's
+# reaches further still: the kinematics' chain of order 2 from their lags 1 and 2 understates the
+# spread of a recording's means by about a quarter, of order 4 it is within 2% (docs/estimation.md,
+# "How many lags"). A wider band costs one more block product per block (selected_inverse).
+KIND_LAGS = {"posterior": COVARIANCE_LAGS, "sampling": (1, 2, 3, 4), "debiased": (1, 2, 3, 4)}
+
+
 def window_covariances(system: BandedSystem, present: np.ndarray, kind: str = "posterior") -> tuple[np.ndarray, np.ndarray]:
     """A window's covariances from its loaded, undamped ``system`` (band not None; its
     variables the window's joints in key order: present (frame, hand) pairs row-major, then
@@ -152,8 +220,8 @@ def window_covariances(system: BandedSystem, present: np.ndarray, kind: str = "p
     debiased estimate's): EstimatorConfig.covariance_kind.
 
     -> each joint's marginal covariance [W, H, 21, 3, 3] and its cross-covariances
-    E[e_t e_{t-l}^T] with itself l = 1, 2 frames before [W, H, 21, 2, 3, 3] (m^2, NaN where the
-    hand is absent at t or at t - l, or t - l < 0)."""
+    E[e_t e_{t-l}^T] with itself l frames before, l in KIND_LAGS[kind], [W, H, 21, L, 3, 3] (m^2,
+    NaN where the hand is absent at t or at t - l, or t - l < 0)."""
     W, H = present.shape
     rank = np.full((W, H), -1)
     rank[present] = np.arange(np.count_nonzero(present))
@@ -163,28 +231,32 @@ def window_covariances(system: BandedSystem, present: np.ndarray, kind: str = "p
         return system.position[rank[ts, hs][:, None] * NUM_JOINTS + joints]
 
     pairs = []  # (rows at t, rows at t - l, (t, h) of the entries, lag index)
-    for index, lag in enumerate(COVARIANCE_LAGS):
+    lags = KIND_LAGS[kind]
+    for index, lag in enumerate(lags):
         ts, hs = np.nonzero(present[lag:] & present[:-lag])
         pairs.append((positions(ts + lag, hs), positions(ts, hs), ts + lag, hs, index))
-    reach = max([int((later - earlier).max()) + 2 for later, earlier, *_ in pairs if later.size] + [system.width])
-    if kind == "sampling":
-        inverse = sampling_inverse(system.band, system.projection_band(), width=reach)
-    elif kind == "debiased":
-        inverse = debiased_inverse(system.band, system.projection_band(), width=reach)
-    else:
-        inverse = selected_inverse(system.band, width=reach)
-
-    covariance = np.full((W, H, NUM_JOINTS, 3, 3), np.nan)
     ts, hs = np.nonzero(present)
     own = positions(ts, hs).ravel()
-    covariance[ts, hs] = inverse_blocks(inverse, own, own).reshape(-1, NUM_JOINTS, 3, 3)
-    lagged = np.full((W, H, NUM_JOINTS, len(COVARIANCE_LAGS), 3, 3), np.nan)
+    rows = np.concatenate([own] + [later.ravel() for later, *_ in pairs])
+    cols = np.concatenate([own] + [earlier.ravel() for _, earlier, *_ in pairs])
+    if kind == "posterior":
+        blocks = selected_blocks(system.band, rows, cols)
+    else:
+        data_band = system.projection_band()
+        read = lambda b: selected_blocks(system.band + b * data_band, rows, cols)  # noqa: E731
+        blocks = _sampling(read) if kind == "sampling" else _debiased(read)
+
+    covariance = np.full((W, H, NUM_JOINTS, 3, 3), np.nan)
+    covariance[ts, hs] = blocks[: own.size].reshape(-1, NUM_JOINTS, 3, 3)
+    lagged = np.full((W, H, NUM_JOINTS, len(lags), 3, 3), np.nan)
+    taken = own.size
     for later, earlier, ts, hs, index in pairs:
-        lagged[ts, hs, :, index] = inverse_blocks(inverse, later.ravel(), earlier.ravel()).reshape(-1, NUM_JOINTS, 3, 3)
+        lagged[ts, hs, :, index] = blocks[taken : taken + later.size].reshape(-1, NUM_JOINTS, 3, 3)
+        taken += later.size
     return covariance, lagged
 
 
-@functools.lru_cache(maxsize=16)  # every block but the last has the same few
+@functools.lru_cache(maxsize=64)  # every block but the last has the same few
 def _band_pattern(rows: int, cols: int, shift: int, width: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Where a block [rows, cols] whose first column is ``shift`` right of its first row meets
     a band of half width ``width`` (on or above the diagonal): the entries' flat indices in

@@ -12,7 +12,7 @@ from handgraph.estimators.batch import BatchSmoother, blend_weights, build_graph
 from handgraph.estimators.config import ConfigError, EstimatorConfig
 from handgraph.estimators.factors import joint_key
 from handgraph.estimators.initialisation import initial_values
-from handgraph.estimators.posterior import debiased_inverse, inverse_blocks, sampling_inverse, selected_inverse
+from handgraph.estimators.posterior import KIND_LAGS, debiased_inverse, inverse_blocks, sampling_inverse, selected_blocks, selected_inverse
 from handgraph.estimators.prepare import prepare_recording
 from handgraph.estimators.simulation import hand_motion, observe, ring_rig
 from handgraph.estimators.skeleton import NUM_JOINTS
@@ -34,11 +34,15 @@ def _banded_spd(n: int, w: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
 
 @pytest.mark.parametrize(
     "n, w, width, block",
-    [(60, 3, None, None), (60, 3, 9, None), (97, 8, 8, 13), (97, 8, 20, 31), (130, 25, 27, None), (12, 4, 11, 11), (7, 2, 2, 100)],
-)
+    [
+        (60, 3, None, None), (60, 3, 9, None), (97, 8, 8, 13), (97, 8, 20, 31), (130, 25, 27, None), (12, 4, 11, 11),
+        (7, 2, 2, 100), (97, 8, 20, 8), (131, 10, 37, None), (64, 5, 31, 7), (40, 3, 39, None),
+    ],
+)  # fmt: skip
 def test_selected_inverse_is_the_dense_inverse_within_its_band(n, w, width, block):
-    """Every entry within the band asked for (wider than H's too), any block size (a last block
-    shorter than the others, one block for all), to 1e-9 of the inverse's largest entry."""
+    """Every entry within the band asked for (wider than H's too: several blocks right of the
+    diagonal), any block size from H's band up (a last block shorter than the others, one block
+    for all), to 1e-9 of the inverse's largest entry."""
     H, band = _banded_spd(n, w, seed=n + w)
     expected = np.linalg.inv(H)
     inverse = selected_inverse(band, width, block)
@@ -54,10 +58,25 @@ def test_selected_inverse_is_the_dense_inverse_within_its_band(n, w, width, bloc
     np.testing.assert_allclose(inverse_blocks(inverse, rows, cols), want, rtol=1e-9, atol=1e-9 * np.abs(expected).max())
 
 
-def test_selected_inverse_refuses_a_block_narrower_than_the_bands():
+@pytest.mark.parametrize("n, w, block", [(97, 8, None), (64, 5, 7), (40, 3, 100)])
+def test_selected_blocks_are_the_dense_inverses_blocks_at_any_distance(n, w, block):
+    """3x3 blocks on, near and far from the diagonal (several of the recursion's blocks away,
+    either side of it, straddling its block boundaries), as the window's covariances ask for
+    them, to 1e-9 of the inverse's largest entry."""
+    H, band = _banded_spd(n, w, seed=n + w)
+    expected = np.linalg.inv(H)
+    rng = np.random.default_rng(n)
+    rows = rng.integers(0, n - 2, size=60)
+    cols = np.clip(rows + rng.integers(-4 * w, 4 * w + 1, size=60), 0, n - 3)
+    want = np.stack([expected[r : r + 3, c : c + 3] for r, c in zip(rows, cols)])
+    np.testing.assert_allclose(selected_blocks(band, rows, cols, block), want, rtol=1e-9, atol=1e-9 * np.abs(expected).max())
+    assert np.any(np.abs(rows - cols) > 2 * w)  # far beyond H's band
+
+
+def test_selected_inverse_refuses_a_block_narrower_than_the_band():
     _, band = _banded_spd(20, 4, seed=0)
-    with pytest.raises(ValueError, match="block must be at least the bands' widths \\(6\\), got 5"):
-        selected_inverse(band, width=6, block=5)
+    with pytest.raises(ValueError, match="block must be at least the band's width \\(4\\), got 3"):
+        selected_inverse(band, width=6, block=3)
     with pytest.raises(ValueError, match="beyond the band's 4"):
         inverse_blocks(selected_inverse(band), np.array([0]), np.array([3]))
 
@@ -210,12 +229,13 @@ def test_sampling_covariances_are_the_sandwich_of_the_windows_information():
             np.testing.assert_allclose(covariance[t, h, j], sandwich[a : a + 3, a : a + 3], rtol=0, atol=1e-5 * scale)
             difference = np.linalg.eigvalsh(posterior_covariance[t, h, j] - covariance[t, h, j])
             assert difference.min() > -1e-9 * scale and difference.max() > 0
-            for lag in (1, 2):
+            for lag in KIND_LAGS[config.covariance_kind]:
                 if t >= lag and present[t - lag, h]:
                     b = index[joint_key(t - lag, h, j, H)]
                     np.testing.assert_allclose(lag_covariance[t, h, j, lag - 1], sandwich[a : a + 3, b : b + 3], rtol=0, atol=1e-5 * scale)
                     checked += 1
     assert checked >= 20
+    assert lag_covariance.shape[3] == 4  # lags 1 to 4: the sandwich is not Markov of order 2 (posterior.KIND_LAGS)
 
 
 def test_sampling_covariances_are_refused_where_no_projections_share_exists():
@@ -336,12 +356,13 @@ def test_debiased_kind_gives_the_dense_bias_and_the_debiased_estimates_covarianc
             np.testing.assert_allclose(uncertainty.covariance[t, h, j], debiased[a : a + 3, a : a + 3], rtol=0, atol=1e-4 * scale)
             wider = np.linalg.eigvalsh(uncertainty.covariance[t, h, j] - sampling.covariance[t, h, j])
             assert wider.min() > -1e-4 * scale and wider.max() > 0
-            for lag in (1, 2):
+            for lag in KIND_LAGS[config.covariance_kind]:
                 if t >= lag and present[t - lag, h]:
                     b = index[joint_key(t - lag, h, j, H)]
                     np.testing.assert_allclose(uncertainty.lag_covariance[t, h, j, lag - 1], debiased[a : a + 3, b : b + 3], rtol=0, atol=1e-4 * scale)
                     checked += 1
     assert checked >= 20
+    assert uncertainty.lag_covariance.shape[3] == 4
     assert np.isnan(uncertainty.smoothing_bias[~present]).all()
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from handgraph.estimators.posterior import KIND_LAGS
 from handgraph.estimators.skeleton import NUM_JOINTS
 from handgraph.estimators.types import HandSlot, Poses
 
@@ -88,13 +89,13 @@ def smoother_posterior(information: np.ndarray, q: float) -> np.ndarray:
     return np.linalg.inv(precision)
 
 
-def posterior_moments(dense: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def posterior_moments(dense: np.ndarray, lag_count: int = 2) -> tuple[np.ndarray, np.ndarray]:
     """Of a dense covariance [3T, 3T]: the marginals [T, 3, 3] and the lag covariances
-    [T, 2, 3, 3] ([t, l - 1] = E[e_t e_{t-l}^T], NaN where t < l), as Poses carries them."""
+    [T, lag_count, 3, 3] ([t, l - 1] = E[e_t e_{t-l}^T], NaN where t < l), as Poses carries them."""
     T = len(dense) // 3
     blocks = dense.reshape(T, 3, T, 3).transpose(0, 2, 1, 3)  # [t, s] = E[e_t e_s^T]
-    lags = np.full((T, 2, 3, 3), np.nan)
-    for lag in (1, 2):
+    lags = np.full((T, lag_count, 3, 3), np.nan)
+    for lag in range(1, lag_count + 1):
         lags[lag:, lag - 1] = blocks[np.arange(lag, T), np.arange(T - lag)]
     return blocks[np.arange(T), np.arange(T)].copy(), lags
 
@@ -102,7 +103,8 @@ def posterior_moments(dense: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def smoothed(truth: Poses, sigma: float, q: float, seed: int | None, kind: str = "posterior") -> Poses:
     """``truth`` measured with white noise of ``sigma`` m per axis and smoothed, every joint, by
     the dense constant-velocity smoother (smoother_posterior): the posterior mean, with the
-    marginal and lag covariances of ``kind`` (EstimatorConfig.covariance_kind, dense): "posterior"
+    marginal and lag covariances of ``kind`` (EstimatorConfig.covariance_kind, dense; as many lags
+    as batch writes of that kind, posterior.KIND_LAGS): "posterior"
     P = H^-1, "sampling" P G P (G = I / sigma^2 the measurements' information), or "debiased",
     then with the smoothing bias b = -P Q x_hat (Q = H - G, the smoother's prior) as
     smoothing_bias and M G M^T, M = 2 P - P G P, the debiased estimate's. Seed None: the truth
@@ -123,11 +125,11 @@ def smoothed(truth: Poses, sigma: float, q: float, seed: int | None, kind: str =
         bias = (-(mean @ (dense @ prior).T)).reshape(H, J, T, 3).transpose(2, 0, 1, 3)
         M = 2 * dense - dense @ dense / sigma**2
         spread = M @ M.T / sigma**2
-    covariance, lags = posterior_moments(spread)
+    covariance, lags = posterior_moments(spread, len(KIND_LAGS[kind]))
     poses = Poses(
         frames=truth.frames, times=truth.times, joints=mean.reshape(H, J, T, 3).transpose(2, 0, 1, 3), valid=truth.valid,
         views=truth.views, reprojection_error=truth.reprojection_error, hands=truth.hands,
         covariance=np.broadcast_to(covariance[:, None, None], (T, H, J, 3, 3)).copy(),
-        lag_covariance=np.broadcast_to(lags[:, None, None], (T, H, J, 2, 3, 3)).copy(), smoothing_bias=bias,
+        lag_covariance=np.broadcast_to(lags[:, None, None], (T, H, J, *lags.shape[1:])).copy(), smoothing_bias=bias,
     )  # fmt: skip
     return poses

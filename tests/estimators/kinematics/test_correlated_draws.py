@@ -85,16 +85,6 @@ def test_a_smoothers_posterior_is_reproduced_at_every_lag():
         assert np.all(error[far] < 0.05), (j, error[far].max())
 
 
-def _moments(dense: np.ndarray, lags: int) -> tuple[np.ndarray, np.ndarray]:
-    """Marginals [T, 3, 3] and lags 1..lags [T, lags, 3, 3] of a dense covariance [3T, 3T]."""
-    T = len(dense) // 3
-    blocks = dense.reshape(T, 3, T, 3).transpose(0, 2, 1, 3)
-    out = np.full((T, lags, 3, 3), np.nan)
-    for lag in range(1, lags + 1):
-        out[lag:, lag - 1] = blocks[np.arange(lag, T), np.arange(T - lag)]
-    return blocks[np.arange(T), np.arange(T)].copy(), out
-
-
 def test_a_chain_of_order_4_reproduces_a_smoothers_sampling_covariance_where_order_2_does_not():
     """The sampling covariance P G P of a constant-velocity smoother (P its posterior, G the
     measurements' information) has the precision P^-1 G^-1 P^-1, banded four frames either side:
@@ -113,7 +103,7 @@ def test_a_chain_of_order_4_reproduces_a_smoothers_sampling_covariance_where_ord
     mean = np.tile(np.eye(3), (1, T)) / T  # [3, 3T]: the mean position over the recording
     variances = {}
     for lags in (2, 4):
-        covariance, lag_covariance = _moments(dense, lags)
+        covariance, lag_covariance = posterior_moments(dense, lags)
         marginal_factor = np.linalg.cholesky(covariance)[:, None, None]
         chain = markov_chain(covariance[:, None, None], lag_covariance[:, None, None], np.ones((T, 1, 1), bool), marginal_factor)
         assert chain.order[:, 0, 0].tolist() == list(range(lags)) + [lags] * (T - lags)
