@@ -21,6 +21,9 @@ draws) in each of the ways the kinematics module can draw the noise:
   covariances only);
 - ``correlated``: the covariances and their correlation across frames (``Poses.lag_covariance``),
   where the estimator wrote it;
+- ``correlated, lags 1-2``: the same with only the lags 1 and 2 of an estimate that has more
+  (batch's sampling and debiased kinds write 1-4, posterior.KIND_LAGS): the chain of order 2 that
+  files of those kinds got before;
 and, from the correlated draws, the percentile interval [q_lo, q_hi] beside the basic bootstrap
 interval [2 v - q_hi, 2 v - q_lo], taken on the scale of the metric's range, that the module reports
 (docs/kinematics.md).
@@ -61,7 +64,7 @@ METRICS = (
     "path_length", "mean_speed", "peak_speed", "rms_acceleration", "rms_jerk", "ldlj", "sparc", "economy_of_motion",
     "idle_time", "movement_count", "working_volume_hull", "depth_range", "grip_aperture_mean", "flexion_mean",
 )  # fmt: skip
-DRAWS = ("residual", "marginal", "correlated")
+DRAWS = ("residual", "marginal", "correlated", "correlated, lags 1-2")
 # The metrics whose signed error the bench reports per level: a smoother's pull towards its
 # motion prior lowers the derivatives' figures, not their noise.
 BIAS_METRICS = ("path_length", "peak_speed", "rms_acceleration", "rms_jerk")
@@ -109,10 +112,12 @@ def level_poses(
 
 def with_draws(estimated: Poses, draws: str) -> Poses | None:
     """``estimated`` with only the uncertainty ``draws`` reads; None where it has none to read."""
-    if draws == "correlated" and estimated.lag_covariance is None:
+    lags = estimated.lag_covariance
+    if draws.startswith("correlated") and (lags is None or (draws != "correlated" and lags.shape[3] <= 2)):
         return None
     covariance, lag_covariance = {
-        "residual": (None, None), "marginal": (estimated.covariance, None), "correlated": (estimated.covariance, estimated.lag_covariance),
+        "residual": (None, None), "marginal": (estimated.covariance, None), "correlated": (estimated.covariance, lags),
+        "correlated, lags 1-2": (estimated.covariance, None if lags is None else lags[:, :, :, :2]),
     }[draws]  # fmt: skip
     return dataclasses.replace(estimated, covariance=covariance, lag_covariance=lag_covariance)
 

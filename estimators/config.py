@@ -251,8 +251,8 @@ class EstimatorConfig:
     [0, MAX_FRAMES]."""
     compute_covariance: bool = False
     """Each joint's marginal 3x3 covariance and its cross-covariances with itself 1 and 2 frames
-    before (Poses.covariance, Poses.lag_covariance), batch and incremental (each frame's as it is
-    emitted). Off by default: at L1 they add about a third of batch's solve time
+    before (1 to 4 for the sampling and debiased kinds; Poses.covariance, Poses.lag_covariance),
+    batch and incremental (each frame's as it is emitted). Off by default: at L1 they add about a third of batch's solve time
     (docs/estimation.md, "Batch's covariances"), and to incremental's frames one joint marginal
     per hand ("Incremental's covariances")."""
     covariance_kind: str = "posterior"

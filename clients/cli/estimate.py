@@ -72,7 +72,7 @@ def add_covariance_argument(parser: argparse.ArgumentParser) -> None:
     """``--covariance``: the estimator's covariances in the poses written (batch, incremental)."""
     parser.add_argument(
         "--covariance", nargs="?", const="posterior", choices=COVARIANCE_KINDS, default=None,
-        help="write each joint's covariance and its cross-covariance with itself 1 and 2 frames earlier (more for 'debiased') "
+        help="write each joint's covariance and its cross-covariance with itself 1 and 2 frames earlier (1 to 4 for 'sampling' and 'debiased') "
         "(batch and incremental; compute_covariance of the config): the motion metrics' confidence intervals draw from them "
         "(docs/kinematics.md); JSON Lines files grow about 11x, NPZ about 6x. 'posterior' (the default): the factor graph's "
         "marginals; 'sampling' (batch only): the estimate's spread over re-drawn keypoints, whose intervals cover the truth "

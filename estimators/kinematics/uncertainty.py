@@ -5,8 +5,8 @@ interval is the spread of those draws placed around the estimate.
 The noise of each joint at each frame is drawn
 - from the marginal covariance of that joint at that frame, where the Poses carries it (the
   factor graph's, EstimatorConfig.compute_covariance), and, where it also carries the lag
-  covariances (each joint's cross-covariance with itself 1 and 2 frames earlier), correlated
-  across frames as they say: the Gaussian Markov process of order 2 with those moments
+  covariances (each joint's cross-covariance with itself 1 to L frames earlier), correlated
+  across frames as they say: the Gaussian Markov process of order L with those moments
   (:func:`markov_chain`); or
 - without covariances, from white Gaussian noise of the size that the joint's own trajectory
   shows: the Savitzky-Golay residual, corrected for the fit's share of the noise
@@ -17,7 +17,9 @@ draws of its marginals put their noise at high frequencies where the estimate ha
 intervals of path length, speed and jerk miss the truth (docs/kinematics.md, "Confidence
 intervals"). The posterior of a smoother with a second-difference (constant-velocity) prior has
 a precision that is banded, two frames either side, for one joint: it is exactly Markov of
-order 2 in time, so a chain that matches lags 0, 1 and 2 reproduces its whole correlation.
+order 2 in time, so a chain that matches lags 0, 1 and 2 reproduces its whole correlation; its
+sampling covariance's precision is banded four frames either side, hence batch's 4 lags for
+that kind and the debiased one (docs/estimation.md, "How many lags").
 
 Interval: the basic bootstrap [2 v - q_hi, 2 v - q_lo], v the estimate and q_lo, q_hi the
 (1 -/+ confidence)/2 quantiles of the draws (Davison & Hinkley, Bootstrap Methods 1997, eq. 5.6).
