@@ -132,9 +132,10 @@ def run(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     write(metrics, out / f"metrics.{args.format}")
     write(frames, out / f"frames.{args.format}")
-    hands = len({(row.person, row.hand) for row in result.rows})
+    hands = len({(row.person, row.hand) for row in result.rows if row.hand != "both"})
+    bimanual = " and their bimanual figures" if any(row.hand == "both" for row in result.rows) else ""
     print(
-        f"{out}: {len(result.rows)} metrics of {hands} hand(s) over {len({(row.window_start_s, row.window_end_s) for row in result.rows})} "
+        f"{out}: {len(result.rows)} metrics of {hands} hand(s){bimanual} over {len({(row.window_start_s, row.window_end_s) for row in result.rows})} "
         f"window(s) and {len(frames['frame'])} frame rows; {result.uncertainty}"
     )
     return 0

@@ -31,7 +31,7 @@ def test_writes_the_tidy_metrics_and_the_frames(poses_file, tmp_path, capsys):
     out = tmp_path / "kin"
     assert main(["kinematics", "--poses", str(poses_file), "--out", str(out), "--window", "1", "--resamples", "5"]) == 0
     summary = capsys.readouterr().out
-    assert "3 hand(s) over 3 window(s)" in summary and "draws of white noise" in summary, summary  # left, right, both
+    assert "2 hand(s) and their bimanual figures over 3 window(s)" in summary and "draws of white noise" in summary, summary
     with open(out / "metrics.csv", newline="") as stream:
         assert next(csv.reader(stream)) == list(METRIC_COLUMNS)
     rows = _read(out / "metrics.csv")
