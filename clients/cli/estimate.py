@@ -74,12 +74,14 @@ def add_covariance_argument(parser: argparse.ArgumentParser) -> None:
         "--covariance", nargs="?", const="posterior", choices=COVARIANCE_KINDS, default=None,
         help="write each joint's covariance and its cross-covariance with itself 1 and 2 frames earlier (1 to 4 for 'sampling' and 'debiased') "
         "(batch and incremental; compute_covariance of the config): the motion metrics' confidence intervals draw from them "
-        "(docs/kinematics.md); JSON Lines files grow about 11x, NPZ about 6x. 'posterior' (the default): the factor graph's "
+        "(docs/kinematics.md); JSON Lines files grow about 11x, NPZ about 6x (18x and 10x with 'debiased': 4 lags and "
+        "the bias). 'posterior' (the default): the factor graph's "
         "marginals; 'sampling' (batch only): the estimate's spread over re-drawn keypoints, whose intervals cover the truth "
-        "more often for speeds, path length, derivatives and volumes, less for hand-shape means; 'debiased' (batch only): "
+        "more often for speeds, path length, derivatives and volumes; 'debiased' (batch only): "
         "also batch's estimate of its own smoothing bias (smoothing_bias), and the covariances of the debiased estimate "
         "joints - smoothing_bias, from which kinematics computes the motion metrics: nearly unbiased peak speeds and "
-        "accelerations, at more noise (docs/kinematics.md)",
+        "accelerations, at more noise, and intervals that cover positions, speeds, volumes and hand-shape means on "
+        "88-94%% of simulated points: the one to ask for motion metrics (docs/kinematics.md)",
     )  # fmt: skip
 
 

@@ -200,7 +200,7 @@ def noise_draws(
             f"confidence intervals from {config.resamples} draws of white noise of the size of each joint's "
             "Savitzky-Golay residual (the file has no covariances): about right for a filtered stream (incremental), "
             "too narrow for a smoothed estimate (batch), whose error is far larger than its residual; for batch, write "
-            "its covariances (`smooth --covariance debiased` for motion metrics, `--covariance` for hand shape)"
+            "its covariances (`smooth --covariance debiased`)"
         )
     elif np.all(from_covariance == measured):
         how = f"confidence intervals from {config.resamples} draws of {source}"
