@@ -56,8 +56,8 @@ class Uncertainty:
     blended from its windows; NaN where a hand is absent): each joint's covariance [W, H, 21, 3,
     3] and its cross-covariances with itself l frames before [W, H, 21, L, 3, 3], l in
     posterior.KIND_LAGS of the kind (1, 2 for the posterior; 1 to 4 for "sampling" and
-    "debiased") (m^2; Poses.covariance and lag_covariance), of the config's covariance_kind; for the kind
-    "debiased", the estimated smoothing bias [W, H, 21, 3] (m; Poses.smoothing_bias), else None."""
+    "debiased") (m^2; Poses.covariance and lag_covariance), of the config's covariance_kind;
+    for the kind "debiased", the estimated smoothing bias [W, H, 21, 3] (m; Poses.smoothing_bias), else None."""
 
     covariance: np.ndarray
     lag_covariance: np.ndarray
@@ -320,7 +320,8 @@ def window_posterior(
 
     -> each joint's marginal covariance [W, H, 21, 3, 3] and its cross-covariance with itself
     l frames before [W, H, 21, L, 3, 3], l in posterior.KIND_LAGS of the kind
-    (posterior.window_covariances; NaN where absent), and the bias [W, H, 21, 3] (posterior.smoothing_bias) for "debiased". A system whose band
+    (posterior.window_covariances; NaN where absent), and the bias [W, H, 21, 3]
+    (posterior.smoothing_bias) for "debiased". A system whose band
     would pass ``max_band_entries`` (none today) goes to gtsam.Marginals instead: per joint
     marginalCovariance, and jointMarginalCovariance with its earlier frames."""
     system = window_system(problem, solution, temporal_weights, max_band_entries)

@@ -3,9 +3,9 @@
 The batch's window system H (bulk_lm.BandedSystem: the information at the solution) is banded
 in its hand-major, frame-major order. Its inverse is the estimate's covariance (Laplace's
 approximation, what gtsam.Marginals computes). The joints' marginal covariances and their
-cross-covariances with the same joint one and two frames earlier all lie within a band about
-2 x 63 wide, and the entries of H^-1 within a band follow from H's banded Cholesky factor
-alone (Takahashi, Fagan and Chen 1973, "Formation of a sparse bus impedance matrix and its
+cross-covariances with the same joint up to four frames earlier (KIND_LAGS) all lie within a
+band about 4 x 63 wide, and the entries of H^-1 within a band follow from H's banded Cholesky
+factor alone (Takahashi, Fagan and Chen 1973, "Formation of a sparse bus impedance matrix and its
 application to short circuit study"): with H = U^T U, for i <= j,
 
     U_ii S_ij = delta_ij / U_ii - sum_{k = i+1 .. i+w} U_ik S_kj,
@@ -13,12 +13,15 @@ application to short circuit study"): with H = U^T U, for i <= j,
 row by row from the last. Here it runs in blocks of at least the band's width, where U is block
 upper bidiagonal and the recursion reads, from the last block up,
 
-    S_I,I+1 = -U_II^-1 U_I,I+1 S_I+1,I+1,
+    S_I,I+k = -U_II^-1 U_I,I+1 S_I+1,I+k   (k = 1 .. as far right as asked),
     S_II = U_II^-1 U_II^-T + (U_II^-1 U_I,I+1) S_I+1,I+1 (U_II^-1 U_I,I+1)^T,
 
 so the Python loop runs once per block and the work is in triangular solves and products of
 blocks: O(n w^2) for n variables, against one sparse elimination per key for GTSAM's
-Marginals.marginalCovariance.
+Marginals.marginalCovariance. A window's covariances read their 3x3 blocks off the dense blocks
+as the recursion passes (:func:`selected_blocks`); :func:`selected_inverse` and its sampling and
+debiased forms return the whole band in LAPACK's storage instead (the tests check the finite
+differences on it against dense matrices).
 
 The sampling covariance H^-1 G H^-1 (G the projections' share of H: how the estimate spreads
 over re-drawn keypoints with the priors held, the sandwich of M-estimation) has no banded
@@ -206,8 +209,8 @@ def inverse_blocks(inverse: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> n
 # hand's joints with the two frames either side, so its error is a Gauss-Markov process of order 2
 # and lags 1 and 2 carry its whole correlation in time. The sampling covariance's precision,
 # H G^-1 H where G is invertible, couples four frames either side, and the debiased estimate's
-# reaches further still: the kinematics' chain of order 2 from their lags 1 and 2 understates the
-# spread of a recording's means by about a quarter, of order 4 it is within 2% (docs/estimation.md,
+# reaches further still: the kinematics' chain of order 2 from their lags 1 and 2 gives the
+# spread of a recording's means 0.68-0.96 of the true one, of order 4 0.97-1.00 (docs/estimation.md,
 # "How many lags"). A wider band costs one more block product per block (selected_inverse).
 KIND_LAGS = {"posterior": COVARIANCE_LAGS, "sampling": (1, 2, 3, 4), "debiased": (1, 2, 3, 4)}
 
