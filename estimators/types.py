@@ -17,8 +17,8 @@ HAND_SIDES = ("left", "right")
 # The lags (rows back) of Poses.lag_covariance's cross-covariances that every producer gives at
 # least (incremental and the posterior give just these); a lag covariance may carry more.
 COVARIANCE_LAGS = (1, 2)
-# The most lags a lag covariance carries (lags 1..L, 2 <= L <= 8, L its shape[-3]): batch's debiased
-# kind gives 4, as a Markov chain of order 2 understates its error's time averages.
+# The most lags a lag covariance carries (lags 1..L, 2 <= L <= 8, L its shape[-3]): batch's sampling and debiased
+# kinds give 4, as a Markov chain of order 2 understates their errors' time averages.
 MAX_COVARIANCE_LAGS = 8
 
 
@@ -286,7 +286,7 @@ class Poses:
     to frame). Batch computes it with its covariances (``compute_covariance``, from the same
     banded inverse), incremental too (each frame's at its emission, stream_covariance.py); the
     DLT methods do not (None), nor do files without it. Incremental and the posterior give 2 lags
-    (COVARIANCE_LAGS), batch's debiased kind 4.
+    (COVARIANCE_LAGS), batch's sampling and debiased kinds 4 (posterior.KIND_LAGS).
     :meth:`frame` gives each frame its row and :meth:`from_frames` stacks the rows back when every
     frame has one (as ``covariance``; frames of different L: ValueError): a row refers to the rows before it, so the frames must be
     the whole sequence, in order.

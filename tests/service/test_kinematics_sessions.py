@@ -329,7 +329,7 @@ def test_kept_frames_keep_a_smoothing_bias_as_sent():
 
 
 def test_kept_frames_keep_lag_covariances_of_any_lags_through_a_checkpoint():
-    """A kept frame keeps its lag covariances' own L (4 here, as batch's debiased kind gives
+    """A kept frame keeps its lag covariances' own L (4 here, as batch's sampling and debiased kinds give
     them) as the wire carried them (float32), through a checkpoint's pickle, and kept frames stack
     back into poses of 4 lags."""
     from handgraph.service.workers import _as_sent
